@@ -1,0 +1,48 @@
+use std::path::PathBuf;
+
+/// Everything that can be wrong with a configuration. Each message names the
+/// file, key or field at fault.
+#[derive(Debug, Clone, PartialEq)]
+pub enum ConfigError {
+    Io { path: PathBuf, message: String },
+    /// TOML syntax, a type mismatch or an unknown field (toml's message has
+    /// the line, column and field name).
+    Parse { source_name: String, message: String },
+    /// `--set` that is not of the form `section.key=value`.
+    BadOverride { arg: String, reason: String },
+    /// `--set` of a key the configuration does not have.
+    UnknownKey { key: String },
+    /// A value out of its range.
+    Invalid { field: String, value: String, reason: String },
+    /// A reference model that is not passive somewhere on the configured path.
+    NonPassive { field: String, detail: String },
+}
+
+impl std::fmt::Display for ConfigError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ConfigError::Io { path, message } => {
+                write!(f, "cannot read config file {}: {message}", path.display())
+            }
+            ConfigError::Parse { source_name, message } => {
+                write!(f, "invalid config ({source_name}): {}", message.trim_end())
+            }
+            ConfigError::BadOverride { arg, reason } => {
+                write!(f, "invalid --set {arg:?}: {reason}")
+            }
+            ConfigError::UnknownKey { key } => {
+                write!(f, "invalid --set: unknown config key `{key}`")
+            }
+            ConfigError::Invalid { field, value, reason } => {
+                write!(f, "invalid config: `{field}` = {value}: {reason}")
+            }
+            ConfigError::NonPassive { field, detail } => write!(
+                f,
+                "refusing a non-passive reference model (`{field}`): {detail}; \
+                 pass --allow-nonpassive to run it anyway"
+            ),
+        }
+    }
+}
+
+impl std::error::Error for ConfigError {}

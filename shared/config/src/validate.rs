@@ -1,0 +1,209 @@
+//! Range checks and the passivity check, run once at load.
+
+use crate::{Config, ConfigError};
+use mbfc_control::passivity::min_eig_mr_minus_m;
+use mbfc_control::{ArmDynamics, MatchedModel, PlanarArm2, PointMassModel, ReferenceModel, Vector2};
+
+fn invalid(field: &str, value: impl std::fmt::Display, reason: &str) -> ConfigError {
+    ConfigError::Invalid {
+        field: field.to_string(),
+        value: value.to_string(),
+        reason: reason.to_string(),
+    }
+}
+
+fn positive(field: &str, v: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && v > 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(field, v, "must be a finite number greater than zero"))
+    }
+}
+
+fn non_negative(field: &str, v: f64) -> Result<(), ConfigError> {
+    if v.is_finite() && v >= 0.0 {
+        Ok(())
+    } else {
+        Err(invalid(field, v, "must be a finite number, zero or more"))
+    }
+}
+
+fn finite(field: &str, v: &[f64]) -> Result<(), ConfigError> {
+    if v.iter().all(|x| x.is_finite()) {
+        Ok(())
+    } else {
+        Err(invalid(field, format!("{v:?}"), "must be finite"))
+    }
+}
+
+fn unit(field: &str, v: [f64; 2]) -> Result<(), ConfigError> {
+    finite(field, &v)?;
+    let norm = (v[0] * v[0] + v[1] * v[1]).sqrt();
+    if (norm - 1.0).abs() > 1e-6 {
+        return Err(invalid(field, format!("{v:?}"), &format!("must be a unit vector (its length is {norm})")));
+    }
+    Ok(())
+}
+
+/// The longest force-sensor latency the plant models.
+pub const MAX_LATENCY_SAMPLES: usize = 15;
+
+pub(crate) fn validate(c: &Config, allow_nonpassive: bool) -> Result<(), ConfigError> {
+    let a = &c.arm;
+    for (field, v) in [
+        ("arm.l1", a.l1),
+        ("arm.l2", a.l2),
+        ("arm.m1", a.m1),
+        ("arm.m2", a.m2),
+        ("arm.gear_ratio", a.gear_ratio),
+    ] {
+        positive(field, v)?;
+    }
+    for (field, v) in [
+        ("arm.lc1", a.lc1),
+        ("arm.i1", a.i1),
+        ("arm.m_elbow", a.m_elbow),
+        ("arm.lc2", a.lc2),
+        ("arm.i2", a.i2),
+        ("arm.rotor_inertia", a.rotor_inertia),
+        ("friction.viscous", c.friction.viscous),
+        ("friction.coulomb", c.friction.coulomb),
+        ("friction.load_coefficient", c.friction.load_coefficient),
+        ("wall.stiffness", c.wall.stiffness),
+        ("wall.damping", c.wall.damping),
+        ("sensor.noise_std", c.sensor.noise_std),
+        ("control.kv", c.control.kv),
+        ("control.p1_kp", c.control.p1_kp),
+        ("control.p2_kp", c.control.p2_kp),
+        ("teleop.kp", c.teleop.kp),
+        ("teleop.kd", c.teleop.kd),
+        ("master.speed", c.master.speed),
+        ("master.cruise_s", c.master.cruise_s),
+        ("master.start_delay_s", c.master.start_delay_s),
+        ("passivity_1dof.kv", c.passivity_1dof.kv),
+        ("passivity_1dof.pulse_s", c.passivity_1dof.pulse_s),
+    ] {
+        non_negative(field, v)?;
+    }
+    for (field, v) in [
+        ("actuator.torque_limit", c.actuator.torque_limit),
+        ("control.period_s", c.control.period_s),
+        ("control.point_mass_kg", c.control.point_mass_kg),
+        ("master.ramp_s", c.master.ramp_s),
+        ("telerobotic.duration_s", c.telerobotic.duration_s),
+        ("push.duration_s", c.push.duration_s),
+        ("passivity_1dof.mass", c.passivity_1dof.mass),
+        ("passivity_1dof.stiffness", c.passivity_1dof.stiffness),
+        ("passivity_1dof.duration_s", c.passivity_1dof.duration_s),
+    ] {
+        positive(field, v)?;
+    }
+    finite("control.matched_eps", &[c.control.matched_eps])?;
+    finite("wall.point", &c.wall.point)?;
+    finite("push.force", &c.push.force)?;
+    finite("passivity_1dof.pulse_n", &[c.passivity_1dof.pulse_n])?;
+    unit("wall.normal", c.wall.normal)?;
+    unit("master.direction", c.master.direction)?;
+    if c.control.period_s > 0.1 {
+        return Err(invalid("control.period_s", c.control.period_s, "must be at most 0.1 s"));
+    }
+    if c.sim.substeps == 0 || c.sim.substeps > 1000 {
+        return Err(invalid("sim.substeps", c.sim.substeps, "must be between 1 and 1000"));
+    }
+    for (field, v) in [
+        ("sensor.latency_samples", c.sensor.latency_samples),
+        ("passivity_1dof.latency_samples", c.passivity_1dof.latency_samples),
+    ] {
+        if v > MAX_LATENCY_SAMPLES {
+            return Err(invalid(field, v, &format!("must be at most {MAX_LATENCY_SAMPLES}")));
+        }
+    }
+
+    let arm = a.arm();
+    for (field, start) in [("telerobotic.start", c.telerobotic.start), ("push.start", c.push.start)] {
+        finite(field, &start)?;
+        arm.inverse_kinematics(&Vector2::from(start), a.elbow_up)
+            .map_err(|e| invalid(field, format!("{start:?}"), &format!("impossible start pose: {e}")))?;
+    }
+    if !allow_nonpassive {
+        check_passive(
+            "control.matched_eps",
+            &arm,
+            &MatchedModel { eps: c.control.matched_eps },
+            c,
+        )?;
+        check_passive(
+            "control.point_mass_kg",
+            &arm,
+            &PointMassModel { mass: c.control.point_mass_kg },
+            c,
+        )?;
+    }
+    Ok(())
+}
+
+/// The configured path: each experiment's start to where it can go (the
+/// master's travel, or the push), stopping at the wall and at the edge of reach.
+pub fn configured_path(c: &Config) -> Vec<Vector2<f64>> {
+    let arm = c.arm.arm();
+    let wall_stop = |from: Vector2<f64>, dir: Vector2<f64>, len: f64| -> f64 {
+        if !c.wall.enabled {
+            return len;
+        }
+        let n = Vector2::from(c.wall.normal);
+        let towards = -dir.dot(&n);
+        if towards <= 0.0 {
+            return len;
+        }
+        let gap = (from - Vector2::from(c.wall.point)).dot(&n);
+        (gap / towards).clamp(0.0, len)
+    };
+    let mut points = Vec::new();
+    let push_dir = Vector2::from(c.push.force);
+    let push_dir = if push_dir.norm() > 0.0 { push_dir.normalize() } else { push_dir };
+    for (start, dir, len) in [
+        (Vector2::from(c.telerobotic.start), Vector2::from(c.master.direction), c.master.travel()),
+        // A push goes until something stops it: up to the wall or the arm's reach.
+        (Vector2::from(c.push.start), push_dir, arm.l1 + arm.l2),
+    ] {
+        let len = wall_stop(start, dir, len);
+        const SAMPLES: usize = 64;
+        for i in 0..=SAMPLES {
+            let p = start + dir * (len * i as f64 / SAMPLES as f64);
+            if arm.inverse_kinematics(&p, c.arm.elbow_up).is_err() {
+                break;
+            }
+            points.push(p);
+        }
+    }
+    points
+}
+
+fn check_passive<R: ReferenceModel<2, 2>>(
+    field: &str,
+    arm: &PlanarArm2,
+    model: &R,
+    c: &Config,
+) -> Result<(), ConfigError> {
+    for x in configured_path(c) {
+        let Ok(q) = arm.inverse_kinematics(&x, c.arm.elbow_up) else {
+            continue;
+        };
+        let eig = min_eig_mr_minus_m(arm, model, &q);
+        if eig < -1e-12 {
+            let lambda = arm
+                .cartesian_mass(&q)
+                .map(|l| mbfc_control::passivity::symmetric_min_eigenvalue(-l).abs())
+                .unwrap_or(f64::INFINITY);
+            return Err(ConfigError::NonPassive {
+                field: field.to_string(),
+                detail: format!(
+                    "Mr − M is not positive semidefinite at x = ({:.4}, {:.4}) m, q = ({:.4}, {:.4}) rad: \
+                     smallest eigenvalue {eig:.5} kg m² (the arm's largest effective Cartesian mass there is {lambda:.3} kg)",
+                    x.x, x.y, q[0], q[1]
+                ),
+            });
+        }
+    }
+    Ok(())
+}

@@ -1,0 +1,124 @@
+//! Joint-space force controllers in the shape of a control callback:
+//! `step(&Input) -> Output` over fixed-size types.
+
+use crate::dynamics::ArmDynamics;
+use crate::model::ReferenceModel;
+use nalgebra::SVector;
+
+/// What a force controller reads each tick.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ForceInput<const N: usize, const D: usize> {
+    /// Measured joint positions and velocities.
+    pub q: SVector<f64, N>,
+    pub qd: SVector<f64, N>,
+    /// Desired force the robot should apply to the environment (task space).
+    pub fd: SVector<f64, D>,
+    /// Measured force the robot applies to the environment.
+    pub fe: SVector<f64, D>,
+}
+
+/// What a force controller commands.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ForceOutput<const N: usize> {
+    /// Joint torques to apply (output side of the gears).
+    pub tau: SVector<f64, N>,
+    /// The reference model's joint velocity (zero for controllers without one).
+    pub qm_dot: SVector<f64, N>,
+}
+
+pub trait ForceController<const N: usize, const D: usize> {
+    fn step(&mut self, input: &ForceInput<N, D>) -> ForceOutput<N>;
+    /// Forget internal state (the model velocity) so the next step starts from rest.
+    fn reset(&mut self);
+}
+
+/// Model-based force control (eq. 19–21): simulate the reference model driven by
+/// τd − τe and make the robot follow its velocity with `τ = τd + Kv (q̇m − q̇)`.
+#[derive(Debug, Clone, Copy)]
+pub struct ModelBasedController<A, R, const N: usize, const D: usize> {
+    pub arm: A,
+    pub model: R,
+    /// Diagonal of the velocity gain matrix Kv.
+    pub kv: SVector<f64, N>,
+    /// Control period T.
+    pub dt: f64,
+    qm_dot: SVector<f64, N>,
+}
+
+impl<A, R, const N: usize, const D: usize> ModelBasedController<A, R, N, D>
+where
+    A: ArmDynamics<N, D>,
+    R: ReferenceModel<N, D>,
+{
+    pub fn new(arm: A, model: R, kv: SVector<f64, N>, dt: f64) -> Self {
+        ModelBasedController {
+            arm,
+            model,
+            kv,
+            dt,
+            qm_dot: SVector::zeros(),
+        }
+    }
+
+    pub fn model_velocity(&self) -> SVector<f64, N> {
+        self.qm_dot
+    }
+
+    /// Start the model at a known velocity (e.g. the robot's, on enable).
+    pub fn set_model_velocity(&mut self, qm_dot: SVector<f64, N>) {
+        self.qm_dot = qm_dot;
+    }
+}
+
+impl<A, R, const N: usize, const D: usize> ForceController<N, D> for ModelBasedController<A, R, N, D>
+where
+    A: ArmDynamics<N, D>,
+    R: ReferenceModel<N, D>,
+{
+    fn step(&mut self, input: &ForceInput<N, D>) -> ForceOutput<N> {
+        let jt = self.arm.jacobian(&input.q).transpose();
+        let tau_d = jt * input.fd;
+        let tau_e = jt * input.fe;
+        let (mr, cr) = self.model.matrices(&self.arm, &input.q, &input.qd);
+        // The paper's eq. (20) prints +τe; eq. (19) and the 1-DOF eq. (1) make it −τe.
+        let rhs = tau_d - tau_e - cr * self.qm_dot;
+        match mr.cholesky() {
+            Some(chol) => self.qm_dot += chol.solve(&rhs) * self.dt,
+            // A singular model (point mass at a kinematic singularity) has no
+            // defined motion: follow the robot, which makes τ = τd.
+            None => self.qm_dot = input.qd,
+        }
+        let tau = tau_d + self.kv.component_mul(&(self.qm_dot - input.qd));
+        ForceOutput {
+            tau,
+            qm_dot: self.qm_dot,
+        }
+    }
+
+    fn reset(&mut self) {
+        self.qm_dot = SVector::zeros();
+    }
+}
+
+/// Proportional force control (eq. 25): `τ = Jᵀ (Fd + Kp (Fd − Fe))`.
+#[derive(Debug, Clone, Copy)]
+pub struct ProportionalController<A> {
+    pub arm: A,
+    pub kp: f64,
+}
+
+impl<A, const N: usize, const D: usize> ForceController<N, D> for ProportionalController<A>
+where
+    A: ArmDynamics<N, D>,
+{
+    fn step(&mut self, input: &ForceInput<N, D>) -> ForceOutput<N> {
+        let jt = self.arm.jacobian(&input.q).transpose();
+        let force = input.fd + (input.fd - input.fe) * self.kp;
+        ForceOutput {
+            tau: jt * force,
+            qm_dot: SVector::zeros(),
+        }
+    }
+
+    fn reset(&mut self) {}
+}

@@ -1,0 +1,234 @@
+//! Rigid-body dynamics of serial arms, and the 2-DOF planar arm of PLANT.md.
+
+use nalgebra::{Matrix2, SMatrix, SVector, Vector2};
+
+/// Dynamics and kinematics of an arm with `N` joints whose end effector moves
+/// in a `D`-dimensional task space: `M(q) q̈ + C(q, q̇) q̇ = τ`.
+pub trait ArmDynamics<const N: usize, const D: usize> {
+    /// Joint-space mass matrix M(q) (symmetric positive definite).
+    fn mass(&self, q: &SVector<f64, N>) -> SMatrix<f64, N, N>;
+    /// Centripetal and Coriolis matrix C(q, q̇), chosen so that Ṁ − 2C is skew.
+    fn coriolis(&self, q: &SVector<f64, N>, qd: &SVector<f64, N>) -> SMatrix<f64, N, N>;
+    /// End-effector Jacobian J(q): ẋ = J q̇.
+    fn jacobian(&self, q: &SVector<f64, N>) -> SMatrix<f64, D, N>;
+    /// Time derivative of the Jacobian along q̇.
+    fn jacobian_dot(&self, q: &SVector<f64, N>, qd: &SVector<f64, N>) -> SMatrix<f64, D, N>;
+    /// End-effector position.
+    fn forward_kinematics(&self, q: &SVector<f64, N>) -> SVector<f64, D>;
+
+    /// Effective Cartesian mass Λ = (J M⁻¹ Jᵀ)⁻¹, `None` at a singularity.
+    fn cartesian_mass(&self, q: &SVector<f64, N>) -> Option<SMatrix<f64, D, D>> {
+        let m_inv = self.mass(q).try_inverse()?;
+        let j = self.jacobian(q);
+        (j * m_inv * j.transpose()).try_inverse()
+    }
+}
+
+/// Physical parameters of a two-link planar arm in a horizontal plane.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlanarArmParams {
+    pub l1: f64,
+    pub l2: f64,
+    /// Link 1 mass, centre-of-mass distance and inertia about its centre.
+    pub m1: f64,
+    pub lc1: f64,
+    pub i1: f64,
+    /// Point mass at the elbow (the elbow actuator).
+    pub m_elbow: f64,
+    /// Link 2 (including sensor and tip) mass, centre-of-mass distance, inertia.
+    pub m2: f64,
+    pub lc2: f64,
+    pub i2: f64,
+    /// Motor-side inertia and gear ratio: N² Jm adds to each joint's diagonal.
+    pub gear_ratio: f64,
+    pub rotor_inertia: f64,
+}
+
+impl PlanarArmParams {
+    /// The arm of PLANT.md.
+    pub const PAPER: PlanarArmParams = PlanarArmParams {
+        l1: 0.35,
+        l2: 0.35,
+        m1: 1.0,
+        lc1: 0.175,
+        i1: 0.010208,
+        m_elbow: 0.7,
+        m2: 0.85,
+        lc2: 0.2265,
+        i2: 0.01153,
+        gear_ratio: 113.0,
+        rotor_inertia: 1.0e-5,
+    };
+}
+
+/// Two-link planar arm; q1 from +x, q2 relative to link 1.
+///
+/// M11 = a1 + 2 a2 cos q2 + Jr, M12 = a3 + a2 cos q2, M22 = a3 + Jr.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlanarArm2 {
+    pub l1: f64,
+    pub l2: f64,
+    pub a1: f64,
+    pub a2: f64,
+    pub a3: f64,
+    /// Reflected rotor inertia on each joint.
+    pub jr: f64,
+}
+
+/// Why inverse kinematics has no answer.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum IkError {
+    /// The point is farther than l1 + l2 or nearer than |l1 − l2|.
+    OutOfReach { reach: f64, min: f64, max: f64 },
+    NotFinite,
+}
+
+impl std::fmt::Display for IkError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            IkError::OutOfReach { reach, min, max } => write!(
+                f,
+                "out of reach: distance {reach:.4} m from the base, the arm reaches {min:.4}..{max:.4} m"
+            ),
+            IkError::NotFinite => write!(f, "position is not finite"),
+        }
+    }
+}
+
+impl std::error::Error for IkError {}
+
+impl PlanarArm2 {
+    pub fn from_params(p: &PlanarArmParams) -> Self {
+        let a1 = p.i1
+            + p.m1 * p.lc1 * p.lc1
+            + p.m_elbow * p.l1 * p.l1
+            + p.i2
+            + p.m2 * (p.l1 * p.l1 + p.lc2 * p.lc2);
+        let a2 = p.m2 * p.l1 * p.lc2;
+        let a3 = p.i2 + p.m2 * p.lc2 * p.lc2;
+        let jr = p.gear_ratio * p.gear_ratio * p.rotor_inertia;
+        PlanarArm2 {
+            l1: p.l1,
+            l2: p.l2,
+            a1,
+            a2,
+            a3,
+            jr,
+        }
+    }
+
+    /// Joint angles that put the end effector at `x`.
+    ///
+    /// `elbow_up` picks q2 > 0. The plane is horizontal, so "up" is a label,
+    /// not gravity: it is the branch PLANT.md's results are stated for (with
+    /// q2 < 0 the P controller's steady error and the point-mass path's
+    /// straightness do not come out as the paper reports).
+    pub fn inverse_kinematics(&self, x: &Vector2<f64>, elbow_up: bool) -> Result<Vector2<f64>, IkError> {
+        if !x.iter().all(|v| v.is_finite()) {
+            return Err(IkError::NotFinite);
+        }
+        let r2 = x.norm_squared();
+        let (min, max) = ((self.l1 - self.l2).abs(), self.l1 + self.l2);
+        let c2 = (r2 - self.l1 * self.l1 - self.l2 * self.l2) / (2.0 * self.l1 * self.l2);
+        // Strict: at |c2| = 1 the arm is singular and no controller can act along the radius.
+        if !(c2 > -1.0 && c2 < 1.0) {
+            return Err(IkError::OutOfReach { reach: r2.sqrt(), min, max });
+        }
+        let s2 = (1.0 - c2 * c2).sqrt() * if elbow_up { 1.0 } else { -1.0 };
+        let q2 = s2.atan2(c2);
+        let q1 = x.y.atan2(x.x) - (self.l2 * s2).atan2(self.l1 + self.l2 * c2);
+        Ok(Vector2::new(q1, q2))
+    }
+
+    /// Joint angle q2 (elbow-up sign) for a given distance of the tip from the base.
+    pub fn elbow_angle_for_reach(&self, reach: f64) -> Option<f64> {
+        let c2 = (reach * reach - self.l1 * self.l1 - self.l2 * self.l2) / (2.0 * self.l1 * self.l2);
+        (c2 > -1.0 && c2 < 1.0).then(|| c2.acos())
+    }
+}
+
+impl ArmDynamics<2, 2> for PlanarArm2 {
+    fn mass(&self, q: &Vector2<f64>) -> Matrix2<f64> {
+        let c2 = q[1].cos();
+        let m11 = self.a1 + 2.0 * self.a2 * c2 + self.jr;
+        let m12 = self.a3 + self.a2 * c2;
+        let m22 = self.a3 + self.jr;
+        Matrix2::new(m11, m12, m12, m22)
+    }
+
+    fn coriolis(&self, q: &Vector2<f64>, qd: &Vector2<f64>) -> Matrix2<f64> {
+        let h = self.a2 * q[1].sin();
+        Matrix2::new(-h * qd[1], -h * (qd[0] + qd[1]), h * qd[0], 0.0)
+    }
+
+    fn jacobian(&self, q: &Vector2<f64>) -> Matrix2<f64> {
+        let (s1, c1) = q[0].sin_cos();
+        let (s12, c12) = (q[0] + q[1]).sin_cos();
+        Matrix2::new(
+            -self.l1 * s1 - self.l2 * s12,
+            -self.l2 * s12,
+            self.l1 * c1 + self.l2 * c12,
+            self.l2 * c12,
+        )
+    }
+
+    fn jacobian_dot(&self, q: &Vector2<f64>, qd: &Vector2<f64>) -> Matrix2<f64> {
+        let (s1, c1) = q[0].sin_cos();
+        let (s12, c12) = (q[0] + q[1]).sin_cos();
+        let w1 = qd[0];
+        let w12 = qd[0] + qd[1];
+        Matrix2::new(
+            -self.l1 * c1 * w1 - self.l2 * c12 * w12,
+            -self.l2 * c12 * w12,
+            -self.l1 * s1 * w1 - self.l2 * s12 * w12,
+            -self.l2 * s12 * w12,
+        )
+    }
+
+    fn forward_kinematics(&self, q: &Vector2<f64>) -> Vector2<f64> {
+        let (s1, c1) = q[0].sin_cos();
+        let (s12, c12) = (q[0] + q[1]).sin_cos();
+        Vector2::new(self.l1 * c1 + self.l2 * c12, self.l1 * s1 + self.l2 * s12)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn arm() -> PlanarArm2 {
+        PlanarArm2::from_params(&PlanarArmParams::PAPER)
+    }
+
+    #[test]
+    fn derived_constants_match_plant_md() {
+        let a = arm();
+        assert!((a.a1 - 0.28585).abs() < 5e-5, "a1 = {}", a.a1);
+        assert!((a.a2 - 0.06738).abs() < 5e-5, "a2 = {}", a.a2);
+        assert!((a.a3 - 0.05514).abs() < 5e-5, "a3 = {}", a.a3);
+        assert!((a.jr - 0.12769).abs() < 1e-9);
+    }
+
+    #[test]
+    fn inverse_kinematics_round_trips_both_elbows() {
+        let a = arm();
+        for &(x, y) in &[(0.25, 0.40), (0.215, 0.40), (0.015, 0.40), (-0.2, 0.3), (0.5, -0.1)] {
+            for elbow_up in [true, false] {
+                let target = Vector2::new(x, y);
+                let q = a.inverse_kinematics(&target, elbow_up).unwrap();
+                assert!((a.forward_kinematics(&q) - target).norm() < 1e-12);
+                assert_eq!(q[1] > 0.0, elbow_up);
+            }
+        }
+    }
+
+    #[test]
+    fn inverse_kinematics_refuses_unreachable_points() {
+        let a = arm();
+        assert!(matches!(
+            a.inverse_kinematics(&Vector2::new(0.8, 0.0), true),
+            Err(IkError::OutOfReach { .. })
+        ));
+        assert_eq!(a.inverse_kinematics(&Vector2::new(f64::NAN, 0.0), true), Err(IkError::NotFinite));
+    }
+}

@@ -1,0 +1,25 @@
+//! Pure math for model-based force control (Bailey-Van Kuren / the paper in
+//! `shared/seeds`): arm dynamics, reference models, the force controllers,
+//! position–position teleoperation coupling and passivity tools.
+//!
+//! Everything here works on fixed-size nalgebra types. `step` functions do
+//! not allocate, perform I/O or panic on finite input, so the servo can call
+//! them from its real-time thread.
+
+pub mod controller;
+pub mod dynamics;
+pub mod model;
+pub mod one_dof;
+pub mod passivity;
+pub mod teleop;
+
+pub use controller::{
+    ForceController, ForceInput, ForceOutput, ModelBasedController, ProportionalController,
+};
+pub use dynamics::{ArmDynamics, IkError, PlanarArm2, PlanarArmParams};
+pub use model::{MatchedModel, PointMassModel, ReferenceModel};
+pub use one_dof::{ModelBased1Dof, OneDofInput, OneDofOutput};
+pub use passivity::{PassivityObserver, PortAlignment};
+pub use teleop::PositionCoupling;
+
+pub use nalgebra::{Matrix2, SMatrix, SVector, Vector2};

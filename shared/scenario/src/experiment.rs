@@ -1,0 +1,154 @@
+//! The paper's experiments in one process: deterministic, faster than real time.
+
+use crate::controllers::ArmController;
+use crate::figures::{TrackingFigures, WallGeometry};
+use crate::master::PaperProfile;
+use crate::plant::plant_at;
+use mbfc_config::{Config, ControllerKind};
+use mbfc_control::{ArmDynamics, ForceController, ForceInput, ModelBased1Dof, OneDofInput, PositionCoupling};
+use mbfc_sim::{MassSpring1Dof, MassSpringParams};
+use nalgebra::Vector2;
+
+/// One control tick as a servo would log it.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct TraceSample {
+    pub t: f64,
+    /// Measured end-effector position and velocity.
+    pub x: [f64; 2],
+    pub xd: [f64; 2],
+    /// Desired force applied this tick, measured force used this tick.
+    pub fd: [f64; 2],
+    pub fe: [f64; 2],
+    /// Energy audit D(t) at the end of the tick (NaN when unknown).
+    pub energy_j: f64,
+}
+
+#[derive(Debug, Clone)]
+pub struct Trace {
+    pub controller: ControllerKind,
+    pub samples: Vec<TraceSample>,
+    /// Minimum of the energy audit over the run.
+    pub energy_min_j: f64,
+}
+
+impl Trace {
+    pub fn figures(&self, wall: &WallGeometry) -> TrackingFigures {
+        TrackingFigures::compute(self.controller.name(), &self.samples, wall, Some(self.energy_min_j))
+    }
+}
+
+fn ticks(c: &Config, duration_s: f64) -> usize {
+    (duration_s / c.control.period_s).round() as usize
+}
+
+/// Telerobotic force tracking: the paper's master profile coupled to the slave.
+pub fn run_telerobotic(c: &Config, kind: ControllerKind) -> Trace {
+    let profile = PaperProfile::from_config(c, Vector2::from(c.telerobotic.start));
+    let coupling = PositionCoupling {
+        kp: c.teleop.kp,
+        kd: c.teleop.kd,
+    };
+    run_arm(c, kind, c.telerobotic.start, c.telerobotic.duration_s, |t, x, xd| {
+        let (xm, vm) = profile.at(t);
+        coupling.force(&xm, &vm, x, xd)
+    })
+}
+
+/// The unit-force push: a constant desired force from rest.
+pub fn run_push(c: &Config, kind: ControllerKind) -> Trace {
+    let force = Vector2::from(c.push.force);
+    run_arm(c, kind, c.push.start, c.push.duration_s, |_, _, _| force)
+}
+
+fn run_arm(
+    c: &Config,
+    kind: ControllerKind,
+    start: [f64; 2],
+    duration_s: f64,
+    mut desired_force: impl FnMut(f64, &Vector2<f64>, &Vector2<f64>) -> Vector2<f64>,
+) -> Trace {
+    let mut plant = plant_at(c, start);
+    let arm = plant.params().arm;
+    let mut controller = ArmController::from_config(c, kind);
+    let n = ticks(c, duration_s);
+    let mut samples = Vec::with_capacity(n);
+    for _ in 0..n {
+        let t = plant.time();
+        let s = plant.sense();
+        let x = arm.forward_kinematics(&s.q);
+        let xd = arm.jacobian(&s.q) * s.qd;
+        let fd = desired_force(t, &x, &xd);
+        let out = controller.step(&ForceInput {
+            q: s.q,
+            qd: s.qd,
+            fd,
+            fe: s.fe,
+        });
+        plant.step(&out.tau, &fd);
+        samples.push(TraceSample {
+            t,
+            x: x.into(),
+            xd: xd.into(),
+            fd: fd.into(),
+            fe: s.fe.into(),
+            energy_j: plant.audit().absorbed(),
+        });
+    }
+    Trace {
+        controller: kind,
+        samples,
+        energy_min_j: plant.audit().min_absorbed,
+    }
+}
+
+/// Result of the 1-DOF passivity study.
+#[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
+pub struct OneDofResult {
+    pub mass_ratio: f64,
+    pub energy_min_j: f64,
+    /// Oscillation amplitude over the last quarter second over that of the
+    /// first quarter second after the pulse: < 1 decays, > 1 grows.
+    pub amplitude_growth: f64,
+}
+
+/// A frictionless mass on a spring under the 1-DOF model-based controller
+/// with Mr = mass_ratio · M, kicked by a force pulse.
+pub fn run_passivity_1dof(c: &Config, mass_ratio: f64) -> OneDofResult {
+    let p = &c.passivity_1dof;
+    let dt = c.control.period_s;
+    let mut plant = MassSpring1Dof::new(MassSpringParams {
+        mass: p.mass,
+        stiffness: p.stiffness,
+        noise_std: c.sensor.noise_std,
+        latency_ticks: p.latency_samples,
+        seed: c.sensor.seed,
+        dt,
+        substeps: c.sim.substeps,
+    });
+    let mut controller = ModelBased1Dof::new(mass_ratio * p.mass, p.kv, dt);
+    let n = ticks(c, p.duration_s);
+    let mut x = Vec::with_capacity(n);
+    for k in 0..n {
+        let t = k as f64 * dt;
+        let s = plant.sense();
+        let fd = if t < p.pulse_s { p.pulse_n } else { 0.0 };
+        let out = controller.step(&OneDofInput { xd: s.xd, fd, fe: s.fe });
+        plant.step(out.force, fd);
+        x.push((t, plant.position()));
+    }
+    let window = 0.25f64.min(p.duration_s / 4.0);
+    let amplitude = |from: f64, to: f64| {
+        let (lo, hi) = x
+            .iter()
+            .filter(|(t, _)| *t >= from && *t < to)
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &(_, v)| (lo.min(v), hi.max(v)));
+        if hi >= lo { 0.5 * (hi - lo) } else { 0.0 }
+    };
+    let early = amplitude(p.pulse_s, p.pulse_s + window);
+    let late = amplitude(p.duration_s - window, p.duration_s);
+    OneDofResult {
+        mass_ratio,
+        energy_min_j: plant.audit().min_absorbed,
+        amplitude_growth: if early > 0.0 { late / early } else { f64::NAN },
+    }
+}

@@ -1,0 +1,16 @@
+//! The paper's system assembled from a [`Config`]: the controllers by name,
+//! the master's motion profiles, the plant, the offline experiments, and the
+//! force-tracking figures computed from any trace (offline or logged).
+
+pub mod controllers;
+pub mod experiment;
+pub mod figures;
+pub mod master;
+pub mod plant;
+
+pub use controllers::ArmController;
+pub use experiment::{run_passivity_1dof, run_push, run_telerobotic, OneDofResult, Trace, TraceSample};
+pub use figures::{TrackingFigures, WallGeometry};
+pub use master::PaperProfile;
+
+pub use mbfc_config::{Config, ControllerKind};

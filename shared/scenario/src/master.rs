@@ -1,0 +1,90 @@
+//! The paper's simulated master: cosine velocity ramps up and down around a
+//! constant-speed cruise.
+
+use mbfc_config::Config;
+use nalgebra::Vector2;
+use std::f64::consts::PI;
+
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PaperProfile {
+    pub start: Vector2<f64>,
+    pub direction: Vector2<f64>,
+    pub speed: f64,
+    pub ramp_s: f64,
+    pub cruise_s: f64,
+    pub start_delay_s: f64,
+}
+
+impl PaperProfile {
+    pub fn from_config(c: &Config, start: Vector2<f64>) -> Self {
+        PaperProfile {
+            start,
+            direction: Vector2::from(c.master.direction),
+            speed: c.master.speed,
+            ramp_s: c.master.ramp_s,
+            cruise_s: c.master.cruise_s,
+            start_delay_s: c.master.start_delay_s,
+        }
+    }
+
+    /// Total time from start until the master is at rest again.
+    pub fn motion_end_s(&self) -> f64 {
+        self.start_delay_s + 2.0 * self.ramp_s + self.cruise_s
+    }
+
+    /// Distance along the direction and speed at time t.
+    fn along(&self, t: f64) -> (f64, f64) {
+        let (v, r, c) = (self.speed, self.ramp_s, self.cruise_s);
+        let t = t - self.start_delay_s;
+        let ramp_distance = 0.5 * v * r;
+        if t <= 0.0 {
+            (0.0, 0.0)
+        } else if t < r {
+            let w = PI / r;
+            (0.5 * v * (t - (w * t).sin() / w), 0.5 * v * (1.0 - (w * t).cos()))
+        } else if t < r + c {
+            (ramp_distance + v * (t - r), v)
+        } else if t < 2.0 * r + c {
+            let u = t - r - c;
+            let w = PI / r;
+            (
+                ramp_distance + v * c + 0.5 * v * (u + (w * u).sin() / w),
+                0.5 * v * (1.0 + (w * u).cos()),
+            )
+        } else {
+            (2.0 * ramp_distance + v * c, 0.0)
+        }
+    }
+
+    /// Master position and velocity at time t (s since the run started).
+    pub fn at(&self, t: f64) -> (Vector2<f64>, Vector2<f64>) {
+        let (s, v) = self.along(t);
+        (self.start + self.direction * s, self.direction * v)
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn paper_profile_travels_30_cm_and_is_continuous() {
+        let p = PaperProfile::from_config(&Config::default(), Vector2::new(0.25, 0.40));
+        let (end, v_end) = p.at(10.0);
+        assert!((end - Vector2::new(-0.05, 0.40)).norm() < 1e-12);
+        assert_eq!(v_end, Vector2::zeros());
+        let (_, v_cruise) = p.at(1.0);
+        assert!((v_cruise.x + 0.20).abs() < 1e-12);
+        // Position is the integral of velocity; no jumps at the phase boundaries.
+        let dt = 1e-5;
+        let mut x = p.start;
+        let mut t = 0.0;
+        while t < 2.2 {
+            let (xa, va) = p.at(t);
+            assert!((xa - x).norm() < 1e-5, "t = {t}");
+            x += va * dt;
+            t += dt;
+            let _ = xa;
+        }
+    }
+}

@@ -1,0 +1,1 @@
+//! Support for the workspace's cross-crate tests and benchmarks.
