@@ -1,0 +1,1 @@
+//! CAN transports and the CANopen subset.
