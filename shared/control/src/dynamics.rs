@@ -147,6 +147,53 @@ impl PlanarArm2 {
     }
 }
 
+/// Everything the dynamics need at one configuration, from three sin/cos
+/// evaluations (the simulator's inner loop calls this once per substep).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PlanarTerms {
+    pub x: Vector2<f64>,
+    pub jacobian: Matrix2<f64>,
+    pub mass: Matrix2<f64>,
+    /// a2 sin q2, the factor of C.
+    pub h: f64,
+}
+
+impl PlanarTerms {
+    pub fn coriolis(&self, qd: &Vector2<f64>) -> Matrix2<f64> {
+        let h = self.h;
+        Matrix2::new(-h * qd[1], -h * (qd[0] + qd[1]), h * qd[0], 0.0)
+    }
+
+    /// M⁻¹ in closed form (M is positive definite, so det > 0).
+    pub fn mass_inverse(&self) -> Matrix2<f64> {
+        let m = &self.mass;
+        let det = m[(0, 0)] * m[(1, 1)] - m[(0, 1)] * m[(1, 0)];
+        Matrix2::new(m[(1, 1)], -m[(0, 1)], -m[(1, 0)], m[(0, 0)]) / det
+    }
+}
+
+impl PlanarArm2 {
+    pub fn terms(&self, q: &Vector2<f64>) -> PlanarTerms {
+        let (s1, c1) = q[0].sin_cos();
+        let (s2, c2) = q[1].sin_cos();
+        // Angle addition saves a third sin/cos.
+        let (s12, c12) = (s1 * c2 + c1 * s2, c1 * c2 - s1 * s2);
+        let m11 = self.a1 + 2.0 * self.a2 * c2 + self.jr;
+        let m12 = self.a3 + self.a2 * c2;
+        PlanarTerms {
+            x: Vector2::new(self.l1 * c1 + self.l2 * c12, self.l1 * s1 + self.l2 * s12),
+            jacobian: Matrix2::new(
+                -self.l1 * s1 - self.l2 * s12,
+                -self.l2 * s12,
+                self.l1 * c1 + self.l2 * c12,
+                self.l2 * c12,
+            ),
+            mass: Matrix2::new(m11, m12, m12, self.a3 + self.jr),
+            h: self.a2 * s2,
+        }
+    }
+}
+
 impl ArmDynamics<2, 2> for PlanarArm2 {
     fn mass(&self, q: &Vector2<f64>) -> Matrix2<f64> {
         let c2 = q[1].cos();

@@ -123,17 +123,43 @@ pub fn point_mass_passive_reach(arm: &PlanarArm2, mass: f64) -> Option<(f64, f64
     Some((lo, hi))
 }
 
-/// How many samples to delay a port's force and velocity so that both refer
-/// to the same instant.
+/// How to pair a port's force and velocity samples so that both describe the
+/// same interval. The velocity is a backward difference: ẋ(k) is the mean
+/// velocity over ticks k−1..k.
 ///
-/// With a zero-order-hold force applied over tick k and a backward-difference
-/// velocity, the command Fd(k) belongs with ẋ(k+1): `force_lag = 1`. A sensor
-/// force that was true `L` ticks ago belongs with the velocity measured
-/// `L − 1` ticks ago: `velocity_lag = L − 1`.
+/// - A command held over tick k (zero-order hold), like Fd(k), did its work
+///   over k..k+1: it pairs with ẋ(k+1), so `force_lag = velocity_lag + 1`.
+/// - A sensor force sampled at an instant, `L` ticks late, describes the
+///   interval k−L−1..k−L by the mean of two samples (`average_force`), which
+///   pairs with ẋ(k−L): `velocity_lag = L`.
+///
+/// [`PortAlignment::for_latency`] gives both for a sensor latency L, so every
+/// port describes the same interval and the energy agrees with a continuous
+/// audit.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct PortAlignment {
     pub force_lag: usize,
     pub velocity_lag: usize,
+    /// Use the mean of this and the previous force sample (trapezoid).
+    pub average_force: bool,
+}
+
+impl PortAlignment {
+    /// (command port, sensor port) alignment for a force sensor `latency` ticks late.
+    pub fn for_latency(latency: usize) -> (PortAlignment, PortAlignment) {
+        (
+            PortAlignment {
+                force_lag: latency + 1,
+                velocity_lag: latency,
+                average_force: false,
+            },
+            PortAlignment {
+                force_lag: 0,
+                velocity_lag: latency,
+                average_force: true,
+            },
+        )
+    }
 }
 
 /// The largest lag a port can be aligned by.
@@ -141,23 +167,27 @@ pub const MAX_LAG: usize = 8;
 
 #[derive(Debug, Clone, Copy)]
 struct DelayLine<const D: usize> {
-    buf: [SVector<f64, D>; MAX_LAG + 1],
+    buf: [SVector<f64, D>; MAX_LAG + 2],
     head: usize,
 }
 
 impl<const D: usize> DelayLine<D> {
     fn new() -> Self {
         DelayLine {
-            buf: [SVector::zeros(); MAX_LAG + 1],
+            buf: [SVector::zeros(); MAX_LAG + 2],
             head: 0,
         }
     }
 
     /// Push `v`, return the value pushed `lag` samples ago (zero before that).
     fn push(&mut self, v: SVector<f64, D>, lag: usize) -> SVector<f64, D> {
-        self.head = (self.head + 1) % (MAX_LAG + 1);
+        self.head = (self.head + 1) % (MAX_LAG + 2);
         self.buf[self.head] = v;
-        self.buf[(self.head + MAX_LAG + 1 - lag) % (MAX_LAG + 1)]
+        self.get(lag)
+    }
+
+    fn get(&self, lag: usize) -> SVector<f64, D> {
+        self.buf[(self.head + MAX_LAG + 2 - lag) % (MAX_LAG + 2)]
     }
 }
 
@@ -190,6 +220,7 @@ impl<const P: usize, const D: usize> PassivityObserver<P, D> {
             align: PortAlignment {
                 force_lag: a.force_lag.min(MAX_LAG),
                 velocity_lag: a.velocity_lag.min(MAX_LAG),
+                average_force: a.average_force,
             },
             force: DelayLine::new(),
             velocity: DelayLine::new(),
@@ -206,7 +237,10 @@ impl<const P: usize, const D: usize> PassivityObserver<P, D> {
     pub fn observe(&mut self, samples: &[(SVector<f64, D>, SVector<f64, D>); P]) -> f64 {
         let mut power = 0.0;
         for (port, (f, v)) in self.ports.iter_mut().zip(samples.iter()) {
-            let f = port.force.push(*f, port.align.force_lag);
+            let mut f = port.force.push(*f, port.align.force_lag);
+            if port.align.average_force {
+                f = (f + port.force.get(port.align.force_lag + 1)) * 0.5;
+            }
             let v = port.velocity.push(*v, port.align.velocity_lag);
             power += f.dot(&v);
         }

@@ -5,7 +5,7 @@ use crate::figures::{TrackingFigures, WallGeometry};
 use crate::master::PaperProfile;
 use crate::plant::plant_at;
 use mbfc_config::{Config, ControllerKind};
-use mbfc_control::{ArmDynamics, ForceController, ForceInput, ModelBased1Dof, OneDofInput, PositionCoupling};
+use mbfc_control::{ForceController, ForceInput, ModelBased1Dof, OneDofInput, PositionCoupling};
 use mbfc_sim::{MassSpring1Dof, MassSpringParams};
 use nalgebra::Vector2;
 
@@ -21,6 +21,9 @@ pub struct TraceSample {
     pub fe: [f64; 2],
     /// Energy audit D(t) at the end of the tick (NaN when unknown).
     pub energy_j: f64,
+    /// Work done on the robot through its ports so far, ∫ (Fd − Fe)·ẋ dt
+    /// (the audit's D plus kinetic energy; NaN when unknown).
+    pub port_work_j: f64,
 }
 
 #[derive(Debug, Clone)]
@@ -75,8 +78,9 @@ fn run_arm(
     for _ in 0..n {
         let t = plant.time();
         let s = plant.sense();
-        let x = arm.forward_kinematics(&s.q);
-        let xd = arm.jacobian(&s.q) * s.qd;
+        let terms = arm.terms(&s.q);
+        let x = terms.x;
+        let xd = terms.jacobian * s.qd;
         let fd = desired_force(t, &x, &xd);
         let out = controller.step(&ForceInput {
             q: s.q,
@@ -92,6 +96,7 @@ fn run_arm(
             fd: fd.into(),
             fe: s.fe.into(),
             energy_j: plant.audit().absorbed(),
+            port_work_j: plant.audit().port_work,
         });
     }
     Trace {

@@ -220,26 +220,25 @@ impl ArmPlant {
         let fr = self.params.friction;
         let bound = tau.map(|t| (fr.coulomb + fr.load_coefficient * t.abs()) * h);
         let arm = self.params.arm;
+        let mut terms = arm.terms(&self.q);
         for _ in 0..self.params.substeps {
-            let x = arm.forward_kinematics(&self.q);
-            let j = arm.jacobian(&self.q);
+            let x = terms.x;
+            let j = terms.jacobian;
             let f_wall = self.wall_force(&x, &(j * self.qd));
-            let m = arm.mass(&self.q);
-            let m_inv = m.try_inverse().unwrap_or_else(Matrix2::identity);
-            let c = arm.coriolis(&self.q, &self.qd);
+            let m_inv = terms.mass_inverse();
+            let c = terms.coriolis(&self.qd);
             let tau_net = tau - c * self.qd - self.qd * fr.viscous + j.transpose() * f_wall;
             let v_free = self.qd + m_inv * tau_net * h;
-            self.qd = friction_impulse(&m, &m_inv, &v_free, &bound);
-            let q_next = self.q + self.qd * h;
+            self.qd = friction_impulse(&terms.mass, &m_inv, &v_free, &bound);
+            self.q += self.qd * h;
 
-            let x_next = arm.forward_kinematics(&q_next);
-            let dx = x_next - x;
+            terms = arm.terms(&self.q);
+            let dx = terms.x - x;
             // Wall force at the midpoint makes the spring's work exact, so the
             // audit measures the controller and friction, not the integrator.
-            let fe_mid = -self.wall_force(&((x + x_next) * 0.5), &(dx / h));
+            let fe_mid = -self.wall_force(&((x + terms.x) * 0.5), &(dx / h));
             let work = (fd - fe_mid).dot(&dx);
-            self.q = q_next;
-            let kinetic = 0.5 * self.qd.dot(&(arm.mass(&self.q) * self.qd));
+            let kinetic = 0.5 * self.qd.dot(&(terms.mass * self.qd));
             self.audit.record(work, kinetic);
         }
         self.tick += 1;
@@ -263,6 +262,12 @@ fn friction_impulse(
     let p = m * v_free;
     if p[0].abs() <= bound[0] && p[1].abs() <= bound[1] {
         return Vector2::zeros();
+    }
+    // The common case in motion first: both slide the way they are going.
+    let (s0, s1) = (v_free[0].signum(), v_free[1].signum());
+    let v = v_free - m_inv * Vector2::new(s0 * bound[0], s1 * bound[1]);
+    if v[0] * s0 > 0.0 && v[1] * s1 > 0.0 {
+        return v;
     }
     // One sticks, the other slides with full friction opposing its motion.
     for (stick, slide) in [(0usize, 1usize), (1, 0)] {

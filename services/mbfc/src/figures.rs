@@ -1,0 +1,86 @@
+//! The paper's figures from traces: Fig. 6 (Fd and Fe against time, one panel
+//! per controller) and Fig. 7 (end-effector paths of the unit-force push).
+
+use mbfc_config::Config;
+use mbfc_plot::{LineStyle, Panel, PlotError, Series, PALETTE};
+use mbfc_scenario::{Trace, TraceSample, WallGeometry};
+use std::path::Path;
+
+const FD_COLOR: mbfc_plot::Rgb = PALETTE[0];
+const FE_COLOR: mbfc_plot::Rgb = PALETTE[1];
+
+/// Fd and Fe along the push direction (the paper's "negative x-direction").
+pub fn force_panel(title: &str, samples: &[TraceSample], wall: &WallGeometry) -> Panel {
+    let along = |f: &[f64; 2]| -(f[0] * wall.normal.x + f[1] * wall.normal.y);
+    Panel {
+        title: title.to_string(),
+        x_label: "time (s)".to_string(),
+        y_label: "force (N)".to_string(),
+        series: vec![
+            Series {
+                label: "Fd".to_string(),
+                points: samples.iter().map(|s| (s.t, along(&s.fd))).collect(),
+                color: FD_COLOR,
+                style: LineStyle::Solid,
+            },
+            Series {
+                label: "Fe".to_string(),
+                points: samples.iter().map(|s| (s.t, along(&s.fe))).collect(),
+                color: FE_COLOR,
+                style: LineStyle::Solid,
+            },
+        ],
+    }
+}
+
+pub fn fig6(path: &Path, title: &str, traces: &[Trace], wall: &WallGeometry) -> Result<(), PlotError> {
+    let panels: Vec<Panel> = traces
+        .iter()
+        .map(|t| force_panel(&controller_title(t.controller.name()), &t.samples, wall))
+        .collect();
+    mbfc_plot::time_panels(path, title, &panels, 1000, 260)
+}
+
+pub fn controller_title(name: &str) -> String {
+    match name {
+        "matched" => "Model-based, matched model (Mr = 1.01 M)".to_string(),
+        "point-mass" => "Model-based, point-mass model".to_string(),
+        "p1" => "Proportional, Kp = 1".to_string(),
+        "p2" => "Proportional, Kp = 2".to_string(),
+        other => other.to_string(),
+    }
+}
+
+pub fn fig7(path: &Path, traces: &[Trace], config: &Config) -> Result<(), PlotError> {
+    let series: Vec<Series> = traces
+        .iter()
+        .enumerate()
+        .map(|(i, t)| Series {
+            label: controller_title(t.controller.name()),
+            points: t.samples.iter().map(|s| (s.x[0], s.x[1])).collect(),
+            color: PALETTE[i % PALETTE.len()],
+            style: LineStyle::Solid,
+        })
+        .collect();
+    let mut obstacles = Vec::new();
+    if config.wall.enabled {
+        // The wall surface, drawn across the region the paths use.
+        let p = config.wall.point;
+        let along = [-config.wall.normal[1], config.wall.normal[0]];
+        let half = 0.12;
+        obstacles.push((
+            (p[0] - along[0] * half, p[1] - along[1] * half),
+            (p[0] + along[0] * half, p[1] + along[1] * half),
+        ));
+    }
+    mbfc_plot::xy_paths(
+        path,
+        "Unit-force push: end-effector paths",
+        "x (m)",
+        "y (m)",
+        &series,
+        &obstacles,
+        900,
+        700,
+    )
+}

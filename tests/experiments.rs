@@ -1,0 +1,179 @@
+//! The paper's results, as PLANT.md states them with their accept bands, on
+//! the default configuration `config/sim.toml`.
+
+use mbfc_config::{Config, ControllerKind, Loader};
+use mbfc_control::{PassivityObserver, PortAlignment, Vector2};
+use mbfc_scenario::{run_passivity_1dof, run_push, run_telerobotic, Trace, TrackingFigures, WallGeometry};
+use std::collections::HashMap;
+use std::sync::OnceLock;
+
+fn config() -> Config {
+    Loader::new()
+        .file(mbfc_system_tests::workspace_root().join("config/sim.toml"))
+        .load()
+        .expect("default config loads")
+}
+
+fn telerobotic() -> &'static HashMap<ControllerKind, (Trace, TrackingFigures)> {
+    static RUNS: OnceLock<HashMap<ControllerKind, (Trace, TrackingFigures)>> = OnceLock::new();
+    RUNS.get_or_init(|| {
+        let c = config();
+        let wall = WallGeometry::from_config(&c);
+        ControllerKind::ALL
+            .into_iter()
+            .map(|k| {
+                let t = run_telerobotic(&c, k);
+                let f = t.figures(&wall);
+                (k, (t, f))
+            })
+            .collect()
+    })
+}
+
+fn fig(k: ControllerKind) -> &'static TrackingFigures {
+    &telerobotic()[&k].1
+}
+
+use ControllerKind::{Matched, P1, P2, PointMass};
+
+#[test]
+fn impact_spike_is_40_to_90_n_for_all_four() {
+    for k in ControllerKind::ALL {
+        let f = fig(k);
+        assert!(f.impact_time_s.is_finite(), "{k} never reached the wall");
+        assert!((40.0..=90.0).contains(&f.impact_peak_n), "{k}: impact peak {} N", f.impact_peak_n);
+    }
+}
+
+#[test]
+fn steady_desired_force_is_6_to_7_n() {
+    for k in ControllerKind::ALL {
+        let f = fig(k);
+        assert!((6.0..=7.0).contains(&f.fd_steady_n), "{k}: steady Fd {} N", f.fd_steady_n);
+    }
+}
+
+#[test]
+fn model_based_controllers_track_force_within_2_percent() {
+    for k in [Matched, PointMass] {
+        let f = fig(k);
+        assert!(f.steady_error_pct.abs() < 2.0, "{k}: steady error {} %", f.steady_error_pct);
+        assert_eq!(f.contact_breaks_after_1s, 0, "{k} must stay in contact");
+    }
+}
+
+#[test]
+fn model_based_controllers_hide_friction_in_free_motion() {
+    assert!(fig(Matched).fd_free_motion_n < 0.3, "matched: {}", fig(Matched).fd_free_motion_n);
+    assert!(fig(PointMass).fd_free_motion_n < 0.5, "point mass: {}", fig(PointMass).fd_free_motion_n);
+    for k in [P1, P2] {
+        assert!(
+            fig(k).fd_free_motion_n >= 2.0 * fig(Matched).fd_free_motion_n,
+            "{k} should leave friction to the operator: {} vs matched {}",
+            fig(k).fd_free_motion_n,
+            fig(Matched).fd_free_motion_n
+        );
+    }
+}
+
+#[test]
+fn proportional_kp1_is_stable_with_10_to_25_percent_error() {
+    let f = fig(P1);
+    assert!((10.0..=25.0).contains(&f.steady_error_pct.abs()), "p1: steady error {} %", f.steady_error_pct);
+    assert_eq!(f.contact_breaks_after_1s, 0, "p1 must be stable in contact");
+}
+
+#[test]
+fn proportional_kp2_limit_cycles() {
+    let f = fig(P2);
+    assert!(f.contact_breaks_after_1s >= 5, "p2 should bounce repeatedly: {} breaks", f.contact_breaks_after_1s);
+}
+
+#[test]
+fn point_mass_needs_the_largest_force_to_accelerate() {
+    let pm = fig(PointMass).fd_peak_accel_n;
+    for k in [Matched, P1, P2] {
+        assert!(pm > fig(k).fd_peak_accel_n, "point mass {pm} N vs {k} {} N", fig(k).fd_peak_accel_n);
+    }
+}
+
+#[test]
+fn energy_audit_signs() {
+    for k in [Matched, PointMass, P1] {
+        assert!(fig(k).energy_min_j >= -1e-3, "{k} should be passive: D_min = {} J", fig(k).energy_min_j);
+    }
+    assert!(fig(P2).energy_min_j < -0.1, "p2 should generate energy: D_min = {} J", fig(P2).energy_min_j);
+    let mut c = config();
+    c.control.matched_eps = -0.5; // Mr = 0.5 M
+    let f = run_telerobotic(&c, Matched).figures(&WallGeometry::from_config(&c));
+    assert!(f.energy_min_j < -0.1, "Mr = 0.5 M should generate energy: D_min = {} J", f.energy_min_j);
+}
+
+#[test]
+fn unit_force_push_point_mass_goes_straight_matched_curves() {
+    let c = config();
+    let wall = WallGeometry::from_config(&c);
+    let dev = |k| {
+        let t = run_push(&c, k);
+        let f = t.figures(&wall).with_push(&t.samples, &wall);
+        assert!(f.impact_time_s.is_finite(), "{k} never reached the wall");
+        f.y_deviation_mm.unwrap()
+    };
+    let (pm, m, p1) = (dev(PointMass), dev(Matched), dev(P1));
+    assert!(pm < 2.0, "point mass deviates {pm} mm");
+    assert!(m > 20.0, "matched deviates only {m} mm");
+    assert!(pm < p1 && p1 < m, "p1 ({p1} mm) should lie between point mass ({pm}) and matched ({m})");
+}
+
+#[test]
+fn one_dof_loop_decays_above_the_robot_mass_and_grows_below() {
+    let c = config();
+    let heavy = run_passivity_1dof(&c, 1.2);
+    let light = run_passivity_1dof(&c, 0.7);
+    assert!(heavy.amplitude_growth < 0.5, "Mr = 1.2 M: growth {}", heavy.amplitude_growth);
+    assert!(light.amplitude_growth > 2.0, "Mr = 0.7 M: growth {}", light.amplitude_growth);
+    assert!(heavy.energy_min_j > -1e-3, "Mr = 1.2 M: D_min {}", heavy.energy_min_j);
+    assert!(light.energy_min_j < -0.1, "Mr = 0.7 M: D_min {}", light.energy_min_j);
+}
+
+#[test]
+fn experiments_are_deterministic_for_a_seed_and_noise_follows_the_seed() {
+    let c = config();
+    let a = run_telerobotic(&c, Matched);
+    let b = run_telerobotic(&c, Matched);
+    assert_eq!(a.samples, b.samples);
+    let mut c2 = c.clone();
+    c2.sensor.seed = 2;
+    assert_ne!(run_telerobotic(&c2, Matched).samples, a.samples);
+}
+
+/// Hannaford–Ryu on the logged samples agrees with the simulator's port work
+/// only when force and velocity are paired by the instant they describe.
+#[test]
+fn passivity_observer_matches_the_audit_only_when_aligned() {
+    let latency = config().sensor.latency_samples;
+    let dt = config().control.period_s;
+    let run = |trace: &Trace, fd_align: PortAlignment, fe_align: PortAlignment| {
+        let mut obs = PassivityObserver::<2, 2>::new(dt, [fd_align, fe_align]);
+        let mut worst = 0.0f64;
+        for (k, s) in trace.samples.iter().enumerate() {
+            let v = Vector2::from(s.xd);
+            let e = obs.observe(&[(Vector2::from(s.fd), v), (-Vector2::from(s.fe), v)]);
+            // Aligned, the observer at tick k has the work up to instant k − latency;
+            // sample j holds the audit's work up to instant j + 1.
+            let reference = if k > latency { trace.samples[k - latency - 1].port_work_j } else { 0.0 };
+            worst = worst.max((e - reference).abs());
+        }
+        worst
+    };
+    let (aligned_fd, aligned_fe) = PortAlignment::for_latency(latency);
+    let naive = PortAlignment::default();
+    for k in [Matched, P2] {
+        let trace = &telerobotic()[&k].0;
+        let aligned = run(trace, aligned_fd, aligned_fe);
+        let misaligned = run(trace, naive, naive);
+        eprintln!("{k}: aligned {aligned:.5} J, misaligned {misaligned:.5} J");
+        assert!(aligned < 0.01, "{k}: aligned observer is off by {aligned} J");
+        assert!(misaligned > 5.0 * aligned, "{k}: misaligned {misaligned} J vs aligned {aligned} J");
+    }
+}
