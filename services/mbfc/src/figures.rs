@@ -52,14 +52,24 @@ pub fn controller_title(name: &str) -> String {
 }
 
 pub fn fig7(path: &Path, traces: &[Trace], config: &Config) -> Result<(), PlotError> {
+    let wall = WallGeometry::from_config(config);
     let series: Vec<Series> = traces
         .iter()
         .enumerate()
-        .map(|(i, t)| Series {
-            label: controller_title(t.controller.name()),
-            points: t.samples.iter().map(|s| (s.x[0], s.x[1])).collect(),
-            color: PALETTE[i % PALETTE.len()],
-            style: LineStyle::Solid,
+        .map(|(i, t)| {
+            // Like the paper's Fig. 7: the approach and the impact, not what follows.
+            let impact = t.figures(&wall).impact_time_s;
+            Series {
+                label: controller_title(t.controller.name()),
+                points: t
+                    .samples
+                    .iter()
+                    .take_while(|s| !(s.t > impact + 0.05))
+                    .map(|s| (s.x[0], s.x[1]))
+                    .collect(),
+                color: PALETTE[i % PALETTE.len()],
+                style: LineStyle::Solid,
+            }
         })
         .collect();
     let mut obstacles = Vec::new();

@@ -1,1 +1,34 @@
-//! CAN transports and the CANopen subset.
+//! CAN transports and the CANopen (CiA 301 / CiA 402) subset mbfc needs.
+//!
+//! Layers, bottom up:
+//! - [`frame`]: a `Copy`, allocation-free [`CanFrame`] and Linux
+//!   error-frame decoding ([`BusError`]);
+//! - [`time`]: [`MonoTime`] (`CLOCK_MONOTONIC`) and `ppoll` on absolute
+//!   deadlines;
+//! - [`transport`]: the [`CanBus`] trait, [`SocketCanBus`] (socketcan 4),
+//!   [`UdpCanBus`] (cannelloni v2 over UDP) and a [`CannelloniHub`];
+//! - [`canopen`]: CiA 301 COB-IDs, NMT, SYNC, EMCY, heartbeat, SDO client;
+//! - [`cia402`]: the drive state machine, both master and drive side;
+//! - [`od`], [`units`]: object indices and SI ↔ drive unit conversions;
+//! - [`master`]: [`CanopenMaster`], start-up and the per-cycle exchange;
+//! - [`drive`]: [`VirtualDrive`], a simulated CiA 402 drive node;
+//! - [`trace`]: `candump -L` log writer; [`busload`]: bus-load arithmetic.
+
+//pub mod busload;
+pub mod canopen;
+//pub mod cia402;
+//pub mod drive;
+pub mod frame;
+//pub mod master;
+//pub mod od;
+pub mod time;
+//pub mod trace;
+pub mod transport;
+//pub mod units;
+
+pub use canopen::NodeId;
+//pub use drive::VirtualDrive;
+pub use frame::{BusError, CanFrame};
+//pub use master::{CanFault, CanopenMaster, CycleResult, MAX_AXES};
+pub use time::MonoTime;
+pub use transport::{CanBus, CanError, CannelloniHub, HubHandle, SocketCanBus, UdpCanBus};

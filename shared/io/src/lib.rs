@@ -1,0 +1,92 @@
+//! Robot I/O behind one trait, in the shape of ros2_control's hardware
+//! interface: the servo reads sensors, runs a controller, writes torques, and
+//! never knows whether a simulator or real drives are on the other side.
+
+pub mod sim;
+
+pub use sim::SimRobotIo;
+
+use nalgebra::SVector;
+
+/// What the servo measures each cycle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Sensors<const N: usize, const D: usize> {
+    pub q: SVector<f64, N>,
+    pub qd: SVector<f64, N>,
+    /// Force the robot applies to its environment.
+    pub fe: SVector<f64, D>,
+    /// The simulator's energy audit D(t); NaN on real hardware.
+    pub energy_j: f64,
+}
+
+/// What the servo commands each cycle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Actuation<const N: usize, const D: usize> {
+    /// Joint torques at the output side of the gears.
+    pub tau: SVector<f64, N>,
+    /// The desired force in use; real hardware ignores it, the simulator audits energy with it.
+    pub fd: SVector<f64, D>,
+}
+
+impl<const N: usize, const D: usize> Actuation<N, D> {
+    pub fn zero() -> Self {
+        Actuation {
+            tau: SVector::zeros(),
+            fd: SVector::zeros(),
+        }
+    }
+}
+
+/// Why robot I/O failed this cycle. Each maps to a servo fault bit.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum IoFault {
+    /// A drive's feedback missing for several cycles (node id).
+    MissedFeedback { node: u8 },
+    /// A drive reported an emergency or is in its fault state.
+    DriveFault { node: u8, code: u16 },
+    /// A drive's heartbeat stopped, or it rebooted unexpectedly.
+    Heartbeat { node: u8 },
+    /// Bus off or error passive.
+    Bus,
+    /// Anything else the backend cannot recover from.
+    Other,
+}
+
+impl IoFault {
+    pub fn fault_bit(self) -> u32 {
+        use mbfc_protocol::fault;
+        match self {
+            IoFault::MissedFeedback { .. } => fault::IO_MISSED_FEEDBACK,
+            IoFault::DriveFault { .. } => fault::IO_DRIVE_FAULT,
+            IoFault::Heartbeat { .. } => fault::IO_HEARTBEAT,
+            IoFault::Bus => fault::IO_BUS,
+            IoFault::Other => fault::IO_OTHER,
+        }
+    }
+}
+
+impl std::fmt::Display for IoFault {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            IoFault::MissedFeedback { node } => write!(f, "drive {node}: feedback missing"),
+            IoFault::DriveFault { node, code } => write!(f, "drive {node}: fault (code {code:#06x})"),
+            IoFault::Heartbeat { node } => write!(f, "drive {node}: heartbeat lost or unexpected boot-up"),
+            IoFault::Bus => write!(f, "CAN bus off or error passive"),
+            IoFault::Other => write!(f, "robot I/O failure"),
+        }
+    }
+}
+
+/// The hardware side of the servo. Implementations must not allocate, lock
+/// or block beyond their own bounded wait in `read`.
+pub trait RobotIo<const N: usize, const D: usize> {
+    /// For logs: "sim", "can".
+    fn name(&self) -> &'static str;
+    fn simulated(&self) -> bool;
+    /// Sensors for this cycle.
+    fn read(&mut self) -> Result<Sensors<N, D>, IoFault>;
+    /// Torques for this cycle.
+    fn write(&mut self, cmd: &Actuation<N, D>) -> Result<(), IoFault>;
+    /// Command zero torque (and on drives, disable them); used on shutdown.
+    fn torque_off(&mut self);
+}

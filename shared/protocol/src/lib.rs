@@ -1,0 +1,14 @@
+//! Every message mbfc processes exchange, the services that carry them and
+//! their quality of service, defined once.
+//!
+//! Messages are `#[repr(C)]`, fixed-size and zero-copy over iceoryx2 shared
+//! memory. Type names carry a version (`mbfc::ServoState.v1`): iceoryx2
+//! matches name, size and alignment, so a layout change with the same size
+//! would still connect unless the name changes. Bump the version with any
+//! change of fields.
+
+mod messages;
+mod services;
+
+pub use messages::*;
+pub use services::*;

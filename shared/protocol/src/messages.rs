@@ -1,0 +1,400 @@
+use iceoryx2::prelude::ZeroCopySend;
+
+/// Joint arrays hold up to this many joints; `dof` says how many are used.
+pub const MAX_JOINTS: usize = 6;
+/// Task-space arrays hold up to this many axes; `task_dim` says how many are used.
+pub const TASK_DIM: usize = 3;
+
+/// The servo's operating mode.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum ServoMode {
+    /// Torque off (zero), robot back-drivable, waiting for enable.
+    Standby = 0,
+    /// Force control running.
+    Enabled = 1,
+    /// Zero Fd, damping, then torque off.
+    SafeStop = 2,
+    /// Latched fault: torque off until a reset.
+    Fault = 3,
+    /// The process is shutting down; torque off.
+    Off = 4,
+}
+
+impl ServoMode {
+    pub fn from_u8(v: u8) -> Option<ServoMode> {
+        Some(match v {
+            0 => ServoMode::Standby,
+            1 => ServoMode::Enabled,
+            2 => ServoMode::SafeStop,
+            3 => ServoMode::Fault,
+            4 => ServoMode::Off,
+            _ => return None,
+        })
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            ServoMode::Standby => "standby",
+            ServoMode::Enabled => "enabled",
+            ServoMode::SafeStop => "safe-stop",
+            ServoMode::Fault => "fault",
+            ServoMode::Off => "off",
+        }
+    }
+}
+
+/// Fault bits of [`ServoState::faults`]: why the servo stopped.
+pub mod fault {
+    /// Measured end-effector force over the limit.
+    pub const FORCE_LIMIT: u32 = 1 << 0;
+    /// A joint faster than the limit.
+    pub const JOINT_SPEED: u32 = 1 << 1;
+    /// No supervisor heartbeat within its timeout.
+    pub const HEARTBEAT_LOST: u32 = 1 << 2;
+    /// A sensor reading that is NaN or infinite.
+    pub const SENSOR_INVALID: u32 = 1 << 3;
+    /// The supervisor asked for a safe stop.
+    pub const SUPERVISOR_STOP: u32 = 1 << 4;
+    /// Robot I/O: a drive's process data missing for several cycles.
+    pub const IO_MISSED_FEEDBACK: u32 = 1 << 5;
+    /// Robot I/O: a drive reported an emergency (EMCY) or fault state.
+    pub const IO_DRIVE_FAULT: u32 = 1 << 6;
+    /// Robot I/O: a drive's heartbeat stopped, or it rebooted unexpectedly.
+    pub const IO_HEARTBEAT: u32 = 1 << 7;
+    /// Robot I/O: the bus is off or error passive.
+    pub const IO_BUS: u32 = 1 << 8;
+    /// Robot I/O: any other failure of the backend.
+    pub const IO_OTHER: u32 = 1 << 9;
+    /// The end effector left the configured workspace.
+    pub const WORKSPACE: u32 = 1 << 10;
+    /// A sensor reading that did not change for too long (stuck or dropped out).
+    pub const SENSOR_STALE: u32 = 1 << 11;
+
+    pub const NAMES: [(u32, &str); 12] = [
+        (FORCE_LIMIT, "force-limit"),
+        (JOINT_SPEED, "joint-speed"),
+        (HEARTBEAT_LOST, "heartbeat-lost"),
+        (SENSOR_INVALID, "sensor-invalid"),
+        (SUPERVISOR_STOP, "supervisor-stop"),
+        (IO_MISSED_FEEDBACK, "io-missed-feedback"),
+        (IO_DRIVE_FAULT, "io-drive-fault"),
+        (IO_HEARTBEAT, "io-heartbeat"),
+        (IO_BUS, "io-bus"),
+        (IO_OTHER, "io-other"),
+        (WORKSPACE, "workspace"),
+        (SENSOR_STALE, "sensor-stale"),
+    ];
+
+    /// Names of the bits set, for logs.
+    pub fn describe(bits: u32) -> impl Iterator<Item = &'static str> {
+        NAMES.iter().filter(move |(b, _)| bits & b != 0).map(|(_, n)| *n)
+    }
+}
+
+/// Condition bits of [`ServoState::flags`]: not faults, but what the servo is doing.
+pub mod flag {
+    /// No fresh valid ForceCommand: Fd is ramping (or has ramped) to zero.
+    pub const COMMAND_STALE: u32 = 1 << 0;
+    /// Running without a supervisor (benchmarks).
+    pub const STANDALONE: u32 = 1 << 1;
+    /// The I/O backend is a simulator.
+    pub const SIMULATED: u32 = 1 << 2;
+    /// This cycle's ForceCommand was rejected (NaN, Inf or out of range).
+    pub const COMMAND_REJECTED: u32 = 1 << 3;
+}
+
+/// The servo's state, published every cycle.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("mbfc::ServoState.v1")]
+#[repr(C)]
+pub struct ServoState {
+    pub seq: u64,
+    /// CLOCK_MONOTONIC at the start of this cycle's work (the wake-up).
+    pub t_ns: u64,
+    /// The ForceCommand used this cycle (0: none yet).
+    pub cmd_seq: u64,
+    /// Wake-up lateness against the intended deadline, and this cycle's compute time.
+    pub lateness_ns: u64,
+    pub compute_ns: u64,
+    /// Totals since start.
+    pub skipped_periods: u64,
+    pub commands_rejected: u64,
+    pub commands_stale: u64,
+    /// [`fault`] bits (latched until reset) and [`flag`] bits.
+    pub faults: u32,
+    pub flags: u32,
+    /// [`ServoMode`] as u8.
+    pub mode: u8,
+    /// Controller index (matched 0, point-mass 1, p1 2, p2 3).
+    pub controller: u8,
+    pub dof: u8,
+    pub task_dim: u8,
+    /// Age of the command used, ms (infinite when none).
+    pub cmd_age_ms: f64,
+    /// Simulator energy audit D(t), J (NaN on real hardware).
+    pub energy_j: f64,
+    /// Joint positions, velocities, the model's velocity, commanded torques.
+    pub q: [f64; MAX_JOINTS],
+    pub qd: [f64; MAX_JOINTS],
+    pub qm_dot: [f64; MAX_JOINTS],
+    pub tau: [f64; MAX_JOINTS],
+    /// End-effector position and velocity, measured force (what the robot
+    /// applies to the environment), applied desired force.
+    pub x: [f64; TASK_DIM],
+    pub xd: [f64; TASK_DIM],
+    pub fe: [f64; TASK_DIM],
+    pub fd: [f64; TASK_DIM],
+}
+
+impl Default for ServoState {
+    fn default() -> Self {
+        ServoState {
+            seq: 0,
+            t_ns: 0,
+            cmd_seq: 0,
+            lateness_ns: 0,
+            compute_ns: 0,
+            skipped_periods: 0,
+            commands_rejected: 0,
+            commands_stale: 0,
+            faults: 0,
+            flags: 0,
+            mode: ServoMode::Standby as u8,
+            controller: 0,
+            dof: 0,
+            task_dim: 0,
+            cmd_age_ms: f64::INFINITY,
+            energy_j: f64::NAN,
+            q: [0.0; MAX_JOINTS],
+            qd: [0.0; MAX_JOINTS],
+            qm_dot: [0.0; MAX_JOINTS],
+            tau: [0.0; MAX_JOINTS],
+            x: [0.0; TASK_DIM],
+            xd: [0.0; TASK_DIM],
+            fe: [0.0; TASK_DIM],
+            fd: [0.0; TASK_DIM],
+        }
+    }
+}
+
+/// The teleop master's desired force for the slave, with the master's own motion.
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[type_name("mbfc::ForceCommand.v1")]
+#[repr(C)]
+pub struct ForceCommand {
+    pub seq: u64,
+    pub t_ns: u64,
+    /// The ServoState this command answers (0: none).
+    pub state_seq: u64,
+    pub task_dim: u8,
+    pub fd: [f64; TASK_DIM],
+    pub x_master: [f64; TASK_DIM],
+    pub xd_master: [f64; TASK_DIM],
+}
+
+/// What the supervisor asks of the servo.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum ModeRequest {
+    Enable = 1,
+    Disable = 2,
+    SafeStop = 3,
+    ResetFault = 4,
+    SelectController = 5,
+}
+
+impl ModeRequest {
+    pub fn from_u8(v: u8) -> Option<ModeRequest> {
+        Some(match v {
+            1 => ModeRequest::Enable,
+            2 => ModeRequest::Disable,
+            3 => ModeRequest::SafeStop,
+            4 => ModeRequest::ResetFault,
+            5 => ModeRequest::SelectController,
+            _ => return None,
+        })
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            ModeRequest::Enable => "enable",
+            ModeRequest::Disable => "disable",
+            ModeRequest::SafeStop => "safe-stop",
+            ModeRequest::ResetFault => "reset-fault",
+            ModeRequest::SelectController => "select-controller",
+        }
+    }
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[type_name("mbfc::ModeCommand.v1")]
+#[repr(C)]
+pub struct ModeCommand {
+    pub seq: u64,
+    pub t_ns: u64,
+    /// [`ModeRequest`] as u8.
+    pub request: u8,
+    /// Controller index for `SelectController`.
+    pub controller: u8,
+}
+
+/// The system state the supervisor owns.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum SystemState {
+    Init = 0,
+    Standby = 1,
+    Enabled = 2,
+    Fault = 3,
+    SafeStop = 4,
+}
+
+impl SystemState {
+    pub const ALL: [SystemState; 5] = [
+        SystemState::Init,
+        SystemState::Standby,
+        SystemState::Enabled,
+        SystemState::Fault,
+        SystemState::SafeStop,
+    ];
+
+    pub fn from_u8(v: u8) -> Option<SystemState> {
+        Self::ALL.get(v as usize).copied()
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            SystemState::Init => "Init",
+            SystemState::Standby => "Standby",
+            SystemState::Enabled => "Enabled",
+            SystemState::Fault => "Fault",
+            SystemState::SafeStop => "SafeStop",
+        }
+    }
+}
+
+/// Liveness bits of [`SupervisorStatus::alive`].
+pub mod alive {
+    pub const SERVO: u8 = 1 << 0;
+    pub const MASTER: u8 = 1 << 1;
+    pub const LOGGER: u8 = 1 << 2;
+}
+
+/// Length of the reason text in [`SupervisorStatus`].
+pub const REASON_LEN: usize = 64;
+
+/// The supervisor's state, published at ≥ 100 Hz; it is also the servo's heartbeat.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("mbfc::SupervisorStatus.v1")]
+#[repr(C)]
+pub struct SupervisorStatus {
+    pub seq: u64,
+    pub t_ns: u64,
+    /// Passivity observer energy, J.
+    pub passivity_energy_j: f64,
+    /// [`SystemState`] as u8.
+    pub state: u8,
+    /// [`alive`] bits.
+    pub alive: u8,
+    pub reason_len: u8,
+    /// Why the state is what it is (UTF-8, `reason_len` bytes).
+    pub reason: [u8; REASON_LEN],
+}
+
+impl Default for SupervisorStatus {
+    fn default() -> Self {
+        SupervisorStatus {
+            seq: 0,
+            t_ns: 0,
+            passivity_energy_j: 0.0,
+            state: SystemState::Init as u8,
+            alive: 0,
+            reason_len: 0,
+            reason: [0; REASON_LEN],
+        }
+    }
+}
+
+impl SupervisorStatus {
+    /// Set the reason, cut at a character boundary to fit.
+    pub fn set_reason(&mut self, text: &str) {
+        let mut end = text.len().min(REASON_LEN);
+        while !text.is_char_boundary(end) {
+            end -= 1;
+        }
+        self.reason = [0; REASON_LEN];
+        self.reason[..end].copy_from_slice(&text.as_bytes()[..end]);
+        self.reason_len = end as u8;
+    }
+
+    pub fn reason(&self) -> &str {
+        let len = (self.reason_len as usize).min(REASON_LEN);
+        std::str::from_utf8(&self.reason[..len]).unwrap_or("")
+    }
+}
+
+/// Percentiles of a timing histogram, ns.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[repr(C)]
+pub struct Percentiles {
+    pub p50: u64,
+    pub p90: u64,
+    pub p99: u64,
+    pub p999: u64,
+    pub max: u64,
+}
+
+/// The servo's timing over the last window (about 1 s), published by its
+/// housekeeping thread.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[type_name("mbfc::TimingReport.v1")]
+#[repr(C)]
+pub struct TimingReport {
+    pub seq: u64,
+    pub t_ns: u64,
+    pub window_cycles: u64,
+    pub total_cycles: u64,
+    pub lateness: Percentiles,
+    pub compute: Percentiles,
+    pub period: Percentiles,
+    /// Totals since start.
+    pub skipped_periods: u64,
+    pub overruns: u64,
+    pub commands_rejected: u64,
+    pub commands_stale: u64,
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use iceoryx2::prelude::ZeroCopySend as _;
+
+    #[test]
+    fn type_names_are_versioned() {
+        // SAFETY: type_name only returns the attribute string.
+        let names = unsafe {
+            [
+                ServoState::type_name(),
+                ForceCommand::type_name(),
+                ModeCommand::type_name(),
+                SupervisorStatus::type_name(),
+                TimingReport::type_name(),
+            ]
+        };
+        for n in names {
+            assert!(n.starts_with("mbfc::") && n.contains(".v"), "{n}");
+        }
+    }
+
+    #[test]
+    fn reason_is_cut_at_a_char_boundary() {
+        let mut s = SupervisorStatus::default();
+        let long = "é".repeat(40);
+        s.set_reason(&long);
+        assert!(s.reason().len() <= REASON_LEN);
+        assert!(s.reason().chars().all(|c| c == 'é'));
+        s.set_reason("servo lost");
+        assert_eq!(s.reason(), "servo lost");
+    }
+}

@@ -1,0 +1,246 @@
+//! Service names, their quality of service, and opening them in a domain.
+
+use iceoryx2::config::Config as IpcConfig;
+use iceoryx2::node::NodeView;
+use iceoryx2::prelude::*;
+use iceoryx2::service::builder::publish_subscribe::{PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError};
+use iceoryx2::service::port_factory::{event as event_factory, publish_subscribe as pubsub_factory};
+use std::fmt::Debug;
+
+/// Queueing of one publish–subscribe service. The first process to create a
+/// service fixes these; every process opens with the same values from here.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Qos {
+    /// Samples a late-joining subscriber receives.
+    pub history: usize,
+    /// The most a subscriber may queue; the logger uses all of it.
+    pub buffer: usize,
+    pub max_subscribers: usize,
+    /// More than one, so a restarted process can publish before the dead one is cleaned up.
+    pub max_publishers: usize,
+    pub max_nodes: usize,
+    /// Overwrite a full subscriber's oldest sample instead of waiting: a
+    /// stopped subscriber can never block a publisher (above all the servo).
+    pub safe_overflow: bool,
+}
+
+/// One publish–subscribe service: its iceoryx2 name and the topic it is logged under.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Topic {
+    pub service: &'static str,
+    pub log_topic: &'static str,
+    pub qos: Qos,
+}
+
+const fn qos(buffer: usize) -> Qos {
+    Qos {
+        history: 1,
+        buffer,
+        max_subscribers: 8,
+        max_publishers: 2,
+        max_nodes: 16,
+        safe_overflow: true,
+    }
+}
+
+/// ServoState at 1 kHz; a 1 s buffer lets the logger be descheduled for 250 ms and more.
+pub const SERVO_STATE: Topic = Topic {
+    service: "mbfc/servo/state",
+    log_topic: "/servo/state",
+    qos: qos(1024),
+};
+pub const SERVO_TIMING: Topic = Topic {
+    service: "mbfc/servo/timing",
+    log_topic: "/servo/timing",
+    qos: qos(16),
+};
+/// ForceCommand at 1 kHz from the master.
+pub const FORCE_COMMAND: Topic = Topic {
+    service: "mbfc/master/force_command",
+    log_topic: "/master/force_command",
+    qos: qos(1024),
+};
+pub const MODE_COMMAND: Topic = Topic {
+    service: "mbfc/supervisor/mode_command",
+    log_topic: "/supervisor/mode_command",
+    qos: qos(64),
+};
+/// SupervisorStatus at ≥ 100 Hz.
+pub const SUPERVISOR_STATUS: Topic = Topic {
+    service: "mbfc/supervisor/status",
+    log_topic: "/supervisor/status",
+    qos: qos(256),
+};
+/// Every topic the logger records.
+pub const ALL_TOPICS: [Topic; 5] = [SERVO_STATE, SERVO_TIMING, FORCE_COMMAND, MODE_COMMAND, SUPERVISOR_STATUS];
+
+/// The servo notifies this event after publishing each ServoState, so
+/// subscribers can wait instead of polling, and detect a lost servo with a deadline.
+pub const SERVO_STATE_EVENT: &str = "mbfc/servo/state_event";
+
+/// Node names, so a process can find (or refuse to duplicate) another.
+pub mod node {
+    pub const SERVO: &str = "mbfc-servo";
+    pub const SUPERVISOR: &str = "mbfc-supervisor";
+    pub const MASTER: &str = "mbfc-master";
+    pub const LOGGER: &str = "mbfc-logger";
+}
+
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum ProtocolError {
+    /// The domain name cannot be used as a file-name prefix.
+    BadDomain { domain: String, reason: String },
+    Node { message: String },
+    /// The service exists with another message type (a different version).
+    IncompatibleType {
+        service: String,
+        ours: String,
+        theirs: String,
+    },
+    Service { service: String, message: String },
+    Port { service: String, message: String },
+}
+
+impl std::fmt::Display for ProtocolError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ProtocolError::BadDomain { domain, reason } => write!(f, "invalid ipc domain {domain:?}: {reason}"),
+            ProtocolError::Node { message } => write!(f, "cannot create iceoryx2 node: {message}"),
+            ProtocolError::IncompatibleType { service, ours, theirs } => write!(
+                f,
+                "incompatible message type on service {service}: this process uses {ours}, \
+                 the running system uses {theirs}"
+            ),
+            ProtocolError::Service { service, message } => write!(f, "cannot open service {service}: {message}"),
+            ProtocolError::Port { service, message } => {
+                write!(f, "cannot create a port on service {service}: {message}")
+            }
+        }
+    }
+}
+
+impl std::error::Error for ProtocolError {}
+
+/// The iceoryx2 configuration of a domain: its own root path and file prefix,
+/// so two systems on one PC (or tests in parallel) never see each other.
+pub fn ipc_config(domain: &str) -> Result<IpcConfig, ProtocolError> {
+    let bad = |reason: &str| ProtocolError::BadDomain {
+        domain: domain.to_string(),
+        reason: reason.to_string(),
+    };
+    if domain.is_empty()
+        || domain.len() > 32
+        || !domain.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
+    {
+        return Err(bad("use 1 to 32 letters, digits, '_' or '-'"));
+    }
+    let mut cfg = IpcConfig::default();
+    cfg.global.prefix =
+        FileName::new(format!("mbfc_{domain}_").as_bytes()).map_err(|e| bad(&format!("{e:?}")))?;
+    let root = Path::new(format!("/tmp/iceoryx2/mbfc-{domain}/").as_bytes()).map_err(|e| bad(&format!("{e:?}")))?;
+    cfg.global.set_root_path(&root);
+    Ok(cfg)
+}
+
+/// A node of `name` in the domain. Signal handling is left to the process.
+pub fn create_node(cfg: &IpcConfig, name: &str) -> Result<Node<ipc::Service>, ProtocolError> {
+    let node_name = NodeName::new(name).map_err(|e| ProtocolError::Node {
+        message: format!("{name}: {e:?}"),
+    })?;
+    NodeBuilder::new()
+        .config(cfg)
+        .name(&node_name)
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| ProtocolError::Node {
+            message: format!("{name}: {e}"),
+        })
+}
+
+fn service_name(service: &str) -> Result<ServiceName, ProtocolError> {
+    ServiceName::new(service).map_err(|e| ProtocolError::Service {
+        service: service.to_string(),
+        message: format!("{e:?}"),
+    })
+}
+
+/// Open (or create) a topic's service for payload `T`. A type mismatch (two
+/// versions of a message) is reported with both type names.
+pub fn open_topic<T>(
+    node: &Node<ipc::Service>,
+    topic: &Topic,
+) -> Result<pubsub_factory::PortFactory<ipc::Service, T, ()>, ProtocolError>
+where
+    T: ZeroCopySend + Debug + 'static,
+{
+    let name = service_name(topic.service)?;
+    let q = topic.qos;
+    node.service_builder(&name)
+        .publish_subscribe::<T>()
+        .history_size(q.history)
+        .subscriber_max_buffer_size(q.buffer)
+        .max_subscribers(q.max_subscribers)
+        .max_publishers(q.max_publishers)
+        .max_nodes(q.max_nodes)
+        .enable_safe_overflow(q.safe_overflow)
+        .open_or_create()
+        .map_err(|e| match e {
+            PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(PublishSubscribeOpenError::IncompatibleTypes) => {
+                ProtocolError::IncompatibleType {
+                    service: topic.service.to_string(),
+                    // SAFETY: type_name only returns the #[type_name] string.
+                    ours: unsafe { <T as ZeroCopySend>::type_name() }.to_string(),
+                    theirs: existing_type_name(node.config(), &name)
+                        .unwrap_or_else(|| "an unknown type".to_string()),
+                }
+            }
+            other => ProtocolError::Service {
+                service: topic.service.to_string(),
+                message: other.to_string(),
+            },
+        })
+}
+
+/// The payload type name a running service was created with.
+pub fn existing_type_name(cfg: &IpcConfig, name: &ServiceName) -> Option<String> {
+    let details = ipc::Service::details(name, cfg, MessagingPattern::PublishSubscribe).ok()??;
+    let payload = &details.static_details.publish_subscribe().message_type_details().payload;
+    Some(payload.type_name().to_string())
+}
+
+/// Open (or create) the servo's state event.
+pub fn open_servo_event(node: &Node<ipc::Service>) -> Result<event_factory::PortFactory<ipc::Service>, ProtocolError> {
+    let name = service_name(SERVO_STATE_EVENT)?;
+    node.service_builder(&name)
+        .event()
+        .max_listeners(8)
+        .max_notifiers(2)
+        .max_nodes(16)
+        .open_or_create()
+        .map_err(|e| ProtocolError::Service {
+            service: SERVO_STATE_EVENT.to_string(),
+            message: e.to_string(),
+        })
+}
+
+/// Whether a live node of this name exists in the domain (e.g. a running servo).
+pub fn live_node_exists(cfg: &IpcConfig, name: &str) -> bool {
+    let mut found = false;
+    let _ = Node::<ipc::Service>::list(cfg, |state| {
+        if let NodeState::Alive(view) = &state {
+            if view.details().as_ref().is_some_and(|d| d.name().as_str() == name) {
+                found = true;
+                return CallbackProgression::Stop;
+            }
+        }
+        CallbackProgression::Continue
+    });
+    found
+}
+
+/// Remove what dead processes left in the domain (milliseconds: never call
+/// this from a real-time thread). Returns how many dead nodes were cleaned.
+pub fn cleanup_dead_nodes(node: &Node<ipc::Service>) -> usize {
+    let state = node.try_cleanup_dead_nodes();
+    state.cleanups as usize
+}
