@@ -3,16 +3,18 @@
 //! Targets on the 2-core lab VM: a controller step ≤ 200 ns; the 8 s
 //! telerobotic experiment ≥ 1000× real time (≤ 8 ms).
 
-use criterion::{criterion_group, criterion_main, Criterion};
+use criterion::{Criterion, criterion_group, criterion_main};
 use mbfc_config::{Config, ControllerKind};
 use mbfc_control::{ForceController, ForceInput, Vector2};
-use mbfc_scenario::{plant::plant_at, run_telerobotic, ArmController};
+use mbfc_scenario::{ArmController, plant::plant_at, run_telerobotic};
 use std::hint::black_box;
 
 fn controller_steps(c: &mut Criterion) {
     let config = Config::default();
     let arm = config.arm.arm();
-    let q = arm.inverse_kinematics(&Vector2::new(0.2, 0.4), true).unwrap();
+    let q = arm
+        .inverse_kinematics(&Vector2::new(0.2, 0.4), true)
+        .unwrap();
     let input = ForceInput {
         q,
         qd: Vector2::new(0.3, -0.2),
@@ -45,7 +47,9 @@ fn whole_experiment(c: &mut Criterion) {
     let mut group = c.benchmark_group("telerobotic experiment, 8 s");
     group.sample_size(20);
     for kind in [ControllerKind::Matched, ControllerKind::P2] {
-        group.bench_function(kind.name(), |b| b.iter(|| run_telerobotic(black_box(&config), kind)));
+        group.bench_function(kind.name(), |b| {
+            b.iter(|| run_telerobotic(black_box(&config), kind))
+        });
     }
     group.finish();
 }

@@ -1,9 +1,11 @@
 //! Identities of the arm dynamics and the reference models.
 
-use mbfc_control::passivity::{min_eig_mr_minus_m, point_mass_passive_reach, symmetric_min_eigenvalue};
+use mbfc_control::passivity::{
+    min_eig_mr_minus_m, point_mass_passive_reach, symmetric_min_eigenvalue,
+};
 use mbfc_control::{
-    ArmDynamics, ForceController, ForceInput, Matrix2, ModelBasedController, PlanarArm2, PlanarArmParams,
-    PointMassModel, Vector2,
+    ArmDynamics, ForceController, ForceInput, Matrix2, ModelBasedController, PlanarArm2,
+    PlanarArmParams, PointMassModel, Vector2,
 };
 
 fn arm() -> PlanarArm2 {
@@ -12,7 +14,9 @@ fn arm() -> PlanarArm2 {
 
 /// Joint configurations over the whole circle of both joints.
 fn grid() -> impl Iterator<Item = Vector2<f64>> {
-    (0..12).flat_map(|i| (0..12).map(move |j| Vector2::new(-3.0 + 0.5 * i as f64, -2.9 + 0.5 * j as f64)))
+    (0..12).flat_map(|i| {
+        (0..12).map(move |j| Vector2::new(-3.0 + 0.5 * i as f64, -2.9 + 0.5 * j as f64))
+    })
 }
 
 #[test]
@@ -31,11 +35,18 @@ fn mdot_minus_two_c_is_skew_symmetric() {
     let a = arm();
     let h = 1e-6;
     for q in grid() {
-        for qd in [Vector2::new(0.7, -1.3), Vector2::new(-2.0, 0.4), Vector2::new(0.0, 1.0)] {
+        for qd in [
+            Vector2::new(0.7, -1.3),
+            Vector2::new(-2.0, 0.4),
+            Vector2::new(0.0, 1.0),
+        ] {
             // Ṁ along q̇ by central differences.
             let m_dot = (a.mass(&(q + qd * h)) - a.mass(&(q - qd * h))) / (2.0 * h);
             let n = m_dot - a.coriolis(&q, &qd) * 2.0;
-            assert!((n + n.transpose()).norm() < 1e-7, "Ṁ − 2C not skew at q = {q}, q̇ = {qd}: {n}");
+            assert!(
+                (n + n.transpose()).norm() < 1e-7,
+                "Ṁ − 2C not skew at q = {q}, q̇ = {qd}: {n}"
+            );
         }
     }
 }
@@ -49,7 +60,10 @@ fn jacobian_and_its_derivative_match_finite_differences() {
         for i in 0..2 {
             let mut dq = Vector2::zeros();
             dq[i] = h;
-            j_fd.set_column(i, &((a.forward_kinematics(&(q + dq)) - a.forward_kinematics(&(q - dq))) / (2.0 * h)));
+            j_fd.set_column(
+                i,
+                &((a.forward_kinematics(&(q + dq)) - a.forward_kinematics(&(q - dq))) / (2.0 * h)),
+            );
         }
         assert!((a.jacobian(&q) - j_fd).norm() < 1e-8, "J at {q}");
         let qd = Vector2::new(0.9, -1.7);
@@ -66,8 +80,15 @@ fn point_mass_model_moves_like_a_point_mass() {
     let a = arm();
     let m = 5.5;
     let dt = 1e-4;
-    let mut c = ModelBasedController::<_, _, 2, 2>::new(a, PointMassModel { mass: m }, Vector2::repeat(30.0), dt);
-    let mut q = a.inverse_kinematics(&Vector2::new(0.215, 0.40), true).unwrap();
+    let mut c = ModelBasedController::<_, _, 2, 2>::new(
+        a,
+        PointMassModel { mass: m },
+        Vector2::repeat(30.0),
+        dt,
+    );
+    let mut q = a
+        .inverse_kinematics(&Vector2::new(0.215, 0.40), true)
+        .unwrap();
     let mut qd = Vector2::zeros();
     let fd = Vector2::new(-1.0, 0.3);
     let fe = Vector2::new(0.0, 0.2);
@@ -79,7 +100,10 @@ fn point_mass_model_moves_like_a_point_mass() {
     }
     let v = a.jacobian(&q) * qd;
     let expected = (fd - fe) / m * (steps as f64 * dt);
-    assert!((v - expected).norm() < 1e-3 * expected.norm(), "tip velocity {v}, expected {expected}");
+    assert!(
+        (v - expected).norm() < 1e-3 * expected.norm(),
+        "tip velocity {v}, expected {expected}"
+    );
 }
 
 #[test]
@@ -92,7 +116,10 @@ fn effective_cartesian_mass_on_the_teleop_path_is_below_the_point_mass_model() {
         let lambda = a.cartesian_mass(&q).unwrap();
         largest = largest.max(-symmetric_min_eigenvalue(-lambda));
     }
-    assert!((4.0..=4.2).contains(&largest), "largest eigenvalue of Λ on the path: {largest}");
+    assert!(
+        (4.0..=4.2).contains(&largest),
+        "largest eigenvalue of Λ on the path: {largest}"
+    );
     assert!(largest < 5.5);
 }
 
@@ -112,7 +139,12 @@ fn point_mass_of_5_5_kg_is_passive_only_between_0_27_and_0_56_m() {
 
 #[test]
 fn jacobi_eigenvalue_agrees_with_nalgebra() {
-    for (a, b, c) in [(1.0, 0.3, 2.0), (-1.0, 2.0, 0.5), (3.0, 0.0, -1.0), (1e-3, 5.0, 1e-3)] {
+    for (a, b, c) in [
+        (1.0, 0.3, 2.0),
+        (-1.0, 2.0, 0.5),
+        (3.0, 0.0, -1.0),
+        (1e-3, 5.0, 1e-3),
+    ] {
         let m = Matrix2::new(a, b, b, c);
         let reference = m.symmetric_eigen().eigenvalues.min();
         assert!((symmetric_min_eigenvalue(m) - reference).abs() < 1e-12);

@@ -3,7 +3,9 @@
 
 use mbfc_config::{Config, ControllerKind, Loader};
 use mbfc_control::{PassivityObserver, PortAlignment, Vector2};
-use mbfc_scenario::{run_passivity_1dof, run_push, run_telerobotic, Trace, TrackingFigures, WallGeometry};
+use mbfc_scenario::{
+    Trace, TrackingFigures, WallGeometry, run_passivity_1dof, run_push, run_telerobotic,
+};
 use std::collections::HashMap;
 use std::sync::OnceLock;
 
@@ -41,7 +43,11 @@ fn impact_spike_is_40_to_90_n_for_all_four() {
     for k in ControllerKind::ALL {
         let f = fig(k);
         assert!(f.impact_time_s.is_finite(), "{k} never reached the wall");
-        assert!((40.0..=90.0).contains(&f.impact_peak_n), "{k}: impact peak {} N", f.impact_peak_n);
+        assert!(
+            (40.0..=90.0).contains(&f.impact_peak_n),
+            "{k}: impact peak {} N",
+            f.impact_peak_n
+        );
     }
 }
 
@@ -49,7 +55,11 @@ fn impact_spike_is_40_to_90_n_for_all_four() {
 fn steady_desired_force_is_6_to_7_n() {
     for k in ControllerKind::ALL {
         let f = fig(k);
-        assert!((6.0..=7.0).contains(&f.fd_steady_n), "{k}: steady Fd {} N", f.fd_steady_n);
+        assert!(
+            (6.0..=7.0).contains(&f.fd_steady_n),
+            "{k}: steady Fd {} N",
+            f.fd_steady_n
+        );
     }
 }
 
@@ -57,15 +67,27 @@ fn steady_desired_force_is_6_to_7_n() {
 fn model_based_controllers_track_force_within_2_percent() {
     for k in [Matched, PointMass] {
         let f = fig(k);
-        assert!(f.steady_error_pct.abs() < 2.0, "{k}: steady error {} %", f.steady_error_pct);
+        assert!(
+            f.steady_error_pct.abs() < 2.0,
+            "{k}: steady error {} %",
+            f.steady_error_pct
+        );
         assert_eq!(f.contact_breaks_after_1s, 0, "{k} must stay in contact");
     }
 }
 
 #[test]
 fn model_based_controllers_hide_friction_in_free_motion() {
-    assert!(fig(Matched).fd_free_motion_n < 0.3, "matched: {}", fig(Matched).fd_free_motion_n);
-    assert!(fig(PointMass).fd_free_motion_n < 0.5, "point mass: {}", fig(PointMass).fd_free_motion_n);
+    assert!(
+        fig(Matched).fd_free_motion_n < 0.3,
+        "matched: {}",
+        fig(Matched).fd_free_motion_n
+    );
+    assert!(
+        fig(PointMass).fd_free_motion_n < 0.5,
+        "point mass: {}",
+        fig(PointMass).fd_free_motion_n
+    );
     for k in [P1, P2] {
         assert!(
             fig(k).fd_free_motion_n >= 2.0 * fig(Matched).fd_free_motion_n,
@@ -79,34 +101,58 @@ fn model_based_controllers_hide_friction_in_free_motion() {
 #[test]
 fn proportional_kp1_is_stable_with_10_to_25_percent_error() {
     let f = fig(P1);
-    assert!((10.0..=25.0).contains(&f.steady_error_pct.abs()), "p1: steady error {} %", f.steady_error_pct);
+    assert!(
+        (10.0..=25.0).contains(&f.steady_error_pct.abs()),
+        "p1: steady error {} %",
+        f.steady_error_pct
+    );
     assert_eq!(f.contact_breaks_after_1s, 0, "p1 must be stable in contact");
 }
 
 #[test]
 fn proportional_kp2_limit_cycles() {
     let f = fig(P2);
-    assert!(f.contact_breaks_after_1s >= 5, "p2 should bounce repeatedly: {} breaks", f.contact_breaks_after_1s);
+    assert!(
+        f.contact_breaks_after_1s >= 5,
+        "p2 should bounce repeatedly: {} breaks",
+        f.contact_breaks_after_1s
+    );
 }
 
 #[test]
 fn point_mass_needs_the_largest_force_to_accelerate() {
     let pm = fig(PointMass).fd_peak_accel_n;
     for k in [Matched, P1, P2] {
-        assert!(pm > fig(k).fd_peak_accel_n, "point mass {pm} N vs {k} {} N", fig(k).fd_peak_accel_n);
+        assert!(
+            pm > fig(k).fd_peak_accel_n,
+            "point mass {pm} N vs {k} {} N",
+            fig(k).fd_peak_accel_n
+        );
     }
 }
 
 #[test]
 fn energy_audit_signs() {
     for k in [Matched, PointMass, P1] {
-        assert!(fig(k).energy_min_j >= -1e-3, "{k} should be passive: D_min = {} J", fig(k).energy_min_j);
+        assert!(
+            fig(k).energy_min_j >= -1e-3,
+            "{k} should be passive: D_min = {} J",
+            fig(k).energy_min_j
+        );
     }
-    assert!(fig(P2).energy_min_j < -0.1, "p2 should generate energy: D_min = {} J", fig(P2).energy_min_j);
+    assert!(
+        fig(P2).energy_min_j < -0.1,
+        "p2 should generate energy: D_min = {} J",
+        fig(P2).energy_min_j
+    );
     let mut c = config();
     c.control.matched_eps = -0.5; // Mr = 0.5 M
     let f = run_telerobotic(&c, Matched).figures(&WallGeometry::from_config(&c));
-    assert!(f.energy_min_j < -0.1, "Mr = 0.5 M should generate energy: D_min = {} J", f.energy_min_j);
+    assert!(
+        f.energy_min_j < -0.1,
+        "Mr = 0.5 M should generate energy: D_min = {} J",
+        f.energy_min_j
+    );
 }
 
 #[test]
@@ -122,7 +168,10 @@ fn unit_force_push_point_mass_goes_straight_matched_curves() {
     let (pm, m, p1) = (dev(PointMass), dev(Matched), dev(P1));
     assert!(pm < 2.0, "point mass deviates {pm} mm");
     assert!(m > 20.0, "matched deviates only {m} mm");
-    assert!(pm < p1 && p1 < m, "p1 ({p1} mm) should lie between point mass ({pm}) and matched ({m})");
+    assert!(
+        pm < p1 && p1 < m,
+        "p1 ({p1} mm) should lie between point mass ({pm}) and matched ({m})"
+    );
 }
 
 #[test]
@@ -130,10 +179,26 @@ fn one_dof_loop_decays_above_the_robot_mass_and_grows_below() {
     let c = config();
     let heavy = run_passivity_1dof(&c, 1.2);
     let light = run_passivity_1dof(&c, 0.7);
-    assert!(heavy.amplitude_growth < 0.5, "Mr = 1.2 M: growth {}", heavy.amplitude_growth);
-    assert!(light.amplitude_growth > 2.0, "Mr = 0.7 M: growth {}", light.amplitude_growth);
-    assert!(heavy.energy_min_j > -1e-3, "Mr = 1.2 M: D_min {}", heavy.energy_min_j);
-    assert!(light.energy_min_j < -0.1, "Mr = 0.7 M: D_min {}", light.energy_min_j);
+    assert!(
+        heavy.amplitude_growth < 0.5,
+        "Mr = 1.2 M: growth {}",
+        heavy.amplitude_growth
+    );
+    assert!(
+        light.amplitude_growth > 2.0,
+        "Mr = 0.7 M: growth {}",
+        light.amplitude_growth
+    );
+    assert!(
+        heavy.energy_min_j > -1e-3,
+        "Mr = 1.2 M: D_min {}",
+        heavy.energy_min_j
+    );
+    assert!(
+        light.energy_min_j < -0.1,
+        "Mr = 0.7 M: D_min {}",
+        light.energy_min_j
+    );
 }
 
 #[test]
@@ -161,7 +226,11 @@ fn passivity_observer_matches_the_audit_only_when_aligned() {
             let e = obs.observe(&[(Vector2::from(s.fd), v), (-Vector2::from(s.fe), v)]);
             // Aligned, the observer at tick k has the work up to instant k − latency;
             // sample j holds the audit's work up to instant j + 1.
-            let reference = if k > latency { trace.samples[k - latency - 1].port_work_j } else { 0.0 };
+            let reference = if k > latency {
+                trace.samples[k - latency - 1].port_work_j
+            } else {
+                0.0
+            };
             worst = worst.max((e - reference).abs());
         }
         worst
@@ -173,7 +242,13 @@ fn passivity_observer_matches_the_audit_only_when_aligned() {
         let aligned = run(trace, aligned_fd, aligned_fe);
         let misaligned = run(trace, naive, naive);
         eprintln!("{k}: aligned {aligned:.5} J, misaligned {misaligned:.5} J");
-        assert!(aligned < 0.01, "{k}: aligned observer is off by {aligned} J");
-        assert!(misaligned > 5.0 * aligned, "{k}: misaligned {misaligned} J vs aligned {aligned} J");
+        assert!(
+            aligned < 0.01,
+            "{k}: aligned observer is off by {aligned} J"
+        );
+        assert!(
+            misaligned > 5.0 * aligned,
+            "{k}: misaligned {misaligned} J vs aligned {aligned} J"
+        );
     }
 }

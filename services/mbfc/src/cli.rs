@@ -4,7 +4,11 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 use std::path::PathBuf;
 
 #[derive(Debug, Parser)]
-#[command(name = "mbfc", version, about = "Model-based force control for geared telerobotic slaves")]
+#[command(
+    name = "mbfc",
+    version,
+    about = "Model-based force control for geared telerobotic slaves"
+)]
 pub struct Cli {
     #[command(subcommand)]
     pub command: Command,
@@ -15,6 +19,73 @@ pub enum Command {
     /// Run the paper's experiments in one process, deterministic and faster than real time.
     #[command(subcommand)]
     Experiment(ExperimentCommand),
+    /// The hard-real-time servo process (1 kHz controller and robot I/O).
+    Servo(ServoArgs),
+    /// Benchmarks that need the real-time settings of a process.
+    #[command(subcommand)]
+    Bench(BenchCommand),
+    /// Look at the live system's messages.
+    #[command(subcommand)]
+    Topic(TopicCommand),
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct ServoArgs {
+    #[command(flatten)]
+    pub config: ConfigArgs,
+    /// Stop after this many seconds (default: until SIGINT/SIGTERM).
+    #[arg(long, value_name = "SECONDS")]
+    pub duration: Option<f64>,
+    /// Write the timing figures as JSON when the servo stops.
+    #[arg(long, value_name = "FILE")]
+    pub timing_json: Option<PathBuf>,
+    /// Run without a supervisor (benchmarks): enable at once, Fd from servo.standalone_fd.
+    #[arg(long)]
+    pub standalone: bool,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum BenchCommand {
+    /// A bare clock_nanosleep loop with exactly the servo's RT settings: the machine's floor.
+    #[command(name = "loop-baseline")]
+    LoopBaseline(BaselineArgs),
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct BaselineArgs {
+    #[command(flatten)]
+    pub config: ConfigArgs,
+    #[arg(long, value_name = "SECONDS", default_value_t = 10.0)]
+    pub duration: f64,
+    /// Print the timing JSON on stdout.
+    #[arg(long)]
+    pub json: bool,
+}
+
+#[derive(Debug, Subcommand)]
+pub enum TopicCommand {
+    /// Print the messages of a topic (/servo/state, /servo/timing, /master/force_command,
+    /// /supervisor/mode_command, /supervisor/status).
+    Echo(EchoArgs),
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct EchoArgs {
+    pub topic: String,
+    #[command(flatten)]
+    pub config: ConfigArgs,
+    /// Stop after this many messages.
+    #[arg(long)]
+    pub count: Option<u64>,
+    /// Stop after this many seconds.
+    #[arg(long, value_name = "SECONDS")]
+    pub duration: Option<f64>,
+    /// Print nothing per message; at the end print one JSON object with counts and sequence gaps.
+    #[arg(long)]
+    pub summary: bool,
+    /// Subscribe as a process built with the next message version would (compatibility tests).
+    #[arg(long, hide = true)]
+    pub next_version: bool,
 }
 
 /// Options every command that loads a configuration takes.

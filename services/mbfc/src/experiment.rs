@@ -3,7 +3,9 @@
 use crate::cli::{ArmExperimentArgs, ConfigArgs, ControllerChoice, ExperimentCommand};
 use crate::{EXIT_BAD_INPUT, EXIT_FAILURE};
 use mbfc_config::{Config, ControllerKind, Loader};
-use mbfc_scenario::{run_passivity_1dof, run_push, run_telerobotic, Trace, TrackingFigures, WallGeometry};
+use mbfc_scenario::{
+    Trace, TrackingFigures, WallGeometry, run_passivity_1dof, run_push, run_telerobotic,
+};
 use std::io::Write;
 use std::path::Path;
 use std::process::ExitCode;
@@ -66,24 +68,33 @@ fn arm_experiment(which: ArmExperiment, args: &ArmExperimentArgs) -> ExitCode {
         .iter()
         .map(|t| {
             let f = t.figures(&wall);
-            if which == ArmExperiment::Push { f.with_push(&t.samples, &wall) } else { f }
+            if which == ArmExperiment::Push {
+                f.with_push(&t.samples, &wall)
+            } else {
+                f
+            }
         })
         .collect();
 
     if args.json {
-        println!("{}", serde_json::to_string_pretty(&figures).unwrap_or_default());
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&figures).unwrap_or_default()
+        );
     } else {
         print_table(&figures, which == ArmExperiment::Push);
     }
-    if let Some(path) = &args.csv {
-        if let Err(e) = write_csv(path, &traces) {
-            eprintln!("mbfc: cannot write {}: {e}", path.display());
-            return ExitCode::from(EXIT_FAILURE);
-        }
+    if let Some(path) = &args.csv
+        && let Err(e) = write_csv(path, &traces)
+    {
+        eprintln!("mbfc: cannot write {}: {e}", path.display());
+        return ExitCode::from(EXIT_FAILURE);
     }
     if let Some(path) = &args.plot {
         let result = match which {
-            ArmExperiment::Telerobotic => crate::figures::fig6(path, "Telerobotic force tracking", &traces, &wall),
+            ArmExperiment::Telerobotic => {
+                crate::figures::fig6(path, "Telerobotic force tracking", &traces, &wall)
+            }
             ArmExperiment::Push => crate::figures::fig7(path, &traces, &config),
         };
         if let Err(e) = result {
@@ -98,7 +109,16 @@ fn print_table(figures: &[TrackingFigures], push: bool) {
     let mut out = String::new();
     out.push_str(&format!(
         "{:<11} {:>8} {:>8} {:>8} {:>8} {:>8} {:>7} {:>8} {:>8} {:>10}",
-        "controller", "impact", "peak Fe", "Fd", "Fe", "error", "breaks", "Fd free", "Fd accel", "E min"
+        "controller",
+        "impact",
+        "peak Fe",
+        "Fd",
+        "Fe",
+        "error",
+        "breaks",
+        "Fd free",
+        "Fd accel",
+        "E min"
     ));
     if push {
         out.push_str(&format!(" {:>8} {:>8}", "y dev", "v impact"));
@@ -140,13 +160,26 @@ fn print_table(figures: &[TrackingFigures], push: bool) {
 
 fn write_csv(path: &Path, traces: &[Trace]) -> std::io::Result<()> {
     let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
-    writeln!(w, "controller,t_s,x_m,y_m,xd_mps,yd_mps,fd_x_n,fd_y_n,fe_x_n,fe_y_n,energy_j")?;
+    writeln!(
+        w,
+        "controller,t_s,x_m,y_m,xd_mps,yd_mps,fd_x_n,fd_y_n,fe_x_n,fe_y_n,energy_j"
+    )?;
     for t in traces {
         for s in &t.samples {
             writeln!(
                 w,
                 "{},{:.3},{:.7},{:.7},{:.6},{:.6},{:.5},{:.5},{:.5},{:.5},{:.7}",
-                t.controller, s.t, s.x[0], s.x[1], s.xd[0], s.xd[1], s.fd[0], s.fd[1], s.fe[0], s.fe[1], s.energy_j
+                t.controller,
+                s.t,
+                s.x[0],
+                s.x[1],
+                s.xd[0],
+                s.xd[1],
+                s.fd[0],
+                s.fd[1],
+                s.fe[0],
+                s.fe[1],
+                s.energy_j
             )?;
         }
     }
@@ -155,7 +188,9 @@ fn write_csv(path: &Path, traces: &[Trace]) -> std::io::Result<()> {
 
 fn passivity_1dof(mass_ratio: f64, args: &ConfigArgs, json: bool) -> ExitCode {
     if !(mass_ratio.is_finite() && mass_ratio > 0.0) {
-        eprintln!("mbfc: invalid --mass-ratio {mass_ratio}: must be a finite number greater than zero");
+        eprintln!(
+            "mbfc: invalid --mass-ratio {mass_ratio}: must be a finite number greater than zero"
+        );
         return ExitCode::from(EXIT_BAD_INPUT);
     }
     let config = match load_config(args) {
@@ -166,11 +201,21 @@ fn passivity_1dof(mass_ratio: f64, args: &ConfigArgs, json: bool) -> ExitCode {
     if json {
         println!("{}", serde_json::to_string_pretty(&[r]).unwrap_or_default());
     } else {
-        println!("{:>10} {:>14} {:>16}", "mass ratio", "E min (J)", "amplitude growth");
-        println!("{:>10.3} {:>14.3e} {:>16.4}", r.mass_ratio, r.energy_min_j, r.amplitude_growth);
+        println!(
+            "{:>10} {:>14} {:>16}",
+            "mass ratio", "E min (J)", "amplitude growth"
+        );
+        println!(
+            "{:>10.3} {:>14.3e} {:>16.4}",
+            r.mass_ratio, r.energy_min_j, r.amplitude_growth
+        );
         println!(
             "{}",
-            if r.amplitude_growth < 1.0 { "the oscillation decays" } else { "the oscillation grows" }
+            if r.amplitude_growth < 1.0 {
+                "the oscillation decays"
+            } else {
+                "the oscillation grows"
+            }
         );
     }
     ExitCode::SUCCESS

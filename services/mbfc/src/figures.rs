@@ -2,7 +2,7 @@
 //! per controller) and Fig. 7 (end-effector paths of the unit-force push).
 
 use mbfc_config::Config;
-use mbfc_plot::{LineStyle, Panel, PlotError, Series, PALETTE};
+use mbfc_plot::{LineStyle, PALETTE, Panel, PlotError, Series};
 use mbfc_scenario::{Trace, TraceSample, WallGeometry};
 use std::path::Path;
 
@@ -33,7 +33,12 @@ pub fn force_panel(title: &str, samples: &[TraceSample], wall: &WallGeometry) ->
     }
 }
 
-pub fn fig6(path: &Path, title: &str, traces: &[Trace], wall: &WallGeometry) -> Result<(), PlotError> {
+pub fn fig6(
+    path: &Path,
+    title: &str,
+    traces: &[Trace],
+    wall: &WallGeometry,
+) -> Result<(), PlotError> {
     let panels: Vec<Panel> = traces
         .iter()
         .map(|t| force_panel(&controller_title(t.controller.name()), &t.samples, wall))
@@ -64,7 +69,7 @@ pub fn fig7(path: &Path, traces: &[Trace], config: &Config) -> Result<(), PlotEr
                 points: t
                     .samples
                     .iter()
-                    .take_while(|s| !(s.t > impact + 0.05))
+                    .take_while(|s| impact.is_nan() || s.t <= impact + 0.05)
                     .map(|s| (s.x[0], s.x[1]))
                     .collect(),
                 color: PALETTE[i % PALETTE.len()],

@@ -4,6 +4,13 @@
 mod cli;
 mod experiment;
 mod figures;
+mod servo_cmd;
+mod topic;
+
+/// Counts the real-time thread's allocations (zero after warm-up, or the
+/// timing JSON says how many).
+#[global_allocator]
+static ALLOCATOR: mbfc_rt::alloc::CountingAllocator = mbfc_rt::alloc::CountingAllocator;
 
 use std::process::ExitCode;
 
@@ -16,5 +23,10 @@ fn main() -> ExitCode {
     let cli = <cli::Cli as clap::Parser>::parse();
     match cli.command {
         cli::Command::Experiment(args) => experiment::run(args),
+        cli::Command::Servo(args) => servo_cmd::servo(args),
+        cli::Command::Bench(cli::BenchCommand::LoopBaseline(args)) => {
+            servo_cmd::loop_baseline(args)
+        }
+        cli::Command::Topic(cli::TopicCommand::Echo(args)) => topic::echo(args),
     }
 }

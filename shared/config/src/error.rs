@@ -4,18 +4,36 @@ use std::path::PathBuf;
 /// file, key or field at fault.
 #[derive(Debug, Clone, PartialEq)]
 pub enum ConfigError {
-    Io { path: PathBuf, message: String },
+    Io {
+        path: PathBuf,
+        message: String,
+    },
     /// TOML syntax, a type mismatch or an unknown field (toml's message has
     /// the line, column and field name).
-    Parse { source_name: String, message: String },
+    Parse {
+        source_name: String,
+        message: String,
+    },
     /// `--set` that is not of the form `section.key=value`.
-    BadOverride { arg: String, reason: String },
+    BadOverride {
+        arg: String,
+        reason: String,
+    },
     /// `--set` of a key the configuration does not have.
-    UnknownKey { key: String },
+    UnknownKey {
+        key: String,
+    },
     /// A value out of its range.
-    Invalid { field: String, value: String, reason: String },
+    Invalid {
+        field: String,
+        value: String,
+        reason: String,
+    },
     /// A reference model that is not passive somewhere on the configured path.
-    NonPassive { field: String, detail: String },
+    NonPassive {
+        field: String,
+        detail: String,
+    },
 }
 
 impl std::fmt::Display for ConfigError {
@@ -24,7 +42,10 @@ impl std::fmt::Display for ConfigError {
             ConfigError::Io { path, message } => {
                 write!(f, "cannot read config file {}: {message}", path.display())
             }
-            ConfigError::Parse { source_name, message } => {
+            ConfigError::Parse {
+                source_name,
+                message,
+            } => {
                 write!(f, "invalid config ({source_name}): {}", message.trim_end())
             }
             ConfigError::BadOverride { arg, reason } => {
@@ -33,7 +54,11 @@ impl std::fmt::Display for ConfigError {
             ConfigError::UnknownKey { key } => {
                 write!(f, "invalid --set: unknown config key `{key}`")
             }
-            ConfigError::Invalid { field, value, reason } => {
+            ConfigError::Invalid {
+                field,
+                value,
+                reason,
+            } => {
                 write!(f, "invalid config: `{field}` = {value}: {reason}")
             }
             ConfigError::NonPassive { field, detail } => write!(

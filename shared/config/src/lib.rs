@@ -80,7 +80,11 @@ impl Loader {
             apply_override(&mut table, arg)?;
             // Check each override on its own so an unknown key is named.
             if let Err(e) = Config::deserialize_table(&table) {
-                let key = arg.split_once('=').map_or(arg.as_str(), |(k, _)| k).trim().to_string();
+                let key = arg
+                    .split_once('=')
+                    .map_or(arg.as_str(), |(k, _)| k)
+                    .trim()
+                    .to_string();
                 return Err(if e.message().contains("unknown field") {
                     ConfigError::UnknownKey { key }
                 } else {

@@ -17,6 +17,9 @@ pub struct Config {
     pub telerobotic: TeleroboticConfig,
     pub push: PushConfig,
     pub passivity_1dof: OneDofConfig,
+    pub rt: RtConfig,
+    pub ipc: IpcConfig,
+    pub servo: ServoConfig,
 }
 
 /// Rigid-body parameters of the 2-DOF planar arm (horizontal plane).
@@ -220,6 +223,15 @@ impl ControllerKind {
     pub fn from_name(name: &str) -> Option<ControllerKind> {
         Self::ALL.into_iter().find(|k| k.name() == name)
     }
+
+    /// The index carried in messages (`ServoState::controller`).
+    pub fn code(self) -> u8 {
+        self as u8
+    }
+
+    pub fn from_code(code: u8) -> Option<ControllerKind> {
+        Self::ALL.get(code as usize).copied()
+    }
 }
 
 impl std::fmt::Display for ControllerKind {
@@ -282,7 +294,10 @@ pub struct TeleopConfig {
 
 impl Default for TeleopConfig {
     fn default() -> Self {
-        TeleopConfig { kp: 100.0, kd: 30.0 }
+        TeleopConfig {
+            kp: 100.0,
+            kd: 30.0,
+        }
     }
 }
 
@@ -386,6 +401,128 @@ impl Default for OneDofConfig {
             pulse_s: 0.05,
             duration_s: 2.0,
             latency_samples: 2,
+        }
+    }
+}
+
+/// Scheduling of the real-time thread (servo and `mbfc bench loop-baseline`).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct RtConfig {
+    /// "fifo" (SCHED_FIFO) or "other".
+    pub policy: RtPolicy,
+    /// SCHED_FIFO priority, 1..=99.
+    pub priority: u8,
+    /// CPU the real-time thread is pinned to; -1 leaves it unpinned.
+    pub cpu: i32,
+    /// CPU for the servo's housekeeping thread and the soft-real-time processes; -1: any.
+    pub housekeeping_cpu: i32,
+    pub lock_memory: bool,
+    pub prefault_stack_kib: usize,
+    pub prefault_heap_kib: usize,
+    /// Refuse to run when any of the above is refused by the OS (else warn).
+    pub require: bool,
+}
+
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum RtPolicy {
+    Fifo,
+    Other,
+}
+
+impl Default for RtConfig {
+    fn default() -> Self {
+        RtConfig {
+            policy: RtPolicy::Fifo,
+            priority: 80,
+            cpu: 1,
+            housekeeping_cpu: 0,
+            lock_memory: true,
+            prefault_stack_kib: 256,
+            prefault_heap_kib: 4096,
+            require: false,
+        }
+    }
+}
+
+impl RtConfig {
+    pub fn rt_cpu(&self) -> Option<usize> {
+        usize::try_from(self.cpu).ok()
+    }
+
+    pub fn other_cpu(&self) -> Option<usize> {
+        usize::try_from(self.housekeeping_cpu).ok()
+    }
+}
+
+/// Shared-memory communication.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct IpcConfig {
+    /// The iceoryx2 domain (root path and prefix): systems in different
+    /// domains never see each other.
+    pub domain: String,
+}
+
+impl Default for IpcConfig {
+    fn default() -> Self {
+        IpcConfig {
+            domain: "mbfc".to_string(),
+        }
+    }
+}
+
+/// Which robot the servo drives.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum Backend {
+    /// The plant simulator, in the servo process.
+    Sim,
+    /// CANopen CiA 402 drives (see [can]).
+    Can,
+}
+
+/// The servo's fault policy and limits.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct ServoConfig {
+    pub backend: Backend,
+    /// A ForceCommand older than this is stale…
+    pub command_stale_ms: f64,
+    /// …and Fd then ramps to zero over this long.
+    pub command_ramp_ms: f64,
+    /// No SupervisorStatus for this long while enabled: safe stop.
+    pub heartbeat_timeout_ms: f64,
+    /// Commands with |Fd| above this are rejected (N).
+    pub max_command_force_n: f64,
+    /// Measured |Fe| above this: fault (N).
+    pub force_limit_n: f64,
+    /// Any joint faster than this: fault (rad/s).
+    pub joint_speed_limit_rad_s: f64,
+    /// Safe stop: joint damping (N m s/rad) for safe_stop_ms, then torque off.
+    pub safe_stop_damping: f64,
+    pub safe_stop_ms: f64,
+    /// `--standalone`: constant Fd (N)…
+    pub standalone_fd: [f64; 2],
+    /// …or piecewise-constant steps [t_s, fx, fy], in time order.
+    pub standalone_fd_script: Vec<[f64; 3]>,
+}
+
+impl Default for ServoConfig {
+    fn default() -> Self {
+        ServoConfig {
+            backend: Backend::Sim,
+            command_stale_ms: 20.0,
+            command_ramp_ms: 50.0,
+            heartbeat_timeout_ms: 100.0,
+            max_command_force_n: 200.0,
+            force_limit_n: 150.0,
+            joint_speed_limit_rad_s: 5.0,
+            safe_stop_damping: 3.0,
+            safe_stop_ms: 300.0,
+            standalone_fd: [0.0, 0.0],
+            standalone_fd_script: Vec::new(),
         }
     }
 }

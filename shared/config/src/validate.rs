@@ -2,7 +2,9 @@
 
 use crate::{Config, ConfigError};
 use mbfc_control::passivity::min_eig_mr_minus_m;
-use mbfc_control::{ArmDynamics, MatchedModel, PlanarArm2, PointMassModel, ReferenceModel, Vector2};
+use mbfc_control::{
+    ArmDynamics, MatchedModel, PlanarArm2, PointMassModel, ReferenceModel, Vector2,
+};
 
 fn invalid(field: &str, value: impl std::fmt::Display, reason: &str) -> ConfigError {
     ConfigError::Invalid {
@@ -16,7 +18,11 @@ fn positive(field: &str, v: f64) -> Result<(), ConfigError> {
     if v.is_finite() && v > 0.0 {
         Ok(())
     } else {
-        Err(invalid(field, v, "must be a finite number greater than zero"))
+        Err(invalid(
+            field,
+            v,
+            "must be a finite number greater than zero",
+        ))
     }
 }
 
@@ -40,7 +46,11 @@ fn unit(field: &str, v: [f64; 2]) -> Result<(), ConfigError> {
     finite(field, &v)?;
     let norm = (v[0] * v[0] + v[1] * v[1]).sqrt();
     if (norm - 1.0).abs() > 1e-6 {
-        return Err(invalid(field, format!("{v:?}"), &format!("must be a unit vector (its length is {norm})")));
+        return Err(invalid(
+            field,
+            format!("{v:?}"),
+            &format!("must be a unit vector (its length is {norm})"),
+        ));
     }
     Ok(())
 }
@@ -105,37 +115,117 @@ pub(crate) fn validate(c: &Config, allow_nonpassive: bool) -> Result<(), ConfigE
     unit("wall.normal", c.wall.normal)?;
     unit("master.direction", c.master.direction)?;
     if c.control.period_s > 0.1 {
-        return Err(invalid("control.period_s", c.control.period_s, "must be at most 0.1 s"));
+        return Err(invalid(
+            "control.period_s",
+            c.control.period_s,
+            "must be at most 0.1 s",
+        ));
     }
     if c.sim.substeps == 0 || c.sim.substeps > 1000 {
-        return Err(invalid("sim.substeps", c.sim.substeps, "must be between 1 and 1000"));
+        return Err(invalid(
+            "sim.substeps",
+            c.sim.substeps,
+            "must be between 1 and 1000",
+        ));
     }
     for (field, v) in [
         ("sensor.latency_samples", c.sensor.latency_samples),
-        ("passivity_1dof.latency_samples", c.passivity_1dof.latency_samples),
+        (
+            "passivity_1dof.latency_samples",
+            c.passivity_1dof.latency_samples,
+        ),
     ] {
         if v > MAX_LATENCY_SAMPLES {
-            return Err(invalid(field, v, &format!("must be at most {MAX_LATENCY_SAMPLES}")));
+            return Err(invalid(
+                field,
+                v,
+                &format!("must be at most {MAX_LATENCY_SAMPLES}"),
+            ));
         }
     }
 
+    let s = &c.servo;
+    for (field, v) in [
+        ("servo.command_stale_ms", s.command_stale_ms),
+        ("servo.command_ramp_ms", s.command_ramp_ms),
+        ("servo.heartbeat_timeout_ms", s.heartbeat_timeout_ms),
+        ("servo.max_command_force_n", s.max_command_force_n),
+        ("servo.force_limit_n", s.force_limit_n),
+        ("servo.joint_speed_limit_rad_s", s.joint_speed_limit_rad_s),
+    ] {
+        positive(field, v)?;
+    }
+    non_negative("servo.safe_stop_damping", s.safe_stop_damping)?;
+    non_negative("servo.safe_stop_ms", s.safe_stop_ms)?;
+    finite("servo.standalone_fd", &s.standalone_fd)?;
+    let mut last_t = f64::NEG_INFINITY;
+    for (i, step) in s.standalone_fd_script.iter().enumerate() {
+        let field = format!("servo.standalone_fd_script[{i}]");
+        finite(&field, step)?;
+        if step[0] < last_t {
+            return Err(invalid(
+                &field,
+                format!("{step:?}"),
+                "steps must be in time order",
+            ));
+        }
+        last_t = step[0];
+    }
+    if !(1..=99).contains(&c.rt.priority) {
+        return Err(invalid("rt.priority", c.rt.priority, "must be 1..=99"));
+    }
+    for (field, v) in [
+        ("rt.cpu", c.rt.cpu),
+        ("rt.housekeeping_cpu", c.rt.housekeeping_cpu),
+    ] {
+        if v < -1 {
+            return Err(invalid(field, v, "must be a CPU number, or -1 for any"));
+        }
+    }
+    let d = &c.ipc.domain;
+    if d.is_empty()
+        || d.len() > 32
+        || !d
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
+    {
+        return Err(invalid(
+            "ipc.domain",
+            format!("{d:?}"),
+            "use 1 to 32 letters, digits, '_' or '-'",
+        ));
+    }
+
     let arm = a.arm();
-    for (field, start) in [("telerobotic.start", c.telerobotic.start), ("push.start", c.push.start)] {
+    for (field, start) in [
+        ("telerobotic.start", c.telerobotic.start),
+        ("push.start", c.push.start),
+    ] {
         finite(field, &start)?;
         arm.inverse_kinematics(&Vector2::from(start), a.elbow_up)
-            .map_err(|e| invalid(field, format!("{start:?}"), &format!("impossible start pose: {e}")))?;
+            .map_err(|e| {
+                invalid(
+                    field,
+                    format!("{start:?}"),
+                    &format!("impossible start pose: {e}"),
+                )
+            })?;
     }
     if !allow_nonpassive {
         check_passive(
             "control.matched_eps",
             &arm,
-            &MatchedModel { eps: c.control.matched_eps },
+            &MatchedModel {
+                eps: c.control.matched_eps,
+            },
             c,
         )?;
         check_passive(
             "control.point_mass_kg",
             &arm,
-            &PointMassModel { mass: c.control.point_mass_kg },
+            &PointMassModel {
+                mass: c.control.point_mass_kg,
+            },
             c,
         )?;
     }
@@ -160,9 +250,17 @@ pub fn configured_path(c: &Config) -> Vec<Vector2<f64>> {
     };
     let mut points = Vec::new();
     let push_dir = Vector2::from(c.push.force);
-    let push_dir = if push_dir.norm() > 0.0 { push_dir.normalize() } else { push_dir };
+    let push_dir = if push_dir.norm() > 0.0 {
+        push_dir.normalize()
+    } else {
+        push_dir
+    };
     for (start, dir, len) in [
-        (Vector2::from(c.telerobotic.start), Vector2::from(c.master.direction), c.master.travel()),
+        (
+            Vector2::from(c.telerobotic.start),
+            Vector2::from(c.master.direction),
+            c.master.travel(),
+        ),
         // A push goes until something stops it: up to the wall or the arm's reach.
         (Vector2::from(c.push.start), push_dir, arm.l1 + arm.l2),
     ] {

@@ -70,7 +70,8 @@ where
     }
 }
 
-impl<A, R, const N: usize, const D: usize> ForceController<N, D> for ModelBasedController<A, R, N, D>
+impl<A, R, const N: usize, const D: usize> ForceController<N, D>
+    for ModelBasedController<A, R, N, D>
 where
     A: ArmDynamics<N, D>,
     R: ReferenceModel<N, D>,

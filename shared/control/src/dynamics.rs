@@ -79,7 +79,11 @@ pub struct PlanarArm2 {
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum IkError {
     /// The point is farther than l1 + l2 or nearer than |l1 − l2|.
-    OutOfReach { reach: f64, min: f64, max: f64 },
+    OutOfReach {
+        reach: f64,
+        min: f64,
+        max: f64,
+    },
     NotFinite,
 }
 
@@ -123,7 +127,11 @@ impl PlanarArm2 {
     /// not gravity: it is the branch PLANT.md's results are stated for (with
     /// q2 < 0 the P controller's steady error and the point-mass path's
     /// straightness do not come out as the paper reports).
-    pub fn inverse_kinematics(&self, x: &Vector2<f64>, elbow_up: bool) -> Result<Vector2<f64>, IkError> {
+    pub fn inverse_kinematics(
+        &self,
+        x: &Vector2<f64>,
+        elbow_up: bool,
+    ) -> Result<Vector2<f64>, IkError> {
         if !x.iter().all(|v| v.is_finite()) {
             return Err(IkError::NotFinite);
         }
@@ -132,7 +140,11 @@ impl PlanarArm2 {
         let c2 = (r2 - self.l1 * self.l1 - self.l2 * self.l2) / (2.0 * self.l1 * self.l2);
         // Strict: at |c2| = 1 the arm is singular and no controller can act along the radius.
         if !(c2 > -1.0 && c2 < 1.0) {
-            return Err(IkError::OutOfReach { reach: r2.sqrt(), min, max });
+            return Err(IkError::OutOfReach {
+                reach: r2.sqrt(),
+                min,
+                max,
+            });
         }
         let s2 = (1.0 - c2 * c2).sqrt() * if elbow_up { 1.0 } else { -1.0 };
         let q2 = s2.atan2(c2);
@@ -142,7 +154,8 @@ impl PlanarArm2 {
 
     /// Joint angle q2 (elbow-up sign) for a given distance of the tip from the base.
     pub fn elbow_angle_for_reach(&self, reach: f64) -> Option<f64> {
-        let c2 = (reach * reach - self.l1 * self.l1 - self.l2 * self.l2) / (2.0 * self.l1 * self.l2);
+        let c2 =
+            (reach * reach - self.l1 * self.l1 - self.l2 * self.l2) / (2.0 * self.l1 * self.l2);
         (c2 > -1.0 && c2 < 1.0).then(|| c2.acos())
     }
 }
@@ -259,7 +272,13 @@ mod tests {
     #[test]
     fn inverse_kinematics_round_trips_both_elbows() {
         let a = arm();
-        for &(x, y) in &[(0.25, 0.40), (0.215, 0.40), (0.015, 0.40), (-0.2, 0.3), (0.5, -0.1)] {
+        for &(x, y) in &[
+            (0.25, 0.40),
+            (0.215, 0.40),
+            (0.015, 0.40),
+            (-0.2, 0.3),
+            (0.5, -0.1),
+        ] {
             for elbow_up in [true, false] {
                 let target = Vector2::new(x, y);
                 let q = a.inverse_kinematics(&target, elbow_up).unwrap();
@@ -276,6 +295,9 @@ mod tests {
             a.inverse_kinematics(&Vector2::new(0.8, 0.0), true),
             Err(IkError::OutOfReach { .. })
         ));
-        assert_eq!(a.inverse_kinematics(&Vector2::new(f64::NAN, 0.0), true), Err(IkError::NotFinite));
+        assert_eq!(
+            a.inverse_kinematics(&Vector2::new(f64::NAN, 0.0), true),
+            Err(IkError::NotFinite)
+        );
     }
 }

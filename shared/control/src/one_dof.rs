@@ -26,7 +26,12 @@ pub struct ModelBased1Dof {
 
 impl ModelBased1Dof {
     pub fn new(mr: f64, kv: f64, dt: f64) -> Self {
-        ModelBased1Dof { mr, kv, dt, xm_dot: 0.0 }
+        ModelBased1Dof {
+            mr,
+            kv,
+            dt,
+            xm_dot: 0.0,
+        }
     }
 
     pub fn step(&mut self, input: &OneDofInput) -> OneDofOutput {

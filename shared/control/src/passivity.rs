@@ -101,10 +101,10 @@ pub fn point_mass_passive_reach(arm: &PlanarArm2, mass: f64) -> Option<(f64, f64
             _ => {}
         }
     }
-    if let Some(s) = run_start {
-        if best.is_none_or(|(bs, be)| SAMPLES - 1 - s > be - bs) {
-            best = Some((s, SAMPLES - 1));
-        }
+    if let Some(s) = run_start
+        && best.is_none_or(|(bs, be)| SAMPLES - 1 - s > be - bs)
+    {
+        best = Some((s, SAMPLES - 1));
     }
     let (s, e) = best?;
     let refine = |mut inside: f64, mut outside: f64| {

@@ -69,8 +69,12 @@ impl std::fmt::Display for IoFault {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
             IoFault::MissedFeedback { node } => write!(f, "drive {node}: feedback missing"),
-            IoFault::DriveFault { node, code } => write!(f, "drive {node}: fault (code {code:#06x})"),
-            IoFault::Heartbeat { node } => write!(f, "drive {node}: heartbeat lost or unexpected boot-up"),
+            IoFault::DriveFault { node, code } => {
+                write!(f, "drive {node}: fault (code {code:#06x})")
+            }
+            IoFault::Heartbeat { node } => {
+                write!(f, "drive {node}: heartbeat lost or unexpected boot-up")
+            }
             IoFault::Bus => write!(f, "CAN bus off or error passive"),
             IoFault::Other => write!(f, "robot I/O failure"),
         }

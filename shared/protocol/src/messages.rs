@@ -88,7 +88,10 @@ pub mod fault {
 
     /// Names of the bits set, for logs.
     pub fn describe(bits: u32) -> impl Iterator<Item = &'static str> {
-        NAMES.iter().filter(move |(b, _)| bits & b != 0).map(|(_, n)| *n)
+        NAMES
+            .iter()
+            .filter(move |(b, _)| bits & b != 0)
+            .map(|(_, n)| *n)
     }
 }
 
@@ -368,7 +371,6 @@ pub struct TimingReport {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use iceoryx2::prelude::ZeroCopySend as _;
 
     #[test]
     fn type_names_are_versioned() {
@@ -396,5 +398,52 @@ mod tests {
         assert!(s.reason().chars().all(|c| c == 'é'));
         s.set_reason("servo lost");
         assert_eq!(s.reason(), "servo lost");
+    }
+}
+
+/// Every message carries a sequence number and a CLOCK_MONOTONIC publish time.
+pub trait Sequenced {
+    fn seq(&self) -> u64;
+    fn t_ns(&self) -> u64;
+}
+
+macro_rules! sequenced {
+    ($($t:ty),*) => {$(
+        impl Sequenced for $t {
+            fn seq(&self) -> u64 {
+                self.seq
+            }
+            fn t_ns(&self) -> u64 {
+                self.t_ns
+            }
+        }
+    )*};
+}
+sequenced!(
+    ServoState,
+    ForceCommand,
+    ModeCommand,
+    SupervisorStatus,
+    TimingReport
+);
+
+/// For compatibility tests only: the ServoState layout under the next
+/// version's name, as a process built from a newer tree would carry it.
+#[doc(hidden)]
+pub mod testing {
+    use super::*;
+
+    #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+    #[type_name("mbfc::ServoState.v2")]
+    #[repr(C)]
+    pub struct ServoStateNextVersion(pub ServoState);
+
+    impl Sequenced for ServoStateNextVersion {
+        fn seq(&self) -> u64 {
+            self.0.seq
+        }
+        fn t_ns(&self) -> u64 {
+            self.0.t_ns
+        }
     }
 }

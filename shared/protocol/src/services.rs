@@ -3,8 +3,12 @@
 use iceoryx2::config::Config as IpcConfig;
 use iceoryx2::node::NodeView;
 use iceoryx2::prelude::*;
-use iceoryx2::service::builder::publish_subscribe::{PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError};
-use iceoryx2::service::port_factory::{event as event_factory, publish_subscribe as pubsub_factory};
+use iceoryx2::service::builder::publish_subscribe::{
+    PublishSubscribeOpenError, PublishSubscribeOpenOrCreateError,
+};
+use iceoryx2::service::port_factory::{
+    event as event_factory, publish_subscribe as pubsub_factory,
+};
 use std::fmt::Debug;
 
 /// Queueing of one publish–subscribe service. The first process to create a
@@ -72,7 +76,13 @@ pub const SUPERVISOR_STATUS: Topic = Topic {
     qos: qos(256),
 };
 /// Every topic the logger records.
-pub const ALL_TOPICS: [Topic; 5] = [SERVO_STATE, SERVO_TIMING, FORCE_COMMAND, MODE_COMMAND, SUPERVISOR_STATUS];
+pub const ALL_TOPICS: [Topic; 5] = [
+    SERVO_STATE,
+    SERVO_TIMING,
+    FORCE_COMMAND,
+    MODE_COMMAND,
+    SUPERVISOR_STATUS,
+];
 
 /// The servo notifies this event after publishing each ServoState, so
 /// subscribers can wait instead of polling, and detect a lost servo with a deadline.
@@ -89,29 +99,48 @@ pub mod node {
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum ProtocolError {
     /// The domain name cannot be used as a file-name prefix.
-    BadDomain { domain: String, reason: String },
-    Node { message: String },
+    BadDomain {
+        domain: String,
+        reason: String,
+    },
+    Node {
+        message: String,
+    },
     /// The service exists with another message type (a different version).
     IncompatibleType {
         service: String,
         ours: String,
         theirs: String,
     },
-    Service { service: String, message: String },
-    Port { service: String, message: String },
+    Service {
+        service: String,
+        message: String,
+    },
+    Port {
+        service: String,
+        message: String,
+    },
 }
 
 impl std::fmt::Display for ProtocolError {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
         match self {
-            ProtocolError::BadDomain { domain, reason } => write!(f, "invalid ipc domain {domain:?}: {reason}"),
+            ProtocolError::BadDomain { domain, reason } => {
+                write!(f, "invalid ipc domain {domain:?}: {reason}")
+            }
             ProtocolError::Node { message } => write!(f, "cannot create iceoryx2 node: {message}"),
-            ProtocolError::IncompatibleType { service, ours, theirs } => write!(
+            ProtocolError::IncompatibleType {
+                service,
+                ours,
+                theirs,
+            } => write!(
                 f,
                 "incompatible message type on service {service}: this process uses {ours}, \
                  the running system uses {theirs}"
             ),
-            ProtocolError::Service { service, message } => write!(f, "cannot open service {service}: {message}"),
+            ProtocolError::Service { service, message } => {
+                write!(f, "cannot open service {service}: {message}")
+            }
             ProtocolError::Port { service, message } => {
                 write!(f, "cannot create a port on service {service}: {message}")
             }
@@ -130,14 +159,17 @@ pub fn ipc_config(domain: &str) -> Result<IpcConfig, ProtocolError> {
     };
     if domain.is_empty()
         || domain.len() > 32
-        || !domain.bytes().all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
+        || !domain
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
     {
         return Err(bad("use 1 to 32 letters, digits, '_' or '-'"));
     }
     let mut cfg = IpcConfig::default();
     cfg.global.prefix =
         FileName::new(format!("mbfc_{domain}_").as_bytes()).map_err(|e| bad(&format!("{e:?}")))?;
-    let root = Path::new(format!("/tmp/iceoryx2/mbfc-{domain}/").as_bytes()).map_err(|e| bad(&format!("{e:?}")))?;
+    let root = Path::new(format!("/tmp/iceoryx2/mbfc-{domain}/").as_bytes())
+        .map_err(|e| bad(&format!("{e:?}")))?;
     cfg.global.set_root_path(&root);
     Ok(cfg)
 }
@@ -185,7 +217,9 @@ where
         .enable_safe_overflow(q.safe_overflow)
         .open_or_create()
         .map_err(|e| match e {
-            PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(PublishSubscribeOpenError::IncompatibleTypes) => {
+            PublishSubscribeOpenOrCreateError::PublishSubscribeOpenError(
+                PublishSubscribeOpenError::IncompatibleTypes,
+            ) => {
                 ProtocolError::IncompatibleType {
                     service: topic.service.to_string(),
                     // SAFETY: type_name only returns the #[type_name] string.
@@ -204,12 +238,18 @@ where
 /// The payload type name a running service was created with.
 pub fn existing_type_name(cfg: &IpcConfig, name: &ServiceName) -> Option<String> {
     let details = ipc::Service::details(name, cfg, MessagingPattern::PublishSubscribe).ok()??;
-    let payload = &details.static_details.publish_subscribe().message_type_details().payload;
+    let payload = &details
+        .static_details
+        .publish_subscribe()
+        .message_type_details()
+        .payload;
     Some(payload.type_name().to_string())
 }
 
 /// Open (or create) the servo's state event.
-pub fn open_servo_event(node: &Node<ipc::Service>) -> Result<event_factory::PortFactory<ipc::Service>, ProtocolError> {
+pub fn open_servo_event(
+    node: &Node<ipc::Service>,
+) -> Result<event_factory::PortFactory<ipc::Service>, ProtocolError> {
     let name = service_name(SERVO_STATE_EVENT)?;
     node.service_builder(&name)
         .event()
@@ -227,11 +267,14 @@ pub fn open_servo_event(node: &Node<ipc::Service>) -> Result<event_factory::Port
 pub fn live_node_exists(cfg: &IpcConfig, name: &str) -> bool {
     let mut found = false;
     let _ = Node::<ipc::Service>::list(cfg, |state| {
-        if let NodeState::Alive(view) = &state {
-            if view.details().as_ref().is_some_and(|d| d.name().as_str() == name) {
-                found = true;
-                return CallbackProgression::Stop;
-            }
+        if let NodeState::Alive(view) = &state
+            && view
+                .details()
+                .as_ref()
+                .is_some_and(|d| d.name().as_str() == name)
+        {
+            found = true;
+            return CallbackProgression::Stop;
         }
         CallbackProgression::Continue
     });

@@ -35,7 +35,12 @@ pub fn spsc_ring<T: Copy + Send, const N: usize>() -> (Producer<T, N>, Consumer<
         tail: AtomicUsize::new(0),
         dropped: AtomicU64::new(0),
     });
-    (Producer { shared: shared.clone() }, Consumer { shared })
+    (
+        Producer {
+            shared: shared.clone(),
+        },
+        Consumer { shared },
+    )
 }
 
 impl<T: Copy + Send, const N: usize> Producer<T, N> {
@@ -84,7 +89,10 @@ mod tests {
             p.push(i);
         }
         assert_eq!(c.dropped(), 2);
-        assert_eq!((0..4).map(|_| c.pop().unwrap()).collect::<Vec<_>>(), vec![0, 1, 2, 3]);
+        assert_eq!(
+            (0..4).map(|_| c.pop().unwrap()).collect::<Vec<_>>(),
+            vec![0, 1, 2, 3]
+        );
         assert_eq!(c.pop(), None);
         assert!(p.push(9));
         assert_eq!(c.pop(), Some(9));

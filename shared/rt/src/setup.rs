@@ -4,8 +4,8 @@
 
 use serde::Serialize;
 use thread_priority::{
-    RealtimeThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy, set_thread_priority_and_policy,
-    thread_native_id,
+    RealtimeThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy,
+    set_thread_priority_and_policy, thread_native_id,
 };
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
@@ -100,7 +100,9 @@ pub fn apply_to_current_thread(s: &RtSettings) -> Result<RtReport, RtError> {
     let mut cpu = None;
     if let Some(id) = s.cpu {
         let available = core_affinity::get_core_ids().unwrap_or_default();
-        if available.iter().any(|c| c.id == id) && core_affinity::set_for_current(core_affinity::CoreId { id }) {
+        if available.iter().any(|c| c.id == id)
+            && core_affinity::set_for_current(core_affinity::CoreId { id })
+        {
             cpu = Some(id);
         } else {
             warnings.push(format!(
@@ -178,4 +180,9 @@ fn prefault_heap(bytes: usize) {
         unsafe { std::ptr::write_volatile(block.as_mut_ptr().add(i), 1) };
     }
     std::hint::black_box(&block);
+}
+
+/// Pin the calling thread to one CPU (false if the OS refused).
+pub fn pin_current_thread(cpu: usize) -> bool {
+    core_affinity::set_for_current(core_affinity::CoreId { id: cpu })
 }

@@ -116,9 +116,12 @@ unsafe impl Send for TimingExchange {}
 
 impl TimingExchange {
     /// Allocates everything up front; recording never allocates.
-    pub fn new() -> (TimingWriter, TimingReader) {
+    pub fn pair() -> (TimingWriter, TimingReader) {
         let ex = Arc::new(TimingExchange {
-            sets: [UnsafeCell::new(HistogramSet::new()), UnsafeCell::new(HistogramSet::new())],
+            sets: [
+                UnsafeCell::new(HistogramSet::new()),
+                UnsafeCell::new(HistogramSet::new()),
+            ],
             owner: [AtomicU8::new(WRITING), AtomicU8::new(FREE)],
             skipped_periods: AtomicU64::new(0),
             overruns: AtomicU64::new(0),
@@ -155,12 +158,15 @@ impl TimingWriter {
         set.lateness.saturating_record(tick.lateness_ns.max(1));
         set.compute.saturating_record(compute_ns.max(1));
         if let Some(last) = self.last_woke_ns {
-            set.period.saturating_record(tick.woke_ns.saturating_sub(last).max(1));
+            set.period
+                .saturating_record(tick.woke_ns.saturating_sub(last).max(1));
         }
         self.last_woke_ns = Some(tick.woke_ns);
         self.ex.cycles.fetch_add(1, Ordering::Relaxed);
         if tick.skipped > 0 {
-            self.ex.skipped_periods.fetch_add(tick.skipped, Ordering::Relaxed);
+            self.ex
+                .skipped_periods
+                .fetch_add(tick.skipped, Ordering::Relaxed);
         }
     }
 
@@ -170,13 +176,24 @@ impl TimingWriter {
     }
 
     /// Hand the filled window to the reader if it has taken the last one;
-    /// otherwise keep filling this one (the window just grows).
-    pub fn publish_window(&mut self) {
+    /// otherwise keep filling this one (the window just grows). True if handed over.
+    pub fn publish_window(&mut self) -> bool {
         let other = 1 - self.current;
         if self.ex.owner[other].load(Ordering::Acquire) == FREE {
             self.ex.owner[other].store(WRITING, Ordering::Relaxed);
             self.ex.owner[self.current].store(READY, Ordering::Release);
             self.current = other;
+            true
+        } else {
+            false
+        }
+    }
+
+    /// At shutdown (not in the loop): wait until the last window is handed over.
+    pub fn flush(&mut self, timeout: std::time::Duration) {
+        let until = std::time::Instant::now() + timeout;
+        while !self.publish_window() && std::time::Instant::now() < until {
+            std::thread::sleep(std::time::Duration::from_millis(1));
         }
     }
 
@@ -318,7 +335,7 @@ mod tests {
 
     #[test]
     fn windows_cross_to_the_reader_and_add_up() {
-        let (mut w, mut r) = TimingExchange::new();
+        let (mut w, mut r) = TimingExchange::pair();
         for i in 0..1000u64 {
             w.record(&tick(1_000_000 * (i + 1), 20_000 + i, 0), 5_000);
         }

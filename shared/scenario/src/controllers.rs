@@ -22,13 +22,17 @@ impl ArmController {
         match kind {
             ControllerKind::Matched => ArmController::Matched(ModelBasedController::new(
                 arm,
-                MatchedModel { eps: c.control.matched_eps },
+                MatchedModel {
+                    eps: c.control.matched_eps,
+                },
                 kv,
                 dt,
             )),
             ControllerKind::PointMass => ArmController::PointMass(ModelBasedController::new(
                 arm,
-                PointMassModel { mass: c.control.point_mass_kg },
+                PointMassModel {
+                    mass: c.control.point_mass_kg,
+                },
                 kv,
                 dt,
             )),

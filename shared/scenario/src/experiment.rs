@@ -36,7 +36,12 @@ pub struct Trace {
 
 impl Trace {
     pub fn figures(&self, wall: &WallGeometry) -> TrackingFigures {
-        TrackingFigures::compute(self.controller.name(), &self.samples, wall, Some(self.energy_min_j))
+        TrackingFigures::compute(
+            self.controller.name(),
+            &self.samples,
+            wall,
+            Some(self.energy_min_j),
+        )
     }
 }
 
@@ -51,10 +56,16 @@ pub fn run_telerobotic(c: &Config, kind: ControllerKind) -> Trace {
         kp: c.teleop.kp,
         kd: c.teleop.kd,
     };
-    run_arm(c, kind, c.telerobotic.start, c.telerobotic.duration_s, |t, x, xd| {
-        let (xm, vm) = profile.at(t);
-        coupling.force(&xm, &vm, x, xd)
-    })
+    run_arm(
+        c,
+        kind,
+        c.telerobotic.start,
+        c.telerobotic.duration_s,
+        |t, x, xd| {
+            let (xm, vm) = profile.at(t);
+            coupling.force(&xm, &vm, x, xd)
+        },
+    )
 }
 
 /// The unit-force push: a constant desired force from rest.
@@ -137,7 +148,11 @@ pub fn run_passivity_1dof(c: &Config, mass_ratio: f64) -> OneDofResult {
         let t = k as f64 * dt;
         let s = plant.sense();
         let fd = if t < p.pulse_s { p.pulse_n } else { 0.0 };
-        let out = controller.step(&OneDofInput { xd: s.xd, fd, fe: s.fe });
+        let out = controller.step(&OneDofInput {
+            xd: s.xd,
+            fd,
+            fe: s.fe,
+        });
         plant.step(out.force, fd);
         x.push((t, plant.position()));
     }
@@ -146,7 +161,9 @@ pub fn run_passivity_1dof(c: &Config, mass_ratio: f64) -> OneDofResult {
         let (lo, hi) = x
             .iter()
             .filter(|(t, _)| *t >= from && *t < to)
-            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &(_, v)| (lo.min(v), hi.max(v)));
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), &(_, v)| {
+                (lo.min(v), hi.max(v))
+            });
         if hi >= lo { 0.5 * (hi - lo) } else { 0.0 }
     };
     let early = amplitude(p.pulse_s, p.pulse_s + window);

@@ -106,10 +106,12 @@ impl TrackingFigures {
         }
 
         let before = impact.map_or(samples, |i| &samples[..i]);
-        let fd_free_motion_n = mean(before
-            .iter()
-            .filter(|s| s.t >= impact_time_s - 0.3)
-            .map(|s| fd(s).abs()));
+        let fd_free_motion_n = mean(
+            before
+                .iter()
+                .filter(|s| s.t >= impact_time_s - 0.3)
+                .map(|s| fd(s).abs()),
+        );
         let fd_peak_accel_n = max(before.iter().map(|s| fd(s).abs()));
 
         TrackingFigures {

@@ -9,7 +9,9 @@ pub mod master;
 pub mod plant;
 
 pub use controllers::ArmController;
-pub use experiment::{run_passivity_1dof, run_push, run_telerobotic, OneDofResult, Trace, TraceSample};
+pub use experiment::{
+    OneDofResult, Trace, TraceSample, run_passivity_1dof, run_push, run_telerobotic,
+};
 pub use figures::{TrackingFigures, WallGeometry};
 pub use master::PaperProfile;
 

@@ -41,7 +41,10 @@ impl PaperProfile {
             (0.0, 0.0)
         } else if t < r {
             let w = PI / r;
-            (0.5 * v * (t - (w * t).sin() / w), 0.5 * v * (1.0 - (w * t).cos()))
+            (
+                0.5 * v * (t - (w * t).sin() / w),
+                0.5 * v * (1.0 - (w * t).cos()),
+            )
         } else if t < r + c {
             (ramp_distance + v * (t - r), v)
         } else if t < 2.0 * r + c {

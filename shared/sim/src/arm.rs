@@ -202,7 +202,10 @@ impl ArmPlant {
             x,
             xd,
             fe: -self.wall_force(&x, &xd),
-            penetration: self.params.wall.map_or(f64::NEG_INFINITY, |w| w.penetration(&x)),
+            penetration: self
+                .params
+                .wall
+                .map_or(f64::NEG_INFINITY, |w| w.penetration(&x)),
             tau_applied: self.tau_applied,
         }
     }
@@ -212,7 +215,13 @@ impl ArmPlant {
     pub fn step(&mut self, tau: &Vector2<f64>, fd: &Vector2<f64>) {
         let limit = self.params.torque_limit;
         // A non-finite command must not poison the state: a real drive rejects it.
-        let tau = tau.map(|t| if t.is_finite() { t.clamp(-limit, limit) } else { 0.0 });
+        let tau = tau.map(|t| {
+            if t.is_finite() {
+                t.clamp(-limit, limit)
+            } else {
+                0.0
+            }
+        });
         self.tau_applied = tau;
         let fd = fd.map(|f| if f.is_finite() { f } else { 0.0 });
         self.q_last_tick = self.q;
@@ -277,7 +286,8 @@ fn friction_impulse(
             if p_stick.abs() > bound[stick] {
                 continue;
             }
-            let v_slide = v_free[slide] - m_inv[(slide, stick)] * p_stick - m_inv[(slide, slide)] * p_slide;
+            let v_slide =
+                v_free[slide] - m_inv[(slide, stick)] * p_stick - m_inv[(slide, slide)] * p_slide;
             if v_slide * sign >= -TOL {
                 let mut v = Vector2::zeros();
                 v[slide] = v_slide;
@@ -343,7 +353,11 @@ mod tests {
         for _ in 0..300 {
             plant.step(&Vector2::new(1.0, 0.0), &Vector2::zeros());
         }
-        assert!(plant.truth().qd[0] > 0.1, "joint 1 moves: {}", plant.truth().qd);
+        assert!(
+            plant.truth().qd[0] > 0.1,
+            "joint 1 moves: {}",
+            plant.truth().qd
+        );
         // Torque off: friction brings it to rest and stops it exactly.
         let mut last_ke = f64::INFINITY;
         for _ in 0..2000 {
@@ -363,7 +377,9 @@ mod tests {
             load_coefficient: 0.0,
         });
         let arm = p.arm;
-        let q0 = arm.inverse_kinematics(&Vector2::new(0.25, 0.4), true).unwrap();
+        let q0 = arm
+            .inverse_kinematics(&Vector2::new(0.25, 0.4), true)
+            .unwrap();
         // Wall right at the start, pushing in +x: contact from tick 0.
         p.wall = Some(Wall {
             point: Vector2::new(0.2501, 0.0),
@@ -383,7 +399,11 @@ mod tests {
             }
             plant.step(&Vector2::zeros(), &Vector2::zeros());
         }
-        assert!(truths[0].x < -5.0, "the robot presses on the wall: {}", truths[0]);
+        assert!(
+            truths[0].x < -5.0,
+            "the robot presses on the wall: {}",
+            truths[0]
+        );
     }
 
     #[test]

@@ -58,7 +58,8 @@ impl MassSpring1Dof {
 
     fn record_sensor_reading(&mut self) {
         let noise = self.rng.normal() * self.params.noise_std;
-        self.fe_readings[(self.tick % HISTORY as u64) as usize] = self.params.stiffness * self.x + noise;
+        self.fe_readings[(self.tick % HISTORY as u64) as usize] =
+            self.params.stiffness * self.x + noise;
     }
 
     pub fn sense(&self) -> OneDofSensors {
@@ -100,7 +101,8 @@ impl MassSpring1Dof {
             // Spring force at the midpoint: the spring's work is exact.
             let work = (fd - k * 0.5 * (self.x + x_next)) * (x_next - self.x);
             self.x = x_next;
-            self.audit.record(work, 0.5 * self.params.mass * self.v * self.v);
+            self.audit
+                .record(work, 0.5 * self.params.mass * self.v * self.v);
         }
         self.tick += 1;
         self.record_sensor_reading();

@@ -74,6 +74,9 @@ mod tests {
         let var = sq / n as f64 - mean * mean;
         assert!(mean.abs() < 0.01, "mean {mean}");
         assert!((var - 1.0).abs() < 0.02, "variance {var}");
-        assert_ne!(NoiseRng::new(8).normal().to_bits(), NoiseRng::new(7).normal().to_bits());
+        assert_ne!(
+            NoiseRng::new(8).normal().to_bits(),
+            NoiseRng::new(7).normal().to_bits()
+        );
     }
 }

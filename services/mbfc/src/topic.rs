@@ -1,0 +1,121 @@
+//! `mbfc topic echo`: subscribe to one topic of a live system and print it,
+//! or count what arrives and check its sequence numbers.
+
+use crate::cli::EchoArgs;
+use crate::experiment::load_config;
+use crate::{EXIT_BAD_INPUT, EXIT_FAILURE};
+use iceoryx2::prelude::ZeroCopySend;
+use mbfc_protocol as proto;
+use mbfc_protocol::Sequenced;
+use std::fmt::Debug;
+use std::process::ExitCode;
+use std::time::{Duration, Instant};
+
+pub fn echo(args: EchoArgs) -> ExitCode {
+    let config = match load_config(&args.config) {
+        Ok(c) => c,
+        Err(code) => return code,
+    };
+    let Some(topic) = proto::ALL_TOPICS
+        .iter()
+        .find(|t| t.log_topic == args.topic || t.service == args.topic)
+    else {
+        let names: Vec<&str> = proto::ALL_TOPICS.iter().map(|t| t.log_topic).collect();
+        eprintln!(
+            "mbfc topic echo: unknown topic {:?} (topics: {})",
+            args.topic,
+            names.join(", ")
+        );
+        return ExitCode::from(EXIT_BAD_INPUT);
+    };
+    let stop = mbfc_servo::stop_flag_on_signals();
+    let result = match (topic.service, args.next_version) {
+        (s, true) if s == proto::SERVO_STATE.service => {
+            run::<proto::testing::ServoStateNextVersion>(&config.ipc.domain, topic, &args, &stop)
+        }
+        (s, _) if s == proto::SERVO_STATE.service => {
+            run::<proto::ServoState>(&config.ipc.domain, topic, &args, &stop)
+        }
+        (s, _) if s == proto::SERVO_TIMING.service => {
+            run::<proto::TimingReport>(&config.ipc.domain, topic, &args, &stop)
+        }
+        (s, _) if s == proto::FORCE_COMMAND.service => {
+            run::<proto::ForceCommand>(&config.ipc.domain, topic, &args, &stop)
+        }
+        (s, _) if s == proto::MODE_COMMAND.service => {
+            run::<proto::ModeCommand>(&config.ipc.domain, topic, &args, &stop)
+        }
+        _ => run::<proto::SupervisorStatus>(&config.ipc.domain, topic, &args, &stop),
+    };
+    match result {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("mbfc topic echo: {e}");
+            ExitCode::from(EXIT_FAILURE)
+        }
+    }
+}
+
+fn run<T>(
+    domain: &str,
+    topic: &proto::Topic,
+    args: &EchoArgs,
+    stop: &std::sync::atomic::AtomicBool,
+) -> Result<(), String>
+where
+    T: ZeroCopySend + Debug + Copy + Sequenced + 'static,
+{
+    let cfg = proto::ipc_config(domain).map_err(|e| e.to_string())?;
+    let node = proto::create_node(&cfg, "mbfc-topic-echo").map_err(|e| e.to_string())?;
+    let subscriber = proto::open_topic::<T>(&node, topic)
+        .map_err(|e| e.to_string())?
+        .subscriber_builder()
+        .buffer_size(topic.qos.buffer)
+        .create()
+        .map_err(|e| format!("cannot subscribe to {}: {e}", topic.service))?;
+    let start = Instant::now();
+    let (mut received, mut gaps, mut missing, mut out_of_order) = (0u64, 0u64, 0u64, 0u64);
+    let (mut first, mut last): (Option<u64>, Option<u64>) = (None, None);
+    'outer: loop {
+        if stop.load(std::sync::atomic::Ordering::Relaxed) {
+            break;
+        }
+        while let Some(sample) = subscriber.receive().map_err(|e| format!("receive: {e}"))? {
+            let msg: T = *sample;
+            let seq = msg.seq();
+            if let Some(prev) = last {
+                if seq <= prev {
+                    out_of_order += 1;
+                } else if seq > prev + 1 {
+                    gaps += 1;
+                    missing += seq - prev - 1;
+                }
+            }
+            first.get_or_insert(seq);
+            last = Some(seq);
+            received += 1;
+            if !args.summary {
+                println!("{msg:?}");
+            }
+            if args.count.is_some_and(|n| received >= n) {
+                break 'outer;
+            }
+        }
+        if args
+            .duration
+            .is_some_and(|d| start.elapsed().as_secs_f64() >= d)
+        {
+            break;
+        }
+        std::thread::sleep(Duration::from_millis(1));
+    }
+    if args.summary {
+        println!(
+            "{{\"topic\":\"{}\",\"received\":{received},\"first_seq\":{},\"last_seq\":{},\"gaps\":{gaps},\"missing\":{missing},\"out_of_order\":{out_of_order}}}",
+            topic.log_topic,
+            first.map_or("null".to_string(), |v| v.to_string()),
+            last.map_or("null".to_string(), |v| v.to_string()),
+        );
+    }
+    Ok(())
+}

@@ -1,0 +1,181 @@
+//! The servo's ordinary thread: timing reports, log lines, dead-node cleanup.
+
+use crate::ServoError;
+use crate::core::ServoEvent;
+use crate::rt_loop::LogRecord;
+use mbfc_config::Config;
+use mbfc_protocol as proto;
+use mbfc_protocol::{Percentiles, TimingReport};
+use mbfc_rt::ring::Consumer;
+use mbfc_rt::{TimingReader, TimingSummary, now_ns};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+/// Counters the real-time thread updates (relaxed stores) for the reports.
+#[derive(Default)]
+pub struct SharedCounters {
+    pub rejected: std::sync::atomic::AtomicU64,
+    pub stale: std::sync::atomic::AtomicU64,
+}
+
+pub struct HousekeepingOutput {
+    pub total: TimingSummary,
+}
+
+pub fn spawn(
+    config: Arc<Config>,
+    mut reader: TimingReader,
+    mut log: Consumer<LogRecord, 1024>,
+    stop: Arc<AtomicBool>,
+    counters: Arc<SharedCounters>,
+) -> Result<std::thread::JoinHandle<HousekeepingOutput>, ServoError> {
+    std::thread::Builder::new()
+        .name("mbfc-servo-hk".to_string())
+        .spawn(move || {
+            if let Some(cpu) = config.rt.other_cpu() {
+                let _ = core_affinity_set(cpu);
+            }
+            let start = now_ns();
+            // Without IPC the servo still runs; reports are then only printed at exit.
+            let publisher = open_publisher(&config);
+            if let Err(e) = &publisher {
+                eprintln!("mbfc servo: timing reports not published: {e}");
+            }
+            let mut report_seq = 0u64;
+            let mut last_report = now_ns();
+            let mut last_cleanup = now_ns();
+            let mut dropped_logged = 0;
+            loop {
+                let stopping = stop.load(Ordering::SeqCst);
+                while let Some(rec) = log.pop() {
+                    eprintln!(
+                        "mbfc servo: t={:9.3} s {}",
+                        (rec.t_ns.saturating_sub(start)) as f64 * 1e-9,
+                        describe(&rec.event)
+                    );
+                }
+                if log.dropped() > dropped_logged {
+                    eprintln!(
+                        "mbfc servo: {} log lines dropped (ring full)",
+                        log.dropped() - dropped_logged
+                    );
+                    dropped_logged = log.dropped();
+                }
+                let now = now_ns();
+                if now - last_report >= 1_000_000_000 || stopping {
+                    last_report = now;
+                    if reader.collect()
+                        && let Ok((_, p)) = &publisher
+                    {
+                        let w = reader.window();
+                        let report = TimingReport {
+                            seq: report_seq,
+                            t_ns: now,
+                            window_cycles: w.cycles,
+                            total_cycles: reader.total().cycles,
+                            lateness: percentiles(&w.lateness_ns),
+                            compute: percentiles(&w.compute_ns),
+                            period: percentiles(&w.period_ns),
+                            skipped_periods: w.skipped_periods,
+                            overruns: w.overruns,
+                            commands_rejected: counters.rejected.load(Ordering::Relaxed),
+                            commands_stale: counters.stale.load(Ordering::Relaxed),
+                        };
+                        report_seq += 1;
+                        if let Ok(s) = p.loan_uninit() {
+                            let _ = s.write_payload(report).send();
+                        }
+                    }
+                }
+                if now - last_cleanup >= 5_000_000_000 {
+                    last_cleanup = now;
+                    if let Ok((node, _)) = &publisher {
+                        let cleaned = proto::cleanup_dead_nodes(node);
+                        if cleaned > 0 {
+                            eprintln!("mbfc servo: cleaned up {cleaned} dead iceoryx2 node(s)");
+                        }
+                    }
+                }
+                if stopping {
+                    break;
+                }
+                std::thread::sleep(Duration::from_millis(50));
+            }
+            HousekeepingOutput {
+                total: reader.total(),
+            }
+        })
+        .map_err(|e| ServoError::Thread(format!("cannot start the housekeeping thread: {e}")))
+}
+
+type TimingPublisher =
+    iceoryx2::port::publisher::Publisher<iceoryx2::prelude::ipc::Service, TimingReport, ()>;
+
+fn open_publisher(
+    config: &Config,
+) -> Result<
+    (
+        iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
+        TimingPublisher,
+    ),
+    String,
+> {
+    let cfg = proto::ipc_config(&config.ipc.domain).map_err(|e| e.to_string())?;
+    let node = proto::create_node(&cfg, "mbfc-servo-housekeeping").map_err(|e| e.to_string())?;
+    let publisher = proto::open_topic::<TimingReport>(&node, &proto::SERVO_TIMING)
+        .map_err(|e| e.to_string())?
+        .publisher_builder()
+        .create()
+        .map_err(|e| e.to_string())?;
+    Ok((node, publisher))
+}
+
+fn core_affinity_set(cpu: usize) -> bool {
+    mbfc_rt::setup::pin_current_thread(cpu)
+}
+
+fn percentiles(p: &mbfc_rt::timing::Percentiles) -> Percentiles {
+    Percentiles {
+        p50: p.p50,
+        p90: p.p90,
+        p99: p.p99,
+        p999: p.p999,
+        max: p.max,
+    }
+}
+
+fn describe(e: &ServoEvent) -> String {
+    match e {
+        ServoEvent::Mode { from, to, faults } => {
+            let faults: Vec<&str> = proto::fault::describe(*faults).collect();
+            if faults.is_empty() {
+                format!("mode {} -> {}", from.name(), to.name())
+            } else {
+                format!(
+                    "mode {} -> {} (faults: {})",
+                    from.name(),
+                    to.name(),
+                    faults.join(", ")
+                )
+            }
+        }
+        ServoEvent::CommandRejected { seq } => {
+            format!("ForceCommand {seq} rejected (non-finite or over the force limit)")
+        }
+        ServoEvent::CommandStale { last_seq } => {
+            format!("ForceCommand stale (last {last_seq}): Fd ramps to zero")
+        }
+        ServoEvent::CommandFresh { seq } => format!("ForceCommand fresh again ({seq})"),
+        ServoEvent::ControllerSelected { code } => format!(
+            "controller {}",
+            mbfc_config::ControllerKind::from_code(*code).map_or("?", |k| k.name())
+        ),
+        ServoEvent::RequestIgnored { request, mode } => format!(
+            "mode request {} ignored in mode {}",
+            proto::ModeRequest::from_u8(*request).map_or("unknown", |r| r.name()),
+            mode.name()
+        ),
+        ServoEvent::IoFault(f) => format!("robot I/O fault: {f}"),
+    }
+}

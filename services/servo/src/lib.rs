@@ -1,0 +1,154 @@
+//! The hard-real-time servo process.
+//!
+//! One real-time thread (SCHED_FIFO, pinned, memory locked) runs every 1 ms:
+//! wait for the absolute deadline, read the robot, take the newest commands,
+//! run the controller, write torques, publish `ServoState`, notify, record
+//! timing. After warm-up it never allocates, locks, logs or waits on another
+//! process. A housekeeping thread publishes `TimingReport`s, prints the log
+//! lines the real-time thread hands it through a lock-free ring, and cleans
+//! up what dead processes left in shared memory.
+
+pub mod baseline;
+pub mod core;
+mod housekeeping;
+mod rt_loop;
+pub mod timing_json;
+
+pub use core::{CycleOutput, ServoCore, ServoEvent};
+pub use timing_json::TimingJson;
+
+use mbfc_config::{Backend, Config, RtPolicy};
+use mbfc_rt::{RtSettings, SchedPolicy};
+use std::path::PathBuf;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// How the servo was asked to run.
+#[derive(Debug, Clone)]
+pub struct ServoOptions {
+    pub duration_s: Option<f64>,
+    pub timing_json: Option<PathBuf>,
+    /// Without a supervisor: enable at once, Fd from the config.
+    pub standalone: bool,
+}
+
+#[derive(Debug)]
+pub enum ServoError {
+    /// iceoryx2 refused a node, service or port (type mismatches name both types).
+    Ipc(String),
+    Rt(mbfc_rt::RtError),
+    /// The robot I/O backend could not start.
+    Io(String),
+    Output {
+        path: PathBuf,
+        message: String,
+    },
+    Thread(String),
+}
+
+impl std::fmt::Display for ServoError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ServoError::Ipc(m) => write!(f, "{m}"),
+            ServoError::Rt(e) => write!(f, "{e}"),
+            ServoError::Io(m) => write!(f, "robot I/O: {m}"),
+            ServoError::Output { path, message } => {
+                write!(f, "cannot write {}: {message}", path.display())
+            }
+            ServoError::Thread(m) => write!(f, "{m}"),
+        }
+    }
+}
+
+impl std::error::Error for ServoError {}
+
+pub fn rt_settings(c: &Config) -> RtSettings {
+    RtSettings {
+        policy: match c.rt.policy {
+            RtPolicy::Fifo => SchedPolicy::Fifo,
+            RtPolicy::Other => SchedPolicy::Other,
+        },
+        priority: c.rt.priority,
+        cpu: c.rt.rt_cpu(),
+        lock_memory: c.rt.lock_memory,
+        prefault_stack_kib: c.rt.prefault_stack_kib,
+        prefault_heap_kib: c.rt.prefault_heap_kib,
+        require: c.rt.require,
+    }
+}
+
+/// SIGINT and SIGTERM set the returned flag (async-signal-safe).
+pub fn stop_flag_on_signals() -> Arc<AtomicBool> {
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        let _ = signal_hook::flag::register(sig, stop.clone());
+    }
+    stop
+}
+
+/// Run the servo until SIGINT/SIGTERM or the duration ends; then torque off,
+/// write the timing JSON, return it.
+pub fn run(config: Config, options: ServoOptions) -> Result<TimingJson, ServoError> {
+    let stop = stop_flag_on_signals();
+    if options.standalone {
+        eprintln!(
+            "mbfc servo: standalone: no supervisor heartbeat is required; Fd comes from servo.standalone_fd{}",
+            if config.servo.standalone_fd_script.is_empty() {
+                ""
+            } else {
+                "_script"
+            }
+        );
+    }
+    let timing_path = options.timing_json.clone();
+    let config = Arc::new(config);
+    let (writer, reader) = mbfc_rt::TimingExchange::pair();
+    let (log_tx, log_rx) = mbfc_rt::ring::spsc_ring::<rt_loop::LogRecord, 1024>();
+
+    let counters = Arc::new(housekeeping::SharedCounters::default());
+    let hk = housekeeping::spawn(
+        config.clone(),
+        reader,
+        log_rx,
+        stop.clone(),
+        counters.clone(),
+    )?;
+    let rt_config = config.clone();
+    let rt_stop = stop.clone();
+    let rt_counters = counters.clone();
+    let rt = std::thread::Builder::new()
+        .name("mbfc-servo-rt".to_string())
+        .stack_size(4 << 20)
+        .spawn(move || match rt_config.servo.backend {
+            Backend::Sim => {
+                let plant = mbfc_scenario::plant::plant_at(&rt_config, rt_config.telerobotic.start);
+                rt_loop::run(
+                    &rt_config,
+                    &options,
+                    mbfc_io::SimRobotIo::new(plant),
+                    writer,
+                    log_tx,
+                    &rt_stop,
+                    &rt_counters,
+                )
+            }
+            Backend::Can => Err(ServoError::Io(
+                "servo.backend = \"can\" is not available in this build".to_string(),
+            )),
+        })
+        .map_err(|e| ServoError::Thread(format!("cannot start the real-time thread: {e}")))?;
+    let outcome = rt
+        .join()
+        .map_err(|_| ServoError::Thread("the real-time thread panicked".to_string()));
+    // Whatever happened, let housekeeping finish its last report and log lines.
+    stop.store(true, Ordering::SeqCst);
+    let hk_out = hk
+        .join()
+        .map_err(|_| ServoError::Thread("the housekeeping thread panicked".to_string()))?;
+    let rt_out = outcome??;
+    let json = TimingJson::new(hk_out.total, rt_out);
+    if let Some(path) = &timing_path {
+        json.write(path)?;
+    }
+    Ok(json)
+}

@@ -1,0 +1,265 @@
+//! The real-time thread.
+
+use crate::core::{ServoCore, ServoEvent};
+use crate::housekeeping::SharedCounters;
+use crate::timing_json::RtOutcome;
+use crate::{ServoError, ServoOptions};
+use iceoryx2::port::notifier::Notifier;
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use mbfc_config::Config;
+use mbfc_io::RobotIo;
+use mbfc_protocol as proto;
+use mbfc_protocol::{ForceCommand, ModeCommand, ServoMode, ServoState, SupervisorStatus};
+use mbfc_rt::alloc::{
+    pool_allocations, thread_major_faults, thread_minor_faults, watch_current_thread,
+    watched_allocations,
+};
+use mbfc_rt::ring::Producer;
+use mbfc_rt::{PeriodicTimer, TimingWriter, now_ns};
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// A log event stamped with its cycle's time.
+#[derive(Debug, Clone, Copy)]
+pub struct LogRecord {
+    pub t_ns: u64,
+    pub event: ServoEvent,
+}
+
+/// Cycles run before the allocation and page-fault counters start: the first
+/// sends and receives map shared memory and warm caches.
+const WARMUP_CYCLES: u64 = 500;
+/// Hand a timing window to housekeeping this often (cycles).
+const WINDOW_CYCLES: u64 = 1000;
+/// Blocks in the real-time allocation pool (256 B each).
+const RT_POOL_BLOCKS: usize = 4096;
+
+struct Ports {
+    // Kept alive for the ports' lifetime.
+    _node: Node<ipc::Service>,
+    state: Publisher<ipc::Service, ServoState, ()>,
+    notifier: Notifier<ipc::Service>,
+    force: Subscriber<ipc::Service, ForceCommand, ()>,
+    mode: Subscriber<ipc::Service, ModeCommand, ()>,
+    status: Subscriber<ipc::Service, SupervisorStatus, ()>,
+}
+
+fn ipc_err(e: impl std::fmt::Display) -> ServoError {
+    ServoError::Ipc(e.to_string())
+}
+
+fn open_ports(config: &Config) -> Result<Ports, ServoError> {
+    let cfg = proto::ipc_config(&config.ipc.domain).map_err(ipc_err)?;
+    let node = proto::create_node(&cfg, proto::node::SERVO).map_err(ipc_err)?;
+    let port = |service: &str, e: &dyn std::fmt::Display| {
+        ServoError::Ipc(format!("cannot create a port on {service}: {e}"))
+    };
+    let state = proto::open_topic::<ServoState>(&node, &proto::SERVO_STATE)
+        .map_err(ipc_err)?
+        .publisher_builder()
+        .create()
+        .map_err(|e| port(proto::SERVO_STATE.service, &e))?;
+    let notifier = proto::open_servo_event(&node)
+        .map_err(ipc_err)?
+        .notifier_builder()
+        .create()
+        .map_err(|e| port(proto::SERVO_STATE_EVENT, &e))?;
+    let force = proto::open_topic::<ForceCommand>(&node, &proto::FORCE_COMMAND)
+        .map_err(ipc_err)?
+        .subscriber_builder()
+        .buffer_size(16)
+        .create()
+        .map_err(|e| port(proto::FORCE_COMMAND.service, &e))?;
+    let mode = proto::open_topic::<ModeCommand>(&node, &proto::MODE_COMMAND)
+        .map_err(ipc_err)?
+        .subscriber_builder()
+        .buffer_size(proto::MODE_COMMAND.qos.buffer)
+        .create()
+        .map_err(|e| port(proto::MODE_COMMAND.service, &e))?;
+    let status = proto::open_topic::<SupervisorStatus>(&node, &proto::SUPERVISOR_STATUS)
+        .map_err(ipc_err)?
+        .subscriber_builder()
+        .buffer_size(16)
+        .create()
+        .map_err(|e| port(proto::SUPERVISOR_STATUS.service, &e))?;
+    Ok(Ports {
+        _node: node,
+        state,
+        notifier,
+        force,
+        mode,
+        status,
+    })
+}
+
+pub fn run<Io: RobotIo<2, 2>>(
+    config: &Config,
+    options: &ServoOptions,
+    mut io: Io,
+    mut timing: TimingWriter,
+    mut log: Producer<LogRecord, 1024>,
+    stop: &AtomicBool,
+    counters: &SharedCounters,
+) -> Result<RtOutcome, ServoError> {
+    let ports = open_ports(config)?;
+    // Small allocations iceoryx2 makes per loan come from here once watched (see mbfc_rt::alloc).
+    mbfc_rt::alloc::reserve_rt_pool(RT_POOL_BLOCKS);
+    // After the ports exist, so their shared memory is locked and faulted in too.
+    let report = mbfc_rt::setup::apply_to_current_thread(&crate::rt_settings(config))
+        .map_err(ServoError::Rt)?;
+
+    let period_ns = (config.control.period_s * 1e9).round() as u64;
+    let mut timer = PeriodicTimer::new(period_ns);
+    let end_ns = options
+        .duration_s
+        .map(|d| timer.next_deadline_ns() + (d * 1e9) as u64);
+    let mut core = ServoCore::new(config, options.standalone, now_ns());
+    let mut out = RtOutcome {
+        warmup_cycles: WARMUP_CYCLES,
+        ..RtOutcome::default()
+    };
+    let simulated = io.simulated();
+    let mut seq = 0u64;
+    let mut allocations_at_start = 0;
+    let mut pool_at_start = 0;
+    let mut minor_at_start = 0;
+    let mut major_at_start = 0;
+
+    loop {
+        let tick = timer.wait();
+        let now = tick.woke_ns;
+        if stop.load(Ordering::Relaxed) || end_ns.is_some_and(|e| now >= e) {
+            break;
+        }
+        if seq == WARMUP_CYCLES {
+            allocations_at_start = watched_allocations();
+            pool_at_start = pool_allocations();
+            minor_at_start = thread_minor_faults();
+            major_at_start = thread_major_faults();
+            watch_current_thread(true);
+        }
+        let mut events = |event| {
+            let _ = log.push(LogRecord { t_ns: now, event });
+        };
+
+        let sensors = io.read();
+
+        // Newest command wins; the ones it overtook are counted, not used.
+        let mut newest: Option<ForceCommand> = None;
+        loop {
+            match ports.force.receive() {
+                Ok(Some(sample)) => {
+                    if newest.is_some() {
+                        out.commands_skipped += 1;
+                    }
+                    newest = Some(*sample);
+                }
+                Ok(None) => break,
+                Err(_) => {
+                    out.receive_errors += 1;
+                    break;
+                }
+            }
+        }
+        if let Some(cmd) = &newest {
+            core.on_force_command(cmd, now, &mut events);
+        }
+        loop {
+            match ports.mode.receive() {
+                // Every mode command counts, in order.
+                Ok(Some(sample)) => core.on_mode_command(&sample, now, &mut events),
+                Ok(None) => break,
+                Err(_) => {
+                    out.receive_errors += 1;
+                    break;
+                }
+            }
+        }
+        loop {
+            match ports.status.receive() {
+                Ok(Some(sample)) => core.on_heartbeat(&sample, now),
+                Ok(None) => break,
+                Err(_) => {
+                    out.receive_errors += 1;
+                    break;
+                }
+            }
+        }
+
+        let mut cycle = core.step(now, sensors, &mut events);
+        let write = io.write(&cycle.actuation);
+        if let Err(e) = write {
+            events(ServoEvent::IoFault(e));
+        }
+
+        cycle.state.seq = seq;
+        cycle.state.t_ns = now;
+        cycle.state.lateness_ns = tick.lateness_ns;
+        cycle.state.skipped_periods = timing.skipped_periods() + tick.skipped;
+        if simulated {
+            cycle.state.flags |= proto::flag::SIMULATED;
+        }
+        cycle.state.compute_ns = now_ns().saturating_sub(now);
+        match ports.state.loan_uninit() {
+            Ok(sample) => {
+                if sample.write_payload(cycle.state).send().is_err() {
+                    out.publish_errors += 1;
+                }
+            }
+            Err(_) => out.publish_errors += 1,
+        }
+        if ports.notifier.notify().is_err() {
+            out.publish_errors += 1;
+        }
+
+        counters
+            .rejected
+            .store(core.commands_rejected(), Ordering::Relaxed);
+        counters
+            .stale
+            .store(core.commands_stale(), Ordering::Relaxed);
+        let done = now_ns();
+        timing.record(&tick, done.saturating_sub(now));
+        if done > timer.next_deadline_ns() {
+            timing.record_overrun();
+        }
+        seq += 1;
+        if seq.is_multiple_of(WINDOW_CYCLES) {
+            let _ = timing.publish_window();
+        }
+    }
+    watch_current_thread(false);
+    if seq > WARMUP_CYCLES {
+        out.allocations_after_start = watched_allocations() - allocations_at_start;
+        out.pool_allocations_after_start = pool_allocations() - pool_at_start;
+        out.minor_faults_after_start = thread_minor_faults() - minor_at_start;
+        out.major_faults_after_start = thread_major_faults() - major_at_start;
+    }
+
+    // Shutdown: torque off, and tell subscribers the servo is off.
+    io.torque_off();
+    let mut last = ServoState {
+        seq,
+        t_ns: now_ns(),
+        mode: ServoMode::Off as u8,
+        faults: core.faults(),
+        ..ServoState::default()
+    };
+    last.commands_rejected = core.commands_rejected();
+    last.commands_stale = core.commands_stale();
+    if let Ok(sample) = ports.state.loan_uninit() {
+        let _ = sample.write_payload(last).send();
+    }
+    let _ = ports.notifier.notify();
+    timing.flush(std::time::Duration::from_secs(2));
+
+    out.rt = Some(report);
+    out.commands_rejected = core.commands_rejected();
+    out.commands_stale = core.commands_stale();
+    out.final_mode = core.mode().name().to_string();
+    out.faults = proto::fault::describe(core.faults())
+        .map(String::from)
+        .collect();
+    Ok(out)
+}

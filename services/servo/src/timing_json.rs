@@ -1,0 +1,69 @@
+//! The timing JSON the servo and the baseline loop write: one shape for both,
+//! so servo/floor ratios come from the same fields.
+
+use crate::ServoError;
+use mbfc_rt::{RtReport, TimingSummary};
+use serde::Serialize;
+use std::path::Path;
+
+/// What only the servo's real-time thread knows at the end of a run.
+#[derive(Debug, Clone, Default, Serialize)]
+pub struct RtOutcome {
+    #[serde(skip)]
+    pub rt: Option<RtReport>,
+    /// Counted from the end of warm-up: calls to the system allocator from
+    /// the real-time thread (must be zero)…
+    pub allocations_after_start: u64,
+    /// …and blocks it took from the preallocated real-time pool (constant
+    /// time, no locks, no syscalls; iceoryx2 takes one per published sample).
+    pub pool_allocations_after_start: u64,
+    pub minor_faults_after_start: u64,
+    pub major_faults_after_start: u64,
+    pub commands_rejected: u64,
+    pub commands_stale: u64,
+    pub publish_errors: u64,
+    pub receive_errors: u64,
+    /// Commands skipped because a newer one was already queued.
+    pub commands_skipped: u64,
+    pub warmup_cycles: u64,
+    pub final_mode: String,
+    pub faults: Vec<String>,
+}
+
+#[derive(Debug, Clone, Serialize)]
+pub struct TimingJson {
+    #[serde(flatten)]
+    pub timing: TimingSummary,
+    pub rt: Option<RtReport>,
+    #[serde(flatten)]
+    pub servo: Option<RtOutcome>,
+}
+
+impl TimingJson {
+    pub fn new(timing: TimingSummary, outcome: RtOutcome) -> Self {
+        TimingJson {
+            timing,
+            rt: outcome.rt.clone(),
+            servo: Some(outcome),
+        }
+    }
+
+    pub fn baseline(timing: TimingSummary, rt: RtReport) -> Self {
+        TimingJson {
+            timing,
+            rt: Some(rt),
+            servo: None,
+        }
+    }
+
+    pub fn to_json(&self) -> String {
+        serde_json::to_string_pretty(self).unwrap_or_default()
+    }
+
+    pub fn write(&self, path: &Path) -> Result<(), ServoError> {
+        std::fs::write(path, self.to_json() + "\n").map_err(|e| ServoError::Output {
+            path: path.to_path_buf(),
+            message: e.to_string(),
+        })
+    }
+}
