@@ -341,7 +341,9 @@ impl DriveStateMachine {
                 }
                 None
             }
-            DriveState::QuickStopActive if self.quick_stop == QuickStopOption::ToSwitchOnDisabled => {
+            DriveState::QuickStopActive
+                if self.quick_stop == QuickStopOption::ToSwitchOnDisabled =>
+            {
                 self.countdown = self.countdown.saturating_sub(1);
                 if self.countdown == 0 {
                     self.state = DriveState::SwitchOnDisabled;

@@ -79,7 +79,10 @@ pub enum FrameError {
 impl fmt::Display for FrameError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match self {
-            FrameError::IdOutOfRange { id, extended: false } => {
+            FrameError::IdOutOfRange {
+                id,
+                extended: false,
+            } => {
                 write!(f, "CAN id {id:#x} does not fit 11 bits (standard frame)")
             }
             FrameError::IdOutOfRange { id, extended: true } => {
@@ -218,6 +221,12 @@ impl CanFrame {
                 len: usize::from(len),
             });
         }
+        // Bytes past `len` are not part of the frame: keep them zero so
+        // equality and hashing only see the payload.
+        let mut data = data;
+        for b in data.iter_mut().skip(usize::from(len)) {
+            *b = 0;
+        }
         if can_id & CAN_ERR_FLAG != 0 {
             return Ok(CanFrame {
                 id: can_id & CAN_ERR_MASK,
@@ -239,16 +248,9 @@ impl CanFrame {
         } else {
             FrameFlags::NONE
         };
-        let mut data = data;
         if can_id & CAN_RTR_FLAG != 0 {
             flags = flags | FrameFlags::RTR;
             data = [0; 8];
-        } else {
-            // Bytes past `len` are not part of the frame: keep them zero so
-            // equality and hashing only see the payload.
-            for b in data.iter_mut().skip(usize::from(len)) {
-                *b = 0;
-            }
         }
         Ok(CanFrame {
             id,
@@ -358,7 +360,11 @@ impl fmt::Debug for CanFrame {
 impl fmt::Display for CanFrame {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         if self.is_extended() || self.is_error() {
-            write!(f, "{:08X}#", self.linux_id() & !(CAN_RTR_FLAG | CAN_EFF_FLAG))?;
+            write!(
+                f,
+                "{:08X}#",
+                self.linux_id() & !(CAN_RTR_FLAG | CAN_EFF_FLAG)
+            )?;
         } else {
             write!(f, "{:03X}#", self.id)?;
         }
@@ -661,12 +667,21 @@ mod tests {
     fn error_frames_decode() {
         for e in [
             BusError::BusOff,
-            BusError::ErrorPassive { tx: true, rx: false },
-            BusError::ErrorWarning { tx: false, rx: true },
+            BusError::ErrorPassive {
+                tx: true,
+                rx: false,
+            },
+            BusError::ErrorWarning {
+                tx: false,
+                rx: true,
+            },
             BusError::NoAck,
             BusError::TxTimeout,
             BusError::LostArbitration { bit: 7 },
-            BusError::Overflow { rx: true, tx: false },
+            BusError::Overflow {
+                rx: true,
+                tx: false,
+            },
             BusError::Protocol {
                 kind: 0x04,
                 location: 0x0A,
@@ -693,7 +708,10 @@ mod tests {
         let f = CanFrame::new_error(err::CRTL, d);
         assert_eq!(
             BusError::from_frame(&f),
-            Some(BusError::ErrorPassive { tx: true, rx: false })
+            Some(BusError::ErrorPassive {
+                tx: true,
+                rx: false
+            })
         );
         assert!(BusError::from_frame(&f).unwrap().is_fault());
         let f = CanFrame::new_error(err::CNT, d);

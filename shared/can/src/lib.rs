@@ -9,26 +9,28 @@
 //!   [`UdpCanBus`] (cannelloni v2 over UDP) and a [`CannelloniHub`];
 //! - [`canopen`]: CiA 301 COB-IDs, NMT, SYNC, EMCY, heartbeat, SDO client;
 //! - [`cia402`]: the drive state machine, both master and drive side;
-//! - [`od`], [`units`]: object indices and SI ↔ drive unit conversions;
+//! - [`od`], [`pdo`], [`units`]: object indices, the torque-mode PDO
+//!   layout, and SI ↔ drive unit conversions;
 //! - [`master`]: [`CanopenMaster`], start-up and the per-cycle exchange;
 //! - [`drive`]: [`VirtualDrive`], a simulated CiA 402 drive node;
 //! - [`trace`]: `candump -L` log writer; [`busload`]: bus-load arithmetic.
 
-//pub mod busload;
+pub mod busload;
 pub mod canopen;
-//pub mod cia402;
-//pub mod drive;
+pub mod cia402;
+pub mod drive;
 pub mod frame;
-//pub mod master;
-//pub mod od;
+pub mod master;
+pub mod od;
+pub mod pdo;
 pub mod time;
-//pub mod trace;
+pub mod trace;
 pub mod transport;
-//pub mod units;
+pub mod units;
 
 pub use canopen::NodeId;
-//pub use drive::VirtualDrive;
+pub use drive::VirtualDrive;
 pub use frame::{BusError, CanFrame};
-//pub use master::{CanFault, CanopenMaster, CycleResult, MAX_AXES};
+pub use master::{CanFault, CanopenMaster, CycleResult, MAX_AXES};
 pub use time::MonoTime;
 pub use transport::{CanBus, CanError, CannelloniHub, HubHandle, SocketCanBus, UdpCanBus};

@@ -150,7 +150,10 @@ mod tests {
         assert_eq!(t.add_micros(500).as_nanos(), 5_500_000);
         assert_eq!(MonoTime::ZERO.nanos_since(t), 0);
         assert_eq!(t - MonoTime::ZERO, Duration::from_millis(5));
-        assert_eq!(MonoTime::from_nanos(u64::MAX).add_nanos(1).as_nanos(), u64::MAX);
+        assert_eq!(
+            MonoTime::from_nanos(u64::MAX).add_nanos(1).as_nanos(),
+            u64::MAX
+        );
         assert_eq!((t + Duration::from_micros(1)).as_nanos(), 5_001_000);
     }
 

@@ -195,8 +195,14 @@ mod tests {
             s.validate().unwrap_err()
         };
         assert_eq!(bad(|s| s.gear_ratio = 0.0), UnitsError::GearRatio(0.0));
-        assert!(matches!(bad(|s| s.rated_torque_nm = -1.0), UnitsError::RatedTorque(_)));
+        assert!(matches!(
+            bad(|s| s.rated_torque_nm = -1.0),
+            UnitsError::RatedTorque(_)
+        ));
         assert_eq!(bad(|s| s.counts_per_rev = 0), UnitsError::CountsPerRev);
-        assert_eq!(bad(|s| s.max_torque_permille = 40000), UnitsError::MaxTorque(40000));
+        assert_eq!(
+            bad(|s| s.max_torque_permille = 40000),
+            UnitsError::MaxTorque(40000)
+        );
     }
 }

@@ -140,14 +140,20 @@ mod tests {
             Some(HeartbeatEvent::BootUp { expected: true })
         );
         assert_eq!(
-            c.on_frame(&heartbeat_frame(n, NmtState::PreOperational), t.add_millis(50)),
+            c.on_frame(
+                &heartbeat_frame(n, NmtState::PreOperational),
+                t.add_millis(50)
+            ),
             Some(HeartbeatEvent::StateChanged {
                 from: Some(NmtState::BootUp),
                 to: NmtState::PreOperational
             })
         );
         assert_eq!(
-            c.on_frame(&heartbeat_frame(n, NmtState::PreOperational), t.add_millis(100)),
+            c.on_frame(
+                &heartbeat_frame(n, NmtState::PreOperational),
+                t.add_millis(100)
+            ),
             None
         );
         let other = NodeId::new(4).unwrap();

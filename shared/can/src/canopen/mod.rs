@@ -485,7 +485,10 @@ mod tests {
             NmtCommand::decode(&CanFrame::new(0, &[0x03, 1]).unwrap()),
             None
         );
-        assert_eq!(NmtCommand::decode(&CanFrame::new(0, &[0x01]).unwrap()), None);
+        assert_eq!(
+            NmtCommand::decode(&CanFrame::new(0, &[0x01]).unwrap()),
+            None
+        );
     }
 
     #[test]
@@ -510,7 +513,10 @@ mod tests {
             decode_heartbeat(&CanFrame::new(0x702, &[0x04]).unwrap()),
             Some((n(2), NmtState::Stopped))
         );
-        assert_eq!(decode_heartbeat(&CanFrame::new(0x702, &[0x33]).unwrap()), None);
+        assert_eq!(
+            decode_heartbeat(&CanFrame::new(0x702, &[0x33]).unwrap()),
+            None
+        );
         assert_eq!(decode_heartbeat(&CanFrame::new(0x702, &[]).unwrap()), None);
     }
 
@@ -542,7 +548,13 @@ mod tests {
         assert_eq!(emcy_description(0x2399), "current");
         assert_eq!(emcy_description(0x8199), "communication");
         assert_eq!(emcy_description(0xFF12), "device specific");
-        assert_eq!(Emergency::decode(&CanFrame::new(0x080, &[0; 8]).unwrap()), None);
-        assert_eq!(Emergency::decode(&CanFrame::new(0x081, &[1]).unwrap()), None);
+        assert_eq!(
+            Emergency::decode(&CanFrame::new(0x080, &[0; 8]).unwrap()),
+            None
+        );
+        assert_eq!(
+            Emergency::decode(&CanFrame::new(0x081, &[1]).unwrap()),
+            None
+        );
     }
 }

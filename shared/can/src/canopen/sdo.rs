@@ -81,7 +81,10 @@ impl SdoData {
         match self.len {
             1 => i32::from(self.bytes[0] as i8),
             2 => i32::from(i16::from_le_bytes([self.bytes[0], self.bytes[1]])),
-            3 => (u32::from_le_bytes([self.bytes[0], self.bytes[1], self.bytes[2], 0]) << 8) as i32 >> 8,
+            3 => {
+                (u32::from_le_bytes([self.bytes[0], self.bytes[1], self.bytes[2], 0]) << 8) as i32
+                    >> 8
+            }
             _ => i32::from_le_bytes(self.bytes),
         }
     }
@@ -130,7 +133,9 @@ impl SdoAbortCode {
             0x0601_0002 => "attempt to write a read only object",
             0x0602_0000 => "object does not exist in the object dictionary",
             0x0604_0041 => "object cannot be mapped to the PDO",
-            0x0604_0042 => "the number and length of the objects to be mapped would exceed PDO length",
+            0x0604_0042 => {
+                "the number and length of the objects to be mapped would exceed PDO length"
+            }
             0x0604_0043 => "general parameter incompatibility",
             0x0604_0047 => "general internal incompatibility in the device",
             0x0606_0000 => "access failed due to a hardware error",
@@ -151,7 +156,9 @@ impl SdoAbortCode {
             0x0800_0022 => {
                 "data cannot be transferred or stored to the application because of the present device state"
             }
-            0x0800_0023 => "object dictionary dynamic generation fails or no object dictionary is present",
+            0x0800_0023 => {
+                "object dictionary dynamic generation fails or no object dictionary is present"
+            }
             0x0800_0024 => "no data available",
             _ => "unknown abort code",
         }
@@ -222,7 +229,9 @@ fn sdo_frame(id: u16, cs: u8, index: u16, sub: u8, payload: [u8; 4]) -> CanFrame
     CanFrame::from_array(
         id,
         8,
-        [cs, m[0], m[1], m[2], payload[0], payload[1], payload[2], payload[3]],
+        [
+            cs, m[0], m[1], m[2], payload[0], payload[1], payload[2], payload[3],
+        ],
     )
 }
 
@@ -485,7 +494,9 @@ impl SdoClient {
         let node = self.node;
         Some(match reply {
             SdoReply::DownloadAck { .. } if !p.upload => Ok(SdoResponse::Downloaded { index, sub }),
-            SdoReply::Upload { data, .. } if p.upload => Ok(SdoResponse::Uploaded { index, sub, data }),
+            SdoReply::Upload { data, .. } if p.upload => {
+                Ok(SdoResponse::Uploaded { index, sub, data })
+            }
             SdoReply::Abort { code, .. } => Err(SdoError::Aborted {
                 node,
                 index,
@@ -569,7 +580,10 @@ mod tests {
             }
         );
         assert_eq!(abort.id(), 0x601);
-        assert_eq!(abort.data(), &[0x80, 0x41, 0x60, 0x00, 0x00, 0x00, 0x04, 0x05]);
+        assert_eq!(
+            abort.data(),
+            &[0x80, 0x41, 0x60, 0x00, 0x00, 0x00, 0x04, 0x05]
+        );
         assert!(!c.is_busy());
         assert!(e.to_string().contains("node 1"));
         assert!(e.to_string().contains("0x6041"));
@@ -578,7 +592,8 @@ mod tests {
     #[test]
     fn client_ignores_foreign_and_stale_replies() {
         let mut c = SdoClient::new(n1(), Duration::from_millis(10));
-        c.download(0x6060, 0, SdoValue::I8(10), MonoTime::ZERO).unwrap();
+        c.download(0x6060, 0, SdoValue::I8(10), MonoTime::ZERO)
+            .unwrap();
         let n2 = NodeId::new(2).unwrap();
         assert_eq!(c.on_frame(&download_response(n2, 0x6060, 0)), None);
         assert_eq!(c.on_frame(&download_response(n1(), 0x1017, 0)), None);
@@ -587,7 +602,10 @@ mod tests {
         assert!(matches!(r, Some(Err(SdoError::Protocol { .. }))));
         c.upload(0x1000, 0, MonoTime::ZERO).unwrap();
         let seg = CanFrame::from_array(0x581, 8, [0x41, 0x00, 0x10, 0, 10, 0, 0, 0]);
-        assert!(matches!(c.on_frame(&seg), Some(Err(SdoError::Protocol { .. }))));
+        assert!(matches!(
+            c.on_frame(&seg),
+            Some(Err(SdoError::Protocol { .. }))
+        ));
     }
 
     #[test]
@@ -607,7 +625,13 @@ mod tests {
         let up = upload_request(n1(), 0x6041, 0);
         assert_eq!(
             decode_request(&up),
-            Some((n1(), SdoRequest::Upload { index: 0x6041, sub: 0 }))
+            Some((
+                n1(),
+                SdoRequest::Upload {
+                    index: 0x6041,
+                    sub: 0
+                }
+            ))
         );
         // Expedited without size indication carries 4 bytes.
         let f = CanFrame::from_array(0x601, 8, [0x22, 0x06, 0x10, 0, 1, 2, 3, 4]);
@@ -640,7 +664,10 @@ mod tests {
                 }
             ))
         );
-        assert_eq!(decode_request(&CanFrame::new(0x601, &[0x40]).unwrap()), None);
+        assert_eq!(
+            decode_request(&CanFrame::new(0x601, &[0x40]).unwrap()),
+            None
+        );
     }
 
     #[test]
@@ -650,6 +677,9 @@ mod tests {
             "object does not exist in the object dictionary"
         );
         assert!(SdoAbortCode(0x0609_0011).to_string().contains("sub-index"));
-        assert_eq!(SdoAbortCode(0x1234_5678).description(), "unknown abort code");
+        assert_eq!(
+            SdoAbortCode(0x1234_5678).description(),
+            "unknown abort code"
+        );
     }
 }

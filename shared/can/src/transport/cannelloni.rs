@@ -67,7 +67,10 @@ impl fmt::Display for CannelloniError {
     fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
         match *self {
             CannelloniError::ShortHeader { len } => {
-                write!(f, "cannelloni packet of {len} bytes is shorter than its header")
+                write!(
+                    f,
+                    "cannelloni packet of {len} bytes is shorter than its header"
+                )
             }
             CannelloniError::BadVersion { version } => {
                 write!(f, "cannelloni packet version {version}, expected {VERSION}")
@@ -79,7 +82,10 @@ impl fmt::Display for CannelloniError {
                 write!(f, "cannelloni packet truncated in frame {index}")
             }
             CannelloniError::BadLength { index, len } => {
-                write!(f, "cannelloni frame {index}: classic frame length {len} > 8")
+                write!(
+                    f,
+                    "cannelloni frame {index}: classic frame length {len} > 8"
+                )
             }
             CannelloniError::BadFrame { index, can_id } => {
                 write!(f, "cannelloni frame {index}: invalid can_id {can_id:#010x}")
@@ -101,7 +107,12 @@ impl std::error::Error for CannelloniError {}
 
 /// Bytes one frame takes on the wire.
 pub fn encoded_frame_len(f: &CanFrame) -> usize {
-    FRAME_BASE_LEN + if f.is_remote() { 0 } else { usize::from(f.len()) }
+    FRAME_BASE_LEN
+        + if f.is_remote() {
+            0
+        } else {
+            usize::from(f.len())
+        }
 }
 
 /// Writes one frame at the start of `out`; returns the bytes written.
@@ -123,7 +134,11 @@ pub fn encode_frame(f: &CanFrame, out: &mut [u8]) -> Result<usize, CannelloniErr
 
 /// Writes a complete packet (header + `frames`) into `out`; returns its
 /// length.
-pub fn encode_packet(seq: u8, frames: &[CanFrame], out: &mut [u8]) -> Result<usize, CannelloniError> {
+pub fn encode_packet(
+    seq: u8,
+    frames: &[CanFrame],
+    out: &mut [u8],
+) -> Result<usize, CannelloniError> {
     let mut w = PacketWriter::new(out)?;
     for f in frames {
         w.push(f)?;
@@ -412,10 +427,13 @@ mod tests {
             Err(CannelloniError::BadOpCode { op_code: 1 })
         );
         let (_, mut it) = decode_packet(&[2, 0, 0, 0, 2, 0, 0, 1, 0, 4, 1, 2]).unwrap();
-        assert_eq!(it.next(), Some(Err(CannelloniError::Truncated { index: 0 })));
+        assert_eq!(
+            it.next(),
+            Some(Err(CannelloniError::Truncated { index: 0 }))
+        );
         assert_eq!(it.next(), None);
-        let (_, mut it) = decode_packet(&[2, 0, 0, 0, 1, 0, 0, 1, 0, 9, 0, 0, 0, 0, 0, 0, 0, 0, 0])
-            .unwrap();
+        let (_, mut it) =
+            decode_packet(&[2, 0, 0, 0, 1, 0, 0, 1, 0, 9, 0, 0, 0, 0, 0, 0, 0, 0, 0]).unwrap();
         assert_eq!(
             it.next(),
             Some(Err(CannelloniError::BadLength { index: 0, len: 9 }))

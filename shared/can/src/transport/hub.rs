@@ -92,7 +92,9 @@ fn run(sock: UdpSocket, members: Vec<SocketAddr>, stop: &AtomicBool, stats: &Hub
             Err(e)
                 if matches!(
                     e.kind(),
-                    io::ErrorKind::WouldBlock | io::ErrorKind::TimedOut | io::ErrorKind::Interrupted
+                    io::ErrorKind::WouldBlock
+                        | io::ErrorKind::TimedOut
+                        | io::ErrorKind::Interrupted
                 ) || e.raw_os_error() == Some(libc::ECONNREFUSED) =>
             {
                 continue;
@@ -162,7 +164,8 @@ mod tests {
     #[test]
     fn hub_forwards_to_all_others() {
         let any: SocketAddr = "127.0.0.1:0".parse().unwrap();
-        let mut nodes: Vec<UdpCanBus> = (0..3).map(|_| UdpCanBus::bind(any, any).unwrap()).collect();
+        let mut nodes: Vec<UdpCanBus> =
+            (0..3).map(|_| UdpCanBus::bind(any, any).unwrap()).collect();
         let addrs: Vec<SocketAddr> = nodes.iter().map(|n| n.local_addr()).collect();
         let hub = CannelloniHub::spawn(any, &addrs).unwrap();
         for n in &mut nodes {
@@ -171,17 +174,29 @@ mod tests {
         let f = CanFrame::new(0x80, &[]).unwrap();
         nodes[0].send(&f).unwrap();
         for n in &mut nodes[1..] {
-            assert_eq!(n.recv_until(MonoTime::now().add_millis(200)).unwrap(), Some(f));
+            assert_eq!(
+                n.recv_until(MonoTime::now().add_millis(200)).unwrap(),
+                Some(f)
+            );
         }
         assert_eq!(nodes[0].try_recv().unwrap(), None);
         let g = CanFrame::new(0x181, &[1]).unwrap();
         nodes[2].send(&g).unwrap();
         for n in &mut nodes[..2] {
-            assert_eq!(n.recv_until(MonoTime::now().add_millis(200)).unwrap(), Some(g));
+            assert_eq!(
+                n.recv_until(MonoTime::now().add_millis(200)).unwrap(),
+                Some(g)
+            );
         }
         assert_eq!(nodes[1].stats().rx_seq_gaps, 0);
+        // The hub counts after sending: give it a moment.
+        let until = MonoTime::now().add_millis(1000);
+        while hub.stats().forwarded.load(Ordering::Relaxed) < 4 && MonoTime::now() < until {
+            std::thread::yield_now();
+        }
         assert_eq!(hub.stats().received.load(Ordering::Relaxed), 2);
         assert_eq!(hub.stats().forwarded.load(Ordering::Relaxed), 4);
+        assert_eq!(hub.stats().dropped.load(Ordering::Relaxed), 0);
         hub.stop();
     }
 }

@@ -177,7 +177,10 @@ impl fmt::Display for CanError {
             ),
             CanError::ErrorPassive { bus, frame } => {
                 let what = BusError::from_frame(frame).unwrap_or(BusError::BusError);
-                write!(f, "{bus}: {what} (many bus errors; check wiring and termination)")
+                write!(
+                    f,
+                    "{bus}: {what} (many bus errors; check wiring and termination)"
+                )
             }
             CanError::NoAck { bus, .. } => write!(
                 f,

@@ -33,8 +33,7 @@ impl SocketCanBus {
             os_error: None,
         })?;
         probe_af_can(ifname, name)?;
-        let sock =
-            CanSocket::open(ifname).map_err(|e| open_error(ifname, name, "open", e))?;
+        let sock = CanSocket::open(ifname).map_err(|e| open_error(ifname, name, "open", e))?;
         sock.set_nonblocking(true)
             .map_err(|e| CanError::io(name, "set O_NONBLOCK", e))?;
         sock.set_error_filter(socketcan::id::ERR_MASK_ALL)
@@ -61,7 +60,12 @@ fn probe_af_can(ifname: &str, name: BusName) -> Result<(), CanError> {
         )
     };
     if fd < 0 {
-        return Err(open_error(ifname, name, "socket(AF_CAN)", io::Error::last_os_error()));
+        return Err(open_error(
+            ifname,
+            name,
+            "socket(AF_CAN)",
+            io::Error::last_os_error(),
+        ));
     }
     // SAFETY: `fd` is a socket we own and do not use afterwards.
     unsafe { libc::close(fd) };

@@ -283,7 +283,7 @@ mod tests {
     fn pair() -> (UdpCanBus, UdpCanBus) {
         let any: SocketAddr = "127.0.0.1:0".parse().unwrap();
         let mut a = UdpCanBus::bind(any, any).unwrap();
-        let mut b = UdpCanBus::bind(any, a.local_addr()).unwrap();
+        let b = UdpCanBus::bind(any, a.local_addr()).unwrap();
         a.set_peer(b.local_addr());
         (a, b)
     }

@@ -1,0 +1,516 @@
+//! The master against virtual drives over a real cannelloni/UDP bus on
+//! loopback: start-up SDO sequence, enable → run → fault → reset, and every
+//! fault the cyclic exchange must report. No timing assertions; deadlines
+//! are generous.
+
+mod common;
+
+use std::time::Duration;
+
+use common::{DriveNode, hub, node, pair, scaling};
+use mbfc_can::canopen::NmtCommand;
+use mbfc_can::cia402::DriveState;
+use mbfc_can::drive::DriveFeedback;
+use mbfc_can::frame::BusError;
+use mbfc_can::master::{AxisConfig, CanFault, CanopenMaster, CycleResult, MasterConfig};
+use mbfc_can::pdo::FeedbackLayout;
+use mbfc_can::transport::{CanBus, UdpCanBus};
+use mbfc_can::{MAX_AXES, MonoTime};
+
+type Log = Vec<(bool, u16, u8, u32)>;
+
+fn w(index: u16, sub: u8, v: u32) -> (bool, u16, u8, u32) {
+    (true, index, sub, v)
+}
+
+/// The start-up SDOs a drive must see, written out by hand.
+fn expected_log(id: u8, layout: FeedbackLayout) -> Log {
+    let n = u32::from(id);
+    let mut v = vec![
+        w(0x6040, 0, 0),
+        w(0x6071, 0, 0),
+        w(0x6060, 0, 10),
+        // RPDO1: controlword + target torque, every SYNC.
+        w(0x1400, 1, 0x8000_0200 + n),
+        w(0x1600, 0, 0),
+        w(0x1600, 1, 0x6040_0010),
+        w(0x1600, 2, 0x6071_0010),
+        w(0x1600, 0, 2),
+        w(0x1400, 2, 1),
+        w(0x1400, 1, 0x200 + n),
+        w(0x1401, 1, 0x8000_0300 + n),
+        w(0x1402, 1, 0x8000_0400 + n),
+        w(0x1403, 1, 0x8000_0500 + n),
+        // TPDO1.
+        w(0x1800, 1, 0x8000_0180 + n),
+        w(0x1A00, 0, 0),
+        w(0x1A00, 1, 0x6041_0010),
+        w(0x1A00, 2, 0x6064_0020),
+    ];
+    match layout {
+        FeedbackLayout::Torque => v.extend([
+            w(0x1A00, 3, 0x6077_0010),
+            w(0x1A00, 0, 3),
+            w(0x1800, 2, 1),
+            w(0x1800, 1, 0x180 + n),
+            w(0x1801, 1, 0x8000_0280 + n),
+        ]),
+        FeedbackLayout::Velocity => v.extend([
+            w(0x1A00, 0, 2),
+            w(0x1800, 2, 1),
+            w(0x1800, 1, 0x180 + n),
+            w(0x1801, 1, 0x8000_0280 + n),
+            w(0x1A01, 0, 0),
+            w(0x1A01, 1, 0x606C_0020),
+            w(0x1A01, 0, 1),
+            w(0x1801, 2, 1),
+            w(0x1801, 1, 0x280 + n),
+        ]),
+    }
+    v.extend([
+        w(0x1802, 1, 0x8000_0380 + n),
+        w(0x1803, 1, 0x8000_0480 + n),
+        w(0x1006, 0, 1000),
+        w(0x1017, 0, 50),
+        (false, 0x6061, 0, 10),
+        (false, 0x6076, 0, 2000),
+    ]);
+    v
+}
+
+fn drive_log(d: &DriveNode) -> Log {
+    d.with(|drive, _| {
+        drive
+            .sdo_log()
+            .map(|r| {
+                assert_eq!(r.abort, None, "{:#06x}:{} aborted", r.index, r.sub);
+                (r.write, r.index, r.sub, r.data.as_u32())
+            })
+            .collect()
+    })
+}
+
+fn axis(id: u8, feedback: FeedbackLayout) -> AxisConfig {
+    AxisConfig {
+        node: node(id),
+        scaling: scaling(),
+        feedback,
+    }
+}
+
+fn one_cycle(m: &mut CanopenMaster, bus: &mut UdpCanBus, torques: &[f64; MAX_AXES]) -> CycleResult {
+    let now = MonoTime::now();
+    let r = m.cycle(bus, now, now.add_millis(20), torques);
+    std::thread::sleep(Duration::from_micros(500));
+    r
+}
+
+/// Runs cycles until `pred` holds (at most `max` cycles); returns every
+/// fault seen and the last result.
+fn run_until(
+    m: &mut CanopenMaster,
+    bus: &mut UdpCanBus,
+    torques: &[f64; MAX_AXES],
+    max: usize,
+    mut pred: impl FnMut(&CycleResult, &[CanFault]) -> bool,
+) -> (Vec<CanFault>, CycleResult) {
+    let mut faults = Vec::new();
+    for _ in 0..max {
+        let r = one_cycle(m, bus, torques);
+        faults.extend(r.faults.iter().copied());
+        if pred(&r, &faults) {
+            return (faults, r);
+        }
+    }
+    panic!("condition not reached in {max} cycles; faults: {faults:?}");
+}
+
+struct Rig {
+    master: CanopenMaster,
+    bus: UdpCanBus,
+    drive: DriveNode,
+}
+
+fn started_rig(cfg: impl FnOnce(&mut MasterConfig)) -> Rig {
+    let (mut bus, dbus) = pair();
+    let drive = DriveNode::spawn(DriveNode::new_drive(1), dbus);
+    let mut c = MasterConfig::new(vec![axis(1, FeedbackLayout::Torque)]);
+    cfg(&mut c);
+    let mut master = CanopenMaster::new(&c).unwrap();
+    master.start_up(&mut bus).unwrap();
+    Rig { master, bus, drive }
+}
+
+fn enable(r: &mut Rig) {
+    r.master.enable();
+    run_until(&mut r.master, &mut r.bus, &[0.0; MAX_AXES], 200, |c, _| {
+        c.all_enabled()
+    });
+}
+
+#[test]
+fn startup_sequence_over_udp_pair() {
+    let r = started_rig(|_| {});
+    assert!(r.master.is_started());
+    assert_eq!(drive_log(&r.drive), expected_log(1, FeedbackLayout::Torque));
+    r.drive.with(|d, _| {
+        assert_eq!(
+            d.nmt_state(),
+            Some(mbfc_can::canopen::NmtState::Operational)
+        );
+        assert_eq!(d.mode(), 10);
+        assert_eq!(d.state(), DriveState::SwitchOnDisabled);
+    });
+    // The plan the master reports is what the drive received.
+    let plan: Vec<_> = r.master.startup_plan(0).unwrap().steps().collect();
+    assert_eq!(plan.len(), expected_log(1, FeedbackLayout::Torque).len());
+}
+
+#[test]
+fn startup_sequence_through_hub_two_drives() {
+    let (_hub, mut buses) = hub(3);
+    let b2 = buses.pop().unwrap();
+    let b1 = buses.pop().unwrap();
+    let mut mbus = buses.pop().unwrap();
+    let d1 = DriveNode::spawn(DriveNode::new_drive(1), b1);
+    let d2 = DriveNode::spawn(DriveNode::new_drive(2), b2);
+    let cfg = MasterConfig::new(vec![
+        axis(1, FeedbackLayout::Torque),
+        axis(2, FeedbackLayout::Velocity),
+    ]);
+    let mut m = CanopenMaster::new(&cfg).unwrap();
+    m.start_up(&mut mbus).unwrap();
+    assert_eq!(drive_log(&d1), expected_log(1, FeedbackLayout::Torque));
+    assert_eq!(drive_log(&d2), expected_log(2, FeedbackLayout::Velocity));
+
+    d1.with(|d, _| {
+        d.set_feedback(DriveFeedback {
+            position_rad: 0.5,
+            velocity_rad_s: 0.0,
+            torque_nm: 3.0,
+        })
+    });
+    d2.with(|d, _| {
+        d.set_feedback(DriveFeedback {
+            position_rad: -0.25,
+            velocity_rad_s: 1.5,
+            torque_nm: 0.0,
+        })
+    });
+    m.enable();
+    let torques = [20.0, -40.0, 0.0, 0.0];
+    let (_, r) = run_until(&mut m, &mut mbus, &torques, 300, |c, _| {
+        c.all_enabled() && c.all_fresh() && c.axes()[1].target_torque_permille != 0
+    });
+    let a = r.axes();
+    assert!((a[0].position_rad - 0.5).abs() < 1e-4, "{:?}", a[0]);
+    assert!((a[0].torque_nm.unwrap() - 3.0).abs() < 0.11);
+    assert_eq!(a[0].velocity_rad_s, None);
+    assert!((a[1].position_rad + 0.25).abs() < 1e-4);
+    assert!((a[1].velocity_rad_s.unwrap() - 1.5).abs() < 1e-3);
+    assert_eq!(a[1].torque_nm, None);
+    assert_eq!(a[1].target_torque_permille, -200);
+    // One more cycle so the drives apply the RPDO on the next SYNC.
+    run_until(&mut m, &mut mbus, &torques, 100, |_, _| {
+        d2.with(|d, _| d.torque_command_nm() != 0.0)
+    });
+    d1.with(|d, _| assert!((d.torque_command_nm() - 20.0).abs() < 1e-9));
+    d2.with(|d, _| assert!((d.torque_command_nm() + 40.0).abs() < 1e-9));
+}
+
+#[test]
+fn enable_run_fault_reset_cycle() {
+    let mut r = started_rig(|_| {});
+    enable(&mut r);
+    // Run: torque reaches the drive, feedback reaches the master.
+    let torques = [12.4, 0.0, 0.0, 0.0];
+    for k in 0..50 {
+        let pos = 0.01 * f64::from(k);
+        r.drive.with(|d, _| {
+            d.set_feedback(DriveFeedback {
+                position_rad: pos,
+                velocity_rad_s: 0.1,
+                torque_nm: 12.4,
+            })
+        });
+        let c = one_cycle(&mut r.master, &mut r.bus, &torques);
+        assert!(c.faults.is_empty(), "{:?}", c.faults);
+        assert_eq!(c.axes()[0].target_torque_permille, 62);
+        if c.axes()[0].fresh {
+            assert!((c.axes()[0].position_rad - pos).abs() < 1e-4);
+        }
+    }
+    r.drive.with(|d, _| {
+        assert_eq!(d.target_torque_permille(), 62);
+        assert!((d.torque_command_nm() - 12.4).abs() < 1e-9);
+        assert!(d.sync_count() >= 50);
+    });
+
+    // Fault: over-current EMCY, drive goes to Fault. The EMCY may arrive
+    // after the TPDO of the same SYNC, i.e. in the next cycle.
+    r.drive.with(|d, out| d.inject_emergency(0x2310, true, out));
+    let (faults, c) = run_until(&mut r.master, &mut r.bus, &torques, 100, |_, f| {
+        f.iter().any(|x| matches!(x, CanFault::DriveFault { .. }))
+            && f.iter().any(|x| matches!(x, CanFault::Emergency { .. }))
+    });
+    assert!(
+        faults.iter().any(|f| matches!(
+            f,
+            CanFault::Emergency { node: n, emcy } if *n == node(1) && emcy.code == 0x2310
+        )),
+        "{faults:?}"
+    );
+    assert_eq!(c.axes()[0].target_torque_permille, 0);
+    r.drive.with(|d, _| {
+        assert_eq!(d.state(), DriveState::Fault);
+        assert_eq!(d.torque_command_nm(), 0.0);
+    });
+    let shown = faults
+        .iter()
+        .map(|f| f.to_string())
+        .collect::<Vec<_>>()
+        .join("; ");
+    assert!(shown.contains("node 1"), "{shown}");
+    assert!(shown.contains("continuous over-current"), "{shown}");
+
+    // Fault reset → Switch on disabled, then enable again.
+    r.master.fault_reset();
+    let (faults, _) = run_until(&mut r.master, &mut r.bus, &torques, 200, |c, _| {
+        c.axes()[0].state == Some(DriveState::SwitchOnDisabled)
+    });
+    assert!(faults.is_empty(), "{faults:?}");
+    r.drive
+        .with(|d, _| assert_eq!(d.state(), DriveState::SwitchOnDisabled));
+    enable(&mut r);
+    run_until(&mut r.master, &mut r.bus, &torques, 50, |_, _| {
+        r.drive.with(|d, _| d.torque_command_nm() != 0.0)
+    });
+}
+
+#[test]
+fn quick_stop_and_disable() {
+    let mut r = started_rig(|_| {});
+    enable(&mut r);
+    r.master.quick_stop();
+    run_until(&mut r.master, &mut r.bus, &[5.0; MAX_AXES], 200, |c, _| {
+        c.axes()[0].state == Some(DriveState::SwitchOnDisabled)
+    });
+    enable(&mut r);
+    r.master.disable();
+    run_until(&mut r.master, &mut r.bus, &[5.0; MAX_AXES], 200, |c, _| {
+        c.axes()[0].state == Some(DriveState::SwitchOnDisabled)
+            && c.axes()[0].target_torque_permille == 0
+    });
+    r.master.shutdown(&mut r.bus).unwrap();
+}
+
+#[test]
+fn three_missed_tpdos_are_reported_once() {
+    let mut r = started_rig(|_| {});
+    enable(&mut r);
+    r.drive.with(|d, _| d.inject_drop_tpdos(5));
+    let (faults, _) = run_until(&mut r.master, &mut r.bus, &[0.0; MAX_AXES], 100, |c, f| {
+        !f.is_empty() && c.all_fresh()
+    });
+    assert_eq!(
+        faults,
+        vec![CanFault::TpdoMissing {
+            node: node(1),
+            cycles: 3
+        }]
+    );
+}
+
+#[test]
+fn late_tpdos_count_as_missing() {
+    let mut r = started_rig(|_| {});
+    r.drive.with(|d, _| d.set_tpdo_delay(15_000_000));
+    let mut late = 0;
+    let mut faults = Vec::new();
+    for _ in 0..20 {
+        let now = MonoTime::now();
+        let c = r
+            .master
+            .cycle(&mut r.bus, now, now.add_millis(2), &[0.0; MAX_AXES]);
+        late += c.late_tpdos;
+        faults.extend(c.faults.iter().copied());
+        std::thread::sleep(Duration::from_millis(3));
+    }
+    assert!(late > 0);
+    assert!(faults.contains(&CanFault::TpdoMissing {
+        node: node(1),
+        cycles: 3
+    }));
+}
+
+#[test]
+fn emergency_without_fault_is_reported() {
+    let mut r = started_rig(|_| {});
+    r.drive
+        .with(|d, out| d.inject_emergency(0x4310, false, out));
+    let (faults, _) = run_until(&mut r.master, &mut r.bus, &[0.0; MAX_AXES], 100, |_, f| {
+        !f.is_empty()
+    });
+    match faults[0] {
+        CanFault::Emergency { node: n, emcy } => {
+            assert_eq!(n, node(1));
+            assert_eq!(emcy.code, 0x4310);
+            assert_eq!(emcy.description(), "excess temperature drive");
+        }
+        f => panic!("{f:?}"),
+    }
+}
+
+#[test]
+fn heartbeat_loss_is_reported() {
+    let mut r = started_rig(|c| {
+        c.producer_heartbeat_ms = 10;
+        c.heartbeat_timeout_ms = 40;
+    });
+    // Heartbeats flow: a few hundred cycles without fault.
+    for _ in 0..100 {
+        let c = one_cycle(&mut r.master, &mut r.bus, &[0.0; MAX_AXES]);
+        assert!(c.faults.is_empty(), "{:?}", c.faults);
+    }
+    r.drive.with(|d, _| d.set_heartbeat_enabled(false));
+    let (faults, _) = run_until(&mut r.master, &mut r.bus, &[0.0; MAX_AXES], 5000, |_, f| {
+        !f.is_empty()
+    });
+    assert_eq!(faults, vec![CanFault::HeartbeatLost { node: node(1) }]);
+}
+
+#[test]
+fn bus_off_error_frames_are_reported() {
+    let mut r = started_rig(|_| {});
+    r.drive
+        .with(|d, out| d.inject_bus_error(BusError::BusOff, out));
+    let (faults, _) = run_until(&mut r.master, &mut r.bus, &[0.0; MAX_AXES], 100, |_, f| {
+        !f.is_empty()
+    });
+    assert!(matches!(faults[0], CanFault::BusOff { .. }), "{faults:?}");
+    assert_eq!(faults[0].node(), None);
+    r.drive.with(|d, out| {
+        d.inject_bus_error(
+            BusError::ErrorPassive {
+                tx: true,
+                rx: false,
+            },
+            out,
+        );
+        d.inject_bus_error(BusError::NoAck, out);
+        // A warning is a diagnostic, not a fault.
+        d.inject_bus_error(
+            BusError::ErrorWarning {
+                tx: true,
+                rx: false,
+            },
+            out,
+        );
+    });
+    let (faults, _) = run_until(&mut r.master, &mut r.bus, &[0.0; MAX_AXES], 100, |_, f| {
+        f.len() >= 2
+    });
+    assert!(
+        matches!(faults[0], CanFault::ErrorPassive { .. }),
+        "{faults:?}"
+    );
+    assert!(matches!(faults[1], CanFault::NoAck { .. }), "{faults:?}");
+    for _ in 0..5 {
+        let c = one_cycle(&mut r.master, &mut r.bus, &[0.0; MAX_AXES]);
+        assert!(c.faults.is_empty(), "{:?}", c.faults);
+    }
+}
+
+#[test]
+fn unexpected_boot_up_is_reported() {
+    let mut r = started_rig(|_| {});
+    enable(&mut r);
+    // The drive reboots (as after a power glitch): boot-up, PDOs back to
+    // defaults, so the TPDOs stop too.
+    r.drive.with(|d, out| {
+        d.on_frame(
+            &NmtCommand::ResetCommunication.frame(None),
+            MonoTime::now(),
+            out,
+        )
+    });
+    let (faults, _) = run_until(&mut r.master, &mut r.bus, &[0.0; MAX_AXES], 100, |_, f| {
+        f.iter().any(|x| matches!(x, CanFault::TpdoMissing { .. }))
+    });
+    assert_eq!(faults[0], CanFault::UnexpectedBootUp { node: node(1) });
+    assert_eq!(
+        faults[1],
+        CanFault::TpdoMissing {
+            node: node(1),
+            cycles: 3
+        }
+    );
+}
+
+#[test]
+fn nmt_state_other_than_operational_is_reported() {
+    let mut r = started_rig(|c| c.producer_heartbeat_ms = 10);
+    r.drive
+        .with(|d, out| d.on_frame(&NmtCommand::Stop.frame(None), MonoTime::now(), out));
+    let (faults, _) = run_until(&mut r.master, &mut r.bus, &[0.0; MAX_AXES], 2000, |_, f| {
+        f.iter()
+            .any(|x| matches!(x, CanFault::NotOperational { .. }))
+            && f.iter().any(|x| matches!(x, CanFault::TpdoMissing { .. }))
+    });
+    assert!(faults.contains(&CanFault::NotOperational {
+        node: node(1),
+        state: mbfc_can::canopen::NmtState::Stopped
+    }));
+    assert!(faults.contains(&CanFault::TpdoMissing {
+        node: node(1),
+        cycles: 3
+    }));
+}
+
+#[test]
+fn startup_fails_cleanly_without_drive() {
+    let (mut bus, _silent) = pair();
+    let mut c = MasterConfig::new(vec![axis(7, FeedbackLayout::Torque)]);
+    c.boot_timeout_ms = 50;
+    let mut m = CanopenMaster::new(&c).unwrap();
+    let e = m.start_up(&mut bus).unwrap_err();
+    assert!(e.to_string().contains("node 7"), "{e}");
+    assert!(e.to_string().contains("boot-up"), "{e}");
+    // No reset: the first SDO times out instead, naming the object.
+    c.reset = mbfc_can::master::StartupReset::None;
+    c.sdo_timeout_ms = 20;
+    let mut m = CanopenMaster::new(&c).unwrap();
+    let e = m.start_up(&mut bus).unwrap_err();
+    assert!(e.to_string().contains("0x6040"), "{e}");
+    assert!(e.to_string().contains("timed out"), "{e}");
+    drop(bus.flush());
+}
+
+#[test]
+fn startup_detects_rated_torque_mismatch() {
+    let (mut bus, dbus) = pair();
+    let _d = DriveNode::spawn(DriveNode::new_drive(1), dbus);
+    let mut a = axis(1, FeedbackLayout::Torque);
+    a.scaling.rated_torque_nm = 2.5;
+    let mut m = CanopenMaster::new(&MasterConfig::new(vec![a])).unwrap();
+    let e = m.start_up(&mut bus).unwrap_err();
+    assert!(e.to_string().contains("2000 mN·m"), "{e}");
+    assert!(e.to_string().contains("2500 mN·m"), "{e}");
+}
+
+#[test]
+fn batched_master_endpoint_works() {
+    // One datagram per cycle for SYNC, and one for all RPDOs.
+    let (mut bus, dbus) = pair();
+    bus.set_batching(true);
+    let drive = DriveNode::spawn(DriveNode::new_drive(1), dbus);
+    let mut m =
+        CanopenMaster::new(&MasterConfig::new(vec![axis(1, FeedbackLayout::Torque)])).unwrap();
+    m.start_up(&mut bus).unwrap();
+    assert_eq!(drive_log(&drive), expected_log(1, FeedbackLayout::Torque));
+    m.enable();
+    run_until(&mut m, &mut bus, &[1.0; MAX_AXES], 200, |c, _| {
+        c.all_enabled()
+    });
+    assert!(bus.stats().tx_frames > bus.stats().tx_packets / 2);
+}

@@ -1,0 +1,161 @@
+//! The per-cycle path allocates nothing: `CanopenMaster::cycle` (SYNC, PDO
+//! encode/decode, fault detection) and the virtual drives' SYNC/RPDO/poll
+//! handling, counted with a global allocator while 2000 cycles run over an
+//! in-process bus.
+
+use std::alloc::{GlobalAlloc, Layout, System};
+use std::cell::Cell;
+use std::collections::VecDeque;
+
+use mbfc_can::canopen::NodeId;
+use mbfc_can::drive::{DriveFeedback, Outbox, VirtualDrive, VirtualDriveConfig};
+use mbfc_can::master::{AxisConfig, CanopenMaster, MasterConfig};
+use mbfc_can::pdo::FeedbackLayout;
+use mbfc_can::transport::{CanBus, CanError};
+use mbfc_can::units::AxisScaling;
+use mbfc_can::{CanFrame, MAX_AXES, MonoTime};
+
+struct Counting;
+
+thread_local! {
+    static COUNTING: Cell<bool> = const { Cell::new(false) };
+    static ALLOCS: Cell<u64> = const { Cell::new(0) };
+}
+
+unsafe impl GlobalAlloc for Counting {
+    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
+        if COUNTING.with(|c| c.get()) {
+            ALLOCS.with(|a| a.set(a.get() + 1));
+        }
+        unsafe { System.alloc(l) }
+    }
+    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        unsafe { System.dealloc(p, l) }
+    }
+    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
+        if COUNTING.with(|c| c.get()) {
+            ALLOCS.with(|a| a.set(a.get() + 1));
+        }
+        unsafe { System.realloc(p, l, n) }
+    }
+}
+
+#[global_allocator]
+static GLOBAL: Counting = Counting;
+
+/// Drives on the same thread: every frame sent reaches every drive at
+/// once, their answers queue for the master.
+struct SimBus {
+    drives: Vec<VirtualDrive>,
+    rx: VecDeque<CanFrame>,
+    out: Outbox,
+}
+
+impl SimBus {
+    fn pump(&mut self, f: Option<&CanFrame>) {
+        let now = MonoTime::now();
+        for d in &mut self.drives {
+            if let Some(f) = f {
+                d.on_frame(f, now, &mut self.out);
+            }
+            d.poll(now, &mut self.out);
+        }
+        for f in self.out.as_slice() {
+            // Within the reserved capacity: no allocation.
+            assert!(self.rx.len() < self.rx.capacity());
+            self.rx.push_back(*f);
+        }
+        self.out.clear();
+    }
+}
+
+impl CanBus for SimBus {
+    fn send(&mut self, f: &CanFrame) -> Result<(), CanError> {
+        self.pump(Some(f));
+        Ok(())
+    }
+    fn recv_until(&mut self, deadline: MonoTime) -> Result<Option<CanFrame>, CanError> {
+        loop {
+            if let Some(f) = self.try_recv()? {
+                return Ok(Some(f));
+            }
+            if MonoTime::now() >= deadline {
+                return Ok(None);
+            }
+            std::hint::spin_loop();
+        }
+    }
+    fn try_recv(&mut self) -> Result<Option<CanFrame>, CanError> {
+        if self.rx.is_empty() {
+            self.pump(None);
+        }
+        Ok(self.rx.pop_front())
+    }
+    fn as_raw_fd(&self) -> i32 {
+        -1
+    }
+}
+
+#[test]
+fn cycle_and_drive_do_not_allocate() {
+    let scaling = AxisScaling {
+        gear_ratio: 160.0,
+        rated_torque_nm: 1.5,
+        counts_per_rev: 1 << 17,
+        max_torque_permille: 3000,
+    };
+    let layouts = [FeedbackLayout::Torque, FeedbackLayout::Velocity];
+    let axes: Vec<AxisConfig> = (1..=2u8)
+        .map(|i| AxisConfig {
+            node: NodeId::new(i).unwrap(),
+            scaling,
+            feedback: layouts[usize::from(i - 1)],
+        })
+        .collect();
+    let mut bus = SimBus {
+        drives: axes
+            .iter()
+            .map(|a| VirtualDrive::new(VirtualDriveConfig::new(a.node, scaling)).unwrap())
+            .collect(),
+        rx: VecDeque::with_capacity(4096),
+        out: Outbox::new(),
+    };
+    let mut out = Outbox::new();
+    for d in &mut bus.drives {
+        d.power_on(MonoTime::now(), &mut out);
+    }
+    out.clear();
+    let mut cfg = MasterConfig::new(axes);
+    cfg.producer_heartbeat_ms = 5;
+    cfg.heartbeat_timeout_ms = 1000;
+    let mut m = CanopenMaster::new(&cfg).unwrap();
+    m.start_up(&mut bus).unwrap();
+    m.enable();
+    let torques = [30.0, -12.0, 0.0, 0.0];
+
+    COUNTING.with(|c| c.set(true));
+    let mut enabled = 0;
+    let mut faults = 0;
+    for k in 0..2000 {
+        for d in &mut bus.drives {
+            d.set_feedback(DriveFeedback {
+                position_rad: f64::from(k) * 1e-3,
+                velocity_rad_s: 1.0,
+                torque_nm: 5.0,
+            });
+        }
+        let now = MonoTime::now();
+        let r = m.cycle(&mut bus, now, now.add_millis(5), &torques);
+        faults += r.faults.len();
+        if r.all_enabled() {
+            enabled += 1;
+        }
+    }
+    COUNTING.with(|c| c.set(false));
+    let allocs = ALLOCS.with(|a| a.get());
+    assert_eq!(allocs, 0, "allocations in the cycle path");
+    assert_eq!(faults, 0);
+    assert!(enabled > 1900, "{enabled}");
+    assert!((bus.drives[0].torque_command_nm() - 30.0).abs() < 0.01);
+    assert_eq!(MAX_AXES, 4);
+}
