@@ -61,3 +61,206 @@ pub fn run_mbfc(args: &[&str]) -> std::process::Output {
         .output()
         .expect("run mbfc")
 }
+
+/// A domain name no other test (or running system) uses.
+pub fn unique_domain(tag: &str) -> String {
+    use std::sync::atomic::{AtomicU32, Ordering};
+    static N: AtomicU32 = AtomicU32::new(0);
+    let tag: String = tag
+        .chars()
+        .filter(|c| c.is_ascii_alphanumeric())
+        .take(16)
+        .collect();
+    format!(
+        "t{}{}n{}",
+        std::process::id(),
+        tag,
+        N.fetch_add(1, Ordering::Relaxed)
+    )
+}
+
+/// A child process that is killed if the test ends without reaping it.
+pub struct Process {
+    pub child: std::process::Child,
+    pub log: PathBuf,
+}
+
+impl Process {
+    /// `mbfc args…` from the workspace root, stdout and stderr into `log`.
+    pub fn spawn(args: &[&str], log: &Path) -> Process {
+        let out = std::fs::File::create(log).expect("create log");
+        let err = out.try_clone().expect("clone log handle");
+        let child = Command::new(mbfc_bin())
+            .args(args)
+            .current_dir(workspace_root())
+            .stdout(out)
+            .stderr(err)
+            .spawn()
+            .expect("spawn mbfc");
+        Process {
+            child,
+            log: log.to_path_buf(),
+        }
+    }
+
+    pub fn pid(&self) -> i32 {
+        self.child.id() as i32
+    }
+
+    pub fn signal(&self, sig: i32) {
+        // SAFETY: plain syscall on our own child.
+        unsafe { libc::kill(self.pid(), sig) };
+    }
+
+    /// Wait up to `timeout` for the exit status.
+    pub fn wait_timeout(
+        &mut self,
+        timeout: std::time::Duration,
+    ) -> Option<std::process::ExitStatus> {
+        let until = std::time::Instant::now() + timeout;
+        loop {
+            if let Ok(Some(status)) = self.child.try_wait() {
+                return Some(status);
+            }
+            if std::time::Instant::now() >= until {
+                return None;
+            }
+            std::thread::sleep(std::time::Duration::from_millis(10));
+        }
+    }
+
+    pub fn log_text(&self) -> String {
+        std::fs::read_to_string(&self.log).unwrap_or_default()
+    }
+}
+
+impl Drop for Process {
+    fn drop(&mut self) {
+        if let Ok(None) = self.child.try_wait() {
+            let _ = self.child.kill();
+            let _ = self.child.wait();
+        }
+    }
+}
+
+/// The test process standing in for the supervisor and the master: it
+/// publishes heartbeats, mode requests and force commands, and reads the
+/// servo's state, through the same services the real processes use.
+pub mod harness {
+    use iceoryx2::port::publisher::Publisher;
+    use iceoryx2::port::subscriber::Subscriber;
+    use iceoryx2::prelude::*;
+    use mbfc_protocol as proto;
+    use mbfc_protocol::{
+        ForceCommand, ModeCommand, ModeRequest, ServoState, SupervisorStatus, SystemState,
+    };
+
+    pub struct Harness {
+        _node: Node<ipc::Service>,
+        status: Publisher<ipc::Service, SupervisorStatus, ()>,
+        mode: Publisher<ipc::Service, ModeCommand, ()>,
+        force: Publisher<ipc::Service, ForceCommand, ()>,
+        state: Subscriber<ipc::Service, ServoState, ()>,
+        seq: u64,
+    }
+
+    impl Harness {
+        pub fn new(domain: &str) -> Harness {
+            let cfg = proto::ipc_config(domain).expect("domain");
+            let node = proto::create_node(&cfg, "mbfc-test-harness").expect("node");
+            let status = proto::open_topic::<SupervisorStatus>(&node, &proto::SUPERVISOR_STATUS)
+                .expect("status service")
+                .publisher_builder()
+                .create()
+                .expect("status publisher");
+            let mode = proto::open_topic::<ModeCommand>(&node, &proto::MODE_COMMAND)
+                .expect("mode service")
+                .publisher_builder()
+                .create()
+                .expect("mode publisher");
+            let force = proto::open_topic::<ForceCommand>(&node, &proto::FORCE_COMMAND)
+                .expect("force service")
+                .publisher_builder()
+                .create()
+                .expect("force publisher");
+            let state = proto::open_topic::<ServoState>(&node, &proto::SERVO_STATE)
+                .expect("state service")
+                .subscriber_builder()
+                .buffer_size(proto::SERVO_STATE.qos.buffer)
+                .create()
+                .expect("state subscriber");
+            Harness {
+                _node: node,
+                status,
+                mode,
+                force,
+                state,
+                seq: 0,
+            }
+        }
+
+        fn next(&mut self) -> (u64, u64) {
+            self.seq += 1;
+            (self.seq, mbfc_rt::now_ns())
+        }
+
+        pub fn heartbeat(&mut self) {
+            let (seq, t_ns) = self.next();
+            let msg = SupervisorStatus {
+                seq,
+                t_ns,
+                state: SystemState::Enabled as u8,
+                ..SupervisorStatus::default()
+            };
+            let _ = self.status.send_copy(msg);
+        }
+
+        pub fn request(&mut self, request: ModeRequest, controller: u8) {
+            let (seq, t_ns) = self.next();
+            let _ = self.mode.send_copy(ModeCommand {
+                seq,
+                t_ns,
+                request: request as u8,
+                controller,
+            });
+        }
+
+        pub fn force(&mut self, fx: f64, fy: f64) {
+            let (seq, t_ns) = self.next();
+            let _ = self.force.send_copy(ForceCommand {
+                seq,
+                t_ns,
+                task_dim: 2,
+                fd: [fx, fy, 0.0],
+                ..ForceCommand::default()
+            });
+        }
+
+        /// Every ServoState queued since the last call.
+        pub fn states(&mut self) -> Vec<ServoState> {
+            let mut out = Vec::new();
+            while let Ok(Some(s)) = self.state.receive() {
+                out.push(*s);
+            }
+            out
+        }
+
+        /// Run `each` every millisecond for `ms` milliseconds, collecting states.
+        pub fn run_for(
+            &mut self,
+            ms: u64,
+            mut each: impl FnMut(&mut Harness, u64),
+        ) -> Vec<ServoState> {
+            let mut out = Vec::new();
+            let start = std::time::Instant::now();
+            let mut k = 0;
+            while start.elapsed().as_millis() < ms as u128 {
+                each(self, k);
+                out.extend(self.states());
+                k += 1;
+                std::thread::sleep(std::time::Duration::from_millis(1));
+            }
+            out
+        }
+    }
+}

@@ -257,7 +257,10 @@ impl<'c> ServoCore<'c> {
             }
             (false, false) => {
                 self.stale = true;
-                self.stale_since_ns = now_ns;
+                // The ramp starts when the command went stale, not when a late cycle noticed.
+                self.stale_since_ns = self.cmd.map_or(now_ns, |c| {
+                    (self.cmd_rx_ns.min(c.t_ns) + self.policy.stale_ns).min(now_ns)
+                });
                 self.fd_at_stale = self.last_fd;
                 self.commands_stale += 1;
                 events(ServoEvent::CommandStale {
@@ -399,4 +402,204 @@ fn copy2(dst: &mut [f64; MAX_JOINTS], v: &Vector2<f64>) {
 fn copy2t(dst: &mut [f64; TASK_DIM], v: &Vector2<f64>) {
     dst[0] = v[0];
     dst[1] = v[1];
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mbfc_protocol::SystemState;
+
+    const MS: u64 = 1_000_000;
+
+    fn sensors(config: &Config) -> Sensors<2, 2> {
+        let arm = config.arm.arm();
+        Sensors {
+            q: arm
+                .inverse_kinematics(&Vector2::new(0.25, 0.4), true)
+                .unwrap(),
+            qd: Vector2::zeros(),
+            fe: Vector2::zeros(),
+            energy_j: f64::NAN,
+        }
+    }
+
+    fn command(seq: u64, t_ns: u64, fx: f64) -> ForceCommand {
+        ForceCommand {
+            seq,
+            t_ns,
+            task_dim: 2,
+            fd: [fx, 0.0, 0.0],
+            ..ForceCommand::default()
+        }
+    }
+
+    fn mode(request: ModeRequest) -> ModeCommand {
+        ModeCommand {
+            request: request as u8,
+            ..ModeCommand::default()
+        }
+    }
+
+    fn heartbeat() -> SupervisorStatus {
+        SupervisorStatus {
+            state: SystemState::Enabled as u8,
+            ..SupervisorStatus::default()
+        }
+    }
+
+    /// A servo enabled at t = 1 s with a supervisor beating every cycle.
+    fn enabled(config: &Config) -> (ServoCore<'_>, u64) {
+        let mut core = ServoCore::new(config, false, 0);
+        let t = 1000 * MS;
+        core.on_heartbeat(&heartbeat(), t);
+        core.on_mode_command(&mode(ModeRequest::Enable), t, &mut |_| {});
+        assert_eq!(core.mode(), ServoMode::Enabled);
+        (core, t)
+    }
+
+    #[test]
+    fn stale_command_ramps_fd_to_zero_over_the_configured_ramp() {
+        let config = Config::default();
+        let (mut core, t0) = enabled(&config);
+        let s = sensors(&config);
+        let mut fd_at = |core: &mut ServoCore, t: u64| {
+            core.on_heartbeat(&heartbeat(), t);
+            core.step(t, Ok(s), &mut |_| {}).state.fd[0]
+        };
+        for k in 0..100 {
+            let t = t0 + k * MS;
+            core.on_force_command(&command(k + 1, t, -5.0), t, &mut |_| {});
+            assert_eq!(fd_at(&mut core, t), -5.0);
+        }
+        let last = t0 + 99 * MS;
+        // Fresh for 20 ms after the last command…
+        assert_eq!(fd_at(&mut core, last + 20 * MS), -5.0);
+        // …then a linear ramp over 50 ms…
+        let mid = fd_at(&mut core, last + 46 * MS);
+        assert!((mid + 2.5).abs() < 0.3, "halfway through the ramp: {mid}");
+        // …to zero, where it stays; the servo stays enabled (back-drivable).
+        assert_eq!(fd_at(&mut core, last + 80 * MS), 0.0);
+        assert_eq!(fd_at(&mut core, last + 500 * MS), 0.0);
+        assert_eq!(core.commands_stale(), 1);
+        assert_eq!(core.mode(), ServoMode::Enabled);
+        let st = core.step(last + 501 * MS, Ok(s), &mut |_| {}).state;
+        assert_ne!(st.flags & flag::COMMAND_STALE, 0);
+    }
+
+    #[test]
+    fn nan_inf_and_huge_commands_are_rejected_counted_and_treated_as_stale() {
+        let config = Config::default();
+        let (mut core, t0) = enabled(&config);
+        let s = sensors(&config);
+        core.on_force_command(&command(1, t0, -3.0), t0, &mut |_| {});
+        core.step(t0, Ok(s), &mut |_| {});
+        let mut rejected = Vec::new();
+        for (i, bad) in [f64::NAN, f64::INFINITY, -1e9].into_iter().enumerate() {
+            let t = t0 + (i as u64 + 1) * MS;
+            core.on_heartbeat(&heartbeat(), t);
+            core.on_force_command(&command(2 + i as u64, t, bad), t, &mut |e| rejected.push(e));
+            let st = core.step(t, Ok(s), &mut |_| {}).state;
+            assert_eq!(st.fd[0], -3.0, "the last valid command stays in use");
+            assert_ne!(st.flags & flag::COMMAND_REJECTED, 0);
+            assert!(st.tau.iter().all(|v| v.is_finite()));
+        }
+        assert_eq!(core.commands_rejected(), 3);
+        assert_eq!(rejected.len(), 3);
+        // Only bad commands from now on: the good one goes stale and Fd ramps away.
+        let mut t = t0 + 4 * MS;
+        while t < t0 + 200 * MS {
+            core.on_heartbeat(&heartbeat(), t);
+            core.on_force_command(&command(99, t, f64::NAN), t, &mut |_| {});
+            core.step(t, Ok(s), &mut |_| {});
+            t += MS;
+        }
+        assert_eq!(core.step(t, Ok(s), &mut |_| {}).state.fd[0], 0.0);
+        assert_eq!(core.commands_stale(), 1);
+    }
+
+    #[test]
+    fn lost_heartbeat_safe_stops_with_damping_then_torque_off() {
+        let config = Config::default();
+        let (mut core, t0) = enabled(&config);
+        let mut s = sensors(&config);
+        s.qd = Vector2::new(0.5, -0.2);
+        core.step(t0 + 99 * MS, Ok(s), &mut |_| {});
+        assert_eq!(
+            core.mode(),
+            ServoMode::Enabled,
+            "99 ms without heartbeat is still fine"
+        );
+        let out = core.step(t0 + 101 * MS, Ok(s), &mut |_| {});
+        assert_eq!(core.mode(), ServoMode::SafeStop);
+        assert_ne!(core.faults() & fault::HEARTBEAT_LOST, 0);
+        assert_eq!(out.state.fd[0], 0.0);
+        assert!(
+            out.actuation.tau[0] < 0.0,
+            "damping opposes the motion: {}",
+            out.actuation.tau
+        );
+        let later = core.step(t0 + 101 * MS + 301 * MS, Ok(s), &mut |_| {});
+        assert_eq!(
+            later.actuation.tau,
+            Vector2::zeros(),
+            "torque off after the damping phase"
+        );
+        // Enable is refused until the fault is reset.
+        core.on_mode_command(&mode(ModeRequest::Enable), t0 + 500 * MS, &mut |_| {});
+        assert_eq!(core.mode(), ServoMode::SafeStop);
+        core.on_mode_command(&mode(ModeRequest::ResetFault), t0 + 501 * MS, &mut |_| {});
+        assert_eq!(core.mode(), ServoMode::Standby);
+        assert_eq!(core.faults(), 0);
+    }
+
+    #[test]
+    fn force_limit_and_invalid_sensors_fault() {
+        let config = Config::default();
+        let (mut core, t0) = enabled(&config);
+        let mut s = sensors(&config);
+        s.fe = Vector2::new(-(config.servo.force_limit_n + 1.0), 0.0);
+        core.step(t0, Ok(s), &mut |_| {});
+        assert_eq!(core.mode(), ServoMode::Fault);
+        assert_ne!(core.faults() & fault::FORCE_LIMIT, 0);
+
+        let (mut core, t0) = enabled(&config);
+        let mut s = sensors(&config);
+        s.fe = Vector2::new(f64::NAN, 0.0);
+        let out = core.step(t0, Ok(s), &mut |_| {});
+        assert_eq!(core.mode(), ServoMode::Fault);
+        assert_ne!(core.faults() & fault::SENSOR_INVALID, 0);
+        assert!(out.actuation.tau.iter().all(|v| v.is_finite()));
+    }
+
+    #[test]
+    fn controller_changes_only_in_standby() {
+        let config = Config::default();
+        let mut core = ServoCore::new(&config, false, 0);
+        let select = ModeCommand {
+            request: ModeRequest::SelectController as u8,
+            controller: ControllerKind::P1.code(),
+            ..ModeCommand::default()
+        };
+        core.on_mode_command(&select, 0, &mut |_| {});
+        assert_eq!(
+            core.step(0, Ok(sensors(&config)), &mut |_| {})
+                .state
+                .controller,
+            ControllerKind::P1.code()
+        );
+        let (mut core, t0) = enabled(&config);
+        let mut ignored = 0;
+        core.on_mode_command(&select, t0, &mut |e| {
+            if matches!(e, ServoEvent::RequestIgnored { .. }) {
+                ignored += 1
+            }
+        });
+        assert_eq!(ignored, 1);
+        assert_eq!(
+            core.step(t0, Ok(sensors(&config)), &mut |_| {})
+                .state
+                .controller,
+            ControllerKind::Matched.code()
+        );
+    }
 }

@@ -106,11 +106,13 @@ pub fn run(config: Config, options: ServoOptions) -> Result<TimingJson, ServoErr
     let (log_tx, log_rx) = mbfc_rt::ring::spsc_ring::<rt_loop::LogRecord, 1024>();
 
     let counters = Arc::new(housekeeping::SharedCounters::default());
+    // Housekeeping outlives the real-time thread: it takes its last window after the loop ends.
+    let hk_stop = Arc::new(AtomicBool::new(false));
     let hk = housekeeping::spawn(
         config.clone(),
         reader,
         log_rx,
-        stop.clone(),
+        hk_stop.clone(),
         counters.clone(),
     )?;
     let rt_config = config.clone();
@@ -141,7 +143,7 @@ pub fn run(config: Config, options: ServoOptions) -> Result<TimingJson, ServoErr
         .join()
         .map_err(|_| ServoError::Thread("the real-time thread panicked".to_string()));
     // Whatever happened, let housekeeping finish its last report and log lines.
-    stop.store(true, Ordering::SeqCst);
+    hk_stop.store(true, Ordering::SeqCst);
     let hk_out = hk
         .join()
         .map_err(|_| ServoError::Thread("the housekeeping thread panicked".to_string()))?;

@@ -361,6 +361,9 @@ pub struct PushConfig {
     /// Constant desired force, N.
     pub force: [f64; 2],
     pub duration_s: f64,
+    /// How far along the force the reference models are checked for
+    /// passivity at load (the paper's push travels about 20 cm to the wall).
+    pub travel_m: f64,
 }
 
 impl Default for PushConfig {
@@ -369,6 +372,7 @@ impl Default for PushConfig {
             start: [0.215, 0.40],
             force: [-1.0, 0.0],
             duration_s: 3.0,
+            travel_m: 0.20,
         }
     }
 }

@@ -102,6 +102,7 @@ pub(crate) fn validate(c: &Config, allow_nonpassive: bool) -> Result<(), ConfigE
         ("master.ramp_s", c.master.ramp_s),
         ("telerobotic.duration_s", c.telerobotic.duration_s),
         ("push.duration_s", c.push.duration_s),
+        ("push.travel_m", c.push.travel_m),
         ("passivity_1dof.mass", c.passivity_1dof.mass),
         ("passivity_1dof.stiffness", c.passivity_1dof.stiffness),
         ("passivity_1dof.duration_s", c.passivity_1dof.duration_s),
@@ -233,7 +234,7 @@ pub(crate) fn validate(c: &Config, allow_nonpassive: bool) -> Result<(), ConfigE
 }
 
 /// The configured path: each experiment's start to where it can go (the
-/// master's travel, or the push), stopping at the wall and at the edge of reach.
+/// master's travel, or the push's), stopping at the wall and at the edge of reach.
 pub fn configured_path(c: &Config) -> Vec<Vector2<f64>> {
     let arm = c.arm.arm();
     let wall_stop = |from: Vector2<f64>, dir: Vector2<f64>, len: f64| -> f64 {
@@ -261,8 +262,7 @@ pub fn configured_path(c: &Config) -> Vec<Vector2<f64>> {
             Vector2::from(c.master.direction),
             c.master.travel(),
         ),
-        // A push goes until something stops it: up to the wall or the arm's reach.
-        (Vector2::from(c.push.start), push_dir, arm.l1 + arm.l2),
+        (Vector2::from(c.push.start), push_dir, c.push.travel_m),
     ] {
         let len = wall_stop(start, dir, len);
         const SAMPLES: usize = 64;

@@ -1,0 +1,369 @@
+//! The servo as a real process on iceoryx2, driven and watched from the test
+//! process (standing in for supervisor and master) or from other processes.
+
+use mbfc_protocol::{ModeRequest, ServoMode, ServoState, fault, flag};
+use mbfc_system_tests::harness::Harness;
+use mbfc_system_tests::{Process, mbfc_bin, run_mbfc, scratch_dir, unique_domain};
+use std::path::{Path, PathBuf};
+use std::time::{Duration, Instant};
+
+/// A servo in its own domain. The wall is taken away so that the forces
+/// these tests command never end in an impact (that is tested elsewhere).
+fn servo(domain: &str, dir: &Path, extra: &[&str]) -> (Process, PathBuf) {
+    let timing = dir.join("timing.json");
+    let set = format!("ipc.domain={domain}");
+    let mut args = vec![
+        "servo",
+        "--config",
+        "config/sim.toml",
+        "--set",
+        &set,
+        "--set",
+        "wall.enabled=false",
+    ];
+    let timing_arg = timing.to_string_lossy().to_string();
+    args.extend(["--timing-json", &timing_arg]);
+    args.extend(extra);
+    (Process::spawn(&args, &dir.join("servo.log")), timing)
+}
+
+/// Wait until the servo publishes (the harness must exist before it starts,
+/// so its ports are connected before the servo's warm-up ends).
+fn wait_for_states(h: &mut Harness, servo: &Process) -> Vec<ServoState> {
+    let start = Instant::now();
+    loop {
+        h.heartbeat();
+        let s = h.states();
+        if !s.is_empty() {
+            return s;
+        }
+        assert!(
+            start.elapsed() < Duration::from_secs(10),
+            "servo never published:\n{}",
+            servo.log_text()
+        );
+        std::thread::sleep(Duration::from_millis(2));
+    }
+}
+
+fn timing_json(path: &Path) -> serde_json::Value {
+    let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).expect("timing JSON parses")
+}
+
+#[test]
+fn a_subscriber_process_sees_every_seq_in_order() {
+    let _ = mbfc_bin();
+    let d = unique_domain("seq");
+    let dir = scratch_dir("servo-seq");
+    let (mut s, _) = servo(&d, &dir, &["--standalone", "--duration", "5"]);
+    std::thread::sleep(Duration::from_millis(800));
+    let set = format!("ipc.domain={d}");
+    let out = run_mbfc(&[
+        "topic",
+        "echo",
+        "/servo/state",
+        "--set",
+        &set,
+        "--summary",
+        "--duration",
+        "3",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let summary: serde_json::Value = serde_json::from_slice(&out.stdout).expect("summary JSON");
+    assert!(summary["received"].as_u64().unwrap() > 2000, "{summary}");
+    assert_eq!(summary["gaps"], 0, "{summary}");
+    assert_eq!(summary["out_of_order"], 0, "{summary}");
+    let last = summary["last_seq"].as_u64().unwrap();
+    let first = summary["first_seq"].as_u64().unwrap();
+    assert_eq!(last - first + 1, summary["received"].as_u64().unwrap());
+    assert!(
+        s.wait_timeout(Duration::from_secs(10))
+            .expect("servo exits")
+            .success()
+    );
+}
+
+#[test]
+fn rt_thread_allocates_nothing_and_faults_no_pages_after_warmup() {
+    let _ = mbfc_bin();
+    let d = unique_domain("alloc");
+    let dir = scratch_dir("servo-alloc");
+    // Every port the servo reads has a live publisher before it starts.
+    let mut h = Harness::new(&d);
+    let (mut s, timing) = servo(&d, &dir, &["--duration", "4"]);
+    wait_for_states(&mut h, &s);
+    h.request(ModeRequest::Enable, 0);
+    let states = h.run_for(3000, |h, k| {
+        h.heartbeat();
+        // Commands, some stale gaps and rejections: every path of the loop runs.
+        if k % 700 < 500 {
+            h.force((k as f64 / 150.0).sin(), 0.3 * (k as f64 / 90.0).cos());
+        }
+        if k % 997 == 0 {
+            h.force(f64::NAN, 0.0);
+        }
+    });
+    assert!(
+        s.wait_timeout(Duration::from_secs(10))
+            .expect("servo exits")
+            .success()
+    );
+    assert!(states.iter().any(|st| st.mode == ServoMode::Enabled as u8));
+    let j = timing_json(&timing);
+    assert!(j["cycles"].as_u64().unwrap() > 3000, "{j}");
+    assert_eq!(
+        j["allocations_after_start"], 0,
+        "system allocations in the RT thread: {j}"
+    );
+    assert_eq!(
+        j["minor_faults_after_start"], 0,
+        "page faults in the RT thread: {j}"
+    );
+    assert!(j["commands_rejected"].as_u64().unwrap() >= 2, "{j}");
+    assert!(j["commands_stale"].as_u64().unwrap() >= 2, "{j}");
+}
+
+#[test]
+fn stale_command_ramps_fd_to_zero_and_the_robot_stays_enabled() {
+    let _ = mbfc_bin();
+    let d = unique_domain("stale");
+    let dir = scratch_dir("servo-stale");
+    let mut h = Harness::new(&d);
+    let (_s, _) = servo(&d, &dir, &["--duration", "6"]);
+    wait_for_states(&mut h, &_s);
+    h.request(ModeRequest::Enable, 0);
+    let before = h.run_for(800, |h, _| {
+        h.heartbeat();
+        h.force(-1.0, 0.0);
+    });
+    let tail: Vec<_> = before
+        .iter()
+        .rev()
+        .take(50)
+        .map(|st| (st.mode, st.faults, st.fd[0]))
+        .collect();
+    assert!(
+        tail.iter().all(|t| t.2 == -1.0),
+        "commands are applied: {tail:?}"
+    );
+    let last_cmd_ns = mbfc_rt::now_ns();
+    // The master goes silent; the supervisor keeps beating.
+    let after = h.run_for(600, |h, _| h.heartbeat());
+    let at = |ms: f64| {
+        after
+            .iter()
+            .find(|st| st.t_ns as f64 >= last_cmd_ns as f64 + ms * 1e6)
+    };
+    // Generous for this VM: 20 ms stale + 50 ms ramp, checked at 5x.
+    let settled = at(350.0).expect("states after the ramp");
+    assert_eq!(settled.fd[0], 0.0, "Fd ramped to zero: {settled:?}");
+    assert_ne!(settled.flags & flag::COMMAND_STALE, 0);
+    assert_eq!(
+        settled.mode,
+        ServoMode::Enabled as u8,
+        "the robot stays enabled, back-drivable"
+    );
+    assert!(settled.commands_stale >= 1);
+    // It ramps rather than dropping: some state lies strictly between.
+    assert!(
+        after.iter().any(|st| st.fd[0] < -0.1 && st.fd[0] > -0.9),
+        "no intermediate Fd seen"
+    );
+}
+
+#[test]
+fn nan_inf_and_huge_commands_are_rejected_and_counted() {
+    let _ = mbfc_bin();
+    let d = unique_domain("reject");
+    let dir = scratch_dir("servo-reject");
+    let mut h = Harness::new(&d);
+    let (_s, _) = servo(&d, &dir, &["--duration", "5"]);
+    wait_for_states(&mut h, &_s);
+    h.request(ModeRequest::Enable, 0);
+    // The operator holds still (Fd = 0) while garbage arrives now and then.
+    let states = h.run_for(1500, |h, k| {
+        h.heartbeat();
+        match k {
+            300 => h.force(f64::NAN, 0.0),
+            600 => h.force(0.0, f64::INFINITY),
+            900 => h.force(-1e9, 0.0),
+            _ => h.force(0.0, 0.0),
+        }
+    });
+    let last = states.last().expect("states");
+    assert_eq!(last.commands_rejected, 3, "{last:?}");
+    assert!(
+        states.iter().all(|st| st.fd.iter().all(|f| *f == 0.0)),
+        "a bad command was applied"
+    );
+    assert!(states.iter().all(|st| st.tau.iter().all(|t| t.is_finite())));
+    assert_eq!(
+        last.mode,
+        ServoMode::Enabled as u8,
+        "bad commands do not stop the robot"
+    );
+    let moved = states
+        .iter()
+        .map(|st| ((st.x[0] - 0.25).powi(2) + (st.x[1] - 0.40).powi(2)).sqrt())
+        .fold(0.0, f64::max);
+    assert!(moved < 1e-3, "the robot moved {moved} m");
+    assert_eq!(
+        states
+            .iter()
+            .filter(|st| st.flags & flag::COMMAND_REJECTED != 0)
+            .count(),
+        3
+    );
+}
+
+#[test]
+fn lost_supervisor_heartbeat_safe_stops() {
+    let _ = mbfc_bin();
+    let d = unique_domain("hb");
+    let dir = scratch_dir("servo-hb");
+    let mut h = Harness::new(&d);
+    let (_s, _) = servo(&d, &dir, &["--duration", "5"]);
+    wait_for_states(&mut h, &_s);
+    h.request(ModeRequest::Enable, 0);
+    h.run_for(500, |h, _| {
+        h.heartbeat();
+        h.force(-1.0, 0.0);
+    });
+    let silent_since = mbfc_rt::now_ns();
+    let states = h.run_for(800, |h, _| h.force(-1.0, 0.0));
+    let stop = states
+        .iter()
+        .find(|st| st.mode == ServoMode::SafeStop as u8)
+        .expect("safe stop after the heartbeat stops");
+    let ms = (stop.t_ns - silent_since) as f64 * 1e-6;
+    assert!(
+        ms <= 500.0,
+        "safe stop {ms} ms after the last heartbeat (timeout 100 ms)"
+    );
+    assert!(ms >= 90.0, "safe stop too early: {ms} ms");
+    assert_ne!(stop.faults & fault::HEARTBEAT_LOST, 0);
+    assert_eq!(stop.fd, [0.0; 3]);
+}
+
+#[test]
+fn sigterm_turns_torque_off_and_writes_the_timing_file() {
+    let _ = mbfc_bin();
+    let d = unique_domain("term");
+    let dir = scratch_dir("servo-term");
+    let mut h = Harness::new(&d);
+    let (mut s, timing) = servo(&d, &dir, &["--standalone"]);
+    wait_for_states(&mut h, &s);
+    std::thread::sleep(Duration::from_millis(1500));
+    s.signal(libc::SIGTERM);
+    let status = s
+        .wait_timeout(Duration::from_secs(10))
+        .expect("exits after SIGTERM");
+    assert!(
+        status.success(),
+        "exit status {status:?}:\n{}",
+        s.log_text()
+    );
+    let j = timing_json(&timing);
+    assert!(j["cycles"].as_u64().unwrap() > 1000);
+    for key in ["lateness_ns", "compute_ns", "period_ns"] {
+        for p in ["p50", "p90", "p99", "p999", "max"] {
+            assert!(j[key][p].is_u64(), "{key}.{p} missing: {j}");
+        }
+    }
+    for key in [
+        "skipped_periods",
+        "overruns",
+        "allocations_after_start",
+        "minor_faults_after_start",
+        "commands_rejected",
+        "commands_stale",
+    ] {
+        assert!(j[key].is_u64(), "{key} missing: {j}");
+    }
+    assert!(j["rt"]["policy"].is_string() && j["rt"]["mlocked"].is_boolean());
+    // The last state it published says torque off.
+    let last = h.states().into_iter().last().expect("final state");
+    assert_eq!(last.mode, ServoMode::Off as u8);
+}
+
+#[test]
+fn a_subscriber_of_another_message_version_is_refused_with_both_type_names() {
+    let _ = mbfc_bin();
+    let d = unique_domain("ver");
+    let dir = scratch_dir("servo-ver");
+    let mut h = Harness::new(&d);
+    let (_s, _) = servo(&d, &dir, &["--standalone", "--duration", "4"]);
+    wait_for_states(&mut h, &_s);
+    let set = format!("ipc.domain={d}");
+    let out = run_mbfc(&[
+        "topic",
+        "echo",
+        "/servo/state",
+        "--set",
+        &set,
+        "--next-version",
+        "--count",
+        "1",
+    ]);
+    assert!(!out.status.success());
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("mbfc::ServoState.v1") && err.contains("mbfc::ServoState.v2"),
+        "{err}"
+    );
+    // The servo is unaffected.
+    let before = h.states().last().map_or(0, |s| s.seq);
+    std::thread::sleep(Duration::from_millis(300));
+    assert!(h.states().last().expect("still publishing").seq > before + 100);
+}
+
+#[test]
+fn a_stopped_subscriber_never_blocks_the_servo() {
+    let _ = mbfc_bin();
+    let d = unique_domain("stop");
+    let dir = scratch_dir("servo-sigstop");
+    let mut h = Harness::new(&d);
+    let (mut s, timing) = servo(&d, &dir, &["--standalone", "--duration", "6"]);
+    wait_for_states(&mut h, &s);
+    let set = format!("ipc.domain={d}");
+    let echo = Process::spawn(
+        &[
+            "topic",
+            "echo",
+            "/servo/state",
+            "--set",
+            &set,
+            "--summary",
+            "--duration",
+            "5",
+        ],
+        &dir.join("echo.log"),
+    );
+    std::thread::sleep(Duration::from_millis(500));
+    echo.signal(libc::SIGSTOP);
+    // Two seconds stopped: twice its 1 s buffer.
+    let during = h.run_for(2000, |_, _| {});
+    echo.signal(libc::SIGCONT);
+    let seqs: Vec<u64> = during.iter().map(|st| st.seq).collect();
+    assert!(
+        seqs.len() > 1500,
+        "servo published only {} states while a subscriber was stopped",
+        seqs.len()
+    );
+    assert!(
+        seqs.windows(2).all(|w| w[1] == w[0] + 1),
+        "this subscriber lost samples"
+    );
+    assert!(
+        s.wait_timeout(Duration::from_secs(10))
+            .expect("servo exits")
+            .success()
+    );
+    let j = timing_json(&timing);
+    assert_eq!(j["publish_errors"], 0, "{j}");
+}
