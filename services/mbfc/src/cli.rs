@@ -1,6 +1,7 @@
 //! Command-line grammar.
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
+pub use mbfc_config::cli::ConfigArgs;
 use std::path::PathBuf;
 
 #[derive(Debug, Parser)]
@@ -86,20 +87,6 @@ pub struct EchoArgs {
     /// Subscribe as a process built with the next message version would (compatibility tests).
     #[arg(long, hide = true)]
     pub next_version: bool,
-}
-
-/// Options every command that loads a configuration takes.
-#[derive(Debug, Clone, Args)]
-pub struct ConfigArgs {
-    /// Configuration file (TOML). Without it, the defaults of PLANT.md.
-    #[arg(long, value_name = "FILE")]
-    pub config: Option<PathBuf>,
-    /// Override a parameter: --set section.key=value (repeatable).
-    #[arg(long = "set", value_name = "K=V")]
-    pub set: Vec<String>,
-    /// Accept a reference model that is not passive over the configured path.
-    #[arg(long)]
-    pub allow_nonpassive: bool,
 }
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]

@@ -2,7 +2,7 @@
 
 use crate::cli::{ArmExperimentArgs, ConfigArgs, ControllerChoice, ExperimentCommand};
 use crate::{EXIT_BAD_INPUT, EXIT_FAILURE};
-use mbfc_config::{Config, ControllerKind, Loader};
+use mbfc_config::ControllerKind;
 use mbfc_scenario::{
     Trace, TrackingFigures, WallGeometry, run_passivity_1dof, run_push, run_telerobotic,
 };
@@ -10,18 +10,7 @@ use std::io::Write;
 use std::path::Path;
 use std::process::ExitCode;
 
-/// Load the configuration or explain why not (exit status 2).
-pub fn load_config(args: &ConfigArgs) -> Result<Config, ExitCode> {
-    Loader::new()
-        .file_opt(args.config.as_ref())
-        .overrides(args.set.iter().cloned())
-        .allow_nonpassive(args.allow_nonpassive)
-        .load()
-        .map_err(|e| {
-            eprintln!("mbfc: {e}");
-            ExitCode::from(EXIT_BAD_INPUT)
-        })
-}
+pub use mbfc_config::cli::load_config;
 
 fn controllers(choice: ControllerChoice) -> Vec<ControllerKind> {
     match choice {
@@ -93,9 +82,9 @@ fn arm_experiment(which: ArmExperiment, args: &ArmExperimentArgs) -> ExitCode {
     if let Some(path) = &args.plot {
         let result = match which {
             ArmExperiment::Telerobotic => {
-                crate::figures::fig6(path, "Telerobotic force tracking", &traces, &wall)
+                mbfc_report::figures::fig6(path, "Telerobotic force tracking", &traces, &wall)
             }
-            ArmExperiment::Push => crate::figures::fig7(path, &traces, &config),
+            ArmExperiment::Push => mbfc_report::figures::fig7(path, &traces, &config),
         };
         if let Err(e) = result {
             eprintln!("mbfc: {e}");

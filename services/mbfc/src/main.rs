@@ -3,7 +3,6 @@
 
 mod cli;
 mod experiment;
-mod figures;
 mod servo_cmd;
 mod topic;
 
@@ -15,7 +14,7 @@ static ALLOCATOR: mbfc_rt::alloc::CountingAllocator = mbfc_rt::alloc::CountingAl
 use std::process::ExitCode;
 
 /// Exit status for bad input (usage, configuration): nothing was started.
-pub const EXIT_BAD_INPUT: u8 = 2;
+pub const EXIT_BAD_INPUT: u8 = mbfc_config::cli::EXIT_BAD_INPUT;
 /// Exit status for a failure while running.
 pub const EXIT_FAILURE: u8 = 1;
 

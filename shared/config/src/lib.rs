@@ -14,6 +14,8 @@ pub use error::ConfigError;
 pub use model::*;
 pub use overrides::apply_override;
 
+pub mod cli;
+
 use std::path::{Path, PathBuf};
 
 /// Builder for loading a configuration: file, overrides, passivity policy.
