@@ -28,6 +28,51 @@ pub enum Command {
     /// Look at the live system's messages.
     #[command(subcommand)]
     Topic(TopicCommand),
+    /// The supervisor process (state machine, liveness, passivity observer, limits).
+    Supervisor(mbfc_supervisor::SupervisorArgs),
+    /// The teleop master process (simulated master, position–position coupling).
+    Master(mbfc_master::MasterArgs),
+    /// The whole system as separate processes: the main job.
+    Run(RunArgs),
+    /// Ask the running supervisor to enable, disable, reset, safe-stop or change controller.
+    Ctl(CtlArgs),
+    /// The logger process: every topic to MCAP (Foxglove, PlotJuggler), with sequence-gap records.
+    Logger(mbfc_logger::LoggerArgs),
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct RunArgs {
+    #[command(flatten)]
+    pub config: ConfigArgs,
+    /// How long to run once enabled (default: telerobotic.duration_s).
+    #[arg(long, value_name = "SECONDS")]
+    pub duration: Option<f64>,
+    /// The run folder (default: run.out_dir/<timestamp>).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+    /// Run the supervisor's live dashboard in this terminal.
+    #[arg(long)]
+    pub tui: bool,
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct CtlArgs {
+    #[command(subcommand)]
+    pub request: CtlRequest,
+    #[command(flatten)]
+    pub config: ConfigArgs,
+}
+
+#[derive(Debug, Clone, Subcommand)]
+pub enum CtlRequest {
+    Enable,
+    Disable,
+    Reset,
+    SafeStop,
+    /// Select a controller (in Standby): matched, point-mass, p1, p2.
+    Controller {
+        name: String,
+    },
 }
 
 #[derive(Debug, Clone, Args)]

@@ -3,6 +3,8 @@
 
 mod cli;
 mod experiment;
+mod monitor;
+mod run;
 mod servo_cmd;
 mod topic;
 
@@ -27,5 +29,10 @@ fn main() -> ExitCode {
             servo_cmd::loop_baseline(args)
         }
         cli::Command::Topic(cli::TopicCommand::Echo(args)) => topic::echo(args),
+        cli::Command::Supervisor(args) => mbfc_supervisor::main(args),
+        cli::Command::Master(args) => mbfc_master::main(args),
+        cli::Command::Run(args) => run::run(args),
+        cli::Command::Ctl(args) => run::ctl(args),
+        cli::Command::Logger(args) => mbfc_logger::run(args),
     }
 }

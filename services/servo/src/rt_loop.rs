@@ -32,8 +32,6 @@ pub struct LogRecord {
 const WARMUP_CYCLES: u64 = 500;
 /// Hand a timing window to housekeeping this often (cycles).
 const WINDOW_CYCLES: u64 = 1000;
-/// Blocks in the real-time allocation pool (256 B each).
-const RT_POOL_BLOCKS: usize = 4096;
 
 struct Ports {
     // Kept alive for the ports' lifetime.
@@ -104,7 +102,7 @@ pub fn run<Io: RobotIo<2, 2>>(
 ) -> Result<RtOutcome, ServoError> {
     let ports = open_ports(config)?;
     // Small allocations iceoryx2 makes per loan come from here once watched (see mbfc_rt::alloc).
-    mbfc_rt::alloc::reserve_rt_pool(RT_POOL_BLOCKS);
+    mbfc_rt::alloc::reserve_rt_pool();
     // After the ports exist, so their shared memory is locked and faulted in too.
     let report = mbfc_rt::setup::apply_to_current_thread(&crate::rt_settings(config))
         .map_err(ServoError::Rt)?;

@@ -5,12 +5,19 @@
 //! any parameter; an override of a key that does not exist is an error that
 //! names it. [`Loader`] is the one entry point.
 
+mod can;
 mod error;
+mod logger;
 mod model;
 mod overrides;
+mod system;
 pub mod validate;
 
+pub use system::{RunConfig, SupervisorConfig};
+
+pub use can::*;
 pub use error::ConfigError;
+pub use logger::*;
 pub use model::*;
 pub use overrides::apply_override;
 

@@ -20,6 +20,10 @@ pub struct Config {
     pub rt: RtConfig,
     pub ipc: IpcConfig,
     pub servo: ServoConfig,
+    pub supervisor: crate::SupervisorConfig,
+    pub run: crate::RunConfig,
+    pub logger: crate::LoggerConfig,
+    pub can: crate::CanConfig,
 }
 
 /// Rigid-body parameters of the 2-DOF planar arm (horizontal plane).
@@ -315,6 +319,13 @@ pub struct MasterConfig {
     pub cruise_s: f64,
     /// Time at rest before the master starts moving, s.
     pub start_delay_s: f64,
+    /// The master process's motion: "paper", "hold", "sine" or "csv:FILE".
+    pub profile: String,
+    /// The "sine" profile: amplitude along `direction` (m) and frequency (Hz).
+    pub sine_amplitude_m: f64,
+    pub sine_hz: f64,
+    /// No ServoState for this long: servo lost, the master holds.
+    pub servo_lost_ms: f64,
 }
 
 impl Default for MasterConfig {
@@ -325,6 +336,10 @@ impl Default for MasterConfig {
             ramp_s: 0.5,
             cruise_s: 1.0,
             start_delay_s: 0.0,
+            profile: "paper".to_string(),
+            sine_amplitude_m: 0.05,
+            sine_hz: 0.5,
+            servo_lost_ms: 5.0,
         }
     }
 }

@@ -183,6 +183,28 @@ pub(crate) fn validate(c: &Config, allow_nonpassive: bool) -> Result<(), ConfigE
             return Err(invalid(field, v, "must be a CPU number, or -1 for any"));
         }
     }
+    crate::system::validate(&c.supervisor, &c.run)?;
+    crate::logger::validate(&c.logger)?;
+    crate::can::validate(c)?;
+    for (field, v) in [
+        ("master.sine_amplitude_m", c.master.sine_amplitude_m),
+        ("master.sine_hz", c.master.sine_hz),
+    ] {
+        non_negative(field, v)?;
+    }
+    positive("master.servo_lost_ms", c.master.servo_lost_ms)?;
+    let p = &c.master.profile;
+    if !(p == "paper"
+        || p == "hold"
+        || p == "sine"
+        || p.strip_prefix("csv:").is_some_and(|f| !f.is_empty()))
+    {
+        return Err(invalid(
+            "master.profile",
+            format!("{p:?}"),
+            "must be paper, hold, sine or csv:FILE",
+        ));
+    }
     let d = &c.ipc.domain;
     if d.is_empty()
         || d.len() > 32

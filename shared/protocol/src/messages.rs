@@ -242,6 +242,20 @@ pub struct ModeCommand {
     pub controller: u8,
 }
 
+/// What an operator (or `mbfc run`, or `mbfc ctl`) asks of the supervisor;
+/// the supervisor decides and passes it on to the servo as a ModeCommand.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[type_name("mbfc::OperatorCommand.v1")]
+#[repr(C)]
+pub struct OperatorCommand {
+    pub seq: u64,
+    pub t_ns: u64,
+    /// [`ModeRequest`] as u8.
+    pub request: u8,
+    /// Controller index for `SelectController`.
+    pub controller: u8,
+}
+
 /// The system state the supervisor owns.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[repr(u8)]

@@ -75,6 +75,12 @@ pub const SUPERVISOR_STATUS: Topic = Topic {
     log_topic: "/supervisor/status",
     qos: qos(256),
 };
+/// Operator requests to the supervisor (enable, disable, reset, controller).
+pub const OPERATOR_COMMAND: Topic = Topic {
+    service: "mbfc/operator/command",
+    log_topic: "/operator/command",
+    qos: qos(64),
+};
 /// Every topic the logger records.
 pub const ALL_TOPICS: [Topic; 5] = [
     SERVO_STATE,

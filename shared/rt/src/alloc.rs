@@ -13,24 +13,37 @@
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
 use std::ptr::null_mut;
-use std::sync::atomic::{AtomicPtr, AtomicU64, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicBool, AtomicPtr, AtomicU64, AtomicUsize, Ordering};
 
 pub struct CountingAllocator;
 
-/// Size and alignment of a pool block.
-pub const POOL_BLOCK: usize = 256;
+/// The pool's size classes: (block size = alignment, block count). Small
+/// blocks for iceoryx2's per-sample `Arc`; larger ones for the connection
+/// bookkeeping it does when a peer process (re)connects.
+pub const POOL_CLASSES: [(usize, usize); 3] = [(256, 4096), (4096, 256), (65536, 32)];
 
 static SYSTEM_ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
 static SYSTEM_DEALLOCATIONS: AtomicU64 = AtomicU64::new(0);
 static POOL_ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
 static POOL_EXHAUSTED: AtomicU64 = AtomicU64::new(0);
 
-/// The pool: one region, a free list of blocks. Only watched threads pop
-/// (in practice the one real-time thread); any thread may push (free). With
-/// a single popper, the lock-free stack has no ABA hazard.
-static POOL_START: AtomicUsize = AtomicUsize::new(0);
-static POOL_END: AtomicUsize = AtomicUsize::new(0);
-static POOL_FREE: AtomicPtr<FreeBlock> = AtomicPtr::new(null_mut());
+/// One size class: a region and a free list of its blocks. Only watched
+/// threads pop (in practice the one real-time thread); any thread may push
+/// (free). With a single popper, the lock-free stack has no ABA hazard.
+struct Class {
+    start: AtomicUsize,
+    end: AtomicUsize,
+    free: AtomicPtr<FreeBlock>,
+}
+
+#[allow(clippy::declare_interior_mutable_const)]
+const EMPTY_CLASS: Class = Class {
+    start: AtomicUsize::new(0),
+    end: AtomicUsize::new(0),
+    free: AtomicPtr::new(null_mut()),
+};
+static CLASSES: [Class; 3] = [EMPTY_CLASS; 3];
+static RESERVED: AtomicBool = AtomicBool::new(false);
 
 struct FreeBlock {
     next: *mut FreeBlock,
@@ -45,17 +58,31 @@ fn watched() -> bool {
     WATCHED.try_with(Cell::get).unwrap_or(false)
 }
 
-fn in_pool(ptr: *mut u8) -> bool {
+/// The class a pointer belongs to, if it is pool memory.
+fn class_of(ptr: *mut u8) -> Option<&'static Class> {
     let p = ptr as usize;
-    p >= POOL_START.load(Ordering::Relaxed) && p < POOL_END.load(Ordering::Relaxed)
+    CLASSES
+        .iter()
+        .find(|c| p >= c.start.load(Ordering::Relaxed) && p < c.end.load(Ordering::Relaxed))
 }
 
-fn pool_pop() -> *mut u8 {
-    let mut head = POOL_FREE.load(Ordering::Acquire);
+fn class_for(layout: &Layout) -> Option<(usize, &'static Class)> {
+    POOL_CLASSES
+        .iter()
+        .zip(CLASSES.iter())
+        .find(|((size, _), _)| layout.size() <= *size && layout.align() <= *size)
+        .map(|((size, _), c)| (*size, c))
+}
+
+fn pool_pop(c: &Class) -> *mut u8 {
+    let mut head = c.free.load(Ordering::Acquire);
     while !head.is_null() {
         // SAFETY: blocks on the free list are valid pool memory holding a FreeBlock.
         let next = unsafe { (*head).next };
-        match POOL_FREE.compare_exchange_weak(head, next, Ordering::AcqRel, Ordering::Acquire) {
+        match c
+            .free
+            .compare_exchange_weak(head, next, Ordering::AcqRel, Ordering::Acquire)
+        {
             Ok(_) => return head.cast(),
             Err(h) => head = h,
         }
@@ -63,35 +90,44 @@ fn pool_pop() -> *mut u8 {
     null_mut()
 }
 
-fn pool_push(ptr: *mut u8) {
+fn pool_push(c: &Class, ptr: *mut u8) {
     let block = ptr.cast::<FreeBlock>();
-    let mut head = POOL_FREE.load(Ordering::Relaxed);
+    let mut head = c.free.load(Ordering::Relaxed);
     loop {
         // SAFETY: the block is ours again (it was freed) and large enough.
         unsafe { (*block).next = head };
-        match POOL_FREE.compare_exchange_weak(head, block, Ordering::Release, Ordering::Relaxed) {
+        match c
+            .free
+            .compare_exchange_weak(head, block, Ordering::Release, Ordering::Relaxed)
+        {
             Ok(_) => return,
             Err(h) => head = h,
         }
     }
 }
 
-fn fits_pool(layout: &Layout) -> bool {
-    layout.size() <= POOL_BLOCK && layout.align() <= POOL_BLOCK
+/// A block from the pool for a watched thread, or null (counted) if none fits.
+fn pool_alloc(layout: &Layout) -> *mut u8 {
+    if let Some((_, c)) = class_for(layout) {
+        let p = pool_pop(c);
+        if !p.is_null() {
+            POOL_ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
+            return p;
+        }
+        POOL_EXHAUSTED.fetch_add(1, Ordering::Relaxed);
+    }
+    null_mut()
 }
 
 // SAFETY: forwards to the system allocator, or hands out whole pool blocks
-// that satisfy the layout (size and alignment ≤ POOL_BLOCK, blocks aligned to it).
+// that satisfy the layout (size and alignment ≤ the block size; blocks are
+// aligned to their size).
 unsafe impl GlobalAlloc for CountingAllocator {
     unsafe fn alloc(&self, layout: Layout) -> *mut u8 {
         if watched() {
-            if fits_pool(&layout) {
-                let p = pool_pop();
-                if !p.is_null() {
-                    POOL_ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-                    return p;
-                }
-                POOL_EXHAUSTED.fetch_add(1, Ordering::Relaxed);
+            let p = pool_alloc(&layout);
+            if !p.is_null() {
+                return p;
             }
             SYSTEM_ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
         }
@@ -100,8 +136,8 @@ unsafe impl GlobalAlloc for CountingAllocator {
     }
 
     unsafe fn dealloc(&self, ptr: *mut u8, layout: Layout) {
-        if in_pool(ptr) {
-            pool_push(ptr);
+        if let Some(c) = class_of(ptr) {
+            pool_push(c, ptr);
             return;
         }
         if watched() {
@@ -112,52 +148,66 @@ unsafe impl GlobalAlloc for CountingAllocator {
     }
 
     unsafe fn realloc(&self, ptr: *mut u8, layout: Layout, new_size: usize) -> *mut u8 {
-        if in_pool(ptr) {
-            if new_size <= POOL_BLOCK {
+        // SAFETY: the new layout keeps the alignment; realloc's contract gives a nonzero size.
+        let new_layout = unsafe { Layout::from_size_align_unchecked(new_size, layout.align()) };
+        let in_pool = class_of(ptr);
+        if let Some(c) = in_pool {
+            let size = POOL_CLASSES[CLASSES.iter().position(|x| std::ptr::eq(x, c)).unwrap_or(0)].0;
+            if new_size <= size {
                 return ptr;
             }
-            // Out of the pool: move to the system allocator.
+        }
+        if in_pool.is_none() && !watched() {
+            // SAFETY: same contract as ours.
+            return unsafe { System.realloc(ptr, layout, new_size) };
+        }
+        // Move: into a (bigger) pool block for a watched thread, else to the system.
+        let mut new = if watched() {
+            pool_alloc(&new_layout)
+        } else {
+            null_mut()
+        };
+        if new.is_null() {
             if watched() {
                 SYSTEM_ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
             }
-            // SAFETY: new layout is valid (same alignment, nonzero size).
-            let new = unsafe {
-                System.alloc(Layout::from_size_align_unchecked(new_size, layout.align()))
-            };
-            if !new.is_null() {
-                // SAFETY: both regions are valid for the old size.
-                unsafe { std::ptr::copy_nonoverlapping(ptr, new, layout.size()) };
-                pool_push(ptr);
+            // SAFETY: valid nonzero layout.
+            new = unsafe { System.alloc(new_layout) };
+        }
+        if !new.is_null() {
+            // SAFETY: both regions are valid for the old size, and distinct.
+            unsafe {
+                std::ptr::copy_nonoverlapping(ptr, new, layout.size().min(new_size));
+                self.dealloc(ptr, layout);
             }
-            return new;
         }
-        if watched() {
-            SYSTEM_ALLOCATIONS.fetch_add(1, Ordering::Relaxed);
-        }
-        // SAFETY: same contract as ours.
-        unsafe { System.realloc(ptr, layout, new_size) }
+        new
     }
 }
 
-/// Reserve (once per process) a pool of `blocks` blocks, touched so its
-/// pages are resident. Call before the real-time loop starts.
-pub fn reserve_rt_pool(blocks: usize) -> bool {
-    if POOL_START.load(Ordering::Acquire) != 0 || blocks == 0 {
-        return POOL_START.load(Ordering::Acquire) != 0;
+/// Reserve (once per process) the real-time pool, touched so its pages are
+/// resident. Call before the real-time loop starts.
+pub fn reserve_rt_pool() -> bool {
+    if RESERVED.swap(true, Ordering::AcqRel) {
+        return true;
     }
-    let Ok(layout) = Layout::from_size_align(blocks * POOL_BLOCK, POOL_BLOCK) else {
-        return false;
-    };
-    // SAFETY: nonzero size.
-    let base = unsafe { System.alloc_zeroed(layout) };
-    if base.is_null() {
-        return false;
-    }
-    POOL_START.store(base as usize, Ordering::Release);
-    POOL_END.store(base as usize + blocks * POOL_BLOCK, Ordering::Release);
-    for i in (0..blocks).rev() {
-        // SAFETY: inside the region just allocated.
-        pool_push(unsafe { base.add(i * POOL_BLOCK) });
+    for ((size, count), class) in POOL_CLASSES.iter().zip(CLASSES.iter()) {
+        let Ok(layout) = Layout::from_size_align(size * count, *size) else {
+            return false;
+        };
+        // SAFETY: nonzero size.
+        let base = unsafe { System.alloc_zeroed(layout) };
+        if base.is_null() {
+            return false;
+        }
+        for i in (0..*count).rev() {
+            // SAFETY: inside the region just allocated.
+            pool_push(class, unsafe { base.add(i * size) });
+        }
+        class
+            .end
+            .store(base as usize + size * count, Ordering::Release);
+        class.start.store(base as usize, Ordering::Release);
     }
     true
 }

@@ -1,0 +1,321 @@
+//! The teleop master process. On each ServoState it computes the
+//! position–position coupling `Fd = kp (xm − xs) + kd (vm − vs)` against its
+//! own (simulated) hand and publishes a ForceCommand; Fd is also the force the
+//! operator would feel. Master time runs only while the servo is enabled and
+//! alive: while the servo is lost the master holds, and it resumes when the
+//! servo returns.
+
+pub mod profile;
+
+use iceoryx2::prelude::*;
+use mbfc_config::Config;
+use mbfc_control::{PositionCoupling, Vector2};
+use mbfc_protocol as proto;
+use mbfc_protocol::{ForceCommand, ServoMode, ServoState};
+use profile::Profile;
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct MasterArgs {
+    #[command(flatten)]
+    pub config: mbfc_config::cli::ConfigArgs,
+    /// paper | hold | sine | csv:FILE (default: master.profile of the config).
+    #[arg(long)]
+    pub profile: Option<String>,
+}
+
+pub fn main(args: MasterArgs) -> ExitCode {
+    let config = match mbfc_config::cli::load_config(&args.config) {
+        Ok(c) => c,
+        Err(code) => return code,
+    };
+    let profile = args
+        .profile
+        .unwrap_or_else(|| config.master.profile.clone());
+    // Check the profile now (a bad CSV is bad input), against the configured start.
+    if let Err(e) = Profile::parse(&profile, &config, Vector2::from(config.telerobotic.start)) {
+        eprintln!("mbfc master: {e}");
+        return ExitCode::from(mbfc_config::cli::EXIT_BAD_INPUT);
+    }
+    let stop = std::sync::Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        let _ = signal_hook::flag::register(sig, stop.clone());
+    }
+    match run(&config, &profile, &stop) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("mbfc master: {e}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+/// The master's clock and hand, separate from IPC so it can be tested.
+pub struct MasterCore {
+    coupling: PositionCoupling,
+    profile_name: String,
+    config: Config,
+    profile: Option<Profile>,
+    /// Master time advanced so far (only while the servo is enabled and alive).
+    master_t: f64,
+    last_advance_ns: Option<u64>,
+    pub holding: bool,
+}
+
+/// One ForceCommand's content.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Coupled {
+    pub fd: Vector2<f64>,
+    pub xm: Vector2<f64>,
+    pub vm: Vector2<f64>,
+    pub master_t: f64,
+}
+
+impl MasterCore {
+    pub fn new(config: &Config, profile_name: &str) -> Self {
+        MasterCore {
+            coupling: PositionCoupling {
+                kp: config.teleop.kp,
+                kd: config.teleop.kd,
+            },
+            profile_name: profile_name.to_string(),
+            config: config.clone(),
+            profile: None,
+            master_t: 0.0,
+            last_advance_ns: None,
+            holding: false,
+        }
+    }
+
+    pub fn master_time(&self) -> f64 {
+        self.master_t
+    }
+
+    /// The servo went silent: stop the clock until it returns.
+    pub fn servo_lost(&mut self) {
+        self.holding = true;
+        self.last_advance_ns = None;
+    }
+
+    /// Couple against this ServoState, received at `now_ns`.
+    pub fn on_state(
+        &mut self,
+        st: &ServoState,
+        now_ns: u64,
+    ) -> Result<Coupled, profile::ProfileError> {
+        self.holding = false;
+        let xs = Vector2::new(st.x[0], st.x[1]);
+        let vs = Vector2::new(st.xd[0], st.xd[1]);
+        let enabled = st.mode == ServoMode::Enabled as u8;
+        if !enabled {
+            // Not driving the robot: the hand rests where the slave is.
+            self.last_advance_ns = None;
+            if self.profile.is_none() {
+                return Ok(Coupled {
+                    fd: Vector2::zeros(),
+                    xm: xs,
+                    vm: Vector2::zeros(),
+                    master_t: self.master_t,
+                });
+            }
+        }
+        if self.profile.is_none() {
+            // The profile starts from wherever the slave is when first enabled.
+            self.profile = Some(Profile::parse(&self.profile_name, &self.config, xs)?);
+        }
+        if enabled {
+            if let Some(last) = self.last_advance_ns {
+                self.master_t += now_ns.saturating_sub(last) as f64 * 1e-9;
+            }
+            self.last_advance_ns = Some(now_ns);
+        }
+        let (xm, vm) = self
+            .profile
+            .as_ref()
+            .map_or((xs, Vector2::zeros()), |p| p.at(self.master_t));
+        Ok(Coupled {
+            fd: self.coupling.force(&xm, &vm, &xs, &vs),
+            xm,
+            vm,
+            master_t: self.master_t,
+        })
+    }
+}
+
+pub fn run(config: &Config, profile: &str, stop: &AtomicBool) -> Result<(), String> {
+    if let Some(cpu) = config.rt.other_cpu() {
+        mbfc_rt::setup::pin_current_thread(cpu);
+    }
+    let cfg = proto::ipc_config(&config.ipc.domain).map_err(|e| e.to_string())?;
+    let node = proto::create_node(&cfg, proto::node::MASTER).map_err(|e| e.to_string())?;
+    let states = proto::open_topic::<ServoState>(&node, &proto::SERVO_STATE)
+        .map_err(|e| e.to_string())?
+        .subscriber_builder()
+        .buffer_size(64)
+        .create()
+        .map_err(|e| e.to_string())?;
+    let listener = proto::open_servo_event(&node)
+        .map_err(|e| e.to_string())?
+        .listener_builder()
+        .create()
+        .map_err(|e| e.to_string())?;
+    let publisher = proto::open_topic::<ForceCommand>(&node, &proto::FORCE_COMMAND)
+        .map_err(|e| e.to_string())?
+        .publisher_builder()
+        .create()
+        .map_err(|e| e.to_string())?;
+    let waitset = WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| format!("cannot create a WaitSet: {e:?}"))?;
+    let guard = waitset
+        .attach_deadline(
+            &listener,
+            Duration::from_secs_f64(config.master.servo_lost_ms * 1e-3),
+        )
+        .map_err(|e| format!("cannot attach the servo event: {e:?}"))?;
+
+    let mut core = MasterCore::new(config, profile);
+    let mut seq = 0u64;
+    let mut last_line = 0u64;
+    let mut last_fd = Vector2::zeros();
+    let mut was_holding = false;
+    println!("mbfc master: profile {profile}; waiting for the servo");
+    while !stop.load(Ordering::Relaxed) {
+        let mut missed = false;
+        let result = waitset.wait_and_process_once_with_timeout(
+            |id| {
+                if id.has_missed_deadline(&guard) {
+                    missed = true;
+                }
+                CallbackProgression::Continue
+            },
+            Duration::from_millis(20),
+        );
+        if let Err(e) = result {
+            return Err(format!("WaitSet failed: {e:?}"));
+        }
+        let _ = listener.try_wait(|_| {});
+        let now = mbfc_rt::now_ns();
+        let mut newest = None;
+        while let Ok(Some(s)) = states.receive() {
+            newest = Some(*s);
+        }
+        match newest {
+            Some(st) if st.mode != ServoMode::Off as u8 => {
+                let c = core.on_state(&st, now).map_err(|e| e.to_string())?;
+                seq += 1;
+                let cmd = ForceCommand {
+                    seq,
+                    t_ns: mbfc_rt::now_ns(),
+                    state_seq: st.seq,
+                    task_dim: 2,
+                    fd: [c.fd.x, c.fd.y, 0.0],
+                    x_master: [c.xm.x, c.xm.y, 0.0],
+                    xd_master: [c.vm.x, c.vm.y, 0.0],
+                };
+                let _ = publisher.send_copy(cmd);
+                last_fd = c.fd;
+                if was_holding {
+                    println!(
+                        "mbfc master: servo back; resuming at master time {:.3} s",
+                        core.master_time()
+                    );
+                    was_holding = false;
+                }
+            }
+            _ if missed && !core.holding => {
+                core.servo_lost();
+                was_holding = true;
+                println!(
+                    "mbfc master: servo lost; holding at master time {:.3} s",
+                    core.master_time()
+                );
+            }
+            _ => {}
+        }
+        if now.saturating_sub(last_line) > 1_000_000_000 {
+            last_line = now;
+            println!(
+                "mbfc master: t {:.2} s, operator feels Fd = ({:+.2}, {:+.2}) N{}",
+                core.master_time(),
+                last_fd.x,
+                last_fd.y,
+                if core.holding {
+                    " (holding: servo lost)"
+                } else {
+                    ""
+                }
+            );
+        }
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn state(mode: ServoMode, x: [f64; 2]) -> ServoState {
+        ServoState {
+            mode: mode as u8,
+            x: [x[0], x[1], 0.0],
+            ..ServoState::default()
+        }
+    }
+
+    #[test]
+    fn master_time_runs_only_while_enabled_and_holds_while_the_servo_is_lost() {
+        let config = Config::default();
+        let mut m = MasterCore::new(&config, "paper");
+        let s = 1_000_000_000u64;
+        // Standby: no force, no time.
+        let c = m
+            .on_state(&state(ServoMode::Standby, [0.25, 0.4]), s)
+            .unwrap();
+        assert_eq!(c.fd, Vector2::zeros());
+        for k in 0..=500 {
+            m.on_state(
+                &state(ServoMode::Enabled, [0.25, 0.4]),
+                2 * s + k * 1_000_000,
+            )
+            .unwrap();
+        }
+        assert!((m.master_time() - 0.5).abs() < 1e-9);
+        m.servo_lost();
+        // Back after 3 s away: the clock did not run meanwhile.
+        let c = m
+            .on_state(&state(ServoMode::Enabled, [0.25, 0.4]), 6 * s)
+            .unwrap();
+        assert!((c.master_t - 0.5).abs() < 1e-9, "held at {}", c.master_t);
+        m.on_state(&state(ServoMode::Enabled, [0.25, 0.4]), 6 * s + 1_000_000)
+            .unwrap();
+        assert!((m.master_time() - 0.501).abs() < 1e-9);
+        // The paper's hand is ahead of a slave that has not moved: pulls in −x.
+        assert!(c.fd.x < 0.0 && c.fd.y.abs() < 1e-9, "{}", c.fd);
+    }
+
+    #[test]
+    fn csv_profile_interpolates_and_bad_files_are_refused() {
+        let dir = std::env::temp_dir().join(format!("mbfc-master-{}", std::process::id()));
+        std::fs::create_dir_all(&dir).unwrap();
+        let good = dir.join("good.csv");
+        std::fs::write(&good, "t,x,y\n0,0.25,0.4\n1,0.15,0.4\n").unwrap();
+        let config = Config::default();
+        let p = Profile::parse(
+            &format!("csv:{}", good.display()),
+            &config,
+            Vector2::zeros(),
+        )
+        .unwrap();
+        let (x, v) = p.at(0.5);
+        assert!((x.x - 0.20).abs() < 1e-12 && (v.x + 0.1).abs() < 1e-12);
+        let bad = dir.join("bad.csv");
+        std::fs::write(&bad, "0,0.25,0.4\n0.5,abc,0.4\n").unwrap();
+        let e = Profile::parse(&format!("csv:{}", bad.display()), &config, Vector2::zeros())
+            .unwrap_err();
+        assert!(e.0.contains("bad.csv:2"), "{e}");
+    }
+}

@@ -1,0 +1,216 @@
+//! The view `mbfc run` and `mbfc ctl` have of a live system: they subscribe
+//! like any other process, and speak to the supervisor as an operator.
+
+use iceoryx2::port::publisher::Publisher;
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use mbfc_protocol as proto;
+use mbfc_protocol::{
+    ForceCommand, ModeRequest, OperatorCommand, ServoMode, ServoState, SupervisorStatus,
+    SystemState, TimingReport,
+};
+use mbfc_scenario::TraceSample;
+
+pub struct Counts {
+    pub states: usize,
+    pub force_commands: usize,
+}
+
+pub struct Monitor {
+    _node: Node<ipc::Service>,
+    states: Subscriber<ipc::Service, ServoState, ()>,
+    status: Subscriber<ipc::Service, SupervisorStatus, ()>,
+    forces: Subscriber<ipc::Service, ForceCommand, ()>,
+    timing: Subscriber<ipc::Service, TimingReport, ()>,
+    operator: Publisher<ipc::Service, OperatorCommand, ()>,
+    operator_seq: u64,
+    /// States since the first enabled one.
+    trace: Vec<ServoState>,
+    states_seen: usize,
+    missing: u64,
+    last_seq: Option<u64>,
+    forces_seen: usize,
+    last_status: Option<SupervisorStatus>,
+    last_timing: Option<TimingReport>,
+    first_status_ns: Option<u64>,
+    enabled_at_ns: Option<u64>,
+    transitions: Vec<(f64, SystemState, SystemState, String)>,
+}
+
+fn err(e: impl std::fmt::Display) -> String {
+    e.to_string()
+}
+
+impl Monitor {
+    pub fn new(domain: &str) -> Result<Monitor, String> {
+        let cfg = proto::ipc_config(domain).map_err(err)?;
+        let node = proto::create_node(&cfg, "mbfc-run").map_err(err)?;
+        let states = proto::open_topic::<ServoState>(&node, &proto::SERVO_STATE)
+            .map_err(err)?
+            .subscriber_builder()
+            .buffer_size(proto::SERVO_STATE.qos.buffer)
+            .create()
+            .map_err(err)?;
+        let status = proto::open_topic::<SupervisorStatus>(&node, &proto::SUPERVISOR_STATUS)
+            .map_err(err)?
+            .subscriber_builder()
+            .buffer_size(proto::SUPERVISOR_STATUS.qos.buffer)
+            .create()
+            .map_err(err)?;
+        let forces = proto::open_topic::<ForceCommand>(&node, &proto::FORCE_COMMAND)
+            .map_err(err)?
+            .subscriber_builder()
+            .buffer_size(64)
+            .create()
+            .map_err(err)?;
+        let timing = proto::open_topic::<TimingReport>(&node, &proto::SERVO_TIMING)
+            .map_err(err)?
+            .subscriber_builder()
+            .create()
+            .map_err(err)?;
+        let operator = proto::open_topic::<OperatorCommand>(&node, &proto::OPERATOR_COMMAND)
+            .map_err(err)?
+            .publisher_builder()
+            .create()
+            .map_err(err)?;
+        Ok(Monitor {
+            _node: node,
+            states,
+            status,
+            forces,
+            timing,
+            operator,
+            operator_seq: 0,
+            trace: Vec::with_capacity(16_384),
+            states_seen: 0,
+            missing: 0,
+            last_seq: None,
+            forces_seen: 0,
+            last_status: None,
+            last_timing: None,
+            first_status_ns: None,
+            enabled_at_ns: None,
+            transitions: Vec::new(),
+        })
+    }
+
+    /// Take everything queued.
+    pub fn poll(&mut self) -> Counts {
+        while let Ok(Some(s)) = self.states.receive() {
+            let st = *s;
+            self.states_seen += 1;
+            if let Some(prev) = self.last_seq
+                && st.seq > prev + 1
+            {
+                self.missing += st.seq - prev - 1;
+            }
+            self.last_seq = Some(st.seq);
+            if self.enabled_at_ns.is_none() && st.mode == ServoMode::Enabled as u8 {
+                self.enabled_at_ns = Some(st.t_ns);
+            }
+            if self.enabled_at_ns.is_some() && st.mode != ServoMode::Off as u8 {
+                self.trace.push(st);
+            }
+        }
+        while let Ok(Some(s)) = self.status.receive() {
+            let new = *s;
+            let t0 = *self.first_status_ns.get_or_insert(new.t_ns);
+            let prev = self.last_status.map(|p| p.state);
+            if prev != Some(new.state)
+                && let (Some(from), Some(to)) = (
+                    prev.and_then(SystemState::from_u8)
+                        .or(Some(SystemState::Init)),
+                    SystemState::from_u8(new.state),
+                )
+                && (prev.is_some() || to != SystemState::Init)
+            {
+                self.transitions.push((
+                    (new.t_ns - t0) as f64 * 1e-9,
+                    from,
+                    to,
+                    new.reason().to_string(),
+                ));
+            }
+            self.last_status = Some(new);
+        }
+        while let Ok(Some(_)) = self.forces.receive() {
+            self.forces_seen += 1;
+        }
+        while let Ok(Some(t)) = self.timing.receive() {
+            self.last_timing = Some(*t);
+        }
+        Counts {
+            states: self.states_seen,
+            force_commands: self.forces_seen,
+        }
+    }
+
+    pub fn system_state(&self) -> Option<SystemState> {
+        self.last_status.and_then(|s| SystemState::from_u8(s.state))
+    }
+
+    pub fn reason(&self) -> String {
+        self.last_status
+            .map(|s| s.reason().to_string())
+            .unwrap_or_default()
+    }
+
+    pub fn operator(&mut self, request: ModeRequest, controller: u8) {
+        self.operator_seq += 1;
+        let _ = self.operator.send_copy(OperatorCommand {
+            seq: self.operator_seq,
+            t_ns: mbfc_rt::now_ns(),
+            request: request as u8,
+            controller,
+        });
+    }
+
+    pub fn states_received(&self) -> usize {
+        self.states_seen
+    }
+
+    pub fn states_missing(&self) -> u64 {
+        self.missing
+    }
+
+    pub fn transitions(&self) -> &[(f64, SystemState, SystemState, String)] {
+        &self.transitions
+    }
+
+    /// The run as the experiment's trace: time from the first enabled state,
+    /// while enabled.
+    pub fn trace(&self) -> Vec<TraceSample> {
+        let Some(t0) = self.enabled_at_ns else {
+            return Vec::new();
+        };
+        self.trace
+            .iter()
+            .filter(|s| s.mode == ServoMode::Enabled as u8)
+            .map(|s| TraceSample {
+                t: s.t_ns.saturating_sub(t0) as f64 * 1e-9,
+                x: [s.x[0], s.x[1]],
+                xd: [s.xd[0], s.xd[1]],
+                fd: [s.fd[0], s.fd[1]],
+                fe: [s.fe[0], s.fe[1]],
+                energy_j: s.energy_j,
+                port_work_j: f64::NAN,
+            })
+            .collect()
+    }
+
+    pub fn progress_line(&self, t: f64, duration: f64) -> String {
+        let st = self.trace.last();
+        let (fd, fe) = st.map_or((f64::NAN, f64::NAN), |s| (-s.fd[0], -s.fe[0]));
+        let timing = self.last_timing.map_or(String::new(), |t| {
+            format!(
+                " | lateness p99 {:.0} µs, skipped {}",
+                t.lateness.p99 as f64 / 1e3,
+                t.skipped_periods
+            )
+        });
+        format!(
+            "mbfc run: t {t:4.1}/{duration:.1} s | {} | Fd {fd:6.2} N  Fe {fe:6.2} N{timing}",
+            self.system_state().map_or("?", |s| s.name())
+        )
+    }
+}

@@ -1,0 +1,316 @@
+//! The supervisor process: owns the system state
+//! (`Init → Standby → Enabled → Fault → SafeStop`, reset back to Standby),
+//! watches every process, runs the two-port passivity observer and the
+//! limits, commands the servo with ModeCommands and publishes
+//! SupervisorStatus at ≥ 100 Hz — the servo's heartbeat. It also cleans up
+//! what crashed processes left in shared memory.
+
+pub mod core;
+mod tui;
+
+pub use crate::core::{Action, SupervisorCore, Transition};
+
+use iceoryx2::prelude::*;
+use mbfc_config::Config;
+use mbfc_protocol as proto;
+use mbfc_protocol::{
+    ForceCommand, ModeCommand, OperatorCommand, ServoState, SupervisorStatus, TimingReport,
+};
+use std::process::ExitCode;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::Duration;
+
+#[derive(Debug, Clone, clap::Args)]
+pub struct SupervisorArgs {
+    #[command(flatten)]
+    pub config: mbfc_config::cli::ConfigArgs,
+    /// A live dashboard in the terminal (keys: e enable, d disable, s safe stop, r reset, q quit).
+    #[arg(long)]
+    pub tui: bool,
+}
+
+pub fn main(args: SupervisorArgs) -> ExitCode {
+    let config = match mbfc_config::cli::load_config(&args.config) {
+        Ok(c) => c,
+        Err(code) => return code,
+    };
+    let stop = std::sync::Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        let _ = signal_hook::flag::register(sig, stop.clone());
+    }
+    match run(&config, args.tui, &stop) {
+        Ok(()) => ExitCode::SUCCESS,
+        Err(e) => {
+            eprintln!("mbfc supervisor: {e}");
+            ExitCode::from(1)
+        }
+    }
+}
+
+struct Ports {
+    node: Node<ipc::Service>,
+    states: iceoryx2::port::subscriber::Subscriber<ipc::Service, ServoState, ()>,
+    forces: iceoryx2::port::subscriber::Subscriber<ipc::Service, ForceCommand, ()>,
+    operator: iceoryx2::port::subscriber::Subscriber<ipc::Service, OperatorCommand, ()>,
+    timing: iceoryx2::port::subscriber::Subscriber<ipc::Service, TimingReport, ()>,
+    listener: iceoryx2::port::listener::Listener<ipc::Service>,
+    status: iceoryx2::port::publisher::Publisher<ipc::Service, SupervisorStatus, ()>,
+    mode: iceoryx2::port::publisher::Publisher<ipc::Service, ModeCommand, ()>,
+}
+
+fn open(config: &Config) -> Result<(iceoryx2::config::Config, Ports), String> {
+    let cfg = proto::ipc_config(&config.ipc.domain).map_err(|e| e.to_string())?;
+    let node = proto::create_node(&cfg, proto::node::SUPERVISOR).map_err(|e| e.to_string())?;
+    let e = |e: &dyn std::fmt::Display| e.to_string();
+    let states = proto::open_topic::<ServoState>(&node, &proto::SERVO_STATE)
+        .map_err(|x| e(&x))?
+        .subscriber_builder()
+        .buffer_size(proto::SERVO_STATE.qos.buffer)
+        .create()
+        .map_err(|x| e(&x))?;
+    let forces = proto::open_topic::<ForceCommand>(&node, &proto::FORCE_COMMAND)
+        .map_err(|x| e(&x))?
+        .subscriber_builder()
+        .buffer_size(proto::FORCE_COMMAND.qos.buffer)
+        .create()
+        .map_err(|x| e(&x))?;
+    let operator = proto::open_topic::<OperatorCommand>(&node, &proto::OPERATOR_COMMAND)
+        .map_err(|x| e(&x))?
+        .subscriber_builder()
+        .buffer_size(proto::OPERATOR_COMMAND.qos.buffer)
+        .create()
+        .map_err(|x| e(&x))?;
+    let timing = proto::open_topic::<TimingReport>(&node, &proto::SERVO_TIMING)
+        .map_err(|x| e(&x))?
+        .subscriber_builder()
+        .create()
+        .map_err(|x| e(&x))?;
+    let listener = proto::open_servo_event(&node)
+        .map_err(|x| e(&x))?
+        .listener_builder()
+        .create()
+        .map_err(|x| e(&x))?;
+    let status = proto::open_topic::<SupervisorStatus>(&node, &proto::SUPERVISOR_STATUS)
+        .map_err(|x| e(&x))?
+        .publisher_builder()
+        .create()
+        .map_err(|x| e(&x))?;
+    let mode = proto::open_topic::<ModeCommand>(&node, &proto::MODE_COMMAND)
+        .map_err(|x| e(&x))?
+        .publisher_builder()
+        .create()
+        .map_err(|x| e(&x))?;
+    Ok((
+        cfg,
+        Ports {
+            node,
+            states,
+            forces,
+            operator,
+            timing,
+            listener,
+            status,
+            mode,
+        },
+    ))
+}
+
+/// What the dashboard and the status line show.
+#[derive(Debug, Clone, Default)]
+pub struct View {
+    pub fd: Vec<f64>,
+    pub fe: Vec<f64>,
+    pub timing: Option<TimingReport>,
+}
+
+pub fn run(config: &Config, tui: bool, stop: &AtomicBool) -> Result<(), String> {
+    if let Some(cpu) = config.rt.other_cpu() {
+        mbfc_rt::setup::pin_current_thread(cpu);
+    }
+    let (ipc_cfg, ports) = open(config)?;
+    let mut core = SupervisorCore::new(config);
+    let waitset = WaitSetBuilder::new()
+        .signal_handling_mode(SignalHandlingMode::Disabled)
+        .create::<ipc::Service>()
+        .map_err(|e| format!("cannot create a WaitSet: {e:?}"))?;
+    let lost_after = Duration::from_secs_f64(config.supervisor.servo_lost_ms * 1e-3);
+    let servo_guard = waitset
+        .attach_deadline(&ports.listener, lost_after)
+        .map_err(|e| format!("cannot attach the servo event: {e:?}"))?;
+    let tick_guard = waitset
+        .attach_interval(Duration::from_secs_f64(
+            1.0 / config.supervisor.status_rate_hz,
+        ))
+        .map_err(|e| format!("cannot attach the status interval: {e:?}"))?;
+
+    let mut dashboard = if tui {
+        Some(tui::Dashboard::start().map_err(|e| format!("cannot start the TUI: {e}"))?)
+    } else {
+        None
+    };
+    let mut view = View::default();
+    let mut status_seq = 0u64;
+    let mut mode_seq = 0u64;
+    let mut last_line = 0u64;
+    let mut last_cleanup = 0u64;
+    let mut last_logger_check = 0u64;
+    let mut last_draw = 0u64;
+    let mut transitions_logged = 0;
+    let mut quit = false;
+
+    let send = |ports: &Ports, actions: Vec<Action>, seq: &mut u64| {
+        for a in actions {
+            *seq += 1;
+            let cmd = ModeCommand {
+                seq: *seq,
+                t_ns: mbfc_rt::now_ns(),
+                request: a.request as u8,
+                controller: a.controller,
+            };
+            let _ = ports.mode.send_copy(cmd);
+        }
+    };
+
+    while !stop.load(Ordering::Relaxed) && !quit {
+        let mut servo_event = false;
+        let mut servo_missed = false;
+        let mut tick = false;
+        let result = waitset.wait_and_process_once_with_timeout(
+            |id| {
+                if id.has_event_from(&servo_guard) {
+                    servo_event = true;
+                } else if id.has_missed_deadline(&servo_guard) {
+                    servo_missed = true;
+                } else if id.has_event_from(&tick_guard) {
+                    tick = true;
+                }
+                CallbackProgression::Continue
+            },
+            Duration::from_millis(20),
+        );
+        if let Err(e) = result {
+            return Err(format!("WaitSet failed: {e:?}"));
+        }
+        let now = mbfc_rt::now_ns();
+        if servo_event {
+            let _ = ports.listener.try_wait(|_| {});
+        }
+        // Drain every queue each wake-up, whatever woke us.
+        while let Ok(Some(s)) = ports.states.receive() {
+            let st = *s;
+            let actions = core.on_servo_state(&st, now);
+            send(&ports, actions, &mut mode_seq);
+            if view.fd.len() >= 2000 {
+                view.fd.drain(..1000);
+                view.fe.drain(..1000);
+            }
+            if st.seq % 20 == 0 {
+                view.fd.push(-st.fd[0]);
+                view.fe.push(-st.fe[0]);
+            }
+        }
+        let mut forces = 0;
+        while let Ok(Some(_)) = ports.forces.receive() {
+            forces += 1;
+        }
+        if forces > 0 {
+            core.on_force_command(now);
+        }
+        while let Ok(Some(t)) = ports.timing.receive() {
+            view.timing = Some(*t);
+        }
+        if servo_missed {
+            core.on_servo_deadline_missed(now);
+        }
+        while let Ok(Some(cmd)) = ports.operator.receive() {
+            let actions = core.on_operator(&cmd, now);
+            send(&ports, actions, &mut mode_seq);
+        }
+        let actions = core.tick(now);
+        send(&ports, actions, &mut mode_seq);
+        if tick || servo_missed || servo_event {
+            status_seq += 1;
+            let _ = ports.status.send_copy(core.status(status_seq, now));
+        }
+
+        // Slow work, never more than once a second: node scans and cleanup cost milliseconds.
+        if now.saturating_sub(last_logger_check) > 1_000_000_000 {
+            last_logger_check = now;
+            core.set_logger_alive(proto::live_node_exists(&ipc_cfg, proto::node::LOGGER));
+        }
+        if now.saturating_sub(last_cleanup) as f64 > config.supervisor.cleanup_interval_s * 1e9 {
+            last_cleanup = now;
+            let cleaned = proto::cleanup_dead_nodes(&ports.node);
+            if cleaned > 0 && dashboard.is_none() {
+                eprintln!("mbfc supervisor: cleaned up {cleaned} dead iceoryx2 node(s)");
+            }
+        }
+        for t in &core.transitions()[transitions_logged..] {
+            if dashboard.is_none() {
+                println!(
+                    "mbfc supervisor: {} -> {}: {}",
+                    t.from.name(),
+                    t.to.name(),
+                    t.reason
+                );
+            }
+        }
+        transitions_logged = core.transitions().len();
+        if let Some(d) = dashboard.as_mut() {
+            if now.saturating_sub(last_draw) > 100_000_000 {
+                last_draw = now;
+                match d.draw(&core, &view) {
+                    Ok(Some(key)) => {
+                        if key == tui::Key::Quit {
+                            quit = true;
+                        } else if let Some(request) = key.request() {
+                            let cmd = OperatorCommand {
+                                seq: 0,
+                                t_ns: now,
+                                request: request as u8,
+                                controller: 0,
+                            };
+                            let actions = core.on_operator(&cmd, now);
+                            send(&ports, actions, &mut mode_seq);
+                        }
+                    }
+                    Ok(None) => {}
+                    Err(e) => return Err(format!("TUI: {e}")),
+                }
+            }
+        } else if now.saturating_sub(last_line) > 1_000_000_000 {
+            last_line = now;
+            println!("{}", status_line(&core, &view));
+        }
+    }
+    drop(dashboard);
+    Ok(())
+}
+
+pub fn status_line(core: &SupervisorCore, view: &View) -> String {
+    let yes = |b: bool| if b { "up" } else { "LOST" };
+    let (fd, fe) = core
+        .last_state()
+        .map_or((f64::NAN, f64::NAN), |s| (-s.fd[0], -s.fe[0]));
+    let timing = view.timing.map_or(String::new(), |t| {
+        format!(
+            " | lateness p50 {:.0} p99 {:.0} p99.9 {:.0} µs, skipped {}",
+            t.lateness.p50 as f64 / 1e3,
+            t.lateness.p99 as f64 / 1e3,
+            t.lateness.p999 as f64 / 1e3,
+            t.skipped_periods
+        )
+    });
+    format!(
+        "mbfc supervisor: {} ({}) | servo {} master {} logger {} | Fd {:.2} N Fe {:.2} N | passivity {:+.4} J{}",
+        core.state().name(),
+        core.reason(),
+        yes(core.servo_alive()),
+        yes(core.master_alive()),
+        if core.logger_alive() { "up" } else { "down" },
+        fd,
+        fe,
+        core.passivity_energy(),
+        timing
+    )
+}
