@@ -264,3 +264,130 @@ pub mod harness {
         }
     }
 }
+
+/// The test process as an operator and observer of a full system (a real
+/// supervisor owns the heartbeat): operator requests, supervisor status,
+/// servo states and the master's commands.
+pub mod operator {
+    use iceoryx2::port::publisher::Publisher;
+    use iceoryx2::port::subscriber::Subscriber;
+    use iceoryx2::prelude::*;
+    use mbfc_protocol as proto;
+    use mbfc_protocol::{
+        ForceCommand, ModeRequest, OperatorCommand, ServoState, SupervisorStatus, SystemState,
+    };
+    use std::time::{Duration, Instant};
+
+    pub struct Operator {
+        _node: Node<ipc::Service>,
+        operator: Publisher<ipc::Service, OperatorCommand, ()>,
+        status: Subscriber<ipc::Service, SupervisorStatus, ()>,
+        states: Subscriber<ipc::Service, ServoState, ()>,
+        forces: Subscriber<ipc::Service, ForceCommand, ()>,
+        seq: u64,
+        pub last_status: Option<SupervisorStatus>,
+        pub statuses: Vec<SupervisorStatus>,
+        pub servo_states: Vec<ServoState>,
+        pub force_commands: Vec<(u64, ForceCommand)>,
+    }
+
+    impl Operator {
+        pub fn new(domain: &str) -> Operator {
+            let cfg = proto::ipc_config(domain).expect("domain");
+            let node = proto::create_node(&cfg, "mbfc-test-operator").expect("node");
+            let operator = proto::open_topic::<OperatorCommand>(&node, &proto::OPERATOR_COMMAND)
+                .expect("operator service")
+                .publisher_builder()
+                .create()
+                .expect("operator publisher");
+            let status = proto::open_topic::<SupervisorStatus>(&node, &proto::SUPERVISOR_STATUS)
+                .expect("status service")
+                .subscriber_builder()
+                .buffer_size(proto::SUPERVISOR_STATUS.qos.buffer)
+                .create()
+                .expect("status subscriber");
+            let states = proto::open_topic::<ServoState>(&node, &proto::SERVO_STATE)
+                .expect("state service")
+                .subscriber_builder()
+                .buffer_size(proto::SERVO_STATE.qos.buffer)
+                .create()
+                .expect("state subscriber");
+            let forces = proto::open_topic::<ForceCommand>(&node, &proto::FORCE_COMMAND)
+                .expect("force service")
+                .subscriber_builder()
+                .buffer_size(proto::FORCE_COMMAND.qos.buffer)
+                .create()
+                .expect("force subscriber");
+            Operator {
+                _node: node,
+                operator,
+                status,
+                states,
+                forces,
+                seq: 0,
+                last_status: None,
+                statuses: Vec::new(),
+                servo_states: Vec::new(),
+                force_commands: Vec::new(),
+            }
+        }
+
+        pub fn request(&mut self, request: ModeRequest) {
+            self.seq += 1;
+            let _ = self.operator.send_copy(OperatorCommand {
+                seq: self.seq,
+                t_ns: mbfc_rt::now_ns(),
+                request: request as u8,
+                controller: 0,
+            });
+        }
+
+        pub fn poll(&mut self) {
+            let now = mbfc_rt::now_ns();
+            while let Ok(Some(s)) = self.status.receive() {
+                self.last_status = Some(*s);
+                self.statuses.push(*s);
+            }
+            while let Ok(Some(s)) = self.states.receive() {
+                self.servo_states.push(*s);
+            }
+            while let Ok(Some(f)) = self.forces.receive() {
+                self.force_commands.push((now, *f));
+            }
+        }
+
+        pub fn state(&self) -> Option<SystemState> {
+            self.last_status.and_then(|s| SystemState::from_u8(s.state))
+        }
+
+        /// Poll until the supervisor is in `state` (or panic after `timeout`).
+        pub fn wait_for(&mut self, state: SystemState, timeout: Duration) -> SupervisorStatus {
+            let t0 = Instant::now();
+            loop {
+                self.poll();
+                if self.state() == Some(state) {
+                    return self.last_status.expect("status");
+                }
+                assert!(
+                    t0.elapsed() < timeout,
+                    "supervisor never reached {} (now {:?}: {})",
+                    state.name(),
+                    self.state().map(|s| s.name()),
+                    self.last_status
+                        .map(|s| s.reason().to_string())
+                        .unwrap_or_default()
+                );
+                std::thread::sleep(Duration::from_millis(2));
+            }
+        }
+
+        /// Poll for `ms` milliseconds.
+        pub fn watch(&mut self, ms: u64) {
+            let t0 = Instant::now();
+            while t0.elapsed() < Duration::from_millis(ms) {
+                self.poll();
+                std::thread::sleep(Duration::from_millis(2));
+            }
+        }
+    }
+}

@@ -1,0 +1,377 @@
+//! The whole system as separate processes: `mbfc run` end to end, and the
+//! supervisor and master against a real servo.
+
+use mbfc_protocol::{ModeRequest, ServoMode, SystemState, fault};
+use mbfc_system_tests::operator::Operator;
+use mbfc_system_tests::{Process, mbfc_bin, run_mbfc, scratch_dir, unique_domain};
+use serde_json::Value;
+use std::path::Path;
+use std::sync::Mutex;
+use std::time::{Duration, Instant};
+
+/// Whole runs one at a time: each pins a real-time servo to the same CPU,
+/// and the wall-time check needs the machine to itself.
+static RUNS: Mutex<()> = Mutex::new(());
+
+fn mbfc_run(domain: &str, out: &Path, extra: &[&str]) -> (std::process::Output, Value) {
+    let set = format!("ipc.domain={domain}");
+    let out_s = out.to_string_lossy().to_string();
+    let mut args = vec![
+        "run",
+        "--set",
+        &set,
+        "--out",
+        &out_s,
+        "--set",
+        "run.logger=false",
+    ];
+    args.extend(extra);
+    let output = run_mbfc(&args);
+    let summary = std::fs::read_to_string(out.join("summary.json"))
+        .map(|t| serde_json::from_str(&t).expect("summary.json parses"))
+        .unwrap_or(Value::Null);
+    (output, summary)
+}
+
+fn experiment(controller: &str) -> Value {
+    let out = run_mbfc(&[
+        "experiment",
+        "telerobotic",
+        "--controller",
+        controller,
+        "--json",
+    ]);
+    assert!(out.status.success());
+    let v: Value = serde_json::from_slice(&out.stdout).unwrap();
+    v[0].clone()
+}
+
+fn f(v: &Value, key: &str) -> f64 {
+    v[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("{key} missing in {v}"))
+}
+
+/// PLANT.md's telerobotic accept bands, and agreement with `mbfc experiment`.
+#[test]
+fn mbfc_run_reproduces_the_papers_bands_for_every_controller() {
+    let _ = mbfc_bin();
+    let _g = RUNS.lock().unwrap_or_else(|e| e.into_inner());
+    let mut figures = std::collections::HashMap::new();
+    for controller in ["matched", "point-mass", "p1", "p2"] {
+        let d = unique_domain("run");
+        let dir = scratch_dir(&format!("run-{controller}"));
+        let set = format!("control.controller={controller}");
+        let (out, summary) = mbfc_run(&d, &dir, &["--set", &set]);
+        assert!(
+            out.status.success(),
+            "mbfc run with {controller} failed:\n{}\n{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert_eq!(summary["ok"], true, "{summary}");
+        assert_eq!(
+            summary["states_missing"], 0,
+            "the run lost states: {summary}"
+        );
+        for file in [
+            "summary.json",
+            "timing.json",
+            "config.toml",
+            "fig6.png",
+            "servo.log",
+            "supervisor.log",
+            "master.log",
+        ] {
+            assert!(
+                dir.join(file).exists(),
+                "{file} missing from the run folder"
+            );
+        }
+        let fig = summary["figures"].clone();
+        let exp = experiment(controller);
+        let peak = f(&fig, "impact_peak_n");
+        assert!(
+            (40.0..=90.0).contains(&peak),
+            "{controller}: impact peak {peak} N"
+        );
+        let fd = f(&fig, "fd_steady_n");
+        assert!((6.0..=7.0).contains(&fd), "{controller}: steady Fd {fd} N");
+        // Agreement with the single-process experiment (README: why they differ).
+        assert!(
+            (f(&fig, "impact_time_s") - f(&exp, "impact_time_s")).abs() < 0.03,
+            "{controller}: impact {fig} vs {exp}"
+        );
+        assert!(
+            (fd - f(&exp, "fd_steady_n")).abs() < 0.1,
+            "{controller}: steady Fd {fig} vs {exp}"
+        );
+        assert!(
+            (peak - f(&exp, "impact_peak_n")).abs() < 0.25 * f(&exp, "impact_peak_n"),
+            "{controller}: peak {fig} vs {exp}"
+        );
+        figures.insert(controller, fig);
+    }
+    let (m, pm, p1, p2) = (
+        &figures["matched"],
+        &figures["point-mass"],
+        &figures["p1"],
+        &figures["p2"],
+    );
+    for (name, fig) in [("matched", m), ("point-mass", pm)] {
+        assert!(f(fig, "steady_error_pct").abs() < 2.0, "{name}: {fig}");
+        assert_eq!(fig["contact_breaks_after_1s"], 0, "{name}: {fig}");
+        assert!(f(fig, "energy_min_j") >= -1e-3, "{name}: {fig}");
+    }
+    assert!(f(m, "fd_free_motion_n") < 0.3, "{m}");
+    assert!(f(pm, "fd_free_motion_n") < 0.5, "{pm}");
+    for (name, fig) in [("p1", p1), ("p2", p2)] {
+        assert!(
+            f(fig, "fd_free_motion_n") >= 2.0 * f(m, "fd_free_motion_n"),
+            "{name}: {fig}"
+        );
+    }
+    let e1 = f(p1, "steady_error_pct").abs();
+    assert!((10.0..=25.0).contains(&e1), "p1 error {e1} %");
+    assert_eq!(p1["contact_breaks_after_1s"], 0, "{p1}");
+    assert!(
+        p2["contact_breaks_after_1s"].as_u64().unwrap() >= 5,
+        "p2 limit cycle: {p2}"
+    );
+    assert!(f(p2, "energy_min_j") < -0.1, "{p2}");
+    for (name, fig) in [("matched", m), ("p1", p1), ("p2", p2)] {
+        assert!(
+            f(pm, "fd_peak_accel_n") > f(fig, "fd_peak_accel_n"),
+            "point mass vs {name}"
+        );
+    }
+}
+
+#[test]
+fn the_default_run_takes_its_duration_plus_at_most_two_seconds() {
+    let _ = mbfc_bin();
+    let _g = RUNS.lock().unwrap_or_else(|e| e.into_inner());
+    let d = unique_domain("wall");
+    let dir = scratch_dir("run-wall-time");
+    let t0 = Instant::now();
+    let (out, summary) = mbfc_run(&d, &dir, &[]);
+    let wall = t0.elapsed().as_secs_f64();
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let duration = f(&summary, "duration_s");
+    assert_eq!(duration, 8.0);
+    assert!(
+        wall <= duration + 2.0,
+        "the run took {wall:.2} s for {duration} s of scenario"
+    );
+    let transitions: Vec<String> = summary["transitions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| {
+            format!(
+                "{}->{}",
+                t["from"].as_str().unwrap(),
+                t["to"].as_str().unwrap()
+            )
+        })
+        .collect();
+    assert_eq!(
+        transitions,
+        ["Init->Standby", "Standby->Enabled", "Enabled->Standby"],
+        "{summary}"
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        stdout.contains("mbfc run: t ") && stdout.contains("force tracking"),
+        "{stdout}"
+    );
+}
+
+#[test]
+fn a_second_run_in_the_same_domain_is_refused_and_ctrl_c_stops_everything() {
+    let bin = mbfc_bin();
+    let _g = RUNS.lock().unwrap_or_else(|e| e.into_inner());
+    let d = unique_domain("twice");
+    let dir = scratch_dir("run-twice");
+    let set = format!("ipc.domain={d}");
+    let out_s = dir.join("first").to_string_lossy().to_string();
+    let mut first = Process::spawn(
+        &["run", "--set", &set, "--out", &out_s, "--duration", "20"],
+        &dir.join("first.log"),
+    );
+    std::thread::sleep(Duration::from_millis(2500));
+    let second = run_mbfc(&[
+        "run",
+        "--set",
+        &set,
+        "--out",
+        &dir.join("second").to_string_lossy(),
+        "--duration",
+        "1",
+    ]);
+    assert!(!second.status.success());
+    let err = String::from_utf8_lossy(&second.stderr);
+    assert!(err.contains("already running") && err.contains(&d), "{err}");
+    assert!(
+        !dir.join("second").join("summary.json").exists(),
+        "the refused run started anyway"
+    );
+
+    // Ctrl-C on the first: everything stops cleanly and is reaped.
+    first.signal(libc::SIGINT);
+    let status = first
+        .wait_timeout(Duration::from_secs(10))
+        .expect("run stops after Ctrl-C");
+    assert!(!status.success(), "an interrupted run is not a success");
+    let summary: Value =
+        serde_json::from_str(&std::fs::read_to_string(dir.join("first/summary.json")).unwrap())
+            .unwrap();
+    for p in summary["processes"].as_array().unwrap() {
+        assert_eq!(
+            p["exit"], "0",
+            "{} did not stop cleanly: {summary}",
+            p["name"]
+        );
+    }
+    assert!(
+        summary["failures"].to_string().contains("interrupted"),
+        "{summary}"
+    );
+    // No process of that run is left.
+    let marker = dir
+        .join("first")
+        .join("config.toml")
+        .to_string_lossy()
+        .to_string();
+    let leftovers: Vec<String> = std::fs::read_dir("/proc")
+        .unwrap()
+        .filter_map(|e| std::fs::read(e.ok()?.path().join("cmdline")).ok())
+        .map(|c| String::from_utf8_lossy(&c).replace('\0', " "))
+        .filter(|c| c.contains(&marker))
+        .collect();
+    assert!(leftovers.is_empty(), "processes left behind: {leftovers:?}");
+    let _ = bin;
+}
+
+/// Start supervisor and master, then the servo last (as `mbfc run` does).
+fn system(domain: &str, dir: &Path, extra: &[&str]) -> Vec<Process> {
+    let set = format!("ipc.domain={domain}");
+    let base = |cmd: &str| {
+        let mut v = vec![cmd.to_string(), "--set".to_string(), set.clone()];
+        v.extend(extra.iter().map(|s| s.to_string()));
+        v
+    };
+    let spawn = |cmd: &str| {
+        let args = base(cmd);
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        Process::spawn(&args, &dir.join(format!("{cmd}.log")))
+    };
+    let procs = vec![spawn("supervisor"), spawn("master")];
+    std::thread::sleep(Duration::from_millis(300));
+    let mut all = procs;
+    all.push(spawn("servo"));
+    all
+}
+
+#[test]
+fn supervisor_enables_faults_on_an_injected_limit_and_resets() {
+    let _ = mbfc_bin();
+    let d = unique_domain("limit");
+    let dir = scratch_dir("supervisor-limit");
+    let mut op = Operator::new(&d);
+    // A force limit below the impact spike (~70 N): the impact must trip it.
+    let _procs = system(&d, &dir, &["--set", "supervisor.force_limit_n=30"]);
+    op.wait_for(SystemState::Standby, Duration::from_secs(10));
+    op.request(ModeRequest::Enable);
+    op.wait_for(SystemState::Enabled, Duration::from_secs(2));
+    let stopped = op.wait_for(SystemState::SafeStop, Duration::from_secs(6));
+    assert!(stopped.reason().contains("force"), "{}", stopped.reason());
+    // Through Fault: detected, then the servo confirmed its safe stop.
+    let states: Vec<u8> = op.statuses.iter().map(|s| s.state).collect();
+    let fault_at = states
+        .iter()
+        .position(|s| *s == SystemState::Fault as u8)
+        .expect("a Fault status");
+    assert!(states[..fault_at].contains(&(SystemState::Enabled as u8)));
+    let servo = op.servo_states.last().expect("servo states");
+    assert!(
+        servo.mode == ServoMode::SafeStop as u8 && servo.faults & fault::SUPERVISOR_STOP != 0,
+        "the servo safe-stopped on the supervisor's request: {servo:?}"
+    );
+    // The impact state that tripped it is above the limit.
+    assert!(op.servo_states.iter().any(|s| s.fe[0].abs() > 30.0));
+    op.request(ModeRequest::ResetFault);
+    op.wait_for(SystemState::Standby, Duration::from_secs(2));
+    op.watch(50);
+    assert_eq!(
+        op.servo_states.last().unwrap().mode,
+        ServoMode::Standby as u8
+    );
+    // And it can be enabled again.
+    op.request(ModeRequest::Enable);
+    op.wait_for(SystemState::Enabled, Duration::from_secs(2));
+}
+
+#[test]
+fn the_master_holds_while_the_servo_is_gone_and_resumes_when_it_returns() {
+    let _ = mbfc_bin();
+    let d = unique_domain("hold");
+    let dir = scratch_dir("master-hold");
+    let mut op = Operator::new(&d);
+    let mut procs = system(&d, &dir, &[]);
+    op.wait_for(SystemState::Standby, Duration::from_secs(10));
+    op.request(ModeRequest::Enable);
+    op.wait_for(SystemState::Enabled, Duration::from_secs(2));
+    op.watch(700); // mid-motion, before the impact
+    let servo = procs.pop().unwrap();
+    servo.signal(libc::SIGKILL);
+    let killed_at = mbfc_rt::now_ns();
+    op.watch(1500);
+    let before: Vec<_> = op
+        .force_commands
+        .iter()
+        .filter(|(t, _)| *t < killed_at)
+        .collect();
+    let held_x = before.last().expect("commands before the kill").1.x_master[0];
+    let after_kill = op
+        .force_commands
+        .iter()
+        .filter(|(t, _)| *t > killed_at + 50_000_000)
+        .count();
+    assert_eq!(after_kill, 0, "the master kept commanding a dead servo");
+    assert!(
+        held_x < 0.25 - 0.02,
+        "the master had moved: x_master {held_x}"
+    );
+    let status = op.last_status.unwrap();
+    assert!(
+        status.alive & mbfc_protocol::alive::SERVO == 0,
+        "supervisor still thinks the servo is alive"
+    );
+    let master_log = std::fs::read_to_string(dir.join("master.log")).unwrap_or_default();
+    assert!(master_log.contains("servo lost; holding"), "{master_log}");
+
+    // A new servo: no manual cleanup, the master resumes from where it held.
+    let set = format!("ipc.domain={d}");
+    let _servo2 = Process::spawn(&["servo", "--set", &set], &dir.join("servo2.log"));
+    op.wait_for(SystemState::Standby, Duration::from_secs(10));
+    let resumed_at = mbfc_rt::now_ns();
+    op.watch(300);
+    let first_back = op
+        .force_commands
+        .iter()
+        .find(|(t, _)| *t > resumed_at)
+        .expect("the master answers the new servo")
+        .1;
+    assert!(
+        (first_back.x_master[0] - held_x).abs() < 2e-3,
+        "master time ran while the servo was gone: {} vs held {held_x}",
+        first_back.x_master[0]
+    );
+    let master_log = std::fs::read_to_string(dir.join("master.log")).unwrap_or_default();
+    assert!(master_log.contains("servo back; resuming"), "{master_log}");
+}
