@@ -49,6 +49,8 @@ struct Policy {
     joint_speed_limit: f64,
     damping: f64,
     safe_stop_ns: u64,
+    /// 0: no stale-sensor check.
+    sensor_stale_ns: u64,
 }
 
 pub struct ServoCore<'c> {
@@ -74,6 +76,9 @@ pub struct ServoCore<'c> {
     last_heartbeat_ns: Option<u64>,
     enabled_at_ns: u64,
     last_fd: Vector2<f64>,
+    /// The last force reading, bit for bit, and since when it has not changed.
+    last_fe_bits: [u64; 2],
+    fe_same_since_ns: u64,
 }
 
 /// What one cycle decided.
@@ -98,6 +103,14 @@ impl<'c> ServoCore<'c> {
                 joint_speed_limit: s.joint_speed_limit_rad_s,
                 damping: s.safe_stop_damping,
                 safe_stop_ns: ms(s.safe_stop_ms),
+                // A noise-free simulated sensor legitimately repeats itself.
+                sensor_stale_ns: if s.backend == mbfc_config::Backend::Sim
+                    && config.sensor.noise_std == 0.0
+                {
+                    0
+                } else {
+                    ms(s.sensor_stale_ms)
+                },
             },
             arm: config.arm.arm(),
             controllers: ControllerKind::ALL.map(|k| ArmController::from_config(config, k)),
@@ -117,6 +130,8 @@ impl<'c> ServoCore<'c> {
             last_heartbeat_ns: None,
             enabled_at_ns: now_ns,
             last_fd: Vector2::zeros(),
+            last_fe_bits: [0; 2],
+            fe_same_since_ns: now_ns,
         }
     }
 
@@ -317,6 +332,15 @@ impl<'c> ServoCore<'c> {
             if s.qd.iter().any(|w| w.abs() > self.policy.joint_speed_limit) {
                 self.trip(fault::JOINT_SPEED, ServoMode::Fault, now_ns, events);
             }
+            let bits = [s.fe.x.to_bits(), s.fe.y.to_bits()];
+            if bits != self.last_fe_bits {
+                self.last_fe_bits = bits;
+                self.fe_same_since_ns = now_ns;
+            } else if self.policy.sensor_stale_ns > 0
+                && now_ns.saturating_sub(self.fe_same_since_ns) > self.policy.sensor_stale_ns
+            {
+                self.trip(fault::SENSOR_STALE, ServoMode::Fault, now_ns, events);
+            }
         }
         if !self.standalone && self.mode == ServoMode::Enabled {
             let last = self.last_heartbeat_ns.unwrap_or(self.mode_since_ns);
@@ -411,6 +435,13 @@ mod tests {
 
     const MS: u64 = 1_000_000;
 
+    /// These tests feed constant readings: the stale-sensor check is tested on its own.
+    fn quiet_sensor_config() -> Config {
+        let mut c = Config::default();
+        c.servo.sensor_stale_ms = 0.0;
+        c
+    }
+
     fn sensors(config: &Config) -> Sensors<2, 2> {
         let arm = config.arm.arm();
         Sensors {
@@ -459,7 +490,7 @@ mod tests {
 
     #[test]
     fn stale_command_ramps_fd_to_zero_over_the_configured_ramp() {
-        let config = Config::default();
+        let config = quiet_sensor_config();
         let (mut core, t0) = enabled(&config);
         let s = sensors(&config);
         let mut fd_at = |core: &mut ServoCore, t: u64| {
@@ -488,7 +519,7 @@ mod tests {
 
     #[test]
     fn nan_inf_and_huge_commands_are_rejected_counted_and_treated_as_stale() {
-        let config = Config::default();
+        let config = quiet_sensor_config();
         let (mut core, t0) = enabled(&config);
         let s = sensors(&config);
         core.on_force_command(&command(1, t0, -3.0), t0, &mut |_| {});
@@ -519,7 +550,7 @@ mod tests {
 
     #[test]
     fn lost_heartbeat_safe_stops_with_damping_then_torque_off() {
-        let config = Config::default();
+        let config = quiet_sensor_config();
         let (mut core, t0) = enabled(&config);
         let mut s = sensors(&config);
         s.qd = Vector2::new(0.5, -0.2);
@@ -554,7 +585,7 @@ mod tests {
 
     #[test]
     fn force_limit_and_invalid_sensors_fault() {
-        let config = Config::default();
+        let config = quiet_sensor_config();
         let (mut core, t0) = enabled(&config);
         let mut s = sensors(&config);
         s.fe = Vector2::new(-(config.servo.force_limit_n + 1.0), 0.0);
@@ -573,7 +604,7 @@ mod tests {
 
     #[test]
     fn controller_changes_only_in_standby() {
-        let config = Config::default();
+        let config = quiet_sensor_config();
         let mut core = ServoCore::new(&config, false, 0);
         let select = ModeCommand {
             request: ModeRequest::SelectController as u8,
@@ -601,5 +632,47 @@ mod tests {
                 .controller,
             ControllerKind::Matched.code()
         );
+    }
+}
+
+#[cfg(test)]
+mod stale_sensor {
+    use super::*;
+
+    #[test]
+    fn a_frozen_force_reading_is_a_fault_a_noisy_one_is_not() {
+        let config = Config::default();
+        let mut core = ServoCore::new(&config, true, 0);
+        let arm = config.arm.arm();
+        let q = arm
+            .inverse_kinematics(&Vector2::new(0.25, 0.4), true)
+            .unwrap();
+        let ms = 1_000_000;
+        for k in 0..100u64 {
+            let fe = Vector2::new(1e-3 * (k % 7) as f64, 0.0);
+            let s = Sensors {
+                q,
+                qd: Vector2::zeros(),
+                fe,
+                energy_j: f64::NAN,
+            };
+            core.step(k * ms, Ok(s), &mut |_| {});
+        }
+        assert_eq!(core.faults(), 0);
+        let frozen = Sensors {
+            q,
+            qd: Vector2::zeros(),
+            fe: Vector2::new(0.5, 0.1),
+            energy_j: f64::NAN,
+        };
+        for k in 100..119u64 {
+            core.step(k * ms, Ok(frozen), &mut |_| {});
+        }
+        assert_eq!(core.faults(), 0, "19 ms frozen is still within 20 ms");
+        for k in 119..125u64 {
+            core.step(k * ms, Ok(frozen), &mut |_| {});
+        }
+        assert_ne!(core.faults() & fault::SENSOR_STALE, 0);
+        assert_eq!(core.mode(), ServoMode::Fault);
     }
 }

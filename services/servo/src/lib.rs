@@ -30,6 +30,8 @@ pub struct ServoOptions {
     pub timing_json: Option<PathBuf>,
     /// Without a supervisor: enable at once, Fd from the config.
     pub standalone: bool,
+    /// `servo.backend = "can"`: record the bus in `candump -L` format here.
+    pub can_trace: Option<PathBuf>,
 }
 
 #[derive(Debug)]
@@ -61,6 +63,29 @@ impl std::fmt::Display for ServoError {
 }
 
 impl std::error::Error for ServoError {}
+
+/// The configured fault injection, in plant ticks.
+pub fn sim_faults(c: &Config) -> mbfc_io::sim::SimFaults {
+    let f = &c.faults;
+    let tick = |t: f64| (t / c.control.period_s).round() as u64;
+    mbfc_io::sim::SimFaults {
+        force_spike: f.force_spike_at_s.map(|t| (tick(t), f.force_spike_n)),
+        force_nan: f.force_nan_at_s.map(tick),
+        force_dropout: f
+            .force_dropout_at_s
+            .map(|t| (tick(t), tick(t + f.force_dropout_s))),
+        force_stuck: f.force_stuck_at_s.map(tick),
+        encoder_glitch: f
+            .encoder_glitch_at_s
+            .map(|t| (tick(t), f.encoder_glitch_rad)),
+        torque_saturation: f
+            .torque_saturation_at_s
+            .map(|t| (tick(t), f.torque_saturation_nm)),
+        wall_stiffness: f
+            .wall_stiffness_at_s
+            .map(|t| (tick(t), f.wall_stiffness_n_per_m)),
+    }
+}
 
 pub fn rt_settings(c: &Config) -> RtSettings {
     RtSettings {
@@ -124,19 +149,36 @@ pub fn run(config: Config, options: ServoOptions) -> Result<TimingJson, ServoErr
         .spawn(move || match rt_config.servo.backend {
             Backend::Sim => {
                 let plant = mbfc_scenario::plant::plant_at(&rt_config, rt_config.telerobotic.start);
+                let io = mbfc_io::SimRobotIo::with_faults(plant, sim_faults(&rt_config));
                 rt_loop::run(
                     &rt_config,
                     &options,
-                    mbfc_io::SimRobotIo::new(plant),
+                    io,
                     writer,
                     log_tx,
                     &rt_stop,
                     &rt_counters,
                 )
             }
-            Backend::Can => Err(ServoError::Io(
-                "servo.backend = \"can\" is not available in this build".to_string(),
-            )),
+            Backend::Can => {
+                // CANopen start-up and enable: blocking, before the loop starts.
+                let io = mbfc_io::CanRobotIo::open(
+                    &rt_config,
+                    &mbfc_io::CanIoOptions {
+                        trace: options.can_trace.clone(),
+                    },
+                )
+                .map_err(|e| ServoError::Io(e.to_string()))?;
+                rt_loop::run(
+                    &rt_config,
+                    &options,
+                    io,
+                    writer,
+                    log_tx,
+                    &rt_stop,
+                    &rt_counters,
+                )
+            }
         })
         .map_err(|e| ServoError::Thread(format!("cannot start the real-time thread: {e}")))?;
     let outcome = rt

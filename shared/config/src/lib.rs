@@ -7,12 +7,14 @@
 
 mod can;
 mod error;
+mod faults;
 mod logger;
 mod model;
 mod overrides;
 mod system;
 pub mod validate;
 
+pub use faults::FaultsConfig;
 pub use system::{RunConfig, SupervisorConfig};
 
 pub use can::*;

@@ -22,6 +22,7 @@ pub struct Config {
     pub servo: ServoConfig,
     pub supervisor: crate::SupervisorConfig,
     pub run: crate::RunConfig,
+    pub faults: crate::FaultsConfig,
     pub logger: crate::LoggerConfig,
     pub can: crate::CanConfig,
 }
@@ -519,6 +520,10 @@ pub struct ServoConfig {
     pub force_limit_n: f64,
     /// Any joint faster than this: fault (rad/s).
     pub joint_speed_limit_rad_s: f64,
+    /// A force reading that does not change at all for this long is a stuck
+    /// or dropped-out sensor: fault (a live sensor always has noise). 0 turns
+    /// the check off; it is off by itself for a noise-free simulated sensor.
+    pub sensor_stale_ms: f64,
     /// Safe stop: joint damping (N m s/rad) for safe_stop_ms, then torque off.
     pub safe_stop_damping: f64,
     pub safe_stop_ms: f64,
@@ -538,6 +543,7 @@ impl Default for ServoConfig {
             max_command_force_n: 200.0,
             force_limit_n: 150.0,
             joint_speed_limit_rad_s: 5.0,
+            sensor_stale_ms: 20.0,
             safe_stop_damping: 3.0,
             safe_stop_ms: 300.0,
             standalone_fd: [0.0, 0.0],

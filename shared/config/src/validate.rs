@@ -157,6 +157,7 @@ pub(crate) fn validate(c: &Config, allow_nonpassive: bool) -> Result<(), ConfigE
         positive(field, v)?;
     }
     non_negative("servo.safe_stop_damping", s.safe_stop_damping)?;
+    non_negative("servo.sensor_stale_ms", s.sensor_stale_ms)?;
     non_negative("servo.safe_stop_ms", s.safe_stop_ms)?;
     finite("servo.standalone_fd", &s.standalone_fd)?;
     let mut last_t = f64::NEG_INFINITY;
@@ -184,6 +185,7 @@ pub(crate) fn validate(c: &Config, allow_nonpassive: bool) -> Result<(), ConfigE
         }
     }
     crate::system::validate(&c.supervisor, &c.run)?;
+    crate::faults::validate(&c.faults)?;
     crate::logger::validate(&c.logger)?;
     crate::can::validate(c)?;
     for (field, v) in [
