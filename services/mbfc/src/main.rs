@@ -6,6 +6,7 @@ mod experiment;
 mod monitor;
 mod run;
 mod servo_cmd;
+mod system;
 mod topic;
 
 /// Counts the real-time thread's allocations (zero after warm-up, or the
@@ -34,5 +35,8 @@ fn main() -> ExitCode {
         cli::Command::Run(args) => run::run(args),
         cli::Command::Ctl(args) => run::ctl(args),
         cli::Command::Logger(args) => mbfc_logger::run(args),
+        cli::Command::Report(args) => mbfc_report::run(args),
+        cli::Command::DriveSim(args) => mbfc_drive_sim::command(args),
+        cli::Command::CanLoad(args) => mbfc_drive_sim::can_load_command(args),
     }
 }
