@@ -36,8 +36,18 @@ pub enum Command {
     Run(RunArgs),
     /// Ask the running supervisor to enable, disable, reset, safe-stop or change controller.
     Ctl(CtlArgs),
+    /// Run the fault matrix against the real processes and judge each case.
+    Faults(FaultsArgs),
     /// The logger process: every topic to MCAP (Foxglove, PlotJuggler), with sequence-gap records.
     Logger(mbfc_logger::LoggerArgs),
+    /// A run's MCAP log as report.md with plots (forces, path, timing, states), and CSV per topic.
+    Report(mbfc_report::ReportArgs),
+    /// Virtual CiA 402 drives and the force-sensor node on the emulated CAN bus (cannelloni/UDP).
+    #[command(name = "drive-sim")]
+    DriveSim(mbfc_drive_sim::DriveSimArgs),
+    /// The CAN bus load the configured axes and force sensor need, per frame type, and whether it fits.
+    #[command(name = "can-load")]
+    CanLoad(mbfc_drive_sim::CanLoadArgs),
 }
 
 #[derive(Debug, Clone, Args)]
@@ -53,6 +63,21 @@ pub struct RunArgs {
     /// Run the supervisor's live dashboard in this terminal.
     #[arg(long)]
     pub tui: bool,
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct FaultsArgs {
+    #[command(flatten)]
+    pub config: ConfigArgs,
+    /// Run one case only (e.g. master-kill).
+    #[arg(long, value_name = "NAME")]
+    pub only: Option<String>,
+    /// Print one JSON array instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    /// Where the cases' run folders go (default: run.out_dir/faults-<timestamp>).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
 }
 
 #[derive(Debug, Clone, Args)]
@@ -88,6 +113,9 @@ pub struct ServoArgs {
     /// Run without a supervisor (benchmarks): enable at once, Fd from servo.standalone_fd.
     #[arg(long)]
     pub standalone: bool,
+    /// servo.backend = "can": record every CAN frame in candump -L format (off the RT thread).
+    #[arg(long, value_name = "FILE")]
+    pub can_trace: Option<PathBuf>,
 }
 
 #[derive(Debug, Subcommand)]

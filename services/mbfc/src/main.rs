@@ -3,6 +3,7 @@
 
 mod cli;
 mod experiment;
+mod faults;
 mod monitor;
 mod run;
 mod servo_cmd;
@@ -34,6 +35,7 @@ fn main() -> ExitCode {
         cli::Command::Master(args) => mbfc_master::main(args),
         cli::Command::Run(args) => run::run(args),
         cli::Command::Ctl(args) => run::ctl(args),
+        cli::Command::Faults(args) => faults::run(args),
         cli::Command::Logger(args) => mbfc_logger::run(args),
         cli::Command::Report(args) => mbfc_report::run(args),
         cli::Command::DriveSim(args) => mbfc_drive_sim::command(args),

@@ -35,6 +35,11 @@ pub struct Monitor {
     first_status_ns: Option<u64>,
     enabled_at_ns: Option<u64>,
     transitions: Vec<(f64, SystemState, SystemState, String)>,
+    /// Every status, and every ForceCommand's publish time, for fault judgments.
+    pub statuses: Vec<SupervisorStatus>,
+    pub force_times: Vec<u64>,
+    /// Every ServoState, not only those after enable.
+    pub all_states: Vec<ServoState>,
 }
 
 fn err(e: impl std::fmt::Display) -> String {
@@ -91,6 +96,9 @@ impl Monitor {
             first_status_ns: None,
             enabled_at_ns: None,
             transitions: Vec::new(),
+            statuses: Vec::new(),
+            force_times: Vec::new(),
+            all_states: Vec::with_capacity(16_384),
         })
     }
 
@@ -111,6 +119,7 @@ impl Monitor {
             if self.enabled_at_ns.is_some() && st.mode != ServoMode::Off as u8 {
                 self.trace.push(st);
             }
+            self.all_states.push(st);
         }
         while let Ok(Some(s)) = self.status.receive() {
             let new = *s;
@@ -132,9 +141,11 @@ impl Monitor {
                 ));
             }
             self.last_status = Some(new);
+            self.statuses.push(new);
         }
-        while let Ok(Some(_)) = self.forces.receive() {
+        while let Ok(Some(f)) = self.forces.receive() {
             self.forces_seen += 1;
+            self.force_times.push(f.t_ns);
         }
         while let Ok(Some(t)) = self.timing.receive() {
             self.last_timing = Some(*t);

@@ -19,7 +19,7 @@ use std::time::{Duration, Instant};
 /// Exit status when the run started but something failed.
 const EXIT_RUN_FAILED: u8 = 1;
 
-fn timestamp() -> String {
+pub fn timestamp() -> String {
     // SAFETY: time and localtime_r with valid pointers.
     unsafe {
         let t = libc::time(std::ptr::null_mut());

@@ -15,6 +15,7 @@ pub fn servo(args: ServoArgs) -> ExitCode {
         duration_s: args.duration,
         timing_json: args.timing_json.clone(),
         standalone: args.standalone,
+        can_trace: args.can_trace.clone(),
     };
     match mbfc_servo::run(config, options) {
         Ok(json) => {

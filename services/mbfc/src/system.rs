@@ -18,6 +18,8 @@ pub struct Proc {
     pub log: PathBuf,
     /// Exit status once reaped.
     pub status: Option<ExitStatus>,
+    /// Killed on purpose (a fault case): its death is not a failure.
+    pub killed: bool,
 }
 
 impl Proc {
@@ -208,6 +210,7 @@ impl System {
             child,
             log,
             status: None,
+            killed: false,
         });
         let node = match name {
             "servo" => proto::node::SERVO,
@@ -224,6 +227,18 @@ impl System {
                 proto::live_node_exists(&ipc, node)
             }
         })
+    }
+
+    /// Kill the newest instance of a process on purpose (fault injection).
+    pub fn kill(&mut self, name: &str, sig: i32) -> Result<u64, String> {
+        let p = self
+            .proc(name)
+            .ok_or_else(|| format!("no {name} is running"))?;
+        if sig == libc::SIGKILL {
+            p.killed = true;
+        }
+        p.signal(sig);
+        Ok(mbfc_rt::now_ns())
     }
 
     /// The newest instance of a process.
@@ -347,6 +362,10 @@ impl System {
                     continue;
                 }
                 let p = &self.procs[i];
+                if p.killed {
+                    out.push((name.to_string(), "killed (on purpose)".to_string(), None));
+                    continue;
+                }
                 let (exit, failure) = match &result {
                     Ok(s) if s.success() => ("0".to_string(), None),
                     Ok(s) => (
