@@ -215,6 +215,19 @@ pub mod harness {
             let _ = self.status.send_copy(msg);
         }
 
+        /// A SupervisorStatus with this state and reason (heartbeat() sends Enabled, no reason).
+        pub fn status(&mut self, state: SystemState, reason: &str) {
+            let (seq, t_ns) = self.next();
+            let mut msg = SupervisorStatus {
+                seq,
+                t_ns,
+                state: state as u8,
+                ..SupervisorStatus::default()
+            };
+            msg.set_reason(reason);
+            let _ = self.status.send_copy(msg);
+        }
+
         pub fn request(&mut self, request: ModeRequest, controller: u8) {
             let (seq, t_ns) = self.next();
             let _ = self.mode.send_copy(ModeCommand {

@@ -74,7 +74,7 @@ pub fn run(args: FaultsArgs) -> ExitCode {
     for (i, (name, case)) in selected.into_iter().enumerate() {
         let mut c = config.clone();
         // Each case in a domain of its own: a crashed case cannot leak into the next.
-        let base: String = c.ipc.domain.chars().take(20).collect();
+        let base: String = c.ipc.domain.chars().take(12).collect();
         c.ipc.domain = format!("{base}-f{i}-{}", std::process::id() % 100_000);
         let dir = out.join(name);
         if !args.json {

@@ -209,7 +209,7 @@ pub(crate) fn validate(c: &Config, allow_nonpassive: bool) -> Result<(), ConfigE
     }
     let d = &c.ipc.domain;
     if d.is_empty()
-        || d.len() > 32
+        || d.len() > 24
         || !d
             .bytes()
             .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
@@ -217,7 +217,7 @@ pub(crate) fn validate(c: &Config, allow_nonpassive: bool) -> Result<(), ConfigE
         return Err(invalid(
             "ipc.domain",
             format!("{d:?}"),
-            "use 1 to 32 letters, digits, '_' or '-'",
+            "use 1 to 24 letters, digits, '_' or '-' (it names the iceoryx2 files)",
         ));
     }
 

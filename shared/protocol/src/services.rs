@@ -156,6 +156,9 @@ impl std::fmt::Display for ProtocolError {
 
 impl std::error::Error for ProtocolError {}
 
+/// The longest domain name: it appears twice in every event socket's path.
+pub const MAX_DOMAIN_LEN: usize = 24;
+
 /// The iceoryx2 configuration of a domain: its own root path and file prefix,
 /// so two systems on one PC (or tests in parallel) never see each other.
 pub fn ipc_config(domain: &str) -> Result<IpcConfig, ProtocolError> {
@@ -164,18 +167,20 @@ pub fn ipc_config(domain: &str) -> Result<IpcConfig, ProtocolError> {
         reason: reason.to_string(),
     };
     if domain.is_empty()
-        || domain.len() > 32
+        || domain.len() > MAX_DOMAIN_LEN
         || !domain
             .bytes()
             .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
     {
-        return Err(bad("use 1 to 32 letters, digits, '_' or '-'"));
+        return Err(bad("use 1 to 24 letters, digits, '_' or '-'"));
     }
     let mut cfg = IpcConfig::default();
+    // Short: event sockets live at root/prefix<30 digits>.event, and a Unix
+    // socket path has 108 bytes at most.
     cfg.global.prefix =
-        FileName::new(format!("mbfc_{domain}_").as_bytes()).map_err(|e| bad(&format!("{e:?}")))?;
-    let root = Path::new(format!("/tmp/iceoryx2/mbfc-{domain}/").as_bytes())
-        .map_err(|e| bad(&format!("{e:?}")))?;
+        FileName::new(format!("mbfc.{domain}.").as_bytes()).map_err(|e| bad(&format!("{e:?}")))?;
+    let root =
+        Path::new(format!("/tmp/mbfc/{domain}/").as_bytes()).map_err(|e| bad(&format!("{e:?}")))?;
     cfg.global.set_root_path(&root);
     Ok(cfg)
 }
