@@ -111,6 +111,11 @@ impl SupervisorCore {
         self.master_alive
     }
 
+    /// Whether a master has ever sent a command.
+    pub fn master_seen(&self) -> bool {
+        self.last_force_ns.is_some()
+    }
+
     pub fn last_state(&self) -> Option<&ServoState> {
         self.last_state.as_ref()
     }

@@ -289,6 +289,13 @@ pub fn run(config: &Config, tui: bool, stop: &AtomicBool) -> Result<(), String> 
 
 pub fn status_line(core: &SupervisorCore, view: &View) -> String {
     let yes = |b: bool| if b { "up" } else { "LOST" };
+    let master = if core.master_alive() {
+        "up"
+    } else if core.master_seen() {
+        "LOST"
+    } else {
+        "not seen"
+    };
     let (fd, fe) = core
         .last_state()
         .map_or((f64::NAN, f64::NAN), |s| (-s.fd[0], -s.fe[0]));
@@ -306,7 +313,7 @@ pub fn status_line(core: &SupervisorCore, view: &View) -> String {
         core.state().name(),
         core.reason(),
         yes(core.servo_alive()),
-        yes(core.master_alive()),
+        master,
         if core.logger_alive() { "up" } else { "down" },
         fd,
         fe,

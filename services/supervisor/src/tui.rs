@@ -67,6 +67,13 @@ impl Dashboard {
                 .and_then(|s| mbfc_config::ControllerKind::from_code(s.controller))
                 .map_or("—", |k| k.name());
             let up = |b: bool| if b { "up".green() } else { "LOST".red().bold() };
+            let master = if core.master_alive() {
+                "up".green()
+            } else if core.master_seen() {
+                "LOST".red().bold()
+            } else {
+                "not seen".yellow()
+            };
             let head = vec![
                 Line::from(vec![
                     "state ".into(),
@@ -78,14 +85,19 @@ impl Dashboard {
                     "servo ".into(),
                     up(core.servo_alive()),
                     "   master ".into(),
-                    up(core.master_alive()),
+                    master,
                     "   logger ".into(),
                     if core.logger_alive() { "up".green() } else { "down".yellow() },
                 ]),
             ];
             f.render_widget(Paragraph::new(head).block(Block::default().borders(Borders::ALL).title(" mbfc supervisor ")), rows[0]);
+            // Sparklines take unsigned bars: draw each signal above its own minimum.
             let spark = |data: &[f64], title: String, color: Color| {
-                let scaled: Vec<u64> = data.iter().map(|v| (v.max(0.0) * 10.0) as u64).collect();
+                let lo = data.iter().copied().filter(|v| v.is_finite()).fold(f64::INFINITY, f64::min);
+                let scaled: Vec<u64> = data
+                    .iter()
+                    .map(|v| if v.is_finite() { ((v - lo) * 100.0) as u64 } else { 0 })
+                    .collect();
                 (scaled, title, color)
             };
             let width = rows[1].width.saturating_sub(2) as usize;
