@@ -103,7 +103,9 @@ fn receiver(mode: &str, domain: &str, count: u64) {
                 let n = loop {
                     match sock.recv(&mut buf) {
                         Ok(n) => break n,
-                        Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => std::hint::spin_loop(),
+                        Err(e) if e.kind() == std::io::ErrorKind::WouldBlock => {
+                            std::hint::spin_loop()
+                        }
                         Err(e) => panic!("recv: {e}"),
                     }
                 };
@@ -198,13 +200,22 @@ fn run_mode(mode: &str, count: u64) -> (String, Option<String>) {
 fn main() {
     if let Ok(role) = std::env::var("MBFC_BENCH_ROLE") {
         let mut parts = role.split(':');
-        let (mode, domain, count) = (parts.next().unwrap(), parts.next().unwrap(), parts.next().unwrap());
+        let (mode, domain, count) = (
+            parts.next().unwrap(),
+            parts.next().unwrap(),
+            parts.next().unwrap(),
+        );
         receiver(mode, domain, count.parse().unwrap());
         return;
     }
     // `cargo bench` passes --bench; nothing else to parse.
-    let count: u64 = std::env::var("MBFC_BENCH_MESSAGES").ok().and_then(|v| v.parse().ok()).unwrap_or(50_000);
-    println!("one-way latency, 256-byte messages, sender on CPU 0, receiver on CPU 1, {count} messages each (µs)");
+    let count: u64 = std::env::var("MBFC_BENCH_MESSAGES")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(50_000);
+    println!(
+        "one-way latency, 256-byte messages, sender on CPU 0, receiver on CPU 1, {count} messages each (µs)"
+    );
     println!("transport\tn\tp50\tp99\tp99.9\tmax");
     let mut p50 = std::collections::HashMap::new();
     for mode in ["poll", "event", "unix-poll", "unix"] {
@@ -218,9 +229,15 @@ fn main() {
         }
     }
     if let (Some(poll), Some(unix)) = (p50.get("poll"), p50.get("unix-poll")) {
-        println!("iceoryx2 busy-poll p50 / Unix socket busy-poll p50 = {:.2} (target ≤ 0.6)", poll / unix);
+        println!(
+            "iceoryx2 busy-poll p50 / Unix socket busy-poll p50 = {:.2} (target ≤ 0.6)",
+            poll / unix
+        );
     }
     if let (Some(event), Some(unix)) = (p50.get("event"), p50.get("unix")) {
-        println!("iceoryx2 event wake-up p50 / Unix socket blocking p50 = {:.2}", event / unix);
+        println!(
+            "iceoryx2 event wake-up p50 / Unix socket blocking p50 = {:.2}",
+            event / unix
+        );
     }
 }

@@ -215,8 +215,9 @@ pub mod harness {
             let _ = self.status.send_copy(msg);
         }
 
-        /// A SupervisorStatus with this state and reason (heartbeat() sends Enabled, no reason).
-        pub fn status(&mut self, state: SystemState, reason: &str) {
+        /// A SupervisorStatus with this state and reason (heartbeat() sends
+        /// Enabled, no reason); how many subscribers it reached (0 on error).
+        pub fn status(&mut self, state: SystemState, reason: &str) -> usize {
             let (seq, t_ns) = self.next();
             let mut msg = SupervisorStatus {
                 seq,
@@ -225,7 +226,7 @@ pub mod harness {
                 ..SupervisorStatus::default()
             };
             msg.set_reason(reason);
-            let _ = self.status.send_copy(msg);
+            self.status.send_copy(msg).unwrap_or(0)
         }
 
         pub fn request(&mut self, request: ModeRequest, controller: u8) {

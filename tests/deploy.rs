@@ -10,27 +10,52 @@ fn units() -> HashMap<String, String> {
     std::fs::read_dir(&dir)
         .unwrap()
         .map(|e| e.unwrap().path())
-        .filter(|p| p.extension().is_some_and(|e| e == "service" || e == "target"))
-        .map(|p| (p.file_name().unwrap().to_string_lossy().to_string(), std::fs::read_to_string(&p).unwrap()))
+        .filter(|p| {
+            p.extension()
+                .is_some_and(|e| e == "service" || e == "target")
+        })
+        .map(|p| {
+            (
+                p.file_name().unwrap().to_string_lossy().to_string(),
+                std::fs::read_to_string(&p).unwrap(),
+            )
+        })
         .collect()
 }
 
 fn has(unit: &str, text: &str, line: &str) {
-    assert!(text.lines().any(|l| l.trim() == line), "{unit} lacks `{line}`");
+    assert!(
+        text.lines().any(|l| l.trim() == line),
+        "{unit} lacks `{line}`"
+    );
 }
 
 #[test]
 fn units_keep_the_deployment_rules() {
     let u = units();
-    for name in ["mbfc.target", "mbfc-servo.service", "mbfc-supervisor.service", "mbfc-master.service", "mbfc-logger.service"] {
+    for name in [
+        "mbfc.target",
+        "mbfc-servo.service",
+        "mbfc-supervisor.service",
+        "mbfc-master.service",
+        "mbfc-logger.service",
+    ] {
         assert!(u.contains_key(name), "config/systemd/{name} missing");
     }
     let servo = &u["mbfc-servo.service"];
     has("servo", servo, "CPUAffinity=1");
     has("servo", servo, "LimitRTPRIO=90");
     has("servo", servo, "LimitMEMLOCK=infinity");
-    has("servo", servo, "After=mbfc-logger.service mbfc-supervisor.service mbfc-master.service");
-    for name in ["mbfc-supervisor.service", "mbfc-master.service", "mbfc-logger.service"] {
+    has(
+        "servo",
+        servo,
+        "After=mbfc-logger.service mbfc-supervisor.service mbfc-master.service",
+    );
+    for name in [
+        "mbfc-supervisor.service",
+        "mbfc-master.service",
+        "mbfc-logger.service",
+    ] {
         has(name, &u[name], "CPUAffinity=0");
     }
     for (name, text) in u.iter().filter(|(n, _)| n.ends_with(".service")) {
@@ -47,16 +72,23 @@ fn systemd_accepts_the_units() {
     let bin = mbfc_system_tests::mbfc_bin();
     let dir: PathBuf = mbfc_system_tests::scratch_dir("systemd-units");
     for (name, text) in units() {
-        std::fs::write(dir.join(&name), text.replace("/usr/local/bin/mbfc", &bin.to_string_lossy())).unwrap();
+        std::fs::write(
+            dir.join(&name),
+            text.replace("/usr/local/bin/mbfc", &bin.to_string_lossy()),
+        )
+        .unwrap();
     }
     let mut cmd = std::process::Command::new("systemd-analyze");
     cmd.args(["verify", "--man=no"]);
     for name in units().keys() {
         cmd.arg(dir.join(name));
     }
-    let out = cmd
-        .output()
-        .expect("systemd-analyze (package systemd) is needed to check the units; .ci/run installs it");
+    let out = cmd.output().expect(
+        "systemd-analyze (package systemd) is needed to check the units; .ci/run installs it",
+    );
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(out.status.success() && err.trim().is_empty(), "systemd-analyze verify:\n{err}");
+    assert!(
+        out.status.success() && err.trim().is_empty(),
+        "systemd-analyze verify:\n{err}"
+    );
 }

@@ -2,3 +2,111 @@
 //! `mbfc report`) a run read back from its MCAP log.
 
 pub mod figures;
+pub mod log;
+mod run_report;
+
+pub use run_report::{ReportError, ReportSummary, TimingFigures, find_log, read_log, write_report};
+
+use mbfc_config::cli::{ConfigArgs, EXIT_BAD_INPUT};
+use mbfc_config::{Config, Loader};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+/// `mbfc report`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct ReportArgs {
+    /// A run folder (its log.mcap, or its only .mcap file) or an MCAP file.
+    #[arg(value_name = "RUN_DIR|FILE.mcap")]
+    pub input: PathBuf,
+    /// Without --config: the run folder's config.toml if there is one, else the defaults.
+    #[command(flatten)]
+    pub config: ConfigArgs,
+    /// Also write one CSV file per topic into DIR (header: the field names).
+    #[arg(long, value_name = "DIR")]
+    pub csv: Option<PathBuf>,
+    /// Where report.md and the plots go (default: the run folder, or the MCAP file's folder).
+    #[arg(long, value_name = "DIR")]
+    pub out: Option<PathBuf>,
+}
+
+/// The configuration a report uses: `--config` if given, else the run
+/// folder's `config.toml`, else the defaults; `--set` on top. The
+/// passivity check is off: a report runs nothing.
+fn report_config(args: &ConfigArgs, run_dir: &Path) -> Result<(Config, String), String> {
+    let run_config = run_dir.join("config.toml");
+    let (file, source) = match &args.config {
+        Some(f) => (Some(f.clone()), f.display().to_string()),
+        None if run_config.is_file() => {
+            (Some(run_config.clone()), run_config.display().to_string())
+        }
+        None => (None, "defaults".to_string()),
+    };
+    Loader::new()
+        .file_opt(file.as_ref())
+        .overrides(args.set.iter().cloned())
+        .allow_nonpassive(true)
+        .load()
+        .map(|c| (c, source))
+        .map_err(|e| e.to_string())
+}
+
+/// `mbfc report RUN_DIR|FILE.mcap [--csv DIR] [--out DIR]`.
+pub fn run(args: ReportArgs) -> ExitCode {
+    let (mcap, run_dir) = if args.input.is_dir() {
+        match find_log(&args.input) {
+            Ok(m) => (m, args.input.clone()),
+            Err(e) => {
+                eprintln!("mbfc report: {e}");
+                return ExitCode::from(EXIT_BAD_INPUT);
+            }
+        }
+    } else if args.input.is_file() {
+        let dir = args
+            .input
+            .parent()
+            .filter(|p| !p.as_os_str().is_empty())
+            .map_or_else(|| PathBuf::from("."), Path::to_path_buf);
+        (args.input.clone(), dir)
+    } else {
+        eprintln!(
+            "mbfc report: {}: no such run folder or MCAP file",
+            args.input.display()
+        );
+        return ExitCode::from(EXIT_BAD_INPUT);
+    };
+    let (config, source) = match report_config(&args.config, &run_dir) {
+        Ok(c) => c,
+        Err(e) => {
+            eprintln!("mbfc report: {e}");
+            return ExitCode::from(EXIT_BAD_INPUT);
+        }
+    };
+    let out = args.out.clone().unwrap_or_else(|| run_dir.clone());
+    match write_report(&mcap, &out, args.csv.as_deref(), &config) {
+        Ok(s) => {
+            eprintln!(
+                "mbfc report: {} ({} plots{}) from {} ({}, {:.1} s, {} gaps, {} missing); config: {source}",
+                s.report.display(),
+                s.plots.len(),
+                if s.csv_files.is_empty() {
+                    String::new()
+                } else {
+                    format!(", {} CSV files", s.csv_files.len())
+                },
+                mcap.display(),
+                if s.complete { "complete" } else { "cut short" },
+                s.duration_s,
+                s.gaps,
+                s.missing,
+            );
+            for n in &s.notes {
+                eprintln!("mbfc report: note: {n}");
+            }
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("mbfc report: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}

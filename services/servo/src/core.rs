@@ -493,7 +493,7 @@ mod tests {
         let config = quiet_sensor_config();
         let (mut core, t0) = enabled(&config);
         let s = sensors(&config);
-        let mut fd_at = |core: &mut ServoCore, t: u64| {
+        let fd_at = |core: &mut ServoCore, t: u64| {
             core.on_heartbeat(&heartbeat(), t);
             core.step(t, Ok(s), &mut |_| {}).state.fd[0]
         };

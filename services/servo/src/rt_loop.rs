@@ -113,6 +113,9 @@ pub fn run<Io: RobotIo<2, 2>>(
         .duration_s
         .map(|d| timer.next_deadline_ns() + (d * 1e9) as u64);
     let mut core = ServoCore::new(config, options.standalone, now_ns());
+    // The backend follows the servo's mode (drives: reset and enable, torque off).
+    let mut io_mode = core.mode();
+    io.set_mode(io_mode);
     let mut out = RtOutcome {
         warmup_cycles: WARMUP_CYCLES,
         ..RtOutcome::default()
@@ -186,6 +189,10 @@ pub fn run<Io: RobotIo<2, 2>>(
         }
 
         let mut cycle = core.step(now, sensors, &mut events);
+        if core.mode() != io_mode {
+            io_mode = core.mode();
+            io.set_mode(io_mode);
+        }
         let write = io.write(&cycle.actuation);
         if let Err(e) = write {
             events(ServoEvent::IoFault(e));

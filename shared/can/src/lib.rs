@@ -13,6 +13,8 @@
 //!   layout, and SI ↔ drive unit conversions;
 //! - [`master`]: [`CanopenMaster`], start-up and the per-cycle exchange;
 //! - [`drive`]: [`VirtualDrive`], a simulated CiA 402 drive node;
+//! - [`sensor`]: [`sensor::VirtualSensorNode`], a simulated non-drive node
+//!   (a force sensor) sending one TPDO per SYNC;
 //! - [`trace`]: `candump -L` log writer; [`busload`]: bus-load arithmetic.
 
 pub mod busload;
@@ -23,6 +25,7 @@ pub mod frame;
 pub mod master;
 pub mod od;
 pub mod pdo;
+pub mod sensor;
 pub mod time;
 pub mod trace;
 pub mod transport;
@@ -31,6 +34,6 @@ pub mod units;
 pub use canopen::NodeId;
 pub use drive::VirtualDrive;
 pub use frame::{BusError, CanFrame};
-pub use master::{CanFault, CanopenMaster, CycleResult, MAX_AXES};
+pub use master::{CanFault, CanopenMaster, CycleResult, MAX_AXES, MAX_SENSORS};
 pub use time::MonoTime;
 pub use transport::{CanBus, CanError, CannelloniHub, HubHandle, SocketCanBus, UdpCanBus};

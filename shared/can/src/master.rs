@@ -6,12 +6,21 @@
 //!    10 = cyclic synchronous torque, RPDO1/TPDO1(/TPDO2) mappings, SYNC
 //!    period, producer heartbeat), verify mode and rated torque, NMT start,
 //!    wait until every drive reports operational.
-//! 2. [`CanopenMaster::cycle`] (every servo period, allocation-free): SYNC,
-//!    collect the TPDOs until a deadline, decode feedback, detect faults,
-//!    step each axis' CiA 402 [`Sequencer`] and send the RPDOs. The drives
-//!    apply an RPDO on the *next* SYNC (transmission type 1), so a torque
-//!    passed to `cycle` k acts from SYNC k+1 on: one cycle of latency, as
-//!    on real drives.
+//! 2. Every servo period, allocation-free, in two halves so the controller
+//!    can run between them: [`CanopenMaster::begin_cycle`] sends SYNC,
+//!    collects the TPDOs until a deadline, decodes feedback and detects
+//!    faults; [`CanopenMaster::end_cycle`] steps each axis' CiA 402
+//!    [`Sequencer`] and sends the RPDOs with the torques computed from that
+//!    feedback. The drives apply an RPDO on the *next* SYNC (transmission
+//!    type 1), so a torque passed to `end_cycle` k acts from SYNC k+1 on:
+//!    one cycle of latency, as on real drives. [`CanopenMaster::cycle`] is
+//!    both halves with torques known in advance (tests, tools).
+//!
+//! Besides the drives the master can monitor *sensor nodes*
+//! ([`SensorNodeConfig`]): CANopen devices that are not drives (a force
+//! sensor) and send one TPDO per SYNC. They are started, watched (missing
+//! TPDOs, heartbeat, boot-up, EMCY) and waited for like the axes; their
+//! TPDO1 payload is handed out raw ([`SensorFeedback`]).
 
 use std::fmt;
 use std::time::Duration;
@@ -33,8 +42,19 @@ use crate::units::{AxisScaling, UnitsError};
 /// about two to four torque-mode axes (see [`crate::busload`]).
 pub const MAX_AXES: usize = 4;
 
+/// Sensor nodes per master.
+pub const MAX_SENSORS: usize = 2;
+
 /// Frames read before SYNC at most (stale frames from the previous cycle).
 const MAX_DRAIN: usize = 64;
+
+/// A monitored node that is not a drive (see the [module docs](self)).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SensorNodeConfig {
+    pub node: NodeId,
+    /// TPDO1 payload bytes (1..=8); shorter frames are ignored.
+    pub tpdo1_len: u8,
+}
 
 /// One axis (one drive node).
 #[derive(Clone, Copy, Debug, PartialEq)]
@@ -62,6 +82,8 @@ pub enum StartupReset {
 pub struct MasterConfig {
     /// 1..=MAX_AXES axes; their order is the order of `torques` and feedback.
     pub axes: Vec<AxisConfig>,
+    /// 0..=MAX_SENSORS sensor nodes, in the order of [`CycleResult::sensors`].
+    pub sensors: Vec<SensorNodeConfig>,
     /// Servo period written to 0x1006 (µs).
     pub cycle_period_us: u32,
     /// Producer heartbeat written to each drive's 0x1017 (ms; 0 = off).
@@ -88,6 +110,7 @@ impl MasterConfig {
     pub fn new(axes: Vec<AxisConfig>) -> MasterConfig {
         MasterConfig {
             axes,
+            sensors: Vec::new(),
             cycle_period_us: 1000,
             producer_heartbeat_ms: 50,
             heartbeat_timeout_ms: 150,
@@ -107,6 +130,14 @@ pub enum ConfigError {
     NoAxes,
     TooManyAxes {
         count: usize,
+    },
+    TooManySensors {
+        count: usize,
+    },
+    /// A sensor node's TPDO1 length outside 1..=8.
+    SensorTpdoLength {
+        node: NodeId,
+        len: u8,
     },
     DuplicateNode {
         node: NodeId,
@@ -135,6 +166,14 @@ impl fmt::Display for ConfigError {
                     "CANopen master: {count} axes, at most {MAX_AXES} per bus"
                 )
             }
+            ConfigError::TooManySensors { count } => write!(
+                f,
+                "CANopen master: {count} sensor nodes, at most {MAX_SENSORS} per bus"
+            ),
+            ConfigError::SensorTpdoLength { node, len } => write!(
+                f,
+                "CANopen master: {node}: sensor TPDO1 length {len} must be 1 to 8 bytes"
+            ),
             ConfigError::DuplicateNode { node } => {
                 write!(f, "CANopen master: {node} configured twice")
             }
@@ -403,10 +442,35 @@ pub struct AxisFeedback {
     pub fresh: bool,
     /// Consecutive cycles without a complete TPDO set.
     pub missed_cycles: u16,
+    /// This axis' TPDOs that arrived after the previous cycle's deadline
+    /// (read before this cycle's SYNC). After such a cycle the first TPDO
+    /// that follows a SYNC may still be the answer to an earlier SYNC.
+    pub late_tpdos: u16,
     /// Controlword sent this cycle.
     pub controlword: u16,
     /// Target torque sent this cycle (‰ of rated torque).
     pub target_torque_permille: i16,
+}
+
+/// The latest TPDO1 of a sensor node after a cycle.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SensorFeedback {
+    pub node: NodeId,
+    /// Payload of the latest TPDO1 (zeros before the first).
+    pub data: [u8; 8],
+    /// The TPDO1 arrived in this cycle.
+    pub fresh: bool,
+    /// Consecutive cycles without it.
+    pub missed_cycles: u16,
+}
+
+/// Controlwords and target torques one [`CanopenMaster::end_cycle`] sent.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
+pub struct Commands {
+    pub controlwords: [u16; MAX_AXES],
+    pub target_torque_permille: [i16; MAX_AXES],
+    /// A send or flush that failed (the first of the cycle).
+    pub fault: Option<CanFault>,
 }
 
 /// What one cycle saw and did.
@@ -414,6 +478,8 @@ pub struct AxisFeedback {
 pub struct CycleResult {
     axes: [AxisFeedback; MAX_AXES],
     n_axes: usize,
+    sensors: [SensorFeedback; MAX_SENSORS],
+    n_sensors: usize,
     /// Faults detected in this cycle (each reported once, on detection).
     pub faults: FaultList,
     /// Frames received in this cycle.
@@ -426,6 +492,11 @@ impl CycleResult {
     /// Per-axis feedback, in configuration order.
     pub fn axes(&self) -> &[AxisFeedback] {
         &self.axes[..self.n_axes]
+    }
+
+    /// Per-sensor-node feedback, in configuration order.
+    pub fn sensors(&self) -> &[SensorFeedback] {
+        &self.sensors[..self.n_sensors]
     }
 
     /// All axes delivered fresh TPDOs.
@@ -518,6 +589,7 @@ struct Axis {
     got: u8,
     need: u8,
     missed: u16,
+    late: u16,
     miss_reported: bool,
     fault_reported: bool,
     booted: bool,
@@ -525,11 +597,24 @@ struct Axis {
     target: i16,
 }
 
+#[derive(Clone, Copy, Debug)]
+struct Sensor {
+    cfg: SensorNodeConfig,
+    hb: HeartbeatConsumer,
+    data: [u8; 8],
+    got: bool,
+    missed: u16,
+    miss_reported: bool,
+    booted: bool,
+}
+
 /// The CANopen master. See the [module docs](self).
 #[derive(Debug)]
 pub struct CanopenMaster {
     axes: [Option<Axis>; MAX_AXES],
     n: usize,
+    sensors: [Option<Sensor>; MAX_SENSORS],
+    n_sensors: usize,
     cycle_period_us: u32,
     producer_hb_ms: u16,
     miss_limit: u16,
@@ -570,6 +655,34 @@ impl CanopenMaster {
                 timeout_ms,
             });
         }
+        if config.sensors.len() > MAX_SENSORS {
+            return Err(ConfigError::TooManySensors {
+                count: config.sensors.len(),
+            });
+        }
+        let mut sensors = [None; MAX_SENSORS];
+        for (i, c) in config.sensors.iter().enumerate() {
+            if config.axes.iter().any(|a| a.node == c.node)
+                || config.sensors[..i].iter().any(|b| b.node == c.node)
+            {
+                return Err(ConfigError::DuplicateNode { node: c.node });
+            }
+            if !(1..=8).contains(&c.tpdo1_len) {
+                return Err(ConfigError::SensorTpdoLength {
+                    node: c.node,
+                    len: c.tpdo1_len,
+                });
+            }
+            sensors[i] = Some(Sensor {
+                cfg: *c,
+                hb: HeartbeatConsumer::new(c.node, timeout_ms),
+                data: [0; 8],
+                got: false,
+                missed: 0,
+                miss_reported: false,
+                booted: false,
+            });
+        }
         let mut axes = [None; MAX_AXES];
         for (i, a) in config.axes.iter().enumerate() {
             if config.axes[..i].iter().any(|b| b.node == a.node) {
@@ -595,6 +708,7 @@ impl CanopenMaster {
                 got: 0,
                 need,
                 missed: 0,
+                late: 0,
                 miss_reported: false,
                 fault_reported: false,
                 booted: false,
@@ -605,6 +719,8 @@ impl CanopenMaster {
         Ok(CanopenMaster {
             axes,
             n: config.axes.len(),
+            sensors,
+            n_sensors: config.sensors.len(),
             cycle_period_us: config.cycle_period_us,
             producer_hb_ms: config.producer_heartbeat_ms,
             miss_limit: config.tpdo_miss_limit,
@@ -646,6 +762,33 @@ impl CanopenMaster {
         self.axes_mut().find(|a| a.cfg.node == node)
     }
 
+    fn sensors_mut(&mut self) -> impl Iterator<Item = &mut Sensor> {
+        self.sensors.iter_mut().flatten()
+    }
+
+    fn sensor_by_node(&mut self, node: NodeId) -> Option<&mut Sensor> {
+        self.sensors_mut().find(|s| s.cfg.node == node)
+    }
+
+    /// Number of sensor nodes.
+    pub fn sensor_count(&self) -> usize {
+        self.n_sensors
+    }
+
+    /// Node id of sensor node `i`.
+    pub fn sensor_node(&self, i: usize) -> Option<NodeId> {
+        self.sensors.get(i)?.as_ref().map(|s| s.cfg.node)
+    }
+
+    /// Every node the master talks to: axes, then sensor nodes.
+    fn all_nodes(&self) -> impl Iterator<Item = NodeId> + '_ {
+        self.axes
+            .iter()
+            .flatten()
+            .map(|a| a.cfg.node)
+            .chain(self.sensors.iter().flatten().map(|s| s.cfg.node))
+    }
+
     // ---- requests -------------------------------------------------------
 
     /// Enable all axes (enable sequence 0x06 → 0x07 → 0x0F over cycles).
@@ -672,6 +815,27 @@ impl CanopenMaster {
             if DriveState::decode(a.statusword).is_some_and(|s| s.is_fault()) {
                 a.seq.set_goal(Goal::FaultReset);
             }
+        }
+    }
+
+    /// Watch every node afresh once a fault reset is through: heartbeat
+    /// losses, missing TPDOs and drive faults that were reported once are
+    /// reported again if they persist (a lost heartbeat consumer restarts
+    /// its timeout at `now`). Call it after the drives had the time to
+    /// leave Fault, or a drive still resetting is reported again.
+    pub fn rearm(&mut self, now: MonoTime) {
+        for a in self.axes_mut() {
+            if a.hb.is_lost() {
+                a.hb.arm(now);
+            }
+            a.miss_reported = false;
+            a.fault_reported = false;
+        }
+        for s in self.sensors_mut() {
+            if s.hb.is_lost() {
+                s.hb.arm(now);
+            }
+            s.miss_reported = false;
         }
     }
 
@@ -777,6 +941,25 @@ impl CanopenMaster {
         Some(p)
     }
 
+    /// The SDO sequence [`start_up`](Self::start_up) runs on sensor node
+    /// `i`: TPDO1 on every SYNC (invalidate, transmission type 1,
+    /// validate) and the producer heartbeat. The TPDO1 mapping is the
+    /// device's own.
+    pub fn sensor_startup_plan(&self, i: usize) -> Option<StartupPlan> {
+        let c = self.sensors.get(i)?.as_ref()?.cfg;
+        let id = u32::from(cob::tpdo1(c.node));
+        let mut p = StartupPlan {
+            steps: [None; StartupPlan::CAPACITY],
+            len: 0,
+        };
+        use SdoValue::{U8, U16, U32};
+        p.write(od::TPDO1_COMM, 1, U32(id | od::PDO_COB_INVALID));
+        p.write(od::TPDO1_COMM, 2, U8(od::TRANSMISSION_SYNC_EVERY));
+        p.write(od::TPDO1_COMM, 1, U32(id));
+        p.write(od::PRODUCER_HEARTBEAT, 0, U16(self.producer_hb_ms));
+        Some(p)
+    }
+
     /// Brings every drive from power-on to NMT operational with its PDOs
     /// configured. Blocking (uses the wall monotonic clock); run it before
     /// the RT loop. Afterwards all goals are [`Goal::Disabled`]: call
@@ -789,6 +972,10 @@ impl CanopenMaster {
             a.hb.disarm();
             a.seq = Sequencer::new();
         }
+        for s in self.sensors_mut() {
+            s.booted = false;
+            s.hb.disarm();
+        }
         let reset = match self.reset {
             StartupReset::ResetCommunication => Some(NmtCommand::ResetCommunication),
             StartupReset::ResetNode => Some(NmtCommand::ResetNode),
@@ -800,6 +987,11 @@ impl CanopenMaster {
                 a.hb.expect_boot_up();
                 bus.send(&cmd.frame(Some(a.cfg.node)))?;
             }
+            for i in 0..self.n_sensors {
+                let s = self.sensors[i].as_mut().expect("sensor");
+                s.hb.expect_boot_up();
+                bus.send(&cmd.frame(Some(s.cfg.node)))?;
+            }
             bus.flush()?;
             let deadline = MonoTime::now() + self.boot_timeout;
             while let Some(missing) = self
@@ -808,6 +1000,13 @@ impl CanopenMaster {
                 .flatten()
                 .find(|a| !a.booted)
                 .map(|a| a.cfg.node)
+                .or_else(|| {
+                    self.sensors
+                        .iter()
+                        .flatten()
+                        .find(|s| !s.booted)
+                        .map(|s| s.cfg.node)
+                })
             {
                 match bus.recv_until(deadline)? {
                     Some(f) => self.startup_frame(&f, MonoTime::now()),
@@ -815,9 +1014,12 @@ impl CanopenMaster {
                 }
             }
         }
-        for i in 0..self.n {
-            let node = self.axes[i].as_ref().expect("axis").cfg.node;
-            bus.send(&NmtCommand::EnterPreOperational.frame(Some(node)))?;
+        let mut nodes = [None; MAX_AXES + MAX_SENSORS];
+        for (slot, node) in nodes.iter_mut().zip(self.all_nodes()) {
+            *slot = Some(node);
+        }
+        for node in nodes.iter().flatten() {
+            bus.send(&NmtCommand::EnterPreOperational.frame(Some(*node)))?;
         }
         bus.flush()?;
         for i in 0..self.n {
@@ -828,9 +1030,16 @@ impl CanopenMaster {
                 self.run_sdo(bus, &mut client, step)?;
             }
         }
-        for i in 0..self.n {
-            let node = self.axes[i].as_ref().expect("axis").cfg.node;
-            bus.send(&NmtCommand::Start.frame(Some(node)))?;
+        for i in 0..self.n_sensors {
+            let plan = self.sensor_startup_plan(i).expect("sensor");
+            let node = self.sensor_node(i).expect("sensor");
+            let mut client = SdoClient::new(node, self.sdo_timeout);
+            for step in plan.steps() {
+                self.run_sdo(bus, &mut client, step)?;
+            }
+        }
+        for node in nodes.iter().flatten() {
+            bus.send(&NmtCommand::Start.frame(Some(*node)))?;
         }
         bus.flush()?;
         if self.producer_hb_ms > 0 {
@@ -841,7 +1050,14 @@ impl CanopenMaster {
                     .iter()
                     .flatten()
                     .find(|a| a.hb.state() != Some(NmtState::Operational))
-                    .map(|a| (a.cfg.node, a.hb.state()));
+                    .map(|a| (a.cfg.node, a.hb.state()))
+                    .or_else(|| {
+                        self.sensors
+                            .iter()
+                            .flatten()
+                            .find(|s| s.hb.state() != Some(NmtState::Operational))
+                            .map(|s| (s.cfg.node, s.hb.state()))
+                    });
                 let Some((node, state)) = pending else { break };
                 match bus.recv_until(deadline)? {
                     Some(f) => self.startup_frame(&f, MonoTime::now()),
@@ -860,18 +1076,30 @@ impl CanopenMaster {
             a.cw = 0;
             a.target = 0;
         }
+        for s in self.sensors_mut() {
+            s.hb.arm(now);
+            s.data = [0; 8];
+            s.got = false;
+            s.missed = 0;
+            s.miss_reported = false;
+        }
         self.started = true;
         Ok(())
     }
 
     fn startup_frame(&mut self, f: &CanFrame, now: MonoTime) {
         let Some(id) = f.std_id() else { return };
-        if let CobKind::Heartbeat(node) = classify(id)
-            && let Some(a) = self.axis_by_node(node)
-            && let Some(ev) = a.hb.on_frame(f, now)
-            && matches!(ev, HeartbeatEvent::BootUp { .. })
+        let CobKind::Heartbeat(node) = classify(id) else {
+            return;
+        };
+        if let Some(a) = self.axis_by_node(node) {
+            if let Some(HeartbeatEvent::BootUp { .. }) = a.hb.on_frame(f, now) {
+                a.booted = true;
+            }
+        } else if let Some(s) = self.sensor_by_node(node)
+            && let Some(HeartbeatEvent::BootUp { .. }) = s.hb.on_frame(f, now)
         {
-            a.booted = true;
+            s.booted = true;
         }
     }
 
@@ -914,10 +1142,14 @@ impl CanopenMaster {
 
     // ---- cyclic exchange ------------------------------------------------
 
-    /// One servo cycle (see the [module docs](self)). `now` is the cycle
+    /// One servo cycle with the torques known in advance: [`begin_cycle`]
+    /// then [`end_cycle`] (see the [module docs](self)). `now` is the cycle
     /// start (SYNC time), `deadline` the latest time to wait for TPDOs;
     /// `torques[i]` is the joint torque (N·m) for axis `i` (ignored unless
     /// the axis is enabled). Allocation-free.
+    ///
+    /// [`begin_cycle`]: Self::begin_cycle
+    /// [`end_cycle`]: Self::end_cycle
     pub fn cycle(
         &mut self,
         bus: &mut impl CanBus,
@@ -925,14 +1157,41 @@ impl CanopenMaster {
         deadline: MonoTime,
         torques: &[f64; MAX_AXES],
     ) -> CycleResult {
+        let mut res = self.begin_cycle(bus, now, deadline);
+        let cmd = self.end_cycle(bus, torques);
+        for (i, a) in res.axes[..res.n_axes].iter_mut().enumerate() {
+            a.controlword = cmd.controlwords[i];
+            a.target_torque_permille = cmd.target_torque_permille[i];
+        }
+        if let Some(f) = cmd.fault {
+            res.faults.push(f);
+        }
+        res
+    }
+
+    /// The first half of a cycle: drain late frames, send SYNC, collect
+    /// TPDOs until all are in or `deadline` passes, and detect faults.
+    /// Each axis' `controlword` and `target_torque_permille` are those sent
+    /// in the previous [`end_cycle`](Self::end_cycle). Allocation-free.
+    pub fn begin_cycle(
+        &mut self,
+        bus: &mut impl CanBus,
+        now: MonoTime,
+        deadline: MonoTime,
+    ) -> CycleResult {
         let mut res = CycleResult {
             axes: [empty_feedback(); MAX_AXES],
             n_axes: self.n,
+            sensors: [empty_sensor_feedback(); MAX_SENSORS],
+            n_sensors: self.n_sensors,
             faults: FaultList::default(),
             frames_received: 0,
             late_tpdos: 0,
         };
         self.cycles += 1;
+        for a in self.axes_mut() {
+            a.late = 0;
+        }
 
         // 1. Frames that arrived since the last deadline: TPDOs among them
         //    are late (they belong to the previous SYNC).
@@ -951,6 +1210,9 @@ impl CanopenMaster {
         }
         for a in self.axes_mut() {
             a.got = 0;
+        }
+        for s in self.sensors_mut() {
+            s.got = false;
         }
 
         // 2. SYNC.
@@ -974,10 +1236,9 @@ impl CanopenMaster {
             }
         }
 
-        // 4. Bookkeeping, faults, and the next command of each axis.
+        // 4. Bookkeeping and faults.
         let miss_limit = self.miss_limit;
-        let mut send_err = None;
-        for (i, torque) in torques.iter().enumerate().take(self.n) {
+        for i in 0..self.n {
             let Some(a) = self.axes[i].as_mut() else {
                 continue;
             };
@@ -1009,16 +1270,6 @@ impl CanopenMaster {
             }
             a.fault_reported = in_fault;
 
-            a.cw = a.seq.next_controlword(a.statusword);
-            a.target = if a.seq.torque_allowed(a.statusword) && !a.miss_reported {
-                a.cfg.scaling.joint_torque_to_permille(*torque)
-            } else {
-                0
-            };
-            if let Err(e) = bus.send(&pdo::rpdo1_frame(a.cfg.node, a.cw, a.target)) {
-                send_err.get_or_insert(e);
-            }
-
             let s = &a.cfg.scaling;
             res.axes[i] = AxisFeedback {
                 node: a.cfg.node,
@@ -1031,21 +1282,74 @@ impl CanopenMaster {
                     .then(|| s.permille_to_joint_torque(a.torque)),
                 fresh,
                 missed_cycles: a.missed,
+                late_tpdos: a.late,
                 controlword: a.cw,
                 target_torque_permille: a.target,
             };
         }
-        if let Err(e) = bus.flush() {
-            send_err.get_or_insert(e);
-        }
-        if let Some(e) = send_err {
-            res.faults.push(CanFault::from_can_error(&e));
+        for i in 0..self.n_sensors {
+            let Some(s) = self.sensors[i].as_mut() else {
+                continue;
+            };
+            if s.got {
+                s.missed = 0;
+                s.miss_reported = false;
+            } else {
+                s.missed = s.missed.saturating_add(1);
+                if s.missed >= miss_limit && !s.miss_reported {
+                    s.miss_reported = true;
+                    res.faults.push(CanFault::TpdoMissing {
+                        node: s.cfg.node,
+                        cycles: s.missed,
+                    });
+                }
+            }
+            if let Some(HeartbeatEvent::Lost) = s.hb.poll(now) {
+                res.faults
+                    .push(CanFault::HeartbeatLost { node: s.cfg.node });
+            }
+            res.sensors[i] = SensorFeedback {
+                node: s.cfg.node,
+                data: s.data,
+                fresh: s.got,
+                missed_cycles: s.missed,
+            };
         }
         res
     }
 
+    /// The second half of a cycle: the next controlword of each axis and
+    /// its RPDO with `torques[i]` (joint N·m; zero unless the axis is
+    /// enabled and its feedback is not missing). Allocation-free.
+    pub fn end_cycle(&mut self, bus: &mut impl CanBus, torques: &[f64; MAX_AXES]) -> Commands {
+        let mut out = Commands::default();
+        let mut send_err = None;
+        for (i, torque) in torques.iter().enumerate().take(self.n) {
+            let Some(a) = self.axes[i].as_mut() else {
+                continue;
+            };
+            a.cw = a.seq.next_controlword(a.statusword);
+            a.target = if a.seq.torque_allowed(a.statusword) && !a.miss_reported {
+                a.cfg.scaling.joint_torque_to_permille(*torque)
+            } else {
+                0
+            };
+            out.controlwords[i] = a.cw;
+            out.target_torque_permille[i] = a.target;
+            if let Err(e) = bus.send(&pdo::rpdo1_frame(a.cfg.node, a.cw, a.target)) {
+                send_err.get_or_insert(e);
+            }
+        }
+        if let Err(e) = bus.flush() {
+            send_err.get_or_insert(e);
+        }
+        out.fault = send_err.as_ref().map(CanFault::from_can_error);
+        out
+    }
+
     fn all_tpdos_in(&self) -> bool {
         self.axes.iter().flatten().all(|a| a.got & a.need == a.need)
+            && self.sensors.iter().flatten().all(|s| s.got)
     }
 
     fn on_cycle_frame(&mut self, f: &CanFrame, now: MonoTime, late: bool, res: &mut CycleResult) {
@@ -1053,6 +1357,20 @@ impl CanopenMaster {
         // Non-fault error frames (warnings, restarts) are diagnostics only.
         let Some(id) = f.std_id() else { return };
         match classify(id) {
+            CobKind::Tpdo(1, node) if self.sensor_by_node(node).is_some() => {
+                let Some(s) = self.sensor_by_node(node) else {
+                    return;
+                };
+                if f.len() < s.cfg.tpdo1_len {
+                    return;
+                }
+                s.data = f.data_array();
+                if late {
+                    res.late_tpdos = res.late_tpdos.saturating_add(1);
+                } else {
+                    s.got = true;
+                }
+            }
             CobKind::Tpdo(n @ 1..=2, node) => {
                 let Some(a) = self.axis_by_node(node) else {
                     return;
@@ -1079,6 +1397,7 @@ impl CanopenMaster {
                     0b10
                 };
                 if late {
+                    a.late = a.late.saturating_add(1);
                     res.late_tpdos = res.late_tpdos.saturating_add(1);
                 } else {
                     a.got |= bit;
@@ -1088,15 +1407,21 @@ impl CanopenMaster {
                 let Some(emcy) = Emergency::decode(f) else {
                     return;
                 };
-                if !emcy.is_reset() && self.axis_by_node(node).is_some() {
+                let known =
+                    self.axis_by_node(node).is_some() || self.sensor_by_node(node).is_some();
+                if !emcy.is_reset() && known {
                     res.faults.push(CanFault::Emergency { node, emcy });
                 }
             }
             CobKind::Heartbeat(node) => {
-                let Some(a) = self.axis_by_node(node) else {
+                let ev = if let Some(a) = self.axis_by_node(node) {
+                    a.hb.on_frame(f, now)
+                } else if let Some(s) = self.sensor_by_node(node) {
+                    s.hb.on_frame(f, now)
+                } else {
                     return;
                 };
-                match a.hb.on_frame(f, now) {
+                match ev {
                     Some(HeartbeatEvent::BootUp { expected: false }) => {
                         res.faults.push(CanFault::UnexpectedBootUp { node });
                     }
@@ -1124,9 +1449,12 @@ impl CanopenMaster {
             bus.send(&pdo::rpdo1_frame(a.cfg.node, 0, 0))?;
         }
         bus.send(&self.sync.next_frame())?;
-        for i in 0..self.n {
-            let node = self.axes[i].as_ref().expect("axis").cfg.node;
-            bus.send(&NmtCommand::EnterPreOperational.frame(Some(node)))?;
+        let mut nodes = [None; MAX_AXES + MAX_SENSORS];
+        for (slot, node) in nodes.iter_mut().zip(self.all_nodes()) {
+            *slot = Some(node);
+        }
+        for node in nodes.iter().flatten() {
+            bus.send(&NmtCommand::EnterPreOperational.frame(Some(*node)))?;
         }
         bus.flush()?;
         self.started = false;
@@ -1175,6 +1503,18 @@ fn drain(bus: &mut impl CanBus) -> Result<(), CanError> {
     Ok(())
 }
 
+const fn empty_sensor_feedback() -> SensorFeedback {
+    SensorFeedback {
+        node: match NodeId::new(127) {
+            Some(n) => n,
+            None => unreachable!(),
+        },
+        data: [0; 8],
+        fresh: false,
+        missed_cycles: 0,
+    }
+}
+
 const fn empty_feedback() -> AxisFeedback {
     AxisFeedback {
         node: match NodeId::new(127) {
@@ -1188,6 +1528,7 @@ const fn empty_feedback() -> AxisFeedback {
         torque_nm: None,
         fresh: false,
         missed_cycles: 0,
+        late_tpdos: 0,
         controlword: 0,
         target_torque_permille: 0,
     }

@@ -21,6 +21,10 @@ pub struct LoggerConfig {
     pub queue_capacity: usize,
     /// zstd level of the chunks; 0 is zstd's default (3).
     pub compression_level: u32,
+    /// Significant digits of the floats written; 0 writes them exactly. The
+    /// default 9 is finer than any sensor (and than f32), and keeps the noise
+    /// digits that zstd cannot compress out of the file.
+    pub float_digits: u32,
 }
 
 impl Default for LoggerConfig {
@@ -30,6 +34,7 @@ impl Default for LoggerConfig {
             flush_interval_ms: 500.0,
             queue_capacity: 16384,
             compression_level: 0,
+            float_digits: 9,
         }
     }
 }
@@ -75,6 +80,13 @@ pub(crate) fn validate(c: &LoggerConfig) -> Result<(), ConfigError> {
             "logger.compression_level",
             c.compression_level,
             "must be 0 (zstd's default) to 19",
+        ));
+    }
+    if !(c.float_digits == 0 || (6..=17).contains(&c.float_digits)) {
+        return Err(invalid(
+            "logger.float_digits",
+            c.float_digits,
+            "must be 0 (exact) or 6 to 17 significant digits",
         ));
     }
     Ok(())

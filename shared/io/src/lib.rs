@@ -2,8 +2,10 @@
 //! interface: the servo reads sensors, runs a controller, writes torques, and
 //! never knows whether a simulator or real drives are on the other side.
 
+pub mod can;
 pub mod sim;
 
+pub use can::{CanIoError, CanIoOptions, CanRobotIo};
 pub use sim::SimRobotIo;
 
 use nalgebra::SVector;
@@ -93,4 +95,9 @@ pub trait RobotIo<const N: usize, const D: usize> {
     fn write(&mut self, cmd: &Actuation<N, D>) -> Result<(), IoFault>;
     /// Command zero torque (and on drives, disable them); used on shutdown.
     fn torque_off(&mut self);
+    /// The servo's mode, once before the first cycle and whenever it
+    /// changes (before that cycle's `write`). Drives use it to reset their
+    /// faults and enable again on the operator's reset, and to switch off
+    /// after a safe stop's damping phase. The default ignores it.
+    fn set_mode(&mut self, _mode: mbfc_protocol::ServoMode) {}
 }

@@ -1,0 +1,261 @@
+//! `mbfc drive-sim`: the robot at the other end of the emulated CAN bus.
+//!
+//! Virtual CiA 402 drives (one node per joint, `can.joint_nodes`) and the
+//! force-sensor node (`can.force_sensor_node`) around the same plant
+//! simulator the `sim` backend uses, on a cannelloni v2 / UDP endpoint
+//! (`can.udp_drive_sim`, peer `can.udp_servo`). The servo with
+//! `servo.backend = "can"` is the CANopen master: it configures the nodes by
+//! SDO, sends SYNC every cycle and the torques in RPDOs. See [`sim`] for what
+//! happens on a SYNC. Faults from `[can.drive_sim_faults]` are injected on
+//! schedule. Runs at normal priority on `rt.housekeeping_cpu`; exits cleanly
+//! on SIGTERM/SIGINT.
+//!
+//! `mbfc can-load` prints the bus load the configuration needs.
+
+pub mod loopback;
+pub mod sim;
+
+pub use loopback::LoopbackBus;
+pub use sim::{DriveSim, FaultKind, Injected};
+
+use mbfc_can::transport::{CanBus, CanError, UdpCanBus};
+use mbfc_can::{CanFrame, MonoTime};
+use mbfc_config::Config;
+use mbfc_config::cli::{ConfigArgs, load_config};
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+
+/// Exit status for a failure while running.
+const EXIT_FAILURE: u8 = 1;
+
+/// The fair-scheduler slice the drive-sim asks for (see [`latency_hint`]).
+const LATENCY_SLICE_NS: u64 = 100_000;
+/// Frames taken from the socket at once.
+const BATCH: usize = 256;
+
+fn is_sync(f: &CanFrame) -> bool {
+    f.std_id() == Some(mbfc_can::canopen::cob::SYNC)
+}
+
+/// `mbfc drive-sim`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct DriveSimArgs {
+    #[command(flatten)]
+    pub config: ConfigArgs,
+    /// Stop after this many seconds (default: until SIGINT/SIGTERM).
+    #[arg(long, value_name = "SECONDS")]
+    pub duration: Option<f64>,
+}
+
+/// `mbfc can-load`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct CanLoadArgs {
+    #[command(flatten)]
+    pub config: ConfigArgs,
+    /// Print one JSON object instead of the table.
+    #[arg(long)]
+    pub json: bool,
+}
+
+/// What a drive-sim run did.
+#[derive(Debug, Clone)]
+pub struct DriveSimSummary {
+    pub syncs: u64,
+    pub frames_received: u64,
+    pub frames_sent: u64,
+    /// TPDOs of SYNCs whose synchronous window was over (the drive-sim was
+    /// descheduled past the next SYNC).
+    pub discarded_tpdos: u64,
+    pub injected: Vec<Injected>,
+}
+
+/// `mbfc drive-sim` as a command.
+pub fn command(args: DriveSimArgs) -> ExitCode {
+    let config = match load_config(&args.config) {
+        Ok(c) => c,
+        Err(code) => return code,
+    };
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        let _ = signal_hook::flag::register(sig, stop.clone());
+    }
+    match run(&config, args.duration, &stop) {
+        Ok(s) => {
+            eprintln!(
+                "mbfc drive-sim: {} SYNCs, {} frames received, {} sent, {} TPDOs discarded \
+                 (synchronous window over), {} faults injected",
+                s.syncs,
+                s.frames_received,
+                s.frames_sent,
+                s.discarded_tpdos,
+                s.injected.len()
+            );
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("mbfc drive-sim: {e}");
+            ExitCode::from(EXIT_FAILURE)
+        }
+    }
+}
+
+/// Serves the emulated bus until `stop` or the duration ends.
+pub fn run(
+    config: &Config,
+    duration_s: Option<f64>,
+    stop: &AtomicBool,
+) -> Result<DriveSimSummary, String> {
+    if let Some(cpu) = config.rt.other_cpu() {
+        mbfc_rt::setup::pin_current_thread(cpu);
+    }
+    // Normal priority, but answer SYNCs soon after waking (measured under a
+    // concurrent build: 2.7× fewer late TPDO sets than without the hint).
+    let hinted = latency_hint(LATENCY_SLICE_NS);
+    let k = &config.can;
+    let local = k.udp_drive_sim_addr();
+    let peer = k.udp_servo_addr();
+    let mut bus = UdpCanBus::bind(local, peer).map_err(|e| e.to_string())?;
+    // The TPDOs of one SYNC go out in one datagram.
+    bus.set_batching(true);
+    let mut sim = DriveSim::new(config)?;
+    eprintln!(
+        "mbfc drive-sim: drives {:?}, force sensor {} on cannelloni udp {} -> {}{}",
+        k.joint_nodes,
+        k.force_sensor_node,
+        bus.local_addr(),
+        peer,
+        if hinted {
+            ""
+        } else {
+            " (no scheduler latency hint: kernel before 6.12?)"
+        }
+    );
+    let start = MonoTime::now();
+    let end = duration_s.map(|d| start.add_nanos((d * 1e9) as u64));
+    sim.power_on(start);
+    let mut summary = DriveSimSummary {
+        syncs: 0,
+        frames_received: 0,
+        frames_sent: 0,
+        discarded_tpdos: 0,
+        injected: Vec::new(),
+    };
+    let mut reported = 0;
+    while !stop.load(Ordering::Relaxed) && end.is_none_or(|e| MonoTime::now() < e) {
+        for f in sim.outbox() {
+            // A servo that is not up yet misses frames, as on a real bus.
+            if bus.send(f).is_ok() {
+                summary.frames_sent += 1;
+            }
+        }
+        sim.clear_outbox();
+        let _ = bus.flush();
+        // Everything queued, so that a SYNC with a later one behind it is
+        // known to be past its synchronous window.
+        let mut batch = [CanFrame::default(); BATCH];
+        let mut n = 0;
+        let mut deadline = MonoTime::now().add_millis(1);
+        while n < BATCH {
+            match bus.recv_until(deadline) {
+                Ok(Some(f)) => {
+                    batch[n] = f;
+                    n += 1;
+                    deadline = MonoTime::ZERO;
+                }
+                Ok(None) => break,
+                // Error frames on the bus are the master's business.
+                Err(
+                    CanError::BusOff { .. }
+                    | CanError::ErrorPassive { .. }
+                    | CanError::NoAck { .. },
+                ) => deadline = MonoTime::ZERO,
+                Err(e) => return Err(e.to_string()),
+            }
+        }
+        let now = MonoTime::now();
+        let last_sync = batch[..n].iter().rposition(is_sync);
+        for (i, f) in batch[..n].iter().enumerate() {
+            summary.frames_received += 1;
+            if is_sync(f) && last_sync.is_some_and(|l| i < l) {
+                sim.on_superseded_sync(f, now);
+            } else {
+                sim.on_frame(f, now);
+            }
+        }
+        sim.poll(now);
+        for i in &sim.injected()[reported..] {
+            eprintln!("mbfc drive-sim: t = {:.3} s: {}", i.t_s, i.what);
+        }
+        reported = sim.injected().len();
+    }
+    for f in sim.outbox() {
+        let _ = bus.send(f);
+    }
+    let _ = bus.flush();
+    summary.syncs = sim.syncs();
+    summary.discarded_tpdos = sim.discarded_tpdos();
+    summary.injected = sim.injected().to_vec();
+    Ok(summary)
+}
+
+/// `mbfc can-load` as a command: exit status 0 if the load fits the bus.
+pub fn can_load_command(args: CanLoadArgs) -> ExitCode {
+    let config = match load_config(&args.config) {
+        Ok(c) => c,
+        Err(code) => return code,
+    };
+    let r = mbfc_io::can::can_load(&config);
+    if args.json {
+        println!("{}", serde_json::to_string_pretty(&r).unwrap_or_default());
+    } else {
+        println!("{r}");
+    }
+    if r.fits {
+        ExitCode::SUCCESS
+    } else {
+        ExitCode::from(EXIT_FAILURE)
+    }
+}
+
+/// The arguments that start `mbfc drive-sim` for `config` (for `mbfc run`
+/// when `can.start_drive_sim` is set).
+pub fn child_args(config: &ConfigArgs) -> Vec<String> {
+    let mut v = vec!["drive-sim".to_string()];
+    v.extend(config.to_args());
+    v
+}
+
+/// Asks the fair scheduler (EEVDF, Linux 6.12+) for a short slice
+/// (`sched_setattr` with `sched_runtime`, policy SCHED_OTHER): the process
+/// stays at normal priority, nice 0, but is picked sooner after it wakes.
+fn latency_hint(slice_ns: u64) -> bool {
+    #[repr(C)]
+    struct SchedAttr {
+        size: u32,
+        sched_policy: u32,
+        sched_flags: u64,
+        sched_nice: i32,
+        sched_priority: u32,
+        sched_runtime: u64,
+        sched_deadline: u64,
+        sched_period: u64,
+        sched_util_min: u32,
+        sched_util_max: u32,
+    }
+    let attr = SchedAttr {
+        size: std::mem::size_of::<SchedAttr>() as u32,
+        sched_policy: libc::SCHED_OTHER as u32,
+        sched_flags: 0,
+        sched_nice: 0,
+        sched_priority: 0,
+        sched_runtime: slice_ns,
+        sched_deadline: 0,
+        sched_period: 0,
+        sched_util_min: 0,
+        sched_util_max: 0,
+    };
+    // SAFETY: sched_setattr(2) on the calling thread with a valid, sized struct.
+    let rc = unsafe { libc::syscall(libc::SYS_sched_setattr, 0, &attr as *const SchedAttr, 0u32) };
+    rc == 0
+}

@@ -1,0 +1,525 @@
+//! The logger process (`mbfc logger --out FILE.mcap`): subscribes to every
+//! topic and writes MCAP that Foxglove and PlotJuggler open as is — one
+//! channel per topic, JSON messages under JSON Schemas, zstd chunks — and
+//! records every break in a topic's sequence numbers on `/logger/gaps`.
+//!
+//! Two threads, both at normal priority on the housekeeping CPU. The drain
+//! thread empties the shared-memory buffers every `logger.poll_ms` and
+//! checks sequence numbers; it never touches the disk. The writer thread
+//! encodes, compresses and writes, and closes a chunk every
+//! `logger.flush_interval_ms`. Between them a bounded queue: when the disk
+//! stalls long enough to fill it, messages are dropped and recorded as
+//! gaps instead of letting the shared-memory buffers overflow silently.
+//! The servo never waits for any of this: its services use safe overflow.
+
+pub mod fields;
+pub mod records;
+pub mod seq;
+pub mod sink;
+
+use iceoryx2::port::subscriber::Subscriber;
+use iceoryx2::prelude::*;
+use mbfc_config::Config;
+use mbfc_config::cli::{ConfigArgs, EXIT_BAD_INPUT, load_config};
+use mbfc_protocol::{
+    self as proto, ForceCommand, ModeCommand, OperatorCommand, ServoState, SupervisorStatus,
+    TimingReport,
+};
+use records::GapEvent;
+use seq::{SeqTracker, TopicStats};
+use sink::{CHANNELS, Item, McapSink, SinkStats, Stamped};
+use std::collections::BTreeMap;
+use std::fmt::Debug;
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError};
+use std::time::{Duration, Instant};
+
+/// The logger's own channel: one message per gap or publisher restart.
+pub const GAPS_TOPIC: &str = "/logger/gaps";
+
+/// `mbfc logger`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct LoggerArgs {
+    #[command(flatten)]
+    pub config: ConfigArgs,
+    /// The MCAP file to write (replaced if it exists). Counts go to FILE.summary.json.
+    #[arg(long, value_name = "FILE.mcap")]
+    pub out: PathBuf,
+    /// Stop after this many seconds (default: until SIGINT/SIGTERM).
+    #[arg(long, value_name = "SECONDS")]
+    pub duration: Option<f64>,
+}
+
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum LoggerError {
+    /// iceoryx2 refused a node, service or port.
+    Ipc(String),
+    /// The file could not be created or written.
+    Write {
+        path: PathBuf,
+        message: String,
+    },
+    Thread(String),
+}
+
+impl std::fmt::Display for LoggerError {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            LoggerError::Ipc(m) => write!(f, "{m}"),
+            LoggerError::Write { path, message } => {
+                write!(f, "cannot write {}: {message}", path.display())
+            }
+            LoggerError::Thread(m) => write!(f, "writer thread: {m}"),
+        }
+    }
+}
+
+impl std::error::Error for LoggerError {}
+
+impl From<proto::ProtocolError> for LoggerError {
+    fn from(e: proto::ProtocolError) -> Self {
+        LoggerError::Ipc(e.to_string())
+    }
+}
+
+/// One topic of the final summary.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct TopicSummary {
+    pub topic: &'static str,
+    pub stats: TopicStats,
+    /// Messages of this channel in the file, by the MCAP writer's count.
+    pub in_file: u64,
+}
+
+/// What a run of the logger recorded.
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoggerSummary {
+    pub file: PathBuf,
+    pub duration_s: f64,
+    pub bytes: u64,
+    pub chunks: u64,
+    /// The topics in [`sink::CHANNELS`] order (without the gap channel).
+    pub topics: Vec<TopicSummary>,
+    /// Messages on `/logger/gaps`.
+    pub gap_records: u64,
+}
+
+impl LoggerSummary {
+    pub fn total_gaps(&self) -> u64 {
+        self.topics.iter().map(|t| t.stats.gaps).sum()
+    }
+    pub fn total_missing(&self) -> u64 {
+        self.topics.iter().map(|t| t.stats.missing).sum()
+    }
+    pub fn total_restarts(&self) -> u64 {
+        self.topics.iter().map(|t| t.stats.restarts).sum()
+    }
+    pub fn total_queue_dropped(&self) -> u64 {
+        self.topics.iter().map(|t| t.stats.queue_dropped).sum()
+    }
+
+    /// The summary file's content.
+    pub fn to_json(&self) -> String {
+        let opt = |v: Option<u64>| v.map_or("null".to_string(), |v| v.to_string());
+        let mut out = Vec::new();
+        out.extend_from_slice(b"{\"file\":");
+        fields::write_json_string(&mut out, &self.file.display().to_string());
+        let mut s = String::from_utf8(out).expect("UTF-8");
+        s.push_str(&format!(
+            ",\"duration_s\":{:.3},\"bytes\":{},\"chunks\":{},\"gap_records\":{},\"gaps\":{},\"missing\":{},\"restarts\":{},\"queue_dropped\":{},\"topics\":{{",
+            self.duration_s,
+            self.bytes,
+            self.chunks,
+            self.gap_records,
+            self.total_gaps(),
+            self.total_missing(),
+            self.total_restarts(),
+            self.total_queue_dropped()
+        ));
+        for (i, t) in self.topics.iter().enumerate() {
+            let st = &t.stats;
+            s.push_str(&format!(
+                "{}\"{}\":{{\"received\":{},\"written\":{},\"in_file\":{},\"gaps\":{},\"missing\":{},\"restarts\":{},\"queue_dropped\":{},\"first_seq\":{},\"last_seq\":{}}}",
+                if i > 0 { "," } else { "" },
+                t.topic,
+                st.received,
+                st.written,
+                t.in_file,
+                st.gaps,
+                st.missing,
+                st.restarts,
+                st.queue_dropped,
+                opt(st.first_seq),
+                opt(st.last_seq)
+            ));
+        }
+        s.push_str("}}\n");
+        s
+    }
+
+    /// The path of the summary file next to an MCAP file.
+    pub fn path_for(mcap: &Path) -> PathBuf {
+        let mut name = mcap.as_os_str().to_owned();
+        name.push(".summary.json");
+        PathBuf::from(name)
+    }
+}
+
+/// `mbfc logger`: load the config, log until SIGINT/SIGTERM (or the duration), exit 0.
+pub fn run(args: LoggerArgs) -> ExitCode {
+    let config = match load_config(&args.config) {
+        Ok(c) => c,
+        Err(code) => return code,
+    };
+    if args.duration.is_some_and(|d| !(d.is_finite() && d > 0.0)) {
+        eprintln!("mbfc logger: --duration must be a positive number of seconds");
+        return ExitCode::from(EXIT_BAD_INPUT);
+    }
+    let stop = Arc::new(AtomicBool::new(false));
+    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
+        if let Err(e) = signal_hook::flag::register(sig, stop.clone()) {
+            eprintln!("mbfc logger: cannot handle signal {sig}: {e}");
+            return ExitCode::FAILURE;
+        }
+    }
+    match run_logger(&config, &args.out, args.duration, &stop) {
+        Ok(summary) => {
+            let state = summary.topics.first();
+            eprintln!(
+                "mbfc logger: wrote {} ({} bytes, {:.1} s): {} ServoState; gaps {} ({} missing), restarts {}, queue drops {}",
+                summary.file.display(),
+                summary.bytes,
+                summary.duration_s,
+                state.map_or(0, |t| t.in_file),
+                summary.total_gaps(),
+                summary.total_missing(),
+                summary.total_restarts(),
+                summary.total_queue_dropped(),
+            );
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("mbfc logger: {e}");
+            ExitCode::FAILURE
+        }
+    }
+}
+
+/// A subscriber with its topic's sequence check.
+struct Tap<T: ZeroCopySend + Debug + 'static> {
+    subscriber: Subscriber<ipc::Service, T, ()>,
+    tracker: SeqTracker,
+    wrap: fn(T) -> Item,
+}
+
+/// The writer thread went away (it failed; its error comes from `join`).
+struct WriterGone;
+
+/// The drain side of the queue to the writer thread.
+struct Queue {
+    tx: SyncSender<Item>,
+    /// Items sent and not yet taken by the writer. Only this thread adds, so
+    /// the room it sees can only grow until it sends.
+    in_flight: Arc<AtomicUsize>,
+    capacity: usize,
+    gap_records: u64,
+}
+
+impl Queue {
+    fn send(&self, item: Item) -> Result<bool, WriterGone> {
+        match self.tx.try_send(item) {
+            Ok(()) => {
+                self.in_flight.fetch_add(1, Ordering::Relaxed);
+                Ok(true)
+            }
+            Err(TrySendError::Full(_)) => Ok(false),
+            Err(TrySendError::Disconnected(_)) => Err(WriterGone),
+        }
+    }
+
+    /// Queue one received message, with the gap record it reveals first.
+    /// Both go in or neither: a dropped message then widens the next
+    /// record's gap instead of making a record of its own.
+    fn offer(
+        &mut self,
+        tracker: &mut SeqTracker,
+        seq: u64,
+        t_ns: u64,
+        item: Item,
+    ) -> Result<(), WriterGone> {
+        tracker.stats.received += 1;
+        let event = tracker.check(seq, t_ns, mbfc_rt::now_ns());
+        let needed = 1 + usize::from(event.is_some());
+        let room = self
+            .capacity
+            .saturating_sub(self.in_flight.load(Ordering::Relaxed));
+        if room < needed {
+            tracker.message_dropped();
+            return Ok(());
+        }
+        if let Some(mut event) = event {
+            event.seq = self.gap_records + 1;
+            if !self.send(Item::Gap(event))? {
+                tracker.message_dropped();
+                return Ok(());
+            }
+            self.gap_records += 1;
+            tracker.event_written(&event);
+        }
+        if self.send(item)? {
+            tracker.message_written(seq);
+        } else {
+            tracker.message_dropped();
+        }
+        Ok(())
+    }
+
+    /// At shutdown the writer drains the queue, so here a record may wait for room.
+    fn offer_blocking(&mut self, mut event: GapEvent, tracker: &mut SeqTracker) {
+        event.seq = self.gap_records + 1;
+        if self.tx.send(Item::Gap(event)).is_ok() {
+            self.in_flight.fetch_add(1, Ordering::Relaxed);
+            self.gap_records += 1;
+            tracker.event_written(&event);
+        }
+    }
+}
+
+impl<T: ZeroCopySend + Debug + Copy + Stamped + 'static> Tap<T> {
+    fn open(
+        node: &Node<ipc::Service>,
+        topic: &proto::Topic,
+        wrap: fn(T) -> Item,
+    ) -> Result<Self, LoggerError> {
+        let subscriber = proto::open_topic::<T>(node, topic)?
+            .subscriber_builder()
+            // All of the service's buffer (1 s of ServoState): room for a
+            // logger descheduled for 250 ms and more.
+            .buffer_size(topic.qos.buffer)
+            .create()
+            .map_err(|e| LoggerError::Ipc(format!("cannot subscribe to {}: {e}", topic.service)))?;
+        Ok(Tap {
+            subscriber,
+            tracker: SeqTracker::new(topic.log_topic),
+            wrap,
+        })
+    }
+
+    /// Everything queued in shared memory, into the write queue.
+    fn drain(&mut self, queue: &mut Queue) -> Result<usize, DrainError> {
+        let mut n = 0;
+        loop {
+            let msg: T = match self.subscriber.receive() {
+                Ok(Some(sample)) => *sample,
+                Ok(None) => return Ok(n),
+                Err(e) => {
+                    return Err(DrainError::Ipc(format!(
+                        "receive on {}: {e}",
+                        self.tracker.topic
+                    )));
+                }
+            };
+            n += 1;
+            queue
+                .offer(&mut self.tracker, msg.seq(), msg.t_ns(), (self.wrap)(msg))
+                .map_err(|_| DrainError::WriterGone)?;
+        }
+    }
+}
+
+enum DrainError {
+    Ipc(String),
+    WriterGone,
+}
+
+/// The subscribers.
+struct Taps {
+    state: Tap<ServoState>,
+    timing: Tap<TimingReport>,
+    force: Tap<ForceCommand>,
+    mode: Tap<ModeCommand>,
+    status: Tap<SupervisorStatus>,
+    operator: Tap<OperatorCommand>,
+}
+
+impl Taps {
+    fn drain(&mut self, q: &mut Queue) -> Result<usize, DrainError> {
+        Ok(self.state.drain(q)?
+            + self.timing.drain(q)?
+            + self.force.drain(q)?
+            + self.mode.drain(q)?
+            + self.status.drain(q)?
+            + self.operator.drain(q)?)
+    }
+
+    fn trackers(&mut self) -> [&mut SeqTracker; 6] {
+        [
+            &mut self.state.tracker,
+            &mut self.timing.tracker,
+            &mut self.force.tracker,
+            &mut self.mode.tracker,
+            &mut self.status.tracker,
+            &mut self.operator.tracker,
+        ]
+    }
+}
+
+fn writer_loop(
+    mut sink: McapSink,
+    rx: Receiver<Item>,
+    in_flight: Arc<AtomicUsize>,
+    flush_every: Duration,
+) -> Result<SinkStats, LoggerError> {
+    let mut next_flush = Instant::now() + flush_every;
+    loop {
+        let now = Instant::now();
+        if now >= next_flush {
+            sink.flush()?;
+            next_flush = now + flush_every;
+        }
+        match rx.recv_timeout(next_flush.saturating_duration_since(now)) {
+            Ok(item) => {
+                in_flight.fetch_sub(1, Ordering::Relaxed);
+                sink.write(&item)?;
+            }
+            Err(RecvTimeoutError::Timeout) => {}
+            Err(RecvTimeoutError::Disconnected) => break,
+        }
+    }
+    sink.finish()
+}
+
+fn run_metadata(config: &Config) -> BTreeMap<String, String> {
+    let mono = mbfc_rt::now_ns();
+    let real = std::time::SystemTime::now()
+        .duration_since(std::time::UNIX_EPOCH)
+        .map_or(0, |d| d.as_nanos() as i128);
+    let mut m = BTreeMap::new();
+    m.insert("clock".to_string(), "CLOCK_MONOTONIC".to_string());
+    // Log times are CLOCK_MONOTONIC: add this to get Unix time.
+    m.insert(
+        "realtime_minus_monotonic_ns".to_string(),
+        (real - mono as i128).to_string(),
+    );
+    m.insert("domain".to_string(), config.ipc.domain.clone());
+    m.insert(
+        "logger".to_string(),
+        format!("mbfc-logger {}", env!("CARGO_PKG_VERSION")),
+    );
+    m
+}
+
+/// Log every topic of `config.ipc.domain` to `out` until `stop` is set or
+/// `duration_s` has passed; then finish the file, write its summary file
+/// next to it and return the summary.
+pub fn run_logger(
+    config: &Config,
+    out: &Path,
+    duration_s: Option<f64>,
+    stop: &AtomicBool,
+) -> Result<LoggerSummary, LoggerError> {
+    if let Some(cpu) = config.rt.other_cpu()
+        && !mbfc_rt::setup::pin_current_thread(cpu)
+    {
+        eprintln!("mbfc logger: warning: cannot pin to CPU {cpu} (rt.housekeeping_cpu)");
+    }
+    let ipc = proto::ipc_config(&config.ipc.domain)?;
+    let node = proto::create_node(&ipc, proto::node::LOGGER)?;
+    let mut taps = Taps {
+        state: Tap::open(&node, &proto::SERVO_STATE, Item::State)?,
+        timing: Tap::open(&node, &proto::SERVO_TIMING, Item::Timing)?,
+        force: Tap::open(&node, &proto::FORCE_COMMAND, Item::Force)?,
+        mode: Tap::open(&node, &proto::MODE_COMMAND, Item::Mode)?,
+        status: Tap::open(&node, &proto::SUPERVISOR_STATUS, Item::Status)?,
+        operator: Tap::open(&node, &proto::OPERATOR_COMMAND, Item::Operator)?,
+    };
+    let sink = McapSink::create(out, &config.logger, &run_metadata(config))?;
+    let capacity = config.logger.queue_capacity;
+    let (tx, rx) = std::sync::mpsc::sync_channel(capacity);
+    let in_flight = Arc::new(AtomicUsize::new(0));
+    let flush_every = Duration::from_secs_f64(config.logger.flush_interval_ms / 1000.0);
+    // Spawned after pinning: it inherits the housekeeping CPU.
+    let writer = {
+        let in_flight = in_flight.clone();
+        std::thread::Builder::new()
+            .name("mbfc-log-write".to_string())
+            .spawn(move || writer_loop(sink, rx, in_flight, flush_every))
+            .map_err(|e| LoggerError::Thread(e.to_string()))?
+    };
+    let mut queue = Queue {
+        tx,
+        in_flight,
+        capacity,
+        gap_records: 0,
+    };
+    eprintln!(
+        "mbfc logger: recording domain {} to {}",
+        config.ipc.domain,
+        out.display()
+    );
+
+    let poll = Duration::from_secs_f64(config.logger.poll_ms / 1000.0);
+    let start = Instant::now();
+    let mut ipc_error = None;
+    loop {
+        match taps.drain(&mut queue) {
+            Ok(_) => {}
+            Err(DrainError::WriterGone) => break,
+            Err(DrainError::Ipc(e)) => {
+                ipc_error = Some(e);
+                break;
+            }
+        }
+        if stop.load(Ordering::Relaxed)
+            || duration_s.is_some_and(|d| start.elapsed().as_secs_f64() >= d)
+        {
+            break;
+        }
+        std::thread::sleep(poll);
+    }
+    // Drops that no later message revealed are gaps too.
+    let now = mbfc_rt::now_ns();
+    for tracker in taps.trackers() {
+        if let Some(event) = tracker.trailing_drops(now) {
+            queue.offer_blocking(event, tracker);
+        }
+    }
+    let gap_records = queue.gap_records;
+    drop(queue);
+    let written = writer
+        .join()
+        .map_err(|_| LoggerError::Thread("panicked".to_string()))??;
+    if let Some(e) = ipc_error {
+        return Err(LoggerError::Ipc(e));
+    }
+    let topics = taps
+        .trackers()
+        .into_iter()
+        .enumerate()
+        .map(|(i, t)| TopicSummary {
+            topic: CHANNELS[i],
+            stats: t.stats.clone(),
+            in_file: written.messages[i],
+        })
+        .collect();
+    let summary = LoggerSummary {
+        file: out.to_path_buf(),
+        duration_s: start.elapsed().as_secs_f64(),
+        bytes: written.bytes,
+        chunks: written.chunks,
+        topics,
+        gap_records,
+    };
+    let path = LoggerSummary::path_for(out);
+    std::fs::write(&path, summary.to_json()).map_err(|e| LoggerError::Write {
+        path: path.clone(),
+        message: e.to_string(),
+    })?;
+    Ok(summary)
+}
+
+#[cfg(test)]
+mod tests;

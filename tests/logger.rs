@@ -1,0 +1,543 @@
+//! The logger as a real process next to a real servo, its MCAP read back by
+//! an independent implementation: the Python `mcap` package
+//! (tests/mcap_check.py), with every message validated against its channel's
+//! JSON Schema by the Python `jsonschema` package.
+//!
+//! No timing is asserted (the VM is noisy): counts, order and contents.
+
+use mbfc_protocol::{ModeRequest, SystemState};
+use mbfc_system_tests::harness::Harness;
+use mbfc_system_tests::{Process, mbfc_bin, scratch_dir, unique_domain, workspace_root};
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::time::{Duration, Instant};
+
+const INSTALL: &str = ".ci/run installs it: python3 -m pip install mcap jsonschema";
+
+/// Read `mcap` with tests/mcap_check.py; the seqs of `seq_topics` are listed.
+fn mcap_check(mcap: &Path, seq_topics: &[&str]) -> Value {
+    let mut cmd = Command::new("python3");
+    cmd.arg(workspace_root().join("tests/mcap_check.py"))
+        .arg(mcap);
+    for t in seq_topics {
+        cmd.args(["--seqs", t]);
+    }
+    let out = cmd.output().unwrap_or_else(|e| {
+        panic!("cannot run python3 ({e}): these tests read the MCAP with the Python mcap package; {INSTALL}")
+    });
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_ne!(
+        out.status.code(),
+        Some(3),
+        "a Python package is missing: {stderr}"
+    );
+    assert!(out.status.success(), "mcap_check.py failed: {stderr}");
+    serde_json::from_slice(&out.stdout).expect("mcap_check.py prints JSON")
+}
+
+fn wait_for_log(p: &Process, needle: &str, what: &str) {
+    let start = Instant::now();
+    while !p.log_text().contains(needle) {
+        assert!(
+            start.elapsed() < Duration::from_secs(30),
+            "{what} never said {needle:?}:\n{}",
+            p.log_text()
+        );
+        std::thread::sleep(Duration::from_millis(20));
+    }
+}
+
+/// A logger in `domain`, subscribed (its "recording" line printed) before this returns.
+fn logger(domain: &str, dir: &Path) -> (Process, PathBuf) {
+    let mcap = dir.join("log.mcap");
+    let set = format!("ipc.domain={domain}");
+    let out = mcap.to_string_lossy().to_string();
+    let p = Process::spawn(
+        &[
+            "logger",
+            "--config",
+            "config/sim.toml",
+            "--set",
+            &set,
+            "--out",
+            &out,
+        ],
+        &dir.join("logger.log"),
+    );
+    wait_for_log(&p, "recording", "the logger");
+    (p, mcap)
+}
+
+/// A standalone servo (no supervisor needed), enabled before this returns.
+fn servo(domain: &str, dir: &Path, name: &str, duration_s: f64) -> Process {
+    let set = format!("ipc.domain={domain}");
+    let duration = duration_s.to_string();
+    let timing = dir.join(format!("{name}-timing.json"));
+    let timing = timing.to_string_lossy().to_string();
+    let p = Process::spawn(
+        &[
+            "servo",
+            "--config",
+            "config/sim.toml",
+            "--set",
+            &set,
+            "--standalone",
+            "--duration",
+            &duration,
+            "--timing-json",
+            &timing,
+        ],
+        &dir.join(format!("{name}.log")),
+    );
+    wait_for_log(&p, "enabled", "the servo");
+    p
+}
+
+fn wait_success(p: &mut Process, what: &str) {
+    let status = p
+        .wait_timeout(Duration::from_secs(60))
+        .unwrap_or_else(|| panic!("{what} did not exit:\n{}", p.log_text()));
+    assert!(status.success(), "{what}: {status:?}\n{}", p.log_text());
+}
+
+fn stop_logger(p: &mut Process) {
+    p.signal(libc::SIGTERM);
+    wait_success(p, "the logger after SIGTERM");
+}
+
+fn summary_file(mcap: &Path) -> Value {
+    let path = mbfc_logger::LoggerSummary::path_for(mcap);
+    let text = std::fs::read_to_string(&path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
+    serde_json::from_str(&text).expect("summary JSON")
+}
+
+fn seqs(check: &Value, topic: &str) -> Vec<u64> {
+    check["channels"][topic]["seqs"]
+        .as_array()
+        .unwrap_or_else(|| panic!("no {topic} messages: {}", check["channels"][topic]))
+        .iter()
+        .map(|v| v.as_u64().expect("seq"))
+        .collect()
+}
+
+fn assert_contiguous(s: &[u64], what: &str) {
+    if let Some(w) = s.windows(2).find(|w| w[1] != w[0] + 1) {
+        panic!("{what}: seq {} follows {}", w[1], w[0]);
+    }
+}
+
+const CHANNELS: [(&str, &str); 7] = [
+    ("/servo/state", "mbfc::ServoState.v1"),
+    ("/servo/timing", "mbfc::TimingReport.v1"),
+    ("/master/force_command", "mbfc::ForceCommand.v1"),
+    ("/supervisor/mode_command", "mbfc::ModeCommand.v1"),
+    ("/supervisor/status", "mbfc::SupervisorStatus.v1"),
+    ("/operator/command", "mbfc::OperatorCommand.v1"),
+    ("/logger/gaps", "mbfc::LoggerGap.v1"),
+];
+
+#[test]
+fn every_servo_seq_is_logged_once_and_every_message_fits_its_schema() {
+    let _ = mbfc_bin();
+    let d = unique_domain("logall");
+    let dir = scratch_dir("logger-all");
+    let (mut log, mcap) = logger(&d, &dir);
+    let mut h = Harness::new(&d);
+    let mut s = servo(&d, &dir, "servo", 4.0);
+    // The harness shares one seq counter between its publishers: one topic
+    // at a time keeps each topic's seqs contiguous.
+    let reason = "limit \"force\" \\ 120 N — é\tok";
+    for k in 0..20 {
+        let _ = h.status(
+            if k < 10 {
+                SystemState::Standby
+            } else {
+                SystemState::Enabled
+            },
+            reason,
+        );
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    h.request(ModeRequest::SelectController, 0);
+    operator_commands(&d, 2);
+    for _ in 0..50 {
+        h.force(0.0, 0.0);
+        std::thread::sleep(Duration::from_millis(2));
+    }
+    wait_success(&mut s, "the servo");
+    // Both threads: normal priority, on the housekeeping CPU (rt.housekeeping_cpu = 0).
+    let tasks = std::fs::read_dir(format!("/proc/{}/task", log.pid())).expect("logger tasks");
+    let mut n_threads = 0;
+    for t in tasks.flatten() {
+        let stat = std::fs::read_to_string(t.path().join("stat")).unwrap();
+        let policy: u32 = stat[stat.rfind(')').unwrap() + 2..]
+            .split_whitespace()
+            .nth(38)
+            .and_then(|p| p.parse().ok())
+            .expect("policy field");
+        assert_eq!(policy, 0, "SCHED_OTHER: {stat}");
+        let status = std::fs::read_to_string(t.path().join("status")).unwrap();
+        let cpus = status
+            .lines()
+            .find_map(|l| l.strip_prefix("Cpus_allowed_list:"))
+            .map(str::trim);
+        assert_eq!(cpus, Some("0"), "pinned to the housekeeping CPU");
+        n_threads += 1;
+    }
+    assert!(n_threads >= 2, "a drain and a writer thread");
+    std::thread::sleep(Duration::from_millis(300));
+    stop_logger(&mut log);
+
+    let c = mcap_check(&mcap, &["/servo/state", "/supervisor/status"]);
+    assert_eq!(c["complete"], true, "{}", c["error"]);
+    assert_eq!(c["schema_errors"], serde_json::json!([]));
+    for (topic, schema) in CHANNELS {
+        let ch = &c["channels"][topic];
+        assert_eq!(ch["schema_name"], schema, "{topic}: {ch}");
+        assert_eq!(ch["schema_encoding"], "jsonschema", "{topic}");
+        assert_eq!(ch["message_encoding"], "json", "{topic}");
+        assert_ne!(ch["schema_id"], 0, "{topic}: PlotJuggler needs a schema");
+        assert_eq!(
+            ch["invalid"], 0,
+            "{topic}: {} does not fit its schema",
+            ch["first_invalid"]
+        );
+        assert_eq!(ch["log_time_mismatch"], 0, "{topic}: log time is t_ns");
+        assert_eq!(ch["publish_time_mismatch"], 0, "{topic}");
+    }
+
+    // Every ServoState from the servo's first to its last, once, in order.
+    let states = seqs(&c, "/servo/state");
+    assert_eq!(
+        states[0], 0,
+        "the logger was subscribed before the servo started"
+    );
+    assert_contiguous(&states, "/servo/state");
+    assert!(states.len() > 3000, "{} states in 4 s", states.len());
+    let timing: Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("servo-timing.json")).expect("servo timing JSON"),
+    )
+    .unwrap();
+    assert!(
+        states.len() as u64 >= timing["cycles"].as_u64().unwrap(),
+        "{} states logged, the servo ran {} cycles",
+        states.len(),
+        timing["cycles"]
+    );
+    assert!(c["channels"]["/servo/timing"]["count"].as_u64().unwrap() >= 3);
+    assert_eq!(c["channels"]["/supervisor/status"]["count"], 20);
+    assert_eq!(c["channels"]["/supervisor/mode_command"]["count"], 1);
+    assert_eq!(c["channels"]["/master/force_command"]["count"], 50);
+    assert_eq!(c["channels"]["/operator/command"]["count"], 2);
+    assert_eq!(c["channels"]["/logger/gaps"]["count"], 0, "{}", c["gaps"]);
+
+    // Field names are the Rust ones, with enum names and Foxglove timestamps beside them.
+    let m = &c["channels"]["/servo/state"]["sample"];
+    for field in [
+        "seq",
+        "t_ns",
+        "cmd_seq",
+        "lateness_ns",
+        "compute_ns",
+        "skipped_periods",
+        "commands_rejected",
+        "commands_stale",
+        "faults",
+        "flags",
+        "mode",
+        "controller",
+        "dof",
+        "task_dim",
+        "energy_j",
+        "q",
+        "qd",
+        "qm_dot",
+        "tau",
+        "x",
+        "xd",
+        "fe",
+        "fd",
+    ] {
+        assert!(
+            m.get(field).is_some(),
+            "ServoState field {field} missing: {m}"
+        );
+    }
+    assert_eq!(m["mode_name"], "enabled", "{m}");
+    assert_eq!(m["controller_name"], "matched", "{m}");
+    assert!(
+        m["flag_names"]
+            .as_array()
+            .unwrap()
+            .contains(&Value::from("standalone")),
+        "{m}"
+    );
+    let t = m["t_ns"].as_u64().unwrap();
+    assert_eq!(m["timestamp"]["sec"].as_u64().unwrap(), t / 1_000_000_000);
+    assert_eq!(m["timestamp"]["nsec"].as_u64().unwrap(), t % 1_000_000_000);
+    // Standalone: no command, so its age is infinite, which JSON cannot say.
+    assert!(m.get("cmd_age_ms").is_none(), "{m}");
+    assert_eq!(m["nonfinite"], serde_json::json!(["cmd_age_ms"]));
+
+    // Foxglove's path: the index finds what the stream holds.
+    let indexed = &c["indexed"];
+    assert!(indexed["chunk_indexes"].as_u64().unwrap() >= 2, "{indexed}");
+    for (topic, _) in CHANNELS {
+        let n = c["channels"][topic]["count"].as_u64().unwrap();
+        if n > 0 {
+            assert_eq!(indexed["counts"][topic], n, "{topic}: {indexed}");
+            assert_eq!(indexed["statistics_counts"][topic], n, "{topic}");
+        }
+    }
+    assert_eq!(c["metadata"]["mbfc"]["clock"], "CLOCK_MONOTONIC");
+
+    // The summary file and line agree with the file.
+    let sum = summary_file(&mcap);
+    let st = &sum["topics"]["/servo/state"];
+    assert_eq!(st["received"], states.len() as u64, "{sum}");
+    assert_eq!(st["in_file"], states.len() as u64, "{sum}");
+    assert_eq!(
+        (&sum["gaps"], &sum["missing"]),
+        (&Value::from(0), &Value::from(0))
+    );
+    assert!(
+        log.log_text().contains("gaps 0 (0 missing)"),
+        "{}",
+        log.log_text()
+    );
+    // The reason survives JSON escaping: read one status back.
+    let status_seqs = seqs(&c, "/supervisor/status");
+    assert_contiguous(&status_seqs, "/supervisor/status");
+    let reasons = reason_of_first_status(&mcap);
+    assert_eq!(reasons, reason);
+}
+
+/// `n` operator requests (Enable), as `mbfc ctl` sends them.
+fn operator_commands(domain: &str, n: u64) {
+    use mbfc_protocol as proto;
+    let cfg = proto::ipc_config(domain).expect("domain");
+    let node = proto::create_node(&cfg, "mbfc-test-operator").expect("node");
+    let publisher = proto::open_topic::<proto::OperatorCommand>(&node, &proto::OPERATOR_COMMAND)
+        .expect("operator service")
+        .publisher_builder()
+        .create()
+        .expect("operator publisher");
+    for seq in 1..=n {
+        let reached = publisher
+            .send_copy(proto::OperatorCommand {
+                seq,
+                t_ns: mbfc_rt::now_ns(),
+                request: ModeRequest::Enable as u8,
+                controller: 0,
+            })
+            .expect("send");
+        assert!(
+            reached >= 1,
+            "the logger is not subscribed to /operator/command"
+        );
+    }
+    // The publisher owns the samples' memory: samples the logger had not
+    // taken yet were gone with it when it was dropped at once (seen here).
+    // Let the logger take them first.
+    std::thread::sleep(Duration::from_millis(200));
+}
+
+/// The `reason` of the first SupervisorStatus, read with the Python reader.
+fn reason_of_first_status(mcap: &Path) -> String {
+    let script = "import json,sys\n\
+        from mcap.reader import make_reader\n\
+        r = make_reader(open(sys.argv[1], 'rb'))\n\
+        for _s, _c, m in r.iter_messages(topics=['/supervisor/status']):\n\
+        \x20   print(json.dumps(json.loads(m.data)['reason'])); break\n";
+    let out = Command::new("python3")
+        .args(["-c", script])
+        .arg(mcap)
+        .output()
+        .expect("python3");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    serde_json::from_slice::<String>(&out.stdout).expect("a JSON string")
+}
+
+#[test]
+fn a_sigkilled_logger_leaves_a_file_readable_up_to_its_last_second() {
+    let _ = mbfc_bin();
+    let d = unique_domain("logkill");
+    let dir = scratch_dir("logger-kill");
+    let (mut log, mcap) = logger(&d, &dir);
+    let mut s = servo(&d, &dir, "servo", 8.0);
+    std::thread::sleep(Duration::from_secs(3));
+    let kill_ns = mbfc_rt::now_ns();
+    log.signal(libc::SIGKILL);
+    log.wait_timeout(Duration::from_secs(10))
+        .expect("the logger dies");
+    wait_success(&mut s, "the servo (its logger was killed)");
+
+    let c = mcap_check(&mcap, &["/servo/state"]);
+    assert_eq!(c["complete"], false, "no summary after a SIGKILL");
+    assert_eq!(c["schema_errors"], serde_json::json!([]));
+    let states = seqs(&c, "/servo/state");
+    assert_eq!(states[0], 0);
+    assert_contiguous(&states, "/servo/state up to the kill");
+    assert_eq!(c["channels"]["/servo/state"]["invalid"], 0);
+    let last_ns = c["channels"]["/servo/state"]["last_log_time"]
+        .as_u64()
+        .unwrap();
+    let lost_s = (kill_ns as f64 - last_ns as f64) / 1e9;
+    assert!(
+        lost_s < 1.5,
+        "the file ends {lost_s:.3} s before the kill (chunks are closed every 0.5 s)"
+    );
+    assert!(states.len() > 1500, "{} states", states.len());
+}
+
+#[test]
+fn a_logger_stopped_for_200_ms_loses_nothing() {
+    let _ = mbfc_bin();
+    let d = unique_domain("logpause");
+    let dir = scratch_dir("logger-pause");
+    let (mut log, mcap) = logger(&d, &dir);
+    let mut s = servo(&d, &dir, "servo", 6.0);
+    std::thread::sleep(Duration::from_millis(800));
+    for _ in 0..3 {
+        log.signal(libc::SIGSTOP);
+        std::thread::sleep(Duration::from_millis(200));
+        log.signal(libc::SIGCONT);
+        std::thread::sleep(Duration::from_millis(800));
+    }
+    wait_success(&mut s, "the servo");
+    std::thread::sleep(Duration::from_millis(300));
+    stop_logger(&mut log);
+
+    let c = mcap_check(&mcap, &["/servo/state"]);
+    assert_eq!(c["complete"], true, "{}", c["error"]);
+    let states = seqs(&c, "/servo/state");
+    assert_eq!(states[0], 0);
+    assert_contiguous(&states, "/servo/state across three 200 ms stops");
+    assert!(states.len() > 5000, "{} states", states.len());
+    assert_eq!(c["channels"]["/logger/gaps"]["count"], 0, "{}", c["gaps"]);
+    let sum = summary_file(&mcap);
+    assert_eq!(sum["gaps"], 0, "{sum}");
+    assert_eq!(sum["missing"], 0, "{sum}");
+}
+
+#[test]
+fn a_stop_longer_than_the_buffer_is_recorded_as_a_gap_of_the_right_size() {
+    let _ = mbfc_bin();
+    let d = unique_domain("loggap");
+    let dir = scratch_dir("logger-gap");
+    let (mut log, mcap) = logger(&d, &dir);
+    let mut h = Harness::new(&d);
+    let mut s = servo(&d, &dir, "servo", 6.0);
+    std::thread::sleep(Duration::from_millis(1000));
+    h.states();
+    log.signal(libc::SIGSTOP);
+    // Two seconds: twice the 1 s shared-memory buffer.
+    let during = h.run_for(2000, |_, _| {});
+    log.signal(libc::SIGCONT);
+    wait_success(&mut s, "the servo");
+    std::thread::sleep(Duration::from_millis(300));
+    stop_logger(&mut log);
+
+    // The stopped logger never held the servo back.
+    let during: Vec<u64> = during.iter().map(|st| st.seq).collect();
+    assert!(during.len() > 1500, "{} states in 2 s", during.len());
+    assert_contiguous(&during, "the servo while its logger was stopped");
+    let timing: Value = serde_json::from_str(
+        &std::fs::read_to_string(dir.join("servo-timing.json")).expect("servo timing JSON"),
+    )
+    .unwrap();
+    assert_eq!(timing["publish_errors"], 0, "{timing}");
+
+    let c = mcap_check(&mcap, &["/servo/state"]);
+    assert_eq!(c["complete"], true, "{}", c["error"]);
+    let states = seqs(&c, "/servo/state");
+    let (first, last) = (states[0], *states.last().unwrap());
+    let present: std::collections::BTreeSet<u64> = states.iter().copied().collect();
+    assert_eq!(present.len(), states.len(), "a seq logged twice");
+    let absent: Vec<u64> = (first..=last).filter(|s| !present.contains(s)).collect();
+    assert!(
+        absent.len() > 500,
+        "only {} seqs absent after a 2 s stop",
+        absent.len()
+    );
+
+    let gaps: Vec<&Value> = c["gaps"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|g| g["topic"] == "/servo/state")
+        .collect();
+    assert!(!gaps.is_empty(), "no gap recorded: {}", c["gaps"]);
+    let mut recorded = 0;
+    for g in &gaps {
+        assert_eq!(g["kind"], "gap", "{g}");
+        let (e, got, missing) = (
+            g["expected_seq"].as_u64().unwrap(),
+            g["got_seq"].as_u64().unwrap(),
+            g["missing"].as_u64().unwrap(),
+        );
+        assert_eq!(missing, got - e, "{g}");
+        // Exactly a hole of the state channel: e-1 and got present, nothing between.
+        assert!(present.contains(&(e - 1)) && present.contains(&got), "{g}");
+        assert!((e..got).all(|s| !present.contains(&s)), "{g}");
+        assert_eq!(g["logger_dropped"], 0, "the write queue never filled: {g}");
+        recorded += missing;
+    }
+    assert_eq!(
+        recorded,
+        absent.len() as u64,
+        "missing in /logger/gaps vs seqs absent from /servo/state"
+    );
+    let sum = summary_file(&mcap);
+    assert_eq!(sum["topics"]["/servo/state"]["missing"], recorded, "{sum}");
+    assert_eq!(sum["topics"]["/servo/state"]["gaps"], gaps.len(), "{sum}");
+    assert_eq!(c["channels"]["/logger/gaps"]["invalid"], 0);
+}
+
+#[test]
+fn a_restarted_servo_is_a_restart_not_a_gap() {
+    let _ = mbfc_bin();
+    let d = unique_domain("logrestart");
+    let dir = scratch_dir("logger-restart");
+    let (mut log, mcap) = logger(&d, &dir);
+    let mut a = servo(&d, &dir, "servo-a", 1.5);
+    wait_success(&mut a, "the first servo");
+    let mut b = servo(&d, &dir, "servo-b", 1.5);
+    wait_success(&mut b, "the second servo");
+    std::thread::sleep(Duration::from_millis(300));
+    stop_logger(&mut log);
+
+    let c = mcap_check(&mcap, &["/servo/state"]);
+    let states = seqs(&c, "/servo/state");
+    let restart = states
+        .windows(2)
+        .position(|w| w[1] < w[0])
+        .expect("the second servo's seqs start again")
+        + 1;
+    assert_eq!(states[0], 0);
+    assert_eq!(states[restart], 0);
+    assert_contiguous(&states[..restart], "the first servo");
+    assert_contiguous(&states[restart..], "the second servo");
+    let gaps: Vec<&Value> = c["gaps"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|g| g["topic"] == "/servo/state")
+        .collect();
+    assert_eq!(gaps.len(), 1, "{gaps:?}");
+    assert_eq!(gaps[0]["kind"], "restart");
+    assert_eq!(gaps[0]["missing"], 0);
+    assert_eq!(gaps[0]["got_seq"], 0);
+    let sum = summary_file(&mcap);
+    let st = &sum["topics"]["/servo/state"];
+    assert_eq!(
+        (&st["gaps"], &st["restarts"]),
+        (&Value::from(0), &Value::from(1)),
+        "{sum}"
+    );
+}
