@@ -375,3 +375,75 @@ fn the_master_holds_while_the_servo_is_gone_and_resumes_when_it_returns() {
     let master_log = std::fs::read_to_string(dir.join("master.log")).unwrap_or_default();
     assert!(master_log.contains("servo back; resuming"), "{master_log}");
 }
+
+/// Issue 7: the whole system over the emulated CAN bus (drive-sim started by
+/// `mbfc run`) meets the bands for the model-based controllers.
+#[test]
+fn mbfc_run_over_the_emulated_can_bus_meets_the_bands() {
+    let _ = mbfc_bin();
+    let _g = RUNS.lock().unwrap_or_else(|e| e.into_inner());
+    for controller in ["matched", "point-mass"] {
+        let d = unique_domain("canrun");
+        let dir = scratch_dir(&format!("run-can-{controller}"));
+        let set = format!("control.controller={controller}");
+        let (out, summary) = mbfc_run(
+            &d,
+            &dir,
+            &["--config", "config/can-emulated.toml", "--set", &set],
+        );
+        assert!(
+            out.status.success(),
+            "{controller} over CAN failed:\n{}\n{}",
+            String::from_utf8_lossy(&out.stdout),
+            String::from_utf8_lossy(&out.stderr)
+        );
+        assert!(
+            dir.join("drive-sim.log").exists(),
+            "mbfc run did not start the drive simulator"
+        );
+        let fig = &summary["figures"];
+        let peak = f(fig, "impact_peak_n");
+        assert!(
+            (40.0..=90.0).contains(&peak),
+            "{controller} over CAN: impact peak {peak} N"
+        );
+        assert!(
+            (6.0..=7.0).contains(&f(fig, "fd_steady_n")),
+            "{controller}: {fig}"
+        );
+        assert!(
+            f(fig, "steady_error_pct").abs() < 2.0,
+            "{controller}: {fig}"
+        );
+        let free = f(fig, "fd_free_motion_n");
+        assert!(
+            free < if controller == "matched" { 0.3 } else { 0.5 },
+            "{controller}: Fd free motion {free} N"
+        );
+        assert_eq!(summary["timing"]["allocations_after_start"], 0, "{summary}");
+    }
+}
+
+#[test]
+fn mbfc_run_with_the_lab_can_config_fails_at_once_on_this_kernel() {
+    let _ = mbfc_bin();
+    let d = unique_domain("labcan");
+    let dir = scratch_dir("run-lab-can");
+    let t0 = Instant::now();
+    let (out, _) = mbfc_run(&d, &dir, &["--config", "config/lab-can.toml"]);
+    assert!(!out.status.success());
+    let text = format!(
+        "{}{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(
+        text.contains("SocketCAN") && (text.contains("AF_CAN") || text.contains("can0")),
+        "{text}"
+    );
+    assert!(
+        t0.elapsed() < Duration::from_secs(10),
+        "it should fail at once, took {:?}",
+        t0.elapsed()
+    );
+}

@@ -45,7 +45,7 @@ pub const GAPS_TOPIC: &str = "/logger/gaps";
 pub struct LoggerArgs {
     #[command(flatten)]
     pub config: ConfigArgs,
-    /// The MCAP file to write (replaced if it exists). Counts go to FILE.summary.json.
+    /// The MCAP file to write (replaced if it exists); its counts go to FILE.mcap.summary.json.
     #[arg(long, value_name = "FILE.mcap")]
     pub out: PathBuf,
     /// Stop after this many seconds (default: until SIGINT/SIGTERM).

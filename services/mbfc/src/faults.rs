@@ -814,7 +814,7 @@ fn nonpassive_model(config: &Config, dir: &Path) -> Result<CaseResult, String> {
     let opts = StartOptions {
         allow_nonpassive: true,
         logger: true,
-        tui: false,
+        ..StartOptions::for_config(&c)
     };
     let mut sys = start_with(&c, dir, &opts)?;
     let enabled_ns = mbfc_rt::now_ns();

@@ -100,8 +100,8 @@ fn run_system(config: &Config, args: &RunArgs, interrupted: &AtomicBool) -> Resu
         .unwrap_or_else(|| PathBuf::from(&config.run.out_dir).join(timestamp()));
     let opts = StartOptions {
         allow_nonpassive: args.config.allow_nonpassive,
-        logger: config.run.logger,
         tui: args.tui,
+        ..StartOptions::for_config(config)
     };
     let mut sys = System::prepare(config, &dir, &opts)?;
     println!(

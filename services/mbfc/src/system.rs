@@ -106,6 +106,22 @@ pub struct StartOptions {
     pub allow_nonpassive: bool,
     pub logger: bool,
     pub tui: bool,
+    /// Start `mbfc drive-sim` (virtual CANopen drives) before the servo.
+    pub drive_sim: bool,
+}
+
+impl StartOptions {
+    /// What `config` asks for: the logger per `run.logger`, the drive
+    /// simulator for an emulated CAN bus (`can.start_drive_sim`).
+    pub fn for_config(config: &Config) -> Self {
+        StartOptions {
+            allow_nonpassive: false,
+            logger: config.run.logger,
+            tui: false,
+            drive_sim: config.servo.backend == mbfc_config::Backend::Can
+                && config.can.start_drive_sim,
+        }
+    }
 }
 
 /// A running system: its run folder, processes and the monitor's view.
@@ -121,8 +137,8 @@ pub struct System {
 }
 
 /// The stop order: disable, then master, supervisor, servo (it writes
-/// timing.json), and the logger last so it records the end.
-pub const STOP_ORDER: [&str; 4] = ["master", "supervisor", "servo", "logger"];
+/// timing.json), the drive simulator, and the logger last so it records the end.
+pub const STOP_ORDER: [&str; 5] = ["master", "supervisor", "servo", "drive-sim", "logger"];
 
 impl System {
     /// Lock the domain, write the run folder's config, subscribe. Nothing runs yet.
@@ -220,12 +236,14 @@ impl System {
         };
         let before = self.monitor.poll().states;
         let ipc = self.ipc.clone();
-        self.wait_until(name, |m| {
-            if name == "servo" {
-                m.poll().states > before
-            } else {
-                proto::live_node_exists(&ipc, node)
+        let log = self.procs.last().map(|p| p.log.clone()).unwrap_or_default();
+        self.wait_until(name, |m| match name {
+            "servo" => m.poll().states > before,
+            // The drive simulator is not on iceoryx2: it says when its bus is up.
+            "drive-sim" => {
+                std::fs::read_to_string(&log).is_ok_and(|t| t.contains("on cannelloni udp"))
             }
+            _ => proto::live_node_exists(&ipc, node),
         })
     }
 
@@ -285,6 +303,9 @@ impl System {
         };
         self.start("supervisor", &sup)?;
         self.start("master", &[])?;
+        if opts.drive_sim {
+            self.start("drive-sim", &[])?;
+        }
         self.start("servo", &[])?;
         self.wait_until("supervisor", |m| {
             m.poll();

@@ -15,10 +15,10 @@ use std::process::ExitCode;
 /// `mbfc report`.
 #[derive(Debug, Clone, clap::Args)]
 pub struct ReportArgs {
-    /// A run folder (its log.mcap, or its only .mcap file) or an MCAP file.
+    /// A run folder (its log.mcap, or its only .mcap file) or an MCAP file. Without --config
+    /// the folder's config.toml is used if there is one, else the defaults.
     #[arg(value_name = "RUN_DIR|FILE.mcap")]
     pub input: PathBuf,
-    /// Without --config: the run folder's config.toml if there is one, else the defaults.
     #[command(flatten)]
     pub config: ConfigArgs,
     /// Also write one CSV file per topic into DIR (header: the field names).

@@ -994,6 +994,10 @@ impl CanopenMaster {
             }
             bus.flush()?;
             let deadline = MonoTime::now() + self.boot_timeout;
+            // A lost NMT frame or boot-up (UDP, a node still starting) is
+            // asked for again, as often as four times within the timeout.
+            let resend_every = self.boot_timeout / 4;
+            let mut next_resend = MonoTime::now() + resend_every;
             while let Some(missing) = self
                 .axes
                 .iter()
@@ -1008,8 +1012,18 @@ impl CanopenMaster {
                         .map(|s| s.cfg.node)
                 })
             {
-                match bus.recv_until(deadline)? {
+                let wait_until = if next_resend < deadline {
+                    next_resend
+                } else {
+                    deadline
+                };
+                match bus.recv_until(wait_until)? {
                     Some(f) => self.startup_frame(&f, MonoTime::now()),
+                    None if MonoTime::now() < deadline => {
+                        bus.send(&cmd.frame(Some(missing)))?;
+                        bus.flush()?;
+                        next_resend = MonoTime::now() + resend_every;
+                    }
                     None => return Err(StartupError::BootUpTimeout { node: missing }),
                 }
             }

@@ -91,3 +91,36 @@ pub(crate) fn validate(c: &LoggerConfig) -> Result<(), ConfigError> {
     }
     Ok(())
 }
+
+#[cfg(test)]
+mod tests {
+    use crate::{ConfigError, Loader};
+
+    fn refused(set: &str) -> String {
+        match Loader::new().overrides([set]).load() {
+            Err(e @ ConfigError::Invalid { .. }) => e.to_string(),
+            other => panic!("{set}: {other:?}"),
+        }
+    }
+
+    #[test]
+    fn defaults_load_and_bad_values_are_refused_by_name() {
+        let c = Loader::new().load().expect("defaults");
+        assert_eq!(c.logger.float_digits, 9);
+        for (set, field) in [
+            ("logger.poll_ms=0", "logger.poll_ms"),
+            ("logger.poll_ms=500", "logger.poll_ms"),
+            ("logger.flush_interval_ms=1500", "logger.flush_interval_ms"),
+            ("logger.queue_capacity=10", "logger.queue_capacity"),
+            ("logger.compression_level=30", "logger.compression_level"),
+            ("logger.float_digits=3", "logger.float_digits"),
+        ] {
+            assert!(refused(set).contains(field), "{set}");
+        }
+        let exact = Loader::new()
+            .overrides(["logger.float_digits=0"])
+            .load()
+            .expect("exact floats");
+        assert_eq!(exact.logger.float_digits, 0);
+    }
+}

@@ -185,6 +185,21 @@ pub(crate) fn validate(c: &Config, allow_nonpassive: bool) -> Result<(), ConfigE
         }
     }
     crate::system::validate(&c.supervisor, &c.run)?;
+    // Over CAN a missing sensor TPDO holds the last reading; that is the
+    // missed-TPDO check's to catch, so a frozen reading must outlast it.
+    let tpdo_window_ms = f64::from(c.can.missed_tpdo_limit) * c.control.period_s * 1e3;
+    if c.servo.backend == crate::Backend::Can
+        && s.sensor_stale_ms > 0.0
+        && s.sensor_stale_ms <= tpdo_window_ms
+    {
+        return Err(invalid(
+            "servo.sensor_stale_ms",
+            s.sensor_stale_ms,
+            &format!(
+                "must exceed can.missed_tpdo_limit × control.period_s = {tpdo_window_ms} ms over CAN (or be 0 to turn the check off)"
+            ),
+        ));
+    }
     crate::faults::validate(&c.faults)?;
     crate::logger::validate(&c.logger)?;
     crate::can::validate(c)?;
