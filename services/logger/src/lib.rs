@@ -21,13 +21,14 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use mbfc_config::Config;
 use mbfc_config::cli::{ConfigArgs, EXIT_BAD_INPUT, load_config};
+use mbfc_protocol::Sequenced;
 use mbfc_protocol::{
     self as proto, ForceCommand, ModeCommand, OperatorCommand, ServoState, SupervisorStatus,
     TimingReport,
 };
 use records::GapEvent;
 use seq::{SeqTracker, TopicStats};
-use sink::{CHANNELS, Item, McapSink, SinkStats, Stamped};
+use sink::{CHANNELS, Item, McapSink, SinkStats};
 use std::collections::BTreeMap;
 use std::fmt::Debug;
 use std::path::{Path, PathBuf};
@@ -288,7 +289,7 @@ impl Queue {
     }
 }
 
-impl<T: ZeroCopySend + Debug + Copy + Stamped + 'static> Tap<T> {
+impl<T: ZeroCopySend + Debug + Copy + Sequenced + 'static> Tap<T> {
     fn open(
         node: &Node<ipc::Service>,
         topic: &proto::Topic,

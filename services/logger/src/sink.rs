@@ -5,6 +5,7 @@ use crate::fields::{JsonWriter, LogRecord, json_schema};
 use crate::records::GapEvent;
 use crate::{GAPS_TOPIC, LoggerError};
 use mbfc_config::LoggerConfig;
+use mbfc_protocol::Sequenced;
 use mbfc_protocol::{
     self as proto, ForceCommand, ModeCommand, OperatorCommand, ServoState, SupervisorStatus,
     TimingReport,
@@ -42,35 +43,15 @@ pub const CHANNELS: [&str; N_CHANNELS] = [
     GAPS_TOPIC,
 ];
 
-/// Sequence number and publish time of a message. The protocol's
-/// `Sequenced` does not cover every type the logger records, and a foreign
-/// trait cannot be implemented here for a foreign type: hence this one.
-pub trait Stamped {
-    fn seq(&self) -> u64;
-    fn t_ns(&self) -> u64;
+/// The logger's own gap records carry a seq and a time like every message.
+impl Sequenced for GapEvent {
+    fn seq(&self) -> u64 {
+        self.seq
+    }
+    fn t_ns(&self) -> u64 {
+        self.t_ns
+    }
 }
-
-macro_rules! stamped {
-    ($($t:ty),*) => {$(
-        impl Stamped for $t {
-            fn seq(&self) -> u64 {
-                self.seq
-            }
-            fn t_ns(&self) -> u64 {
-                self.t_ns
-            }
-        }
-    )*};
-}
-stamped!(
-    ServoState,
-    TimingReport,
-    ForceCommand,
-    ModeCommand,
-    SupervisorStatus,
-    OperatorCommand,
-    GapEvent
-);
 
 impl Item {
     pub fn channel(&self) -> usize {
@@ -154,6 +135,7 @@ impl McapSink {
             // One thread: zstd's workers would be more threads competing
             // with the servo's housekeeping for the same core.
             .compression_threads(0)
+            .emit_message_indexes(config.message_indexes)
             // Chunks are closed on the flush timer; this only bounds memory
             // if messages arrive faster than expected.
             .chunk_size(Some(8 << 20))

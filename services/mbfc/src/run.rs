@@ -210,6 +210,13 @@ fn run_system(config: &Config, args: &RunArgs, interrupted: &AtomicBool) -> Resu
             eprintln!("mbfc run: {e}");
         }
     }
+    let mcap = dir.join("log.mcap");
+    if mcap.exists() {
+        match mbfc_report::write_report(&mcap, &dir, None, config) {
+            Ok(_) => println!("mbfc run: report {}", dir.join("report.md").display()),
+            Err(e) => eprintln!("mbfc run: no report: {e}"),
+        }
+    }
     print_summary(&summary, &dir);
     if interrupted_run {
         return Ok(false);

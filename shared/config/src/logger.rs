@@ -25,6 +25,10 @@ pub struct LoggerConfig {
     /// default 9 is finer than any sensor (and than f32), and keeps the noise
     /// digits that zstd cannot compress out of the file.
     pub float_digits: u32,
+    /// Write MCAP message indexes (16 B per message, uncompressed). Viewers
+    /// seek faster with them; without them they fall back to the chunk
+    /// index and read whole chunks.
+    pub message_indexes: bool,
 }
 
 impl Default for LoggerConfig {
@@ -35,6 +39,7 @@ impl Default for LoggerConfig {
             queue_capacity: 16384,
             compression_level: 0,
             float_digits: 9,
+            message_indexes: true,
         }
     }
 }

@@ -437,6 +437,7 @@ sequenced!(
     ServoState,
     ForceCommand,
     ModeCommand,
+    OperatorCommand,
     SupervisorStatus,
     TimingReport
 );
