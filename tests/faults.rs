@@ -143,3 +143,82 @@ fn unknown_case_is_refused() {
     assert_eq!(out.status.code(), Some(2));
     assert!(String::from_utf8_lossy(&out.stderr).contains("master-kill"));
 }
+
+/// The plant faults outside the matrix, through a whole `mbfc run`.
+fn run_with(set: &[&str]) -> (std::process::Output, Value) {
+    let _ = mbfc_bin();
+    let _g = CASES.lock().unwrap_or_else(|e| e.into_inner());
+    let d = unique_domain("plant");
+    let dir = scratch_dir(&format!("plant-fault-{}", set[0].replace(['.', '='], "-")));
+    let domain = format!("ipc.domain={d}");
+    let out_s = dir.to_string_lossy().to_string();
+    let mut args = vec!["run", "--set", &domain, "--out", &out_s, "--duration", "5"];
+    for s in set {
+        args.extend(["--set", s]);
+    }
+    let out = run_mbfc(&args);
+    let summary = std::fs::read_to_string(dir.join("summary.json"))
+        .map(|t| serde_json::from_str(&t).unwrap())
+        .unwrap_or(Value::Null);
+    (out, summary)
+}
+
+#[test]
+fn encoder_glitch_and_stuck_sensor_stop_the_robot() {
+    for (set, fault) in [
+        ("faults.encoder_glitch_at_s=1.0", "joint-speed"),
+        ("faults.force_stuck_at_s=1.0", "sensor-stale"),
+    ] {
+        let (out, summary) = run_with(&[set]);
+        assert!(
+            !out.status.success(),
+            "{set}: the run should stop on the fault"
+        );
+        assert!(
+            summary["failures"].to_string().contains(fault),
+            "{set}: {summary}"
+        );
+        assert!(
+            summary["timing"]["faults"].to_string().contains(fault),
+            "{set}: {summary}"
+        );
+    }
+}
+
+#[test]
+fn a_ten_times_stiffer_wall_and_saturated_drives_keep_the_loop_passive() {
+    // Passivity holds against any environment: when the wall stiffens tenfold
+    // in contact the model-based loop bounces once or twice and settles (no
+    // limit cycle, no energy generated, force tracked again).
+    let (out, summary) = run_with(&[
+        "faults.wall_stiffness_at_s=3.0",
+        "faults.wall_stiffness_n_per_m=7e5",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+    let f = &summary["figures"];
+    assert!(f["contact_breaks_after_1s"].as_u64().unwrap() <= 3, "{f}");
+    assert!(f["energy_min_j"].as_f64().unwrap() >= -1e-3, "{f}");
+    assert!(f["steady_error_pct"].as_f64().unwrap().abs() < 2.0, "{f}");
+    // Drives saturated at 0.5 N m cannot push the 6.5 N asked for; the robot
+    // presses with what it has, no limit trips, and the supervisor's
+    // passivity floor is never reached.
+    let (out, summary) = run_with(&[
+        "faults.torque_saturation_at_s=0.5",
+        "faults.torque_saturation_nm=0.5",
+    ]);
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+    let f = &summary["figures"];
+    assert!(
+        f["fe_steady_n"].as_f64().unwrap() < 0.5 * f["fd_steady_n"].as_f64().unwrap(),
+        "{f}"
+    );
+    assert!(f["energy_min_j"].as_f64().unwrap() > -0.05, "{f}");
+}

@@ -16,15 +16,7 @@ static RUNS: Mutex<()> = Mutex::new(());
 fn mbfc_run(domain: &str, out: &Path, extra: &[&str]) -> (std::process::Output, Value) {
     let set = format!("ipc.domain={domain}");
     let out_s = out.to_string_lossy().to_string();
-    let mut args = vec![
-        "run",
-        "--set",
-        &set,
-        "--out",
-        &out_s,
-        "--set",
-        "run.logger=false",
-    ];
+    let mut args = vec!["run", "--set", &set, "--out", &out_s];
     args.extend(extra);
     let output = run_mbfc(&args);
     let summary = std::fs::read_to_string(out.join("summary.json"))
@@ -82,6 +74,10 @@ fn mbfc_run_reproduces_the_papers_bands_for_every_controller() {
             "servo.log",
             "supervisor.log",
             "master.log",
+            "logger.log",
+            "log.mcap",
+            "report.md",
+            "forces.png",
         ] {
             assert!(
                 dir.join(file).exists(),

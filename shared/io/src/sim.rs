@@ -72,10 +72,16 @@ impl SimRobotIo {
         if f.force_nan == Some(k) {
             s.fe.x = f64::NAN;
         }
-        if let Some((t, rad)) = f.encoder_glitch
-            && k == t
-        {
-            s.q[0] += rad;
+        // A glitched encoder count also shows in the velocity the servo is
+        // given (a backward difference): out by rad/dt, then back.
+        if let Some((t, rad)) = f.encoder_glitch {
+            let dt = self.plant.params().dt;
+            if k == t {
+                s.q[0] += rad;
+                s.qd[0] += rad / dt;
+            } else if k == t + 1 {
+                s.qd[0] -= rad / dt;
+            }
         }
         if !frozen {
             self.last_fe = s.fe;
@@ -220,7 +226,15 @@ mod tests {
             40,
         );
         assert!((glitch[5].q[0] - clean[5].q[0] - 0.2).abs() < 1e-12);
+        assert!(
+            (glitch[5].qd[0] - clean[5].qd[0] - 200.0).abs() < 1e-9,
+            "the velocity jumps too"
+        );
         assert_eq!(glitch[6].q, clean[6].q);
+        assert!(
+            (glitch[6].qd[0] - clean[6].qd[0] + 200.0).abs() < 1e-9,
+            "and back"
+        );
     }
 
     #[test]
