@@ -213,6 +213,19 @@ fn main() {
             &[],
             &["logger.float_digits=0"],
         ),
+        // The smallest JSON file: no per-message index, 6 digits, zstd 9.
+        run(
+            "moving, lean",
+            seconds,
+            &moving(seconds),
+            &["logger.message_indexes=false", "logger.float_digits=6", "logger.compression_level=9"],
+        ),
+        run(
+            "at rest, lean",
+            seconds,
+            &[],
+            &["logger.message_indexes=false", "logger.float_digits=6", "logger.compression_level=9"],
+        ),
     ];
     println!(
         "\n| run | servo s | MCAP bytes | ServoState | B/sample | logger CPU | drain | writer | gaps |"
