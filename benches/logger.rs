@@ -218,13 +218,21 @@ fn main() {
             "moving, lean",
             seconds,
             &moving(seconds),
-            &["logger.message_indexes=false", "logger.float_digits=6", "logger.compression_level=9"],
+            &[
+                "logger.message_indexes=false",
+                "logger.float_digits=6",
+                "logger.compression_level=9",
+            ],
         ),
         run(
             "at rest, lean",
             seconds,
             &[],
-            &["logger.message_indexes=false", "logger.float_digits=6", "logger.compression_level=9"],
+            &[
+                "logger.message_indexes=false",
+                "logger.float_digits=6",
+                "logger.compression_level=9",
+            ],
         ),
     ];
     println!(
