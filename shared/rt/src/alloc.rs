@@ -33,6 +33,9 @@ static POOL_EXHAUSTED: AtomicU64 = AtomicU64::new(0);
 struct Class {
     start: AtomicUsize,
     end: AtomicUsize,
+    /// Set (Release) once start and end are final. Until then no pointer is
+    /// pool memory: a half-published range would claim the system's blocks.
+    ready: AtomicBool,
     free: AtomicPtr<FreeBlock>,
 }
 
@@ -40,6 +43,7 @@ struct Class {
 const EMPTY_CLASS: Class = Class {
     start: AtomicUsize::new(0),
     end: AtomicUsize::new(0),
+    ready: AtomicBool::new(false),
     free: AtomicPtr::new(null_mut()),
 };
 static CLASSES: [Class; 3] = [EMPTY_CLASS; 3];
@@ -61,9 +65,11 @@ fn watched() -> bool {
 /// The class a pointer belongs to, if it is pool memory.
 fn class_of(ptr: *mut u8) -> Option<&'static Class> {
     let p = ptr as usize;
-    CLASSES
-        .iter()
-        .find(|c| p >= c.start.load(Ordering::Relaxed) && p < c.end.load(Ordering::Relaxed))
+    CLASSES.iter().find(|c| {
+        c.ready.load(Ordering::Acquire)
+            && p >= c.start.load(Ordering::Relaxed)
+            && p < c.end.load(Ordering::Relaxed)
+    })
 }
 
 fn class_for(layout: &Layout) -> Option<(usize, &'static Class)> {
@@ -204,10 +210,11 @@ pub fn reserve_rt_pool() -> bool {
             // SAFETY: inside the region just allocated.
             pool_push(class, unsafe { base.add(i * size) });
         }
+        class.start.store(base as usize, Ordering::Relaxed);
         class
             .end
-            .store(base as usize + size * count, Ordering::Release);
-        class.start.store(base as usize, Ordering::Release);
+            .store(base as usize + size * count, Ordering::Relaxed);
+        class.ready.store(true, Ordering::Release);
     }
     true
 }
