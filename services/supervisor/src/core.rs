@@ -38,8 +38,6 @@ pub struct Transition {
 
 pub struct SupervisorCore {
     cfg: mbfc_config::SupervisorConfig,
-    dt: f64,
-    latency: usize,
     state: SystemState,
     reason: String,
     transitions: Vec<Transition>,
@@ -66,8 +64,6 @@ impl SupervisorCore {
         let (fd_align, fe_align) = PortAlignment::for_latency(latency);
         SupervisorCore {
             cfg: config.supervisor.clone(),
-            dt: config.control.period_s,
-            latency,
             state: SystemState::Init,
             reason: "waiting for the servo".to_string(),
             transitions: Vec::new(),
@@ -384,15 +380,6 @@ impl SupervisorCore {
         };
         s.set_reason(&reason);
         s
-    }
-
-    /// Samples the observer pairs: the latency it aligns for (for logs).
-    pub fn alignment_latency(&self) -> usize {
-        self.latency
-    }
-
-    pub fn period_s(&self) -> f64 {
-        self.dt
     }
 }
 
