@@ -9,8 +9,9 @@ use std::path::Path;
 use std::sync::Mutex;
 use std::time::{Duration, Instant};
 
-/// Whole runs one at a time: each pins a real-time servo to the same CPU,
-/// and the wall-time check needs the machine to itself.
+/// Every test here that starts a servo runs alone: each pins a real-time
+/// servo to the same CPU, the CAN runs need the drive simulator's core
+/// quiet, and the wall-time check needs the machine to itself.
 static RUNS: Mutex<()> = Mutex::new(());
 
 fn mbfc_run(domain: &str, out: &Path, extra: &[&str]) -> (std::process::Output, Value) {
@@ -276,6 +277,7 @@ fn system(domain: &str, dir: &Path, extra: &[&str]) -> Vec<Process> {
 #[test]
 fn supervisor_enables_faults_on_an_injected_limit_and_resets() {
     let _ = mbfc_bin();
+    let _g = RUNS.lock().unwrap_or_else(|e| e.into_inner());
     let d = unique_domain("limit");
     let dir = scratch_dir("supervisor-limit");
     let mut op = Operator::new(&d);
@@ -315,6 +317,7 @@ fn supervisor_enables_faults_on_an_injected_limit_and_resets() {
 #[test]
 fn the_master_holds_while_the_servo_is_gone_and_resumes_when_it_returns() {
     let _ = mbfc_bin();
+    let _g = RUNS.lock().unwrap_or_else(|e| e.into_inner());
     let d = unique_domain("hold");
     let dir = scratch_dir("master-hold");
     let mut op = Operator::new(&d);

@@ -106,7 +106,10 @@ pub fn run(
     duration_s: Option<f64>,
     stop: &AtomicBool,
 ) -> Result<DriveSimSummary, String> {
-    if let Some(cpu) = config.rt.other_cpu() {
+    let cpu = usize::try_from(config.can.drive_sim_cpu)
+        .ok()
+        .or(config.rt.other_cpu());
+    if let Some(cpu) = cpu {
         mbfc_rt::setup::pin_current_thread(cpu);
     }
     // Normal priority, but answer SYNCs soon after waking (measured under a

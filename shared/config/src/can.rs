@@ -152,6 +152,10 @@ pub struct CanConfig {
     /// `mbfc run` starts `mbfc drive-sim` with this configuration
     /// (emulated bus; transport "udp").
     pub start_drive_sim: bool,
+    /// The CPU `mbfc drive-sim` runs on; -1: rt.housekeeping_cpu. The
+    /// servo's own CPU is idle while the servo waits for the TPDOs, so a
+    /// drive-sim there answers at once, as a drive's own processor would.
+    pub drive_sim_cpu: i32,
     pub drive_sim_faults: DriveSimFaults,
 }
 
@@ -176,6 +180,7 @@ impl Default for CanConfig {
             sdo_timeout_ms: 100,
             startup_timeout_ms: 2000,
             start_drive_sim: false,
+            drive_sim_cpu: -1,
             drive_sim_faults: DriveSimFaults::default(),
         }
     }
