@@ -691,3 +691,69 @@ fn point_mass_model_accept_bands_over_the_emulated_bus() {
     // Offline 3.11 N (the largest of the four controllers, as in the paper).
     assert!(f.fd_peak_accel_n < 5.0, "Fd peak before impact {f:?}");
 }
+
+// ---- a dead servo over CAN -----------------------------------------------
+
+#[test]
+fn servo_sigkill_turns_the_drives_off_and_a_new_servo_enables_again() {
+    let _g = serial();
+    let _ = mbfc_bin();
+    let bus = Bus::new("kill", &["wall.enabled=false"]);
+    let mut ds = bus.drive_sim();
+    let mut h = Harness::new(&bus.domain());
+    let (mut servo, _) = bus.servo(&["--duration", "30"]);
+    wait_for_states(&mut h, &servo);
+    h.request(ModeRequest::Enable, 0);
+    let fd = [-0.5, 0.0];
+    run_until(&mut h, fd, Duration::from_secs(10), &[&servo, &ds], enabled);
+    run_for(&mut h, fd, 300);
+
+    // No master on the bus any more: the drives' SYNC watchdog, not the
+    // dead servo, takes the torque off.
+    servo.signal(libc::SIGKILL);
+    let _ = servo.wait_timeout(Duration::from_secs(5)).expect("killed");
+    let start = Instant::now();
+    while !ds.log_text().contains("no SYNC from the master") {
+        assert!(
+            start.elapsed() < Duration::from_secs(5),
+            "the drives kept torque on:\n{}",
+            ds.log_text()
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let log = ds.log_text();
+    for node in [1, 2] {
+        assert!(
+            log.contains(&format!("node {node}: no SYNC from the master")),
+            "node {node}:\n{log}"
+        );
+    }
+
+    // A new servo finds the drives in Fault, resets them and comes up in
+    // Standby without a fault; enable works and the arm moves.
+    let mut h = Harness::new(&bus.domain());
+    let (mut servo, _) = bus.servo(&["--duration", "30"]);
+    wait_for_states(&mut h, &servo);
+    let standby = run_until(
+        &mut h,
+        [0.0, 0.0],
+        Duration::from_secs(10),
+        &[&servo, &ds],
+        |s| s.mode == ServoMode::Standby as u8 && s.faults == 0,
+    );
+    assert!(!standby.is_empty());
+    h.request(ModeRequest::Enable, 0);
+    let on = run_until(&mut h, fd, Duration::from_secs(10), &[&servo, &ds], enabled);
+    let x0 = on.last().unwrap().x;
+    let moving = run_for(&mut h, fd, 500);
+    assert!(
+        moving.iter().all(enabled),
+        "{:?}",
+        moving.iter().find(|s| !enabled(s))
+    );
+    let x1 = moving.last().unwrap().x;
+    assert!(x0[0] - x1[0] > 1e-3, "the arm moves: {x0:?} -> {x1:?}");
+    let log = stop(&mut servo);
+    assert!(log.contains("found in Fault, reset once"), "{log}");
+    stop(&mut ds);
+}

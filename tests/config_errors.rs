@@ -176,3 +176,18 @@ fn the_default_config_file_loads_and_matches_the_built_in_defaults() {
         "config/sim.toml and the code's defaults disagree"
     );
 }
+
+#[test]
+fn a_sync_watchdog_shorter_than_five_sync_periods_is_refused() {
+    run_refused(
+        &["--set", "can.drive_sim_sync_watchdog_ms=2"],
+        &["can.drive_sim_sync_watchdog_ms", "5 SYNC periods"],
+    );
+    let out = run_mbfc(
+        &with(&["--set", "can.drive_sim_sync_watchdog_ms=0"])
+            .iter()
+            .map(String::as_str)
+            .collect::<Vec<_>>(),
+    );
+    assert!(out.status.success(), "0 turns it off");
+}

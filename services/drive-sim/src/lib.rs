@@ -187,6 +187,9 @@ pub fn run(
             }
         }
         sim.poll(now);
+        for n in sim.take_notices() {
+            eprintln!("mbfc drive-sim: {n}");
+        }
         for i in &sim.injected()[reported..] {
             eprintln!("mbfc drive-sim: t = {:.3} s: {}", i.t_s, i.what);
         }

@@ -79,6 +79,8 @@ pub struct DriveSim {
     clock_start: Option<MonoTime>,
     faults: Vec<Pending>,
     injected: Vec<Injected>,
+    /// What the drives did by themselves (their SYNC watchdog), for the log.
+    notices: Vec<String>,
     /// Drive index and SYNCs left of a late-TPDO fault on a drive.
     late_drive: Option<(usize, u32)>,
     syncs: u64,
@@ -93,8 +95,11 @@ impl DriveSim {
         for id in &c.can.joint_nodes {
             let node = NodeId::new(*id).ok_or_else(|| format!("can.joint_nodes: {id}"))?;
             drives.push(
-                VirtualDrive::new(VirtualDriveConfig::new(node, scaling))
-                    .map_err(|e| format!("{node}: {e}"))?,
+                VirtualDrive::new(VirtualDriveConfig {
+                    sync_watchdog_ms: c.can.drive_sim_sync_watchdog_ms,
+                    ..VirtualDriveConfig::new(node, scaling)
+                })
+                .map_err(|e| format!("{node}: {e}"))?,
             );
         }
         let snode = NodeId::new(c.can.force_sensor_node)
@@ -153,6 +158,7 @@ impl DriveSim {
             clock_start: None,
             faults,
             injected: Vec::new(),
+            notices: Vec::new(),
             late_drive: None,
             syncs: 0,
             discarded_tpdos: 0,
@@ -266,7 +272,14 @@ impl DriveSim {
     /// Heartbeats, delayed TPDOs, scheduled faults due at `now`.
     pub fn poll(&mut self, now: MonoTime) {
         for d in &mut self.drives {
+            let was_lost = d.sync_lost();
             d.poll(now, &mut self.out);
+            if !was_lost && d.sync_lost() {
+                self.notices.push(format!(
+                    "node {}: no SYNC from the master: fault (EMCY 0x8700), torque off",
+                    d.node().get()
+                ));
+            }
         }
         self.sensor.poll(now, &mut self.out);
         self.run_schedule(now);
@@ -331,6 +344,11 @@ impl DriveSim {
                 }
             }
         }
+    }
+
+    /// Drive notices since the last call (e.g. a SYNC watchdog that fired).
+    pub fn take_notices(&mut self) -> Vec<String> {
+        std::mem::take(&mut self.notices)
     }
 
     /// Faults fired so far, in order.

@@ -148,12 +148,18 @@ pub fn run(config: Config, options: ServoOptions) -> Result<TimingJson, ServoErr
         .stack_size(4 << 20)
         .spawn(move || match rt_config.servo.backend {
             Backend::Sim => {
-                let plant = mbfc_scenario::plant::plant_at(&rt_config, rt_config.telerobotic.start);
-                let io = mbfc_io::SimRobotIo::with_faults(plant, sim_faults(&rt_config));
+                let open_sim = || {
+                    let plant =
+                        mbfc_scenario::plant::plant_at(&rt_config, rt_config.telerobotic.start);
+                    Ok(mbfc_io::SimRobotIo::with_faults(
+                        plant,
+                        sim_faults(&rt_config),
+                    ))
+                };
                 rt_loop::run(
                     &rt_config,
                     &options,
-                    io,
+                    open_sim,
                     writer,
                     log_tx,
                     &rt_stop,
@@ -162,17 +168,19 @@ pub fn run(config: Config, options: ServoOptions) -> Result<TimingJson, ServoErr
             }
             Backend::Can => {
                 // CANopen start-up and enable: blocking, before the loop starts.
-                let io = mbfc_io::CanRobotIo::open(
-                    &rt_config,
-                    &mbfc_io::CanIoOptions {
-                        trace: options.can_trace.clone(),
-                    },
-                )
-                .map_err(|e| ServoError::Io(e.to_string()))?;
+                let open_can = || {
+                    mbfc_io::CanRobotIo::open(
+                        &rt_config,
+                        &mbfc_io::CanIoOptions {
+                            trace: options.can_trace.clone(),
+                        },
+                    )
+                    .map_err(|e| ServoError::Io(e.to_string()))
+                };
                 rt_loop::run(
                     &rt_config,
                     &options,
-                    io,
+                    open_can,
                     writer,
                     log_tx,
                     &rt_stop,

@@ -94,7 +94,7 @@ fn open_ports(config: &Config) -> Result<Ports, ServoError> {
 pub fn run<Io: RobotIo<2, 2>>(
     config: &Config,
     options: &ServoOptions,
-    mut io: Io,
+    open_io: impl FnOnce() -> Result<Io, ServoError>,
     mut timing: TimingWriter,
     mut log: Producer<LogRecord, 1024>,
     stop: &AtomicBool,
@@ -106,6 +106,9 @@ pub fn run<Io: RobotIo<2, 2>>(
     // After the ports exist, so their shared memory is locked and faulted in too.
     let report = mbfc_rt::setup::apply_to_current_thread(&crate::rt_settings(config))
         .map_err(ServoError::Rt)?;
+    // Last, right before the first cycle: enabled drives watch their SYNC,
+    // and the set-up above takes tens of milliseconds.
+    let mut io = open_io()?;
 
     let period_ns = (config.control.period_s * 1e9).round() as u64;
     let mut timer = PeriodicTimer::new(period_ns);

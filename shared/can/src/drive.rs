@@ -106,11 +106,14 @@ pub struct VirtualDriveConfig {
     pub fault_reaction_syncs: u16,
     /// SYNCs a quick stop takes to come to rest.
     pub quick_stop_syncs: u16,
+    /// No SYNC for this long while torque is on: fault (EMCY 0x8700) and
+    /// torque off, as a drive whose master died. 0: off.
+    pub sync_watchdog_ms: u32,
 }
 
 impl VirtualDriveConfig {
     /// Defaults: quick stop to Switch on disabled after 10 SYNCs, fault
-    /// reaction over 1 SYNC.
+    /// reaction over 1 SYNC, no SYNC watchdog.
     pub fn new(node: NodeId, scaling: AxisScaling) -> VirtualDriveConfig {
         VirtualDriveConfig {
             node,
@@ -118,6 +121,7 @@ impl VirtualDriveConfig {
             quick_stop: QuickStopOption::ToSwitchOnDisabled,
             fault_reaction_syncs: 1,
             quick_stop_syncs: 10,
+            sync_watchdog_ms: 0,
         }
     }
 }
@@ -229,6 +233,12 @@ struct AppObjects {
     quick_stop_option: i16,
 }
 
+/// EMCY error code of the SYNC watchdog (CiA 301: sync controller error).
+pub const EMCY_SYNC_LOST: u16 = 0x8700;
+
+/// The most one poll may add to the SYNC watchdog (see `poll`).
+const MAX_COUNTED_POLL_GAP_NS: u64 = 2_000_000;
+
 /// A simulated CiA 402 drive node. See the [module docs](self).
 #[derive(Clone, Debug)]
 pub struct VirtualDrive {
@@ -249,6 +259,12 @@ pub struct VirtualDrive {
     tpdo_delay_ns: u64,
     delayed: [Option<(MonoTime, CanFrame)>; DELAY_SLOTS],
     sync_count: u64,
+    /// The SYNC watchdog that stops the drive when its master dies: time
+    /// awake since the last SYNC, counted only while a master is known.
+    sync_seen: bool,
+    silent_ns: u64,
+    last_poll: Option<MonoTime>,
+    sync_lost: bool,
     log: [Option<SdoRecord>; SDO_LOG_CAPACITY],
     log_next: usize,
     log_len: usize,
@@ -279,6 +295,10 @@ impl VirtualDrive {
             tpdo_delay_ns: 0,
             delayed: [None; DELAY_SLOTS],
             sync_count: 0,
+            sync_seen: false,
+            silent_ns: 0,
+            last_poll: None,
+            sync_lost: false,
             log: [None; SDO_LOG_CAPACITY],
             log_next: 0,
             log_len: 0,
@@ -456,8 +476,32 @@ impl VirtualDrive {
 
     // ---- time and frames ------------------------------------------------
 
-    /// Produces heartbeats and releases delayed TPDOs due at `now`.
+    /// Whether the SYNC watchdog stopped the drive (its master went silent)
+    /// and no SYNC has come since.
+    pub fn sync_lost(&self) -> bool {
+        self.sync_lost
+    }
+
+    /// Produces heartbeats, releases delayed TPDOs due at `now`, and stops
+    /// the drive if its master's SYNC has stopped while torque is on.
     pub fn poll(&mut self, now: MonoTime, out: &mut Outbox) {
+        let gap = self.last_poll.map_or(0, |p| now.nanos_since(p));
+        self.last_poll = Some(now);
+        let timeout_ns = u64::from(self.cfg.sync_watchdog_ms) * 1_000_000;
+        if timeout_ns > 0 && self.sync_seen && self.sm.torque_enabled() {
+            // A simulated drive shares the machine with its master: a stall
+            // of its own process is not the master's silence, so only the
+            // time it was running counts.
+            self.silent_ns += gap.min(MAX_COUNTED_POLL_GAP_NS);
+            if self.silent_ns > timeout_ns {
+                // A dead servo must not leave torque on: fault, torque off.
+                self.sync_lost = true;
+                self.sync_seen = false;
+                self.inject_emergency(EMCY_SYNC_LOST, true, out);
+            }
+        } else {
+            self.silent_ns = 0;
+        }
         if let (Some(t), Some(state)) = (self.next_heartbeat, self.nmt)
             && now >= t
         {
@@ -527,6 +571,9 @@ impl VirtualDrive {
 
     fn on_sync(&mut self, now: MonoTime, out: &mut Outbox) {
         self.sync_count += 1;
+        self.sync_seen = true;
+        self.silent_ns = 0;
+        self.sync_lost = false;
         let operational = self.nmt == Some(NmtState::Operational);
         if operational {
             for i in 0..PDOS {

@@ -34,8 +34,15 @@ struct T {
 
 impl T {
     fn new() -> T {
+        T::with_watchdog_ms(0)
+    }
+    fn with_watchdog_ms(ms: u32) -> T {
+        let cfg = VirtualDriveConfig {
+            sync_watchdog_ms: ms,
+            ..VirtualDriveConfig::new(n1(), scaling())
+        };
         let mut t = T {
-            d: VirtualDrive::new(VirtualDriveConfig::new(n1(), scaling())).unwrap(),
+            d: VirtualDrive::new(cfg).unwrap(),
             out: Outbox::new(),
             now: MonoTime::from_millis(1000),
         };
@@ -328,4 +335,60 @@ fn master_config_is_validated() {
     let mut c = MasterConfig::new(vec![a]);
     c.tpdo_miss_limit = 0;
     assert_eq!(err(c), ConfigError::ZeroMissLimit);
+}
+
+#[test]
+fn sync_watchdog_turns_torque_off_when_the_master_goes_silent() {
+    let mut t = T::with_watchdog_ms(10);
+    t.configure();
+    for cw in [0x06u16, 0x07, 0x0F] {
+        t.feed(&pdo::rpdo1_frame(n1(), cw, 100));
+        t.feed(&SYNC);
+    }
+    assert_eq!(t.d.state(), DriveState::OperationEnabled);
+    // 9 ms of silence, polled each millisecond: still running.
+    for _ in 0..9 {
+        t.now = t.now.add_millis(1);
+        t.out.clear();
+        t.d.poll(t.now, &mut t.out);
+        assert!(!t.d.sync_lost());
+    }
+    assert_eq!(t.d.state(), DriveState::OperationEnabled);
+    // A SYNC restarts the count.
+    t.feed(&SYNC);
+    let mut emcy = None;
+    for ms in 1..=12 {
+        t.now = t.now.add_millis(1);
+        t.out.clear();
+        t.d.poll(t.now, &mut t.out);
+        if let Some(e) = t
+            .out
+            .as_slice()
+            .iter()
+            .find_map(mbfc_can::canopen::Emergency::decode)
+        {
+            emcy = Some((ms, e.code));
+            break;
+        }
+    }
+    assert_eq!(emcy, Some((11, 0x8700)), "10 ms of silence");
+    assert!(t.d.sync_lost());
+    assert_eq!(t.d.torque_command_nm(), 0.0);
+    assert!(matches!(
+        t.d.state(),
+        DriveState::FaultReactionActive | DriveState::Fault
+    ));
+    // A stall of the drive's own process is not the master's silence.
+    let mut t = T::with_watchdog_ms(10);
+    t.configure();
+    for cw in [0x06u16, 0x07, 0x0F] {
+        t.feed(&pdo::rpdo1_frame(n1(), cw, 100));
+        t.feed(&SYNC);
+    }
+    t.d.poll(t.now, &mut t.out);
+    t.now = t.now.add_millis(200);
+    t.d.poll(t.now, &mut t.out);
+    t.feed(&SYNC);
+    assert!(!t.d.sync_lost());
+    assert_eq!(t.d.state(), DriveState::OperationEnabled);
 }

@@ -156,6 +156,10 @@ pub struct CanConfig {
     /// servo's own CPU is idle while the servo waits for the TPDOs, so a
     /// drive-sim there answers at once, as a drive's own processor would.
     pub drive_sim_cpu: i32,
+    /// The virtual drives' SYNC watchdog (ms; 0 = off): this long without
+    /// a SYNC while torque is on, a drive faults and drops its torque, so a
+    /// dead servo does not leave it on.
+    pub drive_sim_sync_watchdog_ms: u32,
     pub drive_sim_faults: DriveSimFaults,
 }
 
@@ -181,6 +185,7 @@ impl Default for CanConfig {
             startup_timeout_ms: 2000,
             start_drive_sim: false,
             drive_sim_cpu: -1,
+            drive_sim_sync_watchdog_ms: 100,
             drive_sim_faults: DriveSimFaults::default(),
         }
     }
@@ -365,6 +370,17 @@ pub(crate) fn validate(c: &Config) -> Result<(), ConfigError> {
                 "must be at least 1.5 × can.heartbeat_producer_ms = {} ms",
                 k.heartbeat_producer_ms
             ),
+        ));
+    }
+    // Below a few SYNC periods the watchdog trips on an ordinary late cycle.
+    let min_watchdog_ms = (5.0 * c.control.period_s * 1e3).ceil() as u32;
+    if k.drive_sim_sync_watchdog_ms != 0
+        && !(min_watchdog_ms..=60_000).contains(&k.drive_sim_sync_watchdog_ms)
+    {
+        return Err(invalid(
+            "can.drive_sim_sync_watchdog_ms",
+            k.drive_sim_sync_watchdog_ms,
+            &format!("must be 0 (off) or {min_watchdog_ms}..=60000 (5 SYNC periods at least)"),
         ));
     }
     for (field, v, lo) in [

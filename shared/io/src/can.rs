@@ -399,18 +399,42 @@ impl CanRobotIo {
 
     /// Cycles at the servo period (ordinary sleep) until every drive is in
     /// Operation enabled and every node's feedback is fresh.
+    ///
+    /// A drive found in Fault is reset once: a servo that died left its
+    /// drives faulted (their SYNC watchdog), and the new one comes up in
+    /// Standby, so nothing moves before an explicit enable. A fault that
+    /// comes back after that one reset is an error.
     fn enable_blocking(&mut self, timeout_ms: u32) -> Result<(), CanIoError> {
         self.master.enable();
         let period = std::time::Duration::from_secs_f64(self.period_s);
         let start = std::time::Instant::now();
         let mut next = start;
+        let mut reset_tried = false;
+        let mut resetting = false;
         loop {
             let now = MonoTime::now();
             let r = self
                 .master
                 .begin_cycle(&mut self.bus, now, now.add_nanos(self.wait_ns));
-            if let Some(f) = r.faults.iter().next() {
+            let resettable =
+                |f: &CanFault| !reset_tried && matches!(f, CanFault::DriveFault { .. });
+            if let Some(f) = r.faults.iter().find(|f| !resettable(f)) {
                 return Err(CanIoError::Fault(*f));
+            }
+            if r.faults.iter().next().is_some() {
+                for f in r.faults.iter() {
+                    eprintln!("mbfc servo: CAN start-up: {f}: found in Fault, reset once");
+                }
+                reset_tried = true;
+                resetting = true;
+                self.master.fault_reset();
+            } else if resetting
+                && r.axes()
+                    .iter()
+                    .all(|a| a.state.is_some_and(|s| !s.is_fault()))
+            {
+                resetting = false;
+                self.master.enable();
             }
             self.absorb(&r);
             let c = self.master.end_cycle(&mut self.bus, &[0.0; MAX_AXES]);
