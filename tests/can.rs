@@ -692,6 +692,68 @@ fn point_mass_model_accept_bands_over_the_emulated_bus() {
     assert!(f.fd_peak_accel_n < 5.0, "Fd peak before impact {f:?}");
 }
 
+// ---- a drive that reboots ----------------------------------------------
+
+#[test]
+fn a_rebooted_drive_is_configured_again_and_enables_after_a_reset() {
+    let _g = serial();
+    let _ = mbfc_bin();
+    let bus = Bus::new(
+        "reboot",
+        &[
+            "wall.enabled=false",
+            "can.drive_sim_faults.reboot_s=1.0",
+            "can.drive_sim_faults.reboot_node=2",
+        ],
+    );
+    let mut ds = bus.drive_sim();
+    let mut h = Harness::new(&bus.domain());
+    let (mut servo, _) = bus.servo(&["--duration", "30"]);
+    wait_for_states(&mut h, &servo);
+    h.request(ModeRequest::Enable, 0);
+    let fd = [-0.5, 0.0];
+    run_until(&mut h, fd, Duration::from_secs(10), &[&servo, &ds], enabled);
+    // The reboot (1 s after the first torque): a fault, then a safe stop.
+    let to_fault = run_until(&mut h, fd, Duration::from_secs(10), &[&servo, &ds], stopped);
+    let f = *to_fault.last().unwrap();
+    assert_ne!(f.faults & fault::IO_HEARTBEAT, 0, "faults {:#x}", f.faults);
+    // Meanwhile the servo configures the drive again; an operator reset
+    // then brings the system back without restarting anything.
+    run_for(&mut h, [0.0, 0.0], 800);
+    h.request(ModeRequest::ResetFault, 0);
+    run_until(
+        &mut h,
+        [0.0, 0.0],
+        Duration::from_secs(10),
+        &[&servo, &ds],
+        |s| s.mode == ServoMode::Standby as u8 && s.faults == 0,
+    );
+    let settle = run_for(&mut h, [0.0, 0.0], 600);
+    assert!(
+        settle
+            .iter()
+            .all(|s| s.mode == ServoMode::Standby as u8 && s.faults == 0),
+        "{:?}",
+        settle.iter().find(|s| s.faults != 0)
+    );
+    h.request(ModeRequest::Enable, 0);
+    let on = run_until(&mut h, fd, Duration::from_secs(10), &[&servo, &ds], enabled);
+    let x0 = on.last().unwrap().x;
+    let moving = run_for(&mut h, fd, 500);
+    assert!(
+        moving.iter().all(enabled),
+        "{:?}",
+        moving.iter().find(|s| !enabled(s))
+    );
+    let x1 = moving.last().unwrap().x;
+    assert!(x0[0] - x1[0] > 1e-3, "the arm moves: {x0:?} -> {x1:?}");
+    let log = stop(&mut servo);
+    assert!(log.contains("rebooted nodes configured again: 1"), "{log}");
+    assert!(log.contains("node 2: unexpected boot-up"), "{log}");
+    let dsl = stop(&mut ds);
+    assert!(dsl.contains("node 2 reboots"), "{dsl}");
+}
+
 // ---- a dead servo over CAN -----------------------------------------------
 
 #[test]

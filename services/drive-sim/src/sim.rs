@@ -16,7 +16,7 @@
 //! ([`DriveSim::on_superseded_sync`]), as real drives discard synchronous
 //! PDOs outside the synchronous window.
 
-use mbfc_can::canopen::{CobKind, NodeId, classify};
+use mbfc_can::canopen::{CobKind, NmtCommand, NodeId, classify};
 use mbfc_can::drive::{DriveFeedback, Outbox, VirtualDrive, VirtualDriveConfig};
 use mbfc_can::frame::BusError;
 use mbfc_can::sensor::VirtualSensorNode;
@@ -41,6 +41,7 @@ pub enum FaultKind {
     HeartbeatStop { node: u8 },
     BusOff,
     LateTpdos { node: u8, us: u32, cycles: u32 },
+    Reboot { node: u8 },
 }
 
 impl std::fmt::Display for FaultKind {
@@ -52,6 +53,7 @@ impl std::fmt::Display for FaultKind {
             FaultKind::Emergency { node, code } => write!(f, "node {node} sends EMCY {code:#06x}"),
             FaultKind::HeartbeatStop { node } => write!(f, "node {node} stops its heartbeat"),
             FaultKind::BusOff => write!(f, "bus-off error frame"),
+            FaultKind::Reboot { node } => write!(f, "node {node} reboots (a power glitch)"),
             FaultKind::LateTpdos { node, us, cycles } => {
                 write!(
                     f,
@@ -138,6 +140,12 @@ impl DriveSim {
                     node: f.late_tpdos_node,
                     us: f.late_tpdos_us,
                     cycles: f.late_tpdos_cycles,
+                },
+            ),
+            (
+                f.reboot_s,
+                FaultKind::Reboot {
+                    node: f.reboot_node,
                 },
             ),
         ]
@@ -296,7 +304,7 @@ impl DriveSim {
                 continue;
             }
             self.faults[i].done = true;
-            self.inject(p.what);
+            self.inject(p.what, now);
             self.injected.push(Injected {
                 t_s: t,
                 what: p.what,
@@ -309,7 +317,7 @@ impl DriveSim {
     }
 
     /// Applies a fault now.
-    pub fn inject(&mut self, what: FaultKind) {
+    pub fn inject(&mut self, what: FaultKind, now: MonoTime) {
         let sensor = |node: u8, s: &VirtualSensorNode| s.node().get() == node;
         match what {
             FaultKind::DropTpdos { node, cycles } => {
@@ -334,6 +342,14 @@ impl DriveSim {
                 }
             }
             FaultKind::BusOff => self.out.push(BusError::BusOff.to_frame()),
+            FaultKind::Reboot { node } => {
+                if let Some(i) = self.drive_index(node) {
+                    self.drives[i].reboot(now, &mut self.out);
+                } else if sensor(node, &self.sensor) {
+                    let reset = NmtCommand::ResetNode.frame(Some(self.sensor.node()));
+                    self.sensor.on_frame(&reset, now, &mut self.out);
+                }
+            }
             FaultKind::LateTpdos { node, us, cycles } => {
                 let ns = u64::from(us) * 1000;
                 if let Some(i) = self.drive_index(node) {
@@ -444,10 +460,13 @@ mod tests {
         assert!((s.plant().time() - 2.0 * c.control.period_s).abs() < 1e-12);
         assert!(s.discarded_tpdos() > 0);
         // Other frames (an EMCY) survive.
-        s.inject(FaultKind::Emergency {
-            node: 1,
-            code: 0x2310,
-        });
+        s.inject(
+            FaultKind::Emergency {
+                node: 1,
+                code: 0x2310,
+            },
+            t,
+        );
         s.on_superseded_sync(&sync.next_frame(), t);
         assert!(s.outbox().iter().any(|f| f.id() == 0x081));
     }

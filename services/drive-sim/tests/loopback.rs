@@ -4,6 +4,7 @@
 //! time. Exact counts and order, no scheduling noise; the multi-process
 //! versions are in the workspace's tests/can.rs.
 
+use mbfc_can::MonoTime;
 use mbfc_can::cia402::DriveState;
 use mbfc_config::{Config, ControllerKind};
 use mbfc_control::PositionCoupling;
@@ -233,10 +234,13 @@ fn emcy_safe_stops_then_reset_and_enable_work_again() {
     );
 
     rig.sim(|s| {
-        s.inject(FaultKind::Emergency {
-            node: 1,
-            code: 0x2310,
-        })
+        s.inject(
+            FaultKind::Emergency {
+                node: 1,
+                code: 0x2310,
+            },
+            MonoTime::now(),
+        )
     });
     let states = rig.run(600, Vector2::new(-3.0, 0.0));
     let errs: Vec<IoFault> = rig.reads.iter().filter_map(|r| r.err()).collect();
@@ -325,7 +329,7 @@ fn three_missed_tpdos_fault_on_the_third_cycle() {
     assert_eq!(c.can.missed_tpdo_limit, 3);
     for node in [2u8, 16] {
         let mut rig = enabled_rig(&c);
-        rig.sim(|s| s.inject(FaultKind::DropTpdos { node, cycles: 10 }));
+        rig.sim(|s| s.inject(FaultKind::DropTpdos { node, cycles: 10 }, MonoTime::now()));
         let states = rig.run(5, Vector2::new(-1.0, 0.0));
         assert!(
             rig.reads[0].is_ok() && rig.reads[1].is_ok(),
@@ -345,7 +349,7 @@ fn three_missed_tpdos_fault_on_the_third_cycle() {
 fn heartbeat_loss_and_bus_off_safe_stop() {
     let c = config();
     let mut rig = enabled_rig(&c);
-    rig.sim(|s| s.inject(FaultKind::HeartbeatStop { node: 2 }));
+    rig.sim(|s| s.inject(FaultKind::HeartbeatStop { node: 2 }, MonoTime::now()));
     let states = run_until_fault(&mut rig, 5000);
     let last = states.last().unwrap();
     assert_eq!(last.mode, ServoMode::Fault as u8);
@@ -353,7 +357,7 @@ fn heartbeat_loss_and_bus_off_safe_stop() {
     assert!(rig.reads.contains(&Err(IoFault::Heartbeat { node: 2 })));
 
     let mut rig = enabled_rig(&c);
-    rig.sim(|s| s.inject(FaultKind::BusOff));
+    rig.sim(|s| s.inject(FaultKind::BusOff, MonoTime::now()));
     let states = rig.run(3, Vector2::new(-1.0, 0.0));
     assert_eq!(rig.reads[0], Err(IoFault::Bus));
     assert_eq!(states[0].mode, ServoMode::Fault as u8);
@@ -364,7 +368,7 @@ fn heartbeat_loss_and_bus_off_safe_stop() {
 fn a_persisting_fault_is_reported_again_after_a_reset() {
     let c = config();
     let mut rig = enabled_rig(&c);
-    rig.sim(|s| s.inject(FaultKind::HeartbeatStop { node: 1 }));
+    rig.sim(|s| s.inject(FaultKind::HeartbeatStop { node: 1 }, MonoTime::now()));
     run_until_fault(&mut rig, 5000);
     rig.request(ModeRequest::ResetFault, 0);
     let mut states = Vec::new();

@@ -265,6 +265,8 @@ pub struct VirtualDrive {
     silent_ns: u64,
     last_poll: Option<MonoTime>,
     sync_lost: bool,
+    /// Fault injection: the SDO server does not answer.
+    sdo_silent: bool,
     log: [Option<SdoRecord>; SDO_LOG_CAPACITY],
     log_next: usize,
     log_len: usize,
@@ -299,6 +301,7 @@ impl VirtualDrive {
             silent_ns: 0,
             last_poll: None,
             sync_lost: false,
+            sdo_silent: false,
             log: [None; SDO_LOG_CAPACITY],
             log_next: 0,
             log_len: 0,
@@ -441,6 +444,11 @@ impl VirtualDrive {
         self.send_emcy(code, out);
     }
 
+    /// Fault injection: the SDO server stops (`true`) or resumes answering.
+    pub fn set_sdo_silent(&mut self, silent: bool) {
+        self.sdo_silent = silent;
+    }
+
     /// Stops (`false`) or resumes heartbeat production.
     pub fn set_heartbeat_enabled(&mut self, on: bool) {
         self.heartbeat_enabled = on;
@@ -556,17 +564,22 @@ impl VirtualDrive {
                 self.comm = CommObjects::defaults(self.cfg.node);
                 self.boot(now, out);
             }
-            NmtCommand::ResetNode => {
-                self.comm = CommObjects::defaults(self.cfg.node);
-                self.app = Self::app_defaults(&self.cfg);
-                self.error_register = 0;
-                let mut sm = DriveStateMachine::new(self.cfg.quick_stop);
-                sm.set_timing(self.cfg.fault_reaction_syncs, self.cfg.quick_stop_syncs);
-                sm.init_complete();
-                self.sm = sm;
-                self.boot(now, out);
-            }
+            NmtCommand::ResetNode => self.reboot(now, out),
         }
+    }
+
+    /// Resets the whole node, as NMT reset node or a power glitch does:
+    /// every object back to its default, then boot-up.
+    pub fn reboot(&mut self, now: MonoTime, out: &mut Outbox) {
+        self.comm = CommObjects::defaults(self.cfg.node);
+        self.app = Self::app_defaults(&self.cfg);
+        self.error_register = 0;
+        let mut sm = DriveStateMachine::new(self.cfg.quick_stop);
+        sm.set_timing(self.cfg.fault_reaction_syncs, self.cfg.quick_stop_syncs);
+        sm.init_complete();
+        self.sm = sm;
+        self.sync_seen = false;
+        self.boot(now, out);
     }
 
     fn on_sync(&mut self, now: MonoTime, out: &mut Outbox) {
@@ -698,10 +711,12 @@ impl VirtualDrive {
     // ---- SDO server -----------------------------------------------------
 
     fn on_sdo(&mut self, frame: &CanFrame, now: MonoTime, out: &mut Outbox) {
-        if !matches!(
-            self.nmt,
-            Some(NmtState::PreOperational | NmtState::Operational)
-        ) {
+        if self.sdo_silent
+            || !matches!(
+                self.nmt,
+                Some(NmtState::PreOperational | NmtState::Operational)
+            )
+        {
             return;
         }
         let Some((node, req)) = sdo::decode_request(frame) else {

@@ -294,6 +294,9 @@ pub enum CanFault {
     NotOperational { node: NodeId, state: NmtState },
     /// The drive entered Fault reaction active / Fault.
     DriveFault { node: NodeId, statusword: u16 },
+    /// Configuring a rebooted node again failed; it stays unconfigured
+    /// (restart the servo).
+    ReconfigureFailed { node: NodeId, error: SdoError },
     /// Bus-off.
     BusOff { bus: BusName },
     /// Error passive.
@@ -319,7 +322,8 @@ impl CanFault {
             | CanFault::HeartbeatLost { node }
             | CanFault::UnexpectedBootUp { node }
             | CanFault::NotOperational { node, .. }
-            | CanFault::DriveFault { node, .. } => Some(node),
+            | CanFault::DriveFault { node, .. }
+            | CanFault::ReconfigureFailed { node, .. } => Some(node),
             _ => None,
         }
     }
@@ -367,6 +371,12 @@ impl fmt::Display for CanFault {
                 Some(s) => write!(f, "{node}: drive fault ({s}, statusword {statusword:#06x})"),
                 None => write!(f, "{node}: drive fault (statusword {statusword:#06x})"),
             },
+            CanFault::ReconfigureFailed { node, error } => {
+                write!(
+                    f,
+                    "{node}: configuring it again after its reboot failed: {error}"
+                )
+            }
             CanFault::BusOff { bus } => write!(f, "{bus}: bus-off"),
             CanFault::ErrorPassive { bus } => write!(f, "{bus}: error passive"),
             CanFault::NoAck { bus } => write!(f, "{bus}: frames not acknowledged"),
@@ -486,6 +496,9 @@ pub struct CycleResult {
     pub frames_received: u16,
     /// TPDOs that arrived after the previous cycle's deadline.
     pub late_tpdos: u16,
+    /// A rebooted node whose configuration was completed in this cycle
+    /// (NMT start sent): it is back in the exchange.
+    pub reconfigured: Option<NodeId>,
 }
 
 impl CycleResult {
@@ -566,6 +579,11 @@ impl StartupPlan {
         self.steps[..self.len].iter().flatten().copied()
     }
 
+    /// Step `i`, if the plan has it.
+    pub fn step(&self, i: usize) -> Option<SdoStep> {
+        self.steps[..self.len].get(i).copied().flatten()
+    }
+
     /// Number of steps.
     pub fn len(&self) -> usize {
         self.len
@@ -593,6 +611,8 @@ struct Axis {
     miss_reported: bool,
     fault_reported: bool,
     booted: bool,
+    /// Rebooted unasked: to be configured again in the cyclic exchange.
+    needs_config: bool,
     cw: u16,
     target: i16,
 }
@@ -606,6 +626,7 @@ struct Sensor {
     missed: u16,
     miss_reported: bool,
     booted: bool,
+    needs_config: bool,
 }
 
 /// The CANopen master. See the [module docs](self).
@@ -625,6 +646,20 @@ pub struct CanopenMaster {
     sync: SyncProducer,
     started: bool,
     cycles: u64,
+    /// The rebooted node being configured again, one SDO per cycle.
+    reconfig: Option<Reconfigure>,
+}
+
+/// Configuring a rebooted node inside the cyclic exchange (what CiA 302
+/// calls booting a slave): its start-up plan, one SDO per cycle, then NMT
+/// start. Fixed size, so the RT loop can run it.
+#[derive(Clone, Copy, Debug)]
+struct Reconfigure {
+    client: SdoClient,
+    plan: StartupPlan,
+    next: usize,
+    /// A failure seen in the frame handler, reported by the bookkeeping.
+    failed: Option<SdoError>,
 }
 
 impl CanopenMaster {
@@ -681,6 +716,7 @@ impl CanopenMaster {
                 missed: 0,
                 miss_reported: false,
                 booted: false,
+                needs_config: false,
             });
         }
         let mut axes = [None; MAX_AXES];
@@ -712,6 +748,7 @@ impl CanopenMaster {
                 miss_reported: false,
                 fault_reported: false,
                 booted: false,
+                needs_config: false,
                 cw: 0,
                 target: 0,
             });
@@ -731,6 +768,7 @@ impl CanopenMaster {
             sync: SyncProducer::new(config.sync_counter_overflow),
             started: false,
             cycles: 0,
+            reconfig: None,
         })
     }
 
@@ -967,13 +1005,16 @@ impl CanopenMaster {
     pub fn start_up(&mut self, bus: &mut impl CanBus) -> Result<(), StartupError> {
         self.started = false;
         drain(bus)?;
+        self.reconfig = None;
         for a in self.axes_mut() {
             a.booted = false;
+            a.needs_config = false;
             a.hb.disarm();
             a.seq = Sequencer::new();
         }
         for s in self.sensors_mut() {
             s.booted = false;
+            s.needs_config = false;
             s.hb.disarm();
         }
         let reset = match self.reset {
@@ -1201,6 +1242,7 @@ impl CanopenMaster {
             faults: FaultList::default(),
             frames_received: 0,
             late_tpdos: 0,
+            reconfigured: None,
         };
         self.cycles += 1;
         for a in self.axes_mut() {
@@ -1251,7 +1293,10 @@ impl CanopenMaster {
         }
 
         // 4. Bookkeeping and faults.
+        self.check_reconfig(bus, now, &mut res);
         let miss_limit = self.miss_limit;
+        // A rebooted node has no heartbeat until it is configured again.
+        let in_config = self.reconfig.map(|r| r.client.node());
         for i in 0..self.n {
             let Some(a) = self.axes[i].as_mut() else {
                 continue;
@@ -1270,7 +1315,10 @@ impl CanopenMaster {
                     });
                 }
             }
-            if let Some(HeartbeatEvent::Lost) = a.hb.poll(now) {
+            if let Some(HeartbeatEvent::Lost) = a.hb.poll(now)
+                && !a.needs_config
+                && in_config != Some(a.cfg.node)
+            {
                 res.faults
                     .push(CanFault::HeartbeatLost { node: a.cfg.node });
             }
@@ -1318,7 +1366,10 @@ impl CanopenMaster {
                     });
                 }
             }
-            if let Some(HeartbeatEvent::Lost) = s.hb.poll(now) {
+            if let Some(HeartbeatEvent::Lost) = s.hb.poll(now)
+                && !s.needs_config
+                && in_config != Some(s.cfg.node)
+            {
                 res.faults
                     .push(CanFault::HeartbeatLost { node: s.cfg.node });
             }
@@ -1354,11 +1405,138 @@ impl CanopenMaster {
                 send_err.get_or_insert(e);
             }
         }
+        if let Err(e) = self.advance_reconfig(bus) {
+            send_err.get_or_insert(e);
+        }
         if let Err(e) = bus.flush() {
             send_err.get_or_insert(e);
         }
         out.fault = send_err.as_ref().map(CanFault::from_can_error);
         out
+    }
+
+    fn mark_for_config(&mut self, node: NodeId) {
+        if let Some(a) = self.axis_by_node(node) {
+            a.needs_config = true;
+            // Its state before the reboot is gone: no torque, and the
+            // enable sequence starts from its new statusword.
+            a.statusword = 0;
+        } else if let Some(s) = self.sensor_by_node(node) {
+            s.needs_config = true;
+        }
+        // A node that reboots in the middle of its configuration starts over.
+        if self.reconfig.is_some_and(|r| r.client.node() == node) {
+            self.reconfig = None;
+        }
+    }
+
+    /// Whether `node` rebooted and is not configured yet: its NMT state
+    /// and heartbeat are not faults of their own meanwhile.
+    fn configuring(&self, node: NodeId) -> bool {
+        self.reconfig.is_some_and(|r| r.client.node() == node)
+            || self
+                .axes
+                .iter()
+                .flatten()
+                .any(|a| a.cfg.node == node && a.needs_config)
+            || self
+                .sensors
+                .iter()
+                .flatten()
+                .any(|s| s.cfg.node == node && s.needs_config)
+    }
+
+    /// True while a rebooted node is being configured again.
+    pub fn is_reconfiguring(&self) -> bool {
+        self.reconfig.is_some()
+            || self.axes.iter().flatten().any(|a| a.needs_config)
+            || self.sensors.iter().flatten().any(|s| s.needs_config)
+    }
+
+    /// Sends the next SDO of a rebooted node's configuration, or its NMT
+    /// start once the plan is through; picks the next rebooted node.
+    fn advance_reconfig(&mut self, bus: &mut impl CanBus) -> Result<(), CanError> {
+        if self.reconfig.is_none() {
+            let axis = (0..self.n).find(|&i| self.axes[i].is_some_and(|a| a.needs_config));
+            let sensor =
+                (0..self.n_sensors).find(|&i| self.sensors[i].is_some_and(|s| s.needs_config));
+            let (node, plan) = match (axis, sensor) {
+                (Some(i), _) => {
+                    let a = self.axes[i].as_mut().expect("axis");
+                    a.needs_config = false;
+                    (a.cfg.node, self.startup_plan(i))
+                }
+                (None, Some(i)) => {
+                    let s = self.sensors[i].as_mut().expect("sensor");
+                    s.needs_config = false;
+                    (s.cfg.node, self.sensor_startup_plan(i))
+                }
+                (None, None) => return Ok(()),
+            };
+            let Some(plan) = plan else { return Ok(()) };
+            self.reconfig = Some(Reconfigure {
+                client: SdoClient::new(node, self.sdo_timeout),
+                plan,
+                next: 0,
+                failed: None,
+            });
+        }
+        let Some(r) = self.reconfig.as_mut() else {
+            return Ok(());
+        };
+        if r.client.is_busy() || r.failed.is_some() {
+            return Ok(());
+        }
+        let now = MonoTime::now();
+        let req = match r.plan.step(r.next) {
+            Some(SdoStep::Write { index, sub, value }) => r.client.download(index, sub, value, now),
+            Some(SdoStep::Read { index, sub, .. }) => r.client.upload(index, sub, now),
+            None => return Ok(()),
+        };
+        match req {
+            Ok(frame) => bus.send(&frame),
+            Err(e) => {
+                r.failed = Some(e);
+                Ok(())
+            }
+        }
+    }
+
+    /// Bookkeeping of a reconfiguration at the end of `begin_cycle`:
+    /// timeouts, failures, and the NMT start when the plan is through.
+    fn check_reconfig(&mut self, bus: &mut impl CanBus, now: MonoTime, res: &mut CycleResult) {
+        let Some(r) = self.reconfig.as_mut() else {
+            return;
+        };
+        let node = r.client.node();
+        if let Some((e, abort)) = r.client.poll(now) {
+            let _ = bus.send(&abort);
+            r.failed = Some(e);
+        }
+        if let Some(error) = r.failed {
+            res.faults.push(CanFault::ReconfigureFailed { node, error });
+            self.reconfig = None;
+            return;
+        }
+        if !r.client.is_busy() && r.next >= r.plan.len() {
+            self.reconfig = None;
+            if let Err(e) = bus.send(&NmtCommand::Start.frame(Some(node))) {
+                res.faults.push(CanFault::from_can_error(&e));
+                return;
+            }
+            // It comes back with a new heartbeat and TPDOs; watch it afresh.
+            if let Some(a) = self.axis_by_node(node) {
+                a.hb.arm(now);
+                a.missed = 0;
+                a.miss_reported = false;
+                a.fault_reported = false;
+            } else if let Some(s) = self.sensor_by_node(node) {
+                s.hb.arm(now);
+                s.missed = 0;
+                s.miss_reported = false;
+            }
+            res.reconfigured = Some(node);
+        }
     }
 
     fn all_tpdos_in(&self) -> bool {
@@ -1417,6 +1595,17 @@ impl CanopenMaster {
                     a.got |= bit;
                 }
             }
+            CobKind::SdoTx(node) => {
+                if let Some(r) = self.reconfig.as_mut()
+                    && r.client.node() == node
+                    && let Some(outcome) = r.client.on_frame(f)
+                {
+                    match outcome.and_then(|o| check_step(node, r.plan.step(r.next), o)) {
+                        Ok(()) => r.next += 1,
+                        Err(e) => r.failed = Some(e),
+                    }
+                }
+            }
             CobKind::Emcy(node) => {
                 let Some(emcy) = Emergency::decode(f) else {
                     return;
@@ -1438,10 +1627,14 @@ impl CanopenMaster {
                 match ev {
                     Some(HeartbeatEvent::BootUp { expected: false }) => {
                         res.faults.push(CanFault::UnexpectedBootUp { node });
+                        self.mark_for_config(node);
                     }
                     Some(
                         HeartbeatEvent::StateChanged { to, .. } | HeartbeatEvent::Recovered(to),
-                    ) if to != NmtState::Operational && to != NmtState::BootUp => {
+                    ) if to != NmtState::Operational
+                        && to != NmtState::BootUp
+                        && !self.configuring(node) =>
+                    {
                         res.faults
                             .push(CanFault::NotOperational { node, state: to });
                     }
@@ -1478,6 +1671,24 @@ impl CanopenMaster {
 
 fn plan_node(m: &CanopenMaster, i: usize) -> NodeId {
     m.axes[i].as_ref().expect("axis").cfg.node
+}
+
+/// A reconfiguration step's outcome, with the start-up's read checks.
+fn check_step(node: NodeId, step: Option<SdoStep>, outcome: SdoResponse) -> Result<(), SdoError> {
+    let (Some(SdoStep::Read { index, sub, check }), SdoResponse::Uploaded { data, .. }) =
+        (step, outcome)
+    else {
+        return Ok(());
+    };
+    check_read(node, check, data).map_err(|_| SdoError::Protocol {
+        node,
+        index,
+        sub,
+        reason: match check {
+            ReadCheck::Mode(_) => "the drive does not accept mode 10 (cyclic synchronous torque)",
+            ReadCheck::RatedTorque(_) => "motor rated torque differs from the configured one",
+        },
+    })
 }
 
 fn check_read(node: NodeId, check: ReadCheck, data: SdoData) -> Result<(), StartupError> {

@@ -448,6 +448,65 @@ fn unexpected_boot_up_is_reported() {
 }
 
 #[test]
+fn a_rebooted_drive_is_configured_again_in_the_exchange_and_enables() {
+    let mut r = started_rig(|_| {});
+    enable(&mut r);
+    // A power glitch: every object back to its default, boot-up.
+    r.drive.with(|d, out| d.reboot(MonoTime::now(), out));
+    let (faults, _) = run_until(&mut r.master, &mut r.bus, &[0.0; MAX_AXES], 1000, |c, _| {
+        c.reconfigured.is_some()
+    });
+    assert_eq!(faults[0], CanFault::UnexpectedBootUp { node: node(1) });
+    assert!(
+        !faults
+            .iter()
+            .any(|f| matches!(f, CanFault::ReconfigureFailed { .. })),
+        "{faults:?}"
+    );
+    assert!(!r.master.is_reconfiguring());
+    // The whole start-up plan again, in order, then NMT start.
+    let expected = expected_log(1, FeedbackLayout::Torque);
+    let log = drive_log(&r.drive);
+    assert!(log.len() >= expected.len());
+    assert_eq!(log[log.len() - expected.len()..], expected[..]);
+    // Back in the exchange: fresh TPDOs, enable, torque reaches the drive.
+    run_until(&mut r.master, &mut r.bus, &[0.0; MAX_AXES], 200, |c, _| {
+        c.all_fresh()
+    });
+    r.drive.with(|d, _| {
+        assert_eq!(
+            d.nmt_state(),
+            Some(mbfc_can::canopen::NmtState::Operational)
+        );
+        assert_eq!(d.mode(), 10);
+    });
+    enable(&mut r);
+    run_until(&mut r.master, &mut r.bus, &[5.0; MAX_AXES], 50, |_, _| {
+        r.drive.with(|d, _| d.torque_command_nm() != 0.0)
+    });
+}
+
+#[test]
+fn a_drive_that_refuses_its_configuration_after_a_reboot_is_reported() {
+    let mut r = started_rig(|_| {});
+    enable(&mut r);
+    r.drive.with(|d, out| d.reboot(MonoTime::now(), out));
+    // The SDO server goes silent: the first SDO of the plan times out.
+    r.drive.with(|d, _| d.set_sdo_silent(true));
+    let (faults, _) = run_until(&mut r.master, &mut r.bus, &[0.0; MAX_AXES], 2000, |_, f| {
+        f.iter()
+            .any(|x| matches!(x, CanFault::ReconfigureFailed { .. }))
+    });
+    let failed = faults
+        .iter()
+        .find(|f| matches!(f, CanFault::ReconfigureFailed { .. }))
+        .unwrap();
+    assert_eq!(failed.node(), Some(node(1)));
+    assert!(failed.to_string().contains("timed out"), "{failed}");
+    assert!(!r.master.is_reconfiguring());
+}
+
+#[test]
 fn nmt_state_other_than_operational_is_reported() {
     let mut r = started_rig(|c| c.producer_heartbeat_ms = 10);
     r.drive

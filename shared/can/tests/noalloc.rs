@@ -1,7 +1,8 @@
 //! The per-cycle path allocates nothing: `CanopenMaster::cycle` (SYNC, PDO
 //! encode/decode, fault detection) and the virtual drives' SYNC/RPDO/poll
-//! handling, counted with a global allocator while 2000 cycles run over an
-//! in-process bus.
+//! handling, counted with a global allocator while 3000 cycles run over an
+//! in-process bus, with a drive that reboots and is configured again in the
+//! middle.
 
 use std::alloc::{GlobalAlloc, Layout, System};
 use std::cell::Cell;
@@ -9,7 +10,7 @@ use std::collections::VecDeque;
 
 use mbfc_can::canopen::NodeId;
 use mbfc_can::drive::{DriveFeedback, Outbox, VirtualDrive, VirtualDriveConfig};
-use mbfc_can::master::{AxisConfig, CanopenMaster, MasterConfig};
+use mbfc_can::master::{AxisConfig, CanFault, CanopenMaster, MasterConfig};
 use mbfc_can::pdo::FeedbackLayout;
 use mbfc_can::transport::{CanBus, CanError};
 use mbfc_can::units::AxisScaling;
@@ -133,10 +134,15 @@ fn cycle_and_drive_do_not_allocate() {
     m.enable();
     let torques = [30.0, -12.0, 0.0, 0.0];
 
+    let mut faults = Vec::with_capacity(64);
     COUNTING.with(|c| c.set(true));
     let mut enabled = 0;
-    let mut faults = 0;
-    for k in 0..2000 {
+    let mut reconfigured = 0;
+    for k in 0..3000 {
+        if k == 1500 {
+            bus.drives[0].reboot(MonoTime::now(), &mut bus.out);
+            bus.pump(None);
+        }
         for d in &mut bus.drives {
             d.set_feedback(DriveFeedback {
                 position_rad: f64::from(k) * 1e-3,
@@ -146,7 +152,13 @@ fn cycle_and_drive_do_not_allocate() {
         }
         let now = MonoTime::now();
         let r = m.cycle(&mut bus, now, now.add_millis(5), &torques);
-        faults += r.faults.len();
+        for f in r.faults.iter() {
+            assert!(faults.len() < faults.capacity());
+            faults.push(*f);
+        }
+        if r.reconfigured.is_some() {
+            reconfigured += 1;
+        }
         if r.all_enabled() {
             enabled += 1;
         }
@@ -154,8 +166,20 @@ fn cycle_and_drive_do_not_allocate() {
     COUNTING.with(|c| c.set(false));
     let allocs = ALLOCS.with(|a| a.get());
     assert_eq!(allocs, 0, "allocations in the cycle path");
-    assert_eq!(faults, 0);
-    assert!(enabled > 1900, "{enabled}");
+    let n1 = NodeId::new(1).unwrap();
+    assert_eq!(
+        faults[0],
+        CanFault::UnexpectedBootUp { node: n1 },
+        "{faults:?}"
+    );
+    assert!(
+        faults[1..]
+            .iter()
+            .all(|f| matches!(f, CanFault::TpdoMissing { node, .. } if *node == n1)),
+        "{faults:?}"
+    );
+    assert_eq!(reconfigured, 1);
+    assert!(enabled > 2800, "{enabled}");
     assert!((bus.drives[0].torque_command_nm() - 30.0).abs() < 0.01);
     assert_eq!(MAX_AXES, 4);
 }

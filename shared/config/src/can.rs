@@ -72,6 +72,10 @@ pub struct DriveSimFaults {
     pub late_tpdos_node: u8,
     pub late_tpdos_us: u32,
     pub late_tpdos_cycles: u32,
+    /// Drive `reboot_node` reboots (a power glitch): boot-up, every object
+    /// back to its default.
+    pub reboot_s: f64,
+    pub reboot_node: u8,
 }
 
 impl Default for DriveSimFaults {
@@ -91,6 +95,8 @@ impl Default for DriveSimFaults {
             late_tpdos_node: 1,
             late_tpdos_us: 2000,
             late_tpdos_cycles: 10,
+            reboot_s: -1.0,
+            reboot_node: 1,
         }
     }
 }
@@ -430,6 +436,12 @@ pub(crate) fn validate(c: &Config) -> Result<(), ConfigError> {
             f.late_tpdos_s,
             "can.drive_sim_faults.late_tpdos_node",
             Some(f.late_tpdos_node),
+        ),
+        (
+            "can.drive_sim_faults.reboot_s",
+            f.reboot_s,
+            "can.drive_sim_faults.reboot_node",
+            Some(f.reboot_node),
         ),
     ] {
         if !t.is_finite() {

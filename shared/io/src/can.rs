@@ -248,6 +248,7 @@ pub fn io_fault(f: &CanFault) -> IoFault {
         },
         CanFault::HeartbeatLost { node }
         | CanFault::UnexpectedBootUp { node }
+        | CanFault::ReconfigureFailed { node, .. }
         | CanFault::NotOperational { node, .. } => IoFault::Heartbeat { node: node.get() },
         CanFault::BusOff { .. }
         | CanFault::ErrorPassive { .. }
@@ -273,6 +274,8 @@ pub struct CanIoStats {
     pub faults: u64,
     /// Faults that did not fit the pending queue.
     pub faults_dropped: u64,
+    /// Rebooted nodes configured again in the cyclic exchange.
+    pub reconfigured: u64,
 }
 
 /// What the drives are asked to do, from the servo's mode.
@@ -483,6 +486,9 @@ impl CanRobotIo {
         self.cycle += 1;
         self.stats.cycles += 1;
         self.stats.late_tpdos += u64::from(r.late_tpdos);
+        if r.reconfigured.is_some() {
+            self.stats.reconfigured += 1;
+        }
         for (i, a) in r.axes().iter().enumerate().take(JOINTS) {
             self.states[i] = a.state;
             let prev_fresh = std::mem::replace(&mut self.prev_fresh[i], a.fresh);
@@ -602,7 +608,8 @@ impl CanRobotIo {
                         self.master.set_goal(i, Goal::Enabled);
                     }
                 }
-                if all_enabled || self.cycle >= until {
+                // A rebooted drive still being configured is not late yet.
+                if all_enabled || (self.cycle >= until && !self.master.is_reconfiguring()) {
                     self.master.rearm(now);
                     self.not_enabled = [0; JOINTS];
                     self.enable_reported = [false; JOINTS];
@@ -655,13 +662,15 @@ impl CanRobotIo {
     fn report_stats(&self, s: CanIoStats) {
         eprintln!(
             "mbfc servo: CAN: {} cycles; feedback missing in {} axis-cycles and {} \
-             sensor-cycles; {} late TPDOs; velocity held in {} axis-cycles; {} faults",
+             sensor-cycles; {} late TPDOs; velocity held in {} axis-cycles; {} faults; \
+             rebooted nodes configured again: {}",
             s.cycles,
             s.stale_axis_cycles,
             s.stale_sensor_cycles,
             s.late_tpdos,
             s.velocity_held,
-            s.faults
+            s.faults,
+            s.reconfigured
         );
         for (cycle, f) in self.fault_log() {
             eprintln!("mbfc servo: CAN: cycle {cycle}: {f}");
