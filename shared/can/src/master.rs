@@ -362,7 +362,10 @@ impl fmt::Display for CanFault {
             CanFault::Emergency { emcy, .. } => write!(f, "{emcy}"),
             CanFault::HeartbeatLost { node } => write!(f, "{node}: heartbeat lost"),
             CanFault::UnexpectedBootUp { node } => {
-                write!(f, "{node}: unexpected boot-up (it rebooted and lost its configuration)")
+                write!(
+                    f,
+                    "{node}: unexpected boot-up (it rebooted and lost its configuration)"
+                )
             }
             CanFault::NotOperational { node, state } => {
                 write!(f, "{node}: NMT state {state}, expected operational")
