@@ -295,7 +295,7 @@ pub enum CanFault {
     /// The drive entered Fault reaction active / Fault.
     DriveFault { node: NodeId, statusword: u16 },
     /// Configuring a rebooted node again failed; it stays unconfigured
-    /// (restart the servo).
+    /// until the next fault reset tries again.
     ReconfigureFailed { node: NodeId, error: SdoError },
     /// Bus-off.
     BusOff { bus: BusName },
@@ -616,6 +616,8 @@ struct Axis {
     booted: bool,
     /// Rebooted unasked: to be configured again in the cyclic exchange.
     needs_config: bool,
+    /// That configuration failed: tried again on the next fault reset.
+    config_failed: bool,
     cw: u16,
     target: i16,
 }
@@ -630,6 +632,7 @@ struct Sensor {
     miss_reported: bool,
     booted: bool,
     needs_config: bool,
+    config_failed: bool,
 }
 
 /// The CANopen master. See the [module docs](self).
@@ -720,6 +723,7 @@ impl CanopenMaster {
                 miss_reported: false,
                 booted: false,
                 needs_config: false,
+                config_failed: false,
             });
         }
         let mut axes = [None; MAX_AXES];
@@ -752,6 +756,7 @@ impl CanopenMaster {
                 fault_reported: false,
                 booted: false,
                 needs_config: false,
+                config_failed: false,
                 cw: 0,
                 target: 0,
             });
@@ -850,11 +855,20 @@ impl CanopenMaster {
 
     /// Fault reset on every axis that is in Fault (reaction); those axes end
     /// in Switch on disabled and need [`enable`](Self::enable) again. Axes
-    /// without a fault keep their goal.
+    /// without a fault keep their goal. A rebooted node whose configuration
+    /// failed is configured again.
     pub fn fault_reset(&mut self) {
         for a in self.axes_mut() {
             if DriveState::decode(a.statusword).is_some_and(|s| s.is_fault()) {
                 a.seq.set_goal(Goal::FaultReset);
+            }
+            if std::mem::take(&mut a.config_failed) {
+                a.needs_config = true;
+            }
+        }
+        for s in self.sensors_mut() {
+            if std::mem::take(&mut s.config_failed) {
+                s.needs_config = true;
             }
         }
     }
@@ -1012,12 +1026,14 @@ impl CanopenMaster {
         for a in self.axes_mut() {
             a.booted = false;
             a.needs_config = false;
+            a.config_failed = false;
             a.hb.disarm();
             a.seq = Sequencer::new();
         }
         for s in self.sensors_mut() {
             s.booted = false;
             s.needs_config = false;
+            s.config_failed = false;
             s.hb.disarm();
         }
         let reset = match self.reset {
@@ -1519,6 +1535,11 @@ impl CanopenMaster {
         if let Some(error) = r.failed {
             res.faults.push(CanFault::ReconfigureFailed { node, error });
             self.reconfig = None;
+            if let Some(a) = self.axis_by_node(node) {
+                a.config_failed = true;
+            } else if let Some(s) = self.sensor_by_node(node) {
+                s.config_failed = true;
+            }
             return;
         }
         if !r.client.is_busy() && r.next >= r.plan.len() {

@@ -487,7 +487,7 @@ fn a_rebooted_drive_is_configured_again_in_the_exchange_and_enables() {
 }
 
 #[test]
-fn a_drive_that_refuses_its_configuration_after_a_reboot_is_reported() {
+fn a_failed_configuration_after_a_reboot_is_reported_and_tried_again_on_fault_reset() {
     let mut r = started_rig(|_| {});
     enable(&mut r);
     r.drive.with(|d, out| d.reboot(MonoTime::now(), out));
@@ -504,6 +504,19 @@ fn a_drive_that_refuses_its_configuration_after_a_reboot_is_reported() {
     assert_eq!(failed.node(), Some(node(1)));
     assert!(failed.to_string().contains("timed out"), "{failed}");
     assert!(!r.master.is_reconfiguring());
+    // Not again by itself: the operator's fault reset tries again.
+    for _ in 0..50 {
+        one_cycle(&mut r.master, &mut r.bus, &[0.0; MAX_AXES]);
+        assert!(!r.master.is_reconfiguring());
+    }
+    r.drive.with(|d, _| d.set_sdo_silent(false));
+    r.master.fault_reset();
+    assert!(r.master.is_reconfiguring());
+    let (faults, _) = run_until(&mut r.master, &mut r.bus, &[0.0; MAX_AXES], 1000, |c, _| {
+        c.reconfigured == Some(node(1))
+    });
+    assert!(faults.is_empty(), "{faults:?}");
+    enable(&mut r);
 }
 
 #[test]
