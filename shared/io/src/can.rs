@@ -413,7 +413,6 @@ impl CanRobotIo {
         let start = std::time::Instant::now();
         let mut next = start;
         let mut reset_tried = false;
-        let mut resetting = false;
         loop {
             let now = MonoTime::now();
             let r = self
@@ -429,17 +428,10 @@ impl CanRobotIo {
                     eprintln!("mbfc servo: CAN start-up: {f}: found in Fault, reset once");
                 }
                 reset_tried = true;
-                resetting = true;
                 self.master.fault_reset();
-            } else if resetting
-                && r.axes()
-                    .iter()
-                    .all(|a| a.state.is_some_and(|s| !s.is_fault()))
-            {
-                resetting = false;
-                self.master.enable();
             }
             self.absorb(&r);
+            self.enable_reset_axes();
             let c = self.master.end_cycle(&mut self.bus, &[0.0; MAX_AXES]);
             if let Some(f) = c.fault {
                 return Err(CanIoError::Fault(f));
@@ -477,6 +469,18 @@ impl CanRobotIo {
             next += period;
             if let Some(d) = next.checked_duration_since(std::time::Instant::now()) {
                 std::thread::sleep(d);
+            }
+        }
+    }
+
+    /// A fault reset ends with the axis' goal Disabled: enable each such
+    /// axis again once it is out of Fault.
+    fn enable_reset_axes(&mut self) {
+        for i in 0..JOINTS {
+            if self.master.goal(i) == Some(Goal::Disabled)
+                && !self.states[i].is_some_and(|s| s.is_fault())
+            {
+                self.master.set_goal(i, Goal::Enabled);
             }
         }
     }
@@ -595,19 +599,11 @@ impl CanRobotIo {
             }
             Phase::Off => {}
             Phase::Recovering { until } => {
-                let mut all_enabled = true;
-                for i in 0..JOINTS {
-                    let state = self.states[i];
-                    if state != Some(DriveState::OperationEnabled) {
-                        all_enabled = false;
-                    }
-                    // A fault reset ends with the goal Disabled: enable again.
-                    if self.master.goal(i) == Some(Goal::Disabled)
-                        && !state.is_some_and(|s| s.is_fault())
-                    {
-                        self.master.set_goal(i, Goal::Enabled);
-                    }
-                }
+                let all_enabled = self
+                    .states
+                    .iter()
+                    .all(|s| *s == Some(DriveState::OperationEnabled));
+                self.enable_reset_axes();
                 // A rebooted drive still being configured is not late yet.
                 if all_enabled || (self.cycle >= until && !self.master.is_reconfiguring()) {
                     self.master.rearm(now);
