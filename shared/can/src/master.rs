@@ -614,10 +614,7 @@ struct Axis {
     miss_reported: bool,
     fault_reported: bool,
     booted: bool,
-    /// Rebooted unasked: to be configured again in the cyclic exchange.
-    needs_config: bool,
-    /// That configuration failed: tried again on the next fault reset.
-    config_failed: bool,
+    config: ConfigState,
     cw: u16,
     target: i16,
 }
@@ -631,8 +628,28 @@ struct Sensor {
     missed: u16,
     miss_reported: bool,
     booted: bool,
-    needs_config: bool,
-    config_failed: bool,
+    config: ConfigState,
+}
+
+/// Where a node stands with its configuration after a reboot nobody asked for.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+enum ConfigState {
+    /// Configured (by the start-up, or again after its reboot).
+    Done,
+    /// Rebooted unasked: to be configured again in the cyclic exchange.
+    Pending,
+    /// Being configured again now (the master's `reconfig`).
+    Running,
+    /// That configuration failed: tried again on the next fault reset.
+    Failed,
+}
+
+impl ConfigState {
+    /// Rebooted and not configured yet: its NMT state and heartbeat are not
+    /// faults of their own meanwhile.
+    fn in_progress(self) -> bool {
+        matches!(self, ConfigState::Pending | ConfigState::Running)
+    }
 }
 
 /// The CANopen master. See the [module docs](self).
@@ -722,8 +739,7 @@ impl CanopenMaster {
                 missed: 0,
                 miss_reported: false,
                 booted: false,
-                needs_config: false,
-                config_failed: false,
+                config: ConfigState::Done,
             });
         }
         let mut axes = [None; MAX_AXES];
@@ -755,8 +771,7 @@ impl CanopenMaster {
                 miss_reported: false,
                 fault_reported: false,
                 booted: false,
-                needs_config: false,
-                config_failed: false,
+                config: ConfigState::Done,
                 cw: 0,
                 target: 0,
             });
@@ -862,13 +877,13 @@ impl CanopenMaster {
             if DriveState::decode(a.statusword).is_some_and(|s| s.is_fault()) {
                 a.seq.set_goal(Goal::FaultReset);
             }
-            if std::mem::take(&mut a.config_failed) {
-                a.needs_config = true;
+            if a.config == ConfigState::Failed {
+                a.config = ConfigState::Pending;
             }
         }
         for s in self.sensors_mut() {
-            if std::mem::take(&mut s.config_failed) {
-                s.needs_config = true;
+            if s.config == ConfigState::Failed {
+                s.config = ConfigState::Pending;
             }
         }
     }
@@ -1025,15 +1040,13 @@ impl CanopenMaster {
         self.reconfig = None;
         for a in self.axes_mut() {
             a.booted = false;
-            a.needs_config = false;
-            a.config_failed = false;
+            a.config = ConfigState::Done;
             a.hb.disarm();
             a.seq = Sequencer::new();
         }
         for s in self.sensors_mut() {
             s.booted = false;
-            s.needs_config = false;
-            s.config_failed = false;
+            s.config = ConfigState::Done;
             s.hb.disarm();
         }
         let reset = match self.reset {
@@ -1314,8 +1327,6 @@ impl CanopenMaster {
         // 4. Bookkeeping and faults.
         self.check_reconfig(bus, now, &mut res);
         let miss_limit = self.miss_limit;
-        // A rebooted node has no heartbeat until it is configured again.
-        let in_config = self.reconfig.map(|r| r.client.node());
         for i in 0..self.n {
             let Some(a) = self.axes[i].as_mut() else {
                 continue;
@@ -1334,9 +1345,9 @@ impl CanopenMaster {
                     });
                 }
             }
+            // A rebooted node has no heartbeat until it is configured again.
             if let Some(HeartbeatEvent::Lost) = a.hb.poll(now)
-                && !a.needs_config
-                && in_config != Some(a.cfg.node)
+                && !a.config.in_progress()
             {
                 res.faults
                     .push(CanFault::HeartbeatLost { node: a.cfg.node });
@@ -1386,8 +1397,7 @@ impl CanopenMaster {
                 }
             }
             if let Some(HeartbeatEvent::Lost) = s.hb.poll(now)
-                && !s.needs_config
-                && in_config != Some(s.cfg.node)
+                && !s.config.in_progress()
             {
                 res.faults
                     .push(CanFault::HeartbeatLost { node: s.cfg.node });
@@ -1435,13 +1445,11 @@ impl CanopenMaster {
     }
 
     fn mark_for_config(&mut self, node: NodeId) {
+        self.set_config(node, ConfigState::Pending);
         if let Some(a) = self.axis_by_node(node) {
-            a.needs_config = true;
             // Its state before the reboot is gone: no torque, and the
             // enable sequence starts from its new statusword.
             a.statusword = 0;
-        } else if let Some(s) = self.sensor_by_node(node) {
-            s.needs_config = true;
         }
         // A node that reboots in the middle of its configuration starts over.
         if self.reconfig.is_some_and(|r| r.client.node() == node) {
@@ -1449,50 +1457,51 @@ impl CanopenMaster {
         }
     }
 
-    /// Whether `node` rebooted and is not configured yet: its NMT state
-    /// and heartbeat are not faults of their own meanwhile.
+    /// Every node's configuration state, with its id.
+    fn config_states(&self) -> impl Iterator<Item = (NodeId, ConfigState)> + '_ {
+        let axes = self.axes.iter().flatten().map(|a| (a.cfg.node, a.config));
+        axes.chain(
+            self.sensors
+                .iter()
+                .flatten()
+                .map(|s| (s.cfg.node, s.config)),
+        )
+    }
+
+    /// Whether `node` rebooted and is not configured yet.
     fn configuring(&self, node: NodeId) -> bool {
-        self.reconfig.is_some_and(|r| r.client.node() == node)
-            || self
-                .axes
-                .iter()
-                .flatten()
-                .any(|a| a.cfg.node == node && a.needs_config)
-            || self
-                .sensors
-                .iter()
-                .flatten()
-                .any(|s| s.cfg.node == node && s.needs_config)
+        self.config_states()
+            .any(|(n, c)| n == node && c.in_progress())
     }
 
     /// True while a rebooted node is being configured again.
     pub fn is_reconfiguring(&self) -> bool {
-        self.reconfig.is_some()
-            || self.axes.iter().flatten().any(|a| a.needs_config)
-            || self.sensors.iter().flatten().any(|s| s.needs_config)
+        self.config_states().any(|(_, c)| c.in_progress())
     }
 
     /// Sends the next SDO of a rebooted node's configuration, or its NMT
     /// start once the plan is through; picks the next rebooted node.
     fn advance_reconfig(&mut self, bus: &mut impl CanBus) -> Result<(), CanError> {
         if self.reconfig.is_none() {
-            let axis = (0..self.n).find(|&i| self.axes[i].is_some_and(|a| a.needs_config));
+            let pending = |c: ConfigState| c == ConfigState::Pending;
+            let axis = (0..self.n).find(|&i| self.axes[i].is_some_and(|a| pending(a.config)));
             let sensor =
-                (0..self.n_sensors).find(|&i| self.sensors[i].is_some_and(|s| s.needs_config));
+                (0..self.n_sensors).find(|&i| self.sensors[i].is_some_and(|s| pending(s.config)));
             let (node, plan) = match (axis, sensor) {
                 (Some(i), _) => {
+                    let plan = self.startup_plan(i).expect("axis");
                     let a = self.axes[i].as_mut().expect("axis");
-                    a.needs_config = false;
-                    (a.cfg.node, self.startup_plan(i))
+                    a.config = ConfigState::Running;
+                    (a.cfg.node, plan)
                 }
                 (None, Some(i)) => {
+                    let plan = self.sensor_startup_plan(i).expect("sensor");
                     let s = self.sensors[i].as_mut().expect("sensor");
-                    s.needs_config = false;
-                    (s.cfg.node, self.sensor_startup_plan(i))
+                    s.config = ConfigState::Running;
+                    (s.cfg.node, plan)
                 }
                 (None, None) => return Ok(()),
             };
-            let Some(plan) = plan else { return Ok(()) };
             self.reconfig = Some(Reconfigure {
                 client: SdoClient::new(node, self.sdo_timeout),
                 plan,
@@ -1535,15 +1544,12 @@ impl CanopenMaster {
         if let Some(error) = r.failed {
             res.faults.push(CanFault::ReconfigureFailed { node, error });
             self.reconfig = None;
-            if let Some(a) = self.axis_by_node(node) {
-                a.config_failed = true;
-            } else if let Some(s) = self.sensor_by_node(node) {
-                s.config_failed = true;
-            }
+            self.set_config(node, ConfigState::Failed);
             return;
         }
         if !r.client.is_busy() && r.next >= r.plan.len() {
             self.reconfig = None;
+            self.set_config(node, ConfigState::Done);
             if let Err(e) = bus.send(&NmtCommand::Start.frame(Some(node))) {
                 res.faults.push(CanFault::from_can_error(&e));
                 return;
@@ -1560,6 +1566,14 @@ impl CanopenMaster {
                 s.miss_reported = false;
             }
             res.reconfigured = Some(node);
+        }
+    }
+
+    fn set_config(&mut self, node: NodeId, state: ConfigState) {
+        if let Some(a) = self.axis_by_node(node) {
+            a.config = state;
+        } else if let Some(s) = self.sensor_by_node(node) {
+            s.config = state;
         }
     }
 

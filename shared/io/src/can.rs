@@ -302,6 +302,7 @@ pub struct CanRobotIo {
     wait_ns: u64,
     velocity_feedback: bool,
     safe_stop_cycles: u64,
+    enable_grace_cycles: u64,
     cycle: u64,
     q: Vector2<f64>,
     qd: Vector2<f64>,
@@ -371,6 +372,7 @@ impl CanRobotIo {
             wait_ns: u64::from(c.can.tpdo_wait_us) * 1000,
             velocity_feedback: c.can.feedback == mbfc_config::CanFeedback::Velocity,
             safe_stop_cycles: cycles_of(c.servo.safe_stop_ms, period_s),
+            enable_grace_cycles: cycles_of(ENABLE_GRACE_MS as f64, period_s),
             cycle: 0,
             q: Vector2::zeros(),
             qd: Vector2::zeros(),
@@ -423,7 +425,7 @@ impl CanRobotIo {
             if let Some(f) = r.faults.iter().find(|f| !resettable(f)) {
                 return Err(CanIoError::Fault(*f));
             }
-            if r.faults.iter().next().is_some() {
+            if !r.faults.is_empty() {
                 for f in r.faults.iter() {
                     eprintln!("mbfc servo: CAN start-up: {f}: found in Fault, reset once");
                 }
@@ -577,8 +579,9 @@ impl CanRobotIo {
                         Some(s) if s.is_fault() => {}
                         _ => {
                             self.not_enabled[i] += 1;
-                            let grace = cycles_of(ENABLE_GRACE_MS as f64, self.period_s);
-                            if self.not_enabled[i] > grace && !self.enable_reported[i] {
+                            if self.not_enabled[i] > self.enable_grace_cycles
+                                && !self.enable_reported[i]
+                            {
                                 self.enable_reported[i] = true;
                                 if let Some(node) = self.master.node(i) {
                                     self.push_io_fault(IoFault::DriveFault {
