@@ -29,19 +29,25 @@ const ALIVE_NAMES: [(u8, &str); 3] = [
     (alive::LOGGER, "logger"),
 ];
 
-/// The names of the bits set, into a fixed buffer (no allocation per message).
-fn bit_names<'a, const N: usize>(
-    table: impl Iterator<Item = (bool, &'a str)>,
-    buf: &mut [&'a str; N],
-) -> usize {
+/// The field `name`: the names in `table` of the bits set in `bits`, through a
+/// fixed buffer (no allocation per message).
+fn bit_names<V: Visitor, B: Copy + Into<u32>, const N: usize>(
+    v: &mut V,
+    name: &'static str,
+    doc: &'static str,
+    table: &[(B, &'static str); N],
+    bits: B,
+) {
+    let bits: u32 = bits.into();
+    let mut buf = [""; N];
     let mut n = 0;
-    for (set, name) in table {
-        if set && n < N {
-            buf[n] = name;
+    for &(bit, bit_name) in table {
+        if bits & bit.into() != 0 {
+            buf[n] = bit_name;
             n += 1;
         }
     }
-    n
+    v.texts(name, doc, &buf[..n]);
 }
 
 pub fn mode_name(code: u8) -> &'static str {
@@ -64,6 +70,27 @@ fn header<V: Visitor>(v: &mut V, seq: u64, t_ns: u64) {
     v.uint("seq", SEQ_DOC, seq);
     v.uint("t_ns", T_NS_DOC, t_ns);
     v.stamp("timestamp", STAMP_DOC, t_ns);
+}
+
+/// The fields of [`ModeCommand`] and [`OperatorCommand`] (the same request).
+fn mode_request<V: Visitor>(v: &mut V, seq: u64, t_ns: u64, request: u8, controller: u8) {
+    header(v, seq, t_ns);
+    v.uint(
+        "request",
+        "ModeRequest: 1 enable, 2 disable, 3 safe-stop, 4 reset-fault, 5 select-controller.",
+        request as u64,
+    );
+    v.text("request_name", "request by name.", request_name(request));
+    v.uint(
+        "controller",
+        "Controller index for select-controller: 0 matched, 1 point-mass, 2 p1, 3 p2.",
+        controller as u64,
+    );
+    v.text(
+        "controller_name",
+        "controller by name.",
+        controller_name(controller),
+    );
 }
 
 fn percentiles<V: Visitor>(v: &mut V, name: &'static str, doc: &'static str, p: &Percentiles) {
@@ -119,26 +146,24 @@ impl LogRecord for ServoState {
             "Fault bits, latched until reset (names in fault_names).",
             self.faults as u64,
         );
-        let mut names = [""; fault::NAMES.len()];
-        let n = bit_names(
-            fault::NAMES.iter().map(|(b, s)| (self.faults & b != 0, *s)),
-            &mut names,
+        bit_names(
+            v,
+            "fault_names",
+            "Names of the fault bits set.",
+            &fault::NAMES,
+            self.faults,
         );
-        v.texts("fault_names", "Names of the fault bits set.", &names[..n]);
         v.uint(
             "flags",
             "Condition bits (names in flag_names).",
             self.flags as u64,
         );
-        let mut names = [""; FLAG_NAMES.len()];
-        let n = bit_names(
-            FLAG_NAMES.iter().map(|(b, s)| (self.flags & b != 0, *s)),
-            &mut names,
-        );
-        v.texts(
+        bit_names(
+            v,
             "flag_names",
             "Names of the condition bits set.",
-            &names[..n],
+            &FLAG_NAMES,
+            self.flags,
         );
         v.uint(
             "mode",
@@ -313,27 +338,7 @@ impl LogRecord for ModeCommand {
     const DOC: &'static str = "What the supervisor asks of the servo.";
 
     fn visit<V: Visitor>(&self, v: &mut V) {
-        header(v, self.seq, self.t_ns);
-        v.uint(
-            "request",
-            "ModeRequest: 1 enable, 2 disable, 3 safe-stop, 4 reset-fault, 5 select-controller.",
-            self.request as u64,
-        );
-        v.text(
-            "request_name",
-            "request by name.",
-            request_name(self.request),
-        );
-        v.uint(
-            "controller",
-            "Controller index for select-controller: 0 matched, 1 point-mass, 2 p1, 3 p2.",
-            self.controller as u64,
-        );
-        v.text(
-            "controller_name",
-            "controller by name.",
-            controller_name(self.controller),
-        );
+        mode_request(v, self.seq, self.t_ns, self.request, self.controller);
     }
 
     fn template() -> Self {
@@ -347,27 +352,7 @@ impl LogRecord for OperatorCommand {
         the supervisor decides and passes it on to the servo as a ModeCommand.";
 
     fn visit<V: Visitor>(&self, v: &mut V) {
-        header(v, self.seq, self.t_ns);
-        v.uint(
-            "request",
-            "ModeRequest: 1 enable, 2 disable, 3 safe-stop, 4 reset-fault, 5 select-controller.",
-            self.request as u64,
-        );
-        v.text(
-            "request_name",
-            "request by name.",
-            request_name(self.request),
-        );
-        v.uint(
-            "controller",
-            "Controller index for select-controller: 0 matched, 1 point-mass, 2 p1, 3 p2.",
-            self.controller as u64,
-        );
-        v.text(
-            "controller_name",
-            "controller by name.",
-            controller_name(self.controller),
-        );
+        mode_request(v, self.seq, self.t_ns, self.request, self.controller);
     }
 
     fn template() -> Self {
@@ -398,15 +383,12 @@ impl LogRecord for SupervisorStatus {
             "Liveness bits: 1 servo, 2 master, 4 logger (names in alive_names).",
             self.alive as u64,
         );
-        let mut names = [""; ALIVE_NAMES.len()];
-        let n = bit_names(
-            ALIVE_NAMES.iter().map(|(b, s)| (self.alive & b != 0, *s)),
-            &mut names,
-        );
-        v.texts(
+        bit_names(
+            v,
             "alive_names",
             "Names of the processes seen alive.",
-            &names[..n],
+            &ALIVE_NAMES,
+            self.alive,
         );
         v.uint(
             "reason_len",

@@ -9,6 +9,22 @@ use std::path::Path;
 const FD_COLOR: mbfc_plot::Rgb = PALETTE[0];
 const FE_COLOR: mbfc_plot::Rgb = PALETTE[1];
 
+/// The wall surface as a segment, drawn across the region the paths use
+/// (none when the wall is off).
+pub fn wall_obstacles(config: &Config) -> Vec<mbfc_plot::Segment> {
+    let mut obstacles = Vec::new();
+    if config.wall.enabled {
+        let p = config.wall.point;
+        let along = [-config.wall.normal[1], config.wall.normal[0]];
+        let half = 0.12;
+        obstacles.push((
+            (p[0] - along[0] * half, p[1] - along[1] * half),
+            (p[0] + along[0] * half, p[1] + along[1] * half),
+        ));
+    }
+    obstacles
+}
+
 /// Fd and Fe along the push direction (the paper's "negative x-direction").
 pub fn force_panel(title: &str, samples: &[TraceSample], wall: &WallGeometry) -> Panel {
     let along = |f: &[f64; 2]| -(f[0] * wall.normal.x + f[1] * wall.normal.y);
@@ -77,17 +93,7 @@ pub fn fig7(path: &Path, traces: &[Trace], config: &Config) -> Result<(), PlotEr
             }
         })
         .collect();
-    let mut obstacles = Vec::new();
-    if config.wall.enabled {
-        // The wall surface, drawn across the region the paths use.
-        let p = config.wall.point;
-        let along = [-config.wall.normal[1], config.wall.normal[0]];
-        let half = 0.12;
-        obstacles.push((
-            (p[0] - along[0] * half, p[1] - along[1] * half),
-            (p[0] + along[0] * half, p[1] + along[1] * half),
-        ));
-    }
+    let obstacles = wall_obstacles(config);
     mbfc_plot::xy_paths(
         path,
         "Unit-force push: end-effector paths",

@@ -3,11 +3,12 @@
 //! histograms, the supervisor's state over time — and, on request, one CSV
 //! per topic.
 
-use crate::figures::{controller_title, force_panel};
+use crate::figures::{controller_title, force_panel, wall_obstacles};
 use crate::log::{self, RunLog, StateRow};
-use mbfc_config::{Config, ControllerKind};
+use mbfc_config::Config;
+use mbfc_logger::records::{controller_name, mode_name, state_name};
 use mbfc_plot::{Bucket, PALETTE, Series};
-use mbfc_protocol::{ServoMode, SystemState, fault};
+use mbfc_protocol::{ServoMode, fault};
 use mbfc_scenario::{TraceSample, TrackingFigures, WallGeometry};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -183,10 +184,6 @@ fn sci(v: f64) -> String {
     } else {
         "—".to_string()
     }
-}
-
-fn mode_name(code: u8) -> &'static str {
-    ServoMode::from_u8(code).map_or("unknown", ServoMode::name)
 }
 
 const STATE_NAMES: [&str; 5] = ["Init", "Standby", "Enabled", "Fault", "SafeStop"];
@@ -376,8 +373,7 @@ pub fn write_report(
     let rel = |t: u64| (t as f64 - t0 as f64) / 1e9;
     let _ = writeln!(md, "\n## Force tracking\n");
     if let Some(last) = cycles(&log.states).last() {
-        let kind = ControllerKind::from_code(last.controller);
-        let cname = kind.map_or("unknown", ControllerKind::name);
+        let cname = controller_name(last.controller);
         let controllers: std::collections::BTreeSet<u8> =
             log.states.iter().map(|s| s.controller).collect();
         let energy_min = tracked
@@ -448,16 +444,7 @@ pub fn write_report(
         }) {
             md.push_str(&img);
         }
-        let mut obstacles = Vec::new();
-        if config.wall.enabled {
-            let p = config.wall.point;
-            let along = [-config.wall.normal[1], config.wall.normal[0]];
-            let half = 0.12;
-            obstacles.push((
-                (p[0] - along[0] * half, p[1] - along[1] * half),
-                (p[0] + along[0] * half, p[1] + along[1] * half),
-            ));
-        }
+        let obstacles = wall_obstacles(config);
         let path = Series::new(
             "end effector",
             samples.iter().map(|s| (s.x[0], s.x[1])).collect(),
@@ -614,7 +601,7 @@ pub fn write_report(
         let _ = writeln!(md, "| t (s) | state | reason |");
         let _ = writeln!(md, "|---:|---|---|");
         for c in log.status_changes.iter().take(MAX_ROWS) {
-            let name = SystemState::from_u8(c.state).map_or("unknown", SystemState::name);
+            let name = state_name(c.state);
             let reason = if c.reason.is_empty() {
                 "—".to_string()
             } else {
