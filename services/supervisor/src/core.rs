@@ -43,12 +43,10 @@ pub struct SupervisorCore {
     transitions: Vec<Transition>,
 
     observer: PassivityObserver<2, 2>,
-    servo_seen: bool,
     servo_alive: bool,
     servo_lost_since: Option<u64>,
     last_state_ns: u64,
-    servo_mode: Option<ServoMode>,
-    servo_controller: u8,
+    /// The newest ServoState; `None` until the servo was first seen.
     last_state: Option<ServoState>,
     enable_sent_ns: Option<u64>,
 
@@ -68,12 +66,9 @@ impl SupervisorCore {
             reason: "waiting for the servo".to_string(),
             transitions: Vec::new(),
             observer: PassivityObserver::new(config.control.period_s, [fd_align, fe_align]),
-            servo_seen: false,
             servo_alive: false,
             servo_lost_since: None,
             last_state_ns: 0,
-            servo_mode: None,
-            servo_controller: config.control.controller.code(),
             last_state: None,
             enable_sent_ns: None,
             master_alive: false,
@@ -162,12 +157,7 @@ impl SupervisorCore {
         self.servo_alive = true;
         let was_lost = self.servo_lost_since.take().is_some();
         let mode = ServoMode::from_u8(st.mode);
-        self.servo_mode = mode;
-        self.servo_controller = st.controller;
         self.last_state = Some(*st);
-        if !self.servo_seen {
-            self.servo_seen = true;
-        }
         match (self.state, mode) {
             (_, Some(ServoMode::Off)) => {
                 self.go(SystemState::Init, now_ns, "the servo shut down");
@@ -278,7 +268,7 @@ impl SupervisorCore {
 
     /// The WaitSet saw no ServoState event within the deadline.
     pub fn on_servo_deadline_missed(&mut self, now_ns: u64) {
-        if self.servo_seen && self.servo_lost_since.is_none() {
+        if self.last_state.is_some() && self.servo_lost_since.is_none() {
             // Lost since the last state arrived.
             self.servo_lost_since = Some(self.last_state_ns.max(1));
         }
@@ -303,9 +293,11 @@ impl SupervisorCore {
                 actions.push(Action::new(ModeRequest::Disable));
             }
             (ModeRequest::SafeStop, _) => {
-                let mut a = Vec::new();
-                self.fault(now_ns, "safe stop by the operator".to_string(), &mut a);
-                actions.extend(a);
+                self.fault(
+                    now_ns,
+                    "safe stop by the operator".to_string(),
+                    &mut actions,
+                );
             }
             (ModeRequest::ResetFault, SystemState::Fault | SystemState::SafeStop) => {
                 actions.push(Action::new(ModeRequest::ResetFault));
@@ -368,16 +360,17 @@ impl SupervisorCore {
                 | (if self.logger_alive { alive::LOGGER } else { 0 }),
             ..SupervisorStatus::default()
         };
-        let reason = if self.servo_seen && !self.servo_alive && self.state != SystemState::Init {
-            format!("servo lost; {}", self.reason)
-        } else if self.state == SystemState::Enabled
-            && !self.master_alive
-            && self.last_force_ns.is_some()
-        {
-            format!("master lost; {}", self.reason)
-        } else {
-            self.reason.clone()
-        };
+        let reason =
+            if self.last_state.is_some() && !self.servo_alive && self.state != SystemState::Init {
+                format!("servo lost; {}", self.reason)
+            } else if self.state == SystemState::Enabled
+                && !self.master_alive
+                && self.last_force_ns.is_some()
+            {
+                format!("master lost; {}", self.reason)
+            } else {
+                self.reason.clone()
+            };
         s.set_reason(&reason);
         s
     }
