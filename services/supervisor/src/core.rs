@@ -266,14 +266,14 @@ impl SupervisorCore {
         }
     }
 
-    /// The WaitSet saw no ServoState event within the deadline.
-    pub fn on_servo_deadline_missed(&mut self, now_ns: u64) {
+    /// The WaitSet saw no ServoState event within the deadline. The next
+    /// [`tick`](Self::tick) judges the loss, and its actions are sent.
+    pub fn on_servo_deadline_missed(&mut self) {
         if self.last_state.is_some() && self.servo_lost_since.is_none() {
             // Lost since the last state arrived.
             self.servo_lost_since = Some(self.last_state_ns.max(1));
         }
         self.servo_alive = false;
-        self.tick(now_ns);
     }
 
     pub fn on_operator(&mut self, cmd: &OperatorCommand, now_ns: u64) -> Vec<Action> {

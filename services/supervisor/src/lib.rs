@@ -220,7 +220,7 @@ pub fn run(config: &Config, tui: bool, stop: &AtomicBool) -> Result<(), String> 
             view.timing = Some(*t);
         }
         if servo_missed {
-            core.on_servo_deadline_missed(now);
+            core.on_servo_deadline_missed();
         }
         while let Ok(Some(cmd)) = ports.operator.receive() {
             let actions = core.on_operator(&cmd, now);
