@@ -151,6 +151,22 @@ fn run_for(h: &mut Harness, fd: [f64; 2], ms: u64) -> Vec<ServoState> {
     })
 }
 
+/// Enable and wait for Enabled, then command `fd` for 500 ms: every state
+/// Enabled, and the arm moved more than 1 mm in -x.
+fn enable_and_move(h: &mut Harness, fd: [f64; 2], procs: &[&Process], what: &str) {
+    h.request(ModeRequest::Enable, 0);
+    let on = run_until(h, fd, Duration::from_secs(10), procs, enabled);
+    let x0 = on.last().unwrap().x;
+    let moving = run_for(h, fd, 500);
+    assert!(
+        moving.iter().all(enabled),
+        "{:?}",
+        moving.iter().find(|s| !enabled(s))
+    );
+    let x1 = moving.last().unwrap().x;
+    assert!(x0[0] - x1[0] > 1e-3, "{what}: {x0:?} -> {x1:?}");
+}
+
 fn timing_json(path: &Path) -> serde_json::Value {
     let text = std::fs::read_to_string(path).unwrap_or_else(|e| panic!("{}: {e}", path.display()));
     serde_json::from_str(&text).expect("timing JSON parses")
@@ -158,6 +174,10 @@ fn timing_json(path: &Path) -> serde_json::Value {
 
 fn enabled(s: &ServoState) -> bool {
     s.mode == ServoMode::Enabled as u8
+}
+
+fn standby_clean(s: &ServoState) -> bool {
+    s.mode == ServoMode::Standby as u8 && s.faults == 0
 }
 
 fn stopped(s: &ServoState) -> bool {
@@ -344,31 +364,8 @@ fn enable_run_emcy_fault_reset_and_enable_again_over_the_emulated_bus() {
     );
     assert_eq!(standby.last().unwrap().faults, 0);
     let settle = run_for(&mut h, [0.0, 0.0], 600);
-    assert!(
-        settle
-            .iter()
-            .all(|s| s.mode == ServoMode::Standby as u8 && s.faults == 0)
-    );
-    h.request(ModeRequest::Enable, 0);
-    let again = run_until(
-        &mut h,
-        [-1.0, 0.0],
-        Duration::from_secs(10),
-        &[&servo, &ds],
-        enabled,
-    );
-    let y0 = again.last().unwrap().x;
-    let moving = run_for(&mut h, [-1.0, 0.0], 500);
-    assert!(
-        moving.iter().all(enabled),
-        "{:?}",
-        moving.iter().find(|s| !enabled(s))
-    );
-    let y1 = moving.last().unwrap().x;
-    assert!(
-        y0[0] - y1[0] > 1e-3,
-        "the arm moves again: {y0:?} -> {y1:?}"
-    );
+    assert!(settle.iter().all(standby_clean));
+    enable_and_move(&mut h, [-1.0, 0.0], &[&servo, &ds], "the arm moves again");
 
     let log = stop(&mut servo);
     assert!(
@@ -726,27 +723,15 @@ fn a_rebooted_drive_is_configured_again_and_enables_after_a_reset() {
         [0.0, 0.0],
         Duration::from_secs(10),
         &[&servo, &ds],
-        |s| s.mode == ServoMode::Standby as u8 && s.faults == 0,
+        standby_clean,
     );
     let settle = run_for(&mut h, [0.0, 0.0], 600);
     assert!(
-        settle
-            .iter()
-            .all(|s| s.mode == ServoMode::Standby as u8 && s.faults == 0),
+        settle.iter().all(standby_clean),
         "{:?}",
         settle.iter().find(|s| s.faults != 0)
     );
-    h.request(ModeRequest::Enable, 0);
-    let on = run_until(&mut h, fd, Duration::from_secs(10), &[&servo, &ds], enabled);
-    let x0 = on.last().unwrap().x;
-    let moving = run_for(&mut h, fd, 500);
-    assert!(
-        moving.iter().all(enabled),
-        "{:?}",
-        moving.iter().find(|s| !enabled(s))
-    );
-    let x1 = moving.last().unwrap().x;
-    assert!(x0[0] - x1[0] > 1e-3, "the arm moves: {x0:?} -> {x1:?}");
+    enable_and_move(&mut h, fd, &[&servo, &ds], "the arm moves");
     let log = stop(&mut servo);
     assert!(log.contains("rebooted nodes configured again: 1"), "{log}");
     assert!(log.contains("node 2: unexpected boot-up"), "{log}");
@@ -801,20 +786,10 @@ fn servo_sigkill_turns_the_drives_off_and_a_new_servo_enables_again() {
         [0.0, 0.0],
         Duration::from_secs(10),
         &[&servo, &ds],
-        |s| s.mode == ServoMode::Standby as u8 && s.faults == 0,
+        standby_clean,
     );
     assert!(!standby.is_empty());
-    h.request(ModeRequest::Enable, 0);
-    let on = run_until(&mut h, fd, Duration::from_secs(10), &[&servo, &ds], enabled);
-    let x0 = on.last().unwrap().x;
-    let moving = run_for(&mut h, fd, 500);
-    assert!(
-        moving.iter().all(enabled),
-        "{:?}",
-        moving.iter().find(|s| !enabled(s))
-    );
-    let x1 = moving.last().unwrap().x;
-    assert!(x0[0] - x1[0] > 1e-3, "the arm moves: {x0:?} -> {x1:?}");
+    enable_and_move(&mut h, fd, &[&servo, &ds], "the arm moves");
     let log = stop(&mut servo);
     assert!(log.contains("found in Fault, reset once"), "{log}");
     stop(&mut ds);

@@ -101,9 +101,26 @@ fn wait_success(p: &mut Process, what: &str) {
     assert!(status.success(), "{what}: {status:?}\n{}", p.log_text());
 }
 
+/// After 300 ms, for the last samples to reach the logger.
 fn stop_logger(p: &mut Process) {
+    std::thread::sleep(Duration::from_millis(300));
     p.signal(libc::SIGTERM);
     wait_success(p, "the logger after SIGTERM");
+}
+
+fn servo_timing(dir: &Path) -> Value {
+    let text = std::fs::read_to_string(dir.join("servo-timing.json")).expect("servo timing JSON");
+    serde_json::from_str(&text).unwrap()
+}
+
+/// The `/servo/state` entries of an mcap_check report's gaps.
+fn state_gaps(c: &Value) -> Vec<&Value> {
+    c["gaps"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|g| g["topic"] == "/servo/state")
+        .collect()
 }
 
 fn summary_file(mcap: &Path) -> Value {
@@ -186,7 +203,6 @@ fn every_servo_seq_is_logged_once_and_every_message_fits_its_schema() {
         n_threads += 1;
     }
     assert!(n_threads >= 2, "a drain and a writer thread");
-    std::thread::sleep(Duration::from_millis(300));
     stop_logger(&mut log);
 
     let c = mcap_check(&mcap, &["/servo/state", "/supervisor/status"]);
@@ -215,10 +231,7 @@ fn every_servo_seq_is_logged_once_and_every_message_fits_its_schema() {
     );
     assert_contiguous(&states, "/servo/state");
     assert!(states.len() > 3000, "{} states in 4 s", states.len());
-    let timing: Value = serde_json::from_str(
-        &std::fs::read_to_string(dir.join("servo-timing.json")).expect("servo timing JSON"),
-    )
-    .unwrap();
+    let timing = servo_timing(&dir);
     assert!(
         states.len() as u64 >= timing["cycles"].as_u64().unwrap(),
         "{} states logged, the servo ran {} cycles",
@@ -410,7 +423,6 @@ fn a_logger_stopped_for_200_ms_loses_nothing() {
         std::thread::sleep(Duration::from_millis(800));
     }
     wait_success(&mut s, "the servo");
-    std::thread::sleep(Duration::from_millis(300));
     stop_logger(&mut log);
 
     let c = mcap_check(&mcap, &["/servo/state"]);
@@ -440,17 +452,13 @@ fn a_stop_longer_than_the_buffer_is_recorded_as_a_gap_of_the_right_size() {
     let during = h.run_for(2000, |_, _| {});
     log.signal(libc::SIGCONT);
     wait_success(&mut s, "the servo");
-    std::thread::sleep(Duration::from_millis(300));
     stop_logger(&mut log);
 
     // The stopped logger never held the servo back.
     let during: Vec<u64> = during.iter().map(|st| st.seq).collect();
     assert!(during.len() > 1500, "{} states in 2 s", during.len());
     assert_contiguous(&during, "the servo while its logger was stopped");
-    let timing: Value = serde_json::from_str(
-        &std::fs::read_to_string(dir.join("servo-timing.json")).expect("servo timing JSON"),
-    )
-    .unwrap();
+    let timing = servo_timing(&dir);
     assert_eq!(timing["publish_errors"], 0, "{timing}");
 
     let c = mcap_check(&mcap, &["/servo/state"]);
@@ -466,12 +474,7 @@ fn a_stop_longer_than_the_buffer_is_recorded_as_a_gap_of_the_right_size() {
         absent.len()
     );
 
-    let gaps: Vec<&Value> = c["gaps"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .filter(|g| g["topic"] == "/servo/state")
-        .collect();
+    let gaps = state_gaps(&c);
     assert!(!gaps.is_empty(), "no gap recorded: {}", c["gaps"]);
     let mut recorded = 0;
     for g in &gaps {
@@ -509,7 +512,6 @@ fn a_restarted_servo_is_a_restart_not_a_gap() {
     wait_success(&mut a, "the first servo");
     let mut b = servo(&d, &dir, "servo-b", 1.5);
     wait_success(&mut b, "the second servo");
-    std::thread::sleep(Duration::from_millis(300));
     stop_logger(&mut log);
 
     let c = mcap_check(&mcap, &["/servo/state"]);
@@ -523,12 +525,7 @@ fn a_restarted_servo_is_a_restart_not_a_gap() {
     assert_eq!(states[restart], 0);
     assert_contiguous(&states[..restart], "the first servo");
     assert_contiguous(&states[restart..], "the second servo");
-    let gaps: Vec<&Value> = c["gaps"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .filter(|g| g["topic"] == "/servo/state")
-        .collect();
+    let gaps = state_gaps(&c);
     assert_eq!(gaps.len(), 1, "{gaps:?}");
     assert_eq!(gaps[0]["kind"], "restart");
     assert_eq!(gaps[0]["missing"], 0);
