@@ -232,11 +232,11 @@ fn read_log(path: &Path) -> Result<mbfc_report::log::RunLog, String> {
     mbfc_report::read_log(path).map_err(|e| e.to_string())
 }
 
-/// Energy audit of the states after `from_ns` (the simulator's D(t)).
-fn energy_min(states: &[ServoState], from_ns: u64) -> f64 {
+/// Energy audit of the states (the simulator's D(t)).
+fn energy_min<'a>(states: impl IntoIterator<Item = &'a ServoState>) -> f64 {
     states
-        .iter()
-        .filter(|s| s.t_ns >= from_ns && s.energy_j.is_finite())
+        .into_iter()
+        .filter(|s| s.energy_j.is_finite())
         .map(|s| s.energy_j)
         .fold(f64::INFINITY, f64::min)
 }
@@ -258,10 +258,8 @@ fn master_kill(config: &Config, dir: &Path) -> Result<CaseResult, String> {
         .unwrap_or(kill_ns);
     let after: Vec<&ServoState> = m.all_states.iter().filter(|s| s.t_ns > kill_ns).collect();
     let stale = after.iter().find(|s| s.flags & flag::COMMAND_STALE != 0);
-    let zero = after
-        .iter()
-        .position(|s| s.fd[0] == 0.0 && s.fd[1] == 0.0)
-        .map(|i| after[i]);
+    let zero_at = after.iter().position(|s| s.fd[0] == 0.0 && s.fd[1] == 0.0);
+    let zero = zero_at.map(|i| after[i]);
     let nominal = config.servo.command_stale_ms + config.servo.command_ramp_ms;
     let detection = stale.map(|s| ms_between(last_cmd, s.t_ns));
     j.check(
@@ -273,14 +271,14 @@ fn master_kill(config: &Config, dir: &Path) -> Result<CaseResult, String> {
         ramp_ms.is_some_and(|v| v <= 5.0 * nominal),
         format!("Fd reached zero {ramp_ms:?} ms after the last command (nominal {nominal} ms, allowed 5x)"),
     );
-    if let Some(i) = after.iter().position(|s| s.fd[0] == 0.0 && s.fd[1] == 0.0) {
+    if let Some(i) = zero_at {
         let rest_ok = after[i..].iter().all(|s| s.fd[0] == 0.0 && s.fd[1] == 0.0);
         j.check(
             rest_ok,
             "Fd came back after ramping to zero without a master",
         );
     }
-    let emin = energy_min(&m.all_states, 0);
+    let emin = energy_min(&m.all_states);
     j.check(
         emin >= -1e-3,
         format!("the loop generated energy: D min {emin:.2e} J"),
@@ -314,10 +312,7 @@ fn master_restart(config: &Config, dir: &Path) -> Result<CaseResult, String> {
     sys.watch(Duration::from_millis(500));
     let kill_ns = sys.kill("master", libc::SIGKILL)?;
     // The supervisor disables after the master has been lost for a while.
-    sys.wait_until("supervisor", |m| {
-        m.poll();
-        m.system_state() == Some(SystemState::Standby)
-    })?;
+    sys.wait_for_state(SystemState::Standby)?;
     let disabled_ns = mbfc_rt::now_ns();
     sys.start("master", &[])?;
     let restart_ns = mbfc_rt::now_ns();
@@ -581,17 +576,11 @@ fn servo_restart(config: &Config, dir: &Path) -> Result<CaseResult, String> {
     let mut sys = start(config, dir, false)?;
     sys.watch(Duration::from_millis(500));
     sys.kill("servo", libc::SIGKILL)?;
-    sys.wait_until("supervisor", |m| {
-        m.poll();
-        m.system_state() == Some(SystemState::Fault)
-    })?;
+    sys.wait_for_state(SystemState::Fault)?;
     // No cleanup by hand: the new servo and the supervisor deal with what the old one left.
     let restart_ns = mbfc_rt::now_ns();
     sys.start("servo", &[])?;
-    sys.wait_until("supervisor", |m| {
-        m.poll();
-        m.system_state() == Some(SystemState::Standby)
-    })?;
+    sys.wait_for_state(SystemState::Standby)?;
     let back_ms = ms_between(restart_ns, mbfc_rt::now_ns());
     sys.enable()?;
     sys.watch(Duration::from_millis(300));
@@ -818,10 +807,7 @@ fn nonpassive_model(config: &Config, dir: &Path) -> Result<CaseResult, String> {
     };
     let mut sys = start_with(&c, dir, &opts)?;
     let enabled_ns = mbfc_rt::now_ns();
-    let tripped = sys.wait_until("supervisor", |m| {
-        m.poll();
-        m.system_state() == Some(SystemState::SafeStop)
-    });
+    let tripped = sys.wait_for_state(SystemState::SafeStop);
     j.check(tripped.is_ok(), "the passivity observer never tripped");
     sys.watch(Duration::from_millis(200));
     let _ = finish(&mut sys, &mut j);
@@ -858,14 +844,7 @@ fn nonpassive_model(config: &Config, dir: &Path) -> Result<CaseResult, String> {
         }
         was_in = inside;
     }
-    let d_at_trip = energy_min(
-        &m.all_states
-            .iter()
-            .filter(|s| s.t_ns <= trip_ns)
-            .copied()
-            .collect::<Vec<_>>(),
-        0,
-    );
+    let d_at_trip = energy_min(m.all_states.iter().filter(|s| s.t_ns <= trip_ns));
     j.check(
         breaks <= 3,
         format!("{breaks} contact breaks before the trip: the limit cycle had grown"),

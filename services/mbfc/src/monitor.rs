@@ -24,16 +24,10 @@ pub struct Monitor {
     timing: Subscriber<ipc::Service, TimingReport, ()>,
     operator: Publisher<ipc::Service, OperatorCommand, ()>,
     operator_seq: u64,
-    /// States since the first enabled one.
-    trace: Vec<ServoState>,
-    states_seen: usize,
     missing: u64,
-    last_seq: Option<u64>,
-    forces_seen: usize,
-    last_status: Option<SupervisorStatus>,
     last_timing: Option<TimingReport>,
-    first_status_ns: Option<u64>,
-    enabled_at_ns: Option<u64>,
+    /// Index in `all_states` of the first enabled state.
+    enabled_from: Option<usize>,
     transitions: Vec<(f64, SystemState, SystemState, String)>,
     /// Every status, and every ForceCommand's publish time, for fault judgments.
     pub statuses: Vec<SupervisorStatus>,
@@ -86,15 +80,9 @@ impl Monitor {
             timing,
             operator,
             operator_seq: 0,
-            trace: Vec::with_capacity(16_384),
-            states_seen: 0,
             missing: 0,
-            last_seq: None,
-            forces_seen: 0,
-            last_status: None,
             last_timing: None,
-            first_status_ns: None,
-            enabled_at_ns: None,
+            enabled_from: None,
             transitions: Vec::new(),
             statuses: Vec::new(),
             force_times: Vec::new(),
@@ -106,25 +94,20 @@ impl Monitor {
     pub fn poll(&mut self) -> Counts {
         while let Ok(Some(s)) = self.states.receive() {
             let st = *s;
-            self.states_seen += 1;
-            if let Some(prev) = self.last_seq
+            if let Some(prev) = self.all_states.last().map(|p| p.seq)
                 && st.seq > prev + 1
             {
                 self.missing += st.seq - prev - 1;
             }
-            self.last_seq = Some(st.seq);
-            if self.enabled_at_ns.is_none() && st.mode == ServoMode::Enabled as u8 {
-                self.enabled_at_ns = Some(st.t_ns);
-            }
-            if self.enabled_at_ns.is_some() && st.mode != ServoMode::Off as u8 {
-                self.trace.push(st);
+            if self.enabled_from.is_none() && st.mode == ServoMode::Enabled as u8 {
+                self.enabled_from = Some(self.all_states.len());
             }
             self.all_states.push(st);
         }
         while let Ok(Some(s)) = self.status.receive() {
             let new = *s;
-            let t0 = *self.first_status_ns.get_or_insert(new.t_ns);
-            let prev = self.last_status.map(|p| p.state);
+            let t0 = self.statuses.first().map_or(new.t_ns, |f| f.t_ns);
+            let prev = self.statuses.last().map(|p| p.state);
             if prev != Some(new.state)
                 && let (Some(from), Some(to)) = (
                     prev.and_then(SystemState::from_u8)
@@ -140,28 +123,29 @@ impl Monitor {
                     new.reason().to_string(),
                 ));
             }
-            self.last_status = Some(new);
             self.statuses.push(new);
         }
         while let Ok(Some(f)) = self.forces.receive() {
-            self.forces_seen += 1;
             self.force_times.push(f.t_ns);
         }
         while let Ok(Some(t)) = self.timing.receive() {
             self.last_timing = Some(*t);
         }
         Counts {
-            states: self.states_seen,
-            force_commands: self.forces_seen,
+            states: self.all_states.len(),
+            force_commands: self.force_times.len(),
         }
     }
 
     pub fn system_state(&self) -> Option<SystemState> {
-        self.last_status.and_then(|s| SystemState::from_u8(s.state))
+        self.statuses
+            .last()
+            .and_then(|s| SystemState::from_u8(s.state))
     }
 
     pub fn reason(&self) -> String {
-        self.last_status
+        self.statuses
+            .last()
             .map(|s| s.reason().to_string())
             .unwrap_or_default()
     }
@@ -177,7 +161,7 @@ impl Monitor {
     }
 
     pub fn states_received(&self) -> usize {
-        self.states_seen
+        self.all_states.len()
     }
 
     pub fn states_missing(&self) -> u64 {
@@ -188,13 +172,18 @@ impl Monitor {
         &self.transitions
     }
 
+    /// States since the first enabled one.
+    fn since_enabled(&self) -> &[ServoState] {
+        self.enabled_from.map_or(&[], |i| &self.all_states[i..])
+    }
+
     /// The run as the experiment's trace: time from the first enabled state,
     /// while enabled.
     pub fn trace(&self) -> Vec<TraceSample> {
-        let Some(t0) = self.enabled_at_ns else {
+        let Some(t0) = self.since_enabled().first().map(|s| s.t_ns) else {
             return Vec::new();
         };
-        self.trace
+        self.since_enabled()
             .iter()
             .filter(|s| s.mode == ServoMode::Enabled as u8)
             .map(|s| TraceSample {
@@ -210,7 +199,11 @@ impl Monitor {
     }
 
     pub fn progress_line(&self, t: f64, duration: f64) -> String {
-        let st = self.trace.last();
+        let st = self
+            .since_enabled()
+            .iter()
+            .rev()
+            .find(|s| s.mode != ServoMode::Off as u8);
         let (fd, fe) = st.map_or((f64::NAN, f64::NAN), |s| (-s.fd[0], -s.fe[0]));
         let timing = self.last_timing.map_or(String::new(), |t| {
             format!(

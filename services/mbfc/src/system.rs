@@ -289,6 +289,14 @@ impl System {
         }
     }
 
+    /// Wait until the supervisor reports `want`.
+    pub fn wait_for_state(&mut self, want: SystemState) -> Result<(), String> {
+        self.wait_until("supervisor", |m| {
+            m.poll();
+            m.system_state() == Some(want)
+        })
+    }
+
     /// Start everything in the order `mbfc run` uses: logger, supervisor,
     /// master, and the servo last (its ports connect to every peer during
     /// its warm-up, so its real-time loop never maps a new one).
@@ -307,10 +315,7 @@ impl System {
             self.start("drive-sim", &[])?;
         }
         self.start("servo", &[])?;
-        self.wait_until("supervisor", |m| {
-            m.poll();
-            m.system_state() == Some(SystemState::Standby)
-        })?;
+        self.wait_for_state(SystemState::Standby)?;
         self.wait_until("master", |m| m.poll().force_commands > 0)
     }
 
@@ -344,11 +349,7 @@ impl System {
     /// Processes of the current instances that have died.
     pub fn dead(&mut self) -> Vec<String> {
         let mut out = Vec::new();
-        let names: Vec<&'static str> = self.procs.iter().map(|p| p.name).collect();
         for name in STOP_ORDER {
-            if !names.contains(&name) {
-                continue;
-            }
             if let Some(p) = self.proc(name)
                 && let Some(s) = p.exited()
             {
