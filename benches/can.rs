@@ -11,12 +11,15 @@
 //!
 //! `cargo bench --bench can` (MBFC_BENCH_SECONDS, default 20).
 
+#[path = "../tests/common/mod.rs"]
+mod common;
+
+use common::{scratch_dir, spawn, unique_domain};
 use mbfc_config::{Config, Loader};
 use mbfc_drive_sim::{DriveSim, LoopbackBus};
 use mbfc_io::can::{CanIoOptions, CanRobotIo, Transport, can_load};
 use mbfc_io::{Actuation, RobotIo};
 use mbfc_rt::{PeriodicTimer, RtSettings, SchedPolicy};
-use mbfc_system_tests::{Process, mbfc_bin, scratch_dir, unique_domain};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -119,9 +122,8 @@ fn main() {
         args.push("--set".into());
         args.push(s.clone());
     }
-    let _ = mbfc_bin();
     let argv: Vec<&str> = args.iter().map(String::as_str).collect();
-    let mut ds = Process::spawn(&argv, &dir.join("drive-sim.log"));
+    let mut ds = spawn(&argv, &dir.join("drive-sim.log"));
     let start = Instant::now();
     while !ds.log_text().contains("on cannelloni udp") {
         assert!(

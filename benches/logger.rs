@@ -5,9 +5,13 @@
 //!     cargo bench --bench logger              # 10 s per run
 //!     MBFC_BENCH_SECONDS=30 cargo bench --bench logger
 
+#[path = "../tests/common/mod.rs"]
+mod common;
+
+use common::{scratch_dir, spawn, unique_domain};
 use mbfc_logger::fields::JsonWriter;
 use mbfc_protocol::{ServoMode, ServoState};
-use mbfc_system_tests::{Process, mbfc_bin, scratch_dir, unique_domain};
+use mbfc_system::Proc;
 use std::path::Path;
 use std::time::{Duration, Instant};
 
@@ -48,7 +52,7 @@ struct Run {
     gaps: u64,
 }
 
-fn wait_for(p: &Process, needle: &str) {
+fn wait_for(p: &Proc, needle: &str) {
     let start = Instant::now();
     while !p.log_text().contains(needle) {
         assert!(
@@ -78,7 +82,7 @@ fn run(name: &str, seconds: f64, servo_set: &[String], logger_set: &[&str]) -> R
     for s in logger_set {
         args.extend(["--set", s]);
     }
-    let mut logger = Process::spawn(&args, &dir.join("logger.log"));
+    let mut logger = spawn(&args, &dir.join("logger.log"));
     wait_for(&logger, "recording");
     let started = Instant::now();
     let duration = seconds.to_string();
@@ -95,7 +99,7 @@ fn run(name: &str, seconds: f64, servo_set: &[String], logger_set: &[&str]) -> R
     for s in servo_set {
         args.extend(["--set", s.as_str()]);
     }
-    let mut servo = Process::spawn(&args, &dir.join("servo.log"));
+    let mut servo = spawn(&args, &dir.join("servo.log"));
     let status = servo
         .wait_timeout(Duration::from_secs_f64(seconds + 60.0))
         .expect("servo exits");
@@ -184,7 +188,6 @@ fn main() {
         .ok()
         .and_then(|s| s.parse().ok())
         .unwrap_or(10.0);
-    let _ = mbfc_bin();
     println!("logger benchmark: real servo (--standalone) + real logger, {seconds} s per run\n");
     println!(
         "JSON encoding of one ServoState: {:.2} µs exact floats, {:.2} µs with 9 digits",

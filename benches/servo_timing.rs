@@ -8,7 +8,10 @@
 //! Targets: servo lateness p99 ≤ 1.1× the baseline's; skipped periods ≤ the
 //! baseline's + 1 per 10⁵ cycles; compute p99.9 ≤ 20 µs with the sim plant.
 
-use mbfc_system_tests::{Process, mbfc_bin, scratch_dir, unique_domain};
+#[path = "../tests/common/mod.rs"]
+mod common;
+
+use common::{mbfc_bin, scratch_dir, spawn, unique_domain};
 use serde_json::Value;
 use std::process::Command;
 use std::time::Duration;
@@ -38,7 +41,7 @@ fn main() {
             &secs,
             "--json",
         ])
-        .current_dir(mbfc_system_tests::workspace_root())
+        .current_dir(common::workspace_root())
         .output()
         .expect("run loop-baseline");
     assert!(
@@ -50,7 +53,7 @@ fn main() {
 
     let timing = dir.join("servo-timing.json");
     let timing_s = timing.to_string_lossy().to_string();
-    let mut servo = Process::spawn(
+    let mut servo = spawn(
         &[
             "servo",
             "--config",
@@ -66,7 +69,7 @@ fn main() {
         &dir.join("servo.log"),
     );
     std::thread::sleep(Duration::from_millis(300));
-    let _echo = Process::spawn(
+    let _echo = spawn(
         &[
             "topic",
             "echo",

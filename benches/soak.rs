@@ -6,7 +6,10 @@
 //!
 //! `cargo bench --bench soak` (MBFC_SOAK_SECONDS, default 600; needs stress-ng).
 
-use mbfc_system_tests::{mbfc_bin, scratch_dir, unique_domain};
+#[path = "../tests/common/mod.rs"]
+mod common;
+
+use common::{mbfc_bin, scratch_dir, unique_domain};
 use serde_json::Value;
 use std::collections::BTreeMap;
 use std::process::{Command, Stdio};
@@ -66,7 +69,7 @@ fn main() {
         .and_then(|v| v.parse().ok())
         .unwrap_or(600.0);
     let bin = mbfc_bin();
-    let root = mbfc_system_tests::workspace_root();
+    let root = common::workspace_root();
     let mut stress = Command::new("stress-ng")
         .args([
             "--cpu",

@@ -8,13 +8,16 @@
 //! order, counts. The tests of this file run one at a time: each has a
 //! SCHED_FIFO servo and a drive-sim on the 2-core VM.
 
+mod common;
+
+use common::harness::Harness;
+use common::{scratch_dir, spawn, unique_domain};
 use mbfc_config::{Config, ControllerKind, Loader};
 use mbfc_control::PositionCoupling;
 use mbfc_control::Vector2;
 use mbfc_protocol::{ModeRequest, ServoMode, ServoState, fault};
 use mbfc_scenario::{PaperProfile, TraceSample, TrackingFigures, WallGeometry};
-use mbfc_system_tests::harness::Harness;
-use mbfc_system_tests::{Process, mbfc_bin, scratch_dir, unique_domain};
+use mbfc_system::Proc;
 use std::path::{Path, PathBuf};
 use std::sync::{Mutex, MutexGuard};
 use std::time::{Duration, Instant};
@@ -65,10 +68,10 @@ impl Bus {
     }
 
     /// `mbfc drive-sim`, once its endpoint is bound.
-    fn drive_sim(&self) -> Process {
+    fn drive_sim(&self) -> Proc {
         let args = self.args("drive-sim", &["--duration", "60"]);
         let args: Vec<&str> = args.iter().map(String::as_str).collect();
-        let p = Process::spawn(&args, &self.dir.join("drive-sim.log"));
+        let p = spawn(&args, &self.dir.join("drive-sim.log"));
         let start = Instant::now();
         while !p.log_text().contains("on cannelloni udp") {
             assert!(
@@ -82,18 +85,18 @@ impl Bus {
     }
 
     /// `mbfc servo` with the CAN backend; returns the timing JSON's path.
-    fn servo(&self, extra: &[&str]) -> (Process, PathBuf) {
+    fn servo(&self, extra: &[&str]) -> (Proc, PathBuf) {
         let timing = self.dir.join("timing.json");
         let t = timing.to_string_lossy().to_string();
         let mut e = vec!["--timing-json", t.as_str()];
         e.extend(extra);
         let args = self.args("servo", &e);
         let args: Vec<&str> = args.iter().map(String::as_str).collect();
-        (Process::spawn(&args, &self.dir.join("servo.log")), timing)
+        (spawn(&args, &self.dir.join("servo.log")), timing)
     }
 }
 
-fn wait_for_states(h: &mut Harness, servo: &Process) -> Vec<ServoState> {
+fn wait_for_states(h: &mut Harness, servo: &Proc) -> Vec<ServoState> {
     let start = Instant::now();
     loop {
         h.heartbeat();
@@ -117,7 +120,7 @@ fn run_until(
     h: &mut Harness,
     fd: [f64; 2],
     max: Duration,
-    procs: &[&Process],
+    procs: &[&Proc],
     mut until: impl FnMut(&ServoState) -> bool,
 ) -> Vec<ServoState> {
     let start = Instant::now();
@@ -153,7 +156,7 @@ fn run_for(h: &mut Harness, fd: [f64; 2], ms: u64) -> Vec<ServoState> {
 
 /// Enable and wait for Enabled, then command `fd` for 500 ms: every state
 /// Enabled, and the arm moved more than 1 mm in -x.
-fn enable_and_move(h: &mut Harness, fd: [f64; 2], procs: &[&Process], what: &str) {
+fn enable_and_move(h: &mut Harness, fd: [f64; 2], procs: &[&Proc], what: &str) {
     h.request(ModeRequest::Enable, 0);
     let on = run_until(h, fd, Duration::from_secs(10), procs, enabled);
     let x0 = on.last().unwrap().x;
@@ -184,7 +187,7 @@ fn stopped(s: &ServoState) -> bool {
     s.mode == ServoMode::Fault as u8 || s.mode == ServoMode::SafeStop as u8
 }
 
-fn stop(p: &mut Process) -> String {
+fn stop(p: &mut Proc) -> String {
     p.signal(libc::SIGTERM);
     let status = p
         .wait_timeout(Duration::from_secs(10))
@@ -199,7 +202,6 @@ fn stop(p: &mut Process) -> String {
 #[test]
 fn lab_config_fails_at_once_naming_af_can_and_the_interface() {
     let _g = serial();
-    let _ = mbfc_bin();
     let c = Loader::new()
         .file("config/lab-can.toml")
         .load()
@@ -213,7 +215,7 @@ fn lab_config_fails_at_once_naming_af_can_and_the_interface() {
         if cmd == "run" {
             args.extend(["--set", &out_dir]);
         }
-        let mut p = Process::spawn(&args, &dir.join("out.log"));
+        let mut p = spawn(&args, &dir.join("out.log"));
         let start = Instant::now();
         let status = p.wait_timeout(Duration::from_secs(15)).unwrap_or_else(|| {
             panic!(
@@ -247,7 +249,7 @@ fn the_can_configs_load_and_the_bus_load_fits() {
             c.can.start_drive_sim,
             transport == mbfc_config::CanTransport::Udp
         );
-        let out = mbfc_system_tests::run_mbfc(&["can-load", "--config", file, "--json"]);
+        let out = common::run_mbfc(&["can-load", "--config", file, "--json"]);
         assert!(
             out.status.success(),
             "{}",
@@ -265,7 +267,7 @@ fn the_can_configs_load_and_the_bus_load_fits() {
         assert!((total - j["bits_per_cycle"].as_f64().unwrap()).abs() < 1e-6);
     }
     // At 500 kbit/s two axes and the sensor do not fit: exit status 1.
-    let out = mbfc_system_tests::run_mbfc(&[
+    let out = common::run_mbfc(&[
         "can-load",
         "--config",
         "config/can-emulated.toml",
@@ -281,7 +283,6 @@ fn the_can_configs_load_and_the_bus_load_fits() {
 #[test]
 fn enable_run_emcy_fault_reset_and_enable_again_over_the_emulated_bus() {
     let _g = serial();
-    let _ = mbfc_bin();
     let bus = Bus::new(
         "cycle",
         &[
@@ -382,7 +383,6 @@ fn enable_run_emcy_fault_reset_and_enable_again_over_the_emulated_bus() {
 /// zero torque.
 fn safe_stop_case(tag: &str, fault_sets: &[&str], bit: u32) -> ServoState {
     let _g = serial();
-    let _ = mbfc_bin();
     let mut sets = vec!["wall.enabled=false"];
     sets.extend(fault_sets);
     let bus = Bus::new(tag, &sets);
@@ -494,7 +494,6 @@ fn bus_off_safe_stop() {
 #[test]
 fn rt_thread_allocates_nothing_over_can_and_the_trace_records_the_bus() {
     let _g = serial();
-    let _ = mbfc_bin();
     let bus = Bus::new("alloc", &[]);
     let mut ds = bus.drive_sim();
     let mut h = Harness::new(&bus.domain());
@@ -559,7 +558,6 @@ fn rt_thread_allocates_nothing_over_can_and_the_trace_records_the_bus() {
 
 fn telerobotic_over_can(kind: ControllerKind) -> TrackingFigures {
     let _g = serial();
-    let _ = mbfc_bin();
     let c: Config = Loader::new().file(CONFIG).load().unwrap();
     let ctl = format!("control.controller=\"{}\"", kind.name());
     let bus = Bus::new(kind.name(), &[&ctl]);
@@ -694,7 +692,6 @@ fn point_mass_model_accept_bands_over_the_emulated_bus() {
 #[test]
 fn a_rebooted_drive_is_configured_again_and_enables_after_a_reset() {
     let _g = serial();
-    let _ = mbfc_bin();
     let bus = Bus::new(
         "reboot",
         &[
@@ -744,7 +741,6 @@ fn a_rebooted_drive_is_configured_again_and_enables_after_a_reset() {
 #[test]
 fn servo_sigkill_turns_the_drives_off_and_a_new_servo_enables_again() {
     let _g = serial();
-    let _ = mbfc_bin();
     let bus = Bus::new("kill", &["wall.enabled=false"]);
     let mut ds = bus.drive_sim();
     let mut h = Harness::new(&bus.domain());

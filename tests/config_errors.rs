@@ -1,7 +1,9 @@
 //! Bad configuration is refused at the edge with a message that names the
 //! field, and exit status 2; nothing runs.
 
-use mbfc_system_tests::{run_mbfc, scratch_dir};
+mod common;
+
+use common::{run_mbfc, scratch_dir};
 
 fn refused(args: &[&str], must_name: &[&str]) {
     let out = run_mbfc(args);
@@ -167,7 +169,7 @@ fn every_command_that_loads_config_refuses_the_same_way() {
 #[test]
 fn the_default_config_file_loads_and_matches_the_built_in_defaults() {
     let file = mbfc_config::Loader::new()
-        .file(mbfc_system_tests::workspace_root().join("config/sim.toml"))
+        .file(common::workspace_root().join("config/sim.toml"))
         .load()
         .expect("config/sim.toml loads");
     assert_eq!(

@@ -2,11 +2,13 @@
 //! rules: the servo alone on its CPU with RT priority and locked memory, the
 //! rest elsewhere, shared memory never removed, start and stop order.
 
+mod common;
+
 use std::collections::HashMap;
 use std::path::PathBuf;
 
 fn units() -> HashMap<String, String> {
-    let dir = mbfc_system_tests::workspace_root().join("config/systemd");
+    let dir = common::workspace_root().join("config/systemd");
     std::fs::read_dir(&dir)
         .unwrap()
         .map(|e| e.unwrap().path())
@@ -69,8 +71,8 @@ fn units_keep_the_deployment_rules() {
 #[test]
 fn systemd_accepts_the_units() {
     // Verify copies whose ExecStart points at the real binary.
-    let bin = mbfc_system_tests::mbfc_bin();
-    let dir: PathBuf = mbfc_system_tests::scratch_dir("systemd-units");
+    let bin = common::mbfc_bin();
+    let dir: PathBuf = common::scratch_dir("systemd-units");
     for (name, text) in units() {
         std::fs::write(
             dir.join(&name),

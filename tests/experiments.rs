@@ -1,6 +1,8 @@
 //! The paper's results, as PLANT.md states them with their accept bands, on
 //! the default configuration `config/sim.toml`.
 
+mod common;
+
 use mbfc_config::{Config, ControllerKind, Loader};
 use mbfc_control::{PassivityObserver, PortAlignment, Vector2};
 use mbfc_scenario::{
@@ -11,7 +13,7 @@ use std::sync::OnceLock;
 
 fn config() -> Config {
     Loader::new()
-        .file(mbfc_system_tests::workspace_root().join("config/sim.toml"))
+        .file(common::workspace_root().join("config/sim.toml"))
         .load()
         .expect("default config loads")
 }

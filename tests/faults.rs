@@ -3,7 +3,9 @@
 //! Thresholds are generous for this VM (about 5x nominal) but a missing
 //! reaction fails.
 
-use mbfc_system_tests::{mbfc_bin, run_mbfc, scratch_dir, unique_domain};
+mod common;
+
+use common::{run_mbfc, scratch_dir, unique_domain};
 use serde_json::Value;
 use std::sync::Mutex;
 
@@ -11,7 +13,6 @@ use std::sync::Mutex;
 static CASES: Mutex<()> = Mutex::new(());
 
 fn case(name: &str) -> Value {
-    let _ = mbfc_bin();
     let _g = CASES.lock().unwrap_or_else(|e| e.into_inner());
     let d = unique_domain("faults");
     let dir = scratch_dir(&format!("faults-{name}"));
@@ -146,7 +147,6 @@ fn unknown_case_is_refused() {
 
 /// The plant faults outside the matrix, through a whole `mbfc run`.
 fn run_with(set: &[&str]) -> (std::process::Output, Value) {
-    let _ = mbfc_bin();
     let _g = CASES.lock().unwrap_or_else(|e| e.into_inner());
     let d = unique_domain("plant");
     let dir = scratch_dir(&format!("plant-fault-{}", set[0].replace(['.', '='], "-")));

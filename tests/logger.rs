@@ -5,9 +5,12 @@
 //!
 //! No timing is asserted (the VM is noisy): counts, order and contents.
 
+mod common;
+
+use common::harness::Harness;
+use common::{scratch_dir, spawn, unique_domain, workspace_root};
 use mbfc_protocol::{ModeRequest, SystemState};
-use mbfc_system_tests::harness::Harness;
-use mbfc_system_tests::{Process, mbfc_bin, scratch_dir, unique_domain, workspace_root};
+use mbfc_system::Proc;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::Command;
@@ -36,7 +39,7 @@ fn mcap_check(mcap: &Path, seq_topics: &[&str]) -> Value {
     serde_json::from_slice(&out.stdout).expect("mcap_check.py prints JSON")
 }
 
-fn wait_for_log(p: &Process, needle: &str, what: &str) {
+fn wait_for_log(p: &Proc, needle: &str, what: &str) {
     let start = Instant::now();
     while !p.log_text().contains(needle) {
         assert!(
@@ -49,11 +52,11 @@ fn wait_for_log(p: &Process, needle: &str, what: &str) {
 }
 
 /// A logger in `domain`, subscribed (its "recording" line printed) before this returns.
-fn logger(domain: &str, dir: &Path) -> (Process, PathBuf) {
+fn logger(domain: &str, dir: &Path) -> (Proc, PathBuf) {
     let mcap = dir.join("log.mcap");
     let set = format!("ipc.domain={domain}");
     let out = mcap.to_string_lossy().to_string();
-    let p = Process::spawn(
+    let p = spawn(
         &[
             "logger",
             "--config",
@@ -70,12 +73,12 @@ fn logger(domain: &str, dir: &Path) -> (Process, PathBuf) {
 }
 
 /// A standalone servo (no supervisor needed), enabled before this returns.
-fn servo(domain: &str, dir: &Path, name: &str, duration_s: f64) -> Process {
+fn servo(domain: &str, dir: &Path, name: &str, duration_s: f64) -> Proc {
     let set = format!("ipc.domain={domain}");
     let duration = duration_s.to_string();
     let timing = dir.join(format!("{name}-timing.json"));
     let timing = timing.to_string_lossy().to_string();
-    let p = Process::spawn(
+    let p = spawn(
         &[
             "servo",
             "--config",
@@ -94,7 +97,7 @@ fn servo(domain: &str, dir: &Path, name: &str, duration_s: f64) -> Process {
     p
 }
 
-fn wait_success(p: &mut Process, what: &str) {
+fn wait_success(p: &mut Proc, what: &str) {
     let status = p
         .wait_timeout(Duration::from_secs(60))
         .unwrap_or_else(|| panic!("{what} did not exit:\n{}", p.log_text()));
@@ -102,7 +105,7 @@ fn wait_success(p: &mut Process, what: &str) {
 }
 
 /// After 300 ms, for the last samples to reach the logger.
-fn stop_logger(p: &mut Process) {
+fn stop_logger(p: &mut Proc) {
     std::thread::sleep(Duration::from_millis(300));
     p.signal(libc::SIGTERM);
     wait_success(p, "the logger after SIGTERM");
@@ -156,7 +159,6 @@ const CHANNELS: [(&str, &str); 7] = [
 
 #[test]
 fn every_servo_seq_is_logged_once_and_every_message_fits_its_schema() {
-    let _ = mbfc_bin();
     let d = unique_domain("logall");
     let dir = scratch_dir("logger-all");
     let (mut log, mcap) = logger(&d, &dir);
@@ -378,7 +380,6 @@ fn reason_of_first_status(mcap: &Path) -> String {
 
 #[test]
 fn a_sigkilled_logger_leaves_a_file_readable_up_to_its_last_second() {
-    let _ = mbfc_bin();
     let d = unique_domain("logkill");
     let dir = scratch_dir("logger-kill");
     let (mut log, mcap) = logger(&d, &dir);
@@ -410,7 +411,6 @@ fn a_sigkilled_logger_leaves_a_file_readable_up_to_its_last_second() {
 
 #[test]
 fn a_logger_stopped_for_200_ms_loses_nothing() {
-    let _ = mbfc_bin();
     let d = unique_domain("logpause");
     let dir = scratch_dir("logger-pause");
     let (mut log, mcap) = logger(&d, &dir);
@@ -439,7 +439,6 @@ fn a_logger_stopped_for_200_ms_loses_nothing() {
 
 #[test]
 fn a_stop_longer_than_the_buffer_is_recorded_as_a_gap_of_the_right_size() {
-    let _ = mbfc_bin();
     let d = unique_domain("loggap");
     let dir = scratch_dir("logger-gap");
     let (mut log, mcap) = logger(&d, &dir);
@@ -504,7 +503,6 @@ fn a_stop_longer_than_the_buffer_is_recorded_as_a_gap_of_the_right_size() {
 
 #[test]
 fn a_restarted_servo_is_a_restart_not_a_gap() {
-    let _ = mbfc_bin();
     let d = unique_domain("logrestart");
     let dir = scratch_dir("logger-restart");
     let (mut log, mcap) = logger(&d, &dir);

@@ -2,13 +2,16 @@
 //! processes) and on logs written here: plots that are real PNGs with
 //! something drawn, CSV per topic, and what the report says.
 
+mod common;
+
+use common::harness::Harness;
+use common::{run_mbfc, scratch_dir, spawn, unique_domain};
 use mbfc_config::LoggerConfig;
 use mbfc_logger::records::{GapEvent, GapKind};
 use mbfc_logger::sink::{Item, McapSink};
 use mbfc_plot::{Bucket, PALETTE, Panel, Series};
 use mbfc_protocol::{ServoMode, ServoState, SystemState, fault};
-use mbfc_system_tests::harness::Harness;
-use mbfc_system_tests::{Process, mbfc_bin, run_mbfc, scratch_dir, unique_domain};
+use mbfc_system::Proc;
 use serde_json::Value;
 use std::collections::BTreeMap;
 use std::path::Path;
@@ -52,7 +55,7 @@ fn blank_size(dir: &Path, kind: &str, w: u32, h: u32) -> usize {
     png_info(&path).2
 }
 
-fn wait_for_log(p: &Process, needle: &str) {
+fn wait_for_log(p: &Proc, needle: &str) {
     let start = Instant::now();
     while !p.log_text().contains(needle) {
         assert!(
@@ -73,27 +76,26 @@ fn data_rows(csv: &Path) -> (String, usize) {
 
 #[test]
 fn a_report_of_a_real_run_has_every_plot_and_a_csv_per_topic() {
-    let _ = mbfc_bin();
     let d = unique_domain("report");
     let run = scratch_dir("report-run");
     // The run folder's config.toml is the one the report measures against.
     let set = format!("ipc.domain={d}");
     let config = mbfc_config::Loader::new()
-        .file(mbfc_system_tests::workspace_root().join("config/sim.toml"))
+        .file(common::workspace_root().join("config/sim.toml"))
         .overrides([set.clone()])
         .load()
         .expect("config");
     std::fs::write(run.join("config.toml"), config.to_toml()).unwrap();
     let cfg = run.join("config.toml").to_string_lossy().to_string();
     let mcap = run.join("log.mcap").to_string_lossy().to_string();
-    let mut logger = Process::spawn(
+    let mut logger = spawn(
         &["logger", "--config", &cfg, "--out", &mcap],
         &run.join("logger.log"),
     );
     wait_for_log(&logger, "recording");
     let mut h = Harness::new(&d);
     // Standalone, pushing gently toward the wall.
-    let mut servo = Process::spawn(
+    let mut servo = spawn(
         &[
             "servo",
             "--config",
@@ -307,7 +309,6 @@ fn synthetic_log(path: &Path, n: u64, hole: u64) {
 
 #[test]
 fn a_report_without_a_supervisor_says_so_and_counts_the_gaps() {
-    let _ = mbfc_bin();
     let dir = scratch_dir("report-synthetic");
     let mcap = dir.join("synthetic.mcap");
     synthetic_log(&mcap, 3000, 42);
@@ -343,7 +344,6 @@ fn a_report_without_a_supervisor_says_so_and_counts_the_gaps() {
 
 #[test]
 fn a_log_cut_short_is_reported_up_to_its_last_chunk() {
-    let _ = mbfc_bin();
     let dir = scratch_dir("report-cut");
     let full = dir.join("full.mcap");
     synthetic_log(&full, 3000, 0);
@@ -387,7 +387,6 @@ fn a_log_cut_short_is_reported_up_to_its_last_chunk() {
 
 #[test]
 fn a_report_of_nothing_is_refused_with_the_reason() {
-    let _ = mbfc_bin();
     let dir = scratch_dir("report-none");
     let out = run_mbfc(&["report", &dir.to_string_lossy()]);
     assert_eq!(out.status.code(), Some(2));

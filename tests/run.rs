@@ -1,9 +1,12 @@
 //! The whole system as separate processes: `mbfc run` end to end, and the
 //! supervisor and master against a real servo.
 
+mod common;
+
+use common::{mbfc_bin, run_mbfc, scratch_dir, spawn, unique_domain};
+use mbfc_config::Config;
 use mbfc_protocol::{ModeRequest, ServoMode, SystemState, fault};
-use mbfc_system_tests::operator::Operator;
-use mbfc_system_tests::{Process, mbfc_bin, run_mbfc, scratch_dir, unique_domain};
+use mbfc_system::{StartOptions, System};
 use serde_json::Value;
 use std::path::Path;
 use std::sync::Mutex;
@@ -48,7 +51,6 @@ fn f(v: &Value, key: &str) -> f64 {
 /// PLANT.md's telerobotic accept bands, and agreement with `mbfc experiment`.
 #[test]
 fn mbfc_run_reproduces_the_papers_bands_for_every_controller() {
-    let _ = mbfc_bin();
     let _g = RUNS.lock().unwrap_or_else(|e| e.into_inner());
     let mut figures = std::collections::HashMap::new();
     for controller in ["matched", "point-mass", "p1", "p2"] {
@@ -146,7 +148,6 @@ fn mbfc_run_reproduces_the_papers_bands_for_every_controller() {
 
 #[test]
 fn the_default_run_takes_its_duration_plus_at_most_two_seconds() {
-    let _ = mbfc_bin();
     let _g = RUNS.lock().unwrap_or_else(|e| e.into_inner());
     let d = unique_domain("wall");
     let dir = scratch_dir("run-wall-time");
@@ -190,13 +191,12 @@ fn the_default_run_takes_its_duration_plus_at_most_two_seconds() {
 
 #[test]
 fn a_second_run_in_the_same_domain_is_refused_and_ctrl_c_stops_everything() {
-    let bin = mbfc_bin();
     let _g = RUNS.lock().unwrap_or_else(|e| e.into_inner());
     let d = unique_domain("twice");
     let dir = scratch_dir("run-twice");
     let set = format!("ipc.domain={d}");
     let out_s = dir.join("first").to_string_lossy().to_string();
-    let mut first = Process::spawn(
+    let mut first = spawn(
         &["run", "--set", &set, "--out", &out_s, "--duration", "20"],
         &dir.join("first.log"),
     );
@@ -251,42 +251,35 @@ fn a_second_run_in_the_same_domain_is_refused_and_ctrl_c_stops_everything() {
         .filter(|c| c.contains(&marker))
         .collect();
     assert!(leftovers.is_empty(), "processes left behind: {leftovers:?}");
-    let _ = bin;
 }
 
-/// Start supervisor and master, then the servo last (as `mbfc run` does).
-fn system(domain: &str, dir: &Path, extra: &[&str]) -> Vec<Process> {
-    let set = format!("ipc.domain={domain}");
-    let base = |cmd: &str| {
-        let mut v = vec![cmd.to_string(), "--set".to_string(), set.clone()];
-        v.extend(extra.iter().map(|s| s.to_string()));
-        v
+/// A system started as `mbfc run` starts it (supervisor, master, then the
+/// servo last; no logger), in Standby, with `edit` applied to the defaults.
+fn system(domain: &str, dir: &Path, edit: impl FnOnce(&mut Config)) -> System {
+    let mut config = Config::default();
+    config.ipc.domain = domain.to_string();
+    edit(&mut config);
+    let opts = StartOptions {
+        exe: mbfc_bin().to_path_buf(),
+        ..StartOptions::default()
     };
-    let spawn = |cmd: &str| {
-        let args = base(cmd);
-        let args: Vec<&str> = args.iter().map(String::as_str).collect();
-        Process::spawn(&args, &dir.join(format!("{cmd}.log")))
-    };
-    let procs = vec![spawn("supervisor"), spawn("master")];
-    std::thread::sleep(Duration::from_millis(300));
-    let mut all = procs;
-    all.push(spawn("servo"));
-    all
+    let mut sys = System::prepare(&config, dir, &opts).expect("prepare the system");
+    sys.start_all(&opts).expect("start the system");
+    sys
 }
 
 #[test]
 fn supervisor_enables_faults_on_an_injected_limit_and_resets() {
-    let _ = mbfc_bin();
     let _g = RUNS.lock().unwrap_or_else(|e| e.into_inner());
     let d = unique_domain("limit");
     let dir = scratch_dir("supervisor-limit");
-    let mut op = Operator::new(&d);
     // A force limit below the impact spike (~70 N): the impact must trip it.
-    let _procs = system(&d, &dir, &["--set", "supervisor.force_limit_n=30"]);
-    op.wait_for(SystemState::Standby, Duration::from_secs(10));
-    op.request(ModeRequest::Enable);
-    op.wait_for(SystemState::Enabled, Duration::from_secs(2));
-    let stopped = op.wait_for(SystemState::SafeStop, Duration::from_secs(6));
+    let mut sys = system(&d, &dir, |c| c.supervisor.force_limit_n = 30.0);
+    sys.enable().expect("enable");
+    let op = &mut sys.monitor;
+    let stopped = op
+        .wait_for(SystemState::SafeStop, Duration::from_secs(6))
+        .expect("a safe stop");
     assert!(stopped.reason().contains("force"), "{}", stopped.reason());
     // Through Fault: detected, then the servo confirmed its safe stop.
     let states: Vec<u8> = op.statuses.iter().map(|s| s.state).collect();
@@ -295,58 +288,56 @@ fn supervisor_enables_faults_on_an_injected_limit_and_resets() {
         .position(|s| *s == SystemState::Fault as u8)
         .expect("a Fault status");
     assert!(states[..fault_at].contains(&(SystemState::Enabled as u8)));
-    let servo = op.servo_states.last().expect("servo states");
+    let servo = op.all_states.last().expect("servo states");
     assert!(
         servo.mode == ServoMode::SafeStop as u8 && servo.faults & fault::SUPERVISOR_STOP != 0,
-        "the servo safe-stopped on the supervisor's request: {servo:?}"
+        "servo mode {} faults {:#x}",
+        servo.mode,
+        servo.faults
     );
-    // The impact state that tripped it is above the limit.
-    assert!(op.servo_states.iter().any(|s| s.fe[0].abs() > 30.0));
-    op.request(ModeRequest::ResetFault);
-    op.wait_for(SystemState::Standby, Duration::from_secs(2));
-    op.watch(50);
+    assert!(op.all_states.iter().any(|s| s.fe[0].abs() > 30.0));
+    op.operator(ModeRequest::ResetFault, 0);
+    op.wait_for(SystemState::Standby, Duration::from_secs(2))
+        .expect("Standby after the reset");
+    op.watch(Duration::from_millis(50));
     assert_eq!(
-        op.servo_states.last().unwrap().mode,
-        ServoMode::Standby as u8
+        op.all_states.last().unwrap().mode,
+        ServoMode::Off as u8,
+        "servo should be back to Off after a reset"
     );
-    // And it can be enabled again.
-    op.request(ModeRequest::Enable);
-    op.wait_for(SystemState::Enabled, Duration::from_secs(2));
+    op.operator(ModeRequest::Enable, 0);
+    op.wait_for(SystemState::Enabled, Duration::from_secs(2))
+        .expect("enabled again");
 }
 
 #[test]
 fn the_master_holds_while_the_servo_is_gone_and_resumes_when_it_returns() {
-    let _ = mbfc_bin();
     let _g = RUNS.lock().unwrap_or_else(|e| e.into_inner());
     let d = unique_domain("hold");
     let dir = scratch_dir("master-hold");
-    let mut op = Operator::new(&d);
-    let mut procs = system(&d, &dir, &[]);
-    op.wait_for(SystemState::Standby, Duration::from_secs(10));
-    op.request(ModeRequest::Enable);
-    op.wait_for(SystemState::Enabled, Duration::from_secs(2));
-    op.watch(700); // mid-motion, before the impact
-    let servo = procs.pop().unwrap();
-    servo.signal(libc::SIGKILL);
-    let killed_at = mbfc_rt::now_ns();
-    op.watch(1500);
+    let mut sys = system(&d, &dir, |_| {});
+    sys.enable().expect("enable");
+    sys.watch(Duration::from_millis(700)); // mid-motion, before the impact
+    let killed_at = sys.kill("servo", libc::SIGKILL).expect("kill the servo");
+    sys.watch(Duration::from_millis(1500));
+    let op = &sys.monitor;
     let before: Vec<_> = op
         .force_commands
         .iter()
-        .filter(|(t, _)| *t < killed_at)
+        .filter(|f| f.t_ns < killed_at)
         .collect();
-    let held_x = before.last().expect("commands before the kill").1.x_master[0];
+    let held_x = before.last().expect("commands before the kill").x_master[0];
     let after_kill = op
         .force_commands
         .iter()
-        .filter(|(t, _)| *t > killed_at + 50_000_000)
+        .filter(|f| f.t_ns > killed_at + 50_000_000)
         .count();
     assert_eq!(after_kill, 0, "the master kept commanding a dead servo");
     assert!(
         held_x < 0.25 - 0.02,
         "the master had moved: x_master {held_x}"
     );
-    let status = op.last_status.unwrap();
+    let status = op.last_status().unwrap();
     assert!(
         status.alive & mbfc_protocol::alive::SERVO == 0,
         "supervisor still thinks the servo is alive"
@@ -355,17 +346,17 @@ fn the_master_holds_while_the_servo_is_gone_and_resumes_when_it_returns() {
     assert!(master_log.contains("servo lost; holding"), "{master_log}");
 
     // A new servo: no manual cleanup, the master resumes from where it held.
-    let set = format!("ipc.domain={d}");
-    let _servo2 = Process::spawn(&["servo", "--set", &set], &dir.join("servo2.log"));
-    op.wait_for(SystemState::Standby, Duration::from_secs(10));
+    sys.start("servo", &[]).expect("a new servo");
+    sys.wait_for_state(SystemState::Standby)
+        .expect("Standby with the new servo");
     let resumed_at = mbfc_rt::now_ns();
-    op.watch(300);
-    let first_back = op
+    sys.watch(Duration::from_millis(300));
+    let first_back = sys
+        .monitor
         .force_commands
         .iter()
-        .find(|(t, _)| *t > resumed_at)
-        .expect("the master answers the new servo")
-        .1;
+        .find(|f| f.t_ns > resumed_at)
+        .expect("the master answers the new servo");
     assert!(
         (first_back.x_master[0] - held_x).abs() < 2e-3,
         "master time ran while the servo was gone: {} vs held {held_x}",
@@ -379,7 +370,6 @@ fn the_master_holds_while_the_servo_is_gone_and_resumes_when_it_returns() {
 /// `mbfc run`) meets the bands for the model-based controllers.
 #[test]
 fn mbfc_run_over_the_emulated_can_bus_meets_the_bands() {
-    let _ = mbfc_bin();
     let _g = RUNS.lock().unwrap_or_else(|e| e.into_inner());
     for controller in ["matched", "point-mass"] {
         let d = unique_domain("canrun");
@@ -425,7 +415,6 @@ fn mbfc_run_over_the_emulated_can_bus_meets_the_bands() {
 
 #[test]
 fn mbfc_run_with_the_lab_can_config_fails_at_once_on_this_kernel() {
-    let _ = mbfc_bin();
     let d = unique_domain("labcan");
     let dir = scratch_dir("run-lab-can");
     let t0 = Instant::now();

@@ -1,15 +1,18 @@
 //! The servo as a real process on iceoryx2, driven and watched from the test
 //! process (standing in for supervisor and master) or from other processes.
 
+mod common;
+
+use common::harness::Harness;
+use common::{run_mbfc, scratch_dir, spawn, unique_domain};
 use mbfc_protocol::{ModeRequest, ServoMode, ServoState, fault, flag};
-use mbfc_system_tests::harness::Harness;
-use mbfc_system_tests::{Process, mbfc_bin, run_mbfc, scratch_dir, unique_domain};
+use mbfc_system::Proc;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
 
 /// A servo in its own domain. The wall is taken away so that the forces
 /// these tests command never end in an impact (that is tested elsewhere).
-fn servo(domain: &str, dir: &Path, extra: &[&str]) -> (Process, PathBuf) {
+fn servo(domain: &str, dir: &Path, extra: &[&str]) -> (Proc, PathBuf) {
     let timing = dir.join("timing.json");
     let set = format!("ipc.domain={domain}");
     let mut args = vec![
@@ -24,12 +27,12 @@ fn servo(domain: &str, dir: &Path, extra: &[&str]) -> (Process, PathBuf) {
     let timing_arg = timing.to_string_lossy().to_string();
     args.extend(["--timing-json", &timing_arg]);
     args.extend(extra);
-    (Process::spawn(&args, &dir.join("servo.log")), timing)
+    (spawn(&args, &dir.join("servo.log")), timing)
 }
 
 /// Wait until the servo publishes (the harness must exist before it starts,
 /// so its ports are connected before the servo's warm-up ends).
-fn wait_for_states(h: &mut Harness, servo: &Process) -> Vec<ServoState> {
+fn wait_for_states(h: &mut Harness, servo: &Proc) -> Vec<ServoState> {
     let start = Instant::now();
     loop {
         h.heartbeat();
@@ -53,7 +56,6 @@ fn timing_json(path: &Path) -> serde_json::Value {
 
 #[test]
 fn a_subscriber_process_sees_every_seq_in_order() {
-    let _ = mbfc_bin();
     let d = unique_domain("seq");
     let dir = scratch_dir("servo-seq");
     let (mut s, _) = servo(&d, &dir, &["--standalone", "--duration", "5"]);
@@ -90,7 +92,6 @@ fn a_subscriber_process_sees_every_seq_in_order() {
 
 #[test]
 fn rt_thread_allocates_nothing_and_faults_no_pages_after_warmup() {
-    let _ = mbfc_bin();
     let d = unique_domain("alloc");
     let dir = scratch_dir("servo-alloc");
     // Every port the servo reads has a live publisher before it starts.
@@ -130,7 +131,6 @@ fn rt_thread_allocates_nothing_and_faults_no_pages_after_warmup() {
 
 #[test]
 fn stale_command_ramps_fd_to_zero_and_the_robot_stays_enabled() {
-    let _ = mbfc_bin();
     let d = unique_domain("stale");
     let dir = scratch_dir("servo-stale");
     let mut h = Harness::new(&d);
@@ -178,7 +178,6 @@ fn stale_command_ramps_fd_to_zero_and_the_robot_stays_enabled() {
 
 #[test]
 fn nan_inf_and_huge_commands_are_rejected_and_counted() {
-    let _ = mbfc_bin();
     let d = unique_domain("reject");
     let dir = scratch_dir("servo-reject");
     let mut h = Harness::new(&d);
@@ -223,7 +222,6 @@ fn nan_inf_and_huge_commands_are_rejected_and_counted() {
 
 #[test]
 fn lost_supervisor_heartbeat_safe_stops() {
-    let _ = mbfc_bin();
     let d = unique_domain("hb");
     let dir = scratch_dir("servo-hb");
     let mut h = Harness::new(&d);
@@ -252,7 +250,6 @@ fn lost_supervisor_heartbeat_safe_stops() {
 
 #[test]
 fn sigterm_turns_torque_off_and_writes_the_timing_file() {
-    let _ = mbfc_bin();
     let d = unique_domain("term");
     let dir = scratch_dir("servo-term");
     let mut h = Harness::new(&d);
@@ -293,7 +290,6 @@ fn sigterm_turns_torque_off_and_writes_the_timing_file() {
 
 #[test]
 fn a_subscriber_of_another_message_version_is_refused_with_both_type_names() {
-    let _ = mbfc_bin();
     let d = unique_domain("ver");
     let dir = scratch_dir("servo-ver");
     let mut h = Harness::new(&d);
@@ -324,14 +320,13 @@ fn a_subscriber_of_another_message_version_is_refused_with_both_type_names() {
 
 #[test]
 fn a_stopped_subscriber_never_blocks_the_servo() {
-    let _ = mbfc_bin();
     let d = unique_domain("stop");
     let dir = scratch_dir("servo-sigstop");
     let mut h = Harness::new(&d);
     let (mut s, timing) = servo(&d, &dir, &["--standalone", "--duration", "6"]);
     wait_for_states(&mut h, &s);
     let set = format!("ipc.domain={d}");
-    let echo = Process::spawn(
+    let echo = spawn(
         &[
             "topic",
             "echo",

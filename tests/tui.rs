@@ -1,7 +1,9 @@
 //! The supervisor's dashboard in a real terminal (tmux): it shows the state,
 //! liveness and forces, and its keys reach the system.
 
-use mbfc_system_tests::{Process, mbfc_bin, scratch_dir, unique_domain};
+mod common;
+
+use common::{mbfc_bin, scratch_dir, spawn, unique_domain};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
@@ -31,7 +33,7 @@ fn the_dashboard_shows_the_system_and_its_keys_work() {
         "32",
         &cmd,
     ]);
-    let _servo = Process::spawn(
+    let _servo = spawn(
         &["servo", "--set", &set, "--duration", "20"],
         &dir.join("servo.log"),
     );

@@ -2,100 +2,34 @@
 //! does once, and what `mbfc faults` does to each case of its matrix.
 
 use crate::monitor::Monitor;
+use crate::{Proc, SystemError};
 use mbfc_config::Config;
 use mbfc_protocol as proto;
 use mbfc_protocol::{ModeRequest, SystemState};
 use std::fs::File;
 use std::os::fd::AsRawFd;
 use std::path::{Path, PathBuf};
-use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
-
-/// One process of the system.
-pub struct Proc {
-    pub name: &'static str,
-    child: Child,
-    pub log: PathBuf,
-    /// Exit status once reaped.
-    pub status: Option<ExitStatus>,
-    /// Killed on purpose (a fault case): its death is not a failure.
-    pub killed: bool,
-}
-
-impl Proc {
-    pub fn pid(&self) -> i32 {
-        self.child.id() as i32
-    }
-
-    pub fn exited(&mut self) -> Option<ExitStatus> {
-        if self.status.is_none() {
-            self.status = self.child.try_wait().ok().flatten();
-        }
-        self.status
-    }
-
-    pub fn signal(&self, sig: i32) {
-        // SAFETY: signalling our own child.
-        unsafe { libc::kill(self.pid(), sig) };
-    }
-
-    /// SIGTERM, then SIGKILL if it has not exited within `timeout`.
-    pub fn stop(&mut self, timeout: Duration) -> Result<ExitStatus, String> {
-        if let Some(s) = self.exited() {
-            return Ok(s);
-        }
-        self.signal(libc::SIGCONT);
-        self.signal(libc::SIGTERM);
-        let until = Instant::now() + timeout;
-        while Instant::now() < until {
-            if let Some(s) = self.exited() {
-                return Ok(s);
-            }
-            std::thread::sleep(Duration::from_millis(5));
-        }
-        let _ = self.child.kill();
-        self.status = self.child.wait().ok();
-        Err(format!(
-            "{} did not stop within {:?} of SIGTERM; killed",
-            self.name, timeout
-        ))
-    }
-
-    pub fn log_tail(&self) -> String {
-        let text = std::fs::read_to_string(&self.log).unwrap_or_default();
-        let lines: Vec<&str> = text.lines().collect();
-        lines[lines.len().saturating_sub(8)..].join("\n")
-    }
-}
-
-impl Drop for Proc {
-    fn drop(&mut self) {
-        if self.exited().is_none() {
-            let _ = self.child.kill();
-            let _ = self.child.wait();
-        }
-    }
-}
 
 /// Exclusive per-domain lock, held while a system runs (flock: released by
 /// the kernel even if this process is killed).
 pub struct DomainLock(#[allow(dead_code)] File);
 
-pub fn lock_domain(domain: &str) -> Result<DomainLock, String> {
+/// Take the domain's run lock, or say who holds it.
+pub fn lock_domain(domain: &str) -> Result<DomainLock, SystemError> {
     let path = PathBuf::from(format!("/tmp/mbfc-run-{domain}.lock"));
     let file = File::options()
         .create(true)
         .truncate(false)
         .write(true)
         .open(&path)
-        .map_err(|e| format!("cannot open {}: {e}", path.display()))?;
+        .map_err(|e| SystemError::io("open", &path, e))?;
     // SAFETY: flock on a file we own.
     if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
-        return Err(format!(
-            "another `mbfc run` is already running in ipc domain {domain:?} ({}); \
-             stop it first, or give this one its own domain with --set ipc.domain=NAME",
-            path.display()
-        ));
+        return Err(SystemError::DomainLocked {
+            domain: domain.to_string(),
+            path,
+        });
     }
     Ok(DomainLock(file))
 }
@@ -103,6 +37,8 @@ pub fn lock_domain(domain: &str) -> Result<DomainLock, String> {
 /// How to start a system.
 #[derive(Debug, Clone, Default)]
 pub struct StartOptions {
+    /// The `mbfc` binary whose subcommands are the processes.
+    pub exe: PathBuf,
     pub allow_nonpassive: bool,
     pub logger: bool,
     pub tui: bool,
@@ -112,9 +48,11 @@ pub struct StartOptions {
 
 impl StartOptions {
     /// What `config` asks for: the logger per `run.logger`, the drive
-    /// simulator for an emulated CAN bus (`can.start_drive_sim`).
-    pub fn for_config(config: &Config) -> Self {
+    /// simulator for an emulated CAN bus (`can.start_drive_sim`); the
+    /// processes are subcommands of `exe`.
+    pub fn for_config(config: &Config, exe: &Path) -> Self {
         StartOptions {
+            exe: exe.to_path_buf(),
             allow_nonpassive: false,
             logger: config.run.logger,
             tui: false,
@@ -130,6 +68,7 @@ pub struct System {
     pub monitor: Monitor,
     pub procs: Vec<Proc>,
     pub ipc: iceoryx2::config::Config,
+    exe: PathBuf,
     common: Vec<String>,
     timeout: Duration,
     logs_started: usize,
@@ -142,20 +81,24 @@ pub const STOP_ORDER: [&str; 5] = ["master", "supervisor", "servo", "drive-sim",
 
 impl System {
     /// Lock the domain, write the run folder's config, subscribe. Nothing runs yet.
-    pub fn prepare(config: &Config, dir: &Path, opts: &StartOptions) -> Result<System, String> {
+    pub fn prepare(
+        config: &Config,
+        dir: &Path,
+        opts: &StartOptions,
+    ) -> Result<System, SystemError> {
         let lock = lock_domain(&config.ipc.domain)?;
-        let ipc = proto::ipc_config(&config.ipc.domain).map_err(|e| e.to_string())?;
+        let ipc = proto::ipc_config(&config.ipc.domain)
+            .map_err(|e| SystemError::ipc("configure the domain", e))?;
         if proto::live_node_exists(&ipc, proto::node::SERVO) {
-            return Err(format!(
-                "a servo is already running in ipc domain {:?}; stop it, or use --set ipc.domain=NAME",
-                config.ipc.domain
-            ));
+            return Err(SystemError::ServoRunning {
+                domain: config.ipc.domain.clone(),
+            });
         }
         std::fs::create_dir_all(dir)
-            .map_err(|e| format!("cannot create the run folder {}: {e}", dir.display()))?;
+            .map_err(|e| SystemError::io("create the run folder", dir, e))?;
         let config_path = dir.join("config.toml");
         std::fs::write(&config_path, config.to_toml())
-            .map_err(|e| format!("cannot write {}: {e}", config_path.display()))?;
+            .map_err(|e| SystemError::io("write", &config_path, e))?;
         let mut common = vec!["--config".to_string(), config_path.display().to_string()];
         if opts.allow_nonpassive {
             common.push("--allow-nonpassive".to_string());
@@ -167,6 +110,7 @@ impl System {
             monitor,
             procs: Vec::new(),
             ipc,
+            exe: opts.exe.clone(),
             common,
             timeout: Duration::from_secs_f64(config.run.startup_timeout_s),
             logs_started: 0,
@@ -181,8 +125,8 @@ impl System {
         a
     }
 
-    /// Start `name` (servo, supervisor, master, logger) and wait until it is up.
-    pub fn start(&mut self, name: &'static str, extra: &[String]) -> Result<(), String> {
+    /// Start `name` (servo, supervisor, master, logger, drive-sim) and wait until it is up.
+    pub fn start(&mut self, name: &'static str, extra: &[String]) -> Result<(), SystemError> {
         let restarts = self.procs.iter().filter(|p| p.name == name).count();
         let log = if restarts == 0 {
             self.dir.join(format!("{name}.log"))
@@ -208,26 +152,9 @@ impl System {
                 self.dir.join(file).display().to_string(),
             ]);
         }
-        let out =
-            File::create(&log).map_err(|e| format!("cannot create {}: {e}", log.display()))?;
-        let err = out.try_clone().map_err(|e| e.to_string())?;
-        let exe =
-            std::env::current_exe().map_err(|e| format!("cannot find the mbfc executable: {e}"))?;
-        let child = Command::new(exe)
-            .args(self.args(name, &extra))
-            .stdin(Stdio::null())
-            .stdout(out)
-            .stderr(err)
-            .spawn()
-            .map_err(|e| format!("cannot start {name}: {e}"))?;
+        let proc = Proc::spawn(&self.exe, name, &self.args(name, &extra), &log)?;
         // Earlier instances of the same process are gone (killed or stopped).
-        self.procs.push(Proc {
-            name,
-            child,
-            log,
-            status: None,
-            killed: false,
-        });
+        self.procs.push(proc);
         let node = match name {
             "servo" => proto::node::SERVO,
             "supervisor" => proto::node::SUPERVISOR,
@@ -248,10 +175,10 @@ impl System {
     }
 
     /// Kill the newest instance of a process on purpose (fault injection).
-    pub fn kill(&mut self, name: &str, sig: i32) -> Result<u64, String> {
-        let p = self
-            .proc(name)
-            .ok_or_else(|| format!("no {name} is running"))?;
+    pub fn kill(&mut self, name: &str, sig: i32) -> Result<u64, SystemError> {
+        let p = self.proc(name).ok_or_else(|| SystemError::NotRunning {
+            name: name.to_string(),
+        })?;
         if sig == libc::SIGKILL {
             p.killed = true;
         }
@@ -264,11 +191,13 @@ impl System {
         self.procs.iter_mut().rev().find(|p| p.name == name)
     }
 
+    /// Poll until `ready` holds; an error if process `name` exits first
+    /// or the start-up timeout passes.
     pub fn wait_until(
         &mut self,
         name: &str,
         mut ready: impl FnMut(&mut Monitor) -> bool,
-    ) -> Result<(), String> {
+    ) -> Result<(), SystemError> {
         let t0 = Instant::now();
         loop {
             if ready(&mut self.monitor) {
@@ -277,30 +206,45 @@ impl System {
             if let Some(p) = self.proc(name)
                 && let Some(s) = p.exited()
             {
-                return Err(format!(
-                    "{name} failed to start ({s}); its log ends with:\n{}",
-                    p.log_tail()
-                ));
+                return Err(SystemError::StartFailed {
+                    name: name.to_string(),
+                    status: s,
+                    log_tail: p.log_tail(),
+                });
             }
             if t0.elapsed() > self.timeout {
-                return Err(format!("{name} did not come up within {:?}", self.timeout));
+                return Err(SystemError::StartTimeout {
+                    name: name.to_string(),
+                    timeout: self.timeout,
+                });
             }
             std::thread::sleep(Duration::from_millis(5));
         }
     }
 
     /// Wait until the supervisor reports `want`.
-    pub fn wait_for_state(&mut self, want: SystemState) -> Result<(), String> {
-        self.wait_until("supervisor", |m| {
+    pub fn wait_for_state(&mut self, want: SystemState) -> Result<(), SystemError> {
+        match self.wait_until("supervisor", |m| {
             m.poll();
             m.system_state() == Some(want)
-        })
+        }) {
+            Err(SystemError::StartTimeout { .. }) => Err(SystemError::StateTimeout {
+                want: want.name(),
+                state: self
+                    .monitor
+                    .system_state()
+                    .map_or("?", |s| s.name())
+                    .to_string(),
+                reason: self.monitor.reason(),
+            }),
+            other => other,
+        }
     }
 
     /// Start everything in the order `mbfc run` uses: logger, supervisor,
     /// master, and the servo last (its ports connect to every peer during
     /// its warm-up, so its real-time loop never maps a new one).
-    pub fn start_all(&mut self, opts: &StartOptions) -> Result<(), String> {
+    pub fn start_all(&mut self, opts: &StartOptions) -> Result<(), SystemError> {
         if opts.logger {
             self.start("logger", &[])?;
         }
@@ -320,15 +264,19 @@ impl System {
     }
 
     /// Ask the supervisor to enable, as an operator would, until it has.
-    pub fn enable(&mut self) -> Result<(), String> {
+    pub fn enable(&mut self) -> Result<(), SystemError> {
         let t0 = Instant::now();
         while self.monitor.system_state() != Some(SystemState::Enabled) {
             if t0.elapsed() > Duration::from_secs(2) {
-                return Err(format!(
-                    "the supervisor did not enable (state {:?}: {})",
-                    self.monitor.system_state().map(|s| s.name()),
-                    self.monitor.reason()
-                ));
+                return Err(SystemError::StateTimeout {
+                    want: SystemState::Enabled.name(),
+                    state: self
+                        .monitor
+                        .system_state()
+                        .map_or("?", |s| s.name())
+                        .to_string(),
+                    reason: self.monitor.reason(),
+                });
             }
             self.monitor.operator(ModeRequest::Enable, 0);
             std::thread::sleep(Duration::from_millis(20));
@@ -339,11 +287,7 @@ impl System {
 
     /// Poll the monitor for `d`.
     pub fn watch(&mut self, d: Duration) {
-        let t0 = Instant::now();
-        while t0.elapsed() < d {
-            self.monitor.poll();
-            std::thread::sleep(Duration::from_millis(2));
-        }
+        self.monitor.watch(d);
     }
 
     /// Processes of the current instances that have died.
@@ -402,7 +346,7 @@ impl System {
                             p.log_tail()
                         )),
                     ),
-                    Err(e) => ("killed".to_string(), Some(e.clone())),
+                    Err(e) => ("killed".to_string(), Some(e.to_string())),
                 };
                 out.push((name.to_string(), exit, failure));
             }

@@ -3,11 +3,8 @@
 
 mod cli;
 mod experiment;
-mod faults;
-mod monitor;
-mod run;
 mod servo_cmd;
-mod system;
+mod system_cmd;
 mod topic;
 
 /// Counts the real-time thread's allocations (zero after warm-up, or the
@@ -33,9 +30,9 @@ fn main() -> ExitCode {
         cli::Command::Topic(cli::TopicCommand::Echo(args)) => topic::echo(args),
         cli::Command::Supervisor(args) => mbfc_supervisor::main(args),
         cli::Command::Master(args) => mbfc_master::main(args),
-        cli::Command::Run(args) => run::run(args),
-        cli::Command::Ctl(args) => run::ctl(args),
-        cli::Command::Faults(args) => faults::run(args),
+        cli::Command::Run(args) => system_cmd::run(args),
+        cli::Command::Ctl(args) => system_cmd::ctl(args),
+        cli::Command::Faults(args) => system_cmd::faults(args),
         cli::Command::Logger(args) => mbfc_logger::run(args),
         cli::Command::Report(args) => mbfc_report::run(args),
         cli::Command::DriveSim(args) => mbfc_drive_sim::command(args),

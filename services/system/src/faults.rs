@@ -3,14 +3,13 @@
 //! processes published (the run's MCAP log and the servo's timing) and
 //! printed as a table, or JSON.
 
-use crate::cli::FaultsArgs;
+use crate::SystemError;
 use crate::system::{StartOptions, System};
 use mbfc_config::Config;
 use mbfc_protocol as proto;
 use mbfc_protocol::{ForceCommand, ServoMode, ServoState, SystemState, alive, fault, flag};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
-use std::process::ExitCode;
 use std::time::Duration;
 
 /// One row of the matrix.
@@ -28,10 +27,30 @@ pub struct CaseResult {
     pub notes: Vec<String>,
 }
 
-type CaseFn = fn(&Config, &Path) -> Result<CaseResult, String>;
+/// Where and with what a case runs.
+struct Case<'a> {
+    config: &'a Config,
+    dir: &'a Path,
+    exe: &'a Path,
+}
+
+type CaseFn = fn(&Case) -> Result<CaseResult, SystemError>;
+
+/// How to run the matrix.
+#[derive(Debug, Clone)]
+pub struct FaultOptions {
+    /// The `mbfc` binary whose subcommands are the processes.
+    pub exe: PathBuf,
+    /// Run one case only.
+    pub only: Option<String>,
+    /// Where the cases' run folders go (default: run.out_dir/faults-<timestamp>).
+    pub out: Option<PathBuf>,
+    /// Print a line as each case starts.
+    pub progress: bool,
+}
 
 /// The matrix, in the order of the table.
-pub const CASES: [(&str, CaseFn); 14] = [
+const CASES: [(&str, CaseFn); 14] = [
     ("master-kill", master_kill),
     ("master-restart", master_restart),
     ("supervisor-kill", supervisor_kill),
@@ -48,26 +67,28 @@ pub const CASES: [(&str, CaseFn); 14] = [
     ("bad-config", bad_config),
 ];
 
-pub fn run(args: FaultsArgs) -> ExitCode {
-    let config = match mbfc_config::cli::load_config(&args.config) {
-        Ok(c) => c,
-        Err(code) => return code,
-    };
-    let selected: Vec<&(&str, CaseFn)> = match &args.only {
+/// The cases' names, in the matrix's order.
+pub fn case_names() -> impl Iterator<Item = &'static str> {
+    CASES.iter().map(|(n, _)| *n)
+}
+
+/// Run the matrix (or one case of it); every case's result, also written
+/// to `faults.json` in the output folder.
+pub fn run(config: &Config, opts: &FaultOptions) -> Result<Vec<CaseResult>, SystemError> {
+    let selected: Vec<&(&str, CaseFn)> = match &opts.only {
         Some(name) => match CASES.iter().find(|(n, _)| n == name) {
             Some(c) => vec![c],
             None => {
-                let names: Vec<&str> = CASES.iter().map(|(n, _)| *n).collect();
-                eprintln!(
-                    "mbfc faults: unknown case {name:?}; cases: {}",
+                let names: Vec<&str> = case_names().collect();
+                return Err(SystemError::BadArgument(format!(
+                    "unknown case {name:?}; cases: {}",
                     names.join(", ")
-                );
-                return ExitCode::from(mbfc_config::cli::EXIT_BAD_INPUT);
+                )));
             }
         },
         None => CASES.iter().collect(),
     };
-    let out = args.out.clone().unwrap_or_else(|| {
+    let out = opts.out.clone().unwrap_or_else(|| {
         PathBuf::from(&config.run.out_dir).join(format!("faults-{}", crate::run::timestamp()))
     });
     let mut results = Vec::new();
@@ -77,10 +98,15 @@ pub fn run(args: FaultsArgs) -> ExitCode {
         let base: String = c.ipc.domain.chars().take(12).collect();
         c.ipc.domain = format!("{base}-f{i}-{}", std::process::id() % 100_000);
         let dir = out.join(name);
-        if !args.json {
+        if opts.progress {
             eprintln!("mbfc faults: {name} …");
         }
-        let r = match case(&c, &dir) {
+        let env = Case {
+            config: &c,
+            dir: &dir,
+            exe: &opts.exe,
+        };
+        let r = match case(&env) {
             Ok(r) => r,
             Err(e) => CaseResult {
                 case: name.to_string(),
@@ -94,27 +120,16 @@ pub fn run(args: FaultsArgs) -> ExitCode {
         };
         results.push(r);
     }
-    if args.json {
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&results).unwrap_or_default()
-        );
-    } else {
-        print_table(&results);
-    }
     let _ = std::fs::create_dir_all(&out);
     let _ = std::fs::write(
         out.join("faults.json"),
         serde_json::to_string_pretty(&results).unwrap_or_default(),
     );
-    if results.iter().all(|r| r.pass) {
-        ExitCode::SUCCESS
-    } else {
-        ExitCode::from(1)
-    }
+    Ok(results)
 }
 
-fn print_table(results: &[CaseResult]) {
+/// The results as a table, with each case's notes under it.
+pub fn print_table(results: &[CaseResult]) {
     println!(
         "{:<20} {:<34} {:<44} {:>10} {:>6} {:>5}",
         "case", "detected by", "reaction", "detect ms", "lost", "pass"
@@ -186,19 +201,20 @@ fn ms_between(from_ns: u64, to_ns: u64) -> f64 {
     to_ns.saturating_sub(from_ns) as f64 * 1e-6
 }
 
-fn start(config: &Config, dir: &Path, logger: bool) -> Result<System, String> {
+fn start(case: &Case, config: &Config, logger: bool) -> Result<System, SystemError> {
     start_with(
+        case,
         config,
-        dir,
         &StartOptions {
+            exe: case.exe.to_path_buf(),
             logger,
             ..StartOptions::default()
         },
     )
 }
 
-fn start_with(config: &Config, dir: &Path, opts: &StartOptions) -> Result<System, String> {
-    let mut sys = System::prepare(config, dir, opts)?;
+fn start_with(case: &Case, config: &Config, opts: &StartOptions) -> Result<System, SystemError> {
+    let mut sys = System::prepare(config, case.dir, opts)?;
     sys.start_all(opts)?;
     sys.enable()?;
     Ok(sys)
@@ -228,8 +244,11 @@ fn missing_in_log(log: &mbfc_report::log::RunLog) -> u64 {
     (last - first + 1).saturating_sub(seqs.len() as u64)
 }
 
-fn read_log(path: &Path) -> Result<mbfc_report::log::RunLog, String> {
-    mbfc_report::read_log(path).map_err(|e| e.to_string())
+fn read_log(path: &Path) -> Result<mbfc_report::log::RunLog, SystemError> {
+    mbfc_report::read_log(path).map_err(|e| SystemError::Log {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })
 }
 
 /// Energy audit of the states (the simulator's D(t)).
@@ -241,18 +260,19 @@ fn energy_min<'a>(states: impl IntoIterator<Item = &'a ServoState>) -> f64 {
         .fold(f64::INFINITY, f64::min)
 }
 
-fn master_kill(config: &Config, dir: &Path) -> Result<CaseResult, String> {
+fn master_kill(case: &Case) -> Result<CaseResult, SystemError> {
+    let config = case.config;
     let mut j = Judge::new("master-kill");
-    let mut sys = start(config, dir, true)?;
+    let mut sys = start(case, config, true)?;
     sys.watch(Duration::from_millis(700)); // mid-motion, before the impact
     let kill_ns = sys.kill("master", libc::SIGKILL)?;
     sys.watch(Duration::from_millis(800));
     let _timing = finish(&mut sys, &mut j);
     let m = &sys.monitor;
     let last_cmd = m
-        .force_times
+        .force_commands
         .iter()
-        .copied()
+        .map(|f| f.t_ns)
         .filter(|t| *t <= kill_ns)
         .max()
         .unwrap_or(kill_ns);
@@ -306,9 +326,10 @@ fn master_kill(config: &Config, dir: &Path) -> Result<CaseResult, String> {
     ))
 }
 
-fn master_restart(config: &Config, dir: &Path) -> Result<CaseResult, String> {
+fn master_restart(case: &Case) -> Result<CaseResult, SystemError> {
+    let config = case.config;
     let mut j = Judge::new("master-restart");
-    let mut sys = start(config, dir, false)?;
+    let mut sys = start(case, config, false)?;
     sys.watch(Duration::from_millis(500));
     let kill_ns = sys.kill("master", libc::SIGKILL)?;
     // The supervisor disables after the master has been lost for a while.
@@ -357,9 +378,10 @@ fn master_restart(config: &Config, dir: &Path) -> Result<CaseResult, String> {
     ))
 }
 
-fn supervisor_kill(config: &Config, dir: &Path) -> Result<CaseResult, String> {
+fn supervisor_kill(case: &Case) -> Result<CaseResult, SystemError> {
+    let config = case.config;
     let mut j = Judge::new("supervisor-kill");
-    let mut sys = start(config, dir, false)?;
+    let mut sys = start(case, config, false)?;
     sys.watch(Duration::from_millis(500));
     let kill_ns = sys.kill("supervisor", libc::SIGKILL)?;
     sys.watch(
@@ -408,9 +430,10 @@ fn supervisor_kill(config: &Config, dir: &Path) -> Result<CaseResult, String> {
     ))
 }
 
-fn logger_kill_restart(config: &Config, dir: &Path) -> Result<CaseResult, String> {
+fn logger_kill_restart(case: &Case) -> Result<CaseResult, SystemError> {
+    let config = case.config;
     let mut j = Judge::new("logger-kill-restart");
-    let mut sys = start(config, dir, true)?;
+    let mut sys = start(case, config, true)?;
     sys.watch(Duration::from_millis(1500));
     let kill_ns = sys.kill("logger", libc::SIGKILL)?;
     sys.watch(Duration::from_millis(500));
@@ -473,9 +496,10 @@ fn logger_kill_restart(config: &Config, dir: &Path) -> Result<CaseResult, String
     ))
 }
 
-fn logger_stop(config: &Config, dir: &Path) -> Result<CaseResult, String> {
+fn logger_stop(case: &Case) -> Result<CaseResult, SystemError> {
+    let config = case.config;
     let mut j = Judge::new("logger-stop");
-    let mut sys = start(config, dir, true)?;
+    let mut sys = start(case, config, true)?;
     sys.watch(Duration::from_millis(800));
     let stopped_ns = sys.kill("logger", libc::SIGSTOP)?;
     sys.watch(Duration::from_secs(2));
@@ -524,9 +548,10 @@ fn logger_stop(config: &Config, dir: &Path) -> Result<CaseResult, String> {
     ))
 }
 
-fn servo_kill(config: &Config, dir: &Path) -> Result<CaseResult, String> {
+fn servo_kill(case: &Case) -> Result<CaseResult, SystemError> {
+    let (config, dir) = (case.config, case.dir);
     let mut j = Judge::new("servo-kill");
-    let mut sys = start(config, dir, false)?;
+    let mut sys = start(case, config, false)?;
     sys.watch(Duration::from_millis(700));
     let kill_ns = sys.kill("servo", libc::SIGKILL)?;
     sys.watch(Duration::from_millis(500));
@@ -549,9 +574,9 @@ fn servo_kill(config: &Config, dir: &Path) -> Result<CaseResult, String> {
         format!("the supervisor noticed {noticed:?} ms after the last state (nominal {nominal} ms, allowed 5x)"),
     );
     let commands_after = m
-        .force_times
+        .force_commands
         .iter()
-        .filter(|t| **t > kill_ns + 20_000_000)
+        .filter(|f| f.t_ns > kill_ns + 20_000_000)
         .count();
     j.check(
         commands_after == 0,
@@ -571,9 +596,10 @@ fn servo_kill(config: &Config, dir: &Path) -> Result<CaseResult, String> {
     ))
 }
 
-fn servo_restart(config: &Config, dir: &Path) -> Result<CaseResult, String> {
+fn servo_restart(case: &Case) -> Result<CaseResult, SystemError> {
+    let config = case.config;
     let mut j = Judge::new("servo-restart");
-    let mut sys = start(config, dir, false)?;
+    let mut sys = start(case, config, false)?;
     sys.watch(Duration::from_millis(500));
     sys.kill("servo", libc::SIGKILL)?;
     sys.wait_for_state(SystemState::Fault)?;
@@ -599,18 +625,23 @@ fn servo_restart(config: &Config, dir: &Path) -> Result<CaseResult, String> {
     ))
 }
 
-fn bad_commands(config: &Config, dir: &Path) -> Result<CaseResult, String> {
+fn bad_commands(case: &Case) -> Result<CaseResult, SystemError> {
+    let (config, dir) = (case.config, case.dir);
     let mut j = Judge::new("bad-commands");
     // The runner is the master here: a steady Fd = 0 with three bad commands among them.
-    let opts = StartOptions::default();
+    let opts = StartOptions {
+        exe: case.exe.to_path_buf(),
+        ..StartOptions::default()
+    };
     let mut sys = System::prepare(config, dir, &opts)?;
-    let cfg = proto::ipc_config(&config.ipc.domain).map_err(|e| e.to_string())?;
-    let node = proto::create_node(&cfg, proto::node::MASTER).map_err(|e| e.to_string())?;
+    let ipc = |e| SystemError::ipc("stand in for the master", e);
+    let cfg = proto::ipc_config(&config.ipc.domain).map_err(|e| ipc(e.to_string()))?;
+    let node = proto::create_node(&cfg, proto::node::MASTER).map_err(|e| ipc(e.to_string()))?;
     let publisher = proto::open_topic::<ForceCommand>(&node, &proto::FORCE_COMMAND)
-        .map_err(|e| e.to_string())?
+        .map_err(|e| ipc(e.to_string()))?
         .publisher_builder()
         .create()
-        .map_err(|e| e.to_string())?;
+        .map_err(|e| ipc(e.to_string()))?;
     sys.start("supervisor", &[])?;
     sys.start("servo", &[])?;
     let mut seq = 0;
@@ -654,7 +685,9 @@ fn bad_commands(config: &Config, dir: &Path) -> Result<CaseResult, String> {
         std::thread::sleep(Duration::from_millis(1));
     }
     let m = &sys.monitor;
-    let last = *m.all_states.last().ok_or("no states")?;
+    let last = *m.all_states.last().ok_or(SystemError::NotRunning {
+        name: "servo (no states)".to_string(),
+    })?;
     j.check(
         last.commands_rejected == 3,
         format!("{} commands rejected, 3 sent", last.commands_rejected),
@@ -686,20 +719,21 @@ fn bad_commands(config: &Config, dir: &Path) -> Result<CaseResult, String> {
 /// A sensor fault at plant time 1.0 s (mid-motion): fault, safe stop, the sample in the log.
 fn sensor_case(
     name: &str,
-    config: &Config,
-    dir: &Path,
+    case: &Case,
     set: &str,
     bit: u32,
     what: &str,
-) -> Result<CaseResult, String> {
+) -> Result<CaseResult, SystemError> {
+    let config = case.config;
     let mut j = Judge::new(name);
     let mut c = config.clone();
-    let mut table = toml::Table::try_from(&c).map_err(|e| e.to_string())?;
-    mbfc_config::apply_override(&mut table, set).map_err(|e| e.to_string())?;
+    let bad = |e: String| SystemError::CaseConfig(format!("{set}: {e}"));
+    let mut table = toml::Table::try_from(&c).map_err(|e| bad(e.to_string()))?;
+    mbfc_config::apply_override(&mut table, set).map_err(|e| bad(e.to_string()))?;
     c = table
         .try_into()
-        .map_err(|e: toml::de::Error| e.to_string())?;
-    let mut sys = start(&c, dir, true)?;
+        .map_err(|e: toml::de::Error| bad(e.to_string()))?;
+    let mut sys = start(case, &c, true)?;
     sys.wait_until("servo", |m| {
         m.poll();
         m.all_states.iter().any(|s| s.faults != 0)
@@ -763,49 +797,47 @@ fn sensor_case(
     ))
 }
 
-fn sensor_spike(config: &Config, dir: &Path) -> Result<CaseResult, String> {
+fn sensor_spike(case: &Case) -> Result<CaseResult, SystemError> {
     sensor_case(
         "sensor-spike",
-        config,
-        dir,
+        case,
         "faults.force_spike_at_s=1.0",
         fault::FORCE_LIMIT,
         "force limit",
     )
 }
 
-fn sensor_nan(config: &Config, dir: &Path) -> Result<CaseResult, String> {
+fn sensor_nan(case: &Case) -> Result<CaseResult, SystemError> {
     sensor_case(
         "sensor-nan",
-        config,
-        dir,
+        case,
         "faults.force_nan_at_s=1.0",
         fault::SENSOR_INVALID,
         "invalid sensor",
     )
 }
 
-fn sensor_dropout(config: &Config, dir: &Path) -> Result<CaseResult, String> {
+fn sensor_dropout(case: &Case) -> Result<CaseResult, SystemError> {
     sensor_case(
         "sensor-dropout",
-        config,
-        dir,
+        case,
         "faults.force_dropout_at_s=1.0",
         fault::SENSOR_STALE,
         "stale sensor",
     )
 }
 
-fn nonpassive_model(config: &Config, dir: &Path) -> Result<CaseResult, String> {
+fn nonpassive_model(case: &Case) -> Result<CaseResult, SystemError> {
+    let config = case.config;
     let mut j = Judge::new("nonpassive-model");
     let mut c = config.clone();
     c.control.matched_eps = -0.5; // Mr = 0.5 M
     let opts = StartOptions {
         allow_nonpassive: true,
         logger: true,
-        ..StartOptions::for_config(&c)
+        ..StartOptions::for_config(&c, case.exe)
     };
-    let mut sys = start_with(&c, dir, &opts)?;
+    let mut sys = start_with(case, &c, &opts)?;
     let enabled_ns = mbfc_rt::now_ns();
     let tripped = sys.wait_for_state(SystemState::SafeStop);
     j.check(tripped.is_ok(), "the passivity observer never tripped");
@@ -863,11 +895,12 @@ fn nonpassive_model(config: &Config, dir: &Path) -> Result<CaseResult, String> {
     ))
 }
 
-fn wrong_version(config: &Config, dir: &Path) -> Result<CaseResult, String> {
+fn wrong_version(case: &Case) -> Result<CaseResult, SystemError> {
+    let config = case.config;
     let mut j = Judge::new("wrong-version");
-    let mut sys = start(config, dir, false)?;
+    let mut sys = start(case, config, false)?;
     sys.watch(Duration::from_millis(300));
-    let exe = std::env::current_exe().map_err(|e| e.to_string())?;
+    let exe = case.exe;
     let set = format!("ipc.domain={}", config.ipc.domain);
     let out = std::process::Command::new(exe)
         .args([
@@ -881,7 +914,10 @@ fn wrong_version(config: &Config, dir: &Path) -> Result<CaseResult, String> {
             "1",
         ])
         .output()
-        .map_err(|e| e.to_string())?;
+        .map_err(|source| SystemError::Spawn {
+            name: "mbfc topic echo".to_string(),
+            source,
+        })?;
     let err = String::from_utf8_lossy(&out.stderr).to_string();
     j.check(
         !out.status.success(),
@@ -912,16 +948,17 @@ fn wrong_version(config: &Config, dir: &Path) -> Result<CaseResult, String> {
     ))
 }
 
-fn bad_config(config: &Config, dir: &Path) -> Result<CaseResult, String> {
+fn bad_config(case: &Case) -> Result<CaseResult, SystemError> {
+    let (config, dir) = (case.config, case.dir);
     let mut j = Judge::new("bad-config");
-    let exe = std::env::current_exe().map_err(|e| e.to_string())?;
+    let exe = case.exe;
     let set = format!("ipc.domain={}", config.ipc.domain);
     for (arg, field) in [
         ("control.kvv=3", "control.kvv"),
         ("servo.force_limit_n=-5", "servo.force_limit_n"),
     ] {
         let out_dir = dir.join(field);
-        let out = std::process::Command::new(&exe)
+        let out = std::process::Command::new(exe)
             .args([
                 "run",
                 "--set",
@@ -932,7 +969,10 @@ fn bad_config(config: &Config, dir: &Path) -> Result<CaseResult, String> {
                 &out_dir.to_string_lossy(),
             ])
             .output()
-            .map_err(|e| e.to_string())?;
+            .map_err(|source| SystemError::Spawn {
+                name: "mbfc run".to_string(),
+                source,
+            })?;
         let err = String::from_utf8_lossy(&out.stderr);
         j.check(
             out.status.code() == Some(2),
@@ -950,7 +990,8 @@ fn bad_config(config: &Config, dir: &Path) -> Result<CaseResult, String> {
             format!("--set {arg}: a run folder was created"),
         );
     }
-    let cfg = proto::ipc_config(&config.ipc.domain).map_err(|e| e.to_string())?;
+    let cfg = proto::ipc_config(&config.ipc.domain)
+        .map_err(|e| SystemError::ipc("configure the domain", e))?;
     j.check(
         !proto::live_node_exists(&cfg, proto::node::SERVO),
         "a servo started anyway",

@@ -3,22 +3,43 @@
 //! scenario, stopped in order and reaped; a run folder with the summary,
 //! timing, logs and plots.
 
-use crate::cli::{CtlArgs, CtlRequest, RunArgs};
-use crate::monitor::Monitor;
+use crate::SystemError;
 use crate::system::{StartOptions, System};
 use mbfc_config::Config;
-use mbfc_protocol::{ModeRequest, SystemState};
+use mbfc_protocol::SystemState;
 use mbfc_scenario::{TrackingFigures, WallGeometry};
 use serde::Serialize;
 use std::path::{Path, PathBuf};
-use std::process::ExitCode;
-use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
-/// Exit status when the run started but something failed.
-const EXIT_RUN_FAILED: u8 = 1;
+/// How to run a system.
+#[derive(Debug, Clone)]
+pub struct RunOptions {
+    /// The `mbfc` binary whose subcommands are the processes.
+    pub exe: PathBuf,
+    /// How long to run once enabled (default: telerobotic.duration_s).
+    pub duration_s: Option<f64>,
+    /// The run folder (default: run.out_dir/<timestamp>).
+    pub out: Option<PathBuf>,
+    /// Run the supervisor's dashboard in the terminal.
+    pub tui: bool,
+    /// Start a reference model that is not passive (a non-passive baseline).
+    pub allow_nonpassive: bool,
+}
 
+/// How a run ended.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum RunOutcome {
+    /// Ran its time with no failure.
+    Completed,
+    /// Something failed (named in the summary and printed).
+    Failed,
+    /// Stopped early by SIGINT or SIGTERM.
+    Interrupted,
+}
+
+/// Local time as YYYYMMDD-HHMMSS, for run folder names.
 pub fn timestamp() -> String {
     // SAFETY: time and localtime_r with valid pointers.
     unsafe {
@@ -67,41 +88,30 @@ struct Summary {
     processes: Vec<ProcessOut>,
 }
 
-pub fn run(args: RunArgs) -> ExitCode {
-    let config = match mbfc_config::cli::load_config(&args.config) {
-        Ok(c) => c,
-        Err(code) => return code,
-    };
-    let interrupted = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        let _ = signal_hook::flag::register(sig, interrupted.clone());
-    }
-    match run_system(&config, &args, &interrupted) {
-        Ok(true) => ExitCode::SUCCESS,
-        Ok(false) => ExitCode::from(EXIT_RUN_FAILED),
-        Err(e) => {
-            eprintln!("mbfc run: {e}");
-            ExitCode::from(EXIT_RUN_FAILED)
-        }
-    }
-}
-
-fn run_system(config: &Config, args: &RunArgs, interrupted: &AtomicBool) -> Result<bool, String> {
+/// `mbfc run`: start the system, enable it, run the scenario for the
+/// duration with a progress line a second, stop it in order, and write the
+/// run folder (summary, timing, logs, figure, report). `interrupted` is set
+/// by the caller's signal handlers.
+pub fn run(
+    config: &Config,
+    args: &RunOptions,
+    interrupted: &AtomicBool,
+) -> Result<RunOutcome, SystemError> {
     let started = Instant::now();
-    let duration = args.duration.unwrap_or(config.telerobotic.duration_s);
+    let duration = args.duration_s.unwrap_or(config.telerobotic.duration_s);
     if !(duration.is_finite() && duration > 0.0) {
-        return Err(format!(
+        return Err(SystemError::BadArgument(format!(
             "invalid --duration {duration}: must be a positive number of seconds"
-        ));
+        )));
     }
     let dir = args
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from(&config.run.out_dir).join(timestamp()));
     let opts = StartOptions {
-        allow_nonpassive: args.config.allow_nonpassive,
+        allow_nonpassive: args.allow_nonpassive,
         tui: args.tui,
-        ..StartOptions::for_config(config)
+        ..StartOptions::for_config(config, &args.exe)
     };
     let mut sys = System::prepare(config, &dir, &opts)?;
     println!(
@@ -112,7 +122,7 @@ fn run_system(config: &Config, args: &RunArgs, interrupted: &AtomicBool) -> Resu
     let mut failures: Vec<String> = Vec::new();
     if let Err(e) = sys.start_all(&opts).and_then(|()| sys.enable()) {
         eprintln!("mbfc run: {e}");
-        failures.push(e);
+        failures.push(e.to_string());
     }
 
     let enabled_at = Instant::now();
@@ -192,8 +202,9 @@ fn run_system(config: &Config, args: &RunArgs, interrupted: &AtomicBool) -> Resu
         processes,
     };
     let json = serde_json::to_string_pretty(&summary).unwrap_or_default();
-    std::fs::write(dir.join("summary.json"), format!("{json}\n"))
-        .map_err(|e| format!("cannot write summary.json: {e}"))?;
+    let summary_path = dir.join("summary.json");
+    std::fs::write(&summary_path, format!("{json}\n"))
+        .map_err(|e| SystemError::io("write", &summary_path, e))?;
     if !samples.is_empty() {
         let panel = mbfc_report::figures::force_panel(
             &mbfc_report::figures::controller_title(config.control.controller.name()),
@@ -218,10 +229,13 @@ fn run_system(config: &Config, args: &RunArgs, interrupted: &AtomicBool) -> Resu
         }
     }
     print_summary(&summary, &dir);
-    if interrupted_run {
-        return Ok(false);
-    }
-    Ok(summary.ok)
+    Ok(if interrupted_run {
+        RunOutcome::Interrupted
+    } else if summary.ok {
+        RunOutcome::Completed
+    } else {
+        RunOutcome::Failed
+    })
 }
 
 fn print_summary(s: &Summary, dir: &Path) {
@@ -273,59 +287,4 @@ fn print_summary(s: &Summary, dir: &Path) {
         s.wall_time_s,
         dir.display()
     );
-}
-
-/// `mbfc ctl`: send one operator request to the supervisor and report the state it leads to.
-pub fn ctl(args: CtlArgs) -> ExitCode {
-    let config = match mbfc_config::cli::load_config(&args.config) {
-        Ok(c) => c,
-        Err(code) => return code,
-    };
-    let mut monitor = match Monitor::new(&config.ipc.domain) {
-        Ok(m) => m,
-        Err(e) => {
-            eprintln!("mbfc ctl: {e}");
-            return ExitCode::from(EXIT_RUN_FAILED);
-        }
-    };
-    let (request, controller) = match &args.request {
-        CtlRequest::Enable => (ModeRequest::Enable, 0),
-        CtlRequest::Disable => (ModeRequest::Disable, 0),
-        CtlRequest::Reset => (ModeRequest::ResetFault, 0),
-        CtlRequest::SafeStop => (ModeRequest::SafeStop, 0),
-        CtlRequest::Controller { name } => match mbfc_config::ControllerKind::from_name(name) {
-            Some(k) => (ModeRequest::SelectController, k.code()),
-            None => {
-                eprintln!("mbfc ctl: unknown controller {name:?} (matched, point-mass, p1, p2)");
-                return ExitCode::from(mbfc_config::cli::EXIT_BAD_INPUT);
-            }
-        },
-    };
-    let t0 = Instant::now();
-    while monitor.system_state().is_none() {
-        monitor.poll();
-        if t0.elapsed() > Duration::from_secs(2) {
-            eprintln!(
-                "mbfc ctl: no supervisor is running in ipc domain {:?}",
-                config.ipc.domain
-            );
-            return ExitCode::from(EXIT_RUN_FAILED);
-        }
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    let before = monitor.system_state();
-    monitor.operator(request, controller);
-    let t0 = Instant::now();
-    while t0.elapsed() < Duration::from_millis(500) {
-        monitor.poll();
-        std::thread::sleep(Duration::from_millis(10));
-    }
-    println!(
-        "mbfc ctl: {} sent; supervisor {} -> {} ({})",
-        request.name(),
-        before.map_or("?", |s| s.name()),
-        monitor.system_state().map_or("?", |s| s.name()),
-        monitor.reason()
-    );
-    ExitCode::SUCCESS
 }

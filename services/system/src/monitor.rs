@@ -11,6 +11,8 @@ use mbfc_protocol::{
 };
 use mbfc_scenario::TraceSample;
 
+use crate::SystemError;
+
 pub struct Counts {
     pub states: usize,
     pub force_commands: usize,
@@ -29,49 +31,51 @@ pub struct Monitor {
     /// Index in `all_states` of the first enabled state.
     enabled_from: Option<usize>,
     transitions: Vec<(f64, SystemState, SystemState, String)>,
-    /// Every status, and every ForceCommand's publish time, for fault judgments.
+    /// Every status, and every ForceCommand, for fault judgments.
     pub statuses: Vec<SupervisorStatus>,
-    pub force_times: Vec<u64>,
+    pub force_commands: Vec<ForceCommand>,
     /// Every ServoState, not only those after enable.
     pub all_states: Vec<ServoState>,
 }
 
-fn err(e: impl std::fmt::Display) -> String {
-    e.to_string()
+/// An iceoryx2 failure of the monitor while doing `what`.
+fn err<E: std::fmt::Display>(what: &'static str) -> impl Fn(E) -> SystemError {
+    move |e| SystemError::ipc(format!("{what} for the monitor"), e)
 }
 
 impl Monitor {
-    pub fn new(domain: &str) -> Result<Monitor, String> {
-        let cfg = proto::ipc_config(domain).map_err(err)?;
-        let node = proto::create_node(&cfg, "mbfc-run").map_err(err)?;
+    /// Subscribe to a domain's topics, and be ready to speak as its operator.
+    pub fn new(domain: &str) -> Result<Monitor, SystemError> {
+        let cfg = proto::ipc_config(domain).map_err(err("configure the domain"))?;
+        let node = proto::create_node(&cfg, "mbfc-run").map_err(err("create a node"))?;
         let states = proto::open_topic::<ServoState>(&node, &proto::SERVO_STATE)
-            .map_err(err)?
+            .map_err(err("open a port"))?
             .subscriber_builder()
             .buffer_size(proto::SERVO_STATE.qos.buffer)
             .create()
-            .map_err(err)?;
+            .map_err(err("open a port"))?;
         let status = proto::open_topic::<SupervisorStatus>(&node, &proto::SUPERVISOR_STATUS)
-            .map_err(err)?
+            .map_err(err("open a port"))?
             .subscriber_builder()
             .buffer_size(proto::SUPERVISOR_STATUS.qos.buffer)
             .create()
-            .map_err(err)?;
+            .map_err(err("open a port"))?;
         let forces = proto::open_topic::<ForceCommand>(&node, &proto::FORCE_COMMAND)
-            .map_err(err)?
+            .map_err(err("open a port"))?
             .subscriber_builder()
             .buffer_size(64)
             .create()
-            .map_err(err)?;
+            .map_err(err("open a port"))?;
         let timing = proto::open_topic::<TimingReport>(&node, &proto::SERVO_TIMING)
-            .map_err(err)?
+            .map_err(err("open a port"))?
             .subscriber_builder()
             .create()
-            .map_err(err)?;
+            .map_err(err("open a port"))?;
         let operator = proto::open_topic::<OperatorCommand>(&node, &proto::OPERATOR_COMMAND)
-            .map_err(err)?
+            .map_err(err("open a port"))?
             .publisher_builder()
             .create()
-            .map_err(err)?;
+            .map_err(err("open a port"))?;
         Ok(Monitor {
             _node: node,
             states,
@@ -85,7 +89,7 @@ impl Monitor {
             enabled_from: None,
             transitions: Vec::new(),
             statuses: Vec::new(),
-            force_times: Vec::new(),
+            force_commands: Vec::new(),
             all_states: Vec::with_capacity(16_384),
         })
     }
@@ -126,14 +130,14 @@ impl Monitor {
             self.statuses.push(new);
         }
         while let Ok(Some(f)) = self.forces.receive() {
-            self.force_times.push(f.t_ns);
+            self.force_commands.push(*f);
         }
         while let Ok(Some(t)) = self.timing.receive() {
             self.last_timing = Some(*t);
         }
         Counts {
             states: self.all_states.len(),
-            force_commands: self.force_times.len(),
+            force_commands: self.force_commands.len(),
         }
     }
 
@@ -143,6 +147,45 @@ impl Monitor {
             .and_then(|s| SystemState::from_u8(s.state))
     }
 
+    /// The newest SupervisorStatus.
+    pub fn last_status(&self) -> Option<&SupervisorStatus> {
+        self.statuses.last()
+    }
+
+    /// Poll for `d`.
+    pub fn watch(&mut self, d: std::time::Duration) {
+        let t0 = std::time::Instant::now();
+        while t0.elapsed() < d {
+            self.poll();
+            std::thread::sleep(std::time::Duration::from_millis(2));
+        }
+    }
+
+    /// Poll until the supervisor reports `want` (its status then), or
+    /// fail after `timeout` naming the state it is in.
+    pub fn wait_for(
+        &mut self,
+        want: SystemState,
+        timeout: std::time::Duration,
+    ) -> Result<SupervisorStatus, SystemError> {
+        let t0 = std::time::Instant::now();
+        loop {
+            self.poll();
+            if let Some(s) = self.last_status().filter(|s| s.state == want as u8) {
+                return Ok(*s);
+            }
+            if t0.elapsed() > timeout {
+                return Err(SystemError::StateTimeout {
+                    want: want.name(),
+                    state: self.system_state().map_or("?", |s| s.name()).to_string(),
+                    reason: self.reason(),
+                });
+            }
+            std::thread::sleep(std::time::Duration::from_millis(2));
+        }
+    }
+
+    /// The reason the supervisor gives for its state.
     pub fn reason(&self) -> String {
         self.statuses
             .last()

@@ -1,0 +1,204 @@
+//! Support shared by the top-level tests and benchmarks: the real `mbfc`
+//! binary (cargo builds it for them: `CARGO_BIN_EXE_mbfc`), scratch folders,
+//! unique ipc domains, and a stand-in for the supervisor and the master.
+//! Each test file includes it as `mod common;` and uses only part of it.
+#![allow(dead_code)]
+
+use mbfc_system::Proc;
+use std::path::{Path, PathBuf};
+
+/// The `mbfc` binary of this build.
+pub fn mbfc_bin() -> &'static Path {
+    Path::new(env!("CARGO_BIN_EXE_mbfc"))
+}
+
+/// The workspace root (where `config/` lives; tests run from here).
+pub fn workspace_root() -> &'static Path {
+    Path::new(env!("CARGO_MANIFEST_DIR"))
+}
+
+/// A fresh, empty scratch directory for one test, under the target directory
+/// so CI cleans it with the build.
+pub fn scratch_dir(name: &str) -> PathBuf {
+    let base = mbfc_bin()
+        .parent()
+        .map_or_else(std::env::temp_dir, |p| p.join("test-scratch"));
+    let dir = base.join(format!("{name}-{}", std::process::id()));
+    let _ = std::fs::remove_dir_all(&dir);
+    std::fs::create_dir_all(&dir).expect("create scratch dir");
+    dir
+}
+
+/// `mbfc` with these arguments, run to completion from the workspace root.
+pub fn run_mbfc(args: &[&str]) -> std::process::Output {
+    std::process::Command::new(mbfc_bin())
+        .args(args)
+        .current_dir(workspace_root())
+        .output()
+        .expect("run mbfc")
+}
+
+/// `mbfc args…` in the background, its output into `log`; killed if the
+/// test drops it unreaped.
+pub fn spawn(args: &[&str], log: &Path) -> Proc {
+    Proc::spawn(
+        mbfc_bin(),
+        args.first().copied().unwrap_or("mbfc"),
+        args,
+        log,
+    )
+    .expect("spawn mbfc")
+}
+
+/// A domain name no other test (or running system) uses.
+pub fn unique_domain(tag: &str) -> String {
+    use std::sync::atomic::{AtomicU32, Ordering};
+    static N: AtomicU32 = AtomicU32::new(0);
+    let tag: String = tag
+        .chars()
+        .filter(|c| c.is_ascii_alphanumeric())
+        .take(16)
+        .collect();
+    format!(
+        "t{}{}n{}",
+        std::process::id(),
+        tag,
+        N.fetch_add(1, Ordering::Relaxed)
+    )
+}
+
+/// The test process standing in for the supervisor and the master: it
+/// publishes heartbeats, mode requests and force commands, and reads the
+/// servo's state, through the same services the real processes use.
+pub mod harness {
+    use iceoryx2::port::publisher::Publisher;
+    use iceoryx2::port::subscriber::Subscriber;
+    use iceoryx2::prelude::*;
+    use mbfc_protocol as proto;
+    use mbfc_protocol::{
+        ForceCommand, ModeCommand, ModeRequest, ServoState, SupervisorStatus, SystemState,
+    };
+
+    pub struct Harness {
+        _node: Node<ipc::Service>,
+        status: Publisher<ipc::Service, SupervisorStatus, ()>,
+        mode: Publisher<ipc::Service, ModeCommand, ()>,
+        force: Publisher<ipc::Service, ForceCommand, ()>,
+        state: Subscriber<ipc::Service, ServoState, ()>,
+        seq: u64,
+    }
+
+    impl Harness {
+        pub fn new(domain: &str) -> Harness {
+            let cfg = proto::ipc_config(domain).expect("domain");
+            let node = proto::create_node(&cfg, "mbfc-test-harness").expect("node");
+            let status = proto::open_topic::<SupervisorStatus>(&node, &proto::SUPERVISOR_STATUS)
+                .expect("status service")
+                .publisher_builder()
+                .create()
+                .expect("status publisher");
+            let mode = proto::open_topic::<ModeCommand>(&node, &proto::MODE_COMMAND)
+                .expect("mode service")
+                .publisher_builder()
+                .create()
+                .expect("mode publisher");
+            let force = proto::open_topic::<ForceCommand>(&node, &proto::FORCE_COMMAND)
+                .expect("force service")
+                .publisher_builder()
+                .create()
+                .expect("force publisher");
+            let state = proto::open_topic::<ServoState>(&node, &proto::SERVO_STATE)
+                .expect("state service")
+                .subscriber_builder()
+                .buffer_size(proto::SERVO_STATE.qos.buffer)
+                .create()
+                .expect("state subscriber");
+            Harness {
+                _node: node,
+                status,
+                mode,
+                force,
+                state,
+                seq: 0,
+            }
+        }
+
+        fn next(&mut self) -> (u64, u64) {
+            self.seq += 1;
+            (self.seq, mbfc_rt::now_ns())
+        }
+
+        pub fn heartbeat(&mut self) {
+            let (seq, t_ns) = self.next();
+            let msg = SupervisorStatus {
+                seq,
+                t_ns,
+                state: SystemState::Enabled as u8,
+                ..SupervisorStatus::default()
+            };
+            let _ = self.status.send_copy(msg);
+        }
+
+        /// A SupervisorStatus with this state and reason (heartbeat() sends
+        /// Enabled, no reason); how many subscribers it reached (0 on error).
+        pub fn status(&mut self, state: SystemState, reason: &str) -> usize {
+            let (seq, t_ns) = self.next();
+            let mut msg = SupervisorStatus {
+                seq,
+                t_ns,
+                state: state as u8,
+                ..SupervisorStatus::default()
+            };
+            msg.set_reason(reason);
+            self.status.send_copy(msg).unwrap_or(0)
+        }
+
+        pub fn request(&mut self, request: ModeRequest, controller: u8) {
+            let (seq, t_ns) = self.next();
+            let _ = self.mode.send_copy(ModeCommand {
+                seq,
+                t_ns,
+                request: request as u8,
+                controller,
+            });
+        }
+
+        pub fn force(&mut self, fx: f64, fy: f64) {
+            let (seq, t_ns) = self.next();
+            let _ = self.force.send_copy(ForceCommand {
+                seq,
+                t_ns,
+                task_dim: 2,
+                fd: [fx, fy, 0.0],
+                ..ForceCommand::default()
+            });
+        }
+
+        /// Every ServoState queued since the last call.
+        pub fn states(&mut self) -> Vec<ServoState> {
+            let mut out = Vec::new();
+            while let Ok(Some(s)) = self.state.receive() {
+                out.push(*s);
+            }
+            out
+        }
+
+        /// Run `each` every millisecond for `ms` milliseconds, collecting states.
+        pub fn run_for(
+            &mut self,
+            ms: u64,
+            mut each: impl FnMut(&mut Harness, u64),
+        ) -> Vec<ServoState> {
+            let mut out = Vec::new();
+            let start = std::time::Instant::now();
+            let mut k = 0;
+            while start.elapsed().as_millis() < ms as u128 {
+                each(self, k);
+                out.extend(self.states());
+                k += 1;
+                std::thread::sleep(std::time::Duration::from_millis(1));
+            }
+            out
+        }
+    }
+}
