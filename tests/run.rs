@@ -291,20 +291,16 @@ fn supervisor_enables_faults_on_an_injected_limit_and_resets() {
     let servo = op.all_states.last().expect("servo states");
     assert!(
         servo.mode == ServoMode::SafeStop as u8 && servo.faults & fault::SUPERVISOR_STOP != 0,
-        "servo mode {} faults {:#x}",
-        servo.mode,
-        servo.faults
+        "the servo safe-stopped on the supervisor's request: {servo:?}"
     );
+    // The impact state that tripped it is above the limit.
     assert!(op.all_states.iter().any(|s| s.fe[0].abs() > 30.0));
     op.operator(ModeRequest::ResetFault, 0);
     op.wait_for(SystemState::Standby, Duration::from_secs(2))
         .expect("Standby after the reset");
     op.watch(Duration::from_millis(50));
-    assert_eq!(
-        op.all_states.last().unwrap().mode,
-        ServoMode::Off as u8,
-        "servo should be back to Off after a reset"
-    );
+    assert_eq!(op.all_states.last().unwrap().mode, ServoMode::Standby as u8);
+    // And it can be enabled again.
     op.operator(ModeRequest::Enable, 0);
     op.wait_for(SystemState::Enabled, Duration::from_secs(2))
         .expect("enabled again");

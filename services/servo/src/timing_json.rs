@@ -3,11 +3,11 @@
 
 use crate::ServoError;
 use mbfc_rt::{RtReport, TimingSummary};
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::path::Path;
 
 /// What only the servo's real-time thread knows at the end of a run.
-#[derive(Debug, Clone, Default, Serialize)]
+#[derive(Debug, Clone, Default, Serialize, Deserialize)]
 pub struct RtOutcome {
     #[serde(skip)]
     pub rt: Option<RtReport>,
@@ -30,7 +30,9 @@ pub struct RtOutcome {
     pub faults: Vec<String>,
 }
 
-#[derive(Debug, Clone, Serialize)]
+/// The timing JSON: written by the servo and the baseline loop, read back
+/// typed by `mbfc run`, the fault matrix and the benchmarks.
+#[derive(Debug, Clone, Serialize, Deserialize)]
 pub struct TimingJson {
     #[serde(flatten)]
     pub timing: TimingSummary,
@@ -58,6 +60,16 @@ impl TimingJson {
 
     pub fn to_json(&self) -> String {
         serde_json::to_string_pretty(self).unwrap_or_default()
+    }
+
+    /// Read a timing JSON file back.
+    pub fn read(path: &Path) -> Result<TimingJson, ServoError> {
+        let output = |message: String| ServoError::Output {
+            path: path.to_path_buf(),
+            message,
+        };
+        let text = std::fs::read_to_string(path).map_err(|e| output(e.to_string()))?;
+        serde_json::from_str(&text).map_err(|e| output(e.to_string()))
     }
 
     pub fn write(&self, path: &Path) -> Result<(), ServoError> {

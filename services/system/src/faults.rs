@@ -1,15 +1,20 @@
 //! `mbfc faults`: the fault matrix against the real processes. Each case is
-//! a short run of the whole system with its fault, judged from what the
-//! processes published (the run's MCAP log and the servo's timing) and
-//! printed as a table, or JSON.
+//! a short run of the whole system with its fault: one runner starts it,
+//! plays the case's steps (watch, kill, restart, wait for a state…) and
+//! stops it; the case's judge then reads what the processes published (the
+//! monitor's view, the run's MCAP log, the servo's timing JSON). The matrix
+//! is a table of those descriptions.
 
 use crate::SystemError;
 use crate::system::{StartOptions, System};
 use mbfc_config::Config;
 use mbfc_protocol as proto;
 use mbfc_protocol::{ForceCommand, ServoMode, ServoState, SystemState, alive, fault, flag};
+use mbfc_servo::TimingJson;
 use serde::Serialize;
+use std::collections::HashMap;
 use std::path::{Path, PathBuf};
+use std::process::Output;
 use std::time::Duration;
 
 /// One row of the matrix.
@@ -27,15 +32,6 @@ pub struct CaseResult {
     pub notes: Vec<String>,
 }
 
-/// Where and with what a case runs.
-struct Case<'a> {
-    config: &'a Config,
-    dir: &'a Path,
-    exe: &'a Path,
-}
-
-type CaseFn = fn(&Case) -> Result<CaseResult, SystemError>;
-
 /// How to run the matrix.
 #[derive(Debug, Clone)]
 pub struct FaultOptions {
@@ -49,34 +45,132 @@ pub struct FaultOptions {
     pub progress: bool,
 }
 
-/// The matrix, in the order of the table.
-const CASES: [(&str, CaseFn); 14] = [
-    ("master-kill", master_kill),
-    ("master-restart", master_restart),
-    ("supervisor-kill", supervisor_kill),
-    ("logger-kill-restart", logger_kill_restart),
-    ("logger-stop", logger_stop),
-    ("servo-kill", servo_kill),
-    ("servo-restart", servo_restart),
-    ("bad-commands", bad_commands),
-    ("sensor-spike", sensor_spike),
-    ("sensor-nan", sensor_nan),
-    ("sensor-dropout", sensor_dropout),
-    ("nonpassive-model", nonpassive_model),
-    ("wrong-version", wrong_version),
-    ("bad-config", bad_config),
-];
+/// What a case starts before its steps.
+#[derive(Clone, Copy)]
+enum Setup {
+    /// The whole system as `mbfc run` starts it, enabled; with the logger or not.
+    Enabled { logger: bool },
+    /// Supervisor and servo only, not enabled: the runner is the master.
+    NoMaster,
+    /// Nothing: the case runs commands of its own.
+    Nothing,
+}
+
+/// One thing a case does to the running system, in order. `mark` names the
+/// moment (CLOCK_MONOTONIC ns) for the judge.
+#[derive(Clone, Copy)]
+enum Step {
+    Watch(Duration),
+    /// Watch for the servo's safe-stop damping time plus this much.
+    WatchSafeStopPlus(Duration),
+    Signal {
+        proc: &'static str,
+        sig: i32,
+        mark: &'static str,
+    },
+    Start {
+        proc: &'static str,
+        mark: &'static str,
+    },
+    /// Wait for a supervisor state; a case fails (rather than errs) if it never comes.
+    WaitFor {
+        state: SystemState,
+        mark: &'static str,
+    },
+    /// Wait until some servo state carries a fault bit.
+    UntilServoFault,
+    Enable {
+        mark: &'static str,
+    },
+    Mark(&'static str),
+    /// Something only this case does.
+    Custom(fn(&mut Ctx) -> Result<(), SystemError>),
+}
+
+/// A case of the matrix.
+struct CaseSpec {
+    name: &'static str,
+    /// The configuration change the case runs with.
+    config: fn(&mut Config),
+    allow_nonpassive: bool,
+    setup: Setup,
+    steps: &'static [Step],
+    judge: fn(&mut Ctx) -> Result<Verdict, SystemError>,
+}
+
+/// What the judge says besides pass/fail (collected in the context's Judge).
+struct Verdict {
+    detected_by: &'static str,
+    reaction: String,
+    detection_ms: Option<f64>,
+    lost: Option<u64>,
+}
+
+/// Everything a case's steps and judge see.
+struct Ctx {
+    config: Config,
+    dir: PathBuf,
+    exe: PathBuf,
+    sys: Option<System>,
+    marks: HashMap<&'static str, u64>,
+    /// Output of commands a custom step ran.
+    outputs: Vec<(String, Output)>,
+    /// The servo's timing JSON, once the system has stopped.
+    timing: Option<TimingJson>,
+    judge: Judge,
+}
+
+impl Ctx {
+    fn sys(&mut self) -> &mut System {
+        self.sys.as_mut().expect("the case started a system")
+    }
+
+    fn mark(&self, name: &str) -> u64 {
+        self.marks.get(name).copied().unwrap_or(u64::MAX)
+    }
+
+    fn set_mark(&mut self, name: &'static str) {
+        self.marks.insert(name, mbfc_rt::now_ns());
+    }
+
+    fn read_log(&self, file: &str) -> Result<mbfc_report::log::RunLog, SystemError> {
+        let path = self.dir.join(file);
+        mbfc_report::read_log(&path).map_err(|e| SystemError::Log {
+            path: path.clone(),
+            message: e.to_string(),
+        })
+    }
+}
+
+struct Judge {
+    notes: Vec<String>,
+    pass: bool,
+}
+
+impl Judge {
+    /// Record a check; a failing one fails the case.
+    fn check(&mut self, ok: bool, what: impl Into<String>) {
+        if !ok {
+            self.pass = false;
+            self.notes.push(format!("FAILED: {}", what.into()));
+        }
+    }
+
+    fn note(&mut self, what: impl Into<String>) {
+        self.notes.push(what.into());
+    }
+}
 
 /// The cases' names, in the matrix's order.
 pub fn case_names() -> impl Iterator<Item = &'static str> {
-    CASES.iter().map(|(n, _)| *n)
+    CASES.iter().map(|c| c.name)
 }
 
 /// Run the matrix (or one case of it); every case's result, also written
 /// to `faults.json` in the output folder.
 pub fn run(config: &Config, opts: &FaultOptions) -> Result<Vec<CaseResult>, SystemError> {
-    let selected: Vec<&(&str, CaseFn)> = match &opts.only {
-        Some(name) => match CASES.iter().find(|(n, _)| n == name) {
+    let selected: Vec<&CaseSpec> = match &opts.only {
+        Some(name) => match CASES.iter().find(|c| c.name == name) {
             Some(c) => vec![c],
             None => {
                 let names: Vec<&str> = case_names().collect();
@@ -92,33 +186,25 @@ pub fn run(config: &Config, opts: &FaultOptions) -> Result<Vec<CaseResult>, Syst
         PathBuf::from(&config.run.out_dir).join(format!("faults-{}", crate::run::timestamp()))
     });
     let mut results = Vec::new();
-    for (i, (name, case)) in selected.into_iter().enumerate() {
+    for (i, spec) in selected.into_iter().enumerate() {
         let mut c = config.clone();
         // Each case in a domain of its own: a crashed case cannot leak into the next.
         let base: String = c.ipc.domain.chars().take(12).collect();
         c.ipc.domain = format!("{base}-f{i}-{}", std::process::id() % 100_000);
-        let dir = out.join(name);
         if opts.progress {
-            eprintln!("mbfc faults: {name} …");
+            eprintln!("mbfc faults: {} …", spec.name);
         }
-        let env = Case {
-            config: &c,
-            dir: &dir,
-            exe: &opts.exe,
-        };
-        let r = match case(&env) {
-            Ok(r) => r,
-            Err(e) => CaseResult {
-                case: name.to_string(),
+        let result =
+            run_case(spec, c, &out.join(spec.name), &opts.exe).unwrap_or_else(|e| CaseResult {
+                case: spec.name.to_string(),
                 detected_by: "—".to_string(),
                 reaction: "—".to_string(),
                 detection_ms: None,
                 lost_samples: None,
                 pass: false,
                 notes: vec![format!("the case could not run: {e}")],
-            },
-        };
-        results.push(r);
+            });
+        results.push(result);
     }
     let _ = std::fs::create_dir_all(&out);
     let _ = std::fs::write(
@@ -128,7 +214,103 @@ pub fn run(config: &Config, opts: &FaultOptions) -> Result<Vec<CaseResult>, Syst
     Ok(results)
 }
 
-/// The results as a table, with each case's notes under it.
+/// Start the case's system, play its steps, stop it, judge.
+fn run_case(
+    spec: &CaseSpec,
+    mut config: Config,
+    dir: &Path,
+    exe: &Path,
+) -> Result<CaseResult, SystemError> {
+    (spec.config)(&mut config);
+    let opts = StartOptions {
+        allow_nonpassive: spec.allow_nonpassive,
+        logger: matches!(spec.setup, Setup::Enabled { logger: true }),
+        drive_sim: false,
+        ..StartOptions::for_config(&config, exe)
+    };
+    let sys = match spec.setup {
+        Setup::Enabled { .. } => {
+            let mut sys = System::prepare(&config, dir, &opts)?;
+            sys.start_all(&opts)?;
+            sys.enable()?;
+            Some(sys)
+        }
+        Setup::NoMaster => Some(System::prepare(&config, dir, &opts)?),
+        Setup::Nothing => None,
+    };
+    let mut ctx = Ctx {
+        config,
+        dir: dir.to_path_buf(),
+        exe: exe.to_path_buf(),
+        sys,
+        marks: HashMap::new(),
+        outputs: Vec::new(),
+        timing: None,
+        judge: Judge {
+            notes: Vec::new(),
+            pass: true,
+        },
+    };
+    for step in spec.steps {
+        play(&mut ctx, step)?;
+    }
+    if let Some(sys) = ctx.sys.as_mut() {
+        for (name, exit, failure) in sys.stop_all() {
+            if let Some(f) = failure {
+                ctx.judge.check(
+                    false,
+                    format!("{name} did not stop cleanly (exit {exit}): {f}"),
+                );
+            }
+        }
+        ctx.timing = TimingJson::read(&sys.dir.join("timing.json")).ok();
+    }
+    let v = (spec.judge)(&mut ctx)?;
+    Ok(CaseResult {
+        case: spec.name.to_string(),
+        detected_by: v.detected_by.to_string(),
+        reaction: v.reaction,
+        detection_ms: v.detection_ms,
+        lost_samples: v.lost,
+        pass: ctx.judge.pass,
+        notes: ctx.judge.notes,
+    })
+}
+
+fn play(ctx: &mut Ctx, step: &Step) -> Result<(), SystemError> {
+    match *step {
+        Step::Watch(d) => ctx.sys().watch(d),
+        Step::WatchSafeStopPlus(d) => {
+            let damping = Duration::from_secs_f64(ctx.config.servo.safe_stop_ms * 1e-3);
+            ctx.sys().watch(d + damping);
+        }
+        Step::Signal { proc, sig, mark } => {
+            let t = ctx.sys().kill(proc, sig)?;
+            ctx.marks.insert(mark, t);
+        }
+        Step::Start { proc, mark } => {
+            ctx.sys().start(proc, &[])?;
+            ctx.set_mark(mark);
+        }
+        Step::WaitFor { state, mark } => match ctx.sys().wait_for_state(state) {
+            Ok(()) => ctx.set_mark(mark),
+            Err(e) => ctx.judge.check(false, e.to_string()),
+        },
+        Step::UntilServoFault => ctx.sys().wait_until("servo", |m| {
+            m.poll();
+            m.all_states.iter().any(|s| s.faults != 0)
+        })?,
+        Step::Enable { mark } => {
+            ctx.set_mark(mark);
+            ctx.sys().enable()?;
+        }
+        Step::Mark(mark) => ctx.set_mark(mark),
+        Step::Custom(f) => f(ctx)?,
+    }
+    Ok(())
+}
+
+/// Print the results as a table, with each case's notes under it.
 pub fn print_table(results: &[CaseResult]) {
     println!(
         "{:<20} {:<34} {:<44} {:>10} {:>6} {:>5}",
@@ -151,88 +333,8 @@ pub fn print_table(results: &[CaseResult]) {
     }
 }
 
-struct Judge {
-    name: String,
-    notes: Vec<String>,
-    pass: bool,
-}
-
-impl Judge {
-    fn new(name: &str) -> Self {
-        Judge {
-            name: name.to_string(),
-            notes: Vec::new(),
-            pass: true,
-        }
-    }
-
-    /// Record a check; a failing one fails the case.
-    fn check(&mut self, ok: bool, what: impl Into<String>) {
-        if !ok {
-            self.pass = false;
-            self.notes.push(format!("FAILED: {}", what.into()));
-        }
-    }
-
-    fn note(&mut self, what: impl Into<String>) {
-        self.notes.push(what.into());
-    }
-
-    fn done(
-        self,
-        detected_by: &str,
-        reaction: String,
-        detection_ms: Option<f64>,
-        lost: Option<u64>,
-    ) -> CaseResult {
-        CaseResult {
-            case: self.name,
-            detected_by: detected_by.to_string(),
-            reaction,
-            detection_ms,
-            lost_samples: lost,
-            pass: self.pass,
-            notes: self.notes,
-        }
-    }
-}
-
 fn ms_between(from_ns: u64, to_ns: u64) -> f64 {
     to_ns.saturating_sub(from_ns) as f64 * 1e-6
-}
-
-fn start(case: &Case, config: &Config, logger: bool) -> Result<System, SystemError> {
-    start_with(
-        case,
-        config,
-        &StartOptions {
-            exe: case.exe.to_path_buf(),
-            logger,
-            ..StartOptions::default()
-        },
-    )
-}
-
-fn start_with(case: &Case, config: &Config, opts: &StartOptions) -> Result<System, SystemError> {
-    let mut sys = System::prepare(config, case.dir, opts)?;
-    sys.start_all(opts)?;
-    sys.enable()?;
-    Ok(sys)
-}
-
-/// Stop everything; the servo's timing JSON, if it wrote one.
-fn finish(sys: &mut System, j: &mut Judge) -> Option<serde_json::Value> {
-    for (name, exit, failure) in sys.stop_all() {
-        if let Some(f) = failure {
-            j.check(
-                false,
-                format!("{name} did not stop cleanly (exit {exit}): {f}"),
-            );
-        }
-    }
-    std::fs::read_to_string(sys.dir.join("timing.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok())
 }
 
 /// Servo seqs missing from a log between its first and last state.
@@ -244,13 +346,6 @@ fn missing_in_log(log: &mbfc_report::log::RunLog) -> u64 {
     (last - first + 1).saturating_sub(seqs.len() as u64)
 }
 
-fn read_log(path: &Path) -> Result<mbfc_report::log::RunLog, SystemError> {
-    mbfc_report::read_log(path).map_err(|e| SystemError::Log {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    })
-}
-
 /// Energy audit of the states (the simulator's D(t)).
 fn energy_min<'a>(states: impl IntoIterator<Item = &'a ServoState>) -> f64 {
     states
@@ -260,15 +355,245 @@ fn energy_min<'a>(states: impl IntoIterator<Item = &'a ServoState>) -> f64 {
         .fold(f64::INFINITY, f64::min)
 }
 
-fn master_kill(case: &Case) -> Result<CaseResult, SystemError> {
-    let config = case.config;
-    let mut j = Judge::new("master-kill");
-    let mut sys = start(case, config, true)?;
-    sys.watch(Duration::from_millis(700)); // mid-motion, before the impact
-    let kill_ns = sys.kill("master", libc::SIGKILL)?;
-    sys.watch(Duration::from_millis(800));
-    let _timing = finish(&mut sys, &mut j);
-    let m = &sys.monitor;
+fn no_change(_: &mut Config) {}
+
+/// The monitor of the case's system (a free function, so the judge can
+/// borrow it beside `ctx.judge`).
+fn monitor(sys: &Option<System>) -> &crate::Monitor {
+    &sys.as_ref().expect("the case started a system").monitor
+}
+
+const fn ms(v: u64) -> Duration {
+    Duration::from_millis(v)
+}
+
+/// The matrix, in the order of the fault table.
+const CASES: [CaseSpec; 14] = [
+    CaseSpec {
+        name: "master-kill",
+        config: no_change,
+        allow_nonpassive: false,
+        setup: Setup::Enabled { logger: true },
+        steps: &[
+            Step::Watch(ms(700)), // mid-motion, before the impact
+            Step::Signal {
+                proc: "master",
+                sig: libc::SIGKILL,
+                mark: "kill",
+            },
+            Step::Watch(ms(800)),
+        ],
+        judge: judge_master_kill,
+    },
+    CaseSpec {
+        name: "master-restart",
+        config: no_change,
+        allow_nonpassive: false,
+        setup: Setup::Enabled { logger: false },
+        steps: &[
+            Step::Watch(ms(500)),
+            Step::Signal {
+                proc: "master",
+                sig: libc::SIGKILL,
+                mark: "kill",
+            },
+            // The supervisor disables after the master has been lost for a while.
+            Step::WaitFor {
+                state: SystemState::Standby,
+                mark: "disabled",
+            },
+            Step::Start {
+                proc: "master",
+                mark: "restart",
+            },
+            Step::Watch(ms(800)),
+            Step::Enable { mark: "enable" },
+            Step::Watch(ms(300)),
+        ],
+        judge: judge_master_restart,
+    },
+    CaseSpec {
+        name: "supervisor-kill",
+        config: no_change,
+        allow_nonpassive: false,
+        setup: Setup::Enabled { logger: false },
+        steps: &[
+            Step::Watch(ms(500)),
+            Step::Signal {
+                proc: "supervisor",
+                sig: libc::SIGKILL,
+                mark: "kill",
+            },
+            Step::WatchSafeStopPlus(ms(300)),
+        ],
+        judge: judge_supervisor_kill,
+    },
+    CaseSpec {
+        name: "logger-kill-restart",
+        config: no_change,
+        allow_nonpassive: false,
+        setup: Setup::Enabled { logger: true },
+        steps: &[
+            Step::Watch(ms(1500)),
+            Step::Signal {
+                proc: "logger",
+                sig: libc::SIGKILL,
+                mark: "kill",
+            },
+            Step::Watch(ms(500)),
+            Step::Start {
+                proc: "logger",
+                mark: "restart",
+            },
+            Step::Watch(ms(1500)),
+        ],
+        judge: judge_logger_kill_restart,
+    },
+    CaseSpec {
+        name: "logger-stop",
+        config: no_change,
+        allow_nonpassive: false,
+        setup: Setup::Enabled { logger: true },
+        steps: &[
+            Step::Watch(ms(800)),
+            Step::Signal {
+                proc: "logger",
+                sig: libc::SIGSTOP,
+                mark: "stop",
+            },
+            Step::Watch(ms(2000)),
+            Step::Signal {
+                proc: "logger",
+                sig: libc::SIGCONT,
+                mark: "cont",
+            },
+            Step::Watch(ms(1200)),
+        ],
+        judge: judge_logger_stop,
+    },
+    CaseSpec {
+        name: "servo-kill",
+        config: no_change,
+        allow_nonpassive: false,
+        setup: Setup::Enabled { logger: false },
+        steps: &[
+            Step::Watch(ms(700)),
+            Step::Signal {
+                proc: "servo",
+                sig: libc::SIGKILL,
+                mark: "kill",
+            },
+            Step::Watch(ms(500)),
+        ],
+        judge: judge_servo_kill,
+    },
+    CaseSpec {
+        name: "servo-restart",
+        config: no_change,
+        allow_nonpassive: false,
+        setup: Setup::Enabled { logger: false },
+        steps: &[
+            Step::Watch(ms(500)),
+            Step::Signal {
+                proc: "servo",
+                sig: libc::SIGKILL,
+                mark: "kill",
+            },
+            Step::WaitFor {
+                state: SystemState::Fault,
+                mark: "fault",
+            },
+            // No cleanup by hand: the new servo and the supervisor deal with what the old one left.
+            Step::Mark("restart"),
+            Step::Start {
+                proc: "servo",
+                mark: "started",
+            },
+            Step::WaitFor {
+                state: SystemState::Standby,
+                mark: "standby",
+            },
+            Step::Enable { mark: "enable" },
+            Step::Watch(ms(300)),
+        ],
+        judge: judge_servo_restart,
+    },
+    CaseSpec {
+        name: "bad-commands",
+        config: no_change,
+        allow_nonpassive: false,
+        setup: Setup::NoMaster,
+        steps: &[Step::Custom(send_bad_commands)],
+        judge: judge_bad_commands,
+    },
+    CaseSpec {
+        name: "sensor-spike",
+        config: |c| c.faults.force_spike_at_s = Some(1.0),
+        allow_nonpassive: false,
+        setup: Setup::Enabled { logger: true },
+        steps: &[Step::UntilServoFault, Step::Watch(ms(200))],
+        judge: |ctx| judge_sensor(ctx, fault::FORCE_LIMIT, "force limit"),
+    },
+    CaseSpec {
+        name: "sensor-nan",
+        config: |c| c.faults.force_nan_at_s = Some(1.0),
+        allow_nonpassive: false,
+        setup: Setup::Enabled { logger: true },
+        steps: &[Step::UntilServoFault, Step::Watch(ms(200))],
+        judge: |ctx| judge_sensor(ctx, fault::SENSOR_INVALID, "invalid sensor"),
+    },
+    CaseSpec {
+        name: "sensor-dropout",
+        config: |c| c.faults.force_dropout_at_s = Some(1.0),
+        allow_nonpassive: false,
+        setup: Setup::Enabled { logger: true },
+        steps: &[Step::UntilServoFault, Step::Watch(ms(200))],
+        judge: |ctx| judge_sensor(ctx, fault::SENSOR_STALE, "stale sensor"),
+    },
+    CaseSpec {
+        name: "nonpassive-model",
+        config: |c| c.control.matched_eps = -0.5, // Mr = 0.5 M
+        allow_nonpassive: true,
+        setup: Setup::Enabled { logger: true },
+        steps: &[
+            Step::Mark("enabled"),
+            Step::WaitFor {
+                state: SystemState::SafeStop,
+                mark: "safe-stop",
+            },
+            Step::Watch(ms(200)),
+        ],
+        judge: judge_nonpassive,
+    },
+    CaseSpec {
+        name: "wrong-version",
+        config: no_change,
+        allow_nonpassive: false,
+        setup: Setup::Enabled { logger: false },
+        steps: &[
+            Step::Watch(ms(300)),
+            Step::Custom(subscribe_with_next_version),
+            Step::Watch(ms(300)),
+            Step::Custom(still_running),
+        ],
+        judge: judge_wrong_version,
+    },
+    CaseSpec {
+        name: "bad-config",
+        config: no_change,
+        allow_nonpassive: false,
+        setup: Setup::Nothing,
+        steps: &[Step::Custom(run_bad_configs)],
+        judge: judge_bad_config,
+    },
+];
+
+fn judge_master_kill(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
+    let kill_ns = ctx.mark("kill");
+    let log = ctx.read_log("log.mcap")?;
+    let config = &ctx.config;
+    let m = monitor(&ctx.sys);
+    let j = &mut ctx.judge;
     let last_cmd = m
         .force_commands
         .iter()
@@ -279,14 +604,13 @@ fn master_kill(case: &Case) -> Result<CaseResult, SystemError> {
     let after: Vec<&ServoState> = m.all_states.iter().filter(|s| s.t_ns > kill_ns).collect();
     let stale = after.iter().find(|s| s.flags & flag::COMMAND_STALE != 0);
     let zero_at = after.iter().position(|s| s.fd[0] == 0.0 && s.fd[1] == 0.0);
-    let zero = zero_at.map(|i| after[i]);
     let nominal = config.servo.command_stale_ms + config.servo.command_ramp_ms;
     let detection = stale.map(|s| ms_between(last_cmd, s.t_ns));
     j.check(
         detection.is_some(),
         "the servo never marked the command stale",
     );
-    let ramp_ms = zero.map(|s| ms_between(last_cmd, s.t_ns));
+    let ramp_ms = zero_at.map(|i| ms_between(last_cmd, after[i].t_ns));
     j.check(
         ramp_ms.is_some_and(|v| v <= 5.0 * nominal),
         format!("Fd reached zero {ramp_ms:?} ms after the last command (nominal {nominal} ms, allowed 5x)"),
@@ -307,88 +631,69 @@ fn master_kill(case: &Case) -> Result<CaseResult, SystemError> {
         s.t_ns > kill_ns && s.alive & alive::MASTER == 0 && s.reason().contains("master lost")
     });
     j.check(reported, "the supervisor never reported the master lost");
-    let log = read_log(&sys.dir.join("log.mcap"))?;
     let lost = missing_in_log(&log);
     j.check(
         lost == 0,
         format!("{lost} servo samples missing from the log"),
     );
-    let reaction = format!(
-        "Fd → 0 in {:.0} ms; D min {:.1e} J; master lost",
-        ramp_ms.unwrap_or(f64::NAN),
-        emin
-    );
-    Ok(j.done(
-        "servo (stale command), supervisor",
-        reaction,
-        detection,
-        Some(lost),
-    ))
+    Ok(Verdict {
+        detected_by: "servo (stale command), supervisor",
+        reaction: format!(
+            "Fd → 0 in {:.0} ms; D min {:.1e} J; master lost",
+            ramp_ms.unwrap_or(f64::NAN),
+            emin
+        ),
+        detection_ms: detection,
+        lost: Some(lost),
+    })
 }
 
-fn master_restart(case: &Case) -> Result<CaseResult, SystemError> {
-    let config = case.config;
-    let mut j = Judge::new("master-restart");
-    let mut sys = start(case, config, false)?;
-    sys.watch(Duration::from_millis(500));
-    let kill_ns = sys.kill("master", libc::SIGKILL)?;
-    // The supervisor disables after the master has been lost for a while.
-    sys.wait_for_state(SystemState::Standby)?;
-    let disabled_ns = mbfc_rt::now_ns();
-    sys.start("master", &[])?;
-    let restart_ns = mbfc_rt::now_ns();
-    sys.watch(Duration::from_millis(800));
-    let resumed_alone = sys
-        .monitor
+fn judge_master_restart(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
+    let (kill, disabled, restart, enable) = (
+        ctx.mark("kill"),
+        ctx.mark("disabled"),
+        ctx.mark("restart"),
+        ctx.mark("enable"),
+    );
+    let m = monitor(&ctx.sys);
+    let between = |t: u64| t > restart && t < enable;
+    let resumed_alone = m
         .all_states
         .iter()
-        .any(|s| s.t_ns > restart_ns && s.mode == ServoMode::Enabled as u8);
+        .any(|s| between(s.t_ns) && s.mode == ServoMode::Enabled as u8);
+    let sup_alone = m
+        .statuses
+        .iter()
+        .any(|s| between(s.t_ns) && s.state == SystemState::Enabled as u8);
+    let enabled = m
+        .all_states
+        .iter()
+        .any(|s| s.t_ns > enable && s.mode == ServoMode::Enabled as u8);
+    let j = &mut ctx.judge;
     j.check(
         !resumed_alone,
         "the servo enabled again without an explicit enable",
     );
-    let sup_alone = sys
-        .monitor
-        .statuses
-        .iter()
-        .any(|s| s.t_ns > restart_ns && s.state == SystemState::Enabled as u8);
     j.check(
         !sup_alone,
         "the supervisor enabled again without an explicit enable",
     );
-    let enable_ns = mbfc_rt::now_ns();
-    sys.enable()?;
-    sys.watch(Duration::from_millis(300));
-    let enabled = sys
-        .monitor
-        .all_states
-        .iter()
-        .any(|s| s.t_ns > enable_ns && s.mode == ServoMode::Enabled as u8);
     j.check(
         enabled,
         "the servo did not enable after the explicit enable",
     );
-    let _ = finish(&mut sys, &mut j);
-    let detection = ms_between(kill_ns, disabled_ns);
-    Ok(j.done(
-        "supervisor (master lost)",
-        "disabled; resumes only on explicit enable".to_string(),
-        Some(detection),
-        None,
-    ))
+    Ok(Verdict {
+        detected_by: "supervisor (master lost)",
+        reaction: "disabled; resumes only on explicit enable".to_string(),
+        detection_ms: Some(ms_between(kill, disabled)),
+        lost: None,
+    })
 }
 
-fn supervisor_kill(case: &Case) -> Result<CaseResult, SystemError> {
-    let config = case.config;
-    let mut j = Judge::new("supervisor-kill");
-    let mut sys = start(case, config, false)?;
-    sys.watch(Duration::from_millis(500));
-    let kill_ns = sys.kill("supervisor", libc::SIGKILL)?;
-    sys.watch(
-        Duration::from_millis(300) + Duration::from_secs_f64(config.servo.safe_stop_ms * 1e-3),
-    );
-    let _ = finish(&mut sys, &mut j);
-    let m = &sys.monitor;
+fn judge_supervisor_kill(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
+    let kill_ns = ctx.mark("kill");
+    let config = &ctx.config;
+    let m = monitor(&ctx.sys);
     let last_beat = m
         .statuses
         .iter()
@@ -403,10 +708,6 @@ fn supervisor_kill(case: &Case) -> Result<CaseResult, SystemError> {
     });
     let detection = stop.map(|s| ms_between(last_beat, s.t_ns));
     let nominal = config.servo.heartbeat_timeout_ms;
-    j.check(
-        detection.is_some_and(|d| d <= 5.0 * nominal && d >= nominal * 0.9),
-        format!("safe stop {detection:?} ms after the last heartbeat (timeout {nominal} ms)"),
-    );
     let off_after = stop.map_or(u64::MAX, |s| {
         s.t_ns + (config.servo.safe_stop_ms * 1e6) as u64 + 5_000_000
     });
@@ -415,43 +716,41 @@ fn supervisor_kill(case: &Case) -> Result<CaseResult, SystemError> {
         .iter()
         .filter(|s| s.t_ns > off_after && s.mode != ServoMode::Off as u8)
         .all(|s| s.tau[0] == 0.0 && s.tau[1] == 0.0);
+    let safe_stop_ms = config.servo.safe_stop_ms;
+    let j = &mut ctx.judge;
+    j.check(
+        detection.is_some_and(|d| d <= 5.0 * nominal && d >= nominal * 0.9),
+        format!("safe stop {detection:?} ms after the last heartbeat (timeout {nominal} ms)"),
+    );
     j.check(
         torque_off,
         "torque was not off after the safe stop's damping phase",
     );
-    Ok(j.done(
-        "servo (heartbeat lost)",
-        format!(
-            "safe stop: damping, torque off after {} ms",
-            config.servo.safe_stop_ms
-        ),
-        detection,
-        None,
-    ))
+    Ok(Verdict {
+        detected_by: "servo (heartbeat lost)",
+        reaction: format!("safe stop: damping, torque off after {safe_stop_ms} ms"),
+        detection_ms: detection,
+        lost: None,
+    })
 }
 
-fn logger_kill_restart(case: &Case) -> Result<CaseResult, SystemError> {
-    let config = case.config;
-    let mut j = Judge::new("logger-kill-restart");
-    let mut sys = start(case, config, true)?;
-    sys.watch(Duration::from_millis(1500));
-    let kill_ns = sys.kill("logger", libc::SIGKILL)?;
-    sys.watch(Duration::from_millis(500));
-    sys.start("logger", &[])?;
-    sys.watch(Duration::from_millis(1500));
-    let timing = finish(&mut sys, &mut j);
-    let first = read_log(&sys.dir.join("log.mcap"))?;
-    let second = read_log(&sys.dir.join("log.1.mcap"))?;
-    let seq_at_kill = sys
-        .monitor
+fn judge_logger_kill_restart(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
+    let kill_ns = ctx.mark("kill");
+    let first = ctx.read_log("log.mcap")?;
+    let second = ctx.read_log("log.1.mcap")?;
+    let m = monitor(&ctx.sys);
+    let seq_at_kill = m
         .all_states
         .iter()
         .filter(|s| s.t_ns <= kill_ns)
         .map(|s| s.seq)
         .max()
         .unwrap_or(0);
+    let monitor_missing = m.states_missing();
     let last1 = first.states.last().map_or(0, |s| s.seq);
     let first2 = second.states.first().map_or(0, |s| s.seq);
+    let timing = ctx.timing.clone();
+    let j = &mut ctx.judge;
     j.check(
         !first.states.is_empty(),
         "the killed logger's file is unreadable or empty",
@@ -472,47 +771,52 @@ fn logger_kill_restart(case: &Case) -> Result<CaseResult, SystemError> {
     );
     let gap = first2.saturating_sub(last1 + 1);
     j.note(format!("log.mcap ends at seq {last1}; log.1.mcap starts at {first2}: {gap} samples between them not logged"));
-    let monitor_missing = sys.monitor.states_missing();
     j.check(
         monitor_missing == 0,
         format!("the servo's stream had {monitor_missing} holes"),
     );
-    if let Some(t) = &timing {
+    if let Some(t) = timing.as_ref() {
+        let publish_errors = t.servo.as_ref().map_or(0, |s| s.publish_errors);
         j.check(
-            t["publish_errors"] == 0,
-            format!("servo publish errors: {}", t["publish_errors"]),
+            publish_errors == 0,
+            format!("servo publish errors: {publish_errors}"),
         );
         j.note(format!(
             "servo lateness p99 {} µs, skipped periods {}",
-            t["lateness_ns"]["p99"].as_u64().unwrap_or(0) / 1000,
-            t["skipped_periods"]
+            t.timing.lateness_ns.p99 / 1000,
+            t.timing.skipped_periods
         ));
     }
-    Ok(j.done(
-        "logger restart (seq gap)",
-        "servo unaffected; new log starts cleanly".to_string(),
-        None,
-        Some(gap),
-    ))
+    Ok(Verdict {
+        detected_by: "logger restart (seq gap)",
+        reaction: "servo unaffected; new log starts cleanly".to_string(),
+        detection_ms: None,
+        lost: Some(gap),
+    })
 }
 
-fn logger_stop(case: &Case) -> Result<CaseResult, SystemError> {
-    let config = case.config;
-    let mut j = Judge::new("logger-stop");
-    let mut sys = start(case, config, true)?;
-    sys.watch(Duration::from_millis(800));
-    let stopped_ns = sys.kill("logger", libc::SIGSTOP)?;
-    sys.watch(Duration::from_secs(2));
-    sys.kill("logger", libc::SIGCONT)?;
-    sys.watch(Duration::from_millis(1200));
-    let timing = finish(&mut sys, &mut j);
-    let during: Vec<u64> = sys
-        .monitor
+fn judge_logger_stop(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
+    let (stopped_ns, cont_ns) = (ctx.mark("stop"), ctx.mark("cont"));
+    let log = ctx.read_log("log.mcap")?;
+    let during: Vec<u64> = monitor(&ctx.sys)
         .all_states
         .iter()
-        .filter(|s| s.t_ns > stopped_ns && s.t_ns < stopped_ns + 2_000_000_000)
+        .filter(|s| s.t_ns > stopped_ns && s.t_ns < cont_ns)
         .map(|s| s.seq)
         .collect();
+    let missing = missing_in_log(&log);
+    let reported: u64 = log
+        .gaps
+        .iter()
+        .filter(|g| g.topic == proto::SERVO_STATE.log_topic && g.kind == "gap")
+        .map(|g| g.missing)
+        .sum();
+    let publish_errors = ctx
+        .timing
+        .as_ref()
+        .and_then(|t| t.servo.as_ref())
+        .map_or(0, |s| s.publish_errors);
+    let j = &mut ctx.judge;
     j.check(
         during.len() > 1500,
         format!(
@@ -524,38 +828,25 @@ fn logger_stop(case: &Case) -> Result<CaseResult, SystemError> {
         during.windows(2).all(|w| w[1] == w[0] + 1),
         "the servo's stream had holes while the logger was stopped",
     );
-    let log = read_log(&sys.dir.join("log.mcap"))?;
-    let missing = missing_in_log(&log);
-    let reported: u64 = log
-        .gaps
-        .iter()
-        .filter(|g| g.topic == proto::SERVO_STATE.log_topic && g.kind == "gap")
-        .map(|g| g.missing)
-        .sum();
     j.check(missing > 0, "a 2 s stop should overflow the 1 s buffer");
     j.check(
         reported == missing,
         format!("the logger reported {reported} lost samples, {missing} are missing"),
     );
-    if let Some(t) = &timing {
-        j.check(t["publish_errors"] == 0, "servo publish errors");
-    }
-    Ok(j.done(
-        "logger (seq check)",
-        "servo never blocked; exact gap in /logger/gaps".to_string(),
-        None,
-        Some(missing),
-    ))
+    j.check(publish_errors == 0, "servo publish errors");
+    Ok(Verdict {
+        detected_by: "logger (seq check)",
+        reaction: "servo never blocked; exact gap in /logger/gaps".to_string(),
+        detection_ms: None,
+        lost: Some(missing),
+    })
 }
 
-fn servo_kill(case: &Case) -> Result<CaseResult, SystemError> {
-    let (config, dir) = (case.config, case.dir);
-    let mut j = Judge::new("servo-kill");
-    let mut sys = start(case, config, false)?;
-    sys.watch(Duration::from_millis(700));
-    let kill_ns = sys.kill("servo", libc::SIGKILL)?;
-    sys.watch(Duration::from_millis(500));
-    let m = &sys.monitor;
+fn judge_servo_kill(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
+    let kill_ns = ctx.mark("kill");
+    let nominal = ctx.config.supervisor.servo_lost_ms;
+    let master_log = std::fs::read_to_string(ctx.dir.join("master.log")).unwrap_or_default();
+    let m = monitor(&ctx.sys);
     let last_state = m
         .all_states
         .iter()
@@ -568,80 +859,63 @@ fn servo_kill(case: &Case) -> Result<CaseResult, SystemError> {
         .iter()
         .find(|s| s.t_ns > last_state && s.alive & alive::SERVO == 0)
         .map(|s| ms_between(last_state, s.t_ns));
-    let nominal = config.supervisor.servo_lost_ms;
-    j.check(
-        noticed.is_some_and(|d| d <= 5.0 * nominal),
-        format!("the supervisor noticed {noticed:?} ms after the last state (nominal {nominal} ms, allowed 5x)"),
-    );
     let commands_after = m
         .force_commands
         .iter()
         .filter(|f| f.t_ns > kill_ns + 20_000_000)
         .count();
+    let j = &mut ctx.judge;
+    j.check(
+        noticed.is_some_and(|d| d <= 5.0 * nominal),
+        format!("the supervisor noticed {noticed:?} ms after the last state (nominal {nominal} ms, allowed 5x)"),
+    );
     j.check(
         commands_after == 0,
         format!("the master sent {commands_after} commands to a dead servo"),
     );
-    let master_log = std::fs::read_to_string(dir.join("master.log")).unwrap_or_default();
     j.check(
         master_log.contains("servo lost; holding"),
         "the master did not report holding",
     );
-    let _ = finish(&mut sys, &mut j);
-    Ok(j.done(
-        "supervisor, master (WaitSet deadline)",
-        "alarm; master holds".to_string(),
-        noticed,
-        None,
-    ))
+    Ok(Verdict {
+        detected_by: "supervisor, master (WaitSet deadline)",
+        reaction: "alarm; master holds".to_string(),
+        detection_ms: noticed,
+        lost: None,
+    })
 }
 
-fn servo_restart(case: &Case) -> Result<CaseResult, SystemError> {
-    let config = case.config;
-    let mut j = Judge::new("servo-restart");
-    let mut sys = start(case, config, false)?;
-    sys.watch(Duration::from_millis(500));
-    sys.kill("servo", libc::SIGKILL)?;
-    sys.wait_for_state(SystemState::Fault)?;
-    // No cleanup by hand: the new servo and the supervisor deal with what the old one left.
-    let restart_ns = mbfc_rt::now_ns();
-    sys.start("servo", &[])?;
-    sys.wait_for_state(SystemState::Standby)?;
-    let back_ms = ms_between(restart_ns, mbfc_rt::now_ns());
-    sys.enable()?;
-    sys.watch(Duration::from_millis(300));
-    let enabled = sys
-        .monitor
+fn judge_servo_restart(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
+    let (restart, standby) = (ctx.mark("restart"), ctx.mark("standby"));
+    let enabled = monitor(&ctx.sys)
         .all_states
         .iter()
-        .any(|s| s.t_ns > restart_ns && s.mode == ServoMode::Enabled as u8);
-    j.check(enabled, "the restarted servo could not be enabled");
-    let _ = finish(&mut sys, &mut j);
-    Ok(j.done(
-        "supervisor (servo back)",
-        format!("Standby {back_ms:.0} ms after the restart; enables"),
-        None,
-        None,
-    ))
+        .any(|s| s.t_ns > restart && s.mode == ServoMode::Enabled as u8);
+    ctx.judge
+        .check(enabled, "the restarted servo could not be enabled");
+    Ok(Verdict {
+        detected_by: "supervisor (servo back)",
+        reaction: format!(
+            "Standby {:.0} ms after the restart; enables",
+            ms_between(restart, standby)
+        ),
+        detection_ms: None,
+        lost: None,
+    })
 }
 
-fn bad_commands(case: &Case) -> Result<CaseResult, SystemError> {
-    let (config, dir) = (case.config, case.dir);
-    let mut j = Judge::new("bad-commands");
-    // The runner is the master here: a steady Fd = 0 with three bad commands among them.
-    let opts = StartOptions {
-        exe: case.exe.to_path_buf(),
-        ..StartOptions::default()
-    };
-    let mut sys = System::prepare(config, dir, &opts)?;
-    let ipc = |e| SystemError::ipc("stand in for the master", e);
-    let cfg = proto::ipc_config(&config.ipc.domain).map_err(|e| ipc(e.to_string()))?;
+/// The runner is the master: a steady Fd = 0 with a NaN, an Inf and a
+/// 1e9 N command among them, each alone in its cycle.
+fn send_bad_commands(ctx: &mut Ctx) -> Result<(), SystemError> {
+    let ipc = |e: String| SystemError::ipc("stand in for the master", e);
+    let cfg = proto::ipc_config(&ctx.config.ipc.domain).map_err(|e| ipc(e.to_string()))?;
     let node = proto::create_node(&cfg, proto::node::MASTER).map_err(|e| ipc(e.to_string()))?;
     let publisher = proto::open_topic::<ForceCommand>(&node, &proto::FORCE_COMMAND)
         .map_err(|e| ipc(e.to_string()))?
         .publisher_builder()
         .create()
         .map_err(|e| ipc(e.to_string()))?;
+    let sys = ctx.sys();
     sys.start("supervisor", &[])?;
     sys.start("servo", &[])?;
     let mut seq = 0;
@@ -658,15 +932,11 @@ fn bad_commands(case: &Case) -> Result<CaseResult, SystemError> {
     for _ in 0..200 {
         send([0.0; 3]);
         sys.monitor.poll();
-        std::thread::sleep(Duration::from_millis(1));
+        std::thread::sleep(ms(1));
     }
     sys.enable()?;
-    let start_x = sys
-        .monitor
-        .all_states
-        .last()
-        .map(|s| s.x)
-        .unwrap_or_default();
+    ctx.set_mark("enabled");
+    let sys = ctx.sys();
     let bad = [
         [f64::NAN, 0.0, 0.0],
         [0.0, f64::INFINITY, 0.0],
@@ -678,93 +948,95 @@ fn bad_commands(case: &Case) -> Result<CaseResult, SystemError> {
             send(bad[sent_bad]);
             sent_bad += 1;
             // Alone in its cycle, so the servo judges it (it takes the newest).
-            std::thread::sleep(Duration::from_millis(3));
+            std::thread::sleep(ms(3));
         }
         send([0.0; 3]);
         sys.monitor.poll();
-        std::thread::sleep(Duration::from_millis(1));
+        std::thread::sleep(ms(1));
     }
-    let m = &sys.monitor;
-    let last = *m.all_states.last().ok_or(SystemError::NotRunning {
-        name: "servo (no states)".to_string(),
-    })?;
+    ctx.set_mark("sent");
+    Ok(())
+}
+
+fn judge_bad_commands(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
+    let (enabled_ns, sent_ns) = (ctx.mark("enabled"), ctx.mark("sent"));
+    let m = monitor(&ctx.sys);
+    // Judged while the commands came, not after the stop that follows.
+    let Some(last) = m
+        .all_states
+        .iter()
+        .rev()
+        .find(|s| s.t_ns <= sent_ns)
+        .copied()
+    else {
+        ctx.judge.check(false, "the servo published no state");
+        return Ok(Verdict {
+            detected_by: "servo (validation)",
+            reaction: "—".to_string(),
+            detection_ms: None,
+            lost: None,
+        });
+    };
+    let start_x = m
+        .all_states
+        .iter()
+        .rev()
+        .find(|s| s.t_ns <= enabled_ns)
+        .map_or(last.x, |s| s.x);
+    let applied = m
+        .all_states
+        .iter()
+        .filter(|s| s.t_ns <= sent_ns)
+        .any(|s| s.fd.iter().any(|f| *f != 0.0));
+    let j = &mut ctx.judge;
     j.check(
         last.commands_rejected == 3,
         format!("{} commands rejected, 3 sent", last.commands_rejected),
     );
-    j.check(
-        m.all_states.iter().all(|s| s.fd.iter().all(|f| *f == 0.0)),
-        "a bad command was applied",
-    );
+    j.check(!applied, "a bad command was applied");
     j.check(
         last.mode == ServoMode::Enabled as u8,
         "the robot stopped over bad commands",
     );
     let moved = ((last.x[0] - start_x[0]).powi(2) + (last.x[1] - start_x[1]).powi(2)).sqrt();
     j.check(moved < 1e-3, format!("the robot moved {moved:.4} m"));
-    drop(publisher);
-    drop(node);
-    let _ = finish(&mut sys, &mut j);
-    Ok(j.done(
-        "servo (validation)",
-        format!(
+    Ok(Verdict {
+        detected_by: "servo (validation)",
+        reaction: format!(
             "rejected {} of 3, counted; robot unaffected",
             last.commands_rejected
         ),
-        None,
-        None,
-    ))
+        detection_ms: None,
+        lost: None,
+    })
 }
 
-/// A sensor fault at plant time 1.0 s (mid-motion): fault, safe stop, the sample in the log.
-fn sensor_case(
-    name: &str,
-    case: &Case,
-    set: &str,
-    bit: u32,
-    what: &str,
-) -> Result<CaseResult, SystemError> {
-    let config = case.config;
-    let mut j = Judge::new(name);
-    let mut c = config.clone();
-    let bad = |e: String| SystemError::CaseConfig(format!("{set}: {e}"));
-    let mut table = toml::Table::try_from(&c).map_err(|e| bad(e.to_string()))?;
-    mbfc_config::apply_override(&mut table, set).map_err(|e| bad(e.to_string()))?;
-    c = table
-        .try_into()
-        .map_err(|e: toml::de::Error| bad(e.to_string()))?;
-    let mut sys = start(case, &c, true)?;
-    sys.wait_until("servo", |m| {
-        m.poll();
-        m.all_states.iter().any(|s| s.faults != 0)
-    })?;
-    sys.watch(Duration::from_millis(200));
-    let _ = finish(&mut sys, &mut j);
-    let m = &sys.monitor;
+/// A sensor fault at plant time 1.0 s (mid-motion): fault, safe stop, the
+/// sample that caused it in the log.
+fn judge_sensor(ctx: &mut Ctx, bit: u32, what: &str) -> Result<Verdict, SystemError> {
+    let log = ctx.read_log("log.mcap")?;
+    let (force_limit, stale_ms) = (
+        ctx.config.servo.force_limit_n,
+        ctx.config.servo.sensor_stale_ms,
+    );
+    let m = monitor(&ctx.sys);
     let tripped = m.all_states.iter().find(|s| s.faults & bit != 0).copied();
-    j.check(tripped.is_some(), format!("no {what} fault"));
     let stopped = m
         .statuses
         .iter()
         .any(|s| s.state == SystemState::SafeStop as u8);
-    j.check(stopped, "the supervisor did not reach SafeStop");
-    let log = read_log(&sys.dir.join("log.mcap"))?;
     let culprit = log.states.iter().find(|s| match bit {
-        fault::FORCE_LIMIT => {
-            (s.fe[0] * s.fe[0] + s.fe[1] * s.fe[1]).sqrt() > c.servo.force_limit_n
-        }
+        fault::FORCE_LIMIT => (s.fe[0] * s.fe[0] + s.fe[1] * s.fe[1]).sqrt() > force_limit,
         fault::SENSOR_INVALID => !(s.fe[0].is_finite() && s.fe[1].is_finite()),
         _ => false,
     });
     let in_log = match bit {
+        // The frozen readings are all there: identical fe for the stale window.
         fault::SENSOR_STALE => {
-            // The frozen readings are all there: identical fe for the stale window.
-            let run: usize = log.states.windows(2).filter(|w| w[0].fe == w[1].fe).count();
-            run as f64 >= c.servo.sensor_stale_ms
+            log.states.windows(2).filter(|w| w[0].fe == w[1].fe).count() as f64 >= stale_ms
         }
         _ => culprit.is_some(),
     };
-    j.check(in_log, "the sample that caused the fault is not in the log");
     // For a frozen sensor the cause is the first of the identical readings before the trip.
     let frozen_since = tripped.and_then(|t| {
         let before: Vec<_> = log.states.iter().filter(|s| s.t_ns <= t.t_ns).collect();
@@ -776,88 +1048,43 @@ fn sensor_case(
             .last()
             .map(|s| s.t_ns)
     });
-    let detection = match (
-        culprit.map(|c| c.t_ns).or(if bit == fault::SENSOR_STALE {
-            frozen_since
-        } else {
-            None
-        }),
-        tripped,
-    ) {
-        (Some(cause), Some(t)) => Some(ms_between(cause, t.t_ns)),
-        _ => None,
+    let cause = if bit == fault::SENSOR_STALE {
+        frozen_since
+    } else {
+        culprit.map(|c| c.t_ns)
     };
+    let detection = cause.zip(tripped).map(|(c, t)| ms_between(c, t.t_ns));
     let lost = missing_in_log(&log);
+    let j = &mut ctx.judge;
+    j.check(tripped.is_some(), format!("no {what} fault"));
+    j.check(stopped, "the supervisor did not reach SafeStop");
+    j.check(in_log, "the sample that caused the fault is not in the log");
     j.check(lost == 0, format!("{lost} samples missing from the log"));
-    Ok(j.done(
-        &format!("servo ({what})"),
-        "fault, safe stop; sample logged".to_string(),
-        detection,
-        Some(lost),
-    ))
+    Ok(Verdict {
+        detected_by: match bit {
+            fault::FORCE_LIMIT => "servo (force limit)",
+            fault::SENSOR_INVALID => "servo (invalid sensor)",
+            _ => "servo (stale sensor)",
+        },
+        reaction: "fault, safe stop; sample logged".to_string(),
+        detection_ms: detection,
+        lost: Some(lost),
+    })
 }
 
-fn sensor_spike(case: &Case) -> Result<CaseResult, SystemError> {
-    sensor_case(
-        "sensor-spike",
-        case,
-        "faults.force_spike_at_s=1.0",
-        fault::FORCE_LIMIT,
-        "force limit",
-    )
-}
-
-fn sensor_nan(case: &Case) -> Result<CaseResult, SystemError> {
-    sensor_case(
-        "sensor-nan",
-        case,
-        "faults.force_nan_at_s=1.0",
-        fault::SENSOR_INVALID,
-        "invalid sensor",
-    )
-}
-
-fn sensor_dropout(case: &Case) -> Result<CaseResult, SystemError> {
-    sensor_case(
-        "sensor-dropout",
-        case,
-        "faults.force_dropout_at_s=1.0",
-        fault::SENSOR_STALE,
-        "stale sensor",
-    )
-}
-
-fn nonpassive_model(case: &Case) -> Result<CaseResult, SystemError> {
-    let config = case.config;
-    let mut j = Judge::new("nonpassive-model");
-    let mut c = config.clone();
-    c.control.matched_eps = -0.5; // Mr = 0.5 M
-    let opts = StartOptions {
-        allow_nonpassive: true,
-        logger: true,
-        ..StartOptions::for_config(&c, case.exe)
-    };
-    let mut sys = start_with(case, &c, &opts)?;
-    let enabled_ns = mbfc_rt::now_ns();
-    let tripped = sys.wait_for_state(SystemState::SafeStop);
-    j.check(tripped.is_ok(), "the passivity observer never tripped");
-    sys.watch(Duration::from_millis(200));
-    let _ = finish(&mut sys, &mut j);
-    let m = &sys.monitor;
+fn judge_nonpassive(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
+    let enabled_ns = ctx.mark("enabled");
+    let wall = mbfc_scenario::WallGeometry::from_config(&ctx.config);
+    let m = monitor(&ctx.sys);
     let trip = m
         .statuses
         .iter()
         .find(|s| s.state == SystemState::Fault as u8)
         .copied();
     let reason = trip.map(|s| s.reason().to_string()).unwrap_or_default();
-    j.check(
-        reason.contains("passivity"),
-        format!("the trip was not the observer's: {reason:?}"),
-    );
     let trip_ns = trip.map_or(u64::MAX, |s| s.t_ns);
     // Before the limit cycle grows: the first contact (impact) and at most a
     // bounce or two, with little energy generated.
-    let wall = mbfc_scenario::WallGeometry::from_config(&c);
     let mut breaks = 0;
     let mut was_in = false;
     let mut impact_ns = None;
@@ -877,6 +1104,12 @@ fn nonpassive_model(case: &Case) -> Result<CaseResult, SystemError> {
         was_in = inside;
     }
     let d_at_trip = energy_min(m.all_states.iter().filter(|s| s.t_ns <= trip_ns));
+    let observer = trip.map_or(f64::NAN, |s| s.passivity_energy_j);
+    let j = &mut ctx.judge;
+    j.check(
+        reason.contains("passivity"),
+        format!("the trip was not the observer's: {reason:?}"),
+    );
     j.check(
         breaks <= 3,
         format!("{breaks} contact breaks before the trip: the limit cycle had grown"),
@@ -885,24 +1118,22 @@ fn nonpassive_model(case: &Case) -> Result<CaseResult, SystemError> {
         d_at_trip > -1.0,
         format!("D reached {d_at_trip:.2} J before the trip"),
     );
-    let detection = impact_ns.map(|i| ms_between(i, trip_ns));
-    j.note(format!("observer energy at trip {:.3} J; {breaks} contact breaks before it; D min {d_at_trip:.3} J", trip.map_or(f64::NAN, |s| s.passivity_energy_j)));
-    Ok(j.done(
-        "supervisor (passivity observer)",
-        "fault, safe stop".to_string(),
-        detection,
-        None,
-    ))
+    j.note(format!(
+        "observer energy at trip {observer:.3} J; {breaks} contact breaks before it; D min {d_at_trip:.3} J"
+    ));
+    Ok(Verdict {
+        detected_by: "supervisor (passivity observer)",
+        reaction: "fault, safe stop".to_string(),
+        detection_ms: impact_ns.map(|i| ms_between(i, trip_ns)),
+        lost: None,
+    })
 }
 
-fn wrong_version(case: &Case) -> Result<CaseResult, SystemError> {
-    let config = case.config;
-    let mut j = Judge::new("wrong-version");
-    let mut sys = start(case, config, false)?;
-    sys.watch(Duration::from_millis(300));
-    let exe = case.exe;
-    let set = format!("ipc.domain={}", config.ipc.domain);
-    let out = std::process::Command::new(exe)
+/// A late process built with the next message version subscribes to the
+/// servo's state.
+fn subscribe_with_next_version(ctx: &mut Ctx) -> Result<(), SystemError> {
+    let set = format!("ipc.domain={}", ctx.config.ipc.domain);
+    let out = std::process::Command::new(&ctx.exe)
         .args([
             "topic",
             "echo",
@@ -918,47 +1149,68 @@ fn wrong_version(case: &Case) -> Result<CaseResult, SystemError> {
             name: "mbfc topic echo".to_string(),
             source,
         })?;
-    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    ctx.outputs
+        .push(("topic echo --next-version".to_string(), out));
+    ctx.set_mark("refused");
+    Ok(())
+}
+
+/// After the refusal the system runs on: states keep coming, still enabled,
+/// nobody died.
+fn still_running(ctx: &mut Ctx) -> Result<(), SystemError> {
+    let refused = ctx.mark("refused");
+    let sys = ctx.sys();
+    let states_after = sys
+        .monitor
+        .all_states
+        .iter()
+        .filter(|s| s.t_ns > refused)
+        .count();
+    let enabled = sys.monitor.system_state() == Some(SystemState::Enabled);
+    let dead = sys.dead();
+    let j = &mut ctx.judge;
+    j.check(states_after > 200, "the servo stopped publishing");
+    j.check(enabled, "the system left Enabled");
     j.check(
-        !out.status.success(),
+        dead.is_empty(),
+        format!("a process of the system died: {dead:?}"),
+    );
+    Ok(())
+}
+
+fn judge_wrong_version(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
+    let (_, out) = ctx.outputs.first().expect("the subscription ran");
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    let failed = !out.status.success();
+    let j = &mut ctx.judge;
+    j.check(
+        failed,
         "the late process with another message version kept running",
     );
     j.check(
         err.contains("mbfc::ServoState.v1") && err.contains("mbfc::ServoState.v2"),
         format!("the error does not name both types: {err}"),
     );
-    let before = sys.monitor.all_states.len();
-    sys.watch(Duration::from_millis(300));
-    j.check(
-        sys.monitor.all_states.len() > before + 200,
-        "the servo stopped publishing",
-    );
-    j.check(
-        sys.monitor.system_state() == Some(SystemState::Enabled),
-        "the system left Enabled",
-    );
-    j.check(sys.dead().is_empty(), "a process of the system died");
-    let _ = finish(&mut sys, &mut j);
     j.note(err.lines().last().unwrap_or_default().to_string());
-    Ok(j.done(
-        "the late process (type check)",
-        "exits naming both types; others run on".to_string(),
-        None,
-        None,
-    ))
+    Ok(Verdict {
+        detected_by: "the late process (type check)",
+        reaction: "exits naming both types; others run on".to_string(),
+        detection_ms: None,
+        lost: None,
+    })
 }
 
-fn bad_config(case: &Case) -> Result<CaseResult, SystemError> {
-    let (config, dir) = (case.config, case.dir);
-    let mut j = Judge::new("bad-config");
-    let exe = case.exe;
-    let set = format!("ipc.domain={}", config.ipc.domain);
-    for (arg, field) in [
-        ("control.kvv=3", "control.kvv"),
-        ("servo.force_limit_n=-5", "servo.force_limit_n"),
-    ] {
-        let out_dir = dir.join(field);
-        let out = std::process::Command::new(exe)
+/// `mbfc run` with an unknown field and with an out-of-range value.
+const BAD_CONFIGS: [(&str, &str); 2] = [
+    ("control.kvv=3", "control.kvv"),
+    ("servo.force_limit_n=-5", "servo.force_limit_n"),
+];
+
+fn run_bad_configs(ctx: &mut Ctx) -> Result<(), SystemError> {
+    let set = format!("ipc.domain={}", ctx.config.ipc.domain);
+    for (arg, field) in BAD_CONFIGS {
+        let out_dir = ctx.dir.join(field);
+        let out = std::process::Command::new(&ctx.exe)
             .args([
                 "run",
                 "--set",
@@ -973,7 +1225,15 @@ fn bad_config(case: &Case) -> Result<CaseResult, SystemError> {
                 name: "mbfc run".to_string(),
                 source,
             })?;
+        ctx.outputs.push((arg.to_string(), out));
+    }
+    Ok(())
+}
+
+fn judge_bad_config(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
+    for ((arg, field), (_, out)) in BAD_CONFIGS.iter().zip(&ctx.outputs) {
         let err = String::from_utf8_lossy(&out.stderr);
+        let j = &mut ctx.judge;
         j.check(
             out.status.code() == Some(2),
             format!(
@@ -986,20 +1246,20 @@ fn bad_config(case: &Case) -> Result<CaseResult, SystemError> {
             format!("--set {arg}: the message does not name {field}: {err}"),
         );
         j.check(
-            !out_dir.exists(),
+            !ctx.dir.join(field).exists(),
             format!("--set {arg}: a run folder was created"),
         );
     }
-    let cfg = proto::ipc_config(&config.ipc.domain)
+    let cfg = proto::ipc_config(&ctx.config.ipc.domain)
         .map_err(|e| SystemError::ipc("configure the domain", e))?;
-    j.check(
+    ctx.judge.check(
         !proto::live_node_exists(&cfg, proto::node::SERVO),
         "a servo started anyway",
     );
-    Ok(j.done(
-        "config loader",
-        "refused naming the field; nothing started".to_string(),
-        None,
-        None,
-    ))
+    Ok(Verdict {
+        detected_by: "config loader",
+        reaction: "refused naming the field; nothing started".to_string(),
+        detection_ms: None,
+        lost: None,
+    })
 }

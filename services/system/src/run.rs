@@ -8,6 +8,7 @@ use crate::system::{StartOptions, System};
 use mbfc_config::Config;
 use mbfc_protocol::SystemState;
 use mbfc_scenario::{TrackingFigures, WallGeometry};
+use mbfc_servo::TimingJson;
 use serde::Serialize;
 use std::path::{Path, PathBuf};
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -83,7 +84,7 @@ struct Summary {
     states_received: usize,
     states_missing: u64,
     figures: Option<TrackingFigures>,
-    timing: Option<serde_json::Value>,
+    timing: Option<TimingJson>,
     transitions: Vec<TransitionOut>,
     processes: Vec<ProcessOut>,
 }
@@ -175,9 +176,7 @@ pub fn run(
             energy_min.is_finite().then_some(energy_min),
         )
     });
-    let timing: Option<serde_json::Value> = std::fs::read_to_string(dir.join("timing.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str(&t).ok());
+    let timing = TimingJson::read(&dir.join("timing.json")).ok();
     let summary = Summary {
         ok: failures.is_empty(),
         failures: failures.clone(),
@@ -260,18 +259,19 @@ fn print_summary(s: &Summary, dir: &Path) {
         );
     }
     if let Some(t) = &s.timing {
-        let us = |k: &str, p: &str| t[k][p].as_f64().unwrap_or(f64::NAN) / 1e3;
+        let us = |ns: u64| ns as f64 / 1e3;
+        let (lateness, compute) = (&t.timing.lateness_ns, &t.timing.compute_ns);
         println!(
             "  servo timing: {} cycles; lateness p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs; \
              compute p99.9 {:.1} µs; skipped periods {}; RT allocations {}",
-            t["cycles"],
-            us("lateness_ns", "p50"),
-            us("lateness_ns", "p99"),
-            us("lateness_ns", "p999"),
-            us("lateness_ns", "max"),
-            us("compute_ns", "p999"),
-            t["skipped_periods"],
-            t["allocations_after_start"]
+            t.timing.cycles,
+            us(lateness.p50),
+            us(lateness.p99),
+            us(lateness.p999),
+            us(lateness.max),
+            us(compute.p999),
+            t.timing.skipped_periods,
+            t.servo.as_ref().map_or(0, |s| s.allocations_after_start)
         );
     }
     for tr in &s.transitions {

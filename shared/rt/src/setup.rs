@@ -2,7 +2,7 @@
 //! heap, SCHED_FIFO priority, CPU affinity. What the OS refuses is reported
 //! (and is an error only when the settings say `require`).
 
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use thread_priority::{
     RealtimeThreadSchedulePolicy, ThreadPriority, ThreadSchedulePolicy,
     set_thread_priority_and_policy, thread_native_id,
@@ -50,7 +50,7 @@ impl Default for RtSettings {
 }
 
 /// What the thread actually got (the `rt` object of the timing JSON).
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RtReport {
     pub policy: String,
     pub priority: u8,

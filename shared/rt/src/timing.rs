@@ -7,7 +7,7 @@
 
 use crate::clock::{now_ns, sleep_until};
 use hdrhistogram::Histogram;
-use serde::Serialize;
+use serde::{Deserialize, Serialize};
 use std::cell::UnsafeCell;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU8, AtomicU64, Ordering};
@@ -207,7 +207,7 @@ impl TimingWriter {
 }
 
 /// Percentiles of one histogram, ns.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct Percentiles {
     pub p50: u64,
     pub p90: u64,
@@ -240,7 +240,7 @@ pub struct TimingReader {
 }
 
 /// Timing over some span: the core of the timing JSON.
-#[derive(Debug, Clone, PartialEq, Serialize)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TimingSummary {
     pub cycles: u64,
     pub lateness_ns: Percentiles,
