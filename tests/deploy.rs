@@ -85,9 +85,12 @@ fn systemd_accepts_the_units() {
     for name in units().keys() {
         cmd.arg(dir.join(name));
     }
-    let out = cmd.output().expect(
-        "systemd-analyze (package systemd) is needed to check the units; .ci/run installs it",
-    );
+    let out = cmd.output().unwrap_or_else(|e| {
+        panic!(
+            "{}",
+            mbfc_test_preflight::tool("systemd-analyze").missing(&e.to_string())
+        )
+    });
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
         out.status.success() && err.trim().is_empty(),

@@ -8,9 +8,15 @@ use std::process::Command;
 use std::time::{Duration, Instant};
 
 fn tmux(args: &[&str]) -> String {
-    let out = Command::new("tmux").args(args).output().expect(
-        "tmux (apt-get install tmux) runs the dashboard in a terminal; .ci/run installs it",
-    );
+    let out = Command::new("tmux")
+        .args(args)
+        .output()
+        .unwrap_or_else(|e| {
+            panic!(
+                "{}",
+                mbfc_test_preflight::tool("tmux").missing(&e.to_string())
+            )
+        });
     String::from_utf8_lossy(&out.stdout).to_string()
 }
 
