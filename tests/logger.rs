@@ -13,22 +13,18 @@ use mbfc_protocol::{ModeRequest, SystemState};
 use mbfc_system::Proc;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
-use std::process::Command;
 use std::time::{Duration, Instant};
 
-const INSTALL: &str = ".ci/run installs it: python3 -m pip install mcap jsonschema";
-
-/// Read `mcap` with tests/mcap_check.py; the seqs of `seq_topics` are listed.
+/// Read `mcap` with tests/mcap_check.py (in the tests' venv); the seqs of
+/// `seq_topics` are listed.
 fn mcap_check(mcap: &Path, seq_topics: &[&str]) -> Value {
-    let mut cmd = Command::new("python3");
+    let mut cmd = common::venv::python_command();
     cmd.arg(workspace_root().join("tests/mcap_check.py"))
         .arg(mcap);
     for t in seq_topics {
         cmd.args(["--seqs", t]);
     }
-    let out = cmd.output().unwrap_or_else(|e| {
-        panic!("cannot run python3 ({e}): these tests read the MCAP with the Python mcap package; {INSTALL}")
-    });
+    let out = cmd.output().expect("run the venv's python");
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_ne!(
         out.status.code(),
@@ -37,6 +33,50 @@ fn mcap_check(mcap: &Path, seq_topics: &[&str]) -> Value {
     );
     assert!(out.status.success(), "mcap_check.py failed: {stderr}");
     serde_json::from_slice(&out.stdout).expect("mcap_check.py prints JSON")
+}
+
+/// The reader the tests trust is the pinned one: every package of
+/// tests/requirements.txt is installed in the tests' venv at its pinned
+/// version and imported from there, whatever the system Python has.
+#[test]
+fn the_python_reader_is_the_pinned_one_from_the_tests_venv() {
+    let pins: Vec<(&str, &str)> = include_str!("requirements.txt")
+        .lines()
+        .map(|l| l.split('#').next().unwrap_or("").trim())
+        .filter(|l| !l.is_empty())
+        .map(|l| {
+            l.split_once("==")
+                .expect("a pinned requirement: NAME==VERSION")
+        })
+        .collect();
+    assert!(pins.iter().any(|(name, _)| *name == "mcap"), "{pins:?}");
+    let script = "import sys, importlib.metadata as m\n\
+        for name in sys.argv[1:]:\n\
+        \x20   d = m.distribution(name)\n\
+        \x20   print(name, d.version, d.locate_file(''))\n";
+    let out = common::venv::python_command()
+        .args(["-c", script])
+        .args(pins.iter().map(|(name, _)| name))
+        .output()
+        .expect("run the venv's python");
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let venv = std::fs::canonicalize(common::venv::venv_dir()).expect("the venv exists");
+    let text = String::from_utf8_lossy(&out.stdout);
+    for ((name, pin), line) in pins.iter().zip(text.lines()) {
+        let mut fields = line.splitn(3, ' ');
+        assert_eq!(fields.next(), Some(*name));
+        assert_eq!(fields.next(), Some(*pin), "{name}'s version");
+        let location = std::fs::canonicalize(fields.next().unwrap_or("")).expect("a location");
+        assert!(
+            location.starts_with(&venv),
+            "{name} comes from {location:?}, not {venv:?}"
+        );
+    }
+    assert_eq!(text.lines().count(), pins.len(), "{text}");
 }
 
 fn wait_for_log(p: &Proc, needle: &str, what: &str) {
@@ -365,11 +405,11 @@ fn reason_of_first_status(mcap: &Path) -> String {
         r = make_reader(open(sys.argv[1], 'rb'))\n\
         for _s, _c, m in r.iter_messages(topics=['/supervisor/status']):\n\
         \x20   print(json.dumps(json.loads(m.data)['reason'])); break\n";
-    let out = Command::new("python3")
+    let out = common::venv::python_command()
         .args(["-c", script])
         .arg(mcap)
         .output()
-        .expect("python3");
+        .expect("run the venv's python");
     assert!(
         out.status.success(),
         "{}",

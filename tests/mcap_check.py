@@ -12,7 +12,8 @@ summary and index the way Foxglove does (SeekingReader). Every message is
 validated against its channel's JSON Schema with the `jsonschema` package,
 and every schema against the JSON Schema meta-schema.
 
-Exit status 3 when a package is missing (.ci/run installs them).
+Exit status 3 when a package is missing: the tests run it with their own
+venv's Python (tests/common/venv.rs), which has tests/requirements.txt.
 """
 
 import json
@@ -26,7 +27,7 @@ try:
 except ImportError as e:
     print(
         f"mcap_check.py: the Python package `mcap` is missing ({e}); "
-        ".ci/run installs it: python3 -m pip install mcap jsonschema",
+        "run it with the tests' venv: target/test-venv/bin/python (tests/requirements.txt)",
         file=sys.stderr,
     )
     sys.exit(3)
@@ -35,7 +36,7 @@ try:
 except ImportError as e:
     print(
         f"mcap_check.py: the Python package `jsonschema` is missing ({e}); "
-        ".ci/run installs it: python3 -m pip install mcap jsonschema",
+        "run it with the tests' venv: target/test-venv/bin/python (tests/requirements.txt)",
         file=sys.stderr,
     )
     sys.exit(3)

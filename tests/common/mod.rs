@@ -2,7 +2,11 @@
 //! binary (cargo builds it for them: `CARGO_BIN_EXE_mbfc`), scratch folders,
 //! unique ipc domains, and a stand-in for the supervisor and the master.
 //! Each test file includes it as `mod common;` and uses only part of it.
+//! Tests that need Python packages run `venv::python()`, the tests' own
+//! venv (`venv.rs`; one pinned package a line in tests/requirements.txt).
 #![allow(dead_code)]
+
+pub mod venv;
 
 use mbfc_system::Proc;
 use std::path::{Path, PathBuf};
