@@ -1,6 +1,6 @@
 //! The logger's cost: bytes on disk per 1 kHz ServoState sample and CPU per
 //! second of run, with the real `mbfc servo --standalone` and `mbfc logger`
-//! processes; plus the JSON encoding time of one ServoState, in process.
+//! processes; plus the protobuf encoding time of one ServoState, in process.
 //!
 //!     cargo bench --bench logger              # 10 s per run
 //!     MBFC_BENCH_SECONDS=30 cargo bench --bench logger
@@ -9,7 +9,7 @@
 mod common;
 
 use common::{scratch_dir, spawn, unique_domain};
-use mbfc_logger::fields::JsonWriter;
+use mbfc_logformat::{Encoder, FloatWidth};
 use mbfc_protocol::{ServoMode, ServoState};
 use mbfc_system::Proc;
 use std::path::Path;
@@ -82,6 +82,9 @@ fn run(name: &str, seconds: f64, servo_set: &[String], logger_set: &[&str]) -> R
     for s in logger_set {
         args.extend(["--set", s]);
     }
+    if logger_set.iter().any(|s| s.starts_with("live.")) {
+        args.push("--live");
+    }
     let mut logger = spawn(&args, &dir.join("logger.log"));
     wait_for(&logger, "recording");
     let started = Instant::now();
@@ -148,8 +151,8 @@ fn moving(seconds: f64) -> Vec<String> {
     ]
 }
 
-fn encode_ns(digits: u32) -> f64 {
-    let mut w = JsonWriter::with_float_digits(digits);
+fn encode_ns(floats: FloatWidth) -> f64 {
+    let mut w = Encoder::new(floats);
     let mut s = ServoState {
         mode: ServoMode::Enabled as u8,
         dof: 2,
@@ -175,7 +178,7 @@ fn encode_ns(digits: u32) -> f64 {
         s.x[0] = 0.25 + 0.01 * x.sin();
         s.x[1] = 0.4 + 0.01 * x.cos();
         s.fe[0] = 0.01 * (i as f64 * 1.7).sin();
-        bytes += std::hint::black_box(w.encode(&s)).len();
+        bytes += std::hint::black_box(w.encode(&s).expect("encodes")).len();
     }
     let ns = start.elapsed().as_nanos() as f64 / n as f64;
     std::hint::black_box(bytes);
@@ -190,58 +193,37 @@ fn main() {
         .unwrap_or(10.0);
     println!("logger benchmark: real servo (--standalone) + real logger, {seconds} s per run\n");
     println!(
-        "JSON encoding of one ServoState: {:.2} µs exact floats, {:.2} µs with 9 digits",
-        encode_ns(0) / 1e3,
-        encode_ns(9) / 1e3
+        "protobuf encoding of one ServoState: {:.2} µs as f32, {:.2} µs as f64",
+        encode_ns(FloatWidth::F32) / 1e3,
+        encode_ns(FloatWidth::F64) / 1e3
     );
 
     let runs = vec![
         run("at rest, defaults", seconds, &[], &[]),
         run("moving, defaults", seconds, &moving(seconds), &[]),
         run(
-            "moving, exact floats",
+            "moving, exact floats (f64)",
             seconds,
             &moving(seconds),
-            &["logger.float_digits=0"],
+            &["logger.floats=\"f64\""],
         ),
         run(
-            "moving, zstd 9",
+            "moving, zstd 3",
             seconds,
             &moving(seconds),
-            &["logger.compression_level=9"],
+            &["logger.compression_level=3"],
         ),
         run(
-            "at rest, exact floats",
-            seconds,
-            &[],
-            &["logger.float_digits=0"],
-        ),
-        // The smallest JSON file: no per-message index, 6 digits, zstd 9.
-        run(
-            "moving, lean",
+            "moving, live view on, no client",
             seconds,
             &moving(seconds),
-            &[
-                "logger.message_indexes=false",
-                "logger.float_digits=6",
-                "logger.compression_level=9",
-            ],
-        ),
-        run(
-            "at rest, lean",
-            seconds,
-            &[],
-            &[
-                "logger.message_indexes=false",
-                "logger.float_digits=6",
-                "logger.compression_level=9",
-            ],
+            &["live.address=\"127.0.0.1:0\""],
         ),
     ];
     println!(
-        "\n| run | servo s | MCAP bytes | ServoState | B/sample | logger CPU | drain | writer | gaps |"
+        "\n| run | servo s | MCAP bytes | ServoState | B/sample | logger CPU | drain | writer | live | gaps |"
     );
-    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|");
+    println!("|---|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
     for r in &runs {
         let per = |name: &str| {
             r.threads
@@ -251,7 +233,7 @@ fn main() {
                 .sum::<f64>()
         };
         println!(
-            "| {} | {:.0} | {} | {} | {:.1} | {:.2} % | {:.2} % | {:.2} % | {} |",
+            "| {} | {:.0} | {} | {} | {:.1} | {:.2} % | {:.2} % | {:.2} % | {:.2} % | {} |",
             r.name,
             r.seconds,
             r.bytes,
@@ -260,12 +242,14 @@ fn main() {
             100.0 * r.cpu_s / r.wall_s,
             100.0 * per("mbfc") / r.wall_s,
             100.0 * per("mbfc-log-write") / r.wall_s,
+            100.0 * (per("mbfc-live") + per("mbfc-live-io")) / r.wall_s,
             r.gaps
         );
     }
     println!(
-        "\nB/sample: the whole file over its ServoState count (target ≤ 80 B). CPU: utime + stime \
-         of the logger from /proc over the wall time it ran, % of one core (drain: its main thread; \
-         writer: JSON, zstd and the disk)."
+        "\nB/sample: the whole file (3D and log channels included) over its ServoState count \
+         (target ≤ 100 B moving). CPU: utime + stime of the logger from /proc over the wall time \
+         it ran, % of one core (drain: its main thread; writer: protobuf, the 3D channels, zstd \
+         and the disk; live: the live view's threads)."
     );
 }

@@ -63,6 +63,9 @@ pub struct RunArgs {
     /// Run the supervisor's live dashboard in this terminal.
     #[arg(long)]
     pub tui: bool,
+    /// Serve the live view to Foxglove from the logger (live.address, 127.0.0.1:8765 by default).
+    #[arg(long)]
+    pub live: bool,
 }
 
 #[derive(Debug, Clone, Args)]

@@ -45,6 +45,7 @@ pub fn run(args: RunArgs) -> ExitCode {
         duration_s: args.duration,
         out: args.out,
         tui: args.tui,
+        live: args.live,
         allow_nonpassive: args.config.allow_nonpassive,
     };
     match mbfc_system::run::run(&config, &opts, &interrupted) {

@@ -1,7 +1,7 @@
 //! The logger as a real process next to a real servo, its MCAP read back by
-//! an independent implementation: the Python `mcap` package
-//! (tests/mcap_check.py), with every message validated against its channel's
-//! JSON Schema by the Python `jsonschema` package.
+//! independent implementations: the Python `mcap` package, every message
+//! decoded by `mcap-protobuf-support` with the schema the file carries
+//! (tests/mcap_check.py, in the tests' own venv).
 //!
 //! No timing is asserted (the VM is noisy): counts, order and contents.
 
@@ -16,19 +16,17 @@ use std::path::{Path, PathBuf};
 use std::process::Command;
 use std::time::{Duration, Instant};
 
-const INSTALL: &str = ".ci/run installs it: python3 -m pip install mcap jsonschema";
-
 /// Read `mcap` with tests/mcap_check.py; the seqs of `seq_topics` are listed.
 fn mcap_check(mcap: &Path, seq_topics: &[&str]) -> Value {
-    let mut cmd = Command::new("python3");
+    let mut cmd = Command::new(common::test_python());
     cmd.arg(workspace_root().join("tests/mcap_check.py"))
         .arg(mcap);
     for t in seq_topics {
         cmd.args(["--seqs", t]);
     }
-    let out = cmd.output().unwrap_or_else(|e| {
-        panic!("cannot run python3 ({e}): these tests read the MCAP with the Python mcap package; {INSTALL}")
-    });
+    let out = cmd
+        .output()
+        .unwrap_or_else(|e| panic!("cannot run the tests' Python ({e})"));
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_ne!(
         out.status.code(),
@@ -51,11 +49,13 @@ fn wait_for_log(p: &Proc, needle: &str, what: &str) {
     }
 }
 
-/// A logger in `domain`, subscribed (its "recording" line printed) before this returns.
+/// A logger in `domain`, subscribed (its "recording" line printed) before
+/// this returns; it follows the `*.log` files of `dir` into `/log`.
 fn logger(domain: &str, dir: &Path) -> (Proc, PathBuf) {
     let mcap = dir.join("log.mcap");
     let set = format!("ipc.domain={domain}");
     let out = mcap.to_string_lossy().to_string();
+    let logs = dir.to_string_lossy().to_string();
     let p = spawn(
         &[
             "logger",
@@ -65,6 +65,8 @@ fn logger(domain: &str, dir: &Path) -> (Proc, PathBuf) {
             &set,
             "--out",
             &out,
+            "--process-logs",
+            &logs,
         ],
         &dir.join("logger.log"),
     );
@@ -147,14 +149,18 @@ fn assert_contiguous(s: &[u64], what: &str) {
     }
 }
 
-const CHANNELS: [(&str, &str); 7] = [
-    ("/servo/state", "mbfc::ServoState.v1"),
-    ("/servo/timing", "mbfc::TimingReport.v1"),
-    ("/master/force_command", "mbfc::ForceCommand.v1"),
-    ("/supervisor/mode_command", "mbfc::ModeCommand.v1"),
-    ("/supervisor/status", "mbfc::SupervisorStatus.v1"),
-    ("/operator/command", "mbfc::OperatorCommand.v1"),
-    ("/logger/gaps", "mbfc::LoggerGap.v1"),
+const CHANNELS: [(&str, &str); 11] = [
+    ("/servo/state", "mbfc.v1.ServoState"),
+    ("/servo/timing", "mbfc.v1.TimingReport"),
+    ("/master/force_command", "mbfc.v1.ForceCommand"),
+    ("/supervisor/mode_command", "mbfc.v1.ModeCommand"),
+    ("/supervisor/status", "mbfc.v1.SupervisorStatus"),
+    ("/operator/command", "mbfc.v1.OperatorCommand"),
+    ("/logger/gaps", "mbfc.v1.LoggerGap"),
+    ("/tf", "foxglove.FrameTransforms"),
+    ("/scene/arm", "foxglove.SceneUpdate"),
+    ("/scene/forces", "foxglove.SceneUpdate"),
+    ("/log", "foxglove.Log"),
 ];
 
 #[test]
@@ -209,21 +215,44 @@ fn every_servo_seq_is_logged_once_and_every_message_fits_its_schema() {
 
     let c = mcap_check(&mcap, &["/servo/state", "/supervisor/status"]);
     assert_eq!(c["complete"], true, "{}", c["error"]);
-    assert_eq!(c["schema_errors"], serde_json::json!([]));
+    let mut decoded = 0;
     for (topic, schema) in CHANNELS {
         let ch = &c["channels"][topic];
         assert_eq!(ch["schema_name"], schema, "{topic}: {ch}");
-        assert_eq!(ch["schema_encoding"], "jsonschema", "{topic}");
-        assert_eq!(ch["message_encoding"], "json", "{topic}");
+        assert_eq!(ch["schema_encoding"], "protobuf", "{topic}");
+        assert_eq!(ch["message_encoding"], "protobuf", "{topic}");
         assert_ne!(ch["schema_id"], 0, "{topic}: PlotJuggler needs a schema");
         assert_eq!(
-            ch["invalid"], 0,
-            "{topic}: {} does not fit its schema",
-            ch["first_invalid"]
+            ch["undecodable"], 0,
+            "{topic}: the independent decoder failed: {}",
+            ch["first_error"]
         );
-        assert_eq!(ch["log_time_mismatch"], 0, "{topic}: log time is t_ns");
+        assert_eq!(
+            ch["log_time_mismatch"], 0,
+            "{topic}: log time is t_ns + the file's realtime_minus_monotonic_ns"
+        );
         assert_eq!(ch["publish_time_mismatch"], 0, "{topic}");
+        decoded += ch["count"].as_u64().unwrap();
     }
+    assert_eq!(decoded, c["messages"], "every message of the file decoded");
+    // The 3D channels at logger.scene_hz (20 Hz) and the arm every second.
+    let tf = c["channels"]["/tf"]["count"].as_u64().unwrap();
+    assert!((60..=110).contains(&tf), "{tf} transforms in 4 s");
+    assert_eq!(c["channels"]["/scene/forces"]["count"], tf);
+    assert!(c["channels"]["/scene/arm"]["count"].as_u64().unwrap() >= 3);
+    let frames: Vec<&str> = c["channels"]["/tf"]["sample"]["transforms"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .map(|t| t["child_frame_id"].as_str().unwrap())
+        .collect();
+    assert_eq!(frames, ["link1", "link2", "tool"]);
+    // The servo's own lines, read from its log file.
+    assert!(
+        c["channels"]["/log"]["count"].as_u64().unwrap() >= 1,
+        "no log lines: {}",
+        c["channels"]["/log"]
+    );
 
     // Every ServoState from the servo's first to its last, once, in order.
     let states = seqs(&c, "/servo/state");
@@ -247,7 +276,7 @@ fn every_servo_seq_is_logged_once_and_every_message_fits_its_schema() {
     assert_eq!(c["channels"]["/operator/command"]["count"], 2);
     assert_eq!(c["channels"]["/logger/gaps"]["count"], 0, "{}", c["gaps"]);
 
-    // Field names are the Rust ones, with enum names and Foxglove timestamps beside them.
+    // Field names are the Rust ones; the enums are protobuf enums.
     let m = &c["channels"]["/servo/state"]["sample"];
     for field in [
         "seq",
@@ -279,21 +308,16 @@ fn every_servo_seq_is_logged_once_and_every_message_fits_its_schema() {
             "ServoState field {field} missing: {m}"
         );
     }
-    assert_eq!(m["mode_name"], "enabled", "{m}");
-    assert_eq!(m["controller_name"], "matched", "{m}");
-    assert!(
-        m["flag_names"]
-            .as_array()
-            .unwrap()
-            .contains(&Value::from("standalone")),
+    assert_eq!(m["mode"], mbfc_protocol::ServoMode::Enabled as u8, "{m}");
+    assert_eq!(m["controller"], 0, "{m}");
+    assert_ne!(
+        m["flags"].as_u64().unwrap() as u32 & mbfc_protocol::flag::STANDALONE,
+        0,
         "{m}"
     );
-    let t = m["t_ns"].as_u64().unwrap();
-    assert_eq!(m["timestamp"]["sec"].as_u64().unwrap(), t / 1_000_000_000);
-    assert_eq!(m["timestamp"]["nsec"].as_u64().unwrap(), t % 1_000_000_000);
-    // Standalone: no command, so its age is infinite, which JSON cannot say.
-    assert!(m.get("cmd_age_ms").is_none(), "{m}");
-    assert_eq!(m["nonfinite"], serde_json::json!(["cmd_age_ms"]));
+    assert_eq!(m["q"].as_array().unwrap().len(), mbfc_protocol::MAX_JOINTS);
+    // Standalone: no command, so its age is infinite; protobuf keeps that.
+    assert_eq!(m["cmd_age_ms"], "inf", "{m}");
 
     // Foxglove's path: the index finds what the stream holds.
     let indexed = &c["indexed"];
@@ -305,7 +329,11 @@ fn every_servo_seq_is_logged_once_and_every_message_fits_its_schema() {
             assert_eq!(indexed["statistics_counts"][topic], n, "{topic}");
         }
     }
-    assert_eq!(c["metadata"]["mbfc"]["clock"], "CLOCK_MONOTONIC");
+    assert_eq!(c["metadata"]["mbfc"]["t_ns"], "CLOCK_MONOTONIC");
+    assert_eq!(c["metadata"]["mbfc"]["log_time"], "unix_epoch_ns");
+    // Log times are Unix time: this run happened after 2020.
+    let first = c["channels"]["/servo/state"]["first_log_time"].as_u64().unwrap();
+    assert!(first > 1_577_836_800_000_000_000, "{first}");
 
     // The summary file and line agree with the file.
     let sum = summary_file(&mcap);
@@ -324,8 +352,7 @@ fn every_servo_seq_is_logged_once_and_every_message_fits_its_schema() {
     // The reason survives JSON escaping: read one status back.
     let status_seqs = seqs(&c, "/supervisor/status");
     assert_contiguous(&status_seqs, "/supervisor/status");
-    let reasons = reason_of_first_status(&mcap);
-    assert_eq!(reasons, reason);
+    assert_eq!(c["channels"]["/supervisor/status"]["sample"]["reason"], reason);
 }
 
 /// `n` operator requests (Enable), as `mbfc ctl` sends them.
@@ -358,26 +385,6 @@ fn operator_commands(domain: &str, n: u64) {
     std::thread::sleep(Duration::from_millis(200));
 }
 
-/// The `reason` of the first SupervisorStatus, read with the Python reader.
-fn reason_of_first_status(mcap: &Path) -> String {
-    let script = "import json,sys\n\
-        from mcap.reader import make_reader\n\
-        r = make_reader(open(sys.argv[1], 'rb'))\n\
-        for _s, _c, m in r.iter_messages(topics=['/supervisor/status']):\n\
-        \x20   print(json.dumps(json.loads(m.data)['reason'])); break\n";
-    let out = Command::new("python3")
-        .args(["-c", script])
-        .arg(mcap)
-        .output()
-        .expect("python3");
-    assert!(
-        out.status.success(),
-        "{}",
-        String::from_utf8_lossy(&out.stderr)
-    );
-    serde_json::from_slice::<String>(&out.stdout).expect("a JSON string")
-}
-
 #[test]
 fn a_sigkilled_logger_leaves_a_file_readable_up_to_its_last_second() {
     let d = unique_domain("logkill");
@@ -393,15 +400,19 @@ fn a_sigkilled_logger_leaves_a_file_readable_up_to_its_last_second() {
 
     let c = mcap_check(&mcap, &["/servo/state"]);
     assert_eq!(c["complete"], false, "no summary after a SIGKILL");
-    assert_eq!(c["schema_errors"], serde_json::json!([]));
     let states = seqs(&c, "/servo/state");
     assert_eq!(states[0], 0);
     assert_contiguous(&states, "/servo/state up to the kill");
-    assert_eq!(c["channels"]["/servo/state"]["invalid"], 0);
+    assert_eq!(c["channels"]["/servo/state"]["undecodable"], 0);
+    let offset: i128 = c["metadata"]["mbfc"]["realtime_minus_monotonic_ns"]
+        .as_str()
+        .unwrap()
+        .parse()
+        .unwrap();
     let last_ns = c["channels"]["/servo/state"]["last_log_time"]
         .as_u64()
         .unwrap();
-    let lost_s = (kill_ns as f64 - last_ns as f64) / 1e9;
+    let lost_s = (kill_ns as i128 + offset - last_ns as i128) as f64 / 1e9;
     assert!(
         lost_s < 1.5,
         "the file ends {lost_s:.3} s before the kill (chunks are closed every 0.5 s)"
@@ -477,7 +488,7 @@ fn a_stop_longer_than_the_buffer_is_recorded_as_a_gap_of_the_right_size() {
     assert!(!gaps.is_empty(), "no gap recorded: {}", c["gaps"]);
     let mut recorded = 0;
     for g in &gaps {
-        assert_eq!(g["kind"], "gap", "{g}");
+        assert_eq!(g["kind"], 0, "a gap (GapKind.GAP): {g}");
         let (e, got, missing) = (
             g["expected_seq"].as_u64().unwrap(),
             g["got_seq"].as_u64().unwrap(),
@@ -498,7 +509,7 @@ fn a_stop_longer_than_the_buffer_is_recorded_as_a_gap_of_the_right_size() {
     let sum = summary_file(&mcap);
     assert_eq!(sum["topics"]["/servo/state"]["missing"], recorded, "{sum}");
     assert_eq!(sum["topics"]["/servo/state"]["gaps"], gaps.len(), "{sum}");
-    assert_eq!(c["channels"]["/logger/gaps"]["invalid"], 0);
+    assert_eq!(c["channels"]["/logger/gaps"]["undecodable"], 0);
 }
 
 #[test]
@@ -525,7 +536,7 @@ fn a_restarted_servo_is_a_restart_not_a_gap() {
     assert_contiguous(&states[restart..], "the second servo");
     let gaps = state_gaps(&c);
     assert_eq!(gaps.len(), 1, "{gaps:?}");
-    assert_eq!(gaps[0]["kind"], "restart");
+    assert_eq!(gaps[0]["kind"], 1, "GapKind.RESTART");
     assert_eq!(gaps[0]["missing"], 0);
     assert_eq!(gaps[0]["got_seq"], 0);
     let sum = summary_file(&mcap);

@@ -1,18 +1,17 @@
 #!/usr/bin/env python3
-"""Read an MCAP file with the Python `mcap` package -- an implementation
-independent of the Rust writer -- and print what it holds as one JSON object
-for the Rust tests (tests/logger.rs) to check.
+"""Read an MCAP file with the Python `mcap` package and decode every message
+with `mcap-protobuf-support` from the schema the file carries --
+implementations independent of the Rust writer -- and print what it holds as
+one JSON object for the Rust tests (tests/logger.rs) to check.
 
     python3 tests/mcap_check.py FILE.mcap [--seqs TOPIC]...
 
 Reads the file twice: record by record from the start (StreamReader: what a
 reader of a file cut short by a SIGKILL can recover; it stops at the first
 incomplete record), and, when the file is complete, again through its
-summary and index the way Foxglove does (SeekingReader). Every message is
-validated against its channel's JSON Schema with the `jsonschema` package,
-and every schema against the JSON Schema meta-schema.
+summary and index the way Foxglove does (SeekingReader). CRCs are checked.
 
-Exit status 3 when a package is missing (.ci/run installs them).
+Exit status 3 when a package is missing (the tests make a venv with them).
 """
 
 import json
@@ -23,22 +22,36 @@ try:
     from mcap.reader import SeekingReader
     from mcap.records import Channel, Footer, Header, Message, Metadata, Schema
     from mcap.stream_reader import StreamReader
+    from mcap_protobuf.decoder import DecoderFactory
 except ImportError as e:
     print(
-        f"mcap_check.py: the Python package `mcap` is missing ({e}); "
-        ".ci/run installs it: python3 -m pip install mcap jsonschema",
+        f"mcap_check.py: a Python package is missing ({e}): "
+        "python3 -m pip install mcap mcap-protobuf-support",
         file=sys.stderr,
     )
     sys.exit(3)
-try:
-    import jsonschema
-except ImportError as e:
-    print(
-        f"mcap_check.py: the Python package `jsonschema` is missing ({e}); "
-        ".ci/run installs it: python3 -m pip install mcap jsonschema",
-        file=sys.stderr,
-    )
-    sys.exit(3)
+
+
+def finite(v):
+    """JSON has no NaN or infinity: those become their names."""
+    if isinstance(v, float) and v != v or v in (float("inf"), float("-inf")):
+        return str(v)
+    return v
+
+
+def to_py(msg):
+    """A protobuf message as plain Python: every field, enums as numbers."""
+    out = {}
+    for f in msg.DESCRIPTOR.fields:
+        v = getattr(msg, f.name)
+        repeated = getattr(f, "is_repeated", None)
+        if repeated is None:
+            repeated = f.label == f.LABEL_REPEATED
+        if f.type == f.TYPE_MESSAGE:
+            out[f.name] = [to_py(x) for x in v] if repeated else to_py(v)
+        else:
+            out[f.name] = [finite(x) for x in v] if repeated else finite(v)
+    return out
 
 
 def main(argv):
@@ -48,14 +61,14 @@ def main(argv):
     schemas = {}
     channels = {}
     out_channels = {}
-    validators = {}
-    schema_errors = []
+    decoders = {}
     metadata = {}
     header = None
     footer = False
     error = None
     messages_read = 0
     gaps = []
+    factory = DecoderFactory()
 
     def channel_entry(ch):
         s = schemas.get(ch.schema_id)
@@ -69,12 +82,13 @@ def main(argv):
             "count": 0,
             "log_time_mismatch": 0,
             "publish_time_mismatch": 0,
-            "invalid": 0,
-            "first_invalid": None,
+            "undecodable": 0,
+            "first_error": None,
             "first_log_time": None,
             "last_log_time": None,
         }
 
+    offset = None
     with open(path, "rb") as f:
         try:
             for record in StreamReader(f, validate_crcs=True).records:
@@ -82,14 +96,6 @@ def main(argv):
                     header = {"profile": record.profile, "library": record.library}
                 elif isinstance(record, Schema) and record.id not in schemas:
                     schemas[record.id] = record
-                    if record.encoding == "jsonschema":
-                        try:
-                            schema = json.loads(record.data)
-                            cls = jsonschema.validators.validator_for(schema)
-                            cls.check_schema(schema)
-                            validators[record.id] = cls(schema)
-                        except Exception as e:  # noqa: BLE001 - reported to the test
-                            schema_errors.append(f"{record.name}: {e}")
                 elif isinstance(record, Channel):
                     channels[record.id] = record
                     # The summary section repeats schemas and channels.
@@ -97,6 +103,8 @@ def main(argv):
                         out_channels[record.topic] = channel_entry(record)
                 elif isinstance(record, Metadata):
                     metadata[record.name] = dict(record.metadata)
+                    if record.name == "mbfc":
+                        offset = int(record.metadata["realtime_minus_monotonic_ns"])
                 elif isinstance(record, Message):
                     messages_read += 1
                     ch = channels[record.channel_id]
@@ -105,25 +113,28 @@ def main(argv):
                     if entry["first_log_time"] is None:
                         entry["first_log_time"] = record.log_time
                     entry["last_log_time"] = record.log_time
-                    msg = json.loads(record.data)
-                    if msg.get("t_ns") != record.log_time:
-                        entry["log_time_mismatch"] += 1
                     if record.publish_time != record.log_time:
                         entry["publish_time_mismatch"] += 1
-                    validator = validators.get(ch.schema_id)
-                    if validator is None:
-                        entry["invalid"] += 1
-                    else:
-                        err = next(iter(validator.iter_errors(msg)), None)
-                        if err is not None:
-                            entry["invalid"] += 1
-                            if entry["first_invalid"] is None:
-                                entry["first_invalid"] = f"{err.message} at {list(err.path)}"
+                    schema = schemas.get(ch.schema_id)
+                    try:
+                        decode = decoders.get(ch.id)
+                        if decode is None:
+                            decode = factory.decoder_for(ch.message_encoding, schema)
+                            decoders[ch.id] = decode
+                        msg = to_py(decode(record.data))
+                    except Exception as e:  # noqa: BLE001 - reported to the test
+                        entry["undecodable"] += 1
+                        if entry["first_error"] is None:
+                            entry["first_error"] = f"{type(e).__name__}: {e}"
+                        continue
+                    if "t_ns" in msg and offset is not None:
+                        if msg["t_ns"] + offset != record.log_time:
+                            entry["log_time_mismatch"] += 1
                     if ch.topic in seq_topics:
                         entry.setdefault("seqs", []).append(msg["seq"])
                     if ch.topic == "/logger/gaps":
                         gaps.append(msg)
-                    if ch.topic == "/servo/state" and "sample" not in entry:
+                    if "sample" not in entry:
                         entry["sample"] = msg
                 elif isinstance(record, Footer):
                     footer = True
@@ -135,10 +146,10 @@ def main(argv):
     if footer and error is None:
         # The path Foxglove takes: summary, chunk indexes, message indexes.
         with open(path, "rb") as f:
-            reader = SeekingReader(f, validate_crcs=True)
+            reader = SeekingReader(f, validate_crcs=True, decoder_factories=[factory])
             summary = reader.get_summary()
             counts = {}
-            for _schema, ch, _msg in reader.iter_messages(log_time_order=True):
+            for _schema, ch, _msg, _decoded in reader.iter_decoded_messages(log_time_order=True):
                 counts[ch.topic] = counts.get(ch.topic, 0) + 1
             stats = summary.statistics if summary else None
             indexed = {
@@ -159,10 +170,10 @@ def main(argv):
                 "metadata": metadata,
                 "messages": messages_read,
                 "channels": out_channels,
-                "schema_errors": schema_errors,
                 "gaps": gaps,
                 "indexed": indexed,
-            }
+            },
+            default=str,
         )
     )
 

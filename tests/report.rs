@@ -6,8 +6,7 @@ mod common;
 
 use common::harness::Harness;
 use common::{run_mbfc, scratch_dir, spawn, unique_domain};
-use mbfc_config::LoggerConfig;
-use mbfc_logger::records::{GapEvent, GapKind};
+use mbfc_logformat::{GapEvent, GapKind};
 use mbfc_logger::sink::{Item, McapSink};
 use mbfc_plot::{Bucket, PALETTE, Panel, Series};
 use mbfc_protocol::{ServoMode, ServoState, SystemState, fault};
@@ -220,7 +219,7 @@ fn a_report_of_a_real_run_has_every_plot_and_a_csv_per_topic() {
     // One CSV per topic: field names as header, one row per message.
     let (header, rows) = data_rows(&csv.join("servo_state.csv"));
     assert!(
-        header.starts_with("seq,t_ns,timestamp.sec,timestamp.nsec,cmd_seq,lateness_ns,compute_ns"),
+        header.starts_with("seq,t_ns,cmd_seq,lateness_ns,compute_ns"),
         "{header}"
     );
     assert!(
@@ -230,7 +229,7 @@ fn a_report_of_a_real_run_has_every_plot_and_a_csv_per_topic() {
     assert_eq!(rows as u64, n_states);
     let (header, rows) = data_rows(&csv.join("supervisor_status.csv"));
     assert!(
-        header.contains(",state,state_name,") && header.ends_with(",reason"),
+        header.contains(",state,alive,") && header.ends_with(",reason"),
         "{header}"
     );
     assert_eq!(rows, sent);
@@ -246,18 +245,102 @@ fn a_report_of_a_real_run_has_every_plot_and_a_csv_per_topic() {
         "logger_gaps.csv",
     ] {
         let (header, _) = data_rows(&csv.join(name));
-        assert!(
-            header.starts_with("seq,t_ns,timestamp.sec"),
-            "{name}: {header}"
-        );
+        assert!(header.starts_with("seq,t_ns,"), "{name}: {header}");
     }
+
+    damaged_copies_are_reported_as_damaged(&run, n_states);
+}
+
+/// The top-level records of an MCAP file: (opcode, offset, length with header).
+fn records(bytes: &[u8]) -> Vec<(u8, usize, usize)> {
+    let mut out = Vec::new();
+    let mut pos = 8;
+    while pos + 9 <= bytes.len() {
+        let len = u64::from_le_bytes(bytes[pos + 1..pos + 9].try_into().unwrap()) as usize;
+        out.push((bytes[pos], pos, 9 + len));
+        pos += 9 + len;
+    }
+    out
+}
+
+/// The real run's log with bits flipped: in a chunk in the middle, and in
+/// the summary. Each is reported as damage, exit 3, with what could still be read.
+fn damaged_copies_are_reported_as_damaged(run: &Path, n_states: u64) {
+    let bytes = std::fs::read(run.join("log.mcap")).unwrap();
+    let chunks: Vec<(usize, usize)> = records(&bytes)
+        .into_iter()
+        .filter(|r| r.0 == 0x06)
+        .map(|r| (r.1, r.2))
+        .collect();
+    assert!(chunks.len() >= 5, "{} chunks", chunks.len());
+    let (at, len) = chunks[chunks.len() / 2];
+    let mut flipped = bytes.clone();
+    for k in [len / 2, len / 2 + 97, len - 40] {
+        flipped[at + k] ^= 0x5a;
+    }
+    let dir = scratch_dir("report-damaged");
+    let damaged = dir.join("log.mcap");
+    std::fs::write(&damaged, &flipped).unwrap();
+    let csv = dir.join("csv");
+    let out = run_mbfc(&[
+        "report",
+        &damaged.to_string_lossy(),
+        "--csv",
+        &csv.to_string_lossy(),
+    ]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(3), "damage is a failure: {stderr}");
+    assert!(stderr.contains("CORRUPTED"), "{stderr}");
+    assert!(stderr.contains(&format!("at byte {at}")), "names the chunk: {stderr}");
+    assert!(stderr.contains("covers only what was read intact"), "{stderr}");
+    let md = std::fs::read_to_string(dir.join("report.md")).expect("report.md of what was read");
+    assert!(
+        md.contains(&format!("**CORRUPTED**: 1 of {} chunks", chunks.len())),
+        "{md}"
+    );
+    assert!(!md.contains(", complete"), "{md}");
+    // Two spans read: before the damaged chunk and after it.
+    let line = md.lines().find(|l| l.starts_with("- Log:")).unwrap();
+    let spans = line
+        .split_once("could still be read: ")
+        .map_or(0, |(_, read)| read.split(", ").count());
+    assert_eq!(spans, 2, "{md}");
+    // The damaged chunk's states are gone, every other one is there, once.
+    let text = std::fs::read_to_string(csv.join("servo_state.csv")).unwrap();
+    let seqs: Vec<u64> = text
+        .lines()
+        .skip(1)
+        .map(|l| l.split(',').next().unwrap().parse().unwrap())
+        .collect();
+    assert!(seqs.len() as u64 > n_states / 2 && (seqs.len() as u64) < n_states);
+    let holes = seqs.windows(2).filter(|w| w[1] != w[0] + 1).count();
+    assert_eq!(holes, 1, "one damaged chunk, one hole");
+
+    // A flipped bit in the summary: the data is whole, the index is not.
+    let summary_at = records(&bytes)
+        .into_iter()
+        .find(|r| r.0 == 0x0F)
+        .map(|r| r.1 + r.2)
+        .expect("a data end record");
+    let mut flipped = bytes.clone();
+    flipped[summary_at + 30] ^= 0x01;
+    std::fs::write(&damaged, &flipped).unwrap();
+    let out = run_mbfc(&["report", &damaged.to_string_lossy()]);
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(3), "{stderr}");
+    assert!(stderr.contains("summary's CRC does not match"), "{stderr}");
+    let md = std::fs::read_to_string(dir.join("report.md")).unwrap();
+    assert!(
+        md.contains(&format!("| /servo/state | {n_states} | 0 |")),
+        "every state read: {md}"
+    );
 }
 
 /// A log written here with the logger's own writer: `n` states of a 2-DOF
 /// robot moving toward the wall, a hole of `hole` seqs after seq 999, no
 /// supervisor.
 fn synthetic_log(path: &Path, n: u64, hole: u64) {
-    let mut sink = McapSink::create(path, &LoggerConfig::default(), &BTreeMap::new())
+    let mut sink = McapSink::create(path, &mbfc_config::Config::default(), &BTreeMap::new(), 0)
         .expect("create the MCAP");
     let t0 = 5_000_000_000u64;
     for i in 0..n {

@@ -6,6 +6,7 @@
 
 use mbfc_system::Proc;
 use std::path::{Path, PathBuf};
+use std::sync::OnceLock;
 
 /// The `mbfc` binary of this build.
 pub fn mbfc_bin() -> &'static Path {
@@ -201,4 +202,64 @@ pub mod harness {
             out
         }
     }
+}
+
+/// The Python packages the tests read logs and talk to the live view with,
+/// pinned: independent implementations of MCAP, protobuf and WebSocket.
+pub const PYTHON_PACKAGES: [&str; 4] = [
+    "mcap==1.6.0",
+    "mcap-protobuf-support==0.6.0",
+    "protobuf==7.36.2",
+    "websockets==17.4",
+];
+
+/// The `python` of the tests' own virtual environment (under the target
+/// directory, made once with [`PYTHON_PACKAGES`] from PyPI and reused; safe
+/// when tests run in parallel). The system Python is never touched.
+pub fn test_python() -> &'static Path {
+    static PY: OnceLock<PathBuf> = OnceLock::new();
+    PY.get_or_init(|| {
+        // target/<profile>/mbfc → target/
+        let target = mbfc_bin()
+            .parent()
+            .and_then(Path::parent)
+            .expect("target/<profile>/mbfc layout")
+            .to_path_buf();
+        let venv = target.join("test-venv");
+        let python = venv.join("bin/python");
+        let stamp = venv.join("mbfc-packages.txt");
+        let wanted = PYTHON_PACKAGES.join("\n");
+        let lock_path = target.join("test-venv.lock");
+        let lock = std::fs::File::create(&lock_path)
+            .unwrap_or_else(|e| panic!("{}: {e}", lock_path.display()));
+        use std::os::fd::AsRawFd;
+        // SAFETY: flock on a file we own; released when `lock` is dropped.
+        unsafe { libc::flock(lock.as_raw_fd(), libc::LOCK_EX) };
+        if std::fs::read_to_string(&stamp).ok().as_deref() != Some(wanted.as_str()) {
+            let _ = std::fs::remove_dir_all(&venv);
+            let made = std::process::Command::new("python3")
+                .args(["-m", "venv"])
+                .arg(&venv)
+                .status();
+            assert!(
+                made.is_ok_and(|s| s.success()),
+                "cannot make a Python venv at {}: these tests need python3 with venv \
+                 (Debian: apt-get install python3 python3-venv)",
+                venv.display()
+            );
+            let installed = std::process::Command::new(&python)
+                .args(["-m", "pip", "install", "--quiet", "--disable-pip-version-check"])
+                .args(PYTHON_PACKAGES)
+                .status();
+            assert!(
+                installed.is_ok_and(|s| s.success()),
+                "pip could not install {} into {} (PyPI reachable?)",
+                PYTHON_PACKAGES.join(" "),
+                venv.display()
+            );
+            std::fs::write(&stamp, &wanted).expect("write the venv's stamp");
+        }
+        drop(lock);
+        python
+    })
 }

@@ -1,7 +1,11 @@
 //! The logger process (`mbfc logger --out FILE.mcap`): subscribes to every
 //! topic and writes MCAP that Foxglove and PlotJuggler open as is — one
-//! channel per topic, JSON messages under JSON Schemas, zstd chunks — and
-//! records every break in a topic's sequence numbers on `/logger/gaps`.
+//! channel per topic, protobuf messages under schemas derived from the
+//! protocol's types (mbfc-logformat), zstd chunks — and records every break
+//! in a topic's sequence numbers on `/logger/gaps`. Beside the data: the arm
+//! in 3D (`/tf`, `/scene/arm`, `/scene/forces`) and the processes' log
+//! lines (`/log`) in Foxglove's schemas, and with `--live` the same
+//! channels served to Foxglove over WebSocket ([`live`]).
 //!
 //! Two threads, both at normal priority on the housekeeping CPU. The drain
 //! thread empties the shared-memory buffers every `logger.poll_ms` and
@@ -12,8 +16,9 @@
 //! gaps instead of letting the shared-memory buffers overflow silently.
 //! The servo never waits for any of this: its services use safe overflow.
 
-pub mod fields;
-pub mod records;
+pub mod lines;
+pub mod live;
+pub mod scene;
 pub mod seq;
 pub mod sink;
 
@@ -26,7 +31,8 @@ use mbfc_protocol::{
     self as proto, ForceCommand, ModeCommand, OperatorCommand, ServoState, SupervisorStatus,
     TimingReport,
 };
-use records::GapEvent;
+pub use mbfc_logformat::GAPS_TOPIC;
+use mbfc_logformat::GapEvent;
 use seq::{SeqTracker, TopicStats};
 use sink::{CHANNELS, Item, McapSink, SinkStats};
 use std::collections::BTreeMap;
@@ -37,9 +43,6 @@ use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError};
 use std::time::{Duration, Instant};
-
-/// The logger's own channel: one message per gap or publisher restart.
-pub const GAPS_TOPIC: &str = "/logger/gaps";
 
 /// `mbfc logger`.
 #[derive(Debug, Clone, clap::Args)]
@@ -52,6 +55,19 @@ pub struct LoggerArgs {
     /// Stop after this many seconds (default: until SIGINT/SIGTERM).
     #[arg(long, value_name = "SECONDS")]
     pub duration: Option<f64>,
+    /// Also serve the live view to Foxglove (WebSocket on live.address, 127.0.0.1:8765 by default).
+    #[arg(long)]
+    pub live: bool,
+    /// Follow the *.log files of DIR (the processes' output) into /log.
+    #[arg(long, value_name = "DIR")]
+    pub process_logs: Option<PathBuf>,
+}
+
+/// What a logger does beyond writing the file.
+#[derive(Debug, Clone, Default)]
+pub struct LoggerOptions {
+    pub live: bool,
+    pub process_logs: Option<PathBuf>,
 }
 
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -106,6 +122,25 @@ pub struct LoggerSummary {
     pub topics: Vec<TopicSummary>,
     /// Messages on `/logger/gaps`.
     pub gap_records: u64,
+    /// Messages of the 3D and log channels.
+    pub view_messages: u64,
+    /// Copies the live view could not take (its queue was full).
+    pub live_dropped: u64,
+}
+
+/// `s` as a JSON string literal.
+fn json_string(s: &str) -> String {
+    let mut out = String::from("\"");
+    for c in s.chars() {
+        match c {
+            '"' => out.push_str("\\\""),
+            '\\' => out.push_str("\\\\"),
+            c if (c as u32) < 0x20 => out.push_str(&format!("\\u{:04x}", c as u32)),
+            c => out.push(c),
+        }
+    }
+    out.push('"');
+    out
 }
 
 impl LoggerSummary {
@@ -125,15 +160,14 @@ impl LoggerSummary {
     /// The summary file's content.
     pub fn to_json(&self) -> String {
         let opt = |v: Option<u64>| v.map_or("null".to_string(), |v| v.to_string());
-        let mut out = Vec::new();
-        out.extend_from_slice(b"{\"file\":");
-        fields::write_json_string(&mut out, &self.file.display().to_string());
-        let mut s = String::from_utf8(out).expect("UTF-8");
+        let mut s = format!("{{\"file\":{}", json_string(&self.file.display().to_string()));
         s.push_str(&format!(
-            ",\"duration_s\":{:.3},\"bytes\":{},\"chunks\":{},\"gap_records\":{},\"gaps\":{},\"missing\":{},\"restarts\":{},\"queue_dropped\":{},\"topics\":{{",
+            ",\"duration_s\":{:.3},\"bytes\":{},\"chunks\":{},\"view_messages\":{},\"live_dropped\":{},\"gap_records\":{},\"gaps\":{},\"missing\":{},\"restarts\":{},\"queue_dropped\":{},\"topics\":{{",
             self.duration_s,
             self.bytes,
             self.chunks,
+            self.view_messages,
+            self.live_dropped,
             self.gap_records,
             self.total_gaps(),
             self.total_missing(),
@@ -186,7 +220,11 @@ pub fn run(args: LoggerArgs) -> ExitCode {
             return ExitCode::FAILURE;
         }
     }
-    match run_logger(&config, &args.out, args.duration, &stop) {
+    let opts = LoggerOptions {
+        live: args.live,
+        process_logs: args.process_logs.clone(),
+    };
+    match run_logger(&config, &args.out, args.duration, &stop, &opts) {
         Ok(summary) => {
             let state = summary.topics.first();
             eprintln!(
@@ -222,6 +260,8 @@ struct WriterGone;
 /// The drain side of the queue to the writer thread.
 struct Queue {
     tx: SyncSender<Item>,
+    /// Copies for the live view (None without --live).
+    live: Option<live::LiveFeed>,
     /// Items sent and not yet taken by the writer. Only this thread adds, so
     /// the room it sees can only grow until it sends.
     in_flight: Arc<AtomicUsize>,
@@ -253,6 +293,9 @@ impl Queue {
     ) -> Result<(), WriterGone> {
         tracker.stats.received += 1;
         let event = tracker.check(seq, t_ns, mbfc_rt::now_ns());
+        if let Some(live) = &mut self.live {
+            live.offer(&item);
+        }
         let needed = 1 + usize::from(event.is_some());
         let room = self
             .capacity
@@ -263,6 +306,9 @@ impl Queue {
         }
         if let Some(mut event) = event {
             event.seq = self.gap_records + 1;
+            if let Some(live) = &mut self.live {
+                live.offer(&Item::Gap(event));
+            }
             if !self.send(Item::Gap(event))? {
                 tracker.message_dropped();
                 return Ok(());
@@ -274,6 +320,19 @@ impl Queue {
             tracker.message_written(seq);
         } else {
             tracker.message_dropped();
+        }
+        Ok(())
+    }
+
+    /// A log line: to the file if there is room, and to the live view.
+    fn line(&mut self, line: scene::LogLine) -> Result<(), WriterGone> {
+        let item = Item::Line(line);
+        if let Some(live) = &mut self.live {
+            live.offer(&item);
+        }
+        // Lines never take the last room from the topics.
+        if self.in_flight.load(Ordering::Relaxed) + 64 < self.capacity {
+            self.send(item)?;
         }
         Ok(())
     }
@@ -393,17 +452,24 @@ fn writer_loop(
     sink.finish()
 }
 
-fn run_metadata(config: &Config) -> BTreeMap<String, String> {
+/// Unix time minus CLOCK_MONOTONIC now, ns: a message's log time is its t_ns plus this.
+fn epoch_offset_ns() -> i128 {
     let mono = mbfc_rt::now_ns();
     let real = std::time::SystemTime::now()
         .duration_since(std::time::UNIX_EPOCH)
         .map_or(0, |d| d.as_nanos() as i128);
+    real - mono as i128
+}
+
+fn run_metadata(config: &Config, offset_ns: i128) -> BTreeMap<String, String> {
     let mut m = BTreeMap::new();
-    m.insert("clock".to_string(), "CLOCK_MONOTONIC".to_string());
-    // Log times are CLOCK_MONOTONIC: add this to get Unix time.
+    // Log times are Unix time (Foxglove shows them as dates); each
+    // message's t_ns is CLOCK_MONOTONIC: log time = t_ns + this offset.
+    m.insert("log_time".to_string(), "unix_epoch_ns".to_string());
+    m.insert("t_ns".to_string(), "CLOCK_MONOTONIC".to_string());
     m.insert(
         "realtime_minus_monotonic_ns".to_string(),
-        (real - mono as i128).to_string(),
+        offset_ns.to_string(),
     );
     m.insert("domain".to_string(), config.ipc.domain.clone());
     m.insert(
@@ -421,6 +487,7 @@ pub fn run_logger(
     out: &Path,
     duration_s: Option<f64>,
     stop: &AtomicBool,
+    opts: &LoggerOptions,
 ) -> Result<LoggerSummary, LoggerError> {
     if let Some(cpu) = config.rt.other_cpu()
         && !mbfc_rt::setup::pin_current_thread(cpu)
@@ -437,7 +504,8 @@ pub fn run_logger(
         status: Tap::open(&node, &proto::SUPERVISOR_STATUS, Item::Status)?,
         operator: Tap::open(&node, &proto::OPERATOR_COMMAND, Item::Operator)?,
     };
-    let sink = McapSink::create(out, &config.logger, &run_metadata(config))?;
+    let offset_ns = epoch_offset_ns();
+    let sink = McapSink::create(out, config, &run_metadata(config, offset_ns), offset_ns)?;
     let capacity = config.logger.queue_capacity;
     let (tx, rx) = std::sync::mpsc::sync_channel(capacity);
     let in_flight = Arc::new(AtomicUsize::new(0));
@@ -450,12 +518,43 @@ pub fn run_logger(
             .spawn(move || writer_loop(sink, rx, in_flight, flush_every))
             .map_err(|e| LoggerError::Thread(e.to_string()))?
     };
+    // Spawned after pinning too; a live view that cannot start is a
+    // warning: the log comes first.
+    let (feed, live) = if opts.live {
+        let addr = config.live.socket_addr();
+        if !addr.ip().is_loopback() {
+            eprintln!(
+                "mbfc logger: warning: the live view listens on {addr} (live.address, live.allow_remote = true): \
+                 anyone who can reach this port sees the robot's data"
+            );
+        }
+        match live::start(config, offset_ns) {
+            Ok((feed, live)) => {
+                eprintln!(
+                    "mbfc logger: live view on {} (Foxglove: Open connection → Foxglove WebSocket)",
+                    live.url
+                );
+                (Some(feed), Some(live))
+            }
+            Err(e) => {
+                eprintln!("mbfc logger: warning: no live view: {e}");
+                (None, None)
+            }
+        }
+    } else {
+        (None, None)
+    };
+    let live_dropped = feed.as_ref().map(|f| f.dropped.clone());
     let mut queue = Queue {
         tx,
+        live: feed,
         in_flight,
         capacity,
         gap_records: 0,
     };
+    let mut follower = opts.process_logs.as_deref().map(lines::Follower::new);
+    let mut lines_buf = Vec::new();
+    let mut next_lines = Instant::now();
     eprintln!(
         "mbfc logger: recording domain {} to {}",
         config.ipc.domain,
@@ -474,6 +573,20 @@ pub fn run_logger(
                 break;
             }
         }
+        if let Some(f) = &mut follower
+            && Instant::now() >= next_lines
+        {
+            next_lines = Instant::now() + Duration::from_millis(100);
+            f.poll(
+                sink::epoch(mbfc_rt::now_ns(), offset_ns),
+                &mut lines_buf,
+            );
+            for line in lines_buf.drain(..) {
+                if queue.line(line).is_err() {
+                    break;
+                }
+            }
+        }
         if stop.load(Ordering::Relaxed)
             || duration_s.is_some_and(|d| start.elapsed().as_secs_f64() >= d)
         {
@@ -490,6 +603,9 @@ pub fn run_logger(
     }
     let gap_records = queue.gap_records;
     drop(queue);
+    if let Some(live) = live {
+        live.join();
+    }
     let written = writer
         .join()
         .map_err(|_| LoggerError::Thread("panicked".to_string()))??;
@@ -513,6 +629,8 @@ pub fn run_logger(
         chunks: written.chunks,
         topics,
         gap_records,
+        view_messages: written.view_messages,
+        live_dropped: live_dropped.map_or(0, |d| d.load(Ordering::Relaxed)),
     };
     let path = LoggerSummary::path_for(out);
     std::fs::write(&path, summary.to_json()).map_err(|e| LoggerError::Write {
@@ -523,4 +641,56 @@ pub fn run_logger(
 }
 
 #[cfg(test)]
-mod tests;
+mod tests {
+    use super::*;
+    use mbfc_protocol::ServoState;
+
+    #[test]
+    fn a_full_write_queue_drops_whole_messages_and_records_them_as_one_gap() {
+        let (tx, rx) = std::sync::mpsc::sync_channel(4);
+        let in_flight = Arc::new(AtomicUsize::new(0));
+        let mut q = Queue {
+            tx,
+            live: None,
+            in_flight: in_flight.clone(),
+            capacity: 4,
+            gap_records: 0,
+        };
+        let mut t = SeqTracker::new("/servo/state");
+        let offer = |q: &mut Queue, t: &mut SeqTracker, seq: u64| -> Result<(), WriterGone> {
+            let msg = ServoState {
+                seq,
+                t_ns: 1000 + seq,
+                ..ServoState::default()
+            };
+            q.offer(t, seq, msg.t_ns, Item::State(msg))
+        };
+        // The writer is stuck: four fit, six are dropped.
+        for seq in 0..10 {
+            assert!(offer(&mut q, &mut t, seq).is_ok());
+        }
+        assert_eq!((t.stats.written, t.stats.queue_dropped), (4, 6));
+        // The writer catches up.
+        let mut taken = Vec::new();
+        while let Ok(item) = rx.try_recv() {
+            in_flight.fetch_sub(1, Ordering::Relaxed);
+            taken.push(item.seq());
+        }
+        assert_eq!(taken, [0, 1, 2, 3]);
+        assert!(offer(&mut q, &mut t, 10).is_ok());
+        let gap = match rx.try_recv() {
+            Ok(Item::Gap(g)) => g,
+            other => panic!("expected the gap record first, got {other:?}"),
+        };
+        assert_eq!(
+            (gap.expected_seq, gap.got_seq, gap.missing, gap.logger_dropped),
+            (4, 10, 6, 6)
+        );
+        assert_eq!(gap.t_ns, 1010, "logged at the time of the message after the gap");
+        assert!(matches!(rx.try_recv(), Ok(Item::State(s)) if s.seq == 10));
+        assert_eq!((t.stats.gaps, t.stats.missing), (1, 6));
+        // A writer that died is noticed.
+        drop(rx);
+        assert!(offer(&mut q, &mut t, 11).is_err());
+    }
+}

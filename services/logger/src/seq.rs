@@ -3,7 +3,7 @@
 //! from its own full queue both become a gap, so the `missing` of a topic's
 //! gap records always equals the seqs absent from its channel.
 
-use crate::records::{GapEvent, GapKind};
+use mbfc_logformat::{GapEvent, GapKind};
 
 /// Counts of one topic, for the summary.
 #[derive(Debug, Clone, Default, PartialEq, Eq)]

@@ -8,6 +8,9 @@ mod run_report;
 pub use run_report::{ReportError, ReportSummary, TimingFigures, find_log, read_log, write_report};
 
 use mbfc_config::cli::{ConfigArgs, EXIT_BAD_INPUT};
+
+/// Exit status of `mbfc report` on a damaged log (the report of what was readable is written).
+pub const EXIT_CORRUPT: u8 = 3;
 use mbfc_config::{Config, Loader};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
@@ -94,13 +97,38 @@ pub fn run(args: ReportArgs) -> ExitCode {
                     format!(", {} CSV files", s.csv_files.len())
                 },
                 mcap.display(),
-                if s.complete { "complete" } else { "cut short" },
+                if !s.corruption.is_empty() {
+                    "CORRUPTED"
+                } else if s.complete {
+                    "complete"
+                } else {
+                    "cut short"
+                },
                 s.duration_s,
                 s.gaps,
                 s.missing,
             );
             for n in &s.notes {
                 eprintln!("mbfc report: note: {n}");
+            }
+            if !s.corruption.is_empty() {
+                for c in &s.corruption {
+                    eprintln!("mbfc report: error: {} is damaged {c}", mcap.display());
+                }
+                let spans: Vec<String> = s
+                    .readable_s
+                    .iter()
+                    .map(|(a, b)| format!("{a:.3}–{b:.3} s"))
+                    .collect();
+                eprintln!(
+                    "mbfc report: error: the report covers only what was read intact: {}",
+                    if spans.is_empty() {
+                        "nothing".to_string()
+                    } else {
+                        spans.join(", ")
+                    }
+                );
+                return ExitCode::from(EXIT_CORRUPT);
             }
             ExitCode::SUCCESS
         }

@@ -1,16 +1,14 @@
-//! Reading a run's MCAP log back (the logger's JSON channels), streaming:
-//! only what the report needs is kept, and the CSV files are written as the
-//! messages go by. A log cut short (a SIGKILLed logger) is read up to its
-//! last complete record.
+//! Reading a run's MCAP log back (mbfc-logformat's reader, every CRC
+//! checked), streaming: only what the report needs is kept, and the CSV
+//! files are written as the messages go by. A log cut short (a SIGKILLed
+//! logger) is read up to its last complete chunk; a damaged chunk is
+//! skipped and reported as corruption, never read as data.
 
 use crate::ReportError;
-use mbfc_logger::GAPS_TOPIC;
-use mbfc_logger::fields::{Column, LogRecord, Step, csv_columns};
-use mbfc_logger::records::GapEvent;
-use mbfc_protocol::{
-    ForceCommand, ModeCommand, OperatorCommand, ServoState, SupervisorStatus, TimingReport,
-};
-use serde_json::Value;
+use mbfc_logformat::decode::{Message, Value};
+use mbfc_logformat::read::{self, Channel, Integrity};
+use mbfc_logformat::schema::{Kind, MessageDesc};
+use mbfc_logformat::{DATA_TOPICS, GAPS_TOPIC, GapKind};
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -86,129 +84,150 @@ pub struct ChannelCount {
 #[derive(Debug, Clone, Default)]
 pub struct RunLog {
     pub path: PathBuf,
-    /// Summary and footer present (the logger finished the file).
+    /// Summary and footer present and intact (the logger finished the file).
     pub complete: bool,
     /// Why reading stopped before the end of the data, if it did.
     pub cut_short: Option<String>,
+    /// Every CRC's verdict: damaged chunks, the spans read intact.
+    pub integrity: Integrity,
     pub channels: Vec<ChannelCount>,
     pub states: Vec<StateRow>,
     pub status_messages: u64,
     pub status_changes: Vec<StatusChange>,
     pub gaps: Vec<GapRow>,
     pub timing: Vec<TimingRow>,
+    /// Log times (Unix ns) of the first and last message read.
     pub first_t_ns: Option<u64>,
     pub last_t_ns: Option<u64>,
     pub csv_files: Vec<PathBuf>,
 }
 
-fn u(v: &Value, key: &str) -> u64 {
-    v.get(key).and_then(Value::as_u64).unwrap_or(0)
+/// A decoded message with its schema, for lookups by field name.
+struct Fields<'a> {
+    desc: &'a MessageDesc,
+    msg: &'a Message,
 }
 
-/// A float field; NaN where it was left out (not finite when logged).
-fn f(v: &Value, key: &str) -> f64 {
-    v.get(key).and_then(Value::as_f64).unwrap_or(f64::NAN)
+impl Fields<'_> {
+    fn get(&self, key: &str) -> Option<&Value> {
+        self.msg.get(self.desc, key)
+    }
+
+    fn u(&self, key: &str) -> u64 {
+        self.get(key).and_then(Value::as_u64).unwrap_or(0)
+    }
+
+    /// A float field; NaN where it is absent.
+    fn f(&self, key: &str) -> f64 {
+        self.get(key).and_then(Value::as_f64).unwrap_or(f64::NAN)
+    }
+
+    /// The first two elements of an array field.
+    fn f2(&self, key: &str) -> [f64; 2] {
+        let at = |i: usize| match self.get(key) {
+            Some(Value::List(l)) => l.get(i).and_then(Value::as_f64).unwrap_or(f64::NAN),
+            _ => f64::NAN,
+        };
+        [at(0), at(1)]
+    }
+
+    fn s(&self, key: &str) -> String {
+        match self.get(key) {
+            Some(Value::S(s)) => s.clone(),
+            _ => String::new(),
+        }
+    }
+
+    fn nested(&self, key: &str) -> Option<Fields<'_>> {
+        let f = self.desc.field(key)?;
+        match (&f.kind, self.get(key)?) {
+            (Kind::Message(d), Value::Msg(m)) => Some(Fields { desc: d, msg: m }),
+            _ => None,
+        }
+    }
 }
 
-/// The first two elements of an array field.
-fn f2(v: &Value, key: &str) -> [f64; 2] {
-    let a = v.get(key).and_then(Value::as_array);
-    let at = |i: usize| {
-        a.and_then(|a| a.get(i))
-            .and_then(Value::as_f64)
-            .unwrap_or(f64::NAN)
-    };
-    [at(0), at(1)]
-}
-
-fn s(v: &Value, key: &str) -> String {
-    v.get(key)
-        .and_then(Value::as_str)
-        .unwrap_or_default()
-        .to_string()
-}
-
-/// One step into a decoded message (owned: unknown schemas have their own keys).
-#[derive(Debug, Clone, PartialEq, Eq)]
-enum PathStep {
-    Key(String),
-    Index(usize),
-}
-
+/// One CSV column: its header (`q[0]`, `lateness.p50`) and where its value is.
 #[derive(Debug, Clone, PartialEq, Eq)]
 struct CsvColumn {
     header: String,
-    path: Vec<PathStep>,
+    /// Field positions down the nesting, and an element index for arrays.
+    path: Vec<usize>,
+    index: Option<usize>,
 }
 
-fn owned(columns: Vec<Column>) -> Vec<CsvColumn> {
-    columns
-        .into_iter()
-        .map(|c| CsvColumn {
-            header: c.header,
-            path: c
-                .path
-                .into_iter()
-                .map(|s| match s {
-                    Step::Key(k) => PathStep::Key(k.to_string()),
-                    Step::Index(i) => PathStep::Index(i),
-                })
-                .collect(),
-        })
-        .collect()
-}
-
-/// The CSV columns of a channel: the logger's field order for its own
-/// schemas, else the first message's keys.
-fn columns_for(schema: &str, first: &Value) -> Vec<CsvColumn> {
-    owned(match schema {
-        ServoState::SCHEMA_NAME => csv_columns::<ServoState>(),
-        TimingReport::SCHEMA_NAME => csv_columns::<TimingReport>(),
-        ForceCommand::SCHEMA_NAME => csv_columns::<ForceCommand>(),
-        ModeCommand::SCHEMA_NAME => csv_columns::<ModeCommand>(),
-        SupervisorStatus::SCHEMA_NAME => csv_columns::<SupervisorStatus>(),
-        OperatorCommand::SCHEMA_NAME => csv_columns::<OperatorCommand>(),
-        GapEvent::SCHEMA_NAME => csv_columns::<GapEvent>(),
-        _ => return generic_columns(first),
-    })
-}
-
-/// Columns of a message of an unknown schema: its keys, arrays by index,
-/// objects as `outer.inner`.
-fn generic_columns(first: &Value) -> Vec<CsvColumn> {
-    fn walk(v: &Value, header: String, path: Vec<PathStep>, out: &mut Vec<CsvColumn>) {
-        match v {
-            Value::Object(map) => {
-                for (k, child) in map {
-                    let h = if header.is_empty() {
-                        k.clone()
-                    } else {
-                        format!("{header}.{k}")
+/// The columns of a channel: its schema's fields in order, arrays one
+/// column per element (as many as the first message has), nested messages
+/// as `outer.inner`.
+fn columns(desc: &MessageDesc, first: Option<&Message>) -> Vec<CsvColumn> {
+    fn walk(
+        desc: &MessageDesc,
+        msg: Option<&Message>,
+        prefix: &str,
+        path: &[usize],
+        out: &mut Vec<CsvColumn>,
+    ) {
+        for (i, f) in desc.fields.iter().enumerate() {
+            let header = if prefix.is_empty() {
+                f.name.clone()
+            } else {
+                format!("{prefix}.{}", f.name)
+            };
+            let mut p = path.to_vec();
+            p.push(i);
+            let value = msg.and_then(|m| m.values.get(i)).and_then(Option::as_ref);
+            match (&f.kind, f.repeated) {
+                (Kind::Message(d), false) => {
+                    let inner = match value {
+                        Some(Value::Msg(m)) => Some(m),
+                        _ => None,
                     };
-                    let mut p = path.clone();
-                    p.push(PathStep::Key(k.clone()));
-                    walk(child, h, p, out);
+                    walk(d, inner, &header, &p, out);
                 }
-            }
-            Value::Array(items) if items.iter().all(Value::is_number) => {
-                for i in 0..items.len() {
-                    let mut p = path.clone();
-                    p.push(PathStep::Index(i));
-                    out.push(CsvColumn {
-                        header: format!("{header}[{i}]"),
-                        path: p,
-                    });
+                (Kind::String, true) | (Kind::Message(_), true) => out.push(CsvColumn {
+                    header,
+                    path: p,
+                    index: None,
+                }),
+                (_, true) => {
+                    let n = match value {
+                        Some(Value::List(l)) => l.len(),
+                        _ => 0,
+                    };
+                    for k in 0..n {
+                        out.push(CsvColumn {
+                            header: format!("{header}[{k}]"),
+                            path: p.clone(),
+                            index: Some(k),
+                        });
+                    }
                 }
+                _ => out.push(CsvColumn {
+                    header,
+                    path: p,
+                    index: None,
+                }),
             }
-            _ => out.push(CsvColumn { header, path }),
         }
     }
     let mut out = Vec::new();
-    walk(first, String::new(), Vec::new(), &mut out);
+    walk(desc, first, "", &[], &mut out);
     out
 }
 
-fn csv_cell(out: &mut String, v: Option<&Value>) {
+fn lookup<'a>(msg: &'a Message, path: &[usize]) -> Option<&'a Value> {
+    let (last, outer) = path.split_last()?;
+    let mut m = msg;
+    for i in outer {
+        match m.values.get(*i)?.as_ref()? {
+            Value::Msg(inner) => m = inner,
+            _ => return None,
+        }
+    }
+    m.values.get(*last)?.as_ref()
+}
+
+fn csv_cell(out: &mut String, desc_enum: Option<&str>, v: Option<&Value>) {
     let quote = |out: &mut String, text: &str| {
         if text.contains([',', '"', '\n', '\r']) {
             out.push('"');
@@ -218,25 +237,27 @@ fn csv_cell(out: &mut String, v: Option<&Value>) {
             out.push_str(text);
         }
     };
+    let _ = desc_enum;
     match v {
-        None | Some(Value::Null) => {}
-        Some(Value::Number(n)) => out.push_str(&n.to_string()),
-        Some(Value::String(t)) => quote(out, t),
-        Some(Value::Bool(b)) => out.push_str(if *b { "true" } else { "false" }),
-        // Name lists (fault_names, …) as one cell.
-        Some(Value::Array(items)) if items.iter().all(Value::is_string) => {
-            let joined: Vec<&str> = items.iter().filter_map(Value::as_str).collect();
+        None => {}
+        Some(Value::U(n)) => out.push_str(&n.to_string()),
+        Some(Value::I(n)) => out.push_str(&n.to_string()),
+        Some(Value::Enum(n)) => out.push_str(&n.to_string()),
+        Some(Value::F(x)) => out.push_str(&format!("{x:?}")),
+        Some(Value::B(b)) => out.push_str(if *b { "true" } else { "false" }),
+        Some(Value::S(t)) => quote(out, t),
+        Some(Value::List(items)) => {
+            let joined: Vec<String> = items
+                .iter()
+                .map(|i| match i {
+                    Value::S(s) => s.clone(),
+                    other => format!("{other:?}"),
+                })
+                .collect();
             quote(out, &joined.join("|"));
         }
-        Some(other) => quote(out, &other.to_string()),
+        Some(Value::Msg(_)) => {}
     }
-}
-
-fn lookup<'a>(v: &'a Value, path: &[PathStep]) -> Option<&'a Value> {
-    path.iter().try_fold(v, |v, step| match step {
-        PathStep::Key(k) => v.get(k.as_str()),
-        PathStep::Index(i) => v.get(*i),
-    })
 }
 
 /// `/servo/state` → `servo_state.csv`.
@@ -272,13 +293,18 @@ impl CsvOut {
         Ok(out)
     }
 
-    fn row(&mut self, msg: &Value) -> Result<(), ReportError> {
+    fn row(&mut self, msg: &Message) -> Result<(), ReportError> {
         self.line.clear();
         for (i, c) in self.columns.iter().enumerate() {
             if i > 0 {
                 self.line.push(',');
             }
-            csv_cell(&mut self.line, lookup(msg, &c.path));
+            let v = lookup(msg, &c.path);
+            let v = match (v, c.index) {
+                (Some(Value::List(l)), Some(k)) => l.get(k),
+                (v, _) => v,
+            };
+            csv_cell(&mut self.line, None, v);
         }
         self.flush_line()
     }
@@ -292,158 +318,148 @@ impl CsvOut {
 }
 
 /// The standard channels, for header-only CSV files of topics without messages.
-pub fn standard_channels() -> [(&'static str, &'static str); 7] {
-    [
-        (STATE_TOPIC, ServoState::SCHEMA_NAME),
-        (TIMING_TOPIC, TimingReport::SCHEMA_NAME),
-        (
-            mbfc_protocol::FORCE_COMMAND.log_topic,
-            ForceCommand::SCHEMA_NAME,
-        ),
-        (
-            mbfc_protocol::MODE_COMMAND.log_topic,
-            ModeCommand::SCHEMA_NAME,
-        ),
-        (STATUS_TOPIC, SupervisorStatus::SCHEMA_NAME),
-        (
-            mbfc_protocol::OPERATOR_COMMAND.log_topic,
-            OperatorCommand::SCHEMA_NAME,
-        ),
-        (GAPS_TOPIC, GapEvent::SCHEMA_NAME),
-    ]
+pub fn standard_channels() -> [&'static str; mbfc_logformat::N_DATA_CHANNELS] {
+    DATA_TOPICS
 }
 
-/// Read `path`; with `csv_dir`, write one CSV per topic there.
-pub fn read(path: &Path, csv_dir: Option<&Path>) -> Result<RunLog, ReportError> {
-    let bytes = std::fs::read(path).map_err(|e| ReportError::io(path, e))?;
-    let mcap_err = |e: mcap::McapError| ReportError::Mcap {
-        path: path.to_path_buf(),
-        message: e.to_string(),
-    };
-    if !bytes.starts_with(mcap::MAGIC) {
-        return Err(ReportError::Mcap {
-            path: path.to_path_buf(),
-            message: "it does not start with the MCAP magic bytes".to_string(),
-        });
-    }
-    let mut log = RunLog {
-        path: path.to_path_buf(),
-        // The summary is read from the footer back: only a finished file has one.
-        complete: matches!(mcap::Summary::read(&bytes), Ok(Some(_))),
-        ..RunLog::default()
-    };
-    if let Some(dir) = csv_dir {
-        std::fs::create_dir_all(dir).map_err(|e| ReportError::io(dir, e))?;
-    }
-    let mut csv: BTreeMap<String, CsvOut> = BTreeMap::new();
-    let mut index: BTreeMap<String, usize> = BTreeMap::new();
-    let stream = mcap::MessageStream::new(&bytes).map_err(mcap_err)?;
-    for message in stream {
-        let message = match message {
-            Ok(m) => m,
-            Err(e) => {
-                // Everything before the incomplete record is good.
-                log.cut_short = Some(e.to_string());
-                break;
-            }
-        };
-        let topic = message.channel.topic.clone();
-        let schema = message
-            .channel
-            .schema
-            .as_ref()
-            .map_or(String::new(), |s| s.name.clone());
-        let Ok(v) = serde_json::from_slice::<Value>(&message.data) else {
-            continue;
-        };
-        let i = *index.entry(topic.clone()).or_insert_with(|| {
-            log.channels.push(ChannelCount {
-                topic: topic.clone(),
-                schema: schema.clone(),
-                ..ChannelCount::default()
-            });
-            log.channels.len() - 1
-        });
-        let ch = &mut log.channels[i];
-        ch.messages += 1;
-        if let Some(seq) = v.get("seq").and_then(Value::as_u64) {
-            ch.first_seq.get_or_insert(seq);
-            ch.last_seq = Some(seq);
-        }
-        let t = message.log_time;
-        log.first_t_ns = Some(log.first_t_ns.map_or(t, |f| f.min(t)));
-        log.last_t_ns = Some(log.last_t_ns.map_or(t, |l| l.max(t)));
-
-        if topic == STATE_TOPIC {
-            log.states.push(StateRow {
-                seq: u(&v, "seq"),
-                t_ns: u(&v, "t_ns"),
-                lateness_ns: u(&v, "lateness_ns"),
-                compute_ns: u(&v, "compute_ns"),
-                skipped_periods: u(&v, "skipped_periods"),
-                mode: u(&v, "mode") as u8,
-                controller: u(&v, "controller") as u8,
-                faults: u(&v, "faults") as u32,
-                dof: u(&v, "dof") as u8,
-                task_dim: u(&v, "task_dim") as u8,
-                x: f2(&v, "x"),
-                xd: f2(&v, "xd"),
-                fd: f2(&v, "fd"),
-                fe: f2(&v, "fe"),
-                energy_j: f(&v, "energy_j"),
-            });
-        } else if topic == STATUS_TOPIC {
+fn keep(log: &mut RunLog, ch: &Channel, f: &Fields<'_>) {
+    match ch.topic.as_str() {
+        STATE_TOPIC => log.states.push(StateRow {
+            seq: f.u("seq"),
+            t_ns: f.u("t_ns"),
+            lateness_ns: f.u("lateness_ns"),
+            compute_ns: f.u("compute_ns"),
+            skipped_periods: f.u("skipped_periods"),
+            mode: f.u("mode") as u8,
+            controller: f.u("controller") as u8,
+            faults: f.u("faults") as u32,
+            dof: f.u("dof") as u8,
+            task_dim: f.u("task_dim") as u8,
+            x: f.f2("x"),
+            xd: f.f2("xd"),
+            fd: f.f2("fd"),
+            fe: f.f2("fe"),
+            energy_j: f.f("energy_j"),
+        }),
+        STATUS_TOPIC => {
             log.status_messages += 1;
-            let state = u(&v, "state") as u8;
-            let reason = s(&v, "reason");
+            let state = f.u("state") as u8;
+            let reason = f.s("reason");
             if log
                 .status_changes
                 .last()
                 .is_none_or(|l| l.state != state || l.reason != reason)
             {
                 log.status_changes.push(StatusChange {
-                    t_ns: u(&v, "t_ns"),
+                    t_ns: f.u("t_ns"),
                     state,
                     reason,
                 });
             }
-        } else if topic == TIMING_TOPIC {
-            let p = |outer: &str, key: &str| v.get(outer).map_or(0, |o| u(o, key));
+        }
+        TIMING_TOPIC => {
+            let p = |outer: &str, key: &str| f.nested(outer).map_or(0, |o| o.u(key));
             log.timing.push(TimingRow {
-                window_cycles: u(&v, "window_cycles"),
+                window_cycles: f.u("window_cycles"),
                 lateness_p999_ns: p("lateness", "p999"),
                 lateness_max_ns: p("lateness", "max"),
                 compute_p999_ns: p("compute", "p999"),
                 compute_max_ns: p("compute", "max"),
-                overruns: u(&v, "overruns"),
-            });
-        } else if topic == GAPS_TOPIC {
-            log.gaps.push(GapRow {
-                t_ns: u(&v, "t_ns"),
-                kind: s(&v, "kind"),
-                topic: s(&v, "topic"),
-                expected_seq: u(&v, "expected_seq"),
-                got_seq: u(&v, "got_seq"),
-                missing: u(&v, "missing"),
-                logger_dropped: u(&v, "logger_dropped"),
+                overruns: f.u("overruns"),
             });
         }
-
-        if let Some(dir) = csv_dir {
-            let out = match csv.get_mut(&topic) {
-                Some(out) => out,
-                None => {
-                    let out = CsvOut::create(dir, &topic, columns_for(&schema, &v))?;
-                    csv.entry(topic.clone()).or_insert(out)
-                }
-            };
-            out.row(&v)?;
-        }
+        GAPS_TOPIC => log.gaps.push(GapRow {
+            t_ns: f.u("t_ns"),
+            kind: GapKind::from_code(f.u("kind"))
+                .map_or("unknown", GapKind::name)
+                .to_string(),
+            topic: f.s("topic"),
+            expected_seq: f.u("expected_seq"),
+            got_seq: f.u("got_seq"),
+            missing: f.u("missing"),
+            logger_dropped: f.u("logger_dropped"),
+        }),
+        _ => {}
     }
+}
+
+/// Read `path`; with `csv_dir`, write one CSV per data topic there.
+pub fn read(path: &Path, csv_dir: Option<&Path>) -> Result<RunLog, ReportError> {
+    let bytes = std::fs::read(path).map_err(|e| ReportError::io(path, e))?;
+    let mut log = RunLog {
+        path: path.to_path_buf(),
+        ..RunLog::default()
+    };
     if let Some(dir) = csv_dir {
-        for (topic, schema) in standard_channels() {
-            if !csv.contains_key(topic) {
-                let out = CsvOut::create(dir, topic, columns_for(schema, &Value::Null))?;
+        std::fs::create_dir_all(dir).map_err(|e| ReportError::io(dir, e))?;
+    }
+    let mut csv: BTreeMap<String, CsvOut> = BTreeMap::new();
+    let mut index: BTreeMap<u16, usize> = BTreeMap::new();
+    let mut csv_error = None;
+    let integrity = read::read(&bytes, |ch, raw| {
+        let i = *index.entry(ch.id).or_insert_with(|| {
+            log.channels.push(ChannelCount {
+                topic: ch.topic.clone(),
+                schema: ch.schema_name.clone(),
+                ..ChannelCount::default()
+            });
+            log.channels.len() - 1
+        });
+        log.channels[i].messages += 1;
+        let t = raw.log_time;
+        log.first_t_ns = Some(log.first_t_ns.map_or(t, |f| f.min(t)));
+        log.last_t_ns = Some(log.last_t_ns.map_or(t, |l| l.max(t)));
+        // Only our own channels are decoded (the 3D and log ones are for Foxglove).
+        let (Some(desc), Some(msg)) = (ch.desc.as_ref(), ch.decode(raw.data)) else {
+            return;
+        };
+        let f = Fields { desc, msg: &msg };
+        if let Some(seq) = f.get("seq").and_then(Value::as_u64) {
+            let c = &mut log.channels[i];
+            c.first_seq.get_or_insert(seq);
+            c.last_seq = Some(seq);
+        }
+        keep(&mut log, ch, &f);
+        if let Some(dir) = csv_dir
+            && csv_error.is_none()
+        {
+            let out = match csv.get_mut(&ch.topic) {
+                Some(out) => out,
+                None => match CsvOut::create(dir, &ch.topic, columns(desc, Some(&msg))) {
+                    Ok(out) => csv.entry(ch.topic.clone()).or_insert(out),
+                    Err(e) => {
+                        csv_error = Some(e);
+                        return;
+                    }
+                },
+            };
+            if let Err(e) = out.row(&msg) {
+                csv_error = Some(e);
+            }
+        }
+    })
+    .map_err(|e| ReportError::Mcap {
+        path: path.to_path_buf(),
+        message: e.to_string(),
+    })?;
+    if let Some(e) = csv_error {
+        return Err(e);
+    }
+    log.complete = integrity.complete;
+    log.cut_short = integrity.cut_short.clone();
+    log.integrity = integrity;
+    if let Some(dir) = csv_dir {
+        let floats = mbfc_logformat::FloatWidth::F64;
+        for (topic, schema) in standard_channels()
+            .iter()
+            .zip(mbfc_logformat::data_schemas(floats))
+        {
+            if !csv.contains_key(*topic) {
+                // Without a message the arrays' lengths are unknown: the
+                // protocol's template gives them.
+                let mut enc = mbfc_logformat::Encoder::new(floats);
+                let template = template_message(&schema.desc, &mut enc, topic);
+                let out = CsvOut::create(dir, topic, columns(&schema.desc, template.as_ref()))?;
                 csv.insert(topic.to_string(), out);
             }
         }
@@ -455,4 +471,23 @@ pub fn read(path: &Path, csv_dir: Option<&Path>) -> Result<RunLog, ReportError> 
         }
     }
     Ok(log)
+}
+
+/// The protocol's default message of a data topic, decoded (for header-only CSV files).
+fn template_message(
+    desc: &MessageDesc,
+    enc: &mut mbfc_logformat::Encoder,
+    topic: &str,
+) -> Option<Message> {
+    use mbfc_logformat::Logged;
+    use mbfc_protocol as p;
+    let bytes = match topic {
+        STATE_TOPIC => enc.encode(&p::ServoState::template()).ok()?.to_vec(),
+        TIMING_TOPIC => enc.encode(&p::TimingReport::template()).ok()?.to_vec(),
+        t if t == p::FORCE_COMMAND.log_topic => {
+            enc.encode(&p::ForceCommand::template()).ok()?.to_vec()
+        }
+        _ => return None,
+    };
+    mbfc_logformat::decode::decode(desc, &bytes).ok()
 }

@@ -6,7 +6,7 @@
 use crate::figures::{controller_title, force_panel, wall_obstacles};
 use crate::log::{self, RunLog, StateRow};
 use mbfc_config::Config;
-use mbfc_logger::records::{controller_name, mode_name, state_name};
+use mbfc_logformat::{controller_name, mode_name, state_name};
 use mbfc_plot::{Bucket, PALETTE, Series};
 use mbfc_protocol::{ServoMode, fault};
 use mbfc_scenario::{TraceSample, TrackingFigures, WallGeometry};
@@ -78,6 +78,10 @@ pub struct ReportSummary {
     pub csv_files: Vec<PathBuf>,
     /// The logger finished the file (else it was read up to its last complete chunk).
     pub complete: bool,
+    /// Damage found by the CRC checks, one line each (empty: none).
+    pub corruption: Vec<String>,
+    /// The spans read intact, s from the first message read (meaningful when damaged).
+    pub readable_s: Vec<(f64, f64)>,
     /// First to last message, s.
     pub duration_s: f64,
     /// Messages per topic, in the order they first appear.
@@ -272,8 +276,47 @@ pub fn write_report(
     let file_name = mcap
         .file_name()
         .map_or(String::new(), |n| n.to_string_lossy().to_string());
-    let state_of_file = if log.complete {
-        "complete".to_string()
+    let base = log.first_t_ns.unwrap_or(0);
+    let secs = |t: u64| (t as f64 - base as f64) / 1e9;
+    let readable_s: Vec<(f64, f64)> = log
+        .integrity
+        .readable
+        .iter()
+        .map(|(a, b)| (secs(*a), secs(*b)))
+        .collect();
+    let spans = readable_s
+        .iter()
+        .map(|(a, b)| format!("{a:.3}–{b:.3} s"))
+        .collect::<Vec<_>>()
+        .join(", ");
+    let corruption: Vec<String> = log
+        .integrity
+        .corrupt
+        .iter()
+        .map(|c| {
+            format!(
+                "at byte {}: {}{}",
+                c.offset,
+                c.what,
+                c.lost.map_or(String::new(), |(a, b)| {
+                    if a >= base && b >= a {
+                        format!(" (messages of {:.3}–{:.3} s lost)", secs(a), secs(b))
+                    } else {
+                        String::new()
+                    }
+                })
+            )
+        })
+        .collect();
+    let state_of_file = if !corruption.is_empty() {
+        format!(
+            "**CORRUPTED**: {} of {} chunks failed their CRC check and were skipped; what could still be read: {}",
+            log.integrity.chunks_lost,
+            log.integrity.chunks,
+            if spans.is_empty() { "nothing".to_string() } else { spans.clone() }
+        )
+    } else if log.complete {
+        "complete (every CRC checked)".to_string()
     } else {
         format!(
             "**cut short** (the logger did not finish it: killed, or the disk filled); read up to its last complete chunk{}",
@@ -283,6 +326,9 @@ pub fn write_report(
         )
     };
     let _ = writeln!(md, "- Log: `{file_name}`, {state_of_file}");
+    for c in &corruption {
+        let _ = writeln!(md, "- Damage {c}");
+    }
     let _ = writeln!(md, "- Duration: {duration_s:.3} s (first to last message)");
     let messages: u64 = log.channels.iter().map(|c| c.messages).sum();
     let _ = writeln!(md, "- Messages: {messages}");
@@ -304,7 +350,7 @@ pub fn write_report(
     // The standard topics always (an empty one says something), then any other.
     let mut rows: Vec<log::ChannelCount> = log::standard_channels()
         .iter()
-        .map(|(topic, _)| {
+        .map(|topic| {
             log.channels
                 .iter()
                 .find(|c| c.topic == *topic)
@@ -318,7 +364,7 @@ pub fn write_report(
     rows.extend(
         log.channels
             .iter()
-            .filter(|c| !log::standard_channels().iter().any(|(t, _)| *t == c.topic))
+            .filter(|c| !log::standard_channels().iter().any(|t| *t == c.topic))
             .cloned(),
     );
     for c in &rows {
@@ -358,10 +404,11 @@ pub fn write_report(
     let enabled = ServoMode::Enabled as u8;
     let first_enabled = log.states.iter().position(|s| s.mode == enabled);
     let last_enabled = log.states.iter().rposition(|s| s.mode == enabled);
+    // t_ns is CLOCK_MONOTONIC in every message (log times are Unix time).
     let t0 = first_enabled
         .map(|i| log.states[i].t_ns)
         .or(log.states.first().map(|s| s.t_ns))
-        .or(log.first_t_ns)
+        .or(log.status_changes.first().map(|c| c.t_ns))
         .unwrap_or(0);
     let samples = trace(&log.states, t0);
     let tracked = match (first_enabled, last_enabled) {
@@ -622,7 +669,14 @@ pub fn write_report(
             .filter(|c| (c.state as usize) < STATE_NAMES.len())
             .map(|c| (rel(c.t_ns), c.state as usize))
             .collect();
-        let t_end = log.last_t_ns.map_or(0.0, rel);
+        let t_end = log
+            .states
+            .last()
+            .map(|s| s.t_ns)
+            .into_iter()
+            .chain(log.status_changes.last().map(|c| c.t_ns))
+            .max()
+            .map_or(0.0, rel);
         md.push('\n');
         if let Some(img) = plots.draw("states.png", "Supervisor state over time", |p| {
             mbfc_plot::state_timeline(
@@ -659,6 +713,8 @@ pub fn write_report(
         plots: plots.written,
         csv_files: log.csv_files.clone(),
         complete: log.complete,
+        corruption,
+        readable_s,
         duration_s,
         messages: log
             .channels

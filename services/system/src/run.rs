@@ -25,6 +25,8 @@ pub struct RunOptions {
     pub out: Option<PathBuf>,
     /// Run the supervisor's dashboard in the terminal.
     pub tui: bool,
+    /// The logger serves the live view to Foxglove.
+    pub live: bool,
     /// Start a reference model that is not passive (a non-passive baseline).
     pub allow_nonpassive: bool,
 }
@@ -112,6 +114,7 @@ pub fn run(
     let opts = StartOptions {
         allow_nonpassive: args.allow_nonpassive,
         tui: args.tui,
+        live: args.live,
         ..StartOptions::for_config(config, &args.exe)
     };
     let mut sys = System::prepare(config, &dir, &opts)?;
@@ -120,6 +123,12 @@ pub fn run(
         config.control.controller,
         dir.display()
     );
+    if args.live {
+        println!(
+            "mbfc run: live view on ws://{} (Foxglove: Open connection → Foxglove WebSocket; layout config/foxglove/mbfc.json)",
+            config.live.address
+        );
+    }
     let mut failures: Vec<String> = Vec::new();
     if let Err(e) = sys.start_all(&opts).and_then(|()| sys.enable()) {
         eprintln!("mbfc run: {e}");

@@ -42,6 +42,8 @@ pub struct StartOptions {
     pub allow_nonpassive: bool,
     pub logger: bool,
     pub tui: bool,
+    /// The logger serves the live view (`mbfc logger --live`).
+    pub live: bool,
     /// Start `mbfc drive-sim` (virtual CANopen drives) before the servo.
     pub drive_sim: bool,
 }
@@ -56,6 +58,7 @@ impl StartOptions {
             allow_nonpassive: false,
             logger: config.run.logger,
             tui: false,
+            live: false,
             drive_sim: config.servo.backend == mbfc_config::Backend::Can
                 && config.can.start_drive_sim,
         }
@@ -147,9 +150,12 @@ impl System {
                 format!("log.{}.mcap", self.logs_started)
             };
             self.logs_started += 1;
+            // The processes' output files of the run folder become the log's /log channel.
             extra.extend([
                 "--out".to_string(),
                 self.dir.join(file).display().to_string(),
+                "--process-logs".to_string(),
+                self.dir.display().to_string(),
             ]);
         }
         let proc = Proc::spawn(&self.exe, name, &self.args(name, &extra), &log)?;
@@ -246,7 +252,12 @@ impl System {
     /// its warm-up, so its real-time loop never maps a new one).
     pub fn start_all(&mut self, opts: &StartOptions) -> Result<(), SystemError> {
         if opts.logger {
-            self.start("logger", &[])?;
+            let live = if opts.live {
+                vec!["--live".to_string()]
+            } else {
+                vec![]
+            };
+            self.start("logger", &live)?;
         }
         let sup = if opts.tui {
             vec!["--tui".to_string()]

@@ -21,10 +21,14 @@ pub struct LoggerConfig {
     pub queue_capacity: usize,
     /// zstd level of the chunks; 0 is zstd's default (3).
     pub compression_level: u32,
-    /// Significant digits of the floats written; 0 writes them exactly. The
-    /// default 9 is finer than any sensor (and than f32), and keeps the noise
-    /// digits that zstd cannot compress out of the file.
-    pub float_digits: u32,
+    /// How floats are stored: `f32` (protobuf `float`, 7 significant
+    /// digits, finer than any sensor of the robot) or `f64` (`double`,
+    /// exact). The servo computes in f64 either way; f32 halves the bytes
+    /// zstd cannot compress while the robot moves.
+    pub floats: FloatWidth,
+    /// The 3D channels (`/tf`, `/scene/forces`) are recorded at this rate,
+    /// Hz (the 1 kHz data itself is always recorded whole).
+    pub scene_hz: f64,
     /// Write MCAP message indexes (16 B per message, uncompressed). Viewers
     /// seek faster with them; without them they fall back to the chunk
     /// index and read whole chunks.
@@ -37,8 +41,9 @@ impl Default for LoggerConfig {
             poll_ms: 2.0,
             flush_interval_ms: 500.0,
             queue_capacity: 16384,
-            compression_level: 0,
-            float_digits: 9,
+            compression_level: 7,
+            floats: FloatWidth::F32,
+            scene_hz: 20.0,
             message_indexes: true,
         }
     }
@@ -87,11 +92,88 @@ pub(crate) fn validate(c: &LoggerConfig) -> Result<(), ConfigError> {
             "must be 0 (zstd's default) to 19",
         ));
     }
-    if !(c.float_digits == 0 || (6..=17).contains(&c.float_digits)) {
+    if !(c.scene_hz.is_finite() && c.scene_hz >= 1.0 && c.scene_hz <= 1000.0) {
         return Err(invalid(
-            "logger.float_digits",
-            c.float_digits,
-            "must be 0 (exact) or 6 to 17 significant digits",
+            "logger.scene_hz",
+            c.scene_hz,
+            "must be between 1 and 1000 Hz",
+        ));
+    }
+    Ok(())
+}
+
+/// How floats are written to the log.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "lowercase")]
+pub enum FloatWidth {
+    F32,
+    F64,
+}
+
+/// The live view (`mbfc logger --live`, `mbfc run --live`): a Foxglove
+/// WebSocket server in the logger process.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct LiveConfig {
+    /// host:port to listen on. Anything but a loopback address needs
+    /// `allow_remote = true`: whoever reaches the port sees the robot's data.
+    pub address: String,
+    pub allow_remote: bool,
+    /// Each client receives the 1 kHz topics and the 3D channels at most
+    /// this often, Hz (the file keeps everything).
+    pub rate_hz: f64,
+    /// Messages queued per client before the oldest are dropped (a slow
+    /// client loses its own messages, nothing else).
+    pub client_queue: usize,
+}
+
+impl Default for LiveConfig {
+    fn default() -> Self {
+        LiveConfig {
+            address: "127.0.0.1:8765".to_string(),
+            allow_remote: false,
+            rate_hz: 100.0,
+            client_queue: 1024,
+        }
+    }
+}
+
+impl LiveConfig {
+    /// The address, parsed (validated at load).
+    pub fn socket_addr(&self) -> std::net::SocketAddr {
+        self.address
+            .parse()
+            .unwrap_or_else(|_| std::net::SocketAddr::from(([127, 0, 0, 1], 8765)))
+    }
+}
+
+pub(crate) fn validate_live(c: &LiveConfig) -> Result<(), ConfigError> {
+    let addr: std::net::SocketAddr = c.address.parse().map_err(|_| {
+        invalid(
+            "live.address",
+            &c.address,
+            "must be host:port with a numeric host, e.g. 127.0.0.1:8765",
+        )
+    })?;
+    if !addr.ip().is_loopback() && !c.allow_remote {
+        return Err(invalid(
+            "live.address",
+            &c.address,
+            "is not a loopback address: set live.allow_remote = true to serve the robot's data to the network",
+        ));
+    }
+    if !(c.rate_hz.is_finite() && c.rate_hz >= 1.0 && c.rate_hz <= 1000.0) {
+        return Err(invalid(
+            "live.rate_hz",
+            c.rate_hz,
+            "must be between 1 and 1000 Hz",
+        ));
+    }
+    if !(16..=65536).contains(&c.client_queue) {
+        return Err(invalid(
+            "live.client_queue",
+            c.client_queue,
+            "must be between 16 and 65536 messages",
         ));
     }
     Ok(())
@@ -111,21 +193,30 @@ mod tests {
     #[test]
     fn defaults_load_and_bad_values_are_refused_by_name() {
         let c = Loader::new().load().expect("defaults");
-        assert_eq!(c.logger.float_digits, 9);
+        assert_eq!(c.logger.floats, crate::FloatWidth::F32);
+        assert_eq!(c.live.address, "127.0.0.1:8765");
         for (set, field) in [
             ("logger.poll_ms=0", "logger.poll_ms"),
             ("logger.poll_ms=500", "logger.poll_ms"),
             ("logger.flush_interval_ms=1500", "logger.flush_interval_ms"),
             ("logger.queue_capacity=10", "logger.queue_capacity"),
             ("logger.compression_level=30", "logger.compression_level"),
-            ("logger.float_digits=3", "logger.float_digits"),
+            ("logger.scene_hz=0", "logger.scene_hz"),
+            ("live.address=\"0.0.0.0:8765\"", "live.allow_remote"),
+            ("live.address=\"localhost\"", "live.address"),
+            ("live.rate_hz=0", "live.rate_hz"),
         ] {
             assert!(refused(set).contains(field), "{set}");
         }
         let exact = Loader::new()
-            .overrides(["logger.float_digits=0"])
+            .overrides(["logger.floats=\"f64\""])
             .load()
             .expect("exact floats");
-        assert_eq!(exact.logger.float_digits, 0);
+        assert_eq!(exact.logger.floats, crate::FloatWidth::F64);
+        let remote = Loader::new()
+            .overrides(["live.address=\"0.0.0.0:9000\"", "live.allow_remote=true"])
+            .load()
+            .expect("a remote live view, allowed");
+        assert_eq!(remote.live.socket_addr().port(), 9000);
     }
 }

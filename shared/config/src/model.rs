@@ -24,6 +24,7 @@ pub struct Config {
     pub run: crate::RunConfig,
     pub faults: crate::FaultsConfig,
     pub logger: crate::LoggerConfig,
+    pub live: crate::LiveConfig,
     pub can: crate::CanConfig,
 }
 

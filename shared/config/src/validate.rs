@@ -202,6 +202,7 @@ pub(crate) fn validate(c: &Config, allow_nonpassive: bool) -> Result<(), ConfigE
     }
     crate::faults::validate(&c.faults)?;
     crate::logger::validate(&c.logger)?;
+    crate::logger::validate_live(&c.live)?;
     crate::can::validate(c)?;
     for (field, v) in [
         ("master.sine_amplitude_m", c.master.sine_amplitude_m),

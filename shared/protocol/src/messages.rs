@@ -1,4 +1,5 @@
 use iceoryx2::prelude::ZeroCopySend;
+use serde::Serialize;
 
 /// Joint arrays hold up to this many joints; `dof` says how many are used.
 pub const MAX_JOINTS: usize = 6;
@@ -108,7 +109,7 @@ pub mod flag {
 }
 
 /// The servo's state, published every cycle.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize)]
 #[type_name("mbfc::ServoState.v1")]
 #[repr(C)]
 pub struct ServoState {
@@ -182,7 +183,7 @@ impl Default for ServoState {
 }
 
 /// The teleop master's desired force for the slave, with the master's own motion.
-#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize)]
 #[type_name("mbfc::ForceCommand.v1")]
 #[repr(C)]
 pub struct ForceCommand {
@@ -230,7 +231,7 @@ impl ModeRequest {
     }
 }
 
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, Serialize)]
 #[type_name("mbfc::ModeCommand.v1")]
 #[repr(C)]
 pub struct ModeCommand {
@@ -244,7 +245,7 @@ pub struct ModeCommand {
 
 /// What an operator (or `mbfc run`, or `mbfc ctl`) asks of the supervisor;
 /// the supervisor decides and passes it on to the servo as a ModeCommand.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, Serialize)]
 #[type_name("mbfc::OperatorCommand.v1")]
 #[repr(C)]
 pub struct OperatorCommand {
@@ -302,7 +303,7 @@ pub mod alive {
 pub const REASON_LEN: usize = 64;
 
 /// The supervisor's state, published at ≥ 100 Hz; it is also the servo's heartbeat.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize)]
 #[type_name("mbfc::SupervisorStatus.v1")]
 #[repr(C)]
 pub struct SupervisorStatus {
@@ -314,9 +315,17 @@ pub struct SupervisorStatus {
     pub state: u8,
     /// [`alive`] bits.
     pub alive: u8,
+    #[serde(skip)]
     pub reason_len: u8,
-    /// Why the state is what it is (UTF-8, `reason_len` bytes).
+    /// Why the state is what it is (UTF-8, `reason_len` bytes; logged as text).
+    #[serde(serialize_with = "reason_text")]
     pub reason: [u8; REASON_LEN],
+}
+
+/// The reason as text: the bytes before the first NUL (`set_reason` zeroes the rest).
+fn reason_text<S: serde::Serializer>(bytes: &[u8; REASON_LEN], s: S) -> Result<S::Ok, S::Error> {
+    let end = bytes.iter().position(|b| *b == 0).unwrap_or(REASON_LEN);
+    s.serialize_str(&String::from_utf8_lossy(&bytes[..end]))
 }
 
 impl Default for SupervisorStatus {
@@ -352,7 +361,7 @@ impl SupervisorStatus {
 }
 
 /// Percentiles of a timing histogram, ns.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, Serialize)]
 #[repr(C)]
 pub struct Percentiles {
     pub p50: u64,
@@ -364,7 +373,7 @@ pub struct Percentiles {
 
 /// The servo's timing over the last window (about 1 s), published by its
 /// housekeeping thread.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, Serialize)]
 #[type_name("mbfc::TimingReport.v1")]
 #[repr(C)]
 pub struct TimingReport {
