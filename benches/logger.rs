@@ -242,7 +242,7 @@ fn main() {
             100.0 * r.cpu_s / r.wall_s,
             100.0 * per("mbfc") / r.wall_s,
             100.0 * per("mbfc-log-write") / r.wall_s,
-            100.0 * (per("mbfc-live") + per("mbfc-live-io")) / r.wall_s,
+            100.0 * (per("mbfc-live") + per("mbfc-live-io")) / r.wall_s + 0.0,
             r.gaps
         );
     }

@@ -61,7 +61,11 @@ fn client(port: u16, topics: &[&str], seconds: f64, stall: f64) -> Value {
         .output()
         .expect("run the Python client");
     let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_ne!(out.status.code(), Some(3), "a Python package is missing: {stderr}");
+    assert_ne!(
+        out.status.code(),
+        Some(3),
+        "a Python package is missing: {stderr}"
+    );
     assert!(out.status.success(), "live_client.py failed: {stderr}");
     serde_json::from_slice(&out.stdout).expect("live_client.py prints JSON")
 }
@@ -105,7 +109,10 @@ fn a_foreign_client_gets_what_the_rate_limit_lets_through() {
         assert_eq!(c["advertised"][topic]["schemaName"], schema, "{topic}");
     }
     for topic in DATA_TOPICS {
-        assert!(c["advertised"].get(topic).is_some(), "{topic} not advertised");
+        assert!(
+            c["advertised"].get(topic).is_some(),
+            "{topic} not advertised"
+        );
     }
 
     let st = &c["topics"]["/servo/state"];
@@ -119,15 +126,28 @@ fn a_foreign_client_gets_what_the_rate_limit_lets_through() {
     // What the rate limit lets through: one state per 10 ms slot of the servo's clock.
     let slots = t.last().unwrap() / PERIOD_NS - t[0] / PERIOD_NS + 1;
     let distinct: BTreeSet<u64> = t.iter().map(|t| t / PERIOD_NS).collect();
-    assert_eq!(distinct.len(), t.len(), "two states in one 10 ms slot: the limit leaked");
+    assert_eq!(
+        distinct.len(),
+        t.len(),
+        "two states in one 10 ms slot: the limit leaked"
+    );
     let got = t.len() as u64;
     assert!(
         got as f64 >= 0.99 * slots as f64,
         "{got} states received of {slots} the limit let through"
     );
     assert!(slots >= 450, "{slots} slots in 5 s: the window was short");
+    eprintln!(
+        "live: /servo/state {got} received of {slots} the rate limit let through ({:.2} %), /tf {}, /scene/forces {}",
+        100.0 * got as f64 / slots as f64,
+        c["topics"]["/tf"]["count"],
+        c["topics"]["/scene/forces"]["count"]
+    );
     let seqs = st["seqs"].as_array().unwrap();
-    assert!(seqs.windows(2).all(|w| w[1].as_u64() > w[0].as_u64()), "in order");
+    assert!(
+        seqs.windows(2).all(|w| w[1].as_u64() > w[0].as_u64()),
+        "in order"
+    );
 
     let tf = &c["topics"]["/tf"];
     assert_eq!(tf["decode_errors"], 0, "{}", tf["first_error"]);
@@ -142,14 +162,20 @@ fn a_foreign_client_gets_what_the_rate_limit_lets_through() {
     assert_eq!(forces["arrows"], 2, "Fd and Fe");
     let arm = &c["topics"]["/scene/arm"];
     assert!(arm["count"].as_u64().unwrap() >= 4, "every second: {arm}");
-    assert_eq!(arm["entities"], serde_json::json!(["link1", "link2", "wall"]));
+    assert_eq!(
+        arm["entities"],
+        serde_json::json!(["link1", "link2", "wall"])
+    );
 
     // The file kept everything and the same 3D channels.
     let s = summary(&dir);
     assert_eq!(s["gaps"], 0, "{s}");
     assert!(s["view_messages"].as_u64().unwrap() > 200, "{s}");
     let log = std::fs::read_to_string(dir.join("run/logger.log")).unwrap();
-    assert!(log.contains(&format!("live view on ws://127.0.0.1:{port}")), "{log}");
+    assert!(
+        log.contains(&format!("live view on ws://127.0.0.1:{port}")),
+        "{log}"
+    );
 }
 
 #[test]
@@ -174,8 +200,15 @@ fn a_stalled_client_costs_the_log_nothing() {
     );
     assert_eq!(st["received"], st["in_file"], "{s}");
     assert!(st["in_file"].as_u64().unwrap() > 12_000, "{s}");
-    let (first, last) = (st["first_seq"].as_u64().unwrap(), st["last_seq"].as_u64().unwrap());
-    assert_eq!(last - first + 1, st["in_file"].as_u64().unwrap(), "contiguous: {s}");
+    let (first, last) = (
+        st["first_seq"].as_u64().unwrap(),
+        st["last_seq"].as_u64().unwrap(),
+    );
+    assert_eq!(
+        last - first + 1,
+        st["in_file"].as_u64().unwrap(),
+        "contiguous: {s}"
+    );
 }
 
 /// The field at `path` (`fd[0]`, `lateness.p999`) of a message, if it exists.
@@ -225,10 +258,15 @@ fn the_layout_names_real_panels_topics_and_fields() {
     let in_tree: BTreeSet<&str> = panels.iter().map(String::as_str).collect();
     let configured: BTreeSet<&str> = configs.keys().map(String::as_str).collect();
     assert_eq!(in_tree, configured);
-    let kinds: BTreeSet<&str> = panels.iter().map(|p| p.split('!').next().unwrap()).collect();
+    let kinds: BTreeSet<&str> = panels
+        .iter()
+        .map(|p| p.split('!').next().unwrap())
+        .collect();
     assert_eq!(
         kinds,
-        ["3D", "Log", "Plot", "StateTransitions"].into_iter().collect(),
+        ["3D", "Log", "Plot", "StateTransitions"]
+            .into_iter()
+            .collect(),
         "the 3D view, Fd and Fe against time, the supervisor's state, the lateness, the log lines"
     );
 
@@ -245,7 +283,10 @@ fn the_layout_names_real_panels_topics_and_fields() {
             paths.push((id.clone(), p["value"].as_str().unwrap().to_string()));
         }
         for topic in cfg["topics"].as_object().into_iter().flat_map(|o| o.keys()) {
-            assert!(VIEW_TOPICS.contains(&topic.as_str()), "{id}: {topic} is no 3D channel");
+            assert!(
+                VIEW_TOPICS.contains(&topic.as_str()),
+                "{id}: {topic} is no 3D channel"
+            );
         }
         if let Some(t) = cfg.get("topicToRender") {
             assert_eq!(t, mbfc_logformat::LOG_TOPIC, "{id}");
@@ -258,8 +299,16 @@ fn the_layout_names_real_panels_topics_and_fields() {
         let desc = desc_of(topic).unwrap_or_else(|| panic!("{id}: {topic} is not a channel"));
         assert!(has_field(desc, field), "{id}: {topic} has no field {field}");
     }
-    for wanted in ["/servo/state.fd[0]", "/servo/state.fe[0]", "/supervisor/status.state", "/servo/state.lateness_ns"] {
-        assert!(paths.iter().any(|(_, p)| p == wanted), "{wanted} not plotted");
+    for wanted in [
+        "/servo/state.fd[0]",
+        "/servo/state.fe[0]",
+        "/supervisor/status.state",
+        "/servo/state.lateness_ns",
+    ] {
+        assert!(
+            paths.iter().any(|(_, p)| p == wanted),
+            "{wanted} not plotted"
+        );
     }
     let three_d = &configs["3D!arm"];
     assert_eq!(three_d["followTf"], "base");

@@ -332,7 +332,9 @@ fn every_servo_seq_is_logged_once_and_every_message_fits_its_schema() {
     assert_eq!(c["metadata"]["mbfc"]["t_ns"], "CLOCK_MONOTONIC");
     assert_eq!(c["metadata"]["mbfc"]["log_time"], "unix_epoch_ns");
     // Log times are Unix time: this run happened after 2020.
-    let first = c["channels"]["/servo/state"]["first_log_time"].as_u64().unwrap();
+    let first = c["channels"]["/servo/state"]["first_log_time"]
+        .as_u64()
+        .unwrap();
     assert!(first > 1_577_836_800_000_000_000, "{first}");
 
     // The summary file and line agree with the file.
@@ -352,7 +354,10 @@ fn every_servo_seq_is_logged_once_and_every_message_fits_its_schema() {
     // The reason survives JSON escaping: read one status back.
     let status_seqs = seqs(&c, "/supervisor/status");
     assert_contiguous(&status_seqs, "/supervisor/status");
-    assert_eq!(c["channels"]["/supervisor/status"]["sample"]["reason"], reason);
+    assert_eq!(
+        c["channels"]["/supervisor/status"]["sample"]["reason"],
+        reason
+    );
 }
 
 /// `n` operator requests (Enable), as `mbfc ctl` sends them.

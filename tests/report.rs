@@ -291,8 +291,14 @@ fn damaged_copies_are_reported_as_damaged(run: &Path, n_states: u64) {
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_eq!(out.status.code(), Some(3), "damage is a failure: {stderr}");
     assert!(stderr.contains("CORRUPTED"), "{stderr}");
-    assert!(stderr.contains(&format!("at byte {at}")), "names the chunk: {stderr}");
-    assert!(stderr.contains("covers only what was read intact"), "{stderr}");
+    assert!(
+        stderr.contains(&format!("at byte {at}")),
+        "names the chunk: {stderr}"
+    );
+    assert!(
+        stderr.contains("covers only what was read intact"),
+        "{stderr}"
+    );
     let md = std::fs::read_to_string(dir.join("report.md")).expect("report.md of what was read");
     assert!(
         md.contains(&format!("**CORRUPTED**: 1 of {} chunks", chunks.len())),

@@ -248,7 +248,13 @@ pub fn test_python() -> &'static Path {
                 venv.display()
             );
             let installed = std::process::Command::new(&python)
-                .args(["-m", "pip", "install", "--quiet", "--disable-pip-version-check"])
+                .args([
+                    "-m",
+                    "pip",
+                    "install",
+                    "--quiet",
+                    "--disable-pip-version-check",
+                ])
                 .args(PYTHON_PACKAGES)
                 .status();
             assert!(

@@ -26,13 +26,13 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use mbfc_config::Config;
 use mbfc_config::cli::{ConfigArgs, EXIT_BAD_INPUT, load_config};
+pub use mbfc_logformat::GAPS_TOPIC;
+use mbfc_logformat::GapEvent;
 use mbfc_protocol::Sequenced;
 use mbfc_protocol::{
     self as proto, ForceCommand, ModeCommand, OperatorCommand, ServoState, SupervisorStatus,
     TimingReport,
 };
-pub use mbfc_logformat::GAPS_TOPIC;
-use mbfc_logformat::GapEvent;
 use seq::{SeqTracker, TopicStats};
 use sink::{CHANNELS, Item, McapSink, SinkStats};
 use std::collections::BTreeMap;
@@ -160,7 +160,10 @@ impl LoggerSummary {
     /// The summary file's content.
     pub fn to_json(&self) -> String {
         let opt = |v: Option<u64>| v.map_or("null".to_string(), |v| v.to_string());
-        let mut s = format!("{{\"file\":{}", json_string(&self.file.display().to_string()));
+        let mut s = format!(
+            "{{\"file\":{}",
+            json_string(&self.file.display().to_string())
+        );
         s.push_str(&format!(
             ",\"duration_s\":{:.3},\"bytes\":{},\"chunks\":{},\"view_messages\":{},\"live_dropped\":{},\"gap_records\":{},\"gaps\":{},\"missing\":{},\"restarts\":{},\"queue_dropped\":{},\"topics\":{{",
             self.duration_s,
@@ -577,10 +580,7 @@ pub fn run_logger(
             && Instant::now() >= next_lines
         {
             next_lines = Instant::now() + Duration::from_millis(100);
-            f.poll(
-                sink::epoch(mbfc_rt::now_ns(), offset_ns),
-                &mut lines_buf,
-            );
+            f.poll(sink::epoch(mbfc_rt::now_ns(), offset_ns), &mut lines_buf);
             for line in lines_buf.drain(..) {
                 if queue.line(line).is_err() {
                     break;
@@ -683,10 +683,18 @@ mod tests {
             other => panic!("expected the gap record first, got {other:?}"),
         };
         assert_eq!(
-            (gap.expected_seq, gap.got_seq, gap.missing, gap.logger_dropped),
+            (
+                gap.expected_seq,
+                gap.got_seq,
+                gap.missing,
+                gap.logger_dropped
+            ),
             (4, 10, 6, 6)
         );
-        assert_eq!(gap.t_ns, 1010, "logged at the time of the message after the gap");
+        assert_eq!(
+            gap.t_ns, 1010,
+            "logged at the time of the message after the gap"
+        );
         assert!(matches!(rx.try_recv(), Ok(Item::State(s)) if s.seq == 10));
         assert_eq!((t.stats.gaps, t.stats.missing), (1, 6));
         // A writer that died is noticed.

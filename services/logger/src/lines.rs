@@ -119,16 +119,25 @@ mod tests {
         write!(servo, "mbfc servo: enabled\nmbfc servo: half").unwrap();
         f.poll(7, &mut out);
         assert_eq!(out.len(), 1);
-        assert_eq!((out[0].name.as_str(), out[0].text.as_str()), ("servo", "mbfc servo: enabled"));
+        assert_eq!(
+            (out[0].name.as_str(), out[0].text.as_str()),
+            ("servo", "mbfc servo: enabled")
+        );
         assert_eq!(out[0].epoch_ns, 7);
         writeln!(servo, " a line").unwrap();
         std::fs::write(dir.join("supervisor.log"), "mbfc supervisor: warning: x\n").unwrap();
         out.clear();
         f.poll(8, &mut out);
-        let got: Vec<(&str, &str)> = out.iter().map(|l| (l.name.as_str(), l.text.as_str())).collect();
+        let got: Vec<(&str, &str)> = out
+            .iter()
+            .map(|l| (l.name.as_str(), l.text.as_str()))
+            .collect();
         assert_eq!(
             got,
-            [("servo", "mbfc servo: half a line"), ("supervisor", "mbfc supervisor: warning: x")]
+            [
+                ("servo", "mbfc servo: half a line"),
+                ("supervisor", "mbfc supervisor: warning: x")
+            ]
         );
         out.clear();
         f.poll(9, &mut out);

@@ -4,9 +4,8 @@
 //! (`foxglove.SceneUpdate`). The file and the live view take them from here.
 
 use foxglove::messages::{
-    ArrowPrimitive, Color, CubePrimitive, Duration as FgDuration, FrameTransform,
-    FrameTransforms, Log, Pose, Quaternion, SceneEntity, SceneUpdate, SpherePrimitive, Timestamp,
-    Vector3,
+    ArrowPrimitive, Color, CubePrimitive, Duration as FgDuration, FrameTransform, FrameTransforms,
+    Log, Pose, Quaternion, SceneEntity, SceneUpdate, SpherePrimitive, Timestamp, Vector3,
 };
 use mbfc_config::Config;
 use mbfc_protocol::ServoState;
@@ -286,7 +285,10 @@ mod tests {
             text: t.into(),
         };
         use foxglove::messages::log::Level;
-        assert_eq!(line("mbfc servo: warning: cannot pin").level(), Level::Warning);
+        assert_eq!(
+            line("mbfc servo: warning: cannot pin").level(),
+            Level::Warning
+        );
         assert_eq!(line("thread 'main' panicked at x").level(), Level::Error);
         assert_eq!(line("mbfc servo: enabled").level(), Level::Info);
     }

@@ -217,11 +217,7 @@ impl McapSink {
         let views = Views {
             tf: add_view_channel::<FrameTransforms>(&mut writer, format::TF_TOPIC, &err)?,
             arm: add_view_channel::<SceneUpdate>(&mut writer, format::SCENE_ARM_TOPIC, &err)?,
-            forces: add_view_channel::<SceneUpdate>(
-                &mut writer,
-                format::SCENE_FORCES_TOPIC,
-                &err,
-            )?,
+            forces: add_view_channel::<SceneUpdate>(&mut writer, format::SCENE_FORCES_TOPIC, &err)?,
             log: add_view_channel::<Log>(&mut writer, format::LOG_TOPIC, &err)?,
             geometry: Geometry::from_config(config),
             period_ns: (1e9 / lc.scene_hz) as u64,

@@ -313,7 +313,11 @@ pub fn write_report(
             "**CORRUPTED**: {} of {} chunks failed their CRC check and were skipped; what could still be read: {}",
             log.integrity.chunks_lost,
             log.integrity.chunks,
-            if spans.is_empty() { "nothing".to_string() } else { spans.clone() }
+            if spans.is_empty() {
+                "nothing".to_string()
+            } else {
+                spans.clone()
+            }
         )
     } else if log.complete {
         "complete (every CRC checked)".to_string()

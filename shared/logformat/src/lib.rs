@@ -167,7 +167,6 @@ pub fn data_schemas(floats: FloatWidth) -> [Schema; N_DATA_CHANNELS] {
     ]
 }
 
-
 /// Names of the codes in the messages, for people (unknown codes say so).
 pub fn mode_name(code: u8) -> &'static str {
     ServoMode::from_u8(code).map_or("unknown", ServoMode::name)

@@ -235,7 +235,10 @@ impl<'f, F: FnMut(&Channel, &RawMessage<'_>)> Walker<'f, F> {
             return bad(self, "a chunk whose header is damaged".to_string());
         };
         if size > MAX_CHUNK {
-            return bad(self, format!("a chunk claiming {size} bytes (damaged header)"));
+            return bad(
+                self,
+                format!("a chunk claiming {size} bytes (damaged header)"),
+            );
         }
         let data = match compression.as_str() {
             "" => records.to_vec(),
@@ -300,10 +303,14 @@ pub fn read<F: FnMut(&Channel, &RawMessage<'_>)>(
             break;
         }
         let Some(len) = u64_at(bytes, pos + 1) else {
-            w.integrity.cut_short = Some(format!("the file ends inside a record header at byte {pos}"));
+            w.integrity.cut_short = Some(format!(
+                "the file ends inside a record header at byte {pos}"
+            ));
             break;
         };
-        let end = (pos as u64 + 9).checked_add(len).filter(|e| *e <= bytes.len() as u64);
+        let end = (pos as u64 + 9)
+            .checked_add(len)
+            .filter(|e| *e <= bytes.len() as u64);
         let Some(end) = end.map(|e| e as usize) else {
             if ends_with_magic {
                 broken_at = Some(pos);

@@ -494,7 +494,11 @@ pub fn file_descriptor_set(package: &str, m: &MessageDesc) -> Vec<u8> {
         &format!("{}/{}.proto", package.replace('.', "/"), m.name),
     );
     put_str(&mut file, 2, package);
-    pb::put_bytes(&mut file, 4, &descriptor_proto(&format!(".{package}"), m)[..]);
+    pb::put_bytes(
+        &mut file,
+        4,
+        &descriptor_proto(&format!(".{package}"), m)[..],
+    );
     put_str(&mut file, 12, "proto3");
     let mut set = Vec::new();
     pb::put_bytes(&mut set, 1, &file);

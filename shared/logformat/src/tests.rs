@@ -8,7 +8,10 @@ use mbfc_protocol::{Percentiles, ServoMode, fault};
 fn round_trip<T: Logged>(msg: &T, floats: FloatWidth) -> (MessageDesc, Message) {
     let schema = schema::<T>(floats);
     let desc = parse_descriptor_set(&schema.data, &schema.name).expect("the schema parses");
-    assert_eq!(desc, schema.desc, "the descriptor set says what the walk found");
+    assert_eq!(
+        desc, schema.desc,
+        "the descriptor set says what the walk found"
+    );
     let mut enc = Encoder::new(floats);
     let bytes = enc.encode(msg).expect("encodes").to_vec();
     (desc.clone(), decode(&desc, &bytes).expect("decodes"))
@@ -36,14 +39,23 @@ fn state() -> ServoState {
 fn schema_names_carry_the_protocol_version() {
     let s = schema::<ServoState>(FloatWidth::F32);
     assert_eq!(s.name, "mbfc.v1.ServoState");
-    assert_eq!(schema::<GapEvent>(FloatWidth::F32).name, "mbfc.v1.LoggerGap");
+    assert_eq!(
+        schema::<GapEvent>(FloatWidth::F32).name,
+        "mbfc.v1.LoggerGap"
+    );
     // Field names and order are the Rust struct's.
     let names: Vec<&str> = s.desc.fields.iter().map(|f| f.name.as_str()).collect();
-    assert_eq!(&names[..5], ["seq", "t_ns", "cmd_seq", "lateness_ns", "compute_ns"]);
+    assert_eq!(
+        &names[..5],
+        ["seq", "t_ns", "cmd_seq", "lateness_ns", "compute_ns"]
+    );
     assert_eq!(names.last(), Some(&"fd"));
     let q = s.desc.field("q").unwrap();
     assert!(q.repeated && q.kind == Kind::Float);
-    assert_eq!(s.desc.field("mode").unwrap().kind, Kind::Enum("ServoMode".into()));
+    assert_eq!(
+        s.desc.field("mode").unwrap().kind,
+        Kind::Enum("ServoMode".into())
+    );
     let modes = s.desc.enum_named("ServoMode").unwrap();
     assert_eq!(modes.name_of(2), Some("SAFE_STOP"));
     let f64s = schema::<ServoState>(FloatWidth::F64);
@@ -108,7 +120,10 @@ fn nested_messages_strings_and_enums_round_trip() {
     status.set_reason(reason);
     let (desc, m) = round_trip(&status, FloatWidth::F32);
     assert_eq!(m.get(&desc, "reason"), Some(&Value::S(reason.to_string())));
-    assert!(desc.field("reason_len").is_none(), "the text says its length");
+    assert!(
+        desc.field("reason_len").is_none(),
+        "the text says its length"
+    );
     assert_eq!(m.get(&desc, "state"), Some(&Value::Enum(3)));
     assert_eq!(
         desc.enum_named("SystemState").unwrap().name_of(3),
@@ -128,7 +143,10 @@ fn nested_messages_strings_and_enums_round_trip() {
     };
     let (desc, m) = round_trip(&gap, FloatWidth::F32);
     assert_eq!(m.get(&desc, "kind"), Some(&Value::Enum(1)));
-    assert_eq!(m.get(&desc, "topic"), Some(&Value::S("/servo/state".into())));
+    assert_eq!(
+        m.get(&desc, "topic"),
+        Some(&Value::S("/servo/state".into()))
+    );
     let (desc, m) = round_trip(
         &ModeCommand {
             request: 5,
