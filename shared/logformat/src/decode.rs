@@ -84,7 +84,7 @@ fn packed(kind: &Kind, bytes: &[u8], out: &mut Vec<Value>) -> Result<(), WireErr
             }
         }
         _ => {
-            while !matches!(r.peek_end(), true) {
+            while !r.peek_end() {
                 out.push(scalar(kind, WireValue::Varint(r.varint()?))?);
             }
         }

@@ -325,14 +325,13 @@ pub fn read<F: FnMut(&Channel, &RawMessage<'_>)>(
         let body = &bytes[pos + 9..end];
         match op {
             OP_CHUNK => w.chunk(pos as u64, body),
-            OP_SCHEMA | OP_CHANNEL | OP_MESSAGE => {
-                if w.records(&bytes[pos..end]).is_err() {
-                    w.integrity.corrupt.push(Corruption {
-                        offset: pos as u64,
-                        what: format!("a malformed record (opcode {op:#04x})"),
-                        lost: None,
-                    });
-                }
+            // Read in the guard; only a failure needs the arm.
+            OP_SCHEMA | OP_CHANNEL | OP_MESSAGE if w.records(&bytes[pos..end]).is_err() => {
+                w.integrity.corrupt.push(Corruption {
+                    offset: pos as u64,
+                    what: format!("a malformed record (opcode {op:#04x})"),
+                    lost: None,
+                });
             }
             OP_DATA_END => {
                 data_end = true;
