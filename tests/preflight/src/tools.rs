@@ -13,13 +13,14 @@ pub struct Tool {
 /// (tests/common/venv.rs). `MBFC_TEST_PYTHON` names another one.
 pub const PYTHON: Tool = Tool {
     program: "python3",
-    needed_by: "tests/logger.rs reads the logs with the Python `mcap` and `jsonschema` packages, \
-                installed by the tests into their own venv (tests/requirements.txt)",
+    needed_by: "tests/logger.rs and tests/live.rs read the logs and the live view with Python \
+                packages (mcap, mcap-protobuf-support, websockets), installed by the tests into \
+                their own venv (tests/requirements.txt)",
     install: "apt-get install python3 python3-venv",
 };
 
 /// Oldest Python the pinned packages of tests/requirements.txt support
-/// (jsonschema 4.26 needs 3.10).
+/// (mcap 1.6 and websockets 17 need 3.10 or newer).
 pub const PYTHON_MIN: (u32, u32) = (3, 10);
 
 /// Every other program the tests run, found on PATH.
