@@ -5,11 +5,11 @@ use mbfc_control::passivity::{
 };
 use mbfc_control::{
     ArmDynamics, ForceController, ForceInput, Matrix2, ModelBasedController, PlanarArm2,
-    PlanarArmParams, PointMassModel, Vector2,
+    PointMassModel, Vector2,
 };
 
 fn arm() -> PlanarArm2 {
-    PlanarArm2::from_params(&PlanarArmParams::PAPER)
+    mbfc_config::Config::default().arm.arm()
 }
 
 /// Joint configurations over the whole circle of both joints.

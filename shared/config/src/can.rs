@@ -6,6 +6,7 @@
 //! (`force_sensor_node`) that sends one TPDO per SYNC with Fx and Fy (i32,
 //! mN), watched like the drives (missing TPDOs, heartbeat, EMCY).
 
+use crate::check::*;
 use crate::{Config, ConfigError};
 use serde::{Deserialize, Serialize};
 use std::net::SocketAddr;
@@ -49,7 +50,7 @@ pub enum FaultClock {
 /// in seconds from `from`; a negative time turns the fault off (default).
 /// Node ids may be a joint node or the force-sensor node.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct DriveSimFaults {
     pub from: FaultClock,
     /// Drop every TPDO of `drop_tpdos_node` for `drop_tpdos_cycles` SYNCs.
@@ -78,29 +79,6 @@ pub struct DriveSimFaults {
     pub reboot_node: u8,
 }
 
-impl Default for DriveSimFaults {
-    fn default() -> Self {
-        DriveSimFaults {
-            from: FaultClock::FirstTorque,
-            drop_tpdos_s: -1.0,
-            drop_tpdos_node: 1,
-            drop_tpdos_cycles: 10,
-            emcy_s: -1.0,
-            emcy_node: 1,
-            emcy_code: 0x2310,
-            heartbeat_stop_s: -1.0,
-            heartbeat_stop_node: 1,
-            bus_off_s: -1.0,
-            late_tpdos_s: -1.0,
-            late_tpdos_node: 1,
-            late_tpdos_us: 2000,
-            late_tpdos_cycles: 10,
-            reboot_s: -1.0,
-            reboot_node: 1,
-        }
-    }
-}
-
 impl DriveSimFaults {
     /// Any fault configured.
     pub fn any(&self) -> bool {
@@ -119,7 +97,7 @@ impl DriveSimFaults {
 /// `[can]`. Only read with `servo.backend = "can"` (and by `mbfc drive-sim`,
 /// `mbfc can-load`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct CanConfig {
     pub transport: CanTransport,
     /// SocketCAN interface; also the interface name in `--can-trace` files.
@@ -131,6 +109,11 @@ pub struct CanConfig {
     /// other's peer (a real cannelloni bridge takes the drive-sim's place).
     pub udp_servo: String,
     pub udp_drive_sim: String,
+    /// Allow `udp_servo`/`udp_drive_sim` off the loopback interface. The
+    /// endpoints accept datagrams from their configured peer's address only,
+    /// but anything that can send from that address drives the robot: off
+    /// by default, for a bridge on a trusted, isolated network only.
+    pub allow_remote: bool,
     /// Node id of each joint's drive, joint 1 first.
     pub joint_nodes: Vec<u8>,
     /// Node id of the force sensor (see the module docs).
@@ -169,34 +152,6 @@ pub struct CanConfig {
     pub drive_sim_faults: DriveSimFaults,
 }
 
-impl Default for CanConfig {
-    fn default() -> Self {
-        CanConfig {
-            transport: CanTransport::Udp,
-            interface: "can0".to_string(),
-            bitrate: 1_000_000,
-            udp_servo: "127.0.0.1:29810".to_string(),
-            udp_drive_sim: "127.0.0.1:29811".to_string(),
-            joint_nodes: vec![1, 2],
-            force_sensor_node: 0x10,
-            rated_torque_nm: 0.1,
-            max_torque_permille: 3000,
-            counts_per_rev: 1 << 20,
-            feedback: CanFeedback::Torque,
-            tpdo_wait_us: 500,
-            missed_tpdo_limit: 3,
-            heartbeat_producer_ms: 50,
-            heartbeat_consumer_ms: 150,
-            sdo_timeout_ms: 100,
-            startup_timeout_ms: 2000,
-            start_drive_sim: false,
-            drive_sim_cpu: -1,
-            drive_sim_sync_watchdog_ms: 100,
-            drive_sim_faults: DriveSimFaults::default(),
-        }
-    }
-}
-
 impl CanConfig {
     /// The UDP endpoints (validated at load).
     pub fn udp_servo_addr(&self) -> SocketAddr {
@@ -211,19 +166,11 @@ impl CanConfig {
 }
 
 fn invalid(field: &str, value: impl std::fmt::Display, reason: &str) -> ConfigError {
-    ConfigError::Invalid {
-        field: field.to_string(),
-        value: value.to_string(),
-        reason: reason.to_string(),
-    }
+    ConfigError::invalid(field, value, reason)
 }
 
 fn node_id(field: &str, v: u8) -> Result<(), ConfigError> {
-    if (1..=127).contains(&v) {
-        Ok(())
-    } else {
-        Err(invalid(field, v, "a CANopen node id is 1..=127"))
-    }
+    int(field, v, 1, 127, "(a CANopen node id)")
 }
 
 /// The servo drives a 2-DOF arm.
@@ -251,13 +198,23 @@ pub(crate) fn validate(c: &Config) -> Result<(), ConfigError> {
         ("can.udp_servo", &k.udp_servo),
         ("can.udp_drive_sim", &k.udp_drive_sim),
     ] {
-        v.parse::<SocketAddr>().map_err(|e| {
+        let shown: String = v.chars().take(60).collect();
+        let addr = v.parse::<SocketAddr>().map_err(|e| {
             invalid(
                 field,
-                format!("{v:?}"),
+                format!("{shown:?}"),
                 &format!("must be an IP address and port such as \"127.0.0.1:29810\" ({e})"),
             )
         })?;
+        if !addr.ip().is_loopback() && !k.allow_remote {
+            return Err(invalid(
+                field,
+                format!("{v:?}"),
+                "is not a loopback address: anything that can send from the peer's address \
+                 drives the robot; set can.allow_remote = true to allow it on a trusted, \
+                 isolated network",
+            ));
+        }
     }
     if k.udp_servo == k.udp_drive_sim {
         return Err(invalid(
@@ -291,20 +248,16 @@ pub(crate) fn validate(c: &Config) -> Result<(), ConfigError> {
             "must differ from the joint nodes",
         ));
     }
-    if !(k.rated_torque_nm.is_finite() && k.rated_torque_nm > 0.0) {
-        return Err(invalid(
-            "can.rated_torque_nm",
-            k.rated_torque_nm,
-            "must be a finite number greater than zero",
-        ));
-    }
-    if k.max_torque_permille == 0 || k.max_torque_permille > i16::MAX as u16 {
-        return Err(invalid(
-            "can.max_torque_permille",
-            k.max_torque_permille,
-            "must be 1..=32767",
-        ));
-    }
+    // Motors of a bench arm: 0.1 mN m to 100 N m rated (the resolution check
+    // below bounds it further through the gear ratio).
+    range("can.rated_torque_nm", k.rated_torque_nm, 1e-4, 100.0, "N m")?;
+    int(
+        "can.max_torque_permille",
+        k.max_torque_permille,
+        1,
+        i64::from(i16::MAX),
+        "per mille (an i16 target torque)",
+    )?;
     // The drives' clamp must cover the joint torque limit, or the plant's
     // limit is silently replaced by a lower one.
     let max_joint =
@@ -332,13 +285,13 @@ pub(crate) fn validate(c: &Config) -> Result<(), ConfigError> {
             ),
         ));
     }
-    if k.counts_per_rev < 16 {
-        return Err(invalid(
-            "can.counts_per_rev",
-            k.counts_per_rev,
-            "must be at least 16",
-        ));
-    }
+    int(
+        "can.counts_per_rev",
+        k.counts_per_rev,
+        16,
+        i64::from(u32::MAX),
+        "counts",
+    )?;
     // Positions are i32 counts: ±π at the joint must fit.
     let half_turn = f64::from(k.counts_per_rev) * c.arm.gear_ratio / 2.0;
     if half_turn >= f64::from(i32::MAX) {
@@ -359,13 +312,7 @@ pub(crate) fn validate(c: &Config) -> Result<(), ConfigError> {
             ),
         ));
     }
-    if !(1..=1000).contains(&k.missed_tpdo_limit) {
-        return Err(invalid(
-            "can.missed_tpdo_limit",
-            k.missed_tpdo_limit,
-            "must be 1..=1000",
-        ));
-    }
+    int("can.missed_tpdo_limit", k.missed_tpdo_limit, 1, 1000, "cycles")?;
     if k.heartbeat_producer_ms > 0
         && u32::from(k.heartbeat_consumer_ms) * 2 < u32::from(k.heartbeat_producer_ms) * 3
     {
@@ -389,14 +336,9 @@ pub(crate) fn validate(c: &Config) -> Result<(), ConfigError> {
             &format!("must be 0 (off) or {min_watchdog_ms}..=60000 (5 SYNC periods at least)"),
         ));
     }
-    for (field, v, lo) in [
-        ("can.sdo_timeout_ms", k.sdo_timeout_ms, 1),
-        ("can.startup_timeout_ms", k.startup_timeout_ms, 10),
-    ] {
-        if !(lo..=60_000).contains(&v) {
-            return Err(invalid(field, v, &format!("must be {lo}..=60000")));
-        }
-    }
+    int("can.sdo_timeout_ms", k.sdo_timeout_ms, 1, 60_000, "ms")?;
+    int("can.startup_timeout_ms", k.startup_timeout_ms, 10, 60_000, "ms")?;
+    cpu("can.drive_sim_cpu", k.drive_sim_cpu)?;
     if k.start_drive_sim && k.transport != CanTransport::Udp {
         return Err(invalid(
             "can.start_drive_sim",
@@ -444,8 +386,12 @@ pub(crate) fn validate(c: &Config) -> Result<(), ConfigError> {
             Some(f.reboot_node),
         ),
     ] {
-        if !t.is_finite() {
-            return Err(invalid(field, t, "must be a finite time (negative: off)"));
+        if !(t < 0.0 || t <= MAX_RUN_S) {
+            return Err(invalid(
+                field,
+                num(t),
+                &format!("must be at most {} s (negative: off)", num(MAX_RUN_S)),
+            ));
         }
         if let Some(n) = node
             && t >= 0.0
@@ -465,13 +411,28 @@ pub(crate) fn validate(c: &Config) -> Result<(), ConfigError> {
             "0x0000 means \"no error\"",
         ));
     }
-    if f.late_tpdos_us > 1_000_000 {
-        return Err(invalid(
-            "can.drive_sim_faults.late_tpdos_us",
-            f.late_tpdos_us,
-            "must be at most 1 s",
-        ));
-    }
+    int(
+        "can.drive_sim_faults.late_tpdos_us",
+        f.late_tpdos_us,
+        0,
+        1_000_000,
+        "µs",
+    )?;
+    // A million SYNCs is a quarter of an hour at 1 kHz.
+    int(
+        "can.drive_sim_faults.drop_tpdos_cycles",
+        f.drop_tpdos_cycles,
+        1,
+        1_000_000,
+        "cycles",
+    )?;
+    int(
+        "can.drive_sim_faults.late_tpdos_cycles",
+        f.late_tpdos_cycles,
+        1,
+        1_000_000,
+        "cycles",
+    )?;
     Ok(())
 }
 
@@ -509,6 +470,12 @@ mod tests {
             ("can.bitrate=2000000", "can.bitrate"),
             ("can.interface=\"\"", "can.interface"),
             ("can.drive_sim_faults.emcy_s=1.0", ""),
+            ("can.udp_servo=\"192.168.1.20:29810\"", "can.udp_servo"),
+            ("can.udp_drive_sim=\"0.0.0.0:29811\"", "can.udp_drive_sim"),
+            ("can.udp_drive_sim=\"[::1]:29811\"", ""),
+            ("can.drive_sim_faults.emcy_s=1e308", "can.drive_sim_faults.emcy_s"),
+            ("can.drive_sim_faults.drop_tpdos_cycles=0", "can.drive_sim_faults.drop_tpdos_cycles"),
+            ("can.drive_sim_cpu=5000", "can.drive_sim_cpu"),
         ] {
             let r = load(&[set]);
             if field.is_empty() {
@@ -529,6 +496,17 @@ mod tests {
             .unwrap_err()
             .to_string();
         assert!(e.contains("can.start_drive_sim"), "{e}");
+        let remote = load(&[
+            "can.udp_servo=\"192.168.1.20:29810\"",
+            "can.udp_drive_sim=\"192.168.1.21:29811\"",
+            "can.allow_remote=true",
+        ])
+        .expect("remote endpoints with can.allow_remote");
+        assert!(!remote.can.udp_servo_addr().ip().is_loopback());
+        let e = load(&["can.udp_servo=\"10.0.0.1:29810\""])
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("can.allow_remote"), "the message says how: {e}");
         let e = load(&["can.bogus=1"]).unwrap_err().to_string();
         assert!(e.contains("can.bogus"), "{e}");
     }

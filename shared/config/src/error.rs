@@ -14,6 +14,12 @@ pub enum ConfigError {
         source_name: String,
         message: String,
     },
+    /// `extends`: a base that cannot be read, a cycle, a value that is not a
+    /// path. `chain` is the files from the one given first to the one at fault.
+    Extends {
+        chain: Vec<PathBuf>,
+        reason: String,
+    },
     /// `--set` that is not of the form `section.key=value`.
     BadOverride {
         arg: String,
@@ -23,17 +29,49 @@ pub enum ConfigError {
     UnknownKey {
         key: String,
     },
-    /// A value out of its range.
+    /// A value out of its range. `origin` is the layer that set it (a file
+    /// and line, or `--set`), when it was not a default.
     Invalid {
         field: String,
         value: String,
         reason: String,
+        origin: Option<String>,
     },
     /// A reference model that is not passive somewhere on the configured path.
     NonPassive {
         field: String,
         detail: String,
     },
+}
+
+impl ConfigError {
+    /// A value out of its range (the loader adds where it was set).
+    pub fn invalid(field: &str, value: impl std::fmt::Display, reason: &str) -> ConfigError {
+        ConfigError::Invalid {
+            field: field.to_string(),
+            value: value.to_string(),
+            reason: reason.to_string(),
+            origin: None,
+        }
+    }
+
+    /// The field a range or passivity error is about.
+    pub fn field(&self) -> Option<&str> {
+        match self {
+            ConfigError::Invalid { field, .. } | ConfigError::NonPassive { field, .. } => {
+                Some(field)
+            }
+            _ => None,
+        }
+    }
+}
+
+fn chain_text(chain: &[PathBuf]) -> String {
+    chain
+        .iter()
+        .map(|p| p.display().to_string())
+        .collect::<Vec<_>>()
+        .join(" → ")
 }
 
 impl std::fmt::Display for ConfigError {
@@ -48,6 +86,9 @@ impl std::fmt::Display for ConfigError {
             } => {
                 write!(f, "invalid config ({source_name}): {}", message.trim_end())
             }
+            ConfigError::Extends { chain, reason } => {
+                write!(f, "invalid config ({}): {reason}", chain_text(chain))
+            }
             ConfigError::BadOverride { arg, reason } => {
                 write!(f, "invalid --set {arg:?}: {reason}")
             }
@@ -58,8 +99,13 @@ impl std::fmt::Display for ConfigError {
                 field,
                 value,
                 reason,
+                origin,
             } => {
-                write!(f, "invalid config: `{field}` = {value}: {reason}")
+                write!(f, "invalid config: `{field}` = {value}: {reason}")?;
+                if let Some(origin) = origin {
+                    write!(f, " (set in {origin})")?;
+                }
+                Ok(())
             }
             ConfigError::NonPassive { field, detail } => write!(
                 f,

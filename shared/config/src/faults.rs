@@ -4,10 +4,11 @@
 //! set; times are seconds of plant time (since the servo started).
 
 use crate::ConfigError;
+use crate::check::*;
 use serde::{Deserialize, Serialize};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct FaultsConfig {
     /// One force sample of +force_spike_n along −x (a knock on the sensor).
     pub force_spike_at_s: Option<f64>,
@@ -30,25 +31,6 @@ pub struct FaultsConfig {
     pub wall_stiffness_n_per_m: f64,
 }
 
-impl Default for FaultsConfig {
-    fn default() -> Self {
-        FaultsConfig {
-            force_spike_at_s: None,
-            force_spike_n: 500.0,
-            force_nan_at_s: None,
-            force_dropout_at_s: None,
-            force_dropout_s: 0.5,
-            force_stuck_at_s: None,
-            encoder_glitch_at_s: None,
-            encoder_glitch_rad: 0.2,
-            torque_saturation_at_s: None,
-            torque_saturation_nm: 2.0,
-            wall_stiffness_at_s: None,
-            wall_stiffness_n_per_m: 7e5,
-        }
-    }
-}
-
 impl FaultsConfig {
     pub fn any(&self) -> bool {
         [
@@ -66,36 +48,24 @@ impl FaultsConfig {
 }
 
 pub(crate) fn validate(f: &FaultsConfig) -> Result<(), ConfigError> {
-    let bad = |field: &str, v: f64, reason: &str| ConfigError::Invalid {
-        field: format!("faults.{field}"),
-        value: v.to_string(),
-        reason: reason.to_string(),
-    };
     for (field, at) in [
-        ("force_spike_at_s", f.force_spike_at_s),
-        ("force_nan_at_s", f.force_nan_at_s),
-        ("force_dropout_at_s", f.force_dropout_at_s),
-        ("force_stuck_at_s", f.force_stuck_at_s),
-        ("encoder_glitch_at_s", f.encoder_glitch_at_s),
-        ("torque_saturation_at_s", f.torque_saturation_at_s),
-        ("wall_stiffness_at_s", f.wall_stiffness_at_s),
+        ("faults.force_spike_at_s", f.force_spike_at_s),
+        ("faults.force_nan_at_s", f.force_nan_at_s),
+        ("faults.force_dropout_at_s", f.force_dropout_at_s),
+        ("faults.force_stuck_at_s", f.force_stuck_at_s),
+        ("faults.encoder_glitch_at_s", f.encoder_glitch_at_s),
+        ("faults.torque_saturation_at_s", f.torque_saturation_at_s),
+        ("faults.wall_stiffness_at_s", f.wall_stiffness_at_s),
     ] {
-        if let Some(t) = at
-            && !(t.is_finite() && t >= 0.0)
-        {
-            return Err(bad(field, t, "must be a finite time, zero or more"));
+        if let Some(t) = at {
+            range(field, t, 0.0, MAX_RUN_S, "s of plant time")?;
         }
     }
-    for (field, v) in [
-        ("force_spike_n", f.force_spike_n),
-        ("force_dropout_s", f.force_dropout_s),
-        ("encoder_glitch_rad", f.encoder_glitch_rad),
-        ("torque_saturation_nm", f.torque_saturation_nm),
-        ("wall_stiffness_n_per_m", f.wall_stiffness_n_per_m),
-    ] {
-        if !(v.is_finite() && v >= 0.0) {
-            return Err(bad(field, v, "must be a finite number, zero or more"));
-        }
-    }
+    range("faults.force_spike_n", f.force_spike_n, 0.0, MAX_FORCE_N, "N")?;
+    range("faults.force_dropout_s", f.force_dropout_s, 0.0, 3600.0, "s")?;
+    range("faults.encoder_glitch_rad", f.encoder_glitch_rad, 0.0, 10.0, "rad")?;
+    range("faults.torque_saturation_nm", f.torque_saturation_nm, 0.0, 1000.0, "N m")?;
+    // As wall.stiffness.
+    range("faults.wall_stiffness_n_per_m", f.wall_stiffness_n_per_m, 0.0, 1e7, "N/m")?;
     Ok(())
 }

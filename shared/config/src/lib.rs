@@ -1,13 +1,20 @@
 //! Typed mbfc configuration, validated at load so the inside never re-checks.
 //!
-//! A file is TOML with every section optional (defaults are the values of
-//! PLANT.md) and unknown fields refused. `--set section.key=value` overrides
-//! any parameter; an override of a key that does not exist is an error that
-//! names it. [`Loader`] is the one entry point.
+//! A configuration is layers merged by key: the built-in defaults
+//! (`config/sim.toml`, see [`defaults`]), then each file given (a file may
+//! say `extends = "base.toml"`, relative to itself, and holds only what
+//! differs), then each `--set section.key=value`. Each layer is TOML with
+//! unknown fields refused, checked alone, so an error names the layer it
+//! stands in. Every value is range-checked at load ([`check`]).
+//! [`Loader`] is the one entry point; [`Layered`] says where each value
+//! came from (`mbfc config show`).
 
 mod can;
+pub mod check;
+pub mod defaults;
 mod error;
 mod faults;
+mod layers;
 mod logger;
 mod model;
 mod overrides;
@@ -19,6 +26,7 @@ pub use system::{RunConfig, SupervisorConfig};
 
 pub use can::*;
 pub use error::ConfigError;
+pub use layers::{Layered, Origin};
 pub use logger::*;
 pub use model::*;
 pub use overrides::apply_override;
@@ -27,10 +35,10 @@ pub mod cli;
 
 use std::path::{Path, PathBuf};
 
-/// Builder for loading a configuration: file, overrides, passivity policy.
+/// Builder for loading a configuration: files, overrides, passivity policy.
 #[derive(Debug, Clone, Default)]
 pub struct Loader {
-    file: Option<PathBuf>,
+    files: Vec<PathBuf>,
     overrides: Vec<String>,
     allow_nonpassive: bool,
 }
@@ -40,18 +48,32 @@ impl Loader {
         Self::default()
     }
 
-    /// Read this TOML file (without one, the defaults are used).
+    /// Layer this TOML file (and what it extends) over what is there;
+    /// files apply in the order given. Without any, the defaults are used.
     pub fn file(mut self, path: impl AsRef<Path>) -> Self {
-        self.file = Some(path.as_ref().to_path_buf());
+        self.files.push(path.as_ref().to_path_buf());
         self
     }
 
-    pub fn file_opt(mut self, path: Option<impl AsRef<Path>>) -> Self {
-        self.file = path.map(|p| p.as_ref().to_path_buf());
+    /// `file` for each of `paths`, in order.
+    pub fn files<I, P>(mut self, paths: I) -> Self
+    where
+        I: IntoIterator<Item = P>,
+        P: AsRef<Path>,
+    {
+        self.files
+            .extend(paths.into_iter().map(|p| p.as_ref().to_path_buf()));
         self
     }
 
-    /// `section.key=value` overrides, applied in order after the file.
+    pub fn file_opt(self, path: Option<impl AsRef<Path>>) -> Self {
+        match path {
+            Some(p) => self.file(p),
+            None => self,
+        }
+    }
+
+    /// `section.key=value` overrides, applied in order after the files.
     pub fn overrides<I, S>(mut self, overrides: I) -> Self
     where
         I: IntoIterator<Item = S>,
@@ -68,61 +90,26 @@ impl Loader {
     }
 
     pub fn load(&self) -> Result<Config, ConfigError> {
-        let (mut table, source) = match &self.file {
-            Some(path) => {
-                let text = std::fs::read_to_string(path).map_err(|e| ConfigError::Io {
-                    path: path.clone(),
-                    message: e.to_string(),
-                })?;
-                let table: toml::Table = toml::from_str(&text).map_err(|e| ConfigError::Parse {
-                    source_name: path.display().to_string(),
-                    message: e.to_string(),
-                })?;
-                (table, path.display().to_string())
+        self.load_layered().map(|(config, _)| config)
+    }
+
+    /// The validated configuration and its layers (where each value came from).
+    pub fn load_layered(&self) -> Result<(Config, Layered), ConfigError> {
+        let layered = Layered::load(&self.files, &self.overrides)?;
+        let config = layered.config()?;
+        validate::validate(&config, self.allow_nonpassive).map_err(|mut e| {
+            if let ConfigError::Invalid { field, origin, .. } = &mut e {
+                *origin = layered.origin_of(field);
             }
-            None => (toml::Table::new(), "defaults".to_string()),
-        };
-        // Parse the file alone first, so an unknown field is blamed on the file.
-        Config::deserialize_table(&table).map_err(|e| ConfigError::Parse {
-            source_name: source.clone(),
-            message: e.to_string(),
+            e
         })?;
-        for arg in &self.overrides {
-            apply_override(&mut table, arg)?;
-            // Check each override on its own so an unknown key is named.
-            if let Err(e) = Config::deserialize_table(&table) {
-                let key = arg
-                    .split_once('=')
-                    .map_or(arg.as_str(), |(k, _)| k)
-                    .trim()
-                    .to_string();
-                return Err(if e.message().contains("unknown field") {
-                    ConfigError::UnknownKey { key }
-                } else {
-                    ConfigError::BadOverride {
-                        arg: arg.clone(),
-                        reason: format!("`{key}`: {}", e.message()),
-                    }
-                });
-            }
-        }
-        let config = Config::deserialize_table(&table).map_err(|e| ConfigError::Parse {
-            source_name: source,
-            message: e.to_string(),
-        })?;
-        validate::validate(&config, self.allow_nonpassive)?;
-        Ok(config)
+        Ok((config, layered))
     }
 }
 
 impl Config {
-    fn deserialize_table(table: &toml::Table) -> Result<Config, toml::de::Error> {
-        // A table always serializes; re-reading it gives serde's field-level errors.
-        let text = toml::to_string(table).unwrap_or_default();
-        toml::from_str(&text)
-    }
-
-    /// The whole configuration as TOML, as it was used (for run folders).
+    /// The whole configuration as TOML, as it was used (for run folders): a
+    /// complete, standalone file that extends nothing.
     pub fn to_toml(&self) -> String {
         toml::to_string(self).unwrap_or_default()
     }

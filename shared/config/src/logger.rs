@@ -2,10 +2,11 @@
 //! buffers, how it writes the MCAP file.
 
 use crate::ConfigError;
+use crate::check::*;
 use serde::{Deserialize, Serialize};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct LoggerConfig {
     /// Drain every subscriber this often, ms. The services buffer 1 s of
     /// ServoState, so anything well under that loses nothing; a short period
@@ -35,70 +36,33 @@ pub struct LoggerConfig {
     pub message_indexes: bool,
 }
 
-impl Default for LoggerConfig {
-    fn default() -> Self {
-        LoggerConfig {
-            poll_ms: 2.0,
-            flush_interval_ms: 500.0,
-            queue_capacity: 16384,
-            compression_level: 7,
-            floats: FloatWidth::F32,
-            scene_hz: 20.0,
-            message_indexes: true,
-        }
-    }
-}
-
 fn invalid(field: &str, value: impl std::fmt::Display, reason: &str) -> ConfigError {
-    ConfigError::Invalid {
-        field: field.to_string(),
-        value: value.to_string(),
-        reason: reason.to_string(),
-    }
+    ConfigError::invalid(field, value, reason)
 }
 
 pub(crate) fn validate(c: &LoggerConfig) -> Result<(), ConfigError> {
     // Past 100 ms a poll is a sizeable part of the 1 s buffer, and a late
     // wake-up on a loaded machine would eat the rest.
-    if !(c.poll_ms.is_finite() && c.poll_ms > 0.0 && c.poll_ms <= 100.0) {
-        return Err(invalid(
-            "logger.poll_ms",
-            c.poll_ms,
-            "must be more than 0 and at most 100 ms",
-        ));
-    }
+    range("logger.poll_ms", c.poll_ms, 0.1, 100.0, "ms")?;
     // A chunk must reach the disk at least every second (what a SIGKILL may lose).
-    if !(c.flush_interval_ms.is_finite()
-        && c.flush_interval_ms >= 10.0
-        && c.flush_interval_ms <= 1000.0)
-    {
-        return Err(invalid(
-            "logger.flush_interval_ms",
-            c.flush_interval_ms,
-            "must be between 10 and 1000 ms",
-        ));
-    }
-    if !(1024..=4_000_000).contains(&c.queue_capacity) {
-        return Err(invalid(
-            "logger.queue_capacity",
-            c.queue_capacity,
-            "must be between 1024 and 4000000 messages",
-        ));
-    }
-    if c.compression_level > 19 {
-        return Err(invalid(
-            "logger.compression_level",
-            c.compression_level,
-            "must be 0 (zstd's default) to 19",
-        ));
-    }
-    if !(c.scene_hz.is_finite() && c.scene_hz >= 1.0 && c.scene_hz <= 1000.0) {
-        return Err(invalid(
-            "logger.scene_hz",
-            c.scene_hz,
-            "must be between 1 and 1000 Hz",
-        ));
-    }
+    range("logger.flush_interval_ms", c.flush_interval_ms, 10.0, 1000.0, "ms")?;
+    // The channel allocates every slot at start, a message (about 500 B)
+    // each: 262144 slots are about 130 MB, over 4 min of ServoState.
+    int(
+        "logger.queue_capacity",
+        c.queue_capacity,
+        1024,
+        262_144,
+        "messages",
+    )?;
+    int(
+        "logger.compression_level",
+        c.compression_level,
+        0,
+        19,
+        "(0 is zstd's default)",
+    )?;
+    range("logger.scene_hz", c.scene_hz, 1.0, 1000.0, "Hz")?;
     Ok(())
 }
 
@@ -113,7 +77,7 @@ pub enum FloatWidth {
 /// The live view (`mbfc logger --live`, `mbfc run --live`): a Foxglove
 /// WebSocket server in the logger process.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct LiveConfig {
     /// host:port to listen on. Anything but a loopback address needs
     /// `allow_remote = true`: whoever reaches the port sees the robot's data.
@@ -125,17 +89,6 @@ pub struct LiveConfig {
     /// Messages queued per client before the oldest are dropped (a slow
     /// client loses its own messages, nothing else).
     pub client_queue: usize,
-}
-
-impl Default for LiveConfig {
-    fn default() -> Self {
-        LiveConfig {
-            address: "127.0.0.1:8765".to_string(),
-            allow_remote: false,
-            rate_hz: 100.0,
-            client_queue: 1024,
-        }
-    }
 }
 
 impl LiveConfig {
@@ -162,20 +115,8 @@ pub(crate) fn validate_live(c: &LiveConfig) -> Result<(), ConfigError> {
             "is not a loopback address: set live.allow_remote = true to serve the robot's data to the network",
         ));
     }
-    if !(c.rate_hz.is_finite() && c.rate_hz >= 1.0 && c.rate_hz <= 1000.0) {
-        return Err(invalid(
-            "live.rate_hz",
-            c.rate_hz,
-            "must be between 1 and 1000 Hz",
-        ));
-    }
-    if !(16..=65536).contains(&c.client_queue) {
-        return Err(invalid(
-            "live.client_queue",
-            c.client_queue,
-            "must be between 16 and 65536 messages",
-        ));
-    }
+    range("live.rate_hz", c.rate_hz, 1.0, 1000.0, "Hz")?;
+    int("live.client_queue", c.client_queue, 16, 65_536, "messages")?;
     Ok(())
 }
 

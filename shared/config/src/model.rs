@@ -1,9 +1,10 @@
-//! The configuration's types. Defaults are the values of PLANT.md.
+//! The configuration's types. Their defaults are `config/sim.toml` (see
+//! [`crate::defaults`]): no value is written here.
 
 use serde::{Deserialize, Serialize};
 
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize, Default)]
-#[serde(deny_unknown_fields, default)]
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
 pub struct Config {
     pub arm: ArmConfig,
     pub friction: FrictionConfig,
@@ -28,75 +29,13 @@ pub struct Config {
     pub can: crate::CanConfig,
 }
 
-/// Rigid-body parameters of the 2-DOF planar arm (horizontal plane).
-#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
-pub struct ArmConfig {
-    /// Link lengths (m).
-    pub l1: f64,
-    pub l2: f64,
-    /// Link 1: mass (kg), centre of mass from joint 1 (m), inertia about it (kg m²).
-    pub m1: f64,
-    pub lc1: f64,
-    pub i1: f64,
-    /// Elbow actuator as a point mass at the elbow (kg).
-    pub m_elbow: f64,
-    /// Link 2 with sensor and tip.
-    pub m2: f64,
-    pub lc2: f64,
-    pub i2: f64,
-    pub gear_ratio: f64,
-    /// Motor rotor inertia (kg m²), reflected as gear_ratio² · rotor_inertia.
-    pub rotor_inertia: f64,
-    /// Start poses on the elbow-up branch (q2 > 0; see `PlanarArm2::inverse_kinematics`).
-    pub elbow_up: bool,
-}
-
-impl Default for ArmConfig {
-    fn default() -> Self {
-        let p = mbfc_control::PlanarArmParams::PAPER;
-        ArmConfig {
-            l1: p.l1,
-            l2: p.l2,
-            m1: p.m1,
-            lc1: p.lc1,
-            i1: p.i1,
-            m_elbow: p.m_elbow,
-            m2: p.m2,
-            lc2: p.lc2,
-            i2: p.i2,
-            gear_ratio: p.gear_ratio,
-            rotor_inertia: p.rotor_inertia,
-            elbow_up: true,
-        }
-    }
-}
-
-impl ArmConfig {
-    pub fn params(&self) -> mbfc_control::PlanarArmParams {
-        mbfc_control::PlanarArmParams {
-            l1: self.l1,
-            l2: self.l2,
-            m1: self.m1,
-            lc1: self.lc1,
-            i1: self.i1,
-            m_elbow: self.m_elbow,
-            m2: self.m2,
-            lc2: self.lc2,
-            i2: self.i2,
-            gear_ratio: self.gear_ratio,
-            rotor_inertia: self.rotor_inertia,
-        }
-    }
-
-    pub fn arm(&self) -> mbfc_control::PlanarArm2 {
-        mbfc_control::PlanarArm2::from_params(&self.params())
-    }
-}
+/// Rigid-body parameters of the 2-DOF planar arm (horizontal plane): the
+/// control crate's own parameter type, so they are defined once.
+pub type ArmConfig = mbfc_control::PlanarArmParams;
 
 /// Gear friction per joint, output side.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct FrictionConfig {
     /// N m s/rad.
     pub viscous: f64,
@@ -106,32 +45,16 @@ pub struct FrictionConfig {
     pub load_coefficient: f64,
 }
 
-impl Default for FrictionConfig {
-    fn default() -> Self {
-        FrictionConfig {
-            viscous: 0.5,
-            coulomb: 0.30,
-            load_coefficient: 0.25,
-        }
-    }
-}
-
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct ActuatorConfig {
     /// Symmetric joint torque limit, N m.
     pub torque_limit: f64,
 }
 
-impl Default for ActuatorConfig {
-    fn default() -> Self {
-        ActuatorConfig { torque_limit: 30.0 }
-    }
-}
-
 /// A unilateral, frictionless spring–damper wall.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct WallConfig {
     pub enabled: bool,
     /// A point on the wall's surface (m).
@@ -144,22 +67,9 @@ pub struct WallConfig {
     pub damping: f64,
 }
 
-impl Default for WallConfig {
-    fn default() -> Self {
-        // 0.235 m in −x from the telerobotic start (0.25, 0.40).
-        WallConfig {
-            enabled: true,
-            point: [0.015, 0.40],
-            normal: [1.0, 0.0],
-            stiffness: 7e4,
-            damping: 10.0,
-        }
-    }
-}
-
 /// The end-effector force sensor.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct SensorConfig {
     /// Noise standard deviation per axis, N.
     pub noise_std: f64,
@@ -168,27 +78,11 @@ pub struct SensorConfig {
     pub seed: u64,
 }
 
-impl Default for SensorConfig {
-    fn default() -> Self {
-        SensorConfig {
-            noise_std: 0.05,
-            latency_samples: 2,
-            seed: 1,
-        }
-    }
-}
-
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct SimConfig {
     /// Semi-implicit Euler substeps per control tick.
     pub substeps: usize,
-}
-
-impl Default for SimConfig {
-    fn default() -> Self {
-        SimConfig { substeps: 10 }
-    }
 }
 
 /// The four force controllers of the paper.
@@ -247,7 +141,7 @@ impl std::fmt::Display for ControllerKind {
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct ControlConfig {
     /// Servo period T, s.
     pub period_s: f64,
@@ -264,20 +158,6 @@ pub struct ControlConfig {
     pub p2_kp: f64,
 }
 
-impl Default for ControlConfig {
-    fn default() -> Self {
-        ControlConfig {
-            period_s: 0.001,
-            controller: ControllerKind::Matched,
-            kv: 30.0,
-            matched_eps: 0.01,
-            point_mass_kg: 5.5,
-            p1_kp: 1.0,
-            p2_kp: 2.0,
-        }
-    }
-}
-
 impl ControlConfig {
     pub fn proportional_gain(&self, kind: ControllerKind) -> Option<f64> {
         match kind {
@@ -290,7 +170,7 @@ impl ControlConfig {
 
 /// Position–position coupling between master and slave.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct TeleopConfig {
     /// N/m.
     pub kp: f64,
@@ -298,19 +178,10 @@ pub struct TeleopConfig {
     pub kd: f64,
 }
 
-impl Default for TeleopConfig {
-    fn default() -> Self {
-        TeleopConfig {
-            kp: 100.0,
-            kd: 30.0,
-        }
-    }
-}
-
 /// The simulated master trajectory of the paper: a cosine velocity ramp up,
 /// a cruise at constant speed, a cosine ramp down, along `direction`.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct MasterConfig {
     /// Unit direction of motion.
     pub direction: [f64; 2],
@@ -330,22 +201,6 @@ pub struct MasterConfig {
     pub servo_lost_ms: f64,
 }
 
-impl Default for MasterConfig {
-    fn default() -> Self {
-        MasterConfig {
-            direction: [-1.0, 0.0],
-            speed: 0.20,
-            ramp_s: 0.5,
-            cruise_s: 1.0,
-            start_delay_s: 0.0,
-            profile: "paper".to_string(),
-            sine_amplitude_m: 0.05,
-            sine_hz: 0.5,
-            servo_lost_ms: 5.0,
-        }
-    }
-}
-
 impl MasterConfig {
     /// Distance the master travels: half speed over each ramp, full speed cruising.
     pub fn travel(&self) -> f64 {
@@ -354,25 +209,16 @@ impl MasterConfig {
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct TeleroboticConfig {
     /// Slave (and master) start, m.
     pub start: [f64; 2],
     pub duration_s: f64,
 }
 
-impl Default for TeleroboticConfig {
-    fn default() -> Self {
-        TeleroboticConfig {
-            start: [0.25, 0.40],
-            duration_s: 8.0,
-        }
-    }
-}
-
 /// The unit-force push of the paper's Fig. 7.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct PushConfig {
     pub start: [f64; 2],
     /// Constant desired force, N.
@@ -383,20 +229,9 @@ pub struct PushConfig {
     pub travel_m: f64,
 }
 
-impl Default for PushConfig {
-    fn default() -> Self {
-        PushConfig {
-            start: [0.215, 0.40],
-            force: [-1.0, 0.0],
-            duration_s: 3.0,
-            travel_m: 0.20,
-        }
-    }
-}
-
 /// The 1-DOF passivity study: a frictionless mass on a spring, a force pulse.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct OneDofConfig {
     /// Robot mass M, kg.
     pub mass: f64,
@@ -412,23 +247,9 @@ pub struct OneDofConfig {
     pub latency_samples: usize,
 }
 
-impl Default for OneDofConfig {
-    fn default() -> Self {
-        OneDofConfig {
-            mass: 2.5,
-            stiffness: 6e4,
-            kv: 30.0,
-            pulse_n: 5.0,
-            pulse_s: 0.05,
-            duration_s: 2.0,
-            latency_samples: 2,
-        }
-    }
-}
-
 /// Scheduling of the real-time thread (servo and `mbfc bench loop-baseline`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct RtConfig {
     /// "fifo" (SCHED_FIFO) or "other".
     pub policy: RtPolicy,
@@ -452,21 +273,6 @@ pub enum RtPolicy {
     Other,
 }
 
-impl Default for RtConfig {
-    fn default() -> Self {
-        RtConfig {
-            policy: RtPolicy::Fifo,
-            priority: 80,
-            cpu: 1,
-            housekeeping_cpu: 0,
-            lock_memory: true,
-            prefault_stack_kib: 256,
-            prefault_heap_kib: 4096,
-            require: false,
-        }
-    }
-}
-
 impl RtConfig {
     pub fn rt_cpu(&self) -> Option<usize> {
         usize::try_from(self.cpu).ok()
@@ -479,19 +285,11 @@ impl RtConfig {
 
 /// Shared-memory communication.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct IpcConfig {
     /// The iceoryx2 domain (root path and prefix): systems in different
     /// domains never see each other.
     pub domain: String,
-}
-
-impl Default for IpcConfig {
-    fn default() -> Self {
-        IpcConfig {
-            domain: "mbfc".to_string(),
-        }
-    }
 }
 
 /// Which robot the servo drives.
@@ -506,7 +304,7 @@ pub enum Backend {
 
 /// The servo's fault policy and limits.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct ServoConfig {
     pub backend: Backend,
     /// A ForceCommand older than this is stale…
@@ -534,21 +332,3 @@ pub struct ServoConfig {
     pub standalone_fd_script: Vec<[f64; 3]>,
 }
 
-impl Default for ServoConfig {
-    fn default() -> Self {
-        ServoConfig {
-            backend: Backend::Sim,
-            command_stale_ms: 20.0,
-            command_ramp_ms: 50.0,
-            heartbeat_timeout_ms: 100.0,
-            max_command_force_n: 200.0,
-            force_limit_n: 150.0,
-            joint_speed_limit_rad_s: 5.0,
-            sensor_stale_ms: 20.0,
-            safe_stop_damping: 3.0,
-            safe_stop_ms: 300.0,
-            standalone_fd: [0.0, 0.0],
-            standalone_fd_script: Vec::new(),
-        }
-    }
-}

@@ -2,7 +2,8 @@ use crate::ConfigError;
 
 /// Apply one `section.key=value` override to a TOML table. The value is read
 /// as a TOML value (`1.5`, `true`, `[0.1, 0.2]`, `nan`, `"text"`), or taken
-/// as a bare string if it is not one. [`crate::Loader`] checks that the key exists.
+/// as a bare string if it is not one. [`crate::Loader`] checks that the key exists
+/// (each `--set` is a layer of its own).
 pub fn apply_override(table: &mut toml::Table, arg: &str) -> Result<(), ConfigError> {
     let bad = |reason: &str| ConfigError::BadOverride {
         arg: arg.to_string(),

@@ -1,12 +1,13 @@
 //! The multi-process system: supervisor limits and liveness, the teleop
 //! master process, and `mbfc run`.
 
+use crate::check::*;
 use crate::{ConfigError, ControllerKind};
 use serde::{Deserialize, Serialize};
 
 /// The supervisor: state machine, liveness, passivity observer, limits.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct SupervisorConfig {
     /// SupervisorStatus rate (it is the servo's heartbeat), Hz.
     pub status_rate_hz: f64,
@@ -37,28 +38,9 @@ pub struct SupervisorConfig {
     pub cleanup_interval_s: f64,
 }
 
-impl Default for SupervisorConfig {
-    fn default() -> Self {
-        SupervisorConfig {
-            status_rate_hz: 200.0,
-            servo_lost_ms: 5.0,
-            servo_lost_fault_ms: 100.0,
-            master_lost_ms: 50.0,
-            master_lost_disable_ms: 100.0,
-            passivity_floor_j: -0.05,
-            passivity_guards: vec![ControllerKind::Matched, ControllerKind::PointMass],
-            force_limit_n: 120.0,
-            joint_speed_limit_rad_s: 4.0,
-            workspace_min: [-0.20, 0.10],
-            workspace_max: [0.50, 0.65],
-            cleanup_interval_s: 1.0,
-        }
-    }
-}
-
 /// `mbfc run`: the whole system as separate processes.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct RunConfig {
     /// Where run folders go (`runs/<timestamp>/`).
     pub out_dir: String,
@@ -68,94 +50,75 @@ pub struct RunConfig {
     pub logger: bool,
 }
 
-impl Default for RunConfig {
-    fn default() -> Self {
-        RunConfig {
-            out_dir: "runs".to_string(),
-            startup_timeout_s: 5.0,
-            logger: true,
-        }
-    }
-}
-
-fn check(
-    field: &str,
-    ok: bool,
-    value: impl std::fmt::Display,
-    reason: &str,
-) -> Result<(), ConfigError> {
-    if ok {
-        Ok(())
-    } else {
-        Err(ConfigError::Invalid {
-            field: field.to_string(),
-            value: value.to_string(),
-            reason: reason.to_string(),
-        })
-    }
-}
-
-fn positive(field: &str, v: f64) -> Result<(), ConfigError> {
-    check(
-        field,
-        v.is_finite() && v > 0.0,
-        v,
-        "must be a finite number greater than zero",
-    )
-}
-
 pub(crate) fn validate(s: &SupervisorConfig, r: &RunConfig) -> Result<(), ConfigError> {
+    // It is the servo's heartbeat: at least 20 Hz, at most the servo's own rate.
+    range("supervisor.status_rate_hz", s.status_rate_hz, 20.0, 1000.0, "Hz")?;
     for (field, v) in [
-        ("supervisor.status_rate_hz", s.status_rate_hz),
         ("supervisor.servo_lost_ms", s.servo_lost_ms),
         ("supervisor.servo_lost_fault_ms", s.servo_lost_fault_ms),
         ("supervisor.master_lost_ms", s.master_lost_ms),
-        ("supervisor.force_limit_n", s.force_limit_n),
-        (
-            "supervisor.joint_speed_limit_rad_s",
-            s.joint_speed_limit_rad_s,
-        ),
-        ("supervisor.cleanup_interval_s", s.cleanup_interval_s),
-        ("run.startup_timeout_s", r.startup_timeout_s),
     ] {
-        positive(field, v)?;
+        range(field, v, 1.0, MAX_TIMEOUT_MS, "ms")?;
     }
-    check(
-        "supervisor.status_rate_hz",
-        s.status_rate_hz >= 20.0,
-        s.status_rate_hz,
-        "must be at least 20 Hz (it is the servo's heartbeat)",
-    )?;
-    check(
+    range(
         "supervisor.master_lost_disable_ms",
-        s.master_lost_disable_ms.is_finite() && s.master_lost_disable_ms >= 0.0,
         s.master_lost_disable_ms,
-        "must be a finite number, zero or more",
+        0.0,
+        MAX_TIMEOUT_MS,
+        "ms",
     )?;
-    check(
+    range_why(
         "supervisor.passivity_floor_j",
-        s.passivity_floor_j.is_finite() && s.passivity_floor_j < 0.0,
         s.passivity_floor_j,
-        "must be a finite negative energy",
+        -1e4,
+        -1e-6,
+        "J",
+        "a negative energy",
     )?;
-    let box_ok = s
-        .workspace_min
-        .iter()
-        .chain(&s.workspace_max)
-        .all(|v| v.is_finite())
-        && s.workspace_min[0] < s.workspace_max[0]
-        && s.workspace_min[1] < s.workspace_max[1];
-    check(
+    int(
+        "supervisor.passivity_guards",
+        s.passivity_guards.len(),
+        0,
+        ControllerKind::ALL.len() as i64,
+        "controllers",
+    )?;
+    range("supervisor.force_limit_n", s.force_limit_n, 0.01, MAX_FORCE_N, "N")?;
+    range(
+        "supervisor.joint_speed_limit_rad_s",
+        s.joint_speed_limit_rad_s,
+        0.01,
+        100.0,
+        "rad/s",
+    )?;
+    each(
         "supervisor.workspace_min",
-        box_ok,
-        format!("{:?} .. {:?}", s.workspace_min, s.workspace_max),
-        "must be finite with workspace_min < workspace_max on both axes",
+        &s.workspace_min,
+        -MAX_POSITION_M,
+        MAX_POSITION_M,
+        "m",
     )?;
-    check(
-        "run.out_dir",
-        !r.out_dir.is_empty(),
-        format!("{:?}", r.out_dir),
-        "must not be empty",
+    each(
+        "supervisor.workspace_max",
+        &s.workspace_max,
+        -MAX_POSITION_M,
+        MAX_POSITION_M,
+        "m",
     )?;
+    if !(s.workspace_min[0] < s.workspace_max[0] && s.workspace_min[1] < s.workspace_max[1]) {
+        return Err(ConfigError::invalid(
+            "supervisor.workspace_min",
+            format!("{:?} .. {:?}", s.workspace_min, s.workspace_max),
+            "must be below workspace_max on both axes",
+        ));
+    }
+    range(
+        "supervisor.cleanup_interval_s",
+        s.cleanup_interval_s,
+        0.01,
+        3600.0,
+        "s",
+    )?;
+    path_text("run.out_dir", &r.out_dir)?;
+    range("run.startup_timeout_s", r.startup_timeout_s, 0.1, 600.0, "s")?;
     Ok(())
 }

@@ -1,258 +1,31 @@
 //! Range checks and the passivity check, run once at load.
 
+use crate::check::*;
 use crate::{Config, ConfigError};
 use mbfc_control::passivity::min_eig_mr_minus_m;
 use mbfc_control::{
     ArmDynamics, MatchedModel, PlanarArm2, PointMassModel, ReferenceModel, Vector2,
 };
 
-fn invalid(field: &str, value: impl std::fmt::Display, reason: &str) -> ConfigError {
-    ConfigError::Invalid {
-        field: field.to_string(),
-        value: value.to_string(),
-        reason: reason.to_string(),
-    }
-}
-
-fn positive(field: &str, v: f64) -> Result<(), ConfigError> {
-    if v.is_finite() && v > 0.0 {
-        Ok(())
-    } else {
-        Err(invalid(
-            field,
-            v,
-            "must be a finite number greater than zero",
-        ))
-    }
-}
-
-fn non_negative(field: &str, v: f64) -> Result<(), ConfigError> {
-    if v.is_finite() && v >= 0.0 {
-        Ok(())
-    } else {
-        Err(invalid(field, v, "must be a finite number, zero or more"))
-    }
-}
-
-fn finite(field: &str, v: &[f64]) -> Result<(), ConfigError> {
-    if v.iter().all(|x| x.is_finite()) {
-        Ok(())
-    } else {
-        Err(invalid(field, format!("{v:?}"), "must be finite"))
-    }
-}
-
-fn unit(field: &str, v: [f64; 2]) -> Result<(), ConfigError> {
-    finite(field, &v)?;
-    let norm = (v[0] * v[0] + v[1] * v[1]).sqrt();
-    if (norm - 1.0).abs() > 1e-6 {
-        return Err(invalid(
-            field,
-            format!("{v:?}"),
-            &format!("must be a unit vector (its length is {norm})"),
-        ));
-    }
-    Ok(())
-}
-
 /// The longest force-sensor latency the plant models.
 pub const MAX_LATENCY_SAMPLES: usize = 15;
 
 pub(crate) fn validate(c: &Config, allow_nonpassive: bool) -> Result<(), ConfigError> {
-    let a = &c.arm;
-    for (field, v) in [
-        ("arm.l1", a.l1),
-        ("arm.l2", a.l2),
-        ("arm.m1", a.m1),
-        ("arm.m2", a.m2),
-        ("arm.gear_ratio", a.gear_ratio),
-    ] {
-        positive(field, v)?;
-    }
-    for (field, v) in [
-        ("arm.lc1", a.lc1),
-        ("arm.i1", a.i1),
-        ("arm.m_elbow", a.m_elbow),
-        ("arm.lc2", a.lc2),
-        ("arm.i2", a.i2),
-        ("arm.rotor_inertia", a.rotor_inertia),
-        ("friction.viscous", c.friction.viscous),
-        ("friction.coulomb", c.friction.coulomb),
-        ("friction.load_coefficient", c.friction.load_coefficient),
-        ("wall.stiffness", c.wall.stiffness),
-        ("wall.damping", c.wall.damping),
-        ("sensor.noise_std", c.sensor.noise_std),
-        ("control.kv", c.control.kv),
-        ("control.p1_kp", c.control.p1_kp),
-        ("control.p2_kp", c.control.p2_kp),
-        ("teleop.kp", c.teleop.kp),
-        ("teleop.kd", c.teleop.kd),
-        ("master.speed", c.master.speed),
-        ("master.cruise_s", c.master.cruise_s),
-        ("master.start_delay_s", c.master.start_delay_s),
-        ("passivity_1dof.kv", c.passivity_1dof.kv),
-        ("passivity_1dof.pulse_s", c.passivity_1dof.pulse_s),
-    ] {
-        non_negative(field, v)?;
-    }
-    for (field, v) in [
-        ("actuator.torque_limit", c.actuator.torque_limit),
-        ("control.period_s", c.control.period_s),
-        ("control.point_mass_kg", c.control.point_mass_kg),
-        ("master.ramp_s", c.master.ramp_s),
-        ("telerobotic.duration_s", c.telerobotic.duration_s),
-        ("push.duration_s", c.push.duration_s),
-        ("push.travel_m", c.push.travel_m),
-        ("passivity_1dof.mass", c.passivity_1dof.mass),
-        ("passivity_1dof.stiffness", c.passivity_1dof.stiffness),
-        ("passivity_1dof.duration_s", c.passivity_1dof.duration_s),
-    ] {
-        positive(field, v)?;
-    }
-    finite("control.matched_eps", &[c.control.matched_eps])?;
-    finite("wall.point", &c.wall.point)?;
-    finite("push.force", &c.push.force)?;
-    finite("passivity_1dof.pulse_n", &[c.passivity_1dof.pulse_n])?;
-    unit("wall.normal", c.wall.normal)?;
-    unit("master.direction", c.master.direction)?;
-    if c.control.period_s > 0.1 {
-        return Err(invalid(
-            "control.period_s",
-            c.control.period_s,
-            "must be at most 0.1 s",
-        ));
-    }
-    if c.sim.substeps == 0 || c.sim.substeps > 1000 {
-        return Err(invalid(
-            "sim.substeps",
-            c.sim.substeps,
-            "must be between 1 and 1000",
-        ));
-    }
-    for (field, v) in [
-        ("sensor.latency_samples", c.sensor.latency_samples),
-        (
-            "passivity_1dof.latency_samples",
-            c.passivity_1dof.latency_samples,
-        ),
-    ] {
-        if v > MAX_LATENCY_SAMPLES {
-            return Err(invalid(
-                field,
-                v,
-                &format!("must be at most {MAX_LATENCY_SAMPLES}"),
-            ));
-        }
-    }
-
-    let s = &c.servo;
-    for (field, v) in [
-        ("servo.command_stale_ms", s.command_stale_ms),
-        ("servo.command_ramp_ms", s.command_ramp_ms),
-        ("servo.heartbeat_timeout_ms", s.heartbeat_timeout_ms),
-        ("servo.max_command_force_n", s.max_command_force_n),
-        ("servo.force_limit_n", s.force_limit_n),
-        ("servo.joint_speed_limit_rad_s", s.joint_speed_limit_rad_s),
-    ] {
-        positive(field, v)?;
-    }
-    non_negative("servo.safe_stop_damping", s.safe_stop_damping)?;
-    non_negative("servo.sensor_stale_ms", s.sensor_stale_ms)?;
-    non_negative("servo.safe_stop_ms", s.safe_stop_ms)?;
-    finite("servo.standalone_fd", &s.standalone_fd)?;
-    let mut last_t = f64::NEG_INFINITY;
-    for (i, step) in s.standalone_fd_script.iter().enumerate() {
-        let field = format!("servo.standalone_fd_script[{i}]");
-        finite(&field, step)?;
-        if step[0] < last_t {
-            return Err(invalid(
-                &field,
-                format!("{step:?}"),
-                "steps must be in time order",
-            ));
-        }
-        last_t = step[0];
-    }
-    if !(1..=99).contains(&c.rt.priority) {
-        return Err(invalid("rt.priority", c.rt.priority, "must be 1..=99"));
-    }
-    for (field, v) in [
-        ("rt.cpu", c.rt.cpu),
-        ("rt.housekeeping_cpu", c.rt.housekeeping_cpu),
-    ] {
-        if v < -1 {
-            return Err(invalid(field, v, "must be a CPU number, or -1 for any"));
-        }
-    }
+    arm(&c.arm)?;
+    plant(c)?;
+    control(c)?;
+    experiments(c)?;
+    servo(c)?;
+    rt(&c.rt)?;
     crate::system::validate(&c.supervisor, &c.run)?;
-    // Over CAN a missing sensor TPDO holds the last reading; that is the
-    // missed-TPDO check's to catch, so a frozen reading must outlast it.
-    let tpdo_window_ms = f64::from(c.can.missed_tpdo_limit) * c.control.period_s * 1e3;
-    if c.servo.backend == crate::Backend::Can
-        && s.sensor_stale_ms > 0.0
-        && s.sensor_stale_ms <= tpdo_window_ms
-    {
-        return Err(invalid(
-            "servo.sensor_stale_ms",
-            s.sensor_stale_ms,
-            &format!(
-                "must exceed can.missed_tpdo_limit × control.period_s = {tpdo_window_ms} ms over CAN (or be 0 to turn the check off)"
-            ),
-        ));
-    }
     crate::faults::validate(&c.faults)?;
     crate::logger::validate(&c.logger)?;
     crate::logger::validate_live(&c.live)?;
     crate::can::validate(c)?;
-    for (field, v) in [
-        ("master.sine_amplitude_m", c.master.sine_amplitude_m),
-        ("master.sine_hz", c.master.sine_hz),
-    ] {
-        non_negative(field, v)?;
-    }
-    positive("master.servo_lost_ms", c.master.servo_lost_ms)?;
-    let p = &c.master.profile;
-    if !(p == "paper"
-        || p == "hold"
-        || p == "sine"
-        || p.strip_prefix("csv:").is_some_and(|f| !f.is_empty()))
-    {
-        return Err(invalid(
-            "master.profile",
-            format!("{p:?}"),
-            "must be paper, hold, sine or csv:FILE",
-        ));
-    }
-    let d = &c.ipc.domain;
-    if d.is_empty()
-        || d.len() > 24
-        || !d
-            .bytes()
-            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
-    {
-        return Err(invalid(
-            "ipc.domain",
-            format!("{d:?}"),
-            "use 1 to 24 letters, digits, '_' or '-' (it names the iceoryx2 files)",
-        ));
-    }
-
-    let arm = a.arm();
-    for (field, start) in [
-        ("telerobotic.start", c.telerobotic.start),
-        ("push.start", c.push.start),
-    ] {
-        finite(field, &start)?;
-        arm.inverse_kinematics(&Vector2::from(start), a.elbow_up)
-            .map_err(|e| {
-                invalid(
-                    field,
-                    format!("{start:?}"),
-                    &format!("impossible start pose: {e}"),
-                )
-            })?;
-    }
+    ipc(&c.ipc)?;
+    start_poses(c)?;
     if !allow_nonpassive {
+        let arm = c.arm.arm();
         check_passive(
             "control.matched_eps",
             &arm,
@@ -269,6 +42,236 @@ pub(crate) fn validate(c: &Config, allow_nonpassive: bool) -> Result<(), ConfigE
             },
             c,
         )?;
+    }
+    Ok(())
+}
+
+/// A bench arm: links of 1 cm to 5 m, 1 g to a tonne, centres of mass
+/// between the joint and the tip.
+fn arm(a: &crate::ArmConfig) -> Result<(), ConfigError> {
+    range("arm.l1", a.l1, 0.01, 5.0, "m")?;
+    range("arm.l2", a.l2, 0.01, 5.0, "m")?;
+    range("arm.m1", a.m1, 0.001, 1000.0, "kg")?;
+    range("arm.m2", a.m2, 0.001, 1000.0, "kg")?;
+    range("arm.m_elbow", a.m_elbow, 0.0, 1000.0, "kg")?;
+    range_why("arm.lc1", a.lc1, 0.0, a.l1, "m", "between joint 1 and the elbow, arm.l1")?;
+    range_why("arm.lc2", a.lc2, 0.0, a.l2, "m", "between the elbow and the tip, arm.l2")?;
+    range("arm.i1", a.i1, 0.0, 100.0, "kg m²")?;
+    range("arm.i2", a.i2, 0.0, 100.0, "kg m²")?;
+    range("arm.gear_ratio", a.gear_ratio, 1.0, 10_000.0, "")?;
+    range("arm.rotor_inertia", a.rotor_inertia, 0.0, 0.1, "kg m²")?;
+    Ok(())
+}
+
+/// Friction, actuators, the wall, the sensor, the simulator.
+fn plant(c: &Config) -> Result<(), ConfigError> {
+    range("friction.viscous", c.friction.viscous, 0.0, 100.0, "N m s/rad")?;
+    range("friction.coulomb", c.friction.coulomb, 0.0, 100.0, "N m")?;
+    // A load coefficient of 1 is a gear that locks under any torque.
+    range("friction.load_coefficient", c.friction.load_coefficient, 0.0, 0.99, "")?;
+    range("actuator.torque_limit", c.actuator.torque_limit, 0.001, 1000.0, "N m")?;
+    let w = &c.wall;
+    each("wall.point", &w.point, -MAX_POSITION_M, MAX_POSITION_M, "m")?;
+    unit_vector("wall.normal", w.normal)?;
+    // 1e7 N/m is a steel contact; stiffer needs a finer step than the
+    // simulator's substeps give.
+    range("wall.stiffness", w.stiffness, 0.0, 1e7, "N/m")?;
+    range("wall.damping", w.damping, 0.0, 1e5, "N s/m")?;
+    range("sensor.noise_std", c.sensor.noise_std, 0.0, 100.0, "N")?;
+    int(
+        "sensor.latency_samples",
+        c.sensor.latency_samples,
+        0,
+        MAX_LATENCY_SAMPLES as i64,
+        "samples",
+    )?;
+    int("sim.substeps", c.sim.substeps, 1, 1000, "")?;
+    Ok(())
+}
+
+fn control(c: &Config) -> Result<(), ConfigError> {
+    let k = &c.control;
+    // 10 kHz to 10 Hz: the servo's loop and the drives' SYNC.
+    range("control.period_s", k.period_s, 1e-4, 0.1, "s")?;
+    range("control.kv", k.kv, 0.0, 1e4, "N m s/rad")?;
+    // Mr = (1 + ε) M must stay a mass; negative ε is caught by the passivity check.
+    range("control.matched_eps", k.matched_eps, -0.99, 100.0, "")?;
+    range("control.point_mass_kg", k.point_mass_kg, 0.001, 1000.0, "kg")?;
+    range("control.p1_kp", k.p1_kp, 0.0, 100.0, "")?;
+    range("control.p2_kp", k.p2_kp, 0.0, 100.0, "")?;
+    range("teleop.kp", c.teleop.kp, 0.0, 1e5, "N/m")?;
+    range("teleop.kd", c.teleop.kd, 0.0, 1e4, "N s/m")?;
+    let m = &c.master;
+    unit_vector("master.direction", m.direction)?;
+    range("master.speed", m.speed, 0.0, 10.0, "m/s")?;
+    range("master.ramp_s", m.ramp_s, 0.001, 600.0, "s")?;
+    range("master.cruise_s", m.cruise_s, 0.0, 3600.0, "s")?;
+    range("master.start_delay_s", m.start_delay_s, 0.0, 3600.0, "s")?;
+    range("master.sine_amplitude_m", m.sine_amplitude_m, 0.0, MAX_POSITION_M, "m")?;
+    range("master.sine_hz", m.sine_hz, 0.0, 100.0, "Hz")?;
+    range("master.servo_lost_ms", m.servo_lost_ms, 1.0, MAX_TIMEOUT_MS, "ms")?;
+    let p = &m.profile;
+    let csv_ok = p
+        .strip_prefix("csv:")
+        .is_some_and(|f| path_text("master.profile", f).is_ok());
+    if !(p == "paper" || p == "hold" || p == "sine" || csv_ok) {
+        let shown: String = p.chars().take(60).collect();
+        return Err(ConfigError::invalid(
+            "master.profile",
+            format!("{shown:?}"),
+            &format!("must be paper, hold, sine or csv:FILE (a path of at most {MAX_PATH_BYTES} bytes)"),
+        ));
+    }
+    Ok(())
+}
+
+/// An experiment's duration: at least a tick, and at most what its
+/// in-memory trace holds comfortably (see [`MAX_EXPERIMENT_S`]).
+fn experiment_duration(field: &str, v: f64, period_s: f64) -> Result<(), ConfigError> {
+    let max = MAX_EXPERIMENT_S.min(MAX_EXPERIMENT_TICKS * period_s);
+    range_why(
+        field,
+        v,
+        period_s.max(0.01),
+        max,
+        "s",
+        &format!(
+            "an experiment keeps every tick in memory: at most {} s and {} ticks of control.period_s",
+            num(MAX_EXPERIMENT_S),
+            num(MAX_EXPERIMENT_TICKS)
+        ),
+    )
+}
+
+fn experiments(c: &Config) -> Result<(), ConfigError> {
+    let period = c.control.period_s;
+    experiment_duration("telerobotic.duration_s", c.telerobotic.duration_s, period)?;
+    experiment_duration("push.duration_s", c.push.duration_s, period)?;
+    each("push.force", &c.push.force, -1000.0, 1000.0, "N")?;
+    range("push.travel_m", c.push.travel_m, 0.001, MAX_POSITION_M, "m")?;
+    let p = &c.passivity_1dof;
+    range("passivity_1dof.mass", p.mass, 0.001, 1000.0, "kg")?;
+    range("passivity_1dof.stiffness", p.stiffness, 1.0, 1e7, "N/m")?;
+    range("passivity_1dof.kv", p.kv, 0.0, 1e4, "N s/m")?;
+    range("passivity_1dof.pulse_n", p.pulse_n, -1000.0, 1000.0, "N")?;
+    experiment_duration("passivity_1dof.duration_s", p.duration_s, period)?;
+    range_why(
+        "passivity_1dof.pulse_s",
+        p.pulse_s,
+        0.0,
+        p.duration_s,
+        "s",
+        "within passivity_1dof.duration_s",
+    )?;
+    int(
+        "passivity_1dof.latency_samples",
+        p.latency_samples,
+        0,
+        MAX_LATENCY_SAMPLES as i64,
+        "samples",
+    )?;
+    Ok(())
+}
+
+fn servo(c: &Config) -> Result<(), ConfigError> {
+    let s = &c.servo;
+    for (field, v) in [
+        ("servo.command_stale_ms", s.command_stale_ms),
+        ("servo.command_ramp_ms", s.command_ramp_ms),
+        ("servo.heartbeat_timeout_ms", s.heartbeat_timeout_ms),
+    ] {
+        range(field, v, 1.0, MAX_TIMEOUT_MS, "ms")?;
+    }
+    range("servo.max_command_force_n", s.max_command_force_n, 0.01, MAX_FORCE_N, "N")?;
+    range("servo.force_limit_n", s.force_limit_n, 0.01, MAX_FORCE_N, "N")?;
+    range(
+        "servo.joint_speed_limit_rad_s",
+        s.joint_speed_limit_rad_s,
+        0.01,
+        100.0,
+        "rad/s",
+    )?;
+    range("servo.sensor_stale_ms", s.sensor_stale_ms, 0.0, MAX_TIMEOUT_MS, "ms")?;
+    range("servo.safe_stop_damping", s.safe_stop_damping, 0.0, 1000.0, "N m s/rad")?;
+    range("servo.safe_stop_ms", s.safe_stop_ms, 0.0, MAX_TIMEOUT_MS, "ms")?;
+    each("servo.standalone_fd", &s.standalone_fd, -MAX_FORCE_N, MAX_FORCE_N, "N")?;
+    // A script is read at start-up; ten thousand steps is hours of steps.
+    int(
+        "servo.standalone_fd_script",
+        s.standalone_fd_script.len(),
+        0,
+        10_000,
+        "steps",
+    )?;
+    let mut last_t = 0.0;
+    for (i, step) in s.standalone_fd_script.iter().enumerate() {
+        let field = format!("servo.standalone_fd_script[{i}]");
+        range(&field, step[0], last_t, MAX_RUN_S, "s (t_s, in time order)")?;
+        each(&field, &step[1..], -MAX_FORCE_N, MAX_FORCE_N, "N")?;
+        last_t = step[0];
+    }
+    // Over CAN a missing sensor TPDO holds the last reading; that is the
+    // missed-TPDO check's to catch, so a frozen reading must outlast it.
+    let tpdo_window_ms = f64::from(c.can.missed_tpdo_limit) * c.control.period_s * 1e3;
+    if s.backend == crate::Backend::Can && s.sensor_stale_ms > 0.0 && s.sensor_stale_ms <= tpdo_window_ms {
+        return Err(ConfigError::invalid(
+            "servo.sensor_stale_ms",
+            num(s.sensor_stale_ms),
+            &format!(
+                "must exceed can.missed_tpdo_limit × control.period_s = {} ms over CAN (or be 0 to turn the check off)",
+                num(tpdo_window_ms)
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// The real-time thread's set-up.
+fn rt(r: &crate::RtConfig) -> Result<(), ConfigError> {
+    int("rt.priority", r.priority, 1, 99, "(SCHED_FIFO)")?;
+    cpu("rt.cpu", r.cpu)?;
+    cpu("rt.housekeeping_cpu", r.housekeeping_cpu)?;
+    // The stack is touched below the current frame of a thread with a 4 MiB
+    // stack (the servo's and the baseline's RT threads): half of it at most.
+    int("rt.prefault_stack_kib", r.prefault_stack_kib, 0, 2048, "KiB")?;
+    // Locked for the process's life with mlockall: the servo needs a few MiB.
+    int("rt.prefault_heap_kib", r.prefault_heap_kib, 0, 262_144, "KiB (256 MiB)")?;
+    Ok(())
+}
+
+fn ipc(i: &crate::IpcConfig) -> Result<(), ConfigError> {
+    let d = &i.domain;
+    if d.is_empty()
+        || d.len() > 24
+        || !d
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
+    {
+        let shown: String = d.chars().take(40).collect();
+        return Err(ConfigError::invalid(
+            "ipc.domain",
+            format!("{shown:?}"),
+            "use 1 to 24 letters, digits, '_' or '-' (it names the iceoryx2 files)",
+        ));
+    }
+    Ok(())
+}
+
+fn start_poses(c: &Config) -> Result<(), ConfigError> {
+    let arm = c.arm.arm();
+    for (field, start) in [
+        ("telerobotic.start", c.telerobotic.start),
+        ("push.start", c.push.start),
+    ] {
+        each(field, &start, -MAX_POSITION_M, MAX_POSITION_M, "m")?;
+        arm.inverse_kinematics(&Vector2::from(start), c.arm.elbow_up)
+            .map_err(|e| {
+                ConfigError::invalid(
+                    field,
+                    format!("{start:?}"),
+                    &format!("impossible start pose: {e}"),
+                )
+            })?;
     }
     Ok(())
 }

@@ -25,40 +25,44 @@ pub trait ArmDynamics<const N: usize, const D: usize> {
 }
 
 /// Physical parameters of a two-link planar arm in a horizontal plane.
+///
+/// This is also the `[arm]` section of the configuration (with the `serde`
+/// feature), so the parameters are defined once; their values live in the
+/// configuration's defaults (`config/sim.toml`), not here.
 #[derive(Debug, Clone, Copy, PartialEq)]
+#[cfg_attr(
+    feature = "serde",
+    derive(serde::Serialize, serde::Deserialize),
+    serde(deny_unknown_fields)
+)]
 pub struct PlanarArmParams {
+    /// Link lengths (m).
     pub l1: f64,
     pub l2: f64,
-    /// Link 1 mass, centre-of-mass distance and inertia about its centre.
+    /// Link 1 mass (kg), centre-of-mass distance from joint 1 (m) and inertia
+    /// about its centre (kg m²).
     pub m1: f64,
     pub lc1: f64,
     pub i1: f64,
-    /// Point mass at the elbow (the elbow actuator).
+    /// Point mass at the elbow (the elbow actuator), kg.
     pub m_elbow: f64,
     /// Link 2 (including sensor and tip) mass, centre-of-mass distance, inertia.
     pub m2: f64,
     pub lc2: f64,
     pub i2: f64,
-    /// Motor-side inertia and gear ratio: N² Jm adds to each joint's diagonal.
+    /// Motor-side inertia (kg m²) and gear ratio: N² Jm adds to each joint's diagonal.
     pub gear_ratio: f64,
     pub rotor_inertia: f64,
+    /// The inverse-kinematics branch the arm works on (q2 > 0, see
+    /// [`PlanarArm2::inverse_kinematics`]): where start poses are solved.
+    pub elbow_up: bool,
 }
 
 impl PlanarArmParams {
-    /// The arm of PLANT.md.
-    pub const PAPER: PlanarArmParams = PlanarArmParams {
-        l1: 0.35,
-        l2: 0.35,
-        m1: 1.0,
-        lc1: 0.175,
-        i1: 0.010208,
-        m_elbow: 0.7,
-        m2: 0.85,
-        lc2: 0.2265,
-        i2: 0.01153,
-        gear_ratio: 113.0,
-        rotor_inertia: 1.0e-5,
-    };
+    /// The dynamics of these parameters.
+    pub fn arm(&self) -> PlanarArm2 {
+        PlanarArm2::from_params(self)
+    }
 }
 
 /// Two-link planar arm; q1 from +x, q2 relative to link 1.
@@ -256,17 +260,37 @@ impl ArmDynamics<2, 2> for PlanarArm2 {
 mod tests {
     use super::*;
 
+    /// An arm of round numbers (the project's arm is the configuration's
+    /// default, which `mbfc-config` tests against PLANT.md).
+    fn params() -> PlanarArmParams {
+        PlanarArmParams {
+            l1: 0.4,
+            l2: 0.3,
+            m1: 1.0,
+            lc1: 0.2,
+            i1: 0.01,
+            m_elbow: 0.5,
+            m2: 1.0,
+            lc2: 0.15,
+            i2: 0.01,
+            gear_ratio: 100.0,
+            rotor_inertia: 1e-5,
+            elbow_up: true,
+        }
+    }
+
     fn arm() -> PlanarArm2 {
-        PlanarArm2::from_params(&PlanarArmParams::PAPER)
+        params().arm()
     }
 
     #[test]
-    fn derived_constants_match_plant_md() {
+    fn derived_constants_follow_the_parameters() {
         let a = arm();
-        assert!((a.a1 - 0.28585).abs() < 5e-5, "a1 = {}", a.a1);
-        assert!((a.a2 - 0.06738).abs() < 5e-5, "a2 = {}", a.a2);
-        assert!((a.a3 - 0.05514).abs() < 5e-5, "a3 = {}", a.a3);
-        assert!((a.jr - 0.12769).abs() < 1e-9);
+        // a1 = i1 + m1 lc1² + m_elbow l1² + i2 + m2 (l1² + lc2²)
+        assert!((a.a1 - (0.01 + 0.04 + 0.08 + 0.01 + 0.1825)).abs() < 1e-12);
+        assert!((a.a2 - 0.06).abs() < 1e-12, "a2 = m2 l1 lc2");
+        assert!((a.a3 - 0.0325).abs() < 1e-12, "a3 = i2 + m2 lc2²");
+        assert!((a.jr - 0.1).abs() < 1e-12, "jr = N² Jm");
     }
 
     #[test]
@@ -278,6 +302,7 @@ mod tests {
             (0.015, 0.40),
             (-0.2, 0.3),
             (0.5, -0.1),
+            (0.65, 0.1),
         ] {
             for elbow_up in [true, false] {
                 let target = Vector2::new(x, y);

@@ -137,11 +137,10 @@ impl RobotIo<2, 2> for SimRobotIo {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use mbfc_control::{PlanarArm2, PlanarArmParams};
     use mbfc_sim::{ArmPlantParams, FrictionParams, SensorParams};
 
     fn plant() -> ArmPlant {
-        let arm = PlanarArm2::from_params(&PlanarArmParams::PAPER);
+        let arm = mbfc_config::Config::default().arm.arm();
         let q0 = arm
             .inverse_kinematics(&Vector2::new(0.25, 0.4), true)
             .unwrap();

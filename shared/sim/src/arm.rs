@@ -312,11 +312,11 @@ fn friction_impulse(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use mbfc_control::PlanarArmParams;
+    use mbfc_config::Config;
 
     fn params(friction: FrictionParams) -> ArmPlantParams {
         ArmPlantParams {
-            arm: PlanarArm2::from_params(&PlanarArmParams::PAPER),
+            arm: Config::default().arm.arm(),
             friction,
             torque_limit: 30.0,
             wall: None,
