@@ -1,7 +1,7 @@
 //! Command-line grammar.
 
 use clap::{Args, Parser, Subcommand, ValueEnum};
-pub use mbfc_config::cli::ConfigArgs;
+pub use mbfc_config::cli::{ConfigArgs, DurationArg};
 use std::path::PathBuf;
 
 #[derive(Debug, Parser)]
@@ -48,6 +48,17 @@ pub enum Command {
     /// The CAN bus load the configured axes and force sensor need, per frame type, and whether it fits.
     #[command(name = "can-load")]
     CanLoad(mbfc_drive_sim::CanLoadArgs),
+    /// The effective configuration: its layers, each value and where it came from.
+    #[command(subcommand)]
+    Config(ConfigCommand),
+}
+
+#[derive(Debug, Subcommand)]
+pub enum ConfigCommand {
+    /// Print the effective configuration, each value with the file and line (or --set) it came from.
+    Show(ConfigArgs),
+    /// Load and validate the configuration: exit 0, or 2 with the reason.
+    Check(ConfigArgs),
 }
 
 #[derive(Debug, Clone, Args)]
@@ -56,7 +67,7 @@ pub struct RunArgs {
     pub config: ConfigArgs,
     /// How long to run once enabled (default: telerobotic.duration_s).
     #[arg(long, value_name = "SECONDS")]
-    pub duration: Option<f64>,
+    pub duration: Option<DurationArg>,
     /// The run folder (default: run.out_dir/<timestamp>).
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
@@ -109,7 +120,7 @@ pub struct ServoArgs {
     pub config: ConfigArgs,
     /// Stop after this many seconds (default: until SIGINT/SIGTERM).
     #[arg(long, value_name = "SECONDS")]
-    pub duration: Option<f64>,
+    pub duration: Option<DurationArg>,
     /// Write the timing figures as JSON when the servo stops.
     #[arg(long, value_name = "FILE")]
     pub timing_json: Option<PathBuf>,
@@ -132,8 +143,8 @@ pub enum BenchCommand {
 pub struct BaselineArgs {
     #[command(flatten)]
     pub config: ConfigArgs,
-    #[arg(long, value_name = "SECONDS", default_value_t = 10.0)]
-    pub duration: f64,
+    #[arg(long, value_name = "SECONDS", default_value = "10")]
+    pub duration: DurationArg,
     /// Print the timing JSON on stdout.
     #[arg(long)]
     pub json: bool,
@@ -156,7 +167,7 @@ pub struct EchoArgs {
     pub count: Option<u64>,
     /// Stop after this many seconds.
     #[arg(long, value_name = "SECONDS")]
-    pub duration: Option<f64>,
+    pub duration: Option<DurationArg>,
     /// Print nothing per message; at the end print one JSON object with counts and sequence gaps.
     #[arg(long)]
     pub summary: bool,

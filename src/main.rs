@@ -37,5 +37,7 @@ fn main() -> ExitCode {
         cli::Command::Report(args) => mbfc_report::run(args),
         cli::Command::DriveSim(args) => mbfc_drive_sim::command(args),
         cli::Command::CanLoad(args) => mbfc_drive_sim::can_load_command(args),
+        cli::Command::Config(cli::ConfigCommand::Show(args)) => mbfc_config::cli::show(&args),
+        cli::Command::Config(cli::ConfigCommand::Check(args)) => mbfc_config::cli::check(&args),
     }
 }

@@ -12,7 +12,7 @@ pub fn servo(args: ServoArgs) -> ExitCode {
         Err(code) => return code,
     };
     let options = ServoOptions {
-        duration_s: args.duration,
+        duration_s: args.duration.map(|d| d.secs()),
         timing_json: args.timing_json.clone(),
         standalone: args.standalone,
         can_trace: args.can_trace.clone(),
@@ -35,7 +35,7 @@ pub fn loop_baseline(args: BaselineArgs) -> ExitCode {
         Err(code) => return code,
     };
     let stop = mbfc_servo::stop_flag_on_signals();
-    match mbfc_servo::baseline::run(&config, args.duration, stop) {
+    match mbfc_servo::baseline::run(&config, args.duration.secs(), stop) {
         Ok(json) => {
             if args.json {
                 println!("{}", json.to_json());

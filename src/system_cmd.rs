@@ -42,7 +42,7 @@ pub fn run(args: RunArgs) -> ExitCode {
     }
     let opts = RunOptions {
         exe,
-        duration_s: args.duration,
+        duration: args.duration,
         out: args.out,
         tui: args.tui,
         live: args.live,

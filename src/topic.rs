@@ -103,7 +103,7 @@ where
         }
         if args
             .duration
-            .is_some_and(|d| start.elapsed().as_secs_f64() >= d)
+            .is_some_and(|d| start.elapsed() >= d.duration())
         {
             break;
         }

@@ -167,15 +167,81 @@ fn every_command_that_loads_config_refuses_the_same_way() {
 }
 
 #[test]
-fn the_default_config_file_loads_and_matches_the_built_in_defaults() {
-    let file = mbfc_config::Loader::new()
-        .file(common::workspace_root().join("config/sim.toml"))
-        .load()
-        .expect("config/sim.toml loads");
-    assert_eq!(
-        file,
-        mbfc_config::Config::default(),
-        "config/sim.toml and the code's defaults disagree"
+fn values_found_by_fuzzing_are_refused_naming_the_field() {
+    // Each of these passed validation once and then panicked, aborted on an
+    // allocation, ran for ever or was silently accepted.
+    for (set, field) in [
+        ("telerobotic.duration_s=1e20", "telerobotic.duration_s"),
+        ("telerobotic.duration_s=1e308", "telerobotic.duration_s"),
+        ("telerobotic.duration_s=1e7", "telerobotic.duration_s"),
+        ("telerobotic.duration_s=1e12", "telerobotic.duration_s"),
+        ("passivity_1dof.duration_s=1e12", "passivity_1dof.duration_s"),
+        ("run.startup_timeout_s=1e308", "run.startup_timeout_s"),
+        ("supervisor.servo_lost_fault_ms=1e-320", "supervisor.servo_lost_fault_ms"),
+        ("arm.m2=1e-320", "arm.m2"),
+        ("teleop.kp=1e308", "teleop.kp"),
+        ("wall.stiffness=1e308", "wall.stiffness"),
+        ("wall.point=[1e308, 1e308]", "wall.point"),
+        ("rt.prefault_heap_kib=1000000000000", "rt.prefault_heap_kib"),
+        ("rt.prefault_stack_kib=100000", "rt.prefault_stack_kib"),
+    ] {
+        let value = set.split_once('=').unwrap().1;
+        let shown = value.replace(' ', "");
+        let args = with(&["--set", set]);
+        let args: Vec<&str> = args.iter().map(String::as_str).collect();
+        let out = run_mbfc(&args);
+        let err = String::from_utf8_lossy(&out.stderr);
+        assert_eq!(out.status.code(), Some(2), "{set}: {err}");
+        assert!(err.contains(&format!("`{field}`")), "{set}: {err}");
+        assert!(err.contains("must be in ["), "{set}: the range is named: {err}");
+        assert!(
+            err.replace(' ', "").contains(&shown),
+            "{set}: the value is named: {err}"
+        );
+    }
+    // The same through `mbfc run`, which would start processes.
+    refused(
+        &["run", "--set", "run.startup_timeout_s=1e308"],
+        &["run.startup_timeout_s", "[0.1, 600] s"],
+    );
+}
+
+#[test]
+fn every_duration_argument_is_bounded() {
+    for args in [
+        &["run", "--duration", "1e308"][..],
+        &["servo", "--duration", "1e308"],
+        &["servo", "--duration", "nan"],
+        &["bench", "loop-baseline", "--duration", "-1"],
+        &["topic", "echo", "/servo/state", "--duration", "inf"],
+        &["logger", "--out", "x.mcap", "--duration", "1e308"],
+        &["drive-sim", "--duration", "0"],
+    ] {
+        refused(args, &["--duration", "604800 s"]);
+    }
+}
+
+#[test]
+fn a_remote_can_endpoint_needs_allow_remote() {
+    run_refused(
+        &["--set", "can.udp_drive_sim=\"192.168.0.7:29811\""],
+        &["can.udp_drive_sim", "can.allow_remote"],
+    );
+    let out = run_mbfc(
+        &with(&[
+            "--set",
+            "can.udp_drive_sim=\"192.168.0.7:29811\"",
+            "--set",
+            "can.allow_remote=true",
+        ])
+        .iter()
+        .map(String::as_str)
+        .collect::<Vec<_>>(),
+    );
+    assert!(
+        out.status.success(),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
     );
 }
 

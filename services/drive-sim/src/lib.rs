@@ -45,7 +45,7 @@ pub struct DriveSimArgs {
     pub config: ConfigArgs,
     /// Stop after this many seconds (default: until SIGINT/SIGTERM).
     #[arg(long, value_name = "SECONDS")]
-    pub duration: Option<f64>,
+    pub duration: Option<mbfc_config::cli::DurationArg>,
 }
 
 /// `mbfc can-load`.
@@ -80,7 +80,7 @@ pub fn command(args: DriveSimArgs) -> ExitCode {
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         let _ = signal_hook::flag::register(sig, stop.clone());
     }
-    match run(&config, args.duration, &stop) {
+    match run(&config, args.duration.map(|d| d.secs()), &stop) {
         Ok(s) => {
             eprintln!(
                 "mbfc drive-sim: {} SYNCs, {} frames received, {} sent, {} TPDOs discarded \

@@ -25,7 +25,7 @@ pub mod sink;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use mbfc_config::Config;
-use mbfc_config::cli::{ConfigArgs, EXIT_BAD_INPUT, load_config};
+use mbfc_config::cli::{ConfigArgs, load_config};
 pub use mbfc_logformat::GAPS_TOPIC;
 use mbfc_logformat::GapEvent;
 use mbfc_protocol::Sequenced;
@@ -54,7 +54,7 @@ pub struct LoggerArgs {
     pub out: PathBuf,
     /// Stop after this many seconds (default: until SIGINT/SIGTERM).
     #[arg(long, value_name = "SECONDS")]
-    pub duration: Option<f64>,
+    pub duration: Option<mbfc_config::cli::DurationArg>,
     /// Also serve the live view to Foxglove (WebSocket on live.address, 127.0.0.1:8765 by default).
     #[arg(long)]
     pub live: bool,
@@ -212,10 +212,6 @@ pub fn run(args: LoggerArgs) -> ExitCode {
         Ok(c) => c,
         Err(code) => return code,
     };
-    if args.duration.is_some_and(|d| !(d.is_finite() && d > 0.0)) {
-        eprintln!("mbfc logger: --duration must be a positive number of seconds");
-        return ExitCode::from(EXIT_BAD_INPUT);
-    }
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         if let Err(e) = signal_hook::flag::register(sig, stop.clone()) {
@@ -227,7 +223,8 @@ pub fn run(args: LoggerArgs) -> ExitCode {
         live: args.live,
         process_logs: args.process_logs.clone(),
     };
-    match run_logger(&config, &args.out, args.duration, &stop, &opts) {
+    let duration_s = args.duration.map(|d| d.secs());
+    match run_logger(&config, &args.out, duration_s, &stop, &opts) {
         Ok(summary) => {
             let state = summary.topics.first();
             eprintln!(

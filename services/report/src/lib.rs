@@ -37,15 +37,16 @@ pub struct ReportArgs {
 /// passivity check is off: a report runs nothing.
 fn report_config(args: &ConfigArgs, run_dir: &Path) -> Result<(Config, String), String> {
     let run_config = run_dir.join("config.toml");
-    let (file, source) = match &args.config {
-        Some(f) => (Some(f.clone()), f.display().to_string()),
-        None if run_config.is_file() => {
-            (Some(run_config.clone()), run_config.display().to_string())
-        }
-        None => (None, "defaults".to_string()),
+    let (files, source) = if !args.config.is_empty() {
+        let names: Vec<String> = args.config.iter().map(|f| f.display().to_string()).collect();
+        (args.config.clone(), names.join(" + "))
+    } else if run_config.is_file() {
+        (vec![run_config.clone()], run_config.display().to_string())
+    } else {
+        (Vec::new(), "defaults".to_string())
     };
     Loader::new()
-        .file_opt(file.as_ref())
+        .files(&files)
         .overrides(args.set.iter().cloned())
         .allow_nonpassive(true)
         .load()

@@ -20,7 +20,7 @@ pub struct RunOptions {
     /// The `mbfc` binary whose subcommands are the processes.
     pub exe: PathBuf,
     /// How long to run once enabled (default: telerobotic.duration_s).
-    pub duration_s: Option<f64>,
+    pub duration: Option<mbfc_config::cli::DurationArg>,
     /// The run folder (default: run.out_dir/<timestamp>).
     pub out: Option<PathBuf>,
     /// Run the supervisor's dashboard in the terminal.
@@ -101,12 +101,10 @@ pub fn run(
     interrupted: &AtomicBool,
 ) -> Result<RunOutcome, SystemError> {
     let started = Instant::now();
-    let duration = args.duration_s.unwrap_or(config.telerobotic.duration_s);
-    if !(duration.is_finite() && duration > 0.0) {
-        return Err(SystemError::BadArgument(format!(
-            "invalid --duration {duration}: must be a positive number of seconds"
-        )));
-    }
+    // Both validated at the edge: the argument by its type, the default at load.
+    let duration = args
+        .duration
+        .map_or(config.telerobotic.duration_s, |d| d.secs());
     let dir = args
         .out
         .clone()

@@ -405,3 +405,208 @@ fn record(value: &toml::Value, path: &str, index: usize, sources: &mut BTreeMap<
         }
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use crate::{ConfigError, Loader};
+    use std::path::PathBuf;
+
+    /// A fresh folder with these files in it.
+    fn folder(name: &str, files: &[(&str, &str)]) -> PathBuf {
+        let dir = std::env::temp_dir().join(format!(
+            "mbfc-config-layers-{name}-{}",
+            std::process::id()
+        ));
+        let _ = std::fs::remove_dir_all(&dir);
+        std::fs::create_dir_all(&dir).unwrap();
+        for (file, text) in files {
+            let path = dir.join(file);
+            std::fs::create_dir_all(path.parent().unwrap()).unwrap();
+            std::fs::write(path, text).unwrap();
+        }
+        dir
+    }
+
+    #[test]
+    fn a_chain_of_bases_applies_base_first_then_files_then_sets() {
+        let dir = folder(
+            "chain",
+            &[
+                ("base/a.toml", "[control]\nkv = 10.0\np1_kp = 1.5\n"),
+                (
+                    "b.toml",
+                    "extends = \"base/a.toml\"\n[control]\nkv = 20.0\n[teleop]\nkp = 90.0\n",
+                ),
+                ("c.toml", "[teleop]\nkp = 80.0\nkd = 20.0\n"),
+            ],
+        );
+        let (c, layered) = Loader::new()
+            .file(dir.join("b.toml"))
+            .file(dir.join("c.toml"))
+            .overrides(["teleop.kd=25"])
+            .load_layered()
+            .unwrap();
+        assert_eq!(c.control.kv, 20.0, "b over its base a");
+        assert_eq!(c.control.p1_kp, 1.5, "a's key b does not set");
+        assert_eq!(c.teleop.kp, 80.0, "the later --config wins");
+        assert_eq!(c.teleop.kd, 25.0, "--set after every file");
+        assert_eq!(c.control.p2_kp, 2.0, "untouched: the defaults");
+        let src = |k: &str| layered.source(k).unwrap();
+        assert!(src("control.kv").ends_with("b.toml:3"), "{}", src("control.kv"));
+        assert!(src("control.p1_kp").ends_with("a.toml:3"));
+        assert!(src("teleop.kp").ends_with("c.toml:2"));
+        assert_eq!(src("teleop.kd"), "--set teleop.kd=25");
+        assert!(src("control.p2_kp").starts_with("built-in config/sim.toml:"));
+        let shown = layered.annotate(&c);
+        let line = shown.lines().find(|l| l.starts_with("kv = ")).unwrap();
+        assert!(line.contains("kv = 20.0") && line.contains("b.toml:3"), "{line}");
+    }
+
+    #[test]
+    fn tables_merge_and_arrays_replace() {
+        let dir = folder(
+            "merge",
+            &[(
+                "a.toml",
+                "[supervisor]\npassivity_guards = [\"matched\"]\n[can.drive_sim_faults]\nemcy_s = 2.0\n",
+            )],
+        );
+        let c = Loader::new().file(dir.join("a.toml")).load().unwrap();
+        assert_eq!(
+            c.supervisor.passivity_guards,
+            vec![crate::ControllerKind::Matched]
+        );
+        assert_eq!(c.can.drive_sim_faults.emcy_s, 2.0);
+        assert_eq!(c.can.drive_sim_faults.emcy_code, 0x2310, "the rest stays");
+        assert_eq!(c.can.joint_nodes, vec![1, 2]);
+    }
+
+    #[test]
+    fn an_unknown_key_is_blamed_on_its_own_layer_with_the_line() {
+        let dir = folder(
+            "unknown",
+            &[
+                ("base.toml", "[control]\nkv = 3.0\n\nkvv = 1.0\n"),
+                ("top.toml", "extends = \"base.toml\"\n"),
+            ],
+        );
+        let e = Loader::new()
+            .file(dir.join("top.toml"))
+            .load()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("base.toml, extended by"), "{e}");
+        assert!(e.contains("top.toml"), "{e}");
+        assert!(e.contains("line 4") && e.contains("kvv"), "{e}");
+        let e = Loader::new()
+            .file(dir.join("top.toml"))
+            .overrides(["control.nosuch=1"])
+            .load();
+        assert!(
+            matches!(&e, Err(ConfigError::Extends { .. }) | Err(ConfigError::Parse { .. })),
+            "the file's error comes first: {e:?}"
+        );
+    }
+
+    #[test]
+    fn a_wrong_type_names_the_file_and_line() {
+        let dir = folder("type", &[("a.toml", "[arm]\nl1 = 0.35\nm2 = \"heavy\"\n")]);
+        let e = Loader::new()
+            .file(dir.join("a.toml"))
+            .load()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("a.toml") && e.contains("line 3"), "{e}");
+        let dir = folder("extends-type", &[("a.toml", "\nextends = 3\n")]);
+        let e = Loader::new()
+            .file(dir.join("a.toml"))
+            .load()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("`extends`") && e.contains("line 2"), "{e}");
+    }
+
+    #[test]
+    fn a_cycle_and_a_missing_base_name_the_files() {
+        let dir = folder(
+            "cycle",
+            &[
+                ("a.toml", "extends = \"b.toml\"\n"),
+                ("b.toml", "extends = \"sub/../a.toml\"\n"),
+                ("sub/keep", ""),
+                ("self.toml", "extends = \"self.toml\"\n"),
+                ("lost.toml", "extends = \"nowhere/base.toml\"\n"),
+            ],
+        );
+        let e = Loader::new().file(dir.join("a.toml")).load().unwrap_err();
+        let ConfigError::Extends { chain, reason } = &e else {
+            panic!("{e:?}")
+        };
+        assert_eq!(chain.len(), 3, "{e}");
+        assert!(chain[0].ends_with("a.toml") && chain[1].ends_with("b.toml"), "{e}");
+        assert!(reason.contains("cycle"), "{e}");
+        let e = Loader::new().file(dir.join("self.toml")).load().unwrap_err();
+        assert!(e.to_string().contains("cycle"), "{e}");
+        let e = Loader::new()
+            .file(dir.join("lost.toml"))
+            .load()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("lost.toml") && e.contains("nowhere/base.toml"), "{e}");
+        let e = Loader::new()
+            .file(dir.join("missing.toml"))
+            .load()
+            .unwrap_err();
+        assert!(matches!(e, ConfigError::Io { .. }), "{e:?}");
+    }
+
+    #[test]
+    fn a_bad_value_says_where_it_was_set() {
+        let dir = folder("origin", &[("a.toml", "[teleop]\n\nkp = 1e308\n")]);
+        let e = Loader::new()
+            .file(dir.join("a.toml"))
+            .load()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("`teleop.kp` = 1e308"), "{e}");
+        assert!(e.contains("a.toml, line 3"), "{e}");
+        let e = Loader::new()
+            .file(dir.join("a.toml"))
+            .overrides(["teleop.kp=1e9"])
+            .load()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("set in --set teleop.kp=1e9"), "{e}");
+        let e = Loader::new()
+            .overrides(["can.joint_nodes=[1, 1]"])
+            .load()
+            .unwrap_err()
+            .to_string();
+        assert!(e.contains("can.joint_nodes[1]") && e.contains("--set"), "{e}");
+    }
+
+    #[test]
+    fn overrides_are_layers_too() {
+        let e = Loader::new().overrides(["control.kvv=3"]).load().unwrap_err();
+        assert_eq!(
+            e,
+            ConfigError::UnknownKey {
+                key: "control.kvv".into()
+            }
+        );
+        let e = Loader::new().overrides(["control.kv=fast"]).load().unwrap_err();
+        assert!(
+            matches!(&e, ConfigError::BadOverride { reason, .. } if reason.contains("`control.kv`")),
+            "{e:?}"
+        );
+        let e = Loader::new().overrides(["control.kv.x=1"]).load().unwrap_err();
+        assert!(matches!(e, ConfigError::BadOverride { .. }), "{e:?}");
+        let e = Loader::new().overrides(["extends=a.toml"]).load().unwrap_err();
+        assert!(matches!(e, ConfigError::BadOverride { .. }), "{e:?}");
+        let c = Loader::new()
+            .overrides(["control.kv=3", "control.kv=4"])
+            .load()
+            .unwrap();
+        assert_eq!(c.control.kv, 4.0, "the last --set wins");
+    }
+}
