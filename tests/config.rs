@@ -51,7 +51,8 @@ fn the_can_overlays_differ_from_sim_toml_only_where_they_say() {
         let text = std::fs::read_to_string(workspace_root().join(overlay)).unwrap();
         let mut own: toml::Table = toml::from_str(&text).unwrap();
         assert_eq!(
-            own.remove("extends").and_then(|v| v.as_str().map(String::from)),
+            own.remove("extends")
+                .and_then(|v| v.as_str().map(String::from)),
             Some("sim.toml".to_string()),
             "{overlay} is an overlay of sim.toml"
         );
@@ -145,7 +146,13 @@ fn later_files_override_earlier_ones_in_every_command() {
     std::fs::write(&b, "[telerobotic]\nduration_s = 2.0\n").unwrap();
     let (a, b) = (a.to_string_lossy(), b.to_string_lossy());
     let duration = |args: &[&str]| {
-        let mut all = vec!["experiment", "telerobotic", "--controller", "matched", "--csv"];
+        let mut all = vec![
+            "experiment",
+            "telerobotic",
+            "--controller",
+            "matched",
+            "--csv",
+        ];
         let csv = dir.join("t.csv").to_string_lossy().to_string();
         all.push(&csv);
         all.extend(args);

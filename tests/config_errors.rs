@@ -175,9 +175,15 @@ fn values_found_by_fuzzing_are_refused_naming_the_field() {
         ("telerobotic.duration_s=1e308", "telerobotic.duration_s"),
         ("telerobotic.duration_s=1e7", "telerobotic.duration_s"),
         ("telerobotic.duration_s=1e12", "telerobotic.duration_s"),
-        ("passivity_1dof.duration_s=1e12", "passivity_1dof.duration_s"),
+        (
+            "passivity_1dof.duration_s=1e12",
+            "passivity_1dof.duration_s",
+        ),
         ("run.startup_timeout_s=1e308", "run.startup_timeout_s"),
-        ("supervisor.servo_lost_fault_ms=1e-320", "supervisor.servo_lost_fault_ms"),
+        (
+            "supervisor.servo_lost_fault_ms=1e-320",
+            "supervisor.servo_lost_fault_ms",
+        ),
         ("arm.m2=1e-320", "arm.m2"),
         ("teleop.kp=1e308", "teleop.kp"),
         ("wall.stiffness=1e308", "wall.stiffness"),
@@ -193,7 +199,10 @@ fn values_found_by_fuzzing_are_refused_naming_the_field() {
         let err = String::from_utf8_lossy(&out.stderr);
         assert_eq!(out.status.code(), Some(2), "{set}: {err}");
         assert!(err.contains(&format!("`{field}`")), "{set}: {err}");
-        assert!(err.contains("must be in ["), "{set}: the range is named: {err}");
+        assert!(
+            err.contains("must be in ["),
+            "{set}: the range is named: {err}"
+        );
         assert!(
             err.replace(' ', "").contains(&shown),
             "{set}: the value is named: {err}"
@@ -212,7 +221,7 @@ fn every_duration_argument_is_bounded() {
         &["run", "--duration", "1e308"][..],
         &["servo", "--duration", "1e308"],
         &["servo", "--duration", "nan"],
-        &["bench", "loop-baseline", "--duration", "-1"],
+        &["bench", "loop-baseline", "--duration=-1"],
         &["topic", "echo", "/servo/state", "--duration", "inf"],
         &["logger", "--out", "x.mcap", "--duration", "1e308"],
         &["drive-sim", "--duration", "0"],

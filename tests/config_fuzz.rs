@@ -135,8 +135,16 @@ fn nasty_same_type(rng: &mut Rng, like: &toml::Value) -> toml::Value {
             4 => "ünïcödé ✓".to_string(),
             5 => format!("csv:{}", "a/".repeat(3000)),
             6 => format!("{s}{s}"),
-            7 => (*rng.pick(&["paper", "fifo", "can", "socketcan", "matched", "hold", "sine"]))
-                .to_string(),
+            7 => (*rng.pick(&[
+                "paper",
+                "fifo",
+                "can",
+                "socketcan",
+                "matched",
+                "hold",
+                "sine",
+            ]))
+            .to_string(),
             8 => format!("csv:/nonexistent/{}.csv", rng.next()),
             _ => format!("{s}x"),
         }),
@@ -232,14 +240,15 @@ fn mutated_file(
                 t.insert(key.to_string(), junk);
             }
             _ => {
-                let ext = rng.pick(&[
-                    toml::Value::String("sim.toml".into()),
-                    toml::Value::String("missing.toml".into()),
-                    toml::Value::String("self.toml".into()),
-                    toml::Value::String(String::new()),
-                    toml::Value::Integer(3),
-                ])
-                .clone();
+                let ext = rng
+                    .pick(&[
+                        toml::Value::String("sim.toml".into()),
+                        toml::Value::String("missing.toml".into()),
+                        toml::Value::String("self.toml".into()),
+                        toml::Value::String(String::new()),
+                        toml::Value::Integer(3),
+                    ])
+                    .clone();
                 t.insert("extends".into(), ext);
             }
         }
@@ -281,14 +290,36 @@ fn mutated_set(rng: &mut Rng, index: usize, all: &[(KeyPath, toml::Value)]) -> S
     let key = match rng.below(20) {
         0 => format!("{}.nosuch", path[0]),
         1 => format!("{}.deeper", path.join(".")),
-        2 => (*rng.pick(&["", ".x", "x.", "a..b", "control", "nosuch.section", "extends"]))
-            .to_string(),
+        2 => (*rng.pick(&[
+            "",
+            ".x",
+            "x.",
+            "a..b",
+            "control",
+            "nosuch.section",
+            "extends",
+        ]))
+        .to_string(),
         _ => path.join("."),
     };
     let text = match rng.below(10) {
         0 => (*rng.pick(&[
-            "nan", "\"nan\"", "inf", "-inf", "1e308", "1e-320", "5e-324", "-0", "", "=", "[",
-            "{a=1}", "0x7fffffffffffffff", "99999999999999999999", "true", "[1e308,1e308]",
+            "nan",
+            "\"nan\"",
+            "inf",
+            "-inf",
+            "1e308",
+            "1e-320",
+            "5e-324",
+            "-0",
+            "",
+            "=",
+            "[",
+            "{a=1}",
+            "0x7fffffffffffffff",
+            "99999999999999999999",
+            "true",
+            "[1e308,1e308]",
             "\"\"",
         ]))
         .to_string(),
@@ -362,7 +393,13 @@ fn commands(valid: bool, index: usize) -> Vec<Vec<&'static str>> {
             "matched",
             "--json",
         ]);
-        v.push(vec!["experiment", "passivity-1dof", "--mass-ratio", "1.2", "--json"]);
+        v.push(vec![
+            "experiment",
+            "passivity-1dof",
+            "--mass-ratio",
+            "1.2",
+            "--json",
+        ]);
         v.push(vec![
             "experiment",
             "push",
@@ -370,7 +407,7 @@ fn commands(valid: bool, index: usize) -> Vec<Vec<&'static str>> {
             "point-mass",
             "--json",
         ]);
-    } else if index % 4 == 0 {
+    } else if index.is_multiple_of(4) {
         v.push(vec![
             "experiment",
             "telerobotic",
@@ -394,7 +431,11 @@ fn mutated_configurations_never_panic_abort_or_hang() {
         "every key gets a mutation"
     );
     // The Option keys sim.toml leaves out (the plant faults) get values too.
-    for key in ["force_spike_at_s", "force_dropout_at_s", "wall_stiffness_at_s"] {
+    for key in [
+        "force_spike_at_s",
+        "force_dropout_at_s",
+        "wall_stiffness_at_s",
+    ] {
         all.push((
             vec!["faults".to_string(), key.to_string()],
             toml::Value::Float(1.0),
@@ -427,7 +468,11 @@ fn mutated_configurations_never_panic_abort_or_hang() {
     let started = Instant::now();
     let failures = Mutex::new(Vec::<String>::new());
     // (valid, refused) per kind, commands run, slowest command.
-    let tally = Mutex::new((BTreeMap::<&str, (usize, usize)>::new(), 0usize, Duration::ZERO));
+    let tally = Mutex::new((
+        BTreeMap::<&str, (usize, usize)>::new(),
+        0usize,
+        Duration::ZERO,
+    ));
     let next = std::sync::atomic::AtomicUsize::new(0);
     let workers = std::thread::available_parallelism().map_or(2, |n| n.get()) + 1;
     std::thread::scope(|s| {
@@ -440,12 +485,7 @@ fn mutated_configurations_never_panic_abort_or_hang() {
                         let ok = matches!(out.code, Some(0) | Some(2))
                             && !out.stderr.contains("panicked");
                         (!ok).then(|| {
-                            let shown: String = case
-                                .options
-                                .join(" ")
-                                .chars()
-                                .take(200)
-                                .collect();
+                            let shown: String = case.options.join(" ").chars().take(200).collect();
                             let tail: String = out.stderr.chars().take(600).collect();
                             format!(
                                 "{}: mbfc {} {shown}: exit {:?} after {:?}\n{tail}",
@@ -518,6 +558,9 @@ fn mutated_configurations_never_panic_abort_or_hang() {
     // The generator must exercise both sides: configurations that load and
     // run, and ones that are refused.
     for (kind, (valid, refused)) in &kinds {
-        assert!(*valid >= 10 && *refused >= 10, "{kind}: {valid} valid, {refused} refused");
+        assert!(
+            *valid >= 10 && *refused >= 10,
+            "{kind}: {valid} valid, {refused} refused"
+        );
     }
 }

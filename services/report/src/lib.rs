@@ -38,7 +38,11 @@ pub struct ReportArgs {
 fn report_config(args: &ConfigArgs, run_dir: &Path) -> Result<(Config, String), String> {
     let run_config = run_dir.join("config.toml");
     let (files, source) = if !args.config.is_empty() {
-        let names: Vec<String> = args.config.iter().map(|f| f.display().to_string()).collect();
+        let names: Vec<String> = args
+            .config
+            .iter()
+            .map(|f| f.display().to_string())
+            .collect();
         (args.config.clone(), names.join(" + "))
     } else if run_config.is_file() {
         (vec![run_config.clone()], run_config.display().to_string())

@@ -312,7 +312,13 @@ pub(crate) fn validate(c: &Config) -> Result<(), ConfigError> {
             ),
         ));
     }
-    int("can.missed_tpdo_limit", k.missed_tpdo_limit, 1, 1000, "cycles")?;
+    int(
+        "can.missed_tpdo_limit",
+        k.missed_tpdo_limit,
+        1,
+        1000,
+        "cycles",
+    )?;
     if k.heartbeat_producer_ms > 0
         && u32::from(k.heartbeat_consumer_ms) * 2 < u32::from(k.heartbeat_producer_ms) * 3
     {
@@ -337,7 +343,13 @@ pub(crate) fn validate(c: &Config) -> Result<(), ConfigError> {
         ));
     }
     int("can.sdo_timeout_ms", k.sdo_timeout_ms, 1, 60_000, "ms")?;
-    int("can.startup_timeout_ms", k.startup_timeout_ms, 10, 60_000, "ms")?;
+    int(
+        "can.startup_timeout_ms",
+        k.startup_timeout_ms,
+        10,
+        60_000,
+        "ms",
+    )?;
     cpu("can.drive_sim_cpu", k.drive_sim_cpu)?;
     if k.start_drive_sim && k.transport != CanTransport::Udp {
         return Err(invalid(
@@ -473,8 +485,14 @@ mod tests {
             ("can.udp_servo=\"192.168.1.20:29810\"", "can.udp_servo"),
             ("can.udp_drive_sim=\"0.0.0.0:29811\"", "can.udp_drive_sim"),
             ("can.udp_drive_sim=\"[::1]:29811\"", ""),
-            ("can.drive_sim_faults.emcy_s=1e308", "can.drive_sim_faults.emcy_s"),
-            ("can.drive_sim_faults.drop_tpdos_cycles=0", "can.drive_sim_faults.drop_tpdos_cycles"),
+            (
+                "can.drive_sim_faults.emcy_s=1e308",
+                "can.drive_sim_faults.emcy_s",
+            ),
+            (
+                "can.drive_sim_faults.drop_tpdos_cycles=0",
+                "can.drive_sim_faults.drop_tpdos_cycles",
+            ),
             ("can.drive_sim_cpu=5000", "can.drive_sim_cpu"),
         ] {
             let r = load(&[set]);

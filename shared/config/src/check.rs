@@ -80,7 +80,13 @@ pub(crate) fn range_why(
 }
 
 /// Every component of a vector in `lo..=hi`.
-pub(crate) fn each(field: &str, v: &[f64], lo: f64, hi: f64, unit: &str) -> Result<(), ConfigError> {
+pub(crate) fn each(
+    field: &str,
+    v: &[f64],
+    lo: f64,
+    hi: f64,
+    unit: &str,
+) -> Result<(), ConfigError> {
     if v.iter().all(|x| *x >= lo && *x <= hi) {
         Ok(())
     } else {
@@ -172,10 +178,19 @@ mod tests {
         assert!(e.contains("[-10, 10] m"), "{e}");
         assert!(range("x", f64::NAN, 0.0, 1.0, "").is_err());
         assert!(range("x", 1.0, 0.0, 1.0, "").is_ok());
-        let e = int("rt.prefault_heap_kib", 1_000_000_000_000usize, 0, 262_144, "KiB")
-            .unwrap_err()
-            .to_string();
-        assert!(e.contains("1000000000000") && e.contains("[0, 262144] KiB"), "{e}");
+        let e = int(
+            "rt.prefault_heap_kib",
+            1_000_000_000_000usize,
+            0,
+            262_144,
+            "KiB",
+        )
+        .unwrap_err()
+        .to_string();
+        assert!(
+            e.contains("1000000000000") && e.contains("[0, 262144] KiB"),
+            "{e}"
+        );
         assert!(int("big", u64::MAX, 0, 10, "").is_err(), "does not wrap");
         assert!(path_text("p", &"x".repeat(5000)).is_err());
         assert!(path_text("p", "a\0b").is_err());

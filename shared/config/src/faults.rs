@@ -61,11 +61,41 @@ pub(crate) fn validate(f: &FaultsConfig) -> Result<(), ConfigError> {
             range(field, t, 0.0, MAX_RUN_S, "s of plant time")?;
         }
     }
-    range("faults.force_spike_n", f.force_spike_n, 0.0, MAX_FORCE_N, "N")?;
-    range("faults.force_dropout_s", f.force_dropout_s, 0.0, 3600.0, "s")?;
-    range("faults.encoder_glitch_rad", f.encoder_glitch_rad, 0.0, 10.0, "rad")?;
-    range("faults.torque_saturation_nm", f.torque_saturation_nm, 0.0, 1000.0, "N m")?;
+    range(
+        "faults.force_spike_n",
+        f.force_spike_n,
+        0.0,
+        MAX_FORCE_N,
+        "N",
+    )?;
+    range(
+        "faults.force_dropout_s",
+        f.force_dropout_s,
+        0.0,
+        3600.0,
+        "s",
+    )?;
+    range(
+        "faults.encoder_glitch_rad",
+        f.encoder_glitch_rad,
+        0.0,
+        10.0,
+        "rad",
+    )?;
+    range(
+        "faults.torque_saturation_nm",
+        f.torque_saturation_nm,
+        0.0,
+        1000.0,
+        "N m",
+    )?;
     // As wall.stiffness.
-    range("faults.wall_stiffness_n_per_m", f.wall_stiffness_n_per_m, 0.0, 1e7, "N/m")?;
+    range(
+        "faults.wall_stiffness_n_per_m",
+        f.wall_stiffness_n_per_m,
+        0.0,
+        1e7,
+        "N/m",
+    )?;
     Ok(())
 }

@@ -349,7 +349,11 @@ fn set_layer(arg: &str) -> Result<Layer, ConfigError> {
     };
     let mut table = toml::Table::new();
     crate::apply_override(&mut table, arg)?;
-    let key = arg.split_once('=').map_or(arg, |(k, _)| k).trim().to_string();
+    let key = arg
+        .split_once('=')
+        .map_or(arg, |(k, _)| k)
+        .trim()
+        .to_string();
     let text = toml::to_string(&table).map_err(|e| bad(e.to_string()))?;
     match text_layer(Origin::Set(arg.to_string()), &text) {
         Ok((mut layer, _)) => {
@@ -413,10 +417,8 @@ mod tests {
 
     /// A fresh folder with these files in it.
     fn folder(name: &str, files: &[(&str, &str)]) -> PathBuf {
-        let dir = std::env::temp_dir().join(format!(
-            "mbfc-config-layers-{name}-{}",
-            std::process::id()
-        ));
+        let dir =
+            std::env::temp_dir().join(format!("mbfc-config-layers-{name}-{}", std::process::id()));
         let _ = std::fs::remove_dir_all(&dir);
         std::fs::create_dir_all(&dir).unwrap();
         for (file, text) in files {
@@ -452,14 +454,21 @@ mod tests {
         assert_eq!(c.teleop.kd, 25.0, "--set after every file");
         assert_eq!(c.control.p2_kp, 2.0, "untouched: the defaults");
         let src = |k: &str| layered.source(k).unwrap();
-        assert!(src("control.kv").ends_with("b.toml:3"), "{}", src("control.kv"));
+        assert!(
+            src("control.kv").ends_with("b.toml:3"),
+            "{}",
+            src("control.kv")
+        );
         assert!(src("control.p1_kp").ends_with("a.toml:3"));
         assert!(src("teleop.kp").ends_with("c.toml:2"));
         assert_eq!(src("teleop.kd"), "--set teleop.kd=25");
         assert!(src("control.p2_kp").starts_with("built-in config/sim.toml:"));
         let shown = layered.annotate(&c);
         let line = shown.lines().find(|l| l.starts_with("kv = ")).unwrap();
-        assert!(line.contains("kv = 20.0") && line.contains("b.toml:3"), "{line}");
+        assert!(
+            line.contains("kv = 20.0") && line.contains("b.toml:3"),
+            "{line}"
+        );
     }
 
     #[test]
@@ -503,7 +512,10 @@ mod tests {
             .overrides(["control.nosuch=1"])
             .load();
         assert!(
-            matches!(&e, Err(ConfigError::Extends { .. }) | Err(ConfigError::Parse { .. })),
+            matches!(
+                &e,
+                Err(ConfigError::Extends { .. }) | Err(ConfigError::Parse { .. })
+            ),
             "the file's error comes first: {e:?}"
         );
     }
@@ -543,16 +555,25 @@ mod tests {
             panic!("{e:?}")
         };
         assert_eq!(chain.len(), 3, "{e}");
-        assert!(chain[0].ends_with("a.toml") && chain[1].ends_with("b.toml"), "{e}");
+        assert!(
+            chain[0].ends_with("a.toml") && chain[1].ends_with("b.toml"),
+            "{e}"
+        );
         assert!(reason.contains("cycle"), "{e}");
-        let e = Loader::new().file(dir.join("self.toml")).load().unwrap_err();
+        let e = Loader::new()
+            .file(dir.join("self.toml"))
+            .load()
+            .unwrap_err();
         assert!(e.to_string().contains("cycle"), "{e}");
         let e = Loader::new()
             .file(dir.join("lost.toml"))
             .load()
             .unwrap_err()
             .to_string();
-        assert!(e.contains("lost.toml") && e.contains("nowhere/base.toml"), "{e}");
+        assert!(
+            e.contains("lost.toml") && e.contains("nowhere/base.toml"),
+            "{e}"
+        );
         let e = Loader::new()
             .file(dir.join("missing.toml"))
             .load()
@@ -582,26 +603,41 @@ mod tests {
             .load()
             .unwrap_err()
             .to_string();
-        assert!(e.contains("can.joint_nodes[1]") && e.contains("--set"), "{e}");
+        assert!(
+            e.contains("can.joint_nodes[1]") && e.contains("--set"),
+            "{e}"
+        );
     }
 
     #[test]
     fn overrides_are_layers_too() {
-        let e = Loader::new().overrides(["control.kvv=3"]).load().unwrap_err();
+        let e = Loader::new()
+            .overrides(["control.kvv=3"])
+            .load()
+            .unwrap_err();
         assert_eq!(
             e,
             ConfigError::UnknownKey {
                 key: "control.kvv".into()
             }
         );
-        let e = Loader::new().overrides(["control.kv=fast"]).load().unwrap_err();
+        let e = Loader::new()
+            .overrides(["control.kv=fast"])
+            .load()
+            .unwrap_err();
         assert!(
             matches!(&e, ConfigError::BadOverride { reason, .. } if reason.contains("`control.kv`")),
             "{e:?}"
         );
-        let e = Loader::new().overrides(["control.kv.x=1"]).load().unwrap_err();
+        let e = Loader::new()
+            .overrides(["control.kv.x=1"])
+            .load()
+            .unwrap_err();
         assert!(matches!(e, ConfigError::BadOverride { .. }), "{e:?}");
-        let e = Loader::new().overrides(["extends=a.toml"]).load().unwrap_err();
+        let e = Loader::new()
+            .overrides(["extends=a.toml"])
+            .load()
+            .unwrap_err();
         assert!(matches!(e, ConfigError::BadOverride { .. }), "{e:?}");
         let c = Loader::new()
             .overrides(["control.kv=3", "control.kv=4"])

@@ -45,7 +45,13 @@ pub(crate) fn validate(c: &LoggerConfig) -> Result<(), ConfigError> {
     // wake-up on a loaded machine would eat the rest.
     range("logger.poll_ms", c.poll_ms, 0.1, 100.0, "ms")?;
     // A chunk must reach the disk at least every second (what a SIGKILL may lose).
-    range("logger.flush_interval_ms", c.flush_interval_ms, 10.0, 1000.0, "ms")?;
+    range(
+        "logger.flush_interval_ms",
+        c.flush_interval_ms,
+        10.0,
+        1000.0,
+        "ms",
+    )?;
     // The channel allocates every slot at start, a message (about 500 B)
     // each: 262144 slots are about 130 MB, over 4 min of ServoState.
     int(

@@ -331,4 +331,3 @@ pub struct ServoConfig {
     /// …or piecewise-constant steps [t_s, fx, fy], in time order.
     pub standalone_fd_script: Vec<[f64; 3]>,
 }
-

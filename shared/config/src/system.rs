@@ -52,7 +52,13 @@ pub struct RunConfig {
 
 pub(crate) fn validate(s: &SupervisorConfig, r: &RunConfig) -> Result<(), ConfigError> {
     // It is the servo's heartbeat: at least 20 Hz, at most the servo's own rate.
-    range("supervisor.status_rate_hz", s.status_rate_hz, 20.0, 1000.0, "Hz")?;
+    range(
+        "supervisor.status_rate_hz",
+        s.status_rate_hz,
+        20.0,
+        1000.0,
+        "Hz",
+    )?;
     for (field, v) in [
         ("supervisor.servo_lost_ms", s.servo_lost_ms),
         ("supervisor.servo_lost_fault_ms", s.servo_lost_fault_ms),
@@ -82,7 +88,13 @@ pub(crate) fn validate(s: &SupervisorConfig, r: &RunConfig) -> Result<(), Config
         ControllerKind::ALL.len() as i64,
         "controllers",
     )?;
-    range("supervisor.force_limit_n", s.force_limit_n, 0.01, MAX_FORCE_N, "N")?;
+    range(
+        "supervisor.force_limit_n",
+        s.force_limit_n,
+        0.01,
+        MAX_FORCE_N,
+        "N",
+    )?;
     range(
         "supervisor.joint_speed_limit_rad_s",
         s.joint_speed_limit_rad_s,
@@ -119,6 +131,12 @@ pub(crate) fn validate(s: &SupervisorConfig, r: &RunConfig) -> Result<(), Config
         "s",
     )?;
     path_text("run.out_dir", &r.out_dir)?;
-    range("run.startup_timeout_s", r.startup_timeout_s, 0.1, 600.0, "s")?;
+    range(
+        "run.startup_timeout_s",
+        r.startup_timeout_s,
+        0.1,
+        600.0,
+        "s",
+    )?;
     Ok(())
 }

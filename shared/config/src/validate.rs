@@ -54,8 +54,22 @@ fn arm(a: &crate::ArmConfig) -> Result<(), ConfigError> {
     range("arm.m1", a.m1, 0.001, 1000.0, "kg")?;
     range("arm.m2", a.m2, 0.001, 1000.0, "kg")?;
     range("arm.m_elbow", a.m_elbow, 0.0, 1000.0, "kg")?;
-    range_why("arm.lc1", a.lc1, 0.0, a.l1, "m", "between joint 1 and the elbow, arm.l1")?;
-    range_why("arm.lc2", a.lc2, 0.0, a.l2, "m", "between the elbow and the tip, arm.l2")?;
+    range_why(
+        "arm.lc1",
+        a.lc1,
+        0.0,
+        a.l1,
+        "m",
+        "between joint 1 and the elbow, arm.l1",
+    )?;
+    range_why(
+        "arm.lc2",
+        a.lc2,
+        0.0,
+        a.l2,
+        "m",
+        "between the elbow and the tip, arm.l2",
+    )?;
     range("arm.i1", a.i1, 0.0, 100.0, "kg m²")?;
     range("arm.i2", a.i2, 0.0, 100.0, "kg m²")?;
     range("arm.gear_ratio", a.gear_ratio, 1.0, 10_000.0, "")?;
@@ -65,11 +79,29 @@ fn arm(a: &crate::ArmConfig) -> Result<(), ConfigError> {
 
 /// Friction, actuators, the wall, the sensor, the simulator.
 fn plant(c: &Config) -> Result<(), ConfigError> {
-    range("friction.viscous", c.friction.viscous, 0.0, 100.0, "N m s/rad")?;
+    range(
+        "friction.viscous",
+        c.friction.viscous,
+        0.0,
+        100.0,
+        "N m s/rad",
+    )?;
     range("friction.coulomb", c.friction.coulomb, 0.0, 100.0, "N m")?;
     // A load coefficient of 1 is a gear that locks under any torque.
-    range("friction.load_coefficient", c.friction.load_coefficient, 0.0, 0.99, "")?;
-    range("actuator.torque_limit", c.actuator.torque_limit, 0.001, 1000.0, "N m")?;
+    range(
+        "friction.load_coefficient",
+        c.friction.load_coefficient,
+        0.0,
+        0.99,
+        "",
+    )?;
+    range(
+        "actuator.torque_limit",
+        c.actuator.torque_limit,
+        0.001,
+        1000.0,
+        "N m",
+    )?;
     let w = &c.wall;
     each("wall.point", &w.point, -MAX_POSITION_M, MAX_POSITION_M, "m")?;
     unit_vector("wall.normal", w.normal)?;
@@ -96,7 +128,13 @@ fn control(c: &Config) -> Result<(), ConfigError> {
     range("control.kv", k.kv, 0.0, 1e4, "N m s/rad")?;
     // Mr = (1 + ε) M must stay a mass; negative ε is caught by the passivity check.
     range("control.matched_eps", k.matched_eps, -0.99, 100.0, "")?;
-    range("control.point_mass_kg", k.point_mass_kg, 0.001, 1000.0, "kg")?;
+    range(
+        "control.point_mass_kg",
+        k.point_mass_kg,
+        0.001,
+        1000.0,
+        "kg",
+    )?;
     range("control.p1_kp", k.p1_kp, 0.0, 100.0, "")?;
     range("control.p2_kp", k.p2_kp, 0.0, 100.0, "")?;
     range("teleop.kp", c.teleop.kp, 0.0, 1e5, "N/m")?;
@@ -107,9 +145,21 @@ fn control(c: &Config) -> Result<(), ConfigError> {
     range("master.ramp_s", m.ramp_s, 0.001, 600.0, "s")?;
     range("master.cruise_s", m.cruise_s, 0.0, 3600.0, "s")?;
     range("master.start_delay_s", m.start_delay_s, 0.0, 3600.0, "s")?;
-    range("master.sine_amplitude_m", m.sine_amplitude_m, 0.0, MAX_POSITION_M, "m")?;
+    range(
+        "master.sine_amplitude_m",
+        m.sine_amplitude_m,
+        0.0,
+        MAX_POSITION_M,
+        "m",
+    )?;
     range("master.sine_hz", m.sine_hz, 0.0, 100.0, "Hz")?;
-    range("master.servo_lost_ms", m.servo_lost_ms, 1.0, MAX_TIMEOUT_MS, "ms")?;
+    range(
+        "master.servo_lost_ms",
+        m.servo_lost_ms,
+        1.0,
+        MAX_TIMEOUT_MS,
+        "ms",
+    )?;
     let p = &m.profile;
     let csv_ok = p
         .strip_prefix("csv:")
@@ -119,7 +169,9 @@ fn control(c: &Config) -> Result<(), ConfigError> {
         return Err(ConfigError::invalid(
             "master.profile",
             format!("{shown:?}"),
-            &format!("must be paper, hold, sine or csv:FILE (a path of at most {MAX_PATH_BYTES} bytes)"),
+            &format!(
+                "must be paper, hold, sine or csv:FILE (a path of at most {MAX_PATH_BYTES} bytes)"
+            ),
         ));
     }
     Ok(())
@@ -182,8 +234,20 @@ fn servo(c: &Config) -> Result<(), ConfigError> {
     ] {
         range(field, v, 1.0, MAX_TIMEOUT_MS, "ms")?;
     }
-    range("servo.max_command_force_n", s.max_command_force_n, 0.01, MAX_FORCE_N, "N")?;
-    range("servo.force_limit_n", s.force_limit_n, 0.01, MAX_FORCE_N, "N")?;
+    range(
+        "servo.max_command_force_n",
+        s.max_command_force_n,
+        0.01,
+        MAX_FORCE_N,
+        "N",
+    )?;
+    range(
+        "servo.force_limit_n",
+        s.force_limit_n,
+        0.01,
+        MAX_FORCE_N,
+        "N",
+    )?;
     range(
         "servo.joint_speed_limit_rad_s",
         s.joint_speed_limit_rad_s,
@@ -191,10 +255,34 @@ fn servo(c: &Config) -> Result<(), ConfigError> {
         100.0,
         "rad/s",
     )?;
-    range("servo.sensor_stale_ms", s.sensor_stale_ms, 0.0, MAX_TIMEOUT_MS, "ms")?;
-    range("servo.safe_stop_damping", s.safe_stop_damping, 0.0, 1000.0, "N m s/rad")?;
-    range("servo.safe_stop_ms", s.safe_stop_ms, 0.0, MAX_TIMEOUT_MS, "ms")?;
-    each("servo.standalone_fd", &s.standalone_fd, -MAX_FORCE_N, MAX_FORCE_N, "N")?;
+    range(
+        "servo.sensor_stale_ms",
+        s.sensor_stale_ms,
+        0.0,
+        MAX_TIMEOUT_MS,
+        "ms",
+    )?;
+    range(
+        "servo.safe_stop_damping",
+        s.safe_stop_damping,
+        0.0,
+        1000.0,
+        "N m s/rad",
+    )?;
+    range(
+        "servo.safe_stop_ms",
+        s.safe_stop_ms,
+        0.0,
+        MAX_TIMEOUT_MS,
+        "ms",
+    )?;
+    each(
+        "servo.standalone_fd",
+        &s.standalone_fd,
+        -MAX_FORCE_N,
+        MAX_FORCE_N,
+        "N",
+    )?;
     // A script is read at start-up; ten thousand steps is hours of steps.
     int(
         "servo.standalone_fd_script",
@@ -213,7 +301,10 @@ fn servo(c: &Config) -> Result<(), ConfigError> {
     // Over CAN a missing sensor TPDO holds the last reading; that is the
     // missed-TPDO check's to catch, so a frozen reading must outlast it.
     let tpdo_window_ms = f64::from(c.can.missed_tpdo_limit) * c.control.period_s * 1e3;
-    if s.backend == crate::Backend::Can && s.sensor_stale_ms > 0.0 && s.sensor_stale_ms <= tpdo_window_ms {
+    if s.backend == crate::Backend::Can
+        && s.sensor_stale_ms > 0.0
+        && s.sensor_stale_ms <= tpdo_window_ms
+    {
         return Err(ConfigError::invalid(
             "servo.sensor_stale_ms",
             num(s.sensor_stale_ms),
@@ -233,9 +324,21 @@ fn rt(r: &crate::RtConfig) -> Result<(), ConfigError> {
     cpu("rt.housekeeping_cpu", r.housekeeping_cpu)?;
     // The stack is touched below the current frame of a thread with a 4 MiB
     // stack (the servo's and the baseline's RT threads): half of it at most.
-    int("rt.prefault_stack_kib", r.prefault_stack_kib, 0, 2048, "KiB")?;
+    int(
+        "rt.prefault_stack_kib",
+        r.prefault_stack_kib,
+        0,
+        2048,
+        "KiB",
+    )?;
     // Locked for the process's life with mlockall: the servo needs a few MiB.
-    int("rt.prefault_heap_kib", r.prefault_heap_kib, 0, 262_144, "KiB (256 MiB)")?;
+    int(
+        "rt.prefault_heap_kib",
+        r.prefault_heap_kib,
+        0,
+        262_144,
+        "KiB (256 MiB)",
+    )?;
     Ok(())
 }
 
