@@ -66,13 +66,6 @@ impl Loader {
         self
     }
 
-    pub fn file_opt(self, path: Option<impl AsRef<Path>>) -> Self {
-        match path {
-            Some(p) => self.file(p),
-            None => self,
-        }
-    }
-
     /// `section.key=value` overrides, applied in order after the files.
     pub fn overrides<I, S>(mut self, overrides: I) -> Self
     where
