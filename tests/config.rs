@@ -2,8 +2,10 @@
 //! overlays of sim.toml, files layer in order, and `mbfc config show` says
 //! where each value came from.
 
+mod common;
+
+use common::{run_mbfc, scratch_dir, workspace_root};
 use mbfc_config::{Config, Loader};
-use mbfc_system_tests::{run_mbfc, scratch_dir, workspace_root};
 use std::collections::BTreeMap;
 
 /// Every leaf of a TOML table, by dotted key.

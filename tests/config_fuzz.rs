@@ -6,7 +6,9 @@
 //! and use a configuration. Whatever the input, each command ends by itself
 //! with exit 0 or 2: never a panic (101), an abort (134), a signal or a hang.
 
-use mbfc_system_tests::{mbfc_bin, scratch_dir, workspace_root};
+mod common;
+
+use common::{mbfc_bin, scratch_dir, workspace_root};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
 use std::process::{Command, Stdio};
