@@ -54,16 +54,6 @@ impl ConfigError {
             origin: None,
         }
     }
-
-    /// The field a range or passivity error is about.
-    pub fn field(&self) -> Option<&str> {
-        match self {
-            ConfigError::Invalid { field, .. } | ConfigError::NonPassive { field, .. } => {
-                Some(field)
-            }
-            _ => None,
-        }
-    }
 }
 
 fn chain_text(chain: &[PathBuf]) -> String {
