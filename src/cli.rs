@@ -83,24 +83,29 @@ pub struct FaultsArgs {
     pub out: Option<PathBuf>,
 }
 
+/// `mbfc ctl REQUEST [NAME] [options]`: the request is a positional value, not
+/// a subcommand, so the options go before or after it (`mbfc ctl enable
+/// --config FILE`, as an operator types it).
 #[derive(Debug, Clone, Args)]
 pub struct CtlArgs {
-    #[command(subcommand)]
+    /// What to ask the supervisor.
+    #[arg(value_enum)]
     pub request: CtlRequest,
+    /// With `controller`: matched, point-mass, p1, p2 (selected in Standby).
+    #[arg(value_name = "NAME", required_if_eq("request", "controller"))]
+    pub name: Option<String>,
     #[command(flatten)]
     pub config: ConfigArgs,
 }
 
-#[derive(Debug, Clone, Subcommand)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, ValueEnum)]
 pub enum CtlRequest {
     Enable,
     Disable,
     Reset,
     SafeStop,
-    /// Select a controller (in Standby): matched, point-mass, p1, p2.
-    Controller {
-        name: String,
-    },
+    /// Select a controller (in Standby): NAME is matched, point-mass, p1 or p2.
+    Controller,
 }
 
 #[derive(Debug, Clone, Args)]
@@ -157,6 +162,10 @@ pub struct EchoArgs {
     /// Stop after this many seconds.
     #[arg(long, value_name = "SECONDS")]
     pub duration: Option<f64>,
+    /// Give up (exit 1) if no message has arrived after this many seconds:
+    /// nothing runs in the domain, or nothing publishes the topic. 0 waits forever.
+    #[arg(long, value_name = "SECONDS", default_value_t = 5.0)]
+    pub wait: f64,
     /// Print nothing per message; at the end print one JSON object with counts and sequence gaps.
     #[arg(long)]
     pub summary: bool,

@@ -95,18 +95,30 @@ pub fn ctl(args: CtlArgs) -> ExitCode {
         Ok(c) => c,
         Err(code) => return code,
     };
-    let (request, controller) = match &args.request {
-        CtlRequest::Enable => (ModeRequest::Enable, 0),
-        CtlRequest::Disable => (ModeRequest::Disable, 0),
-        CtlRequest::Reset => (ModeRequest::ResetFault, 0),
-        CtlRequest::SafeStop => (ModeRequest::SafeStop, 0),
-        CtlRequest::Controller { name } => match mbfc_config::ControllerKind::from_name(name) {
-            Some(k) => (ModeRequest::SelectController, k.code()),
-            None => {
-                eprintln!("mbfc ctl: unknown controller {name:?} (matched, point-mass, p1, p2)");
-                return ExitCode::from(EXIT_BAD_INPUT);
+    let (request, controller) = match (args.request, &args.name) {
+        (CtlRequest::Controller, Some(name)) => {
+            match mbfc_config::ControllerKind::from_name(name) {
+                Some(k) => (ModeRequest::SelectController, k.code()),
+                None => {
+                    eprintln!(
+                        "mbfc ctl: unknown controller {name:?} (matched, point-mass, p1, p2)"
+                    );
+                    return ExitCode::from(EXIT_BAD_INPUT);
+                }
             }
-        },
+        }
+        (CtlRequest::Controller, None) => {
+            eprintln!("mbfc ctl: controller needs a NAME (matched, point-mass, p1, p2)");
+            return ExitCode::from(EXIT_BAD_INPUT);
+        }
+        (_, Some(name)) => {
+            eprintln!("mbfc ctl: only `controller` takes a NAME (got {name:?})");
+            return ExitCode::from(EXIT_BAD_INPUT);
+        }
+        (CtlRequest::Enable, None) => (ModeRequest::Enable, 0),
+        (CtlRequest::Disable, None) => (ModeRequest::Disable, 0),
+        (CtlRequest::Reset, None) => (ModeRequest::ResetFault, 0),
+        (CtlRequest::SafeStop, None) => (ModeRequest::SafeStop, 0),
     };
     match mbfc_system::ctl::send(&config.ipc.domain, request, controller) {
         Ok(o) => {

@@ -4,7 +4,7 @@
 use crate::cli::EchoArgs;
 use crate::experiment::load_config;
 use crate::{EXIT_BAD_INPUT, EXIT_FAILURE};
-use iceoryx2::prelude::ZeroCopySend;
+use iceoryx2::prelude::{PortFactory, ZeroCopySend};
 use mbfc_protocol as proto;
 use mbfc_protocol::Sequenced;
 use std::fmt::Debug;
@@ -28,6 +28,13 @@ pub fn echo(args: EchoArgs) -> ExitCode {
         );
         return ExitCode::from(EXIT_BAD_INPUT);
     };
+    if !(args.wait.is_finite() && args.wait >= 0.0) {
+        eprintln!(
+            "mbfc topic echo: invalid --wait {}: must be a number of seconds, 0 or more",
+            args.wait
+        );
+        return ExitCode::from(EXIT_BAD_INPUT);
+    }
     let stop = mbfc_servo::stop_flag_on_signals();
     let result = match (topic.service, args.next_version) {
         (s, true) if s == proto::SERVO_STATE.service => {
@@ -67,8 +74,8 @@ where
 {
     let cfg = proto::ipc_config(domain).map_err(|e| e.to_string())?;
     let node = proto::create_node(&cfg, "mbfc-topic-echo").map_err(|e| e.to_string())?;
-    let subscriber = proto::open_topic::<T>(&node, topic)
-        .map_err(|e| e.to_string())?
+    let service = proto::open_topic::<T>(&node, topic).map_err(|e| e.to_string())?;
+    let subscriber = service
         .subscriber_builder()
         .buffer_size(topic.qos.buffer)
         .create()
@@ -106,6 +113,20 @@ where
             .is_some_and(|d| start.elapsed().as_secs_f64() >= d)
         {
             break;
+        }
+        if received == 0 && args.wait > 0.0 && start.elapsed().as_secs_f64() >= args.wait {
+            let publishers = service.dynamic_config().number_of_publishers();
+            return Err(format!(
+                "no message on {} in ipc domain {domain:?} within {} s ({}); \
+                 is the system running in this domain (--config, --set ipc.domain=NAME)? \
+                 --wait SECONDS waits longer, --wait 0 forever",
+                topic.log_topic,
+                args.wait,
+                match publishers {
+                    0 => "nothing publishes it".to_string(),
+                    n => format!("{n} publisher(s), none sent anything"),
+                }
+            ));
         }
         std::thread::sleep(Duration::from_millis(1));
     }

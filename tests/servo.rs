@@ -362,3 +362,40 @@ fn a_stopped_subscriber_never_blocks_the_servo() {
     let j = timing_json(&timing);
     assert_eq!(j["publish_errors"], 0, "{j}");
 }
+
+/// On a domain where nothing runs, `topic echo` gives up after its wait and
+/// says what it waited for, instead of waiting forever.
+#[test]
+fn topic_echo_on_an_empty_domain_gives_up_naming_the_topic_and_domain() {
+    let d = unique_domain("empty");
+    let set = format!("ipc.domain={d}");
+    let t0 = Instant::now();
+    let out = run_mbfc(&[
+        "topic",
+        "echo",
+        "/supervisor/status",
+        "--set",
+        &set,
+        "--wait",
+        "1",
+    ]);
+    let took = t0.elapsed();
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert_eq!(out.status.code(), Some(1), "{err}");
+    assert!(
+        err.contains("/supervisor/status") && err.contains(&d) && err.contains("within 1 s"),
+        "{err}"
+    );
+    assert!(err.contains("nothing publishes it"), "{err}");
+    assert!(took < Duration::from_secs(10), "took {took:?}");
+    // The default wait is bounded too.
+    let t0 = Instant::now();
+    let out = run_mbfc(&["topic", "echo", "/servo/state", "--set", &set]);
+    assert_eq!(out.status.code(), Some(1));
+    assert!(
+        String::from_utf8_lossy(&out.stderr).contains("within 5 s"),
+        "{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    assert!(t0.elapsed() < Duration::from_secs(30));
+}
