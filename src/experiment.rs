@@ -3,6 +3,7 @@
 use crate::cli::{ArmExperimentArgs, ConfigArgs, ControllerChoice, ExperimentCommand};
 use crate::{EXIT_BAD_INPUT, EXIT_FAILURE};
 use mbfc_config::ControllerKind;
+use mbfc_scenario::figures::{fixed, sci};
 use mbfc_scenario::{
     Trace, TrackingFigures, WallGeometry, run_passivity_1dof, run_push, run_telerobotic,
 };
@@ -123,23 +124,23 @@ fn print_table(figures: &[TrackingFigures], push: bool) {
     out.push('\n');
     for f in figures {
         out.push_str(&format!(
-            "{:<11} {:>8.3} {:>8.2} {:>8.3} {:>8.3} {:>8.2} {:>7} {:>8.3} {:>8.3} {:>10.2e}",
+            "{:<11} {:>8} {:>8} {:>8} {:>8} {:>8} {:>7} {:>8} {:>8} {:>10}",
             f.controller,
-            f.impact_time_s,
-            f.impact_peak_n,
-            f.fd_steady_n,
-            f.fe_steady_n,
-            f.steady_error_pct,
+            fixed(f.impact_time_s, 3),
+            fixed(f.impact_peak_n, 2),
+            fixed(f.fd_steady_n, 3),
+            fixed(f.fe_steady_n, 3),
+            fixed(f.steady_error_pct, 2),
             f.contact_breaks_after_1s,
-            f.fd_free_motion_n,
-            f.fd_peak_accel_n,
-            f.energy_min_j
+            fixed(f.fd_free_motion_n, 3),
+            fixed(f.fd_peak_accel_n, 3),
+            sci(f.energy_min_j)
         ));
         if push {
             out.push_str(&format!(
-                " {:>8.2} {:>8.3}",
-                f.y_deviation_mm.unwrap_or(f64::NAN),
-                f.impact_speed_mps.unwrap_or(f64::NAN)
+                " {:>8} {:>8}",
+                fixed(f.y_deviation_mm, 2),
+                fixed(f.impact_speed_mps, 3)
             ));
         }
         out.push('\n');

@@ -640,7 +640,7 @@ fn telerobotic_over_can(kind: ControllerKind) -> TrackingFigures {
     // Where the largest |Fd| before impact came from (not a band; for the report).
     let peak = samples
         .iter()
-        .filter(|s| s.t < f.impact_time_s)
+        .filter(|s| s.t < f.impact_time_s.unwrap())
         .max_by(|a, b| a.fd[0].abs().total_cmp(&b.fd[0].abs()));
     eprintln!(
         "{}: {f:?}\n  peak Fd before impact at {:?}; commands stale {}, skipped {}\n  {}\n  allocations after start {}",
@@ -662,29 +662,47 @@ fn telerobotic_over_can(kind: ControllerKind) -> TrackingFigures {
 fn matched_model_accept_bands_over_the_emulated_bus() {
     let f = telerobotic_over_can(ControllerKind::Matched);
     assert!(
-        (40.0..=90.0).contains(&f.impact_peak_n),
+        (40.0..=90.0).contains(&f.impact_peak_n.unwrap()),
         "impact peak {f:?}"
     );
-    assert!((6.0..=7.0).contains(&f.fd_steady_n), "steady Fd {f:?}");
-    assert!(f.steady_error_pct.abs() < 2.0, "steady error {f:?}");
-    assert!(f.fd_free_motion_n < 0.3, "Fd in free motion {f:?}");
+    assert!(
+        (6.0..=7.0).contains(&f.fd_steady_n.unwrap()),
+        "steady Fd {f:?}"
+    );
+    assert!(
+        f.steady_error_pct.unwrap().abs() < 2.0,
+        "steady error {f:?}"
+    );
+    assert!(f.fd_free_motion_n.unwrap() < 0.3, "Fd in free motion {f:?}");
     // Offline 0.81 N. A joint velocity differenced across a TPDO that
     // answered an older SYNC showed here as a 43 N spike.
-    assert!(f.fd_peak_accel_n < 2.0, "Fd peak before impact {f:?}");
+    assert!(
+        f.fd_peak_accel_n.unwrap() < 2.0,
+        "Fd peak before impact {f:?}"
+    );
 }
 
 #[test]
 fn point_mass_model_accept_bands_over_the_emulated_bus() {
     let f = telerobotic_over_can(ControllerKind::PointMass);
     assert!(
-        (40.0..=90.0).contains(&f.impact_peak_n),
+        (40.0..=90.0).contains(&f.impact_peak_n.unwrap()),
         "impact peak {f:?}"
     );
-    assert!((6.0..=7.0).contains(&f.fd_steady_n), "steady Fd {f:?}");
-    assert!(f.steady_error_pct.abs() < 2.0, "steady error {f:?}");
-    assert!(f.fd_free_motion_n < 0.5, "Fd in free motion {f:?}");
+    assert!(
+        (6.0..=7.0).contains(&f.fd_steady_n.unwrap()),
+        "steady Fd {f:?}"
+    );
+    assert!(
+        f.steady_error_pct.unwrap().abs() < 2.0,
+        "steady error {f:?}"
+    );
+    assert!(f.fd_free_motion_n.unwrap() < 0.5, "Fd in free motion {f:?}");
     // Offline 3.11 N (the largest of the four controllers, as in the paper).
-    assert!(f.fd_peak_accel_n < 5.0, "Fd peak before impact {f:?}");
+    assert!(
+        f.fd_peak_accel_n.unwrap() < 5.0,
+        "Fd peak before impact {f:?}"
+    );
 }
 
 // ---- a drive that reboots ----------------------------------------------

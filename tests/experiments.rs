@@ -44,11 +44,11 @@ use ControllerKind::{Matched, P1, P2, PointMass};
 fn impact_spike_is_40_to_90_n_for_all_four() {
     for k in ControllerKind::ALL {
         let f = fig(k);
-        assert!(f.impact_time_s.is_finite(), "{k} never reached the wall");
+        assert!(f.impact_time_s.is_some(), "{k} never reached the wall");
         assert!(
-            (40.0..=90.0).contains(&f.impact_peak_n),
+            (40.0..=90.0).contains(&f.impact_peak_n.unwrap()),
             "{k}: impact peak {} N",
-            f.impact_peak_n
+            f.impact_peak_n.unwrap()
         );
     }
 }
@@ -58,9 +58,9 @@ fn steady_desired_force_is_6_to_7_n() {
     for k in ControllerKind::ALL {
         let f = fig(k);
         assert!(
-            (6.0..=7.0).contains(&f.fd_steady_n),
+            (6.0..=7.0).contains(&f.fd_steady_n.unwrap()),
             "{k}: steady Fd {} N",
-            f.fd_steady_n
+            f.fd_steady_n.unwrap()
         );
     }
 }
@@ -70,9 +70,9 @@ fn model_based_controllers_track_force_within_2_percent() {
     for k in [Matched, PointMass] {
         let f = fig(k);
         assert!(
-            f.steady_error_pct.abs() < 2.0,
+            f.steady_error_pct.unwrap().abs() < 2.0,
             "{k}: steady error {} %",
-            f.steady_error_pct
+            f.steady_error_pct.unwrap()
         );
         assert_eq!(f.contact_breaks_after_1s, 0, "{k} must stay in contact");
     }
@@ -81,21 +81,21 @@ fn model_based_controllers_track_force_within_2_percent() {
 #[test]
 fn model_based_controllers_hide_friction_in_free_motion() {
     assert!(
-        fig(Matched).fd_free_motion_n < 0.3,
+        fig(Matched).fd_free_motion_n.unwrap() < 0.3,
         "matched: {}",
-        fig(Matched).fd_free_motion_n
+        fig(Matched).fd_free_motion_n.unwrap()
     );
     assert!(
-        fig(PointMass).fd_free_motion_n < 0.5,
+        fig(PointMass).fd_free_motion_n.unwrap() < 0.5,
         "point mass: {}",
-        fig(PointMass).fd_free_motion_n
+        fig(PointMass).fd_free_motion_n.unwrap()
     );
     for k in [P1, P2] {
         assert!(
-            fig(k).fd_free_motion_n >= 2.0 * fig(Matched).fd_free_motion_n,
+            fig(k).fd_free_motion_n.unwrap() >= 2.0 * fig(Matched).fd_free_motion_n.unwrap(),
             "{k} should leave friction to the operator: {} vs matched {}",
-            fig(k).fd_free_motion_n,
-            fig(Matched).fd_free_motion_n
+            fig(k).fd_free_motion_n.unwrap(),
+            fig(Matched).fd_free_motion_n.unwrap()
         );
     }
 }
@@ -104,9 +104,9 @@ fn model_based_controllers_hide_friction_in_free_motion() {
 fn proportional_kp1_is_stable_with_10_to_25_percent_error() {
     let f = fig(P1);
     assert!(
-        (10.0..=25.0).contains(&f.steady_error_pct.abs()),
+        (10.0..=25.0).contains(&f.steady_error_pct.unwrap().abs()),
         "p1: steady error {} %",
-        f.steady_error_pct
+        f.steady_error_pct.unwrap()
     );
     assert_eq!(f.contact_breaks_after_1s, 0, "p1 must be stable in contact");
 }
@@ -123,12 +123,12 @@ fn proportional_kp2_limit_cycles() {
 
 #[test]
 fn point_mass_needs_the_largest_force_to_accelerate() {
-    let pm = fig(PointMass).fd_peak_accel_n;
+    let pm = fig(PointMass).fd_peak_accel_n.unwrap();
     for k in [Matched, P1, P2] {
         assert!(
-            pm > fig(k).fd_peak_accel_n,
+            pm > fig(k).fd_peak_accel_n.unwrap(),
             "point mass {pm} N vs {k} {} N",
-            fig(k).fd_peak_accel_n
+            fig(k).fd_peak_accel_n.unwrap()
         );
     }
 }
@@ -137,23 +137,23 @@ fn point_mass_needs_the_largest_force_to_accelerate() {
 fn energy_audit_signs() {
     for k in [Matched, PointMass, P1] {
         assert!(
-            fig(k).energy_min_j >= -1e-3,
+            fig(k).energy_min_j.unwrap() >= -1e-3,
             "{k} should be passive: D_min = {} J",
-            fig(k).energy_min_j
+            fig(k).energy_min_j.unwrap()
         );
     }
     assert!(
-        fig(P2).energy_min_j < -0.1,
+        fig(P2).energy_min_j.unwrap() < -0.1,
         "p2 should generate energy: D_min = {} J",
-        fig(P2).energy_min_j
+        fig(P2).energy_min_j.unwrap()
     );
     let mut c = config();
     c.control.matched_eps = -0.5; // Mr = 0.5 M
     let f = run_telerobotic(&c, Matched).figures(&WallGeometry::from_config(&c));
     assert!(
-        f.energy_min_j < -0.1,
+        f.energy_min_j.unwrap() < -0.1,
         "Mr = 0.5 M should generate energy: D_min = {} J",
-        f.energy_min_j
+        f.energy_min_j.unwrap()
     );
 }
 
@@ -164,7 +164,7 @@ fn unit_force_push_point_mass_goes_straight_matched_curves() {
     let dev = |k| {
         let t = run_push(&c, k);
         let f = t.figures(&wall).with_push(&t.samples, &wall);
-        assert!(f.impact_time_s.is_finite(), "{k} never reached the wall");
+        assert!(f.impact_time_s.is_some(), "{k} never reached the wall");
         f.y_deviation_mm.unwrap()
     };
     let (pm, m, p1) = (dev(PointMass), dev(Matched), dev(P1));

@@ -174,20 +174,20 @@ fn telerobotic(kind: ControllerKind) -> TrackingFigures {
 fn matched_model_keeps_its_accept_bands_through_the_bus() {
     let f = telerobotic(ControllerKind::Matched);
     eprintln!("{f:?}");
-    assert!((40.0..=90.0).contains(&f.impact_peak_n), "{f:?}");
-    assert!((6.0..=7.0).contains(&f.fd_steady_n), "{f:?}");
-    assert!(f.steady_error_pct.abs() < 2.0, "{f:?}");
-    assert!(f.fd_free_motion_n < 0.3, "{f:?}");
+    assert!((40.0..=90.0).contains(&f.impact_peak_n.unwrap()), "{f:?}");
+    assert!((6.0..=7.0).contains(&f.fd_steady_n.unwrap()), "{f:?}");
+    assert!(f.steady_error_pct.unwrap().abs() < 2.0, "{f:?}");
+    assert!(f.fd_free_motion_n.unwrap() < 0.3, "{f:?}");
 }
 
 #[test]
 fn point_mass_model_keeps_its_accept_bands_through_the_bus() {
     let f = telerobotic(ControllerKind::PointMass);
     eprintln!("{f:?}");
-    assert!((40.0..=90.0).contains(&f.impact_peak_n), "{f:?}");
-    assert!((6.0..=7.0).contains(&f.fd_steady_n), "{f:?}");
-    assert!(f.steady_error_pct.abs() < 2.0, "{f:?}");
-    assert!(f.fd_free_motion_n < 0.5, "{f:?}");
+    assert!((40.0..=90.0).contains(&f.impact_peak_n.unwrap()), "{f:?}");
+    assert!((6.0..=7.0).contains(&f.fd_steady_n.unwrap()), "{f:?}");
+    assert!(f.steady_error_pct.unwrap().abs() < 2.0, "{f:?}");
+    assert!(f.fd_free_motion_n.unwrap() < 0.5, "{f:?}");
 }
 
 #[test]

@@ -85,7 +85,7 @@ pub fn fig7(path: &Path, traces: &[Trace], config: &Config) -> Result<(), PlotEr
                 points: t
                     .samples
                     .iter()
-                    .take_while(|s| impact.is_nan() || s.t <= impact + 0.05)
+                    .take_while(|s| impact.is_none_or(|t| s.t <= t + 0.05))
                     .map(|s| (s.x[0], s.x[1]))
                     .collect(),
                 color: PALETTE[i % PALETTE.len()],

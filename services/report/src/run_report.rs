@@ -9,6 +9,7 @@ use mbfc_config::Config;
 use mbfc_logformat::{controller_name, mode_name, state_name};
 use mbfc_plot::{Bucket, PALETTE, Series};
 use mbfc_protocol::{ServoMode, fault};
+use mbfc_scenario::figures::{fixed, sci};
 use mbfc_scenario::{TraceSample, TrackingFigures, WallGeometry};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
@@ -177,14 +178,6 @@ fn log_buckets(sorted: &[f64]) -> Vec<Bucket> {
 fn num(v: f64, decimals: usize) -> String {
     if v.is_finite() {
         format!("{v:.decimals$}")
-    } else {
-        "—".to_string()
-    }
-}
-
-fn sci(v: f64) -> String {
-    if v.is_finite() {
-        format!("{v:.2e}")
     } else {
         "—".to_string()
     }
@@ -472,17 +465,17 @@ pub fn write_report(
         let _ = writeln!(
             md,
             "| {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
-            num(f.impact_time_s, 3),
-            num(f.impact_peak_n, 1),
-            num(f.fd_steady_n, 2),
-            num(f.fe_steady_n, 2),
-            num(f.steady_error_pct, 2),
+            fixed(f.impact_time_s, 3),
+            fixed(f.impact_peak_n, 1),
+            fixed(f.fd_steady_n, 2),
+            fixed(f.fe_steady_n, 2),
+            fixed(f.steady_error_pct, 2),
             f.contact_breaks_after_1s,
-            num(f.fd_free_motion_n, 3),
-            num(f.fd_peak_accel_n, 2),
+            fixed(f.fd_free_motion_n, 3),
+            fixed(f.fd_peak_accel_n, 2),
             sci(f.energy_min_j)
         );
-        if f.impact_time_s.is_nan() {
+        if f.impact_time_s.is_none() {
             let _ = writeln!(
                 md,
                 "The end effector never reached the wall: no impact, steady-state figures are of free motion.\n"

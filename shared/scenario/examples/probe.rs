@@ -17,7 +17,7 @@ fn main() {
         let tr = run_push(&c, k);
         let f = tr.figures(&wall).with_push(&tr.samples, &wall);
         println!(
-            "push {} y_dev={:?} v={:?} impact={} emin={}",
+            "push {} y_dev={:?} v={:?} impact={:?} emin={:?}",
             f.controller, f.y_deviation_mm, f.impact_speed_mps, f.impact_time_s, f.energy_min_j
         );
     }

@@ -1,13 +1,22 @@
 //! Force-tracking figures of a run, computed the same way from an offline
-//! trace and from a logged multi-process run so the two can be compared.
+//! trace and from a live multi-process run so the two can be compared.
+//!
+//! One definition: [`TrackingAccumulator`] takes the samples one at a time
+//! and keeps only bounded windows (the last 2 s for the steady figures, the
+//! 0.3 s before the impact for the free-motion force), so `mbfc run` can
+//! compute the figures of an hours-long run as it goes.
+//! [`TrackingFigures::compute`] feeds it a whole trace.
 //!
 //! Forces are reported along the push direction into the wall (the paper's
 //! Fig. 6 plots them "in the negative x-direction"), positive when pushing.
+//! A figure that does not exist for a run (no impact, no energy audit) is
+//! `None`, never NaN.
 
 use crate::experiment::TraceSample;
 use mbfc_config::Config;
 use nalgebra::Vector2;
 use serde::{Deserialize, Serialize};
+use std::collections::VecDeque;
 
 /// Where the wall is: contact is geometric (the encoders are exact, the force
 /// sensor is late and noisy), so impacts and contact breaks are found from
@@ -27,12 +36,12 @@ impl WallGeometry {
         }
     }
 
-    fn in_contact(&self, x: &[f64; 2]) -> bool {
+    pub fn in_contact(&self, x: &[f64; 2]) -> bool {
         (self.point - Vector2::from(*x)).dot(&self.normal) > 0.0
     }
 
     /// Component of a force along the push direction (into the wall).
-    fn along_push(&self, f: &[f64; 2]) -> f64 {
+    pub fn along_push(&self, f: &[f64; 2]) -> f64 {
         -Vector2::from(*f).dot(&self.normal)
     }
 }
@@ -40,23 +49,32 @@ impl WallGeometry {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TrackingFigures {
     pub controller: String,
-    /// First contact with the wall (NaN if never).
-    pub impact_time_s: f64,
+    /// First contact with the wall (none: the run never reached it).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub impact_time_s: Option<f64>,
     /// Peak measured force within 0.3 s of impact.
-    pub impact_peak_n: f64,
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub impact_peak_n: Option<f64>,
     /// Means over the last 2 s of the run.
-    pub fd_steady_n: f64,
-    pub fe_steady_n: f64,
-    /// 100 · (Fe − Fd) / Fd over the last 2 s (of the means).
-    pub steady_error_pct: f64,
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub fd_steady_n: Option<f64>,
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub fe_steady_n: Option<f64>,
+    /// 100 · (Fe − Fd) / Fd over the last 2 s (of the means; none when Fd is zero).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub steady_error_pct: Option<f64>,
     /// Times contact opened later than 1 s after impact.
     pub contact_breaks_after_1s: u32,
     /// Mean |Fd| over the 0.3 s before impact.
-    pub fd_free_motion_n: f64,
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub fd_free_motion_n: Option<f64>,
     /// Peak |Fd| before impact.
-    pub fd_peak_accel_n: f64,
-    /// Minimum of the energy audit D(t) (NaN where no audit exists).
-    pub energy_min_j: f64,
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub fd_peak_accel_n: Option<f64>,
+    /// Minimum of the energy audit D(t) (none where no audit exists: the
+    /// CAN drives report no plant energy).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub energy_min_j: Option<f64>,
     /// Push only: |y| deviation from the start at impact, and the speed then.
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub y_deviation_mm: Option<f64>,
@@ -64,87 +82,388 @@ pub struct TrackingFigures {
     pub impact_speed_mps: Option<f64>,
 }
 
-fn mean(it: impl Iterator<Item = f64>) -> f64 {
+/// The steady figures' window, s before the last sample.
+pub const STEADY_WINDOW_S: f64 = 2.0;
+/// The impact peak's window after the impact, s.
+pub const IMPACT_WINDOW_S: f64 = 0.3;
+/// The free-motion window before the impact, s.
+pub const FREE_WINDOW_S: f64 = 0.3;
+/// Contact breaks count from this long after the impact, s.
+pub const BREAKS_AFTER_S: f64 = 1.0;
+/// The most samples a window keeps, whatever the sample rate: 65 s of
+/// samples at 1 kHz, far more than the 2 s the widest window needs at the
+/// servo's rates; a faster trace drops its oldest samples beyond this.
+pub const MAX_WINDOW_SAMPLES: usize = 1 << 16;
+
+fn mean(it: impl Iterator<Item = f64>) -> Option<f64> {
     let (sum, n) = it.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
-    if n == 0 { f64::NAN } else { sum / n as f64 }
+    (n > 0).then(|| sum / n as f64).filter(|v| v.is_finite())
 }
 
-fn max(it: impl Iterator<Item = f64>) -> f64 {
-    it.fold(f64::NAN, f64::max)
+fn max_of(acc: Option<f64>, v: f64) -> Option<f64> {
+    if v.is_nan() {
+        return acc;
+    }
+    Some(acc.map_or(v, |a| a.max(v)))
+}
+
+fn push_bounded<T>(window: &mut VecDeque<T>, v: T) {
+    if window.len() == MAX_WINDOW_SAMPLES {
+        window.pop_front();
+    }
+    window.push_back(v);
+}
+
+/// The figures of a trace, one sample at a time, in bounded memory.
+#[derive(Debug, Clone)]
+pub struct TrackingAccumulator {
+    wall: WallGeometry,
+    samples: u64,
+    first_x: Option<[f64; 2]>,
+    last: Option<TraceSample>,
+    /// The first sample in contact.
+    impact: Option<TraceSample>,
+    impact_peak_n: Option<f64>,
+    fd_free_motion_n: Option<f64>,
+    fd_peak_accel_n: Option<f64>,
+    contact_breaks_after_1s: u32,
+    was_in_contact: bool,
+    energy_min_j: Option<f64>,
+    /// (t, Fd, Fe) along the push, of the last [`STEADY_WINDOW_S`].
+    steady: VecDeque<(f64, f64, f64)>,
+    /// (t, |Fd|) of the last [`FREE_WINDOW_S`] before the impact (emptied at it).
+    free: VecDeque<(f64, f64)>,
+}
+
+impl TrackingAccumulator {
+    pub fn new(wall: WallGeometry) -> Self {
+        TrackingAccumulator {
+            wall,
+            samples: 0,
+            first_x: None,
+            last: None,
+            impact: None,
+            impact_peak_n: None,
+            fd_free_motion_n: None,
+            fd_peak_accel_n: None,
+            contact_breaks_after_1s: 0,
+            was_in_contact: false,
+            energy_min_j: None,
+            steady: VecDeque::new(),
+            free: VecDeque::new(),
+        }
+    }
+
+    /// Samples taken so far.
+    pub fn samples(&self) -> u64 {
+        self.samples
+    }
+
+    /// The newest sample.
+    pub fn last(&self) -> Option<&TraceSample> {
+        self.last.as_ref()
+    }
+
+    /// Take the next sample (times increasing).
+    pub fn push(&mut self, s: &TraceSample) {
+        let wall = self.wall;
+        let fd = wall.along_push(&s.fd);
+        let fe = wall.along_push(&s.fe);
+        let in_contact = wall.in_contact(&s.x);
+        self.samples += 1;
+        self.first_x.get_or_insert(s.x);
+        self.last = Some(*s);
+        if s.energy_j.is_finite() {
+            self.energy_min_j = Some(self.energy_min_j.map_or(s.energy_j, |e| e.min(s.energy_j)));
+        }
+        while self
+            .steady
+            .front()
+            .is_some_and(|(t, _, _)| *t <= s.t - STEADY_WINDOW_S)
+        {
+            self.steady.pop_front();
+        }
+        push_bounded(&mut self.steady, (s.t, fd, fe));
+
+        if self.impact.is_none() && in_contact {
+            self.impact = Some(*s);
+            while self
+                .free
+                .front()
+                .is_some_and(|(t, _)| *t < s.t - FREE_WINDOW_S)
+            {
+                self.free.pop_front();
+            }
+            self.fd_free_motion_n = mean(self.free.iter().map(|(_, f)| *f));
+            self.free = VecDeque::new();
+        }
+        match self.impact {
+            None => {
+                self.fd_peak_accel_n = max_of(self.fd_peak_accel_n, fd.abs());
+                // Older than the window before any later impact: never needed.
+                while self
+                    .free
+                    .front()
+                    .is_some_and(|(t, _)| *t < s.t - FREE_WINDOW_S)
+                {
+                    self.free.pop_front();
+                }
+                push_bounded(&mut self.free, (s.t, fd.abs()));
+            }
+            Some(impact) => {
+                if s.t < impact.t + IMPACT_WINDOW_S {
+                    self.impact_peak_n = max_of(self.impact_peak_n, fe);
+                }
+                if self.was_in_contact && !in_contact && s.t > impact.t + BREAKS_AFTER_S {
+                    self.contact_breaks_after_1s += 1;
+                }
+                self.was_in_contact = in_contact;
+            }
+        }
+    }
+
+    /// The figures of the samples so far.
+    pub fn figures(&self, controller: &str) -> TrackingFigures {
+        let fd_steady_n = mean(self.steady.iter().map(|(_, fd, _)| *fd));
+        let fe_steady_n = mean(self.steady.iter().map(|(_, _, fe)| *fe));
+        let steady_error_pct = match (fd_steady_n, fe_steady_n) {
+            (Some(fd), Some(fe)) => Some(100.0 * (fe - fd) / fd).filter(|v| v.is_finite()),
+            _ => None,
+        };
+        TrackingFigures {
+            controller: controller.to_string(),
+            impact_time_s: self.impact.map(|s| s.t),
+            impact_peak_n: self.impact_peak_n,
+            fd_steady_n,
+            fe_steady_n,
+            steady_error_pct,
+            contact_breaks_after_1s: self.contact_breaks_after_1s,
+            fd_free_motion_n: self.fd_free_motion_n,
+            fd_peak_accel_n: self.fd_peak_accel_n,
+            energy_min_j: self.energy_min_j,
+            y_deviation_mm: None,
+            impact_speed_mps: None,
+        }
+    }
+
+    /// The push figures (the path's sideways deviation and the speed, at
+    /// impact or at the last sample) added to `f`.
+    pub fn with_push(&self, mut f: TrackingFigures) -> TrackingFigures {
+        let (Some(first), Some(end)) = (self.first_x, self.impact.or(self.last)) else {
+            return f;
+        };
+        // Sideways: perpendicular to the wall normal.
+        let side = Vector2::new(-self.wall.normal.y, self.wall.normal.x);
+        let dev = (Vector2::from(end.x) - Vector2::from(first)).dot(&side);
+        f.y_deviation_mm = Some(dev.abs() * 1000.0);
+        f.impact_speed_mps = Some(Vector2::from(end.xd).norm());
+        f
+    }
+}
+
+/// A figure for a table or a summary line: `decimals` fixed decimals, or
+/// "—" when it does not exist.
+pub fn fixed(v: Option<f64>, decimals: usize) -> String {
+    v.map_or_else(|| "—".to_string(), |v| format!("{v:.decimals$}"))
+}
+
+/// As [`fixed`], in scientific notation with two decimals.
+pub fn sci(v: Option<f64>) -> String {
+    v.map_or_else(|| "—".to_string(), |v| format!("{v:.2e}"))
 }
 
 impl TrackingFigures {
+    /// The figures of a whole trace. `energy_min_j` overrides the minimum of
+    /// the samples' audit (the offline plant tracks it between samples too).
     pub fn compute(
         controller: &str,
         samples: &[TraceSample],
         wall: &WallGeometry,
         energy_min_j: Option<f64>,
     ) -> Self {
+        let mut acc = TrackingAccumulator::new(*wall);
+        for s in samples {
+            acc.push(s);
+        }
+        let mut f = acc.figures(controller);
+        if let Some(e) = energy_min_j.filter(|e| e.is_finite()) {
+            f.energy_min_j = Some(e);
+        }
+        f
+    }
+
+    /// Add the push figures: the path's sideways deviation and the speed at impact.
+    pub fn with_push(self, samples: &[TraceSample], wall: &WallGeometry) -> Self {
+        let mut acc = TrackingAccumulator::new(*wall);
+        for s in samples {
+            acc.push(s);
+        }
+        acc.with_push(self)
+    }
+
+    /// Every figure that exists, by name (for checks that none is NaN).
+    pub fn values(&self) -> Vec<(&'static str, f64)> {
+        [
+            ("impact_time_s", self.impact_time_s),
+            ("impact_peak_n", self.impact_peak_n),
+            ("fd_steady_n", self.fd_steady_n),
+            ("fe_steady_n", self.fe_steady_n),
+            ("steady_error_pct", self.steady_error_pct),
+            (
+                "contact_breaks_after_1s",
+                Some(f64::from(self.contact_breaks_after_1s)),
+            ),
+            ("fd_free_motion_n", self.fd_free_motion_n),
+            ("fd_peak_accel_n", self.fd_peak_accel_n),
+            ("energy_min_j", self.energy_min_j),
+            ("y_deviation_mm", self.y_deviation_mm),
+            ("impact_speed_mps", self.impact_speed_mps),
+        ]
+        .into_iter()
+        .filter_map(|(k, v)| v.map(|v| (k, v)))
+        .collect()
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::{run_push, run_telerobotic};
+    use mbfc_config::ControllerKind;
+
+    /// The figures as first defined, over the whole trace in memory: the
+    /// oracle the bounded accumulator must agree with bit for bit.
+    fn batch(samples: &[TraceSample], wall: &WallGeometry) -> TrackingFigures {
+        let nan_mean = |it: &mut dyn Iterator<Item = f64>| {
+            let (sum, n) = it.fold((0.0, 0usize), |(s, n), v| (s + v, n + 1));
+            if n == 0 { f64::NAN } else { sum / n as f64 }
+        };
+        let nan_max = |it: &mut dyn Iterator<Item = f64>| it.fold(f64::NAN, f64::max);
         let t_end = samples.last().map_or(0.0, |s| s.t);
         let impact = samples.iter().position(|s| wall.in_contact(&s.x));
         let impact_time_s = impact.map_or(f64::NAN, |i| samples[i].t);
         let fd = |s: &TraceSample| wall.along_push(&s.fd);
         let fe = |s: &TraceSample| wall.along_push(&s.fe);
-
-        let impact_peak_n = max(samples
-            .iter()
-            .filter(|s| s.t >= impact_time_s && s.t < impact_time_s + 0.3)
-            .map(fe));
-        let steady = || samples.iter().filter(|s| s.t > t_end - 2.0);
-        let fd_steady_n = mean(steady().map(fd));
-        let fe_steady_n = mean(steady().map(fe));
-        let steady_error_pct = 100.0 * (fe_steady_n - fd_steady_n) / fd_steady_n;
-
-        let mut contact_breaks_after_1s = 0;
+        let impact_peak_n = nan_max(
+            &mut samples
+                .iter()
+                .filter(|s| s.t >= impact_time_s && s.t < impact_time_s + 0.3)
+                .map(fe),
+        );
+        let fd_steady_n = nan_mean(&mut samples.iter().filter(|s| s.t > t_end - 2.0).map(fd));
+        let fe_steady_n = nan_mean(&mut samples.iter().filter(|s| s.t > t_end - 2.0).map(fe));
+        let mut breaks = 0;
         let mut was_in = false;
         for s in samples.iter().filter(|s| s.t >= impact_time_s) {
             let now_in = wall.in_contact(&s.x);
             if was_in && !now_in && s.t > impact_time_s + 1.0 {
-                contact_breaks_after_1s += 1;
+                breaks += 1;
             }
             was_in = now_in;
         }
-
         let before = impact.map_or(samples, |i| &samples[..i]);
-        let fd_free_motion_n = mean(
-            before
+        let free = nan_mean(
+            &mut before
                 .iter()
                 .filter(|s| s.t >= impact_time_s - 0.3)
                 .map(|s| fd(s).abs()),
         );
-        let fd_peak_accel_n = max(before.iter().map(|s| fd(s).abs()));
-
+        let accel = nan_max(&mut before.iter().map(|s| fd(s).abs()));
+        let some = |v: f64| Some(v).filter(|v| v.is_finite());
         TrackingFigures {
-            controller: controller.to_string(),
-            impact_time_s,
-            impact_peak_n,
-            fd_steady_n,
-            fe_steady_n,
-            steady_error_pct,
-            contact_breaks_after_1s,
-            fd_free_motion_n,
-            fd_peak_accel_n,
-            energy_min_j: energy_min_j.unwrap_or(f64::NAN),
+            controller: String::new(),
+            impact_time_s: some(impact_time_s),
+            impact_peak_n: some(impact_peak_n),
+            fd_steady_n: some(fd_steady_n),
+            fe_steady_n: some(fe_steady_n),
+            steady_error_pct: some(100.0 * (fe_steady_n - fd_steady_n) / fd_steady_n),
+            contact_breaks_after_1s: breaks,
+            fd_free_motion_n: some(free),
+            fd_peak_accel_n: some(accel),
+            energy_min_j: None,
             y_deviation_mm: None,
             impact_speed_mps: None,
         }
     }
 
-    /// Add the push figures: the path's sideways deviation and the speed at impact.
-    pub fn with_push(mut self, samples: &[TraceSample], wall: &WallGeometry) -> Self {
-        let Some(first) = samples.first() else {
-            return self;
-        };
-        let end = samples
-            .iter()
-            .position(|s| wall.in_contact(&s.x))
-            .unwrap_or(samples.len() - 1);
-        // Sideways: perpendicular to the wall normal.
-        let side = Vector2::new(-wall.normal.y, wall.normal.x);
-        let at_impact = &samples[end];
-        let dev = (Vector2::from(at_impact.x) - Vector2::from(first.x)).dot(&side);
-        self.y_deviation_mm = Some(dev.abs() * 1000.0);
-        self.impact_speed_mps = Some(Vector2::from(at_impact.xd).norm());
-        self
+    #[test]
+    fn the_bounded_accumulator_gives_the_figures_of_the_whole_trace() {
+        let c = Config::default();
+        let wall = WallGeometry::from_config(&c);
+        for k in ControllerKind::ALL {
+            for trace in [run_telerobotic(&c, k), run_push(&c, k)] {
+                let want = batch(&trace.samples, &wall);
+                let got = TrackingFigures::compute("", &trace.samples, &wall, None);
+                assert_eq!(
+                    TrackingFigures {
+                        energy_min_j: None,
+                        ..got.clone()
+                    },
+                    want,
+                    "{k:?}"
+                );
+                assert!(got.impact_time_s.is_some(), "{k:?} never reached the wall");
+                // Its windows stay small: 2 s and 0.3 s of 1 ms samples.
+                let mut acc = TrackingAccumulator::new(wall);
+                for s in &trace.samples {
+                    acc.push(s);
+                    assert!(acc.steady.len() <= 2001 && acc.free.len() <= 301);
+                }
+            }
+        }
+    }
+
+    #[test]
+    fn figures_that_do_not_exist_are_none_not_nan() {
+        let wall = WallGeometry::from_config(&Config::default());
+        // At rest in free space, no audit (as over CAN): no impact, no
+        // energy, zero Fd (no steady error), but the free-space figures.
+        let samples: Vec<TraceSample> = (0..500)
+            .map(|i| TraceSample {
+                t: i as f64 * 1e-3,
+                x: [0.25, 0.4],
+                energy_j: f64::NAN,
+                port_work_j: f64::NAN,
+                ..TraceSample::default()
+            })
+            .collect();
+        let f = TrackingFigures::compute("matched", &samples, &wall, None);
+        assert_eq!(f.impact_time_s, None);
+        assert_eq!(f.impact_peak_n, None);
+        assert_eq!(f.energy_min_j, None);
+        assert_eq!(f.steady_error_pct, None);
+        assert_eq!(f.fd_free_motion_n, None);
+        assert_eq!(f.fd_steady_n, Some(0.0));
+        assert!(f.values().iter().all(|(_, v)| v.is_finite()), "{f:?}");
+        let json = serde_json::to_string(&f).unwrap();
+        assert!(!json.contains("null") && !json.contains("impact"), "{json}");
+        let empty = TrackingFigures::compute("matched", &[], &wall, None);
+        assert!(empty.values().len() == 1, "{empty:?}");
+    }
+
+    #[test]
+    fn a_long_trace_keeps_bounded_windows() {
+        let wall = WallGeometry::from_config(&Config::default());
+        let mut acc = TrackingAccumulator::new(wall);
+        // An hour at 1 kHz in free space, then ten times faster: the
+        // windows follow time, then the cap.
+        for i in 0..3_600_000u64 {
+            acc.push(&TraceSample {
+                t: i as f64 * 1e-3,
+                x: [0.25, 0.4],
+                fd: [-1.0, 0.0],
+                ..TraceSample::default()
+            });
+        }
+        assert!(acc.steady.len() <= 2001 && acc.free.len() <= 301);
+        for i in 0..1_000_000u64 {
+            acc.push(&TraceSample {
+                t: 3600.0 + i as f64 * 1e-6,
+                x: [0.25, 0.4],
+                ..TraceSample::default()
+            });
+        }
+        assert!(acc.steady.len() <= MAX_WINDOW_SAMPLES && acc.free.len() <= MAX_WINDOW_SAMPLES);
+        assert_eq!(acc.samples(), 4_600_000);
     }
 }

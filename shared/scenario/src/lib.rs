@@ -12,7 +12,7 @@ pub use controllers::ArmController;
 pub use experiment::{
     OneDofResult, Trace, TraceSample, run_passivity_1dof, run_push, run_telerobotic,
 };
-pub use figures::{TrackingFigures, WallGeometry};
+pub use figures::{TrackingAccumulator, TrackingFigures, WallGeometry};
 pub use master::PaperProfile;
 
 pub use mbfc_config::{Config, ControllerKind};
