@@ -29,6 +29,33 @@ fn mbfc_run(domain: &str, out: &Path, extra: &[&str]) -> (std::process::Output, 
     (output, summary)
 }
 
+/// No figure of a run's summary is NaN: summary.json's figures are all
+/// numbers (a figure that does not exist is left out), and the printed
+/// summary shows no NaN or infinity.
+fn assert_no_nan(summary: &Value, stdout: &str) {
+    let figures = summary["figures"]
+        .as_object()
+        .unwrap_or_else(|| panic!("no figures: {summary}"));
+    for (k, v) in figures {
+        assert!(
+            k == "controller" || v.as_f64().is_some_and(f64::is_finite),
+            "figure {k} is {v}: {summary}"
+        );
+    }
+    let printed = stdout
+        .lines()
+        .skip_while(|l| !l.starts_with("mbfc run: completed") && !l.starts_with("mbfc run: FAILED"))
+        .collect::<Vec<_>>()
+        .join("\n");
+    assert!(!printed.is_empty(), "no summary printed:\n{stdout}");
+    for bad in ["NaN", "nan ", " inf", "-inf"] {
+        assert!(
+            !printed.contains(bad),
+            "the summary shows {bad:?}:\n{printed}"
+        );
+    }
+}
+
 fn experiment(controller: &str) -> Value {
     let out = run_mbfc(&[
         "experiment",
@@ -187,6 +214,8 @@ fn the_default_run_takes_its_duration_plus_at_most_two_seconds() {
         stdout.contains("mbfc run: t ") && stdout.contains("force tracking"),
         "{stdout}"
     );
+    assert_no_nan(&summary, &stdout);
+    assert!(summary["figures"]["energy_min_j"].is_number(), "{summary}");
 }
 
 #[test]
@@ -406,6 +435,12 @@ fn mbfc_run_over_the_emulated_can_bus_meets_the_bands() {
             "{controller}: Fd free motion {free} N"
         );
         assert_eq!(summary["timing"]["allocations_after_start"], 0, "{summary}");
+        // Over CAN there is no energy audit: the figure is left out and the
+        // summary says why, instead of printing NaN.
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        assert_no_nan(&summary, &stdout);
+        assert!(fig.get("energy_min_j").is_none(), "{fig}");
+        assert!(stdout.contains("no energy audit"), "{stdout}");
     }
 }
 
@@ -429,5 +464,256 @@ fn mbfc_run_with_the_lab_can_config_fails_at_once_on_this_kernel() {
         t0.elapsed() < Duration::from_secs(10),
         "it should fail at once, took {:?}",
         t0.elapsed()
+    );
+}
+
+/// A master whose every command the servo rejects (positions of 1e300 m:
+/// forces far over the servo's limit) makes a failed run, named in the
+/// summary, and the servo's log counts the rejections once a second
+/// instead of printing a line per command.
+#[test]
+fn a_run_whose_commands_the_servo_rejects_fails() {
+    let _g = RUNS.lock().unwrap_or_else(|e| e.into_inner());
+    let d = unique_domain("reject");
+    let dir = scratch_dir("run-rejected");
+    let csv = dir.join("far.csv");
+    std::fs::write(&csv, "t,x,y\n0,1e300,1e300\n100,1e300,1e300\n").unwrap();
+    let profile = format!("master.profile=csv:{}", csv.display());
+    let out_dir = dir.join("run");
+    let (out, summary) = mbfc_run(&d, &out_dir, &["--set", &profile, "--duration", "3"]);
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert_eq!(out.status.code(), Some(1), "{stdout}");
+    assert_eq!(summary["ok"], false, "{summary}");
+    let failures = summary["failures"].to_string();
+    assert!(
+        failures.contains("rejected") && failures.contains("max_rejected_commands_per_s"),
+        "{summary}"
+    );
+    assert!(
+        stdout.contains("FAILED") && stdout.contains("rejected"),
+        "{stdout}"
+    );
+    // A run that never reached the wall has no impact figures, and no NaN.
+    assert_no_nan(&summary, &stdout);
+    let rejected = summary["commands_rejected"].as_u64().unwrap();
+    assert!(rejected > 500, "only {rejected} rejected: {summary}");
+    let log = std::fs::read_to_string(out_dir.join("servo.log")).unwrap();
+    let lines = log.lines().filter(|l| l.contains("rejected")).count();
+    assert!(
+        (1..=6).contains(&lines),
+        "{lines} log lines about {rejected} rejections:\n{log}"
+    );
+
+    // The threshold is the config's: a lenient one lets the same run pass
+    // that check (it still fails no other way).
+    let out_dir = dir.join("lenient");
+    let (out, summary) = mbfc_run(
+        &d,
+        &out_dir,
+        &[
+            "--set",
+            &profile,
+            "--duration",
+            "2",
+            "--set",
+            "run.max_rejected_commands_per_s=100000",
+        ],
+    );
+    assert!(
+        !summary["failures"].to_string().contains("rejected"),
+        "{summary}\n{}",
+        String::from_utf8_lossy(&out.stdout)
+    );
+}
+
+/// Datagrams to the emulated bus's UDP endpoints from anyone but the peer
+/// are ignored, and counted: in the servo's and drive-sim's logs and the
+/// run's summary.
+#[test]
+fn foreign_datagrams_on_the_emulated_can_bus_are_counted_in_the_summary() {
+    let _g = RUNS.lock().unwrap_or_else(|e| e.into_inner());
+    let d = unique_domain("foreign");
+    let dir = scratch_dir("run-can-foreign");
+    let set = format!("ipc.domain={d}");
+    let out = dir.join("run");
+    let out_s = out.to_string_lossy().to_string();
+    let mut run = spawn(
+        &[
+            "run",
+            "--config",
+            "config/can-emulated.toml",
+            "--set",
+            &set,
+            "--out",
+            &out_s,
+            "--duration",
+            "3",
+        ],
+        &dir.join("run.log"),
+    );
+    let config = mbfc_config::Loader::new()
+        .file_opt(Some(
+            &common::workspace_root().join("config/can-emulated.toml"),
+        ))
+        .load()
+        .unwrap();
+    let stranger = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let mut sent = 0;
+    let status = loop {
+        if let Some(s) = run.exited() {
+            break s;
+        }
+        // A cannelloni header that is not from the peer (those sent before
+        // an endpoint is up are lost, so only a bound is known).
+        for to in [config.can.udp_servo_addr(), config.can.udp_drive_sim_addr()] {
+            let _ = stranger.send_to(&[2, 0, 0, 0, 0], to);
+        }
+        sent += 1;
+        std::thread::sleep(Duration::from_millis(50));
+    };
+    let text = run.log_text();
+    assert!(status.success(), "{text}");
+    assert!(sent > 10, "sent only {sent}:\n{text}");
+    let summary: Value =
+        serde_json::from_str(&std::fs::read_to_string(out.join("summary.json")).unwrap()).unwrap();
+    let f = &summary["foreign_datagrams"];
+    for who in ["servo", "drive_sim"] {
+        let n = f[who]
+            .as_u64()
+            .unwrap_or_else(|| panic!("no {who} count: {summary}"));
+        assert!(
+            n >= 5 && n <= sent,
+            "{who}: {n} of {sent} counted: {summary}"
+        );
+    }
+    assert!(text.contains("datagrams to the servo"), "{text}");
+    let servo_log = std::fs::read_to_string(out.join("servo.log")).unwrap();
+    assert!(
+        servo_log.contains("datagrams from addresses other than the peer"),
+        "{servo_log}"
+    );
+    let sim_log = std::fs::read_to_string(out.join("drive-sim.log")).unwrap();
+    assert!(
+        sim_log.contains("datagrams from addresses other than the servo's"),
+        "{sim_log}"
+    );
+}
+
+/// The children of a process, by /proc.
+fn children_of(pid: i32) -> Vec<(i32, String)> {
+    std::fs::read_dir("/proc")
+        .unwrap()
+        .filter_map(|e| e.ok()?.file_name().to_str()?.parse::<i32>().ok())
+        .filter_map(|p| {
+            let stat = std::fs::read_to_string(format!("/proc/{p}/stat")).ok()?;
+            // pid (comm) state ppid …: the comm may hold spaces.
+            let after = &stat[stat.rfind(')')? + 2..];
+            let ppid: i32 = after.split(' ').nth(1)?.parse().ok()?;
+            let cmd = std::fs::read(format!("/proc/{p}/cmdline")).ok()?;
+            let name = String::from_utf8_lossy(&cmd)
+                .split('\0')
+                .nth(1)
+                .unwrap_or("")
+                .to_string();
+            (ppid == pid).then_some((p, name))
+        })
+        .collect()
+}
+
+/// Gone: no such process, or a zombie (it has exited; only its exit status
+/// waits for whoever adopted it).
+fn gone(pid: i32) -> bool {
+    std::fs::read_to_string(format!("/proc/{pid}/stat")).map_or(true, |s| {
+        s.rfind(')')
+            .is_some_and(|i| s[i + 2..].starts_with('Z') || s[i + 2..].starts_with('X'))
+    })
+}
+
+/// `mbfc run` SIGKILLed mid-motion (a timeout, the OOM killer): no process
+/// of its system outlives it by more than a second; the servo makes a safe
+/// stop first (its last states in the log show the torque going off) and
+/// the logger finishes a readable file.
+#[test]
+fn a_sigkilled_mbfc_run_leaves_no_process_and_the_servo_stops_safely() {
+    let _g = RUNS.lock().unwrap_or_else(|e| e.into_inner());
+    let d = unique_domain("kill");
+    let dir = scratch_dir("run-sigkill");
+    let set = format!("ipc.domain={d}");
+    let out = dir.join("run");
+    let out_s = out.to_string_lossy().to_string();
+    let mut run = spawn(
+        &["run", "--set", &set, "--out", &out_s, "--duration", "3600"],
+        &dir.join("run.log"),
+    );
+    // Enabled and moving towards the wall (the impact comes at 1.4 s).
+    let t0 = Instant::now();
+    while !run.log_text().contains("mbfc run: t  1.") {
+        assert!(run.exited().is_none(), "{}", run.log_text());
+        assert!(t0.elapsed() < Duration::from_secs(30), "{}", run.log_text());
+        std::thread::sleep(Duration::from_millis(20));
+    }
+    let children = children_of(run.pid());
+    let names: Vec<&str> = children.iter().map(|(_, n)| n.as_str()).collect();
+    for want in ["logger", "supervisor", "master", "servo"] {
+        assert!(names.contains(&want), "no {want} among {children:?}");
+    }
+    run.killed = true;
+    run.signal(libc::SIGKILL);
+    let killed = Instant::now();
+    let _ = run.wait_timeout(Duration::from_secs(5));
+    let mut left: Vec<&(i32, String)> = children.iter().collect();
+    while !left.is_empty() && killed.elapsed() < Duration::from_secs(10) {
+        left.retain(|(p, _)| !gone(*p));
+        std::thread::sleep(Duration::from_millis(5));
+    }
+    let took = killed.elapsed();
+    assert!(
+        left.is_empty(),
+        "still running 10 s after the kill: {left:?}"
+    );
+    assert!(
+        took < Duration::from_secs(1),
+        "the children took {took:?} to go after their parent's SIGKILL"
+    );
+
+    // The log is finished and readable, and ends with the servo's safe stop.
+    let log = mbfc_report::log::read(&out.join("log.mcap"), None).expect("log.mcap reads");
+    assert!(log.complete, "the logger did not finish the file");
+    assert!(log.cut_short.is_none(), "{:?}", log.cut_short);
+    let bytes = std::fs::read(out.join("log.mcap")).unwrap();
+    let states: Vec<Value> = mcap::MessageStream::new(&bytes)
+        .unwrap()
+        .filter_map(Result::ok)
+        .filter(|m| m.channel.topic == "/servo/state")
+        .map(|m| serde_json::from_slice(&m.data).unwrap())
+        .collect();
+    let last = states.last().expect("servo states in the log");
+    assert_eq!(last["mode_name"], "off", "{last}");
+    let tau = |s: &Value| s["tau"][0].as_f64().unwrap().abs() + s["tau"][1].as_f64().unwrap().abs();
+    assert_eq!(tau(last), 0.0, "torque still on in the last state: {last}");
+    let stop = states
+        .iter()
+        .position(|s| s["mode_name"] == "safe-stop")
+        .expect("a safe stop in the log");
+    assert!(
+        states[stop]["fault_names"]
+            .to_string()
+            .contains("parent-lost"),
+        "{}",
+        states[stop]
+    );
+    assert_eq!(
+        states[stop - 1]["mode_name"],
+        "enabled",
+        "{}",
+        states[stop - 1]
+    );
+    // It damped (torque against the motion), then took the torque off.
+    assert!(states[stop..].iter().any(|s| tau(s) > 0.0), "no damping");
+    let damping_ms =
+        (last["t_ns"].as_u64().unwrap() - states[stop]["t_ns"].as_u64().unwrap()) as f64 / 1e6;
+    assert!(
+        (250.0..1000.0).contains(&damping_ms),
+        "safe stop lasted {damping_ms} ms"
     );
 }

@@ -46,6 +46,9 @@ pub struct DriveSimArgs {
     /// Stop after this many seconds (default: until SIGINT/SIGTERM).
     #[arg(long, value_name = "SECONDS")]
     pub duration: Option<f64>,
+    /// At exit, write the counts (SYNCs, frames, foreign datagrams…) as JSON here.
+    #[arg(long, value_name = "FILE")]
+    pub summary_json: Option<std::path::PathBuf>,
 }
 
 /// `mbfc can-load`.
@@ -67,6 +70,8 @@ pub struct DriveSimSummary {
     /// TPDOs of SYNCs whose synchronous window was over (the drive-sim was
     /// descheduled past the next SYNC).
     pub discarded_tpdos: u64,
+    /// Datagrams from anyone but the servo's address (the peer), ignored.
+    pub foreign_datagrams: u64,
     pub injected: Vec<Injected>,
 }
 
@@ -80,17 +85,39 @@ pub fn command(args: DriveSimArgs) -> ExitCode {
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         let _ = signal_hook::flag::register(sig, stop.clone());
     }
-    match run(&config, args.duration, &stop) {
+    let parent_lost = Arc::new(AtomicBool::new(false));
+    let _ = signal_hook::flag::register(signal_hook::consts::SIGHUP, parent_lost.clone());
+    let stops = Stops {
+        stop: &stop,
+        parent_lost: &parent_lost,
+    };
+    match run(&config, args.duration, &stops) {
         Ok(s) => {
             eprintln!(
                 "mbfc drive-sim: {} SYNCs, {} frames received, {} sent, {} TPDOs discarded \
-                 (synchronous window over), {} faults injected",
+                 (synchronous window over), {} faults injected, {} datagrams from addresses \
+                 other than the servo's ignored",
                 s.syncs,
                 s.frames_received,
                 s.frames_sent,
                 s.discarded_tpdos,
-                s.injected.len()
+                s.injected.len(),
+                s.foreign_datagrams
             );
+            if let Some(path) = &args.summary_json {
+                let json = serde_json::json!({
+                    "syncs": s.syncs,
+                    "frames_received": s.frames_received,
+                    "frames_sent": s.frames_sent,
+                    "discarded_tpdos": s.discarded_tpdos,
+                    "faults_injected": s.injected.len(),
+                    "foreign_datagrams": s.foreign_datagrams,
+                });
+                if let Err(e) = std::fs::write(path, format!("{json:#}\n")) {
+                    eprintln!("mbfc drive-sim: cannot write {}: {e}", path.display());
+                    return ExitCode::from(EXIT_FAILURE);
+                }
+            }
             ExitCode::SUCCESS
         }
         Err(e) => {
@@ -100,11 +127,26 @@ pub fn command(args: DriveSimArgs) -> ExitCode {
     }
 }
 
-/// Serves the emulated bus until `stop` or the duration ends.
+/// What ends the drive simulator.
+pub struct Stops<'a> {
+    /// At once (SIGINT, SIGTERM).
+    pub stop: &'a AtomicBool,
+    /// Once the servo's SYNC has stopped (SIGHUP: the parent-death signal
+    /// under `mbfc run`, whose servo then makes its safe stop through these
+    /// drives), or at the latest `servo.safe_stop_ms` + [`PARENT_LOST_GRACE_MS`].
+    pub parent_lost: &'a AtomicBool,
+}
+
+/// The silence on the bus that means the servo has gone.
+const SYNC_GONE_MS: u64 = 50;
+/// How long past the servo's safe stop the drives wait for its SYNC to stop.
+pub const PARENT_LOST_GRACE_MS: f64 = 400.0;
+
+/// Serves the emulated bus until `stops` says so or the duration ends.
 pub fn run(
     config: &Config,
     duration_s: Option<f64>,
-    stop: &AtomicBool,
+    stops: &Stops,
 ) -> Result<DriveSimSummary, String> {
     let cpu = usize::try_from(config.can.drive_sim_cpu)
         .ok()
@@ -142,10 +184,27 @@ pub fn run(
         frames_received: 0,
         frames_sent: 0,
         discarded_tpdos: 0,
+        foreign_datagrams: 0,
         injected: Vec::new(),
     };
+    let mut foreign_logged = (0u64, start);
     let mut reported = 0;
-    while !stop.load(Ordering::Relaxed) && end.is_none_or(|e| MonoTime::now() < e) {
+    let mut last_sync = start;
+    let mut parent_lost_at: Option<MonoTime> = None;
+    let parent_lost_wait_ns = ((config.servo.safe_stop_ms + PARENT_LOST_GRACE_MS) * 1e6) as u64;
+    while !stops.stop.load(Ordering::Relaxed) && end.is_none_or(|e| MonoTime::now() < e) {
+        if parent_lost_at.is_none() && stops.parent_lost.load(Ordering::Relaxed) {
+            eprintln!("mbfc drive-sim: parent lost (SIGHUP): serving until the servo's SYNC stops");
+            parent_lost_at = Some(MonoTime::now());
+        }
+        if let Some(at) = parent_lost_at {
+            let now = MonoTime::now();
+            if now.nanos_since(last_sync) > SYNC_GONE_MS * 1_000_000
+                || now.nanos_since(at) > parent_lost_wait_ns
+            {
+                break;
+            }
+        }
         for f in sim.outbox() {
             // A servo that is not up yet misses frames, as on a real bus.
             if bus.send(f).is_ok() {
@@ -177,10 +236,13 @@ pub fn run(
             }
         }
         let now = MonoTime::now();
-        let last_sync = batch[..n].iter().rposition(is_sync);
+        let newest_sync = batch[..n].iter().rposition(is_sync);
+        if newest_sync.is_some() {
+            last_sync = now;
+        }
         for (i, f) in batch[..n].iter().enumerate() {
             summary.frames_received += 1;
-            if is_sync(f) && last_sync.is_some_and(|l| i < l) {
+            if is_sync(f) && newest_sync.is_some_and(|l| i < l) {
                 sim.on_superseded_sync(f, now);
             } else {
                 sim.on_frame(f, now);
@@ -194,6 +256,16 @@ pub fn run(
             eprintln!("mbfc drive-sim: t = {:.3} s: {}", i.t_s, i.what);
         }
         reported = sim.injected().len();
+        // Anyone on the host can send here: say so, once a second at most.
+        let foreign = bus.stats().rx_foreign;
+        if foreign > foreign_logged.0 && now.nanos_since(foreign_logged.1) >= 1_000_000_000 {
+            eprintln!(
+                "mbfc drive-sim: {} datagrams from addresses other than the servo's {peer} \
+                 ignored ({foreign} in all)",
+                foreign - foreign_logged.0
+            );
+            foreign_logged = (foreign, now);
+        }
     }
     for f in sim.outbox() {
         let _ = bus.send(f);
@@ -201,6 +273,7 @@ pub fn run(
     let _ = bus.flush();
     summary.syncs = sim.syncs();
     summary.discarded_tpdos = sim.discarded_tpdos();
+    summary.foreign_datagrams = bus.stats().rx_foreign;
     summary.injected = sim.injected().to_vec();
     Ok(summary)
 }

@@ -217,8 +217,13 @@ pub fn run(args: LoggerArgs) -> ExitCode {
         return ExitCode::from(EXIT_BAD_INPUT);
     }
     let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        if let Err(e) = signal_hook::flag::register(sig, stop.clone()) {
+    let parent_lost = Arc::new(AtomicBool::new(false));
+    for (sig, flag) in [
+        (signal_hook::consts::SIGINT, &stop),
+        (signal_hook::consts::SIGTERM, &stop),
+        (signal_hook::consts::SIGHUP, &parent_lost),
+    ] {
+        if let Err(e) = signal_hook::flag::register(sig, flag.clone()) {
             eprintln!("mbfc logger: cannot handle signal {sig}: {e}");
             return ExitCode::FAILURE;
         }
@@ -227,7 +232,11 @@ pub fn run(args: LoggerArgs) -> ExitCode {
         live: args.live,
         process_logs: args.process_logs.clone(),
     };
-    match run_logger(&config, &args.out, args.duration, &stop, &opts) {
+    let stops = Stops {
+        stop: &stop,
+        parent_lost: &parent_lost,
+    };
+    match run_logger(&config, &args.out, args.duration, &stops, &opts) {
         Ok(summary) => {
             let state = summary.topics.first();
             eprintln!(
@@ -482,14 +491,29 @@ fn run_metadata(config: &Config, offset_ns: i128) -> BTreeMap<String, String> {
     m
 }
 
-/// Log every topic of `config.ipc.domain` to `out` until `stop` is set or
+/// What ends the logging.
+pub struct Stops<'a> {
+    /// At once (SIGINT, SIGTERM).
+    pub stop: &'a AtomicBool,
+    /// Once the servo has stopped (SIGHUP: the parent-death signal under
+    /// `mbfc run`, whose servo then makes its safe stop): its last states,
+    /// the torque going off, are in the file. At most [`PARENT_LOST_GRACE`]
+    /// beyond its safe stop.
+    pub parent_lost: &'a AtomicBool,
+}
+
+/// How long past the servo's safe stop the logger waits for the servo to
+/// end after its parent is lost.
+pub const PARENT_LOST_GRACE: Duration = Duration::from_millis(400);
+
+/// Log every topic of `config.ipc.domain` to `out` until `stops` says so or
 /// `duration_s` has passed; then finish the file, write its summary file
 /// next to it and return the summary.
 pub fn run_logger(
     config: &Config,
     out: &Path,
     duration_s: Option<f64>,
-    stop: &AtomicBool,
+    stops: &Stops,
     opts: &LoggerOptions,
 ) -> Result<LoggerSummary, LoggerError> {
     if let Some(cpu) = config.rt.other_cpu()
@@ -567,6 +591,10 @@ pub fn run_logger(
     let poll = Duration::from_secs_f64(config.logger.poll_ms / 1000.0);
     let start = Instant::now();
     let mut ipc_error = None;
+    let parent_lost_wait =
+        Duration::from_secs_f64(config.servo.safe_stop_ms / 1000.0) + PARENT_LOST_GRACE;
+    let mut parent_lost_at: Option<Instant> = None;
+    let mut last_servo_check = Instant::now();
     loop {
         match taps.drain(&mut queue) {
             Ok(_) => {}
@@ -587,10 +615,25 @@ pub fn run_logger(
                 }
             }
         }
-        if stop.load(Ordering::Relaxed)
+        if stops.stop.load(Ordering::Relaxed)
             || duration_s.is_some_and(|d| start.elapsed().as_secs_f64() >= d)
         {
             break;
+        }
+        if parent_lost_at.is_none() && stops.parent_lost.load(Ordering::Relaxed) {
+            eprintln!("mbfc logger: parent lost (SIGHUP): recording until the servo stops");
+            parent_lost_at = Some(Instant::now());
+        }
+        if let Some(at) = parent_lost_at
+            && last_servo_check.elapsed() >= Duration::from_millis(20)
+        {
+            last_servo_check = Instant::now();
+            // Its node goes when it exits, after its last state: take that, then end.
+            if !proto::live_node_exists(&ipc, proto::node::SERVO) || at.elapsed() > parent_lost_wait
+            {
+                let _ = taps.drain(&mut queue);
+                break;
+            }
         }
         std::thread::sleep(poll);
     }

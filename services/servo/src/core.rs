@@ -197,6 +197,17 @@ impl<'c> ServoCore<'c> {
         self.cmd_rx_ns = now_ns;
     }
 
+    /// The process that started the servo is gone (SIGHUP): a safe stop,
+    /// from any mode; the loop ends once its damping phase is over.
+    pub fn on_parent_lost(&mut self, now_ns: u64, events: &mut impl FnMut(ServoEvent)) {
+        self.trip(fault::PARENT_LOST, ServoMode::SafeStop, now_ns, events);
+    }
+
+    /// How long a safe stop damps before the torque goes off, ns.
+    pub fn safe_stop_ns(&self) -> u64 {
+        self.policy.safe_stop_ns
+    }
+
     pub fn on_heartbeat(&mut self, _status: &SupervisorStatus, now_ns: u64) {
         self.last_heartbeat_ns = Some(now_ns);
     }

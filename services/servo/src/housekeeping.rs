@@ -16,7 +16,32 @@ use std::time::Duration;
 #[derive(Default)]
 pub struct SharedCounters {
     pub rejected: std::sync::atomic::AtomicU64,
+    /// The sequence number of the newest rejected ForceCommand.
+    pub last_rejected_seq: std::sync::atomic::AtomicU64,
     pub stale: std::sync::atomic::AtomicU64,
+}
+
+/// One log line a second at most for rejected commands: how many since the
+/// last line, the newest one's seq, and the total.
+#[derive(Debug, Default)]
+struct RejectionLog {
+    logged: u64,
+    last_line_ns: u64,
+}
+
+impl RejectionLog {
+    fn line(&mut self, total: u64, last_seq: u64, now_ns: u64, max_force: f64) -> Option<String> {
+        if total <= self.logged || now_ns.saturating_sub(self.last_line_ns) < 1_000_000_000 {
+            return None;
+        }
+        let new = total - self.logged;
+        self.logged = total;
+        self.last_line_ns = now_ns;
+        Some(format!(
+            "{new} ForceCommand(s) rejected since the last report (non-finite or over \
+             servo.max_command_force_n = {max_force} N; newest seq {last_seq}); {total} in all"
+        ))
+    }
 }
 
 pub struct HousekeepingOutput {
@@ -46,6 +71,7 @@ pub fn spawn(
             let mut last_report = now_ns();
             let mut last_cleanup = now_ns();
             let mut dropped_logged = 0;
+            let mut rejections = RejectionLog::default();
             loop {
                 let stopping = stop.load(Ordering::SeqCst);
                 while let Some(rec) = log.pop() {
@@ -63,6 +89,19 @@ pub fn spawn(
                     dropped_logged = log.dropped();
                 }
                 let now = now_ns();
+                // At the stop, whatever is left is reported at once.
+                let line_at = if stopping { u64::MAX } else { now };
+                if let Some(line) = rejections.line(
+                    counters.rejected.load(Ordering::Relaxed),
+                    counters.last_rejected_seq.load(Ordering::Relaxed),
+                    line_at,
+                    config.servo.max_command_force_n,
+                ) {
+                    eprintln!(
+                        "mbfc servo: t={:9.3} s {line}",
+                        now.saturating_sub(start) as f64 * 1e-9
+                    );
+                }
                 if now - last_report >= 1_000_000_000 || stopping {
                     last_report = now;
                     if reader.collect()
@@ -160,9 +199,8 @@ fn describe(e: &ServoEvent) -> String {
                 )
             }
         }
-        ServoEvent::CommandRejected { seq } => {
-            format!("ForceCommand {seq} rejected (non-finite or over the force limit)")
-        }
+        // Counted and logged once a second by RejectionLog, never one by one.
+        ServoEvent::CommandRejected { seq } => format!("ForceCommand {seq} rejected"),
         ServoEvent::CommandStale { last_seq } => {
             format!("ForceCommand stale (last {last_seq}): Fd ramps to zero")
         }
@@ -177,5 +215,32 @@ fn describe(e: &ServoEvent) -> String {
             mode.name()
         ),
         ServoEvent::IoFault(f) => format!("robot I/O fault: {f}"),
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::RejectionLog;
+
+    const S: u64 = 1_000_000_000;
+
+    #[test]
+    fn rejections_are_logged_as_one_count_a_second() {
+        let mut log = RejectionLog::default();
+        // A thousand rejections in the first second: one line.
+        let lines: Vec<String> = (1..=1000)
+            .filter_map(|n| log.line(n, n, S + n * 1_000_000, 250.0))
+            .collect();
+        assert_eq!(lines.len(), 1, "{lines:?}");
+        assert!(lines[0].starts_with("1 ForceCommand"), "{}", lines[0]);
+        // The rest of that second's rejections come in the next line, counted.
+        let next = log.line(1500, 1500, 2 * S + 2_000_000, 250.0).unwrap();
+        assert!(next.starts_with("1499 ForceCommand(s) rejected"), "{next}");
+        assert!(
+            next.contains("newest seq 1500") && next.contains("1500 in all"),
+            "{next}"
+        );
+        // Nothing new: nothing to say.
+        assert_eq!(log.line(1500, 1500, 10 * S, 250.0), None);
     }
 }

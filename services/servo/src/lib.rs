@@ -111,10 +111,23 @@ pub fn stop_flag_on_signals() -> Arc<AtomicBool> {
     stop
 }
 
+/// SIGHUP sets the returned flag: the process that started this one is
+/// gone (`mbfc run` sets it as the child's parent-death signal), or the
+/// terminal was closed.
+pub fn parent_lost_flag_on_sighup() -> Arc<AtomicBool> {
+    let lost = Arc::new(AtomicBool::new(false));
+    let _ = signal_hook::flag::register(signal_hook::consts::SIGHUP, lost.clone());
+    lost
+}
+
 /// Run the servo until SIGINT/SIGTERM or the duration ends; then torque off,
 /// write the timing JSON, return it.
+///
+/// SIGHUP (the parent-death signal under `mbfc run`) is a safe stop first:
+/// damping for `servo.safe_stop_ms`, then torque off, then the same exit.
 pub fn run(config: Config, options: ServoOptions) -> Result<TimingJson, ServoError> {
     let stop = stop_flag_on_signals();
+    let parent_lost = parent_lost_flag_on_sighup();
     if options.standalone {
         eprintln!(
             "mbfc servo: standalone: no supervisor heartbeat is required; Fd comes from servo.standalone_fd{}",
@@ -141,7 +154,10 @@ pub fn run(config: Config, options: ServoOptions) -> Result<TimingJson, ServoErr
         counters.clone(),
     )?;
     let rt_config = config.clone();
-    let rt_stop = stop.clone();
+    let rt_stop = rt_loop::Stops {
+        stop: stop.clone(),
+        parent_lost,
+    };
     let rt_counters = counters.clone();
     let rt = std::thread::Builder::new()
         .name("mbfc-servo-rt".to_string())

@@ -91,13 +91,20 @@ fn open_ports(config: &Config) -> Result<Ports, ServoError> {
     })
 }
 
+/// What ends the loop: `stop` at once (SIGINT, SIGTERM), `parent_lost`
+/// after a safe stop (SIGHUP).
+pub struct Stops {
+    pub stop: std::sync::Arc<AtomicBool>,
+    pub parent_lost: std::sync::Arc<AtomicBool>,
+}
+
 pub fn run<Io: RobotIo<2, 2>>(
     config: &Config,
     options: &ServoOptions,
     open_io: impl FnOnce() -> Result<Io, ServoError>,
     mut timing: TimingWriter,
     mut log: Producer<LogRecord, 1024>,
-    stop: &AtomicBool,
+    stops: &Stops,
     counters: &SharedCounters,
 ) -> Result<RtOutcome, ServoError> {
     let ports = open_ports(config)?;
@@ -129,11 +136,16 @@ pub fn run<Io: RobotIo<2, 2>>(
     let mut pool_at_start = 0;
     let mut minor_at_start = 0;
     let mut major_at_start = 0;
+    let mut parent_lost_at: Option<u64> = None;
 
     loop {
         let tick = timer.wait();
         let now = tick.woke_ns;
-        if stop.load(Ordering::Relaxed) || end_ns.is_some_and(|e| now >= e) {
+        if stops.stop.load(Ordering::Relaxed) || end_ns.is_some_and(|e| now >= e) {
+            break;
+        }
+        // The safe stop for a lost parent is over: torque off below.
+        if parent_lost_at.is_some_and(|at| now.saturating_sub(at) >= core.safe_stop_ns()) {
             break;
         }
         if seq == WARMUP_CYCLES {
@@ -143,9 +155,21 @@ pub fn run<Io: RobotIo<2, 2>>(
             major_at_start = thread_major_faults();
             watch_current_thread(true);
         }
-        let mut events = |event| {
-            let _ = log.push(LogRecord { t_ns: now, event });
+        let mut events = |event| match event {
+            // A flood of bad commands must not flood the ring (and crowd
+            // out mode changes): housekeeping logs their count per second.
+            ServoEvent::CommandRejected { seq } => {
+                counters.last_rejected_seq.store(seq, Ordering::Relaxed);
+            }
+            event => {
+                let _ = log.push(LogRecord { t_ns: now, event });
+            }
         };
+
+        if parent_lost_at.is_none() && stops.parent_lost.load(Ordering::Relaxed) {
+            parent_lost_at = Some(now);
+            core.on_parent_lost(now, &mut events);
+        }
 
         let sensors = io.read();
 
@@ -247,6 +271,7 @@ pub fn run<Io: RobotIo<2, 2>>(
 
     // Shutdown: torque off, and tell subscribers the servo is off.
     io.torque_off();
+    out.foreign_datagrams = io.foreign_datagrams();
     let mut last = ServoState {
         seq,
         t_ns: now_ns(),

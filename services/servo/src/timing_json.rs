@@ -26,6 +26,9 @@ pub struct RtOutcome {
     /// Commands skipped because a newer one was already queued.
     pub commands_skipped: u64,
     pub warmup_cycles: u64,
+    /// CAN over UDP: datagrams from anyone but the configured peer, ignored.
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub foreign_datagrams: Option<u64>,
     pub final_mode: String,
     pub faults: Vec<String>,
 }

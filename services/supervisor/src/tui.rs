@@ -4,7 +4,7 @@ use crate::View;
 use crate::core::SupervisorCore;
 use mbfc_protocol::{ModeRequest, ServoMode, SystemState};
 use ratatui::DefaultTerminal;
-use ratatui::crossterm::event::{self, Event, KeyCode, KeyEventKind};
+use ratatui::crossterm::event::{self, Event, KeyCode, KeyEventKind, KeyModifiers};
 use ratatui::layout::{Constraint, Direction, Layout};
 use ratatui::style::{Color, Style, Stylize};
 use ratatui::text::Line;
@@ -132,12 +132,16 @@ impl Dashboard {
                 Line::from(format!("passivity observer energy {:+.4} J", core.passivity_energy())),
             ];
             f.render_widget(Paragraph::new(lines).block(Block::default().borders(Borders::ALL).title(" timing ")), rows[3]);
-            f.render_widget(Paragraph::new("e enable   d disable   s safe stop   r reset   q quit"), rows[4]);
+            f.render_widget(Paragraph::new("e enable   d disable   s safe stop   r reset   q / Ctrl-C quit"), rows[4]);
         })?;
         if event::poll(Duration::from_millis(0))?
             && let Event::Key(k) = event::read()?
             && k.kind == KeyEventKind::Press
         {
+            // In raw mode Ctrl-C is a key, not SIGINT: it quits like q.
+            if k.code == KeyCode::Char('c') && k.modifiers.contains(KeyModifiers::CONTROL) {
+                return Ok(Some(Key::Quit));
+            }
             return Ok(match k.code {
                 KeyCode::Char('e') => Some(Key::Enable),
                 KeyCode::Char('d') => Some(Key::Disable),

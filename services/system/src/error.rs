@@ -69,6 +69,10 @@ pub enum SystemError {
     /// A fault case's own configuration change was refused.
     #[error("the case's configuration: {0}")]
     CaseConfig(String),
+    /// A runtime directory or file (the run lock, iceoryx2's files) that
+    /// another user owns or that is not what it must be.
+    #[error("{0}")]
+    Runtime(#[from] mbfc_protocol::runtime::RuntimeError),
     /// No supervisor answered in the domain.
     #[error("no supervisor is running in ipc domain {domain:?}")]
     NoSupervisor { domain: String },

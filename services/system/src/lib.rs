@@ -11,9 +11,10 @@ pub mod monitor;
 mod process;
 pub mod run;
 pub mod system;
+mod terminal;
 
 pub use error::SystemError;
 pub use monitor::Monitor;
-pub use process::Proc;
+pub use process::{Proc, SpawnOptions};
 pub use run::{RunOptions, RunOutcome};
 pub use system::{StartOptions, System};

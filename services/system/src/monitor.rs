@@ -211,6 +211,16 @@ impl Monitor {
         self.missing
     }
 
+    /// The newest ServoState.
+    pub fn last_state(&self) -> Option<&ServoState> {
+        self.all_states.last()
+    }
+
+    /// ForceCommands the servo has rejected so far (its own count).
+    pub fn commands_rejected(&self) -> u64 {
+        self.last_state().map_or(0, |s| s.commands_rejected)
+    }
+
     pub fn transitions(&self) -> &[(f64, SystemState, SystemState, String)] {
         &self.transitions
     }

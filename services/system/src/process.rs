@@ -3,6 +3,7 @@
 
 use crate::SystemError;
 use std::fs::File;
+use std::os::unix::process::CommandExt;
 use std::path::{Path, PathBuf};
 use std::process::{Child, Command, ExitStatus, Stdio};
 use std::time::{Duration, Instant};
@@ -20,6 +21,23 @@ pub struct Proc {
     pub killed: bool,
 }
 
+/// How a child is started: where its output goes and how its life is tied
+/// to this process.
+#[derive(Debug, Clone, Copy, Default)]
+pub struct SpawnOptions {
+    /// The signal the child gets when this process dies, whatever kills it
+    /// (`PR_SET_PDEATHSIG`, set in the child before it runs `exe`). The
+    /// kernel sends it when the *thread* that spawned the child ends: spawn
+    /// from a thread that lives as long as the system.
+    pub death_signal: Option<i32>,
+    /// A process group of its own: Ctrl-C in the terminal reaches only this
+    /// process, which stops the children in order.
+    pub own_group: bool,
+    /// Its stdin and stdout are this process's (the terminal, for the
+    /// dashboard); stderr still goes to the log.
+    pub terminal: bool,
+}
+
 impl Proc {
     /// Start `exe args…` with stdin closed and stdout and stderr into `log`.
     pub fn spawn<S: AsRef<std::ffi::OsStr>>(
@@ -28,20 +46,54 @@ impl Proc {
         args: &[S],
         log: &Path,
     ) -> Result<Proc, SystemError> {
+        Self::spawn_with(exe, name, args, log, SpawnOptions::default())
+    }
+
+    /// Start `exe args…` as `opts` says, its output into `log`.
+    pub fn spawn_with<S: AsRef<std::ffi::OsStr>>(
+        exe: &Path,
+        name: &str,
+        args: &[S],
+        log: &Path,
+        opts: SpawnOptions,
+    ) -> Result<Proc, SystemError> {
         let out = File::create(log).map_err(|e| SystemError::io("create", log, e))?;
         let err = out
             .try_clone()
             .map_err(|e| SystemError::io("reopen", log, e))?;
-        let child = Command::new(exe)
-            .args(args)
-            .stdin(Stdio::null())
-            .stdout(out)
-            .stderr(err)
-            .spawn()
-            .map_err(|source| SystemError::Spawn {
-                name: name.to_string(),
-                source,
-            })?;
+        let mut cmd = Command::new(exe);
+        cmd.args(args).stderr(err);
+        if opts.terminal {
+            cmd.stdin(Stdio::inherit()).stdout(Stdio::inherit());
+        } else {
+            cmd.stdin(Stdio::null()).stdout(out);
+        }
+        // SAFETY: getpid before the fork; the closure runs in the child
+        // between fork and exec and calls only async-signal-safe functions
+        // (setpgid, prctl, getppid), allocating nothing.
+        let parent = unsafe { libc::getpid() };
+        unsafe {
+            cmd.pre_exec(move || {
+                if opts.own_group && libc::setpgid(0, 0) != 0 {
+                    return Err(std::io::Error::last_os_error());
+                }
+                if let Some(sig) = opts.death_signal {
+                    if libc::prctl(libc::PR_SET_PDEATHSIG, sig as libc::c_ulong) != 0 {
+                        return Err(std::io::Error::last_os_error());
+                    }
+                    // The parent died between the fork and the prctl: no
+                    // signal will come, so do not start at all.
+                    if libc::getppid() != parent {
+                        return Err(std::io::Error::from_raw_os_error(libc::ESRCH));
+                    }
+                }
+                Ok(())
+            });
+        }
+        let child = cmd.spawn().map_err(|source| SystemError::Spawn {
+            name: name.to_string(),
+            source,
+        })?;
         Ok(Proc {
             name: name.to_string(),
             child,

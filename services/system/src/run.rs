@@ -7,6 +7,7 @@ use crate::SystemError;
 use crate::system::{StartOptions, System};
 use mbfc_config::Config;
 use mbfc_protocol::SystemState;
+use mbfc_scenario::figures::fixed;
 use mbfc_scenario::{TrackingFigures, WallGeometry};
 use mbfc_servo::TimingJson;
 use serde::Serialize;
@@ -75,6 +76,16 @@ struct ProcessOut {
     exit: String,
 }
 
+/// Datagrams that reached the emulated CAN bus's UDP endpoints from
+/// anyone but their peer: ignored, but someone on this host sent them.
+#[derive(Debug, Serialize)]
+struct ForeignDatagrams {
+    /// To the servo's endpoint (can.udp_servo), not from the drive simulator.
+    servo: Option<u64>,
+    /// To the drive simulator's (can.udp_drive_sim), not from the servo.
+    drive_sim: Option<u64>,
+}
+
 #[derive(Debug, Serialize)]
 struct Summary {
     ok: bool,
@@ -85,8 +96,13 @@ struct Summary {
     wall_time_s: f64,
     states_received: usize,
     states_missing: u64,
+    /// ForceCommands the servo rejected (NaN, infinite, over its force limit).
+    commands_rejected: u64,
     figures: Option<TrackingFigures>,
     timing: Option<TimingJson>,
+    /// CAN over UDP: datagrams from other addresses than the configured peer.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    foreign_datagrams: Option<ForeignDatagrams>,
     transitions: Vec<TransitionOut>,
     processes: Vec<ProcessOut>,
 }
@@ -129,21 +145,33 @@ pub fn run(
             config.live.address
         );
     }
+    // The dashboard has the terminal: the run's own lines go to run.log.
+    let mut log = RunLog::new(args.tui, &dir);
     let mut failures: Vec<String> = Vec::new();
     if let Err(e) = sys.start_all(&opts).and_then(|()| sys.enable()) {
-        eprintln!("mbfc run: {e}");
+        log.line(&format!("mbfc run: {e}"));
         failures.push(e.to_string());
     }
 
     let enabled_at = Instant::now();
     let mut last_progress = Instant::now();
     let mut interrupted_run = false;
+    let mut rejections = RejectionWatch::new(config.run.max_rejected_commands_per_s);
     while failures.is_empty() && enabled_at.elapsed().as_secs_f64() < duration {
         std::thread::sleep(Duration::from_millis(5));
         sys.monitor.poll();
         if interrupted.load(Ordering::Relaxed) {
             interrupted_run = true;
             failures.push("interrupted (Ctrl-C): stopped early".to_string());
+            break;
+        }
+        // q or Ctrl-C on the dashboard: the supervisor quit cleanly.
+        if args.tui
+            && let Some(p) = sys.proc("supervisor")
+            && p.exited().is_some_and(|s| s.success())
+        {
+            interrupted_run = true;
+            failures.push("stopped from the dashboard (q or Ctrl-C): stopped early".to_string());
             break;
         }
         failures.extend(sys.dead());
@@ -157,14 +185,16 @@ pub fn run(
         }
         if last_progress.elapsed() >= Duration::from_secs(1) {
             last_progress = Instant::now();
-            println!(
-                "{}",
-                sys.monitor
-                    .progress_line(enabled_at.elapsed().as_secs_f64(), duration)
+            failures.extend(rejections.check(sys.monitor.commands_rejected(), config));
+            log.line(
+                &sys.monitor
+                    .progress_line(enabled_at.elapsed().as_secs_f64(), duration),
             );
         }
     }
 
+    // The last, partial second.
+    failures.extend(rejections.check(sys.monitor.commands_rejected(), config));
     let mut processes = Vec::new();
     for (name, exit, failure) in sys.stop_all() {
         failures.extend(failure);
@@ -174,18 +204,27 @@ pub fn run(
     let monitor = &sys.monitor;
     let samples = monitor.trace();
     let figures = (!samples.is_empty()).then(|| {
-        let energy_min = samples
-            .iter()
-            .map(|s| s.energy_j)
-            .fold(f64::INFINITY, f64::min);
         TrackingFigures::compute(
             config.control.controller.name(),
             &samples,
             &WallGeometry::from_config(config),
-            energy_min.is_finite().then_some(energy_min),
+            None,
         )
     });
     let timing = TimingJson::read(&dir.join("timing.json")).ok();
+    let servo_foreign = timing
+        .as_ref()
+        .and_then(|t| t.servo.as_ref())
+        .and_then(|s| s.foreign_datagrams);
+    let drive_sim_foreign = std::fs::read_to_string(dir.join("drive-sim.json"))
+        .ok()
+        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+        .and_then(|j| j["foreign_datagrams"].as_u64());
+    let foreign_datagrams =
+        (servo_foreign.is_some() || drive_sim_foreign.is_some()).then_some(ForeignDatagrams {
+            servo: servo_foreign,
+            drive_sim: drive_sim_foreign,
+        });
     let summary = Summary {
         ok: failures.is_empty(),
         failures: failures.clone(),
@@ -195,8 +234,10 @@ pub fn run(
         wall_time_s: started.elapsed().as_secs_f64(),
         states_received: monitor.states_received(),
         states_missing: monitor.states_missing(),
+        commands_rejected: monitor.commands_rejected(),
         figures,
         timing,
+        foreign_datagrams,
         transitions: monitor
             .transitions()
             .iter()
@@ -236,7 +277,12 @@ pub fn run(
             Err(e) => eprintln!("mbfc run: no report: {e}"),
         }
     }
-    print_summary(&summary, &dir);
+    // The terminal is the user's again: the summary goes to both.
+    let text = summary_text(&summary, &dir);
+    print!("{text}");
+    if args.tui {
+        log.line(text.trim_end());
+    }
     Ok(if interrupted_run {
         RunOutcome::Interrupted
     } else if summary.ok {
@@ -246,31 +292,85 @@ pub fn run(
     })
 }
 
-fn print_summary(s: &Summary, dir: &Path) {
-    println!("mbfc run: {}", if s.ok { "completed" } else { "FAILED" });
+/// Rejected commands counted per window of about a second: more than the
+/// configured rate in one window is a fault of the run (a master sending
+/// garbage leaves the robot without commands, however long the run).
+struct RejectionWatch {
+    limit_per_s: f64,
+    seen: u64,
+    since: Instant,
+}
+
+impl RejectionWatch {
+    fn new(limit_per_s: f64) -> Self {
+        RejectionWatch {
+            limit_per_s,
+            seen: 0,
+            since: Instant::now(),
+        }
+    }
+
+    /// The failure, if the servo's count grew too fast since the last check.
+    fn check(&mut self, total: u64, config: &Config) -> Option<String> {
+        let new = total.saturating_sub(self.seen);
+        let window = self.since.elapsed().as_secs_f64().max(1.0);
+        self.seen = total;
+        self.since = Instant::now();
+        (new as f64 > self.limit_per_s * window).then(|| {
+            format!(
+                "the servo rejected {new} ForceCommands in {window:.1} s (limit \
+                 run.max_rejected_commands_per_s = {}): the master's commands are NaN, \
+                 infinite or over servo.max_command_force_n = {} N; {total} rejected in all",
+                self.limit_per_s, config.servo.max_command_force_n
+            )
+        })
+    }
+}
+
+/// The printed summary.
+fn summary_text(s: &Summary, dir: &Path) -> String {
+    use std::fmt::Write;
+    let mut out = String::new();
+    let _ = writeln!(
+        out,
+        "mbfc run: {}",
+        if s.ok { "completed" } else { "FAILED" }
+    );
     for f in &s.failures {
-        println!("  failure: {f}");
+        let _ = writeln!(out, "  failure: {f}");
     }
     if let Some(f) = &s.figures {
-        println!(
-            "  force tracking ({}): impact {:.3} s, peak Fe {:.1} N, steady Fd {:.3} N, Fe {:.3} N, error {:+.2} %, \
-             contact breaks after 1 s {}, Fd free motion {:.3} N, Fd accel peak {:.3} N, energy min {:.2e} J",
+        let _ = writeln!(
+            out,
+            "  force tracking ({}): impact {} s, peak Fe {} N, steady Fd {} N, Fe {} N, error {} %, \
+             contact breaks after 1 s {}, Fd free motion {} N, Fd accel peak {} N, {}",
             f.controller,
-            f.impact_time_s,
-            f.impact_peak_n,
-            f.fd_steady_n,
-            f.fe_steady_n,
-            f.steady_error_pct,
+            fixed(f.impact_time_s, 3),
+            fixed(f.impact_peak_n, 1),
+            fixed(f.fd_steady_n, 3),
+            fixed(f.fe_steady_n, 3),
+            f.steady_error_pct
+                .map_or_else(|| "—".to_string(), |e| format!("{e:+.2}")),
             f.contact_breaks_after_1s,
-            f.fd_free_motion_n,
-            f.fd_peak_accel_n,
-            f.energy_min_j
+            fixed(f.fd_free_motion_n, 3),
+            fixed(f.fd_peak_accel_n, 3),
+            match f.energy_min_j {
+                Some(e) => format!("energy min {e:.2e} J"),
+                None => "no energy audit (the robot I/O reports no plant energy)".to_string(),
+            }
         );
+        if f.impact_time_s.is_none() {
+            let _ = writeln!(
+                out,
+                "  the end effector never reached the wall: no impact figures"
+            );
+        }
     }
     if let Some(t) = &s.timing {
         let us = |ns: u64| ns as f64 / 1e3;
         let (lateness, compute) = (&t.timing.lateness_ns, &t.timing.compute_ns);
-        println!(
+        let _ = writeln!(
+            out,
             "  servo timing: {} cycles; lateness p50 {:.1} µs, p99 {:.1} µs, p99.9 {:.1} µs, max {:.1} µs; \
              compute p99.9 {:.1} µs; skipped periods {}; RT allocations {}",
             t.timing.cycles,
@@ -283,17 +383,56 @@ fn print_summary(s: &Summary, dir: &Path) {
             t.servo.as_ref().map_or(0, |s| s.allocations_after_start)
         );
     }
+    if let Some(f) = &s.foreign_datagrams {
+        let n = |v: Option<u64>| v.map_or_else(|| "?".to_string(), |v| v.to_string());
+        let _ = writeln!(
+            out,
+            "  CAN over UDP: {} datagrams to the servo and {} to the drive simulator came from \
+             other addresses than their peer (ignored)",
+            n(f.servo),
+            n(f.drive_sim)
+        );
+    }
     for tr in &s.transitions {
-        println!(
+        let _ = writeln!(
+            out,
             "  supervisor at {:7.3} s: {} -> {} ({})",
             tr.t_s, tr.from, tr.to, tr.reason
         );
     }
-    println!(
-        "  {} states received ({} missing); wall time {:.2} s; run folder {}",
+    let _ = writeln!(
+        out,
+        "  {} states received ({} missing); {} commands rejected; wall time {:.2} s; run folder {}",
         s.states_received,
         s.states_missing,
+        s.commands_rejected,
         s.wall_time_s,
         dir.display()
     );
+    out
+}
+
+/// Where the run's progress lines go: the terminal, or with the dashboard
+/// on the terminal, `run.log` in the run folder.
+struct RunLog {
+    file: Option<std::fs::File>,
+}
+
+impl RunLog {
+    fn new(to_file: bool, dir: &Path) -> Self {
+        let file = to_file
+            .then(|| std::fs::File::create(dir.join("run.log")).ok())
+            .flatten();
+        RunLog { file }
+    }
+
+    fn line(&mut self, text: &str) {
+        use std::io::Write;
+        match self.file.as_mut() {
+            Some(f) => {
+                let _ = writeln!(f, "{text}");
+            }
+            None => println!("{text}"),
+        }
+    }
 }

@@ -2,9 +2,11 @@
 //! does once, and what `mbfc faults` does to each case of its matrix.
 
 use crate::monitor::Monitor;
-use crate::{Proc, SystemError};
+use crate::terminal::TerminalGuard;
+use crate::{Proc, SpawnOptions, SystemError};
 use mbfc_config::Config;
 use mbfc_protocol as proto;
+use mbfc_protocol::runtime;
 use mbfc_protocol::{ModeRequest, SystemState};
 use std::fs::File;
 use std::os::fd::AsRawFd;
@@ -15,15 +17,12 @@ use std::time::{Duration, Instant};
 /// the kernel even if this process is killed).
 pub struct DomainLock(#[allow(dead_code)] File);
 
-/// Take the domain's run lock, or say who holds it.
+/// Take the domain's run lock, or say who holds it. The lock file is in the
+/// user's private runtime directory, opened without following symlinks, and
+/// refused if another user owns it (see [`mbfc_protocol::runtime`]).
 pub fn lock_domain(domain: &str) -> Result<DomainLock, SystemError> {
-    let path = PathBuf::from(format!("/tmp/mbfc-run-{domain}.lock"));
-    let file = File::options()
-        .create(true)
-        .truncate(false)
-        .write(true)
-        .open(&path)
-        .map_err(|e| SystemError::io("open", &path, e))?;
+    let path = runtime::runtime_dir()?.join(format!("run-{domain}.lock"));
+    let file = runtime::open_private_file(&path)?;
     // SAFETY: flock on a file we own.
     if unsafe { libc::flock(file.as_raw_fd(), libc::LOCK_EX | libc::LOCK_NB) } != 0 {
         return Err(SystemError::DomainLocked {
@@ -75,7 +74,25 @@ pub struct System {
     common: Vec<String>,
     timeout: Duration,
     logs_started: usize,
+    /// The supervisor draws its dashboard on the user's terminal.
+    tui: bool,
+    /// The terminal's settings from before the dashboard, put back once the
+    /// supervisor is gone.
+    terminal: Option<TerminalGuard>,
     _lock: DomainLock,
+}
+
+/// The signal a child gets if this process dies (SIGKILL, a crash, the OOM
+/// killer): the children never outlive the system's parent. The servo takes
+/// SIGHUP as a safe stop (damping, then torque off); the logger and the
+/// drive simulator as "finish once the servo has stopped", so the log holds
+/// the torque going off and the drives carry the safe stop out. The others
+/// just stop.
+pub fn death_signal(name: &str) -> i32 {
+    match name {
+        "servo" | "logger" | "drive-sim" => libc::SIGHUP,
+        _ => libc::SIGTERM,
+    }
 }
 
 /// The stop order: disable, then master, supervisor, servo (it writes
@@ -90,8 +107,10 @@ impl System {
         opts: &StartOptions,
     ) -> Result<System, SystemError> {
         let lock = lock_domain(&config.ipc.domain)?;
-        let ipc = proto::ipc_config(&config.ipc.domain)
-            .map_err(|e| SystemError::ipc("configure the domain", e))?;
+        let ipc = proto::ipc_config(&config.ipc.domain).map_err(|e| match e {
+            proto::ProtocolError::Runtime(e) => SystemError::Runtime(e),
+            e => SystemError::ipc("configure the domain", e),
+        })?;
         if proto::live_node_exists(&ipc, proto::node::SERVO) {
             return Err(SystemError::ServoRunning {
                 domain: config.ipc.domain.clone(),
@@ -117,6 +136,12 @@ impl System {
             common,
             timeout: Duration::from_secs_f64(config.run.startup_timeout_s),
             logs_started: 0,
+            tui: opts.tui,
+            terminal: if opts.tui {
+                TerminalGuard::save()
+            } else {
+                None
+            },
             _lock: lock,
         })
     }
@@ -143,6 +168,12 @@ impl System {
                 self.dir.join("timing.json").display().to_string(),
             ]);
         }
+        if name == "drive-sim" && restarts == 0 {
+            extra.extend([
+                "--summary-json".to_string(),
+                self.dir.join("drive-sim.json").display().to_string(),
+            ]);
+        }
         if name == "logger" {
             let file = if self.logs_started == 0 {
                 "log.mcap".to_string()
@@ -158,7 +189,13 @@ impl System {
                 self.dir.display().to_string(),
             ]);
         }
-        let proc = Proc::spawn(&self.exe, name, &self.args(name, &extra), &log)?;
+        let opts = SpawnOptions {
+            death_signal: Some(death_signal(name)),
+            // The dashboard reads the terminal: it stays in its foreground group.
+            own_group: !(name == "supervisor" && self.tui),
+            terminal: name == "supervisor" && self.tui,
+        };
+        let proc = Proc::spawn_with(&self.exe, name, &self.args(name, &extra), &log, opts)?;
         // Earlier instances of the same process are gone (killed or stopped).
         self.procs.push(proc);
         let node = match name {
@@ -361,7 +398,18 @@ impl System {
                 };
                 out.push((name.to_string(), exit, failure));
             }
+            if name == "supervisor" {
+                self.restore_terminal();
+            }
         }
         out
+    }
+
+    /// Put the terminal back as it was before the dashboard, whatever the
+    /// supervisor left it in (it may have been killed mid-draw).
+    pub fn restore_terminal(&mut self) {
+        if let Some(t) = self.terminal.as_mut() {
+            t.restore();
+        }
     }
 }

@@ -66,6 +66,9 @@ pub struct RunConfig {
     pub startup_timeout_s: f64,
     /// Start the logger (log.mcap in the run folder).
     pub logger: bool,
+    /// More ForceCommands rejected by the servo than this in any second
+    /// (NaN, infinite or over servo.max_command_force_n) is a fault of the run.
+    pub max_rejected_commands_per_s: f64,
 }
 
 impl Default for RunConfig {
@@ -74,6 +77,7 @@ impl Default for RunConfig {
             out_dir: "runs".to_string(),
             startup_timeout_s: 5.0,
             logger: true,
+            max_rejected_commands_per_s: 5.0,
         }
     }
 }
@@ -150,6 +154,12 @@ pub(crate) fn validate(s: &SupervisorConfig, r: &RunConfig) -> Result<(), Config
         box_ok,
         format!("{:?} .. {:?}", s.workspace_min, s.workspace_max),
         "must be finite with workspace_min < workspace_max on both axes",
+    )?;
+    check(
+        "run.max_rejected_commands_per_s",
+        r.max_rejected_commands_per_s.is_finite() && r.max_rejected_commands_per_s >= 0.0,
+        r.max_rejected_commands_per_s,
+        "must be a finite number of commands per second, zero or more",
     )?;
     check(
         "run.out_dir",

@@ -671,6 +671,13 @@ impl CanRobotIo {
             s.faults,
             s.reconfigured
         );
+        if let Transport::Udp(b) = self.bus.inner() {
+            eprintln!(
+                "mbfc servo: CAN: {} datagrams from addresses other than the peer {} ignored",
+                b.stats().rx_foreign,
+                b.peer_addr()
+            );
+        }
         for (cycle, f) in self.fault_log() {
             eprintln!("mbfc servo: CAN: cycle {cycle}: {f}");
         }
@@ -751,6 +758,10 @@ impl RobotIo<2, 2> for CanRobotIo {
         }
     }
 
+    fn foreign_datagrams(&self) -> Option<u64> {
+        self.udp_foreign()
+    }
+
     fn torque_off(&mut self) {
         // After the real-time loop: blocking is fine here.
         self.torqued_off = true;
@@ -773,6 +784,15 @@ impl RobotIo<2, 2> for CanRobotIo {
             std::thread::sleep(period);
         }
         let _ = self.master.shutdown(&mut self.bus);
+    }
+}
+
+impl CanRobotIo {
+    fn udp_foreign(&self) -> Option<u64> {
+        match self.bus.inner() {
+            Transport::Udp(b) => Some(b.stats().rx_foreign),
+            _ => None,
+        }
     }
 }
 

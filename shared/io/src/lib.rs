@@ -100,4 +100,9 @@ pub trait RobotIo<const N: usize, const D: usize> {
     /// faults and enable again on the operator's reset, and to switch off
     /// after a safe stop's damping phase. The default ignores it.
     fn set_mode(&mut self, _mode: mbfc_protocol::ServoMode) {}
+    /// Datagrams a network transport received from anyone but its configured
+    /// peer, and ignored (None: no such transport). Read after the loop.
+    fn foreign_datagrams(&self) -> Option<u64> {
+        None
+    }
 }

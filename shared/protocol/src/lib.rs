@@ -8,6 +8,7 @@
 //! change of fields.
 
 mod messages;
+pub mod runtime;
 mod services;
 
 pub use messages::*;

@@ -71,8 +71,10 @@ pub mod fault {
     pub const WORKSPACE: u32 = 1 << 10;
     /// A sensor reading that did not change for too long (stuck or dropped out).
     pub const SENSOR_STALE: u32 = 1 << 11;
+    /// The process that started the servo (`mbfc run`) died: SIGHUP.
+    pub const PARENT_LOST: u32 = 1 << 12;
 
-    pub const NAMES: [(u32, &str); 12] = [
+    pub const NAMES: [(u32, &str); 13] = [
         (FORCE_LIMIT, "force-limit"),
         (JOINT_SPEED, "joint-speed"),
         (HEARTBEAT_LOST, "heartbeat-lost"),
@@ -85,6 +87,7 @@ pub mod fault {
         (IO_OTHER, "io-other"),
         (WORKSPACE, "workspace"),
         (SENSOR_STALE, "sensor-stale"),
+        (PARENT_LOST, "parent-lost"),
     ];
 
     /// Names of the bits set, for logs.

@@ -126,6 +126,8 @@ pub enum ProtocolError {
         service: String,
         message: String,
     },
+    /// A runtime directory or file that cannot be trusted (see [`crate::runtime`]).
+    Runtime(crate::runtime::RuntimeError),
 }
 
 impl std::fmt::Display for ProtocolError {
@@ -150,13 +152,15 @@ impl std::fmt::Display for ProtocolError {
             ProtocolError::Port { service, message } => {
                 write!(f, "cannot create a port on service {service}: {message}")
             }
+            ProtocolError::Runtime(e) => write!(f, "{e}"),
         }
     }
 }
 
 impl std::error::Error for ProtocolError {}
 
-/// The longest domain name: it appears twice in every event socket's path.
+/// The longest domain name: it appears twice in every event socket's path
+/// (which is checked against the runtime directory's length too).
 pub const MAX_DOMAIN_LEN: usize = 24;
 
 /// The iceoryx2 configuration of a domain: its own root path and file prefix,
@@ -175,15 +179,31 @@ pub fn ipc_config(domain: &str) -> Result<IpcConfig, ProtocolError> {
         return Err(bad("use 1 to 24 letters, digits, '_' or '-'"));
     }
     let mut cfg = IpcConfig::default();
-    // Short: event sockets live at root/prefix<30 digits>.event, and a Unix
+    let prefix = format!("mbfc.{domain}.");
+    cfg.global.prefix = FileName::new(prefix.as_bytes()).map_err(|e| bad(&format!("{e:?}")))?;
+    // In the user's private runtime directory, not a shared /tmp.
+    let runtime = crate::runtime::runtime_dir().map_err(ProtocolError::Runtime)?;
+    let root_dir = runtime.join(domain);
+    crate::runtime::private_dir(&root_dir).map_err(ProtocolError::Runtime)?;
+    let root = format!("{}/", root_dir.display());
+    // Event sockets live at root/prefix<30 digits>.event, and a Unix
     // socket path has 108 bytes at most.
-    cfg.global.prefix =
-        FileName::new(format!("mbfc.{domain}.").as_bytes()).map_err(|e| bad(&format!("{e:?}")))?;
-    let root =
-        Path::new(format!("/tmp/mbfc/{domain}/").as_bytes()).map_err(|e| bad(&format!("{e:?}")))?;
+    let socket_path = root.len() + prefix.len() + 30 + ".event".len();
+    if socket_path > MAX_SOCKET_PATH {
+        return Err(bad(&format!(
+            "its event sockets in {root} would need {socket_path} bytes of path, more than \
+             {MAX_SOCKET_PATH}: use a shorter domain, or a shorter {}",
+            crate::runtime::RUNTIME_DIR_ENV
+        )));
+    }
+    let root = Path::new(root.as_bytes()).map_err(|e| bad(&format!("{e:?}")))?;
     cfg.global.set_root_path(&root);
+    crate::runtime::secure_global_mgmt(&prefix).map_err(ProtocolError::Runtime)?;
     Ok(cfg)
 }
+
+/// The longest Unix socket path (sun_path holds 108 bytes with its NUL).
+const MAX_SOCKET_PATH: usize = 107;
 
 /// A node of `name` in the domain. Signal handling is left to the process.
 pub fn create_node(cfg: &IpcConfig, name: &str) -> Result<Node<ipc::Service>, ProtocolError> {
