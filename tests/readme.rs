@@ -20,6 +20,19 @@ fn readme() -> String {
 /// `mbfc …` lines in fenced code blocks (comments cut off) and `mbfc …`
 /// inline code spans: the commands and the synopses a reader copies.
 fn mbfc_lines(text: &str) -> Vec<String> {
+    mbfc_lines_where(text).into_iter().map(|(l, _)| l).collect()
+}
+
+/// Whether a README line came from a fenced block (a command to type) —
+/// computed once for the whole README.
+fn fenced_line(line: &str) -> bool {
+    mbfc_lines_where(&readme())
+        .iter()
+        .any(|(l, fenced)| l == line && *fenced)
+}
+
+/// The `mbfc` lines, each with whether it is in a fenced block.
+fn mbfc_lines_where(text: &str) -> Vec<(String, bool)> {
     let mut out = Vec::new();
     let mut fenced = false;
     for line in text.lines() {
@@ -30,13 +43,13 @@ fn mbfc_lines(text: &str) -> Vec<String> {
         if fenced {
             let cmd = line.split(" # ").next().unwrap_or("").trim();
             if cmd.starts_with("mbfc ") {
-                out.push(cmd.to_string());
+                out.push((cmd.to_string(), true));
             }
             continue;
         }
         for (i, span) in line.split('`').enumerate() {
             if i % 2 == 1 && span.starts_with("mbfc ") {
-                out.push(span.replace("\\|", "|"));
+                out.push((span.replace("\\|", "|"), false));
             }
         }
     }
@@ -166,10 +179,17 @@ fn every_mbfc_line_of_the_readme_parses() {
         if line.ends_with('…') && elements.len() <= 2 {
             continue;
         }
-        for args in expansions(&elements) {
+        // "`mbfc logger` subscribes…": prose naming a command, which must exist.
+        let naming = !fenced_line(line) && elements.len() == 2;
+        for mut args in expansions(&elements) {
             checked += 1;
-            if let Err(e) = cli::Cli::try_parse_from(&args) {
-                failures.push(format!("{line}\n  as {args:?}:\n{e}"));
+            if naming {
+                args.push("--help".to_string());
+            }
+            match cli::Cli::try_parse_from(&args) {
+                Err(e) if naming && e.kind() == clap::error::ErrorKind::DisplayHelp => {}
+                Err(e) => failures.push(format!("{line}\n  as {args:?}:\n{e}")),
+                Ok(_) => {}
             }
         }
     }
@@ -206,7 +226,7 @@ fn the_expansion_of_a_synopsis_covers_its_choices_and_options() {
 fn the_readmes_ctl_line_enables_a_running_system() {
     let line = mbfc_lines(&readme())
         .into_iter()
-        .find(|l| l.starts_with("mbfc ctl enable"))
+        .find(|l| l.starts_with("mbfc ctl enable ") && !l.contains('|'))
         .expect("README.md shows `mbfc ctl enable …`");
     let d = unique_domain("readme");
     let dir = scratch_dir("readme-ctl");

@@ -45,6 +45,8 @@ fn assert_no_nan(summary: &Value, stdout: &str) {
     let printed = stdout
         .lines()
         .skip_while(|l| !l.starts_with("mbfc run: completed") && !l.starts_with("mbfc run: FAILED"))
+        // A failure's words may say "NaN" (a master sending NaN); the figures may not.
+        .filter(|l| !l.trim_start().starts_with("failure:"))
         .collect::<Vec<_>>()
         .join("\n");
     assert!(!printed.is_empty(), "no summary printed:\n{stdout}");
@@ -293,6 +295,8 @@ fn system(domain: &str, dir: &Path, edit: impl FnOnce(&mut Config)) -> System {
         ..StartOptions::default()
     };
     let mut sys = System::prepare(&config, dir, &opts).expect("prepare the system");
+    // These tests look at every message: a minute of them at most.
+    sys.monitor.record(60_000);
     sys.start_all(&opts).expect("start the system");
     sys
 }
@@ -311,24 +315,24 @@ fn supervisor_enables_faults_on_an_injected_limit_and_resets() {
         .expect("a safe stop");
     assert!(stopped.reason().contains("force"), "{}", stopped.reason());
     // Through Fault: detected, then the servo confirmed its safe stop.
-    let states: Vec<u8> = op.statuses.iter().map(|s| s.state).collect();
+    let states: Vec<u8> = op.recorded().statuses.iter().map(|s| s.state).collect();
     let fault_at = states
         .iter()
         .position(|s| *s == SystemState::Fault as u8)
         .expect("a Fault status");
     assert!(states[..fault_at].contains(&(SystemState::Enabled as u8)));
-    let servo = op.all_states.last().expect("servo states");
+    let servo = op.last_state().expect("servo states");
     assert!(
         servo.mode == ServoMode::SafeStop as u8 && servo.faults & fault::SUPERVISOR_STOP != 0,
         "the servo safe-stopped on the supervisor's request: {servo:?}"
     );
     // The impact state that tripped it is above the limit.
-    assert!(op.all_states.iter().any(|s| s.fe[0].abs() > 30.0));
+    assert!(op.recorded().states.iter().any(|s| s.fe[0].abs() > 30.0));
     op.operator(ModeRequest::ResetFault, 0);
     op.wait_for(SystemState::Standby, Duration::from_secs(2))
         .expect("Standby after the reset");
     op.watch(Duration::from_millis(50));
-    assert_eq!(op.all_states.last().unwrap().mode, ServoMode::Standby as u8);
+    assert_eq!(op.last_state().unwrap().mode, ServoMode::Standby as u8);
     // And it can be enabled again.
     op.operator(ModeRequest::Enable, 0);
     op.wait_for(SystemState::Enabled, Duration::from_secs(2))
@@ -347,12 +351,14 @@ fn the_master_holds_while_the_servo_is_gone_and_resumes_when_it_returns() {
     sys.watch(Duration::from_millis(1500));
     let op = &sys.monitor;
     let before: Vec<_> = op
+        .recorded()
         .force_commands
         .iter()
         .filter(|f| f.t_ns < killed_at)
         .collect();
     let held_x = before.last().expect("commands before the kill").x_master[0];
     let after_kill = op
+        .recorded()
         .force_commands
         .iter()
         .filter(|f| f.t_ns > killed_at + 50_000_000)
@@ -378,6 +384,7 @@ fn the_master_holds_while_the_servo_is_gone_and_resumes_when_it_returns() {
     sys.watch(Duration::from_millis(300));
     let first_back = sys
         .monitor
+        .recorded()
         .force_commands
         .iter()
         .find(|f| f.t_ns > resumed_at)
@@ -715,5 +722,67 @@ fn a_sigkilled_mbfc_run_leaves_no_process_and_the_servo_stops_safely() {
     assert!(
         (250.0..1000.0).contains(&damping_ms),
         "safe stop lasted {damping_ms} ms"
+    );
+}
+
+/// VmRSS of a process, KiB.
+fn rss_kib(pid: i32) -> Option<u64> {
+    let status = std::fs::read_to_string(format!("/proc/{pid}/status")).ok()?;
+    status
+        .lines()
+        .find_map(|l| l.strip_prefix("VmRSS:"))
+        .and_then(|v| v.trim().trim_end_matches("kB").trim().parse().ok())
+}
+
+/// `mbfc run` for a minute: the parent's memory after warm-up stays put
+/// (it used to keep every state, status and command: ~370 B per state,
+/// 18 MiB over these 50 s).
+#[test]
+fn mbfc_run_holds_its_memory_for_a_minute() {
+    let _g = RUNS.lock().unwrap_or_else(|e| e.into_inner());
+    let d = unique_domain("rss");
+    let dir = scratch_dir("run-rss");
+    let set = format!("ipc.domain={d}");
+    let out = dir.join("run");
+    let out_s = out.to_string_lossy().to_string();
+    let mut run = spawn(
+        &["run", "--set", &set, "--out", &out_s, "--duration", "62"],
+        &dir.join("run.log"),
+    );
+    let mut at = |t: &str| {
+        let t0 = Instant::now();
+        while !run.log_text().contains(&format!("mbfc run: t {t}.")) {
+            assert!(run.exited().is_none(), "{}", run.log_text());
+            assert!(
+                t0.elapsed() < Duration::from_secs(120),
+                "{}",
+                run.log_text()
+            );
+            std::thread::sleep(Duration::from_millis(20));
+        }
+        let mut rss = vec![("mbfc run".to_string(), rss_kib(run.pid()).unwrap())];
+        let mut children = children_of(run.pid());
+        children.sort_by(|a, b| a.1.cmp(&b.1));
+        for (pid, name) in children {
+            rss.push((name, rss_kib(pid).unwrap_or(0)));
+        }
+        rss
+    };
+    let warm = at("10");
+    let late = at("60");
+    let status = run
+        .wait_timeout(Duration::from_secs(30))
+        .expect("the run ends");
+    assert!(status.success(), "{}", run.log_text());
+    for ((name, a), (_, b)) in warm.iter().zip(&late) {
+        eprintln!(
+            "RSS {name}: {a} KiB at 10 s, {b} KiB at 60 s ({:+} KiB)",
+            *b as i64 - *a as i64
+        );
+    }
+    let (parent_10, parent_60) = (warm[0].1, late[0].1);
+    assert!(
+        parent_60 < parent_10 + 2048,
+        "mbfc run grew from {parent_10} KiB to {parent_60} KiB between 10 s and 60 s"
     );
 }

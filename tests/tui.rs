@@ -95,7 +95,15 @@ impl Pane {
             workspace_root().display()
         );
         tmux(&[
-            "new-session", "-d", "-s", &session, "-x", "120", "-y", "40", &full,
+            "new-session",
+            "-d",
+            "-s",
+            &session,
+            "-x",
+            "120",
+            "-y",
+            "40",
+            &full,
         ]);
         Pane { session }
     }
@@ -169,7 +177,10 @@ fn dashboard_up(pane: &Pane, out: &Path) -> String {
         "{s}"
     );
     // No staircase of progress lines over it.
-    assert!(!s.contains("mbfc run: t "), "progress lines on the dashboard:\n{s}");
+    assert!(
+        !s.contains("mbfc run: t "),
+        "progress lines on the dashboard:\n{s}"
+    );
     let sup = std::fs::read(out.join("supervisor.log")).unwrap_or_default();
     assert!(
         !sup.contains(&0x1b),
@@ -186,9 +197,15 @@ fn mbfc_run_tui_shows_the_dashboard_and_gives_the_terminal_back_at_the_end() {
     dashboard_up(&pane, &out);
     let (code, s) = pane.finished(Duration::from_secs(40));
     assert_eq!(code, 0, "{s}");
-    assert!(s.contains("mbfc run: completed"), "no summary after the dashboard:\n{s}");
+    assert!(
+        s.contains("mbfc run: completed"),
+        "no summary after the dashboard:\n{s}"
+    );
     let log = std::fs::read_to_string(out.join("run.log")).unwrap();
-    assert!(log.contains("mbfc run: t ") && log.contains("completed"), "{log}");
+    assert!(
+        log.contains("mbfc run: t ") && log.contains("completed"),
+        "{log}"
+    );
 }
 
 #[test]

@@ -36,11 +36,17 @@ pub struct Transition {
     pub reason: String,
 }
 
+/// Transitions the core holds until the process takes them.
+pub const PENDING_TRANSITIONS: usize = 64;
+
 pub struct SupervisorCore {
     cfg: mbfc_config::SupervisorConfig,
     state: SystemState,
     reason: String,
-    transitions: Vec<Transition>,
+    /// Transitions not yet taken (logged) by the process: at most
+    /// [`PENDING_TRANSITIONS`], the oldest dropped beyond that.
+    transitions: std::collections::VecDeque<Transition>,
+    transitions_dropped: u64,
 
     observer: PassivityObserver<2, 2>,
     servo_alive: bool,
@@ -64,7 +70,8 @@ impl SupervisorCore {
             cfg: config.supervisor.clone(),
             state: SystemState::Init,
             reason: "waiting for the servo".to_string(),
-            transitions: Vec::new(),
+            transitions: std::collections::VecDeque::new(),
+            transitions_dropped: 0,
             observer: PassivityObserver::new(config.control.period_s, [fd_align, fe_align]),
             servo_alive: false,
             servo_lost_since: None,
@@ -86,8 +93,11 @@ impl SupervisorCore {
         &self.reason
     }
 
-    pub fn transitions(&self) -> &[Transition] {
-        &self.transitions
+    /// The transitions since the last call, and how many older ones were
+    /// dropped untaken (the queue is bounded: a supervisor runs for days).
+    pub fn take_transitions(&mut self) -> (Vec<Transition>, u64) {
+        let dropped = std::mem::take(&mut self.transitions_dropped);
+        (self.transitions.drain(..).collect(), dropped)
     }
 
     pub fn passivity_energy(&self) -> f64 {
@@ -123,7 +133,11 @@ impl SupervisorCore {
         let reason = reason.into();
         if to != self.state || reason != self.reason {
             if to != self.state {
-                self.transitions.push(Transition {
+                if self.transitions.len() == PENDING_TRANSITIONS {
+                    self.transitions.pop_front();
+                    self.transitions_dropped += 1;
+                }
+                self.transitions.push_back(Transition {
                     t_ns: now_ns,
                     from: self.state,
                     to,

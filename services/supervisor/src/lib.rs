@@ -155,7 +155,6 @@ pub fn run(config: &Config, tui: bool, stop: &AtomicBool) -> Result<(), String> 
     let mut last_cleanup = 0u64;
     let mut last_logger_check = 0u64;
     let mut last_draw = 0u64;
-    let mut transitions_logged = 0;
     let mut quit = false;
 
     let send = |ports: &Ports, actions: Vec<Action>, seq: &mut u64| {
@@ -245,7 +244,11 @@ pub fn run(config: &Config, tui: bool, stop: &AtomicBool) -> Result<(), String> 
                 eprintln!("mbfc supervisor: cleaned up {cleaned} dead iceoryx2 node(s)");
             }
         }
-        for t in &core.transitions()[transitions_logged..] {
+        let (transitions, dropped) = core.take_transitions();
+        if dropped > 0 && dashboard.is_none() {
+            println!("mbfc supervisor: {dropped} transitions not logged (too many at once)");
+        }
+        for t in transitions {
             if dashboard.is_none() {
                 println!(
                     "mbfc supervisor: {} -> {}: {}",
@@ -255,7 +258,6 @@ pub fn run(config: &Config, tui: bool, stop: &AtomicBool) -> Result<(), String> 
                 );
             }
         }
-        transitions_logged = core.transitions().len();
         if let Some(d) = dashboard.as_mut() {
             if now.saturating_sub(last_draw) > 100_000_000 {
                 last_draw = now;

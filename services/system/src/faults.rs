@@ -228,14 +228,22 @@ fn run_case(
         drive_sim: false,
         ..StartOptions::for_config(&config, exe)
     };
+    // The judges look at every message of the case: a recording with room
+    // for the longest case, whose overflow fails the case rather than
+    // letting a judge miss what came later.
+    let prepare = |config: &Config| -> Result<System, SystemError> {
+        let mut sys = System::prepare(config, dir, &opts)?;
+        sys.monitor.record(CASE_RECORDING);
+        Ok(sys)
+    };
     let sys = match spec.setup {
         Setup::Enabled { .. } => {
-            let mut sys = System::prepare(&config, dir, &opts)?;
+            let mut sys = prepare(&config)?;
             sys.start_all(&opts)?;
             sys.enable()?;
             Some(sys)
         }
-        Setup::NoMaster => Some(System::prepare(&config, dir, &opts)?),
+        Setup::NoMaster => Some(prepare(&config)?),
         Setup::Nothing => None,
     };
     let mut ctx = Ctx {
@@ -264,6 +272,15 @@ fn run_case(
             }
         }
         ctx.timing = TimingJson::read(&sys.dir.join("timing.json")).ok();
+        let rec = sys.monitor.recorded();
+        ctx.judge.check(
+            !rec.is_full(),
+            format!(
+                "the case outran its recording ({} messages of a kind; {} left out)",
+                rec.cap(),
+                rec.left_out
+            ),
+        );
     }
     let v = (spec.judge)(&mut ctx)?;
     Ok(CaseResult {
@@ -298,7 +315,7 @@ fn play(ctx: &mut Ctx, step: &Step) -> Result<(), SystemError> {
         },
         Step::UntilServoFault => ctx.sys().wait_until("servo", |m| {
             m.poll();
-            m.all_states.iter().any(|s| s.faults != 0)
+            m.faults_seen() != 0
         })?,
         Step::Enable { mark } => {
             ctx.set_mark(mark);
@@ -362,6 +379,10 @@ fn no_change(_: &mut Config) {}
 fn monitor(sys: &Option<System>) -> &crate::Monitor {
     &sys.as_ref().expect("the case started a system").monitor
 }
+
+/// Messages of each kind a case's monitor keeps: 30 s of ServoState at
+/// 1 kHz, twice the longest case.
+const CASE_RECORDING: usize = 30_000;
 
 const fn ms(v: u64) -> Duration {
     Duration::from_millis(v)
@@ -595,13 +616,19 @@ fn judge_master_kill(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
     let m = monitor(&ctx.sys);
     let j = &mut ctx.judge;
     let last_cmd = m
+        .recorded()
         .force_commands
         .iter()
         .map(|f| f.t_ns)
         .filter(|t| *t <= kill_ns)
         .max()
         .unwrap_or(kill_ns);
-    let after: Vec<&ServoState> = m.all_states.iter().filter(|s| s.t_ns > kill_ns).collect();
+    let after: Vec<&ServoState> = m
+        .recorded()
+        .states
+        .iter()
+        .filter(|s| s.t_ns > kill_ns)
+        .collect();
     let stale = after.iter().find(|s| s.flags & flag::COMMAND_STALE != 0);
     let zero_at = after.iter().position(|s| s.fd[0] == 0.0 && s.fd[1] == 0.0);
     let nominal = config.servo.command_stale_ms + config.servo.command_ramp_ms;
@@ -622,12 +649,12 @@ fn judge_master_kill(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
             "Fd came back after ramping to zero without a master",
         );
     }
-    let emin = energy_min(&m.all_states);
+    let emin = energy_min(&m.recorded().states);
     j.check(
         emin >= -1e-3,
         format!("the loop generated energy: D min {emin:.2e} J"),
     );
-    let reported = m.statuses.iter().any(|s| {
+    let reported = m.recorded().statuses.iter().any(|s| {
         s.t_ns > kill_ns && s.alive & alive::MASTER == 0 && s.reason().contains("master lost")
     });
     j.check(reported, "the supervisor never reported the master lost");
@@ -658,15 +685,18 @@ fn judge_master_restart(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
     let m = monitor(&ctx.sys);
     let between = |t: u64| t > restart && t < enable;
     let resumed_alone = m
-        .all_states
+        .recorded()
+        .states
         .iter()
         .any(|s| between(s.t_ns) && s.mode == ServoMode::Enabled as u8);
     let sup_alone = m
+        .recorded()
         .statuses
         .iter()
         .any(|s| between(s.t_ns) && s.state == SystemState::Enabled as u8);
     let enabled = m
-        .all_states
+        .recorded()
+        .states
         .iter()
         .any(|s| s.t_ns > enable && s.mode == ServoMode::Enabled as u8);
     let j = &mut ctx.judge;
@@ -695,13 +725,14 @@ fn judge_supervisor_kill(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
     let config = &ctx.config;
     let m = monitor(&ctx.sys);
     let last_beat = m
+        .recorded()
         .statuses
         .iter()
         .map(|s| s.t_ns)
         .filter(|t| *t <= kill_ns)
         .max()
         .unwrap_or(kill_ns);
-    let stop = m.all_states.iter().find(|s| {
+    let stop = m.recorded().states.iter().find(|s| {
         s.t_ns > kill_ns
             && s.mode == ServoMode::SafeStop as u8
             && s.faults & fault::HEARTBEAT_LOST != 0
@@ -712,7 +743,8 @@ fn judge_supervisor_kill(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
         s.t_ns + (config.servo.safe_stop_ms * 1e6) as u64 + 5_000_000
     });
     let torque_off = m
-        .all_states
+        .recorded()
+        .states
         .iter()
         .filter(|s| s.t_ns > off_after && s.mode != ServoMode::Off as u8)
         .all(|s| s.tau[0] == 0.0 && s.tau[1] == 0.0);
@@ -740,7 +772,8 @@ fn judge_logger_kill_restart(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
     let second = ctx.read_log("log.1.mcap")?;
     let m = monitor(&ctx.sys);
     let seq_at_kill = m
-        .all_states
+        .recorded()
+        .states
         .iter()
         .filter(|s| s.t_ns <= kill_ns)
         .map(|s| s.seq)
@@ -799,7 +832,8 @@ fn judge_logger_stop(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
     let (stopped_ns, cont_ns) = (ctx.mark("stop"), ctx.mark("cont"));
     let log = ctx.read_log("log.mcap")?;
     let during: Vec<u64> = monitor(&ctx.sys)
-        .all_states
+        .recorded()
+        .states
         .iter()
         .filter(|s| s.t_ns > stopped_ns && s.t_ns < cont_ns)
         .map(|s| s.seq)
@@ -848,18 +882,21 @@ fn judge_servo_kill(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
     let master_log = std::fs::read_to_string(ctx.dir.join("master.log")).unwrap_or_default();
     let m = monitor(&ctx.sys);
     let last_state = m
-        .all_states
+        .recorded()
+        .states
         .iter()
         .map(|s| s.t_ns)
         .filter(|t| *t <= kill_ns + 2_000_000)
         .max()
         .unwrap_or(kill_ns);
     let noticed = m
+        .recorded()
         .statuses
         .iter()
         .find(|s| s.t_ns > last_state && s.alive & alive::SERVO == 0)
         .map(|s| ms_between(last_state, s.t_ns));
     let commands_after = m
+        .recorded()
         .force_commands
         .iter()
         .filter(|f| f.t_ns > kill_ns + 20_000_000)
@@ -888,7 +925,8 @@ fn judge_servo_kill(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
 fn judge_servo_restart(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
     let (restart, standby) = (ctx.mark("restart"), ctx.mark("standby"));
     let enabled = monitor(&ctx.sys)
-        .all_states
+        .recorded()
+        .states
         .iter()
         .any(|s| s.t_ns > restart && s.mode == ServoMode::Enabled as u8);
     ctx.judge
@@ -963,7 +1001,8 @@ fn judge_bad_commands(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
     let m = monitor(&ctx.sys);
     // Judged while the commands came, not after the stop that follows.
     let Some(last) = m
-        .all_states
+        .recorded()
+        .states
         .iter()
         .rev()
         .find(|s| s.t_ns <= sent_ns)
@@ -978,13 +1017,15 @@ fn judge_bad_commands(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
         });
     };
     let start_x = m
-        .all_states
+        .recorded()
+        .states
         .iter()
         .rev()
         .find(|s| s.t_ns <= enabled_ns)
         .map_or(last.x, |s| s.x);
     let applied = m
-        .all_states
+        .recorded()
+        .states
         .iter()
         .filter(|s| s.t_ns <= sent_ns)
         .any(|s| s.fd.iter().any(|f| *f != 0.0));
@@ -1020,8 +1061,14 @@ fn judge_sensor(ctx: &mut Ctx, bit: u32, what: &str) -> Result<Verdict, SystemEr
         ctx.config.servo.sensor_stale_ms,
     );
     let m = monitor(&ctx.sys);
-    let tripped = m.all_states.iter().find(|s| s.faults & bit != 0).copied();
+    let tripped = m
+        .recorded()
+        .states
+        .iter()
+        .find(|s| s.faults & bit != 0)
+        .copied();
     let stopped = m
+        .recorded()
         .statuses
         .iter()
         .any(|s| s.state == SystemState::SafeStop as u8);
@@ -1077,6 +1124,7 @@ fn judge_nonpassive(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
     let wall = mbfc_scenario::WallGeometry::from_config(&ctx.config);
     let m = monitor(&ctx.sys);
     let trip = m
+        .recorded()
         .statuses
         .iter()
         .find(|s| s.state == SystemState::Fault as u8)
@@ -1089,7 +1137,8 @@ fn judge_nonpassive(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
     let mut was_in = false;
     let mut impact_ns = None;
     for s in m
-        .all_states
+        .recorded()
+        .states
         .iter()
         .filter(|s| s.t_ns >= enabled_ns && s.t_ns <= trip_ns)
     {
@@ -1103,7 +1152,7 @@ fn judge_nonpassive(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
         }
         was_in = inside;
     }
-    let d_at_trip = energy_min(m.all_states.iter().filter(|s| s.t_ns <= trip_ns));
+    let d_at_trip = energy_min(m.recorded().states.iter().filter(|s| s.t_ns <= trip_ns));
     let observer = trip.map_or(f64::NAN, |s| s.passivity_energy_j);
     let j = &mut ctx.judge;
     j.check(
@@ -1162,7 +1211,8 @@ fn still_running(ctx: &mut Ctx) -> Result<(), SystemError> {
     let sys = ctx.sys();
     let states_after = sys
         .monitor
-        .all_states
+        .recorded()
+        .states
         .iter()
         .filter(|s| s.t_ns > refused)
         .count();

@@ -94,7 +94,7 @@ struct Summary {
     domain: String,
     duration_s: f64,
     wall_time_s: f64,
-    states_received: usize,
+    states_received: u64,
     states_missing: u64,
     /// ForceCommands the servo rejected (NaN, infinite, over its force limit).
     commands_rejected: u64,
@@ -103,7 +103,10 @@ struct Summary {
     /// CAN over UDP: datagrams from other addresses than the configured peer.
     #[serde(skip_serializing_if = "Option::is_none")]
     foreign_datagrams: Option<ForeignDatagrams>,
+    /// The first supervisor transitions (at most 256)…
     transitions: Vec<TransitionOut>,
+    /// …and how many more there were.
+    transitions_left_out: u64,
     processes: Vec<ProcessOut>,
 }
 
@@ -202,15 +205,7 @@ pub fn run(
     }
 
     let monitor = &sys.monitor;
-    let samples = monitor.trace();
-    let figures = (!samples.is_empty()).then(|| {
-        TrackingFigures::compute(
-            config.control.controller.name(),
-            &samples,
-            &WallGeometry::from_config(config),
-            None,
-        )
-    });
+    let figures = monitor.figures(config.control.controller.name());
     let timing = TimingJson::read(&dir.join("timing.json")).ok();
     let servo_foreign = timing
         .as_ref()
@@ -225,6 +220,7 @@ pub fn run(
             servo: servo_foreign,
             drive_sim: drive_sim_foreign,
         });
+    let transitions = monitor.transitions();
     let summary = Summary {
         ok: failures.is_empty(),
         failures: failures.clone(),
@@ -238,8 +234,8 @@ pub fn run(
         figures,
         timing,
         foreign_datagrams,
-        transitions: monitor
-            .transitions()
+        transitions: transitions
+            .0
             .iter()
             .map(|(t, from, to, reason)| TransitionOut {
                 t_s: *t,
@@ -248,16 +244,18 @@ pub fn run(
                 reason: reason.clone(),
             })
             .collect(),
+        transitions_left_out: transitions.1,
         processes,
     };
     let json = serde_json::to_string_pretty(&summary).unwrap_or_default();
     let summary_path = dir.join("summary.json");
     std::fs::write(&summary_path, format!("{json}\n"))
         .map_err(|e| SystemError::io("write", &summary_path, e))?;
+    let samples = sys.monitor.plot_trace();
     if !samples.is_empty() {
         let panel = mbfc_report::figures::force_panel(
             &mbfc_report::figures::controller_title(config.control.controller.name()),
-            &samples,
+            samples,
             &WallGeometry::from_config(config),
         );
         if let Err(e) = mbfc_plot::time_panels(
@@ -398,6 +396,13 @@ fn summary_text(s: &Summary, dir: &Path) -> String {
             out,
             "  supervisor at {:7.3} s: {} -> {} ({})",
             tr.t_s, tr.from, tr.to, tr.reason
+        );
+    }
+    if s.transitions_left_out > 0 {
+        let _ = writeln!(
+            out,
+            "  … and {} more supervisor transitions",
+            s.transitions_left_out
         );
     }
     let _ = writeln!(

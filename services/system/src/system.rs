@@ -126,7 +126,8 @@ impl System {
             common.push("--allow-nonpassive".to_string());
         }
         // The monitor subscribes before anything starts, so it sees every state.
-        let monitor = Monitor::new(&config.ipc.domain)?;
+        let mut monitor = Monitor::new(&config.ipc.domain)?;
+        monitor.track_figures(mbfc_scenario::WallGeometry::from_config(config));
         Ok(System {
             dir: dir.to_path_buf(),
             monitor,

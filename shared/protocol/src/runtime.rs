@@ -399,6 +399,7 @@ mod tests {
         assert!(u32::from_ne_bytes(counter[8..12].try_into().unwrap()) >= 2);
         drop((a, b));
         let _ = std::fs::remove_file(&path);
+        let _ = std::fs::remove_dir_all(runtime_dir().unwrap().join(&d));
     }
 
     #[test]
