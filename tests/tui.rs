@@ -138,12 +138,13 @@ impl Pane {
         let code = s
             .split("exited=")
             .nth(1)
-            .and_then(|r| r.split_whitespace().next())
+            .map(|r| r.chars().take_while(char::is_ascii_digit).collect::<String>())
             .and_then(|c| c.parse().ok())
             .unwrap_or(-1);
         assert!(
-            s.contains("sane=2"),
-            "the terminal was left raw (no icanon or echo):\n{s}"
+            s.lines().any(|l| l.starts_with("sane=2")),
+            "the terminal was left raw (no icanon or echo), or the cursor \
+             was moved back over the output:\n{s}"
         );
         (code, s)
     }

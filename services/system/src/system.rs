@@ -400,7 +400,13 @@ impl System {
                 out.push((name.to_string(), exit, failure));
             }
             if name == "supervisor" {
-                self.restore_terminal();
+                // Killed, or failed: it may have left the terminal raw and in
+                // its alternate screen.
+                let crashed = self
+                    .proc("supervisor")
+                    .and_then(|p| p.status)
+                    .is_none_or(|s| !s.success());
+                self.restore_terminal(crashed);
             }
         }
         out
@@ -408,9 +414,9 @@ impl System {
 
     /// Put the terminal back as it was before the dashboard, whatever the
     /// supervisor left it in (it may have been killed mid-draw).
-    pub fn restore_terminal(&mut self) {
+    pub fn restore_terminal(&mut self, crashed: bool) {
         if let Some(t) = self.terminal.as_mut() {
-            t.restore();
+            t.restore(crashed);
         }
     }
 }

@@ -14,6 +14,7 @@ const RESET: &[u8] = b"\x1b[?1049l\x1b[?25h\x1b[0m";
 pub struct TerminalGuard {
     tty: File,
     saved: libc::termios,
+    restored: bool,
 }
 
 impl TerminalGuard {
@@ -29,21 +30,35 @@ impl TerminalGuard {
         if unsafe { libc::tcgetattr(tty.as_raw_fd(), &mut saved) } != 0 {
             return None;
         }
-        Some(TerminalGuard { tty, saved })
+        Some(TerminalGuard {
+            tty,
+            saved,
+            restored: false,
+        })
     }
 
-    /// Put the saved settings back and leave whatever screen mode a
-    /// dashboard left behind.
-    pub fn restore(&mut self) {
+    /// Put the saved settings back, once the dashboard is gone. A dashboard
+    /// that did not end by itself (killed) also left the alternate screen
+    /// on and the cursor hidden: `crashed` resets those too. (Not always:
+    /// leaving the alternate screen when not in it still moves the cursor
+    /// back to where it was saved, over what was printed since.)
+    pub fn restore(&mut self, crashed: bool) {
+        if self.restored {
+            return;
+        }
+        self.restored = true;
         // SAFETY: tcsetattr on our open terminal fd with settings it gave us.
         unsafe { libc::tcsetattr(self.tty.as_raw_fd(), libc::TCSANOW, &self.saved) };
-        let _ = self.tty.write_all(RESET);
-        let _ = self.tty.flush();
+        if crashed {
+            let _ = self.tty.write_all(RESET);
+            let _ = self.tty.flush();
+        }
     }
 }
 
 impl Drop for TerminalGuard {
+    /// Not restored in order (a panic, an early return): assume the worst.
     fn drop(&mut self) {
-        self.restore();
+        self.restore(true);
     }
 }
