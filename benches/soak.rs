@@ -116,13 +116,24 @@ fn main() {
         .spawn()
         .expect("mbfc run");
     let marker = dir.join("config.toml").to_string_lossy().to_string();
+    // The children, and the mbfc run parent itself (its own summary's figures).
+    let parent = run.id().to_string();
+    let all = || {
+        let mut m = memory(&marker);
+        if let (Some(rss), Some(hwm)) =
+            (status_kib(&parent, "VmRSS:"), status_kib(&parent, "VmHWM:"))
+        {
+            m.insert("mbfc run".to_string(), (rss, hwm));
+        }
+        m
+    };
     let t0 = Instant::now();
     std::thread::sleep(Duration::from_secs(10));
-    let mem_start = memory(&marker);
+    let mem_start = all();
     while t0.elapsed().as_secs_f64() < seconds - 2.0 {
         std::thread::sleep(Duration::from_millis(500));
     }
-    let mem_end = memory(&marker);
+    let mem_end = all();
     let status = run.wait().expect("mbfc run finishes");
     let _ = stress.kill();
     let _ = stress.wait();

@@ -138,7 +138,11 @@ impl Pane {
         let code = s
             .split("exited=")
             .nth(1)
-            .map(|r| r.chars().take_while(char::is_ascii_digit).collect::<String>())
+            .map(|r| {
+                r.chars()
+                    .take_while(char::is_ascii_digit)
+                    .collect::<String>()
+            })
             .and_then(|c| c.parse().ok())
             .unwrap_or(-1);
         assert!(
