@@ -687,42 +687,39 @@ fn a_sigkilled_mbfc_run_leaves_no_process_and_the_servo_stops_safely() {
     let log = mbfc_report::log::read(&out.join("log.mcap"), None).expect("log.mcap reads");
     assert!(log.complete, "the logger did not finish the file");
     assert!(log.cut_short.is_none(), "{:?}", log.cut_short);
-    let bytes = std::fs::read(out.join("log.mcap")).unwrap();
-    let states: Vec<Value> = mcap::MessageStream::new(&bytes)
-        .unwrap()
-        .filter_map(Result::ok)
-        .filter(|m| m.channel.topic == "/servo/state")
-        .map(|m| serde_json::from_slice(&m.data).unwrap())
-        .collect();
+    let states = &log.states;
     let last = states.last().expect("servo states in the log");
-    assert_eq!(last["mode_name"], "off", "{last}");
-    let tau = |s: &Value| s["tau"][0].as_f64().unwrap().abs() + s["tau"][1].as_f64().unwrap().abs();
-    assert_eq!(tau(last), 0.0, "torque still on in the last state: {last}");
+    let tau = |s: &mbfc_report::log::StateRow| s.tau[0].abs() + s.tau[1].abs();
+    assert_eq!(last.mode, ServoMode::Off as u8, "{last:?}");
+    assert_eq!(
+        tau(last),
+        0.0,
+        "torque still on in the last state: {last:?}"
+    );
     let stop = states
         .iter()
-        .position(|s| s["mode_name"] == "safe-stop")
+        .position(|s| s.mode == ServoMode::SafeStop as u8)
         .expect("a safe stop in the log");
-    assert!(
-        states[stop]["fault_names"]
-            .to_string()
-            .contains("parent-lost"),
-        "{}",
+    assert_ne!(
+        states[stop].faults & fault::PARENT_LOST,
+        0,
+        "{:?}",
         states[stop]
     );
     assert_eq!(
-        states[stop - 1]["mode_name"],
-        "enabled",
-        "{}",
+        states[stop - 1].mode,
+        ServoMode::Enabled as u8,
+        "{:?}",
         states[stop - 1]
     );
     // It damped (torque against the motion), then took the torque off.
     assert!(states[stop..].iter().any(|s| tau(s) > 0.0), "no damping");
-    let damping_ms =
-        (last["t_ns"].as_u64().unwrap() - states[stop]["t_ns"].as_u64().unwrap()) as f64 / 1e6;
+    let damping_ms = (last.t_ns - states[stop].t_ns) as f64 / 1e6;
     assert!(
         (250.0..1000.0).contains(&damping_ms),
         "safe stop lasted {damping_ms} ms"
     );
+    eprintln!("children gone {took:?} after the SIGKILL; safe stop {damping_ms:.0} ms");
 }
 
 /// VmRSS of a process, KiB.

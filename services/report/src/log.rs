@@ -37,6 +37,8 @@ pub struct StateRow {
     pub xd: [f64; 2],
     pub fd: [f64; 2],
     pub fe: [f64; 2],
+    /// Joint torques commanded (zero with the torque off).
+    pub tau: [f64; 2],
     pub energy_j: f64,
 }
 
@@ -339,6 +341,7 @@ fn keep(log: &mut RunLog, ch: &Channel, f: &Fields<'_>) {
             xd: f.f2("xd"),
             fd: f.f2("fd"),
             fe: f.f2("fe"),
+            tau: f.f2("tau"),
             energy_j: f.f("energy_j"),
         }),
         STATUS_TOPIC => {
