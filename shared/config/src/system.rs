@@ -48,6 +48,9 @@ pub struct RunConfig {
     pub startup_timeout_s: f64,
     /// Start the logger (log.mcap in the run folder).
     pub logger: bool,
+    /// More ForceCommands rejected by the servo than this in any second
+    /// (NaN, infinite or over servo.max_command_force_n) is a fault of the run.
+    pub max_rejected_commands_per_s: f64,
 }
 
 pub(crate) fn validate(s: &SupervisorConfig, r: &RunConfig) -> Result<(), ConfigError> {
@@ -131,6 +134,13 @@ pub(crate) fn validate(s: &SupervisorConfig, r: &RunConfig) -> Result<(), Config
         "s",
     )?;
     path_text("run.out_dir", &r.out_dir)?;
+    range(
+        "run.max_rejected_commands_per_s",
+        r.max_rejected_commands_per_s,
+        0.0,
+        1000.0,
+        "commands/s",
+    )?;
     range(
         "run.startup_timeout_s",
         r.startup_timeout_s,
