@@ -16,7 +16,7 @@
 //! ([`DriveSim::on_superseded_sync`]), as real drives discard synchronous
 //! PDOs outside the synchronous window.
 
-use mbfc_can::canopen::{CobKind, NmtCommand, NodeId, classify};
+use mbfc_can::canopen::{CobKind, NodeId, classify};
 use mbfc_can::drive::{DriveFeedback, Outbox, VirtualDrive, VirtualDriveConfig};
 use mbfc_can::frame::BusError;
 use mbfc_can::sensor::VirtualSensorNode;
@@ -83,8 +83,6 @@ pub struct DriveSim {
     injected: Vec<Injected>,
     /// What the drives did by themselves (their SYNC watchdog), for the log.
     notices: Vec<String>,
-    /// Drive index and SYNCs left of a late-TPDO fault on a drive.
-    late_drive: Option<(usize, u32)>,
     syncs: u64,
     discarded_tpdos: u64,
 }
@@ -106,11 +104,7 @@ impl DriveSim {
         }
         let snode = NodeId::new(c.can.force_sensor_node)
             .ok_or_else(|| format!("can.force_sensor_node: {}", c.can.force_sensor_node))?;
-        let sensor = VirtualSensorNode::new(
-            snode,
-            sensor::FORCE_SENSOR_DEVICE_TYPE,
-            &sensor::FORCE_TPDO1_MAPPING,
-        );
+        let sensor = VirtualSensorNode::new(snode, &sensor::FORCE_SENSOR);
         let f = &c.can.drive_sim_faults;
         let faults = [
             (
@@ -167,7 +161,6 @@ impl DriveSim {
             faults,
             injected: Vec::new(),
             notices: Vec::new(),
-            late_drive: None,
             syncs: 0,
             discarded_tpdos: 0,
         })
@@ -260,14 +253,6 @@ impl DriveSim {
             d.on_frame(f, now, &mut self.out);
         }
         self.sensor.on_frame(f, now, &mut self.out);
-        if let Some((i, left)) = self.late_drive {
-            if left <= 1 {
-                self.drives[i].set_tpdo_delay(0);
-                self.late_drive = None;
-            } else {
-                self.late_drive = Some((i, left - 1));
-            }
-        }
         if self.clock_start.is_none() {
             let torque = self.drives.iter().any(|d| d.torque_command_nm() != 0.0);
             if self.clock == FaultClock::FirstSync || torque {
@@ -346,15 +331,13 @@ impl DriveSim {
                 if let Some(i) = self.drive_index(node) {
                     self.drives[i].reboot(now, &mut self.out);
                 } else if sensor(node, &self.sensor) {
-                    let reset = NmtCommand::ResetNode.frame(Some(self.sensor.node()));
-                    self.sensor.on_frame(&reset, now, &mut self.out);
+                    self.sensor.reboot(now, &mut self.out);
                 }
             }
             FaultKind::LateTpdos { node, us, cycles } => {
                 let ns = u64::from(us) * 1000;
                 if let Some(i) = self.drive_index(node) {
-                    self.drives[i].set_tpdo_delay(ns);
-                    self.late_drive = Some((i, cycles));
+                    self.drives[i].inject_tpdo_delay(ns, cycles);
                 } else if sensor(node, &self.sensor) {
                     self.sensor.inject_tpdo_delay(ns, cycles);
                 }

@@ -12,26 +12,28 @@
 //! - [`od`], [`pdo`], [`units`]: object indices, the torque-mode PDO
 //!   layout, and SI ↔ drive unit conversions;
 //! - [`master`]: [`CanopenMaster`], start-up and the per-cycle exchange;
-//! - [`drive`]: [`VirtualDrive`], a simulated CiA 402 drive node;
-//! - [`sensor`]: [`sensor::VirtualSensorNode`], a simulated non-drive node
-//!   (a force sensor) sending one TPDO per SYNC;
+//! - [`device`]: virtual devices sharing one CANopen node behaviour and
+//!   an object dictionary description: [`drive`] ([`VirtualDrive`], a
+//!   simulated CiA 402 drive) and [`sensor`]
+//!   ([`sensor::VirtualSensorNode`], a non-drive node such as a force
+//!   sensor sending one TPDO per SYNC);
 //! - [`trace`]: `candump -L` log writer; [`busload`]: bus-load arithmetic.
 
 pub mod busload;
 pub mod canopen;
 pub mod cia402;
-pub mod drive;
+pub mod device;
 pub mod frame;
 pub mod master;
 pub mod od;
 pub mod pdo;
-pub mod sensor;
 pub mod time;
 pub mod trace;
 pub mod transport;
 pub mod units;
 
 pub use canopen::NodeId;
+pub use device::{drive, sensor};
 pub use drive::VirtualDrive;
 pub use frame::{BusError, CanFrame};
 pub use master::{CanFault, CanopenMaster, CycleResult, MAX_AXES, MAX_SENSORS};

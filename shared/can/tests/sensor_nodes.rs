@@ -12,15 +12,36 @@ use std::time::Duration;
 
 use common::{DriveNode, node, pair, scaling};
 use mbfc_can::canopen::NmtState;
+use mbfc_can::device::dictionary::{Access, DataType, Entry, Object};
 use mbfc_can::drive::{Outbox, VirtualDrive};
 use mbfc_can::master::{
     AxisConfig, CanFault, CanopenMaster, CycleResult, MasterConfig, SensorNodeConfig,
 };
 use mbfc_can::od;
 use mbfc_can::pdo::FeedbackLayout;
-use mbfc_can::sensor::VirtualSensorNode;
+use mbfc_can::sensor::{SensorProfile, VirtualSensorNode};
 use mbfc_can::transport::{CanBus, UdpCanBus};
 use mbfc_can::{MAX_AXES, MonoTime};
+
+/// A sensor with two i32 process values in TPDO1.
+const SENSOR: SensorProfile = SensorProfile {
+    device_type: 0x0001_0194,
+    objects: &[Object::record(
+        0x2100,
+        "Measured values",
+        &[
+            Entry::new(
+                0,
+                "Highest sub-index supported",
+                DataType::Unsigned8,
+                Access::Const,
+            ),
+            Entry::new(1, "Value 1", DataType::Integer32, Access::Ro).mappable(),
+            Entry::new(2, "Value 2", DataType::Integer32, Access::Ro).mappable(),
+        ],
+    )],
+    tpdo1: &[od::mapping(0x2100, 1, 32), od::mapping(0x2100, 2, 32)],
+};
 
 struct Nodes {
     drive: VirtualDrive,
@@ -38,11 +59,7 @@ struct Served {
 
 impl Served {
     fn spawn(mut bus: UdpCanBus) -> Served {
-        let sensor = VirtualSensorNode::new(
-            node(16),
-            0x0001_0194,
-            &[od::mapping(0x2100, 1, 32), od::mapping(0x2100, 2, 32)],
-        );
+        let sensor = VirtualSensorNode::new(node(16), &SENSOR);
         let nodes = Arc::new(Mutex::new(Nodes {
             drive: DriveNode::new_drive(1),
             sensor,

@@ -37,8 +37,10 @@
 //! then disable them (torque off). Leaving Fault/SafeStop for Standby (the
 //! operator's reset) resets the drives' faults, enables them again and
 //! watches every node afresh: a fault that persists is reported again.
-//! A drive that rebooted lost its configuration: that needs a servo
-//! restart (the start-up is not repeated in the real-time loop).
+//! A node that rebooted lost its configuration: the master reports the
+//! unexpected boot-up (the servo safe-stops), configures the node again
+//! inside the cyclic exchange, one SDO per cycle, and starts it; the
+//! operator's reset then enables it like the others.
 
 pub mod load;
 pub mod sensor;

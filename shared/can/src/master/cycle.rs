@@ -104,7 +104,6 @@ impl CycleResult {
     }
 }
 
-
 impl CycleResult {
     fn new(n_axes: usize, n_sensors: usize) -> CycleResult {
         CycleResult {
@@ -340,7 +339,14 @@ impl CanopenMaster {
         }
     }
 
-    fn on_axis_tpdo(&mut self, n: u8, node: NodeId, f: &CanFrame, late: bool, res: &mut CycleResult) {
+    fn on_axis_tpdo(
+        &mut self,
+        n: u8,
+        node: NodeId,
+        f: &CanFrame,
+        late: bool,
+        res: &mut CycleResult,
+    ) {
         let Some(a) = self.axis_by_node(node) else {
             return;
         };

@@ -204,7 +204,10 @@ impl CanopenMaster {
     }
 
     fn sensor_by_node(&mut self, node: NodeId) -> Option<&mut Sensor> {
-        self.sensors.iter_mut().flatten().find(|s| s.cfg.node == node)
+        self.sensors
+            .iter_mut()
+            .flatten()
+            .find(|s| s.cfg.node == node)
     }
 
     /// Every node's watch: axes first, then sensor nodes.

@@ -433,7 +433,11 @@ impl CanopenMaster {
 }
 
 /// An uploaded value against its check.
-pub(super) fn check_read(node: NodeId, check: ReadCheck, data: SdoData) -> Result<(), StartupError> {
+pub(super) fn check_read(
+    node: NodeId,
+    check: ReadCheck,
+    data: SdoData,
+) -> Result<(), StartupError> {
     match check {
         ReadCheck::Mode(m) => {
             let display = data.as_i32() as i8;

@@ -8,10 +8,28 @@
 //! it from the plant's sensor model; [`crate::can::CanRobotIo`] reads it like
 //! any TPDO, and a missing one is a fault like a drive's.
 
+use mbfc_can::device::dictionary::{Access, DataType, Entry, Object};
 use mbfc_can::od;
+use mbfc_can::sensor::SensorProfile;
 
 /// Manufacturer-specific object holding the force: sub 1 Fx, sub 2 Fy (i32, mN).
 pub const FORCE_OBJECT: u16 = 0x2100;
+
+/// The force object as the sensor's dictionary describes it.
+pub const FORCE_OBJECTS: &[Object] = &[Object::record(
+    FORCE_OBJECT,
+    "Force",
+    &[
+        Entry::new(
+            0,
+            "Highest sub-index supported",
+            DataType::Unsigned8,
+            Access::Const,
+        ),
+        Entry::new(1, "Fx (mN)", DataType::Integer32, Access::Ro).mappable(),
+        Entry::new(2, "Fy (mN)", DataType::Integer32, Access::Ro).mappable(),
+    ],
+)];
 
 /// TPDO1 mapping of the force sensor node.
 pub const FORCE_TPDO1_MAPPING: [u32; 2] = [
@@ -24,6 +42,13 @@ pub const FORCE_TPDO1_LEN: u8 = 8;
 
 /// Device type (object 0x1000): CiA 404 (measuring devices).
 pub const FORCE_SENSOR_DEVICE_TYPE: u32 = 0x0000_0194;
+
+/// The force sensor as `mbfc drive-sim` plays it.
+pub const FORCE_SENSOR: SensorProfile = SensorProfile {
+    device_type: FORCE_SENSOR_DEVICE_TYPE,
+    objects: FORCE_OBJECTS,
+    tpdo1: &FORCE_TPDO1_MAPPING,
+};
 
 fn to_mn(f: f64) -> i32 {
     if f.is_nan() {

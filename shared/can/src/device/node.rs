@@ -1,0 +1,617 @@
+//! What every virtual CANopen device does the same way, whatever it is:
+//! NMT, boot-up and heartbeat, the SDO server on its dictionary, PDOs on
+//! SYNC as their communication and mapping objects say, EMCY, and the
+//! fault injection the tests and `mbfc drive-sim` use. The device's own
+//! behaviour (a CiA 402 drive, a sensor) is its [`Application`].
+
+use super::Outbox;
+use super::comm::{CommObjects, PDOS, pdo_of};
+use super::dictionary::Dictionary;
+use crate::canopen::sdo::{self, SdoAbortCode, SdoData, SdoRequest};
+use crate::canopen::{CobKind, Emergency, NmtCommand, NmtState, NodeId, classify, heartbeat_frame};
+use crate::frame::{BusError, CanFrame};
+use crate::od;
+use crate::time::MonoTime;
+
+/// Requests kept in the SDO log (oldest dropped first).
+pub const SDO_LOG_CAPACITY: usize = 128;
+
+/// TPDOs held back at most by a delay injection.
+const DELAY_SLOTS: usize = 16;
+
+/// One SDO request the device served (for tests asserting start-up order).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct SdoRecord {
+    /// Download (write) or upload (read).
+    pub write: bool,
+    pub index: u16,
+    pub sub: u8,
+    /// Data written, or data returned by a read.
+    pub data: SdoData,
+    /// The abort code if the request was refused.
+    pub abort: Option<SdoAbortCode>,
+}
+
+/// The device's own objects and behaviour (see the [module docs](self)).
+pub trait Application {
+    /// Its dictionary: communication objects, profile and manufacturer's.
+    fn dictionary(&self) -> Dictionary;
+
+    /// The defaults of its PDOs after power-on or reset communication.
+    fn pdo_defaults(&self, comm: &mut CommObjects);
+
+    /// Reads one of its objects (0x2000 and up; the dictionary checked it
+    /// exists and is readable).
+    fn read(&self, core: &NodeCore, index: u16, sub: u8) -> Result<SdoData, SdoAbortCode>;
+
+    /// Writes one of its objects, by SDO or RPDO (the dictionary checked
+    /// access and size).
+    fn write(
+        &mut self,
+        core: &mut NodeCore,
+        index: u16,
+        sub: u8,
+        data: SdoData,
+        out: &mut Outbox,
+    ) -> Result<(), SdoAbortCode>;
+
+    /// Power-on, before the boot-up message.
+    fn power_on(&mut self) {}
+
+    /// NMT reset node: the application back to its power-on state.
+    fn reset(&mut self) {}
+
+    /// A SYNC, after the RPDOs latched for it were applied and before the
+    /// synchronous TPDOs are sampled.
+    fn on_sync(&mut self, _core: &mut NodeCore, _now: MonoTime, _out: &mut Outbox) {}
+
+    /// Time passes (called as often as the host can).
+    fn poll(&mut self, _core: &mut NodeCore, _now: MonoTime, _out: &mut Outbox) {}
+}
+
+/// The state every device keeps: NMT, communication objects, PDO
+/// bookkeeping, fault injection.
+#[derive(Clone, Debug)]
+pub struct NodeCore {
+    node: NodeId,
+    device_type: u32,
+    nmt: Option<NmtState>,
+    error_register: u8,
+    comm: CommObjects,
+    rpdo_latch: [Option<[u8; 8]>; PDOS],
+    tpdo_sync_count: [u8; PDOS],
+    next_heartbeat: Option<MonoTime>,
+    heartbeat_enabled: bool,
+    sync_count: u64,
+    tpdos_sent: u64,
+    drop_tpdo_syncs: u32,
+    tpdo_delay_ns: u64,
+    /// SYNCs the delay still applies to (`None`: until it is set to 0).
+    delay_syncs: Option<u32>,
+    delayed: [Option<(MonoTime, CanFrame)>; DELAY_SLOTS],
+    /// Fault injection: the SDO server does not answer.
+    sdo_silent: bool,
+    log: [Option<SdoRecord>; SDO_LOG_CAPACITY],
+    log_next: usize,
+    log_len: usize,
+}
+
+impl NodeCore {
+    /// The node id.
+    pub fn node(&self) -> NodeId {
+        self.node
+    }
+
+    /// NMT state (`None` before power-on).
+    pub fn nmt_state(&self) -> Option<NmtState> {
+        self.nmt
+    }
+
+    /// True in NMT operational.
+    pub fn operational(&self) -> bool {
+        self.nmt == Some(NmtState::Operational)
+    }
+
+    /// The error register (0x1001).
+    pub fn error_register(&self) -> u8 {
+        self.error_register
+    }
+
+    /// Sets error-register bits (generic error and the class of `code`) and
+    /// sends the EMCY, as a device does when an error occurs. CiA 301: EMCY
+    /// only in pre-operational and operational.
+    pub fn emergency(&mut self, code: u16, out: &mut Outbox) {
+        self.error_register |= 0x01 | error_register_class(code);
+        self.send_emcy(code, out);
+    }
+
+    /// The errors are gone: error register cleared, EMCY "error reset".
+    pub fn clear_errors(&mut self, out: &mut Outbox) {
+        self.error_register = 0;
+        self.send_emcy(0x0000, out);
+    }
+
+    fn send_emcy(&mut self, code: u16, out: &mut Outbox) {
+        if matches!(
+            self.nmt,
+            Some(NmtState::PreOperational | NmtState::Operational)
+        ) {
+            out.push(
+                Emergency {
+                    node: self.node,
+                    code,
+                    register: self.error_register,
+                    manufacturer: [0; 5],
+                }
+                .frame(),
+            );
+        }
+    }
+
+    fn schedule_heartbeat(&mut self, now: MonoTime) {
+        self.next_heartbeat = (self.comm.producer_hb_ms > 0)
+            .then(|| now.add_millis(u64::from(self.comm.producer_hb_ms)));
+    }
+
+    fn log(&mut self, rec: SdoRecord) {
+        self.log[self.log_next] = Some(rec);
+        self.log_next = (self.log_next + 1) % SDO_LOG_CAPACITY;
+        self.log_len = (self.log_len + 1).min(SDO_LOG_CAPACITY);
+    }
+
+    /// Holds a TPDO for the delay, or queues it now.
+    fn send_tpdo(&mut self, f: CanFrame, now: MonoTime, out: &mut Outbox) {
+        self.tpdos_sent += 1;
+        if self.tpdo_delay_ns == 0 {
+            out.push(f);
+        } else if let Some(slot) = self.delayed.iter_mut().find(|s| s.is_none()) {
+            *slot = Some((now.add_nanos(self.tpdo_delay_ns), f));
+        }
+    }
+
+    /// One SYNC's worth of a delay injection is used up.
+    fn count_delayed_sync(&mut self) {
+        if self.tpdo_delay_ns == 0 {
+            return;
+        }
+        if let Some(left) = self.delay_syncs.as_mut() {
+            *left = left.saturating_sub(1);
+            if *left == 0 {
+                self.tpdo_delay_ns = 0;
+                self.delay_syncs = None;
+            }
+        }
+    }
+}
+
+/// A virtual CANopen device: the common [`NodeCore`] around its
+/// [`Application`]. It never reads a clock (every entry point takes the
+/// current [`MonoTime`]) and never touches a socket (frames to send are
+/// appended to an [`Outbox`]). The per-SYNC path
+/// ([`on_frame`](Self::on_frame) for SYNC/RPDO frames and
+/// [`poll`](Self::poll)) does not allocate.
+#[derive(Clone, Debug)]
+pub struct Node<A> {
+    pub(super) core: NodeCore,
+    pub(super) app: A,
+    dict: Dictionary,
+}
+
+impl<A: Application> Node<A> {
+    /// A powered-off device with `app`'s dictionary and defaults.
+    pub(super) fn with_app(node: NodeId, device_type: u32, app: A) -> Node<A> {
+        let mut comm = CommObjects::new(node);
+        app.pdo_defaults(&mut comm);
+        Node {
+            core: NodeCore {
+                node,
+                device_type,
+                nmt: None,
+                error_register: 0,
+                comm,
+                rpdo_latch: [None; PDOS],
+                tpdo_sync_count: [0; PDOS],
+                next_heartbeat: None,
+                heartbeat_enabled: true,
+                sync_count: 0,
+                tpdos_sent: 0,
+                drop_tpdo_syncs: 0,
+                tpdo_delay_ns: 0,
+                delay_syncs: None,
+                delayed: [None; DELAY_SLOTS],
+                sdo_silent: false,
+                log: [None; SDO_LOG_CAPACITY],
+                log_next: 0,
+                log_len: 0,
+            },
+            dict: app.dictionary(),
+            app,
+        }
+    }
+
+    /// The node id.
+    pub fn node(&self) -> NodeId {
+        self.core.node
+    }
+
+    /// NMT state (`None` before power-on).
+    pub fn nmt_state(&self) -> Option<NmtState> {
+        self.core.nmt
+    }
+
+    /// SYNCs received.
+    pub fn sync_count(&self) -> u64 {
+        self.core.sync_count
+    }
+
+    /// TPDOs sent (or queued with a delay).
+    pub fn tpdos_sent(&self) -> u64 {
+        self.core.tpdos_sent
+    }
+
+    /// The description of its object dictionary.
+    pub fn dictionary(&self) -> &Dictionary {
+        &self.dict
+    }
+
+    /// The SDO requests served, oldest first (at most [`SDO_LOG_CAPACITY`]).
+    pub fn sdo_log(&self) -> impl Iterator<Item = SdoRecord> + '_ {
+        let c = &self.core;
+        let start = (c.log_next + SDO_LOG_CAPACITY - c.log_len) % SDO_LOG_CAPACITY;
+        (0..c.log_len).filter_map(move |i| c.log[(start + i) % SDO_LOG_CAPACITY])
+    }
+
+    /// Forgets the SDO log.
+    pub fn clear_sdo_log(&mut self) {
+        self.core.log_len = 0;
+        self.core.log_next = 0;
+    }
+
+    // ---- power and NMT --------------------------------------------------
+
+    /// Power-on: initialisation, boot-up message, NMT pre-operational.
+    pub fn power_on(&mut self, now: MonoTime, out: &mut Outbox) {
+        self.app.power_on();
+        self.boot(now, out);
+    }
+
+    /// Resets the whole node, as NMT reset node or a power glitch does:
+    /// every object back to its default, then boot-up.
+    pub fn reboot(&mut self, now: MonoTime, out: &mut Outbox) {
+        self.reset_communication();
+        self.core.error_register = 0;
+        self.app.reset();
+        self.boot(now, out);
+    }
+
+    fn reset_communication(&mut self) {
+        let mut comm = CommObjects::new(self.core.node);
+        self.app.pdo_defaults(&mut comm);
+        self.core.comm = comm;
+    }
+
+    fn boot(&mut self, now: MonoTime, out: &mut Outbox) {
+        let c = &mut self.core;
+        out.push(heartbeat_frame(c.node, NmtState::BootUp));
+        c.nmt = Some(NmtState::PreOperational);
+        c.rpdo_latch = [None; PDOS];
+        c.tpdo_sync_count = [0; PDOS];
+        c.schedule_heartbeat(now);
+    }
+
+    fn on_nmt(&mut self, frame: &CanFrame, now: MonoTime, out: &mut Outbox) {
+        let Some((cmd, target)) = NmtCommand::decode(frame) else {
+            return;
+        };
+        if !NmtCommand::addresses(target, self.core.node) {
+            return;
+        }
+        match cmd {
+            NmtCommand::Start => self.core.nmt = Some(NmtState::Operational),
+            NmtCommand::Stop => self.core.nmt = Some(NmtState::Stopped),
+            NmtCommand::EnterPreOperational => self.core.nmt = Some(NmtState::PreOperational),
+            NmtCommand::ResetCommunication => {
+                self.reset_communication();
+                self.boot(now, out);
+            }
+            NmtCommand::ResetNode => self.reboot(now, out),
+        }
+    }
+
+    // ---- frames and time ------------------------------------------------
+
+    /// Handles one received frame.
+    pub fn on_frame(&mut self, frame: &CanFrame, now: MonoTime, out: &mut Outbox) {
+        let Some(id) = frame.std_id() else {
+            return;
+        };
+        if self.core.nmt.is_none() {
+            return; // powered off
+        }
+        match classify(id) {
+            CobKind::Nmt => self.on_nmt(frame, now, out),
+            CobKind::Sync => self.on_sync(now, out),
+            CobKind::SdoRx(n) if n == self.core.node => self.on_sdo(frame, now, out),
+            _ => self.on_pdo(frame, out),
+        }
+    }
+
+    /// Heartbeats and delayed TPDOs due at `now`, and the application's time.
+    pub fn poll(&mut self, now: MonoTime, out: &mut Outbox) {
+        self.app.poll(&mut self.core, now, out);
+        let c = &mut self.core;
+        if let (Some(t), Some(state)) = (c.next_heartbeat, c.nmt)
+            && now >= t
+        {
+            if c.heartbeat_enabled {
+                out.push(heartbeat_frame(c.node, state));
+            }
+            let period = u64::from(c.comm.producer_hb_ms) * 1_000_000;
+            let mut next = t.add_nanos(period);
+            if next <= now {
+                next = now.add_nanos(period); // do not burst after a stall
+            }
+            c.next_heartbeat = Some(next);
+        }
+        for slot in c.delayed.iter_mut() {
+            if let Some((at, f)) = *slot
+                && now >= at
+            {
+                out.push(f);
+                *slot = None;
+            }
+        }
+    }
+
+    fn on_sync(&mut self, now: MonoTime, out: &mut Outbox) {
+        self.core.sync_count += 1;
+        let operational = self.core.operational();
+        if operational {
+            for i in 0..PDOS {
+                if let Some(data) = self.core.rpdo_latch[i].take() {
+                    self.apply_rpdo(i, &data, out);
+                }
+            }
+        }
+        self.app.on_sync(&mut self.core, now, out);
+        if operational {
+            self.send_sync_tpdos(now, out);
+        }
+    }
+
+    /// The synchronous TPDOs (transmission types 1..=240) due on this SYNC.
+    fn send_sync_tpdos(&mut self, now: MonoTime, out: &mut Outbox) {
+        let drop = self.core.drop_tpdo_syncs > 0;
+        if drop {
+            self.core.drop_tpdo_syncs -= 1;
+        }
+        let mut sent = false;
+        for i in 0..PDOS {
+            let c = self.core.comm.tpdo_comm[i];
+            if !c.valid() || !(1..=240).contains(&c.transmission) {
+                continue;
+            }
+            let count = &mut self.core.tpdo_sync_count[i];
+            *count = count.saturating_add(1);
+            if *count < c.transmission {
+                continue;
+            }
+            *count = 0;
+            if drop {
+                continue;
+            }
+            let f = self.build_tpdo(i);
+            self.core.send_tpdo(f, now, out);
+            sent = true;
+        }
+        if sent {
+            self.core.count_delayed_sync();
+        }
+    }
+
+    /// TPDO `i` from its mapping and the objects' current values.
+    fn build_tpdo(&self, i: usize) -> CanFrame {
+        let map = &self.core.comm.tpdo_map[i];
+        let mut data = [0u8; 8];
+        let mut pos = 0usize;
+        for e in map.mapped() {
+            let (index, sub, bits) = od::unmap(*e);
+            let n = usize::from(bits / 8);
+            if let Ok(v) = self.read_object(index, sub)
+                && pos + n <= 8
+            {
+                let v = v.as_slice();
+                let k = n.min(v.len());
+                data[pos..pos + k].copy_from_slice(&v[..k]);
+            }
+            pos += n;
+        }
+        let id = self.core.comm.tpdo_comm[i].id();
+        CanFrame::from_array(id, pos.min(8) as u8, data)
+    }
+
+    fn on_pdo(&mut self, frame: &CanFrame, out: &mut Outbox) {
+        if !self.core.operational() {
+            return;
+        }
+        let id = frame.id();
+        for i in 0..PDOS {
+            let c = self.core.comm.rpdo_comm[i];
+            if !c.valid() || u32::from(c.id()) != id {
+                continue;
+            }
+            if usize::from(frame.len()) < self.core.comm.rpdo_map[i].bytes() {
+                self.core.send_emcy(0x8210, out); // PDO not processed: length error
+                return;
+            }
+            if c.transmission <= 240 {
+                self.core.rpdo_latch[i] = Some(frame.data_array());
+            } else {
+                self.apply_rpdo(i, &frame.data_array(), out);
+            }
+            return;
+        }
+    }
+
+    fn apply_rpdo(&mut self, i: usize, data: &[u8; 8], out: &mut Outbox) {
+        let map = self.core.comm.rpdo_map[i];
+        let mut pos = 0usize;
+        for e in map.mapped() {
+            let (index, sub, bits) = od::unmap(*e);
+            let n = usize::from(bits / 8);
+            if pos + n > 8 {
+                break;
+            }
+            let d = SdoData::from_slice(&data[pos..pos + n]);
+            // Mapping was validated on write, so this cannot be refused.
+            let _ = self.write_object(index, sub, d, out);
+            pos += n;
+        }
+    }
+
+    // ---- object dictionary ----------------------------------------------
+
+    /// Reads an object as an SDO upload would.
+    pub fn read_object(&self, index: u16, sub: u8) -> Result<SdoData, SdoAbortCode> {
+        self.dict.check_read(index, sub)?;
+        let c = &self.core;
+        match (index, sub) {
+            (od::DEVICE_TYPE, 0) => Ok(SdoData::from_slice(&c.device_type.to_le_bytes())),
+            (od::ERROR_REGISTER, 0) => Ok(SdoData::from_slice(&[c.error_register])),
+            (0x1000..=0x1FFF, _) => c.comm.read(&self.dict, index, sub),
+            _ => self.app.read(c, index, sub),
+        }
+    }
+
+    /// Writes an object as an SDO download would (also the RPDO path).
+    fn write_object(
+        &mut self,
+        index: u16,
+        sub: u8,
+        d: SdoData,
+        out: &mut Outbox,
+    ) -> Result<(), SdoAbortCode> {
+        self.dict.check_write(index, sub, d)?;
+        if !(0x1000..=0x1FFF).contains(&index) {
+            return self.app.write(&mut self.core, index, sub, d, out);
+        }
+        let c = &mut self.core;
+        c.comm.write(c.node, &self.dict, index, sub, d)?;
+        if matches!(index, 0x1400..=0x1403 | 0x1800..=0x1803) && sub == 1 {
+            let (rx, i) = pdo_of(index);
+            if rx {
+                c.rpdo_latch[i] = None;
+            } else {
+                c.tpdo_sync_count[i] = 0;
+            }
+        }
+        Ok(())
+    }
+
+    fn on_sdo(&mut self, frame: &CanFrame, now: MonoTime, out: &mut Outbox) {
+        if self.core.sdo_silent
+            || !matches!(
+                self.core.nmt,
+                Some(NmtState::PreOperational | NmtState::Operational)
+            )
+        {
+            return;
+        }
+        let Some((node, req)) = sdo::decode_request(frame) else {
+            return;
+        };
+        let rec = match req {
+            SdoRequest::Download { index, sub, data } => {
+                let r = self.write_object(index, sub, data, out);
+                if index == od::PRODUCER_HEARTBEAT && r.is_ok() {
+                    self.core.schedule_heartbeat(now);
+                }
+                out.push(match r {
+                    Ok(()) => sdo::download_response(node, index, sub),
+                    Err(code) => sdo::server_abort(node, index, sub, code),
+                });
+                SdoRecord {
+                    write: true,
+                    index,
+                    sub,
+                    data,
+                    abort: r.err(),
+                }
+            }
+            SdoRequest::Upload { index, sub } => {
+                let r = self.read_object(index, sub);
+                out.push(match r {
+                    Ok(d) => sdo::upload_response(node, index, sub, d),
+                    Err(code) => sdo::server_abort(node, index, sub, code),
+                });
+                SdoRecord {
+                    write: false,
+                    index,
+                    sub,
+                    data: r.unwrap_or_default(),
+                    abort: r.err(),
+                }
+            }
+            SdoRequest::Abort { .. } => return,
+            SdoRequest::Unsupported { index, sub, .. } => {
+                let code = SdoAbortCode::UNSUPPORTED_ACCESS;
+                out.push(sdo::server_abort(node, index, sub, code));
+                SdoRecord {
+                    write: true,
+                    index,
+                    sub,
+                    data: SdoData::default(),
+                    abort: Some(code),
+                }
+            }
+        };
+        self.core.log(rec);
+    }
+
+    // ---- fault injection ------------------------------------------------
+
+    /// Drops all TPDOs of the next `syncs` SYNCs.
+    pub fn inject_drop_tpdos(&mut self, syncs: u32) {
+        self.core.drop_tpdo_syncs = syncs;
+    }
+
+    /// Holds every TPDO for `delay_ns` after its SYNC (0 = send at once);
+    /// [`poll`](Self::poll) releases them.
+    pub fn set_tpdo_delay(&mut self, delay_ns: u64) {
+        self.core.tpdo_delay_ns = delay_ns;
+        self.core.delay_syncs = None;
+    }
+
+    /// Holds the TPDOs of the next `syncs` SYNCs for `delay_ns` after their
+    /// SYNC; [`poll`](Self::poll) releases them.
+    pub fn inject_tpdo_delay(&mut self, delay_ns: u64, syncs: u32) {
+        self.core.tpdo_delay_ns = if syncs > 0 { delay_ns } else { 0 };
+        self.core.delay_syncs = Some(syncs);
+    }
+
+    /// Fault injection: the SDO server stops (`true`) or resumes answering.
+    pub fn set_sdo_silent(&mut self, silent: bool) {
+        self.core.sdo_silent = silent;
+    }
+
+    /// Stops (`false`) or resumes heartbeat production.
+    pub fn set_heartbeat_enabled(&mut self, on: bool) {
+        self.core.heartbeat_enabled = on;
+    }
+
+    /// Emits the error frame of `e` (e.g. bus-off) onto the emulated bus.
+    pub fn inject_bus_error(&mut self, e: BusError, out: &mut Outbox) {
+        out.push(e.to_frame());
+    }
+}
+
+/// Error-register class bit for an EMCY code (CiA 301 object 0x1001).
+fn error_register_class(code: u16) -> u8 {
+    match code >> 12 {
+        0x2 => 0x02, // current
+        0x3 => 0x04, // voltage
+        0x4 => 0x08, // temperature
+        0x8 => 0x10, // communication
+        _ => 0x80,   // manufacturer specific
+    }
+}
