@@ -173,7 +173,8 @@ fn od_rules_and_abort_codes() {
         t.write(0x1800, 1, SdoValue::U32(0x4000_0181)),
         Err(SdoAbortCode::INVALID_VALUE)
     );
-    // Segmented transfers are refused.
+    // A segmented download is refused at its start when the object is
+    // read-only; block transfers are not spoken.
     let r = t.feed(&CanFrame::from_array(
         0x601,
         8,
@@ -182,7 +183,19 @@ fn od_rules_and_abort_codes() {
     assert!(matches!(
         sdo::decode_reply(&r[0]).unwrap().1,
         SdoReply::Abort {
-            code: SdoAbortCode::UNSUPPORTED_ACCESS,
+            code: SdoAbortCode::READ_ONLY,
+            ..
+        }
+    ));
+    let r = t.feed(&CanFrame::from_array(
+        0x601,
+        8,
+        [0xA0, 0x00, 0x10, 0, 0x7F, 0, 0, 0],
+    ));
+    assert!(matches!(
+        sdo::decode_reply(&r[0]).unwrap().1,
+        SdoReply::Abort {
+            code: SdoAbortCode::BAD_COMMAND,
             ..
         }
     ));

@@ -4,7 +4,7 @@
 //! NMT reset communication puts all of it back to its defaults.
 
 use super::dictionary::Dictionary;
-use crate::canopen::sdo::{SdoAbortCode, SdoData};
+use crate::canopen::sdo::{SdoAbortCode, SdoBuffer, SdoData};
 use crate::canopen::{NodeId, cob};
 use crate::od;
 
@@ -101,10 +101,10 @@ impl CommObjects {
     }
 
     /// Reads a communication object (`dict` checked it exists).
-    pub fn read(&self, dict: &Dictionary, index: u16, sub: u8) -> Result<SdoData, SdoAbortCode> {
-        let u8d = |v: u8| Ok(SdoData::from_slice(&[v]));
-        let u16d = |v: u16| Ok(SdoData::from_slice(&v.to_le_bytes()));
-        let u32d = |v: u32| Ok(SdoData::from_slice(&v.to_le_bytes()));
+    pub fn read(&self, dict: &Dictionary, index: u16, sub: u8) -> Result<SdoBuffer, SdoAbortCode> {
+        let u8d = |v: u8| Ok(SdoData::from_slice(&[v]).into());
+        let u16d = |v: u16| Ok(SdoData::from_slice(&v.to_le_bytes()).into());
+        let u32d = |v: u32| Ok(SdoData::from_slice(&v.to_le_bytes()).into());
         match (index, sub) {
             // The highest sub-index of a record, as the dictionary has it.
             (od::CONSUMER_HEARTBEAT | 0x1400..=0x1403 | 0x1800..=0x1803, 0) => {
@@ -151,7 +151,7 @@ impl CommObjects {
         dict: &Dictionary,
         index: u16,
         sub: u8,
-        d: SdoData,
+        d: &SdoBuffer,
     ) -> Result<(), SdoAbortCode> {
         match (index, sub) {
             (od::COMM_CYCLE_PERIOD, 0) => self.cycle_period_us = d.as_u32(),
@@ -169,7 +169,7 @@ impl CommObjects {
         node: NodeId,
         index: u16,
         sub: u8,
-        d: SdoData,
+        d: &SdoBuffer,
     ) -> Result<(), SdoAbortCode> {
         let (rx, i) = pdo_of(index);
         let base = if rx { cob::RPDO[i] } else { cob::TPDO[i] };
@@ -202,7 +202,7 @@ impl CommObjects {
         dict: &Dictionary,
         index: u16,
         sub: u8,
-        d: SdoData,
+        d: &SdoBuffer,
     ) -> Result<(), SdoAbortCode> {
         let (rx, i) = pdo_of(index);
         let (comm, map) = if rx {

@@ -4,7 +4,7 @@
 //! this says what SDO access to them is allowed, and is what an EDS file
 //! lists.
 
-use crate::canopen::sdo::{SdoAbortCode, SdoData};
+use crate::canopen::sdo::SdoAbortCode;
 
 /// CiA 301 data types (the EDS `DataType` codes).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
@@ -262,13 +262,21 @@ impl Dictionary {
         Ok(e)
     }
 
-    /// The checks of an SDO download of `data`, before the device takes it.
-    pub fn check_write(&self, index: u16, sub: u8, data: SdoData) -> Result<Entry, SdoAbortCode> {
+    /// The checks of an SDO download of `len` bytes (if known), before
+    /// the device takes them.
+    pub fn check_write(
+        &self,
+        index: u16,
+        sub: u8,
+        len: Option<usize>,
+    ) -> Result<Entry, SdoAbortCode> {
         let e = self.entry(index, sub)?;
         if !e.access.writable() {
             return Err(SdoAbortCode::READ_ONLY);
         }
-        if e.ty.size().is_some_and(|n| n != data.len()) {
+        if let (Some(n), Some(len)) = (e.ty.size(), len)
+            && usize::from(n) != len
+        {
             return Err(SdoAbortCode::TYPE_MISMATCH);
         }
         Ok(e)
@@ -310,13 +318,16 @@ mod tests {
         assert_eq!(d.entry(0x2000, 0), Err(SdoAbortCode::NO_OBJECT));
         assert_eq!(d.entry(0x1018, 2), Err(SdoAbortCode::NO_SUBINDEX));
         assert_eq!(d.entry(0x1018, 1).unwrap().name, "Vendor-ID");
-        let two = SdoData::from_slice(&[0, 0]);
-        assert_eq!(d.check_write(0x1000, 0, two), Err(SdoAbortCode::READ_ONLY));
         assert_eq!(
-            d.check_write(0x6040, 0, SdoData::from_slice(&[0])),
+            d.check_write(0x1000, 0, Some(4)),
+            Err(SdoAbortCode::READ_ONLY)
+        );
+        assert_eq!(
+            d.check_write(0x6040, 0, Some(1)),
             Err(SdoAbortCode::TYPE_MISMATCH)
         );
-        assert!(d.check_write(0x6040, 0, two).is_ok());
+        assert!(d.check_write(0x6040, 0, Some(2)).is_ok());
+        assert!(d.check_write(0x6040, 0, None).is_ok(), "size not indicated");
         assert!(d.mappable(0x6040, 0, 16, true));
         assert!(!d.mappable(0x6040, 0, 16, false), "a command is RPDO only");
         assert!(!d.mappable(0x6040, 0, 8, true), "size must match");

@@ -9,7 +9,7 @@ use super::comm::{self, CommObjects, PdoMap};
 use super::dictionary::{Access, DataType, Dictionary, Object};
 use super::node::{Application, Node, NodeCore};
 use crate::canopen::NodeId;
-use crate::canopen::sdo::{SdoAbortCode, SdoData};
+use crate::canopen::sdo::{SdoAbortCode, SdoBuffer, SdoData};
 use crate::cia402::{DriveState, DriveStateMachine, QuickStopOption, Transition};
 use crate::od;
 use crate::time::MonoTime;
@@ -177,10 +177,10 @@ impl Application for DriveApp {
         comm.tpdo_map[0] = PdoMap::of(&[od::mapping(od::STATUSWORD, 0, 16)]);
     }
 
-    fn read(&self, core: &NodeCore, index: u16, _sub: u8) -> Result<SdoData, SdoAbortCode> {
-        let u8d = |v: u8| Ok(SdoData::from_slice(&[v]));
-        let u16d = |v: u16| Ok(SdoData::from_slice(&v.to_le_bytes()));
-        let u32d = |v: u32| Ok(SdoData::from_slice(&v.to_le_bytes()));
+    fn read(&self, core: &NodeCore, index: u16, _sub: u8) -> Result<SdoBuffer, SdoAbortCode> {
+        let u8d = |v: u8| Ok(SdoData::from_slice(&[v]).into());
+        let u16d = |v: u16| Ok(SdoData::from_slice(&v.to_le_bytes()).into());
+        let u32d = |v: u32| Ok(SdoData::from_slice(&v.to_le_bytes()).into());
         let o = &self.objects;
         match index {
             od::CONTROLWORD => u16d(self.sm.controlword()),
@@ -202,7 +202,7 @@ impl Application for DriveApp {
         core: &mut NodeCore,
         index: u16,
         _sub: u8,
-        d: SdoData,
+        d: &SdoBuffer,
         out: &mut Outbox,
     ) -> Result<(), SdoAbortCode> {
         let o = &mut self.objects;

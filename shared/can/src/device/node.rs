@@ -7,7 +7,9 @@
 use super::Outbox;
 use super::comm::{CommObjects, PDOS, pdo_of};
 use super::dictionary::Dictionary;
-use crate::canopen::sdo::{self, SdoAbortCode, SdoData, SdoRequest};
+use crate::canopen::sdo::{
+    self, ObjectAccess, SdoAbortCode, SdoBuffer, SdoData, SdoServer, ServedTransfer,
+};
 use crate::canopen::{CobKind, Emergency, NmtCommand, NmtState, NodeId, classify, heartbeat_frame};
 use crate::frame::{BusError, CanFrame};
 use crate::od;
@@ -42,7 +44,7 @@ pub trait Application {
 
     /// Reads one of its objects (0x2000 and up; the dictionary checked it
     /// exists and is readable).
-    fn read(&self, core: &NodeCore, index: u16, sub: u8) -> Result<SdoData, SdoAbortCode>;
+    fn read(&self, core: &NodeCore, index: u16, sub: u8) -> Result<SdoBuffer, SdoAbortCode>;
 
     /// Writes one of its objects, by SDO or RPDO (the dictionary checked
     /// access and size).
@@ -51,7 +53,7 @@ pub trait Application {
         core: &mut NodeCore,
         index: u16,
         sub: u8,
-        data: SdoData,
+        data: &SdoBuffer,
         out: &mut Outbox,
     ) -> Result<(), SdoAbortCode>;
 
@@ -89,6 +91,7 @@ pub struct NodeCore {
     /// SYNCs the delay still applies to (`None`: until it is set to 0).
     delay_syncs: Option<u32>,
     delayed: [Option<(MonoTime, CanFrame)>; DELAY_SLOTS],
+    sdo: SdoServer,
     /// Fault injection: the SDO server does not answer.
     sdo_silent: bool,
     log: [Option<SdoRecord>; SDO_LOG_CAPACITY],
@@ -219,6 +222,7 @@ impl<A: Application> Node<A> {
                 tpdo_delay_ns: 0,
                 delay_syncs: None,
                 delayed: [None; DELAY_SLOTS],
+                sdo: SdoServer::new(node),
                 sdo_silent: false,
                 log: [None; SDO_LOG_CAPACITY],
                 log_next: 0,
@@ -296,6 +300,7 @@ impl<A: Application> Node<A> {
         c.nmt = Some(NmtState::PreOperational);
         c.rpdo_latch = [None; PDOS];
         c.tpdo_sync_count = [0; PDOS];
+        c.sdo.reset();
         c.schedule_heartbeat(now);
     }
 
@@ -462,9 +467,9 @@ impl<A: Application> Node<A> {
             if pos + n > 8 {
                 break;
             }
-            let d = SdoData::from_slice(&data[pos..pos + n]);
+            let d = SdoData::from_slice(&data[pos..pos + n]).into();
             // Mapping was validated on write, so this cannot be refused.
-            let _ = self.write_object(index, sub, d, out);
+            let _ = self.write_object(index, sub, &d, out);
             pos += n;
         }
     }
@@ -472,12 +477,12 @@ impl<A: Application> Node<A> {
     // ---- object dictionary ----------------------------------------------
 
     /// Reads an object as an SDO upload would.
-    pub fn read_object(&self, index: u16, sub: u8) -> Result<SdoData, SdoAbortCode> {
+    pub fn read_object(&self, index: u16, sub: u8) -> Result<SdoBuffer, SdoAbortCode> {
         self.dict.check_read(index, sub)?;
         let c = &self.core;
         match (index, sub) {
-            (od::DEVICE_TYPE, 0) => Ok(SdoData::from_slice(&c.device_type.to_le_bytes())),
-            (od::ERROR_REGISTER, 0) => Ok(SdoData::from_slice(&[c.error_register])),
+            (od::DEVICE_TYPE, 0) => Ok(SdoData::from_slice(&c.device_type.to_le_bytes()).into()),
+            (od::ERROR_REGISTER, 0) => Ok(SdoData::from_slice(&[c.error_register]).into()),
             (0x1000..=0x1FFF, _) => c.comm.read(&self.dict, index, sub),
             _ => self.app.read(c, index, sub),
         }
@@ -488,10 +493,10 @@ impl<A: Application> Node<A> {
         &mut self,
         index: u16,
         sub: u8,
-        d: SdoData,
+        d: &SdoBuffer,
         out: &mut Outbox,
     ) -> Result<(), SdoAbortCode> {
-        self.dict.check_write(index, sub, d)?;
+        self.dict.check_write(index, sub, Some(d.len()))?;
         if !(0x1000..=0x1FFF).contains(&index) {
             return self.app.write(&mut self.core, index, sub, d, out);
         }
@@ -517,55 +522,30 @@ impl<A: Application> Node<A> {
         {
             return;
         }
-        let Some((node, req)) = sdo::decode_request(frame) else {
+        let Some((_, req)) = sdo::decode_request(frame) else {
             return;
         };
-        let rec = match req {
-            SdoRequest::Download { index, sub, data } => {
-                let r = self.write_object(index, sub, data, out);
-                if index == od::PRODUCER_HEARTBEAT && r.is_ok() {
-                    self.core.schedule_heartbeat(now);
-                }
-                out.push(match r {
-                    Ok(()) => sdo::download_response(node, index, sub),
-                    Err(code) => sdo::server_abort(node, index, sub, code),
-                });
-                SdoRecord {
-                    write: true,
-                    index,
-                    sub,
-                    data,
-                    abort: r.err(),
-                }
+        // The server is moved out for the call, so the objects can be
+        // reached mutably beside it.
+        let mut server = self.core.sdo;
+        let (reply, served) = server.on_request(
+            req,
+            &mut Objects {
+                node: self,
+                now,
+                out,
+            },
+        );
+        self.core.sdo = server;
+        if let Some(f) = reply {
+            out.push(f);
+        }
+        if let Some(t) = served {
+            if t.write && t.index == od::PRODUCER_HEARTBEAT && t.abort.is_none() {
+                self.core.schedule_heartbeat(now);
             }
-            SdoRequest::Upload { index, sub } => {
-                let r = self.read_object(index, sub);
-                out.push(match r {
-                    Ok(d) => sdo::upload_response(node, index, sub, d),
-                    Err(code) => sdo::server_abort(node, index, sub, code),
-                });
-                SdoRecord {
-                    write: false,
-                    index,
-                    sub,
-                    data: r.unwrap_or_default(),
-                    abort: r.err(),
-                }
-            }
-            SdoRequest::Abort { .. } => return,
-            SdoRequest::Unsupported { index, sub, .. } => {
-                let code = SdoAbortCode::UNSUPPORTED_ACCESS;
-                out.push(sdo::server_abort(node, index, sub, code));
-                SdoRecord {
-                    write: true,
-                    index,
-                    sub,
-                    data: SdoData::default(),
-                    abort: Some(code),
-                }
-            }
-        };
-        self.core.log(rec);
+            self.core.log(record(t));
+        }
     }
 
     // ---- fault injection ------------------------------------------------
@@ -602,6 +582,39 @@ impl<A: Application> Node<A> {
     /// Emits the error frame of `e` (e.g. bus-off) onto the emulated bus.
     pub fn inject_bus_error(&mut self, e: BusError, out: &mut Outbox) {
         out.push(e.to_frame());
+    }
+}
+
+/// The device's objects as its SDO server reaches them.
+struct Objects<'a, A> {
+    node: &'a mut Node<A>,
+    #[allow(dead_code)]
+    now: MonoTime,
+    out: &'a mut Outbox,
+}
+
+impl<A: Application> ObjectAccess for Objects<'_, A> {
+    fn read(&mut self, index: u16, sub: u8) -> Result<SdoBuffer, SdoAbortCode> {
+        self.node.read_object(index, sub)
+    }
+
+    fn check_write(&mut self, index: u16, sub: u8, size: Option<u32>) -> Result<(), SdoAbortCode> {
+        let len = size.map(|n| n as usize);
+        self.node.dict.check_write(index, sub, len).map(|_| ())
+    }
+
+    fn write(&mut self, index: u16, sub: u8, data: &SdoBuffer) -> Result<(), SdoAbortCode> {
+        self.node.write_object(index, sub, data, self.out)
+    }
+}
+
+fn record(t: ServedTransfer) -> SdoRecord {
+    SdoRecord {
+        write: t.write,
+        index: t.index,
+        sub: t.sub,
+        data: t.data,
+        abort: t.abort,
     }
 }
 

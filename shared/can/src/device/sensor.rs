@@ -13,7 +13,7 @@ use super::comm::{self, CommObjects, PdoMap};
 use super::dictionary::{Dictionary, Object};
 use super::node::{Application, Node, NodeCore};
 use crate::canopen::NodeId;
-use crate::canopen::sdo::{SdoAbortCode, SdoData};
+use crate::canopen::sdo::{SdoAbortCode, SdoBuffer, SdoData};
 use crate::od;
 
 /// What kind of sensor it is.
@@ -69,13 +69,13 @@ impl Application for SensorApp {
     }
 
     /// A process value: its bytes in the TPDO1 payload.
-    fn read(&self, _core: &NodeCore, index: u16, sub: u8) -> Result<SdoData, SdoAbortCode> {
+    fn read(&self, _core: &NodeCore, index: u16, sub: u8) -> Result<SdoBuffer, SdoAbortCode> {
         let mut pos = 0usize;
         for e in self.profile.mapping().mapped() {
             let (i, s, bits) = od::unmap(*e);
             let n = usize::from(bits / 8);
             if (i, s) == (index, sub) {
-                return Ok(SdoData::from_slice(&self.payload[pos..pos + n]));
+                return Ok(SdoData::from_slice(&self.payload[pos..pos + n]).into());
             }
             pos += n;
         }
@@ -87,7 +87,7 @@ impl Application for SensorApp {
         _core: &mut NodeCore,
         _index: u16,
         _sub: u8,
-        _data: SdoData,
+        _data: &SdoBuffer,
         _out: &mut Outbox,
     ) -> Result<(), SdoAbortCode> {
         Err(SdoAbortCode::READ_ONLY)

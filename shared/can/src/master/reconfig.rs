@@ -152,6 +152,10 @@ impl CanopenMaster {
             return;
         };
         let node = r.client.node();
+        // Only an abort of a transfer gone wrong: the plan is expedited.
+        if let Some(f) = r.client.next_request() {
+            let _ = bus.send(&f);
+        }
         if let Some((e, abort)) = r.client.poll(now) {
             let _ = bus.send(&abort);
             r.failed = Some(e);

@@ -412,7 +412,12 @@ impl CanopenMaster {
             let deadline = client.deadline().unwrap_or(now);
             match bus.recv_until(deadline)? {
                 Some(f) => {
-                    if let Some(r) = client.on_frame(&f) {
+                    let outcome = client.on_frame(&f);
+                    if let Some(next) = client.next_request() {
+                        bus.send(&next)?;
+                        bus.flush()?;
+                    }
+                    if let Some(r) = outcome {
                         break r;
                     }
                     self.startup_frame(&f, MonoTime::now());
