@@ -16,12 +16,12 @@
 //! ([`DriveSim::on_superseded_sync`]), as real drives discard synchronous
 //! PDOs outside the synchronous window.
 
-use mbfc_can::canopen::{CobKind, NodeId, classify};
-use mbfc_can::drive::{DriveFeedback, Outbox, VirtualDrive, VirtualDriveConfig};
+use mbfc_can::canopen::{CobKind, Identity, NodeId, classify};
+use mbfc_can::drive::{DEFAULT_IDENTITY, DriveFeedback, Outbox, VirtualDrive, VirtualDriveConfig};
 use mbfc_can::frame::BusError;
 use mbfc_can::sensor::VirtualSensorNode;
 use mbfc_can::{CanFrame, MonoTime};
-use mbfc_config::{Config, FaultClock};
+use mbfc_config::{Config, FaultClock, NodeIdentity};
 use mbfc_io::can::sensor;
 use mbfc_sim::ArmPlant;
 use nalgebra::Vector2;
@@ -71,6 +71,21 @@ struct Pending {
     done: bool,
 }
 
+/// The identity the `i`-th virtual node of a kind answers: the configured
+/// one (the serial number, if none is configured, is the node id).
+fn identity(id: &NodeIdentity, i: usize, node: NodeId) -> Identity {
+    Identity {
+        vendor_id: id.vendor_id,
+        product_code: id.product_code,
+        revision: id.revision.unwrap_or(DEFAULT_IDENTITY.revision),
+        serial: id
+            .serial_numbers
+            .get(i)
+            .copied()
+            .unwrap_or(u32::from(node.get())),
+    }
+}
+
 /// The emulated bus's nodes around the plant.
 pub struct DriveSim {
     drives: Vec<VirtualDrive>,
@@ -91,12 +106,14 @@ impl DriveSim {
     /// The drives, the sensor node and the plant of `c` (powered off).
     pub fn new(c: &Config) -> Result<DriveSim, String> {
         let scaling = mbfc_io::can::axis_scaling(c);
+        let ids = &c.can.identity;
         let mut drives = Vec::new();
-        for id in &c.can.joint_nodes {
+        for (i, id) in c.can.joint_nodes.iter().enumerate() {
             let node = NodeId::new(*id).ok_or_else(|| format!("can.joint_nodes: {id}"))?;
             drives.push(
                 VirtualDrive::new(VirtualDriveConfig {
                     sync_watchdog_ms: c.can.drive_sim_sync_watchdog_ms,
+                    identity: identity(&ids.drives, i, node),
                     ..VirtualDriveConfig::new(node, scaling)
                 })
                 .map_err(|e| format!("{node}: {e}"))?,
@@ -104,7 +121,11 @@ impl DriveSim {
         }
         let snode = NodeId::new(c.can.force_sensor_node)
             .ok_or_else(|| format!("can.force_sensor_node: {}", c.can.force_sensor_node))?;
-        let sensor = VirtualSensorNode::new(snode, &sensor::FORCE_SENSOR);
+        let sensor = VirtualSensorNode::new(
+            snode,
+            &sensor::FORCE_SENSOR,
+            identity(&ids.force_sensor, 0, snode),
+        );
         let f = &c.can.drive_sim_faults;
         let faults = [
             (

@@ -76,6 +76,7 @@ impl T {
             node: n1(),
             scaling: scaling(),
             feedback: FeedbackLayout::Torque,
+            expect: None,
         }]))
         .unwrap();
         for step in m.startup_plan(0).unwrap().steps() {
@@ -115,7 +116,7 @@ fn od_rules_and_abort_codes() {
     let mut t = T::new();
     assert_eq!(t.read(0x1000, 0).unwrap().as_u32(), 0x0002_0192);
     assert_eq!(t.read(0x6076, 0).unwrap().as_u32(), 2000);
-    assert_eq!(t.read(0x2000, 0), Err(SdoAbortCode::NO_OBJECT));
+    assert_eq!(t.read(0x2FFF, 0), Err(SdoAbortCode::NO_OBJECT));
     assert_eq!(t.read(0x6041, 1), Err(SdoAbortCode::NO_SUBINDEX));
     assert_eq!(
         t.write(0x6041, 0, SdoValue::U16(0)),
@@ -321,6 +322,7 @@ fn master_config_is_validated() {
         node: n1(),
         scaling: scaling(),
         feedback: FeedbackLayout::Torque,
+        expect: None,
     };
     let err = |c: MasterConfig| CanopenMaster::new(&c).unwrap_err();
     assert_eq!(err(MasterConfig::new(vec![])), ConfigError::NoAxes);

@@ -7,13 +7,17 @@ mod common;
 
 use std::time::Duration;
 
-use common::{DriveNode, hub, node, pair, scaling};
+use common::{DriveNode, expected, hub, node, pair, scaling};
 use mbfc_can::canopen::NmtCommand;
+use mbfc_can::canopen::{Identity, NmtState};
 use mbfc_can::cia402::DriveState;
-use mbfc_can::drive::DriveFeedback;
+use mbfc_can::drive::{DEFAULT_IDENTITY, DriveFeedback, VirtualDrive, VirtualDriveConfig};
 use mbfc_can::frame::BusError;
-use mbfc_can::master::{AxisConfig, CanFault, CanopenMaster, CycleResult, MasterConfig};
+use mbfc_can::master::{
+    AxisConfig, CanFault, CanopenMaster, CycleResult, IdentityField, MasterConfig, StartupError,
+};
 use mbfc_can::pdo::FeedbackLayout;
+use mbfc_can::sensor::{SensorProfile, VirtualSensorNode};
 use mbfc_can::transport::{CanBus, UdpCanBus};
 use mbfc_can::{MAX_AXES, MonoTime};
 
@@ -23,10 +27,16 @@ fn w(index: u16, sub: u8, v: u32) -> (bool, u16, u8, u32) {
     (true, index, sub, v)
 }
 
-/// The start-up SDOs a drive must see, written out by hand.
+/// The start-up SDOs a drive must see, written out by hand: first who it
+/// is, then its configuration.
 fn expected_log(id: u8, layout: FeedbackLayout) -> Log {
     let n = u32::from(id);
     let mut v = vec![
+        (false, 0x1000, 0, 0x0002_0192),
+        (false, 0x1018, 1, DEFAULT_IDENTITY.vendor_id),
+        (false, 0x1018, 2, DEFAULT_IDENTITY.product_code),
+        (false, 0x1018, 3, DEFAULT_IDENTITY.revision),
+        (false, 0x1018, 4, n),
         w(0x6040, 0, 0),
         w(0x6071, 0, 0),
         w(0x6060, 0, 10),
@@ -95,6 +105,7 @@ fn axis(id: u8, feedback: FeedbackLayout) -> AxisConfig {
         node: node(id),
         scaling: scaling(),
         feedback,
+        expect: Some(expected(id)),
     }
 }
 
@@ -548,12 +559,13 @@ fn startup_fails_cleanly_without_drive() {
     let e = m.start_up(&mut bus).unwrap_err();
     assert!(e.to_string().contains("node 7"), "{e}");
     assert!(e.to_string().contains("boot-up"), "{e}");
-    // No reset: the first SDO times out instead, naming the object.
+    // No reset: the first SDO (the device type, before anything is
+    // written) times out instead, naming the object.
     c.reset = mbfc_can::master::StartupReset::None;
     c.sdo_timeout_ms = 20;
     let mut m = CanopenMaster::new(&c).unwrap();
     let e = m.start_up(&mut bus).unwrap_err();
-    assert!(e.to_string().contains("0x6040"), "{e}");
+    assert!(e.to_string().contains("0x1000"), "{e}");
     assert!(e.to_string().contains("timed out"), "{e}");
     drop(bus.flush());
 }
@@ -585,4 +597,145 @@ fn batched_master_endpoint_works() {
         c.all_enabled()
     });
     assert!(bus.stats().tx_frames > bus.stats().tx_packets / 2);
+}
+
+/// A drive at node 1 with `identity` and a master expecting the default.
+fn wrong_device_start(drive: VirtualDrive) -> (DriveNode, StartupError) {
+    let (mut bus, dbus) = pair();
+    let d = DriveNode::spawn(drive, dbus);
+    let mut m =
+        CanopenMaster::new(&MasterConfig::new(vec![axis(1, FeedbackLayout::Torque)])).unwrap();
+    let e = m.start_up(&mut bus).unwrap_err();
+    assert!(!m.is_started());
+    (d, e)
+}
+
+/// Nothing was written to it, and it was never started.
+fn untouched(d: &DriveNode) {
+    d.with(|drive, _| {
+        assert!(drive.sdo_log().all(|r| !r.write), "written to");
+        assert_eq!(drive.nmt_state(), Some(NmtState::PreOperational));
+        assert_eq!(drive.state(), DriveState::SwitchOnDisabled);
+    });
+}
+
+#[test]
+fn startup_refuses_a_drive_of_another_vendor_or_product_naming_both_values() {
+    for (field, identity) in [
+        (
+            IdentityField::VendorId,
+            Identity {
+                vendor_id: 0x0000_00AB,
+                ..DEFAULT_IDENTITY
+            },
+        ),
+        (
+            IdentityField::ProductCode,
+            Identity {
+                product_code: 0x0000_0777,
+                ..DEFAULT_IDENTITY
+            },
+        ),
+    ] {
+        let cfg = VirtualDriveConfig {
+            identity: Identity {
+                serial: 1,
+                ..identity
+            },
+            ..VirtualDriveConfig::new(node(1), scaling())
+        };
+        let (d, e) = wrong_device_start(VirtualDrive::new(cfg).unwrap());
+        let StartupError::WrongDevice(m) = e else {
+            panic!("{e}");
+        };
+        assert_eq!(m.field, field);
+        let (expected, found) = match field {
+            IdentityField::VendorId => (DEFAULT_IDENTITY.vendor_id, 0xAB),
+            _ => (DEFAULT_IDENTITY.product_code, 0x777),
+        };
+        assert_eq!((m.node, m.expected, m.found), (node(1), expected, found));
+        let text = e.to_string();
+        assert!(text.contains("node 1"), "{text}");
+        assert!(text.contains(&format!("{expected:#010x}")), "{text}");
+        assert!(text.contains(&format!("{found:#010x}")), "{text}");
+        untouched(&d);
+    }
+}
+
+#[test]
+fn startup_refuses_a_node_that_is_not_a_cia402_drive() {
+    // A force sensor (CiA 404) answers at the axis' node id.
+    let (mut bus, dbus) = pair();
+    let sensor = VirtualSensorNode::new(node(1), &NOT_A_DRIVE, DEFAULT_IDENTITY);
+    let served = common::SensorNode::spawn(sensor, dbus);
+    let mut m =
+        CanopenMaster::new(&MasterConfig::new(vec![axis(1, FeedbackLayout::Torque)])).unwrap();
+    let e = m.start_up(&mut bus).unwrap_err();
+    let StartupError::WrongDevice(w) = e else {
+        panic!("{e}");
+    };
+    assert_eq!(w.field, IdentityField::DeviceType);
+    assert_eq!((w.expected, w.found), (0x0002_0192, 0x0000_0194));
+    assert!(e.to_string().contains("0x00020192"), "{e}");
+    assert!(e.to_string().contains("0x00000194"), "{e}");
+    served.with(|s, _| {
+        assert_eq!(s.nmt_state(), Some(NmtState::PreOperational));
+        assert!(s.sdo_log().all(|r| !r.write), "written to");
+    });
+}
+
+/// A device that is not a drive (a CiA 404 measuring device).
+const NOT_A_DRIVE: SensorProfile = SensorProfile {
+    device_type: 0x0000_0194,
+    name: "not a drive",
+    objects: &[],
+    tpdo1: &[],
+};
+
+#[test]
+fn a_different_drive_after_a_reboot_is_refused_and_never_enabled() {
+    let mut r = started_rig(|_| {});
+    enable(&mut r);
+    // Another drive takes node 1's place (a swap, or a wrong spare).
+    r.drive.with(|d, out| {
+        let cfg = VirtualDriveConfig {
+            identity: Identity {
+                serial: 1,
+                vendor_id: 0x0000_0042,
+                ..DEFAULT_IDENTITY
+            },
+            ..VirtualDriveConfig::new(node(1), scaling())
+        };
+        *d = VirtualDrive::new(cfg).unwrap();
+        d.power_on(MonoTime::now(), out);
+    });
+    let (faults, _) = run_until(&mut r.master, &mut r.bus, &[0.0; MAX_AXES], 1000, |_, f| {
+        f.iter().any(|x| matches!(x, CanFault::WrongDevice(_)))
+    });
+    assert_eq!(faults[0], CanFault::UnexpectedBootUp { node: node(1) });
+    let wrong = faults
+        .iter()
+        .find_map(|f| match f {
+            CanFault::WrongDevice(m) => Some(*m),
+            _ => None,
+        })
+        .unwrap();
+    assert_eq!(wrong.field, IdentityField::VendorId);
+    assert_eq!(
+        (wrong.expected, wrong.found),
+        (DEFAULT_IDENTITY.vendor_id, 0x42)
+    );
+    assert!(!r.master.is_reconfiguring());
+    // Asked to enable, with torque, it stays unconfigured and off.
+    r.master.fault_reset();
+    r.master.enable();
+    for _ in 0..100 {
+        one_cycle(&mut r.master, &mut r.bus, &[5.0; MAX_AXES]);
+    }
+    r.drive.with(|d, _| {
+        assert_eq!(d.nmt_state(), Some(NmtState::PreOperational));
+        assert_ne!(d.state(), DriveState::OperationEnabled);
+        assert_eq!(d.torque_command_nm(), 0.0);
+        assert!(d.sdo_log().all(|rec| !rec.write), "written to");
+    });
 }

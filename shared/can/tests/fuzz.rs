@@ -272,6 +272,7 @@ fn master_cycle_survives_random_frames() {
             } else {
                 FeedbackLayout::Torque
             },
+            expect: None,
         })
         .collect();
     let mut m = CanopenMaster::new(&MasterConfig::new(axes)).unwrap();

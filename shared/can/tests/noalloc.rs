@@ -9,8 +9,8 @@ use std::cell::Cell;
 use std::collections::VecDeque;
 
 use mbfc_can::canopen::NodeId;
-use mbfc_can::drive::{DriveFeedback, Outbox, VirtualDrive, VirtualDriveConfig};
-use mbfc_can::master::{AxisConfig, CanFault, CanopenMaster, MasterConfig};
+use mbfc_can::drive::{DEFAULT_IDENTITY, DriveFeedback, Outbox, VirtualDrive, VirtualDriveConfig};
+use mbfc_can::master::{AxisConfig, CanFault, CanopenMaster, ExpectedIdentity, MasterConfig};
 use mbfc_can::pdo::FeedbackLayout;
 use mbfc_can::transport::{CanBus, CanError};
 use mbfc_can::units::AxisScaling;
@@ -111,6 +111,14 @@ fn cycle_and_drive_do_not_allocate() {
             node: NodeId::new(i).unwrap(),
             scaling,
             feedback: layouts[usize::from(i - 1)],
+            // The identity is read again after the reboot, in the cycle.
+            expect: Some(ExpectedIdentity {
+                device_type: mbfc_can::od::DEVICE_TYPE_CIA402_SERVO,
+                vendor_id: DEFAULT_IDENTITY.vendor_id,
+                product_code: DEFAULT_IDENTITY.product_code,
+                revision: Some(DEFAULT_IDENTITY.revision),
+                serial: Some(u32::from(i)),
+            }),
         })
         .collect();
     let mut bus = SimBus {

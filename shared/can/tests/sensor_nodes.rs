@@ -11,11 +11,12 @@ use std::thread::JoinHandle;
 use std::time::Duration;
 
 use common::{DriveNode, node, pair, scaling};
-use mbfc_can::canopen::NmtState;
+use mbfc_can::canopen::{Identity, NmtState};
 use mbfc_can::device::dictionary::{Access, DataType, Entry, Object};
 use mbfc_can::drive::{Outbox, VirtualDrive};
 use mbfc_can::master::{
-    AxisConfig, CanFault, CanopenMaster, CycleResult, MasterConfig, SensorNodeConfig,
+    AxisConfig, CanFault, CanopenMaster, CycleResult, ExpectedIdentity, IdentityField,
+    MasterConfig, ReadCheck, SdoStep, SensorNodeConfig,
 };
 use mbfc_can::od;
 use mbfc_can::pdo::FeedbackLayout;
@@ -23,9 +24,17 @@ use mbfc_can::sensor::{SensorProfile, VirtualSensorNode};
 use mbfc_can::transport::{CanBus, UdpCanBus};
 use mbfc_can::{MAX_AXES, MonoTime};
 
+const IDENTITY: Identity = Identity {
+    vendor_id: 0x0000_1234,
+    product_code: 0x0000_0404,
+    revision: 3,
+    serial: 77,
+};
+
 /// A sensor with two i32 process values in TPDO1.
 const SENSOR: SensorProfile = SensorProfile {
     device_type: 0x0001_0194,
+    name: "test sensor",
     objects: &[Object::record(
         0x2100,
         "Measured values",
@@ -59,7 +68,7 @@ struct Served {
 
 impl Served {
     fn spawn(mut bus: UdpCanBus) -> Served {
-        let sensor = VirtualSensorNode::new(node(16), &SENSOR);
+        let sensor = VirtualSensorNode::new(node(16), &SENSOR, IDENTITY);
         let nodes = Arc::new(Mutex::new(Nodes {
             drive: DriveNode::new_drive(1),
             sensor,
@@ -131,10 +140,18 @@ fn config() -> MasterConfig {
         node: node(1),
         scaling: scaling(),
         feedback: FeedbackLayout::Torque,
+        expect: None,
     }]);
     c.sensors = vec![SensorNodeConfig {
         node: node(16),
         tpdo1_len: 8,
+        expect: Some(ExpectedIdentity {
+            device_type: 0x0001_0194,
+            vendor_id: IDENTITY.vendor_id,
+            product_code: IDENTITY.product_code,
+            revision: None,
+            serial: Some(IDENTITY.serial),
+        }),
     }];
     c
 }
@@ -174,8 +191,17 @@ fn sensor_node_starts_up_and_its_tpdo_is_waited_for() {
         assert_eq!(n.sensor.read_object(0x1017, 0).unwrap().as_u32(), 50);
     });
     assert_eq!(m.sensor_count(), 1);
+    // Device type, vendor, product, serial checked; then TPDO1 and heartbeat.
     let plan: Vec<_> = m.sensor_startup_plan(0).unwrap().steps().collect();
-    assert_eq!(plan.len(), 4);
+    assert_eq!(plan.len(), 8);
+    assert!(matches!(
+        plan[0],
+        SdoStep::Read {
+            index: 0x1000,
+            check: ReadCheck::Identity(IdentityField::DeviceType, 0x0001_0194),
+            ..
+        }
+    ));
     let mut fresh = 0;
     for _ in 0..50 {
         let r = split_cycle(&mut m, &mut bus, |_| 0.0);

@@ -116,6 +116,62 @@ impl DriveSimFaults {
     }
 }
 
+/// What one kind of node must be: its device type (0x1000) and identity
+/// (0x1018). The master reads them at start-up and after a reboot and
+/// refuses a node that differs; `mbfc drive-sim` gives its virtual devices
+/// this identity (their device type is theirs: a CiA 402 servo drive, a
+/// CiA 404 measuring device).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct NodeIdentity {
+    /// 0x1000 (for the drives a CiA 402 device: profile 402 in bits 0..16).
+    pub device_type: u32,
+    /// 0x1018:1, the CiA-assigned vendor-ID.
+    pub vendor_id: u32,
+    /// 0x1018:2.
+    pub product_code: u32,
+    /// 0x1018:3; not checked if left out.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub revision: Option<u32>,
+    /// 0x1018:4 of each node in order (the joints in `can.joint_nodes`
+    /// order); not checked if empty.
+    #[serde(default)]
+    pub serial_numbers: Vec<u32>,
+}
+
+/// The virtual devices' vendor-ID: "MBFC" in ASCII (not a CiA-assigned id).
+pub const VIRTUAL_VENDOR_ID: u32 = 0x4D42_4643;
+
+/// `[can.identity]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct CanIdentities {
+    /// Every joint's drive.
+    pub drives: NodeIdentity,
+    pub force_sensor: NodeIdentity,
+}
+
+impl Default for CanIdentities {
+    fn default() -> Self {
+        CanIdentities {
+            drives: NodeIdentity {
+                device_type: 0x0002_0192,
+                vendor_id: VIRTUAL_VENDOR_ID,
+                product_code: 0x0000_0402,
+                revision: Some(0x0001_0000),
+                serial_numbers: vec![1, 2],
+            },
+            force_sensor: NodeIdentity {
+                device_type: 0x0000_0194,
+                vendor_id: VIRTUAL_VENDOR_ID,
+                product_code: 0x0000_0404,
+                revision: Some(0x0001_0000),
+                serial_numbers: vec![16],
+            },
+        }
+    }
+}
+
 /// `[can]`. Only read with `servo.backend = "can"` (and by `mbfc drive-sim`,
 /// `mbfc can-load`).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
@@ -166,6 +222,13 @@ pub struct CanConfig {
     /// a SYNC while torque is on, a drive faults and drops its torque, so a
     /// dead servo does not leave it on.
     pub drive_sim_sync_watchdog_ms: u32,
+    /// The drives' EDS file (CiA 306): before start-up the servo checks
+    /// that every object it maps into a PDO is mappable there, in that
+    /// direction and size. Relative to the working directory; "" = no check.
+    pub drive_eds: String,
+    /// First and last node id `mbfc can-scan` asks.
+    pub scan_nodes: [u8; 2],
+    pub identity: CanIdentities,
     pub drive_sim_faults: DriveSimFaults,
 }
 
@@ -192,6 +255,9 @@ impl Default for CanConfig {
             start_drive_sim: false,
             drive_sim_cpu: -1,
             drive_sim_sync_watchdog_ms: 100,
+            drive_eds: String::new(),
+            scan_nodes: [1, 127],
+            identity: CanIdentities::default(),
             drive_sim_faults: DriveSimFaults::default(),
         }
     }
@@ -228,6 +294,37 @@ fn node_id(field: &str, v: u8) -> Result<(), ConfigError> {
 
 /// The servo drives a 2-DOF arm.
 const JOINTS: usize = 2;
+
+/// CiA 402 in the device profile bits of 0x1000.
+const CIA402_PROFILE: u32 = 402;
+
+fn validate_identities(k: &CanConfig) -> Result<(), ConfigError> {
+    let d = &k.identity.drives;
+    if d.device_type & 0xFFFF != CIA402_PROFILE {
+        return Err(invalid(
+            "can.identity.drives.device_type",
+            format!("{:#010x}", d.device_type),
+            "the joints are CiA 402 drives: profile 402 (0x192) in bits 0..16",
+        ));
+    }
+    for (field, id, nodes) in [
+        ("can.identity.drives.serial_numbers", d, k.joint_nodes.len()),
+        (
+            "can.identity.force_sensor.serial_numbers",
+            &k.identity.force_sensor,
+            1,
+        ),
+    ] {
+        if !id.serial_numbers.is_empty() && id.serial_numbers.len() != nodes {
+            return Err(invalid(
+                field,
+                format!("{:?}", id.serial_numbers),
+                &format!("one serial number per node ({nodes}), or none to not check them"),
+            ));
+        }
+    }
+    Ok(())
+}
 
 /// Range checks of `[can]`, each naming its field.
 pub(crate) fn validate(c: &Config) -> Result<(), ConfigError> {
@@ -284,6 +381,17 @@ pub(crate) fn validate(c: &Config) -> Result<(), ConfigError> {
         }
     }
     node_id("can.force_sensor_node", k.force_sensor_node)?;
+    validate_identities(k)?;
+    let [first, last] = k.scan_nodes;
+    node_id("can.scan_nodes[0]", first)?;
+    node_id("can.scan_nodes[1]", last)?;
+    if first > last {
+        return Err(invalid(
+            "can.scan_nodes",
+            format!("{:?}", k.scan_nodes),
+            "the first node id comes before the last",
+        ));
+    }
     if k.joint_nodes.contains(&k.force_sensor_node) {
         return Err(invalid(
             "can.force_sensor_node",
@@ -509,6 +617,16 @@ mod tests {
             ("can.bitrate=2000000", "can.bitrate"),
             ("can.interface=\"\"", "can.interface"),
             ("can.drive_sim_faults.emcy_s=1.0", ""),
+            (
+                "can.identity.drives.device_type=0x00000194",
+                "can.identity.drives.device_type",
+            ),
+            (
+                "can.identity.drives.serial_numbers=[7]",
+                "can.identity.drives.serial_numbers",
+            ),
+            ("can.scan_nodes=[20, 10]", "can.scan_nodes"),
+            ("can.scan_nodes=[0, 10]", "can.scan_nodes[0]"),
         ] {
             let r = load(&[set]);
             if field.is_empty() {

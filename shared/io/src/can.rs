@@ -53,12 +53,13 @@ use crate::{Actuation, IoFault, RobotIo, Sensors};
 use mbfc_can::canopen::NodeId;
 use mbfc_can::cia402::{DriveState, Goal};
 use mbfc_can::master::{
-    AxisConfig, CycleResult, MasterConfig, SensorNodeConfig, StartupError, StartupReset,
+    AxisConfig, CycleResult, ExpectedIdentity, MasterConfig, SensorNodeConfig, StartupError,
+    StartupReset,
 };
 use mbfc_can::transport::{CanBus, CanError, SocketCanBus, UdpCanBus};
 use mbfc_can::units::AxisScaling;
 use mbfc_can::{CanFault, CanFrame, CanopenMaster, MAX_AXES, MonoTime};
-use mbfc_config::{CanTransport, Config};
+use mbfc_config::{CanTransport, Config, NodeIdentity};
 use mbfc_protocol::ServoMode;
 use nalgebra::Vector2;
 use std::fmt;
@@ -205,24 +206,38 @@ pub fn axis_scaling(c: &Config) -> AxisScaling {
     }
 }
 
+/// What the `i`-th node of a kind must answer in 0x1000 / 0x1018.
+pub fn expected_identity(id: &NodeIdentity, i: usize) -> ExpectedIdentity {
+    ExpectedIdentity {
+        device_type: id.device_type,
+        vendor_id: id.vendor_id,
+        product_code: id.product_code,
+        revision: id.revision,
+        serial: id.serial_numbers.get(i).copied(),
+    }
+}
+
 /// The master configuration for `c`: the joints' drives and the force sensor.
 pub fn master_config(c: &Config) -> Result<MasterConfig, CanIoError> {
     let node = |id: u8, field: &str| {
         NodeId::new(id).ok_or_else(|| CanIoError::Config(format!("{field}: {id} is no node id")))
     };
     let scaling = axis_scaling(c);
+    let ids = &c.can.identity;
     let mut axes = Vec::new();
-    for id in &c.can.joint_nodes {
+    for (i, id) in c.can.joint_nodes.iter().enumerate() {
         axes.push(AxisConfig {
             node: node(*id, "can.joint_nodes")?,
             scaling,
             feedback: load::layout(c.can.feedback),
+            expect: Some(expected_identity(&ids.drives, i)),
         });
     }
     let mut m = MasterConfig::new(axes);
     m.sensors = vec![SensorNodeConfig {
         node: node(c.can.force_sensor_node, "can.force_sensor_node")?,
         tpdo1_len: sensor::FORCE_TPDO1_LEN,
+        expect: Some(expected_identity(&ids.force_sensor, 0)),
     }];
     m.cycle_period_us = (c.control.period_s * 1e6).round() as u32;
     m.producer_heartbeat_ms = c.can.heartbeat_producer_ms;
@@ -252,6 +267,8 @@ pub fn io_fault(f: &CanFault) -> IoFault {
         | CanFault::UnexpectedBootUp { node }
         | CanFault::ReconfigureFailed { node, .. }
         | CanFault::NotOperational { node, .. } => IoFault::Heartbeat { node: node.get() },
+        // Out of the exchange like a node whose configuration failed.
+        CanFault::WrongDevice(m) => IoFault::Heartbeat { node: m.node.get() },
         CanFault::BusOff { .. }
         | CanFault::ErrorPassive { .. }
         | CanFault::NoAck { .. }

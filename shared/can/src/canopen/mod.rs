@@ -41,6 +41,26 @@ impl fmt::Display for NodeId {
     }
 }
 
+/// The identity object 0x1018 (CiA 301 §7.5.2.29): who made the device
+/// (vendor-ID, assigned by CiA), which product, which revision, which one.
+#[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
+pub struct Identity {
+    pub vendor_id: u32,
+    pub product_code: u32,
+    pub revision: u32,
+    pub serial: u32,
+}
+
+impl fmt::Display for Identity {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        write!(
+            f,
+            "vendor {:#010x}, product {:#010x}, revision {:#010x}, serial {:#010x}",
+            self.vendor_id, self.product_code, self.revision, self.serial
+        )
+    }
+}
+
 /// Predefined connection set COB-IDs (CiA 301 §7.3.5).
 pub mod cob {
     use super::NodeId;

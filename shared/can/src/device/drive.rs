@@ -7,9 +7,9 @@
 pub use super::Outbox;
 use super::comm::{self, CommObjects, PdoMap};
 use super::dictionary::{Access, DataType, Dictionary, Object};
-use super::node::{Application, Node, NodeCore};
-use crate::canopen::NodeId;
+use super::node::{Application, DeviceInfo, HARDWARE_VERSION, Node, NodeCore, SOFTWARE_VERSION};
 use crate::canopen::sdo::{SdoAbortCode, SdoBuffer, SdoData};
+use crate::canopen::{Identity, NodeId};
 use crate::cia402::{DriveState, DriveStateMachine, QuickStopOption, Transition};
 use crate::od;
 use crate::time::MonoTime;
@@ -41,11 +41,14 @@ pub struct VirtualDriveConfig {
     /// No SYNC for this long while torque is on: fault (EMCY 0x8700) and
     /// torque off, as a drive whose master died. 0: off.
     pub sync_watchdog_ms: u32,
+    /// What it answers in 0x1018.
+    pub identity: Identity,
 }
 
 impl VirtualDriveConfig {
     /// Defaults: quick stop to Switch on disabled after 10 SYNCs, fault
-    /// reaction over 1 SYNC, no SYNC watchdog.
+    /// reaction over 1 SYNC, no SYNC watchdog, the
+    /// [`DEFAULT_IDENTITY`] with the node id as serial number.
     pub fn new(node: NodeId, scaling: AxisScaling) -> VirtualDriveConfig {
         VirtualDriveConfig {
             node,
@@ -54,9 +57,36 @@ impl VirtualDriveConfig {
             fault_reaction_syncs: 1,
             quick_stop_syncs: 10,
             sync_watchdog_ms: 0,
+            identity: Identity {
+                serial: u32::from(node.get()),
+                ..DEFAULT_IDENTITY
+            },
         }
     }
 }
+
+/// The virtual drive's identity unless configured: vendor-ID 0x4D424643
+/// ("MBFC", not a CiA-assigned id), product 0x0402, revision 1.0.
+pub const DEFAULT_IDENTITY: Identity = Identity {
+    vendor_id: 0x4D42_4643,
+    product_code: 0x0000_0402,
+    revision: 0x0001_0000,
+    serial: 0,
+};
+
+/// What it calls itself (0x1008).
+pub const DEVICE_NAME: &str = "mbfc virtual CiA 402 drive";
+
+/// The modes it runs (0x6502): cyclic synchronous torque only.
+const SUPPORTED_MODES: u32 = od::SUPPORTS_CST;
+
+/// No mode (0), or one 0x6502 says it runs (mode n is bit n - 1).
+fn mode_supported(mode: i8) -> bool {
+    mode == 0 || (1..=32).contains(&mode) && SUPPORTED_MODES & (1 << (mode - 1)) != 0
+}
+
+/// The drive's own control cycle when no SYNC sets it (0x1006 is 0).
+const DEFAULT_TICK_NS: u64 = 1_000_000;
 
 /// EMCY error code of the SYNC watchdog (CiA 301: sync controller error).
 pub const EMCY_SYNC_LOST: u16 = 0x8700;
@@ -66,7 +96,7 @@ const MAX_COUNTED_POLL_GAP_NS: u64 = 2_000_000;
 
 /// The CiA 402 objects of the drive.
 const CIA402_OBJECTS: &[Object] = {
-    use Access::{Ro, Rw, Rww};
+    use Access::{Const, Ro, Rw, Rww};
     use DataType::{Integer8 as I8, Integer16 as I16, Integer32 as I32};
     use DataType::{Unsigned16 as U16, Unsigned32 as U32};
     &[
@@ -81,6 +111,12 @@ const CIA402_OBJECTS: &[Object] = {
         Object::var(od::MAX_TORQUE, "Max torque", U16, Rw),
         Object::var(od::MOTOR_RATED_TORQUE, "Motor rated torque", U32, Rw),
         Object::var(od::TORQUE_ACTUAL, "Torque actual value", I16, Ro).mappable(),
+        Object::var(
+            od::SUPPORTED_DRIVE_MODES,
+            "Supported drive modes",
+            U32,
+            Const,
+        ),
     ]
 };
 
@@ -125,6 +161,10 @@ pub struct DriveApp {
     silent_ns: u64,
     last_poll: Option<MonoTime>,
     sync_lost: bool,
+    /// The drive's own control cycle: the state machine's timed
+    /// transitions (fault reaction, quick stop) go on without SYNC. While
+    /// SYNCs come they set the pace; this tick is the fallback.
+    next_tick: Option<MonoTime>,
 }
 
 /// A simulated CiA 402 drive node. See the [module docs](self).
@@ -152,6 +192,13 @@ impl DriveApp {
             if was_fault && t == Transition(15) {
                 core.clear_errors(out);
             }
+        }
+    }
+
+    /// One step of the state machine's timed transitions.
+    fn step(&mut self) {
+        if let Some(t) = self.sm.step() {
+            self.last_transition = Some(t);
         }
     }
 
@@ -193,6 +240,7 @@ impl Application for DriveApp {
             od::MAX_TORQUE => u16d(o.max_torque),
             od::MOTOR_RATED_TORQUE => u32d(o.rated_torque_mnm),
             od::TORQUE_ACTUAL => u16d(self.torque_actual as u16),
+            od::SUPPORTED_DRIVE_MODES => u32d(SUPPORTED_MODES),
             _ => Err(SdoAbortCode::NO_OBJECT),
         }
     }
@@ -211,7 +259,7 @@ impl Application for DriveApp {
             od::QUICK_STOP_OPTION => o.quick_stop_option = d.as_i32() as i16,
             od::MODES_OF_OPERATION => {
                 let m = d.as_i32() as i8;
-                if !matches!(m, 0 | 8 | 9 | 10) {
+                if !mode_supported(m) {
                     return Err(SdoAbortCode::INVALID_VALUE);
                 }
                 o.mode = m;
@@ -236,17 +284,32 @@ impl Application for DriveApp {
         self.sync_seen = false;
     }
 
-    fn on_sync(&mut self, _core: &mut NodeCore, _now: MonoTime, _out: &mut Outbox) {
+    fn on_sync(&mut self, core: &mut NodeCore, now: MonoTime, _out: &mut Outbox) {
         self.sync_seen = true;
         self.silent_ns = 0;
         self.sync_lost = false;
-        if let Some(t) = self.sm.step() {
-            self.last_transition = Some(t);
-        }
+        self.step();
+        // The next own tick only if a SYNC is clearly overdue.
+        let period = tick_ns(core);
+        self.next_tick = Some(now.add_nanos(period + period / 2));
     }
 
-    /// The SYNC watchdog.
+    /// The drive's own cycle and the SYNC watchdog.
     fn poll(&mut self, core: &mut NodeCore, now: MonoTime, out: &mut Outbox) {
+        let period = tick_ns(core);
+        match self.next_tick {
+            Some(t) if now >= t => {
+                self.step();
+                let next = t.add_nanos(period);
+                self.next_tick = Some(if next <= now {
+                    now.add_nanos(period)
+                } else {
+                    next
+                });
+            }
+            Some(_) => {}
+            None => self.next_tick = Some(now.add_nanos(period)),
+        }
         let gap = self.last_poll.map_or(0, |p| now.nanos_since(p));
         self.last_poll = Some(now);
         let timeout_ns = u64::from(self.cfg.sync_watchdog_ms) * 1_000_000;
@@ -267,6 +330,14 @@ impl Application for DriveApp {
     }
 }
 
+/// The drive's control cycle: the communication cycle period, else 1 ms.
+fn tick_ns(core: &NodeCore) -> u64 {
+    match core.cycle_period_us() {
+        0 => DEFAULT_TICK_NS,
+        us => u64::from(us) * 1000,
+    }
+}
+
 impl Node<DriveApp> {
     /// A powered-off drive; call [`power_on`](Self::power_on).
     pub fn new(cfg: VirtualDriveConfig) -> Result<VirtualDrive, UnitsError> {
@@ -283,8 +354,16 @@ impl Node<DriveApp> {
             silent_ns: 0,
             last_poll: None,
             sync_lost: false,
+            next_tick: None,
         };
-        Ok(Node::with_app(cfg.node, od::DEVICE_TYPE_CIA402_SERVO, app))
+        let info = DeviceInfo {
+            device_type: od::DEVICE_TYPE_CIA402_SERVO,
+            identity: cfg.identity,
+            name: DEVICE_NAME,
+            hardware_version: HARDWARE_VERSION,
+            software_version: SOFTWARE_VERSION,
+        };
+        Ok(Node::with_app(cfg.node, info, app))
     }
 
     /// CiA 402 state.

@@ -13,6 +13,7 @@ mod comm;
 pub mod dictionary;
 pub mod drive;
 pub mod node;
+mod pdo;
 pub mod sensor;
 
 use crate::frame::CanFrame;

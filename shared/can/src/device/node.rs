@@ -10,7 +10,9 @@ use super::dictionary::Dictionary;
 use crate::canopen::sdo::{
     self, ObjectAccess, SdoAbortCode, SdoBuffer, SdoData, SdoServer, ServedTransfer,
 };
-use crate::canopen::{CobKind, Emergency, NmtCommand, NmtState, NodeId, classify, heartbeat_frame};
+use crate::canopen::{
+    CobKind, Emergency, Identity, NmtCommand, NmtState, NodeId, classify, cob, heartbeat_frame,
+};
 use crate::frame::{BusError, CanFrame};
 use crate::od;
 use crate::time::MonoTime;
@@ -19,7 +21,7 @@ use crate::time::MonoTime;
 pub const SDO_LOG_CAPACITY: usize = 128;
 
 /// TPDOs held back at most by a delay injection.
-const DELAY_SLOTS: usize = 16;
+pub(super) const DELAY_SLOTS: usize = 16;
 
 /// One SDO request the device served (for tests asserting start-up order).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
@@ -71,29 +73,66 @@ pub trait Application {
     fn poll(&mut self, _core: &mut NodeCore, _now: MonoTime, _out: &mut Outbox) {}
 }
 
+/// What names a device: 0x1000, 0x1018 and the strings 0x1008..0x100A.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct DeviceInfo {
+    pub device_type: u32,
+    pub identity: Identity,
+    pub name: &'static str,
+    pub hardware_version: &'static str,
+    pub software_version: &'static str,
+}
+
+/// The software version every virtual device reports (0x100A).
+pub const SOFTWARE_VERSION: &str = concat!("mbfc ", env!("CARGO_PKG_VERSION"));
+/// The hardware version every virtual device reports (0x1009).
+pub const HARDWARE_VERSION: &str = "virtual (mbfc drive-sim)";
+
+/// The last transmission of a TPDO (event-driven change detection,
+/// inhibit time, event timer).
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub(super) struct TpdoSent {
+    pub frame: CanFrame,
+    pub at: MonoTime,
+}
+
 /// The state every device keeps: NMT, communication objects, PDO
 /// bookkeeping, fault injection.
 #[derive(Clone, Debug)]
 pub struct NodeCore {
-    node: NodeId,
-    device_type: u32,
-    nmt: Option<NmtState>,
-    error_register: u8,
-    comm: CommObjects,
-    rpdo_latch: [Option<[u8; 8]>; PDOS],
-    tpdo_sync_count: [u8; PDOS],
-    next_heartbeat: Option<MonoTime>,
-    heartbeat_enabled: bool,
-    sync_count: u64,
-    tpdos_sent: u64,
-    drop_tpdo_syncs: u32,
-    tpdo_delay_ns: u64,
+    pub(super) node: NodeId,
+    pub(super) info: DeviceInfo,
+    pub(super) nmt: Option<NmtState>,
+    pub(super) error_register: u8,
+    pub(super) comm: CommObjects,
+    pub(super) label: SdoBuffer,
+    pub(super) rpdo_latch: [Option<[u8; 8]>; PDOS],
+    pub(super) tpdo_sync_count: [u8; PDOS],
+    /// A TPDO with a SYNC start value waits for it (0x1800 sub 6).
+    pub(super) tpdo_started: [bool; PDOS],
+    pub(super) tpdo_last: [Option<TpdoSent>; PDOS],
+    /// TPDOs of type 252, sampled at the last SYNC, sent on RTR.
+    pub(super) tpdo_sampled: [Option<CanFrame>; PDOS],
+    pub(super) next_heartbeat: Option<MonoTime>,
+    pub(super) heartbeat_enabled: bool,
+    /// Node guarding: the toggle bit of the next answer.
+    pub(super) guard_toggle: bool,
+    /// A SYNC of the wrong length was reported (EMCY 0x8240) and no good
+    /// one came since.
+    pub(super) sync_length_reported: bool,
+    pub(super) sync_count: u64,
+    pub(super) tpdos_sent: u64,
+    /// Synchronous TPDOs that would have left after the synchronous
+    /// window (0x1007) closed.
+    pub(super) window_discarded: u64,
+    pub(super) drop_tpdo_syncs: u32,
+    pub(super) tpdo_delay_ns: u64,
     /// SYNCs the delay still applies to (`None`: until it is set to 0).
-    delay_syncs: Option<u32>,
-    delayed: [Option<(MonoTime, CanFrame)>; DELAY_SLOTS],
-    sdo: SdoServer,
+    pub(super) delay_syncs: Option<u32>,
+    pub(super) delayed: [Option<(MonoTime, CanFrame)>; DELAY_SLOTS],
+    pub(super) sdo: SdoServer,
     /// Fault injection: the SDO server does not answer.
-    sdo_silent: bool,
+    pub(super) sdo_silent: bool,
     log: [Option<SdoRecord>; SDO_LOG_CAPACITY],
     log_next: usize,
     log_len: usize,
@@ -120,6 +159,11 @@ impl NodeCore {
         self.error_register
     }
 
+    /// The communication cycle period (0x1006, µs; 0: not used).
+    pub fn cycle_period_us(&self) -> u32 {
+        self.comm.cycle_period_us
+    }
+
     /// Sets error-register bits (generic error and the class of `code`) and
     /// sends the EMCY, as a device does when an error occurs. CiA 301: EMCY
     /// only in pre-operational and operational.
@@ -134,7 +178,7 @@ impl NodeCore {
         self.send_emcy(0x0000, out);
     }
 
-    fn send_emcy(&mut self, code: u16, out: &mut Outbox) {
+    pub(super) fn send_emcy(&mut self, code: u16, out: &mut Outbox) {
         if matches!(
             self.nmt,
             Some(NmtState::PreOperational | NmtState::Operational)
@@ -161,30 +205,6 @@ impl NodeCore {
         self.log_next = (self.log_next + 1) % SDO_LOG_CAPACITY;
         self.log_len = (self.log_len + 1).min(SDO_LOG_CAPACITY);
     }
-
-    /// Holds a TPDO for the delay, or queues it now.
-    fn send_tpdo(&mut self, f: CanFrame, now: MonoTime, out: &mut Outbox) {
-        self.tpdos_sent += 1;
-        if self.tpdo_delay_ns == 0 {
-            out.push(f);
-        } else if let Some(slot) = self.delayed.iter_mut().find(|s| s.is_none()) {
-            *slot = Some((now.add_nanos(self.tpdo_delay_ns), f));
-        }
-    }
-
-    /// One SYNC's worth of a delay injection is used up.
-    fn count_delayed_sync(&mut self) {
-        if self.tpdo_delay_ns == 0 {
-            return;
-        }
-        if let Some(left) = self.delay_syncs.as_mut() {
-            *left = left.saturating_sub(1);
-            if *left == 0 {
-                self.tpdo_delay_ns = 0;
-                self.delay_syncs = None;
-            }
-        }
-    }
 }
 
 /// A virtual CANopen device: the common [`NodeCore`] around its
@@ -197,27 +217,34 @@ impl NodeCore {
 pub struct Node<A> {
     pub(super) core: NodeCore,
     pub(super) app: A,
-    dict: Dictionary,
+    pub(super) dict: Dictionary,
 }
 
 impl<A: Application> Node<A> {
     /// A powered-off device with `app`'s dictionary and defaults.
-    pub(super) fn with_app(node: NodeId, device_type: u32, app: A) -> Node<A> {
+    pub(super) fn with_app(node: NodeId, info: DeviceInfo, app: A) -> Node<A> {
         let mut comm = CommObjects::new(node);
         app.pdo_defaults(&mut comm);
         Node {
             core: NodeCore {
                 node,
-                device_type,
+                info,
                 nmt: None,
                 error_register: 0,
                 comm,
+                label: SdoBuffer::new(),
                 rpdo_latch: [None; PDOS],
                 tpdo_sync_count: [0; PDOS],
+                tpdo_started: [false; PDOS],
+                tpdo_last: [None; PDOS],
+                tpdo_sampled: [None; PDOS],
                 next_heartbeat: None,
                 heartbeat_enabled: true,
+                guard_toggle: false,
+                sync_length_reported: false,
                 sync_count: 0,
                 tpdos_sent: 0,
+                window_discarded: 0,
                 drop_tpdo_syncs: 0,
                 tpdo_delay_ns: 0,
                 delay_syncs: None,
@@ -231,6 +258,17 @@ impl<A: Application> Node<A> {
             dict: app.dictionary(),
             app,
         }
+    }
+
+    /// What it reports as device type, identity and names.
+    pub fn info(&self) -> &DeviceInfo {
+        &self.core.info
+    }
+
+    /// Synchronous TPDOs discarded because they would have left after the
+    /// synchronous window (0x1007).
+    pub fn window_discarded(&self) -> u64 {
+        self.core.window_discarded
     }
 
     /// The node id.
@@ -284,6 +322,7 @@ impl<A: Application> Node<A> {
     pub fn reboot(&mut self, now: MonoTime, out: &mut Outbox) {
         self.reset_communication();
         self.core.error_register = 0;
+        self.core.label.clear();
         self.app.reset();
         self.boot(now, out);
     }
@@ -298,10 +337,10 @@ impl<A: Application> Node<A> {
         let c = &mut self.core;
         out.push(heartbeat_frame(c.node, NmtState::BootUp));
         c.nmt = Some(NmtState::PreOperational);
-        c.rpdo_latch = [None; PDOS];
-        c.tpdo_sync_count = [0; PDOS];
         c.sdo.reset();
+        c.guard_toggle = false;
         c.schedule_heartbeat(now);
+        self.reset_pdo_runtime();
     }
 
     fn on_nmt(&mut self, frame: &CanFrame, now: MonoTime, out: &mut Outbox) {
@@ -312,7 +351,10 @@ impl<A: Application> Node<A> {
             return;
         }
         match cmd {
-            NmtCommand::Start => self.core.nmt = Some(NmtState::Operational),
+            NmtCommand::Start => {
+                self.core.nmt = Some(NmtState::Operational);
+                self.send_event_tpdos(now, out);
+            }
             NmtCommand::Stop => self.core.nmt = Some(NmtState::Stopped),
             NmtCommand::EnterPreOperational => self.core.nmt = Some(NmtState::PreOperational),
             NmtCommand::ResetCommunication => {
@@ -327,18 +369,40 @@ impl<A: Application> Node<A> {
 
     /// Handles one received frame.
     pub fn on_frame(&mut self, frame: &CanFrame, now: MonoTime, out: &mut Outbox) {
+        if self.core.nmt.is_none() || frame.is_extended() || frame.is_error() {
+            return; // powered off, or not CANopen's
+        }
+        if frame.is_remote() {
+            self.on_remote(frame.id() as u16, now, out);
+            return;
+        }
         let Some(id) = frame.std_id() else {
             return;
         };
-        if self.core.nmt.is_none() {
-            return; // powered off
+        if id == self.core.comm.sync_id() {
+            self.on_sync(frame, now, out);
+            return;
         }
         match classify(id) {
             CobKind::Nmt => self.on_nmt(frame, now, out),
-            CobKind::Sync => self.on_sync(now, out),
             CobKind::SdoRx(n) if n == self.core.node => self.on_sdo(frame, now, out),
             _ => self.on_pdo(frame, out),
         }
+        // What the frame changed may be an event for a TPDO.
+        self.send_event_tpdos(now, out);
+    }
+
+    /// A remote frame: node guarding, or a TPDO asked for.
+    fn on_remote(&mut self, id: u16, now: MonoTime, out: &mut Outbox) {
+        let c = &mut self.core;
+        if id == cob::heartbeat(c.node) {
+            // Node guarding (CiA 301 §7.2.8.3.1): the state, bit 7 toggling.
+            let state = c.nmt.map_or(0, |s| s as u8) | (u8::from(c.guard_toggle) << 7);
+            c.guard_toggle = !c.guard_toggle;
+            out.push(CanFrame::from_array(id, 1, [state, 0, 0, 0, 0, 0, 0, 0]));
+            return;
+        }
+        self.on_tpdo_request(id, now, out);
     }
 
     /// Heartbeats and delayed TPDOs due at `now`, and the application's time.
@@ -366,112 +430,7 @@ impl<A: Application> Node<A> {
                 *slot = None;
             }
         }
-    }
-
-    fn on_sync(&mut self, now: MonoTime, out: &mut Outbox) {
-        self.core.sync_count += 1;
-        let operational = self.core.operational();
-        if operational {
-            for i in 0..PDOS {
-                if let Some(data) = self.core.rpdo_latch[i].take() {
-                    self.apply_rpdo(i, &data, out);
-                }
-            }
-        }
-        self.app.on_sync(&mut self.core, now, out);
-        if operational {
-            self.send_sync_tpdos(now, out);
-        }
-    }
-
-    /// The synchronous TPDOs (transmission types 1..=240) due on this SYNC.
-    fn send_sync_tpdos(&mut self, now: MonoTime, out: &mut Outbox) {
-        let drop = self.core.drop_tpdo_syncs > 0;
-        if drop {
-            self.core.drop_tpdo_syncs -= 1;
-        }
-        let mut sent = false;
-        for i in 0..PDOS {
-            let c = self.core.comm.tpdo_comm[i];
-            if !c.valid() || !(1..=240).contains(&c.transmission) {
-                continue;
-            }
-            let count = &mut self.core.tpdo_sync_count[i];
-            *count = count.saturating_add(1);
-            if *count < c.transmission {
-                continue;
-            }
-            *count = 0;
-            if drop {
-                continue;
-            }
-            let f = self.build_tpdo(i);
-            self.core.send_tpdo(f, now, out);
-            sent = true;
-        }
-        if sent {
-            self.core.count_delayed_sync();
-        }
-    }
-
-    /// TPDO `i` from its mapping and the objects' current values.
-    fn build_tpdo(&self, i: usize) -> CanFrame {
-        let map = &self.core.comm.tpdo_map[i];
-        let mut data = [0u8; 8];
-        let mut pos = 0usize;
-        for e in map.mapped() {
-            let (index, sub, bits) = od::unmap(*e);
-            let n = usize::from(bits / 8);
-            if let Ok(v) = self.read_object(index, sub)
-                && pos + n <= 8
-            {
-                let v = v.as_slice();
-                let k = n.min(v.len());
-                data[pos..pos + k].copy_from_slice(&v[..k]);
-            }
-            pos += n;
-        }
-        let id = self.core.comm.tpdo_comm[i].id();
-        CanFrame::from_array(id, pos.min(8) as u8, data)
-    }
-
-    fn on_pdo(&mut self, frame: &CanFrame, out: &mut Outbox) {
-        if !self.core.operational() {
-            return;
-        }
-        let id = frame.id();
-        for i in 0..PDOS {
-            let c = self.core.comm.rpdo_comm[i];
-            if !c.valid() || u32::from(c.id()) != id {
-                continue;
-            }
-            if usize::from(frame.len()) < self.core.comm.rpdo_map[i].bytes() {
-                self.core.send_emcy(0x8210, out); // PDO not processed: length error
-                return;
-            }
-            if c.transmission <= 240 {
-                self.core.rpdo_latch[i] = Some(frame.data_array());
-            } else {
-                self.apply_rpdo(i, &frame.data_array(), out);
-            }
-            return;
-        }
-    }
-
-    fn apply_rpdo(&mut self, i: usize, data: &[u8; 8], out: &mut Outbox) {
-        let map = self.core.comm.rpdo_map[i];
-        let mut pos = 0usize;
-        for e in map.mapped() {
-            let (index, sub, bits) = od::unmap(*e);
-            let n = usize::from(bits / 8);
-            if pos + n > 8 {
-                break;
-            }
-            let d = SdoData::from_slice(&data[pos..pos + n]).into();
-            // Mapping was validated on write, so this cannot be refused.
-            let _ = self.write_object(index, sub, &d, out);
-            pos += n;
-        }
+        self.send_event_tpdos(now, out);
     }
 
     // ---- object dictionary ----------------------------------------------
@@ -481,15 +440,30 @@ impl<A: Application> Node<A> {
         self.dict.check_read(index, sub)?;
         let c = &self.core;
         match (index, sub) {
-            (od::DEVICE_TYPE, 0) => Ok(SdoData::from_slice(&c.device_type.to_le_bytes()).into()),
+            (od::DEVICE_TYPE, 0) => Ok(u32_value(c.info.device_type)),
             (od::ERROR_REGISTER, 0) => Ok(SdoData::from_slice(&[c.error_register]).into()),
+            (od::DEVICE_NAME, 0) => Ok(string_value(c.info.name)),
+            (od::HARDWARE_VERSION, 0) => Ok(string_value(c.info.hardware_version)),
+            (od::SOFTWARE_VERSION, 0) => Ok(string_value(c.info.software_version)),
+            (od::IDENTITY, _) => {
+                let id = c.info.identity;
+                match sub {
+                    0 => Ok(SdoData::from_slice(&[self.dict.highest_sub(index)]).into()),
+                    1 => Ok(u32_value(id.vendor_id)),
+                    2 => Ok(u32_value(id.product_code)),
+                    3 => Ok(u32_value(id.revision)),
+                    4 => Ok(u32_value(id.serial)),
+                    _ => Err(SdoAbortCode::NO_SUBINDEX),
+                }
+            }
+            (od::NODE_LABEL, 0) => Ok(c.label),
             (0x1000..=0x1FFF, _) => c.comm.read(&self.dict, index, sub),
             _ => self.app.read(c, index, sub),
         }
     }
 
     /// Writes an object as an SDO download would (also the RPDO path).
-    fn write_object(
+    pub(super) fn write_object(
         &mut self,
         index: u16,
         sub: u8,
@@ -497,6 +471,13 @@ impl<A: Application> Node<A> {
         out: &mut Outbox,
     ) -> Result<(), SdoAbortCode> {
         self.dict.check_write(index, sub, Some(d.len()))?;
+        if index == od::NODE_LABEL {
+            if d.len() > od::NODE_LABEL_MAX {
+                return Err(SdoAbortCode::TOO_LONG);
+            }
+            self.core.label = *d;
+            return Ok(());
+        }
         if !(0x1000..=0x1FFF).contains(&index) {
             return self.app.write(&mut self.core, index, sub, d, out);
         }
@@ -504,11 +485,7 @@ impl<A: Application> Node<A> {
         c.comm.write(c.node, &self.dict, index, sub, d)?;
         if matches!(index, 0x1400..=0x1403 | 0x1800..=0x1803) && sub == 1 {
             let (rx, i) = pdo_of(index);
-            if rx {
-                c.rpdo_latch[i] = None;
-            } else {
-                c.tpdo_sync_count[i] = 0;
-            }
+            self.reset_pdo(rx, i);
         }
         Ok(())
     }
@@ -528,14 +505,7 @@ impl<A: Application> Node<A> {
         // The server is moved out for the call, so the objects can be
         // reached mutably beside it.
         let mut server = self.core.sdo;
-        let (reply, served) = server.on_request(
-            req,
-            &mut Objects {
-                node: self,
-                now,
-                out,
-            },
-        );
+        let (reply, served) = server.on_request(req, &mut Objects { node: self, out });
         self.core.sdo = server;
         if let Some(f) = reply {
             out.push(f);
@@ -588,8 +558,6 @@ impl<A: Application> Node<A> {
 /// The device's objects as its SDO server reaches them.
 struct Objects<'a, A> {
     node: &'a mut Node<A>,
-    #[allow(dead_code)]
-    now: MonoTime,
     out: &'a mut Outbox,
 }
 
@@ -600,12 +568,24 @@ impl<A: Application> ObjectAccess for Objects<'_, A> {
 
     fn check_write(&mut self, index: u16, sub: u8, size: Option<u32>) -> Result<(), SdoAbortCode> {
         let len = size.map(|n| n as usize);
-        self.node.dict.check_write(index, sub, len).map(|_| ())
+        self.node.dict.check_write(index, sub, len)?;
+        if index == od::NODE_LABEL && len.is_some_and(|n| n > od::NODE_LABEL_MAX) {
+            return Err(SdoAbortCode::TOO_LONG);
+        }
+        Ok(())
     }
 
     fn write(&mut self, index: u16, sub: u8, data: &SdoBuffer) -> Result<(), SdoAbortCode> {
         self.node.write_object(index, sub, data, self.out)
     }
+}
+
+fn u32_value(v: u32) -> SdoBuffer {
+    SdoData::from_slice(&v.to_le_bytes()).into()
+}
+
+fn string_value(s: &str) -> SdoBuffer {
+    SdoBuffer::from_slice(s.as_bytes()).unwrap_or_default()
 }
 
 fn record(t: ServedTransfer) -> SdoRecord {

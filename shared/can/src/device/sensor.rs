@@ -11,9 +11,9 @@
 use super::Outbox;
 use super::comm::{self, CommObjects, PdoMap};
 use super::dictionary::{Dictionary, Object};
-use super::node::{Application, Node, NodeCore};
-use crate::canopen::NodeId;
+use super::node::{Application, DeviceInfo, HARDWARE_VERSION, Node, NodeCore, SOFTWARE_VERSION};
 use crate::canopen::sdo::{SdoAbortCode, SdoBuffer, SdoData};
+use crate::canopen::{Identity, NodeId};
 use crate::od;
 
 /// What kind of sensor it is.
@@ -21,6 +21,8 @@ use crate::od;
 pub struct SensorProfile {
     /// Object 0x1000.
     pub device_type: u32,
+    /// Object 0x1008.
+    pub name: &'static str,
     /// Its process-data objects (0x2000 and up).
     pub objects: &'static [Object],
     /// TPDO1's fixed mapping (entries as in [`od::mapping`]); what does
@@ -95,13 +97,24 @@ impl Application for SensorApp {
 }
 
 impl Node<SensorApp> {
-    /// A powered-off node of `profile`.
-    pub fn new(node: NodeId, profile: &'static SensorProfile) -> VirtualSensorNode {
+    /// A powered-off node of `profile` that answers `identity` in 0x1018.
+    pub fn new(
+        node: NodeId,
+        profile: &'static SensorProfile,
+        identity: Identity,
+    ) -> VirtualSensorNode {
         let app = SensorApp {
             profile,
             payload: [0; 8],
         };
-        Node::with_app(node, profile.device_type, app)
+        let info = DeviceInfo {
+            device_type: profile.device_type,
+            identity,
+            name: profile.name,
+            hardware_version: HARDWARE_VERSION,
+            software_version: SOFTWARE_VERSION,
+        };
+        Node::with_app(node, info, app)
     }
 
     /// Payload bytes of TPDO1 (from the mapping).

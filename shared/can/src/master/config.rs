@@ -8,12 +8,25 @@ use crate::canopen::NodeId;
 use crate::pdo::FeedbackLayout;
 use crate::units::{AxisScaling, UnitsError};
 
+/// What a node must answer in 0x1000 and 0x1018 before the master
+/// writes anything to it; revision and serial number are checked if given.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct ExpectedIdentity {
+    pub device_type: u32,
+    pub vendor_id: u32,
+    pub product_code: u32,
+    pub revision: Option<u32>,
+    pub serial: Option<u32>,
+}
+
 /// A monitored node that is not a drive (see the [module docs](super)).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct SensorNodeConfig {
     pub node: NodeId,
     /// TPDO1 payload bytes (1..=8); shorter frames are ignored.
     pub tpdo1_len: u8,
+    /// Checked at start-up and after a reboot (`None`: not checked).
+    pub expect: Option<ExpectedIdentity>,
 }
 
 /// One axis (one drive node).
@@ -22,6 +35,9 @@ pub struct AxisConfig {
     pub node: NodeId,
     pub scaling: AxisScaling,
     pub feedback: FeedbackLayout,
+    /// Checked at start-up and after a reboot (`None`: not checked). A
+    /// drive that differs is never configured, started or enabled.
+    pub expect: Option<ExpectedIdentity>,
 }
 
 /// NMT command the start-up begins with.
@@ -54,7 +70,8 @@ pub struct MasterConfig {
     /// Consecutive cycles without a TPDO before
     /// [`CanFault::TpdoMissing`](super::CanFault::TpdoMissing).
     pub tpdo_miss_limit: u16,
-    /// SYNC counter overflow (0 = SYNC without counter).
+    /// SYNC counter overflow (0 = SYNC without counter); written to each
+    /// node's 0x1019 when it is 2 or more.
     pub sync_counter_overflow: u8,
     /// Per-SDO timeout during start-up (ms).
     pub sdo_timeout_ms: u32,

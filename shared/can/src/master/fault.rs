@@ -3,6 +3,7 @@
 
 use std::fmt;
 
+use super::startup::IdentityMismatch;
 use crate::canopen::{Emergency, NmtState, NodeId, SdoError};
 use crate::cia402::DriveState;
 use crate::transport::{BusName, CanError};
@@ -28,6 +29,9 @@ pub enum CanFault {
     /// Configuring a rebooted node again failed; it stays unconfigured
     /// until the next fault reset tries again.
     ReconfigureFailed { node: NodeId, error: SdoError },
+    /// A rebooted node is not the configured device any more (another
+    /// device took its node id): it is neither configured nor started.
+    WrongDevice(IdentityMismatch),
     /// Bus-off.
     BusOff { bus: BusName },
     /// Error passive.
@@ -55,6 +59,7 @@ impl CanFault {
             | CanFault::NotOperational { node, .. }
             | CanFault::DriveFault { node, .. }
             | CanFault::ReconfigureFailed { node, .. } => Some(node),
+            CanFault::WrongDevice(m) => Some(m.node),
             _ => None,
         }
     }
@@ -111,6 +116,7 @@ impl fmt::Display for CanFault {
                     "{node}: configuring it again after its reboot failed: {error}"
                 )
             }
+            CanFault::WrongDevice(m) => write!(f, "after its reboot: {m}"),
             CanFault::BusOff { bus } => write!(f, "{bus}: bus-off"),
             CanFault::ErrorPassive { bus } => write!(f, "{bus}: error passive"),
             CanFault::NoAck { bus } => write!(f, "{bus}: frames not acknowledged"),

@@ -42,10 +42,12 @@ mod reconfig;
 mod startup;
 mod watch;
 
-pub use config::{AxisConfig, ConfigError, MasterConfig, SensorNodeConfig, StartupReset};
+pub use config::{
+    AxisConfig, ConfigError, ExpectedIdentity, MasterConfig, SensorNodeConfig, StartupReset,
+};
 pub use cycle::{AxisFeedback, Commands, CycleResult, SensorFeedback};
 pub use fault::{CanFault, FaultList};
-pub use startup::{ReadCheck, SdoStep, StartupError, StartupPlan};
+pub use startup::{IdentityField, IdentityMismatch, ReadCheck, SdoStep, StartupError, StartupPlan};
 
 use reconfig::{ConfigState, Reconfigure};
 use watch::NodeWatch;
@@ -127,6 +129,7 @@ pub struct CanopenMaster {
     boot_timeout: Duration,
     check_rated_torque: bool,
     reset: StartupReset,
+    sync_counter_overflow: u8,
     sync: SyncProducer,
     started: bool,
     cycles: u64,
@@ -158,6 +161,7 @@ impl CanopenMaster {
             boot_timeout: Duration::from_millis(u64::from(config.boot_timeout_ms)),
             check_rated_torque: config.check_rated_torque,
             reset: config.reset,
+            sync_counter_overflow: config.sync_counter_overflow,
             sync: SyncProducer::new(config.sync_counter_overflow),
             started: false,
             cycles: 0,

@@ -4,7 +4,7 @@
 //! allocation-free, so the RT loop can run it.
 
 use super::fault::CanFault;
-use super::startup::{SdoStep, StartupPlan, check_read};
+use super::startup::{IdentityMismatch, SdoStep, StartupError, StartupPlan, check_read};
 use super::{CanopenMaster, CycleResult};
 use crate::canopen::{NmtCommand, NodeId, SdoClient, SdoError, SdoResponse};
 use crate::frame::CanFrame;
@@ -39,7 +39,14 @@ pub(super) struct Reconfigure {
     plan: StartupPlan,
     next: usize,
     /// A failure seen in the frame handler, reported by the bookkeeping.
-    failed: Option<SdoError>,
+    failed: Option<Failure>,
+}
+
+/// Why a reconfiguration stopped.
+#[derive(Clone, Copy, Debug)]
+enum Failure {
+    Sdo(SdoError),
+    WrongDevice(IdentityMismatch),
 }
 
 impl CanopenMaster {
@@ -121,7 +128,7 @@ impl CanopenMaster {
         match req {
             Ok(frame) => bus.send(&frame),
             Err(e) => {
-                r.failed = Some(e);
+                r.failed = Some(Failure::Sdo(e));
                 Ok(())
             }
         }
@@ -133,7 +140,10 @@ impl CanopenMaster {
             && r.client.node() == node
             && let Some(outcome) = r.client.on_frame(f)
         {
-            match outcome.and_then(|o| check_step(node, r.plan.step(r.next), o)) {
+            let checked = outcome
+                .map_err(Failure::Sdo)
+                .and_then(|o| check_step(node, r.plan.step(r.next), o));
+            match checked {
                 Ok(()) => r.next += 1,
                 Err(e) => r.failed = Some(e),
             }
@@ -158,10 +168,13 @@ impl CanopenMaster {
         }
         if let Some((e, abort)) = r.client.poll(now) {
             let _ = bus.send(&abort);
-            r.failed = Some(e);
+            r.failed = Some(Failure::Sdo(e));
         }
-        if let Some(error) = r.failed {
-            res.faults.push(CanFault::ReconfigureFailed { node, error });
+        if let Some(failure) = r.failed {
+            res.faults.push(match failure {
+                Failure::Sdo(error) => CanFault::ReconfigureFailed { node, error },
+                Failure::WrongDevice(m) => CanFault::WrongDevice(m),
+            });
             self.reconfig = None;
             self.set_config(node, ConfigState::Failed);
             return;
@@ -187,16 +200,19 @@ impl CanopenMaster {
 }
 
 /// A reconfiguration step's outcome, with the start-up's read checks.
-fn check_step(node: NodeId, step: Option<SdoStep>, outcome: SdoResponse) -> Result<(), SdoError> {
+fn check_step(node: NodeId, step: Option<SdoStep>, outcome: SdoResponse) -> Result<(), Failure> {
     let (Some(SdoStep::Read { index, sub, check }), SdoResponse::Uploaded { data, .. }) =
         (step, outcome)
     else {
         return Ok(());
     };
-    check_read(node, check, data).map_err(|_| SdoError::Protocol {
-        node,
-        index,
-        sub,
-        reason: check.failure(),
+    check_read(node, check, data).map_err(|e| match e {
+        StartupError::WrongDevice(m) => Failure::WrongDevice(m),
+        _ => Failure::Sdo(SdoError::Protocol {
+            node,
+            index,
+            sub,
+            reason: check.failure(),
+        }),
     })
 }

@@ -13,7 +13,7 @@ use crate::pdo::RPDO1_MAPPING;
 use crate::time::MonoTime;
 use crate::transport::{CanBus, CanError};
 
-use super::config::StartupReset;
+use super::config::{ExpectedIdentity, StartupReset};
 
 /// Why the start-up failed.
 #[derive(Debug)]
@@ -24,6 +24,8 @@ pub enum StartupError {
     BootUpTimeout { node: NodeId },
     /// An SDO failed (names node and object).
     Sdo(SdoError),
+    /// The node is not the configured device (0x1000 / 0x1018).
+    WrongDevice(IdentityMismatch),
     /// The drive does not report mode 10 after it was set.
     ModeNotAccepted { node: NodeId, display: i8 },
     /// 0x6076 differs from the configured rated torque.
@@ -50,6 +52,7 @@ impl fmt::Display for StartupError {
                 )
             }
             StartupError::Sdo(e) => write!(f, "CANopen start-up: {e}"),
+            StartupError::WrongDevice(m) => write!(f, "CANopen start-up: {m}"),
             StartupError::ModeNotAccepted { node, display } => write!(
                 f,
                 "CANopen start-up: {node}: modes of operation display is {display}, \
@@ -115,6 +118,8 @@ pub enum SdoStep {
 /// Checks of uploaded values.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum ReadCheck {
+    /// 0x1000 or a sub of 0x1018 must equal this.
+    Identity(IdentityField, u32),
     /// Modes of operation display must equal this.
     Mode(i8),
     /// Motor rated torque (mN·m) must equal this.
@@ -125,9 +130,68 @@ impl ReadCheck {
     /// What a failed check means, for a fault raised in the cyclic exchange.
     pub fn failure(self) -> &'static str {
         match self {
+            ReadCheck::Identity(..) => "the node is not the configured device",
             ReadCheck::Mode(_) => "the drive does not accept mode 10 (cyclic synchronous torque)",
             ReadCheck::RatedTorque(_) => "motor rated torque differs from the configured one",
         }
+    }
+}
+
+/// The values that say which device a node is.
+#[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
+pub enum IdentityField {
+    DeviceType,
+    VendorId,
+    ProductCode,
+    Revision,
+    Serial,
+}
+
+impl IdentityField {
+    /// Where the value is.
+    pub const fn object(self) -> (u16, u8) {
+        match self {
+            IdentityField::DeviceType => (od::DEVICE_TYPE, 0),
+            IdentityField::VendorId => (od::IDENTITY, 1),
+            IdentityField::ProductCode => (od::IDENTITY, 2),
+            IdentityField::Revision => (od::IDENTITY, 3),
+            IdentityField::Serial => (od::IDENTITY, 4),
+        }
+    }
+
+    /// Its CiA 301 name.
+    pub const fn name(self) -> &'static str {
+        match self {
+            IdentityField::DeviceType => "device type",
+            IdentityField::VendorId => "vendor-ID",
+            IdentityField::ProductCode => "product code",
+            IdentityField::Revision => "revision number",
+            IdentityField::Serial => "serial number",
+        }
+    }
+}
+
+/// A node that is not the configured device.
+#[derive(Clone, Copy, Debug, PartialEq, Eq)]
+pub struct IdentityMismatch {
+    pub node: NodeId,
+    pub field: IdentityField,
+    pub expected: u32,
+    pub found: u32,
+}
+
+impl fmt::Display for IdentityMismatch {
+    fn fmt(&self, f: &mut fmt::Formatter<'_>) -> fmt::Result {
+        let (index, sub) = self.field.object();
+        write!(
+            f,
+            "{}: wrong device: {} ({index:#06x}:{sub}) is {:#010x}, expected {:#010x}; \
+             the node is not configured or started",
+            self.node,
+            self.field.name(),
+            self.found,
+            self.expected
+        )
     }
 }
 
@@ -163,6 +227,27 @@ impl StartupPlan {
 
     fn read(&mut self, index: u16, sub: u8, check: ReadCheck) {
         self.push(SdoStep::Read { index, sub, check });
+    }
+
+    /// The reads that prove a node is the configured device.
+    fn identity(&mut self, expect: Option<ExpectedIdentity>) {
+        let Some(e) = expect else {
+            return;
+        };
+        use IdentityField::*;
+        let fields = [
+            (DeviceType, Some(e.device_type)),
+            (VendorId, Some(e.vendor_id)),
+            (ProductCode, Some(e.product_code)),
+            (Revision, e.revision),
+            (Serial, e.serial),
+        ];
+        for (field, value) in fields {
+            if let Some(v) = value {
+                let (index, sub) = field.object();
+                self.read(index, sub, ReadCheck::Identity(field, v));
+            }
+        }
     }
 
     /// One PDO by the CiA 301 procedure: invalidate, clear the mapping,
@@ -210,7 +295,9 @@ impl CanopenMaster {
         let a = self.axes.get(i)?.as_ref()?;
         let n = u32::from(a.cfg.node.get());
         let mut p = StartupPlan::new();
-        use SdoValue::{I8, I16, U16, U32};
+        use SdoValue::{I8, I16, U16};
+        // Nothing is written to a node before it proved to be the one.
+        p.identity(a.cfg.expect);
         // Power stage off and zero torque before anything else: the drive
         // may still be enabled from a previous session.
         p.write(od::CONTROLWORD, 0, U16(0));
@@ -227,7 +314,7 @@ impl CanopenMaster {
             let id = u32::from(cob::TPDO[usize::from(k)]) + n;
             p.pdo(od::TPDO1_COMM + k, od::TPDO1_MAPPING + k, id, entries);
         }
-        p.write(od::COMM_CYCLE_PERIOD, 0, U32(self.cycle_period_us));
+        self.sync_objects(&mut p);
         p.write(od::PRODUCER_HEARTBEAT, 0, U16(self.producer_hb_ms));
         p.read(od::MODES_DISPLAY, 0, ReadCheck::Mode(od::MODE_CST));
         if self.check_rated_torque {
@@ -235,6 +322,17 @@ impl CanopenMaster {
             p.read(od::MOTOR_RATED_TORQUE, 0, ReadCheck::RatedTorque(mnm));
         }
         Some(p)
+    }
+
+    /// The SYNC period, and the SYNC counter if the SYNC carries one
+    /// (0x1019 may only change while 0x1006 is 0).
+    fn sync_objects(&self, p: &mut StartupPlan) {
+        use SdoValue::{U8, U32};
+        if self.sync_counter_overflow >= 2 {
+            p.write(od::COMM_CYCLE_PERIOD, 0, U32(0));
+            p.write(od::SYNC_OVERFLOW, 0, U8(self.sync_counter_overflow));
+        }
+        p.write(od::COMM_CYCLE_PERIOD, 0, U32(self.cycle_period_us));
     }
 
     /// The SDO sequence [`start_up`](Self::start_up) runs on sensor node
@@ -246,6 +344,7 @@ impl CanopenMaster {
         let id = u32::from(cob::tpdo1(c.node));
         let mut p = StartupPlan::new();
         use SdoValue::{U8, U16, U32};
+        p.identity(c.expect);
         p.write(od::TPDO1_COMM, 1, U32(id | od::PDO_COB_INVALID));
         p.write(od::TPDO1_COMM, 2, U8(od::TRANSMISSION_SYNC_EVERY));
         p.write(od::TPDO1_COMM, 1, U32(id));
@@ -444,6 +543,17 @@ pub(super) fn check_read(
     data: SdoData,
 ) -> Result<(), StartupError> {
     match check {
+        ReadCheck::Identity(field, expected) => {
+            let found = data.as_u32();
+            if data.len() != 4 || found != expected {
+                return Err(StartupError::WrongDevice(IdentityMismatch {
+                    node,
+                    field,
+                    expected,
+                    found,
+                }));
+            }
+        }
         ReadCheck::Mode(m) => {
             let display = data.as_i32() as i8;
             if data.len() != 1 || display != m {

@@ -9,7 +9,10 @@ use std::thread::JoinHandle;
 
 use mbfc_can::MonoTime;
 use mbfc_can::canopen::NodeId;
-use mbfc_can::drive::{Outbox, VirtualDrive, VirtualDriveConfig};
+use mbfc_can::device::node::{Application, Node};
+use mbfc_can::drive::{DEFAULT_IDENTITY, DriveApp, Outbox, VirtualDrive, VirtualDriveConfig};
+use mbfc_can::master::ExpectedIdentity;
+use mbfc_can::sensor::SensorApp;
 use mbfc_can::transport::{CanBus, CannelloniHub, HubHandle, UdpCanBus};
 use mbfc_can::units::AxisScaling;
 
@@ -24,6 +27,18 @@ pub fn scaling() -> AxisScaling {
         rated_torque_nm: 2.0,
         counts_per_rev: 4096,
         max_torque_permille: 3000,
+    }
+}
+
+/// What the master expects of the virtual drive at node `id` (its
+/// default identity, serial number = node id).
+pub fn expected(id: u8) -> ExpectedIdentity {
+    ExpectedIdentity {
+        device_type: mbfc_can::od::DEVICE_TYPE_CIA402_SERVO,
+        vendor_id: DEFAULT_IDENTITY.vendor_id,
+        product_code: DEFAULT_IDENTITY.product_code,
+        revision: Some(DEFAULT_IDENTITY.revision),
+        serial: Some(u32::from(id)),
     }
 }
 
@@ -52,21 +67,32 @@ pub fn hub(n: usize) -> (HubHandle, Vec<UdpCanBus>) {
     (h, buses)
 }
 
-pub struct Shared {
-    pub drive: VirtualDrive,
-    /// Frames the test injects (sent by the drive thread).
+pub struct Shared<A> {
+    pub drive: Node<A>,
+    /// Frames the test injects (sent by the device's thread).
     pub out: Outbox,
 }
 
-/// A virtual drive served on a thread.
-pub struct DriveNode {
-    shared: Arc<Mutex<Shared>>,
+/// A virtual device served on a thread.
+pub struct Served<A> {
+    shared: Arc<Mutex<Shared<A>>>,
     stop: Arc<AtomicBool>,
     thread: Option<JoinHandle<()>>,
 }
 
+/// A virtual drive served on a thread.
+pub type DriveNode = Served<DriveApp>;
+/// A virtual sensor node served on a thread.
+pub type SensorNode = Served<SensorApp>;
+
 impl DriveNode {
-    pub fn spawn(drive: VirtualDrive, mut bus: UdpCanBus) -> DriveNode {
+    pub fn new_drive(id: u8) -> VirtualDrive {
+        VirtualDrive::new(VirtualDriveConfig::new(node(id), scaling())).unwrap()
+    }
+}
+
+impl<A: Application + Send + 'static> Served<A> {
+    pub fn spawn(drive: Node<A>, mut bus: UdpCanBus) -> Served<A> {
         let shared = Arc::new(Mutex::new(Shared {
             drive,
             out: Outbox::new(),
@@ -98,30 +124,26 @@ impl DriveNode {
                 sh.out.clear();
             }
         });
-        DriveNode {
+        Served {
             shared,
             stop,
             thread: Some(thread),
         }
     }
 
-    pub fn new_drive(id: u8) -> VirtualDrive {
-        VirtualDrive::new(VirtualDriveConfig::new(node(id), scaling())).unwrap()
-    }
-
-    pub fn lock(&self) -> MutexGuard<'_, Shared> {
+    pub fn lock(&self) -> MutexGuard<'_, Shared<A>> {
         self.shared.lock().unwrap()
     }
 
-    /// Runs `f` on the drive with the injection outbox.
-    pub fn with<R>(&self, f: impl FnOnce(&mut VirtualDrive, &mut Outbox) -> R) -> R {
+    /// Runs `f` on the device with the injection outbox.
+    pub fn with<R>(&self, f: impl FnOnce(&mut Node<A>, &mut Outbox) -> R) -> R {
         let mut g = self.lock();
         let sh = &mut *g;
         f(&mut sh.drive, &mut sh.out)
     }
 }
 
-impl Drop for DriveNode {
+impl<A> Drop for Served<A> {
     fn drop(&mut self) {
         self.stop.store(true, Ordering::Relaxed);
         if let Some(t) = self.thread.take() {

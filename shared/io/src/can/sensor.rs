@@ -46,6 +46,7 @@ pub const FORCE_SENSOR_DEVICE_TYPE: u32 = 0x0000_0194;
 /// The force sensor as `mbfc drive-sim` plays it.
 pub const FORCE_SENSOR: SensorProfile = SensorProfile {
     device_type: FORCE_SENSOR_DEVICE_TYPE,
+    name: "mbfc virtual force sensor",
     objects: FORCE_OBJECTS,
     tpdo1: &FORCE_TPDO1_MAPPING,
 };
