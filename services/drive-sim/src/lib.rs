@@ -18,6 +18,8 @@ pub mod sim;
 pub use loopback::LoopbackBus;
 pub use sim::{DriveSim, FaultKind, Injected};
 
+use mbfc_can::device::node::{Application, Node};
+use mbfc_can::eds::EdsHeader;
 use mbfc_can::transport::{CanBus, CanError, UdpCanBus};
 use mbfc_can::{CanFrame, MonoTime};
 use mbfc_config::Config;
@@ -46,6 +48,10 @@ pub struct DriveSimArgs {
     /// Stop after this many seconds (default: until SIGINT/SIGTERM).
     #[arg(long, value_name = "SECONDS")]
     pub duration: Option<f64>,
+    /// Print the EDS (CiA 306) of the virtual device at this node id and
+    /// exit (a joint's drive or the force sensor).
+    #[arg(long, value_name = "NODE")]
+    pub eds: Option<u8>,
 }
 
 /// `mbfc can-load`.
@@ -76,6 +82,18 @@ pub fn command(args: DriveSimArgs) -> ExitCode {
         Ok(c) => c,
         Err(code) => return code,
     };
+    if let Some(node) = args.eds {
+        return match eds(&config, node) {
+            Ok(text) => {
+                print!("{text}");
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("mbfc drive-sim --eds: {e}");
+                ExitCode::from(EXIT_FAILURE)
+            }
+        };
+    }
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         let _ = signal_hook::flag::register(sig, stop.clone());
@@ -203,6 +221,55 @@ pub fn run(
     summary.discarded_tpdos = sim.discarded_tpdos();
     summary.injected = sim.injected().to_vec();
     Ok(summary)
+}
+
+/// The EDS file name of each kind of virtual device (as in `config/eds/`).
+pub const DRIVE_EDS: &str = "mbfc-virtual-drive.eds";
+pub const FORCE_SENSOR_EDS: &str = "mbfc-virtual-force-sensor.eds";
+
+/// The EDS of the virtual device at `node`, as it powers on.
+pub fn eds(config: &Config, node: u8) -> Result<String, String> {
+    let mut sim = DriveSim::new(config)?;
+    sim.power_on(MonoTime::ZERO);
+    if let Some(d) = sim.drives().iter().find(|d| d.node().get() == node) {
+        let header = EdsHeader {
+            file_name: DRIVE_EDS,
+            vendor_name: "mbfc (virtual devices)",
+            description: "mbfc drive-sim: CiA 402 servo drive, cyclic synchronous torque",
+            info: d.info(),
+            rx_pdos: 4,
+            tx_pdos: 4,
+        };
+        return Ok(eds_text(&header, d));
+    }
+    let s = sim.sensor_node();
+    if s.node().get() == node {
+        let header = EdsHeader {
+            file_name: FORCE_SENSOR_EDS,
+            vendor_name: "mbfc (virtual devices)",
+            description: "mbfc drive-sim: force sensor, Fx and Fy (mN) in TPDO1",
+            info: s.info(),
+            rx_pdos: 0,
+            tx_pdos: 1,
+        };
+        return Ok(eds_text(&header, s));
+    }
+    Err(format!(
+        "node {node} is no virtual device (can.joint_nodes {:?}, can.force_sensor_node {})",
+        config.can.joint_nodes, config.can.force_sensor_node
+    ))
+}
+
+fn eds_text<A: Application>(header: &EdsHeader<'_>, n: &Node<A>) -> String {
+    // The serial number is the unit's own, not the device type's.
+    let unit_specific = [(mbfc_can::od::IDENTITY, 4)];
+    mbfc_can::eds::write(
+        header,
+        n.dictionary(),
+        n.node(),
+        |index, sub| n.read_object(index, sub),
+        &unit_specific,
+    )
 }
 
 /// `mbfc can-load` as a command: exit status 0 if the load fits the bus.

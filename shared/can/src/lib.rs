@@ -17,12 +17,15 @@
 //!   simulated CiA 402 drive) and [`sensor`]
 //!   ([`sensor::VirtualSensorNode`], a non-drive node such as a force
 //!   sensor sending one TPDO per SYNC);
+//! - [`eds`]: CiA 306 EDS files written from a device's dictionary, and
+//!   read back to check a master's PDO mappings;
 //! - [`trace`]: `candump -L` log writer; [`busload`]: bus-load arithmetic.
 
 pub mod busload;
 pub mod canopen;
 pub mod cia402;
 pub mod device;
+pub mod eds;
 pub mod frame;
 pub mod master;
 pub mod od;

@@ -10,7 +10,7 @@
 
 use super::Outbox;
 use super::comm::{self, CommObjects, PdoMap};
-use super::dictionary::{Dictionary, Object};
+use super::dictionary::{Dictionary, Object, ObjectKind};
 use super::node::{Application, DeviceInfo, HARDWARE_VERSION, Node, NodeCore, SOFTWARE_VERSION};
 use crate::canopen::sdo::{SdoAbortCode, SdoBuffer, SdoData};
 use crate::canopen::{Identity, NodeId};
@@ -72,6 +72,13 @@ impl Application for SensorApp {
 
     /// A process value: its bytes in the TPDO1 payload.
     fn read(&self, _core: &NodeCore, index: u16, sub: u8) -> Result<SdoBuffer, SdoAbortCode> {
+        if sub == 0
+            && let Some(o) = self.profile.objects.iter().find(|o| o.index == index)
+            && o.kind != ObjectKind::Var
+        {
+            let highest = o.entries().iter().map(|e| e.sub).max().unwrap_or(0);
+            return Ok(SdoData::from_slice(&[highest]).into());
+        }
         let mut pos = 0usize;
         for e in self.profile.mapping().mapped() {
             let (i, s, bits) = od::unmap(*e);

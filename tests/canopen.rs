@@ -1,0 +1,238 @@
+//! An independent CANopen master against `mbfc drive-sim`: the Python
+//! `canopen` package (with `python-can`, over a bus class of our own in
+//! `tests/canopen/cannelloni_bus.py` that speaks the emulated bus's
+//! cannelloni framing) runs the scenarios of `tests/canopen/conformance.py`
+//! on the virtual drives and force sensor, using the EDS files of
+//! `config/eds/` as its object dictionary. Each scenario checks itself and
+//! prints what it measured; these tests run it and look at the figures.
+//!
+//! The packages are installed once, pinned, in a venv under the target dir.
+
+mod common;
+
+use common::{scratch_dir, spawn, workspace_root};
+use mbfc_system::Proc;
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::{Mutex, OnceLock};
+use std::time::{Duration, Instant};
+
+/// The independent implementation, pinned.
+const PACKAGES: &[&str] = &["canopen==2.4.1", "python-can==4.6.1"];
+
+/// A Python with `PACKAGES`: a venv under the target dir, created once.
+/// (The one place to swap for the project's shared test-venv helper.)
+fn python() -> &'static Path {
+    static PYTHON: OnceLock<PathBuf> = OnceLock::new();
+    PYTHON.get_or_init(|| {
+        let target = std::env::var_os("CARGO_TARGET_DIR")
+            .map(PathBuf::from)
+            .unwrap_or_else(|| workspace_root().join("target"));
+        let venv = target.join("canopen-venv");
+        let py = venv.join("bin/python");
+        let stamp = venv.join(PACKAGES.join(" ").replace(['=', ' '], "_"));
+        if !stamp.exists() {
+            let run = |cmd: &mut Command, what: &str| {
+                let out = cmd.output().unwrap_or_else(|e| panic!("{what}: {e}"));
+                assert!(
+                    out.status.success(),
+                    "{what} failed: {}",
+                    String::from_utf8_lossy(&out.stderr)
+                );
+            };
+            run(
+                Command::new("python3").args(["-m", "venv"]).arg(&venv),
+                "python3 -m venv (needs python3 with venv)",
+            );
+            run(
+                Command::new(&py)
+                    .args([
+                        "-m",
+                        "pip",
+                        "install",
+                        "--quiet",
+                        "--disable-pip-version-check",
+                    ])
+                    .args(PACKAGES),
+                "pip install canopen python-can",
+            );
+            std::fs::write(&stamp, "").unwrap();
+        }
+        py
+    })
+}
+
+/// One at a time: each scenario owns a drive-sim and times what it sees.
+static SERIAL: Mutex<()> = Mutex::new(());
+
+/// `mbfc drive-sim` with `config/can-emulated.toml` and `sets` on ports of
+/// its own; the scenario's JSON.
+fn scenario(name: &str, sets: &[&str]) -> Value {
+    let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
+    let py = python();
+    let a = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let b = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
+    let (local, remote) = (a.local_addr().unwrap(), b.local_addr().unwrap());
+    drop((a, b));
+    let mut args = vec![
+        "drive-sim".to_string(),
+        "--config".into(),
+        "config/can-emulated.toml".into(),
+        "--duration".into(),
+        "120".into(),
+        "--set".into(),
+        format!("can.udp_servo=\"{local}\""),
+        "--set".into(),
+        format!("can.udp_drive_sim=\"{remote}\""),
+    ];
+    for s in sets {
+        args.extend(["--set".to_string(), s.to_string()]);
+    }
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let dir = scratch_dir(&format!("canopen-{name}"));
+    let mut sim = spawn(&args, &dir.join("drive-sim.log"));
+    wait_bound(&sim);
+    let out = Command::new(py)
+        .arg(workspace_root().join("tests/canopen/conformance.py"))
+        .arg(name)
+        .args([
+            "--local",
+            &local.to_string(),
+            "--remote",
+            &remote.to_string(),
+        ])
+        .arg("--eds-dir")
+        .arg(workspace_root().join("config/eds"))
+        .output()
+        .expect("run conformance.py");
+    let _ = sim.stop(Duration::from_secs(5));
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "scenario {name} failed:\n{}\n{stdout}\ndrive-sim:\n{}",
+        String::from_utf8_lossy(&out.stderr),
+        sim.log_text()
+    );
+    let v: Value = serde_json::from_str(stdout.trim()).expect("the scenario prints JSON");
+    eprintln!("{name}: {v}");
+    v
+}
+
+fn wait_bound(p: &Proc) {
+    let start = Instant::now();
+    while !p.log_text().contains("on cannelloni udp") {
+        assert!(
+            start.elapsed() < Duration::from_secs(10),
+            "drive-sim did not start:\n{}",
+            p.log_text()
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+}
+
+#[test]
+fn every_mandatory_object_uploads_from_both_devices() {
+    let v = scenario("mandatory", &[]);
+    assert_eq!(v["1"]["device_type"], 0x0002_0192);
+    assert_eq!(v["16"]["device_type"], 0x0000_0194);
+    assert_eq!(v["1"]["device_name"], "mbfc virtual CiA 402 drive");
+    assert_eq!(v["supported_drive_modes"], 1 << 9);
+}
+
+#[test]
+fn refused_sdos_carry_the_cia301_abort_codes() {
+    let v = scenario("aborts", &[]);
+    assert_eq!(v["no object"], "0x06020000");
+    assert_eq!(v["unsupported mode"], "0x06090030");
+    assert_eq!(v["not mappable"], "0x06040041");
+    assert_eq!(v.as_object().unwrap().len(), 8);
+}
+
+#[test]
+fn strings_go_segmented_both_ways() {
+    let v = scenario("segmented", &[]);
+    assert_eq!(v["device_name"], "mbfc virtual CiA 402 drive");
+    assert!(v["upload_26_bytes_ms"].as_f64().unwrap() > 0.0);
+}
+
+#[test]
+fn nmt_states_heartbeats_and_what_each_reset_resets() {
+    let v = scenario("nmt", &[]);
+    for node in ["1", "16"] {
+        let per_s = v[format!("heartbeats_{node}_per_s")].as_u64().unwrap();
+        assert!(
+            (40..=55).contains(&per_s),
+            "node {node}: {per_s} heartbeats/s at 20 ms"
+        );
+    }
+    assert_eq!(v["after_reset_communication"]["mode"], 10);
+    assert_eq!(v["after_reset_node"]["mode"], 0);
+}
+
+#[test]
+fn pdos_remapped_with_pdomap_save_sync_event_and_rtr() {
+    let v = scenario("pdo", &[]);
+    assert_eq!(v["sync_tpdos_for_20_syncs"], 10);
+    assert_eq!(v["rtr_answered"], 1);
+    assert_eq!(v["rtr_refused_answers"], 0);
+}
+
+#[test]
+fn basenode402_drives_the_state_machine_and_sees_the_emcy() {
+    // One SYNC starts the fault clock; the SYNC watchdog is off so the
+    // fault seen is the injected over-current, with no SYNC after it.
+    let v = scenario(
+        "cia402",
+        &[
+            "can.drive_sim_faults.from=\"first-sync\"",
+            "can.drive_sim_faults.emcy_s=0.3",
+            "can.drive_sim_sync_watchdog_ms=0",
+        ],
+    );
+    assert_eq!(v["states"][2], "OPERATION ENABLED");
+    assert_eq!(v["emcy"]["code"], "0x2310");
+    assert_eq!(v["after_reset"], "SWITCH ON DISABLED");
+}
+
+#[test]
+fn every_object_the_eds_files_list_uploads_with_its_type_and_default() {
+    let v = scenario("eds_values", &[]);
+    assert!(v["1"].as_u64().unwrap() > 100, "{v}");
+    assert!(v["16"].as_u64().unwrap() > 20, "{v}");
+}
+
+#[test]
+fn the_eds_files_in_config_are_what_drive_sim_exports() {
+    for (node, file) in [
+        (1, "mbfc-virtual-drive.eds"),
+        (16, "mbfc-virtual-force-sensor.eds"),
+    ] {
+        let out = common::run_mbfc(&[
+            "drive-sim",
+            "--config",
+            "config/can-emulated.toml",
+            "--eds",
+            &node.to_string(),
+        ]);
+        assert!(
+            out.status.success(),
+            "{}",
+            String::from_utf8_lossy(&out.stderr)
+        );
+        let kept = std::fs::read_to_string(workspace_root().join("config/eds").join(file)).unwrap();
+        assert!(
+            String::from_utf8_lossy(&out.stdout) == kept,
+            "config/eds/{file} differs from `mbfc drive-sim --eds {node}`: regenerate it"
+        );
+    }
+    let out = common::run_mbfc(&[
+        "drive-sim",
+        "--config",
+        "config/can-emulated.toml",
+        "--eds",
+        "9",
+    ]);
+    assert!(!out.status.success());
+    assert!(String::from_utf8_lossy(&out.stderr).contains("node 9"));
+}
