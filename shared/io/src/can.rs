@@ -52,10 +52,12 @@ pub use trace::{TRACE_RING, TraceSummary, TraceTap, TraceThread};
 use crate::{Actuation, IoFault, RobotIo, Sensors};
 use mbfc_can::canopen::NodeId;
 use mbfc_can::cia402::{DriveState, Goal};
+use mbfc_can::eds::{Eds, EdsError};
 use mbfc_can::master::{
     AxisConfig, CycleResult, ExpectedIdentity, MasterConfig, SensorNodeConfig, StartupError,
     StartupReset,
 };
+use mbfc_can::pdo::RPDO1_MAPPING;
 use mbfc_can::transport::{CanBus, CanError, SocketCanBus, UdpCanBus};
 use mbfc_can::units::AxisScaling;
 use mbfc_can::{CanFault, CanFrame, CanopenMaster, MAX_AXES, MonoTime};
@@ -64,7 +66,7 @@ use mbfc_protocol::ServoMode;
 use nalgebra::Vector2;
 use std::fmt;
 use std::os::fd::RawFd;
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 
 /// Joints of the servo's arm.
 const JOINTS: usize = 2;
@@ -167,6 +169,9 @@ pub enum CanIoError {
     Enable { node: NodeId, detail: String },
     /// A fault during the enable phase.
     Fault(CanFault),
+    /// The drives' EDS cannot be read, or does not allow a configured
+    /// PDO mapping (names the file and the object).
+    Eds(EdsError),
     /// The trace file could not be created.
     Trace {
         path: PathBuf,
@@ -187,6 +192,7 @@ impl fmt::Display for CanIoError {
                 write!(f, "CANopen start-up: {node} did not get ready: {detail}")
             }
             CanIoError::Fault(e) => write!(f, "CANopen start-up: {e}"),
+            CanIoError::Eds(e) => write!(f, "CANopen configuration (can.drive_eds): {e}"),
             CanIoError::Trace { path, error } => {
                 write!(f, "cannot create CAN trace {}: {error}", path.display())
             }
@@ -248,6 +254,28 @@ pub fn master_config(c: &Config) -> Result<MasterConfig, CanIoError> {
     m.check_rated_torque = true;
     m.reset = StartupReset::ResetCommunication;
     Ok(m)
+}
+
+/// Checks every PDO mapping the master will configure on the drives
+/// against their EDS (`can.drive_eds`; none configured: no check).
+pub fn check_eds(c: &Config, mc: &MasterConfig) -> Result<(), CanIoError> {
+    if c.can.drive_eds.is_empty() {
+        return Ok(());
+    }
+    let eds = Eds::load(Path::new(&c.can.drive_eds)).map_err(CanIoError::Eds)?;
+    for a in &mc.axes {
+        let rx = RPDO1_MAPPING.iter().map(|e| (*e, true));
+        let tx = a
+            .feedback
+            .tpdo1_mapping()
+            .iter()
+            .chain(a.feedback.tpdo2_mapping())
+            .map(|e| (*e, false));
+        for (entry, rx) in rx.chain(tx) {
+            eds.check_mapping(entry, rx).map_err(CanIoError::Eds)?;
+        }
+    }
+    Ok(())
 }
 
 /// The servo-side fault of a CAN fault.
@@ -380,6 +408,7 @@ impl CanRobotIo {
             }
         };
         let mc = master_config(c)?;
+        check_eds(c, &mc)?;
         let master = CanopenMaster::new(&mc).map_err(|e| CanIoError::Config(e.to_string()))?;
         let period_s = c.control.period_s;
         let mut io = CanRobotIo {
@@ -801,5 +830,72 @@ impl Drop for CanRobotIo {
             self.torque_off();
         }
         self.report();
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    fn shipped_eds() -> PathBuf {
+        Path::new(env!("CARGO_MANIFEST_DIR")).join("../../config/eds/mbfc-virtual-drive.eds")
+    }
+
+    fn config(eds: &Path, feedback: mbfc_config::CanFeedback) -> Config {
+        let mut c = Config::default();
+        c.can.drive_eds = eds.to_string_lossy().into_owned();
+        c.can.feedback = feedback;
+        c
+    }
+
+    /// The shipped EDS with one line of one object's section replaced.
+    fn edited(tag: &str, section: &str, key: &str, value: &str) -> PathBuf {
+        let text = std::fs::read_to_string(shipped_eds()).unwrap();
+        let mut out = String::new();
+        let mut inside = false;
+        for line in text.lines() {
+            if line.starts_with('[') {
+                inside = line == format!("[{section}]");
+            }
+            if inside && line.starts_with(&format!("{key}=")) {
+                out.push_str(&format!("{key}={value}\r\n"));
+            } else {
+                out.push_str(line);
+                out.push_str("\r\n");
+            }
+        }
+        let path = std::env::temp_dir().join(format!("mbfc-eds-{tag}-{}.eds", std::process::id()));
+        std::fs::write(&path, out).unwrap();
+        path
+    }
+
+    fn check(path: &Path, feedback: mbfc_config::CanFeedback) -> Result<(), CanIoError> {
+        let c = config(path, feedback);
+        check_eds(&c, &master_config(&c).unwrap())
+    }
+
+    #[test]
+    fn the_configured_pdo_mappings_are_checked_against_the_drives_eds() {
+        use mbfc_config::CanFeedback::{Torque, Velocity};
+        check(&shipped_eds(), Torque).unwrap();
+        check(&shipped_eds(), Velocity).unwrap();
+        for (tag, section, key, value, object, feedback) in [
+            ("unmappable", "6077", "PDOMapping", "0", "0x6077:00", Torque),
+            ("size", "6064", "DataType", "0x0006", "0x6064:00", Torque),
+            ("direction", "6071", "AccessType", "ro", "0x6071:00", Torque),
+            ("velocity", "606C", "PDOMapping", "0", "0x606c:00", Velocity),
+        ] {
+            let path = edited(tag, section, key, value);
+            let e = check(&path, feedback).unwrap_err().to_string();
+            let _ = std::fs::remove_file(&path);
+            assert!(e.contains(&path.display().to_string()), "{tag}: {e}");
+            assert!(e.contains(object), "{tag}: {e}");
+        }
+        let missing = Path::new("/nonexistent/drive.eds");
+        let e = check(missing, Torque).unwrap_err().to_string();
+        assert!(e.contains("/nonexistent/drive.eds"), "{e}");
+        // No EDS configured: nothing to check.
+        let c = Config::default();
+        check_eds(&c, &master_config(&c).unwrap()).unwrap();
     }
 }
