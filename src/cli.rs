@@ -48,6 +48,9 @@ pub enum Command {
     /// The CAN bus load the configured axes and force sensor need, per frame type, and whether it fits.
     #[command(name = "can-load")]
     CanLoad(mbfc_drive_sim::CanLoadArgs),
+    /// The CANopen nodes on the configured bus: NMT state, device type, identity, device name.
+    #[command(name = "can-scan")]
+    CanScan(mbfc_drive_sim::CanScanArgs),
 }
 
 #[derive(Debug, Clone, Args)]

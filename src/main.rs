@@ -37,5 +37,6 @@ fn main() -> ExitCode {
         cli::Command::Report(args) => mbfc_report::run(args),
         cli::Command::DriveSim(args) => mbfc_drive_sim::command(args),
         cli::Command::CanLoad(args) => mbfc_drive_sim::can_load_command(args),
+        cli::Command::CanScan(args) => mbfc_drive_sim::can_scan_command(args),
     }
 }

@@ -237,6 +237,85 @@ fn lab_config_fails_at_once_naming_af_can_and_the_interface() {
 }
 
 #[test]
+fn a_drive_of_another_vendor_is_refused_at_start_up_and_never_enabled() {
+    let _g = serial();
+    // The drive-sim's drives report vendor 0x1234; the servo expects the
+    // configured one.
+    let bus = Bus::new("wrong-vendor", &[]);
+    let sim_args = bus.args(
+        "drive-sim",
+        &[
+            "--duration",
+            "30",
+            "--set",
+            "can.identity.drives.vendor_id=0x1234",
+        ],
+    );
+    let sim_args: Vec<&str> = sim_args.iter().map(String::as_str).collect();
+    let mut sim = spawn(&sim_args, &bus.dir.join("drive-sim.log"));
+    let start = Instant::now();
+    while !sim.log_text().contains("on cannelloni udp") {
+        assert!(
+            start.elapsed() < Duration::from_secs(10),
+            "{}",
+            sim.log_text()
+        );
+        std::thread::sleep(Duration::from_millis(10));
+    }
+    let (mut servo, _) = bus.servo(&[]);
+    let status = servo
+        .wait_timeout(Duration::from_secs(20))
+        .unwrap_or_else(|| panic!("the servo did not give up:\n{}", servo.log_text()));
+    let log = servo.log_text();
+    assert!(!status.success(), "{log}");
+    assert!(log.contains("node 1: wrong device: vendor-ID"), "{log}");
+    assert!(
+        log.contains("0x00001234") && log.contains("0x4d424643"),
+        "{log}"
+    );
+    // Asked who it is, and nothing else: no NMT start, no enable.
+    let drive_log = stop(&mut sim);
+    assert!(drive_log.contains("0 SYNCs"), "{drive_log}");
+}
+
+#[test]
+fn can_scan_lists_every_node_with_state_identity_and_name() {
+    let _g = serial();
+    let bus = Bus::new("scan", &[]);
+    let mut sim = bus.drive_sim();
+    let args = bus.args("can-scan", &[]);
+    let args: Vec<&str> = args.iter().map(String::as_str).collect();
+    let out = common::run_mbfc(&args);
+    let table = String::from_utf8_lossy(&out.stdout);
+    assert!(
+        out.status.success(),
+        "{table}{}",
+        String::from_utf8_lossy(&out.stderr)
+    );
+    eprintln!("{table}");
+    let rows: Vec<&str> = table
+        .lines()
+        .filter(|l| l.contains("pre-operational"))
+        .collect();
+    assert_eq!(rows.len(), 3, "{table}");
+    assert!(
+        rows[0].trim_start().starts_with("1 ") && rows[0].contains("CiA 402"),
+        "{table}"
+    );
+    assert!(
+        rows[2].trim_start().starts_with("16 ") && rows[2].contains("CiA 404"),
+        "{table}"
+    );
+    assert!(
+        rows[1].contains("0x4d424643") && rows[1].contains("0x00000002"),
+        "{table}"
+    );
+    assert!(rows[2].contains("mbfc virtual force sensor"), "{table}");
+    assert!(table.contains("3 node(s)"), "{table}");
+    stop(&mut sim);
+}
+
+#[test]
 fn the_can_configs_load_and_the_bus_load_fits() {
     for (file, transport) in [
         ("config/can-emulated.toml", mbfc_config::CanTransport::Udp),

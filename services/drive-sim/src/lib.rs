@@ -64,6 +64,16 @@ pub struct CanLoadArgs {
     pub json: bool,
 }
 
+/// `mbfc can-scan`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct CanScanArgs {
+    #[command(flatten)]
+    pub config: ConfigArgs,
+    /// Per-SDO timeout (ms).
+    #[arg(long, default_value_t = 100, value_name = "MS")]
+    pub timeout_ms: u64,
+}
+
 /// What a drive-sim run did.
 #[derive(Debug, Clone)]
 pub struct DriveSimSummary {
@@ -288,6 +298,34 @@ pub fn can_load_command(args: CanLoadArgs) -> ExitCode {
         ExitCode::SUCCESS
     } else {
         ExitCode::from(EXIT_FAILURE)
+    }
+}
+
+/// `mbfc can-scan` as a command: the nodes of `can.scan_nodes` on the
+/// configured bus (exit status 1 if the bus cannot be opened).
+pub fn can_scan_command(args: CanScanArgs) -> ExitCode {
+    let config = match load_config(&args.config) {
+        Ok(c) => c,
+        Err(code) => return code,
+    };
+    let mut bus = match mbfc_io::can::Transport::open(&config) {
+        Ok(b) => b,
+        Err(e) => {
+            eprintln!("mbfc can-scan: {e}");
+            return ExitCode::from(EXIT_FAILURE);
+        }
+    };
+    let [first, last] = config.can.scan_nodes;
+    let timeout = std::time::Duration::from_millis(args.timeout_ms);
+    match mbfc_can::scan::scan(&mut bus, first, last, timeout) {
+        Ok(nodes) => {
+            println!("{}", mbfc_can::scan::ScanTable(&nodes));
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("mbfc can-scan: {e}");
+            ExitCode::from(EXIT_FAILURE)
+        }
     }
 }
 

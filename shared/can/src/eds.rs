@@ -67,23 +67,15 @@ pub fn write(
     s.push_str("\r\n[Comments]\r\nLines=0\r\n");
     let mut objects: Vec<_> = dict.objects().collect();
     objects.sort_by_key(|o| o.index);
-    let mandatory = [0x1000u16, 0x1001, 0x1018];
-    let lists: [(&str, Box<dyn Fn(u16) -> bool>); 3] = [
-        ("MandatoryObjects", Box::new(|i| mandatory.contains(&i))),
-        (
-            "OptionalObjects",
-            Box::new(|i| !mandatory.contains(&i) && !(0x2000..=0x5FFF).contains(&i)),
-        ),
-        (
-            "ManufacturerObjects",
-            Box::new(|i| (0x2000..=0x5FFF).contains(&i)),
-        ),
-    ];
-    for (section, pick) in &lists {
+    for (section, category) in [
+        ("MandatoryObjects", Category::Mandatory),
+        ("OptionalObjects", Category::Optional),
+        ("ManufacturerObjects", Category::Manufacturer),
+    ] {
         let listed: Vec<u16> = objects
             .iter()
             .map(|o| o.index)
-            .filter(|i| pick(*i))
+            .filter(|i| Category::of(*i) == category)
             .collect();
         let _ = write!(
             s,
@@ -119,6 +111,24 @@ pub fn write(
         }
     }
     s
+}
+
+/// The EDS object lists (CiA 306 §4.5).
+#[derive(Clone, Copy, PartialEq, Eq)]
+enum Category {
+    Mandatory,
+    Optional,
+    Manufacturer,
+}
+
+impl Category {
+    fn of(index: u16) -> Category {
+        match index {
+            0x1000 | 0x1001 | 0x1018 => Category::Mandatory,
+            0x2000..=0x5FFF => Category::Manufacturer,
+            _ => Category::Optional,
+        }
+    }
 }
 
 fn write_entry_keys(s: &mut String, e: &Entry, value: Option<&str>) {

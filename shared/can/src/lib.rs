@@ -19,6 +19,8 @@
 //!   sensor sending one TPDO per SYNC);
 //! - [`eds`]: CiA 306 EDS files written from a device's dictionary, and
 //!   read back to check a master's PDO mappings;
+//! - [`scan`]: a bus scan (NMT state, device type, identity, device name
+//!   of every node in a range), for `mbfc can-scan`;
 //! - [`trace`]: `candump -L` log writer; [`busload`]: bus-load arithmetic.
 
 pub mod busload;
@@ -30,6 +32,7 @@ pub mod frame;
 pub mod master;
 pub mod od;
 pub mod pdo;
+pub mod scan;
 pub mod time;
 pub mod trace;
 pub mod transport;
