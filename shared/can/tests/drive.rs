@@ -407,3 +407,154 @@ fn sync_watchdog_turns_torque_off_when_the_master_goes_silent() {
     assert!(!t.d.sync_lost());
     assert_eq!(t.d.state(), DriveState::OperationEnabled);
 }
+
+/// The TPDOs (0x180..0x4FF) among frames.
+fn tpdos(frames: &[CanFrame]) -> Vec<CanFrame> {
+    frames
+        .iter()
+        .filter(|f| (0x181..0x500).contains(&f.id()) && f.id() & 0x7F == 1 && !f.is_remote())
+        .copied()
+        .collect()
+}
+
+#[test]
+fn the_fault_reaction_completes_without_sync() {
+    let mut t = T::new();
+    t.configure();
+    for cw in [0x06u16, 0x07, 0x0F] {
+        t.feed(&pdo::rpdo1_frame(n1(), cw, 0));
+        t.feed(&SYNC);
+    }
+    assert_eq!(t.d.state(), DriveState::OperationEnabled);
+    t.d.inject_emergency(0x2310, true, &mut t.out);
+    assert_eq!(t.d.state(), DriveState::FaultReactionActive);
+    // No SYNC any more: the drive's own 1 ms cycle ends the reaction.
+    for _ in 0..5 {
+        t.now = t.now.add_millis(1);
+        t.d.poll(t.now, &mut t.out);
+    }
+    assert_eq!(t.d.state(), DriveState::Fault);
+}
+
+#[test]
+fn event_driven_tpdos_follow_changes_event_timer_and_inhibit_time() {
+    let mut t = T::new();
+    // The CiA 402 default: TPDO1 = statusword, type 255.
+    assert_eq!(t.read(0x1800, 2).unwrap().as_u32(), 255);
+    t.write(0x1800, 1, SdoValue::U32(0x8000_0181)).unwrap();
+    t.write(0x1800, 3, SdoValue::U16(50)).unwrap(); // 5 ms inhibit
+    t.write(0x1800, 5, SdoValue::U16(20)).unwrap(); // 20 ms event timer
+    t.write(0x1800, 1, SdoValue::U32(0x181)).unwrap();
+    // The inhibit time cannot change while the PDO is valid.
+    assert_eq!(
+        t.write(0x1800, 3, SdoValue::U16(1)),
+        Err(SdoAbortCode::INVALID_VALUE)
+    );
+    let start = t.feed(&NmtCommand::Start.frame(None));
+    assert_eq!(tpdos(&start).len(), 1, "sent on entering operational");
+    let mut sent = Vec::new();
+    for ms in 1..=100u64 {
+        t.out.clear();
+        t.d.poll(t.now.add_millis(ms), &mut t.out);
+        if !tpdos(t.out.as_slice()).is_empty() {
+            sent.push(ms);
+        }
+    }
+    assert_eq!(sent, vec![20, 40, 60, 80, 100], "every event timer period");
+    // A change goes at once, unless within the inhibit time of the last.
+    t.now = t.now.add_millis(101);
+    t.out.clear();
+    t.d.on_frame(&pdo::rpdo1_frame(n1(), 0x06, 0), t.now, &mut t.out);
+    t.d.on_frame(&SYNC, t.now, &mut t.out);
+    assert!(
+        tpdos(t.out.as_slice()).is_empty(),
+        "1 ms after the last: inhibited"
+    );
+    t.out.clear();
+    t.d.poll(t.now.add_millis(4), &mut t.out);
+    assert_eq!(
+        tpdos(t.out.as_slice()).len(),
+        1,
+        "sent once the inhibit time is over"
+    );
+    let sw = u16::from_le_bytes([t.out.as_slice()[0].data()[0], t.out.as_slice()[0].data()[1]]);
+    assert_eq!(DriveState::decode(sw), Some(DriveState::ReadyToSwitchOn));
+}
+
+#[test]
+fn rtr_per_cob_id_bit_30_and_acyclic_synchronous_tpdos() {
+    let mut t = T::new();
+    t.configure();
+    // TPDO2: statusword, acyclic synchronous (type 0), RTR allowed.
+    t.write(0x1801, 1, SdoValue::U32(0x8000_0281)).unwrap();
+    t.write(0x1A01, 0, SdoValue::U8(0)).unwrap();
+    t.write(0x1A01, 1, SdoValue::U32(0x6041_0010)).unwrap();
+    t.write(0x1A01, 0, SdoValue::U8(1)).unwrap();
+    t.write(0x1801, 2, SdoValue::U8(0)).unwrap();
+    t.write(0x1801, 1, SdoValue::U32(0x281)).unwrap();
+    let tpdo2 = |f: &[CanFrame]| {
+        f.iter()
+            .filter(|f| f.id() == 0x281 && !f.is_remote())
+            .count()
+    };
+    assert_eq!(tpdo2(&t.feed(&SYNC)), 1, "first SYNC: new data");
+    assert_eq!(tpdo2(&t.feed(&SYNC)), 0, "no change, no TPDO");
+    t.feed(&pdo::rpdo1_frame(n1(), 0x06, 0));
+    assert_eq!(tpdo2(&t.feed(&SYNC)), 1, "the statusword changed");
+    let rtr = CanFrame::new_remote(0x281, false, 2).unwrap();
+    assert_eq!(tpdo2(&t.feed(&rtr)), 1, "RTR answered");
+    // Bit 30 set: no RTR (a COB-ID change needs the PDO invalid first).
+    t.write(0x1801, 1, SdoValue::U32(0x8000_0281)).unwrap();
+    t.write(0x1801, 1, SdoValue::U32(0x4000_0281)).unwrap();
+    assert_eq!(tpdo2(&t.feed(&rtr)), 0, "RTR not allowed");
+    // 29-bit COB-IDs are not supported.
+    assert_eq!(
+        t.write(0x1801, 1, SdoValue::U32(0xA000_0281)),
+        Err(SdoAbortCode::INVALID_VALUE)
+    );
+}
+
+#[test]
+fn sync_window_counter_and_cob_id_sync() {
+    let mut t = T::new();
+    t.configure();
+    // TPDOs later than the synchronous window are discarded.
+    t.write(0x1007, 0, SdoValue::U32(500)).unwrap();
+    t.d.set_tpdo_delay(800_000);
+    assert!(tpdos(&t.feed(&SYNC)).is_empty());
+    assert_eq!(t.d.window_discarded(), 1);
+    t.d.set_tpdo_delay(0);
+    // 0x1019 only while 0x1006 is 0; then SYNCs carry a counter, and a
+    // SYNC without one is reported (EMCY 0x8240).
+    assert_eq!(
+        t.write(0x1019, 0, SdoValue::U8(4)),
+        Err(SdoAbortCode::DEVICE_STATE)
+    );
+    t.write(0x1006, 0, SdoValue::U32(0)).unwrap();
+    assert_eq!(
+        t.write(0x1019, 0, SdoValue::U8(1)),
+        Err(SdoAbortCode::INVALID_VALUE)
+    );
+    t.write(0x1019, 0, SdoValue::U8(4)).unwrap();
+    let r = t.feed(&SYNC);
+    let emcy: Vec<_> = r
+        .iter()
+        .filter_map(mbfc_can::canopen::Emergency::decode)
+        .collect();
+    assert_eq!(emcy.len(), 1);
+    assert_eq!(emcy[0].code, 0x8240);
+    let counted = CanFrame::new(0x080, &[1]).unwrap();
+    assert_eq!(tpdos(&t.feed(&counted)).len(), 1);
+    // 0x1005: the SYNC moves to another COB-ID.
+    t.write(0x1005, 0, SdoValue::U32(0x0F0)).unwrap();
+    let before = t.d.sync_count();
+    t.feed(&counted);
+    let moved = CanFrame::new(0x0F0, &[2]).unwrap();
+    t.feed(&moved);
+    assert_eq!(t.d.sync_count(), before + 1);
+    assert_eq!(
+        t.write(0x1005, 0, SdoValue::U32(0x4000_0080)),
+        Err(SdoAbortCode::INVALID_VALUE),
+        "a drive produces no SYNC"
+    );
+}
