@@ -6,62 +6,17 @@
 //! `config/eds/` as its object dictionary. Each scenario checks itself and
 //! prints what it measured; these tests run it and look at the figures.
 //!
-//! The packages are installed once, pinned, in a venv under the target dir.
+//! The packages (pinned in tests/requirements.txt) come from the tests'
+//! own venv (tests/common/venv.rs).
 
 mod common;
 
 use common::{scratch_dir, spawn, workspace_root};
 use mbfc_system::Proc;
 use serde_json::Value;
-use std::path::{Path, PathBuf};
 use std::process::Command;
-use std::sync::{Mutex, OnceLock};
+use std::sync::Mutex;
 use std::time::{Duration, Instant};
-
-/// The independent implementation, pinned.
-const PACKAGES: &[&str] = &["canopen==2.4.1", "python-can==4.6.1"];
-
-/// A Python with `PACKAGES`: a venv under the target dir, created once.
-/// (The one place to swap for the project's shared test-venv helper.)
-fn python() -> &'static Path {
-    static PYTHON: OnceLock<PathBuf> = OnceLock::new();
-    PYTHON.get_or_init(|| {
-        let target = std::env::var_os("CARGO_TARGET_DIR")
-            .map(PathBuf::from)
-            .unwrap_or_else(|| workspace_root().join("target"));
-        let venv = target.join("canopen-venv");
-        let py = venv.join("bin/python");
-        let stamp = venv.join(PACKAGES.join(" ").replace(['=', ' '], "_"));
-        if !stamp.exists() {
-            let run = |cmd: &mut Command, what: &str| {
-                let out = cmd.output().unwrap_or_else(|e| panic!("{what}: {e}"));
-                assert!(
-                    out.status.success(),
-                    "{what} failed: {}",
-                    String::from_utf8_lossy(&out.stderr)
-                );
-            };
-            run(
-                Command::new("python3").args(["-m", "venv"]).arg(&venv),
-                "python3 -m venv (needs python3 with venv)",
-            );
-            run(
-                Command::new(&py)
-                    .args([
-                        "-m",
-                        "pip",
-                        "install",
-                        "--quiet",
-                        "--disable-pip-version-check",
-                    ])
-                    .args(PACKAGES),
-                "pip install canopen python-can",
-            );
-            std::fs::write(&stamp, "").unwrap();
-        }
-        py
-    })
-}
 
 /// One at a time: each scenario owns a drive-sim and times what it sees.
 static SERIAL: Mutex<()> = Mutex::new(());
@@ -70,7 +25,7 @@ static SERIAL: Mutex<()> = Mutex::new(());
 /// its own; the scenario's JSON.
 fn scenario(name: &str, sets: &[&str]) -> Value {
     let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
-    let py = python();
+    let py = common::venv::python();
     let a = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
     let b = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
     let (local, remote) = (a.local_addr().unwrap(), b.local_addr().unwrap());
