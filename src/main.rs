@@ -39,5 +39,6 @@ fn main() -> ExitCode {
         cli::Command::CanLoad(args) => mbfc_drive_sim::can_load_command(args),
         cli::Command::Config(cli::ConfigCommand::Show(args)) => mbfc_config::cli::show(&args),
         cli::Command::Config(cli::ConfigCommand::Check(args)) => mbfc_config::cli::check(&args),
+        cli::Command::CanScan(args) => mbfc_drive_sim::can_scan_command(args),
     }
 }

@@ -18,6 +18,8 @@ pub mod sim;
 pub use loopback::LoopbackBus;
 pub use sim::{DriveSim, FaultKind, Injected};
 
+use mbfc_can::device::node::{Application, Node};
+use mbfc_can::eds::EdsHeader;
 use mbfc_can::transport::{CanBus, CanError, UdpCanBus};
 use mbfc_can::{CanFrame, MonoTime};
 use mbfc_config::Config;
@@ -49,6 +51,10 @@ pub struct DriveSimArgs {
     /// At exit, write the counts (SYNCs, frames, foreign datagrams…) as JSON here.
     #[arg(long, value_name = "FILE")]
     pub summary_json: Option<std::path::PathBuf>,
+    /// Print the EDS (CiA 306) of the virtual device at this node id and
+    /// exit (a joint's drive or the force sensor).
+    #[arg(long, value_name = "NODE")]
+    pub eds: Option<u8>,
 }
 
 /// `mbfc can-load`.
@@ -59,6 +65,16 @@ pub struct CanLoadArgs {
     /// Print one JSON object instead of the table.
     #[arg(long)]
     pub json: bool,
+}
+
+/// `mbfc can-scan`.
+#[derive(Debug, Clone, clap::Args)]
+pub struct CanScanArgs {
+    #[command(flatten)]
+    pub config: ConfigArgs,
+    /// Per-SDO timeout (ms).
+    #[arg(long, default_value_t = 100, value_name = "MS")]
+    pub timeout_ms: u64,
 }
 
 /// What a drive-sim run did.
@@ -81,6 +97,18 @@ pub fn command(args: DriveSimArgs) -> ExitCode {
         Ok(c) => c,
         Err(code) => return code,
     };
+    if let Some(node) = args.eds {
+        return match eds(&config, node) {
+            Ok(text) => {
+                print!("{text}");
+                ExitCode::SUCCESS
+            }
+            Err(e) => {
+                eprintln!("mbfc drive-sim --eds: {e}");
+                ExitCode::from(EXIT_FAILURE)
+            }
+        };
+    }
     let stop = Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         let _ = signal_hook::flag::register(sig, stop.clone());
@@ -278,6 +306,55 @@ pub fn run(
     Ok(summary)
 }
 
+/// The EDS file name of each kind of virtual device (as in `config/eds/`).
+pub const DRIVE_EDS: &str = "mbfc-virtual-drive.eds";
+pub const FORCE_SENSOR_EDS: &str = "mbfc-virtual-force-sensor.eds";
+
+/// The EDS of the virtual device at `node`, as it powers on.
+pub fn eds(config: &Config, node: u8) -> Result<String, String> {
+    let mut sim = DriveSim::new(config)?;
+    sim.power_on(MonoTime::ZERO);
+    if let Some(d) = sim.drives().iter().find(|d| d.node().get() == node) {
+        let header = EdsHeader {
+            file_name: DRIVE_EDS,
+            vendor_name: "mbfc (virtual devices)",
+            description: "mbfc drive-sim: CiA 402 servo drive, cyclic synchronous torque",
+            info: d.info(),
+            rx_pdos: 4,
+            tx_pdos: 4,
+        };
+        return Ok(eds_text(&header, d));
+    }
+    let s = sim.sensor_node();
+    if s.node().get() == node {
+        let header = EdsHeader {
+            file_name: FORCE_SENSOR_EDS,
+            vendor_name: "mbfc (virtual devices)",
+            description: "mbfc drive-sim: force sensor, Fx and Fy (mN) in TPDO1",
+            info: s.info(),
+            rx_pdos: 0,
+            tx_pdos: 1,
+        };
+        return Ok(eds_text(&header, s));
+    }
+    Err(format!(
+        "node {node} is no virtual device (can.joint_nodes {:?}, can.force_sensor_node {})",
+        config.can.joint_nodes, config.can.force_sensor_node
+    ))
+}
+
+fn eds_text<A: Application>(header: &EdsHeader<'_>, n: &Node<A>) -> String {
+    // The serial number is the unit's own, not the device type's.
+    let unit_specific = [(mbfc_can::od::IDENTITY, 4)];
+    mbfc_can::eds::write(
+        header,
+        n.dictionary(),
+        n.node(),
+        |index, sub| n.read_object(index, sub),
+        &unit_specific,
+    )
+}
+
 /// `mbfc can-load` as a command: exit status 0 if the load fits the bus.
 pub fn can_load_command(args: CanLoadArgs) -> ExitCode {
     let config = match load_config(&args.config) {
@@ -294,6 +371,34 @@ pub fn can_load_command(args: CanLoadArgs) -> ExitCode {
         ExitCode::SUCCESS
     } else {
         ExitCode::from(EXIT_FAILURE)
+    }
+}
+
+/// `mbfc can-scan` as a command: the nodes of `can.scan_nodes` on the
+/// configured bus (exit status 1 if the bus cannot be opened).
+pub fn can_scan_command(args: CanScanArgs) -> ExitCode {
+    let config = match load_config(&args.config) {
+        Ok(c) => c,
+        Err(code) => return code,
+    };
+    let mut bus = match mbfc_io::can::Transport::open(&config) {
+        Ok(b) => b,
+        Err(e) => {
+            eprintln!("mbfc can-scan: {e}");
+            return ExitCode::from(EXIT_FAILURE);
+        }
+    };
+    let [first, last] = config.can.scan_nodes;
+    let timeout = std::time::Duration::from_millis(args.timeout_ms);
+    match mbfc_can::scan::scan(&mut bus, first, last, timeout) {
+        Ok(nodes) => {
+            println!("{}", mbfc_can::scan::ScanTable(&nodes));
+            ExitCode::SUCCESS
+        }
+        Err(e) => {
+            eprintln!("mbfc can-scan: {e}");
+            ExitCode::from(EXIT_FAILURE)
+        }
     }
 }
 

@@ -16,12 +16,12 @@
 //! ([`DriveSim::on_superseded_sync`]), as real drives discard synchronous
 //! PDOs outside the synchronous window.
 
-use mbfc_can::canopen::{CobKind, NmtCommand, NodeId, classify};
-use mbfc_can::drive::{DriveFeedback, Outbox, VirtualDrive, VirtualDriveConfig};
+use mbfc_can::canopen::{CobKind, Identity, NodeId, classify};
+use mbfc_can::drive::{DEFAULT_IDENTITY, DriveFeedback, Outbox, VirtualDrive, VirtualDriveConfig};
 use mbfc_can::frame::BusError;
 use mbfc_can::sensor::VirtualSensorNode;
 use mbfc_can::{CanFrame, MonoTime};
-use mbfc_config::{Config, FaultClock};
+use mbfc_config::{Config, FaultClock, NodeIdentity};
 use mbfc_io::can::sensor;
 use mbfc_sim::ArmPlant;
 use nalgebra::Vector2;
@@ -71,6 +71,21 @@ struct Pending {
     done: bool,
 }
 
+/// The identity the `i`-th virtual node of a kind answers: the configured
+/// one (the serial number, if none is configured, is the node id).
+fn identity(id: &NodeIdentity, i: usize, node: NodeId) -> Identity {
+    Identity {
+        vendor_id: id.vendor_id,
+        product_code: id.product_code,
+        revision: id.revision.unwrap_or(DEFAULT_IDENTITY.revision),
+        serial: id
+            .serial_numbers
+            .get(i)
+            .copied()
+            .unwrap_or(u32::from(node.get())),
+    }
+}
+
 /// The emulated bus's nodes around the plant.
 pub struct DriveSim {
     drives: Vec<VirtualDrive>,
@@ -83,8 +98,6 @@ pub struct DriveSim {
     injected: Vec<Injected>,
     /// What the drives did by themselves (their SYNC watchdog), for the log.
     notices: Vec<String>,
-    /// Drive index and SYNCs left of a late-TPDO fault on a drive.
-    late_drive: Option<(usize, u32)>,
     syncs: u64,
     discarded_tpdos: u64,
 }
@@ -93,12 +106,14 @@ impl DriveSim {
     /// The drives, the sensor node and the plant of `c` (powered off).
     pub fn new(c: &Config) -> Result<DriveSim, String> {
         let scaling = mbfc_io::can::axis_scaling(c);
+        let ids = &c.can.identity;
         let mut drives = Vec::new();
-        for id in &c.can.joint_nodes {
+        for (i, id) in c.can.joint_nodes.iter().enumerate() {
             let node = NodeId::new(*id).ok_or_else(|| format!("can.joint_nodes: {id}"))?;
             drives.push(
                 VirtualDrive::new(VirtualDriveConfig {
                     sync_watchdog_ms: c.can.drive_sim_sync_watchdog_ms,
+                    identity: identity(&ids.drives, i, node),
                     ..VirtualDriveConfig::new(node, scaling)
                 })
                 .map_err(|e| format!("{node}: {e}"))?,
@@ -108,8 +123,8 @@ impl DriveSim {
             .ok_or_else(|| format!("can.force_sensor_node: {}", c.can.force_sensor_node))?;
         let sensor = VirtualSensorNode::new(
             snode,
-            sensor::FORCE_SENSOR_DEVICE_TYPE,
-            &sensor::FORCE_TPDO1_MAPPING,
+            &sensor::FORCE_SENSOR,
+            identity(&ids.force_sensor, 0, snode),
         );
         let f = &c.can.drive_sim_faults;
         let faults = [
@@ -167,7 +182,6 @@ impl DriveSim {
             faults,
             injected: Vec::new(),
             notices: Vec::new(),
-            late_drive: None,
             syncs: 0,
             discarded_tpdos: 0,
         })
@@ -260,14 +274,6 @@ impl DriveSim {
             d.on_frame(f, now, &mut self.out);
         }
         self.sensor.on_frame(f, now, &mut self.out);
-        if let Some((i, left)) = self.late_drive {
-            if left <= 1 {
-                self.drives[i].set_tpdo_delay(0);
-                self.late_drive = None;
-            } else {
-                self.late_drive = Some((i, left - 1));
-            }
-        }
         if self.clock_start.is_none() {
             let torque = self.drives.iter().any(|d| d.torque_command_nm() != 0.0);
             if self.clock == FaultClock::FirstSync || torque {
@@ -346,15 +352,13 @@ impl DriveSim {
                 if let Some(i) = self.drive_index(node) {
                     self.drives[i].reboot(now, &mut self.out);
                 } else if sensor(node, &self.sensor) {
-                    let reset = NmtCommand::ResetNode.frame(Some(self.sensor.node()));
-                    self.sensor.on_frame(&reset, now, &mut self.out);
+                    self.sensor.reboot(now, &mut self.out);
                 }
             }
             FaultKind::LateTpdos { node, us, cycles } => {
                 let ns = u64::from(us) * 1000;
                 if let Some(i) = self.drive_index(node) {
-                    self.drives[i].set_tpdo_delay(ns);
-                    self.late_drive = Some((i, cycles));
+                    self.drives[i].inject_tpdo_delay(ns, cycles);
                 } else if sensor(node, &self.sensor) {
                     self.sensor.inject_tpdo_delay(ns, cycles);
                 }
