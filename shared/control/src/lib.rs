@@ -1,6 +1,7 @@
 //! Pure math for model-based force control (Bailey-Van Kuren / the paper in
 //! `shared/seeds`): arm dynamics, reference models, the force controllers,
-//! position–position teleoperation coupling and passivity tools.
+//! position–position teleoperation coupling, passivity tools, and time-domain
+//! passivity control of a delayed channel between two sites.
 //!
 //! Everything here works on fixed-size nalgebra types. `step` functions do
 //! not allocate, perform I/O or panic on finite input, so the servo can call
@@ -11,6 +12,7 @@ pub mod dynamics;
 pub mod model;
 pub mod one_dof;
 pub mod passivity;
+pub mod tdpa;
 pub mod teleop;
 
 pub use controller::{
@@ -20,6 +22,10 @@ pub use dynamics::{ArmDynamics, IkError, PlanarArm2, PlanarArmParams, PlanarTerm
 pub use model::{MatchedModel, PointMassModel, ReferenceModel};
 pub use one_dof::{ModelBased1Dof, OneDofInput, OneDofOutput};
 pub use passivity::{PassivityObserver, PortAlignment};
+pub use tdpa::{
+    AdmittancePc, ImpedancePc, MasterSample, MasterSite, MasterSiteParams, PortEnergy, SlaveSample,
+    SlaveSite, SlaveSiteParams,
+};
 pub use teleop::PositionCoupling;
 
 pub use nalgebra::{Matrix2, SMatrix, SVector, Vector2};

@@ -1,0 +1,815 @@
+//! Time-domain passivity (TDPA) for a delayed communication channel seen as
+//! a two-port (Hannaford & Ryu, IEEE T-RA 18(1) 2002; Ryu & Preusche,
+//! ICRA 2007; Artigas, Ryu, Preusche, Hirzinger, IROS 2011).
+//!
+//! Each end of the channel is a *port* with an effort `f` and a flow `v`.
+//! Here a port sample is written from the channel's point of view as it
+//! delivers: `f · v` is the power flowing **out of** the channel into that
+//! site (negative when the site feeds energy into the channel).
+//!
+//! - [`PortEnergy`] splits each sample's energy by sign into E_in (into the
+//!   channel) and E_out (out of it), both non-decreasing sums of ΔT·|P|.
+//! - Each site sends its E_in with its data; the receiver keeps the largest
+//!   it has received ([`PortEnergy::receive_peer`]), so lost or reordered
+//!   packets are harmless: E_in never decreases at the sender.
+//! - The observer `W = E_in,peer − E_out + E_diss`, with E_out summed from
+//!   the effort/flow the channel delivers *before* the damper and E_diss the
+//!   energy the damper took. The channel is passive while W ≥ 0 at both
+//!   ports. (Summing E_out after the damper and also adding E_diss would count
+//!   the dissipation twice and let the channel give energy away.)
+//! - [`ImpedancePc`]: a port whose channel delivers an effort (a force to a
+//!   hand or a robot) gets a variable damper `f' = f − α v`,
+//!   `α = −W / (ΔT |v|²)`.
+//! - [`AdmittancePc`]: a port whose channel delivers a flow (a motion
+//!   command) gets a series damper `v' = v − β f`, `β = −W / (ΔT |f|²)`.
+//!
+//! Both floor the squared denominator, bound the damper below its
+//! discrete-time stability limit, and book exactly what the damper
+//! dissipated. The bound never stops the damper from cancelling the
+//! channel's own delivery of the sample along the motion (`f'·v = 0`): that
+//! damped effort never opposes the motion, so it cannot set up the discrete
+//! damper's overshoot, and while W ≥ 0 before a sample it is all that is
+//! ever needed. So W stays ≥ 0 at every sample; the bound acts only on a
+//! deficit carried in from elsewhere (a controller switched on with W < 0),
+//! which it then takes over several samples.
+//!
+//! [`SlaveSite`] and [`MasterSite`] assemble them for position–position
+//! teleoperation with the coupling computed at the slave site: the master's
+//! motion goes to the slave, the coupling force comes back. Everything is
+//! fixed-size and allocation-free: the slave site runs in the servo's
+//! real-time thread, the master site in the master process.
+
+use crate::teleop::PositionCoupling;
+use nalgebra::SVector;
+
+/// Squared flow below which an impedance damper's gain is computed as if the
+/// flow were this large ((m/s)²): keeps α finite at rest.
+pub const FLOW_SQ_FLOOR: f64 = 1e-12;
+/// Squared effort below which an admittance damper's gain is computed as if
+/// the effort were this large (N²).
+pub const EFFORT_SQ_FLOOR: f64 = 1e-12;
+
+/// One port's energy flow split by sign, its damper's dissipation, and the
+/// largest input energy received from the peer port.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct PortEnergy {
+    /// Energy that entered the channel at this port (J), non-decreasing.
+    pub e_in: f64,
+    /// Energy the channel delivered at this port, before the damper (J), non-decreasing.
+    pub e_out: f64,
+    /// Energy this port's damper dissipated (J), non-decreasing.
+    pub e_diss: f64,
+    /// The largest E_in received from the peer port (J).
+    pub peer_e_in: f64,
+    /// The smallest margin W seen after a sample (J); 0 at start.
+    pub min_margin: f64,
+}
+
+impl PortEnergy {
+    /// Book one sample's energy out of the channel (ΔT · f·v before the damper).
+    pub fn book(&mut self, energy_out: f64) {
+        if energy_out > 0.0 {
+            self.e_out += energy_out;
+        } else if energy_out < 0.0 {
+            self.e_in -= energy_out;
+        }
+    }
+
+    /// The peer's E_in as received (any order, any gaps): keep the largest.
+    /// Non-finite values are ignored.
+    pub fn receive_peer(&mut self, peer_e_in: f64) {
+        if peer_e_in.is_finite() && peer_e_in > self.peer_e_in {
+            self.peer_e_in = peer_e_in;
+        }
+    }
+
+    /// The observer W = E_in,peer − E_out + E_diss (J): ≥ 0 while the channel
+    /// has delivered at this port no more than the peer put in.
+    pub fn margin(&self) -> f64 {
+        self.peer_e_in - self.e_out + self.e_diss
+    }
+
+    fn dissipate(&mut self, energy: f64) {
+        self.e_diss += energy;
+    }
+
+    fn note_margin(&mut self) {
+        self.min_margin = self.min_margin.min(self.margin());
+    }
+}
+
+/// What a passivity controller did at one sample.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct PcOutput<const D: usize> {
+    /// The damped effort (impedance) or flow (admittance) to deliver.
+    pub value: SVector<f64, D>,
+    /// The damper's gain this sample (α in N s/m or β in m/(N s); 0: idle).
+    pub gain: f64,
+    /// Energy dissipated this sample (J).
+    pub dissipated: f64,
+    /// The gain hit its bound: part of the deficit is left for later samples.
+    pub saturated: bool,
+    /// W after this sample (J).
+    pub margin: f64,
+}
+
+/// A variable damper on a port where the channel delivers an effort:
+/// `f' = f − α v` with `α = −W / (ΔT |v|²)` when the observer goes negative.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ImpedancePc<const D: usize> {
+    pub energy: PortEnergy,
+    /// Bound on α (N s/m), below the discrete limit 2 m / ΔT of the mass it acts on.
+    pub alpha_max: f64,
+    /// Off: observe and book only (the channel's energy without TDPA).
+    pub enabled: bool,
+}
+
+impl<const D: usize> ImpedancePc<D> {
+    pub fn new(alpha_max: f64, enabled: bool) -> Self {
+        ImpedancePc {
+            energy: PortEnergy::default(),
+            alpha_max,
+            enabled,
+        }
+    }
+
+    /// `f`: the effort the channel delivers before the damper (the force on
+    /// the hand or robot); `v`: that site's flow at the same sample; `dt`:
+    /// the sample's period.
+    pub fn step(&mut self, f: &SVector<f64, D>, v: &SVector<f64, D>, dt: f64) -> PcOutput<D> {
+        self.energy.book(dt * f.dot(v));
+        let w = self.energy.margin();
+        let mut out = PcOutput {
+            value: *f,
+            gain: 0.0,
+            dissipated: 0.0,
+            saturated: false,
+            margin: w,
+        };
+        if self.enabled && w < 0.0 && dt > 0.0 {
+            let v2 = v.norm_squared();
+            let denominator = dt * v2.max(FLOW_SQ_FLOOR);
+            let wanted = -w / denominator;
+            // Cancelling this sample's own push along the motion never
+            // reverses the effort, so it is allowed whatever the bound.
+            let cancel = (dt * f.dot(v)).max(0.0) / denominator;
+            let alpha = wanted.min(self.alpha_max.max(cancel));
+            let dissipated = dt * alpha * v2;
+            self.energy.dissipate(dissipated);
+            out.value = f - v * alpha;
+            out.gain = alpha;
+            out.dissipated = dissipated;
+            out.saturated = alpha < wanted;
+            out.margin = self.energy.margin();
+        }
+        self.energy.note_margin();
+        out
+    }
+}
+
+/// A series damper on a port where the channel delivers a flow:
+/// `v' = v − β f` with `β = −W / (ΔT |f|²)` when the observer goes negative.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct AdmittancePc<const D: usize> {
+    pub energy: PortEnergy,
+    /// Bound on β (m/(N s)), below the discrete limit of the stiffness the
+    /// corrected flow drives (2 / (k ΔT) for a spring k).
+    pub beta_max: f64,
+    pub enabled: bool,
+}
+
+impl<const D: usize> AdmittancePc<D> {
+    pub fn new(beta_max: f64, enabled: bool) -> Self {
+        AdmittancePc {
+            energy: PortEnergy::default(),
+            beta_max,
+            enabled,
+        }
+    }
+
+    /// `v`: the flow the channel delivers before the damper; `f`: the effort
+    /// the receiving site answers with at the same sample (the force the
+    /// channel has to apply to move it).
+    pub fn step(&mut self, v: &SVector<f64, D>, f: &SVector<f64, D>, dt: f64) -> PcOutput<D> {
+        self.energy.book(dt * f.dot(v));
+        let w = self.energy.margin();
+        let mut out = PcOutput {
+            value: *v,
+            gain: 0.0,
+            dissipated: 0.0,
+            saturated: false,
+            margin: w,
+        };
+        if self.enabled && w < 0.0 && dt > 0.0 {
+            let f2 = f.norm_squared();
+            let denominator = dt * f2.max(EFFORT_SQ_FLOOR);
+            let wanted = -w / denominator;
+            // Stopping this sample's own flow along the effort is always allowed.
+            let cancel = (dt * f.dot(v)).max(0.0) / denominator;
+            let beta = wanted.min(self.beta_max.max(cancel));
+            let dissipated = dt * beta * f2;
+            self.energy.dissipate(dissipated);
+            out.value = v - f * beta;
+            out.gain = beta;
+            out.dissipated = dissipated;
+            out.saturated = beta < wanted;
+            out.margin = self.energy.margin();
+        }
+        self.energy.note_margin();
+        out
+    }
+}
+
+/// What the master site sends each sample: the hand's motion and its port's E_in.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MasterSample<const D: usize> {
+    /// Increasing per sample at the sender; orders samples that arrive out of order.
+    pub seq: u64,
+    pub x: SVector<f64, D>,
+    pub v: SVector<f64, D>,
+    /// The master port's E_in so far (J).
+    pub e_in: f64,
+}
+
+/// What the slave site sends back each sample: the coupling force and its port's E_in.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SlaveSample<const D: usize> {
+    pub seq: u64,
+    /// The coupling force Fd: the slave's desired force, and (reversed) the
+    /// force the channel applies to the operator's hand.
+    pub force: SVector<f64, D>,
+    /// The slave port's E_in so far (J).
+    pub e_in: f64,
+}
+
+/// Settings of the slave site.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SlaveSiteParams {
+    pub coupling: PositionCoupling,
+    /// Passivity control on (off: the observer runs, nothing is damped).
+    pub tdpa: bool,
+    /// Drift compensation (1/s): the command is steered back toward the
+    /// received hand position at this rate, inside the energy budget.
+    pub drift_gain: f64,
+    /// Bound on the admittance damper (m/(N s)).
+    pub beta_max: f64,
+}
+
+impl SlaveSiteParams {
+    /// β bounded at half the discrete limit of the coupling's spring,
+    /// 1 / (kp ΔT): a correction never changes the next force by more than
+    /// the force itself.
+    pub fn beta_limit(coupling: &PositionCoupling, dt: f64) -> f64 {
+        if coupling.kp > 0.0 && dt > 0.0 {
+            1.0 / (coupling.kp * dt)
+        } else {
+            f64::INFINITY
+        }
+    }
+}
+
+/// One sample of the slave site.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SlaveSiteOutput<const D: usize> {
+    /// The desired force for the slave's controller (zero before any master sample).
+    pub fd: SVector<f64, D>,
+    /// The sample to send back to the master site.
+    pub reply: SlaveSample<D>,
+    /// The coupling's master end: the command the slave follows.
+    pub x_cmd: SVector<f64, D>,
+    /// The newest hand position received, and the command's drift from it.
+    pub x_master: SVector<f64, D>,
+    pub drift: SVector<f64, D>,
+    pub energy: PortEnergy,
+    pub pc: PcOutput<D>,
+    /// A master sample has been received.
+    pub connected: bool,
+}
+
+/// The slave site of slave-site position–position coupling: it receives the
+/// hand's motion (delayed, possibly lost or reordered), computes
+/// `Fd = kp (x_cmd − x_s) + kd (v_m − v_s)` against the slave's state of this
+/// cycle, and guards its port of the channel with an admittance damper on
+/// the command x_cmd (the flow the channel delivers).
+///
+/// The port's flow is the command's displacement per sample, so the energy
+/// the channel delivers is exactly `Fd · Δx_cmd`, whatever the arrival
+/// pattern. Without TDPA the command is the received hand position itself.
+/// With TDPA the command moves by the received displacement plus a drift
+/// term `ΔT · drift_gain · (x_m − x_cmd)`, both before the damper, so drift
+/// is recovered only as far as the observed energy allows.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct SlaveSite<const D: usize> {
+    params: SlaveSiteParams,
+    pc: AdmittancePc<D>,
+    newest: Option<MasterSample<D>>,
+    /// The hand position the command last followed.
+    followed: Option<SVector<f64, D>>,
+    x_cmd: SVector<f64, D>,
+}
+
+impl<const D: usize> SlaveSite<D> {
+    pub fn new(params: SlaveSiteParams) -> Self {
+        SlaveSite {
+            params,
+            pc: AdmittancePc::new(params.beta_max, params.tdpa),
+            newest: None,
+            followed: None,
+            x_cmd: SVector::zeros(),
+        }
+    }
+
+    pub fn params(&self) -> &SlaveSiteParams {
+        &self.params
+    }
+
+    /// Take a sample from the master (any order): the newest motion by
+    /// sequence number is kept, and the largest E_in.
+    pub fn receive(&mut self, sample: &MasterSample<D>) {
+        self.pc.energy.receive_peer(sample.e_in);
+        if self.newest.is_none_or(|n| sample.seq > n.seq) {
+            self.newest = Some(*sample);
+        }
+    }
+
+    pub fn energy(&self) -> &PortEnergy {
+        &self.pc.energy
+    }
+
+    /// One cycle against the slave's measured end-effector position and velocity.
+    pub fn step(
+        &mut self,
+        x_slave: &SVector<f64, D>,
+        v_slave: &SVector<f64, D>,
+        dt: f64,
+        seq: u64,
+    ) -> SlaveSiteOutput<D> {
+        let Some(m) = self.newest else {
+            let pc = PcOutput {
+                value: SVector::zeros(),
+                gain: 0.0,
+                dissipated: 0.0,
+                saturated: false,
+                margin: self.pc.energy.margin(),
+            };
+            return SlaveSiteOutput {
+                fd: SVector::zeros(),
+                reply: SlaveSample {
+                    seq,
+                    force: SVector::zeros(),
+                    e_in: self.pc.energy.e_in,
+                },
+                x_cmd: *x_slave,
+                x_master: *x_slave,
+                drift: SVector::zeros(),
+                energy: self.pc.energy,
+                pc,
+                connected: false,
+            };
+        };
+        // The first sample places the command at the hand: no jump, no energy.
+        let previous = match self.followed {
+            Some(p) => p,
+            None => {
+                self.x_cmd = m.x;
+                m.x
+            }
+        };
+        let c = &self.params.coupling;
+        let (fd, pc) = if self.params.tdpa {
+            let drift_rate = (m.x - self.x_cmd) * self.params.drift_gain;
+            let displacement = (m.x - previous) + drift_rate * dt;
+            let x_pre = self.x_cmd + displacement;
+            let fd = c.force(&x_pre, &m.v, x_slave, v_slave);
+            let flow = if dt > 0.0 {
+                displacement / dt
+            } else {
+                SVector::zeros()
+            };
+            let pc = self.pc.step(&flow, &fd, dt);
+            self.x_cmd += pc.value * dt;
+            (fd, pc)
+        } else {
+            let fd = c.force(&m.x, &m.v, x_slave, v_slave);
+            let flow = if dt > 0.0 {
+                (m.x - previous) / dt
+            } else {
+                SVector::zeros()
+            };
+            let pc = self.pc.step(&flow, &fd, dt);
+            self.x_cmd = m.x;
+            (fd, pc)
+        };
+        self.followed = Some(m.x);
+        SlaveSiteOutput {
+            fd,
+            reply: SlaveSample {
+                seq,
+                force: fd,
+                e_in: self.pc.energy.e_in,
+            },
+            x_cmd: self.x_cmd,
+            x_master: m.x,
+            drift: m.x - self.x_cmd,
+            energy: self.pc.energy,
+            pc,
+            connected: true,
+        }
+    }
+}
+
+/// Settings of the master site.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MasterSiteParams {
+    /// Passivity control on (off: the observer runs, nothing is damped).
+    pub tdpa: bool,
+    /// Bound on the impedance damper on the hand (N s/m).
+    pub alpha_max: f64,
+}
+
+impl MasterSiteParams {
+    /// α bounded at half the discrete limit 2 m / ΔT of the hand's (and
+    /// device's) mass m: one sample's damping never more than stops the hand.
+    pub fn alpha_limit(hand_mass: f64, dt: f64) -> f64 {
+        if dt > 0.0 {
+            hand_mass / dt
+        } else {
+            f64::INFINITY
+        }
+    }
+}
+
+/// One sample of the master site.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MasterSiteOutput<const D: usize> {
+    /// The force the channel applies to the operator's hand (to display on a
+    /// haptic device), after the damper: −Fd received, minus α·v.
+    pub force_on_hand: SVector<f64, D>,
+    /// The sample to send to the slave site.
+    pub sample: MasterSample<D>,
+    pub energy: PortEnergy,
+    pub pc: PcOutput<D>,
+    /// A slave sample has been received.
+    pub connected: bool,
+}
+
+/// The master site of slave-site coupling: it sends the hand's motion with
+/// its port's E_in, and feeds the coupling force it receives back to the
+/// hand through an impedance damper (the channel delivers an effort here).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct MasterSite<const D: usize> {
+    pc: ImpedancePc<D>,
+    newest: Option<SlaveSample<D>>,
+}
+
+impl<const D: usize> MasterSite<D> {
+    pub fn new(params: MasterSiteParams) -> Self {
+        MasterSite {
+            pc: ImpedancePc::new(params.alpha_max, params.tdpa),
+            newest: None,
+        }
+    }
+
+    /// Take a sample from the slave (any order): the newest force by
+    /// sequence number is kept, and the largest E_in.
+    pub fn receive(&mut self, sample: &SlaveSample<D>) {
+        self.pc.energy.receive_peer(sample.e_in);
+        if self.newest.is_none_or(|n| sample.seq > n.seq) {
+            self.newest = Some(*sample);
+        }
+    }
+
+    pub fn energy(&self) -> &PortEnergy {
+        &self.pc.energy
+    }
+
+    /// One sample with the hand's measured position and velocity; `seq`
+    /// numbers the sample sent.
+    pub fn step(
+        &mut self,
+        x_hand: &SVector<f64, D>,
+        v_hand: &SVector<f64, D>,
+        dt: f64,
+        seq: u64,
+    ) -> MasterSiteOutput<D> {
+        let fed_back = self.newest.map_or(SVector::zeros(), |s| -s.force);
+        let pc = self.pc.step(&fed_back, v_hand, dt);
+        MasterSiteOutput {
+            force_on_hand: pc.value,
+            sample: MasterSample {
+                seq,
+                x: *x_hand,
+                v: *v_hand,
+                e_in: self.pc.energy.e_in,
+            },
+            energy: self.pc.energy,
+            pc,
+            connected: self.newest.is_some(),
+        }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use nalgebra::{Vector1, Vector2};
+
+    const DT: f64 = 1e-3;
+
+    #[test]
+    fn energy_splits_by_sign_into_non_decreasing_sums() {
+        let mut e = PortEnergy::default();
+        let mut last = (0.0, 0.0);
+        for (i, p) in [0.5, -0.25, 0.0, 1.0, -2.0, 0.125].into_iter().enumerate() {
+            e.book(p);
+            assert!(e.e_in >= last.0 && e.e_out >= last.1, "sample {i}");
+            last = (e.e_in, e.e_out);
+        }
+        assert_eq!(e.e_out, 1.625);
+        assert_eq!(e.e_in, 2.25);
+    }
+
+    #[test]
+    fn receiver_keeps_the_largest_peer_energy_whatever_the_order() {
+        let mut e = PortEnergy::default();
+        for v in [0.1, 0.4, 0.2, f64::NAN, f64::INFINITY, -1.0, 0.3] {
+            e.receive_peer(v);
+        }
+        assert_eq!(e.peer_e_in, 0.4);
+    }
+
+    #[test]
+    fn impedance_damper_takes_exactly_the_deficit_counted_before_it() {
+        // The channel pushes along the motion; the peer has put in 1 mJ.
+        let mut pc = ImpedancePc::<2>::new(f64::INFINITY, true);
+        pc.energy.receive_peer(1e-3);
+        let v = Vector2::new(0.1, 0.0);
+        let f = Vector2::new(2.0, 1.0);
+        let mut delivered = 0.0;
+        for _ in 0..100 {
+            let out = pc.step(&f, &v, DT);
+            delivered += DT * out.value.dot(&v);
+            assert!(out.margin >= -1e-15, "W = {}", out.margin);
+            assert!(
+                pc.energy.e_out <= pc.energy.peer_e_in + pc.energy.e_diss + 1e-15,
+                "output beyond input"
+            );
+        }
+        // 2 N · 0.1 m/s for 0.1 s would be 20 mJ: only the 1 mJ received goes through.
+        assert!((delivered - 1e-3).abs() < 1e-12, "delivered {delivered}");
+        assert!((pc.energy.e_out - pc.energy.e_diss - delivered).abs() < 1e-12);
+        // The damper acts along the motion only.
+        let out = pc.step(&f, &v, DT);
+        assert_eq!(out.value.y, 1.0);
+        assert!((out.value.x).abs() < 1e-9, "along v the push is cancelled");
+    }
+
+    #[test]
+    fn impedance_damper_is_idle_while_the_channel_takes_energy_in() {
+        let mut pc = ImpedancePc::<1>::new(f64::INFINITY, true);
+        let out = pc.step(&Vector1::new(-3.0), &Vector1::new(0.5), DT);
+        assert_eq!(out.gain, 0.0);
+        assert_eq!(out.value, Vector1::new(-3.0));
+        assert_eq!(pc.energy.e_in, 1.5e-3);
+        assert_eq!(pc.energy.e_diss, 0.0);
+    }
+
+    #[test]
+    fn disabled_controller_only_observes() {
+        let mut pc = ImpedancePc::<1>::new(f64::INFINITY, false);
+        let out = pc.step(&Vector1::new(3.0), &Vector1::new(0.5), DT);
+        assert_eq!(out.value, Vector1::new(3.0));
+        assert!(out.margin < 0.0 && pc.energy.min_margin < 0.0);
+        let mut pc = AdmittancePc::<1>::new(f64::INFINITY, false);
+        let out = pc.step(&Vector1::new(0.5), &Vector1::new(3.0), DT);
+        assert_eq!(out.value, Vector1::new(0.5));
+        assert_eq!(out.margin, -1.5e-3);
+    }
+
+    #[test]
+    fn bound_never_stops_the_damper_from_cancelling_the_own_push() {
+        let mut pc = ImpedancePc::<1>::new(100.0, true);
+        // 10 N along a slow motion: cancelling needs α = 10 / 0.01 = 1000 > bound.
+        let out = pc.step(&Vector1::new(10.0), &Vector1::new(0.01), DT);
+        assert!(!out.saturated);
+        assert!((out.gain - 1000.0).abs() < 1e-9);
+        assert!(out.value.x.abs() < 1e-12, "the push is cancelled, not reversed");
+        assert!(out.margin.abs() < 1e-15);
+        let mut pc = AdmittancePc::<1>::new(0.01, true);
+        let out = pc.step(&Vector1::new(0.2), &Vector1::new(0.1), DT);
+        assert!(!out.saturated && out.value.x.abs() < 1e-12);
+    }
+
+    #[test]
+    fn bounded_impedance_damper_carries_a_deficit_and_books_only_what_it_took() {
+        // A deficit carried in (the observer started with W < 0): the bound holds.
+        let mut pc = ImpedancePc::<1>::new(100.0, false);
+        pc.step(&Vector1::new(10.0), &Vector1::new(1.0), DT);
+        pc.enabled = true;
+        let f = Vector1::new(0.0);
+        let v = Vector1::new(0.01);
+        let out = pc.step(&f, &v, DT);
+        assert!(out.saturated);
+        assert_eq!(out.gain, 100.0);
+        assert!((out.dissipated - DT * 100.0 * 1e-4).abs() < 1e-18);
+        assert!((pc.energy.e_diss - out.dissipated).abs() < 1e-18);
+        assert!(out.margin < 0.0, "the rest is left in W");
+        let f = Vector1::new(10.0);
+        // At rest the floor keeps α finite and nothing is dissipated (no motion, no power).
+        let out = pc.step(&Vector1::new(10.0), &Vector1::zeros(), DT);
+        assert!(out.gain.is_finite() && out.gain <= 100.0);
+        assert_eq!(out.dissipated, 0.0);
+        // Energy coming back in settles the debt.
+        pc.energy.receive_peer(1.0);
+        let out = pc.step(&f, &v, DT);
+        assert_eq!(out.gain, 0.0);
+        assert!(out.margin > 0.0);
+    }
+
+    #[test]
+    fn admittance_damper_slows_the_flow_to_the_budget() {
+        let mut pc = AdmittancePc::<2>::new(f64::INFINITY, true);
+        pc.energy.receive_peer(2e-4);
+        let f = Vector2::new(-4.0, 0.0);
+        let v = Vector2::new(-0.2, 0.05);
+        let mut delivered = 0.0;
+        for _ in 0..50 {
+            let out = pc.step(&v, &f, DT);
+            delivered += DT * f.dot(&out.value);
+            assert!(out.margin >= -1e-15);
+        }
+        assert!((delivered - 2e-4).abs() < 1e-12, "delivered {delivered}");
+        // The flow across the effort is untouched.
+        let out = pc.step(&v, &f, DT);
+        assert_eq!(out.value.y, 0.05);
+        assert!(out.value.x.abs() < 1e-9);
+        assert!(!out.saturated);
+    }
+
+    #[test]
+    fn limits_sit_at_half_the_discrete_stability_limit() {
+        let c = PositionCoupling { kp: 100.0, kd: 30.0 };
+        assert!((SlaveSiteParams::beta_limit(&c, DT) - 10.0).abs() < 1e-12);
+        assert!((MasterSiteParams::alpha_limit(1.5, DT) - 1500.0).abs() < 1e-9);
+    }
+
+    fn slave_params(tdpa: bool, drift_gain: f64) -> SlaveSiteParams {
+        let coupling = PositionCoupling { kp: 100.0, kd: 30.0 };
+        SlaveSiteParams {
+            coupling,
+            tdpa,
+            drift_gain,
+            beta_max: SlaveSiteParams::beta_limit(&coupling, DT),
+        }
+    }
+
+    fn sample(seq: u64, x: f64, v: f64, e_in: f64) -> MasterSample<1> {
+        MasterSample {
+            seq,
+            x: Vector1::new(x),
+            v: Vector1::new(v),
+            e_in,
+        }
+    }
+
+    #[test]
+    fn slave_site_without_tdpa_is_the_plain_coupling_on_the_newest_sample() {
+        let mut site = SlaveSite::<1>::new(slave_params(false, 0.0));
+        let xs = Vector1::new(0.0);
+        let vs = Vector1::new(0.01);
+        let none = site.step(&xs, &vs, DT, 1);
+        assert!(!none.connected);
+        assert_eq!(none.fd, Vector1::zeros());
+        // Newer first, then an older one arriving late: the older is ignored.
+        site.receive(&sample(5, 0.02, 0.1, 0.0));
+        site.receive(&sample(3, 0.01, 0.3, 0.5));
+        let out = site.step(&xs, &vs, DT, 2);
+        let c = PositionCoupling { kp: 100.0, kd: 30.0 };
+        assert_eq!(
+            out.fd,
+            c.force(&Vector1::new(0.02), &Vector1::new(0.1), &xs, &vs)
+        );
+        assert_eq!(out.energy.peer_e_in, 0.5, "the largest E_in is kept");
+        assert_eq!(out.reply.seq, 2);
+        assert_eq!(out.reply.force, out.fd);
+    }
+
+    #[test]
+    fn slave_site_lets_the_command_through_only_as_far_as_the_budget() {
+        // The hand moves 10 mm into a slave held at 0 with no energy given:
+        // with TDPA the command may not stretch the coupling (that would be
+        // work done by the channel), without it the command follows.
+        let xs = Vector1::new(0.0);
+        let vs = Vector1::new(0.0);
+        for tdpa in [false, true] {
+            let mut site = SlaveSite::<1>::new(slave_params(tdpa, 0.0));
+            let mut out = None;
+            for k in 0..=100u64 {
+                let x = 1e-4 * k as f64;
+                site.receive(&sample(k, x, 0.1, 0.0));
+                out = Some(site.step(&xs, &vs, DT, k));
+            }
+            let out = out.unwrap();
+            if tdpa {
+                assert!(out.x_cmd.x.abs() < 1e-3, "command {}", out.x_cmd.x);
+                assert!(out.energy.margin() >= -1e-12);
+                assert!(out.drift.x > 9e-3, "drift {}", out.drift.x);
+            } else {
+                assert_eq!(out.x_cmd.x, 0.01);
+                assert!(out.energy.margin() < -1e-3);
+            }
+        }
+    }
+
+    #[test]
+    fn drift_is_recovered_when_energy_arrives_and_not_before() {
+        let xs = Vector1::new(0.0);
+        let vs = Vector1::new(0.0);
+        let mut site = SlaveSite::<1>::new(slave_params(true, 5.0));
+        let mut k = 0u64;
+        let mut step = |site: &mut SlaveSite<1>, x: f64, e_in: f64| {
+            k += 1;
+            site.receive(&sample(k, x, 0.0, e_in));
+            site.step(&xs, &vs, DT, k)
+        };
+        step(&mut site, 0.0, 0.0);
+        // A jump of the hand by 10 mm with no energy: the command stays.
+        let held = (0..500).map(|_| step(&mut site, 0.01, 0.0)).last().unwrap();
+        assert!(held.drift.x > 9e-3, "drift {}", held.drift.x);
+        // Energy arrives (the hand did work at its end): the drift term
+        // spends it and the command comes back toward the hand.
+        let back = (0..2000).map(|_| step(&mut site, 0.01, 1.0)).last().unwrap();
+        assert!(back.drift.x < 1e-4, "drift {}", back.drift.x);
+        assert!(back.energy.margin() >= 0.0);
+        assert!(back.energy.e_out <= back.energy.peer_e_in + back.energy.e_diss + 1e-12);
+    }
+
+    /// A 1-DOF delayed teleoperator: a hand (mass–damper–spring pulled to a
+    /// set point) at the master site, a mass against a stiff spring at the
+    /// slave site, the coupling at the slave site, `delay` samples each way.
+    /// Returns (peak hand force over the last second, min margins).
+    fn delayed_loop(tdpa: bool, delay: usize) -> (f64, f64, f64) {
+        let coupling = PositionCoupling { kp: 100.0, kd: 30.0 };
+        let mut slave = SlaveSite::<1>::new(SlaveSiteParams {
+            coupling,
+            tdpa,
+            drift_gain: 0.0,
+            beta_max: SlaveSiteParams::beta_limit(&coupling, DT),
+        });
+        let (m_h, b_h, k_h) = (1.5, 10.0, 300.0);
+        let mut master = MasterSite::<1>::new(MasterSiteParams {
+            tdpa,
+            alpha_max: MasterSiteParams::alpha_limit(m_h, DT),
+        });
+        let (mut xh, mut vh) = (0.0f64, 0.0f64);
+        let (mut xs, mut vs) = (0.0f64, 0.0f64);
+        let m_s = 4.0;
+        let wall = -0.02;
+        let mut fwd = std::collections::VecDeque::new();
+        let mut back = std::collections::VecDeque::new();
+        let (mut peak, mut min_s, mut min_m) = (0.0f64, 0.0f64, 0.0f64);
+        let n = 8000;
+        for k in 0..n as u64 {
+            let target = -0.05;
+            if back.len() > delay {
+                master.receive(&back.pop_front().unwrap());
+            }
+            let mo = master.step(&Vector1::new(xh), &Vector1::new(vh), DT, k);
+            fwd.push_back(mo.sample);
+            if fwd.len() > delay {
+                slave.receive(&fwd.pop_front().unwrap());
+            }
+            let so = slave.step(&Vector1::new(xs), &Vector1::new(vs), DT, k);
+            back.push_back(so.reply);
+            min_s = min_s.min(so.energy.margin());
+            min_m = min_m.min(mo.energy.margin());
+            // Slave: a mass pushed by Fd against a wall spring with a little damping.
+            let f_wall = if xs < wall {
+                -2e4 * (xs - wall) - 20.0 * vs
+            } else {
+                0.0
+            };
+            vs += DT / m_s * (so.fd.x + f_wall.max(0.0) - 2.0 * vs);
+            xs += DT * vs;
+            let fh = mo.force_on_hand.x;
+            vh += DT / m_h * (k_h * (target - xh) - b_h * vh + fh);
+            xh += DT * vh;
+            if k as usize > n - 1000 {
+                peak = peak.max(fh.abs());
+            }
+        }
+        (peak, min_s, min_m)
+    }
+
+    #[test]
+    fn delayed_loop_diverges_without_tdpa_and_settles_with_it() {
+        let (peak_off, min_s_off, min_m_off) = delayed_loop(false, 100);
+        assert!(
+            peak_off > 50.0 || min_s_off.min(min_m_off) < -1.0,
+            "a 200 ms round trip should destabilize the hand: peak {peak_off} N"
+        );
+        let (peak_on, min_s, min_m) = delayed_loop(true, 100);
+        assert!(peak_on < 5.0, "with TDPA the hand settles: {peak_on} N");
+        assert!(min_s >= -1e-9 && min_m >= -1e-9, "margins {min_s} {min_m}");
+    }
+}
