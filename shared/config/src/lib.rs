@@ -10,6 +10,7 @@ mod error;
 mod faults;
 mod logger;
 mod model;
+mod network;
 mod overrides;
 mod system;
 pub mod validate;
@@ -21,6 +22,7 @@ pub use can::*;
 pub use error::ConfigError;
 pub use logger::*;
 pub use model::*;
+pub use network::{CouplingSite, HandModel, MAX_DELAY_MS, NetworkConfig, TdpaPort};
 pub use overrides::apply_override;
 
 pub mod cli;

@@ -26,6 +26,7 @@ pub struct Config {
     pub logger: crate::LoggerConfig,
     pub live: crate::LiveConfig,
     pub can: crate::CanConfig,
+    pub network: crate::NetworkConfig,
 }
 
 /// Rigid-body parameters of the 2-DOF planar arm (horizontal plane).
@@ -328,6 +329,14 @@ pub struct MasterConfig {
     pub sine_hz: f64,
     /// No ServoState for this long: servo lost, the master holds.
     pub servo_lost_ms: f64,
+    /// What moves the master: "position" (the profile exactly, the default)
+    /// or "impedance" (a hand pulled along the profile, pushed by the force fed back).
+    pub hand: crate::HandModel,
+    /// The hand as a mass–damper–spring about the profile: kg, N s/m, N/m.
+    /// The mass also bounds the master site's passivity damper.
+    pub hand_mass_kg: f64,
+    pub hand_damping: f64,
+    pub hand_stiffness: f64,
 }
 
 impl Default for MasterConfig {
@@ -342,6 +351,10 @@ impl Default for MasterConfig {
             sine_amplitude_m: 0.05,
             sine_hz: 0.5,
             servo_lost_ms: 5.0,
+            hand: crate::HandModel::Position,
+            hand_mass_kg: 1.5,
+            hand_damping: 10.0,
+            hand_stiffness: 300.0,
         }
     }
 }

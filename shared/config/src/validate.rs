@@ -204,6 +204,7 @@ pub(crate) fn validate(c: &Config, allow_nonpassive: bool) -> Result<(), ConfigE
     crate::logger::validate(&c.logger)?;
     crate::logger::validate_live(&c.live)?;
     crate::can::validate(c)?;
+    crate::network::validate(c)?;
     for (field, v) in [
         ("master.sine_amplitude_m", c.master.sine_amplitude_m),
         ("master.sine_hz", c.master.sine_hz),

@@ -33,21 +33,25 @@
 //! deficit carried in from elsewhere (a controller switched on with W < 0),
 //! which it then takes over several samples.
 //!
-//! [`SlaveSite`] and [`MasterSite`] assemble them for position–position
-//! teleoperation with the coupling computed at the slave site: the master's
-//! motion goes to the slave, the coupling force comes back. Everything is
-//! fixed-size and allocation-free: the slave site runs in the servo's
-//! real-time thread, the master site in the master process.
+//! [`CouplingPort`] and [`ForcePort`] assemble them for position–position
+//! teleoperation over a delayed channel: one site sends its device's motion
+//! and applies the coupling force that comes back ([`ForcePort`]), the other
+//! computes the coupling against its own device ([`CouplingPort`]). In the
+//! shipped architecture the master site is the force port and the slave site
+//! the coupling port (the master's motion goes to the slave, the force comes
+//! back); with the coupling at the master site the roles swap. Everything is
+//! fixed-size and allocation-free: the slave's port runs in the servo's
+//! real-time thread, the master's in the master process.
 
 use crate::teleop::PositionCoupling;
 use nalgebra::SVector;
 
 /// Squared flow below which an impedance damper's gain is computed as if the
 /// flow were this large ((m/s)²): keeps α finite at rest.
-pub const FLOW_SQ_FLOOR: f64 = 1e-12;
+pub const FLOW_SQ_FLOOR: f64 = 1e-24;
 /// Squared effort below which an admittance damper's gain is computed as if
 /// the effort were this large (N²).
-pub const EFFORT_SQ_FLOOR: f64 = 1e-12;
+pub const EFFORT_SQ_FLOOR: f64 = 1e-24;
 
 /// One port's energy flow split by sign, its damper's dissipation, and the
 /// largest input energy received from the peer port.
@@ -220,42 +224,64 @@ impl<const D: usize> AdmittancePc<D> {
     }
 }
 
-/// What the master site sends each sample: the hand's motion and its port's E_in.
+/// The motion one site sends (its device's position and velocity) with its
+/// port's E_in. In the shipped architecture the master site sends the hand's.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct MasterSample<const D: usize> {
+pub struct MotionSample<const D: usize> {
     /// Increasing per sample at the sender; orders samples that arrive out of order.
     pub seq: u64,
     pub x: SVector<f64, D>,
     pub v: SVector<f64, D>,
-    /// The master port's E_in so far (J).
+    /// The sender's port E_in so far (J).
     pub e_in: f64,
 }
 
-/// What the slave site sends back each sample: the coupling force and its port's E_in.
+/// The coupling force one site sends back with its port's E_in. In the
+/// shipped architecture the slave site sends Fd.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct SlaveSample<const D: usize> {
+pub struct ForceSample<const D: usize> {
     pub seq: u64,
-    /// The coupling force Fd: the slave's desired force, and (reversed) the
-    /// force the channel applies to the operator's hand.
+    /// The coupling force on the sender's device (the slave's Fd); the
+    /// receiver's device feels its reverse.
     pub force: SVector<f64, D>,
-    /// The slave port's E_in so far (J).
+    /// The sender's port E_in so far (J).
     pub e_in: f64,
 }
 
-/// Settings of the slave site.
+/// Where the coupling site observes and damps its port of the channel.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum PortPlacement {
+    /// At its own device (the slave robot): the port is `(F, v_device)` and
+    /// the coupling is part of the network between the hand and the robot.
+    /// An impedance damper on the force, with this cycle's device velocity.
+    #[default]
+    Device,
+    /// At the coupling's command (the communication channel's own output):
+    /// the port is `(F, ẋ_cmd)`, so stretching the coupling spring is
+    /// energy the channel delivers. An admittance damper on the command.
+    Command,
+}
+
+/// Settings of the site that computes the coupling.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct SlaveSiteParams {
+pub struct CouplingPortParams {
     pub coupling: PositionCoupling,
     /// Passivity control on (off: the observer runs, nothing is damped).
     pub tdpa: bool,
+    pub placement: PortPlacement,
     /// Drift compensation (1/s): the command is steered back toward the
-    /// received hand position at this rate, inside the energy budget.
+    /// received position at this rate, inside the energy budget…
     pub drift_gain: f64,
-    /// Bound on the admittance damper (m/(N s)).
+    /// …and never faster than this (m/s), so held-back motion is not
+    /// released as a lurch.
+    pub drift_speed_max: f64,
+    /// Bound on the device damper (N s/m), [`PortPlacement::Device`].
+    pub alpha_max: f64,
+    /// Bound on the command damper (m/(N s)), [`PortPlacement::Command`].
     pub beta_max: f64,
 }
 
-impl SlaveSiteParams {
+impl CouplingPortParams {
     /// β bounded at half the discrete limit of the coupling's spring,
     /// 1 / (kp ΔT): a correction never changes the next force by more than
     /// the force itself.
@@ -268,106 +294,143 @@ impl SlaveSiteParams {
     }
 }
 
-/// One sample of the slave site.
+/// One cycle of the coupling site.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct SlaveSiteOutput<const D: usize> {
-    /// The desired force for the slave's controller (zero before any master sample).
-    pub fd: SVector<f64, D>,
-    /// The sample to send back to the master site.
-    pub reply: SlaveSample<D>,
-    /// The coupling's master end: the command the slave follows.
+pub struct CouplingPortOutput<const D: usize> {
+    /// The force to apply to the local device (the slave's Fd), after the
+    /// damper; zero before any sample from the other site.
+    pub force: SVector<f64, D>,
+    /// The sample to send back: the coupling force before the damper, so the
+    /// other site feels (and pays for) what the coupling asks.
+    pub reply: ForceSample<D>,
+    /// The coupling's remote end: the command the local device is pulled to.
     pub x_cmd: SVector<f64, D>,
-    /// The newest hand position received, and the command's drift from it.
-    pub x_master: SVector<f64, D>,
+    /// The newest remote position received, and the command's drift from it.
+    pub x_remote: SVector<f64, D>,
     pub drift: SVector<f64, D>,
     pub energy: PortEnergy,
     pub pc: PcOutput<D>,
-    /// A master sample has been received.
+    /// A sample from the other site has been received.
     pub connected: bool,
 }
 
-/// The slave site of slave-site position–position coupling: it receives the
-/// hand's motion (delayed, possibly lost or reordered), computes
-/// `Fd = kp (x_cmd − x_s) + kd (v_m − v_s)` against the slave's state of this
-/// cycle, and guards its port of the channel with an admittance damper on
-/// the command x_cmd (the flow the channel delivers).
+/// The site that computes the position–position coupling (the slave site in
+/// the shipped architecture, the servo's RT thread online). It receives the
+/// other site's motion (delayed, possibly lost or reordered) and computes
+/// `F = kp (x_cmd − x) + kd (v_remote − v)` against its own device's state of
+/// this cycle; x_cmd follows the received position.
 ///
-/// The port's flow is the command's displacement per sample, so the energy
-/// the channel delivers is exactly `Fd · Δx_cmd`, whatever the arrival
-/// pattern. Without TDPA the command is the received hand position itself.
-/// With TDPA the command moves by the received displacement plus a drift
-/// term `ΔT · drift_gain · (x_m − x_cmd)`, both before the damper, so drift
+/// With [`PortPlacement::Device`] (default) the observer books `F · v` of
+/// the device and an impedance damper `F' = F − α v` keeps it within what
+/// the other site put in: the coupling spring stores energy inside the
+/// network, so pressing on a wall costs nothing once there. While the damper
+/// works, the part of the received motion along the device's own motion is
+/// held back (it would only stretch the coupling for a lurch later); the
+/// drift is returned at `drift_gain`, at most `drift_speed_max`, while the
+/// damper is idle. None of this shaping can break passivity: every joule
+/// reaching the device passes the observer.
+///
+/// With [`PortPlacement::Command`] the observer books `F · Δx_cmd` (the
+/// channel's own output) and an admittance damper moves the command back
+/// along F; the drift term is then part of the pre-damper motion, so drift
 /// is recovered only as far as the observed energy allows.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct SlaveSite<const D: usize> {
-    params: SlaveSiteParams,
-    pc: AdmittancePc<D>,
-    newest: Option<MasterSample<D>>,
-    /// The hand position the command last followed.
+pub struct CouplingPort<const D: usize> {
+    params: CouplingPortParams,
+    impedance: ImpedancePc<D>,
+    admittance: AdmittancePc<D>,
+    newest: Option<MotionSample<D>>,
+    /// The remote position the command last followed.
     followed: Option<SVector<f64, D>>,
     x_cmd: SVector<f64, D>,
+    /// The device damper dissipated on the last cycle.
+    damping: bool,
 }
 
-impl<const D: usize> SlaveSite<D> {
-    pub fn new(params: SlaveSiteParams) -> Self {
-        SlaveSite {
+impl<const D: usize> CouplingPort<D> {
+    pub fn new(params: CouplingPortParams) -> Self {
+        CouplingPort {
             params,
-            pc: AdmittancePc::new(params.beta_max, params.tdpa),
+            impedance: ImpedancePc::new(params.alpha_max, params.tdpa),
+            admittance: AdmittancePc::new(params.beta_max, params.tdpa),
             newest: None,
             followed: None,
             x_cmd: SVector::zeros(),
+            damping: false,
         }
     }
 
-    pub fn params(&self) -> &SlaveSiteParams {
+    pub fn params(&self) -> &CouplingPortParams {
         &self.params
     }
 
-    /// Take a sample from the master (any order): the newest motion by
+    /// Take a sample from the other site (any order): the newest motion by
     /// sequence number is kept, and the largest E_in.
-    pub fn receive(&mut self, sample: &MasterSample<D>) {
-        self.pc.energy.receive_peer(sample.e_in);
+    pub fn receive(&mut self, sample: &MotionSample<D>) {
+        self.energy_mut().receive_peer(sample.e_in);
         if self.newest.is_none_or(|n| sample.seq > n.seq) {
             self.newest = Some(*sample);
         }
     }
 
     pub fn energy(&self) -> &PortEnergy {
-        &self.pc.energy
+        match self.params.placement {
+            PortPlacement::Device => &self.impedance.energy,
+            PortPlacement::Command => &self.admittance.energy,
+        }
     }
 
-    /// One cycle against the slave's measured end-effector position and velocity.
+    fn energy_mut(&mut self) -> &mut PortEnergy {
+        match self.params.placement {
+            PortPlacement::Device => &mut self.impedance.energy,
+            PortPlacement::Command => &mut self.admittance.energy,
+        }
+    }
+
+    /// The drift term's velocity toward `target`, at most `drift_speed_max`.
+    fn drift_rate(&self, target: &SVector<f64, D>) -> SVector<f64, D> {
+        let rate = (target - self.x_cmd) * self.params.drift_gain;
+        let speed = rate.norm();
+        if speed > self.params.drift_speed_max {
+            rate * (self.params.drift_speed_max / speed)
+        } else {
+            rate
+        }
+    }
+
+    /// One cycle against the local device's measured position and velocity;
+    /// `seq` numbers the reply.
     pub fn step(
         &mut self,
-        x_slave: &SVector<f64, D>,
-        v_slave: &SVector<f64, D>,
+        x_local: &SVector<f64, D>,
+        v_local: &SVector<f64, D>,
         dt: f64,
         seq: u64,
-    ) -> SlaveSiteOutput<D> {
+    ) -> CouplingPortOutput<D> {
         let Some(m) = self.newest else {
-            let pc = PcOutput {
-                value: SVector::zeros(),
-                gain: 0.0,
-                dissipated: 0.0,
-                saturated: false,
-                margin: self.pc.energy.margin(),
-            };
-            return SlaveSiteOutput {
-                fd: SVector::zeros(),
-                reply: SlaveSample {
+            let energy = *self.energy();
+            return CouplingPortOutput {
+                force: SVector::zeros(),
+                reply: ForceSample {
                     seq,
                     force: SVector::zeros(),
-                    e_in: self.pc.energy.e_in,
+                    e_in: energy.e_in,
                 },
-                x_cmd: *x_slave,
-                x_master: *x_slave,
+                x_cmd: *x_local,
+                x_remote: *x_local,
                 drift: SVector::zeros(),
-                energy: self.pc.energy,
-                pc,
+                energy,
+                pc: PcOutput {
+                    value: SVector::zeros(),
+                    gain: 0.0,
+                    dissipated: 0.0,
+                    saturated: false,
+                    margin: energy.margin(),
+                },
                 connected: false,
             };
         };
-        // The first sample places the command at the hand: no jump, no energy.
+        // The first sample places the command at the remote end: no jump, no energy.
         let previous = match self.followed {
             Some(p) => p,
             None => {
@@ -375,104 +438,123 @@ impl<const D: usize> SlaveSite<D> {
                 m.x
             }
         };
-        let c = &self.params.coupling;
-        let (fd, pc) = if self.params.tdpa {
-            let drift_rate = (m.x - self.x_cmd) * self.params.drift_gain;
-            let displacement = (m.x - previous) + drift_rate * dt;
-            let x_pre = self.x_cmd + displacement;
-            let fd = c.force(&x_pre, &m.v, x_slave, v_slave);
-            let flow = if dt > 0.0 {
-                displacement / dt
-            } else {
-                SVector::zeros()
-            };
-            let pc = self.pc.step(&flow, &fd, dt);
-            self.x_cmd += pc.value * dt;
-            (fd, pc)
-        } else {
-            let fd = c.force(&m.x, &m.v, x_slave, v_slave);
-            let flow = if dt > 0.0 {
-                (m.x - previous) / dt
-            } else {
-                SVector::zeros()
-            };
-            let pc = self.pc.step(&flow, &fd, dt);
-            self.x_cmd = m.x;
-            (fd, pc)
-        };
         self.followed = Some(m.x);
-        SlaveSiteOutput {
-            fd,
-            reply: SlaveSample {
+        let c = self.params.coupling;
+        let per_second = if dt > 0.0 { 1.0 / dt } else { 0.0 };
+        let received = m.x - previous;
+        let (applied, sent, pc) = match (self.params.tdpa, self.params.placement) {
+            (false, placement) => {
+                self.x_cmd = m.x;
+                let force = c.force(&m.x, &m.v, x_local, v_local);
+                // Observe only, at the chosen port.
+                let pc = match placement {
+                    PortPlacement::Device => self.impedance.step(&force, v_local, dt),
+                    PortPlacement::Command => {
+                        self.admittance.step(&(received * per_second), &force, dt)
+                    }
+                };
+                (force, force, pc)
+            }
+            (true, PortPlacement::Device) => {
+                let mut step = received;
+                if self.damping {
+                    let speed = v_local.norm();
+                    let along = if speed > 0.0 {
+                        step.dot(v_local) / speed
+                    } else {
+                        0.0
+                    };
+                    if along > 0.0 {
+                        step -= v_local * (along / speed);
+                    }
+                } else {
+                    step += self.drift_rate(&(m.x - step)) * dt;
+                }
+                self.x_cmd += step;
+                let force = c.force(&self.x_cmd, &m.v, x_local, v_local);
+                let pc = self.impedance.step(&force, v_local, dt);
+                self.damping = pc.dissipated > 0.0;
+                (pc.value, force, pc)
+            }
+            (true, PortPlacement::Command) => {
+                let displacement = received + self.drift_rate(&m.x) * dt;
+                let force = c.force(&(self.x_cmd + displacement), &m.v, x_local, v_local);
+                let pc = self
+                    .admittance
+                    .step(&(displacement * per_second), &force, dt);
+                self.x_cmd += pc.value * dt;
+                (force, force, pc)
+            }
+        };
+        let energy = *self.energy();
+        CouplingPortOutput {
+            force: applied,
+            reply: ForceSample {
                 seq,
-                force: fd,
-                e_in: self.pc.energy.e_in,
+                force: sent,
+                e_in: energy.e_in,
             },
             x_cmd: self.x_cmd,
-            x_master: m.x,
+            x_remote: m.x,
             drift: m.x - self.x_cmd,
-            energy: self.pc.energy,
+            energy,
             pc,
             connected: true,
         }
     }
 }
 
-/// Settings of the master site.
+/// Settings of the site that applies the force it receives.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct MasterSiteParams {
+pub struct ForcePortParams {
     /// Passivity control on (off: the observer runs, nothing is damped).
     pub tdpa: bool,
-    /// Bound on the impedance damper on the hand (N s/m).
+    /// Bound on the impedance damper on the device (N s/m).
     pub alpha_max: f64,
 }
 
-impl MasterSiteParams {
-    /// α bounded at half the discrete limit 2 m / ΔT of the hand's (and
-    /// device's) mass m: one sample's damping never more than stops the hand.
-    pub fn alpha_limit(hand_mass: f64, dt: f64) -> f64 {
-        if dt > 0.0 {
-            hand_mass / dt
-        } else {
-            f64::INFINITY
-        }
+impl ForcePortParams {
+    /// α bounded at half the discrete limit 2 m / ΔT of the mass m it acts
+    /// on (hand and device): one sample's damping never more than stops it.
+    pub fn alpha_limit(mass: f64, dt: f64) -> f64 {
+        if dt > 0.0 { mass / dt } else { f64::INFINITY }
     }
 }
 
-/// One sample of the master site.
+/// One cycle of the force site.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct MasterSiteOutput<const D: usize> {
-    /// The force the channel applies to the operator's hand (to display on a
-    /// haptic device), after the damper: −Fd received, minus α·v.
-    pub force_on_hand: SVector<f64, D>,
-    /// The sample to send to the slave site.
-    pub sample: MasterSample<D>,
+pub struct ForcePortOutput<const D: usize> {
+    /// The force on the local device (the operator's hand, to display on a
+    /// haptic device), after the damper: the received force reversed, − α v.
+    pub force: SVector<f64, D>,
+    /// The sample to send to the coupling site.
+    pub sample: MotionSample<D>,
     pub energy: PortEnergy,
     pub pc: PcOutput<D>,
-    /// A slave sample has been received.
+    /// A sample from the coupling site has been received.
     pub connected: bool,
 }
 
-/// The master site of slave-site coupling: it sends the hand's motion with
-/// its port's E_in, and feeds the coupling force it receives back to the
-/// hand through an impedance damper (the channel delivers an effort here).
+/// The site that sends its device's motion and applies the coupling force
+/// that comes back (the master site in the shipped architecture), through an
+/// impedance damper: the channel delivers an effort here.
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct MasterSite<const D: usize> {
+pub struct ForcePort<const D: usize> {
     pc: ImpedancePc<D>,
-    newest: Option<SlaveSample<D>>,
+    newest: Option<ForceSample<D>>,
 }
 
-impl<const D: usize> MasterSite<D> {
-    pub fn new(params: MasterSiteParams) -> Self {
-        MasterSite {
+impl<const D: usize> ForcePort<D> {
+    pub fn new(params: ForcePortParams) -> Self {
+        ForcePort {
             pc: ImpedancePc::new(params.alpha_max, params.tdpa),
             newest: None,
         }
     }
 
-    /// Take a sample from the slave (any order): the newest force by
+    /// Take a sample from the coupling site (any order): the newest force by
     /// sequence number is kept, and the largest E_in.
-    pub fn receive(&mut self, sample: &SlaveSample<D>) {
+    pub fn receive(&mut self, sample: &ForceSample<D>) {
         self.pc.energy.receive_peer(sample.e_in);
         if self.newest.is_none_or(|n| sample.seq > n.seq) {
             self.newest = Some(*sample);
@@ -483,23 +565,23 @@ impl<const D: usize> MasterSite<D> {
         &self.pc.energy
     }
 
-    /// One sample with the hand's measured position and velocity; `seq`
+    /// One cycle with the device's measured position and velocity; `seq`
     /// numbers the sample sent.
     pub fn step(
         &mut self,
-        x_hand: &SVector<f64, D>,
-        v_hand: &SVector<f64, D>,
+        x_local: &SVector<f64, D>,
+        v_local: &SVector<f64, D>,
         dt: f64,
         seq: u64,
-    ) -> MasterSiteOutput<D> {
+    ) -> ForcePortOutput<D> {
         let fed_back = self.newest.map_or(SVector::zeros(), |s| -s.force);
-        let pc = self.pc.step(&fed_back, v_hand, dt);
-        MasterSiteOutput {
-            force_on_hand: pc.value,
-            sample: MasterSample {
+        let pc = self.pc.step(&fed_back, v_local, dt);
+        ForcePortOutput {
+            force: pc.value,
+            sample: MotionSample {
                 seq,
-                x: *x_hand,
-                v: *v_hand,
+                x: *x_local,
+                v: *v_local,
                 e_in: self.pc.energy.e_in,
             },
             energy: self.pc.energy,
@@ -593,7 +675,10 @@ mod tests {
         let out = pc.step(&Vector1::new(10.0), &Vector1::new(0.01), DT);
         assert!(!out.saturated);
         assert!((out.gain - 1000.0).abs() < 1e-9);
-        assert!(out.value.x.abs() < 1e-12, "the push is cancelled, not reversed");
+        assert!(
+            out.value.x.abs() < 1e-12,
+            "the push is cancelled, not reversed"
+        );
         assert!(out.margin.abs() < 1e-15);
         let mut pc = AdmittancePc::<1>::new(0.01, true);
         let out = pc.step(&Vector1::new(0.2), &Vector1::new(0.1), DT);
@@ -648,23 +733,36 @@ mod tests {
 
     #[test]
     fn limits_sit_at_half_the_discrete_stability_limit() {
-        let c = PositionCoupling { kp: 100.0, kd: 30.0 };
-        assert!((SlaveSiteParams::beta_limit(&c, DT) - 10.0).abs() < 1e-12);
-        assert!((MasterSiteParams::alpha_limit(1.5, DT) - 1500.0).abs() < 1e-9);
+        let c = PositionCoupling {
+            kp: 100.0,
+            kd: 30.0,
+        };
+        assert!((CouplingPortParams::beta_limit(&c, DT) - 10.0).abs() < 1e-12);
+        assert!((ForcePortParams::alpha_limit(1.5, DT) - 1500.0).abs() < 1e-9);
     }
 
-    fn slave_params(tdpa: bool, drift_gain: f64) -> SlaveSiteParams {
-        let coupling = PositionCoupling { kp: 100.0, kd: 30.0 };
-        SlaveSiteParams {
+    fn params(tdpa: bool, placement: PortPlacement, drift_gain: f64) -> CouplingPortParams {
+        let coupling = PositionCoupling {
+            kp: 100.0,
+            kd: 30.0,
+        };
+        CouplingPortParams {
             coupling,
             tdpa,
+            placement,
             drift_gain,
-            beta_max: SlaveSiteParams::beta_limit(&coupling, DT),
+            drift_speed_max: f64::INFINITY,
+            alpha_max: 4.0 / DT,
+            beta_max: CouplingPortParams::beta_limit(&coupling, DT),
         }
     }
 
-    fn sample(seq: u64, x: f64, v: f64, e_in: f64) -> MasterSample<1> {
-        MasterSample {
+    fn slave_params(tdpa: bool, drift_gain: f64) -> CouplingPortParams {
+        params(tdpa, PortPlacement::Command, drift_gain)
+    }
+
+    fn sample(seq: u64, x: f64, v: f64, e_in: f64) -> MotionSample<1> {
+        MotionSample {
             seq,
             x: Vector1::new(x),
             v: Vector1::new(v),
@@ -674,24 +772,27 @@ mod tests {
 
     #[test]
     fn slave_site_without_tdpa_is_the_plain_coupling_on_the_newest_sample() {
-        let mut site = SlaveSite::<1>::new(slave_params(false, 0.0));
+        let mut site = CouplingPort::<1>::new(slave_params(false, 0.0));
         let xs = Vector1::new(0.0);
         let vs = Vector1::new(0.01);
         let none = site.step(&xs, &vs, DT, 1);
         assert!(!none.connected);
-        assert_eq!(none.fd, Vector1::zeros());
+        assert_eq!(none.force, Vector1::zeros());
         // Newer first, then an older one arriving late: the older is ignored.
         site.receive(&sample(5, 0.02, 0.1, 0.0));
         site.receive(&sample(3, 0.01, 0.3, 0.5));
         let out = site.step(&xs, &vs, DT, 2);
-        let c = PositionCoupling { kp: 100.0, kd: 30.0 };
+        let c = PositionCoupling {
+            kp: 100.0,
+            kd: 30.0,
+        };
         assert_eq!(
-            out.fd,
+            out.force,
             c.force(&Vector1::new(0.02), &Vector1::new(0.1), &xs, &vs)
         );
         assert_eq!(out.energy.peer_e_in, 0.5, "the largest E_in is kept");
         assert_eq!(out.reply.seq, 2);
-        assert_eq!(out.reply.force, out.fd);
+        assert_eq!(out.reply.force, out.force);
     }
 
     #[test]
@@ -702,7 +803,7 @@ mod tests {
         let xs = Vector1::new(0.0);
         let vs = Vector1::new(0.0);
         for tdpa in [false, true] {
-            let mut site = SlaveSite::<1>::new(slave_params(tdpa, 0.0));
+            let mut site = CouplingPort::<1>::new(slave_params(tdpa, 0.0));
             let mut out = None;
             for k in 0..=100u64 {
                 let x = 1e-4 * k as f64;
@@ -725,9 +826,9 @@ mod tests {
     fn drift_is_recovered_when_energy_arrives_and_not_before() {
         let xs = Vector1::new(0.0);
         let vs = Vector1::new(0.0);
-        let mut site = SlaveSite::<1>::new(slave_params(true, 5.0));
+        let mut site = CouplingPort::<1>::new(slave_params(true, 5.0));
         let mut k = 0u64;
-        let mut step = |site: &mut SlaveSite<1>, x: f64, e_in: f64| {
+        let mut step = |site: &mut CouplingPort<1>, x: f64, e_in: f64| {
             k += 1;
             site.receive(&sample(k, x, 0.0, e_in));
             site.step(&xs, &vs, DT, k)
@@ -738,7 +839,10 @@ mod tests {
         assert!(held.drift.x > 9e-3, "drift {}", held.drift.x);
         // Energy arrives (the hand did work at its end): the drift term
         // spends it and the command comes back toward the hand.
-        let back = (0..2000).map(|_| step(&mut site, 0.01, 1.0)).last().unwrap();
+        let back = (0..2000)
+            .map(|_| step(&mut site, 0.01, 1.0))
+            .last()
+            .unwrap();
         assert!(back.drift.x < 1e-4, "drift {}", back.drift.x);
         assert!(back.energy.margin() >= 0.0);
         assert!(back.energy.e_out <= back.energy.peer_e_in + back.energy.e_diss + 1e-12);
@@ -748,18 +852,15 @@ mod tests {
     /// set point) at the master site, a mass against a stiff spring at the
     /// slave site, the coupling at the slave site, `delay` samples each way.
     /// Returns (peak hand force over the last second, min margins).
-    fn delayed_loop(tdpa: bool, delay: usize) -> (f64, f64, f64) {
-        let coupling = PositionCoupling { kp: 100.0, kd: 30.0 };
-        let mut slave = SlaveSite::<1>::new(SlaveSiteParams {
-            coupling,
-            tdpa,
-            drift_gain: 0.0,
-            beta_max: SlaveSiteParams::beta_limit(&coupling, DT),
+    fn delayed_loop(tdpa: bool, placement: PortPlacement, delay: usize) -> (f64, f64, f64) {
+        let mut slave = CouplingPort::<1>::new(CouplingPortParams {
+            drift_speed_max: 0.05,
+            ..params(tdpa, placement, 5.0)
         });
         let (m_h, b_h, k_h) = (1.5, 10.0, 300.0);
-        let mut master = MasterSite::<1>::new(MasterSiteParams {
+        let mut master = ForcePort::<1>::new(ForcePortParams {
             tdpa,
-            alpha_max: MasterSiteParams::alpha_limit(m_h, DT),
+            alpha_max: ForcePortParams::alpha_limit(m_h, DT),
         });
         let (mut xh, mut vh) = (0.0f64, 0.0f64);
         let (mut xs, mut vs) = (0.0f64, 0.0f64);
@@ -789,9 +890,9 @@ mod tests {
             } else {
                 0.0
             };
-            vs += DT / m_s * (so.fd.x + f_wall.max(0.0) - 2.0 * vs);
+            vs += DT / m_s * (so.force.x + f_wall.max(0.0) - 2.0 * vs);
             xs += DT * vs;
-            let fh = mo.force_on_hand.x;
+            let fh = mo.force.x;
             vh += DT / m_h * (k_h * (target - xh) - b_h * vh + fh);
             xh += DT * vh;
             if k as usize > n - 1000 {
@@ -803,13 +904,78 @@ mod tests {
 
     #[test]
     fn delayed_loop_diverges_without_tdpa_and_settles_with_it() {
-        let (peak_off, min_s_off, min_m_off) = delayed_loop(false, 100);
+        for placement in [PortPlacement::Device, PortPlacement::Command] {
+            let (peak_off, min_s_off, min_m_off) = delayed_loop(false, placement, 100);
+            assert!(
+                peak_off > 50.0 || min_s_off.min(min_m_off) < -1.0,
+                "{placement:?}: a 200 ms round trip should destabilize the hand: peak {peak_off} N"
+            );
+            let (peak_on, min_s, min_m) = delayed_loop(true, placement, 100);
+            assert!(
+                peak_on < 5.0,
+                "{placement:?}: with TDPA the hand settles: {peak_on} N"
+            );
+            assert!(min_s >= -1e-9 && min_m >= -1e-9, "margins {min_s} {min_m}");
+        }
+    }
+
+    #[test]
+    fn device_port_charges_motion_not_pressing() {
+        // No energy from the other site. A device held still (against a wall)
+        // gets the full coupling force: no motion, no work. A device that
+        // moves along the force gets none of it along the motion.
+        let mut site = CouplingPort::<1>::new(params(true, PortPlacement::Device, 0.0));
+        site.receive(&sample(1, 0.0, 0.0, 0.0));
+        site.step(&Vector1::new(0.0), &Vector1::zeros(), DT, 1);
+        site.receive(&sample(2, 0.02, 0.0, 0.0));
+        let still = site.step(&Vector1::new(0.0), &Vector1::zeros(), DT, 2);
+        assert!((still.force.x - 2.0).abs() < 1e-12, "{}", still.force.x);
+        assert_eq!(still.pc.dissipated, 0.0);
+        let moving = site.step(&Vector1::new(0.0), &Vector1::new(0.02), DT, 3);
+        assert!(moving.force.x.abs() < 1e-9, "{}", moving.force.x);
+        // The reply still carries the coupling's force: the other site feels it.
+        assert!((moving.reply.force.x - 1.4).abs() < 1e-9);
+        assert!(moving.energy.margin() >= -1e-15);
+    }
+
+    #[test]
+    fn device_port_holds_motion_while_damping_and_returns_it_capped() {
+        let mut site = CouplingPort::<1>::new(CouplingPortParams {
+            drift_speed_max: 0.01,
+            ..params(true, PortPlacement::Device, 5.0)
+        });
+        let moving = Vector1::new(0.1);
+        let mut k = 0;
+        let mut run = |site: &mut CouplingPort<1>, x: f64, e_in: f64, v: &Vector1<f64>| {
+            k += 1;
+            site.receive(&sample(k, x, 0.1, e_in));
+            site.step(&Vector1::zeros(), v, DT, k)
+        };
+        run(&mut site, 0.0, 0.0, &moving);
+        // Starved while moving with the hand: the damper works and the
+        // command stops following along the motion.
+        let mut out = None;
+        for i in 1..=100 {
+            out = Some(run(&mut site, 1e-4 * i as f64, 0.0, &moving));
+        }
+        let held = out.unwrap();
+        assert!(held.drift.x > 9e-3, "drift {}", held.drift.x);
+        // Energy arrives and the device is at rest: the damper idles and the
+        // drift comes back no faster than 0.01 m/s.
+        let before = held.drift.x;
+        let back = run(&mut site, 0.01, 1.0, &Vector1::zeros());
+        let back = run(&mut site, 0.01, 1.0, &Vector1::zeros())
+            .drift
+            .x
+            .min(back.drift.x);
         assert!(
-            peak_off > 50.0 || min_s_off.min(min_m_off) < -1.0,
-            "a 200 ms round trip should destabilize the hand: peak {peak_off} N"
+            before - back <= 2.0 * 0.01 * DT + 1e-12,
+            "{before} → {back}"
         );
-        let (peak_on, min_s, min_m) = delayed_loop(true, 100);
-        assert!(peak_on < 5.0, "with TDPA the hand settles: {peak_on} N");
-        assert!(min_s >= -1e-9 && min_m >= -1e-9, "margins {min_s} {min_m}");
+        let done = (0..3000)
+            .map(|_| run(&mut site, 0.01, 1.0, &Vector1::zeros()))
+            .last()
+            .unwrap();
+        assert!(done.drift.x.abs() < 1e-4, "drift {}", done.drift.x);
     }
 }

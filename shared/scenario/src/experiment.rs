@@ -2,10 +2,11 @@
 
 use crate::controllers::ArmController;
 use crate::figures::{TrackingFigures, WallGeometry};
-use crate::master::PaperProfile;
+use crate::network::{DelayLine, Direction};
 use crate::plant::plant_at;
+use crate::teleop::ChannelSample;
 use mbfc_config::{Config, ControllerKind};
-use mbfc_control::{ForceController, ForceInput, ModelBased1Dof, OneDofInput, PositionCoupling};
+use mbfc_control::{ForceController, ForceInput, ModelBased1Dof, OneDofInput};
 use mbfc_sim::{MassSpring1Dof, MassSpringParams};
 use nalgebra::Vector2;
 
@@ -32,6 +33,8 @@ pub struct Trace {
     pub samples: Vec<TraceSample>,
     /// Minimum of the energy audit over the run.
     pub energy_min_j: f64,
+    /// Telerobotic runs: the master and the channel at each tick (empty otherwise).
+    pub channel: Vec<ChannelSample>,
 }
 
 impl Trace {
@@ -49,29 +52,25 @@ fn ticks(c: &Config, duration_s: f64) -> usize {
     (duration_s / c.control.period_s).round() as usize
 }
 
-/// Telerobotic force tracking: the paper's master profile coupled to the slave.
-pub fn run_telerobotic(c: &Config, kind: ControllerKind) -> Trace {
-    let profile = PaperProfile::from_config(c, Vector2::from(c.telerobotic.start));
-    let coupling = PositionCoupling {
-        kp: c.teleop.kp,
-        kd: c.teleop.kd,
-    };
-    run_arm(
-        c,
-        kind,
-        c.telerobotic.start,
-        c.telerobotic.duration_s,
-        |t, x, xd| {
-            let (xm, vm) = profile.at(t);
-            coupling.force(&xm, &vm, x, xd)
-        },
-    )
-}
-
-/// The unit-force push: a constant desired force from rest.
+/// The unit-force push: a constant desired force from rest. The command
+/// crosses the forward delay line (late, jittered, lossy: the slave holds
+/// the newest it has); nothing comes back through the network, so there is
+/// no loop for passivity control to guard.
 pub fn run_push(c: &Config, kind: ControllerKind) -> Trace {
     let force = Vector2::from(c.push.force);
-    run_arm(c, kind, c.push.start, c.push.duration_s, |_, _, _| force)
+    let mut line: DelayLine<(u64, Vector2<f64>)> = DelayLine::from_config(c, Direction::Forward);
+    let mut newest: Option<(u64, Vector2<f64>)> = None;
+    let mut k = 0u64;
+    run_arm(c, kind, c.push.start, c.push.duration_s, |_, _, _| {
+        line.send(k, (k, force));
+        line.deliver(k, |m| {
+            if newest.is_none_or(|n| m.0 > n.0) {
+                newest = Some(*m);
+            }
+        });
+        k += 1;
+        newest.map_or(Vector2::zeros(), |n| n.1)
+    })
 }
 
 fn run_arm(
@@ -114,6 +113,7 @@ fn run_arm(
         controller: kind,
         samples,
         energy_min_j: plant.audit().min_absorbed,
+        channel: Vec::new(),
     }
 }
 

@@ -6,13 +6,14 @@ pub mod controllers;
 pub mod experiment;
 pub mod figures;
 pub mod master;
+pub mod network;
 pub mod plant;
+pub mod teleop;
 
 pub use controllers::ArmController;
-pub use experiment::{
-    OneDofResult, Trace, TraceSample, run_passivity_1dof, run_push, run_telerobotic,
-};
+pub use experiment::{OneDofResult, Trace, TraceSample, run_passivity_1dof, run_push};
 pub use figures::{TrackingFigures, WallGeometry};
 pub use master::PaperProfile;
+pub use teleop::{ChannelSample, run_telerobotic};
 
 pub use mbfc_config::{Config, ControllerKind};

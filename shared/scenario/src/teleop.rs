@@ -1,0 +1,264 @@
+//! Telerobotic force tracking across a network: the master site (the paper's
+//! position-source master, or a hand modelled as an impedance) and the slave
+//! site joined by a delay line in each direction, with the coupling computed
+//! at the slave site (shipped) or at the master site (the non-passive
+//! baseline), and time-domain passivity control of the channel at both ends.
+//!
+//! With no delay, no TDPA and the position source this is exactly the
+//! paper's experiment: the slave's Fd at tick k is the coupling on the
+//! master's motion and the slave's state of tick k.
+
+use crate::controllers::ArmController;
+use crate::experiment::{Trace, TraceSample};
+use crate::master::PaperProfile;
+use crate::network::{DelayLine, Direction};
+use crate::plant::plant_at;
+use mbfc_config::{Config, ControllerKind, CouplingSite, HandModel, TdpaPort};
+use mbfc_control::passivity::symmetric_min_eigenvalue;
+use mbfc_control::{
+    ArmDynamics, CouplingPort, CouplingPortParams, ForceController, ForceInput, ForcePort,
+    ForcePortParams, ForceSample, MotionSample, PortEnergy, PortPlacement, PositionCoupling,
+};
+use mbfc_sim::{HandParams, OperatorHand};
+use nalgebra::Vector2;
+
+/// The channel and the master site at one tick.
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct ChannelSample {
+    /// The hand (the master) at this tick: position, velocity, and the force
+    /// the channel applies to it (for a position source: the force it would feel).
+    pub hand_x: [f64; 2],
+    pub hand_v: [f64; 2],
+    pub hand_force: [f64; 2],
+    /// The coupling's remote end as commanded, and its drift from the newest
+    /// remote position received (mm).
+    pub x_cmd: [f64; 2],
+    pub drift_mm: f64,
+    /// The two ports of the channel.
+    pub master: PortEnergy,
+    pub slave: PortEnergy,
+}
+
+fn hand_params(c: &Config) -> HandParams {
+    HandParams {
+        mass: c.master.hand_mass_kg,
+        damping: c.master.hand_damping,
+        stiffness: c.master.hand_stiffness,
+    }
+}
+
+/// The smallest effective Cartesian mass of the arm at `x` (kg): what a
+/// damper on the slave's desired force acts on.
+pub fn slave_min_mass(c: &Config, x: [f64; 2]) -> f64 {
+    let arm = c.arm.arm();
+    arm.inverse_kinematics(&Vector2::from(x), c.arm.elbow_up)
+        .ok()
+        .and_then(|q| arm.cartesian_mass(&q))
+        .map(symmetric_min_eigenvalue)
+        .unwrap_or(1.0)
+}
+
+/// The operator: the profile itself, or a hand pulled along it.
+enum Master {
+    Position(PaperProfile),
+    Hand(PaperProfile, OperatorHand<2>),
+}
+
+impl Master {
+    fn state(&self, t: f64) -> (Vector2<f64>, Vector2<f64>) {
+        match self {
+            Master::Position(p) => p.at(t),
+            Master::Hand(_, h) => (h.position(), h.velocity()),
+        }
+    }
+
+    fn advance(&mut self, t: f64, force: &Vector2<f64>, dt: f64) {
+        if let Master::Hand(p, h) = self {
+            let (x_ref, v_ref) = p.at(t);
+            h.step(&x_ref, &v_ref, force, dt);
+        }
+    }
+}
+
+/// The coupling site's settings from `[teleop]` and `[network]`; `mass`
+/// bounds its device damper (the mass it acts on).
+pub fn coupling_port_params(c: &Config, mass: f64) -> CouplingPortParams {
+    let coupling = PositionCoupling {
+        kp: c.teleop.kp,
+        kd: c.teleop.kd,
+    };
+    let dt = c.control.period_s;
+    let n = &c.network;
+    CouplingPortParams {
+        coupling,
+        tdpa: n.tdpa,
+        placement: match n.tdpa_port {
+            TdpaPort::Device => PortPlacement::Device,
+            TdpaPort::Command => PortPlacement::Command,
+        },
+        drift_gain: n.drift_gain_per_s,
+        drift_speed_max: n.drift_speed_max_mps,
+        alpha_max: ForcePortParams::alpha_limit(mass, dt),
+        beta_max: CouplingPortParams::beta_limit(&coupling, dt),
+    }
+}
+
+/// Telerobotic force tracking with the configured network and master.
+pub fn run_telerobotic(c: &Config, kind: ControllerKind) -> Trace {
+    let start = Vector2::from(c.telerobotic.start);
+    let profile = PaperProfile::from_config(c, start);
+    let mut master = match c.master.hand {
+        HandModel::Position => Master::Position(profile),
+        HandModel::Impedance => Master::Hand(
+            profile,
+            OperatorHand::new(hand_params(c), profile.at(0.0).0),
+        ),
+    };
+    let dt = c.control.period_s;
+    let n = &c.network;
+    let hand_mass = c.master.hand_mass_kg;
+    let slave_mass = slave_min_mass(c, c.telerobotic.start);
+    // Each site's damper is bounded by the mass of its own device.
+    let (coupling_mass, force_mass) = match n.coupling {
+        CouplingSite::SlaveSite => (slave_mass, hand_mass),
+        CouplingSite::MasterSite => (hand_mass, slave_mass),
+    };
+    let coupling_port = CouplingPort::new(coupling_port_params(c, coupling_mass));
+    let force_port = ForcePort::new(ForcePortParams {
+        tdpa: n.tdpa,
+        alpha_max: ForcePortParams::alpha_limit(force_mass, dt),
+    });
+    let mut forward: DelayLine<Fwd> = DelayLine::from_config(c, Direction::Forward);
+    let mut backward: DelayLine<Bwd> = DelayLine::from_config(c, Direction::Backward);
+
+    let mut plant = plant_at(c, c.telerobotic.start);
+    let arm = plant.params().arm;
+    let mut controller = ArmController::from_config(c, kind);
+    let ticks = (c.telerobotic.duration_s / dt).round() as usize;
+    let mut samples = Vec::with_capacity(ticks);
+    let mut channel = Vec::with_capacity(ticks);
+
+    // The port at each site: the shipped architecture couples at the slave.
+    let mut slave_coupling = None;
+    let mut master_force = None;
+    let mut master_coupling = None;
+    let mut slave_force = None;
+    match n.coupling {
+        CouplingSite::SlaveSite => {
+            slave_coupling = Some(coupling_port);
+            master_force = Some(force_port);
+        }
+        CouplingSite::MasterSite => {
+            master_coupling = Some(coupling_port);
+            slave_force = Some(force_port);
+        }
+    }
+
+    for k in 0..ticks as u64 {
+        let t = plant.time();
+        let s = plant.sense();
+        let terms = arm.terms(&s.q);
+        let x = terms.x;
+        let xd = terms.jacobian * s.qd;
+        let (xh, vh) = master.state(t);
+
+        let (fd, hand_force, x_cmd, drift, master_energy, slave_energy);
+        if let (Some(mport), Some(sport)) = (master_force.as_mut(), slave_coupling.as_mut()) {
+            // Master: the newest force back, the damper on the hand, the motion out.
+            backward.deliver(k, |m| {
+                if let Bwd::Force(f) = m {
+                    mport.receive(f)
+                }
+            });
+            let mo = mport.step(&xh, &vh, dt, k);
+            forward.send(k, Fwd::Motion(mo.sample));
+            // Slave: the newest motion in, the coupling on this cycle's state, the force back.
+            forward.deliver(k, |m| {
+                if let Fwd::Motion(s) = m {
+                    sport.receive(s)
+                }
+            });
+            let so = sport.step(&x, &xd, dt, k);
+            backward.send(k, Bwd::Force(so.reply));
+            fd = so.force;
+            hand_force = mo.force;
+            x_cmd = so.x_cmd;
+            drift = so.drift;
+            master_energy = mo.energy;
+            slave_energy = so.energy;
+        } else if let (Some(mport), Some(sport)) = (master_coupling.as_mut(), slave_force.as_mut())
+        {
+            // Slave: the newest Fd in, its damper, the slave's motion out.
+            forward.deliver(k, |m| {
+                if let Fwd::Force(f) = m {
+                    sport.receive(f)
+                }
+            });
+            let so = sport.step(&x, &xd, dt, k);
+            backward.send(k, Bwd::Motion(so.sample));
+            // Master: the coupling against the delayed slave; the hand feels it directly.
+            backward.deliver(k, |m| {
+                if let Bwd::Motion(s) = m {
+                    mport.receive(s)
+                }
+            });
+            let mo = mport.step(&xh, &vh, dt, k);
+            forward.send(k, Fwd::Force(mo.reply));
+            fd = so.force;
+            hand_force = mo.force;
+            x_cmd = mo.x_cmd;
+            drift = mo.drift;
+            master_energy = mo.energy;
+            slave_energy = so.energy;
+        } else {
+            unreachable!("one port at each site");
+        }
+
+        let out = controller.step(&ForceInput {
+            q: s.q,
+            qd: s.qd,
+            fd,
+            fe: s.fe,
+        });
+        plant.step(&out.tau, &fd);
+        master.advance(t, &hand_force, dt);
+        samples.push(TraceSample {
+            t,
+            x: x.into(),
+            xd: xd.into(),
+            fd: fd.into(),
+            fe: s.fe.into(),
+            energy_j: plant.audit().absorbed(),
+            port_work_j: plant.audit().port_work,
+        });
+        channel.push(ChannelSample {
+            hand_x: xh.into(),
+            hand_v: vh.into(),
+            hand_force: hand_force.into(),
+            x_cmd: x_cmd.into(),
+            drift_mm: drift.norm() * 1e3,
+            master: master_energy,
+            slave: slave_energy,
+        });
+    }
+    Trace {
+        controller: kind,
+        samples,
+        energy_min_j: plant.audit().min_absorbed,
+        channel,
+    }
+}
+
+/// Master → slave: the hand's motion (slave-site coupling) or Fd (master-site).
+#[derive(Debug, Clone, Copy)]
+enum Fwd {
+    Motion(MotionSample<2>),
+    Force(ForceSample<2>),
+}
+
+/// Slave → master: the coupling force (slave-site) or the slave's motion (master-site).
+#[derive(Debug, Clone, Copy)]
+enum Bwd {
+    Force(ForceSample<2>),
+    Motion(MotionSample<2>),
+}
