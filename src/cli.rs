@@ -171,6 +171,8 @@ pub enum ControllerChoice {
     PointMass,
     P1,
     P2,
+    /// matched and point-mass.
+    ModelBased,
     All,
 }
 
@@ -192,12 +194,31 @@ pub struct ArmExperimentArgs {
     pub csv: Option<PathBuf>,
 }
 
+#[derive(Debug, Clone, Args)]
+pub struct DelaySweepArgs {
+    /// Which controllers to run.
+    #[arg(long, value_enum, default_value = "model-based")]
+    pub controller: ControllerChoice,
+    #[command(flatten)]
+    pub config: ConfigArgs,
+    /// Print one JSON array (one object per run) instead of a table.
+    #[arg(long)]
+    pub json: bool,
+    /// Draw Fd and Fe at 100 ms round trip, TDPA off and on, as PNG (Fig. 6 style).
+    #[arg(long, value_name = "FILE.png")]
+    pub plot: Option<PathBuf>,
+}
+
 #[derive(Debug, Subcommand)]
 pub enum ExperimentCommand {
     /// Telerobotic force tracking (Fig. 6): the paper's master profile against the wall.
     Telerobotic(ArmExperimentArgs),
     /// Unit-force push (Fig. 7): Fd = 1 N in −x from rest.
     Push(ArmExperimentArgs),
+    /// Telerobotic force tracking across the network at round trips 0–1000 ms,
+    /// time-domain passivity control off and on.
+    #[command(name = "delay-sweep")]
+    DelaySweep(DelaySweepArgs),
     /// 1-DOF passivity study: a frictionless mass on a spring, a force pulse, Mr = R·M.
     #[command(name = "passivity-1dof")]
     Passivity1Dof {

@@ -1,10 +1,13 @@
 //! `mbfc experiment`: the paper's experiments in one process.
 
-use crate::cli::{ArmExperimentArgs, ConfigArgs, ControllerChoice, ExperimentCommand};
+use crate::cli::{
+    ArmExperimentArgs, ConfigArgs, ControllerChoice, DelaySweepArgs, ExperimentCommand,
+};
 use crate::{EXIT_BAD_INPUT, EXIT_FAILURE};
-use mbfc_config::ControllerKind;
+use mbfc_config::{Config, ControllerKind, CouplingSite, HandModel};
 use mbfc_scenario::{
-    Trace, TrackingFigures, WallGeometry, run_passivity_1dof, run_push, run_telerobotic,
+    ChannelFigures, ROUND_TRIPS_MS, SweepRow, Trace, TrackingFigures, WallGeometry, delay_sweep,
+    run_passivity_1dof, run_push, run_telerobotic, sweep_run,
 };
 use std::io::Write;
 use std::path::Path;
@@ -18,6 +21,7 @@ fn controllers(choice: ControllerChoice) -> Vec<ControllerKind> {
         ControllerChoice::PointMass => vec![ControllerKind::PointMass],
         ControllerChoice::P1 => vec![ControllerKind::P1],
         ControllerChoice::P2 => vec![ControllerKind::P2],
+        ControllerChoice::ModelBased => vec![ControllerKind::Matched, ControllerKind::PointMass],
         ControllerChoice::All => ControllerKind::ALL.to_vec(),
     }
 }
@@ -32,6 +36,7 @@ pub fn run(cmd: ExperimentCommand) -> ExitCode {
     match cmd {
         ExperimentCommand::Telerobotic(args) => arm_experiment(ArmExperiment::Telerobotic, &args),
         ExperimentCommand::Push(args) => arm_experiment(ArmExperiment::Push, &args),
+        ExperimentCommand::DelaySweep(args) => sweep(&args),
         ExperimentCommand::Passivity1Dof {
             mass_ratio,
             config,
@@ -64,14 +69,35 @@ fn arm_experiment(which: ArmExperiment, args: &ArmExperimentArgs) -> ExitCode {
             }
         })
         .collect();
+    let channel: Vec<ChannelFigures> = match which {
+        ArmExperiment::Telerobotic => traces
+            .iter()
+            .map(|t| ChannelFigures::compute(t, &wall))
+            .collect(),
+        ArmExperiment::Push => Vec::new(),
+    };
+    if which == ArmExperiment::Push && push_ignores_network(&config) {
+        eprintln!(
+            "mbfc: the push sends a constant force one way: network delay, jitter and loss apply, \
+             but nothing returns through the network, so network.tdpa, network.coupling and \
+             master.hand have no loop to act on"
+        );
+    }
 
     if args.json {
-        println!(
-            "{}",
-            serde_json::to_string_pretty(&figures).unwrap_or_default()
-        );
+        let text = if channel.is_empty() {
+            serde_json::to_string_pretty(&figures)
+        } else {
+            serde_json::to_string_pretty(&channel)
+        };
+        println!("{}", text.unwrap_or_default());
     } else {
         print_table(&figures, which == ArmExperiment::Push);
+        if network_in_use(&config) && !channel.is_empty() {
+            println!();
+            println!("{}", network_line(&config));
+            print_channel_table(&channel);
+        }
     }
     if let Some(path) = &args.csv
         && let Err(e) = write_csv(path, &traces)
@@ -92,6 +118,170 @@ fn arm_experiment(which: ArmExperiment, args: &ArmExperimentArgs) -> ExitCode {
         }
     }
     ExitCode::SUCCESS
+}
+
+/// Anything beyond the paper's local position source.
+fn network_in_use(c: &Config) -> bool {
+    let n = &c.network;
+    n.forward_delay_ms() > 0.0
+        || n.backward_delay_ms() > 0.0
+        || n.jitter_ms > 0.0
+        || n.loss > 0.0
+        || n.tdpa
+        || n.coupling != CouplingSite::SlaveSite
+        || c.master.hand != HandModel::Position
+}
+
+fn push_ignores_network(c: &Config) -> bool {
+    c.network.tdpa
+        || c.network.coupling != CouplingSite::SlaveSite
+        || c.master.hand != HandModel::Position
+}
+
+fn network_line(c: &Config) -> String {
+    let n = &c.network;
+    format!(
+        "network: {} ms forward, {} ms back, jitter {} ms, loss {} %, coupling {}, hand {}, TDPA {}{}",
+        n.forward_delay_ms(),
+        n.backward_delay_ms(),
+        n.jitter_ms,
+        n.loss * 100.0,
+        n.coupling.name(),
+        c.master.hand.name(),
+        if n.tdpa { "on" } else { "off" },
+        if n.tdpa {
+            format!(" (port at the {})", n.tdpa_port.name())
+        } else {
+            String::new()
+        }
+    )
+}
+
+fn print_channel_table(figures: &[ChannelFigures]) {
+    println!(
+        "{:<11} {:>8} {:>7} {:>8} {:>8} {:>10} {:>10} {:>8}",
+        "controller", "peak Fe", "breaks", "Fe std", "hand", "W min", "excess", "drift"
+    );
+    println!(
+        "{:<11} {:>8} {:>7} {:>8} {:>8} {:>10} {:>10} {:>8}",
+        "", "N", ">2 s", "N", "N", "J", "J", "mm"
+    );
+    for f in figures {
+        println!(
+            "{:<11} {:>8.1} {:>7} {:>8.3} {:>8.2} {:>10.2e} {:>10.1e} {:>8.1}",
+            f.tracking.controller,
+            f.peak_fe_n,
+            f.contact_breaks_after_2s,
+            f.fe_std_last_2s_n,
+            f.hand_force_peak_n,
+            f.channel_margin_min_j,
+            f.channel_excess_max_j,
+            f.drift_end_mm
+        );
+    }
+}
+
+/// The round trip whose runs are plotted.
+const PLOT_ROUND_TRIP_MS: f64 = 100.0;
+/// Plotted forces are clipped here so that a diverging run stays readable.
+const PLOT_CLIP_N: f64 = 200.0;
+
+fn sweep(args: &DelaySweepArgs) -> ExitCode {
+    let config = match load_config(&args.config) {
+        Ok(c) => c,
+        Err(code) => return code,
+    };
+    let kinds = controllers(args.controller);
+    let rows = delay_sweep(&config, &kinds, &ROUND_TRIPS_MS);
+    if args.json {
+        println!(
+            "{}",
+            serde_json::to_string_pretty(&rows).unwrap_or_default()
+        );
+    } else {
+        print_sweep(&config, &rows);
+    }
+    if let Some(path) = &args.plot {
+        let wall = WallGeometry::from_config(&config);
+        let mut runs = Vec::new();
+        for &kind in &kinds {
+            for tdpa in [false, true] {
+                runs.push((
+                    kind,
+                    tdpa,
+                    sweep_run(&config, kind, PLOT_ROUND_TRIP_MS, tdpa),
+                ));
+            }
+        }
+        let named: Vec<(String, &Trace)> = runs
+            .iter()
+            .map(|(kind, tdpa, t)| {
+                (
+                    format!(
+                        "{}, {} ms round trip, TDPA {}",
+                        mbfc_report::figures::controller_title(kind.name()),
+                        PLOT_ROUND_TRIP_MS,
+                        if *tdpa { "on" } else { "off" }
+                    ),
+                    t,
+                )
+            })
+            .collect();
+        let title = format!(
+            "Telerobotic force tracking across the network ({} coupling, hand: {})",
+            config.network.coupling.name(),
+            config.master.hand.name()
+        );
+        if let Err(e) = mbfc_report::figures::fig6_network(path, &title, &named, &wall, PLOT_CLIP_N)
+        {
+            eprintln!("mbfc: {e}");
+            return ExitCode::from(EXIT_FAILURE);
+        }
+    }
+    ExitCode::SUCCESS
+}
+
+fn print_sweep(config: &Config, rows: &[SweepRow]) {
+    let mut sweep_line = network_line(config);
+    if let Some(i) = sweep_line.find(", jitter") {
+        sweep_line = format!("network: round trip swept{}", &sweep_line[i..]);
+    }
+    println!("{sweep_line}");
+    println!(
+        "{:<11} {:>6} {:>5} {:>8} {:>7} {:>7} {:>8} {:>7} {:>10} {:>7} {:>8}",
+        "controller",
+        "RT",
+        "TDPA",
+        "peak Fe",
+        "breaks",
+        "Fd",
+        "error",
+        "Fe std",
+        "W min",
+        "drift",
+        "hand"
+    );
+    println!(
+        "{:<11} {:>6} {:>5} {:>8} {:>7} {:>7} {:>8} {:>7} {:>10} {:>7} {:>8}",
+        "", "ms", "", "N", ">1 s", "N", "%", "N", "J", "mm", "N"
+    );
+    for r in rows {
+        let f = &r.figures;
+        println!(
+            "{:<11} {:>6} {:>5} {:>8.1} {:>7} {:>7.3} {:>8.2} {:>7.3} {:>10.2e} {:>7.1} {:>8.1}",
+            f.tracking.controller,
+            r.round_trip_ms,
+            if r.tdpa { "on" } else { "off" },
+            f.peak_fe_n,
+            f.tracking.contact_breaks_after_1s,
+            f.tracking.fd_steady_n,
+            f.tracking.steady_error_pct,
+            f.fe_std_last_2s_n,
+            f.channel_margin_min_j,
+            f.drift_end_mm,
+            f.hand_force_peak_n
+        );
+    }
 }
 
 fn print_table(figures: &[TrackingFigures], push: bool) {

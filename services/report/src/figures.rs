@@ -62,6 +62,38 @@ pub fn fig6(
     mbfc_plot::time_panels(path, title, &panels, 1000, 260)
 }
 
+/// Fig. 6 for runs across a network: Fd and Fe against time, one panel per
+/// run (titled by the caller), each clipped to ±`clip_n` so that a diverging
+/// run does not flatten the others (the title says when it was clipped).
+pub fn fig6_network(
+    path: &Path,
+    title: &str,
+    runs: &[(String, &Trace)],
+    wall: &WallGeometry,
+    clip_n: f64,
+) -> Result<(), PlotError> {
+    let panels: Vec<Panel> = runs
+        .iter()
+        .map(|(name, t)| {
+            let mut panel = force_panel(name, &t.samples, wall);
+            let mut clipped = false;
+            for series in &mut panel.series {
+                for p in &mut series.points {
+                    if p.1.abs() > clip_n {
+                        p.1 = p.1.clamp(-clip_n, clip_n);
+                        clipped = true;
+                    }
+                }
+            }
+            if clipped {
+                panel.title = format!("{} (clipped at ±{clip_n:.0} N)", panel.title);
+            }
+            panel
+        })
+        .collect();
+    mbfc_plot::time_panels(path, title, &panels, 1000, 260)
+}
+
 pub fn controller_title(name: &str) -> String {
     match name {
         "matched" => "Model-based, matched model (Mr = 1.01 M)".to_string(),

@@ -197,6 +197,96 @@ pub struct ForceCommand {
     pub xd_master: [f64; TASK_DIM],
 }
 
+/// Who produced a [`HandState`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum HandSource {
+    /// The master process's simulated hand (`master.hand = "impedance"`) or
+    /// position-source profile.
+    Simulated = 0,
+    /// A real haptic device's driver.
+    Device = 1,
+}
+
+impl HandSource {
+    pub fn from_u8(v: u8) -> Option<HandSource> {
+        match v {
+            0 => Some(HandSource::Simulated),
+            1 => Some(HandSource::Device),
+            _ => None,
+        }
+    }
+}
+
+/// The operator's hand at the master site, one sample: where the hand (the
+/// haptic device's handle) is, how fast it moves, and the force to display
+/// on it.
+///
+/// Frames and units: the slave's task frame (the master's workspace mapped
+/// onto it), metres, m/s, newtons. `force` is the force the teleoperator
+/// applies *to the hand*: the coupling force fed back from the slave,
+/// reversed, after the master site's passivity controller (so a device that
+/// renders exactly this force keeps the channel passive). The energies are
+/// those of the master's port of the channel (see `mbfc_control::tdpa`):
+/// `e_in` is what the slave site needs to bound its own output, the others
+/// are for logs and the supervisor.
+///
+/// A device driver publishes one per servo cycle (1 kHz) with its measured
+/// `x`/`xd`, `source = Device`, and the force it is rendering; the master
+/// site answers with the force to display. A minimal driver loop:
+///
+/// ```text
+/// loop every 1 ms:
+///     (x, xd) = device.read()                      // handle position, velocity
+///     state = HandState { seq: seq += 1, t_ns: now(), source: Device as u8,
+///                         task_dim: 2, x, xd, force: last_force, ..Default }
+///     publisher.send(state)                        // /master/hand (or its Zenoh key)
+///     if let Some(answer) = subscriber.receive_newest():   // the master site's HandState
+///         last_force = answer.force                // render it, saturated by the device
+///     device.render(last_force)
+/// ```
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("mbfc::HandState.v1")]
+#[repr(C)]
+pub struct HandState {
+    pub seq: u64,
+    /// CLOCK_MONOTONIC of the sample at the publisher (only its own site's clock).
+    pub t_ns: u64,
+    /// The slave-site sample whose force this carries (0: none yet).
+    pub force_seq: u64,
+    pub task_dim: u8,
+    /// [`HandSource`] as u8.
+    pub source: u8,
+    pub x: [f64; TASK_DIM],
+    pub xd: [f64; TASK_DIM],
+    pub force: [f64; TASK_DIM],
+    /// The master port's input, output (before the damper) and dissipated
+    /// energy, and the slave port's input energy received, J.
+    pub e_in: f64,
+    pub e_out: f64,
+    pub e_diss: f64,
+    pub peer_e_in: f64,
+}
+
+impl Default for HandState {
+    fn default() -> Self {
+        HandState {
+            seq: 0,
+            t_ns: 0,
+            force_seq: 0,
+            task_dim: 0,
+            source: HandSource::Simulated as u8,
+            x: [0.0; TASK_DIM],
+            xd: [0.0; TASK_DIM],
+            force: [0.0; TASK_DIM],
+            e_in: 0.0,
+            e_out: 0.0,
+            e_diss: 0.0,
+            peer_e_in: 0.0,
+        }
+    }
+}
+
 /// What the supervisor asks of the servo.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 #[repr(u8)]
@@ -405,11 +495,25 @@ mod tests {
                 ModeCommand::type_name(),
                 SupervisorStatus::type_name(),
                 TimingReport::type_name(),
+                HandState::type_name(),
             ]
         };
         for n in names {
             assert!(n.starts_with("mbfc::") && n.contains(".v"), "{n}");
         }
+    }
+
+    #[test]
+    fn hand_state_is_fixed_size_and_its_source_round_trips() {
+        // 3 u64 + 2 u8 (padded to 8) + 3 arrays of TASK_DIM f64 + 4 f64.
+        assert_eq!(
+            std::mem::size_of::<HandState>(),
+            3 * 8 + 8 + 3 * TASK_DIM * 8 + 4 * 8
+        );
+        for s in [HandSource::Simulated, HandSource::Device] {
+            assert_eq!(HandSource::from_u8(s as u8), Some(s));
+        }
+        assert_eq!(HandSource::from_u8(7), None);
     }
 
     #[test]
@@ -448,7 +552,8 @@ sequenced!(
     ModeCommand,
     OperatorCommand,
     SupervisorStatus,
-    TimingReport
+    TimingReport,
+    HandState
 );
 
 /// For compatibility tests only: the ServoState layout under the next

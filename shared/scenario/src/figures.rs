@@ -73,6 +73,25 @@ fn max(it: impl Iterator<Item = f64>) -> f64 {
     it.fold(f64::NAN, f64::max)
 }
 
+/// Times contact opened later than `after_s` after the impact at `impact_time_s`.
+pub fn contact_breaks_after(
+    samples: &[TraceSample],
+    wall: &WallGeometry,
+    impact_time_s: f64,
+    after_s: f64,
+) -> u32 {
+    let mut breaks = 0;
+    let mut was_in = false;
+    for s in samples.iter().filter(|s| s.t >= impact_time_s) {
+        let now_in = wall.in_contact(&s.x);
+        if was_in && !now_in && s.t > impact_time_s + after_s {
+            breaks += 1;
+        }
+        was_in = now_in;
+    }
+    breaks
+}
+
 impl TrackingFigures {
     pub fn compute(
         controller: &str,
@@ -95,15 +114,7 @@ impl TrackingFigures {
         let fe_steady_n = mean(steady().map(fe));
         let steady_error_pct = 100.0 * (fe_steady_n - fd_steady_n) / fd_steady_n;
 
-        let mut contact_breaks_after_1s = 0;
-        let mut was_in = false;
-        for s in samples.iter().filter(|s| s.t >= impact_time_s) {
-            let now_in = wall.in_contact(&s.x);
-            if was_in && !now_in && s.t > impact_time_s + 1.0 {
-                contact_breaks_after_1s += 1;
-            }
-            was_in = now_in;
-        }
+        let contact_breaks_after_1s = contact_breaks_after(samples, wall, impact_time_s, 1.0);
 
         let before = impact.map_or(samples, |i| &samples[..i]);
         let fd_free_motion_n = mean(
@@ -146,5 +157,84 @@ impl TrackingFigures {
         self.y_deviation_mm = Some(dev.abs() * 1000.0);
         self.impact_speed_mps = Some(Vector2::from(at_impact.xd).norm());
         self
+    }
+}
+
+/// The figures of a run across a network: stability, force tracking, the
+/// channel's energy and the drift (telerobotic runs; NaN where the trace has
+/// no channel samples).
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+pub struct ChannelFigures {
+    #[serde(flatten)]
+    pub tracking: TrackingFigures,
+    /// Peak measured force into the wall over the whole run.
+    pub peak_fe_n: f64,
+    pub contact_breaks_after_2s: u32,
+    /// Standard deviation of the measured force over the last 2 s.
+    pub fe_std_last_2s_n: f64,
+    /// Peak force the channel applied to the operator's hand.
+    pub hand_force_peak_n: f64,
+    /// Peak force on the hand over the last 2 s (a diverging hand shows here).
+    pub hand_force_peak_last_2s_n: f64,
+    /// The smallest observer margin W at either port (J): ≥ 0 while the
+    /// channel has delivered no more than it was given.
+    pub channel_margin_min_j: f64,
+    /// The largest `E_out − E_in,peer − E_diss` at either port and any sample (J).
+    pub channel_excess_max_j: f64,
+    /// Energy the passivity controllers dissipated by the end (J).
+    pub dissipated_master_j: f64,
+    pub dissipated_slave_j: f64,
+    /// Distance of the coupling's command from the newest remote position
+    /// received, at the end and at most (mm).
+    pub drift_end_mm: f64,
+    pub drift_max_mm: f64,
+}
+
+impl ChannelFigures {
+    pub fn compute(trace: &crate::Trace, wall: &WallGeometry) -> Self {
+        let samples = &trace.samples;
+        let tracking = trace.figures(wall);
+        let t_end = samples.last().map_or(0.0, |s| s.t);
+        let fe = |s: &TraceSample| wall.along_push(&s.fe);
+        let last: Vec<f64> = samples
+            .iter()
+            .filter(|s| s.t > t_end - 2.0)
+            .map(fe)
+            .collect();
+        let fe_mean = mean(last.iter().copied());
+        let fe_std_last_2s_n = mean(last.iter().map(|v| (v - fe_mean).powi(2))).sqrt();
+        let channel = &trace.channel;
+        let norm = |f: &[f64; 2]| Vector2::from(*f).norm();
+        let hand_last = samples
+            .iter()
+            .zip(channel)
+            .filter(|(s, _)| s.t > t_end - 2.0)
+            .map(|(_, c)| norm(&c.hand_force));
+        let excess = |e: &mbfc_control::PortEnergy| e.e_out - e.peer_e_in - e.e_diss;
+        let end = channel.last();
+        ChannelFigures {
+            peak_fe_n: max(samples.iter().map(fe)),
+            contact_breaks_after_2s: contact_breaks_after(
+                samples,
+                wall,
+                tracking.impact_time_s,
+                2.0,
+            ),
+            fe_std_last_2s_n,
+            hand_force_peak_n: max(channel.iter().map(|c| norm(&c.hand_force))),
+            hand_force_peak_last_2s_n: max(hand_last),
+            channel_margin_min_j: channel
+                .iter()
+                .map(|c| c.master.margin().min(c.slave.margin()))
+                .fold(f64::NAN, f64::min),
+            channel_excess_max_j: max(channel
+                .iter()
+                .map(|c| excess(&c.master).max(excess(&c.slave)))),
+            dissipated_master_j: end.map_or(f64::NAN, |c| c.master.e_diss),
+            dissipated_slave_j: end.map_or(f64::NAN, |c| c.slave.e_diss),
+            drift_end_mm: end.map_or(f64::NAN, |c| c.drift_mm),
+            drift_max_mm: max(channel.iter().map(|c| c.drift_mm)),
+            tracking,
+        }
     }
 }

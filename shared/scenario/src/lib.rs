@@ -8,12 +8,14 @@ pub mod figures;
 pub mod master;
 pub mod network;
 pub mod plant;
+pub mod sweep;
 pub mod teleop;
 
 pub use controllers::ArmController;
 pub use experiment::{OneDofResult, Trace, TraceSample, run_passivity_1dof, run_push};
-pub use figures::{TrackingFigures, WallGeometry};
+pub use figures::{ChannelFigures, TrackingFigures, WallGeometry};
 pub use master::PaperProfile;
+pub use sweep::{ROUND_TRIPS_MS, SweepRow, delay_sweep, sweep_config, sweep_run};
 pub use teleop::{ChannelSample, run_telerobotic};
 
 pub use mbfc_config::{Config, ControllerKind};
