@@ -71,7 +71,7 @@ impl Default for NetworkConfig {
             coupling: CouplingSite::SlaveSite,
             tdpa_port: TdpaPort::Device,
             drift_gain_per_s: 5.0,
-            drift_speed_max_mps: 0.05,
+            drift_speed_max_mps: 0.1,
         }
     }
 }
