@@ -1,7 +1,9 @@
 //! `mbfc experiment delay-sweep` through the binary: every round trip with
 //! TDPA off and on, as JSON, and the Fig. 6-style plot.
 
-use mbfc_system_tests::{run_mbfc, scratch_dir};
+mod common;
+
+use common::{run_mbfc, scratch_dir};
 use serde_json::Value;
 
 fn f(v: &Value, key: &str) -> f64 {
