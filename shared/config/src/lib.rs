@@ -17,6 +17,7 @@ mod faults;
 mod layers;
 mod logger;
 mod model;
+mod network;
 mod overrides;
 mod system;
 pub mod validate;
@@ -29,6 +30,7 @@ pub use error::ConfigError;
 pub use layers::{Layered, Origin};
 pub use logger::*;
 pub use model::*;
+pub use network::{CouplingSite, HandModel, MAX_DELAY_MS, NetworkConfig, TdpaPort};
 pub use overrides::apply_override;
 
 pub mod cli;

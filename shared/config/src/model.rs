@@ -27,6 +27,7 @@ pub struct Config {
     pub logger: crate::LoggerConfig,
     pub live: crate::LiveConfig,
     pub can: crate::CanConfig,
+    pub network: crate::NetworkConfig,
 }
 
 /// Rigid-body parameters of the 2-DOF planar arm (horizontal plane): the
@@ -199,6 +200,14 @@ pub struct MasterConfig {
     pub sine_hz: f64,
     /// No ServoState for this long: servo lost, the master holds.
     pub servo_lost_ms: f64,
+    /// What moves the master: "position" (the profile exactly, the default)
+    /// or "impedance" (a hand pulled along the profile, pushed by the force fed back).
+    pub hand: crate::HandModel,
+    /// The hand as a mass–damper–spring about the profile: kg, N s/m, N/m.
+    /// The mass also bounds the master site's passivity damper.
+    pub hand_mass_kg: f64,
+    pub hand_damping: f64,
+    pub hand_stiffness: f64,
 }
 
 impl MasterConfig {

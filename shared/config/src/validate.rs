@@ -22,6 +22,7 @@ pub(crate) fn validate(c: &Config, allow_nonpassive: bool) -> Result<(), ConfigE
     crate::logger::validate(&c.logger)?;
     crate::logger::validate_live(&c.live)?;
     crate::can::validate(c)?;
+    crate::network::validate(c)?;
     ipc(&c.ipc)?;
     start_poses(c)?;
     if !allow_nonpassive {

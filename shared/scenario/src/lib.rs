@@ -6,13 +6,16 @@ pub mod controllers;
 pub mod experiment;
 pub mod figures;
 pub mod master;
+pub mod network;
 pub mod plant;
+pub mod sweep;
+pub mod teleop;
 
 pub use controllers::ArmController;
-pub use experiment::{
-    OneDofResult, Trace, TraceSample, run_passivity_1dof, run_push, run_telerobotic,
-};
-pub use figures::{TrackingAccumulator, TrackingFigures, WallGeometry};
+pub use experiment::{OneDofResult, Trace, TraceSample, run_passivity_1dof, run_push};
+pub use figures::{ChannelFigures, TrackingAccumulator, TrackingFigures, WallGeometry};
 pub use master::PaperProfile;
+pub use sweep::{ROUND_TRIPS_MS, SweepRow, delay_sweep, sweep_config, sweep_run};
+pub use teleop::{ChannelSample, run_telerobotic};
 
 pub use mbfc_config::{Config, ControllerKind};
