@@ -98,7 +98,8 @@ fn concrete(word: &str) -> String {
         "K=V" => "control.controller=matched".to_string(),
         "S" | "SECONDS" => "1".to_string(),
         "R" => "1.2".to_string(),
-        "NAME" => "matched".to_string(),
+        "NAME" | "C" => "matched".to_string(),
+        "NODE" => "1".to_string(),
         "TOPIC" => "/servo/state".to_string(),
         other => match other.strip_prefix("csv:") {
             Some(p) => format!("csv:{}", concrete(p)),

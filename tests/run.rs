@@ -380,14 +380,15 @@ fn the_master_holds_while_the_servo_is_gone_and_resumes_when_it_returns() {
     sys.start("servo", &[]).expect("a new servo");
     sys.wait_for_state(SystemState::Standby)
         .expect("Standby with the new servo");
-    let resumed_at = mbfc_rt::now_ns();
     sys.watch(Duration::from_millis(300));
+    // The master sent nothing between the kill and the new servo (checked
+    // above), so the first command after the gap is its first to the new one.
     let first_back = sys
         .monitor
         .recorded()
         .force_commands
         .iter()
-        .find(|f| f.t_ns > resumed_at)
+        .find(|f| f.t_ns > killed_at + 50_000_000)
         .expect("the master answers the new servo");
     assert!(
         (first_back.x_master[0] - held_x).abs() < 2e-3,
