@@ -18,7 +18,7 @@ use common::{scratch_dir, spawn, unique_domain};
 use mbfc_config::{Config, Loader};
 use mbfc_drive_sim::{DriveSim, LoopbackBus};
 use mbfc_io::can::{CanIoOptions, CanRobotIo, Transport, can_load};
-use mbfc_io::{Actuation, RobotIo};
+use mbfc_io::{Actuation, Cycle, RobotIo};
 use mbfc_rt::{PeriodicTimer, RtSettings, SchedPolicy};
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
@@ -54,14 +54,18 @@ fn exchange(io: &mut CanRobotIo, cycles: usize, timer: Option<&mut PeriodicTimer
     };
     let zero = Actuation::zero();
     let mut timer = timer;
+    // Without a timer (in-process, as fast as it goes): one nominal period a cycle.
+    let period_ns = timer.as_deref().map_or(1_000_000, PeriodicTimer::period_ns);
     for _ in 0..cycles {
-        if let Some(t) = timer.as_deref_mut() {
-            t.wait();
-        }
+        let skipped = timer.as_deref_mut().map_or(0, |t| t.wait().skipped);
+        let cycle = Cycle {
+            now_ns: mbfc_rt::now_ns(),
+            period_ns: (1 + skipped) * period_ns,
+        };
         let t0 = Instant::now();
-        let r = io.read();
+        let r = io.read(&cycle);
         let t1 = Instant::now();
-        let _ = io.write(&zero);
+        let _ = io.write(&cycle, &zero);
         let t2 = Instant::now();
         if r.is_ok() {
             s.tpdo_in.push((t1 - t0).as_nanos() as u64);

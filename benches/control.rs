@@ -16,6 +16,8 @@ fn controller_steps(c: &mut Criterion) {
         .inverse_kinematics(&Vector2::new(0.2, 0.4), true)
         .unwrap();
     let input = ForceInput {
+        t: 0.0,
+        dt: config.control.period_s,
         q,
         qd: Vector2::new(0.3, -0.2),
         fd: Vector2::new(-1.0, 0.2),

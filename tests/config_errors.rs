@@ -268,3 +268,15 @@ fn a_sync_watchdog_shorter_than_five_sync_periods_is_refused() {
     );
     assert!(out.status.success(), "0 turns it off");
 }
+
+#[test]
+fn a_max_period_below_two_servo_periods_is_refused() {
+    run_refused(
+        &["--set", "servo.max_period_ms=1.5"],
+        &["servo.max_period_ms", "two servo periods"],
+    );
+    run_refused(
+        &["--set", "servo.max_period_ms=-1"],
+        &["servo.max_period_ms"],
+    );
+}

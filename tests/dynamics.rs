@@ -84,7 +84,6 @@ fn point_mass_model_moves_like_a_point_mass() {
         a,
         PointMassModel { mass: m },
         Vector2::repeat(30.0),
-        dt,
     );
     let mut q = a
         .inverse_kinematics(&Vector2::new(0.215, 0.40), true)
@@ -93,8 +92,15 @@ fn point_mass_model_moves_like_a_point_mass() {
     let fd = Vector2::new(-1.0, 0.3);
     let fe = Vector2::new(0.0, 0.2);
     let steps = 5000;
-    for _ in 0..steps {
-        let out = c.step(&ForceInput { q, qd, fd, fe });
+    for k in 0..steps {
+        let out = c.step(&ForceInput {
+            t: k as f64 * dt,
+            dt,
+            q,
+            qd,
+            fd,
+            fe,
+        });
         qd = out.qm_dot;
         q += qd * dt;
     }

@@ -399,3 +399,52 @@ fn topic_echo_on_an_empty_domain_gives_up_naming_the_topic_and_domain() {
     );
     assert!(t0.elapsed() < Duration::from_secs(30));
 }
+
+/// Issue 12: the simulated plant advances by the periods that really
+/// passed. Twenty injected late wake-ups of 3.5 ms each skip three periods
+/// each (60 in all, plus whatever this VM adds); a plant that took one tick
+/// per cycle run would end 60 ms behind the wall clock.
+#[test]
+fn injected_late_wake_ups_keep_plant_time_within_a_period_of_wall_time() {
+    let d = unique_domain("late");
+    let dir = scratch_dir("servo-late");
+    let times: Vec<String> = (0..20)
+        .map(|k| format!("{:.2}", 0.6 + 0.1 * k as f64))
+        .collect();
+    let at = format!("faults.servo_late_wakeup_at_s=[{}]", times.join(","));
+    let (mut s, timing) = servo(
+        &d,
+        &dir,
+        &[
+            "--standalone",
+            "--duration",
+            "3",
+            "--set",
+            &at,
+            "--set",
+            "faults.servo_late_wakeup_ms=3.5",
+            "--set",
+            "servo.standalone_fd=[-2.0, 0.0]",
+        ],
+    );
+    let status = s
+        .wait_timeout(Duration::from_secs(15))
+        .expect("servo exits");
+    assert!(status.success(), "{}", s.log_text());
+    let j = timing_json(&timing);
+    let skipped = j["skipped_periods"].as_u64().unwrap();
+    assert!(skipped >= 60, "the late wake-ups skipped periods: {j}");
+    let period = 1_000_000;
+    let lag = &j["sample_lag"];
+    let (min, max) = (
+        lag["min_ns"].as_i64().unwrap(),
+        lag["max_ns"].as_i64().unwrap(),
+    );
+    assert!(
+        min > -period && max < period,
+        "plant time left wall time by more than a period ({skipped} skipped): {lag}"
+    );
+    // 3.5 ms is no stall: the servo stayed enabled, under force control.
+    assert_eq!(j["final_mode"], "enabled", "{j}");
+    assert_eq!(j["faults"].as_array().unwrap().len(), 0, "{j}");
+}

@@ -10,7 +10,7 @@ use mbfc_config::{Config, ControllerKind};
 use mbfc_control::PositionCoupling;
 use mbfc_drive_sim::{DriveSim, FaultKind, LoopbackBus};
 use mbfc_io::can::{CanIoOptions, CanRobotIo, Transport};
-use mbfc_io::{IoFault, RobotIo, Sensors};
+use mbfc_io::{Cycle, IoFault, RobotIo, Sensors};
 use mbfc_protocol::{
     ForceCommand, ModeCommand, ModeRequest, ServoMode, ServoState, SupervisorStatus, SystemState,
     fault,
@@ -73,10 +73,20 @@ impl<'c> Rig<'c> {
         self.core.on_mode_command(&cmd, self.t_ns, &mut |_| {});
     }
 
-    /// One servo cycle with a fresh Fd.
+    /// One servo cycle with a fresh Fd. The core runs on synthetic servo
+    /// time; the bus side on the wall clock its heartbeats follow, one
+    /// servo period per cycle.
     fn cycle(&mut self, fd: Vector2<f64>) -> ServoState {
         let t = self.t_ns;
-        let sensors = self.io.read();
+        let servo = Cycle {
+            now_ns: t,
+            period_ns: MS,
+        };
+        let bus = Cycle {
+            now_ns: MonoTime::now().as_nanos(),
+            period_ns: MS,
+        };
+        let sensors = self.io.read(&bus);
         self.reads.push(sensors);
         self.seq += 1;
         self.core.on_heartbeat(
@@ -97,12 +107,12 @@ impl<'c> Rig<'c> {
             t,
             &mut |_| {},
         );
-        let mut out = self.core.step(t, sensors, &mut |_| {});
+        let mut out = self.core.step(&servo, sensors, &mut |_| {});
         if self.core.mode() != self.io_mode {
             self.io_mode = self.core.mode();
             self.io.set_mode(self.io_mode);
         }
-        self.io.write(&out.actuation).unwrap();
+        self.io.write(&bus, &out.actuation).unwrap();
         out.state.t_ns = t;
         self.t_ns += MS;
         out.state

@@ -1,10 +1,12 @@
 //! The servo's policy, free of I/O and IPC so it can be tested cycle by
 //! cycle: modes, command freshness and validation, heartbeat, limits, the
-//! controller. `step` allocates nothing.
+//! controller. Each cycle comes with its time and the periods that passed
+//! since the previous one ([`Cycle`]); the controller integrates those, and
+//! a period over `servo.max_period_ms` is a fault. `step` allocates nothing.
 
 use mbfc_config::{Config, ControllerKind};
 use mbfc_control::{ForceController, ForceInput, PlanarArm2, Vector2};
-use mbfc_io::{Actuation, IoFault, Sensors};
+use mbfc_io::{Actuation, Cycle, IoFault, Sensors};
 use mbfc_protocol::{
     ForceCommand, MAX_JOINTS, ModeCommand, ModeRequest, ServoMode, ServoState, SupervisorStatus,
     TASK_DIM, fault, flag,
@@ -51,6 +53,7 @@ struct Policy {
     safe_stop_ns: u64,
     /// 0: no stale-sensor check.
     sensor_stale_ns: u64,
+    max_period_ns: u64,
 }
 
 pub struct ServoCore<'c> {
@@ -63,6 +66,8 @@ pub struct ServoCore<'c> {
     mode: ServoMode,
     faults: u32,
     mode_since_ns: u64,
+    /// When the core was made: the controllers' time zero.
+    start_ns: u64,
 
     cmd: Option<ForceCommand>,
     cmd_rx_ns: u64,
@@ -111,6 +116,7 @@ impl<'c> ServoCore<'c> {
                 } else {
                     ms(s.sensor_stale_ms)
                 },
+                max_period_ns: ms(s.max_period_ms),
             },
             arm: config.arm.arm(),
             controllers: ControllerKind::ALL.map(|k| ArmController::from_config(config, k)),
@@ -119,6 +125,7 @@ impl<'c> ServoCore<'c> {
             mode: ServoMode::Standby,
             faults: 0,
             mode_since_ns: now_ns,
+            start_ns: now_ns,
             cmd: None,
             cmd_rx_ns: 0,
             stale: true,
@@ -312,12 +319,18 @@ impl<'c> ServoCore<'c> {
     /// One cycle: sensors in, torques and the state to publish out.
     pub fn step(
         &mut self,
-        now_ns: u64,
+        cycle: &Cycle,
         sensors: Result<Sensors<2, 2>, IoFault>,
         events: &mut impl FnMut(ServoEvent),
     ) -> CycleOutput {
+        let now_ns = cycle.now_ns;
         if self.standalone && self.mode == ServoMode::Standby && self.faults == 0 {
             self.set_mode(ServoMode::Enabled, now_ns, events);
+        }
+        // A stalled thread: the robot ran on the last torque for all that
+        // time. One step of the reference model over it would be a guess.
+        if self.mode == ServoMode::Enabled && cycle.period_ns > self.policy.max_period_ns {
+            self.trip(fault::PERIOD_TOO_LONG, ServoMode::Fault, now_ns, events);
         }
         let sensors = match sensors {
             Ok(s) => Some(s),
@@ -368,6 +381,8 @@ impl<'c> ServoCore<'c> {
             (ServoMode::Enabled, Some(s)) => {
                 fd = fd_candidate;
                 let out = self.controllers[self.active as usize].step(&ForceInput {
+                    t: now_ns.saturating_sub(self.start_ns) as f64 * 1e-9,
+                    dt: cycle.period_s(),
                     q: s.q,
                     qd: s.qd,
                     fd,
@@ -446,6 +461,14 @@ mod tests {
 
     const MS: u64 = 1_000_000;
 
+    /// A cycle at `t_ns`, one period after the previous one.
+    fn at(t_ns: u64) -> Cycle {
+        Cycle {
+            now_ns: t_ns,
+            period_ns: MS,
+        }
+    }
+
     /// These tests feed constant readings: the stale-sensor check is tested on its own.
     fn quiet_sensor_config() -> Config {
         let mut c = Config::default();
@@ -456,6 +479,7 @@ mod tests {
     fn sensors(config: &Config) -> Sensors<2, 2> {
         let arm = config.arm.arm();
         Sensors {
+            sampled_ns: 0,
             q: arm
                 .inverse_kinematics(&Vector2::new(0.25, 0.4), true)
                 .unwrap(),
@@ -506,7 +530,7 @@ mod tests {
         let s = sensors(&config);
         let fd_at = |core: &mut ServoCore, t: u64| {
             core.on_heartbeat(&heartbeat(), t);
-            core.step(t, Ok(s), &mut |_| {}).state.fd[0]
+            core.step(&at(t), Ok(s), &mut |_| {}).state.fd[0]
         };
         for k in 0..100 {
             let t = t0 + k * MS;
@@ -524,7 +548,7 @@ mod tests {
         assert_eq!(fd_at(&mut core, last + 500 * MS), 0.0);
         assert_eq!(core.commands_stale(), 1);
         assert_eq!(core.mode(), ServoMode::Enabled);
-        let st = core.step(last + 501 * MS, Ok(s), &mut |_| {}).state;
+        let st = core.step(&at(last + 501 * MS), Ok(s), &mut |_| {}).state;
         assert_ne!(st.flags & flag::COMMAND_STALE, 0);
     }
 
@@ -534,13 +558,13 @@ mod tests {
         let (mut core, t0) = enabled(&config);
         let s = sensors(&config);
         core.on_force_command(&command(1, t0, -3.0), t0, &mut |_| {});
-        core.step(t0, Ok(s), &mut |_| {});
+        core.step(&at(t0), Ok(s), &mut |_| {});
         let mut rejected = Vec::new();
         for (i, bad) in [f64::NAN, f64::INFINITY, -1e9].into_iter().enumerate() {
             let t = t0 + (i as u64 + 1) * MS;
             core.on_heartbeat(&heartbeat(), t);
             core.on_force_command(&command(2 + i as u64, t, bad), t, &mut |e| rejected.push(e));
-            let st = core.step(t, Ok(s), &mut |_| {}).state;
+            let st = core.step(&at(t), Ok(s), &mut |_| {}).state;
             assert_eq!(st.fd[0], -3.0, "the last valid command stays in use");
             assert_ne!(st.flags & flag::COMMAND_REJECTED, 0);
             assert!(st.tau.iter().all(|v| v.is_finite()));
@@ -552,10 +576,10 @@ mod tests {
         while t < t0 + 200 * MS {
             core.on_heartbeat(&heartbeat(), t);
             core.on_force_command(&command(99, t, f64::NAN), t, &mut |_| {});
-            core.step(t, Ok(s), &mut |_| {});
+            core.step(&at(t), Ok(s), &mut |_| {});
             t += MS;
         }
-        assert_eq!(core.step(t, Ok(s), &mut |_| {}).state.fd[0], 0.0);
+        assert_eq!(core.step(&at(t), Ok(s), &mut |_| {}).state.fd[0], 0.0);
         assert_eq!(core.commands_stale(), 1);
     }
 
@@ -565,13 +589,13 @@ mod tests {
         let (mut core, t0) = enabled(&config);
         let mut s = sensors(&config);
         s.qd = Vector2::new(0.5, -0.2);
-        core.step(t0 + 99 * MS, Ok(s), &mut |_| {});
+        core.step(&at(t0 + 99 * MS), Ok(s), &mut |_| {});
         assert_eq!(
             core.mode(),
             ServoMode::Enabled,
             "99 ms without heartbeat is still fine"
         );
-        let out = core.step(t0 + 101 * MS, Ok(s), &mut |_| {});
+        let out = core.step(&at(t0 + 101 * MS), Ok(s), &mut |_| {});
         assert_eq!(core.mode(), ServoMode::SafeStop);
         assert_ne!(core.faults() & fault::HEARTBEAT_LOST, 0);
         assert_eq!(out.state.fd[0], 0.0);
@@ -580,7 +604,7 @@ mod tests {
             "damping opposes the motion: {}",
             out.actuation.tau
         );
-        let later = core.step(t0 + 101 * MS + 301 * MS, Ok(s), &mut |_| {});
+        let later = core.step(&at(t0 + 101 * MS + 301 * MS), Ok(s), &mut |_| {});
         assert_eq!(
             later.actuation.tau,
             Vector2::zeros(),
@@ -600,17 +624,130 @@ mod tests {
         let (mut core, t0) = enabled(&config);
         let mut s = sensors(&config);
         s.fe = Vector2::new(-(config.servo.force_limit_n + 1.0), 0.0);
-        core.step(t0, Ok(s), &mut |_| {});
+        core.step(&at(t0), Ok(s), &mut |_| {});
         assert_eq!(core.mode(), ServoMode::Fault);
         assert_ne!(core.faults() & fault::FORCE_LIMIT, 0);
 
         let (mut core, t0) = enabled(&config);
         let mut s = sensors(&config);
         s.fe = Vector2::new(f64::NAN, 0.0);
-        let out = core.step(t0, Ok(s), &mut |_| {});
+        let out = core.step(&at(t0), Ok(s), &mut |_| {});
         assert_eq!(core.mode(), ServoMode::Fault);
         assert_ne!(core.faults() & fault::SENSOR_INVALID, 0);
         assert!(out.actuation.tau.iter().all(|v| v.is_finite()));
+    }
+
+    /// The model velocity after one cycle of `period_ns` under a fresh
+    /// Fd = (−5, 0) N, from rest.
+    fn model_velocity_after(config: &Config, period_ns: u64) -> ServoState {
+        let (mut core, t0) = enabled(config);
+        let s = sensors(config);
+        let t = t0 + period_ns;
+        core.on_heartbeat(&heartbeat(), t);
+        core.on_force_command(&command(1, t, -5.0), t, &mut |_| {});
+        core.step(
+            &Cycle {
+                now_ns: t,
+                period_ns,
+            },
+            Ok(s),
+            &mut |_| {},
+        )
+        .state
+    }
+
+    #[test]
+    fn a_cycle_after_a_3_ms_gap_integrates_3_ms() {
+        let config = quiet_sensor_config();
+        let one = model_velocity_after(&config, MS);
+        let three = model_velocity_after(&config, 3 * MS);
+        assert!(
+            one.qm_dot[0] != 0.0 && one.qm_dot[1] != 0.0,
+            "{:?}",
+            one.qm_dot
+        );
+        for j in 0..2 {
+            assert!(
+                (three.qm_dot[j] - 3.0 * one.qm_dot[j]).abs() <= 1e-12 * one.qm_dot[j].abs(),
+                "joint {j}: {} after 3 ms, {} after 1 ms",
+                three.qm_dot[j],
+                one.qm_dot[j]
+            );
+        }
+        // And the same as three cycles on time (at rest Cr q̇m vanishes: linear).
+        let (mut core, t0) = enabled(&config);
+        let s = sensors(&config);
+        let mut st = ServoState::default();
+        for k in 1..=3 {
+            let t = t0 + k * MS;
+            core.on_heartbeat(&heartbeat(), t);
+            core.on_force_command(&command(k, t, -5.0), t, &mut |_| {});
+            st = core.step(&at(t), Ok(s), &mut |_| {}).state;
+        }
+        for j in 0..2 {
+            assert!((st.qm_dot[j] - three.qm_dot[j]).abs() <= 1e-12 * st.qm_dot[j].abs());
+        }
+    }
+
+    #[test]
+    fn a_period_over_the_maximum_faults_instead_of_integrating_it() {
+        let config = quiet_sensor_config();
+        let max = (config.servo.max_period_ms * 1e6) as u64;
+        let at_max = model_velocity_after(&config, max);
+        assert_eq!(
+            at_max.mode,
+            ServoMode::Enabled as u8,
+            "the maximum itself is fine"
+        );
+        assert_eq!(at_max.faults, 0);
+
+        let (mut core, t0) = enabled(&config);
+        let mut s = sensors(&config);
+        s.qd = Vector2::new(0.4, -0.1);
+        let t = t0 + max + MS;
+        core.on_heartbeat(&heartbeat(), t);
+        core.on_force_command(&command(1, t, -5.0), t, &mut |_| {});
+        let mut modes = Vec::new();
+        let out = core.step(
+            &Cycle {
+                now_ns: t,
+                period_ns: max + MS,
+            },
+            Ok(s),
+            &mut |e| modes.push(e),
+        );
+        assert_eq!(core.mode(), ServoMode::Fault);
+        assert_eq!(core.faults(), fault::PERIOD_TOO_LONG);
+        assert_eq!(
+            out.state.qm_dot, [0.0; MAX_JOINTS],
+            "the reference model did not take the step"
+        );
+        assert_eq!(out.state.fd[0], 0.0);
+        assert_eq!(
+            out.actuation.tau,
+            -s.qd * config.servo.safe_stop_damping,
+            "damping"
+        );
+        assert!(modes.iter().any(|e| matches!(
+            e,
+            ServoEvent::Mode {
+                to: ServoMode::Fault,
+                ..
+            }
+        )));
+
+        // In Standby (torque off, nothing integrated) a stall is no fault.
+        let mut core = ServoCore::new(&config, false, 0);
+        core.step(
+            &Cycle {
+                now_ns: 10 * max,
+                period_ns: 10 * max,
+            },
+            Ok(sensors(&config)),
+            &mut |_| {},
+        );
+        assert_eq!(core.faults(), 0);
+        assert_eq!(core.mode(), ServoMode::Standby);
     }
 
     #[test]
@@ -624,7 +761,7 @@ mod tests {
         };
         core.on_mode_command(&select, 0, &mut |_| {});
         assert_eq!(
-            core.step(0, Ok(sensors(&config)), &mut |_| {})
+            core.step(&at(0), Ok(sensors(&config)), &mut |_| {})
                 .state
                 .controller,
             ControllerKind::P1.code()
@@ -638,7 +775,7 @@ mod tests {
         });
         assert_eq!(ignored, 1);
         assert_eq!(
-            core.step(t0, Ok(sensors(&config)), &mut |_| {})
+            core.step(&at(t0), Ok(sensors(&config)), &mut |_| {})
                 .state
                 .controller,
             ControllerKind::Matched.code()
@@ -649,6 +786,13 @@ mod tests {
 #[cfg(test)]
 mod stale_sensor {
     use super::*;
+
+    fn at(t_ns: u64) -> Cycle {
+        Cycle {
+            now_ns: t_ns,
+            period_ns: 1_000_000,
+        }
+    }
 
     #[test]
     fn a_frozen_force_reading_is_a_fault_a_noisy_one_is_not() {
@@ -662,26 +806,28 @@ mod stale_sensor {
         for k in 0..100u64 {
             let fe = Vector2::new(1e-3 * (k % 7) as f64, 0.0);
             let s = Sensors {
+                sampled_ns: k * ms,
                 q,
                 qd: Vector2::zeros(),
                 fe,
                 energy_j: f64::NAN,
             };
-            core.step(k * ms, Ok(s), &mut |_| {});
+            core.step(&at(k * ms), Ok(s), &mut |_| {});
         }
         assert_eq!(core.faults(), 0);
         let frozen = Sensors {
+            sampled_ns: 0,
             q,
             qd: Vector2::zeros(),
             fe: Vector2::new(0.5, 0.1),
             energy_j: f64::NAN,
         };
         for k in 100..119u64 {
-            core.step(k * ms, Ok(frozen), &mut |_| {});
+            core.step(&at(k * ms), Ok(frozen), &mut |_| {});
         }
         assert_eq!(core.faults(), 0, "19 ms frozen is still within 20 ms");
         for k in 119..125u64 {
-            core.step(k * ms, Ok(frozen), &mut |_| {});
+            core.step(&at(k * ms), Ok(frozen), &mut |_| {});
         }
         assert_ne!(core.faults() & fault::SENSOR_STALE, 0);
         assert_eq!(core.mode(), ServoMode::Fault);

@@ -9,7 +9,7 @@ use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use mbfc_config::Config;
-use mbfc_io::RobotIo;
+use mbfc_io::{Cycle, RobotIo};
 use mbfc_protocol as proto;
 use mbfc_protocol::{ForceCommand, ModeCommand, ServoMode, ServoState, SupervisorStatus};
 use mbfc_rt::alloc::{
@@ -19,6 +19,50 @@ use mbfc_rt::alloc::{
 use mbfc_rt::ring::Producer;
 use mbfc_rt::{PeriodicTimer, TimingWriter, now_ns};
 use std::sync::atomic::{AtomicBool, Ordering};
+
+/// `faults.servo_late_wakeup_at_s`: the thread oversleeps its deadline by
+/// `faults.servo_late_wakeup_ms` once at each of these times, as a stalled
+/// thread would. Off (nothing checked but an index) unless configured.
+struct LateWakeups {
+    /// Times since the start, ns, in order.
+    at_ns: [u64; MAX_LATE_WAKEUPS],
+    len: usize,
+    next: usize,
+    start_ns: u64,
+    extra_ns: u64,
+}
+
+/// More late wake-ups than this in one run are ignored.
+const MAX_LATE_WAKEUPS: usize = 64;
+
+impl LateWakeups {
+    fn new(config: &Config, start_ns: u64) -> Self {
+        let f = &config.faults;
+        let mut at_ns = [u64::MAX; MAX_LATE_WAKEUPS];
+        let len = f.servo_late_wakeup_at_s.len().min(MAX_LATE_WAKEUPS);
+        for (slot, t) in at_ns.iter_mut().zip(&f.servo_late_wakeup_at_s) {
+            *slot = (t * 1e9) as u64;
+        }
+        at_ns[..len].sort_unstable();
+        LateWakeups {
+            at_ns,
+            len,
+            next: 0,
+            start_ns,
+            extra_ns: (f.servo_late_wakeup_ms * 1e6) as u64,
+        }
+    }
+
+    /// Before the timer's wait for `deadline_ns`: oversleep it if one is due.
+    fn before_wait(&mut self, deadline_ns: u64) {
+        if self.next < self.len
+            && deadline_ns.saturating_sub(self.start_ns) >= self.at_ns[self.next]
+        {
+            self.next += 1;
+            mbfc_rt::clock::sleep_until(deadline_ns + self.extra_ns);
+        }
+    }
+}
 
 /// A log event stamped with its cycle's time.
 #[derive(Debug, Clone, Copy)]
@@ -119,9 +163,9 @@ pub fn run<Io: RobotIo<2, 2>>(
 
     let period_ns = (config.control.period_s * 1e9).round() as u64;
     let mut timer = PeriodicTimer::new(period_ns);
-    let end_ns = options
-        .duration_s
-        .map(|d| timer.next_deadline_ns() + (d * 1e9) as u64);
+    let start_ns = timer.next_deadline_ns();
+    let end_ns = options.duration_s.map(|d| start_ns + (d * 1e9) as u64);
+    let mut late_wakeups = LateWakeups::new(config, start_ns);
     let mut core = ServoCore::new(config, options.standalone, now_ns());
     // The backend follows the servo's mode (drives: reset and enable, torque off).
     let mut io_mode = core.mode();
@@ -139,8 +183,14 @@ pub fn run<Io: RobotIo<2, 2>>(
     let mut parent_lost_at: Option<u64> = None;
 
     loop {
+        late_wakeups.before_wait(timer.next_deadline_ns());
         let tick = timer.wait();
         let now = tick.woke_ns;
+        // The periods that passed since the previous cycle, skipped ones included.
+        let cycle = Cycle {
+            now_ns: now,
+            period_ns: (1 + tick.skipped) * period_ns,
+        };
         if stops.stop.load(Ordering::Relaxed) || end_ns.is_some_and(|e| now >= e) {
             break;
         }
@@ -171,7 +221,10 @@ pub fn run<Io: RobotIo<2, 2>>(
             core.on_parent_lost(now, &mut events);
         }
 
-        let sensors = io.read();
+        let sensors = io.read(&cycle);
+        if let Ok(s) = &sensors {
+            out.sample_lag.record(now, s.sampled_ns);
+        }
 
         // Newest command wins; the ones it overtook are counted, not used.
         let mut newest: Option<ForceCommand> = None;
@@ -215,27 +268,28 @@ pub fn run<Io: RobotIo<2, 2>>(
             }
         }
 
-        let mut cycle = core.step(now, sensors, &mut events);
+        let mut decided = core.step(&cycle, sensors, &mut events);
         if core.mode() != io_mode {
             io_mode = core.mode();
             io.set_mode(io_mode);
         }
-        let write = io.write(&cycle.actuation);
+        let write = io.write(&cycle, &decided.actuation);
         if let Err(e) = write {
             events(ServoEvent::IoFault(e));
         }
 
-        cycle.state.seq = seq;
-        cycle.state.t_ns = now;
-        cycle.state.lateness_ns = tick.lateness_ns;
-        cycle.state.skipped_periods = timing.skipped_periods() + tick.skipped;
+        let state = &mut decided.state;
+        state.seq = seq;
+        state.t_ns = now;
+        state.lateness_ns = tick.lateness_ns;
+        state.skipped_periods = timing.skipped_periods() + tick.skipped;
         if simulated {
-            cycle.state.flags |= proto::flag::SIMULATED;
+            state.flags |= proto::flag::SIMULATED;
         }
-        cycle.state.compute_ns = now_ns().saturating_sub(now);
+        state.compute_ns = now_ns().saturating_sub(now);
         match ports.state.loan_uninit() {
             Ok(sample) => {
-                if sample.write_payload(cycle.state).send().is_err() {
+                if sample.write_payload(decided.state).send().is_err() {
                     out.publish_errors += 1;
                 }
             }

@@ -29,8 +29,39 @@ pub struct RtOutcome {
     /// CAN over UDP: datagrams from anyone but the configured peer, ignored.
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub foreign_datagrams: Option<u64>,
+    /// Wall time against the time the sensors described, over the run.
+    #[serde(default)]
+    pub sample_lag: SampleLag,
     pub final_mode: String,
     pub faults: Vec<String>,
+}
+
+/// How far the robot's time (the simulated plant's, or the drives' SYNC)
+/// ran from the servo's wall clock, both counted from the first cycle:
+/// `(now − first now) − (sampled − first sampled)`, ns. Positive: the
+/// robot's time is behind. With the periods that really passed it stays
+/// within one period; a plant that took one tick per cycle run fell behind
+/// by a period at every skipped one.
+#[derive(Debug, Clone, Copy, Default, Serialize, Deserialize)]
+#[serde(default)]
+pub struct SampleLag {
+    pub min_ns: i64,
+    pub max_ns: i64,
+    /// At the last cycle.
+    pub last_ns: i64,
+    #[serde(skip)]
+    origin: Option<(u64, u64)>,
+}
+
+impl SampleLag {
+    /// The sensors of the cycle at `now_ns` describe `sampled_ns`.
+    pub fn record(&mut self, now_ns: u64, sampled_ns: u64) {
+        let (now0, sampled0) = *self.origin.get_or_insert((now_ns, sampled_ns));
+        let lag = now_ns.wrapping_sub(now0) as i64 - sampled_ns.wrapping_sub(sampled0) as i64;
+        self.min_ns = self.min_ns.min(lag);
+        self.max_ns = self.max_ns.max(lag);
+        self.last_ns = lag;
+    }
 }
 
 /// The timing JSON: written by the servo and the baseline loop, read back

@@ -1,7 +1,8 @@
 //! Fault injection into the simulated plant and its sensors, for the fault
 //! matrix (`mbfc faults`) and for trying the system by hand:
 //! `--set faults.force_spike_at_s=2.0`. Every fault is off unless its time is
-//! set; times are seconds of plant time (since the servo started).
+//! set; times are seconds of plant time (since the servo started). One more
+//! is on the servo itself: late wake-ups of its real-time thread.
 
 use crate::ConfigError;
 use crate::check::*;
@@ -29,9 +30,15 @@ pub struct FaultsConfig {
     /// The wall's stiffness changes to wall_stiffness_n_per_m.
     pub wall_stiffness_at_s: Option<f64>,
     pub wall_stiffness_n_per_m: f64,
+    /// The servo's real-time thread wakes servo_late_wakeup_ms late once at
+    /// each of these times (s since it started): a stalled thread on demand,
+    /// for the period handling. Any backend.
+    pub servo_late_wakeup_at_s: Vec<f64>,
+    pub servo_late_wakeup_ms: f64,
 }
 
 impl FaultsConfig {
+    /// Whether any fault of the simulated plant or its sensors is set.
     pub fn any(&self) -> bool {
         [
             self.force_spike_at_s,
@@ -96,6 +103,30 @@ pub(crate) fn validate(f: &FaultsConfig) -> Result<(), ConfigError> {
         0.0,
         1e7,
         "N/m",
+    )?;
+    // A scheduled stall, not a run of them: a few per second at most.
+    int(
+        "faults.servo_late_wakeup_at_s",
+        f.servo_late_wakeup_at_s.len(),
+        0,
+        10_000,
+        "wake-ups",
+    )?;
+    for (i, &t) in f.servo_late_wakeup_at_s.iter().enumerate() {
+        range(
+            &format!("faults.servo_late_wakeup_at_s[{i}]"),
+            t,
+            0.0,
+            MAX_RUN_S,
+            "s since the servo started",
+        )?;
+    }
+    range(
+        "faults.servo_late_wakeup_ms",
+        f.servo_late_wakeup_ms,
+        0.0,
+        10_000.0,
+        "ms",
     )?;
     Ok(())
 }

@@ -332,6 +332,11 @@ pub struct ServoConfig {
     /// or dropped-out sensor: fault (a live sensor always has noise). 0 turns
     /// the check off; it is off by itself for a noise-free simulated sensor.
     pub sensor_stale_ms: f64,
+    /// The longest time between two cycles the controller integrates, ms. A
+    /// cycle that starts later than this after the previous one (the real-time
+    /// thread stalled) is a fault while enabled (`period-too-long`), not one
+    /// giant step of the reference model.
+    pub max_period_ms: f64,
     /// Safe stop: joint damping (N m s/rad) for safe_stop_ms, then torque off.
     pub safe_stop_damping: f64,
     pub safe_stop_ms: f64,

@@ -263,6 +263,15 @@ fn servo(c: &Config) -> Result<(), ConfigError> {
         MAX_TIMEOUT_MS,
         "ms",
     )?;
+    // One skipped period is jitter, not a stall.
+    range_why(
+        "servo.max_period_ms",
+        s.max_period_ms,
+        2e3 * c.control.period_s,
+        MAX_TIMEOUT_MS,
+        "ms",
+        "at least two servo periods (control.period_s): one skipped period is no stall",
+    )?;
     range(
         "servo.safe_stop_damping",
         s.safe_stop_damping,

@@ -1,5 +1,9 @@
 //! Joint-space force controllers in the shape of a control callback:
-//! `step(&Input) -> Output` over fixed-size types.
+//! `step(&Input) -> Output` over fixed-size types. The input carries the
+//! cycle's time and the period since the previous step, as libfranka's
+//! `control(state, duration)` and ros2_control's `update(time, period)` do:
+//! a controller integrates the time that really passed, not a period fixed
+//! at construction.
 
 use crate::dynamics::ArmDynamics;
 use crate::model::ReferenceModel;
@@ -8,6 +12,11 @@ use nalgebra::SVector;
 /// What a force controller reads each tick.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ForceInput<const N: usize, const D: usize> {
+    /// The cycle's time, s (since the servo or the experiment started).
+    pub t: f64,
+    /// The period this step covers: the time since the previous step, s.
+    /// The caller bounds it (the servo faults on a stalled cycle instead).
+    pub dt: f64,
     /// Measured joint positions and velocities.
     pub q: SVector<f64, N>,
     pub qd: SVector<f64, N>,
@@ -33,15 +42,13 @@ pub trait ForceController<const N: usize, const D: usize> {
 }
 
 /// Model-based force control (eq. 19–21): simulate the reference model driven by
-/// τd − τe and make the robot follow its velocity with `τ = τd + Kv (q̇m − q̇)`.
+/// τd − τe over each step's period and make the robot follow its velocity with `τ = τd + Kv (q̇m − q̇)`.
 #[derive(Debug, Clone, Copy)]
 pub struct ModelBasedController<A, R, const N: usize, const D: usize> {
     pub arm: A,
     pub model: R,
     /// Diagonal of the velocity gain matrix Kv.
     pub kv: SVector<f64, N>,
-    /// Control period T.
-    pub dt: f64,
     qm_dot: SVector<f64, N>,
 }
 
@@ -50,12 +57,11 @@ where
     A: ArmDynamics<N, D>,
     R: ReferenceModel<N, D>,
 {
-    pub fn new(arm: A, model: R, kv: SVector<f64, N>, dt: f64) -> Self {
+    pub fn new(arm: A, model: R, kv: SVector<f64, N>) -> Self {
         ModelBasedController {
             arm,
             model,
             kv,
-            dt,
             qm_dot: SVector::zeros(),
         }
     }
@@ -84,7 +90,7 @@ where
         // The paper's eq. (20) prints +τe; eq. (19) and the 1-DOF eq. (1) make it −τe.
         let rhs = tau_d - tau_e - cr * self.qm_dot;
         match mr.cholesky() {
-            Some(chol) => self.qm_dot += chol.solve(&rhs) * self.dt,
+            Some(chol) => self.qm_dot += chol.solve(&rhs) * input.dt,
             // A singular model (point mass at a kinematic singularity) has no
             // defined motion: follow the robot, which makes τ = τd.
             None => self.qm_dot = input.qd,

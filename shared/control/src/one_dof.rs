@@ -4,6 +4,8 @@
 /// One tick's measurements.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct OneDofInput {
+    /// The period this step covers, s.
+    pub dt: f64,
     pub xd: f64,
     pub fd: f64,
     pub fe: f64,
@@ -20,22 +22,20 @@ pub struct OneDofOutput {
 pub struct ModelBased1Dof {
     pub mr: f64,
     pub kv: f64,
-    pub dt: f64,
     xm_dot: f64,
 }
 
 impl ModelBased1Dof {
-    pub fn new(mr: f64, kv: f64, dt: f64) -> Self {
+    pub fn new(mr: f64, kv: f64) -> Self {
         ModelBased1Dof {
             mr,
             kv,
-            dt,
             xm_dot: 0.0,
         }
     }
 
     pub fn step(&mut self, input: &OneDofInput) -> OneDofOutput {
-        self.xm_dot += self.dt * (input.fd - input.fe) / self.mr;
+        self.xm_dot += input.dt * (input.fd - input.fe) / self.mr;
         let fc = self.kv * (self.xm_dot - input.xd);
         OneDofOutput {
             force: input.fd + fc,

@@ -10,11 +10,13 @@
 //! feedback from every node.
 //!
 //! Every servo cycle, allocation-free:
-//! - [`RobotIo::read`]: SYNC, TPDOs until `can.tpdo_wait_us` after it, then
-//!   the sensors: joint angles from the position actual through the gear
-//!   ratio, joint velocities by backward difference of two fresh positions
-//!   at the nominal period (the drives sample on SYNC; `can.feedback =
-//!   "velocity"` uses the drives' velocity actual instead), the force from
+//! - [`RobotIo::read`]: SYNC at the cycle's time, TPDOs until
+//!   `can.tpdo_wait_us` after it, then the sensors: joint angles from the
+//!   position actual through the gear ratio, joint velocities by backward
+//!   difference of two fresh positions over the servo periods between their
+//!   SYNCs (the cycle's period: one, or more after a late wake-up; the
+//!   drives sample on SYNC; `can.feedback = "velocity"` uses the drives'
+//!   velocity actual instead), the force from
 //!   the sensor node. A TPDO carries no SYNC number: after a missed cycle,
 //!   or with a late TPDO of that axis still arriving, the sample that
 //!   passes for fresh may answer an older SYNC, and a difference across it
@@ -37,6 +39,9 @@
 //! then disable them (torque off). Leaving Fault/SafeStop for Standby (the
 //! operator's reset) resets the drives' faults, enables them again and
 //! watches every node afresh: a fault that persists is reported again.
+//! These phases are timed in the servo's periods (the sum of the cycles'
+//! `period_ns`), so a skipped period counts.
+//!
 //! A node that rebooted lost its configuration: the master reports the
 //! unexpected boot-up (the servo safe-stops), configures the node again
 //! inside the cyclic exchange, one SDO per cycle, and starts it; the
@@ -49,7 +54,7 @@ mod trace;
 pub use load::{CanLoadReport, FrameLoad, can_load};
 pub use trace::{TRACE_RING, TraceSummary, TraceTap, TraceThread};
 
-use crate::{Actuation, IoFault, RobotIo, Sensors};
+use crate::{Actuation, Cycle, IoFault, RobotIo, Sensors};
 use mbfc_can::canopen::NodeId;
 use mbfc_can::cia402::{DriveState, Goal};
 use mbfc_can::eds::{Eds, EdsError};
@@ -331,11 +336,12 @@ enum Phase {
     /// Standby / Enabled: drives in Operation enabled.
     Run,
     /// Fault / SafeStop: drives still enabled for the damping phase, until
-    /// this cycle.
+    /// this servo time (ns).
     Damping { until: u64 },
     /// After the damping phase, or at shutdown: drives disabled.
     Off,
-    /// After an operator reset: fault reset and enable, until this cycle.
+    /// After an operator reset: fault reset and enable, until this servo
+    /// time (ns).
     Recovering { until: u64 },
 }
 
@@ -345,20 +351,24 @@ pub struct CanRobotIo {
     bus: TraceTap<Transport>,
     trace: Option<TraceThread>,
     simulated: bool,
-    period_s: f64,
+    /// The nominal period, for the blocking phases outside the servo's cycles.
+    period_ns: u64,
     wait_ns: u64,
     velocity_feedback: bool,
-    safe_stop_cycles: u64,
-    enable_grace_cycles: u64,
+    safe_stop_ns: u64,
     cycle: u64,
+    /// The servo's time in whole periods: the sum of the cycles' periods.
+    servo_ns: u64,
     q: Vector2<f64>,
     qd: Vector2<f64>,
     fe: Vector2<f64>,
-    fresh_cycle: [u64; JOINTS],
+    /// `servo_ns` of each joint's last fresh position.
+    fresh_ns: [u64; JOINTS],
     prev_fresh: [bool; JOINTS],
     held: [u32; JOINTS],
     states: [Option<DriveState>; JOINTS],
-    not_enabled: [u64; JOINTS],
+    /// Since when (`servo_ns`) a drive wanted enabled is not.
+    not_enabled_since: [Option<u64>; JOINTS],
     enable_reported: [bool; JOINTS],
     mode: ServoMode,
     phase: Phase,
@@ -373,8 +383,8 @@ pub struct CanRobotIo {
     torqued_off: bool,
 }
 
-fn cycles_of(ms: f64, period_s: f64) -> u64 {
-    (ms * 1e-3 / period_s).ceil().max(0.0) as u64
+fn ns_of_ms(ms: f64) -> u64 {
+    (ms * 1e6).max(0.0) as u64
 }
 
 impl CanRobotIo {
@@ -410,26 +420,25 @@ impl CanRobotIo {
         let mc = master_config(c)?;
         check_eds(c, &mc)?;
         let master = CanopenMaster::new(&mc).map_err(|e| CanIoError::Config(e.to_string()))?;
-        let period_s = c.control.period_s;
         let mut io = CanRobotIo {
             master,
             bus,
             trace,
             simulated,
-            period_s,
+            period_ns: (c.control.period_s * 1e9).round() as u64,
             wait_ns: u64::from(c.can.tpdo_wait_us) * 1000,
             velocity_feedback: c.can.feedback == mbfc_config::CanFeedback::Velocity,
-            safe_stop_cycles: cycles_of(c.servo.safe_stop_ms, period_s),
-            enable_grace_cycles: cycles_of(ENABLE_GRACE_MS as f64, period_s),
+            safe_stop_ns: ns_of_ms(c.servo.safe_stop_ms),
             cycle: 0,
+            servo_ns: 0,
             q: Vector2::zeros(),
             qd: Vector2::zeros(),
             fe: Vector2::zeros(),
-            fresh_cycle: [0; JOINTS],
+            fresh_ns: [0; JOINTS],
             prev_fresh: [false; JOINTS],
             held: [0; JOINTS],
             states: [None; JOINTS],
-            not_enabled: [0; JOINTS],
+            not_enabled_since: [None; JOINTS],
             enable_reported: [false; JOINTS],
             mode: ServoMode::Standby,
             phase: Phase::Run,
@@ -459,7 +468,7 @@ impl CanRobotIo {
     /// comes back after that one reset is an error.
     fn enable_blocking(&mut self, timeout_ms: u32) -> Result<(), CanIoError> {
         self.master.enable();
-        let period = std::time::Duration::from_secs_f64(self.period_s);
+        let period = std::time::Duration::from_nanos(self.period_ns);
         let start = std::time::Instant::now();
         let mut next = start;
         let mut reset_tried = false;
@@ -480,6 +489,7 @@ impl CanRobotIo {
                 reset_tried = true;
                 self.master.fault_reset();
             }
+            self.servo_ns += self.period_ns;
             self.absorb(&r);
             self.enable_reset_axes();
             let c = self.master.end_cycle(&mut self.bus, &[0.0; MAX_AXES]);
@@ -560,8 +570,8 @@ impl CanRobotIo {
             match a.velocity_rad_s {
                 Some(v) if self.velocity_feedback => self.qd[i] = v,
                 _ if clean || self.held[i] >= MAX_HELD_VELOCITY => {
-                    let syncs = self.cycle.saturating_sub(self.fresh_cycle[i]).max(1);
-                    self.qd[i] = (q - self.q[i]) / (syncs as f64 * self.period_s);
+                    let dt_ns = self.servo_ns.saturating_sub(self.fresh_ns[i]).max(1);
+                    self.qd[i] = (q - self.q[i]) / (dt_ns as f64 * 1e-9);
                     self.held[i] = 0;
                 }
                 _ => {
@@ -570,7 +580,7 @@ impl CanRobotIo {
                 }
             }
             self.q[i] = q;
-            self.fresh_cycle[i] = self.cycle;
+            self.fresh_ns[i] = self.servo_ns;
         }
         match r.sensors().first() {
             Some(s) if s.fresh => {
@@ -620,14 +630,14 @@ impl CanRobotIo {
                 for i in 0..JOINTS {
                     match self.states[i] {
                         Some(DriveState::OperationEnabled) => {
-                            self.not_enabled[i] = 0;
+                            self.not_enabled_since[i] = None;
                             self.enable_reported[i] = false;
                         }
                         // The master reports faults itself.
                         Some(s) if s.is_fault() => {}
                         _ => {
-                            self.not_enabled[i] += 1;
-                            if self.not_enabled[i] > self.enable_grace_cycles
+                            let since = *self.not_enabled_since[i].get_or_insert(self.servo_ns);
+                            if self.servo_ns - since > ns_of_ms(ENABLE_GRACE_MS as f64)
                                 && !self.enable_reported[i]
                             {
                                 self.enable_reported[i] = true;
@@ -643,7 +653,7 @@ impl CanRobotIo {
                 }
             }
             Phase::Damping { until } => {
-                if self.cycle >= until {
+                if self.servo_ns >= until {
                     self.master.disable();
                     self.phase = Phase::Off;
                 }
@@ -656,9 +666,9 @@ impl CanRobotIo {
                     .all(|s| *s == Some(DriveState::OperationEnabled));
                 self.enable_reset_axes();
                 // A rebooted drive still being configured is not late yet.
-                if all_enabled || (self.cycle >= until && !self.master.is_reconfiguring()) {
+                if all_enabled || (self.servo_ns >= until && !self.master.is_reconfiguring()) {
                     self.master.rearm(now);
-                    self.not_enabled = [0; JOINTS];
+                    self.not_enabled_since = [None; JOINTS];
                     self.enable_reported = [false; JOINTS];
                     self.phase = Phase::Run;
                 }
@@ -742,8 +752,9 @@ impl RobotIo<2, 2> for CanRobotIo {
         self.simulated
     }
 
-    fn read(&mut self) -> Result<Sensors<2, 2>, IoFault> {
-        let now = MonoTime::now();
+    fn read(&mut self, cycle: &Cycle) -> Result<Sensors<2, 2>, IoFault> {
+        let now = MonoTime::from_nanos(cycle.now_ns);
+        self.servo_ns += cycle.period_ns;
         let r = self
             .master
             .begin_cycle(&mut self.bus, now, now.add_nanos(self.wait_ns));
@@ -756,6 +767,8 @@ impl RobotIo<2, 2> for CanRobotIo {
             return Err(f);
         }
         Ok(Sensors {
+            // The drives sampled on this cycle's SYNC.
+            sampled_ns: cycle.now_ns,
             q: self.q,
             qd: self.qd,
             fe: self.fe,
@@ -763,7 +776,7 @@ impl RobotIo<2, 2> for CanRobotIo {
         })
     }
 
-    fn write(&mut self, cmd: &Actuation<2, 2>) -> Result<(), IoFault> {
+    fn write(&mut self, _cycle: &Cycle, cmd: &Actuation<2, 2>) -> Result<(), IoFault> {
         let mut torques = [0.0; MAX_AXES];
         if matches!(self.phase, Phase::Run | Phase::Damping { .. }) {
             torques[0] = cmd.tau[0];
@@ -788,7 +801,7 @@ impl RobotIo<2, 2> for CanRobotIo {
                     self.master.enable();
                     self.master.fault_reset();
                     self.phase = Phase::Recovering {
-                        until: self.cycle + cycles_of(RECOVERY_MS as f64, self.period_s),
+                        until: self.servo_ns + ns_of_ms(RECOVERY_MS as f64),
                     };
                 } else if self.phase == Phase::Off {
                     self.master.enable();
@@ -798,7 +811,7 @@ impl RobotIo<2, 2> for CanRobotIo {
             ServoMode::Fault | ServoMode::SafeStop => {
                 if !matches!(self.phase, Phase::Damping { .. } | Phase::Off) {
                     self.phase = Phase::Damping {
-                        until: self.cycle + self.safe_stop_cycles,
+                        until: self.servo_ns + self.safe_stop_ns,
                     };
                 }
             }
@@ -815,7 +828,7 @@ impl RobotIo<2, 2> for CanRobotIo {
         self.torqued_off = true;
         self.phase = Phase::Off;
         self.master.disable();
-        let period = std::time::Duration::from_secs_f64(self.period_s);
+        let period = std::time::Duration::from_nanos(self.period_ns);
         for _ in 0..100 {
             let now = MonoTime::now();
             let r = self

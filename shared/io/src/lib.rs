@@ -1,6 +1,8 @@
 //! Robot I/O behind one trait, in the shape of ros2_control's hardware
 //! interface: the servo reads sensors, runs a controller, writes torques, and
 //! never knows whether a simulator or real drives are on the other side.
+//! The servo's clock is handed in ([`Cycle`], as ros2_control's
+//! `read(time, period)`): backends do not read the clock themselves.
 
 pub mod can;
 pub mod sim;
@@ -10,9 +12,30 @@ pub use sim::SimRobotIo;
 
 use nalgebra::SVector;
 
+/// When a servo cycle runs, as the servo's periodic timer saw it.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct Cycle {
+    /// CLOCK_MONOTONIC at the start of the cycle (the wake-up), ns.
+    pub now_ns: u64,
+    /// The time this cycle covers, in whole servo periods: one period, plus
+    /// every period a late wake-up skipped since the previous cycle. Summed
+    /// over a run it follows the wall clock to within one period.
+    pub period_ns: u64,
+}
+
+impl Cycle {
+    /// The period in seconds, for the controllers.
+    pub fn period_s(&self) -> f64 {
+        self.period_ns as f64 * 1e-9
+    }
+}
+
 /// What the servo measures each cycle.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Sensors<const N: usize, const D: usize> {
+    /// CLOCK_MONOTONIC when these values were true, ns: the simulated
+    /// plant's time, or the SYNC the drives sampled on.
+    pub sampled_ns: u64,
     pub q: SVector<f64, N>,
     pub qd: SVector<f64, N>,
     /// Force the robot applies to its environment.
@@ -89,10 +112,12 @@ pub trait RobotIo<const N: usize, const D: usize> {
     /// For logs: "sim", "can".
     fn name(&self) -> &'static str;
     fn simulated(&self) -> bool;
-    /// Sensors for this cycle.
-    fn read(&mut self) -> Result<Sensors<N, D>, IoFault>;
-    /// Torques for this cycle.
-    fn write(&mut self, cmd: &Actuation<N, D>) -> Result<(), IoFault>;
+    /// Sensors for this cycle. `cycle.period_ns` is the time that passed
+    /// since the previous cycle's read.
+    fn read(&mut self, cycle: &Cycle) -> Result<Sensors<N, D>, IoFault>;
+    /// Torques for this cycle (the same `cycle` as its `read`); they hold
+    /// until the next `write`, over however many periods pass.
+    fn write(&mut self, cycle: &Cycle, cmd: &Actuation<N, D>) -> Result<(), IoFault>;
     /// Command zero torque (and on drives, disable them); used on shutdown.
     fn torque_off(&mut self);
     /// The servo's mode, once before the first cycle and whenever it

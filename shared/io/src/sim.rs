@@ -1,12 +1,16 @@
-//! The simulated plant as robot I/O: one plant tick per servo cycle, with
-//! optional fault injection into its sensors and actuators.
+//! The simulated plant as robot I/O. The plant advances by the time that
+//! passed since the previous read, in whole ticks of its own step, with the
+//! last written torque held through every tick (as a drive holds its last
+//! setpoint through a servo cycle that never came). Optional fault
+//! injection into its sensors and actuators.
 
-use crate::{Actuation, IoFault, RobotIo, Sensors};
+use crate::{Actuation, Cycle, IoFault, RobotIo, Sensors};
 use mbfc_sim::ArmPlant;
 use nalgebra::Vector2;
 
-/// Faults to inject, by plant tick. All `None`: nothing is checked per cycle
-/// beyond one flag.
+/// Faults to inject, by plant tick. A fault of one sample fires at the
+/// first read at or after its tick (a late servo can skip the tick itself).
+/// All `None`: nothing is checked per cycle beyond one flag.
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct SimFaults {
     /// (tick, N): one force reading pushed by N along −x.
@@ -33,9 +37,20 @@ impl SimFaults {
 
 pub struct SimRobotIo {
     plant: ArmPlant,
+    /// Faults still to fire (one-shot ones are taken when they fire).
     faults: SimFaults,
     active: bool,
     last_fe: Vector2<f64>,
+    /// The glitch of the previous reading, undone in the velocity of this one.
+    glitch_undo: Option<f64>,
+    /// The plant's step, ns.
+    tick_ns: u64,
+    /// CLOCK_MONOTONIC of plant tick 0: the first read.
+    start_ns: Option<u64>,
+    /// Time passed that is not yet a whole plant tick, ns.
+    pending_ns: u64,
+    /// The last command, held until the next write.
+    held: Actuation<2, 2>,
 }
 
 impl SimRobotIo {
@@ -44,11 +59,17 @@ impl SimRobotIo {
     }
 
     pub fn with_faults(plant: ArmPlant, faults: SimFaults) -> Self {
+        let tick_ns = ((plant.params().dt * 1e9).round() as u64).max(1);
         SimRobotIo {
             plant,
             active: faults.any(),
             faults,
             last_fe: Vector2::zeros(),
+            glitch_undo: None,
+            tick_ns,
+            start_ns: None,
+            pending_ns: 0,
+            held: Actuation::zero(),
         }
     }
 
@@ -56,32 +77,59 @@ impl SimRobotIo {
         &self.plant
     }
 
+    /// One plant tick under the held command.
+    fn tick(&mut self) {
+        if self.active {
+            let k = self.plant.tick();
+            if let Some((t, nm)) = self.faults.torque_saturation
+                && k >= t
+            {
+                self.plant.set_torque_limit(nm);
+                self.faults.torque_saturation = None;
+            }
+            if let Some((t, stiffness)) = self.faults.wall_stiffness
+                && k >= t
+            {
+                self.plant.set_wall_stiffness(stiffness);
+                self.faults.wall_stiffness = None;
+            }
+        }
+        self.plant.step(&self.held.tau, &self.held.fd);
+    }
+
     fn inject(&mut self, s: &mut mbfc_sim::ArmSensors) {
         let k = self.plant.tick();
-        let f = &self.faults;
+        let dt = self.plant.params().dt;
+        let f = &mut self.faults;
         let frozen = f.force_stuck.is_some_and(|t| k >= t)
             || f.force_dropout.is_some_and(|(a, b)| k >= a && k < b);
         if frozen {
             s.fe = self.last_fe;
         }
         if let Some((t, n)) = f.force_spike
-            && k == t
+            && k >= t
         {
             s.fe.x -= n;
+            f.force_spike = None;
         }
-        if f.force_nan == Some(k) {
+        if let Some(t) = f.force_nan
+            && k >= t
+        {
             s.fe.x = f64::NAN;
+            f.force_nan = None;
         }
         // A glitched encoder count also shows in the velocity the servo is
         // given (a backward difference): out by rad/dt, then back.
-        if let Some((t, rad)) = f.encoder_glitch {
-            let dt = self.plant.params().dt;
-            if k == t {
-                s.q[0] += rad;
-                s.qd[0] += rad / dt;
-            } else if k == t + 1 {
-                s.qd[0] -= rad / dt;
-            }
+        if let Some(rad) = self.glitch_undo.take() {
+            s.qd[0] -= rad / dt;
+        }
+        if let Some((t, rad)) = f.encoder_glitch
+            && k >= t
+        {
+            s.q[0] += rad;
+            s.qd[0] += rad / dt;
+            self.glitch_undo = Some(rad);
+            f.encoder_glitch = None;
         }
         if !frozen {
             self.last_fe = s.fe;
@@ -98,12 +146,26 @@ impl RobotIo<2, 2> for SimRobotIo {
         true
     }
 
-    fn read(&mut self) -> Result<Sensors<2, 2>, IoFault> {
+    fn read(&mut self, cycle: &Cycle) -> Result<Sensors<2, 2>, IoFault> {
+        let start_ns = match self.start_ns {
+            // Tick 0 is the first read.
+            None => *self.start_ns.insert(cycle.now_ns),
+            Some(start) => {
+                self.pending_ns += cycle.period_ns;
+                let ticks = self.pending_ns / self.tick_ns;
+                self.pending_ns %= self.tick_ns;
+                for _ in 0..ticks {
+                    self.tick();
+                }
+                start
+            }
+        };
         let mut s = self.plant.sense();
         if self.active {
             self.inject(&mut s);
         }
         Ok(Sensors {
+            sampled_ns: start_ns + self.plant.tick() * self.tick_ns,
             q: s.q,
             qd: s.qd,
             fe: s.fe,
@@ -111,26 +173,13 @@ impl RobotIo<2, 2> for SimRobotIo {
         })
     }
 
-    fn write(&mut self, cmd: &Actuation<2, 2>) -> Result<(), IoFault> {
-        if self.active {
-            let k = self.plant.tick();
-            if let Some((t, nm)) = self.faults.torque_saturation
-                && k == t
-            {
-                self.plant.set_torque_limit(nm);
-            }
-            if let Some((t, stiffness)) = self.faults.wall_stiffness
-                && k == t
-            {
-                self.plant.set_wall_stiffness(stiffness);
-            }
-        }
-        self.plant.step(&cmd.tau, &cmd.fd);
+    fn write(&mut self, _cycle: &Cycle, cmd: &Actuation<2, 2>) -> Result<(), IoFault> {
+        self.held = *cmd;
         Ok(())
     }
 
     fn torque_off(&mut self) {
-        self.plant.step(&Vector2::zeros(), &Vector2::zeros());
+        self.held = Actuation::zero();
     }
 }
 
@@ -166,12 +215,22 @@ mod tests {
         )
     }
 
+    const MS: u64 = 1_000_000;
+
+    /// Cycle `k` of a servo on time: one plant tick each.
+    fn on_time(k: u64) -> Cycle {
+        Cycle {
+            now_ns: 5_000 * MS + k * MS,
+            period_ns: MS,
+        }
+    }
+
     fn readings(faults: SimFaults, n: usize) -> Vec<Sensors<2, 2>> {
         let mut io = SimRobotIo::with_faults(plant(), faults);
-        (0..n)
-            .map(|_| {
-                let s = io.read().unwrap();
-                io.write(&Actuation::zero()).unwrap();
+        (0..n as u64)
+            .map(|k| {
+                let s = io.read(&on_time(k)).unwrap();
+                io.write(&on_time(k), &Actuation::zero()).unwrap();
                 s
             })
             .collect()
@@ -249,11 +308,98 @@ mod tests {
             tau: Vector2::new(10.0, -10.0),
             fd: Vector2::zeros(),
         };
-        for _ in 0..3 {
-            io.write(&big).unwrap();
+        // Ticks 0, 1, 2 run at full torque…
+        for k in 0..4 {
+            io.read(&on_time(k)).unwrap();
+            io.write(&on_time(k), &big).unwrap();
         }
         assert_eq!(io.plant().truth().tau_applied, Vector2::new(10.0, -10.0));
-        io.write(&big).unwrap();
+        // …tick 3 saturated.
+        io.read(&on_time(4)).unwrap();
         assert_eq!(io.plant().truth().tau_applied, Vector2::new(2.0, -2.0));
+    }
+
+    #[test]
+    fn a_late_cycle_advances_the_plant_by_the_periods_that_passed_holding_the_torque() {
+        let push = Actuation {
+            tau: Vector2::new(0.8, -0.4),
+            fd: Vector2::zeros(),
+        };
+        // Reference: a servo on time, the same torque every cycle.
+        let mut on_time_io = SimRobotIo::new(plant());
+        for k in 0..=10 {
+            on_time_io.read(&on_time(k)).unwrap();
+            on_time_io.write(&on_time(k), &push).unwrap();
+        }
+        let reference = on_time_io.read(&on_time(11)).unwrap();
+
+        // The same 11 ms with cycles 3, 4 and 7..=9 never run: the plant
+        // steps through them under the torque last written.
+        let mut late = SimRobotIo::new(plant());
+        let mut last = 0;
+        let mut s = late.read(&on_time(0)).unwrap();
+        for k in [1, 2, 5, 6, 10, 11] {
+            let cycle = Cycle {
+                now_ns: on_time(k).now_ns,
+                period_ns: (k - last) * MS,
+            };
+            late.write(&on_time(last), &push).unwrap();
+            s = late.read(&cycle).unwrap();
+            assert_eq!(
+                late.plant().tick(),
+                k,
+                "plant tick after the cycle of {k} ms"
+            );
+            assert_eq!(s.sampled_ns, cycle.now_ns, "the sensors describe {k} ms");
+            last = k;
+        }
+        assert_eq!(s.q, reference.q, "same motion as on time");
+        assert_eq!(s.qd, reference.qd);
+        assert_eq!(s.fe, reference.fe);
+    }
+
+    #[test]
+    fn plant_time_follows_wall_time_within_a_period_through_late_wake_ups() {
+        let mut io = SimRobotIo::new(plant());
+        // Deadlines every 1 ms from 5 s; wake-ups late by up to 3.7 ms,
+        // each skipping the periods that passed, as the servo's timer does.
+        let period = MS;
+        let mut deadline = 5_000 * MS;
+        let first = deadline;
+        let mut worst = 0i64;
+        let lateness = |k: u64| match k % 97 {
+            13 => 3_700_000,
+            40 => 1_200_000,
+            71 => 999_000,
+            _ => (k * 7919 % 300) * 1000,
+        };
+        for k in 0..5_000u64 {
+            let late = lateness(k);
+            let skipped = late / period;
+            let now = deadline + late;
+            let cycle = Cycle {
+                now_ns: now,
+                period_ns: if k == 0 {
+                    period
+                } else {
+                    (1 + skipped) * period
+                },
+            };
+            let s = io.read(&cycle).unwrap();
+            io.write(&cycle, &Actuation::zero()).unwrap();
+            let lag = now as i64 - s.sampled_ns as i64 - (lateness(0) as i64);
+            worst = worst.max(lag.abs());
+            deadline += (skipped + 1) * period;
+        }
+        assert!(
+            worst < period as i64,
+            "plant time off wall time by {worst} ns"
+        );
+        let wall = deadline - first;
+        let plant_ns = io.plant().tick() * MS;
+        assert!(
+            wall.abs_diff(plant_ns) <= 4 * period,
+            "{wall} vs {plant_ns}"
+        );
     }
 }

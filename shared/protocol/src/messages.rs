@@ -73,8 +73,11 @@ pub mod fault {
     pub const SENSOR_STALE: u32 = 1 << 11;
     /// The process that started the servo (`mbfc run`) died: SIGHUP.
     pub const PARENT_LOST: u32 = 1 << 12;
+    /// The servo's cycle came longer than `servo.max_period_ms` after the
+    /// previous one (the thread stalled): too long a step to integrate.
+    pub const PERIOD_TOO_LONG: u32 = 1 << 13;
 
-    pub const NAMES: [(u32, &str); 13] = [
+    pub const NAMES: [(u32, &str); 14] = [
         (FORCE_LIMIT, "force-limit"),
         (JOINT_SPEED, "joint-speed"),
         (HEARTBEAT_LOST, "heartbeat-lost"),
@@ -88,6 +91,7 @@ pub mod fault {
         (WORKSPACE, "workspace"),
         (SENSOR_STALE, "sensor-stale"),
         (PARENT_LOST, "parent-lost"),
+        (PERIOD_TOO_LONG, "period-too-long"),
     ];
 
     /// Names of the bits set, for logs.

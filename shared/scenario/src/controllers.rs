@@ -18,7 +18,6 @@ impl ArmController {
     pub fn from_config(c: &Config, kind: ControllerKind) -> Self {
         let arm = c.arm.arm();
         let kv = Vector2::repeat(c.control.kv);
-        let dt = c.control.period_s;
         match kind {
             ControllerKind::Matched => ArmController::Matched(ModelBasedController::new(
                 arm,
@@ -26,7 +25,6 @@ impl ArmController {
                     eps: c.control.matched_eps,
                 },
                 kv,
-                dt,
             )),
             ControllerKind::PointMass => ArmController::PointMass(ModelBasedController::new(
                 arm,
@@ -34,7 +32,6 @@ impl ArmController {
                     mass: c.control.point_mass_kg,
                 },
                 kv,
-                dt,
             )),
             ControllerKind::P1 => ArmController::Proportional(ProportionalController {
                 arm,

@@ -84,6 +84,8 @@ fn run_arm(
     let arm = plant.params().arm;
     let mut controller = ArmController::from_config(c, kind);
     let n = ticks(c, duration_s);
+    // One plant tick per step: the nominal period, exactly.
+    let dt = c.control.period_s;
     let mut samples = Vec::with_capacity(n);
     for _ in 0..n {
         let t = plant.time();
@@ -93,6 +95,8 @@ fn run_arm(
         let xd = terms.jacobian * s.qd;
         let fd = desired_force(t, &x, &xd);
         let out = controller.step(&ForceInput {
+            t,
+            dt,
             q: s.q,
             qd: s.qd,
             fd,
@@ -141,7 +145,7 @@ pub fn run_passivity_1dof(c: &Config, mass_ratio: f64) -> OneDofResult {
         dt,
         substeps: c.sim.substeps,
     });
-    let mut controller = ModelBased1Dof::new(mass_ratio * p.mass, p.kv, dt);
+    let mut controller = ModelBased1Dof::new(mass_ratio * p.mass, p.kv);
     let n = ticks(c, p.duration_s);
     let mut x = Vec::with_capacity(n);
     for k in 0..n {
@@ -149,6 +153,7 @@ pub fn run_passivity_1dof(c: &Config, mass_ratio: f64) -> OneDofResult {
         let s = plant.sense();
         let fd = if t < p.pulse_s { p.pulse_n } else { 0.0 };
         let out = controller.step(&OneDofInput {
+            dt,
             xd: s.xd,
             fd,
             fe: s.fe,

@@ -215,6 +215,8 @@ pub fn run_telerobotic(c: &Config, kind: ControllerKind) -> Trace {
         }
 
         let out = controller.step(&ForceInput {
+            t,
+            dt,
             q: s.q,
             qd: s.qd,
             fd,

@@ -58,6 +58,8 @@ fn without_network_the_experiment_is_the_papers_coupling_exactly() {
             let (xm, vm) = profile.at(plant.time());
             let fd = coupling.force(&xm, &vm, &terms.x, &xd);
             let out = controller.step(&ForceInput {
+                t: plant.time(),
+                dt: c.control.period_s,
                 q: sensed.q,
                 qd: sensed.qd,
                 fd,
