@@ -1,11 +1,16 @@
 //! The servo as a real process on iceoryx2, driven and watched from the test
-//! process (standing in for supervisor and master) or from other processes.
+//! process (standing in for supervisor and master) or from other processes:
+//! what needs the process (ports, the real-time thread, signals, its timer).
+//! The fault policy itself (stale and rejected commands, the heartbeat, the
+//! limits, the period) is `ServoCore`'s, tested cycle by cycle in
+//! services/servo/src/core.rs; `mbfc faults` (tests/faults.rs) runs each
+//! against the whole system once.
 
 mod common;
 
 use common::harness::Harness;
 use common::{run_mbfc, scratch_dir, spawn, unique_domain};
-use mbfc_protocol::{ModeRequest, ServoMode, ServoState, fault, flag};
+use mbfc_protocol::{ModeRequest, ServoMode, ServoState};
 use mbfc_system::Proc;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
@@ -127,125 +132,6 @@ fn rt_thread_allocates_nothing_and_faults_no_pages_after_warmup() {
     );
     assert!(j["commands_rejected"].as_u64().unwrap() >= 2, "{j}");
     assert!(j["commands_stale"].as_u64().unwrap() >= 2, "{j}");
-}
-
-#[test]
-fn stale_command_ramps_fd_to_zero_and_the_robot_stays_enabled() {
-    let d = unique_domain("stale");
-    let dir = scratch_dir("servo-stale");
-    let mut h = Harness::new(&d);
-    let (_s, _) = servo(&d, &dir, &["--duration", "6"]);
-    wait_for_states(&mut h, &_s);
-    h.request(ModeRequest::Enable, 0);
-    let before = h.run_for(800, |h, _| {
-        h.heartbeat();
-        h.force(-1.0, 0.0);
-    });
-    let tail: Vec<_> = before
-        .iter()
-        .rev()
-        .take(50)
-        .map(|st| (st.mode, st.faults, st.fd[0]))
-        .collect();
-    assert!(
-        tail.iter().all(|t| t.2 == -1.0),
-        "commands are applied: {tail:?}"
-    );
-    let last_cmd_ns = mbfc_rt::now_ns();
-    // The master goes silent; the supervisor keeps beating.
-    let after = h.run_for(600, |h, _| h.heartbeat());
-    let at = |ms: f64| {
-        after
-            .iter()
-            .find(|st| st.t_ns as f64 >= last_cmd_ns as f64 + ms * 1e6)
-    };
-    // Generous for this VM: 20 ms stale + 50 ms ramp, checked at 5x.
-    let settled = at(350.0).expect("states after the ramp");
-    assert_eq!(settled.fd[0], 0.0, "Fd ramped to zero: {settled:?}");
-    assert_ne!(settled.flags & flag::COMMAND_STALE, 0);
-    assert_eq!(
-        settled.mode,
-        ServoMode::Enabled as u8,
-        "the robot stays enabled, back-drivable"
-    );
-    assert!(settled.commands_stale >= 1);
-    // It ramps rather than dropping: some state lies strictly between.
-    assert!(
-        after.iter().any(|st| st.fd[0] < -0.1 && st.fd[0] > -0.9),
-        "no intermediate Fd seen"
-    );
-}
-
-#[test]
-fn nan_inf_and_huge_commands_are_rejected_and_counted() {
-    let d = unique_domain("reject");
-    let dir = scratch_dir("servo-reject");
-    let mut h = Harness::new(&d);
-    let (_s, _) = servo(&d, &dir, &["--duration", "5"]);
-    wait_for_states(&mut h, &_s);
-    h.request(ModeRequest::Enable, 0);
-    // The operator holds still (Fd = 0) while garbage arrives now and then.
-    let states = h.run_for(1500, |h, k| {
-        h.heartbeat();
-        match k {
-            300 => h.force(f64::NAN, 0.0),
-            600 => h.force(0.0, f64::INFINITY),
-            900 => h.force(-1e9, 0.0),
-            _ => h.force(0.0, 0.0),
-        }
-    });
-    let last = states.last().expect("states");
-    assert_eq!(last.commands_rejected, 3, "{last:?}");
-    assert!(
-        states.iter().all(|st| st.fd.iter().all(|f| *f == 0.0)),
-        "a bad command was applied"
-    );
-    assert!(states.iter().all(|st| st.tau.iter().all(|t| t.is_finite())));
-    assert_eq!(
-        last.mode,
-        ServoMode::Enabled as u8,
-        "bad commands do not stop the robot"
-    );
-    let moved = states
-        .iter()
-        .map(|st| ((st.x[0] - 0.25).powi(2) + (st.x[1] - 0.40).powi(2)).sqrt())
-        .fold(0.0, f64::max);
-    assert!(moved < 1e-3, "the robot moved {moved} m");
-    assert_eq!(
-        states
-            .iter()
-            .filter(|st| st.flags & flag::COMMAND_REJECTED != 0)
-            .count(),
-        3
-    );
-}
-
-#[test]
-fn lost_supervisor_heartbeat_safe_stops() {
-    let d = unique_domain("hb");
-    let dir = scratch_dir("servo-hb");
-    let mut h = Harness::new(&d);
-    let (_s, _) = servo(&d, &dir, &["--duration", "5"]);
-    wait_for_states(&mut h, &_s);
-    h.request(ModeRequest::Enable, 0);
-    h.run_for(500, |h, _| {
-        h.heartbeat();
-        h.force(-1.0, 0.0);
-    });
-    let silent_since = mbfc_rt::now_ns();
-    let states = h.run_for(800, |h, _| h.force(-1.0, 0.0));
-    let stop = states
-        .iter()
-        .find(|st| st.mode == ServoMode::SafeStop as u8)
-        .expect("safe stop after the heartbeat stops");
-    let ms = (stop.t_ns - silent_since) as f64 * 1e-6;
-    assert!(
-        ms <= 500.0,
-        "safe stop {ms} ms after the last heartbeat (timeout 100 ms)"
-    );
-    assert!(ms >= 90.0, "safe stop too early: {ms} ms");
-    assert_ne!(stop.faults & fault::HEARTBEAT_LOST, 0);
-    assert_eq!(stop.fd, [0.0; 3]);
 }
 
 #[test]

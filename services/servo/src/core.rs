@@ -560,10 +560,17 @@ mod tests {
         core.on_force_command(&command(1, t0, -3.0), t0, &mut |_| {});
         core.step(&at(t0), Ok(s), &mut |_| {});
         let mut rejected = Vec::new();
-        for (i, bad) in [f64::NAN, f64::INFINITY, -1e9].into_iter().enumerate() {
+        for (i, bad) in [[f64::NAN, 0.0], [0.0, f64::INFINITY], [-1e9, 0.0]]
+            .into_iter()
+            .enumerate()
+        {
             let t = t0 + (i as u64 + 1) * MS;
             core.on_heartbeat(&heartbeat(), t);
-            core.on_force_command(&command(2 + i as u64, t, bad), t, &mut |e| rejected.push(e));
+            let cmd = ForceCommand {
+                fd: [bad[0], bad[1], 0.0],
+                ..command(2 + i as u64, t, 0.0)
+            };
+            core.on_force_command(&cmd, t, &mut |e| rejected.push(e));
             let st = core.step(&at(t), Ok(s), &mut |_| {}).state;
             assert_eq!(st.fd[0], -3.0, "the last valid command stays in use");
             assert_ne!(st.flags & flag::COMMAND_REJECTED, 0);

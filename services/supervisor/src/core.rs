@@ -398,3 +398,502 @@ fn describe(bits: u32) -> String {
         names.join(", ")
     }
 }
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use mbfc_protocol::alive;
+
+    const MS: u64 = 1_000_000;
+
+    fn config() -> Config {
+        Config::default()
+    }
+
+    /// A servo at rest in the middle of the workspace, matched controller.
+    fn servo(mode: ServoMode) -> ServoState {
+        ServoState {
+            mode: mode as u8,
+            controller: ControllerKind::Matched.code(),
+            x: [0.25, 0.40, 0.0],
+            ..ServoState::default()
+        }
+    }
+
+    fn operator(request: ModeRequest) -> OperatorCommand {
+        OperatorCommand {
+            request: request as u8,
+            ..OperatorCommand::default()
+        }
+    }
+
+    fn requests(actions: &[Action]) -> Vec<ModeRequest> {
+        actions.iter().map(|a| a.request).collect()
+    }
+
+    /// Supervisor, servo and master at 1 kHz from t = 1 s; `t` is the time
+    /// of the last message.
+    struct System {
+        core: SupervisorCore,
+        t: u64,
+    }
+
+    impl System {
+        fn new(config: &Config) -> System {
+            System {
+                core: SupervisorCore::new(config),
+                t: 1000 * MS,
+            }
+        }
+
+        /// One millisecond: a ServoState in `mode` (and a ForceCommand when
+        /// `master`), then the periodic tick.
+        fn ms(&mut self, st: &ServoState, master: bool) -> Vec<Action> {
+            self.t += MS;
+            let mut actions = self.core.on_servo_state(st, self.t);
+            if master {
+                self.core.on_force_command(self.t);
+            }
+            actions.extend(self.core.tick(self.t));
+            actions
+        }
+
+        fn run(&mut self, n: u64, st: &ServoState, master: bool) -> Vec<Action> {
+            (0..n).flat_map(|_| self.ms(st, master)).collect()
+        }
+
+        fn operator(&mut self, request: ModeRequest) -> Vec<Action> {
+            self.core.on_operator(&operator(request), self.t)
+        }
+
+        /// Up, enabled by the operator, servo confirming, master commanding.
+        fn enabled(config: &Config) -> System {
+            let mut s = System::new(config);
+            s.ms(&servo(ServoMode::Standby), false);
+            assert_eq!(
+                requests(&s.operator(ModeRequest::Enable)),
+                [ModeRequest::Enable]
+            );
+            s.run(10, &servo(ServoMode::Enabled), true);
+            assert_eq!(s.core.state(), SystemState::Enabled);
+            s
+        }
+    }
+
+    #[test]
+    fn init_standby_enabled_standby_by_the_operator() {
+        let c = config();
+        let mut s = System::new(&c);
+        assert_eq!(s.core.state(), SystemState::Init);
+        assert!(
+            s.operator(ModeRequest::Enable).is_empty(),
+            "no enable before the servo is up"
+        );
+        s.ms(&servo(ServoMode::Standby), false);
+        assert_eq!(s.core.state(), SystemState::Standby);
+        assert_eq!(s.core.reason(), "servo up");
+        let enable = s.operator(ModeRequest::Enable);
+        assert_eq!(requests(&enable), [ModeRequest::Enable]);
+        assert_eq!(s.core.state(), SystemState::Enabled);
+        // The servo takes a few cycles to follow: no fallback to Standby meanwhile.
+        s.run(50, &servo(ServoMode::Standby), true);
+        assert_eq!(s.core.state(), SystemState::Enabled);
+        s.run(100, &servo(ServoMode::Enabled), true);
+        assert_eq!(s.core.state(), SystemState::Enabled);
+        assert_eq!(
+            requests(&s.operator(ModeRequest::Disable)),
+            [ModeRequest::Disable]
+        );
+        assert_eq!(s.core.state(), SystemState::Standby);
+        let (transitions, _) = s.core.take_transitions();
+        let path: Vec<_> = transitions.iter().map(|t| (t.from, t.to)).collect();
+        assert_eq!(
+            path,
+            [
+                (SystemState::Init, SystemState::Standby),
+                (SystemState::Standby, SystemState::Enabled),
+                (SystemState::Enabled, SystemState::Standby),
+            ]
+        );
+    }
+
+    #[test]
+    fn a_servo_that_stays_in_standby_after_an_enable_returns_the_system_to_standby() {
+        let c = config();
+        let mut s = System::new(&c);
+        s.ms(&servo(ServoMode::Standby), false);
+        s.operator(ModeRequest::Enable);
+        s.run(200, &servo(ServoMode::Standby), true);
+        assert_eq!(s.core.state(), SystemState::Enabled, "200 ms is its grace");
+        s.run(2, &servo(ServoMode::Standby), true);
+        assert_eq!(s.core.state(), SystemState::Standby);
+        assert_eq!(s.core.reason(), "the servo is in standby");
+    }
+
+    #[test]
+    fn joining_a_running_servo_adopts_its_mode() {
+        let c = config();
+        let mut s = System::new(&c);
+        s.ms(&servo(ServoMode::Enabled), true);
+        assert_eq!(s.core.state(), SystemState::Enabled);
+        assert_eq!(s.core.reason(), "servo already enabled");
+
+        let mut s = System::new(&c);
+        let mut stopped = servo(ServoMode::SafeStop);
+        stopped.faults = fault::HEARTBEAT_LOST;
+        s.ms(&stopped, false);
+        assert_eq!(s.core.state(), SystemState::SafeStop);
+        assert_eq!(s.core.reason(), "servo stopped: heartbeat-lost");
+    }
+
+    #[test]
+    fn a_servo_that_stops_by_itself_is_a_fault_then_a_safe_stop_and_reset_returns_to_standby() {
+        let c = config();
+        let mut s = System::enabled(&c);
+        let mut stopped = servo(ServoMode::Fault);
+        stopped.faults = fault::FORCE_LIMIT | fault::SENSOR_STALE;
+        let actions = s.ms(&stopped, true);
+        assert!(actions.is_empty(), "the servo stopped already: {actions:?}");
+        let (transitions, _) = s.core.take_transitions();
+        let tail: Vec<_> = transitions[2..]
+            .iter()
+            .map(|t| (t.to, t.reason.as_str()))
+            .collect();
+        assert_eq!(
+            tail,
+            [
+                (
+                    SystemState::Fault,
+                    "servo stopped: force-limit, sensor-stale"
+                ),
+                (
+                    SystemState::SafeStop,
+                    "servo stopped: force-limit, sensor-stale"
+                ),
+            ]
+        );
+        // Enable is refused until a reset; the reset goes to the servo, and
+        // the system follows when the servo confirms it.
+        assert!(s.operator(ModeRequest::Enable).is_empty());
+        assert_eq!(s.core.state(), SystemState::SafeStop);
+        assert_eq!(
+            requests(&s.operator(ModeRequest::ResetFault)),
+            [ModeRequest::ResetFault]
+        );
+        s.run(3, &stopped, true);
+        assert_eq!(s.core.state(), SystemState::SafeStop);
+        s.ms(&servo(ServoMode::Standby), true);
+        assert_eq!(s.core.state(), SystemState::Standby);
+        assert_eq!(s.core.reason(), "reset");
+        assert_eq!(
+            requests(&s.operator(ModeRequest::Enable)),
+            [ModeRequest::Enable]
+        );
+    }
+
+    #[test]
+    fn operator_safe_stop_is_sent_once_from_any_state() {
+        let c = config();
+        for standby in [true, false] {
+            let mut s = if standby {
+                let mut s = System::new(&c);
+                s.ms(&servo(ServoMode::Standby), false);
+                s
+            } else {
+                System::enabled(&c)
+            };
+            assert_eq!(
+                requests(&s.operator(ModeRequest::SafeStop)),
+                [ModeRequest::SafeStop]
+            );
+            assert_eq!(s.core.state(), SystemState::Fault);
+            assert_eq!(s.core.reason(), "safe stop by the operator");
+            assert!(
+                s.operator(ModeRequest::SafeStop).is_empty(),
+                "already stopping"
+            );
+            s.ms(&servo(ServoMode::SafeStop), false);
+            assert_eq!(s.core.state(), SystemState::SafeStop);
+        }
+    }
+
+    #[test]
+    fn a_controller_is_selected_only_in_standby() {
+        let c = config();
+        let select = |s: &mut System| {
+            s.core.on_operator(
+                &OperatorCommand {
+                    request: ModeRequest::SelectController as u8,
+                    controller: ControllerKind::P2.code(),
+                    ..OperatorCommand::default()
+                },
+                s.t,
+            )
+        };
+        let mut s = System::new(&c);
+        s.ms(&servo(ServoMode::Standby), false);
+        assert_eq!(
+            select(&mut s),
+            [Action {
+                request: ModeRequest::SelectController,
+                controller: ControllerKind::P2.code()
+            }]
+        );
+        let mut s = System::enabled(&c);
+        assert!(select(&mut s).is_empty());
+    }
+
+    #[test]
+    fn the_servo_shutting_down_returns_the_system_to_init() {
+        let c = config();
+        let mut s = System::enabled(&c);
+        s.ms(&servo(ServoMode::Off), false);
+        assert_eq!(s.core.state(), SystemState::Init);
+        assert_eq!(s.core.reason(), "the servo shut down");
+        assert!(s.operator(ModeRequest::Enable).is_empty());
+    }
+
+    #[test]
+    fn servo_lost_is_an_alarm_first_then_a_fault_and_a_restarted_servo_returns_to_standby() {
+        let c = config();
+        let fault_after = (c.supervisor.servo_lost_fault_ms * 1e6) as u64;
+        let mut s = System::enabled(&c);
+        let last = s.t;
+        // The WaitSet's deadline (servo_lost_ms) passes.
+        s.t += (c.supervisor.servo_lost_ms * 1e6) as u64 + MS;
+        s.core.on_servo_deadline_missed();
+        assert!(!s.core.servo_alive());
+        let status = s.core.status(1, s.t);
+        assert_eq!(status.alive & alive::SERVO, 0);
+        assert!(
+            status.reason().starts_with("servo lost; "),
+            "{}",
+            status.reason()
+        );
+        // Lost, but not yet for servo_lost_fault_ms: still Enabled.
+        s.t = last + fault_after;
+        assert!(s.core.tick(s.t).is_empty());
+        assert_eq!(s.core.state(), SystemState::Enabled);
+        s.t += MS;
+        s.core.tick(s.t);
+        assert_eq!(s.core.state(), SystemState::Fault);
+        assert_eq!(s.core.reason(), "servo lost");
+        // A new servo comes up in Standby: the system follows, ready to enable.
+        s.ms(&servo(ServoMode::Standby), true);
+        assert_eq!(s.core.state(), SystemState::Standby);
+        assert_eq!(s.core.reason(), "servo restarted");
+        assert!(s.core.servo_alive());
+        assert_ne!(s.core.status(2, s.t).alive & alive::SERVO, 0);
+    }
+
+    #[test]
+    fn a_servo_back_before_the_fault_deadline_keeps_the_system_enabled() {
+        let c = config();
+        let mut s = System::enabled(&c);
+        s.t += 20 * MS;
+        s.core.on_servo_deadline_missed();
+        s.core.tick(s.t);
+        s.run(200, &servo(ServoMode::Enabled), true);
+        assert_eq!(s.core.state(), SystemState::Enabled);
+        assert!(s.core.servo_alive());
+        assert_eq!(s.core.status(1, s.t).reason(), "enabled by the operator");
+    }
+
+    #[test]
+    fn master_lost_disables_after_its_delay_and_a_returning_master_needs_an_enable() {
+        let c = config();
+        let lost_ms = c.supervisor.master_lost_ms as u64;
+        let disable_ms = c.supervisor.master_lost_disable_ms as u64;
+        let mut s = System::enabled(&c);
+        let enabled = servo(ServoMode::Enabled);
+        // The master stops; the servo keeps going.
+        let actions = s.run(lost_ms, &enabled, false);
+        assert!(actions.is_empty());
+        assert!(s.core.master_alive(), "{lost_ms} ms is not yet lost");
+        s.ms(&enabled, false);
+        assert!(!s.core.master_alive());
+        assert_eq!(s.core.state(), SystemState::Enabled, "an alarm first");
+        assert!(
+            s.core.status(1, s.t).reason().starts_with("master lost; "),
+            "{}",
+            s.core.status(1, s.t).reason()
+        );
+        // Lost since lost_ms after its last command; disabled disable_ms later.
+        let actions = s.run(disable_ms - 2, &enabled, false);
+        assert!(actions.is_empty(), "{actions:?}");
+        assert_eq!(s.core.state(), SystemState::Enabled);
+        let actions = s.run(2, &enabled, false);
+        assert_eq!(requests(&actions), [ModeRequest::Disable]);
+        assert_eq!(s.core.state(), SystemState::Standby);
+        assert!(s.core.reason().starts_with("master lost: disabled"));
+        // Back: alive again, but nothing enables by itself.
+        let actions = s.run(100, &servo(ServoMode::Standby), true);
+        assert!(actions.is_empty());
+        assert!(s.core.master_alive());
+        assert_eq!(s.core.state(), SystemState::Standby);
+    }
+
+    #[test]
+    fn master_lost_in_standby_is_only_an_alarm() {
+        let c = config();
+        let mut s = System::new(&c);
+        s.run(10, &servo(ServoMode::Standby), true);
+        let actions = s.run(500, &servo(ServoMode::Standby), false);
+        assert!(actions.is_empty());
+        assert!(!s.core.master_alive() && s.core.master_seen());
+        assert_eq!(s.core.state(), SystemState::Standby);
+        // A master never seen is not lost.
+        let mut s = System::new(&c);
+        s.run(500, &servo(ServoMode::Standby), false);
+        assert!(!s.core.master_seen());
+        assert_eq!(s.core.status(1, s.t).reason(), "servo up");
+    }
+
+    /// States in which the environment pushes back on a robot moving into
+    /// it harder than the operator pushes: the robot generates energy.
+    fn generating(controller: ControllerKind) -> ServoState {
+        ServoState {
+            controller: controller.code(),
+            xd: [-0.5, 0.0, 0.0],
+            fe: [-10.0, 0.0, 0.0],
+            fd: [0.0; 3],
+            ..servo(ServoMode::Enabled)
+        }
+    }
+
+    #[test]
+    fn the_passivity_observer_trips_a_guarded_controller() {
+        let c = config();
+        let per_state = 10.0 * 0.5 * c.control.period_s;
+        let floor = c.supervisor.passivity_floor_j;
+        let mut s = System::enabled(&c);
+        let mut tripped_at = None;
+        for k in 0..100 {
+            let actions = s.ms(&generating(ControllerKind::Matched), true);
+            if !actions.is_empty() {
+                assert_eq!(requests(&actions), [ModeRequest::SafeStop]);
+                tripped_at = Some(k);
+                break;
+            }
+        }
+        let k = tripped_at.expect("the observer trips");
+        // −5 mJ a state once the aligned samples are through the delay lines.
+        let expected = (-floor / per_state) as usize;
+        assert!(
+            (expected..expected + 6).contains(&k),
+            "tripped after {k} states, expected about {expected}"
+        );
+        assert!(s.core.passivity_energy() < floor);
+        assert_eq!(s.core.state(), SystemState::Fault);
+        assert!(
+            s.core.reason().starts_with("passivity observer"),
+            "{}",
+            s.core.reason()
+        );
+    }
+
+    #[test]
+    fn the_passivity_observer_only_reports_an_unguarded_controller() {
+        let c = config();
+        let mut s = System::enabled(&c);
+        let actions = s.run(200, &generating(ControllerKind::P1), true);
+        assert!(actions.is_empty(), "{actions:?}");
+        assert_eq!(s.core.state(), SystemState::Enabled);
+        assert!(
+            s.core.passivity_energy() < 10.0 * c.supervisor.passivity_floor_j,
+            "the energy is still observed: {}",
+            s.core.passivity_energy()
+        );
+    }
+
+    #[test]
+    fn an_enable_starts_the_observer_afresh() {
+        let c = config();
+        let mut s = System::enabled(&c);
+        s.run(8, &generating(ControllerKind::Matched), true);
+        assert!(s.core.passivity_energy() < 0.0);
+        s.operator(ModeRequest::Disable);
+        s.ms(&servo(ServoMode::Standby), true);
+        s.operator(ModeRequest::Enable);
+        assert_eq!(s.core.passivity_energy(), 0.0);
+    }
+
+    #[test]
+    fn each_limit_faults_and_safe_stops_once() {
+        let c = config();
+        let l = &c.supervisor;
+        let enabled = servo(ServoMode::Enabled);
+        let over = [
+            (
+                ServoState {
+                    fe: [l.force_limit_n + 1.0, 0.0, 0.0],
+                    ..enabled
+                },
+                "force ",
+            ),
+            (
+                ServoState {
+                    qd: [0.0, -(l.joint_speed_limit_rad_s + 0.1), 0.0, 0.0, 0.0, 0.0],
+                    ..enabled
+                },
+                "joint speed",
+            ),
+            (
+                ServoState {
+                    x: [l.workspace_min[0] - 0.01, 0.4, 0.0],
+                    ..enabled
+                },
+                "left the workspace",
+            ),
+            (
+                ServoState {
+                    x: [0.25, l.workspace_max[1] + 0.01, 0.0],
+                    ..enabled
+                },
+                "left the workspace",
+            ),
+        ];
+        for (st, reason) in over {
+            let mut s = System::enabled(&c);
+            let actions = s.ms(&st, true);
+            assert_eq!(requests(&actions), [ModeRequest::SafeStop], "{reason}");
+            assert_eq!(s.core.state(), SystemState::Fault);
+            assert!(s.core.reason().contains(reason), "{}", s.core.reason());
+            // Still over the limit, but the stop was sent once.
+            assert!(s.ms(&st, true).is_empty());
+        }
+        // Just inside every limit: nothing.
+        let inside = ServoState {
+            fe: [l.force_limit_n - 0.1, 0.0, 0.0],
+            qd: [l.joint_speed_limit_rad_s - 0.01, 0.0, 0.0, 0.0, 0.0, 0.0],
+            x: [l.workspace_max[0] - 0.01, l.workspace_min[1] + 0.01, 0.0],
+            ..enabled
+        };
+        let mut s = System::enabled(&c);
+        // Zero velocity in task space: no energy through the ports.
+        assert!(s.run(100, &inside, true).is_empty());
+        assert_eq!(s.core.state(), SystemState::Enabled);
+        // Limits are the enabled servo's: in Standby they are not checked.
+        let mut s = System::new(&c);
+        s.ms(&servo(ServoMode::Standby), false);
+        assert!(
+            s.run(
+                10,
+                &ServoState {
+                    mode: ServoMode::Standby as u8,
+                    ..over_force(&c)
+                },
+                false
+            )
+            .is_empty()
+        );
+        assert_eq!(s.core.state(), SystemState::Standby);
+    }
+
+    fn over_force(c: &Config) -> ServoState {
+        ServoState {
+            fe: [c.supervisor.force_limit_n * 2.0, 0.0, 0.0],
+            ..servo(ServoMode::Enabled)
+        }
+    }
+}
