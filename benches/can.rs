@@ -16,8 +16,8 @@ mod common;
 
 use common::{scratch_dir, spawn, unique_domain};
 use mbfc_config::{Config, Loader};
-use mbfc_drive_sim::{DriveSim, LoopbackBus};
-use mbfc_io::can::{CanIoOptions, CanRobotIo, Transport, can_load};
+use mbfc_drive_sim::{DriveSim, DriveSimSettings, LoopbackBus};
+use mbfc_io::can::{CanIoOptions, CanIoSettings, CanRobotIo, Transport, can_load};
 use mbfc_io::{Actuation, Cycle, RobotIo};
 use mbfc_rt::{PeriodicTimer, RtSettings, SchedPolicy};
 use std::sync::{Arc, Mutex};
@@ -149,7 +149,11 @@ fn main() {
     let bench = std::thread::Builder::new()
         .name("bench-can".into())
         .spawn(move || {
-            let mut io = CanRobotIo::open(&config, &CanIoOptions::default()).expect("start-up");
+            let mut io = CanRobotIo::open(
+                &CanIoSettings::from_config(&config).unwrap(),
+                &CanIoOptions::default(),
+            )
+            .expect("start-up");
             let rep = mbfc_rt::setup::apply_to_current_thread(&rt);
             let mut timer = PeriodicTimer::new((config.control.period_s * 1e9) as u64);
             // Warm-up, then measure.
@@ -176,9 +180,11 @@ fn main() {
 
     // 2. In-process loopback: the CPU cost of the CAN logic.
     let c = Config::default();
-    let sim = Arc::new(Mutex::new(DriveSim::new(&c).unwrap()));
+    let sim = Arc::new(Mutex::new(
+        DriveSim::new(&DriveSimSettings::from_config(&c).unwrap()).unwrap(),
+    ));
     let mut io = CanRobotIo::with_transport(
-        &c,
+        &CanIoSettings::from_config(&c).unwrap(),
         Transport::Custom(Box::new(LoopbackBus::new(sim))),
         &CanIoOptions::default(),
     )

@@ -3,12 +3,21 @@
 use crate::EXIT_FAILURE;
 use crate::cli::{BaselineArgs, ServoArgs};
 use crate::experiment::load_config;
-use mbfc_servo::{ServoOptions, TimingJson};
+use mbfc_servo::{ServoOptions, ServoSettings, TimingJson};
 use std::process::ExitCode;
 
+/// The servo's part of the configuration, or the exit status of bad input.
+fn settings(config: &mbfc_config::cli::ConfigArgs) -> Result<ServoSettings, ExitCode> {
+    let config = load_config(config)?;
+    ServoSettings::from_config(&config).map_err(|e| {
+        eprintln!("mbfc: {e}");
+        ExitCode::from(mbfc_config::cli::EXIT_BAD_INPUT)
+    })
+}
+
 pub fn servo(args: ServoArgs) -> ExitCode {
-    let config = match load_config(&args.config) {
-        Ok(c) => c,
+    let settings = match settings(&args.config) {
+        Ok(s) => s,
         Err(code) => return code,
     };
     let options = ServoOptions {
@@ -17,7 +26,7 @@ pub fn servo(args: ServoArgs) -> ExitCode {
         standalone: args.standalone,
         can_trace: args.can_trace.clone(),
     };
-    match mbfc_servo::run(config, options) {
+    match mbfc_servo::run(settings, options) {
         Ok(json) => {
             print_summary("mbfc servo", &json);
             ExitCode::SUCCESS
@@ -30,12 +39,12 @@ pub fn servo(args: ServoArgs) -> ExitCode {
 }
 
 pub fn loop_baseline(args: BaselineArgs) -> ExitCode {
-    let config = match load_config(&args.config) {
-        Ok(c) => c,
+    let settings = match settings(&args.config) {
+        Ok(s) => s,
         Err(code) => return code,
     };
     let stop = mbfc_servo::stop_flag_on_signals();
-    match mbfc_servo::baseline::run(&config, args.duration.secs(), stop) {
+    match mbfc_servo::baseline::run(&settings, args.duration.secs(), stop) {
         Ok(json) => {
             if args.json {
                 println!("{}", json.to_json());

@@ -346,8 +346,13 @@ fn damaged_copies_are_reported_as_damaged(run: &Path, n_states: u64) {
 /// robot moving toward the wall, a hole of `hole` seqs after seq 999, no
 /// supervisor.
 fn synthetic_log(path: &Path, n: u64, hole: u64) {
-    let mut sink = McapSink::create(path, &mbfc_config::Config::default(), &BTreeMap::new(), 0)
-        .expect("create the MCAP");
+    let mut sink = McapSink::create(
+        path,
+        &mbfc_logger::LoggerSettings::from_config(&mbfc_config::Config::default()),
+        &BTreeMap::new(),
+        0,
+    )
+    .expect("create the MCAP");
     let t0 = 5_000_000_000u64;
     for i in 0..n {
         let seq = if i >= 1000 { i + hole } else { i };

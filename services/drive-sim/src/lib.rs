@@ -16,7 +16,7 @@ pub mod loopback;
 pub mod sim;
 
 pub use loopback::LoopbackBus;
-pub use sim::{DriveSim, FaultKind, Injected};
+pub use sim::{DriveSim, DriveSimSettings, FaultKind, Injected};
 
 use mbfc_can::device::node::{Application, Node};
 use mbfc_can::eds::EdsHeader;
@@ -24,6 +24,7 @@ use mbfc_can::transport::{CanBus, CanError, UdpCanBus};
 use mbfc_can::{CanFrame, MonoTime};
 use mbfc_config::Config;
 use mbfc_config::cli::{ConfigArgs, load_config};
+use std::net::SocketAddr;
 use std::process::ExitCode;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -77,6 +78,35 @@ pub struct CanScanArgs {
     pub timeout_ms: u64,
 }
 
+/// What the drive-sim process uses of the configuration, built once at the
+/// edge from the validated [`Config`].
+#[derive(Debug, Clone)]
+pub struct ProcessSettings {
+    /// `can.drive_sim_cpu`, else `rt.housekeeping_cpu`.
+    pub cpu: Option<usize>,
+    /// The cannelloni endpoint and the servo's.
+    pub local: SocketAddr,
+    pub peer: SocketAddr,
+    /// After SIGHUP, the longest the drives serve a servo still sending
+    /// SYNC: its safe stop (`servo.safe_stop_ms`) and [`PARENT_LOST_GRACE_MS`].
+    pub parent_lost_wait_ns: u64,
+    pub sim: DriveSimSettings,
+}
+
+impl ProcessSettings {
+    pub fn from_config(c: &Config) -> Result<ProcessSettings, String> {
+        Ok(ProcessSettings {
+            cpu: usize::try_from(c.can.drive_sim_cpu)
+                .ok()
+                .or(c.rt.other_cpu()),
+            local: c.can.udp_drive_sim_addr(),
+            peer: c.can.udp_servo_addr(),
+            parent_lost_wait_ns: ((c.servo.safe_stop_ms + PARENT_LOST_GRACE_MS) * 1e6) as u64,
+            sim: DriveSimSettings::from_config(c)?,
+        })
+    }
+}
+
 /// What a drive-sim run did.
 #[derive(Debug, Clone)]
 pub struct DriveSimSummary {
@@ -93,12 +123,18 @@ pub struct DriveSimSummary {
 
 /// `mbfc drive-sim` as a command.
 pub fn command(args: DriveSimArgs) -> ExitCode {
-    let config = match load_config(&args.config) {
-        Ok(c) => c,
+    let settings = match load_config(&args.config) {
+        Ok(c) => match ProcessSettings::from_config(&c) {
+            Ok(s) => s,
+            Err(e) => {
+                eprintln!("mbfc drive-sim: {e}");
+                return ExitCode::from(mbfc_config::cli::EXIT_BAD_INPUT);
+            }
+        },
         Err(code) => return code,
     };
     if let Some(node) = args.eds {
-        return match eds(&config, node) {
+        return match eds(&settings.sim, node) {
             Ok(text) => {
                 print!("{text}");
                 ExitCode::SUCCESS
@@ -119,7 +155,7 @@ pub fn command(args: DriveSimArgs) -> ExitCode {
         stop: &stop,
         parent_lost: &parent_lost,
     };
-    match run(&config, args.duration.map(|d| d.secs()), &stops) {
+    match run(&settings, args.duration.map(|d| d.secs()), &stops) {
         Ok(s) => {
             eprintln!(
                 "mbfc drive-sim: {} SYNCs, {} frames received, {} sent, {} TPDOs discarded \
@@ -172,30 +208,26 @@ pub const PARENT_LOST_GRACE_MS: f64 = 400.0;
 
 /// Serves the emulated bus until `stops` says so or the duration ends.
 pub fn run(
-    config: &Config,
+    settings: &ProcessSettings,
     duration_s: Option<f64>,
     stops: &Stops,
 ) -> Result<DriveSimSummary, String> {
-    let cpu = usize::try_from(config.can.drive_sim_cpu)
-        .ok()
-        .or(config.rt.other_cpu());
-    if let Some(cpu) = cpu {
+    if let Some(cpu) = settings.cpu {
         mbfc_rt::setup::pin_current_thread(cpu);
     }
     // Normal priority, but answer SYNCs soon after waking (measured under a
     // concurrent build: 2.7× fewer late TPDO sets than without the hint).
     let hinted = latency_hint(LATENCY_SLICE_NS);
-    let k = &config.can;
-    let local = k.udp_drive_sim_addr();
-    let peer = k.udp_servo_addr();
-    let mut bus = UdpCanBus::bind(local, peer).map_err(|e| e.to_string())?;
+    let peer = settings.peer;
+    let mut bus = UdpCanBus::bind(settings.local, peer).map_err(|e| e.to_string())?;
     // The TPDOs of one SYNC go out in one datagram.
     bus.set_batching(true);
-    let mut sim = DriveSim::new(config)?;
+    let mut sim = DriveSim::new(&settings.sim)?;
+    let drives: Vec<u8> = settings.sim.drives.iter().map(|(n, _)| n.get()).collect();
     eprintln!(
         "mbfc drive-sim: drives {:?}, force sensor {} on cannelloni udp {} -> {}{}",
-        k.joint_nodes,
-        k.force_sensor_node,
+        drives,
+        settings.sim.sensor.get(),
         bus.local_addr(),
         peer,
         if hinted {
@@ -219,7 +251,7 @@ pub fn run(
     let mut reported = 0;
     let mut last_sync = start;
     let mut parent_lost_at: Option<MonoTime> = None;
-    let parent_lost_wait_ns = ((config.servo.safe_stop_ms + PARENT_LOST_GRACE_MS) * 1e6) as u64;
+    let parent_lost_wait_ns = settings.parent_lost_wait_ns;
     while !stops.stop.load(Ordering::Relaxed) && end.is_none_or(|e| MonoTime::now() < e) {
         if parent_lost_at.is_none() && stops.parent_lost.load(Ordering::Relaxed) {
             eprintln!("mbfc drive-sim: parent lost (SIGHUP): serving until the servo's SYNC stops");
@@ -311,8 +343,8 @@ pub const DRIVE_EDS: &str = "mbfc-virtual-drive.eds";
 pub const FORCE_SENSOR_EDS: &str = "mbfc-virtual-force-sensor.eds";
 
 /// The EDS of the virtual device at `node`, as it powers on.
-pub fn eds(config: &Config, node: u8) -> Result<String, String> {
-    let mut sim = DriveSim::new(config)?;
+pub fn eds(settings: &DriveSimSettings, node: u8) -> Result<String, String> {
+    let mut sim = DriveSim::new(settings)?;
     sim.power_on(MonoTime::ZERO);
     if let Some(d) = sim.drives().iter().find(|d| d.node().get() == node) {
         let header = EdsHeader {
@@ -337,9 +369,10 @@ pub fn eds(config: &Config, node: u8) -> Result<String, String> {
         };
         return Ok(eds_text(&header, s));
     }
+    let drives: Vec<u8> = settings.drives.iter().map(|(n, _)| n.get()).collect();
     Err(format!(
-        "node {node} is no virtual device (can.joint_nodes {:?}, can.force_sensor_node {})",
-        config.can.joint_nodes, config.can.force_sensor_node
+        "node {node} is no virtual device (can.joint_nodes {drives:?}, can.force_sensor_node {})",
+        settings.sensor.get()
     ))
 }
 
@@ -381,7 +414,8 @@ pub fn can_scan_command(args: CanScanArgs) -> ExitCode {
         Ok(c) => c,
         Err(code) => return code,
     };
-    let mut bus = match mbfc_io::can::Transport::open(&config) {
+    let transport = mbfc_io::can::TransportSettings::from_config(&config.can);
+    let mut bus = match mbfc_io::can::Transport::open(&transport) {
         Ok(b) => b,
         Err(e) => {
             eprintln!("mbfc can-scan: {e}");

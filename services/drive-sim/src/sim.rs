@@ -20,10 +20,11 @@ use mbfc_can::canopen::{CobKind, Identity, NodeId, classify};
 use mbfc_can::drive::{DEFAULT_IDENTITY, DriveFeedback, Outbox, VirtualDrive, VirtualDriveConfig};
 use mbfc_can::frame::BusError;
 use mbfc_can::sensor::VirtualSensorNode;
+use mbfc_can::units::AxisScaling;
 use mbfc_can::{CanFrame, MonoTime};
-use mbfc_config::{Config, FaultClock, NodeIdentity};
+use mbfc_config::{Config, DriveSimFaults, FaultClock, NodeIdentity};
 use mbfc_io::can::sensor;
-use mbfc_sim::ArmPlant;
+use mbfc_sim::{ArmPlant, ArmPlantParams};
 use nalgebra::Vector2;
 
 /// A fault the schedule fired.
@@ -102,31 +103,75 @@ pub struct DriveSim {
     discarded_tpdos: u64,
 }
 
-impl DriveSim {
-    /// The drives, the sensor node and the plant of `c` (powered off).
-    pub fn new(c: &Config) -> Result<DriveSim, String> {
-        let scaling = mbfc_io::can::axis_scaling(c);
+/// What the emulated robot is made of, from the validated configuration
+/// ([`from_config`](Self::from_config)): the nodes, their scaling, the
+/// plant and the fault schedule.
+#[derive(Debug, Clone)]
+pub struct DriveSimSettings {
+    /// One drive per joint, in joint order, and the identity (0x1018) it answers.
+    pub drives: Vec<(NodeId, Identity)>,
+    pub scaling: AxisScaling,
+    /// A drive with torque on faults itself after this long without SYNC (0: off).
+    pub sync_watchdog_ms: u32,
+    pub sensor: NodeId,
+    pub sensor_identity: Identity,
+    /// The plant, at rest at `q0`.
+    pub plant: ArmPlantParams,
+    pub q0: Vector2<f64>,
+    pub faults: DriveSimFaults,
+}
+
+impl DriveSimSettings {
+    /// `can.*` (nodes, scaling, watchdog, `can.drive_sim_faults`) and the
+    /// plant of the telerobotic start. A node id that is none is refused.
+    pub fn from_config(c: &Config) -> Result<DriveSimSettings, String> {
+        let node = |id: u8, field: &str| NodeId::new(id).ok_or_else(|| format!("{field}: {id}"));
         let ids = &c.can.identity;
+        let drives = c
+            .can
+            .joint_nodes
+            .iter()
+            .enumerate()
+            .map(|(i, id)| {
+                let n = node(*id, "can.joint_nodes")?;
+                Ok((n, identity(&ids.drives, i, n)))
+            })
+            .collect::<Result<Vec<_>, String>>()?;
+        let sensor = node(c.can.force_sensor_node, "can.force_sensor_node")?;
+        let plant = mbfc_scenario::plant::plant_params(c);
+        let q0 = plant
+            .arm
+            .inverse_kinematics(&Vector2::from(c.telerobotic.start), c.arm.elbow_up)
+            .unwrap_or_else(|_| Vector2::zeros());
+        Ok(DriveSimSettings {
+            drives,
+            scaling: mbfc_io::can::axis_scaling(c),
+            sync_watchdog_ms: c.can.drive_sim_sync_watchdog_ms,
+            sensor,
+            sensor_identity: identity(&ids.force_sensor, 0, sensor),
+            plant,
+            q0,
+            faults: c.can.drive_sim_faults.clone(),
+        })
+    }
+}
+
+impl DriveSim {
+    /// The drives, the sensor node and the plant (powered off).
+    pub fn new(c: &DriveSimSettings) -> Result<DriveSim, String> {
         let mut drives = Vec::new();
-        for (i, id) in c.can.joint_nodes.iter().enumerate() {
-            let node = NodeId::new(*id).ok_or_else(|| format!("can.joint_nodes: {id}"))?;
+        for &(node, identity) in &c.drives {
             drives.push(
                 VirtualDrive::new(VirtualDriveConfig {
-                    sync_watchdog_ms: c.can.drive_sim_sync_watchdog_ms,
-                    identity: identity(&ids.drives, i, node),
-                    ..VirtualDriveConfig::new(node, scaling)
+                    sync_watchdog_ms: c.sync_watchdog_ms,
+                    identity,
+                    ..VirtualDriveConfig::new(node, c.scaling)
                 })
                 .map_err(|e| format!("{node}: {e}"))?,
             );
         }
-        let snode = NodeId::new(c.can.force_sensor_node)
-            .ok_or_else(|| format!("can.force_sensor_node: {}", c.can.force_sensor_node))?;
-        let sensor = VirtualSensorNode::new(
-            snode,
-            &sensor::FORCE_SENSOR,
-            identity(&ids.force_sensor, 0, snode),
-        );
-        let f = &c.can.drive_sim_faults;
+        let sensor = VirtualSensorNode::new(c.sensor, &sensor::FORCE_SENSOR, c.sensor_identity);
+        let f = &c.faults;
         let faults = [
             (
                 f.drop_tpdos_s,
@@ -175,7 +220,7 @@ impl DriveSim {
         Ok(DriveSim {
             drives,
             sensor,
-            plant: mbfc_scenario::plant::plant_at(c, c.telerobotic.start),
+            plant: ArmPlant::new(c.plant, c.q0),
             out: Outbox::new(),
             clock: f.from,
             clock_start: None,
@@ -406,7 +451,7 @@ mod tests {
     use mbfc_can::pdo;
 
     fn started(c: &Config) -> DriveSim {
-        let mut s = DriveSim::new(c).unwrap();
+        let mut s = DriveSim::new(&DriveSimSettings::from_config(c).unwrap()).unwrap();
         let t = MonoTime::from_millis(1);
         s.power_on(t);
         s.on_frame(&NmtCommand::Start.frame(None), t);

@@ -8,22 +8,22 @@ use mbfc_can::MonoTime;
 use mbfc_can::cia402::DriveState;
 use mbfc_config::{Config, ControllerKind};
 use mbfc_control::PositionCoupling;
-use mbfc_drive_sim::{DriveSim, FaultKind, LoopbackBus};
-use mbfc_io::can::{CanIoOptions, CanRobotIo, Transport};
+use mbfc_drive_sim::{DriveSim, DriveSimSettings, FaultKind, LoopbackBus};
+use mbfc_io::can::{CanIoOptions, CanIoSettings, CanRobotIo, Transport};
 use mbfc_io::{Cycle, IoFault, RobotIo, Sensors};
 use mbfc_protocol::{
     ForceCommand, ModeCommand, ModeRequest, ServoMode, ServoState, SupervisorStatus, SystemState,
     fault,
 };
 use mbfc_scenario::{PaperProfile, TraceSample, TrackingFigures, WallGeometry};
-use mbfc_servo::ServoCore;
+use mbfc_servo::{CoreSettings, ServoCore};
 use nalgebra::Vector2;
 use std::sync::{Arc, Mutex};
 
 const MS: u64 = 1_000_000;
 
-struct Rig<'c> {
-    core: ServoCore<'c>,
+struct Rig {
+    core: ServoCore,
     io: CanRobotIo,
     sim: Arc<Mutex<DriveSim>>,
     t_ns: u64,
@@ -33,18 +33,20 @@ struct Rig<'c> {
     reads: Vec<Result<Sensors<2, 2>, IoFault>>,
 }
 
-impl<'c> Rig<'c> {
-    fn new(config: &'c Config) -> Rig<'c> {
-        let sim = Arc::new(Mutex::new(DriveSim::new(config).unwrap()));
+impl Rig {
+    fn new(config: &Config) -> Rig {
+        let sim = Arc::new(Mutex::new(
+            DriveSim::new(&DriveSimSettings::from_config(config).unwrap()).unwrap(),
+        ));
         let bus = LoopbackBus::new(sim.clone());
         let io = CanRobotIo::with_transport(
-            config,
+            &CanIoSettings::from_config(config).unwrap(),
             Transport::Custom(Box::new(bus)),
             &CanIoOptions::default(),
         )
         .expect("start-up over the loopback bus");
         let t_ns = 1000 * MS;
-        let core = ServoCore::new(config, false, t_ns);
+        let core = ServoCore::new(&CoreSettings::from_config(config), false, t_ns);
         let mut rig = Rig {
             core,
             io,
@@ -325,7 +327,7 @@ fn run_until_fault(rig: &mut Rig, max_ms: u64) -> Vec<ServoState> {
     out
 }
 
-fn enabled_rig(c: &Config) -> Rig<'_> {
+fn enabled_rig(c: &Config) -> Rig {
     let mut rig = Rig::new(c);
     rig.request(ModeRequest::Enable, 0);
     rig.run(50, Vector2::new(-1.0, 0.0));
@@ -411,17 +413,19 @@ fn a_stalled_drive_answering_old_syncs_does_not_spike_the_joint_velocity() {
     c.wall.enabled = false;
     c.sensor.noise_std = 0.0;
     c.can.missed_tpdo_limit = 10;
-    let sim = Arc::new(Mutex::new(DriveSim::new(&c).unwrap()));
+    let sim = Arc::new(Mutex::new(
+        DriveSim::new(&DriveSimSettings::from_config(&c).unwrap()).unwrap(),
+    ));
     let bus = LoopbackBus::new(sim.clone());
     let stall = bus.stall_handle();
     let io = CanRobotIo::with_transport(
-        &c,
+        &CanIoSettings::from_config(&c).unwrap(),
         Transport::Custom(Box::new(bus)),
         &CanIoOptions::default(),
     )
     .unwrap();
     let mut rig = Rig {
-        core: ServoCore::new(&c, false, 1000 * MS),
+        core: ServoCore::new(&CoreSettings::from_config(&c), false, 1000 * MS),
         io,
         sim,
         t_ns: 1000 * MS,

@@ -33,6 +33,7 @@ use mbfc_protocol::{
     self as proto, ForceCommand, ModeCommand, OperatorCommand, ServoState, SupervisorStatus,
     TimingReport,
 };
+use scene::Geometry;
 use seq::{SeqTracker, TopicStats};
 use sink::{CHANNELS, Item, McapSink, SinkStats};
 use std::collections::BTreeMap;
@@ -233,7 +234,7 @@ pub fn run(args: LoggerArgs) -> ExitCode {
         parent_lost: &parent_lost,
     };
     match run_logger(
-        &config,
+        &LoggerSettings::from_config(&config),
         &args.out,
         args.duration.map(|d| d.secs()),
         &stops,
@@ -475,7 +476,7 @@ fn epoch_offset_ns() -> i128 {
     real - mono as i128
 }
 
-fn run_metadata(config: &Config, offset_ns: i128) -> BTreeMap<String, String> {
+fn run_metadata(config: &LoggerSettings, offset_ns: i128) -> BTreeMap<String, String> {
     let mut m = BTreeMap::new();
     // Log times are Unix time (Foxglove shows them as dates); each
     // message's t_ns is CLOCK_MONOTONIC: log time = t_ns + this offset.
@@ -485,7 +486,7 @@ fn run_metadata(config: &Config, offset_ns: i128) -> BTreeMap<String, String> {
         "realtime_minus_monotonic_ns".to_string(),
         offset_ns.to_string(),
     );
-    m.insert("domain".to_string(), config.ipc.domain.clone());
+    m.insert("domain".to_string(), config.domain.clone());
     m.insert(
         "logger".to_string(),
         format!("mbfc-logger {}", env!("CARGO_PKG_VERSION")),
@@ -508,22 +509,55 @@ pub struct Stops<'a> {
 /// end after its parent is lost.
 pub const PARENT_LOST_GRACE: Duration = Duration::from_millis(400);
 
-/// Log every topic of `config.ipc.domain` to `out` until `stops` says so or
+/// What the logger process uses of the configuration, built once at the
+/// edge from the validated [`Config`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct LoggerSettings {
+    /// The iceoryx2 domain it records.
+    pub domain: String,
+    /// The CPU of the soft-real-time processes (`rt.housekeeping_cpu`).
+    pub cpu: Option<usize>,
+    /// `logger.*`: the MCAP writer, its queue and polling.
+    pub logger: mbfc_config::LoggerConfig,
+    /// `live.*`: the Foxglove WebSocket server of `--live`.
+    pub live: mbfc_config::LiveConfig,
+    /// The arm and the wall, for the 3D views.
+    pub geometry: Geometry,
+    /// After SIGHUP, the longest the logger waits for the servo to end:
+    /// its safe stop (`servo.safe_stop_ms`) and [`PARENT_LOST_GRACE`].
+    pub parent_lost_wait: Duration,
+}
+
+impl LoggerSettings {
+    pub fn from_config(c: &Config) -> Self {
+        LoggerSettings {
+            domain: c.ipc.domain.clone(),
+            cpu: c.rt.other_cpu(),
+            logger: c.logger.clone(),
+            live: c.live.clone(),
+            geometry: Geometry::from_config(c),
+            parent_lost_wait: Duration::from_secs_f64(c.servo.safe_stop_ms / 1000.0)
+                + PARENT_LOST_GRACE,
+        }
+    }
+}
+
+/// Log every topic of the settings' domain to `out` until `stops` says so or
 /// `duration_s` has passed; then finish the file, write its summary file
 /// next to it and return the summary.
 pub fn run_logger(
-    config: &Config,
+    config: &LoggerSettings,
     out: &Path,
     duration_s: Option<f64>,
     stops: &Stops,
     opts: &LoggerOptions,
 ) -> Result<LoggerSummary, LoggerError> {
-    if let Some(cpu) = config.rt.other_cpu()
+    if let Some(cpu) = config.cpu
         && !mbfc_rt::setup::pin_current_thread(cpu)
     {
         eprintln!("mbfc logger: warning: cannot pin to CPU {cpu} (rt.housekeeping_cpu)");
     }
-    let ipc = proto::ipc_config(&config.ipc.domain)?;
+    let ipc = proto::ipc_config(&config.domain)?;
     let node = proto::create_node(&ipc, proto::node::LOGGER)?;
     let mut taps = Taps {
         state: Tap::open(&node, &proto::SERVO_STATE, Item::State)?,
@@ -586,15 +620,14 @@ pub fn run_logger(
     let mut next_lines = Instant::now();
     eprintln!(
         "mbfc logger: recording domain {} to {}",
-        config.ipc.domain,
+        config.domain,
         out.display()
     );
 
     let poll = Duration::from_secs_f64(config.logger.poll_ms / 1000.0);
     let start = Instant::now();
     let mut ipc_error = None;
-    let parent_lost_wait =
-        Duration::from_secs_f64(config.servo.safe_stop_ms / 1000.0) + PARENT_LOST_GRACE;
+    let parent_lost_wait = config.parent_lost_wait;
     let mut parent_lost_at: Option<Instant> = None;
     let mut last_servo_check = Instant::now();
     loop {

@@ -6,11 +6,11 @@
 //! client, or a stalled live thread, costs the file and the publishers
 //! nothing: the worst it can do is miss messages of its own.
 
+use crate::LoggerSettings;
 use crate::scene::{self, Geometry};
 use crate::sink::{CHANNELS, Item, N_CHANNELS, epoch};
 use foxglove::messages::{FrameTransforms, Log, SceneUpdate};
 use foxglove::{Channel, ChannelBuilder, Context, PartialMetadata, RawChannel, WebSocketServer};
-use mbfc_config::Config;
 use mbfc_logformat::{self as format, Encoder};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicU64, Ordering};
@@ -69,7 +69,7 @@ impl Live {
 }
 
 /// Start the server per `config.live`; the feed goes to the drain thread.
-pub fn start(config: &Config, offset_ns: i128) -> Result<(LiveFeed, Live), String> {
+pub fn start(config: &LoggerSettings, offset_ns: i128) -> Result<(LiveFeed, Live), String> {
     let live = &config.live;
     let addr = live.socket_addr();
     // One worker: the live view shares the housekeeping CPU with the logger.
@@ -124,7 +124,7 @@ struct Views {
 }
 
 impl Views {
-    fn new(ctx: &Arc<Context>, config: &Config) -> Result<Views, String> {
+    fn new(ctx: &Arc<Context>, config: &LoggerSettings) -> Result<Views, String> {
         let floats = config.logger.floats;
         let mut data = Vec::new();
         for (topic, schema) in CHANNELS.iter().zip(format::data_schemas(floats)) {
@@ -151,7 +151,7 @@ impl Views {
                 .context(ctx)
                 .build(),
             log: ChannelBuilder::new(format::LOG_TOPIC).context(ctx).build(),
-            geometry: Geometry::from_config(config),
+            geometry: config.geometry.clone(),
             enc: Encoder::new(floats),
             next_arm_ns: 0,
         })

@@ -3,9 +3,10 @@
 //! chunks closed on a timer so a killed logger leaves a readable file.
 
 use crate::LoggerError;
+use crate::LoggerSettings;
 use crate::scene::{self, Geometry, LogLine};
 use foxglove::Encode;
-use mbfc_config::{Config, LoggerConfig};
+use mbfc_config::LoggerConfig;
 use mbfc_logformat::{
     self as format, DATA_SERVICES, DATA_TOPICS, Encoder, GapEvent, N_DATA_CHANNELS,
 };
@@ -162,7 +163,7 @@ impl McapSink {
     /// CLOCK_MONOTONIC into Unix time.
     pub fn create(
         path: &Path,
-        config: &Config,
+        config: &LoggerSettings,
         metadata: &BTreeMap<String, String>,
         offset_ns: i128,
     ) -> Result<McapSink, LoggerError> {
@@ -219,7 +220,7 @@ impl McapSink {
             arm: add_view_channel::<SceneUpdate>(&mut writer, format::SCENE_ARM_TOPIC, &err)?,
             forces: add_view_channel::<SceneUpdate>(&mut writer, format::SCENE_FORCES_TOPIC, &err)?,
             log: add_view_channel::<Log>(&mut writer, format::LOG_TOPIC, &err)?,
-            geometry: Geometry::from_config(config),
+            geometry: config.geometry.clone(),
             period_ns: (1e9 / lc.scene_hz) as u64,
             next_scene_ns: 0,
             next_arm_ns: 0,

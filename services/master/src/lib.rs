@@ -26,16 +26,52 @@ pub struct MasterArgs {
     pub profile: Option<String>,
 }
 
+/// What the master process uses of the configuration, built once at the
+/// edge from the validated [`Config`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct MasterSettings {
+    /// The iceoryx2 domain.
+    pub domain: String,
+    /// The CPU of the soft-real-time processes.
+    pub cpu: Option<usize>,
+    pub coupling: PositionCoupling,
+    /// The motion profile's name (paper | hold | sine | csv:FILE)…
+    pub profile: String,
+    /// …and its parameters.
+    pub motion: mbfc_config::MasterConfig,
+    /// No ServoState for this long: servo lost, the master holds.
+    pub servo_lost: Duration,
+}
+
+impl MasterSettings {
+    /// `profile` overrides `master.profile`.
+    pub fn from_config(c: &Config, profile: Option<String>) -> Self {
+        MasterSettings {
+            domain: c.ipc.domain.clone(),
+            cpu: c.rt.other_cpu(),
+            coupling: PositionCoupling {
+                kp: c.teleop.kp,
+                kd: c.teleop.kd,
+            },
+            profile: profile.unwrap_or_else(|| c.master.profile.clone()),
+            motion: c.master.clone(),
+            servo_lost: Duration::from_secs_f64(c.master.servo_lost_ms * 1e-3),
+        }
+    }
+}
+
 pub fn main(args: MasterArgs) -> ExitCode {
     let config = match mbfc_config::cli::load_config(&args.config) {
         Ok(c) => c,
         Err(code) => return code,
     };
-    let profile = args
-        .profile
-        .unwrap_or_else(|| config.master.profile.clone());
+    let settings = MasterSettings::from_config(&config, args.profile);
     // Check the profile now (a bad CSV is bad input), against the configured start.
-    if let Err(e) = Profile::parse(&profile, &config, Vector2::from(config.telerobotic.start)) {
+    if let Err(e) = Profile::parse(
+        &settings.profile,
+        &settings.motion,
+        Vector2::from(config.telerobotic.start),
+    ) {
         eprintln!("mbfc master: {e}");
         return ExitCode::from(mbfc_config::cli::EXIT_BAD_INPUT);
     }
@@ -43,7 +79,7 @@ pub fn main(args: MasterArgs) -> ExitCode {
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         let _ = signal_hook::flag::register(sig, stop.clone());
     }
-    match run(&config, &profile, &stop) {
+    match run(&settings, &stop) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("mbfc master: {e}");
@@ -56,7 +92,7 @@ pub fn main(args: MasterArgs) -> ExitCode {
 pub struct MasterCore {
     coupling: PositionCoupling,
     profile_name: String,
-    config: Config,
+    motion: mbfc_config::MasterConfig,
     profile: Option<Profile>,
     /// Master time advanced so far (only while the servo is enabled and alive).
     master_t: f64,
@@ -74,14 +110,11 @@ pub struct Coupled {
 }
 
 impl MasterCore {
-    pub fn new(config: &Config, profile_name: &str) -> Self {
+    pub fn new(settings: &MasterSettings) -> Self {
         MasterCore {
-            coupling: PositionCoupling {
-                kp: config.teleop.kp,
-                kd: config.teleop.kd,
-            },
-            profile_name: profile_name.to_string(),
-            config: config.clone(),
+            coupling: settings.coupling,
+            profile_name: settings.profile.clone(),
+            motion: settings.motion.clone(),
             profile: None,
             master_t: 0.0,
             last_advance_ns: None,
@@ -123,7 +156,7 @@ impl MasterCore {
         }
         if self.profile.is_none() {
             // The profile starts from wherever the slave is when first enabled.
-            self.profile = Some(Profile::parse(&self.profile_name, &self.config, xs)?);
+            self.profile = Some(Profile::parse(&self.profile_name, &self.motion, xs)?);
         }
         if enabled {
             if let Some(last) = self.last_advance_ns {
@@ -144,11 +177,11 @@ impl MasterCore {
     }
 }
 
-pub fn run(config: &Config, profile: &str, stop: &AtomicBool) -> Result<(), String> {
-    if let Some(cpu) = config.rt.other_cpu() {
+pub fn run(settings: &MasterSettings, stop: &AtomicBool) -> Result<(), String> {
+    if let Some(cpu) = settings.cpu {
         mbfc_rt::setup::pin_current_thread(cpu);
     }
-    let cfg = proto::ipc_config(&config.ipc.domain).map_err(|e| e.to_string())?;
+    let cfg = proto::ipc_config(&settings.domain).map_err(|e| e.to_string())?;
     let node = proto::create_node(&cfg, proto::node::MASTER).map_err(|e| e.to_string())?;
     let states = proto::open_topic::<ServoState>(&node, &proto::SERVO_STATE)
         .map_err(|e| e.to_string())?
@@ -171,13 +204,11 @@ pub fn run(config: &Config, profile: &str, stop: &AtomicBool) -> Result<(), Stri
         .create::<ipc::Service>()
         .map_err(|e| format!("cannot create a WaitSet: {e:?}"))?;
     let guard = waitset
-        .attach_deadline(
-            &listener,
-            Duration::from_secs_f64(config.master.servo_lost_ms * 1e-3),
-        )
+        .attach_deadline(&listener, settings.servo_lost)
         .map_err(|e| format!("cannot attach the servo event: {e:?}"))?;
 
-    let mut core = MasterCore::new(config, profile);
+    let mut core = MasterCore::new(settings);
+    let profile = &settings.profile;
     let mut seq = 0u64;
     let mut last_line = 0u64;
     let mut last_fd = Vector2::zeros();
@@ -269,7 +300,7 @@ mod tests {
     #[test]
     fn master_time_runs_only_while_enabled_and_holds_while_the_servo_is_lost() {
         let config = Config::default();
-        let mut m = MasterCore::new(&config, "paper");
+        let mut m = MasterCore::new(&MasterSettings::from_config(&config, Some("paper".into())));
         let s = 1_000_000_000u64;
         // Standby: no force, no time.
         let c = m
@@ -306,7 +337,7 @@ mod tests {
         let config = Config::default();
         let p = Profile::parse(
             &format!("csv:{}", good.display()),
-            &config,
+            &config.master,
             Vector2::zeros(),
         )
         .unwrap();
@@ -314,8 +345,12 @@ mod tests {
         assert!((x.x - 0.20).abs() < 1e-12 && (v.x + 0.1).abs() < 1e-12);
         let bad = dir.join("bad.csv");
         std::fs::write(&bad, "0,0.25,0.4\n0.5,abc,0.4\n").unwrap();
-        let e = Profile::parse(&format!("csv:{}", bad.display()), &config, Vector2::zeros())
-            .unwrap_err();
+        let e = Profile::parse(
+            &format!("csv:{}", bad.display()),
+            &config.master,
+            Vector2::zeros(),
+        )
+        .unwrap_err();
         assert!(e.0.contains("bad.csv:2"), "{e}");
     }
 }

@@ -1,6 +1,6 @@
 //! Master motion profiles: where the operator's hand is at master time t.
 
-use mbfc_config::Config;
+use mbfc_config::MasterConfig;
 use mbfc_scenario::PaperProfile;
 use std::path::Path;
 
@@ -34,15 +34,15 @@ impl std::fmt::Display for ProfileError {
 
 impl Profile {
     /// `name` is paper | hold | sine | csv:FILE; `start` is the slave's position at enable.
-    pub fn parse(name: &str, config: &Config, start: V2) -> Result<Profile, ProfileError> {
+    pub fn parse(name: &str, m: &MasterConfig, start: V2) -> Result<Profile, ProfileError> {
         Ok(match name {
-            "paper" => Profile::Paper(PaperProfile::from_config(config, start)),
+            "paper" => Profile::Paper(PaperProfile::from_master(m, start)),
             "hold" => Profile::Hold(start),
             "sine" => Profile::Sine {
                 start,
-                direction: V2::from(config.master.direction),
-                amplitude: config.master.sine_amplitude_m,
-                hz: config.master.sine_hz,
+                direction: V2::from(m.direction),
+                amplitude: m.sine_amplitude_m,
+                hz: m.sine_hz,
             },
             other => match other.strip_prefix("csv:") {
                 Some(file) => Profile::Csv(read_csv(Path::new(file))?),

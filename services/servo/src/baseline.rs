@@ -4,23 +4,25 @@
 //! Its histograms are collected by an ordinary thread, as the servo's are.
 
 use crate::ServoError;
+use crate::settings::ServoSettings;
 use crate::timing_json::TimingJson;
-use mbfc_config::Config;
 use mbfc_rt::{PeriodicTimer, TimingExchange, now_ns};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
+/// The loop at `servo.period_ns` under `servo.rt`; its collector on the
+/// servo's housekeeping CPU.
 pub fn run(
-    config: &Config,
+    servo: &ServoSettings,
     duration_s: f64,
     stop: Arc<AtomicBool>,
 ) -> Result<TimingJson, ServoError> {
-    let settings = crate::rt_settings(config);
-    let period_ns = (config.control.period_s * 1e9).round() as u64;
+    let settings = servo.rt.clone();
+    let period_ns = servo.period_ns;
     let (mut writer, mut reader) = TimingExchange::pair();
     let finished = Arc::new(AtomicBool::new(false));
-    let other_cpu = config.rt.other_cpu();
+    let other_cpu = servo.housekeeping_cpu;
     let collector = {
         let finished = finished.clone();
         std::thread::spawn(move || {

@@ -4,7 +4,8 @@
 //! since the previous one ([`Cycle`]); the controller integrates those, and
 //! a period over `servo.max_period_ms` is a fault. `step` allocates nothing.
 
-use mbfc_config::{Config, ControllerKind};
+use crate::settings::{CoreSettings, ServoPolicy};
+use mbfc_config::ControllerKind;
 use mbfc_control::{ForceController, ForceInput, PlanarArm2, Vector2};
 use mbfc_io::{Actuation, Cycle, IoFault, Sensors};
 use mbfc_protocol::{
@@ -40,25 +41,8 @@ pub enum ServoEvent {
     IoFault(IoFault),
 }
 
-/// The limits and timeouts of the fault policy, in the units the loop uses.
-#[derive(Debug, Clone, Copy, PartialEq)]
-struct Policy {
-    stale_ns: u64,
-    ramp_ns: u64,
-    heartbeat_ns: u64,
-    max_command_force: f64,
-    force_limit: f64,
-    joint_speed_limit: f64,
-    damping: f64,
-    safe_stop_ns: u64,
-    /// 0: no stale-sensor check.
-    sensor_stale_ns: u64,
-    max_period_ns: u64,
-}
-
-pub struct ServoCore<'c> {
-    config: &'c Config,
-    policy: Policy,
+pub struct ServoCore {
+    policy: ServoPolicy,
     arm: PlanarArm2,
     controllers: [ArmController; 4],
     active: ControllerKind,
@@ -92,35 +76,14 @@ pub struct CycleOutput {
     pub state: ServoState,
 }
 
-impl<'c> ServoCore<'c> {
+impl ServoCore {
     /// A servo in Standby (or, standalone, about to enable itself).
-    pub fn new(config: &'c Config, standalone: bool, now_ns: u64) -> Self {
-        let s = &config.servo;
-        let ms = |v: f64| (v * 1e6) as u64;
+    pub fn new(settings: &CoreSettings, standalone: bool, now_ns: u64) -> Self {
         ServoCore {
-            config,
-            policy: Policy {
-                stale_ns: ms(s.command_stale_ms),
-                ramp_ns: ms(s.command_ramp_ms),
-                heartbeat_ns: ms(s.heartbeat_timeout_ms),
-                max_command_force: s.max_command_force_n,
-                force_limit: s.force_limit_n,
-                joint_speed_limit: s.joint_speed_limit_rad_s,
-                damping: s.safe_stop_damping,
-                safe_stop_ns: ms(s.safe_stop_ms),
-                // A noise-free simulated sensor legitimately repeats itself.
-                sensor_stale_ns: if s.backend == mbfc_config::Backend::Sim
-                    && config.sensor.noise_std == 0.0
-                {
-                    0
-                } else {
-                    ms(s.sensor_stale_ms)
-                },
-                max_period_ns: ms(s.max_period_ms),
-            },
-            arm: config.arm.arm(),
-            controllers: ControllerKind::ALL.map(|k| ArmController::from_config(config, k)),
-            active: config.control.controller,
+            policy: settings.policy.clone(),
+            arm: settings.arm,
+            controllers: settings.controllers,
+            active: settings.initial,
             standalone,
             mode: ServoMode::Standby,
             faults: 0,
@@ -192,7 +155,7 @@ impl<'c> ServoCore<'c> {
     ) {
         let valid = cmd.fd[..2].iter().all(|f| f.is_finite())
             && (cmd.fd[0] * cmd.fd[0] + cmd.fd[1] * cmd.fd[1]).sqrt()
-                <= self.policy.max_command_force;
+                <= self.policy.max_command_force_n;
         if !valid {
             // Rejected: counted, and it does not refresh the command, so it is treated as stale.
             self.commands_rejected += 1;
@@ -268,9 +231,9 @@ impl<'c> ServoCore<'c> {
     fn desired_force(&mut self, now_ns: u64, events: &mut impl FnMut(ServoEvent)) -> Vector2<f64> {
         if self.standalone {
             let t = now_ns.saturating_sub(self.enabled_at_ns) as f64 * 1e-9;
-            let s = &self.config.servo;
-            let mut fd = Vector2::from(s.standalone_fd);
-            for step in &s.standalone_fd_script {
+            let p = &self.policy;
+            let mut fd = Vector2::from(p.standalone_fd);
+            for step in &p.standalone_fd_script {
                 if step[0] <= t {
                     fd = Vector2::new(step[1], step[2]);
                 }
@@ -350,10 +313,13 @@ impl<'c> ServoCore<'c> {
             self.trip(fault::SENSOR_INVALID, ServoMode::Fault, now_ns, events);
         }
         if let Some(s) = &valid {
-            if s.fe.norm() > self.policy.force_limit {
+            if s.fe.norm() > self.policy.force_limit_n {
                 self.trip(fault::FORCE_LIMIT, ServoMode::Fault, now_ns, events);
             }
-            if s.qd.iter().any(|w| w.abs() > self.policy.joint_speed_limit) {
+            if s.qd
+                .iter()
+                .any(|w| w.abs() > self.policy.joint_speed_limit_rad_s)
+            {
                 self.trip(fault::JOINT_SPEED, ServoMode::Fault, now_ns, events);
             }
             let bits = [s.fe.x.to_bits(), s.fe.y.to_bits()];
@@ -457,6 +423,7 @@ fn copy2t(dst: &mut [f64; TASK_DIM], v: &Vector2<f64>) {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use mbfc_config::Config;
     use mbfc_protocol::SystemState;
 
     const MS: u64 = 1_000_000;
@@ -514,8 +481,8 @@ mod tests {
     }
 
     /// A servo enabled at t = 1 s with a supervisor beating every cycle.
-    fn enabled(config: &Config) -> (ServoCore<'_>, u64) {
-        let mut core = ServoCore::new(config, false, 0);
+    fn enabled(config: &Config) -> (ServoCore, u64) {
+        let mut core = ServoCore::new(&CoreSettings::from_config(config), false, 0);
         let t = 1000 * MS;
         core.on_heartbeat(&heartbeat(), t);
         core.on_mode_command(&mode(ModeRequest::Enable), t, &mut |_| {});
@@ -744,7 +711,7 @@ mod tests {
         )));
 
         // In Standby (torque off, nothing integrated) a stall is no fault.
-        let mut core = ServoCore::new(&config, false, 0);
+        let mut core = ServoCore::new(&CoreSettings::from_config(&config), false, 0);
         core.step(
             &Cycle {
                 now_ns: 10 * max,
@@ -760,7 +727,7 @@ mod tests {
     #[test]
     fn controller_changes_only_in_standby() {
         let config = quiet_sensor_config();
-        let mut core = ServoCore::new(&config, false, 0);
+        let mut core = ServoCore::new(&CoreSettings::from_config(&config), false, 0);
         let select = ModeCommand {
             request: ModeRequest::SelectController as u8,
             controller: ControllerKind::P1.code(),
@@ -793,6 +760,7 @@ mod tests {
 #[cfg(test)]
 mod stale_sensor {
     use super::*;
+    use mbfc_config::Config;
 
     fn at(t_ns: u64) -> Cycle {
         Cycle {
@@ -804,7 +772,7 @@ mod stale_sensor {
     #[test]
     fn a_frozen_force_reading_is_a_fault_a_noisy_one_is_not() {
         let config = Config::default();
-        let mut core = ServoCore::new(&config, true, 0);
+        let mut core = ServoCore::new(&CoreSettings::from_config(&config), true, 0);
         let arm = config.arm.arm();
         let q = arm
             .inverse_kinematics(&Vector2::new(0.25, 0.4), true)

@@ -3,7 +3,7 @@
 use crate::ServoError;
 use crate::core::ServoEvent;
 use crate::rt_loop::LogRecord;
-use mbfc_config::Config;
+use crate::settings::ServoSettings;
 use mbfc_protocol as proto;
 use mbfc_protocol::{Percentiles, TimingReport};
 use mbfc_rt::ring::Consumer;
@@ -49,7 +49,7 @@ pub struct HousekeepingOutput {
 }
 
 pub fn spawn(
-    config: Arc<Config>,
+    settings: Arc<ServoSettings>,
     mut reader: TimingReader,
     mut log: Consumer<LogRecord, 1024>,
     stop: Arc<AtomicBool>,
@@ -58,12 +58,12 @@ pub fn spawn(
     std::thread::Builder::new()
         .name("mbfc-servo-hk".to_string())
         .spawn(move || {
-            if let Some(cpu) = config.rt.other_cpu() {
+            if let Some(cpu) = settings.housekeeping_cpu {
                 let _ = core_affinity_set(cpu);
             }
             let start = now_ns();
             // Without IPC the servo still runs; reports are then only printed at exit.
-            let publisher = open_publisher(&config);
+            let publisher = open_publisher(&settings.domain);
             if let Err(e) = &publisher {
                 eprintln!("mbfc servo: timing reports not published: {e}");
             }
@@ -95,7 +95,7 @@ pub fn spawn(
                     counters.rejected.load(Ordering::Relaxed),
                     counters.last_rejected_seq.load(Ordering::Relaxed),
                     line_at,
-                    config.servo.max_command_force_n,
+                    settings.core.policy.max_command_force_n,
                 ) {
                     eprintln!(
                         "mbfc servo: t={:9.3} s {line}",
@@ -152,7 +152,7 @@ type TimingPublisher =
     iceoryx2::port::publisher::Publisher<iceoryx2::prelude::ipc::Service, TimingReport, ()>;
 
 fn open_publisher(
-    config: &Config,
+    domain: &str,
 ) -> Result<
     (
         iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
@@ -160,7 +160,7 @@ fn open_publisher(
     ),
     String,
 > {
-    let cfg = proto::ipc_config(&config.ipc.domain).map_err(|e| e.to_string())?;
+    let cfg = proto::ipc_config(domain).map_err(|e| e.to_string())?;
     let node = proto::create_node(&cfg, "mbfc-servo-housekeeping").map_err(|e| e.to_string())?;
     let publisher = proto::open_topic::<TimingReport>(&node, &proto::SERVO_TIMING)
         .map_err(|e| e.to_string())?

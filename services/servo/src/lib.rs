@@ -12,13 +12,13 @@ pub mod baseline;
 pub mod core;
 mod housekeeping;
 mod rt_loop;
+pub mod settings;
 pub mod timing_json;
 
 pub use core::{CycleOutput, ServoCore, ServoEvent};
+pub use settings::{BackendSettings, CoreSettings, ServoPolicy, ServoSettings};
 pub use timing_json::TimingJson;
 
-use mbfc_config::{Backend, Config, RtPolicy};
-use mbfc_rt::{RtSettings, SchedPolicy};
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -64,44 +64,6 @@ impl std::fmt::Display for ServoError {
 
 impl std::error::Error for ServoError {}
 
-/// The configured fault injection, in plant ticks.
-pub fn sim_faults(c: &Config) -> mbfc_io::sim::SimFaults {
-    let f = &c.faults;
-    let tick = |t: f64| (t / c.control.period_s).round() as u64;
-    mbfc_io::sim::SimFaults {
-        force_spike: f.force_spike_at_s.map(|t| (tick(t), f.force_spike_n)),
-        force_nan: f.force_nan_at_s.map(tick),
-        force_dropout: f
-            .force_dropout_at_s
-            .map(|t| (tick(t), tick(t + f.force_dropout_s))),
-        force_stuck: f.force_stuck_at_s.map(tick),
-        encoder_glitch: f
-            .encoder_glitch_at_s
-            .map(|t| (tick(t), f.encoder_glitch_rad)),
-        torque_saturation: f
-            .torque_saturation_at_s
-            .map(|t| (tick(t), f.torque_saturation_nm)),
-        wall_stiffness: f
-            .wall_stiffness_at_s
-            .map(|t| (tick(t), f.wall_stiffness_n_per_m)),
-    }
-}
-
-pub fn rt_settings(c: &Config) -> RtSettings {
-    RtSettings {
-        policy: match c.rt.policy {
-            RtPolicy::Fifo => SchedPolicy::Fifo,
-            RtPolicy::Other => SchedPolicy::Other,
-        },
-        priority: c.rt.priority,
-        cpu: c.rt.rt_cpu(),
-        lock_memory: c.rt.lock_memory,
-        prefault_stack_kib: c.rt.prefault_stack_kib,
-        prefault_heap_kib: c.rt.prefault_heap_kib,
-        require: c.rt.require,
-    }
-}
-
 /// SIGINT and SIGTERM set the returned flag (async-signal-safe).
 pub fn stop_flag_on_signals() -> Arc<AtomicBool> {
     let stop = Arc::new(AtomicBool::new(false));
@@ -125,13 +87,13 @@ pub fn parent_lost_flag_on_sighup() -> Arc<AtomicBool> {
 ///
 /// SIGHUP (the parent-death signal under `mbfc run`) is a safe stop first:
 /// damping for `servo.safe_stop_ms`, then torque off, then the same exit.
-pub fn run(config: Config, options: ServoOptions) -> Result<TimingJson, ServoError> {
+pub fn run(settings: ServoSettings, options: ServoOptions) -> Result<TimingJson, ServoError> {
     let stop = stop_flag_on_signals();
     let parent_lost = parent_lost_flag_on_sighup();
     if options.standalone {
         eprintln!(
             "mbfc servo: standalone: no supervisor heartbeat is required; Fd comes from servo.standalone_fd{}",
-            if config.servo.standalone_fd_script.is_empty() {
+            if settings.core.policy.standalone_fd_script.is_empty() {
                 ""
             } else {
                 "_script"
@@ -139,7 +101,7 @@ pub fn run(config: Config, options: ServoOptions) -> Result<TimingJson, ServoErr
         );
     }
     let timing_path = options.timing_json.clone();
-    let config = Arc::new(config);
+    let settings = Arc::new(settings);
     let (writer, reader) = mbfc_rt::TimingExchange::pair();
     let (log_tx, log_rx) = mbfc_rt::ring::spsc_ring::<rt_loop::LogRecord, 1024>();
 
@@ -147,13 +109,13 @@ pub fn run(config: Config, options: ServoOptions) -> Result<TimingJson, ServoErr
     // Housekeeping outlives the real-time thread: it takes its last window after the loop ends.
     let hk_stop = Arc::new(AtomicBool::new(false));
     let hk = housekeeping::spawn(
-        config.clone(),
+        settings.clone(),
         reader,
         log_rx,
         hk_stop.clone(),
         counters.clone(),
     )?;
-    let rt_config = config.clone();
+    let rt_settings = settings.clone();
     let rt_stop = rt_loop::Stops {
         stop: stop.clone(),
         parent_lost,
@@ -162,46 +124,45 @@ pub fn run(config: Config, options: ServoOptions) -> Result<TimingJson, ServoErr
     let rt = std::thread::Builder::new()
         .name("mbfc-servo-rt".to_string())
         .stack_size(4 << 20)
-        .spawn(move || match rt_config.servo.backend {
-            Backend::Sim => {
-                let open_sim = || {
-                    let plant =
-                        mbfc_scenario::plant::plant_at(&rt_config, rt_config.telerobotic.start);
-                    Ok(mbfc_io::SimRobotIo::with_faults(
-                        plant,
-                        sim_faults(&rt_config),
-                    ))
-                };
-                rt_loop::run(
-                    &rt_config,
-                    &options,
-                    open_sim,
-                    writer,
-                    log_tx,
-                    &rt_stop,
-                    &rt_counters,
-                )
-            }
-            Backend::Can => {
-                // CANopen start-up and enable: blocking, before the loop starts.
-                let open_can = || {
-                    mbfc_io::CanRobotIo::open(
-                        &rt_config,
-                        &mbfc_io::CanIoOptions {
-                            trace: options.can_trace.clone(),
-                        },
+        .spawn(move || {
+            let s = &*rt_settings;
+            match &s.backend {
+                BackendSettings::Sim { plant, q0, faults } => {
+                    let open_sim = || {
+                        let plant = mbfc_sim::ArmPlant::new(*plant, *q0);
+                        Ok(mbfc_io::SimRobotIo::with_faults(plant, *faults))
+                    };
+                    rt_loop::run(
+                        s,
+                        &options,
+                        open_sim,
+                        writer,
+                        log_tx,
+                        &rt_stop,
+                        &rt_counters,
                     )
-                    .map_err(|e| ServoError::Io(e.to_string()))
-                };
-                rt_loop::run(
-                    &rt_config,
-                    &options,
-                    open_can,
-                    writer,
-                    log_tx,
-                    &rt_stop,
-                    &rt_counters,
-                )
+                }
+                BackendSettings::Can(can) => {
+                    // CANopen start-up and enable: blocking, before the loop starts.
+                    let open_can = || {
+                        mbfc_io::CanRobotIo::open(
+                            can,
+                            &mbfc_io::CanIoOptions {
+                                trace: options.can_trace.clone(),
+                            },
+                        )
+                        .map_err(|e| ServoError::Io(e.to_string()))
+                    };
+                    rt_loop::run(
+                        s,
+                        &options,
+                        open_can,
+                        writer,
+                        log_tx,
+                        &rt_stop,
+                        &rt_counters,
+                    )
+                }
             }
         })
         .map_err(|e| ServoError::Thread(format!("cannot start the real-time thread: {e}")))?;

@@ -2,13 +2,13 @@
 
 use crate::core::{ServoCore, ServoEvent};
 use crate::housekeeping::SharedCounters;
+use crate::settings::{LateWakeupSettings, ServoSettings};
 use crate::timing_json::RtOutcome;
 use crate::{ServoError, ServoOptions};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::port::publisher::Publisher;
 use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use mbfc_config::Config;
 use mbfc_io::{Cycle, RobotIo};
 use mbfc_protocol as proto;
 use mbfc_protocol::{ForceCommand, ModeCommand, ServoMode, ServoState, SupervisorStatus};
@@ -36,11 +36,10 @@ struct LateWakeups {
 const MAX_LATE_WAKEUPS: usize = 64;
 
 impl LateWakeups {
-    fn new(config: &Config, start_ns: u64) -> Self {
-        let f = &config.faults;
+    fn new(f: &LateWakeupSettings, start_ns: u64) -> Self {
         let mut at_ns = [u64::MAX; MAX_LATE_WAKEUPS];
-        let len = f.servo_late_wakeup_at_s.len().min(MAX_LATE_WAKEUPS);
-        for (slot, t) in at_ns.iter_mut().zip(&f.servo_late_wakeup_at_s) {
+        let len = f.at_s.len().min(MAX_LATE_WAKEUPS);
+        for (slot, t) in at_ns.iter_mut().zip(&f.at_s) {
             *slot = (t * 1e9) as u64;
         }
         at_ns[..len].sort_unstable();
@@ -49,7 +48,7 @@ impl LateWakeups {
             len,
             next: 0,
             start_ns,
-            extra_ns: (f.servo_late_wakeup_ms * 1e6) as u64,
+            extra_ns: f.extra_ns,
         }
     }
 
@@ -91,8 +90,8 @@ fn ipc_err(e: impl std::fmt::Display) -> ServoError {
     ServoError::Ipc(e.to_string())
 }
 
-fn open_ports(config: &Config) -> Result<Ports, ServoError> {
-    let cfg = proto::ipc_config(&config.ipc.domain).map_err(ipc_err)?;
+fn open_ports(domain: &str) -> Result<Ports, ServoError> {
+    let cfg = proto::ipc_config(domain).map_err(ipc_err)?;
     let node = proto::create_node(&cfg, proto::node::SERVO).map_err(ipc_err)?;
     let port = |service: &str, e: &dyn std::fmt::Display| {
         ServoError::Ipc(format!("cannot create a port on {service}: {e}"))
@@ -143,7 +142,7 @@ pub struct Stops {
 }
 
 pub fn run<Io: RobotIo<2, 2>>(
-    config: &Config,
+    settings: &ServoSettings,
     options: &ServoOptions,
     open_io: impl FnOnce() -> Result<Io, ServoError>,
     mut timing: TimingWriter,
@@ -151,22 +150,21 @@ pub fn run<Io: RobotIo<2, 2>>(
     stops: &Stops,
     counters: &SharedCounters,
 ) -> Result<RtOutcome, ServoError> {
-    let ports = open_ports(config)?;
+    let ports = open_ports(&settings.domain)?;
     // Small allocations iceoryx2 makes per loan come from here once watched (see mbfc_rt::alloc).
     mbfc_rt::alloc::reserve_rt_pool();
     // After the ports exist, so their shared memory is locked and faulted in too.
-    let report = mbfc_rt::setup::apply_to_current_thread(&crate::rt_settings(config))
-        .map_err(ServoError::Rt)?;
+    let report = mbfc_rt::setup::apply_to_current_thread(&settings.rt).map_err(ServoError::Rt)?;
     // Last, right before the first cycle: enabled drives watch their SYNC,
     // and the set-up above takes tens of milliseconds.
     let mut io = open_io()?;
 
-    let period_ns = (config.control.period_s * 1e9).round() as u64;
+    let period_ns = settings.period_ns;
     let mut timer = PeriodicTimer::new(period_ns);
     let start_ns = timer.next_deadline_ns();
     let end_ns = options.duration_s.map(|d| start_ns + (d * 1e9) as u64);
-    let mut late_wakeups = LateWakeups::new(config, start_ns);
-    let mut core = ServoCore::new(config, options.standalone, now_ns());
+    let mut late_wakeups = LateWakeups::new(&settings.late_wakeups, start_ns);
+    let mut core = ServoCore::new(&settings.core, options.standalone, now_ns());
     // The backend follows the servo's mode (drives: reset and enable, torque off).
     let mut io_mode = core.mode();
     io.set_mode(io_mode);

@@ -11,6 +11,66 @@ use mbfc_protocol::{
     fault,
 };
 
+fn ns_of_ms(ms: f64) -> u64 {
+    (ms * 1e6).max(0.0) as u64
+}
+
+/// The limits the supervisor checks on every state of an enabled servo.
+#[derive(Debug, Clone, PartialEq)]
+pub struct Limits {
+    /// The passivity observer's energy floor, J (negative)…
+    pub passivity_floor_j: f64,
+    /// …enforced for these controllers (indexed by [`ControllerKind`] as u8);
+    /// for the others the energy is reported only.
+    pub passivity_guards: [bool; 4],
+    pub force_limit_n: f64,
+    pub joint_speed_limit_rad_s: f64,
+    /// The box the end effector must stay in, m.
+    pub workspace_min: [f64; 2],
+    pub workspace_max: [f64; 2],
+}
+
+/// What [`SupervisorCore`] decides with, from `supervisor.*` (and the
+/// servo's period and the sensor's latency, for the observer).
+#[derive(Debug, Clone, PartialEq)]
+pub struct CoreSettings {
+    /// Lost this long: a fault.
+    pub servo_lost_fault_ns: u64,
+    /// No ForceCommand for this long: master lost…
+    pub master_lost_ns: u64,
+    /// …and disabled this much later.
+    pub master_lost_disable_ns: u64,
+    /// After an enable, a servo still in Standby this long returns the system to Standby.
+    pub enable_grace_ns: u64,
+    pub limits: Limits,
+    /// The passivity observer integrates at the servo's period…
+    pub observer_period_s: f64,
+    /// …with its ports aligned for this sensor latency (samples).
+    pub sensor_latency: usize,
+}
+
+impl CoreSettings {
+    pub fn from_config(c: &Config) -> Self {
+        let s = &c.supervisor;
+        CoreSettings {
+            servo_lost_fault_ns: ns_of_ms(s.servo_lost_fault_ms),
+            master_lost_ns: ns_of_ms(s.master_lost_ms),
+            master_lost_disable_ns: ns_of_ms(s.master_lost_disable_ms),
+            enable_grace_ns: 200_000_000,
+            limits: Limits {
+                passivity_floor_j: s.passivity_floor_j,
+                passivity_guards: ControllerKind::ALL.map(|k| s.passivity_guards.contains(&k)),
+                force_limit_n: s.force_limit_n,
+                joint_speed_limit_rad_s: s.joint_speed_limit_rad_s,
+                workspace_min: s.workspace_min,
+                workspace_max: s.workspace_max,
+            },
+            observer_period_s: c.control.period_s,
+            sensor_latency: c.sensor.latency_samples,
+        }
+    }
+}
+
 /// A ModeCommand to send to the servo.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Action {
@@ -40,7 +100,7 @@ pub struct Transition {
 pub const PENDING_TRANSITIONS: usize = 64;
 
 pub struct SupervisorCore {
-    cfg: mbfc_config::SupervisorConfig,
+    cfg: CoreSettings,
     state: SystemState,
     reason: String,
     /// Transitions not yet taken (logged) by the process: at most
@@ -63,16 +123,15 @@ pub struct SupervisorCore {
 }
 
 impl SupervisorCore {
-    pub fn new(config: &Config) -> Self {
-        let latency = config.sensor.latency_samples;
-        let (fd_align, fe_align) = PortAlignment::for_latency(latency);
+    pub fn new(settings: &CoreSettings) -> Self {
+        let (fd_align, fe_align) = PortAlignment::for_latency(settings.sensor_latency);
         SupervisorCore {
-            cfg: config.supervisor.clone(),
+            cfg: settings.clone(),
             state: SystemState::Init,
             reason: "waiting for the servo".to_string(),
             transitions: std::collections::VecDeque::new(),
             transitions_dropped: 0,
-            observer: PassivityObserver::new(config.control.period_s, [fd_align, fe_align]),
+            observer: PassivityObserver::new(settings.observer_period_s, [fd_align, fe_align]),
             servo_alive: false,
             servo_lost_since: None,
             last_state_ns: 0,
@@ -213,7 +272,7 @@ impl SupervisorCore {
                     let waited = self
                         .enable_sent_ns
                         .map_or(u64::MAX, |t| now_ns.saturating_sub(t));
-                    if waited > 200_000_000 {
+                    if waited > self.cfg.enable_grace_ns {
                         self.go(SystemState::Standby, now_ns, "the servo is in standby");
                     }
                 }
@@ -241,9 +300,9 @@ impl SupervisorCore {
         let fd = Vector2::new(st.fd[0], st.fd[1]);
         let fe = Vector2::new(st.fe[0], st.fe[1]);
         let energy = self.observer.observe(&[(fd, v), (-fe, v)]);
+        let c = &self.cfg.limits;
         let guarded = ControllerKind::from_code(st.controller)
-            .is_some_and(|k| self.cfg.passivity_guards.contains(&k));
-        let c = &self.cfg;
+            .is_some_and(|k| c.passivity_guards[k as usize]);
         let reason = if guarded && energy < c.passivity_floor_j {
             Some(format!(
                 "passivity observer {energy:.3} J < {:.3} J",
@@ -330,9 +389,13 @@ impl SupervisorCore {
     /// Periodic checks: staleness of the servo's and master's traffic.
     pub fn tick(&mut self, now_ns: u64) -> Vec<Action> {
         let mut actions = Vec::new();
-        let ms = |v: f64| (v * 1e6) as u64;
+        let (lost_fault_ns, master_lost_ns, disable_ns) = (
+            self.cfg.servo_lost_fault_ns,
+            self.cfg.master_lost_ns,
+            self.cfg.master_lost_disable_ns,
+        );
         if let Some(since) = self.servo_lost_since
-            && now_ns.saturating_sub(since) > ms(self.cfg.servo_lost_fault_ms)
+            && now_ns.saturating_sub(since) > lost_fault_ns
             && !matches!(
                 self.state,
                 SystemState::Fault | SystemState::SafeStop | SystemState::Init
@@ -341,16 +404,16 @@ impl SupervisorCore {
             self.go(SystemState::Fault, now_ns, "servo lost");
         }
         if let Some(last) = self.last_force_ns
-            && now_ns.saturating_sub(last) > ms(self.cfg.master_lost_ms)
+            && now_ns.saturating_sub(last) > master_lost_ns
         {
             if self.master_alive {
                 self.master_alive = false;
-                self.master_lost_since = Some(last + ms(self.cfg.master_lost_ms));
+                self.master_lost_since = Some(last + master_lost_ns);
             }
             if self.state == SystemState::Enabled
-                && self.master_lost_since.is_some_and(|t| {
-                    now_ns.saturating_sub(t) >= ms(self.cfg.master_lost_disable_ms)
-                })
+                && self
+                    .master_lost_since
+                    .is_some_and(|t| now_ns.saturating_sub(t) >= disable_ns)
             {
                 self.go(
                     SystemState::Standby,
@@ -441,7 +504,7 @@ mod tests {
     impl System {
         fn new(config: &Config) -> System {
             System {
-                core: SupervisorCore::new(config),
+                core: SupervisorCore::new(&CoreSettings::from_config(config)),
                 t: 1000 * MS,
             }
         }

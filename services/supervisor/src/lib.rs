@@ -8,7 +8,7 @@
 pub mod core;
 mod tui;
 
-pub use crate::core::{Action, SupervisorCore, Transition};
+pub use crate::core::{Action, CoreSettings, Limits, SupervisorCore, Transition};
 
 use iceoryx2::prelude::*;
 use mbfc_config::Config;
@@ -29,16 +29,47 @@ pub struct SupervisorArgs {
     pub tui: bool,
 }
 
+/// What the supervisor process uses of the configuration, built once at
+/// the edge from the validated [`Config`].
+#[derive(Debug, Clone, PartialEq)]
+pub struct SupervisorSettings {
+    /// The iceoryx2 domain.
+    pub domain: String,
+    /// The CPU of the soft-real-time processes.
+    pub cpu: Option<usize>,
+    /// SupervisorStatus interval: the servo's heartbeat.
+    pub status_interval: Duration,
+    /// No ServoState event for this long: the servo is lost (an alarm).
+    pub servo_lost: Duration,
+    /// Dead iceoryx2 nodes are cleaned up this often.
+    pub cleanup_interval: Duration,
+    pub core: CoreSettings,
+}
+
+impl SupervisorSettings {
+    pub fn from_config(c: &Config) -> Self {
+        let s = &c.supervisor;
+        SupervisorSettings {
+            domain: c.ipc.domain.clone(),
+            cpu: c.rt.other_cpu(),
+            status_interval: Duration::from_secs_f64(1.0 / s.status_rate_hz),
+            servo_lost: Duration::from_secs_f64(s.servo_lost_ms * 1e-3),
+            cleanup_interval: Duration::from_secs_f64(s.cleanup_interval_s),
+            core: CoreSettings::from_config(c),
+        }
+    }
+}
+
 pub fn main(args: SupervisorArgs) -> ExitCode {
-    let config = match mbfc_config::cli::load_config(&args.config) {
-        Ok(c) => c,
+    let settings = match mbfc_config::cli::load_config(&args.config) {
+        Ok(c) => SupervisorSettings::from_config(&c),
         Err(code) => return code,
     };
     let stop = std::sync::Arc::new(AtomicBool::new(false));
     for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
         let _ = signal_hook::flag::register(sig, stop.clone());
     }
-    match run(&config, args.tui, &stop) {
+    match run(&settings, args.tui, &stop) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("mbfc supervisor: {e}");
@@ -58,8 +89,8 @@ struct Ports {
     mode: iceoryx2::port::publisher::Publisher<ipc::Service, ModeCommand, ()>,
 }
 
-fn open(config: &Config) -> Result<(iceoryx2::config::Config, Ports), String> {
-    let cfg = proto::ipc_config(&config.ipc.domain).map_err(|e| e.to_string())?;
+fn open(domain: &str) -> Result<(iceoryx2::config::Config, Ports), String> {
+    let cfg = proto::ipc_config(domain).map_err(|e| e.to_string())?;
     let node = proto::create_node(&cfg, proto::node::SUPERVISOR).map_err(|e| e.to_string())?;
     let e = |e: &dyn std::fmt::Display| e.to_string();
     let states = proto::open_topic::<ServoState>(&node, &proto::SERVO_STATE)
@@ -123,24 +154,21 @@ pub struct View {
     pub timing: Option<TimingReport>,
 }
 
-pub fn run(config: &Config, tui: bool, stop: &AtomicBool) -> Result<(), String> {
-    if let Some(cpu) = config.rt.other_cpu() {
+pub fn run(settings: &SupervisorSettings, tui: bool, stop: &AtomicBool) -> Result<(), String> {
+    if let Some(cpu) = settings.cpu {
         mbfc_rt::setup::pin_current_thread(cpu);
     }
-    let (ipc_cfg, ports) = open(config)?;
-    let mut core = SupervisorCore::new(config);
+    let (ipc_cfg, ports) = open(&settings.domain)?;
+    let mut core = SupervisorCore::new(&settings.core);
     let waitset = WaitSetBuilder::new()
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
         .map_err(|e| format!("cannot create a WaitSet: {e:?}"))?;
-    let lost_after = Duration::from_secs_f64(config.supervisor.servo_lost_ms * 1e-3);
     let servo_guard = waitset
-        .attach_deadline(&ports.listener, lost_after)
+        .attach_deadline(&ports.listener, settings.servo_lost)
         .map_err(|e| format!("cannot attach the servo event: {e:?}"))?;
     let tick_guard = waitset
-        .attach_interval(Duration::from_secs_f64(
-            1.0 / config.supervisor.status_rate_hz,
-        ))
+        .attach_interval(settings.status_interval)
         .map_err(|e| format!("cannot attach the status interval: {e:?}"))?;
 
     let mut dashboard = if tui {
@@ -237,7 +265,7 @@ pub fn run(config: &Config, tui: bool, stop: &AtomicBool) -> Result<(), String> 
             last_logger_check = now;
             core.set_logger_alive(proto::live_node_exists(&ipc_cfg, proto::node::LOGGER));
         }
-        if now.saturating_sub(last_cleanup) as f64 > config.supervisor.cleanup_interval_s * 1e9 {
+        if now.saturating_sub(last_cleanup) > settings.cleanup_interval.as_nanos() as u64 {
             last_cleanup = now;
             let cleaned = proto::cleanup_dead_nodes(&ports.node);
             if cleaned > 0 && dashboard.is_none() {

@@ -70,6 +70,7 @@ use mbfc_config::{CanTransport, Config, NodeIdentity};
 use mbfc_protocol::ServoMode;
 use nalgebra::Vector2;
 use std::fmt;
+use std::net::SocketAddr;
 use std::os::fd::RawFd;
 use std::path::{Path, PathBuf};
 
@@ -134,22 +135,88 @@ impl CanBus for Transport {
     }
 }
 
+/// Which bus the servo's CAN backend opens.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub enum TransportSettings {
+    /// SocketCAN on this interface.
+    SocketCan { interface: String },
+    /// cannelloni over UDP, from the servo's address to the drive-sim's.
+    Udp { local: SocketAddr, peer: SocketAddr },
+}
+
+impl TransportSettings {
+    /// `can.transport` with its interface or addresses.
+    pub fn from_config(k: &mbfc_config::CanConfig) -> Self {
+        match k.transport {
+            CanTransport::Socketcan => TransportSettings::SocketCan {
+                interface: k.interface.clone(),
+            },
+            CanTransport::Udp => TransportSettings::Udp {
+                local: k.udp_servo_addr(),
+                peer: k.udp_drive_sim_addr(),
+            },
+        }
+    }
+}
+
 impl Transport {
-    /// Opens the configured transport: SocketCAN `can.interface`, or UDP
-    /// from `can.udp_servo` to `can.udp_drive_sim`.
-    pub fn open(c: &Config) -> Result<Transport, CanError> {
-        match c.can.transport {
-            CanTransport::Socketcan => {
-                SocketCanBus::open(&c.can.interface).map(Transport::SocketCan)
+    /// Opens the transport: SocketCAN on its interface, or UDP between the
+    /// servo's and the drive-sim's addresses.
+    pub fn open(t: &TransportSettings) -> Result<Transport, CanError> {
+        match t {
+            TransportSettings::SocketCan { interface } => {
+                SocketCanBus::open(interface).map(Transport::SocketCan)
             }
-            CanTransport::Udp => {
-                let mut b = UdpCanBus::bind(c.can.udp_servo_addr(), c.can.udp_drive_sim_addr())?;
+            TransportSettings::Udp { local, peer } => {
+                let mut b = UdpCanBus::bind(*local, *peer)?;
                 // The master flushes after SYNC and after the RPDOs: one
                 // datagram each.
                 b.set_batching(true);
                 Ok(Transport::Udp(b))
             }
         }
+    }
+}
+
+/// What the CAN backend uses of the configuration, built once from the
+/// validated [`Config`] at the edge ([`from_config`](Self::from_config)).
+#[derive(Debug, Clone, PartialEq)]
+pub struct CanIoSettings {
+    pub transport: TransportSettings,
+    /// The CANopen master: axes, sensor node, SYNC period, heartbeats, limits.
+    pub master: MasterConfig,
+    /// The servo's nominal period, for the blocking start-up and shutdown.
+    pub period_ns: u64,
+    /// How long a cycle waits for the TPDOs after its SYNC.
+    pub tpdo_wait_ns: u64,
+    /// Joint velocities from the drives' velocity actual, not differenced.
+    pub velocity_feedback: bool,
+    /// The safe stop's damping phase, after which the drives are disabled.
+    pub safe_stop_ns: u64,
+    /// The start-up's deadline for every drive to be enabled with feedback.
+    pub startup_timeout_ms: u32,
+    /// The CPU of the trace writer thread (`--can-trace`).
+    pub trace_cpu: Option<usize>,
+    /// The drives' EDS, to check the PDO mappings against (`can.drive_eds`).
+    pub drive_eds: Option<PathBuf>,
+}
+
+impl CanIoSettings {
+    /// The `can`, `control`, `servo` and `rt` values the backend uses.
+    /// The loader validated them; a node id that is none is still refused
+    /// here rather than trusted.
+    pub fn from_config(c: &Config) -> Result<CanIoSettings, CanIoError> {
+        Ok(CanIoSettings {
+            transport: TransportSettings::from_config(&c.can),
+            master: master_config(c)?,
+            period_ns: (c.control.period_s * 1e9).round() as u64,
+            tpdo_wait_ns: u64::from(c.can.tpdo_wait_us) * 1000,
+            velocity_feedback: c.can.feedback == mbfc_config::CanFeedback::Velocity,
+            safe_stop_ns: ns_of_ms(c.servo.safe_stop_ms),
+            startup_timeout_ms: c.can.startup_timeout_ms,
+            trace_cpu: c.rt.other_cpu(),
+            drive_eds: (!c.can.drive_eds.is_empty()).then(|| PathBuf::from(&c.can.drive_eds)),
+        })
     }
 }
 
@@ -263,11 +330,11 @@ pub fn master_config(c: &Config) -> Result<MasterConfig, CanIoError> {
 
 /// Checks every PDO mapping the master will configure on the drives
 /// against their EDS (`can.drive_eds`; none configured: no check).
-pub fn check_eds(c: &Config, mc: &MasterConfig) -> Result<(), CanIoError> {
-    if c.can.drive_eds.is_empty() {
+pub fn check_eds(drive_eds: Option<&Path>, mc: &MasterConfig) -> Result<(), CanIoError> {
+    let Some(path) = drive_eds else {
         return Ok(());
-    }
-    let eds = Eds::load(Path::new(&c.can.drive_eds)).map_err(CanIoError::Eds)?;
+    };
+    let eds = Eds::load(path).map_err(CanIoError::Eds)?;
     for a in &mc.axes {
         let rx = RPDO1_MAPPING.iter().map(|e| (*e, true));
         let tx = a
@@ -388,28 +455,30 @@ fn ns_of_ms(ms: f64) -> u64 {
 }
 
 impl CanRobotIo {
-    /// Opens the configured transport, runs the CANopen start-up and enables
-    /// the drives. Blocking; call before the real-time loop.
-    pub fn open(c: &Config, options: &CanIoOptions) -> Result<CanRobotIo, CanIoError> {
-        let transport = Transport::open(c).map_err(CanIoError::Transport)?;
-        Self::with_transport(c, transport, options)
+    /// Opens the transport, runs the CANopen start-up and enables the
+    /// drives. Blocking; call before the real-time loop.
+    pub fn open(s: &CanIoSettings, options: &CanIoOptions) -> Result<CanRobotIo, CanIoError> {
+        let transport = Transport::open(&s.transport).map_err(CanIoError::Transport)?;
+        Self::with_transport(s, transport, options)
     }
 
     /// As [`open`](Self::open), on a bus the caller opened.
     pub fn with_transport(
-        c: &Config,
+        s: &CanIoSettings,
         transport: Transport,
         options: &CanIoOptions,
     ) -> Result<CanRobotIo, CanIoError> {
         let simulated = !matches!(transport, Transport::SocketCan(_));
-        let iface = match &transport {
-            Transport::SocketCan(_) => c.can.interface.clone(),
+        let iface = match (&transport, &s.transport) {
+            (Transport::SocketCan(_), TransportSettings::SocketCan { interface }) => {
+                interface.clone()
+            }
             _ => "vcan0".to_string(),
         };
         let (bus, trace) = match &options.trace {
             None => (TraceTap::off(transport), None),
             Some(path) => {
-                let (tap, thread) = TraceTap::to_file(transport, path, &iface, c.rt.other_cpu())
+                let (tap, thread) = TraceTap::to_file(transport, path, &iface, s.trace_cpu)
                     .map_err(|error| CanIoError::Trace {
                         path: path.clone(),
                         error,
@@ -417,18 +486,18 @@ impl CanRobotIo {
                 (tap, Some(thread))
             }
         };
-        let mc = master_config(c)?;
-        check_eds(c, &mc)?;
-        let master = CanopenMaster::new(&mc).map_err(|e| CanIoError::Config(e.to_string()))?;
+        check_eds(s.drive_eds.as_deref(), &s.master)?;
+        let master =
+            CanopenMaster::new(&s.master).map_err(|e| CanIoError::Config(e.to_string()))?;
         let mut io = CanRobotIo {
             master,
             bus,
             trace,
             simulated,
-            period_ns: (c.control.period_s * 1e9).round() as u64,
-            wait_ns: u64::from(c.can.tpdo_wait_us) * 1000,
-            velocity_feedback: c.can.feedback == mbfc_config::CanFeedback::Velocity,
-            safe_stop_ns: ns_of_ms(c.servo.safe_stop_ms),
+            period_ns: s.period_ns,
+            wait_ns: s.tpdo_wait_ns,
+            velocity_feedback: s.velocity_feedback,
+            safe_stop_ns: s.safe_stop_ns,
             cycle: 0,
             servo_ns: 0,
             q: Vector2::zeros(),
@@ -454,7 +523,7 @@ impl CanRobotIo {
         io.master
             .start_up(&mut io.bus)
             .map_err(CanIoError::Startup)?;
-        io.enable_blocking(c.can.startup_timeout_ms)?;
+        io.enable_blocking(s.startup_timeout_ms)?;
         io.started = true;
         Ok(io)
     }
@@ -903,8 +972,8 @@ mod tests {
     }
 
     fn check(path: &Path, feedback: mbfc_config::CanFeedback) -> Result<(), CanIoError> {
-        let c = config(path, feedback);
-        check_eds(&c, &master_config(&c).unwrap())
+        let s = CanIoSettings::from_config(&config(path, feedback)).unwrap();
+        check_eds(s.drive_eds.as_deref(), &s.master)
     }
 
     #[test]
@@ -928,7 +997,8 @@ mod tests {
         let e = check(missing, Torque).unwrap_err().to_string();
         assert!(e.contains("/nonexistent/drive.eds"), "{e}");
         // No EDS configured: nothing to check.
-        let c = Config::default();
-        check_eds(&c, &master_config(&c).unwrap()).unwrap();
+        let s = CanIoSettings::from_config(&Config::default()).unwrap();
+        assert_eq!(s.drive_eds, None);
+        check_eds(None, &s.master).unwrap();
     }
 }

@@ -1,7 +1,7 @@
 //! The paper's simulated master: cosine velocity ramps up and down around a
 //! constant-speed cruise.
 
-use mbfc_config::Config;
+use mbfc_config::{Config, MasterConfig};
 use nalgebra::Vector2;
 use std::f64::consts::PI;
 
@@ -17,13 +17,18 @@ pub struct PaperProfile {
 
 impl PaperProfile {
     pub fn from_config(c: &Config, start: Vector2<f64>) -> Self {
+        Self::from_master(&c.master, start)
+    }
+
+    /// From the `master` section alone (what the master process receives).
+    pub fn from_master(m: &MasterConfig, start: Vector2<f64>) -> Self {
         PaperProfile {
             start,
-            direction: Vector2::from(c.master.direction),
-            speed: c.master.speed,
-            ramp_s: c.master.ramp_s,
-            cruise_s: c.master.cruise_s,
-            start_delay_s: c.master.start_delay_s,
+            direction: Vector2::from(m.direction),
+            speed: m.speed,
+            ramp_s: m.ramp_s,
+            cruise_s: m.cruise_s,
+            start_delay_s: m.start_delay_s,
         }
     }
 

@@ -1,0 +1,205 @@
+//! What the servo uses of the configuration, built once at the edge from the
+//! validated [`Config`] ([`ServoSettings::from_config`]): the process, its
+//! core and its backends never see the whole configuration, and the loop
+//! works in its own units (ns, radians, newtons) without converting again.
+
+use crate::ServoError;
+use mbfc_config::{Backend, Config, ControllerKind, RtPolicy};
+use mbfc_control::{PlanarArm2, Vector2};
+use mbfc_io::can::CanIoSettings;
+use mbfc_io::sim::SimFaults;
+use mbfc_rt::{RtSettings, SchedPolicy};
+use mbfc_scenario::ArmController;
+use mbfc_sim::ArmPlantParams;
+
+fn ns_of_ms(ms: f64) -> u64 {
+    (ms * 1e6).max(0.0) as u64
+}
+
+/// The servo's fault policy and limits (`servo.*`), in the loop's units.
+#[derive(Debug, Clone, PartialEq)]
+pub struct ServoPolicy {
+    /// A command older than this is stale…
+    pub stale_ns: u64,
+    /// …and Fd then ramps to zero over this long.
+    pub ramp_ns: u64,
+    /// No supervisor heartbeat for this long while enabled: safe stop.
+    pub heartbeat_ns: u64,
+    /// Commands with |Fd| above this are rejected, N.
+    pub max_command_force_n: f64,
+    /// Measured |Fe| above this: fault, N.
+    pub force_limit_n: f64,
+    /// Any joint faster than this: fault, rad/s.
+    pub joint_speed_limit_rad_s: f64,
+    /// Safe stop: joint damping, N m s/rad, for `safe_stop_ns`, then torque off.
+    pub damping: f64,
+    pub safe_stop_ns: u64,
+    /// A force reading unchanged this long is a fault; 0: no check.
+    pub sensor_stale_ns: u64,
+    /// A cycle this long after the previous one is a fault while enabled.
+    pub max_period_ns: u64,
+    /// `--standalone`: constant Fd, N…
+    pub standalone_fd: [f64; 2],
+    /// …or piecewise-constant steps [t_s, fx, fy], in time order.
+    pub standalone_fd_script: Vec<[f64; 3]>,
+}
+
+impl ServoPolicy {
+    pub fn from_config(c: &Config) -> Self {
+        let s = &c.servo;
+        ServoPolicy {
+            stale_ns: ns_of_ms(s.command_stale_ms),
+            ramp_ns: ns_of_ms(s.command_ramp_ms),
+            heartbeat_ns: ns_of_ms(s.heartbeat_timeout_ms),
+            max_command_force_n: s.max_command_force_n,
+            force_limit_n: s.force_limit_n,
+            joint_speed_limit_rad_s: s.joint_speed_limit_rad_s,
+            damping: s.safe_stop_damping,
+            safe_stop_ns: ns_of_ms(s.safe_stop_ms),
+            // A noise-free simulated sensor legitimately repeats itself.
+            sensor_stale_ns: if s.backend == Backend::Sim && c.sensor.noise_std == 0.0 {
+                0
+            } else {
+                ns_of_ms(s.sensor_stale_ms)
+            },
+            max_period_ns: ns_of_ms(s.max_period_ms),
+            standalone_fd: s.standalone_fd,
+            standalone_fd_script: s.standalone_fd_script.clone(),
+        }
+    }
+}
+
+/// What [`ServoCore`](crate::ServoCore) runs: the policy, the arm and the
+/// four controllers (switched on command, without allocating).
+#[derive(Debug, Clone)]
+pub struct CoreSettings {
+    pub policy: ServoPolicy,
+    pub arm: PlanarArm2,
+    /// Indexed by [`ControllerKind`] as u8.
+    pub controllers: [ArmController; 4],
+    /// The controller the servo starts with.
+    pub initial: ControllerKind,
+}
+
+impl CoreSettings {
+    pub fn from_config(c: &Config) -> Self {
+        CoreSettings {
+            policy: ServoPolicy::from_config(c),
+            arm: c.arm.arm(),
+            controllers: ControllerKind::ALL.map(|k| ArmController::from_config(c, k)),
+            initial: c.control.controller,
+        }
+    }
+}
+
+/// The robot the servo drives.
+#[derive(Debug, Clone)]
+pub enum BackendSettings {
+    /// The plant simulator in the servo process, at rest at `q0`.
+    Sim {
+        plant: ArmPlantParams,
+        q0: Vector2<f64>,
+        faults: SimFaults,
+    },
+    /// CANopen drives.
+    Can(CanIoSettings),
+}
+
+/// `faults.servo_late_wakeup_*`: the real-time thread oversleeps its
+/// deadline by `extra_ns` once at each of these times.
+#[derive(Debug, Clone, Default, PartialEq)]
+pub struct LateWakeupSettings {
+    /// Seconds since the servo started.
+    pub at_s: Vec<f64>,
+    pub extra_ns: u64,
+}
+
+/// Everything the servo process uses.
+#[derive(Debug, Clone)]
+pub struct ServoSettings {
+    /// The iceoryx2 domain.
+    pub domain: String,
+    pub period_ns: u64,
+    /// The real-time thread's scheduling, memory locking and prefaulting.
+    pub rt: RtSettings,
+    /// The housekeeping thread's CPU.
+    pub housekeeping_cpu: Option<usize>,
+    pub core: CoreSettings,
+    pub backend: BackendSettings,
+    pub late_wakeups: LateWakeupSettings,
+}
+
+impl ServoSettings {
+    /// From the validated configuration. Fails only where a backend refuses
+    /// a value the loader let through (a CAN node id that is none).
+    pub fn from_config(c: &Config) -> Result<Self, ServoError> {
+        let backend = match c.servo.backend {
+            Backend::Sim => {
+                let plant = mbfc_scenario::plant::plant_params(c);
+                let q0 = plant
+                    .arm
+                    .inverse_kinematics(&Vector2::from(c.telerobotic.start), c.arm.elbow_up)
+                    .unwrap_or_else(|_| Vector2::zeros());
+                BackendSettings::Sim {
+                    plant,
+                    q0,
+                    faults: sim_faults(c),
+                }
+            }
+            Backend::Can => BackendSettings::Can(
+                CanIoSettings::from_config(c).map_err(|e| ServoError::Io(e.to_string()))?,
+            ),
+        };
+        Ok(ServoSettings {
+            domain: c.ipc.domain.clone(),
+            period_ns: (c.control.period_s * 1e9).round() as u64,
+            rt: rt_settings(c),
+            housekeeping_cpu: c.rt.other_cpu(),
+            core: CoreSettings::from_config(c),
+            backend,
+            late_wakeups: LateWakeupSettings {
+                at_s: c.faults.servo_late_wakeup_at_s.clone(),
+                extra_ns: ns_of_ms(c.faults.servo_late_wakeup_ms),
+            },
+        })
+    }
+}
+
+/// The configured fault injection, in plant ticks.
+pub fn sim_faults(c: &Config) -> SimFaults {
+    let f = &c.faults;
+    let tick = |t: f64| (t / c.control.period_s).round() as u64;
+    SimFaults {
+        force_spike: f.force_spike_at_s.map(|t| (tick(t), f.force_spike_n)),
+        force_nan: f.force_nan_at_s.map(tick),
+        force_dropout: f
+            .force_dropout_at_s
+            .map(|t| (tick(t), tick(t + f.force_dropout_s))),
+        force_stuck: f.force_stuck_at_s.map(tick),
+        encoder_glitch: f
+            .encoder_glitch_at_s
+            .map(|t| (tick(t), f.encoder_glitch_rad)),
+        torque_saturation: f
+            .torque_saturation_at_s
+            .map(|t| (tick(t), f.torque_saturation_nm)),
+        wall_stiffness: f
+            .wall_stiffness_at_s
+            .map(|t| (tick(t), f.wall_stiffness_n_per_m)),
+    }
+}
+
+/// `rt.*` as the real-time set-up takes it.
+pub fn rt_settings(c: &Config) -> RtSettings {
+    RtSettings {
+        policy: match c.rt.policy {
+            RtPolicy::Fifo => SchedPolicy::Fifo,
+            RtPolicy::Other => SchedPolicy::Other,
+        },
+        priority: c.rt.priority,
+        cpu: c.rt.rt_cpu(),
+        lock_memory: c.rt.lock_memory,
+        prefault_stack_kib: c.rt.prefault_stack_kib,
+        prefault_heap_kib: c.rt.prefault_heap_kib,
+        require: c.rt.require,
+    }
+}
