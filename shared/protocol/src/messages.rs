@@ -6,113 +6,134 @@ pub const MAX_JOINTS: usize = 6;
 /// Task-space arrays hold up to this many axes; `task_dim` says how many are used.
 pub const TASK_DIM: usize = 3;
 
-/// The servo's operating mode.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u8)]
-pub enum ServoMode {
-    /// Torque off (zero), robot back-drivable, waiting for enable.
-    Standby = 0,
-    /// Force control running.
-    Enabled = 1,
-    /// Zero Fd, damping, then torque off.
-    SafeStop = 2,
-    /// Latched fault: torque off until a reset.
-    Fault = 3,
-    /// The process is shutting down; torque off.
-    Off = 4,
-}
-
-impl ServoMode {
-    pub fn from_u8(v: u8) -> Option<ServoMode> {
-        Some(match v {
-            0 => ServoMode::Standby,
-            1 => ServoMode::Enabled,
-            2 => ServoMode::SafeStop,
-            3 => ServoMode::Fault,
-            4 => ServoMode::Off,
-            _ => return None,
-        })
-    }
-
-    pub fn name(self) -> &'static str {
-        match self {
-            ServoMode::Standby => "standby",
-            ServoMode::Enabled => "enabled",
-            ServoMode::SafeStop => "safe-stop",
-            ServoMode::Fault => "fault",
-            ServoMode::Off => "off",
+/// An enum carried in messages as a `u8`: its variants, codes and names in
+/// one list, and `ALL`, `from_u8` and `name` made from it.
+macro_rules! code_enum {
+    (
+        $(#[$meta:meta])*
+        pub enum $name:ident {
+            $($(#[$vmeta:meta])* $variant:ident = $code:literal => $text:literal,)+
         }
+    ) => {
+        $(#[$meta])*
+        #[derive(Debug, Clone, Copy, PartialEq, Eq)]
+        #[repr(u8)]
+        pub enum $name {
+            $($(#[$vmeta])* $variant = $code,)+
+        }
+
+        impl $name {
+            /// Every value, in the order of their codes.
+            pub const ALL: [$name; [$($code),+].len()] = [$($name::$variant),+];
+
+            /// The value of a message's code; `None` for a code of no value.
+            pub fn from_u8(code: u8) -> Option<$name> {
+                match code {
+                    $($code => Some($name::$variant),)+
+                    _ => None,
+                }
+            }
+
+            /// For logs and summaries.
+            pub fn name(self) -> &'static str {
+                match self {
+                    $($name::$variant => $text,)+
+                }
+            }
+        }
+    };
+}
+
+/// A set of bits carried in messages: the constants and their names in
+/// one list, and `NAMES` and `describe` made from it.
+macro_rules! bit_set {
+    (
+        $(#[$meta:meta])*
+        pub mod $name:ident: $ty:ty {
+            $($(#[$bmeta:meta])* $bit:ident = 1 << $shift:literal => $text:literal,)+
+        }
+    ) => {
+        $(#[$meta])*
+        pub mod $name {
+            $($(#[$bmeta])* pub const $bit: $ty = 1 << $shift;)+
+
+            /// Every bit with its name, in bit order.
+            pub const NAMES: [($ty, &str); [$($shift),+].len()] = [$(($bit, $text)),+];
+
+            /// Names of the bits set, for logs.
+            pub fn describe(bits: $ty) -> impl Iterator<Item = &'static str> {
+                NAMES
+                    .iter()
+                    .filter(move |(b, _)| bits & b != 0)
+                    .map(|(_, n)| *n)
+            }
+        }
+    };
+}
+
+code_enum! {
+    /// The servo's operating mode.
+    pub enum ServoMode {
+        /// Torque off (zero), robot back-drivable, waiting for enable.
+        Standby = 0 => "standby",
+        /// Force control running.
+        Enabled = 1 => "enabled",
+        /// Zero Fd, damping, then torque off.
+        SafeStop = 2 => "safe-stop",
+        /// Latched fault: torque off until a reset.
+        Fault = 3 => "fault",
+        /// The process is shutting down; torque off.
+        Off = 4 => "off",
     }
 }
 
-/// Fault bits of [`ServoState::faults`]: why the servo stopped.
-pub mod fault {
-    /// Measured end-effector force over the limit.
-    pub const FORCE_LIMIT: u32 = 1 << 0;
-    /// A joint faster than the limit.
-    pub const JOINT_SPEED: u32 = 1 << 1;
-    /// No supervisor heartbeat within its timeout.
-    pub const HEARTBEAT_LOST: u32 = 1 << 2;
-    /// A sensor reading that is NaN or infinite.
-    pub const SENSOR_INVALID: u32 = 1 << 3;
-    /// The supervisor asked for a safe stop.
-    pub const SUPERVISOR_STOP: u32 = 1 << 4;
-    /// Robot I/O: a drive's process data missing for several cycles.
-    pub const IO_MISSED_FEEDBACK: u32 = 1 << 5;
-    /// Robot I/O: a drive reported an emergency (EMCY) or fault state.
-    pub const IO_DRIVE_FAULT: u32 = 1 << 6;
-    /// Robot I/O: a drive's heartbeat stopped, or it rebooted unexpectedly.
-    pub const IO_HEARTBEAT: u32 = 1 << 7;
-    /// Robot I/O: the bus is off or error passive.
-    pub const IO_BUS: u32 = 1 << 8;
-    /// Robot I/O: any other failure of the backend.
-    pub const IO_OTHER: u32 = 1 << 9;
-    /// The end effector left the configured workspace.
-    pub const WORKSPACE: u32 = 1 << 10;
-    /// A sensor reading that did not change for too long (stuck or dropped out).
-    pub const SENSOR_STALE: u32 = 1 << 11;
-    /// The process that started the servo (`mbfc run`) died: SIGHUP.
-    pub const PARENT_LOST: u32 = 1 << 12;
-    /// The servo's cycle came longer than `servo.max_period_ms` after the
-    /// previous one (the thread stalled): too long a step to integrate.
-    pub const PERIOD_TOO_LONG: u32 = 1 << 13;
-
-    pub const NAMES: [(u32, &str); 14] = [
-        (FORCE_LIMIT, "force-limit"),
-        (JOINT_SPEED, "joint-speed"),
-        (HEARTBEAT_LOST, "heartbeat-lost"),
-        (SENSOR_INVALID, "sensor-invalid"),
-        (SUPERVISOR_STOP, "supervisor-stop"),
-        (IO_MISSED_FEEDBACK, "io-missed-feedback"),
-        (IO_DRIVE_FAULT, "io-drive-fault"),
-        (IO_HEARTBEAT, "io-heartbeat"),
-        (IO_BUS, "io-bus"),
-        (IO_OTHER, "io-other"),
-        (WORKSPACE, "workspace"),
-        (SENSOR_STALE, "sensor-stale"),
-        (PARENT_LOST, "parent-lost"),
-        (PERIOD_TOO_LONG, "period-too-long"),
-    ];
-
-    /// Names of the bits set, for logs.
-    pub fn describe(bits: u32) -> impl Iterator<Item = &'static str> {
-        NAMES
-            .iter()
-            .filter(move |(b, _)| bits & b != 0)
-            .map(|(_, n)| *n)
+bit_set! {
+    /// Fault bits of [`ServoState::faults`]: why the servo stopped.
+    pub mod fault: u32 {
+        /// Measured end-effector force over the limit.
+        FORCE_LIMIT = 1 << 0 => "force-limit",
+        /// A joint faster than the limit.
+        JOINT_SPEED = 1 << 1 => "joint-speed",
+        /// No supervisor heartbeat within its timeout.
+        HEARTBEAT_LOST = 1 << 2 => "heartbeat-lost",
+        /// A sensor reading that is NaN or infinite.
+        SENSOR_INVALID = 1 << 3 => "sensor-invalid",
+        /// The supervisor asked for a safe stop.
+        SUPERVISOR_STOP = 1 << 4 => "supervisor-stop",
+        /// Robot I/O: a drive's process data missing for several cycles.
+        IO_MISSED_FEEDBACK = 1 << 5 => "io-missed-feedback",
+        /// Robot I/O: a drive reported an emergency (EMCY) or fault state.
+        IO_DRIVE_FAULT = 1 << 6 => "io-drive-fault",
+        /// Robot I/O: a drive's heartbeat stopped, or it rebooted unexpectedly.
+        IO_HEARTBEAT = 1 << 7 => "io-heartbeat",
+        /// Robot I/O: the bus is off or error passive.
+        IO_BUS = 1 << 8 => "io-bus",
+        /// Robot I/O: any other failure of the backend.
+        IO_OTHER = 1 << 9 => "io-other",
+        /// The end effector left the configured workspace.
+        WORKSPACE = 1 << 10 => "workspace",
+        /// A sensor reading that did not change for too long (stuck or dropped out).
+        SENSOR_STALE = 1 << 11 => "sensor-stale",
+        /// The process that started the servo (`mbfc run`) died: SIGHUP.
+        PARENT_LOST = 1 << 12 => "parent-lost",
+        /// The servo's cycle came longer than `servo.max_period_ms` after the
+        /// previous one (the thread stalled): too long a step to integrate.
+        PERIOD_TOO_LONG = 1 << 13 => "period-too-long",
     }
 }
 
-/// Condition bits of [`ServoState::flags`]: not faults, but what the servo is doing.
-pub mod flag {
-    /// No fresh valid ForceCommand: Fd is ramping (or has ramped) to zero.
-    pub const COMMAND_STALE: u32 = 1 << 0;
-    /// Running without a supervisor (benchmarks).
-    pub const STANDALONE: u32 = 1 << 1;
-    /// The I/O backend is a simulator.
-    pub const SIMULATED: u32 = 1 << 2;
-    /// This cycle's ForceCommand was rejected (NaN, Inf or out of range).
-    pub const COMMAND_REJECTED: u32 = 1 << 3;
+bit_set! {
+    /// Condition bits of [`ServoState::flags`]: not faults, but what the servo is doing.
+    pub mod flag: u32 {
+        /// No fresh valid ForceCommand: Fd is ramping (or has ramped) to zero.
+        COMMAND_STALE = 1 << 0 => "command-stale",
+        /// Running without a supervisor (benchmarks).
+        STANDALONE = 1 << 1 => "standalone",
+        /// The I/O backend is a simulator.
+        SIMULATED = 1 << 2 => "simulated",
+        /// This cycle's ForceCommand was rejected (NaN, Inf or out of range).
+        COMMAND_REJECTED = 1 << 3 => "command-rejected",
+    }
 }
 
 /// The servo's state, published every cycle.
@@ -204,24 +225,14 @@ pub struct ForceCommand {
     pub xd_master: [f64; TASK_DIM],
 }
 
-/// Who produced a [`HandState`].
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u8)]
-pub enum HandSource {
-    /// The master process's simulated hand (`master.hand = "impedance"`) or
-    /// position-source profile.
-    Simulated = 0,
-    /// A real haptic device's driver.
-    Device = 1,
-}
-
-impl HandSource {
-    pub fn from_u8(v: u8) -> Option<HandSource> {
-        match v {
-            0 => Some(HandSource::Simulated),
-            1 => Some(HandSource::Device),
-            _ => None,
-        }
+code_enum! {
+    /// Who produced a [`HandState`].
+    pub enum HandSource {
+        /// The master process's simulated hand (`master.hand = "impedance"`) or
+        /// position-source profile.
+        Simulated = 0 => "simulated",
+        /// A real haptic device's driver.
+        Device = 1 => "device",
     }
 }
 
@@ -294,37 +305,14 @@ impl Default for HandState {
     }
 }
 
-/// What the supervisor asks of the servo.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u8)]
-pub enum ModeRequest {
-    Enable = 1,
-    Disable = 2,
-    SafeStop = 3,
-    ResetFault = 4,
-    SelectController = 5,
-}
-
-impl ModeRequest {
-    pub fn from_u8(v: u8) -> Option<ModeRequest> {
-        Some(match v {
-            1 => ModeRequest::Enable,
-            2 => ModeRequest::Disable,
-            3 => ModeRequest::SafeStop,
-            4 => ModeRequest::ResetFault,
-            5 => ModeRequest::SelectController,
-            _ => return None,
-        })
-    }
-
-    pub fn name(self) -> &'static str {
-        match self {
-            ModeRequest::Enable => "enable",
-            ModeRequest::Disable => "disable",
-            ModeRequest::SafeStop => "safe-stop",
-            ModeRequest::ResetFault => "reset-fault",
-            ModeRequest::SelectController => "select-controller",
-        }
+code_enum! {
+    /// What the supervisor asks of the servo.
+    pub enum ModeRequest {
+        Enable = 1 => "enable",
+        Disable = 2 => "disable",
+        SafeStop = 3 => "safe-stop",
+        ResetFault = 4 => "reset-fault",
+        SelectController = 5 => "select-controller",
     }
 }
 
@@ -354,46 +342,24 @@ pub struct OperatorCommand {
     pub controller: u8,
 }
 
-/// The system state the supervisor owns.
-#[derive(Debug, Clone, Copy, PartialEq, Eq)]
-#[repr(u8)]
-pub enum SystemState {
-    Init = 0,
-    Standby = 1,
-    Enabled = 2,
-    Fault = 3,
-    SafeStop = 4,
-}
-
-impl SystemState {
-    pub const ALL: [SystemState; 5] = [
-        SystemState::Init,
-        SystemState::Standby,
-        SystemState::Enabled,
-        SystemState::Fault,
-        SystemState::SafeStop,
-    ];
-
-    pub fn from_u8(v: u8) -> Option<SystemState> {
-        Self::ALL.get(v as usize).copied()
-    }
-
-    pub fn name(self) -> &'static str {
-        match self {
-            SystemState::Init => "Init",
-            SystemState::Standby => "Standby",
-            SystemState::Enabled => "Enabled",
-            SystemState::Fault => "Fault",
-            SystemState::SafeStop => "SafeStop",
-        }
+code_enum! {
+    /// The system state the supervisor owns.
+    pub enum SystemState {
+        Init = 0 => "Init",
+        Standby = 1 => "Standby",
+        Enabled = 2 => "Enabled",
+        Fault = 3 => "Fault",
+        SafeStop = 4 => "SafeStop",
     }
 }
 
-/// Liveness bits of [`SupervisorStatus::alive`].
-pub mod alive {
-    pub const SERVO: u8 = 1 << 0;
-    pub const MASTER: u8 = 1 << 1;
-    pub const LOGGER: u8 = 1 << 2;
+bit_set! {
+    /// Liveness bits of [`SupervisorStatus::alive`].
+    pub mod alive: u8 {
+        SERVO = 1 << 0 => "servo",
+        MASTER = 1 << 1 => "master",
+        LOGGER = 1 << 2 => "logger",
+    }
 }
 
 /// Length of the reason text in [`SupervisorStatus`].
@@ -521,6 +487,39 @@ mod tests {
             assert_eq!(HandSource::from_u8(s as u8), Some(s));
         }
         assert_eq!(HandSource::from_u8(7), None);
+    }
+
+    #[test]
+    fn codes_round_trip_and_unknown_codes_are_none() {
+        for m in ServoMode::ALL {
+            assert_eq!(ServoMode::from_u8(m as u8), Some(m));
+        }
+        for r in ModeRequest::ALL {
+            assert_eq!(ModeRequest::from_u8(r as u8), Some(r));
+        }
+        for s in SystemState::ALL {
+            assert_eq!(SystemState::from_u8(s as u8), Some(s));
+        }
+        assert_eq!(ModeRequest::from_u8(0), None);
+        assert_eq!(ServoMode::from_u8(5), None);
+        assert_eq!(ServoMode::SafeStop.name(), "safe-stop");
+        assert_eq!(ModeRequest::ALL.len(), 5);
+    }
+
+    #[test]
+    fn bit_names_cover_every_bit_once() {
+        let all = fault::NAMES.iter().fold(0, |acc, (b, _)| {
+            assert_eq!(acc & b, 0, "bit {b:#x} twice");
+            acc | b
+        });
+        assert_eq!(all, (1 << fault::NAMES.len()) - 1, "no gaps");
+        let names: Vec<_> = fault::describe(fault::IO_BUS | fault::FORCE_LIMIT).collect();
+        assert_eq!(names, ["force-limit", "io-bus"]);
+        assert_eq!(
+            alive::describe(alive::LOGGER).collect::<Vec<_>>(),
+            ["logger"]
+        );
+        assert_eq!(flag::NAMES.len(), 4);
     }
 
     #[test]
