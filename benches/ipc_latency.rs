@@ -29,6 +29,7 @@ const TOPIC: proto::Topic = proto::Topic {
     qos: proto::Qos {
         history: 0,
         buffer: 64,
+        newest_buffer: 16,
         max_subscribers: 2,
         max_publishers: 2,
         max_nodes: 4,
@@ -65,11 +66,8 @@ fn receiver(mode: &str, domain: &str, count: u64) {
         "poll" | "event" => {
             let cfg = proto::ipc_config(domain).unwrap();
             let node = proto::create_node(&cfg, "bench-rx").unwrap();
-            let sub = proto::open_topic::<Message256>(&node, &TOPIC)
-                .unwrap()
-                .subscriber_builder()
-                .create()
-                .unwrap();
+            let sub =
+                proto::subscriber::<Message256>(&node, &TOPIC, proto::Reading::Newest).unwrap();
             let listener = (mode == "event").then(|| {
                 node.service_builder(&EVENT.try_into().unwrap())
                     .event()
@@ -144,11 +142,7 @@ fn run_mode(mode: &str, count: u64) -> (String, Option<String>) {
         "poll" | "event" => {
             let cfg = proto::ipc_config(&domain).unwrap();
             let node = proto::create_node(&cfg, "bench-tx").unwrap();
-            let publisher = proto::open_topic::<Message256>(&node, &TOPIC)
-                .unwrap()
-                .publisher_builder()
-                .create()
-                .unwrap();
+            let publisher = proto::publisher::<Message256>(&node, &TOPIC).unwrap();
             let notifier = node
                 .service_builder(&EVENT.try_into().unwrap())
                 .event()

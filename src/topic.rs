@@ -74,12 +74,10 @@ where
 {
     let cfg = proto::ipc_config(domain).map_err(|e| e.to_string())?;
     let node = proto::create_node(&cfg, "mbfc-topic-echo").map_err(|e| e.to_string())?;
+    let subscriber =
+        proto::subscriber::<T>(&node, topic, proto::Reading::Every).map_err(|e| e.to_string())?;
+    // A second handle on the same service, for its publisher count when nothing arrives.
     let service = proto::open_topic::<T>(&node, topic).map_err(|e| e.to_string())?;
-    let subscriber = service
-        .subscriber_builder()
-        .buffer_size(topic.qos.buffer)
-        .create()
-        .map_err(|e| format!("cannot subscribe to {}: {e}", topic.service))?;
     let start = Instant::now();
     let (mut received, mut gaps, mut missing, mut out_of_order) = (0u64, 0u64, 0u64, 0u64);
     let (mut first, mut last): (Option<u64>, Option<u64>) = (None, None);

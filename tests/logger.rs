@@ -407,10 +407,7 @@ fn operator_commands(domain: &str, n: u64) {
     use mbfc_protocol as proto;
     let cfg = proto::ipc_config(domain).expect("domain");
     let node = proto::create_node(&cfg, "mbfc-test-operator").expect("node");
-    let publisher = proto::open_topic::<proto::OperatorCommand>(&node, &proto::OPERATOR_COMMAND)
-        .expect("operator service")
-        .publisher_builder()
-        .create()
+    let publisher = proto::publisher::<proto::OperatorCommand>(&node, &proto::OPERATOR_COMMAND)
         .expect("operator publisher");
     for seq in 1..=n {
         let reached = publisher

@@ -75,8 +75,6 @@ pub fn unique_domain(tag: &str) -> String {
 /// publishes heartbeats, mode requests and force commands, and reads the
 /// servo's state, through the same services the real processes use.
 pub mod harness {
-    use iceoryx2::port::publisher::Publisher;
-    use iceoryx2::port::subscriber::Subscriber;
     use iceoryx2::prelude::*;
     use mbfc_protocol as proto;
     use mbfc_protocol::{
@@ -85,10 +83,10 @@ pub mod harness {
 
     pub struct Harness {
         _node: Node<ipc::Service>,
-        status: Publisher<ipc::Service, SupervisorStatus, ()>,
-        mode: Publisher<ipc::Service, ModeCommand, ()>,
-        force: Publisher<ipc::Service, ForceCommand, ()>,
-        state: Subscriber<ipc::Service, ServoState, ()>,
+        status: proto::Publisher<SupervisorStatus>,
+        mode: proto::Publisher<ModeCommand>,
+        force: proto::Publisher<ForceCommand>,
+        state: proto::Subscriber<ServoState>,
         seq: u64,
     }
 
@@ -96,26 +94,10 @@ pub mod harness {
         pub fn new(domain: &str) -> Harness {
             let cfg = proto::ipc_config(domain).expect("domain");
             let node = proto::create_node(&cfg, "mbfc-test-harness").expect("node");
-            let status = proto::open_topic::<SupervisorStatus>(&node, &proto::SUPERVISOR_STATUS)
-                .expect("status service")
-                .publisher_builder()
-                .create()
-                .expect("status publisher");
-            let mode = proto::open_topic::<ModeCommand>(&node, &proto::MODE_COMMAND)
-                .expect("mode service")
-                .publisher_builder()
-                .create()
-                .expect("mode publisher");
-            let force = proto::open_topic::<ForceCommand>(&node, &proto::FORCE_COMMAND)
-                .expect("force service")
-                .publisher_builder()
-                .create()
-                .expect("force publisher");
-            let state = proto::open_topic::<ServoState>(&node, &proto::SERVO_STATE)
-                .expect("state service")
-                .subscriber_builder()
-                .buffer_size(proto::SERVO_STATE.qos.buffer)
-                .create()
+            let status = proto::publisher(&node, &proto::SUPERVISOR_STATUS).expect("status");
+            let mode = proto::publisher(&node, &proto::MODE_COMMAND).expect("mode");
+            let force = proto::publisher(&node, &proto::FORCE_COMMAND).expect("force");
+            let state = proto::subscriber(&node, &proto::SERVO_STATE, proto::Reading::Every)
                 .expect("state subscriber");
             Harness {
                 _node: node,

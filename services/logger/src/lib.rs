@@ -369,13 +369,9 @@ impl<T: ZeroCopySend + Debug + Copy + Sequenced + 'static> Tap<T> {
         topic: &proto::Topic,
         wrap: fn(T) -> Item,
     ) -> Result<Self, LoggerError> {
-        let subscriber = proto::open_topic::<T>(node, topic)?
-            .subscriber_builder()
-            // All of the service's buffer (1 s of ServoState): room for a
-            // logger descheduled for 250 ms and more.
-            .buffer_size(topic.qos.buffer)
-            .create()
-            .map_err(|e| LoggerError::Ipc(format!("cannot subscribe to {}: {e}", topic.service)))?;
+        // All of the service's buffer (1 s of ServoState): room for a
+        // logger descheduled for 250 ms and more.
+        let subscriber = proto::subscriber::<T>(node, topic, proto::Reading::Every)?;
         Ok(Tap {
             subscriber,
             tracker: SeqTracker::new(topic.log_topic),

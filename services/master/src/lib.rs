@@ -183,21 +183,12 @@ pub fn run(settings: &MasterSettings, stop: &AtomicBool) -> Result<(), String> {
     }
     let cfg = proto::ipc_config(&settings.domain).map_err(|e| e.to_string())?;
     let node = proto::create_node(&cfg, proto::node::MASTER).map_err(|e| e.to_string())?;
-    let states = proto::open_topic::<ServoState>(&node, &proto::SERVO_STATE)
-        .map_err(|e| e.to_string())?
-        .subscriber_builder()
-        .buffer_size(64)
-        .create()
-        .map_err(|e| e.to_string())?;
-    let listener = proto::open_servo_event(&node)
-        .map_err(|e| e.to_string())?
-        .listener_builder()
-        .create()
-        .map_err(|e| e.to_string())?;
-    let publisher = proto::open_topic::<ForceCommand>(&node, &proto::FORCE_COMMAND)
-        .map_err(|e| e.to_string())?
-        .publisher_builder()
-        .create()
+    // It couples against the newest state only.
+    let states =
+        proto::subscriber::<ServoState>(&node, &proto::SERVO_STATE, proto::Reading::Newest)
+            .map_err(|e| e.to_string())?;
+    let listener = proto::servo_event_listener(&node).map_err(|e| e.to_string())?;
+    let publisher = proto::publisher::<ForceCommand>(&node, &proto::FORCE_COMMAND)
         .map_err(|e| e.to_string())?;
     let waitset = WaitSetBuilder::new()
         .signal_handling_mode(SignalHandlingMode::Disabled)

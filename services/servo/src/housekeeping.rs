@@ -148,25 +148,18 @@ pub fn spawn(
         .map_err(|e| ServoError::Thread(format!("cannot start the housekeeping thread: {e}")))
 }
 
-type TimingPublisher =
-    iceoryx2::port::publisher::Publisher<iceoryx2::prelude::ipc::Service, TimingReport, ()>;
-
 fn open_publisher(
     domain: &str,
 ) -> Result<
     (
         iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
-        TimingPublisher,
+        proto::Publisher<TimingReport>,
     ),
     String,
 > {
     let cfg = proto::ipc_config(domain).map_err(|e| e.to_string())?;
     let node = proto::create_node(&cfg, "mbfc-servo-housekeeping").map_err(|e| e.to_string())?;
-    let publisher = proto::open_topic::<TimingReport>(&node, &proto::SERVO_TIMING)
-        .map_err(|e| e.to_string())?
-        .publisher_builder()
-        .create()
-        .map_err(|e| e.to_string())?;
+    let publisher = proto::publisher(&node, &proto::SERVO_TIMING).map_err(|e| e.to_string())?;
     Ok((node, publisher))
 }
 

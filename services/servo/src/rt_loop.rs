@@ -6,8 +6,6 @@ use crate::settings::{LateWakeupSettings, ServoSettings};
 use crate::timing_json::RtOutcome;
 use crate::{ServoError, ServoOptions};
 use iceoryx2::port::notifier::Notifier;
-use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use mbfc_io::{Cycle, RobotIo};
 use mbfc_protocol as proto;
@@ -79,58 +77,26 @@ const WINDOW_CYCLES: u64 = 1000;
 struct Ports {
     // Kept alive for the ports' lifetime.
     _node: Node<ipc::Service>,
-    state: Publisher<ipc::Service, ServoState, ()>,
+    state: proto::Publisher<ServoState>,
     notifier: Notifier<ipc::Service>,
-    force: Subscriber<ipc::Service, ForceCommand, ()>,
-    mode: Subscriber<ipc::Service, ModeCommand, ()>,
-    status: Subscriber<ipc::Service, SupervisorStatus, ()>,
-}
-
-fn ipc_err(e: impl std::fmt::Display) -> ServoError {
-    ServoError::Ipc(e.to_string())
+    force: proto::Subscriber<ForceCommand>,
+    mode: proto::Subscriber<ModeCommand>,
+    status: proto::Subscriber<SupervisorStatus>,
 }
 
 fn open_ports(domain: &str) -> Result<Ports, ServoError> {
-    let cfg = proto::ipc_config(domain).map_err(ipc_err)?;
-    let node = proto::create_node(&cfg, proto::node::SERVO).map_err(ipc_err)?;
-    let port = |service: &str, e: &dyn std::fmt::Display| {
-        ServoError::Ipc(format!("cannot create a port on {service}: {e}"))
-    };
-    let state = proto::open_topic::<ServoState>(&node, &proto::SERVO_STATE)
-        .map_err(ipc_err)?
-        .publisher_builder()
-        .create()
-        .map_err(|e| port(proto::SERVO_STATE.service, &e))?;
-    let notifier = proto::open_servo_event(&node)
-        .map_err(ipc_err)?
-        .notifier_builder()
-        .create()
-        .map_err(|e| port(proto::SERVO_STATE_EVENT, &e))?;
-    let force = proto::open_topic::<ForceCommand>(&node, &proto::FORCE_COMMAND)
-        .map_err(ipc_err)?
-        .subscriber_builder()
-        .buffer_size(16)
-        .create()
-        .map_err(|e| port(proto::FORCE_COMMAND.service, &e))?;
-    let mode = proto::open_topic::<ModeCommand>(&node, &proto::MODE_COMMAND)
-        .map_err(ipc_err)?
-        .subscriber_builder()
-        .buffer_size(proto::MODE_COMMAND.qos.buffer)
-        .create()
-        .map_err(|e| port(proto::MODE_COMMAND.service, &e))?;
-    let status = proto::open_topic::<SupervisorStatus>(&node, &proto::SUPERVISOR_STATUS)
-        .map_err(ipc_err)?
-        .subscriber_builder()
-        .buffer_size(16)
-        .create()
-        .map_err(|e| port(proto::SUPERVISOR_STATUS.service, &e))?;
+    use proto::Reading::{Every, Newest};
+    let ipc = |e: proto::ProtocolError| ServoError::Ipc(e.to_string());
+    let cfg = proto::ipc_config(domain).map_err(ipc)?;
+    let node = proto::create_node(&cfg, proto::node::SERVO).map_err(ipc)?;
     Ok(Ports {
+        state: proto::publisher(&node, &proto::SERVO_STATE).map_err(ipc)?,
+        notifier: proto::servo_event_notifier(&node).map_err(ipc)?,
+        // The newest command wins; every mode command counts, in order.
+        force: proto::subscriber(&node, &proto::FORCE_COMMAND, Newest).map_err(ipc)?,
+        mode: proto::subscriber(&node, &proto::MODE_COMMAND, Every).map_err(ipc)?,
+        status: proto::subscriber(&node, &proto::SUPERVISOR_STATUS, Newest).map_err(ipc)?,
         _node: node,
-        state,
-        notifier,
-        force,
-        mode,
-        status,
     })
 }
 

@@ -80,70 +80,32 @@ pub fn main(args: SupervisorArgs) -> ExitCode {
 
 struct Ports {
     node: Node<ipc::Service>,
-    states: iceoryx2::port::subscriber::Subscriber<ipc::Service, ServoState, ()>,
-    forces: iceoryx2::port::subscriber::Subscriber<ipc::Service, ForceCommand, ()>,
-    operator: iceoryx2::port::subscriber::Subscriber<ipc::Service, OperatorCommand, ()>,
-    timing: iceoryx2::port::subscriber::Subscriber<ipc::Service, TimingReport, ()>,
+    states: proto::Subscriber<ServoState>,
+    forces: proto::Subscriber<ForceCommand>,
+    operator: proto::Subscriber<OperatorCommand>,
+    timing: proto::Subscriber<TimingReport>,
     listener: iceoryx2::port::listener::Listener<ipc::Service>,
-    status: iceoryx2::port::publisher::Publisher<ipc::Service, SupervisorStatus, ()>,
-    mode: iceoryx2::port::publisher::Publisher<ipc::Service, ModeCommand, ()>,
+    status: proto::Publisher<SupervisorStatus>,
+    mode: proto::Publisher<ModeCommand>,
 }
 
 fn open(domain: &str) -> Result<(iceoryx2::config::Config, Ports), String> {
-    let cfg = proto::ipc_config(domain).map_err(|e| e.to_string())?;
-    let node = proto::create_node(&cfg, proto::node::SUPERVISOR).map_err(|e| e.to_string())?;
-    let e = |e: &dyn std::fmt::Display| e.to_string();
-    let states = proto::open_topic::<ServoState>(&node, &proto::SERVO_STATE)
-        .map_err(|x| e(&x))?
-        .subscriber_builder()
-        .buffer_size(proto::SERVO_STATE.qos.buffer)
-        .create()
-        .map_err(|x| e(&x))?;
-    let forces = proto::open_topic::<ForceCommand>(&node, &proto::FORCE_COMMAND)
-        .map_err(|x| e(&x))?
-        .subscriber_builder()
-        .buffer_size(proto::FORCE_COMMAND.qos.buffer)
-        .create()
-        .map_err(|x| e(&x))?;
-    let operator = proto::open_topic::<OperatorCommand>(&node, &proto::OPERATOR_COMMAND)
-        .map_err(|x| e(&x))?
-        .subscriber_builder()
-        .buffer_size(proto::OPERATOR_COMMAND.qos.buffer)
-        .create()
-        .map_err(|x| e(&x))?;
-    let timing = proto::open_topic::<TimingReport>(&node, &proto::SERVO_TIMING)
-        .map_err(|x| e(&x))?
-        .subscriber_builder()
-        .create()
-        .map_err(|x| e(&x))?;
-    let listener = proto::open_servo_event(&node)
-        .map_err(|x| e(&x))?
-        .listener_builder()
-        .create()
-        .map_err(|x| e(&x))?;
-    let status = proto::open_topic::<SupervisorStatus>(&node, &proto::SUPERVISOR_STATUS)
-        .map_err(|x| e(&x))?
-        .publisher_builder()
-        .create()
-        .map_err(|x| e(&x))?;
-    let mode = proto::open_topic::<ModeCommand>(&node, &proto::MODE_COMMAND)
-        .map_err(|x| e(&x))?
-        .publisher_builder()
-        .create()
-        .map_err(|x| e(&x))?;
-    Ok((
-        cfg,
-        Ports {
-            node,
-            states,
-            forces,
-            operator,
-            timing,
-            listener,
-            status,
-            mode,
-        },
-    ))
+    use proto::Reading::{Every, Newest};
+    let e = |e: proto::ProtocolError| e.to_string();
+    let cfg = proto::ipc_config(domain).map_err(e)?;
+    let node = proto::create_node(&cfg, proto::node::SUPERVISOR).map_err(e)?;
+    let ports = Ports {
+        // Every state feeds the passivity observer and the limits.
+        states: proto::subscriber(&node, &proto::SERVO_STATE, Every).map_err(e)?,
+        forces: proto::subscriber(&node, &proto::FORCE_COMMAND, Every).map_err(e)?,
+        operator: proto::subscriber(&node, &proto::OPERATOR_COMMAND, Every).map_err(e)?,
+        timing: proto::subscriber(&node, &proto::SERVO_TIMING, Newest).map_err(e)?,
+        listener: proto::servo_event_listener(&node).map_err(e)?,
+        status: proto::publisher(&node, &proto::SUPERVISOR_STATUS).map_err(e)?,
+        mode: proto::publisher(&node, &proto::MODE_COMMAND).map_err(e)?,
+        node,
+    };
+    Ok((cfg, ports))
 }
 
 /// What the dashboard and the status line show.

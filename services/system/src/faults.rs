@@ -948,10 +948,7 @@ fn send_bad_commands(ctx: &mut Ctx) -> Result<(), SystemError> {
     let ipc = |e: String| SystemError::ipc("stand in for the master", e);
     let cfg = proto::ipc_config(&ctx.config.ipc.domain).map_err(|e| ipc(e.to_string()))?;
     let node = proto::create_node(&cfg, proto::node::MASTER).map_err(|e| ipc(e.to_string()))?;
-    let publisher = proto::open_topic::<ForceCommand>(&node, &proto::FORCE_COMMAND)
-        .map_err(|e| ipc(e.to_string()))?
-        .publisher_builder()
-        .create()
+    let publisher = proto::publisher::<ForceCommand>(&node, &proto::FORCE_COMMAND)
         .map_err(|e| ipc(e.to_string()))?;
     let sys = ctx.sys();
     sys.start("supervisor", &[])?;

@@ -142,33 +142,16 @@ impl Monitor {
             e => SystemError::ipc("configure the domain for the monitor", e),
         })?;
         let node = proto::create_node(&cfg, "mbfc-run").map_err(err("create a node"))?;
-        let states = proto::open_topic::<ServoState>(&node, &proto::SERVO_STATE)
-            .map_err(err("open a port"))?
-            .subscriber_builder()
-            .buffer_size(proto::SERVO_STATE.qos.buffer)
-            .create()
+        use proto::Reading::{Every, Newest};
+        let states = proto::subscriber::<ServoState>(&node, &proto::SERVO_STATE, Every)
             .map_err(err("open a port"))?;
-        let status = proto::open_topic::<SupervisorStatus>(&node, &proto::SUPERVISOR_STATUS)
-            .map_err(err("open a port"))?
-            .subscriber_builder()
-            .buffer_size(proto::SUPERVISOR_STATUS.qos.buffer)
-            .create()
+        let status = proto::subscriber::<SupervisorStatus>(&node, &proto::SUPERVISOR_STATUS, Every)
             .map_err(err("open a port"))?;
-        let forces = proto::open_topic::<ForceCommand>(&node, &proto::FORCE_COMMAND)
-            .map_err(err("open a port"))?
-            .subscriber_builder()
-            .buffer_size(64)
-            .create()
+        let forces = proto::subscriber::<ForceCommand>(&node, &proto::FORCE_COMMAND, Every)
             .map_err(err("open a port"))?;
-        let timing = proto::open_topic::<TimingReport>(&node, &proto::SERVO_TIMING)
-            .map_err(err("open a port"))?
-            .subscriber_builder()
-            .create()
+        let timing = proto::subscriber::<TimingReport>(&node, &proto::SERVO_TIMING, Newest)
             .map_err(err("open a port"))?;
-        let operator = proto::open_topic::<OperatorCommand>(&node, &proto::OPERATOR_COMMAND)
-            .map_err(err("open a port"))?
-            .publisher_builder()
-            .create()
+        let operator = proto::publisher::<OperatorCommand>(&node, &proto::OPERATOR_COMMAND)
             .map_err(err("open a port"))?;
         Ok(Monitor {
             _node: node,

@@ -17,8 +17,11 @@ use std::fmt::Debug;
 pub struct Qos {
     /// Samples a late-joining subscriber receives.
     pub history: usize,
-    /// The most a subscriber may queue; the logger uses all of it.
+    /// The most a subscriber may queue; recorders ([`Reading::Every`]) use all of it.
     pub buffer: usize,
+    /// What a reader of only the newest sample ([`Reading::Newest`]) queues:
+    /// enough to count what it overtook after a late cycle, no more.
+    pub newest_buffer: usize,
     pub max_subscribers: usize,
     /// More than one, so a restarted process can publish before the dead one is cleaned up.
     pub max_publishers: usize,
@@ -40,6 +43,7 @@ const fn qos(buffer: usize) -> Qos {
     Qos {
         history: 1,
         buffer,
+        newest_buffer: if buffer < 16 { buffer } else { 16 },
         max_subscribers: 8,
         max_publishers: 2,
         max_nodes: 16,
@@ -266,6 +270,60 @@ where
         })
 }
 
+/// The iceoryx2 publisher of `T`.
+pub type Publisher<T> = iceoryx2::port::publisher::Publisher<ipc::Service, T, ()>;
+/// The iceoryx2 subscriber of `T`.
+pub type Subscriber<T> = iceoryx2::port::subscriber::Subscriber<ipc::Service, T, ()>;
+
+/// How a subscriber reads its topic, which sets its queue from the QoS table.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Reading {
+    /// Every sample, in order (recorders, monitors, commands that all count):
+    /// the topic's whole buffer.
+    Every,
+    /// Only the newest sample each time (the servo's commands, the master's
+    /// states): [`Qos::newest_buffer`].
+    Newest,
+}
+
+/// A publisher of `T` on `topic`, its service opened (or created) with the
+/// topic's QoS. A type mismatch names both types.
+pub fn publisher<T>(node: &Node<ipc::Service>, topic: &Topic) -> Result<Publisher<T>, ProtocolError>
+where
+    T: ZeroCopySend + Debug + 'static,
+{
+    open_topic::<T>(node, topic)?
+        .publisher_builder()
+        .create()
+        .map_err(|e| ProtocolError::Port {
+            service: topic.service.to_string(),
+            message: e.to_string(),
+        })
+}
+
+/// A subscriber of `T` on `topic`, its queue sized for how it reads.
+pub fn subscriber<T>(
+    node: &Node<ipc::Service>,
+    topic: &Topic,
+    reading: Reading,
+) -> Result<Subscriber<T>, ProtocolError>
+where
+    T: ZeroCopySend + Debug + 'static,
+{
+    let buffer = match reading {
+        Reading::Every => topic.qos.buffer,
+        Reading::Newest => topic.qos.newest_buffer,
+    };
+    open_topic::<T>(node, topic)?
+        .subscriber_builder()
+        .buffer_size(buffer)
+        .create()
+        .map_err(|e| ProtocolError::Port {
+            service: topic.service.to_string(),
+            message: e.to_string(),
+        })
+}
+
 /// The payload type name a running service was created with.
 pub fn existing_type_name(cfg: &IpcConfig, name: &ServiceName) -> Option<String> {
     let details = ipc::Service::details(name, cfg, MessagingPattern::PublishSubscribe).ok()??;
@@ -289,6 +347,32 @@ pub fn open_servo_event(
         .max_nodes(16)
         .open_or_create()
         .map_err(|e| ProtocolError::Service {
+            service: SERVO_STATE_EVENT.to_string(),
+            message: e.to_string(),
+        })
+}
+
+/// The servo's notifier of its state event.
+pub fn servo_event_notifier(
+    node: &Node<ipc::Service>,
+) -> Result<iceoryx2::port::notifier::Notifier<ipc::Service>, ProtocolError> {
+    open_servo_event(node)?
+        .notifier_builder()
+        .create()
+        .map_err(|e| ProtocolError::Port {
+            service: SERVO_STATE_EVENT.to_string(),
+            message: e.to_string(),
+        })
+}
+
+/// A listener of the servo's state event (to wait on, with a deadline).
+pub fn servo_event_listener(
+    node: &Node<ipc::Service>,
+) -> Result<iceoryx2::port::listener::Listener<ipc::Service>, ProtocolError> {
+    open_servo_event(node)?
+        .listener_builder()
+        .create()
+        .map_err(|e| ProtocolError::Port {
             service: SERVO_STATE_EVENT.to_string(),
             message: e.to_string(),
         })
