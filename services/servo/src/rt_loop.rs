@@ -11,8 +11,7 @@ use mbfc_io::{Cycle, RobotIo};
 use mbfc_protocol as proto;
 use mbfc_protocol::{ForceCommand, ModeCommand, ServoMode, ServoState, SupervisorStatus};
 use mbfc_rt::alloc::{
-    pool_allocations, thread_major_faults, thread_minor_faults, watch_current_thread,
-    watched_allocations,
+    WatchedThread, pool_allocations, thread_major_faults, thread_minor_faults, watched_allocations,
 };
 use mbfc_rt::ring::Producer;
 use mbfc_rt::{PeriodicTimer, TimingWriter, now_ns};
@@ -117,8 +116,10 @@ pub fn run<Io: RobotIo<2, 2>>(
     counters: &SharedCounters,
 ) -> Result<RtOutcome, ServoError> {
     let ports = open_ports(&settings.domain)?;
-    // Small allocations iceoryx2 makes per loan come from here once watched (see mbfc_rt::alloc).
+    // Small allocations iceoryx2 makes per loan come from here once watched
+    // (see mbfc_rt::alloc), for this thread alone.
     mbfc_rt::alloc::reserve_rt_pool();
+    let watched = WatchedThread::claim().map_err(|e| ServoError::Thread(e.to_string()))?;
     // After the ports exist, so their shared memory is locked and faulted in too.
     let report = mbfc_rt::setup::apply_to_current_thread(&settings.rt).map_err(ServoError::Rt)?;
     // Last, right before the first cycle: enabled drives watch their SYNC,
@@ -167,7 +168,7 @@ pub fn run<Io: RobotIo<2, 2>>(
             pool_at_start = pool_allocations();
             minor_at_start = thread_minor_faults();
             major_at_start = thread_major_faults();
-            watch_current_thread(true);
+            watched.watch(true);
         }
         let mut events = |event| match event {
             // A flood of bad commands must not flood the ring (and crowd
@@ -279,7 +280,7 @@ pub fn run<Io: RobotIo<2, 2>>(
             let _ = timing.publish_window();
         }
     }
-    watch_current_thread(false);
+    drop(watched);
     if seq > WARMUP_CYCLES {
         out.allocations_after_start = watched_allocations() - allocations_at_start;
         out.pool_allocations_after_start = pool_allocations() - pool_at_start;

@@ -1,8 +1,9 @@
 //! The process's global allocator, with a real-time block pool.
 //!
-//! Threads that ask to be watched (the servo's real-time thread, after
-//! warm-up) never reach the system allocator for small blocks: those come
-//! from a preallocated, memory-locked pool in constant time without locks.
+//! The thread that is watched (the servo's real-time thread, after warm-up;
+//! one at a time, see [`WatchedThread`]) never reaches the system allocator
+//! for small blocks: those come from a preallocated, memory-locked pool in
+//! constant time without locks.
 //! This matters because iceoryx2 0.10 allocates one small `Arc` per loaned
 //! sample. Anything a watched thread takes from the system allocator is
 //! counted, so a test can prove it is zero.
@@ -27,9 +28,10 @@ static SYSTEM_DEALLOCATIONS: AtomicU64 = AtomicU64::new(0);
 static POOL_ALLOCATIONS: AtomicU64 = AtomicU64::new(0);
 static POOL_EXHAUSTED: AtomicU64 = AtomicU64::new(0);
 
-/// One size class: a region and a free list of its blocks. Only watched
-/// threads pop (in practice the one real-time thread); any thread may push
-/// (free). With a single popper, the lock-free stack has no ABA hazard.
+/// One size class: a region and a free list of its blocks. Only the watched
+/// thread pops ([`WatchedThread`] makes sure there is one at most); any
+/// thread may push (free). With a single popper, the lock-free stack has no
+/// ABA hazard.
 struct Class {
     start: AtomicUsize,
     end: AtomicUsize,
@@ -48,6 +50,8 @@ const EMPTY_CLASS: Class = Class {
 };
 static CLASSES: [Class; 3] = [EMPTY_CLASS; 3];
 static RESERVED: AtomicBool = AtomicBool::new(false);
+/// Held by the one [`WatchedThread`].
+static POPPER: AtomicBool = AtomicBool::new(false);
 
 struct FreeBlock {
     next: *mut FreeBlock,
@@ -219,9 +223,54 @@ pub fn reserve_rt_pool() -> bool {
     true
 }
 
-/// Start (or stop) watching this thread's allocations.
-pub fn watch_current_thread(on: bool) {
-    WATCHED.with(|w| w.set(on));
+/// The one thread the pool serves, claimed. The pool's free lists are
+/// lock-free stacks that any thread may push to (free) but only one may pop
+/// from: with two poppers, a block popped and pushed back between another
+/// popper's read of the head and its compare-exchange (ABA) would be handed
+/// out twice. So being watched is a right held by one thread at a time;
+/// dropping it (on that thread: it is not `Send`) stops the watching and
+/// frees the right.
+#[derive(Debug)]
+pub struct WatchedThread {
+    _on_this_thread: std::marker::PhantomData<*const ()>,
+}
+
+/// [`WatchedThread::claim`] found another thread holding the pool.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub struct PoolInUse;
+
+impl std::fmt::Display for PoolInUse {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.write_str("the real-time pool already serves another thread (one at a time)")
+    }
+}
+
+impl std::error::Error for PoolInUse {}
+
+impl WatchedThread {
+    /// The pool's one popper is the calling thread from now on, unless
+    /// another thread already is.
+    pub fn claim() -> Result<WatchedThread, PoolInUse> {
+        POPPER
+            .compare_exchange(false, true, Ordering::AcqRel, Ordering::Acquire)
+            .map(|_| WatchedThread {
+                _on_this_thread: std::marker::PhantomData,
+            })
+            .map_err(|_| PoolInUse)
+    }
+
+    /// Start (or stop) serving this thread's allocations from the pool and
+    /// counting what still reaches the system allocator.
+    pub fn watch(&self, on: bool) {
+        WATCHED.with(|w| w.set(on));
+    }
+}
+
+impl Drop for WatchedThread {
+    fn drop(&mut self) {
+        self.watch(false);
+        POPPER.store(false, Ordering::Release);
+    }
 }
 
 /// Calls a watched thread made to the system allocator (including
