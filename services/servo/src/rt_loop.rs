@@ -2,23 +2,63 @@
 
 use crate::core::{ServoCore, ServoEvent};
 use crate::housekeeping::SharedCounters;
+use crate::settings::{LateWakeupSettings, ServoSettings};
 use crate::timing_json::RtOutcome;
 use crate::{ServoError, ServoOptions};
 use iceoryx2::port::notifier::Notifier;
-use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
-use mbfc_config::Config;
-use mbfc_io::RobotIo;
+use mbfc_io::{Cycle, RobotIo};
 use mbfc_protocol as proto;
 use mbfc_protocol::{ForceCommand, ModeCommand, ServoMode, ServoState, SupervisorStatus};
 use mbfc_rt::alloc::{
-    pool_allocations, thread_major_faults, thread_minor_faults, watch_current_thread,
-    watched_allocations,
+    WatchedThread, pool_allocations, thread_major_faults, thread_minor_faults, watched_allocations,
 };
 use mbfc_rt::ring::Producer;
 use mbfc_rt::{PeriodicTimer, TimingWriter, now_ns};
 use std::sync::atomic::{AtomicBool, Ordering};
+
+/// `faults.servo_late_wakeup_at_s`: the thread oversleeps its deadline by
+/// `faults.servo_late_wakeup_ms` once at each of these times, as a stalled
+/// thread would. Off (nothing checked but an index) unless configured.
+struct LateWakeups {
+    /// Times since the start, ns, in order.
+    at_ns: [u64; MAX_LATE_WAKEUPS],
+    len: usize,
+    next: usize,
+    start_ns: u64,
+    extra_ns: u64,
+}
+
+/// More late wake-ups than this in one run are ignored.
+const MAX_LATE_WAKEUPS: usize = 64;
+
+impl LateWakeups {
+    fn new(f: &LateWakeupSettings, start_ns: u64) -> Self {
+        let mut at_ns = [u64::MAX; MAX_LATE_WAKEUPS];
+        let len = f.at_s.len().min(MAX_LATE_WAKEUPS);
+        for (slot, t) in at_ns.iter_mut().zip(&f.at_s) {
+            *slot = (t * 1e9) as u64;
+        }
+        at_ns[..len].sort_unstable();
+        LateWakeups {
+            at_ns,
+            len,
+            next: 0,
+            start_ns,
+            extra_ns: f.extra_ns,
+        }
+    }
+
+    /// Before the timer's wait for `deadline_ns`: oversleep it if one is due.
+    fn before_wait(&mut self, deadline_ns: u64) {
+        if self.next < self.len
+            && deadline_ns.saturating_sub(self.start_ns) >= self.at_ns[self.next]
+        {
+            self.next += 1;
+            mbfc_rt::clock::sleep_until(deadline_ns + self.extra_ns);
+        }
+    }
+}
 
 /// A log event stamped with its cycle's time.
 #[derive(Debug, Clone, Copy)]
@@ -36,58 +76,26 @@ const WINDOW_CYCLES: u64 = 1000;
 struct Ports {
     // Kept alive for the ports' lifetime.
     _node: Node<ipc::Service>,
-    state: Publisher<ipc::Service, ServoState, ()>,
+    state: proto::Publisher<ServoState>,
     notifier: Notifier<ipc::Service>,
-    force: Subscriber<ipc::Service, ForceCommand, ()>,
-    mode: Subscriber<ipc::Service, ModeCommand, ()>,
-    status: Subscriber<ipc::Service, SupervisorStatus, ()>,
+    force: proto::Subscriber<ForceCommand>,
+    mode: proto::Subscriber<ModeCommand>,
+    status: proto::Subscriber<SupervisorStatus>,
 }
 
-fn ipc_err(e: impl std::fmt::Display) -> ServoError {
-    ServoError::Ipc(e.to_string())
-}
-
-fn open_ports(config: &Config) -> Result<Ports, ServoError> {
-    let cfg = proto::ipc_config(&config.ipc.domain).map_err(ipc_err)?;
-    let node = proto::create_node(&cfg, proto::node::SERVO).map_err(ipc_err)?;
-    let port = |service: &str, e: &dyn std::fmt::Display| {
-        ServoError::Ipc(format!("cannot create a port on {service}: {e}"))
-    };
-    let state = proto::open_topic::<ServoState>(&node, &proto::SERVO_STATE)
-        .map_err(ipc_err)?
-        .publisher_builder()
-        .create()
-        .map_err(|e| port(proto::SERVO_STATE.service, &e))?;
-    let notifier = proto::open_servo_event(&node)
-        .map_err(ipc_err)?
-        .notifier_builder()
-        .create()
-        .map_err(|e| port(proto::SERVO_STATE_EVENT, &e))?;
-    let force = proto::open_topic::<ForceCommand>(&node, &proto::FORCE_COMMAND)
-        .map_err(ipc_err)?
-        .subscriber_builder()
-        .buffer_size(16)
-        .create()
-        .map_err(|e| port(proto::FORCE_COMMAND.service, &e))?;
-    let mode = proto::open_topic::<ModeCommand>(&node, &proto::MODE_COMMAND)
-        .map_err(ipc_err)?
-        .subscriber_builder()
-        .buffer_size(proto::MODE_COMMAND.qos.buffer)
-        .create()
-        .map_err(|e| port(proto::MODE_COMMAND.service, &e))?;
-    let status = proto::open_topic::<SupervisorStatus>(&node, &proto::SUPERVISOR_STATUS)
-        .map_err(ipc_err)?
-        .subscriber_builder()
-        .buffer_size(16)
-        .create()
-        .map_err(|e| port(proto::SUPERVISOR_STATUS.service, &e))?;
+fn open_ports(domain: &str) -> Result<Ports, ServoError> {
+    use proto::Reading::{Every, Newest};
+    let ipc = |e: proto::ProtocolError| ServoError::Ipc(e.to_string());
+    let cfg = proto::ipc_config(domain).map_err(ipc)?;
+    let node = proto::create_node(&cfg, proto::node::SERVO).map_err(ipc)?;
     Ok(Ports {
+        state: proto::publisher(&node, &proto::SERVO_STATE).map_err(ipc)?,
+        notifier: proto::servo_event_notifier(&node).map_err(ipc)?,
+        // The newest command wins; every mode command counts, in order.
+        force: proto::subscriber(&node, &proto::FORCE_COMMAND, Newest).map_err(ipc)?,
+        mode: proto::subscriber(&node, &proto::MODE_COMMAND, Every).map_err(ipc)?,
+        status: proto::subscriber(&node, &proto::SUPERVISOR_STATUS, Newest).map_err(ipc)?,
         _node: node,
-        state,
-        notifier,
-        force,
-        mode,
-        status,
     })
 }
 
@@ -99,7 +107,7 @@ pub struct Stops {
 }
 
 pub fn run<Io: RobotIo<2, 2>>(
-    config: &Config,
+    settings: &ServoSettings,
     options: &ServoOptions,
     open_io: impl FnOnce() -> Result<Io, ServoError>,
     mut timing: TimingWriter,
@@ -107,22 +115,23 @@ pub fn run<Io: RobotIo<2, 2>>(
     stops: &Stops,
     counters: &SharedCounters,
 ) -> Result<RtOutcome, ServoError> {
-    let ports = open_ports(config)?;
-    // Small allocations iceoryx2 makes per loan come from here once watched (see mbfc_rt::alloc).
+    let ports = open_ports(&settings.domain)?;
+    // Small allocations iceoryx2 makes per loan come from here once watched
+    // (see mbfc_rt::alloc), for this thread alone.
     mbfc_rt::alloc::reserve_rt_pool();
+    let watched = WatchedThread::claim().map_err(|e| ServoError::Thread(e.to_string()))?;
     // After the ports exist, so their shared memory is locked and faulted in too.
-    let report = mbfc_rt::setup::apply_to_current_thread(&crate::rt_settings(config))
-        .map_err(ServoError::Rt)?;
+    let report = mbfc_rt::setup::apply_to_current_thread(&settings.rt).map_err(ServoError::Rt)?;
     // Last, right before the first cycle: enabled drives watch their SYNC,
     // and the set-up above takes tens of milliseconds.
     let mut io = open_io()?;
 
-    let period_ns = (config.control.period_s * 1e9).round() as u64;
+    let period_ns = settings.period_ns;
     let mut timer = PeriodicTimer::new(period_ns);
-    let end_ns = options
-        .duration_s
-        .map(|d| timer.next_deadline_ns() + (d * 1e9) as u64);
-    let mut core = ServoCore::new(config, options.standalone, now_ns());
+    let start_ns = timer.next_deadline_ns();
+    let end_ns = options.duration_s.map(|d| start_ns + (d * 1e9) as u64);
+    let mut late_wakeups = LateWakeups::new(&settings.late_wakeups, start_ns);
+    let mut core = ServoCore::new(&settings.core, options.standalone, now_ns());
     // The backend follows the servo's mode (drives: reset and enable, torque off).
     let mut io_mode = core.mode();
     io.set_mode(io_mode);
@@ -139,8 +148,14 @@ pub fn run<Io: RobotIo<2, 2>>(
     let mut parent_lost_at: Option<u64> = None;
 
     loop {
+        late_wakeups.before_wait(timer.next_deadline_ns());
         let tick = timer.wait();
         let now = tick.woke_ns;
+        // The periods that passed since the previous cycle, skipped ones included.
+        let cycle = Cycle {
+            now_ns: now,
+            period_ns: (1 + tick.skipped) * period_ns,
+        };
         if stops.stop.load(Ordering::Relaxed) || end_ns.is_some_and(|e| now >= e) {
             break;
         }
@@ -153,7 +168,7 @@ pub fn run<Io: RobotIo<2, 2>>(
             pool_at_start = pool_allocations();
             minor_at_start = thread_minor_faults();
             major_at_start = thread_major_faults();
-            watch_current_thread(true);
+            watched.watch(true);
         }
         let mut events = |event| match event {
             // A flood of bad commands must not flood the ring (and crowd
@@ -171,7 +186,10 @@ pub fn run<Io: RobotIo<2, 2>>(
             core.on_parent_lost(now, &mut events);
         }
 
-        let sensors = io.read();
+        let sensors = io.read(&cycle);
+        if let Ok(s) = &sensors {
+            out.sample_lag.record(now, s.sampled_ns);
+        }
 
         // Newest command wins; the ones it overtook are counted, not used.
         let mut newest: Option<ForceCommand> = None;
@@ -215,27 +233,28 @@ pub fn run<Io: RobotIo<2, 2>>(
             }
         }
 
-        let mut cycle = core.step(now, sensors, &mut events);
+        let mut decided = core.step(&cycle, sensors, &mut events);
         if core.mode() != io_mode {
             io_mode = core.mode();
             io.set_mode(io_mode);
         }
-        let write = io.write(&cycle.actuation);
+        let write = io.write(&cycle, &decided.actuation);
         if let Err(e) = write {
             events(ServoEvent::IoFault(e));
         }
 
-        cycle.state.seq = seq;
-        cycle.state.t_ns = now;
-        cycle.state.lateness_ns = tick.lateness_ns;
-        cycle.state.skipped_periods = timing.skipped_periods() + tick.skipped;
+        let state = &mut decided.state;
+        state.seq = seq;
+        state.t_ns = now;
+        state.lateness_ns = tick.lateness_ns;
+        state.skipped_periods = timing.skipped_periods() + tick.skipped;
         if simulated {
-            cycle.state.flags |= proto::flag::SIMULATED;
+            state.flags |= proto::flag::SIMULATED;
         }
-        cycle.state.compute_ns = now_ns().saturating_sub(now);
+        state.compute_ns = now_ns().saturating_sub(now);
         match ports.state.loan_uninit() {
             Ok(sample) => {
-                if sample.write_payload(cycle.state).send().is_err() {
+                if sample.write_payload(decided.state).send().is_err() {
                     out.publish_errors += 1;
                 }
             }
@@ -261,7 +280,7 @@ pub fn run<Io: RobotIo<2, 2>>(
             let _ = timing.publish_window();
         }
     }
-    watch_current_thread(false);
+    drop(watched);
     if seq > WARMUP_CYCLES {
         out.allocations_after_start = watched_allocations() - allocations_at_start;
         out.pool_allocations_after_start = pool_allocations() - pool_at_start;
