@@ -34,6 +34,8 @@ pub struct MasterSettings {
     pub domain: String,
     /// The CPU of the soft-real-time processes.
     pub cpu: Option<usize>,
+    /// SCHED_FIFO priority of its loop (`rt.soft_priority`), if any.
+    pub priority: Option<u8>,
     pub coupling: PositionCoupling,
     /// The motion profile's name (paper | hold | sine | csv:FILE)…
     pub profile: String,
@@ -49,6 +51,7 @@ impl MasterSettings {
         MasterSettings {
             domain: c.ipc.domain.clone(),
             cpu: c.rt.other_cpu(),
+            priority: c.rt.soft_rt_priority(),
             coupling: PositionCoupling {
                 kp: c.teleop.kp,
                 kd: c.teleop.kd,
@@ -180,6 +183,11 @@ impl MasterCore {
 pub fn run(settings: &MasterSettings, stop: &AtomicBool) -> Result<(), String> {
     if let Some(cpu) = settings.cpu {
         mbfc_rt::setup::pin_current_thread(cpu);
+    }
+    if let Some(priority) = settings.priority
+        && let Err(e) = mbfc_rt::setup::set_fifo_priority(priority)
+    {
+        eprintln!("mbfc master: warning: {e}; running at normal scheduling");
     }
     let cfg = proto::ipc_config(&settings.domain).map_err(|e| e.to_string())?;
     let node = proto::create_node(&cfg, proto::node::MASTER).map_err(|e| e.to_string())?;

@@ -37,6 +37,8 @@ pub struct SupervisorSettings {
     pub domain: String,
     /// The CPU of the soft-real-time processes.
     pub cpu: Option<usize>,
+    /// SCHED_FIFO priority of its loop (`rt.soft_priority`), if any.
+    pub priority: Option<u8>,
     /// SupervisorStatus interval: the servo's heartbeat.
     pub status_interval: Duration,
     /// No ServoState event for this long: the servo is lost (an alarm).
@@ -52,6 +54,7 @@ impl SupervisorSettings {
         SupervisorSettings {
             domain: c.ipc.domain.clone(),
             cpu: c.rt.other_cpu(),
+            priority: c.rt.soft_rt_priority(),
             status_interval: Duration::from_secs_f64(1.0 / s.status_rate_hz),
             servo_lost: Duration::from_secs_f64(s.servo_lost_ms * 1e-3),
             cleanup_interval: Duration::from_secs_f64(s.cleanup_interval_s),
@@ -119,6 +122,11 @@ pub struct View {
 pub fn run(settings: &SupervisorSettings, tui: bool, stop: &AtomicBool) -> Result<(), String> {
     if let Some(cpu) = settings.cpu {
         mbfc_rt::setup::pin_current_thread(cpu);
+    }
+    if let Some(priority) = settings.priority
+        && let Err(e) = mbfc_rt::setup::set_fifo_priority(priority)
+    {
+        eprintln!("mbfc supervisor: warning: {e}; running at normal scheduling");
     }
     let (ipc_cfg, ports) = open(&settings.domain)?;
     let mut core = SupervisorCore::new(&settings.core);

@@ -268,6 +268,9 @@ pub struct RtConfig {
     pub cpu: i32,
     /// CPU for the servo's housekeeping thread and the soft-real-time processes; -1: any.
     pub housekeeping_cpu: i32,
+    /// SCHED_FIFO priority of the soft-real-time loops (supervisor, master),
+    /// below the servo's; 0 leaves them at normal scheduling.
+    pub soft_priority: u8,
     pub lock_memory: bool,
     pub prefault_stack_kib: usize,
     pub prefault_heap_kib: usize,
@@ -289,6 +292,13 @@ impl RtConfig {
 
     pub fn other_cpu(&self) -> Option<usize> {
         usize::try_from(self.housekeeping_cpu).ok()
+    }
+
+    /// The soft-real-time loops' SCHED_FIFO priority, if they get one: a
+    /// loaded housekeeping CPU (the logger's compression, a build) must not
+    /// starve the servo's heartbeat or the master's commands.
+    pub fn soft_rt_priority(&self) -> Option<u8> {
+        (self.policy == RtPolicy::Fifo && self.soft_priority > 0).then_some(self.soft_priority)
     }
 }
 

@@ -330,6 +330,14 @@ fn servo(c: &Config) -> Result<(), ConfigError> {
 /// The real-time thread's set-up.
 fn rt(r: &crate::RtConfig) -> Result<(), ConfigError> {
     int("rt.priority", r.priority, 1, 99, "(SCHED_FIFO)")?;
+    // Below the servo's, so a soft-real-time loop never preempts it.
+    int(
+        "rt.soft_priority",
+        r.soft_priority,
+        0,
+        i64::from(r.priority) - 1,
+        "(SCHED_FIFO, below rt.priority; 0: normal scheduling)",
+    )?;
     cpu("rt.cpu", r.cpu)?;
     cpu("rt.housekeeping_cpu", r.housekeeping_cpu)?;
     // The stack is touched below the current frame of a thread with a 4 MiB

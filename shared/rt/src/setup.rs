@@ -182,6 +182,20 @@ fn prefault_heap(bytes: usize) {
     std::hint::black_box(&block);
 }
 
+/// Put the calling thread at SCHED_FIFO `priority` (a soft-real-time loop:
+/// no memory locking or prefaulting). The error says what the OS refused.
+pub fn set_fifo_priority(priority: u8) -> Result<(), String> {
+    let p = priority
+        .try_into()
+        .map_err(|e| format!("SCHED_FIFO priority {priority}: {e:?}"))?;
+    set_thread_priority_and_policy(
+        thread_native_id(),
+        ThreadPriority::Crossplatform(p),
+        ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
+    )
+    .map_err(|e| format!("SCHED_FIFO priority {priority} refused: {e:?}"))
+}
+
 /// Pin the calling thread to one CPU (false if the OS refused).
 pub fn pin_current_thread(cpu: usize) -> bool {
     core_affinity::set_for_current(core_affinity::CoreId { id: cpu })
