@@ -1,11 +1,15 @@
 //! One-way latency of a 256-byte message between two processes, in one run:
 //! iceoryx2 with the subscriber busy-polling, iceoryx2 with an event wake-up,
-//! and a Unix domain datagram socket. Also what publishing costs the sender
-//! (loan + write + send), which is what the servo pays every cycle.
+//! and a Unix domain datagram socket, busy-polled and blocking. The socket
+//! is measured in its best form, connected once (`connect` + `send`, as a
+//! user picking a socket would write it), and for reference as
+//! `send_to(path)` from an unbound socket, which resolves the path on every
+//! send. Also what sending costs the sender: iceoryx2's loan + write + send
+//! (what the servo pays every cycle) and the connected socket's `send`.
 //!
 //! `cargo bench --bench ipc_latency` (MBFC_BENCH_MESSAGES sets the count).
-//! Targets on the lab VM: iceoryx2 busy-poll p50 ≤ 0.6× the Unix socket's;
-//! publish p50 ≤ 2 µs.
+//! Targets on the lab VM: iceoryx2 busy-poll p50 ≤ 0.6× the connected Unix
+//! socket's; publish p50 ≤ 2 µs.
 
 use hdrhistogram::Histogram;
 use iceoryx2::prelude::*;
@@ -58,7 +62,9 @@ fn pin(cpu: usize) {
 }
 
 /// The receiving side, in a child process; prints its histogram line.
-/// Modes: "poll" and "event" (iceoryx2), "unix-poll" and "unix" (blocking).
+/// Modes: "poll" and "event" (iceoryx2); "unix-poll…" (busy-polls) and
+/// "unix…" (blocking) for the socket, the same on this side whichever way
+/// the sender sends.
 fn receiver(mode: &str, domain: &str, count: u64) {
     pin(1);
     let mut h = histogram();
@@ -78,14 +84,17 @@ fn receiver(mode: &str, domain: &str, count: u64) {
                     .unwrap()
             });
             println!("ready");
-            let mut got = 0;
-            while got < count {
+            // Until the last message: one the receiver was too slow for
+            // (the buffer overflows on a busy host: the oldest go) is counted
+            // as lost, not waited for.
+            let mut last = false;
+            while !last {
                 if let Some(l) = &listener {
                     let _ = l.blocking_wait(|_| {});
                 }
                 while let Ok(Some(s)) = sub.receive() {
                     h.saturating_record(mbfc_rt::now_ns().saturating_sub(s.t_ns));
-                    got += 1;
+                    last |= s.seq + 1 == count;
                 }
             }
         }
@@ -94,7 +103,7 @@ fn receiver(mode: &str, domain: &str, count: u64) {
             let _ = std::fs::remove_file(&path);
             let sock = UnixDatagram::bind(&path).unwrap();
             // "unix-poll" spins on a non-blocking socket, like the iceoryx2 busy-poll.
-            sock.set_nonblocking(mode == "unix-poll").unwrap();
+            sock.set_nonblocking(mode.starts_with("unix-poll")).unwrap();
             println!("ready");
             let mut buf = [0u8; 256];
             for _ in 0..count {
@@ -114,7 +123,13 @@ fn receiver(mode: &str, domain: &str, count: u64) {
             let _ = std::fs::remove_file(&path);
         }
     }
-    println!("{}", report(mode, &h));
+    let lost = count.saturating_sub(h.len());
+    let lost = if lost > 0 {
+        format!("\t(lost {lost})")
+    } else {
+        String::new()
+    };
+    println!("{}{lost}", report(mode, &h));
 }
 
 fn spin_until(t: u64) {
@@ -174,20 +189,36 @@ fn run_mode(mode: &str, count: u64) -> (String, Option<String>) {
         _ => {
             let path = format!("/tmp/mbfc-bench-{domain}.sock");
             let sock = UnixDatagram::unbound().unwrap();
+            // The best form: resolve the path once. The other form looks it
+            // up again on every send.
+            let connected = mode.ends_with("-connected");
+            if connected {
+                sock.connect(&path).unwrap();
+            }
             let mut next = mbfc_rt::now_ns();
             for _ in 0..count {
                 next += period;
                 spin_until(next);
                 let mut buf = [7u8; 256];
-                buf[..8].copy_from_slice(&mbfc_rt::now_ns().to_ne_bytes());
-                sock.send_to(&buf, &path).unwrap();
+                let t0 = mbfc_rt::now_ns();
+                buf[..8].copy_from_slice(&t0.to_ne_bytes());
+                if connected {
+                    sock.send(&buf).unwrap();
+                } else {
+                    sock.send_to(&buf, &path).unwrap();
+                }
+                publish.saturating_record(mbfc_rt::now_ns() - t0);
             }
         }
     }
     let mut result = String::new();
     std::io::BufRead::read_line(&mut out, &mut result).unwrap();
     child.wait().unwrap();
-    let publish = (mode == "poll").then(|| report("publish (loan+write+send)", &publish));
+    let publish = match mode {
+        "poll" => Some(report("publish (loan+write+send)", &publish)),
+        "unix-poll-connected" => Some(report("send (connected socket)", &publish)),
+        _ => None,
+    };
     (result.trim().to_string(), publish)
 }
 
@@ -212,7 +243,14 @@ fn main() {
     );
     println!("transport\tn\tp50\tp99\tp99.9\tmax");
     let mut p50 = std::collections::HashMap::new();
-    for mode in ["poll", "event", "unix-poll", "unix"] {
+    for mode in [
+        "poll",
+        "event",
+        "unix-poll-connected",
+        "unix-poll-send-to",
+        "unix-connected",
+        "unix-send-to",
+    ] {
         let (line, publish) = run_mode(mode, count);
         println!("{line}");
         if let Some(p) = publish {
@@ -222,16 +260,19 @@ fn main() {
             p50.insert(mode, v);
         }
     }
-    if let (Some(poll), Some(unix)) = (p50.get("poll"), p50.get("unix-poll")) {
-        println!(
-            "iceoryx2 busy-poll p50 / Unix socket busy-poll p50 = {:.2} (target ≤ 0.6)",
-            poll / unix
-        );
-    }
-    if let (Some(event), Some(unix)) = (p50.get("event"), p50.get("unix")) {
-        println!(
-            "iceoryx2 event wake-up p50 / Unix socket blocking p50 = {:.2}",
-            event / unix
-        );
-    }
+    let ratio = |a: &str, b: &str| match (p50.get(a), p50.get(b)) {
+        (Some(a), Some(b)) => format!("{:.2}", a / b),
+        _ => "-".to_string(),
+    };
+    println!(
+        "iceoryx2 busy-poll p50 / Unix socket busy-poll p50: {} against the connected socket \
+         (the best form; target ≤ 0.6), {} against send_to(path)",
+        ratio("poll", "unix-poll-connected"),
+        ratio("poll", "unix-poll-send-to")
+    );
+    println!(
+        "iceoryx2 event wake-up p50 / Unix socket blocking p50: {} connected, {} send_to(path)",
+        ratio("event", "unix-connected"),
+        ratio("event", "unix-send-to")
+    );
 }
