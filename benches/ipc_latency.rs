@@ -7,7 +7,18 @@
 //! send. Also what sending costs the sender: iceoryx2's loan + write + send
 //! (what the servo pays every cycle) and the connected socket's `send`.
 //!
-//! `cargo bench --bench ipc_latency` (MBFC_BENCH_MESSAGES sets the count).
+//! The transports are measured in rounds, each with a share of the
+//! messages, in an order rotated from round to round, so that a host whose
+//! load drifts does not favour the one measured in its quiet minute; each
+//! ratio is taken within a round and reported as median and range.
+//!
+//! `cargo bench --bench ipc_latency`: MBFC_BENCH_MESSAGES per transport
+//! (default 50 000), MBFC_BENCH_ROUNDS (default 5), MBFC_BENCH_FIFO=PRIO to
+//! run both sides at SCHED_FIFO PRIO (default: SCHED_OTHER). On a host busy
+//! with other work, a SCHED_OTHER receiver measures the scheduler's time
+//! slices rather than the transport; at SCHED_FIFO a busy-polling receiver
+//! keeps its CPU for the length of its mode (the kernel's RT throttling
+//! leaves others 5 %).
 //! Targets on the lab VM: iceoryx2 busy-poll p50 ≤ 0.6× the connected Unix
 //! socket's; publish p50 ≤ 2 µs.
 
@@ -46,19 +57,55 @@ fn histogram() -> Histogram<u64> {
     Histogram::new_with_bounds(1, 1_000_000_000, 3).unwrap()
 }
 
-fn report(name: &str, h: &Histogram<u64>) -> String {
-    format!(
-        "{name}\t{}\t{:.2}\t{:.2}\t{:.2}\t{:.2}",
-        h.len(),
-        h.value_at_quantile(0.5) as f64 / 1000.0,
-        h.value_at_quantile(0.99) as f64 / 1000.0,
-        h.value_at_quantile(0.999) as f64 / 1000.0,
-        h.max() as f64 / 1000.0
-    )
+/// The figures of a histogram in µs: p50, p99, p99.9, max.
+fn figures(h: &Histogram<u64>) -> [f64; 4] {
+    [
+        h.value_at_quantile(0.5),
+        h.value_at_quantile(0.99),
+        h.value_at_quantile(0.999),
+        h.max(),
+    ]
+    .map(|ns| ns as f64 / 1000.0)
 }
 
+/// A histogram as one line of `value:count` pairs (the receiver's answer to
+/// the parent, which merges the rounds).
+fn encode(h: &Histogram<u64>) -> String {
+    h.iter_recorded()
+        .map(|v| format!("{}:{}", v.value_iterated_to(), v.count_at_value()))
+        .collect::<Vec<_>>()
+        .join(" ")
+}
+
+fn decode(line: &str) -> Histogram<u64> {
+    let mut h = histogram();
+    for pair in line.split_whitespace() {
+        let (v, n) = pair.split_once(':').expect("value:count");
+        h.record_n(v.parse().expect("a value"), n.parse().expect("a count"))
+            .expect("a value within the histogram's bounds");
+    }
+    h
+}
+
+/// Pin to `cpu`, at SCHED_FIFO MBFC_BENCH_FIFO if that is set.
 fn pin(cpu: usize) {
     mbfc_rt::setup::pin_current_thread(cpu);
+    if let Some(priority) = fifo_priority() {
+        let settings = mbfc_rt::RtSettings {
+            policy: mbfc_rt::SchedPolicy::Fifo,
+            priority,
+            cpu: Some(cpu),
+            lock_memory: true,
+            prefault_stack_kib: 64,
+            prefault_heap_kib: 0,
+            require: true,
+        };
+        mbfc_rt::setup::apply_to_current_thread(&settings).expect("SCHED_FIFO (MBFC_BENCH_FIFO)");
+    }
+}
+
+fn fifo_priority() -> Option<u8> {
+    std::env::var("MBFC_BENCH_FIFO").ok()?.parse().ok()
 }
 
 /// The receiving side, in a child process; prints its histogram line.
@@ -123,23 +170,20 @@ fn receiver(mode: &str, domain: &str, count: u64) {
             let _ = std::fs::remove_file(&path);
         }
     }
-    let lost = count.saturating_sub(h.len());
-    let lost = if lost > 0 {
-        format!("\t(lost {lost})")
-    } else {
-        String::new()
-    };
-    println!("{}{lost}", report(mode, &h));
+    println!("{}", encode(&h));
 }
 
-fn spin_until(t: u64) {
-    while mbfc_rt::now_ns() < t {
-        std::hint::spin_loop();
-    }
+/// One transport's figures from one round.
+struct ModeResult {
+    latency: Histogram<u64>,
+    /// What the sender paid per message.
+    publish: Histogram<u64>,
+    lost: u64,
 }
 
-fn run_mode(mode: &str, count: u64) -> (String, Option<String>) {
-    let domain = format!("bench{}{mode}", std::process::id());
+fn run_mode(mode: &str, round: usize, count: u64) -> ModeResult {
+    // A fresh domain per window: nothing left over from the one before.
+    let domain = format!("bench{}r{round}{mode}", std::process::id());
     let exe = std::env::current_exe().unwrap();
     let mut child = Command::new(exe)
         .env("MBFC_BENCH_ROLE", format!("{mode}:{domain}:{count}"))
@@ -170,7 +214,9 @@ fn run_mode(mode: &str, count: u64) -> (String, Option<String>) {
             let mut next = mbfc_rt::now_ns();
             for seq in 0..count {
                 next += period;
-                spin_until(next);
+                // Sleep to absolute deadlines, as the servo does between
+                // cycles (so the sender does not hold its CPU).
+                mbfc_rt::clock::sleep_until(next);
                 let t0 = mbfc_rt::now_ns();
                 let s = publisher.loan_uninit().unwrap();
                 s.write_payload(Message256 {
@@ -198,7 +244,9 @@ fn run_mode(mode: &str, count: u64) -> (String, Option<String>) {
             let mut next = mbfc_rt::now_ns();
             for _ in 0..count {
                 next += period;
-                spin_until(next);
+                // Sleep to absolute deadlines, as the servo does between
+                // cycles (so the sender does not hold its CPU).
+                mbfc_rt::clock::sleep_until(next);
                 let mut buf = [7u8; 256];
                 let t0 = mbfc_rt::now_ns();
                 buf[..8].copy_from_slice(&t0.to_ne_bytes());
@@ -213,13 +261,50 @@ fn run_mode(mode: &str, count: u64) -> (String, Option<String>) {
     }
     let mut result = String::new();
     std::io::BufRead::read_line(&mut out, &mut result).unwrap();
-    child.wait().unwrap();
-    let publish = match mode {
-        "poll" => Some(report("publish (loan+write+send)", &publish)),
-        "unix-poll-connected" => Some(report("send (connected socket)", &publish)),
-        _ => None,
+    let status = child.wait().unwrap();
+    assert!(status.success(), "the {mode} receiver failed: {status}");
+    let latency = decode(&result);
+    ModeResult {
+        lost: count.saturating_sub(latency.len()),
+        latency,
+        publish,
+    }
+}
+
+/// (median, min, max).
+fn median_range(mut v: Vec<f64>) -> (f64, f64, f64) {
+    v.retain(|x| x.is_finite());
+    if v.is_empty() {
+        return (f64::NAN, f64::NAN, f64::NAN);
+    }
+    v.sort_by(f64::total_cmp);
+    let n = v.len();
+    let median = if n % 2 == 1 {
+        v[n / 2]
+    } else {
+        (v[n / 2 - 1] + v[n / 2]) / 2.0
     };
-    (result.trim().to_string(), publish)
+    (median, v[0], v[n - 1])
+}
+
+fn cell((median, lo, hi): (f64, f64, f64)) -> String {
+    if median.is_nan() {
+        return "-".to_string();
+    }
+    format!("{median:.2} [{lo:.2}, {hi:.2}]")
+}
+
+const MODES: [&str; 6] = [
+    "poll",
+    "event",
+    "unix-poll-connected",
+    "unix-poll-send-to",
+    "unix-connected",
+    "unix-send-to",
+];
+
+fn env<T: std::str::FromStr>(name: &str) -> Option<T> {
+    std::env::var(name).ok().and_then(|v| v.parse().ok())
 }
 
 fn main() {
@@ -234,45 +319,103 @@ fn main() {
         return;
     }
     // `cargo bench` passes --bench; nothing else to parse.
-    let count: u64 = std::env::var("MBFC_BENCH_MESSAGES")
-        .ok()
-        .and_then(|v| v.parse().ok())
-        .unwrap_or(50_000);
+    let count: u64 = env("MBFC_BENCH_MESSAGES").unwrap_or(50_000);
+    let rounds: usize = env("MBFC_BENCH_ROUNDS").unwrap_or(5).max(1);
+    let per_round = (count / rounds as u64).max(1);
+    let load = || std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
     println!(
-        "one-way latency, 256-byte messages, sender on CPU 0, receiver on CPU 1, {count} messages each (µs)"
+        "one-way latency, 256-byte messages at 5 kHz, sender on CPU 0, receiver on CPU 1, {} ({}), \
+         {rounds} rounds of {per_round} messages per transport, order rotated each round; load {}",
+        match fifo_priority() {
+            Some(p) => format!("SCHED_FIFO {p}"),
+            None => "SCHED_OTHER".to_string(),
+        },
+        if fifo_priority().is_some() {
+            "MBFC_BENCH_FIFO"
+        } else {
+            "MBFC_BENCH_FIFO=PRIO for SCHED_FIFO"
+        },
+        load().trim()
     );
-    println!("transport\tn\tp50\tp99\tp99.9\tmax");
-    let mut p50 = std::collections::HashMap::new();
-    for mode in [
-        "poll",
-        "event",
-        "unix-poll-connected",
-        "unix-poll-send-to",
-        "unix-connected",
-        "unix-send-to",
-    ] {
-        let (line, publish) = run_mode(mode, count);
-        println!("{line}");
-        if let Some(p) = publish {
-            println!("{p}");
+    // Per mode: the rounds' results, in round order.
+    let mut results: Vec<Vec<ModeResult>> = MODES.iter().map(|_| Vec::new()).collect();
+    for round in 0..rounds {
+        for k in 0..MODES.len() {
+            let m = (round + k) % MODES.len();
+            results[m].push(run_mode(MODES[m], round, per_round));
         }
-        if let Some(v) = line.split('\t').nth(2).and_then(|v| v.parse::<f64>().ok()) {
-            p50.insert(mode, v);
+        let p50 = |m: usize| figures(&results[m][round].latency)[0];
+        println!(
+            "round {}: p50 (µs) {}",
+            round + 1,
+            (0..MODES.len())
+                .map(|m| format!("{} {:.2}", MODES[m], p50(m)))
+                .collect::<Vec<_>>()
+                .join(", ")
+        );
+    }
+    println!();
+    println!("all rounds merged (µs), and the p50's median [range] over the rounds:");
+    println!(
+        "{:<32} {:>7} {:>5} {:>8} {:>8} {:>8} {:>9}  {:>22}",
+        "transport", "n", "lost", "p50", "p99", "p99.9", "max", "p50 over rounds"
+    );
+    let row = |name: &str, per_round: &[&Histogram<u64>], lost: u64| {
+        let mut all = histogram();
+        for h in per_round {
+            all.add(*h).expect("the same bounds");
+        }
+        let f = figures(&all);
+        println!(
+            "{:<32} {:>7} {:>5} {:>8.2} {:>8.2} {:>8.2} {:>9.2}  {:>22}",
+            name,
+            all.len(),
+            lost,
+            f[0],
+            f[1],
+            f[2],
+            f[3],
+            cell(median_range(
+                per_round.iter().map(|h| figures(h)[0]).collect()
+            ))
+        );
+    };
+    for (m, mode) in MODES.iter().enumerate() {
+        let latency: Vec<_> = results[m].iter().map(|r| &r.latency).collect();
+        row(mode, &latency, results[m].iter().map(|r| r.lost).sum());
+        let publish = match *mode {
+            "poll" => Some("  publish (loan+write+send)"),
+            "unix-poll-connected" => Some("  send (connected socket)"),
+            "unix-poll-send-to" => Some("  send_to(path)"),
+            _ => None,
+        };
+        if let Some(name) = publish {
+            let publish: Vec<_> = results[m].iter().map(|r| &r.publish).collect();
+            row(name, &publish, 0);
         }
     }
-    let ratio = |a: &str, b: &str| match (p50.get(a), p50.get(b)) {
-        (Some(a), Some(b)) => format!("{:.2}", a / b),
-        _ => "-".to_string(),
+    let index = |mode: &str| MODES.iter().position(|m| *m == mode).unwrap();
+    // Each ratio within a round (the same minute of the host), then over rounds.
+    let ratio = |a: &str, b: &str| {
+        let (a, b) = (index(a), index(b));
+        cell(median_range(
+            (0..rounds)
+                .map(|r| figures(&results[a][r].latency)[0] / figures(&results[b][r].latency)[0])
+                .collect(),
+        ))
     };
+    println!();
+    println!("ratios of p50, per round, median [range] over the rounds:");
     println!(
-        "iceoryx2 busy-poll p50 / Unix socket busy-poll p50: {} against the connected socket \
+        "  iceoryx2 busy-poll / Unix socket busy-poll: {} against the connected socket \
          (the best form; target ≤ 0.6), {} against send_to(path)",
         ratio("poll", "unix-poll-connected"),
         ratio("poll", "unix-poll-send-to")
     );
     println!(
-        "iceoryx2 event wake-up p50 / Unix socket blocking p50: {} connected, {} send_to(path)",
+        "  iceoryx2 event wake-up / Unix socket blocking: {} connected, {} send_to(path)",
         ratio("event", "unix-connected"),
         ratio("event", "unix-send-to")
     );
+    println!("load at the end {}", load().trim());
 }
