@@ -13,12 +13,15 @@
 //! ratio is taken within a round and reported as median and range.
 //!
 //! `cargo bench --bench ipc_latency`: MBFC_BENCH_MESSAGES per transport
-//! (default 50 000), MBFC_BENCH_ROUNDS (default 5), MBFC_BENCH_FIFO=PRIO to
+//! (default 50 000), MBFC_BENCH_ROUNDS (default 20), MBFC_BENCH_FIFO=PRIO to
 //! run both sides at SCHED_FIFO PRIO (default: SCHED_OTHER). On a host busy
 //! with other work, a SCHED_OTHER receiver measures the scheduler's time
 //! slices rather than the transport; at SCHED_FIFO a busy-polling receiver
-//! keeps its CPU for the length of its mode (the kernel's RT throttling
-//! leaves others 5 %).
+//! keeps its CPU for the length of its window, and a window longer than
+//! about 0.7 s (3500 messages) runs into the kernel's RT throttling (0.95 s
+//! of every second), which stalls the receiver for 50 ms: iceoryx2's
+//! 64-sample buffer then overflows (counted as lost). Hence many short
+//! rounds.
 //! Targets on the lab VM: iceoryx2 busy-poll p50 ≤ 0.6× the connected Unix
 //! socket's; publish p50 ≤ 2 µs.
 
@@ -320,7 +323,7 @@ fn main() {
     }
     // `cargo bench` passes --bench; nothing else to parse.
     let count: u64 = env("MBFC_BENCH_MESSAGES").unwrap_or(50_000);
-    let rounds: usize = env("MBFC_BENCH_ROUNDS").unwrap_or(5).max(1);
+    let rounds: usize = env("MBFC_BENCH_ROUNDS").unwrap_or(20).max(1);
     let per_round = (count / rounds as u64).max(1);
     let load = || std::fs::read_to_string("/proc/loadavg").unwrap_or_default();
     println!(
