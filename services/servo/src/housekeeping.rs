@@ -68,7 +68,6 @@ pub fn spawn(
                 eprintln!("mbfc servo: timing reports not published: {e}");
             }
             let mut report_seq = 0u64;
-            let mut last_report = now_ns();
             let mut last_cleanup = now_ns();
             let mut dropped_logged = 0;
             let mut rejections = RejectionLog::default();
@@ -102,29 +101,30 @@ pub fn spawn(
                         now.saturating_sub(start) as f64 * 1e-9
                     );
                 }
-                if now - last_report >= 1_000_000_000 || stopping {
-                    last_report = now;
-                    if reader.collect()
-                        && let Ok((_, p)) = &publisher
-                    {
-                        let w = reader.window();
-                        let report = TimingReport {
-                            seq: report_seq,
-                            t_ns: now,
-                            window_cycles: w.cycles,
-                            total_cycles: reader.total().cycles,
-                            lateness: percentiles(&w.lateness_ns),
-                            compute: percentiles(&w.compute_ns),
-                            period: percentiles(&w.period_ns),
-                            skipped_periods: w.skipped_periods,
-                            overruns: w.overruns,
-                            commands_rejected: counters.rejected.load(Ordering::Relaxed),
-                            commands_stale: counters.stale.load(Ordering::Relaxed),
-                        };
-                        report_seq += 1;
-                        if let Ok(s) = p.loan_uninit() {
-                            let _ = s.write_payload(report).send();
-                        }
+                // A window is ready once a second (the RT thread's
+                // WINDOW_CYCLES), and at the stop. Collecting at every pass
+                // frees its set at once, so the RT thread's final flush
+                // never waits for this loop's next second.
+                if reader.collect()
+                    && let Ok((_, p)) = &publisher
+                {
+                    let w = reader.window();
+                    let report = TimingReport {
+                        seq: report_seq,
+                        t_ns: now,
+                        window_cycles: w.cycles,
+                        total_cycles: reader.total().cycles,
+                        lateness: percentiles(&w.lateness_ns),
+                        compute: percentiles(&w.compute_ns),
+                        period: percentiles(&w.period_ns),
+                        skipped_periods: w.skipped_periods,
+                        overruns: w.overruns,
+                        commands_rejected: counters.rejected.load(Ordering::Relaxed),
+                        commands_stale: counters.stale.load(Ordering::Relaxed),
+                    };
+                    report_seq += 1;
+                    if let Ok(s) = p.loan_uninit() {
+                        let _ = s.write_payload(report).send();
                     }
                 }
                 if now - last_cleanup >= 5_000_000_000 {
