@@ -32,6 +32,8 @@ pub enum Command {
     Supervisor(mbfc_supervisor::SupervisorArgs),
     /// The teleop master process (simulated master, position–position coupling).
     Master(mbfc_master::MasterArgs),
+    /// A site's bridge to the other site over Zenoh (teleoperation across two PCs).
+    Bridge(mbfc_bridge::BridgeArgs),
     /// The whole system as separate processes: the main job.
     Run(RunArgs),
     /// Ask the running supervisor to enable, disable, reset, safe-stop or change controller.

@@ -30,6 +30,7 @@ fn main() -> ExitCode {
         cli::Command::Topic(cli::TopicCommand::Echo(args)) => topic::echo(args),
         cli::Command::Supervisor(args) => mbfc_supervisor::main(args),
         cli::Command::Master(args) => mbfc_master::main(args),
+        cli::Command::Bridge(args) => mbfc_bridge::main(args),
         cli::Command::Run(args) => system_cmd::run(args),
         cli::Command::Ctl(args) => system_cmd::ctl(args),
         cli::Command::Faults(args) => system_cmd::faults(args),

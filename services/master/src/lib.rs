@@ -198,6 +198,12 @@ pub fn run(settings: &MasterSettings, stop: &AtomicBool) -> Result<(), String> {
     let listener = proto::servo_event_listener(&node).map_err(|e| e.to_string())?;
     let publisher = proto::publisher::<ForceCommand>(&node, &proto::FORCE_COMMAND)
         .map_err(|e| e.to_string())?;
+    // A bridge to a remote servo wakes on it to forward each command at once.
+    let notifier = proto::open_event(&node, proto::MASTER_EVENT)
+        .map_err(|e| e.to_string())?
+        .notifier_builder()
+        .create()
+        .map_err(|e| e.to_string())?;
     let waitset = WaitSetBuilder::new()
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
@@ -247,6 +253,7 @@ pub fn run(settings: &MasterSettings, stop: &AtomicBool) -> Result<(), String> {
                     xd_master: [c.vm.x, c.vm.y, 0.0],
                 };
                 let _ = publisher.send_copy(cmd);
+                let _ = notifier.notify();
                 last_fd = c.fd;
                 if was_holding {
                     println!(

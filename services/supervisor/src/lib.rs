@@ -14,7 +14,8 @@ use iceoryx2::prelude::*;
 use mbfc_config::Config;
 use mbfc_protocol as proto;
 use mbfc_protocol::{
-    ForceCommand, ModeCommand, OperatorCommand, ServoState, SupervisorStatus, TimingReport,
+    ForceCommand, LinkStatus, ModeCommand, OperatorCommand, ServoState, SupervisorStatus,
+    TimingReport,
 };
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -87,6 +88,7 @@ struct Ports {
     forces: proto::Subscriber<ForceCommand>,
     operator: proto::Subscriber<OperatorCommand>,
     timing: proto::Subscriber<TimingReport>,
+    link: proto::Subscriber<LinkStatus>,
     listener: iceoryx2::port::listener::Listener<ipc::Service>,
     status: proto::Publisher<SupervisorStatus>,
     mode: proto::Publisher<ModeCommand>,
@@ -103,6 +105,7 @@ fn open(domain: &str) -> Result<(iceoryx2::config::Config, Ports), String> {
         forces: proto::subscriber(&node, &proto::FORCE_COMMAND, Every).map_err(e)?,
         operator: proto::subscriber(&node, &proto::OPERATOR_COMMAND, Every).map_err(e)?,
         timing: proto::subscriber(&node, &proto::SERVO_TIMING, Newest).map_err(e)?,
+        link: proto::subscriber(&node, &proto::LINK_STATUS, Newest).map_err(e)?,
         listener: proto::servo_event_listener(&node).map_err(e)?,
         status: proto::publisher(&node, &proto::SUPERVISOR_STATUS).map_err(e)?,
         mode: proto::publisher(&node, &proto::MODE_COMMAND).map_err(e)?,
@@ -117,6 +120,8 @@ pub struct View {
     pub fd: Vec<f64>,
     pub fe: Vec<f64>,
     pub timing: Option<TimingReport>,
+    /// The bridge's view of the link to the other site (two sites only).
+    pub link: Option<LinkStatus>,
 }
 
 pub fn run(settings: &SupervisorSettings, tui: bool, stop: &AtomicBool) -> Result<(), String> {
@@ -216,6 +221,9 @@ pub fn run(settings: &SupervisorSettings, tui: bool, stop: &AtomicBool) -> Resul
         while let Ok(Some(t)) = ports.timing.receive() {
             view.timing = Some(*t);
         }
+        while let Ok(Some(l)) = ports.link.receive() {
+            view.link = Some(*l);
+        }
         if servo_missed {
             core.on_servo_deadline_missed();
         }
@@ -308,8 +316,11 @@ pub fn status_line(core: &SupervisorCore, view: &View) -> String {
             t.skipped_periods
         )
     });
+    let link = view
+        .link
+        .map_or(String::new(), |l| format!(" | {}", l.describe()));
     format!(
-        "mbfc supervisor: {} ({}) | servo {} master {} logger {} | Fd {:.2} N Fe {:.2} N | passivity {:+.4} J{}",
+        "mbfc supervisor: {} ({}) | servo {} master {} logger {} | Fd {:.2} N Fe {:.2} N | passivity {:+.4} J{}{link}",
         core.state().name(),
         core.reason(),
         yes(core.servo_alive()),

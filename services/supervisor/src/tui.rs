@@ -52,7 +52,7 @@ impl Dashboard {
                     Constraint::Length(5),
                     Constraint::Length(5),
                     Constraint::Length(5),
-                    Constraint::Length(4),
+                    Constraint::Length(5),
                     Constraint::Min(1),
                 ])
                 .split(f.area());
@@ -127,10 +127,13 @@ impl Dashboard {
                     t.overruns
                 )
             });
-            let lines = vec![
+            let mut lines = vec![
                 Line::from(timing),
                 Line::from(format!("passivity observer energy {:+.4} J", core.passivity_energy())),
             ];
+            if let Some(l) = &view.link {
+                lines.push(Line::from(l.describe()));
+            }
             f.render_widget(Paragraph::new(lines).block(Block::default().borders(Borders::ALL).title(" timing ")), rows[3]);
             f.render_widget(Paragraph::new("e enable   d disable   s safe stop   r reset   q / Ctrl-C quit"), rows[4]);
         })?;

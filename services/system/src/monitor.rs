@@ -12,8 +12,8 @@ use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use mbfc_protocol as proto;
 use mbfc_protocol::{
-    ForceCommand, ModeRequest, OperatorCommand, ServoMode, ServoState, SupervisorStatus,
-    SystemState, TimingReport,
+    ForceCommand, LinkStatus, ModeRequest, OperatorCommand, ServoMode, ServoState,
+    SupervisorStatus, SystemState, TimingReport,
 };
 use mbfc_scenario::{TraceSample, TrackingAccumulator, TrackingFigures, WallGeometry};
 
@@ -40,6 +40,8 @@ pub struct Recording {
     pub states: Vec<ServoState>,
     pub statuses: Vec<SupervisorStatus>,
     pub force_commands: Vec<ForceCommand>,
+    /// This domain's bridge's LinkStatus (none on one PC).
+    pub links: Vec<LinkStatus>,
     /// Messages received after their kind's `cap` was reached.
     pub left_out: u64,
 }
@@ -109,6 +111,7 @@ pub struct Monitor {
     status: Subscriber<ipc::Service, SupervisorStatus, ()>,
     forces: Subscriber<ipc::Service, ForceCommand, ()>,
     timing: Subscriber<ipc::Service, TimingReport, ()>,
+    link: Subscriber<ipc::Service, LinkStatus, ()>,
     operator: Publisher<ipc::Service, OperatorCommand, ()>,
     operator_seq: u64,
     states_received: u64,
@@ -127,6 +130,7 @@ pub struct Monitor {
     transitions_left_out: u64,
     tracking: Option<Tracking>,
     recording: Recording,
+    last_link: Option<LinkStatus>,
 }
 
 /// An iceoryx2 failure of the monitor while doing `what`.
@@ -151,6 +155,8 @@ impl Monitor {
             .map_err(err("open a port"))?;
         let timing = proto::subscriber::<TimingReport>(&node, &proto::SERVO_TIMING, Newest)
             .map_err(err("open a port"))?;
+        let link = proto::subscriber::<LinkStatus>(&node, &proto::LINK_STATUS, Every)
+            .map_err(err("open a port"))?;
         let operator = proto::publisher::<OperatorCommand>(&node, &proto::OPERATOR_COMMAND)
             .map_err(err("open a port"))?;
         Ok(Monitor {
@@ -159,6 +165,7 @@ impl Monitor {
             status,
             forces,
             timing,
+            link,
             operator,
             operator_seq: 0,
             states_received: 0,
@@ -175,6 +182,7 @@ impl Monitor {
             transitions_left_out: 0,
             tracking: None,
             recording: Recording::default(),
+            last_link: None,
         })
     }
 
@@ -217,6 +225,11 @@ impl Monitor {
         }
         while let Ok(Some(t)) = self.timing.receive() {
             self.last_timing = Some(*t);
+        }
+        while let Ok(Some(l)) = self.link.receive() {
+            self.last_link = Some(*l);
+            let r = &mut self.recording;
+            Recording::keep(r.cap, &mut r.links, &mut r.left_out, *l);
         }
         Counts {
             states: self.states_received,
@@ -295,6 +308,11 @@ impl Monitor {
     /// The newest SupervisorStatus.
     pub fn last_status(&self) -> Option<&SupervisorStatus> {
         self.last_status.as_ref()
+    }
+
+    /// The newest LinkStatus of this domain's bridge (none on one PC).
+    pub fn last_link(&self) -> Option<&LinkStatus> {
+        self.last_link.as_ref()
     }
 
     /// The newest ForceCommand.
@@ -408,8 +426,11 @@ impl Monitor {
                 t.skipped_periods
             )
         });
+        let link = self
+            .last_link
+            .map_or(String::new(), |l| format!(" | {}", l.describe()));
         format!(
-            "mbfc run: t {t:4.1}/{duration:.1} s | {} | {forces}{timing}",
+            "mbfc run: t {t:4.1}/{duration:.1} s | {} | {forces}{timing}{link}",
             self.system_state().map_or("?", |s| s.name())
         )
     }

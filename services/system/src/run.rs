@@ -5,8 +5,8 @@
 
 use crate::SystemError;
 use crate::system::{StartOptions, System};
-use mbfc_config::Config;
-use mbfc_protocol::SystemState;
+use mbfc_config::{BridgeRole, Config};
+use mbfc_protocol::{LinkStatus, SiteRole, SystemState};
 use mbfc_scenario::figures::fixed;
 use mbfc_scenario::{TrackingFigures, WallGeometry};
 use mbfc_servo::TimingJson;
@@ -86,6 +86,64 @@ struct ForeignDatagrams {
     drive_sim: Option<u64>,
 }
 
+/// A bridge's last view of the link, for the summary.
+#[derive(Debug, Serialize)]
+struct LinkOut {
+    site: String,
+    peer: String,
+    rtt_ms: f64,
+    rtt_max_ms: f64,
+    rtt_samples: u64,
+    sent: u64,
+    forwarded: u64,
+    late: u64,
+    out_of_order: u64,
+    lost: u64,
+    refused: u64,
+    emulated_drops: u64,
+    note: String,
+}
+
+impl LinkOut {
+    fn from(l: &LinkStatus) -> LinkOut {
+        LinkOut {
+            site: SiteRole::from_u8(l.site).map_or("?", |s| s.name()).to_string(),
+            peer: l.peer_state().name().to_string(),
+            rtt_ms: l.rtt_ns as f64 * 1e-6,
+            rtt_max_ms: l.rtt_max_ns as f64 * 1e-6,
+            rtt_samples: l.rtt_samples,
+            sent: l.sent,
+            forwarded: l.forwarded,
+            late: l.late,
+            out_of_order: l.out_of_order,
+            lost: l.lost,
+            refused: l.refused,
+            emulated_drops: l.emulated_drops,
+            note: l.note().to_string(),
+        }
+    }
+}
+
+/// The slave site's configuration when both sites run on this PC.
+pub fn slave_site_config(config: &Config) -> Config {
+    let mut c = config.clone();
+    c.bridge.role = BridgeRole::Slave;
+    c.bridge.both_sites = false;
+    c
+}
+
+/// The master site's configuration when both sites run on this PC: its own
+/// domain, its bridge connecting to the slave site's listen endpoints.
+pub fn master_site_config(config: &Config) -> Config {
+    let mut c = config.clone();
+    c.ipc.domain = config.bridge.master_domain.clone();
+    c.bridge.role = BridgeRole::Master;
+    c.bridge.both_sites = false;
+    c.bridge.connect = config.bridge.listen.clone();
+    c.bridge.listen = Vec::new();
+    c
+}
+
 #[derive(Debug, Serialize)]
 struct Summary {
     ok: bool,
@@ -108,6 +166,9 @@ struct Summary {
     /// …and how many more there were.
     transitions_left_out: u64,
     processes: Vec<ProcessOut>,
+    /// Each site's bridge (two sites only).
+    #[serde(skip_serializing_if = "Vec::is_empty")]
+    links: Vec<LinkOut>,
 }
 
 /// `mbfc run`: start the system, enable it, run the scenario for the
@@ -128,17 +189,39 @@ pub fn run(
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from(&config.run.out_dir).join(timestamp()));
+    let both = config.bridge.both_sites;
+    if let Some(w) = config.bridge.insecure_warning() {
+        eprintln!("mbfc run: {w}");
+    }
+    // Two sites on this PC: the slave site in ipc.domain (the run's main
+    // view), the master site in bridge.master_domain, each in a subfolder.
+    let (primary, remote_master) = if both {
+        (slave_site_config(config), Some(master_site_config(config)))
+    } else {
+        (config.clone(), None)
+    };
+    let site_dir = |name: &str| if both { dir.join(name) } else { dir.clone() };
     let opts = StartOptions {
         allow_nonpassive: args.allow_nonpassive,
         tui: args.tui,
         live: args.live,
-        ..StartOptions::for_config(config, &args.exe)
+        ..StartOptions::for_config(&primary, &args.exe)
     };
-    let mut sys = System::prepare(config, &dir, &opts)?;
+    std::fs::create_dir_all(&dir).map_err(|e| SystemError::io("create the run folder", &dir, e))?;
+    let slave_dir = site_dir("slave");
+    let mut sys = System::prepare(&primary, &slave_dir, &opts)?;
     println!(
-        "mbfc run: {} for {duration} s in {}",
+        "mbfc run: {} for {duration} s in {}{}",
         config.control.controller,
-        dir.display()
+        dir.display(),
+        match (both, primary.bridge.role) {
+            (true, _) => format!(
+                " (both sites on this PC: slave in domain {}, master in {}, Zenoh between)",
+                primary.ipc.domain, config.bridge.master_domain
+            ),
+            (false, BridgeRole::Off) => String::new(),
+            (false, role) => format!(" ({} site; the other site is remote)", role.name()),
+        }
     );
     if args.live {
         println!(
@@ -149,7 +232,29 @@ pub fn run(
     // The dashboard has the terminal: the run's own lines go to run.log.
     let mut log = RunLog::new(args.tui, &dir);
     let mut failures: Vec<String> = Vec::new();
-    if let Err(e) = sys.start_all(&opts).and_then(|()| sys.enable()) {
+    let mut master_sys: Option<System> = None;
+    let started_all = (|| -> Result<(), SystemError> {
+        sys.start_all(&opts)?;
+        if let Some(mc) = &remote_master {
+            let mopts = StartOptions {
+                tui: false,
+                live: false,
+                ..StartOptions::for_config(mc, &args.exe)
+            };
+            let mut m = System::prepare(mc, &site_dir("master"), &mopts)?;
+            let started = m.start_all(&mopts);
+            master_sys = Some(m);
+            started?;
+        }
+        if opts.role == BridgeRole::Slave {
+            sys.wait_for_master()?;
+        }
+        if opts.role != BridgeRole::Master {
+            sys.enable()?;
+        }
+        Ok(())
+    })();
+    if let Err(e) = started_all {
         log.line(&format!("mbfc run: {e}"));
         failures.push(e.to_string());
     }
@@ -176,6 +281,10 @@ pub fn run(
             break;
         }
         failures.extend(sys.dead());
+        if let Some(m) = master_sys.as_mut() {
+            m.monitor.poll();
+            failures.extend(m.dead().into_iter().map(|d| format!("master site: {d}")));
+        }
         if let Some(st @ (SystemState::Fault | SystemState::SafeStop)) = sys.monitor.system_state()
         {
             failures.push(format!(
@@ -197,19 +306,35 @@ pub fn run(
     // The last, partial second.
     failures.extend(rejections.check(sys.monitor.commands_rejected(), config));
     let mut processes = Vec::new();
+    if let Some(m) = master_sys.as_mut() {
+        // Disable first, so losing the master on the way down changes nothing.
+        sys.monitor.operator(mbfc_protocol::ModeRequest::Disable, 0);
+        std::thread::sleep(Duration::from_millis(30));
+        for (name, exit, failure) in m.stop_all() {
+            failures.extend(failure.map(|f| format!("master site: {f}")));
+            processes.push(ProcessOut {
+                name: format!("master-site/{name}"),
+                exit,
+            });
+        }
+    }
     for (name, exit, failure) in sys.stop_all() {
         failures.extend(failure);
         processes.push(ProcessOut { name, exit });
     }
+    let links: Vec<LinkOut> = std::iter::once(&sys)
+        .chain(master_sys.as_ref())
+        .filter_map(|s| s.monitor.last_link().map(LinkOut::from))
+        .collect();
 
     let monitor = &sys.monitor;
     let figures = monitor.figures(config.control.controller.name());
-    let timing = TimingJson::read(&dir.join("timing.json")).ok();
+    let timing = TimingJson::read(&slave_dir.join("timing.json")).ok();
     let servo_foreign = timing
         .as_ref()
         .and_then(|t| t.servo.as_ref())
         .and_then(|s| s.foreign_datagrams);
-    let drive_sim_foreign = std::fs::read_to_string(dir.join("drive-sim.json"))
+    let drive_sim_foreign = std::fs::read_to_string(slave_dir.join("drive-sim.json"))
         .ok()
         .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
         .and_then(|j| j["foreign_datagrams"].as_u64());
@@ -244,6 +369,7 @@ pub fn run(
             .collect(),
         transitions_left_out: transitions.1,
         processes,
+        links,
     };
     let json = serde_json::to_string_pretty(&summary).unwrap_or_default();
     let summary_path = dir.join("summary.json");
@@ -266,10 +392,10 @@ pub fn run(
             eprintln!("mbfc run: {e}");
         }
     }
-    let mcap = dir.join("log.mcap");
+    let mcap = slave_dir.join("log.mcap");
     if mcap.exists() {
-        match mbfc_report::write_report(&mcap, &dir, None, config) {
-            Ok(_) => println!("mbfc run: report {}", dir.join("report.md").display()),
+        match mbfc_report::write_report(&mcap, &slave_dir, None, &primary) {
+            Ok(_) => println!("mbfc run: report {}", slave_dir.join("report.md").display()),
             Err(e) => eprintln!("mbfc run: no report: {e}"),
         }
     }
@@ -387,6 +513,29 @@ fn summary_text(s: &Summary, dir: &Path) -> String {
              other addresses than their peer (ignored)",
             n(f.servo),
             n(f.drive_sim)
+        );
+    }
+    for l in &s.links {
+        let _ = writeln!(
+            out,
+            "  {} site's bridge: peer {}, rtt {:.2} ms (max {:.2}, {} echoes), sent {}, forwarded {}, \
+             late {}, out of order {}, lost {}, refused {}{}",
+            l.site,
+            l.peer,
+            l.rtt_ms,
+            l.rtt_max_ms,
+            l.rtt_samples,
+            l.sent,
+            l.forwarded,
+            l.late,
+            l.out_of_order,
+            l.lost,
+            l.refused,
+            if l.note.is_empty() {
+                String::new()
+            } else {
+                format!(" ({})", l.note)
+            }
         );
     }
     for tr in &s.transitions {

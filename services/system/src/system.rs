@@ -4,7 +4,7 @@
 use crate::monitor::Monitor;
 use crate::terminal::TerminalGuard;
 use crate::{Proc, SpawnOptions, SystemError};
-use mbfc_config::Config;
+use mbfc_config::{BridgeRole, Config};
 use mbfc_protocol as proto;
 use mbfc_protocol::runtime;
 use mbfc_protocol::{ModeRequest, SystemState};
@@ -45,6 +45,9 @@ pub struct StartOptions {
     pub live: bool,
     /// Start `mbfc drive-sim` (virtual CANopen drives) before the servo.
     pub drive_sim: bool,
+    /// Which site this system is (`bridge.role`): all of it on one PC, the
+    /// robot's site with a bridge instead of the master, or the operator's.
+    pub role: BridgeRole,
 }
 
 impl StartOptions {
@@ -60,6 +63,7 @@ impl StartOptions {
             live: false,
             drive_sim: config.servo.backend == mbfc_config::Backend::Can
                 && config.can.start_drive_sim,
+            role: config.bridge.role,
         }
     }
 }
@@ -96,8 +100,16 @@ pub fn death_signal(name: &str) -> i32 {
 }
 
 /// The stop order: disable, then master, supervisor, servo (it writes
-/// timing.json), the drive simulator, and the logger last so it records the end.
-pub const STOP_ORDER: [&str; 5] = ["master", "supervisor", "servo", "drive-sim", "logger"];
+/// timing.json), the drive simulator, the bridge, and the logger last so it
+/// records the end.
+pub const STOP_ORDER: [&str; 6] = [
+    "master",
+    "supervisor",
+    "servo",
+    "drive-sim",
+    "bridge",
+    "logger",
+];
 
 impl System {
     /// Lock the domain, write the run folder's config, subscribe. Nothing runs yet.
@@ -203,6 +215,7 @@ impl System {
             "servo" => proto::node::SERVO,
             "supervisor" => proto::node::SUPERVISOR,
             "master" => proto::node::MASTER,
+            "bridge" => proto::node::BRIDGE,
             _ => proto::node::LOGGER,
         };
         let before = self.monitor.poll().states;
@@ -302,14 +315,37 @@ impl System {
         } else {
             vec![]
         };
+        if opts.role == BridgeRole::Master {
+            // The operator's site: the robot's state comes through the bridge.
+            self.start("bridge", &[])?;
+            return self.start("master", &[]);
+        }
         self.start("supervisor", &sup)?;
-        self.start("master", &[])?;
+        if opts.role == BridgeRole::Slave {
+            self.start("bridge", &[])?;
+        } else {
+            self.start("master", &[])?;
+        }
         if opts.drive_sim {
             self.start("drive-sim", &[])?;
         }
         self.start("servo", &[])?;
         self.wait_for_state(SystemState::Standby)?;
-        self.wait_until("master", |m| m.poll().force_commands > 0)
+        if opts.role == BridgeRole::Off {
+            self.wait_for_master()?;
+        }
+        Ok(())
+    }
+
+    /// Wait until the master's commands arrive (from its process, or
+    /// through the bridge from the other site).
+    pub fn wait_for_master(&mut self) -> Result<(), SystemError> {
+        let name = if self.proc("bridge").is_some() {
+            "bridge"
+        } else {
+            "master"
+        };
+        self.wait_until(name, |m| m.poll().force_commands > 0)
     }
 
     /// Ask the supervisor to enable, as an operator would, until it has.

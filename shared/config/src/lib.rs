@@ -18,6 +18,7 @@ mod layers;
 mod logger;
 mod model;
 mod network;
+mod bridge;
 mod overrides;
 mod system;
 pub mod validate;
@@ -30,6 +31,7 @@ pub use error::ConfigError;
 pub use layers::{Layered, Origin};
 pub use logger::*;
 pub use model::*;
+pub use bridge::{BridgeConfig, BridgeRole, DEFAULT_ZENOH_RUNTIME, Endpoint};
 pub use network::{CouplingSite, HandModel, MAX_DELAY_MS, NetworkConfig, TdpaPort};
 pub use overrides::apply_override;
 

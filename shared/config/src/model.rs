@@ -28,6 +28,7 @@ pub struct Config {
     pub live: crate::LiveConfig,
     pub can: crate::CanConfig,
     pub network: crate::NetworkConfig,
+    pub bridge: crate::BridgeConfig,
 }
 
 /// Rigid-body parameters of the 2-DOF planar arm (horizontal plane): the

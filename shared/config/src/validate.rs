@@ -25,6 +25,7 @@ pub(crate) fn validate(c: &Config, allow_nonpassive: bool) -> Result<(), ConfigE
     crate::network::validate(c)?;
     ipc(&c.ipc)?;
     start_poses(c)?;
+    crate::bridge::validate(c)?;
     if !allow_nonpassive {
         let arm = c.arm.arm();
         check_passive(
@@ -466,6 +467,23 @@ fn check_passive<R: ReferenceModel<2, 2>>(
                 ),
             });
         }
+    }
+    Ok(())
+}
+
+/// An iceoryx2 domain name (it names files): 1 to 24 letters, digits, '_' or '-'.
+pub(crate) fn domain_name(field: &str, d: &str) -> Result<(), ConfigError> {
+    if d.is_empty()
+        || d.len() > 24
+        || !d
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
+    {
+        return Err(invalid(
+            field,
+            format!("{d:?}"),
+            "use 1 to 24 letters, digits, '_' or '-' (it names the iceoryx2 files)",
+        ));
     }
     Ok(())
 }

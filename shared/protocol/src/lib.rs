@@ -10,6 +10,7 @@
 mod messages;
 pub mod runtime;
 mod services;
+pub mod wire;
 
 pub use messages::*;
 pub use services::*;

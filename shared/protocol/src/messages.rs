@@ -1,3 +1,4 @@
+use crate::wire::wire;
 use iceoryx2::prelude::ZeroCopySend;
 use serde::Serialize;
 
@@ -210,6 +211,33 @@ impl Default for ServoState {
     }
 }
 
+wire!(ServoState = "mbfc::ServoState.v1" {
+    seq: u64,
+    t_ns: u64,
+    cmd_seq: u64,
+    lateness_ns: u64,
+    compute_ns: u64,
+    skipped_periods: u64,
+    commands_rejected: u64,
+    commands_stale: u64,
+    faults: u32,
+    flags: u32,
+    mode: u8,
+    controller: u8,
+    dof: u8,
+    task_dim: u8,
+    cmd_age_ms: f64,
+    energy_j: f64,
+    q: [f64; MAX_JOINTS],
+    qd: [f64; MAX_JOINTS],
+    qm_dot: [f64; MAX_JOINTS],
+    tau: [f64; MAX_JOINTS],
+    x: [f64; TASK_DIM],
+    xd: [f64; TASK_DIM],
+    fe: [f64; TASK_DIM],
+    fd: [f64; TASK_DIM],
+});
+
 /// The teleop master's desired force for the slave, with the master's own motion.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize)]
 #[type_name("mbfc::ForceCommand.v1")]
@@ -305,6 +333,16 @@ impl Default for HandState {
     }
 }
 
+wire!(ForceCommand = "mbfc::ForceCommand.v1" {
+    seq: u64,
+    t_ns: u64,
+    state_seq: u64,
+    task_dim: u8,
+    fd: [f64; TASK_DIM],
+    x_master: [f64; TASK_DIM],
+    xd_master: [f64; TASK_DIM],
+});
+
 code_enum! {
     /// What the supervisor asks of the servo.
     pub enum ModeRequest {
@@ -341,6 +379,13 @@ pub struct OperatorCommand {
     /// Controller index for `SelectController`.
     pub controller: u8,
 }
+
+wire!(OperatorCommand = "mbfc::OperatorCommand.v1" {
+    seq: u64,
+    t_ns: u64,
+    request: u8,
+    controller: u8,
+});
 
 code_enum! {
     /// The system state the supervisor owns.
@@ -423,6 +468,16 @@ impl SupervisorStatus {
     }
 }
 
+wire!(SupervisorStatus = "mbfc::SupervisorStatus.v1" {
+    seq: u64,
+    t_ns: u64,
+    passivity_energy_j: f64,
+    state: u8,
+    alive: u8,
+    reason_len: u8,
+    reason: [u8; REASON_LEN],
+});
+
 /// Percentiles of a timing histogram, ns.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, Serialize)]
 #[repr(C)]
@@ -454,6 +509,204 @@ pub struct TimingReport {
     pub commands_stale: u64,
 }
 
+/// Which site a bridge serves.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum SiteRole {
+    /// The robot's site: servo, supervisor, logger.
+    Slave = 0,
+    /// The operator's site: the master.
+    Master = 1,
+}
+
+impl SiteRole {
+    pub fn from_u8(v: u8) -> Option<SiteRole> {
+        match v {
+            0 => Some(SiteRole::Slave),
+            1 => Some(SiteRole::Master),
+            _ => None,
+        }
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            SiteRole::Slave => "slave",
+            SiteRole::Master => "master",
+        }
+    }
+
+    pub fn other(self) -> SiteRole {
+        match self {
+            SiteRole::Slave => SiteRole::Master,
+            SiteRole::Master => SiteRole::Slave,
+        }
+    }
+}
+
+/// The state of the peer site in [`LinkStatus::peer`].
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum PeerState {
+    /// Nothing received from the other site yet.
+    NotSeen = 0,
+    /// Messages arrive.
+    Up = 1,
+    /// Nothing for longer than the bridge's `peer_lost_ms`.
+    Lost = 2,
+    /// The peer sends another version of a message: refused (see the note).
+    Refused = 3,
+}
+
+impl PeerState {
+    pub fn from_u8(v: u8) -> Option<PeerState> {
+        Some(match v {
+            0 => PeerState::NotSeen,
+            1 => PeerState::Up,
+            2 => PeerState::Lost,
+            3 => PeerState::Refused,
+            _ => return None,
+        })
+    }
+
+    pub fn name(self) -> &'static str {
+        match self {
+            PeerState::NotSeen => "not seen",
+            PeerState::Up => "up",
+            PeerState::Lost => "LOST",
+            PeerState::Refused => "REFUSED",
+        }
+    }
+}
+
+/// Length of the note in [`LinkStatus`].
+pub const LINK_NOTE_LEN: usize = 96;
+
+/// A bridge's view of the link to the other site, published on its own
+/// domain about ten times a second. Everything in it is measured on this
+/// PC's clock: the round trip by an echo the bridge sends and gets back,
+/// the peer's age from local receive times.
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[type_name("mbfc::LinkStatus.v1")]
+#[repr(C)]
+pub struct LinkStatus {
+    pub seq: u64,
+    pub t_ns: u64,
+    /// The newest round trip (ns; 0: none measured yet), and the largest so far.
+    pub rtt_ns: u64,
+    pub rtt_max_ns: u64,
+    /// Round trips measured so far.
+    pub rtt_samples: u64,
+    /// Since the last message from the peer (ns; u64::MAX: never).
+    pub rx_age_ns: u64,
+    /// Messages sent to the peer, and received from it and forwarded here.
+    pub sent: u64,
+    pub forwarded: u64,
+    /// Refused: behind their stream by more than `bridge.late_ms` (a stalled
+    /// link flushing), or not newer than the last one forwarded.
+    pub late: u64,
+    pub out_of_order: u64,
+    /// Gaps in the streams' sequence numbers (lost on the way).
+    pub lost: u64,
+    /// Refused: another version of a message (the note names both).
+    pub refused: u64,
+    /// Dropped by the network emulation (`network.loss`, partitions).
+    pub emulated_drops: u64,
+    /// [`SiteRole`] of this bridge, [`PeerState`] of the other site.
+    pub site: u8,
+    pub peer: u8,
+    pub note_len: u8,
+    /// Why the peer is refused (UTF-8, `note_len` bytes).
+    pub note: [u8; LINK_NOTE_LEN],
+}
+
+impl Default for LinkStatus {
+    fn default() -> Self {
+        LinkStatus {
+            seq: 0,
+            t_ns: 0,
+            rtt_ns: 0,
+            rtt_max_ns: 0,
+            rtt_samples: 0,
+            rx_age_ns: u64::MAX,
+            sent: 0,
+            forwarded: 0,
+            late: 0,
+            out_of_order: 0,
+            lost: 0,
+            refused: 0,
+            emulated_drops: 0,
+            site: SiteRole::Slave as u8,
+            peer: PeerState::NotSeen as u8,
+            note_len: 0,
+            note: [0; LINK_NOTE_LEN],
+        }
+    }
+}
+
+impl LinkStatus {
+    /// Set the note, cut at a character boundary to fit.
+    pub fn set_note(&mut self, text: &str) {
+        let mut end = text.len().min(LINK_NOTE_LEN);
+        while !text.is_char_boundary(end) {
+            end -= 1;
+        }
+        self.note = [0; LINK_NOTE_LEN];
+        self.note[..end].copy_from_slice(&text.as_bytes()[..end]);
+        self.note_len = end as u8;
+    }
+
+    pub fn note(&self) -> &str {
+        let len = (self.note_len as usize).min(LINK_NOTE_LEN);
+        std::str::from_utf8(&self.note[..len]).unwrap_or("")
+    }
+
+    pub fn peer_state(&self) -> PeerState {
+        PeerState::from_u8(self.peer).unwrap_or(PeerState::NotSeen)
+    }
+
+    /// One line for status displays.
+    pub fn describe(&self) -> String {
+        let rtt = if self.rtt_samples == 0 {
+            "rtt —".to_string()
+        } else {
+            format!("rtt {:.1} ms", self.rtt_ns as f64 * 1e-6)
+        };
+        let mut s = format!(
+            "link {} {rtt}, late {} lost {} refused {}",
+            self.peer_state().name(),
+            self.late,
+            self.lost,
+            self.refused
+        );
+        if self.note_len > 0 {
+            s.push_str(": ");
+            s.push_str(self.note());
+        }
+        s
+    }
+}
+
+/// The bridges' round-trip probe, on the network only: a bridge sends a
+/// request with its own clock's time, the peer sends it back unchanged, and
+/// the requester subtracts on its own clock. No clock is compared with
+/// another PC's.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend)]
+#[type_name("mbfc::BridgeEcho.v1")]
+#[repr(C)]
+pub struct BridgeEcho {
+    pub seq: u64,
+    /// The requester's CLOCK_MONOTONIC when it sent the request.
+    pub t_ns: u64,
+    /// 0: a request; 1: the answer to one.
+    pub reply: u8,
+}
+
+wire!(BridgeEcho = "mbfc::BridgeEcho.v1" {
+    seq: u64,
+    t_ns: u64,
+    reply: u8,
+});
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -469,6 +722,8 @@ mod tests {
                 SupervisorStatus::type_name(),
                 TimingReport::type_name(),
                 HandState::type_name(),
+                LinkStatus::type_name(),
+                BridgeEcho::type_name(),
             ]
         };
         for n in names {
@@ -559,7 +814,9 @@ sequenced!(
     OperatorCommand,
     SupervisorStatus,
     TimingReport,
-    HandState
+    HandState,
+    LinkStatus,
+    BridgeEcho
 );
 
 /// For compatibility tests only: the ServoState layout under the next

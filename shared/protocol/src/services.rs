@@ -83,6 +83,16 @@ pub const SUPERVISOR_STATUS: Topic = Topic {
 pub const OPERATOR_COMMAND: Topic = Topic {
     service: "mbfc/operator/command",
     log_topic: "/operator/command",
+    // mbfc run, mbfc ctl, a bridge forwarding the remote operator, and a restart.
+    qos: Qos {
+        max_publishers: 4,
+        ..qos(64)
+    },
+};
+/// A bridge's view of the link to the other site (LinkStatus, ~10 Hz).
+pub const LINK_STATUS: Topic = Topic {
+    service: "mbfc/bridge/link",
+    log_topic: "/bridge/link",
     qos: qos(64),
 };
 /// Every topic the logger records.
@@ -98,12 +108,17 @@ pub const ALL_TOPICS: [Topic; 5] = [
 /// subscribers can wait instead of polling, and detect a lost servo with a deadline.
 pub const SERVO_STATE_EVENT: &str = "mbfc/servo/state_event";
 
+/// The master notifies this event after publishing each of its commands, so
+/// a bridge forwards them at once instead of polling.
+pub const MASTER_EVENT: &str = "mbfc/master/event";
+
 /// Node names, so a process can find (or refuse to duplicate) another.
 pub mod node {
     pub const SERVO: &str = "mbfc-servo";
     pub const SUPERVISOR: &str = "mbfc-supervisor";
     pub const MASTER: &str = "mbfc-master";
     pub const LOGGER: &str = "mbfc-logger";
+    pub const BRIDGE: &str = "mbfc-bridge";
 }
 
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -339,7 +354,15 @@ pub fn existing_type_name(cfg: &IpcConfig, name: &ServiceName) -> Option<String>
 pub fn open_servo_event(
     node: &Node<ipc::Service>,
 ) -> Result<event_factory::PortFactory<ipc::Service>, ProtocolError> {
-    let name = service_name(SERVO_STATE_EVENT)?;
+    open_event(node, SERVO_STATE_EVENT)
+}
+
+/// Open (or create) an event service (`SERVO_STATE_EVENT`, `MASTER_EVENT`).
+pub fn open_event(
+    node: &Node<ipc::Service>,
+    event: &'static str,
+) -> Result<event_factory::PortFactory<ipc::Service>, ProtocolError> {
+    let name = service_name(event)?;
     node.service_builder(&name)
         .event()
         .max_listeners(8)
@@ -347,7 +370,7 @@ pub fn open_servo_event(
         .max_nodes(16)
         .open_or_create()
         .map_err(|e| ProtocolError::Service {
-            service: SERVO_STATE_EVENT.to_string(),
+            service: event.to_string(),
             message: e.to_string(),
         })
 }

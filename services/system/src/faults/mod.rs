@@ -5,6 +5,8 @@
 //! monitor's view, the run's MCAP log, the servo's timing JSON). The matrix
 //! is a table of those descriptions.
 
+mod remote;
+
 use crate::SystemError;
 use crate::system::{StartOptions, System};
 use mbfc_config::Config;
@@ -54,6 +56,10 @@ enum Setup {
     NoMaster,
     /// Nothing: the case runs commands of its own.
     Nothing,
+    /// Both sites of a remote teleoperation on this PC (config/remote.toml),
+    /// enabled; the master site's bridge speaking the next message version
+    /// (then nothing is enabled).
+    TwoSites { next_version_master: bool },
 }
 
 /// One thing a case does to the running system, in order. `mark` names the
@@ -112,6 +118,8 @@ struct Ctx {
     dir: PathBuf,
     exe: PathBuf,
     sys: Option<System>,
+    /// The master site of a two-site case.
+    master_site: Option<System>,
     marks: HashMap<&'static str, u64>,
     /// Output of commands a custom step ran.
     outputs: Vec<(String, Output)>,
@@ -123,6 +131,20 @@ struct Ctx {
 impl Ctx {
     fn sys(&mut self) -> &mut System {
         self.sys.as_mut().expect("the case started a system")
+    }
+
+    /// The system a process name of a step belongs to: `master-site/NAME`
+    /// is the master site's process of a two-site case.
+    fn site_of(&mut self, proc: &'static str) -> (&mut System, &'static str) {
+        match proc.strip_prefix("master-site/") {
+            Some(name) => (
+                self.master_site
+                    .as_mut()
+                    .expect("a two-site case started the master site"),
+                name,
+            ),
+            None => (self.sys(), proc),
+        }
     }
 
     fn mark(&self, name: &str) -> u64 {
@@ -245,12 +267,25 @@ fn run_case(
         }
         Setup::NoMaster => Some(prepare(&config)?),
         Setup::Nothing => None,
+        Setup::TwoSites { .. } => None,
+    };
+    let mut master_site = None;
+    let sys = match spec.setup {
+        Setup::TwoSites {
+            next_version_master,
+        } => {
+            let (slave, master) = remote::start_two_sites(&config, dir, exe, next_version_master)?;
+            master_site = Some(master);
+            Some(slave)
+        }
+        _ => sys,
     };
     let mut ctx = Ctx {
         config,
         dir: dir.to_path_buf(),
         exe: exe.to_path_buf(),
         sys,
+        master_site,
         marks: HashMap::new(),
         outputs: Vec::new(),
         timing: None,
@@ -261,6 +296,19 @@ fn run_case(
     };
     for step in spec.steps {
         play(&mut ctx, step)?;
+    }
+    if let Some(m) = ctx.master_site.as_mut() {
+        if let Some(sys) = ctx.sys.as_mut() {
+            sys.monitor.operator(mbfc_protocol::ModeRequest::Disable, 0);
+        }
+        for (name, exit, failure) in m.stop_all() {
+            if let Some(f) = failure {
+                ctx.judge.check(
+                    false,
+                    format!("master site: {name} did not stop cleanly (exit {exit}): {f}"),
+                );
+            }
+        }
     }
     if let Some(sys) = ctx.sys.as_mut() {
         for (name, exit, failure) in sys.stop_all() {
@@ -296,17 +344,25 @@ fn run_case(
 
 fn play(ctx: &mut Ctx, step: &Step) -> Result<(), SystemError> {
     match *step {
-        Step::Watch(d) => ctx.sys().watch(d),
+        Step::Watch(d) => {
+            if ctx.master_site.is_some() {
+                remote::watch_both(ctx, d);
+            } else {
+                ctx.sys().watch(d)
+            }
+        }
         Step::WatchSafeStopPlus(d) => {
             let damping = Duration::from_secs_f64(ctx.config.servo.safe_stop_ms * 1e-3);
             ctx.sys().watch(d + damping);
         }
         Step::Signal { proc, sig, mark } => {
-            let t = ctx.sys().kill(proc, sig)?;
+            let (sys, name) = ctx.site_of(proc);
+            let t = sys.kill(name, sig)?;
             ctx.marks.insert(mark, t);
         }
         Step::Start { proc, mark } => {
-            ctx.sys().start(proc, &[])?;
+            let (sys, name) = ctx.site_of(proc);
+            sys.start(name, &[])?;
             ctx.set_mark(mark);
         }
         Step::WaitFor { state, mark } => match ctx.sys().wait_for_state(state) {
@@ -389,7 +445,7 @@ const fn ms(v: u64) -> Duration {
 }
 
 /// The matrix, in the order of the fault table.
-const CASES: [CaseSpec; 14] = [
+const CASES: [CaseSpec; 19] = [
     CaseSpec {
         name: "master-kill",
         config: no_change,
@@ -607,6 +663,11 @@ const CASES: [CaseSpec; 14] = [
         steps: &[Step::Custom(run_bad_configs)],
         judge: judge_bad_config,
     },
+    remote::BRIDGE_KILL_SLAVE_SITE,
+    remote::BRIDGE_KILL_MASTER_SITE,
+    remote::NETWORK_PARTITION,
+    remote::NETWORK_STALL,
+    remote::BRIDGE_VERSION,
 ];
 
 fn judge_master_kill(ctx: &mut Ctx) -> Result<Verdict, SystemError> {

@@ -1,0 +1,270 @@
+//! One-way latency of a 1 kHz ServoState from one site's iceoryx2 domain to
+//! the other's: iceoryx2 → bridge → Zenoh (TCP, loopback) → bridge →
+//! iceoryx2, against the floor of a raw TCP echo between two processes
+//! (half its round trip) and against the iceoryx2-only path; loss, and each
+//! bridge's CPU. Both ends are in this process, so one clock times them.
+//!
+//! `cargo bench --bench bridge_latency` (MBFC_BENCH_SECONDS sets the
+//! length, default 20). Target: added p50 (bridged − iceoryx2 only) within
+//! 2× the TCP floor's one-way p50, zero loss at 1 kHz on a quiet machine.
+
+use hdrhistogram::Histogram;
+use iceoryx2::prelude::*;
+use mbfc_protocol as proto;
+use mbfc_protocol::ServoState;
+use std::io::{Read, Write};
+use std::net::{TcpListener, TcpStream};
+use std::path::PathBuf;
+use std::process::{Child, Command, Stdio};
+use std::sync::Arc;
+use std::sync::atomic::{AtomicBool, Ordering};
+use std::time::{Duration, Instant};
+
+const PERIOD_NS: u64 = 1_000_000;
+
+fn histogram() -> Histogram<u64> {
+    Histogram::new_with_bounds(1, 10_000_000_000, 3).unwrap()
+}
+
+fn row(name: &str, h: &Histogram<u64>, sent: u64) -> String {
+    let us = |q: f64| h.value_at_quantile(q) as f64 / 1e3;
+    format!(
+        "{name:<34} {:>7} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>7}",
+        h.len(),
+        us(0.5),
+        us(0.99),
+        us(0.999),
+        h.max() as f64 / 1e3,
+        sent.saturating_sub(h.len())
+    )
+}
+
+fn mbfc_bin() -> PathBuf {
+    PathBuf::from(env!("CARGO_BIN_EXE_mbfc"))
+}
+
+/// CPU time (user + system) of a process so far, s.
+fn cpu_seconds(pid: u32) -> f64 {
+    let stat = std::fs::read_to_string(format!("/proc/{pid}/stat")).unwrap_or_default();
+    // Fields after the command name's closing parenthesis; utime, stime are 14 and 15.
+    let rest = stat.rsplit_once(')').map_or("", |(_, r)| r);
+    let f: Vec<&str> = rest.split_whitespace().collect();
+    let ticks = |i: usize| f.get(i).and_then(|v| v.parse::<f64>().ok()).unwrap_or(0.0);
+    // SAFETY: sysconf has no preconditions.
+    let hz = unsafe { libc::sysconf(libc::_SC_CLK_TCK) } as f64;
+    (ticks(11) + ticks(12)) / hz
+}
+
+/// Publish a ServoState every 1 ms in `domain` (and notify the servo's
+/// event, as the servo does) for `seconds`; `received` is polled by the caller.
+fn paced_publisher(domain: &str, seconds: f64, sent_at: Arc<Vec<std::sync::atomic::AtomicU64>>) -> u64 {
+    let cfg = proto::ipc_config(domain).unwrap();
+    let node = proto::create_node(&cfg, "bench-servo").unwrap();
+    let publisher = proto::open_topic::<ServoState>(&node, &proto::SERVO_STATE)
+        .unwrap()
+        .publisher_builder()
+        .create()
+        .unwrap();
+    let notifier = proto::open_servo_event(&node)
+        .unwrap()
+        .notifier_builder()
+        .create()
+        .unwrap();
+    let n = (seconds * 1e3) as u64;
+    let mut timer = mbfc_rt::PeriodicTimer::new(PERIOD_NS);
+    for seq in 1..=n {
+        timer.wait();
+        let now = mbfc_rt::now_ns();
+        sent_at[seq as usize].store(now, Ordering::Relaxed);
+        let st = ServoState {
+            seq,
+            t_ns: now,
+            ..ServoState::default()
+        };
+        publisher.send_copy(st).unwrap();
+        notifier.notify().unwrap();
+    }
+    n
+}
+
+/// Receive ServoStates in `domain` on the servo's event until `stop`.
+fn receiver(domain: String, sent_at: Arc<Vec<std::sync::atomic::AtomicU64>>, stop: Arc<AtomicBool>) -> Histogram<u64> {
+    let cfg = proto::ipc_config(&domain).unwrap();
+    let node = proto::create_node(&cfg, "bench-rx").unwrap();
+    let sub = proto::open_topic::<ServoState>(&node, &proto::SERVO_STATE)
+        .unwrap()
+        .subscriber_builder()
+        .buffer_size(1024)
+        .create()
+        .unwrap();
+    let listener = proto::open_servo_event(&node)
+        .unwrap()
+        .listener_builder()
+        .create()
+        .unwrap();
+    let mut h = histogram();
+    let mut last = 0;
+    while !stop.load(Ordering::Relaxed) {
+        let _ = listener.timed_wait(|_| {}, Duration::from_millis(20));
+        while let Ok(Some(s)) = sub.receive() {
+            let now = mbfc_rt::now_ns();
+            // Judged by what this process sent at that seq (the bridge restamps t_ns).
+            if s.seq > last && (s.seq as usize) < sent_at.len() {
+                last = s.seq;
+                let t = sent_at[s.seq as usize].load(Ordering::Relaxed);
+                if t > 0 {
+                    h.saturating_record(now.saturating_sub(t));
+                }
+            }
+        }
+    }
+    h
+}
+
+fn path(domain_in: &str, domain_out: &str, seconds: f64) -> (Histogram<u64>, u64) {
+    let n = (seconds * 1e3) as usize + 2;
+    let sent_at: Arc<Vec<std::sync::atomic::AtomicU64>> =
+        Arc::new((0..n).map(|_| std::sync::atomic::AtomicU64::new(0)).collect());
+    let stop = Arc::new(AtomicBool::new(false));
+    let rx = {
+        let (d, s, st) = (domain_out.to_string(), sent_at.clone(), stop.clone());
+        std::thread::spawn(move || receiver(d, s, st))
+    };
+    std::thread::sleep(Duration::from_millis(300));
+    let sent = paced_publisher(domain_in, seconds, sent_at);
+    std::thread::sleep(Duration::from_millis(500));
+    stop.store(true, Ordering::Relaxed);
+    (rx.join().unwrap(), sent)
+}
+
+/// The floor: a raw TCP echo between this process and a child, paced at
+/// 1 kHz with the same bytes as a ServoState on the wire; half the round trip.
+fn tcp_floor(seconds: f64) -> Histogram<u64> {
+    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = listener.local_addr().unwrap().port();
+    drop(listener);
+    let mut child = Command::new(std::env::current_exe().unwrap())
+        .env("MBFC_BENCH_TCP_ECHO", port.to_string())
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut ready = [0u8; 1];
+    child.stdout.as_mut().unwrap().read_exact(&mut ready).unwrap();
+    let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
+    s.set_nodelay(true).unwrap();
+    let size = proto::wire::encoded_len::<ServoState>(<ServoState as proto::wire::Wire>::TYPE_NAME);
+    let mut buf = vec![0u8; size];
+    let mut h = histogram();
+    let mut timer = mbfc_rt::PeriodicTimer::new(PERIOD_NS);
+    for _ in 0..(seconds * 1e3) as u64 {
+        timer.wait();
+        let t = mbfc_rt::now_ns();
+        s.write_all(&buf).unwrap();
+        s.read_exact(&mut buf).unwrap();
+        h.saturating_record((mbfc_rt::now_ns() - t) / 2);
+    }
+    drop(s);
+    let _ = child.wait();
+    h
+}
+
+fn tcp_echo_server(port: u16) {
+    let l = TcpListener::bind(("127.0.0.1", port)).unwrap();
+    print!("r");
+    std::io::stdout().flush().unwrap();
+    let (mut s, _) = l.accept().unwrap();
+    s.set_nodelay(true).unwrap();
+    let mut buf = [0u8; 4096];
+    loop {
+        match s.read(&mut buf) {
+            Ok(0) | Err(_) => return,
+            Ok(n) => s.write_all(&buf[..n]).unwrap(),
+        }
+    }
+}
+
+fn bridge(role: &str, domain: &str, endpoint: &str, prefix: &str, log: &str) -> Child {
+    let (listen, connect) = if role == "slave" {
+        (format!("[\"{endpoint}\"]"), "[]".to_string())
+    } else {
+        ("[]".to_string(), format!("[\"{endpoint}\"]"))
+    };
+    Command::new(mbfc_bin())
+        .args([
+            "bridge",
+            "--set",
+            &format!("ipc.domain={domain}"),
+            "--set",
+            &format!("bridge.role=\"{role}\""),
+            "--set",
+            &format!("bridge.listen={listen}"),
+            "--set",
+            &format!("bridge.connect={connect}"),
+            "--set",
+            &format!("bridge.key_prefix=\"{prefix}\""),
+        ])
+        .stdout(std::fs::File::create(log).unwrap())
+        .stderr(Stdio::inherit())
+        .spawn()
+        .unwrap()
+}
+
+fn main() {
+    if let Ok(port) = std::env::var("MBFC_BENCH_TCP_ECHO") {
+        tcp_echo_server(port.parse().unwrap());
+        return;
+    }
+    let seconds: f64 = std::env::var("MBFC_BENCH_SECONDS")
+        .ok()
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(20.0);
+    let pid = std::process::id();
+    let (a, b) = (format!("bb{pid}s"), format!("bb{pid}m"));
+    let port = TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let endpoint = format!("tcp/127.0.0.1:{port}");
+    let prefix = format!("mbfc/bench{pid}");
+    let dir = std::env::temp_dir();
+    let log = |n: &str| dir.join(format!("mbfc-bench-bridge-{pid}-{n}.log")).to_string_lossy().to_string();
+    let mut slave = bridge("slave", &a, &endpoint, &prefix, &log("slave"));
+    let mut master = bridge("master", &b, &endpoint, &prefix, &log("master"));
+    // Let them connect (the master's bridge retries until the slave's listens).
+    std::thread::sleep(Duration::from_secs(2));
+
+    println!("one-way latency at 1 kHz, ServoState ({} B on the wire), {seconds} s each, µs", proto::wire::encoded_len::<ServoState>(<ServoState as proto::wire::Wire>::TYPE_NAME));
+    println!(
+        "{:<34} {:>7} {:>9} {:>9} {:>9} {:>9} {:>7}",
+        "path", "n", "p50", "p99", "p99.9", "max", "lost"
+    );
+    let (local, sent_local) = path(&a, &a, seconds);
+    println!("{}", row("iceoryx2 only (event wake-up)", &local, sent_local));
+    let cpu0 = (cpu_seconds(slave.id()), cpu_seconds(master.id()));
+    let t0 = Instant::now();
+    let (bridged, sent_bridged) = path(&a, &b, seconds);
+    let wall = t0.elapsed().as_secs_f64();
+    let cpu1 = (cpu_seconds(slave.id()), cpu_seconds(master.id()));
+    println!("{}", row("iceoryx2 → bridge → Zenoh → bridge → iceoryx2", &bridged, sent_bridged));
+    let floor = tcp_floor(seconds);
+    println!("{}", row("raw TCP echo, half the round trip", &floor, (seconds * 1e3) as u64));
+    let added = bridged.value_at_quantile(0.5) as f64 - local.value_at_quantile(0.5) as f64;
+    let floor50 = floor.value_at_quantile(0.5) as f64;
+    println!(
+        "added p50 {:.1} µs = {:.2} × the TCP floor's p50 ({:.1} µs); target ≤ 2 ×",
+        added / 1e3,
+        added / floor50,
+        floor50 / 1e3
+    );
+    println!(
+        "bridge CPU over the bridged run: slave site {:.1} %, master site {:.1} % of one core",
+        100.0 * (cpu1.0 - cpu0.0) / wall,
+        100.0 * (cpu1.1 - cpu0.1) / wall
+    );
+    for c in [&mut slave, &mut master] {
+        // SAFETY: signalling our own child.
+        unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
+        let _ = c.wait();
+    }
+}

@@ -1,0 +1,109 @@
+//! The Zenoh session's configuration from `[bridge]`: peer mode, only the
+//! configured endpoints (no multicast scouting unless asked), no batching,
+//! TLS with mutual authentication for `tls/` endpoints.
+
+use crate::BridgeError;
+use mbfc_config::{BridgeConfig, Config};
+
+fn json_list(items: &[String]) -> String {
+    let quoted: Vec<String> = items.iter().map(|s| json_string(s)).collect();
+    format!("[{}]", quoted.join(", "))
+}
+
+fn json_string(s: &str) -> String {
+    let mut out = String::from("\"");
+    for c in s.chars() {
+        match c {
+            '"' => out.push_str("\\\""),
+            '\\' => out.push_str("\\\\"),
+            c => out.push(c),
+        }
+    }
+    out.push('"');
+    out
+}
+
+/// The Zenoh configuration of this site's bridge.
+pub fn zenoh_config(config: &Config) -> Result<zenoh::Config, BridgeError> {
+    let b = &config.bridge;
+    let mut z = zenoh::Config::default();
+    let mut set = |key: &str, value: String| {
+        z.insert_json5(key, &value).map_err(|e| BridgeError::Zenoh {
+            what: format!("configure {key} = {value}"),
+            message: e.to_string(),
+        })
+    };
+    set("mode", json_string("peer"))?;
+    set("listen/endpoints", json_list(&b.listen))?;
+    set("connect/endpoints", json_list(&b.connect))?;
+    set(
+        "scouting/multicast/enabled",
+        b.multicast_scouting.to_string(),
+    )?;
+    // Only the endpoints configured: no peer learnt from another.
+    set("scouting/gossip/enabled", "false".to_string())?;
+    // Each 1 kHz message goes out on its own (batching adds latency at this rate).
+    set(
+        "transport/link/tx/queue/batching/enabled",
+        "false".to_string(),
+    )?;
+    if b.uses_tls() {
+        let ca = json_string(&b.tls_root_ca);
+        let cert = json_string(&b.tls_certificate);
+        let key = json_string(&b.tls_private_key);
+        set("transport/link/tls/root_ca_certificate", ca)?;
+        set("transport/link/tls/listen_certificate", cert.clone())?;
+        set("transport/link/tls/listen_private_key", key.clone())?;
+        set("transport/link/tls/connect_certificate", cert)?;
+        set("transport/link/tls/connect_private_key", key)?;
+        // Each side presents a certificate signed by the CA, and checks the other's.
+        set("transport/link/tls/enable_mtls", "true".to_string())?;
+        set("transport/link/tls/verify_name_on_connect", "true".to_string())?;
+    }
+    Ok(z)
+}
+
+/// TLS files must exist and be readable before Zenoh is asked to use them
+/// (its own error does not name the setting).
+pub fn check_tls_files(b: &BridgeConfig) -> Result<(), BridgeError> {
+    if !b.uses_tls() {
+        return Ok(());
+    }
+    for (field, path) in [
+        ("bridge.tls_root_ca", &b.tls_root_ca),
+        ("bridge.tls_certificate", &b.tls_certificate),
+        ("bridge.tls_private_key", &b.tls_private_key),
+    ] {
+        match std::fs::read_to_string(path) {
+            Ok(text) if text.contains("-----BEGIN ") => {}
+            Ok(_) => {
+                return Err(BridgeError::Tls {
+                    field,
+                    path: path.clone(),
+                    message: "not a PEM file".to_string(),
+                });
+            }
+            Err(e) => {
+                return Err(BridgeError::Tls {
+                    field,
+                    path: path.clone(),
+                    message: e.to_string(),
+                });
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Size Zenoh's runtimes (unless `ZENOH_RUNTIME` is already set).
+pub fn set_runtime_env(b: &BridgeConfig) {
+    if std::env::var_os(zenoh_runtime_var()).is_none() && !b.zenoh_runtime.is_empty() {
+        // SAFETY: called before the bridge starts any thread (and before
+        // Zenoh reads it), so nothing reads the environment concurrently.
+        unsafe { std::env::set_var(zenoh_runtime_var(), &b.zenoh_runtime) };
+    }
+}
+
+fn zenoh_runtime_var() -> &'static str {
+    "ZENOH_RUNTIME"
+}

@@ -1,0 +1,377 @@
+//! The bridge between a site's iceoryx2 domain and Zenoh (`[bridge]`), for
+//! teleoperation across two PCs: which site this is, the Zenoh endpoints,
+//! TLS, and how the bridge judges what it receives. The network itself (its
+//! delay, jitter, loss; emulated by the bridges when `bridge.emulate`) is
+//! `[network]`.
+
+use crate::{Config, ConfigError};
+use serde::{Deserialize, Serialize};
+
+/// Which site this PC is.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[serde(rename_all = "kebab-case")]
+pub enum BridgeRole {
+    /// One PC, no network: the master runs beside the servo (no bridge).
+    #[default]
+    Off,
+    /// The robot's site: servo, supervisor, logger and a bridge; the master is remote.
+    Slave,
+    /// The operator's site: the master, a logger and a bridge; the robot is remote.
+    Master,
+}
+
+impl BridgeRole {
+    pub fn name(self) -> &'static str {
+        match self {
+            BridgeRole::Off => "off",
+            BridgeRole::Slave => "slave",
+            BridgeRole::Master => "master",
+        }
+    }
+}
+
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields, default)]
+pub struct BridgeConfig {
+    pub role: BridgeRole,
+    /// `mbfc run` only: run both sites on this PC, the slave in `ipc.domain`
+    /// and the master in `master_domain`, their bridges over Zenoh (the
+    /// master's connects to the slave's `listen` endpoints).
+    pub both_sites: bool,
+    pub master_domain: String,
+    /// Zenoh keys start with this (two labs on one network use two prefixes).
+    pub key_prefix: String,
+    /// Zenoh endpoints to listen on and to connect to (`tcp/127.0.0.1:7447`,
+    /// `tls/192.0.2.10:7447`). One site listens, the other connects.
+    pub listen: Vec<String>,
+    pub connect: Vec<String>,
+    /// Zenoh's multicast scouting (finds peers by itself; off: only the endpoints above).
+    pub multicast_scouting: bool,
+    /// Accept a non-loopback endpoint without TLS (printed as a warning at start).
+    pub allow_insecure: bool,
+    /// PEM files for `tls/` endpoints: the CA both sites trust, this site's
+    /// certificate and key (mutual authentication: each site checks the other's).
+    pub tls_root_ca: String,
+    pub tls_certificate: String,
+    pub tls_private_key: String,
+    /// The bridge's CPU (-1: rt.housekeeping_cpu); Zenoh's threads inherit it.
+    pub cpu: i32,
+    /// Zenoh's tokio runtimes (`ZENOH_RUNTIME`, RON); an environment value wins.
+    pub zenoh_runtime: String,
+    /// A message further behind its stream than this is refused as late (a
+    /// stalled link flushing old messages), ms.
+    pub late_ms: f64,
+    /// Nothing from the peer for this long: the link status says lost, ms.
+    pub peer_lost_ms: f64,
+    /// The round-trip echo's period, ms.
+    pub echo_interval_ms: f64,
+    /// Zenoh subscriber queue (messages): a descheduled bridge loses nothing shorter.
+    pub subscriber_buffer: usize,
+    /// Apply `[network]`'s delay, jitter and loss to what this bridge
+    /// receives from the peer, in order (each bridge takes its inbound
+    /// direction): tests and benchmarks on one PC without netem.
+    pub emulate: bool,
+    /// Fault injection of the emulation: SIGUSR1 to the bridge drops
+    /// everything it receives for this long (a partition), SIGUSR2 holds it
+    /// and then releases it at once (a stall that flushes), s.
+    pub partition_s: f64,
+    pub stall_s: f64,
+}
+
+impl Default for BridgeConfig {
+    fn default() -> Self {
+        BridgeConfig {
+            role: BridgeRole::Off,
+            both_sites: false,
+            master_domain: "mbfc-master".to_string(),
+            key_prefix: "mbfc".to_string(),
+            listen: vec!["tcp/127.0.0.1:7447".to_string()],
+            connect: Vec::new(),
+            multicast_scouting: false,
+            allow_insecure: false,
+            tls_root_ca: String::new(),
+            tls_certificate: String::new(),
+            tls_private_key: String::new(),
+            cpu: -1,
+            zenoh_runtime: DEFAULT_ZENOH_RUNTIME.to_string(),
+            late_ms: 20.0,
+            peer_lost_ms: 50.0,
+            echo_interval_ms: 1000.0,
+            subscriber_buffer: 1024,
+            emulate: false,
+            partition_s: 2.0,
+            stall_s: 2.0,
+        }
+    }
+}
+
+/// One worker per Zenoh runtime, the receive and accept work handed to the
+/// application runtime: 3 workers instead of 6 (measured: the default's
+/// threads only add wake-ups at 1 kHz).
+pub const DEFAULT_ZENOH_RUNTIME: &str = "(app: (worker_threads: 1, max_blocking_threads: 2), \
+     tx: (worker_threads: 1, max_blocking_threads: 1), \
+     net: (worker_threads: 1, max_blocking_threads: 1), \
+     rx: (handover: app), acc: (handover: app))";
+
+/// A Zenoh endpoint split into what the security rule needs.
+#[derive(Debug, Clone, PartialEq, Eq)]
+pub struct Endpoint {
+    pub protocol: String,
+    pub host: String,
+    pub port: u16,
+}
+
+impl Endpoint {
+    /// `proto/host:port[#metadata]`, host an IPv4 address, `[IPv6]` or a name.
+    pub fn parse(text: &str) -> Result<Endpoint, String> {
+        let text = text.split(['#', '?']).next().unwrap_or(text);
+        let (protocol, address) = text
+            .split_once('/')
+            .ok_or("expected protocol/host:port, e.g. tcp/127.0.0.1:7447")?;
+        let (host, port) = address
+            .rsplit_once(':')
+            .ok_or("expected host:port after the protocol")?;
+        let port: u16 = port
+            .parse()
+            .map_err(|_| format!("port {port:?} is not a number from 0 to 65535"))?;
+        let host = host.trim_start_matches('[').trim_end_matches(']');
+        if host.is_empty() {
+            return Err("the host is empty".to_string());
+        }
+        if !matches!(protocol, "tcp" | "tls") {
+            return Err(format!(
+                "protocol {protocol:?}: this build has tcp and tls only"
+            ));
+        }
+        Ok(Endpoint {
+            protocol: protocol.to_string(),
+            host: host.to_string(),
+            port,
+        })
+    }
+
+    /// Only this PC can reach it (127.0.0.0/8, ::1, localhost).
+    pub fn is_loopback(&self) -> bool {
+        if self.host == "localhost" {
+            return true;
+        }
+        self.host
+            .parse::<std::net::IpAddr>()
+            .is_ok_and(|ip| ip.is_loopback())
+    }
+}
+
+impl BridgeConfig {
+    /// Every endpoint, as (field, text).
+    fn endpoints(&self) -> impl Iterator<Item = (&'static str, &String)> {
+        self.listen
+            .iter()
+            .map(|e| ("bridge.listen", e))
+            .chain(self.connect.iter().map(|e| ("bridge.connect", e)))
+    }
+
+    /// Whether some endpoint reaches beyond this PC without TLS (allowed by
+    /// `allow_insecure`): the warning printed at start.
+    pub fn insecure_warning(&self) -> Option<String> {
+        let open: Vec<&String> = self
+            .endpoints()
+            .filter_map(|(_, e)| Endpoint::parse(e).ok().map(|p| (e, p)))
+            .filter(|(_, p)| !p.is_loopback() && p.protocol != "tls")
+            .map(|(e, _)| e)
+            .collect();
+        (!open.is_empty()).then(|| {
+            format!(
+                "WARNING: bridge.allow_insecure: {} without TLS: anyone on that network \
+                 can read the robot's state and command it",
+                open.iter()
+                    .map(|e| e.as_str())
+                    .collect::<Vec<_>>()
+                    .join(", ")
+            )
+        })
+    }
+
+    /// Whether any endpoint is TLS.
+    pub fn uses_tls(&self) -> bool {
+        self.endpoints()
+            .any(|(_, e)| Endpoint::parse(e).is_ok_and(|p| p.protocol == "tls"))
+    }
+}
+
+fn invalid(field: &str, value: impl std::fmt::Display, reason: &str) -> ConfigError {
+    ConfigError::Invalid {
+        field: field.to_string(),
+        value: value.to_string(),
+        reason: reason.to_string(),
+    }
+}
+
+pub(crate) fn validate(c: &Config) -> Result<(), ConfigError> {
+    let b = &c.bridge;
+    if b.role != BridgeRole::Off || b.both_sites {
+        if b.listen.is_empty() && b.connect.is_empty() {
+            return Err(invalid(
+                "bridge.listen",
+                "[]",
+                "a bridge needs an endpoint to listen on or to connect to",
+            ));
+        }
+        if b.both_sites && b.listen.is_empty() {
+            return Err(invalid(
+                "bridge.listen",
+                "[]",
+                "both_sites: the slave site's bridge listens, the master's connects to it",
+            ));
+        }
+    }
+    for (field, text) in b.endpoints() {
+        let e = Endpoint::parse(text).map_err(|reason| invalid(field, text, &reason))?;
+        if e.protocol == "tls" {
+            for (f, v) in [
+                ("bridge.tls_root_ca", &b.tls_root_ca),
+                ("bridge.tls_certificate", &b.tls_certificate),
+                ("bridge.tls_private_key", &b.tls_private_key),
+            ] {
+                if v.is_empty() {
+                    return Err(invalid(
+                        f,
+                        "\"\"",
+                        &format!("{text} is TLS: set the CA, this site's certificate and its key (see README, Two PCs)"),
+                    ));
+                }
+            }
+        } else if !e.is_loopback() && !b.allow_insecure {
+            return Err(invalid(
+                field,
+                text,
+                "reaches beyond this PC without encryption or authentication: use a tls/ \
+                 endpoint with certificates (README, Two PCs), or set bridge.allow_insecure = true",
+            ));
+        }
+    }
+    if b.both_sites {
+        if b.master_domain == c.ipc.domain {
+            return Err(invalid(
+                "bridge.master_domain",
+                &b.master_domain,
+                "must differ from ipc.domain: each site has its own domain",
+            ));
+        }
+        crate::validate::domain_name("bridge.master_domain", &b.master_domain)?;
+    }
+    if b.key_prefix.is_empty()
+        || b.key_prefix.starts_with('/')
+        || b.key_prefix.ends_with('/')
+        || b.key_prefix.contains(['*', '$', '#', '?', ' '])
+    {
+        return Err(invalid(
+            "bridge.key_prefix",
+            &b.key_prefix,
+            "a Zenoh key without wildcards, no leading or trailing '/'",
+        ));
+    }
+    for (field, v, lo, hi) in [
+        ("bridge.late_ms", b.late_ms, 1.0, 10_000.0),
+        ("bridge.peer_lost_ms", b.peer_lost_ms, 1.0, 60_000.0),
+        ("bridge.echo_interval_ms", b.echo_interval_ms, 10.0, 60_000.0),
+        ("bridge.partition_s", b.partition_s, 0.0, 3600.0),
+        ("bridge.stall_s", b.stall_s, 0.0, 3600.0),
+    ] {
+        if !(v.is_finite() && (lo..=hi).contains(&v)) {
+            return Err(invalid(
+                field,
+                v,
+                &format!("must be between {lo} and {hi}"),
+            ));
+        }
+    }
+    if !(16..=1 << 20).contains(&b.subscriber_buffer) {
+        return Err(invalid(
+            "bridge.subscriber_buffer",
+            b.subscriber_buffer,
+            "must be between 16 and 1048576 messages",
+        ));
+    }
+    if b.cpu < -1 {
+        return Err(invalid("bridge.cpu", b.cpu, "a CPU number, or -1"));
+    }
+    Ok(())
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::Loader;
+
+    fn refused(sets: &[&str]) -> String {
+        match Loader::new().overrides(sets.iter().copied()).load() {
+            Err(e) => e.to_string(),
+            Ok(_) => panic!("{sets:?} was accepted"),
+        }
+    }
+
+    #[test]
+    fn endpoints_parse_and_loopback_is_recognised() {
+        let e = Endpoint::parse("tcp/127.0.0.1:7447").unwrap();
+        assert_eq!((e.protocol.as_str(), e.port), ("tcp", 7447));
+        assert!(e.is_loopback());
+        assert!(Endpoint::parse("tcp/[::1]:7447").unwrap().is_loopback());
+        assert!(Endpoint::parse("tcp/localhost:1").unwrap().is_loopback());
+        assert!(!Endpoint::parse("tcp/0.0.0.0:7447").unwrap().is_loopback());
+        assert!(!Endpoint::parse("tls/robot-lab:7447").unwrap().is_loopback());
+        assert!(Endpoint::parse("udp/127.0.0.1:7447").is_err());
+        assert!(Endpoint::parse("tcp/127.0.0.1").is_err());
+        assert!(Endpoint::parse("tcp/127.0.0.1:99999").is_err());
+    }
+
+    #[test]
+    fn the_default_binds_loopback_and_a_wider_endpoint_needs_tls_or_a_waiver() {
+        let c = Loader::new().load().unwrap();
+        assert!(c.bridge.listen.iter().all(|e| Endpoint::parse(e)
+            .unwrap()
+            .is_loopback()));
+        let e = refused(&["bridge.listen=[\"tcp/0.0.0.0:7447\"]"]);
+        assert!(
+            e.contains("bridge.listen") && e.contains("allow_insecure"),
+            "{e}"
+        );
+        let e = refused(&["bridge.connect=[\"tls/192.0.2.1:7447\"]"]);
+        assert!(e.contains("bridge.tls_root_ca"), "{e}");
+        let c = Loader::new()
+            .overrides([
+                "bridge.listen=[\"tcp/0.0.0.0:7447\"]",
+                "bridge.allow_insecure=true",
+            ])
+            .load()
+            .unwrap();
+        let w = c.bridge.insecure_warning().expect("a warning");
+        assert!(w.contains("tcp/0.0.0.0:7447"), "{w}");
+        let c = Loader::new()
+            .overrides([
+                "bridge.connect=[\"tls/192.0.2.1:7447\"]",
+                "bridge.tls_root_ca=\"ca.pem\"",
+                "bridge.tls_certificate=\"site.pem\"",
+                "bridge.tls_private_key=\"site.key\"",
+            ])
+            .load()
+            .unwrap();
+        assert!(c.bridge.insecure_warning().is_none() && c.bridge.uses_tls());
+    }
+
+    #[test]
+    fn bad_bridge_values_are_refused_by_name() {
+        for (set, field) in [
+            ("bridge.late_ms=0", "bridge.late_ms"),
+            ("bridge.key_prefix=\"a/*\"", "bridge.key_prefix"),
+            ("bridge.subscriber_buffer=1", "bridge.subscriber_buffer"),
+            ("bridge.listen=[\"tcp/nowhere\"]", "bridge.listen"),
+        ] {
+            let e = refused(&[set]);
+            assert!(e.contains(field), "{set}: {e}");
+        }
+        let e = refused(&["bridge.both_sites=true", "bridge.master_domain=\"mbfc\""]);
+        assert!(e.contains("bridge.master_domain"), "{e}");
+        let e = refused(&["bridge.role=\"moon\""]);
+        assert!(e.contains("bridge.role") || e.contains("moon"), "{e}");
+    }
+}

@@ -1,0 +1,340 @@
+//! Teleoperation across two sites through Zenoh, both sites on this PC in
+//! two iceoryx2 domains with a bridge each (`mbfc run --config
+//! config/remote.toml`): the paper's bands through the network, the bridges'
+//! faults, and an independent reader of the wire encoding.
+
+mod common;
+
+use common::{mbfc_bin, run_mbfc, scratch_dir, unique_domain, workspace_root};
+use serde_json::Value;
+use std::path::{Path, PathBuf};
+use std::process::Command;
+use std::sync::Mutex;
+
+/// One two-site system at a time: each runs a real-time servo on the same CPU.
+static RUNS: Mutex<()> = Mutex::new(());
+
+fn free_port() -> u16 {
+    std::net::TcpListener::bind("127.0.0.1:0")
+        .and_then(|l| l.local_addr())
+        .map(|a| a.port())
+        .expect("a free loopback port")
+}
+
+/// `--set`s that give a two-site run its own domains, port and keys.
+fn isolated(tag: &str) -> (Vec<String>, String, u16) {
+    let d = unique_domain(tag);
+    let port = free_port();
+    let prefix = format!("mbfc/{d}");
+    let sets = vec![
+        format!("ipc.domain={d}"),
+        format!("bridge.master_domain={d}m"),
+        format!("bridge.listen=[\"tcp/127.0.0.1:{port}\"]"),
+        format!("bridge.key_prefix=\"{prefix}\""),
+    ];
+    (sets, prefix, port)
+}
+
+fn remote_run(tag: &str, out: &Path, extra: &[&str]) -> (std::process::Output, Value) {
+    let (sets, _, _) = isolated(tag);
+    let out_s = out.to_string_lossy().to_string();
+    let mut args: Vec<String> = vec![
+        "run".into(),
+        "--config".into(),
+        "config/remote.toml".into(),
+        "--out".into(),
+        out_s,
+    ];
+    for s in &sets {
+        args.push("--set".into());
+        args.push(s.clone());
+    }
+    args.extend(extra.iter().map(|s| s.to_string()));
+    let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+    let output = run_mbfc(&refs);
+    let summary = std::fs::read_to_string(out.join("summary.json"))
+        .map(|t| serde_json::from_str(&t).expect("summary.json parses"))
+        .unwrap_or(Value::Null);
+    (output, summary)
+}
+
+fn f(v: &Value, key: &str) -> f64 {
+    v[key]
+        .as_f64()
+        .unwrap_or_else(|| panic!("{key} missing in {v}"))
+}
+
+fn text(out: &std::process::Output) -> String {
+    format!(
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    )
+}
+
+/// At 0 ms added delay the paper's telerobotic bands hold through the
+/// network, within the tolerances of tests/run.rs; the summary has both
+/// bridges' view of the link, each site's logs are in the run folder.
+#[test]
+fn two_sites_through_zenoh_meet_the_papers_bands_at_zero_added_delay() {
+    let _g = RUNS.lock().unwrap_or_else(|e| e.into_inner());
+    for controller in ["matched", "point-mass"] {
+        let dir = scratch_dir(&format!("remote-{controller}"));
+        let set = format!("control.controller={controller}");
+        let (out, summary) = remote_run("remote", &dir, &["--set", &set]);
+        assert!(out.status.success(), "{controller}:\n{}", text(&out));
+        assert_eq!(summary["ok"], true, "{summary}");
+        assert_eq!(summary["states_missing"], 0, "{summary}");
+        for file in [
+            "summary.json",
+            "slave/config.toml",
+            "slave/timing.json",
+            "slave/servo.log",
+            "slave/supervisor.log",
+            "slave/bridge.log",
+            "slave/log.mcap",
+            "master/config.toml",
+            "master/master.log",
+            "master/bridge.log",
+            "master/log.mcap",
+        ] {
+            assert!(dir.join(file).exists(), "{file} missing from the run folder");
+        }
+        let fig = &summary["figures"];
+        let peak = f(fig, "impact_peak_n");
+        assert!((40.0..=90.0).contains(&peak), "{controller}: peak {peak} N");
+        let fd = f(fig, "fd_steady_n");
+        assert!((6.0..=7.0).contains(&fd), "{controller}: steady Fd {fd} N");
+        assert!(f(fig, "steady_error_pct").abs() < 2.0, "{controller}: {fig}");
+        assert_eq!(fig["contact_breaks_after_1s"], 0, "{controller}: {fig}");
+        assert!(f(fig, "energy_min_j") >= -1e-3, "{controller}: {fig}");
+        let links = summary["links"].as_array().expect("links");
+        assert_eq!(links.len(), 2, "{summary}");
+        for l in links {
+            assert_eq!(l["peer"], "up", "{l}");
+            assert!(l["rtt_samples"].as_u64().unwrap() >= 5, "{l}");
+            // Loopback without added delay: a round trip well under the command's staleness.
+            assert!(f(l, "rtt_ms") < 20.0, "{l}");
+            assert_eq!(l["refused"], 0, "{l}");
+            assert!(l["forwarded"].as_u64().unwrap() > 5000, "{l}");
+        }
+        let transitions = summary["transitions"].as_array().unwrap();
+        assert!(
+            transitions.iter().all(|t| t["to"] != "Fault" && t["to"] != "SafeStop"),
+            "{summary}"
+        );
+    }
+}
+
+/// Each bridge fault of `mbfc faults` passes: killed bridges, a partition,
+/// a stall that flushes, a peer with another message version.
+#[test]
+fn bridge_faults_become_the_existing_policies() {
+    let _g = RUNS.lock().unwrap_or_else(|e| e.into_inner());
+    for case in [
+        "bridge-kill-slave-site",
+        "bridge-kill-master-site",
+        "network-partition",
+        "network-stall-flush",
+        "bridge-other-version",
+    ] {
+        let dir = scratch_dir(&format!("faults-{case}"));
+        let d = unique_domain("bf");
+        let set = format!("ipc.domain={}", &d[..d.len().min(12)]);
+        let out = run_mbfc(&[
+            "faults",
+            "--only",
+            case,
+            "--json",
+            "--set",
+            &set,
+            "--out",
+            &dir.to_string_lossy(),
+        ]);
+        let results: Value = serde_json::from_slice(&out.stdout)
+            .unwrap_or_else(|e| panic!("{case}: {e}\n{}", text(&out)));
+        let r = &results[0];
+        assert_eq!(r["case"], case);
+        assert_eq!(r["pass"], true, "{case}: {r}\n{}", text(&out));
+    }
+}
+
+/// The test venv with the pinned Python `eclipse-zenoh` (created once under
+/// the target directory). One function, so the project's venv helper can
+/// replace it.
+fn zenoh_python() -> PathBuf {
+    let venv = mbfc_bin()
+        .parent()
+        .and_then(Path::parent)
+        .expect("target dir")
+        .join("test-venv-zenoh");
+    let python = venv.join("bin/python");
+    let ready = venv.join(".eclipse-zenoh-1.10.2");
+    if !ready.exists() {
+        let ok = Command::new("python3")
+            .args(["-m", "venv", &venv.to_string_lossy()])
+            .status()
+            .is_ok_and(|s| s.success())
+            && Command::new(&python)
+                .args(["-m", "pip", "install", "--quiet", "eclipse-zenoh==1.10.2"])
+                .status()
+                .is_ok_and(|s| s.success());
+        assert!(ok, "cannot make the test venv with eclipse-zenoh at {}", venv.display());
+        std::fs::write(&ready, "").expect("mark the venv ready");
+    }
+    python
+}
+
+/// A client we did not write (Python eclipse-zenoh) subscribes to the slave
+/// site's keys and decodes every message from docs/wire.md's tables alone;
+/// the decoded states are the ones the slave site logged.
+#[test]
+fn an_independent_client_decodes_the_bridges_messages_from_the_documentation() {
+    let python = zenoh_python();
+    let _g = RUNS.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch_dir("remote-reader");
+    let (sets, prefix, port) = isolated("reader");
+    let mut args: Vec<String> = vec![
+        "run".into(),
+        "--config".into(),
+        "config/remote.toml".into(),
+        "--out".into(),
+        dir.to_string_lossy().to_string(),
+        "--duration".into(),
+        "4".into(),
+    ];
+    for s in &sets {
+        args.push("--set".into());
+        args.push(s.clone());
+    }
+    let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+    let run_log = dir.with_extension("log");
+    let mut run = common::spawn(&refs, &run_log);
+    // The slave site's bridge is up (it listens) once the run reports progress.
+    let t0 = std::time::Instant::now();
+    while !std::fs::read_to_string(&run_log).is_ok_and(|t| t.contains("mbfc run: t ")) {
+        assert!(run.exited().is_none(), "{}", run.log_text());
+        assert!(t0.elapsed().as_secs() < 30, "{}", run.log_text());
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let reader = Command::new(&python)
+        .arg(workspace_root().join("tests/zenoh_reader.py"))
+        .arg(workspace_root().join("docs/wire.md"))
+        .arg(format!("tcp/127.0.0.1:{port}"))
+        .arg(&prefix)
+        .args(["600", "10"])
+        .output()
+        .expect("run the reader");
+    let status = run.wait_timeout(std::time::Duration::from_secs(60));
+    assert!(
+        reader.status.success(),
+        "the reader failed:\n{}",
+        text(&reader)
+    );
+    assert!(status.is_some_and(|s| s.success()), "{}", run.log_text());
+    let msgs: Vec<Value> = String::from_utf8_lossy(&reader.stdout)
+        .lines()
+        .map(|l| serde_json::from_str(l).expect("a JSON line"))
+        .collect();
+    let states: Vec<&Value> = msgs
+        .iter()
+        .filter(|m| m["key"] == format!("{prefix}/slave/servo_state"))
+        .collect();
+    assert!(states.len() >= 400, "{} states of {}", states.len(), msgs.len());
+    assert!(states.iter().all(|m| m["type"] == "mbfc::ServoState.v1"));
+    assert!(
+        msgs.iter()
+            .any(|m| m["type"] == "mbfc::SupervisorStatus.v1"
+                && m["key"] == format!("{prefix}/slave/supervisor_status")),
+        "no SupervisorStatus decoded"
+    );
+    // Consecutive sequence numbers from one sender: nothing lost on loopback.
+    let seqs: Vec<u64> = states.iter().map(|m| m["fields"]["seq"].as_u64().unwrap()).collect();
+    assert!(seqs.windows(2).all(|w| w[1] > w[0]), "not increasing");
+    // The same states, field for field, as the slave site's own log has them.
+    let log = mbfc_report::read_log(&dir.join("slave/log.mcap")).expect("the slave site's log");
+    let logged: std::collections::HashMap<u64, &mbfc_protocol::ServoState> =
+        log.states.iter().map(|s| (s.seq, s)).collect();
+    let mut compared = 0;
+    for m in &states {
+        let fields = &m["fields"];
+        let Some(s) = logged.get(&fields["seq"].as_u64().unwrap()) else {
+            continue;
+        };
+        compared += 1;
+        assert_eq!(fields["mode"].as_u64().unwrap(), s.mode as u64);
+        assert_eq!(fields["task_dim"].as_u64().unwrap(), 2);
+        for (name, want) in [("x", s.x), ("fe", s.fe), ("fd", s.fd)] {
+            let got: Vec<f64> = fields[name]
+                .as_array()
+                .unwrap()
+                .iter()
+                .map(|v| v.as_f64().unwrap())
+                .collect();
+            for (g, w) in got.iter().zip(want) {
+                assert!((g - w).abs() <= 1e-6 * w.abs().max(1.0), "{name}: {g} vs {w}");
+            }
+        }
+    }
+    assert!(compared >= 400, "only {compared} states found in the log");
+}
+
+/// A non-loopback endpoint without TLS is refused at load, naming the
+/// field; with `allow_insecure` the bridge starts and warns.
+#[test]
+fn a_bridge_beyond_loopback_needs_tls_or_says_it_is_insecure() {
+    let out = run_mbfc(&[
+        "bridge",
+        "--set",
+        "bridge.role=\"slave\"",
+        "--set",
+        "bridge.listen=[\"tcp/0.0.0.0:7447\"]",
+    ]);
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("bridge.listen") && err.contains("allow_insecure"), "{err}");
+    let out = run_mbfc(&[
+        "bridge",
+        "--set",
+        "bridge.role=\"master\"",
+        "--set",
+        "bridge.connect=[\"tls/192.0.2.1:7447\"]",
+        "--set",
+        "bridge.tls_root_ca=\"/nonexistent/ca.pem\"",
+        "--set",
+        "bridge.tls_certificate=\"/nonexistent/master.pem\"",
+        "--set",
+        "bridge.tls_private_key=\"/nonexistent/master.key\"",
+    ]);
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(err.contains("bridge.tls_root_ca") && err.contains("/nonexistent/ca.pem"), "{err}");
+    // Waived: it starts (listening on a free port of every interface) and warns.
+    let d = unique_domain("insecure");
+    let port = free_port();
+    let log = scratch_dir("insecure").join("bridge.log");
+    let set_d = format!("ipc.domain={d}");
+    let set_l = format!("bridge.listen=[\"tcp/0.0.0.0:{port}\"]");
+    let mut p = common::spawn(
+        &[
+            "bridge",
+            "--set",
+            &set_d,
+            "--set",
+            "bridge.role=\"slave\"",
+            "--set",
+            &set_l,
+            "--set",
+            "bridge.allow_insecure=true",
+        ],
+        &log,
+    );
+    let t0 = std::time::Instant::now();
+    while !p.log_text().contains("slave site") && t0.elapsed().as_secs() < 20 {
+        assert!(p.exited().is_none(), "{}", p.log_text());
+        std::thread::sleep(std::time::Duration::from_millis(50));
+    }
+    let _ = p.stop(std::time::Duration::from_secs(5));
+    let log = p.log_text();
+    assert!(log.contains("WARNING") && log.contains(&format!("tcp/0.0.0.0:{port}")), "{log}");
+}
