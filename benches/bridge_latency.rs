@@ -9,7 +9,6 @@
 //! 2× the TCP floor's one-way p50, zero loss at 1 kHz on a quiet machine.
 
 use hdrhistogram::Histogram;
-use iceoryx2::prelude::*;
 use mbfc_protocol as proto;
 use mbfc_protocol::ServoState;
 use std::io::{Read, Write};

@@ -126,36 +126,37 @@ fn two_sites_through_zenoh_meet_the_papers_bands_at_zero_added_delay() {
     }
 }
 
-/// Each bridge fault of `mbfc faults` passes: killed bridges, a partition,
-/// a stall that flushes, a peer with another message version.
+/// At 100 ms round trip the coupling computed at the master site (today's
+/// online master, the textbook setup) is not passive: the matched model
+/// bounces off the wall and the system stops it, saying why.
 #[test]
-fn bridge_faults_become_the_existing_policies() {
+fn at_100_ms_the_master_site_coupling_is_unsafe_and_the_system_says_so() {
     let _g = RUNS.lock().unwrap_or_else(|e| e.into_inner());
-    for case in [
-        "bridge-kill-slave-site",
-        "bridge-kill-master-site",
-        "network-partition",
-        "network-stall-flush",
-        "bridge-other-version",
-    ] {
-        let dir = scratch_dir(&format!("faults-{case}"));
-        let d = unique_domain("bf");
-        let set = format!("ipc.domain={}", &d[..d.len().min(12)]);
-        let out = run_mbfc(&[
-            "faults",
-            "--only",
-            case,
-            "--json",
-            "--set",
-            &set,
-            "--out",
-            &dir.to_string_lossy(),
-        ]);
-        let results: Value = serde_json::from_slice(&out.stdout)
-            .unwrap_or_else(|e| panic!("{case}: {e}\n{}", text(&out)));
-        let r = &results[0];
-        assert_eq!(r["case"], case);
-        assert_eq!(r["pass"], true, "{case}: {r}\n{}", text(&out));
+    let dir = scratch_dir("remote-100ms");
+    let (out, summary) = remote_run(
+        "remote100",
+        &dir,
+        &["--set", "network.round_trip_ms=100", "--duration", "6"],
+    );
+    assert!(!out.status.success(), "an unstable run passed:\n{}", text(&out));
+    let failures = summary["failures"].to_string();
+    assert!(
+        failures.contains("Fault") || failures.contains("SafeStop"),
+        "{summary}"
+    );
+    let said = summary["transitions"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .any(|t| {
+            let r = t["reason"].as_str().unwrap_or("");
+            r.contains("force") || r.contains("passivity") || r.contains("joint speed")
+        });
+    assert!(said, "no transition names the limit that tripped: {summary}");
+    // The bridges measured the emulated round trip on their own clocks.
+    for l in summary["links"].as_array().unwrap() {
+        let rtt = f(l, "rtt_ms");
+        assert!((95.0..=160.0).contains(&rtt), "{l}");
     }
 }
 
@@ -253,7 +254,7 @@ fn an_independent_client_decodes_the_bridges_messages_from_the_documentation() {
     assert!(seqs.windows(2).all(|w| w[1] > w[0]), "not increasing");
     // The same states, field for field, as the slave site's own log has them.
     let log = mbfc_report::read_log(&dir.join("slave/log.mcap")).expect("the slave site's log");
-    let logged: std::collections::HashMap<u64, &mbfc_protocol::ServoState> =
+    let logged: std::collections::HashMap<u64, &mbfc_report::log::StateRow> =
         log.states.iter().map(|s| (s.seq, s)).collect();
     let mut compared = 0;
     for m in &states {
@@ -337,4 +338,89 @@ fn a_bridge_beyond_loopback_needs_tls_or_says_it_is_insecure() {
     let _ = p.stop(std::time::Duration::from_secs(5));
     let log = p.log_text();
     assert!(log.contains("WARNING") && log.contains(&format!("tcp/0.0.0.0:{port}")), "{log}");
+}
+
+/// Make a CA and a site certificate for 127.0.0.1 with openssl, as the
+/// README says (the site certificate signed by `signer`'s CA).
+fn make_certs(dir: &Path, ca: &str, signer: &str) -> (PathBuf, PathBuf, PathBuf) {
+    let sh = |script: &str| {
+        let out = Command::new("sh")
+            .arg("-c")
+            .arg(script)
+            .current_dir(dir)
+            .output()
+            .expect("openssl (package openssl) is needed");
+        assert!(out.status.success(), "{script}:\n{}", text(&out));
+    };
+    for name in [ca, signer] {
+        if !dir.join(format!("{name}.pem")).exists() {
+            sh(&format!(
+                "openssl req -x509 -newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -nodes \
+                 -days 30 -subj '/CN=mbfc test {name}' -keyout {name}.key -out {name}.pem"
+            ));
+        }
+    }
+    sh(&format!(
+        "openssl req -newkey ec -pkeyopt ec_paramgen_curve:prime256v1 -nodes \
+         -subj '/CN=mbfc site' -keyout site-{signer}.key -out site-{signer}.csr && \
+         printf 'subjectAltName=IP:127.0.0.1\\nextendedKeyUsage=serverAuth,clientAuth\\n' > site.ext && \
+         openssl x509 -req -in site-{signer}.csr -CA {signer}.pem -CAkey {signer}.key \
+         -CAcreateserial -days 30 -extfile site.ext -out site-{signer}.pem"
+    ));
+    (
+        dir.join(format!("{ca}.pem")),
+        dir.join(format!("site-{signer}.pem")),
+        dir.join(format!("site-{signer}.key")),
+    )
+}
+
+/// Both sites over Zenoh's TLS with mutual authentication: certificates
+/// signed by the CA both trust connect; a certificate of another CA does not.
+#[test]
+fn tls_with_certificates_of_the_labs_ca_connects_and_a_stranger_does_not() {
+    let _g = RUNS.lock().unwrap_or_else(|e| e.into_inner());
+    let certs = scratch_dir("tls-certs");
+    for (signer, connects) in [("ca", true), ("stranger", false)] {
+        let (ca, cert, key) = make_certs(&certs, "ca", signer);
+        let dir = scratch_dir(&format!("tls-{signer}"));
+        let (mut sets, _, port) = isolated("tls");
+        sets.retain(|s| !s.starts_with("bridge.listen"));
+        sets.push(format!("bridge.listen=[\"tls/127.0.0.1:{port}\"]"));
+        sets.push(format!("bridge.tls_root_ca=\"{}\"", ca.display()));
+        sets.push(format!("bridge.tls_certificate=\"{}\"", cert.display()));
+        sets.push(format!("bridge.tls_private_key=\"{}\"", key.display()));
+        sets.push("run.startup_timeout_s=6".to_string());
+        let mut args: Vec<String> = vec![
+            "run".into(),
+            "--config".into(),
+            "config/remote.toml".into(),
+            "--duration".into(),
+            "2".into(),
+            "--out".into(),
+            dir.to_string_lossy().to_string(),
+        ];
+        for s in &sets {
+            args.push("--set".into());
+            args.push(s.clone());
+        }
+        let refs: Vec<&str> = args.iter().map(String::as_str).collect();
+        let out = run_mbfc(&refs);
+        let summary: Value = std::fs::read_to_string(dir.join("summary.json"))
+            .map(|t| serde_json::from_str(&t).unwrap())
+            .unwrap_or(Value::Null);
+        if connects {
+            assert!(out.status.success(), "{}", text(&out));
+            let links = summary["links"].as_array().expect("links");
+            assert!(links.iter().all(|l| l["peer"] == "up"), "{summary}");
+            let log = std::fs::read_to_string(dir.join("slave/bridge.log")).unwrap();
+            assert!(log.contains("TLS, mutual"), "{log}");
+        } else {
+            assert!(!out.status.success(), "a stranger's certificate connected");
+            assert_eq!(summary["ok"], false, "{summary}");
+            assert!(
+                summary["failures"].to_string().contains("did not come up"),
+                "{summary}"
+            );
+        }
+    }
 }

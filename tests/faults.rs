@@ -139,6 +139,35 @@ fn bad_config() {
 }
 
 #[test]
+fn bridge_killed_at_the_slave_site() {
+    let r = case("bridge-kill-slave-site");
+    // The servo sees the command go stale 20 ms after the last one.
+    assert!((15.0..=100.0).contains(&ms(&r)), "{r}");
+}
+
+#[test]
+fn bridge_killed_at_the_master_site() {
+    let r = case("bridge-kill-master-site");
+    assert!((15.0..=100.0).contains(&ms(&r)), "{r}");
+}
+
+#[test]
+fn two_second_network_partition() {
+    let r = case("network-partition");
+    assert!((15.0..=100.0).contains(&ms(&r)), "{r}");
+}
+
+#[test]
+fn network_stall_that_flushes_old_commands() {
+    case("network-stall-flush");
+}
+
+#[test]
+fn bridge_peer_with_another_message_version() {
+    case("bridge-other-version");
+}
+
+#[test]
 fn unknown_case_is_refused() {
     let out = run_mbfc(&["faults", "--only", "no-such-case"]);
     assert_eq!(out.status.code(), Some(2));

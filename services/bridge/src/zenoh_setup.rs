@@ -47,6 +47,11 @@ pub fn zenoh_config(config: &Config) -> Result<zenoh::Config, BridgeError> {
         "transport/link/tx/queue/batching/enabled",
         "false".to_string(),
     )?;
+    // The real-time queue holds 2 batches by default: a transmit thread
+    // descheduled for 2 ms drops messages (measured on a loaded VM: 7 % of
+    // 1 kHz). 16 (the most Zenoh allows) rides out a 16 ms stall; a link
+    // that is really congested still drops (CongestionControl::Drop).
+    set("transport/link/tx/queue/size/real_time", "16".to_string())?;
     if b.uses_tls() {
         let ca = json_string(&b.tls_root_ca);
         let cert = json_string(&b.tls_certificate);

@@ -305,6 +305,14 @@ pub fn run(
 
     // The last, partial second.
     failures.extend(rejections.check(sys.monitor.commands_rejected(), config));
+    // Each bridge's view of the link while both sites still run.
+    let links: Vec<LinkOut> = std::iter::once(&mut sys)
+        .chain(master_sys.as_mut())
+        .filter_map(|s| {
+            s.monitor.poll();
+            s.monitor.last_link().map(LinkOut::from)
+        })
+        .collect();
     let mut processes = Vec::new();
     if let Some(m) = master_sys.as_mut() {
         // Disable first, so losing the master on the way down changes nothing.
@@ -322,11 +330,6 @@ pub fn run(
         failures.extend(failure);
         processes.push(ProcessOut { name, exit });
     }
-    let links: Vec<LinkOut> = std::iter::once(&sys)
-        .chain(master_sys.as_ref())
-        .filter_map(|s| s.monitor.last_link().map(LinkOut::from))
-        .collect();
-
     let monitor = &sys.monitor;
     let figures = monitor.figures(config.control.controller.name());
     let timing = TimingJson::read(&slave_dir.join("timing.json")).ok();

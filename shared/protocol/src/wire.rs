@@ -355,6 +355,8 @@ mod tests {
             faults: 0xA5,
             mode: 1,
             cmd_age_ms: 1.5,
+            // Not NaN (the default): NaN is never equal to itself.
+            energy_j: -0.25,
             ..ServoState::default()
         };
         s.x = [0.25, -0.4, 0.0];

@@ -266,9 +266,13 @@ fn judge_lost_and_back(
     let stale = after.iter().find(|s| s.flags & flag::COMMAND_STALE != 0);
     let detection = stale.map(|s| ms_between(last_cmd, s.t_ns));
     j.check(detection.is_some(), "the servo never marked the command stale");
-    let zero = after
-        .iter()
-        .find(|s| s.flags & flag::COMMAND_STALE != 0 && s.fd[0] == 0.0 && s.fd[1] == 0.0);
+    // The ramp's end while still enabled (the disable that follows would zero Fd anyway).
+    let zero = after.iter().find(|s| {
+        s.mode == ServoMode::Enabled as u8
+            && s.flags & flag::COMMAND_STALE != 0
+            && s.fd[0] == 0.0
+            && s.fd[1] == 0.0
+    });
     let ramp_ms = zero.map(|s| ms_between(last_cmd, s.t_ns));
     let nominal = config.servo.command_stale_ms + config.servo.command_ramp_ms;
     j.check(
