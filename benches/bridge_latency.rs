@@ -56,7 +56,11 @@ fn cpu_seconds(pid: u32) -> f64 {
 
 /// Publish a ServoState every 1 ms in `domain` (and notify the servo's
 /// event, as the servo does) for `seconds`; `received` is polled by the caller.
-fn paced_publisher(domain: &str, seconds: f64, sent_at: Arc<Vec<std::sync::atomic::AtomicU64>>) -> u64 {
+fn paced_publisher(
+    domain: &str,
+    seconds: f64,
+    sent_at: Arc<Vec<std::sync::atomic::AtomicU64>>,
+) -> u64 {
     let cfg = proto::ipc_config(domain).unwrap();
     let node = proto::create_node(&cfg, "bench-servo").unwrap();
     let publisher = proto::open_topic::<ServoState>(&node, &proto::SERVO_STATE)
@@ -87,7 +91,11 @@ fn paced_publisher(domain: &str, seconds: f64, sent_at: Arc<Vec<std::sync::atomi
 }
 
 /// Receive ServoStates in `domain` on the servo's event until `stop`.
-fn receiver(domain: String, sent_at: Arc<Vec<std::sync::atomic::AtomicU64>>, stop: Arc<AtomicBool>) -> Histogram<u64> {
+fn receiver(
+    domain: String,
+    sent_at: Arc<Vec<std::sync::atomic::AtomicU64>>,
+    stop: Arc<AtomicBool>,
+) -> Histogram<u64> {
     let cfg = proto::ipc_config(&domain).unwrap();
     let node = proto::create_node(&cfg, "bench-rx").unwrap();
     let sub = proto::open_topic::<ServoState>(&node, &proto::SERVO_STATE)
@@ -122,8 +130,11 @@ fn receiver(domain: String, sent_at: Arc<Vec<std::sync::atomic::AtomicU64>>, sto
 
 fn path(domain_in: &str, domain_out: &str, seconds: f64) -> (Histogram<u64>, u64) {
     let n = (seconds * 1e3) as usize + 2;
-    let sent_at: Arc<Vec<std::sync::atomic::AtomicU64>> =
-        Arc::new((0..n).map(|_| std::sync::atomic::AtomicU64::new(0)).collect());
+    let sent_at: Arc<Vec<std::sync::atomic::AtomicU64>> = Arc::new(
+        (0..n)
+            .map(|_| std::sync::atomic::AtomicU64::new(0))
+            .collect(),
+    );
     let stop = Arc::new(AtomicBool::new(false));
     let rx = {
         let (d, s, st) = (domain_out.to_string(), sent_at.clone(), stop.clone());
@@ -148,7 +159,12 @@ fn tcp_floor(seconds: f64) -> Histogram<u64> {
         .spawn()
         .unwrap();
     let mut ready = [0u8; 1];
-    child.stdout.as_mut().unwrap().read_exact(&mut ready).unwrap();
+    child
+        .stdout
+        .as_mut()
+        .unwrap()
+        .read_exact(&mut ready)
+        .unwrap();
     let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
     s.set_nodelay(true).unwrap();
     let size = proto::wire::encoded_len::<ServoState>(<ServoState as proto::wire::Wire>::TYPE_NAME);
@@ -227,27 +243,51 @@ fn main() {
     let endpoint = format!("tcp/127.0.0.1:{port}");
     let prefix = format!("mbfc/bench{pid}");
     let dir = std::env::temp_dir();
-    let log = |n: &str| dir.join(format!("mbfc-bench-bridge-{pid}-{n}.log")).to_string_lossy().to_string();
+    let log = |n: &str| {
+        dir.join(format!("mbfc-bench-bridge-{pid}-{n}.log"))
+            .to_string_lossy()
+            .to_string()
+    };
     let mut slave = bridge("slave", &a, &endpoint, &prefix, &log("slave"));
     let mut master = bridge("master", &b, &endpoint, &prefix, &log("master"));
     // Let them connect (the master's bridge retries until the slave's listens).
     std::thread::sleep(Duration::from_secs(2));
 
-    println!("one-way latency at 1 kHz, ServoState ({} B on the wire), {seconds} s each, µs", proto::wire::encoded_len::<ServoState>(<ServoState as proto::wire::Wire>::TYPE_NAME));
+    println!(
+        "one-way latency at 1 kHz, ServoState ({} B on the wire), {seconds} s each, µs",
+        proto::wire::encoded_len::<ServoState>(<ServoState as proto::wire::Wire>::TYPE_NAME)
+    );
     println!(
         "{:<34} {:>7} {:>9} {:>9} {:>9} {:>9} {:>7}",
         "path", "n", "p50", "p99", "p99.9", "max", "lost"
     );
     let (local, sent_local) = path(&a, &a, seconds);
-    println!("{}", row("iceoryx2 only (event wake-up)", &local, sent_local));
+    println!(
+        "{}",
+        row("iceoryx2 only (event wake-up)", &local, sent_local)
+    );
     let cpu0 = (cpu_seconds(slave.id()), cpu_seconds(master.id()));
     let t0 = Instant::now();
     let (bridged, sent_bridged) = path(&a, &b, seconds);
     let wall = t0.elapsed().as_secs_f64();
     let cpu1 = (cpu_seconds(slave.id()), cpu_seconds(master.id()));
-    println!("{}", row("iceoryx2 → bridge → Zenoh → bridge → iceoryx2", &bridged, sent_bridged));
+    println!(
+        "{}",
+        row(
+            "iceoryx2 → bridge → Zenoh → bridge → iceoryx2",
+            &bridged,
+            sent_bridged
+        )
+    );
     let floor = tcp_floor(seconds);
-    println!("{}", row("raw TCP echo, half the round trip", &floor, (seconds * 1e3) as u64));
+    println!(
+        "{}",
+        row(
+            "raw TCP echo, half the round trip",
+            &floor,
+            (seconds * 1e3) as u64
+        )
+    );
     let added = bridged.value_at_quantile(0.5) as f64 - local.value_at_quantile(0.5) as f64;
     let floor50 = floor.value_at_quantile(0.5) as f64;
     println!(

@@ -98,14 +98,20 @@ fn two_sites_through_zenoh_meet_the_papers_bands_at_zero_added_delay() {
             "master/bridge.log",
             "master/log.mcap",
         ] {
-            assert!(dir.join(file).exists(), "{file} missing from the run folder");
+            assert!(
+                dir.join(file).exists(),
+                "{file} missing from the run folder"
+            );
         }
         let fig = &summary["figures"];
         let peak = f(fig, "impact_peak_n");
         assert!((40.0..=90.0).contains(&peak), "{controller}: peak {peak} N");
         let fd = f(fig, "fd_steady_n");
         assert!((6.0..=7.0).contains(&fd), "{controller}: steady Fd {fd} N");
-        assert!(f(fig, "steady_error_pct").abs() < 2.0, "{controller}: {fig}");
+        assert!(
+            f(fig, "steady_error_pct").abs() < 2.0,
+            "{controller}: {fig}"
+        );
         assert_eq!(fig["contact_breaks_after_1s"], 0, "{controller}: {fig}");
         assert!(f(fig, "energy_min_j") >= -1e-3, "{controller}: {fig}");
         let links = summary["links"].as_array().expect("links");
@@ -120,7 +126,9 @@ fn two_sites_through_zenoh_meet_the_papers_bands_at_zero_added_delay() {
         }
         let transitions = summary["transitions"].as_array().unwrap();
         assert!(
-            transitions.iter().all(|t| t["to"] != "Fault" && t["to"] != "SafeStop"),
+            transitions
+                .iter()
+                .all(|t| t["to"] != "Fault" && t["to"] != "SafeStop"),
             "{summary}"
         );
     }
@@ -138,21 +146,24 @@ fn at_100_ms_the_master_site_coupling_is_unsafe_and_the_system_says_so() {
         &dir,
         &["--set", "network.round_trip_ms=100", "--duration", "6"],
     );
-    assert!(!out.status.success(), "an unstable run passed:\n{}", text(&out));
+    assert!(
+        !out.status.success(),
+        "an unstable run passed:\n{}",
+        text(&out)
+    );
     let failures = summary["failures"].to_string();
     assert!(
         failures.contains("Fault") || failures.contains("SafeStop"),
         "{summary}"
     );
-    let said = summary["transitions"]
-        .as_array()
-        .unwrap()
-        .iter()
-        .any(|t| {
-            let r = t["reason"].as_str().unwrap_or("");
-            r.contains("force") || r.contains("passivity") || r.contains("joint speed")
-        });
-    assert!(said, "no transition names the limit that tripped: {summary}");
+    let said = summary["transitions"].as_array().unwrap().iter().any(|t| {
+        let r = t["reason"].as_str().unwrap_or("");
+        r.contains("force") || r.contains("passivity") || r.contains("joint speed")
+    });
+    assert!(
+        said,
+        "no transition names the limit that tripped: {summary}"
+    );
     // The bridges measured the emulated round trip on their own clocks.
     for l in summary["links"].as_array().unwrap() {
         let rtt = f(l, "rtt_ms");
@@ -160,38 +171,12 @@ fn at_100_ms_the_master_site_coupling_is_unsafe_and_the_system_says_so() {
     }
 }
 
-/// The test venv with the pinned Python `eclipse-zenoh` (created once under
-/// the target directory). One function, so the project's venv helper can
-/// replace it.
-fn zenoh_python() -> PathBuf {
-    let venv = mbfc_bin()
-        .parent()
-        .and_then(Path::parent)
-        .expect("target dir")
-        .join("test-venv-zenoh");
-    let python = venv.join("bin/python");
-    let ready = venv.join(".eclipse-zenoh-1.10.2");
-    if !ready.exists() {
-        let ok = Command::new("python3")
-            .args(["-m", "venv", &venv.to_string_lossy()])
-            .status()
-            .is_ok_and(|s| s.success())
-            && Command::new(&python)
-                .args(["-m", "pip", "install", "--quiet", "eclipse-zenoh==1.10.2"])
-                .status()
-                .is_ok_and(|s| s.success());
-        assert!(ok, "cannot make the test venv with eclipse-zenoh at {}", venv.display());
-        std::fs::write(&ready, "").expect("mark the venv ready");
-    }
-    python
-}
-
 /// A client we did not write (Python eclipse-zenoh) subscribes to the slave
 /// site's keys and decodes every message from docs/wire.md's tables alone;
 /// the decoded states are the ones the slave site logged.
 #[test]
 fn an_independent_client_decodes_the_bridges_messages_from_the_documentation() {
-    let python = zenoh_python();
+    let python = common::venv::python();
     let _g = RUNS.lock().unwrap_or_else(|e| e.into_inner());
     let dir = scratch_dir("remote-reader");
     let (sets, prefix, port) = isolated("reader");
@@ -218,7 +203,7 @@ fn an_independent_client_decodes_the_bridges_messages_from_the_documentation() {
         assert!(t0.elapsed().as_secs() < 30, "{}", run.log_text());
         std::thread::sleep(std::time::Duration::from_millis(50));
     }
-    let reader = Command::new(&python)
+    let reader = Command::new(python)
         .arg(workspace_root().join("tests/zenoh_reader.py"))
         .arg(workspace_root().join("docs/wire.md"))
         .arg(format!("tcp/127.0.0.1:{port}"))
@@ -241,16 +226,23 @@ fn an_independent_client_decodes_the_bridges_messages_from_the_documentation() {
         .iter()
         .filter(|m| m["key"] == format!("{prefix}/slave/servo_state"))
         .collect();
-    assert!(states.len() >= 400, "{} states of {}", states.len(), msgs.len());
+    assert!(
+        states.len() >= 400,
+        "{} states of {}",
+        states.len(),
+        msgs.len()
+    );
     assert!(states.iter().all(|m| m["type"] == "mbfc::ServoState.v1"));
     assert!(
-        msgs.iter()
-            .any(|m| m["type"] == "mbfc::SupervisorStatus.v1"
-                && m["key"] == format!("{prefix}/slave/supervisor_status")),
+        msgs.iter().any(|m| m["type"] == "mbfc::SupervisorStatus.v1"
+            && m["key"] == format!("{prefix}/slave/supervisor_status")),
         "no SupervisorStatus decoded"
     );
     // Consecutive sequence numbers from one sender: nothing lost on loopback.
-    let seqs: Vec<u64> = states.iter().map(|m| m["fields"]["seq"].as_u64().unwrap()).collect();
+    let seqs: Vec<u64> = states
+        .iter()
+        .map(|m| m["fields"]["seq"].as_u64().unwrap())
+        .collect();
     assert!(seqs.windows(2).all(|w| w[1] > w[0]), "not increasing");
     // The same states, field for field, as the slave site's own log has them.
     let log = mbfc_report::read_log(&dir.join("slave/log.mcap")).expect("the slave site's log");
@@ -273,7 +265,10 @@ fn an_independent_client_decodes_the_bridges_messages_from_the_documentation() {
                 .map(|v| v.as_f64().unwrap())
                 .collect();
             for (g, w) in got.iter().zip(want) {
-                assert!((g - w).abs() <= 1e-6 * w.abs().max(1.0), "{name}: {g} vs {w}");
+                assert!(
+                    (g - w).abs() <= 1e-6 * w.abs().max(1.0),
+                    "{name}: {g} vs {w}"
+                );
             }
         }
     }
@@ -293,7 +288,10 @@ fn a_bridge_beyond_loopback_needs_tls_or_says_it_is_insecure() {
     ]);
     assert_eq!(out.status.code(), Some(2), "{}", text(&out));
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("bridge.listen") && err.contains("allow_insecure"), "{err}");
+    assert!(
+        err.contains("bridge.listen") && err.contains("allow_insecure"),
+        "{err}"
+    );
     let out = run_mbfc(&[
         "bridge",
         "--set",
@@ -309,7 +307,10 @@ fn a_bridge_beyond_loopback_needs_tls_or_says_it_is_insecure() {
     ]);
     assert_eq!(out.status.code(), Some(2), "{}", text(&out));
     let err = String::from_utf8_lossy(&out.stderr);
-    assert!(err.contains("bridge.tls_root_ca") && err.contains("/nonexistent/ca.pem"), "{err}");
+    assert!(
+        err.contains("bridge.tls_root_ca") && err.contains("/nonexistent/ca.pem"),
+        "{err}"
+    );
     // Waived: it starts (listening on a free port of every interface) and warns.
     let d = unique_domain("insecure");
     let port = free_port();
@@ -337,7 +338,10 @@ fn a_bridge_beyond_loopback_needs_tls_or_says_it_is_insecure() {
     }
     let _ = p.stop(std::time::Duration::from_secs(5));
     let log = p.log_text();
-    assert!(log.contains("WARNING") && log.contains(&format!("tcp/0.0.0.0:{port}")), "{log}");
+    assert!(
+        log.contains("WARNING") && log.contains(&format!("tcp/0.0.0.0:{port}")),
+        "{log}"
+    );
 }
 
 /// Make a CA and a site certificate for 127.0.0.1 with openssl, as the

@@ -291,8 +291,9 @@ fn system(domain: &str, dir: &Path, edit: impl FnOnce(&mut Config)) -> System {
     config.ipc.domain = domain.to_string();
     edit(&mut config);
     let opts = StartOptions {
-        exe: mbfc_bin().to_path_buf(),
-        ..StartOptions::default()
+        logger: false,
+        drive_sim: false,
+        ..StartOptions::for_config(&config, mbfc_bin())
     };
     let mut sys = System::prepare(&config, dir, &opts).expect("prepare the system");
     // These tests look at every message: a minute of them at most.

@@ -94,9 +94,7 @@ pub fn main(args: BridgeArgs) -> ExitCode {
         Err(e) => {
             eprintln!("mbfc bridge: {e}");
             ExitCode::from(match e {
-                BridgeError::RoleOff | BridgeError::Tls { .. } => {
-                    mbfc_config::cli::EXIT_BAD_INPUT
-                }
+                BridgeError::RoleOff | BridgeError::Tls { .. } => mbfc_config::cli::EXIT_BAD_INPUT,
                 _ => 1,
             })
         }
@@ -270,7 +268,10 @@ fn send_loop(
     let mut buf = Vec::with_capacity(1024);
     while !stop.load(Ordering::Relaxed) {
         waitset
-            .wait_and_process_once_with_timeout(|_| CallbackProgression::Continue, Duration::from_millis(50))
+            .wait_and_process_once_with_timeout(
+                |_| CallbackProgression::Continue,
+                Duration::from_millis(50),
+            )
             .map_err(|e| BridgeError::Ipc(format!("WaitSet failed: {e:?}")))?;
         let _ = listener.try_wait(|_| {});
         for port in out.iter_mut() {
@@ -336,7 +337,11 @@ fn receive_loop(
         .map_err(zenoh_err("declare the echo publisher"))?;
     let n = &config.network;
     let mut emulator = Emulator::<(&'static str, Vec<u8>)>::new(
-        if b.emulate { inbound_delay_ms(config, role) } else { 0.0 },
+        if b.emulate {
+            inbound_delay_ms(config, role)
+        } else {
+            0.0
+        },
         if b.emulate { n.jitter_ms } else { 0.0 },
         if b.emulate { n.loss } else { 0.0 },
         n.seed.wrapping_add(role as u64),
@@ -384,7 +389,9 @@ fn receive_loop(
             }
         }
         if faults.partition.swap(false, Ordering::Relaxed) {
-            apply_fault(b.emulate, "partition", b.partition_s, |d| emulator.partition(now, d));
+            apply_fault(b.emulate, "partition", b.partition_s, |d| {
+                emulator.partition(now, d)
+            });
         }
         if faults.stall.swap(false, Ordering::Relaxed) {
             apply_fault(b.emulate, "stall", b.stall_s, |d| emulator.stall(now, d));

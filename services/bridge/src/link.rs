@@ -298,7 +298,14 @@ mod tests {
         let flush_at = t + 2_000 * MS + 10 * MS;
         let mut fresh = Vec::new();
         for k in 501..=2500u64 {
-            match g.judge(&mut c, 1, 0, k, OFFSET + (k - 500) * MS + 500 * MS, flush_at) {
+            match g.judge(
+                &mut c,
+                1,
+                0,
+                k,
+                OFFSET + (k - 500) * MS + 500 * MS,
+                flush_at,
+            ) {
                 Verdict::Fresh { local_t_ns, .. } => fresh.push((k, local_t_ns)),
                 Verdict::Late { behind_ns } => assert!(behind_ns > 20 * MS),
                 Verdict::OutOfOrder => panic!("in order"),
@@ -324,7 +331,10 @@ mod tests {
         };
         assert!(matches!(
             judge(&mut g, 1, 0, 10, 10),
-            Verdict::Fresh { restarted: true, .. }
+            Verdict::Fresh {
+                restarted: true,
+                ..
+            }
         ));
         assert_eq!(judge(&mut g, 1, 0, 10, 11), Verdict::OutOfOrder);
         assert_eq!(judge(&mut g, 1, 0, 9, 11), Verdict::OutOfOrder);
@@ -348,7 +358,10 @@ mod tests {
         // Another bridge (a rebooted PC: its clock restarted far behind).
         assert!(matches!(
             g.judge(&mut c, 2, 0, 1, 3 * MS, 16 * MS),
-            Verdict::Fresh { restarted: true, .. }
+            Verdict::Fresh {
+                restarted: true,
+                ..
+            }
         ));
         assert!(matches!(
             g.judge(&mut c, 2, 0, 2, 4 * MS, 17 * MS),

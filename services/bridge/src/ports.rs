@@ -126,7 +126,13 @@ pub fn outbound(
 ) -> Result<Vec<Box<dyn Outbound>>, BridgeError> {
     Ok(match role {
         SiteRole::Slave => vec![
-            out::<ServoState>(node, session, &proto::SERVO_STATE, keys.own(keys::SERVO_STATE), buffer)?,
+            out::<ServoState>(
+                node,
+                session,
+                &proto::SERVO_STATE,
+                keys.own(keys::SERVO_STATE),
+                buffer,
+            )?,
             out::<SupervisorStatus>(
                 node,
                 session,
@@ -265,7 +271,13 @@ pub fn inbound(
 ) -> Result<Vec<Box<dyn Inbound>>, BridgeError> {
     Ok(match role {
         SiteRole::Slave => vec![
-            input::<ForceCommand>(node, &proto::FORCE_COMMAND, keys::FORCE_COMMAND, late_ns, None)?,
+            input::<ForceCommand>(
+                node,
+                &proto::FORCE_COMMAND,
+                keys::FORCE_COMMAND,
+                late_ns,
+                None,
+            )?,
             input::<OperatorCommand>(
                 node,
                 &proto::OPERATOR_COMMAND,

@@ -63,7 +63,10 @@ pub fn zenoh_config(config: &Config) -> Result<zenoh::Config, BridgeError> {
         set("transport/link/tls/connect_private_key", key)?;
         // Each side presents a certificate signed by the CA, and checks the other's.
         set("transport/link/tls/enable_mtls", "true".to_string())?;
-        set("transport/link/tls/verify_name_on_connect", "true".to_string())?;
+        set(
+            "transport/link/tls/verify_name_on_connect",
+            "true".to_string(),
+        )?;
     }
     Ok(z)
 }

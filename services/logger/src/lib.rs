@@ -30,8 +30,8 @@ pub use mbfc_logformat::GAPS_TOPIC;
 use mbfc_logformat::GapEvent;
 use mbfc_protocol::Sequenced;
 use mbfc_protocol::{
-    self as proto, ForceCommand, ModeCommand, OperatorCommand, ServoState, SupervisorStatus,
-    TimingReport,
+    self as proto, ForceCommand, LinkStatus, ModeCommand, OperatorCommand, ServoState,
+    SupervisorStatus, TimingReport,
 };
 use scene::Geometry;
 use seq::{SeqTracker, TopicStats};
@@ -414,6 +414,7 @@ struct Taps {
     mode: Tap<ModeCommand>,
     status: Tap<SupervisorStatus>,
     operator: Tap<OperatorCommand>,
+    link: Tap<LinkStatus>,
 }
 
 impl Taps {
@@ -423,10 +424,11 @@ impl Taps {
             + self.force.drain(q)?
             + self.mode.drain(q)?
             + self.status.drain(q)?
-            + self.operator.drain(q)?)
+            + self.operator.drain(q)?
+            + self.link.drain(q)?)
     }
 
-    fn trackers(&mut self) -> [&mut SeqTracker; 6] {
+    fn trackers(&mut self) -> [&mut SeqTracker; 7] {
         [
             &mut self.state.tracker,
             &mut self.timing.tracker,
@@ -434,6 +436,7 @@ impl Taps {
             &mut self.mode.tracker,
             &mut self.status.tracker,
             &mut self.operator.tracker,
+            &mut self.link.tracker,
         ]
     }
 }
@@ -562,6 +565,7 @@ pub fn run_logger(
         mode: Tap::open(&node, &proto::MODE_COMMAND, Item::Mode)?,
         status: Tap::open(&node, &proto::SUPERVISOR_STATUS, Item::Status)?,
         operator: Tap::open(&node, &proto::OPERATOR_COMMAND, Item::Operator)?,
+        link: Tap::open(&node, &proto::LINK_STATUS, Item::Link)?,
     };
     let offset_ns = epoch_offset_ns();
     let sink = McapSink::create(out, config, &run_metadata(config, offset_ns), offset_ns)?;

@@ -11,8 +11,8 @@ use mbfc_logformat::{
     self as format, DATA_SERVICES, DATA_TOPICS, Encoder, GapEvent, N_DATA_CHANNELS,
 };
 use mbfc_protocol::{
-    ForceCommand, ModeCommand, OperatorCommand, Sequenced, ServoState, SupervisorStatus,
-    TimingReport,
+    ForceCommand, LinkStatus, ModeCommand, OperatorCommand, Sequenced, ServoState,
+    SupervisorStatus, TimingReport,
 };
 use std::collections::BTreeMap;
 use std::fs::File;
@@ -28,6 +28,8 @@ pub enum Item {
     Mode(ModeCommand),
     Status(SupervisorStatus),
     Operator(OperatorCommand),
+    /// A bridge's view of the link to the other site (two sites only).
+    Link(LinkStatus),
     Gap(GapEvent),
     /// A process's log line (not a topic: no sequence).
     Line(LogLine),
@@ -47,7 +49,8 @@ impl Item {
             Item::Mode(_) => 3,
             Item::Status(_) => 4,
             Item::Operator(_) => 5,
-            Item::Gap(_) => 6,
+            Item::Link(_) => 6,
+            Item::Gap(_) => 7,
             Item::Line(_) => return None,
         })
     }
@@ -61,6 +64,7 @@ impl Item {
             Item::Mode(m) => m.t_ns(),
             Item::Status(m) => m.t_ns(),
             Item::Operator(m) => m.t_ns(),
+            Item::Link(m) => m.t_ns(),
             Item::Gap(m) => m.t_ns(),
             Item::Line(_) => 0,
         }
@@ -74,6 +78,7 @@ impl Item {
             Item::Mode(m) => m.seq(),
             Item::Status(m) => m.seq(),
             Item::Operator(m) => m.seq(),
+            Item::Link(m) => m.seq(),
             Item::Gap(m) => m.seq(),
             Item::Line(_) => 0,
         }
@@ -88,6 +93,7 @@ impl Item {
             Item::Mode(m) => enc.encode(m),
             Item::Status(m) => enc.encode(m),
             Item::Operator(m) => enc.encode(m),
+            Item::Link(m) => enc.encode(m),
             Item::Gap(m) => enc.encode(m),
             Item::Line(_) => return None,
         };

@@ -107,7 +107,9 @@ struct LinkOut {
 impl LinkOut {
     fn from(l: &LinkStatus) -> LinkOut {
         LinkOut {
-            site: SiteRole::from_u8(l.site).map_or("?", |s| s.name()).to_string(),
+            site: SiteRole::from_u8(l.site)
+                .map_or("?", |s| s.name())
+                .to_string(),
             peer: l.peer_state().name().to_string(),
             rtt_ms: l.rtt_ns as f64 * 1e-6,
             rtt_max_ms: l.rtt_max_ns as f64 * 1e-6,

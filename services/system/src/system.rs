@@ -34,7 +34,7 @@ pub fn lock_domain(domain: &str) -> Result<DomainLock, SystemError> {
 }
 
 /// How to start a system.
-#[derive(Debug, Clone, Default)]
+#[derive(Debug, Clone)]
 pub struct StartOptions {
     /// The `mbfc` binary whose subcommands are the processes.
     pub exe: PathBuf,

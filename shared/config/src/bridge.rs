@@ -4,15 +4,15 @@
 //! delay, jitter, loss; emulated by the bridges when `bridge.emulate`) is
 //! `[network]`.
 
+use crate::check::{cpu, int, path_text, range};
 use crate::{Config, ConfigError};
 use serde::{Deserialize, Serialize};
 
 /// Which site this PC is.
-#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize, Default)]
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum BridgeRole {
     /// One PC, no network: the master runs beside the servo (no bridge).
-    #[default]
     Off,
     /// The robot's site: servo, supervisor, logger and a bridge; the master is remote.
     Slave,
@@ -31,7 +31,7 @@ impl BridgeRole {
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
-#[serde(deny_unknown_fields, default)]
+#[serde(deny_unknown_fields)]
 pub struct BridgeConfig {
     pub role: BridgeRole,
     /// `mbfc run` only: run both sites on this PC, the slave in `ipc.domain`
@@ -56,7 +56,11 @@ pub struct BridgeConfig {
     pub tls_private_key: String,
     /// The bridge's CPU (-1: rt.housekeeping_cpu); Zenoh's threads inherit it.
     pub cpu: i32,
-    /// Zenoh's tokio runtimes (`ZENOH_RUNTIME`, RON); an environment value wins.
+    /// Zenoh's tokio runtimes (`ZENOH_RUNTIME`, RON; empty: Zenoh's own
+    /// default); an environment value wins. sim.toml's: one worker per
+    /// runtime, the receive and accept work handed to the application
+    /// runtime, 3 workers instead of 6 (measured: the default's threads only
+    /// add wake-ups at 1 kHz).
     pub zenoh_runtime: String,
     /// A message further behind its stream than this is refused as late (a
     /// stalled link flushing old messages), ms.
@@ -77,41 +81,6 @@ pub struct BridgeConfig {
     pub partition_s: f64,
     pub stall_s: f64,
 }
-
-impl Default for BridgeConfig {
-    fn default() -> Self {
-        BridgeConfig {
-            role: BridgeRole::Off,
-            both_sites: false,
-            master_domain: "mbfc-master".to_string(),
-            key_prefix: "mbfc".to_string(),
-            listen: vec!["tcp/127.0.0.1:7447".to_string()],
-            connect: Vec::new(),
-            multicast_scouting: false,
-            allow_insecure: false,
-            tls_root_ca: String::new(),
-            tls_certificate: String::new(),
-            tls_private_key: String::new(),
-            cpu: -1,
-            zenoh_runtime: DEFAULT_ZENOH_RUNTIME.to_string(),
-            late_ms: 20.0,
-            peer_lost_ms: 50.0,
-            echo_interval_ms: 1000.0,
-            subscriber_buffer: 1024,
-            emulate: false,
-            partition_s: 2.0,
-            stall_s: 2.0,
-        }
-    }
-}
-
-/// One worker per Zenoh runtime, the receive and accept work handed to the
-/// application runtime: 3 workers instead of 6 (measured: the default's
-/// threads only add wake-ups at 1 kHz).
-pub const DEFAULT_ZENOH_RUNTIME: &str = "(app: (worker_threads: 1, max_blocking_threads: 2), \
-     tx: (worker_threads: 1, max_blocking_threads: 1), \
-     net: (worker_threads: 1, max_blocking_threads: 1), \
-     rx: (handover: app), acc: (handover: app))";
 
 /// A Zenoh endpoint split into what the security rule needs.
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -199,11 +168,7 @@ impl BridgeConfig {
 }
 
 fn invalid(field: &str, value: impl std::fmt::Display, reason: &str) -> ConfigError {
-    ConfigError::Invalid {
-        field: field.to_string(),
-        value: value.to_string(),
-        reason: reason.to_string(),
-    }
+    ConfigError::invalid(field, value, reason)
 }
 
 pub(crate) fn validate(c: &Config) -> Result<(), ConfigError> {
@@ -236,7 +201,9 @@ pub(crate) fn validate(c: &Config) -> Result<(), ConfigError> {
                     return Err(invalid(
                         f,
                         "\"\"",
-                        &format!("{text} is TLS: set the CA, this site's certificate and its key (see README, Two PCs)"),
+                        &format!(
+                            "{text} is TLS: set the CA, this site's certificate and its key (see README, Two PCs)"
+                        ),
                     ));
                 }
             }
@@ -270,30 +237,40 @@ pub(crate) fn validate(c: &Config) -> Result<(), ConfigError> {
             "a Zenoh key without wildcards, no leading or trailing '/'",
         ));
     }
-    for (field, v, lo, hi) in [
-        ("bridge.late_ms", b.late_ms, 1.0, 10_000.0),
-        ("bridge.peer_lost_ms", b.peer_lost_ms, 1.0, 60_000.0),
-        ("bridge.echo_interval_ms", b.echo_interval_ms, 10.0, 60_000.0),
-        ("bridge.partition_s", b.partition_s, 0.0, 3600.0),
-        ("bridge.stall_s", b.stall_s, 0.0, 3600.0),
-    ] {
-        if !(v.is_finite() && (lo..=hi).contains(&v)) {
-            return Err(invalid(
-                field,
-                v,
-                &format!("must be between {lo} and {hi}"),
-            ));
-        }
-    }
-    if !(16..=1 << 20).contains(&b.subscriber_buffer) {
+    range("bridge.late_ms", b.late_ms, 1.0, 10_000.0, "ms")?;
+    range("bridge.peer_lost_ms", b.peer_lost_ms, 1.0, 60_000.0, "ms")?;
+    range(
+        "bridge.echo_interval_ms",
+        b.echo_interval_ms,
+        10.0,
+        60_000.0,
+        "ms",
+    )?;
+    range("bridge.partition_s", b.partition_s, 0.0, 3600.0, "s")?;
+    range("bridge.stall_s", b.stall_s, 0.0, 3600.0, "s")?;
+    int(
+        "bridge.subscriber_buffer",
+        b.subscriber_buffer,
+        16,
+        1 << 20,
+        "messages",
+    )?;
+    cpu("bridge.cpu", b.cpu)?;
+    if b.zenoh_runtime.len() > 4096 || b.zenoh_runtime.contains('\0') {
         return Err(invalid(
-            "bridge.subscriber_buffer",
-            b.subscriber_buffer,
-            "must be between 16 and 1048576 messages",
+            "bridge.zenoh_runtime",
+            format!("{} bytes", b.zenoh_runtime.len()),
+            "must be at most 4096 bytes without NUL (a RON value for ZENOH_RUNTIME)",
         ));
     }
-    if b.cpu < -1 {
-        return Err(invalid("bridge.cpu", b.cpu, "a CPU number, or -1"));
+    for (field, v) in [
+        ("bridge.tls_root_ca", &b.tls_root_ca),
+        ("bridge.tls_certificate", &b.tls_certificate),
+        ("bridge.tls_private_key", &b.tls_private_key),
+    ] {
+        if !v.is_empty() {
+            path_text(field, v)?;
+        }
     }
     Ok(())
 }
@@ -327,9 +304,12 @@ mod tests {
     #[test]
     fn the_default_binds_loopback_and_a_wider_endpoint_needs_tls_or_a_waiver() {
         let c = Loader::new().load().unwrap();
-        assert!(c.bridge.listen.iter().all(|e| Endpoint::parse(e)
-            .unwrap()
-            .is_loopback()));
+        assert!(
+            c.bridge
+                .listen
+                .iter()
+                .all(|e| Endpoint::parse(e).unwrap().is_loopback())
+        );
         let e = refused(&["bridge.listen=[\"tcp/0.0.0.0:7447\"]"]);
         assert!(
             e.contains("bridge.listen") && e.contains("allow_insecure"),

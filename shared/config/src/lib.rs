@@ -9,6 +9,7 @@
 //! [`Loader`] is the one entry point; [`Layered`] says where each value
 //! came from (`mbfc config show`).
 
+mod bridge;
 mod can;
 pub mod check;
 pub mod defaults;
@@ -18,7 +19,6 @@ mod layers;
 mod logger;
 mod model;
 mod network;
-mod bridge;
 mod overrides;
 mod system;
 pub mod validate;
@@ -26,12 +26,12 @@ pub mod validate;
 pub use faults::FaultsConfig;
 pub use system::{RunConfig, SupervisorConfig};
 
+pub use bridge::{BridgeConfig, BridgeRole, Endpoint};
 pub use can::*;
 pub use error::ConfigError;
 pub use layers::{Layered, Origin};
 pub use logger::*;
 pub use model::*;
-pub use bridge::{BridgeConfig, BridgeRole, DEFAULT_ZENOH_RUNTIME, Endpoint};
 pub use network::{CouplingSite, HandModel, MAX_DELAY_MS, NetworkConfig, TdpaPort};
 pub use overrides::apply_override;
 

@@ -362,21 +362,7 @@ fn rt(r: &crate::RtConfig) -> Result<(), ConfigError> {
 }
 
 fn ipc(i: &crate::IpcConfig) -> Result<(), ConfigError> {
-    let d = &i.domain;
-    if d.is_empty()
-        || d.len() > 24
-        || !d
-            .bytes()
-            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
-    {
-        let shown: String = d.chars().take(40).collect();
-        return Err(ConfigError::invalid(
-            "ipc.domain",
-            format!("{shown:?}"),
-            "use 1 to 24 letters, digits, '_' or '-' (it names the iceoryx2 files)",
-        ));
-    }
-    Ok(())
+    domain_name("ipc.domain", &i.domain)
 }
 
 fn start_poses(c: &Config) -> Result<(), ConfigError> {
@@ -479,9 +465,10 @@ pub(crate) fn domain_name(field: &str, d: &str) -> Result<(), ConfigError> {
             .bytes()
             .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
     {
-        return Err(invalid(
+        let shown: String = d.chars().take(40).collect();
+        return Err(ConfigError::invalid(
             field,
-            format!("{d:?}"),
+            format!("{shown:?}"),
             "use 1 to 24 letters, digits, '_' or '-' (it names the iceoryx2 files)",
         ));
     }

@@ -23,8 +23,8 @@ pub use ser::{EncodeError, Encoder};
 use iceoryx2::prelude::ZeroCopySend;
 use mbfc_config::ControllerKind;
 use mbfc_protocol::{
-    self as proto, ForceCommand, ModeCommand, ModeRequest, OperatorCommand, Sequenced, ServoMode,
-    ServoState, SupervisorStatus, SystemState, TimingReport,
+    self as proto, ForceCommand, LinkStatus, ModeCommand, ModeRequest, OperatorCommand, PeerState,
+    Sequenced, ServoMode, ServoState, SiteRole, SupervisorStatus, SystemState, TimingReport,
 };
 use serde::Serialize;
 
@@ -114,6 +114,26 @@ protocol_type!(
     [("state", system_state())]
 );
 
+protocol_type!(
+    LinkStatus,
+    LinkStatus::default(),
+    [("site", site_role()), ("peer", peer_state())]
+);
+
+fn site_role() -> EnumDesc {
+    EnumDesc::from_codes(
+        "SiteRole",
+        (0..=u8::MAX).filter_map(|c| SiteRole::from_u8(c).map(|s| (c, s.name()))),
+    )
+}
+
+fn peer_state() -> EnumDesc {
+    EnumDesc::from_codes(
+        "PeerState",
+        (0..=u8::MAX).filter_map(|c| PeerState::from_u8(c).map(|s| (c, s.name()))),
+    )
+}
+
 /// The logger's own channel: one message per gap or publisher restart.
 pub const GAPS_TOPIC: &str = "/logger/gaps";
 /// The arm's frames: base → link1 → link2 → tool (`foxglove.FrameTransforms`).
@@ -126,7 +146,7 @@ pub const SCENE_FORCES_TOPIC: &str = "/scene/forces";
 pub const LOG_TOPIC: &str = "/log";
 
 /// How many data channels a log has.
-pub const N_DATA_CHANNELS: usize = 7;
+pub const N_DATA_CHANNELS: usize = 8;
 
 /// The data channels in the order the logger registers them: the topics,
 /// then the logger's gap records.
@@ -137,6 +157,7 @@ pub const DATA_TOPICS: [&str; N_DATA_CHANNELS] = [
     proto::MODE_COMMAND.log_topic,
     proto::SUPERVISOR_STATUS.log_topic,
     proto::OPERATOR_COMMAND.log_topic,
+    proto::LINK_STATUS.log_topic,
     GAPS_TOPIC,
 ];
 
@@ -148,6 +169,7 @@ pub const DATA_SERVICES: [Option<&str>; N_DATA_CHANNELS] = [
     Some(proto::MODE_COMMAND.service),
     Some(proto::SUPERVISOR_STATUS.service),
     Some(proto::OPERATOR_COMMAND.service),
+    Some(proto::LINK_STATUS.service),
     None,
 ];
 
@@ -163,6 +185,7 @@ pub fn data_schemas(floats: FloatWidth) -> [Schema; N_DATA_CHANNELS] {
         schema::<ModeCommand>(floats),
         schema::<SupervisorStatus>(floats),
         schema::<OperatorCommand>(floats),
+        schema::<LinkStatus>(floats),
         schema::<GapEvent>(floats),
     ]
 }

@@ -585,7 +585,7 @@ pub const LINK_NOTE_LEN: usize = 96;
 /// domain about ten times a second. Everything in it is measured on this
 /// PC's clock: the round trip by an echo the bridge sends and gets back,
 /// the peer's age from local receive times.
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize)]
 #[type_name("mbfc::LinkStatus.v1")]
 #[repr(C)]
 pub struct LinkStatus {
@@ -614,9 +614,16 @@ pub struct LinkStatus {
     /// [`SiteRole`] of this bridge, [`PeerState`] of the other site.
     pub site: u8,
     pub peer: u8,
+    #[serde(skip)]
     pub note_len: u8,
-    /// Why the peer is refused (UTF-8, `note_len` bytes).
+    /// Why the peer is refused (UTF-8, `note_len` bytes; logged as text).
+    #[serde(serialize_with = "note_text")]
     pub note: [u8; LINK_NOTE_LEN],
+}
+
+fn note_text<S: serde::Serializer>(bytes: &[u8; LINK_NOTE_LEN], s: S) -> Result<S::Ok, S::Error> {
+    let end = bytes.iter().position(|b| *b == 0).unwrap_or(LINK_NOTE_LEN);
+    s.serialize_str(&String::from_utf8_lossy(&bytes[..end]))
 }
 
 impl Default for LinkStatus {

@@ -96,12 +96,13 @@ pub const LINK_STATUS: Topic = Topic {
     qos: qos(64),
 };
 /// Every topic the logger records.
-pub const ALL_TOPICS: [Topic; 5] = [
+pub const ALL_TOPICS: [Topic; 6] = [
     SERVO_STATE,
     SERVO_TIMING,
     FORCE_COMMAND,
     MODE_COMMAND,
     SUPERVISOR_STATUS,
+    LINK_STATUS,
 ];
 
 /// The servo notifies this event after publishing each ServoState, so

@@ -175,10 +175,7 @@ pub enum WireError {
     /// An envelope layout this build does not read.
     EnvelopeVersion { got: u16 },
     /// The peer sends another version of the message (or another message).
-    OtherVersion {
-        expected: &'static str,
-        got: String,
-    },
+    OtherVersion { expected: &'static str, got: String },
     /// The right name with a payload of the wrong length.
     Length {
         name: &'static str,
@@ -343,9 +340,7 @@ pub fn markdown_table<T: Wire>() -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::{
-        BridgeEcho, ForceCommand, OperatorCommand, ServoState, SupervisorStatus,
-    };
+    use crate::{BridgeEcho, ForceCommand, OperatorCommand, ServoState, SupervisorStatus};
     use iceoryx2::prelude::ZeroCopySend;
 
     fn sample_state() -> ServoState {
@@ -369,8 +364,14 @@ mod tests {
     fn names_are_the_shared_memory_type_names() {
         // SAFETY: type_name only returns the attribute string.
         unsafe {
-            assert_eq!(ServoState::TYPE_NAME, <ServoState as ZeroCopySend>::type_name());
-            assert_eq!(ForceCommand::TYPE_NAME, <ForceCommand as ZeroCopySend>::type_name());
+            assert_eq!(
+                ServoState::TYPE_NAME,
+                <ServoState as ZeroCopySend>::type_name()
+            );
+            assert_eq!(
+                ForceCommand::TYPE_NAME,
+                <ForceCommand as ZeroCopySend>::type_name()
+            );
             assert_eq!(
                 OperatorCommand::TYPE_NAME,
                 <OperatorCommand as ZeroCopySend>::type_name()
@@ -379,7 +380,10 @@ mod tests {
                 SupervisorStatus::TYPE_NAME,
                 <SupervisorStatus as ZeroCopySend>::type_name()
             );
-            assert_eq!(BridgeEcho::TYPE_NAME, <BridgeEcho as ZeroCopySend>::type_name());
+            assert_eq!(
+                BridgeEcho::TYPE_NAME,
+                <BridgeEcho as ZeroCopySend>::type_name()
+            );
         }
     }
 
@@ -390,13 +394,19 @@ mod tests {
         encode(&s, 7, 3, &mut buf);
         assert_eq!(buf.len(), encoded_len::<ServoState>(ServoState::TYPE_NAME));
         let env = Envelope::parse(&buf).unwrap();
-        assert_eq!((env.sender, env.epoch, env.type_name), (7, 3, ServoState::TYPE_NAME));
+        assert_eq!(
+            (env.sender, env.epoch, env.type_name),
+            (7, 3, ServoState::TYPE_NAME)
+        );
         assert_eq!(env.decode::<ServoState>().unwrap(), s);
 
         let mut status = SupervisorStatus::default();
         status.set_reason("master lost; disabled");
         encode(&status, 1, 0, &mut buf);
-        let back = Envelope::parse(&buf).unwrap().decode::<SupervisorStatus>().unwrap();
+        let back = Envelope::parse(&buf)
+            .unwrap()
+            .decode::<SupervisorStatus>()
+            .unwrap();
         assert_eq!(back.reason(), "master lost; disabled");
         let op = OperatorCommand {
             seq: 3,
@@ -405,10 +415,19 @@ mod tests {
             controller: 2,
         };
         encode(&op, 1, 0, &mut buf);
-        assert_eq!(Envelope::parse(&buf).unwrap().decode::<OperatorCommand>().unwrap(), op);
+        assert_eq!(
+            Envelope::parse(&buf)
+                .unwrap()
+                .decode::<OperatorCommand>()
+                .unwrap(),
+            op
+        );
         // No padding: the payload is the sum of the fields.
         assert_eq!(OperatorCommand::LEN, 18);
-        assert_eq!(ServoState::LEN, 8 * 8 + 4 * 2 + 4 + 8 * 2 + 8 * 6 * 4 + 8 * 3 * 4);
+        assert_eq!(
+            ServoState::LEN,
+            8 * 8 + 4 * 2 + 4 + 8 * 2 + 8 * 6 * 4 + 8 * 3 * 4
+        );
     }
 
     #[test]
@@ -445,8 +464,17 @@ mod tests {
     #[test]
     fn another_version_is_refused_naming_both() {
         let mut buf = Vec::new();
-        encode_as(&ForceCommand::default(), "mbfc::ForceCommand.v2", 1, 0, &mut buf);
-        let e = Envelope::parse(&buf).unwrap().decode::<ForceCommand>().unwrap_err();
+        encode_as(
+            &ForceCommand::default(),
+            "mbfc::ForceCommand.v2",
+            1,
+            0,
+            &mut buf,
+        );
+        let e = Envelope::parse(&buf)
+            .unwrap()
+            .decode::<ForceCommand>()
+            .unwrap_err();
         let text = e.to_string();
         assert!(
             text.contains("mbfc::ForceCommand.v2") && text.contains("mbfc::ForceCommand.v1"),

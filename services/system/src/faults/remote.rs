@@ -5,7 +5,7 @@
 //! `command_stale_ms` → Fd ramps to zero, the master holds, the supervisor
 //! disables, and a returning link needs an explicit enable.
 
-use super::{CaseSpec, Ctx, Setup, Step, Verdict, ms, ms_between, monitor};
+use super::{CaseSpec, Ctx, Setup, Step, Verdict, monitor, ms, ms_between};
 use crate::run::{master_site_config, slave_site_config};
 use crate::system::{StartOptions, System};
 use crate::{Monitor, SystemError};
@@ -45,9 +45,11 @@ pub(super) fn start_two_sites(
     let master_cfg = master_site_config(&c);
     let sopts = StartOptions::for_config(&slave_cfg, exe);
     let mut slave = System::prepare(&slave_cfg, &dir.join("slave"), &sopts)?;
+    slave.monitor.record(super::CASE_RECORDING);
     slave.start_all(&sopts)?;
     let mopts = StartOptions::for_config(&master_cfg, exe);
     let mut master = System::prepare(&master_cfg, &dir.join("master"), &mopts)?;
+    master.monitor.record(super::CASE_RECORDING);
     if next_version_master {
         master.start("bridge", &["--wire-next-version".to_string()])?;
         master.start("master", &[])?;
@@ -214,15 +216,16 @@ fn by_seq(states: &[ServoState]) -> HashMap<u64, u64> {
 /// the slave's own clock: a flushed old command would answer one seconds old.
 /// The worst age (ms), and how many applied states were checked.
 fn applied_command_ages(m: &Monitor, after_ns: u64) -> (f64, usize) {
-    let states = by_seq(&m.all_states);
+    let states = by_seq(&m.recorded().states);
     let commands: HashMap<u64, u64> = m
+        .recorded()
         .force_commands
         .iter()
         .map(|c| (c.seq, c.state_seq))
         .collect();
     let mut worst = 0.0f64;
     let mut checked = 0;
-    for s in m.all_states.iter().filter(|s| {
+    for s in m.recorded().states.iter().filter(|s| {
         s.t_ns > after_ns
             && s.mode == ServoMode::Enabled as u8
             && s.flags & flag::COMMAND_STALE == 0
@@ -256,16 +259,25 @@ fn judge_lost_and_back(
     let mm = monitor(&ctx.master_site);
     let j = &mut ctx.judge;
     let last_cmd = m
+        .recorded()
         .force_commands
         .iter()
         .map(|f| f.t_ns)
         .filter(|t| *t <= fault_ns)
         .max()
         .unwrap_or(fault_ns);
-    let after: Vec<&ServoState> = m.all_states.iter().filter(|s| s.t_ns > fault_ns).collect();
+    let after: Vec<&ServoState> = m
+        .recorded()
+        .states
+        .iter()
+        .filter(|s| s.t_ns > fault_ns)
+        .collect();
     let stale = after.iter().find(|s| s.flags & flag::COMMAND_STALE != 0);
     let detection = stale.map(|s| ms_between(last_cmd, s.t_ns));
-    j.check(detection.is_some(), "the servo never marked the command stale");
+    j.check(
+        detection.is_some(),
+        "the servo never marked the command stale",
+    );
     // The ramp's end while still enabled (the disable that follows would zero Fd anyway).
     let zero = after.iter().find(|s| {
         s.mode == ServoMode::Enabled as u8
@@ -279,7 +291,7 @@ fn judge_lost_and_back(
         ramp_ms.is_some_and(|v| v <= 5.0 * nominal),
         format!("Fd reached zero {ramp_ms:?} ms after the last command (nominal {nominal} ms)"),
     );
-    let disabled = m.statuses.iter().any(|s| {
+    let disabled = m.recorded().statuses.iter().any(|s| {
         s.t_ns > fault_ns
             && s.state == SystemState::Standby as u8
             && s.reason().contains("master lost")
@@ -293,17 +305,18 @@ fn judge_lost_and_back(
     }
     let between = |t: u64| t > back && t < enable;
     j.check(
-        !m.all_states
+        !m.recorded()
+            .states
             .iter()
             .any(|s| between(s.t_ns) && s.mode == ServoMode::Enabled as u8),
         "the servo enabled again without an explicit enable",
     );
-    let fresh_again = m.force_commands.iter().any(|c| between(c.t_ns));
+    let fresh_again = m.recorded().force_commands.iter().any(|c| between(c.t_ns));
     j.check(
         fresh_again,
         "the master's commands did not arrive again once the link was back",
     );
-    let resumed = m.all_states.iter().any(|s| {
+    let resumed = m.recorded().states.iter().any(|s| {
         s.t_ns > enable && s.mode == ServoMode::Enabled as u8 && s.flags & flag::COMMAND_STALE == 0
     });
     j.check(
@@ -316,8 +329,8 @@ fn judge_lost_and_back(
         worst <= limit,
         format!("a command applied answered a state {worst:.1} ms old (limit {limit} ms)"),
     );
-    let link = m.links.last().copied().unwrap_or_default();
-    let mlink = mm.links.last().copied().unwrap_or_default();
+    let link = m.last_link().copied().unwrap_or_default();
+    let mlink = mm.last_link().copied().unwrap_or_default();
     j.check(
         link.peer_state() == PeerState::Up && mlink.peer_state() == PeerState::Up,
         format!(
@@ -351,9 +364,10 @@ fn judge_stall(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
         false,
     )?;
     let m = monitor(&ctx.sys);
-    let link = m.links.last().copied().unwrap_or_default();
+    let link = m.last_link().copied().unwrap_or_default();
     // The flushed commands were refused as late; none reached the servo's domain.
     let flushed_fresh = m
+        .recorded()
         .force_commands
         .iter()
         .filter(|c| c.t_ns > fault_ns + 100_000_000)
@@ -373,10 +387,7 @@ fn judge_stall(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
     );
     Ok(Verdict {
         detected_by: "bridge (late: behind its stream)",
-        reaction: format!(
-            "{} flushed messages refused; {}",
-            link.late, v.reaction
-        ),
+        reaction: format!("{} flushed messages refused; {}", link.late, v.reaction),
         ..v
     })
 }
@@ -389,7 +400,7 @@ fn judge_other_version(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
         .unwrap_or_default();
     let m = monitor(&ctx.sys);
     let j = &mut ctx.judge;
-    let link = m.links.last().copied().unwrap_or_default();
+    let link = m.last_link().copied().unwrap_or_default();
     j.check(
         link.peer_state() == PeerState::Refused,
         format!("the slave site's link is {}", link.describe()),
@@ -397,17 +408,21 @@ fn judge_other_version(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
     let names = |text: &str| text.contains(".v2") && text.contains(".v1");
     j.check(
         names(link.note()),
-        format!("the link status does not name both versions: {:?}", link.note()),
+        format!(
+            "the link status does not name both versions: {:?}",
+            link.note()
+        ),
     );
     j.check(
-        bridge_log.contains("mbfc::ForceCommand.v2") && bridge_log.contains("mbfc::ForceCommand.v1"),
+        bridge_log.contains("mbfc::ForceCommand.v2")
+            && bridge_log.contains("mbfc::ForceCommand.v1"),
         "the slave site's bridge log does not name both ForceCommand versions",
     );
     j.check(
-        m.force_commands.is_empty(),
+        m.recorded().force_commands.is_empty(),
         format!(
             "{} commands of the other version reached the servo's domain",
-            m.force_commands.len()
+            m.recorded().force_commands.len()
         ),
     );
     j.check(
