@@ -208,7 +208,8 @@ fn an_independent_client_decodes_the_bridges_messages_from_the_documentation() {
         .arg(workspace_root().join("docs/wire.md"))
         .arg(format!("tcp/127.0.0.1:{port}"))
         .arg(&prefix)
-        .args(["600", "10"])
+        // ServoState and SupervisorStatus both come at 1 kHz: about half each.
+        .args(["1200", "10"])
         .output()
         .expect("run the reader");
     let status = run.wait_timeout(std::time::Duration::from_secs(60));
@@ -227,7 +228,7 @@ fn an_independent_client_decodes_the_bridges_messages_from_the_documentation() {
         .filter(|m| m["key"] == format!("{prefix}/slave/servo_state"))
         .collect();
     assert!(
-        states.len() >= 400,
+        states.len() >= 500,
         "{} states of {}",
         states.len(),
         msgs.len()
@@ -272,7 +273,7 @@ fn an_independent_client_decodes_the_bridges_messages_from_the_documentation() {
             }
         }
     }
-    assert!(compared >= 400, "only {compared} states found in the log");
+    assert!(compared >= 500, "only {compared} states found in the log");
 }
 
 /// A non-loopback endpoint without TLS is refused at load, naming the

@@ -465,9 +465,11 @@ fn apply_fault(emulate: bool, what: &str, seconds: f64, apply: impl FnOnce(u64))
 
 fn refuse(peer: &mut Peer, stats: &Stats, now: u64, key: &str, e: &WireError) {
     stats.refused.fetch_add(1, Ordering::Relaxed);
-    let note = format!("{key}: {e}");
+    // The reason first: the LinkStatus note is short, and both versions must fit.
+    let topic = key.rsplit('/').next().unwrap_or(key);
+    let note = format!("{e} ({topic})");
     if peer.note != note {
-        eprintln!("mbfc bridge: refused the peer's message on {note}");
+        eprintln!("mbfc bridge: refused the peer's message on {key}: {e}");
         peer.note = note;
     }
     peer.refused_at_ns = Some(now);
