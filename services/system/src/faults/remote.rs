@@ -101,6 +101,7 @@ pub(super) const BRIDGE_KILL_SLAVE_SITE: CaseSpec = CaseSpec {
         Step::Watch(ms(1000)),
         Step::Enable { mark: "enable" },
         Step::Watch(ms(500)),
+        Step::Mark("end"),
     ],
     judge: |ctx| judge_lost_and_back(ctx, "slave site's bridge killed", true),
 };
@@ -131,6 +132,7 @@ pub(super) const BRIDGE_KILL_MASTER_SITE: CaseSpec = CaseSpec {
         Step::Watch(ms(1000)),
         Step::Enable { mark: "enable" },
         Step::Watch(ms(500)),
+        Step::Mark("end"),
     ],
     judge: |ctx| judge_lost_and_back(ctx, "master site's bridge killed", true),
 };
@@ -163,6 +165,7 @@ pub(super) const NETWORK_PARTITION: CaseSpec = CaseSpec {
         Step::Watch(ms(700)),
         Step::Enable { mark: "enable" },
         Step::Watch(ms(500)),
+        Step::Mark("end"),
     ],
     judge: |ctx| judge_lost_and_back(ctx, "2 s partition, both ways", true),
 };
@@ -192,6 +195,7 @@ pub(super) const NETWORK_STALL: CaseSpec = CaseSpec {
         Step::Watch(ms(700)),
         Step::Enable { mark: "enable" },
         Step::Watch(ms(500)),
+        Step::Mark("end"),
     ],
     judge: judge_stall,
 };
@@ -249,6 +253,7 @@ fn judge_lost_and_back(
     master_holds: bool,
 ) -> Result<Verdict, SystemError> {
     let (fault_ns, back, enable) = (ctx.mark("fault"), ctx.mark("back"), ctx.mark("enable"));
+    let end = ctx.mark("end");
     let config = ctx.config.clone();
     let master_log = ctx
         .master_site
@@ -329,8 +334,17 @@ fn judge_lost_and_back(
         worst <= limit,
         format!("a command applied answered a state {worst:.1} ms old (limit {limit} ms)"),
     );
-    let link = m.last_link().copied().unwrap_or_default();
-    let mlink = mm.last_link().copied().unwrap_or_default();
+    // The link at the end of the case, before the sites are stopped (the
+    // slave's bridge then loses its peer, as it should).
+    let at_end = |mon: &Monitor| {
+        mon.recorded()
+            .links
+            .iter()
+            .rfind(|l| l.t_ns <= end)
+            .copied()
+            .unwrap_or_default()
+    };
+    let (link, mlink) = (at_end(m), at_end(mm));
     j.check(
         link.peer_state() == PeerState::Up && mlink.peer_state() == PeerState::Up,
         format!(
@@ -365,13 +379,15 @@ fn judge_stall(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
     )?;
     let m = monitor(&ctx.sys);
     let link = m.last_link().copied().unwrap_or_default();
-    // The flushed commands were refused as late; none reached the servo's domain.
-    let flushed_fresh = m
+    // While stalled nothing reaches the servo's domain; what the flush
+    // releases is refused as late but for the last `late_ms` of it, which is
+    // fresh (the ages of applied commands are judged above).
+    let while_stalled = m
         .recorded()
         .force_commands
         .iter()
         .filter(|c| c.t_ns > fault_ns + 100_000_000)
-        .filter(|c| c.t_ns < fault_ns + (stall_ms * 1e6) as u64 + 50_000_000)
+        .filter(|c| c.t_ns + 100_000_000 < fault_ns + (stall_ms * 1e6) as u64)
         .count();
     let j = &mut ctx.judge;
     j.check(
@@ -382,8 +398,8 @@ fn judge_stall(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
         ),
     );
     j.check(
-        flushed_fresh <= (ctx.config.bridge.late_ms as usize) + 5,
-        format!("{flushed_fresh} commands forwarded during the stall and flush"),
+        while_stalled <= 5,
+        format!("{while_stalled} commands forwarded while the link was stalled"),
     );
     Ok(Verdict {
         detected_by: "bridge (late: behind its stream)",
