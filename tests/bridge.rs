@@ -5,7 +5,7 @@
 
 mod common;
 
-use common::{mbfc_bin, run_mbfc, scratch_dir, unique_domain, workspace_root};
+use common::{run_mbfc, scratch_dir, unique_domain, workspace_root};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::process::Command;
