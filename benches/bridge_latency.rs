@@ -28,7 +28,7 @@ fn histogram() -> Histogram<u64> {
 fn row(name: &str, h: &Histogram<u64>, sent: u64) -> String {
     let us = |q: f64| h.value_at_quantile(q) as f64 / 1e3;
     format!(
-        "{name:<34} {:>7} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>7}",
+        "{name:<46} {:>7} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>7}",
         h.len(),
         us(0.5),
         us(0.99),
@@ -116,12 +116,15 @@ fn receiver(
         while let Ok(Some(s)) = sub.receive() {
             let now = mbfc_rt::now_ns();
             // Judged by what this process sent at that seq (the bridge restamps t_ns).
-            if s.seq > last && (s.seq as usize) < sent_at.len() {
+            // A seq not sent yet is the service's history from an earlier
+            // run: it must not raise `last`, or this run's seqs (from 1) are
+            // all refused.
+            let t = sent_at
+                .get(s.seq as usize)
+                .map_or(0, |t| t.load(Ordering::Relaxed));
+            if s.seq > last && t > 0 {
                 last = s.seq;
-                let t = sent_at[s.seq as usize].load(Ordering::Relaxed);
-                if t > 0 {
-                    h.saturating_record(now.saturating_sub(t));
-                }
+                h.saturating_record(now.saturating_sub(t));
             }
         }
     }
@@ -234,7 +237,14 @@ fn main() {
         .and_then(|v| v.parse().ok())
         .unwrap_or(20.0);
     let pid = std::process::id();
-    let (a, b) = (format!("bb{pid}s"), format!("bb{pid}m"));
+    // The iceoryx2-only row has a domain of its own: in the slave site's
+    // domain the bridges would carry it too (loading the baseline, and
+    // leaving its last state as the master domain's history).
+    let (a, b, local_domain) = (
+        format!("bb{pid}s"),
+        format!("bb{pid}m"),
+        format!("bb{pid}l"),
+    );
     let port = TcpListener::bind("127.0.0.1:0")
         .unwrap()
         .local_addr()
@@ -258,10 +268,10 @@ fn main() {
         proto::wire::encoded_len::<ServoState>(<ServoState as proto::wire::Wire>::TYPE_NAME)
     );
     println!(
-        "{:<34} {:>7} {:>9} {:>9} {:>9} {:>9} {:>7}",
+        "{:<46} {:>7} {:>9} {:>9} {:>9} {:>9} {:>7}",
         "path", "n", "p50", "p99", "p99.9", "max", "lost"
     );
-    let (local, sent_local) = path(&a, &a, seconds);
+    let (local, sent_local) = path(&local_domain, &local_domain, seconds);
     println!(
         "{}",
         row("iceoryx2 only (event wake-up)", &local, sent_local)
