@@ -13,10 +13,12 @@
 //! - [`RobotIo::read`]: SYNC at the cycle's time, TPDOs until
 //!   `can.tpdo_wait_us` after it, then the sensors: joint angles from the
 //!   position actual through the gear ratio, joint velocities by backward
-//!   difference of two fresh positions over the servo periods between their
-//!   SYNCs (the cycle's period: one, or more after a late wake-up; the
-//!   drives sample on SYNC; `can.feedback = "velocity"` uses the drives'
-//!   velocity actual instead), the force from
+//!   difference of two fresh positions over the time between their SYNCs
+//!   (the drives sample on SYNC): for real drives the servo periods between
+//!   them (more than one after a late wake-up), for `mbfc drive-sim`'s
+//!   virtual drives, whose plant ticks once per SYNC, the SYNCs between
+//!   them; `can.feedback = "velocity"` uses the drives' velocity actual
+//!   instead), the force from
 //!   the sensor node. A TPDO carries no SYNC number: after a missed cycle,
 //!   or with a late TPDO of that axis still arriving, the sample that
 //!   passes for fresh may answer an older SYNC, and a difference across it
@@ -199,6 +201,12 @@ pub struct CanIoSettings {
     pub trace_cpu: Option<usize>,
     /// The drives' EDS, to check the PDO mappings against (`can.drive_eds`).
     pub drive_eds: Option<PathBuf>,
+    /// The drives are `mbfc drive-sim`'s virtual ones (their configured
+    /// identity, which start-up checks): their plant advances one tick per
+    /// SYNC, so a position difference spans the SYNCs between the samples.
+    /// A real drive's position moves in wall time: the difference spans the
+    /// servo time between the SYNCs (more than a period after a late cycle).
+    pub sync_ticked_drives: bool,
 }
 
 impl CanIoSettings {
@@ -216,6 +224,7 @@ impl CanIoSettings {
             startup_timeout_ms: c.can.startup_timeout_ms,
             trace_cpu: c.rt.other_cpu(),
             drive_eds: (!c.can.drive_eds.is_empty()).then(|| PathBuf::from(&c.can.drive_eds)),
+            sync_ticked_drives: c.can.identity.drives.vendor_id == mbfc_config::VIRTUAL_VENDOR_ID,
         })
     }
 }
@@ -429,8 +438,11 @@ pub struct CanRobotIo {
     q: Vector2<f64>,
     qd: Vector2<f64>,
     fe: Vector2<f64>,
-    /// `servo_ns` of each joint's last fresh position.
+    /// `servo_ns` of each joint's last fresh position…
     fresh_ns: [u64; JOINTS],
+    /// …and its SYNC (`cycle`).
+    fresh_cycle: [u64; JOINTS],
+    sync_ticked_drives: bool,
     prev_fresh: [bool; JOINTS],
     held: [u32; JOINTS],
     states: [Option<DriveState>; JOINTS],
@@ -504,6 +516,8 @@ impl CanRobotIo {
             qd: Vector2::zeros(),
             fe: Vector2::zeros(),
             fresh_ns: [0; JOINTS],
+            fresh_cycle: [0; JOINTS],
+            sync_ticked_drives: s.sync_ticked_drives,
             prev_fresh: [false; JOINTS],
             held: [0; JOINTS],
             states: [None; JOINTS],
@@ -639,7 +653,11 @@ impl CanRobotIo {
             match a.velocity_rad_s {
                 Some(v) if self.velocity_feedback => self.qd[i] = v,
                 _ if clean || self.held[i] >= MAX_HELD_VELOCITY => {
-                    let dt_ns = self.servo_ns.saturating_sub(self.fresh_ns[i]).max(1);
+                    let dt_ns = if self.sync_ticked_drives {
+                        self.cycle.saturating_sub(self.fresh_cycle[i]).max(1) * self.period_ns
+                    } else {
+                        self.servo_ns.saturating_sub(self.fresh_ns[i]).max(1)
+                    };
                     self.qd[i] = (q - self.q[i]) / (dt_ns as f64 * 1e-9);
                     self.held[i] = 0;
                 }
@@ -650,6 +668,7 @@ impl CanRobotIo {
             }
             self.q[i] = q;
             self.fresh_ns[i] = self.servo_ns;
+            self.fresh_cycle[i] = self.cycle;
         }
         match r.sensors().first() {
             Some(s) if s.fresh => {
