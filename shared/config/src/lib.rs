@@ -9,6 +9,7 @@
 //! [`Loader`] is the one entry point; [`Layered`] says where each value
 //! came from (`mbfc config show`).
 
+mod bridge;
 mod can;
 pub mod check;
 pub mod defaults;
@@ -25,6 +26,7 @@ pub mod validate;
 pub use faults::FaultsConfig;
 pub use system::{RunConfig, SupervisorConfig};
 
+pub use bridge::{BridgeConfig, BridgeRole, Endpoint};
 pub use can::*;
 pub use error::ConfigError;
 pub use layers::{Layered, Origin};

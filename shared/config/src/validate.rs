@@ -25,6 +25,7 @@ pub(crate) fn validate(c: &Config, allow_nonpassive: bool) -> Result<(), ConfigE
     crate::network::validate(c)?;
     ipc(&c.ipc)?;
     start_poses(c)?;
+    crate::bridge::validate(c)?;
     if !allow_nonpassive {
         let arm = c.arm.arm();
         check_passive(
@@ -361,21 +362,7 @@ fn rt(r: &crate::RtConfig) -> Result<(), ConfigError> {
 }
 
 fn ipc(i: &crate::IpcConfig) -> Result<(), ConfigError> {
-    let d = &i.domain;
-    if d.is_empty()
-        || d.len() > 24
-        || !d
-            .bytes()
-            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
-    {
-        let shown: String = d.chars().take(40).collect();
-        return Err(ConfigError::invalid(
-            "ipc.domain",
-            format!("{shown:?}"),
-            "use 1 to 24 letters, digits, '_' or '-' (it names the iceoryx2 files)",
-        ));
-    }
-    Ok(())
+    domain_name("ipc.domain", &i.domain)
 }
 
 fn start_poses(c: &Config) -> Result<(), ConfigError> {
@@ -466,6 +453,24 @@ fn check_passive<R: ReferenceModel<2, 2>>(
                 ),
             });
         }
+    }
+    Ok(())
+}
+
+/// An iceoryx2 domain name (it names files): 1 to 24 letters, digits, '_' or '-'.
+pub(crate) fn domain_name(field: &str, d: &str) -> Result<(), ConfigError> {
+    if d.is_empty()
+        || d.len() > 24
+        || !d
+            .bytes()
+            .all(|b| b.is_ascii_alphanumeric() || b == b'_' || b == b'-')
+    {
+        let shown: String = d.chars().take(40).collect();
+        return Err(ConfigError::invalid(
+            field,
+            format!("{shown:?}"),
+            "use 1 to 24 letters, digits, '_' or '-' (it names the iceoryx2 files)",
+        ));
     }
     Ok(())
 }
