@@ -9,9 +9,13 @@ pub mod profile;
 
 use iceoryx2::prelude::*;
 use mbfc_config::Config;
-use mbfc_control::{PositionCoupling, Vector2};
+use mbfc_config::HandModel;
+use mbfc_control::{
+    ForcePort, ForcePortParams, ForceSample, PortEnergy, PositionCoupling, Vector2,
+};
 use mbfc_protocol as proto;
-use mbfc_protocol::{ForceCommand, ServoMode, ServoState};
+use mbfc_protocol::{CommandKind, ForceCommand, ServoMode, ServoState};
+use mbfc_sim::{HandParams, OperatorHand};
 use profile::Profile;
 use std::process::ExitCode;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -43,6 +47,11 @@ pub struct MasterSettings {
     pub motion: mbfc_config::MasterConfig,
     /// No ServoState for this long: servo lost, the master holds.
     pub servo_lost: Duration,
+    /// The operator's hand as an impedance, or `None`: the profile exactly.
+    pub hand: Option<HandParams>,
+    /// The servo at another site couples to this master's motion
+    /// ([`Config::coupling_at_servo`]): the master site's port of the channel.
+    pub port: Option<ForcePortParams>,
 }
 
 impl MasterSettings {
@@ -59,6 +68,16 @@ impl MasterSettings {
             profile: profile.unwrap_or_else(|| c.master.profile.clone()),
             motion: c.master.clone(),
             servo_lost: Duration::from_secs_f64(c.master.servo_lost_ms * 1e-3),
+            hand: (c.master.hand == HandModel::Impedance).then(|| HandParams {
+                mass: c.master.hand_mass_kg,
+                damping: c.master.hand_damping,
+                stiffness: c.master.hand_stiffness,
+            }),
+            // The damper on the hand is bounded by the hand's mass, as offline.
+            port: c.coupling_at_servo().then(|| ForcePortParams {
+                tdpa: c.network.tdpa,
+                alpha_max: ForcePortParams::alpha_limit(c.master.hand_mass_kg, c.control.period_s),
+            }),
         }
     }
 }
@@ -97,20 +116,40 @@ pub struct MasterCore {
     profile_name: String,
     motion: mbfc_config::MasterConfig,
     profile: Option<Profile>,
+    /// The operator's hand as an impedance (`master.hand = "impedance"`),
+    /// placed at the profile's start when it begins; `None` until then, and
+    /// always for the position source.
+    hand_params: Option<HandParams>,
+    hand: Option<OperatorHand<2>>,
+    /// The master site's port of the channel, when the servo couples
+    /// ([`CommandKind::Motion`]); `None`: the master couples and sends Fd.
+    port: Option<ForcePort<2>>,
     /// Master time advanced so far (only while the servo is enabled and alive).
     master_t: f64,
     last_advance_ns: Option<u64>,
     pub holding: bool,
 }
 
-/// One ForceCommand's content.
+/// One ForceCommand's content, and what the operator's hand feels.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Coupled {
+    pub kind: CommandKind,
+    /// The coupling force on the slave (Force), zero for Motion.
     pub fd: Vector2<f64>,
+    /// The master's motion: the profile, or the hand.
     pub xm: Vector2<f64>,
     pub vm: Vector2<f64>,
     pub master_t: f64,
+    /// The force the channel applies to the hand (after the master port's
+    /// damper when the servo couples); for a position source, what it would feel.
+    pub hand_force: Vector2<f64>,
+    /// The master port's energies (zero when the master couples itself).
+    pub energy: PortEnergy,
 }
+
+/// Hand steps no longer than this: a burst of late states is integrated in
+/// small steps, not one long one.
+const HAND_MAX_STEP_S: f64 = 1e-3;
 
 impl MasterCore {
     pub fn new(settings: &MasterSettings) -> Self {
@@ -119,6 +158,9 @@ impl MasterCore {
             profile_name: settings.profile.clone(),
             motion: settings.motion.clone(),
             profile: None,
+            hand_params: settings.hand,
+            hand: None,
+            port: settings.port.map(ForcePort::new),
             master_t: 0.0,
             last_advance_ns: None,
             holding: false,
@@ -127,6 +169,14 @@ impl MasterCore {
 
     pub fn master_time(&self) -> f64 {
         self.master_t
+    }
+
+    pub fn kind(&self) -> CommandKind {
+        if self.port.is_some() {
+            CommandKind::Motion
+        } else {
+            CommandKind::Force
+        }
     }
 
     /// The servo went silent: stop the clock until it returns.
@@ -142,40 +192,84 @@ impl MasterCore {
         now_ns: u64,
     ) -> Result<Coupled, profile::ProfileError> {
         self.holding = false;
+        let kind = self.kind();
         let xs = Vector2::new(st.x[0], st.x[1]);
         let vs = Vector2::new(st.xd[0], st.xd[1]);
         let enabled = st.mode == ServoMode::Enabled as u8;
+        if let Some(port) = &mut self.port {
+            // Every state carries the servo port's energy, enabled or not.
+            port.receive(&ForceSample {
+                seq: st.seq,
+                force: Vector2::new(st.coupling_force[0], st.coupling_force[1]),
+                e_in: st.port_e_in,
+            });
+        }
+        let mut dt = 0.0;
         if !enabled {
             // Not driving the robot: the hand rests where the slave is.
             self.last_advance_ns = None;
             if self.profile.is_none() {
                 return Ok(Coupled {
+                    kind,
                     fd: Vector2::zeros(),
                     xm: xs,
                     vm: Vector2::zeros(),
                     master_t: self.master_t,
+                    hand_force: Vector2::zeros(),
+                    energy: self.port.map(|p| *p.energy()).unwrap_or_default(),
                 });
             }
         }
         if self.profile.is_none() {
             // The profile starts from wherever the slave is when first enabled.
-            self.profile = Some(Profile::parse(&self.profile_name, &self.motion, xs)?);
+            let profile = Profile::parse(&self.profile_name, &self.motion, xs)?;
+            self.hand = self
+                .hand_params
+                .map(|h| OperatorHand::new(h, profile.at(0.0).0));
+            self.profile = Some(profile);
         }
         if enabled {
             if let Some(last) = self.last_advance_ns {
-                self.master_t += now_ns.saturating_sub(last) as f64 * 1e-9;
+                dt = now_ns.saturating_sub(last) as f64 * 1e-9;
+                self.master_t += dt;
             }
             self.last_advance_ns = Some(now_ns);
         }
-        let (xm, vm) = self
+        let (x_ref, v_ref) = self
             .profile
             .as_ref()
             .map_or((xs, Vector2::zeros()), |p| p.at(self.master_t));
+        let (xm, vm) = match &self.hand {
+            Some(h) => (h.position(), h.velocity()),
+            None => (x_ref, v_ref),
+        };
+        let (fd, hand_force, energy) = match &mut self.port {
+            Some(port) => {
+                let out = port.step(&xm, &vm, dt, st.seq);
+                (Vector2::zeros(), out.force, out.energy)
+            }
+            None => {
+                let fd = self.coupling.force(&xm, &vm, &xs, &vs);
+                (fd, -fd, PortEnergy::default())
+            }
+        };
+        if let Some(h) = &mut self.hand {
+            // The hand moves under the force over the time that passed, in
+            // steps the integrator is accurate for, toward this instant's profile.
+            let steps = (dt / HAND_MAX_STEP_S).ceil().max(1.0);
+            let h_dt = dt / steps;
+            for _ in 0..steps as usize {
+                h.step(&x_ref, &v_ref, &hand_force, h_dt);
+            }
+        }
         Ok(Coupled {
-            fd: self.coupling.force(&xm, &vm, &xs, &vs),
+            kind,
+            fd,
             xm,
             vm,
             master_t: self.master_t,
+            hand_force,
+            energy,
         })
     }
 }
@@ -216,7 +310,7 @@ pub fn run(settings: &MasterSettings, stop: &AtomicBool) -> Result<(), String> {
     let profile = &settings.profile;
     let mut seq = 0u64;
     let mut last_line = 0u64;
-    let mut last_fd = Vector2::zeros();
+    let mut last_feel = Vector2::zeros();
     let mut was_holding = false;
     println!("mbfc master: profile {profile}; waiting for the servo");
     while !stop.load(Ordering::Relaxed) {
@@ -248,13 +342,16 @@ pub fn run(settings: &MasterSettings, stop: &AtomicBool) -> Result<(), String> {
                     t_ns: mbfc_rt::now_ns(),
                     state_seq: st.seq,
                     task_dim: 2,
+                    kind: c.kind as u8,
                     fd: [c.fd.x, c.fd.y, 0.0],
                     x_master: [c.xm.x, c.xm.y, 0.0],
                     xd_master: [c.vm.x, c.vm.y, 0.0],
+                    e_in: c.energy.e_in,
+                    hand_force: [c.hand_force.x, c.hand_force.y, 0.0],
                 };
                 let _ = publisher.send_copy(cmd);
                 let _ = notifier.notify();
-                last_fd = c.fd;
+                last_feel = c.hand_force;
                 if was_holding {
                     println!(
                         "mbfc master: servo back; resuming at master time {:.3} s",
@@ -276,10 +373,10 @@ pub fn run(settings: &MasterSettings, stop: &AtomicBool) -> Result<(), String> {
         if now.saturating_sub(last_line) > 1_000_000_000 {
             last_line = now;
             println!(
-                "mbfc master: t {:.2} s, operator feels Fd = ({:+.2}, {:+.2}) N{}",
+                "mbfc master: t {:.2} s, operator feels ({:+.2}, {:+.2}) N{}",
                 core.master_time(),
-                last_fd.x,
-                last_fd.y,
+                last_feel.x,
+                last_feel.y,
                 if core.holding {
                     " (holding: servo lost)"
                 } else {
@@ -332,6 +429,42 @@ mod tests {
         assert!((m.master_time() - 0.501).abs() < 1e-9);
         // The paper's hand is ahead of a slave that has not moved: pulls in −x.
         assert!(c.fd.x < 0.0 && c.fd.y.abs() < 1e-9, "{}", c.fd);
+    }
+
+    #[test]
+    fn a_remote_masters_hand_is_pushed_by_the_force_fed_back_within_the_servos_energy() {
+        let mut config = Config::default();
+        config.bridge.role = mbfc_config::BridgeRole::Master;
+        config.master.hand = HandModel::Impedance;
+        config.network.tdpa = true;
+        let mut m = MasterCore::new(&MasterSettings::from_config(&config, Some("hold".into())));
+        assert_eq!(m.kind(), CommandKind::Motion);
+        let s = 1_000_000_000u64;
+        let mut energy = PortEnergy::default();
+        for k in 0..200u64 {
+            // The servo reports a coupling force of +5 N on the slave (so −5 N
+            // on the hand) and has put in 1 mJ at its port.
+            let st = ServoState {
+                seq: k + 1,
+                coupling_force: [5.0, 0.0, 0.0],
+                port_e_in: 1e-3,
+                ..state(ServoMode::Enabled, [0.25, 0.4])
+            };
+            let c = m.on_state(&st, s + k * 1_000_000).unwrap();
+            assert_eq!(c.fd, Vector2::zeros(), "the servo couples, not the master");
+            // The damper only ever takes from the push, never adds to it.
+            assert!(c.hand_force.x >= -5.0 - 1e-9, "{}", c.hand_force.x);
+            energy = c.energy;
+            assert!(
+                energy.e_out <= energy.peer_e_in + energy.e_diss + 1e-12,
+                "cycle {k}"
+            );
+        }
+        // The hand yielded to the push; all the channel gave it beyond the
+        // servo's 1 mJ was dissipated.
+        let xm = m.hand.unwrap().position();
+        assert!(xm.x < 0.25, "hand at {}", xm.x);
+        assert!(energy.e_out > 1e-3 && energy.e_diss > 0.0, "{energy:?}");
     }
 
     #[test]

@@ -6,11 +6,13 @@
 
 use crate::settings::{CoreSettings, ServoPolicy};
 use mbfc_config::ControllerKind;
-use mbfc_control::{ForceController, ForceInput, PlanarArm2, Vector2};
+use mbfc_control::{
+    CouplingPort, ForceController, ForceInput, MotionSample, PlanarArm2, PortEnergy, Vector2,
+};
 use mbfc_io::{Actuation, Cycle, IoFault, Sensors};
 use mbfc_protocol::{
-    ForceCommand, MAX_JOINTS, ModeCommand, ModeRequest, ServoMode, ServoState, SupervisorStatus,
-    TASK_DIM, fault, flag,
+    CommandKind, ForceCommand, MAX_JOINTS, ModeCommand, ModeRequest, ServoMode, ServoState,
+    SupervisorStatus, TASK_DIM, fault, flag,
 };
 use mbfc_scenario::ArmController;
 
@@ -24,6 +26,7 @@ pub enum ServoEvent {
     },
     CommandRejected {
         seq: u64,
+        reason: Rejection,
     },
     CommandStale {
         last_seq: u64,
@@ -39,6 +42,44 @@ pub enum ServoEvent {
         mode: ServoMode,
     },
     IoFault(IoFault),
+}
+
+/// Why a ForceCommand was not used.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+#[repr(u8)]
+pub enum Rejection {
+    /// A value that is NaN or infinite (or a negative energy).
+    NotFinite = 1,
+    /// |Fd| over `servo.max_command_force_n`.
+    TooLarge = 2,
+    /// Fd from a master that couples itself, to a servo that couples to
+    /// the master's motion, or the reverse: the two sites' `network.coupling`
+    /// (or `bridge.role`) disagree.
+    WrongKind = 3,
+}
+
+impl Rejection {
+    pub fn from_u8(code: u8) -> Option<Self> {
+        [Self::NotFinite, Self::TooLarge, Self::WrongKind]
+            .into_iter()
+            .find(|r| *r as u8 == code)
+    }
+
+    /// For the log: `expects` is the kind this servo takes.
+    pub fn describe(self, max_force_n: f64, expects: CommandKind) -> String {
+        match self {
+            Rejection::NotFinite => "a value is not finite".to_string(),
+            Rejection::TooLarge => {
+                format!("|Fd| over servo.max_command_force_n = {max_force_n} N")
+            }
+            Rejection::WrongKind => format!(
+                "not a {} command: this servo takes {} commands (network.coupling and \
+                 bridge.role of the two sites disagree)",
+                expects.name(),
+                expects.name()
+            ),
+        }
+    }
 }
 
 pub struct ServoCore {
@@ -68,6 +109,9 @@ pub struct ServoCore {
     /// The last force reading, bit for bit, and since when it has not changed.
     last_fe_bits: [u64; 2],
     fe_same_since_ns: u64,
+    /// The coupling to a remote master's motion, with the servo's port of
+    /// the channel (`None`: the master sends Fd).
+    coupling: Option<CouplingPort<2>>,
 }
 
 /// What one cycle decided.
@@ -102,7 +146,22 @@ impl ServoCore {
             last_fd: Vector2::zeros(),
             last_fe_bits: [0; 2],
             fe_same_since_ns: now_ns,
+            coupling: settings.coupling.map(CouplingPort::new),
         }
+    }
+
+    /// The kind of ForceCommand this servo takes.
+    pub fn expects(&self) -> CommandKind {
+        if self.coupling.is_some() {
+            CommandKind::Motion
+        } else {
+            CommandKind::Force
+        }
+    }
+
+    /// The servo's port of the channel to a remote master, if it couples.
+    pub fn port_energy(&self) -> Option<&PortEnergy> {
+        self.coupling.as_ref().map(|c| c.energy())
     }
 
     pub fn mode(&self) -> ServoMode {
@@ -134,6 +193,11 @@ impl ServoCore {
             // Start the model from rest with the robot (it is at rest in Standby).
             self.controllers[self.active as usize].reset();
             self.enabled_at_ns = now_ns;
+            // The coupling starts again at the master's newest position: what
+            // the master did while the servo was not enabled is not a step.
+            if let Some(c) = &mut self.coupling {
+                c.restart();
+            }
         }
         self.mode = to;
         self.mode_since_ns = now_ns;
@@ -153,15 +217,45 @@ impl ServoCore {
         now_ns: u64,
         events: &mut impl FnMut(ServoEvent),
     ) {
-        let valid = cmd.fd[..2].iter().all(|f| f.is_finite())
-            && (cmd.fd[0] * cmd.fd[0] + cmd.fd[1] * cmd.fd[1]).sqrt()
-                <= self.policy.max_command_force_n;
-        if !valid {
+        let expects = self.expects();
+        let refused = if cmd.kind != expects as u8 {
+            Some(Rejection::WrongKind)
+        } else if expects == CommandKind::Force {
+            if !cmd.fd[..2].iter().all(|f| f.is_finite()) {
+                Some(Rejection::NotFinite)
+            } else if (cmd.fd[0] * cmd.fd[0] + cmd.fd[1] * cmd.fd[1]).sqrt()
+                > self.policy.max_command_force_n
+            {
+                Some(Rejection::TooLarge)
+            } else {
+                None
+            }
+        } else if !(cmd.x_master[..2].iter())
+            .chain(cmd.xd_master[..2].iter())
+            .all(|v| v.is_finite())
+            || !(cmd.e_in.is_finite() && cmd.e_in >= 0.0)
+        {
+            Some(Rejection::NotFinite)
+        } else {
+            None
+        };
+        if let Some(reason) = refused {
             // Rejected: counted, and it does not refresh the command, so it is treated as stale.
             self.commands_rejected += 1;
             self.rejected_this_cycle = true;
-            events(ServoEvent::CommandRejected { seq: cmd.seq });
+            events(ServoEvent::CommandRejected {
+                seq: cmd.seq,
+                reason,
+            });
             return;
+        }
+        if let Some(c) = &mut self.coupling {
+            c.receive(&MotionSample {
+                seq: cmd.seq,
+                x: Vector2::new(cmd.x_master[0], cmd.x_master[1]),
+                v: Vector2::new(cmd.xd_master[0], cmd.xd_master[1]),
+                e_in: cmd.e_in,
+            });
         }
         self.cmd = Some(*cmd);
         self.cmd_rx_ns = now_ns;
@@ -227,8 +321,15 @@ impl ServoCore {
         }
     }
 
-    /// The desired force for this cycle under the fault policy.
-    fn desired_force(&mut self, now_ns: u64, events: &mut impl FnMut(ServoEvent)) -> Vector2<f64> {
+    /// The desired force for this cycle under the fault policy; `coupled`
+    /// is this cycle's coupling force to a remote master's motion, if the
+    /// servo couples and could step it.
+    fn desired_force(
+        &mut self,
+        now_ns: u64,
+        coupled: Option<Vector2<f64>>,
+        events: &mut impl FnMut(ServoEvent),
+    ) -> Vector2<f64> {
         if self.standalone {
             let t = now_ns.saturating_sub(self.enabled_at_ns) as f64 * 1e-9;
             let p = &self.policy;
@@ -240,10 +341,7 @@ impl ServoCore {
             }
             return fd;
         }
-        let fresh = self.cmd.is_some_and(|c| {
-            now_ns.saturating_sub(self.cmd_rx_ns) <= self.policy.stale_ns
-                && now_ns.saturating_sub(c.t_ns) <= self.policy.stale_ns
-        });
+        let fresh = self.is_fresh(now_ns);
         match (fresh, self.stale) {
             (true, true) => {
                 self.stale = false;
@@ -267,7 +365,11 @@ impl ServoCore {
         }
         if !self.stale {
             let c = self.cmd.expect("fresh implies a command");
-            return Vector2::new(c.fd[0], c.fd[1]);
+            return match coupled {
+                Some(f) => saturate(f, self.policy.max_command_force_n),
+                None if self.coupling.is_some() => Vector2::zeros(),
+                None => Vector2::new(c.fd[0], c.fd[1]),
+            };
         }
         // Stale: ramp from the last applied Fd to zero; the robot stays back-drivable.
         let since = now_ns.saturating_sub(self.stale_since_ns) as f64;
@@ -277,6 +379,14 @@ impl ServoCore {
             (1.0 - since / self.policy.ramp_ns as f64).max(0.0)
         };
         self.fd_at_stale * left
+    }
+
+    /// A command received and sent within `servo.command_stale_ms`.
+    fn is_fresh(&self, now_ns: u64) -> bool {
+        self.cmd.is_some_and(|c| {
+            now_ns.saturating_sub(self.cmd_rx_ns) <= self.policy.stale_ns
+                && now_ns.saturating_sub(c.t_ns) <= self.policy.stale_ns
+        })
     }
 
     /// One cycle: sensors in, torques and the state to publish out.
@@ -339,10 +449,26 @@ impl ServoCore {
             }
         }
 
+        // The coupling to a remote master runs in this cycle, on this cycle's
+        // motion, while enabled on valid sensors and a fresh command.
+        let task = valid.as_ref().map(|s| {
+            let terms = self.arm.terms(&s.q);
+            (terms.x, terms.jacobian * s.qd)
+        });
+        let fresh = self.is_fresh(now_ns);
+        let mut coupled = None;
+        let mut port = None;
+        if let (Some(c), ServoMode::Enabled, Some((x, xd)), true) =
+            (&mut self.coupling, self.mode, task, fresh)
+        {
+            let out = c.step(&x, &xd, cycle.period_s(), 0);
+            coupled = Some(out.force);
+            port = Some(out);
+        }
         let mut fd = Vector2::zeros();
         let mut tau = Vector2::zeros();
         let mut qm_dot = Vector2::zeros();
-        let fd_candidate = self.desired_force(now_ns, events);
+        let fd_candidate = self.desired_force(now_ns, coupled, events);
         match (self.mode, &valid) {
             (ServoMode::Enabled, Some(s)) => {
                 fd = fd_candidate;
@@ -403,11 +529,30 @@ impl ServoCore {
         copy2(&mut state.qm_dot, &qm_dot);
         copy2(&mut state.tau, &tau);
         copy2t(&mut state.fd, &fd);
+        if let Some(c) = &self.coupling {
+            // The energies ride along every state, stepped or not: the master
+            // site bounds its port with them whatever arrives.
+            let e = c.energy();
+            state.port_e_in = e.e_in;
+            state.port_e_out = e.e_out;
+            state.port_e_diss = e.e_diss;
+            state.port_peer_e_in = e.peer_e_in;
+            if let Some(out) = &port {
+                copy2t(&mut state.coupling_force, &out.reply.force);
+                copy2t(&mut state.x_cmd, &out.x_cmd);
+            }
+        }
         CycleOutput {
             actuation: Actuation { tau, fd },
             state,
         }
     }
+}
+
+/// `f` shortened to at most `max` N, direction kept.
+fn saturate(f: Vector2<f64>, max: f64) -> Vector2<f64> {
+    let n = f.norm();
+    if n > max { f * (max / n) } else { f }
 }
 
 fn copy2(dst: &mut [f64; MAX_JOINTS], v: &Vector2<f64>) {
@@ -488,6 +633,134 @@ mod tests {
         core.on_mode_command(&mode(ModeRequest::Enable), t, &mut |_| {});
         assert_eq!(core.mode(), ServoMode::Enabled);
         (core, t)
+    }
+
+    /// The robot's site of a remote teleoperation: the servo couples.
+    fn slave_site_config(tdpa: bool) -> Config {
+        let mut c = quiet_sensor_config();
+        c.bridge.role = mbfc_config::BridgeRole::Slave;
+        c.network.tdpa = tdpa;
+        c
+    }
+
+    fn motion(seq: u64, t_ns: u64, x: [f64; 2], v: [f64; 2], e_in: f64) -> ForceCommand {
+        ForceCommand {
+            seq,
+            t_ns,
+            task_dim: 2,
+            kind: CommandKind::Motion as u8,
+            x_master: [x[0], x[1], 0.0],
+            xd_master: [v[0], v[1], 0.0],
+            e_in,
+            ..ForceCommand::default()
+        }
+    }
+
+    #[test]
+    fn a_coupling_servo_couples_to_the_masters_motion_in_its_own_cycle() {
+        let config = slave_site_config(false);
+        let (mut core, t0) = enabled(&config);
+        assert_eq!(core.expects(), CommandKind::Motion);
+        let s = sensors(&config);
+        // The master's first sample places the command: no jump at enable.
+        core.on_force_command(
+            &motion(1, t0, [0.25, 0.4], [0.0, 0.0], 0.0),
+            t0,
+            &mut |_| {},
+        );
+        let st = core.step(&at(t0), Ok(s), &mut |_| {}).state;
+        assert!(
+            st.fd[0].abs() < 1e-9 && st.fd[1].abs() < 1e-9,
+            "{:?}",
+            st.fd
+        );
+        // The master moved 1 cm in −x at −0.1 m/s: Fd = kp Δx + kd Δv.
+        let t = t0 + MS;
+        core.on_force_command(&motion(2, t, [0.24, 0.4], [-0.1, 0.0], 0.0), t, &mut |_| {});
+        let st = core.step(&at(t), Ok(s), &mut |_| {}).state;
+        let want = config.teleop.kp * -0.01 + config.teleop.kd * -0.1;
+        assert!((st.fd[0] - want).abs() < 1e-9, "{} vs {want}", st.fd[0]);
+        assert_eq!(st.coupling_force[0], st.fd[0], "TDPA off: sent as applied");
+        assert!((st.x_cmd[0] - 0.24).abs() < 1e-12);
+        // Its commands went stale: Fd ramps from the last coupling force.
+        let late = t + 30 * MS;
+        let st = core.step(&at(late), Ok(s), &mut |_| {}).state;
+        assert!(st.fd[0] > want && st.fd[0] < 0.0, "ramping: {}", st.fd[0]);
+        assert!(st.flags & flag::COMMAND_STALE != 0);
+    }
+
+    #[test]
+    fn commands_of_the_other_kind_are_rejected_naming_why() {
+        let config = slave_site_config(false);
+        let (mut core, t) = enabled(&config);
+        let mut why = Vec::new();
+        core.on_force_command(&command(1, t, -2.0), t, &mut |e| why.push(e));
+        assert!(matches!(
+            why[..],
+            [ServoEvent::CommandRejected {
+                seq: 1,
+                reason: Rejection::WrongKind
+            }]
+        ));
+        let bad = motion(2, t, [f64::NAN, 0.4], [0.0; 2], 0.0);
+        core.on_force_command(&bad, t, &mut |e| why.push(e));
+        let negative = motion(3, t, [0.25, 0.4], [0.0; 2], -1.0);
+        core.on_force_command(&negative, t, &mut |e| why.push(e));
+        assert_eq!(core.commands_rejected(), 3);
+        let text = Rejection::WrongKind.describe(250.0, core.expects());
+        assert!(
+            text.contains("motion") && text.contains("network.coupling"),
+            "{text}"
+        );
+        // And a servo that takes Fd refuses a master's motion.
+        let (mut local, t) = enabled(&quiet_sensor_config());
+        local.on_force_command(&motion(1, t, [0.25, 0.4], [0.0; 2], 0.0), t, &mut |_| {});
+        assert_eq!(local.commands_rejected(), 1);
+    }
+
+    #[test]
+    fn the_servos_port_never_delivers_more_than_the_master_put_in() {
+        // A master that claims no input energy while its motion pulls hard:
+        // with TDPA the servo's port dissipates all the coupling would deliver.
+        let config = slave_site_config(true);
+        let (mut core, t0) = enabled(&config);
+        let arm = config.arm.arm();
+        let mut s = sensors(&config);
+        let mut t = t0;
+        for k in 0..400u64 {
+            let x = 0.25 - 0.1 * (k as f64) * 1e-3;
+            core.on_force_command(
+                &motion(k + 1, t, [x, 0.4], [-0.1, 0.0], 0.0),
+                t,
+                &mut |_| {},
+            );
+            let st = core.step(&at(t), Ok(s), &mut |_| {}).state;
+            assert!(
+                st.port_e_out <= st.port_peer_e_in + st.port_e_diss + 1e-12,
+                "cycle {k}: out {} in {} diss {}",
+                st.port_e_out,
+                st.port_peer_e_in,
+                st.port_e_diss
+            );
+            // The robot moves along the pull (as it would under Fd).
+            let xd = Vector2::new(-0.05, 0.0);
+            let q = arm.inverse_kinematics(&Vector2::new(0.25 - 0.05 * k as f64 * 1e-3, 0.4), true);
+            s.q = q.unwrap();
+            s.qd = arm.terms(&s.q).jacobian.try_inverse().unwrap() * xd;
+            t += MS;
+        }
+        let e = core.port_energy().unwrap();
+        assert!(
+            e.e_out > 1e-4,
+            "the coupling had energy to deliver: {}",
+            e.e_out
+        );
+        assert!(
+            e.e_diss > 0.9 * e.e_out,
+            "dissipated {} of {}",
+            e.e_diss,
+            e.e_out
+        );
     }
 
     #[test]

@@ -1,7 +1,7 @@
 //! The servo's ordinary thread: timing reports, log lines, dead-node cleanup.
 
 use crate::ServoError;
-use crate::core::ServoEvent;
+use crate::core::{Rejection, ServoEvent};
 use crate::rt_loop::LogRecord;
 use crate::settings::ServoSettings;
 use mbfc_protocol as proto;
@@ -18,6 +18,8 @@ pub struct SharedCounters {
     pub rejected: std::sync::atomic::AtomicU64,
     /// The sequence number of the newest rejected ForceCommand.
     pub last_rejected_seq: std::sync::atomic::AtomicU64,
+    /// Why it was rejected ([`Rejection`] as u8).
+    pub last_rejected_reason: std::sync::atomic::AtomicU8,
     pub stale: std::sync::atomic::AtomicU64,
 }
 
@@ -30,7 +32,8 @@ struct RejectionLog {
 }
 
 impl RejectionLog {
-    fn line(&mut self, total: u64, last_seq: u64, now_ns: u64, max_force: f64) -> Option<String> {
+    /// `why`: the newest rejection's reason, described.
+    fn line(&mut self, total: u64, last_seq: u64, now_ns: u64, why: &str) -> Option<String> {
         if total <= self.logged || now_ns.saturating_sub(self.last_line_ns) < 1_000_000_000 {
             return None;
         }
@@ -38,8 +41,8 @@ impl RejectionLog {
         self.logged = total;
         self.last_line_ns = now_ns;
         Some(format!(
-            "{new} ForceCommand(s) rejected since the last report (non-finite or over \
-             servo.max_command_force_n = {max_force} N; newest seq {last_seq}); {total} in all"
+            "{new} ForceCommand(s) rejected since the last report (newest seq {last_seq}: \
+             {why}); {total} in all"
         ))
     }
 }
@@ -71,6 +74,11 @@ pub fn spawn(
             let mut last_cleanup = now_ns();
             let mut dropped_logged = 0;
             let mut rejections = RejectionLog::default();
+            let expects = if settings.core.coupling.is_some() {
+                proto::CommandKind::Motion
+            } else {
+                proto::CommandKind::Force
+            };
             loop {
                 let stopping = stop.load(Ordering::SeqCst);
                 while let Some(rec) = log.pop() {
@@ -90,11 +98,15 @@ pub fn spawn(
                 let now = now_ns();
                 // At the stop, whatever is left is reported at once.
                 let line_at = if stopping { u64::MAX } else { now };
+                let why = Rejection::from_u8(counters.last_rejected_reason.load(Ordering::Relaxed))
+                    .map_or_else(String::new, |r| {
+                        r.describe(settings.core.policy.max_command_force_n, expects)
+                    });
                 if let Some(line) = rejections.line(
                     counters.rejected.load(Ordering::Relaxed),
                     counters.last_rejected_seq.load(Ordering::Relaxed),
                     line_at,
-                    settings.core.policy.max_command_force_n,
+                    &why,
                 ) {
                     eprintln!(
                         "mbfc servo: t={:9.3} s {line}",
@@ -193,7 +205,7 @@ fn describe(e: &ServoEvent) -> String {
             }
         }
         // Counted and logged once a second by RejectionLog, never one by one.
-        ServoEvent::CommandRejected { seq } => format!("ForceCommand {seq} rejected"),
+        ServoEvent::CommandRejected { seq, .. } => format!("ForceCommand {seq} rejected"),
         ServoEvent::CommandStale { last_seq } => {
             format!("ForceCommand stale (last {last_seq}): Fd ramps to zero")
         }
@@ -222,18 +234,20 @@ mod tests {
         let mut log = RejectionLog::default();
         // A thousand rejections in the first second: one line.
         let lines: Vec<String> = (1..=1000)
-            .filter_map(|n| log.line(n, n, S + n * 1_000_000, 250.0))
+            .filter_map(|n| log.line(n, n, S + n * 1_000_000, "a value is not finite"))
             .collect();
         assert_eq!(lines.len(), 1, "{lines:?}");
         assert!(lines[0].starts_with("1 ForceCommand"), "{}", lines[0]);
         // The rest of that second's rejections come in the next line, counted.
-        let next = log.line(1500, 1500, 2 * S + 2_000_000, 250.0).unwrap();
+        let next = log
+            .line(1500, 1500, 2 * S + 2_000_000, "a value is not finite")
+            .unwrap();
         assert!(next.starts_with("1499 ForceCommand(s) rejected"), "{next}");
         assert!(
             next.contains("newest seq 1500") && next.contains("1500 in all"),
             "{next}"
         );
         // Nothing new: nothing to say.
-        assert_eq!(log.line(1500, 1500, 10 * S, 250.0), None);
+        assert_eq!(log.line(1500, 1500, 10 * S, ""), None);
     }
 }

@@ -173,8 +173,11 @@ pub fn run<Io: RobotIo<2, 2>>(
         let mut events = |event| match event {
             // A flood of bad commands must not flood the ring (and crowd
             // out mode changes): housekeeping logs their count per second.
-            ServoEvent::CommandRejected { seq } => {
+            ServoEvent::CommandRejected { seq, reason } => {
                 counters.last_rejected_seq.store(seq, Ordering::Relaxed);
+                counters
+                    .last_rejected_reason
+                    .store(reason as u8, Ordering::Relaxed);
             }
             event => {
                 let _ = log.push(LogRecord { t_ns: now, event });

@@ -5,7 +5,7 @@
 
 use crate::ServoError;
 use mbfc_config::{Backend, Config, ControllerKind, RtPolicy};
-use mbfc_control::{PlanarArm2, Vector2};
+use mbfc_control::{CouplingPortParams, PlanarArm2, Vector2};
 use mbfc_io::can::CanIoSettings;
 use mbfc_io::sim::SimFaults;
 use mbfc_rt::{RtSettings, SchedPolicy};
@@ -79,6 +79,10 @@ pub struct CoreSettings {
     pub controllers: [ArmController; 4],
     /// The controller the servo starts with.
     pub initial: ControllerKind,
+    /// The master at another site sends its motion and the servo computes
+    /// the coupling, with its port's passivity controller
+    /// ([`Config::coupling_at_servo`]); `None`: the master sends Fd.
+    pub coupling: Option<CouplingPortParams>,
 }
 
 impl CoreSettings {
@@ -88,6 +92,14 @@ impl CoreSettings {
             arm: c.arm.arm(),
             controllers: ControllerKind::ALL.map(|k| ArmController::from_config(c, k)),
             initial: c.control.controller,
+            // The damper is bounded by the arm's smallest Cartesian mass at
+            // the start, as offline.
+            coupling: c.coupling_at_servo().then(|| {
+                mbfc_scenario::teleop::coupling_port_params(
+                    c,
+                    mbfc_scenario::teleop::slave_min_mass(c, c.telerobotic.start),
+                )
+            }),
         }
     }
 }

@@ -173,15 +173,18 @@ fn invalid(field: &str, value: impl std::fmt::Display, reason: &str) -> ConfigEr
 
 pub(crate) fn validate(c: &Config) -> Result<(), ConfigError> {
     let b = &c.bridge;
-    if (b.role != BridgeRole::Off || b.both_sites) && c.network.tdpa {
+    if (b.role != BridgeRole::Off || b.both_sites)
+        && c.network.tdpa
+        && c.network.coupling == crate::CouplingSite::MasterSite
+    {
         // Refused rather than ignored: a user asking for a passive channel
-        // must not get today's unprotected master-site coupling silently.
+        // must not get the unprotected master-site coupling silently.
         return Err(invalid(
             "network.tdpa",
             "true",
-            "the two-site (online) path has no passivity controller yet: the servo and the \
-             master still couple at the master site; TDPA runs offline only (mbfc experiment \
-             telerobotic, delay-sweep)",
+            "with network.coupling = \"master-site\" the two-site (online) path has no \
+             passivity controller (the baseline runs offline with TDPA: mbfc experiment \
+             telerobotic); online TDPA runs with the coupling at the slave site",
         ));
     }
     if b.role != BridgeRole::Off || b.both_sites {
@@ -362,8 +365,15 @@ mod tests {
         }
         let e = refused(&["bridge.both_sites=true", "bridge.master_domain=\"mbfc\""]);
         assert!(e.contains("bridge.master_domain"), "{e}");
-        let e = refused(&["bridge.both_sites=true", "network.tdpa=true"]);
-        assert!(e.contains("network.tdpa") && e.contains("offline"), "{e}");
+        let e = refused(&[
+            "bridge.both_sites=true",
+            "network.tdpa=true",
+            "network.coupling=\"master-site\"",
+        ]);
+        assert!(
+            e.contains("network.tdpa") && e.contains("master-site"),
+            "{e}"
+        );
         let e = refused(&["bridge.role=\"moon\""]);
         assert!(e.contains("bridge.role") || e.contains("moon"), "{e}");
     }

@@ -105,6 +105,15 @@ impl Loader {
 }
 
 impl Config {
+    /// Two sites (this site has a bridge) with the coupling at the slave
+    /// site: the master sends its motion, the servo couples to it in its own
+    /// cycle with its port's passivity controller, and the force comes back.
+    /// One PC, or `network.coupling = "master-site"`: the master sends Fd.
+    pub fn coupling_at_servo(&self) -> bool {
+        (self.bridge.role != BridgeRole::Off || self.bridge.both_sites)
+            && self.network.coupling == CouplingSite::SlaveSite
+    }
+
     /// The whole configuration as TOML, as it was used (for run folders): a
     /// complete, standalone file that extends nothing.
     pub fn to_toml(&self) -> String {

@@ -364,6 +364,15 @@ impl<const D: usize> CouplingPort<D> {
         &self.params
     }
 
+    /// Follow the remote site again from its next sample, placing the
+    /// command there (the device was not coupled meanwhile, so the remote
+    /// motion of that time is no step to take). The energies are kept: both
+    /// ports' sums run for the whole session.
+    pub fn restart(&mut self) {
+        self.followed = None;
+        self.damping = false;
+    }
+
     /// Take a sample from the other site (any order): the newest motion by
     /// sequence number is kept, and the largest E_in.
     pub fn receive(&mut self, sample: &MotionSample<D>) {

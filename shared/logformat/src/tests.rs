@@ -38,7 +38,7 @@ fn state() -> ServoState {
 #[test]
 fn schema_names_carry_the_protocol_version() {
     let s = schema::<ServoState>(FloatWidth::F32);
-    assert_eq!(s.name, "mbfc.v1.ServoState");
+    assert_eq!(s.name, "mbfc.v2.ServoState");
     assert_eq!(
         schema::<GapEvent>(FloatWidth::F32).name,
         "mbfc.v1.LoggerGap"
@@ -49,7 +49,7 @@ fn schema_names_carry_the_protocol_version() {
         &names[..5],
         ["seq", "t_ns", "cmd_seq", "lateness_ns", "compute_ns"]
     );
-    assert_eq!(names.last(), Some(&"fd"));
+    assert_eq!(names.last(), Some(&"port_peer_e_in"));
     let q = s.desc.field("q").unwrap();
     assert!(q.repeated && q.kind == Kind::Float);
     assert_eq!(
@@ -170,6 +170,7 @@ fn encoding_reuses_its_buffer() {
     for _ in 0..100 {
         assert_eq!(enc.encode(&s).unwrap().as_ptr(), ptr);
     }
-    // 14 varints, 2 floats, 8 packed arrays of 38 floats in all.
-    assert!(len > 150 && len < 260, "{len}");
+    // 14 varints, 2 floats, 10 packed arrays of 44 floats in all (zero
+    // scalars are left out).
+    assert!(len > 150 && len < 300, "{len}");
 }

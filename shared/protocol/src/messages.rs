@@ -139,7 +139,7 @@ bit_set! {
 
 /// The servo's state, published every cycle.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize)]
-#[type_name("mbfc::ServoState.v1")]
+#[type_name("mbfc::ServoState.v2")]
 #[repr(C)]
 pub struct ServoState {
     pub seq: u64,
@@ -178,6 +178,18 @@ pub struct ServoState {
     pub xd: [f64; TASK_DIM],
     pub fe: [f64; TASK_DIM],
     pub fd: [f64; TASK_DIM],
+    /// Coupling at the servo ([`CommandKind::Motion`], the master at
+    /// another site): the coupling force before the passivity damper (the
+    /// master's hand feels its reverse), the command the robot is pulled
+    /// to, and the servo's port of the channel: input, output (before the
+    /// damper) and dissipated energy, and the master port's input energy
+    /// received, J. All zero when the master sends Fd.
+    pub coupling_force: [f64; TASK_DIM],
+    pub x_cmd: [f64; TASK_DIM],
+    pub port_e_in: f64,
+    pub port_e_out: f64,
+    pub port_e_diss: f64,
+    pub port_peer_e_in: f64,
 }
 
 impl Default for ServoState {
@@ -207,11 +219,17 @@ impl Default for ServoState {
             xd: [0.0; TASK_DIM],
             fe: [0.0; TASK_DIM],
             fd: [0.0; TASK_DIM],
+            coupling_force: [0.0; TASK_DIM],
+            x_cmd: [0.0; TASK_DIM],
+            port_e_in: 0.0,
+            port_e_out: 0.0,
+            port_e_diss: 0.0,
+            port_peer_e_in: 0.0,
         }
     }
 }
 
-wire!(ServoState = "mbfc::ServoState.v1" {
+wire!(ServoState = "mbfc::ServoState.v2" {
     seq: u64,
     t_ns: u64,
     cmd_seq: u64,
@@ -236,11 +254,32 @@ wire!(ServoState = "mbfc::ServoState.v1" {
     xd: [f64; TASK_DIM],
     fe: [f64; TASK_DIM],
     fd: [f64; TASK_DIM],
+    coupling_force: [f64; TASK_DIM],
+    x_cmd: [f64; TASK_DIM],
+    port_e_in: f64,
+    port_e_out: f64,
+    port_e_diss: f64,
+    port_peer_e_in: f64,
 });
 
-/// The teleop master's desired force for the slave, with the master's own motion.
+code_enum! {
+    /// What a [`ForceCommand`] asks of the servo.
+    pub enum CommandKind {
+        /// Apply `fd`: the master computed the coupling (one PC, or the
+        /// master-site baseline across a network).
+        Force = 0 => "force",
+        /// Couple to the master's motion `x_master`/`xd_master` in the
+        /// servo's own cycle (the master at another site); `fd` is unused and
+        /// `e_in` is the master port's input energy for the servo's
+        /// passivity controller.
+        Motion = 1 => "motion",
+    }
+}
+
+/// The teleop master's desired force for the slave, or its motion to couple
+/// to ([`CommandKind`]), with the master's own motion.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize)]
-#[type_name("mbfc::ForceCommand.v1")]
+#[type_name("mbfc::ForceCommand.v2")]
 #[repr(C)]
 pub struct ForceCommand {
     pub seq: u64,
@@ -248,9 +287,16 @@ pub struct ForceCommand {
     /// The ServoState this command answers (0: none).
     pub state_seq: u64,
     pub task_dim: u8,
+    /// [`CommandKind`] as u8.
+    pub kind: u8,
     pub fd: [f64; TASK_DIM],
     pub x_master: [f64; TASK_DIM],
     pub xd_master: [f64; TASK_DIM],
+    /// The master port's input energy so far (J), non-decreasing.
+    pub e_in: f64,
+    /// The force on the operator's hand (after the master port's damper),
+    /// for logs and a haptic device; for a position source, what it would feel.
+    pub hand_force: [f64; TASK_DIM],
 }
 
 code_enum! {
@@ -333,14 +379,17 @@ impl Default for HandState {
     }
 }
 
-wire!(ForceCommand = "mbfc::ForceCommand.v1" {
+wire!(ForceCommand = "mbfc::ForceCommand.v2" {
     seq: u64,
     t_ns: u64,
     state_seq: u64,
     task_dim: u8,
+    kind: u8,
     fd: [f64; TASK_DIM],
     x_master: [f64; TASK_DIM],
     xd_master: [f64; TASK_DIM],
+    e_in: f64,
+    hand_force: [f64; TASK_DIM],
 });
 
 code_enum! {
@@ -833,7 +882,7 @@ pub mod testing {
     use super::*;
 
     #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-    #[type_name("mbfc::ServoState.v2")]
+    #[type_name("mbfc::ServoState.v3")]
     #[repr(C)]
     pub struct ServoStateNextVersion(pub ServoState);
 

@@ -426,7 +426,7 @@ mod tests {
         assert_eq!(OperatorCommand::LEN, 18);
         assert_eq!(
             ServoState::LEN,
-            8 * 8 + 4 * 2 + 4 + 8 * 2 + 8 * 6 * 4 + 8 * 3 * 4
+            8 * 8 + 4 * 2 + 4 + 8 * 2 + 8 * 6 * 4 + 8 * 3 * 4 + 8 * 3 * 2 + 8 * 4
         );
     }
 
@@ -437,9 +437,12 @@ mod tests {
             t_ns: 0x1122_3344_5566_7788,
             state_seq: 2,
             task_dim: 2,
+            kind: 1,
             fd: [-1.0, 0.5, 0.0],
             x_master: [0.0; 3],
             xd_master: [0.0; 3],
+            e_in: 0.25,
+            hand_force: [0.0; 3],
         };
         let mut buf = Vec::new();
         encode(&cmd, 0xAABB, 1, &mut buf);
@@ -455,9 +458,12 @@ mod tests {
         want.extend([0x88, 0x77, 0x66, 0x55, 0x44, 0x33, 0x22, 0x11]);
         want.extend([2, 0, 0, 0, 0, 0, 0, 0]);
         want.push(2);
+        want.push(1); // kind: motion
         want.extend([0, 0, 0, 0, 0, 0, 0xF0, 0xBF]); // -1.0
         want.extend([0, 0, 0, 0, 0, 0, 0xE0, 0x3F]); // 0.5
         want.extend([0u8; 8 * 7]);
+        want.extend([0, 0, 0, 0, 0, 0, 0xD0, 0x3F]); // e_in 0.25
+        want.extend([0u8; 8 * 3]);
         assert_eq!(buf, want);
     }
 
@@ -466,7 +472,7 @@ mod tests {
         let mut buf = Vec::new();
         encode_as(
             &ForceCommand::default(),
-            "mbfc::ForceCommand.v2",
+            "mbfc::ForceCommand.v3",
             1,
             0,
             &mut buf,
@@ -477,7 +483,7 @@ mod tests {
             .unwrap_err();
         let text = e.to_string();
         assert!(
-            text.contains("mbfc::ForceCommand.v2") && text.contains("mbfc::ForceCommand.v1"),
+            text.contains("mbfc::ForceCommand.v3") && text.contains("mbfc::ForceCommand.v2"),
             "{text}"
         );
         // Garbage and cut envelopes are not messages.

@@ -430,8 +430,8 @@ fn judge_other_version(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
         ),
     );
     j.check(
-        bridge_log.contains("mbfc::ForceCommand.v2")
-            && bridge_log.contains("mbfc::ForceCommand.v1"),
+        bridge_log.contains("mbfc::ForceCommand.v3")
+            && bridge_log.contains("mbfc::ForceCommand.v2"),
         "the slave site's bridge log does not name both ForceCommand versions",
     );
     j.check(
