@@ -347,6 +347,9 @@ pub fn run(settings: &MasterSettings, stop: &AtomicBool) -> Result<(), String> {
                     x_master: [c.xm.x, c.xm.y, 0.0],
                     xd_master: [c.vm.x, c.vm.y, 0.0],
                     e_in: c.energy.e_in,
+                    e_out: c.energy.e_out,
+                    e_diss: c.energy.e_diss,
+                    peer_e_in: c.energy.peer_e_in,
                     hand_force: [c.hand_force.x, c.hand_force.y, 0.0],
                 };
                 let _ = publisher.send_copy(cmd);

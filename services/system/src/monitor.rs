@@ -15,7 +15,10 @@ use mbfc_protocol::{
     ForceCommand, LinkStatus, ModeRequest, OperatorCommand, ServoMode, ServoState,
     SupervisorStatus, SystemState, TimingReport,
 };
-use mbfc_scenario::{TraceSample, TrackingAccumulator, TrackingFigures, WallGeometry};
+use mbfc_scenario::{
+    ChannelAccumulator, OnlineChannelFigures, PortReport, TraceSample, TrackingAccumulator,
+    TrackingFigures, WallGeometry,
+};
 
 use crate::SystemError;
 
@@ -100,6 +103,8 @@ struct Tracking {
     t0_ns: Option<u64>,
     figures: TrackingAccumulator,
     plot: DecimatedTrace,
+    /// The channel's figures, when the servo couples to a remote master.
+    channel: Option<ChannelAccumulator>,
 }
 
 /// A supervisor transition: at (s since its first status), from, to, reason.
@@ -193,7 +198,24 @@ impl Monitor {
             t0_ns: None,
             figures: TrackingAccumulator::new(wall),
             plot: DecimatedTrace::default(),
+            channel: None,
         });
+    }
+
+    /// Also compute the channel's figures (a two-site run with the coupling
+    /// at the servo): call after [`Monitor::track_figures`].
+    pub fn track_channel(&mut self, wall: WallGeometry) {
+        if let Some(t) = self.tracking.as_mut() {
+            t.channel = Some(ChannelAccumulator::new(wall));
+        }
+    }
+
+    /// The channel's figures so far (with [`Monitor::track_channel`]).
+    pub fn channel_figures(&self) -> Option<OnlineChannelFigures> {
+        self.tracking
+            .as_ref()
+            .and_then(|t| t.channel.as_ref())
+            .map(|c| c.figures())
     }
 
     /// Keep the first `cap` messages of each kind from now on (fault cases,
@@ -219,6 +241,21 @@ impl Monitor {
         }
         while let Ok(Some(f)) = self.forces.receive() {
             self.force_commands_received += 1;
+            if let Some(tr) = self.tracking.as_mut()
+                && let (Some(t0), Some(ch)) = (tr.t0_ns, tr.channel.as_mut())
+            {
+                ch.push_command(
+                    f.t_ns.saturating_sub(t0) as f64 * 1e-9,
+                    &[f.x_master[0], f.x_master[1]],
+                    &[f.hand_force[0], f.hand_force[1]],
+                    PortReport {
+                        e_in: f.e_in,
+                        e_out: f.e_out,
+                        e_diss: f.e_diss,
+                        peer_e_in: f.peer_e_in,
+                    },
+                );
+            }
             self.last_force_command = Some(*f);
             let r = &mut self.recording;
             Recording::keep(r.cap, &mut r.force_commands, &mut r.left_out, *f);
@@ -265,6 +302,21 @@ impl Monitor {
                     port_work_j: f64::NAN,
                 };
                 tr.figures.push(&sample);
+                if let Some(ch) = tr.channel.as_mut() {
+                    let stepped = st.flags & proto::flag::COMMAND_STALE == 0;
+                    ch.push_state(
+                        sample.t,
+                        &sample.x,
+                        &sample.fe,
+                        PortReport {
+                            e_in: st.port_e_in,
+                            e_out: st.port_e_out,
+                            e_diss: st.port_e_diss,
+                            peer_e_in: st.port_peer_e_in,
+                        },
+                        stepped.then_some([st.x_cmd[0], st.x_cmd[1]]),
+                    );
+                }
                 tr.plot.push(sample);
             }
         }

@@ -7,7 +7,8 @@ use crate::SystemError;
 use crate::system::{StartOptions, System};
 use mbfc_config::{BridgeRole, Config};
 use mbfc_protocol::{LinkStatus, SiteRole, SystemState};
-use mbfc_scenario::figures::fixed;
+use mbfc_scenario::OnlineChannelFigures;
+use mbfc_scenario::figures::{fixed, sci};
 use mbfc_scenario::{TrackingFigures, WallGeometry};
 use mbfc_servo::TimingJson;
 use serde::Serialize;
@@ -159,6 +160,13 @@ struct Summary {
     /// ForceCommands the servo rejected (NaN, infinite, over its force limit).
     commands_rejected: u64,
     figures: Option<TrackingFigures>,
+    /// The channel between the sites, when the servo couples to a remote
+    /// master: stability, the hand, each port's energy, the drift.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    channel: Option<OnlineChannelFigures>,
+    /// Whether the passivity controllers acted (`network.tdpa`), with `channel`.
+    #[serde(skip_serializing_if = "Option::is_none")]
+    tdpa: Option<bool>,
     timing: Option<TimingJson>,
     /// CAN over UDP: datagrams from other addresses than the configured peer.
     #[serde(skip_serializing_if = "Option::is_none")]
@@ -334,6 +342,7 @@ pub fn run(
     }
     let monitor = &sys.monitor;
     let figures = monitor.figures(config.control.controller.name());
+    let channel = monitor.channel_figures();
     let timing = TimingJson::read(&slave_dir.join("timing.json")).ok();
     let servo_foreign = timing
         .as_ref()
@@ -360,6 +369,8 @@ pub fn run(
         states_missing: monitor.states_missing(),
         commands_rejected: monitor.commands_rejected(),
         figures,
+        tdpa: channel.is_some().then_some(config.network.tdpa),
+        channel,
         timing,
         foreign_datagrams,
         transitions: transitions
@@ -492,6 +503,26 @@ fn summary_text(s: &Summary, dir: &Path) -> String {
                 "  the end effector never reached the wall: no impact figures"
             );
         }
+    }
+    if let Some(c) = &s.channel {
+        let _ = writeln!(
+            out,
+            "  channel (TDPA {}): peak Fe {} N, contact breaks after 2 s {}, Fe std last 2 s {} N, \
+             hand force peak {} N (last 2 s {} N), energy excess max master {} J slave {} J, \
+             dissipated master {} J slave {} J, drift end {} mm (max {} mm)",
+            if s.tdpa == Some(true) { "on" } else { "off" },
+            fixed(c.peak_fe_n, 1),
+            c.contact_breaks_after_2s,
+            fixed(c.fe_std_last_2s_n, 3),
+            fixed(c.hand_force_peak_n, 1),
+            fixed(c.hand_force_peak_last_2s_n, 1),
+            sci(c.excess_max_master_j),
+            sci(c.excess_max_slave_j),
+            sci(c.dissipated_master_j),
+            sci(c.dissipated_slave_j),
+            fixed(c.drift_end_mm, 1),
+            fixed(c.drift_max_mm, 1),
+        );
     }
     if let Some(t) = &s.timing {
         let us = |ns: u64| ns as f64 / 1e3;

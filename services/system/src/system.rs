@@ -139,7 +139,11 @@ impl System {
         }
         // The monitor subscribes before anything starts, so it sees every state.
         let mut monitor = Monitor::new(&config.ipc.domain)?;
-        monitor.track_figures(mbfc_scenario::WallGeometry::from_config(config));
+        let wall = mbfc_scenario::WallGeometry::from_config(config);
+        monitor.track_figures(wall);
+        if config.coupling_at_servo() && config.bridge.role != mbfc_config::BridgeRole::Master {
+            monitor.track_channel(wall);
+        }
         Ok(System {
             dir: dir.to_path_buf(),
             monitor,

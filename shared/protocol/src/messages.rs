@@ -292,8 +292,14 @@ pub struct ForceCommand {
     pub fd: [f64; TASK_DIM],
     pub x_master: [f64; TASK_DIM],
     pub xd_master: [f64; TASK_DIM],
-    /// The master port's input energy so far (J), non-decreasing.
+    /// The master port's input energy so far (J), non-decreasing: what the
+    /// servo's port bounds its output with. Its output (before the damper)
+    /// and dissipated energy and the servo port's input energy received, J,
+    /// are for logs and the run's figures.
     pub e_in: f64,
+    pub e_out: f64,
+    pub e_diss: f64,
+    pub peer_e_in: f64,
     /// The force on the operator's hand (after the master port's damper),
     /// for logs and a haptic device; for a position source, what it would feel.
     pub hand_force: [f64; TASK_DIM],
@@ -389,6 +395,9 @@ wire!(ForceCommand = "mbfc::ForceCommand.v2" {
     x_master: [f64; TASK_DIM],
     xd_master: [f64; TASK_DIM],
     e_in: f64,
+    e_out: f64,
+    e_diss: f64,
+    peer_e_in: f64,
     hand_force: [f64; TASK_DIM],
 });
 

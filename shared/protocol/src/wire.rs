@@ -443,6 +443,7 @@ mod tests {
             xd_master: [0.0; 3],
             e_in: 0.25,
             hand_force: [0.0; 3],
+            ..ForceCommand::default()
         };
         let mut buf = Vec::new();
         encode(&cmd, 0xAABB, 1, &mut buf);
@@ -463,7 +464,7 @@ mod tests {
         want.extend([0, 0, 0, 0, 0, 0, 0xE0, 0x3F]); // 0.5
         want.extend([0u8; 8 * 7]);
         want.extend([0, 0, 0, 0, 0, 0, 0xD0, 0x3F]); // e_in 0.25
-        want.extend([0u8; 8 * 3]);
+        want.extend([0u8; 8 * 6]);
         assert_eq!(buf, want);
     }
 

@@ -578,3 +578,242 @@ impl ChannelFigures {
         }
     }
 }
+
+/// One port of the channel as a message reports it (J).
+#[derive(Debug, Clone, Copy, PartialEq, Default)]
+pub struct PortReport {
+    pub e_in: f64,
+    pub e_out: f64,
+    pub e_diss: f64,
+    pub peer_e_in: f64,
+}
+
+impl PortReport {
+    /// `E_out − E_in,peer − E_diss`: > 0 when the port delivered more than
+    /// the peer put in and it dissipated.
+    pub fn excess(&self) -> f64 {
+        self.e_out - self.peer_e_in - self.e_diss
+    }
+}
+
+/// The channel's figures of a run across two sites ([`ChannelAccumulator`]);
+/// `None` where the run gave no sample for one.
+#[derive(Debug, Clone, PartialEq, Default, Serialize, Deserialize)]
+pub struct OnlineChannelFigures {
+    /// Peak measured force into the wall over the whole run.
+    pub peak_fe_n: Option<f64>,
+    pub contact_breaks_after_2s: u32,
+    /// Standard deviation of the measured force over the last 2 s.
+    pub fe_std_last_2s_n: Option<f64>,
+    /// Peak force on the operator's hand, over the run and over the last 2 s.
+    pub hand_force_peak_n: Option<f64>,
+    pub hand_force_peak_last_2s_n: Option<f64>,
+    /// The largest `E_out − E_in,peer − E_diss` of each site's port at any
+    /// sample received (J): ≤ 0 while the channel is passive.
+    pub excess_max_master_j: Option<f64>,
+    pub excess_max_slave_j: Option<f64>,
+    /// Energy each site's passivity controller dissipated by the end (J).
+    pub dissipated_master_j: Option<f64>,
+    pub dissipated_slave_j: Option<f64>,
+    /// Distance of the servo's coupling command from the master's newest
+    /// position it received, at the end and at most (mm).
+    pub drift_end_mm: Option<f64>,
+    pub drift_max_mm: Option<f64>,
+}
+
+impl OnlineChannelFigures {
+    /// Every figure that exists, by name (for checks that none is NaN).
+    pub fn values(&self) -> Vec<(&'static str, f64)> {
+        [
+            ("peak_fe_n", self.peak_fe_n),
+            (
+                "contact_breaks_after_2s",
+                Some(f64::from(self.contact_breaks_after_2s)),
+            ),
+            ("fe_std_last_2s_n", self.fe_std_last_2s_n),
+            ("hand_force_peak_n", self.hand_force_peak_n),
+            ("hand_force_peak_last_2s_n", self.hand_force_peak_last_2s_n),
+            ("excess_max_master_j", self.excess_max_master_j),
+            ("excess_max_slave_j", self.excess_max_slave_j),
+            ("dissipated_master_j", self.dissipated_master_j),
+            ("dissipated_slave_j", self.dissipated_slave_j),
+            ("drift_end_mm", self.drift_end_mm),
+            ("drift_max_mm", self.drift_max_mm),
+        ]
+        .into_iter()
+        .filter_map(|(k, v)| v.map(|v| (k, v)))
+        .collect()
+    }
+}
+
+/// The channel's figures of a two-site run, one message at a time and in
+/// bounded memory, at the robot's site: the servo's states (Fe, its port,
+/// the coupling command) and the master's commands as they arrived there
+/// (its port, the hand force). Times are the robot site's clock, s.
+#[derive(Debug, Clone)]
+pub struct ChannelAccumulator {
+    wall: WallGeometry,
+    peak_fe: Option<f64>,
+    impact_t: Option<f64>,
+    was_in_contact: bool,
+    breaks_after_2s: u32,
+    /// (t, Fe along the push) and (t, |hand force|) of the last [`STEADY_WINDOW_S`].
+    fe_last: VecDeque<(f64, f64)>,
+    hand_last: VecDeque<(f64, f64)>,
+    hand_peak: Option<f64>,
+    excess_master: Option<f64>,
+    excess_slave: Option<f64>,
+    master: Option<PortReport>,
+    slave: Option<PortReport>,
+    x_remote: Option<[f64; 2]>,
+    drift_end_mm: Option<f64>,
+    drift_max_mm: Option<f64>,
+}
+
+fn trim_before<T>(window: &mut VecDeque<(f64, T)>, t: f64) {
+    while window.front().is_some_and(|(s, _)| *s <= t - STEADY_WINDOW_S) {
+        window.pop_front();
+    }
+}
+
+impl ChannelAccumulator {
+    pub fn new(wall: WallGeometry) -> Self {
+        ChannelAccumulator {
+            wall,
+            peak_fe: None,
+            impact_t: None,
+            was_in_contact: false,
+            breaks_after_2s: 0,
+            fe_last: VecDeque::new(),
+            hand_last: VecDeque::new(),
+            hand_peak: None,
+            excess_master: None,
+            excess_slave: None,
+            master: None,
+            slave: None,
+            x_remote: None,
+            drift_end_mm: None,
+            drift_max_mm: None,
+        }
+    }
+
+    /// A state of the servo while enabled: `x_cmd` is the coupling's
+    /// command when it was stepped this cycle (`None` while the master's
+    /// commands are stale).
+    pub fn push_state(
+        &mut self,
+        t: f64,
+        x: &[f64; 2],
+        fe: &[f64; 2],
+        port: PortReport,
+        x_cmd: Option<[f64; 2]>,
+    ) {
+        let fe = self.wall.along_push(fe);
+        self.peak_fe = max_of(self.peak_fe, fe);
+        let in_contact = self.wall.in_contact(x);
+        if self.impact_t.is_none() && in_contact {
+            self.impact_t = Some(t);
+        }
+        if let Some(impact) = self.impact_t {
+            if self.was_in_contact && !in_contact && t > impact + 2.0 {
+                self.breaks_after_2s += 1;
+            }
+            self.was_in_contact = in_contact;
+        }
+        trim_before(&mut self.fe_last, t);
+        push_bounded(&mut self.fe_last, (t, fe));
+        self.excess_slave = max_of(self.excess_slave, port.excess());
+        self.slave = Some(port);
+        if let (Some(cmd), Some(remote)) = (x_cmd, self.x_remote) {
+            let d = (Vector2::from(cmd) - Vector2::from(remote)).norm() * 1e3;
+            self.drift_end_mm = Some(d);
+            self.drift_max_mm = max_of(self.drift_max_mm, d);
+        }
+    }
+
+    /// A command of the master as it arrived: its motion, the force on the
+    /// hand and its port.
+    pub fn push_command(&mut self, t: f64, x_master: &[f64; 2], hand: &[f64; 2], port: PortReport) {
+        let f = Vector2::from(*hand).norm();
+        self.hand_peak = max_of(self.hand_peak, f);
+        trim_before(&mut self.hand_last, t);
+        push_bounded(&mut self.hand_last, (t, f));
+        self.excess_master = max_of(self.excess_master, port.excess());
+        self.master = Some(port);
+        self.x_remote = Some(*x_master);
+    }
+
+    pub fn figures(&self) -> OnlineChannelFigures {
+        let fe_mean = mean(self.fe_last.iter().map(|(_, f)| *f));
+        let fe_std = fe_mean.and_then(|m| {
+            mean(self.fe_last.iter().map(|(_, f)| (f - m).powi(2))).map(f64::sqrt)
+        });
+        OnlineChannelFigures {
+            peak_fe_n: self.peak_fe,
+            contact_breaks_after_2s: self.breaks_after_2s,
+            fe_std_last_2s_n: fe_std,
+            hand_force_peak_n: self.hand_peak,
+            hand_force_peak_last_2s_n: self
+                .hand_last
+                .iter()
+                .fold(None, |acc, (_, f)| max_of(acc, *f)),
+            excess_max_master_j: self.excess_master,
+            excess_max_slave_j: self.excess_slave,
+            dissipated_master_j: self.master.map(|p| p.e_diss),
+            dissipated_slave_j: self.slave.map(|p| p.e_diss),
+            drift_end_mm: self.drift_end_mm,
+            drift_max_mm: self.drift_max_mm,
+        }
+    }
+}
+
+#[cfg(test)]
+mod channel_tests {
+    use super::*;
+
+    fn wall() -> WallGeometry {
+        WallGeometry {
+            point: Vector2::new(0.1, 0.0),
+            normal: Vector2::new(1.0, 0.0),
+        }
+    }
+
+    #[test]
+    fn channel_figures_stream_over_the_last_two_seconds_and_the_whole_run() {
+        let mut acc = ChannelAccumulator::new(wall());
+        assert_eq!(acc.figures().fe_std_last_2s_n, None);
+        let port = |out: f64| PortReport {
+            e_in: 0.0,
+            e_out: out,
+            e_diss: 0.5 * out,
+            peer_e_in: 0.25 * out,
+        };
+        // 10 s at 1 kHz: in contact from 1 s; Fe alternates ±1 N around 5 N
+        // in the last 2 s only; one contact break at 3.2 s, one at 0.5 s after
+        // impact (not counted).
+        for k in 0..10_000u64 {
+            let t = k as f64 * 1e-3;
+            let in_contact = t >= 1.0 && !(1.5..1.6).contains(&t) && !(3.2..3.3).contains(&t);
+            let x = if in_contact { [0.09, 0.4] } else { [0.12, 0.4] };
+            let fe = if t > 8.0 {
+                [-(5.0 + if k % 2 == 0 { 1.0 } else { -1.0 }), 0.0]
+            } else {
+                [-5.0, 0.0]
+            };
+            acc.push_state(t, &x, &fe, port(t), Some([0.1, 0.4]));
+            acc.push_command(t, &[0.1 + 0.002, 0.4], &[0.0, -(t % 3.0)], port(2.0 * t));
+        }
+        let f = acc.figures();
+        assert_eq!(f.contact_breaks_after_2s, 1);
+        assert!((f.fe_std_last_2s_n.unwrap() - 1.0).abs() < 1e-3, "{f:?}");
+        assert_eq!(f.peak_fe_n, Some(6.0));
+        assert!((f.hand_force_peak_n.unwrap() - 2.999).abs() < 1e-6);
+        // The hand's last 2 s run from 8 to 10 s: t % 3 peaks just before 9 s.
+        assert!((f.hand_force_peak_last_2s_n.unwrap() - 2.999).abs() < 1e-6);
+        // excess = out − 0.25 out − 0.5 out = 0.25 out, largest at the end.
+        assert!((f.excess_max_slave_j.unwrap() - 0.25 * 9.999).abs() < 1e-9);
+        assert!((f.excess_max_master_j.unwrap() - 0.5 * 9.999).abs() < 1e-9);
+        assert!((f.drift_end_mm.unwrap() - 2.0).abs() < 1e-9);
+        assert!(f.values().iter().all(|(_, v)| v.is_finite()));
+    }
+}

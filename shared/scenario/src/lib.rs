@@ -13,7 +13,10 @@ pub mod teleop;
 
 pub use controllers::ArmController;
 pub use experiment::{OneDofResult, Trace, TraceSample, run_passivity_1dof, run_push};
-pub use figures::{ChannelFigures, TrackingAccumulator, TrackingFigures, WallGeometry};
+pub use figures::{
+    ChannelAccumulator, ChannelFigures, OnlineChannelFigures, PortReport, TrackingAccumulator,
+    TrackingFigures, WallGeometry,
+};
 pub use master::PaperProfile;
 pub use sweep::{ROUND_TRIPS_MS, SweepRow, delay_sweep, sweep_config, sweep_run};
 pub use teleop::{ChannelSample, run_telerobotic};
