@@ -78,10 +78,13 @@ fn text(out: &std::process::Output) -> String {
 #[test]
 fn two_sites_through_zenoh_meet_the_papers_bands_at_zero_added_delay() {
     let _g = RUNS.lock().unwrap_or_else(|e| e.into_inner());
-    for controller in ["matched", "point-mass"] {
-        let dir = scratch_dir(&format!("remote-{controller}"));
+    // The coupling at the slave site with the paper's position-source
+    // master, without and with the passivity controllers.
+    for (controller, tdpa) in [("matched", false), ("point-mass", false), ("matched", true)] {
+        let dir = scratch_dir(&format!("remote-{controller}-{tdpa}"));
         let set = format!("control.controller={controller}");
-        let (out, summary) = remote_run("remote", &dir, &["--set", &set]);
+        let tdpa_set = format!("network.tdpa={tdpa}");
+        let (out, summary) = remote_run("remote", &dir, &["--set", &set, "--set", &tdpa_set]);
         assert!(out.status.success(), "{controller}:\n{}", text(&out));
         assert_eq!(summary["ok"], true, "{summary}");
         assert_eq!(summary["states_missing"], 0, "{summary}");
@@ -134,22 +137,12 @@ fn two_sites_through_zenoh_meet_the_papers_bands_at_zero_added_delay() {
     }
 }
 
-/// At 100 ms round trip the coupling computed at the master site (today's
-/// online master, the textbook setup) is not passive: the matched model
-/// bounces off the wall and the system stops it, saying why.
-#[test]
-fn at_100_ms_the_master_site_coupling_is_unsafe_and_the_system_says_so() {
-    let _g = RUNS.lock().unwrap_or_else(|e| e.into_inner());
-    let dir = scratch_dir("remote-100ms");
-    let (out, summary) = remote_run(
-        "remote100",
-        &dir,
-        &["--set", "network.round_trip_ms=100", "--duration", "6"],
-    );
+/// An unstable run fails, and a supervisor transition names the limit that tripped.
+fn assert_stopped_saying_why(out: &std::process::Output, summary: &Value) {
     assert!(
         !out.status.success(),
         "an unstable run passed:\n{}",
-        text(&out)
+        text(out)
     );
     let failures = summary["failures"].to_string();
     assert!(
@@ -164,10 +157,81 @@ fn at_100_ms_the_master_site_coupling_is_unsafe_and_the_system_says_so() {
         said,
         "no transition names the limit that tripped: {summary}"
     );
+}
+
+/// At 100 ms round trip the coupling computed at the master site (the
+/// textbook setup, `network.coupling = "master-site"`) is not passive: the
+/// matched model bounces off the wall and the system stops it, saying why.
+#[test]
+fn at_100_ms_the_master_site_coupling_is_unsafe_and_the_system_says_so() {
+    let _g = RUNS.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch_dir("remote-100ms");
+    let (out, summary) = remote_run(
+        "remote100",
+        &dir,
+        &[
+            "--set",
+            "network.round_trip_ms=100",
+            "--set",
+            "network.coupling=\"master-site\"",
+            "--duration",
+            "6",
+        ],
+    );
+    assert_stopped_saying_why(&out, &summary);
     // The bridges measured the emulated round trip on their own clocks.
     for l in summary["links"].as_array().unwrap() {
         let rtt = f(l, "rtt_ms");
         assert!((95.0..=160.0).contains(&rtt), "{l}");
+    }
+}
+
+/// The shipped architecture at 100 ms with the operator's hand as an
+/// impedance and the matched model: without TDPA the loop through the hand
+/// diverges and the system stops it; with TDPA on both sites (the servo's
+/// port in its RT cycle, the master's on the hand) the offline bands hold.
+#[test]
+fn at_100_ms_with_a_hand_tdpa_keeps_the_two_site_run_stable() {
+    let _g = RUNS.lock().unwrap_or_else(|e| e.into_inner());
+    let common = [
+        "--set",
+        "network.round_trip_ms=100",
+        "--set",
+        "master.hand=\"impedance\"",
+    ];
+    let dir = scratch_dir("remote-hand-off");
+    let mut args = common.to_vec();
+    args.extend(["--set", "network.tdpa=false"]);
+    let (out, summary) = remote_run("hand-off", &dir, &args);
+    assert_stopped_saying_why(&out, &summary);
+
+    let dir = scratch_dir("remote-hand-on");
+    let mut args = common.to_vec();
+    args.extend(["--set", "network.tdpa=true"]);
+    let (out, summary) = remote_run("hand-on", &dir, &args);
+    assert!(out.status.success(), "{}", text(&out));
+    assert_eq!(summary["ok"], true, "{summary}");
+    assert_eq!(summary["tdpa"], true, "{summary}");
+    let fig = &summary["figures"];
+    let ch = &summary["channel"];
+    assert_eq!(ch["contact_breaks_after_2s"], 0, "{ch}");
+    assert!(f(ch, "peak_fe_n") <= 150.0, "{ch}");
+    assert!(f(ch, "hand_force_peak_n") <= 50.0, "{ch}");
+    assert!(f(ch, "fe_std_last_2s_n") <= 0.5, "{ch}");
+    assert!(f(fig, "steady_error_pct").abs() < 5.0, "{fig}");
+    assert!(f(fig, "energy_min_j") >= -1e-3, "{fig}");
+    // Each port delivered no more than the other put in plus what it dissipated.
+    assert!(f(ch, "excess_max_master_j") <= 1e-9, "{ch}");
+    assert!(f(ch, "excess_max_slave_j") <= 1e-9, "{ch}");
+    assert!(
+        f(ch, "dissipated_master_j") > 0.0,
+        "the master's damper acted: {ch}"
+    );
+    // Steady Fd within 25 % of the hand's 4.87 N at no delay.
+    let fd = f(fig, "fd_steady_n");
+    assert!((fd / 4.87 - 1.0).abs() <= 0.25, "steady Fd {fd} N");
+    for l in summary["links"].as_array().unwrap() {
+        assert!((95.0..=160.0).contains(&f(l, "rtt_ms")), "{l}");
     }
 }
 

@@ -671,7 +671,10 @@ pub struct ChannelAccumulator {
 }
 
 fn trim_before<T>(window: &mut VecDeque<(f64, T)>, t: f64) {
-    while window.front().is_some_and(|(s, _)| *s <= t - STEADY_WINDOW_S) {
+    while window
+        .front()
+        .is_some_and(|(s, _)| *s <= t - STEADY_WINDOW_S)
+    {
         window.pop_front();
     }
 }
@@ -745,9 +748,8 @@ impl ChannelAccumulator {
 
     pub fn figures(&self) -> OnlineChannelFigures {
         let fe_mean = mean(self.fe_last.iter().map(|(_, f)| *f));
-        let fe_std = fe_mean.and_then(|m| {
-            mean(self.fe_last.iter().map(|(_, f)| (f - m).powi(2))).map(f64::sqrt)
-        });
+        let fe_std = fe_mean
+            .and_then(|m| mean(self.fe_last.iter().map(|(_, f)| (f - m).powi(2))).map(f64::sqrt));
         OnlineChannelFigures {
             peak_fe_n: self.peak_fe,
             contact_breaks_after_2s: self.breaks_after_2s,
