@@ -227,6 +227,10 @@ fn at_100_ms_with_a_hand_tdpa_keeps_the_two_site_run_stable() {
         f(ch, "dissipated_master_j") > 0.0,
         "the master's damper acted: {ch}"
     );
+    // The servo's port ran in its RT thread without allocating or faulting a page.
+    let timing = &summary["timing"];
+    assert_eq!(timing["allocations_after_start"], 0, "{timing}");
+    assert_eq!(timing["minor_faults_after_start"], 0, "{timing}");
     // Steady Fd within 25 % of the hand's 4.87 N at no delay.
     let fd = f(fig, "fd_steady_n");
     assert!((fd / 4.87 - 1.0).abs() <= 0.25, "steady Fd {fd} N");

@@ -421,7 +421,10 @@ fn judge_other_version(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
         link.peer_state() == PeerState::Refused,
         format!("the slave site's link is {}", link.describe()),
     );
-    let names = |text: &str| text.contains(".v2") && text.contains(".v1");
+    // This build's name and another version of the same message.
+    let ours = <mbfc_protocol::ForceCommand as mbfc_protocol::wire::Wire>::TYPE_NAME;
+    let base = ours.rsplit_once(".v").map_or(ours, |(b, _)| b);
+    let names = |text: &str| text.contains(ours) && text.matches(base).count() >= 2;
     j.check(
         names(link.note()),
         format!(
@@ -430,8 +433,7 @@ fn judge_other_version(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
         ),
     );
     j.check(
-        bridge_log.contains("mbfc::ForceCommand.v3")
-            && bridge_log.contains("mbfc::ForceCommand.v2"),
+        names(&bridge_log),
         "the slave site's bridge log does not name both ForceCommand versions",
     );
     j.check(
