@@ -174,6 +174,8 @@ fn at_100_ms_the_master_site_coupling_is_unsafe_and_the_system_says_so() {
             "network.round_trip_ms=100",
             "--set",
             "network.coupling=\"master-site\"",
+            "--set",
+            "network.tdpa=false",
             "--duration",
             "6",
         ],
