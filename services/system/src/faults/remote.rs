@@ -36,6 +36,8 @@ pub(super) fn start_two_sites(
     let mut c = config.clone();
     c.bridge.both_sites = true;
     c.bridge.emulate = true;
+    // The shipped two-site mode: the servo couples, TDPA at both sites.
+    c.network.tdpa = true;
     c.bridge.master_domain = format!("{}m", c.ipc.domain);
     c.bridge.key_prefix = format!("mbfc/{}", c.ipc.domain);
     c.bridge.listen = vec![format!("tcp/127.0.0.1:{}", free_loopback_port()?)];
