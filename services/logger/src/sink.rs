@@ -20,6 +20,8 @@ use std::io::BufWriter;
 use std::path::{Path, PathBuf};
 
 /// One message on its way to the file (and the live view).
+// By value: boxing the 1 kHz ServoState would allocate once a message.
+#[allow(clippy::large_enum_variant)]
 #[derive(Debug, Clone)]
 pub enum Item {
     State(ServoState),

@@ -68,7 +68,7 @@ impl MasterSettings {
             profile: profile.unwrap_or_else(|| c.master.profile.clone()),
             motion: c.master.clone(),
             servo_lost: Duration::from_secs_f64(c.master.servo_lost_ms * 1e-3),
-            hand: (c.master.hand == HandModel::Impedance).then(|| HandParams {
+            hand: (c.master.hand == HandModel::Impedance).then_some(HandParams {
                 mass: c.master.hand_mass_kg,
                 damping: c.master.hand_damping,
                 stiffness: c.master.hand_stiffness,

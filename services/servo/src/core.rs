@@ -230,11 +230,7 @@ impl ServoCore {
             } else {
                 None
             }
-        } else if !(cmd.x_master[..2].iter())
-            .chain(cmd.xd_master[..2].iter())
-            .all(|v| v.is_finite())
-            || !(cmd.e_in.is_finite() && cmd.e_in >= 0.0)
-        {
+        } else if !motion_is_valid(cmd) {
             Some(Rejection::NotFinite)
         } else {
             None
@@ -547,6 +543,15 @@ impl ServoCore {
             state,
         }
     }
+}
+
+/// A master's motion and energy that can be coupled to: finite, E_in ≥ 0.
+fn motion_is_valid(cmd: &ForceCommand) -> bool {
+    let finite = cmd.x_master[..2]
+        .iter()
+        .chain(cmd.xd_master[..2].iter())
+        .all(|v| v.is_finite());
+    finite && cmd.e_in.is_finite() && cmd.e_in >= 0.0
 }
 
 /// `f` shortened to at most `max` N, direction kept.
