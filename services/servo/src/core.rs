@@ -535,7 +535,7 @@ impl ServoCore {
             state.port_peer_e_in = e.peer_e_in;
             if let Some(out) = &port {
                 copy2t(&mut state.coupling_force, &out.reply.force);
-                copy2t(&mut state.x_cmd, &out.x_cmd);
+                state.coupling_drift_m = out.drift.norm();
             }
         }
         CycleOutput {
@@ -686,7 +686,7 @@ mod tests {
         let want = config.teleop.kp * -0.01 + config.teleop.kd * -0.1;
         assert!((st.fd[0] - want).abs() < 1e-9, "{} vs {want}", st.fd[0]);
         assert_eq!(st.coupling_force[0], st.fd[0], "TDPA off: sent as applied");
-        assert!((st.x_cmd[0] - 0.24).abs() < 1e-12);
+        assert!(st.coupling_drift_m.abs() < 1e-12, "TDPA off: no drift");
         // Its commands went stale: Fd ramps from the last coupling force.
         let late = t + 30 * MS;
         let st = core.step(&at(late), Ok(s), &mut |_| {}).state;

@@ -246,7 +246,6 @@ impl Monitor {
             {
                 ch.push_command(
                     f.t_ns.saturating_sub(t0) as f64 * 1e-9,
-                    &[f.x_master[0], f.x_master[1]],
                     &[f.hand_force[0], f.hand_force[1]],
                     PortReport {
                         e_in: f.e_in,
@@ -314,7 +313,7 @@ impl Monitor {
                             e_diss: st.port_e_diss,
                             peer_e_in: st.port_peer_e_in,
                         },
-                        stepped.then_some([st.x_cmd[0], st.x_cmd[1]]),
+                        stepped.then_some(st.coupling_drift_m),
                     );
                 }
                 tr.plot.push(sample);

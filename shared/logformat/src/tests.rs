@@ -170,7 +170,6 @@ fn encoding_reuses_its_buffer() {
     for _ in 0..100 {
         assert_eq!(enc.encode(&s).unwrap().as_ptr(), ptr);
     }
-    // 14 varints, 2 floats, 10 packed arrays of 44 floats in all (zero
-    // scalars are left out).
+    // 14 varints, 7 floats, 9 packed arrays of 41 floats in all.
     assert!(len > 150 && len < 300, "{len}");
 }

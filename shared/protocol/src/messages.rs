@@ -180,12 +180,14 @@ pub struct ServoState {
     pub fd: [f64; TASK_DIM],
     /// Coupling at the servo ([`CommandKind::Motion`], the master at
     /// another site): the coupling force before the passivity damper (the
-    /// master's hand feels its reverse), the command the robot is pulled
-    /// to, and the servo's port of the channel: input, output (before the
-    /// damper) and dissipated energy, and the master port's input energy
-    /// received, J. All zero when the master sends Fd.
+    /// master's hand feels its reverse), the distance of the command the
+    /// robot is pulled to from the master's newest position received (m,
+    /// the drift while the passivity controller holds motion back), and the
+    /// servo's port of the channel: input, output (before the damper) and
+    /// dissipated energy, and the master port's input energy received, J.
+    /// All zero when the master sends Fd.
     pub coupling_force: [f64; TASK_DIM],
-    pub x_cmd: [f64; TASK_DIM],
+    pub coupling_drift_m: f64,
     pub port_e_in: f64,
     pub port_e_out: f64,
     pub port_e_diss: f64,
@@ -220,7 +222,7 @@ impl Default for ServoState {
             fe: [0.0; TASK_DIM],
             fd: [0.0; TASK_DIM],
             coupling_force: [0.0; TASK_DIM],
-            x_cmd: [0.0; TASK_DIM],
+            coupling_drift_m: 0.0,
             port_e_in: 0.0,
             port_e_out: 0.0,
             port_e_diss: 0.0,
@@ -255,7 +257,7 @@ wire!(ServoState = "mbfc::ServoState.v2" {
     fe: [f64; TASK_DIM],
     fd: [f64; TASK_DIM],
     coupling_force: [f64; TASK_DIM],
-    x_cmd: [f64; TASK_DIM],
+    coupling_drift_m: f64,
     port_e_in: f64,
     port_e_out: f64,
     port_e_diss: f64,

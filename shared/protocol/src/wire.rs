@@ -426,7 +426,7 @@ mod tests {
         assert_eq!(OperatorCommand::LEN, 18);
         assert_eq!(
             ServoState::LEN,
-            8 * 8 + 4 * 2 + 4 + 8 * 2 + 8 * 6 * 4 + 8 * 3 * 4 + 8 * 3 * 2 + 8 * 4
+            8 * 8 + 4 * 2 + 4 + 8 * 2 + 8 * 6 * 4 + 8 * 3 * 4 + 8 * 3 + 8 * 5
         );
     }
 

@@ -665,7 +665,6 @@ pub struct ChannelAccumulator {
     excess_slave: Option<f64>,
     master: Option<PortReport>,
     slave: Option<PortReport>,
-    x_remote: Option<[f64; 2]>,
     drift_end_mm: Option<f64>,
     drift_max_mm: Option<f64>,
 }
@@ -694,22 +693,21 @@ impl ChannelAccumulator {
             excess_slave: None,
             master: None,
             slave: None,
-            x_remote: None,
             drift_end_mm: None,
             drift_max_mm: None,
         }
     }
 
-    /// A state of the servo while enabled: `x_cmd` is the coupling's
-    /// command when it was stepped this cycle (`None` while the master's
-    /// commands are stale).
+    /// A state of the servo while enabled: `drift_m` is the coupling
+    /// command's distance from the master's newest position when it was
+    /// stepped this cycle (`None` while the master's commands are stale).
     pub fn push_state(
         &mut self,
         t: f64,
         x: &[f64; 2],
         fe: &[f64; 2],
         port: PortReport,
-        x_cmd: Option<[f64; 2]>,
+        drift_m: Option<f64>,
     ) {
         let fe = self.wall.along_push(fe);
         self.peak_fe = max_of(self.peak_fe, fe);
@@ -727,23 +725,20 @@ impl ChannelAccumulator {
         push_bounded(&mut self.fe_last, (t, fe));
         self.excess_slave = max_of(self.excess_slave, port.excess());
         self.slave = Some(port);
-        if let (Some(cmd), Some(remote)) = (x_cmd, self.x_remote) {
-            let d = (Vector2::from(cmd) - Vector2::from(remote)).norm() * 1e3;
+        if let Some(d) = drift_m.map(|m| m * 1e3) {
             self.drift_end_mm = Some(d);
             self.drift_max_mm = max_of(self.drift_max_mm, d);
         }
     }
 
-    /// A command of the master as it arrived: its motion, the force on the
-    /// hand and its port.
-    pub fn push_command(&mut self, t: f64, x_master: &[f64; 2], hand: &[f64; 2], port: PortReport) {
+    /// A command of the master as it arrived: the force on the hand and its port.
+    pub fn push_command(&mut self, t: f64, hand: &[f64; 2], port: PortReport) {
         let f = Vector2::from(*hand).norm();
         self.hand_peak = max_of(self.hand_peak, f);
         trim_before(&mut self.hand_last, t);
         push_bounded(&mut self.hand_last, (t, f));
         self.excess_master = max_of(self.excess_master, port.excess());
         self.master = Some(port);
-        self.x_remote = Some(*x_master);
     }
 
     pub fn figures(&self) -> OnlineChannelFigures {
@@ -802,8 +797,8 @@ mod channel_tests {
             } else {
                 [-5.0, 0.0]
             };
-            acc.push_state(t, &x, &fe, port(t), Some([0.1, 0.4]));
-            acc.push_command(t, &[0.1 + 0.002, 0.4], &[0.0, -(t % 3.0)], port(2.0 * t));
+            acc.push_state(t, &x, &fe, port(t), Some(0.002));
+            acc.push_command(t, &[0.0, -(t % 3.0)], port(2.0 * t));
         }
         let f = acc.figures();
         assert_eq!(f.contact_breaks_after_2s, 1);
