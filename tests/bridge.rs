@@ -137,6 +137,83 @@ fn two_sites_through_zenoh_meet_the_papers_bands_at_zero_added_delay() {
     }
 }
 
+/// As on two PCs: `mbfc run --config config/remote-slave.toml` and, started
+/// later and apart, `mbfc run --config config/remote-master.toml`, each with
+/// its own run folder; the hand at the master site, TDPA at both (as
+/// shipped). The slave site waits for the master, then the paper's bands
+/// hold with the hand's steady force.
+#[test]
+fn each_site_runs_alone_as_on_two_pcs() {
+    let _g = RUNS.lock().unwrap_or_else(|e| e.into_inner());
+    let d = unique_domain("twopc");
+    let port = free_port();
+    let prefix = format!("key_prefix=\"mbfc/{d}\"");
+    let slave_dir = scratch_dir("twopc-slave");
+    let master_dir = scratch_dir("twopc-master");
+    let site = |config: &str, dir: &Path, sets: Vec<String>| {
+        let mut args: Vec<String> = vec![
+            "run".into(),
+            "--config".into(),
+            config.into(),
+            "--out".into(),
+            dir.to_string_lossy().to_string(),
+            "--set".into(),
+            "master.hand=\"impedance\"".into(),
+            "--set".into(),
+            format!("bridge.{prefix}"),
+        ];
+        for s in sets {
+            args.extend(["--set".to_string(), s]);
+        }
+        args
+    };
+    let slave_args = site(
+        "config/remote-slave.toml",
+        &slave_dir,
+        vec![
+            format!("ipc.domain={d}"),
+            format!("bridge.listen=[\"tcp/127.0.0.1:{port}\"]"),
+        ],
+    );
+    let master_args = site(
+        "config/remote-master.toml",
+        &master_dir,
+        vec![
+            format!("ipc.domain={d}m"),
+            format!("bridge.connect=[\"tcp/127.0.0.1:{port}\"]"),
+        ],
+    );
+    let slave = std::thread::spawn(move || {
+        let refs: Vec<&str> = slave_args.iter().map(String::as_str).collect();
+        run_mbfc(&refs)
+    });
+    // The operator's PC comes up later.
+    std::thread::sleep(std::time::Duration::from_secs(2));
+    let refs: Vec<&str> = master_args.iter().map(String::as_str).collect();
+    let master = run_mbfc(&refs);
+    let slave = slave.join().expect("slave site");
+    assert!(slave.status.success(), "slave site:\n{}", text(&slave));
+    assert!(master.status.success(), "master site:\n{}", text(&master));
+    let summary: Value =
+        serde_json::from_str(&std::fs::read_to_string(slave_dir.join("summary.json")).unwrap())
+            .unwrap();
+    assert_eq!(summary["tdpa"], true, "{summary}");
+    let fig = &summary["figures"];
+    let fd = f(fig, "fd_steady_n");
+    assert!((fd / 4.87 - 1.0).abs() < 0.05, "steady Fd {fd} N");
+    assert!(f(fig, "steady_error_pct").abs() < 2.0, "{fig}");
+    assert_eq!(
+        summary["channel"]["contact_breaks_after_2s"], 0,
+        "{summary}"
+    );
+    for dir in [&slave_dir, &master_dir] {
+        assert!(dir.join("log.mcap").exists(), "{}", dir.display());
+        assert!(dir.join("bridge.log").exists(), "{}", dir.display());
+    }
+    assert!(master_dir.join("master.log").exists());
+    assert!(slave_dir.join("servo.log").exists());
+}
+
 /// An unstable run fails, and a supervisor transition names the limit that tripped.
 fn assert_stopped_saying_why(out: &std::process::Output, summary: &Value) {
     assert!(
