@@ -141,32 +141,61 @@ impl<const D: usize> ImpedancePc<D> {
     /// the hand or robot); `v`: that site's flow at the same sample; `dt`:
     /// the sample's period.
     pub fn step(&mut self, f: &SVector<f64, D>, v: &SVector<f64, D>, dt: f64) -> PcOutput<D> {
-        self.energy.book(dt * f.dot(v));
-        let w = self.energy.margin();
+        let damper = Damper {
+            floor: FLOW_SQ_FLOOR,
+            bound: self.alpha_max,
+            enabled: self.enabled,
+        };
+        damper.step(&mut self.energy, f, v, dt)
+    }
+}
+
+/// The damper both controllers are: on the port's delivered quantity
+/// `value` (an effort or a flow) against its conjugate `across`, with gain
+/// `−W / (ΔT |across|²)` when the observer goes negative. The impedance and
+/// admittance forms differ only in which of the two they damp.
+struct Damper {
+    /// Floor of `|across|²`.
+    floor: f64,
+    /// Bound on the gain.
+    bound: f64,
+    enabled: bool,
+}
+
+impl Damper {
+    fn step<const D: usize>(
+        &self,
+        energy: &mut PortEnergy,
+        value: &SVector<f64, D>,
+        across: &SVector<f64, D>,
+        dt: f64,
+    ) -> PcOutput<D> {
+        energy.book(dt * value.dot(across));
+        let w = energy.margin();
         let mut out = PcOutput {
-            value: *f,
+            value: *value,
             gain: 0.0,
             dissipated: 0.0,
             saturated: false,
             margin: w,
         };
         if self.enabled && w < 0.0 && dt > 0.0 {
-            let v2 = v.norm_squared();
-            let denominator = dt * v2.max(FLOW_SQ_FLOOR);
+            let across2 = across.norm_squared();
+            let denominator = dt * across2.max(self.floor);
             let wanted = -w / denominator;
-            // Cancelling this sample's own push along the motion never
-            // reverses the effort, so it is allowed whatever the bound.
-            let cancel = (dt * f.dot(v)).max(0.0) / denominator;
-            let alpha = wanted.min(self.alpha_max.max(cancel));
-            let dissipated = dt * alpha * v2;
-            self.energy.dissipate(dissipated);
-            out.value = f - v * alpha;
-            out.gain = alpha;
+            // Cancelling this sample's own delivery along `across` never
+            // reverses it, so it is allowed whatever the bound.
+            let cancel = (dt * value.dot(across)).max(0.0) / denominator;
+            let gain = wanted.min(self.bound.max(cancel));
+            let dissipated = dt * gain * across2;
+            energy.dissipate(dissipated);
+            out.value = value - across * gain;
+            out.gain = gain;
             out.dissipated = dissipated;
-            out.saturated = alpha < wanted;
-            out.margin = self.energy.margin();
+            out.saturated = gain < wanted;
+            out.margin = energy.margin();
         }
-        self.energy.note_margin();
+        energy.note_margin();
         out
     }
 }
@@ -195,32 +224,12 @@ impl<const D: usize> AdmittancePc<D> {
     /// the receiving site answers with at the same sample (the force the
     /// channel has to apply to move it).
     pub fn step(&mut self, v: &SVector<f64, D>, f: &SVector<f64, D>, dt: f64) -> PcOutput<D> {
-        self.energy.book(dt * f.dot(v));
-        let w = self.energy.margin();
-        let mut out = PcOutput {
-            value: *v,
-            gain: 0.0,
-            dissipated: 0.0,
-            saturated: false,
-            margin: w,
+        let damper = Damper {
+            floor: EFFORT_SQ_FLOOR,
+            bound: self.beta_max,
+            enabled: self.enabled,
         };
-        if self.enabled && w < 0.0 && dt > 0.0 {
-            let f2 = f.norm_squared();
-            let denominator = dt * f2.max(EFFORT_SQ_FLOOR);
-            let wanted = -w / denominator;
-            // Stopping this sample's own flow along the effort is always allowed.
-            let cancel = (dt * f.dot(v)).max(0.0) / denominator;
-            let beta = wanted.min(self.beta_max.max(cancel));
-            let dissipated = dt * beta * f2;
-            self.energy.dissipate(dissipated);
-            out.value = v - f * beta;
-            out.gain = beta;
-            out.dissipated = dissipated;
-            out.saturated = beta < wanted;
-            out.margin = self.energy.margin();
-        }
-        self.energy.note_margin();
-        out
+        damper.step(&mut self.energy, v, f, dt)
     }
 }
 
