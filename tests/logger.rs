@@ -192,9 +192,9 @@ fn assert_contiguous(s: &[u64], what: &str) {
 }
 
 const CHANNELS: [(&str, &str); 11] = [
-    ("/servo/state", "mbfc.v1.ServoState"),
+    ("/servo/state", "mbfc.v2.ServoState"),
     ("/servo/timing", "mbfc.v1.TimingReport"),
-    ("/master/force_command", "mbfc.v1.ForceCommand"),
+    ("/master/force_command", "mbfc.v2.ForceCommand"),
     ("/supervisor/mode_command", "mbfc.v1.ModeCommand"),
     ("/supervisor/status", "mbfc.v1.SupervisorStatus"),
     ("/operator/command", "mbfc.v1.OperatorCommand"),

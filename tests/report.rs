@@ -223,7 +223,7 @@ fn a_report_of_a_real_run_has_every_plot_and_a_csv_per_topic() {
         "{header}"
     );
     assert!(
-        header.contains(",q[0],q[1],") && header.ends_with(",fd[2]"),
+        header.contains(",q[0],q[1],") && header.contains(",fd[0],fd[1],fd[2],"),
         "{header}"
     );
     assert_eq!(rows as u64, n_states);

@@ -30,7 +30,7 @@ use serde::Serialize;
 
 /// A message type the log records.
 pub trait Logged: Serialize + Sequenced {
-    /// The versioned type name (`mbfc::ServoState.v1`): the schema is `mbfc.v1.ServoState`.
+    /// The versioned type name (`mbfc::ServoState.v2`): the schema is `mbfc.v2.ServoState`.
     fn type_name() -> &'static str;
     /// Any value: the schema is the walk of it.
     fn template() -> Self;

@@ -88,7 +88,7 @@ impl MessageDesc {
 /// An MCAP schema record's content.
 #[derive(Debug, Clone, PartialEq)]
 pub struct Schema {
-    /// The message's full protobuf name, e.g. `mbfc.v1.ServoState`.
+    /// The message's full protobuf name, e.g. `mbfc.v2.ServoState`.
     pub name: String,
     /// The serialized `google.protobuf.FileDescriptorSet`.
     pub data: Vec<u8>,
@@ -98,7 +98,7 @@ pub struct Schema {
 pub const SCHEMA_ENCODING: &str = "protobuf";
 pub const MESSAGE_ENCODING: &str = "protobuf";
 
-/// `mbfc::ServoState.v1` → (`mbfc.v1`, `ServoState`).
+/// `mbfc::ServoState.v2` → (`mbfc.v1`, `ServoState`).
 pub fn split_type_name(type_name: &str) -> (String, String) {
     let (path, version) = type_name.rsplit_once('.').unwrap_or((type_name, "v0"));
     let mut parts: Vec<&str> = path.split("::").collect();
@@ -505,7 +505,7 @@ pub fn file_descriptor_set(package: &str, m: &MessageDesc) -> Vec<u8> {
     set
 }
 
-/// Read back the message `full_name` (e.g. `mbfc.v1.ServoState`) from a
+/// Read back the message `full_name` (e.g. `mbfc.v2.ServoState`) from a
 /// FileDescriptorSet: the reader decodes with the schema the file carries,
 /// not with this build's types.
 pub fn parse_descriptor_set(data: &[u8], full_name: &str) -> Result<MessageDesc, pb::WireError> {

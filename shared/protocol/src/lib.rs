@@ -2,7 +2,7 @@
 //! their quality of service, defined once.
 //!
 //! Messages are `#[repr(C)]`, fixed-size and zero-copy over iceoryx2 shared
-//! memory. Type names carry a version (`mbfc::ServoState.v1`): iceoryx2
+//! memory. Type names carry a version (`mbfc::ServoState.v2`): iceoryx2
 //! matches name, size and alignment, so a layout change with the same size
 //! would still connect unless the name changes. Bump the version with any
 //! change of fields.

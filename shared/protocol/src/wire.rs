@@ -222,7 +222,7 @@ impl std::error::Error for WireError {}
 /// | 8 | 8 | sender: a random id per bridge start (u64) |
 /// | 16 | 4 | epoch: + 1 each time the stream's source restarted (u32) |
 /// | 20 | 1 | n: type name length |
-/// | 21 | n | type name, ASCII (`mbfc::ServoState.v1`) |
+/// | 21 | n | type name, ASCII (`mbfc::ServoState.v2`) |
 /// | 21 + n | L | the message's fields |
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Envelope<'a> {
