@@ -51,6 +51,12 @@ fn arm_experiment(which: ArmExperiment, args: &ArmExperimentArgs) -> ExitCode {
         Ok(c) => c,
         Err(code) => return code,
     };
+    if config.master.hand == HandModel::Device {
+        eprintln!(
+            "mbfc: master.hand = \"device\": offline there is no device; the hand is simulated \
+             as the impedance hand (the model of examples/haptic_device.rs)"
+        );
+    }
     let wall = WallGeometry::from_config(&config);
     let traces: Vec<Trace> = controllers(args.controller)
         .into_iter()

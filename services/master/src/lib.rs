@@ -5,8 +5,10 @@
 //! alive: while the servo is lost the master holds, and it resumes when the
 //! servo returns.
 
+pub mod device;
 pub mod profile;
 
+use device::{DeviceInput, DeviceStatus};
 use iceoryx2::prelude::*;
 use mbfc_config::Config;
 use mbfc_config::HandModel;
@@ -14,7 +16,7 @@ use mbfc_control::{
     ForcePort, ForcePortParams, ForceSample, PortEnergy, PositionCoupling, Vector2,
 };
 use mbfc_protocol as proto;
-use mbfc_protocol::{CommandKind, ForceCommand, ServoMode, ServoState};
+use mbfc_protocol::{CommandKind, ForceCommand, HandSource, HandState, ServoMode, ServoState};
 use mbfc_sim::{HandParams, OperatorHand};
 use profile::Profile;
 use std::process::ExitCode;
@@ -47,8 +49,12 @@ pub struct MasterSettings {
     pub motion: mbfc_config::MasterConfig,
     /// No ServoState for this long: servo lost, the master holds.
     pub servo_lost: Duration,
-    /// The operator's hand as an impedance, or `None`: the profile exactly.
+    /// The operator's hand as an impedance, or `None`: the profile exactly
+    /// (or the device).
     pub hand: Option<HandParams>,
+    /// The hand comes from a haptic device's driver; held after this long
+    /// without a sample. `None`: the master's own hand or profile.
+    pub device_lost: Option<Duration>,
     /// The servo at another site couples to this master's motion
     /// ([`Config::coupling_at_servo`]): the master site's port of the channel.
     pub port: Option<ForcePortParams>,
@@ -73,6 +79,8 @@ impl MasterSettings {
                 damping: c.master.hand_damping,
                 stiffness: c.master.hand_stiffness,
             }),
+            device_lost: (c.master.hand == HandModel::Device)
+                .then(|| Duration::from_secs_f64(c.master.device_lost_ms * 1e-3)),
             // The damper on the hand is bounded by the hand's mass, as offline.
             port: c.coupling_at_servo().then(|| ForcePortParams {
                 tdpa: c.network.tdpa,
@@ -121,6 +129,10 @@ pub struct MasterCore {
     /// always for the position source.
     hand_params: Option<HandParams>,
     hand: Option<OperatorHand<2>>,
+    /// The hand from a haptic device (`master.hand = "device"`), held at
+    /// `rest` (where the slave was when first enabled) until its first sample.
+    device: Option<DeviceInput>,
+    rest: Vector2<f64>,
     /// The master site's port of the channel, when the servo couples
     /// ([`CommandKind::Motion`]); `None`: the master couples and sends Fd.
     port: Option<ForcePort<2>>,
@@ -160,6 +172,8 @@ impl MasterCore {
             profile: None,
             hand_params: settings.hand,
             hand: None,
+            device: settings.device_lost.map(DeviceInput::new),
+            rest: Vector2::zeros(),
             port: settings.port.map(ForcePort::new),
             master_t: 0.0,
             last_advance_ns: None,
@@ -176,6 +190,29 @@ impl MasterCore {
             CommandKind::Motion
         } else {
             CommandKind::Force
+        }
+    }
+
+    /// Where the hand comes from, for the master's answers.
+    pub fn source(&self) -> HandSource {
+        if self.device.is_some() {
+            HandSource::Device
+        } else {
+            HandSource::Simulated
+        }
+    }
+
+    /// The device input, with `master.hand = "device"`.
+    pub fn device(&self) -> Option<&DeviceInput> {
+        self.device.as_ref()
+    }
+
+    /// A device sample received at `now_ns`; refused (and counted) if it is
+    /// not a device's, not finite or stale. Ignored with another hand model.
+    pub fn offer_device(&mut self, s: &HandState, now_ns: u64) -> Result<(), device::Refusal> {
+        match &mut self.device {
+            Some(d) => d.offer(s, now_ns),
+            None => Ok(()),
         }
     }
 
@@ -223,6 +260,7 @@ impl MasterCore {
         if self.profile.is_none() {
             // The profile starts from wherever the slave is when first enabled.
             let profile = Profile::parse(&self.profile_name, &self.motion, xs)?;
+            self.rest = xs;
             self.hand = self
                 .hand_params
                 .map(|h| OperatorHand::new(h, profile.at(0.0).0));
@@ -239,9 +277,10 @@ impl MasterCore {
             .profile
             .as_ref()
             .map_or((xs, Vector2::zeros()), |p| p.at(self.master_t));
-        let (xm, vm) = match &self.hand {
-            Some(h) => (h.position(), h.velocity()),
-            None => (x_ref, v_ref),
+        let (xm, vm) = match (&mut self.device, &self.hand) {
+            (Some(d), _) => d.motion(now_ns, self.rest),
+            (None, Some(h)) => (h.position(), h.velocity()),
+            (None, None) => (x_ref, v_ref),
         };
         let (fd, hand_force, energy) = match &mut self.port {
             Some(port) => {
@@ -292,6 +331,17 @@ pub fn run(settings: &MasterSettings, stop: &AtomicBool) -> Result<(), String> {
     let listener = proto::servo_event_listener(&node).map_err(|e| e.to_string())?;
     let publisher = proto::publisher::<ForceCommand>(&node, &proto::FORCE_COMMAND)
         .map_err(|e| e.to_string())?;
+    // The hand it used and the force to display on it, every cycle: for a
+    // device to render, and for logs whatever moves the master.
+    let hand_out =
+        proto::publisher::<HandState>(&node, &proto::MASTER_HAND).map_err(|e| e.to_string())?;
+    let device_in = match settings.device_lost {
+        Some(_) => Some(
+            proto::subscriber::<HandState>(&node, &proto::HAND_DEVICE, proto::Reading::Newest)
+                .map_err(|e| e.to_string())?,
+        ),
+        None => None,
+    };
     // A bridge to a remote servo wakes on it to forward each command at once.
     let notifier = proto::open_event(&node, proto::MASTER_EVENT)
         .map_err(|e| e.to_string())?
@@ -312,7 +362,18 @@ pub fn run(settings: &MasterSettings, stop: &AtomicBool) -> Result<(), String> {
     let mut last_line = 0u64;
     let mut last_feel = Vector2::zeros();
     let mut was_holding = false;
-    println!("mbfc master: profile {profile}; waiting for the servo");
+    let mut device_said: Option<DeviceStatus> = None;
+    let mut refusals_said = 0u64;
+    let mut last_refusal: Option<device::Refusal> = None;
+    match settings.device_lost {
+        Some(lost) => println!(
+            "mbfc master: the hand from a device on {} (held after {} ms without a sample); \
+             waiting for the servo",
+            proto::HAND_DEVICE.service,
+            lost.as_millis()
+        ),
+        None => println!("mbfc master: profile {profile}; waiting for the servo"),
+    }
     while !stop.load(Ordering::Relaxed) {
         let mut missed = false;
         let result = waitset.wait_and_process_once_with_timeout(
@@ -329,6 +390,13 @@ pub fn run(settings: &MasterSettings, stop: &AtomicBool) -> Result<(), String> {
         }
         let _ = listener.try_wait(|_| {});
         let now = mbfc_rt::now_ns();
+        if let Some(sub) = &device_in {
+            while let Ok(Some(s)) = sub.receive() {
+                if let Err(r) = core.offer_device(&s, now) {
+                    last_refusal = Some(r);
+                }
+            }
+        }
         let mut newest = None;
         while let Ok(Some(s)) = states.receive() {
             newest = Some(*s);
@@ -354,7 +422,27 @@ pub fn run(settings: &MasterSettings, stop: &AtomicBool) -> Result<(), String> {
                 };
                 let _ = publisher.send_copy(cmd);
                 let _ = notifier.notify();
+                let _ = hand_out.send_copy(HandState {
+                    seq,
+                    t_ns: mbfc_rt::now_ns(),
+                    force_seq: st.seq,
+                    task_dim: 2,
+                    source: core.source() as u8,
+                    x: [c.xm.x, c.xm.y, 0.0],
+                    xd: [c.vm.x, c.vm.y, 0.0],
+                    force: [c.hand_force.x, c.hand_force.y, 0.0],
+                    e_in: c.energy.e_in,
+                    e_out: c.energy.e_out,
+                    e_diss: c.energy.e_diss,
+                    peer_e_in: c.energy.peer_e_in,
+                });
                 last_feel = c.hand_force;
+                if let Some(d) = core.device()
+                    && Some(d.status()) != device_said
+                {
+                    say_device(d.status(), device_said, &c, &settings.device_lost);
+                    device_said = Some(d.status());
+                }
                 if was_holding {
                     println!(
                         "mbfc master: servo back; resuming at master time {:.3} s",
@@ -375,6 +463,22 @@ pub fn run(settings: &MasterSettings, stop: &AtomicBool) -> Result<(), String> {
         }
         if now.saturating_sub(last_line) > 1_000_000_000 {
             last_line = now;
+            if let Some(d) = core.device()
+                && d.refused > refusals_said
+            {
+                // At most once a second, however fast a broken driver sends.
+                println!(
+                    "mbfc master: refused {} device sample(s) in the last second ({} in all, {} \
+                     accepted); the last: {}",
+                    d.refused - refusals_said,
+                    d.refused,
+                    d.accepted,
+                    last_refusal
+                        .as_ref()
+                        .map_or(String::new(), |r| r.to_string())
+                );
+                refusals_said = d.refused;
+            }
             println!(
                 "mbfc master: t {:.2} s, operator feels ({:+.2}, {:+.2}) N{}",
                 core.master_time(),
@@ -389,6 +493,33 @@ pub fn run(settings: &MasterSettings, stop: &AtomicBool) -> Result<(), String> {
         }
     }
     Ok(())
+}
+
+/// One line when the device's status changes (not every cycle).
+fn say_device(now: DeviceStatus, was: Option<DeviceStatus>, c: &Coupled, lost: &Option<Duration>) {
+    let lost_ms = lost.map_or(0, |d| d.as_millis());
+    match now {
+        DeviceStatus::Live => println!(
+            "mbfc master: device {} at ({:+.4}, {:+.4}) m",
+            if was == Some(DeviceStatus::Lost) {
+                "back; moving with it"
+            } else {
+                "connected; moving with it"
+            },
+            c.xm.x,
+            c.xm.y
+        ),
+        DeviceStatus::Lost => println!(
+            "mbfc master: device lost (no sample for {lost_ms} ms); holding the hand at \
+             ({:+.4}, {:+.4}) m, the slave stays put",
+            c.xm.x, c.xm.y
+        ),
+        DeviceStatus::Waiting => println!(
+            "mbfc master: no device sample yet; the hand is held where the slave is, \
+             ({:+.4}, {:+.4}) m",
+            c.xm.x, c.xm.y
+        ),
+    }
 }
 
 #[cfg(test)]
@@ -468,6 +599,156 @@ mod tests {
         let xm = m.hand.unwrap().position();
         assert!(xm.x < 0.25, "hand at {}", xm.x);
         assert!(energy.e_out > 1e-3 && energy.e_diss > 0.0, "{energy:?}");
+    }
+
+    fn device_master() -> MasterCore {
+        let mut config = Config::default();
+        config.bridge.role = mbfc_config::BridgeRole::Master;
+        config.master.hand = HandModel::Device;
+        config.master.device_lost_ms = 20.0;
+        config.network.tdpa = true;
+        MasterCore::new(&MasterSettings::from_config(&config, None))
+    }
+
+    fn sample(seq: u64, t_ns: u64, x: f64, xd: f64) -> HandState {
+        HandState {
+            seq,
+            t_ns,
+            source: HandSource::Device as u8,
+            task_dim: 2,
+            x: [x, 0.4, 0.0],
+            xd: [xd, 0.0, 0.0],
+            ..HandState::default()
+        }
+    }
+
+    const MS: u64 = 1_000_000;
+
+    #[test]
+    fn a_device_moves_the_master_and_gets_the_force_after_the_damper() {
+        let mut m = device_master();
+        assert_eq!(
+            (m.kind(), m.source()),
+            (CommandKind::Motion, HandSource::Device)
+        );
+        let t0 = 1_000_000_000u64;
+        let st = |k: u64| ServoState {
+            seq: k + 1,
+            coupling_force: [5.0, 0.0, 0.0],
+            port_e_in: 1e-3,
+            ..state(ServoMode::Enabled, [0.25, 0.4])
+        };
+        // Before its first sample the hand is held where the slave is.
+        let c = m.on_state(&st(0), t0).unwrap();
+        assert_eq!(m.device().unwrap().status(), DeviceStatus::Waiting);
+        assert_eq!((c.xm, c.vm), (Vector2::new(0.25, 0.4), Vector2::zeros()));
+        for k in 1..300u64 {
+            let now = t0 + k * MS;
+            // The device pulls away in −x at 0.1 m/s; two samples a cycle, newest wins.
+            let x = 0.25 - 1e-4 * k as f64;
+            m.offer_device(&sample(2 * k, now, x + 1.0, 0.0), now)
+                .unwrap();
+            m.offer_device(&sample(2 * k + 1, now, x, -0.1), now)
+                .unwrap();
+            let c = m.on_state(&st(k), now).unwrap();
+            assert_eq!(m.device().unwrap().status(), DeviceStatus::Live);
+            assert_eq!((c.xm.x, c.vm.x), (x, -0.1), "cycle {k}");
+            // The force on the hand: the −5 N push, only ever reduced by the damper.
+            assert!(
+                (-5.0 - 1e-9..=1e-9).contains(&c.hand_force.x),
+                "{}",
+                c.hand_force.x
+            );
+            assert!(c.energy.e_out <= c.energy.peer_e_in + c.energy.e_diss + 1e-12);
+        }
+        assert_eq!(m.device().unwrap().accepted, 598);
+    }
+
+    #[test]
+    fn a_silent_device_holds_the_hand_at_rest_and_a_returning_one_resumes() {
+        let mut m = device_master();
+        let t0 = 1_000_000_000u64;
+        let enabled = state(ServoMode::Enabled, [0.25, 0.4]);
+        m.on_state(&enabled, t0).unwrap();
+        m.offer_device(&sample(1, t0 + MS, 0.24, -0.2), t0 + MS)
+            .unwrap();
+        let c = m.on_state(&enabled, t0 + MS).unwrap();
+        assert_eq!((c.xm.x, c.vm.x), (0.24, -0.2));
+        // 20 ms without a sample is still the device's last word…
+        let c = m.on_state(&enabled, t0 + 21 * MS).unwrap();
+        assert_eq!(m.device().unwrap().status(), DeviceStatus::Live);
+        assert_eq!(c.vm.x, -0.2);
+        // …beyond it the hand holds its last position, at rest, however long.
+        for k in 22..2_000u64 {
+            let c = m.on_state(&enabled, t0 + k * MS).unwrap();
+            assert_eq!(m.device().unwrap().status(), DeviceStatus::Lost);
+            assert_eq!((c.xm, c.vm), (Vector2::new(0.24, 0.4), Vector2::zeros()));
+        }
+        let back = t0 + 2_000 * MS;
+        m.offer_device(&sample(2, back, 0.23, -0.1), back).unwrap();
+        let c = m.on_state(&enabled, back).unwrap();
+        assert_eq!(m.device().unwrap().status(), DeviceStatus::Live);
+        assert_eq!((c.xm.x, c.vm.x), (0.23, -0.1));
+    }
+
+    #[test]
+    fn bad_device_samples_are_refused_counted_and_move_nothing() {
+        let mut m = device_master();
+        let t0 = 1_000_000_000u64;
+        let enabled = state(ServoMode::Enabled, [0.25, 0.4]);
+        m.offer_device(&sample(1, t0, 0.24, 0.0), t0).unwrap();
+        let now = t0 + MS;
+        let mut nan = sample(2, now, f64::NAN, 0.0);
+        let e = m.offer_device(&nan, now).unwrap_err();
+        assert!(e.to_string().contains("x is NaN"), "{e}");
+        nan.x[0] = 0.2;
+        nan.force[1] = f64::INFINITY;
+        assert!(
+            m.offer_device(&nan, now)
+                .unwrap_err()
+                .to_string()
+                .contains("force is inf")
+        );
+        let xd_bad = HandState {
+            xd: [0.0, f64::NEG_INFINITY, 0.0],
+            ..sample(3, now, 0.2, 0.0)
+        };
+        assert!(
+            m.offer_device(&xd_bad, now)
+                .unwrap_err()
+                .to_string()
+                .contains("xd")
+        );
+        // The master's own answer on the device's service is not a device.
+        let simulated = HandState {
+            source: HandSource::Simulated as u8,
+            ..sample(4, now, 0.2, 0.0)
+        };
+        assert!(matches!(
+            m.offer_device(&simulated, now),
+            Err(device::Refusal::NotADevice { source: 0 })
+        ));
+        let three_d = HandState {
+            task_dim: 3,
+            ..sample(5, now, 0.2, 0.0)
+        };
+        assert!(m.offer_device(&three_d, now).is_err());
+        // A sample stamped 50 ms before it arrived (a departed device's history).
+        let old = sample(6, now - 50 * MS, 0.2, 0.0);
+        let e = m.offer_device(&old, now).unwrap_err();
+        assert!(e.to_string().contains("50 ms old"), "{e}");
+        let d = m.device().unwrap();
+        assert_eq!((d.accepted, d.refused), (1, 6));
+        // The hand is still where the one good sample put it.
+        let c = m.on_state(&enabled, now).unwrap();
+        assert_eq!(c.xm.x, 0.24);
+    }
+
+    #[test]
+    fn the_master_s_own_hand_is_a_simulated_source() {
+        let m = MasterCore::new(&MasterSettings::from_config(&Config::default(), None));
+        assert_eq!(m.source(), HandSource::Simulated);
+        assert!(m.device().is_none());
     }
 
     #[test]

@@ -201,9 +201,13 @@ pub struct MasterConfig {
     pub sine_hz: f64,
     /// No ServoState for this long: servo lost, the master holds.
     pub servo_lost_ms: f64,
-    /// What moves the master: "position" (the profile exactly, the default)
-    /// or "impedance" (a hand pulled along the profile, pushed by the force fed back).
+    /// What moves the master: "position" (the profile exactly, the default),
+    /// "impedance" (a hand pulled along the profile, pushed by the force fed
+    /// back) or "device" (a haptic device's driver publishes the hand).
     pub hand: crate::HandModel,
+    /// With "device": no device sample for this long, the master holds the
+    /// hand's last position (the slave stays put) until the device returns.
+    pub device_lost_ms: f64,
     /// The hand as a mass–damper–spring about the profile: kg, N s/m, N/m.
     /// The mass also bounds the master site's passivity damper.
     pub hand_mass_kg: f64,

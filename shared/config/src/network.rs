@@ -102,6 +102,10 @@ pub enum HandModel {
     Position,
     /// A mass–damper–spring pulled along the profile and pushed by the force fed back.
     Impedance,
+    /// A haptic device's driver publishes the hand (`mbfc_protocol::HandState`
+    /// on the master site's domain) and renders the force the master answers.
+    /// Offline experiments have no device: they simulate it as `Impedance`.
+    Device,
 }
 
 impl HandModel {
@@ -109,6 +113,7 @@ impl HandModel {
         match self {
             HandModel::Position => "position",
             HandModel::Impedance => "impedance",
+            HandModel::Device => "device",
         }
     }
 }
@@ -220,6 +225,14 @@ mod tests {
             .expect("loads");
         assert_eq!(c.network.coupling, CouplingSite::MasterSite);
         assert_eq!(c.master.hand, HandModel::Impedance);
+        let d = Loader::new()
+            .overrides(["master.hand=\"device\"", "master.device_lost_ms=50"])
+            .load()
+            .expect("loads");
+        assert_eq!(
+            (d.master.hand, d.master.device_lost_ms),
+            (HandModel::Device, 50.0)
+        );
         assert_eq!(c.network.tdpa_port, crate::TdpaPort::Command);
         // The TOML written to run folders reads back the same.
         let again: crate::Config = toml::from_str(&c.to_toml()).expect("round trip");
@@ -243,6 +256,7 @@ mod tests {
             ("master.hand_mass_kg=0", "master.hand_mass_kg"),
             ("master.hand_damping=-1", "master.hand_damping"),
             ("master.hand_stiffness=1e6", "master.hand_stiffness"),
+            ("master.device_lost_ms=0", "master.device_lost_ms"),
         ] {
             assert!(refused(set).contains(field), "{set}: {}", refused(set));
         }

@@ -162,6 +162,13 @@ fn control(c: &Config) -> Result<(), ConfigError> {
         MAX_TIMEOUT_MS,
         "ms",
     )?;
+    range(
+        "master.device_lost_ms",
+        m.device_lost_ms,
+        1.0,
+        MAX_TIMEOUT_MS,
+        "ms",
+    )?;
     let p = &m.profile;
     let csv_ok = p
         .strip_prefix("csv:")

@@ -331,17 +331,23 @@ code_enum! {
 /// `e_in` is what the slave site needs to bound its own output, the others
 /// are for logs and the supervisor.
 ///
-/// A device driver publishes one per servo cycle (1 kHz) with its measured
-/// `x`/`xd`, `source = Device`, and the force it is rendering; the master
-/// site answers with the force to display. A minimal driver loop:
+/// A device driver publishes one per servo cycle (1 kHz) on
+/// [`crate::HAND_DEVICE`] of the master site's domain, with its measured
+/// `x`/`xd` and `source = Device` (`force`: what it is rendering, for logs).
+/// The master (`master.hand = "device"`) moves with the newest sample and
+/// answers every cycle on [`crate::MASTER_HAND`] with the force to display,
+/// `force_seq` the ServoState it answers; it holds the hand's last position
+/// when samples stop (`master.device_lost_ms`) and refuses samples that are
+/// not finite or not from a device. A minimal driver loop
+/// (`examples/haptic_device.rs` is a runnable one):
 ///
 /// ```text
 /// loop every 1 ms:
 ///     (x, xd) = device.read()                      // handle position, velocity
 ///     state = HandState { seq: seq += 1, t_ns: now(), source: Device as u8,
 ///                         task_dim: 2, x, xd, force: last_force, ..Default }
-///     publisher.send(state)                        // /master/hand (or its Zenoh key)
-///     if let Some(answer) = subscriber.receive_newest():   // the master site's HandState
+///     publisher.send(state)                        // mbfc/master/hand_device
+///     if let Some(answer) = subscriber.receive_newest():   // mbfc/master/hand
 ///         last_force = answer.force                // render it, saturated by the device
 ///     device.render(last_force)
 /// ```
@@ -386,6 +392,21 @@ impl Default for HandState {
         }
     }
 }
+
+wire!(HandState = "mbfc::HandState.v1" {
+    seq: u64,
+    t_ns: u64,
+    force_seq: u64,
+    task_dim: u8,
+    source: u8,
+    x: [f64; TASK_DIM],
+    xd: [f64; TASK_DIM],
+    force: [f64; TASK_DIM],
+    e_in: f64,
+    e_out: f64,
+    e_diss: f64,
+    peer_e_in: f64,
+});
 
 wire!(ForceCommand = "mbfc::ForceCommand.v2" {
     seq: u64,

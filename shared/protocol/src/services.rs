@@ -95,6 +95,20 @@ pub const LINK_STATUS: Topic = Topic {
     log_topic: "/bridge/link",
     qos: qos(64),
 };
+/// A haptic device's driver → the master: the hand it measures
+/// ([`crate::HandState`], `source = Device`, ~1 kHz); the master reads the newest.
+pub const HAND_DEVICE: Topic = Topic {
+    service: "mbfc/master/hand_device",
+    log_topic: "/master/hand_device",
+    qos: qos(64),
+};
+/// The master → a device (and logs): once a cycle, the hand it used and the
+/// force to display on it ([`crate::HandState`]), whatever moves the master.
+pub const MASTER_HAND: Topic = Topic {
+    service: "mbfc/master/hand",
+    log_topic: "/master/hand",
+    qos: qos(64),
+};
 /// Every topic the logger records.
 pub const ALL_TOPICS: [Topic; 6] = [
     SERVO_STATE,

@@ -340,7 +340,9 @@ pub fn markdown_table<T: Wire>() -> String {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use crate::{BridgeEcho, ForceCommand, OperatorCommand, ServoState, SupervisorStatus};
+    use crate::{
+        BridgeEcho, ForceCommand, HandState, OperatorCommand, ServoState, SupervisorStatus,
+    };
     use iceoryx2::prelude::ZeroCopySend;
 
     fn sample_state() -> ServoState {
@@ -512,6 +514,7 @@ mod tests {
             markdown_table::<OperatorCommand>(),
             markdown_table::<SupervisorStatus>(),
             markdown_table::<BridgeEcho>(),
+            markdown_table::<HandState>(),
         ] {
             assert!(
                 doc.contains(&table),

@@ -109,7 +109,9 @@ pub fn run_telerobotic(c: &Config, kind: ControllerKind) -> Trace {
     let profile = PaperProfile::from_config(c, start);
     let mut master = match c.master.hand {
         HandModel::Position => Master::Position(profile),
-        HandModel::Impedance => Master::Hand(
+        // Offline there is no device: the simulated one (examples/haptic_device.rs)
+        // is this same hand, pulled along the profile.
+        HandModel::Impedance | HandModel::Device => Master::Hand(
             profile,
             OperatorHand::new(hand_params(c), profile.at(0.0).0),
         ),
