@@ -56,6 +56,9 @@ pub enum Command {
     /// The effective configuration: its layers, each value and where it came from.
     #[command(subcommand)]
     Config(ConfigCommand),
+    /// A simulated haptic device for `master.hand = "device"` (examples/haptic_device.rs).
+    #[command(name = "hand-sim", hide = true)]
+    HandSim(crate::haptic_device::DeviceArgs),
 }
 
 #[derive(Debug, Subcommand)]
