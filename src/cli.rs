@@ -4,6 +4,12 @@ use clap::{Args, Parser, Subcommand, ValueEnum};
 pub use mbfc_config::cli::{ConfigArgs, DurationArg};
 use std::path::PathBuf;
 
+// The documented minimal device driver is also `mbfc hand-sim` (the tests
+// run it without building examples); here, so the grammar is whole.
+#[path = "../examples/haptic_device.rs"]
+#[allow(dead_code)]
+pub mod haptic_device;
+
 #[derive(Debug, Parser)]
 #[command(
     name = "mbfc",
@@ -58,7 +64,7 @@ pub enum Command {
     Config(ConfigCommand),
     /// A simulated haptic device for `master.hand = "device"` (examples/haptic_device.rs).
     #[command(name = "hand-sim", hide = true)]
-    HandSim(crate::haptic_device::DeviceArgs),
+    HandSim(haptic_device::DeviceArgs),
 }
 
 #[derive(Debug, Subcommand)]

@@ -3,11 +3,6 @@
 
 mod cli;
 mod experiment;
-// The documented minimal device driver is also `mbfc hand-sim` (the tests
-// run it without building examples).
-#[path = "../examples/haptic_device.rs"]
-#[allow(dead_code)]
-mod haptic_device;
 mod servo_cmd;
 mod system_cmd;
 mod topic;
@@ -46,6 +41,6 @@ fn main() -> ExitCode {
         cli::Command::Config(cli::ConfigCommand::Show(args)) => mbfc_config::cli::show(&args),
         cli::Command::Config(cli::ConfigCommand::Check(args)) => mbfc_config::cli::check(&args),
         cli::Command::CanScan(args) => mbfc_drive_sim::can_scan_command(args),
-        cli::Command::HandSim(args) => haptic_device::main_with(&args),
+        cli::Command::HandSim(args) => cli::haptic_device::main_with(&args),
     }
 }
