@@ -133,8 +133,9 @@ fn a_haptic_device_drives_a_two_site_run_and_a_silent_one_is_held() {
     assert_eq!(ch["contact_breaks_after_2s"], 0, "{ch}");
     // …with a steady force, held while the device was silent (the last 2 s).
     assert!(f(ch, "fe_std_last_2s_n") <= 0.5, "{ch}");
+    // The master's own impedance hand (the device's model) gives 5.29 N here.
     let fd = f(fig, "fd_steady_n");
-    assert!((fd / 4.87 - 1.0).abs() <= 0.25, "steady Fd {fd} N: {fig}");
+    assert!((fd / 5.29 - 1.0).abs() <= 0.1, "steady Fd {fd} N: {fig}");
     assert!(f(fig, "energy_min_j") >= -1e-3, "{fig}");
     assert!(f(ch, "excess_max_master_j") <= 1e-9, "{ch}");
     assert!(f(ch, "excess_max_slave_j") <= 1e-9, "{ch}");
