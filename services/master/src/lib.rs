@@ -4,6 +4,11 @@
 //! operator would feel. Master time runs only while the servo is enabled and
 //! alive: while the servo is lost the master holds, and it resumes when the
 //! servo returns.
+//!
+//! The master's motion is its profile, a simulated hand pulled along it
+//! (`master.hand = "impedance"`), or a haptic device's driver ([`device`],
+//! `master.hand = "device"`). Every cycle it answers on
+//! [`proto::MASTER_HAND`] with the hand it used and the force on it.
 
 pub mod device;
 pub mod profile;
