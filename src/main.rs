@@ -41,5 +41,6 @@ fn main() -> ExitCode {
         cli::Command::Config(cli::ConfigCommand::Show(args)) => mbfc_config::cli::show(&args),
         cli::Command::Config(cli::ConfigCommand::Check(args)) => mbfc_config::cli::check(&args),
         cli::Command::CanScan(args) => mbfc_drive_sim::can_scan_command(args),
+        cli::Command::HandSim(args) => cli::haptic_device::main_with(&args),
     }
 }
