@@ -11,6 +11,7 @@
 //! [`proto::MASTER_HAND`] with the hand it used and the force on it.
 
 pub mod device;
+pub mod lines;
 pub mod profile;
 
 use device::{DeviceInput, DeviceStatus};
@@ -361,6 +362,7 @@ pub fn run(settings: &MasterSettings, stop: &AtomicBool) -> Result<(), String> {
         .attach_deadline(&listener, settings.servo_lost)
         .map_err(|e| format!("cannot attach the servo event: {e:?}"))?;
 
+    let lines = lines::Lines::start();
     let mut core = MasterCore::new(settings);
     let profile = &settings.profile;
     let mut seq = 0u64;
@@ -371,13 +373,15 @@ pub fn run(settings: &MasterSettings, stop: &AtomicBool) -> Result<(), String> {
     let mut refusals_said = 0u64;
     let mut last_refusal: Option<device::Refusal> = None;
     match settings.device_lost {
-        Some(lost) => println!(
+        Some(lost) => lines.say(format!(
             "mbfc master: the hand from a device on {} (held after {} ms without a sample); \
              waiting for the servo",
             proto::HAND_DEVICE.service,
             lost.as_millis()
-        ),
-        None => println!("mbfc master: profile {profile}; waiting for the servo"),
+        )),
+        None => lines.say(format!(
+            "mbfc master: profile {profile}; waiting for the servo"
+        )),
     }
     while !stop.load(Ordering::Relaxed) {
         let mut missed = false;
@@ -445,24 +449,24 @@ pub fn run(settings: &MasterSettings, stop: &AtomicBool) -> Result<(), String> {
                 if let Some(d) = core.device()
                     && Some(d.status()) != device_said
                 {
-                    say_device(d.status(), device_said, &c, &settings.device_lost);
+                    say_device(&lines, d.status(), device_said, &c, &settings.device_lost);
                     device_said = Some(d.status());
                 }
                 if was_holding {
-                    println!(
+                    lines.say(format!(
                         "mbfc master: servo back; resuming at master time {:.3} s",
                         core.master_time()
-                    );
+                    ));
                     was_holding = false;
                 }
             }
             _ if missed && !core.holding => {
                 core.servo_lost();
                 was_holding = true;
-                println!(
+                lines.say(format!(
                     "mbfc master: servo lost; holding at master time {:.3} s",
                     core.master_time()
-                );
+                ));
             }
             _ => {}
         }
@@ -472,7 +476,7 @@ pub fn run(settings: &MasterSettings, stop: &AtomicBool) -> Result<(), String> {
                 && d.refused > refusals_said
             {
                 // At most once a second, however fast a broken driver sends.
-                println!(
+                lines.say(format!(
                     "mbfc master: refused {} device sample(s) in the last second ({} in all, {} \
                      accepted); the last: {}",
                     d.refused - refusals_said,
@@ -481,10 +485,10 @@ pub fn run(settings: &MasterSettings, stop: &AtomicBool) -> Result<(), String> {
                     last_refusal
                         .as_ref()
                         .map_or(String::new(), |r| r.to_string())
-                );
+                ));
                 refusals_said = d.refused;
             }
-            println!(
+            lines.say(format!(
                 "mbfc master: t {:.2} s, operator feels ({:+.2}, {:+.2}) N{}",
                 core.master_time(),
                 last_feel.x,
@@ -494,17 +498,23 @@ pub fn run(settings: &MasterSettings, stop: &AtomicBool) -> Result<(), String> {
                 } else {
                     ""
                 }
-            );
+            ));
         }
     }
     Ok(())
 }
 
 /// One line when the device's status changes (not every cycle).
-fn say_device(now: DeviceStatus, was: Option<DeviceStatus>, c: &Coupled, lost: &Option<Duration>) {
+fn say_device(
+    lines: &lines::Lines,
+    now: DeviceStatus,
+    was: Option<DeviceStatus>,
+    c: &Coupled,
+    lost: &Option<Duration>,
+) {
     let lost_ms = lost.map_or(0, |d| d.as_millis());
     match now {
-        DeviceStatus::Live => println!(
+        DeviceStatus::Live => lines.say(format!(
             "mbfc master: device {} at ({:+.4}, {:+.4}) m",
             if was == Some(DeviceStatus::Lost) {
                 "back; moving with it"
@@ -513,17 +523,17 @@ fn say_device(now: DeviceStatus, was: Option<DeviceStatus>, c: &Coupled, lost: &
             },
             c.xm.x,
             c.xm.y
-        ),
-        DeviceStatus::Lost => println!(
+        )),
+        DeviceStatus::Lost => lines.say(format!(
             "mbfc master: device lost (no sample for {lost_ms} ms); holding the hand at \
              ({:+.4}, {:+.4}) m, the slave stays put",
             c.xm.x, c.xm.y
-        ),
-        DeviceStatus::Waiting => println!(
+        )),
+        DeviceStatus::Waiting => lines.say(format!(
             "mbfc master: no device sample yet; the hand is held where the slave is, \
              ({:+.4}, {:+.4}) m",
             c.xm.x, c.xm.y
-        ),
+        )),
     }
 }
 
