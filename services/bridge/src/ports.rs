@@ -4,8 +4,6 @@
 use crate::link::{LinkClock, StreamGate, Verdict};
 use crate::{BridgeError, Stats, ipc_err, keys, next_version, zenoh_err};
 use iceoryx2::port::notifier::Notifier;
-use iceoryx2::port::publisher::Publisher;
-use iceoryx2::port::subscriber::Subscriber;
 use iceoryx2::prelude::*;
 use mbfc_protocol as proto;
 use mbfc_protocol::wire::{self, Envelope, Wire, WireError};
@@ -44,7 +42,7 @@ pub trait Outbound {
 }
 
 struct Out<T: Forwarded> {
-    subscriber: Subscriber<ipc::Service, T, ()>,
+    subscriber: proto::Subscriber<T>,
     publisher: zenoh::pubsub::Publisher<'static>,
     last_seq: Option<u64>,
     epoch: u32,
@@ -79,7 +77,7 @@ impl<T: Forwarded> Outbound for Out<T> {
                 wire::encode(&msg, sender, self.epoch, buf);
             }
             // A congested link drops (CongestionControl::Drop): never blocks here.
-            if self.publisher.put(buf.clone()).wait().is_ok() {
+            if self.publisher.put(buf.as_slice()).wait().is_ok() {
                 stats.sent.fetch_add(1, Ordering::Relaxed);
             }
         }
@@ -92,14 +90,9 @@ fn out<T: Forwarded>(
     session: &zenoh::Session,
     topic: &proto::Topic,
     key: String,
-    buffer: usize,
 ) -> Result<Box<dyn Outbound>, BridgeError> {
-    let subscriber = proto::open_topic::<T>(node, topic)
-        .map_err(ipc_err)?
-        .subscriber_builder()
-        .buffer_size(buffer.min(topic.qos.buffer))
-        .create()
-        .map_err(ipc_err)?;
+    // Every sample goes to the peer, whose gate judges it.
+    let subscriber = proto::subscriber::<T>(node, topic, proto::Reading::Every).map_err(ipc_err)?;
     let publisher = session
         .declare_publisher(key.clone())
         .express(true)
@@ -122,7 +115,6 @@ pub fn outbound(
     session: &zenoh::Session,
     keys: &keys::Keys,
     role: SiteRole,
-    buffer: usize,
 ) -> Result<Vec<Box<dyn Outbound>>, BridgeError> {
     Ok(match role {
         SiteRole::Slave => vec![
@@ -131,14 +123,12 @@ pub fn outbound(
                 session,
                 &proto::SERVO_STATE,
                 keys.own(keys::SERVO_STATE),
-                buffer,
             )?,
             out::<SupervisorStatus>(
                 node,
                 session,
                 &proto::SUPERVISOR_STATUS,
                 keys.own(keys::SUPERVISOR_STATUS),
-                buffer,
             )?,
         ],
         SiteRole::Master => vec![
@@ -147,14 +137,12 @@ pub fn outbound(
                 session,
                 &proto::FORCE_COMMAND,
                 keys.own(keys::FORCE_COMMAND),
-                buffer,
             )?,
             out::<OperatorCommand>(
                 node,
                 session,
                 &proto::OPERATOR_COMMAND,
                 keys.own(keys::OPERATOR_COMMAND),
-                buffer,
             )?,
         ],
     })
@@ -175,7 +163,7 @@ pub trait Inbound {
 
 struct In<T: Forwarded> {
     suffix: &'static str,
-    publisher: Publisher<ipc::Service, T, ()>,
+    publisher: proto::Publisher<T>,
     /// Notified after each message (the servo's state event on the master site).
     notifier: Option<Notifier<ipc::Service>>,
     gate: StreamGate,
@@ -237,22 +225,13 @@ fn input<T: Forwarded>(
     topic: &proto::Topic,
     suffix: &'static str,
     late_ns: u64,
-    event: Option<&'static str>,
+    servo_event: bool,
 ) -> Result<Box<dyn Inbound>, BridgeError> {
-    let publisher = proto::open_topic::<T>(node, topic)
-        .map_err(ipc_err)?
-        .publisher_builder()
-        .create()
-        .map_err(ipc_err)?;
-    let notifier = match event {
-        Some(e) => Some(
-            proto::open_event(node, e)
-                .map_err(ipc_err)?
-                .notifier_builder()
-                .create()
-                .map_err(ipc_err)?,
-        ),
-        None => None,
+    let publisher = proto::publisher::<T>(node, topic).map_err(ipc_err)?;
+    let notifier = if servo_event {
+        Some(proto::servo_event_notifier(node).map_err(ipc_err)?)
+    } else {
+        None
     };
     Ok(Box::new(In::<T> {
         suffix,
@@ -265,7 +244,6 @@ fn input<T: Forwarded>(
 /// What this site takes from the network.
 pub fn inbound(
     node: &Node<ipc::Service>,
-    _keys: &keys::Keys,
     role: SiteRole,
     late_ns: u64,
 ) -> Result<Vec<Box<dyn Inbound>>, BridgeError> {
@@ -276,31 +254,25 @@ pub fn inbound(
                 &proto::FORCE_COMMAND,
                 keys::FORCE_COMMAND,
                 late_ns,
-                None,
+                false,
             )?,
             input::<OperatorCommand>(
                 node,
                 &proto::OPERATOR_COMMAND,
                 keys::OPERATOR_COMMAND,
                 late_ns,
-                None,
+                false,
             )?,
         ],
         SiteRole::Master => vec![
             // The master wakes on the servo's event, as beside a local servo.
-            input::<ServoState>(
-                node,
-                &proto::SERVO_STATE,
-                keys::SERVO_STATE,
-                late_ns,
-                Some(proto::SERVO_STATE_EVENT),
-            )?,
+            input::<ServoState>(node, &proto::SERVO_STATE, keys::SERVO_STATE, late_ns, true)?,
             input::<SupervisorStatus>(
                 node,
                 &proto::SUPERVISOR_STATUS,
                 keys::SUPERVISOR_STATUS,
                 late_ns,
-                None,
+                false,
             )?,
         ],
     })

@@ -3,7 +3,7 @@
 //! TLS with mutual authentication for `tls/` endpoints.
 
 use crate::BridgeError;
-use mbfc_config::{BridgeConfig, Config};
+use crate::settings::{BridgeSettings, TlsFiles};
 
 fn json_list(items: &[String]) -> String {
     let quoted: Vec<String> = items.iter().map(|s| json_string(s)).collect();
@@ -24,8 +24,7 @@ fn json_string(s: &str) -> String {
 }
 
 /// The Zenoh configuration of this site's bridge.
-pub fn zenoh_config(config: &Config) -> Result<zenoh::Config, BridgeError> {
-    let b = &config.bridge;
+pub fn zenoh_config(b: &BridgeSettings) -> Result<zenoh::Config, BridgeError> {
     let mut z = zenoh::Config::default();
     let mut set = |key: &str, value: String| {
         z.insert_json5(key, &value).map_err(|e| BridgeError::Zenoh {
@@ -52,10 +51,15 @@ pub fn zenoh_config(config: &Config) -> Result<zenoh::Config, BridgeError> {
     // 1 kHz). 16 (the most Zenoh allows) rides out a 16 ms stall; a link
     // that is really congested still drops (CongestionControl::Drop).
     set("transport/link/tx/queue/size/real_time", "16".to_string())?;
-    if b.uses_tls() {
-        let ca = json_string(&b.tls_root_ca);
-        let cert = json_string(&b.tls_certificate);
-        let key = json_string(&b.tls_private_key);
+    if b.zenoh_lowlatency {
+        // It has no priorities: QoS must be off for it.
+        set("transport/unicast/lowlatency", "true".to_string())?;
+        set("transport/unicast/qos/enabled", "false".to_string())?;
+    }
+    if let Some(tls) = &b.tls {
+        let ca = json_string(&tls.root_ca);
+        let cert = json_string(&tls.certificate);
+        let key = json_string(&tls.private_key);
         set("transport/link/tls/root_ca_certificate", ca)?;
         set("transport/link/tls/listen_certificate", cert.clone())?;
         set("transport/link/tls/listen_private_key", key.clone())?;
@@ -73,14 +77,14 @@ pub fn zenoh_config(config: &Config) -> Result<zenoh::Config, BridgeError> {
 
 /// TLS files must exist and be readable before Zenoh is asked to use them
 /// (its own error does not name the setting).
-pub fn check_tls_files(b: &BridgeConfig) -> Result<(), BridgeError> {
-    if !b.uses_tls() {
+pub fn check_tls_files(tls: Option<&TlsFiles>) -> Result<(), BridgeError> {
+    let Some(tls) = tls else {
         return Ok(());
-    }
+    };
     for (field, path) in [
-        ("bridge.tls_root_ca", &b.tls_root_ca),
-        ("bridge.tls_certificate", &b.tls_certificate),
-        ("bridge.tls_private_key", &b.tls_private_key),
+        ("bridge.tls_root_ca", &tls.root_ca),
+        ("bridge.tls_certificate", &tls.certificate),
+        ("bridge.tls_private_key", &tls.private_key),
     ] {
         match std::fs::read_to_string(path) {
             Ok(text) if text.contains("-----BEGIN ") => {}
@@ -104,7 +108,7 @@ pub fn check_tls_files(b: &BridgeConfig) -> Result<(), BridgeError> {
 }
 
 /// Size Zenoh's runtimes (unless `ZENOH_RUNTIME` is already set).
-pub fn set_runtime_env(b: &BridgeConfig) {
+pub fn set_runtime_env(b: &BridgeSettings) {
     if std::env::var_os(zenoh_runtime_var()).is_none() && !b.zenoh_runtime.is_empty() {
         // SAFETY: called before the bridge starts any thread (and before
         // Zenoh reads it), so nothing reads the environment concurrently.

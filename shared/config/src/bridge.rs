@@ -4,7 +4,7 @@
 //! delay, jitter, loss; emulated by the bridges when `bridge.emulate`) is
 //! `[network]`.
 
-use crate::check::{cpu, int, path_text, range};
+use crate::check::{cpu, path_text, range};
 use crate::{Config, ConfigError};
 use serde::{Deserialize, Serialize};
 
@@ -69,8 +69,12 @@ pub struct BridgeConfig {
     pub peer_lost_ms: f64,
     /// The round-trip echo's period, ms.
     pub echo_interval_ms: f64,
-    /// Zenoh subscriber queue (messages): a descheduled bridge loses nothing shorter.
-    pub subscriber_buffer: usize,
+    /// Zenoh's low-latency transport (`transport/unicast/lowlatency`): each
+    /// message written to the socket by the thread that puts it, no
+    /// priorities or transmit queue. Negotiated when the sites connect: set
+    /// it alike on both. A link that stops draining blocks the sender
+    /// instead of dropping (it has no congestion control).
+    pub zenoh_lowlatency: bool,
     /// Apply `[network]`'s delay, jitter and loss to what this bridge
     /// receives from the peer, in order (each bridge takes its inbound
     /// direction): tests and benchmarks on one PC without netem.
@@ -262,13 +266,6 @@ pub(crate) fn validate(c: &Config) -> Result<(), ConfigError> {
     )?;
     range("bridge.partition_s", b.partition_s, 0.0, 3600.0, "s")?;
     range("bridge.stall_s", b.stall_s, 0.0, 3600.0, "s")?;
-    int(
-        "bridge.subscriber_buffer",
-        b.subscriber_buffer,
-        16,
-        1 << 20,
-        "messages",
-    )?;
     cpu("bridge.cpu", b.cpu)?;
     if b.zenoh_runtime.len() > 4096 || b.zenoh_runtime.contains('\0') {
         return Err(invalid(
@@ -357,7 +354,6 @@ mod tests {
         for (set, field) in [
             ("bridge.late_ms=0", "bridge.late_ms"),
             ("bridge.key_prefix=\"a/*\"", "bridge.key_prefix"),
-            ("bridge.subscriber_buffer=1", "bridge.subscriber_buffer"),
             ("bridge.listen=[\"tcp/nowhere\"]", "bridge.listen"),
         ] {
             let e = refused(&[set]);
