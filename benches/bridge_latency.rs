@@ -20,6 +20,13 @@ use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 const PERIOD_NS: u64 = 1_000_000;
+/// The CPUs of sim.toml's `rt.cpu` and `rt.housekeeping_cpu`: the paced
+/// publisher stands in for the servo, the receiver for the master, and the
+/// bridges (and the TCP floor's two ends) share the housekeeping CPU, as
+/// deployed. A wake-up across CPUs costs this VM tens of µs, so an unpinned
+/// run measures mostly where the scheduler put the threads.
+const SERVO_CPU: usize = 1;
+const HOUSEKEEPING_CPU: usize = 0;
 
 fn histogram() -> Histogram<u64> {
     Histogram::new_with_bounds(1, 10_000_000_000, 3).unwrap()
@@ -38,8 +45,12 @@ fn row(name: &str, h: &Histogram<u64>, sent: u64) -> String {
     )
 }
 
+/// The `mbfc` binary whose bridges are timed (MBFC_BENCH_MBFC: another
+/// build's, to compare two builds interleaved on a noisy machine).
 fn mbfc_bin() -> PathBuf {
-    PathBuf::from(env!("CARGO_BIN_EXE_mbfc"))
+    std::env::var_os("MBFC_BENCH_MBFC")
+        .map(PathBuf::from)
+        .unwrap_or_else(|| PathBuf::from(env!("CARGO_BIN_EXE_mbfc")))
 }
 
 /// CPU time (user + system) of a process so far, s.
@@ -73,6 +84,8 @@ fn paced_publisher(
         .notifier_builder()
         .create()
         .unwrap();
+    // Where the servo publishes from (rt.cpu).
+    mbfc_rt::setup::pin_current_thread(SERVO_CPU);
     let n = (seconds * 1e3) as u64;
     let mut timer = mbfc_rt::PeriodicTimer::new(PERIOD_NS);
     for seq in 1..=n {
@@ -109,6 +122,8 @@ fn receiver(
         .listener_builder()
         .create()
         .unwrap();
+    // Where the master and the bridges run (rt.housekeeping_cpu).
+    mbfc_rt::setup::pin_current_thread(HOUSEKEEPING_CPU);
     let mut h = histogram();
     let mut last = 0;
     while !stop.load(Ordering::Relaxed) {
@@ -168,6 +183,7 @@ fn tcp_floor(seconds: f64) -> Histogram<u64> {
         .unwrap()
         .read_exact(&mut ready)
         .unwrap();
+    mbfc_rt::setup::pin_current_thread(HOUSEKEEPING_CPU);
     let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
     s.set_nodelay(true).unwrap();
     let size = proto::wire::encoded_len::<ServoState>(<ServoState as proto::wire::Wire>::TYPE_NAME);
@@ -187,6 +203,7 @@ fn tcp_floor(seconds: f64) -> Histogram<u64> {
 }
 
 fn tcp_echo_server(port: u16) {
+    mbfc_rt::setup::pin_current_thread(HOUSEKEEPING_CPU);
     let l = TcpListener::bind(("127.0.0.1", port)).unwrap();
     print!("r");
     std::io::stdout().flush().unwrap();
@@ -207,6 +224,14 @@ fn bridge(role: &str, domain: &str, endpoint: &str, prefix: &str, log: &str) -> 
     } else {
         ("[]".to_string(), format!("[\"{endpoint}\"]"))
     };
+    // Extra settings for both bridges, to compare configurations:
+    // MBFC_BENCH_BRIDGE_SET="bridge.x=1;rt.soft_priority=5".
+    let extra: Vec<String> = std::env::var("MBFC_BENCH_BRIDGE_SET")
+        .unwrap_or_default()
+        .split(';')
+        .filter(|s| !s.trim().is_empty())
+        .flat_map(|s| ["--set".to_string(), s.trim().to_string()])
+        .collect();
     Command::new(mbfc_bin())
         .args([
             "bridge",
@@ -221,6 +246,7 @@ fn bridge(role: &str, domain: &str, endpoint: &str, prefix: &str, log: &str) -> 
             "--set",
             &format!("bridge.key_prefix=\"{prefix}\""),
         ])
+        .args(extra)
         .stdout(std::fs::File::create(log).unwrap())
         .stderr(Stdio::inherit())
         .spawn()
