@@ -218,11 +218,12 @@ pub fn run(
         session
             .declare_subscriber(keys.peer_wildcard())
             .callback(move |sample| {
-                let now = mbfc_rt::now_ns();
                 let bytes = sample.payload().to_bytes();
-                let held = lock(&shared)
-                    .0
-                    .arrived(sample.key_expr().as_str(), &bytes, now);
+                let mut guard = lock(&shared);
+                // Read under the lock: what the gate and the emulation see is in order.
+                let now = mbfc_rt::now_ns();
+                let held = guard.0.arrived(sample.key_expr().as_str(), &bytes, now);
+                drop(guard);
                 // Held back: the rx thread releases it when due.
                 if held {
                     rx_thread.unpark();
