@@ -445,17 +445,19 @@ impl ServoCore {
             }
         }
 
-        // The coupling to a remote master runs in this cycle, on this cycle's
-        // motion, while enabled on valid sensors and a fresh command.
-        let task = valid.as_ref().map(|s| {
+        // The end effector's position and velocity, once a cycle: for the
+        // coupling and for the state.
+        let task = sensors.as_ref().map(|s| {
             let terms = self.arm.terms(&s.q);
             (terms.x, terms.jacobian * s.qd)
         });
+        // The coupling to a remote master runs in this cycle, on this cycle's
+        // motion, while enabled on valid sensors and a fresh command.
         let fresh = self.is_fresh(now_ns);
         let mut coupled = None;
         let mut port = None;
-        if let (Some(c), ServoMode::Enabled, Some((x, xd)), true) =
-            (&mut self.coupling, self.mode, task, fresh)
+        if let (Some(c), ServoMode::Enabled, Some((x, xd)), true, true) =
+            (&mut self.coupling, self.mode, task, valid.is_some(), fresh)
         {
             let out = c.step(&x, &xd, cycle.period_s(), 0);
             coupled = Some(out.force);
@@ -512,13 +514,11 @@ impl ServoCore {
             state.cmd_seq = c.seq;
             state.cmd_age_ms = now_ns.saturating_sub(c.t_ns) as f64 * 1e-6;
         }
-        if let Some(s) = &sensors {
-            let terms = self.arm.terms(&s.q);
-            let xd = terms.jacobian * s.qd;
+        if let (Some(s), Some((x, xd))) = (&sensors, &task) {
             copy2(&mut state.q, &s.q);
             copy2(&mut state.qd, &s.qd);
-            copy2t(&mut state.x, &terms.x);
-            copy2t(&mut state.xd, &xd);
+            copy2t(&mut state.x, x);
+            copy2t(&mut state.xd, xd);
             copy2t(&mut state.fe, &s.fe);
             state.energy_j = s.energy_j;
         }
