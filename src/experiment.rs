@@ -166,21 +166,22 @@ fn network_line(c: &Config) -> String {
 
 fn print_channel_table(figures: &[ChannelFigures]) {
     println!(
-        "{:<11} {:>8} {:>7} {:>8} {:>8} {:>10} {:>10} {:>8}",
-        "controller", "peak Fe", "breaks", "Fe std", "hand", "W min", "excess", "drift"
+        "{:<11} {:>8} {:>7} {:>8} {:>8} {:>9} {:>10} {:>10} {:>8}",
+        "controller", "peak Fe", "breaks", "Fe std", "hand", "hand std", "W min", "excess", "drift"
     );
     println!(
-        "{:<11} {:>8} {:>7} {:>8} {:>8} {:>10} {:>10} {:>8}",
-        "", "N", ">2 s", "N", "N", "J", "J", "mm"
+        "{:<11} {:>8} {:>7} {:>8} {:>8} {:>9} {:>10} {:>10} {:>8}",
+        "", "N", ">2 s", "N", "N", "N", "J", "J", "mm"
     );
     for f in figures {
         println!(
-            "{:<11} {:>8.1} {:>7} {:>8.3} {:>8.2} {:>10.2e} {:>10.1e} {:>8.1}",
+            "{:<11} {:>8.1} {:>7} {:>8.3} {:>8.2} {:>9.3} {:>10.2e} {:>10.1e} {:>8.1}",
             f.tracking.controller,
             f.peak_fe_n,
             f.contact_breaks_after_2s,
             f.fe_std_last_2s_n,
             f.hand_force_peak_n,
+            f.hand_force_std_last_2s_n,
             f.channel_margin_min_j,
             f.channel_excess_max_j,
             f.drift_end_mm
@@ -255,7 +256,7 @@ fn print_sweep(config: &Config, rows: &[SweepRow]) {
     }
     println!("{sweep_line}");
     println!(
-        "{:<11} {:>6} {:>5} {:>8} {:>7} {:>7} {:>8} {:>7} {:>10} {:>7} {:>8}",
+        "{:<11} {:>6} {:>5} {:>8} {:>7} {:>7} {:>8} {:>7} {:>10} {:>7} {:>8} {:>9}",
         "controller",
         "RT",
         "TDPA",
@@ -266,16 +267,17 @@ fn print_sweep(config: &Config, rows: &[SweepRow]) {
         "Fe std",
         "W min",
         "drift",
-        "hand"
+        "hand",
+        "hand std"
     );
     println!(
-        "{:<11} {:>6} {:>5} {:>8} {:>7} {:>7} {:>8} {:>7} {:>10} {:>7} {:>8}",
-        "", "ms", "", "N", ">1 s", "N", "%", "N", "J", "mm", "N"
+        "{:<11} {:>6} {:>5} {:>8} {:>7} {:>7} {:>8} {:>7} {:>10} {:>7} {:>8} {:>9}",
+        "", "ms", "", "N", ">1 s", "N", "%", "N", "J", "mm", "N", "N"
     );
     for r in rows {
         let f = &r.figures;
         println!(
-            "{:<11} {:>6} {:>5} {:>8.1} {:>7} {:>7} {:>8} {:>7.3} {:>10.2e} {:>7.1} {:>8.1}",
+            "{:<11} {:>6} {:>5} {:>8.1} {:>7} {:>7} {:>8} {:>7.3} {:>10.2e} {:>7.1} {:>8.1} {:>9.3}",
             f.tracking.controller,
             r.round_trip_ms,
             if r.tdpa { "on" } else { "off" },
@@ -286,7 +288,8 @@ fn print_sweep(config: &Config, rows: &[SweepRow]) {
             f.fe_std_last_2s_n,
             f.channel_margin_min_j,
             f.drift_end_mm,
-            f.hand_force_peak_n
+            f.hand_force_peak_n,
+            f.hand_force_std_last_2s_n
         );
     }
 }

@@ -508,7 +508,7 @@ fn summary_text(s: &Summary, dir: &Path) -> String {
         let _ = writeln!(
             out,
             "  channel (TDPA {}): peak Fe {} N, contact breaks after 2 s {}, Fe std last 2 s {} N, \
-             hand force peak {} N (last 2 s {} N), energy excess max master {} J slave {} J, \
+             hand force peak {} N (last 2 s {} N, std {} N), energy excess max master {} J slave {} J, \
              dissipated master {} J slave {} J, drift end {} mm (max {} mm)",
             if s.tdpa == Some(true) { "on" } else { "off" },
             fixed(c.peak_fe_n, 1),
@@ -516,6 +516,7 @@ fn summary_text(s: &Summary, dir: &Path) -> String {
             fixed(c.fe_std_last_2s_n, 3),
             fixed(c.hand_force_peak_n, 1),
             fixed(c.hand_force_peak_last_2s_n, 1),
+            fixed(c.hand_force_std_last_2s_n, 3),
             sci(c.excess_max_master_j),
             sci(c.excess_max_slave_j),
             sci(c.dissipated_master_j),

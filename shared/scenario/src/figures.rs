@@ -514,6 +514,9 @@ pub struct ChannelFigures {
     pub hand_force_peak_n: f64,
     /// Peak force on the hand over the last 2 s (a diverging hand shows here).
     pub hand_force_peak_last_2s_n: f64,
+    /// Standard deviation of the force on the hand over the last 2 s: what
+    /// an operator feels as buzz while the slave holds still.
+    pub hand_force_std_last_2s_n: f64,
     /// The smallest observer margin W at either port (J): ≥ 0 while the
     /// channel has delivered no more than it was given.
     pub channel_margin_min_j: f64,
@@ -543,11 +546,15 @@ impl ChannelFigures {
         let fe_std_last_2s_n = nan_mean(last.iter().map(|v| (v - fe_mean).powi(2))).sqrt();
         let channel = &trace.channel;
         let norm = |f: &[f64; 2]| Vector2::from(*f).norm();
-        let hand_last = samples
+        let hand_last: Vec<f64> = samples
             .iter()
             .zip(channel)
             .filter(|(s, _)| s.t > t_end - 2.0)
-            .map(|(_, c)| norm(&c.hand_force));
+            .map(|(_, c)| norm(&c.hand_force))
+            .collect();
+        let hand_mean = nan_mean(hand_last.iter().copied());
+        let hand_force_std_last_2s_n =
+            nan_mean(hand_last.iter().map(|v| (v - hand_mean).powi(2))).sqrt();
         let excess = |e: &mbfc_control::PortEnergy| e.e_out - e.peer_e_in - e.e_diss;
         let end = channel.last();
         ChannelFigures {
@@ -560,7 +567,8 @@ impl ChannelFigures {
             ),
             fe_std_last_2s_n,
             hand_force_peak_n: nan_max(channel.iter().map(|c| norm(&c.hand_force))),
-            hand_force_peak_last_2s_n: nan_max(hand_last),
+            hand_force_peak_last_2s_n: nan_max(hand_last.iter().copied()),
+            hand_force_std_last_2s_n,
             channel_margin_min_j: channel
                 .iter()
                 .map(|c| c.master.margin().min(c.slave.margin()))
@@ -608,6 +616,9 @@ pub struct OnlineChannelFigures {
     /// Peak force on the operator's hand, over the run and over the last 2 s.
     pub hand_force_peak_n: Option<f64>,
     pub hand_force_peak_last_2s_n: Option<f64>,
+    /// Standard deviation of the force on the hand over the last 2 s.
+    #[serde(default)]
+    pub hand_force_std_last_2s_n: Option<f64>,
     /// The largest `E_out − E_in,peer − E_diss` of each site's port at any
     /// sample received (J): ≤ 0 while the channel is passive.
     pub excess_max_master_j: Option<f64>,
@@ -633,6 +644,7 @@ impl OnlineChannelFigures {
             ("fe_std_last_2s_n", self.fe_std_last_2s_n),
             ("hand_force_peak_n", self.hand_force_peak_n),
             ("hand_force_peak_last_2s_n", self.hand_force_peak_last_2s_n),
+            ("hand_force_std_last_2s_n", self.hand_force_std_last_2s_n),
             ("excess_max_master_j", self.excess_max_master_j),
             ("excess_max_slave_j", self.excess_max_slave_j),
             ("dissipated_master_j", self.dissipated_master_j),
@@ -742,18 +754,20 @@ impl ChannelAccumulator {
     }
 
     pub fn figures(&self) -> OnlineChannelFigures {
-        let fe_mean = mean(self.fe_last.iter().map(|(_, f)| *f));
-        let fe_std = fe_mean
-            .and_then(|m| mean(self.fe_last.iter().map(|(_, f)| (f - m).powi(2))).map(f64::sqrt));
+        let std = |window: &VecDeque<(f64, f64)>| {
+            mean(window.iter().map(|(_, f)| *f))
+                .and_then(|m| mean(window.iter().map(|(_, f)| (f - m).powi(2))).map(f64::sqrt))
+        };
         OnlineChannelFigures {
             peak_fe_n: self.peak_fe,
             contact_breaks_after_2s: self.breaks_after_2s,
-            fe_std_last_2s_n: fe_std,
+            fe_std_last_2s_n: std(&self.fe_last),
             hand_force_peak_n: self.hand_peak,
             hand_force_peak_last_2s_n: self
                 .hand_last
                 .iter()
                 .fold(None, |acc, (_, f)| max_of(acc, *f)),
+            hand_force_std_last_2s_n: std(&self.hand_last),
             excess_max_master_j: self.excess_master,
             excess_max_slave_j: self.excess_slave,
             dissipated_master_j: self.master.map(|p| p.e_diss),
@@ -807,6 +821,12 @@ mod channel_tests {
         assert!((f.hand_force_peak_n.unwrap() - 2.999).abs() < 1e-6);
         // The hand's last 2 s run from 8 to 10 s: t % 3 peaks just before 9 s.
         assert!((f.hand_force_peak_last_2s_n.unwrap() - 2.999).abs() < 1e-6);
+        // …and are uniform on [2, 3) then [0, 1): variance 1/12 + 1.
+        let hand_std = f.hand_force_std_last_2s_n.unwrap();
+        assert!(
+            (hand_std - (1.0f64 / 12.0 + 1.0).sqrt()).abs() < 1e-2,
+            "{hand_std}"
+        );
         // excess = out − 0.25 out − 0.5 out = 0.25 out, largest at the end.
         assert!((f.excess_max_slave_j.unwrap() - 0.25 * 9.999).abs() < 1e-9);
         assert!((f.excess_max_master_j.unwrap() - 0.5 * 9.999).abs() < 1e-9);
