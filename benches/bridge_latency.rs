@@ -3,6 +3,9 @@
 //! iceoryx2, against the floor of a raw TCP echo between two processes
 //! (half its round trip) and against the iceoryx2-only path; loss, and each
 //! bridge's CPU. Both ends are in this process, so one clock times them.
+//! A Zenoh echo between two processes with the bridges' own session
+//! configuration and publisher QoS (half its round trip) shows what Zenoh
+//! itself costs, without iceoryx2 or the bridges.
 //!
 //! `cargo bench --bench bridge_latency` (MBFC_BENCH_SECONDS sets the
 //! length, default 20). Target: added p50 (bridged − iceoryx2 only) within
@@ -18,6 +21,7 @@ use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
+use zenoh::Wait;
 
 const PERIOD_NS: u64 = 1_000_000;
 /// The CPUs of sim.toml's `rt.cpu` and `rt.housekeeping_cpu`: the paced
@@ -202,6 +206,104 @@ fn tcp_floor(seconds: f64) -> Histogram<u64> {
     h
 }
 
+/// The bridges' Zenoh configuration for one end of a loopback link.
+fn zenoh_session(role: &str, endpoint: &str, prefix: &str) -> zenoh::Session {
+    let (listen, connect) = if role == "slave" {
+        (format!("[\"{endpoint}\"]"), "[]".to_string())
+    } else {
+        ("[]".to_string(), format!("[\"{endpoint}\"]"))
+    };
+    let c = mbfc_config::Loader::new()
+        .overrides([
+            format!("bridge.role=\"{role}\""),
+            format!("bridge.listen={listen}"),
+            format!("bridge.connect={connect}"),
+            format!("bridge.key_prefix=\"{prefix}\""),
+        ])
+        .load()
+        .unwrap();
+    let settings = mbfc_bridge::BridgeSettings::from_config(&c, false).unwrap();
+    zenoh::open(mbfc_bridge::zenoh_config(&settings).unwrap())
+        .wait()
+        .unwrap()
+}
+
+/// Zenoh alone: an echo between this process and a child, both on the
+/// housekeeping CPU, paced at 1 kHz with a ServoState's bytes; the reply is
+/// taken from the subscriber's callback as the bridge takes it; half the
+/// round trip.
+fn zenoh_floor(seconds: f64, endpoint: &str, prefix: &str) -> Histogram<u64> {
+    let mut child = Command::new(std::env::current_exe().unwrap())
+        .env("MBFC_BENCH_ZENOH_ECHO", format!("{endpoint} {prefix}"))
+        .stdout(Stdio::piped())
+        .spawn()
+        .unwrap();
+    let mut ready = [0u8; 1];
+    child
+        .stdout
+        .as_mut()
+        .unwrap()
+        .read_exact(&mut ready)
+        .unwrap();
+    mbfc_rt::setup::pin_current_thread(HOUSEKEEPING_CPU);
+    let session = zenoh_session("master", endpoint, prefix);
+    let (tx, rx) = std::sync::mpsc::sync_channel::<u64>(16);
+    let _pong = session
+        .declare_subscriber(format!("{prefix}/pong"))
+        .callback(move |_| {
+            let _ = tx.try_send(mbfc_rt::now_ns());
+        })
+        .wait()
+        .unwrap();
+    let ping = mbfc_bridge::realtime_publisher(&session, format!("{prefix}/ping")).unwrap();
+    let size = proto::wire::encoded_len::<ServoState>(<ServoState as proto::wire::Wire>::TYPE_NAME);
+    let payload = vec![0u8; size];
+    // Until the link is up, pings go nowhere.
+    let up = Instant::now();
+    while up.elapsed() < Duration::from_secs(10) {
+        ping.put(payload.clone()).wait().unwrap();
+        if rx.recv_timeout(Duration::from_millis(10)).is_ok() {
+            break;
+        }
+    }
+    while rx.try_recv().is_ok() {}
+    let mut h = histogram();
+    let mut timer = mbfc_rt::PeriodicTimer::new(PERIOD_NS);
+    for _ in 0..(seconds * 1e3) as u64 {
+        timer.wait();
+        let t = mbfc_rt::now_ns();
+        ping.put(payload.clone()).wait().unwrap();
+        if let Ok(back) = rx.recv_timeout(Duration::from_millis(20)) {
+            h.saturating_record((back - t) / 2);
+        }
+    }
+    drop(ping);
+    // SAFETY: signalling our own child.
+    unsafe { libc::kill(child.id() as i32, libc::SIGTERM) };
+    let _ = child.wait();
+    h
+}
+
+fn zenoh_echo_server(args: &str) {
+    mbfc_rt::setup::pin_current_thread(HOUSEKEEPING_CPU);
+    let (endpoint, prefix) = args.split_once(' ').unwrap();
+    let session = zenoh_session("slave", endpoint, prefix);
+    let pong = mbfc_bridge::realtime_publisher(&session, format!("{prefix}/pong")).unwrap();
+    let _ping = session
+        .declare_subscriber(format!("{prefix}/ping"))
+        .callback(move |sample| {
+            let _ = pong.put(sample.payload().to_bytes().into_owned()).wait();
+        })
+        .wait()
+        .unwrap();
+    print!("r");
+    std::io::stdout().flush().unwrap();
+    // Until the parent's SIGTERM.
+    loop {
+        std::thread::sleep(Duration::from_secs(1));
+    }
+}
+
 fn tcp_echo_server(port: u16) {
     mbfc_rt::setup::pin_current_thread(HOUSEKEEPING_CPU);
     let l = TcpListener::bind(("127.0.0.1", port)).unwrap();
@@ -256,6 +358,10 @@ fn bridge(role: &str, domain: &str, endpoint: &str, prefix: &str, log: &str) -> 
 fn main() {
     if let Ok(port) = std::env::var("MBFC_BENCH_TCP_ECHO") {
         tcp_echo_server(port.parse().unwrap());
+        return;
+    }
+    if let Ok(args) = std::env::var("MBFC_BENCH_ZENOH_ECHO") {
+        zenoh_echo_server(&args);
         return;
     }
     let seconds: f64 = std::env::var("MBFC_BENCH_SECONDS")
@@ -324,13 +430,37 @@ fn main() {
             (seconds * 1e3) as u64
         )
     );
+    let zenoh_port = TcpListener::bind("127.0.0.1:0")
+        .unwrap()
+        .local_addr()
+        .unwrap()
+        .port();
+    let zenoh_alone = zenoh_floor(
+        seconds,
+        &format!("tcp/127.0.0.1:{zenoh_port}"),
+        &format!("{prefix}/echo"),
+    );
+    println!(
+        "{}",
+        row(
+            "Zenoh echo alone, half the round trip",
+            &zenoh_alone,
+            (seconds * 1e3) as u64
+        )
+    );
     let added = bridged.value_at_quantile(0.5) as f64 - local.value_at_quantile(0.5) as f64;
     let floor50 = floor.value_at_quantile(0.5) as f64;
+    let zenoh50 = zenoh_alone.value_at_quantile(0.5) as f64;
     println!(
         "added p50 {:.1} µs = {:.2} × the TCP floor's p50 ({:.1} µs); target ≤ 2 ×",
         added / 1e3,
         added / floor50,
         floor50 / 1e3
+    );
+    println!(
+        "Zenoh alone p50 {:.1} µs = {:.2} × the TCP floor's p50",
+        zenoh50 / 1e3,
+        zenoh50 / floor50
     );
     println!(
         "bridge CPU over the bridged run: slave site {:.1} %, master site {:.1} % of one core",

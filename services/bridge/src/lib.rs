@@ -33,7 +33,7 @@ use std::sync::atomic::{AtomicBool, AtomicU64, Ordering};
 use std::time::Duration;
 use zenoh::Wait;
 
-pub use zenoh_setup::zenoh_config;
+pub use zenoh_setup::{realtime_publisher, zenoh_config};
 
 #[derive(Debug, Clone, clap::Args)]
 pub struct BridgeArgs {

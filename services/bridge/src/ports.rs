@@ -93,12 +93,7 @@ fn out<T: Forwarded>(
 ) -> Result<Box<dyn Outbound>, BridgeError> {
     // Every sample goes to the peer, whose gate judges it.
     let subscriber = proto::subscriber::<T>(node, topic, proto::Reading::Every).map_err(ipc_err)?;
-    let publisher = session
-        .declare_publisher(key.clone())
-        .express(true)
-        .priority(zenoh::qos::Priority::RealTime)
-        .congestion_control(zenoh::qos::CongestionControl::Drop)
-        .wait()
+    let publisher = crate::realtime_publisher(session, key.clone())
         .map_err(zenoh_err(format!("declare a publisher on {key}")))?;
     Ok(Box::new(Out::<T> {
         subscriber,

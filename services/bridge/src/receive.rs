@@ -174,12 +174,7 @@ pub fn run(
     let ipc = proto::ipc_config(&s.domain).map_err(ipc_err)?;
     let node = proto::create_node(&ipc, "mbfc-bridge-rx").map_err(ipc_err)?;
     let keys = keys::Keys::new(&s.key_prefix, s.role);
-    let echo_out = session
-        .declare_publisher(keys.own(keys::ECHO))
-        .express(true)
-        .priority(zenoh::qos::Priority::RealTime)
-        .congestion_control(zenoh::qos::CongestionControl::Drop)
-        .wait()
+    let echo_out = crate::realtime_publisher(session, keys.own(keys::ECHO))
         .map_err(zenoh_err("declare the echo publisher"))?;
     let emulator = match &s.emulation {
         Some(e) => Emulator::new(e.delay_ms, e.jitter_ms, e.loss, e.seed),

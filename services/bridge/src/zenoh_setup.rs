@@ -75,6 +75,21 @@ pub fn zenoh_config(b: &BridgeSettings) -> Result<zenoh::Config, BridgeError> {
     Ok(z)
 }
 
+/// A publisher for a 1 kHz topic: express (no batching wait), real-time
+/// priority, and dropped rather than queued when the link is congested.
+pub fn realtime_publisher(
+    session: &zenoh::Session,
+    key: String,
+) -> zenoh::Result<zenoh::pubsub::Publisher<'static>> {
+    use zenoh::Wait;
+    session
+        .declare_publisher(key)
+        .express(true)
+        .priority(zenoh::qos::Priority::RealTime)
+        .congestion_control(zenoh::qos::CongestionControl::Drop)
+        .wait()
+}
+
 /// TLS files must exist and be readable before Zenoh is asked to use them
 /// (its own error does not name the setting).
 pub fn check_tls_files(tls: Option<&TlsFiles>) -> Result<(), BridgeError> {
