@@ -23,8 +23,9 @@ pub use ser::{EncodeError, Encoder};
 use iceoryx2::prelude::ZeroCopySend;
 use mbfc_config::ControllerKind;
 use mbfc_protocol::{
-    self as proto, ForceCommand, LinkStatus, ModeCommand, ModeRequest, OperatorCommand, PeerState,
-    Sequenced, ServoMode, ServoState, SiteRole, SupervisorStatus, SystemState, TimingReport,
+    self as proto, ForceCommand, HandSource, HandState, LinkStatus, ModeCommand, ModeRequest,
+    OperatorCommand, PeerState, Sequenced, ServoMode, ServoState, SiteRole, SupervisorStatus,
+    SystemState, TimingReport,
 };
 use serde::Serialize;
 
@@ -120,6 +121,15 @@ protocol_type!(
     [("site", site_role()), ("peer", peer_state())]
 );
 
+protocol_type!(HandState, HandState::default(), [("source", hand_source())]);
+
+fn hand_source() -> EnumDesc {
+    EnumDesc::from_codes(
+        "HandSource",
+        HandSource::ALL.iter().map(|s| (*s as u8, s.name())),
+    )
+}
+
 fn site_role() -> EnumDesc {
     EnumDesc::from_codes(
         "SiteRole",
@@ -146,7 +156,7 @@ pub const SCENE_FORCES_TOPIC: &str = "/scene/forces";
 pub const LOG_TOPIC: &str = "/log";
 
 /// How many data channels a log has.
-pub const N_DATA_CHANNELS: usize = 8;
+pub const N_DATA_CHANNELS: usize = 10;
 
 /// The data channels in the order the logger registers them: the topics,
 /// then the logger's gap records.
@@ -158,6 +168,8 @@ pub const DATA_TOPICS: [&str; N_DATA_CHANNELS] = [
     proto::SUPERVISOR_STATUS.log_topic,
     proto::OPERATOR_COMMAND.log_topic,
     proto::LINK_STATUS.log_topic,
+    proto::HAND_DEVICE.log_topic,
+    proto::MASTER_HAND.log_topic,
     GAPS_TOPIC,
 ];
 
@@ -170,6 +182,8 @@ pub const DATA_SERVICES: [Option<&str>; N_DATA_CHANNELS] = [
     Some(proto::SUPERVISOR_STATUS.service),
     Some(proto::OPERATOR_COMMAND.service),
     Some(proto::LINK_STATUS.service),
+    Some(proto::HAND_DEVICE.service),
+    Some(proto::MASTER_HAND.service),
     None,
 ];
 
@@ -186,6 +200,8 @@ pub fn data_schemas(floats: FloatWidth) -> [Schema; N_DATA_CHANNELS] {
         schema::<SupervisorStatus>(floats),
         schema::<OperatorCommand>(floats),
         schema::<LinkStatus>(floats),
+        schema::<HandState>(floats),
+        schema::<HandState>(floats),
         schema::<GapEvent>(floats),
     ]
 }

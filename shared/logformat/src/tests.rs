@@ -173,3 +173,91 @@ fn encoding_reuses_its_buffer() {
     // 14 varints, 7 floats, 9 packed arrays of 41 floats in all.
     assert!(len > 150 && len < 300, "{len}");
 }
+
+#[test]
+fn a_hand_state_round_trips_with_its_source_as_an_enum() {
+    use mbfc_protocol::{HandSource, HandState};
+    let s = schema::<HandState>(FloatWidth::F32);
+    assert_eq!(s.name, "mbfc.v1.HandState");
+    let names: Vec<&str> = s.desc.fields.iter().map(|f| f.name.as_str()).collect();
+    assert_eq!(
+        names,
+        [
+            "seq",
+            "t_ns",
+            "force_seq",
+            "task_dim",
+            "source",
+            "x",
+            "xd",
+            "force",
+            "e_in",
+            "e_out",
+            "e_diss",
+            "peer_e_in"
+        ]
+    );
+    let sources = s.desc.enum_named("HandSource").unwrap();
+    assert_eq!(sources.name_of(0), Some("SIMULATED"));
+    assert_eq!(sources.name_of(1), Some("DEVICE"));
+
+    let hand = HandState {
+        seq: 7,
+        t_ns: 99_000_000_123,
+        force_seq: 6,
+        task_dim: 2,
+        source: HandSource::Device as u8,
+        x: [0.61, -0.125, 0.0],
+        xd: [1e-3, f64::NAN, 0.0],
+        force: [-4.87, 0.5, 0.0],
+        e_in: 0.25,
+        e_out: 0.125,
+        e_diss: 1e-9,
+        peer_e_in: 0.3,
+    };
+    let (desc, m) = round_trip(&hand, FloatWidth::F64);
+    assert_eq!(m.get(&desc, "seq"), Some(&Value::U(7)));
+    assert_eq!(m.get(&desc, "t_ns"), Some(&Value::U(99_000_000_123)));
+    assert_eq!(m.get(&desc, "force_seq"), Some(&Value::U(6)));
+    assert_eq!(
+        m.get(&desc, "source"),
+        Some(&Value::Enum(HandSource::Device as i32))
+    );
+    let floats = |name: &str| -> Vec<f64> {
+        match m.get(&desc, name) {
+            Some(Value::List(v)) => v.iter().map(|x| x.as_f64().unwrap()).collect(),
+            other => panic!("{name}: {other:?}"),
+        }
+    };
+    assert_eq!(floats("x"), hand.x.to_vec());
+    assert_eq!(floats("force"), hand.force.to_vec());
+    assert!(floats("xd")[1].is_nan(), "NaN is kept");
+    assert_eq!(m.get(&desc, "e_diss"), Some(&Value::F(1e-9)));
+    assert_eq!(m.get(&desc, "peer_e_in"), Some(&Value::F(0.3)));
+}
+
+#[test]
+fn every_data_channel_is_its_protocol_topic_under_its_types_schema() {
+    use mbfc_protocol as p;
+    let expected = [
+        (&p::SERVO_STATE, "mbfc.v2.ServoState"),
+        (&p::SERVO_TIMING, "mbfc.v1.TimingReport"),
+        (&p::FORCE_COMMAND, "mbfc.v2.ForceCommand"),
+        (&p::MODE_COMMAND, "mbfc.v1.ModeCommand"),
+        (&p::SUPERVISOR_STATUS, "mbfc.v1.SupervisorStatus"),
+        (&p::OPERATOR_COMMAND, "mbfc.v1.OperatorCommand"),
+        (&p::LINK_STATUS, "mbfc.v1.LinkStatus"),
+        (&p::HAND_DEVICE, "mbfc.v1.HandState"),
+        (&p::MASTER_HAND, "mbfc.v1.HandState"),
+    ];
+    let schemas = data_schemas(FloatWidth::F32);
+    assert_eq!(expected.len() + 1, N_DATA_CHANNELS, "and the gap records");
+    for (i, (topic, schema)) in expected.iter().enumerate() {
+        assert_eq!(DATA_TOPICS[i], topic.log_topic);
+        assert_eq!(DATA_SERVICES[i], Some(topic.service));
+        assert_eq!(schemas[i].name, *schema, "{}", topic.log_topic);
+    }
+    let last = N_DATA_CHANNELS - 1;
+    assert_eq!((DATA_TOPICS[last], DATA_SERVICES[last]), (GAPS_TOPIC, None));
+    assert_eq!(schemas[last].name, "mbfc.v1.LoggerGap");
+}

@@ -351,7 +351,7 @@ code_enum! {
 ///         last_force = answer.force                // render it, saturated by the device
 ///     device.render(last_force)
 /// ```
-#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
+#[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize)]
 #[type_name("mbfc::HandState.v1")]
 #[repr(C)]
 pub struct HandState {
