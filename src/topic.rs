@@ -52,6 +52,12 @@ pub fn echo(args: EchoArgs) -> ExitCode {
         (s, _) if s == proto::MODE_COMMAND.service => {
             run::<proto::ModeCommand>(&config.ipc.domain, topic, &args, &stop)
         }
+        (s, _) if s == proto::LINK_STATUS.service => {
+            run::<proto::LinkStatus>(&config.ipc.domain, topic, &args, &stop)
+        }
+        (s, _) if s == proto::HAND_DEVICE.service || s == proto::MASTER_HAND.service => {
+            run::<proto::HandState>(&config.ipc.domain, topic, &args, &stop)
+        }
         _ => run::<proto::SupervisorStatus>(&config.ipc.domain, topic, &args, &stop),
     };
     match result {

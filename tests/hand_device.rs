@@ -2,10 +2,12 @@
 //! simulated device of examples/haptic_device.rs (run as the hidden `mbfc
 //! hand-sim`) publishes the hand on the master site's domain and renders
 //! the master's answers, across two sites at 100 ms round trip with TDPA.
+//! Both sides of the exchange are in the master site's log, read back by
+//! the Python `mcap` reader.
 
 mod common;
 
-use common::{scratch_dir, unique_domain};
+use common::{mcap_check, mcap_check_with, scratch_dir, unique_domain};
 use serde_json::Value;
 use std::time::{Duration, Instant};
 
@@ -53,6 +55,8 @@ fn wait_for(p: &mut mbfc_system::Proc, what: &str, within: Duration, run: &mbfc_
 /// the network with TDPA on; it received the master's answers (the force
 /// after the master port's damper) at the servo's rate. When it stops
 /// sending, the master says so once and holds the hand: the force stays.
+/// The master site's log.mcap has what the device sent and what the master
+/// told it to display, as an independent reader decodes them.
 #[test]
 fn a_haptic_device_drives_a_two_site_run_and_a_silent_one_is_held() {
     let dir = scratch_dir("hand-device");
@@ -139,4 +143,173 @@ fn a_haptic_device_drives_a_two_site_run_and_a_silent_one_is_held() {
     assert!(f(fig, "energy_min_j") >= -1e-3, "{fig}");
     assert!(f(ch, "excess_max_master_j") <= 1e-9, "{ch}");
     assert!(f(ch, "excess_max_slave_j") <= 1e-9, "{ch}");
+
+    check_the_hand_channels(&out, sent, answers, peak);
+}
+
+fn floats(v: &Value) -> Vec<f64> {
+    v.as_array()
+        .unwrap_or_else(|| panic!("not an array: {v}"))
+        .iter()
+        .map(|x| {
+            x.as_f64()
+                .unwrap_or_else(|| panic!("not a finite number: {x}"))
+        })
+        .collect()
+}
+
+/// Messages of `topic` the logger's gap records say are missing.
+fn missing(c: &Value, topic: &str) -> f64 {
+    let gap = mbfc_logformat::GapKind::Gap as u64;
+    c["gaps"]
+        .as_array()
+        .unwrap()
+        .iter()
+        .filter(|g| g["topic"] == topic && g["kind"] == gap)
+        .map(|g| g["missing"].as_f64().unwrap())
+        .sum()
+}
+
+fn norm2(v: &[f64]) -> f64 {
+    v[0].hypot(v[1])
+}
+
+/// The hand channels of the master site's log, read by tests/mcap_check.py.
+fn check_the_hand_channels(out: &std::path::Path, sent: f64, answers: f64, peak: f64) {
+    let device_code = mbfc_protocol::HandSource::Device as u64;
+    let c = mcap_check_with(
+        &out.join("master/log.mcap"),
+        &[],
+        &["/master/hand_device", "/master/hand"],
+    );
+    assert_eq!(c["complete"], true, "{}", c["error"]);
+    for topic in ["/master/hand_device", "/master/hand"] {
+        let ch = &c["channels"][topic];
+        assert_eq!(ch["schema_name"], "mbfc.v1.HandState", "{topic}: {ch}");
+        assert_eq!(
+            ch["metadata"]["iceoryx2_service"],
+            if topic == "/master/hand" {
+                mbfc_protocol::MASTER_HAND.service
+            } else {
+                mbfc_protocol::HAND_DEVICE.service
+            },
+            "{topic}"
+        );
+        assert_eq!(ch["undecodable"], 0, "{topic}: {}", ch["first_error"]);
+        assert_eq!(ch["log_time_mismatch"], 0, "{topic}");
+        assert_eq!(
+            c["indexed"]["counts"][topic], ch["count"],
+            "{topic}: Foxglove's path finds the same"
+        );
+    }
+    let messages = |topic: &str| -> Vec<Value> {
+        c["channels"][topic]["messages"]
+            .as_array()
+            .unwrap_or_else(|| panic!("no {topic} messages"))
+            .clone()
+    };
+    let device = messages("/master/hand_device");
+    let hand = messages("/master/hand");
+
+    // Every sample the device sent (it starts after the logger, at the
+    // master's first answer) is in the file or in a gap record, in order.
+    let in_file = device.len() as f64;
+    assert_eq!(
+        in_file + missing(&c, "/master/hand_device"),
+        sent,
+        "the device said it sent {sent}"
+    );
+    assert!(in_file >= 0.9 * sent, "{in_file} of {sent} in the file");
+    assert_eq!(device[0]["seq"], 1, "from the device's first sample");
+    assert!(
+        device
+            .windows(2)
+            .all(|w| w[0]["seq"].as_u64() < w[1]["seq"].as_u64())
+    );
+    // As the device sent them: from a device, planar, finite, in metres.
+    for m in &device {
+        assert_eq!(m["source"], device_code, "{m}");
+        assert_eq!(m["task_dim"], 2, "{m}");
+        let x = floats(&m["x"]);
+        assert!(x.iter().all(|v| v.abs() < 2.0), "{m}");
+        floats(&m["xd"]);
+        floats(&m["force"]);
+    }
+    // It started at rest where the master held the hand (the arm's end).
+    assert!(norm2(&floats(&device[0]["x"])) > 0.1, "{}", device[0]);
+    assert!(norm2(&floats(&device[0]["xd"])) < 0.05, "{}", device[0]);
+
+    // The master answered once a cycle for the whole run, as the device's
+    // master: at least what the device received, at about 1 kHz.
+    let answered = hand.len() as f64;
+    assert!(
+        answered + missing(&c, "/master/hand") >= answers,
+        "{answered} answers, the device received {answers}"
+    );
+    let t = |m: &Value| m["t_ns"].as_f64().unwrap();
+    let span_s = (t(&hand[hand.len() - 1]) - t(&hand[0])) * 1e-9;
+    assert!(span_s > 5.0, "{span_s} s of answers");
+    assert!(
+        (300.0..=1100.0).contains(&(answered / span_s)),
+        "{answered} answers in {span_s:.1} s"
+    );
+    assert!(hand.iter().all(|m| m["source"] == device_code));
+    let peak_answer = hand
+        .iter()
+        .map(|m| norm2(&floats(&m["force"])))
+        .fold(0.0, f64::max);
+    assert!(
+        peak_answer >= peak - 0.01 && peak_answer <= 50.0,
+        "the largest force answered {peak_answer} N, the device's peak {peak} N"
+    );
+
+    // What the device rendered is what the master told it to display: each
+    // sample's force is that of the answer it names (force_seq; f32 in the log).
+    let by_force_seq: std::collections::HashMap<u64, Vec<f64>> = hand
+        .iter()
+        .map(|m| (m["force_seq"].as_u64().unwrap(), floats(&m["force"])))
+        .collect();
+    let (mut matched, mut answered_samples) = (0, 0);
+    for m in device.iter().filter(|m| m["force_seq"].as_u64() > Some(0)) {
+        answered_samples += 1;
+        if let Some(f) = by_force_seq.get(&m["force_seq"].as_u64().unwrap()) {
+            let rendered = floats(&m["force"]);
+            assert!(
+                (rendered[0] - f[0]).abs() < 1e-4 && (rendered[1] - f[1]).abs() < 1e-4,
+                "the device rendered {rendered:?}, the master answered {f:?}: {m}"
+            );
+            matched += 1;
+        }
+    }
+    assert!(
+        matched as f64 >= 0.99 * answered_samples as f64
+            && answered_samples as f64 >= 0.9 * in_file,
+        "{matched} of {answered_samples} rendered forces found among the answers"
+    );
+
+    // When the device fell silent the master held its hand: at rest, where
+    // the device last was (past master.device_lost_ms, 20 ms).
+    let last = &device[device.len() - 1];
+    let silent = t(last) + 50e6;
+    let held: Vec<&Value> = hand.iter().filter(|m| t(m) > silent).collect();
+    assert!(
+        held.len() > 1000,
+        "{} answers after the device stopped",
+        held.len()
+    );
+    let x_last = floats(&last["x"]);
+    for m in &held {
+        assert_eq!(floats(&m["xd"]), [0.0; 3], "held at rest: {m}");
+        let x = floats(&m["x"]);
+        assert!(
+            (x[0] - x_last[0]).abs() < 1e-6 && (x[1] - x_last[1]).abs() < 1e-6,
+            "held at {x_last:?}: {m}"
+        );
+    }
+
+    // The slave site has no hand: its log has the channels, empty.
+    let s = mcap_check(&out.join("slave/log.mcap"), &[]);
+    for topic in ["/master/hand_device", "/master/hand"] {
+        assert_eq!(s["channels"][topic]["count"], 0, "{topic}");
+    }
 }

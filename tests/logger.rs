@@ -8,32 +8,12 @@
 mod common;
 
 use common::harness::Harness;
-use common::{scratch_dir, spawn, unique_domain, workspace_root};
+use common::{mcap_check, scratch_dir, spawn, unique_domain};
 use mbfc_protocol::{ModeRequest, SystemState};
 use mbfc_system::Proc;
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::time::{Duration, Instant};
-
-/// Read `mcap` with tests/mcap_check.py (in the tests' venv); the seqs of
-/// `seq_topics` are listed.
-fn mcap_check(mcap: &Path, seq_topics: &[&str]) -> Value {
-    let mut cmd = common::venv::python_command();
-    cmd.arg(workspace_root().join("tests/mcap_check.py"))
-        .arg(mcap);
-    for t in seq_topics {
-        cmd.args(["--seqs", t]);
-    }
-    let out = cmd.output().expect("run the venv's python");
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_ne!(
-        out.status.code(),
-        Some(3),
-        "a Python package is missing: {stderr}"
-    );
-    assert!(out.status.success(), "mcap_check.py failed: {stderr}");
-    serde_json::from_slice(&out.stdout).expect("mcap_check.py prints JSON")
-}
 
 /// The reader the tests trust is the pinned one: every package of
 /// tests/requirements.txt is installed in the tests' venv at its pinned
@@ -191,13 +171,16 @@ fn assert_contiguous(s: &[u64], what: &str) {
     }
 }
 
-const CHANNELS: [(&str, &str); 11] = [
+const CHANNELS: [(&str, &str); 14] = [
     ("/servo/state", "mbfc.v2.ServoState"),
     ("/servo/timing", "mbfc.v1.TimingReport"),
     ("/master/force_command", "mbfc.v2.ForceCommand"),
     ("/supervisor/mode_command", "mbfc.v1.ModeCommand"),
     ("/supervisor/status", "mbfc.v1.SupervisorStatus"),
     ("/operator/command", "mbfc.v1.OperatorCommand"),
+    ("/bridge/link", "mbfc.v1.LinkStatus"),
+    ("/master/hand_device", "mbfc.v1.HandState"),
+    ("/master/hand", "mbfc.v1.HandState"),
     ("/logger/gaps", "mbfc.v1.LoggerGap"),
     ("/tf", "foxglove.FrameTransforms"),
     ("/scene/arm", "foxglove.SceneUpdate"),
@@ -316,6 +299,12 @@ fn every_servo_seq_is_logged_once_and_every_message_fits_its_schema() {
     assert_eq!(c["channels"]["/supervisor/mode_command"]["count"], 1);
     assert_eq!(c["channels"]["/master/force_command"]["count"], 50);
     assert_eq!(c["channels"]["/operator/command"]["count"], 2);
+    // One site, no master, no device: the channels are there, empty, and
+    // their missing publishers are no gap and no complaint.
+    for topic in ["/bridge/link", "/master/hand_device", "/master/hand"] {
+        assert_eq!(c["channels"][topic]["count"], 0, "{topic}");
+    }
+    assert!(!log.log_text().contains("warning"), "{}", log.log_text());
     assert_eq!(c["channels"]["/logger/gaps"]["count"], 0, "{}", c["gaps"]);
 
     // Field names are the Rust ones; the enums are protobuf enums.

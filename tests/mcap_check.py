@@ -2,9 +2,12 @@
 """Read an MCAP file with the Python `mcap` package and decode every message
 with `mcap-protobuf-support` from the schema the file carries --
 implementations independent of the Rust writer -- and print what it holds as
-one JSON object for the Rust tests (tests/logger.rs) to check.
+one JSON object for the Rust tests (tests/logger.rs, tests/hand_device.rs)
+to check: per channel its counts, its first message ("sample") and its last.
 
-    python3 tests/mcap_check.py FILE.mcap [--seqs TOPIC]...
+    python3 tests/mcap_check.py FILE.mcap [--seqs TOPIC]... [--messages TOPIC]...
+
+--seqs lists a channel's seqs, --messages every decoded message of it.
 
 Reads the file twice: record by record from the start (StreamReader: what a
 reader of a file cut short by a SIGKILL can recover; it stops at the first
@@ -58,6 +61,7 @@ def to_py(msg):
 def main(argv):
     path = argv[1]
     seq_topics = [argv[i + 1] for i, a in enumerate(argv) if a == "--seqs"]
+    message_topics = [argv[i + 1] for i, a in enumerate(argv) if a == "--messages"]
 
     schemas = {}
     channels = {}
@@ -133,10 +137,13 @@ def main(argv):
                             entry["log_time_mismatch"] += 1
                     if ch.topic in seq_topics:
                         entry.setdefault("seqs", []).append(msg["seq"])
+                    if ch.topic in message_topics:
+                        entry.setdefault("messages", []).append(msg)
                     if ch.topic == "/logger/gaps":
                         gaps.append(msg)
                     if "sample" not in entry:
                         entry["sample"] = msg
+                    entry["last"] = msg
                 elif isinstance(record, Footer):
                     footer = True
         except (McapError, EOFError, ValueError, OSError) as e:

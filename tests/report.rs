@@ -247,6 +247,17 @@ fn a_report_of_a_real_run_has_every_plot_and_a_csv_per_topic() {
         let (header, _) = data_rows(&csv.join(name));
         assert!(header.starts_with("seq,t_ns,"), "{name}: {header}");
     }
+    // No device and no master here: the hand's files have their header,
+    // the arrays' columns from the protocol's template.
+    for name in ["master_hand_device.csv", "master_hand.csv"] {
+        let (header, rows) = data_rows(&csv.join(name));
+        assert!(
+            header.starts_with("seq,t_ns,force_seq,task_dim,source,x[0],x[1],x[2],")
+                && header.ends_with(",e_in,e_out,e_diss,peer_e_in"),
+            "{name}: {header}"
+        );
+        assert_eq!(rows, 0, "{name}");
+    }
 
     damaged_copies_are_reported_as_damaged(&run, n_states);
 }

@@ -54,6 +54,39 @@ pub fn spawn(args: &[&str], log: &Path) -> Proc {
     .expect("spawn mbfc")
 }
 
+/// Read `mcap` with tests/mcap_check.py (the Python `mcap` and
+/// `mcap-protobuf-support` packages, in the tests' venv): its JSON report;
+/// the seqs of `seq_topics` are listed.
+pub fn mcap_check(mcap: &Path, seq_topics: &[&str]) -> serde_json::Value {
+    mcap_check_with(mcap, seq_topics, &[])
+}
+
+/// [`mcap_check`], and every decoded message of `message_topics` listed.
+pub fn mcap_check_with(
+    mcap: &Path,
+    seq_topics: &[&str],
+    message_topics: &[&str],
+) -> serde_json::Value {
+    let mut cmd = venv::python_command();
+    cmd.arg(workspace_root().join("tests/mcap_check.py"))
+        .arg(mcap);
+    for t in seq_topics {
+        cmd.args(["--seqs", t]);
+    }
+    for t in message_topics {
+        cmd.args(["--messages", t]);
+    }
+    let out = cmd.output().expect("run the venv's python");
+    let stderr = String::from_utf8_lossy(&out.stderr);
+    assert_ne!(
+        out.status.code(),
+        Some(3),
+        "a Python package is missing: {stderr}"
+    );
+    assert!(out.status.success(), "mcap_check.py failed: {stderr}");
+    serde_json::from_slice(&out.stdout).expect("mcap_check.py prints JSON")
+}
+
 /// A domain name no other test (or running system) uses.
 pub fn unique_domain(tag: &str) -> String {
     use std::sync::atomic::{AtomicU32, Ordering};

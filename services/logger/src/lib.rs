@@ -30,7 +30,7 @@ pub use mbfc_logformat::GAPS_TOPIC;
 use mbfc_logformat::GapEvent;
 use mbfc_protocol::Sequenced;
 use mbfc_protocol::{
-    self as proto, ForceCommand, LinkStatus, ModeCommand, OperatorCommand, ServoState,
+    self as proto, ForceCommand, HandState, LinkStatus, ModeCommand, OperatorCommand, ServoState,
     SupervisorStatus, TimingReport,
 };
 use scene::Geometry;
@@ -415,6 +415,8 @@ struct Taps {
     status: Tap<SupervisorStatus>,
     operator: Tap<OperatorCommand>,
     link: Tap<LinkStatus>,
+    hand_device: Tap<HandState>,
+    master_hand: Tap<HandState>,
 }
 
 impl Taps {
@@ -425,10 +427,12 @@ impl Taps {
             + self.mode.drain(q)?
             + self.status.drain(q)?
             + self.operator.drain(q)?
-            + self.link.drain(q)?)
+            + self.link.drain(q)?
+            + self.hand_device.drain(q)?
+            + self.master_hand.drain(q)?)
     }
 
-    fn trackers(&mut self) -> [&mut SeqTracker; 7] {
+    fn trackers(&mut self) -> [&mut SeqTracker; 9] {
         [
             &mut self.state.tracker,
             &mut self.timing.tracker,
@@ -437,6 +441,8 @@ impl Taps {
             &mut self.status.tracker,
             &mut self.operator.tracker,
             &mut self.link.tracker,
+            &mut self.hand_device.tracker,
+            &mut self.master_hand.tracker,
         ]
     }
 }
@@ -566,6 +572,10 @@ pub fn run_logger(
         status: Tap::open(&node, &proto::SUPERVISOR_STATUS, Item::Status)?,
         operator: Tap::open(&node, &proto::OPERATOR_COMMAND, Item::Operator)?,
         link: Tap::open(&node, &proto::LINK_STATUS, Item::Link)?,
+        // Published only on a master's site (the device only with
+        // master.hand = "device"); without a publisher they stay empty.
+        hand_device: Tap::open(&node, &proto::HAND_DEVICE, Item::HandDevice)?,
+        master_hand: Tap::open(&node, &proto::MASTER_HAND, Item::MasterHand)?,
     };
     let offset_ns = epoch_offset_ns();
     let sink = McapSink::create(out, config, &run_metadata(config, offset_ns), offset_ns)?;

@@ -20,10 +20,11 @@ use std::time::Duration;
 /// Items queued for the live thread; past this, new ones are dropped.
 const QUEUE: usize = 4096;
 
-/// The periodic streams thinned to the rate limit: /servo/state and
-/// /master/force_command (1 kHz), /supervisor/status (up to 1 kHz). Events
-/// (mode and operator commands, gaps) and the 1 Hz timing always go through.
-const RATE_LIMITED: [usize; 3] = [0, 2, 4];
+/// The periodic streams thinned to the rate limit: /servo/state,
+/// /master/force_command, /master/hand_device and /master/hand (1 kHz),
+/// /supervisor/status (up to 1 kHz). Events (mode and operator commands,
+/// gaps), the 1 Hz timing and the 10 Hz link status always go through.
+const RATE_LIMITED: [usize; 5] = [0, 2, 4, 7, 8];
 
 /// The drain thread's side: decides what goes live and hands it over.
 pub struct LiveFeed {
@@ -203,5 +204,26 @@ impl Views {
                     .log_with_meta(&scene::arm(&self.geometry, stamp), meta);
             }
         }
+    }
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+
+    #[test]
+    fn the_thinned_channels_are_the_periodic_topics() {
+        use mbfc_protocol as p;
+        let thinned: Vec<&str> = RATE_LIMITED.iter().map(|&i| CHANNELS[i]).collect();
+        assert_eq!(
+            thinned,
+            [
+                p::SERVO_STATE.log_topic,
+                p::FORCE_COMMAND.log_topic,
+                p::SUPERVISOR_STATUS.log_topic,
+                p::HAND_DEVICE.log_topic,
+                p::MASTER_HAND.log_topic,
+            ]
+        );
     }
 }

@@ -11,7 +11,7 @@ use mbfc_logformat::{
     self as format, DATA_SERVICES, DATA_TOPICS, Encoder, GapEvent, N_DATA_CHANNELS,
 };
 use mbfc_protocol::{
-    ForceCommand, LinkStatus, ModeCommand, OperatorCommand, Sequenced, ServoState,
+    ForceCommand, HandState, LinkStatus, ModeCommand, OperatorCommand, Sequenced, ServoState,
     SupervisorStatus, TimingReport,
 };
 use std::collections::BTreeMap;
@@ -32,6 +32,10 @@ pub enum Item {
     Operator(OperatorCommand),
     /// A bridge's view of the link to the other site (two sites only).
     Link(LinkStatus),
+    /// A haptic device's driver → the master (`master.hand = "device"`).
+    HandDevice(HandState),
+    /// The master's answer, once a cycle: the hand it used and the force to display.
+    MasterHand(HandState),
     Gap(GapEvent),
     /// A process's log line (not a topic: no sequence).
     Line(LogLine),
@@ -52,7 +56,9 @@ impl Item {
             Item::Status(_) => 4,
             Item::Operator(_) => 5,
             Item::Link(_) => 6,
-            Item::Gap(_) => 7,
+            Item::HandDevice(_) => 7,
+            Item::MasterHand(_) => 8,
+            Item::Gap(_) => 9,
             Item::Line(_) => return None,
         })
     }
@@ -67,6 +73,7 @@ impl Item {
             Item::Status(m) => m.t_ns(),
             Item::Operator(m) => m.t_ns(),
             Item::Link(m) => m.t_ns(),
+            Item::HandDevice(m) | Item::MasterHand(m) => m.t_ns(),
             Item::Gap(m) => m.t_ns(),
             Item::Line(_) => 0,
         }
@@ -81,6 +88,7 @@ impl Item {
             Item::Status(m) => m.seq(),
             Item::Operator(m) => m.seq(),
             Item::Link(m) => m.seq(),
+            Item::HandDevice(m) | Item::MasterHand(m) => m.seq(),
             Item::Gap(m) => m.seq(),
             Item::Line(_) => 0,
         }
@@ -96,6 +104,7 @@ impl Item {
             Item::Status(m) => enc.encode(m),
             Item::Operator(m) => enc.encode(m),
             Item::Link(m) => enc.encode(m),
+            Item::HandDevice(m) | Item::MasterHand(m) => enc.encode(m),
             Item::Gap(m) => enc.encode(m),
             Item::Line(_) => return None,
         };

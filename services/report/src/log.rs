@@ -490,6 +490,9 @@ fn template_message(
         t if t == p::FORCE_COMMAND.log_topic => {
             enc.encode(&p::ForceCommand::template()).ok()?.to_vec()
         }
+        t if t == p::HAND_DEVICE.log_topic || t == p::MASTER_HAND.log_topic => {
+            enc.encode(&p::HandState::template()).ok()?.to_vec()
+        }
         _ => return None,
     };
     mbfc_logformat::decode::decode(desc, &bytes).ok()

@@ -96,27 +96,31 @@ pub const LINK_STATUS: Topic = Topic {
     qos: qos(64),
 };
 /// A haptic device's driver → the master: the hand it measures
-/// ([`crate::HandState`], `source = Device`, ~1 kHz); the master reads the newest.
+/// ([`crate::HandState`], `source = Device`, ~1 kHz); the master reads the
+/// newest. 1 s of buffer for the logger, as for the other 1 kHz topics.
 pub const HAND_DEVICE: Topic = Topic {
     service: "mbfc/master/hand_device",
     log_topic: "/master/hand_device",
-    qos: qos(64),
+    qos: qos(1024),
 };
 /// The master → a device (and logs): once a cycle, the hand it used and the
-/// force to display on it ([`crate::HandState`]), whatever moves the master.
+/// force to display on it ([`crate::HandState`]), whatever moves the master
+/// (1 kHz; 1 s of buffer for the logger).
 pub const MASTER_HAND: Topic = Topic {
     service: "mbfc/master/hand",
     log_topic: "/master/hand",
-    qos: qos(64),
+    qos: qos(1024),
 };
 /// Every topic the logger records.
-pub const ALL_TOPICS: [Topic; 6] = [
+pub const ALL_TOPICS: [Topic; 8] = [
     SERVO_STATE,
     SERVO_TIMING,
     FORCE_COMMAND,
     MODE_COMMAND,
     SUPERVISOR_STATUS,
     LINK_STATUS,
+    HAND_DEVICE,
+    MASTER_HAND,
 ];
 
 /// The servo notifies this event after publishing each ServoState, so
