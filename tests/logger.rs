@@ -74,6 +74,11 @@ fn wait_for_log(p: &Proc, needle: &str, what: &str) {
 /// A logger in `domain`, subscribed (its "recording" line printed) before
 /// this returns; it follows the `*.log` files of `dir` into `/log`.
 fn logger(domain: &str, dir: &Path) -> (Proc, PathBuf) {
+    logger_with(domain, dir, &[])
+}
+
+/// The logger with `--set` overrides of its own.
+fn logger_with(domain: &str, dir: &Path, sets: &[&str]) -> (Proc, PathBuf) {
     let mcap = dir.join("log.mcap");
     let set = format!("ipc.domain={domain}");
     let out = mcap.to_string_lossy().to_string();
@@ -89,7 +94,10 @@ fn logger(domain: &str, dir: &Path) -> (Proc, PathBuf) {
             &out,
             "--process-logs",
             &logs,
-        ],
+        ]
+        .into_iter()
+        .chain(sets.iter().flat_map(|s| ["--set", s]))
+        .collect::<Vec<_>>(),
         &dir.join("logger.log"),
     );
     wait_for_log(&p, "recording", "the logger");
@@ -579,4 +587,44 @@ fn a_restarted_servo_is_a_restart_not_a_gap() {
         (&Value::from(0), &Value::from(1)),
         "{sum}"
     );
+}
+
+#[test]
+fn the_masters_answers_to_a_hand_are_recorded_only_with_a_device() {
+    // A stand-in master publishes its answer and a stand-in device its
+    // samples, 200 of each, to a logger configured without a device and
+    // then to one with `master.hand = "device"`.
+    use mbfc_protocol::{self as proto, HandSource, HandState};
+    for (sets, answers_logged) in [(&[][..], false), (&["master.hand=\"device\""][..], true)] {
+        let d = unique_domain("loghand");
+        let dir = scratch_dir("logger-hand");
+        let (mut log, mcap) = logger_with(&d, &dir, sets);
+        let ipc = proto::ipc_config(&d).expect("domain");
+        let node = proto::create_node(&ipc, "mbfc-test-hand").expect("node");
+        let answers = proto::publisher::<HandState>(&node, &proto::MASTER_HAND).expect("answers");
+        let device = proto::publisher::<HandState>(&node, &proto::HAND_DEVICE).expect("device");
+        for seq in 1..=200u64 {
+            let sample = |source: HandSource| HandState {
+                seq,
+                t_ns: mbfc_rt::now_ns(),
+                task_dim: 2,
+                source: source as u8,
+                x: [0.25, 0.4, 0.0],
+                ..HandState::default()
+            };
+            let _ = answers.send_copy(sample(HandSource::Simulated));
+            let _ = device.send_copy(sample(HandSource::Device));
+            std::thread::sleep(Duration::from_millis(1));
+        }
+        stop_logger(&mut log);
+        let c = mcap_check(&mcap, &[]);
+        assert_eq!(c["complete"], true, "{}", c["error"]);
+        assert_eq!(
+            c["channels"]["/master/hand_device"]["count"], 200,
+            "{sets:?}"
+        );
+        let answered = c["channels"]["/master/hand"]["count"].as_u64().unwrap();
+        assert_eq!(answered, if answers_logged { 200 } else { 0 }, "{sets:?}");
+        assert_eq!(c["channels"]["/logger/gaps"]["count"], 0, "{}", c["gaps"]);
+    }
 }

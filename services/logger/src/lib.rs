@@ -264,7 +264,8 @@ pub fn run(args: LoggerArgs) -> ExitCode {
 
 /// A subscriber with its topic's sequence check.
 struct Tap<T: ZeroCopySend + Debug + 'static> {
-    subscriber: Subscriber<ipc::Service, T, ()>,
+    /// None: a topic this run does not record (its channel stays empty).
+    subscriber: Option<Subscriber<ipc::Service, T, ()>>,
     tracker: SeqTracker,
     wrap: fn(T) -> Item,
 }
@@ -373,17 +374,29 @@ impl<T: ZeroCopySend + Debug + Copy + Sequenced + 'static> Tap<T> {
         // logger descheduled for 250 ms and more.
         let subscriber = proto::subscriber::<T>(node, topic, proto::Reading::Every)?;
         Ok(Tap {
-            subscriber,
+            subscriber: Some(subscriber),
             tracker: SeqTracker::new(topic.log_topic),
             wrap,
         })
     }
 
+    /// A topic left out of this run's log.
+    fn skipped(topic: &proto::Topic, wrap: fn(T) -> Item) -> Self {
+        Tap {
+            subscriber: None,
+            tracker: SeqTracker::new(topic.log_topic),
+            wrap,
+        }
+    }
+
     /// Everything queued in shared memory, into the write queue.
     fn drain(&mut self, queue: &mut Queue) -> Result<usize, DrainError> {
+        let Some(subscriber) = &self.subscriber else {
+            return Ok(0);
+        };
         let mut n = 0;
         loop {
-            let msg: T = match self.subscriber.receive() {
+            let msg: T = match subscriber.receive() {
                 Ok(Some(sample)) => *sample,
                 Ok(None) => return Ok(n),
                 Err(e) => {
@@ -531,6 +544,10 @@ pub struct LoggerSettings {
     /// After SIGHUP, the longest the logger waits for the servo to end:
     /// its safe stop (`servo.safe_stop_ms`) and [`PARENT_LOST_GRACE`].
     pub parent_lost_wait: Duration,
+    /// Record the master's answer to a haptic device (`/master/hand`):
+    /// only with `master.hand = "device"`. Otherwise it repeats
+    /// /master/force_command and would add a fifth to the log.
+    pub record_master_hand: bool,
 }
 
 impl LoggerSettings {
@@ -543,6 +560,7 @@ impl LoggerSettings {
             geometry: Geometry::from_config(c),
             parent_lost_wait: Duration::from_secs_f64(c.servo.safe_stop_ms / 1000.0)
                 + PARENT_LOST_GRACE,
+            record_master_hand: c.master.hand == mbfc_config::HandModel::Device,
         }
     }
 }
@@ -575,7 +593,11 @@ pub fn run_logger(
         // Published only on a master's site (the device only with
         // master.hand = "device"); without a publisher they stay empty.
         hand_device: Tap::open(&node, &proto::HAND_DEVICE, Item::HandDevice)?,
-        master_hand: Tap::open(&node, &proto::MASTER_HAND, Item::MasterHand)?,
+        master_hand: if config.record_master_hand {
+            Tap::open(&node, &proto::MASTER_HAND, Item::MasterHand)?
+        } else {
+            Tap::skipped(&proto::MASTER_HAND, Item::MasterHand)
+        },
     };
     let offset_ns = epoch_offset_ns();
     let sink = McapSink::create(out, config, &run_metadata(config, offset_ns), offset_ns)?;
