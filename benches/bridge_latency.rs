@@ -169,14 +169,10 @@ fn path(domain_in: &str, domain_out: &str, seconds: f64) -> (Histogram<u64>, u64
     (rx.join().unwrap(), sent)
 }
 
-/// The floor: a raw TCP echo between this process and a child, paced at
-/// 1 kHz with the same bytes as a ServoState on the wire; half the round trip.
-fn tcp_floor(seconds: f64) -> Histogram<u64> {
-    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
-    let port = listener.local_addr().unwrap().port();
-    drop(listener);
+/// This bench as the echoing end (`var` says which), once it says it is ready.
+fn echo_child(var: &str, value: &str) -> Child {
     let mut child = Command::new(std::env::current_exe().unwrap())
-        .env("MBFC_BENCH_TCP_ECHO", port.to_string())
+        .env(var, value)
         .stdout(Stdio::piped())
         .spawn()
         .unwrap();
@@ -187,6 +183,16 @@ fn tcp_floor(seconds: f64) -> Histogram<u64> {
         .unwrap()
         .read_exact(&mut ready)
         .unwrap();
+    child
+}
+
+/// The floor: a raw TCP echo between this process and a child, paced at
+/// 1 kHz with the same bytes as a ServoState on the wire; half the round trip.
+fn tcp_floor(seconds: f64) -> Histogram<u64> {
+    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+    let port = listener.local_addr().unwrap().port();
+    drop(listener);
+    let mut child = echo_child("MBFC_BENCH_TCP_ECHO", &port.to_string());
     mbfc_rt::setup::pin_current_thread(HOUSEKEEPING_CPU);
     let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
     s.set_nodelay(true).unwrap();
@@ -233,18 +239,7 @@ fn zenoh_session(role: &str, endpoint: &str, prefix: &str) -> zenoh::Session {
 /// taken from the subscriber's callback as the bridge takes it; half the
 /// round trip.
 fn zenoh_floor(seconds: f64, endpoint: &str, prefix: &str) -> Histogram<u64> {
-    let mut child = Command::new(std::env::current_exe().unwrap())
-        .env("MBFC_BENCH_ZENOH_ECHO", format!("{endpoint} {prefix}"))
-        .stdout(Stdio::piped())
-        .spawn()
-        .unwrap();
-    let mut ready = [0u8; 1];
-    child
-        .stdout
-        .as_mut()
-        .unwrap()
-        .read_exact(&mut ready)
-        .unwrap();
+    let mut child = echo_child("MBFC_BENCH_ZENOH_ECHO", &format!("{endpoint} {prefix}"));
     mbfc_rt::setup::pin_current_thread(HOUSEKEEPING_CPU);
     let session = zenoh_session("master", endpoint, prefix);
     let (tx, rx) = std::sync::mpsc::sync_channel::<u64>(16);

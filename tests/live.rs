@@ -50,23 +50,14 @@ fn live_run(dir: &Path, tag: &str, duration: f64, port: u16) -> Proc {
 }
 
 fn client(port: u16, topics: &[&str], seconds: f64, stall: f64) -> Value {
-    let out = common::venv::python_command()
-        .arg(workspace_root().join("tests/live_client.py"))
+    let mut cmd = common::venv::python_command();
+    cmd.arg(workspace_root().join("tests/live_client.py"))
         .arg(format!("ws://127.0.0.1:{port}"))
         .args(["--topics", &topics.join(",")])
         .args(["--seconds", &seconds.to_string()])
         .args(["--wait-for", "/servo/state"])
-        .args(["--stall", &stall.to_string()])
-        .output()
-        .expect("run the Python client");
-    let stderr = String::from_utf8_lossy(&out.stderr);
-    assert_ne!(
-        out.status.code(),
-        Some(3),
-        "a Python package is missing: {stderr}"
-    );
-    assert!(out.status.success(), "live_client.py failed: {stderr}");
-    serde_json::from_slice(&out.stdout).expect("live_client.py prints JSON")
+        .args(["--stall", &stall.to_string()]);
+    common::python_json(cmd, "live_client.py")
 }
 
 fn wait_success(p: &mut Proc, what: &str) {

@@ -76,6 +76,12 @@ pub fn mcap_check_with(
     for t in message_topics {
         cmd.args(["--messages", t]);
     }
+    python_json(cmd, "mcap_check.py")
+}
+
+/// Run one of the tests' Python scripts (exit 3: a package is missing) and
+/// parse the JSON it prints.
+pub fn python_json(mut cmd: std::process::Command, script: &str) -> serde_json::Value {
     let out = cmd.output().expect("run the venv's python");
     let stderr = String::from_utf8_lossy(&out.stderr);
     assert_ne!(
@@ -83,8 +89,8 @@ pub fn mcap_check_with(
         Some(3),
         "a Python package is missing: {stderr}"
     );
-    assert!(out.status.success(), "mcap_check.py failed: {stderr}");
-    serde_json::from_slice(&out.stdout).expect("mcap_check.py prints JSON")
+    assert!(out.status.success(), "{script} failed: {stderr}");
+    serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("{script} prints JSON: {e}"))
 }
 
 /// A domain name no other test (or running system) uses.
