@@ -37,18 +37,8 @@ fn isolated(tag: &str) -> (Vec<String>, String, u16) {
 
 fn remote_run(tag: &str, out: &Path, extra: &[&str]) -> (std::process::Output, Value) {
     let (sets, _, _) = isolated(tag);
-    let out_s = out.to_string_lossy().to_string();
-    let mut args: Vec<String> = vec![
-        "run".into(),
-        "--config".into(),
-        "config/remote.toml".into(),
-        "--out".into(),
-        out_s,
-    ];
-    for s in &sets {
-        args.push("--set".into());
-        args.push(s.clone());
-    }
+    // `extra` last: a test's own --set wins over the isolation's.
+    let mut args = common::remote_run_args(out, &[], &sets);
     args.extend(extra.iter().map(|s| s.to_string()));
     let refs: Vec<&str> = args.iter().map(String::as_str).collect();
     let output = run_mbfc(&refs);
@@ -327,19 +317,7 @@ fn an_independent_client_decodes_the_bridges_messages_from_the_documentation() {
     let _g = RUNS.lock().unwrap_or_else(|e| e.into_inner());
     let dir = scratch_dir("remote-reader");
     let (sets, prefix, port) = isolated("reader");
-    let mut args: Vec<String> = vec![
-        "run".into(),
-        "--config".into(),
-        "config/remote.toml".into(),
-        "--out".into(),
-        dir.to_string_lossy().to_string(),
-        "--duration".into(),
-        "4".into(),
-    ];
-    for s in &sets {
-        args.push("--set".into());
-        args.push(s.clone());
-    }
+    let args = common::remote_run_args(&dir, &["--duration", "4"], &sets);
     let refs: Vec<&str> = args.iter().map(String::as_str).collect();
     let run_log = dir.with_extension("log");
     let mut run = common::spawn(&refs, &run_log);
@@ -542,19 +520,7 @@ fn tls_with_certificates_of_the_labs_ca_connects_and_a_stranger_does_not() {
         sets.push(format!("bridge.tls_certificate=\"{}\"", cert.display()));
         sets.push(format!("bridge.tls_private_key=\"{}\"", key.display()));
         sets.push("run.startup_timeout_s=6".to_string());
-        let mut args: Vec<String> = vec![
-            "run".into(),
-            "--config".into(),
-            "config/remote.toml".into(),
-            "--duration".into(),
-            "2".into(),
-            "--out".into(),
-            dir.to_string_lossy().to_string(),
-        ];
-        for s in &sets {
-            args.push("--set".into());
-            args.push(s.clone());
-        }
+        let args = common::remote_run_args(&dir, &["--duration", "2"], &sets);
         let refs: Vec<&str> = args.iter().map(String::as_str).collect();
         let out = run_mbfc(&refs);
         let summary: Value = std::fs::read_to_string(dir.join("summary.json"))

@@ -78,17 +78,7 @@ fn a_haptic_device_drives_a_two_site_run_and_a_silent_one_is_held() {
         &dir.join("device.log"),
     );
     let out = dir.join("run");
-    let mut args: Vec<String> = vec![
-        "run".into(),
-        "--config".into(),
-        "config/remote.toml".into(),
-        "--out".into(),
-        out.to_string_lossy().to_string(),
-    ];
-    for s in &sets {
-        args.push("--set".into());
-        args.push(s.clone());
-    }
+    let args = common::remote_run_args(&out, &[], &sets);
     let refs: Vec<&str> = args.iter().map(String::as_str).collect();
     let mut run = common::spawn(&refs, &dir.join("run.log"));
 

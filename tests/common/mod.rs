@@ -93,6 +93,22 @@ pub fn python_json(mut cmd: std::process::Command, script: &str) -> serde_json::
     serde_json::from_slice(&out.stdout).unwrap_or_else(|e| panic!("{script} prints JSON: {e}"))
 }
 
+/// `mbfc run --config config/remote.toml --out OUT`, then `extra`, then a
+/// `--set` for each of `sets`: a two-site run on this PC.
+pub fn remote_run_args(out: &Path, extra: &[&str], sets: &[String]) -> Vec<String> {
+    let mut args: Vec<String> = ["run", "--config", "config/remote.toml", "--out"]
+        .into_iter()
+        .map(String::from)
+        .collect();
+    args.push(out.to_string_lossy().to_string());
+    args.extend(extra.iter().map(|s| s.to_string()));
+    for s in sets {
+        args.push("--set".into());
+        args.push(s.clone());
+    }
+    args
+}
+
 /// A domain name no other test (or running system) uses.
 pub fn unique_domain(tag: &str) -> String {
     use std::sync::atomic::{AtomicU32, Ordering};
