@@ -542,8 +542,11 @@ impl ChannelFigures {
             .filter(|s| s.t > t_end - 2.0)
             .map(fe)
             .collect();
-        let fe_mean = nan_mean(last.iter().copied());
-        let fe_std_last_2s_n = nan_mean(last.iter().map(|v| (v - fe_mean).powi(2))).sqrt();
+        let std = |values: &[f64]| {
+            let mean = nan_mean(values.iter().copied());
+            nan_mean(values.iter().map(|v| (v - mean).powi(2))).sqrt()
+        };
+        let fe_std_last_2s_n = std(&last);
         let channel = &trace.channel;
         let norm = |f: &[f64; 2]| Vector2::from(*f).norm();
         let hand_last: Vec<f64> = samples
@@ -552,9 +555,7 @@ impl ChannelFigures {
             .filter(|(s, _)| s.t > t_end - 2.0)
             .map(|(_, c)| norm(&c.hand_force))
             .collect();
-        let hand_mean = nan_mean(hand_last.iter().copied());
-        let hand_force_std_last_2s_n =
-            nan_mean(hand_last.iter().map(|v| (v - hand_mean).powi(2))).sqrt();
+        let hand_force_std_last_2s_n = std(&hand_last);
         let excess = |e: &mbfc_control::PortEnergy| e.e_out - e.peer_e_in - e.e_diss;
         let end = channel.last();
         ChannelFigures {
