@@ -337,8 +337,8 @@ pub fn run(settings: &MasterSettings, stop: &AtomicBool) -> Result<(), String> {
     let listener = proto::servo_event_listener(&node).map_err(|e| e.to_string())?;
     let publisher = proto::publisher::<ForceCommand>(&node, &proto::FORCE_COMMAND)
         .map_err(|e| e.to_string())?;
-    // The hand it used and the force to display on it, every cycle: for a
-    // device to render, and for logs whatever moves the master.
+    // The hand it used and the force to display on it, every cycle, for a
+    // device to render (and `mbfc topic echo`, whatever moves the master).
     let hand_out =
         proto::publisher::<HandState>(&node, &proto::MASTER_HAND).map_err(|e| e.to_string())?;
     let device_in = match settings.device_lost {

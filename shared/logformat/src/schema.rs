@@ -98,7 +98,7 @@ pub struct Schema {
 pub const SCHEMA_ENCODING: &str = "protobuf";
 pub const MESSAGE_ENCODING: &str = "protobuf";
 
-/// `mbfc::ServoState.v2` → (`mbfc.v1`, `ServoState`).
+/// `mbfc::ServoState.v2` → (`mbfc.v2`, `ServoState`).
 pub fn split_type_name(type_name: &str) -> (String, String) {
     let (path, version) = type_name.rsplit_once('.').unwrap_or((type_name, "v0"));
     let mut parts: Vec<&str> = path.split("::").collect();

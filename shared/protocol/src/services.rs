@@ -103,9 +103,10 @@ pub const HAND_DEVICE: Topic = Topic {
     log_topic: "/master/hand_device",
     qos: qos(1024),
 };
-/// The master → a device (and logs): once a cycle, the hand it used and the
-/// force to display on it ([`crate::HandState`]), whatever moves the master
-/// (1 kHz; 1 s of buffer for the logger).
+/// The master → a device: once a cycle, the hand it used and the force to
+/// display on it ([`crate::HandState`]), whatever moves the master (1 kHz;
+/// 1 s of buffer for the logger, which records it with `master.hand =
+/// "device"`).
 pub const MASTER_HAND: Topic = Topic {
     service: "mbfc/master/hand",
     log_topic: "/master/hand",
