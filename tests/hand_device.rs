@@ -98,7 +98,10 @@ fn a_haptic_device_drives_a_two_site_run_and_a_silent_one_is_held() {
     let answers = number_after(&dev_log, "received ");
     // ~1 kHz for the ~5 s it ran with the system enabled (and the start-up before).
     assert!(sent >= 4_000.0, "{dev_log}");
-    assert!(answers >= 4_000.0, "{dev_log}");
+    // The device reads only the newest answer (an older one is overwritten,
+    // by design), so it counts the cycles that found a fresh one: on a busy
+    // machine 79 % of them were seen; every other one is the bound.
+    assert!(answers >= 0.5 * sent, "{dev_log}");
     assert!(number_after(&dev_log, "force_seq ") > 0.0, "{dev_log}");
     // It displayed the contact's force: newtons, within what the device can.
     let peak = number_after(&dev_log, "peak force ");
