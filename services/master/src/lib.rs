@@ -22,7 +22,9 @@ use mbfc_control::{
     ForcePort, ForcePortParams, ForceSample, PortEnergy, PositionCoupling, Vector2,
 };
 use mbfc_protocol as proto;
-use mbfc_protocol::{CommandKind, ForceCommand, HandSource, HandState, ServoMode, ServoState};
+use mbfc_protocol::{
+    CommandKind, ForceCommand, HandSource, HandState, LinkStatus, ServoMode, ServoState,
+};
 use mbfc_sim::{HandParams, OperatorHand};
 use profile::Profile;
 use std::process::ExitCode;
@@ -62,8 +64,12 @@ pub struct MasterSettings {
     /// without a sample. `None`: the master's own hand or profile.
     pub device_lost: Option<Duration>,
     /// The servo at another site couples to this master's motion
-    /// ([`Config::coupling_at_servo`]): the master site's port of the channel.
+    /// ([`Config::coupling_at_servo`]): the master site's port of the channel,
+    /// its damper on the hand set from the configured round trip…
     pub port: Option<ForcePortParams>,
+    /// …and then from the bridge's measured one, `b = gain · kp · rtt`
+    /// (`network.master_damping_gain`; 0: none).
+    pub damping_gain: f64,
 }
 
 impl MasterSettings {
@@ -87,11 +93,15 @@ impl MasterSettings {
             }),
             device_lost: (c.master.hand == HandModel::Device)
                 .then(|| Duration::from_secs_f64(c.master.device_lost_ms * 1e-3)),
-            // The damper on the hand is bounded by the hand's mass, as offline.
-            port: c.coupling_at_servo().then(|| ForcePortParams {
-                tdpa: c.network.tdpa,
-                alpha_max: ForcePortParams::alpha_limit(c.master.hand_mass_kg, c.control.period_s),
-            }),
+            // The dampers on the hand are bounded by the hand's mass, as offline.
+            port: c
+                .coupling_at_servo()
+                .then(|| mbfc_scenario::teleop::force_port_params(c, c.master.hand_mass_kg)),
+            damping_gain: if c.coupling_at_servo() && c.network.tdpa {
+                c.network.master_damping_gain
+            } else {
+                0.0
+            },
         }
     }
 }
@@ -142,6 +152,8 @@ pub struct MasterCore {
     /// The master site's port of the channel, when the servo couples
     /// ([`CommandKind::Motion`]); `None`: the master couples and sends Fd.
     port: Option<ForcePort<2>>,
+    port_params: Option<ForcePortParams>,
+    damping_gain: f64,
     /// Master time advanced so far (only while the servo is enabled and alive).
     master_t: f64,
     last_advance_ns: Option<u64>,
@@ -158,8 +170,9 @@ pub struct Coupled {
     pub xm: Vector2<f64>,
     pub vm: Vector2<f64>,
     pub master_t: f64,
-    /// The force the channel applies to the hand (after the master port's
-    /// damper when the servo couples); for a position source, what it would feel.
+    /// The force on the hand: the channel's, after the master port's damper,
+    /// and the master's own damper when the servo couples; for a position
+    /// source, what it would feel.
     pub hand_force: Vector2<f64>,
     /// The master port's energies (zero when the master couples itself).
     pub energy: PortEnergy,
@@ -181,6 +194,8 @@ impl MasterCore {
             device: settings.device_lost.map(DeviceInput::new),
             rest: Vector2::zeros(),
             port: settings.port.map(ForcePort::new),
+            port_params: settings.port,
+            damping_gain: settings.damping_gain,
             master_t: 0.0,
             last_advance_ns: None,
             holding: false,
@@ -220,6 +235,28 @@ impl MasterCore {
             Some(d) => d.offer(s, now_ns),
             None => Ok(()),
         }
+    }
+
+    /// The round trip the bridge measured (s): the master's damper on the
+    /// hand follows it. Returns the damping now in use (N s/m), `None`
+    /// without a damper to set.
+    pub fn on_round_trip(&mut self, round_trip_s: f64) -> Option<f64> {
+        let (port, params) = (self.port.as_mut()?, self.port_params?);
+        if self.damping_gain <= 0.0 || !round_trip_s.is_finite() {
+            return None;
+        }
+        port.set_damping(ForcePortParams::injected_damping(
+            self.damping_gain,
+            self.coupling.kp,
+            round_trip_s,
+            params.alpha_max,
+        ));
+        Some(port.damping())
+    }
+
+    /// The master's damper on the hand in use (N s/m; 0: none).
+    pub fn hand_damping(&self) -> f64 {
+        self.port.as_ref().map_or(0.0, |p| p.damping())
     }
 
     /// The servo went silent: stop the clock until it returns.
@@ -348,6 +385,16 @@ pub fn run(settings: &MasterSettings, stop: &AtomicBool) -> Result<(), String> {
         ),
         None => None,
     };
+    // The round trip this site's bridge measures sets the damper on the hand.
+    let link = if settings.damping_gain > 0.0 {
+        Some(
+            proto::subscriber::<LinkStatus>(&node, &proto::LINK_STATUS, proto::Reading::Newest)
+                .map_err(|e| e.to_string())?,
+        )
+    } else {
+        None
+    };
+    let mut damping_said: Option<f64> = None;
     // A bridge to a remote servo wakes on it to forward each command at once.
     let notifier = proto::open_event(&node, proto::MASTER_EVENT)
         .map_err(|e| e.to_string())?
@@ -364,6 +411,13 @@ pub fn run(settings: &MasterSettings, stop: &AtomicBool) -> Result<(), String> {
 
     let lines = lines::Lines::start();
     let mut core = MasterCore::new(settings);
+    if core.hand_damping() > 0.0 {
+        lines.say(format!(
+            "mbfc master: damping the hand with {:.1} N s/m for the configured round trip, \
+             until the bridge measures it",
+            core.hand_damping()
+        ));
+    }
     let profile = &settings.profile;
     let mut seq = 0u64;
     let mut last_line = 0u64;
@@ -404,6 +458,23 @@ pub fn run(settings: &MasterSettings, stop: &AtomicBool) -> Result<(), String> {
                 if let Err(r) = core.offer_device(&s, now) {
                     last_refusal = Some(r);
                 }
+            }
+        }
+        if let Some(sub) = &link {
+            let mut rtt_ns = None;
+            while let Ok(Some(l)) = sub.receive() {
+                if l.rtt_samples > 0 {
+                    rtt_ns = Some(l.rtt_ns);
+                }
+            }
+            if let Some(b) = rtt_ns.and_then(|r| core.on_round_trip(r as f64 * 1e-9))
+                && damping_said.is_none_or(|said| (b - said).abs() > 0.1 * said.max(1.0))
+            {
+                lines.say(format!(
+                    "mbfc master: round trip {:.1} ms: damping the hand with {b:.1} N s/m",
+                    rtt_ns.unwrap_or(0) as f64 * 1e-6
+                ));
+                damping_said = Some(b);
             }
         }
         let mut newest = None;
@@ -677,6 +748,50 @@ mod tests {
             assert!(c.energy.e_out <= c.energy.peer_e_in + c.energy.e_diss + 1e-12);
         }
         assert_eq!(m.device().unwrap().accepted, 598);
+    }
+
+    #[test]
+    fn the_hand_is_damped_by_the_round_trip_configured_then_measured_outside_the_channel() {
+        let mut config = Config::default();
+        config.bridge.role = mbfc_config::BridgeRole::Master;
+        config.master.hand = HandModel::Device;
+        config.network.tdpa = true;
+        config.network.round_trip_ms = 200.0;
+        let mut m = MasterCore::new(&MasterSettings::from_config(&config, None));
+        // b = 0.5 · kp 100 · 0.2 s.
+        assert!(
+            (m.hand_damping() - 10.0).abs() < 1e-9,
+            "{}",
+            m.hand_damping()
+        );
+        let t0 = 1_000_000_000u64;
+        // A servo with energy to spare: the channel's own damper stays idle.
+        let st = |k: u64| ServoState {
+            seq: k + 1,
+            coupling_force: [5.0, 0.0, 0.0],
+            port_e_in: 1.0,
+            ..state(ServoMode::Enabled, [0.25, 0.4])
+        };
+        m.on_state(&st(0), t0).unwrap();
+        m.offer_device(&sample(1, t0 + MS, 0.25, -0.1), t0 + MS)
+            .unwrap();
+        let c = m.on_state(&st(1), t0 + MS).unwrap();
+        // −5 N from the channel, +10 N s/m · 0.1 m/s against the motion.
+        assert!((c.hand_force.x - (-4.0)).abs() < 1e-9, "{}", c.hand_force.x);
+        // The channel books only its own 5 N · 0.1 m/s · 1 ms.
+        assert!((c.energy.e_out - 5e-4).abs() < 1e-12, "{:?}", c.energy);
+        assert_eq!(c.energy.e_diss, 0.0);
+        // The bridge measures 400 ms: twice the damping.
+        assert_eq!(m.on_round_trip(0.4), Some(20.0));
+        m.offer_device(&sample(2, t0 + 2 * MS, 0.2499, -0.1), t0 + 2 * MS)
+            .unwrap();
+        let c = m.on_state(&st(2), t0 + 2 * MS).unwrap();
+        assert!((c.hand_force.x - (-3.0)).abs() < 1e-9, "{}", c.hand_force.x);
+        // Without TDPA the master adds nothing of its own.
+        config.network.tdpa = false;
+        let mut m = MasterCore::new(&MasterSettings::from_config(&config, None));
+        assert_eq!(m.hand_damping(), 0.0);
+        assert_eq!(m.on_round_trip(0.4), None);
     }
 
     #[test]

@@ -3,7 +3,7 @@
 //! as a deterministic in-process delay line; the bridges of a two-site run
 //! apply each direction's delay, jitter and loss to what they forward.
 
-use crate::check::range;
+use crate::check::{range, range_why};
 use crate::{Config, ConfigError};
 use serde::{Deserialize, Serialize};
 
@@ -57,6 +57,11 @@ pub struct NetworkConfig {
     pub drift_gain_per_s: f64,
     /// …never faster than this (m/s).
     pub drift_speed_max_mps: f64,
+    /// With TDPA and the coupling at the slave: the master site damps the
+    /// hand with `b = gain · kp · round trip` (N s/m), beside the channel.
+    /// The round trip is the configured one offline, the bridge's measured
+    /// one online. 0: no damping.
+    pub master_damping_gain: f64,
 }
 
 impl NetworkConfig {
@@ -162,6 +167,14 @@ pub(crate) fn validate(c: &Config) -> Result<(), ConfigError> {
         10.0,
         "m/s",
     )?;
+    range_why(
+        "network.master_damping_gain",
+        n.master_damping_gain,
+        0.0,
+        10.0,
+        "",
+        "b = gain · kp · round trip",
+    )?;
     let m = &c.master;
     // Wider than a human arm on a haptic device (about 1–2 kg, 5–20 N s/m,
     // 100–500 N/m), narrow enough to refuse a typo.
@@ -252,6 +265,10 @@ mod tests {
             (
                 "network.drift_speed_max_mps=-1",
                 "network.drift_speed_max_mps",
+            ),
+            (
+                "network.master_damping_gain=-0.5",
+                "network.master_damping_gain",
             ),
             ("master.hand_mass_kg=0", "master.hand_mass_kg"),
             ("master.hand_damping=-1", "master.hand_damping"),

@@ -529,6 +529,9 @@ pub struct ForcePortParams {
     pub tdpa: bool,
     /// Bound on the impedance damper on the device (N s/m).
     pub alpha_max: f64,
+    /// The site's own damper on its device, `−b v` (N s/m), outside the
+    /// channel ([`ForcePort::set_damping`]); 0: none.
+    pub damping: f64,
 }
 
 impl ForcePortParams {
@@ -537,13 +540,28 @@ impl ForcePortParams {
     pub fn alpha_limit(mass: f64, dt: f64) -> f64 {
         if dt > 0.0 { mass / dt } else { f64::INFINITY }
     }
+
+    /// Delay-dependent damping injection at the operator's site,
+    /// `b = gain · kp · round trip` (N s/m), bounded like α by `alpha_max`.
+    ///
+    /// The channel's passivity controllers keep the loop passive at any
+    /// delay, but not still: a lightly damped hand answers the drag the
+    /// slave modulates one round trip late, and the slave sways in free
+    /// motion. Local damping that grows with the delay is the classic cure
+    /// for a delayed P-like coupling (the P+d controllers surveyed by Nuño,
+    /// Basañez, Ortega, Automatica 47(3), 2011); here it is at the master
+    /// only, where it costs the operator a drag of b v and nothing at rest.
+    pub fn injected_damping(gain: f64, kp: f64, round_trip_s: f64, alpha_max: f64) -> f64 {
+        (gain * kp * round_trip_s).clamp(0.0, alpha_max)
+    }
 }
 
 /// One cycle of the force site.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ForcePortOutput<const D: usize> {
     /// The force on the local device (the operator's hand, to display on a
-    /// haptic device), after the damper: the received force reversed, − α v.
+    /// haptic device): the received force reversed, − α v (the channel's
+    /// damper), − b v (the site's own, [`ForcePortParams::damping`]).
     pub force: SVector<f64, D>,
     /// The sample to send to the coupling site.
     pub sample: MotionSample<D>,
@@ -560,6 +578,7 @@ pub struct ForcePortOutput<const D: usize> {
 pub struct ForcePort<const D: usize> {
     pc: ImpedancePc<D>,
     newest: Option<ForceSample<D>>,
+    damping: f64,
 }
 
 impl<const D: usize> ForcePort<D> {
@@ -567,7 +586,25 @@ impl<const D: usize> ForcePort<D> {
         ForcePort {
             pc: ImpedancePc::new(params.alpha_max, params.tdpa),
             newest: None,
+            damping: params.damping,
         }
+    }
+
+    /// The site's own damper (N s/m; negative or non-finite: 0), for a round
+    /// trip measured while running. It acts on the device beside the
+    /// channel: the port books only what the channel delivers, so the
+    /// damper's work is neither the channel's output nor an input the peer
+    /// may spend.
+    pub fn set_damping(&mut self, damping: f64) {
+        self.damping = if damping.is_finite() {
+            damping.max(0.0)
+        } else {
+            0.0
+        };
+    }
+
+    pub fn damping(&self) -> f64 {
+        self.damping
     }
 
     /// Take a sample from the coupling site (any order): the newest force by
@@ -595,7 +632,7 @@ impl<const D: usize> ForcePort<D> {
         let fed_back = self.newest.map_or(SVector::zeros(), |s| -s.force);
         let pc = self.pc.step(&fed_back, v_local, dt);
         ForcePortOutput {
-            force: pc.value,
+            force: pc.value - v_local * self.damping,
             sample: MotionSample {
                 seq,
                 x: *x_local,
@@ -866,6 +903,45 @@ mod tests {
         assert!(back.energy.e_out <= back.energy.peer_e_in + back.energy.e_diss + 1e-12);
     }
 
+    #[test]
+    fn the_sites_own_damper_acts_on_the_device_but_not_on_the_channels_books() {
+        let mut port = ForcePort::<1>::new(ForcePortParams {
+            tdpa: true,
+            alpha_max: f64::INFINITY,
+            damping: 20.0,
+        });
+        // The slave pushes 3 N back, and has put 1 J in: nothing to damp.
+        port.receive(&ForceSample {
+            seq: 1,
+            force: Vector1::new(3.0),
+            e_in: 1.0,
+        });
+        let v = Vector1::new(0.1);
+        let out = port.step(&Vector1::zeros(), &v, DT, 1);
+        // −3 N from the channel, −20 N s/m · 0.1 m/s from the site.
+        assert!((out.force.x - (-5.0)).abs() < 1e-12, "{}", out.force.x);
+        // Only the channel's −3 N · 0.1 m/s is booked (as input: it opposes v).
+        assert!((out.energy.e_in - 3e-4).abs() < 1e-15);
+        assert_eq!(out.energy.e_out, 0.0);
+        assert_eq!(out.pc.dissipated, 0.0);
+        assert_eq!(out.sample.e_in, out.energy.e_in);
+        // Changed while running; nonsense is no damping.
+        for (set, expect) in [(5.0, 5.0), (-1.0, 0.0), (f64::NAN, 0.0)] {
+            port.set_damping(set);
+            assert_eq!(port.damping(), expect);
+        }
+    }
+
+    #[test]
+    fn injected_damping_grows_with_the_round_trip_within_the_dampers_bound() {
+        let b = |rt| ForcePortParams::injected_damping(0.5, 100.0, rt, 1500.0);
+        assert_eq!(b(0.0), 0.0);
+        assert!((b(0.2) - 10.0).abs() < 1e-12);
+        assert!((b(1.0) - 50.0).abs() < 1e-12);
+        assert_eq!(b(100.0), 1500.0, "bounded like α");
+        assert_eq!(b(-1.0), 0.0);
+    }
+
     /// A 1-DOF delayed teleoperator: a hand (mass–damper–spring pulled to a
     /// set point) at the master site, a mass against a stiff spring at the
     /// slave site, the coupling at the slave site, `delay` samples each way.
@@ -879,6 +955,7 @@ mod tests {
         let mut master = ForcePort::<1>::new(ForcePortParams {
             tdpa,
             alpha_max: ForcePortParams::alpha_limit(m_h, DT),
+            damping: 0.0,
         });
         let (mut xh, mut vh) = (0.0f64, 0.0f64);
         let (mut xs, mut vs) = (0.0f64, 0.0f64);

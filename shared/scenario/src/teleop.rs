@@ -103,6 +103,32 @@ pub fn coupling_port_params(c: &Config, mass: f64) -> CouplingPortParams {
     }
 }
 
+/// The force site's settings; `mass` bounds its dampers (the mass they act
+/// on). With TDPA and the coupling at the slave, the force site is the
+/// operator's, and it damps the hand by the configured round trip
+/// ([`ForcePortParams::injected_damping`]); online the master process
+/// replaces that by the bridge's measured round trip.
+pub fn force_port_params(c: &Config, mass: f64) -> ForcePortParams {
+    let n = &c.network;
+    let alpha_max = ForcePortParams::alpha_limit(mass, c.control.period_s);
+    let at_operator = n.tdpa && n.coupling == CouplingSite::SlaveSite;
+    let round_trip_s = (n.forward_delay_ms() + n.backward_delay_ms()) * 1e-3;
+    ForcePortParams {
+        tdpa: n.tdpa,
+        alpha_max,
+        damping: if at_operator {
+            ForcePortParams::injected_damping(
+                n.master_damping_gain,
+                c.teleop.kp,
+                round_trip_s,
+                alpha_max,
+            )
+        } else {
+            0.0
+        },
+    }
+}
+
 /// Telerobotic force tracking with the configured network and master.
 pub fn run_telerobotic(c: &Config, kind: ControllerKind) -> Trace {
     let start = Vector2::from(c.telerobotic.start);
@@ -126,10 +152,7 @@ pub fn run_telerobotic(c: &Config, kind: ControllerKind) -> Trace {
         CouplingSite::MasterSite => (hand_mass, slave_mass),
     };
     let coupling_port = CouplingPort::new(coupling_port_params(c, coupling_mass));
-    let force_port = ForcePort::new(ForcePortParams {
-        tdpa: n.tdpa,
-        alpha_max: ForcePortParams::alpha_limit(force_mass, dt),
-    });
+    let force_port = ForcePort::new(force_port_params(c, force_mass));
     let mut forward: DelayLine<Fwd> = DelayLine::from_config(c, Direction::Forward);
     let mut backward: DelayLine<Bwd> = DelayLine::from_config(c, Direction::Backward);
 

@@ -193,18 +193,8 @@ fn tdpa_keeps_both_masters_stable_at_any_delay() {
                 passive_at_every_sample(&t)
                     .map_err(|e| format!("{case}: {e}"))
                     .unwrap();
-                // The matched model (Mr = 1.01 M, two samples of force
-                // latency) is marginal under the free-motion oscillation a
-                // lightly damped hand keeps up at long delays: measured down
-                // to −2.5 mJ there (the bound is −1 mJ; see the README).
-                let audit_bound =
-                    if kind == Matched && with_hand && rt.parse::<f64>().unwrap() >= 200.0 {
-                        -3e-3
-                    } else {
-                        -1e-3
-                    };
                 assert!(
-                    t.energy_min_j >= audit_bound,
+                    t.energy_min_j >= -1e-3,
                     "{case}: audit {} J",
                     t.energy_min_j
                 );
@@ -225,6 +215,52 @@ fn tdpa_keeps_both_masters_stable_at_any_delay() {
         }
     }
     println!("{}", report.join("\n"));
+}
+
+#[test]
+fn the_masters_damping_is_what_keeps_the_matched_slave_from_swaying_at_long_delays() {
+    // Without it the lightly damped hand answers the drag one round trip late
+    // and the slave sways in free motion; the matched model's audit shows it
+    // (README: the gear mesh's load term under braking).
+    for rt in ["400", "1000"] {
+        let with = |gain: &str| {
+            let c = config(&[
+                hand(true),
+                "network.tdpa=true",
+                &format!("network.round_trip_ms={rt}"),
+                &format!("network.master_damping_gain={gain}"),
+            ]);
+            run(&c, Matched)
+        };
+        let (undamped, uf) = with("0");
+        let (damped, df) = with("0.5");
+        assert!(
+            undamped.energy_min_j < -1e-3 && damped.energy_min_j >= -1e-3,
+            "{rt} ms: audit {} J undamped, {} J damped",
+            undamped.energy_min_j,
+            damped.energy_min_j
+        );
+        // The damper is beside the channel: the channel stays passive either way.
+        for t in [&undamped, &damped] {
+            passive_at_every_sample(t).unwrap();
+        }
+        // Less sway: the slave's fastest free motion comes down.
+        let peak_speed = |t: &Trace| {
+            t.samples
+                .iter()
+                .filter(|s| s.fe[0].abs() < 0.5)
+                .map(|s| (s.xd[0].powi(2) + s.xd[1].powi(2)).sqrt())
+                .fold(0.0, f64::max)
+        };
+        assert!(
+            peak_speed(&damped) < peak_speed(&undamped),
+            "{rt} ms: {} m/s damped, {} undamped",
+            peak_speed(&damped),
+            peak_speed(&undamped)
+        );
+        assert_eq!(df.contact_breaks_after_2s, 0);
+        assert_eq!(uf.contact_breaks_after_2s, 0);
+    }
 }
 
 #[test]
