@@ -97,7 +97,10 @@ impl MasterSettings {
             port: c
                 .coupling_at_servo()
                 .then(|| mbfc_scenario::teleop::force_port_params(c, c.master.hand_mass_kg)),
-            damping_gain: if c.coupling_at_servo() && c.network.tdpa {
+            damping_gain: if c.coupling_at_servo()
+                && c.network.tdpa
+                && c.master.hand != HandModel::Position
+            {
                 c.network.master_damping_gain
             } else {
                 0.0
@@ -787,6 +790,12 @@ mod tests {
             .unwrap();
         let c = m.on_state(&st(2), t0 + 2 * MS).unwrap();
         assert!((c.hand_force.x - (-3.0)).abs() < 1e-9, "{}", c.hand_force.x);
+        // A position source cannot sway: nothing to damp.
+        let mut position = config.clone();
+        position.master.hand = HandModel::Position;
+        let mut m = MasterCore::new(&MasterSettings::from_config(&position, None));
+        assert_eq!(m.hand_damping(), 0.0);
+        assert_eq!(m.on_round_trip(0.4), None);
         // Without TDPA the master adds nothing of its own.
         config.network.tdpa = false;
         let mut m = MasterCore::new(&MasterSettings::from_config(&config, None));

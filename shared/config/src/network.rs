@@ -58,7 +58,8 @@ pub struct NetworkConfig {
     /// …never faster than this (m/s).
     pub drift_speed_max_mps: f64,
     /// With TDPA and the coupling at the slave: the master site damps the
-    /// hand with `b = gain · kp · round trip` (N s/m), beside the channel.
+    /// hand (not the position source) with `b = gain · kp · round trip`
+    /// (N s/m), beside the channel.
     /// The round trip is the configured one offline, the bridge's measured
     /// one online. 0: no damping.
     pub master_damping_gain: f64,

@@ -105,13 +105,17 @@ pub fn coupling_port_params(c: &Config, mass: f64) -> CouplingPortParams {
 
 /// The force site's settings; `mass` bounds its dampers (the mass they act
 /// on). With TDPA and the coupling at the slave, the force site is the
-/// operator's, and it damps the hand by the configured round trip
+/// operator's, and it damps a hand (simulated or a device's, not the
+/// position source) by the configured round trip
 /// ([`ForcePortParams::injected_damping`]); online the master process
 /// replaces that by the bridge's measured round trip.
 pub fn force_port_params(c: &Config, mass: f64) -> ForcePortParams {
     let n = &c.network;
     let alpha_max = ForcePortParams::alpha_limit(mass, c.control.period_s);
-    let at_operator = n.tdpa && n.coupling == CouplingSite::SlaveSite;
+    // A position source cannot sway, and damping it would only add to what
+    // it is reported to feel.
+    let at_operator =
+        n.tdpa && n.coupling == CouplingSite::SlaveSite && c.master.hand != HandModel::Position;
     let round_trip_s = (n.forward_delay_ms() + n.backward_delay_ms()) * 1e-3;
     ForcePortParams {
         tdpa: n.tdpa,
