@@ -3,8 +3,8 @@
 //! telerobotic start, and prints the energy audit's minimum D_min (J).
 //!
 //! It separates what the paper's controllers do under an oscillating force
-//! from what the channel does (README, "What does not meet the issue's
-//! bands"). Free space needs `wall.enabled=false`:
+//! from what the channel does (README, "Why the master damps the hand").
+//! Free space needs `wall.enabled=false`:
 //!
 //! ```text
 //! cargo run --release -p mbfc-scenario --example free_force -- matched 1 1 wall.enabled=false
@@ -14,9 +14,8 @@
 //! overrides `section.key=value`. `MBFC_SERIES=1` prints D every 50 ms.
 
 use mbfc_config::{ControllerKind, Loader};
-use mbfc_control::{ForceController, ForceInput, Vector2};
-use mbfc_scenario::ArmController;
-use mbfc_scenario::plant::plant_at;
+use mbfc_control::Vector2;
+use mbfc_scenario::run_with_desired_force;
 
 const USAGE: &str = "free_force <controller> <amplitude N> <frequency Hz> [section.key=value …]";
 
@@ -45,43 +44,25 @@ fn main() {
             eprintln!("{e}");
             std::process::exit(2)
         });
-    let series = std::env::var_os("MBFC_SERIES").is_some();
-    let mut plant = plant_at(&c, c.telerobotic.start);
-    let arm = plant.params().arm;
-    let mut controller = ArmController::from_config(&c, kind);
-    let dt = c.control.period_s;
-    let ticks = (c.telerobotic.duration_s / dt).round() as u64;
-    let mut speed_max: f64 = 0.0;
-    for k in 0..ticks {
-        let t = k as f64 * dt;
-        let s = plant.sense();
-        let terms = arm.terms(&s.q);
-        let xd = terms.jacobian * s.qd;
-        speed_max = speed_max.max(xd.norm());
-        let fd = Vector2::new(-amplitude * (std::f64::consts::TAU * hz * t).sin(), 0.0);
-        let out = controller.step(&ForceInput {
-            t,
-            dt,
-            q: s.q,
-            qd: s.qd,
-            fd,
-            fe: s.fe,
-        });
-        plant.step(&out.tau, &fd);
-        if series && k % 50 == 0 {
+    let trace = run_with_desired_force(
+        &c,
+        kind,
+        c.telerobotic.start,
+        c.telerobotic.duration_s,
+        |t, _, _| Vector2::new(-amplitude * (std::f64::consts::TAU * hz * t).sin(), 0.0),
+    );
+    let speed = |s: &mbfc_scenario::TraceSample| s.xd[0].hypot(s.xd[1]);
+    if std::env::var_os("MBFC_SERIES").is_some() {
+        for s in trace.samples.iter().step_by(50) {
             println!(
-                "t {t:.2} s  D {:+.3e} J  x ({:.3}, {:.3}) m  v ({:+.3}, {:+.3}) m/s",
-                plant.audit().absorbed(),
-                terms.x[0],
-                terms.x[1],
-                xd[0],
-                xd[1]
+                "t {:.2} s  D {:+.3e} J  x ({:.3}, {:.3}) m  v ({:+.3}, {:+.3}) m/s",
+                s.t, s.energy_j, s.x[0], s.x[1], s.xd[0], s.xd[1]
             );
         }
     }
+    let speed_max = trace.samples.iter().map(speed).fold(0.0, f64::max);
     println!(
         "{} A {amplitude} N f {hz} Hz: D_min {:.2e} J, peak speed {speed_max:.3} m/s",
-        args[0],
-        plant.audit().min_absorbed
+        args[0], trace.energy_min_j
     );
 }

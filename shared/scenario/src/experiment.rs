@@ -61,7 +61,7 @@ pub fn run_push(c: &Config, kind: ControllerKind) -> Trace {
     let mut line: DelayLine<(u64, Vector2<f64>)> = DelayLine::from_config(c, Direction::Forward);
     let mut newest: Option<(u64, Vector2<f64>)> = None;
     let mut k = 0u64;
-    run_arm(c, kind, c.push.start, c.push.duration_s, |_, _, _| {
+    run_with_desired_force(c, kind, c.push.start, c.push.duration_s, |_, _, _| {
         line.send(k, (k, force));
         line.deliver(k, |m| {
             if newest.is_none_or(|n| m.0 > n.0) {
@@ -73,7 +73,10 @@ pub fn run_push(c: &Config, kind: ControllerKind) -> Trace {
     })
 }
 
-fn run_arm(
+/// The slave alone from rest at `start`: each tick's desired force from
+/// `desired_force(t, x, ẋ)`, no network (the push, and
+/// `examples/free_force.rs`).
+pub fn run_with_desired_force(
     c: &Config,
     kind: ControllerKind,
     start: [f64; 2],

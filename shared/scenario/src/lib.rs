@@ -12,7 +12,9 @@ pub mod sweep;
 pub mod teleop;
 
 pub use controllers::ArmController;
-pub use experiment::{OneDofResult, Trace, TraceSample, run_passivity_1dof, run_push};
+pub use experiment::{
+    OneDofResult, Trace, TraceSample, run_passivity_1dof, run_push, run_with_desired_force,
+};
 pub use figures::{
     ChannelAccumulator, ChannelFigures, OnlineChannelFigures, PortReport, TrackingAccumulator,
     TrackingFigures, WallGeometry,
