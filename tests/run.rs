@@ -220,6 +220,46 @@ fn the_default_run_takes_its_duration_plus_at_most_two_seconds() {
     assert!(summary["figures"]["energy_min_j"].is_number(), "{summary}");
 }
 
+/// A 95 ms stall of the servo's thread in steady contact (this VM stalls
+/// like that now and then; CI once failed on it): the arm stays on the wall.
+/// The master answers the servo's states, so it sent nothing while the
+/// servo was stalled; the servo used to judge its command stale on waking,
+/// took Fd to zero and integrated the model across the stall, and the arm
+/// jumped off the wall (one contact break, the passivity observer's fault).
+#[test]
+fn a_95_ms_stall_of_the_servo_in_contact_keeps_contact() {
+    let _g = RUNS.lock().unwrap_or_else(|e| e.into_inner());
+    let d = unique_domain("stall");
+    let dir = scratch_dir("run-stall");
+    let (out, summary) = mbfc_run(
+        &d,
+        &dir,
+        &[
+            "--duration",
+            "6",
+            "--set",
+            "faults.servo_late_wakeup_at_s=[4.0]",
+            "--set",
+            "faults.servo_late_wakeup_ms=95",
+        ],
+    );
+    let stdout = String::from_utf8_lossy(&out.stdout);
+    assert!(out.status.success(), "{stdout}");
+    let timing = &summary["timing"];
+    assert!(
+        timing["period_ns"]["max"].as_u64().unwrap() >= 90_000_000,
+        "no stall happened: {timing}"
+    );
+    let figures = &summary["figures"];
+    assert_eq!(f(figures, "contact_breaks_after_1s"), 0.0, "{stdout}");
+    assert!(f(figures, "steady_error_pct").abs() < 5.0, "{stdout}");
+    assert_eq!(
+        timing["faults"].as_array().unwrap().len(),
+        0,
+        "the servo stayed enabled: {timing}"
+    );
+}
+
 #[test]
 fn a_second_run_in_the_same_domain_is_refused_and_ctrl_c_stops_everything() {
     let _g = RUNS.lock().unwrap_or_else(|e| e.into_inner());

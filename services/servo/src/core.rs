@@ -96,6 +96,10 @@ pub struct ServoCore {
 
     cmd: Option<ForceCommand>,
     cmd_rx_ns: u64,
+    /// The command's age as the servo judges it: time the servo itself was
+    /// stalled does not count (see [`ServoCore::age_the_command`]).
+    cmd_age_at_rx_ns: u64,
+    stalled_since_rx_ns: u64,
     stale: bool,
     stale_since_ns: u64,
     fd_at_stale: Vector2<f64>,
@@ -135,6 +139,8 @@ impl ServoCore {
             start_ns: now_ns,
             cmd: None,
             cmd_rx_ns: 0,
+            cmd_age_at_rx_ns: 0,
+            stalled_since_rx_ns: 0,
             stale: true,
             stale_since_ns: now_ns,
             fd_at_stale: Vector2::zeros(),
@@ -255,6 +261,35 @@ impl ServoCore {
         }
         self.cmd = Some(*cmd);
         self.cmd_rx_ns = now_ns;
+        self.cmd_age_at_rx_ns = now_ns.saturating_sub(cmd.t_ns);
+        self.stalled_since_rx_ns = 0;
+    }
+
+    /// A stalled servo publishes no state, and the master answers states:
+    /// the commands it did not get while stalled are its own absence, not a
+    /// lost master. So a cycle's time beyond one period (the stall) does not
+    /// age the command. Without this the first cycle after a 50–100 ms stall
+    /// judged the command stale, took Fd to zero at once (its ramp long
+    /// over) and integrated the model across the stall under Fe alone: the
+    /// arm jumped off the wall. A master that is really gone still goes stale
+    /// after `command_stale_ms` of the servo running, and a stall over
+    /// `servo.max_period_ms` faults anyway.
+    fn age_the_command(&mut self, cycle: &Cycle) {
+        let stalled = cycle.period_ns.saturating_sub(self.policy.period_ns);
+        if self.cmd_rx_ns == cycle.now_ns {
+            // Received in this cycle: the part of its age that the stall
+            // just ended covers is the servo's, not the link's.
+            let in_stall = stalled.min(self.cmd_age_at_rx_ns);
+            self.cmd_age_at_rx_ns -= in_stall;
+        } else {
+            self.stalled_since_rx_ns += stalled;
+        }
+    }
+
+    /// The command's age on the servo's running clock.
+    fn command_age_ns(&self, now_ns: u64) -> u64 {
+        (self.cmd_age_at_rx_ns + now_ns.saturating_sub(self.cmd_rx_ns))
+            .saturating_sub(self.stalled_since_rx_ns)
     }
 
     /// The process that started the servo is gone (SIGHUP): a safe stop,
@@ -348,9 +383,13 @@ impl ServoCore {
             (false, false) => {
                 self.stale = true;
                 // The ramp starts when the command went stale, not when a late cycle noticed.
-                self.stale_since_ns = self.cmd.map_or(now_ns, |c| {
-                    (self.cmd_rx_ns.min(c.t_ns) + self.policy.stale_ns).min(now_ns)
-                });
+                self.stale_since_ns = match self.cmd {
+                    Some(_) => now_ns.saturating_sub(
+                        self.command_age_ns(now_ns)
+                            .saturating_sub(self.policy.stale_ns),
+                    ),
+                    None => now_ns,
+                };
                 self.fd_at_stale = self.last_fd;
                 self.commands_stale += 1;
                 events(ServoEvent::CommandStale {
@@ -377,12 +416,10 @@ impl ServoCore {
         self.fd_at_stale * left
     }
 
-    /// A command received and sent within `servo.command_stale_ms`.
+    /// A command sent (hence received) within `servo.command_stale_ms` of
+    /// the servo running.
     fn is_fresh(&self, now_ns: u64) -> bool {
-        self.cmd.is_some_and(|c| {
-            now_ns.saturating_sub(self.cmd_rx_ns) <= self.policy.stale_ns
-                && now_ns.saturating_sub(c.t_ns) <= self.policy.stale_ns
-        })
+        self.cmd.is_some() && self.command_age_ns(now_ns) <= self.policy.stale_ns
     }
 
     /// One cycle: sensors in, torques and the state to publish out.
@@ -393,6 +430,7 @@ impl ServoCore {
         events: &mut impl FnMut(ServoEvent),
     ) -> CycleOutput {
         let now_ns = cycle.now_ns;
+        self.age_the_command(cycle);
         if self.standalone && self.mode == ServoMode::Standby && self.faults == 0 {
             self.set_mode(ServoMode::Enabled, now_ns, events);
         }
@@ -795,6 +833,73 @@ mod tests {
         assert_eq!(core.mode(), ServoMode::Enabled);
         let st = core.step(&at(last + 501 * MS), Ok(s), &mut |_| {}).state;
         assert_ne!(st.flags & flag::COMMAND_STALE, 0);
+    }
+
+    #[test]
+    fn the_servos_own_stall_does_not_make_the_masters_command_stale() {
+        let config = quiet_sensor_config();
+        let stale_ms = config.servo.command_stale_ms as u64;
+        let stall = 95 * MS;
+        assert!(stall > (stale_ms + config.servo.command_ramp_ms as u64) * MS);
+        assert!(stall < (config.servo.max_period_ms * 1e6) as u64);
+        let s = sensors(&config);
+        // Commands every cycle for 100 ms, then the thread stalls for 95 ms:
+        // the cycle that ends it covers 95 periods.
+        let stalled = |config: &Config| {
+            let (mut core, t0) = enabled(config);
+            for k in 0..100 {
+                let t = t0 + k * MS;
+                core.on_heartbeat(&heartbeat(), t);
+                core.on_force_command(&command(k + 1, t, -5.0), t, &mut |_| {});
+                core.step(&at(t), Ok(s), &mut |_| {});
+            }
+            (core, t0 + 99 * MS + stall)
+        };
+        let cycle_after = |t: u64| Cycle {
+            now_ns: t,
+            period_ns: stall,
+        };
+
+        // No command came in while stalled (the master answers states, and
+        // none were published): Fd is held, not ramped away.
+        let (mut core, t) = stalled(&config);
+        core.on_heartbeat(&heartbeat(), t);
+        let st = core.step(&cycle_after(t), Ok(s), &mut |_| {}).state;
+        assert_eq!(st.fd[0], -5.0, "Fd after the stall");
+        assert_eq!(st.flags & flag::COMMAND_STALE, 0);
+        assert_eq!(core.commands_stale(), 0);
+        // A master that is really gone still goes stale after the stale
+        // time of the servo running, and Fd ramps from there.
+        let mut fd_at = |t: u64| {
+            core.on_heartbeat(&heartbeat(), t);
+            core.step(&at(t), Ok(s), &mut |_| {}).state.fd[0]
+        };
+        for k in 1..stale_ms {
+            assert_eq!(fd_at(t + k * MS), -5.0, "{k} ms after the stall");
+        }
+        let ramping = fd_at(t + (stale_ms + 25) * MS);
+        assert!(
+            (ramping + 2.5).abs() < 0.3,
+            "halfway through the ramp: {ramping}"
+        );
+        assert_eq!(fd_at(t + (stale_ms + 60) * MS), 0.0);
+
+        // The answer the master sent just before the stall, read after it:
+        // fresh. One sent 30 ms before the stall began, read only after it
+        // (a flush): stale, as it would have been on time.
+        for (sent_before_stall_ms, fresh) in [(0, true), (30, false)] {
+            let (mut core, t) = stalled(&config);
+            let sent = t - stall - sent_before_stall_ms * MS;
+            core.on_heartbeat(&heartbeat(), t);
+            core.on_force_command(&command(1000, sent, -7.0), t, &mut |_| {});
+            let st = core.step(&cycle_after(t), Ok(s), &mut |_| {}).state;
+            assert_eq!(
+                st.flags & flag::COMMAND_STALE == 0,
+                fresh,
+                "a command sent {sent_before_stall_ms} ms before the stall"
+            );
+            assert_eq!(st.fd[0] == -7.0, fresh);
+        }
     }
 
     #[test]

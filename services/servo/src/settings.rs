@@ -38,6 +38,8 @@ pub struct ServoPolicy {
     pub sensor_stale_ns: u64,
     /// A cycle this long after the previous one is a fault while enabled.
     pub max_period_ns: u64,
+    /// The servo's period: what a cycle covers beyond it, the servo was stalled.
+    pub period_ns: u64,
     /// `--standalone`: constant Fd, N…
     pub standalone_fd: [f64; 2],
     /// …or piecewise-constant steps [t_s, fx, fy], in time order.
@@ -63,6 +65,7 @@ impl ServoPolicy {
                 ns_of_ms(s.sensor_stale_ms)
             },
             max_period_ns: ns_of_ms(s.max_period_ms),
+            period_ns: (c.control.period_s * 1e9).round() as u64,
             standalone_fd: s.standalone_fd,
             standalone_fd_script: s.standalone_fd_script.clone(),
         }
