@@ -155,7 +155,7 @@ fn main() {
             )
             .expect("start-up");
             let rep = mbfc_rt::setup::apply_to_current_thread(&rt);
-            let mut timer = PeriodicTimer::new((config.control.period_s * 1e9) as u64);
+            let mut timer = PeriodicTimer::new(config.control.period_ns());
             // Warm-up, then measure.
             exchange(&mut io, 1000, Some(&mut timer));
             let s = exchange(&mut io, cycles, Some(&mut timer));

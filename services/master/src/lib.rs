@@ -97,11 +97,8 @@ impl MasterSettings {
             port: c
                 .coupling_at_servo()
                 .then(|| mbfc_scenario::teleop::force_port_params(c, c.master.hand_mass_kg)),
-            damping_gain: if c.coupling_at_servo()
-                && c.network.tdpa
-                && c.master.hand != HandModel::Position
-            {
-                c.network.master_damping_gain
+            damping_gain: if c.coupling_at_servo() {
+                mbfc_scenario::teleop::master_damping_gain(c)
             } else {
                 0.0
             },

@@ -65,7 +65,7 @@ impl ServoPolicy {
                 ns_of_ms(s.sensor_stale_ms)
             },
             max_period_ns: ns_of_ms(s.max_period_ms),
-            period_ns: (c.control.period_s * 1e9).round() as u64,
+            period_ns: c.control.period_ns(),
             standalone_fd: s.standalone_fd,
             standalone_fd_script: s.standalone_fd_script.clone(),
         }
@@ -167,7 +167,7 @@ impl ServoSettings {
         };
         Ok(ServoSettings {
             domain: c.ipc.domain.clone(),
-            period_ns: (c.control.period_s * 1e9).round() as u64,
+            period_ns: c.control.period_ns(),
             rt: rt_settings(c),
             housekeeping_cpu: c.rt.other_cpu(),
             core: CoreSettings::from_config(c),

@@ -161,6 +161,11 @@ pub struct ControlConfig {
 }
 
 impl ControlConfig {
+    /// The servo period T in whole nanoseconds, as the timers count it.
+    pub fn period_ns(&self) -> u64 {
+        (self.period_s * 1e9).round() as u64
+    }
+
     pub fn proportional_gain(&self, kind: ControllerKind) -> Option<f64> {
         match kind {
             ControllerKind::P1 => Some(self.p1_kp),

@@ -217,7 +217,7 @@ impl CanIoSettings {
         Ok(CanIoSettings {
             transport: TransportSettings::from_config(&c.can),
             master: master_config(c)?,
-            period_ns: (c.control.period_s * 1e9).round() as u64,
+            period_ns: c.control.period_ns(),
             tpdo_wait_ns: u64::from(c.can.tpdo_wait_us) * 1000,
             velocity_feedback: c.can.feedback == mbfc_config::CanFeedback::Velocity,
             safe_stop_ns: ns_of_ms(c.servo.safe_stop_ms),

@@ -112,24 +112,28 @@ pub fn coupling_port_params(c: &Config, mass: f64) -> CouplingPortParams {
 pub fn force_port_params(c: &Config, mass: f64) -> ForcePortParams {
     let n = &c.network;
     let alpha_max = ForcePortParams::alpha_limit(mass, c.control.period_s);
-    // A position source cannot sway, and damping it would only add to what
-    // it is reported to feel.
-    let at_operator =
-        n.tdpa && n.coupling == CouplingSite::SlaveSite && c.master.hand != HandModel::Position;
     let round_trip_s = (n.forward_delay_ms() + n.backward_delay_ms()) * 1e-3;
     ForcePortParams {
         tdpa: n.tdpa,
         alpha_max,
-        damping: if at_operator {
-            ForcePortParams::injected_damping(
-                n.master_damping_gain,
-                c.teleop.kp,
-                round_trip_s,
-                alpha_max,
-            )
-        } else {
-            0.0
-        },
+        damping: ForcePortParams::injected_damping(
+            master_damping_gain(c),
+            c.teleop.kp,
+            round_trip_s,
+            alpha_max,
+        ),
+    }
+}
+
+/// `network.master_damping_gain` where the master damps the hand (TDPA on,
+/// the coupling at the slave, a hand), else 0. A position source cannot
+/// sway, and damping it would only add to what it is reported to feel.
+pub fn master_damping_gain(c: &Config) -> f64 {
+    let n = &c.network;
+    if n.tdpa && n.coupling == CouplingSite::SlaveSite && c.master.hand != HandModel::Position {
+        n.master_damping_gain
+    } else {
+        0.0
     }
 }
 
