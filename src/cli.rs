@@ -65,6 +65,55 @@ pub enum Command {
     /// A simulated haptic device for `master.hand = "device"` (examples/haptic_device.rs).
     #[command(name = "hand-sim", hide = true)]
     HandSim(haptic_device::DeviceArgs),
+    /// A robot's URDF description: its chain and masses, its dynamics on JSON lines.
+    #[command(subcommand)]
+    Robot(RobotCommand),
+}
+
+#[derive(Debug, Subcommand)]
+pub enum RobotCommand {
+    /// The chain from base to tool: joints, limits, bodies and masses, locked joints, and
+    /// Λ = (J M⁻¹ Jᵀ)⁻¹ at the midpoint of the joint limits (or --q).
+    Show {
+        #[command(flatten)]
+        robot: RobotArgs,
+        /// The pose for Λ, one value a joint (rad or m).
+        #[arg(long, value_name = "Q1,Q2,…", allow_hyphen_values = true)]
+        q: Option<String>,
+    },
+    /// Read {"q": […], "qd": […], "qdd": […]} lines on stdin, print one JSON line each with
+    /// M, c (= C q̇), C, g, J, Jw, Jdot, tau (RNEA) and x: the URDF's rigid bodies alone.
+    Eval {
+        #[command(flatten)]
+        robot: RobotArgs,
+    },
+}
+
+#[derive(Debug, Clone, Args)]
+pub struct RobotArgs {
+    /// The URDF file.
+    pub file: PathBuf,
+    /// The base link (default: the URDF's root link).
+    #[arg(long, value_name = "LINK")]
+    pub base: Option<String>,
+    /// The tool link (default: the end of the longest chain from the base, at most 7 moving
+    /// joints, none of them mimic; ties go to the link last in the file).
+    #[arg(long, value_name = "LINK")]
+    pub tool: Option<String>,
+    /// The tool point's offset in the tool link's frame, m.
+    #[arg(long, value_name = "X,Y,Z", allow_hyphen_values = true)]
+    pub tool_offset: Option<String>,
+    /// Lock a joint off the chain at this position instead of 0 (repeatable).
+    #[arg(long, value_name = "JOINT=POS", allow_hyphen_values = true)]
+    pub lock: Vec<String>,
+    /// Gravity in the base frame, m/s².
+    #[arg(
+        long,
+        value_name = "X,Y,Z",
+        default_value = "0,0,-9.81",
+        allow_hyphen_values = true
+    )]
+    pub gravity: String,
 }
 
 #[derive(Debug, Subcommand)]

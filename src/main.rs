@@ -3,6 +3,7 @@
 
 mod cli;
 mod experiment;
+mod robot_cmd;
 mod servo_cmd;
 mod system_cmd;
 mod topic;
@@ -42,5 +43,6 @@ fn main() -> ExitCode {
         cli::Command::Config(cli::ConfigCommand::Check(args)) => mbfc_config::cli::check(&args),
         cli::Command::CanScan(args) => mbfc_drive_sim::can_scan_command(args),
         cli::Command::HandSim(args) => cli::haptic_device::main_with(&args),
+        cli::Command::Robot(cmd) => robot_cmd::run(cmd),
     }
 }

@@ -45,5 +45,8 @@ pub use model::{
     RobotModel, Visual, WithJoints,
 };
 
+/// The linear algebra of the API (nalgebra 0.35), for users without their own dependency on it.
+pub use nalgebra;
+
 /// The most moving joints a chain may have.
 pub const MAX_JOINTS: usize = 7;

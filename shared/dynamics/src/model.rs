@@ -377,12 +377,12 @@ impl RobotModel {
 
     /// Mass of the moving bodies (1..N), kg.
     pub fn moving_mass(&self) -> f64 {
-        self.bodies.iter().skip(1).map(|b| b.mass).sum()
+        self.bodies.iter().skip(1).fold(0.0, |acc, b| acc + b.mass)
     }
 
     /// Mass of everything below the base, the base's own body included, kg.
     pub fn total_mass(&self) -> f64 {
-        self.bodies.iter().map(|b| b.mass).sum()
+        self.bodies.iter().fold(0.0, |acc, b| acc + b.mass)
     }
 }
 
@@ -1009,7 +1009,8 @@ fn build(
         }
     }
     for (b, p) in parts.iter().enumerate() {
-        let m: f64 = p.iter().map(|x| x.0).sum();
+        // From +0.0: an empty f64 sum is −0.0.
+        let m: f64 = p.iter().fold(0.0, |acc, x| acc + x.0);
         let com = if m > 0.0 {
             p.iter().fold(Vector3::zeros(), |acc, x| acc + x.1 * x.0) / m
         } else {
