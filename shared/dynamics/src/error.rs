@@ -3,6 +3,20 @@
 
 use crate::MAX_JOINTS;
 
+/// A number as a person reads it: plain in the usual range, else in
+/// exponent form (a fuzzed 1e300 should not print 300 digits).
+fn num(x: f64) -> String {
+    if x == 0.0 || (1e-4..1e6).contains(&x.abs()) || !x.is_finite() {
+        format!("{x}")
+    } else {
+        format!("{x:e}")
+    }
+}
+
+fn fmt_moments(m: &[f64; 3]) -> String {
+    format!("{} {} {}", num(m[0]), num(m[1]), num(m[2]))
+}
+
 /// A robot description that cannot be used, and why.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum DescriptionError {
@@ -48,7 +62,7 @@ pub enum DescriptionError {
     },
     /// An inertial whose mass is not positive.
     #[error(
-        "{file}: link '{link}': inertial mass {mass} is not positive (a link without <inertial>, or with mass 0 and a zero inertia, is a massless frame; any other inertial needs a positive mass)"
+        "{file}: link '{link}': inertial mass {} is not positive (a link without <inertial>, or with mass 0 and a zero inertia, is a massless frame; any other inertial needs a positive mass)", num(*.mass)
     )]
     NonPositiveMass {
         /// The file.
@@ -60,7 +74,7 @@ pub enum DescriptionError {
     },
     /// An inertia tensor with a principal moment ≤ 0.
     #[error(
-        "{file}: link '{link}': inertia tensor is not positive definite (principal moments {} {} {})", .moments[0], .moments[1], .moments[2]
+        "{file}: link '{link}': inertia tensor is not positive definite (principal moments {})", fmt_moments(.moments)
     )]
     InertiaNotPositiveDefinite {
         /// The file.
@@ -73,7 +87,7 @@ pub enum DescriptionError {
     /// An inertia tensor no rigid body has: the two smaller principal moments
     /// sum to less than the largest.
     #[error(
-        "{file}: link '{link}': inertia tensor breaks the triangle inequality: principal moments {} + {} < {}", .moments[0], .moments[1], .moments[2]
+        "{file}: link '{link}': inertia tensor breaks the triangle inequality: principal moments {} + {} < {}", num(.moments[0]), num(.moments[1]), num(.moments[2])
     )]
     InertiaTriangle {
         /// The file.
@@ -246,7 +260,7 @@ pub enum DescriptionError {
         joint: String,
     },
     /// A joint whose lower limit is above its upper one.
-    #[error("{file}: joint '{joint}': lower limit {lower} is above the upper limit {upper}")]
+    #[error("{file}: joint '{joint}': lower limit {} is above the upper limit {}", num(*.lower), num(*.upper))]
     BadLimits {
         /// The file.
         file: String,

@@ -402,7 +402,8 @@ fn localize(text: &str, file: &str, reason: &str) -> DescriptionError {
         let alone = format!("{open}{}</robot>", el.text);
         if let Err(e) = urdf_rs::read_from_string(&alone) {
             let name = el.name.unwrap_or("(no name)").to_string();
-            let reason = e.to_string();
+            // serde's "custom: " says nothing to a reader.
+            let reason = e.to_string().trim_start_matches("custom: ").to_string();
             if el.tag == "joint" && reason.contains("unknown variant") {
                 return DescriptionError::UnknownJointType {
                     file: file.to_string(),
@@ -420,7 +421,10 @@ fn localize(text: &str, file: &str, reason: &str) -> DescriptionError {
     DescriptionError::Parse {
         file: file.to_string(),
         element: "the document".to_string(),
-        reason: reason.to_string(),
+        reason: format!(
+            "not a URDF this parser reads (cut short, or not well-formed XML?): {}",
+            reason.trim_start_matches("custom: ")
+        ),
     }
 }
 
