@@ -21,18 +21,19 @@ fn free_port() -> u16 {
         .expect("a free loopback port")
 }
 
-/// `--set`s that give a two-site run its own domains, port and keys.
-fn isolated(tag: &str) -> (Vec<String>, String, u16) {
+/// `--set`s that give a two-site run its own domains, socket and keys; the
+/// socket's name (in the private runtime directory).
+fn isolated(tag: &str) -> (Vec<String>, String, String) {
     let d = unique_domain(tag);
-    let port = free_port();
+    let socket = format!("bridge-{d}.sock");
     let prefix = format!("mbfc/{d}");
     let sets = vec![
         format!("ipc.domain={d}"),
         format!("bridge.master_domain={d}m"),
-        format!("bridge.listen=[\"tcp/127.0.0.1:{port}\"]"),
+        format!("bridge.listen=[\"unixsock-stream/{socket}\"]"),
         format!("bridge.key_prefix=\"{prefix}\""),
     ];
-    (sets, prefix, port)
+    (sets, prefix, socket)
 }
 
 fn remote_run(tag: &str, out: &Path, extra: &[&str]) -> (std::process::Output, Value) {
@@ -136,7 +137,7 @@ fn two_sites_through_zenoh_meet_the_papers_bands_at_zero_added_delay() {
 fn each_site_runs_alone_as_on_two_pcs() {
     let _g = RUNS.lock().unwrap_or_else(|e| e.into_inner());
     let d = unique_domain("twopc");
-    let port = free_port();
+    let socket = format!("unixsock-stream/bridge-{d}.sock");
     let prefix = format!("key_prefix=\"mbfc/{d}\"");
     let slave_dir = scratch_dir("twopc-slave");
     let master_dir = scratch_dir("twopc-master");
@@ -162,7 +163,7 @@ fn each_site_runs_alone_as_on_two_pcs() {
         &slave_dir,
         vec![
             format!("ipc.domain={d}"),
-            format!("bridge.listen=[\"tcp/127.0.0.1:{port}\"]"),
+            format!("bridge.listen=[\"{socket}\"]"),
         ],
     );
     let master_args = site(
@@ -170,7 +171,7 @@ fn each_site_runs_alone_as_on_two_pcs() {
         &master_dir,
         vec![
             format!("ipc.domain={d}m"),
-            format!("bridge.connect=[\"tcp/127.0.0.1:{port}\"]"),
+            format!("bridge.connect=[\"{socket}\"]"),
         ],
     );
     let slave = std::thread::spawn(move || {
@@ -316,7 +317,7 @@ fn an_independent_client_decodes_the_bridges_messages_from_the_documentation() {
     let python = common::venv::python();
     let _g = RUNS.lock().unwrap_or_else(|e| e.into_inner());
     let dir = scratch_dir("remote-reader");
-    let (sets, prefix, port) = isolated("reader");
+    let (sets, prefix, socket) = isolated("reader");
     let args = common::remote_run_args(&dir, &["--duration", "4"], &sets);
     let refs: Vec<&str> = args.iter().map(String::as_str).collect();
     let run_log = dir.with_extension("log");
@@ -331,7 +332,7 @@ fn an_independent_client_decodes_the_bridges_messages_from_the_documentation() {
     let reader = Command::new(python)
         .arg(workspace_root().join("tests/zenoh_reader.py"))
         .arg(workspace_root().join("docs/wire.md"))
-        .arg(format!("tcp/127.0.0.1:{port}"))
+        .arg(common::socket_endpoint(&socket))
         .arg(&prefix)
         // ServoState and SupervisorStatus both come at 1 kHz: about half each.
         .args(["1200", "10"])
@@ -358,7 +359,7 @@ fn an_independent_client_decodes_the_bridges_messages_from_the_documentation() {
         states.len(),
         msgs.len()
     );
-    assert!(states.iter().all(|m| m["type"] == "mbfc::ServoState.v2"));
+    assert!(states.iter().all(|m| m["type"] == "mbfc::ServoState.v3"));
     assert!(
         msgs.iter().any(|m| m["type"] == "mbfc::SupervisorStatus.v1"
             && m["key"] == format!("{prefix}/slave/supervisor_status")),
@@ -401,10 +402,25 @@ fn an_independent_client_decodes_the_bridges_messages_from_the_documentation() {
     assert!(compared >= 500, "only {compared} states found in the log");
 }
 
-/// A non-loopback endpoint without TLS is refused at load, naming the
-/// field; with `allow_insecure` the bridge starts and warns.
+/// A `tcp/` endpoint, loopback or not, is refused at load naming the field
+/// (loopback is not private); with `allow_insecure` the bridge starts and warns.
 #[test]
-fn a_bridge_beyond_loopback_needs_tls_or_says_it_is_insecure() {
+fn a_tcp_bridge_even_on_loopback_needs_a_waiver_and_says_it_is_insecure() {
+    let out = run_mbfc(&[
+        "bridge",
+        "--set",
+        "bridge.role=\"slave\"",
+        "--set",
+        "bridge.listen=[\"tcp/127.0.0.1:7447\"]",
+    ]);
+    assert_eq!(out.status.code(), Some(2), "{}", text(&out));
+    let err = String::from_utf8_lossy(&out.stderr);
+    assert!(
+        err.contains("bridge.listen")
+            && err.contains("allow_insecure")
+            && err.contains("unixsock-stream"),
+        "{err}"
+    );
     let out = run_mbfc(&[
         "bridge",
         "--set",
@@ -513,7 +529,8 @@ fn tls_with_certificates_of_the_labs_ca_connects_and_a_stranger_does_not() {
     for (signer, connects) in [("ca", true), ("stranger", false)] {
         let (ca, cert, key) = make_certs(&certs, "ca", signer);
         let dir = scratch_dir(&format!("tls-{signer}"));
-        let (mut sets, _, port) = isolated("tls");
+        let (mut sets, _, _) = isolated("tls");
+        let port = free_port();
         sets.retain(|s| !s.starts_with("bridge.listen"));
         sets.push(format!("bridge.listen=[\"tls/127.0.0.1:{port}\"]"));
         sets.push(format!("bridge.tls_root_ca=\"{}\"", ca.display()));

@@ -11,13 +11,6 @@ use common::{mcap_check, mcap_check_with, scratch_dir, unique_domain};
 use serde_json::Value;
 use std::time::{Duration, Instant};
 
-fn free_port() -> u16 {
-    std::net::TcpListener::bind("127.0.0.1:0")
-        .and_then(|l| l.local_addr())
-        .map(|a| a.port())
-        .expect("a free loopback port")
-}
-
 fn f(v: &Value, key: &str) -> f64 {
     v[key]
         .as_f64()
@@ -62,11 +55,10 @@ fn a_haptic_device_drives_a_two_site_run_and_a_silent_one_is_held() {
     let dir = scratch_dir("hand-device");
     let d = unique_domain("device");
     let master_domain = format!("{d}m");
-    let port = free_port();
     let sets = [
         format!("ipc.domain={d}"),
         format!("bridge.master_domain={master_domain}"),
-        format!("bridge.listen=[\"tcp/127.0.0.1:{port}\"]"),
+        format!("bridge.listen=[\"unixsock-stream/bridge-{d}.sock\"]"),
         format!("bridge.key_prefix=\"mbfc/{d}\""),
         "master.hand=\"device\"".to_string(),
         "network.tdpa=true".to_string(),

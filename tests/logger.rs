@@ -180,13 +180,13 @@ fn assert_contiguous(s: &[u64], what: &str) {
 }
 
 const CHANNELS: [(&str, &str); 14] = [
-    ("/servo/state", "mbfc.v2.ServoState"),
+    ("/servo/state", "mbfc.v3.ServoState"),
     ("/servo/timing", "mbfc.v1.TimingReport"),
-    ("/master/force_command", "mbfc.v2.ForceCommand"),
+    ("/master/force_command", "mbfc.v3.ForceCommand"),
     ("/supervisor/mode_command", "mbfc.v1.ModeCommand"),
     ("/supervisor/status", "mbfc.v1.SupervisorStatus"),
     ("/operator/command", "mbfc.v1.OperatorCommand"),
-    ("/bridge/link", "mbfc.v1.LinkStatus"),
+    ("/bridge/link", "mbfc.v2.LinkStatus"),
     ("/master/hand_device", "mbfc.v1.HandState"),
     ("/master/hand", "mbfc.v1.HandState"),
     ("/logger/gaps", "mbfc.v1.LoggerGap"),

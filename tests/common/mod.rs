@@ -109,6 +109,14 @@ pub fn remote_run_args(out: &Path, extra: &[&str], sets: &[String]) -> Vec<Strin
     args
 }
 
+/// The Zenoh endpoint of a bridge's Unix socket named `name` in the private
+/// runtime directory (where the bridge puts a relative path), for a client
+/// the tests run as this user.
+pub fn socket_endpoint(name: &str) -> String {
+    let dir = mbfc_protocol::runtime::runtime_dir().expect("the private runtime directory");
+    format!("unixsock-stream/{}", dir.join(name).display())
+}
+
 /// A domain name no other test (or running system) uses.
 pub fn unique_domain(tag: &str) -> String {
     use std::sync::atomic::{AtomicU32, Ordering};

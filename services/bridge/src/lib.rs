@@ -59,6 +59,12 @@ pub enum BridgeError {
         path: String,
         message: String,
     },
+    #[error("{field} = {endpoint:?}: {message}")]
+    Endpoint {
+        field: &'static str,
+        endpoint: String,
+        message: String,
+    },
     #[error("cannot start the {0} thread")]
     Thread(&'static str),
 }
@@ -94,7 +100,9 @@ pub fn main(args: BridgeArgs) -> ExitCode {
         Err(e) => {
             eprintln!("mbfc bridge: {e}");
             ExitCode::from(match e {
-                BridgeError::RoleOff | BridgeError::Tls { .. } => mbfc_config::cli::EXIT_BAD_INPUT,
+                BridgeError::RoleOff | BridgeError::Tls { .. } | BridgeError::Endpoint { .. } => {
+                    mbfc_config::cli::EXIT_BAD_INPUT
+                }
                 _ => 1,
             })
         }
@@ -117,6 +125,8 @@ pub struct Stats {
     pub out_of_order: AtomicU64,
     pub lost: AtomicU64,
     pub refused: AtomicU64,
+    /// From another bridge than the followed peer.
+    pub foreign: AtomicU64,
     pub emulated_drops: AtomicU64,
 }
 
@@ -173,7 +183,8 @@ pub fn run(s: &BridgeSettings, faults: &Faults, stop: &Arc<AtomicBool>) -> Resul
         .wait()
         .map_err(zenoh_err("open a session"))?;
     let stats = Arc::new(Stats::default());
-    let sender = sender_id();
+    // The peer tells a restarted bridge (perhaps on another PC) from this one.
+    let sender = proto::random_id();
     let rx = {
         let settings = s.clone();
         let session = session.clone();
@@ -195,13 +206,14 @@ pub fn run(s: &BridgeSettings, faults: &Faults, stop: &Arc<AtomicBool>) -> Resul
     let rx = rx.join().map_err(|_| BridgeError::Thread("rx"))?;
     let _ = session.close().wait();
     println!(
-        "mbfc bridge: stopped; sent {}, forwarded {}, late {}, out of order {}, lost {}, refused {}",
+        "mbfc bridge: stopped; sent {}, forwarded {}, late {}, out of order {}, lost {}, refused {}, foreign {}",
         stats.sent.load(Ordering::Relaxed),
         stats.forwarded.load(Ordering::Relaxed),
         stats.late.load(Ordering::Relaxed),
         stats.out_of_order.load(Ordering::Relaxed),
         stats.lost.load(Ordering::Relaxed),
-        stats.refused.load(Ordering::Relaxed)
+        stats.refused.load(Ordering::Relaxed),
+        stats.foreign.load(Ordering::Relaxed)
     );
     tx.and(rx)
 }
@@ -246,17 +258,4 @@ fn send_loop(
         }
     }
     Ok(())
-}
-
-/// A random id for this bridge's run, so the peer tells a restarted bridge
-/// (perhaps on another PC, with another clock) from this one.
-fn sender_id() -> u64 {
-    let mut bytes = [0u8; 8];
-    if std::fs::File::open("/dev/urandom")
-        .and_then(|mut f| std::io::Read::read_exact(&mut f, &mut bytes))
-        .is_err()
-    {
-        bytes = (mbfc_rt::now_ns() ^ (std::process::id() as u64) << 32).to_le_bytes();
-    }
-    u64::from_le_bytes(bytes) | 1
 }

@@ -256,6 +256,140 @@ impl RttMeter {
     }
 }
 
+/// The peer bridge this one follows, and the senders it refuses.
+///
+/// A site's bridge takes the streams of one peer at a time: the first
+/// bridge (sender id) that reaches it through the authenticated transport,
+/// for as long as that one is alive. Anyone else publishing on the peer's
+/// keys meanwhile (a second master started by mistake, a stale process, a
+/// forger who got credentials) is refused, counted, and logged at most once
+/// a second per sender. A new sender is taken only once the followed one
+/// has sent nothing for `lost_ns` (it died or was restarted); the servo and
+/// the supervisor then need an explicit enable, as for any lost master.
+#[derive(Debug, Clone)]
+pub struct PeerLock {
+    lost_ns: u64,
+    peer: Option<u64>,
+    last_ns: u64,
+    refused: u64,
+    senders: Vec<ForeignSender>,
+    log_second: u64,
+    lines_this_second: u32,
+}
+
+/// A sender refused by the [`PeerLock`].
+#[derive(Debug, Clone, PartialEq, Eq)]
+struct ForeignSender {
+    id: u64,
+    count: u64,
+    unlogged: u64,
+    last_log_ns: Option<u64>,
+}
+
+/// The most refused senders tracked one by one; beyond, they share a line.
+pub const TRACKED_SENDERS: usize = 64;
+/// Log lines about refused senders per second, at most, whatever their number.
+pub const REFUSAL_LINES_PER_S: u32 = 4;
+
+/// What the [`PeerLock`] made of a message from `sender`.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum PeerVerdict {
+    /// From the followed peer.
+    Peer,
+    /// The first message of a newly followed peer; `replaced`: the lost one.
+    NewPeer { replaced: Option<u64> },
+    /// Refused: another sender while the peer is alive. `log`: time for a
+    /// line, with the refusals of this sender since its last line.
+    Foreign { log: Option<u64> },
+}
+
+impl PeerLock {
+    pub fn new(lost_ns: u64) -> Self {
+        PeerLock {
+            lost_ns,
+            peer: None,
+            last_ns: 0,
+            refused: 0,
+            senders: Vec::new(),
+            log_second: 0,
+            lines_this_second: 0,
+        }
+    }
+
+    /// Judge a message of bridge `sender` received at `now_ns`.
+    pub fn judge(&mut self, sender: u64, now_ns: u64) -> PeerVerdict {
+        match self.peer {
+            Some(p) if p == sender => {
+                self.last_ns = now_ns;
+                PeerVerdict::Peer
+            }
+            Some(p) if now_ns.saturating_sub(self.last_ns) <= self.lost_ns => {
+                let _ = p;
+                self.refuse(sender, now_ns)
+            }
+            replaced => {
+                self.peer = Some(sender);
+                self.last_ns = now_ns;
+                PeerVerdict::NewPeer { replaced }
+            }
+        }
+    }
+
+    fn refuse(&mut self, sender: u64, now_ns: u64) -> PeerVerdict {
+        self.refused += 1;
+        let second = now_ns / 1_000_000_000;
+        if second != self.log_second {
+            self.log_second = second;
+            self.lines_this_second = 0;
+        }
+        let index = match self.senders.iter().position(|s| s.id == sender) {
+            Some(i) => i,
+            None if self.senders.len() < TRACKED_SENDERS => {
+                self.senders.push(ForeignSender {
+                    id: sender,
+                    count: 0,
+                    unlogged: 0,
+                    last_log_ns: None,
+                });
+                self.senders.len() - 1
+            }
+            // Beyond the tracked ones (a forger drawing a new id each
+            // message): counted, and logged under the last slot.
+            None => TRACKED_SENDERS - 1,
+        };
+        let lines_left = self.lines_this_second < REFUSAL_LINES_PER_S;
+        let s = &mut self.senders[index];
+        s.count += 1;
+        s.unlogged += 1;
+        let due = s
+            .last_log_ns
+            .is_none_or(|t| now_ns.saturating_sub(t) >= 1_000_000_000);
+        if due && lines_left {
+            s.last_log_ns = Some(now_ns);
+            let n = std::mem::take(&mut s.unlogged);
+            self.lines_this_second += 1;
+            PeerVerdict::Foreign { log: Some(n) }
+        } else {
+            PeerVerdict::Foreign { log: None }
+        }
+    }
+
+    /// The followed peer's sender id.
+    pub fn peer(&self) -> Option<u64> {
+        self.peer
+    }
+
+    /// Messages refused from other senders so far.
+    pub fn refused(&self) -> u64 {
+        self.refused
+    }
+
+    /// How many other senders were refused (at most [`TRACKED_SENDERS`] told apart).
+    pub fn refused_senders(&self) -> u64 {
+        self.senders.len() as u64
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -453,4 +587,55 @@ mod tests {
         assert_eq!(r.reply(0, 150 * MS), None);
         assert_eq!((r.samples, r.max_ns), (1, 80 * MS));
     }
+    #[test]
+    fn one_peer_at_a_time_others_refused_and_logged_once_a_second() {
+        let mut lock = PeerLock::new(50 * MS);
+        assert_eq!(lock.judge(1, 0), PeerVerdict::NewPeer { replaced: None });
+        let mut lines = 0;
+        let mut refused_logged = 0;
+        // The peer at 1 kHz for 3 s, a second sender interleaved at 1 kHz.
+        for k in 1..=3000u64 {
+            assert_eq!(lock.judge(1, k * MS), PeerVerdict::Peer);
+            match lock.judge(2, k * MS) {
+                PeerVerdict::Foreign { log: Some(n) } => {
+                    lines += 1;
+                    refused_logged += n;
+                }
+                PeerVerdict::Foreign { log: None } => {}
+                v => panic!("{v:?} at {k} ms"),
+            }
+        }
+        assert_eq!(lock.peer(), Some(1));
+        assert_eq!((lock.refused(), lock.refused_senders()), (3000, 1));
+        assert!((3..=4).contains(&lines), "{lines} lines in 3 s");
+        assert!(refused_logged >= 2000, "the lines carry the counts: {refused_logged}");
+        // Random ids each message: the lines stay a few a second.
+        let mut lines = 0;
+        for k in 0..5000u64 {
+            if let PeerVerdict::Foreign { log: Some(_) } = lock.judge(1000 + k, 3000 * MS + k * 200_000) {
+                lines += 1;
+            }
+            lock.judge(1, 3000 * MS + k * 200_000);
+        }
+        assert!(lines <= REFUSAL_LINES_PER_S as usize, "{lines} lines in 1 s");
+        assert_eq!(lock.refused_senders(), TRACKED_SENDERS as u64);
+    }
+
+    #[test]
+    fn a_new_peer_is_taken_only_once_the_old_one_is_lost() {
+        let mut lock = PeerLock::new(50 * MS);
+        lock.judge(1, 0);
+        // The first master's bridge stops at 10 ms.
+        lock.judge(1, 10 * MS);
+        assert!(matches!(lock.judge(2, 40 * MS), PeerVerdict::Foreign { .. }));
+        assert!(matches!(lock.judge(2, 60 * MS), PeerVerdict::Foreign { .. }));
+        assert_eq!(
+            lock.judge(2, 61 * MS),
+            PeerVerdict::NewPeer { replaced: Some(1) }
+        );
+        // The old one, back, is now the stranger.
+        assert!(matches!(lock.judge(1, 62 * MS), PeerVerdict::Foreign { .. }));
+        assert_eq!(lock.judge(2, 63 * MS), PeerVerdict::Peer);
+    }
+
 }

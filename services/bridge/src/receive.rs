@@ -5,7 +5,7 @@
 //! p50). The bridge's `rx` thread only sends the echo, publishes the link
 //! status and releases what the emulation holds back (a delay, a stall).
 
-use crate::link::{Admit, Emulator, LinkClock, RttMeter};
+use crate::link::{Admit, Emulator, LinkClock, PeerLock, PeerVerdict, RttMeter};
 use crate::ports::{self, Inbound};
 use crate::settings::BridgeSettings;
 use crate::{BridgeError, Faults, Stats, ipc_err, keys, next_version, zenoh_err};
@@ -43,6 +43,7 @@ struct Receiver {
     clock: LinkClock,
     rtt: RttMeter,
     peer: Peer,
+    lock: PeerLock,
     stats: Arc<Stats>,
     sender: u64,
     echo_name: String,
@@ -93,11 +94,39 @@ impl Receiver {
     }
 
     fn handle(&mut self, suffix: &'static str, bytes: &[u8], rx_ns: u64) {
-        self.peer.last_rx_ns = Some(rx_ns);
         let env = match Envelope::parse(bytes) {
             Ok(env) => env,
             Err(e) => return self.refuse(rx_ns, suffix, &e),
         };
+        match self.lock.judge(env.sender, rx_ns) {
+            PeerVerdict::Peer => {}
+            PeerVerdict::NewPeer { replaced } => {
+                println!(
+                    "mbfc bridge: following the peer bridge {:016x}{}",
+                    env.sender,
+                    match replaced {
+                        Some(old) => format!(" (bridge {old:016x} was lost)"),
+                        None => String::new(),
+                    }
+                );
+            }
+            PeerVerdict::Foreign { log } => {
+                self.stats.foreign.fetch_add(1, Ordering::Relaxed);
+                if let Some(n) = log {
+                    eprintln!(
+                        "mbfc bridge: refused {n} message(s) from bridge {:016x} on {}: \
+                         this site follows bridge {:016x}, which is alive (one peer at a \
+                         time; {} refused so far)",
+                        env.sender,
+                        self.keys.peer(suffix),
+                        self.lock.peer().unwrap_or(0),
+                        self.lock.refused()
+                    );
+                }
+                return;
+            }
+        }
+        self.peer.last_rx_ns = Some(rx_ns);
         if suffix == keys::ECHO {
             match env.decode::<BridgeEcho>() {
                 Ok(echo) if echo.reply == 0 => {
@@ -148,7 +177,7 @@ impl Receiver {
 
     fn publish_status(&mut self, now: u64, role: SiteRole, peer_lost_ns: u64) -> LinkStatus {
         self.link_seq += 1;
-        let status = link_status(
+        let mut status = link_status(
             self.link_seq,
             now,
             role,
@@ -157,6 +186,9 @@ impl Receiver {
             &self.stats,
             peer_lost_ns,
         );
+        status.foreign = self.lock.refused();
+        status.foreign_senders = self.lock.refused_senders();
+        status.peer_sender = self.lock.peer().unwrap_or(0);
         let _ = self.link.send_copy(status);
         status
     }
@@ -188,6 +220,7 @@ pub fn run(
         emulator,
         clock: LinkClock::default(),
         rtt: RttMeter::default(),
+        lock: PeerLock::new(s.peer_lost_ns),
         peer: Peer {
             last_rx_ns: None,
             refused_at_ns: None,

@@ -2,8 +2,10 @@
 //! the edge: nothing inside the bridge reads `Config`.
 
 use crate::BridgeError;
+use mbfc_config::{Endpoint, Transport, UNIX_SOCKET_PATH_MAX};
 use mbfc_config::{BridgeRole, Config};
 use mbfc_protocol::SiteRole;
+use std::path::{Path, PathBuf};
 use std::time::Duration;
 
 /// The PEM files of a TLS link (mutual authentication).
@@ -87,12 +89,29 @@ impl BridgeSettings {
             partition: Duration::from_secs_f64(b.partition_s),
             stall: Duration::from_secs_f64(b.stall_s),
         });
+        let runtime = || {
+            mbfc_protocol::runtime::runtime_dir().map_err(|e| BridgeError::Endpoint {
+                field: "bridge.listen",
+                endpoint: String::new(),
+                message: format!("the private runtime directory: {e}"),
+            })
+        };
+        let listen = b
+            .listen
+            .iter()
+            .map(|e| resolve_endpoint("bridge.listen", e, &runtime))
+            .collect::<Result<Vec<_>, _>>()?;
+        let connect = b
+            .connect
+            .iter()
+            .map(|e| resolve_endpoint("bridge.connect", e, &runtime))
+            .collect::<Result<Vec<_>, _>>()?;
         Ok(BridgeSettings {
             role,
             domain: c.ipc.domain.clone(),
             key_prefix: b.key_prefix.clone(),
-            listen: b.listen.clone(),
-            connect: b.connect.clone(),
+            listen,
+            connect,
             multicast_scouting: b.multicast_scouting,
             tls: b.uses_tls().then(|| TlsFiles {
                 root_ca: b.tls_root_ca.clone(),
@@ -111,6 +130,50 @@ impl BridgeSettings {
             wire_next_version,
         })
     }
+}
+
+/// A configured endpoint as Zenoh gets it: a Unix socket's relative path
+/// placed in the private runtime directory, an absolute one's directory
+/// checked (or made) private, so that no other user can reach the socket.
+fn resolve_endpoint(
+    field: &'static str,
+    text: &str,
+    runtime_dir: &dyn Fn() -> Result<PathBuf, BridgeError>,
+) -> Result<String, BridgeError> {
+    let err = |message: String| BridgeError::Endpoint {
+        field,
+        endpoint: text.to_string(),
+        message,
+    };
+    let endpoint = Endpoint::parse(text).map_err(err)?;
+    if endpoint.transport != Transport::UnixSocket {
+        return Ok(text.to_string());
+    }
+    let given = Path::new(&endpoint.host);
+    let path = if given.is_absolute() {
+        let dir = given
+            .parent()
+            .ok_or_else(|| err("the socket's path has no directory".to_string()))?;
+        mbfc_protocol::runtime::private_dir(dir).map_err(|e| {
+            err(format!(
+                "the socket's directory must be private to this user (0700): {e}"
+            ))
+        })?;
+        given.to_path_buf()
+    } else {
+        runtime_dir()
+            .map_err(|e| err(e.to_string()))?
+            .join(given)
+    };
+    let path = path.to_string_lossy().to_string();
+    if path.len() > UNIX_SOCKET_PATH_MAX {
+        return Err(err(format!(
+            "the socket's path {path} is {} bytes, more than a Unix socket takes \
+             ({UNIX_SOCKET_PATH_MAX}): use a shorter name or runtime directory",
+            path.len()
+        )));
+    }
+    Ok(format!("unixsock-stream/{path}"))
 }
 
 #[cfg(test)]

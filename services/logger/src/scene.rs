@@ -227,7 +227,7 @@ mod tests {
             wall: None,
         };
         let s = ServoState {
-            q: [0.3, 1.1, 0.0, 0.0, 0.0, 0.0],
+            q: [0.3, 1.1, 0.0, 0.0, 0.0, 0.0, 0.0],
             ..ServoState::default()
         };
         let tf = transforms(&g, &s, stamp(0));

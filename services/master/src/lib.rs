@@ -19,7 +19,7 @@ use iceoryx2::prelude::*;
 use mbfc_config::Config;
 use mbfc_config::HandModel;
 use mbfc_control::{
-    ForcePort, ForcePortParams, ForceSample, PortEnergy, PositionCoupling, Vector2,
+    EnergyClaims, ForcePort, ForcePortParams, ForceSample, PortEnergy, PositionCoupling, Vector2,
 };
 use mbfc_protocol as proto;
 use mbfc_protocol::{
@@ -70,6 +70,12 @@ pub struct MasterSettings {
     /// …and then from the bridge's measured one, `b = gain · kp · rtt`
     /// (`network.master_damping_gain`; 0: none).
     pub damping_gain: f64,
+    /// The servo's port's E_in may rise no faster than this, W…
+    pub max_channel_power_w: f64,
+    /// …and this many refused claims within a second fault the link.
+    pub refused_claims_fault: usize,
+    /// The servo's period, ns: the claims' slack.
+    pub period_ns: u64,
 }
 
 impl MasterSettings {
@@ -102,6 +108,9 @@ impl MasterSettings {
             } else {
                 0.0
             },
+            max_channel_power_w: c.network.max_channel_power_w,
+            refused_claims_fault: c.network.refused_claims_fault as usize,
+            period_ns: c.control.period_ns(),
         }
     }
 }
@@ -154,6 +163,11 @@ pub struct MasterCore {
     port: Option<ForcePort<2>>,
     port_params: Option<ForcePortParams>,
     damping_gain: f64,
+    /// The servo port's E_in, believed only as far as physics allows; a
+    /// restarted servo (its sequence began again) is a new stream.
+    claims: EnergyClaims,
+    last_state_seq: Option<u64>,
+    link_faulted: bool,
     /// Master time advanced so far (only while the servo is enabled and alive).
     master_t: f64,
     last_advance_ns: Option<u64>,
@@ -196,6 +210,13 @@ impl MasterCore {
             port: settings.port.map(ForcePort::new),
             port_params: settings.port,
             damping_gain: settings.damping_gain,
+            claims: EnergyClaims::new(
+                settings.max_channel_power_w,
+                settings.period_ns,
+                settings.refused_claims_fault,
+            ),
+            last_state_seq: None,
+            link_faulted: false,
             master_t: 0.0,
             last_advance_ns: None,
             holding: false,
@@ -254,6 +275,17 @@ impl MasterCore {
         Some(port.damping())
     }
 
+    /// The servo's energy claims refused so far.
+    pub fn claims_refused(&self) -> u64 {
+        self.claims.refused()
+    }
+
+    /// The servo's claims were refused repeatedly: the master stops
+    /// commanding (the robot's site then stops on a lost master).
+    pub fn link_faulted(&self) -> bool {
+        self.link_faulted
+    }
+
     /// The master's damper on the hand in use (N s/m; 0: none).
     pub fn hand_damping(&self) -> f64 {
         self.port.as_ref().map_or(0.0, |p| p.damping())
@@ -277,12 +309,24 @@ impl MasterCore {
         let vs = Vector2::new(st.xd[0], st.xd[1]);
         let enabled = st.mode == ServoMode::Enabled as u8;
         if let Some(port) = &mut self.port {
-            // Every state carries the servo port's energy, enabled or not.
-            port.receive(&ForceSample {
-                seq: st.seq,
-                force: Vector2::new(st.coupling_force[0], st.coupling_force[1]),
-                e_in: st.port_e_in,
-            });
+            if self.last_state_seq.is_some_and(|last| st.seq <= last) {
+                self.claims.new_stream();
+            }
+            self.last_state_seq = Some(st.seq);
+            // Every state carries the servo port's energy, enabled or not;
+            // a state whose claim is refused is not coupled to at all.
+            match self.claims.judge(st.port_e_in, st.t_ns) {
+                Ok(credited) => port.receive(&ForceSample {
+                    seq: st.seq,
+                    force: Vector2::new(st.coupling_force[0], st.coupling_force[1]),
+                    e_in: credited,
+                }),
+                Err(_) => {
+                    if self.claims.repeated(st.t_ns) {
+                        self.link_faulted = true;
+                    }
+                }
+            }
         }
         let mut dt = 0.0;
         if !enabled {
@@ -420,6 +464,9 @@ pub fn run(settings: &MasterSettings, stop: &AtomicBool) -> Result<(), String> {
     }
     let profile = &settings.profile;
     let mut seq = 0u64;
+    // The servo follows one master's stream at a time: this run's.
+    let stream = proto::random_id();
+    let mut link_fault_said = false;
     let mut last_line = 0u64;
     let mut last_feel = Vector2::zeros();
     let mut was_holding = false;
@@ -482,12 +529,27 @@ pub fn run(settings: &MasterSettings, stop: &AtomicBool) -> Result<(), String> {
             newest = Some(*s);
         }
         match newest {
+            Some(_) if core.link_faulted() => {
+                if !link_fault_said {
+                    lines.say(format!(
+                        "mbfc master: link faulted (channel-energy): {} energy claims of the \
+                         servo refused, repeatedly; no more commands (the robot's site stops \
+                         on a lost master)",
+                        core.claims_refused()
+                    ));
+                    link_fault_said = true;
+                }
+            }
             Some(st) if st.mode != ServoMode::Off as u8 => {
                 let c = core.on_state(&st, now).map_err(|e| e.to_string())?;
+                if core.link_faulted() {
+                    continue;
+                }
                 seq += 1;
                 let cmd = ForceCommand {
                     seq,
                     t_ns: mbfc_rt::now_ns(),
+                    stream,
                     state_seq: st.seq,
                     task_dim: 2,
                     kind: c.kind as u8,
@@ -751,6 +813,38 @@ mod tests {
     }
 
     #[test]
+    fn a_servos_forged_energy_claim_is_refused_and_repeated_ones_fault_the_link() {
+        let mut config = Config::default();
+        config.bridge.role = mbfc_config::BridgeRole::Master;
+        config.network.tdpa = true;
+        let mut m = MasterCore::new(&MasterSettings::from_config(&config, None));
+        let t0 = 1_000_000_000u64;
+        let st = |k: u64, e_in: f64| ServoState {
+            seq: k + 1,
+            t_ns: t0 + k * MS,
+            port_e_in: e_in,
+            ..state(ServoMode::Enabled, [0.25, 0.4])
+        };
+        m.on_state(&st(0, 0.0), t0).unwrap();
+        let c = m.on_state(&st(1, 1e-3), t0 + MS).unwrap();
+        assert!((c.energy.peer_e_in - 1e-3).abs() < 1e-12);
+        let c = m.on_state(&st(2, 1e6), t0 + 2 * MS).unwrap();
+        assert!((c.energy.peer_e_in - 1e-3).abs() < 1e-12, "{:?}", c.energy);
+        assert_eq!(m.claims_refused(), 1);
+        assert!(!m.link_faulted());
+        for k in 3..3 + config.network.refused_claims_fault as u64 {
+            m.on_state(&st(k, 1e6), t0 + k * MS).unwrap();
+        }
+        assert!(m.link_faulted());
+        // A restarted servo (its sequence begins again) is a new stream, not a fall.
+        let mut m = MasterCore::new(&MasterSettings::from_config(&config, None));
+        m.on_state(&st(10, 0.0), t0).unwrap();
+        m.on_state(&st(11, 0.5), t0 + MS).unwrap();
+        m.on_state(&st(0, 0.0), t0 + 2 * MS).unwrap();
+        assert_eq!(m.claims_refused(), 0);
+    }
+
+    #[test]
     fn the_hand_is_damped_by_the_round_trip_configured_then_measured_outside_the_channel() {
         let mut config = Config::default();
         config.bridge.role = mbfc_config::BridgeRole::Master;
@@ -765,11 +859,13 @@ mod tests {
             m.hand_damping()
         );
         let t0 = 1_000_000_000u64;
-        // A servo with energy to spare: the channel's own damper stays idle.
+        // A servo with energy to spare (its first claim is the baseline):
+        // the channel's own damper stays idle.
         let st = |k: u64| ServoState {
             seq: k + 1,
+            t_ns: t0 + k * MS,
             coupling_force: [5.0, 0.0, 0.0],
-            port_e_in: 1.0,
+            port_e_in: if k == 0 { 0.0 } else { 0.5 },
             ..state(ServoMode::Enabled, [0.25, 0.4])
         };
         m.on_state(&st(0), t0).unwrap();

@@ -7,7 +7,8 @@
 use crate::settings::{CoreSettings, ServoPolicy};
 use mbfc_config::ControllerKind;
 use mbfc_control::{
-    CouplingPort, ForceController, ForceInput, MotionSample, PlanarArm2, PortEnergy, Vector2,
+    ClaimRefusal, CouplingPort, EnergyClaims, ForceController, ForceInput, MotionSample,
+    PlanarArm2, PortEnergy, Vector2,
 };
 use mbfc_io::{Actuation, Cycle, IoFault, Sensors};
 use mbfc_protocol::{
@@ -27,6 +28,20 @@ pub enum ServoEvent {
     CommandRejected {
         seq: u64,
         reason: Rejection,
+    },
+    /// The first command of another master's stream, the old one stale.
+    StreamStarted {
+        stream: u64,
+        seq: u64,
+    },
+    /// A remote master's energy claim was refused, and why.
+    EnergyClaimRefused {
+        seq: u64,
+        refusal: ClaimRefusal,
+    },
+    /// Repeated refused energy claims: the link is faulted (`channel-energy`).
+    ChannelFaulted {
+        refused: u64,
     },
     CommandStale {
         last_seq: u64,
@@ -56,13 +71,28 @@ pub enum Rejection {
     /// the master's motion, or the reverse: the two sites' `network.coupling`
     /// (or `bridge.role`) disagree.
     WrongKind = 3,
+    /// From a second master's stream while the followed one is fresh.
+    OtherStream = 4,
+    /// A sequence number not above the stream's last one.
+    SequenceBackwards = 5,
+    /// The master port's E_in fell or rose faster than the channel's power
+    /// bound allows (`network.max_channel_power_w`), or the link is faulted
+    /// for repeated such claims.
+    EnergyClaim = 6,
 }
 
 impl Rejection {
     pub fn from_u8(code: u8) -> Option<Self> {
-        [Self::NotFinite, Self::TooLarge, Self::WrongKind]
-            .into_iter()
-            .find(|r| *r as u8 == code)
+        [
+            Self::NotFinite,
+            Self::TooLarge,
+            Self::WrongKind,
+            Self::OtherStream,
+            Self::SequenceBackwards,
+            Self::EnergyClaim,
+        ]
+        .into_iter()
+        .find(|r| *r as u8 == code)
     }
 
     /// For the log: `expects` is the kind this servo takes.
@@ -78,6 +108,15 @@ impl Rejection {
                 expects.name(),
                 expects.name()
             ),
+            Rejection::OtherStream => "from a second master's stream while the first one is \
+                 fresh (one master at a time)"
+                .to_string(),
+            Rejection::SequenceBackwards => {
+                "its sequence number is not above the stream's last".to_string()
+            }
+            Rejection::EnergyClaim => "its E_in claims more energy than the channel can carry \
+                 (network.max_channel_power_w), or the link is faulted for such claims"
+                .to_string(),
         }
     }
 }
@@ -106,6 +145,9 @@ pub struct ServoCore {
     rejected_this_cycle: bool,
     commands_rejected: u64,
     commands_stale: u64,
+    commands_out_of_stream: u64,
+    /// The remote master's E_in, believed only as far as physics allows.
+    claims: EnergyClaims,
 
     last_heartbeat_ns: Option<u64>,
     enabled_at_ns: u64,
@@ -147,6 +189,12 @@ impl ServoCore {
             rejected_this_cycle: false,
             commands_rejected: 0,
             commands_stale: 0,
+            commands_out_of_stream: 0,
+            claims: EnergyClaims::new(
+                settings.policy.max_channel_power_w,
+                settings.policy.period_ns,
+                settings.policy.refused_claims_fault,
+            ),
             last_heartbeat_ns: None,
             enabled_at_ns: now_ns,
             last_fd: Vector2::zeros(),
@@ -154,6 +202,16 @@ impl ServoCore {
             fe_same_since_ns: now_ns,
             coupling: settings.coupling.map(CouplingPort::new),
         }
+    }
+
+    /// Commands rejected for coming from a second stream or out of sequence.
+    pub fn commands_out_of_stream(&self) -> u64 {
+        self.commands_out_of_stream
+    }
+
+    /// Energy claims of a remote master refused.
+    pub fn energy_claims_refused(&self) -> u64 {
+        self.claims.refused()
     }
 
     /// The kind of ForceCommand this servo takes.
@@ -241,6 +299,15 @@ impl ServoCore {
         } else {
             None
         };
+        let refused = refused.or_else(|| self.judge_stream(cmd, now_ns, events));
+        let mut credited_e_in = cmd.e_in;
+        let refused = refused.or_else(|| match self.judge_energy(cmd, events) {
+            Ok(e) => {
+                credited_e_in = e;
+                None
+            }
+            Err(r) => Some(r),
+        });
         if let Some(reason) = refused {
             // Rejected: counted, and it does not refresh the command, so it is treated as stale.
             self.commands_rejected += 1;
@@ -256,13 +323,80 @@ impl ServoCore {
                 seq: cmd.seq,
                 x: Vector2::new(cmd.x_master[0], cmd.x_master[1]),
                 v: Vector2::new(cmd.xd_master[0], cmd.xd_master[1]),
-                e_in: cmd.e_in,
+                e_in: credited_e_in,
             });
         }
         self.cmd = Some(*cmd);
         self.cmd_rx_ns = now_ns;
         self.cmd_age_at_rx_ns = now_ns.saturating_sub(cmd.t_ns);
         self.stalled_since_rx_ns = 0;
+    }
+
+    /// One stream at a time, its sequence rising: a command of another
+    /// stream is taken only once the followed one is stale (its master
+    /// died or was replaced), so two masters never interleave.
+    fn judge_stream(
+        &mut self,
+        cmd: &ForceCommand,
+        now_ns: u64,
+        events: &mut impl FnMut(ServoEvent),
+    ) -> Option<Rejection> {
+        let last = self.cmd.as_ref().map(|c| (c.stream, c.seq));
+        let refused = match last {
+            Some((stream, _)) if stream != cmd.stream => {
+                if self.is_fresh(now_ns) {
+                    Some(Rejection::OtherStream)
+                } else {
+                    events(ServoEvent::StreamStarted {
+                        stream: cmd.stream,
+                        seq: cmd.seq,
+                    });
+                    self.claims.new_stream();
+                    None
+                }
+            }
+            Some((_, seq)) if cmd.seq <= seq => Some(Rejection::SequenceBackwards),
+            _ => None,
+        };
+        if refused.is_some() {
+            self.commands_out_of_stream += 1;
+        }
+        refused
+    }
+
+    /// A motion command's E_in against the channel's power bound: the
+    /// energy to credit the port with, or the rejection. Repeated refusals
+    /// fault the link: its commands are refused (so Fd ramps down) until a
+    /// reset, and the supervisor safe-stops on the fault bit.
+    fn judge_energy(
+        &mut self,
+        cmd: &ForceCommand,
+        events: &mut impl FnMut(ServoEvent),
+    ) -> Result<f64, Rejection> {
+        if self.coupling.is_none() {
+            return Ok(cmd.e_in);
+        }
+        if self.faults & fault::CHANNEL_ENERGY != 0 {
+            return Err(Rejection::EnergyClaim);
+        }
+        let refusal = match self.claims.judge(cmd.e_in, cmd.t_ns) {
+            Ok(credited) => return Ok(credited),
+            Err(r) => r,
+        };
+        // The first few say why; a flood is counted by the rejection line.
+        if self.claims.refused() <= self.policy.refused_claims_fault as u64 {
+            events(ServoEvent::EnergyClaimRefused {
+                seq: cmd.seq,
+                refusal,
+            });
+        }
+        if self.claims.repeated(cmd.t_ns) {
+            self.faults |= fault::CHANNEL_ENERGY;
+            events(ServoEvent::ChannelFaulted {
+                refused: self.claims.refused(),
+            });
+        }
+        Err(Rejection::EnergyClaim)
     }
 
     /// A stalled servo publishes no state, and the master answers states:
@@ -536,6 +670,8 @@ impl ServoCore {
             task_dim: 2,
             commands_rejected: self.commands_rejected,
             commands_stale: self.commands_stale,
+            commands_out_of_stream: self.commands_out_of_stream,
+            energy_claims_refused: self.claims.refused(),
             ..ServoState::default()
         };
         if self.stale && !self.standalone {
@@ -759,6 +895,116 @@ mod tests {
         let (mut local, t) = enabled(&quiet_sensor_config());
         local.on_force_command(&motion(1, t, [0.25, 0.4], [0.0; 2], 0.0), t, &mut |_| {});
         assert_eq!(local.commands_rejected(), 1);
+    }
+
+    #[test]
+    fn one_master_stream_at_a_time_and_its_sequence_only_rises() {
+        let config = slave_site_config(true);
+        let (mut core, t0) = enabled(&config);
+        let s = sensors(&config);
+        let with_stream = |mut c: ForceCommand, stream| {
+            c.stream = stream;
+            c
+        };
+        let at_rest = |seq, t| motion(seq, t, [0.25, 0.4], [0.0; 2], 0.0);
+        let mut why = Vec::new();
+        for k in 0..10u64 {
+            let t = t0 + k * MS;
+            core.on_force_command(&with_stream(at_rest(k + 1, t), 7), t, &mut |e| why.push(e));
+            // A second master, interleaved, at far higher sequence numbers.
+            core.on_force_command(
+                &with_stream(at_rest(1_000_000 + k, t), 9),
+                t,
+                &mut |e| why.push(e),
+            );
+            let st = core.step(&at(t), Ok(s), &mut |_| {}).state;
+            assert_eq!(st.cmd_seq, k + 1, "the first master keeps control");
+        }
+        assert_eq!(core.commands_out_of_stream(), 10);
+        assert!(why.iter().all(|e| matches!(
+            e,
+            ServoEvent::CommandRejected {
+                reason: Rejection::OtherStream,
+                ..
+            }
+        )));
+        // Backwards within the stream.
+        let t = t0 + 10 * MS;
+        core.on_force_command(&with_stream(at_rest(5, t), 7), t, &mut |_| {});
+        assert_eq!(core.commands_out_of_stream(), 11);
+        let st = core.step(&at(t), Ok(s), &mut |_| {}).state;
+        assert_eq!(st.cmd_seq, 10);
+        assert_eq!(st.commands_out_of_stream, 11);
+        // The first master goes silent: once its command is stale, another
+        // stream is taken (from seq 1: a new master process).
+        let later = t + 25 * MS;
+        core.step(&at(later), Ok(s), &mut |_| {});
+        let mut started = Vec::new();
+        core.on_force_command(&with_stream(at_rest(1, later), 9), later, &mut |e| {
+            started.push(e)
+        });
+        assert!(matches!(started[..], [ServoEvent::StreamStarted { stream: 9, seq: 1 }]));
+        assert_eq!(core.step(&at(later), Ok(s), &mut |_| {}).state.cmd_seq, 1);
+    }
+
+    #[test]
+    fn a_forged_energy_claim_is_refused_and_repeated_ones_fault_the_link() {
+        let config = slave_site_config(true);
+        let (mut core, t0) = enabled(&config);
+        let s = sensors(&config);
+        let p_max = config.network.max_channel_power_w;
+        let mut events = Vec::new();
+        let mut seq = 0;
+        let mut send = |core: &mut ServoCore, t: u64, e_in: f64, events: &mut Vec<ServoEvent>| {
+            seq += 1;
+            core.on_heartbeat(&heartbeat(), t);
+            core.on_force_command(&motion(seq, t, [0.25, 0.4], [0.0; 2], e_in), t, &mut |e| {
+                events.push(e)
+            });
+            core.step(&at(t), Ok(s), &mut |_| {}).state
+        };
+        // The stream's first claim is its baseline: nothing credited.
+        let st = send(&mut core, t0, 0.5, &mut events);
+        assert_eq!(st.port_peer_e_in, 0.0);
+        let st = send(&mut core, t0 + MS, 0.501, &mut events);
+        assert!((st.port_peer_e_in - 1e-3).abs() < 1e-12);
+        // One forgery: refused, the port's budget untouched.
+        let t = t0 + 2 * MS;
+        let st = send(&mut core, t, 1e6, &mut events);
+        assert_eq!(st.energy_claims_refused, 1);
+        assert!((st.port_peer_e_in - 1e-3).abs() < 1e-12);
+        assert!(matches!(
+            events[..],
+            [
+                ServoEvent::EnergyClaimRefused { .. },
+                ServoEvent::CommandRejected {
+                    reason: Rejection::EnergyClaim,
+                    ..
+                }
+            ]
+        ));
+        // Honest claims go on being believed, the budget within the bound.
+        for k in 3..100u64 {
+            let t = t0 + k * MS;
+            let st = send(&mut core, t, 0.501 + 1e-4 * k as f64, &mut events);
+            let bound = p_max * (t - t0) as f64 * 1e-9;
+            assert!(st.port_peer_e_in <= bound);
+            assert_eq!(st.faults, 0);
+        }
+        // Repeated forgeries: the link faults, its commands go stale, Fd ramps.
+        let mut t = t0 + 100 * MS;
+        for _ in 0..config.network.refused_claims_fault {
+            t += MS;
+            send(&mut core, t, 1e6, &mut events);
+        }
+        assert!(core.faults() & fault::CHANNEL_ENERGY != 0);
+        assert!(events.iter().any(|e| matches!(e, ServoEvent::ChannelFaulted { .. })));
+        let honest = send(&mut core, t + MS, 0.52, &mut events);
+        assert!(honest.port_peer_e_in < 0.1, "{}", honest.port_peer_e_in);
+        core.on_heartbeat(&heartbeat(), t + 30 * MS);
+        let st = core.step(&at(t + 30 * MS), Ok(s), &mut |_| {}).state;
+        assert!(st.flags & flag::COMMAND_STALE != 0, "the link's commands are refused");
+        assert_eq!(core.mode(), ServoMode::Enabled, "the supervisor safe-stops it");
     }
 
     #[test]

@@ -220,6 +220,16 @@ fn describe(e: &ServoEvent) -> String {
             mode.name()
         ),
         ServoEvent::IoFault(f) => format!("robot I/O fault: {f}"),
+        ServoEvent::StreamStarted { stream, seq } => format!(
+            "following a new master stream {stream:016x} from seq {seq} (the last one went stale)"
+        ),
+        ServoEvent::EnergyClaimRefused { seq, refusal } => {
+            format!("ForceCommand {seq} refused: the remote master's {refusal}")
+        }
+        ServoEvent::ChannelFaulted { refused } => format!(
+            "link faulted (channel-energy): {refused} energy claims of the remote master \
+             refused, repeatedly; its commands are refused until a reset, Fd ramps to zero"
+        ),
     }
 }
 

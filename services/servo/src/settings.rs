@@ -40,6 +40,10 @@ pub struct ServoPolicy {
     pub max_period_ns: u64,
     /// The servo's period: what a cycle covers beyond it, the servo was stalled.
     pub period_ns: u64,
+    /// A remote master's E_in may rise no faster than this, W…
+    pub max_channel_power_w: f64,
+    /// …and this many refused claims within a second fault the link.
+    pub refused_claims_fault: usize,
     /// `--standalone`: constant Fd, N…
     pub standalone_fd: [f64; 2],
     /// …or piecewise-constant steps [t_s, fx, fy], in time order.
@@ -66,6 +70,8 @@ impl ServoPolicy {
             },
             max_period_ns: ns_of_ms(s.max_period_ms),
             period_ns: c.control.period_ns(),
+            max_channel_power_w: c.network.max_channel_power_w,
+            refused_claims_fault: c.network.refused_claims_fault as usize,
             standalone_fd: s.standalone_fd,
             standalone_fd_script: s.standalone_fd_script.clone(),
         }

@@ -303,7 +303,14 @@ impl SupervisorCore {
         let c = &self.cfg.limits;
         let guarded = ControllerKind::from_code(st.controller)
             .is_some_and(|k| c.passivity_guards[k as usize]);
-        let reason = if guarded && energy < c.passivity_floor_j {
+        let reason = if st.faults & fault::CHANNEL_ENERGY != 0 {
+            // The servo already refuses the link's commands (Fd ramps down);
+            // the robot is stopped here, naming why.
+            Some(format!(
+                "link faulted (channel-energy): {} energy claims of the remote master refused",
+                st.energy_claims_refused
+            ))
+        } else if guarded && energy < c.passivity_floor_j {
             Some(format!(
                 "passivity observer {energy:.3} J < {:.3} J",
                 c.passivity_floor_j
@@ -896,7 +903,7 @@ mod tests {
             ),
             (
                 ServoState {
-                    qd: [0.0, -(l.joint_speed_limit_rad_s + 0.1), 0.0, 0.0, 0.0, 0.0],
+                    qd: [0.0, -(l.joint_speed_limit_rad_s + 0.1), 0.0, 0.0, 0.0, 0.0, 0.0],
                     ..enabled
                 },
                 "joint speed",
@@ -915,6 +922,14 @@ mod tests {
                 },
                 "left the workspace",
             ),
+            (
+                ServoState {
+                    faults: fault::CHANNEL_ENERGY,
+                    energy_claims_refused: 3,
+                    ..enabled
+                },
+                "channel-energy",
+            ),
         ];
         for (st, reason) in over {
             let mut s = System::enabled(&c);
@@ -928,7 +943,7 @@ mod tests {
         // Just inside every limit: nothing.
         let inside = ServoState {
             fe: [l.force_limit_n - 0.1, 0.0, 0.0],
-            qd: [l.joint_speed_limit_rad_s - 0.01, 0.0, 0.0, 0.0, 0.0, 0.0],
+            qd: [l.joint_speed_limit_rad_s - 0.01, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
             x: [l.workspace_max[0] - 0.01, l.workspace_min[1] + 0.01, 0.0],
             ..enabled
         };

@@ -101,6 +101,10 @@ struct LinkOut {
     out_of_order: u64,
     lost: u64,
     refused: u64,
+    /// Refused: from another bridge than the followed peer (a second
+    /// master, anyone else on the keys), and from how many.
+    foreign: u64,
+    foreign_senders: u64,
     emulated_drops: u64,
     note: String,
 }
@@ -121,6 +125,8 @@ impl LinkOut {
             out_of_order: l.out_of_order,
             lost: l.lost,
             refused: l.refused,
+            foreign: l.foreign,
+            foreign_senders: l.foreign_senders,
             emulated_drops: l.emulated_drops,
             note: l.note().to_string(),
         }
@@ -159,6 +165,11 @@ struct Summary {
     states_missing: u64,
     /// ForceCommands the servo rejected (NaN, infinite, over its force limit).
     commands_rejected: u64,
+    /// Of those: from a second command stream, or with a sequence number
+    /// that did not rise…
+    commands_out_of_stream: u64,
+    /// …or claiming more channel energy than physics allows.
+    energy_claims_refused: u64,
     figures: Option<TrackingFigures>,
     /// The channel between the sites, when the servo couples to a remote
     /// master: stability, the hand, each port's energy, the drift.
@@ -368,6 +379,8 @@ pub fn run(
         states_received: monitor.states_received(),
         states_missing: monitor.states_missing(),
         commands_rejected: monitor.commands_rejected(),
+        commands_out_of_stream: monitor.last_state().map_or(0, |s| s.commands_out_of_stream),
+        energy_claims_refused: monitor.last_state().map_or(0, |s| s.energy_claims_refused),
         figures,
         tdpa: channel.is_some().then_some(config.network.tdpa),
         channel,
@@ -556,7 +569,7 @@ fn summary_text(s: &Summary, dir: &Path) -> String {
         let _ = writeln!(
             out,
             "  {} site's bridge: peer {}, rtt {:.2} ms (max {:.2}, {} echoes), sent {}, forwarded {}, \
-             late {}, out of order {}, lost {}, refused {}{}",
+             late {}, out of order {}, lost {}, refused {}, foreign {} from {} sender(s){}",
             l.site,
             l.peer,
             l.rtt_ms,
@@ -568,6 +581,8 @@ fn summary_text(s: &Summary, dir: &Path) -> String {
             l.out_of_order,
             l.lost,
             l.refused,
+            l.foreign,
+            l.foreign_senders,
             if l.note.is_empty() {
                 String::new()
             } else {
@@ -591,10 +606,13 @@ fn summary_text(s: &Summary, dir: &Path) -> String {
     }
     let _ = writeln!(
         out,
-        "  {} states received ({} missing); {} commands rejected; wall time {:.2} s; run folder {}",
+        "  {} states received ({} missing); {} commands rejected ({} out of stream, {} energy \
+         claims); wall time {:.2} s; run folder {}",
         s.states_received,
         s.states_missing,
         s.commands_rejected,
+        s.commands_out_of_stream,
+        s.energy_claims_refused,
         s.wall_time_s,
         dir.display()
     );

@@ -41,13 +41,16 @@ pub struct BridgeConfig {
     pub master_domain: String,
     /// Zenoh keys start with this (two labs on one network use two prefixes).
     pub key_prefix: String,
-    /// Zenoh endpoints to listen on and to connect to (`tcp/127.0.0.1:7447`,
-    /// `tls/192.0.2.10:7447`). One site listens, the other connects.
+    /// Zenoh endpoints to listen on and to connect to
+    /// (`unixsock-stream/bridge.sock` between two sites on one PC, a path
+    /// relative to the private runtime directory; `tls/192.0.2.10:7447`
+    /// between PCs). One site listens, the other connects.
     pub listen: Vec<String>,
     pub connect: Vec<String>,
     /// Zenoh's multicast scouting (finds peers by itself; off: only the endpoints above).
     pub multicast_scouting: bool,
-    /// Accept a non-loopback endpoint without TLS (printed as a warning at start).
+    /// Accept a `tcp/` endpoint, loopback included: no authentication
+    /// (printed as a warning at start).
     pub allow_insecure: bool,
     /// PEM files for `tls/` endpoints: the CA both sites trust, this site's
     /// certificate and key (mutual authentication: each site checks the other's).
@@ -86,21 +89,78 @@ pub struct BridgeConfig {
     pub stall_s: f64,
 }
 
+/// The transport of a Zenoh endpoint, as far as the security rule cares.
+#[derive(Debug, Clone, Copy, PartialEq, Eq)]
+pub enum Transport {
+    /// Plain TCP: no authentication, no encryption. Anyone who can reach
+    /// the port (every local user, on loopback) can open a session.
+    Tcp,
+    /// TLS with mutual authentication: only holders of a certificate of the
+    /// lab's CA.
+    Tls,
+    /// A Unix socket (`unixsock-stream/<path>`) in a directory only the
+    /// owner can enter: only the user running the system, on this PC.
+    UnixSocket,
+}
+
+impl Transport {
+    /// The endpoint's protocol as Zenoh writes it.
+    pub fn name(self) -> &'static str {
+        match self {
+            Transport::Tcp => "tcp",
+            Transport::Tls => "tls",
+            Transport::UnixSocket => "unixsock-stream",
+        }
+    }
+}
+
 /// A Zenoh endpoint split into what the security rule needs.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Endpoint {
-    pub protocol: String,
+    pub transport: Transport,
+    /// TCP and TLS: the host and port; a Unix socket: its path (relative:
+    /// inside the private runtime directory), port 0.
     pub host: String,
     pub port: u16,
 }
 
+/// The longest path of a Unix socket (sun_path holds 108 bytes with its NUL).
+pub const UNIX_SOCKET_PATH_MAX: usize = 107;
+
 impl Endpoint {
-    /// `proto/host:port[#metadata]`, host an IPv4 address, `[IPv6]` or a name.
+    /// `tcp/host:port`, `tls/host:port` (host an IPv4 address, `[IPv6]` or a
+    /// name) or `unixsock-stream/path`; Zenoh's `#metadata` or `?config` is
+    /// ignored.
     pub fn parse(text: &str) -> Result<Endpoint, String> {
         let text = text.split(['#', '?']).next().unwrap_or(text);
-        let (protocol, address) = text
-            .split_once('/')
-            .ok_or("expected protocol/host:port, e.g. tcp/127.0.0.1:7447")?;
+        let (protocol, address) = text.split_once('/').ok_or(
+            "expected protocol/address, e.g. unixsock-stream/bridge.sock or tls/192.0.2.10:7447",
+        )?;
+        let transport = match protocol {
+            "tcp" => Transport::Tcp,
+            "tls" => Transport::Tls,
+            "unixsock-stream" => Transport::UnixSocket,
+            _ => {
+                return Err(format!(
+                    "protocol {protocol:?}: this build has unixsock-stream, tls and tcp"
+                ));
+            }
+        };
+        if transport == Transport::UnixSocket {
+            if address.is_empty() || address.ends_with('/') {
+                return Err("the socket's path is empty".to_string());
+            }
+            if address.len() > UNIX_SOCKET_PATH_MAX || address.contains('\0') {
+                return Err(format!(
+                    "the socket's path must be at most {UNIX_SOCKET_PATH_MAX} bytes without NUL"
+                ));
+            }
+            return Ok(Endpoint {
+                transport,
+                host: address.to_string(),
+                port: 0,
+            });
+        }
         let (host, port) = address
             .rsplit_once(':')
             .ok_or("expected host:port after the protocol")?;
@@ -111,26 +171,26 @@ impl Endpoint {
         if host.is_empty() {
             return Err("the host is empty".to_string());
         }
-        if !matches!(protocol, "tcp" | "tls") {
-            return Err(format!(
-                "protocol {protocol:?}: this build has tcp and tls only"
-            ));
-        }
         Ok(Endpoint {
-            protocol: protocol.to_string(),
+            transport,
             host: host.to_string(),
             port,
         })
     }
 
-    /// Only this PC can reach it (127.0.0.0/8, ::1, localhost).
+    /// Only this PC can reach it (127.0.0.0/8, ::1, localhost, a Unix socket).
     pub fn is_loopback(&self) -> bool {
-        if self.host == "localhost" {
+        if self.transport == Transport::UnixSocket || self.host == "localhost" {
             return true;
         }
         self.host
             .parse::<std::net::IpAddr>()
             .is_ok_and(|ip| ip.is_loopback())
+    }
+
+    /// Whether only authenticated peers can open a session through it.
+    pub fn is_authenticated(&self) -> bool {
+        self.transport != Transport::Tcp
     }
 }
 
@@ -143,21 +203,25 @@ impl BridgeConfig {
             .chain(self.connect.iter().map(|e| ("bridge.connect", e)))
     }
 
-    /// Whether some endpoint reaches beyond this PC without TLS (allowed by
+    /// Whether some endpoint lets anyone in (a `tcp/` one, allowed by
     /// `allow_insecure`): the warning printed at start.
     pub fn insecure_warning(&self) -> Option<String> {
-        let open: Vec<&String> = self
+        let open: Vec<(&String, Endpoint)> = self
             .endpoints()
             .filter_map(|(_, e)| Endpoint::parse(e).ok().map(|p| (e, p)))
-            .filter(|(_, p)| !p.is_loopback() && p.protocol != "tls")
-            .map(|(e, _)| e)
+            .filter(|(_, p)| !p.is_authenticated())
             .collect();
         (!open.is_empty()).then(|| {
+            let who = if open.iter().all(|(_, p)| p.is_loopback()) {
+                "every user of this PC"
+            } else {
+                "anyone on that network"
+            };
             format!(
-                "WARNING: bridge.allow_insecure: {} without TLS: anyone on that network \
-                 can read the robot's state and command it",
+                "WARNING: bridge.allow_insecure: {} without authentication: {who} \
+                 can open a session, read the robot's state and command it",
                 open.iter()
-                    .map(|e| e.as_str())
+                    .map(|(e, _)| e.as_str())
                     .collect::<Vec<_>>()
                     .join(", ")
             )
@@ -167,7 +231,7 @@ impl BridgeConfig {
     /// Whether any endpoint is TLS.
     pub fn uses_tls(&self) -> bool {
         self.endpoints()
-            .any(|(_, e)| Endpoint::parse(e).is_ok_and(|p| p.protocol == "tls"))
+            .any(|(_, e)| Endpoint::parse(e).is_ok_and(|p| p.transport == Transport::Tls))
     }
 }
 
@@ -209,7 +273,7 @@ pub(crate) fn validate(c: &Config) -> Result<(), ConfigError> {
     }
     for (field, text) in b.endpoints() {
         let e = Endpoint::parse(text).map_err(|reason| invalid(field, text, &reason))?;
-        if e.protocol == "tls" {
+        if e.transport == Transport::Tls {
             for (f, v) in [
                 ("bridge.tls_root_ca", &b.tls_root_ca),
                 ("bridge.tls_certificate", &b.tls_certificate),
@@ -225,12 +289,21 @@ pub(crate) fn validate(c: &Config) -> Result<(), ConfigError> {
                     ));
                 }
             }
-        } else if !e.is_loopback() && !b.allow_insecure {
+        } else if e.transport == Transport::Tcp && !b.allow_insecure {
+            let reach = if e.is_loopback() {
+                "every user of this PC can open a session on it (loopback is not private): \
+                 between two sites on one PC use unixsock-stream/bridge.sock (in the private \
+                 runtime directory)"
+            } else {
+                "anyone on that network can open a session on it: use a tls/ endpoint with \
+                 certificates (README, Two PCs)"
+            };
             return Err(invalid(
                 field,
                 text,
-                "reaches beyond this PC without encryption or authentication: use a tls/ \
-                 endpoint with certificates (README, Two PCs), or set bridge.allow_insecure = true",
+                &format!(
+                    "tcp/ has no authentication: {reach}, or set bridge.allow_insecure = true"
+                ),
             ));
         }
     }
@@ -301,42 +374,62 @@ mod tests {
     #[test]
     fn endpoints_parse_and_loopback_is_recognised() {
         let e = Endpoint::parse("tcp/127.0.0.1:7447").unwrap();
-        assert_eq!((e.protocol.as_str(), e.port), ("tcp", 7447));
-        assert!(e.is_loopback());
+        assert_eq!((e.transport, e.port), (Transport::Tcp, 7447));
+        assert!(e.is_loopback() && !e.is_authenticated());
         assert!(Endpoint::parse("tcp/[::1]:7447").unwrap().is_loopback());
         assert!(Endpoint::parse("tcp/localhost:1").unwrap().is_loopback());
         assert!(!Endpoint::parse("tcp/0.0.0.0:7447").unwrap().is_loopback());
-        assert!(!Endpoint::parse("tls/robot-lab:7447").unwrap().is_loopback());
+        let tls = Endpoint::parse("tls/robot-lab:7447").unwrap();
+        assert!(!tls.is_loopback() && tls.is_authenticated());
+        let unix = Endpoint::parse("unixsock-stream/bridge.sock").unwrap();
+        assert_eq!(unix.transport, Transport::UnixSocket);
+        assert_eq!(unix.host, "bridge.sock");
+        assert!(unix.is_loopback() && unix.is_authenticated());
+        assert!(Endpoint::parse("unixsock-stream/").is_err());
+        assert!(Endpoint::parse(&format!("unixsock-stream/{}", "a".repeat(200))).is_err());
         assert!(Endpoint::parse("udp/127.0.0.1:7447").is_err());
         assert!(Endpoint::parse("tcp/127.0.0.1").is_err());
         assert!(Endpoint::parse("tcp/127.0.0.1:99999").is_err());
     }
 
     #[test]
-    fn the_default_binds_loopback_and_a_wider_endpoint_needs_tls_or_a_waiver() {
+    fn the_default_is_a_private_socket_and_tcp_needs_a_waiver_even_on_loopback() {
         let c = Loader::new().load().unwrap();
+        assert!(!c.bridge.listen.is_empty());
+        for e in c.bridge.listen.iter().chain(&c.bridge.connect) {
+            let e = Endpoint::parse(e).unwrap();
+            assert_eq!(e.transport, Transport::UnixSocket, "{e:?}");
+        }
+        assert!(c.bridge.insecure_warning().is_none());
+        // Loopback is not private: every local user reaches it.
+        let e = refused(&["bridge.listen=[\"tcp/127.0.0.1:7447\"]"]);
         assert!(
-            c.bridge
-                .listen
-                .iter()
-                .all(|e| Endpoint::parse(e).unwrap().is_loopback())
+            e.contains("bridge.listen")
+                && e.contains("allow_insecure")
+                && e.contains("every user of this PC"),
+            "{e}"
         );
-        let e = refused(&["bridge.listen=[\"tcp/0.0.0.0:7447\"]"]);
+        let e = refused(&["bridge.connect=[\"tcp/0.0.0.0:7447\"]"]);
         assert!(
-            e.contains("bridge.listen") && e.contains("allow_insecure"),
+            e.contains("bridge.connect") && e.contains("tls/"),
             "{e}"
         );
         let e = refused(&["bridge.connect=[\"tls/192.0.2.1:7447\"]"]);
         assert!(e.contains("bridge.tls_root_ca"), "{e}");
-        let c = Loader::new()
-            .overrides([
-                "bridge.listen=[\"tcp/0.0.0.0:7447\"]",
-                "bridge.allow_insecure=true",
-            ])
-            .load()
-            .unwrap();
-        let w = c.bridge.insecure_warning().expect("a warning");
-        assert!(w.contains("tcp/0.0.0.0:7447"), "{w}");
+        for (endpoint, who) in [
+            ("tcp/0.0.0.0:7447", "anyone on that network"),
+            ("tcp/127.0.0.1:7447", "every user of this PC"),
+        ] {
+            let c = Loader::new()
+                .overrides([
+                    format!("bridge.listen=[\"{endpoint}\"]").as_str(),
+                    "bridge.allow_insecure=true",
+                ])
+                .load()
+                .unwrap();
+            let w = c.bridge.insecure_warning().expect("a warning");
+            assert!(w.contains(endpoint) && w.contains(who), "{w}");
+        }
         let c = Loader::new()
             .overrides([
                 "bridge.connect=[\"tls/192.0.2.1:7447\"]",

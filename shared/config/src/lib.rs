@@ -26,7 +26,7 @@ pub mod validate;
 pub use faults::FaultsConfig;
 pub use system::{RunConfig, SupervisorConfig};
 
-pub use bridge::{BridgeConfig, BridgeRole, Endpoint};
+pub use bridge::{BridgeConfig, BridgeRole, Endpoint, Transport, UNIX_SOCKET_PATH_MAX};
 pub use can::*;
 pub use error::ConfigError;
 pub use layers::{Layered, Origin};

@@ -63,6 +63,14 @@ pub struct NetworkConfig {
     /// The round trip is the configured one offline, the bridge's measured
     /// one online. 0: no damping.
     pub master_damping_gain: f64,
+    /// The channel's power bound (W): a peer port's E_in may rise no faster
+    /// than this (over its sender's time), else the claim is refused. It
+    /// must be at least the largest force the channel carries times the
+    /// fastest motion at either end.
+    pub max_channel_power_w: f64,
+    /// This many energy claims refused within a second fault the link (the
+    /// servo ramps Fd down and latches `channel-energy`; the master stops).
+    pub refused_claims_fault: u32,
 }
 
 impl NetworkConfig {
@@ -176,6 +184,23 @@ pub(crate) fn validate(c: &Config) -> Result<(), ConfigError> {
         "",
         "b = gain · kp · round trip",
     )?;
+    range(
+        "network.max_channel_power_w",
+        n.max_channel_power_w,
+        1.0,
+        1.0e5,
+        "W",
+    )?;
+    if !(1..=mbfc_control::tdpa::MAX_REPEAT_COUNT as u32).contains(&n.refused_claims_fault) {
+        return Err(ConfigError::invalid(
+            "network.refused_claims_fault",
+            n.refused_claims_fault,
+            &format!(
+                "must be 1 to {} (refused energy claims within a second)",
+                mbfc_control::tdpa::MAX_REPEAT_COUNT
+            ),
+        ));
+    }
     let m = &c.master;
     // Wider than a human arm on a haptic device (about 1–2 kg, 5–20 N s/m,
     // 100–500 N/m), narrow enough to refuse a typo.

@@ -23,8 +23,8 @@ pub use model::{MatchedModel, PointMassModel, ReferenceModel};
 pub use one_dof::{ModelBased1Dof, OneDofInput, OneDofOutput};
 pub use passivity::{PassivityObserver, PortAlignment};
 pub use tdpa::{
-    AdmittancePc, CouplingPort, CouplingPortParams, ForcePort, ForcePortParams, ForceSample,
-    ImpedancePc, MotionSample, PortEnergy, PortPlacement,
+    AdmittancePc, ClaimRefusal, CouplingPort, CouplingPortParams, EnergyClaims, ForcePort,
+    ForcePortParams, ForceSample, ImpedancePc, MotionSample, PortEnergy, PortPlacement,
 };
 pub use teleop::PositionCoupling;
 

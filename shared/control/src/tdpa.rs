@@ -646,6 +646,157 @@ impl<const D: usize> ForcePort<D> {
     }
 }
 
+/// Why a peer's E_in was not believed ([`EnergyClaims::judge`]).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub enum ClaimRefusal {
+    /// NaN, infinite or negative.
+    NotFinite,
+    /// Below the last one believed: E_in never decreases at its sender.
+    Fell { last_j: f64, claimed_j: f64 },
+    /// Rose faster than the channel's power bound allows since the last one
+    /// believed.
+    TooFast { allowed_j: f64, claimed_j: f64 },
+}
+
+impl std::fmt::Display for ClaimRefusal {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        match self {
+            ClaimRefusal::NotFinite => write!(f, "E_in is not a finite, non-negative energy"),
+            ClaimRefusal::Fell { last_j, claimed_j } => {
+                write!(f, "E_in fell from {last_j} J to {claimed_j} J")
+            }
+            ClaimRefusal::TooFast {
+                allowed_j,
+                claimed_j,
+            } => write!(
+                f,
+                "E_in {claimed_j} J is more than the channel's power bound allows ({allowed_j} J)"
+            ),
+        }
+    }
+}
+
+/// How many refusals within [`EnergyClaims::REPEAT_WINDOW_NS`] count as
+/// repeated, at most.
+pub const MAX_REPEAT_COUNT: usize = 16;
+
+/// The peer port's E_in believed only as far as physics allows: finite,
+/// never falling, and rising no faster than the channel's power bound
+/// `P_max` (the largest force the channel carries times the fastest motion)
+/// over the sender's time since the last value believed, plus one period
+/// of slack for the restamping's jitter. An authenticated peer that claims
+/// more (a forgery, a corrupted sender) would otherwise hand this port an
+/// energy budget that disables its passivity controller for the rest of
+/// the session.
+///
+/// The first claim of a stream is its baseline, credited as zero: energy
+/// the peer put in before this port listened went to whoever listened
+/// then (a restarted servo gets no budget from its predecessor's session),
+/// and a first message cannot be judged against a rate. Fixed-size: it
+/// runs in the servo's cycle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct EnergyClaims {
+    max_power_w: f64,
+    slack_ns: u64,
+    repeat_count: usize,
+    /// The stream's first claim, J.
+    baseline_j: Option<f64>,
+    /// The last claim believed and its sender time (ns).
+    believed_j: f64,
+    believed_t_ns: u64,
+    /// The times of the newest refusals (a ring of `repeat_count`).
+    refused_at: [u64; MAX_REPEAT_COUNT],
+    refused_total: u64,
+}
+
+impl EnergyClaims {
+    /// Refusals this close together (ns) are "repeated".
+    pub const REPEAT_WINDOW_NS: u64 = 1_000_000_000;
+
+    /// `repeat_count` refusals within a second make
+    /// [`EnergyClaims::repeated`] true (clamped to 1..=16).
+    pub fn new(max_power_w: f64, slack_ns: u64, repeat_count: usize) -> Self {
+        EnergyClaims {
+            max_power_w,
+            slack_ns,
+            repeat_count: repeat_count.clamp(1, MAX_REPEAT_COUNT),
+            baseline_j: None,
+            believed_j: 0.0,
+            believed_t_ns: 0,
+            refused_at: [0; MAX_REPEAT_COUNT],
+            refused_total: 0,
+        }
+    }
+
+    /// A new stream from the peer (another master, a restarted servo): its
+    /// next claim is the baseline. The refusals are kept.
+    pub fn new_stream(&mut self) {
+        self.baseline_j = None;
+        self.believed_j = 0.0;
+        self.believed_t_ns = 0;
+    }
+
+    /// Judge a claim of E_in `claimed_j` sent at `t_ns`: the energy to
+    /// credit (the claim less the stream's baseline), or why not. A believed
+    /// claim becomes the reference of the next.
+    pub fn judge(&mut self, claimed_j: f64, t_ns: u64) -> Result<f64, ClaimRefusal> {
+        let verdict = if !claimed_j.is_finite() || claimed_j < 0.0 {
+            Err(ClaimRefusal::NotFinite)
+        } else if self.baseline_j.is_none() {
+            Ok(())
+        } else if claimed_j < self.believed_j {
+            Err(ClaimRefusal::Fell {
+                last_j: self.believed_j,
+                claimed_j,
+            })
+        } else {
+            let dt_ns = t_ns.saturating_sub(self.believed_t_ns) + self.slack_ns;
+            let allowed_j = self.believed_j + self.max_power_w * dt_ns as f64 * 1e-9;
+            if claimed_j > allowed_j {
+                Err(ClaimRefusal::TooFast {
+                    allowed_j,
+                    claimed_j,
+                })
+            } else {
+                Ok(())
+            }
+        };
+        match verdict {
+            Ok(()) => {
+                let baseline = *self.baseline_j.get_or_insert(claimed_j);
+                self.believed_j = claimed_j;
+                self.believed_t_ns = self.believed_t_ns.max(t_ns);
+                Ok(claimed_j - baseline)
+            }
+            Err(refusal) => {
+                let slot = (self.refused_total % self.repeat_count as u64) as usize;
+                self.refused_at[slot] = t_ns.max(1);
+                self.refused_total += 1;
+                Err(refusal)
+            }
+        }
+    }
+
+    /// Whether the last `repeat_count` claims refused all came within a
+    /// second of `now_ns` (the sender's time, as the claims').
+    pub fn repeated(&self, now_ns: u64) -> bool {
+        self.refused_total >= self.repeat_count as u64
+            && self.refused_at[..self.repeat_count]
+                .iter()
+                .all(|t| now_ns.saturating_sub(*t) <= Self::REPEAT_WINDOW_NS)
+    }
+
+    /// Claims refused so far.
+    pub fn refused(&self) -> u64 {
+        self.refused_total
+    }
+
+    /// The newest claim believed, J (as claimed, baseline included).
+    pub fn believed(&self) -> f64 {
+        self.believed_j
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
@@ -1073,4 +1224,54 @@ mod tests {
             .unwrap();
         assert!(done.drift.x.abs() < 1e-4, "drift {}", done.drift.x);
     }
+    #[test]
+    fn energy_claims_are_believed_only_as_far_as_the_power_bound_allows() {
+        const MS: u64 = 1_000_000;
+        // 100 W, 1 ms of slack, 3 refusals in a second are repeated.
+        let mut c = EnergyClaims::new(100.0, MS, 3);
+        // The first claim is the baseline, whatever it is: nothing credited.
+        assert_eq!(c.judge(2.0, 1000 * MS), Ok(0.0));
+        // 10 ms later: at most 100 W · 11 ms = 1.1 J more.
+        assert_eq!(c.judge(2.5, 1010 * MS), Ok(0.5));
+        assert!(matches!(
+            c.judge(1e6, 1011 * MS),
+            Err(ClaimRefusal::TooFast { .. })
+        ));
+        // The forgery changed nothing: the next honest claim is judged from 2.5 J.
+        assert_eq!(c.believed(), 2.5);
+        assert_eq!(c.judge(2.6, 1012 * MS).map(|e| (e * 10.0).round()), Ok(6.0));
+        assert!(matches!(
+            c.judge(2.59, 1013 * MS),
+            Err(ClaimRefusal::Fell { .. })
+        ));
+        assert_eq!(c.judge(f64::NAN, 1014 * MS), Err(ClaimRefusal::NotFinite));
+        assert_eq!(c.judge(-1.0, 1014 * MS), Err(ClaimRefusal::NotFinite));
+        assert_eq!(c.refused(), 4);
+        assert!(c.repeated(1015 * MS), "three refusals within a second");
+        assert!(!c.repeated(3000 * MS), "not once a second has passed");
+        // 1 s later the bound has grown by 100 J.
+        assert!(c.judge(102.5, 2012 * MS).is_ok());
+        assert!(c.judge(203.0, 3012 * MS).is_err());
+        // Equal claims (a master at rest) are always believed.
+        assert!(c.judge(102.5, 2012 * MS).is_ok());
+        // A new stream starts from its own first claim, lower or not.
+        c.new_stream();
+        assert_eq!(c.judge(0.0, 3100 * MS), Ok(0.0));
+        assert_eq!(c.judge(0.001, 3101 * MS), Ok(0.001));
+    }
+
+    #[test]
+    fn isolated_refusals_are_not_repeated() {
+        const S: u64 = 1_000_000_000;
+        let mut c = EnergyClaims::new(10.0, 0, 3);
+        c.judge(0.0, 0).unwrap();
+        for k in 1..=10u64 {
+            assert!(c.judge(f64::INFINITY, k * S).is_err());
+            assert!(!c.repeated(k * S), "one refusal a second");
+        }
+        let mut c = EnergyClaims::new(10.0, 0, 1);
+        assert!(c.judge(f64::INFINITY, 5).is_err());
+        assert!(c.repeated(5));
+    }
+
 }

@@ -28,7 +28,7 @@ fn state() -> ServoState {
         controller: 1,
         dof: 2,
         task_dim: 2,
-        q: [0.1, 1.2, 0.0, 0.0, 0.0, -1e-300],
+        q: [0.1, 1.2, 0.0, 0.0, 0.0, 0.0, -1e-300],
         x: [0.25000000000000006, 0.4, 0.0],
         fe: [-1.5, 7e22, 0.0],
         ..ServoState::default()
@@ -38,7 +38,7 @@ fn state() -> ServoState {
 #[test]
 fn schema_names_carry_the_protocol_version() {
     let s = schema::<ServoState>(FloatWidth::F32);
-    assert_eq!(s.name, "mbfc.v2.ServoState");
+    assert_eq!(s.name, "mbfc.v3.ServoState");
     assert_eq!(
         schema::<GapEvent>(FloatWidth::F32).name,
         "mbfc.v1.LoggerGap"
@@ -240,13 +240,13 @@ fn a_hand_state_round_trips_with_its_source_as_an_enum() {
 fn every_data_channel_is_its_protocol_topic_under_its_types_schema() {
     use mbfc_protocol as p;
     let expected = [
-        (&p::SERVO_STATE, "mbfc.v2.ServoState"),
+        (&p::SERVO_STATE, "mbfc.v3.ServoState"),
         (&p::SERVO_TIMING, "mbfc.v1.TimingReport"),
-        (&p::FORCE_COMMAND, "mbfc.v2.ForceCommand"),
+        (&p::FORCE_COMMAND, "mbfc.v3.ForceCommand"),
         (&p::MODE_COMMAND, "mbfc.v1.ModeCommand"),
         (&p::SUPERVISOR_STATUS, "mbfc.v1.SupervisorStatus"),
         (&p::OPERATOR_COMMAND, "mbfc.v1.OperatorCommand"),
-        (&p::LINK_STATUS, "mbfc.v1.LinkStatus"),
+        (&p::LINK_STATUS, "mbfc.v2.LinkStatus"),
         (&p::HAND_DEVICE, "mbfc.v1.HandState"),
         (&p::MASTER_HAND, "mbfc.v1.HandState"),
     ];

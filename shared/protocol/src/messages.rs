@@ -3,7 +3,7 @@ use iceoryx2::prelude::ZeroCopySend;
 use serde::Serialize;
 
 /// Joint arrays hold up to this many joints; `dof` says how many are used.
-pub const MAX_JOINTS: usize = 6;
+pub const MAX_JOINTS: usize = 7;
 /// Task-space arrays hold up to this many axes; `task_dim` says how many are used.
 pub const TASK_DIM: usize = 3;
 
@@ -120,6 +120,10 @@ bit_set! {
         /// The servo's cycle came longer than `servo.max_period_ms` after the
         /// previous one (the thread stalled): too long a step to integrate.
         PERIOD_TOO_LONG = 1 << 13 => "period-too-long",
+        /// The remote master's port claimed more input energy than the
+        /// channel can carry (`network.max_channel_power_w`), repeatedly:
+        /// its commands are refused until a reset.
+        CHANNEL_ENERGY = 1 << 14 => "channel-energy",
     }
 }
 
@@ -139,7 +143,7 @@ bit_set! {
 
 /// The servo's state, published every cycle.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize)]
-#[type_name("mbfc::ServoState.v2")]
+#[type_name("mbfc::ServoState.v3")]
 #[repr(C)]
 pub struct ServoState {
     pub seq: u64,
@@ -154,6 +158,12 @@ pub struct ServoState {
     pub skipped_periods: u64,
     pub commands_rejected: u64,
     pub commands_stale: u64,
+    /// Of the rejected: from a second command stream while the first was
+    /// fresh, or with a sequence number not above the stream's last.
+    pub commands_out_of_stream: u64,
+    /// Of the rejected: the remote master's E_in fell, was not finite, or
+    /// rose faster than the channel's power bound allows.
+    pub energy_claims_refused: u64,
     /// [`fault`] bits (latched until reset) and [`flag`] bits.
     pub faults: u32,
     pub flags: u32,
@@ -205,6 +215,8 @@ impl Default for ServoState {
             skipped_periods: 0,
             commands_rejected: 0,
             commands_stale: 0,
+            commands_out_of_stream: 0,
+            energy_claims_refused: 0,
             faults: 0,
             flags: 0,
             mode: ServoMode::Standby as u8,
@@ -231,7 +243,7 @@ impl Default for ServoState {
     }
 }
 
-wire!(ServoState = "mbfc::ServoState.v2" {
+wire!(ServoState = "mbfc::ServoState.v3" {
     seq: u64,
     t_ns: u64,
     cmd_seq: u64,
@@ -240,6 +252,8 @@ wire!(ServoState = "mbfc::ServoState.v2" {
     skipped_periods: u64,
     commands_rejected: u64,
     commands_stale: u64,
+    commands_out_of_stream: u64,
+    energy_claims_refused: u64,
     faults: u32,
     flags: u32,
     mode: u8,
@@ -281,11 +295,15 @@ code_enum! {
 /// The teleop master's desired force for the slave, or its motion to couple
 /// to ([`CommandKind`]), with the master's own motion.
 #[derive(Debug, Clone, Copy, PartialEq, Default, ZeroCopySend, Serialize)]
-#[type_name("mbfc::ForceCommand.v2")]
+#[type_name("mbfc::ForceCommand.v3")]
 #[repr(C)]
 pub struct ForceCommand {
     pub seq: u64,
     pub t_ns: u64,
+    /// The master process's stream: a random id drawn at its start. The
+    /// servo follows one stream at a time, and a new one only once the
+    /// old one has gone stale.
+    pub stream: u64,
     /// The ServoState this command answers (0: none).
     pub state_seq: u64,
     pub task_dim: u8,
@@ -408,9 +426,10 @@ wire!(HandState = "mbfc::HandState.v1" {
     peer_e_in: f64,
 });
 
-wire!(ForceCommand = "mbfc::ForceCommand.v2" {
+wire!(ForceCommand = "mbfc::ForceCommand.v3" {
     seq: u64,
     t_ns: u64,
+    stream: u64,
     state_seq: u64,
     task_dim: u8,
     kind: u8,
@@ -667,7 +686,7 @@ pub const LINK_NOTE_LEN: usize = 96;
 /// PC's clock: the round trip by an echo the bridge sends and gets back,
 /// the peer's age from local receive times.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize)]
-#[type_name("mbfc::LinkStatus.v1")]
+#[type_name("mbfc::LinkStatus.v2")]
 #[repr(C)]
 pub struct LinkStatus {
     pub seq: u64,
@@ -692,6 +711,13 @@ pub struct LinkStatus {
     pub refused: u64,
     /// Dropped by the network emulation (`network.loss`, partitions).
     pub emulated_drops: u64,
+    /// Refused: sent by another bridge than the peer this one follows (a
+    /// second master, or anyone else on the keys), and how many such
+    /// senders there were.
+    pub foreign: u64,
+    pub foreign_senders: u64,
+    /// The peer bridge this one follows (its sender id; 0: none yet).
+    pub peer_sender: u64,
     /// [`SiteRole`] of this bridge, [`PeerState`] of the other site.
     pub site: u8,
     pub peer: u8,
@@ -723,6 +749,9 @@ impl Default for LinkStatus {
             lost: 0,
             refused: 0,
             emulated_drops: 0,
+            foreign: 0,
+            foreign_senders: 0,
+            peer_sender: 0,
             site: SiteRole::Slave as u8,
             peer: PeerState::NotSeen as u8,
             note_len: 0,
@@ -766,6 +795,12 @@ impl LinkStatus {
             self.lost,
             self.refused
         );
+        if self.foreign > 0 {
+            s.push_str(&format!(
+                ", foreign {} from {} sender(s)",
+                self.foreign, self.foreign_senders
+            ));
+        }
         if self.note_len > 0 {
             s.push_str(": ");
             s.push_str(self.note());
@@ -914,7 +949,7 @@ pub mod testing {
     use super::*;
 
     #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-    #[type_name("mbfc::ServoState.v3")]
+    #[type_name("mbfc::ServoState.v4")]
     #[repr(C)]
     pub struct ServoStateNextVersion(pub ServoState);
 

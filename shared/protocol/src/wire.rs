@@ -428,7 +428,7 @@ mod tests {
         assert_eq!(OperatorCommand::LEN, 18);
         assert_eq!(
             ServoState::LEN,
-            8 * 8 + 4 * 2 + 4 + 8 * 2 + 8 * 6 * 4 + 8 * 3 * 4 + 8 * 3 + 8 * 5
+            10 * 8 + 4 * 2 + 4 + 8 * 2 + 8 * 7 * 4 + 8 * 3 * 4 + 8 * 3 + 8 * 5
         );
     }
 
@@ -437,6 +437,7 @@ mod tests {
         let cmd = ForceCommand {
             seq: 1,
             t_ns: 0x1122_3344_5566_7788,
+            stream: 3,
             state_seq: 2,
             task_dim: 2,
             kind: 1,
@@ -459,6 +460,7 @@ mod tests {
         want.extend(name);
         want.extend([1, 0, 0, 0, 0, 0, 0, 0]);
         want.extend([0x88, 0x77, 0x66, 0x55, 0x44, 0x33, 0x22, 0x11]);
+        want.extend([3, 0, 0, 0, 0, 0, 0, 0]); // stream
         want.extend([2, 0, 0, 0, 0, 0, 0, 0]);
         want.push(2);
         want.push(1); // kind: motion
@@ -475,7 +477,7 @@ mod tests {
         let mut buf = Vec::new();
         encode_as(
             &ForceCommand::default(),
-            "mbfc::ForceCommand.v3",
+            "mbfc::ForceCommand.v4",
             1,
             0,
             &mut buf,
@@ -486,7 +488,7 @@ mod tests {
             .unwrap_err();
         let text = e.to_string();
         assert!(
-            text.contains("mbfc::ForceCommand.v3") && text.contains("mbfc::ForceCommand.v2"),
+            text.contains("mbfc::ForceCommand.v4") && text.contains("mbfc::ForceCommand.v3"),
             "{text}"
         );
         // Garbage and cut envelopes are not messages.

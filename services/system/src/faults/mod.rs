@@ -1296,7 +1296,7 @@ fn judge_wrong_version(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
         "the late process with another message version kept running",
     );
     j.check(
-        err.contains("mbfc::ServoState.v2") && err.contains("mbfc::ServoState.v3"),
+        err.contains("mbfc::ServoState.v3") && err.contains("mbfc::ServoState.v4"),
         format!("the error does not name both types: {err}"),
     );
     j.note(err.lines().last().unwrap_or_default().to_string());

@@ -1,5 +1,5 @@
 //! The fault cases of a remote teleoperation: both sites on this PC, each
-//! in its own domain, their bridges over Zenoh on loopback. A bridge killed,
+//! in its own domain, their bridges over Zenoh through a private Unix socket. A bridge killed,
 //! a partition, a stall that flushes, a peer with another message version.
 //! Network faults must become the one-PC policies: no command for
 //! `command_stale_ms` → Fd ramps to zero, the master holds, the supervisor
@@ -15,17 +15,9 @@ use std::collections::HashMap;
 use std::path::Path;
 use std::time::Duration;
 
-/// A TCP port on loopback nobody listens on now (the kernel's choice).
-pub fn free_loopback_port() -> Result<u16, SystemError> {
-    let l = std::net::TcpListener::bind("127.0.0.1:0")
-        .map_err(|e| SystemError::io("bind a loopback port", Path::new("127.0.0.1:0"), e))?;
-    l.local_addr()
-        .map(|a| a.port())
-        .map_err(|e| SystemError::io("read the port of", Path::new("127.0.0.1:0"), e))
-}
-
 /// Both sites of `config` (its domain for the slave, the domain + "m" for
-/// the master), on a free port, the network emulated (so faults can be
+/// the master), over a Unix socket of their own in the private runtime
+/// directory, the network emulated (so faults can be
 /// injected); the slave site enabled unless the master speaks another version.
 pub(super) fn start_two_sites(
     config: &Config,
@@ -40,7 +32,7 @@ pub(super) fn start_two_sites(
     c.network.tdpa = true;
     c.bridge.master_domain = format!("{}m", c.ipc.domain);
     c.bridge.key_prefix = format!("mbfc/{}", c.ipc.domain);
-    c.bridge.listen = vec![format!("tcp/127.0.0.1:{}", free_loopback_port()?)];
+    c.bridge.listen = vec![format!("unixsock-stream/bridge-{}.sock", c.ipc.domain)];
     c.bridge.connect = Vec::new();
     c.run.logger = false;
     let slave_cfg = slave_site_config(&c);
