@@ -29,6 +29,8 @@
 //! - meshes are never opened (the dynamics need only the inertials); each
 //!   link's visuals are kept as written, for a view.
 
+#![deny(missing_docs)]
+
 mod arm;
 mod error;
 mod fixed;
