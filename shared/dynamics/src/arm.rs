@@ -39,8 +39,9 @@ pub trait ArmDynamicsExt<const N: usize> {
         qd: &SVector<f64, N>,
         qdd: &SVector<f64, N>,
     ) -> SVector<f64, N>;
-    /// Pose of each joint's body frame in the base frame (index k: the body
-    /// joint k moves), and the tool frame last.
+    /// Poses in the base frame: `out[i]` for i < N is the frame of the body
+    /// that joint i (0-based) moves, its z axis the joint's axis; `out[N]` is
+    /// the tool frame. Fills at most `out.len()` slots.
     fn body_poses(&self, q: &SVector<f64, N>, out: &mut [Isometry3<f64>]);
     /// C(q, q̇) q̇.
     fn coriolis_times_qd(&self, q: &SVector<f64, N>, qd: &SVector<f64, N>) -> SVector<f64, N>;

@@ -174,3 +174,115 @@ fn synthetic_chain_identities() {
     assert_eq!(m.locked[0].name, "side");
     check(&m, 4);
 }
+
+/// The pose of every link, by walking the URDF's joints from the base with
+/// their origins and motions: an independent forward kinematics.
+fn naive_link_poses(
+    text: &str,
+    base: &str,
+    q: &std::collections::HashMap<String, f64>,
+) -> std::collections::HashMap<String, nalgebra::Isometry3<f64>> {
+    use nalgebra::{Isometry3, Translation3, Unit, UnitQuaternion, Vector3};
+    let robot = urdf_rs::read_from_string(text).expect("parses");
+    let mut poses = std::collections::HashMap::new();
+    poses.insert(base.to_string(), Isometry3::identity());
+    let mut changed = true;
+    while changed {
+        changed = false;
+        for j in &robot.joints {
+            if poses.contains_key(&j.child.link) {
+                continue;
+            }
+            let Some(parent) = poses.get(&j.parent.link).copied() else {
+                continue;
+            };
+            let [r, p, y] = j.origin.rpy.0;
+            let origin = Isometry3::from_parts(
+                Translation3::from(Vector3::from(j.origin.xyz.0)),
+                UnitQuaternion::from_euler_angles(r, p, y),
+            );
+            let a = Unit::new_normalize(Vector3::from(j.axis.xyz.0));
+            let qj = q.get(&j.name).copied().unwrap_or(0.0);
+            let motion = match j.joint_type {
+                urdf_rs::JointType::Revolute | urdf_rs::JointType::Continuous => {
+                    Isometry3::from_parts(
+                        Translation3::identity(),
+                        UnitQuaternion::from_axis_angle(&a, qj),
+                    )
+                }
+                urdf_rs::JointType::Prismatic => {
+                    Isometry3::translation(a.x * qj, a.y * qj, a.z * qj)
+                }
+                _ => Isometry3::identity(),
+            };
+            poses.insert(j.child.link.clone(), parent * origin * motion);
+            changed = true;
+        }
+    }
+    poses
+}
+
+struct LinkPoses<'a> {
+    model: &'a RobotModel,
+    text: &'a str,
+    seed: u64,
+}
+
+impl WithJoints for LinkPoses<'_> {
+    type Output = ();
+    fn run<const N: usize>(self, fixed: FixedModel<N>) {
+        let mut rng = Rng(self.seed);
+        let mut d = Data::<N>::new();
+        for _ in 0..50 {
+            let qv = random_q(self.model, &mut rng);
+            let mut by_name: std::collections::HashMap<String, f64> = self
+                .model
+                .joints
+                .iter()
+                .zip(&qv)
+                .map(|(j, &x)| (j.name.clone(), x))
+                .collect();
+            for l in &self.model.locked {
+                by_name.insert(l.name.clone(), l.position);
+            }
+            let q = vec_n::<N>(&qv);
+            fixed.kinematics(&mut d, &q);
+            let want = naive_link_poses(self.text, &self.model.base_link, &by_name);
+            for link in &self.model.links {
+                let got = d.isometry_of(&link.attachment);
+                let w = want[&link.name];
+                let dp = (got.translation.vector - w.translation.vector).amax();
+                let dr = got.rotation.angle_to(&w.rotation);
+                assert!(
+                    dp < 1e-12 && dr < 1e-12,
+                    "link {}: {dp:e} m, {dr:e} rad",
+                    link.name
+                );
+            }
+            let tool = want[&self.model.tool_link] * nalgebra::Point3::from(self.model.tool_offset);
+            assert!((d.tool_pos - tool.coords).amax() < 1e-12);
+        }
+    }
+}
+
+#[test]
+fn every_link_is_where_the_urdf_puts_it() {
+    let cases = [
+        (
+            panda(),
+            std::fs::read_to_string(robot_path("panda.urdf")).unwrap(),
+        ),
+        (
+            ur5(),
+            std::fs::read_to_string(robot_path("ur5_robot.urdf")).unwrap(),
+        ),
+        (synthetic(), SYNTHETIC.to_string()),
+    ];
+    for (k, (model, text)) in cases.iter().enumerate() {
+        model.dispatch(LinkPoses {
+            model,
+            text,
+            seed: 10 + k as u64,
+        });
+    }
+}
