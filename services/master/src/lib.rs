@@ -529,17 +529,16 @@ pub fn run(settings: &MasterSettings, stop: &AtomicBool) -> Result<(), String> {
             newest = Some(*s);
         }
         match newest {
-            Some(_) if core.link_faulted() => {
-                if !link_fault_said {
-                    lines.say(format!(
-                        "mbfc master: link faulted (channel-energy): {} energy claims of the \
-                         servo refused, repeatedly; no more commands (the robot's site stops \
-                         on a lost master)",
-                        core.claims_refused()
-                    ));
-                    link_fault_said = true;
-                }
+            Some(_) if core.link_faulted() && !link_fault_said => {
+                lines.say(format!(
+                    "mbfc master: link faulted (channel-energy): {} energy claims of the \
+                     servo refused, repeatedly; no more commands (the robot's site stops \
+                     on a lost master)",
+                    core.claims_refused()
+                ));
+                link_fault_said = true;
             }
+            Some(_) if core.link_faulted() => {}
             Some(st) if st.mode != ServoMode::Off as u8 => {
                 let c = core.on_state(&st, now).map_err(|e| e.to_string())?;
                 if core.link_faulted() {

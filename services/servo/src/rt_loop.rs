@@ -303,6 +303,8 @@ pub fn run<Io: RobotIo<2, 2>>(
     };
     last.commands_rejected = core.commands_rejected();
     last.commands_stale = core.commands_stale();
+    last.commands_out_of_stream = core.commands_out_of_stream();
+    last.energy_claims_refused = core.energy_claims_refused();
     if let Ok(sample) = ports.state.loan_uninit() {
         let _ = sample.write_payload(last).send();
     }
