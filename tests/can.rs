@@ -424,7 +424,8 @@ fn enable_run_emcy_fault_reset_and_enable_again_over_the_emulated_bus() {
         .collect();
     assert!(!late.is_empty());
     assert!(
-        late.iter().all(|s| s.tau == [0.0; mbfc_protocol::MAX_JOINTS]),
+        late.iter()
+            .all(|s| s.tau == [0.0; mbfc_protocol::MAX_JOINTS]),
         "torque off after the damping phase"
     );
     assert!(
@@ -499,7 +500,8 @@ fn safe_stop_case(tag: &str, fault_sets: &[&str], bit: u32) -> ServoState {
         .collect();
     assert!(!late.is_empty());
     assert!(
-        late.iter().all(|s| s.tau == [0.0; mbfc_protocol::MAX_JOINTS]),
+        late.iter()
+            .all(|s| s.tau == [0.0; mbfc_protocol::MAX_JOINTS]),
         "{tag}: torque not off"
     );
     let log = stop(&mut servo);

@@ -608,16 +608,24 @@ mod tests {
         assert_eq!(lock.peer(), Some(1));
         assert_eq!((lock.refused(), lock.refused_senders()), (3000, 1));
         assert!((3..=4).contains(&lines), "{lines} lines in 3 s");
-        assert!(refused_logged >= 2000, "the lines carry the counts: {refused_logged}");
+        assert!(
+            refused_logged >= 2000,
+            "the lines carry the counts: {refused_logged}"
+        );
         // Random ids each message: the lines stay a few a second.
         let mut lines = 0;
         for k in 0..5000u64 {
-            if let PeerVerdict::Foreign { log: Some(_) } = lock.judge(1000 + k, 3000 * MS + k * 200_000) {
+            if let PeerVerdict::Foreign { log: Some(_) } =
+                lock.judge(1000 + k, 3000 * MS + k * 200_000)
+            {
                 lines += 1;
             }
             lock.judge(1, 3000 * MS + k * 200_000);
         }
-        assert!(lines <= REFUSAL_LINES_PER_S as usize, "{lines} lines in 1 s");
+        assert!(
+            lines <= REFUSAL_LINES_PER_S as usize,
+            "{lines} lines in 1 s"
+        );
         assert_eq!(lock.refused_senders(), TRACKED_SENDERS as u64);
     }
 
@@ -627,15 +635,23 @@ mod tests {
         lock.judge(1, 0);
         // The first master's bridge stops at 10 ms.
         lock.judge(1, 10 * MS);
-        assert!(matches!(lock.judge(2, 40 * MS), PeerVerdict::Foreign { .. }));
-        assert!(matches!(lock.judge(2, 60 * MS), PeerVerdict::Foreign { .. }));
+        assert!(matches!(
+            lock.judge(2, 40 * MS),
+            PeerVerdict::Foreign { .. }
+        ));
+        assert!(matches!(
+            lock.judge(2, 60 * MS),
+            PeerVerdict::Foreign { .. }
+        ));
         assert_eq!(
             lock.judge(2, 61 * MS),
             PeerVerdict::NewPeer { replaced: Some(1) }
         );
         // The old one, back, is now the stranger.
-        assert!(matches!(lock.judge(1, 62 * MS), PeerVerdict::Foreign { .. }));
+        assert!(matches!(
+            lock.judge(1, 62 * MS),
+            PeerVerdict::Foreign { .. }
+        ));
         assert_eq!(lock.judge(2, 63 * MS), PeerVerdict::Peer);
     }
-
 }

@@ -2,8 +2,8 @@
 //! the edge: nothing inside the bridge reads `Config`.
 
 use crate::BridgeError;
-use mbfc_config::{Endpoint, Transport, UNIX_SOCKET_PATH_MAX};
 use mbfc_config::{BridgeRole, Config};
+use mbfc_config::{Endpoint, Transport, UNIX_SOCKET_PATH_MAX};
 use mbfc_protocol::SiteRole;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
@@ -161,9 +161,7 @@ fn resolve_endpoint(
         })?;
         given.to_path_buf()
     } else {
-        runtime_dir()
-            .map_err(|e| err(e.to_string()))?
-            .join(given)
+        runtime_dir().map_err(|e| err(e.to_string()))?.join(given)
     };
     let path = path.to_string_lossy().to_string();
     if path.len() > UNIX_SOCKET_PATH_MAX {

@@ -278,7 +278,9 @@ fn emcy_safe_stops_then_reset_and_enable_work_again() {
         "damping phase"
     );
     assert!(
-        states[first + 320..].iter().all(|s| s.tau == [0.0; mbfc_protocol::MAX_JOINTS]),
+        states[first + 320..]
+            .iter()
+            .all(|s| s.tau == [0.0; mbfc_protocol::MAX_JOINTS]),
         "torque off after the damping phase"
     );
     assert!(

@@ -912,11 +912,9 @@ mod tests {
             let t = t0 + k * MS;
             core.on_force_command(&with_stream(at_rest(k + 1, t), 7), t, &mut |e| why.push(e));
             // A second master, interleaved, at far higher sequence numbers.
-            core.on_force_command(
-                &with_stream(at_rest(1_000_000 + k, t), 9),
-                t,
-                &mut |e| why.push(e),
-            );
+            core.on_force_command(&with_stream(at_rest(1_000_000 + k, t), 9), t, &mut |e| {
+                why.push(e)
+            });
             let st = core.step(&at(t), Ok(s), &mut |_| {}).state;
             assert_eq!(st.cmd_seq, k + 1, "the first master keeps control");
         }
@@ -943,7 +941,10 @@ mod tests {
         core.on_force_command(&with_stream(at_rest(1, later), 9), later, &mut |e| {
             started.push(e)
         });
-        assert!(matches!(started[..], [ServoEvent::StreamStarted { stream: 9, seq: 1 }]));
+        assert!(matches!(
+            started[..],
+            [ServoEvent::StreamStarted { stream: 9, seq: 1 }]
+        ));
         assert_eq!(core.step(&at(later), Ok(s), &mut |_| {}).state.cmd_seq, 1);
     }
 
@@ -998,13 +999,24 @@ mod tests {
             send(&mut core, t, 1e6, &mut events);
         }
         assert!(core.faults() & fault::CHANNEL_ENERGY != 0);
-        assert!(events.iter().any(|e| matches!(e, ServoEvent::ChannelFaulted { .. })));
+        assert!(
+            events
+                .iter()
+                .any(|e| matches!(e, ServoEvent::ChannelFaulted { .. }))
+        );
         let honest = send(&mut core, t + MS, 0.52, &mut events);
         assert!(honest.port_peer_e_in < 0.1, "{}", honest.port_peer_e_in);
         core.on_heartbeat(&heartbeat(), t + 30 * MS);
         let st = core.step(&at(t + 30 * MS), Ok(s), &mut |_| {}).state;
-        assert!(st.flags & flag::COMMAND_STALE != 0, "the link's commands are refused");
-        assert_eq!(core.mode(), ServoMode::Enabled, "the supervisor safe-stops it");
+        assert!(
+            st.flags & flag::COMMAND_STALE != 0,
+            "the link's commands are refused"
+        );
+        assert_eq!(
+            core.mode(),
+            ServoMode::Enabled,
+            "the supervisor safe-stops it"
+        );
     }
 
     #[test]

@@ -903,7 +903,15 @@ mod tests {
             ),
             (
                 ServoState {
-                    qd: [0.0, -(l.joint_speed_limit_rad_s + 0.1), 0.0, 0.0, 0.0, 0.0, 0.0],
+                    qd: [
+                        0.0,
+                        -(l.joint_speed_limit_rad_s + 0.1),
+                        0.0,
+                        0.0,
+                        0.0,
+                        0.0,
+                        0.0,
+                    ],
                     ..enabled
                 },
                 "joint speed",
@@ -943,7 +951,15 @@ mod tests {
         // Just inside every limit: nothing.
         let inside = ServoState {
             fe: [l.force_limit_n - 0.1, 0.0, 0.0],
-            qd: [l.joint_speed_limit_rad_s - 0.01, 0.0, 0.0, 0.0, 0.0, 0.0, 0.0],
+            qd: [
+                l.joint_speed_limit_rad_s - 0.01,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+                0.0,
+            ],
             x: [l.workspace_max[0] - 0.01, l.workspace_min[1] + 0.01, 0.0],
             ..enabled
         };

@@ -410,10 +410,7 @@ mod tests {
             "{e}"
         );
         let e = refused(&["bridge.connect=[\"tcp/0.0.0.0:7447\"]"]);
-        assert!(
-            e.contains("bridge.connect") && e.contains("tls/"),
-            "{e}"
-        );
+        assert!(e.contains("bridge.connect") && e.contains("tls/"), "{e}");
         let e = refused(&["bridge.connect=[\"tls/192.0.2.1:7447\"]"]);
         assert!(e.contains("bridge.tls_root_ca"), "{e}");
         for (endpoint, who) in [

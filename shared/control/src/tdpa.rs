@@ -1273,5 +1273,4 @@ mod tests {
         assert!(c.judge(f64::INFINITY, 5).is_err());
         assert!(c.repeated(5));
     }
-
 }
