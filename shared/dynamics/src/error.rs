@@ -282,6 +282,17 @@ pub enum DescriptionError {
         /// The joint.
         joint: String,
     },
+    /// M(q) overflows at the reference pose: a number in the description is
+    /// too large for the dynamics.
+    #[error(
+        "{file}: joint '{joint}': M(q) is not finite at the reference pose (a mass, inertia or length in the description is too large)"
+    )]
+    MassNotFinite {
+        /// The file.
+        file: String,
+        /// The first joint whose row of M is not finite.
+        joint: String,
+    },
     /// A code path built for one joint count asked for a model of another.
     #[error("{file}: the chain has {found} moving joints, this code path is built for {expected}")]
     JointCount {

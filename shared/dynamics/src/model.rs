@@ -275,9 +275,9 @@ impl RobotModel {
         file: &str,
         opts: &LoadOptions,
     ) -> Result<RobotModel, DescriptionError> {
-        let robot = match urdf_rs::read_from_string(text) {
+        let robot = match parse(text) {
             Ok(r) => r,
-            Err(e) => return Err(localize(text, file, &e.to_string())),
+            Err(e) => return Err(localize(text, file, &e)),
         };
         build(&robot, file, opts)
     }
@@ -389,6 +389,16 @@ impl RobotModel {
 // ---------------------------------------------------------------------------
 // Loading.
 
+/// urdf-rs on `text`. A panic in the parser (none is known) becomes an
+/// error too: a description must never take the process down.
+fn parse(text: &str) -> Result<urdf_rs::Robot, String> {
+    match std::panic::catch_unwind(|| urdf_rs::read_from_string(text)) {
+        Ok(Ok(r)) => Ok(r),
+        Ok(Err(e)) => Err(e.to_string()),
+        Err(_) => Err("the URDF parser failed on it".to_string()),
+    }
+}
+
 /// A parse error, with the element it is in when one can be found.
 fn localize(text: &str, file: &str, reason: &str) -> DescriptionError {
     let (root, elements) = scan::top_level(text);
@@ -400,10 +410,10 @@ fn localize(text: &str, file: &str, reason: &str) -> DescriptionError {
         .filter(|e| e.tag == "link" || e.tag == "joint")
     {
         let alone = format!("{open}{}</robot>", el.text);
-        if let Err(e) = urdf_rs::read_from_string(&alone) {
+        if let Err(e) = parse(&alone) {
             let name = el.name.unwrap_or("(no name)").to_string();
             // serde's "custom: " says nothing to a reader.
-            let reason = e.to_string().trim_start_matches("custom: ").to_string();
+            let reason = e.trim_start_matches("custom: ").to_string();
             if el.tag == "joint" && reason.contains("unknown variant") {
                 return DescriptionError::UnknownJointType {
                     file: file.to_string(),
@@ -1134,7 +1144,13 @@ impl WithJoints for MassCheck<'_> {
                 p -= l[(k, m)] * l[(k, m)];
             }
             // Relative to the largest diagonal: rounding of a truly singular M.
-            if !p.is_finite() || p <= scale * 1e-14 {
+            if !p.is_finite() || !scale.is_finite() {
+                return Err(DescriptionError::MassNotFinite {
+                    file: self.0.file.clone(),
+                    joint: self.0.joints[k].name.clone(),
+                });
+            }
+            if p <= scale * 1e-14 {
                 return Err(DescriptionError::Massless {
                     file: self.0.file.clone(),
                     joint: self.0.joints[k].name.clone(),

@@ -520,3 +520,19 @@ fn not_xml_at_all() {
     let e = refused(load("<robot><link name="), &["the document"]);
     assert!(matches!(e, DescriptionError::Parse { .. }));
 }
+
+#[test]
+fn numbers_too_large_for_the_dynamics() {
+    let e = refused(
+        load(
+            &arm_with(r#"<mass value="0.5"/>"#, r#"<mass value="1e308"/>"#)
+                .replace(
+                    r#"<origin xyz="0.25 0 0"/>"#,
+                    r#"<origin xyz="1e308 0 0"/>"#,
+                )
+                .replace(r#"<origin xyz="0.3 0 0"/>"#, r#"<origin xyz="1e200 0 0"/>"#),
+        ),
+        &["joint '", "not finite at the reference pose"],
+    );
+    assert!(matches!(e, DescriptionError::MassNotFinite { .. }), "{e:?}");
+}
