@@ -35,6 +35,7 @@ mod arm;
 mod error;
 mod fixed;
 mod model;
+mod planar;
 mod scan;
 pub mod sim;
 pub mod spatial;

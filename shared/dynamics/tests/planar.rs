@@ -69,3 +69,27 @@ fn planar2_urdf_is_the_closed_form() {
     }
     println!("planar2.urdf vs PlanarArm2: worst M/C entry error {worst:e}");
 }
+
+#[test]
+fn the_closed_form_is_read_off_the_description() {
+    let want = plant_md().arm();
+    let got = planar2()
+        .planar_closed_form(want.jr)
+        .expect("planar2.urdf is a planar arm");
+    for (name, a, b) in [
+        ("l1", got.l1, want.l1),
+        ("l2", got.l2, want.l2),
+        ("a1", got.a1, want.a1),
+        ("a2", got.a2, want.a2),
+        ("a3", got.a3, want.a3),
+        ("jr", got.jr, want.jr),
+    ] {
+        assert!((a - b).abs() < 1e-12, "{name}: {a} vs {b}");
+    }
+    // PLANT.md's derived constants, as it rounds them (5 decimals).
+    assert!((got.a1 - 0.28585).abs() < 6e-6 && (got.a2 - 0.06738).abs() < 6e-6);
+    assert!((got.a3 - 0.05514).abs() < 6e-6);
+    // Not for an arm that is not one.
+    assert!(panda().planar_closed_form(0.0).is_none());
+    assert!(ur5().planar_closed_form(0.0).is_none());
+}
