@@ -1,21 +1,24 @@
 //! One-way latency of a 1 kHz ServoState from one site's iceoryx2 domain to
-//! the other's: iceoryx2 → bridge → Zenoh (TCP, loopback) → bridge →
-//! iceoryx2, against the floor of a raw TCP echo between two processes
-//! (half its round trip) and against the iceoryx2-only path; loss, and each
-//! bridge's CPU. Both ends are in this process, so one clock times them.
-//! A Zenoh echo between two processes with the bridges' own session
-//! configuration and publisher QoS (half its round trip) shows what Zenoh
-//! itself costs, without iceoryx2 or the bridges.
+//! the other's: iceoryx2 → bridge → Zenoh → bridge → iceoryx2, over the
+//! shipped transport between two sites on one PC (a Unix socket in the
+//! private runtime directory) and over loopback TCP (`allow_insecure`, for
+//! comparison), against the floors of a raw echo over each between two
+//! processes (half its round trip) and against the iceoryx2-only path;
+//! loss, and each bridge's CPU. Both ends are in this process, so one clock
+//! times them. A Zenoh echo between two processes with the bridges' own
+//! session configuration and publisher QoS (half its round trip) shows what
+//! Zenoh itself costs, without iceoryx2 or the bridges.
 //!
 //! `cargo bench --bench bridge_latency` (MBFC_BENCH_SECONDS sets the
 //! length, default 20). Target: added p50 (bridged − iceoryx2 only) within
-//! 2× the TCP floor's one-way p50, zero loss at 1 kHz on a quiet machine.
+//! 2× the raw floor's one-way p50, zero loss at 1 kHz on a quiet machine.
 
 use hdrhistogram::Histogram;
 use mbfc_protocol as proto;
 use mbfc_protocol::ServoState;
 use std::io::{Read, Write};
 use std::net::{TcpListener, TcpStream};
+use std::os::unix::net::{UnixListener, UnixStream};
 use std::path::PathBuf;
 use std::process::{Child, Command, Stdio};
 use std::sync::Arc;
@@ -39,7 +42,7 @@ fn histogram() -> Histogram<u64> {
 fn row(name: &str, h: &Histogram<u64>, sent: u64) -> String {
     let us = |q: f64| h.value_at_quantile(q) as f64 / 1e3;
     format!(
-        "{name:<46} {:>7} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>7}",
+        "{name:<50} {:>7} {:>9.1} {:>9.1} {:>9.1} {:>9.1} {:>7}",
         h.len(),
         us(0.5),
         us(0.99),
@@ -186,16 +189,33 @@ fn echo_child(var: &str, value: &str) -> Child {
     child
 }
 
-/// The floor: a raw TCP echo between this process and a child, paced at
-/// 1 kHz with the same bytes as a ServoState on the wire; half the round trip.
-fn tcp_floor(seconds: f64) -> Histogram<u64> {
-    let listener = TcpListener::bind("127.0.0.1:0").unwrap();
-    let port = listener.local_addr().unwrap().port();
-    drop(listener);
-    let mut child = echo_child("MBFC_BENCH_TCP_ECHO", &port.to_string());
+/// A raw stream between this process and its echoing child.
+trait Echo: Read + Write {}
+impl Echo for TcpStream {}
+impl Echo for UnixStream {}
+
+/// The floor: a raw echo (TCP on loopback, or a Unix socket) between this
+/// process and a child, paced at 1 kHz with the same bytes as a ServoState
+/// on the wire; half the round trip.
+fn raw_floor(seconds: f64, unix: bool) -> Histogram<u64> {
+    let (var, address) = if unix {
+        let path = std::env::temp_dir().join(format!("mbfc-bench-{}.sock", std::process::id()));
+        let _ = std::fs::remove_file(&path);
+        ("MBFC_BENCH_UNIX_ECHO", path.to_string_lossy().to_string())
+    } else {
+        let listener = TcpListener::bind("127.0.0.1:0").unwrap();
+        let port = listener.local_addr().unwrap().port();
+        ("MBFC_BENCH_TCP_ECHO", port.to_string())
+    };
+    let mut child = echo_child(var, &address);
     mbfc_rt::setup::pin_current_thread(HOUSEKEEPING_CPU);
-    let mut s = TcpStream::connect(("127.0.0.1", port)).unwrap();
-    s.set_nodelay(true).unwrap();
+    let mut s: Box<dyn Echo> = if unix {
+        Box::new(UnixStream::connect(&address).unwrap())
+    } else {
+        let s = TcpStream::connect(("127.0.0.1", address.parse::<u16>().unwrap())).unwrap();
+        s.set_nodelay(true).unwrap();
+        Box::new(s)
+    };
     let size = proto::wire::encoded_len::<ServoState>(<ServoState as proto::wire::Wire>::TYPE_NAME);
     let mut buf = vec![0u8; size];
     let mut h = histogram();
@@ -209,6 +229,9 @@ fn tcp_floor(seconds: f64) -> Histogram<u64> {
     }
     drop(s);
     let _ = child.wait();
+    if unix {
+        let _ = std::fs::remove_file(&address);
+    }
     h
 }
 
@@ -225,6 +248,7 @@ fn zenoh_session(role: &str, endpoint: &str, prefix: &str) -> zenoh::Session {
             format!("bridge.listen={listen}"),
             format!("bridge.connect={connect}"),
             format!("bridge.key_prefix=\"{prefix}\""),
+            format!("bridge.allow_insecure={}", endpoint.starts_with("tcp/")),
         ])
         .load()
         .unwrap();
@@ -299,13 +323,7 @@ fn zenoh_echo_server(args: &str) {
     }
 }
 
-fn tcp_echo_server(port: u16) {
-    mbfc_rt::setup::pin_current_thread(HOUSEKEEPING_CPU);
-    let l = TcpListener::bind(("127.0.0.1", port)).unwrap();
-    print!("r");
-    std::io::stdout().flush().unwrap();
-    let (mut s, _) = l.accept().unwrap();
-    s.set_nodelay(true).unwrap();
+fn echo_server(mut s: impl Read + Write) {
     let mut buf = [0u8; 4096];
     loop {
         match s.read(&mut buf) {
@@ -313,6 +331,25 @@ fn tcp_echo_server(port: u16) {
             Ok(n) => s.write_all(&buf[..n]).unwrap(),
         }
     }
+}
+
+fn tcp_echo_server(port: u16) {
+    mbfc_rt::setup::pin_current_thread(HOUSEKEEPING_CPU);
+    let l = TcpListener::bind(("127.0.0.1", port)).unwrap();
+    print!("r");
+    std::io::stdout().flush().unwrap();
+    let (s, _) = l.accept().unwrap();
+    s.set_nodelay(true).unwrap();
+    echo_server(s);
+}
+
+fn unix_echo_server(path: &str) {
+    mbfc_rt::setup::pin_current_thread(HOUSEKEEPING_CPU);
+    let l = UnixListener::bind(path).unwrap();
+    print!("r");
+    std::io::stdout().flush().unwrap();
+    let (s, _) = l.accept().unwrap();
+    echo_server(s);
 }
 
 fn bridge(role: &str, domain: &str, endpoint: &str, prefix: &str, log: &str) -> Child {
@@ -342,6 +379,8 @@ fn bridge(role: &str, domain: &str, endpoint: &str, prefix: &str, log: &str) -> 
             &format!("bridge.connect={connect}"),
             "--set",
             &format!("bridge.key_prefix=\"{prefix}\""),
+            "--set",
+            &format!("bridge.allow_insecure={}", endpoint.starts_with("tcp/")),
         ])
         .args(extra)
         .stdout(std::fs::File::create(log).unwrap())
@@ -350,9 +389,50 @@ fn bridge(role: &str, domain: &str, endpoint: &str, prefix: &str, log: &str) -> 
         .unwrap()
 }
 
+/// The bridged path over one transport: both bridges started on it, timed,
+/// stopped; the latency and each bridge's CPU share of one core.
+fn bridged(
+    endpoint: &str,
+    (a, b): (&str, &str),
+    prefix: &str,
+    seconds: f64,
+) -> (Histogram<u64>, u64, f64, f64) {
+    let pid = std::process::id();
+    let log = |n: &str| {
+        std::env::temp_dir()
+            .join(format!("mbfc-bench-bridge-{pid}-{n}.log"))
+            .to_string_lossy()
+            .to_string()
+    };
+    let mut slave = bridge("slave", a, endpoint, prefix, &log("slave"));
+    let mut master = bridge("master", b, endpoint, prefix, &log("master"));
+    // Let them connect (the master's bridge retries until the slave's listens).
+    std::thread::sleep(Duration::from_secs(2));
+    let cpu0 = (cpu_seconds(slave.id()), cpu_seconds(master.id()));
+    let t0 = Instant::now();
+    let (h, sent) = path(a, b, seconds);
+    let wall = t0.elapsed().as_secs_f64();
+    let cpu1 = (cpu_seconds(slave.id()), cpu_seconds(master.id()));
+    for c in [&mut slave, &mut master] {
+        // SAFETY: signalling our own child.
+        unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
+        let _ = c.wait();
+    }
+    (
+        h,
+        sent,
+        100.0 * (cpu1.0 - cpu0.0) / wall,
+        100.0 * (cpu1.1 - cpu0.1) / wall,
+    )
+}
+
 fn main() {
     if let Ok(port) = std::env::var("MBFC_BENCH_TCP_ECHO") {
         tcp_echo_server(port.parse().unwrap());
+        return;
+    }
+    if let Ok(path) = std::env::var("MBFC_BENCH_UNIX_ECHO") {
+        unix_echo_server(&path);
         return;
     }
     if let Ok(args) = std::env::var("MBFC_BENCH_ZENOH_ECHO") {
@@ -367,35 +447,21 @@ fn main() {
     // The iceoryx2-only row has a domain of its own: in the slave site's
     // domain the bridges would carry it too (loading the baseline, and
     // leaving its last state as the master domain's history).
-    let (a, b, local_domain) = (
-        format!("bb{pid}s"),
-        format!("bb{pid}m"),
-        format!("bb{pid}l"),
-    );
-    let port = TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
-    let endpoint = format!("tcp/127.0.0.1:{port}");
-    let prefix = format!("mbfc/bench{pid}");
-    let dir = std::env::temp_dir();
-    let log = |n: &str| {
-        dir.join(format!("mbfc-bench-bridge-{pid}-{n}.log"))
-            .to_string_lossy()
-            .to_string()
+    let local_domain = format!("bb{pid}l");
+    let free_port = || {
+        TcpListener::bind("127.0.0.1:0")
+            .unwrap()
+            .local_addr()
+            .unwrap()
+            .port()
     };
-    let mut slave = bridge("slave", &a, &endpoint, &prefix, &log("slave"));
-    let mut master = bridge("master", &b, &endpoint, &prefix, &log("master"));
-    // Let them connect (the master's bridge retries until the slave's listens).
-    std::thread::sleep(Duration::from_secs(2));
-
+    let prefix = format!("mbfc/bench{pid}");
     println!(
         "one-way latency at 1 kHz, ServoState ({} B on the wire), {seconds} s each, µs",
         proto::wire::encoded_len::<ServoState>(<ServoState as proto::wire::Wire>::TYPE_NAME)
     );
     println!(
-        "{:<46} {:>7} {:>9} {:>9} {:>9} {:>9} {:>7}",
+        "{:<50} {:>7} {:>9} {:>9} {:>9} {:>9} {:>7}",
         "path", "n", "p50", "p99", "p99.9", "max", "lost"
     );
     let (local, sent_local) = path(&local_domain, &local_domain, seconds);
@@ -403,68 +469,62 @@ fn main() {
         "{}",
         row("iceoryx2 only (event wake-up)", &local, sent_local)
     );
-    let cpu0 = (cpu_seconds(slave.id()), cpu_seconds(master.id()));
-    let t0 = Instant::now();
-    let (bridged, sent_bridged) = path(&a, &b, seconds);
-    let wall = t0.elapsed().as_secs_f64();
-    let cpu1 = (cpu_seconds(slave.id()), cpu_seconds(master.id()));
-    println!(
-        "{}",
-        row(
-            "iceoryx2 → bridge → Zenoh → bridge → iceoryx2",
-            &bridged,
-            sent_bridged
-        )
-    );
-    let floor = tcp_floor(seconds);
-    println!(
-        "{}",
-        row(
-            "raw TCP echo, half the round trip",
-            &floor,
-            (seconds * 1e3) as u64
-        )
-    );
-    let zenoh_port = TcpListener::bind("127.0.0.1:0")
-        .unwrap()
-        .local_addr()
-        .unwrap()
-        .port();
-    let zenoh_alone = zenoh_floor(
-        seconds,
-        &format!("tcp/127.0.0.1:{zenoh_port}"),
-        &format!("{prefix}/echo"),
-    );
-    println!(
-        "{}",
-        row(
-            "Zenoh echo alone, half the round trip",
-            &zenoh_alone,
-            (seconds * 1e3) as u64
-        )
-    );
-    let added = bridged.value_at_quantile(0.5) as f64 - local.value_at_quantile(0.5) as f64;
-    let floor50 = floor.value_at_quantile(0.5) as f64;
-    let zenoh50 = zenoh_alone.value_at_quantile(0.5) as f64;
-    println!(
-        "added p50 {:.1} µs = {:.2} × the TCP floor's p50 ({:.1} µs); target ≤ 2 ×",
-        added / 1e3,
-        added / floor50,
-        floor50 / 1e3
-    );
-    println!(
-        "Zenoh alone p50 {:.1} µs = {:.2} × the TCP floor's p50",
-        zenoh50 / 1e3,
-        zenoh50 / floor50
-    );
-    println!(
-        "bridge CPU over the bridged run: slave site {:.1} %, master site {:.1} % of one core",
-        100.0 * (cpu1.0 - cpu0.0) / wall,
-        100.0 * (cpu1.1 - cpu0.1) / wall
-    );
-    for c in [&mut slave, &mut master] {
-        // SAFETY: signalling our own child.
-        unsafe { libc::kill(c.id() as i32, libc::SIGTERM) };
-        let _ = c.wait();
+    let transports = [
+        (
+            "Unix socket (shipped)",
+            format!("unixsock-stream/bench-{pid}.sock"),
+            true,
+        ),
+        (
+            "TCP loopback (allow_insecure)",
+            format!("tcp/127.0.0.1:{}", free_port()),
+            false,
+        ),
+    ];
+    let local50 = local.value_at_quantile(0.5) as f64;
+    for (k, (name, endpoint, unix)) in transports.iter().enumerate() {
+        let domains = (format!("bb{pid}s{k}"), format!("bb{pid}m{k}"));
+        let (h, sent, cpu_slave, cpu_master) = bridged(
+            endpoint,
+            (&domains.0, &domains.1),
+            &format!("{prefix}/{k}"),
+            seconds,
+        );
+        println!("{}", row(&format!("bridged, {name}"), &h, sent));
+        let floor = raw_floor(seconds, *unix);
+        let kind = if *unix { "Unix socket" } else { "TCP" };
+        println!(
+            "{}",
+            row(
+                &format!("raw {kind} echo, half the round trip"),
+                &floor,
+                (seconds * 1e3) as u64
+            )
+        );
+        let zenoh_endpoint = if *unix {
+            format!("unixsock-stream/bench-{pid}-echo.sock")
+        } else {
+            format!("tcp/127.0.0.1:{}", free_port())
+        };
+        let zenoh_alone = zenoh_floor(seconds, &zenoh_endpoint, &format!("{prefix}/echo{k}"));
+        println!(
+            "{}",
+            row(
+                &format!("Zenoh echo alone over {kind}, half the round trip"),
+                &zenoh_alone,
+                (seconds * 1e3) as u64
+            )
+        );
+        let added = h.value_at_quantile(0.5) as f64 - local50;
+        let floor50 = floor.value_at_quantile(0.5) as f64;
+        println!(
+            "  {name}: added p50 {:.1} µs = {:.2} × the raw {kind} floor's p50 ({:.1} µs), \
+             target ≤ 2 ×; Zenoh alone {:.2} ×; bridge CPU slave site {cpu_slave:.1} %, \
+             master site {cpu_master:.1} % of one core",
+            added / 1e3,
+            added / floor50,
+            floor50 / 1e3,
+            zenoh_alone.value_at_quantile(0.5) as f64 / floor50,
+        );
     }
 }
