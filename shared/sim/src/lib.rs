@@ -7,12 +7,17 @@
 
 pub mod arm;
 pub mod audit;
+pub mod chain;
 pub mod hand;
 pub mod one_dof;
 pub mod rng;
 
 pub use arm::{ArmPlant, ArmPlantParams, ArmSensors, ArmTruth, FrictionParams, SensorParams, Wall};
 pub use audit::EnergyAudit;
+pub use chain::{
+    ChainModel, ChainPlant, ChainPlantParams, ChainSensors, ChainTruth, Integrator, JointParams,
+    Plane, StopParams,
+};
 pub use hand::{HandParams, OperatorHand};
 pub use one_dof::{MassSpring1Dof, MassSpringParams, OneDofSensors};
 pub use rng::NoiseRng;
