@@ -91,8 +91,12 @@ pub enum RobotCommand {
 
 #[derive(Debug, Clone, Args)]
 pub struct RobotArgs {
-    /// The URDF file.
-    pub file: PathBuf,
+    /// The URDF file; without it, the configuration's robot (`[robot]` of
+    /// --config, --set; the built-in default without either), its drive table
+    /// (rotor inertia, friction, limits) included.
+    pub file: Option<PathBuf>,
+    #[command(flatten)]
+    pub config: mbfc_config::cli::ConfigArgs,
     /// The base link (default: the URDF's root link).
     #[arg(long, value_name = "LINK")]
     pub base: Option<String>,

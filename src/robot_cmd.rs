@@ -4,6 +4,7 @@
 
 use crate::EXIT_BAD_INPUT;
 use crate::cli::{RobotArgs, RobotCommand};
+use mbfc_config::JointDrive;
 use mbfc_dynamics::nalgebra::{DMatrix, SMatrix, SVector, Vector3};
 use mbfc_dynamics::{Data, FixedModel, LoadOptions, RobotModel, WithJoints};
 use serde_json::{Value, json};
@@ -13,9 +14,9 @@ use std::process::ExitCode;
 pub fn run(cmd: RobotCommand) -> ExitCode {
     let result = match cmd {
         RobotCommand::Show { robot, q } => {
-            load(&robot).and_then(|(m, g)| show(&m, g, q.as_deref()))
+            load(&robot).and_then(|(m, g, c)| show(&m, g, &c, q.as_deref()))
         }
-        RobotCommand::Eval { robot } => load(&robot).and_then(|(m, g)| eval(&m, g)),
+        RobotCommand::Eval { robot } => load(&robot).and_then(|(m, g, _)| eval(&m, g)),
     };
     match result {
         Ok(()) => ExitCode::SUCCESS,
@@ -45,7 +46,42 @@ fn three(what: &str, s: &str) -> Result<[f64; 3], String> {
         .map_err(|_| format!("{what}: '{s}' is not three numbers X,Y,Z"))
 }
 
-fn load(args: &RobotArgs) -> Result<(RobotModel, Vector3<f64>), String> {
+/// A configuration's robot: its model, gravity and drive table, and the
+/// telerobotic experiment's start pose.
+struct Configured {
+    drives: Vec<JointDrive>,
+    start: Option<Vec<f64>>,
+}
+
+/// The configuration's robot: its model, its gravity, its drive table.
+fn from_config(args: &RobotArgs) -> Result<(RobotModel, Vector3<f64>, Configured), String> {
+    let c = args.config.loader().load().map_err(|e| e.to_string())?;
+    let model = c
+        .robot_model()
+        .cloned()
+        .ok_or_else(|| "the configuration has no robot".to_string())?;
+    let start = c
+        .arm
+        .arm()
+        .inverse_kinematics(
+            &mbfc_control::Vector2::from(c.telerobotic.start),
+            c.arm.elbow_up,
+        )
+        .ok()
+        .map(|q| q.as_slice().to_vec());
+    let configured = Configured {
+        drives: c.drives().to_vec(),
+        start,
+    };
+    Ok((model, Vector3::from(c.robot.gravity), configured))
+}
+
+/// The description (a URDF, or the configuration's robot with its drive
+/// table; empty for a URDF alone) and the gravity to evaluate it under.
+fn load(args: &RobotArgs) -> Result<(RobotModel, Vector3<f64>, Configured), String> {
+    let Some(file) = &args.file else {
+        return from_config(args);
+    };
     let gravity = Vector3::from(three("--gravity", &args.gravity)?);
     let tool_offset = match &args.tool_offset {
         Some(s) => three("--tool-offset", s)?,
@@ -68,8 +104,12 @@ fn load(args: &RobotArgs) -> Result<(RobotModel, Vector3<f64>), String> {
         tool_offset,
         locked,
     };
-    let model = RobotModel::from_file(&args.file, &opts).map_err(|e| e.to_string())?;
-    Ok((model, gravity))
+    let model = RobotModel::from_file(file, &opts).map_err(|e| e.to_string())?;
+    let none = Configured {
+        drives: Vec::new(),
+        start: None,
+    };
+    Ok((model, gravity, none))
 }
 
 fn fmt_vec(v: &[f64]) -> String {
@@ -85,16 +125,23 @@ fn unit(kind: mbfc_dynamics::JointKind) -> (&'static str, &'static str, &'static
     }
 }
 
-fn show(m: &RobotModel, gravity: Vector3<f64>, q: Option<&str>) -> Result<(), String> {
-    let (pose, which) = match q {
-        Some(s) => {
+fn show(
+    m: &RobotModel,
+    gravity: Vector3<f64>,
+    configured: &Configured,
+    q: Option<&str>,
+) -> Result<(), String> {
+    let drives = &configured.drives;
+    let (pose, which) = match (q, &configured.start) {
+        (Some(s), _) => {
             let v = numbers("--q", s)?;
             if v.len() != m.dof() {
                 return Err(format!("--q: {} values for {} joints", v.len(), m.dof()));
             }
             (v, "as given (--q)")
         }
-        None => (
+        (None, Some(start)) => (start.clone(), "the configuration's start pose"),
+        (None, None) => (
             m.reference_pose(),
             "the midpoint of each joint's position limits (0 for a joint without limits)",
         ),
@@ -142,6 +189,32 @@ fn show(m: &RobotModel, gravity: Vector3<f64>, q: Option<&str>) -> Result<(), St
             j.damping,
             j.friction
         );
+    }
+    if drives.is_empty() {
+        let _ = writeln!(
+            w,
+            "drives: none (a URDF alone; --config gives a robot's drive table)"
+        );
+    } else {
+        let _ = writeln!(w, "drives (the configuration's table over the URDF):");
+        for d in drives {
+            let _ = writeln!(
+                w,
+                "  {}: gear ratio {}, rotor inertia {} kg m² (reflected {:.6}), viscous {}, \
+                 coulomb {} + {} |τ|, torque limit {}, position {}..{}, velocity limit {}",
+                d.name,
+                d.gear_ratio,
+                d.rotor_inertia,
+                d.armature(),
+                d.viscous,
+                d.coulomb,
+                d.load_coefficient,
+                d.torque_limit,
+                d.position_min,
+                d.position_max,
+                d.velocity_limit
+            );
+        }
     }
     let _ = writeln!(
         w,
@@ -205,6 +278,7 @@ fn show(m: &RobotModel, gravity: Vector3<f64>, q: Option<&str>) -> Result<(), St
     m.dispatch(ShowPose {
         pose: &pose,
         gravity,
+        armature: drives.iter().map(JointDrive::armature).collect(),
         out: w,
     });
     print!("{out}");
@@ -214,6 +288,8 @@ fn show(m: &RobotModel, gravity: Vector3<f64>, q: Option<&str>) -> Result<(), St
 struct ShowPose<'a> {
     pose: &'a [f64],
     gravity: Vector3<f64>,
+    /// Reflected rotor inertia per joint (empty: none).
+    armature: Vec<f64>,
     out: &'a mut String,
 }
 
@@ -221,7 +297,9 @@ impl WithJoints for ShowPose<'_> {
     type Output = ();
     fn run<const N: usize>(self, model: FixedModel<N>) {
         use std::fmt::Write as _;
-        let model = model.with_gravity(self.gravity);
+        let armature =
+            SVector::<f64, N>::from_fn(|i, _| self.armature.get(i).copied().unwrap_or(0.0));
+        let model = model.with_gravity(self.gravity).with_armature(armature);
         let q = SVector::<f64, N>::from_fn(|i, _| self.pose.get(i).copied().unwrap_or(0.0));
         let mut d = Data::new();
         model.compute_all(&mut d, &q, &SVector::zeros());

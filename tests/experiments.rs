@@ -40,6 +40,53 @@ fn fig(k: ControllerKind) -> &'static TrackingFigures {
 
 use ControllerKind::{Matched, P1, P2, PointMass};
 
+/// The arm from config/robots/planar2.urdf and its drive table gives the
+/// figures of PLANT.md's parameters written out by hand (the closed form the
+/// system ran before it took a description) to 4 significant digits, for
+/// every controller of both experiments.
+#[test]
+fn the_arm_from_its_description_gives_the_hand_written_arms_figures() {
+    let from_urdf = config();
+    assert!(from_urdf.robot.urdf.ends_with("planar2.urdf"));
+    let by_hand = mbfc_control::PlanarArmParams {
+        l1: 0.35,
+        l2: 0.35,
+        m1: 1.0,
+        lc1: 0.175,
+        i1: 0.010208,
+        m_elbow: 0.7,
+        m2: 0.85,
+        lc2: 0.2265,
+        i2: 0.01153,
+        gear_ratio: 113.0,
+        rotor_inertia: 1.0e-5,
+        elbow_up: true,
+    };
+    let mut written = from_urdf.clone();
+    written.arm = mbfc_config::robot::PlanarClosedForm::from_arm(by_hand.arm(), true, 113.0);
+    let wall = WallGeometry::from_config(&from_urdf);
+    let same = |a: &serde_json::Value, b: &serde_json::Value, what: &str| {
+        for (k, v) in a.as_object().unwrap() {
+            let w = &b[k];
+            match (v.as_f64(), w.as_f64()) {
+                (Some(x), Some(y)) => assert!(
+                    (x - y).abs() <= 5e-5 * x.abs().max(y.abs()).max(1e-9),
+                    "{what} {k}: {x} from the URDF, {y} written out"
+                ),
+                _ => assert_eq!(v, w, "{what} {k}"),
+            }
+        }
+    };
+    for k in ControllerKind::ALL {
+        let a = serde_json::to_value(run_telerobotic(&from_urdf, k).figures(&wall)).unwrap();
+        let b = serde_json::to_value(run_telerobotic(&written, k).figures(&wall)).unwrap();
+        same(&a, &b, &format!("telerobotic {k}"));
+        let a = serde_json::to_value(run_push(&from_urdf, k).figures(&wall)).unwrap();
+        let b = serde_json::to_value(run_push(&written, k).figures(&wall)).unwrap();
+        same(&a, &b, &format!("push {k}"));
+    }
+}
+
 #[test]
 fn impact_spike_is_40_to_90_n_for_all_four() {
     for k in ControllerKind::ALL {

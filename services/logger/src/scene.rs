@@ -30,8 +30,8 @@ pub struct Geometry {
 impl Geometry {
     pub fn from_config(c: &Config) -> Geometry {
         Geometry {
-            l1: c.arm.l1,
-            l2: c.arm.l2,
+            l1: c.arm.arm().l1,
+            l2: c.arm.arm().l2,
             wall: c.wall.enabled.then_some((c.wall.point, c.wall.normal)),
         }
     }

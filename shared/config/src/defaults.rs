@@ -20,9 +20,13 @@ pub const BUILTIN_TOML: &str = include_str!("../../../config/sim.toml");
 pub fn builtin() -> &'static Config {
     static DEFAULTS: OnceLock<Config> = OnceLock::new();
     DEFAULTS.get_or_init(|| {
-        toml::from_str(BUILTIN_TOML).unwrap_or_else(|e| {
+        let mut c: Config = toml::from_str(BUILTIN_TOML).unwrap_or_else(|e| {
             panic!("the built-in {BUILTIN_PATH} is not a complete configuration: {e}")
-        })
+        });
+        // The built-in description is built in too.
+        crate::robot::resolve(&mut c, &crate::robot::UrdfBase::Builtin)
+            .unwrap_or_else(|e| panic!("the built-in {BUILTIN_PATH}'s robot does not load: {e}"));
+        c
     })
 }
 
@@ -74,7 +78,8 @@ mod tests {
     #[test]
     fn the_built_in_file_is_complete_and_valid() {
         // Parsed without any default: every key of every section is in the file.
-        let c: Config = toml::from_str(BUILTIN_TOML).expect("complete");
+        let mut c: Config = toml::from_str(BUILTIN_TOML).expect("complete");
+        crate::robot::resolve(&mut c, &crate::robot::UrdfBase::Builtin).expect("loads");
         crate::validate::validate(&c, false).expect("valid");
         assert_eq!(&c, builtin());
         assert_eq!(Config::default().supervisor, SupervisorConfig::default());
@@ -92,7 +97,7 @@ mod tests {
         assert!((a.a2 - 0.06738).abs() < 5e-5, "a2 = {}", a.a2);
         assert!((a.a3 - 0.05514).abs() < 5e-5, "a3 = {}", a.a3);
         assert!((a.jr - 0.12769).abs() < 1e-9);
-        assert!(Config::default().arm.elbow_up);
+        assert!(Config::default().robot.elbow_up);
     }
 
     #[test]

@@ -84,6 +84,20 @@ impl Layered {
         let mut merged = toml::Table::new();
         let mut sources = BTreeMap::new();
         for (i, layer) in layers.iter().enumerate() {
+            // Another robot: the joint tables (and locked joints) of the one
+            // before do not carry over.
+            let names_a_robot = layer
+                .table
+                .get("robot")
+                .and_then(|r| r.get("urdf"))
+                .is_some();
+            if names_a_robot && let Some(toml::Value::Table(robot)) = merged.get_mut("robot") {
+                for table in ["joints", "locked"] {
+                    robot.insert(table.to_string(), toml::Value::Table(toml::Table::new()));
+                    let below = format!("robot.{table}.");
+                    sources.retain(|k: &String, _| !k.starts_with(&below));
+                }
+            }
             merge(&mut merged, &layer.table, "", i, &mut sources);
         }
         Ok(Layered {
@@ -124,6 +138,20 @@ impl Layered {
                 };
             }
             key = key.rsplit_once('.')?.0;
+        }
+    }
+
+    /// What a relative path in `key` is relative to: the directory of the
+    /// file that set it, the working directory for a `--set`, or the
+    /// built-in defaults.
+    pub fn base_of(&self, key: &str) -> crate::robot::UrdfBase {
+        match self.sources.get(key).map(|&i| &self.layers[i].origin) {
+            Some(Origin::File { path, .. }) => crate::robot::UrdfBase::Dir(
+                path.parent()
+                    .map_or_else(|| PathBuf::from("."), Path::to_path_buf),
+            ),
+            Some(Origin::Set(_)) => crate::robot::UrdfBase::WorkingDir,
+            Some(Origin::Builtin) | None => crate::robot::UrdfBase::Builtin,
         }
     }
 
@@ -522,7 +550,10 @@ mod tests {
 
     #[test]
     fn a_wrong_type_names_the_file_and_line() {
-        let dir = folder("type", &[("a.toml", "[arm]\nl1 = 0.35\nm2 = \"heavy\"\n")]);
+        let dir = folder(
+            "type",
+            &[("a.toml", "[teleop]\nkp = 100.0\nkd = \"heavy\"\n")],
+        );
         let e = Loader::new()
             .file(dir.join("a.toml"))
             .load()

@@ -20,6 +20,7 @@ mod logger;
 mod model;
 mod network;
 mod overrides;
+pub mod robot;
 mod system;
 pub mod validate;
 
@@ -34,6 +35,7 @@ pub use logger::*;
 pub use model::*;
 pub use network::{CouplingSite, HandModel, MAX_DELAY_MS, NetworkConfig, TdpaPort};
 pub use overrides::apply_override;
+pub use robot::{JointDrive, JointDriveConfig, RobotConfig, TaskKind};
 
 pub mod cli;
 
@@ -93,13 +95,15 @@ impl Loader {
     /// The validated configuration and its layers (where each value came from).
     pub fn load_layered(&self) -> Result<(Config, Layered), ConfigError> {
         let layered = Layered::load(&self.files, &self.overrides)?;
-        let config = layered.config()?;
-        validate::validate(&config, self.allow_nonpassive).map_err(|mut e| {
+        let mut config = layered.config()?;
+        let named = |mut e: ConfigError| {
             if let ConfigError::Invalid { field, origin, .. } = &mut e {
                 *origin = layered.origin_of(field);
             }
             e
-        })?;
+        };
+        robot::resolve(&mut config, &layered.base_of("robot.urdf")).map_err(named)?;
+        validate::validate(&config, self.allow_nonpassive).map_err(named)?;
         Ok((config, layered))
     }
 }

@@ -6,7 +6,7 @@ use serde::{Deserialize, Serialize};
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct Config {
-    pub arm: ArmConfig,
+    pub robot: crate::RobotConfig,
     pub friction: FrictionConfig,
     pub actuator: ActuatorConfig,
     pub wall: WallConfig,
@@ -29,11 +29,14 @@ pub struct Config {
     pub can: crate::CanConfig,
     pub network: crate::NetworkConfig,
     pub bridge: crate::BridgeConfig,
+    /// The description `robot` names, loaded at load (never serialized:
+    /// it is made from `robot`).
+    #[serde(skip)]
+    pub description: crate::robot::Description,
+    /// The planar arm's closed form, from the description.
+    #[serde(skip)]
+    pub arm: crate::robot::PlanarClosedForm,
 }
-
-/// Rigid-body parameters of the 2-DOF planar arm (horizontal plane): the
-/// control crate's own parameter type, so they are defined once.
-pub type ArmConfig = mbfc_control::PlanarArmParams;
 
 /// Gear friction per joint, output side.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]

@@ -11,7 +11,7 @@ use mbfc_control::{
 pub const MAX_LATENCY_SAMPLES: usize = 15;
 
 pub(crate) fn validate(c: &Config, allow_nonpassive: bool) -> Result<(), ConfigError> {
-    arm(&c.arm)?;
+    crate::robot::validate(c)?;
     plant(c)?;
     control(c)?;
     experiments(c)?;
@@ -45,37 +45,6 @@ pub(crate) fn validate(c: &Config, allow_nonpassive: bool) -> Result<(), ConfigE
             c,
         )?;
     }
-    Ok(())
-}
-
-/// A bench arm: links of 1 cm to 5 m, 1 g to a tonne, centres of mass
-/// between the joint and the tip.
-fn arm(a: &crate::ArmConfig) -> Result<(), ConfigError> {
-    range("arm.l1", a.l1, 0.01, 5.0, "m")?;
-    range("arm.l2", a.l2, 0.01, 5.0, "m")?;
-    range("arm.m1", a.m1, 0.001, 1000.0, "kg")?;
-    range("arm.m2", a.m2, 0.001, 1000.0, "kg")?;
-    range("arm.m_elbow", a.m_elbow, 0.0, 1000.0, "kg")?;
-    range_why(
-        "arm.lc1",
-        a.lc1,
-        0.0,
-        a.l1,
-        "m",
-        "between joint 1 and the elbow, arm.l1",
-    )?;
-    range_why(
-        "arm.lc2",
-        a.lc2,
-        0.0,
-        a.l2,
-        "m",
-        "between the elbow and the tip, arm.l2",
-    )?;
-    range("arm.i1", a.i1, 0.0, 100.0, "kg m²")?;
-    range("arm.i2", a.i2, 0.0, 100.0, "kg m²")?;
-    range("arm.gear_ratio", a.gear_ratio, 1.0, 10_000.0, "")?;
-    range("arm.rotor_inertia", a.rotor_inertia, 0.0, 0.1, "kg m²")?;
     Ok(())
 }
 

@@ -15,6 +15,11 @@ pub trait ArmDynamics<const N: usize, const D: usize> {
     fn jacobian_dot(&self, q: &SVector<f64, N>, qd: &SVector<f64, N>) -> SMatrix<f64, D, N>;
     /// End-effector position.
     fn forward_kinematics(&self, q: &SVector<f64, N>) -> SVector<f64, D>;
+    /// Gravity torques g(q) (the torque that holds the arm still); zero for
+    /// an arm in a horizontal plane, as the paper's.
+    fn gravity(&self, _q: &SVector<f64, N>) -> SVector<f64, N> {
+        SVector::zeros()
+    }
 
     /// Effective Cartesian mass Λ = (J M⁻¹ Jᵀ)⁻¹, `None` at a singularity.
     fn cartesian_mass(&self, q: &SVector<f64, N>) -> Option<SMatrix<f64, D, D>> {

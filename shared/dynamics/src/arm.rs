@@ -89,6 +89,10 @@ macro_rules! task_arm {
                 self.model.kinematics(&mut d, q);
                 d.tool_pos.fixed_rows::<$d>(0).into_owned()
             }
+
+            fn gravity(&self, q: &SVector<f64, N>) -> SVector<f64, N> {
+                self.gravity_torque(q)
+            }
         }
     };
 }

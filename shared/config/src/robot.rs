@@ -1,0 +1,465 @@
+//! `[robot]`: the robot as a description. A URDF (its chain from
+//! `base_link` to `tool_link`, its inertials, its joints' axes and limits)
+//! plus, per joint, the drive side a URDF does not hold or holds only in
+//! part (`[robot.joints.<URDF joint name>]`: gear ratio, rotor inertia,
+//! friction, limits). The URDF is read once, at load, into an immutable
+//! model ([`Config::robot_model`]) beside the resolved drive table
+//! ([`Config::drives`]); nothing of the parser reaches a real-time thread.
+//!
+//! `urdf` is relative to the file that sets it (a `--set` to the working
+//! directory). The shipped descriptions (`config/robots/`) are also built
+//! in, so the built-in defaults work from any directory: a relative path
+//! set by the built-in defaults names one of them (`builtin:robots/…`).
+//! A layer that sets `urdf` starts the joint table afresh: the tables of
+//! another robot's joints do not carry over.
+
+use crate::{Config, ConfigError};
+use mbfc_dynamics::{LoadOptions, RobotModel};
+use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
+use std::path::{Path, PathBuf};
+use std::sync::Arc;
+
+/// The shipped descriptions, built in: (path relative to `config/`, text).
+pub const BUILTIN_ROBOTS: [(&str, &str); 3] = [
+    (
+        "robots/planar2.urdf",
+        include_str!("../../../config/robots/planar2.urdf"),
+    ),
+    (
+        "robots/panda.urdf",
+        include_str!("../../../config/robots/panda.urdf"),
+    ),
+    (
+        "robots/ur5_robot.urdf",
+        include_str!("../../../config/robots/ur5_robot.urdf"),
+    ),
+];
+
+/// How `urdf` names a built-in description.
+pub const BUILTIN_PREFIX: &str = "builtin:";
+
+/// Which coordinates of the tool point the force controller works in.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum TaskKind {
+    /// x–y of the base frame (D = 2): the paper's arm in a horizontal plane.
+    Planar,
+    /// x, y, z of the base frame (D = 3).
+    Translation,
+}
+
+impl TaskKind {
+    /// The task space's dimension D.
+    pub fn dim(self) -> usize {
+        match self {
+            TaskKind::Planar => 2,
+            TaskKind::Translation => 3,
+        }
+    }
+
+    /// For messages.
+    pub fn name(self) -> &'static str {
+        match self {
+            TaskKind::Planar => "planar",
+            TaskKind::Translation => "translation",
+        }
+    }
+}
+
+/// `[robot]`.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct RobotConfig {
+    /// The URDF file (relative to the file that sets it), or
+    /// `builtin:robots/<name>.urdf` for a shipped one.
+    pub urdf: String,
+    /// The link fixed to the world ("": the URDF's root link).
+    pub base_link: String,
+    /// The link where the force is measured and the desired force applied
+    /// ("": the end of the longest chain from the base).
+    pub tool_link: String,
+    /// The tool point in the tool link's frame, m.
+    pub tool_offset: [f64; 3],
+    /// The force controller's task space.
+    pub task: TaskKind,
+    /// Gravity in the base frame, m/s² (zero for the paper's horizontal arm).
+    pub gravity: [f64; 3],
+    /// Planar two-link arms: start poses on the q2 > 0 branch.
+    pub elbow_up: bool,
+    /// Positions of joints off the chain (a gripper's fingers), by URDF
+    /// name, rad or m; the others are locked at 0.
+    pub locked: BTreeMap<String, f64>,
+    /// The drive side of each chain joint, by URDF name.
+    pub joints: BTreeMap<String, JointDriveConfig>,
+}
+
+/// One joint's drive side; what is not given comes from the URDF
+/// (`<dynamics damping friction>`, `<limit effort lower upper velocity>`)
+/// or from `[friction]` and `[actuator]`.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct JointDriveConfig {
+    /// Gear ratio N (default 1: direct drive).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub gear_ratio: Option<f64>,
+    /// Motor rotor inertia Jm, kg m²: N² Jm adds to the joint's inertia (default 0).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub rotor_inertia: Option<f64>,
+    /// Viscous friction at the output, N m s/rad.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub viscous: Option<f64>,
+    /// Coulomb (= static) friction at the output, N m.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub coulomb: Option<f64>,
+    /// The gear mesh's load term: limit = coulomb + load_coefficient · |τ|.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub load_coefficient: Option<f64>,
+    /// Symmetric torque limit, N m.
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub torque_limit: Option<f64>,
+    /// Position limits, rad (or m).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub position_min: Option<f64>,
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub position_max: Option<f64>,
+    /// Speed limit, rad/s (or m/s).
+    #[serde(default, skip_serializing_if = "Option::is_none")]
+    pub velocity_limit: Option<f64>,
+}
+
+/// A chain joint's drive side, resolved.
+#[derive(Debug, Clone, PartialEq)]
+pub struct JointDrive {
+    /// The URDF name.
+    pub name: String,
+    pub gear_ratio: f64,
+    pub rotor_inertia: f64,
+    pub viscous: f64,
+    pub coulomb: f64,
+    pub load_coefficient: f64,
+    pub torque_limit: f64,
+    pub position_min: f64,
+    pub position_max: f64,
+    pub velocity_limit: f64,
+}
+
+impl JointDrive {
+    /// The rotor inertia reflected to the joint, N² Jm, kg m².
+    pub fn armature(&self) -> f64 {
+        self.gear_ratio * self.gear_ratio * self.rotor_inertia
+    }
+}
+
+/// The description loaded at load time: the model and the drive table.
+#[derive(Debug)]
+pub struct LoadedRobot {
+    /// The URDF as it was resolved (an absolute path or `builtin:…`).
+    pub source: String,
+    pub model: RobotModel,
+    /// One per chain joint, in chain order.
+    pub drives: Vec<JointDrive>,
+}
+
+/// The loaded description, shared by the clones of a configuration.
+/// Equal whenever the serialized fields are (it is made from them), so it
+/// never makes two configurations differ.
+#[derive(Debug, Clone, Default)]
+pub struct Description(pub Option<Arc<LoadedRobot>>);
+
+impl PartialEq for Description {
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
+}
+
+/// Where a relative `robot.urdf` is relative to.
+#[derive(Debug, Clone, PartialEq)]
+pub enum UrdfBase {
+    /// Set by the built-in defaults: a built-in description.
+    Builtin,
+    /// Set in a file: its directory.
+    Dir(PathBuf),
+    /// Set with `--set`: the working directory.
+    WorkingDir,
+}
+
+fn invalid(field: &str, value: impl std::fmt::Display, reason: &str) -> ConfigError {
+    ConfigError::invalid(field, value, reason)
+}
+
+/// The description's text and its resolved name.
+fn read_urdf(urdf: &str, base: &UrdfBase) -> Result<(String, String), ConfigError> {
+    let builtin = |name: &str| {
+        BUILTIN_ROBOTS
+            .iter()
+            .find(|(n, _)| *n == name)
+            .map(|(n, text)| (text.to_string(), format!("{BUILTIN_PREFIX}{n}")))
+            .ok_or_else(|| {
+                invalid(
+                    "robot.urdf",
+                    urdf,
+                    &format!(
+                        "no such built-in description; built in: {}",
+                        BUILTIN_ROBOTS
+                            .iter()
+                            .map(|(n, _)| format!("{BUILTIN_PREFIX}{n}"))
+                            .collect::<Vec<_>>()
+                            .join(", ")
+                    ),
+                )
+            })
+    };
+    if let Some(name) = urdf.strip_prefix(BUILTIN_PREFIX) {
+        return builtin(name);
+    }
+    let given = Path::new(urdf);
+    let path = if given.is_absolute() {
+        given.to_path_buf()
+    } else {
+        match base {
+            UrdfBase::Builtin => return builtin(urdf),
+            UrdfBase::Dir(d) => d.join(given),
+            UrdfBase::WorkingDir => given.to_path_buf(),
+        }
+    };
+    let text = std::fs::read_to_string(&path).map_err(|e| {
+        invalid(
+            "robot.urdf",
+            path.display(),
+            &format!("cannot read the description: {e}"),
+        )
+    })?;
+    let abs = std::fs::canonicalize(&path).unwrap_or(path);
+    Ok((text, abs.display().to_string()))
+}
+
+/// Load the description `c.robot` names and resolve its drive table;
+/// `c.robot.urdf` becomes the resolved path, so the effective configuration
+/// written to a run folder names the same file from anywhere.
+pub(crate) fn resolve(c: &mut Config, base: &UrdfBase) -> Result<(), ConfigError> {
+    let (text, source) = read_urdf(&c.robot.urdf, base)?;
+    let r = &c.robot;
+    let opts = LoadOptions {
+        base_link: (!r.base_link.is_empty()).then(|| r.base_link.clone()),
+        tool_link: (!r.tool_link.is_empty()).then(|| r.tool_link.clone()),
+        tool_offset: r.tool_offset,
+        locked: r.locked.iter().map(|(k, v)| (k.clone(), *v)).collect(),
+    };
+    let model = RobotModel::from_urdf_str(&text, &source, &opts).map_err(|e| {
+        let field = match &e {
+            mbfc_dynamics::DescriptionError::UnknownLink { .. }
+            | mbfc_dynamics::DescriptionError::ToolUnreachable { .. } => "robot.tool_link",
+            mbfc_dynamics::DescriptionError::LockedOnChain { .. } => "robot.locked",
+            _ => "robot.urdf",
+        };
+        invalid(field, &source, &e.to_string())
+    })?;
+    model
+        .check_joint_names(r.joints.keys().map(String::as_str), "robot.joints")
+        .map_err(|e| {
+            let joint = r
+                .joints
+                .keys()
+                .find(|k| model.joint_index(k).is_none())
+                .cloned()
+                .unwrap_or_default();
+            invalid(&format!("robot.joints.{joint}"), &source, &e.to_string())
+        })?;
+    let drives = model
+        .joints
+        .iter()
+        .map(|j| {
+            let t = r.joints.get(&j.name).cloned().unwrap_or_default();
+            let urdf_or = |v: f64, default: f64| if v > 0.0 { v } else { default };
+            JointDrive {
+                name: j.name.clone(),
+                gear_ratio: t.gear_ratio.unwrap_or(1.0),
+                rotor_inertia: t.rotor_inertia.unwrap_or(0.0),
+                viscous: t.viscous.unwrap_or(urdf_or(j.damping, c.friction.viscous)),
+                coulomb: t.coulomb.unwrap_or(urdf_or(j.friction, c.friction.coulomb)),
+                load_coefficient: t.load_coefficient.unwrap_or(c.friction.load_coefficient),
+                torque_limit: t
+                    .torque_limit
+                    .unwrap_or(urdf_or(j.limits.effort, c.actuator.torque_limit)),
+                position_min: t.position_min.unwrap_or(j.limits.lower),
+                position_max: t.position_max.unwrap_or(j.limits.upper),
+                velocity_limit: t
+                    .velocity_limit
+                    .unwrap_or(urdf_or(j.limits.velocity, f64::INFINITY)),
+            }
+        })
+        .collect();
+    c.robot.urdf = source.clone();
+    c.description = Description(Some(Arc::new(LoadedRobot {
+        source,
+        model,
+        drives,
+    })));
+    c.arm = closed_form(c).unwrap_or_default();
+    Ok(())
+}
+
+/// The paper's planar arm in closed form, when the description is one
+/// (two revolute joints about z, equal drives, a planar task, no gravity):
+/// what the servo, the plant and the experiments run in this build.
+fn closed_form(c: &Config) -> Option<PlanarClosedForm> {
+    let loaded = c.description.0.as_ref()?;
+    let d = &loaded.drives;
+    if c.robot.task != TaskKind::Planar || c.robot.gravity != [0.0; 3] || d.len() != 2 {
+        return None;
+    }
+    if d[0].armature() != d[1].armature() {
+        return None;
+    }
+    let arm = loaded.model.planar_closed_form(d[0].armature())?;
+    Some(PlanarClosedForm {
+        arm,
+        elbow_up: c.robot.elbow_up,
+        gear_ratio: d[0].gear_ratio,
+        present: true,
+    })
+}
+
+/// The planar arm's closed form and what its users read of the
+/// description; a validated configuration always has it. Made from
+/// `robot`, so, like [`Description`], it never makes two configurations differ.
+#[derive(Debug, Clone, Copy)]
+pub struct PlanarClosedForm {
+    arm: mbfc_control::PlanarArm2,
+    /// Start poses on the q2 > 0 branch.
+    pub elbow_up: bool,
+    /// Both joints' gear ratio (the drives' units).
+    pub gear_ratio: f64,
+    present: bool,
+}
+
+impl PartialEq for PlanarClosedForm {
+    fn eq(&self, _: &Self) -> bool {
+        true
+    }
+}
+
+impl Default for PlanarClosedForm {
+    fn default() -> Self {
+        PlanarClosedForm {
+            arm: mbfc_control::PlanarArm2 {
+                l1: 0.0,
+                l2: 0.0,
+                a1: 0.0,
+                a2: 0.0,
+                a3: 0.0,
+                jr: 0.0,
+            },
+            elbow_up: true,
+            gear_ratio: 1.0,
+            present: false,
+        }
+    }
+}
+
+impl PlanarClosedForm {
+    /// A closed form given as it is (tools and tests comparing it with the
+    /// description's).
+    pub fn from_arm(arm: mbfc_control::PlanarArm2, elbow_up: bool, gear_ratio: f64) -> Self {
+        PlanarClosedForm {
+            arm,
+            elbow_up,
+            gear_ratio,
+            present: true,
+        }
+    }
+
+    /// The dynamics.
+    pub fn arm(&self) -> mbfc_control::PlanarArm2 {
+        self.arm
+    }
+
+    /// The link lengths, m.
+    pub fn lengths(&self) -> (f64, f64) {
+        (self.arm.l1, self.arm.l2)
+    }
+}
+
+/// Range checks of the resolved drive table, each naming its joint's key.
+pub(crate) fn validate(c: &Config) -> Result<(), ConfigError> {
+    use crate::check::range;
+    let Some(loaded) = &c.description.0 else {
+        return Err(invalid(
+            "robot.urdf",
+            &c.robot.urdf,
+            "the description was not loaded (a configuration must come through the Loader)",
+        ));
+    };
+    for d in &loaded.drives {
+        let key = |k: &str| format!("robot.joints.{}.{k}", d.name);
+        range(&key("gear_ratio"), d.gear_ratio, 0.01, 10_000.0, "")?;
+        range(&key("rotor_inertia"), d.rotor_inertia, 0.0, 1.0, "kg m²")?;
+        range(&key("viscous"), d.viscous, 0.0, 1e4, "N m s/rad")?;
+        range(&key("coulomb"), d.coulomb, 0.0, 1e4, "N m")?;
+        range(&key("load_coefficient"), d.load_coefficient, 0.0, 0.99, "")?;
+        range(&key("torque_limit"), d.torque_limit, 1e-3, 1e5, "N m")?;
+        // NaN compares false both ways: refused with the reversed limits.
+        let ordered = d.position_min < d.position_max;
+        if !ordered {
+            return Err(invalid(
+                &key("position_min"),
+                d.position_min,
+                &format!("must be below position_max ({})", d.position_max),
+            ));
+        }
+        let positive = d.velocity_limit > 0.0;
+        if !positive {
+            return Err(invalid(
+                &key("velocity_limit"),
+                d.velocity_limit,
+                "must be positive",
+            ));
+        }
+    }
+    for (i, g) in c.robot.gravity.iter().enumerate() {
+        if !g.is_finite() || g.abs() > 100.0 {
+            return Err(invalid(
+                &format!("robot.gravity[{i}]"),
+                g,
+                "must be finite, at most 100 m/s²",
+            ));
+        }
+    }
+    for (i, o) in c.robot.tool_offset.iter().enumerate() {
+        if !o.is_finite() || o.abs() > 10.0 {
+            return Err(invalid(
+                &format!("robot.tool_offset[{i}]"),
+                o,
+                "must be finite, at most 10 m",
+            ));
+        }
+    }
+    if !c.arm.present {
+        return Err(invalid(
+            "robot.urdf",
+            &c.robot.urdf,
+            &format!(
+                "the servo, the plant and the experiments of this build run a planar two-link arm \
+                 (two revolute joints about the base's z axis, equal drives, task = \"planar\", \
+                 no gravity); this description has {} moving joints, task {:?}: mbfc robot show \
+                 and mbfc robot eval take it",
+                loaded.model.dof(),
+                c.robot.task.name()
+            ),
+        ));
+    }
+    Ok(())
+}
+
+impl Config {
+    /// The robot's model, loaded at load.
+    pub fn robot_model(&self) -> Option<&RobotModel> {
+        self.description.0.as_ref().map(|l| &l.model)
+    }
+
+    /// The chain joints' drive side, in chain order.
+    pub fn drives(&self) -> &[JointDrive] {
+        self.description.0.as_ref().map_or(&[], |l| &l.drives)
+    }
+}
