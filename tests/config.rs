@@ -41,11 +41,17 @@ fn effective(file: &str) -> BTreeMap<String, toml::Value> {
 #[test]
 fn the_can_overlays_differ_from_sim_toml_only_where_they_say() {
     let sim = effective("config/sim.toml");
+    let mut from_file = Loader::new()
+        .file(workspace_root().join("config/sim.toml"))
+        .load()
+        .unwrap();
+    // The one difference: the file's robot is the file beside it, the
+    // built-in defaults' the copy built in.
+    assert!(from_file.robot.urdf.ends_with("config/robots/planar2.urdf"));
+    assert_eq!(Config::default().robot.urdf, "builtin:robots/planar2.urdf");
+    from_file.robot.urdf = Config::default().robot.urdf;
     assert_eq!(
-        Loader::new()
-            .file(workspace_root().join("config/sim.toml"))
-            .load()
-            .unwrap(),
+        from_file,
         Config::default(),
         "the built-in defaults are config/sim.toml"
     );
@@ -113,7 +119,7 @@ fn config_show_names_the_layer_of_each_value() {
     assert!(line("backend = \"can\"").contains("config/can-emulated.toml:"));
     assert!(line("kp = 90.0").contains("gains.toml:2"));
     assert!(line("kd = 25.0").contains("--set teleop.kd=25"));
-    assert!(line("l1 = 0.35").contains("config/sim.toml:"));
+    assert!(line("tool_link = \"tool\"").contains("config/sim.toml:"));
     // The layers, in the order they apply, head the output.
     let order: Vec<&str> = text
         .lines()

@@ -184,10 +184,13 @@ fn values_found_by_fuzzing_are_refused_naming_the_field() {
             "supervisor.servo_lost_fault_ms=1e-320",
             "supervisor.servo_lost_fault_ms",
         ),
-        ("arm.m2=1e-320", "arm.m2"),
+        (
+            "robot.joints.elbow.rotor_inertia=1e308",
+            "robot.joints.elbow.rotor_inertia",
+        ),
         ("teleop.kp=1e308", "teleop.kp"),
         ("wall.stiffness=1e308", "wall.stiffness"),
-        ("wall.point=[1e308, 1e308]", "wall.point"),
+        ("wall.point=[1e308, 1e308, 0.0]", "wall.point"),
         ("rt.prefault_heap_kib=1000000000000", "rt.prefault_heap_kib"),
         ("rt.prefault_stack_kib=100000", "rt.prefault_stack_kib"),
     ] {

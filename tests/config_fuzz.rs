@@ -445,6 +445,13 @@ fn mutated_configurations_never_panic_abort_or_hang() {
     }
     let dir = scratch_dir("config-fuzz");
     std::fs::write(dir.join("sim.toml"), &sim_text).unwrap();
+    // sim.toml's robot is beside it.
+    std::fs::create_dir_all(dir.join("robots")).unwrap();
+    std::fs::copy(
+        root.join("config/robots/planar2.urdf"),
+        dir.join("robots/planar2.urdf"),
+    )
+    .unwrap();
     std::fs::write(dir.join("self.toml"), "extends = \"self.toml\"\n").unwrap();
 
     let mut rng = Rng(env_u64("MBFC_CONFIG_FUZZ_SEED").unwrap_or(SEED));

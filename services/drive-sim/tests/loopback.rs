@@ -23,7 +23,7 @@ use std::sync::{Arc, Mutex};
 const MS: u64 = 1_000_000;
 
 struct Rig {
-    core: ServoCore,
+    core: ServoCore<mbfc_control::PlanarArm2, 2, 2>,
     io: CanRobotIo,
     sim: Arc<Mutex<DriveSim>>,
     t_ns: u64,
@@ -46,7 +46,7 @@ impl Rig {
         )
         .expect("start-up over the loopback bus");
         let t_ns = 1000 * MS;
-        let core = ServoCore::new(&CoreSettings::from_config(config), false, t_ns);
+        let core = ServoCore::new(&CoreSettings::planar(config), false, t_ns);
         let mut rig = Rig {
             core,
             io,
@@ -427,7 +427,7 @@ fn a_stalled_drive_answering_old_syncs_does_not_spike_the_joint_velocity() {
     )
     .unwrap();
     let mut rig = Rig {
-        core: ServoCore::new(&CoreSettings::from_config(&c), false, 1000 * MS),
+        core: ServoCore::new(&CoreSettings::planar(&c), false, 1000 * MS),
         io,
         sim,
         t_ns: 1000 * MS,

@@ -32,7 +32,10 @@ impl Geometry {
         Geometry {
             l1: c.arm.arm().l1,
             l2: c.arm.arm().l2,
-            wall: c.wall.enabled.then_some((c.wall.point, c.wall.normal)),
+            wall: c.wall.enabled.then_some((
+                [c.wall.point[0], c.wall.point[1]],
+                [c.wall.normal[0], c.wall.normal[1]],
+            )),
         }
     }
 }

@@ -40,7 +40,7 @@ impl Profile {
             "hold" => Profile::Hold(start),
             "sine" => Profile::Sine {
                 start,
-                direction: V2::from(m.direction),
+                direction: V2::new(m.direction[0], m.direction[1]),
                 amplitude: m.sine_amplitude_m,
                 hz: m.sine_hz,
             },

@@ -7,13 +7,13 @@
 use crate::settings::{CoreSettings, ServoPolicy};
 use mbfc_config::ControllerKind;
 use mbfc_control::{
-    ClaimRefusal, CouplingPort, EnergyClaims, ForceController, ForceInput, MotionSample,
-    PlanarArm2, PortEnergy, Vector2,
+    ArmDynamics, ClaimRefusal, CouplingPort, EnergyClaims, ForceController, ForceInput,
+    MotionSample, PortEnergy, SVector,
 };
 use mbfc_io::{Actuation, Cycle, IoFault, Sensors};
 use mbfc_protocol::{
-    CommandKind, ForceCommand, MAX_JOINTS, ModeCommand, ModeRequest, ServoMode, ServoState,
-    SupervisorStatus, TASK_DIM, fault, flag,
+    CommandKind, ForceCommand, ModeCommand, ModeRequest, ServoMode, ServoState, SupervisorStatus,
+    fault, flag,
 };
 use mbfc_scenario::ArmController;
 
@@ -121,10 +121,13 @@ impl Rejection {
     }
 }
 
-pub struct ServoCore {
+/// The servo's policy over an arm of N joints in a task space of D
+/// coordinates (`A`: its dynamics). Built once at start-up for the robot's
+/// own N and D, so a cycle never sees a runtime size.
+pub struct ServoCore<A, const N: usize, const D: usize> {
     policy: ServoPolicy,
-    arm: PlanarArm2,
-    controllers: [ArmController; 4],
+    arm: A,
+    controllers: [ArmController<A, N, D>; 4],
     active: ControllerKind,
     standalone: bool,
     mode: ServoMode,
@@ -141,7 +144,7 @@ pub struct ServoCore {
     stalled_since_rx_ns: u64,
     stale: bool,
     stale_since_ns: u64,
-    fd_at_stale: Vector2<f64>,
+    fd_at_stale: SVector<f64, D>,
     rejected_this_cycle: bool,
     commands_rejected: u64,
     commands_stale: u64,
@@ -151,24 +154,24 @@ pub struct ServoCore {
 
     last_heartbeat_ns: Option<u64>,
     enabled_at_ns: u64,
-    last_fd: Vector2<f64>,
+    last_fd: SVector<f64, D>,
     /// The last force reading, bit for bit, and since when it has not changed.
-    last_fe_bits: [u64; 2],
+    last_fe_bits: [u64; D],
     fe_same_since_ns: u64,
     /// The coupling to a remote master's motion, with the servo's port of
     /// the channel (`None`: the master sends Fd).
-    coupling: Option<CouplingPort<2>>,
+    coupling: Option<CouplingPort<D>>,
 }
 
 /// What one cycle decided.
-pub struct CycleOutput {
-    pub actuation: Actuation<2, 2>,
+pub struct CycleOutput<const N: usize, const D: usize> {
+    pub actuation: Actuation<N, D>,
     pub state: ServoState,
 }
 
-impl ServoCore {
+impl<A: ArmDynamics<N, D> + Copy, const N: usize, const D: usize> ServoCore<A, N, D> {
     /// A servo in Standby (or, standalone, about to enable itself).
-    pub fn new(settings: &CoreSettings, standalone: bool, now_ns: u64) -> Self {
+    pub fn new(settings: &CoreSettings<A, N, D>, standalone: bool, now_ns: u64) -> Self {
         ServoCore {
             policy: settings.policy.clone(),
             arm: settings.arm,
@@ -185,7 +188,7 @@ impl ServoCore {
             stalled_since_rx_ns: 0,
             stale: true,
             stale_since_ns: now_ns,
-            fd_at_stale: Vector2::zeros(),
+            fd_at_stale: SVector::zeros(),
             rejected_this_cycle: false,
             commands_rejected: 0,
             commands_stale: 0,
@@ -197,8 +200,8 @@ impl ServoCore {
             ),
             last_heartbeat_ns: None,
             enabled_at_ns: now_ns,
-            last_fd: Vector2::zeros(),
-            last_fe_bits: [0; 2],
+            last_fd: SVector::zeros(),
+            last_fe_bits: [0; D],
             fe_same_since_ns: now_ns,
             coupling: settings.coupling.map(CouplingPort::new),
         }
@@ -285,16 +288,16 @@ impl ServoCore {
         let refused = if cmd.kind != expects as u8 {
             Some(Rejection::WrongKind)
         } else if expects == CommandKind::Force {
-            if !cmd.fd[..2].iter().all(|f| f.is_finite()) {
+            if !cmd.fd[..D].iter().all(|f| f.is_finite()) {
                 Some(Rejection::NotFinite)
-            } else if (cmd.fd[0] * cmd.fd[0] + cmd.fd[1] * cmd.fd[1]).sqrt()
+            } else if cmd.fd[..D].iter().map(|f| f * f).sum::<f64>().sqrt()
                 > self.policy.max_command_force_n
             {
                 Some(Rejection::TooLarge)
             } else {
                 None
             }
-        } else if !motion_is_valid(cmd) {
+        } else if !motion_is_valid::<D>(cmd) {
             Some(Rejection::NotFinite)
         } else {
             None
@@ -321,8 +324,8 @@ impl ServoCore {
         if let Some(c) = &mut self.coupling {
             c.receive(&MotionSample {
                 seq: cmd.seq,
-                x: Vector2::new(cmd.x_master[0], cmd.x_master[1]),
-                v: Vector2::new(cmd.xd_master[0], cmd.xd_master[1]),
+                x: task_vector(&cmd.x_master),
+                v: task_vector(&cmd.xd_master),
                 e_in: credited_e_in,
             });
         }
@@ -492,16 +495,16 @@ impl ServoCore {
     fn desired_force(
         &mut self,
         now_ns: u64,
-        coupled: Option<Vector2<f64>>,
+        coupled: Option<SVector<f64, D>>,
         events: &mut impl FnMut(ServoEvent),
-    ) -> Vector2<f64> {
+    ) -> SVector<f64, D> {
         if self.standalone {
             let t = now_ns.saturating_sub(self.enabled_at_ns) as f64 * 1e-9;
             let p = &self.policy;
-            let mut fd = Vector2::from(p.standalone_fd);
+            let mut fd = task_vector(&p.standalone_fd);
             for step in &p.standalone_fd_script {
                 if step[0] <= t {
-                    fd = Vector2::new(step[1], step[2]);
+                    fd = task_vector(&[step[1], step[2]]);
                 }
             }
             return fd;
@@ -536,8 +539,8 @@ impl ServoCore {
             let c = self.cmd.expect("fresh implies a command");
             return match coupled {
                 Some(f) => saturate(f, self.policy.max_command_force_n),
-                None if self.coupling.is_some() => Vector2::zeros(),
-                None => Vector2::new(c.fd[0], c.fd[1]),
+                None if self.coupling.is_some() => SVector::zeros(),
+                None => task_vector(&c.fd),
             };
         }
         // Stale: ramp from the last applied Fd to zero; the robot stays back-drivable.
@@ -560,9 +563,9 @@ impl ServoCore {
     pub fn step(
         &mut self,
         cycle: &Cycle,
-        sensors: Result<Sensors<2, 2>, IoFault>,
+        sensors: Result<Sensors<N, D>, IoFault>,
         events: &mut impl FnMut(ServoEvent),
-    ) -> CycleOutput {
+    ) -> CycleOutput<N, D> {
         let now_ns = cycle.now_ns;
         self.age_the_command(cycle);
         if self.standalone && self.mode == ServoMode::Standby && self.faults == 0 {
@@ -600,7 +603,7 @@ impl ServoCore {
             {
                 self.trip(fault::JOINT_SPEED, ServoMode::Fault, now_ns, events);
             }
-            let bits = [s.fe.x.to_bits(), s.fe.y.to_bits()];
+            let bits: [u64; D] = std::array::from_fn(|i| s.fe[i].to_bits());
             if bits != self.last_fe_bits {
                 self.last_fe_bits = bits;
                 self.fe_same_since_ns = now_ns;
@@ -620,8 +623,10 @@ impl ServoCore {
         // The end effector's position and velocity, once a cycle: for the
         // coupling and for the state.
         let task = sensors.as_ref().map(|s| {
-            let terms = self.arm.terms(&s.q);
-            (terms.x, terms.jacobian * s.qd)
+            (
+                self.arm.forward_kinematics(&s.q),
+                self.arm.jacobian(&s.q) * s.qd,
+            )
         });
         // The coupling to a remote master runs in this cycle, on this cycle's
         // motion, while enabled on valid sensors and a fresh command.
@@ -635,9 +640,9 @@ impl ServoCore {
             coupled = Some(out.force);
             port = Some(out);
         }
-        let mut fd = Vector2::zeros();
-        let mut tau = Vector2::zeros();
-        let mut qm_dot = Vector2::zeros();
+        let mut fd = SVector::zeros();
+        let mut tau = SVector::zeros();
+        let mut qm_dot = SVector::zeros();
         let fd_candidate = self.desired_force(now_ns, coupled, events);
         match (self.mode, &valid) {
             (ServoMode::Enabled, Some(s)) => {
@@ -666,8 +671,8 @@ impl ServoCore {
             mode: self.mode as u8,
             controller: self.active.code(),
             faults: self.faults,
-            dof: 2,
-            task_dim: 2,
+            dof: N as u8,
+            task_dim: D as u8,
             commands_rejected: self.commands_rejected,
             commands_stale: self.commands_stale,
             commands_out_of_stream: self.commands_out_of_stream,
@@ -689,16 +694,16 @@ impl ServoCore {
             state.cmd_age_ms = now_ns.saturating_sub(c.t_ns) as f64 * 1e-6;
         }
         if let (Some(s), Some((x, xd))) = (&sensors, &task) {
-            copy2(&mut state.q, &s.q);
-            copy2(&mut state.qd, &s.qd);
-            copy2t(&mut state.x, x);
-            copy2t(&mut state.xd, xd);
-            copy2t(&mut state.fe, &s.fe);
+            copy_into(&mut state.q, s.q.as_slice());
+            copy_into(&mut state.qd, s.qd.as_slice());
+            copy_into(&mut state.x, x.as_slice());
+            copy_into(&mut state.xd, xd.as_slice());
+            copy_into(&mut state.fe, s.fe.as_slice());
             state.energy_j = s.energy_j;
         }
-        copy2(&mut state.qm_dot, &qm_dot);
-        copy2(&mut state.tau, &tau);
-        copy2t(&mut state.fd, &fd);
+        copy_into(&mut state.qm_dot, qm_dot.as_slice());
+        copy_into(&mut state.tau, tau.as_slice());
+        copy_into(&mut state.fd, fd.as_slice());
         if let Some(c) = &self.coupling {
             // The energies ride along every state, stepped or not: the master
             // site bounds its port with them whatever arrives.
@@ -708,7 +713,7 @@ impl ServoCore {
             state.port_e_diss = e.e_diss;
             state.port_peer_e_in = e.peer_e_in;
             if let Some(out) = &port {
-                copy2t(&mut state.coupling_force, &out.reply.force);
+                copy_into(&mut state.coupling_force, out.reply.force.as_slice());
                 state.coupling_drift_m = out.drift.norm();
             }
         }
@@ -720,33 +725,39 @@ impl ServoCore {
 }
 
 /// A master's motion and energy that can be coupled to: finite, E_in ≥ 0.
-fn motion_is_valid(cmd: &ForceCommand) -> bool {
-    let finite = cmd.x_master[..2]
+fn motion_is_valid<const D: usize>(cmd: &ForceCommand) -> bool {
+    let finite = cmd.x_master[..D]
         .iter()
-        .chain(cmd.xd_master[..2].iter())
+        .chain(cmd.xd_master[..D].iter())
         .all(|v| v.is_finite());
     finite && cmd.e_in.is_finite() && cmd.e_in >= 0.0
 }
 
 /// `f` shortened to at most `max` N, direction kept.
-fn saturate(f: Vector2<f64>, max: f64) -> Vector2<f64> {
+fn saturate<const D: usize>(f: SVector<f64, D>, max: f64) -> SVector<f64, D> {
     let n = f.norm();
     if n > max { f * (max / n) } else { f }
 }
 
-fn copy2(dst: &mut [f64; MAX_JOINTS], v: &Vector2<f64>) {
-    dst[0] = v[0];
-    dst[1] = v[1];
+/// The first D of a message's task-space array (the rest unused).
+fn task_vector<const D: usize>(v: &[f64]) -> SVector<f64, D> {
+    SVector::from_fn(|i, _| v.get(i).copied().unwrap_or(0.0))
 }
 
-fn copy2t(dst: &mut [f64; TASK_DIM], v: &Vector2<f64>) {
-    dst[0] = v[0];
-    dst[1] = v[1];
+/// A message's array filled from the front; the rest stays zero.
+fn copy_into<const M: usize>(dst: &mut [f64; M], src: &[f64]) {
+    for (d, s) in dst.iter_mut().zip(src) {
+        *d = *s;
+    }
 }
 
 #[cfg(test)]
 mod tests {
     use super::*;
+    use mbfc_control::{PlanarArm2, Vector2};
+
+    /// The paper's arm's servo.
+    type Planar = ServoCore<PlanarArm2, 2, 2>;
     use mbfc_config::Config;
     use mbfc_protocol::SystemState;
 
@@ -805,8 +816,8 @@ mod tests {
     }
 
     /// A servo enabled at t = 1 s with a supervisor beating every cycle.
-    fn enabled(config: &Config) -> (ServoCore, u64) {
-        let mut core = ServoCore::new(&CoreSettings::from_config(config), false, 0);
+    fn enabled(config: &Config) -> (Planar, u64) {
+        let mut core = ServoCore::new(&CoreSettings::planar(config), false, 0);
         let t = 1000 * MS;
         core.on_heartbeat(&heartbeat(), t);
         core.on_mode_command(&mode(ModeRequest::Enable), t, &mut |_| {});
@@ -956,7 +967,7 @@ mod tests {
         let p_max = config.network.max_channel_power_w;
         let mut events = Vec::new();
         let mut seq = 0;
-        let mut send = |core: &mut ServoCore, t: u64, e_in: f64, events: &mut Vec<ServoEvent>| {
+        let mut send = |core: &mut Planar, t: u64, e_in: f64, events: &mut Vec<ServoEvent>| {
             seq += 1;
             core.on_heartbeat(&heartbeat(), t);
             core.on_force_command(&motion(seq, t, [0.25, 0.4], [0.0; 2], e_in), t, &mut |e| {
@@ -1069,7 +1080,7 @@ mod tests {
         let config = quiet_sensor_config();
         let (mut core, t0) = enabled(&config);
         let s = sensors(&config);
-        let fd_at = |core: &mut ServoCore, t: u64| {
+        let fd_at = |core: &mut Planar, t: u64| {
             core.on_heartbeat(&heartbeat(), t);
             core.step(&at(t), Ok(s), &mut |_| {}).state.fd[0]
         };
@@ -1334,7 +1345,8 @@ mod tests {
         assert_eq!(core.mode(), ServoMode::Fault);
         assert_eq!(core.faults(), fault::PERIOD_TOO_LONG);
         assert_eq!(
-            out.state.qm_dot, [0.0; MAX_JOINTS],
+            out.state.qm_dot,
+            [0.0; mbfc_protocol::MAX_JOINTS],
             "the reference model did not take the step"
         );
         assert_eq!(out.state.fd[0], 0.0);
@@ -1352,7 +1364,7 @@ mod tests {
         )));
 
         // In Standby (torque off, nothing integrated) a stall is no fault.
-        let mut core = ServoCore::new(&CoreSettings::from_config(&config), false, 0);
+        let mut core = ServoCore::new(&CoreSettings::planar(&config), false, 0);
         core.step(
             &Cycle {
                 now_ns: 10 * max,
@@ -1368,7 +1380,7 @@ mod tests {
     #[test]
     fn controller_changes_only_in_standby() {
         let config = quiet_sensor_config();
-        let mut core = ServoCore::new(&CoreSettings::from_config(&config), false, 0);
+        let mut core = ServoCore::new(&CoreSettings::planar(&config), false, 0);
         let select = ModeCommand {
             request: ModeRequest::SelectController as u8,
             controller: ControllerKind::P1.code(),
@@ -1402,6 +1414,7 @@ mod tests {
 mod stale_sensor {
     use super::*;
     use mbfc_config::Config;
+    use mbfc_control::Vector2;
 
     fn at(t_ns: u64) -> Cycle {
         Cycle {
@@ -1413,7 +1426,7 @@ mod stale_sensor {
     #[test]
     fn a_frozen_force_reading_is_a_fault_a_noisy_one_is_not() {
         let config = Config::default();
-        let mut core = ServoCore::new(&CoreSettings::from_config(&config), true, 0);
+        let mut core = ServoCore::new(&CoreSettings::planar(&config), true, 0);
         let arm = config.arm.arm();
         let q = arm
             .inverse_kinematics(&Vector2::new(0.25, 0.4), true)

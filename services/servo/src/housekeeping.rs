@@ -74,7 +74,7 @@ pub fn spawn(
             let mut last_cleanup = now_ns();
             let mut dropped_logged = 0;
             let mut rejections = RejectionLog::default();
-            let expects = if settings.core.coupling.is_some() {
+            let expects = if settings.couples {
                 proto::CommandKind::Motion
             } else {
                 proto::CommandKind::Force
@@ -100,7 +100,7 @@ pub fn spawn(
                 let line_at = if stopping { u64::MAX } else { now };
                 let why = Rejection::from_u8(counters.last_rejected_reason.load(Ordering::Relaxed))
                     .map_or_else(String::new, |r| {
-                        r.describe(settings.core.policy.max_command_force_n, expects)
+                        r.describe(settings.policy.max_command_force_n, expects)
                     });
                 if let Some(line) = rejections.line(
                     counters.rejected.load(Ordering::Relaxed),

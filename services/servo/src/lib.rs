@@ -82,6 +82,51 @@ pub fn parent_lost_flag_on_sighup() -> Arc<AtomicBool> {
     lost
 }
 
+/// The real-time thread for the robot's own arm: its core and backend built
+/// for its N and D, once, here.
+struct RunArm<'a> {
+    settings: &'a ServoSettings,
+    options: &'a ServoOptions,
+    timing: mbfc_rt::TimingWriter,
+    log: mbfc_rt::ring::Producer<rt_loop::LogRecord, 1024>,
+    stops: &'a rt_loop::Stops,
+    counters: &'a housekeeping::SharedCounters,
+}
+
+impl mbfc_scenario::robot::WithArm for RunArm<'_> {
+    type Output = Result<timing_json::RtOutcome, ServoError>;
+
+    fn run<A, const N: usize, const D: usize>(self, c: &mbfc_config::Config, arm: A) -> Self::Output
+    where
+        A: mbfc_sim::ChainModel<N, D> + Copy + Send + Sync + std::fmt::Debug + 'static,
+    {
+        let s = self.settings;
+        let core = CoreSettings::from_config(c, arm);
+        match &s.backend {
+            BackendSettings::Sim { faults } => {
+                let open_sim = || {
+                    let q0 = mbfc_scenario::robot::start_q::<A, N, D>(c);
+                    let plant = mbfc_scenario::robot::chain_plant(c, arm, q0)
+                        .map_err(|e| ServoError::Io(format!("the simulated plant: {e}")))?;
+                    Ok(mbfc_io::SimRobotIo::with_faults(plant, *faults))
+                };
+                rt_loop::run(
+                    s,
+                    &core,
+                    self.options,
+                    open_sim,
+                    self.timing,
+                    self.log,
+                    self.stops,
+                    self.counters,
+                )
+            }
+            // CANopen drives are started outside the arm's dispatch (below).
+            BackendSettings::Can(_) => Err(ServoError::Io("not a simulated backend".to_string())),
+        }
+    }
+}
+
 /// Run the servo until SIGINT/SIGTERM or the duration ends; then torque off,
 /// write the timing JSON, return it.
 ///
@@ -93,7 +138,7 @@ pub fn run(settings: ServoSettings, options: ServoOptions) -> Result<TimingJson,
     if options.standalone {
         eprintln!(
             "mbfc servo: standalone: no supervisor heartbeat is required; Fd comes from servo.standalone_fd{}",
-            if settings.core.policy.standalone_fd_script.is_empty() {
+            if settings.policy.standalone_fd_script.is_empty() {
                 ""
             } else {
                 "_script"
@@ -126,44 +171,48 @@ pub fn run(settings: ServoSettings, options: ServoOptions) -> Result<TimingJson,
         .stack_size(4 << 20)
         .spawn(move || {
             let s = &*rt_settings;
-            match &s.backend {
-                BackendSettings::Sim { plant, q0, faults } => {
-                    let open_sim = || {
-                        let plant = mbfc_sim::ArmPlant::new(*plant, *q0);
-                        Ok(mbfc_io::SimRobotIo::with_faults(plant, *faults))
-                    };
-                    rt_loop::run(
-                        s,
-                        &options,
-                        open_sim,
-                        writer,
-                        log_tx,
-                        &rt_stop,
-                        &rt_counters,
-                    )
+            let config = s.config.clone();
+            if let BackendSettings::Can(can) = &s.backend {
+                if !config.arm.is_present() {
+                    return Err(ServoError::Io(
+                        "servo.backend = \"can\" drives the planar two-joint arm in this build; \
+                         run this robot on the simulator (servo.backend = \"sim\")"
+                            .to_string(),
+                    ));
                 }
-                BackendSettings::Can(can) => {
-                    // CANopen start-up and enable: blocking, before the loop starts.
-                    let open_can = || {
-                        mbfc_io::CanRobotIo::open(
-                            can,
-                            &mbfc_io::CanIoOptions {
-                                trace: options.can_trace.clone(),
-                            },
-                        )
-                        .map_err(|e| ServoError::Io(e.to_string()))
-                    };
-                    rt_loop::run(
-                        s,
-                        &options,
-                        open_can,
-                        writer,
-                        log_tx,
-                        &rt_stop,
-                        &rt_counters,
+                // CANopen start-up and enable: blocking, before the loop starts.
+                let open_can = || {
+                    mbfc_io::CanRobotIo::open(
+                        can,
+                        &mbfc_io::CanIoOptions {
+                            trace: options.can_trace.clone(),
+                        },
                     )
-                }
+                    .map_err(|e| ServoError::Io(e.to_string()))
+                };
+                return rt_loop::run(
+                    s,
+                    &CoreSettings::planar(&config),
+                    &options,
+                    open_can,
+                    writer,
+                    log_tx,
+                    &rt_stop,
+                    &rt_counters,
+                );
             }
+            mbfc_scenario::robot::dispatch(
+                &config,
+                RunArm {
+                    settings: s,
+                    options: &options,
+                    timing: writer,
+                    log: log_tx,
+                    stops: &rt_stop,
+                    counters: &rt_counters,
+                },
+            )
+            .unwrap_or_else(|| Err(ServoError::Io("the configuration has no robot".to_string())))
         })
         .map_err(|e| ServoError::Thread(format!("cannot start the real-time thread: {e}")))?;
     let outcome = rt

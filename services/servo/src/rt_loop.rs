@@ -2,11 +2,12 @@
 
 use crate::core::{ServoCore, ServoEvent};
 use crate::housekeeping::SharedCounters;
-use crate::settings::{LateWakeupSettings, ServoSettings};
+use crate::settings::{CoreSettings, LateWakeupSettings, ServoSettings};
 use crate::timing_json::RtOutcome;
 use crate::{ServoError, ServoOptions};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
+use mbfc_control::ArmDynamics;
 use mbfc_io::{Cycle, RobotIo};
 use mbfc_protocol as proto;
 use mbfc_protocol::{ForceCommand, ModeCommand, ServoMode, ServoState, SupervisorStatus};
@@ -106,8 +107,10 @@ pub struct Stops {
     pub parent_lost: std::sync::Arc<AtomicBool>,
 }
 
-pub fn run<Io: RobotIo<2, 2>>(
+#[allow(clippy::too_many_arguments)]
+pub fn run<A: ArmDynamics<N, D> + Copy, const N: usize, const D: usize, Io: RobotIo<N, D>>(
     settings: &ServoSettings,
+    core_settings: &CoreSettings<A, N, D>,
     options: &ServoOptions,
     open_io: impl FnOnce() -> Result<Io, ServoError>,
     mut timing: TimingWriter,
@@ -131,7 +134,7 @@ pub fn run<Io: RobotIo<2, 2>>(
     let start_ns = timer.next_deadline_ns();
     let end_ns = options.duration_s.map(|d| start_ns + (d * 1e9) as u64);
     let mut late_wakeups = LateWakeups::new(&settings.late_wakeups, start_ns);
-    let mut core = ServoCore::new(&settings.core, options.standalone, now_ns());
+    let mut core = ServoCore::new(core_settings, options.standalone, now_ns());
     // The backend follows the servo's mode (drives: reset and enable, torque off).
     let mut io_mode = core.mode();
     io.set_mode(io_mode);

@@ -5,12 +5,11 @@
 
 use crate::ServoError;
 use mbfc_config::{Backend, Config, ControllerKind, RtPolicy};
-use mbfc_control::{CouplingPortParams, PlanarArm2, Vector2};
+use mbfc_control::{ArmDynamics, CouplingPortParams, PlanarArm2};
 use mbfc_io::can::CanIoSettings;
 use mbfc_io::sim::SimFaults;
 use mbfc_rt::{RtSettings, SchedPolicy};
 use mbfc_scenario::ArmController;
-use mbfc_sim::ArmPlantParams;
 
 fn ns_of_ms(ms: f64) -> u64 {
     (ms * 1e6).max(0.0) as u64
@@ -81,11 +80,11 @@ impl ServoPolicy {
 /// What [`ServoCore`](crate::ServoCore) runs: the policy, the arm and the
 /// four controllers (switched on command, without allocating).
 #[derive(Debug, Clone)]
-pub struct CoreSettings {
+pub struct CoreSettings<A, const N: usize, const D: usize> {
     pub policy: ServoPolicy,
-    pub arm: PlanarArm2,
+    pub arm: A,
     /// Indexed by [`ControllerKind`] as u8.
-    pub controllers: [ArmController; 4],
+    pub controllers: [ArmController<A, N, D>; 4],
     /// The controller the servo starts with.
     pub initial: ControllerKind,
     /// The master at another site sends its motion and the servo computes
@@ -94,19 +93,29 @@ pub struct CoreSettings {
     pub coupling: Option<CouplingPortParams>,
 }
 
-impl CoreSettings {
-    pub fn from_config(c: &Config) -> Self {
+impl CoreSettings<PlanarArm2, 2, 2> {
+    /// For the configuration's planar arm (its closed form).
+    pub fn planar(c: &Config) -> Self {
+        Self::from_config(c, c.arm.arm())
+    }
+}
+
+impl<A: ArmDynamics<N, D> + Copy, const N: usize, const D: usize> CoreSettings<A, N, D> {
+    pub fn from_config(c: &Config, arm: A) -> Self {
         CoreSettings {
             policy: ServoPolicy::from_config(c),
-            arm: c.arm.arm(),
-            controllers: ControllerKind::ALL.map(|k| ArmController::from_config(c, k)),
+            arm,
+            controllers: ControllerKind::ALL.map(|k| ArmController::new(c, k, arm)),
             initial: c.control.controller,
             // The damper is bounded by the arm's smallest Cartesian mass at
             // the start, as offline.
             coupling: c.coupling_at_servo().then(|| {
                 mbfc_scenario::teleop::coupling_port_params(
                     c,
-                    mbfc_scenario::teleop::slave_min_mass(c, c.telerobotic.start),
+                    mbfc_scenario::robot::min_cartesian_mass(
+                        &arm,
+                        &mbfc_scenario::robot::start_q::<A, N, D>(c),
+                    ),
                 )
             }),
         }
@@ -116,12 +125,9 @@ impl CoreSettings {
 /// The robot the servo drives.
 #[derive(Debug, Clone)]
 pub enum BackendSettings {
-    /// The plant simulator in the servo process, at rest at `q0`.
-    Sim {
-        plant: ArmPlantParams,
-        q0: Vector2<f64>,
-        faults: SimFaults,
-    },
+    /// The plant simulator in the servo process, at rest at the start pose,
+    /// built for the arm at start-up ([`mbfc_scenario::robot::chain_plant`]).
+    Sim { faults: SimFaults },
     /// CANopen drives.
     Can(CanIoSettings),
 }
@@ -135,7 +141,9 @@ pub struct LateWakeupSettings {
     pub extra_ns: u64,
 }
 
-/// Everything the servo process uses.
+/// Everything the servo process uses. The arm-specific part (the core's
+/// controllers and the simulated plant) is built from `config` once, at
+/// start-up, for the robot's own N and D.
 #[derive(Debug, Clone)]
 pub struct ServoSettings {
     /// The iceoryx2 domain.
@@ -145,9 +153,13 @@ pub struct ServoSettings {
     pub rt: RtSettings,
     /// The housekeeping thread's CPU.
     pub housekeeping_cpu: Option<usize>,
-    pub core: CoreSettings,
+    pub policy: ServoPolicy,
+    /// The servo couples to a remote master's motion (it takes motion commands).
+    pub couples: bool,
     pub backend: BackendSettings,
     pub late_wakeups: LateWakeupSettings,
+    /// The validated configuration, for the arm's code path.
+    pub config: std::sync::Arc<Config>,
 }
 
 impl ServoSettings {
@@ -155,18 +167,9 @@ impl ServoSettings {
     /// a value the loader let through (a CAN node id that is none).
     pub fn from_config(c: &Config) -> Result<Self, ServoError> {
         let backend = match c.servo.backend {
-            Backend::Sim => {
-                let plant = mbfc_scenario::plant::plant_params(c);
-                let q0 = plant
-                    .arm
-                    .inverse_kinematics(&Vector2::from(c.telerobotic.start), c.arm.elbow_up)
-                    .unwrap_or_else(|_| Vector2::zeros());
-                BackendSettings::Sim {
-                    plant,
-                    q0,
-                    faults: sim_faults(c),
-                }
-            }
+            Backend::Sim => BackendSettings::Sim {
+                faults: sim_faults(c),
+            },
             Backend::Can => BackendSettings::Can(
                 CanIoSettings::from_config(c).map_err(|e| ServoError::Io(e.to_string()))?,
             ),
@@ -176,12 +179,14 @@ impl ServoSettings {
             period_ns: c.control.period_ns(),
             rt: rt_settings(c),
             housekeeping_cpu: c.rt.other_cpu(),
-            core: CoreSettings::from_config(c),
+            policy: ServoPolicy::from_config(c),
+            couples: c.coupling_at_servo(),
             backend,
             late_wakeups: LateWakeupSettings {
                 at_s: c.faults.servo_late_wakeup_at_s.clone(),
                 extra_ns: ns_of_ms(c.faults.servo_late_wakeup_ms),
             },
+            config: std::sync::Arc::new(c.clone()),
         })
     }
 }

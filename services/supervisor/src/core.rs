@@ -4,7 +4,7 @@
 //! [`Action`]; the process sends them.
 
 use mbfc_config::{Config, ControllerKind};
-use mbfc_control::Vector2;
+use mbfc_control::Vector3;
 use mbfc_control::passivity::{PassivityObserver, PortAlignment};
 use mbfc_protocol::{
     ModeRequest, OperatorCommand, ServoMode, ServoState, SupervisorStatus, SystemState, alive,
@@ -25,9 +25,10 @@ pub struct Limits {
     pub passivity_guards: [bool; 4],
     pub force_limit_n: f64,
     pub joint_speed_limit_rad_s: f64,
-    /// The box the end effector must stay in, m.
-    pub workspace_min: [f64; 2],
-    pub workspace_max: [f64; 2],
+    /// The box the end effector must stay in, m (base frame; a planar
+    /// arm's z is 0).
+    pub workspace_min: [f64; 3],
+    pub workspace_max: [f64; 3],
 }
 
 /// What [`SupervisorCore`] decides with, from `supervisor.*` (and the
@@ -108,7 +109,8 @@ pub struct SupervisorCore {
     transitions: std::collections::VecDeque<Transition>,
     transitions_dropped: u64,
 
-    observer: PassivityObserver<2, 2>,
+    /// Over the task's three coordinates: a planar task's z is 0, so it adds nothing.
+    observer: PassivityObserver<2, 3>,
     servo_alive: bool,
     servo_lost_since: Option<u64>,
     last_state_ns: u64,
@@ -296,9 +298,9 @@ impl SupervisorCore {
     }
 
     fn check_limits(&mut self, st: &ServoState, now_ns: u64, actions: &mut Vec<Action>) {
-        let v = Vector2::new(st.xd[0], st.xd[1]);
-        let fd = Vector2::new(st.fd[0], st.fd[1]);
-        let fe = Vector2::new(st.fe[0], st.fe[1]);
+        let v = Vector3::from(st.xd);
+        let fd = Vector3::from(st.fd);
+        let fe = Vector3::from(st.fe);
         let energy = self.observer.observe(&[(fd, v), (-fe, v)]);
         let c = &self.cfg.limits;
         let guarded = ControllerKind::from_code(st.controller)
@@ -321,22 +323,20 @@ impl SupervisorCore {
                 fe.norm(),
                 c.force_limit_n
             ))
-        } else if st.qd[..2]
+        } else if st
+            .qd
             .iter()
+            // Every slot: the ones past `dof` are zero.
             .any(|w| w.abs() > c.joint_speed_limit_rad_s)
         {
             Some(format!(
                 "joint speed over {:.2} rad/s",
                 c.joint_speed_limit_rad_s
             ))
-        } else if st.x[0] < c.workspace_min[0]
-            || st.x[1] < c.workspace_min[1]
-            || st.x[0] > c.workspace_max[0]
-            || st.x[1] > c.workspace_max[1]
-        {
+        } else if (0..3).any(|i| st.x[i] < c.workspace_min[i] || st.x[i] > c.workspace_max[i]) {
             Some(format!(
-                "end effector at ({:.3}, {:.3}) m left the workspace",
-                st.x[0], st.x[1]
+                "end effector at ({:.3}, {:.3}, {:.3}) m left the workspace",
+                st.x[0], st.x[1], st.x[2]
             ))
         } else {
             None

@@ -121,8 +121,8 @@ where
 }
 
 /// A unit vector (length 1 within 1e-6).
-pub(crate) fn unit_vector(field: &str, v: [f64; 2]) -> Result<(), ConfigError> {
-    let norm = (v[0] * v[0] + v[1] * v[1]).sqrt();
+pub(crate) fn unit_vector(field: &str, v: [f64; 3]) -> Result<(), ConfigError> {
+    let norm = v.iter().map(|x| x * x).sum::<f64>().sqrt();
     if (norm - 1.0).abs() <= 1e-6 {
         Ok(())
     } else {

@@ -62,10 +62,11 @@ pub struct ActuatorConfig {
 #[serde(deny_unknown_fields)]
 pub struct WallConfig {
     pub enabled: bool,
-    /// A point on the wall's surface (m).
-    pub point: [f64; 2],
-    /// Unit normal pointing out of the wall into free space.
-    pub normal: [f64; 2],
+    /// A point on the wall's surface, m, in the base frame (x, y, z; a
+    /// planar task uses x–y).
+    pub point: [f64; 3],
+    /// Unit normal pointing out of the wall into free space (planar: z = 0).
+    pub normal: [f64; 3],
     /// N/m.
     pub stiffness: f64,
     /// N s/m.
@@ -86,8 +87,19 @@ pub struct SensorConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct SimConfig {
-    /// Semi-implicit Euler substeps per control tick.
+    /// Integration substeps per control tick.
     pub substeps: usize,
+    /// How a substep advances: the paper's arm's semi-implicit Euler, or
+    /// symplectic Euler (no energy drift under gravity; N-joint arms).
+    pub integrator: SimIntegrator,
+}
+
+/// The plant's integrator (`sim.integrator`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum SimIntegrator {
+    SemiImplicitEuler,
+    SymplecticEuler,
 }
 
 /// The four force controllers of the paper.
@@ -193,8 +205,8 @@ pub struct TeleopConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct MasterConfig {
-    /// Unit direction of motion.
-    pub direction: [f64; 2],
+    /// Unit direction of motion in the base frame (planar: z = 0).
+    pub direction: [f64; 3],
     /// Cruise speed, m/s.
     pub speed: f64,
     /// Duration of each ramp and of the cruise, s.

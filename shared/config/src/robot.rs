@@ -87,6 +87,9 @@ pub struct RobotConfig {
     pub gravity: [f64; 3],
     /// Planar two-link arms: start poses on the q2 > 0 branch.
     pub elbow_up: bool,
+    /// The start pose, a position per chain joint; empty for the planar
+    /// two-link arm, whose start poses are solved from `telerobotic.start`.
+    pub start_q: Vec<f64>,
     /// Positions of joints off the chain (a gripper's fingers), by URDF
     /// name, rad or m; the others are locked at 0.
     pub locked: BTreeMap<String, f64>,
@@ -373,6 +376,12 @@ impl PlanarClosedForm {
     /// The dynamics.
     pub fn arm(&self) -> mbfc_control::PlanarArm2 {
         self.arm
+    }
+
+    /// Whether the description is the planar two-link kind (else the
+    /// arm runs on its chain's general dynamics).
+    pub fn is_present(&self) -> bool {
+        self.present
     }
 
     /// The link lengths, m.

@@ -32,8 +32,8 @@ pub struct SupervisorConfig {
     /// Any joint faster than this: fault, rad/s.
     pub joint_speed_limit_rad_s: f64,
     /// The end effector must stay inside this box, m.
-    pub workspace_min: [f64; 2],
-    pub workspace_max: [f64; 2],
+    pub workspace_min: [f64; 3],
+    pub workspace_max: [f64; 3],
     /// How often to clean up what dead processes left in shared memory, s.
     pub cleanup_interval_s: f64,
 }
@@ -119,11 +119,11 @@ pub(crate) fn validate(s: &SupervisorConfig, r: &RunConfig) -> Result<(), Config
         MAX_POSITION_M,
         "m",
     )?;
-    if !(s.workspace_min[0] < s.workspace_max[0] && s.workspace_min[1] < s.workspace_max[1]) {
+    if !(0..3).all(|i| s.workspace_min[i] < s.workspace_max[i]) {
         return Err(ConfigError::invalid(
             "supervisor.workspace_min",
             format!("{:?} .. {:?}", s.workspace_min, s.workspace_max),
-            "must be below workspace_max on both axes",
+            "must be below workspace_max on every axis",
         ));
     }
     range(

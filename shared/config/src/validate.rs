@@ -368,12 +368,12 @@ pub fn configured_path(c: &Config) -> Vec<Vector2<f64>> {
         if !c.wall.enabled {
             return len;
         }
-        let n = Vector2::from(c.wall.normal);
+        let n = Vector2::new(c.wall.normal[0], c.wall.normal[1]);
         let towards = -dir.dot(&n);
         if towards <= 0.0 {
             return len;
         }
-        let gap = (from - Vector2::from(c.wall.point)).dot(&n);
+        let gap = (from - Vector2::new(c.wall.point[0], c.wall.point[1])).dot(&n);
         (gap / towards).clamp(0.0, len)
     };
     let mut points = Vec::new();
@@ -386,7 +386,7 @@ pub fn configured_path(c: &Config) -> Vec<Vector2<f64>> {
     for (start, dir, len) in [
         (
             Vector2::from(c.telerobotic.start),
-            Vector2::from(c.master.direction),
+            Vector2::new(c.master.direction[0], c.master.direction[1]),
             c.master.travel(),
         ),
         (Vector2::from(c.push.start), push_dir, c.push.travel_m),

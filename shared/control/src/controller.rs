@@ -42,7 +42,8 @@ pub trait ForceController<const N: usize, const D: usize> {
 }
 
 /// Model-based force control (eq. 19–21): simulate the reference model driven by
-/// τd − τe over each step's period and make the robot follow its velocity with `τ = τd + Kv (q̇m − q̇)`.
+/// τd − τe over each step's period and make the robot follow its velocity with
+/// `τ = g(q) + τd + Kv (q̇m − q̇)` (g = 0 for the paper's horizontal arm).
 #[derive(Debug, Clone, Copy)]
 pub struct ModelBasedController<A, R, const N: usize, const D: usize> {
     pub arm: A,
@@ -95,7 +96,10 @@ where
             // defined motion: follow the robot, which makes τ = τd.
             None => self.qm_dot = input.qd,
         }
-        let tau = tau_d + self.kv.component_mul(&(self.qm_dot - input.qd));
+        // The model is gravity-free (eq. 19); the arm's own weight is held
+        // by the model's gravity torque, so the loop sees the paper's arm.
+        let tau =
+            self.arm.gravity(&input.q) + tau_d + self.kv.component_mul(&(self.qm_dot - input.qd));
         ForceOutput {
             tau,
             qm_dot: self.qm_dot,
@@ -107,7 +111,7 @@ where
     }
 }
 
-/// Proportional force control (eq. 25): `τ = Jᵀ (Fd + Kp (Fd − Fe))`.
+/// Proportional force control (eq. 25): `τ = g(q) + Jᵀ (Fd + Kp (Fd − Fe))`.
 #[derive(Debug, Clone, Copy)]
 pub struct ProportionalController<A> {
     pub arm: A,
@@ -122,7 +126,7 @@ where
         let jt = self.arm.jacobian(&input.q).transpose();
         let force = input.fd + (input.fd - input.fe) * self.kp;
         ForceOutput {
-            tau: jt * force,
+            tau: self.arm.gravity(&input.q) + jt * force,
             qm_dot: SVector::zeros(),
         }
     }

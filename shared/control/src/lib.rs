@@ -28,4 +28,4 @@ pub use tdpa::{
 };
 pub use teleop::PositionCoupling;
 
-pub use nalgebra::{Matrix2, SMatrix, SVector, Vector2};
+pub use nalgebra::{Matrix2, SMatrix, SVector, Vector2, Vector3};

@@ -5,8 +5,8 @@
 //! injection into its sensors and actuators.
 
 use crate::{Actuation, Cycle, IoFault, RobotIo, Sensors};
-use mbfc_sim::ArmPlant;
-use nalgebra::Vector2;
+use mbfc_sim::{ChainModel, ChainPlant, ChainSensors};
+use nalgebra::SVector;
 
 /// Faults to inject, by plant tick. A fault of one sample fires at the
 /// first read at or after its tick (a late servo can skip the tick itself).
@@ -35,12 +35,13 @@ impl SimFaults {
     }
 }
 
-pub struct SimRobotIo {
-    plant: ArmPlant,
+/// The simulated plant of any arm (`A`: its dynamics, N joints, a task of D).
+pub struct SimRobotIo<A: ChainModel<N, D>, const N: usize, const D: usize> {
+    plant: ChainPlant<A, N, D>,
     /// Faults still to fire (one-shot ones are taken when they fire).
     faults: SimFaults,
     active: bool,
-    last_fe: Vector2<f64>,
+    last_fe: SVector<f64, D>,
     /// The glitch of the previous reading, undone in the velocity of this one.
     glitch_undo: Option<f64>,
     /// The plant's step, ns.
@@ -50,21 +51,21 @@ pub struct SimRobotIo {
     /// Time passed that is not yet a whole plant tick, ns.
     pending_ns: u64,
     /// The last command, held until the next write.
-    held: Actuation<2, 2>,
+    held: Actuation<N, D>,
 }
 
-impl SimRobotIo {
-    pub fn new(plant: ArmPlant) -> Self {
+impl<A: ChainModel<N, D>, const N: usize, const D: usize> SimRobotIo<A, N, D> {
+    pub fn new(plant: ChainPlant<A, N, D>) -> Self {
         Self::with_faults(plant, SimFaults::default())
     }
 
-    pub fn with_faults(plant: ArmPlant, faults: SimFaults) -> Self {
+    pub fn with_faults(plant: ChainPlant<A, N, D>, faults: SimFaults) -> Self {
         let tick_ns = ((plant.params().dt * 1e9).round() as u64).max(1);
         SimRobotIo {
             plant,
             active: faults.any(),
             faults,
-            last_fe: Vector2::zeros(),
+            last_fe: SVector::zeros(),
             glitch_undo: None,
             tick_ns,
             start_ns: None,
@@ -73,7 +74,7 @@ impl SimRobotIo {
         }
     }
 
-    pub fn plant(&self) -> &ArmPlant {
+    pub fn plant(&self) -> &ChainPlant<A, N, D> {
         &self.plant
     }
 
@@ -97,7 +98,7 @@ impl SimRobotIo {
         self.plant.step(&self.held.tau, &self.held.fd);
     }
 
-    fn inject(&mut self, s: &mut mbfc_sim::ArmSensors) {
+    fn inject(&mut self, s: &mut ChainSensors<N, D>) {
         let k = self.plant.tick();
         let dt = self.plant.params().dt;
         let f = &mut self.faults;
@@ -109,13 +110,13 @@ impl SimRobotIo {
         if let Some((t, n)) = f.force_spike
             && k >= t
         {
-            s.fe.x -= n;
+            s.fe[0] -= n;
             f.force_spike = None;
         }
         if let Some(t) = f.force_nan
             && k >= t
         {
-            s.fe.x = f64::NAN;
+            s.fe[0] = f64::NAN;
             f.force_nan = None;
         }
         // A glitched encoder count also shows in the velocity the servo is
@@ -137,7 +138,7 @@ impl SimRobotIo {
     }
 }
 
-impl RobotIo<2, 2> for SimRobotIo {
+impl<A: ChainModel<N, D>, const N: usize, const D: usize> RobotIo<N, D> for SimRobotIo<A, N, D> {
     fn name(&self) -> &'static str {
         "sim"
     }
@@ -146,7 +147,7 @@ impl RobotIo<2, 2> for SimRobotIo {
         true
     }
 
-    fn read(&mut self, cycle: &Cycle) -> Result<Sensors<2, 2>, IoFault> {
+    fn read(&mut self, cycle: &Cycle) -> Result<Sensors<N, D>, IoFault> {
         let start_ns = match self.start_ns {
             // Tick 0 is the first read.
             None => *self.start_ns.insert(cycle.now_ns),
@@ -173,7 +174,7 @@ impl RobotIo<2, 2> for SimRobotIo {
         })
     }
 
-    fn write(&mut self, _cycle: &Cycle, cmd: &Actuation<2, 2>) -> Result<(), IoFault> {
+    fn write(&mut self, _cycle: &Cycle, cmd: &Actuation<N, D>) -> Result<(), IoFault> {
         self.held = *cmd;
         Ok(())
     }
@@ -186,22 +187,30 @@ impl RobotIo<2, 2> for SimRobotIo {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use mbfc_sim::{ArmPlantParams, FrictionParams, SensorParams};
+    use mbfc_control::{PlanarArm2, Vector2};
+    use mbfc_sim::{
+        ChainPlantParams, FrictionParams, Integrator, JointParams, SensorParams, StopParams,
+    };
 
-    fn plant() -> ArmPlant {
+    fn plant() -> ChainPlant<PlanarArm2, 2, 2> {
         let arm = mbfc_config::Config::default().arm.arm();
         let q0 = arm
             .inverse_kinematics(&Vector2::new(0.25, 0.4), true)
             .unwrap();
-        ArmPlant::new(
-            ArmPlantParams {
+        let joint = JointParams {
+            friction: FrictionParams {
+                viscous: 0.5,
+                coulomb: 0.3,
+                load_coefficient: 0.25,
+            },
+            torque_limit: 30.0,
+            ..JointParams::default()
+        };
+        ChainPlant::new(
+            ChainPlantParams {
                 arm,
-                friction: FrictionParams {
-                    viscous: 0.5,
-                    coulomb: 0.3,
-                    load_coefficient: 0.25,
-                },
-                torque_limit: 30.0,
+                joints: [joint; 2],
+                stops: StopParams::DEFAULT,
                 wall: None,
                 sensor: SensorParams {
                     noise_std: 0.05,
@@ -210,9 +219,11 @@ mod tests {
                 },
                 dt: 1e-3,
                 substeps: 10,
+                integrator: Integrator::SemiImplicitEuler,
             },
             q0,
         )
+        .unwrap()
     }
 
     const MS: u64 = 1_000_000;
@@ -246,7 +257,7 @@ mod tests {
             },
             40,
         );
-        assert!((spike[10].fe.x - (clean[10].fe.x - 500.0)).abs() < 1e-12);
+        assert!((spike[10].fe[0] - (clean[10].fe[0] - 500.0)).abs() < 1e-12);
         assert_eq!(spike[11].fe, clean[11].fe);
         let nan = readings(
             SimFaults {
@@ -255,7 +266,7 @@ mod tests {
             },
             40,
         );
-        assert!(nan[12].fe.x.is_nan() && nan[13].fe.x.is_finite());
+        assert!(nan[12].fe[0].is_nan() && nan[13].fe[0].is_finite());
         let dropout = readings(
             SimFaults {
                 force_dropout: Some((20, 25)),

@@ -1,23 +1,34 @@
 //! The four controllers of the paper behind one type, chosen at run time
-//! without allocation (the servo switches between them on command).
+//! without allocation (the servo switches between them on command), for
+//! any arm: the planar closed form or a description's chain.
 
 use mbfc_config::{Config, ControllerKind};
 use mbfc_control::{
-    ForceController, ForceInput, ForceOutput, MatchedModel, ModelBasedController, PlanarArm2,
-    PointMassModel, ProportionalController, Vector2,
+    ArmDynamics, ForceController, ForceInput, ForceOutput, MatchedModel, ModelBasedController,
+    PlanarArm2, PointMassModel, ProportionalController, SVector,
 };
 
 #[derive(Debug, Clone, Copy)]
-pub enum ArmController {
-    Matched(ModelBasedController<PlanarArm2, MatchedModel, 2, 2>),
-    PointMass(ModelBasedController<PlanarArm2, PointMassModel, 2, 2>),
-    Proportional(ProportionalController<PlanarArm2>),
+pub enum ArmController<A, const N: usize, const D: usize> {
+    Matched(ModelBasedController<A, MatchedModel, N, D>),
+    PointMass(ModelBasedController<A, PointMassModel, N, D>),
+    Proportional(ProportionalController<A>),
 }
 
-impl ArmController {
+/// The paper's planar arm's controllers.
+pub type PlanarController = ArmController<PlanarArm2, 2, 2>;
+
+impl ArmController<PlanarArm2, 2, 2> {
+    /// For the configuration's planar arm (its closed form).
     pub fn from_config(c: &Config, kind: ControllerKind) -> Self {
-        let arm = c.arm.arm();
-        let kv = Vector2::repeat(c.control.kv);
+        Self::new(c, kind, c.arm.arm())
+    }
+}
+
+impl<A: ArmDynamics<N, D> + Copy, const N: usize, const D: usize> ArmController<A, N, D> {
+    /// The configuration's controller `kind` on `arm`.
+    pub fn new(c: &Config, kind: ControllerKind, arm: A) -> Self {
+        let kv = SVector::<f64, N>::repeat(c.control.kv);
         match kind {
             ControllerKind::Matched => ArmController::Matched(ModelBasedController::new(
                 arm,
@@ -45,8 +56,10 @@ impl ArmController {
     }
 }
 
-impl ForceController<2, 2> for ArmController {
-    fn step(&mut self, input: &ForceInput<2, 2>) -> ForceOutput<2> {
+impl<A: ArmDynamics<N, D>, const N: usize, const D: usize> ForceController<N, D>
+    for ArmController<A, N, D>
+{
+    fn step(&mut self, input: &ForceInput<N, D>) -> ForceOutput<N> {
         match self {
             ArmController::Matched(c) => c.step(input),
             ArmController::PointMass(c) => c.step(input),
@@ -58,7 +71,7 @@ impl ForceController<2, 2> for ArmController {
         match self {
             ArmController::Matched(c) => ForceController::reset(c),
             ArmController::PointMass(c) => ForceController::reset(c),
-            ArmController::Proportional(c) => ForceController::<2, 2>::reset(c),
+            ArmController::Proportional(c) => ForceController::<N, D>::reset(c),
         }
     }
 }

@@ -31,8 +31,8 @@ pub struct WallGeometry {
 impl WallGeometry {
     pub fn from_config(c: &Config) -> Self {
         WallGeometry {
-            point: Vector2::from(c.wall.point),
-            normal: Vector2::from(c.wall.normal),
+            point: Vector2::new(c.wall.point[0], c.wall.point[1]),
+            normal: Vector2::new(c.wall.normal[0], c.wall.normal[1]),
         }
     }
 

@@ -8,6 +8,7 @@ pub mod figures;
 pub mod master;
 pub mod network;
 pub mod plant;
+pub mod robot;
 pub mod sweep;
 pub mod teleop;
 

@@ -24,7 +24,7 @@ impl PaperProfile {
     pub fn from_master(m: &MasterConfig, start: Vector2<f64>) -> Self {
         PaperProfile {
             start,
-            direction: Vector2::from(m.direction),
+            direction: Vector2::new(m.direction[0], m.direction[1]),
             speed: m.speed,
             ramp_s: m.ramp_s,
             cruise_s: m.cruise_s,

@@ -14,8 +14,8 @@ pub fn plant_params(c: &Config) -> ArmPlantParams {
         },
         torque_limit: c.actuator.torque_limit,
         wall: c.wall.enabled.then(|| Wall {
-            point: Vector2::from(c.wall.point),
-            normal: Vector2::from(c.wall.normal),
+            point: Vector2::new(c.wall.point[0], c.wall.point[1]),
+            normal: Vector2::new(c.wall.normal[0], c.wall.normal[1]),
             stiffness: c.wall.stiffness,
             damping: c.wall.damping,
         }),
