@@ -60,15 +60,18 @@ fn from_config(args: &RobotArgs) -> Result<(RobotModel, Vector3<f64>, Configured
         .robot_model()
         .cloned()
         .ok_or_else(|| "the configuration has no robot".to_string())?;
-    let start = c
-        .arm
-        .arm()
-        .inverse_kinematics(
-            &mbfc_control::Vector2::from(c.telerobotic.start),
-            c.arm.elbow_up,
-        )
-        .ok()
-        .map(|q| q.as_slice().to_vec());
+    let start = if !c.robot.start_q.is_empty() {
+        Some(c.robot.start_q.clone())
+    } else {
+        c.arm
+            .arm()
+            .inverse_kinematics(
+                &mbfc_control::Vector2::from(c.telerobotic.start),
+                c.arm.elbow_up,
+            )
+            .ok()
+            .map(|q| q.as_slice().to_vec())
+    };
     let configured = Configured {
         drives: c.drives().to_vec(),
         start,

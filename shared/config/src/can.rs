@@ -342,33 +342,6 @@ pub(crate) fn validate(c: &Config) -> Result<(), ConfigError> {
         i64::from(i16::MAX),
         "per mille (an i16 target torque)",
     )?;
-    // The drives' clamp must cover the joint torque limit, or the plant's
-    // limit is silently replaced by a lower one.
-    let max_joint =
-        f64::from(k.max_torque_permille) / 1000.0 * k.rated_torque_nm * c.arm.gear_ratio;
-    if max_joint + 1e-9 < c.actuator.torque_limit {
-        return Err(invalid(
-            "can.max_torque_permille",
-            k.max_torque_permille,
-            &format!(
-                "the drives would clamp at {max_joint:.2} N m at the joint, below \
-                 actuator.torque_limit = {} N m (raise it or can.rated_torque_nm)",
-                c.actuator.torque_limit
-            ),
-        ));
-    }
-    // The resolution of a 1 ‰ step at the joint.
-    let step = k.rated_torque_nm * c.arm.gear_ratio / 1000.0;
-    if step > 0.05 {
-        return Err(invalid(
-            "can.rated_torque_nm",
-            k.rated_torque_nm,
-            &format!(
-                "1 per mille is {step:.3} N m at the joint: too coarse for force control \
-                 (at most 0.05 N m)"
-            ),
-        ));
-    }
     int(
         "can.counts_per_rev",
         k.counts_per_rev,
@@ -376,14 +349,50 @@ pub(crate) fn validate(c: &Config) -> Result<(), ConfigError> {
         i64::from(u32::MAX),
         "counts",
     )?;
-    // Positions are i32 counts: ±π at the joint must fit.
-    let half_turn = f64::from(k.counts_per_rev) * c.arm.gear_ratio / 2.0;
-    if half_turn >= f64::from(i32::MAX) {
-        return Err(invalid(
-            "can.counts_per_rev",
-            k.counts_per_rev,
-            "half a joint turn overflows the i32 position actual",
-        ));
+    // The drives' units against each joint's drive side: only for a robot
+    // that runs on drives (the planar arm's defaults, or servo.backend = "can").
+    let on_drives = c.arm.is_present() || c.servo.backend == crate::Backend::Can;
+    for d in c.drives().iter().filter(|_| on_drives) {
+        // The drives' clamp must cover the joint torque limit, or the plant's
+        // limit is silently replaced by a lower one.
+        let max_joint =
+            f64::from(k.max_torque_permille) / 1000.0 * k.rated_torque_nm * d.gear_ratio;
+        if max_joint + 1e-9 < d.torque_limit {
+            return Err(invalid(
+                "can.max_torque_permille",
+                k.max_torque_permille,
+                &format!(
+                    "the drives would clamp at {max_joint:.2} N m at joint {}, below its \
+                     torque limit {} N m (raise it or can.rated_torque_nm)",
+                    d.name, d.torque_limit
+                ),
+            ));
+        }
+        // The resolution of a 1 ‰ step at the joint.
+        let step = k.rated_torque_nm * d.gear_ratio / 1000.0;
+        if step > 0.05 {
+            return Err(invalid(
+                "can.rated_torque_nm",
+                k.rated_torque_nm,
+                &format!(
+                    "1 per mille is {step:.3} N m at joint {}: too coarse for force control \
+                     (at most 0.05 N m)",
+                    d.name
+                ),
+            ));
+        }
+        // Positions are i32 counts: ±π at the joint must fit.
+        let half_turn = f64::from(k.counts_per_rev) * d.gear_ratio / 2.0;
+        if half_turn >= f64::from(i32::MAX) {
+            return Err(invalid(
+                "can.counts_per_rev",
+                k.counts_per_rev,
+                &format!(
+                    "half a turn of joint {} overflows the i32 position actual",
+                    d.name
+                ),
+            ));
+        }
     }
     let period_us = c.control.period_s * 1e6;
     if k.tpdo_wait_us < 50 || f64::from(k.tpdo_wait_us) > 0.9 * period_us {

@@ -14,7 +14,10 @@
 //! another robot's joints do not carry over.
 
 use crate::{Config, ConfigError};
-use mbfc_dynamics::{LoadOptions, RobotModel};
+use mbfc_control::passivity::{min_eig_mr_minus_m, symmetric_min_eigenvalue};
+use mbfc_control::{ArmDynamics, MatchedModel, PointMassModel, ReferenceModel};
+use mbfc_dynamics::{FixedModel, LoadOptions, RobotModel, TaskArm, WithJoints};
+use nalgebra::{SVector, Vector3};
 use serde::{Deserialize, Serialize};
 use std::collections::BTreeMap;
 use std::path::{Path, PathBuf};
@@ -444,24 +447,84 @@ pub(crate) fn validate(c: &Config) -> Result<(), ConfigError> {
             ));
         }
     }
-    if !c.arm.present {
+    let dof = loaded.model.dof();
+    let d = c.robot.task.dim();
+    if c.robot.task == TaskKind::Translation && dof < 3 {
         return Err(invalid(
-            "robot.urdf",
-            &c.robot.urdf,
+            "robot.task",
+            "\"translation\"",
             &format!(
-                "the servo, the plant and the experiments of this build run a planar two-link arm \
-                 (two revolute joints about the base's z axis, equal drives, task = \"planar\", \
-                 no gravity); this description has {} moving joints, task {:?}: mbfc robot show \
-                 and mbfc robot eval take it",
-                loaded.model.dof(),
-                c.robot.task.name()
+                "the tool's x, y, z need at least 3 joints; {} has {dof}",
+                c.robot.urdf
             ),
         ));
     }
+    if c.robot.task == TaskKind::Planar {
+        for (field, v) in [
+            ("wall.normal", c.wall.normal),
+            ("master.direction", c.master.direction),
+        ] {
+            if v[2] != 0.0 {
+                return Err(invalid(
+                    field,
+                    format!("{v:?}"),
+                    "a planar task moves in x–y: its z component must be 0",
+                ));
+            }
+        }
+    }
+    if c.robot.start_q.is_empty() {
+        if !c.arm.present {
+            return Err(invalid(
+                "robot.start_q",
+                "[]",
+                &format!(
+                    "an arm of {dof} joints starts where robot.start_q says (one position per \
+                     joint; only the planar two-link arm is solved from telerobotic.start)"
+                ),
+            ));
+        }
+    } else {
+        if c.robot.start_q.len() != dof {
+            return Err(invalid(
+                "robot.start_q",
+                format!("{:?}", c.robot.start_q),
+                &format!("{} values for {dof} joints", c.robot.start_q.len()),
+            ));
+        }
+        for (k, (q, dr)) in c.robot.start_q.iter().zip(&loaded.drives).enumerate() {
+            if !q.is_finite() || *q < dr.position_min || *q > dr.position_max {
+                return Err(invalid(
+                    &format!("robot.start_q[{k}]"),
+                    q,
+                    &format!(
+                        "{} must start within its limits {}..{}",
+                        dr.name, dr.position_min, dr.position_max
+                    ),
+                ));
+            }
+        }
+    }
+    let _ = d;
     Ok(())
 }
 
 impl Config {
+    /// Refuse, naming what, a robot that `what` does not run yet (only the
+    /// planar two-link arm): an error for the user, not a panic.
+    pub fn require_planar(&self, what: &str) -> Result<(), String> {
+        if self.arm.present {
+            return Ok(());
+        }
+        Err(format!(
+            "{what} runs the planar two-link arm in this build (robot.urdf = {}, {} joints, task \
+             {}); the servo and the simulated plant run it",
+            self.robot.urdf,
+            self.robot_model().map_or(0, |m| m.dof()),
+            self.robot.task.name()
+        ))
+    }
+
     /// The robot's model, loaded at load.
     pub fn robot_model(&self) -> Option<&RobotModel> {
         self.description.0.as_ref().map(|l| &l.model)
@@ -471,4 +534,180 @@ impl Config {
     pub fn drives(&self) -> &[JointDrive] {
         self.description.0.as_ref().map_or(&[], |l| &l.drives)
     }
+}
+
+/// Around the start pose, the region the passivity check samples: each
+/// joint this far either side (within its limits), rad or m. Not the whole
+/// joint box: the Cartesian mass grows without bound near the singular
+/// poses every box holds, so a point-mass model is never passive over all
+/// of it; the task works near its start.
+pub const PASSIVITY_REGION: f64 = 0.3;
+/// Poses sampled in it, the start pose first.
+pub const PASSIVITY_SAMPLES: usize = 512;
+
+/// The load-time checks of an arm on its chain's dynamics (the planar
+/// closed form has its own, along its configured path): the tool starts
+/// outside the wall and can reach it, and each guarded reference model is
+/// passive (Mr − M ⪰ 0) over the region around the start pose.
+pub(crate) fn chain_checks(c: &Config, allow_nonpassive: bool) -> Result<(), ConfigError> {
+    let Some(loaded) = &c.description.0 else {
+        return Ok(());
+    };
+    loaded.model.dispatch(ChainChecks {
+        c,
+        loaded,
+        allow_nonpassive,
+    })
+}
+
+struct ChainChecks<'a> {
+    c: &'a Config,
+    loaded: &'a LoadedRobot,
+    allow_nonpassive: bool,
+}
+
+impl WithJoints for ChainChecks<'_> {
+    type Output = Result<(), ConfigError>;
+
+    fn run<const N: usize>(self, model: FixedModel<N>) -> Self::Output {
+        let c = self.c;
+        let armature = SVector::<f64, N>::from_fn(|i, _| self.loaded.drives[i].armature());
+        let model = model
+            .with_armature(armature)
+            .with_gravity(Vector3::from(c.robot.gravity));
+        let q0 = SVector::<f64, N>::from_fn(|i, _| c.robot.start_q.get(i).copied().unwrap_or(0.0));
+        let arm3: TaskArm<N, 3> = TaskArm::new(model);
+        if c.wall.enabled {
+            let x0 = arm3.forward_kinematics(&q0);
+            let (p, n) = (Vector3::from(c.wall.point), Vector3::from(c.wall.normal));
+            let gap = (x0 - p).dot(&n);
+            if gap <= 0.0 {
+                return Err(invalid(
+                    "wall.point",
+                    format!("{:?}", c.wall.point),
+                    &format!(
+                        "the tool starts {:.4} m inside the wall (at ({:.4}, {:.4}, {:.4}) m)",
+                        -gap, x0.x, x0.y, x0.z
+                    ),
+                ));
+            }
+            // However the arm moves, its tool stays within the sum of its
+            // links' lengths of the first joint.
+            let reach = reach_bound(&model, &q0);
+            let first = first_joint_origin(&model, &q0);
+            let plane_from_first = (first - p).dot(&n);
+            if plane_from_first > reach {
+                return Err(invalid(
+                    "wall.point",
+                    format!("{:?}", c.wall.point),
+                    &format!(
+                        "the tool can never reach the wall: it is {plane_from_first:.3} m from \
+                         the first joint, the arm reaches {reach:.3} m"
+                    ),
+                ));
+            }
+        }
+        if self.allow_nonpassive {
+            return Ok(());
+        }
+        match c.robot.task {
+            TaskKind::Planar => passive_near_start::<N, 2>(c, TaskArm::new(model), &q0),
+            TaskKind::Translation => passive_near_start::<N, 3>(c, TaskArm::new(model), &q0),
+        }
+    }
+}
+
+/// Where joint 1's axis passes (the base of the reach).
+fn first_joint_origin<const N: usize>(model: &FixedModel<N>, q: &SVector<f64, N>) -> Vector3<f64> {
+    let mut d = mbfc_dynamics::Data::new();
+    model.kinematics(&mut d, q);
+    d.pos[0]
+}
+
+/// The sum of the distances between consecutive joint origins and on to
+/// the tool: no pose puts the tool farther from the first joint.
+fn reach_bound<const N: usize>(model: &FixedModel<N>, q: &SVector<f64, N>) -> f64 {
+    let mut d = mbfc_dynamics::Data::new();
+    model.kinematics(&mut d, q);
+    let mut sum = 0.0;
+    for k in 1..N {
+        sum += (d.pos[k] - d.pos[k - 1]).norm();
+    }
+    sum + (d.tool_pos - d.pos[N - 1]).norm()
+}
+
+fn passive_near_start<const N: usize, const D: usize>(
+    c: &Config,
+    arm: TaskArm<N, D>,
+    q0: &SVector<f64, N>,
+) -> Result<(), ConfigError>
+where
+    TaskArm<N, D>: ArmDynamics<N, D>,
+{
+    let matched = MatchedModel {
+        eps: c.control.matched_eps,
+    };
+    let point = PointMassModel {
+        mass: c.control.point_mass_kg,
+    };
+    let drives = c.drives();
+    // A fixed, seeded spread (xorshift): the same poses every load.
+    let mut state = 0x9E37_79B9_7F4A_7C15u64;
+    let mut uniform = || {
+        state ^= state << 13;
+        state ^= state >> 7;
+        state ^= state << 17;
+        (state >> 11) as f64 / (1u64 << 53) as f64
+    };
+    let mut poses = Vec::with_capacity(PASSIVITY_SAMPLES);
+    poses.push(*q0);
+    while poses.len() < PASSIVITY_SAMPLES {
+        poses.push(SVector::from_fn(|i, _| {
+            let lo = (q0[i] - PASSIVITY_REGION).max(drives[i].position_min);
+            let hi = (q0[i] + PASSIVITY_REGION).min(drives[i].position_max);
+            lo + (hi - lo) * uniform()
+        }));
+    }
+    check_model(c, "control.matched_eps", &arm, &matched, &poses)?;
+    check_model(c, "control.point_mass_kg", &arm, &point, &poses)
+}
+
+fn check_model<A, R, const N: usize, const D: usize>(
+    c: &Config,
+    field: &str,
+    arm: &A,
+    model: &R,
+    poses: &[SVector<f64, N>],
+) -> Result<(), ConfigError>
+where
+    A: ArmDynamics<N, D>,
+    R: ReferenceModel<N, D>,
+{
+    let mut worst: Option<(f64, SVector<f64, N>)> = None;
+    for q in poses {
+        let eig = min_eig_mr_minus_m(arm, model, q);
+        // Relative to the arm's own inertia: rounding of Pᵀ M P is ~1e-15 of it.
+        let scale = arm.mass(q).amax().max(1.0);
+        if eig < -1e-9 * scale && worst.as_ref().is_none_or(|(w, _)| eig < *w) {
+            worst = Some((eig, *q));
+        }
+    }
+    let Some((eig, q)) = worst else {
+        return Ok(());
+    };
+    let lambda = arm
+        .cartesian_mass(&q)
+        .map(|l| symmetric_min_eigenvalue(-l).abs())
+        .unwrap_or(f64::INFINITY);
+    let qs: Vec<String> = q.iter().map(|v| format!("{v:.4}")).collect();
+    Err(ConfigError::NonPassive {
+        field: field.to_string(),
+        detail: format!(
+            "Mr − M is not positive semidefinite at q = ({}) rad (within {PASSIVITY_REGION} rad \
+             of robot.start_q, {PASSIVITY_SAMPLES} poses sampled): smallest eigenvalue {eig:.5} \
+             kg m² (the arm's largest Cartesian mass there is {lambda:.3} kg; the task {})",
+            qs.join(", "),
+            c.robot.task.name()
+        ),
+    })
 }

@@ -24,8 +24,12 @@ pub(crate) fn validate(c: &Config, allow_nonpassive: bool) -> Result<(), ConfigE
     crate::can::validate(c)?;
     crate::network::validate(c)?;
     ipc(&c.ipc)?;
-    start_poses(c)?;
     crate::bridge::validate(c)?;
+    if !c.arm.is_present() {
+        // An arm on its chain's dynamics: its own start, reach and passivity checks.
+        return crate::robot::chain_checks(c, allow_nonpassive);
+    }
+    start_poses(c)?;
     if !allow_nonpassive {
         let arm = c.arm.arm();
         check_passive(

@@ -40,6 +40,17 @@ impl<const N: usize, const D: usize> ReferenceModel<N, D> for MatchedModel {
 /// A point mass `m` at the end effector on massless links: Mr = m JᵀJ,
 /// Cr = m Jᵀ J̇ (eq. 23–24). Linear feel, passive only where m exceeds the
 /// arm's effective Cartesian mass.
+///
+/// A redundant arm (N > D) moves in J's null space without moving the
+/// tool, where m JᵀJ has no inertia: the model would be singular. There it
+/// gets the arm's own inertia, `Mr = m JᵀJ + Pᵀ M P` with P = I − J⁺J the
+/// dynamically consistent null-space projector (J⁺ = M⁻¹Jᵀ Λ, Λ = (J M⁻¹
+/// Jᵀ)⁻¹). P splits a joint velocity M-orthogonally into the part that
+/// moves the tool and the part that does not, so q̇ᵀ (Mr − M) q̇ =
+/// ẋᵀ (m I − Λ) ẋ: passive exactly where the paper's point mass is (m above
+/// the arm's Cartesian mass), and the null-space motion is the arm's own,
+/// damped by Kv like every joint. (Its Coriolis part is left out: Cr stays
+/// m Jᵀ J̇; it matters only for fast self-motion.)
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PointMassModel {
     pub mass: f64,
@@ -52,10 +63,27 @@ impl<const N: usize, const D: usize> ReferenceModel<N, D> for PointMassModel {
         q: &SVector<f64, N>,
         qd: &SVector<f64, N>,
     ) -> (SMatrix<f64, N, N>, SMatrix<f64, N, N>) {
-        let jt = arm.jacobian(q).transpose();
-        (
-            jt * arm.jacobian(q) * self.mass,
-            jt * arm.jacobian_dot(q, qd) * self.mass,
-        )
+        let j = arm.jacobian(q);
+        let jt = j.transpose();
+        let mut mr = jt * j * self.mass;
+        if N > D
+            && let Some(p) = null_space_projector(arm, q, &j)
+        {
+            let m = arm.mass(q);
+            mr += p.transpose() * m * p;
+        }
+        (mr, jt * arm.jacobian_dot(q, qd) * self.mass)
     }
+}
+
+/// P = I − J⁺J with J⁺ = M⁻¹ Jᵀ (J M⁻¹ Jᵀ)⁻¹; `None` at a singularity.
+fn null_space_projector<A: ArmDynamics<N, D>, const N: usize, const D: usize>(
+    arm: &A,
+    q: &SVector<f64, N>,
+    j: &SMatrix<f64, D, N>,
+) -> Option<SMatrix<f64, N, N>> {
+    let m_inv = arm.mass(q).cholesky()?.inverse();
+    let lambda = (j * m_inv * j.transpose()).try_inverse()?;
+    let j_plus = m_inv * j.transpose() * lambda;
+    Some(SMatrix::<f64, N, N>::identity() - j_plus * j)
 }

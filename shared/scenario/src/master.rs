@@ -2,29 +2,31 @@
 //! constant-speed cruise.
 
 use mbfc_config::{Config, MasterConfig};
-use nalgebra::Vector2;
+use nalgebra::SVector;
 use std::f64::consts::PI;
 
+/// The profile in a task space of D coordinates (the paper's: 2).
 #[derive(Debug, Clone, Copy, PartialEq)]
-pub struct PaperProfile {
-    pub start: Vector2<f64>,
-    pub direction: Vector2<f64>,
+pub struct PaperProfile<const D: usize = 2> {
+    pub start: SVector<f64, D>,
+    pub direction: SVector<f64, D>,
     pub speed: f64,
     pub ramp_s: f64,
     pub cruise_s: f64,
     pub start_delay_s: f64,
 }
 
-impl PaperProfile {
-    pub fn from_config(c: &Config, start: Vector2<f64>) -> Self {
+impl<const D: usize> PaperProfile<D> {
+    pub fn from_config(c: &Config, start: SVector<f64, D>) -> Self {
         Self::from_master(&c.master, start)
     }
 
-    /// From the `master` section alone (what the master process receives).
-    pub fn from_master(m: &MasterConfig, start: Vector2<f64>) -> Self {
+    /// From the `master` section alone (what the master process receives):
+    /// `master.direction`'s first D coordinates.
+    pub fn from_master(m: &MasterConfig, start: SVector<f64, D>) -> Self {
         PaperProfile {
             start,
-            direction: Vector2::new(m.direction[0], m.direction[1]),
+            direction: SVector::from_fn(|i, _| m.direction[i]),
             speed: m.speed,
             ramp_s: m.ramp_s,
             cruise_s: m.cruise_s,
@@ -65,7 +67,7 @@ impl PaperProfile {
     }
 
     /// Master position and velocity at time t (s since the run started).
-    pub fn at(&self, t: f64) -> (Vector2<f64>, Vector2<f64>) {
+    pub fn at(&self, t: f64) -> (SVector<f64, D>, SVector<f64, D>) {
         let (s, v) = self.along(t);
         (self.start + self.direction * s, self.direction * v)
     }
@@ -74,10 +76,12 @@ impl PaperProfile {
 #[cfg(test)]
 mod tests {
     use super::*;
+    use nalgebra::Vector2;
 
     #[test]
     fn paper_profile_travels_30_cm_and_is_continuous() {
-        let p = PaperProfile::from_config(&Config::default(), Vector2::new(0.25, 0.40));
+        let p: PaperProfile =
+            PaperProfile::from_config(&Config::default(), Vector2::new(0.25, 0.40));
         let (end, v_end) = p.at(10.0);
         assert!((end - Vector2::new(-0.05, 0.40)).norm() < 1e-12);
         assert_eq!(v_end, Vector2::zeros());
