@@ -154,7 +154,8 @@ fn a_foreign_client_gets_what_the_rate_limit_lets_through() {
     assert!(arm["count"].as_u64().unwrap() >= 4, "every second: {arm}");
     assert_eq!(
         arm["entities"],
-        serde_json::json!(["link1", "link2", "wall"])
+        // Every link of config/robots/planar2.urdf with its visuals, and the wall.
+        serde_json::json!(["base", "link1", "link2", "tool", "wall"])
     );
 
     // The file kept everything and the same 3D channels.

@@ -195,7 +195,8 @@ impl Views {
                     .log_with_meta(&scene::transforms(&self.geometry, s, stamp), meta);
             }
             if self.forces.has_sinks() {
-                self.forces.log_with_meta(&scene::forces(s, stamp), meta);
+                self.forces
+                    .log_with_meta(&scene::forces(&self.geometry, s, stamp), meta);
             }
             // Again every second, for clients that connect later.
             if s.t_ns >= self.next_arm_ns {

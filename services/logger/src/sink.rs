@@ -337,7 +337,7 @@ impl McapSink {
             v.next_scene_ns = (t / v.period_ns + 1) * v.period_ns;
             let stamp = scene::stamp(log_time);
             let tf = scene::transforms(&v.geometry, s, stamp);
-            let forces = scene::forces(s, stamp);
+            let forces = scene::forces(&v.geometry, s, stamp);
             let (tf_id, forces_id) = (v.tf, v.forces);
             self.write_view(tf_id, log_time, &tf)?;
             self.write_view(forces_id, log_time, &forces)?;

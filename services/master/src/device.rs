@@ -2,7 +2,7 @@
 //! "device"`): its samples ([`HandState`] on [`mbfc_protocol::HAND_DEVICE`])
 //! checked at the edge, the newest kept, and a hold when they stop.
 
-use mbfc_control::Vector2;
+use mbfc_control::Vector3;
 use mbfc_protocol::{HandSource, HandState};
 use std::fmt;
 use std::time::Duration;
@@ -58,7 +58,7 @@ impl fmt::Display for Refusal {
 pub struct DeviceInput {
     lost_ns: u64,
     /// Position, velocity and local receive time of the newest accepted sample.
-    newest: Option<(Vector2<f64>, Vector2<f64>, u64)>,
+    newest: Option<(Vector3<f64>, Vector3<f64>, u64)>,
     status: DeviceStatus,
     pub accepted: u64,
     pub refused: u64,
@@ -99,7 +99,7 @@ impl DeviceInput {
 
     /// The hand at `now_ns`: the newest sample while it is fresh; otherwise
     /// at rest, at its last position, or at `rest` before any sample.
-    pub fn motion(&mut self, now_ns: u64, rest: Vector2<f64>) -> (Vector2<f64>, Vector2<f64>) {
+    pub fn motion(&mut self, now_ns: u64, rest: Vector3<f64>) -> (Vector3<f64>, Vector3<f64>) {
         match self.newest {
             Some((x, v, at)) if now_ns.saturating_sub(at) <= self.lost_ns => {
                 self.status = DeviceStatus::Live;
@@ -107,11 +107,11 @@ impl DeviceInput {
             }
             Some((x, _, _)) => {
                 self.status = DeviceStatus::Lost;
-                (x, Vector2::zeros())
+                (x, Vector3::zeros())
             }
             None => {
                 self.status = DeviceStatus::Waiting;
-                (rest, Vector2::zeros())
+                (rest, Vector3::zeros())
             }
         }
     }
@@ -121,7 +121,7 @@ fn check(
     s: &HandState,
     now_ns: u64,
     lost_ns: u64,
-) -> Result<(Vector2<f64>, Vector2<f64>), Refusal> {
+) -> Result<(Vector3<f64>, Vector3<f64>), Refusal> {
     if s.source != HandSource::Device as u8 {
         return Err(Refusal::NotADevice { source: s.source });
     }
@@ -141,5 +141,5 @@ fn check(
             age_ms: age as f64 * 1e-6,
         });
     }
-    Ok((Vector2::new(s.x[0], s.x[1]), Vector2::new(s.xd[0], s.xd[1])))
+    Ok((Vector3::from(s.x), Vector3::from(s.xd)))
 }

@@ -19,7 +19,7 @@ use iceoryx2::prelude::*;
 use mbfc_config::Config;
 use mbfc_config::HandModel;
 use mbfc_control::{
-    EnergyClaims, ForcePort, ForcePortParams, ForceSample, PortEnergy, PositionCoupling, Vector2,
+    EnergyClaims, ForcePort, ForcePortParams, ForceSample, PortEnergy, PositionCoupling, Vector3,
 };
 use mbfc_protocol as proto;
 use mbfc_protocol::{
@@ -125,7 +125,11 @@ pub fn main(args: MasterArgs) -> ExitCode {
     if let Err(e) = Profile::parse(
         &settings.profile,
         &settings.motion,
-        Vector2::from(config.telerobotic.start),
+        Vector3::new(
+            config.telerobotic.start[0],
+            config.telerobotic.start[1],
+            0.0,
+        ),
     ) {
         eprintln!("mbfc master: {e}");
         return ExitCode::from(mbfc_config::cli::EXIT_BAD_INPUT);
@@ -153,14 +157,14 @@ pub struct MasterCore {
     /// placed at the profile's start when it begins; `None` until then, and
     /// always for the position source.
     hand_params: Option<HandParams>,
-    hand: Option<OperatorHand<2>>,
+    hand: Option<OperatorHand<3>>,
     /// The hand from a haptic device (`master.hand = "device"`), held at
     /// `rest` (where the slave was when first enabled) until its first sample.
     device: Option<DeviceInput>,
-    rest: Vector2<f64>,
+    rest: Vector3<f64>,
     /// The master site's port of the channel, when the servo couples
     /// ([`CommandKind::Motion`]); `None`: the master couples and sends Fd.
-    port: Option<ForcePort<2>>,
+    port: Option<ForcePort<3>>,
     port_params: Option<ForcePortParams>,
     damping_gain: f64,
     /// The servo port's E_in, believed only as far as physics allows; a
@@ -179,15 +183,15 @@ pub struct MasterCore {
 pub struct Coupled {
     pub kind: CommandKind,
     /// The coupling force on the slave (Force), zero for Motion.
-    pub fd: Vector2<f64>,
+    pub fd: Vector3<f64>,
     /// The master's motion: the profile, or the hand.
-    pub xm: Vector2<f64>,
-    pub vm: Vector2<f64>,
+    pub xm: Vector3<f64>,
+    pub vm: Vector3<f64>,
     pub master_t: f64,
     /// The force on the hand: the channel's, after the master port's damper,
     /// and the master's own damper when the servo couples; for a position
     /// source, what it would feel.
-    pub hand_force: Vector2<f64>,
+    pub hand_force: Vector3<f64>,
     /// The master port's energies (zero when the master couples itself).
     pub energy: PortEnergy,
 }
@@ -206,7 +210,7 @@ impl MasterCore {
             hand_params: settings.hand,
             hand: None,
             device: settings.device_lost.map(DeviceInput::new),
-            rest: Vector2::zeros(),
+            rest: Vector3::zeros(),
             port: settings.port.map(ForcePort::new),
             port_params: settings.port,
             damping_gain: settings.damping_gain,
@@ -305,8 +309,8 @@ impl MasterCore {
     ) -> Result<Coupled, profile::ProfileError> {
         self.holding = false;
         let kind = self.kind();
-        let xs = Vector2::new(st.x[0], st.x[1]);
-        let vs = Vector2::new(st.xd[0], st.xd[1]);
+        let xs = Vector3::from(st.x);
+        let vs = Vector3::from(st.xd);
         let enabled = st.mode == ServoMode::Enabled as u8;
         if let Some(port) = &mut self.port {
             if self.last_state_seq.is_some_and(|last| st.seq <= last) {
@@ -318,7 +322,7 @@ impl MasterCore {
             match self.claims.judge(st.port_e_in, st.t_ns) {
                 Ok(credited) => port.receive(&ForceSample {
                     seq: st.seq,
-                    force: Vector2::new(st.coupling_force[0], st.coupling_force[1]),
+                    force: Vector3::from(st.coupling_force),
                     e_in: credited,
                 }),
                 Err(_) => {
@@ -335,11 +339,11 @@ impl MasterCore {
             if self.profile.is_none() {
                 return Ok(Coupled {
                     kind,
-                    fd: Vector2::zeros(),
+                    fd: Vector3::zeros(),
                     xm: xs,
-                    vm: Vector2::zeros(),
+                    vm: Vector3::zeros(),
                     master_t: self.master_t,
-                    hand_force: Vector2::zeros(),
+                    hand_force: Vector3::zeros(),
                     energy: self.port.map(|p| *p.energy()).unwrap_or_default(),
                 });
             }
@@ -363,7 +367,7 @@ impl MasterCore {
         let (x_ref, v_ref) = self
             .profile
             .as_ref()
-            .map_or((xs, Vector2::zeros()), |p| p.at(self.master_t));
+            .map_or((xs, Vector3::zeros()), |p| p.at(self.master_t));
         let (xm, vm) = match (&mut self.device, &self.hand) {
             (Some(d), _) => d.motion(now_ns, self.rest),
             (None, Some(h)) => (h.position(), h.velocity()),
@@ -372,7 +376,7 @@ impl MasterCore {
         let (fd, hand_force, energy) = match &mut self.port {
             Some(port) => {
                 let out = port.step(&xm, &vm, dt, st.seq);
-                (Vector2::zeros(), out.force, out.energy)
+                (Vector3::zeros(), out.force, out.energy)
             }
             None => {
                 let fd = self.coupling.force(&xm, &vm, &xs, &vs);
@@ -468,7 +472,7 @@ pub fn run(settings: &MasterSettings, stop: &AtomicBool) -> Result<(), String> {
     let stream = proto::random_id();
     let mut link_fault_said = false;
     let mut last_line = 0u64;
-    let mut last_feel = Vector2::zeros();
+    let mut last_feel = Vector3::zeros();
     let mut was_holding = false;
     let mut device_said: Option<DeviceStatus> = None;
     let mut refusals_said = 0u64;
@@ -550,16 +554,16 @@ pub fn run(settings: &MasterSettings, stop: &AtomicBool) -> Result<(), String> {
                     t_ns: mbfc_rt::now_ns(),
                     stream,
                     state_seq: st.seq,
-                    task_dim: 2,
+                    task_dim: st.task_dim,
                     kind: c.kind as u8,
-                    fd: [c.fd.x, c.fd.y, 0.0],
-                    x_master: [c.xm.x, c.xm.y, 0.0],
-                    xd_master: [c.vm.x, c.vm.y, 0.0],
+                    fd: c.fd.into(),
+                    x_master: c.xm.into(),
+                    xd_master: c.vm.into(),
                     e_in: c.energy.e_in,
                     e_out: c.energy.e_out,
                     e_diss: c.energy.e_diss,
                     peer_e_in: c.energy.peer_e_in,
-                    hand_force: [c.hand_force.x, c.hand_force.y, 0.0],
+                    hand_force: c.hand_force.into(),
                 };
                 let _ = publisher.send_copy(cmd);
                 let _ = notifier.notify();
@@ -567,11 +571,11 @@ pub fn run(settings: &MasterSettings, stop: &AtomicBool) -> Result<(), String> {
                     seq,
                     t_ns: mbfc_rt::now_ns(),
                     force_seq: st.seq,
-                    task_dim: 2,
+                    task_dim: st.task_dim,
                     source: core.source() as u8,
-                    x: [c.xm.x, c.xm.y, 0.0],
-                    xd: [c.vm.x, c.vm.y, 0.0],
-                    force: [c.hand_force.x, c.hand_force.y, 0.0],
+                    x: c.xm.into(),
+                    xd: c.vm.into(),
+                    force: c.hand_force.into(),
                     e_in: c.energy.e_in,
                     e_out: c.energy.e_out,
                     e_diss: c.energy.e_diss,
@@ -673,6 +677,11 @@ fn say_device(
 mod tests {
     use super::*;
 
+    /// A point of the plane the planar tests move in.
+    fn v3(x: f64, y: f64) -> Vector3<f64> {
+        Vector3::new(x, y, 0.0)
+    }
+
     fn state(mode: ServoMode, x: [f64; 2]) -> ServoState {
         ServoState {
             mode: mode as u8,
@@ -690,7 +699,7 @@ mod tests {
         let c = m
             .on_state(&state(ServoMode::Standby, [0.25, 0.4]), s)
             .unwrap();
-        assert_eq!(c.fd, Vector2::zeros());
+        assert_eq!(c.fd, Vector3::zeros());
         for k in 0..=500 {
             m.on_state(
                 &state(ServoMode::Enabled, [0.25, 0.4]),
@@ -732,7 +741,7 @@ mod tests {
                 ..state(ServoMode::Enabled, [0.25, 0.4])
             };
             let c = m.on_state(&st, s + k * 1_000_000).unwrap();
-            assert_eq!(c.fd, Vector2::zeros(), "the servo couples, not the master");
+            assert_eq!(c.fd, Vector3::zeros(), "the servo couples, not the master");
             // The damper only ever takes from the push, never adds to it.
             assert!(c.hand_force.x >= -5.0 - 1e-9, "{}", c.hand_force.x);
             energy = c.energy;
@@ -788,7 +797,7 @@ mod tests {
         // Before its first sample the hand is held where the slave is.
         let c = m.on_state(&st(0), t0).unwrap();
         assert_eq!(m.device().unwrap().status(), DeviceStatus::Waiting);
-        assert_eq!((c.xm, c.vm), (Vector2::new(0.25, 0.4), Vector2::zeros()));
+        assert_eq!((c.xm, c.vm), (v3(0.25, 0.4), Vector3::zeros()));
         for k in 1..300u64 {
             let now = t0 + k * MS;
             // The device pulls away in −x at 0.1 m/s; two samples a cycle, newest wins.
@@ -913,7 +922,7 @@ mod tests {
         for k in 22..2_000u64 {
             let c = m.on_state(&enabled, t0 + k * MS).unwrap();
             assert_eq!(m.device().unwrap().status(), DeviceStatus::Lost);
-            assert_eq!((c.xm, c.vm), (Vector2::new(0.24, 0.4), Vector2::zeros()));
+            assert_eq!((c.xm, c.vm), (v3(0.24, 0.4), Vector3::zeros()));
         }
         let back = t0 + 2_000 * MS;
         m.offer_device(&sample(2, back, 0.23, -0.1), back).unwrap();
@@ -992,7 +1001,7 @@ mod tests {
         let p = Profile::parse(
             &format!("csv:{}", good.display()),
             &config.master,
-            Vector2::zeros(),
+            Vector3::zeros(),
         )
         .unwrap();
         let (x, v) = p.at(0.5);
@@ -1002,7 +1011,7 @@ mod tests {
         let e = Profile::parse(
             &format!("csv:{}", bad.display()),
             &config.master,
-            Vector2::zeros(),
+            Vector3::zeros(),
         )
         .unwrap_err();
         assert!(e.0.contains("bad.csv:2"), "{e}");

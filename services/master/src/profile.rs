@@ -4,23 +4,24 @@ use mbfc_config::MasterConfig;
 use mbfc_scenario::PaperProfile;
 use std::path::Path;
 
-type V2 = mbfc_control::Vector2<f64>;
+/// The master works in the base frame's x, y, z (a planar task's z stays 0).
+type V3 = mbfc_control::Vector3<f64>;
 
 #[derive(Debug, Clone)]
 pub enum Profile {
     /// The paper's: cosine ramp up, cruise, ramp down (PLANT.md).
-    Paper(PaperProfile),
+    Paper(PaperProfile<3>),
     /// Stay where the slave was at enable.
-    Hold(V2),
+    Hold(V3),
     /// Oscillate along a direction.
     Sine {
-        start: V2,
-        direction: V2,
+        start: V3,
+        direction: V3,
         amplitude: f64,
         hz: f64,
     },
     /// Recorded samples (t, x, y), linearly interpolated; velocity from the slopes.
-    Csv(Vec<(f64, V2)>),
+    Csv(Vec<(f64, V3)>),
 }
 
 #[derive(Debug, Clone, PartialEq, Eq)]
@@ -34,13 +35,13 @@ impl std::fmt::Display for ProfileError {
 
 impl Profile {
     /// `name` is paper | hold | sine | csv:FILE; `start` is the slave's position at enable.
-    pub fn parse(name: &str, m: &MasterConfig, start: V2) -> Result<Profile, ProfileError> {
+    pub fn parse(name: &str, m: &MasterConfig, start: V3) -> Result<Profile, ProfileError> {
         Ok(match name {
             "paper" => Profile::Paper(PaperProfile::from_master(m, start)),
             "hold" => Profile::Hold(start),
             "sine" => Profile::Sine {
                 start,
-                direction: V2::new(m.direction[0], m.direction[1]),
+                direction: V3::new(m.direction[0], m.direction[1], m.direction[2]),
                 amplitude: m.sine_amplitude_m,
                 hz: m.sine_hz,
             },
@@ -56,10 +57,10 @@ impl Profile {
     }
 
     /// Position and velocity at master time t.
-    pub fn at(&self, t: f64) -> (V2, V2) {
+    pub fn at(&self, t: f64) -> (V3, V3) {
         match self {
             Profile::Paper(p) => p.at(t),
-            Profile::Hold(x) => (*x, V2::zeros()),
+            Profile::Hold(x) => (*x, V3::zeros()),
             Profile::Sine {
                 start,
                 direction,
@@ -75,10 +76,10 @@ impl Profile {
             Profile::Csv(samples) => {
                 let i = samples.partition_point(|(ts, _)| *ts <= t);
                 if i == 0 {
-                    return (samples[0].1, V2::zeros());
+                    return (samples[0].1, V3::zeros());
                 }
                 if i == samples.len() {
-                    return (samples[i - 1].1, V2::zeros());
+                    return (samples[i - 1].1, V3::zeros());
                 }
                 let (t0, x0) = samples[i - 1];
                 let (t1, x1) = samples[i];
@@ -89,14 +90,14 @@ impl Profile {
     }
 }
 
-fn read_csv(path: &Path) -> Result<Vec<(f64, V2)>, ProfileError> {
+fn read_csv(path: &Path) -> Result<Vec<(f64, V3)>, ProfileError> {
     let text = std::fs::read_to_string(path).map_err(|e| {
         ProfileError(format!(
             "cannot read master profile {}: {e}",
             path.display()
         ))
     })?;
-    let mut out: Vec<(f64, V2)> = Vec::new();
+    let mut out: Vec<(f64, V3)> = Vec::new();
     for (n, line) in text.lines().enumerate() {
         let line = line.trim();
         if line.is_empty()
@@ -127,7 +128,7 @@ fn read_csv(path: &Path) -> Result<Vec<(f64, V2)>, ProfileError> {
                 n + 1
             )));
         }
-        out.push((t, V2::new(x, y)));
+        out.push((t, V3::new(x, y, 0.0)));
     }
     if out.len() < 2 {
         return Err(ProfileError(format!(
