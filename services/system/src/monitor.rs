@@ -136,6 +136,8 @@ pub struct Monitor {
     tracking: Option<Tracking>,
     recording: Recording,
     last_link: Option<LinkStatus>,
+    /// The direction the robot presses the wall (into it), for the progress line.
+    press: [f64; 3],
 }
 
 /// An iceoryx2 failure of the monitor while doing `what`.
@@ -178,6 +180,7 @@ impl Monitor {
             missing: 0,
             last_state: None,
             last_active_state: None,
+            press: [-1.0, 0.0, 0.0],
             faults_seen: 0,
             first_status_ns: None,
             last_status: None,
@@ -246,7 +249,7 @@ impl Monitor {
             {
                 ch.push_command(
                     f.t_ns.saturating_sub(t0) as f64 * 1e-9,
-                    &[f.hand_force[0], f.hand_force[1]],
+                    &f.hand_force,
                     PortReport {
                         e_in: f.e_in,
                         e_out: f.e_out,
@@ -293,10 +296,10 @@ impl Monitor {
             if let (Some(t0), true) = (tr.t0_ns, enabled) {
                 let sample = TraceSample {
                     t: st.t_ns.saturating_sub(t0) as f64 * 1e-9,
-                    x: [st.x[0], st.x[1]],
-                    xd: [st.xd[0], st.xd[1]],
-                    fd: [st.fd[0], st.fd[1]],
-                    fe: [st.fe[0], st.fe[1]],
+                    x: st.x,
+                    xd: st.xd,
+                    fd: st.fd,
+                    fe: st.fe,
                     energy_j: st.energy_j,
                     port_work_j: f64::NAN,
                 };
@@ -464,11 +467,18 @@ impl Monitor {
         self.tracking.as_ref().map_or(&[], |t| &t.plot.samples)
     }
 
+    /// The progress line's forces are along this direction: into the wall
+    /// (the wall's normal reversed).
+    pub fn set_press_direction(&mut self, wall_normal: [f64; 3]) {
+        self.press = wall_normal.map(|n| -n);
+    }
+
     pub fn progress_line(&self, t: f64, duration: f64) -> String {
+        let into = |f: &[f64; 3]| f.iter().zip(&self.press).map(|(a, b)| a * b).sum::<f64>();
         let forces = self
             .last_active_state
             .map_or("Fd —  Fe —".to_string(), |s| {
-                format!("Fd {:6.2} N  Fe {:6.2} N", -s.fd[0], -s.fe[0])
+                format!("Fd {:6.2} N  Fe {:6.2} N", into(&s.fd), into(&s.fe))
             });
         let timing = self.last_timing.map_or(String::new(), |t| {
             format!(

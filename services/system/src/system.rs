@@ -139,6 +139,7 @@ impl System {
         }
         // The monitor subscribes before anything starts, so it sees every state.
         let mut monitor = Monitor::new(&config.ipc.domain)?;
+        monitor.set_press_direction(config.wall.normal);
         let wall = mbfc_scenario::WallGeometry::from_config(config);
         monitor.track_figures(wall);
         if config.coupling_at_servo() && config.bridge.role != mbfc_config::BridgeRole::Master {
