@@ -50,7 +50,7 @@ fn whole_experiment(c: &mut Criterion) {
     group.sample_size(20);
     for kind in [ControllerKind::Matched, ControllerKind::P2] {
         group.bench_function(kind.name(), |b| {
-            b.iter(|| run_telerobotic(black_box(&config), kind))
+            b.iter(|| run_telerobotic(black_box(&config), kind).expect("runs"))
         });
     }
     group.finish();

@@ -4,7 +4,7 @@ use crate::cli::{
     ArmExperimentArgs, ConfigArgs, ControllerChoice, DelaySweepArgs, ExperimentCommand,
 };
 use crate::{EXIT_BAD_INPUT, EXIT_FAILURE};
-use mbfc_config::{Config, ControllerKind, CouplingSite, HandModel};
+use mbfc_config::{Config, ControllerKind, CouplingSite, HandModel, TaskKind};
 use mbfc_scenario::figures::{fixed, sci};
 use mbfc_scenario::{
     ChannelFigures, ROUND_TRIPS_MS, SweepRow, Trace, TrackingFigures, WallGeometry, delay_sweep,
@@ -51,6 +51,12 @@ fn arm_experiment(which: ArmExperiment, args: &ArmExperimentArgs) -> ExitCode {
         Ok(c) => c,
         Err(code) => return code,
     };
+    if which == ArmExperiment::Push
+        && let Err(e) = config.require_planar("mbfc experiment push")
+    {
+        eprintln!("mbfc: {e}");
+        return ExitCode::from(EXIT_BAD_INPUT);
+    }
     if config.master.hand == HandModel::Device {
         eprintln!(
             "mbfc: master.hand = \"device\": offline there is no device; the hand is simulated \
@@ -58,13 +64,20 @@ fn arm_experiment(which: ArmExperiment, args: &ArmExperimentArgs) -> ExitCode {
         );
     }
     let wall = WallGeometry::from_config(&config);
-    let traces: Vec<Trace> = controllers(args.controller)
+    let traces: Result<Vec<Trace>, _> = controllers(args.controller)
         .into_iter()
         .map(|kind| match which {
             ArmExperiment::Telerobotic => run_telerobotic(&config, kind),
             ArmExperiment::Push => run_push(&config, kind),
         })
         .collect();
+    let traces = match traces {
+        Ok(t) => t,
+        Err(e) => {
+            eprintln!("mbfc: {e}");
+            return ExitCode::from(EXIT_FAILURE);
+        }
+    };
     let figures: Vec<TrackingFigures> = traces
         .iter()
         .map(|t| {
@@ -100,6 +113,7 @@ fn arm_experiment(which: ArmExperiment, args: &ArmExperimentArgs) -> ExitCode {
         println!("{}", text.unwrap_or_default());
     } else {
         print_table(&figures, which == ArmExperiment::Push);
+        print_arm_lines(&config, &traces);
         if network_in_use(&config) && !channel.is_empty() {
             println!();
             println!("{}", network_line(&config));
@@ -107,7 +121,7 @@ fn arm_experiment(which: ArmExperiment, args: &ArmExperimentArgs) -> ExitCode {
         }
     }
     if let Some(path) = &args.csv
-        && let Err(e) = write_csv(path, &traces)
+        && let Err(e) = write_csv(path, &traces, task_dims(&config))
     {
         eprintln!("mbfc: cannot write {}: {e}", path.display());
         return ExitCode::from(EXIT_FAILURE);
@@ -200,7 +214,13 @@ fn sweep(args: &DelaySweepArgs) -> ExitCode {
         Err(code) => return code,
     };
     let kinds = controllers(args.controller);
-    let rows = delay_sweep(&config, &kinds, &ROUND_TRIPS_MS);
+    let rows = match delay_sweep(&config, &kinds, &ROUND_TRIPS_MS) {
+        Ok(rows) => rows,
+        Err(e) => {
+            eprintln!("mbfc: {e}");
+            return ExitCode::from(EXIT_FAILURE);
+        }
+    };
     if args.json {
         println!(
             "{}",
@@ -214,11 +234,13 @@ fn sweep(args: &DelaySweepArgs) -> ExitCode {
         let mut runs = Vec::new();
         for &kind in &kinds {
             for tdpa in [false, true] {
-                runs.push((
-                    kind,
-                    tdpa,
-                    sweep_run(&config, kind, PLOT_ROUND_TRIP_MS, tdpa),
-                ));
+                match sweep_run(&config, kind, PLOT_ROUND_TRIP_MS, tdpa) {
+                    Ok(t) => runs.push((kind, tdpa, t)),
+                    Err(e) => {
+                        eprintln!("mbfc: {e}");
+                        return ExitCode::from(EXIT_FAILURE);
+                    }
+                }
             }
         }
         let named: Vec<(String, &Trace)> = runs
@@ -347,29 +369,53 @@ fn print_table(figures: &[TrackingFigures], push: bool) {
     print!("{out}");
 }
 
-fn write_csv(path: &Path, traces: &[Trace]) -> std::io::Result<()> {
+/// The task's coordinates the traces carry (x, y; and z for a 3-D task).
+fn task_dims(c: &Config) -> usize {
+    match c.robot.task {
+        TaskKind::Planar => 2,
+        TaskKind::Translation => 3,
+    }
+}
+
+/// Beyond the table, what only some runs have: the unmodelled payload and
+/// a redundant arm's null-space motion.
+fn print_arm_lines(c: &Config, traces: &[Trace]) {
+    if c.sim.payload_kg > 0.0 {
+        println!(
+            "payload: {} kg at the tool, in the plant only (its weight {:.2} N)",
+            c.sim.payload_kg,
+            c.sim.payload_kg * c.robot.gravity.iter().map(|g| g * g).sum::<f64>().sqrt()
+        );
+    }
+    for t in traces {
+        if let Some(peak) = t.null_space_speed_peak(f64::NEG_INFINITY, f64::INFINITY) {
+            println!(
+                "{:<11} null-space joint speed ‖q̇ − J⁺J q̇‖: peak {peak:.3} rad/s",
+                t.controller.name()
+            );
+        }
+    }
+}
+
+fn write_csv(path: &Path, traces: &[Trace], dims: usize) -> std::io::Result<()> {
     let mut w = std::io::BufWriter::new(std::fs::File::create(path)?);
-    writeln!(
-        w,
-        "controller,t_s,x_m,y_m,xd_mps,yd_mps,fd_x_n,fd_y_n,fe_x_n,fe_y_n,energy_j"
-    )?;
+    let axes = &["x", "y", "z"][..dims];
+    let mut header = vec!["controller".to_string(), "t_s".to_string()];
+    header.extend(axes.iter().map(|a| format!("{a}_m")));
+    header.extend(axes.iter().map(|a| format!("{a}d_mps")));
+    header.extend(axes.iter().map(|a| format!("fd_{a}_n")));
+    header.extend(axes.iter().map(|a| format!("fe_{a}_n")));
+    header.push("energy_j".to_string());
+    writeln!(w, "{}", header.join(","))?;
     for t in traces {
         for s in &t.samples {
-            writeln!(
-                w,
-                "{},{:.3},{:.7},{:.7},{:.6},{:.6},{:.5},{:.5},{:.5},{:.5},{:.7}",
-                t.controller,
-                s.t,
-                s.x[0],
-                s.x[1],
-                s.xd[0],
-                s.xd[1],
-                s.fd[0],
-                s.fd[1],
-                s.fe[0],
-                s.fe[1],
-                s.energy_j
-            )?;
+            let mut line = format!("{},{:.3}", t.controller, s.t);
+            for (values, decimals) in [(&s.x, 7), (&s.xd, 6), (&s.fd, 5), (&s.fe, 5)] {
+                for v in &values[..dims] {
+                    line.push_str(&format!(",{v:.decimals$}"));
+                }
+            }
+            writeln!(w, "{line},{:.7}", s.energy_j)?;
         }
     }
     w.flush()

@@ -706,10 +706,10 @@ fn telerobotic_over_can(kind: ControllerKind) -> TrackingFigures {
         .iter()
         .map(|s| TraceSample {
             t: (s.t_ns - t0) as f64 * 1e-9,
-            x: [s.x[0], s.x[1]],
-            xd: [s.xd[0], s.xd[1]],
-            fd: [s.fd[0], s.fd[1]],
-            fe: [s.fe[0], s.fe[1]],
+            x: s.x,
+            xd: s.xd,
+            fd: s.fd,
+            fe: s.fe,
             energy_j: f64::NAN,
             port_work_j: f64::NAN,
         })

@@ -26,7 +26,7 @@ fn telerobotic() -> &'static HashMap<ControllerKind, (Trace, TrackingFigures)> {
         ControllerKind::ALL
             .into_iter()
             .map(|k| {
-                let t = run_telerobotic(&c, k);
+                let t = run_telerobotic(&c, k).unwrap();
                 let f = t.figures(&wall);
                 (k, (t, f))
             })
@@ -78,11 +78,12 @@ fn the_arm_from_its_description_gives_the_hand_written_arms_figures() {
         }
     };
     for k in ControllerKind::ALL {
-        let a = serde_json::to_value(run_telerobotic(&from_urdf, k).figures(&wall)).unwrap();
-        let b = serde_json::to_value(run_telerobotic(&written, k).figures(&wall)).unwrap();
+        let a =
+            serde_json::to_value(run_telerobotic(&from_urdf, k).unwrap().figures(&wall)).unwrap();
+        let b = serde_json::to_value(run_telerobotic(&written, k).unwrap().figures(&wall)).unwrap();
         same(&a, &b, &format!("telerobotic {k}"));
-        let a = serde_json::to_value(run_push(&from_urdf, k).figures(&wall)).unwrap();
-        let b = serde_json::to_value(run_push(&written, k).figures(&wall)).unwrap();
+        let a = serde_json::to_value(run_push(&from_urdf, k).unwrap().figures(&wall)).unwrap();
+        let b = serde_json::to_value(run_push(&written, k).unwrap().figures(&wall)).unwrap();
         same(&a, &b, &format!("push {k}"));
     }
 }
@@ -196,7 +197,9 @@ fn energy_audit_signs() {
     );
     let mut c = config();
     c.control.matched_eps = -0.5; // Mr = 0.5 M
-    let f = run_telerobotic(&c, Matched).figures(&WallGeometry::from_config(&c));
+    let f = run_telerobotic(&c, Matched)
+        .unwrap()
+        .figures(&WallGeometry::from_config(&c));
     assert!(
         f.energy_min_j.unwrap() < -0.1,
         "Mr = 0.5 M should generate energy: D_min = {} J",
@@ -209,7 +212,7 @@ fn unit_force_push_point_mass_goes_straight_matched_curves() {
     let c = config();
     let wall = WallGeometry::from_config(&c);
     let dev = |k| {
-        let t = run_push(&c, k);
+        let t = run_push(&c, k).unwrap();
         let f = t.figures(&wall).with_push(&t.samples, &wall);
         assert!(f.impact_time_s.is_some(), "{k} never reached the wall");
         f.y_deviation_mm.unwrap()
@@ -253,12 +256,12 @@ fn one_dof_loop_decays_above_the_robot_mass_and_grows_below() {
 #[test]
 fn experiments_are_deterministic_for_a_seed_and_noise_follows_the_seed() {
     let c = config();
-    let a = run_telerobotic(&c, Matched);
-    let b = run_telerobotic(&c, Matched);
+    let a = run_telerobotic(&c, Matched).unwrap();
+    let b = run_telerobotic(&c, Matched).unwrap();
     assert_eq!(a.samples, b.samples);
     let mut c2 = c.clone();
     c2.sensor.seed = 2;
-    assert_ne!(run_telerobotic(&c2, Matched).samples, a.samples);
+    assert_ne!(run_telerobotic(&c2, Matched).unwrap().samples, a.samples);
 }
 
 /// Hannaford–Ryu on the logged samples agrees with the simulator's port work
@@ -271,8 +274,9 @@ fn passivity_observer_matches_the_audit_only_when_aligned() {
         let mut obs = PassivityObserver::<2, 2>::new(dt, [fd_align, fe_align]);
         let mut worst = 0.0f64;
         for (k, s) in trace.samples.iter().enumerate() {
-            let v = Vector2::from(s.xd);
-            let e = obs.observe(&[(Vector2::from(s.fd), v), (-Vector2::from(s.fe), v)]);
+            let planar = |a: [f64; 3]| Vector2::new(a[0], a[1]);
+            let v = planar(s.xd);
+            let e = obs.observe(&[(planar(s.fd), v), (-planar(s.fe), v)]);
             // Aligned, the observer at tick k has the work up to instant k − latency;
             // sample j holds the audit's work up to instant j + 1.
             let reference = if k > latency {

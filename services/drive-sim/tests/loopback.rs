@@ -168,10 +168,10 @@ fn telerobotic(kind: ControllerKind) -> TrackingFigures {
         assert_eq!(st.mode, ServoMode::Enabled as u8, "faults {:#x}", st.faults);
         samples.push(TraceSample {
             t: (st.t_ns - t0) as f64 * 1e-9,
-            x: [st.x[0], st.x[1]],
-            xd: [st.xd[0], st.xd[1]],
-            fd: [st.fd[0], st.fd[1]],
-            fe: [st.fe[0], st.fe[1]],
+            x: st.x,
+            xd: st.xd,
+            fd: st.fd,
+            fe: st.fe,
             energy_j: f64::NAN,
             port_work_j: f64::NAN,
         });

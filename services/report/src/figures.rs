@@ -27,7 +27,7 @@ pub fn wall_obstacles(config: &Config) -> Vec<mbfc_plot::Segment> {
 
 /// Fd and Fe along the push direction (the paper's "negative x-direction").
 pub fn force_panel(title: &str, samples: &[TraceSample], wall: &WallGeometry) -> Panel {
-    let along = |f: &[f64; 2]| -(f[0] * wall.normal.x + f[1] * wall.normal.y);
+    let along = |f: &[f64; 3]| wall.along_push(f);
     Panel {
         title: title.to_string(),
         x_label: "time (s)".to_string(),

@@ -195,8 +195,8 @@ fn cycles(states: &[StateRow]) -> impl Iterator<Item = &StateRow> {
 }
 
 fn trace(states: &[StateRow], t0: u64) -> Vec<TraceSample> {
-    // Only the first task_dim elements of the arrays are meaningful.
-    let axes = |v: [f64; 2], n: u8| [v[0], if n >= 2 { v[1] } else { f64::NAN }];
+    // Only the first task_dim elements of the arrays are meaningful (z: not logged here).
+    let axes = |v: [f64; 2], n: u8| [v[0], if n >= 2 { v[1] } else { f64::NAN }, 0.0];
     cycles(states)
         .filter(|s| s.task_dim >= 1)
         .map(|s| TraceSample {

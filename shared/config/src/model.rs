@@ -92,6 +92,9 @@ pub struct SimConfig {
     /// How a substep advances: the paper's arm's semi-implicit Euler, or
     /// symplectic Euler (no energy drift under gravity; N-joint arms).
     pub integrator: SimIntegrator,
+    /// An unmodelled point mass at the tool, in the plant only (kg): the
+    /// controllers do not know it (the payload-error experiment).
+    pub payload_kg: f64,
 }
 
 /// The plant's integrator (`sim.integrator`).

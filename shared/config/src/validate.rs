@@ -93,6 +93,8 @@ fn plant(c: &Config) -> Result<(), ConfigError> {
         "samples",
     )?;
     int("sim.substeps", c.sim.substeps, 1, 1000, "")?;
+    // Beyond a few times the arm's own mass it is another robot, not a payload error.
+    range("sim.payload_kg", c.sim.payload_kg, 0.0, 100.0, "kg")?;
     Ok(())
 }
 

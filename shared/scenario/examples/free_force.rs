@@ -14,7 +14,7 @@
 //! overrides `section.key=value`. `MBFC_SERIES=1` prints D every 50 ms.
 
 use mbfc_config::{ControllerKind, Loader};
-use mbfc_control::Vector2;
+use mbfc_control::Vector3;
 use mbfc_scenario::run_with_desired_force;
 
 const USAGE: &str = "free_force <controller> <amplitude N> <frequency Hz> [section.key=value …]";
@@ -49,8 +49,18 @@ fn main() {
         kind,
         c.telerobotic.start,
         c.telerobotic.duration_s,
-        |t, _, _| Vector2::new(-amplitude * (std::f64::consts::TAU * hz * t).sin(), 0.0),
-    );
+        |t, _, _| {
+            Vector3::new(
+                -amplitude * (std::f64::consts::TAU * hz * t).sin(),
+                0.0,
+                0.0,
+            )
+        },
+    )
+    .unwrap_or_else(|e| {
+        eprintln!("{e}");
+        std::process::exit(1)
+    });
     let speed = |s: &mbfc_scenario::TraceSample| s.xd[0].hypot(s.xd[1]);
     if std::env::var_os("MBFC_SERIES").is_some() {
         for s in trace.samples.iter().step_by(50) {

@@ -8,13 +8,13 @@ fn main() {
     let wall = WallGeometry::from_config(&c);
     for k in ControllerKind::ALL {
         let t0 = std::time::Instant::now();
-        let tr = run_telerobotic(&c, k);
+        let tr = run_telerobotic(&c, k).unwrap();
         let el = t0.elapsed();
         let f = tr.figures(&wall);
         println!("{:?} ({:?})", f, el);
     }
     for k in ControllerKind::ALL {
-        let tr = run_push(&c, k);
+        let tr = run_push(&c, k).unwrap();
         let f = tr.figures(&wall).with_push(&tr.samples, &wall);
         println!(
             "push {} y_dev={:?} v={:?} impact={:?} emin={:?}",

@@ -8,7 +8,7 @@ fn main() {
         .allow_nonpassive(true)
         .load()
         .unwrap();
-    let tr = run_telerobotic(&c, kind);
+    let tr = run_telerobotic(&c, kind).unwrap();
     for s in tr.samples.iter().step_by(every) {
         println!(
             "{:.3} x=({:.4},{:.4}) xd=({:.3},{:.3}) fd=({:.3},{:.3}) fe=({:.3},{:.3}) E={:.5}",

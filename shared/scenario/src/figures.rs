@@ -8,41 +8,56 @@
 //! [`TrackingFigures::compute`] feeds it a whole trace.
 //!
 //! Forces are reported along the push direction into the wall (the paper's
-//! Fig. 6 plots them "in the negative x-direction"), positive when pushing.
+//! Fig. 6 plots them "in the negative x-direction"), positive when pushing:
+//! along the wall's normal, a plane anywhere in the base frame's x, y, z.
+//! Samples are 3-D (z = 0 for a planar task, where every added term is an
+//! exact zero: the planar figures are those of the 2-D definitions, bit for
+//! bit).
 //! A figure that does not exist for a run (no impact, no energy audit) is
 //! `None`, never NaN.
 
 use crate::experiment::TraceSample;
 use mbfc_config::Config;
-use nalgebra::Vector2;
+use nalgebra::Vector3;
 use serde::{Deserialize, Serialize};
 use std::collections::VecDeque;
 
-/// Where the wall is: contact is geometric (the encoders are exact, the force
+/// Where the wall is: a plane through `point` with unit `normal`, in the
+/// base frame. Contact is geometric (the encoders are exact, the force
 /// sensor is late and noisy), so impacts and contact breaks are found from
-/// the end-effector position.
+/// the end-effector position, along the normal.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct WallGeometry {
-    pub point: Vector2<f64>,
+    /// A point of the surface.
+    pub point: Vector3<f64>,
     /// Out of the wall, into free space.
-    pub normal: Vector2<f64>,
+    pub normal: Vector3<f64>,
 }
 
 impl WallGeometry {
+    /// The configuration's wall (`wall.point`, `wall.normal`: unit at load).
     pub fn from_config(c: &Config) -> Self {
         WallGeometry {
-            point: Vector2::new(c.wall.point[0], c.wall.point[1]),
-            normal: Vector2::new(c.wall.normal[0], c.wall.normal[1]),
+            point: Vector3::from(c.wall.point),
+            normal: Vector3::from(c.wall.normal),
         }
     }
 
-    pub fn in_contact(&self, x: &[f64; 2]) -> bool {
-        (self.point - Vector2::from(*x)).dot(&self.normal) > 0.0
+    /// Whether `x` is inside the wall.
+    pub fn in_contact(&self, x: &[f64; 3]) -> bool {
+        (self.point - Vector3::from(*x)).dot(&self.normal) > 0.0
     }
 
     /// Component of a force along the push direction (into the wall).
-    pub fn along_push(&self, f: &[f64; 2]) -> f64 {
-        -Vector2::from(*f).dot(&self.normal)
+    pub fn along_push(&self, f: &[f64; 3]) -> f64 {
+        -Vector3::from(*f).dot(&self.normal)
+    }
+
+    /// The part of a displacement along the wall (perpendicular to its
+    /// normal), m.
+    pub fn sideways(&self, dx: &[f64; 3]) -> f64 {
+        let dx = Vector3::from(*dx);
+        (dx - self.normal * dx.dot(&self.normal)).norm()
     }
 }
 
@@ -119,7 +134,7 @@ fn push_bounded<T>(window: &mut VecDeque<T>, v: T) {
 pub struct TrackingAccumulator {
     wall: WallGeometry,
     samples: u64,
-    first_x: Option<[f64; 2]>,
+    first_x: Option<[f64; 3]>,
     last: Option<TraceSample>,
     /// The first sample in contact.
     impact: Option<TraceSample>,
@@ -253,10 +268,9 @@ impl TrackingAccumulator {
             return f;
         };
         // Sideways: perpendicular to the wall normal.
-        let side = Vector2::new(-self.wall.normal.y, self.wall.normal.x);
-        let dev = (Vector2::from(end.x) - Vector2::from(first)).dot(&side);
-        f.y_deviation_mm = Some(dev.abs() * 1000.0);
-        f.impact_speed_mps = Some(Vector2::from(end.xd).norm());
+        let dx: [f64; 3] = std::array::from_fn(|i| end.x[i] - first[i]);
+        f.y_deviation_mm = Some(self.wall.sideways(&dx) * 1000.0);
+        f.impact_speed_mps = Some(Vector3::from(end.xd).norm());
         f
     }
 }
@@ -421,7 +435,7 @@ mod tests {
         let c = Config::default();
         let wall = WallGeometry::from_config(&c);
         for k in ControllerKind::ALL {
-            for trace in [run_telerobotic(&c, k), run_push(&c, k)] {
+            for trace in [run_telerobotic(&c, k).unwrap(), run_push(&c, k).unwrap()] {
                 let want = batch(&trace.samples, &wall);
                 let got = TrackingFigures::compute("", &trace.samples, &wall, None);
                 assert_eq!(
@@ -451,7 +465,7 @@ mod tests {
         let samples: Vec<TraceSample> = (0..500)
             .map(|i| TraceSample {
                 t: i as f64 * 1e-3,
-                x: [0.25, 0.4],
+                x: [0.25, 0.4, 0.0],
                 energy_j: f64::NAN,
                 port_work_j: f64::NAN,
                 ..TraceSample::default()
@@ -480,8 +494,8 @@ mod tests {
         for i in 0..3_600_000u64 {
             acc.push(&TraceSample {
                 t: i as f64 * 1e-3,
-                x: [0.25, 0.4],
-                fd: [-1.0, 0.0],
+                x: [0.25, 0.4, 0.0],
+                fd: [-1.0, 0.0, 0.0],
                 ..TraceSample::default()
             });
         }
@@ -489,7 +503,7 @@ mod tests {
         for i in 0..1_000_000u64 {
             acc.push(&TraceSample {
                 t: 3600.0 + i as f64 * 1e-6,
-                x: [0.25, 0.4],
+                x: [0.25, 0.4, 0.0],
                 ..TraceSample::default()
             });
         }
@@ -529,6 +543,10 @@ pub struct ChannelFigures {
     /// received, at the end and at most (mm).
     pub drift_end_mm: f64,
     pub drift_max_mm: f64,
+    /// A redundant arm: the largest joint speed the tool does not see,
+    /// ‖q̇ − J⁺J q̇‖, over the run (rad/s; none for N ≤ D).
+    #[serde(skip_serializing_if = "Option::is_none", default)]
+    pub null_space_speed_peak_rad_s: Option<f64>,
 }
 
 impl ChannelFigures {
@@ -548,7 +566,7 @@ impl ChannelFigures {
         };
         let fe_std_last_2s_n = std(&last);
         let channel = &trace.channel;
-        let norm = |f: &[f64; 2]| Vector2::from(*f).norm();
+        let norm = |f: &[f64; 3]| Vector3::from(*f).norm();
         let hand_last: Vec<f64> = samples
             .iter()
             .zip(channel)
@@ -583,6 +601,8 @@ impl ChannelFigures {
             dissipated_slave_j: end.map_or(f64::NAN, |c| c.slave.e_diss),
             drift_end_mm: end.map_or(f64::NAN, |c| c.drift_mm),
             drift_max_mm: nan_max(channel.iter().map(|c| c.drift_mm)),
+            null_space_speed_peak_rad_s: trace
+                .null_space_speed_peak(f64::NEG_INFINITY, f64::INFINITY),
             tracking,
         }
     }
@@ -717,8 +737,8 @@ impl ChannelAccumulator {
     pub fn push_state(
         &mut self,
         t: f64,
-        x: &[f64; 2],
-        fe: &[f64; 2],
+        x: &[f64; 3],
+        fe: &[f64; 3],
         port: PortReport,
         drift_m: Option<f64>,
     ) {
@@ -745,8 +765,8 @@ impl ChannelAccumulator {
     }
 
     /// A command of the master as it arrived: the force on the hand and its port.
-    pub fn push_command(&mut self, t: f64, hand: &[f64; 2], port: PortReport) {
-        let f = Vector2::from(*hand).norm();
+    pub fn push_command(&mut self, t: f64, hand: &[f64; 3], port: PortReport) {
+        let f = Vector3::from(*hand).norm();
         self.hand_peak = max_of(self.hand_peak, f);
         trim_before(&mut self.hand_last, t);
         push_bounded(&mut self.hand_last, (t, f));
@@ -785,8 +805,8 @@ mod channel_tests {
 
     fn wall() -> WallGeometry {
         WallGeometry {
-            point: Vector2::new(0.1, 0.0),
-            normal: Vector2::new(1.0, 0.0),
+            point: Vector3::new(0.1, 0.0, 0.0),
+            normal: Vector3::new(1.0, 0.0, 0.0),
         }
     }
 
@@ -806,14 +826,18 @@ mod channel_tests {
         for k in 0..10_000u64 {
             let t = k as f64 * 1e-3;
             let in_contact = t >= 1.0 && !(1.5..1.6).contains(&t) && !(3.2..3.3).contains(&t);
-            let x = if in_contact { [0.09, 0.4] } else { [0.12, 0.4] };
-            let fe = if t > 8.0 {
-                [-(5.0 + if k % 2 == 0 { 1.0 } else { -1.0 }), 0.0]
+            let x = if in_contact {
+                [0.09, 0.4, 0.0]
             } else {
-                [-5.0, 0.0]
+                [0.12, 0.4, 0.0]
+            };
+            let fe = if t > 8.0 {
+                [-(5.0 + if k % 2 == 0 { 1.0 } else { -1.0 }), 0.0, 0.0]
+            } else {
+                [-5.0, 0.0, 0.0]
             };
             acc.push_state(t, &x, &fe, port(t), Some(0.002));
-            acc.push_command(t, &[0.0, -(t % 3.0)], port(2.0 * t));
+            acc.push_command(t, &[0.0, -(t % 3.0), 0.0], port(2.0 * t));
         }
         let f = acc.figures();
         assert_eq!(f.contact_breaks_after_2s, 1);

@@ -9,6 +9,7 @@ pub mod master;
 pub mod network;
 pub mod plant;
 pub mod robot;
+pub mod slave;
 pub mod sweep;
 pub mod teleop;
 
@@ -21,6 +22,7 @@ pub use figures::{
     TrackingFigures, WallGeometry,
 };
 pub use master::PaperProfile;
+pub use slave::{ExperimentError, Payload};
 pub use sweep::{ROUND_TRIPS_MS, SweepRow, delay_sweep, sweep_config, sweep_run};
 pub use teleop::{ChannelSample, run_telerobotic};
 

@@ -3,6 +3,7 @@
 
 use crate::Trace;
 use crate::figures::{ChannelFigures, WallGeometry};
+use crate::slave::ExperimentError;
 use crate::teleop::run_telerobotic;
 use mbfc_config::{Config, ControllerKind};
 use serde::{Deserialize, Serialize};
@@ -35,18 +36,27 @@ pub fn sweep_config(c: &Config, round_trip_ms: f64, tdpa: bool) -> Config {
 }
 
 /// One run at a point of the sweep.
-pub fn sweep_run(c: &Config, kind: ControllerKind, round_trip_ms: f64, tdpa: bool) -> Trace {
+pub fn sweep_run(
+    c: &Config,
+    kind: ControllerKind,
+    round_trip_ms: f64,
+    tdpa: bool,
+) -> Result<Trace, ExperimentError> {
     run_telerobotic(&sweep_config(c, round_trip_ms, tdpa), kind)
 }
 
 /// Every controller at every round trip, TDPA off then on.
-pub fn delay_sweep(c: &Config, kinds: &[ControllerKind], round_trips_ms: &[f64]) -> Vec<SweepRow> {
+pub fn delay_sweep(
+    c: &Config,
+    kinds: &[ControllerKind],
+    round_trips_ms: &[f64],
+) -> Result<Vec<SweepRow>, ExperimentError> {
     let wall = WallGeometry::from_config(c);
     let mut rows = Vec::new();
     for &kind in kinds {
         for &rt in round_trips_ms {
             for tdpa in [false, true] {
-                let trace = sweep_run(c, kind, rt, tdpa);
+                let trace = sweep_run(c, kind, rt, tdpa)?;
                 rows.push(SweepRow {
                     round_trip_ms: rt,
                     tdpa,
@@ -58,5 +68,5 @@ pub fn delay_sweep(c: &Config, kinds: &[ControllerKind], round_trips_ms: &[f64])
             }
         }
     }
-    rows
+    Ok(rows)
 }

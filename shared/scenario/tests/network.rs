@@ -32,7 +32,7 @@ fn hand(on: bool) -> &'static str {
 }
 
 fn run(c: &Config, kind: ControllerKind) -> (Trace, ChannelFigures) {
-    let t = run_telerobotic(c, kind);
+    let t = run_telerobotic(c, kind).unwrap();
     let f = ChannelFigures::compute(&t, &WallGeometry::from_config(c));
     (t, f)
 }
@@ -50,7 +50,7 @@ fn without_network_the_experiment_is_the_papers_coupling_exactly() {
         let mut plant = plant_at(&c, c.telerobotic.start);
         let arm = plant.params().arm;
         let mut controller = ArmController::from_config(&c, kind);
-        let networked = run_telerobotic(&c, kind);
+        let networked = run_telerobotic(&c, kind).unwrap();
         for s in &networked.samples {
             let sensed = plant.sense();
             let terms = arm.terms(&sensed.q);
@@ -66,7 +66,7 @@ fn without_network_the_experiment_is_the_papers_coupling_exactly() {
                 fe: sensed.fe,
             });
             plant.step(&out.tau, &fd);
-            assert_eq!(s.fd, <[f64; 2]>::from(fd), "{kind} at t = {}", s.t);
+            assert_eq!(s.fd, [fd.x, fd.y, 0.0], "{kind} at t = {}", s.t);
         }
     }
 }
@@ -281,7 +281,7 @@ fn energy_received_is_never_newer_than_the_delay() {
 fn at_zero_delay_tdpa_leaves_the_papers_bands() {
     let c = config(&["network.tdpa=true"]);
     let wall = WallGeometry::from_config(&c);
-    let fig = |k: ControllerKind| run_telerobotic(&c, k).figures(&wall);
+    let fig = |k: ControllerKind| run_telerobotic(&c, k).unwrap().figures(&wall);
     let (m, pm, p1, p2) = (fig(Matched), fig(PointMass), fig(P1), fig(P2));
     for f in [&m, &pm, &p1] {
         assert!((40.0..=90.0).contains(&v(f.impact_peak_n)), "{f:?}");
@@ -356,8 +356,9 @@ fn delay_line_is_deterministic_and_the_seed_matters() {
     ]);
     let mut b = a.clone();
     b.network.seed = 2;
-    let fd = |c: &Config| -> Vec<[f64; 2]> {
+    let fd = |c: &Config| -> Vec<[f64; 3]> {
         run_telerobotic(c, PointMass)
+            .unwrap()
             .samples
             .iter()
             .map(|s: &TraceSample| s.fd)
