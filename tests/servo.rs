@@ -310,7 +310,7 @@ fn injected_late_wake_ups_keep_plant_time_within_a_period_of_wall_time() {
             "--set",
             "faults.servo_late_wakeup_ms=3.5",
             "--set",
-            "servo.standalone_fd=[-2.0, 0.0]",
+            "servo.standalone_fd=[-2.0, 0.0, 0.0]",
         ],
     );
     let status = s

@@ -44,7 +44,7 @@ pub struct ServoPolicy {
     /// …and this many refused claims within a second fault the link.
     pub refused_claims_fault: usize,
     /// `--standalone`: constant Fd, N…
-    pub standalone_fd: [f64; 2],
+    pub standalone_fd: [f64; 3],
     /// …or piecewise-constant steps [t_s, fx, fy], in time order.
     pub standalone_fd_script: Vec<[f64; 3]>,
 }

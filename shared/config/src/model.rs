@@ -379,7 +379,7 @@ pub struct ServoConfig {
     pub safe_stop_damping: f64,
     pub safe_stop_ms: f64,
     /// `--standalone`: constant Fd (N)…
-    pub standalone_fd: [f64; 2],
+    pub standalone_fd: [f64; 3],
     /// …or piecewise-constant steps [t_s, fx, fy], in time order.
     pub standalone_fd_script: Vec<[f64; 3]>,
 }
