@@ -201,6 +201,25 @@ pub fn run(settings: ServoSettings, options: ServoOptions) -> Result<TimingJson,
                     &rt_counters,
                 );
             }
+            if let BackendSettings::Sim { faults } = &s.backend
+                && config.arm.is_present()
+            {
+                // The paper's arm on its own plant, as the offline experiments run it.
+                let open_sim = || {
+                    let plant = mbfc_scenario::plant::plant_at(&config, config.telerobotic.start);
+                    Ok(mbfc_io::SimRobotIo::with_faults(plant, *faults))
+                };
+                return rt_loop::run(
+                    s,
+                    &CoreSettings::planar(&config),
+                    &options,
+                    open_sim,
+                    writer,
+                    log_tx,
+                    &rt_stop,
+                    &rt_counters,
+                );
+            }
             mbfc_scenario::robot::dispatch(
                 &config,
                 RunArm {

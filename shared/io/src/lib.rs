@@ -8,7 +8,7 @@ pub mod can;
 pub mod sim;
 
 pub use can::{CanIoError, CanIoOptions, CanRobotIo};
-pub use sim::SimRobotIo;
+pub use sim::{SimPlant, SimRobotIo};
 
 use nalgebra::SVector;
 

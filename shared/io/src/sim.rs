@@ -5,8 +5,78 @@
 //! injection into its sensors and actuators.
 
 use crate::{Actuation, Cycle, IoFault, RobotIo, Sensors};
-use mbfc_sim::{ChainModel, ChainPlant, ChainSensors};
+use mbfc_sim::{ArmPlant, ChainModel, ChainPlant};
 use nalgebra::SVector;
+
+/// What the simulated backend needs of a plant: the paper's arm's
+/// `ArmPlant` (its figures as they have always been) or the generic
+/// `ChainPlant` of any description.
+pub trait SimPlant<const N: usize, const D: usize> {
+    /// The plant's step, s.
+    fn dt(&self) -> f64;
+    /// Ticks stepped so far.
+    fn tick(&self) -> u64;
+    /// Encoder positions, their backward-difference velocity, the force sensor.
+    fn sense(&self) -> (SVector<f64, N>, SVector<f64, N>, SVector<f64, D>);
+    /// One tick under `tau`; `fd` feeds the energy audit.
+    fn step(&mut self, tau: &SVector<f64, N>, fd: &SVector<f64, D>);
+    /// The energy audit D(t), J.
+    fn absorbed(&self) -> f64;
+    /// Fault injection: the drives saturate here (every joint).
+    fn set_torque_limit(&mut self, limit: f64);
+    /// Fault injection: the wall's new stiffness.
+    fn set_wall_stiffness(&mut self, stiffness: f64);
+}
+
+impl SimPlant<2, 2> for ArmPlant {
+    fn dt(&self) -> f64 {
+        self.params().dt
+    }
+    fn tick(&self) -> u64 {
+        ArmPlant::tick(self)
+    }
+    fn sense(&self) -> (SVector<f64, 2>, SVector<f64, 2>, SVector<f64, 2>) {
+        let s = ArmPlant::sense(self);
+        (s.q, s.qd, s.fe)
+    }
+    fn step(&mut self, tau: &SVector<f64, 2>, fd: &SVector<f64, 2>) {
+        ArmPlant::step(self, tau, fd)
+    }
+    fn absorbed(&self) -> f64 {
+        self.audit().absorbed()
+    }
+    fn set_torque_limit(&mut self, limit: f64) {
+        ArmPlant::set_torque_limit(self, limit)
+    }
+    fn set_wall_stiffness(&mut self, stiffness: f64) {
+        ArmPlant::set_wall_stiffness(self, stiffness)
+    }
+}
+
+impl<A: ChainModel<N, D>, const N: usize, const D: usize> SimPlant<N, D> for ChainPlant<A, N, D> {
+    fn dt(&self) -> f64 {
+        self.params().dt
+    }
+    fn tick(&self) -> u64 {
+        ChainPlant::tick(self)
+    }
+    fn sense(&self) -> (SVector<f64, N>, SVector<f64, N>, SVector<f64, D>) {
+        let s = ChainPlant::sense(self);
+        (s.q, s.qd, s.fe)
+    }
+    fn step(&mut self, tau: &SVector<f64, N>, fd: &SVector<f64, D>) {
+        ChainPlant::step(self, tau, fd)
+    }
+    fn absorbed(&self) -> f64 {
+        self.audit().absorbed()
+    }
+    fn set_torque_limit(&mut self, limit: f64) {
+        ChainPlant::set_torque_limit(self, limit)
+    }
+    fn set_wall_stiffness(&mut self, stiffness: f64) {
+        ChainPlant::set_wall_stiffness(self, stiffness)
+    }
+}
 
 /// Faults to inject, by plant tick. A fault of one sample fires at the
 /// first read at or after its tick (a late servo can skip the tick itself).
@@ -35,9 +105,9 @@ impl SimFaults {
     }
 }
 
-/// The simulated plant of any arm (`A`: its dynamics, N joints, a task of D).
-pub struct SimRobotIo<A: ChainModel<N, D>, const N: usize, const D: usize> {
-    plant: ChainPlant<A, N, D>,
+/// The simulated plant `P` of an arm of N joints in a task of D.
+pub struct SimRobotIo<P, const N: usize, const D: usize> {
+    plant: P,
     /// Faults still to fire (one-shot ones are taken when they fire).
     faults: SimFaults,
     active: bool,
@@ -54,13 +124,13 @@ pub struct SimRobotIo<A: ChainModel<N, D>, const N: usize, const D: usize> {
     held: Actuation<N, D>,
 }
 
-impl<A: ChainModel<N, D>, const N: usize, const D: usize> SimRobotIo<A, N, D> {
-    pub fn new(plant: ChainPlant<A, N, D>) -> Self {
+impl<P: SimPlant<N, D>, const N: usize, const D: usize> SimRobotIo<P, N, D> {
+    pub fn new(plant: P) -> Self {
         Self::with_faults(plant, SimFaults::default())
     }
 
-    pub fn with_faults(plant: ChainPlant<A, N, D>, faults: SimFaults) -> Self {
-        let tick_ns = ((plant.params().dt * 1e9).round() as u64).max(1);
+    pub fn with_faults(plant: P, faults: SimFaults) -> Self {
+        let tick_ns = ((plant.dt() * 1e9).round() as u64).max(1);
         SimRobotIo {
             plant,
             active: faults.any(),
@@ -74,7 +144,7 @@ impl<A: ChainModel<N, D>, const N: usize, const D: usize> SimRobotIo<A, N, D> {
         }
     }
 
-    pub fn plant(&self) -> &ChainPlant<A, N, D> {
+    pub fn plant(&self) -> &P {
         &self.plant
     }
 
@@ -98,9 +168,9 @@ impl<A: ChainModel<N, D>, const N: usize, const D: usize> SimRobotIo<A, N, D> {
         self.plant.step(&self.held.tau, &self.held.fd);
     }
 
-    fn inject(&mut self, s: &mut ChainSensors<N, D>) {
+    fn inject(&mut self, s: &mut Sensors<N, D>) {
         let k = self.plant.tick();
-        let dt = self.plant.params().dt;
+        let dt = self.plant.dt();
         let f = &mut self.faults;
         let frozen = f.force_stuck.is_some_and(|t| k >= t)
             || f.force_dropout.is_some_and(|(a, b)| k >= a && k < b);
@@ -138,7 +208,7 @@ impl<A: ChainModel<N, D>, const N: usize, const D: usize> SimRobotIo<A, N, D> {
     }
 }
 
-impl<A: ChainModel<N, D>, const N: usize, const D: usize> RobotIo<N, D> for SimRobotIo<A, N, D> {
+impl<P: SimPlant<N, D>, const N: usize, const D: usize> RobotIo<N, D> for SimRobotIo<P, N, D> {
     fn name(&self) -> &'static str {
         "sim"
     }
@@ -161,17 +231,18 @@ impl<A: ChainModel<N, D>, const N: usize, const D: usize> RobotIo<N, D> for SimR
                 start
             }
         };
-        let mut s = self.plant.sense();
+        let (q, qd, fe) = self.plant.sense();
+        let mut s = Sensors {
+            sampled_ns: start_ns + self.plant.tick() * self.tick_ns,
+            q,
+            qd,
+            fe,
+            energy_j: self.plant.absorbed(),
+        };
         if self.active {
             self.inject(&mut s);
         }
-        Ok(Sensors {
-            sampled_ns: start_ns + self.plant.tick() * self.tick_ns,
-            q: s.q,
-            qd: s.qd,
-            fe: s.fe,
-            energy_j: self.plant.audit().absorbed(),
-        })
+        Ok(s)
     }
 
     fn write(&mut self, _cycle: &Cycle, cmd: &Actuation<N, D>) -> Result<(), IoFault> {

@@ -6,6 +6,7 @@
 
 use mbfc_config::Config;
 use mbfc_sim::NoiseRng;
+use std::collections::VecDeque;
 
 /// Which way a message travels.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
@@ -22,8 +23,10 @@ pub struct DelayLine<T> {
     jitter_ticks: u64,
     loss: f64,
     rng: NoiseRng,
-    /// (arrival tick, send order, message)
-    in_flight: Vec<(u64, u64, T)>,
+    /// (arrival tick, send order, message), in send order.
+    in_flight: VecDeque<(u64, u64, T)>,
+    /// Scratch for [`DelayLine::deliver`] under jitter (kept: no allocation a tick).
+    due: Vec<(u64, u64, T)>,
     sent: u64,
     lost: u64,
 }
@@ -41,7 +44,8 @@ impl<T: Copy> DelayLine<T> {
             jitter_ticks,
             loss,
             rng: NoiseRng::new(seed),
-            in_flight: Vec::new(),
+            in_flight: VecDeque::new(),
+            due: Vec::new(),
             sent: 0,
             lost: 0,
         }
@@ -69,24 +73,47 @@ impl<T: Copy> DelayLine<T> {
 
     /// Send at tick `now`.
     pub fn send(&mut self, now: u64, message: T) {
-        // Both draws every time, so the jitter sequence does not depend on the loss.
-        let lost = self.uniform() < self.loss;
-        let jitter =
-            ((self.uniform() * (self.jitter_ticks + 1) as f64) as u64).min(self.jitter_ticks);
+        // Both draws every time, so the jitter sequence does not depend on the
+        // loss. A line with neither draws nothing: its generator is its own,
+        // so that changes no message.
+        let (lost, jitter) = if self.loss > 0.0 || self.jitter_ticks > 0 {
+            let lost = self.uniform() < self.loss;
+            let jitter =
+                ((self.uniform() * (self.jitter_ticks + 1) as f64) as u64).min(self.jitter_ticks);
+            (lost, jitter)
+        } else {
+            (false, 0)
+        };
         let order = self.sent;
         self.sent += 1;
         if lost {
             self.lost += 1;
             return;
         }
-        self.in_flight
-            .push((now + self.delay_ticks + jitter, order, message));
+        let arrival = now + self.delay_ticks + jitter;
+        // Kept in arrival order for the jitter-free `deliver` (a send dated
+        // before the newest one goes in its place).
+        if self.jitter_ticks == 0 && self.in_flight.back().is_some_and(|m| m.0 > arrival) {
+            let at = self.in_flight.partition_point(|m| m.0 <= arrival);
+            self.in_flight.insert(at, (arrival, order, message));
+        } else {
+            self.in_flight.push_back((arrival, order, message));
+        }
     }
 
     /// Hand every message due by tick `now` to `receive`, in arrival order.
     pub fn deliver(&mut self, now: u64, mut receive: impl FnMut(&T)) {
-        let mut due: Vec<(u64, u64, T)> = Vec::new();
-        self.in_flight.retain(|m| {
+        if self.jitter_ticks == 0 {
+            // Without jitter the line is in arrival order already (`send`).
+            while let Some(m) = self.in_flight.front().filter(|m| m.0 <= now) {
+                receive(&m.2);
+                self.in_flight.pop_front();
+            }
+            return;
+        }
+        let DelayLine { in_flight, due, .. } = self;
+        due.clear();
+        in_flight.retain(|m| {
             if m.0 <= now {
                 due.push(*m);
                 false
@@ -95,7 +122,7 @@ impl<T: Copy> DelayLine<T> {
             }
         });
         due.sort_by_key(|m| (m.0, m.1));
-        for m in &due {
+        for m in due.iter() {
             receive(&m.2);
         }
     }
@@ -153,6 +180,20 @@ mod tests {
         assert_eq!(line.lost() as usize, lost);
         // Under jitter some messages overtake others.
         assert!(got.windows(2).any(|w| w[1].1 < w[0].1));
+    }
+
+    #[test]
+    fn without_jitter_a_send_dated_earlier_still_arrives_in_time_order() {
+        let mut line = DelayLine::new(10, 0, 0.0, 1);
+        line.send(5, 5u64);
+        line.send(3, 3);
+        line.send(5, 55);
+        let mut got = Vec::new();
+        for now in 0..20 {
+            line.deliver(now, |m| got.push((now, *m)));
+        }
+        assert_eq!(got, [(13, 3), (15, 5), (15, 55)]);
+        assert_eq!(line.in_flight(), 0);
     }
 
     #[test]
