@@ -208,22 +208,33 @@ impl Layered {
     }
 }
 
-fn line_of(text: &str, offset: usize) -> usize {
-    text.as_bytes()[..offset.min(text.len())]
-        .iter()
-        .filter(|b| **b == b'\n')
-        .count()
-        + 1
+/// The offset of every newline of `text`, for [`line_at`].
+fn newlines(text: &str) -> Vec<usize> {
+    text.bytes()
+        .enumerate()
+        .filter_map(|(i, b)| (b == b'\n').then_some(i))
+        .collect()
+}
+
+/// The 1-based line of `offset`, by bisection: a scan per key made loading
+/// quadratic in the file's length.
+fn line_at(newlines: &[usize], offset: usize) -> usize {
+    newlines.partition_point(|&n| n < offset) + 1
 }
 
 /// Record the line of every leaf key of `table`.
-fn leaf_lines(table: &DeTable<'_>, prefix: &str, text: &str, out: &mut BTreeMap<String, usize>) {
+fn leaf_lines(
+    table: &DeTable<'_>,
+    prefix: &str,
+    newlines: &[usize],
+    out: &mut BTreeMap<String, usize>,
+) {
     for (key, value) in table.iter() {
         let path = join(prefix, key.get_ref());
         match value.get_ref() {
-            DeValue::Table(t) => leaf_lines(t, &path, text, out),
+            DeValue::Table(t) => leaf_lines(t, &path, newlines, out),
             _ => {
-                out.insert(path, line_of(text, key.span().start));
+                out.insert(path, line_at(newlines, key.span().start));
             }
         }
     }
@@ -285,7 +296,7 @@ fn text_layer(origin: Origin, text: &str) -> Result<(Layer, Option<String>), Lay
             None => {
                 let bare = "`extends` must be a file name (a string)".to_string();
                 return Err(LayerError {
-                    shown: format!("line {}: {bare}", line_of(text, v.span().start)),
+                    shown: format!("line {}: {bare}", line_at(&newlines(text), v.span().start)),
                     bare,
                     origin,
                 });
@@ -293,7 +304,7 @@ fn text_layer(origin: Origin, text: &str) -> Result<(Layer, Option<String>), Lay
         },
     };
     let mut lines = BTreeMap::new();
-    leaf_lines(doc.get_ref(), "", text, &mut lines);
+    leaf_lines(doc.get_ref(), "", &newlines(text), &mut lines);
     if origin != Origin::Builtin {
         let defaults = DeTable::parse(BUILTIN_TOML).map_err(|e| LayerError::toml(&origin, e))?;
         fill(doc.get_mut(), defaults.get_ref());

@@ -169,6 +169,43 @@ impl PlanarArm2 {
     }
 }
 
+/// The sines and cosines of two joint angles, carried along a small step by
+/// the angle-addition formulas: the plant's substeps move the joints by
+/// 1e-3 rad or less, where a short series is exact to rounding and much
+/// cheaper than `sin_cos` (which was a fifth of an offline experiment).
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct JointAngles {
+    /// (sin, cos) of each joint.
+    pub sin_cos: [(f64, f64); 2],
+}
+
+impl JointAngles {
+    /// Above this step the series is not used (its error grows as δ⁷/5040:
+    /// 2e-24 here, far below the 1.1e-16 of rounding).
+    const SERIES_STEP: f64 = 1e-3;
+
+    pub fn new(q: &Vector2<f64>) -> JointAngles {
+        JointAngles {
+            sin_cos: [q[0].sin_cos(), q[1].sin_cos()],
+        }
+    }
+
+    /// The angles moved from `from` to `to` (this value is at `from`).
+    pub fn advance(&mut self, from: &Vector2<f64>, to: &Vector2<f64>) {
+        for (i, (s, c)) in self.sin_cos.iter_mut().enumerate() {
+            let d = to[i] - from[i];
+            if d.abs() > Self::SERIES_STEP || !d.is_finite() {
+                (*s, *c) = to[i].sin_cos();
+                continue;
+            }
+            let d2 = d * d;
+            let sd = d * (1.0 - d2 / 6.0 * (1.0 - d2 / 20.0));
+            let cd = 1.0 - d2 / 2.0 * (1.0 - d2 / 12.0 * (1.0 - d2 / 30.0));
+            (*s, *c) = (*s * cd + *c * sd, *c * cd - *s * sd);
+        }
+    }
+}
+
 /// Everything the dynamics need at one configuration, from three sin/cos
 /// evaluations (the simulator's inner loop calls this once per substep).
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -196,8 +233,12 @@ impl PlanarTerms {
 
 impl PlanarArm2 {
     pub fn terms(&self, q: &Vector2<f64>) -> PlanarTerms {
-        let (s1, c1) = q[0].sin_cos();
-        let (s2, c2) = q[1].sin_cos();
+        self.terms_at(&JointAngles::new(q))
+    }
+
+    /// [`PlanarArm2::terms`] from the joints' sines and cosines.
+    pub fn terms_at(&self, angles: &JointAngles) -> PlanarTerms {
+        let [(s1, c1), (s2, c2)] = angles.sin_cos;
         // Angle addition saves a third sin/cos.
         let (s12, c12) = (s1 * c2 + c1 * s2, c1 * c2 - s1 * s2);
         let m11 = self.a1 + 2.0 * self.a2 * c2 + self.jr;
@@ -264,6 +305,35 @@ impl ArmDynamics<2, 2> for PlanarArm2 {
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn angles_carried_by_small_steps_stay_the_sin_cos_of_the_angles() {
+        let mut q = Vector2::new(0.3, -2.9);
+        let mut angles = JointAngles::new(&q);
+        let mut worst: f64 = 0.0;
+        // 10 000 steps of up to the series' limit each way, and one past it.
+        for i in 0..10_000 {
+            let step = Vector2::new(9e-4 * ((i as f64) * 0.37).sin(), -1e-3 * (i % 3) as f64);
+            let next = q + if i == 5000 {
+                Vector2::new(0.5, 0.0)
+            } else {
+                step
+            };
+            angles.advance(&q, &next);
+            q = next;
+            for (j, (s, c)) in angles.sin_cos.iter().enumerate() {
+                let (se, ce) = q[j].sin_cos();
+                worst = worst.max((s - se).abs()).max((c - ce).abs());
+            }
+        }
+        // The plant re-anchors each tick (10 steps); 10 000 still drift little.
+        assert!(worst < 1e-12, "worst {worst:e}");
+        let arm = PlanarArm2::from_params(&params());
+        let exact = arm.terms(&q);
+        let carried = arm.terms_at(&angles);
+        assert!((exact.x - carried.x).norm() < 1e-12);
+        assert!((exact.mass - carried.mass).norm() < 1e-12);
+    }
 
     /// An arm of round numbers (the project's arm is the configuration's
     /// default, which `mbfc-config` tests against PLANT.md).

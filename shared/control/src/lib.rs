@@ -18,7 +18,7 @@ pub mod teleop;
 pub use controller::{
     ForceController, ForceInput, ForceOutput, ModelBasedController, ProportionalController,
 };
-pub use dynamics::{ArmDynamics, IkError, PlanarArm2, PlanarArmParams, PlanarTerms};
+pub use dynamics::{ArmDynamics, IkError, JointAngles, PlanarArm2, PlanarArmParams, PlanarTerms};
 pub use model::{MatchedModel, PointMassModel, ReferenceModel};
 pub use one_dof::{ModelBased1Dof, OneDofInput, OneDofOutput};
 pub use passivity::{PassivityObserver, PortAlignment};

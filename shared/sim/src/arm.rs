@@ -2,7 +2,7 @@
 
 use crate::audit::EnergyAudit;
 use crate::rng::NoiseRng;
-use mbfc_control::{ArmDynamics, PlanarArm2};
+use mbfc_control::{JointAngles, PlanarArm2, PlanarTerms};
 use nalgebra::{Matrix2, Vector2};
 
 /// Gear friction per joint, output side.
@@ -126,7 +126,8 @@ impl ArmPlant {
             rng: NoiseRng::new(params.sensor.seed),
             audit: EnergyAudit::default(),
         };
-        plant.record_sensor_reading();
+        let terms = plant.params.arm.terms(&plant.q);
+        plant.record_sensor_reading(&terms);
         plant
     }
 
@@ -165,10 +166,10 @@ impl ArmPlant {
             .map_or(Vector2::zeros(), |w| w.force_on_robot(x, xd))
     }
 
-    fn record_sensor_reading(&mut self) {
-        let arm = &self.params.arm;
-        let x = arm.forward_kinematics(&self.q);
-        let xd = arm.jacobian(&self.q) * self.qd;
+    /// The force sensor's reading at the current state (`terms` at `q`).
+    fn record_sensor_reading(&mut self, terms: &PlanarTerms) {
+        let x = terms.x;
+        let xd = terms.jacobian * self.qd;
         let fe_true = -self.wall_force(&x, &xd);
         let sigma = self.params.sensor.noise_std;
         let noise = Vector2::new(self.rng.normal(), self.rng.normal()) * sigma;
@@ -192,9 +193,9 @@ impl ArmPlant {
     }
 
     pub fn truth(&self) -> ArmTruth {
-        let arm = &self.params.arm;
-        let x = arm.forward_kinematics(&self.q);
-        let xd = arm.jacobian(&self.q) * self.qd;
+        // The sensor's own kinematics, so a noiseless reading is the truth to the bit.
+        let terms = self.params.arm.terms(&self.q);
+        let (x, xd) = (terms.x, terms.jacobian * self.qd);
         ArmTruth {
             t: self.time(),
             q: self.q,
@@ -229,7 +230,9 @@ impl ArmPlant {
         let fr = self.params.friction;
         let bound = tau.map(|t| (fr.coulomb + fr.load_coefficient * t.abs()) * h);
         let arm = self.params.arm;
-        let mut terms = arm.terms(&self.q);
+        // Exact at the tick, carried through the substeps (`JointAngles`).
+        let mut angles = JointAngles::new(&self.q);
+        let mut terms = arm.terms_at(&angles);
         for _ in 0..self.params.substeps {
             let x = terms.x;
             let j = terms.jacobian;
@@ -239,9 +242,11 @@ impl ArmPlant {
             let tau_net = tau - c * self.qd - self.qd * fr.viscous + j.transpose() * f_wall;
             let v_free = self.qd + m_inv * tau_net * h;
             self.qd = friction_impulse(&terms.mass, &m_inv, &v_free, &bound);
+            let q_before = self.q;
             self.q += self.qd * h;
 
-            terms = arm.terms(&self.q);
+            angles.advance(&q_before, &self.q);
+            terms = arm.terms_at(&angles);
             let dx = terms.x - x;
             // Wall force at the midpoint makes the spring's work exact, so the
             // audit measures the controller and friction, not the integrator.
@@ -251,7 +256,8 @@ impl ArmPlant {
             self.audit.record(work, kinetic);
         }
         self.tick += 1;
-        self.record_sensor_reading();
+        // The sensor reads the state exactly (two sin/cos a tick, not twenty).
+        self.record_sensor_reading(&arm.terms(&self.q));
     }
 }
 
