@@ -32,7 +32,7 @@ fn documents() -> Vec<(PathBuf, String)> {
         entries.sort();
         for p in entries {
             if p.is_dir() {
-                // `mdbook build docs` writes docs/book/: output, not source.
+                // A book built into docs/book/ is output, not source.
                 if p.file_name().is_some_and(|n| n != "book") {
                     walk(&p, out);
                 }
