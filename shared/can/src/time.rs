@@ -157,11 +157,49 @@ mod tests {
         assert_eq!((t + Duration::from_micros(1)).as_nanos(), 5_001_000);
     }
 
+    /// CLOCK_MONOTONIC read directly, in nanoseconds computed without the crate's code.
+    fn raw_monotonic_ns() -> i128 {
+        let mut ts = libc::timespec {
+            tv_sec: 0,
+            tv_nsec: 0,
+        };
+        // SAFETY: a valid, writable timespec.
+        assert_eq!(
+            unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) },
+            0
+        );
+        ts.tv_sec as i128 * 1_000_000_000 + ts.tv_nsec as i128
+    }
+
     #[test]
-    fn now_is_monotonic() {
-        let a = MonoTime::now();
-        let b = MonoTime::now();
-        assert!(b >= a);
+    fn now_is_clock_monotonic_in_nanoseconds() {
+        // now() lies between two direct reads of the same clock: a wrong
+        // unit (µs, ms), a dropped tv_nsec or another clock falls outside.
+        let before = raw_monotonic_ns();
+        let now = MonoTime::now().as_nanos() as i128;
+        let after = raw_monotonic_ns();
+        assert!(
+            before <= now && now <= after,
+            "{before} <= {now} <= {after} ns"
+        );
+    }
+
+    #[test]
+    fn nanos_become_a_timespec_for_ppoll() {
+        for (ns, sec, nsec) in [
+            (0, 0, 0),
+            (999_999_999, 0, 999_999_999),
+            (1_000_000_000, 1, 0),
+            (1_500_000_001, 1, 500_000_001),
+            (86_400_123_456_789, 86_400, 123_456_789),
+        ] {
+            let ts = MonoTime::to_timespec_from_nanos(ns);
+            assert_eq!(
+                (ts.tv_sec as u64, ts.tv_nsec as u64),
+                (sec, nsec),
+                "{ns} ns"
+            );
+        }
     }
 
     #[test]

@@ -122,6 +122,15 @@ fn prepare(
     })
 }
 
+/// Whether `render` would draw these buckets and markers on a log value axis (for the tests).
+#[cfg(test)]
+pub(crate) fn log_value_axis(
+    buckets: &[Bucket],
+    markers: &[(String, f64)],
+) -> Result<bool, PlotError> {
+    prepare("mem", buckets, markers).map(|p| p.log_x)
+}
+
 pub(crate) fn render(
     ctx: &str,
     title: &str,

@@ -368,27 +368,32 @@ fn latency_histogram_shows_single_counts_and_markers() {
 
 #[test]
 fn latency_histogram_axis_choice() {
-    let narrow = [
-        Bucket {
-            upper: 10.0,
-            count: 5,
-        },
-        Bucket {
-            upper: 20.0,
-            count: 7,
-        },
+    let b = |upper: f64, count: u64| Bucket { upper, count };
+    let log = |buckets: &[Bucket], markers: &[(String, f64)]| {
+        histogram::log_value_axis(buckets, markers).unwrap()
+    };
+    let narrow = [b(10.0, 5), b(20.0, 7)];
+    // Two buckets a factor 2 apart: a linear value axis.
+    assert!(!log(&narrow, &[]), "linear expected");
+    // A tail three decades out (more than LOG_X_RATIO = 100): a log value axis.
+    let wide = [b(10.0, 5), b(20.0, 7), b(5000.0, 1)];
+    assert!(log(&wide, &[]), "log expected");
+    // Just inside two decades stays linear, just past them is log.
+    assert!(!log(&[b(1.0, 1), b(99.0, 1)], &[]), "linear expected");
+    assert!(log(&[b(1.0, 1), b(101.0, 1)], &[]), "log expected");
+    // A marker counts towards the spread: a far max widens the axis to log.
+    let far = [("max".to_string(), 3000.0)];
+    assert!(log(&narrow, &far), "log expected");
+    // A span reaching zero has no log axis, however wide.
+    assert!(!log(&[b(0.0, 3), b(5000.0, 1)], &[]), "linear expected");
+    // Non-finite markers are ignored: the narrow buckets keep their linear axis.
+    let nan = [
+        ("max".to_string(), f64::NAN),
+        ("inf".to_string(), f64::INFINITY),
     ];
-    assert!(histogram::render("mem", "", "", &narrow, &[], 800, 400).is_ok());
-    let r = histogram::render(
-        "mem",
-        "",
-        "µs",
-        &narrow,
-        &[("max".into(), f64::NAN)],
-        800,
-        400,
-    );
-    assert!(r.is_ok(), "non-finite markers are ignored");
+    assert!(!log(&narrow, &nan), "linear expected");
+    assert!(histogram::render("mem", "", "µs", &narrow, &nan, 800, 400).is_ok());
+    assert!(histogram::render("mem", "", "", &wide, &[], 800, 400).is_ok());
 }
 
 #[test]
