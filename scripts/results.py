@@ -35,16 +35,20 @@ def git(*args):
 def provenance():
     """The commit, whether the sources differ from it, the date and the binary."""
     commit = git("rev-parse", "--short", "HEAD")
-    changed = [
+    # Sources that differ from the commit and can be in the binary (not the
+    # tests, the docs or this script): the figures may be theirs.
+    changed = sorted(
         line[3:]
         for line in git("status", "--porcelain", "--untracked-files=no").splitlines()
-        if not line[3:].startswith("docs/")
-    ]
-    tree = (
-        "the tree as committed"
-        if not changed
-        else f"with {len(changed)} file(s) changed since it (outside docs/)"
+        if not line[3:].startswith(("docs/", "tests/", "scripts/"))
+        and not line[3:].endswith(".md")
     )
+    if not changed:
+        tree = "the sources as committed"
+    else:
+        shown = ", ".join(f"`{c}`" for c in changed[:8])
+        more = f" and {len(changed) - 8} more" if len(changed) > 8 else ""
+        tree = f"with uncommitted changes to {shown}{more}"
     now = datetime.datetime.now(datetime.timezone.utc)
     built = datetime.datetime.fromtimestamp(
         os.path.getmtime(MBFC), datetime.timezone.utc
