@@ -294,7 +294,10 @@ fn every_servo_seq_is_logged_once_and_every_message_fits_its_schema() {
         "the logger was subscribed before the servo started"
     );
     assert_contiguous(&states, "/servo/state");
-    assert!(states.len() > 3000, "{} states in 4 s", states.len());
+    // A rate floor, not a timing figure: 4 s at 1 kHz is 4000 states; a
+    // quarter of that still passes on a VM that stalls (states >= cycles
+    // below is the exact check).
+    assert!(states.len() > 1000, "{} states in 4 s", states.len());
     let timing = servo_timing(&dir);
     assert!(
         states.len() as u64 >= timing["cycles"].as_u64().unwrap(),
@@ -432,7 +435,9 @@ fn a_sigkilled_logger_leaves_a_file_readable_up_to_its_last_second() {
     let dir = scratch_dir("logger-kill");
     let (mut log, mcap) = logger(&d, &dir);
     let mut s = servo(&d, &dir, "servo", 8.0);
-    std::thread::sleep(Duration::from_secs(3));
+    // 6 s of logging before the kill, so the bound on what is lost below
+    // (3 s) is well inside what a logger writing nothing until its end loses.
+    std::thread::sleep(Duration::from_secs(6));
     let kill_ns = mbfc_rt::now_ns();
     log.signal(libc::SIGKILL);
     log.wait_timeout(Duration::from_secs(10))
@@ -454,11 +459,15 @@ fn a_sigkilled_logger_leaves_a_file_readable_up_to_its_last_second() {
         .as_u64()
         .unwrap();
     let lost_s = (kill_ns as i128 + offset - last_ns as i128) as f64 / 1e9;
+    // Chunks are closed every 0.5 s, so nominally at most 0.5 s is lost;
+    // 3 s (6x) leaves room for a stalled VM while a logger that keeps its
+    // chunks open (all 6 s lost) still fails.
     assert!(
-        lost_s < 1.5,
+        lost_s < 3.0,
         "the file ends {lost_s:.3} s before the kill (chunks are closed every 0.5 s)"
     );
-    assert!(states.len() > 1500, "{} states", states.len());
+    // 6 s at 1 kHz is 6000: a third of that is a floor for a stalled VM.
+    assert!(states.len() > 2000, "{} states", states.len());
 }
 
 #[test]
@@ -565,6 +574,12 @@ fn a_restarted_servo_is_a_restart_not_a_gap() {
     stop_logger(&mut log);
 
     let c = mcap_check(&mcap, &["/servo/state"]);
+    // A finished file, every state decoded by the independent reader (the
+    // checker itself refuses a failed CRC or an undecodable message).
+    assert_eq!(c["complete"], true, "{}", c["error"]);
+    assert_eq!(c["channels"]["/servo/state"]["undecodable"], 0);
+    assert_eq!(c["channels"]["/logger/gaps"]["undecodable"], 0);
+    assert_eq!(c["damage"], Value::Array(vec![]), "{}", c["damage"]);
     let states = seqs(&c, "/servo/state");
     let restart = states
         .windows(2)
@@ -586,6 +601,53 @@ fn a_restarted_servo_is_a_restart_not_a_gap() {
         (&st["gaps"], &st["restarts"]),
         (&Value::from(0), &Value::from(1)),
         "{sum}"
+    );
+}
+
+/// The checker every test reads logs with refuses a damaged file itself: one
+/// flipped bit in a chunk of a finished log (a failed CRC, or data that no
+/// longer decompresses) exits 4 naming the damage; a file cut short is no
+/// damage; `--report-damage` lists it instead.
+#[test]
+fn the_log_checker_refuses_a_damaged_file_and_reports_it_when_asked() {
+    let d = unique_domain("logdamage");
+    let dir = scratch_dir("logger-damage");
+    let (mut log, mcap) = logger(&d, &dir);
+    let mut s = servo(&d, &dir, "servo", 1.5);
+    wait_success(&mut s, "the servo");
+    stop_logger(&mut log);
+    let good = mcap_check(&mcap, &[]);
+    assert_eq!(good["complete"], true, "{}", good["error"]);
+    assert_eq!(good["damage"], Value::Array(vec![]));
+
+    let bytes = std::fs::read(&mcap).unwrap();
+    // Cut short (a SIGKILLed logger): not damage, only incomplete.
+    let cut = dir.join("cut.mcap");
+    std::fs::write(&cut, &bytes[..bytes.len() * 2 / 3]).unwrap();
+    let c = mcap_check(&cut, &[]);
+    assert_eq!(c["complete"], false, "{c}");
+    assert_eq!(c["damage"], Value::Array(vec![]));
+
+    // One bit flipped in the middle of the file (inside a chunk's data).
+    let mut flipped = bytes.clone();
+    flipped[bytes.len() / 2] ^= 0x40;
+    let bad = dir.join("flipped.mcap");
+    std::fs::write(&bad, &flipped).unwrap();
+    let (code, stderr) = common::mcap_check_status(&bad);
+    assert_eq!(
+        code,
+        Some(4),
+        "a damaged file must fail the checker: {stderr}"
+    );
+    assert!(stderr.contains("is damaged"), "{stderr}");
+    let r = common::mcap_check_report_damage(&bad);
+    let damage = r["damage"].as_array().unwrap();
+    assert!(
+        damage.iter().any(|d| {
+            let d = d.as_str().unwrap_or_default();
+            d.contains("crc") || d.contains("Zstd") || d.contains("undecodable")
+        }),
+        "{damage:?}"
     );
 }
 

@@ -9,6 +9,14 @@ to check: per channel its counts, its first message ("sample") and its last.
 
 --seqs lists a channel's seqs, --messages every decoded message of it.
 
+Damage -- a failed CRC, data that does not decompress or parse, a message
+its schema does not decode, a complete file (trailing magic) that does not
+read to its end -- makes it exit 4 naming the first one, so no test can
+forget to look. A file merely cut short (a SIGKILLed writer: the last record
+incomplete, no trailing magic) is not damage: "complete" is false and
+"error" says where it stopped. --report-damage instead lists the damage in
+"damage" and exits 0, for tests that make damage on purpose.
+
 Reads the file twice: record by record from the start (StreamReader: what a
 reader of a file cut short by a SIGKILL can recover; it stops at the first
 incomplete record), and, when the file is complete, again through its
@@ -19,10 +27,11 @@ venv's Python (tests/common/venv.rs), which has tests/requirements.txt.
 """
 
 import json
+import struct
 import sys
 
 try:
-    from mcap.exceptions import McapError
+    from mcap.exceptions import EndOfFile, McapError
     from mcap.reader import SeekingReader
     from mcap.records import Channel, Footer, Header, Message, Metadata, Schema
     from mcap.stream_reader import StreamReader
@@ -62,6 +71,8 @@ def main(argv):
     path = argv[1]
     seq_topics = [argv[i + 1] for i, a in enumerate(argv) if a == "--seqs"]
     message_topics = [argv[i + 1] for i, a in enumerate(argv) if a == "--messages"]
+    report_damage = "--report-damage" in argv
+    damage = []
 
     schemas = {}
     channels = {}
@@ -146,28 +157,55 @@ def main(argv):
                     entry["last"] = msg
                 elif isinstance(record, Footer):
                     footer = True
-        except (McapError, EOFError, ValueError, OSError) as e:
+        except (EndOfFile, EOFError, struct.error) as e:
             # A file cut short: everything before the incomplete record counts.
             error = f"{type(e).__name__}: {e}"
+        except Exception as e:  # noqa: BLE001 - a CRC, zstd or parse failure is damage
+            error = f"{type(e).__name__}: {e}"
+            damage.append(error)
+    if error is not None and not damage:
+        # A writer killed mid-record leaves no trailing magic; a file that has
+        # it and still stops short was damaged after it was finished.
+        with open(path, "rb") as f:
+            f.seek(0, 2)
+            if f.tell() >= 8:
+                f.seek(-8, 2)
+                if f.read(8) == b"\x89MCAP0\r\n":
+                    damage.append(f"a finished file that does not read to its end: {error}")
 
     indexed = None
     if footer and error is None:
         # The path Foxglove takes: summary, chunk indexes, message indexes.
-        with open(path, "rb") as f:
-            reader = SeekingReader(f, validate_crcs=True, decoder_factories=[factory])
-            summary = reader.get_summary()
-            counts = {}
-            for _schema, ch, _msg, _decoded in reader.iter_decoded_messages(log_time_order=True):
-                counts[ch.topic] = counts.get(ch.topic, 0) + 1
-            stats = summary.statistics if summary else None
-            indexed = {
-                "counts": counts,
-                "chunk_indexes": len(summary.chunk_indexes) if summary else 0,
-                "statistics_counts": {
-                    channels[cid].topic: n
-                    for cid, n in (stats.channel_message_counts.items() if stats else [])
-                },
-            }
+        try:
+            with open(path, "rb") as f:
+                reader = SeekingReader(f, validate_crcs=True, decoder_factories=[factory])
+                summary = reader.get_summary()
+                counts = {}
+                for _schema, ch, _msg, _decoded in reader.iter_decoded_messages(
+                    log_time_order=True
+                ):
+                    counts[ch.topic] = counts.get(ch.topic, 0) + 1
+                stats = summary.statistics if summary else None
+                indexed = {
+                    "counts": counts,
+                    "chunk_indexes": len(summary.chunk_indexes) if summary else 0,
+                    "statistics_counts": {
+                        channels[cid].topic: n
+                        for cid, n in (stats.channel_message_counts.items() if stats else [])
+                    },
+                }
+        except Exception as e:  # noqa: BLE001 - the summary or an index is damaged
+            damage.append(f"indexed read: {type(e).__name__}: {e}")
+
+    for topic, entry in out_channels.items():
+        if entry["undecodable"]:
+            damage.append(
+                f"{topic}: {entry['undecodable']} undecodable messages, the first: "
+                f"{entry['first_error']}"
+            )
+    if damage and not report_damage:
+        print(f"mcap_check.py: {path} is damaged: {damage[0]}", file=sys.stderr)
+        sys.exit(4)
 
     print(
         json.dumps(
@@ -180,6 +218,7 @@ def main(argv):
                 "channels": out_channels,
                 "gaps": gaps,
                 "indexed": indexed,
+                "damage": damage,
             },
             default=str,
         )

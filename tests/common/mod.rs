@@ -79,6 +79,29 @@ pub fn mcap_check_with(
     python_json(cmd, "mcap_check.py")
 }
 
+/// tests/mcap_check.py with `--report-damage`: damage (a failed CRC, an
+/// undecodable message) is listed in the report's "damage" instead of failing.
+pub fn mcap_check_report_damage(mcap: &Path) -> serde_json::Value {
+    let mut cmd = venv::python_command();
+    cmd.arg(workspace_root().join("tests/mcap_check.py"))
+        .arg(mcap)
+        .arg("--report-damage");
+    python_json(cmd, "mcap_check.py --report-damage")
+}
+
+/// tests/mcap_check.py on `mcap` as every test runs it: its exit status and stderr.
+pub fn mcap_check_status(mcap: &Path) -> (Option<i32>, String) {
+    let out = venv::python_command()
+        .arg(workspace_root().join("tests/mcap_check.py"))
+        .arg(mcap)
+        .output()
+        .expect("run the venv's python");
+    (
+        out.status.code(),
+        String::from_utf8_lossy(&out.stderr).to_string(),
+    )
+}
+
 /// Run one of the tests' Python scripts (exit 3: a package is missing) and
 /// parse the JSON it prints.
 pub fn python_json(mut cmd: std::process::Command, script: &str) -> serde_json::Value {
