@@ -191,3 +191,78 @@ fn the_eds_files_in_config_are_what_drive_sim_exports() {
     assert!(!out.status.success());
     assert!(String::from_utf8_lossy(&out.stderr).contains("node 9"));
 }
+
+/// The drive's EDS against CiA 402 itself (IEC 61800-7-201, object
+/// dictionary tables), not against the drive simulator's export: each
+/// object's data type (CiA 301 codes: 0x0002 INTEGER8, 0x0003 INTEGER16,
+/// 0x0004 INTEGER32, 0x0006 UNSIGNED16, 0x0007 UNSIGNED32), whether it is
+/// writable, whether it maps into a PDO, and the defaults the profile fixes.
+#[test]
+fn the_drive_eds_has_the_types_and_defaults_cia402_gives() {
+    let text = std::fs::read_to_string(workspace_root().join("config/eds/mbfc-virtual-drive.eds"))
+        .unwrap();
+    let entry = |index: &str| -> std::collections::HashMap<String, String> {
+        let head = format!("[{index}]");
+        text.lines()
+            .map(str::trim)
+            .skip_while(|l| !l.eq_ignore_ascii_case(&head))
+            .skip(1)
+            .take_while(|l| !l.starts_with('['))
+            .filter_map(|l| l.split_once('='))
+            .map(|(k, v)| (k.trim().to_string(), v.trim().to_string()))
+            .collect()
+    };
+    let number = |v: &str| -> i64 {
+        v.strip_prefix("0x")
+            .or_else(|| v.strip_prefix("0X"))
+            .map_or_else(|| v.parse(), |h| i64::from_str_radix(h, 16))
+            .unwrap_or_else(|e| panic!("{v}: {e}"))
+    };
+    // (index, data type, writable, PDO-mappable) as CiA 402 lists them.
+    let table: [(&str, i64, bool, bool); 12] = [
+        ("6040", 0x0006, true, true),   // Controlword UNSIGNED16 rw
+        ("6041", 0x0006, false, true),  // Statusword UNSIGNED16 ro
+        ("605A", 0x0003, true, false),  // Quick stop option code INTEGER16 rw
+        ("6060", 0x0002, true, true),   // Modes of operation INTEGER8 rw
+        ("6061", 0x0002, false, true),  // Modes of operation display INTEGER8 ro
+        ("6064", 0x0004, false, true),  // Position actual value INTEGER32 ro
+        ("606C", 0x0004, false, true),  // Velocity actual value INTEGER32 ro
+        ("6071", 0x0003, true, true),   // Target torque INTEGER16 rw
+        ("6072", 0x0006, true, false),  // Max torque UNSIGNED16 rw
+        ("6076", 0x0007, true, false),  // Motor rated torque UNSIGNED32 rw
+        ("6077", 0x0003, false, true),  // Torque actual value INTEGER16 ro
+        ("6502", 0x0007, false, false), // Supported drive modes UNSIGNED32 ro
+    ];
+    for (index, data_type, writable, mappable) in table {
+        let e = entry(index);
+        assert!(!e.is_empty(), "object {index} is missing from the EDS");
+        assert_eq!(
+            number(&e["DataType"]),
+            data_type,
+            "{index} data type: {e:?}"
+        );
+        let access = e["AccessType"].to_ascii_lowercase();
+        assert_eq!(
+            access.starts_with("rw") || access == "wo",
+            writable,
+            "{index} access {access}: {e:?}"
+        );
+        // A PDO-mappable object of CiA 402 may be mapped here; the others must not be.
+        if !mappable {
+            assert_eq!(e["PDOMapping"], "0", "{index}: {e:?}");
+        }
+    }
+    // Device type 1000h: profile number 402 (0x0192) in the low word, device
+    // type 0x02 (servo drive) in bits 16..23.
+    let device_type = number(&entry("1000")["DefaultValue"]);
+    assert_eq!(device_type & 0xFFFF, 402, "{device_type:#x}");
+    assert_eq!((device_type >> 16) & 0xFF, 0x02, "{device_type:#x}");
+    // Quick stop option code's default is 2 (slow down on the quick stop
+    // ramp, then Switch on disabled).
+    assert_eq!(number(&entry("605A")["DefaultValue"]), 2);
+    // Supported drive modes: bit 9 is cyclic synchronous torque, the mode the
+    // servo runs (6060h = 10).
+    assert_ne!(number(&entry("6502")["DefaultValue"]) & (1 << 9), 0);
+    // Statusword at power-up is Switch on disabled: bits 0-3 and 5 clear, bit 6 set.
+    assert_eq!(number(&entry("6041")["DefaultValue"]) & 0x6F, 0x40);
+}
