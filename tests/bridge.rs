@@ -113,8 +113,11 @@ fn two_sites_through_zenoh_meet_the_papers_bands_at_zero_added_delay() {
         for l in links {
             assert_eq!(l["peer"], "up", "{l}");
             assert!(l["rtt_samples"].as_u64().unwrap() >= 5, "{l}");
-            // Loopback without added delay: a round trip well under the command's staleness.
-            assert!(f(l, "rtt_ms") < 20.0, "{l}");
+            // The round-trip figure is benches/bridge_latency's (sub-ms here).
+            // This is a bound only a broken measurement trips (a unit off by
+            // 1000, a stale or never-updated sample): positive, under 250 ms.
+            let rtt = f(l, "rtt_ms");
+            assert!(rtt > 0.0 && rtt < 250.0, "{l}");
             assert_eq!(l["refused"], 0, "{l}");
             assert!(l["forwarded"].as_u64().unwrap() > 5000, "{l}");
         }

@@ -176,6 +176,12 @@ pub struct ControlConfig {
     /// Proportional gains of the controllers p1 and p2.
     pub p1_kp: f64,
     pub p2_kp: f64,
+    /// A redundant arm's null-space posture spring toward `robot.start_q`,
+    /// N m/rad (0: none; an arm with as many joints as task coordinates has
+    /// no null space and ignores it).
+    pub null_space_stiffness: f64,
+    /// Its damper, N m s/rad.
+    pub null_space_damping: f64,
 }
 
 impl ControlConfig {

@@ -114,6 +114,20 @@ fn control(c: &Config) -> Result<(), ConfigError> {
     )?;
     range("control.p1_kp", k.p1_kp, 0.0, 100.0, "")?;
     range("control.p2_kp", k.p2_kp, 0.0, 100.0, "")?;
+    range(
+        "control.null_space_stiffness",
+        k.null_space_stiffness,
+        0.0,
+        1e4,
+        "N m/rad",
+    )?;
+    range(
+        "control.null_space_damping",
+        k.null_space_damping,
+        0.0,
+        1e4,
+        "N m s/rad",
+    )?;
     range("teleop.kp", c.teleop.kp, 0.0, 1e5, "N/m")?;
     range("teleop.kd", c.teleop.kd, 0.0, 1e4, "N s/m")?;
     let m = &c.master;

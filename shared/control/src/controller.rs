@@ -6,7 +6,7 @@
 //! at construction.
 
 use crate::dynamics::ArmDynamics;
-use crate::model::ReferenceModel;
+use crate::model::{ReferenceModel, null_space_projector};
 use nalgebra::SVector;
 
 /// What a force controller reads each tick.
@@ -41,6 +41,41 @@ pub trait ForceController<const N: usize, const D: usize> {
     fn reset(&mut self);
 }
 
+/// A redundant arm's posture in J's null space: `τn = Pᵀ (k (q_rest − q) −
+/// d q̇)`, with P = I − J⁺J the dynamically consistent projector, as
+/// franka_ros's impedance controllers hold the Panda's elbow. Pᵀ τn gives
+/// the tool no acceleration (J M⁻¹ Pᵀ = 0), so it changes no force the
+/// operator feels; without it, the joints' stick and slip walks the arm's
+/// self-motion into a joint stop, and the stop's impact breaks contact.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct NullSpacePosture<const N: usize> {
+    /// The pose the null-space motion is pulled to, rad.
+    pub rest: SVector<f64, N>,
+    /// N m/rad.
+    pub stiffness: f64,
+    /// N m s/rad.
+    pub damping: f64,
+}
+
+impl<const N: usize> NullSpacePosture<N> {
+    /// The posture's torque at (q, q̇); zero at a singularity or for an arm
+    /// without a null space.
+    pub fn torque<A: ArmDynamics<N, D>, const D: usize>(
+        &self,
+        arm: &A,
+        q: &SVector<f64, N>,
+        qd: &SVector<f64, N>,
+    ) -> SVector<f64, N> {
+        if N <= D {
+            return SVector::zeros();
+        }
+        match null_space_projector(arm, q, &arm.jacobian(q)) {
+            Some(p) => p.transpose() * ((self.rest - q) * self.stiffness - qd * self.damping),
+            None => SVector::zeros(),
+        }
+    }
+}
+
 /// Model-based force control (eq. 19–21): simulate the reference model driven by
 /// τd − τe over each step's period and make the robot follow its velocity with
 /// `τ = g(q) + τd + Kv (q̇m − q̇)` (g = 0 for the paper's horizontal arm).
@@ -50,6 +85,8 @@ pub struct ModelBasedController<A, R, const N: usize, const D: usize> {
     pub model: R,
     /// Diagonal of the velocity gain matrix Kv.
     pub kv: SVector<f64, N>,
+    /// A redundant arm's null-space posture (none: its self-motion is free).
+    pub posture: Option<NullSpacePosture<N>>,
     qm_dot: SVector<f64, N>,
 }
 
@@ -63,8 +100,15 @@ where
             arm,
             model,
             kv,
+            posture: None,
             qm_dot: SVector::zeros(),
         }
+    }
+
+    /// With a null-space posture (`None` keeps the self-motion free).
+    pub fn with_posture(mut self, posture: Option<NullSpacePosture<N>>) -> Self {
+        self.posture = posture;
+        self
     }
 
     pub fn model_velocity(&self) -> SVector<f64, N> {
@@ -98,8 +142,11 @@ where
         }
         // The model is gravity-free (eq. 19); the arm's own weight is held
         // by the model's gravity torque, so the loop sees the paper's arm.
-        let tau =
+        let mut tau =
             self.arm.gravity(&input.q) + tau_d + self.kv.component_mul(&(self.qm_dot - input.qd));
+        if let Some(posture) = &self.posture {
+            tau += posture.torque(&self.arm, &input.q, &input.qd);
+        }
         ForceOutput {
             tau,
             qm_dot: self.qm_dot,

@@ -16,7 +16,8 @@ pub mod tdpa;
 pub mod teleop;
 
 pub use controller::{
-    ForceController, ForceInput, ForceOutput, ModelBasedController, ProportionalController,
+    ForceController, ForceInput, ForceOutput, ModelBasedController, NullSpacePosture,
+    ProportionalController,
 };
 pub use dynamics::{ArmDynamics, IkError, JointAngles, PlanarArm2, PlanarArmParams, PlanarTerms};
 pub use model::{MatchedModel, PointMassModel, ReferenceModel};

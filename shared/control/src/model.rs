@@ -66,18 +66,54 @@ impl<const N: usize, const D: usize> ReferenceModel<N, D> for PointMassModel {
         let j = arm.jacobian(q);
         let jt = j.transpose();
         let mut mr = jt * j * self.mass;
+        let mut cr = jt * arm.jacobian_dot(q, qd) * self.mass;
         if N > D
-            && let Some(p) = null_space_projector(arm, q, &j)
+            && let Some(mn) = null_space_inertia(arm, q)
         {
-            let m = arm.mass(q);
-            mr += p.transpose() * m * p;
+            mr += mn;
+            cr += null_space_coriolis(arm, q, qd);
         }
-        (mr, jt * arm.jacobian_dot(q, qd) * self.mass)
+        (mr, cr)
+    }
+}
+
+/// Pᵀ M P at `q`; `None` at a singularity.
+fn null_space_inertia<A: ArmDynamics<N, D>, const N: usize, const D: usize>(
+    arm: &A,
+    q: &SVector<f64, N>,
+) -> Option<SMatrix<f64, N, N>> {
+    let p = null_space_projector(arm, q, &arm.jacobian(q))?;
+    Some(p.transpose() * arm.mass(q) * p)
+}
+
+/// ½ d/dt (Pᵀ M P) along the arm's motion q̇, by central differences: the
+/// Coriolis term that makes Ṁn − 2Cn zero, so the null-space inertia's
+/// kinetic energy changes only by the work done on it. Without it that
+/// energy rose and fell with the pose, and the null-space motion slipped
+/// the tool off the wall (2 contact breaks on the Panda).
+fn null_space_coriolis<A: ArmDynamics<N, D>, const N: usize, const D: usize>(
+    arm: &A,
+    q: &SVector<f64, N>,
+    qd: &SVector<f64, N>,
+) -> SMatrix<f64, N, N> {
+    // A joint step of 1e-6 rad: central differences' error (h²) and
+    // rounding (ε/h) both near 1e-10 of M.
+    let speed = qd.amax();
+    if speed <= 0.0 || !speed.is_finite() {
+        return SMatrix::zeros();
+    }
+    let h = 1e-6 / speed;
+    match (
+        null_space_inertia(arm, &(q + qd * h)),
+        null_space_inertia(arm, &(q - qd * h)),
+    ) {
+        (Some(ahead), Some(behind)) => (ahead - behind) * (0.25 / h),
+        _ => SMatrix::zeros(),
     }
 }
 
 /// P = I − J⁺J with J⁺ = M⁻¹ Jᵀ (J M⁻¹ Jᵀ)⁻¹; `None` at a singularity.
-fn null_space_projector<A: ArmDynamics<N, D>, const N: usize, const D: usize>(
+pub(crate) fn null_space_projector<A: ArmDynamics<N, D>, const N: usize, const D: usize>(
     arm: &A,
     q: &SVector<f64, N>,
     j: &SMatrix<f64, D, N>,

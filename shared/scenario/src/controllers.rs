@@ -5,7 +5,7 @@
 use mbfc_config::{Config, ControllerKind};
 use mbfc_control::{
     ArmDynamics, ForceController, ForceInput, ForceOutput, MatchedModel, ModelBasedController,
-    PlanarArm2, PointMassModel, ProportionalController, SVector,
+    NullSpacePosture, PlanarArm2, PointMassModel, ProportionalController, SVector,
 };
 
 #[derive(Debug, Clone, Copy)]
@@ -29,21 +29,36 @@ impl<A: ArmDynamics<N, D> + Copy, const N: usize, const D: usize> ArmController<
     /// The configuration's controller `kind` on `arm`.
     pub fn new(c: &Config, kind: ControllerKind, arm: A) -> Self {
         let kv = SVector::<f64, N>::repeat(c.control.kv);
+        let k = &c.control;
+        let posture =
+            (N > D && (k.null_space_stiffness > 0.0 || k.null_space_damping > 0.0)).then(|| {
+                NullSpacePosture {
+                    rest: crate::robot::start_q_at::<N>(c, c.telerobotic.start),
+                    stiffness: k.null_space_stiffness,
+                    damping: k.null_space_damping,
+                }
+            });
         match kind {
-            ControllerKind::Matched => ArmController::Matched(ModelBasedController::new(
-                arm,
-                MatchedModel {
-                    eps: c.control.matched_eps,
-                },
-                kv,
-            )),
-            ControllerKind::PointMass => ArmController::PointMass(ModelBasedController::new(
-                arm,
-                PointMassModel {
-                    mass: c.control.point_mass_kg,
-                },
-                kv,
-            )),
+            ControllerKind::Matched => ArmController::Matched(
+                ModelBasedController::new(
+                    arm,
+                    MatchedModel {
+                        eps: c.control.matched_eps,
+                    },
+                    kv,
+                )
+                .with_posture(posture),
+            ),
+            ControllerKind::PointMass => ArmController::PointMass(
+                ModelBasedController::new(
+                    arm,
+                    PointMassModel {
+                        mass: c.control.point_mass_kg,
+                    },
+                    kv,
+                )
+                .with_posture(posture),
+            ),
             ControllerKind::P1 => ArmController::Proportional(ProportionalController {
                 arm,
                 kp: c.control.p1_kp,
