@@ -362,7 +362,7 @@ fn an_independent_client_decodes_the_bridges_messages_from_the_documentation() {
         states.len(),
         msgs.len()
     );
-    assert!(states.iter().all(|m| m["type"] == "mbfc::ServoState.v3"));
+    assert!(states.iter().all(|m| m["type"] == "mbfc::ServoState.v4"));
     assert!(
         msgs.iter().any(|m| m["type"] == "mbfc::SupervisorStatus.v1"
             && m["key"] == format!("{prefix}/slave/supervisor_status")),

@@ -195,7 +195,7 @@ fn a_subscriber_of_another_message_version_is_refused_with_both_type_names() {
     assert!(!out.status.success());
     let err = String::from_utf8_lossy(&out.stderr);
     assert!(
-        err.contains("mbfc::ServoState.v3") && err.contains("mbfc::ServoState.v4"),
+        err.contains("mbfc::ServoState.v4") && err.contains("mbfc::ServoState.v5"),
         "{err}"
     );
     // The servo is unaffected.

@@ -548,7 +548,16 @@ pub struct LoggerSettings {
     /// only with `master.hand = "device"`. Otherwise it repeats
     /// /master/force_command and would add a fifth to the log.
     pub record_master_hand: bool,
+    /// The effective configuration as TOML (complete, extends nothing):
+    /// written into the log as the metadata record [`CONFIG_METADATA`], so
+    /// a log stands alone (`mbfc replay` builds the servo's core from it).
+    pub config_toml: String,
 }
+
+/// The MCAP metadata record holding the run's configuration: its key
+/// [`CONFIG_METADATA_KEY`] is the effective configuration as TOML.
+pub const CONFIG_METADATA: &str = "mbfc.config";
+pub const CONFIG_METADATA_KEY: &str = "toml";
 
 impl LoggerSettings {
     pub fn from_config(c: &Config) -> Self {
@@ -561,6 +570,7 @@ impl LoggerSettings {
             parent_lost_wait: Duration::from_secs_f64(c.servo.safe_stop_ms / 1000.0)
                 + PARENT_LOST_GRACE,
             record_master_hand: c.master.hand == mbfc_config::HandModel::Device,
+            config_toml: c.to_toml(),
         }
     }
 }

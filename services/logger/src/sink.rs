@@ -96,16 +96,17 @@ impl Item {
 
     /// The message's protobuf bytes (a data channel's).
     pub fn encode<'e>(&self, enc: &'e mut Encoder) -> Option<&'e [u8]> {
+        use mbfc_logformat::encode;
         let r = match self {
-            Item::State(m) => enc.encode(m),
-            Item::Timing(m) => enc.encode(m),
-            Item::Force(m) => enc.encode(m),
-            Item::Mode(m) => enc.encode(m),
-            Item::Status(m) => enc.encode(m),
-            Item::Operator(m) => enc.encode(m),
-            Item::Link(m) => enc.encode(m),
-            Item::HandDevice(m) | Item::MasterHand(m) => enc.encode(m),
-            Item::Gap(m) => enc.encode(m),
+            Item::State(m) => encode(enc, m),
+            Item::Timing(m) => encode(enc, m),
+            Item::Force(m) => encode(enc, m),
+            Item::Mode(m) => encode(enc, m),
+            Item::Status(m) => encode(enc, m),
+            Item::Operator(m) => encode(enc, m),
+            Item::Link(m) => encode(enc, m),
+            Item::HandDevice(m) | Item::MasterHand(m) => encode(enc, m),
+            Item::Gap(m) => encode(enc, m),
             Item::Line(_) => return None,
         };
         // The protocol's types all encode: a failure is a bug caught by the tests.
@@ -210,6 +211,15 @@ impl McapSink {
             .write_metadata(&mcap::records::Metadata {
                 name: "mbfc".to_string(),
                 metadata: metadata.clone(),
+            })
+            .map_err(&err)?;
+        writer
+            .write_metadata(&mcap::records::Metadata {
+                name: crate::CONFIG_METADATA.to_string(),
+                metadata: BTreeMap::from([(
+                    crate::CONFIG_METADATA_KEY.to_string(),
+                    config.config_toml.clone(),
+                )]),
             })
             .map_err(&err)?;
         let mut channel_ids = [0u16; N_CHANNELS];

@@ -677,6 +677,8 @@ impl<A: ArmDynamics<N, D> + Copy, const N: usize, const D: usize> ServoCore<A, N
             commands_stale: self.commands_stale,
             commands_out_of_stream: self.commands_out_of_stream,
             energy_claims_refused: self.claims.refused(),
+            period_ns: cycle.period_ns,
+            core_start_ns: self.start_ns,
             ..ServoState::default()
         };
         if self.stale && !self.standalone {
@@ -722,6 +724,31 @@ impl<A: ArmDynamics<N, D> + Copy, const N: usize, const D: usize> ServoCore<A, N
             state,
         }
     }
+}
+
+/// A robot I/O fault as [`ServoState::io_fault`] carries it (never 0).
+pub fn io_fault_code(e: &IoFault) -> u32 {
+    use mbfc_protocol::input::encode_io_fault;
+    match *e {
+        IoFault::MissedFeedback { node } => encode_io_fault(1, node, 0),
+        IoFault::DriveFault { node, code } => encode_io_fault(2, node, code),
+        IoFault::Heartbeat { node } => encode_io_fault(3, node, 0),
+        IoFault::Bus => encode_io_fault(4, 0, 0),
+        IoFault::Other => encode_io_fault(5, 0, 0),
+    }
+}
+
+/// The fault of an [`io_fault_code`] (`None`: 0, or a code of no fault).
+pub fn io_fault_from_code(v: u32) -> Option<IoFault> {
+    let (kind, node, code) = mbfc_protocol::input::decode_io_fault(v);
+    Some(match kind {
+        1 => IoFault::MissedFeedback { node },
+        2 => IoFault::DriveFault { node, code },
+        3 => IoFault::Heartbeat { node },
+        4 => IoFault::Bus,
+        5 => IoFault::Other,
+        _ => return None,
+    })
 }
 
 /// A master's motion and energy that can be coupled to: finite, E_in ≥ 0.

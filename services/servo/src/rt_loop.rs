@@ -149,6 +149,7 @@ pub fn run<A: ArmDynamics<N, D> + Copy, const N: usize, const D: usize, Io: Robo
     let mut minor_at_start = 0;
     let mut major_at_start = 0;
     let mut parent_lost_at: Option<u64> = None;
+    let mut mode_cmd_seq = 0u64;
 
     loop {
         late_wakeups.before_wait(timer.next_deadline_ns());
@@ -187,9 +188,13 @@ pub fn run<A: ArmDynamics<N, D> + Copy, const N: usize, const D: usize, Io: Robo
             }
         };
 
+        // What reached the core this cycle besides the readings, for the
+        // log (`mbfc replay` steps a core over them).
+        let mut inputs = 0u32;
         if parent_lost_at.is_none() && stops.parent_lost.load(Ordering::Relaxed) {
             parent_lost_at = Some(now);
             core.on_parent_lost(now, &mut events);
+            inputs |= proto::input::PARENT_LOST;
         }
 
         let sensors = io.read(&cycle);
@@ -217,10 +222,15 @@ pub fn run<A: ArmDynamics<N, D> + Copy, const N: usize, const D: usize, Io: Robo
         if let Some(cmd) = &newest {
             core.on_force_command(cmd, now, &mut events);
         }
+        let mut mode_commands = 0u32;
         loop {
             match ports.mode.receive() {
                 // Every mode command counts, in order.
-                Ok(Some(sample)) => core.on_mode_command(&sample, now, &mut events),
+                Ok(Some(sample)) => {
+                    core.on_mode_command(&sample, now, &mut events);
+                    mode_commands += 1;
+                    mode_cmd_seq = sample.seq;
+                }
                 Ok(None) => break,
                 Err(_) => {
                     out.receive_errors += 1;
@@ -230,7 +240,10 @@ pub fn run<A: ArmDynamics<N, D> + Copy, const N: usize, const D: usize, Io: Robo
         }
         loop {
             match ports.status.receive() {
-                Ok(Some(sample)) => core.on_heartbeat(&sample, now),
+                Ok(Some(sample)) => {
+                    core.on_heartbeat(&sample, now);
+                    inputs |= proto::input::HEARTBEAT;
+                }
                 Ok(None) => break,
                 Err(_) => {
                     out.receive_errors += 1;
@@ -239,6 +252,10 @@ pub fn run<A: ArmDynamics<N, D> + Copy, const N: usize, const D: usize, Io: Robo
             }
         }
 
+        let io_fault = match &sensors {
+            Ok(_) => 0,
+            Err(e) => crate::core::io_fault_code(e),
+        };
         let mut decided = core.step(&cycle, sensors, &mut events);
         if core.mode() != io_mode {
             io_mode = core.mode();
@@ -257,6 +274,13 @@ pub fn run<A: ArmDynamics<N, D> + Copy, const N: usize, const D: usize, Io: Robo
         if simulated {
             state.flags |= proto::flag::SIMULATED;
         }
+        if let Some(cmd) = &newest {
+            state.rx_cmd_stream = cmd.stream;
+            state.rx_cmd_seq = cmd.seq;
+        }
+        state.mode_cmd_seq = mode_cmd_seq;
+        state.inputs = proto::input::with_mode_commands(inputs, mode_commands);
+        state.io_fault = io_fault;
         state.compute_ns = now_ns().saturating_sub(now);
         match ports.state.loan_uninit() {
             Ok(sample) => {

@@ -39,13 +39,35 @@ pub trait Logged: Serialize + Sequenced {
     fn enums() -> Vec<(&'static str, EnumDesc)> {
         Vec::new()
     }
+    /// The fields whose floats the log keeps exact (`double`) whatever
+    /// `logger.floats` says: what the servo's core read, so `mbfc replay`
+    /// can step a core over them to the bit.
+    fn exact() -> &'static [&'static str] {
+        &[]
+    }
 }
 
 /// The schema of `T`'s messages.
 pub fn schema<T: Logged>(floats: FloatWidth) -> Schema {
-    schema::describe(&T::template(), T::type_name(), floats, &T::enums())
-        .unwrap_or_else(|e| panic!("{}: {e}", T::type_name()))
+    schema::describe_exact(
+        &T::template(),
+        T::type_name(),
+        floats,
+        T::exact(),
+        &T::enums(),
+    )
+    .unwrap_or_else(|e| panic!("{}: {e}", T::type_name()))
 }
+
+/// `msg` as the log writes it (its exact fields as `double`).
+pub fn encode<'e, T: Logged>(enc: &'e mut Encoder, msg: &T) -> Result<&'e [u8], EncodeError> {
+    enc.encode_exact(msg, T::exact())
+}
+
+/// ServoState's fields that the core read (the robot's readings, as read).
+pub const SERVO_STATE_EXACT: [&str; 3] = ["q", "qd", "fe"];
+/// ForceCommand's fields that the servo's core reads.
+pub const FORCE_COMMAND_EXACT: [&str; 4] = ["fd", "x_master", "xd_master", "e_in"];
 
 fn servo_mode() -> EnumDesc {
     EnumDesc::from_codes(
@@ -77,6 +99,9 @@ fn system_state() -> EnumDesc {
 
 macro_rules! protocol_type {
     ($t:ty, $template:expr, [$(($field:literal, $enum:expr)),*]) => {
+        protocol_type!($t, $template, [$(($field, $enum)),*], &[]);
+    };
+    ($t:ty, $template:expr, [$(($field:literal, $enum:expr)),*], $exact:expr) => {
         impl Logged for $t {
             fn type_name() -> &'static str {
                 // SAFETY: type_name only returns the #[type_name] string.
@@ -88,6 +113,9 @@ macro_rules! protocol_type {
             fn enums() -> Vec<(&'static str, EnumDesc)> {
                 vec![$(($field, $enum)),*]
             }
+            fn exact() -> &'static [&'static str] {
+                $exact
+            }
         }
     };
 }
@@ -95,10 +123,16 @@ macro_rules! protocol_type {
 protocol_type!(
     ServoState,
     ServoState::default(),
-    [("mode", servo_mode()), ("controller", controller())]
+    [("mode", servo_mode()), ("controller", controller())],
+    &SERVO_STATE_EXACT
 );
 protocol_type!(TimingReport, TimingReport::default(), []);
-protocol_type!(ForceCommand, ForceCommand::default(), []);
+protocol_type!(
+    ForceCommand,
+    ForceCommand::default(),
+    [],
+    &FORCE_COMMAND_EXACT
+);
 protocol_type!(
     ModeCommand,
     ModeCommand::default(),

@@ -424,3 +424,51 @@ pub fn read<F: FnMut(&Channel, &RawMessage<'_>)>(
     w.integrity.complete = footer && data_end && summary_ok && ends_with_magic;
     Ok(w.integrity)
 }
+
+const OP_METADATA: u8 = 0x0C;
+
+/// The file's metadata records (name, key → value), in file order. They
+/// sit between the chunks, outside any chunk's CRC: the data section's CRC
+/// ([`read`]'s integrity) covers them. Stops at the first record whose
+/// length runs past the end.
+pub fn metadata(bytes: &[u8]) -> Vec<(String, BTreeMap<String, String>)> {
+    let mut out = Vec::new();
+    if !bytes.starts_with(mcap::MAGIC) {
+        return out;
+    }
+    let mut pos = mcap::MAGIC.len();
+    while let Some(len) = u64_at(bytes, pos + 1) {
+        let Some(end) = (pos + 9)
+            .checked_add(len as usize)
+            .filter(|e| *e <= bytes.len())
+        else {
+            break;
+        };
+        let op = bytes[pos];
+        if op == OP_FOOTER {
+            break;
+        }
+        if op == OP_METADATA
+            && let Some(record) = metadata_record(&bytes[pos + 9..end])
+        {
+            out.push(record);
+        }
+        pos = end;
+    }
+    out
+}
+
+fn metadata_record(body: &[u8]) -> Option<(String, BTreeMap<String, String>)> {
+    let (name, at) = str_at(body, 0)?;
+    let n = u32_at(body, at)? as usize;
+    let map = body.get(at + 4..(at + 4).checked_add(n)?)?;
+    let mut m = BTreeMap::new();
+    let mut i = 0;
+    while i < map.len() {
+        let (k, next) = str_at(map, i)?;
+        let (v, next) = str_at(map, next)?;
+        m.insert(k, v);
+        i = next;
+    }
+    Some((name, m))
+}

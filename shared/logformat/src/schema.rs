@@ -114,8 +114,22 @@ pub fn describe<T: Serialize>(
     floats: FloatWidth,
     enums: &[(&str, EnumDesc)],
 ) -> Result<Schema, EncodeError> {
+    describe_exact(template, type_name, floats, &[], enums)
+}
+
+/// As [`describe`], the floats of the top-level fields named in `exact`
+/// always `double` (as [`crate::Encoder::encode_exact`] writes them).
+pub fn describe_exact<T: Serialize>(
+    template: &T,
+    type_name: &str,
+    floats: FloatWidth,
+    exact: &'static [&'static str],
+    enums: &[(&str, EnumDesc)],
+) -> Result<Schema, EncodeError> {
     let (package, message) = split_type_name(type_name);
-    let mut desc = template.serialize(Describe { floats })?.into_message()?;
+    let mut desc = template
+        .serialize(Describe { floats, exact })?
+        .into_message()?;
     desc.name = message;
     for (field, e) in enums {
         let f = desc
@@ -169,10 +183,12 @@ impl Found {
 
 struct Describe {
     floats: FloatWidth,
+    exact: &'static [&'static str],
 }
 
 struct DescribeStruct {
     floats: FloatWidth,
+    exact: &'static [&'static str],
     desc: MessageDesc,
 }
 
@@ -316,6 +332,7 @@ impl ser::Serializer for Describe {
     ) -> Result<DescribeStruct, EncodeError> {
         Ok(DescribeStruct {
             floats: self.floats,
+            exact: self.exact,
             desc: MessageDesc {
                 name: name.to_string(),
                 fields: Vec::new(),
@@ -342,9 +359,12 @@ impl ser::SerializeStruct for DescribeStruct {
         key: &'static str,
         value: &T,
     ) -> Result<(), EncodeError> {
-        let (kind, repeated) = match value.serialize(Describe {
-            floats: self.floats,
-        })? {
+        let floats = if self.exact.contains(&key) {
+            FloatWidth::F64
+        } else {
+            self.floats
+        };
+        let (kind, repeated) = match value.serialize(Describe { floats, exact: &[] })? {
             Found::Kind(k) => (k, false),
             Found::Repeated(k) => (k, true),
             Found::Message(m) => (Kind::Message(Box::new(m)), false),
@@ -366,6 +386,7 @@ impl DescribeSeq {
     fn element<T: ?Sized + Serialize>(&mut self, value: &T) -> Result<(), EncodeError> {
         let kind = match value.serialize(Describe {
             floats: self.floats,
+            exact: &[],
         })? {
             Found::Kind(k) => k,
             Found::Message(m) => Kind::Message(Box::new(m)),

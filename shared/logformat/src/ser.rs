@@ -54,10 +54,21 @@ impl Encoder {
 
     /// The protobuf bytes of `msg` (a struct), valid until the next call.
     pub fn encode<T: Serialize>(&mut self, msg: &T) -> Result<&[u8], EncodeError> {
+        self.encode_exact(msg, &[])
+    }
+
+    /// As [`Encoder::encode`], the floats of the top-level fields named in
+    /// `exact` always as `double` (what `mbfc replay` needs to the bit).
+    pub fn encode_exact<T: Serialize>(
+        &mut self,
+        msg: &T,
+        exact: &'static [&'static str],
+    ) -> Result<&[u8], EncodeError> {
         self.buf.clear();
         msg.serialize(Top {
             out: &mut self.buf,
             floats: self.floats,
+            exact,
         })?;
         Ok(&self.buf)
     }
@@ -67,12 +78,15 @@ impl Encoder {
 struct Top<'a> {
     out: &'a mut Vec<u8>,
     floats: FloatWidth,
+    exact: &'static [&'static str],
 }
 
 /// The fields of one (nested) message.
 pub(crate) struct Fields<'a> {
     out: &'a mut Vec<u8>,
     floats: FloatWidth,
+    /// Fields whose floats are `double` whatever `floats` says.
+    exact: &'static [&'static str],
     next: u32,
     /// For a nested message: where its body starts (its length is fixed at the end).
     body_start: Option<usize>,
@@ -84,13 +98,17 @@ impl ser::SerializeStruct for Fields<'_> {
 
     fn serialize_field<T: ?Sized + Serialize>(
         &mut self,
-        _key: &'static str,
+        key: &'static str,
         value: &T,
     ) -> Result<(), EncodeError> {
         self.next += 1;
         value.serialize(Field {
             out: self.out,
-            floats: self.floats,
+            floats: if self.exact.contains(&key) {
+                FloatWidth::F64
+            } else {
+                self.floats
+            },
             number: self.next,
         })
     }
@@ -295,6 +313,7 @@ impl<'a> ser::Serializer for Top<'a> {
         Ok(Fields {
             out: self.out,
             floats: self.floats,
+            exact: self.exact,
             next: 0,
             body_start: None,
         })
@@ -393,6 +412,7 @@ impl<'a> ser::Serializer for Field<'a> {
         Ok(Fields {
             out: self.out,
             floats: self.floats,
+            exact: &[],
             next: 0,
             body_start: Some(start),
         })
@@ -520,6 +540,7 @@ impl<'r, 'a> ser::Serializer for Element<'r, 'a> {
         Ok(Fields {
             out: &mut *rep.out,
             floats: rep.floats,
+            exact: &[],
             next: 0,
             body_start: Some(start),
         })

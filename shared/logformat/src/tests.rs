@@ -13,7 +13,7 @@ fn round_trip<T: Logged>(msg: &T, floats: FloatWidth) -> (MessageDesc, Message) 
         "the descriptor set says what the walk found"
     );
     let mut enc = Encoder::new(floats);
-    let bytes = enc.encode(msg).expect("encodes").to_vec();
+    let bytes = crate::encode(&mut enc, msg).expect("encodes").to_vec();
     (desc.clone(), decode(&desc, &bytes).expect("decodes"))
 }
 
@@ -38,7 +38,7 @@ fn state() -> ServoState {
 #[test]
 fn schema_names_carry_the_protocol_version() {
     let s = schema::<ServoState>(FloatWidth::F32);
-    assert_eq!(s.name, "mbfc.v3.ServoState");
+    assert_eq!(s.name, "mbfc.v4.ServoState");
     assert_eq!(
         schema::<GapEvent>(FloatWidth::F32).name,
         "mbfc.v1.LoggerGap"
@@ -49,9 +49,14 @@ fn schema_names_carry_the_protocol_version() {
         &names[..5],
         ["seq", "t_ns", "cmd_seq", "lateness_ns", "compute_ns"]
     );
-    assert_eq!(names.last(), Some(&"port_peer_e_in"));
-    let q = s.desc.field("q").unwrap();
-    assert!(q.repeated && q.kind == Kind::Float);
+    assert_eq!(names.last(), Some(&"io_fault"));
+    // What the core read is exact whatever the width: `mbfc replay` needs it.
+    for exact in SERVO_STATE_EXACT {
+        let f = s.desc.field(exact).unwrap();
+        assert!(f.repeated && f.kind == Kind::Double, "{exact}");
+    }
+    let tau = s.desc.field("tau").unwrap();
+    assert!(tau.repeated && tau.kind == Kind::Float);
     assert_eq!(
         s.desc.field("mode").unwrap().kind,
         Kind::Enum("ServoMode".into())
@@ -170,8 +175,11 @@ fn encoding_reuses_its_buffer() {
     for _ in 0..100 {
         assert_eq!(enc.encode(&s).unwrap().as_ptr(), ptr);
     }
-    // 14 varints, 7 floats, 9 packed arrays of 41 floats in all.
-    assert!(len > 150 && len < 300, "{len}");
+    // 21 varints, 7 floats, 9 packed arrays of 41 floats in all.
+    assert!(len > 150 && len < 320, "{len}");
+    // The core's inputs exact: 17 of those floats as doubles.
+    let exact = crate::encode(&mut enc, &s).unwrap().len();
+    assert_eq!(exact, len + 17 * 4);
 }
 
 #[test]
@@ -240,7 +248,7 @@ fn a_hand_state_round_trips_with_its_source_as_an_enum() {
 fn every_data_channel_is_its_protocol_topic_under_its_types_schema() {
     use mbfc_protocol as p;
     let expected = [
-        (&p::SERVO_STATE, "mbfc.v3.ServoState"),
+        (&p::SERVO_STATE, "mbfc.v4.ServoState"),
         (&p::SERVO_TIMING, "mbfc.v1.TimingReport"),
         (&p::FORCE_COMMAND, "mbfc.v3.ForceCommand"),
         (&p::MODE_COMMAND, "mbfc.v1.ModeCommand"),

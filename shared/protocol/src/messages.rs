@@ -143,7 +143,7 @@ bit_set! {
 
 /// The servo's state, published every cycle.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize)]
-#[type_name("mbfc::ServoState.v3")]
+#[type_name("mbfc::ServoState.v4")]
 #[repr(C)]
 pub struct ServoState {
     pub seq: u64,
@@ -202,6 +202,57 @@ pub struct ServoState {
     pub port_e_out: f64,
     pub port_e_diss: f64,
     pub port_peer_e_in: f64,
+    /// What the core read this cycle besides the robot's readings (`q`,
+    /// `qd`, `fe`, `energy_j` above, as read, before any filtering), so a
+    /// log can be replayed through the core (`mbfc replay`): the cycle's
+    /// period (ns, skipped periods included) and the core's time zero
+    /// (CLOCK_MONOTONIC when it was made, ns).
+    pub period_ns: u64,
+    pub core_start_ns: u64,
+    /// The newest ForceCommand received this cycle, taken or rejected
+    /// (stream and seq; 0, 0: none received).
+    pub rx_cmd_stream: u64,
+    pub rx_cmd_seq: u64,
+    /// The last ModeCommand handled (its seq; 0: none yet).
+    pub mode_cmd_seq: u64,
+    /// [`input`] bits, and the count of ModeCommands handled this cycle.
+    pub inputs: u32,
+    /// The robot I/O's read failed this cycle: [`input::encode_io_fault`]'s
+    /// code (0: the read succeeded).
+    pub io_fault: u32,
+}
+
+/// [`ServoState::inputs`]: what reached the core this cycle besides the
+/// robot's readings and the commands.
+pub mod input {
+    /// A SupervisorStatus (heartbeat) was received.
+    pub const HEARTBEAT: u32 = 1 << 0;
+    /// The parent was found lost (SIGHUP) this cycle.
+    pub const PARENT_LOST: u32 = 1 << 1;
+    /// ModeCommands handled this cycle: `(inputs >> MODE_COMMANDS_SHIFT) & 0xff`.
+    pub const MODE_COMMANDS_SHIFT: u32 = 8;
+
+    /// The count of ModeCommands handled in a cycle, from `inputs`.
+    pub fn mode_commands(inputs: u32) -> u32 {
+        (inputs >> MODE_COMMANDS_SHIFT) & 0xff
+    }
+
+    /// `inputs` with the count of ModeCommands (saturating at 255).
+    pub fn with_mode_commands(inputs: u32, n: u32) -> u32 {
+        (inputs & !(0xff << MODE_COMMANDS_SHIFT)) | (n.min(0xff) << MODE_COMMANDS_SHIFT)
+    }
+
+    /// A robot I/O fault as a code: kind (1..=5) in bits 0..8, a node in
+    /// 8..16, a drive's error code in 16..32. The kinds: 1 missed feedback,
+    /// 2 drive fault, 3 heartbeat, 4 bus, 5 other.
+    pub fn encode_io_fault(kind: u8, node: u8, code: u16) -> u32 {
+        kind as u32 | (node as u32) << 8 | (code as u32) << 16
+    }
+
+    /// The (kind, node, code) of [`encode_io_fault`]'s code.
+    pub fn decode_io_fault(v: u32) -> (u8, u8, u16) {
+        (v as u8, (v >> 8) as u8, (v >> 16) as u16)
+    }
 }
 
 impl Default for ServoState {
@@ -239,11 +290,18 @@ impl Default for ServoState {
             port_e_out: 0.0,
             port_e_diss: 0.0,
             port_peer_e_in: 0.0,
+            period_ns: 0,
+            core_start_ns: 0,
+            rx_cmd_stream: 0,
+            rx_cmd_seq: 0,
+            mode_cmd_seq: 0,
+            inputs: 0,
+            io_fault: 0,
         }
     }
 }
 
-wire!(ServoState = "mbfc::ServoState.v3" {
+wire!(ServoState = "mbfc::ServoState.v4" {
     seq: u64,
     t_ns: u64,
     cmd_seq: u64,
@@ -276,6 +334,13 @@ wire!(ServoState = "mbfc::ServoState.v3" {
     port_e_out: f64,
     port_e_diss: f64,
     port_peer_e_in: f64,
+    period_ns: u64,
+    core_start_ns: u64,
+    rx_cmd_stream: u64,
+    rx_cmd_seq: u64,
+    mode_cmd_seq: u64,
+    inputs: u32,
+    io_fault: u32,
 });
 
 code_enum! {
@@ -949,7 +1014,7 @@ pub mod testing {
     use super::*;
 
     #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend)]
-    #[type_name("mbfc::ServoState.v4")]
+    #[type_name("mbfc::ServoState.v5")]
     #[repr(C)]
     pub struct ServoStateNextVersion(pub ServoState);
 

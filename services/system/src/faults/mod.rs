@@ -466,7 +466,7 @@ const CASES: [CaseSpec; 19] = [
         name: "master-restart",
         config: no_change,
         allow_nonpassive: false,
-        setup: Setup::Enabled { logger: false },
+        setup: Setup::Enabled { logger: true },
         steps: &[
             Step::Watch(ms(500)),
             Step::Signal {
@@ -568,7 +568,7 @@ const CASES: [CaseSpec; 19] = [
         name: "servo-restart",
         config: no_change,
         allow_nonpassive: false,
-        setup: Setup::Enabled { logger: false },
+        setup: Setup::Enabled { logger: true },
         steps: &[
             Step::Watch(ms(500)),
             Step::Signal {
@@ -646,7 +646,7 @@ const CASES: [CaseSpec; 19] = [
         name: "wrong-version",
         config: no_change,
         allow_nonpassive: false,
-        setup: Setup::Enabled { logger: false },
+        setup: Setup::Enabled { logger: true },
         steps: &[
             Step::Watch(ms(300)),
             Step::Custom(subscribe_with_next_version),
@@ -1012,6 +1012,8 @@ fn send_bad_commands(ctx: &mut Ctx) -> Result<(), SystemError> {
     let publisher = proto::publisher::<ForceCommand>(&node, &proto::FORCE_COMMAND)
         .map_err(|e| ipc(e.to_string()))?;
     let sys = ctx.sys();
+    // Logged, so tests/faults.rs reads the refusals from the MCAP.
+    sys.start("logger", &[])?;
     sys.start("supervisor", &[])?;
     sys.start("servo", &[])?;
     let mut seq = 0;
@@ -1296,7 +1298,7 @@ fn judge_wrong_version(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
         "the late process with another message version kept running",
     );
     j.check(
-        err.contains("mbfc::ServoState.v3") && err.contains("mbfc::ServoState.v4"),
+        err.contains("mbfc::ServoState.v4") && err.contains("mbfc::ServoState.v5"),
         format!("the error does not name both types: {err}"),
     );
     j.note(err.lines().last().unwrap_or_default().to_string());
