@@ -50,6 +50,8 @@ pub enum Command {
     Logger(mbfc_logger::LoggerArgs),
     /// A run's MCAP log as report.md with plots (forces, path, timing, states), and CSV per topic.
     Report(mbfc_report::ReportArgs),
+    /// Step the servo's core over a log's inputs and compare every output with the logged one, to the bit; with --set, what a changed setting would have done (open loop).
+    Replay(ReplayArgs),
     /// Virtual CiA 402 drives and the force-sensor node on the emulated CAN bus (cannelloni/UDP).
     #[command(name = "drive-sim")]
     DriveSim(mbfc_drive_sim::DriveSimArgs),
@@ -317,4 +319,22 @@ pub enum ExperimentCommand {
         #[arg(long)]
         json: bool,
     },
+}
+
+/// `mbfc replay`.
+#[derive(Debug, Args)]
+pub struct ReplayArgs {
+    /// The run's log (`log.mcap` in the run folder).
+    pub log: std::path::PathBuf,
+    /// Change a setting of the replayed core: --set section.key=value
+    /// (repeatable). Open loop: the logged readings are fed as they were.
+    #[arg(long = "set", value_name = "K=V")]
+    pub set: Vec<String>,
+    /// Only the verdict line (for tests and scripts); the exit status says it.
+    #[arg(long)]
+    pub check: bool,
+    /// With --set: the MCAP to write the replayed states to, beside the
+    /// logged ones (default: LOG's name with `.replay.mcap`).
+    #[arg(long, value_name = "FILE")]
+    pub out: Option<std::path::PathBuf>,
 }

@@ -3,6 +3,7 @@
 
 mod cli;
 mod experiment;
+mod replay;
 mod robot_cmd;
 mod servo_cmd;
 mod system_cmd;
@@ -44,5 +45,6 @@ fn main() -> ExitCode {
         cli::Command::CanScan(args) => mbfc_drive_sim::can_scan_command(args),
         cli::Command::HandSim(args) => cli::haptic_device::main_with(&args),
         cli::Command::Robot(cmd) => robot_cmd::run(cmd),
+        cli::Command::Replay(args) => replay::run(args),
     }
 }

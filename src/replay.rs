@@ -1,0 +1,773 @@
+//! `mbfc replay LOG.mcap`: step the servo's core over the inputs a log
+//! recorded and compare every output with the logged one, to the bit.
+//!
+//! The log carries what `ServoCore` read each cycle (ServoState.v4: the
+//! readings as read, exact; the cycle's period; the core's time zero; the
+//! ForceCommand received, by stream and seq, with the commands exact on
+//! their own channel; the ModeCommands handled; the heartbeat; the robot
+//! I/O's fault) and, once, the effective configuration (the `mbfc.config`
+//! metadata record). The core is built from that configuration and stepped
+//! in the real-time loop's order: parent lost, force command, mode
+//! commands, heartbeat, step.
+//!
+//! Floats the log keeps at `logger.floats = "f32"` (the outputs: torque,
+//! model velocity, the port's energies, …) are compared as the log keeps
+//! them: the replayed value rounded to f32 against the logged one, bit for
+//! bit. Integers, flags and the exact fields are compared whole.
+//!
+//! With `--set`, the same inputs go through a core with changed settings:
+//! open loop (the plant does not answer the new torques), so the outputs
+//! differ where the change acts; a new MCAP holds both.
+
+use crate::cli::ReplayArgs;
+use mbfc_config::{Config, FloatWidth};
+use mbfc_io::{Cycle, Sensors};
+use mbfc_logformat::MessageDesc;
+use mbfc_logformat::decode::Message;
+use mbfc_logformat::read::{self, Integrity};
+use mbfc_protocol::{
+    self as proto, ForceCommand, ModeCommand, ServoMode, ServoState, SupervisorStatus, flag, input,
+};
+use mbfc_scenario::{TraceSample, TrackingAccumulator, TrackingFigures, WallGeometry};
+use mbfc_servo::core::io_fault_from_code;
+use mbfc_servo::{CoreSettings, ServoCore};
+use std::collections::{BTreeMap, HashMap};
+use std::path::{Path, PathBuf};
+use std::process::ExitCode;
+
+/// Exit status: the replay differs from the log (a controller divergence).
+pub const EXIT_DIVERGED: u8 = 1;
+/// Exit status: the log is damaged (a chunk fails its CRC): nothing is
+/// compared, whatever the rest says.
+pub const EXIT_DAMAGED: u8 = 3;
+/// Exit status: the log lacks what a replay needs (its configuration, its
+/// first cycles, a state or a command in the middle).
+pub const EXIT_INCOMPLETE: u8 = 4;
+
+/// What a log holds for a replay.
+struct Logged_ {
+    config_toml: String,
+    states: Vec<ServoState>,
+    commands: HashMap<(u64, u64), ForceCommand>,
+    modes: Vec<ModeCommand>,
+    integrity: Integrity,
+}
+
+fn fail(code: u8, msg: impl std::fmt::Display) -> ExitCode {
+    eprintln!("mbfc replay: {msg}");
+    ExitCode::from(code)
+}
+
+pub fn run(args: ReplayArgs) -> ExitCode {
+    let bytes = match std::fs::read(&args.log) {
+        Ok(b) => b,
+        Err(e) => {
+            return fail(
+                crate::EXIT_BAD_INPUT,
+                format!("cannot read {}: {e}", args.log.display()),
+            );
+        }
+    };
+    let log = match load(&bytes) {
+        Ok(l) => l,
+        Err(e) => {
+            return fail(
+                crate::EXIT_BAD_INPUT,
+                format!("{} is not a log: {e}", args.log.display()),
+            );
+        }
+    };
+    if log.integrity.is_corrupt() {
+        eprintln!(
+            "mbfc replay: {}: damaged, not replayed (a damaged record is never read as data):",
+            args.log.display()
+        );
+        for c in &log.integrity.corrupt {
+            eprintln!("  at byte {}: {}", c.offset, c.what);
+        }
+        println!(
+            "damaged: {} record(s) fail their check; not replayed",
+            log.integrity.corrupt.len()
+        );
+        return ExitCode::from(EXIT_DAMAGED);
+    }
+    if log.config_toml.is_empty() {
+        return fail(
+            EXIT_INCOMPLETE,
+            format!(
+                "{} has no {:?} metadata record: it was written before logs carried their \
+                 configuration",
+                args.log.display(),
+                mbfc_logger::CONFIG_METADATA
+            ),
+        );
+    }
+    let logged_config = match config_of(&log.config_toml, &[]) {
+        Ok(c) => c,
+        Err(e) => return fail(EXIT_INCOMPLETE, format!("the log's configuration: {e}")),
+    };
+    let config = match config_of(&log.config_toml, &args.set) {
+        Ok(c) => c,
+        Err(e) => return fail(crate::EXIT_BAD_INPUT, e),
+    };
+    let what_if = !args.set.is_empty();
+    let replay = Replay {
+        log: &log,
+        floats: logged_config.logger.floats,
+        what_if,
+    };
+    let outcome = match mbfc_scenario::robot::dispatch(&config, replay) {
+        Some(Ok(o)) => o,
+        Some(Err(e)) => return fail(EXIT_INCOMPLETE, e),
+        None => return fail(crate::EXIT_BAD_INPUT, "the configuration has no robot"),
+    };
+    if log.integrity.cut_short.is_some() && !args.check {
+        eprintln!(
+            "mbfc replay: note: the log was cut short (the logger did not finish it): replayed \
+             up to its last complete chunk"
+        );
+    }
+    if !what_if {
+        return match &outcome.first_difference {
+            None => {
+                println!("identical, {} cycles", outcome.cycles);
+                ExitCode::SUCCESS
+            }
+            Some(d) => {
+                println!(
+                    "differs: first at cycle {} (t {:.3} s): {}: logged {} , replayed {}; {} of {} \
+                     cycles differ",
+                    d.seq,
+                    d.t_s,
+                    d.field,
+                    d.logged,
+                    d.replayed,
+                    outcome.cycles_differing,
+                    outcome.cycles
+                );
+                ExitCode::from(EXIT_DIVERGED)
+            }
+        };
+    }
+    // What if: open loop, both series in a new file, both figures.
+    println!(
+        "open loop: the logged readings fed to a core with {}; the plant did not answer the new \
+         torques (for that, replay a simulated run in closed loop)",
+        args.set.join(", ")
+    );
+    println!(
+        "{} cycles; {} differ from the log ({})",
+        outcome.cycles,
+        outcome.cycles_differing,
+        outcome
+            .first_difference
+            .as_ref()
+            .map_or("none".to_string(), |d| format!(
+                "first at cycle {}: {}",
+                d.seq, d.field
+            ))
+    );
+    let out = args.out.clone().unwrap_or_else(|| {
+        let mut p = args.log.clone().into_os_string();
+        p.push(".replay.mcap");
+        PathBuf::from(p)
+    });
+    if let Err(e) = write_what_if(&out, &log, &outcome.replayed, logged_config.logger.floats) {
+        return fail(
+            EXIT_DIVERGED,
+            format!("cannot write {}: {e}", out.display()),
+        );
+    }
+    println!(
+        "wrote {}: /servo/state (logged) and /replay/servo/state (replayed)",
+        out.display()
+    );
+    let wall = WallGeometry::from_config(&logged_config);
+    let (logged_fig, replayed_fig) = figures(&log.states, &outcome.replayed, wall);
+    print_figures("logged", &logged_fig);
+    print_figures("replayed", &replayed_fig);
+    let (rms_logged, rms_replayed, max_diff) = torque_figures(&log.states, &outcome.replayed);
+    println!(
+        "  torque while enabled: RMS |τ| logged {rms_logged:.4} N m, replayed {rms_replayed:.4} N m; \
+         largest |Δτ| {max_diff:.4} N m"
+    );
+    ExitCode::SUCCESS
+}
+
+fn print_figures(who: &str, f: &TrackingFigures) {
+    let o = |v: Option<f64>| v.map_or("-".to_string(), |v| format!("{v:.3}"));
+    println!(
+        "  {who:<9} controller {}: Fd steady {} N, Fe steady {} N, steady error {} %, Fd free \
+         motion {} N, Fd peak {} N, contact breaks {}",
+        f.controller,
+        o(f.fd_steady_n),
+        o(f.fe_steady_n),
+        o(f.steady_error_pct),
+        o(f.fd_free_motion_n),
+        o(f.fd_peak_accel_n),
+        f.contact_breaks_after_1s
+    );
+}
+
+/// The force-tracking figures of the logged states and of the replayed
+/// ones (open loop: the logged motion and Fe, the replayed Fd).
+fn figures(
+    logged: &[ServoState],
+    replayed: &[ServoState],
+    wall: WallGeometry,
+) -> (TrackingFigures, TrackingFigures) {
+    let mut a = TrackingAccumulator::new(wall);
+    let mut b = TrackingAccumulator::new(wall);
+    let by_seq: HashMap<u64, &ServoState> = logged.iter().map(|s| (s.seq, s)).collect();
+    let mut t0 = None;
+    for r in replayed {
+        let Some(l) = by_seq.get(&r.seq) else {
+            continue;
+        };
+        if l.mode != ServoMode::Enabled as u8 {
+            continue;
+        }
+        let t0 = *t0.get_or_insert(l.t_ns);
+        let sample = |s: &ServoState| TraceSample {
+            t: l.t_ns.saturating_sub(t0) as f64 * 1e-9,
+            x: l.x,
+            xd: l.xd,
+            fd: s.fd,
+            fe: l.fe,
+            energy_j: l.energy_j,
+            port_work_j: f64::NAN,
+        };
+        a.push(&sample(l));
+        b.push(&sample(r));
+    }
+    let name = |s: Option<&ServoState>| {
+        s.map_or("-", |s| mbfc_logformat::controller_name(s.controller))
+            .to_string()
+    };
+    (
+        a.figures(&name(logged.last())),
+        b.figures(&name(replayed.last())),
+    )
+}
+
+/// RMS of |τ| over the enabled cycles, logged and replayed, and the largest
+/// |τ_replayed − τ_logged| (N m).
+fn torque_figures(logged: &[ServoState], replayed: &[ServoState]) -> (f64, f64, f64) {
+    let by_seq: HashMap<u64, &ServoState> = logged.iter().map(|s| (s.seq, s)).collect();
+    let norm = |t: &[f64]| t.iter().map(|v| v * v).sum::<f64>();
+    let (mut a, mut b, mut max, mut n) = (0.0, 0.0, 0.0f64, 0u64);
+    for r in replayed {
+        let Some(l) = by_seq.get(&r.seq) else {
+            continue;
+        };
+        if l.mode != ServoMode::Enabled as u8 {
+            continue;
+        }
+        let d: Vec<f64> = l.tau.iter().zip(&r.tau).map(|(x, y)| y - x).collect();
+        a += norm(&l.tau);
+        b += norm(&r.tau);
+        max = max.max(norm(&d).sqrt());
+        n += 1;
+    }
+    let rms = |s: f64| if n == 0 { 0.0 } else { (s / n as f64).sqrt() };
+    (rms(a), rms(b), max)
+}
+
+/// The configuration the log carries, with `sets` over it.
+fn config_of(toml: &str, sets: &[String]) -> Result<Config, String> {
+    let dir = std::env::temp_dir().join(format!("mbfc-replay-{}", std::process::id()));
+    std::fs::create_dir_all(&dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+    let path = dir.join("config.toml");
+    std::fs::write(&path, toml).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+    let loaded = mbfc_config::Loader::new()
+        .file(&path)
+        .overrides(sets.iter().cloned())
+        // The run was started with it or refused: replaying is not running.
+        .allow_nonpassive(true)
+        .load();
+    let _ = std::fs::remove_dir_all(&dir);
+    loaded.map_err(|e| e.to_string())
+}
+
+fn load(bytes: &[u8]) -> Result<Logged_, String> {
+    let mut states = Vec::new();
+    let mut commands = HashMap::new();
+    let mut modes = Vec::new();
+    let integrity = read::read(bytes, |ch, msg| {
+        let Some(desc) = ch.desc.as_ref() else {
+            return;
+        };
+        let Some(m) = ch.decode(msg.data) else {
+            return;
+        };
+        if ch.topic == proto::SERVO_STATE.log_topic {
+            states.push(servo_state(desc, &m));
+        } else if ch.topic == proto::FORCE_COMMAND.log_topic {
+            let c = force_command(desc, &m);
+            commands.insert((c.stream, c.seq), c);
+        } else if ch.topic == proto::MODE_COMMAND.log_topic {
+            modes.push(mode_command(desc, &m));
+        }
+    })
+    .map_err(|e| e.to_string())?;
+    let config_toml = read::metadata(bytes)
+        .into_iter()
+        .find(|(name, _)| name == mbfc_logger::CONFIG_METADATA)
+        .and_then(|(_, mut m)| m.remove(mbfc_logger::CONFIG_METADATA_KEY))
+        .unwrap_or_default();
+    Ok(Logged_ {
+        config_toml,
+        states,
+        commands,
+        modes,
+        integrity,
+    })
+}
+
+/// A decoded message's fields by name.
+struct Fields<'a> {
+    desc: &'a MessageDesc,
+    m: &'a Message,
+}
+
+impl Fields<'_> {
+    fn u(&self, name: &str) -> u64 {
+        self.m
+            .get(self.desc, name)
+            .and_then(|v| v.as_u64())
+            .unwrap_or(0)
+    }
+    fn f(&self, name: &str) -> f64 {
+        self.m
+            .get(self.desc, name)
+            .and_then(|v| v.as_f64())
+            .unwrap_or(0.0)
+    }
+    fn a<const M: usize>(&self, name: &str) -> [f64; M] {
+        let mut out = [0.0; M];
+        if let Some(mbfc_logformat::decode::Value::List(l)) = self.m.get(self.desc, name) {
+            for (o, v) in out.iter_mut().zip(l) {
+                *o = v.as_f64().unwrap_or(0.0);
+            }
+        }
+        out
+    }
+}
+
+fn servo_state(desc: &MessageDesc, m: &Message) -> ServoState {
+    let f = Fields { desc, m };
+    ServoState {
+        seq: f.u("seq"),
+        t_ns: f.u("t_ns"),
+        cmd_seq: f.u("cmd_seq"),
+        lateness_ns: f.u("lateness_ns"),
+        compute_ns: f.u("compute_ns"),
+        skipped_periods: f.u("skipped_periods"),
+        commands_rejected: f.u("commands_rejected"),
+        commands_stale: f.u("commands_stale"),
+        commands_out_of_stream: f.u("commands_out_of_stream"),
+        energy_claims_refused: f.u("energy_claims_refused"),
+        faults: f.u("faults") as u32,
+        flags: f.u("flags") as u32,
+        mode: f.u("mode") as u8,
+        controller: f.u("controller") as u8,
+        dof: f.u("dof") as u8,
+        task_dim: f.u("task_dim") as u8,
+        cmd_age_ms: f.f("cmd_age_ms"),
+        energy_j: f.f("energy_j"),
+        q: f.a("q"),
+        qd: f.a("qd"),
+        qm_dot: f.a("qm_dot"),
+        tau: f.a("tau"),
+        x: f.a("x"),
+        xd: f.a("xd"),
+        fe: f.a("fe"),
+        fd: f.a("fd"),
+        coupling_force: f.a("coupling_force"),
+        coupling_drift_m: f.f("coupling_drift_m"),
+        port_e_in: f.f("port_e_in"),
+        port_e_out: f.f("port_e_out"),
+        port_e_diss: f.f("port_e_diss"),
+        port_peer_e_in: f.f("port_peer_e_in"),
+        period_ns: f.u("period_ns"),
+        core_start_ns: f.u("core_start_ns"),
+        rx_cmd_stream: f.u("rx_cmd_stream"),
+        rx_cmd_seq: f.u("rx_cmd_seq"),
+        mode_cmd_seq: f.u("mode_cmd_seq"),
+        inputs: f.u("inputs") as u32,
+        io_fault: f.u("io_fault") as u32,
+    }
+}
+
+fn force_command(desc: &MessageDesc, m: &Message) -> ForceCommand {
+    let f = Fields { desc, m };
+    ForceCommand {
+        seq: f.u("seq"),
+        t_ns: f.u("t_ns"),
+        stream: f.u("stream"),
+        state_seq: f.u("state_seq"),
+        task_dim: f.u("task_dim") as u8,
+        kind: f.u("kind") as u8,
+        fd: f.a("fd"),
+        x_master: f.a("x_master"),
+        xd_master: f.a("xd_master"),
+        e_in: f.f("e_in"),
+        e_out: f.f("e_out"),
+        e_diss: f.f("e_diss"),
+        peer_e_in: f.f("peer_e_in"),
+        hand_force: f.a("hand_force"),
+    }
+}
+
+fn mode_command(desc: &MessageDesc, m: &Message) -> ModeCommand {
+    let f = Fields { desc, m };
+    ModeCommand {
+        seq: f.u("seq"),
+        t_ns: f.u("t_ns"),
+        request: f.u("request") as u8,
+        controller: f.u("controller") as u8,
+    }
+}
+
+/// The first output that differs.
+struct Difference {
+    seq: u64,
+    t_s: f64,
+    field: String,
+    logged: String,
+    replayed: String,
+}
+
+struct Outcome {
+    cycles: u64,
+    cycles_differing: u64,
+    first_difference: Option<Difference>,
+    replayed: Vec<ServoState>,
+}
+
+struct Replay<'a> {
+    log: &'a Logged_,
+    floats: FloatWidth,
+    what_if: bool,
+}
+
+impl mbfc_scenario::robot::WithArm for Replay<'_> {
+    type Output = Result<Outcome, String>;
+
+    fn run<A, const N: usize, const D: usize>(self, c: &Config, arm: A) -> Self::Output
+    where
+        A: mbfc_sim::ChainModel<N, D> + Copy + Send + Sync + std::fmt::Debug + 'static,
+    {
+        let settings = CoreSettings::<A, N, D>::from_config(c, arm);
+        replay(&settings, self.log, self.floats, self.what_if)
+    }
+}
+
+fn replay<A: mbfc_control::ArmDynamics<N, D> + Copy, const N: usize, const D: usize>(
+    settings: &CoreSettings<A, N, D>,
+    log: &Logged_,
+    floats: FloatWidth,
+    what_if: bool,
+) -> Result<Outcome, String> {
+    // The shutdown state (mode off) is the loop's, not the core's.
+    let mut states: Vec<&ServoState> = log
+        .states
+        .iter()
+        .filter(|s| s.mode != ServoMode::Off as u8)
+        .collect();
+    states.sort_by_key(|s| s.seq);
+    let first = states.first().ok_or("the log holds no ServoState")?;
+    if first.seq != 0 {
+        return Err(format!(
+            "the log's first ServoState is seq {}: a replay starts at the servo's first cycle \
+             (seq 0); was the logger started after the servo?",
+            first.seq
+        ));
+    }
+    if first.period_ns == 0 {
+        return Err(
+            "the log's ServoStates carry no period: written by a servo before ServoState.v4"
+                .to_string(),
+        );
+    }
+    if first.dof as usize != N || first.task_dim as usize != D {
+        return Err(format!(
+            "the log is of a {}-joint arm in {} task coordinates, its configuration builds {N} in \
+             {D}",
+            first.dof, first.task_dim
+        ));
+    }
+    let standalone = first.flags & flag::STANDALONE != 0;
+    let mut core = ServoCore::new(settings, standalone, first.core_start_ns);
+    let mut mode_pos = 0usize;
+    let mut out = Outcome {
+        cycles: 0,
+        cycles_differing: 0,
+        first_difference: None,
+        replayed: Vec::with_capacity(if what_if { states.len() } else { 0 }),
+    };
+    let heartbeat = SupervisorStatus::default();
+    for (k, s) in states.iter().enumerate() {
+        if s.seq != k as u64 {
+            return Err(format!(
+                "the log lacks ServoState seq {k} (it goes on at {}): cannot replay past it \
+                 ({} cycles replayed, {})",
+                s.seq,
+                out.cycles,
+                if out.cycles_differing == 0 {
+                    "identical so far"
+                } else {
+                    "with differences"
+                }
+            ));
+        }
+        let now = s.t_ns;
+        let cycle = Cycle {
+            now_ns: now,
+            period_ns: s.period_ns,
+        };
+        let mut events = |_| {};
+        if s.inputs & input::PARENT_LOST != 0 {
+            core.on_parent_lost(now, &mut events);
+        }
+        let sensors = match s.io_fault {
+            0 => Ok(Sensors {
+                sampled_ns: now,
+                q: mbfc_control::SVector::from_fn(|i, _| s.q[i]),
+                qd: mbfc_control::SVector::from_fn(|i, _| s.qd[i]),
+                fe: mbfc_control::SVector::from_fn(|i, _| s.fe[i]),
+                energy_j: s.energy_j,
+            }),
+            code => Err(io_fault_from_code(code)
+                .ok_or_else(|| format!("cycle {}: an unknown I/O fault code {code:#x}", s.seq))?),
+        };
+        if (s.rx_cmd_stream, s.rx_cmd_seq) != (0, 0) {
+            let cmd = log
+                .commands
+                .get(&(s.rx_cmd_stream, s.rx_cmd_seq))
+                .ok_or_else(|| {
+                    format!(
+                        "cycle {}: the servo received ForceCommand seq {} (stream {:#x}), which \
+                         the log lacks (the logger dropped it?)",
+                        s.seq, s.rx_cmd_seq, s.rx_cmd_stream
+                    )
+                })?;
+            core.on_force_command(cmd, now, &mut events);
+        }
+        let n = input::mode_commands(s.inputs) as usize;
+        if n > 0 {
+            let at = log.modes[mode_pos..]
+                .iter()
+                .position(|m| m.seq == s.mode_cmd_seq)
+                .map(|p| p + mode_pos)
+                .filter(|p| p + 1 >= n)
+                .ok_or_else(|| {
+                    format!(
+                        "cycle {}: the servo handled ModeCommand seq {}, which the log lacks",
+                        s.seq, s.mode_cmd_seq
+                    )
+                })?;
+            for m in &log.modes[at + 1 - n..=at] {
+                core.on_mode_command(m, now, &mut events);
+            }
+            mode_pos = at + 1;
+        }
+        if s.inputs & input::HEARTBEAT != 0 {
+            core.on_heartbeat(&heartbeat, now);
+        }
+        let mut st = core.step(&cycle, sensors, &mut events).state;
+        // What the loop, not the core, sets.
+        st.seq = s.seq;
+        st.t_ns = s.t_ns;
+        st.lateness_ns = s.lateness_ns;
+        st.compute_ns = s.compute_ns;
+        st.skipped_periods = s.skipped_periods;
+        st.flags |= s.flags & flag::SIMULATED;
+        st.rx_cmd_stream = s.rx_cmd_stream;
+        st.rx_cmd_seq = s.rx_cmd_seq;
+        st.mode_cmd_seq = s.mode_cmd_seq;
+        st.inputs = s.inputs;
+        st.io_fault = s.io_fault;
+        // The readings themselves are inputs; energy_j is passed through.
+        st.energy_j = s.energy_j;
+        out.cycles += 1;
+        if let Some(d) = compare::<N, D>(s, &st, floats) {
+            out.cycles_differing += 1;
+            if out.first_difference.is_none() {
+                out.first_difference = Some(Difference {
+                    seq: s.seq,
+                    t_s: s.t_ns.saturating_sub(first.t_ns) as f64 * 1e-9,
+                    ..d
+                });
+            }
+        }
+        if what_if {
+            out.replayed.push(st);
+        }
+    }
+    Ok(out)
+}
+
+/// The first field of `replayed` that differs from `logged` as the log
+/// keeps it.
+fn compare<const N: usize, const D: usize>(
+    logged: &ServoState,
+    replayed: &ServoState,
+    floats: FloatWidth,
+) -> Option<Difference> {
+    let diff = |field: String, l: String, r: String| {
+        Some(Difference {
+            seq: logged.seq,
+            t_s: 0.0,
+            field,
+            logged: l,
+            replayed: r,
+        })
+    };
+    macro_rules! ints {
+        ($($f:ident),*) => {$(
+            if logged.$f != replayed.$f {
+                return diff(stringify!($f).to_string(), logged.$f.to_string(), replayed.$f.to_string());
+            }
+        )*};
+    }
+    ints!(
+        mode,
+        controller,
+        faults,
+        flags,
+        dof,
+        task_dim,
+        cmd_seq,
+        commands_rejected,
+        commands_stale,
+        commands_out_of_stream,
+        energy_claims_refused,
+        period_ns,
+        core_start_ns
+    );
+    let as_logged = |v: f64| match floats {
+        FloatWidth::F32 => (v as f32) as f64,
+        FloatWidth::F64 => v,
+    };
+    let same = |a: f64, b: f64| a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan());
+    let mut floats_: Vec<(String, f64, f64)> = Vec::with_capacity(32);
+    let mut scalar = |name: &str, l: f64, r: f64| floats_.push((name.to_string(), l, r));
+    scalar("cmd_age_ms", logged.cmd_age_ms, replayed.cmd_age_ms);
+    scalar(
+        "coupling_drift_m",
+        logged.coupling_drift_m,
+        replayed.coupling_drift_m,
+    );
+    scalar("port_e_in", logged.port_e_in, replayed.port_e_in);
+    scalar("port_e_out", logged.port_e_out, replayed.port_e_out);
+    scalar("port_e_diss", logged.port_e_diss, replayed.port_e_diss);
+    scalar(
+        "port_peer_e_in",
+        logged.port_peer_e_in,
+        replayed.port_peer_e_in,
+    );
+    let arrays: [(&str, &[f64], &[f64], usize); 7] = [
+        ("tau", &logged.tau, &replayed.tau, N),
+        ("qm_dot", &logged.qm_dot, &replayed.qm_dot, N),
+        ("fd", &logged.fd, &replayed.fd, D),
+        ("x", &logged.x, &replayed.x, D),
+        ("xd", &logged.xd, &replayed.xd, D),
+        (
+            "coupling_force",
+            &logged.coupling_force,
+            &replayed.coupling_force,
+            D,
+        ),
+        ("fe", &logged.fe, &replayed.fe, D),
+    ];
+    for (name, l, r, n) in arrays {
+        for i in 0..n {
+            floats_.push((format!("{name}[{i}]"), l[i], r[i]));
+        }
+    }
+    for (name, l, r) in floats_ {
+        let exact = mbfc_logformat::SERVO_STATE_EXACT
+            .iter()
+            .any(|e| name.split('[').next() == Some(*e));
+        let r_as_logged = if exact { r } else { as_logged(r) };
+        if !same(l, r_as_logged) {
+            return diff(
+                name,
+                format!("{l:e} ({:#018x})", l.to_bits()),
+                format!("{r_as_logged:e} ({:#018x})", r_as_logged.to_bits()),
+            );
+        }
+    }
+    None
+}
+
+/// The logged and the replayed states in one MCAP, the log's schema for both.
+fn write_what_if(
+    path: &Path,
+    log: &Logged_,
+    replayed: &[ServoState],
+    floats: FloatWidth,
+) -> Result<(), String> {
+    let file = std::fs::File::create(path).map_err(|e| e.to_string())?;
+    let mut w = mcap::WriteOptions::new()
+        .compression(Some(mcap::Compression::Zstd))
+        .create(std::io::BufWriter::new(file))
+        .map_err(|e| e.to_string())?;
+    let schema = mbfc_logformat::schema::<ServoState>(floats);
+    let sid = w
+        .add_schema(
+            &schema.name,
+            mbfc_logformat::schema::SCHEMA_ENCODING,
+            &schema.data,
+        )
+        .map_err(|e| e.to_string())?;
+    let logged_ch = w
+        .add_channel(
+            sid,
+            proto::SERVO_STATE.log_topic,
+            mbfc_logformat::schema::MESSAGE_ENCODING,
+            &BTreeMap::new(),
+        )
+        .map_err(|e| e.to_string())?;
+    let replayed_ch = w
+        .add_channel(
+            sid,
+            "/replay/servo/state",
+            mbfc_logformat::schema::MESSAGE_ENCODING,
+            &BTreeMap::new(),
+        )
+        .map_err(|e| e.to_string())?;
+    w.write_metadata(&mcap::records::Metadata {
+        name: mbfc_logger::CONFIG_METADATA.to_string(),
+        metadata: BTreeMap::from([(
+            mbfc_logger::CONFIG_METADATA_KEY.to_string(),
+            log.config_toml.clone(),
+        )]),
+    })
+    .map_err(|e| e.to_string())?;
+    let mut enc = mbfc_logformat::Encoder::new(floats);
+    let mut put = |w: &mut mcap::Writer<_>, ch: u16, s: &ServoState| -> Result<(), String> {
+        let bytes = mbfc_logformat::encode(&mut enc, s).map_err(|e| e.to_string())?;
+        w.write_to_known_channel(
+            &mcap::records::MessageHeader {
+                channel_id: ch,
+                sequence: s.seq as u32,
+                log_time: s.t_ns,
+                publish_time: s.t_ns,
+            },
+            bytes,
+        )
+        .map_err(|e| e.to_string())
+    };
+    let mut logged: Vec<&ServoState> = log.states.iter().collect();
+    logged.sort_by_key(|s| s.seq);
+    for s in logged {
+        put(&mut w, logged_ch, s)?;
+    }
+    for s in replayed {
+        put(&mut w, replayed_ch, s)?;
+    }
+    w.finish().map_err(|e| e.to_string())?;
+    Ok(())
+}
