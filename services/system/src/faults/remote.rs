@@ -34,7 +34,8 @@ pub(super) fn start_two_sites(
     c.bridge.key_prefix = format!("mbfc/{}", c.ipc.domain);
     c.bridge.listen = vec![format!("unixsock-stream/bridge-{}.sock", c.ipc.domain)];
     c.bridge.connect = Vec::new();
-    c.run.logger = false;
+    // Each site logs (tests/faults.rs reads the slave site's MCAP).
+    c.run.logger = true;
     let slave_cfg = slave_site_config(&c);
     let master_cfg = master_site_config(&c);
     let sopts = StartOptions::for_config(&slave_cfg, exe);
