@@ -106,6 +106,8 @@ impl mbfc_scenario::robot::WithArm for RunArm<'_> {
             BackendSettings::Sim { faults } => {
                 let open_sim = || {
                     let q0 = mbfc_scenario::robot::start_q::<A, N, D>(c);
+                    // sim.payload_kg: a mass at the tool the controllers do not know.
+                    let arm = mbfc_scenario::Payload::from_config(c, arm);
                     let plant = mbfc_scenario::robot::chain_plant(c, arm, q0)
                         .map_err(|e| ServoError::Io(format!("the simulated plant: {e}")))?;
                     Ok(mbfc_io::SimRobotIo::with_faults(plant, *faults))
