@@ -22,9 +22,9 @@
 use crate::cli::ReplayArgs;
 use mbfc_config::{Config, FloatWidth};
 use mbfc_io::{Cycle, Sensors};
-use mbfc_logformat::MessageDesc;
 use mbfc_logformat::decode::Message;
 use mbfc_logformat::read::{self, Integrity};
+use mbfc_logformat::{Logged, MessageDesc};
 use mbfc_protocol::{
     self as proto, ForceCommand, ModeCommand, ServoMode, ServoState, SupervisorStatus, flag, input,
 };
@@ -746,27 +746,67 @@ fn write_what_if(
         )]),
     })
     .map_err(|e| e.to_string())?;
+    // The commands too, so the file is a log that replays on its own.
+    let channel_of = |w: &mut mcap::Writer<_>, schema: mbfc_logformat::Schema, topic: &str| {
+        let id = w
+            .add_schema(
+                &schema.name,
+                mbfc_logformat::schema::SCHEMA_ENCODING,
+                &schema.data,
+            )
+            .map_err(|e| e.to_string())?;
+        w.add_channel(
+            id,
+            topic,
+            mbfc_logformat::schema::MESSAGE_ENCODING,
+            &BTreeMap::new(),
+        )
+        .map_err(|e| e.to_string())
+    };
+    let force_ch = channel_of(
+        &mut w,
+        mbfc_logformat::schema::<ForceCommand>(floats),
+        proto::FORCE_COMMAND.log_topic,
+    )?;
+    let mode_ch = channel_of(
+        &mut w,
+        mbfc_logformat::schema::<ModeCommand>(floats),
+        proto::MODE_COMMAND.log_topic,
+    )?;
     let mut enc = mbfc_logformat::Encoder::new(floats);
-    let mut put = |w: &mut mcap::Writer<_>, ch: u16, s: &ServoState| -> Result<(), String> {
-        let bytes = mbfc_logformat::encode(&mut enc, s).map_err(|e| e.to_string())?;
+    fn put<T: Logged + proto::Sequenced>(
+        w: &mut mcap::Writer<std::io::BufWriter<std::fs::File>>,
+        enc: &mut mbfc_logformat::Encoder,
+        ch: u16,
+        m: &T,
+    ) -> Result<(), String> {
+        let bytes = mbfc_logformat::encode(enc, m).map_err(|e| e.to_string())?;
         w.write_to_known_channel(
             &mcap::records::MessageHeader {
                 channel_id: ch,
-                sequence: s.seq as u32,
-                log_time: s.t_ns,
-                publish_time: s.t_ns,
+                sequence: m.seq() as u32,
+                log_time: m.t_ns(),
+                publish_time: m.t_ns(),
             },
             bytes,
         )
         .map_err(|e| e.to_string())
-    };
+    }
     let mut logged: Vec<&ServoState> = log.states.iter().collect();
     logged.sort_by_key(|s| s.seq);
     for s in logged {
-        put(&mut w, logged_ch, s)?;
+        put(&mut w, &mut enc, logged_ch, s)?;
     }
     for s in replayed {
-        put(&mut w, replayed_ch, s)?;
+        put(&mut w, &mut enc, replayed_ch, s)?;
+    }
+    let mut commands: Vec<&ForceCommand> = log.commands.values().collect();
+    commands.sort_by_key(|c| (c.t_ns, c.seq));
+    for c in commands {
+        put(&mut w, &mut enc, force_ch, c)?;
+    }
+    for m in &log.modes {
+        put(&mut w, &mut enc, mode_ch, m)?;
     }
     w.finish().map_err(|e| e.to_string())?;
     Ok(())
