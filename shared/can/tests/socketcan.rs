@@ -43,7 +43,9 @@ fn check_open(name: &str) {
             assert_eq!(bus.name().to_string(), name);
         }
         (None, false) => {
-            let e = got.err().expect("a missing interface cannot open");
+            let Err(e) = got else {
+                panic!("{name} opened, but this machine has no such interface")
+            };
             assert_eq!(e.raw_os_error(), Some(libc::ENODEV), "{e}");
             let msg = e.to_string();
             assert!(msg.contains(name) && msg.contains("not found"), "{msg}");
