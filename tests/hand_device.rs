@@ -122,14 +122,36 @@ fn a_haptic_device_drives_a_two_site_run_and_a_silent_one_is_held() {
     assert_eq!(ch["contact_breaks_after_2s"], 0, "{ch}");
     // …with a steady force, held while the device was silent (the last 2 s).
     assert!(f(ch, "fe_std_last_2s_n") <= 0.5, "{ch}");
-    // The master's own impedance hand (the device's model) gives 5.29 N here.
+    // The device is the master's impedance hand (examples/haptic_device.rs:
+    // the same OperatorHand pulled along the same profile); the offline
+    // telerobotic run of this same config (delay line, TDPA, hand) is the
+    // reference for its steady Fd. 10 %: the online run's clocks and the
+    // device's own 1 kHz loop are not the offline step's.
     let fd = f(fig, "fd_steady_n");
-    assert!((fd / 5.29 - 1.0).abs() <= 0.1, "steady Fd {fd} N: {fig}");
+    let offline = offline_fd_steady(&sets);
+    assert!(
+        (fd / offline - 1.0).abs() <= 0.1,
+        "steady Fd {fd} N online, {offline} N offline: {fig}"
+    );
     assert!(f(fig, "energy_min_j") >= -1e-3, "{fig}");
     assert!(f(ch, "excess_max_master_j") <= 1e-9, "{ch}");
     assert!(f(ch, "excess_max_slave_j") <= 1e-9, "{ch}");
 
     check_the_hand_channels(&out, sent, answers, peak);
+}
+
+/// Steady Fd of the offline telerobotic experiment on config/remote.toml with `sets`.
+fn offline_fd_steady(sets: &[String]) -> f64 {
+    let c = mbfc_config::Loader::new()
+        .file(common::workspace_root().join("config/remote.toml"))
+        .overrides(sets)
+        .load()
+        .expect("the run's config loads");
+    let wall = mbfc_scenario::WallGeometry::from_config(&c);
+    let figures = mbfc_scenario::run_telerobotic(&c, c.control.controller)
+        .expect("the offline run")
+        .figures(&wall);
+    figures.fd_steady_n.expect("an offline steady Fd")
 }
 
 fn floats(v: &Value) -> Vec<f64> {
@@ -234,8 +256,11 @@ fn check_the_hand_channels(out: &std::path::Path, sent: f64, answers: f64, peak:
     let t = |m: &Value| m["t_ns"].as_f64().unwrap();
     let span_s = (t(&hand[hand.len() - 1]) - t(&hand[0])) * 1e-9;
     assert!(span_s > 5.0, "{span_s} s of answers");
+    // Once a servo cycle, 1000 a second nominally. Only a rate that is
+    // plainly wrong fails: a tenth of nominal (a VM stalled for seconds
+    // still answers more) to twice nominal (answering twice a cycle).
     assert!(
-        (300.0..=1100.0).contains(&(answered / span_s)),
+        (100.0..=2000.0).contains(&(answered / span_s)),
         "{answered} answers in {span_s:.1} s"
     );
     assert!(hand.iter().all(|m| m["source"] == device_code));

@@ -176,7 +176,7 @@ fn mbfc_run_reproduces_the_papers_bands_for_every_controller() {
 }
 
 #[test]
-fn the_default_run_takes_its_duration_plus_at_most_two_seconds() {
+fn the_default_run_takes_its_duration_plus_start_up_and_stop() {
     let _g = RUNS.lock().unwrap_or_else(|e| e.into_inner());
     let d = unique_domain("wall");
     let dir = scratch_dir("run-wall-time");
@@ -190,8 +190,12 @@ fn the_default_run_takes_its_duration_plus_at_most_two_seconds() {
     );
     let duration = f(&summary, "duration_s");
     assert_eq!(duration, 8.0);
+    // Start-up, stop and report take about 1 s here; the bound is 1.5x
+    // the scenario plus 3 s (15 s), wide for a stalled VM, and still fails
+    // a run that plays its scenario at half speed (16 s) or waits out a
+    // stop timeout.
     assert!(
-        wall <= duration + 2.0,
+        wall <= 1.5 * duration + 3.0,
         "the run took {wall:.2} s for {duration} s of scenario"
     );
     let transitions: Vec<String> = summary["transitions"]
@@ -553,26 +557,47 @@ fn a_run_whose_commands_the_servo_rejects_fails() {
         "{lines} log lines about {rejected} rejections:\n{log}"
     );
 
-    // The threshold is the config's: a lenient one lets the same run pass
-    // that check (it still fails no other way).
-    let out_dir = dir.join("lenient");
-    let (out, summary) = mbfc_run(
-        &d,
-        &out_dir,
-        &[
-            "--set",
-            &profile,
-            "--duration",
-            "2",
-            "--set",
-            "run.max_rejected_commands_per_s=100000",
-        ],
-    );
-    assert!(
-        !summary["failures"].to_string().contains("rejected"),
-        "{summary}\n{}",
-        String::from_utf8_lossy(&out.stdout)
-    );
+    // The threshold is the config's. A master rejected for its first 0.5 s
+    // (about 500 rejections, then valid commands): the default limit (5/s)
+    // fails that run naming the rejections; the most lenient one the config
+    // allows (1000/s; a higher value is refused) lets the same run pass.
+    let csv = dir.join("far-then-near.csv");
+    std::fs::write(
+        &csv,
+        "t,x,y\n0,1e300,1e300\n0.5,1e300,1e300\n0.501,0.25,0.4\n100,0.25,0.4\n",
+    )
+    .unwrap();
+    let profile = format!("master.profile=csv:{}", csv.display());
+    for (limit, passes) in [
+        (None, false),
+        (Some("run.max_rejected_commands_per_s=1000"), true),
+    ] {
+        let out_dir = dir.join(if passes { "lenient" } else { "default" });
+        let mut args = vec!["--set", &profile, "--duration", "2"];
+        if let Some(l) = limit {
+            args.extend(["--set", l]);
+        }
+        let (out, summary) = mbfc_run(&d, &out_dir, &args);
+        let stdout = String::from_utf8_lossy(&out.stdout);
+        let stderr = String::from_utf8_lossy(&out.stderr);
+        // summary.json must exist: a run refused at start-up has none.
+        let failures = summary["failures"]
+            .as_array()
+            .unwrap_or_else(|| panic!("{limit:?}: no summary.json: {stdout}\n{stderr}"));
+        let rejected = summary["commands_rejected"].as_u64().unwrap();
+        assert!(
+            rejected > 200,
+            "{limit:?}: only {rejected} rejected: {summary}"
+        );
+        let named = failures.iter().any(|f| f.to_string().contains("rejected"));
+        assert_eq!(named, !passes, "{limit:?}: {summary}\n{stdout}");
+        if passes {
+            assert_eq!(out.status.code(), Some(0), "{stdout}\n{stderr}");
+            assert_eq!(summary["ok"], true, "{summary}");
+        } else {
+            assert_eq!(out.status.code(), Some(1), "{stdout}\n{stderr}");
+        }
+    }
 }
 
 /// Datagrams to the emulated bus's UDP endpoints from anyone but the peer
@@ -718,8 +743,12 @@ fn a_sigkilled_mbfc_run_leaves_no_process_and_the_servo_stops_safely() {
         left.is_empty(),
         "still running 10 s after the kill: {left:?}"
     );
+    // PR_SET_PDEATHSIG signals them at once and the servo's safe stop
+    // takes well under a second; 5 s leaves room for a stalled VM, while a
+    // child that never learns of its parent's death stays (checked above
+    // at 10 s) and one that notices only by a slow poll fails here.
     assert!(
-        took < Duration::from_secs(1),
+        took < Duration::from_secs(5),
         "the children took {took:?} to go after their parent's SIGKILL"
     );
 

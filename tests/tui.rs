@@ -186,7 +186,9 @@ fn dashboard_up(pane: &Pane, out: &Path) -> String {
         !s.contains("mbfc run: t "),
         "progress lines on the dashboard:\n{s}"
     );
-    let sup = std::fs::read(out.join("supervisor.log")).unwrap_or_default();
+    // The log must exist: a missing one would hide where the dashboard went.
+    let sup = std::fs::read(out.join("supervisor.log"))
+        .unwrap_or_else(|e| panic!("no supervisor.log in {}: {e}", out.display()));
     assert!(
         !sup.contains(&0x1b),
         "the dashboard went into supervisor.log:\n{}",
