@@ -661,7 +661,9 @@ impl<A: ArmDynamics<N, D> + Copy, const N: usize, const D: usize> ServoCore<A, N
             (ServoMode::SafeStop | ServoMode::Fault, Some(s))
                 if now_ns.saturating_sub(self.mode_since_ns) < self.policy.safe_stop_ns =>
             {
-                tau = -s.qd * self.policy.damping;
+                // Damping holds the arm's weight too: an arm under gravity
+                // must not fall while it is brought to rest.
+                tau = self.arm.gravity(&s.q) - s.qd * self.policy.damping;
             }
             _ => {}
         }

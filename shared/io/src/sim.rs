@@ -26,6 +26,8 @@ pub trait SimPlant<const N: usize, const D: usize> {
     fn set_torque_limit(&mut self, limit: f64);
     /// Fault injection: the wall's new stiffness.
     fn set_wall_stiffness(&mut self, stiffness: f64);
+    /// Engage or release holding brakes (a plant without them ignores it).
+    fn set_brakes(&mut self, _on: bool) {}
 }
 
 impl SimPlant<2, 2> for ArmPlant {
@@ -76,6 +78,9 @@ impl<A: ChainModel<N, D>, const N: usize, const D: usize> SimPlant<N, D> for Cha
     fn set_wall_stiffness(&mut self, stiffness: f64) {
         ChainPlant::set_wall_stiffness(self, stiffness)
     }
+    fn set_brakes(&mut self, on: bool) {
+        ChainPlant::set_brakes(self, on)
+    }
 }
 
 /// Faults to inject, by plant tick. A fault of one sample fires at the
@@ -122,6 +127,8 @@ pub struct SimRobotIo<P, const N: usize, const D: usize> {
     pending_ns: u64,
     /// The last command, held until the next write.
     held: Actuation<N, D>,
+    /// The servo's mode is Enabled: the drives stay on whatever they are told.
+    enabled: bool,
 }
 
 impl<P: SimPlant<N, D>, const N: usize, const D: usize> SimRobotIo<P, N, D> {
@@ -141,6 +148,7 @@ impl<P: SimPlant<N, D>, const N: usize, const D: usize> SimRobotIo<P, N, D> {
             start_ns: None,
             pending_ns: 0,
             held: Actuation::zero(),
+            enabled: false,
         }
     }
 
@@ -247,11 +255,23 @@ impl<P: SimPlant<N, D>, const N: usize, const D: usize> RobotIo<N, D> for SimRob
 
     fn write(&mut self, _cycle: &Cycle, cmd: &Actuation<N, D>) -> Result<(), IoFault> {
         self.held = *cmd;
+        // Out of Enabled, zero torque is a drive switched off: its brakes
+        // hold the arm (the safe stop's damping phase still commands torque).
+        self.plant
+            .set_brakes(!self.enabled && cmd.tau.iter().all(|t| *t == 0.0));
         Ok(())
     }
 
     fn torque_off(&mut self) {
         self.held = Actuation::zero();
+        self.plant.set_brakes(true);
+    }
+
+    fn set_mode(&mut self, mode: mbfc_protocol::ServoMode) {
+        self.enabled = mode == mbfc_protocol::ServoMode::Enabled;
+        if self.enabled {
+            self.plant.set_brakes(false);
+        }
     }
 }
 

@@ -506,6 +506,8 @@ pub struct ChainPlant<A: ChainModel<N, D>, const N: usize, const D: usize> {
     tick: u64,
     fe_readings: [SVector<f64, D>; HISTORY],
     tau_applied: SVector<f64, N>,
+    /// Holding brakes engaged: the joints do not move.
+    braked: bool,
     rng: NoiseRng,
     audit: EnergyAudit,
     energy: ChainEnergy,
@@ -612,6 +614,7 @@ impl<A: ChainModel<N, D>, const N: usize, const D: usize> ChainPlant<A, N, D> {
             tick: 0,
             fe_readings: [SVector::zeros(); HISTORY],
             tau_applied: SVector::zeros(),
+            braked: false,
             rng,
             audit: EnergyAudit::default(),
             energy: ChainEnergy {
@@ -762,6 +765,28 @@ impl<A: ChainModel<N, D>, const N: usize, const D: usize> ChainPlant<A, N, D> {
         }
     }
 
+    /// Engage or release the joints' holding brakes, as a drive does when
+    /// its torque is switched off: an arm under gravity without them falls
+    /// the moment the servo stops commanding (Standby, after a safe stop).
+    /// Engaged, the joints stand still whatever the torque.
+    pub fn set_brakes(&mut self, on: bool) {
+        if on && !self.braked {
+            self.qd = SVector::zeros();
+            self.p = SVector::zeros();
+            self.v_hat = SVector::zeros();
+            let q = self.q;
+            self.params
+                .arm
+                .evaluate(&mut self.buffers, &q, &SVector::zeros(), &mut self.terms);
+        }
+        self.braked = on;
+    }
+
+    /// Whether the holding brakes are engaged.
+    pub fn braked(&self) -> bool {
+        self.braked
+    }
+
     /// Advance one control tick with `tau` held. `fd` is the operator's
     /// desired force over this tick; it only feeds the energy audit.
     pub fn step(&mut self, tau: &SVector<f64, N>, fd: &SVector<f64, D>) {
@@ -777,6 +802,11 @@ impl<A: ChainModel<N, D>, const N: usize, const D: usize> ChainPlant<A, N, D> {
         self.tau_applied = tau;
         let fd = fd.map(|f| if f.is_finite() { f } else { 0.0 });
         self.q_last_tick = self.q;
+        if self.braked {
+            self.tick += 1;
+            self.record_sensor_reading();
+            return;
+        }
         let h = self.params.dt / self.params.substeps as f64;
         let joints = &self.params.joints;
         let viscous = SVector::<f64, N>::from_fn(|i, _| joints[i].friction.viscous);
