@@ -333,6 +333,12 @@ pub struct ReplayArgs {
     /// Only the verdict line (for tests and scripts); the exit status says it.
     #[arg(long)]
     pub check: bool,
+    /// A simulated run: re-run its plant simulator (the run's config and
+    /// seed) with the core, fed the logged commands, cycle times and skipped
+    /// periods; the states are compared too. With --set: what the change
+    /// would have done, the plant answering.
+    #[arg(long)]
+    pub closed_loop: bool,
     /// With --set: the MCAP to write the replayed states to, beside the
     /// logged ones (default: LOG's name with `.replay.mcap`).
     #[arg(long, value_name = "FILE")]

@@ -21,7 +21,7 @@
 
 use crate::cli::ReplayArgs;
 use mbfc_config::{Config, FloatWidth};
-use mbfc_io::{Cycle, Sensors};
+use mbfc_io::{Cycle, RobotIo, Sensors, SimRobotIo};
 use mbfc_logformat::decode::Message;
 use mbfc_logformat::read::{self, Integrity};
 use mbfc_logformat::{Logged, MessageDesc};
@@ -30,6 +30,7 @@ use mbfc_protocol::{
 };
 use mbfc_scenario::{TraceSample, TrackingAccumulator, TrackingFigures, WallGeometry};
 use mbfc_servo::core::io_fault_from_code;
+use mbfc_servo::settings::sim_faults;
 use mbfc_servo::{CoreSettings, ServoCore};
 use std::collections::{BTreeMap, HashMap};
 use std::path::{Path, PathBuf};
@@ -111,12 +112,29 @@ pub fn run(args: ReplayArgs) -> ExitCode {
         Err(e) => return fail(crate::EXIT_BAD_INPUT, e),
     };
     let what_if = !args.set.is_empty();
-    let replay = Replay {
-        log: &log,
-        floats: logged_config.logger.floats,
-        what_if,
+    if args.closed_loop && logged_config.servo.backend != mbfc_config::Backend::Sim {
+        return fail(
+            crate::EXIT_BAD_INPUT,
+            format!(
+                "--closed-loop re-runs the plant simulator: this log's servo drove real I/O \
+                 (servo.backend = {:?}); replay it open loop",
+                logged_config.servo.backend
+            ),
+        );
+    }
+    let floats = logged_config.logger.floats;
+    let outcome = if args.closed_loop && config.arm.is_present() {
+        Some(closed_loop_planar(&config, &log, floats, what_if))
+    } else {
+        let replay = Replay {
+            log: &log,
+            floats,
+            what_if,
+            closed_loop: args.closed_loop,
+        };
+        mbfc_scenario::robot::dispatch(&config, replay)
     };
-    let outcome = match mbfc_scenario::robot::dispatch(&config, replay) {
+    let outcome = match outcome {
         Some(Ok(o)) => o,
         Some(Err(e)) => return fail(EXIT_INCOMPLETE, e),
         None => return fail(crate::EXIT_BAD_INPUT, "the configuration has no robot"),
@@ -127,10 +145,15 @@ pub fn run(args: ReplayArgs) -> ExitCode {
              up to its last complete chunk"
         );
     }
+    let mode = if args.closed_loop {
+        ", closed loop (states included)"
+    } else {
+        ""
+    };
     if !what_if {
         return match &outcome.first_difference {
             None => {
-                println!("identical, {} cycles", outcome.cycles);
+                println!("identical, {} cycles{mode}", outcome.cycles);
                 ExitCode::SUCCESS
             }
             Some(d) => {
@@ -149,12 +172,20 @@ pub fn run(args: ReplayArgs) -> ExitCode {
             }
         };
     }
-    // What if: open loop, both series in a new file, both figures.
-    println!(
-        "open loop: the logged readings fed to a core with {}; the plant did not answer the new \
-         torques (for that, replay a simulated run in closed loop)",
-        args.set.join(", ")
-    );
+    // What if: both series in a new file, both figures.
+    if args.closed_loop {
+        println!(
+            "closed loop: the run's plant simulator (its configuration and seed) re-run under a \
+             core with {}, fed the logged commands, cycle times and skipped periods",
+            args.set.join(", ")
+        );
+    } else {
+        println!(
+            "open loop: the logged readings fed to a core with {}; the plant did not answer the \
+             new torques (for that, replay a simulated run with --closed-loop)",
+            args.set.join(", ")
+        );
+    }
     println!(
         "{} cycles; {} differ from the log ({})",
         outcome.cycles,
@@ -183,7 +214,8 @@ pub fn run(args: ReplayArgs) -> ExitCode {
         out.display()
     );
     let wall = WallGeometry::from_config(&logged_config);
-    let (logged_fig, replayed_fig) = figures(&log.states, &outcome.replayed, wall);
+    let (logged_fig, replayed_fig) =
+        figures(&log.states, &outcome.replayed, wall, args.closed_loop);
     print_figures("logged", &logged_fig);
     print_figures("replayed", &replayed_fig);
     let (rms_logged, rms_replayed, max_diff) = torque_figures(&log.states, &outcome.replayed);
@@ -215,6 +247,7 @@ fn figures(
     logged: &[ServoState],
     replayed: &[ServoState],
     wall: WallGeometry,
+    closed_loop: bool,
 ) -> (TrackingFigures, TrackingFigures) {
     let mut a = TrackingAccumulator::new(wall);
     let mut b = TrackingAccumulator::new(wall);
@@ -228,14 +261,18 @@ fn figures(
             continue;
         }
         let t0 = *t0.get_or_insert(l.t_ns);
-        let sample = |s: &ServoState| TraceSample {
-            t: l.t_ns.saturating_sub(t0) as f64 * 1e-9,
-            x: l.x,
-            xd: l.xd,
-            fd: s.fd,
-            fe: l.fe,
-            energy_j: l.energy_j,
-            port_work_j: f64::NAN,
+        // Open loop: the logged motion and Fe with the replayed Fd.
+        let sample = |s: &ServoState| {
+            let m = if closed_loop { s } else { l };
+            TraceSample {
+                t: l.t_ns.saturating_sub(t0) as f64 * 1e-9,
+                x: m.x,
+                xd: m.xd,
+                fd: s.fd,
+                fe: m.fe,
+                energy_j: m.energy_j,
+                port_work_j: f64::NAN,
+            }
         };
         a.push(&sample(l));
         b.push(&sample(r));
@@ -449,6 +486,7 @@ struct Replay<'a> {
     log: &'a Logged_,
     floats: FloatWidth,
     what_if: bool,
+    closed_loop: bool,
 }
 
 impl mbfc_scenario::robot::WithArm for Replay<'_> {
@@ -459,15 +497,52 @@ impl mbfc_scenario::robot::WithArm for Replay<'_> {
         A: mbfc_sim::ChainModel<N, D> + Copy + Send + Sync + std::fmt::Debug + 'static,
     {
         let settings = CoreSettings::<A, N, D>::from_config(c, arm);
-        replay(&settings, self.log, self.floats, self.what_if)
+        if !self.closed_loop {
+            return replay(&settings, self.log, self.floats, self.what_if, None);
+        }
+        // The plant the servo builds for this arm (mbfc_servo's RunArm).
+        let q0 = mbfc_scenario::robot::start_q::<A, N, D>(c);
+        let plant = mbfc_scenario::robot::chain_plant(c, arm, q0)
+            .map_err(|e| format!("the simulated plant: {e}"))?;
+        let mut io = SimRobotIo::with_faults(plant, sim_faults(c));
+        replay(
+            &settings,
+            self.log,
+            self.floats,
+            self.what_if,
+            Some(&mut io),
+        )
     }
 }
 
+/// A closed-loop replay of the paper's arm on its own closed-form plant,
+/// as the servo runs it in simulation.
+fn closed_loop_planar(
+    c: &Config,
+    log: &Logged_,
+    floats: FloatWidth,
+    what_if: bool,
+) -> Result<Outcome, String> {
+    let plant = mbfc_scenario::plant::plant_at(c, c.telerobotic.start);
+    let mut io = SimRobotIo::with_faults(plant, sim_faults(c));
+    replay(
+        &CoreSettings::planar(c),
+        log,
+        floats,
+        what_if,
+        Some(&mut io),
+    )
+}
+
+/// Step a core over the log. `plant`: closed loop (a simulated run): the
+/// readings come from the plant simulator re-run under the core's torques,
+/// not from the log, and are compared with the logged ones too.
 fn replay<A: mbfc_control::ArmDynamics<N, D> + Copy, const N: usize, const D: usize>(
     settings: &CoreSettings<A, N, D>,
     log: &Logged_,
     floats: FloatWidth,
     what_if: bool,
+    mut plant: Option<&mut dyn RobotIo<N, D>>,
 ) -> Result<Outcome, String> {
     // The shutdown state (mode off) is the loop's, not the core's.
     let mut states: Vec<&ServoState> = log
@@ -499,6 +574,10 @@ fn replay<A: mbfc_control::ArmDynamics<N, D> + Copy, const N: usize, const D: us
     }
     let standalone = first.flags & flag::STANDALONE != 0;
     let mut core = ServoCore::new(settings, standalone, first.core_start_ns);
+    let mut io_mode = core.mode();
+    if let Some(io) = plant.as_deref_mut() {
+        io.set_mode(io_mode);
+    }
     let mut mode_pos = 0usize;
     let mut out = Outcome {
         cycles: 0,
@@ -530,15 +609,16 @@ fn replay<A: mbfc_control::ArmDynamics<N, D> + Copy, const N: usize, const D: us
         if s.inputs & input::PARENT_LOST != 0 {
             core.on_parent_lost(now, &mut events);
         }
-        let sensors = match s.io_fault {
-            0 => Ok(Sensors {
+        let sensors = match (s.io_fault, plant.as_deref_mut()) {
+            (_, Some(io)) => io.read(&cycle),
+            (0, None) => Ok(Sensors {
                 sampled_ns: now,
                 q: mbfc_control::SVector::from_fn(|i, _| s.q[i]),
                 qd: mbfc_control::SVector::from_fn(|i, _| s.qd[i]),
                 fe: mbfc_control::SVector::from_fn(|i, _| s.fe[i]),
                 energy_j: s.energy_j,
             }),
-            code => Err(io_fault_from_code(code)
+            (code, None) => Err(io_fault_from_code(code)
                 .ok_or_else(|| format!("cycle {}: an unknown I/O fault code {code:#x}", s.seq))?),
         };
         if (s.rx_cmd_stream, s.rx_cmd_seq) != (0, 0) {
@@ -575,7 +655,17 @@ fn replay<A: mbfc_control::ArmDynamics<N, D> + Copy, const N: usize, const D: us
         if s.inputs & input::HEARTBEAT != 0 {
             core.on_heartbeat(&heartbeat, now);
         }
-        let mut st = core.step(&cycle, sensors, &mut events).state;
+        let decided = core.step(&cycle, sensors, &mut events);
+        if let Some(io) = plant.as_deref_mut() {
+            if core.mode() != io_mode {
+                io_mode = core.mode();
+                io.set_mode(io_mode);
+            }
+            // The simulator's write never fails.
+            let _ = io.write(&cycle, &decided.actuation);
+        }
+        let closed = plant.is_some();
+        let mut st = decided.state;
         // What the loop, not the core, sets.
         st.seq = s.seq;
         st.t_ns = s.t_ns;
@@ -588,10 +678,12 @@ fn replay<A: mbfc_control::ArmDynamics<N, D> + Copy, const N: usize, const D: us
         st.mode_cmd_seq = s.mode_cmd_seq;
         st.inputs = s.inputs;
         st.io_fault = s.io_fault;
-        // The readings themselves are inputs; energy_j is passed through.
-        st.energy_j = s.energy_j;
+        if !closed {
+            // The readings themselves are inputs; energy_j is passed through.
+            st.energy_j = s.energy_j;
+        }
         out.cycles += 1;
-        if let Some(d) = compare::<N, D>(s, &st, floats) {
+        if let Some(d) = compare::<N, D>(s, &st, floats, closed) {
             out.cycles_differing += 1;
             if out.first_difference.is_none() {
                 out.first_difference = Some(Difference {
@@ -614,6 +706,7 @@ fn compare<const N: usize, const D: usize>(
     logged: &ServoState,
     replayed: &ServoState,
     floats: FloatWidth,
+    closed: bool,
 ) -> Option<Difference> {
     let diff = |field: String, l: String, r: String| {
         Some(Difference {
@@ -653,6 +746,14 @@ fn compare<const N: usize, const D: usize>(
     let same = |a: f64, b: f64| a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan());
     let mut floats_: Vec<(String, f64, f64)> = Vec::with_capacity(32);
     let mut scalar = |name: &str, l: f64, r: f64| floats_.push((name.to_string(), l, r));
+    if closed {
+        // The plant's answers are the run's states now, not inputs.
+        for i in 0..N {
+            scalar(&format!("q[{i}]"), logged.q[i], replayed.q[i]);
+            scalar(&format!("qd[{i}]"), logged.qd[i], replayed.qd[i]);
+        }
+        scalar("energy_j", logged.energy_j, replayed.energy_j);
+    }
     scalar("cmd_age_ms", logged.cmd_age_ms, replayed.cmd_age_ms);
     scalar(
         "coupling_drift_m",

@@ -30,7 +30,11 @@ fn run(name: &str, duration: &str, extra: &[&str]) -> PathBuf {
     ];
     args.extend(extra);
     let o = run_mbfc(&args);
-    let log = out.join("log.mcap");
+    // A two-site run's folder has both sites': the servo's is the slave's.
+    let log = [out.join("log.mcap"), out.join("slave/log.mcap")]
+        .into_iter()
+        .find(|p| p.exists())
+        .unwrap_or_else(|| out.join("log.mcap"));
     assert!(
         log.exists(),
         "no log: {}\n{}",
@@ -68,6 +72,13 @@ fn the_default_run_replays_identically_and_a_flipped_bit_is_damage() {
     assert_eq!(code, 0, "{out}{err}");
     let n = identical_cycles(&out).unwrap_or_else(|| panic!("{out}"));
     assert!(n > 1900, "{n} cycles of a 2 s run");
+    // Closed loop: the plant simulator re-run with the core, states included.
+    let (code, out, err) = replay(&log, &["--closed-loop"]);
+    assert_eq!(code, 0, "{out}{err}");
+    assert_eq!(
+        out.trim(),
+        format!("identical, {n} cycles, closed loop (states included)")
+    );
 
     // The same log with a changed gain: open loop, said so, outputs differ.
     let what_if = log.with_file_name("what-if.mcap");
@@ -99,6 +110,20 @@ fn the_default_run_replays_identically_and_a_flipped_bit_is_damage() {
     assert!(err.contains("CRC"), "{err}");
 }
 
+/// Open and closed loop both identical, over at least `min` cycles.
+fn replays_identically(log: &Path, min: u64) {
+    let (code, out, err) = replay(log, &[]);
+    assert_eq!(code, 0, "{out}{err}");
+    let n = identical_cycles(&out).unwrap_or_else(|| panic!("{out}"));
+    assert!(n >= min, "{n} cycles: {out}");
+    let (code, out, err) = replay(log, &["--closed-loop"]);
+    assert_eq!(code, 0, "{out}{err}");
+    assert!(
+        out.starts_with(&format!("identical, {n} cycles, closed loop")),
+        "{out}"
+    );
+}
+
 #[test]
 fn a_run_with_injected_faults_and_late_wake_ups_replays_identically() {
     let log = run(
@@ -111,9 +136,56 @@ fn a_run_with_injected_faults_and_late_wake_ups_replays_identically() {
             "faults.servo_late_wakeup_at_s=[0.5,1.0,1.2]",
         ],
     );
+    replays_identically(&log, 1500);
+}
+
+/// 20 late wake-ups (3.5 ms each): the cycles that follow cover the
+/// skipped periods, and closed loop the plant is stepped over them alike.
+#[test]
+fn twenty_late_wake_ups_replay_to_identical_states_in_closed_loop() {
+    let at: Vec<String> = (1..=20).map(|k| format!("{:.1}", 0.1 * k as f64)).collect();
+    let set = format!("faults.servo_late_wakeup_at_s=[{}]", at.join(","));
+    let log = run("late", "2.5", &["--set", &set]);
+    replays_identically(&log, 2300);
+}
+
+#[test]
+fn a_two_site_run_with_tdpa_at_100_ms_replays_identically() {
+    let master = unique_domain("replay-master");
+    let set = format!("bridge.master_domain={master}");
+    let log = run(
+        "remote",
+        "3",
+        &[
+            "--config",
+            "config/remote.toml",
+            "--set",
+            &set,
+            "--set",
+            "network.round_trip_ms=100",
+        ],
+    );
+    assert!(log.ends_with("slave/log.mcap"), "{}", log.display());
+    replays_identically(&log, 2800);
+}
+
+#[test]
+fn a_panda_run_replays_identically() {
+    let log = run("panda", "2", &["--config", "config/panda.toml"]);
+    replays_identically(&log, 1900);
+}
+
+/// Over the emulated CAN bus: open loop identical; closed loop refused
+/// (the drives, not the simulator, were the robot).
+#[test]
+fn a_run_over_the_emulated_can_bus_replays_identically_open_loop() {
+    let log = run("can", "2", &["--config", "config/can-emulated.toml"]);
     let (code, out, err) = replay(&log, &[]);
     assert_eq!(code, 0, "{out}{err}");
-    assert!(identical_cycles(&out).is_some_and(|n| n > 1500), "{out}");
+    assert!(identical_cycles(&out).is_some_and(|n| n > 1900), "{out}");
+    let (code, _, err) = replay(&log, &["--closed-loop"]);
+    assert_eq!(code, 2, "{err}");
+    assert!(err.contains("servo.backend"), "{err}");
 }
 
 /// A 3.4 s run kept in the repository (778 kB): the wall's stiffness
@@ -122,7 +194,9 @@ fn a_run_with_injected_faults_and_late_wake_ups_replays_identically() {
 /// (0.5 s, 2.7 s) skip periods. Made by
 /// `mbfc run --duration 3.4 --set faults.wall_stiffness_at_s=2.5
 /// --set faults.force_spike_at_s=3.2 --set 'faults.servo_late_wakeup_at_s=[0.5,2.7]'`.
-/// A change to the core that changes what it did in this incident fails here.
+/// A change to the core that changes what it did in this incident fails
+/// here, naming the first cycle and field: if the change is meant, make the
+/// log again with the command above and say so in the commit.
 #[test]
 fn the_kept_incident_log_still_replays_to_the_bit() {
     let log = common::workspace_root().join("tests/data/incident-contact-breaks-force-limit.mcap");
