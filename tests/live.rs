@@ -89,7 +89,7 @@ fn a_foreign_client_gets_what_the_rate_limit_lets_through() {
     assert_eq!(c["subprotocol"], "foxglove.sdk.v1");
     let adv = &c["advertised"]["/servo/state"];
     assert_eq!(adv["encoding"], "protobuf", "{adv}");
-    assert_eq!(adv["schemaName"], "mbfc.v3.ServoState");
+    assert_eq!(adv["schemaName"], "mbfc.v4.ServoState");
     for (topic, schema) in [
         ("/tf", "foxglove.FrameTransforms"),
         ("/scene/forces", "foxglove.SceneUpdate"),

@@ -180,7 +180,7 @@ fn assert_contiguous(s: &[u64], what: &str) {
 }
 
 const CHANNELS: [(&str, &str); 14] = [
-    ("/servo/state", "mbfc.v3.ServoState"),
+    ("/servo/state", "mbfc.v4.ServoState"),
     ("/servo/timing", "mbfc.v1.TimingReport"),
     ("/master/force_command", "mbfc.v3.ForceCommand"),
     ("/supervisor/mode_command", "mbfc.v1.ModeCommand"),
