@@ -27,6 +27,11 @@ fn free_port() -> u16 {
 
 /// `mbfc run --live` in its own domain and port, for `duration` s.
 fn live_run(dir: &Path, tag: &str, duration: f64, port: u16) -> Proc {
+    live_run_of("config/sim.toml", dir, tag, duration, port)
+}
+
+/// [`live_run`] on the configuration file `config`.
+fn live_run_of(config: &str, dir: &Path, tag: &str, duration: f64, port: u16) -> Proc {
     let domain = format!("ipc.domain={}", unique_domain(tag));
     let address = format!("live.address=\"127.0.0.1:{port}\"");
     let out = dir.join("run");
@@ -34,7 +39,7 @@ fn live_run(dir: &Path, tag: &str, duration: f64, port: u16) -> Proc {
         &[
             "run",
             "--config",
-            "config/sim.toml",
+            config,
             "--set",
             &domain,
             "--set",
@@ -307,4 +312,53 @@ fn the_layout_names_real_panels_topics_and_fields() {
     }
     let three_d = &configs["3D!arm"];
     assert_eq!(three_d["followTf"], "base");
+}
+
+/// The 7-joint arm in the live view: a foreign client gets a `/tf` frame
+/// for every link of config/robots/panda.urdf but its base (the root), base
+/// to tool, and the tool's frame; `/scene/arm` has an entity per link (its
+/// URDF visuals) and the table.
+#[test]
+fn a_foreign_client_sees_every_link_of_the_panda() {
+    let _ = common::venv::python();
+    let urdf = std::fs::read_to_string(workspace_root().join("config/robots/panda.urdf"))
+        .expect("the Panda's URDF");
+    let links: Vec<String> = urdf
+        .split("<link name=\"")
+        .skip(1)
+        .filter_map(|rest| rest.split('"').next().map(str::to_string))
+        .collect();
+    assert_eq!(links.len(), 13, "{links:?}");
+    let dir = scratch_dir("live-panda");
+    let port = free_port();
+    let mut run = live_run_of("config/panda.toml", &dir, "livepanda", 8.0, port);
+    let c = client(port, &["/tf", "/scene/arm", "/servo/state"], 3.0, 0.0);
+    wait_success(&mut run, "mbfc run --config config/panda.toml --live");
+
+    let tf = &c["topics"]["/tf"];
+    assert_eq!(tf["decode_errors"], 0, "{}", tf["first_error"]);
+    assert!(tf["count"].as_u64().unwrap() > 0, "{tf}");
+    let mut frames: Vec<String> = links
+        .iter()
+        .filter(|l| *l != "panda_link0")
+        .cloned()
+        .collect();
+    frames.push("tool".to_string());
+    let got: BTreeSet<String> = tf["frames"]
+        .as_array()
+        .expect("frames")
+        .iter()
+        .map(|f| f.as_str().unwrap_or_default().to_string())
+        .collect();
+    assert_eq!(got, frames.into_iter().collect::<BTreeSet<_>>());
+    let arm = &c["topics"]["/scene/arm"];
+    let mut entities: BTreeSet<String> = links.into_iter().collect();
+    entities.insert("wall".to_string());
+    let got: BTreeSet<String> = arm["entities"]
+        .as_array()
+        .expect("entities")
+        .iter()
+        .map(|e| e.as_str().unwrap_or_default().to_string())
+        .collect();
+    assert_eq!(got, entities, "{arm}");
 }
