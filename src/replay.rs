@@ -60,6 +60,7 @@ fn fail(code: u8, msg: impl std::fmt::Display) -> ExitCode {
 }
 
 pub fn run(args: ReplayArgs) -> ExitCode {
+    let started = std::time::Instant::now();
     let bytes = match std::fs::read(&args.log) {
         Ok(b) => b,
         Err(e) => {
@@ -111,6 +112,7 @@ pub fn run(args: ReplayArgs) -> ExitCode {
         Ok(c) => c,
         Err(e) => return fail(crate::EXIT_BAD_INPUT, e),
     };
+    let loaded = started.elapsed();
     let what_if = !args.set.is_empty();
     if args.closed_loop && logged_config.servo.backend != mbfc_config::Backend::Sim {
         return fail(
@@ -143,6 +145,18 @@ pub fn run(args: ReplayArgs) -> ExitCode {
         eprintln!(
             "mbfc replay: note: the log was cut short (the logger did not finish it): replayed \
              up to its last complete chunk"
+        );
+    }
+    let stepped = started.elapsed() - loaded;
+    if !args.check {
+        let logged_s = outcome.cycles as f64 * logged_config.control.period_s;
+        eprintln!(
+            "mbfc replay: read and decoded the log and loaded its configuration in {:.1} ms; built \
+             the core and stepped {} cycles ({logged_s:.1} s of run) in {:.1} ms: {:.0}× real time",
+            loaded.as_secs_f64() * 1e3,
+            outcome.cycles,
+            stepped.as_secs_f64() * 1e3,
+            logged_s / stepped.as_secs_f64().max(1e-9)
         );
     }
     let mode = if args.closed_loop {
@@ -331,6 +345,14 @@ fn load(bytes: &[u8]) -> Result<Logged_, String> {
     let mut commands = HashMap::new();
     let mut modes = Vec::new();
     let integrity = read::read(bytes, |ch, msg| {
+        let wanted = [
+            proto::SERVO_STATE.log_topic,
+            proto::FORCE_COMMAND.log_topic,
+            proto::MODE_COMMAND.log_topic,
+        ];
+        if !wanted.contains(&ch.topic.as_str()) {
+            return;
+        }
         let Some(desc) = ch.desc.as_ref() else {
             return;
         };
@@ -744,31 +766,10 @@ fn compare<const N: usize, const D: usize>(
         FloatWidth::F64 => v,
     };
     let same = |a: f64, b: f64| a.to_bits() == b.to_bits() || (a.is_nan() && b.is_nan());
-    let mut floats_: Vec<(String, f64, f64)> = Vec::with_capacity(32);
-    let mut scalar = |name: &str, l: f64, r: f64| floats_.push((name.to_string(), l, r));
-    if closed {
-        // The plant's answers are the run's states now, not inputs.
-        for i in 0..N {
-            scalar(&format!("q[{i}]"), logged.q[i], replayed.q[i]);
-            scalar(&format!("qd[{i}]"), logged.qd[i], replayed.qd[i]);
-        }
-        scalar("energy_j", logged.energy_j, replayed.energy_j);
-    }
-    scalar("cmd_age_ms", logged.cmd_age_ms, replayed.cmd_age_ms);
-    scalar(
-        "coupling_drift_m",
-        logged.coupling_drift_m,
-        replayed.coupling_drift_m,
-    );
-    scalar("port_e_in", logged.port_e_in, replayed.port_e_in);
-    scalar("port_e_out", logged.port_e_out, replayed.port_e_out);
-    scalar("port_e_diss", logged.port_e_diss, replayed.port_e_diss);
-    scalar(
-        "port_peer_e_in",
-        logged.port_peer_e_in,
-        replayed.port_peer_e_in,
-    );
-    let arrays: [(&str, &[f64], &[f64], usize); 7] = [
+    // In the order they are checked; a name is made only for a difference.
+    let mut arrays: [(&str, &[f64], &[f64], usize); 9] = [
+        ("q", &logged.q, &replayed.q, N),
+        ("qd", &logged.qd, &replayed.qd, N),
         ("tau", &logged.tau, &replayed.tau, N),
         ("qm_dot", &logged.qm_dot, &replayed.qm_dot, N),
         ("fd", &logged.fd, &replayed.fd, D),
@@ -782,22 +783,57 @@ fn compare<const N: usize, const D: usize>(
         ),
         ("fe", &logged.fe, &replayed.fe, D),
     ];
-    for (name, l, r, n) in arrays {
-        for i in 0..n {
-            floats_.push((format!("{name}[{i}]"), l[i], r[i]));
+    if !closed {
+        // Open loop the readings are the log's: inputs, not outputs.
+        arrays[0].3 = 0;
+        arrays[1].3 = 0;
+    }
+    let scalars: [(&str, f64, f64, bool); 7] = [
+        ("energy_j", logged.energy_j, replayed.energy_j, closed),
+        ("cmd_age_ms", logged.cmd_age_ms, replayed.cmd_age_ms, true),
+        (
+            "coupling_drift_m",
+            logged.coupling_drift_m,
+            replayed.coupling_drift_m,
+            true,
+        ),
+        ("port_e_in", logged.port_e_in, replayed.port_e_in, true),
+        ("port_e_out", logged.port_e_out, replayed.port_e_out, true),
+        (
+            "port_e_diss",
+            logged.port_e_diss,
+            replayed.port_e_diss,
+            true,
+        ),
+        (
+            "port_peer_e_in",
+            logged.port_peer_e_in,
+            replayed.port_peer_e_in,
+            true,
+        ),
+    ];
+    let check = |name: String, exact: bool, l: f64, r: f64| {
+        let r_as_logged = if exact { r } else { as_logged(r) };
+        (!same(l, r_as_logged)).then(|| Difference {
+            seq: logged.seq,
+            t_s: 0.0,
+            field: name,
+            logged: format!("{l:e} ({:#018x})", l.to_bits()),
+            replayed: format!("{r_as_logged:e} ({:#018x})", r_as_logged.to_bits()),
+        })
+    };
+    for (name, l, r, used) in scalars {
+        if used && !same(l, as_logged(r)) {
+            return check(name.to_string(), false, l, r);
         }
     }
-    for (name, l, r) in floats_ {
-        let exact = mbfc_logformat::SERVO_STATE_EXACT
-            .iter()
-            .any(|e| name.split('[').next() == Some(*e));
-        let r_as_logged = if exact { r } else { as_logged(r) };
-        if !same(l, r_as_logged) {
-            return diff(
-                name,
-                format!("{l:e} ({:#018x})", l.to_bits()),
-                format!("{r_as_logged:e} ({:#018x})", r_as_logged.to_bits()),
-            );
+    for (name, l, r, n) in arrays {
+        let exact = mbfc_logformat::SERVO_STATE_EXACT.contains(&name);
+        for i in 0..n {
+            let r_as_logged = if exact { r[i] } else { as_logged(r[i]) };
+            if !same(l[i], r_as_logged) {
+                return check(format!("{name}[{i}]"), exact, l[i], r[i]);
+            }
         }
     }
     None

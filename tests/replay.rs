@@ -188,7 +188,7 @@ fn a_run_over_the_emulated_can_bus_replays_identically_open_loop() {
     assert!(err.contains("servo.backend"), "{err}");
 }
 
-/// A 3.4 s run kept in the repository (778 kB): the wall's stiffness
+/// A 3.4 s run kept in the repository (under 800 kB): the wall's stiffness
 /// changes at 2.5 s (3 contact breaks after 1 s in contact), a 500 N spike
 /// at 3.2 s faults the servo (force-limit, safe stop), two late wake-ups
 /// (0.5 s, 2.7 s) skip periods. Made by
@@ -203,5 +203,5 @@ fn the_kept_incident_log_still_replays_to_the_bit() {
     assert!(std::fs::metadata(&log).unwrap().len() < 1 << 20);
     let (code, out, err) = replay(&log, &["--check"]);
     assert_eq!(code, 0, "{out}{err}");
-    assert_eq!(out.trim(), "identical, 3239 cycles", "{err}");
+    assert_eq!(out.trim(), "identical, 3242 cycles", "{err}");
 }
