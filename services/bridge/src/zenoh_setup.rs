@@ -10,17 +10,9 @@ fn json_list(items: &[String]) -> String {
     format!("[{}]", quoted.join(", "))
 }
 
+/// `s` as a JSON string literal (control characters escaped too).
 fn json_string(s: &str) -> String {
-    let mut out = String::from("\"");
-    for c in s.chars() {
-        match c {
-            '"' => out.push_str("\\\""),
-            '\\' => out.push_str("\\\\"),
-            c => out.push(c),
-        }
-    }
-    out.push('"');
-    out
+    serde_json::Value::from(s).to_string()
 }
 
 /// The Zenoh configuration of this site's bridge.

@@ -129,19 +129,9 @@ pub struct LoggerSummary {
     pub live_dropped: u64,
 }
 
-/// `s` as a JSON string literal.
+/// `s` as a JSON string literal (control characters escaped too).
 fn json_string(s: &str) -> String {
-    let mut out = String::from("\"");
-    for c in s.chars() {
-        match c {
-            '"' => out.push_str("\\\""),
-            '\\' => out.push_str("\\\\"),
-            c if (c as u32) < 0x20 => out.push_str(&format!("\\u{:04x}", c as u32)),
-            c => out.push(c),
-        }
-    }
-    out.push('"');
-    out
+    serde_json::Value::from(s).to_string()
 }
 
 impl LoggerSummary {
