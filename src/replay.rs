@@ -125,14 +125,25 @@ pub fn run(args: ReplayArgs) -> ExitCode {
         );
     }
     let floats = logged_config.logger.floats;
+    // Closed loop with a change, one site, the master's hand the profile
+    // itself: the master's coupling is re-run on the replayed states.
+    let master = (args.closed_loop
+        && what_if
+        && !config.coupling_at_servo()
+        && config.master.hand == mbfc_config::HandModel::Position)
+        .then_some(Recouple {
+            logged: (logged_config.teleop.kp, logged_config.teleop.kd),
+            new: (config.teleop.kp, config.teleop.kd),
+        });
     let outcome = if args.closed_loop && config.arm.is_present() {
-        Some(closed_loop_planar(&config, &log, floats, what_if))
+        Some(closed_loop_planar(&config, &log, floats, what_if, master))
     } else {
         let replay = Replay {
             log: &log,
             floats,
             what_if,
             closed_loop: args.closed_loop,
+            master,
         };
         mbfc_scenario::robot::dispatch(&config, replay)
     };
@@ -212,6 +223,17 @@ pub fn run(args: ReplayArgs) -> ExitCode {
                 d.seq, d.field
             ))
     );
+    if args.closed_loop {
+        println!(
+            "the master's coupling re-run on the replayed states for {} of the commands{}",
+            outcome.recoupled,
+            if master.is_none() {
+                " (only one site with master.hand = \"position\": the logged Fd is used)"
+            } else {
+                ""
+            }
+        );
+    }
     let out = args.out.clone().unwrap_or_else(|| {
         let mut p = args.log.clone().into_os_string();
         p.push(".replay.mcap");
@@ -498,6 +520,8 @@ struct Difference {
 }
 
 struct Outcome {
+    /// Commands whose Fd was coupled again to the replayed state.
+    recoupled: u64,
     cycles: u64,
     cycles_differing: u64,
     first_difference: Option<Difference>,
@@ -509,6 +533,33 @@ struct Replay<'a> {
     floats: FloatWidth,
     what_if: bool,
     closed_loop: bool,
+    master: Option<Recouple>,
+}
+
+/// A closed-loop what-if of a one-site run: the master computed Fd from the
+/// state it answered (`ForceCommand.state_seq`) and its own motion, which
+/// the command carries. The replay computes it again from the *replayed*
+/// state, for each command whose logged Fd is, to the bit, the coupling of
+/// the logged state (so the master's part is re-run where it is known to be
+/// that coupling, and left as logged elsewhere).
+#[derive(Debug, Clone, Copy)]
+struct Recouple {
+    /// The run's teleop gains (kp, kd), and the replay's.
+    logged: (f64, f64),
+    new: (f64, f64),
+}
+
+impl Recouple {
+    fn force(gains: (f64, f64), cmd: &ForceCommand, st: &ServoState) -> [f64; 3] {
+        use mbfc_control::SVector;
+        let v = |a: &[f64; 3]| SVector::<f64, 3>::from_column_slice(a);
+        let c = mbfc_control::PositionCoupling {
+            kp: gains.0,
+            kd: gains.1,
+        };
+        let f = c.force(&v(&cmd.x_master), &v(&cmd.xd_master), &v(&st.x), &v(&st.xd));
+        [f[0], f[1], f[2]]
+    }
 }
 
 impl mbfc_scenario::robot::WithArm for Replay<'_> {
@@ -520,7 +571,7 @@ impl mbfc_scenario::robot::WithArm for Replay<'_> {
     {
         let settings = CoreSettings::<A, N, D>::from_config(c, arm);
         if !self.closed_loop {
-            return replay(&settings, self.log, self.floats, self.what_if, None);
+            return replay(&settings, self.log, self.floats, self.what_if, None, None);
         }
         // The plant the servo builds for this arm (mbfc_servo's RunArm).
         let q0 = mbfc_scenario::robot::start_q::<A, N, D>(c);
@@ -533,6 +584,7 @@ impl mbfc_scenario::robot::WithArm for Replay<'_> {
             self.floats,
             self.what_if,
             Some(&mut io),
+            self.master,
         )
     }
 }
@@ -544,6 +596,7 @@ fn closed_loop_planar(
     log: &Logged_,
     floats: FloatWidth,
     what_if: bool,
+    master: Option<Recouple>,
 ) -> Result<Outcome, String> {
     let plant = mbfc_scenario::plant::plant_at(c, c.telerobotic.start);
     let mut io = SimRobotIo::with_faults(plant, sim_faults(c));
@@ -553,7 +606,26 @@ fn closed_loop_planar(
         floats,
         what_if,
         Some(&mut io),
+        master,
     )
+}
+
+/// `st` with x and ẋ as the core computed them from its exact readings
+/// (the log keeps x and ẋ as f32; the master got them whole).
+fn exact_motion<A: mbfc_control::ArmDynamics<N, D> + Copy, const N: usize, const D: usize>(
+    settings: &CoreSettings<A, N, D>,
+    st: &ServoState,
+) -> ServoState {
+    let q = mbfc_control::SVector::<f64, N>::from_fn(|i, _| st.q[i]);
+    let qd = mbfc_control::SVector::<f64, N>::from_fn(|i, _| st.qd[i]);
+    let x = settings.arm.forward_kinematics(&q);
+    let xd = settings.arm.jacobian(&q) * qd;
+    let mut out = *st;
+    for i in 0..D {
+        out.x[i] = x[i];
+        out.xd[i] = xd[i];
+    }
+    out
 }
 
 /// Step a core over the log. `plant`: closed loop (a simulated run): the
@@ -565,7 +637,9 @@ fn replay<A: mbfc_control::ArmDynamics<N, D> + Copy, const N: usize, const D: us
     floats: FloatWidth,
     what_if: bool,
     mut plant: Option<&mut dyn RobotIo<N, D>>,
+    master: Option<Recouple>,
 ) -> Result<Outcome, String> {
+    let mut recoupled = 0u64;
     // The shutdown state (mode off) is the loop's, not the core's.
     let mut states: Vec<&ServoState> = log
         .states
@@ -602,6 +676,7 @@ fn replay<A: mbfc_control::ArmDynamics<N, D> + Copy, const N: usize, const D: us
     }
     let mut mode_pos = 0usize;
     let mut out = Outcome {
+        recoupled: 0,
         cycles: 0,
         cycles_differing: 0,
         first_difference: None,
@@ -654,7 +729,20 @@ fn replay<A: mbfc_control::ArmDynamics<N, D> + Copy, const N: usize, const D: us
                         s.seq, s.rx_cmd_seq, s.rx_cmd_stream
                     )
                 })?;
-            core.on_force_command(cmd, now, &mut events);
+            let mut cmd = *cmd;
+            if let Some(m) = master
+                && cmd.kind == proto::CommandKind::Force as u8
+                && let Some(answered) = states.get(cmd.state_seq as usize)
+                && answered.seq == cmd.state_seq
+                && let Some(replayed) = out.replayed.get(cmd.state_seq as usize)
+                && Recouple::force(m.logged, &cmd, &exact_motion(settings, answered))
+                    .map(f64::to_bits)
+                    == cmd.fd.map(f64::to_bits)
+            {
+                cmd.fd = Recouple::force(m.new, &cmd, replayed);
+                recoupled += 1;
+            }
+            core.on_force_command(&cmd, now, &mut events);
         }
         let n = input::mode_commands(s.inputs) as usize;
         if n > 0 {
@@ -719,6 +807,7 @@ fn replay<A: mbfc_control::ArmDynamics<N, D> + Copy, const N: usize, const D: us
             out.replayed.push(st);
         }
     }
+    out.recoupled = recoupled;
     Ok(out)
 }
 
