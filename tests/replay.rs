@@ -80,6 +80,22 @@ fn the_default_run_replays_identically_and_a_flipped_bit_is_damage() {
         format!("identical, {n} cycles, closed loop (states included)")
     );
 
+    // Closed loop with the gain it had: the master's coupling re-run on the
+    // replayed states gives back the run, every cycle.
+    let same = log.with_file_name("same.mcap");
+    let same_s = same.to_string_lossy().to_string();
+    let (code, out, err) = replay(
+        &log,
+        &["--closed-loop", "--set", "control.kv=30", "--out", &same_s],
+    );
+    assert_eq!(code, 0, "{out}{err}");
+    assert!(out.contains(&format!("{n} cycles; 0 differ")), "{out}");
+    assert!(
+        out.contains("coupling re-run on the replayed states for "),
+        "{out}"
+    );
+    assert!(!out.contains("for 0 of the commands"), "{out}");
+
     // The same log with a changed gain: open loop, said so, outputs differ.
     let what_if = log.with_file_name("what-if.mcap");
     let w = what_if.to_string_lossy().to_string();
