@@ -429,6 +429,9 @@ mod tests {
         assert_eq!(
             ServoState::LEN,
             10 * 8 + 4 * 2 + 4 + 8 * 2 + 8 * 7 * 4 + 8 * 3 * 4 + 8 * 3 + 8 * 5
+                // v4: the replay's inputs (five u64, two u32).
+                + 8 * 5
+                + 4 * 2
         );
     }
 
