@@ -15,6 +15,7 @@
 use hdrhistogram::Histogram;
 use mbfc_config::{Config, Loader};
 use mbfc_io::{Cycle, RobotIo};
+use mbfc_protocol::ServoMode;
 use mbfc_rt::alloc::{CountingAllocator, WatchedThread, watched_allocations};
 use mbfc_scenario::robot::{WithArm, chain_plant, dispatch, start_q};
 use mbfc_servo::{CoreSettings, ServoCore};
@@ -42,6 +43,7 @@ struct Round {
     plant: Histogram<u64>,
     whole: Histogram<u64>,
     allocations: u64,
+    cycles_not_enabled: u64,
 }
 
 struct Time {
@@ -60,6 +62,11 @@ impl WithArm for Time {
         let mut core = ServoCore::new(&settings, true, 0);
         let plant = chain_plant(c, arm, start_q::<A, N, D>(c)).expect("the plant");
         let mut io = mbfc_io::SimRobotIo::new(plant);
+        // As the RT loop does: the I/O follows the core's mode, or the
+        // simulated brakes hold the arm and the plant's figure means nothing.
+        let mut io_mode = core.mode();
+        io.set_mode(io_mode);
+        let mut cycles_not_enabled = 0u64;
         let (mut controller, mut plant_h, mut whole) = (histogram(), histogram(), histogram());
         let watched = WatchedThread::claim().expect("one watched thread");
         let before = watched_allocations();
@@ -74,6 +81,11 @@ impl WithArm for Time {
             let t1 = mbfc_rt::now_ns();
             let out = core.step(&cycle, sensors, &mut |_| {});
             let t2 = mbfc_rt::now_ns();
+            if core.mode() != io_mode {
+                io_mode = core.mode();
+                io.set_mode(io_mode);
+            }
+            cycles_not_enabled += u64::from(io_mode != ServoMode::Enabled);
             let _ = io.write(&cycle, &out.actuation);
             std::hint::black_box(&out.state);
             // The plant advances inside the next read: that read is its part.
@@ -87,6 +99,7 @@ impl WithArm for Time {
             plant: plant_h,
             whole,
             allocations: watched_allocations() - before,
+            cycles_not_enabled,
         }
     }
 }
@@ -103,17 +116,31 @@ fn main() {
     let rounds = env("MBFC_BENCH_ROUNDS", 6);
     let cycles = env("MBFC_BENCH_CYCLES", 4000);
     // Constant Fd pressing toward the wall from the start: free motion,
-    // impact, contact.
+    // impact, contact. A step of Fd from rest hits the wall harder than the
+    // master's ramp does, so the force limit is lifted: at the run's limit
+    // the core trips to Fault within 0.4 s and the rest would time an idle
+    // servo and a braked plant ("not enabled" counts such cycles). The
+    // Panda's step also outruns its 2 rad/s joint speed limit.
     let arms = [
         (
             "planar arm (closed form)",
-            load("config/sim.toml", &["servo.standalone_fd=[-5.0, 0.0, 0.0]"]),
+            load(
+                "config/sim.toml",
+                &[
+                    "servo.standalone_fd=[-5.0, 0.0, 0.0]",
+                    "servo.force_limit_n=1e4",
+                ],
+            ),
         ),
         (
             "Panda (7 joints, gravity)",
             load(
                 "config/panda.toml",
-                &["servo.standalone_fd=[0.0, 0.0, -10.0]"],
+                &[
+                    "servo.standalone_fd=[0.0, 0.0, -10.0]",
+                    "servo.force_limit_n=1e4",
+                    "servo.joint_speed_limit_rad_s=50.0",
+                ],
             ),
         ),
     ];
@@ -129,8 +156,13 @@ fn main() {
     }
     println!("servo compute per cycle, ns, median over {rounds} rounds of {cycles} cycles");
     println!(
-        "{:<28} {:>24} {:>24} {:>24} {:>7}",
-        "arm", "controller p50/p99/p99.9", "plant p50/p99/p99.9", "whole p50/p99/p99.9", "allocs"
+        "{:<28} {:>24} {:>24} {:>24} {:>7} {:>12}",
+        "arm",
+        "controller p50/p99/p99.9",
+        "plant p50/p99/p99.9",
+        "whole p50/p99/p99.9",
+        "allocs",
+        "not enabled"
     );
     for (k, (name, _)) in arms.iter().enumerate() {
         let rs = &results[k];
@@ -143,11 +175,12 @@ fn main() {
             format!("{}/{}/{}", q(0.5), q(0.99), q(0.999))
         };
         println!(
-            "{name:<28} {:>24} {:>24} {:>24} {:>7}",
+            "{name:<28} {:>24} {:>24} {:>24} {:>7} {:>12}",
             cell(&|r| &r.controller),
             cell(&|r| &r.plant),
             cell(&|r| &r.whole),
-            rs.iter().map(|r| r.allocations).sum::<u64>()
+            rs.iter().map(|r| r.allocations).sum::<u64>(),
+            rs.iter().map(|r| r.cycles_not_enabled).sum::<u64>()
         );
     }
 }
