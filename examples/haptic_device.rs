@@ -19,9 +19,9 @@
 use mbfc_control::Vector2;
 use mbfc_protocol as proto;
 use mbfc_protocol::{HandSource, HandState, SupervisorStatus, SystemState};
+use mbfc_rt::Stops;
 use mbfc_scenario::PaperProfile;
 use mbfc_sim::{HandParams, OperatorHand};
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::{Duration, Instant};
 
 #[derive(Debug, Clone, clap::Args)]
@@ -82,23 +82,30 @@ impl Device {
     }
 }
 
-/// Run the driver until `args.seconds` have passed or `stop` is set.
-pub fn run(args: &DeviceArgs, stop: &AtomicBool) -> Result<DeviceReport, String> {
-    let cfg = proto::ipc_config(&args.domain).map_err(|e| e.to_string())?;
-    let node = proto::create_node(&cfg, "mbfc-haptic-device").map_err(|e| e.to_string())?;
-    let publisher =
-        proto::publisher::<HandState>(&node, &proto::HAND_DEVICE).map_err(|e| e.to_string())?;
+/// Why the driver stopped short.
+#[derive(Debug, thiserror::Error)]
+pub enum DeviceError {
+    /// iceoryx2 refused a node, service or port.
+    #[error(transparent)]
+    Ipc(#[from] proto::ProtocolError),
+    #[error(transparent)]
+    Lifecycle(#[from] mbfc_rt::lifecycle::LifecycleError),
+}
+
+/// Run the driver until `args.seconds` have passed or `stops` says so.
+pub fn run(args: &DeviceArgs, stops: &Stops) -> Result<DeviceReport, DeviceError> {
+    let cfg = proto::ipc_config(&args.domain)?;
+    let node = proto::create_node(&cfg, "mbfc-haptic-device")?;
+    let publisher = proto::publisher::<HandState>(&node, &proto::HAND_DEVICE)?;
     let answers =
-        proto::subscriber::<HandState>(&node, &proto::MASTER_HAND, proto::Reading::Newest)
-            .map_err(|e| e.to_string())?;
+        proto::subscriber::<HandState>(&node, &proto::MASTER_HAND, proto::Reading::Newest)?;
     // The simulated operator starts moving when the system says it is
     // enabled, as a person watching the status would.
     let status = proto::subscriber::<SupervisorStatus>(
         &node,
         &proto::SUPERVISOR_STATUS,
         proto::Reading::Newest,
-    )
-    .map_err(|e| e.to_string())?;
+    )?;
 
     let config = mbfc_config::Config::default();
     let started = Instant::now();
@@ -114,7 +121,7 @@ pub fn run(args: &DeviceArgs, stop: &AtomicBool) -> Result<DeviceReport, String>
         args.domain,
         proto::HAND_DEVICE.service
     );
-    while !stop.load(Ordering::Relaxed) && started.elapsed() < end {
+    while !stops.stop_requested() && started.elapsed() < end {
         next += PERIOD;
         let now = Instant::now();
         if next > now {
@@ -184,24 +191,17 @@ pub fn run(args: &DeviceArgs, stop: &AtomicBool) -> Result<DeviceReport, String>
 
 /// `mbfc hand-sim` and the example's `main`.
 pub fn main_with(args: &DeviceArgs) -> std::process::ExitCode {
-    let stop = std::sync::Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        let _ = signal_hook::flag::register(sig, stop.clone());
+    let result = Stops::on_signals()
+        .map_err(DeviceError::from)
+        .and_then(|stops| run(args, &stops));
+    if let Ok(r) = &result {
+        println!(
+            "mbfc haptic-device: sent {} samples, received {} answers (force_seq {}), \
+             peak force {:.2} N, {} saturated",
+            r.sent, r.answers, r.force_seq, r.peak_force_n, r.saturated
+        );
     }
-    match run(args, &stop) {
-        Ok(r) => {
-            println!(
-                "mbfc haptic-device: sent {} samples, received {} answers (force_seq {}), \
-                 peak force {:.2} N, {} saturated",
-                r.sent, r.answers, r.force_seq, r.peak_force_n, r.saturated
-            );
-            std::process::ExitCode::SUCCESS
-        }
-        Err(e) => {
-            eprintln!("mbfc haptic-device: {e}");
-            std::process::ExitCode::from(1)
-        }
-    }
+    mbfc_rt::lifecycle::exit("mbfc haptic-device", result, 1)
 }
 
 #[derive(clap::Parser)]

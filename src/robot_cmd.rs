@@ -27,23 +27,87 @@ pub fn run(cmd: RobotCommand) -> ExitCode {
     }
 }
 
+/// What `mbfc robot` could not do; each message names the argument or the line.
+#[derive(Debug, thiserror::Error)]
+enum RobotCmdError {
+    #[error("{what}: '{item}' is not a finite number (in '{text}')")]
+    NotANumber {
+        what: &'static str,
+        item: String,
+        text: String,
+    },
+    #[error("{what}: '{text}' is not three numbers X,Y,Z")]
+    NotThree { what: &'static str, text: String },
+    #[error("--lock: '{0}' is not JOINT=POSITION")]
+    Lock(String),
+    #[error("--q: {given} values for {joints} joints")]
+    QCount { given: usize, joints: usize },
+    #[error(transparent)]
+    Config(#[from] mbfc_config::ConfigError),
+    #[error("the configuration has no robot")]
+    NoRobot,
+    #[error(transparent)]
+    Description(#[from] mbfc_dynamics::DescriptionError),
+    #[error("stdin line {line}: {source}")]
+    Stdin {
+        line: usize,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error("stdin line {line}: not JSON: {source}")]
+    NotJson {
+        line: usize,
+        #[source]
+        source: serde_json::Error,
+    },
+    #[error("stdin line {line}: not a JSON object")]
+    NotAnObject { line: usize },
+    #[error("stdin line {line}: {problem}")]
+    Field { line: usize, problem: FieldError },
+    #[error("stdout: {0}")]
+    Stdout(#[source] std::io::Error),
+}
+
+/// A field of an `eval` line that is not N numbers.
+#[derive(Debug, thiserror::Error)]
+enum FieldError {
+    #[error("no \"{0}\"")]
+    Missing(String),
+    #[error("\"{0}\" is not an array")]
+    NotAnArray(String),
+    #[error("\"{key}\" has {given} values, the chain has {joints} joints")]
+    Count {
+        key: String,
+        given: usize,
+        joints: usize,
+    },
+    #[error("\"{key}\"[{index}] is not a finite number")]
+    NotANumber { key: String, index: usize },
+}
+
 /// Comma-separated numbers.
-fn numbers(what: &str, s: &str) -> Result<Vec<f64>, String> {
+fn numbers(what: &'static str, s: &str) -> Result<Vec<f64>, RobotCmdError> {
     s.split(',')
         .map(|x| {
             x.trim()
                 .parse::<f64>()
                 .ok()
                 .filter(|v| v.is_finite())
-                .ok_or_else(|| format!("{what}: '{x}' is not a finite number (in '{s}')"))
+                .ok_or_else(|| RobotCmdError::NotANumber {
+                    what,
+                    item: x.to_string(),
+                    text: s.to_string(),
+                })
         })
         .collect()
 }
 
-fn three(what: &str, s: &str) -> Result<[f64; 3], String> {
+fn three(what: &'static str, s: &str) -> Result<[f64; 3], RobotCmdError> {
     let v = numbers(what, s)?;
-    <[f64; 3]>::try_from(v.as_slice())
-        .map_err(|_| format!("{what}: '{s}' is not three numbers X,Y,Z"))
+    <[f64; 3]>::try_from(v.as_slice()).map_err(|_| RobotCmdError::NotThree {
+        what,
+        text: s.to_string(),
+    })
 }
 
 /// A configuration's robot: its model, gravity and drive table, and the
@@ -54,12 +118,9 @@ struct Configured {
 }
 
 /// The configuration's robot: its model, its gravity, its drive table.
-fn from_config(args: &RobotArgs) -> Result<(RobotModel, Vector3<f64>, Configured), String> {
-    let c = args.config.loader().load().map_err(|e| e.to_string())?;
-    let model = c
-        .robot_model()
-        .cloned()
-        .ok_or_else(|| "the configuration has no robot".to_string())?;
+fn from_config(args: &RobotArgs) -> Result<(RobotModel, Vector3<f64>, Configured), RobotCmdError> {
+    let c = args.config.loader().load()?;
+    let model = c.robot_model().cloned().ok_or(RobotCmdError::NoRobot)?;
     let start = if !c.robot.start_q.is_empty() {
         Some(c.robot.start_q.clone())
     } else {
@@ -81,7 +142,7 @@ fn from_config(args: &RobotArgs) -> Result<(RobotModel, Vector3<f64>, Configured
 
 /// The description (a URDF, or the configuration's robot with its drive
 /// table; empty for a URDF alone) and the gravity to evaluate it under.
-fn load(args: &RobotArgs) -> Result<(RobotModel, Vector3<f64>, Configured), String> {
+fn load(args: &RobotArgs) -> Result<(RobotModel, Vector3<f64>, Configured), RobotCmdError> {
     let Some(file) = &args.file else {
         return from_config(args);
     };
@@ -94,10 +155,10 @@ fn load(args: &RobotArgs) -> Result<(RobotModel, Vector3<f64>, Configured), Stri
     for l in &args.lock {
         let (name, pos) = l
             .split_once('=')
-            .ok_or_else(|| format!("--lock: '{l}' is not JOINT=POSITION"))?;
+            .ok_or_else(|| RobotCmdError::Lock(l.clone()))?;
         let pos = numbers("--lock", pos)?;
         let [pos] = pos[..] else {
-            return Err(format!("--lock: '{l}' is not JOINT=POSITION"));
+            return Err(RobotCmdError::Lock(l.clone()));
         };
         locked.push((name.to_string(), pos));
     }
@@ -107,7 +168,7 @@ fn load(args: &RobotArgs) -> Result<(RobotModel, Vector3<f64>, Configured), Stri
         tool_offset,
         locked,
     };
-    let model = RobotModel::from_file(file, &opts).map_err(|e| e.to_string())?;
+    let model = RobotModel::from_file(file, &opts)?;
     let none = Configured {
         drives: Vec::new(),
         start: None,
@@ -133,13 +194,16 @@ fn show(
     gravity: Vector3<f64>,
     configured: &Configured,
     q: Option<&str>,
-) -> Result<(), String> {
+) -> Result<(), RobotCmdError> {
     let drives = &configured.drives;
     let (pose, which) = match (q, &configured.start) {
         (Some(s), _) => {
             let v = numbers("--q", s)?;
             if v.len() != m.dof() {
-                return Err(format!("--q: {} values for {} joints", v.len(), m.dof()));
+                return Err(RobotCmdError::QCount {
+                    given: v.len(),
+                    joints: m.dof(),
+                });
             }
             (v, "as given (--q)")
         }
@@ -363,7 +427,7 @@ impl WithJoints for ShowPose<'_> {
     }
 }
 
-fn eval(m: &RobotModel, gravity: Vector3<f64>) -> Result<(), String> {
+fn eval(m: &RobotModel, gravity: Vector3<f64>) -> Result<(), RobotCmdError> {
     m.dispatch(Eval { gravity })
 }
 
@@ -388,35 +452,39 @@ fn field<const N: usize>(
     obj: &serde_json::Map<String, Value>,
     key: &str,
     optional: bool,
-) -> Result<SVector<f64, N>, String> {
+) -> Result<SVector<f64, N>, FieldError> {
     let Some(v) = obj.get(key) else {
         return if optional {
             Ok(SVector::zeros())
         } else {
-            Err(format!("no \"{key}\""))
+            Err(FieldError::Missing(key.to_string()))
         };
     };
     let arr = v
         .as_array()
-        .ok_or_else(|| format!("\"{key}\" is not an array"))?;
+        .ok_or_else(|| FieldError::NotAnArray(key.to_string()))?;
     if arr.len() != N {
-        return Err(format!(
-            "\"{key}\" has {} values, the chain has {N} joints",
-            arr.len()
-        ));
+        return Err(FieldError::Count {
+            key: key.to_string(),
+            given: arr.len(),
+            joints: N,
+        });
     }
     let mut out = SVector::zeros();
     for (i, x) in arr.iter().enumerate() {
         out[i] = x
             .as_f64()
             .filter(|f| f.is_finite())
-            .ok_or_else(|| format!("\"{key}\"[{i}] is not a finite number"))?;
+            .ok_or_else(|| FieldError::NotANumber {
+                key: key.to_string(),
+                index: i,
+            })?;
     }
     Ok(out)
 }
 
 impl WithJoints for Eval {
-    type Output = Result<(), String>;
+    type Output = Result<(), RobotCmdError>;
     fn run<const N: usize>(self, model: FixedModel<N>) -> Self::Output {
         let model = model.with_gravity(self.gravity);
         let mut d = Data::new();
@@ -426,16 +494,16 @@ impl WithJoints for Eval {
         let mut out = std::io::BufWriter::new(stdout.lock());
         for (k, line) in stdin.lock().lines().enumerate() {
             let n = k + 1;
-            let line = line.map_err(|e| format!("stdin line {n}: {e}"))?;
+            let line = line.map_err(|source| RobotCmdError::Stdin { line: n, source })?;
             if line.trim().is_empty() {
                 continue;
             }
             let v: Value = serde_json::from_str(&line)
-                .map_err(|e| format!("stdin line {n}: not JSON: {e}"))?;
+                .map_err(|source| RobotCmdError::NotJson { line: n, source })?;
             let obj = v
                 .as_object()
-                .ok_or_else(|| format!("stdin line {n}: not a JSON object"))?;
-            let at = |e: String| format!("stdin line {n}: {e}");
+                .ok_or(RobotCmdError::NotAnObject { line: n })?;
+            let at = |problem| RobotCmdError::Field { line: n, problem };
             let q = field::<N>(obj, "q", false).map_err(at)?;
             let qd = field::<N>(obj, "qd", true).map_err(at)?;
             let qdd = field::<N>(obj, "qdd", true).map_err(at)?;
@@ -454,7 +522,7 @@ impl WithJoints for Eval {
             });
             writeln!(out, "{answer}")
                 .and_then(|()| out.flush())
-                .map_err(|e| format!("stdout: {e}"))?;
+                .map_err(RobotCmdError::Stdout)?;
         }
         Ok(())
     }

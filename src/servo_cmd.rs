@@ -43,8 +43,10 @@ pub fn loop_baseline(args: BaselineArgs) -> ExitCode {
         Ok(s) => s,
         Err(code) => return code,
     };
-    let stop = mbfc_servo::stop_flag_on_signals();
-    match mbfc_servo::baseline::run(&settings, args.duration.secs(), stop) {
+    let result = mbfc_rt::Stops::on_signals()
+        .map_err(mbfc_servo::ServoError::from)
+        .and_then(|stops| mbfc_servo::baseline::run(&settings, args.duration.secs(), stops));
+    match result {
         Ok(json) => {
             if args.json {
                 println!("{}", json.to_json());

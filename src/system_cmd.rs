@@ -8,8 +8,6 @@ use mbfc_system::faults::{self, FaultOptions};
 use mbfc_system::{RunOptions, RunOutcome, SystemError};
 use std::path::PathBuf;
 use std::process::ExitCode;
-use std::sync::Arc;
-use std::sync::atomic::AtomicBool;
 
 /// This binary: the processes of a system are its subcommands.
 fn this_exe() -> Result<PathBuf, ExitCode> {
@@ -36,10 +34,10 @@ pub fn run(args: RunArgs) -> ExitCode {
         Ok(e) => e,
         Err(code) => return code,
     };
-    let interrupted = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        let _ = signal_hook::flag::register(sig, interrupted.clone());
-    }
+    let stops = match mbfc_rt::Stops::on_signals() {
+        Ok(s) => s,
+        Err(e) => return mbfc_rt::lifecycle::exit("mbfc run", Err::<(), _>(e), EXIT_FAILURE),
+    };
     let opts = RunOptions {
         exe,
         duration: args.duration,
@@ -48,7 +46,7 @@ pub fn run(args: RunArgs) -> ExitCode {
         live: args.live,
         allow_nonpassive: args.config.allow_nonpassive,
     };
-    match mbfc_system::run::run(&config, &opts, &interrupted) {
+    match mbfc_system::run::run(&config, &opts, stops.stop_flag()) {
         Ok(RunOutcome::Completed) => ExitCode::SUCCESS,
         Ok(RunOutcome::Failed | RunOutcome::Interrupted) => ExitCode::from(EXIT_FAILURE),
         Err(e) => exit_for("mbfc run", &e),

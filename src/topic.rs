@@ -7,6 +7,7 @@ use crate::{EXIT_BAD_INPUT, EXIT_FAILURE};
 use iceoryx2::prelude::{PortFactory, ZeroCopySend};
 use mbfc_protocol as proto;
 use mbfc_protocol::Sequenced;
+use mbfc_rt::Stops;
 use std::fmt::Debug;
 use std::process::ExitCode;
 use std::time::{Duration, Instant};
@@ -35,63 +36,85 @@ pub fn echo(args: EchoArgs) -> ExitCode {
         );
         return ExitCode::from(EXIT_BAD_INPUT);
     }
-    let stop = mbfc_servo::stop_flag_on_signals();
+    let stops = match Stops::on_signals() {
+        Ok(s) => s,
+        Err(e) => {
+            return mbfc_rt::lifecycle::exit("mbfc topic echo", Err::<(), _>(e), EXIT_FAILURE);
+        }
+    };
     let result = match (topic.service, args.next_version) {
         (s, true) if s == proto::SERVO_STATE.service => {
-            run::<proto::testing::ServoStateNextVersion>(&config.ipc.domain, topic, &args, &stop)
+            run::<proto::testing::ServoStateNextVersion>(&config.ipc.domain, topic, &args, &stops)
         }
         (s, _) if s == proto::SERVO_STATE.service => {
-            run::<proto::ServoState>(&config.ipc.domain, topic, &args, &stop)
+            run::<proto::ServoState>(&config.ipc.domain, topic, &args, &stops)
         }
         (s, _) if s == proto::SERVO_TIMING.service => {
-            run::<proto::TimingReport>(&config.ipc.domain, topic, &args, &stop)
+            run::<proto::TimingReport>(&config.ipc.domain, topic, &args, &stops)
         }
         (s, _) if s == proto::FORCE_COMMAND.service => {
-            run::<proto::ForceCommand>(&config.ipc.domain, topic, &args, &stop)
+            run::<proto::ForceCommand>(&config.ipc.domain, topic, &args, &stops)
         }
         (s, _) if s == proto::MODE_COMMAND.service => {
-            run::<proto::ModeCommand>(&config.ipc.domain, topic, &args, &stop)
+            run::<proto::ModeCommand>(&config.ipc.domain, topic, &args, &stops)
         }
         (s, _) if s == proto::LINK_STATUS.service => {
-            run::<proto::LinkStatus>(&config.ipc.domain, topic, &args, &stop)
+            run::<proto::LinkStatus>(&config.ipc.domain, topic, &args, &stops)
         }
         (s, _) if s == proto::HAND_DEVICE.service || s == proto::MASTER_HAND.service => {
-            run::<proto::HandState>(&config.ipc.domain, topic, &args, &stop)
+            run::<proto::HandState>(&config.ipc.domain, topic, &args, &stops)
         }
-        _ => run::<proto::SupervisorStatus>(&config.ipc.domain, topic, &args, &stop),
+        _ => run::<proto::SupervisorStatus>(&config.ipc.domain, topic, &args, &stops),
     };
-    match result {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("mbfc topic echo: {e}");
-            ExitCode::from(EXIT_FAILURE)
+    mbfc_rt::lifecycle::exit("mbfc topic echo", result, EXIT_FAILURE)
+}
+
+/// Why `mbfc topic echo` stopped short.
+#[derive(Debug, thiserror::Error)]
+enum EchoError {
+    #[error(transparent)]
+    Ipc(#[from] proto::ProtocolError),
+    #[error("receive: {0}")]
+    Receive(#[source] iceoryx2::port::ReceiveError),
+    #[error(
+        "no message on {topic} in ipc domain {domain:?} within {wait_s} s ({}); \
+         is the system running in this domain (--config, --set ipc.domain=NAME)? \
+         --wait SECONDS waits longer, --wait 0 forever",
+        match publishers {
+            0 => "nothing publishes it".to_string(),
+            n => format!("{n} publisher(s), none sent anything"),
         }
-    }
+    )]
+    Silent {
+        topic: &'static str,
+        domain: String,
+        wait_s: f64,
+        publishers: usize,
+    },
 }
 
 fn run<T>(
     domain: &str,
     topic: &proto::Topic,
     args: &EchoArgs,
-    stop: &std::sync::atomic::AtomicBool,
-) -> Result<(), String>
+    stops: &Stops,
+) -> Result<(), EchoError>
 where
     T: ZeroCopySend + Debug + Copy + Sequenced + 'static,
 {
-    let cfg = proto::ipc_config(domain).map_err(|e| e.to_string())?;
-    let node = proto::create_node(&cfg, "mbfc-topic-echo").map_err(|e| e.to_string())?;
-    let subscriber =
-        proto::subscriber::<T>(&node, topic, proto::Reading::Every).map_err(|e| e.to_string())?;
+    let cfg = proto::ipc_config(domain)?;
+    let node = proto::create_node(&cfg, "mbfc-topic-echo")?;
+    let subscriber = proto::subscriber::<T>(&node, topic, proto::Reading::Every)?;
     // A second handle on the same service, for its publisher count when nothing arrives.
-    let service = proto::open_topic::<T>(&node, topic).map_err(|e| e.to_string())?;
+    let service = proto::open_topic::<T>(&node, topic)?;
     let start = Instant::now();
     let (mut received, mut gaps, mut missing, mut out_of_order) = (0u64, 0u64, 0u64, 0u64);
     let (mut first, mut last): (Option<u64>, Option<u64>) = (None, None);
     'outer: loop {
-        if stop.load(std::sync::atomic::Ordering::Relaxed) {
+        if stops.stop_requested() {
             break;
         }
-        while let Some(sample) = subscriber.receive().map_err(|e| format!("receive: {e}"))? {
+        while let Some(sample) = subscriber.receive().map_err(EchoError::Receive)? {
             let msg: T = *sample;
             let seq = msg.seq();
             if let Some(prev) = last {
@@ -120,17 +143,12 @@ where
         }
         if received == 0 && args.wait > 0.0 && start.elapsed().as_secs_f64() >= args.wait {
             let publishers = service.dynamic_config().number_of_publishers();
-            return Err(format!(
-                "no message on {} in ipc domain {domain:?} within {} s ({}); \
-                 is the system running in this domain (--config, --set ipc.domain=NAME)? \
-                 --wait SECONDS waits longer, --wait 0 forever",
-                topic.log_topic,
-                args.wait,
-                match publishers {
-                    0 => "nothing publishes it".to_string(),
-                    n => format!("{n} publisher(s), none sent anything"),
-                }
-            ));
+            return Err(EchoError::Silent {
+                topic: topic.log_topic,
+                domain: domain.to_string(),
+                wait_s: args.wait,
+                publishers,
+            });
         }
         std::thread::sleep(Duration::from_millis(1));
     }

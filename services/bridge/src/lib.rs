@@ -26,6 +26,8 @@ mod zenoh_setup;
 
 use mbfc_protocol as proto;
 use mbfc_protocol::SiteRole;
+pub use mbfc_rt::Stops;
+use mbfc_rt::lifecycle::flag_on_signal;
 pub use settings::BridgeSettings;
 use std::process::ExitCode;
 use std::sync::Arc;
@@ -49,36 +51,55 @@ pub struct BridgeArgs {
 pub enum BridgeError {
     #[error("bridge.role is \"off\": set \"slave\" or \"master\" (the site this PC is)")]
     RoleOff,
-    #[error("{0}")]
-    Ipc(String),
-    #[error("zenoh: {what}: {message}")]
-    Zenoh { what: String, message: String },
-    #[error("{field} = {path:?}: {message}")]
+    /// iceoryx2 refused a node, service or port.
+    #[error(transparent)]
+    Ipc(#[from] proto::ProtocolError),
+    /// Waiting on the local event failed.
+    #[error("waiting on {event}: {source}")]
+    Wait {
+        event: &'static str,
+        #[source]
+        source: iceoryx2::port::listener::ListenerWaitError,
+    },
+    #[error("zenoh: {what}: {source}")]
+    Zenoh {
+        what: String,
+        #[source]
+        source: zenoh::Error,
+    },
+    #[error("{field} = {path:?}: {source}")]
     Tls {
         field: &'static str,
         path: String,
-        message: String,
+        #[source]
+        source: settings::TlsFileError,
     },
-    #[error("{field} = {endpoint:?}: {message}")]
+    #[error("{field} = {endpoint:?}: {source}")]
     Endpoint {
         field: &'static str,
         endpoint: String,
-        message: String,
+        #[source]
+        source: settings::EndpointProblem,
     },
     #[error("cannot start the {0} thread")]
     Thread(&'static str),
-}
-
-fn ipc_err(e: impl std::fmt::Display) -> BridgeError {
-    BridgeError::Ipc(e.to_string())
+    #[error(transparent)]
+    Lifecycle(#[from] mbfc_rt::lifecycle::LifecycleError),
 }
 
 fn zenoh_err(what: impl Into<String>) -> impl FnOnce(zenoh::Error) -> BridgeError {
     let what = what.into();
-    move |e| BridgeError::Zenoh {
-        what,
-        message: e.to_string(),
-    }
+    move |source| BridgeError::Zenoh { what, source }
+}
+
+/// SIGINT and SIGTERM stop the bridge; SIGUSR1 and SIGUSR2 are the
+/// emulation's partition and stall.
+fn lifecycle() -> Result<(Stops, Faults), BridgeError> {
+    let stops = Stops::on_signals()?;
+    let faults = Faults::default();
+    flag_on_signal(signal_hook::consts::SIGUSR1, &faults.partition)?;
+    flag_on_signal(signal_hook::consts::SIGUSR2, &faults.stall)?;
+    Ok((stops, faults))
 }
 
 pub fn main(args: BridgeArgs) -> ExitCode {
@@ -86,16 +107,10 @@ pub fn main(args: BridgeArgs) -> ExitCode {
         Ok(c) => c,
         Err(code) => return code,
     };
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        let _ = signal_hook::flag::register(sig, stop.clone());
-    }
-    let faults = Faults::default();
-    let _ = signal_hook::flag::register(signal_hook::consts::SIGUSR1, faults.partition.clone());
-    let _ = signal_hook::flag::register(signal_hook::consts::SIGUSR2, faults.stall.clone());
-    match BridgeSettings::from_config(&config, args.wire_next_version)
-        .and_then(|settings| run(&settings, &faults, &stop))
-    {
+    match lifecycle().and_then(|(stops, faults)| {
+        BridgeSettings::from_config(&config, args.wire_next_version)
+            .and_then(|settings| run(&settings, &faults, &stops))
+    }) {
         Ok(()) => ExitCode::SUCCESS,
         Err(e) => {
             eprintln!("mbfc bridge: {e}");
@@ -140,20 +155,13 @@ pub fn next_version(name: &str) -> String {
     }
 }
 
-/// Run until `stop` is set.
-pub fn run(s: &BridgeSettings, faults: &Faults, stop: &Arc<AtomicBool>) -> Result<(), BridgeError> {
+/// Run until `stops` says so (or a thread fails).
+pub fn run(s: &BridgeSettings, faults: &Faults, stops: &Stops) -> Result<(), BridgeError> {
     zenoh_setup::check_tls_files(s.tls.as_ref())?;
     // Before any thread exists: Zenoh's runtimes read it once, and its
     // threads inherit this thread's CPU and scheduling.
     zenoh_setup::set_runtime_env(s);
-    if let Some(cpu) = s.cpu {
-        mbfc_rt::setup::pin_current_thread(cpu);
-    }
-    if let Some(priority) = s.priority
-        && let Err(e) = mbfc_rt::setup::set_fifo_priority(priority)
-    {
-        eprintln!("mbfc bridge: warning: {e}; running at normal scheduling");
-    }
+    mbfc_rt::lifecycle::soft_real_time("mbfc bridge", s.cpu, s.priority);
     if let Some(w) = &s.insecure_warning {
         eprintln!("mbfc bridge: {w}");
     }
@@ -189,20 +197,20 @@ pub fn run(s: &BridgeSettings, faults: &Faults, stop: &Arc<AtomicBool>) -> Resul
         let settings = s.clone();
         let session = session.clone();
         let stats = stats.clone();
-        let stop = stop.clone();
+        let stops = stops.clone();
         let faults = faults.clone();
         std::thread::Builder::new()
             .name("mbfc-bridge-rx".to_string())
             .spawn(move || {
-                let r = receive::run(&settings, &session, sender, stats, &faults, &stop);
+                let r = receive::run(&settings, &session, sender, stats, &faults, &stops);
                 // Whatever ended it ends the bridge.
-                stop.store(true, Ordering::SeqCst);
+                stops.request_stop();
                 r
             })
             .map_err(|_| BridgeError::Thread("rx"))?
     };
-    let tx = send_loop(s, sender, &session, &stats, stop);
-    stop.store(true, Ordering::SeqCst);
+    let tx = send_loop(s, sender, &session, &stats, stops);
+    stops.request_stop();
     let rx = rx.join().map_err(|_| BridgeError::Thread("rx"))?;
     let _ = session.close().wait();
     println!(
@@ -229,10 +237,10 @@ fn send_loop(
     sender: u64,
     session: &zenoh::Session,
     stats: &Stats,
-    stop: &AtomicBool,
+    stops: &Stops,
 ) -> Result<(), BridgeError> {
-    let ipc = proto::ipc_config(&s.domain).map_err(ipc_err)?;
-    let node = proto::create_node(&ipc, proto::node::BRIDGE).map_err(ipc_err)?;
+    let ipc = proto::ipc_config(&s.domain)?;
+    let node = proto::create_node(&ipc, proto::node::BRIDGE)?;
     let keys = keys::Keys::new(&s.key_prefix, s.role);
     let mut out = ports::outbound(&node, session, &keys, s.role)?;
     let event = match s.role {
@@ -240,18 +248,17 @@ fn send_loop(
         SiteRole::Master => proto::MASTER_EVENT,
     };
     // The listener's own wait: one syscall between the event and the send.
-    let listener = proto::open_event(&node, event)
-        .map_err(ipc_err)?
+    let listener = proto::open_event(&node, event)?
         .listener_builder()
         .create()
-        .map_err(ipc_err)?;
+        .map_err(|e| proto::ProtocolError::port(event, e))?;
     let mut buf = Vec::with_capacity(1024);
-    while !stop.load(Ordering::Relaxed) {
+    while !stops.stop_requested() {
         match listener.timed_wait(|_| {}, SLOW_TOPICS_POLL) {
             Ok(_) => {}
             // A signal (SIGTERM: the stop flag is set; SIGUSR1/2: the rx thread's).
             Err(iceoryx2::port::listener::ListenerWaitError::InterruptSignal) => {}
-            Err(e) => return Err(BridgeError::Ipc(format!("waiting on {event}: {e:?}"))),
+            Err(source) => return Err(BridgeError::Wait { event, source }),
         }
         for port in out.iter_mut() {
             port.pump(sender, s.wire_next_version, &mut buf, stats)?;

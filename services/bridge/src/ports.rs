@@ -2,7 +2,7 @@
 //! Zenoh side.
 
 use crate::link::{LinkClock, StreamGate, Verdict};
-use crate::{BridgeError, Stats, ipc_err, keys, next_version, zenoh_err};
+use crate::{BridgeError, Stats, keys, next_version, zenoh_err};
 use iceoryx2::port::notifier::Notifier;
 use iceoryx2::prelude::*;
 use mbfc_protocol as proto;
@@ -92,7 +92,7 @@ fn out<T: Forwarded>(
     key: String,
 ) -> Result<Box<dyn Outbound>, BridgeError> {
     // Every sample goes to the peer, whose gate judges it.
-    let subscriber = proto::subscriber::<T>(node, topic, proto::Reading::Every).map_err(ipc_err)?;
+    let subscriber = proto::subscriber::<T>(node, topic, proto::Reading::Every)?;
     let publisher = crate::realtime_publisher(session, key.clone())
         .map_err(zenoh_err(format!("declare a publisher on {key}")))?;
     Ok(Box::new(Out::<T> {
@@ -222,9 +222,9 @@ fn input<T: Forwarded>(
     late_ns: u64,
     servo_event: bool,
 ) -> Result<Box<dyn Inbound>, BridgeError> {
-    let publisher = proto::publisher::<T>(node, topic).map_err(ipc_err)?;
+    let publisher = proto::publisher::<T>(node, topic)?;
     let notifier = if servo_event {
-        Some(proto::servo_event_notifier(node).map_err(ipc_err)?)
+        Some(proto::servo_event_notifier(node)?)
     } else {
         None
     };

@@ -8,12 +8,12 @@
 use crate::link::{Admit, Emulator, LinkClock, PeerLock, PeerVerdict, RttMeter};
 use crate::ports::{self, Inbound};
 use crate::settings::BridgeSettings;
-use crate::{BridgeError, Faults, Stats, ipc_err, keys, next_version, zenoh_err};
+use crate::{BridgeError, Faults, Stats, keys, next_version, zenoh_err};
 use iceoryx2::prelude::*;
 use mbfc_protocol as proto;
 use mbfc_protocol::wire::{self, Envelope, WireError};
 use mbfc_protocol::{BridgeEcho, LinkStatus, PeerState, SiteRole};
-use std::sync::atomic::{AtomicBool, Ordering};
+use std::sync::atomic::Ordering;
 use std::sync::{Arc, Mutex, MutexGuard};
 use std::time::Duration;
 use zenoh::Wait;
@@ -194,17 +194,17 @@ impl Receiver {
     }
 }
 
-/// Run the receive path until `stop` is set.
+/// Run the receive path until `stops` says so.
 pub fn run(
     s: &BridgeSettings,
     session: &zenoh::Session,
     sender: u64,
     stats: Arc<Stats>,
     faults: &Faults,
-    stop: &AtomicBool,
+    stops: &mbfc_rt::Stops,
 ) -> Result<(), BridgeError> {
-    let ipc = proto::ipc_config(&s.domain).map_err(ipc_err)?;
-    let node = proto::create_node(&ipc, "mbfc-bridge-rx").map_err(ipc_err)?;
+    let ipc = proto::ipc_config(&s.domain)?;
+    let node = proto::create_node(&ipc, "mbfc-bridge-rx")?;
     let keys = keys::Keys::new(&s.key_prefix, s.role);
     let echo_out = crate::realtime_publisher(session, keys.own(keys::ECHO))
         .map_err(zenoh_err("declare the echo publisher"))?;
@@ -214,7 +214,7 @@ pub fn run(
     };
     let receiver = Receiver {
         inbound: ports::inbound(&node, s.role, s.late_ns)?,
-        link: proto::publisher::<LinkStatus>(&node, &proto::LINK_STATUS).map_err(ipc_err)?,
+        link: proto::publisher::<LinkStatus>(&node, &proto::LINK_STATUS)?,
         echo_out,
         keys: keys.clone(),
         emulator,
@@ -263,7 +263,7 @@ pub fn run(
     let mut next_echo = mbfc_rt::now_ns();
     let mut next_status = next_echo;
     let mut next_line = next_echo + LINE_NS;
-    while !stop.load(Ordering::Relaxed) {
+    while !stops.stop_requested() {
         let now = mbfc_rt::now_ns();
         let next_due = {
             let mut guard = lock(&shared);

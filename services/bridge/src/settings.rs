@@ -5,6 +5,7 @@ use crate::BridgeError;
 use mbfc_config::{BridgeRole, Config};
 use mbfc_config::{Endpoint, Transport, UNIX_SOCKET_PATH_MAX};
 use mbfc_protocol::SiteRole;
+use mbfc_protocol::runtime::RuntimeError;
 use std::path::{Path, PathBuf};
 use std::time::Duration;
 
@@ -89,13 +90,7 @@ impl BridgeSettings {
             partition: Duration::from_secs_f64(b.partition_s),
             stall: Duration::from_secs_f64(b.stall_s),
         });
-        let runtime = || {
-            mbfc_protocol::runtime::runtime_dir().map_err(|e| BridgeError::Endpoint {
-                field: "bridge.listen",
-                endpoint: String::new(),
-                message: format!("the private runtime directory: {e}"),
-            })
-        };
+        let runtime = mbfc_protocol::runtime::runtime_dir;
         let listen = b
             .listen
             .iter()
@@ -132,20 +127,48 @@ impl BridgeSettings {
     }
 }
 
+/// Why a configured endpoint cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum EndpointProblem {
+    #[error(transparent)]
+    Parse(#[from] mbfc_config::EndpointError),
+    #[error("the socket's path has no directory")]
+    NoDirectory,
+    #[error("the socket's directory must be private to this user (0700): {0}")]
+    NotPrivate(#[source] RuntimeError),
+    #[error("the private runtime directory: {0}")]
+    Runtime(#[source] RuntimeError),
+    #[error(
+        "the socket's path {0} is {len} bytes, more than a Unix socket takes \
+         ({UNIX_SOCKET_PATH_MAX}): use a shorter name or runtime directory",
+        len = .0.len()
+    )]
+    TooLong(String),
+}
+
+/// A TLS file of the bridge that cannot be used.
+#[derive(Debug, thiserror::Error)]
+pub enum TlsFileError {
+    #[error("not a PEM file")]
+    NotPem,
+    #[error(transparent)]
+    Read(#[from] std::io::Error),
+}
+
 /// A configured endpoint as Zenoh gets it: a Unix socket's relative path
 /// placed in the private runtime directory, an absolute one's directory
 /// checked (or made) private, so that no other user can reach the socket.
 fn resolve_endpoint(
     field: &'static str,
     text: &str,
-    runtime_dir: &dyn Fn() -> Result<PathBuf, BridgeError>,
+    runtime_dir: &dyn Fn() -> Result<PathBuf, RuntimeError>,
 ) -> Result<String, BridgeError> {
-    let err = |message: String| BridgeError::Endpoint {
+    let err = |source: EndpointProblem| BridgeError::Endpoint {
         field,
         endpoint: text.to_string(),
-        message,
+        source,
     };
-    let endpoint = Endpoint::parse(text).map_err(err)?;
+    let endpoint = Endpoint::parse(text).map_err(|e| err(e.into()))?;
     if endpoint.transport != Transport::UnixSocket {
         return Ok(text.to_string());
     }
@@ -153,23 +176,18 @@ fn resolve_endpoint(
     let path = if given.is_absolute() {
         let dir = given
             .parent()
-            .ok_or_else(|| err("the socket's path has no directory".to_string()))?;
-        mbfc_protocol::runtime::private_dir(dir).map_err(|e| {
-            err(format!(
-                "the socket's directory must be private to this user (0700): {e}"
-            ))
-        })?;
+            .ok_or_else(|| err(EndpointProblem::NoDirectory))?;
+        mbfc_protocol::runtime::private_dir(dir)
+            .map_err(|e| err(EndpointProblem::NotPrivate(e)))?;
         given.to_path_buf()
     } else {
-        runtime_dir().map_err(|e| err(e.to_string()))?.join(given)
+        runtime_dir()
+            .map_err(|e| err(EndpointProblem::Runtime(e)))?
+            .join(given)
     };
     let path = path.to_string_lossy().to_string();
     if path.len() > UNIX_SOCKET_PATH_MAX {
-        return Err(err(format!(
-            "the socket's path {path} is {} bytes, more than a Unix socket takes \
-             ({UNIX_SOCKET_PATH_MAX}): use a shorter name or runtime directory",
-            path.len()
-        )));
+        return Err(err(EndpointProblem::TooLong(path)));
     }
     Ok(format!("unixsock-stream/{path}"))
 }

@@ -19,10 +19,11 @@ fn json_string(s: &str) -> String {
 pub fn zenoh_config(b: &BridgeSettings) -> Result<zenoh::Config, BridgeError> {
     let mut z = zenoh::Config::default();
     let mut set = |key: &str, value: String| {
-        z.insert_json5(key, &value).map_err(|e| BridgeError::Zenoh {
-            what: format!("configure {key} = {value}"),
-            message: e.to_string(),
-        })
+        z.insert_json5(key, &value)
+            .map_err(|source| BridgeError::Zenoh {
+                what: format!("configure {key} = {value}"),
+                source,
+            })
     };
     set("mode", json_string("peer"))?;
     set("listen/endpoints", json_list(&b.listen))?;
@@ -99,14 +100,14 @@ pub fn check_tls_files(tls: Option<&TlsFiles>) -> Result<(), BridgeError> {
                 return Err(BridgeError::Tls {
                     field,
                     path: path.clone(),
-                    message: "not a PEM file".to_string(),
+                    source: crate::settings::TlsFileError::NotPem,
                 });
             }
             Err(e) => {
                 return Err(BridgeError::Tls {
                     field,
                     path: path.clone(),
-                    message: e.to_string(),
+                    source: e.into(),
                 });
             }
         }

@@ -33,6 +33,7 @@ use mbfc_protocol::{
     self as proto, ForceCommand, HandState, LinkStatus, ModeCommand, OperatorCommand, ServoState,
     SupervisorStatus, TimingReport,
 };
+pub use mbfc_rt::Stops;
 use scene::Geometry;
 use seq::{SeqTracker, TopicStats};
 use sink::{CHANNELS, Item, McapSink, SinkStats};
@@ -41,7 +42,7 @@ use std::fmt::Debug;
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, AtomicUsize, Ordering};
+use std::sync::atomic::{AtomicUsize, Ordering};
 use std::sync::mpsc::{Receiver, RecvTimeoutError, SyncSender, TrySendError};
 use std::time::{Duration, Instant};
 
@@ -71,36 +72,42 @@ pub struct LoggerOptions {
     pub process_logs: Option<PathBuf>,
 }
 
-#[derive(Debug, Clone, PartialEq, Eq)]
+/// Why the logger could not record, or could not finish its file.
+#[derive(Debug, thiserror::Error)]
 pub enum LoggerError {
     /// iceoryx2 refused a node, service or port.
-    Ipc(String),
+    #[error(transparent)]
+    Ipc(#[from] proto::ProtocolError),
+    /// A subscriber failed to receive on its topic.
+    #[error("receive on {topic}: {source}")]
+    Receive {
+        topic: &'static str,
+        #[source]
+        source: iceoryx2::port::ReceiveError,
+    },
     /// The file could not be created or written.
+    #[error("cannot write {}: {source}", path.display())]
     Write {
         path: PathBuf,
-        message: String,
+        #[source]
+        source: WriteError,
     },
-    Thread(String),
+    /// The writer thread could not start.
+    #[error("writer thread: {0}")]
+    Spawn(#[source] std::io::Error),
+    #[error("writer thread: panicked")]
+    Panicked,
+    #[error(transparent)]
+    Lifecycle(#[from] mbfc_rt::lifecycle::LifecycleError),
 }
 
-impl std::fmt::Display for LoggerError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            LoggerError::Ipc(m) => write!(f, "{m}"),
-            LoggerError::Write { path, message } => {
-                write!(f, "cannot write {}: {message}", path.display())
-            }
-            LoggerError::Thread(m) => write!(f, "writer thread: {m}"),
-        }
-    }
-}
-
-impl std::error::Error for LoggerError {}
-
-impl From<proto::ProtocolError> for LoggerError {
-    fn from(e: proto::ProtocolError) -> Self {
-        LoggerError::Ipc(e.to_string())
-    }
+/// What failed writing the log or its summary.
+#[derive(Debug, thiserror::Error)]
+pub enum WriteError {
+    #[error(transparent)]
+    File(#[from] std::io::Error),
+    #[error(transparent)]
+    Mcap(#[from] mcap::McapError),
 }
 
 /// One topic of the final summary.
@@ -203,25 +210,16 @@ pub fn run(args: LoggerArgs) -> ExitCode {
         Ok(c) => c,
         Err(code) => return code,
     };
-    let stop = Arc::new(AtomicBool::new(false));
-    let parent_lost = Arc::new(AtomicBool::new(false));
-    for (sig, flag) in [
-        (signal_hook::consts::SIGINT, &stop),
-        (signal_hook::consts::SIGTERM, &stop),
-        (signal_hook::consts::SIGHUP, &parent_lost),
-    ] {
-        if let Err(e) = signal_hook::flag::register(sig, flag.clone()) {
-            eprintln!("mbfc logger: cannot handle signal {sig}: {e}");
+    let stops = match Stops::on_signals().and_then(Stops::with_parent_lost) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("mbfc logger: {}", mbfc_rt::lifecycle::chain(&e));
             return ExitCode::FAILURE;
         }
-    }
+    };
     let opts = LoggerOptions {
         live: args.live,
         process_logs: args.process_logs.clone(),
-    };
-    let stops = Stops {
-        stop: &stop,
-        parent_lost: &parent_lost,
     };
     match run_logger(
         &LoggerSettings::from_config(&config),
@@ -389,11 +387,11 @@ impl<T: ZeroCopySend + Debug + Copy + Sequenced + 'static> Tap<T> {
             let msg: T = match subscriber.receive() {
                 Ok(Some(sample)) => *sample,
                 Ok(None) => return Ok(n),
-                Err(e) => {
-                    return Err(DrainError::Ipc(format!(
-                        "receive on {}: {e}",
-                        self.tracker.topic
-                    )));
+                Err(source) => {
+                    return Err(DrainError::Ipc(LoggerError::Receive {
+                        topic: self.tracker.topic,
+                        source,
+                    }));
                 }
             };
             n += 1;
@@ -405,7 +403,7 @@ impl<T: ZeroCopySend + Debug + Copy + Sequenced + 'static> Tap<T> {
 }
 
 enum DrainError {
-    Ipc(String),
+    Ipc(LoggerError),
     WriterGone,
 }
 
@@ -423,6 +421,27 @@ struct Taps {
 }
 
 impl Taps {
+    /// A subscriber per recorded topic (`MASTER_HAND` only when recorded).
+    fn open(node: &Node<ipc::Service>, config: &LoggerSettings) -> Result<Taps, LoggerError> {
+        Ok(Taps {
+            state: Tap::open(node, &proto::SERVO_STATE, Item::State)?,
+            timing: Tap::open(node, &proto::SERVO_TIMING, Item::Timing)?,
+            force: Tap::open(node, &proto::FORCE_COMMAND, Item::Force)?,
+            mode: Tap::open(node, &proto::MODE_COMMAND, Item::Mode)?,
+            status: Tap::open(node, &proto::SUPERVISOR_STATUS, Item::Status)?,
+            operator: Tap::open(node, &proto::OPERATOR_COMMAND, Item::Operator)?,
+            link: Tap::open(node, &proto::LINK_STATUS, Item::Link)?,
+            // Published only on a master's site (the device only with
+            // master.hand = "device"); without a publisher they stay empty.
+            hand_device: Tap::open(node, &proto::HAND_DEVICE, Item::HandDevice)?,
+            master_hand: if config.record_master_hand {
+                Tap::open(node, &proto::MASTER_HAND, Item::MasterHand)?
+            } else {
+                Tap::skipped(&proto::MASTER_HAND, Item::MasterHand)
+            },
+        })
+    }
+
     fn drain(&mut self, q: &mut Queue) -> Result<usize, DrainError> {
         Ok(self.state.drain(q)?
             + self.timing.drain(q)?
@@ -502,17 +521,6 @@ fn run_metadata(config: &LoggerSettings, offset_ns: i128) -> BTreeMap<String, St
     m
 }
 
-/// What ends the logging.
-pub struct Stops<'a> {
-    /// At once (SIGINT, SIGTERM).
-    pub stop: &'a AtomicBool,
-    /// Once the servo has stopped (SIGHUP: the parent-death signal under
-    /// `mbfc run`, whose servo then makes its safe stop): its last states,
-    /// the torque going off, are in the file. At most [`PARENT_LOST_GRACE`]
-    /// beyond its safe stop.
-    pub parent_lost: &'a AtomicBool,
-}
-
 /// How long past the servo's safe stop the logger waits for the servo to
 /// end after its parent is lost.
 pub const PARENT_LOST_GRACE: Duration = Duration::from_millis(400);
@@ -582,23 +590,7 @@ pub fn run_logger(
     }
     let ipc = proto::ipc_config(&config.domain)?;
     let node = proto::create_node(&ipc, proto::node::LOGGER)?;
-    let mut taps = Taps {
-        state: Tap::open(&node, &proto::SERVO_STATE, Item::State)?,
-        timing: Tap::open(&node, &proto::SERVO_TIMING, Item::Timing)?,
-        force: Tap::open(&node, &proto::FORCE_COMMAND, Item::Force)?,
-        mode: Tap::open(&node, &proto::MODE_COMMAND, Item::Mode)?,
-        status: Tap::open(&node, &proto::SUPERVISOR_STATUS, Item::Status)?,
-        operator: Tap::open(&node, &proto::OPERATOR_COMMAND, Item::Operator)?,
-        link: Tap::open(&node, &proto::LINK_STATUS, Item::Link)?,
-        // Published only on a master's site (the device only with
-        // master.hand = "device"); without a publisher they stay empty.
-        hand_device: Tap::open(&node, &proto::HAND_DEVICE, Item::HandDevice)?,
-        master_hand: if config.record_master_hand {
-            Tap::open(&node, &proto::MASTER_HAND, Item::MasterHand)?
-        } else {
-            Tap::skipped(&proto::MASTER_HAND, Item::MasterHand)
-        },
-    };
+    let mut taps = Taps::open(&node, config)?;
     let offset_ns = epoch_offset_ns();
     let sink = McapSink::create(out, config, &run_metadata(config, offset_ns), offset_ns)?;
     let capacity = config.logger.queue_capacity;
@@ -611,34 +603,10 @@ pub fn run_logger(
         std::thread::Builder::new()
             .name("mbfc-log-write".to_string())
             .spawn(move || writer_loop(sink, rx, in_flight, flush_every))
-            .map_err(|e| LoggerError::Thread(e.to_string()))?
+            .map_err(LoggerError::Spawn)?
     };
-    // Spawned after pinning too; a live view that cannot start is a
-    // warning: the log comes first.
-    let (feed, live) = if opts.live {
-        let addr = config.live.socket_addr();
-        if !addr.ip().is_loopback() {
-            eprintln!(
-                "mbfc logger: warning: the live view listens on {addr} (live.address, live.allow_remote = true): \
-                 anyone who can reach this port sees the robot's data"
-            );
-        }
-        match live::start(config, offset_ns) {
-            Ok((feed, live)) => {
-                eprintln!(
-                    "mbfc logger: live view on {} (Foxglove: Open connection → Foxglove WebSocket)",
-                    live.url
-                );
-                (Some(feed), Some(live))
-            }
-            Err(e) => {
-                eprintln!("mbfc logger: warning: no live view: {e}");
-                (None, None)
-            }
-        }
-    } else {
-        (None, None)
-    };
+    // Spawned after pinning too.
+    let (feed, live) = start_live(config, opts, offset_ns);
     let live_dropped = feed.as_ref().map(|f| f.dropped.clone());
     let mut queue = Queue {
         tx,
@@ -647,63 +615,25 @@ pub fn run_logger(
         capacity,
         gap_records: 0,
     };
-    let mut follower = opts.process_logs.as_deref().map(lines::Follower::new);
-    let mut lines_buf = Vec::new();
-    let mut next_lines = Instant::now();
     eprintln!(
         "mbfc logger: recording domain {} to {}",
         config.domain,
         out.display()
     );
-
-    let poll = Duration::from_secs_f64(config.logger.poll_ms / 1000.0);
     let start = Instant::now();
-    let mut ipc_error = None;
-    let parent_lost_wait = config.parent_lost_wait;
-    let mut parent_lost_at: Option<Instant> = None;
-    let mut last_servo_check = Instant::now();
-    loop {
-        match taps.drain(&mut queue) {
-            Ok(_) => {}
-            Err(DrainError::WriterGone) => break,
-            Err(DrainError::Ipc(e)) => {
-                ipc_error = Some(e);
-                break;
-            }
-        }
-        if let Some(f) = &mut follower
-            && Instant::now() >= next_lines
-        {
-            next_lines = Instant::now() + Duration::from_millis(100);
-            f.poll(sink::epoch(mbfc_rt::now_ns(), offset_ns), &mut lines_buf);
-            for line in lines_buf.drain(..) {
-                if queue.line(line).is_err() {
-                    break;
-                }
-            }
-        }
-        if stops.stop.load(Ordering::Relaxed)
-            || duration_s.is_some_and(|d| start.elapsed().as_secs_f64() >= d)
-        {
-            break;
-        }
-        if parent_lost_at.is_none() && stops.parent_lost.load(Ordering::Relaxed) {
-            eprintln!("mbfc logger: parent lost (SIGHUP): recording until the servo stops");
-            parent_lost_at = Some(Instant::now());
-        }
-        if let Some(at) = parent_lost_at
-            && last_servo_check.elapsed() >= Duration::from_millis(20)
-        {
-            last_servo_check = Instant::now();
-            // Its node goes when it exits, after its last state: take that, then end.
-            if !proto::live_node_exists(&ipc, proto::node::SERVO) || at.elapsed() > parent_lost_wait
-            {
-                let _ = taps.drain(&mut queue);
-                break;
-            }
-        }
-        std::thread::sleep(poll);
-    }
+    let ipc_error = record(
+        &mut taps,
+        &mut queue,
+        &ipc,
+        config,
+        opts,
+        Until {
+            stops,
+            duration_s,
+            start,
+        },
+        offset_ns,
+    );
     // Drops that no later message revealed are gaps too.
     let now = mbfc_rt::now_ns();
     for tracker in taps.trackers() {
@@ -716,11 +646,9 @@ pub fn run_logger(
     if let Some(live) = live {
         live.join();
     }
-    let written = writer
-        .join()
-        .map_err(|_| LoggerError::Thread("panicked".to_string()))??;
+    let written = writer.join().map_err(|_| LoggerError::Panicked)??;
     if let Some(e) = ipc_error {
-        return Err(LoggerError::Ipc(e));
+        return Err(e);
     }
     let topics = taps
         .trackers()
@@ -745,9 +673,112 @@ pub fn run_logger(
     let path = LoggerSummary::path_for(out);
     std::fs::write(&path, summary.to_json()).map_err(|e| LoggerError::Write {
         path: path.clone(),
-        message: e.to_string(),
+        source: e.into(),
     })?;
     Ok(summary)
+}
+
+/// With `--live`, the live view and its feed; one that cannot start is a
+/// warning: the log comes first.
+fn start_live(
+    config: &LoggerSettings,
+    opts: &LoggerOptions,
+    offset_ns: i128,
+) -> (Option<live::LiveFeed>, Option<live::Live>) {
+    if !opts.live {
+        return (None, None);
+    }
+    let addr = config.live.socket_addr();
+    if !addr.ip().is_loopback() {
+        eprintln!(
+            "mbfc logger: warning: the live view listens on {addr} (live.address, live.allow_remote = true): \
+             anyone who can reach this port sees the robot's data"
+        );
+    }
+    match live::start(config, offset_ns) {
+        Ok((feed, live)) => {
+            eprintln!(
+                "mbfc logger: live view on {} (Foxglove: Open connection → Foxglove WebSocket)",
+                live.url
+            );
+            (Some(feed), Some(live))
+        }
+        Err(e) => {
+            eprintln!("mbfc logger: warning: no live view: {e}");
+            (None, None)
+        }
+    }
+}
+
+/// When the recording ends.
+#[derive(Clone, Copy)]
+struct Until<'a> {
+    stops: &'a Stops,
+    duration_s: Option<f64>,
+    start: Instant,
+}
+
+/// Drain the shared-memory buffers into the queue every `logger.poll_ms`
+/// (the processes' log lines every 100 ms) until stopped, the duration
+/// passed, the writer went away, or, once the parent is lost, the servo has
+/// stopped. Returns the receive error that ended it, if one did.
+fn record(
+    taps: &mut Taps,
+    queue: &mut Queue,
+    ipc: &iceoryx2::config::Config,
+    config: &LoggerSettings,
+    opts: &LoggerOptions,
+    until: Until<'_>,
+    offset_ns: i128,
+) -> Option<LoggerError> {
+    let mut follower = opts.process_logs.as_deref().map(lines::Follower::new);
+    let mut lines_buf = Vec::new();
+    let mut next_lines = Instant::now();
+    let poll = Duration::from_secs_f64(config.logger.poll_ms / 1000.0);
+    let parent_lost_wait = config.parent_lost_wait;
+    let mut parent_lost_at: Option<Instant> = None;
+    let mut last_servo_check = Instant::now();
+    loop {
+        match taps.drain(queue) {
+            Ok(_) => {}
+            Err(DrainError::WriterGone) => return None,
+            Err(DrainError::Ipc(e)) => return Some(e),
+        }
+        if let Some(f) = &mut follower
+            && Instant::now() >= next_lines
+        {
+            next_lines = Instant::now() + Duration::from_millis(100);
+            f.poll(sink::epoch(mbfc_rt::now_ns(), offset_ns), &mut lines_buf);
+            for line in lines_buf.drain(..) {
+                if queue.line(line).is_err() {
+                    break;
+                }
+            }
+        }
+        if until.stops.stop_requested()
+            || until
+                .duration_s
+                .is_some_and(|d| until.start.elapsed().as_secs_f64() >= d)
+        {
+            return None;
+        }
+        if parent_lost_at.is_none() && until.stops.parent_lost() {
+            eprintln!("mbfc logger: parent lost (SIGHUP): recording until the servo stops");
+            parent_lost_at = Some(Instant::now());
+        }
+        if let Some(at) = parent_lost_at
+            && last_servo_check.elapsed() >= Duration::from_millis(20)
+        {
+            last_servo_check = Instant::now();
+            // Its node goes when it exits, after its last state: take that, then end.
+            if !proto::live_node_exists(ipc, proto::node::SERVO) || at.elapsed() > parent_lost_wait
+            {
+                let _ = taps.drain(queue);
+                return None;
+            }
+        }
+        std::thread::sleep(poll);
+    }
 }
 
 #[cfg(test)]

@@ -70,7 +70,28 @@ impl Live {
 }
 
 /// Start the server per `config.live`; the feed goes to the drain thread.
-pub fn start(config: &LoggerSettings, offset_ns: i128) -> Result<(LiveFeed, Live), String> {
+/// Why the live view did not start (the log goes on without it).
+#[derive(Debug, thiserror::Error)]
+pub enum LiveError {
+    #[error("cannot start the live view's runtime: {0}")]
+    Runtime(#[source] std::io::Error),
+    #[error("cannot serve the live view on {addr}: {source}")]
+    Serve {
+        addr: std::net::SocketAddr,
+        #[source]
+        source: foxglove::FoxgloveError,
+    },
+    #[error("live view: {topic}: {source}")]
+    Channel {
+        topic: &'static str,
+        #[source]
+        source: foxglove::FoxgloveError,
+    },
+    #[error("cannot start the live view's thread: {0}")]
+    Thread(#[source] std::io::Error),
+}
+
+pub fn start(config: &LoggerSettings, offset_ns: i128) -> Result<(LiveFeed, Live), LiveError> {
     let live = &config.live;
     let addr = live.socket_addr();
     // One worker: the live view shares the housekeeping CPU with the logger.
@@ -79,7 +100,7 @@ pub fn start(config: &LoggerSettings, offset_ns: i128) -> Result<(LiveFeed, Live
         .thread_name("mbfc-live-io")
         .enable_all()
         .build()
-        .map_err(|e| format!("cannot start the live view's runtime: {e}"))?;
+        .map_err(LiveError::Runtime)?;
     let ctx = Context::new();
     let server = WebSocketServer::new()
         .name("mbfc")
@@ -88,9 +109,9 @@ pub fn start(config: &LoggerSettings, offset_ns: i128) -> Result<(LiveFeed, Live
         .context(&ctx)
         .tokio_runtime(runtime.handle())
         .start_blocking()
-        .map_err(|e| format!("cannot serve the live view on {addr}: {e}"))?;
+        .map_err(|source| LiveError::Serve { addr, source })?;
     let url = format!("ws://{}:{}", addr.ip(), server.port());
-    let mut views = Views::new(&ctx, config).map_err(|e| format!("live view: {e}"))?;
+    let mut views = Views::new(&ctx, config)?;
     let (tx, rx) = std::sync::mpsc::sync_channel(QUEUE);
     let thread = std::thread::Builder::new()
         .name("mbfc-live".to_string())
@@ -100,7 +121,7 @@ pub fn start(config: &LoggerSettings, offset_ns: i128) -> Result<(LiveFeed, Live
             let _ = server.stop();
             runtime.shutdown_background();
         })
-        .map_err(|e| format!("cannot start the live view's thread: {e}"))?;
+        .map_err(LiveError::Thread)?;
     let feed = LiveFeed {
         tx,
         period_ns: (1e9 / live.rate_hz) as u64,
@@ -125,11 +146,11 @@ struct Views {
 }
 
 impl Views {
-    fn new(ctx: &Arc<Context>, config: &LoggerSettings) -> Result<Views, String> {
+    fn new(ctx: &Arc<Context>, config: &LoggerSettings) -> Result<Views, LiveError> {
         let floats = config.logger.floats;
         let mut data = Vec::new();
-        for (topic, schema) in CHANNELS.iter().zip(format::data_schemas(floats)) {
-            let ch = ChannelBuilder::new(*topic)
+        for (&topic, schema) in CHANNELS.iter().zip(format::data_schemas(floats)) {
+            let ch = ChannelBuilder::new(topic)
                 .context(ctx)
                 .message_encoding(format::schema::MESSAGE_ENCODING)
                 .schema(foxglove::Schema::new(
@@ -138,7 +159,7 @@ impl Views {
                     schema.data.clone(),
                 ))
                 .build_raw()
-                .map_err(|e| format!("{topic}: {e}"))?;
+                .map_err(|source| LiveError::Channel { topic, source })?;
             data.push(ch);
         }
         Ok(Views {

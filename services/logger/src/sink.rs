@@ -157,7 +157,7 @@ pub struct McapSink {
 fn mcap_err(path: &Path) -> impl Fn(mcap::McapError) -> LoggerError + '_ {
     move |e| LoggerError::Write {
         path: path.to_path_buf(),
-        message: e.to_string(),
+        source: e.into(),
     }
 }
 
@@ -188,7 +188,7 @@ impl McapSink {
         let lc: &LoggerConfig = &config.logger;
         let file = File::create(path).map_err(|e| LoggerError::Write {
             path: path.to_path_buf(),
-            message: e.to_string(),
+            source: e.into(),
         })?;
         let err = mcap_err(path);
         let mut writer = mcap::WriteOptions::new()

@@ -25,10 +25,10 @@ use mbfc_protocol as proto;
 use mbfc_protocol::{
     CommandKind, ForceCommand, HandSource, HandState, LinkStatus, ServoMode, ServoState,
 };
+pub use mbfc_rt::Stops;
 use mbfc_sim::{HandParams, OperatorHand};
 use profile::Profile;
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 #[derive(Debug, Clone, clap::Args)]
@@ -134,17 +134,10 @@ pub fn main(args: MasterArgs) -> ExitCode {
         eprintln!("mbfc master: {e}");
         return ExitCode::from(mbfc_config::cli::EXIT_BAD_INPUT);
     }
-    let stop = std::sync::Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        let _ = signal_hook::flag::register(sig, stop.clone());
-    }
-    match run(&settings, &stop) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("mbfc master: {e}");
-            ExitCode::from(1)
-        }
-    }
+    let result = Stops::on_signals()
+        .map_err(MasterError::from)
+        .and_then(|stops| run(&settings, &stops));
+    mbfc_rt::lifecycle::exit("mbfc master", result, 1)
 }
 
 /// The master's clock and hand, separate from IPC so it can be tested.
@@ -404,240 +397,360 @@ impl MasterCore {
     }
 }
 
-pub fn run(settings: &MasterSettings, stop: &AtomicBool) -> Result<(), String> {
-    if let Some(cpu) = settings.cpu {
-        mbfc_rt::setup::pin_current_thread(cpu);
+/// Why the master stopped before it was asked to.
+#[derive(Debug, thiserror::Error)]
+pub enum MasterError {
+    /// iceoryx2 refused a node, service or port.
+    #[error(transparent)]
+    Ipc(#[from] proto::ProtocolError),
+    #[error("cannot create a WaitSet: {0}")]
+    WaitSet(#[source] iceoryx2::waitset::WaitSetCreateError),
+    #[error("cannot attach the servo event: {0}")]
+    Attach(#[source] iceoryx2::waitset::WaitSetAttachmentError),
+    #[error("WaitSet failed: {0}")]
+    Wait(#[source] iceoryx2::waitset::WaitSetRunError),
+    /// The master's motion could not be evaluated.
+    #[error(transparent)]
+    Profile(#[from] profile::ProfileError),
+    #[error(transparent)]
+    Lifecycle(#[from] mbfc_rt::lifecycle::LifecycleError),
+}
+
+/// The master's iceoryx2 ports.
+struct Ports {
+    // Kept alive for the ports' lifetime.
+    _node: Node<ipc::Service>,
+    /// It couples against the newest state only.
+    states: proto::Subscriber<ServoState>,
+    listener: iceoryx2::port::listener::Listener<ipc::Service>,
+    commands: proto::Publisher<ForceCommand>,
+    /// The hand it used and the force to display on it, every cycle, for a
+    /// device to render (and `mbfc topic echo`, whatever moves the master).
+    hand_out: proto::Publisher<HandState>,
+    /// `master.hand = "device"`: the device's samples.
+    device_in: Option<proto::Subscriber<HandState>>,
+    /// The round trip this site's bridge measures sets the damper on the hand.
+    link: Option<proto::Subscriber<LinkStatus>>,
+    /// A bridge to a remote servo wakes on it to forward each command at once.
+    notifier: iceoryx2::port::notifier::Notifier<ipc::Service>,
+}
+
+impl Ports {
+    fn open(settings: &MasterSettings) -> Result<Ports, MasterError> {
+        use proto::Reading::Newest;
+        let cfg = proto::ipc_config(&settings.domain)?;
+        let node = proto::create_node(&cfg, proto::node::MASTER)?;
+        let device_in = match settings.device_lost {
+            Some(_) => Some(proto::subscriber(&node, &proto::HAND_DEVICE, Newest)?),
+            None => None,
+        };
+        let link = if settings.damping_gain > 0.0 {
+            Some(proto::subscriber(&node, &proto::LINK_STATUS, Newest)?)
+        } else {
+            None
+        };
+        let notifier = proto::open_event(&node, proto::MASTER_EVENT)?
+            .notifier_builder()
+            .create()
+            .map_err(|e| proto::ProtocolError::port(proto::MASTER_EVENT, e))?;
+        Ok(Ports {
+            states: proto::subscriber(&node, &proto::SERVO_STATE, Newest)?,
+            listener: proto::servo_event_listener(&node)?,
+            commands: proto::publisher(&node, &proto::FORCE_COMMAND)?,
+            hand_out: proto::publisher(&node, &proto::MASTER_HAND)?,
+            device_in,
+            link,
+            notifier,
+            _node: node,
+        })
     }
-    if let Some(priority) = settings.priority
-        && let Err(e) = mbfc_rt::setup::set_fifo_priority(priority)
-    {
-        eprintln!("mbfc master: warning: {e}; running at normal scheduling");
+
+    /// The newest servo state since the last cycle, if any.
+    fn newest_state(&self) -> Option<ServoState> {
+        let mut newest = None;
+        while let Ok(Some(s)) = self.states.receive() {
+            newest = Some(*s);
+        }
+        newest
     }
-    let cfg = proto::ipc_config(&settings.domain).map_err(|e| e.to_string())?;
-    let node = proto::create_node(&cfg, proto::node::MASTER).map_err(|e| e.to_string())?;
-    // It couples against the newest state only.
-    let states =
-        proto::subscriber::<ServoState>(&node, &proto::SERVO_STATE, proto::Reading::Newest)
-            .map_err(|e| e.to_string())?;
-    let listener = proto::servo_event_listener(&node).map_err(|e| e.to_string())?;
-    let publisher = proto::publisher::<ForceCommand>(&node, &proto::FORCE_COMMAND)
-        .map_err(|e| e.to_string())?;
-    // The hand it used and the force to display on it, every cycle, for a
-    // device to render (and `mbfc topic echo`, whatever moves the master).
-    let hand_out =
-        proto::publisher::<HandState>(&node, &proto::MASTER_HAND).map_err(|e| e.to_string())?;
-    let device_in = match settings.device_lost {
-        Some(_) => Some(
-            proto::subscriber::<HandState>(&node, &proto::HAND_DEVICE, proto::Reading::Newest)
-                .map_err(|e| e.to_string())?,
-        ),
-        None => None,
-    };
-    // The round trip this site's bridge measures sets the damper on the hand.
-    let link = if settings.damping_gain > 0.0 {
-        Some(
-            proto::subscriber::<LinkStatus>(&node, &proto::LINK_STATUS, proto::Reading::Newest)
-                .map_err(|e| e.to_string())?,
-        )
-    } else {
-        None
-    };
-    let mut damping_said: Option<f64> = None;
-    // A bridge to a remote servo wakes on it to forward each command at once.
-    let notifier = proto::open_event(&node, proto::MASTER_EVENT)
-        .map_err(|e| e.to_string())?
-        .notifier_builder()
-        .create()
-        .map_err(|e| e.to_string())?;
+}
+
+/// The master's loop: its core, its ports and what it has told the operator.
+struct Session<'a> {
+    settings: &'a MasterSettings,
+    ports: &'a Ports,
+    lines: lines::Lines,
+    core: MasterCore,
+    seq: u64,
+    /// The servo follows one master's stream at a time: this run's.
+    stream: u64,
+    said: Said,
+}
+
+/// What the master has already said, so each line comes once (or once a second).
+#[derive(Default)]
+struct Said {
+    damping: Option<f64>,
+    link_fault: bool,
+    last_line: u64,
+    last_feel: Vector3<f64>,
+    was_holding: bool,
+    device: Option<DeviceStatus>,
+    refusals: u64,
+    last_refusal: Option<device::Refusal>,
+}
+
+/// Whether the rest of the cycle runs.
+#[derive(PartialEq, Eq)]
+enum Flow {
+    Continue,
+    /// The link faulted on this state: nothing more this cycle.
+    Skip,
+}
+
+/// Couple the hand to each servo state until `stops` says so: one
+/// [`ForceCommand`] (and one [`HandState`] for a device) per state.
+pub fn run(settings: &MasterSettings, stops: &Stops) -> Result<(), MasterError> {
+    mbfc_rt::lifecycle::soft_real_time("mbfc master", settings.cpu, settings.priority);
+    let ports = Ports::open(settings)?;
     let waitset = WaitSetBuilder::new()
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
-        .map_err(|e| format!("cannot create a WaitSet: {e:?}"))?;
+        .map_err(MasterError::WaitSet)?;
     let guard = waitset
-        .attach_deadline(&listener, settings.servo_lost)
-        .map_err(|e| format!("cannot attach the servo event: {e:?}"))?;
-
-    let lines = lines::Lines::start();
-    let mut core = MasterCore::new(settings);
-    if core.hand_damping() > 0.0 {
-        lines.say(format!(
-            "mbfc master: damping the hand with {:.1} N s/m for the configured round trip, \
-             until the bridge measures it",
-            core.hand_damping()
-        ));
-    }
-    let profile = &settings.profile;
-    let mut seq = 0u64;
-    // The servo follows one master's stream at a time: this run's.
-    let stream = proto::random_id();
-    let mut link_fault_said = false;
-    let mut last_line = 0u64;
-    let mut last_feel = Vector3::zeros();
-    let mut was_holding = false;
-    let mut device_said: Option<DeviceStatus> = None;
-    let mut refusals_said = 0u64;
-    let mut last_refusal: Option<device::Refusal> = None;
-    match settings.device_lost {
-        Some(lost) => lines.say(format!(
-            "mbfc master: the hand from a device on {} (held after {} ms without a sample); \
-             waiting for the servo",
-            proto::HAND_DEVICE.service,
-            lost.as_millis()
-        )),
-        None => lines.say(format!(
-            "mbfc master: profile {profile}; waiting for the servo"
-        )),
-    }
-    while !stop.load(Ordering::Relaxed) {
+        .attach_deadline(&ports.listener, settings.servo_lost)
+        .map_err(MasterError::Attach)?;
+    let mut session = Session::new(settings, &ports);
+    while !stops.stop_requested() {
         let mut missed = false;
-        let result = waitset.wait_and_process_once_with_timeout(
-            |id| {
-                if id.has_missed_deadline(&guard) {
-                    missed = true;
-                }
-                CallbackProgression::Continue
-            },
-            Duration::from_millis(20),
-        );
-        if let Err(e) = result {
-            return Err(format!("WaitSet failed: {e:?}"));
-        }
-        let _ = listener.try_wait(|_| {});
+        waitset
+            .wait_and_process_once_with_timeout(
+                |id| {
+                    if id.has_missed_deadline(&guard) {
+                        missed = true;
+                    }
+                    CallbackProgression::Continue
+                },
+                Duration::from_millis(20),
+            )
+            .map_err(MasterError::Wait)?;
+        let _ = ports.listener.try_wait(|_| {});
         let now = mbfc_rt::now_ns();
-        if let Some(sub) = &device_in {
+        session.read_device(now);
+        session.read_link();
+        if session.on_state(ports.newest_state(), missed, now)? == Flow::Skip {
+            continue;
+        }
+        session.say_each_second(now);
+    }
+    Ok(())
+}
+
+impl<'a> Session<'a> {
+    fn new(settings: &'a MasterSettings, ports: &'a Ports) -> Session<'a> {
+        let lines = lines::Lines::start();
+        let core = MasterCore::new(settings);
+        if core.hand_damping() > 0.0 {
+            lines.say(format!(
+                "mbfc master: damping the hand with {:.1} N s/m for the configured round trip, \
+                 until the bridge measures it",
+                core.hand_damping()
+            ));
+        }
+        match settings.device_lost {
+            Some(lost) => lines.say(format!(
+                "mbfc master: the hand from a device on {} (held after {} ms without a sample); \
+                 waiting for the servo",
+                proto::HAND_DEVICE.service,
+                lost.as_millis()
+            )),
+            None => lines.say(format!(
+                "mbfc master: profile {}; waiting for the servo",
+                settings.profile
+            )),
+        }
+        Session {
+            settings,
+            ports,
+            lines,
+            core,
+            seq: 0,
+            stream: proto::random_id(),
+            said: Said::default(),
+        }
+    }
+
+    /// Every device sample since the last cycle, offered to the core.
+    fn read_device(&mut self, now: u64) {
+        if let Some(sub) = &self.ports.device_in {
             while let Ok(Some(s)) = sub.receive() {
-                if let Err(r) = core.offer_device(&s, now) {
-                    last_refusal = Some(r);
+                if let Err(r) = self.core.offer_device(&s, now) {
+                    self.said.last_refusal = Some(r);
                 }
             }
         }
-        if let Some(sub) = &link {
-            let mut rtt_ns = None;
-            while let Ok(Some(l)) = sub.receive() {
-                if l.rtt_samples > 0 {
-                    rtt_ns = Some(l.rtt_ns);
-                }
-            }
-            if let Some(b) = rtt_ns.and_then(|r| core.on_round_trip(r as f64 * 1e-9))
-                && damping_said.is_none_or(|said| (b - said).abs() > 0.1 * said.max(1.0))
-            {
-                lines.say(format!(
-                    "mbfc master: round trip {:.1} ms: damping the hand with {b:.1} N s/m",
-                    rtt_ns.unwrap_or(0) as f64 * 1e-6
-                ));
-                damping_said = Some(b);
+    }
+
+    /// The newest round trip the bridge measured sets the hand's damper.
+    fn read_link(&mut self) {
+        let Some(sub) = &self.ports.link else {
+            return;
+        };
+        let mut rtt_ns = None;
+        while let Ok(Some(l)) = sub.receive() {
+            if l.rtt_samples > 0 {
+                rtt_ns = Some(l.rtt_ns);
             }
         }
-        let mut newest = None;
-        while let Ok(Some(s)) = states.receive() {
-            newest = Some(*s);
+        if let Some(b) = rtt_ns.and_then(|r| self.core.on_round_trip(r as f64 * 1e-9))
+            && self
+                .said
+                .damping
+                .is_none_or(|said| (b - said).abs() > 0.1 * said.max(1.0))
+        {
+            self.lines.say(format!(
+                "mbfc master: round trip {:.1} ms: damping the hand with {b:.1} N s/m",
+                rtt_ns.unwrap_or(0) as f64 * 1e-6
+            ));
+            self.said.damping = Some(b);
         }
+    }
+
+    /// Answer the newest state (a command), or hold when the servo is lost.
+    fn on_state(
+        &mut self,
+        newest: Option<ServoState>,
+        missed: bool,
+        now: u64,
+    ) -> Result<Flow, MasterError> {
         match newest {
-            Some(_) if core.link_faulted() && !link_fault_said => {
-                lines.say(format!(
+            Some(_) if self.core.link_faulted() && !self.said.link_fault => {
+                self.lines.say(format!(
                     "mbfc master: link faulted (channel-energy): {} energy claims of the \
                      servo refused, repeatedly; no more commands (the robot's site stops \
                      on a lost master)",
-                    core.claims_refused()
+                    self.core.claims_refused()
                 ));
-                link_fault_said = true;
+                self.said.link_fault = true;
             }
-            Some(_) if core.link_faulted() => {}
+            Some(_) if self.core.link_faulted() => {}
             Some(st) if st.mode != ServoMode::Off as u8 => {
-                let c = core.on_state(&st, now).map_err(|e| e.to_string())?;
-                if core.link_faulted() {
-                    continue;
+                let c = self.core.on_state(&st, now)?;
+                if self.core.link_faulted() {
+                    return Ok(Flow::Skip);
                 }
-                seq += 1;
-                let cmd = ForceCommand {
-                    seq,
-                    t_ns: mbfc_rt::now_ns(),
-                    stream,
-                    state_seq: st.seq,
-                    task_dim: st.task_dim,
-                    kind: c.kind as u8,
-                    fd: c.fd.into(),
-                    x_master: c.xm.into(),
-                    xd_master: c.vm.into(),
-                    e_in: c.energy.e_in,
-                    e_out: c.energy.e_out,
-                    e_diss: c.energy.e_diss,
-                    peer_e_in: c.energy.peer_e_in,
-                    hand_force: c.hand_force.into(),
-                };
-                let _ = publisher.send_copy(cmd);
-                let _ = notifier.notify();
-                let _ = hand_out.send_copy(HandState {
-                    seq,
-                    t_ns: mbfc_rt::now_ns(),
-                    force_seq: st.seq,
-                    task_dim: st.task_dim,
-                    source: core.source() as u8,
-                    x: c.xm.into(),
-                    xd: c.vm.into(),
-                    force: c.hand_force.into(),
-                    e_in: c.energy.e_in,
-                    e_out: c.energy.e_out,
-                    e_diss: c.energy.e_diss,
-                    peer_e_in: c.energy.peer_e_in,
-                });
-                last_feel = c.hand_force;
-                if let Some(d) = core.device()
-                    && Some(d.status()) != device_said
-                {
-                    say_device(&lines, d.status(), device_said, &c, &settings.device_lost);
-                    device_said = Some(d.status());
-                }
-                if was_holding {
-                    lines.say(format!(
-                        "mbfc master: servo back; resuming at master time {:.3} s",
-                        core.master_time()
-                    ));
-                    was_holding = false;
-                }
+                self.publish(&st, &c);
+                self.say_after_command(&c);
             }
-            _ if missed && !core.holding => {
-                core.servo_lost();
-                was_holding = true;
-                lines.say(format!(
+            _ if missed && !self.core.holding => {
+                self.core.servo_lost();
+                self.said.was_holding = true;
+                self.lines.say(format!(
                     "mbfc master: servo lost; holding at master time {:.3} s",
-                    core.master_time()
+                    self.core.master_time()
                 ));
             }
             _ => {}
         }
-        if now.saturating_sub(last_line) > 1_000_000_000 {
-            last_line = now;
-            if let Some(d) = core.device()
-                && d.refused > refusals_said
-            {
-                // At most once a second, however fast a broken driver sends.
-                lines.say(format!(
-                    "mbfc master: refused {} device sample(s) in the last second ({} in all, {} \
-                     accepted); the last: {}",
-                    d.refused - refusals_said,
-                    d.refused,
-                    d.accepted,
-                    last_refusal
-                        .as_ref()
-                        .map_or(String::new(), |r| r.to_string())
-                ));
-                refusals_said = d.refused;
-            }
-            lines.say(format!(
-                "mbfc master: t {:.2} s, operator feels ({:+.2}, {:+.2}) N{}",
-                core.master_time(),
-                last_feel.x,
-                last_feel.y,
-                if core.holding {
-                    " (holding: servo lost)"
-                } else {
-                    ""
-                }
+        Ok(Flow::Continue)
+    }
+
+    /// The command answering `st`, and the hand it used for a device.
+    fn publish(&mut self, st: &ServoState, c: &Coupled) {
+        self.seq += 1;
+        let cmd = ForceCommand {
+            seq: self.seq,
+            t_ns: mbfc_rt::now_ns(),
+            stream: self.stream,
+            state_seq: st.seq,
+            task_dim: st.task_dim,
+            kind: c.kind as u8,
+            fd: c.fd.into(),
+            x_master: c.xm.into(),
+            xd_master: c.vm.into(),
+            e_in: c.energy.e_in,
+            e_out: c.energy.e_out,
+            e_diss: c.energy.e_diss,
+            peer_e_in: c.energy.peer_e_in,
+            hand_force: c.hand_force.into(),
+        };
+        let _ = self.ports.commands.send_copy(cmd);
+        let _ = self.ports.notifier.notify();
+        let _ = self.ports.hand_out.send_copy(HandState {
+            seq: self.seq,
+            t_ns: mbfc_rt::now_ns(),
+            force_seq: st.seq,
+            task_dim: st.task_dim,
+            source: self.core.source() as u8,
+            x: c.xm.into(),
+            xd: c.vm.into(),
+            force: c.hand_force.into(),
+            e_in: c.energy.e_in,
+            e_out: c.energy.e_out,
+            e_diss: c.energy.e_diss,
+            peer_e_in: c.energy.peer_e_in,
+        });
+        self.said.last_feel = c.hand_force;
+    }
+
+    /// The device's status when it changed; the servo back after a hold.
+    fn say_after_command(&mut self, c: &Coupled) {
+        if let Some(d) = self.core.device()
+            && Some(d.status()) != self.said.device
+        {
+            say_device(
+                &self.lines,
+                d.status(),
+                self.said.device,
+                c,
+                &self.settings.device_lost,
+            );
+            self.said.device = Some(d.status());
+        }
+        if self.said.was_holding {
+            self.lines.say(format!(
+                "mbfc master: servo back; resuming at master time {:.3} s",
+                self.core.master_time()
             ));
+            self.said.was_holding = false;
         }
     }
-    Ok(())
+
+    /// Once a second: the device's refused samples, and what the operator feels.
+    fn say_each_second(&mut self, now: u64) {
+        if now.saturating_sub(self.said.last_line) <= 1_000_000_000 {
+            return;
+        }
+        self.said.last_line = now;
+        if let Some(d) = self.core.device()
+            && d.refused > self.said.refusals
+        {
+            // At most once a second, however fast a broken driver sends.
+            self.lines.say(format!(
+                "mbfc master: refused {} device sample(s) in the last second ({} in all, {} \
+                 accepted); the last: {}",
+                d.refused - self.said.refusals,
+                d.refused,
+                d.accepted,
+                self.said
+                    .last_refusal
+                    .as_ref()
+                    .map_or(String::new(), |r| r.to_string())
+            ));
+            self.said.refusals = d.refused;
+        }
+        self.lines.say(format!(
+            "mbfc master: t {:.2} s, operator feels ({:+.2}, {:+.2}) N{}",
+            self.core.master_time(),
+            self.said.last_feel.x,
+            self.said.last_feel.y,
+            if self.core.holding {
+                " (holding: servo lost)"
+            } else {
+                ""
+            }
+        ));
+    }
 }
 
 /// One line when the device's status changes (not every cycle).

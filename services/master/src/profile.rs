@@ -24,14 +24,10 @@ pub enum Profile {
     Csv(Vec<(f64, V3)>),
 }
 
-#[derive(Debug, Clone, PartialEq, Eq)]
+/// A profile that cannot be read or evaluated; the message names the profile (and its file).
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error("{0}")]
 pub struct ProfileError(pub String);
-
-impl std::fmt::Display for ProfileError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        f.write_str(&self.0)
-    }
-}
 
 impl Profile {
     /// `name` is paper | hold | sine | csv:FILE; `start` is the slave's position at enable.

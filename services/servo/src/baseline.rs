@@ -16,7 +16,7 @@ use std::time::Duration;
 pub fn run(
     servo: &ServoSettings,
     duration_s: f64,
-    stop: Arc<AtomicBool>,
+    stops: mbfc_rt::Stops,
 ) -> Result<TimingJson, ServoError> {
     let settings = servo.rt.clone();
     let period_ns = servo.period_ns;
@@ -41,14 +41,13 @@ pub fn run(
         .name("mbfc-baseline-rt".to_string())
         .stack_size(4 << 20)
         .spawn(move || {
-            let report =
-                mbfc_rt::setup::apply_to_current_thread(&settings).map_err(ServoError::Rt)?;
+            let report = mbfc_rt::setup::apply_to_current_thread(&settings)?;
             let mut timer = PeriodicTimer::new(period_ns);
             let end = timer.next_deadline_ns() + (duration_s * 1e9) as u64;
             let mut n = 0u64;
             loop {
                 let tick = timer.wait();
-                if tick.woke_ns >= end || stop.load(Ordering::Relaxed) {
+                if tick.woke_ns >= end || stops.stop_requested() {
                     break;
                 }
                 let done = now_ns();
@@ -62,15 +61,16 @@ pub fn run(
                 }
             }
             writer.flush(Duration::from_secs(2));
-            Ok(report)
+            Ok::<_, ServoError>(report)
         })
-        .map_err(|e| ServoError::Thread(format!("cannot start the baseline thread: {e}")))?;
-    let report = rt
-        .join()
-        .map_err(|_| ServoError::Thread("the baseline thread panicked".to_string()))?;
+        .map_err(|source| ServoError::Spawn {
+            thread: "baseline",
+            source,
+        })?;
+    let report = rt.join().map_err(|_| ServoError::Panicked("baseline"))?;
     finished.store(true, Ordering::SeqCst);
     let reader = collector
         .join()
-        .map_err(|_| ServoError::Thread("the baseline collector panicked".to_string()))?;
+        .map_err(|_| ServoError::Panicked("baseline collector"))?;
     Ok(TimingJson::baseline(reader.total(), report?))
 }

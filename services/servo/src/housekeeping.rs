@@ -157,7 +157,10 @@ pub fn spawn(
                 total: reader.total(),
             }
         })
-        .map_err(|e| ServoError::Thread(format!("cannot start the housekeeping thread: {e}")))
+        .map_err(|source| ServoError::Spawn {
+            thread: "housekeeping",
+            source,
+        })
 }
 
 fn open_publisher(
@@ -167,11 +170,11 @@ fn open_publisher(
         iceoryx2::prelude::Node<iceoryx2::prelude::ipc::Service>,
         proto::Publisher<TimingReport>,
     ),
-    String,
+    proto::ProtocolError,
 > {
-    let cfg = proto::ipc_config(domain).map_err(|e| e.to_string())?;
-    let node = proto::create_node(&cfg, "mbfc-servo-housekeeping").map_err(|e| e.to_string())?;
-    let publisher = proto::publisher(&node, &proto::SERVO_TIMING).map_err(|e| e.to_string())?;
+    let cfg = proto::ipc_config(domain)?;
+    let node = proto::create_node(&cfg, "mbfc-servo-housekeeping")?;
+    let publisher = proto::publisher(&node, &proto::SERVO_TIMING)?;
     Ok((node, publisher))
 }
 

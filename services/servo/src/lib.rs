@@ -19,6 +19,7 @@ pub use core::{CycleOutput, ServoCore, ServoEvent};
 pub use settings::{BackendSettings, CoreSettings, ServoPolicy, ServoSettings};
 pub use timing_json::TimingJson;
 
+pub use mbfc_rt::Stops;
 use std::path::PathBuf;
 use std::sync::Arc;
 use std::sync::atomic::{AtomicBool, Ordering};
@@ -34,52 +35,52 @@ pub struct ServoOptions {
     pub can_trace: Option<PathBuf>,
 }
 
-#[derive(Debug)]
+/// Why the servo could not run, or could not finish writing its outcome.
+#[derive(Debug, thiserror::Error)]
 pub enum ServoError {
     /// iceoryx2 refused a node, service or port (type mismatches name both types).
-    Ipc(String),
-    Rt(mbfc_rt::RtError),
+    #[error(transparent)]
+    Ipc(#[from] mbfc_protocol::ProtocolError),
+    #[error(transparent)]
+    Rt(#[from] mbfc_rt::RtError),
     /// The robot I/O backend could not start.
+    #[error("robot I/O: {0}")]
     Io(String),
+    /// The simulated plant could not be built from the configuration.
+    #[error("robot I/O: the simulated plant: {0}")]
+    Plant(#[source] mbfc_sim::chain::ChainParamsError),
+    /// The timing JSON could not be written or read back.
+    #[error("cannot {verb} {}: {source}", path.display())]
     Output {
+        verb: &'static str,
         path: PathBuf,
-        message: String,
+        #[source]
+        source: OutputError,
     },
-    Thread(String),
+    /// A thread of the servo could not start.
+    #[error("cannot start the {thread} thread: {source}")]
+    Spawn {
+        thread: &'static str,
+        #[source]
+        source: std::io::Error,
+    },
+    /// A thread of the servo panicked.
+    #[error("the {0} thread panicked")]
+    Panicked(&'static str),
+    /// The real-time pool serves another thread.
+    #[error(transparent)]
+    PoolInUse(#[from] mbfc_rt::alloc::PoolInUse),
+    #[error(transparent)]
+    Lifecycle(#[from] mbfc_rt::lifecycle::LifecycleError),
 }
 
-impl std::fmt::Display for ServoError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            ServoError::Ipc(m) => write!(f, "{m}"),
-            ServoError::Rt(e) => write!(f, "{e}"),
-            ServoError::Io(m) => write!(f, "robot I/O: {m}"),
-            ServoError::Output { path, message } => {
-                write!(f, "cannot write {}: {message}", path.display())
-            }
-            ServoError::Thread(m) => write!(f, "{m}"),
-        }
-    }
-}
-
-impl std::error::Error for ServoError {}
-
-/// SIGINT and SIGTERM set the returned flag (async-signal-safe).
-pub fn stop_flag_on_signals() -> Arc<AtomicBool> {
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        let _ = signal_hook::flag::register(sig, stop.clone());
-    }
-    stop
-}
-
-/// SIGHUP sets the returned flag: the process that started this one is
-/// gone (`mbfc run` sets it as the child's parent-death signal), or the
-/// terminal was closed.
-pub fn parent_lost_flag_on_sighup() -> Arc<AtomicBool> {
-    let lost = Arc::new(AtomicBool::new(false));
-    let _ = signal_hook::flag::register(signal_hook::consts::SIGHUP, lost.clone());
-    lost
+/// What failed writing or reading a timing JSON file.
+#[derive(Debug, thiserror::Error)]
+pub enum OutputError {
+    #[error(transparent)]
+    File(#[from] std::io::Error),
+    #[error(transparent)]
+    Json(#[from] serde_json::Error),
 }
 
 /// The real-time thread for the robot's own arm: its core and backend built
@@ -89,7 +90,7 @@ struct RunArm<'a> {
     options: &'a ServoOptions,
     timing: mbfc_rt::TimingWriter,
     log: mbfc_rt::ring::Producer<rt_loop::LogRecord, 1024>,
-    stops: &'a rt_loop::Stops,
+    stops: &'a Stops,
     counters: &'a housekeeping::SharedCounters,
 }
 
@@ -108,8 +109,8 @@ impl mbfc_scenario::robot::WithArm for RunArm<'_> {
                     let q0 = mbfc_scenario::robot::start_q::<A, N, D>(c);
                     // sim.payload_kg: a mass at the tool the controllers do not know.
                     let arm = mbfc_scenario::Payload::from_config(c, arm);
-                    let plant = mbfc_scenario::robot::chain_plant(c, arm, q0)
-                        .map_err(|e| ServoError::Io(format!("the simulated plant: {e}")))?;
+                    let plant =
+                        mbfc_scenario::robot::chain_plant(c, arm, q0).map_err(ServoError::Plant)?;
                     Ok(mbfc_io::SimRobotIo::with_faults(plant, *faults))
                 };
                 rt_loop::run(
@@ -135,8 +136,7 @@ impl mbfc_scenario::robot::WithArm for RunArm<'_> {
 /// SIGHUP (the parent-death signal under `mbfc run`) is a safe stop first:
 /// damping for `servo.safe_stop_ms`, then torque off, then the same exit.
 pub fn run(settings: ServoSettings, options: ServoOptions) -> Result<TimingJson, ServoError> {
-    let stop = stop_flag_on_signals();
-    let parent_lost = parent_lost_flag_on_sighup();
+    let stops = Stops::on_signals()?.with_parent_lost()?;
     if options.standalone {
         eprintln!(
             "mbfc servo: standalone: no supervisor heartbeat is required; Fd comes from servo.standalone_fd{}",
@@ -163,10 +163,7 @@ pub fn run(settings: ServoSettings, options: ServoOptions) -> Result<TimingJson,
         counters.clone(),
     )?;
     let rt_settings = settings.clone();
-    let rt_stop = rt_loop::Stops {
-        stop: stop.clone(),
-        parent_lost,
-    };
+    let rt_stop = stops;
     let rt_counters = counters.clone();
     let rt = std::thread::Builder::new()
         .name("mbfc-servo-rt".to_string())
@@ -235,15 +232,16 @@ pub fn run(settings: ServoSettings, options: ServoOptions) -> Result<TimingJson,
             )
             .unwrap_or_else(|| Err(ServoError::Io("the configuration has no robot".to_string())))
         })
-        .map_err(|e| ServoError::Thread(format!("cannot start the real-time thread: {e}")))?;
-    let outcome = rt
-        .join()
-        .map_err(|_| ServoError::Thread("the real-time thread panicked".to_string()));
+        .map_err(|source| ServoError::Spawn {
+            thread: "real-time",
+            source,
+        })?;
+    let outcome = rt.join().map_err(|_| ServoError::Panicked("real-time"));
     // Whatever happened, let housekeeping finish its last report and log lines.
     hk_stop.store(true, Ordering::SeqCst);
     let hk_out = hk
         .join()
-        .map_err(|_| ServoError::Thread("the housekeeping thread panicked".to_string()))?;
+        .map_err(|_| ServoError::Panicked("housekeeping"))?;
     let rt_out = outcome??;
     let json = TimingJson::new(hk_out.total, rt_out);
     if let Some(path) = &timing_path {

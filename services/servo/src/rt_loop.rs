@@ -15,8 +15,8 @@ use mbfc_rt::alloc::{
     WatchedThread, pool_allocations, thread_major_faults, thread_minor_faults, watched_allocations,
 };
 use mbfc_rt::ring::Producer;
-use mbfc_rt::{PeriodicTimer, TimingWriter, now_ns};
-use std::sync::atomic::{AtomicBool, Ordering};
+use mbfc_rt::{PeriodicTimer, RtReport, Stops, Tick, TimingWriter, now_ns};
+use std::sync::atomic::Ordering;
 
 /// `faults.servo_late_wakeup_at_s`: the thread oversleeps its deadline by
 /// `faults.servo_late_wakeup_ms` once at each of these times, as a stalled
@@ -86,25 +86,80 @@ struct Ports {
 
 fn open_ports(domain: &str) -> Result<Ports, ServoError> {
     use proto::Reading::{Every, Newest};
-    let ipc = |e: proto::ProtocolError| ServoError::Ipc(e.to_string());
-    let cfg = proto::ipc_config(domain).map_err(ipc)?;
-    let node = proto::create_node(&cfg, proto::node::SERVO).map_err(ipc)?;
+    let cfg = proto::ipc_config(domain)?;
+    let node = proto::create_node(&cfg, proto::node::SERVO)?;
     Ok(Ports {
-        state: proto::publisher(&node, &proto::SERVO_STATE).map_err(ipc)?,
-        notifier: proto::servo_event_notifier(&node).map_err(ipc)?,
+        state: proto::publisher(&node, &proto::SERVO_STATE)?,
+        notifier: proto::servo_event_notifier(&node)?,
         // The newest command wins; every mode command counts, in order.
-        force: proto::subscriber(&node, &proto::FORCE_COMMAND, Newest).map_err(ipc)?,
-        mode: proto::subscriber(&node, &proto::MODE_COMMAND, Every).map_err(ipc)?,
-        status: proto::subscriber(&node, &proto::SUPERVISOR_STATUS, Newest).map_err(ipc)?,
+        force: proto::subscriber(&node, &proto::FORCE_COMMAND, Newest)?,
+        mode: proto::subscriber(&node, &proto::MODE_COMMAND, Every)?,
+        status: proto::subscriber(&node, &proto::SUPERVISOR_STATUS, Newest)?,
         _node: node,
     })
 }
 
-/// What ends the loop: `stop` at once (SIGINT, SIGTERM), `parent_lost`
-/// after a safe stop (SIGHUP).
-pub struct Stops {
-    pub stop: std::sync::Arc<AtomicBool>,
-    pub parent_lost: std::sync::Arc<AtomicBool>,
+/// The allocation and page-fault counters of the real-time thread at one instant.
+#[derive(Debug, Clone, Copy, Default)]
+struct Counts {
+    allocations: u64,
+    pool: u64,
+    minor: u64,
+    major: u64,
+}
+
+impl Counts {
+    #[inline]
+    fn now() -> Counts {
+        Counts {
+            allocations: watched_allocations(),
+            pool: pool_allocations(),
+            minor: thread_minor_faults(),
+            major: thread_major_faults(),
+        }
+    }
+
+    /// What the thread took since `self` (the end of warm-up), into `out`.
+    fn since(self, out: &mut RtOutcome) {
+        out.allocations_after_start = watched_allocations() - self.allocations;
+        out.pool_allocations_after_start = pool_allocations() - self.pool;
+        out.minor_faults_after_start = thread_minor_faults() - self.minor;
+        out.major_faults_after_start = thread_major_faults() - self.major;
+    }
+}
+
+/// What the ports brought the core this cycle.
+#[derive(Debug, Clone, Copy, Default)]
+struct Received {
+    /// The newest force command (the ones it overtook are counted, not used).
+    newest: Option<ForceCommand>,
+    /// Mode commands handled, in order.
+    mode_commands: u32,
+    /// [`proto::input`]'s bits of what else reached the core (the
+    /// heartbeat, a lost parent).
+    inputs: u32,
+}
+
+/// The loop's own state across cycles (beside the core's).
+struct Cycles {
+    seq: u64,
+    at_warmup: Counts,
+    parent_lost_at: Option<u64>,
+    /// The newest mode command's seq (the log's link to it).
+    mode_cmd_seq: u64,
+}
+
+/// The thread's ports, its right to the real-time pool, and its real-time
+/// setup (after the ports exist, so their shared memory is locked and
+/// faulted in too).
+fn set_up(settings: &ServoSettings) -> Result<(Ports, WatchedThread, RtReport), ServoError> {
+    let ports = open_ports(&settings.domain)?;
+    // Small allocations iceoryx2 makes per loan come from here once watched
+    // (see mbfc_rt::alloc), for this thread alone.
+    mbfc_rt::alloc::reserve_rt_pool();
+    let watched = WatchedThread::claim()?;
+    let report = mbfc_rt::setup::apply_to_current_thread(&settings.rt)?;
+    Ok((ports, watched, report))
 }
 
 #[allow(clippy::too_many_arguments)]
@@ -118,15 +173,9 @@ pub fn run<A: ArmDynamics<N, D> + Copy, const N: usize, const D: usize, Io: Robo
     stops: &Stops,
     counters: &SharedCounters,
 ) -> Result<RtOutcome, ServoError> {
-    let ports = open_ports(&settings.domain)?;
-    // Small allocations iceoryx2 makes per loan come from here once watched
-    // (see mbfc_rt::alloc), for this thread alone.
-    mbfc_rt::alloc::reserve_rt_pool();
-    let watched = WatchedThread::claim().map_err(|e| ServoError::Thread(e.to_string()))?;
-    // After the ports exist, so their shared memory is locked and faulted in too.
-    let report = mbfc_rt::setup::apply_to_current_thread(&settings.rt).map_err(ServoError::Rt)?;
+    let (ports, watched, report) = set_up(settings)?;
     // Last, right before the first cycle: enabled drives watch their SYNC,
-    // and the set-up above takes tens of milliseconds.
+    // and the set-up takes tens of milliseconds.
     let mut io = open_io()?;
 
     let period_ns = settings.period_ns;
@@ -143,13 +192,12 @@ pub fn run<A: ArmDynamics<N, D> + Copy, const N: usize, const D: usize, Io: Robo
         ..RtOutcome::default()
     };
     let simulated = io.simulated();
-    let mut seq = 0u64;
-    let mut allocations_at_start = 0;
-    let mut pool_at_start = 0;
-    let mut minor_at_start = 0;
-    let mut major_at_start = 0;
-    let mut parent_lost_at: Option<u64> = None;
-    let mut mode_cmd_seq = 0u64;
+    let mut cycles = Cycles {
+        seq: 0,
+        at_warmup: Counts::default(),
+        parent_lost_at: None,
+        mode_cmd_seq: 0,
+    };
 
     loop {
         late_wakeups.before_wait(timer.next_deadline_ns());
@@ -160,18 +208,18 @@ pub fn run<A: ArmDynamics<N, D> + Copy, const N: usize, const D: usize, Io: Robo
             now_ns: now,
             period_ns: (1 + tick.skipped) * period_ns,
         };
-        if stops.stop.load(Ordering::Relaxed) || end_ns.is_some_and(|e| now >= e) {
+        if stops.stop_requested() || end_ns.is_some_and(|e| now >= e) {
             break;
         }
         // The safe stop for a lost parent is over: torque off below.
-        if parent_lost_at.is_some_and(|at| now.saturating_sub(at) >= core.safe_stop_ns()) {
+        if cycles
+            .parent_lost_at
+            .is_some_and(|at| now.saturating_sub(at) >= core.safe_stop_ns())
+        {
             break;
         }
-        if seq == WARMUP_CYCLES {
-            allocations_at_start = watched_allocations();
-            pool_at_start = pool_allocations();
-            minor_at_start = thread_minor_faults();
-            major_at_start = thread_major_faults();
+        if cycles.seq == WARMUP_CYCLES {
+            cycles.at_warmup = Counts::now();
             watched.watch(true);
         }
         let mut events = |event| match event {
@@ -190,66 +238,19 @@ pub fn run<A: ArmDynamics<N, D> + Copy, const N: usize, const D: usize, Io: Robo
 
         // What reached the core this cycle besides the readings, for the
         // log (`mbfc replay` steps a core over them).
-        let mut inputs = 0u32;
-        if parent_lost_at.is_none() && stops.parent_lost.load(Ordering::Relaxed) {
-            parent_lost_at = Some(now);
+        let parent_lost = cycles.parent_lost_at.is_none() && stops.parent_lost();
+        if parent_lost {
+            cycles.parent_lost_at = Some(now);
             core.on_parent_lost(now, &mut events);
-            inputs |= proto::input::PARENT_LOST;
         }
 
         let sensors = io.read(&cycle);
         if let Ok(s) = &sensors {
             out.sample_lag.record(now, s.sampled_ns);
         }
-
-        // Newest command wins; the ones it overtook are counted, not used.
-        let mut newest: Option<ForceCommand> = None;
-        loop {
-            match ports.force.receive() {
-                Ok(Some(sample)) => {
-                    if newest.is_some() {
-                        out.commands_skipped += 1;
-                    }
-                    newest = Some(*sample);
-                }
-                Ok(None) => break,
-                Err(_) => {
-                    out.receive_errors += 1;
-                    break;
-                }
-            }
-        }
-        if let Some(cmd) = &newest {
-            core.on_force_command(cmd, now, &mut events);
-        }
-        let mut mode_commands = 0u32;
-        loop {
-            match ports.mode.receive() {
-                // Every mode command counts, in order.
-                Ok(Some(sample)) => {
-                    core.on_mode_command(&sample, now, &mut events);
-                    mode_commands += 1;
-                    mode_cmd_seq = sample.seq;
-                }
-                Ok(None) => break,
-                Err(_) => {
-                    out.receive_errors += 1;
-                    break;
-                }
-            }
-        }
-        loop {
-            match ports.status.receive() {
-                Ok(Some(sample)) => {
-                    core.on_heartbeat(&sample, now);
-                    inputs |= proto::input::HEARTBEAT;
-                }
-                Ok(None) => break,
-                Err(_) => {
-                    out.receive_errors += 1;
-                    break;
-                }
-            }
+        let mut received = receive(&ports, &mut core, now, &mut events, &mut out, &mut cycles);
+        if parent_lost {
+            received.inputs |= proto::input::PARENT_LOST;
         }
 
         let io_fault = match &sensors {
@@ -266,33 +267,15 @@ pub fn run<A: ArmDynamics<N, D> + Copy, const N: usize, const D: usize, Io: Robo
             events(ServoEvent::IoFault(e));
         }
 
-        let state = &mut decided.state;
-        state.seq = seq;
-        state.t_ns = now;
-        state.lateness_ns = tick.lateness_ns;
-        state.skipped_periods = timing.skipped_periods() + tick.skipped;
-        if simulated {
-            state.flags |= proto::flag::SIMULATED;
-        }
-        if let Some(cmd) = &newest {
-            state.rx_cmd_stream = cmd.stream;
-            state.rx_cmd_seq = cmd.seq;
-        }
-        state.mode_cmd_seq = mode_cmd_seq;
-        state.inputs = proto::input::with_mode_commands(inputs, mode_commands);
-        state.io_fault = io_fault;
-        state.compute_ns = now_ns().saturating_sub(now);
-        match ports.state.loan_uninit() {
-            Ok(sample) => {
-                if sample.write_payload(decided.state).send().is_err() {
-                    out.publish_errors += 1;
-                }
-            }
-            Err(_) => out.publish_errors += 1,
-        }
-        if ports.notifier.notify().is_err() {
-            out.publish_errors += 1;
-        }
+        let stamp = Stamp {
+            seq: cycles.seq,
+            skipped_before: timing.skipped_periods(),
+            simulated,
+            mode_cmd_seq: cycles.mode_cmd_seq,
+            io_fault,
+        };
+        stamp.apply(&mut decided.state, &tick, &received);
+        publish(&ports, decided.state, &mut out);
 
         counters
             .rejected
@@ -305,20 +288,146 @@ pub fn run<A: ArmDynamics<N, D> + Copy, const N: usize, const D: usize, Io: Robo
         if done > timer.next_deadline_ns() {
             timing.record_overrun();
         }
-        seq += 1;
-        if seq.is_multiple_of(WINDOW_CYCLES) {
+        cycles.seq += 1;
+        if cycles.seq.is_multiple_of(WINDOW_CYCLES) {
             let _ = timing.publish_window();
         }
     }
     drop(watched);
-    if seq > WARMUP_CYCLES {
-        out.allocations_after_start = watched_allocations() - allocations_at_start;
-        out.pool_allocations_after_start = pool_allocations() - pool_at_start;
-        out.minor_faults_after_start = thread_minor_faults() - minor_at_start;
-        out.major_faults_after_start = thread_major_faults() - major_at_start;
+    if cycles.seq > WARMUP_CYCLES {
+        cycles.at_warmup.since(&mut out);
     }
+    shut_down(&mut io, &ports, &core, cycles.seq, &mut out);
+    timing.flush(std::time::Duration::from_secs(2));
+    out.rt = Some(report);
+    out.commands_rejected = core.commands_rejected();
+    out.commands_stale = core.commands_stale();
+    out.final_mode = core.mode().name().to_string();
+    out.faults = proto::fault::describe(core.faults())
+        .map(String::from)
+        .collect();
+    Ok(out)
+}
 
-    // Shutdown: torque off, and tell subscribers the servo is off.
+/// What the loop adds to the core's state: its place in the run, its
+/// timing, and what reached the core (for the log and `mbfc replay`).
+struct Stamp {
+    seq: u64,
+    /// Periods skipped before this cycle.
+    skipped_before: u64,
+    simulated: bool,
+    mode_cmd_seq: u64,
+    io_fault: u32,
+}
+
+impl Stamp {
+    #[inline]
+    fn apply(&self, state: &mut ServoState, tick: &Tick, received: &Received) {
+        let now = tick.woke_ns;
+        state.seq = self.seq;
+        state.t_ns = now;
+        state.lateness_ns = tick.lateness_ns;
+        state.skipped_periods = self.skipped_before + tick.skipped;
+        if self.simulated {
+            state.flags |= proto::flag::SIMULATED;
+        }
+        if let Some(cmd) = &received.newest {
+            state.rx_cmd_stream = cmd.stream;
+            state.rx_cmd_seq = cmd.seq;
+        }
+        state.mode_cmd_seq = self.mode_cmd_seq;
+        state.inputs = proto::input::with_mode_commands(received.inputs, received.mode_commands);
+        state.io_fault = self.io_fault;
+        state.compute_ns = now_ns().saturating_sub(now);
+    }
+}
+
+/// Everything queued for the core: the newest force command, every mode
+/// command in order, the supervisor's heartbeat. Receive errors are counted.
+#[inline]
+fn receive<A: ArmDynamics<N, D> + Copy, const N: usize, const D: usize>(
+    ports: &Ports,
+    core: &mut ServoCore<A, N, D>,
+    now: u64,
+    events: &mut impl FnMut(ServoEvent),
+    out: &mut RtOutcome,
+    cycles: &mut Cycles,
+) -> Received {
+    let mut received = Received::default();
+    // Newest command wins; the ones it overtook are counted, not used.
+    loop {
+        match ports.force.receive() {
+            Ok(Some(sample)) => {
+                if received.newest.is_some() {
+                    out.commands_skipped += 1;
+                }
+                received.newest = Some(*sample);
+            }
+            Ok(None) => break,
+            Err(_) => {
+                out.receive_errors += 1;
+                break;
+            }
+        }
+    }
+    if let Some(cmd) = &received.newest {
+        core.on_force_command(cmd, now, events);
+    }
+    loop {
+        match ports.mode.receive() {
+            // Every mode command counts, in order.
+            Ok(Some(sample)) => {
+                core.on_mode_command(&sample, now, events);
+                received.mode_commands += 1;
+                cycles.mode_cmd_seq = sample.seq;
+            }
+            Ok(None) => break,
+            Err(_) => {
+                out.receive_errors += 1;
+                break;
+            }
+        }
+    }
+    loop {
+        match ports.status.receive() {
+            Ok(Some(sample)) => {
+                core.on_heartbeat(&sample, now);
+                received.inputs |= proto::input::HEARTBEAT;
+            }
+            Ok(None) => break,
+            Err(_) => {
+                out.receive_errors += 1;
+                break;
+            }
+        }
+    }
+    received
+}
+
+/// The cycle's state to its subscribers, and the event that wakes them.
+#[inline]
+fn publish(ports: &Ports, state: ServoState, out: &mut RtOutcome) {
+    match ports.state.loan_uninit() {
+        Ok(sample) => {
+            if sample.write_payload(state).send().is_err() {
+                out.publish_errors += 1;
+            }
+        }
+        Err(_) => out.publish_errors += 1,
+    }
+    if ports.notifier.notify().is_err() {
+        out.publish_errors += 1;
+    }
+}
+
+/// Shutdown: torque off, and tell subscribers the servo is off.
+fn shut_down<A: ArmDynamics<N, D> + Copy, const N: usize, const D: usize, Io: RobotIo<N, D>>(
+    io: &mut Io,
+    ports: &Ports,
+    core: &ServoCore<A, N, D>,
+    seq: u64,
+    out: &mut RtOutcome,
+) {
     io.torque_off();
     out.foreign_datagrams = io.foreign_datagrams();
     let mut last = ServoState {
@@ -336,14 +445,4 @@ pub fn run<A: ArmDynamics<N, D> + Copy, const N: usize, const D: usize, Io: Robo
         let _ = sample.write_payload(last).send();
     }
     let _ = ports.notifier.notify();
-    timing.flush(std::time::Duration::from_secs(2));
-
-    out.rt = Some(report);
-    out.commands_rejected = core.commands_rejected();
-    out.commands_stale = core.commands_stale();
-    out.final_mode = core.mode().name().to_string();
-    out.faults = proto::fault::describe(core.faults())
-        .map(String::from)
-        .collect();
-    Ok(out)
 }

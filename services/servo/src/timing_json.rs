@@ -98,18 +98,20 @@ impl TimingJson {
 
     /// Read a timing JSON file back.
     pub fn read(path: &Path) -> Result<TimingJson, ServoError> {
-        let output = |message: String| ServoError::Output {
+        let output = |source: crate::OutputError| ServoError::Output {
+            verb: "read",
             path: path.to_path_buf(),
-            message,
+            source,
         };
-        let text = std::fs::read_to_string(path).map_err(|e| output(e.to_string()))?;
-        serde_json::from_str(&text).map_err(|e| output(e.to_string()))
+        let text = std::fs::read_to_string(path).map_err(|e| output(e.into()))?;
+        serde_json::from_str(&text).map_err(|e| output(e.into()))
     }
 
     pub fn write(&self, path: &Path) -> Result<(), ServoError> {
         std::fs::write(path, self.to_json() + "\n").map_err(|e| ServoError::Output {
+            verb: "write",
             path: path.to_path_buf(),
-            message: e.to_string(),
+            source: e.into(),
         })
     }
 }

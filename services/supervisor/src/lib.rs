@@ -17,8 +17,8 @@ use mbfc_protocol::{
     ForceCommand, LinkStatus, ModeCommand, OperatorCommand, ServoState, SupervisorStatus,
     TimingReport,
 };
+pub use mbfc_rt::Stops;
 use std::process::ExitCode;
-use std::sync::atomic::{AtomicBool, Ordering};
 use std::time::Duration;
 
 #[derive(Debug, Clone, clap::Args)]
@@ -69,17 +69,34 @@ pub fn main(args: SupervisorArgs) -> ExitCode {
         Ok(c) => SupervisorSettings::from_config(&c),
         Err(code) => return code,
     };
-    let stop = std::sync::Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        let _ = signal_hook::flag::register(sig, stop.clone());
-    }
-    match run(&settings, args.tui, &stop) {
-        Ok(()) => ExitCode::SUCCESS,
-        Err(e) => {
-            eprintln!("mbfc supervisor: {e}");
-            ExitCode::from(1)
-        }
-    }
+    let result = Stops::on_signals()
+        .map_err(SupervisorError::from)
+        .and_then(|stops| run(&settings, args.tui, &stops));
+    mbfc_rt::lifecycle::exit("mbfc supervisor", result, 1)
+}
+
+/// Why the supervisor stopped before it was asked to.
+#[derive(Debug, thiserror::Error)]
+pub enum SupervisorError {
+    /// iceoryx2 refused a node, service or port.
+    #[error(transparent)]
+    Ipc(#[from] proto::ProtocolError),
+    #[error("cannot create a WaitSet: {0}")]
+    WaitSet(#[source] iceoryx2::waitset::WaitSetCreateError),
+    #[error("cannot attach the {what}: {source}")]
+    Attach {
+        what: &'static str,
+        #[source]
+        source: iceoryx2::waitset::WaitSetAttachmentError,
+    },
+    #[error("WaitSet failed: {0}")]
+    Wait(#[source] iceoryx2::waitset::WaitSetRunError),
+    #[error("cannot start the TUI: {0}")]
+    TuiStart(#[source] std::io::Error),
+    #[error("TUI: {0}")]
+    Tui(#[source] std::io::Error),
+    #[error(transparent)]
+    Lifecycle(#[from] mbfc_rt::lifecycle::LifecycleError),
 }
 
 struct Ports {
@@ -94,21 +111,20 @@ struct Ports {
     mode: proto::Publisher<ModeCommand>,
 }
 
-fn open(domain: &str) -> Result<(iceoryx2::config::Config, Ports), String> {
+fn open(domain: &str) -> Result<(iceoryx2::config::Config, Ports), proto::ProtocolError> {
     use proto::Reading::{Every, Newest};
-    let e = |e: proto::ProtocolError| e.to_string();
-    let cfg = proto::ipc_config(domain).map_err(e)?;
-    let node = proto::create_node(&cfg, proto::node::SUPERVISOR).map_err(e)?;
+    let cfg = proto::ipc_config(domain)?;
+    let node = proto::create_node(&cfg, proto::node::SUPERVISOR)?;
     let ports = Ports {
         // Every state feeds the passivity observer and the limits.
-        states: proto::subscriber(&node, &proto::SERVO_STATE, Every).map_err(e)?,
-        forces: proto::subscriber(&node, &proto::FORCE_COMMAND, Every).map_err(e)?,
-        operator: proto::subscriber(&node, &proto::OPERATOR_COMMAND, Every).map_err(e)?,
-        timing: proto::subscriber(&node, &proto::SERVO_TIMING, Newest).map_err(e)?,
-        link: proto::subscriber(&node, &proto::LINK_STATUS, Newest).map_err(e)?,
-        listener: proto::servo_event_listener(&node).map_err(e)?,
-        status: proto::publisher(&node, &proto::SUPERVISOR_STATUS).map_err(e)?,
-        mode: proto::publisher(&node, &proto::MODE_COMMAND).map_err(e)?,
+        states: proto::subscriber(&node, &proto::SERVO_STATE, Every)?,
+        forces: proto::subscriber(&node, &proto::FORCE_COMMAND, Every)?,
+        operator: proto::subscriber(&node, &proto::OPERATOR_COMMAND, Every)?,
+        timing: proto::subscriber(&node, &proto::SERVO_TIMING, Newest)?,
+        link: proto::subscriber(&node, &proto::LINK_STATUS, Newest)?,
+        listener: proto::servo_event_listener(&node)?,
+        status: proto::publisher(&node, &proto::SUPERVISOR_STATUS)?,
+        mode: proto::publisher(&node, &proto::MODE_COMMAND)?,
         node,
     };
     Ok((cfg, ports))
@@ -124,84 +140,120 @@ pub struct View {
     pub link: Option<LinkStatus>,
 }
 
-pub fn run(settings: &SupervisorSettings, tui: bool, stop: &AtomicBool) -> Result<(), String> {
-    if let Some(cpu) = settings.cpu {
-        mbfc_rt::setup::pin_current_thread(cpu);
-    }
-    if let Some(priority) = settings.priority
-        && let Err(e) = mbfc_rt::setup::set_fifo_priority(priority)
-    {
-        eprintln!("mbfc supervisor: warning: {e}; running at normal scheduling");
-    }
+/// What woke the supervisor.
+#[derive(Debug, Clone, Copy, Default)]
+struct Wake {
+    servo_event: bool,
+    servo_missed: bool,
+    tick: bool,
+}
+
+/// Supervise until `stops` says so (or the dashboard's q): the state
+/// machine fed by every message, the status published each interval.
+pub fn run(settings: &SupervisorSettings, tui: bool, stops: &Stops) -> Result<(), SupervisorError> {
+    mbfc_rt::lifecycle::soft_real_time("mbfc supervisor", settings.cpu, settings.priority);
     let (ipc_cfg, ports) = open(&settings.domain)?;
-    let mut core = SupervisorCore::new(&settings.core);
+    let core = SupervisorCore::new(&settings.core);
     let waitset = WaitSetBuilder::new()
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
-        .map_err(|e| format!("cannot create a WaitSet: {e:?}"))?;
+        .map_err(SupervisorError::WaitSet)?;
+    let attach = |what| move |source| SupervisorError::Attach { what, source };
     let servo_guard = waitset
         .attach_deadline(&ports.listener, settings.servo_lost)
-        .map_err(|e| format!("cannot attach the servo event: {e:?}"))?;
+        .map_err(attach("servo event"))?;
     let tick_guard = waitset
         .attach_interval(settings.status_interval)
-        .map_err(|e| format!("cannot attach the status interval: {e:?}"))?;
-
-    let mut dashboard = if tui {
-        Some(tui::Dashboard::start().map_err(|e| format!("cannot start the TUI: {e}"))?)
+        .map_err(attach("status interval"))?;
+    let dashboard = if tui {
+        Some(tui::Dashboard::start().map_err(SupervisorError::TuiStart)?)
     } else {
         None
     };
-    let mut view = View::default();
-    let mut status_seq = 0u64;
-    let mut mode_seq = 0u64;
-    let mut last_line = 0u64;
-    let mut last_cleanup = 0u64;
-    let mut last_logger_check = 0u64;
-    let mut last_draw = 0u64;
-    let mut quit = false;
+    let mut s = Supervision {
+        settings,
+        ipc_cfg: &ipc_cfg,
+        ports: &ports,
+        core,
+        dashboard,
+        view: View::default(),
+        status_seq: 0,
+        mode_seq: 0,
+        last_line: 0,
+        last_cleanup: 0,
+        last_logger_check: 0,
+        last_draw: 0,
+        quit: false,
+    };
+    while !stops.stop_requested() && !s.quit {
+        let mut wake = Wake::default();
+        waitset
+            .wait_and_process_once_with_timeout(
+                |id| {
+                    if id.has_event_from(&servo_guard) {
+                        wake.servo_event = true;
+                    } else if id.has_missed_deadline(&servo_guard) {
+                        wake.servo_missed = true;
+                    } else if id.has_event_from(&tick_guard) {
+                        wake.tick = true;
+                    }
+                    CallbackProgression::Continue
+                },
+                Duration::from_millis(20),
+            )
+            .map_err(SupervisorError::Wait)?;
+        let now = mbfc_rt::now_ns();
+        s.on_wake(wake, now);
+        s.slow_work(now);
+        s.print_transitions();
+        s.show(now)?;
+    }
+    Ok(())
+}
 
-    let send = |ports: &Ports, actions: Vec<Action>, seq: &mut u64| {
+/// The supervisor's loop: its core, its ports, what it shows.
+struct Supervision<'a> {
+    settings: &'a SupervisorSettings,
+    ipc_cfg: &'a iceoryx2::config::Config,
+    ports: &'a Ports,
+    core: SupervisorCore,
+    dashboard: Option<tui::Dashboard>,
+    view: View,
+    status_seq: u64,
+    mode_seq: u64,
+    last_line: u64,
+    last_cleanup: u64,
+    last_logger_check: u64,
+    last_draw: u64,
+    quit: bool,
+}
+
+impl Supervision<'_> {
+    /// The core's actions, as ModeCommands to the servo.
+    fn send(&mut self, actions: Vec<Action>) {
         for a in actions {
-            *seq += 1;
+            self.mode_seq += 1;
             let cmd = ModeCommand {
-                seq: *seq,
+                seq: self.mode_seq,
                 t_ns: mbfc_rt::now_ns(),
                 request: a.request as u8,
                 controller: a.controller,
             };
-            let _ = ports.mode.send_copy(cmd);
+            let _ = self.ports.mode.send_copy(cmd);
         }
-    };
+    }
 
-    while !stop.load(Ordering::Relaxed) && !quit {
-        let mut servo_event = false;
-        let mut servo_missed = false;
-        let mut tick = false;
-        let result = waitset.wait_and_process_once_with_timeout(
-            |id| {
-                if id.has_event_from(&servo_guard) {
-                    servo_event = true;
-                } else if id.has_missed_deadline(&servo_guard) {
-                    servo_missed = true;
-                } else if id.has_event_from(&tick_guard) {
-                    tick = true;
-                }
-                CallbackProgression::Continue
-            },
-            Duration::from_millis(20),
-        );
-        if let Err(e) = result {
-            return Err(format!("WaitSet failed: {e:?}"));
-        }
-        let now = mbfc_rt::now_ns();
-        if servo_event {
+    /// Drain every queue, whatever woke us, into the core; the status when due.
+    fn on_wake(&mut self, wake: Wake, now: u64) {
+        let ports = self.ports;
+        if wake.servo_event {
             let _ = ports.listener.try_wait(|_| {});
         }
-        // Drain every queue each wake-up, whatever woke us.
         while let Ok(Some(s)) = ports.states.receive() {
             let st = *s;
-            let actions = core.on_servo_state(&st, now);
-            send(&ports, actions, &mut mode_seq);
+            let actions = self.core.on_servo_state(&st, now);
+            self.send(actions);
+            let view = &mut self.view;
             if view.fd.len() >= 2000 {
                 view.fd.drain(..1000);
                 view.fe.drain(..1000);
@@ -216,46 +268,56 @@ pub fn run(settings: &SupervisorSettings, tui: bool, stop: &AtomicBool) -> Resul
             forces += 1;
         }
         if forces > 0 {
-            core.on_force_command(now);
+            self.core.on_force_command(now);
         }
         while let Ok(Some(t)) = ports.timing.receive() {
-            view.timing = Some(*t);
+            self.view.timing = Some(*t);
         }
         while let Ok(Some(l)) = ports.link.receive() {
-            view.link = Some(*l);
+            self.view.link = Some(*l);
         }
-        if servo_missed {
-            core.on_servo_deadline_missed();
+        if wake.servo_missed {
+            self.core.on_servo_deadline_missed();
         }
         while let Ok(Some(cmd)) = ports.operator.receive() {
-            let actions = core.on_operator(&cmd, now);
-            send(&ports, actions, &mut mode_seq);
+            let actions = self.core.on_operator(&cmd, now);
+            self.send(actions);
         }
-        let actions = core.tick(now);
-        send(&ports, actions, &mut mode_seq);
-        if tick || servo_missed || servo_event {
-            status_seq += 1;
-            let _ = ports.status.send_copy(core.status(status_seq, now));
+        let actions = self.core.tick(now);
+        self.send(actions);
+        if wake.tick || wake.servo_missed || wake.servo_event {
+            self.status_seq += 1;
+            let _ = ports
+                .status
+                .send_copy(self.core.status(self.status_seq, now));
         }
+    }
 
-        // Slow work, never more than once a second: node scans and cleanup cost milliseconds.
-        if now.saturating_sub(last_logger_check) > 1_000_000_000 {
-            last_logger_check = now;
-            core.set_logger_alive(proto::live_node_exists(&ipc_cfg, proto::node::LOGGER));
+    /// Slow work, never more than once a second: node scans and cleanup cost milliseconds.
+    fn slow_work(&mut self, now: u64) {
+        if now.saturating_sub(self.last_logger_check) > 1_000_000_000 {
+            self.last_logger_check = now;
+            self.core
+                .set_logger_alive(proto::live_node_exists(self.ipc_cfg, proto::node::LOGGER));
         }
-        if now.saturating_sub(last_cleanup) > settings.cleanup_interval.as_nanos() as u64 {
-            last_cleanup = now;
-            let cleaned = proto::cleanup_dead_nodes(&ports.node);
-            if cleaned > 0 && dashboard.is_none() {
+        if now.saturating_sub(self.last_cleanup) > self.settings.cleanup_interval.as_nanos() as u64
+        {
+            self.last_cleanup = now;
+            let cleaned = proto::cleanup_dead_nodes(&self.ports.node);
+            if cleaned > 0 && self.dashboard.is_none() {
                 eprintln!("mbfc supervisor: cleaned up {cleaned} dead iceoryx2 node(s)");
             }
         }
-        let (transitions, dropped) = core.take_transitions();
-        if dropped > 0 && dashboard.is_none() {
+    }
+
+    /// Each state transition, one line (not under the dashboard).
+    fn print_transitions(&mut self) {
+        let (transitions, dropped) = self.core.take_transitions();
+        if dropped > 0 && self.dashboard.is_none() {
             println!("mbfc supervisor: {dropped} transitions not logged (too many at once)");
         }
         for t in transitions {
-            if dashboard.is_none() {
+            if self.dashboard.is_none() {
                 println!(
                     "mbfc supervisor: {} -> {}: {}",
                     t.from.name(),
@@ -264,35 +326,42 @@ pub fn run(settings: &SupervisorSettings, tui: bool, stop: &AtomicBool) -> Resul
                 );
             }
         }
-        if let Some(d) = dashboard.as_mut() {
-            if now.saturating_sub(last_draw) > 100_000_000 {
-                last_draw = now;
-                match d.draw(&core, &view) {
-                    Ok(Some(key)) => {
-                        if key == tui::Key::Quit {
-                            quit = true;
-                        } else if let Some(request) = key.request() {
-                            let cmd = OperatorCommand {
-                                seq: 0,
-                                t_ns: now,
-                                request: request as u8,
-                                controller: 0,
-                            };
-                            let actions = core.on_operator(&cmd, now);
-                            send(&ports, actions, &mut mode_seq);
-                        }
-                    }
-                    Ok(None) => {}
-                    Err(e) => return Err(format!("TUI: {e}")),
+    }
+
+    /// The dashboard (and its keys) every 100 ms, or a status line each second.
+    fn show(&mut self, now: u64) -> Result<(), SupervisorError> {
+        let Some(d) = self.dashboard.as_mut() else {
+            if now.saturating_sub(self.last_line) > 1_000_000_000 {
+                self.last_line = now;
+                println!("{}", status_line(&self.core, &self.view));
+            }
+            return Ok(());
+        };
+        if now.saturating_sub(self.last_draw) <= 100_000_000 {
+            return Ok(());
+        }
+        self.last_draw = now;
+        match d
+            .draw(&self.core, &self.view)
+            .map_err(SupervisorError::Tui)?
+        {
+            Some(tui::Key::Quit) => self.quit = true,
+            Some(key) => {
+                if let Some(request) = key.request() {
+                    let cmd = OperatorCommand {
+                        seq: 0,
+                        t_ns: now,
+                        request: request as u8,
+                        controller: 0,
+                    };
+                    let actions = self.core.on_operator(&cmd, now);
+                    self.send(actions);
                 }
             }
-        } else if now.saturating_sub(last_line) > 1_000_000_000 {
-            last_line = now;
-            println!("{}", status_line(&core, &view));
+            None => {}
         }
+        Ok(())
     }
-    drop(dashboard);
-    Ok(())
 }
 
 pub fn status_line(core: &SupervisorCore, view: &View) -> String {

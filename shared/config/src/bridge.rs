@@ -127,33 +127,44 @@ pub struct Endpoint {
 /// The longest path of a Unix socket (sun_path holds 108 bytes with its NUL).
 pub const UNIX_SOCKET_PATH_MAX: usize = 107;
 
+/// Why a text is not an endpoint this build can use.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+pub enum EndpointError {
+    #[error("expected protocol/address, e.g. unixsock-stream/bridge.sock or tls/192.0.2.10:7447")]
+    NoProtocol,
+    #[error("protocol {0:?}: this build has unixsock-stream, tls and tcp")]
+    Protocol(String),
+    #[error("the socket's path is empty")]
+    EmptySocketPath,
+    #[error("the socket's path must be at most {UNIX_SOCKET_PATH_MAX} bytes without NUL")]
+    SocketPath,
+    #[error("expected host:port after the protocol")]
+    NoPort,
+    #[error("port {0:?} is not a number from 0 to 65535")]
+    Port(String),
+    #[error("the host is empty")]
+    EmptyHost,
+}
+
 impl Endpoint {
     /// `tcp/host:port`, `tls/host:port` (host an IPv4 address, `[IPv6]` or a
     /// name) or `unixsock-stream/path`; Zenoh's `#metadata` or `?config` is
     /// ignored.
-    pub fn parse(text: &str) -> Result<Endpoint, String> {
+    pub fn parse(text: &str) -> Result<Endpoint, EndpointError> {
         let text = text.split(['#', '?']).next().unwrap_or(text);
-        let (protocol, address) = text.split_once('/').ok_or(
-            "expected protocol/address, e.g. unixsock-stream/bridge.sock or tls/192.0.2.10:7447",
-        )?;
+        let (protocol, address) = text.split_once('/').ok_or(EndpointError::NoProtocol)?;
         let transport = match protocol {
             "tcp" => Transport::Tcp,
             "tls" => Transport::Tls,
             "unixsock-stream" => Transport::UnixSocket,
-            _ => {
-                return Err(format!(
-                    "protocol {protocol:?}: this build has unixsock-stream, tls and tcp"
-                ));
-            }
+            _ => return Err(EndpointError::Protocol(protocol.to_string())),
         };
         if transport == Transport::UnixSocket {
             if address.is_empty() || address.ends_with('/') {
-                return Err("the socket's path is empty".to_string());
+                return Err(EndpointError::EmptySocketPath);
             }
             if address.len() > UNIX_SOCKET_PATH_MAX || address.contains('\0') {
-                return Err(format!(
-                    "the socket's path must be at most {UNIX_SOCKET_PATH_MAX} bytes without NUL"
-                ));
+                return Err(EndpointError::SocketPath);
             }
             return Ok(Endpoint {
                 transport,
@@ -161,15 +172,13 @@ impl Endpoint {
                 port: 0,
             });
         }
-        let (host, port) = address
-            .rsplit_once(':')
-            .ok_or("expected host:port after the protocol")?;
+        let (host, port) = address.rsplit_once(':').ok_or(EndpointError::NoPort)?;
         let port: u16 = port
             .parse()
-            .map_err(|_| format!("port {port:?} is not a number from 0 to 65535"))?;
+            .map_err(|_| EndpointError::Port(port.to_string()))?;
         let host = host.trim_start_matches('[').trim_end_matches(']');
         if host.is_empty() {
-            return Err("the host is empty".to_string());
+            return Err(EndpointError::EmptyHost);
         }
         Ok(Endpoint {
             transport,
@@ -272,7 +281,8 @@ pub(crate) fn validate(c: &Config) -> Result<(), ConfigError> {
         }
     }
     for (field, text) in b.endpoints() {
-        let e = Endpoint::parse(text).map_err(|reason| invalid(field, text, &reason))?;
+        let e =
+            Endpoint::parse(text).map_err(|reason| invalid(field, text, &reason.to_string()))?;
         if e.transport == Transport::Tls {
             for (f, v) in [
                 ("bridge.tls_root_ca", &b.tls_root_ca),

@@ -106,16 +106,21 @@ pub fn check(args: &ConfigArgs) -> ExitCode {
 #[derive(Debug, Clone, Copy, PartialEq, PartialOrd)]
 pub struct DurationArg(f64);
 
+/// A `--duration` that is not one.
+#[derive(Debug, Clone, PartialEq, thiserror::Error)]
+pub enum DurationError {
+    #[error("{} s: must be more than 0 and at most {} s (7 days)", num(*.0), num(MAX_RUN_S))]
+    OutOfRange(f64),
+    #[error("{0:?} is not a number of seconds")]
+    NotANumber(String),
+}
+
 impl DurationArg {
-    pub fn new(secs: f64) -> Result<DurationArg, String> {
+    pub fn new(secs: f64) -> Result<DurationArg, DurationError> {
         if secs > 0.0 && secs <= MAX_RUN_S {
             Ok(DurationArg(secs))
         } else {
-            Err(format!(
-                "{} s: must be more than 0 and at most {} s (7 days)",
-                num(secs),
-                num(MAX_RUN_S)
-            ))
+            Err(DurationError::OutOfRange(secs))
         }
     }
 
@@ -129,13 +134,13 @@ impl DurationArg {
 }
 
 impl std::str::FromStr for DurationArg {
-    type Err = String;
+    type Err = DurationError;
 
     fn from_str(s: &str) -> Result<Self, Self::Err> {
         let secs: f64 = s
             .trim()
             .parse()
-            .map_err(|_| format!("{s:?} is not a number of seconds"))?;
+            .map_err(|_| DurationError::NotANumber(s.to_string()))?;
         DurationArg::new(secs)
     }
 }

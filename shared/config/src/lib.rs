@@ -27,7 +27,9 @@ pub mod validate;
 pub use faults::FaultsConfig;
 pub use system::{RunConfig, SupervisorConfig};
 
-pub use bridge::{BridgeConfig, BridgeRole, Endpoint, Transport, UNIX_SOCKET_PATH_MAX};
+pub use bridge::{
+    BridgeConfig, BridgeRole, Endpoint, EndpointError, Transport, UNIX_SOCKET_PATH_MAX,
+};
 pub use can::*;
 pub use error::ConfigError;
 pub use layers::{Layered, Origin};
@@ -35,7 +37,7 @@ pub use logger::*;
 pub use model::*;
 pub use network::{CouplingSite, HandModel, MAX_DELAY_MS, NetworkConfig, TdpaPort};
 pub use overrides::apply_override;
-pub use robot::{JointDrive, JointDriveConfig, RobotConfig, TaskKind};
+pub use robot::{JointDrive, JointDriveConfig, NotPlanar, RobotConfig, TaskKind};
 
 pub mod cli;
 

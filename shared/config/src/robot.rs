@@ -509,20 +509,32 @@ pub(crate) fn validate(c: &Config) -> Result<(), ConfigError> {
     Ok(())
 }
 
+/// [`Config::require_planar`]: a robot that a command does not run yet.
+#[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
+#[error(
+    "{what} runs the planar two-link arm in this build (robot.urdf = {urdf}, {joints} joints, \
+     task {task}); the servo and the simulated plant run it"
+)]
+pub struct NotPlanar {
+    pub what: String,
+    pub urdf: String,
+    pub joints: usize,
+    pub task: &'static str,
+}
+
 impl Config {
     /// Refuse, naming what, a robot that `what` does not run yet (only the
     /// planar two-link arm): an error for the user, not a panic.
-    pub fn require_planar(&self, what: &str) -> Result<(), String> {
+    pub fn require_planar(&self, what: &str) -> Result<(), NotPlanar> {
         if self.arm.present {
             return Ok(());
         }
-        Err(format!(
-            "{what} runs the planar two-link arm in this build (robot.urdf = {}, {} joints, task \
-             {}); the servo and the simulated plant run it",
-            self.robot.urdf,
-            self.robot_model().map_or(0, |m| m.dof()),
-            self.robot.task.name()
-        ))
+        Err(NotPlanar {
+            what: what.to_string(),
+            urdf: self.robot.urdf.clone(),
+            joints: self.robot_model().map_or(0, |m| m.dof()),
+            task: self.robot.task.name(),
+        })
     }
 
     /// The robot's model, loaded at load.

@@ -277,7 +277,7 @@ impl RobotModel {
     ) -> Result<RobotModel, DescriptionError> {
         let robot = match parse(text) {
             Ok(r) => r,
-            Err(e) => return Err(localize(text, file, &e)),
+            Err(e) => return Err(localize(text, file, &e.to_string())),
         };
         build(&robot, file, opts)
     }
@@ -391,12 +391,21 @@ impl RobotModel {
 
 /// urdf-rs on `text`. A panic in the parser (none is known) becomes an
 /// error too: a description must never take the process down.
-fn parse(text: &str) -> Result<urdf_rs::Robot, String> {
+fn parse(text: &str) -> Result<urdf_rs::Robot, ParseFailure> {
     match std::panic::catch_unwind(|| urdf_rs::read_from_string(text)) {
         Ok(Ok(r)) => Ok(r),
-        Ok(Err(e)) => Err(e.to_string()),
-        Err(_) => Err("the URDF parser failed on it".to_string()),
+        Ok(Err(e)) => Err(ParseFailure::Urdf(e)),
+        Err(_) => Err(ParseFailure::Panicked),
     }
+}
+
+/// What urdf-rs said of a text (localized by [`localize`] before a user sees it).
+#[derive(Debug, thiserror::Error)]
+enum ParseFailure {
+    #[error(transparent)]
+    Urdf(urdf_rs::UrdfError),
+    #[error("the URDF parser failed on it")]
+    Panicked,
 }
 
 /// A parse error, with the element it is in when one can be found.
@@ -413,7 +422,7 @@ fn localize(text: &str, file: &str, reason: &str) -> DescriptionError {
         if let Err(e) = parse(&alone) {
             let name = el.name.unwrap_or("(no name)").to_string();
             // serde's "custom: " says nothing to a reader.
-            let reason = e.trim_start_matches("custom: ").to_string();
+            let reason = e.to_string().trim_start_matches("custom: ").to_string();
             if el.tag == "joint" && reason.contains("unknown variant") {
                 return DescriptionError::UnknownJointType {
                     file: file.to_string(),

@@ -50,6 +50,19 @@ pub struct RawMessage<'a> {
 }
 
 /// Damage found in the file.
+/// Why the records of a chunk could not be read (a chunk "with" this).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, thiserror::Error)]
+enum RecordError {
+    #[error("a record header is cut")]
+    HeaderCut,
+    #[error("a record length overflows")]
+    LengthOverflows,
+    #[error("a record runs past the end of its chunk")]
+    PastTheEnd,
+    #[error("a malformed record (opcode {0:#04x})")]
+    Malformed(u8),
+}
+
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Corruption {
     /// Byte offset of the damaged record.
@@ -190,20 +203,24 @@ impl<'f, F: FnMut(&Channel, &RawMessage<'_>)> Walker<'f, F> {
     }
 
     /// Records inside a decompressed chunk (or at the top level).
-    fn records(&mut self, mut b: &[u8]) -> Result<(), String> {
+    fn records(&mut self, mut b: &[u8]) -> Result<(), RecordError> {
         while !b.is_empty() {
             let op = b[0];
-            let len = u64_at(b, 1).ok_or("a record header is cut")? as usize;
+            let len = u64_at(b, 1).ok_or(RecordError::HeaderCut)? as usize;
             let body = b
-                .get(9..9usize.checked_add(len).ok_or("a record length overflows")?)
-                .ok_or("a record runs past the end of its chunk")?;
+                .get(
+                    9..9usize
+                        .checked_add(len)
+                        .ok_or(RecordError::LengthOverflows)?,
+                )
+                .ok_or(RecordError::PastTheEnd)?;
             let ok = match op {
                 OP_SCHEMA => self.schema(body),
                 OP_CHANNEL => self.channel(body),
                 OP_MESSAGE => self.message(body),
                 _ => Some(()),
             };
-            ok.ok_or_else(|| format!("a malformed record (opcode {op:#04x})"))?;
+            ok.ok_or(RecordError::Malformed(op))?;
             b = &b[9 + len..];
         }
         Ok(())

@@ -141,62 +141,66 @@ pub mod node {
     pub const BRIDGE: &str = "mbfc-bridge";
 }
 
-#[derive(Debug, Clone, PartialEq, Eq)]
+/// An iceoryx2 error kept as the source of a [`ProtocolError`]: iceoryx2
+/// has one error type per builder and port, so they are boxed.
+pub type IpcSource = Box<dyn std::error::Error + Send + Sync + 'static>;
+
+/// Opening a domain, a node, a service or a port failed. Each message names
+/// what failed (the domain, the node, the service) and keeps iceoryx2's own
+/// error as its [`source`](std::error::Error::source).
+#[derive(Debug, thiserror::Error)]
 pub enum ProtocolError {
     /// The domain name cannot be used as a file-name prefix.
+    #[error("invalid ipc domain {domain:?}: {reason}")]
     BadDomain {
         domain: String,
         reason: String,
+        /// What iceoryx2 refused of it, if it was iceoryx2.
+        #[source]
+        source: Option<IpcSource>,
     },
+    #[error("cannot create iceoryx2 node {name}: {source}")]
     Node {
-        message: String,
+        name: String,
+        #[source]
+        source: IpcSource,
     },
     /// The service exists with another message type (a different version).
+    #[error(
+        "incompatible message type on service {service}: this process uses {ours}, \
+         the running system uses {theirs}"
+    )]
     IncompatibleType {
         service: String,
         ours: String,
         theirs: String,
     },
+    #[error("cannot open service {service}: {source}")]
     Service {
         service: String,
-        message: String,
+        #[source]
+        source: IpcSource,
     },
+    #[error("cannot create a port on service {service}: {source}")]
     Port {
         service: String,
-        message: String,
+        #[source]
+        source: IpcSource,
     },
     /// A runtime directory or file that cannot be trusted (see [`crate::runtime`]).
-    Runtime(crate::runtime::RuntimeError),
+    #[error(transparent)]
+    Runtime(#[from] crate::runtime::RuntimeError),
 }
 
-impl std::fmt::Display for ProtocolError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            ProtocolError::BadDomain { domain, reason } => {
-                write!(f, "invalid ipc domain {domain:?}: {reason}")
-            }
-            ProtocolError::Node { message } => write!(f, "cannot create iceoryx2 node: {message}"),
-            ProtocolError::IncompatibleType {
-                service,
-                ours,
-                theirs,
-            } => write!(
-                f,
-                "incompatible message type on service {service}: this process uses {ours}, \
-                 the running system uses {theirs}"
-            ),
-            ProtocolError::Service { service, message } => {
-                write!(f, "cannot open service {service}: {message}")
-            }
-            ProtocolError::Port { service, message } => {
-                write!(f, "cannot create a port on service {service}: {message}")
-            }
-            ProtocolError::Runtime(e) => write!(f, "{e}"),
+impl ProtocolError {
+    /// iceoryx2 refused a port on `service`.
+    pub fn port(service: &str, source: impl Into<IpcSource>) -> ProtocolError {
+        ProtocolError::Port {
+            service: service.to_string(),
+            source: source.into(),
         }
     }
 }
-
-impl std::error::Error for ProtocolError {}
 
 /// The longest domain name: it appears twice in every event socket's path
 /// (which is checked against the runtime directory's length too).
@@ -208,6 +212,12 @@ pub fn ipc_config(domain: &str) -> Result<IpcConfig, ProtocolError> {
     let bad = |reason: &str| ProtocolError::BadDomain {
         domain: domain.to_string(),
         reason: reason.to_string(),
+        source: None,
+    };
+    let refused = |e: iceoryx2::prelude::SemanticStringError| ProtocolError::BadDomain {
+        domain: domain.to_string(),
+        reason: "iceoryx2 refused it".to_string(),
+        source: Some(Box::new(e)),
     };
     if domain.is_empty()
         || domain.len() > MAX_DOMAIN_LEN
@@ -219,11 +229,11 @@ pub fn ipc_config(domain: &str) -> Result<IpcConfig, ProtocolError> {
     }
     let mut cfg = IpcConfig::default();
     let prefix = format!("mbfc.{domain}.");
-    cfg.global.prefix = FileName::new(prefix.as_bytes()).map_err(|e| bad(&format!("{e:?}")))?;
+    cfg.global.prefix = FileName::new(prefix.as_bytes()).map_err(refused)?;
     // In the user's private runtime directory, not a shared /tmp.
-    let runtime = crate::runtime::runtime_dir().map_err(ProtocolError::Runtime)?;
+    let runtime = crate::runtime::runtime_dir()?;
     let root_dir = runtime.join(domain);
-    crate::runtime::private_dir(&root_dir).map_err(ProtocolError::Runtime)?;
+    crate::runtime::private_dir(&root_dir)?;
     let root = format!("{}/", root_dir.display());
     // Event sockets live at root/prefix<30 digits>.event, and a Unix
     // socket path has 108 bytes at most.
@@ -235,9 +245,9 @@ pub fn ipc_config(domain: &str) -> Result<IpcConfig, ProtocolError> {
             crate::runtime::RUNTIME_DIR_ENV
         )));
     }
-    let root = Path::new(root.as_bytes()).map_err(|e| bad(&format!("{e:?}")))?;
+    let root = Path::new(root.as_bytes()).map_err(refused)?;
     cfg.global.set_root_path(&root);
-    crate::runtime::secure_global_mgmt(&prefix).map_err(ProtocolError::Runtime)?;
+    crate::runtime::secure_global_mgmt(&prefix)?;
     Ok(cfg)
 }
 
@@ -246,23 +256,23 @@ const MAX_SOCKET_PATH: usize = 107;
 
 /// A node of `name` in the domain. Signal handling is left to the process.
 pub fn create_node(cfg: &IpcConfig, name: &str) -> Result<Node<ipc::Service>, ProtocolError> {
-    let node_name = NodeName::new(name).map_err(|e| ProtocolError::Node {
-        message: format!("{name}: {e:?}"),
-    })?;
+    let node_error = |source: IpcSource| ProtocolError::Node {
+        name: name.to_string(),
+        source,
+    };
+    let node_name = NodeName::new(name).map_err(|e| node_error(Box::new(e)))?;
     NodeBuilder::new()
         .config(cfg)
         .name(&node_name)
         .signal_handling_mode(SignalHandlingMode::Disabled)
         .create::<ipc::Service>()
-        .map_err(|e| ProtocolError::Node {
-            message: format!("{name}: {e}"),
-        })
+        .map_err(|e| node_error(Box::new(e)))
 }
 
 fn service_name(service: &str) -> Result<ServiceName, ProtocolError> {
     ServiceName::new(service).map_err(|e| ProtocolError::Service {
         service: service.to_string(),
-        message: format!("{e:?}"),
+        source: Box::new(e),
     })
 }
 
@@ -300,7 +310,7 @@ where
             }
             other => ProtocolError::Service {
                 service: topic.service.to_string(),
-                message: other.to_string(),
+                source: Box::new(other),
             },
         })
 }
@@ -330,10 +340,7 @@ where
     open_topic::<T>(node, topic)?
         .publisher_builder()
         .create()
-        .map_err(|e| ProtocolError::Port {
-            service: topic.service.to_string(),
-            message: e.to_string(),
-        })
+        .map_err(|e| ProtocolError::port(topic.service, e))
 }
 
 /// A subscriber of `T` on `topic`, its queue sized for how it reads.
@@ -353,10 +360,7 @@ where
         .subscriber_builder()
         .buffer_size(buffer)
         .create()
-        .map_err(|e| ProtocolError::Port {
-            service: topic.service.to_string(),
-            message: e.to_string(),
-        })
+        .map_err(|e| ProtocolError::port(topic.service, e))
 }
 
 /// The payload type name a running service was created with.
@@ -391,7 +395,7 @@ pub fn open_event(
         .open_or_create()
         .map_err(|e| ProtocolError::Service {
             service: event.to_string(),
-            message: e.to_string(),
+            source: Box::new(e),
         })
 }
 
@@ -402,10 +406,7 @@ pub fn servo_event_notifier(
     open_servo_event(node)?
         .notifier_builder()
         .create()
-        .map_err(|e| ProtocolError::Port {
-            service: SERVO_STATE_EVENT.to_string(),
-            message: e.to_string(),
-        })
+        .map_err(|e| ProtocolError::port(SERVO_STATE_EVENT, e))
 }
 
 /// A listener of the servo's state event (to wait on, with a deadline).
@@ -415,10 +416,7 @@ pub fn servo_event_listener(
     open_servo_event(node)?
         .listener_builder()
         .create()
-        .map_err(|e| ProtocolError::Port {
-            service: SERVO_STATE_EVENT.to_string(),
-            message: e.to_string(),
-        })
+        .map_err(|e| ProtocolError::port(SERVO_STATE_EVENT, e))
 }
 
 /// Whether a live node of this name exists in the domain (e.g. a running servo).

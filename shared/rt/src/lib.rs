@@ -5,10 +5,12 @@
 
 pub mod alloc;
 pub mod clock;
+pub mod lifecycle;
 pub mod ring;
 pub mod setup;
 pub mod timing;
 
 pub use clock::now_ns;
-pub use setup::{RtError, RtReport, RtSettings, SchedPolicy};
+pub use lifecycle::Stops;
+pub use setup::{FifoError, RtError, RtReport, RtSettings, SchedPolicy};
 pub use timing::{PeriodicTimer, Tick, TimingExchange, TimingReader, TimingSummary, TimingWriter};

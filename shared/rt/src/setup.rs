@@ -182,18 +182,33 @@ fn prefault_heap(bytes: usize) {
     std::hint::black_box(&block);
 }
 
+/// A soft-real-time loop's SCHED_FIFO priority the OS did not give.
+#[derive(Debug, thiserror::Error)]
+pub enum FifoError {
+    /// Not a SCHED_FIFO priority at all.
+    #[error("SCHED_FIFO priority {priority}: {reason}")]
+    OutOfRange { priority: u8, reason: String },
+    /// The OS refused it (no CAP_SYS_NICE, no rtprio in limits.conf).
+    #[error("SCHED_FIFO priority {priority} refused: {source}")]
+    Refused {
+        priority: u8,
+        #[source]
+        source: thread_priority::Error,
+    },
+}
+
 /// Put the calling thread at SCHED_FIFO `priority` (a soft-real-time loop:
 /// no memory locking or prefaulting). The error says what the OS refused.
-pub fn set_fifo_priority(priority: u8) -> Result<(), String> {
+pub fn set_fifo_priority(priority: u8) -> Result<(), FifoError> {
     let p = priority
         .try_into()
-        .map_err(|e| format!("SCHED_FIFO priority {priority}: {e:?}"))?;
+        .map_err(|reason| FifoError::OutOfRange { priority, reason })?;
     set_thread_priority_and_policy(
         thread_native_id(),
         ThreadPriority::Crossplatform(p),
         ThreadSchedulePolicy::Realtime(RealtimeThreadSchedulePolicy::Fifo),
     )
-    .map_err(|e| format!("SCHED_FIFO priority {priority} refused: {e:?}"))
+    .map_err(|source| FifoError::Refused { priority, source })
 }
 
 /// Pin the calling thread to one CPU (false if the OS refused).
