@@ -1,17 +1,19 @@
 //! Figures and reports for people: the paper's figures from traces, and (with
 //! `mbfc report`) a run read back from its MCAP log.
 
+mod error;
 pub mod figures;
 pub mod log;
 mod run_report;
 
-pub use run_report::{ReportError, ReportSummary, TimingFigures, find_log, read_log, write_report};
+pub use error::ReportError;
+pub use run_report::{ReportSummary, TimingFigures, find_log, read_log, write_report};
 
 use mbfc_config::cli::{ConfigArgs, EXIT_BAD_INPUT};
 
 /// Exit status of `mbfc report` on a damaged log (the report of what was readable is written).
 pub const EXIT_CORRUPT: u8 = 3;
-use mbfc_config::{Config, Loader};
+use mbfc_config::{Config, ConfigError, Loader};
 use std::path::{Path, PathBuf};
 use std::process::ExitCode;
 
@@ -35,7 +37,7 @@ pub struct ReportArgs {
 /// The configuration a report uses: `--config` if given, else the run
 /// folder's `config.toml`, else the defaults; `--set` on top. The
 /// passivity check is off: a report runs nothing.
-fn report_config(args: &ConfigArgs, run_dir: &Path) -> Result<(Config, String), String> {
+fn report_config(args: &ConfigArgs, run_dir: &Path) -> Result<(Config, String), ConfigError> {
     let run_config = run_dir.join("config.toml");
     let (files, source) = if !args.config.is_empty() {
         let names: Vec<String> = args
@@ -55,7 +57,6 @@ fn report_config(args: &ConfigArgs, run_dir: &Path) -> Result<(Config, String), 
         .allow_nonpassive(true)
         .load()
         .map(|c| (c, source))
-        .map_err(|e| e.to_string())
 }
 
 /// `mbfc report RUN_DIR|FILE.mcap [--csv DIR] [--out DIR]`.

@@ -441,9 +441,9 @@ pub fn read(path: &Path, csv_dir: Option<&Path>) -> Result<RunLog, ReportError> 
             }
         }
     })
-    .map_err(|e| ReportError::Mcap {
+    .map_err(|source| ReportError::Mcap {
         path: path.to_path_buf(),
-        message: e.to_string(),
+        source,
     })?;
     if let Some(e) = csv_error {
         return Err(e);

@@ -3,6 +3,7 @@
 //! histograms, the supervisor's state over time — and, on request, one CSV
 //! per topic.
 
+use crate::ReportError;
 use crate::figures::{controller_title, force_panel, wall_obstacles};
 use crate::log::{self, RunLog, StateRow};
 use mbfc_config::Config;
@@ -13,53 +14,6 @@ use mbfc_scenario::figures::{fixed, sci};
 use mbfc_scenario::{TraceSample, TrackingFigures, WallGeometry};
 use std::fmt::Write as _;
 use std::path::{Path, PathBuf};
-
-#[derive(Debug, Clone, PartialEq, Eq)]
-pub enum ReportError {
-    Io {
-        path: PathBuf,
-        message: String,
-    },
-    /// The file is not MCAP (or not even its start is readable).
-    Mcap {
-        path: PathBuf,
-        message: String,
-    },
-    /// A run folder without an MCAP log, or with several and none named log.mcap.
-    NoLog {
-        dir: PathBuf,
-        message: String,
-    },
-    Plot(String),
-}
-
-impl ReportError {
-    pub(crate) fn io(path: &Path, e: std::io::Error) -> ReportError {
-        ReportError::Io {
-            path: path.to_path_buf(),
-            message: e.to_string(),
-        }
-    }
-}
-
-impl std::fmt::Display for ReportError {
-    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        match self {
-            ReportError::Io { path, message } => write!(f, "{}: {message}", path.display()),
-            ReportError::Mcap { path, message } => {
-                write!(
-                    f,
-                    "{} is not a readable MCAP file: {message}",
-                    path.display()
-                )
-            }
-            ReportError::NoLog { dir, message } => write!(f, "{}: {message}", dir.display()),
-            ReportError::Plot(m) => write!(f, "{m}"),
-        }
-    }
-}
-
-impl std::error::Error for ReportError {}
 
 /// Servo timing over every logged cycle, µs.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -114,18 +68,10 @@ pub fn find_log(dir: &Path) -> Result<PathBuf, ReportError> {
         1 => Ok(found.remove(0)),
         0 => Err(ReportError::NoLog {
             dir: dir.to_path_buf(),
-            message: "no .mcap log in this folder (was the run's logger off?)".to_string(),
         }),
-        _ => Err(ReportError::NoLog {
+        _ => Err(ReportError::SeveralLogs {
             dir: dir.to_path_buf(),
-            message: format!(
-                "several .mcap files and none named log.mcap: {}; name one",
-                found
-                    .iter()
-                    .map(|p| p.display().to_string())
-                    .collect::<Vec<_>>()
-                    .join(", ")
-            ),
+            found,
         }),
     }
 }
@@ -261,7 +207,63 @@ pub fn write_report(
         |n| n.to_string_lossy().to_string(),
     );
     let _ = writeln!(md, "# Run report: {name}\n");
+    let file = file_section(&mut md, &log, mcap);
+    let seqs = messages_section(&mut md, &log);
+    let t0 = time_zero(&log);
+    let figures = force_tracking_section(&mut md, &mut plots, &log, config, t0);
+    let (lateness_us, compute_us) = timing_section(&mut md, &mut plots, &log);
+    let _ = writeln!(md, "\n## States and faults\n");
+    mode_table(&mut md, &log, t0);
+    supervisor_section(&mut md, &mut plots, &log, t0);
+    if !log.csv_files.is_empty() {
+        let _ = writeln!(md, "\n## CSV\n");
+        for p in &log.csv_files {
+            let _ = writeln!(md, "- `{}`", p.display());
+        }
+    }
+    if !plots.notes.is_empty() {
+        let _ = writeln!(md, "\n## Notes\n");
+        for n in &plots.notes {
+            let _ = writeln!(md, "- {n}");
+        }
+    }
 
+    let report = out_dir.join("report.md");
+    std::fs::write(&report, md).map_err(|e| ReportError::io(&report, e))?;
+    Ok(ReportSummary {
+        report,
+        plots: plots.written,
+        csv_files: log.csv_files.clone(),
+        complete: log.complete,
+        corruption: file.corruption,
+        readable_s: file.readable_s,
+        duration_s: file.duration_s,
+        messages: log
+            .channels
+            .iter()
+            .map(|c| (c.topic.clone(), c.messages))
+            .collect(),
+        gaps: seqs.gaps,
+        missing: seqs.missing,
+        restarts: seqs.restarts,
+        figures,
+        lateness_us,
+        compute_us,
+        supervisor_messages: log.status_messages,
+        notes: plots.notes,
+    })
+}
+
+/// The state of the file, for the summary.
+struct FileState {
+    duration_s: f64,
+    readable_s: Vec<(f64, f64)>,
+    corruption: Vec<String>,
+}
+
+/// The report's first lines: the file and its state (complete, cut short
+/// or damaged, and where), its duration and its messages.
+fn file_section(md: &mut String, log: &RunLog, mcap: &Path) -> FileState {
     let duration_s = match (log.first_t_ns, log.last_t_ns) {
         (Some(a), Some(b)) => (b - a) as f64 / 1e9,
         _ => 0.0,
@@ -309,7 +311,7 @@ pub fn write_report(
             if spans.is_empty() {
                 "nothing".to_string()
             } else {
-                spans.clone()
+                spans
             }
         )
     } else if log.complete {
@@ -329,8 +331,23 @@ pub fn write_report(
     let _ = writeln!(md, "- Duration: {duration_s:.3} s (first to last message)");
     let messages: u64 = log.channels.iter().map(|c| c.messages).sum();
     let _ = writeln!(md, "- Messages: {messages}");
+    FileState {
+        duration_s,
+        readable_s,
+        corruption,
+    }
+}
 
-    // Messages and gaps per topic.
+/// What the logger's sequence checks found, over every topic.
+struct SeqCounts {
+    gaps: u64,
+    missing: u64,
+    restarts: u64,
+}
+
+/// Messages and gaps per topic: the standard topics always (an empty one
+/// says something), then any other.
+fn messages_section(md: &mut String, log: &RunLog) -> SeqCounts {
     let gap_topics = |topic: &str, kind: &str| -> (u64, u64) {
         log.gaps
             .iter()
@@ -344,7 +361,6 @@ pub fn write_report(
     );
     let _ = writeln!(md, "|---|---:|---:|---:|---:|---:|---:|");
     let opt = |v: Option<u64>| v.map_or("—".to_string(), |v| v.to_string());
-    // The standard topics always (an empty one says something), then any other.
     let mut rows: Vec<log::ChannelCount> = log::standard_channels()
         .iter()
         .map(|topic| {
@@ -394,122 +410,52 @@ pub fn write_report(
             String::new()
         }
     );
+    SeqCounts {
+        gaps,
+        missing,
+        restarts,
+    }
+}
 
-    // Force tracking. Time 0 is when the servo was first enabled, as in the
-    // offline experiments; the figures are taken over the enabled span only
-    // (after a disable Fd is zero, which is not tracking).
+/// The enabled span of the servo's states, as indices (none if it never was).
+fn enabled_span(log: &RunLog) -> (Option<usize>, Option<usize>) {
     let enabled = ServoMode::Enabled as u8;
-    let first_enabled = log.states.iter().position(|s| s.mode == enabled);
-    let last_enabled = log.states.iter().rposition(|s| s.mode == enabled);
-    // t_ns is CLOCK_MONOTONIC in every message (log times are Unix time).
-    let t0 = first_enabled
+    (
+        log.states.iter().position(|s| s.mode == enabled),
+        log.states.iter().rposition(|s| s.mode == enabled),
+    )
+}
+
+/// The report's time 0: when the servo was first enabled, as in the
+/// offline experiments (else the first state or status). t_ns is
+/// CLOCK_MONOTONIC in every message (log times are Unix time).
+fn time_zero(log: &RunLog) -> u64 {
+    enabled_span(log)
+        .0
         .map(|i| log.states[i].t_ns)
         .or(log.states.first().map(|s| s.t_ns))
         .or(log.status_changes.first().map(|c| c.t_ns))
-        .unwrap_or(0);
+        .unwrap_or(0)
+}
+
+/// Force tracking, its figures taken over the enabled span only (after a
+/// disable Fd is zero, which is not tracking), with the force and path plots.
+fn force_tracking_section(
+    md: &mut String,
+    plots: &mut Plots,
+    log: &RunLog,
+    config: &Config,
+    t0: u64,
+) -> Option<TrackingFigures> {
+    let (first_enabled, last_enabled) = enabled_span(log);
     let samples = trace(&log.states, t0);
     let tracked = match (first_enabled, last_enabled) {
         (Some(a), Some(b)) => trace(&log.states[a..=b], t0),
         _ => samples.clone(),
     };
     let wall = WallGeometry::from_config(config);
-    let mut figures = None;
-    let rel = |t: u64| (t as f64 - t0 as f64) / 1e9;
     let _ = writeln!(md, "\n## Force tracking\n");
-    if let Some(last) = cycles(&log.states).last() {
-        let cname = controller_name(last.controller);
-        let controllers: std::collections::BTreeSet<u8> =
-            log.states.iter().map(|s| s.controller).collect();
-        let energy_min = tracked
-            .iter()
-            .map(|s| s.energy_j)
-            .filter(|e| e.is_finite())
-            .fold(f64::INFINITY, f64::min);
-        let f = TrackingFigures::compute(
-            cname,
-            &tracked,
-            &wall,
-            energy_min.is_finite().then_some(energy_min),
-        );
-        let _ = writeln!(
-            md,
-            "Controller: **{cname}** ({}){}. Forces along the push direction (into the wall), from the {} ServoState samples {}; t = 0 is {}.\n",
-            controller_title(cname),
-            if controllers.len() > 1 {
-                format!(
-                    "; the run used {} controllers, these figures take them all",
-                    controllers.len()
-                )
-            } else {
-                String::new()
-            },
-            tracked.len(),
-            match (tracked.first(), tracked.last(), first_enabled) {
-                (Some(a), Some(b), Some(_)) => format!(
-                    "while the servo was enabled (t = {:.3} … {:.3} s)",
-                    a.t, b.t
-                ),
-                _ => "of the run (the servo was never enabled)".to_string(),
-            },
-            if first_enabled.is_some() {
-                "when the servo was first enabled"
-            } else {
-                "the first ServoState"
-            }
-        );
-        let _ = writeln!(
-            md,
-            "| impact (s) | peak Fe (N) | Fd steady (N) | Fe steady (N) | error (%) | breaks > 1 s | Fd free motion (N) | Fd accel peak (N) | D min (J) |"
-        );
-        let _ = writeln!(md, "|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
-        let _ = writeln!(
-            md,
-            "| {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
-            fixed(f.impact_time_s, 3),
-            fixed(f.impact_peak_n, 1),
-            fixed(f.fd_steady_n, 2),
-            fixed(f.fe_steady_n, 2),
-            fixed(f.steady_error_pct, 2),
-            f.contact_breaks_after_1s,
-            fixed(f.fd_free_motion_n, 3),
-            fixed(f.fd_peak_accel_n, 2),
-            sci(f.energy_min_j)
-        );
-        if f.impact_time_s.is_none() {
-            let _ = writeln!(
-                md,
-                "The end effector never reached the wall: no impact, steady-state figures are of free motion.\n"
-            );
-        }
-        figures = Some(f);
-        let panel = force_panel(&controller_title(cname), &samples, &wall);
-        if let Some(img) = plots.draw("forces.png", "Fd and Fe against time", |p| {
-            mbfc_plot::time_panels(p, "Fd and Fe", &[panel], 1000, 320)
-        }) {
-            md.push_str(&img);
-        }
-        let obstacles = wall_obstacles(config);
-        let path = Series::new(
-            "end effector",
-            samples.iter().map(|s| (s.x[0], s.x[1])).collect(),
-            PALETTE[0],
-        );
-        if let Some(img) = plots.draw("path.png", "End-effector path", |p| {
-            mbfc_plot::xy_paths(
-                p,
-                "End-effector path (x–y)",
-                "x (m)",
-                "y (m)",
-                &[path],
-                &obstacles,
-                800,
-                700,
-            )
-        }) {
-            md.push('\n');
-            md.push_str(&img);
-        }
-    } else {
+    let Some(last) = cycles(&log.states).last() else {
         let _ = writeln!(
             md,
             "No ServoState messages in this log: no force-tracking figures."
@@ -517,9 +463,114 @@ pub fn write_report(
         plots
             .notes
             .push("no ServoState messages: no force or timing figures".to_string());
+        return None;
+    };
+    let cname = controller_name(last.controller);
+    let controllers: std::collections::BTreeSet<u8> =
+        log.states.iter().map(|s| s.controller).collect();
+    let energy_min = tracked
+        .iter()
+        .map(|s| s.energy_j)
+        .filter(|e| e.is_finite())
+        .fold(f64::INFINITY, f64::min);
+    let f = TrackingFigures::compute(
+        cname,
+        &tracked,
+        &wall,
+        energy_min.is_finite().then_some(energy_min),
+    );
+    let _ = writeln!(
+        md,
+        "Controller: **{cname}** ({}){}. Forces along the push direction (into the wall), from the {} ServoState samples {}; t = 0 is {}.\n",
+        controller_title(cname),
+        if controllers.len() > 1 {
+            format!(
+                "; the run used {} controllers, these figures take them all",
+                controllers.len()
+            )
+        } else {
+            String::new()
+        },
+        tracked.len(),
+        match (tracked.first(), tracked.last(), first_enabled) {
+            (Some(a), Some(b), Some(_)) => format!(
+                "while the servo was enabled (t = {:.3} … {:.3} s)",
+                a.t, b.t
+            ),
+            _ => "of the run (the servo was never enabled)".to_string(),
+        },
+        if first_enabled.is_some() {
+            "when the servo was first enabled"
+        } else {
+            "the first ServoState"
+        }
+    );
+    tracking_table(md, &f);
+    let panel = force_panel(&controller_title(cname), &samples, &wall);
+    if let Some(img) = plots.draw("forces.png", "Fd and Fe against time", |p| {
+        mbfc_plot::time_panels(p, "Fd and Fe", &[panel], 1000, 320)
+    }) {
+        md.push_str(&img);
     }
+    let obstacles = wall_obstacles(config);
+    let path = Series::new(
+        "end effector",
+        samples.iter().map(|s| (s.x[0], s.x[1])).collect(),
+        PALETTE[0],
+    );
+    if let Some(img) = plots.draw("path.png", "End-effector path", |p| {
+        mbfc_plot::xy_paths(
+            p,
+            "End-effector path (x–y)",
+            "x (m)",
+            "y (m)",
+            &[path],
+            &obstacles,
+            800,
+            700,
+        )
+    }) {
+        md.push('\n');
+        md.push_str(&img);
+    }
+    Some(f)
+}
 
-    // Servo timing, from every cycle's own lateness and compute time.
+/// The force-tracking figures as a one-row table.
+fn tracking_table(md: &mut String, f: &TrackingFigures) {
+    let _ = writeln!(
+        md,
+        "| impact (s) | peak Fe (N) | Fd steady (N) | Fe steady (N) | error (%) | breaks > 1 s | Fd free motion (N) | Fd accel peak (N) | D min (J) |"
+    );
+    let _ = writeln!(md, "|---:|---:|---:|---:|---:|---:|---:|---:|---:|");
+    let _ = writeln!(
+        md,
+        "| {} | {} | {} | {} | {} | {} | {} | {} | {} |\n",
+        fixed(f.impact_time_s, 3),
+        fixed(f.impact_peak_n, 1),
+        fixed(f.fd_steady_n, 2),
+        fixed(f.fe_steady_n, 2),
+        fixed(f.steady_error_pct, 2),
+        f.contact_breaks_after_1s,
+        fixed(f.fd_free_motion_n, 3),
+        fixed(f.fd_peak_accel_n, 2),
+        sci(f.energy_min_j)
+    );
+    if f.impact_time_s.is_none() {
+        let _ = writeln!(
+            md,
+            "The end effector never reached the wall: no impact, steady-state figures are of free motion.\n"
+        );
+    }
+}
+
+/// Servo timing, from every cycle's own lateness and compute time, with
+/// their histograms.
+fn timing_section(
+    md: &mut String,
+    plots: &mut Plots,
+    log: &RunLog,
+) -> (Option<TimingFigures>, Option<TimingFigures>) {
     let _ = writeln!(md, "\n## Servo timing\n");
     let mut lateness: Vec<f64> = cycles(&log.states)
         .map(|s| s.lateness_ns as f64 / 1e3)
@@ -529,69 +580,88 @@ pub fn write_report(
         .collect();
     let lateness_us = timing_figures(&mut lateness);
     let compute_us = timing_figures(&mut compute);
-    if let (Some(l), Some(c)) = (lateness_us, compute_us) {
-        let _ = writeln!(md, "| µs | p50 | p90 | p99 | p99.9 | max |");
-        let _ = writeln!(md, "|---|---:|---:|---:|---:|---:|");
-        for (label, t) in [("wake-up lateness", l), ("compute (to the publish)", c)] {
-            let _ = writeln!(
-                md,
-                "| {label} | {} | {} | {} | {} | {} |",
-                num(t.p50, 1),
-                num(t.p90, 1),
-                num(t.p99, 1),
-                num(t.p999, 1),
-                num(t.max, 1)
-            );
-        }
-        let late_1ms = lateness.iter().filter(|v| **v >= 1000.0).count();
-        let skipped = match (cycles(&log.states).next(), cycles(&log.states).last()) {
-            (Some(a), Some(b)) => b.skipped_periods.saturating_sub(a.skipped_periods),
-            _ => 0,
-        };
+    let (Some(l), Some(c)) = (lateness_us, compute_us) else {
+        let _ = writeln!(md, "No ServoState messages: no timing figures.");
+        return (lateness_us, compute_us);
+    };
+    let _ = writeln!(md, "| µs | p50 | p90 | p99 | p99.9 | max |");
+    let _ = writeln!(md, "|---|---:|---:|---:|---:|---:|");
+    for (label, t) in [("wake-up lateness", l), ("compute (to the publish)", c)] {
         let _ = writeln!(
             md,
-            "\n{} cycles logged; {late_1ms} woke up 1 ms or more late; {skipped} periods skipped (a skipped period is in no percentile).\n",
-            lateness.len()
+            "| {label} | {} | {} | {} | {} | {} |",
+            num(t.p50, 1),
+            num(t.p90, 1),
+            num(t.p99, 1),
+            num(t.p999, 1),
+            num(t.max, 1)
         );
-        if !log.timing.is_empty() {
-            let worst = |f: fn(&log::TimingRow) -> u64| {
-                log.timing.iter().map(f).max().unwrap_or(0) as f64 / 1e3
-            };
-            let _ = writeln!(
-                md,
-                "The servo's own {} timing windows (TimingReport; their compute time includes publishing and notifying): worst p99.9 lateness {:.1} µs, worst lateness {:.1} µs, worst p99.9 compute {:.1} µs, worst compute {:.1} µs; overruns {}.\n",
-                log.timing.len(),
-                worst(|t| t.lateness_p999_ns),
-                worst(|t| t.lateness_max_ns),
-                worst(|t| t.compute_p999_ns),
-                worst(|t| t.compute_max_ns),
-                log.timing.last().map_or(0, |t| t.overruns)
-            );
-        }
-        for (file, title, values, t) in [
-            ("lateness.png", "Servo wake-up lateness", &lateness, l),
-            ("compute.png", "Servo compute time", &compute, c),
-        ] {
-            let markers = vec![
-                ("p50".to_string(), t.p50),
-                ("p99".to_string(), t.p99),
-                ("p99.9".to_string(), t.p999),
-                ("max".to_string(), t.max),
-            ];
-            let buckets = log_buckets(values);
-            if let Some(img) = plots.draw(file, title, |p| {
-                mbfc_plot::latency_histogram(p, title, "µs", &buckets, &markers, 800, 450)
-            }) {
-                md.push_str(&img);
-                md.push('\n');
-            }
-        }
-    } else {
-        let _ = writeln!(md, "No ServoState messages: no timing figures.");
     }
+    let late_1ms = lateness.iter().filter(|v| **v >= 1000.0).count();
+    let skipped = match (cycles(&log.states).next(), cycles(&log.states).last()) {
+        (Some(a), Some(b)) => b.skipped_periods.saturating_sub(a.skipped_periods),
+        _ => 0,
+    };
+    let _ = writeln!(
+        md,
+        "\n{} cycles logged; {late_1ms} woke up 1 ms or more late; {skipped} periods skipped (a skipped period is in no percentile).\n",
+        lateness.len()
+    );
+    timing_windows(md, log);
+    for (file, title, values, t) in [
+        ("lateness.png", "Servo wake-up lateness", &lateness, l),
+        ("compute.png", "Servo compute time", &compute, c),
+    ] {
+        let markers = vec![
+            ("p50".to_string(), t.p50),
+            ("p99".to_string(), t.p99),
+            ("p99.9".to_string(), t.p999),
+            ("max".to_string(), t.max),
+        ];
+        let buckets = log_buckets(values);
+        if let Some(img) = plots.draw(file, title, |p| {
+            mbfc_plot::latency_histogram(p, title, "µs", &buckets, &markers, 800, 450)
+        }) {
+            md.push_str(&img);
+            md.push('\n');
+        }
+    }
+    (lateness_us, compute_us)
+}
 
-    // States and faults.
-    let _ = writeln!(md, "\n## States and faults\n");
+/// The worst of the servo's own timing windows (its TimingReports), if it sent any.
+fn timing_windows(md: &mut String, log: &RunLog) {
+    if log.timing.is_empty() {
+        return;
+    }
+    let worst =
+        |f: fn(&log::TimingRow) -> u64| log.timing.iter().map(f).max().unwrap_or(0) as f64 / 1e3;
+    let _ = writeln!(
+        md,
+        "The servo's own {} timing windows (TimingReport; their compute time includes publishing and notifying): worst p99.9 lateness {:.1} µs, worst lateness {:.1} µs, worst p99.9 compute {:.1} µs, worst compute {:.1} µs; overruns {}.\n",
+        log.timing.len(),
+        worst(|t| t.lateness_p999_ns),
+        worst(|t| t.lateness_max_ns),
+        worst(|t| t.compute_p999_ns),
+        worst(|t| t.compute_max_ns),
+        log.timing.last().map_or(0, |t| t.overruns)
+    );
+}
+
+/// Seconds from the report's time 0.
+fn rel(t: u64, t0: u64) -> f64 {
+    (t as f64 - t0 as f64) / 1e9
+}
+
+/// "… and N more changes." under a table cut at [`MAX_ROWS`].
+fn more_changes(md: &mut String, rows: usize) {
+    if rows > MAX_ROWS {
+        let _ = writeln!(md, "\n… and {} more changes.", rows - MAX_ROWS);
+    }
+}
+
+/// Each change of the servo's mode or faults.
+fn mode_table(md: &mut String, log: &RunLog, t0: u64) {
     let mut mode_changes: Vec<(u64, u8, u32)> = Vec::new();
     for s in &log.states {
         if mode_changes
@@ -601,33 +671,32 @@ pub fn write_report(
             mode_changes.push((s.t_ns, s.mode, s.faults));
         }
     }
-    if !mode_changes.is_empty() {
-        let _ = writeln!(md, "Servo mode and faults:\n");
-        let _ = writeln!(md, "| t (s) | mode | faults |");
-        let _ = writeln!(md, "|---:|---|---|");
-        for (t, m, f) in mode_changes.iter().take(MAX_ROWS) {
-            let faults: Vec<&str> = fault::describe(*f).collect();
-            let _ = writeln!(
-                md,
-                "| {:.3} | {} | {} |",
-                rel(*t),
-                mode_name(*m),
-                if faults.is_empty() {
-                    "—".to_string()
-                } else {
-                    faults.join(", ")
-                }
-            );
-        }
-        if mode_changes.len() > MAX_ROWS {
-            let _ = writeln!(
-                md,
-                "\n… and {} more changes.",
-                mode_changes.len() - MAX_ROWS
-            );
-        }
-        md.push('\n');
+    if mode_changes.is_empty() {
+        return;
     }
+    let _ = writeln!(md, "Servo mode and faults:\n");
+    let _ = writeln!(md, "| t (s) | mode | faults |");
+    let _ = writeln!(md, "|---:|---|---|");
+    for (t, m, f) in mode_changes.iter().take(MAX_ROWS) {
+        let faults: Vec<&str> = fault::describe(*f).collect();
+        let _ = writeln!(
+            md,
+            "| {:.3} | {} | {} |",
+            rel(*t, t0),
+            mode_name(*m),
+            if faults.is_empty() {
+                "—".to_string()
+            } else {
+                faults.join(", ")
+            }
+        );
+    }
+    more_changes(md, mode_changes.len());
+    md.push('\n');
+}
+
+/// Each change of the supervisor's state, and its timeline plot.
+fn supervisor_section(md: &mut String, plots: &mut Plots, log: &RunLog, t0: u64) {
     if log.status_messages == 0 {
         let _ = writeln!(
             md,
@@ -636,97 +705,53 @@ pub fn write_report(
         plots
             .notes
             .push("no supervisor messages: no state timeline".to_string());
-    } else {
-        let _ = writeln!(
-            md,
-            "Supervisor state ({} status messages):\n",
-            log.status_messages
-        );
-        let _ = writeln!(md, "| t (s) | state | reason |");
-        let _ = writeln!(md, "|---:|---|---|");
-        for c in log.status_changes.iter().take(MAX_ROWS) {
-            let name = state_name(c.state);
-            let reason = if c.reason.is_empty() {
-                "—".to_string()
-            } else {
-                c.reason.replace('|', "\\|")
-            };
-            let _ = writeln!(md, "| {:.3} | {name} | {reason} |", rel(c.t_ns));
-        }
-        if log.status_changes.len() > MAX_ROWS {
-            let _ = writeln!(
-                md,
-                "\n… and {} more changes.",
-                log.status_changes.len() - MAX_ROWS
-            );
-        }
-        let changes: Vec<(f64, usize)> = log
-            .status_changes
-            .iter()
-            .filter(|c| (c.state as usize) < STATE_NAMES.len())
-            .map(|c| (rel(c.t_ns), c.state as usize))
-            .collect();
-        let t_end = log
-            .states
-            .last()
-            .map(|s| s.t_ns)
-            .into_iter()
-            .chain(log.status_changes.last().map(|c| c.t_ns))
-            .max()
-            .map_or(0.0, rel);
-        md.push('\n');
-        if let Some(img) = plots.draw("states.png", "Supervisor state over time", |p| {
-            mbfc_plot::state_timeline(
-                p,
-                "Supervisor state",
-                &changes,
-                t_end,
-                &STATE_NAMES,
-                1000,
-                300,
-            )
-        }) {
-            md.push_str(&img);
-        }
+        return;
     }
-
-    if !log.csv_files.is_empty() {
-        let _ = writeln!(md, "\n## CSV\n");
-        for p in &log.csv_files {
-            let _ = writeln!(md, "- `{}`", p.display());
-        }
+    let _ = writeln!(
+        md,
+        "Supervisor state ({} status messages):\n",
+        log.status_messages
+    );
+    let _ = writeln!(md, "| t (s) | state | reason |");
+    let _ = writeln!(md, "|---:|---|---|");
+    for c in log.status_changes.iter().take(MAX_ROWS) {
+        let name = state_name(c.state);
+        let reason = if c.reason.is_empty() {
+            "—".to_string()
+        } else {
+            c.reason.replace('|', "\\|")
+        };
+        let _ = writeln!(md, "| {:.3} | {name} | {reason} |", rel(c.t_ns, t0));
     }
-    if !plots.notes.is_empty() {
-        let _ = writeln!(md, "\n## Notes\n");
-        for n in &plots.notes {
-            let _ = writeln!(md, "- {n}");
-        }
+    more_changes(md, log.status_changes.len());
+    let changes: Vec<(f64, usize)> = log
+        .status_changes
+        .iter()
+        .filter(|c| (c.state as usize) < STATE_NAMES.len())
+        .map(|c| (rel(c.t_ns, t0), c.state as usize))
+        .collect();
+    let t_end = log
+        .states
+        .last()
+        .map(|s| s.t_ns)
+        .into_iter()
+        .chain(log.status_changes.last().map(|c| c.t_ns))
+        .max()
+        .map_or(0.0, |t| rel(t, t0));
+    md.push('\n');
+    if let Some(img) = plots.draw("states.png", "Supervisor state over time", |p| {
+        mbfc_plot::state_timeline(
+            p,
+            "Supervisor state",
+            &changes,
+            t_end,
+            &STATE_NAMES,
+            1000,
+            300,
+        )
+    }) {
+        md.push_str(&img);
     }
-
-    let report = out_dir.join("report.md");
-    std::fs::write(&report, md).map_err(|e| ReportError::io(&report, e))?;
-    Ok(ReportSummary {
-        report,
-        plots: plots.written,
-        csv_files: log.csv_files.clone(),
-        complete: log.complete,
-        corruption,
-        readable_s,
-        duration_s,
-        messages: log
-            .channels
-            .iter()
-            .map(|c| (c.topic.clone(), c.messages))
-            .collect(),
-        gaps,
-        missing,
-        restarts,
-        figures,
-        lateness_us,
-        compute_us,
-        supervisor_messages: log.status_messages,
-        notes: plots.notes,
-    })
 }
 
 /// The log of a run as the report reads it (for tools that want the numbers, not the files).

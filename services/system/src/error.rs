@@ -28,8 +28,12 @@ pub enum SystemError {
         source: std::io::Error,
     },
     /// An iceoryx2 node, service or port could not be created.
-    #[error("iceoryx2: cannot {what}: {message}")]
-    Ipc { what: String, message: String },
+    #[error("iceoryx2: cannot {what}: {source}")]
+    Ipc {
+        what: String,
+        #[source]
+        source: mbfc_protocol::ProtocolError,
+    },
     /// The process could not be spawned at all.
     #[error("cannot start {name}: {source}")]
     Spawn {
@@ -61,14 +65,15 @@ pub enum SystemError {
     #[error("{name} did not stop within {timeout:?} of SIGTERM; killed")]
     StopTimeout { name: String, timeout: Duration },
     /// A run's log could not be read back.
-    #[error("cannot read the log {}: {message}", path.display())]
-    Log { path: PathBuf, message: String },
+    #[error("cannot read the log {}: {source}", path.display())]
+    Log {
+        path: PathBuf,
+        #[source]
+        source: mbfc_report::ReportError,
+    },
     /// An argument out of its range (the message names it).
     #[error("{0}")]
     BadArgument(String),
-    /// A fault case's own configuration change was refused.
-    #[error("the case's configuration: {0}")]
-    CaseConfig(String),
     /// A runtime directory or file (the run lock, iceoryx2's files) that
     /// another user owns or that is not what it must be.
     #[error("{0}")]
@@ -80,10 +85,10 @@ pub enum SystemError {
 
 impl SystemError {
     /// An iceoryx2 failure while doing `what`.
-    pub fn ipc(what: impl Into<String>, e: impl std::fmt::Display) -> Self {
+    pub fn ipc(what: impl Into<String>, source: mbfc_protocol::ProtocolError) -> Self {
         SystemError::Ipc {
             what: what.into(),
-            message: e.to_string(),
+            source,
         }
     }
 

@@ -141,7 +141,7 @@ pub struct Monitor {
 }
 
 /// An iceoryx2 failure of the monitor while doing `what`.
-fn err<E: std::fmt::Display>(what: &'static str) -> impl Fn(E) -> SystemError {
+fn err(what: &'static str) -> impl Fn(proto::ProtocolError) -> SystemError {
     move |e| SystemError::ipc(format!("{what} for the monitor"), e)
 }
 

@@ -210,32 +210,95 @@ pub fn run(
         .out
         .clone()
         .unwrap_or_else(|| PathBuf::from(&config.run.out_dir).join(timestamp()));
-    let both = config.bridge.both_sites;
     if let Some(w) = config.bridge.insecure_warning() {
         eprintln!("mbfc run: {w}");
     }
-    // Two sites on this PC: the slave site in ipc.domain (the run's main
-    // view), the master site in bridge.master_domain, each in a subfolder.
-    let (primary, remote_master) = if both {
-        (slave_site_config(config), Some(master_site_config(config)))
-    } else {
-        (config.clone(), None)
-    };
-    let site_dir = |name: &str| if both { dir.join(name) } else { dir.clone() };
+    let sites = Sites::of(config, &dir);
     let opts = StartOptions {
         allow_nonpassive: args.allow_nonpassive,
         tui: args.tui,
         live: args.live,
-        ..StartOptions::for_config(&primary, &args.exe)
+        ..StartOptions::for_config(&sites.primary, &args.exe)
     };
     std::fs::create_dir_all(&dir).map_err(|e| SystemError::io("create the run folder", &dir, e))?;
-    let slave_dir = site_dir("slave");
-    let mut sys = System::prepare(&primary, &slave_dir, &opts)?;
+    let mut sys = System::prepare(&sites.primary, &sites.slave_dir, &opts)?;
+    print_start(config, &sites, duration, &dir, args.live);
+    // The dashboard has the terminal: the run's own lines go to run.log.
+    let mut log = RunLog::new(args.tui, &dir);
+    let mut failures: Vec<String> = Vec::new();
+    let mut master_sys: Option<System> = None;
+    if let Err(e) = start_sites(&mut sys, &mut master_sys, &opts, &sites, &args.exe) {
+        log.line(&format!("mbfc run: {e}"));
+        failures.push(e.to_string());
+    }
+    let watch = Watch {
+        config,
+        duration,
+        tui: args.tui,
+        interrupted,
+    };
+    let interrupted_run = watch.run(&mut sys, master_sys.as_mut(), &mut log, &mut failures);
+    let (links, processes) = stop_sites(&mut sys, master_sys.as_mut(), &mut failures);
+    let summary = Summary {
+        wall_time_s: started.elapsed().as_secs_f64(),
+        links,
+        processes,
+        ..Summary::of(&sys, config, duration, failures, &sites.slave_dir)
+    };
+    write_run_folder(&summary, &sys, config, &sites, &dir)?;
+    // The terminal is the user's again: the summary goes to both.
+    let text = summary_text(&summary, &dir);
+    print!("{text}");
+    if args.tui {
+        log.line(text.trim_end());
+    }
+    Ok(if interrupted_run {
+        RunOutcome::Interrupted
+    } else if summary.ok {
+        RunOutcome::Completed
+    } else {
+        RunOutcome::Failed
+    })
+}
+
+/// The sites a run starts: on two sites on this PC the slave site in
+/// ipc.domain (the run's main view), the master site in
+/// bridge.master_domain, each in a subfolder of the run folder.
+struct Sites {
+    primary: Config,
+    remote_master: Option<Config>,
+    slave_dir: PathBuf,
+    master_dir: PathBuf,
+}
+
+impl Sites {
+    fn of(config: &Config, dir: &Path) -> Sites {
+        if config.bridge.both_sites {
+            Sites {
+                primary: slave_site_config(config),
+                remote_master: Some(master_site_config(config)),
+                slave_dir: dir.join("slave"),
+                master_dir: dir.join("master"),
+            }
+        } else {
+            Sites {
+                primary: config.clone(),
+                remote_master: None,
+                slave_dir: dir.to_path_buf(),
+                master_dir: dir.to_path_buf(),
+            }
+        }
+    }
+}
+
+/// What the run is, where it goes and, with `live`, where to watch it.
+fn print_start(config: &Config, sites: &Sites, duration: f64, dir: &Path, live: bool) {
+    let primary = &sites.primary;
     println!(
         "mbfc run: {} for {duration} s in {}{}",
         config.control.controller,
         dir.display(),
-        match (both, primary.bridge.role) {
+        match (sites.remote_master.is_some(), primary.bridge.role) {
             (true, _) => format!(
                 " (both sites on this PC: slave in domain {}, master in {}, Zenoh between)",
                 primary.ipc.domain, config.bridge.master_domain
@@ -244,99 +307,138 @@ pub fn run(
             (false, role) => format!(" ({} site; the other site is remote)", role.name()),
         }
     );
-    if args.live {
+    if live {
         println!(
             "mbfc run: live view on ws://{} (Foxglove: Open connection → Foxglove WebSocket; layout config/foxglove/mbfc.json)",
             config.live.address
         );
     }
-    // The dashboard has the terminal: the run's own lines go to run.log.
-    let mut log = RunLog::new(args.tui, &dir);
-    let mut failures: Vec<String> = Vec::new();
-    let mut master_sys: Option<System> = None;
-    let started_all = (|| -> Result<(), SystemError> {
-        sys.start_all(&opts)?;
-        if let Some(mc) = &remote_master {
-            let mopts = StartOptions {
-                tui: false,
-                live: false,
-                ..StartOptions::for_config(mc, &args.exe)
-            };
-            let mut m = System::prepare(mc, &site_dir("master"), &mopts)?;
-            let started = m.start_all(&mopts);
-            master_sys = Some(m);
-            started?;
+}
+
+/// Start the system, the master site of two sites on this PC (into
+/// `master_sys` even if it fails to start, so that it is stopped), and
+/// enable unless this is the master site.
+fn start_sites(
+    sys: &mut System,
+    master_sys: &mut Option<System>,
+    opts: &StartOptions,
+    sites: &Sites,
+    exe: &Path,
+) -> Result<(), SystemError> {
+    sys.start_all(opts)?;
+    if let Some(mc) = &sites.remote_master {
+        let mopts = StartOptions {
+            tui: false,
+            live: false,
+            ..StartOptions::for_config(mc, exe)
+        };
+        let mut m = System::prepare(mc, &sites.master_dir, &mopts)?;
+        let started = m.start_all(&mopts);
+        *master_sys = Some(m);
+        started?;
+    }
+    if opts.role == BridgeRole::Slave {
+        sys.wait_for_master()?;
+    }
+    if opts.role != BridgeRole::Master {
+        sys.enable()?;
+    }
+    Ok(())
+}
+
+/// The run's watch while it is enabled.
+struct Watch<'a> {
+    config: &'a Config,
+    duration: f64,
+    tui: bool,
+    interrupted: &'a AtomicBool,
+}
+
+impl Watch<'_> {
+    /// Watch until the duration is over or something fails (into
+    /// `failures`), with a progress line a second; whether the run was
+    /// stopped early by the user.
+    fn run(
+        &self,
+        sys: &mut System,
+        mut master_sys: Option<&mut System>,
+        log: &mut RunLog,
+        failures: &mut Vec<String>,
+    ) -> bool {
+        let config = self.config;
+        let enabled_at = Instant::now();
+        let mut last_progress = Instant::now();
+        let mut interrupted_run = false;
+        let mut rejections = RejectionWatch::new(config.run.max_rejected_commands_per_s);
+        while failures.is_empty() && enabled_at.elapsed().as_secs_f64() < self.duration {
+            std::thread::sleep(Duration::from_millis(5));
+            sys.monitor.poll();
+            if let Some(stopped) = self.stopped_early(sys) {
+                interrupted_run = true;
+                failures.push(stopped.to_string());
+                break;
+            }
+            failures.extend(sys.dead());
+            if let Some(m) = master_sys.as_deref_mut() {
+                m.monitor.poll();
+                failures.extend(m.dead().into_iter().map(|d| format!("master site: {d}")));
+            }
+            if let Some(st @ (SystemState::Fault | SystemState::SafeStop)) =
+                sys.monitor.system_state()
+            {
+                failures.push(format!(
+                    "the supervisor went to {}: {}",
+                    st.name(),
+                    sys.monitor.reason()
+                ));
+            }
+            if last_progress.elapsed() >= Duration::from_secs(1) {
+                last_progress = Instant::now();
+                failures.extend(rejections.check(sys.monitor.commands_rejected(), config));
+                log.line(
+                    &sys.monitor
+                        .progress_line(enabled_at.elapsed().as_secs_f64(), self.duration),
+                );
+            }
         }
-        if opts.role == BridgeRole::Slave {
-            sys.wait_for_master()?;
-        }
-        if opts.role != BridgeRole::Master {
-            sys.enable()?;
-        }
-        Ok(())
-    })();
-    if let Err(e) = started_all {
-        log.line(&format!("mbfc run: {e}"));
-        failures.push(e.to_string());
+        // The last, partial second.
+        failures.extend(rejections.check(sys.monitor.commands_rejected(), config));
+        interrupted_run
     }
 
-    let enabled_at = Instant::now();
-    let mut last_progress = Instant::now();
-    let mut interrupted_run = false;
-    let mut rejections = RejectionWatch::new(config.run.max_rejected_commands_per_s);
-    while failures.is_empty() && enabled_at.elapsed().as_secs_f64() < duration {
-        std::thread::sleep(Duration::from_millis(5));
-        sys.monitor.poll();
-        if interrupted.load(Ordering::Relaxed) {
-            interrupted_run = true;
-            failures.push("interrupted (Ctrl-C): stopped early".to_string());
-            break;
+    /// Why the user stopped the run early, if they did.
+    fn stopped_early(&self, sys: &mut System) -> Option<&'static str> {
+        if self.interrupted.load(Ordering::Relaxed) {
+            return Some("interrupted (Ctrl-C): stopped early");
         }
         // q or Ctrl-C on the dashboard: the supervisor quit cleanly.
-        if args.tui
+        if self.tui
             && let Some(p) = sys.proc("supervisor")
             && p.exited().is_some_and(|s| s.success())
         {
-            interrupted_run = true;
-            failures.push("stopped from the dashboard (q or Ctrl-C): stopped early".to_string());
-            break;
+            return Some("stopped from the dashboard (q or Ctrl-C): stopped early");
         }
-        failures.extend(sys.dead());
-        if let Some(m) = master_sys.as_mut() {
-            m.monitor.poll();
-            failures.extend(m.dead().into_iter().map(|d| format!("master site: {d}")));
-        }
-        if let Some(st @ (SystemState::Fault | SystemState::SafeStop)) = sys.monitor.system_state()
-        {
-            failures.push(format!(
-                "the supervisor went to {}: {}",
-                st.name(),
-                sys.monitor.reason()
-            ));
-        }
-        if last_progress.elapsed() >= Duration::from_secs(1) {
-            last_progress = Instant::now();
-            failures.extend(rejections.check(sys.monitor.commands_rejected(), config));
-            log.line(
-                &sys.monitor
-                    .progress_line(enabled_at.elapsed().as_secs_f64(), duration),
-            );
-        }
+        None
     }
+}
 
-    // The last, partial second.
-    failures.extend(rejections.check(sys.monitor.commands_rejected(), config));
-    // Each bridge's view of the link while both sites still run.
-    let links: Vec<LinkOut> = std::iter::once(&mut sys)
-        .chain(master_sys.as_mut())
+/// Each bridge's view of the link while both sites still run, then the
+/// master site stopped (the slave site disabled first, so losing the master
+/// on the way down changes nothing) and the system; how each process ended.
+fn stop_sites(
+    sys: &mut System,
+    mut master_sys: Option<&mut System>,
+    failures: &mut Vec<String>,
+) -> (Vec<LinkOut>, Vec<ProcessOut>) {
+    let links: Vec<LinkOut> = std::iter::once(&mut *sys)
+        .chain(master_sys.as_deref_mut())
         .filter_map(|s| {
             s.monitor.poll();
             s.monitor.last_link().map(LinkOut::from)
         })
         .collect();
     let mut processes = Vec::new();
-    if let Some(m) = master_sys.as_mut() {
-        // Disable first, so losing the master on the way down changes nothing.
+    if let Some(m) = master_sys {
         sys.monitor.operator(mbfc_protocol::ModeRequest::Disable, 0);
         std::thread::sleep(Duration::from_millis(30));
         for (name, exit, failure) in m.stop_all() {
@@ -351,56 +453,82 @@ pub fn run(
         failures.extend(failure);
         processes.push(ProcessOut { name, exit });
     }
-    let monitor = &sys.monitor;
-    let figures = monitor.figures(config.control.controller.name());
-    let channel = monitor.channel_figures();
-    let timing = TimingJson::read(&slave_dir.join("timing.json")).ok();
-    let servo_foreign = timing
-        .as_ref()
-        .and_then(|t| t.servo.as_ref())
-        .and_then(|s| s.foreign_datagrams);
-    let drive_sim_foreign = std::fs::read_to_string(slave_dir.join("drive-sim.json"))
-        .ok()
-        .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
-        .and_then(|j| j["foreign_datagrams"].as_u64());
-    let foreign_datagrams =
-        (servo_foreign.is_some() || drive_sim_foreign.is_some()).then_some(ForeignDatagrams {
-            servo: servo_foreign,
-            drive_sim: drive_sim_foreign,
-        });
-    let transitions = monitor.transitions();
-    let summary = Summary {
-        ok: failures.is_empty(),
-        failures: failures.clone(),
-        controller: config.control.controller.name().to_string(),
-        domain: config.ipc.domain.clone(),
-        duration_s: duration,
-        wall_time_s: started.elapsed().as_secs_f64(),
-        states_received: monitor.states_received(),
-        states_missing: monitor.states_missing(),
-        commands_rejected: monitor.commands_rejected(),
-        commands_out_of_stream: monitor.last_state().map_or(0, |s| s.commands_out_of_stream),
-        energy_claims_refused: monitor.last_state().map_or(0, |s| s.energy_claims_refused),
-        figures,
-        tdpa: channel.is_some().then_some(config.network.tdpa),
-        channel,
-        timing,
-        foreign_datagrams,
-        transitions: transitions
-            .0
-            .iter()
-            .map(|(t, from, to, reason)| TransitionOut {
-                t_s: *t,
-                from: from.name().to_string(),
-                to: to.name().to_string(),
-                reason: reason.clone(),
-            })
-            .collect(),
-        transitions_left_out: transitions.1,
-        processes,
-        links,
-    };
-    let json = serde_json::to_string_pretty(&summary).unwrap_or_default();
+    (links, processes)
+}
+
+impl Summary {
+    /// The summary of a stopped system (without the wall time, the links
+    /// and the processes, which the run adds).
+    fn of(
+        sys: &System,
+        config: &Config,
+        duration_s: f64,
+        failures: Vec<String>,
+        slave_dir: &Path,
+    ) -> Summary {
+        let monitor = &sys.monitor;
+        let channel = monitor.channel_figures();
+        let timing = TimingJson::read(&slave_dir.join("timing.json")).ok();
+        let foreign_datagrams = ForeignDatagrams::read(timing.as_ref(), slave_dir);
+        let transitions = monitor.transitions();
+        Summary {
+            ok: failures.is_empty(),
+            failures,
+            controller: config.control.controller.name().to_string(),
+            domain: config.ipc.domain.clone(),
+            duration_s,
+            wall_time_s: 0.0,
+            states_received: monitor.states_received(),
+            states_missing: monitor.states_missing(),
+            commands_rejected: monitor.commands_rejected(),
+            commands_out_of_stream: monitor.last_state().map_or(0, |s| s.commands_out_of_stream),
+            energy_claims_refused: monitor.last_state().map_or(0, |s| s.energy_claims_refused),
+            figures: monitor.figures(config.control.controller.name()),
+            tdpa: channel.is_some().then_some(config.network.tdpa),
+            channel,
+            timing,
+            foreign_datagrams,
+            transitions: transitions
+                .0
+                .iter()
+                .map(|(t, from, to, reason)| TransitionOut {
+                    t_s: *t,
+                    from: from.name().to_string(),
+                    to: to.name().to_string(),
+                    reason: reason.clone(),
+                })
+                .collect(),
+            transitions_left_out: transitions.1,
+            processes: Vec::new(),
+            links: Vec::new(),
+        }
+    }
+}
+
+impl ForeignDatagrams {
+    /// The servo's count (from its timing JSON) and the drive simulator's
+    /// (from its drive-sim.json), if either counted.
+    fn read(timing: Option<&TimingJson>, dir: &Path) -> Option<ForeignDatagrams> {
+        let servo = timing
+            .and_then(|t| t.servo.as_ref())
+            .and_then(|s| s.foreign_datagrams);
+        let drive_sim = std::fs::read_to_string(dir.join("drive-sim.json"))
+            .ok()
+            .and_then(|t| serde_json::from_str::<serde_json::Value>(&t).ok())
+            .and_then(|j| j["foreign_datagrams"].as_u64());
+        (servo.is_some() || drive_sim.is_some()).then_some(ForeignDatagrams { servo, drive_sim })
+    }
+}
+
+/// summary.json, the Fd/Fe figure and, if the run logged, the report.
+fn write_run_folder(
+    summary: &Summary,
+    sys: &System,
+    config: &Config,
+    sites: &Sites,
+    dir: &Path,
+) -> Result<(), SystemError> {
+    let json = serde_json::to_string_pretty(summary).unwrap_or_default();
     let summary_path = dir.join("summary.json");
     std::fs::write(&summary_path, format!("{json}\n"))
         .map_err(|e| SystemError::io("write", &summary_path, e))?;
@@ -421,26 +549,15 @@ pub fn run(
             eprintln!("mbfc run: {e}");
         }
     }
+    let slave_dir = &sites.slave_dir;
     let mcap = slave_dir.join("log.mcap");
     if mcap.exists() {
-        match mbfc_report::write_report(&mcap, &slave_dir, None, &primary) {
+        match mbfc_report::write_report(&mcap, slave_dir, None, &sites.primary) {
             Ok(_) => println!("mbfc run: report {}", slave_dir.join("report.md").display()),
             Err(e) => eprintln!("mbfc run: no report: {e}"),
         }
     }
-    // The terminal is the user's again: the summary goes to both.
-    let text = summary_text(&summary, &dir);
-    print!("{text}");
-    if args.tui {
-        log.line(text.trim_end());
-    }
-    Ok(if interrupted_run {
-        RunOutcome::Interrupted
-    } else if summary.ok {
-        RunOutcome::Completed
-    } else {
-        RunOutcome::Failed
-    })
+    Ok(())
 }
 
 /// Rejected commands counted per window of about a second: more than the

@@ -5,7 +5,8 @@
 //! `command_stale_ms` → Fd ramps to zero, the master holds, the supervisor
 //! disables, and a returning link needs an explicit enable.
 
-use super::{CaseSpec, Ctx, Setup, Step, Verdict, monitor, ms, ms_between};
+use super::judges::{command_stopped, ms_between};
+use super::runner::{CASE_RECORDING, Ctx, Verdict, monitor};
 use crate::run::{master_site_config, slave_site_config};
 use crate::system::{StartOptions, System};
 use crate::{Monitor, SystemError};
@@ -40,11 +41,11 @@ pub(super) fn start_two_sites(
     let master_cfg = master_site_config(&c);
     let sopts = StartOptions::for_config(&slave_cfg, exe);
     let mut slave = System::prepare(&slave_cfg, &dir.join("slave"), &sopts)?;
-    slave.monitor.record(super::CASE_RECORDING);
+    slave.monitor.record(CASE_RECORDING);
     slave.start_all(&sopts)?;
     let mopts = StartOptions::for_config(&master_cfg, exe);
     let mut master = System::prepare(&master_cfg, &dir.join("master"), &mopts)?;
-    master.monitor.record(super::CASE_RECORDING);
+    master.monitor.record(CASE_RECORDING);
     if next_version_master {
         master.start("bridge", &["--wire-next-version".to_string()])?;
         master.start("master", &[])?;
@@ -67,144 +68,6 @@ pub(super) fn watch_both(ctx: &mut Ctx, d: Duration) {
         std::thread::sleep(Duration::from_millis(2));
     }
 }
-
-fn two_sites(_: &mut Config) {}
-
-pub(super) const BRIDGE_KILL_SLAVE_SITE: CaseSpec = CaseSpec {
-    name: "bridge-kill-slave-site",
-    config: two_sites,
-    allow_nonpassive: false,
-    setup: Setup::TwoSites {
-        next_version_master: false,
-    },
-    steps: &[
-        Step::Watch(ms(700)),
-        Step::Signal {
-            proc: "bridge",
-            sig: libc::SIGKILL,
-            mark: "fault",
-        },
-        Step::WaitFor {
-            state: SystemState::Standby,
-            mark: "disabled",
-        },
-        Step::Watch(ms(300)),
-        Step::Start {
-            proc: "bridge",
-            mark: "back",
-        },
-        Step::Watch(ms(1000)),
-        Step::Enable { mark: "enable" },
-        Step::Watch(ms(500)),
-        Step::Mark("end"),
-    ],
-    judge: |ctx| judge_lost_and_back(ctx, "slave site's bridge killed", true),
-};
-
-pub(super) const BRIDGE_KILL_MASTER_SITE: CaseSpec = CaseSpec {
-    name: "bridge-kill-master-site",
-    config: two_sites,
-    allow_nonpassive: false,
-    setup: Setup::TwoSites {
-        next_version_master: false,
-    },
-    steps: &[
-        Step::Watch(ms(700)),
-        Step::Signal {
-            proc: "master-site/bridge",
-            sig: libc::SIGKILL,
-            mark: "fault",
-        },
-        Step::WaitFor {
-            state: SystemState::Standby,
-            mark: "disabled",
-        },
-        Step::Watch(ms(300)),
-        Step::Start {
-            proc: "master-site/bridge",
-            mark: "back",
-        },
-        Step::Watch(ms(1000)),
-        Step::Enable { mark: "enable" },
-        Step::Watch(ms(500)),
-        Step::Mark("end"),
-    ],
-    judge: |ctx| judge_lost_and_back(ctx, "master site's bridge killed", true),
-};
-
-pub(super) const NETWORK_PARTITION: CaseSpec = CaseSpec {
-    name: "network-partition",
-    config: |c| c.bridge.partition_s = 2.0,
-    allow_nonpassive: false,
-    setup: Setup::TwoSites {
-        next_version_master: false,
-    },
-    steps: &[
-        Step::Watch(ms(700)),
-        Step::Signal {
-            proc: "bridge",
-            sig: libc::SIGUSR1,
-            mark: "fault",
-        },
-        Step::Signal {
-            proc: "master-site/bridge",
-            sig: libc::SIGUSR1,
-            mark: "fault-master",
-        },
-        Step::WaitFor {
-            state: SystemState::Standby,
-            mark: "disabled",
-        },
-        Step::Watch(ms(2300)),
-        Step::Mark("back"),
-        Step::Watch(ms(700)),
-        Step::Enable { mark: "enable" },
-        Step::Watch(ms(500)),
-        Step::Mark("end"),
-    ],
-    judge: |ctx| judge_lost_and_back(ctx, "2 s partition, both ways", true),
-};
-
-pub(super) const NETWORK_STALL: CaseSpec = CaseSpec {
-    name: "network-stall-flush",
-    config: |c| c.bridge.stall_s = 2.0,
-    allow_nonpassive: false,
-    setup: Setup::TwoSites {
-        next_version_master: false,
-    },
-    steps: &[
-        Step::Watch(ms(700)),
-        // The slave site's inbound holds 2 s of the master's commands, then
-        // delivers them at once.
-        Step::Signal {
-            proc: "bridge",
-            sig: libc::SIGUSR2,
-            mark: "fault",
-        },
-        Step::WaitFor {
-            state: SystemState::Standby,
-            mark: "disabled",
-        },
-        Step::Watch(ms(2300)),
-        Step::Mark("back"),
-        Step::Watch(ms(700)),
-        Step::Enable { mark: "enable" },
-        Step::Watch(ms(500)),
-        Step::Mark("end"),
-    ],
-    judge: judge_stall,
-};
-
-pub(super) const BRIDGE_VERSION: CaseSpec = CaseSpec {
-    name: "bridge-other-version",
-    config: two_sites,
-    allow_nonpassive: false,
-    setup: Setup::TwoSites {
-        next_version_master: true,
-    },
-    steps: &[Step::Watch(ms(1500))],
-    judge: judge_other_version,
-};
 
 /// The slave site's ServoStates indexed by seq (to look up what a command answered).
 fn by_seq(states: &[ServoState]) -> HashMap<u64, u64> {
@@ -242,7 +105,7 @@ fn applied_command_ages(m: &Monitor, after_ns: u64) -> (f64, usize) {
 /// the master holds, the supervisor disables (master lost); with the link
 /// back nothing enables by itself; the explicit enable resumes; no command
 /// applied was old.
-fn judge_lost_and_back(
+pub(super) fn judge_lost_and_back(
     ctx: &mut Ctx,
     what: &'static str,
     master_holds: bool,
@@ -253,45 +116,19 @@ fn judge_lost_and_back(
     let master_log = ctx
         .master_site
         .as_mut()
-        .and_then(|m| m.proc("master").map(|p| p.log_text()))
+        .and_then(|site| site.proc("master").map(|p| p.log_text()))
         .unwrap_or_default();
-    let m = monitor(&ctx.sys);
-    let mm = monitor(&ctx.master_site);
+    let slave = monitor(&ctx.sys);
+    let master = monitor(&ctx.master_site);
     let j = &mut ctx.judge;
-    let last_cmd = m
-        .recorded()
-        .force_commands
-        .iter()
-        .map(|f| f.t_ns)
-        .filter(|t| *t <= fault_ns)
-        .max()
-        .unwrap_or(fault_ns);
-    let after: Vec<&ServoState> = m
-        .recorded()
-        .states
-        .iter()
-        .filter(|s| s.t_ns > fault_ns)
-        .collect();
-    let stale = after.iter().find(|s| s.flags & flag::COMMAND_STALE != 0);
-    let detection = stale.map(|s| ms_between(last_cmd, s.t_ns));
-    j.check(
-        detection.is_some(),
-        "the servo never marked the command stale",
-    );
     // The ramp's end while still enabled (the disable that follows would zero Fd anyway).
-    let zero = after.iter().find(|s| {
+    let stop = command_stopped(slave, &config, j, fault_ns, |s| {
         s.mode == ServoMode::Enabled as u8
             && s.flags & flag::COMMAND_STALE != 0
             && s.fd[0] == 0.0
             && s.fd[1] == 0.0
     });
-    let ramp_ms = zero.map(|s| ms_between(last_cmd, s.t_ns));
-    let nominal = config.servo.command_stale_ms + config.servo.command_ramp_ms;
-    j.check(
-        ramp_ms.is_some_and(|v| v <= 5.0 * nominal),
-        format!("Fd reached zero {ramp_ms:?} ms after the last command (nominal {nominal} ms)"),
-    );
-    let disabled = m.recorded().statuses.iter().any(|s| {
+    let disabled = slave.recorded().statuses.iter().any(|s| {
         s.t_ns > fault_ns
             && s.state == SystemState::Standby as u8
             && s.reason().contains("master lost")
@@ -305,25 +142,30 @@ fn judge_lost_and_back(
     }
     let between = |t: u64| t > back && t < enable;
     j.check(
-        !m.recorded()
+        !slave
+            .recorded()
             .states
             .iter()
             .any(|s| between(s.t_ns) && s.mode == ServoMode::Enabled as u8),
         "the servo enabled again without an explicit enable",
     );
-    let fresh_again = m.recorded().force_commands.iter().any(|c| between(c.t_ns));
+    let fresh_again = slave
+        .recorded()
+        .force_commands
+        .iter()
+        .any(|c| between(c.t_ns));
     j.check(
         fresh_again,
         "the master's commands did not arrive again once the link was back",
     );
-    let resumed = m.recorded().states.iter().any(|s| {
+    let resumed = slave.recorded().states.iter().any(|s| {
         s.t_ns > enable && s.mode == ServoMode::Enabled as u8 && s.flags & flag::COMMAND_STALE == 0
     });
     j.check(
         resumed,
         "no fresh command applied after the explicit enable",
     );
-    let (worst, checked) = applied_command_ages(m, fault_ns);
+    let (worst, checked) = applied_command_ages(slave, fault_ns);
     let limit = config.servo.command_stale_ms + config.bridge.late_ms + 20.0;
     j.check(
         worst <= limit,
@@ -339,32 +181,32 @@ fn judge_lost_and_back(
             .copied()
             .unwrap_or_default()
     };
-    let (link, mlink) = (at_end(m), at_end(mm));
+    let (link, master_link) = (at_end(slave), at_end(master));
     j.check(
-        link.peer_state() == PeerState::Up && mlink.peer_state() == PeerState::Up,
+        link.peer_state() == PeerState::Up && master_link.peer_state() == PeerState::Up,
         format!(
             "the link is not up at the end: slave site {}, master site {}",
             link.describe(),
-            mlink.describe()
+            master_link.describe()
         ),
     );
     j.note(format!(
         "{what}; {checked} applied commands, the oldest answered a state {worst:.1} ms old; slave {}; master {}",
         link.describe(),
-        mlink.describe()
+        master_link.describe()
     ));
     Ok(Verdict {
         detected_by: "servo (stale command), supervisor, master",
         reaction: format!(
             "Fd → 0 in {:.0} ms; master holds; disabled; explicit enable",
-            ramp_ms.unwrap_or(f64::NAN)
+            stop.ramp_ms.unwrap_or(f64::NAN)
         ),
-        detection_ms: detection,
+        detection_ms: stop.detection_ms,
         lost: None,
     })
 }
 
-fn judge_stall(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
+pub(super) fn judge_stall(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
     let fault_ns = ctx.mark("fault");
     let stall_ms = ctx.config.bridge.stall_s * 1e3;
     let v = judge_lost_and_back(
@@ -403,7 +245,7 @@ fn judge_stall(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
     })
 }
 
-fn judge_other_version(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
+pub(super) fn judge_other_version(ctx: &mut Ctx) -> Result<Verdict, SystemError> {
     let bridge_log = ctx
         .sys
         .as_mut()
