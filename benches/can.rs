@@ -17,9 +17,10 @@ mod common;
 use common::{scratch_dir, spawn, unique_domain};
 use mbfc_config::{Config, Loader};
 use mbfc_drive_sim::{DriveSim, DriveSimSettings, LoopbackBus};
-use mbfc_io::can::{CanIoOptions, CanIoSettings, CanRobotIo, Transport, can_load};
+use mbfc_io::can::{CanIoOptions, CanRobotIo, Transport};
 use mbfc_io::{Actuation, Cycle, RobotIo};
 use mbfc_rt::{PeriodicTimer, RtSettings, SchedPolicy};
+use mbfc_servo::can_settings;
 use std::sync::{Arc, Mutex};
 use std::time::{Duration, Instant};
 
@@ -47,7 +48,11 @@ fn line(name: &str, v: &mut [u64]) {
     );
 }
 
-fn exchange(io: &mut CanRobotIo, cycles: usize, timer: Option<&mut PeriodicTimer>) -> Samples {
+fn exchange(
+    io: &mut CanRobotIo<2, 2>,
+    cycles: usize,
+    timer: Option<&mut PeriodicTimer>,
+) -> Samples {
     let mut s = Samples {
         tpdo_in: Vec::with_capacity(cycles),
         rpdo_out: Vec::with_capacity(cycles),
@@ -75,7 +80,7 @@ fn exchange(io: &mut CanRobotIo, cycles: usize, timer: Option<&mut PeriodicTimer
     s
 }
 
-fn report(title: &str, io: &CanRobotIo, s: &mut Samples) {
+fn report(title: &str, io: &CanRobotIo<2, 2>, s: &mut Samples) {
     let st = io.stats();
     println!("{title}");
     line("SYNC -> all TPDOs in", &mut s.tpdo_in);
@@ -150,7 +155,7 @@ fn main() {
         .name("bench-can".into())
         .spawn(move || {
             let mut io = CanRobotIo::open(
-                &CanIoSettings::from_config(&config).unwrap(),
+                &can_settings::from_config(&config).unwrap(),
                 &CanIoOptions::default(),
             )
             .expect("start-up");
@@ -184,7 +189,7 @@ fn main() {
         DriveSim::new(&DriveSimSettings::from_config(&c).unwrap()).unwrap(),
     ));
     let mut io = CanRobotIo::with_transport(
-        &CanIoSettings::from_config(&c).unwrap(),
+        &can_settings::from_config(&c).unwrap(),
         Transport::Custom(Box::new(LoopbackBus::new(sim))),
         &CanIoOptions::default(),
     )
@@ -204,6 +209,6 @@ fn main() {
         "config/lab-can.toml",
     ] {
         let c = Loader::new().file(file).load().expect(file);
-        println!("\n{file}:\n{}", can_load(&c));
+        println!("\n{file}:\n{}", mbfc_drive_sim::can_load_of(&c));
     }
 }

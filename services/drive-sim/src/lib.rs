@@ -2,8 +2,9 @@
 //!
 //! Virtual CiA 402 drives (one node per joint, `can.joint_nodes`) and the
 //! force-sensor node (`can.force_sensor_node`) around the same plant
-//! simulator the `sim` backend uses, on a cannelloni v2 / UDP endpoint
-//! (`can.udp_drive_sim`, peer `can.udp_servo`). The servo with
+//! simulator the `sim` backend uses, on a cannelloni v2 / UDP endpoint per
+//! bus (`can.udp_drive_sim`, peer `can.udp_servo`; or each of
+//! `[[can.buses]]`). The servo with
 //! `servo.backend = "can"` is the CANopen master: it configures the nodes by
 //! SDO, sends SYNC every cycle and the torques in RPDOs. See [`sim`] for what
 //! happens on a SYNC. Faults from `[can.drive_sim_faults]` are injected on
@@ -84,9 +85,8 @@ pub struct CanScanArgs {
 pub struct ProcessSettings {
     /// `can.drive_sim_cpu`, else `rt.housekeeping_cpu`.
     pub cpu: Option<usize>,
-    /// The cannelloni endpoint and the servo's.
-    pub local: SocketAddr,
-    pub peer: SocketAddr,
+    /// Each bus' cannelloni endpoint and the servo's.
+    pub buses: Vec<(SocketAddr, SocketAddr)>,
     /// After SIGHUP, the longest the drives serve a servo still sending
     /// SYNC: its safe stop (`servo.safe_stop_ms`) and [`PARENT_LOST_GRACE_MS`].
     pub parent_lost_wait_ns: u64,
@@ -99,8 +99,12 @@ impl ProcessSettings {
             cpu: usize::try_from(c.can.drive_sim_cpu)
                 .ok()
                 .or(c.rt.other_cpu()),
-            local: c.can.udp_drive_sim_addr(),
-            peer: c.can.udp_servo_addr(),
+            buses: c
+                .can
+                .bus_layout()
+                .iter()
+                .map(|b| (b.udp_drive_sim, b.udp_servo))
+                .collect(),
             parent_lost_wait_ns: ((c.servo.safe_stop_ms + PARENT_LOST_GRACE_MS) * 1e6) as u64,
             sim: DriveSimSettings::from_config(c)?,
         })
@@ -218,18 +222,24 @@ pub fn run(
     // Normal priority, but answer SYNCs soon after waking (measured under a
     // concurrent build: 2.7× fewer late TPDO sets than without the hint).
     let hinted = latency_hint(LATENCY_SLICE_NS);
-    let peer = settings.peer;
-    let mut bus = UdpCanBus::bind(settings.local, peer).map_err(|e| e.to_string())?;
-    // The TPDOs of one SYNC go out in one datagram.
-    bus.set_batching(true);
+    let mut buses = Vec::new();
+    for &(local, peer) in &settings.buses {
+        let mut bus = UdpCanBus::bind(local, peer).map_err(|e| e.to_string())?;
+        // The TPDOs of one SYNC go out in one datagram.
+        bus.set_batching(true);
+        buses.push(bus);
+    }
     let mut sim = DriveSim::new(&settings.sim)?;
-    let drives: Vec<u8> = settings.sim.drives.iter().map(|(n, _)| n.get()).collect();
+    let drives: Vec<u8> = settings.sim.drives.iter().map(|d| d.node.get()).collect();
+    let endpoints: Vec<String> = buses
+        .iter()
+        .map(|b| format!("{} -> {}", b.local_addr(), b.peer_addr()))
+        .collect();
     eprintln!(
-        "mbfc drive-sim: drives {:?}, force sensor {} on cannelloni udp {} -> {}{}",
+        "mbfc drive-sim: drives {:?}, force sensor {} on cannelloni udp {}{}",
         drives,
         settings.sim.sensor.get(),
-        bus.local_addr(),
-        peer,
+        endpoints.join(", "),
         if hinted {
             ""
         } else {
@@ -247,11 +257,13 @@ pub fn run(
         foreign_datagrams: 0,
         injected: Vec::new(),
     };
+    let foreign = |buses: &[UdpCanBus]| buses.iter().map(|b| b.stats().rx_foreign).sum::<u64>();
     let mut foreign_logged = (0u64, start);
     let mut reported = 0;
     let mut last_sync = start;
     let mut parent_lost_at: Option<MonoTime> = None;
     let parent_lost_wait_ns = settings.parent_lost_wait_ns;
+    let mut batches: Vec<Vec<CanFrame>> = buses.iter().map(|_| Vec::with_capacity(BATCH)).collect();
     while !stops.stop.load(Ordering::Relaxed) && end.is_none_or(|e| MonoTime::now() < e) {
         if parent_lost_at.is_none() && stops.parent_lost.load(Ordering::Relaxed) {
             eprintln!("mbfc drive-sim: parent lost (SIGHUP): serving until the servo's SYNC stops");
@@ -265,47 +277,23 @@ pub fn run(
                 break;
             }
         }
-        for f in sim.outbox() {
-            // A servo that is not up yet misses frames, as on a real bus.
-            if bus.send(f).is_ok() {
-                summary.frames_sent += 1;
-            }
-        }
-        sim.clear_outbox();
-        let _ = bus.flush();
-        // Everything queued, so that a SYNC with a later one behind it is
-        // known to be past its synchronous window.
-        let mut batch = [CanFrame::default(); BATCH];
-        let mut n = 0;
-        let mut deadline = MonoTime::now().add_millis(1);
-        while n < BATCH {
-            match bus.recv_until(deadline) {
-                Ok(Some(f)) => {
-                    batch[n] = f;
-                    n += 1;
-                    deadline = MonoTime::ZERO;
-                }
-                Ok(None) => break,
-                // Error frames on the bus are the master's business.
-                Err(
-                    CanError::BusOff { .. }
-                    | CanError::ErrorPassive { .. }
-                    | CanError::NoAck { .. },
-                ) => deadline = MonoTime::ZERO,
-                Err(e) => return Err(e.to_string()),
-            }
-        }
+        send_outboxes(&mut sim, &mut buses, &mut summary.frames_sent);
+        // Everything queued on every bus, so that a SYNC with a later one
+        // behind it is known to be past its synchronous window.
+        receive(&mut buses, &mut batches)?;
         let now = MonoTime::now();
-        let newest_sync = batch[..n].iter().rposition(is_sync);
-        if newest_sync.is_some() {
-            last_sync = now;
-        }
-        for (i, f) in batch[..n].iter().enumerate() {
-            summary.frames_received += 1;
-            if is_sync(f) && newest_sync.is_some_and(|l| i < l) {
-                sim.on_superseded_sync(f, now);
-            } else {
-                sim.on_frame(f, now);
+        for (b, batch) in batches.iter().enumerate() {
+            let newest_sync = batch.iter().rposition(is_sync);
+            if newest_sync.is_some() {
+                last_sync = now;
+            }
+            for (i, f) in batch.iter().enumerate() {
+                summary.frames_received += 1;
+                if is_sync(f) && newest_sync.is_some_and(|l| i < l) {
+                    sim.on_bus_superseded_sync(b, f, now);
+                } else {
+                    sim.on_bus_frame(b, f, now);
+                }
             }
         }
         sim.poll(now);
@@ -317,25 +305,90 @@ pub fn run(
         }
         reported = sim.injected().len();
         // Anyone on the host can send here: say so, once a second at most.
-        let foreign = bus.stats().rx_foreign;
+        let foreign = foreign(&buses);
         if foreign > foreign_logged.0 && now.nanos_since(foreign_logged.1) >= 1_000_000_000 {
             eprintln!(
-                "mbfc drive-sim: {} datagrams from addresses other than the servo's {peer} \
-                 ignored ({foreign} in all)",
+                "mbfc drive-sim: {} datagrams from addresses other than the servo's ignored \
+                 ({foreign} in all)",
                 foreign - foreign_logged.0
             );
             foreign_logged = (foreign, now);
         }
     }
-    for f in sim.outbox() {
-        let _ = bus.send(f);
-    }
-    let _ = bus.flush();
+    let mut sent = 0;
+    send_outboxes(&mut sim, &mut buses, &mut sent);
     summary.syncs = sim.syncs();
     summary.discarded_tpdos = sim.discarded_tpdos();
-    summary.foreign_datagrams = bus.stats().rx_foreign;
+    summary.foreign_datagrams = foreign(&buses);
     summary.injected = sim.injected().to_vec();
     Ok(summary)
+}
+
+/// Sends every bus' outbox on its bus.
+fn send_outboxes(sim: &mut DriveSim, buses: &mut [UdpCanBus], sent: &mut u64) {
+    for (b, bus) in buses.iter_mut().enumerate() {
+        for f in sim.bus_outbox(b) {
+            // A servo that is not up yet misses frames, as on a real bus.
+            if bus.send(f).is_ok() {
+                *sent += 1;
+            }
+        }
+        let _ = bus.flush();
+    }
+    sim.clear_outbox();
+}
+
+/// Waits up to 1 ms for a frame on any bus, then takes everything queued
+/// on every bus (at most [`BATCH`] frames each).
+fn receive(buses: &mut [UdpCanBus], batches: &mut [Vec<CanFrame>]) -> Result<(), String> {
+    for b in batches.iter_mut() {
+        b.clear();
+    }
+    if buses.len() == 1 {
+        // One bus: block on it (the socket's own wait).
+        let mut deadline = MonoTime::now().add_millis(1);
+        while batches[0].len() < BATCH {
+            match buses[0].recv_until(deadline) {
+                Ok(Some(f)) => {
+                    batches[0].push(f);
+                    deadline = MonoTime::ZERO;
+                }
+                Ok(None) => break,
+                Err(e) if tolerated(&e) => deadline = MonoTime::ZERO,
+                Err(e) => return Err(e.to_string()),
+            }
+        }
+        return Ok(());
+    }
+    let mut fds: Vec<libc::pollfd> = buses
+        .iter()
+        .map(|b| libc::pollfd {
+            fd: b.as_raw_fd(),
+            events: libc::POLLIN,
+            revents: 0,
+        })
+        .collect();
+    // SAFETY: poll(2) on an array of valid pollfd structs of its length.
+    unsafe { libc::poll(fds.as_mut_ptr(), fds.len() as libc::nfds_t, 1) };
+    for (bus, batch) in buses.iter_mut().zip(batches.iter_mut()) {
+        while batch.len() < BATCH {
+            match bus.try_recv() {
+                Ok(Some(f)) => batch.push(f),
+                Ok(None) => break,
+                Err(e) if tolerated(&e) => {}
+                Err(e) => return Err(e.to_string()),
+            }
+        }
+    }
+    Ok(())
+}
+
+/// Error frames on the bus are the master's business.
+fn tolerated(e: &CanError) -> bool {
+    matches!(
+        e,
+        CanError::BusOff { .. } | CanError::ErrorPassive { .. } | CanError::NoAck { .. }
+    )
 }
 
 /// The EDS file name of each kind of virtual device (as in `config/eds/`).
@@ -369,7 +422,7 @@ pub fn eds(settings: &DriveSimSettings, node: u8) -> Result<String, String> {
         };
         return Ok(eds_text(&header, s));
     }
-    let drives: Vec<u8> = settings.drives.iter().map(|(n, _)| n.get()).collect();
+    let drives: Vec<u8> = settings.drives.iter().map(|d| d.node.get()).collect();
     Err(format!(
         "node {node} is no virtual device (can.joint_nodes {drives:?}, can.force_sensor_node {})",
         settings.sensor.get()
@@ -390,11 +443,18 @@ fn eds_text<A: Application>(header: &EdsHeader<'_>, n: &Node<A>) -> String {
 
 /// `mbfc can-load` as a command: exit status 0 if the load fits the bus.
 pub fn can_load_command(args: CanLoadArgs) -> ExitCode {
-    let config = match load_config(&args.config) {
+    // The [can] section's load whatever servo.backend says: a
+    // configuration the servo would refuse for its load is shown too.
+    let mut loader = args.config.loader();
+    loader = loader.overrides(["servo.backend=\"sim\"".to_string()]);
+    let config = match loader.load() {
         Ok(c) => c,
-        Err(code) => return code,
+        Err(e) => {
+            eprintln!("mbfc: {e}");
+            return ExitCode::from(mbfc_config::cli::EXIT_BAD_INPUT);
+        }
     };
-    let r = mbfc_io::can::can_load(&config);
+    let r = can_load_of(&config);
     if args.json {
         println!("{}", serde_json::to_string_pretty(&r).unwrap_or_default());
     } else {
@@ -407,6 +467,24 @@ pub fn can_load_command(args: CanLoadArgs) -> ExitCode {
     }
 }
 
+/// The bus load of every bus of `c` (`mbfc can-load`).
+pub fn can_load_of(c: &Config) -> mbfc_io::can::CanLoadReport {
+    let buses: Vec<_> = c
+        .can
+        .bus_layout()
+        .iter()
+        .map(|b| {
+            let name = if c.can.buses.is_empty() {
+                c.can.interface.clone()
+            } else {
+                b.interface.clone()
+            };
+            (name, c.can_bus_traffic(b))
+        })
+        .collect();
+    mbfc_io::can::can_load(&buses)
+}
+
 /// `mbfc can-scan` as a command: the nodes of `can.scan_nodes` on the
 /// configured bus (exit status 1 if the bus cannot be opened).
 pub fn can_scan_command(args: CanScanArgs) -> ExitCode {
@@ -414,7 +492,20 @@ pub fn can_scan_command(args: CanScanArgs) -> ExitCode {
         Ok(c) => c,
         Err(code) => return code,
     };
-    let transport = mbfc_io::can::TransportSettings::from_config(&config.can);
+    // The first bus (`[[can.buses]]`' first, or the one bus).
+    let Some(b) = config.can.bus_layout().into_iter().next() else {
+        eprintln!("mbfc can-scan: no bus configured");
+        return ExitCode::from(EXIT_FAILURE);
+    };
+    let transport = match config.can.transport {
+        mbfc_config::CanTransport::Socketcan => mbfc_io::can::TransportSettings::SocketCan {
+            interface: b.interface,
+        },
+        mbfc_config::CanTransport::Udp => mbfc_io::can::TransportSettings::Udp {
+            local: b.udp_servo,
+            peer: b.udp_drive_sim,
+        },
+    };
     let mut bus = match mbfc_io::can::Transport::open(&transport) {
         Ok(b) => b,
         Err(e) => {

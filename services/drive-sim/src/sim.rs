@@ -1,6 +1,13 @@
 //! The bus side of the emulated robot, free of sockets and clocks so tests
-//! can drive it frame by frame: two virtual CiA 402 drives (one per joint)
-//! and the force-sensor node around the plant simulator.
+//! can drive it frame by frame: N virtual CiA 402 drives (one per joint)
+//! and the force-sensor node around the plant simulator (the paper's arm's
+//! own plant, or the chain of any description), on one or more buses.
+//!
+//! With several buses each bus has its own SYNC; the first SYNC of a cycle,
+//! on whichever bus, steps the plant, and every bus' nodes answer theirs
+//! from the same sample. The torques a step uses are those each drive
+//! applied at its own bus' previous SYNC, so every joint sees the same
+//! latency whatever bus it is on.
 //!
 //! On each SYNC, in this order: step the plant one tick with the torques
 //! the drives were applying since the previous SYNC (zero unless Operation
@@ -24,8 +31,126 @@ use mbfc_can::units::AxisScaling;
 use mbfc_can::{CanFrame, MonoTime};
 use mbfc_config::{Config, DriveSimFaults, FaultClock, NodeIdentity};
 use mbfc_io::can::sensor;
-use mbfc_sim::{ArmPlant, ArmPlantParams};
-use nalgebra::Vector2;
+use mbfc_sim::{ArmPlant, ChainModel, ChainPlant};
+use nalgebra::{SVector, Vector2};
+use std::sync::Arc;
+
+/// What the drive simulator reads of the true plant, whatever its size.
+#[derive(Debug, Clone, PartialEq)]
+pub struct PlantTruth {
+    pub t: f64,
+    pub q: Vec<f64>,
+    pub qd: Vec<f64>,
+    /// Tool position.
+    pub x: Vec<f64>,
+    /// Torque actually applied after the limits.
+    pub tau_applied: Vec<f64>,
+}
+
+/// A plant behind the virtual drives: one tick per SYNC.
+pub trait DrivePlant: Send {
+    /// One tick under the joint torques `tau`.
+    fn step(&mut self, tau: &[f64]);
+    /// Encoder positions, their velocity, the force sensor's reading.
+    fn sensed(&self) -> (Vec<f64>, Vec<f64>, Vec<f64>);
+    fn truth(&self) -> PlantTruth;
+    /// Simulated time, s.
+    fn time(&self) -> f64;
+    /// Holding brakes (a plant without them ignores it).
+    fn set_brakes(&mut self, _on: bool) {}
+}
+
+impl DrivePlant for ArmPlant {
+    fn step(&mut self, tau: &[f64]) {
+        ArmPlant::step(self, &Vector2::from_fn(|i, _| tau[i]), &Vector2::zeros());
+    }
+    fn sensed(&self) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+        let s = self.sense();
+        (
+            s.q.iter().copied().collect(),
+            s.qd.iter().copied().collect(),
+            s.fe.iter().copied().collect(),
+        )
+    }
+    fn truth(&self) -> PlantTruth {
+        let t = ArmPlant::truth(self);
+        PlantTruth {
+            t: t.t,
+            q: t.q.iter().copied().collect(),
+            qd: t.qd.iter().copied().collect(),
+            x: t.x.iter().copied().collect(),
+            tau_applied: t.tau_applied.iter().copied().collect(),
+        }
+    }
+    fn time(&self) -> f64 {
+        ArmPlant::time(self)
+    }
+}
+
+impl<A: ChainModel<N, D> + Send, const N: usize, const D: usize> DrivePlant
+    for ChainPlant<A, N, D>
+{
+    fn step(&mut self, tau: &[f64]) {
+        ChainPlant::step(self, &SVector::from_fn(|i, _| tau[i]), &SVector::zeros());
+    }
+    fn sensed(&self) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
+        let s = self.sense();
+        (
+            s.q.iter().copied().collect(),
+            s.qd.iter().copied().collect(),
+            s.fe.iter().copied().collect(),
+        )
+    }
+    fn truth(&self) -> PlantTruth {
+        let t = ChainPlant::truth(self);
+        PlantTruth {
+            t: t.t,
+            q: t.q.iter().copied().collect(),
+            qd: t.qd.iter().copied().collect(),
+            x: t.x.iter().copied().collect(),
+            tau_applied: t.tau_applied.iter().copied().collect(),
+        }
+    }
+    fn time(&self) -> f64 {
+        ChainPlant::time(self)
+    }
+    fn set_brakes(&mut self, on: bool) {
+        ChainPlant::set_brakes(self, on)
+    }
+}
+
+/// The plant of a configuration: the paper's arm's own plant at the
+/// telerobotic start (as it has always been), or the description's chain
+/// at its start pose with `sim.payload_kg` (as the servo's `sim` backend
+/// builds it).
+pub fn plant_of(c: &Config) -> Result<Box<dyn DrivePlant>, String> {
+    if c.arm.is_present() {
+        let plant = mbfc_scenario::plant::plant_params(c);
+        let q0 = plant
+            .arm
+            .inverse_kinematics(&Vector2::from(c.telerobotic.start), c.arm.elbow_up)
+            .unwrap_or_else(|_| Vector2::zeros());
+        return Ok(Box::new(ArmPlant::new(plant, q0)));
+    }
+    mbfc_scenario::robot::dispatch(c, ChainOf)
+        .unwrap_or_else(|| Err("the configuration has no robot".to_string()))
+}
+
+struct ChainOf;
+
+impl mbfc_scenario::robot::WithArm for ChainOf {
+    type Output = Result<Box<dyn DrivePlant>, String>;
+    fn run<A, const N: usize, const D: usize>(self, c: &Config, arm: A) -> Self::Output
+    where
+        A: ChainModel<N, D> + Copy + Send + Sync + std::fmt::Debug + 'static,
+    {
+        let q0 = mbfc_scenario::robot::start_q::<A, N, D>(c);
+        let arm = mbfc_scenario::Payload::from_config(c, arm);
+        let plant = mbfc_scenario::robot::chain_plant(c, arm, q0)
+            .map_err(|e| format!("the simulated plant: {e}"))?;
+        Ok(Box::new(plant))
+    }
+}
 
 /// A fault the schedule fired.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -90,9 +215,17 @@ fn identity(id: &NodeIdentity, i: usize, node: NodeId) -> Identity {
 /// The emulated bus's nodes around the plant.
 pub struct DriveSim {
     drives: Vec<VirtualDrive>,
+    /// The bus of each drive.
+    drive_bus: Vec<usize>,
     sensor: VirtualSensorNode,
-    plant: ArmPlant,
-    out: Outbox,
+    sensor_bus: usize,
+    /// The sensor's components (2: Fx, Fy; 3: Fx, Fy, Fz).
+    force_dims: usize,
+    plant: Box<dyn DrivePlant>,
+    /// What each bus' nodes send.
+    outs: Vec<Outbox>,
+    /// SYNCs seen on each bus.
+    bus_syncs: Vec<u64>,
     clock: FaultClock,
     clock_start: Option<MonoTime>,
     faults: Vec<Pending>,
@@ -106,51 +239,85 @@ pub struct DriveSim {
 /// What the emulated robot is made of, from the validated configuration
 /// ([`from_config`](Self::from_config)): the nodes, their scaling, the
 /// plant and the fault schedule.
-#[derive(Debug, Clone)]
+#[derive(Clone)]
 pub struct DriveSimSettings {
-    /// One drive per joint, in joint order, and the identity (0x1018) it answers.
-    pub drives: Vec<(NodeId, Identity)>,
-    pub scaling: AxisScaling,
+    /// One drive per joint, in joint order.
+    pub drives: Vec<DriveSpec>,
     /// A drive with torque on faults itself after this long without SYNC (0: off).
     pub sync_watchdog_ms: u32,
     pub sensor: NodeId,
     pub sensor_identity: Identity,
-    /// The plant, at rest at `q0`.
-    pub plant: ArmPlantParams,
-    pub q0: Vector2<f64>,
+    /// The bus the sensor is on, and how many buses there are.
+    pub sensor_bus: usize,
+    pub buses: usize,
+    /// The sensor's components (the task's dimension).
+    pub force_dims: usize,
+    /// Builds the plant, at rest at its start.
+    pub plant: Arc<dyn Fn() -> Result<Box<dyn DrivePlant>, String> + Send + Sync>,
     pub faults: DriveSimFaults,
 }
 
+impl std::fmt::Debug for DriveSimSettings {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        f.debug_struct("DriveSimSettings")
+            .field("drives", &self.drives)
+            .field("sensor", &self.sensor)
+            .field("sensor_bus", &self.sensor_bus)
+            .field("buses", &self.buses)
+            .field("force_dims", &self.force_dims)
+            .finish_non_exhaustive()
+    }
+}
+
+/// One virtual drive: its node, the identity (0x1018) it answers, its
+/// units and its bus.
+#[derive(Debug, Clone, Copy)]
+pub struct DriveSpec {
+    pub node: NodeId,
+    pub identity: Identity,
+    pub scaling: AxisScaling,
+    pub bus: usize,
+}
+
 impl DriveSimSettings {
-    /// `can.*` (nodes, scaling, watchdog, `can.drive_sim_faults`) and the
-    /// plant of the telerobotic start. A node id that is none is refused.
+    /// `can.*` (nodes, their units and buses, watchdog,
+    /// `can.drive_sim_faults`) and the robot's plant. A node id that is
+    /// none is refused.
     pub fn from_config(c: &Config) -> Result<DriveSimSettings, String> {
         let node = |id: u8, field: &str| NodeId::new(id).ok_or_else(|| format!("{field}: {id}"));
         let ids = &c.can.identity;
+        let layout = c.can.bus_layout();
+        let bus_of = |j: usize| {
+            layout
+                .iter()
+                .position(|b| b.joints.contains(&j))
+                .unwrap_or(0)
+        };
         let drives = c
-            .can
-            .joint_nodes
+            .can_drives()
             .iter()
             .enumerate()
-            .map(|(i, id)| {
-                let n = node(*id, "can.joint_nodes")?;
-                Ok((n, identity(&ids.drives, i, n)))
+            .map(|(i, d)| {
+                let n = node(d.node, "can.joint_nodes")?;
+                Ok(DriveSpec {
+                    node: n,
+                    identity: identity(&ids.drives, i, n),
+                    scaling: d.scaling(),
+                    bus: bus_of(i),
+                })
             })
             .collect::<Result<Vec<_>, String>>()?;
         let sensor = node(c.can.force_sensor_node, "can.force_sensor_node")?;
-        let plant = mbfc_scenario::plant::plant_params(c);
-        let q0 = plant
-            .arm
-            .inverse_kinematics(&Vector2::from(c.telerobotic.start), c.arm.elbow_up)
-            .unwrap_or_else(|_| Vector2::zeros());
+        let config = Arc::new(c.clone());
         Ok(DriveSimSettings {
             drives,
-            scaling: mbfc_io::can::axis_scaling(c),
             sync_watchdog_ms: c.can.drive_sim_sync_watchdog_ms,
             sensor,
             sensor_identity: identity(&ids.force_sensor, 0, sensor),
-            plant,
-            q0,
+            sensor_bus: layout.iter().position(|b| b.force_sensor).unwrap_or(0),
+            buses: layout.len(),
+            force_dims: c.can_force_dims(),
+            plant: Arc::new(move || plant_of(&config)),
             faults: c.can.drive_sim_faults.clone(),
         })
     }
@@ -160,17 +327,19 @@ impl DriveSim {
     /// The drives, the sensor node and the plant (powered off).
     pub fn new(c: &DriveSimSettings) -> Result<DriveSim, String> {
         let mut drives = Vec::new();
-        for &(node, identity) in &c.drives {
+        for d in &c.drives {
             drives.push(
                 VirtualDrive::new(VirtualDriveConfig {
                     sync_watchdog_ms: c.sync_watchdog_ms,
-                    identity,
-                    ..VirtualDriveConfig::new(node, c.scaling)
+                    identity: d.identity,
+                    ..VirtualDriveConfig::new(d.node, d.scaling)
                 })
-                .map_err(|e| format!("{node}: {e}"))?,
+                .map_err(|e| format!("{}: {e}", d.node))?,
             );
         }
-        let sensor = VirtualSensorNode::new(c.sensor, &sensor::FORCE_SENSOR, c.sensor_identity);
+        let sensor =
+            VirtualSensorNode::new(c.sensor, sensor::profile(c.force_dims), c.sensor_identity);
+        let buses = c.buses.max(1);
         let f = &c.faults;
         let faults = [
             (
@@ -218,10 +387,14 @@ impl DriveSim {
         })
         .collect();
         Ok(DriveSim {
+            drive_bus: c.drives.iter().map(|d| d.bus.min(buses - 1)).collect(),
             drives,
             sensor,
-            plant: ArmPlant::new(c.plant, c.q0),
-            out: Outbox::new(),
+            sensor_bus: c.sensor_bus.min(buses - 1),
+            force_dims: c.force_dims,
+            plant: (c.plant)()?,
+            outs: (0..buses).map(|_| Outbox::new()).collect(),
+            bus_syncs: vec![0; buses],
             clock: f.from,
             clock_start: None,
             faults,
@@ -234,20 +407,33 @@ impl DriveSim {
 
     /// Power-on of every node: boot-up messages.
     pub fn power_on(&mut self, now: MonoTime) {
-        for d in &mut self.drives {
-            d.power_on(now, &mut self.out);
+        for (d, b) in self.drives.iter_mut().zip(&self.drive_bus) {
+            d.power_on(now, &mut self.outs[*b]);
         }
-        self.sensor.power_on(now, &mut self.out);
+        self.sensor.power_on(now, &mut self.outs[self.sensor_bus]);
     }
 
-    /// Frames to send (drain with [`take_outbox`](Self::take_outbox)).
+    /// The buses.
+    pub fn bus_count(&self) -> usize {
+        self.outs.len()
+    }
+
+    /// Frames to send on the first bus (empty with
+    /// [`clear_outbox`](Self::clear_outbox)).
     pub fn outbox(&self) -> &[CanFrame] {
-        self.out.as_slice()
+        self.outs[0].as_slice()
     }
 
-    /// Empties the outbox.
+    /// Frames to send on bus `bus`.
+    pub fn bus_outbox(&self, bus: usize) -> &[CanFrame] {
+        self.outs[bus].as_slice()
+    }
+
+    /// Empties every bus' outbox.
     pub fn clear_outbox(&mut self) {
-        self.out.clear();
+        for o in &mut self.outs {
+            o.clear();
+        }
     }
 
     /// A SYNC whose synchronous window is already over: a later SYNC is
@@ -257,11 +443,16 @@ impl DriveSim {
     /// (CiA 301, object 0x1007): otherwise they would reach the master after
     /// its next SYNC and pass for the answer to that one.
     pub fn on_superseded_sync(&mut self, f: &CanFrame, now: MonoTime) {
-        let before = self.out.len();
-        self.on_frame(f, now);
+        self.on_bus_superseded_sync(0, f, now)
+    }
+
+    /// [`on_superseded_sync`](Self::on_superseded_sync) on bus `bus`.
+    pub fn on_bus_superseded_sync(&mut self, bus: usize, f: &CanFrame, now: MonoTime) {
+        let before = self.outs[bus].len();
+        self.on_bus_frame(bus, f, now);
         let mut keep = [CanFrame::default(); Outbox::CAPACITY];
         let mut n = 0;
-        for (i, g) in self.out.as_slice().iter().enumerate() {
+        for (i, g) in self.outs[bus].as_slice().iter().enumerate() {
             let tpdo = g
                 .std_id()
                 .is_some_and(|id| matches!(classify(id), CobKind::Tpdo(..)));
@@ -272,9 +463,9 @@ impl DriveSim {
                 self.discarded_tpdos += 1;
             }
         }
-        self.out.clear();
+        self.outs[bus].clear();
         for g in &keep[..n] {
-            self.out.push(*g);
+            self.outs[bus].push(*g);
         }
     }
 
@@ -283,42 +474,40 @@ impl DriveSim {
         self.discarded_tpdos
     }
 
-    /// One frame from the bus.
+    /// One frame from the (first) bus.
     pub fn on_frame(&mut self, f: &CanFrame, now: MonoTime) {
+        self.on_bus_frame(0, f, now)
+    }
+
+    /// One frame from bus `bus`: its nodes take it.
+    pub fn on_bus_frame(&mut self, bus: usize, f: &CanFrame, now: MonoTime) {
         let is_sync = f.std_id().is_some_and(|id| classify(id) == CobKind::Sync);
         if is_sync {
-            self.on_sync(f, now);
+            self.on_sync(bus, f, now);
         } else {
-            for d in &mut self.drives {
-                d.on_frame(f, now, &mut self.out);
-            }
-            self.sensor.on_frame(f, now, &mut self.out);
+            self.deliver(bus, f, now);
         }
     }
 
-    fn on_sync(&mut self, f: &CanFrame, now: MonoTime) {
-        self.syncs += 1;
-        // The tick since the previous SYNC, under the torques applied during it.
-        let mut tau = Vector2::zeros();
-        for (i, d) in self.drives.iter().enumerate().take(2) {
-            tau[i] = d.torque_command_nm();
+    /// `f` to the nodes on `bus`.
+    fn deliver(&mut self, bus: usize, f: &CanFrame, now: MonoTime) {
+        for (d, b) in self.drives.iter_mut().zip(&self.drive_bus) {
+            if *b == bus {
+                d.on_frame(f, now, &mut self.outs[bus]);
+            }
         }
-        self.plant.step(&tau, &Vector2::zeros());
-        let s = self.plant.sense();
-        let applied = self.plant.truth().tau_applied;
-        for (i, d) in self.drives.iter_mut().enumerate().take(2) {
-            d.set_feedback(DriveFeedback {
-                position_rad: s.q[i],
-                velocity_rad_s: s.qd[i],
-                torque_nm: applied[i],
-            });
+        if self.sensor_bus == bus {
+            self.sensor.on_frame(f, now, &mut self.outs[bus]);
         }
-        self.sensor
-            .set_payload(sensor::encode_force(s.fe[0], s.fe[1]));
-        for d in &mut self.drives {
-            d.on_frame(f, now, &mut self.out);
+    }
+
+    fn on_sync(&mut self, bus: usize, f: &CanFrame, now: MonoTime) {
+        self.bus_syncs[bus] += 1;
+        // The first SYNC of a cycle on any bus steps the plant.
+        if self.bus_syncs[bus] > self.syncs {
+            self.tick();
         }
-        self.sensor.on_frame(f, now, &mut self.out);
+        self.deliver(bus, f, now);
         if self.clock_start.is_none() {
             let torque = self.drives.iter().any(|d| d.torque_command_nm() != 0.0);
             if self.clock == FaultClock::FirstSync || torque {
@@ -328,11 +517,35 @@ impl DriveSim {
         self.run_schedule(now);
     }
 
+    /// The tick since the previous SYNC, under the torques the drives
+    /// applied during it; the sample every node then answers with.
+    fn tick(&mut self) {
+        self.syncs += 1;
+        let tau: Vec<f64> = self.drives.iter().map(|d| d.torque_command_nm()).collect();
+        // A robot whose drives all hold zero torque rests on its brakes,
+        // as the simulated backend's does out of Enabled.
+        self.plant.set_brakes(tau.iter().all(|t| *t == 0.0));
+        self.plant.step(&tau);
+        let (q, qd, fe) = self.plant.sensed();
+        let applied = self.plant.truth().tau_applied;
+        for (i, d) in self.drives.iter_mut().enumerate() {
+            d.set_feedback(DriveFeedback {
+                position_rad: q.get(i).copied().unwrap_or(0.0),
+                velocity_rad_s: qd.get(i).copied().unwrap_or(0.0),
+                torque_nm: applied.get(i).copied().unwrap_or(0.0),
+            });
+        }
+        let fe: Vec<f64> = (0..self.force_dims)
+            .map(|i| fe.get(i).copied().unwrap_or(0.0))
+            .collect();
+        self.sensor.set_payload(sensor::encode(&fe));
+    }
+
     /// Heartbeats, delayed TPDOs, scheduled faults due at `now`.
     pub fn poll(&mut self, now: MonoTime) {
-        for d in &mut self.drives {
+        for (d, b) in self.drives.iter_mut().zip(&self.drive_bus) {
             let was_lost = d.sync_lost();
-            d.poll(now, &mut self.out);
+            d.poll(now, &mut self.outs[*b]);
             if !was_lost && d.sync_lost() {
                 self.notices.push(format!(
                     "node {}: no SYNC from the master: fault (EMCY 0x8700), torque off",
@@ -340,7 +553,7 @@ impl DriveSim {
                 ));
             }
         }
-        self.sensor.poll(now, &mut self.out);
+        self.sensor.poll(now, &mut self.outs[self.sensor_bus]);
         self.run_schedule(now);
     }
 
@@ -370,6 +583,8 @@ impl DriveSim {
     /// Applies a fault now.
     pub fn inject(&mut self, what: FaultKind, now: MonoTime) {
         let sensor = |node: u8, s: &VirtualSensorNode| s.node().get() == node;
+        let sb = self.sensor_bus;
+        let bus_of = |i: usize, s: &Self| s.drive_bus[i];
         match what {
             FaultKind::DropTpdos { node, cycles } => {
                 if let Some(i) = self.drive_index(node) {
@@ -380,9 +595,10 @@ impl DriveSim {
             }
             FaultKind::Emergency { node, code } => {
                 if let Some(i) = self.drive_index(node) {
-                    self.drives[i].inject_emergency(code, true, &mut self.out);
+                    let b = bus_of(i, self);
+                    self.drives[i].inject_emergency(code, true, &mut self.outs[b]);
                 } else if sensor(node, &self.sensor) {
-                    self.sensor.inject_emergency(code, &mut self.out);
+                    self.sensor.inject_emergency(code, &mut self.outs[sb]);
                 }
             }
             FaultKind::HeartbeatStop { node } => {
@@ -392,12 +608,13 @@ impl DriveSim {
                     self.sensor.set_heartbeat_enabled(false);
                 }
             }
-            FaultKind::BusOff => self.out.push(BusError::BusOff.to_frame()),
+            FaultKind::BusOff => self.outs[0].push(BusError::BusOff.to_frame()),
             FaultKind::Reboot { node } => {
                 if let Some(i) = self.drive_index(node) {
-                    self.drives[i].reboot(now, &mut self.out);
+                    let b = bus_of(i, self);
+                    self.drives[i].reboot(now, &mut self.outs[b]);
                 } else if sensor(node, &self.sensor) {
-                    self.sensor.reboot(now, &mut self.out);
+                    self.sensor.reboot(now, &mut self.outs[sb]);
                 }
             }
             FaultKind::LateTpdos { node, us, cycles } => {
@@ -426,8 +643,8 @@ impl DriveSim {
         self.clock_start
     }
 
-    pub fn plant(&self) -> &ArmPlant {
-        &self.plant
+    pub fn plant(&self) -> &dyn DrivePlant {
+        self.plant.as_ref()
     }
 
     pub fn drives(&self) -> &[VirtualDrive] {
@@ -438,7 +655,7 @@ impl DriveSim {
         &self.sensor
     }
 
-    /// SYNCs seen.
+    /// Cycles: the plant's ticks (each bus' SYNCs, counted once).
     pub fn syncs(&self) -> u64 {
         self.syncs
     }

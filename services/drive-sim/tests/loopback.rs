@@ -9,13 +9,14 @@ use mbfc_can::cia402::DriveState;
 use mbfc_config::{Config, ControllerKind};
 use mbfc_control::PositionCoupling;
 use mbfc_drive_sim::{DriveSim, DriveSimSettings, FaultKind, LoopbackBus};
-use mbfc_io::can::{CanIoOptions, CanIoSettings, CanRobotIo, Transport};
+use mbfc_io::can::{CanIoOptions, CanRobotIo, Transport};
 use mbfc_io::{Cycle, IoFault, RobotIo, Sensors};
 use mbfc_protocol::{
     ForceCommand, ModeCommand, ModeRequest, ServoMode, ServoState, SupervisorStatus, SystemState,
     fault,
 };
 use mbfc_scenario::{PaperProfile, TraceSample, TrackingFigures, WallGeometry};
+use mbfc_servo::can_settings;
 use mbfc_servo::{CoreSettings, ServoCore};
 use nalgebra::Vector2;
 use std::sync::{Arc, Mutex};
@@ -24,7 +25,7 @@ const MS: u64 = 1_000_000;
 
 struct Rig {
     core: ServoCore<mbfc_control::PlanarArm2, 2, 2>,
-    io: CanRobotIo,
+    io: CanRobotIo<2, 2>,
     sim: Arc<Mutex<DriveSim>>,
     t_ns: u64,
     io_mode: ServoMode,
@@ -40,7 +41,7 @@ impl Rig {
         ));
         let bus = LoopbackBus::new(sim.clone());
         let io = CanRobotIo::with_transport(
-            &CanIoSettings::from_config(config).unwrap(),
+            &can_settings::from_config(config).unwrap(),
             Transport::Custom(Box::new(bus)),
             &CanIoOptions::default(),
         )
@@ -125,7 +126,10 @@ impl Rig {
     }
 
     fn tip(&self) -> Vector2<f64> {
-        self.sim(|s| s.plant().truth().x)
+        self.sim(|s| {
+            let x = s.plant().truth().x;
+            Vector2::new(x[0], x[1])
+        })
     }
 }
 
@@ -421,7 +425,7 @@ fn a_stalled_drive_answering_old_syncs_does_not_spike_the_joint_velocity() {
     let bus = LoopbackBus::new(sim.clone());
     let stall = bus.stall_handle();
     let io = CanRobotIo::with_transport(
-        &CanIoSettings::from_config(&c).unwrap(),
+        &can_settings::from_config(&c).unwrap(),
         Transport::Custom(Box::new(bus)),
         &CanIoOptions::default(),
     )

@@ -9,6 +9,7 @@
 //! up what dead processes left in shared memory.
 
 pub mod baseline;
+pub mod can_settings;
 pub mod core;
 mod housekeeping;
 mod rt_loop;
@@ -124,8 +125,29 @@ impl mbfc_scenario::robot::WithArm for RunArm<'_> {
                     self.counters,
                 )
             }
-            // CANopen drives are started outside the arm's dispatch (below).
-            BackendSettings::Can(_) => Err(ServoError::Io("not a simulated backend".to_string())),
+            // CANopen drives, one per joint, on one bus or several (the
+            // planar arm's own path is below).
+            BackendSettings::Can(can) => {
+                let open_can = || {
+                    mbfc_io::CanRobotIo::<N, D>::open(
+                        can,
+                        &mbfc_io::CanIoOptions {
+                            trace: self.options.can_trace.clone(),
+                        },
+                    )
+                    .map_err(|e| ServoError::Io(e.to_string()))
+                };
+                rt_loop::run(
+                    s,
+                    &core,
+                    self.options,
+                    open_can,
+                    self.timing,
+                    self.log,
+                    self.stops,
+                    self.counters,
+                )
+            }
         }
     }
 }
@@ -171,17 +193,13 @@ pub fn run(settings: ServoSettings, options: ServoOptions) -> Result<TimingJson,
         .spawn(move || {
             let s = &*rt_settings;
             let config = s.config.clone();
-            if let BackendSettings::Can(can) = &s.backend {
-                if !config.arm.is_present() {
-                    return Err(ServoError::Io(
-                        "servo.backend = \"can\" drives the planar two-joint arm in this build; \
-                         run this robot on the simulator (servo.backend = \"sim\")"
-                            .to_string(),
-                    ));
-                }
-                // CANopen start-up and enable: blocking, before the loop starts.
+            if let BackendSettings::Can(can) = &s.backend
+                && config.arm.is_present()
+            {
+                // The paper's arm on its drives. CANopen start-up and
+                // enable: blocking, before the loop starts.
                 let open_can = || {
-                    mbfc_io::CanRobotIo::open(
+                    mbfc_io::CanRobotIo::<2, 2>::open(
                         can,
                         &mbfc_io::CanIoOptions {
                             trace: options.can_trace.clone(),

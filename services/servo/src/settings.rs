@@ -170,9 +170,9 @@ impl ServoSettings {
             Backend::Sim => BackendSettings::Sim {
                 faults: sim_faults(c),
             },
-            Backend::Can => BackendSettings::Can(
-                CanIoSettings::from_config(c).map_err(|e| ServoError::Io(e.to_string()))?,
-            ),
+            Backend::Can => {
+                BackendSettings::Can(crate::can_settings::from_config(c).map_err(ServoError::Io)?)
+            }
         };
         Ok(ServoSettings {
             domain: c.ipc.domain.clone(),

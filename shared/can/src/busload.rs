@@ -125,9 +125,117 @@ pub fn max_axes(cfg: &BusLoadConfig, limit: f64) -> usize {
     n
 }
 
+/// The cyclic traffic of one bus, frame type by frame type: what
+/// `mbfc can-load` prints and what the configuration's load check sums.
+#[derive(Clone, Copy, Debug, PartialEq)]
+pub struct CyclicBus<'a> {
+    /// Bit rate (bit/s).
+    pub bitrate: u32,
+    /// Servo rate (Hz): one SYNC, one RPDO and the TPDOs per axis per cycle.
+    pub cycle_hz: f64,
+    /// Axes (drives) on the bus.
+    pub axes: usize,
+    pub feedback: FeedbackLayout,
+    /// Sensor nodes on the bus: each sends one TPDO of this many bytes per
+    /// SYNC, named as given.
+    pub sensors: &'a [(u8, &'static str)],
+    /// Heartbeat period of every node (ms; 0 = none).
+    pub heartbeat_ms: u16,
+}
+
+/// One frame type's share of a cycle.
+#[derive(Clone, Debug, PartialEq)]
+pub struct FrameShare {
+    pub frame: &'static str,
+    /// Payload bytes.
+    pub bytes: u8,
+    /// Frames per cycle (heartbeats averaged over the cycle).
+    pub per_cycle: f64,
+    /// Worst-case bits of one frame, interframe space included.
+    pub bits_each: u32,
+    pub bits_per_cycle: f64,
+}
+
+impl CyclicBus<'_> {
+    /// Every frame type of the cycle, worst-case stuffed.
+    pub fn frames(&self) -> Vec<FrameShare> {
+        let row = |frame, bytes: u8, per_cycle: f64| {
+            let bits_each = frame_bits_worst(bytes, false);
+            FrameShare {
+                frame,
+                bytes,
+                per_cycle,
+                bits_each,
+                bits_per_cycle: per_cycle * f64::from(bits_each),
+            }
+        };
+        let n = self.axes as f64;
+        let mut frames = vec![
+            row("SYNC", 0, 1.0),
+            row("RPDO1 controlword + target torque", 4, n),
+        ];
+        match self.feedback {
+            FeedbackLayout::Torque => {
+                frames.push(row("TPDO1 statusword + position + torque", 8, n));
+            }
+            FeedbackLayout::Velocity => {
+                frames.push(row("TPDO1 statusword + position", 6, n));
+                frames.push(row("TPDO2 velocity", 4, n));
+            }
+        }
+        for &(bytes, name) in self.sensors {
+            frames.push(row(name, bytes, 1.0));
+        }
+        let nodes = self.axes + self.sensors.len();
+        let hb = if self.heartbeat_ms == 0 || self.cycle_hz <= 0.0 {
+            0.0
+        } else {
+            nodes as f64 * 1000.0 / f64::from(self.heartbeat_ms) / self.cycle_hz
+        };
+        frames.push(row("heartbeats", 1, hb));
+        frames
+    }
+
+    /// Bits the bus can carry per cycle.
+    pub fn bits_available(&self) -> f64 {
+        if self.cycle_hz > 0.0 {
+            f64::from(self.bitrate) / self.cycle_hz
+        } else {
+            f64::INFINITY
+        }
+    }
+
+    /// Worst-case bits per cycle over bits available (1.0 = saturated).
+    pub fn load(&self) -> f64 {
+        let bits: f64 = self.frames().iter().map(|f| f.bits_per_cycle).sum();
+        bits / self.bits_available()
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
+
+    #[test]
+    fn cyclic_bus_sums_what_bus_load_does() {
+        let sensors = [(8, "sensor")];
+        let b = CyclicBus {
+            bitrate: 1_000_000,
+            cycle_hz: 1000.0,
+            axes: 7,
+            feedback: FeedbackLayout::Torque,
+            sensors: &sensors,
+            heartbeat_ms: 50,
+        };
+        let old = bus_load(&BusLoadConfig {
+            axes: 7,
+            extra_heartbeat_nodes: 1,
+            ..Default::default()
+        });
+        assert!((b.load() - old.load - 135.0 / 1000.0).abs() < 1e-12);
+        // 7 axes and a sensor at 1 kHz: 1.8 Mbit/s of worst-case traffic.
+        assert!(b.load() > 1.8 && b.load() < 1.9, "{}", b.load());
+    }
 
     #[test]
     fn frame_lengths() {

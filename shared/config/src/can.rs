@@ -8,7 +8,15 @@
 
 use crate::check::*;
 use crate::{Config, ConfigError};
+use mbfc_can::busload::CyclicBus;
+use mbfc_can::canopen::NodeId;
+use mbfc_can::master::{
+    AxisConfig, ExpectedIdentity, MasterConfig, SensorNodeConfig, StartupReset,
+};
+use mbfc_can::pdo::FeedbackLayout;
+use mbfc_can::units::AxisScaling;
 use serde::{Deserialize, Serialize};
+use std::collections::BTreeMap;
 use std::net::SocketAddr;
 
 /// How the servo reaches the bus.
@@ -192,9 +200,109 @@ pub struct CanConfig {
     pub scan_nodes: [u8; 2],
     pub identity: CanIdentities,
     pub drive_sim_faults: DriveSimFaults,
+    /// `[[can.buses]]`: more than one bus, each with its own interface or
+    /// emulated-bus endpoints and the nodes on it. Empty (the default): one
+    /// bus, `interface` / `udp_servo` / `udp_drive_sim`, with every node.
+    #[serde(default, skip_serializing_if = "Vec::is_empty")]
+    pub buses: Vec<CanBusConfig>,
+    /// `[can.joint_units.<joint>]`: a joint's drive whose units differ from
+    /// `rated_torque_nm`, `max_torque_permille`, `counts_per_rev` above,
+    /// keyed by the joint's name in the description.
+    #[serde(default, skip_serializing_if = "BTreeMap::is_empty")]
+    pub joint_units: BTreeMap<String, CanJointUnits>,
 }
 
+/// `[[can.buses]]`: one CAN bus of several.
+#[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CanBusConfig {
+    /// SocketCAN interface (`can.transport = "socketcan"`).
+    pub interface: String,
+    /// The emulated bus' endpoints (`can.transport = "udp"`).
+    pub udp_servo: String,
+    pub udp_drive_sim: String,
+    /// The node ids on this bus: joint drives (of `can.joint_nodes`) and
+    /// perhaps the force sensor.
+    pub nodes: Vec<u8>,
+}
+
+/// `[can.joint_units.<joint>]`: one drive's units; what is left out is
+/// the `[can]` value.
+#[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
+#[serde(deny_unknown_fields)]
+pub struct CanJointUnits {
+    pub rated_torque_nm: Option<f64>,
+    pub max_torque_permille: Option<u16>,
+    pub counts_per_rev: Option<u32>,
+}
+
+/// One bus as the servo and `mbfc drive-sim` open it.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CanBusLayout {
+    /// The field it came from, for messages (`can` or `can.buses[i]`).
+    pub field: String,
+    pub interface: String,
+    pub udp_servo: SocketAddr,
+    pub udp_drive_sim: SocketAddr,
+    /// Joint indices (0-based, joint order) whose drives are on this bus.
+    pub joints: Vec<usize>,
+    /// The force sensor is on this bus.
+    pub force_sensor: bool,
+}
+
+/// One joint's drive: its node and units.
+#[derive(Debug, Clone, PartialEq)]
+pub struct CanDriveUnits {
+    pub node: u8,
+    /// The joint's name in the description.
+    pub joint: String,
+    pub gear_ratio: f64,
+    pub rated_torque_nm: f64,
+    pub max_torque_permille: u16,
+    pub counts_per_rev: u32,
+}
+
+/// Payload bytes of the force sensor's TPDO1 for a task of `dims`
+/// coordinates (see `mbfc_io::can::sensor`): Fx, Fy as i32 mN (8 bytes)
+/// for 2; Fx, Fy, Fz as i16 in 10 mN (6 bytes) for 3.
+pub fn force_tpdo_len(dims: usize) -> u8 {
+    if dims == 3 { 6 } else { 8 }
+}
+
+/// The force a 3-D sensor's i16 in 10 mN carries at most, N.
+pub const FORCE_3D_RANGE_N: f64 = 327.67;
+
 impl CanConfig {
+    /// The buses (validated at load): `[[can.buses]]`, or the one bus of
+    /// `interface` / `udp_servo` / `udp_drive_sim` with every node.
+    pub fn bus_layout(&self) -> Vec<CanBusLayout> {
+        let addr = |v: &str| v.parse().unwrap_or(([127, 0, 0, 1], 0).into());
+        if self.buses.is_empty() {
+            return vec![CanBusLayout {
+                field: "can".to_string(),
+                interface: self.interface.clone(),
+                udp_servo: self.udp_servo_addr(),
+                udp_drive_sim: self.udp_drive_sim_addr(),
+                joints: (0..self.joint_nodes.len()).collect(),
+                force_sensor: true,
+            }];
+        }
+        self.buses
+            .iter()
+            .enumerate()
+            .map(|(i, b)| CanBusLayout {
+                field: format!("can.buses[{i}]"),
+                interface: b.interface.clone(),
+                udp_servo: addr(&b.udp_servo),
+                udp_drive_sim: addr(&b.udp_drive_sim),
+                joints: (0..self.joint_nodes.len())
+                    .filter(|j| b.nodes.contains(&self.joint_nodes[*j]))
+                    .collect(),
+                force_sensor: b.nodes.contains(&self.force_sensor_node),
+            })
+            .collect()
+    }
+
     /// The UDP endpoints (validated at load).
     pub fn udp_servo_addr(&self) -> SocketAddr {
         self.udp_servo.parse().unwrap_or(([127, 0, 0, 1], 0).into())
@@ -207,6 +315,155 @@ impl CanConfig {
     }
 }
 
+impl Config {
+    /// The joints the CAN backend drives: the planar arm's 2, or the
+    /// description's.
+    pub fn can_joint_count(&self) -> usize {
+        if self.arm.is_present() {
+            2
+        } else {
+            self.drives().len()
+        }
+    }
+
+    /// Each joint's drive (`can.joint_nodes` in joint order) with its units:
+    /// `[can.joint_units.<joint>]` over the `[can]` values, the gear ratio
+    /// the joint's (the planar arm's `arm.gear_ratio`).
+    pub fn can_drives(&self) -> Vec<CanDriveUnits> {
+        let k = &self.can;
+        k.joint_nodes
+            .iter()
+            .enumerate()
+            .map(|(i, node)| {
+                let d = self.drives().get(i);
+                let joint = d.map_or_else(|| format!("joint {}", i + 1), |d| d.name.clone());
+                let gear_ratio = if self.arm.is_present() {
+                    self.arm.gear_ratio
+                } else {
+                    d.map_or(1.0, |d| d.gear_ratio)
+                };
+                let u = k.joint_units.get(&joint).cloned().unwrap_or_default();
+                CanDriveUnits {
+                    node: *node,
+                    joint,
+                    gear_ratio,
+                    rated_torque_nm: u.rated_torque_nm.unwrap_or(k.rated_torque_nm),
+                    max_torque_permille: u.max_torque_permille.unwrap_or(k.max_torque_permille),
+                    counts_per_rev: u.counts_per_rev.unwrap_or(k.counts_per_rev),
+                }
+            })
+            .collect()
+    }
+
+    /// The task's dimension the force sensor reports.
+    pub fn can_force_dims(&self) -> usize {
+        if self.arm.is_present() {
+            2
+        } else {
+            self.robot.task.dim()
+        }
+    }
+
+    /// The cyclic traffic of bus `b` of [`CanConfig::bus_layout`] at the
+    /// servo's rate, frame by frame (`mbfc can-load`, the load check).
+    pub fn can_bus_traffic(&self, b: &CanBusLayout) -> CyclicBus<'static> {
+        const SENSOR_2D: &[(u8, &str)] = &[(8, "TPDO1 force sensor Fx + Fy")];
+        const SENSOR_3D: &[(u8, &str)] = &[(6, "TPDO1 force sensor Fx + Fy + Fz")];
+        CyclicBus {
+            bitrate: self.can.bitrate,
+            cycle_hz: 1.0 / self.control.period_s,
+            axes: b.joints.len(),
+            feedback: self.can.feedback.layout(),
+            sensors: match (b.force_sensor, self.can_force_dims()) {
+                (false, _) => &[],
+                (true, 3) => SENSOR_3D,
+                (true, _) => SENSOR_2D,
+            },
+            heartbeat_ms: self.can.heartbeat_producer_ms,
+        }
+    }
+}
+
+impl CanDriveUnits {
+    /// The drive's scaling between joint units and its own.
+    pub fn scaling(&self) -> AxisScaling {
+        AxisScaling {
+            gear_ratio: self.gear_ratio,
+            rated_torque_nm: self.rated_torque_nm,
+            counts_per_rev: self.counts_per_rev,
+            max_torque_permille: self.max_torque_permille,
+        }
+    }
+}
+
+impl NodeIdentity {
+    /// What the `i`-th node of this kind must answer in 0x1000 / 0x1018.
+    pub fn expected(&self, i: usize) -> ExpectedIdentity {
+        ExpectedIdentity {
+            device_type: self.device_type,
+            vendor_id: self.vendor_id,
+            product_code: self.product_code,
+            revision: self.revision,
+            serial: self.serial_numbers.get(i).copied(),
+        }
+    }
+}
+
+impl Config {
+    /// The CANopen master of each bus of [`CanConfig::bus_layout`]: its
+    /// joints' drives (their scaling and identity) and, on its bus, the
+    /// force sensor. A node id that is none is refused (the loader checked
+    /// them; this does not trust it).
+    pub fn can_masters(&self) -> Result<Vec<(CanBusLayout, MasterConfig)>, String> {
+        let k = &self.can;
+        let node = |id: u8, field: &str| {
+            NodeId::new(id).ok_or_else(|| format!("{field}: {id} is no node id"))
+        };
+        let drives = self.can_drives();
+        let mut out = Vec::new();
+        for b in k.bus_layout() {
+            let mut axes = Vec::new();
+            for &j in &b.joints {
+                let d = &drives[j];
+                axes.push(AxisConfig {
+                    node: node(d.node, "can.joint_nodes")?,
+                    scaling: d.scaling(),
+                    feedback: k.feedback.layout(),
+                    expect: Some(k.identity.drives.expected(j)),
+                });
+            }
+            let mut m = MasterConfig::new(axes);
+            if b.force_sensor {
+                m.sensors = vec![SensorNodeConfig {
+                    node: node(k.force_sensor_node, "can.force_sensor_node")?,
+                    tpdo1_len: force_tpdo_len(self.can_force_dims()),
+                    expect: Some(k.identity.force_sensor.expected(0)),
+                }];
+            }
+            m.cycle_period_us = (self.control.period_s * 1e6).round() as u32;
+            m.producer_heartbeat_ms = k.heartbeat_producer_ms;
+            m.heartbeat_timeout_ms = k.heartbeat_consumer_ms;
+            m.tpdo_miss_limit = k.missed_tpdo_limit;
+            m.sdo_timeout_ms = k.sdo_timeout_ms;
+            m.boot_timeout_ms = k.startup_timeout_ms;
+            m.check_rated_torque = true;
+            m.reset = StartupReset::ResetCommunication;
+            out.push((b, m));
+        }
+        Ok(out)
+    }
+}
+
+impl CanFeedback {
+    /// The PDO layout it names.
+    pub fn layout(self) -> FeedbackLayout {
+        match self {
+            CanFeedback::Torque => FeedbackLayout::Torque,
+            CanFeedback::Velocity => FeedbackLayout::Velocity,
+        }
+    }
+}
+
 fn invalid(field: &str, value: impl std::fmt::Display, reason: &str) -> ConfigError {
     ConfigError::invalid(field, value, reason)
 }
@@ -215,8 +472,8 @@ fn node_id(field: &str, v: u8) -> Result<(), ConfigError> {
     int(field, v, 1, 127, "(a CANopen node id)")
 }
 
-/// The servo drives a 2-DOF arm.
-const JOINTS: usize = 2;
+/// Drives per bus (the CANopen master's).
+const MAX_AXES_PER_BUS: usize = mbfc_can::MAX_AXES;
 
 /// CiA 402 in the device profile bits of 0x1000.
 const CIA402_PROFILE: u32 = 402;
@@ -267,40 +524,14 @@ pub(crate) fn validate(c: &Config) -> Result<(), ConfigError> {
             "classic CAN runs at 10 kbit/s to 1 Mbit/s",
         ));
     }
-    for (field, v) in [
-        ("can.udp_servo", &k.udp_servo),
-        ("can.udp_drive_sim", &k.udp_drive_sim),
-    ] {
-        let shown: String = v.chars().take(60).collect();
-        let addr = v.parse::<SocketAddr>().map_err(|e| {
-            invalid(
-                field,
-                format!("{shown:?}"),
-                &format!("must be an IP address and port such as \"127.0.0.1:29810\" ({e})"),
-            )
-        })?;
-        if !addr.ip().is_loopback() && !k.allow_remote {
-            return Err(invalid(
-                field,
-                format!("{v:?}"),
-                "is not a loopback address: anything that can send from the peer's address \
-                 drives the robot; set can.allow_remote = true to allow it on a trusted, \
-                 isolated network",
-            ));
-        }
-    }
-    if k.udp_servo == k.udp_drive_sim {
-        return Err(invalid(
-            "can.udp_drive_sim",
-            format!("{:?}", k.udp_drive_sim),
-            "must differ from can.udp_servo",
-        ));
-    }
-    if k.joint_nodes.len() != JOINTS {
+    udp_endpoints(k, "can", &k.udp_servo, &k.udp_drive_sim)?;
+    let on_can = c.servo.backend == crate::Backend::Can;
+    let joints = c.can_joint_count();
+    if on_can && k.joint_nodes.len() != joints {
         return Err(invalid(
             "can.joint_nodes",
             format!("{:?}", k.joint_nodes),
-            "the arm has 2 joints: give 2 node ids",
+            &format!("the arm has {joints} joints: give one drive node id per joint, {joints}"),
         ));
     }
     for (i, n) in k.joint_nodes.iter().enumerate() {
@@ -351,48 +582,18 @@ pub(crate) fn validate(c: &Config) -> Result<(), ConfigError> {
     )?;
     // The drives' units against each joint's drive side: only for a robot
     // that runs on drives (the planar arm's defaults, or servo.backend = "can").
-    let on_drives = c.arm.is_present() || c.servo.backend == crate::Backend::Can;
-    for d in c.drives().iter().filter(|_| on_drives) {
-        // The drives' clamp must cover the joint torque limit, or the plant's
-        // limit is silently replaced by a lower one.
-        let max_joint =
-            f64::from(k.max_torque_permille) / 1000.0 * k.rated_torque_nm * d.gear_ratio;
-        if max_joint + 1e-9 < d.torque_limit {
+    let on_drives = c.arm.is_present() || on_can;
+    for name in k.joint_units.keys() {
+        if on_can && !c.drives().iter().any(|d| &d.name == name) {
             return Err(invalid(
-                "can.max_torque_permille",
-                k.max_torque_permille,
-                &format!(
-                    "the drives would clamp at {max_joint:.2} N m at joint {}, below its \
-                     torque limit {} N m (raise it or can.rated_torque_nm)",
-                    d.name, d.torque_limit
-                ),
+                &format!("can.joint_units.{name}"),
+                name,
+                "is no joint of the robot's description",
             ));
         }
-        // The resolution of a 1 ‰ step at the joint.
-        let step = k.rated_torque_nm * d.gear_ratio / 1000.0;
-        if step > 0.05 {
-            return Err(invalid(
-                "can.rated_torque_nm",
-                k.rated_torque_nm,
-                &format!(
-                    "1 per mille is {step:.3} N m at joint {}: too coarse for force control \
-                     (at most 0.05 N m)",
-                    d.name
-                ),
-            ));
-        }
-        // Positions are i32 counts: ±π at the joint must fit.
-        let half_turn = f64::from(k.counts_per_rev) * d.gear_ratio / 2.0;
-        if half_turn >= f64::from(i32::MAX) {
-            return Err(invalid(
-                "can.counts_per_rev",
-                k.counts_per_rev,
-                &format!(
-                    "half a turn of joint {} overflows the i32 position actual",
-                    d.name
-                ),
-            ));
-        }
+    }
+    for (u, d) in c.can_drives().iter().zip(c.drives()).filter(|_| on_drives) {
+        drive_units(k, u, d)?;
     }
     let period_us = c.control.period_s * 1e6;
     if k.tpdo_wait_us < 50 || f64::from(k.tpdo_wait_us) > 0.9 * period_us {
@@ -450,6 +651,9 @@ pub(crate) fn validate(c: &Config) -> Result<(), ConfigError> {
             k.start_drive_sim,
             "the drive-sim is on the emulated bus: needs can.transport = \"udp\"",
         ));
+    }
+    if on_can {
+        buses(c)?;
     }
     let f = &k.drive_sim_faults;
     let nodes: Vec<u8> = k
@@ -541,13 +745,262 @@ pub(crate) fn validate(c: &Config) -> Result<(), ConfigError> {
     Ok(())
 }
 
+/// A UDP endpoint pair: addresses, loopback unless allowed, distinct.
+fn udp_endpoints(
+    k: &CanConfig,
+    prefix: &str,
+    servo: &str,
+    drive_sim: &str,
+) -> Result<(), ConfigError> {
+    for (field, v) in [
+        (format!("{prefix}.udp_servo"), servo),
+        (format!("{prefix}.udp_drive_sim"), drive_sim),
+    ] {
+        let shown: String = v.chars().take(60).collect();
+        let addr = v.parse::<SocketAddr>().map_err(|e| {
+            invalid(
+                &field,
+                format!("{shown:?}"),
+                &format!("must be an IP address and port such as \"127.0.0.1:29810\" ({e})"),
+            )
+        })?;
+        if !addr.ip().is_loopback() && !k.allow_remote {
+            return Err(invalid(
+                &field,
+                format!("{v:?}"),
+                "is not a loopback address: anything that can send from the peer's address \
+                 drives the robot; set can.allow_remote = true to allow it on a trusted, \
+                 isolated network",
+            ));
+        }
+    }
+    if servo == drive_sim {
+        return Err(invalid(
+            &format!("{prefix}.udp_drive_sim"),
+            format!("{drive_sim:?}"),
+            &format!("must differ from {prefix}.udp_servo"),
+        ));
+    }
+    Ok(())
+}
+
+/// One drive's units against its joint: the clamp covers the joint's
+/// torque limit, 1 ‰ is fine enough, half a turn fits the position.
+fn drive_units(k: &CanConfig, u: &CanDriveUnits, d: &crate::JointDrive) -> Result<(), ConfigError> {
+    let per_joint = k.joint_units.contains_key(&u.joint);
+    let field = |name: &str| {
+        if per_joint {
+            format!("can.joint_units.{}.{name}", u.joint)
+        } else {
+            format!("can.{name}")
+        }
+    };
+    if per_joint {
+        let j = &k.joint_units[&u.joint];
+        if let Some(t) = j.rated_torque_nm {
+            range(&field("rated_torque_nm"), t, 1e-4, 100.0, "N m")?;
+        }
+        if let Some(p) = j.max_torque_permille {
+            int(
+                &field("max_torque_permille"),
+                p,
+                1,
+                i64::from(i16::MAX),
+                "per mille (an i16 target torque)",
+            )?;
+        }
+        if let Some(n) = j.counts_per_rev {
+            int(
+                &field("counts_per_rev"),
+                n,
+                16,
+                i64::from(u32::MAX),
+                "counts",
+            )?;
+        }
+    }
+    // The drives' clamp must cover the joint torque limit, or the plant's
+    // limit is silently replaced by a lower one.
+    let max_joint = f64::from(u.max_torque_permille) / 1000.0 * u.rated_torque_nm * u.gear_ratio;
+    if max_joint + 1e-9 < d.torque_limit {
+        return Err(invalid(
+            &field("max_torque_permille"),
+            u.max_torque_permille,
+            &format!(
+                "the drives would clamp at {max_joint:.2} N m at joint {}, below its \
+                 torque limit {} N m (raise it or {})",
+                d.name,
+                d.torque_limit,
+                field("rated_torque_nm")
+            ),
+        ));
+    }
+    // The resolution of a 1 ‰ step at the joint.
+    let step = u.rated_torque_nm * u.gear_ratio / 1000.0;
+    if step > 0.05 {
+        return Err(invalid(
+            &field("rated_torque_nm"),
+            u.rated_torque_nm,
+            &format!(
+                "1 per mille is {step:.3} N m at joint {}: too coarse for force control \
+                 (at most 0.05 N m)",
+                d.name
+            ),
+        ));
+    }
+    // Positions are i32 counts: ±π at the joint must fit.
+    let half_turn = f64::from(u.counts_per_rev) * u.gear_ratio / 2.0;
+    if half_turn >= f64::from(i32::MAX) {
+        return Err(invalid(
+            &field("counts_per_rev"),
+            u.counts_per_rev,
+            &format!(
+                "half a turn of joint {} overflows the i32 position actual",
+                d.name
+            ),
+        ));
+    }
+    Ok(())
+}
+
+/// `[[can.buses]]` (every node on exactly one bus, each bus its own
+/// interface or endpoints, at most 4 drives on one), the force sensor's
+/// range, and each bus' worst-case cyclic load at the servo's rate, which
+/// must fit the bus.
+fn buses(c: &Config) -> Result<(), ConfigError> {
+    let k = &c.can;
+    let dims = c.can_force_dims();
+    if !(2..=3).contains(&dims) {
+        return Err(invalid(
+            "robot.task",
+            c.robot.task.name(),
+            "the CAN force sensor reports 2 or 3 force components",
+        ));
+    }
+    if dims == 3 && c.servo.force_limit_n > FORCE_3D_RANGE_N {
+        return Err(invalid(
+            "servo.force_limit_n",
+            num(c.servo.force_limit_n),
+            &format!(
+                "the 3-D force sensor on CAN sends i16 in 10 mN: at most {FORCE_3D_RANGE_N} N, \
+                 so the servo's force limit must be below it"
+            ),
+        ));
+    }
+    for (i, b) in k.buses.iter().enumerate() {
+        let prefix = format!("can.buses[{i}]");
+        let ifname = b.interface.as_bytes();
+        if ifname.is_empty() || ifname.len() > 15 || ifname.contains(&0) {
+            return Err(invalid(
+                &format!("{prefix}.interface"),
+                format!("{:?}", b.interface),
+                "an interface name is 1 to 15 bytes",
+            ));
+        }
+        udp_endpoints(k, &prefix, &b.udp_servo, &b.udp_drive_sim)?;
+        for (j, o) in k.buses[..i].iter().enumerate() {
+            let clash = match k.transport {
+                CanTransport::Socketcan => (o.interface == b.interface).then_some("interface"),
+                CanTransport::Udp => [&o.udp_servo, &o.udp_drive_sim]
+                    .iter()
+                    .any(|a| **a == b.udp_servo || **a == b.udp_drive_sim)
+                    .then_some("udp_servo / udp_drive_sim"),
+            };
+            if let Some(what) = clash {
+                return Err(invalid(
+                    &format!("{prefix}.{what}"),
+                    format!("{:?}", b.interface),
+                    &format!("each bus needs its own; can.buses[{j}] has it"),
+                ));
+            }
+        }
+        for n in &b.nodes {
+            if !k.joint_nodes.contains(n) && *n != k.force_sensor_node {
+                return Err(invalid(
+                    &format!("{prefix}.nodes"),
+                    n,
+                    &format!(
+                        "is neither a joint node {:?} nor the force sensor {}",
+                        k.joint_nodes, k.force_sensor_node
+                    ),
+                ));
+            }
+        }
+    }
+    if !k.buses.is_empty() {
+        for n in k.joint_nodes.iter().chain([&k.force_sensor_node]) {
+            let on = k.buses.iter().filter(|b| b.nodes.contains(n)).count();
+            if on != 1 {
+                return Err(invalid(
+                    "can.buses",
+                    n,
+                    &format!("node {n} is on {on} buses: every node is on exactly one"),
+                ));
+            }
+        }
+    }
+    for b in k.bus_layout() {
+        let field = if k.buses.is_empty() {
+            "can.joint_nodes".to_string()
+        } else {
+            format!("{}.nodes", b.field)
+        };
+        let t = c.can_bus_traffic(&b);
+        let bits: f64 = t.frames().iter().map(|f| f.bits_per_cycle).sum();
+        let load = bits / t.bits_available();
+        if load > 1.0 {
+            return Err(invalid(
+                &field,
+                format!(
+                    "{} drives{}",
+                    b.joints.len(),
+                    if b.force_sensor {
+                        " + the force sensor"
+                    } else {
+                        ""
+                    }
+                ),
+                &format!(
+                    "need {bits:.0} bits per cycle at {:.0} Hz, {:.2} Mbit/s with worst-case \
+                     bit stuffing: {:.0} % of the bus' {} kbit/s (can.bitrate). Spread the \
+                     drives over more buses ([[can.buses]], each its own interface; \
+                     docs/canopen.md), or lower the servo's rate; `mbfc can-load` shows \
+                     each frame",
+                    t.cycle_hz,
+                    bits * t.cycle_hz / 1e6,
+                    100.0 * load,
+                    k.bitrate / 1000
+                ),
+            ));
+        }
+        if b.joints.len() > MAX_AXES_PER_BUS {
+            return Err(invalid(
+                &field,
+                b.joints.len(),
+                &format!(
+                    "drives on one bus: the CANopen master runs at most {MAX_AXES_PER_BUS} per \
+                     bus; spread them over more buses ([[can.buses]], docs/canopen.md)"
+                ),
+            ));
+        }
+    }
+    Ok(())
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
     use crate::Loader;
 
+    /// The defaults on the CAN backend, with `sets`.
     fn load(sets: &[&str]) -> Result<Config, ConfigError> {
-        Loader::new().overrides(sets.iter().copied()).load()
+        Loader::new()
+            .overrides(
+                ["servo.backend=\"can\""]
+                    .into_iter()
+                    .chain(sets.iter().copied()),
+            )
+            .load()
     }
 
     #[test]

@@ -89,7 +89,7 @@ impl<const N: usize, const D: usize> Default for ChainTerms<N, D> {
 pub trait ChainModel<const N: usize, const D: usize>: ArmDynamics<N, D> {
     /// Scratch space for [`ChainModel::evaluate`], kept by the plant so the
     /// substep neither allocates nor rebuilds it.
-    type Buffers: Clone + std::fmt::Debug;
+    type Buffers: Clone + std::fmt::Debug + Send;
 
     /// Fresh buffers.
     fn buffers(&self) -> Self::Buffers;

@@ -164,6 +164,17 @@ impl CanopenMaster {
         now: MonoTime,
         deadline: MonoTime,
     ) -> CycleResult {
+        let mut res = self.send_sync(bus, now);
+        self.collect_cycle(bus, now, deadline, &mut res);
+        res
+    }
+
+    /// [`begin_cycle`](Self::begin_cycle) in two halves, for a master of
+    /// several buses: this one drains late frames and sends SYNC (call it
+    /// on every bus first, so that every bus' SYNC goes out at once),
+    /// [`collect_cycle`](Self::collect_cycle) then takes the TPDOs until
+    /// `deadline`. Allocation-free.
+    pub fn send_sync(&mut self, bus: &mut impl CanBus, now: MonoTime) -> CycleResult {
         let mut res = CycleResult::new(self.n, self.n_sensors);
         self.cycles += 1;
         for w in self.watches_mut() {
@@ -177,10 +188,22 @@ impl CanopenMaster {
         if let Err(e) = bus.send(&sync).and_then(|()| bus.flush()) {
             res.faults.push(CanFault::from_can_error(&e));
         }
-        self.collect_tpdos(bus, now, deadline, &mut res);
-        self.check_reconfig(bus, now, &mut res);
-        self.account(now, &mut res);
         res
+    }
+
+    /// The second half of [`begin_cycle`](Self::begin_cycle) after
+    /// [`send_sync`](Self::send_sync): TPDOs until all are in or `deadline`
+    /// passes, then the fault detection. Allocation-free.
+    pub fn collect_cycle(
+        &mut self,
+        bus: &mut impl CanBus,
+        now: MonoTime,
+        deadline: MonoTime,
+        res: &mut CycleResult,
+    ) {
+        self.collect_tpdos(bus, now, deadline, res);
+        self.check_reconfig(bus, now, res);
+        self.account(now, res);
     }
 
     /// Frames that arrived since the last deadline: TPDOs among them are

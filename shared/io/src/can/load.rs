@@ -1,37 +1,24 @@
 //! `mbfc can-load`: the bus load the configured axes and the force sensor
-//! need, per frame type, with worst-case bit stuffing
-//! ([`mbfc_can::busload`]).
+//! need on each bus, per frame type, with worst-case bit stuffing
+//! ([`mbfc_can::busload::CyclicBus`], the same sums the configuration's
+//! load check makes).
 
-use mbfc_can::busload::{BusLoadConfig, bus_load, frame_bits_worst};
+use mbfc_can::busload::CyclicBus;
 use mbfc_can::pdo::FeedbackLayout;
-use mbfc_config::{CanFeedback, Config};
 use serde::Serialize;
 
 /// Load above which the cyclic exchange leaves too little room for SDOs,
 /// EMCYs and jitter (mbfc_can::busload suggests 0.6–0.7).
 pub const DESIGN_LIMIT: f64 = 0.7;
 
-/// One frame type's share.
+/// The load of one bus.
 #[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct FrameLoad {
-    pub frame: &'static str,
-    /// Payload bytes.
-    pub bytes: u8,
-    /// Frames per cycle (heartbeats averaged over the cycle).
-    pub per_cycle: f64,
-    /// Worst-case bits of one frame, interframe space included.
-    pub bits_each: u32,
-    pub bits_per_cycle: f64,
-}
-
-/// The bus load of a configuration.
-#[derive(Debug, Clone, PartialEq, Serialize)]
-pub struct CanLoadReport {
-    pub bitrate: u32,
-    pub cycle_hz: f64,
+pub struct BusLoadReport {
+    /// Its name (the interface, or the configuration's field).
+    pub bus: String,
     pub axes: usize,
-    pub feedback: &'static str,
-    pub frames: Vec<FrameLoad>,
+    pub force_sensor: bool,
+    pub frames: Vec<FrameRow>,
     pub bits_per_cycle: f64,
     pub bits_available: f64,
     /// `bits_per_cycle / bits_available` (1.0 = saturated).
@@ -42,99 +29,94 @@ pub struct CanLoadReport {
     pub within_design_limit: bool,
 }
 
-pub fn layout(f: CanFeedback) -> FeedbackLayout {
-    match f {
-        CanFeedback::Torque => FeedbackLayout::Torque,
-        CanFeedback::Velocity => FeedbackLayout::Velocity,
-    }
+/// One frame type's share (serialisable).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct FrameRow {
+    pub frame: &'static str,
+    pub bytes: u8,
+    pub per_cycle: f64,
+    pub bits_each: u32,
+    pub bits_per_cycle: f64,
 }
 
-/// The load of the configured axes plus the force sensor node.
-pub fn can_load(c: &Config) -> CanLoadReport {
-    let k = &c.can;
-    let axes = k.joint_nodes.len();
-    let cycle_hz = 1.0 / c.control.period_s;
-    let feedback = layout(k.feedback);
-    let hb_per_cycle = |nodes: usize| {
-        if k.heartbeat_producer_ms == 0 {
-            0.0
-        } else {
-            nodes as f64 * 1000.0 / f64::from(k.heartbeat_producer_ms) / cycle_hz
-        }
-    };
-    let row = |frame, bytes: u8, per_cycle: f64| {
-        let bits_each = frame_bits_worst(bytes, false);
-        FrameLoad {
-            frame,
-            bytes,
-            per_cycle,
-            bits_each,
-            bits_per_cycle: per_cycle * f64::from(bits_each),
-        }
-    };
-    let n = axes as f64;
-    let mut frames = vec![
-        row("SYNC", 0, 1.0),
-        row("RPDO1 controlword + target torque", 4, n),
-    ];
-    match feedback {
-        FeedbackLayout::Torque => {
-            frames.push(row("TPDO1 statusword + position + torque", 8, n));
-        }
-        FeedbackLayout::Velocity => {
-            frames.push(row("TPDO1 statusword + position", 6, n));
-            frames.push(row("TPDO2 velocity", 4, n));
-        }
-    }
-    frames.push(row("TPDO1 force sensor Fx + Fy", 8, 1.0));
-    frames.push(row(
-        "heartbeats (drives + sensor)",
-        1,
-        hb_per_cycle(axes + 1),
-    ));
-    let bits_per_cycle: f64 = frames.iter().map(|f| f.bits_per_cycle).sum();
-    // Cross-check against the crate's own arithmetic for the drives.
-    let drives = bus_load(&BusLoadConfig {
-        bitrate: k.bitrate,
-        cycle_hz,
-        axes,
-        feedback,
-        sync_counter: false,
-        heartbeat_ms: k.heartbeat_producer_ms,
-        extra_heartbeat_nodes: 1,
-    });
-    let sensor_tpdo = f64::from(frame_bits_worst(8, false));
-    debug_assert!((drives.bits_per_cycle + sensor_tpdo - bits_per_cycle).abs() < 1e-6);
-    let bits_available = f64::from(k.bitrate) / cycle_hz;
-    let load = bits_per_cycle / bits_available;
+/// The bus load of a configuration: every bus, and at the top level the
+/// busiest one's figures (the one bus of a single-bus configuration).
+#[derive(Debug, Clone, PartialEq, Serialize)]
+pub struct CanLoadReport {
+    pub bitrate: u32,
+    pub cycle_hz: f64,
+    /// Axes on every bus together.
+    pub axes: usize,
+    pub feedback: &'static str,
+    /// The busiest bus' frames, bits and load.
+    pub frames: Vec<FrameRow>,
+    pub bits_per_cycle: f64,
+    pub bits_available: f64,
+    pub load: f64,
+    /// Every bus fits (at most 100 %).
+    pub fits: bool,
+    /// Every bus is within [`DESIGN_LIMIT`].
+    pub within_design_limit: bool,
+    pub buses: Vec<BusLoadReport>,
+}
+
+/// The load of each bus' cyclic traffic (`buses`: a name and its traffic).
+pub fn can_load(buses: &[(String, CyclicBus<'_>)]) -> CanLoadReport {
+    let reports: Vec<BusLoadReport> = buses
+        .iter()
+        .map(|(name, t)| {
+            let frames: Vec<FrameRow> = t
+                .frames()
+                .into_iter()
+                .map(|f| FrameRow {
+                    frame: f.frame,
+                    bytes: f.bytes,
+                    per_cycle: f.per_cycle,
+                    bits_each: f.bits_each,
+                    bits_per_cycle: f.bits_per_cycle,
+                })
+                .collect();
+            let bits_per_cycle: f64 = frames.iter().map(|f| f.bits_per_cycle).sum();
+            let bits_available = t.bits_available();
+            let load = bits_per_cycle / bits_available;
+            BusLoadReport {
+                bus: name.clone(),
+                axes: t.axes,
+                force_sensor: !t.sensors.is_empty(),
+                frames,
+                bits_per_cycle,
+                bits_available,
+                load,
+                fits: load <= 1.0,
+                within_design_limit: load <= DESIGN_LIMIT,
+            }
+        })
+        .collect();
+    let busiest = reports
+        .iter()
+        .max_by(|a, b| a.load.total_cmp(&b.load))
+        .cloned();
+    let first = buses.first().map(|(_, t)| *t);
     CanLoadReport {
-        bitrate: k.bitrate,
-        cycle_hz,
-        axes,
-        feedback: match feedback {
-            FeedbackLayout::Torque => "torque",
-            FeedbackLayout::Velocity => "velocity",
+        bitrate: first.map_or(0, |t| t.bitrate),
+        cycle_hz: first.map_or(0.0, |t| t.cycle_hz),
+        axes: reports.iter().map(|b| b.axes).sum(),
+        feedback: match first.map(|t| t.feedback) {
+            Some(FeedbackLayout::Velocity) => "velocity",
+            _ => "torque",
         },
-        frames,
-        bits_per_cycle,
-        bits_available,
-        load,
-        fits: load <= 1.0,
-        within_design_limit: load <= DESIGN_LIMIT,
+        frames: busiest.as_ref().map_or_else(Vec::new, |b| b.frames.clone()),
+        bits_per_cycle: busiest.as_ref().map_or(0.0, |b| b.bits_per_cycle),
+        bits_available: busiest.as_ref().map_or(0.0, |b| b.bits_available),
+        load: busiest.as_ref().map_or(0.0, |b| b.load),
+        fits: reports.iter().all(|b| b.fits),
+        within_design_limit: reports.iter().all(|b| b.within_design_limit),
+        buses: reports,
     }
 }
 
-impl std::fmt::Display for CanLoadReport {
+impl std::fmt::Display for BusLoadReport {
     fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
-        writeln!(
-            f,
-            "CAN bus load: {} axes ({} feedback) + force sensor at {} kbit/s, {:.0} Hz \
-             (worst-case bit stuffing)",
-            self.axes,
-            self.feedback,
-            self.bitrate / 1000,
-            self.cycle_hz
-        )?;
         writeln!(
             f,
             "  {:<40} {:>5} {:>9} {:>9} {:>11} {:>7}",
@@ -177,24 +159,73 @@ impl std::fmt::Display for CanLoadReport {
     }
 }
 
+impl std::fmt::Display for CanLoadReport {
+    fn fmt(&self, f: &mut std::fmt::Formatter<'_>) -> std::fmt::Result {
+        for (i, b) in self.buses.iter().enumerate() {
+            if i > 0 {
+                writeln!(f)?;
+            }
+            writeln!(
+                f,
+                "CAN bus load{}: {} axes ({} feedback){} at {} kbit/s, {:.0} Hz \
+                 (worst-case bit stuffing)",
+                if self.buses.len() > 1 {
+                    format!(" of bus {} ({})", i, b.bus)
+                } else {
+                    String::new()
+                },
+                b.axes,
+                self.feedback,
+                if b.force_sensor {
+                    " + force sensor"
+                } else {
+                    ""
+                },
+                self.bitrate / 1000,
+                self.cycle_hz
+            )?;
+            write!(f, "{b}")?;
+        }
+        Ok(())
+    }
+}
+
 #[cfg(test)]
 mod tests {
     use super::*;
 
+    fn bus(axes: usize, bitrate: u32, feedback: FeedbackLayout) -> CyclicBus<'static> {
+        CyclicBus {
+            bitrate,
+            cycle_hz: 1000.0,
+            axes,
+            feedback,
+            sensors: &[(8, "TPDO1 force sensor Fx + Fy")],
+            heartbeat_ms: 50,
+        }
+    }
+
     #[test]
     fn two_torque_axes_and_the_sensor_at_1_mbit() {
-        let c = Config::default();
-        let r = can_load(&c);
+        let r = can_load(&[("can0".into(), bus(2, 1_000_000, FeedbackLayout::Torque))]);
         // SYNC 55 + 2 × (95 + 135) + sensor 135 + 3 heartbeats of 65 bits / 50 ms.
         assert!((r.bits_per_cycle - (55.0 + 460.0 + 135.0 + 3.0 * 65.0 / 50.0)).abs() < 1e-9);
         assert!(r.fits && r.within_design_limit, "{r}");
-        let mut v = c.clone();
-        v.can.feedback = CanFeedback::Velocity;
-        let rv = can_load(&v);
+        let rv = can_load(&[("can0".into(), bus(2, 1_000_000, FeedbackLayout::Velocity))]);
         assert!(rv.fits && !rv.within_design_limit, "{rv}");
-        let mut slow = c.clone();
-        slow.can.bitrate = 500_000;
-        assert!(!can_load(&slow).fits);
+        let slow = can_load(&[("can0".into(), bus(2, 500_000, FeedbackLayout::Torque))]);
+        assert!(!slow.fits);
         assert!(r.to_string().contains("force sensor"), "{r}");
+        // Two buses: the top level is the busier one, the axes add up.
+        let mut b1 = bus(3, 1_000_000, FeedbackLayout::Torque);
+        b1.sensors = &[];
+        let two = can_load(&[
+            ("can0".into(), bus(4, 1_000_000, FeedbackLayout::Torque)),
+            ("can1".into(), b1),
+        ]);
+        assert_eq!(two.axes, 7);
+        assert_eq!(two.buses.len(), 2);
+        assert_eq!(two.load, two.buses[0].load);
+        assert!(two.to_string().contains("bus 1 (can1)"), "{two}");
     }
 }
