@@ -111,7 +111,7 @@ impl CaseSpec {
     fn new(
         name: &'static str,
         setup: Setup,
-        steps: Vec<Step>,
+        steps: impl Into<Vec<Step>>,
         judge: impl Fn(&mut Ctx) -> Result<Verdict, SystemError> + 'static,
     ) -> CaseSpec {
         CaseSpec {
@@ -119,7 +119,7 @@ impl CaseSpec {
             config: |_| {},
             allow_nonpassive: false,
             setup,
-            steps,
+            steps: steps.into(),
             judge: Box::new(judge),
         }
     }
@@ -148,92 +148,99 @@ pub(super) fn cases() -> Vec<CaseSpec> {
     cases
 }
 
+/// Killed mid-motion, before the impact.
+const MASTER_KILL: [Step; 3] = [watch(700), kill("master", "kill"), watch(800)];
+
+const MASTER_RESTART: [Step; 7] = [
+    watch(500),
+    kill("master", "kill"),
+    // The supervisor disables after the master has been lost for a while.
+    wait_for(SystemState::Standby, "disabled"),
+    start("master", "restart"),
+    watch(800),
+    ENABLE,
+    watch(300),
+];
+
+const SUPERVISOR_KILL: [Step; 3] = [
+    watch(500),
+    kill("supervisor", "kill"),
+    Step::WatchSafeStopPlus(ms(300)),
+];
+
+const LOGGER_KILL_RESTART: [Step; 5] = [
+    watch(1500),
+    kill("logger", "kill"),
+    watch(500),
+    start("logger", "restart"),
+    watch(1500),
+];
+
+const LOGGER_STOP: [Step; 5] = [
+    watch(800),
+    signal("logger", libc::SIGSTOP, "stop"),
+    watch(2000),
+    signal("logger", libc::SIGCONT, "cont"),
+    watch(1200),
+];
+
+const SERVO_KILL: [Step; 3] = [watch(700), kill("servo", "kill"), watch(500)];
+
+const SERVO_RESTART: [Step; 8] = [
+    watch(500),
+    kill("servo", "kill"),
+    wait_for(SystemState::Fault, "fault"),
+    // No cleanup by hand: the new servo and the supervisor deal with what
+    // the old one left.
+    Step::Mark("restart"),
+    start("servo", "started"),
+    wait_for(SystemState::Standby, "standby"),
+    ENABLE,
+    watch(300),
+];
+
+const NONPASSIVE: [Step; 3] = [
+    Step::Mark("enabled"),
+    wait_for(SystemState::SafeStop, "safe-stop"),
+    watch(200),
+];
+
+const WRONG_VERSION: [Step; 4] = [
+    watch(300),
+    Step::Custom(subscribe_with_next_version),
+    watch(300),
+    Step::Custom(still_running),
+];
+
 /// The cases of a system on one PC, in the order of the fault table.
 fn one_site_cases() -> Vec<CaseSpec> {
     vec![
-        CaseSpec::new(
-            "master-kill",
-            LOGGED,
-            // Killed mid-motion, before the impact.
-            vec![watch(700), kill("master", "kill"), watch(800)],
-            judge_master_kill,
-        ),
+        CaseSpec::new("master-kill", LOGGED, MASTER_KILL, judge_master_kill),
         CaseSpec::new(
             "master-restart",
             LOGGED,
-            vec![
-                watch(500),
-                kill("master", "kill"),
-                // The supervisor disables after the master has been lost for a while.
-                wait_for(SystemState::Standby, "disabled"),
-                start("master", "restart"),
-                watch(800),
-                ENABLE,
-                watch(300),
-            ],
+            MASTER_RESTART,
             judge_master_restart,
         ),
         CaseSpec::new(
             "supervisor-kill",
             UNLOGGED,
-            vec![
-                watch(500),
-                kill("supervisor", "kill"),
-                Step::WatchSafeStopPlus(ms(300)),
-            ],
+            SUPERVISOR_KILL,
             judge_supervisor_kill,
         ),
         CaseSpec::new(
             "logger-kill-restart",
             LOGGED,
-            vec![
-                watch(1500),
-                kill("logger", "kill"),
-                watch(500),
-                start("logger", "restart"),
-                watch(1500),
-            ],
+            LOGGER_KILL_RESTART,
             judge_logger_kill_restart,
         ),
-        CaseSpec::new(
-            "logger-stop",
-            LOGGED,
-            vec![
-                watch(800),
-                signal("logger", libc::SIGSTOP, "stop"),
-                watch(2000),
-                signal("logger", libc::SIGCONT, "cont"),
-                watch(1200),
-            ],
-            judge_logger_stop,
-        ),
-        CaseSpec::new(
-            "servo-kill",
-            UNLOGGED,
-            vec![watch(700), kill("servo", "kill"), watch(500)],
-            judge_servo_kill,
-        ),
-        CaseSpec::new(
-            "servo-restart",
-            LOGGED,
-            vec![
-                watch(500),
-                kill("servo", "kill"),
-                wait_for(SystemState::Fault, "fault"),
-                // No cleanup by hand: the new servo and the supervisor deal
-                // with what the old one left.
-                Step::Mark("restart"),
-                start("servo", "started"),
-                wait_for(SystemState::Standby, "standby"),
-                ENABLE,
-                watch(300),
-            ],
-            judge_servo_restart,
-        ),
+        CaseSpec::new("logger-stop", LOGGED, LOGGER_STOP, judge_logger_stop),
+        CaseSpec::new("servo-kill", UNLOGGED, SERVO_KILL, judge_servo_kill),
+        CaseSpec::new("servo-restart", LOGGED, SERVO_RESTART, judge_servo_restart),
         CaseSpec::new(
             "bad-commands",
             Setup::NoMaster,
-            vec![Step::Custom(send_bad_commands)],
+            [Step::Custom(send_bad_commands)],
             judge_bad_commands,
         ),
         sensor_fault("sensor-spike", fault::FORCE_LIMIT, "force limit")
@@ -242,33 +249,14 @@ fn one_site_cases() -> Vec<CaseSpec> {
             .with_config(|c| c.faults.force_nan_at_s = Some(1.0)),
         sensor_fault("sensor-dropout", fault::SENSOR_STALE, "stale sensor")
             .with_config(|c| c.faults.force_dropout_at_s = Some(1.0)),
-        CaseSpec::new(
-            "nonpassive-model",
-            LOGGED,
-            vec![
-                Step::Mark("enabled"),
-                wait_for(SystemState::SafeStop, "safe-stop"),
-                watch(200),
-            ],
-            judge_nonpassive,
-        )
-        .with_config(|c| c.control.matched_eps = -0.5) // Mr = 0.5 M
-        .nonpassive(),
-        CaseSpec::new(
-            "wrong-version",
-            LOGGED,
-            vec![
-                watch(300),
-                Step::Custom(subscribe_with_next_version),
-                watch(300),
-                Step::Custom(still_running),
-            ],
-            judge_wrong_version,
-        ),
+        CaseSpec::new("nonpassive-model", LOGGED, NONPASSIVE, judge_nonpassive)
+            .with_config(|c| c.control.matched_eps = -0.5) // Mr = 0.5 M
+            .nonpassive(),
+        CaseSpec::new("wrong-version", LOGGED, WRONG_VERSION, judge_wrong_version),
         CaseSpec::new(
             "bad-config",
             Setup::Nothing,
-            vec![Step::Custom(run_bad_configs)],
+            [Step::Custom(run_bad_configs)],
             judge_bad_config,
         ),
     ]
