@@ -102,6 +102,9 @@ def main(argv):
             "first_error": None,
             "first_log_time": None,
             "last_log_time": None,
+            # Messages whose log time is before the previous one's of the
+            # channel, in file order (a reader playing the file back jumps).
+            "log_time_backwards": 0,
         }
 
     offset = None
@@ -128,6 +131,8 @@ def main(argv):
                     entry["count"] += 1
                     if entry["first_log_time"] is None:
                         entry["first_log_time"] = record.log_time
+                    elif record.log_time < entry["last_log_time"]:
+                        entry["log_time_backwards"] += 1
                     entry["last_log_time"] = record.log_time
                     if record.publish_time != record.log_time:
                         entry["publish_time_mismatch"] += 1

@@ -112,6 +112,7 @@ fn the_default_run_replays_identically_and_a_flipped_bit_is_damage() {
     // The what-if file is a log too: its logged series replays identically.
     let (code, out, err) = replay(&what_if, &[]);
     assert_eq!((code, identical_cycles(&out)), (0, Some(n)), "{out}{err}");
+    what_if_opens_in_the_python_reader(&log, &what_if, n);
 
     // One flipped bit in a data chunk: damaged (exit 3), never a divergence.
     let mut bytes = std::fs::read(&log).unwrap();
@@ -124,6 +125,58 @@ fn the_default_run_replays_identically_and_a_flipped_bit_is_damage() {
     assert!(out.starts_with("damaged"), "{out}");
     assert!(!out.contains("differs"), "{out}");
     assert!(err.contains("CRC"), "{err}");
+}
+
+/// The what-if MCAP read by the Python `mcap` reader (tests/mcap_check.py,
+/// which refuses damage itself): both torque series, one state each per
+/// cycle; the logged one is the run's own log's, the replayed one differs.
+fn what_if_opens_in_the_python_reader(log: &Path, what_if: &Path, cycles: u64) {
+    // Each state's (seq, τ over its joints).
+    let torques = |c: &serde_json::Value, topic: &str| -> Vec<(u64, Vec<f64>)> {
+        c["channels"][topic]["messages"]
+            .as_array()
+            .unwrap_or_else(|| panic!("{topic} not in {}", what_if.display()))
+            .iter()
+            .map(|m| {
+                let dof = m["dof"].as_u64().expect("dof") as usize;
+                let tau = m["tau"].as_array().expect("tau")[..dof]
+                    .iter()
+                    .map(|t| t.as_f64().expect("a number"))
+                    .collect();
+                (m["seq"].as_u64().expect("seq"), tau)
+            })
+            .collect()
+    };
+    let c = common::mcap_check_with(what_if, &[], &["/servo/state", "/replay/servo/state"]);
+    assert_eq!(c["complete"], true, "{}", c["error"]);
+    for topic in ["/servo/state", "/replay/servo/state"] {
+        let ch = &c["channels"][topic];
+        // Log times are the run's Unix times (t_ns + the logger's offset),
+        // rising: Foxglove plays both series as the run happened.
+        assert_eq!(ch["log_time_mismatch"], 0, "{topic}: {ch}");
+        assert_eq!(ch["log_time_backwards"], 0, "{topic}: {ch}");
+        let first = ch["first_log_time"].as_u64().expect("a log time");
+        assert!(
+            first > 1_600_000_000_000_000_000,
+            "{topic}: {first} is not a date"
+        );
+    }
+    let logged = torques(&c, "/servo/state");
+    let replayed = torques(&c, "/replay/servo/state");
+    // The logged series is the run's log, every state of it.
+    let original = common::mcap_check_with(log, &[], &["/servo/state"]);
+    assert_eq!(logged, torques(&original, "/servo/state"));
+    assert_eq!(replayed.len() as u64, cycles);
+    let by_seq: std::collections::HashMap<u64, &Vec<f64>> =
+        logged.iter().map(|(seq, tau)| (*seq, tau)).collect();
+    let differing = replayed
+        .iter()
+        .filter(|(seq, tau)| by_seq.get(seq).expect("a replayed cycle is a logged one") != &tau)
+        .count();
+    assert!(
+        differing as u64 > cycles / 2,
+        "kv 30 → 15: {differing} of {cycles} torques differ"
+    );
 }
 
 /// Open and closed loop both identical, over at least `min` cycles.
@@ -220,4 +273,85 @@ fn the_kept_incident_log_still_replays_to_the_bit() {
     let (code, out, err) = replay(&log, &["--check"]);
     assert_eq!(code, 0, "{out}{err}");
     assert_eq!(out.trim(), "identical, 3242 cycles", "{err}");
+}
+
+/// The figures a "replayed  controller …:" line of `mbfc replay --set`
+/// prints: (steady error %, Fd free motion N, Fd peak N, contact breaks).
+fn replayed_figures(out: &str) -> (f64, f64, f64, u64) {
+    let line = out
+        .lines()
+        .find(|l| l.trim_start().starts_with("replayed  controller"))
+        .unwrap_or_else(|| panic!("no replayed figures in: {out}"));
+    // The number after `key` (its unit is the next word).
+    let after = |key: &str| -> f64 {
+        let at = line.find(key).unwrap_or_else(|| panic!("{key} in {line}")) + key.len();
+        let word = line[at..].split_whitespace().next().expect("a value");
+        word.trim_end_matches(',').parse().expect("a number")
+    };
+    (
+        after("steady error "),
+        after("Fd free motion "),
+        after("Fd peak "),
+        after("contact breaks ") as u64,
+    )
+}
+
+/// `mbfc experiment telerobotic --json ARGS`'s first controller:
+/// the same four figures.
+fn experiment_figures(args: &[&str]) -> (f64, f64, f64, u64) {
+    let mut all = vec!["experiment", "telerobotic", "--json"];
+    all.extend(args);
+    let o = run_mbfc(&all);
+    assert!(o.status.success(), "{}", String::from_utf8_lossy(&o.stderr));
+    let v: serde_json::Value = serde_json::from_slice(&o.stdout).expect("JSON");
+    let r = &v[0];
+    let f = |k: &str| r[k].as_f64().unwrap_or_else(|| panic!("{k} in {r}"));
+    (
+        f("steady_error_pct"),
+        f("fd_free_motion_n"),
+        f("fd_peak_accel_n"),
+        r["contact_breaks_after_1s"].as_u64().expect("breaks"),
+    )
+}
+
+/// Closed loop with a change is the real "what if" of a simulated run: the
+/// plant answers the new torques and the master's coupling the new motion,
+/// so the replayed run's figures are those of the offline experiment with
+/// the same change. A gain (kv 30 → 15: small moves) and another
+/// controller (P, Kp = 1: the friction error of ~15 % the model hides);
+/// the logged run's own figures (matched, kv 30) are far from the latter,
+/// so a replay that ignored the change fails it.
+#[test]
+fn closed_loop_what_if_gives_the_offline_experiments_figures_for_the_same_change() {
+    // The experiment's profile: impact at ~1.4 s, then the steady window.
+    let log = run("what-if", "12", &[]);
+    let changes: [(&str, &[&str]); 2] = [
+        ("control.kv=15", &["--set", "control.kv=15"]),
+        ("control.controller=p1", &["--controller", "p1"]),
+    ];
+    for (set, experiment_args) in changes {
+        let out_file = log.with_file_name(format!("{}.mcap", set.replace('=', "-")));
+        let out_s = out_file.to_string_lossy().to_string();
+        let (code, out, err) = replay(&log, &["--closed-loop", "--set", set, "--out", &out_s]);
+        assert_eq!(code, 0, "{out}{err}");
+        let (err_pct, free, peak, breaks) = replayed_figures(&out);
+        let (x_err_pct, x_free, x_peak, x_breaks) = experiment_figures(experiment_args);
+        // The bands' tolerance (docs/plant.md): the steady error to half a
+        // percentage point, the free-motion and peak Fd to 10 %; the
+        // online run's wake-up jitter and its 1 ms command path are what
+        // the experiment does not have.
+        assert!(
+            (err_pct - x_err_pct).abs() < 0.5,
+            "{set}: steady error {err_pct} % vs {x_err_pct} %\n{out}"
+        );
+        assert!(
+            (free - x_free).abs() < 0.1 * x_free,
+            "{set}: Fd free motion {free} vs {x_free}\n{out}"
+        );
+        assert!(
+            (peak - x_peak).abs() < 0.1 * x_peak,
+            "{set}: Fd peak {peak} vs {x_peak}\n{out}"
+        );
+        assert_eq!(breaks, x_breaks, "{set}: contact breaks\n{out}");
+    }
 }
