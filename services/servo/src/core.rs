@@ -6,6 +6,7 @@
 
 use crate::settings::{CoreSettings, ServoPolicy};
 use mbfc_config::ControllerKind;
+use mbfc_control::tdpa::CouplingPortOutput;
 use mbfc_control::{
     ArmDynamics, ClaimRefusal, CouplingPort, EnergyClaims, ForceController, ForceInput,
     MotionSample, PortEnergy, SVector,
@@ -567,6 +568,42 @@ impl<A: ArmDynamics<N, D> + Copy, const N: usize, const D: usize> ServoCore<A, N
         events: &mut impl FnMut(ServoEvent),
     ) -> CycleOutput<N, D> {
         let now_ns = cycle.now_ns;
+        self.begin_cycle(cycle, events);
+        let (sensors, valid) = self.judge_sensors(sensors, now_ns, events);
+        self.check_heartbeat(now_ns, events);
+        // The end effector's position and velocity, once a cycle: for the
+        // coupling and for the state.
+        let task = sensors.as_ref().map(|s| {
+            (
+                self.arm.forward_kinematics(&s.q),
+                self.arm.jacobian(&s.q) * s.qd,
+            )
+        });
+        let port = self.couple(cycle, task, valid.is_some());
+        let fd_candidate = self.desired_force(now_ns, port.as_ref().map(|p| p.force), events);
+        let actuation = self.actuate(cycle, valid.as_ref(), fd_candidate);
+        self.last_fd = actuation.fd;
+        let state = self.state_of(
+            cycle,
+            sensors.as_ref(),
+            task.as_ref(),
+            &actuation,
+            port.as_ref(),
+        );
+        CycleOutput {
+            actuation: Actuation {
+                tau: actuation.tau,
+                fd: actuation.fd,
+            },
+            state,
+        }
+    }
+
+    /// Before the sensors: the command ages, a standalone servo enables
+    /// itself, a stalled thread faults.
+    #[inline]
+    fn begin_cycle(&mut self, cycle: &Cycle, events: &mut impl FnMut(ServoEvent)) {
+        let now_ns = cycle.now_ns;
         self.age_the_command(cycle);
         if self.standalone && self.mode == ServoMode::Standby && self.faults == 0 {
             self.set_mode(ServoMode::Enabled, now_ns, events);
@@ -576,6 +613,18 @@ impl<A: ArmDynamics<N, D> + Copy, const N: usize, const D: usize> ServoCore<A, N
         if self.mode == ServoMode::Enabled && cycle.period_ns > self.policy.max_period_ns {
             self.trip(fault::PERIOD_TOO_LONG, ServoMode::Fault, now_ns, events);
         }
+    }
+
+    /// The readings (none on an I/O fault) and the valid ones among them
+    /// (finite), with the limits checked on the valid ones.
+    #[inline]
+    #[allow(clippy::type_complexity)]
+    fn judge_sensors(
+        &mut self,
+        sensors: Result<Sensors<N, D>, IoFault>,
+        now_ns: u64,
+        events: &mut impl FnMut(ServoEvent),
+    ) -> (Option<Sensors<N, D>>, Option<Sensors<N, D>>) {
         let sensors = match sensors {
             Ok(s) => Some(s),
             Err(e) => {
@@ -594,81 +643,120 @@ impl<A: ArmDynamics<N, D> + Copy, const N: usize, const D: usize> ServoCore<A, N
             self.trip(fault::SENSOR_INVALID, ServoMode::Fault, now_ns, events);
         }
         if let Some(s) = &valid {
-            if s.fe.norm() > self.policy.force_limit_n {
-                self.trip(fault::FORCE_LIMIT, ServoMode::Fault, now_ns, events);
-            }
-            if s.qd
-                .iter()
-                .any(|w| w.abs() > self.policy.joint_speed_limit_rad_s)
-            {
-                self.trip(fault::JOINT_SPEED, ServoMode::Fault, now_ns, events);
-            }
-            let bits: [u64; D] = std::array::from_fn(|i| s.fe[i].to_bits());
-            if bits != self.last_fe_bits {
-                self.last_fe_bits = bits;
-                self.fe_same_since_ns = now_ns;
-            } else if self.policy.sensor_stale_ns > 0
-                && now_ns.saturating_sub(self.fe_same_since_ns) > self.policy.sensor_stale_ns
-            {
-                self.trip(fault::SENSOR_STALE, ServoMode::Fault, now_ns, events);
-            }
+            self.check_limits(s, now_ns, events);
         }
+        (sensors, valid)
+    }
+
+    /// The force and joint-speed limits, and a force reading that stopped changing.
+    #[inline]
+    fn check_limits(
+        &mut self,
+        s: &Sensors<N, D>,
+        now_ns: u64,
+        events: &mut impl FnMut(ServoEvent),
+    ) {
+        if s.fe.norm() > self.policy.force_limit_n {
+            self.trip(fault::FORCE_LIMIT, ServoMode::Fault, now_ns, events);
+        }
+        if s.qd
+            .iter()
+            .any(|w| w.abs() > self.policy.joint_speed_limit_rad_s)
+        {
+            self.trip(fault::JOINT_SPEED, ServoMode::Fault, now_ns, events);
+        }
+        let bits: [u64; D] = std::array::from_fn(|i| s.fe[i].to_bits());
+        if bits != self.last_fe_bits {
+            self.last_fe_bits = bits;
+            self.fe_same_since_ns = now_ns;
+        } else if self.policy.sensor_stale_ns > 0
+            && now_ns.saturating_sub(self.fe_same_since_ns) > self.policy.sensor_stale_ns
+        {
+            self.trip(fault::SENSOR_STALE, ServoMode::Fault, now_ns, events);
+        }
+    }
+
+    /// Enabled under a supervisor: its heartbeat must keep coming.
+    #[inline]
+    fn check_heartbeat(&mut self, now_ns: u64, events: &mut impl FnMut(ServoEvent)) {
         if !self.standalone && self.mode == ServoMode::Enabled {
             let last = self.last_heartbeat_ns.unwrap_or(self.mode_since_ns);
             if now_ns.saturating_sub(last) > self.policy.heartbeat_ns {
                 self.trip(fault::HEARTBEAT_LOST, ServoMode::SafeStop, now_ns, events);
             }
         }
+    }
 
-        // The end effector's position and velocity, once a cycle: for the
-        // coupling and for the state.
-        let task = sensors.as_ref().map(|s| {
-            (
-                self.arm.forward_kinematics(&s.q),
-                self.arm.jacobian(&s.q) * s.qd,
-            )
-        });
-        // The coupling to a remote master runs in this cycle, on this cycle's
-        // motion, while enabled on valid sensors and a fresh command.
-        let fresh = self.is_fresh(now_ns);
-        let mut coupled = None;
-        let mut port = None;
+    /// The coupling to a remote master runs in this cycle, on this cycle's
+    /// motion, while enabled on valid sensors and a fresh command.
+    #[inline]
+    fn couple(
+        &mut self,
+        cycle: &Cycle,
+        task: Option<(SVector<f64, D>, SVector<f64, D>)>,
+        valid: bool,
+    ) -> Option<CouplingPortOutput<D>> {
+        let fresh = self.is_fresh(cycle.now_ns);
         if let (Some(c), ServoMode::Enabled, Some((x, xd)), true, true) =
-            (&mut self.coupling, self.mode, task, valid.is_some(), fresh)
+            (&mut self.coupling, self.mode, task, valid, fresh)
         {
-            let out = c.step(&x, &xd, cycle.period_s(), 0);
-            coupled = Some(out.force);
-            port = Some(out);
+            return Some(c.step(&x, &xd, cycle.period_s(), 0));
         }
-        let mut fd = SVector::zeros();
-        let mut tau = SVector::zeros();
-        let mut qm_dot = SVector::zeros();
-        let fd_candidate = self.desired_force(now_ns, coupled, events);
-        match (self.mode, &valid) {
+        None
+    }
+
+    /// Enabled: the active controller's torque for `fd`; stopping: gravity
+    /// and damping for the safe stop's time; otherwise nothing.
+    #[inline]
+    fn actuate(
+        &mut self,
+        cycle: &Cycle,
+        valid: Option<&Sensors<N, D>>,
+        fd_candidate: SVector<f64, D>,
+    ) -> Applied<N, D> {
+        let now_ns = cycle.now_ns;
+        let mut applied = Applied {
+            fd: SVector::zeros(),
+            tau: SVector::zeros(),
+            qm_dot: SVector::zeros(),
+        };
+        match (self.mode, valid) {
             (ServoMode::Enabled, Some(s)) => {
-                fd = fd_candidate;
+                applied.fd = fd_candidate;
                 let out = self.controllers[self.active as usize].step(&ForceInput {
                     t: now_ns.saturating_sub(self.start_ns) as f64 * 1e-9,
                     dt: cycle.period_s(),
                     q: s.q,
                     qd: s.qd,
-                    fd,
+                    fd: applied.fd,
                     fe: s.fe,
                 });
-                tau = out.tau;
-                qm_dot = out.qm_dot;
+                applied.tau = out.tau;
+                applied.qm_dot = out.qm_dot;
             }
             (ServoMode::SafeStop | ServoMode::Fault, Some(s))
                 if now_ns.saturating_sub(self.mode_since_ns) < self.policy.safe_stop_ns =>
             {
                 // Damping holds the arm's weight too: an arm under gravity
                 // must not fall while it is brought to rest.
-                tau = self.arm.gravity(&s.q) - s.qd * self.policy.damping;
+                applied.tau = self.arm.gravity(&s.q) - s.qd * self.policy.damping;
             }
             _ => {}
         }
-        self.last_fd = fd;
+        applied
+    }
 
+    /// The state this cycle publishes.
+    #[inline]
+    fn state_of(
+        &mut self,
+        cycle: &Cycle,
+        sensors: Option<&Sensors<N, D>>,
+        task: Option<&(SVector<f64, D>, SVector<f64, D>)>,
+        applied: &Applied<N, D>,
+        port: Option<&CouplingPortOutput<D>>,
+    ) -> ServoState {
+        let now_ns = cycle.now_ns;
         let mut state = ServoState {
             mode: self.mode as u8,
             controller: self.active.code(),
@@ -697,7 +785,7 @@ impl<A: ArmDynamics<N, D> + Copy, const N: usize, const D: usize> ServoCore<A, N
             state.cmd_seq = c.seq;
             state.cmd_age_ms = now_ns.saturating_sub(c.t_ns) as f64 * 1e-6;
         }
-        if let (Some(s), Some((x, xd))) = (&sensors, &task) {
+        if let (Some(s), Some((x, xd))) = (sensors, task) {
             copy_into(&mut state.q, s.q.as_slice());
             copy_into(&mut state.qd, s.qd.as_slice());
             copy_into(&mut state.x, x.as_slice());
@@ -705,9 +793,9 @@ impl<A: ArmDynamics<N, D> + Copy, const N: usize, const D: usize> ServoCore<A, N
             copy_into(&mut state.fe, s.fe.as_slice());
             state.energy_j = s.energy_j;
         }
-        copy_into(&mut state.qm_dot, qm_dot.as_slice());
-        copy_into(&mut state.tau, tau.as_slice());
-        copy_into(&mut state.fd, fd.as_slice());
+        copy_into(&mut state.qm_dot, applied.qm_dot.as_slice());
+        copy_into(&mut state.tau, applied.tau.as_slice());
+        copy_into(&mut state.fd, applied.fd.as_slice());
         if let Some(c) = &self.coupling {
             // The energies ride along every state, stepped or not: the master
             // site bounds its port with them whatever arrives.
@@ -716,16 +804,21 @@ impl<A: ArmDynamics<N, D> + Copy, const N: usize, const D: usize> ServoCore<A, N
             state.port_e_out = e.e_out;
             state.port_e_diss = e.e_diss;
             state.port_peer_e_in = e.peer_e_in;
-            if let Some(out) = &port {
+            if let Some(out) = port {
                 copy_into(&mut state.coupling_force, out.reply.force.as_slice());
                 state.coupling_drift_m = out.drift.norm();
             }
         }
-        CycleOutput {
-            actuation: Actuation { tau, fd },
-            state,
-        }
+        state
     }
+}
+
+/// What a cycle applies: the desired force, the joint torques, and the
+/// reference model's joint velocity (for the state).
+struct Applied<const N: usize, const D: usize> {
+    fd: SVector<f64, D>,
+    tau: SVector<f64, N>,
+    qm_dot: SVector<f64, N>,
 }
 
 /// A robot I/O fault as [`ServoState::io_fault`] carries it (never 0).

@@ -14,6 +14,7 @@ use crate::network::{DelayLine, Direction};
 use crate::slave::{Body, ExperimentError, Setup, Slave, null_space_speed, to_xyz, with_slave};
 use mbfc_config::{Config, ControllerKind, CouplingSite, HandModel, TdpaPort};
 use mbfc_control::passivity::symmetric_min_eigenvalue;
+use mbfc_control::tdpa::{CouplingPortOutput, ForcePortOutput};
 use mbfc_control::{
     ArmDynamics, CouplingPort, CouplingPortParams, ForceController, ForceInput, ForcePort,
     ForcePortParams, ForceSample, MotionSample, PortEnergy, PortPlacement, PositionCoupling,
@@ -178,38 +179,11 @@ impl Body for Telerobotic {
             ),
         };
         let dt = c.control.period_s;
-        let n = &c.network;
-        let hand_mass = c.master.hand_mass_kg;
-        // Each site's damper is bounded by the mass of its own device.
-        let (coupling_mass, force_mass) = match n.coupling {
-            CouplingSite::SlaveSite => (slave_mass, hand_mass),
-            CouplingSite::MasterSite => (hand_mass, slave_mass),
-        };
-        let coupling_port = CouplingPort::<D>::new(coupling_port_params(c, coupling_mass));
-        let force_port = ForcePort::<D>::new(force_port_params(c, force_mass));
-        let mut forward: DelayLine<Fwd<D>> = DelayLine::from_config(c, Direction::Forward);
-        let mut backward: DelayLine<Bwd<D>> = DelayLine::from_config(c, Direction::Backward);
-
+        let mut channel = Channel::<D>::from_config(c, slave_mass);
         let ticks = (c.telerobotic.duration_s / dt).round() as usize;
         let mut samples = Vec::with_capacity(ticks);
-        let mut channel = Vec::with_capacity(ticks);
+        let mut channel_samples = Vec::with_capacity(ticks);
         let mut null_speed = Vec::with_capacity(if N > D { ticks } else { 0 });
-
-        // The port at each site: the shipped architecture couples at the slave.
-        let mut slave_coupling = None;
-        let mut master_force = None;
-        let mut master_coupling = None;
-        let mut slave_force = None;
-        match n.coupling {
-            CouplingSite::SlaveSite => {
-                slave_coupling = Some(coupling_port);
-                master_force = Some(force_port);
-            }
-            CouplingSite::MasterSite => {
-                master_coupling = Some(coupling_port);
-                slave_force = Some(force_port);
-            }
-        }
 
         for k in 0..ticks as u64 {
             let t = slave.time();
@@ -217,70 +191,18 @@ impl Body for Telerobotic {
             let (x, j) = slave.tool(&s.q);
             let xd = j * s.qd;
             let (xh, vh) = master.state(t);
-
-            let (fd, hand_force, x_cmd, drift, master_energy, slave_energy);
-            if let (Some(mport), Some(sport)) = (master_force.as_mut(), slave_coupling.as_mut()) {
-                // Master: the newest force back, the damper on the hand, the motion out.
-                backward.deliver(k, |m| {
-                    if let Bwd::Force(f) = m {
-                        mport.receive(f)
-                    }
-                });
-                let mo = mport.step(&xh, &vh, dt, k);
-                forward.send(k, Fwd::Motion(mo.sample));
-                // Slave: the newest motion in, the coupling on this cycle's state, the force back.
-                forward.deliver(k, |m| {
-                    if let Fwd::Motion(s) = m {
-                        sport.receive(s)
-                    }
-                });
-                let so = sport.step(&x, &xd, dt, k);
-                backward.send(k, Bwd::Force(so.reply));
-                fd = so.force;
-                hand_force = mo.force;
-                x_cmd = so.x_cmd;
-                drift = so.drift;
-                master_energy = mo.energy;
-                slave_energy = so.energy;
-            } else if let (Some(mport), Some(sport)) =
-                (master_coupling.as_mut(), slave_force.as_mut())
-            {
-                // Slave: the newest Fd in, its damper, the slave's motion out.
-                forward.deliver(k, |m| {
-                    if let Fwd::Force(f) = m {
-                        sport.receive(f)
-                    }
-                });
-                let so = sport.step(&x, &xd, dt, k);
-                backward.send(k, Bwd::Motion(so.sample));
-                // Master: the coupling against the delayed slave; the hand feels it directly.
-                backward.deliver(k, |m| {
-                    if let Bwd::Motion(s) = m {
-                        mport.receive(s)
-                    }
-                });
-                let mo = mport.step(&xh, &vh, dt, k);
-                forward.send(k, Fwd::Force(mo.reply));
-                fd = so.force;
-                hand_force = mo.force;
-                x_cmd = mo.x_cmd;
-                drift = mo.drift;
-                master_energy = mo.energy;
-                slave_energy = so.energy;
-            } else {
-                unreachable!("one port at each site");
-            }
+            let e = channel.exchange((&xh, &vh), (&x, &xd), dt, k);
 
             let out = controller.step(&ForceInput {
                 t,
                 dt,
                 q: s.q,
                 qd: s.qd,
-                fd,
+                fd: e.fd,
                 fe: s.fe,
             });
-            slave.step(&out.tau, &fd);
-            master.advance(t, &hand_force, dt);
+            slave.step(&out.tau, &e.fd);
+            master.advance(t, &e.hand_force, dt);
             if let Some(v) = null_space_speed(&j, &s.qd) {
                 null_speed.push(v);
             }
@@ -288,41 +210,166 @@ impl Body for Telerobotic {
                 t,
                 x: to_xyz(&x),
                 xd: to_xyz(&xd),
-                fd: to_xyz(&fd),
+                fd: to_xyz(&e.fd),
                 fe: to_xyz(&s.fe),
                 energy_j: slave.audit().absorbed(),
                 port_work_j: slave.audit().port_work,
             });
-            channel.push(ChannelSample {
+            channel_samples.push(ChannelSample {
                 hand_x: to_xyz(&xh),
                 hand_v: to_xyz(&vh),
-                hand_force: to_xyz(&hand_force),
-                x_cmd: to_xyz(&x_cmd),
-                drift_mm: drift.norm() * 1e3,
-                master: master_energy,
-                slave: slave_energy,
+                hand_force: to_xyz(&e.hand_force),
+                x_cmd: to_xyz(&e.x_cmd),
+                drift_mm: e.drift.norm() * 1e3,
+                master: e.master_energy,
+                slave: e.slave_energy,
             });
         }
         Trace {
             controller: self.kind,
             samples,
             energy_min_j: slave.audit().min_absorbed,
-            channel,
+            channel: channel_samples,
             null_space_speed: null_speed,
         }
     }
 }
 
-/// Master → slave: the hand's motion (slave-site coupling) or Fd (master-site).
+/// What crosses the network, either way: a device's motion (to the site
+/// that couples) or the coupling's force (back to the other site).
 #[derive(Debug, Clone, Copy)]
-enum Fwd<const D: usize> {
+enum Wire<const D: usize> {
     Motion(MotionSample<D>),
     Force(ForceSample<D>),
 }
 
-/// Slave → master: the coupling force (slave-site) or the slave's motion (master-site).
-#[derive(Debug, Clone, Copy)]
-enum Bwd<const D: usize> {
-    Force(ForceSample<D>),
-    Motion(MotionSample<D>),
+/// The delayed channel between the two sites, with a port at each end: the
+/// coupling port where the coupling is computed (the slave site, shipped;
+/// or the master site), the force port at the other end.
+struct Channel<const D: usize> {
+    coupling_site: CouplingSite,
+    coupling: CouplingPort<D>,
+    force: ForcePort<D>,
+    /// Master → slave.
+    forward: DelayLine<Wire<D>>,
+    /// Slave → master.
+    backward: DelayLine<Wire<D>>,
+}
+
+/// One tick of the channel as the two sites see it.
+struct Exchanged<const D: usize> {
+    /// The slave's desired force.
+    fd: SVector<f64, D>,
+    /// The force on the hand.
+    hand_force: SVector<f64, D>,
+    /// The coupling's remote end as commanded, and its drift.
+    x_cmd: SVector<f64, D>,
+    drift: SVector<f64, D>,
+    master_energy: PortEnergy,
+    slave_energy: PortEnergy,
+}
+
+impl<const D: usize> Channel<D> {
+    fn from_config(c: &Config, slave_mass: f64) -> Self {
+        let hand_mass = c.master.hand_mass_kg;
+        // Each site's damper is bounded by the mass of its own device.
+        let (coupling_mass, force_mass) = match c.network.coupling {
+            CouplingSite::SlaveSite => (slave_mass, hand_mass),
+            CouplingSite::MasterSite => (hand_mass, slave_mass),
+        };
+        Channel {
+            coupling_site: c.network.coupling,
+            coupling: CouplingPort::new(coupling_port_params(c, coupling_mass)),
+            force: ForcePort::new(force_port_params(c, force_mass)),
+            forward: DelayLine::from_config(c, Direction::Forward),
+            backward: DelayLine::from_config(c, Direction::Backward),
+        }
+    }
+
+    /// One tick: the hand's and the slave's (position, velocity) in, each
+    /// site's output of this tick out.
+    fn exchange(
+        &mut self,
+        hand: (&SVector<f64, D>, &SVector<f64, D>),
+        slave: (&SVector<f64, D>, &SVector<f64, D>),
+        dt: f64,
+        k: u64,
+    ) -> Exchanged<D> {
+        match self.coupling_site {
+            CouplingSite::SlaveSite => {
+                let (m, s) = couple(
+                    &mut self.force,
+                    hand,
+                    &mut self.forward,
+                    &mut self.coupling,
+                    slave,
+                    &mut self.backward,
+                    dt,
+                    k,
+                );
+                Exchanged {
+                    fd: s.force,
+                    hand_force: m.force,
+                    x_cmd: s.x_cmd,
+                    drift: s.drift,
+                    master_energy: m.energy,
+                    slave_energy: s.energy,
+                }
+            }
+            CouplingSite::MasterSite => {
+                let (s, m) = couple(
+                    &mut self.force,
+                    slave,
+                    &mut self.backward,
+                    &mut self.coupling,
+                    hand,
+                    &mut self.forward,
+                    dt,
+                    k,
+                );
+                Exchanged {
+                    fd: s.force,
+                    hand_force: m.force,
+                    x_cmd: m.x_cmd,
+                    drift: m.drift,
+                    master_energy: m.energy,
+                    slave_energy: s.energy,
+                }
+            }
+        }
+    }
+}
+
+/// One tick of a coupling across the network, whichever site couples. The
+/// force port's site takes the newest force back, damps, and sends its
+/// device's motion on `to_coupling`; the coupling site takes the newest
+/// motion, couples it against its own device's state of this tick, and
+/// sends the force back on `to_force`.
+#[allow(clippy::too_many_arguments)]
+#[inline]
+fn couple<const D: usize>(
+    force_port: &mut ForcePort<D>,
+    force_device: (&SVector<f64, D>, &SVector<f64, D>),
+    to_coupling: &mut DelayLine<Wire<D>>,
+    coupling_port: &mut CouplingPort<D>,
+    coupling_device: (&SVector<f64, D>, &SVector<f64, D>),
+    to_force: &mut DelayLine<Wire<D>>,
+    dt: f64,
+    k: u64,
+) -> (ForcePortOutput<D>, CouplingPortOutput<D>) {
+    to_force.deliver(k, |m| {
+        if let Wire::Force(f) = m {
+            force_port.receive(f)
+        }
+    });
+    let fo = force_port.step(force_device.0, force_device.1, dt, k);
+    to_coupling.send(k, Wire::Motion(fo.sample));
+    to_coupling.deliver(k, |m| {
+        if let Wire::Motion(s) = m {
+            coupling_port.receive(s)
+        }
+    });
+    let co = coupling_port.step(coupling_device.0, coupling_device.1, dt, k);
+    to_force.send(k, Wire::Force(co.reply));
+    (fo, co)
 }
