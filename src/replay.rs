@@ -346,12 +346,77 @@ fn torque_figures(logged: &[ServoState], replayed: &[ServoState]) -> (f64, f64, 
     (rms(a), rms(b), max)
 }
 
+/// Why a log cannot be replayed; each message names the cycle or the file.
+#[derive(Debug, thiserror::Error)]
+enum ReplayError {
+    #[error("cannot {verb} {}: {source}", path.display())]
+    File {
+        verb: &'static str,
+        path: std::path::PathBuf,
+        #[source]
+        source: std::io::Error,
+    },
+    #[error(transparent)]
+    Config(#[from] mbfc_config::ConfigError),
+    #[error(transparent)]
+    Read(#[from] read::ReadError),
+    #[error("the simulated plant: {0}")]
+    Plant(#[source] mbfc_sim::chain::ChainParamsError),
+    #[error("the log holds no ServoState")]
+    NoStates,
+    #[error(
+        "the log's first ServoState is seq {0}: a replay starts at the servo's first cycle \
+         (seq 0); was the logger started after the servo?"
+    )]
+    LateStart(u64),
+    #[error("the log's ServoStates carry no period: written by a servo before ServoState.v4")]
+    NoPeriod,
+    #[error(
+        "the log is of a {dof}-joint arm in {task_dim} task coordinates, its configuration \
+         builds {n} in {d}"
+    )]
+    Shape {
+        dof: u8,
+        task_dim: u8,
+        n: usize,
+        d: usize,
+    },
+    #[error(
+        "the log lacks ServoState seq {seq} (it goes on at {next}): cannot replay past it \
+         ({cycles} cycles replayed, {})",
+        if *differing { "with differences" } else { "identical so far" }
+    )]
+    MissingState {
+        seq: u64,
+        next: u64,
+        cycles: u64,
+        differing: bool,
+    },
+    #[error("cycle {seq}: an unknown I/O fault code {code:#x}")]
+    IoFaultCode { seq: u64, code: u32 },
+    #[error(
+        "cycle {seq}: the servo received ForceCommand seq {cmd_seq} (stream {stream:#x}), which \
+         the log lacks (the logger dropped it?)"
+    )]
+    MissingCommand { seq: u64, cmd_seq: u64, stream: u64 },
+    #[error("cycle {seq}: the servo handled ModeCommand seq {mode_seq}, which the log lacks")]
+    MissingMode { seq: u64, mode_seq: u64 },
+}
+
 /// The configuration the log carries, with `sets` over it.
-fn config_of(toml: &str, sets: &[String]) -> Result<Config, String> {
+fn config_of(toml: &str, sets: &[String]) -> Result<Config, ReplayError> {
     let dir = std::env::temp_dir().join(format!("mbfc-replay-{}", std::process::id()));
-    std::fs::create_dir_all(&dir).map_err(|e| format!("cannot create {}: {e}", dir.display()))?;
+    std::fs::create_dir_all(&dir).map_err(|source| ReplayError::File {
+        verb: "create",
+        path: dir.clone(),
+        source,
+    })?;
     let path = dir.join("config.toml");
-    std::fs::write(&path, toml).map_err(|e| format!("cannot write {}: {e}", path.display()))?;
+    std::fs::write(&path, toml).map_err(|source| ReplayError::File {
+        verb: "write",
+        path: path.clone(),
+        source,
+    })?;
     let loaded = mbfc_config::Loader::new()
         .file(&path)
         .overrides(sets.iter().cloned())
@@ -359,10 +424,10 @@ fn config_of(toml: &str, sets: &[String]) -> Result<Config, String> {
         .allow_nonpassive(true)
         .load();
     let _ = std::fs::remove_dir_all(&dir);
-    loaded.map_err(|e| e.to_string())
+    Ok(loaded?)
 }
 
-fn load(bytes: &[u8]) -> Result<Logged_, String> {
+fn load(bytes: &[u8]) -> Result<Logged_, ReplayError> {
     let mut states = Vec::new();
     let mut commands = HashMap::new();
     let mut modes = Vec::new();
@@ -389,8 +454,7 @@ fn load(bytes: &[u8]) -> Result<Logged_, String> {
         } else if ch.topic == proto::MODE_COMMAND.log_topic {
             modes.push(mode_command(desc, &m));
         }
-    })
-    .map_err(|e| e.to_string())?;
+    })?;
     let config_toml = read::metadata(bytes)
         .into_iter()
         .find(|(name, _)| name == mbfc_logger::CONFIG_METADATA)
@@ -563,7 +627,7 @@ impl Recouple {
 }
 
 impl mbfc_scenario::robot::WithArm for Replay<'_> {
-    type Output = Result<Outcome, String>;
+    type Output = Result<Outcome, ReplayError>;
 
     fn run<A, const N: usize, const D: usize>(self, c: &Config, arm: A) -> Self::Output
     where
@@ -575,8 +639,7 @@ impl mbfc_scenario::robot::WithArm for Replay<'_> {
         }
         // The plant the servo builds for this arm (mbfc_servo's RunArm).
         let q0 = mbfc_scenario::robot::start_q::<A, N, D>(c);
-        let plant = mbfc_scenario::robot::chain_plant(c, arm, q0)
-            .map_err(|e| format!("the simulated plant: {e}"))?;
+        let plant = mbfc_scenario::robot::chain_plant(c, arm, q0).map_err(ReplayError::Plant)?;
         let mut io = SimRobotIo::with_faults(plant, sim_faults(c));
         replay(
             &settings,
@@ -597,7 +660,7 @@ fn closed_loop_planar(
     floats: FloatWidth,
     what_if: bool,
     master: Option<Recouple>,
-) -> Result<Outcome, String> {
+) -> Result<Outcome, ReplayError> {
     let plant = mbfc_scenario::plant::plant_at(c, c.telerobotic.start);
     let mut io = SimRobotIo::with_faults(plant, sim_faults(c));
     replay(
@@ -638,7 +701,7 @@ fn replay<A: mbfc_control::ArmDynamics<N, D> + Copy, const N: usize, const D: us
     what_if: bool,
     mut plant: Option<&mut dyn RobotIo<N, D>>,
     master: Option<Recouple>,
-) -> Result<Outcome, String> {
+) -> Result<Outcome, ReplayError> {
     let mut recoupled = 0u64;
     // The shutdown state (mode off) is the loop's, not the core's.
     let mut states: Vec<&ServoState> = log
@@ -647,26 +710,20 @@ fn replay<A: mbfc_control::ArmDynamics<N, D> + Copy, const N: usize, const D: us
         .filter(|s| s.mode != ServoMode::Off as u8)
         .collect();
     states.sort_by_key(|s| s.seq);
-    let first = states.first().ok_or("the log holds no ServoState")?;
+    let first = states.first().ok_or(ReplayError::NoStates)?;
     if first.seq != 0 {
-        return Err(format!(
-            "the log's first ServoState is seq {}: a replay starts at the servo's first cycle \
-             (seq 0); was the logger started after the servo?",
-            first.seq
-        ));
+        return Err(ReplayError::LateStart(first.seq));
     }
     if first.period_ns == 0 {
-        return Err(
-            "the log's ServoStates carry no period: written by a servo before ServoState.v4"
-                .to_string(),
-        );
+        return Err(ReplayError::NoPeriod);
     }
     if first.dof as usize != N || first.task_dim as usize != D {
-        return Err(format!(
-            "the log is of a {}-joint arm in {} task coordinates, its configuration builds {N} in \
-             {D}",
-            first.dof, first.task_dim
-        ));
+        return Err(ReplayError::Shape {
+            dof: first.dof,
+            task_dim: first.task_dim,
+            n: N,
+            d: D,
+        });
     }
     let standalone = first.flags & flag::STANDALONE != 0;
     let mut core = ServoCore::new(settings, standalone, first.core_start_ns);
@@ -685,17 +742,12 @@ fn replay<A: mbfc_control::ArmDynamics<N, D> + Copy, const N: usize, const D: us
     let heartbeat = SupervisorStatus::default();
     for (k, s) in states.iter().enumerate() {
         if s.seq != k as u64 {
-            return Err(format!(
-                "the log lacks ServoState seq {k} (it goes on at {}): cannot replay past it \
-                 ({} cycles replayed, {})",
-                s.seq,
-                out.cycles,
-                if out.cycles_differing == 0 {
-                    "identical so far"
-                } else {
-                    "with differences"
-                }
-            ));
+            return Err(ReplayError::MissingState {
+                seq: k as u64,
+                next: s.seq,
+                cycles: out.cycles,
+                differing: out.cycles_differing != 0,
+            });
         }
         let now = s.t_ns;
         let cycle = Cycle {
@@ -706,29 +758,27 @@ fn replay<A: mbfc_control::ArmDynamics<N, D> + Copy, const N: usize, const D: us
         if s.inputs & input::PARENT_LOST != 0 {
             core.on_parent_lost(now, &mut events);
         }
-        let sensors = match (s.io_fault, plant.as_deref_mut()) {
-            (_, Some(io)) => io.read(&cycle),
-            (0, None) => Ok(Sensors {
-                sampled_ns: now,
-                q: mbfc_control::SVector::from_fn(|i, _| s.q[i]),
-                qd: mbfc_control::SVector::from_fn(|i, _| s.qd[i]),
-                fe: mbfc_control::SVector::from_fn(|i, _| s.fe[i]),
-                energy_j: s.energy_j,
-            }),
-            (code, None) => Err(io_fault_from_code(code)
-                .ok_or_else(|| format!("cycle {}: an unknown I/O fault code {code:#x}", s.seq))?),
-        };
+        let sensors =
+            match (s.io_fault, plant.as_deref_mut()) {
+                (_, Some(io)) => io.read(&cycle),
+                (0, None) => Ok(Sensors {
+                    sampled_ns: now,
+                    q: mbfc_control::SVector::from_fn(|i, _| s.q[i]),
+                    qd: mbfc_control::SVector::from_fn(|i, _| s.qd[i]),
+                    fe: mbfc_control::SVector::from_fn(|i, _| s.fe[i]),
+                    energy_j: s.energy_j,
+                }),
+                (code, None) => Err(io_fault_from_code(code)
+                    .ok_or(ReplayError::IoFaultCode { seq: s.seq, code })?),
+            };
         if (s.rx_cmd_stream, s.rx_cmd_seq) != (0, 0) {
-            let cmd = log
-                .commands
-                .get(&(s.rx_cmd_stream, s.rx_cmd_seq))
-                .ok_or_else(|| {
-                    format!(
-                        "cycle {}: the servo received ForceCommand seq {} (stream {:#x}), which \
-                         the log lacks (the logger dropped it?)",
-                        s.seq, s.rx_cmd_seq, s.rx_cmd_stream
-                    )
-                })?;
+            let cmd = log.commands.get(&(s.rx_cmd_stream, s.rx_cmd_seq)).ok_or(
+                ReplayError::MissingCommand {
+                    seq: s.seq,
+                    cmd_seq: s.rx_cmd_seq,
+                    stream: s.rx_cmd_stream,
+                },
+            )?;
             let mut cmd = *cmd;
             if let Some(m) = master
                 && cmd.kind == proto::CommandKind::Force as u8
@@ -751,11 +801,9 @@ fn replay<A: mbfc_control::ArmDynamics<N, D> + Copy, const N: usize, const D: us
                 .position(|m| m.seq == s.mode_cmd_seq)
                 .map(|p| p + mode_pos)
                 .filter(|p| p + 1 >= n)
-                .ok_or_else(|| {
-                    format!(
-                        "cycle {}: the servo handled ModeCommand seq {}, which the log lacks",
-                        s.seq, s.mode_cmd_seq
-                    )
+                .ok_or(ReplayError::MissingMode {
+                    seq: s.seq,
+                    mode_seq: s.mode_cmd_seq,
                 })?;
             for m in &log.modes[at + 1 - n..=at] {
                 core.on_mode_command(m, now, &mut events);
