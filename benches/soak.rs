@@ -136,6 +136,7 @@ fn main() {
     let t_end = t0.elapsed().as_secs_f64();
     let status = run.wait().expect("mbfc run finishes");
     // SIGTERM: stress-ng stops its workers too (SIGKILL would orphan them).
+    // SAFETY: kill(2) takes plain integers; the pid is our own child's.
     unsafe { libc::kill(stress.id() as i32, libc::SIGTERM) };
     let _ = stress.wait();
 

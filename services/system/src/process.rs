@@ -72,6 +72,7 @@ impl Proc {
         // between fork and exec and calls only async-signal-safe functions
         // (setpgid, prctl, getppid), allocating nothing.
         let parent = unsafe { libc::getpid() };
+        // SAFETY: see above: the pre-exec closure is async-signal-safe.
         unsafe {
             cmd.pre_exec(move || {
                 if opts.own_group && libc::setpgid(0, 0) != 0 {

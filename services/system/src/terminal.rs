@@ -27,6 +27,7 @@ impl TerminalGuard {
             .ok()?;
         // SAFETY: tcgetattr on an open terminal fd into a zeroed termios.
         let mut saved: libc::termios = unsafe { std::mem::zeroed() };
+        // SAFETY: as above: `tty` is open for the call, `saved` a valid termios.
         if unsafe { libc::tcgetattr(tty.as_raw_fd(), &mut saved) } != 0 {
             return None;
         }

@@ -163,8 +163,8 @@ mod tests {
             tv_sec: 0,
             tv_nsec: 0,
         };
-        // SAFETY: a valid, writable timespec.
         assert_eq!(
+            // SAFETY: a valid, writable timespec.
             unsafe { libc::clock_gettime(libc::CLOCK_MONOTONIC, &mut ts) },
             0
         );

@@ -9,6 +9,8 @@
 //! [`Loader`] is the one entry point; [`Layered`] says where each value
 //! came from (`mbfc config show`).
 
+#![warn(missing_docs)]
+
 mod bridge;
 mod can;
 pub mod check;

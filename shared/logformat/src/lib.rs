@@ -8,6 +8,8 @@
 //! Log times are Unix epoch nanoseconds, as Foxglove expects; each
 //! message's `t_ns` field keeps its CLOCK_MONOTONIC publish time.
 
+#![warn(missing_docs)]
+
 pub mod decode;
 pub mod gap;
 pub mod pb;

@@ -6,6 +6,8 @@
 //! [`PlotError`], never a panic: experiments must not crash at the very end because a log
 //! contained a NaN.
 
+#![warn(missing_docs)]
+
 use std::fmt;
 use std::path::{Path, PathBuf};
 

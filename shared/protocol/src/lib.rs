@@ -7,6 +7,8 @@
 //! would still connect unless the name changes. Bump the version with any
 //! change of fields.
 
+#![warn(missing_docs)]
+
 mod messages;
 pub mod runtime;
 mod services;

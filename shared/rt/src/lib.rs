@@ -3,6 +3,8 @@
 //! Nothing here allocates, locks or blocks once set up, except
 //! [`PeriodicTimer::wait`], which sleeps until an absolute deadline.
 
+#![warn(missing_docs)]
+
 pub mod alloc;
 pub mod clock;
 pub mod lifecycle;

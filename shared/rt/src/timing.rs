@@ -112,6 +112,8 @@ pub struct TimingExchange {
 // WRITING, by the reader only while READY; the flags hand it over with
 // Release/Acquire.
 unsafe impl Sync for TimingExchange {}
+// SAFETY: the histogram sets are plain owned data (no thread-bound
+// state); moving the exchange moves them with their owner flags.
 unsafe impl Send for TimingExchange {}
 
 impl TimingExchange {

@@ -20,20 +20,25 @@ thread_local! {
     static ALLOCS: Cell<u64> = const { Cell::new(0) };
 }
 
+// SAFETY: every call is passed on to the system allocator unchanged;
+// counting touches only thread-local cells, which do not allocate.
 unsafe impl GlobalAlloc for Counting {
     unsafe fn alloc(&self, l: Layout) -> *mut u8 {
         if COUNTING.with(|c| c.get()) {
             ALLOCS.with(|a| a.set(a.get() + 1));
         }
+        // SAFETY: the caller's layout, passed on as received.
         unsafe { System.alloc(l) }
     }
     unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
+        // SAFETY: `p` came from `System` with this layout (alloc/realloc above).
         unsafe { System.dealloc(p, l) }
     }
     unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
         if COUNTING.with(|c| c.get()) {
             ALLOCS.with(|a| a.set(a.get() + 1));
         }
+        // SAFETY: `p` came from `System` with layout `l`, as the caller guarantees.
         unsafe { System.realloc(p, l, n) }
     }
 }
