@@ -7,10 +7,13 @@
 //! would still connect unless the name changes. Bump the version with any
 //! change of fields.
 
-#![warn(missing_docs)]
+#![deny(missing_docs)]
 
 mod messages;
 pub mod runtime;
+// Pending: services.rs is being reworked by another engineer; its docs
+// come with that change.
+#[allow(missing_docs)]
 mod services;
 pub mod wire;
 

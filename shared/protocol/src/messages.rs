@@ -142,21 +142,32 @@ bit_set! {
 }
 
 /// The servo's state, published every cycle.
+///
+/// Units and frames: joint arrays are in joint space, ordered base to tool
+/// (rad, rad/s and N m for a revolute joint, m, m/s and N for a prismatic
+/// one; torques on the output side of the gears); task arrays are in the
+/// robot's base frame, its first `task_dim` axes (x, y for the planar task,
+/// x, y, z for the translational one), in m, m/s and N. Entries past `dof`
+/// or `task_dim` are zero. Times are CLOCK_MONOTONIC of the servo's PC, ns.
 #[derive(Debug, Clone, Copy, PartialEq, ZeroCopySend, Serialize)]
 #[type_name("mbfc::ServoState.v4")]
 #[repr(C)]
 pub struct ServoState {
+    /// This state's sequence number: 0 for the first cycle, + 1 each cycle.
     pub seq: u64,
-    /// CLOCK_MONOTONIC at the start of this cycle's work (the wake-up).
+    /// CLOCK_MONOTONIC at the start of this cycle's work (the wake-up), ns.
     pub t_ns: u64,
-    /// The ForceCommand used this cycle (0: none yet).
+    /// The `seq` of the [`ForceCommand`] used this cycle (0: none yet).
     pub cmd_seq: u64,
-    /// Wake-up lateness against the intended deadline, and this cycle's compute time.
+    /// Wake-up lateness against the intended deadline, ns.
     pub lateness_ns: u64,
+    /// This cycle's compute time, from the wake-up until the state is filled in, ns.
     pub compute_ns: u64,
-    /// Totals since start.
+    /// Periods skipped since start (cycles whose deadline passed unserved).
     pub skipped_periods: u64,
+    /// ForceCommands rejected since start (NaN, Inf, out of range, out of stream).
     pub commands_rejected: u64,
+    /// Times since start the command went stale (no fresh valid ForceCommand).
     pub commands_stale: u64,
     /// Of the rejected: from a second command stream while the first was
     /// fresh, or with a sequence number not above the stream's last.
@@ -164,58 +175,80 @@ pub struct ServoState {
     /// Of the rejected: the remote master's E_in fell, was not finite, or
     /// rose faster than the channel's power bound allows.
     pub energy_claims_refused: u64,
-    /// [`fault`] bits (latched until reset) and [`flag`] bits.
+    /// [`fault`] bits, latched until a reset.
     pub faults: u32,
+    /// [`flag`] bits: this cycle's conditions.
     pub flags: u32,
     /// [`ServoMode`] as u8.
     pub mode: u8,
     /// Controller index (matched 0, point-mass 1, p1 2, p2 3).
     pub controller: u8,
+    /// Joints used in the joint arrays (N ≤ [`MAX_JOINTS`]).
     pub dof: u8,
+    /// Axes used in the task arrays (D ≤ [`TASK_DIM`]).
     pub task_dim: u8,
-    /// Age of the command used, ms (infinite when none).
+    /// Age of the command used, ms, on this PC's clock (infinite when none).
     pub cmd_age_ms: f64,
     /// Simulator energy audit D(t), J (NaN on real hardware).
     pub energy_j: f64,
-    /// Joint positions, velocities, the model's velocity, commanded torques.
+    /// Measured joint positions q, rad (m for a prismatic joint).
     pub q: [f64; MAX_JOINTS],
+    /// Measured joint velocities q̇, rad/s (m/s for a prismatic joint).
     pub qd: [f64; MAX_JOINTS],
+    /// The reference model's joint velocity q̇m, rad/s (m/s for a prismatic
+    /// joint); zero for a controller without a model.
     pub qm_dot: [f64; MAX_JOINTS],
+    /// Commanded joint torques τ, N m (N for a prismatic joint), output side
+    /// of the gears.
     pub tau: [f64; MAX_JOINTS],
-    /// End-effector position and velocity, measured force (what the robot
-    /// applies to the environment), applied desired force.
+    /// End-effector (tool point) position x, m, base frame.
     pub x: [f64; TASK_DIM],
+    /// End-effector velocity ẋ = J q̇, m/s, base frame.
     pub xd: [f64; TASK_DIM],
+    /// Measured force Fe, N, base frame: what the robot applies to the
+    /// environment.
     pub fe: [f64; TASK_DIM],
+    /// The desired force Fd applied this cycle, N, base frame (after
+    /// ramps, limits and, with the coupling at the servo, the passivity
+    /// damper).
     pub fd: [f64; TASK_DIM],
     /// Coupling at the servo ([`CommandKind::Motion`], the master at
-    /// another site): the coupling force before the passivity damper (the
-    /// master's hand feels its reverse), the distance of the command the
-    /// robot is pulled to from the master's newest position received (m,
-    /// the drift while the passivity controller holds motion back), and the
-    /// servo's port of the channel: input, output (before the damper) and
-    /// dissipated energy, and the master port's input energy received, J.
-    /// All zero when the master sends Fd.
+    /// another site): the coupling force before the passivity damper, N,
+    /// base frame (the master's hand feels its reverse). Zero when the
+    /// master sends Fd, as are the other coupling and port fields below.
     pub coupling_force: [f64; TASK_DIM],
+    /// The distance of the command the robot is pulled to from the
+    /// master's newest position received, m (the drift while the
+    /// passivity controller holds motion back).
     pub coupling_drift_m: f64,
+    /// The servo's port of the channel: energy in (from this site into
+    /// the channel) so far, J, non-decreasing.
     pub port_e_in: f64,
+    /// The servo's port: energy the channel delivered here so far, before
+    /// the damper, J, non-decreasing.
     pub port_e_out: f64,
+    /// The servo's port: energy its damper dissipated so far, J, non-decreasing.
     pub port_e_diss: f64,
+    /// The master port's input energy, the largest received so far, J.
     pub port_peer_e_in: f64,
-    /// What the core read this cycle besides the robot's readings (`q`,
-    /// `qd`, `fe`, `energy_j` above, as read, before any filtering), so a
-    /// log can be replayed through the core (`mbfc replay`): the cycle's
-    /// period (ns, skipped periods included) and the core's time zero
-    /// (CLOCK_MONOTONIC when it was made, ns).
+    /// For `mbfc replay`, which steps the core again over a log: this
+    /// cycle's period, ns (skipped periods included). The robot's readings
+    /// the core read are `q`, `qd`, `fe` and `energy_j` above (as read,
+    /// before any filtering).
     pub period_ns: u64,
+    /// For `mbfc replay`: the core's time zero (CLOCK_MONOTONIC when it was
+    /// made), ns.
     pub core_start_ns: u64,
-    /// The newest ForceCommand received this cycle, taken or rejected
-    /// (stream and seq; 0, 0: none received).
+    /// The stream of the newest ForceCommand received this cycle, taken or
+    /// rejected (0: none received).
     pub rx_cmd_stream: u64,
+    /// The `seq` of the newest ForceCommand received this cycle, taken or
+    /// rejected (0: none received).
     pub rx_cmd_seq: u64,
     /// The last ModeCommand handled (its seq; 0: none yet).
     pub mode_cmd_seq: u64,
-    /// [`input`] bits, and the count of ModeCommands handled this cycle.
+    /// [`input`] bits, and the count of ModeCommands handled this cycle
+    /// ([`input::mode_commands`]).
     pub inputs: u32,
     /// The robot I/O's read failed this cycle: [`input::encode_io_fault`]'s
     /// code (0: the read succeeded).
@@ -363,7 +396,10 @@ code_enum! {
 #[type_name("mbfc::ForceCommand.v3")]
 #[repr(C)]
 pub struct ForceCommand {
+    /// Sequence number, + 1 per message of the sender's stream.
     pub seq: u64,
+    /// CLOCK_MONOTONIC when the master sent it, ns (a bridge restamps it
+    /// onto the receiving PC's clock, less the link's delay).
     pub t_ns: u64,
     /// The master process's stream: a random id drawn at its start. The
     /// servo follows one stream at a time, and a new one only once the
@@ -371,22 +407,31 @@ pub struct ForceCommand {
     pub stream: u64,
     /// The ServoState this command answers (0: none).
     pub state_seq: u64,
+    /// Axes used in the task arrays (D ≤ [`TASK_DIM`]); the rest are zero.
     pub task_dim: u8,
     /// [`CommandKind`] as u8.
     pub kind: u8,
+    /// Desired force Fd the robot should apply to the environment, N, the
+    /// slave's base frame ([`CommandKind::Force`]; unused for `Motion`).
     pub fd: [f64; TASK_DIM],
+    /// The master's position, mapped onto the slave's task frame (its base
+    /// frame), m.
     pub x_master: [f64; TASK_DIM],
+    /// The master's velocity, mapped onto the slave's task frame, m/s.
     pub xd_master: [f64; TASK_DIM],
-    /// The master port's input energy so far (J), non-decreasing: what the
-    /// servo's port bounds its output with. Its output (before the damper)
-    /// and dissipated energy and the servo port's input energy received, J,
-    /// are for logs and the run's figures.
+    /// The master port's input energy so far, J, non-decreasing: what the
+    /// servo's port bounds its output with.
     pub e_in: f64,
+    /// The master port's output energy so far (before its damper), J; for
+    /// logs and the run's figures.
     pub e_out: f64,
+    /// The energy the master port's damper dissipated so far, J; for logs.
     pub e_diss: f64,
+    /// The servo port's input energy as the master received it, J; for logs.
     pub peer_e_in: f64,
     /// The force on the operator's hand (after the master port's damper),
-    /// for logs and a haptic device; for a position source, what it would feel.
+    /// N, the slave's task frame, for logs and a haptic device; for a
+    /// position source, what it would feel.
     pub hand_force: [f64; TASK_DIM],
 }
 
@@ -438,22 +483,30 @@ code_enum! {
 #[type_name("mbfc::HandState.v1")]
 #[repr(C)]
 pub struct HandState {
+    /// Sequence number, + 1 per message of the sender's stream.
     pub seq: u64,
     /// CLOCK_MONOTONIC of the sample at the publisher (only its own site's clock).
     pub t_ns: u64,
     /// The slave-site sample whose force this carries (0: none yet).
     pub force_seq: u64,
+    /// Axes used in the task arrays (D ≤ [`TASK_DIM`]); the rest are zero.
     pub task_dim: u8,
     /// [`HandSource`] as u8.
     pub source: u8,
+    /// The hand's (the device handle's) position, m, the slave's task frame.
     pub x: [f64; TASK_DIM],
+    /// The hand's velocity, m/s, the slave's task frame.
     pub xd: [f64; TASK_DIM],
+    /// The force the teleoperator applies to the hand, N, the slave's task
+    /// frame (after the master port's damper; a device's sample: what it renders).
     pub force: [f64; TASK_DIM],
-    /// The master port's input, output (before the damper) and dissipated
-    /// energy, and the slave port's input energy received, J.
+    /// The master port's input energy so far, J, non-decreasing.
     pub e_in: f64,
+    /// The master port's output energy so far (before its damper), J.
     pub e_out: f64,
+    /// The energy the master port's damper dissipated so far, J.
     pub e_diss: f64,
+    /// The slave port's input energy, the largest received so far, J.
     pub peer_e_in: f64,
 }
 
@@ -511,19 +564,27 @@ wire!(ForceCommand = "mbfc::ForceCommand.v3" {
 code_enum! {
     /// What the supervisor asks of the servo.
     pub enum ModeRequest {
+        /// Start force control (from standby).
         Enable = 1 => "enable",
+        /// Torque off, back to standby.
         Disable = 2 => "disable",
+        /// Zero Fd, damping, then torque off.
         SafeStop = 3 => "safe-stop",
+        /// Clear a latched fault (back to standby).
         ResetFault = 4 => "reset-fault",
+        /// Switch to the controller given with the request.
         SelectController = 5 => "select-controller",
     }
 }
 
+/// What the supervisor asks of the servo: a mode change or a controller.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, Serialize)]
 #[type_name("mbfc::ModeCommand.v1")]
 #[repr(C)]
 pub struct ModeCommand {
+    /// Sequence number, + 1 per message of the sender's stream.
     pub seq: u64,
+    /// CLOCK_MONOTONIC when the supervisor sent it, ns.
     pub t_ns: u64,
     /// [`ModeRequest`] as u8.
     pub request: u8,
@@ -537,7 +598,9 @@ pub struct ModeCommand {
 #[type_name("mbfc::OperatorCommand.v1")]
 #[repr(C)]
 pub struct OperatorCommand {
+    /// Sequence number, + 1 per message of the sender's stream.
     pub seq: u64,
+    /// CLOCK_MONOTONIC when it was sent, ns.
     pub t_ns: u64,
     /// [`ModeRequest`] as u8.
     pub request: u8,
@@ -555,10 +618,15 @@ wire!(OperatorCommand = "mbfc::OperatorCommand.v1" {
 code_enum! {
     /// The system state the supervisor owns.
     pub enum SystemState {
+        /// Starting: not every process seen yet.
         Init = 0 => "Init",
+        /// Ready, torque off, waiting for enable.
         Standby = 1 => "Standby",
+        /// Force control running.
         Enabled = 2 => "Enabled",
+        /// A fault latched: torque off until a reset.
         Fault = 3 => "Fault",
+        /// Stopping safely: Fd to zero, damping, then torque off.
         SafeStop = 4 => "SafeStop",
     }
 }
@@ -566,8 +634,11 @@ code_enum! {
 bit_set! {
     /// Liveness bits of [`SupervisorStatus::alive`].
     pub mod alive: u8 {
+        /// The servo's states arrive.
         SERVO = 1 << 0 => "servo",
+        /// The master's commands arrive.
         MASTER = 1 << 1 => "master",
+        /// The logger is alive.
         LOGGER = 1 << 2 => "logger",
     }
 }
@@ -580,7 +651,9 @@ pub const REASON_LEN: usize = 64;
 #[type_name("mbfc::SupervisorStatus.v1")]
 #[repr(C)]
 pub struct SupervisorStatus {
+    /// Sequence number, + 1 per message of the sender's stream.
     pub seq: u64,
+    /// CLOCK_MONOTONIC when the supervisor published it, ns.
     pub t_ns: u64,
     /// Passivity observer energy, J.
     pub passivity_energy_j: f64,
@@ -588,6 +661,7 @@ pub struct SupervisorStatus {
     pub state: u8,
     /// [`alive`] bits.
     pub alive: u8,
+    /// Bytes of `reason` used (≤ [`REASON_LEN`]).
     #[serde(skip)]
     pub reason_len: u8,
     /// Why the state is what it is (UTF-8, `reason_len` bytes; logged as text).
@@ -627,6 +701,7 @@ impl SupervisorStatus {
         self.reason_len = end as u8;
     }
 
+    /// The reason as text (empty if it is not UTF-8).
     pub fn reason(&self) -> &str {
         let len = (self.reason_len as usize).min(REASON_LEN);
         std::str::from_utf8(&self.reason[..len]).unwrap_or("")
@@ -647,10 +722,15 @@ wire!(SupervisorStatus = "mbfc::SupervisorStatus.v1" {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, Serialize)]
 #[repr(C)]
 pub struct Percentiles {
+    /// Median, ns.
     pub p50: u64,
+    /// 90th percentile, ns.
     pub p90: u64,
+    /// 99th percentile, ns.
     pub p99: u64,
+    /// 99.9th percentile, ns.
     pub p999: u64,
+    /// Largest value, ns.
     pub max: u64,
 }
 
@@ -660,17 +740,27 @@ pub struct Percentiles {
 #[type_name("mbfc::TimingReport.v1")]
 #[repr(C)]
 pub struct TimingReport {
+    /// Sequence number, + 1 per message of the sender's stream.
     pub seq: u64,
+    /// CLOCK_MONOTONIC when the report was published, ns.
     pub t_ns: u64,
+    /// Servo cycles in this window.
     pub window_cycles: u64,
+    /// Servo cycles since start.
     pub total_cycles: u64,
+    /// Wake-up lateness against the deadline over the window, ns.
     pub lateness: Percentiles,
+    /// Compute time per cycle over the window, ns.
     pub compute: Percentiles,
+    /// Time between successive wake-ups over the window, ns.
     pub period: Percentiles,
-    /// Totals since start.
+    /// Periods skipped since start.
     pub skipped_periods: u64,
+    /// Cycles since start whose work ended after the next deadline.
     pub overruns: u64,
+    /// ForceCommands rejected since start.
     pub commands_rejected: u64,
+    /// Times since start the command went stale.
     pub commands_stale: u64,
 }
 
@@ -685,6 +775,7 @@ pub enum SiteRole {
 }
 
 impl SiteRole {
+    /// The role of a message's code; `None` for a code of no role.
     pub fn from_u8(v: u8) -> Option<SiteRole> {
         match v {
             0 => Some(SiteRole::Slave),
@@ -693,6 +784,7 @@ impl SiteRole {
         }
     }
 
+    /// For logs and summaries.
     pub fn name(self) -> &'static str {
         match self {
             SiteRole::Slave => "slave",
@@ -700,6 +792,7 @@ impl SiteRole {
         }
     }
 
+    /// The site at the other end of the link.
     pub fn other(self) -> SiteRole {
         match self {
             SiteRole::Slave => SiteRole::Master,
@@ -723,6 +816,7 @@ pub enum PeerState {
 }
 
 impl PeerState {
+    /// The state of a message's code; `None` for a code of no state.
     pub fn from_u8(v: u8) -> Option<PeerState> {
         Some(match v {
             0 => PeerState::NotSeen,
@@ -733,6 +827,7 @@ impl PeerState {
         })
     }
 
+    /// For status displays.
     pub fn name(self) -> &'static str {
         match self {
             PeerState::NotSeen => "not seen",
@@ -754,21 +849,26 @@ pub const LINK_NOTE_LEN: usize = 96;
 #[type_name("mbfc::LinkStatus.v2")]
 #[repr(C)]
 pub struct LinkStatus {
+    /// Sequence number, + 1 per message of the sender's stream.
     pub seq: u64,
+    /// CLOCK_MONOTONIC when the bridge published it, ns.
     pub t_ns: u64,
-    /// The newest round trip (ns; 0: none measured yet), and the largest so far.
+    /// The newest round trip, ns (0: none measured yet).
     pub rtt_ns: u64,
+    /// The largest round trip so far, ns.
     pub rtt_max_ns: u64,
     /// Round trips measured so far.
     pub rtt_samples: u64,
     /// Since the last message from the peer (ns; u64::MAX: never).
     pub rx_age_ns: u64,
-    /// Messages sent to the peer, and received from it and forwarded here.
+    /// Messages sent to the peer.
     pub sent: u64,
+    /// Messages received from the peer and forwarded on this site's domain.
     pub forwarded: u64,
     /// Refused: behind their stream by more than `bridge.late_ms` (a stalled
-    /// link flushing), or not newer than the last one forwarded.
+    /// link flushing).
     pub late: u64,
+    /// Refused: not newer than the last one forwarded of their stream.
     pub out_of_order: u64,
     /// Gaps in the streams' sequence numbers (lost on the way).
     pub lost: u64,
@@ -777,15 +877,17 @@ pub struct LinkStatus {
     /// Dropped by the network emulation (`network.loss`, partitions).
     pub emulated_drops: u64,
     /// Refused: sent by another bridge than the peer this one follows (a
-    /// second master, or anyone else on the keys), and how many such
-    /// senders there were.
+    /// second master, or anyone else on the keys).
     pub foreign: u64,
+    /// How many such foreign senders there were.
     pub foreign_senders: u64,
     /// The peer bridge this one follows (its sender id; 0: none yet).
     pub peer_sender: u64,
-    /// [`SiteRole`] of this bridge, [`PeerState`] of the other site.
+    /// [`SiteRole`] of this bridge, as u8.
     pub site: u8,
+    /// [`PeerState`] of the other site, as u8.
     pub peer: u8,
+    /// Bytes of `note` used (≤ [`LINK_NOTE_LEN`]).
     #[serde(skip)]
     pub note_len: u8,
     /// Why the peer is refused (UTF-8, `note_len` bytes; logged as text).
@@ -837,11 +939,13 @@ impl LinkStatus {
         self.note_len = end as u8;
     }
 
+    /// The note as text (empty if it is not UTF-8).
     pub fn note(&self) -> &str {
         let len = (self.note_len as usize).min(LINK_NOTE_LEN);
         std::str::from_utf8(&self.note[..len]).unwrap_or("")
     }
 
+    /// [`LinkStatus::peer`] decoded (an unknown code reads as not seen).
     pub fn peer_state(&self) -> PeerState {
         PeerState::from_u8(self.peer).unwrap_or(PeerState::NotSeen)
     }
@@ -882,6 +986,7 @@ impl LinkStatus {
 #[type_name("mbfc::BridgeEcho.v1")]
 #[repr(C)]
 pub struct BridgeEcho {
+    /// Sequence number, + 1 per message of the sender's stream.
     pub seq: u64,
     /// The requester's CLOCK_MONOTONIC when it sent the request.
     pub t_ns: u64,
@@ -979,7 +1084,9 @@ mod tests {
 
 /// Every message carries a sequence number and a CLOCK_MONOTONIC publish time.
 pub trait Sequenced {
+    /// The message's sequence number.
     fn seq(&self) -> u64;
+    /// The message's CLOCK_MONOTONIC publish time, ns.
     fn t_ns(&self) -> u64;
 }
 

@@ -31,22 +31,32 @@ pub const RUNTIME_DIR_ENV: &str = "MBFC_RUNTIME_DIR";
 pub enum RuntimeError {
     /// Owned by another user: anyone could have made it in a shared place.
     ForeignOwner {
+        /// The file or directory.
         path: PathBuf,
+        /// The user that owns it.
         owner: String,
+        /// The user this process runs as.
         user: String,
     },
     /// Ours, but not what it must be (a symlink, not a directory, open to others).
     Unsafe {
+        /// The file or directory.
         path: PathBuf,
+        /// What is wrong with it.
         problem: String,
     },
     /// Not a file iceoryx2 could have written (truncated, another size, another version).
     Malformed {
+        /// The file.
         path: PathBuf,
+        /// What is wrong with it.
         problem: String,
     },
+    /// Reading or making it failed.
     Io {
+        /// The file or directory.
         path: PathBuf,
+        /// The system's error.
         message: String,
     },
 }

@@ -26,13 +26,18 @@ pub const MAX_TYPE_NAME: usize = 64;
 /// What a field is on the wire.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum WireKind {
+    /// One byte.
     U8,
+    /// Four bytes, little-endian.
     U32,
+    /// Eight bytes, little-endian.
     U64,
+    /// An IEEE 754 double, eight bytes, little-endian.
     F64,
 }
 
 impl WireKind {
+    /// Bytes of one value on the wire.
     pub const fn size(self) -> usize {
         match self {
             WireKind::U8 => 1,
@@ -41,6 +46,7 @@ impl WireKind {
         }
     }
 
+    /// The Rust type's name, for schemas and errors.
     pub fn name(self) -> &'static str {
         match self {
             WireKind::U8 => "u8",
@@ -54,7 +60,9 @@ impl WireKind {
 /// One field of a message on the wire: `count` values of `kind`.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct WireField {
+    /// The struct field's name.
     pub name: &'static str,
+    /// The type of each value.
     pub kind: WireKind,
     /// 1 for a scalar, N for `[T; N]`.
     pub count: usize,
@@ -62,9 +70,13 @@ pub struct WireField {
 
 /// A value that can be a message field.
 pub trait WireValue: Sized {
+    /// The type of each value.
     const KIND: WireKind;
+    /// Values of `KIND` it takes: 1 for a scalar, N for `[T; N]`.
     const COUNT: usize;
+    /// Append the value's bytes.
     fn put(&self, w: &mut Writer<'_>);
+    /// Read the value back (the reader holds enough bytes).
     fn take(r: &mut Reader<'_>) -> Self;
 }
 
@@ -137,7 +149,9 @@ pub trait Wire: Sized {
     const FIELDS: &'static [WireField];
     /// Payload bytes.
     const LEN: usize;
+    /// Append every field's bytes, in wire order.
     fn put_fields(&self, w: &mut Writer<'_>);
+    /// Read every field back, in wire order (the reader holds `LEN` bytes).
     fn take_fields(r: &mut Reader<'_>) -> Self;
 }
 
@@ -171,15 +185,29 @@ pub(crate) use wire;
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum WireError {
     /// Not an mbfc envelope (wrong magic, or cut short).
-    NotAnEnvelope { len: usize },
+    NotAnEnvelope {
+        /// Bytes received.
+        len: usize,
+    },
     /// An envelope layout this build does not read.
-    EnvelopeVersion { got: u16 },
+    EnvelopeVersion {
+        /// The envelope version received.
+        got: u16,
+    },
     /// The peer sends another version of the message (or another message).
-    OtherVersion { expected: &'static str, got: String },
+    OtherVersion {
+        /// The type name this build speaks.
+        expected: &'static str,
+        /// The type name received.
+        got: String,
+    },
     /// The right name with a payload of the wrong length.
     Length {
+        /// The message's type name.
         name: &'static str,
+        /// Payload bytes of this build's encoding.
         expected: usize,
+        /// Payload bytes received.
         got: usize,
     },
 }
@@ -226,9 +254,13 @@ impl std::error::Error for WireError {}
 /// | 21 + n | L | the message's fields |
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Envelope<'a> {
+    /// The sending bridge's random id, drawn at its start.
     pub sender: u64,
+    /// + 1 each time the stream's source restarted.
     pub epoch: u32,
+    /// The message's versioned type name (`mbfc::ServoState.v4`).
     pub type_name: &'a str,
+    /// The message's fields, [`Wire::LEN`] bytes for the right type.
     pub payload: &'a [u8],
 }
 
