@@ -46,6 +46,37 @@ pub mod cli;
 use std::path::{Path, PathBuf};
 
 /// Builder for loading a configuration: files, overrides, passivity policy.
+///
+/// ```
+/// use mbfc_config::Loader;
+///
+/// // The built-in defaults alone (`config/sim.toml`).
+/// let defaults = Loader::new().load().unwrap();
+/// assert_eq!(defaults.control.kv, 30.0);
+///
+/// // A file holds only what differs; a `--set` applies after the files.
+/// let dir = std::env::temp_dir().join(format!("mbfc-config-doctest-{}", std::process::id()));
+/// std::fs::create_dir_all(&dir).unwrap();
+/// let file = dir.join("gentle.toml");
+/// std::fs::write(&file, "[control]\nkv = 20.0\npoint_mass_kg = 6.0\n").unwrap();
+/// let (config, layered) = Loader::new()
+///     .file(&file)
+///     .overrides(["control.kv=15"])
+///     .load_layered()
+///     .unwrap();
+/// assert_eq!(config.control.kv, 15.0, "the --set wins over the file");
+/// assert_eq!(config.control.point_mass_kg, 6.0, "the file over the defaults");
+/// assert_eq!(config.control.matched_eps, defaults.control.matched_eps);
+/// // Where each value came from.
+/// assert_eq!(layered.source("control.kv").as_deref(), Some("--set control.kv=15"));
+/// assert!(layered.source("control.point_mass_kg").unwrap().ends_with("gentle.toml:3"));
+/// assert!(layered.source("control.matched_eps").unwrap().starts_with("built-in"));
+///
+/// // An unknown key is refused, naming the layer it stands in.
+/// let err = Loader::new().overrides(["control.kvv=15"]).load().unwrap_err();
+/// assert!(err.to_string().contains("control.kvv"), "{err}");
+/// std::fs::remove_dir_all(&dir).unwrap();
+/// ```
 #[derive(Debug, Clone, Default)]
 pub struct Loader {
     files: Vec<PathBuf>,
@@ -54,6 +85,7 @@ pub struct Loader {
 }
 
 impl Loader {
+    /// Nothing but the built-in defaults, passivity checked.
     pub fn new() -> Self {
         Self::default()
     }
@@ -92,6 +124,7 @@ impl Loader {
         self
     }
 
+    /// The validated configuration.
     pub fn load(&self) -> Result<Config, ConfigError> {
         self.load_layered().map(|(config, _)| config)
     }

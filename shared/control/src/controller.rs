@@ -17,12 +17,14 @@ pub struct ForceInput<const N: usize, const D: usize> {
     /// The period this step covers: the time since the previous step, s.
     /// The caller bounds it (the servo faults on a stalled cycle instead).
     pub dt: f64,
-    /// Measured joint positions and velocities.
+    /// Measured joint positions, rad (m for a prismatic joint).
     pub q: SVector<f64, N>,
+    /// Measured joint velocities, rad/s (m/s for a prismatic joint).
     pub qd: SVector<f64, N>,
-    /// Desired force the robot should apply to the environment (task space).
+    /// Desired force the robot should apply to the environment, N, task
+    /// space (the base frame's first D axes).
     pub fd: SVector<f64, D>,
-    /// Measured force the robot applies to the environment.
+    /// Measured force the robot applies to the environment, N, task space.
     pub fe: SVector<f64, D>,
 }
 
@@ -35,7 +37,50 @@ pub struct ForceOutput<const N: usize> {
     pub qm_dot: SVector<f64, N>,
 }
 
+/// A force controller: called once per servo cycle with that cycle's
+/// readings, it returns the joint torques to apply.
 pub trait ForceController<const N: usize, const D: usize> {
+    /// One control tick: the torques for this cycle's readings, integrating
+    /// any internal state over `input.dt`. Does not allocate, perform I/O
+    /// or panic on finite input.
+    ///
+    /// ```
+    /// use mbfc_control::{ForceController, ForceInput, MatchedModel,
+    ///     ModelBasedController, PlanarArmParams, Vector2};
+    ///
+/// let arm = PlanarArmParams {
+///     l1: 0.4, l2: 0.3, m1: 1.0, lc1: 0.2, i1: 0.01, m_elbow: 0.5,
+///     m2: 1.0, lc2: 0.15, i2: 0.01, gear_ratio: 100.0, rotor_inertia: 1e-5,
+///     elbow_up: true,
+/// }
+/// .arm();
+/// let mut controller =
+///     ModelBasedController::new(arm, MatchedModel { eps: 0.01 }, Vector2::new(30.0, 30.0));
+/// // Pressing on a wall with exactly the desired force: the model stays at
+/// // rest and the robot applies τ = Jᵀ Fd.
+/// let q = arm.inverse_kinematics(&Vector2::new(0.25, 0.40), true).unwrap();
+/// let input = ForceInput {
+///     t: 0.0,
+///     dt: 1e-3,
+///     q,
+///     qd: Vector2::zeros(),
+///     fd: Vector2::new(5.0, 0.0),
+///     fe: Vector2::new(5.0, 0.0),
+/// };
+/// let out = controller.step(&input);
+/// let jt = mbfc_control::ArmDynamics::jacobian(&arm, &q).transpose();
+/// assert!((out.tau - jt * input.fd).norm() < 1e-12);
+/// assert_eq!(out.qm_dot, Vector2::zeros());
+///
+/// // Free motion (no contact force): the model accelerates, Mr q̈m = Jᵀ Fd,
+/// // and the velocity gain pulls the robot after it.
+/// let out = controller.step(&ForceInput { fe: Vector2::zeros(), ..input });
+/// let mr = mbfc_control::ArmDynamics::mass(&arm, &q) * 1.01;
+/// assert!((mr * out.qm_dot - jt * input.fd * input.dt).norm() < 1e-12);
+/// let xm_dot = mbfc_control::ArmDynamics::jacobian(&arm, &q) * out.qm_dot;
+/// assert!(xm_dot.dot(&input.fd) > 0.0, "the model moves with the force");
+/// assert!((out.tau - (jt * input.fd + out.qm_dot * 30.0)).norm() < 1e-12);
+/// ```
     fn step(&mut self, input: &ForceInput<N, D>) -> ForceOutput<N>;
     /// Forget internal state (the model velocity) so the next step starts from rest.
     fn reset(&mut self);
@@ -81,7 +126,9 @@ impl<const N: usize> NullSpacePosture<N> {
 /// `τ = g(q) + τd + Kv (q̇m − q̇)` (g = 0 for the paper's horizontal arm).
 #[derive(Debug, Clone, Copy)]
 pub struct ModelBasedController<A, R, const N: usize, const D: usize> {
+    /// The robot's dynamics (J, g and what the model needs).
     pub arm: A,
+    /// The reference model the robot is made to follow.
     pub model: R,
     /// Diagonal of the velocity gain matrix Kv.
     pub kv: SVector<f64, N>,
@@ -95,6 +142,7 @@ where
     A: ArmDynamics<N, D>,
     R: ReferenceModel<N, D>,
 {
+    /// A controller whose model starts at rest, without a null-space posture.
     pub fn new(arm: A, model: R, kv: SVector<f64, N>) -> Self {
         ModelBasedController {
             arm,
@@ -111,6 +159,7 @@ where
         self
     }
 
+    /// The reference model's joint velocity q̇m now.
     pub fn model_velocity(&self) -> SVector<f64, N> {
         self.qm_dot
     }
@@ -159,9 +208,37 @@ where
 }
 
 /// Proportional force control (eq. 25): `τ = g(q) + Jᵀ (Fd + Kp (Fd − Fe))`.
+///
+/// ```
+/// use mbfc_control::{ArmDynamics, ForceController, ForceInput, PlanarArmParams,
+///     ProportionalController, Vector2};
+///
+/// let arm = PlanarArmParams {
+///     l1: 0.4, l2: 0.3, m1: 1.0, lc1: 0.2, i1: 0.01, m_elbow: 0.5,
+///     m2: 1.0, lc2: 0.15, i2: 0.01, gear_ratio: 100.0, rotor_inertia: 1e-5,
+///     elbow_up: true,
+/// }
+/// .arm();
+/// let mut p1 = ProportionalController { arm, kp: 1.0 };
+/// let q = arm.inverse_kinematics(&Vector2::new(0.25, 0.40), true).unwrap();
+/// let input = ForceInput {
+///     t: 0.0,
+///     dt: 1e-3,
+///     q,
+///     qd: Vector2::zeros(),
+///     fd: Vector2::new(5.0, 0.0),
+///     fe: Vector2::new(4.0, 0.0),
+/// };
+/// let out = p1.step(&input);
+/// // 1 N short of Fd with Kp = 1: the robot pushes with Fd + 1 N = 6 N.
+/// let jt = arm.jacobian(&q).transpose();
+/// assert!((out.tau - jt * Vector2::new(6.0, 0.0)).norm() < 1e-12);
+/// ```
 #[derive(Debug, Clone, Copy)]
 pub struct ProportionalController<A> {
+    /// The robot's dynamics (J and g).
     pub arm: A,
+    /// The proportional force gain Kp (dimensionless).
     pub kp: f64,
 }
 

@@ -4,6 +4,32 @@ use nalgebra::{Matrix2, SMatrix, SVector, Vector2};
 
 /// Dynamics and kinematics of an arm with `N` joints whose end effector moves
 /// in a `D`-dimensional task space: `M(q) q̈ + C(q, q̇) q̇ = τ`.
+///
+/// ```
+/// use mbfc_control::{ArmDynamics, PlanarArmParams, Vector2};
+///
+/// let arm = PlanarArmParams {
+///     l1: 0.4, l2: 0.3, m1: 1.0, lc1: 0.2, i1: 0.01, m_elbow: 0.5,
+///     m2: 1.0, lc2: 0.15, i2: 0.01, gear_ratio: 100.0, rotor_inertia: 1e-5,
+///     elbow_up: true,
+/// }
+/// .arm();
+/// let q = Vector2::new(0.3, 1.2);
+/// let m = arm.mass(&q);
+/// assert_eq!(m, m.transpose());
+/// assert!(m.cholesky().is_some(), "positive definite");
+/// // ẋ = J q̇, checked against a finite difference of the kinematics.
+/// let qd = Vector2::new(0.2, -0.1);
+/// let h = 1e-6;
+/// let numeric = (arm.forward_kinematics(&(q + qd * h)) - arm.forward_kinematics(&q)) / h;
+/// assert!((arm.jacobian(&q) * qd - numeric).norm() < 1e-6);
+/// // Ṁ − 2C is skew-symmetric.
+/// let m_dot = (arm.mass(&(q + qd * h)) - arm.mass(&(q - qd * h))) / (2.0 * h);
+/// let n = m_dot - arm.coriolis(&q, &qd) * 2.0;
+/// assert!((n + n.transpose()).norm() < 1e-8);
+/// // Λ = (J M⁻¹ Jᵀ)⁻¹ is defined away from a singularity.
+/// assert!(arm.cartesian_mass(&q).is_some());
+/// ```
 pub trait ArmDynamics<const N: usize, const D: usize> {
     /// Joint-space mass matrix M(q) (symmetric positive definite).
     fn mass(&self, q: &SVector<f64, N>) -> SMatrix<f64, N, N>;
@@ -131,6 +157,26 @@ impl PlanarArm2 {
     }
 
     /// Joint angles that put the end effector at `x`.
+    ///
+    /// ```
+    /// use mbfc_control::{ArmDynamics, IkError, PlanarArmParams, Vector2};
+    ///
+    /// let arm = PlanarArmParams {
+    ///     l1: 0.4, l2: 0.3, m1: 1.0, lc1: 0.2, i1: 0.01, m_elbow: 0.5,
+    ///     m2: 1.0, lc2: 0.15, i2: 0.01, gear_ratio: 100.0, rotor_inertia: 1e-5,
+    ///     elbow_up: true,
+    /// }
+    /// .arm();
+    /// let target = Vector2::new(0.25, 0.40);
+    /// let q = arm.inverse_kinematics(&target, true).unwrap();
+    /// assert!(q[1] > 0.0, "elbow up");
+    /// assert!((arm.forward_kinematics(&q) - target).norm() < 1e-12);
+    /// // 0.8 m is beyond l1 + l2 = 0.7 m.
+    /// assert!(matches!(
+    ///     arm.inverse_kinematics(&Vector2::new(0.8, 0.0), true),
+    ///     Err(IkError::OutOfReach { .. })
+    /// ));
+    /// ```
     ///
     /// `elbow_up` picks q2 > 0. The plane is horizontal, so "up" is a label,
     /// not gravity: it is the branch PLANT.md's results are stated for (with

@@ -20,8 +20,26 @@ pub trait ReferenceModel<const N: usize, const D: usize> {
 
 /// The robot's own dynamics, scaled up slightly: Mr = (1 + ε) M, Cr = (1 + ε) C
 /// (eq. 22). The lightest passive model; the user feels Coriolis forces.
+///
+/// ```
+/// use mbfc_control::{ArmDynamics, MatchedModel, PlanarArmParams, ReferenceModel, Vector2};
+///
+/// let arm = PlanarArmParams {
+///     l1: 0.4, l2: 0.3, m1: 1.0, lc1: 0.2, i1: 0.01, m_elbow: 0.5,
+///     m2: 1.0, lc2: 0.15, i2: 0.01, gear_ratio: 100.0, rotor_inertia: 1e-5,
+///     elbow_up: true,
+/// }
+/// .arm();
+/// let (q, qd) = (Vector2::new(0.3, 1.2), Vector2::new(0.5, -0.2));
+/// let (mr, cr) = ReferenceModel::<2, 2>::matrices(&MatchedModel { eps: 0.01 }, &arm, &q, &qd);
+/// assert!((mr - arm.mass(&q) * 1.01).norm() < 1e-12);
+/// assert!((cr - arm.coriolis(&q, &qd) * 1.01).norm() < 1e-12);
+/// // Mr − M = ε M is positive definite: the loop is passive.
+/// assert!((mr - arm.mass(&q)).cholesky().is_some());
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct MatchedModel {
+    /// ε, the scale-up of the robot's own dynamics (dimensionless, > 0 for passivity).
     pub eps: f64,
 }
 
@@ -51,8 +69,29 @@ impl<const N: usize, const D: usize> ReferenceModel<N, D> for MatchedModel {
 /// the arm's Cartesian mass), and the null-space motion is the arm's own,
 /// damped by Kv like every joint. (Its Coriolis part is left out: Cr stays
 /// m Jᵀ J̇; it matters only for fast self-motion.)
+///
+/// ```
+/// use mbfc_control::{ArmDynamics, PlanarArmParams, PointMassModel, ReferenceModel, Vector2};
+///
+/// let arm = PlanarArmParams {
+///     l1: 0.4, l2: 0.3, m1: 1.0, lc1: 0.2, i1: 0.01, m_elbow: 0.5,
+///     m2: 1.0, lc2: 0.15, i2: 0.01, gear_ratio: 100.0, rotor_inertia: 1e-5,
+///     elbow_up: true,
+/// }
+/// .arm();
+/// let q = Vector2::new(0.3, 1.2);
+/// let model = PointMassModel { mass: 5.5 };
+/// let (mr, _cr) = ReferenceModel::<2, 2>::matrices(&model, &arm, &q, &Vector2::zeros());
+/// let j = arm.jacobian(&q);
+/// assert!((mr - j.transpose() * j * 5.5).norm() < 1e-12);
+/// // Passive where m exceeds the arm's Cartesian mass: Mr − M ⪰ 0.
+/// let lambda = arm.cartesian_mass(&q).unwrap();
+/// let heavier = lambda.symmetric_eigenvalues().max() < 5.5;
+/// assert_eq!(heavier, (mr - arm.mass(&q)).symmetric_eigenvalues().min() >= -1e-12);
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PointMassModel {
+    /// The point mass m, kg.
     pub mass: f64,
 }
 

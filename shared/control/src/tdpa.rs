@@ -55,6 +55,22 @@ pub const EFFORT_SQ_FLOOR: f64 = 1e-24;
 
 /// One port's energy flow split by sign, its damper's dissipation, and the
 /// largest input energy received from the peer port.
+///
+/// ```
+/// use mbfc_control::PortEnergy;
+///
+/// let mut port = PortEnergy::default();
+/// port.book(-0.5); // the site fed 0.5 J into the channel
+/// port.book(0.2); // the channel delivered 0.2 J here
+/// assert_eq!((port.e_in, port.e_out), (0.5, 0.2));
+/// // The peer's E_in arrives out of order: the largest is kept.
+/// port.receive_peer(0.3);
+/// port.receive_peer(0.1);
+/// port.receive_peer(f64::NAN);
+/// assert_eq!(port.peer_e_in, 0.3);
+/// // W = E_in,peer − E_out + E_diss: 0.1 J still to deliver.
+/// assert!((port.margin() - 0.1).abs() < 1e-12);
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct PortEnergy {
     /// Energy that entered the channel at this port (J), non-decreasing.
@@ -119,8 +135,31 @@ pub struct PcOutput<const D: usize> {
 
 /// A variable damper on a port where the channel delivers an effort:
 /// `f' = f − α v` with `α = −W / (ΔT |v|²)` when the observer goes negative.
+///
+/// ```
+/// use mbfc_control::{ImpedancePc, Vector2};
+///
+/// let mut pc = ImpedancePc::<2>::new(100.0, true);
+/// // The peer has put 1 mJ into the channel; the channel now delivers
+/// // 2 N along a 0.1 m/s motion for 10 ms: 2 mJ, more than came in.
+/// pc.energy.receive_peer(1e-3);
+/// let f = Vector2::new(2.0, 0.0);
+/// let v = Vector2::new(0.1, 0.0);
+/// let out = pc.step(&f, &v, 0.01);
+/// // The damper takes the excess: the observer is back to zero, not below.
+/// assert!(out.gain > 0.0 && out.value.x < f.x);
+/// assert!(out.margin.abs() < 1e-12);
+/// assert!((out.dissipated - 1e-3).abs() < 1e-12);
+///
+/// // Off, it only observes: the force passes and W goes negative.
+/// let mut off = ImpedancePc::<2>::new(100.0, false);
+/// let out = off.step(&f, &v, 0.01);
+/// assert_eq!(out.value, f);
+/// assert!(out.margin < 0.0);
+/// ```
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ImpedancePc<const D: usize> {
+    /// The port's energy books (the observer W).
     pub energy: PortEnergy,
     /// Bound on α (N s/m), below the discrete limit 2 m / ΔT of the mass it acts on.
     pub alpha_max: f64,

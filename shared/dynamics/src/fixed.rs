@@ -365,6 +365,44 @@ impl<const N: usize> FixedModel<N> {
 
     /// Inverse dynamics by RNEA: τ = M(q) q̈ + C(q, q̇) q̇ + g(q) (with the
     /// armature's share of M). Runs its own kinematics into `d`.
+    ///
+    /// ```
+    /// use mbfc_dynamics::nalgebra::SVector;
+    /// use mbfc_dynamics::{Data, LoadOptions, RobotModel};
+    ///
+    /// const PENDULUM: &str = r#"
+    /// <robot name="pendulum">
+    ///   <link name="base"/>
+    ///   <link name="arm">
+    ///     <inertial>
+    ///       <origin xyz="0.5 0 0"/>
+    ///       <mass value="2.0"/>
+    ///       <inertia ixx="0.001" iyy="0.001" izz="0.001" ixy="0" ixz="0" iyz="0"/>
+    ///     </inertial>
+    ///   </link>
+    ///   <joint name="shoulder" type="revolute">
+    ///     <parent link="base"/>
+    ///     <child link="arm"/>
+    ///     <axis xyz="0 1 0"/>
+    ///     <limit effort="50" lower="-3" upper="3" velocity="5"/>
+    ///   </joint>
+    /// </robot>"#;
+    /// let robot = RobotModel::from_urdf_str(PENDULUM, "pendulum.urdf", &LoadOptions::default())
+    ///     .unwrap();
+    /// let model = robot.fixed::<1>().unwrap();
+    /// let mut d = Data::<1>::new();
+    /// let (q, qd) = (SVector::from([0.0]), SVector::from([0.0]));
+    /// model.compute_all(&mut d, &q, &qd);
+    /// // A point-like 2 kg at 0.5 m: M = I + m r² = 0.001 + 0.5 kg m².
+    /// assert!((d.mass[(0, 0)] - 0.501).abs() < 1e-12);
+    /// // Held horizontal against gravity: |g| = m g r = 2 · 9.81 · 0.5 N m.
+    /// assert!((d.gravity[0].abs() - 9.81).abs() < 1e-9);
+    /// // RNEA agrees with M q̈ + g.
+    /// let qdd = SVector::from([3.0]);
+    /// let tau = model.rnea(&mut d, &q, &qd, &qdd);
+    /// model.compute_all(&mut d, &q, &qd);
+    /// assert!((tau - (d.mass * qdd + d.gravity)).norm() < 1e-9);
+    /// ```
     #[inline]
     pub fn rnea(
         &self,

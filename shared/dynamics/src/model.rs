@@ -270,6 +270,38 @@ impl RobotModel {
     }
 
     /// Load a URDF from text; `file` names it in messages.
+    ///
+    /// ```
+    /// use mbfc_dynamics::{LoadOptions, RobotModel};
+    ///
+    /// const PENDULUM: &str = r#"
+    /// <robot name="pendulum">
+    ///   <link name="base"/>
+    ///   <link name="arm">
+    ///     <inertial>
+    ///       <origin xyz="0.5 0 0"/>
+    ///       <mass value="2.0"/>
+    ///       <inertia ixx="0.001" iyy="0.001" izz="0.001" ixy="0" ixz="0" iyz="0"/>
+    ///     </inertial>
+    ///   </link>
+    ///   <joint name="shoulder" type="revolute">
+    ///     <parent link="base"/>
+    ///     <child link="arm"/>
+    ///     <axis xyz="0 1 0"/>
+    ///     <limit effort="50" lower="-3" upper="3" velocity="5"/>
+    ///   </joint>
+    /// </robot>"#;
+    /// let robot = RobotModel::from_urdf_str(PENDULUM, "pendulum.urdf", &LoadOptions::default())
+    ///     .unwrap();
+    /// assert_eq!(robot.dof(), 1);
+    /// assert_eq!(robot.total_mass(), 2.0);
+    /// assert!(robot.fixed::<2>().is_err(), "a one-joint chain is not a 2-joint one");
+    ///
+    /// // A broken description is refused, naming the file.
+    /// let err = RobotModel::from_urdf_str("<robot", "bad.urdf", &LoadOptions::default())
+    ///     .unwrap_err();
+    /// assert!(err.to_string().contains("bad.urdf"), "{err}");
+    /// ```
     pub fn from_urdf_str(
         text: &str,
         file: &str,

@@ -143,6 +143,25 @@ bit_set! {
 
 /// The servo's state, published every cycle.
 ///
+/// ```
+/// use mbfc_protocol::{ServoMode, ServoState, fault, flag};
+///
+/// let state = ServoState::default();
+/// assert_eq!(ServoMode::from_u8(state.mode), Some(ServoMode::Standby));
+/// assert!(state.cmd_age_ms.is_infinite(), "no command yet");
+/// assert!(state.energy_j.is_nan(), "no simulator audit");
+///
+/// // Faults and flags are bit sets with names for logs.
+/// let state = ServoState {
+///     faults: fault::FORCE_LIMIT | fault::HEARTBEAT_LOST,
+///     flags: flag::SIMULATED,
+///     ..state
+/// };
+/// let why: Vec<_> = fault::describe(state.faults).collect();
+/// assert_eq!(why, ["force-limit", "heartbeat-lost"]);
+/// assert_eq!(flag::describe(state.flags).collect::<Vec<_>>(), ["simulated"]);
+/// ```
+///
 /// Units and frames: joint arrays are in joint space, ordered base to tool
 /// (rad, rad/s and N m for a revolute joint, m, m/s and N for a prismatic
 /// one; torques on the output side of the gears); task arrays are in the

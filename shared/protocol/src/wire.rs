@@ -321,6 +321,26 @@ pub fn encoded_len<T: Wire>(type_name: &str) -> usize {
 }
 
 /// Encode `msg` under `T::TYPE_NAME` into `out` (cleared first).
+///
+/// ```
+/// use mbfc_protocol::wire::{Envelope, WireError, encode, encoded_len, Wire};
+/// use mbfc_protocol::{ForceCommand, ServoState};
+///
+/// let cmd = ForceCommand { seq: 7, task_dim: 2, fd: [5.0, 0.0, 0.0], ..Default::default() };
+/// let mut bytes = Vec::new();
+/// encode(&cmd, 0xfeed, 1, &mut bytes);
+/// assert_eq!(bytes.len(), encoded_len::<ForceCommand>(ForceCommand::TYPE_NAME));
+///
+/// let envelope = Envelope::parse(&bytes).unwrap();
+/// assert_eq!((envelope.sender, envelope.epoch), (0xfeed, 1));
+/// assert_eq!(envelope.decode::<ForceCommand>().unwrap(), cmd);
+/// // Read as another message, it is refused, naming both.
+/// assert!(matches!(
+///     envelope.decode::<ServoState>(),
+///     Err(WireError::OtherVersion { .. })
+/// ));
+/// assert!(Envelope::parse(&bytes[..10]).is_err(), "cut short");
+/// ```
 pub fn encode<T: Wire>(msg: &T, sender: u64, epoch: u32, out: &mut Vec<u8>) {
     encode_as(msg, T::TYPE_NAME, sender, epoch, out);
 }
