@@ -138,6 +138,8 @@ pub struct RunArgs {
     #[arg(long, value_name = "SECONDS")]
     pub duration: Option<DurationArg>,
     /// The run folder (default: run.out_dir/<timestamp>).
+    // Clap help text, where `<timestamp>` is literal, not an HTML tag.
+    #[allow(rustdoc::invalid_html_tags)]
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
     /// Run the supervisor's live dashboard in this terminal.
@@ -159,6 +161,8 @@ pub struct FaultsArgs {
     #[arg(long)]
     pub json: bool,
     /// Where the cases' run folders go (default: run.out_dir/faults-<timestamp>).
+    // Clap help text, where `<timestamp>` is literal, not an HTML tag.
+    #[allow(rustdoc::invalid_html_tags)]
     #[arg(long, value_name = "DIR")]
     pub out: Option<PathBuf>,
 }

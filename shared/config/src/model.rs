@@ -351,7 +351,7 @@ pub struct IpcConfig {
 pub enum Backend {
     /// The plant simulator, in the servo process.
     Sim,
-    /// CANopen CiA 402 drives (see [can]).
+    /// CANopen CiA 402 drives (see the `[can]` section, [`crate::CanConfig`]).
     Can,
 }
 

@@ -67,22 +67,27 @@ pub trait ArmDynamics<const N: usize, const D: usize> {
     serde(deny_unknown_fields)
 )]
 pub struct PlanarArmParams {
-    /// Link lengths (m).
+    /// Upper-arm length l1 (m).
     pub l1: f64,
+    /// Forearm length l2 (m).
     pub l2: f64,
-    /// Link 1 mass (kg), centre-of-mass distance from joint 1 (m) and inertia
-    /// about its centre (kg m²).
+    /// Link 1 mass, kg.
     pub m1: f64,
+    /// Link 1's centre-of-mass distance from joint 1, m.
     pub lc1: f64,
+    /// Link 1's inertia about its centre of mass, kg m².
     pub i1: f64,
     /// Point mass at the elbow (the elbow actuator), kg.
     pub m_elbow: f64,
-    /// Link 2 (including sensor and tip) mass, centre-of-mass distance, inertia.
+    /// Link 2 mass (including sensor and tip), kg.
     pub m2: f64,
+    /// Link 2's centre-of-mass distance from joint 2, m.
     pub lc2: f64,
+    /// Link 2's inertia about its centre of mass, kg m².
     pub i2: f64,
-    /// Motor-side inertia (kg m²) and gear ratio: N² Jm adds to each joint's diagonal.
+    /// Gear ratio N: N² Jm adds to each joint's diagonal.
     pub gear_ratio: f64,
+    /// Rotor inertia Jm on the motor side, kg m².
     pub rotor_inertia: f64,
     /// The inverse-kinematics branch the arm works on (q2 > 0, see
     /// [`PlanarArm2::inverse_kinematics`]): where start poses are solved.
@@ -101,10 +106,15 @@ impl PlanarArmParams {
 /// M11 = a1 + 2 a2 cos q2 + Jr, M12 = a3 + a2 cos q2, M22 = a3 + Jr.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PlanarArm2 {
+    /// Upper-arm length l1, m.
     pub l1: f64,
+    /// Forearm length l2, m.
     pub l2: f64,
+    /// a1 = i1 + m1 lc1² + m_elbow l1² + i2 + m2 (l1² + lc2²), kg m².
     pub a1: f64,
+    /// a2 = m2 l1 lc2, kg m².
     pub a2: f64,
+    /// a3 = i2 + m2 lc2², kg m².
     pub a3: f64,
     /// Reflected rotor inertia on each joint.
     pub jr: f64,
@@ -115,10 +125,14 @@ pub struct PlanarArm2 {
 pub enum IkError {
     /// The point is farther than l1 + l2 or nearer than |l1 − l2|.
     OutOfReach {
+        /// Distance of the point from the base, m.
         reach: f64,
+        /// The nearest reach, |l1 − l2|, m.
         min: f64,
+        /// The farthest reach, l1 + l2, m.
         max: f64,
     },
+    /// The point is NaN or infinite.
     NotFinite,
 }
 
@@ -137,6 +151,7 @@ impl std::fmt::Display for IkError {
 impl std::error::Error for IkError {}
 
 impl PlanarArm2 {
+    /// The arm's dynamic constants from its physical parameters.
     pub fn from_params(p: &PlanarArmParams) -> Self {
         let a1 = p.i1
             + p.m1 * p.lc1 * p.lc1
@@ -230,6 +245,7 @@ impl JointAngles {
     /// 2e-24 here, far below the 1.1e-16 of rounding).
     const SERIES_STEP: f64 = 1e-3;
 
+    /// The sines and cosines of `q`, evaluated exactly.
     pub fn new(q: &Vector2<f64>) -> JointAngles {
         JointAngles {
             sin_cos: [q[0].sin_cos(), q[1].sin_cos()],
@@ -256,14 +272,18 @@ impl JointAngles {
 /// evaluations (the simulator's inner loop calls this once per substep).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PlanarTerms {
+    /// End-effector position, m.
     pub x: Vector2<f64>,
+    /// Jacobian J(q).
     pub jacobian: Matrix2<f64>,
+    /// Mass matrix M(q) (with the reflected rotor inertia).
     pub mass: Matrix2<f64>,
     /// a2 sin q2, the factor of C.
     pub h: f64,
 }
 
 impl PlanarTerms {
+    /// The Coriolis matrix C(q, q̇).
     pub fn coriolis(&self, qd: &Vector2<f64>) -> Matrix2<f64> {
         let h = self.h;
         Matrix2::new(-h * qd[1], -h * (qd[0] + qd[1]), h * qd[0], 0.0)
@@ -278,6 +298,7 @@ impl PlanarTerms {
 }
 
 impl PlanarArm2 {
+    /// Everything the dynamics need at `q`.
     pub fn terms(&self, q: &Vector2<f64>) -> PlanarTerms {
         self.terms_at(&JointAngles::new(q))
     }

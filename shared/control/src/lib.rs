@@ -7,7 +7,7 @@
 //! not allocate, perform I/O or panic on finite input, so the servo can call
 //! them from its real-time thread.
 
-#![warn(missing_docs)]
+#![deny(missing_docs)]
 
 pub mod controller;
 pub mod dynamics;

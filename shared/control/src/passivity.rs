@@ -138,7 +138,9 @@ pub fn point_mass_passive_reach(arm: &PlanarArm2, mass: f64) -> Option<(f64, f64
 /// audit.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
 pub struct PortAlignment {
+    /// Ticks the force sample is delayed by before it pairs with a velocity.
     pub force_lag: usize,
+    /// Ticks the velocity sample is delayed by.
     pub velocity_lag: usize,
     /// Use the mean of this and the previous force sample (trapezoid).
     pub average_force: bool,
@@ -249,14 +251,17 @@ impl<const P: usize, const D: usize> PassivityObserver<P, D> {
         self.energy
     }
 
+    /// The energy that has entered the ports so far, J.
     pub fn energy(&self) -> f64 {
         self.energy
     }
 
+    /// The lowest energy seen so far, J (negative: the system produced energy).
     pub fn min_energy(&self) -> f64 {
         self.min_energy
     }
 
+    /// Start again from zero energy, with the same alignment.
     pub fn reset(&mut self) {
         *self = Self::new(self.dt, self.ports.map(|p| p.align));
     }

@@ -168,6 +168,7 @@ pub struct ImpedancePc<const D: usize> {
 }
 
 impl<const D: usize> ImpedancePc<D> {
+    /// A damper with gain bound `alpha_max` (N s/m); `enabled = false` only observes.
     pub fn new(alpha_max: f64, enabled: bool) -> Self {
         ImpedancePc {
             energy: PortEnergy::default(),
@@ -243,14 +244,17 @@ impl Damper {
 /// `v' = v − β f` with `β = −W / (ΔT |f|²)` when the observer goes negative.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct AdmittancePc<const D: usize> {
+    /// The port's energy books (the observer W).
     pub energy: PortEnergy,
     /// Bound on β (m/(N s)), below the discrete limit of the stiffness the
     /// corrected flow drives (2 / (k ΔT) for a spring k).
     pub beta_max: f64,
+    /// Off: observe and book only (the channel's energy without TDPA).
     pub enabled: bool,
 }
 
 impl<const D: usize> AdmittancePc<D> {
+    /// A damper with gain bound `beta_max` (m/(N s)); `enabled = false` only observes.
     pub fn new(beta_max: f64, enabled: bool) -> Self {
         AdmittancePc {
             energy: PortEnergy::default(),
@@ -278,7 +282,9 @@ impl<const D: usize> AdmittancePc<D> {
 pub struct MotionSample<const D: usize> {
     /// Increasing per sample at the sender; orders samples that arrive out of order.
     pub seq: u64,
+    /// The sender's device position, m.
     pub x: SVector<f64, D>,
+    /// The sender's device velocity, m/s.
     pub v: SVector<f64, D>,
     /// The sender's port E_in so far (J).
     pub e_in: f64,
@@ -288,6 +294,7 @@ pub struct MotionSample<const D: usize> {
 /// shipped architecture the slave site sends Fd.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ForceSample<const D: usize> {
+    /// Increasing per sample at the sender; orders samples that arrive out of order.
     pub seq: u64,
     /// The coupling force on the sender's device (the slave's Fd); the
     /// receiver's device feels its reverse.
@@ -313,9 +320,11 @@ pub enum PortPlacement {
 /// Settings of the site that computes the coupling.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct CouplingPortParams {
+    /// The position–position coupling the site computes.
     pub coupling: PositionCoupling,
     /// Passivity control on (off: the observer runs, nothing is damped).
     pub tdpa: bool,
+    /// Where the port is observed and damped.
     pub placement: PortPlacement,
     /// Drift compensation (1/s): the command is steered back toward the
     /// received position at this rate, inside the energy budget…
@@ -355,8 +364,11 @@ pub struct CouplingPortOutput<const D: usize> {
     pub x_cmd: SVector<f64, D>,
     /// The newest remote position received, and the command's drift from it.
     pub x_remote: SVector<f64, D>,
+    /// The command's drift from the newest remote position, m.
     pub drift: SVector<f64, D>,
+    /// The port's energy books after this sample.
     pub energy: PortEnergy,
+    /// What the passivity controller did this sample.
     pub pc: PcOutput<D>,
     /// A sample from the other site has been received.
     pub connected: bool,
@@ -396,6 +408,7 @@ pub struct CouplingPort<const D: usize> {
 }
 
 impl<const D: usize> CouplingPort<D> {
+    /// A port that has received nothing yet, with zero energy.
     pub fn new(params: CouplingPortParams) -> Self {
         CouplingPort {
             params,
@@ -408,6 +421,7 @@ impl<const D: usize> CouplingPort<D> {
         }
     }
 
+    /// The settings it was made with.
     pub fn params(&self) -> &CouplingPortParams {
         &self.params
     }
@@ -430,6 +444,7 @@ impl<const D: usize> CouplingPort<D> {
         }
     }
 
+    /// The port's energy books.
     pub fn energy(&self) -> &PortEnergy {
         match self.params.placement {
             PortPlacement::Device => &self.impedance.energy,
@@ -604,7 +619,9 @@ pub struct ForcePortOutput<const D: usize> {
     pub force: SVector<f64, D>,
     /// The sample to send to the coupling site.
     pub sample: MotionSample<D>,
+    /// The port's energy books after this sample.
     pub energy: PortEnergy,
+    /// What the passivity controller did this sample.
     pub pc: PcOutput<D>,
     /// A sample from the coupling site has been received.
     pub connected: bool,
@@ -621,6 +638,7 @@ pub struct ForcePort<const D: usize> {
 }
 
 impl<const D: usize> ForcePort<D> {
+    /// A port that has received nothing yet, with zero energy.
     pub fn new(params: ForcePortParams) -> Self {
         ForcePort {
             pc: ImpedancePc::new(params.alpha_max, params.tdpa),
@@ -642,6 +660,7 @@ impl<const D: usize> ForcePort<D> {
         };
     }
 
+    /// The site's own damping b, N s/m.
     pub fn damping(&self) -> f64 {
         self.damping
     }
@@ -655,6 +674,7 @@ impl<const D: usize> ForcePort<D> {
         }
     }
 
+    /// The port's energy books.
     pub fn energy(&self) -> &PortEnergy {
         &self.pc.energy
     }
@@ -691,10 +711,20 @@ pub enum ClaimRefusal {
     /// NaN, infinite or negative.
     NotFinite,
     /// Below the last one believed: E_in never decreases at its sender.
-    Fell { last_j: f64, claimed_j: f64 },
+   Fell {
+        /// The last E_in believed, J.
+        last_j: f64,
+        /// The E_in claimed, J.
+        claimed_j: f64,
+    },
     /// Rose faster than the channel's power bound allows since the last one
     /// believed.
-    TooFast { allowed_j: f64, claimed_j: f64 },
+   TooFast {
+        /// The most E_in could have risen to, J.
+        allowed_j: f64,
+        /// The E_in claimed, J.
+        claimed_j: f64,
+    },
 }
 
 impl std::fmt::Display for ClaimRefusal {

@@ -6,11 +6,14 @@ use nalgebra::SVector;
 /// slave's desired force and the force the operator feels at the master.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PositionCoupling {
+    /// Position gain kp, N/m.
     pub kp: f64,
+    /// Velocity gain kd, N s/m.
     pub kd: f64,
 }
 
 impl PositionCoupling {
+    /// The coupling force Fd for the two devices' positions (m) and velocities (m/s).
     pub fn force<const D: usize>(
         &self,
         x_master: &SVector<f64, D>,

@@ -1,6 +1,6 @@
 //! The protocol's types to protobuf through their `serde::Serialize`
 //! derive: field names and order come from the Rust struct, so the encoder
-//! and the schema ([`crate::schema`]) are one walk of the same definition.
+//! and the schema ([`crate::schema()`]) are one walk of the same definition.
 //!
 //! Field numbers are the field's position, from 1. Integers are varints
 //! (signed ones zigzag), floats `float` or `double` by [`FloatWidth`],

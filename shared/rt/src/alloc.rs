@@ -16,6 +16,7 @@ use std::cell::Cell;
 use std::ptr::null_mut;
 use std::sync::atomic::{AtomicBool, AtomicPtr, AtomicU64, AtomicUsize, Ordering};
 
+/// The process's global allocator: the system's, with the real-time pool for a watched thread, counting what such a thread takes from the system (module docs).
 pub struct CountingAllocator;
 
 /// The pool's size classes: (block size = alignment, block count). Small
@@ -279,6 +280,7 @@ pub fn watched_allocations() -> u64 {
     SYSTEM_ALLOCATIONS.load(Ordering::Relaxed)
 }
 
+/// Calls a watched thread made to the system allocator to free memory.
 pub fn watched_deallocations() -> u64 {
     SYSTEM_DEALLOCATIONS.load(Ordering::Relaxed)
 }

@@ -1,5 +1,6 @@
 //! CLOCK_MONOTONIC in nanoseconds: the one clock every process shares.
 
+/// CLOCK_MONOTONIC now, ns.
 pub fn now_ns() -> u64 {
     let mut ts = libc::timespec {
         tv_sec: 0,

@@ -3,7 +3,7 @@
 //! Nothing here allocates, locks or blocks once set up, except
 //! [`PeriodicTimer::wait`], which sleeps until an absolute deadline.
 
-#![warn(missing_docs)]
+#![deny(missing_docs)]
 
 pub mod alloc;
 pub mod clock;

@@ -19,10 +19,12 @@ struct Shared<T, const N: usize> {
 // (Release) and read only by the consumer after seeing it (Acquire).
 unsafe impl<T: Send, const N: usize> Sync for Shared<T, N> {}
 
+/// The writing end of a [`spsc_ring`] (one thread).
 pub struct Producer<T, const N: usize> {
     shared: Arc<Shared<T, N>>,
 }
 
+/// The reading end of a [`spsc_ring`] (one thread).
 pub struct Consumer<T, const N: usize> {
     shared: Arc<Shared<T, N>>,
 }
@@ -60,6 +62,7 @@ impl<T: Copy + Send, const N: usize> Producer<T, N> {
 }
 
 impl<T: Copy + Send, const N: usize> Consumer<T, N> {
+    /// The oldest value not yet read; `None` when the ring is empty.
     pub fn pop(&mut self) -> Option<T> {
         let s = &*self.shared;
         let tail = s.tail.load(Ordering::Relaxed);

@@ -10,6 +10,7 @@ use thread_priority::{
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize)]
 #[serde(rename_all = "lowercase")]
+/// The scheduling policy asked for a real-time thread.
 pub enum SchedPolicy {
     /// SCHED_FIFO at `priority`.
     Fifo,
@@ -20,6 +21,7 @@ pub enum SchedPolicy {
 /// What to ask of the OS for a real-time thread.
 #[derive(Debug, Clone, PartialEq)]
 pub struct RtSettings {
+    /// The scheduling policy.
     pub policy: SchedPolicy,
     /// 1..=99 for SCHED_FIFO.
     pub priority: u8,
@@ -52,17 +54,22 @@ impl Default for RtSettings {
 /// What the thread actually got (the `rt` object of the timing JSON).
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct RtReport {
+    /// The scheduling policy the thread got (`fifo`, `other`).
     pub policy: String,
+    /// Its priority (0 for SCHED_OTHER).
     pub priority: u8,
     /// The CPU it is pinned to (null: not pinned).
     pub cpu: Option<usize>,
+    /// The process's memory is locked (mlockall succeeded).
     pub mlocked: bool,
     /// Everything the OS refused.
     pub warnings: Vec<String>,
 }
 
 #[derive(Debug, Clone, PartialEq, Eq)]
+/// The OS refused something [`RtSettings::require`] asked for.
 pub struct RtError {
+    /// What was refused, one line each.
     pub refused: Vec<String>,
 }
 

@@ -17,7 +17,9 @@ use std::sync::atomic::{AtomicU8, AtomicU64, Ordering};
 pub struct Tick {
     /// The deadline this cycle was meant to start at.
     pub deadline_ns: u64,
+    /// When the thread woke, ns (CLOCK_MONOTONIC).
     pub woke_ns: u64,
+    /// `woke_ns − deadline_ns`, ns.
     pub lateness_ns: u64,
     /// Later deadlines that had also passed when the thread woke: periods
     /// that get no cycle at all.
@@ -42,6 +44,7 @@ impl PeriodicTimer {
         }
     }
 
+    /// The period, ns.
     pub fn period_ns(&self) -> u64 {
         self.period_ns
     }
@@ -51,6 +54,7 @@ impl PeriodicTimer {
         self.next_ns
     }
 
+    /// Sleep until the next deadline; a late wake-up skips the periods it missed.
     pub fn wait(&mut self) -> Tick {
         let deadline = self.next_ns;
         sleep_until(deadline);
@@ -199,10 +203,12 @@ impl TimingWriter {
         }
     }
 
+    /// Cycles recorded since start.
     pub fn cycles(&self) -> u64 {
         self.ex.cycles.load(Ordering::Relaxed)
     }
 
+    /// Periods skipped since start.
     pub fn skipped_periods(&self) -> u64 {
         self.ex.skipped_periods.load(Ordering::Relaxed)
     }
@@ -211,10 +217,15 @@ impl TimingWriter {
 /// Percentiles of one histogram, ns.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, Serialize, Deserialize)]
 pub struct Percentiles {
+    /// Median, ns.
     pub p50: u64,
+    /// 90th percentile, ns.
     pub p90: u64,
+    /// 99th percentile, ns.
     pub p99: u64,
+    /// 99.9th percentile, ns.
     pub p999: u64,
+    /// Largest value, ns.
     pub max: u64,
 }
 
@@ -244,11 +255,17 @@ pub struct TimingReader {
 /// Timing over some span: the core of the timing JSON.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct TimingSummary {
+    /// Cycles in the span.
     pub cycles: u64,
+    /// Wake-up lateness against the deadline.
     pub lateness_ns: Percentiles,
+    /// Compute time per cycle.
     pub compute_ns: Percentiles,
+    /// Time between successive wake-ups.
     pub period_ns: Percentiles,
+    /// Periods skipped (no cycle at all).
     pub skipped_periods: u64,
+    /// Cycles whose work ended after the next deadline.
     pub overruns: u64,
 }
 

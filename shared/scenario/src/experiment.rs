@@ -46,7 +46,7 @@ pub struct Trace {
     pub channel: Vec<ChannelSample>,
     /// A redundant arm (more joints than task coordinates): the joint speed
     /// the tool does not see at each tick, rad/s
-    /// ([`null_space_speed`](crate::slave::null_space_speed)); empty otherwise.
+    /// ([`null_space_speed`]); empty otherwise.
     pub null_space_speed: Vec<f64>,
 }
 

@@ -20,9 +20,13 @@ pub struct FrictionParams {
 /// the wall into free space; the wall surface passes through `point`.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Wall {
+    /// A point on the wall's surface, m.
     pub point: Vector2<f64>,
+    /// Unit normal, out of the wall into free space.
     pub normal: Vector2<f64>,
+    /// Stiffness, N/m.
     pub stiffness: f64,
+    /// Damping, N s/m (pushes only: the force is clamped at zero).
     pub damping: f64,
 }
 
@@ -50,6 +54,7 @@ pub struct SensorParams {
     pub noise_std: f64,
     /// The value read at tick k was true at tick k − latency.
     pub latency_ticks: usize,
+    /// Seed of the noise generator.
     pub seed: u64,
 }
 
@@ -58,21 +63,28 @@ pub const MAX_SENSOR_LATENCY: usize = 15;
 const HISTORY: usize = MAX_SENSOR_LATENCY + 1;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
+/// The simulated two-link arm's settings.
 pub struct ArmPlantParams {
+    /// The arm's dynamics.
     pub arm: PlanarArm2,
+    /// Joint friction.
     pub friction: FrictionParams,
     /// Symmetric torque limit per joint (N m).
     pub torque_limit: f64,
+    /// The wall the arm presses on (`None`: free space).
     pub wall: Option<Wall>,
+    /// The force sensor.
     pub sensor: SensorParams,
     /// Control tick (s) and integration substeps per tick.
     pub dt: f64,
+    /// Integration substeps per tick (the plant runs at `dt / substeps`).
     pub substeps: usize,
 }
 
 /// What the controller can measure at a tick.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ArmSensors {
+    /// Encoder positions, rad.
     pub q: Vector2<f64>,
     /// Backward difference of the encoder positions.
     pub qd: Vector2<f64>,
@@ -83,19 +95,26 @@ pub struct ArmSensors {
 /// The simulator's ground truth, for audits and tests.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct ArmTruth {
+    /// Time, s.
     pub t: f64,
+    /// Joint positions, rad.
     pub q: Vector2<f64>,
+    /// Joint velocities, rad/s.
     pub qd: Vector2<f64>,
+    /// End-effector position, m.
     pub x: Vector2<f64>,
+    /// End-effector velocity, m/s.
     pub xd: Vector2<f64>,
     /// True force the robot applies to the wall now.
     pub fe: Vector2<f64>,
+    /// Depth of the end effector inside the wall, m (negative: free space).
     pub penetration: f64,
     /// Torque actually applied after the limit.
     pub tau_applied: Vector2<f64>,
 }
 
 #[derive(Debug, Clone)]
+/// The simulated arm: the rigid-body dynamics with friction, the torque limit, a wall and a delayed, noisy force sensor.
 pub struct ArmPlant {
     params: ArmPlantParams,
     q: Vector2<f64>,
@@ -131,18 +150,22 @@ impl ArmPlant {
         plant
     }
 
+    /// The settings it was made with.
     pub fn params(&self) -> &ArmPlantParams {
         &self.params
     }
 
+    /// Ticks stepped so far.
     pub fn tick(&self) -> u64 {
         self.tick
     }
 
+    /// Simulated time, s (ticks × dt).
     pub fn time(&self) -> f64 {
         self.tick as f64 * self.params.dt
     }
 
+    /// The energy audit so far.
     pub fn audit(&self) -> &EnergyAudit {
         &self.audit
     }
@@ -192,6 +215,7 @@ impl ArmPlant {
         }
     }
 
+    /// The ground truth now.
     pub fn truth(&self) -> ArmTruth {
         // The sensor's own kinematics, so a noiseless reading is the truth to the bit.
         let terms = self.params.arm.terms(&self.q);

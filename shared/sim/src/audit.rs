@@ -3,6 +3,7 @@
 //! passive closed loop.
 
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
+/// The energy audit D(t) of one robot since rest, J.
 pub struct EnergyAudit {
     /// Net work done on the robot through its two ports, ∫ (Fd − Fe)·ẋ dt.
     pub port_work: f64,

@@ -6,6 +6,7 @@
 use nalgebra::SVector;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
+/// The simulated operator's hand: a mass held by a spring–damper to where the operator intends it to be.
 pub struct HandParams {
     /// kg
     pub mass: f64,
@@ -28,6 +29,7 @@ impl HandParams {
 /// Euler with the force held over the step.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct OperatorHand<const D: usize> {
+    /// Its mass, damping and stiffness.
     pub params: HandParams,
     x: SVector<f64, D>,
     v: SVector<f64, D>,
@@ -43,10 +45,12 @@ impl<const D: usize> OperatorHand<D> {
         }
     }
 
+    /// Position now, m.
     pub fn position(&self) -> SVector<f64, D> {
         self.x
     }
 
+    /// Velocity now, m/s.
     pub fn velocity(&self) -> SVector<f64, D> {
         self.v
     }

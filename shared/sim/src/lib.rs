@@ -5,7 +5,7 @@
 //! Euler substeps with the commanded force held over each control tick, and
 //! keep the energy audit `D(t) = ∫ (Fd − Fe)·ẋ dt − ½ q̇ᵀ M q̇`.
 
-#![warn(missing_docs)]
+#![deny(missing_docs)]
 
 pub mod arm;
 pub mod audit;

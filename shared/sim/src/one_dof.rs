@@ -5,19 +5,28 @@ use crate::audit::EnergyAudit;
 use crate::rng::NoiseRng;
 
 #[derive(Debug, Clone, Copy, PartialEq)]
+/// The 1-DOF plant's settings.
 pub struct MassSpringParams {
+    /// Mass, kg.
     pub mass: f64,
+    /// The spring's stiffness, N/m.
     pub stiffness: f64,
+    /// Standard deviation of the force sensor's noise, N.
     pub noise_std: f64,
+    /// The force read at tick k was true at tick k − latency.
     pub latency_ticks: usize,
+    /// Seed of the noise generator.
     pub seed: u64,
+    /// Control tick, s.
     pub dt: f64,
+    /// Integration substeps per tick.
     pub substeps: usize,
 }
 
 const HISTORY: usize = crate::arm::MAX_SENSOR_LATENCY + 1;
 
 #[derive(Debug, Clone)]
+/// The 1-DOF plant: a frictionless mass pressing on a bilateral spring.
 pub struct MassSpring1Dof {
     params: MassSpringParams,
     x: f64,
@@ -33,12 +42,16 @@ pub struct MassSpring1Dof {
 /// delayed, noisy spring force.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct OneDofSensors {
+    /// Position, m.
     pub x: f64,
+    /// Backward difference of the positions, m/s.
     pub xd: f64,
+    /// The spring force, N, delayed and noisy.
     pub fe: f64,
 }
 
 impl MassSpring1Dof {
+    /// At rest at x = 0 (latency clamped to [`MAX_SENSOR_LATENCY`](crate::arm::MAX_SENSOR_LATENCY), at least one substep).
     pub fn new(mut params: MassSpringParams) -> Self {
         params.latency_ticks = params.latency_ticks.min(crate::arm::MAX_SENSOR_LATENCY);
         params.substeps = params.substeps.max(1);
@@ -62,6 +75,7 @@ impl MassSpring1Dof {
             self.params.stiffness * self.x + noise;
     }
 
+    /// This tick's measurements.
     pub fn sense(&self) -> OneDofSensors {
         let latency = self.params.latency_ticks as u64;
         let fe = if self.tick >= latency {
@@ -81,10 +95,12 @@ impl MassSpring1Dof {
         self.params.stiffness * self.x
     }
 
+    /// Position now, m.
     pub fn position(&self) -> f64 {
         self.x
     }
 
+    /// The energy audit so far.
     pub fn audit(&self) -> &EnergyAudit {
         &self.audit
     }

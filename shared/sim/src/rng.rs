@@ -2,12 +2,14 @@
 //! splitmix64, normal variates by Box–Muller. Reproducible across platforms.
 
 #[derive(Debug, Clone)]
+/// A seeded xoshiro256** generator (module docs).
 pub struct NoiseRng {
     s: [u64; 4],
     spare: Option<f64>,
 }
 
 impl NoiseRng {
+    /// The generator for `seed` (the same sequence on every platform).
     pub fn new(seed: u64) -> Self {
         let mut x = seed;
         let mut next = || {
@@ -23,6 +25,7 @@ impl NoiseRng {
         }
     }
 
+    /// The next 64 random bits.
     pub fn next_u64(&mut self) -> u64 {
         let result = self.s[1].wrapping_mul(5).rotate_left(7).wrapping_mul(9);
         let t = self.s[1] << 17;
