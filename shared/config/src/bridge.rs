@@ -21,6 +21,7 @@ pub enum BridgeRole {
 }
 
 impl BridgeRole {
+    /// The role as written in the configuration (`off`, `slave`, `master`).
     pub fn name(self) -> &'static str {
         match self {
             BridgeRole::Off => "off",
@@ -32,12 +33,15 @@ impl BridgeRole {
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
+/// `[bridge]`: the process that carries a site's messages to the other site over Zenoh.
 pub struct BridgeConfig {
+    /// Which site this PC's bridge serves (`off`: one site, no bridge).
     pub role: BridgeRole,
     /// `mbfc run` only: run both sites on this PC, the slave in `ipc.domain`
     /// and the master in `master_domain`, their bridges over Zenoh (the
     /// master's connects to the slave's `listen` endpoints).
     pub both_sites: bool,
+    /// With `both_sites`: the master site's iceoryx2 domain.
     pub master_domain: String,
     /// Zenoh keys start with this (two labs on one network use two prefixes).
     pub key_prefix: String,
@@ -46,6 +50,7 @@ pub struct BridgeConfig {
     /// relative to the private runtime directory; `tls/192.0.2.10:7447`
     /// between PCs). One site listens, the other connects.
     pub listen: Vec<String>,
+    /// Endpoints to connect to (the other site's `listen`).
     pub connect: Vec<String>,
     /// Zenoh's multicast scouting (finds peers by itself; off: only the endpoints above).
     pub multicast_scouting: bool,
@@ -55,7 +60,9 @@ pub struct BridgeConfig {
     /// PEM files for `tls/` endpoints: the CA both sites trust, this site's
     /// certificate and key (mutual authentication: each site checks the other's).
     pub tls_root_ca: String,
+    /// This site's certificate (PEM).
     pub tls_certificate: String,
+    /// This site's private key (PEM).
     pub tls_private_key: String,
     /// The bridge's CPU (-1: rt.housekeeping_cpu); Zenoh's threads inherit it.
     pub cpu: i32,
@@ -86,6 +93,7 @@ pub struct BridgeConfig {
     /// everything it receives for this long (a partition), SIGUSR2 holds it
     /// and then releases it at once (a stall that flushes), s.
     pub partition_s: f64,
+    /// How long SIGUSR2 holds everything before releasing it at once, s.
     pub stall_s: f64,
 }
 
@@ -117,10 +125,12 @@ impl Transport {
 /// A Zenoh endpoint split into what the security rule needs.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Endpoint {
+    /// TCP, TLS or a Unix socket.
     pub transport: Transport,
     /// TCP and TLS: the host and port; a Unix socket: its path (relative:
     /// inside the private runtime directory), port 0.
     pub host: String,
+    /// TCP and TLS: the port (0 for a Unix socket).
     pub port: u16,
 }
 

@@ -11,6 +11,8 @@ use std::process::ExitCode;
 pub const EXIT_BAD_INPUT: u8 = 2;
 
 #[derive(Debug, Clone, Default, clap::Args)]
+// No doc comment: clap would print it as the command's help.
+#[allow(missing_docs)]
 pub struct ConfigArgs {
     /// Configuration file (TOML), layered over the built-in defaults
     /// (config/sim.toml). Repeatable: later files override earlier ones.
@@ -109,13 +111,16 @@ pub struct DurationArg(f64);
 /// A `--duration` that is not one.
 #[derive(Debug, Clone, PartialEq, thiserror::Error)]
 pub enum DurationError {
+    /// Not more than 0 and at most [`MAX_RUN_S`] seconds.
     #[error("{} s: must be more than 0 and at most {} s (7 days)", num(*.0), num(MAX_RUN_S))]
     OutOfRange(f64),
+    /// Not a number.
     #[error("{0:?} is not a number of seconds")]
     NotANumber(String),
 }
 
 impl DurationArg {
+    /// A duration of `secs` seconds, or why it is refused.
     pub fn new(secs: f64) -> Result<DurationArg, DurationError> {
         if secs > 0.0 && secs <= MAX_RUN_S {
             Ok(DurationArg(secs))
@@ -124,10 +129,12 @@ impl DurationArg {
         }
     }
 
+    /// The duration, s.
     pub fn secs(self) -> f64 {
         self.0
     }
 
+    /// The duration as a `Duration`.
     pub fn duration(self) -> std::time::Duration {
         std::time::Duration::from_secs_f64(self.0)
     }

@@ -4,42 +4,58 @@ use std::path::PathBuf;
 /// file, key or field at fault.
 #[derive(Debug, Clone, PartialEq)]
 pub enum ConfigError {
+    /// A file that cannot be read.
     Io {
+        /// The file.
         path: PathBuf,
+        /// The system's error.
         message: String,
     },
     /// TOML syntax, a type mismatch or an unknown field (toml's message has
     /// the line, column and field name).
     Parse {
+        /// The file (or `--set`, or the built-in defaults) the text came from.
         source_name: String,
+        /// toml's message.
         message: String,
     },
     /// `extends`: a base that cannot be read, a cycle, a value that is not a
     /// path. `chain` is the files from the one given first to the one at fault.
     Extends {
+        /// The files from the one given first to the one at fault.
         chain: Vec<PathBuf>,
+        /// What is wrong.
         reason: String,
     },
     /// `--set` that is not of the form `section.key=value`.
     BadOverride {
+        /// The argument as given.
         arg: String,
+        /// What is wrong with it.
         reason: String,
     },
     /// `--set` of a key the configuration does not have.
     UnknownKey {
+        /// The dotted key.
         key: String,
     },
     /// A value out of its range. `origin` is the layer that set it (a file
     /// and line, or `--set`), when it was not a default.
     Invalid {
+        /// The dotted field (`control.kv`).
         field: String,
+        /// The value, as written.
         value: String,
+        /// The range it must be in, or what is wrong.
         reason: String,
+        /// The layer that set it (file and line, or `--set`); `None`: a default.
         origin: Option<String>,
     },
     /// A reference model that is not passive somewhere on the configured path.
     NonPassive {
+        /// The model's field (`control.point_mass_kg`).
         field: String,
+        /// Where on the path and by how much it is not passive.
         detail: String,
     },
 }

@@ -10,30 +10,38 @@ use serde::{Deserialize, Serialize};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
+/// `[faults]`: faults injected into the simulated robot, each at a time in s
+/// (`None`: never), for the fault cases.
 pub struct FaultsConfig {
     /// One force sample of +force_spike_n along −x (a knock on the sensor).
     pub force_spike_at_s: Option<f64>,
+    /// The spike's size, N.
     pub force_spike_n: f64,
     /// One force sample of NaN.
     pub force_nan_at_s: Option<f64>,
     /// The sensor stops updating and repeats its last reading for force_dropout_s.
     pub force_dropout_at_s: Option<f64>,
+    /// How long the dropout lasts, s.
     pub force_dropout_s: f64,
     /// The sensor freezes at its reading for good.
     pub force_stuck_at_s: Option<f64>,
     /// One encoder sample of joint 1 off by encoder_glitch_rad.
     pub encoder_glitch_at_s: Option<f64>,
+    /// The glitch's size, rad.
     pub encoder_glitch_rad: f64,
     /// The drives saturate at torque_saturation_nm from then on.
     pub torque_saturation_at_s: Option<f64>,
+    /// The saturation level, N m.
     pub torque_saturation_nm: f64,
     /// The wall's stiffness changes to wall_stiffness_n_per_m.
     pub wall_stiffness_at_s: Option<f64>,
+    /// The new stiffness, N/m.
     pub wall_stiffness_n_per_m: f64,
     /// The servo's real-time thread wakes servo_late_wakeup_ms late once at
     /// each of these times (s since it started): a stalled thread on demand,
     /// for the period handling. Any backend.
     pub servo_late_wakeup_at_s: Vec<f64>,
+    /// How late the thread wakes each time, ms.
     pub servo_late_wakeup_ms: f64,
 }
 

@@ -21,7 +21,9 @@ pub enum Origin {
     Builtin,
     /// A file; `extended_by` are the files that extend it, nearest first.
     File {
+        /// The file.
         path: PathBuf,
+        /// The files that extend it, nearest first.
         extended_by: Vec<PathBuf>,
     },
     /// One `--set K=V`.

@@ -9,9 +9,12 @@
 //! [`Loader`] is the one entry point; [`Layered`] says where each value
 //! came from (`mbfc config show`).
 
-#![warn(missing_docs)]
+#![deny(missing_docs)]
 
 mod bridge;
+// Pending: can.rs is being rewritten by another engineer; its docs come
+// with that change.
+#[allow(missing_docs)]
 mod can;
 pub mod check;
 pub mod defaults;

@@ -7,6 +7,7 @@ use serde::{Deserialize, Serialize};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
+/// `[logger]`: the logger process (`mbfc logger`).
 pub struct LoggerConfig {
     /// Drain every subscriber this often, ms. The services buffer 1 s of
     /// ServoState, so anything well under that loses nothing; a short period
@@ -76,7 +77,9 @@ pub(crate) fn validate(c: &LoggerConfig) -> Result<(), ConfigError> {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
 pub enum FloatWidth {
+    /// 32-bit floats (half the size; about 7 significant digits).
     F32,
+    /// 64-bit floats (exact).
     F64,
 }
 
@@ -88,6 +91,7 @@ pub struct LiveConfig {
     /// host:port to listen on. Anything but a loopback address needs
     /// `allow_remote = true`: whoever reaches the port sees the robot's data.
     pub address: String,
+    /// Accept a non-loopback `address` (no authentication: whoever reaches the port sees the data).
     pub allow_remote: bool,
     /// Each client receives the 1 kHz topics and the 3D channels at most
     /// this often, Hz (the file keeps everything).

@@ -5,29 +5,53 @@ use serde::{Deserialize, Serialize};
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
+/// A whole configuration: one field per TOML section (`config/sim.toml` holds every default).
 pub struct Config {
+    /// `[robot]`: the URDF, the chain, the task space and the drive side.
     pub robot: crate::RobotConfig,
+    /// `[friction]`: gear friction per joint (defaults for `[robot.joints]`).
     pub friction: FrictionConfig,
+    /// `[actuator]`: the joints' torque limit.
     pub actuator: ActuatorConfig,
+    /// `[wall]`: the simulated environment.
     pub wall: WallConfig,
+    /// `[sensor]`: the simulated force sensor.
     pub sensor: SensorConfig,
+    /// `[sim]`: the plant simulator.
     pub sim: SimConfig,
+    /// `[control]`: the force controllers and their gains.
     pub control: ControlConfig,
+    /// `[teleop]`: the position–position coupling.
     pub teleop: TeleopConfig,
+    /// `[master]`: the master's motion and hand.
     pub master: MasterConfig,
+    /// `[telerobotic]`: the telerobotic experiment.
     pub telerobotic: TeleroboticConfig,
+    /// `[push]`: the unit-force push (Fig. 7).
     pub push: PushConfig,
+    /// `[passivity_1dof]`: the 1-DOF passivity study.
     pub passivity_1dof: OneDofConfig,
+    /// `[rt]`: real-time scheduling.
     pub rt: RtConfig,
+    /// `[ipc]`: shared-memory communication.
     pub ipc: IpcConfig,
+    /// `[servo]`: the servo's backend, fault policy and limits.
     pub servo: ServoConfig,
+    /// `[supervisor]`: the supervisor's limits and guards.
     pub supervisor: crate::SupervisorConfig,
+    /// `[run]`: `mbfc run`'s processes and run folder.
     pub run: crate::RunConfig,
+    /// `[faults]`: injected faults.
     pub faults: crate::FaultsConfig,
+    /// `[logger]`: the logger process.
     pub logger: crate::LoggerConfig,
+    /// `[live]`: the live view.
     pub live: crate::LiveConfig,
+    /// `[can]`: the CANopen backend.
     pub can: crate::CanConfig,
+    /// `[network]`: the emulated or real link between two sites and its passivity control.
     pub network: crate::NetworkConfig,
+    /// `[bridge]`: the bridge between two sites.
     pub bridge: crate::BridgeConfig,
     /// The description `robot` names, loaded at load (never serialized:
     /// it is made from `robot`).
@@ -52,6 +76,7 @@ pub struct FrictionConfig {
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
+/// `[actuator]`: the joint drives' limit.
 pub struct ActuatorConfig {
     /// Symmetric joint torque limit, N m.
     pub torque_limit: f64,
@@ -61,6 +86,7 @@ pub struct ActuatorConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct WallConfig {
+    /// The wall exists (off: free space).
     pub enabled: bool,
     /// A point on the wall's surface, m, in the base frame (x, y, z; a
     /// planar task uses x–y).
@@ -81,11 +107,13 @@ pub struct SensorConfig {
     pub noise_std: f64,
     /// The value used at tick k was true at tick k − latency_samples.
     pub latency_samples: usize,
+    /// Seed of the noise generator.
     pub seed: u64,
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
+/// `[sim]`: the plant simulator's integration.
 pub struct SimConfig {
     /// Integration substeps per control tick.
     pub substeps: usize,
@@ -101,7 +129,9 @@ pub struct SimConfig {
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "kebab-case")]
 pub enum SimIntegrator {
+    /// Semi-implicit Euler (the paper's planar arm).
     SemiImplicitEuler,
+    /// Symplectic Euler (no energy drift under gravity; N-joint arms).
     SymplecticEuler,
 }
 
@@ -120,6 +150,7 @@ pub enum ControllerKind {
 }
 
 impl ControllerKind {
+    /// Every controller, in the order of their codes.
     pub const ALL: [ControllerKind; 4] = [
         ControllerKind::Matched,
         ControllerKind::PointMass,
@@ -127,6 +158,7 @@ impl ControllerKind {
         ControllerKind::P2,
     ];
 
+    /// The name as written in the configuration (`matched`, `point-mass`, `p1`, `p2`).
     pub fn name(self) -> &'static str {
         match self {
             ControllerKind::Matched => "matched",
@@ -136,10 +168,12 @@ impl ControllerKind {
         }
     }
 
+    /// The matched or point-mass model-based controller (not a P controller).
     pub fn is_model_based(self) -> bool {
         matches!(self, ControllerKind::Matched | ControllerKind::PointMass)
     }
 
+    /// The controller of a configuration name.
     pub fn from_name(name: &str) -> Option<ControllerKind> {
         Self::ALL.into_iter().find(|k| k.name() == name)
     }
@@ -149,6 +183,7 @@ impl ControllerKind {
         self as u8
     }
 
+    /// The controller of a message's code.
     pub fn from_code(code: u8) -> Option<ControllerKind> {
         Self::ALL.get(code as usize).copied()
     }
@@ -162,6 +197,7 @@ impl std::fmt::Display for ControllerKind {
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
+/// `[control]`: the force controllers and their gains.
 pub struct ControlConfig {
     /// Servo period T, s.
     pub period_s: f64,
@@ -175,6 +211,7 @@ pub struct ControlConfig {
     pub point_mass_kg: f64,
     /// Proportional gains of the controllers p1 and p2.
     pub p1_kp: f64,
+    /// Proportional gain of p2 (dimensionless).
     pub p2_kp: f64,
     /// A redundant arm's null-space posture spring toward `robot.start_q`,
     /// N m/rad (0: none; an arm with as many joints as task coordinates has
@@ -190,6 +227,7 @@ impl ControlConfig {
         (self.period_s * 1e9).round() as u64
     }
 
+    /// Kp of a proportional controller; `None` for a model-based one.
     pub fn proportional_gain(&self, kind: ControllerKind) -> Option<f64> {
         match kind {
             ControllerKind::P1 => Some(self.p1_kp),
@@ -220,6 +258,7 @@ pub struct MasterConfig {
     pub speed: f64,
     /// Duration of each ramp and of the cruise, s.
     pub ramp_s: f64,
+    /// Duration of the cruise, s.
     pub cruise_s: f64,
     /// Time at rest before the master starts moving, s.
     pub start_delay_s: f64,
@@ -227,6 +266,7 @@ pub struct MasterConfig {
     pub profile: String,
     /// The "sine" profile: amplitude along `direction` (m) and frequency (Hz).
     pub sine_amplitude_m: f64,
+    /// The "sine" profile's frequency, Hz.
     pub sine_hz: f64,
     /// No ServoState for this long: servo lost, the master holds.
     pub servo_lost_ms: f64,
@@ -240,7 +280,9 @@ pub struct MasterConfig {
     /// The hand as a mass–damper–spring about the profile: kg, N s/m, N/m.
     /// The mass also bounds the master site's passivity damper.
     pub hand_mass_kg: f64,
+    /// The hand's damping, N s/m.
     pub hand_damping: f64,
+    /// The hand's stiffness, N/m.
     pub hand_stiffness: f64,
 }
 
@@ -253,9 +295,11 @@ impl MasterConfig {
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
+/// `[telerobotic]`: the telerobotic experiment (the master drives the slave into the wall).
 pub struct TeleroboticConfig {
     /// Slave (and master) start, m.
     pub start: [f64; 2],
+    /// How long it runs, s.
     pub duration_s: f64,
 }
 
@@ -263,9 +307,11 @@ pub struct TeleroboticConfig {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct PushConfig {
+    /// Start position of the end effector, m (base frame x, y).
     pub start: [f64; 2],
     /// Constant desired force, N.
     pub force: [f64; 2],
+    /// How long the push lasts, s.
     pub duration_s: f64,
     /// How far along the force the reference models are checked for
     /// passivity at load (the paper's push travels about 20 cm to the wall).
@@ -284,7 +330,9 @@ pub struct OneDofConfig {
     pub kv: f64,
     /// Desired-force pulse: amplitude (N) and length (s).
     pub pulse_n: f64,
+    /// Length of the pulse, s.
     pub pulse_s: f64,
+    /// How long the study runs, s.
     pub duration_s: f64,
     /// Force-sensor latency for this study, samples.
     pub latency_samples: usize,
@@ -305,8 +353,11 @@ pub struct RtConfig {
     /// SCHED_FIFO priority of the soft-real-time loops (supervisor, master),
     /// below the servo's; 0 leaves them at normal scheduling.
     pub soft_priority: u8,
+    /// mlockall the process's memory.
     pub lock_memory: bool,
+    /// Stack to touch at start, KiB.
     pub prefault_stack_kib: usize,
+    /// Heap to touch and keep at start, KiB.
     pub prefault_heap_kib: usize,
     /// Refuse to run when any of the above is refused by the OS (else warn).
     pub require: bool,
@@ -314,16 +365,21 @@ pub struct RtConfig {
 
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
 #[serde(rename_all = "lowercase")]
+/// The real-time thread's scheduling policy.
 pub enum RtPolicy {
+    /// SCHED_FIFO at `rt.priority`.
     Fifo,
+    /// Normal scheduling (SCHED_OTHER).
     Other,
 }
 
 impl RtConfig {
+    /// The real-time thread's CPU (`None`: unpinned).
     pub fn rt_cpu(&self) -> Option<usize> {
         usize::try_from(self.cpu).ok()
     }
 
+    /// The housekeeping thread's CPU (`None`: any).
     pub fn other_cpu(&self) -> Option<usize> {
         usize::try_from(self.housekeeping_cpu).ok()
     }
@@ -359,6 +415,7 @@ pub enum Backend {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct ServoConfig {
+    /// The robot the servo drives: the simulator or CANopen drives.
     pub backend: Backend,
     /// A ForceCommand older than this is stale…
     pub command_stale_ms: f64,
@@ -383,6 +440,7 @@ pub struct ServoConfig {
     pub max_period_ms: f64,
     /// Safe stop: joint damping (N m s/rad) for safe_stop_ms, then torque off.
     pub safe_stop_damping: f64,
+    /// How long the safe stop damps before torque off, ms.
     pub safe_stop_ms: f64,
     /// `--standalone`: constant Fd (N)…
     pub standalone_fd: [f64; 3],

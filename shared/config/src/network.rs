@@ -21,6 +21,7 @@ pub enum CouplingSite {
 }
 
 impl CouplingSite {
+    /// The site as written in the configuration (`slave-site`, `master-site`).
     pub fn name(self) -> &'static str {
         match self {
             CouplingSite::SlaveSite => "slave-site",
@@ -31,6 +32,7 @@ impl CouplingSite {
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
+/// `[network]`: the link between the two sites (emulated delay, jitter and loss on one PC) and its passivity control.
 pub struct NetworkConfig {
     /// Round-trip delay (ms), split equally between the two directions.
     pub round_trip_ms: f64,
@@ -49,6 +51,7 @@ pub struct NetworkConfig {
     pub seed: u64,
     /// Time-domain passivity control of the channel at both sites.
     pub tdpa: bool,
+    /// Where the coupling is computed.
     pub coupling: CouplingSite,
     /// Where the coupling site's passivity observer and damper sit.
     pub tdpa_port: TdpaPort,
@@ -99,6 +102,7 @@ pub enum TdpaPort {
 }
 
 impl TdpaPort {
+    /// The port as written in the configuration (`device`, `command`).
     pub fn name(self) -> &'static str {
         match self {
             TdpaPort::Device => "device",
@@ -123,6 +127,7 @@ pub enum HandModel {
 }
 
 impl HandModel {
+    /// The hand as written in the configuration (`position`, `impedance`, `device`).
     pub fn name(self) -> &'static str {
         match self {
             HandModel::Position => "position",

@@ -128,6 +128,7 @@ pub struct JointDriveConfig {
     #[serde(default, skip_serializing_if = "Option::is_none")]
     pub position_min: Option<f64>,
     #[serde(default, skip_serializing_if = "Option::is_none")]
+    /// Upper position limit, rad (or m).
     pub position_max: Option<f64>,
     /// Speed limit, rad/s (or m/s).
     #[serde(default, skip_serializing_if = "Option::is_none")]
@@ -139,14 +140,23 @@ pub struct JointDriveConfig {
 pub struct JointDrive {
     /// The URDF name.
     pub name: String,
+    /// Gear ratio N.
     pub gear_ratio: f64,
+    /// Rotor inertia Jm, motor side, kg m².
     pub rotor_inertia: f64,
+    /// Viscous friction at the output, N m s/rad.
     pub viscous: f64,
+    /// Coulomb (= static) friction at the output, N m.
     pub coulomb: f64,
+    /// The gear mesh's load term: limit = coulomb + load_coefficient · |τ|.
     pub load_coefficient: f64,
+    /// Symmetric torque limit, N m (N for a prismatic joint).
     pub torque_limit: f64,
+    /// Lower position limit, rad (or m).
     pub position_min: f64,
+    /// Upper position limit, rad (or m).
     pub position_max: f64,
+    /// Speed limit, rad/s (or m/s).
     pub velocity_limit: f64,
 }
 
@@ -162,6 +172,7 @@ impl JointDrive {
 pub struct LoadedRobot {
     /// The URDF as it was resolved (an absolute path or `builtin:…`).
     pub source: String,
+    /// The chain's rigid-body model.
     pub model: RobotModel,
     /// One per chain joint, in chain order.
     pub drives: Vec<JointDrive>,

@@ -33,6 +33,7 @@ pub struct SupervisorConfig {
     pub joint_speed_limit_rad_s: f64,
     /// The end effector must stay inside this box, m.
     pub workspace_min: [f64; 3],
+    /// The box's upper corner, m (base frame).
     pub workspace_max: [f64; 3],
     /// How often to clean up what dead processes left in shared memory, s.
     pub cleanup_interval_s: f64,
