@@ -4,19 +4,28 @@ use crate::pb::{self, WireError, WireValue};
 use crate::schema::{Kind, MessageDesc};
 
 #[derive(Debug, Clone, PartialEq)]
+/// One decoded field value.
 pub enum Value {
+    /// An unsigned integer.
     U(u64),
+    /// A signed integer.
     I(i64),
+    /// A float (f32 or f64 in the file).
     F(f64),
+    /// A bool.
     B(bool),
+    /// A string.
     S(String),
     /// An enum's number (its name is in the schema).
     Enum(i32),
+    /// A repeated field.
     List(Vec<Value>),
+    /// A nested message.
     Msg(Message),
 }
 
 impl Value {
+    /// The value as a u64: an integer or enum number ≥ 0, or a bool as 0/1.
     pub fn as_u64(&self) -> Option<u64> {
         match self {
             Value::U(v) => Some(*v),
@@ -27,6 +36,7 @@ impl Value {
         }
     }
 
+    /// The value as an f64, if it is a number.
     pub fn as_f64(&self) -> Option<f64> {
         match self {
             Value::F(v) => Some(*v),
@@ -40,10 +50,12 @@ impl Value {
 /// One decoded message: the values in the schema's field order (None: absent, proto3's default).
 #[derive(Debug, Clone, PartialEq)]
 pub struct Message {
+    /// The values, one per field of the schema (`None`: absent).
     pub values: Vec<Option<Value>>,
 }
 
 impl Message {
+    /// The value of the field `name` of `desc` (this message's schema).
     pub fn get<'a>(&'a self, desc: &MessageDesc, name: &str) -> Option<&'a Value> {
         let i = desc.fields.iter().position(|f| f.name == name)?;
         self.values.get(i)?.as_ref()

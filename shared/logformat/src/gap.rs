@@ -15,6 +15,7 @@ pub enum GapKind {
 }
 
 impl GapKind {
+    /// The kind's name in the log (`gap`, `restart`).
     pub fn name(self) -> &'static str {
         match self {
             GapKind::Gap => "gap",
@@ -22,6 +23,7 @@ impl GapKind {
         }
     }
 
+    /// The kind of a logged code.
     pub fn from_code(code: u64) -> Option<GapKind> {
         match code {
             0 => Some(GapKind::Gap),
@@ -39,6 +41,7 @@ pub struct GapEvent {
     pub seq: u64,
     /// t_ns of the message that revealed the break (the first after it), CLOCK_MONOTONIC ns.
     pub t_ns: u64,
+    /// A gap or a restart.
     pub kind: GapKind,
     /// The topic's channel, e.g. /servo/state.
     pub topic: &'static str,

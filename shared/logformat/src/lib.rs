@@ -8,7 +8,7 @@
 //! Log times are Unix epoch nanoseconds, as Foxglove expects; each
 //! message's `t_ns` field keeps its CLOCK_MONOTONIC publish time.
 
-#![warn(missing_docs)]
+#![deny(missing_docs)]
 
 pub mod decode;
 pub mod gap;
@@ -247,14 +247,17 @@ pub fn mode_name(code: u8) -> &'static str {
     ServoMode::from_u8(code).map_or("unknown", ServoMode::name)
 }
 
+/// The name of a controller code (`ServoState::controller`).
 pub fn controller_name(code: u8) -> &'static str {
     ControllerKind::from_code(code).map_or("unknown", ControllerKind::name)
 }
 
+/// The name of a mode request code (`ModeCommand::request`).
 pub fn request_name(code: u8) -> &'static str {
     ModeRequest::from_u8(code).map_or("unknown", ModeRequest::name)
 }
 
+/// The name of a system state code (`SupervisorStatus::state`).
 pub fn state_name(code: u8) -> &'static str {
     SystemState::from_u8(code).map_or("unknown", SystemState::name)
 }

@@ -3,10 +3,14 @@
 
 /// Wire types.
 pub const VARINT: u8 = 0;
+/// Wire type of a fixed 64-bit field (double).
 pub const I64: u8 = 1;
+/// Wire type of a length-delimited field (string, bytes, message, packed).
 pub const LEN: u8 = 2;
+/// Wire type of a fixed 32-bit field (float).
 pub const I32: u8 = 5;
 
+/// Append `v` as a varint.
 pub fn put_varint(out: &mut Vec<u8>, mut v: u64) {
     while v >= 0x80 {
         out.push((v as u8) | 0x80);
@@ -15,14 +19,17 @@ pub fn put_varint(out: &mut Vec<u8>, mut v: u64) {
     out.push(v as u8);
 }
 
+/// Append a field's tag: its number and wire type.
 pub fn put_tag(out: &mut Vec<u8>, field: u32, wire: u8) {
     put_varint(out, ((field as u64) << 3) | wire as u64);
 }
 
+/// Zigzag-encode a signed integer (sint64).
 pub fn zigzag(v: i64) -> u64 {
     ((v << 1) ^ (v >> 63)) as u64
 }
 
+/// Undo [`zigzag`].
 pub fn unzigzag(v: u64) -> i64 {
     ((v >> 1) as i64) ^ -((v & 1) as i64)
 }
@@ -34,6 +41,7 @@ pub fn begin_len(out: &mut Vec<u8>) -> usize {
     out.len()
 }
 
+/// Fix the length reserved by [`begin_len`] for the body that starts at `body_start`.
 pub fn end_len(out: &mut Vec<u8>, body_start: usize) {
     let n = out.len() - body_start;
     if n < 0x80 {
@@ -53,6 +61,7 @@ pub fn put_bytes(out: &mut Vec<u8>, field: u32, bytes: &[u8]) {
 }
 
 #[derive(Debug, Clone, PartialEq, Eq)]
+/// Bytes that are not the protobuf they should be; the message says where.
 pub struct WireError(pub String);
 
 impl std::fmt::Display for WireError {
@@ -66,9 +75,13 @@ impl std::error::Error for WireError {}
 /// One field as read from the wire.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub enum WireValue<'a> {
+    /// A varint.
     Varint(u64),
+    /// A fixed 64-bit value.
     I64(u64),
+    /// A length-delimited field's bytes.
     Len(&'a [u8]),
+    /// A fixed 32-bit value.
     I32(u32),
 }
 
@@ -79,14 +92,17 @@ pub struct Reader<'a> {
 }
 
 impl<'a> Reader<'a> {
+    /// A reader at the start of `buf`.
     pub fn new(buf: &'a [u8]) -> Self {
         Reader { buf, pos: 0 }
     }
 
+    /// No bytes left.
     pub fn peek_end(&self) -> bool {
         self.pos >= self.buf.len()
     }
 
+    /// Read a varint.
     pub fn varint(&mut self) -> Result<u64, WireError> {
         let mut v = 0u64;
         for shift in (0..64).step_by(7) {

@@ -24,10 +24,15 @@ const MAX_CHUNK: u64 = 1 << 30;
 /// A channel of the log.
 #[derive(Debug, Clone)]
 pub struct Channel {
+    /// The channel's id in the file.
     pub id: u16,
+    /// The topic, e.g. `/servo/state`.
     pub topic: String,
+    /// The schema's name, e.g. `mbfc.v2.ServoState`.
     pub schema_name: String,
+    /// The schema's encoding (`protobuf` for mbfc's).
     pub schema_encoding: String,
+    /// The messages' encoding (`protobuf` for mbfc's).
     pub message_encoding: String,
     /// The message's schema when it is protobuf this crate can decode.
     pub desc: Option<MessageDesc>,
@@ -43,9 +48,13 @@ impl Channel {
 /// One message as read.
 #[derive(Debug, Clone, Copy)]
 pub struct RawMessage<'a> {
+    /// When the logger received it, ns.
     pub log_time: u64,
+    /// When it was published (the message's own t_ns), ns.
     pub publish_time: u64,
+    /// The channel's per-message sequence number.
     pub sequence: u32,
+    /// The encoded message.
     pub data: &'a [u8],
 }
 
@@ -67,6 +76,7 @@ enum RecordError {
 pub struct Corruption {
     /// Byte offset of the damaged record.
     pub offset: u64,
+    /// What is damaged.
     pub what: String,
     /// The log-time span of messages lost with it, when the file says.
     pub lost: Option<(u64, u64)>,
@@ -79,14 +89,18 @@ pub struct Integrity {
     pub complete: bool,
     /// The file ends inside or right after a record: the logger did not finish it.
     pub cut_short: Option<String>,
+    /// Damage found, in file order.
     pub corrupt: Vec<Corruption>,
+    /// Chunks in the file.
     pub chunks: u64,
+    /// Chunks that could not be read (their messages are lost).
     pub chunks_lost: u64,
     /// Log-time spans of the chunks read intact, merged where they touch.
     pub readable: Vec<(u64, u64)>,
 }
 
 impl Integrity {
+    /// Any damage found.
     pub fn is_corrupt(&self) -> bool {
         !self.corrupt.is_empty()
     }
@@ -100,6 +114,7 @@ impl Integrity {
 }
 
 #[derive(Debug, Clone, PartialEq, Eq)]
+/// Why a file could not be read at all.
 pub enum ReadError {
     /// Not MCAP: the magic bytes are missing.
     NotMcap,

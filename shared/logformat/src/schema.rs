@@ -13,29 +13,45 @@ use serde::Serialize;
 use serde::ser::{self, Impossible};
 
 #[derive(Debug, Clone, PartialEq)]
+/// A field's protobuf type.
 pub enum Kind {
+    /// `uint32`.
     Uint32,
+    /// `uint64`.
     Uint64,
+    /// `sint64`.
     Sint64,
+    /// `bool`.
     Bool,
+    /// `float`.
     Float,
+    /// `double`.
     Double,
+    /// `string`.
     String,
     /// A nested enum, by its name in the enclosing message.
     Enum(String),
+    /// A nested message.
     Message(Box<MessageDesc>),
 }
 
 #[derive(Debug, Clone, PartialEq)]
+/// One field of a message's schema.
 pub struct FieldDesc {
+    /// The field's name (the Rust field's).
     pub name: String,
+    /// The field's number (its position, from 1).
     pub number: u32,
+    /// Its type.
     pub kind: Kind,
+    /// A repeated (array) field.
     pub repeated: bool,
 }
 
 #[derive(Debug, Clone, PartialEq, Eq)]
+/// A protobuf enum of a message's codes.
 pub struct EnumDesc {
+    /// The enum's name.
     pub name: String,
     /// (value name, number); the first is 0, as proto3 wants.
     pub values: Vec<(String, i32)>,
@@ -59,6 +75,7 @@ impl EnumDesc {
         }
     }
 
+    /// The name of the value `number`.
     pub fn name_of(&self, number: i32) -> Option<&str> {
         self.values
             .iter()
@@ -68,18 +85,23 @@ impl EnumDesc {
 }
 
 #[derive(Debug, Clone, PartialEq)]
+/// A message's schema: its fields in order.
 pub struct MessageDesc {
+    /// The message's name.
     pub name: String,
+    /// Its fields, in wire order.
     pub fields: Vec<FieldDesc>,
     /// Enums declared in this message.
     pub enums: Vec<EnumDesc>,
 }
 
 impl MessageDesc {
+    /// The field `name`.
     pub fn field(&self, name: &str) -> Option<&FieldDesc> {
         self.fields.iter().find(|f| f.name == name)
     }
 
+    /// The nested enum `name` (by its name in this message).
     pub fn enum_named(&self, name: &str) -> Option<&EnumDesc> {
         self.enums.iter().find(|e| e.name == name)
     }
@@ -92,10 +114,13 @@ pub struct Schema {
     pub name: String,
     /// The serialized `google.protobuf.FileDescriptorSet`.
     pub data: Vec<u8>,
+    /// The message's schema, decoded.
     pub desc: MessageDesc,
 }
 
+/// MCAP schema encoding of mbfc's logs.
 pub const SCHEMA_ENCODING: &str = "protobuf";
+/// MCAP message encoding of mbfc's logs.
 pub const MESSAGE_ENCODING: &str = "protobuf";
 
 /// `mbfc::ServoState.v2` → (`mbfc.v2`, `ServoState`).

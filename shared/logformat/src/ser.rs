@@ -14,6 +14,7 @@ use serde::Serialize;
 use serde::ser::{self, Impossible};
 
 #[derive(Debug, Clone, PartialEq, Eq)]
+/// Why a value could not be encoded (a type protobuf here does not carry).
 pub struct EncodeError(pub String);
 
 impl std::fmt::Display for EncodeError {
@@ -41,6 +42,7 @@ pub struct Encoder {
 }
 
 impl Encoder {
+    /// An encoder writing floats as `floats`.
     pub fn new(floats: FloatWidth) -> Self {
         Encoder {
             buf: Vec::with_capacity(1024),
@@ -48,6 +50,7 @@ impl Encoder {
         }
     }
 
+    /// How it writes floats.
     pub fn floats(&self) -> FloatWidth {
         self.floats
     }

@@ -6,7 +6,7 @@
 //! [`PlotError`], never a panic: experiments must not crash at the very end because a log
 //! contained a NaN.
 
-#![warn(missing_docs)]
+#![deny(missing_docs)]
 
 use std::fmt;
 use std::path::{Path, PathBuf};
@@ -40,16 +40,22 @@ pub const PALETTE: [Rgb; 8] = [
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub enum LineStyle {
     #[default]
+    /// A continuous line.
     Solid,
+    /// A dashed line.
     Dashed,
 }
 
 /// One named polyline. Non-finite points are skipped when drawing.
 #[derive(Clone, Debug, PartialEq)]
 pub struct Series {
+    /// The legend's label.
     pub label: String,
+    /// The (x, y) points, in drawing order.
     pub points: Vec<(f64, f64)>,
+    /// The line's colour.
     pub color: Rgb,
+    /// Solid or dashed.
     pub style: LineStyle,
 }
 
@@ -74,13 +80,18 @@ impl Series {
 /// One sub-plot of [`time_panels`].
 #[derive(Clone, Debug, PartialEq)]
 pub struct Panel {
+    /// The panel's title.
     pub title: String,
+    /// The x axis's label.
     pub x_label: String,
+    /// The y axis's label.
     pub y_label: String,
+    /// The lines drawn in it.
     pub series: Vec<Series>,
 }
 
 impl Panel {
+    /// A panel of these series.
     pub fn new(
         title: impl Into<String>,
         x_label: impl Into<String>,
@@ -100,7 +111,9 @@ impl Panel {
 /// bucket's `upper`.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct Bucket {
+    /// The bucket's upper bound (inclusive).
     pub upper: f64,
+    /// Values in the bucket.
     pub count: u64,
 }
 
@@ -108,7 +121,12 @@ pub struct Bucket {
 #[derive(Debug)]
 pub enum PlotError {
     /// The PNG could not be written (missing directory, permissions, not a `.png` name).
-    Io { path: PathBuf, message: String },
+   Io {
+        /// The output file.
+        path: PathBuf,
+        /// The system's error.
+        message: String,
+    },
     /// Drawing failed or the request cannot be drawn (size out of range, bad state index).
     Draw(String),
     /// Nothing to draw: no panels, no series, or only non-finite points.

@@ -9,9 +9,13 @@ use mbfc_control::{
 };
 
 #[derive(Debug, Clone, Copy)]
+/// One of the paper's four controllers, for an arm with N joints and a task space of D coordinates.
 pub enum ArmController<A, const N: usize, const D: usize> {
+    /// Model-based with the matched model.
     Matched(ModelBasedController<A, MatchedModel, N, D>),
+    /// Model-based with the point-mass model.
     PointMass(ModelBasedController<A, PointMassModel, N, D>),
+    /// Proportional force control (p1 or p2).
     Proportional(ProportionalController<A>),
 }
 

@@ -198,7 +198,9 @@ impl<F: FnMut(f64, &Vector3<f64>, &Vector3<f64>) -> Vector3<f64>> Body for Desir
 /// Result of the 1-DOF passivity study.
 #[derive(Debug, Clone, Copy, PartialEq, serde::Serialize)]
 pub struct OneDofResult {
+    /// The point-mass model's mass over the robot's, Mr / M.
     pub mass_ratio: f64,
+    /// Minimum of the energy audit D(t), J (negative: the loop produced energy).
     pub energy_min_j: f64,
     /// Oscillation amplitude over the last quarter second over that of the
     /// first quarter second after the pulse: < 1 decays, > 1 grows.

@@ -62,7 +62,9 @@ impl WallGeometry {
 }
 
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
+/// The figures of one run that tracks a force against the wall: impact, steady force, contact, free motion, energy.
 pub struct TrackingFigures {
+    /// The controller's name.
     pub controller: String,
     /// First contact with the wall (none: the run never reached it).
     #[serde(skip_serializing_if = "Option::is_none", default)]
@@ -74,6 +76,7 @@ pub struct TrackingFigures {
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub fd_steady_n: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none", default)]
+    /// Mean measured force along the push over the last 2 s, N.
     pub fe_steady_n: Option<f64>,
     /// 100 · (Fe − Fd) / Fd over the last 2 s (of the means; none when Fd is zero).
     #[serde(skip_serializing_if = "Option::is_none", default)]
@@ -94,6 +97,7 @@ pub struct TrackingFigures {
     #[serde(skip_serializing_if = "Option::is_none", default)]
     pub y_deviation_mm: Option<f64>,
     #[serde(skip_serializing_if = "Option::is_none", default)]
+    /// Push only: the speed at impact, m/s.
     pub impact_speed_mps: Option<f64>,
 }
 
@@ -151,6 +155,7 @@ pub struct TrackingAccumulator {
 }
 
 impl TrackingAccumulator {
+    /// An accumulator for a run against `wall`, before any sample.
     pub fn new(wall: WallGeometry) -> Self {
         TrackingAccumulator {
             wall,
@@ -518,9 +523,11 @@ mod tests {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct ChannelFigures {
     #[serde(flatten)]
+    /// The force-tracking figures of the same run.
     pub tracking: TrackingFigures,
     /// Peak measured force into the wall over the whole run.
     pub peak_fe_n: f64,
+    /// Times contact opened later than 2 s after impact.
     pub contact_breaks_after_2s: u32,
     /// Standard deviation of the measured force over the last 2 s.
     pub fe_std_last_2s_n: f64,
@@ -538,10 +545,12 @@ pub struct ChannelFigures {
     pub channel_excess_max_j: f64,
     /// Energy the passivity controllers dissipated by the end (J).
     pub dissipated_master_j: f64,
+    /// Energy the slave site's passivity controller dissipated by the end (J).
     pub dissipated_slave_j: f64,
     /// Distance of the coupling's command from the newest remote position
     /// received, at the end and at most (mm).
     pub drift_end_mm: f64,
+    /// The drift at most (mm).
     pub drift_max_mm: f64,
     /// A redundant arm: the largest joint speed the tool does not see,
     /// ‖q̇ − J⁺J q̇‖, over the run (rad/s; none for N ≤ D).
@@ -550,6 +559,7 @@ pub struct ChannelFigures {
 }
 
 impl ChannelFigures {
+    /// The figures of a recorded run against `wall`.
     pub fn compute(trace: &crate::Trace, wall: &WallGeometry) -> Self {
         let samples = &trace.samples;
         let tracking = trace.figures(wall);
@@ -611,9 +621,13 @@ impl ChannelFigures {
 /// One port of the channel as a message reports it (J).
 #[derive(Debug, Clone, Copy, PartialEq, Default)]
 pub struct PortReport {
+    /// Input energy of the port so far.
     pub e_in: f64,
+    /// Output energy of the port so far (before its damper).
     pub e_out: f64,
+    /// Energy the port's damper dissipated so far.
     pub e_diss: f64,
+    /// The peer port's input energy as received.
     pub peer_e_in: f64,
 }
 
@@ -631,11 +645,13 @@ impl PortReport {
 pub struct OnlineChannelFigures {
     /// Peak measured force into the wall over the whole run.
     pub peak_fe_n: Option<f64>,
+    /// Times contact opened later than 2 s after impact.
     pub contact_breaks_after_2s: u32,
     /// Standard deviation of the measured force over the last 2 s.
     pub fe_std_last_2s_n: Option<f64>,
     /// Peak force on the operator's hand, over the run and over the last 2 s.
     pub hand_force_peak_n: Option<f64>,
+    /// Peak force on the operator's hand over the last 2 s.
     pub hand_force_peak_last_2s_n: Option<f64>,
     /// Standard deviation of the force on the hand over the last 2 s.
     #[serde(default)]
@@ -643,13 +659,16 @@ pub struct OnlineChannelFigures {
     /// The largest `E_out − E_in,peer − E_diss` of each site's port at any
     /// sample received (J): ≤ 0 while the channel is passive.
     pub excess_max_master_j: Option<f64>,
+    /// The slave site's port.
     pub excess_max_slave_j: Option<f64>,
     /// Energy each site's passivity controller dissipated by the end (J).
     pub dissipated_master_j: Option<f64>,
+    /// The slave site's.
     pub dissipated_slave_j: Option<f64>,
     /// Distance of the servo's coupling command from the master's newest
     /// position it received, at the end and at most (mm).
     pub drift_end_mm: Option<f64>,
+    /// The drift at most (mm).
     pub drift_max_mm: Option<f64>,
 }
 
@@ -712,6 +731,7 @@ fn trim_before<T>(window: &mut VecDeque<(f64, T)>, t: f64) {
 }
 
 impl ChannelAccumulator {
+    /// An accumulator for a run against `wall`, before any sample.
     pub fn new(wall: WallGeometry) -> Self {
         ChannelAccumulator {
             wall,
@@ -774,6 +794,7 @@ impl ChannelAccumulator {
         self.master = Some(port);
     }
 
+    /// The figures of the samples so far.
     pub fn figures(&self) -> OnlineChannelFigures {
         let std = |window: &VecDeque<(f64, f64)>| {
             mean(window.iter().map(|(_, f)| *f))

@@ -2,7 +2,7 @@
 //! the master's motion profiles, the plant, the offline experiments, and the
 //! force-tracking figures computed from any trace (offline or logged).
 
-#![warn(missing_docs)]
+#![deny(missing_docs)]
 
 pub mod controllers;
 pub mod experiment;

@@ -8,15 +8,22 @@ use std::f64::consts::PI;
 /// The profile in a task space of D coordinates (the paper's: 2).
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct PaperProfile<const D: usize = 2> {
+    /// Where the profile starts, m.
     pub start: SVector<f64, D>,
+    /// Unit direction of motion.
     pub direction: SVector<f64, D>,
+    /// Cruise speed, m/s.
     pub speed: f64,
+    /// Duration of each cosine ramp, s.
     pub ramp_s: f64,
+    /// Duration of the cruise, s.
     pub cruise_s: f64,
+    /// Time at rest before the motion starts, s.
     pub start_delay_s: f64,
 }
 
 impl<const D: usize> PaperProfile<D> {
+    /// The `[master]` profile of a configuration, from `start`.
     pub fn from_config(c: &Config, start: SVector<f64, D>) -> Self {
         Self::from_master(&c.master, start)
     }

@@ -18,6 +18,7 @@ pub enum Direction {
 }
 
 #[derive(Debug, Clone)]
+/// A one-way emulated link: each message arrives after the delay plus a random jitter, or is lost.
 pub struct DelayLine<T> {
     delay_ticks: u64,
     jitter_ticks: u64,
@@ -38,6 +39,7 @@ pub fn ms_to_ticks(ms: f64, period_s: f64) -> u64 {
 }
 
 impl<T: Copy> DelayLine<T> {
+    /// A link of `delay_ticks` plus up to `jitter_ticks`, losing the fraction `loss`, its draws seeded by `seed`.
     pub fn new(delay_ticks: u64, jitter_ticks: u64, loss: f64, seed: u64) -> Self {
         DelayLine {
             delay_ticks,
@@ -127,14 +129,17 @@ impl<T: Copy> DelayLine<T> {
         }
     }
 
+    /// Messages sent so far.
     pub fn sent(&self) -> u64 {
         self.sent
     }
 
+    /// Messages lost so far.
     pub fn lost(&self) -> u64 {
         self.lost
     }
 
+    /// Messages sent and not yet delivered.
     pub fn in_flight(&self) -> usize {
         self.in_flight.len()
     }

@@ -4,6 +4,7 @@ use mbfc_config::Config;
 use mbfc_sim::{ArmPlant, ArmPlantParams, FrictionParams, SensorParams, Wall};
 use nalgebra::Vector2;
 
+/// The simulated arm's settings from a configuration (`[robot]`, `[friction]`, `[actuator]`, `[wall]`, `[sensor]`, `[sim]`).
 pub fn plant_params(c: &Config) -> ArmPlantParams {
     ArmPlantParams {
         arm: c.arm.arm(),

@@ -14,13 +14,18 @@ pub const ROUND_TRIPS_MS: [f64; 7] = [0.0, 20.0, 40.0, 100.0, 200.0, 400.0, 1000
 /// One run of the sweep.
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 pub struct SweepRow {
+    /// The round-trip delay of this run, ms.
     pub round_trip_ms: f64,
+    /// Time-domain passivity control on.
     pub tdpa: bool,
     /// The configuration the sweep held fixed, for the record.
     pub coupling: String,
+    /// How the master is moved (`network.hand`).
     pub hand: String,
+    /// Where the coupling site's port is observed (`network.tdpa_port`).
     pub tdpa_port: String,
     #[serde(flatten)]
+    /// The run's figures.
     pub figures: ChannelFigures,
 }
 
