@@ -19,17 +19,27 @@ use std::fmt;
 
 /// Statusword bits (object 0x6041).
 pub mod sw {
+    /// Ready to switch on.
     pub const READY_TO_SWITCH_ON: u16 = 1 << 0;
+    /// Switched on.
     pub const SWITCHED_ON: u16 = 1 << 1;
+    /// Operation enabled.
     pub const OPERATION_ENABLED: u16 = 1 << 2;
+    /// Fault.
     pub const FAULT: u16 = 1 << 3;
+    /// Voltage enabled.
     pub const VOLTAGE_ENABLED: u16 = 1 << 4;
     /// Active low: 0 = quick stop active.
     pub const QUICK_STOP: u16 = 1 << 5;
+    /// Switch on disabled.
     pub const SWITCH_ON_DISABLED: u16 = 1 << 6;
+    /// Warning.
     pub const WARNING: u16 = 1 << 7;
+    /// Remote: the drive obeys the controlword.
     pub const REMOTE: u16 = 1 << 9;
+    /// Target reached.
     pub const TARGET_REACHED: u16 = 1 << 10;
+    /// Internal limit active.
     pub const INTERNAL_LIMIT: u16 = 1 << 11;
     /// Cyclic synchronous modes: the drive follows the command value.
     pub const FOLLOWING_COMMAND: u16 = 1 << 12;
@@ -37,13 +47,17 @@ pub mod sw {
 
 /// Controlword values and bits (object 0x6040).
 pub mod cw {
+    /// Switch on.
     pub const SWITCH_ON: u16 = 1 << 0;
+    /// Enable voltage.
     pub const ENABLE_VOLTAGE: u16 = 1 << 1;
     /// Active low: 0 = quick stop.
     pub const QUICK_STOP: u16 = 1 << 2;
+    /// Enable operation.
     pub const ENABLE_OPERATION: u16 = 1 << 3;
     /// Fault reset on the rising edge.
     pub const FAULT_RESET: u16 = 1 << 7;
+    /// Halt.
     pub const HALT: u16 = 1 << 8;
 
     /// Shutdown (transitions 2, 6, 8).
@@ -63,13 +77,21 @@ pub mod cw {
 /// The states of the CiA 402 power drive system state machine.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum DriveState {
+    /// Not ready to switch on: initialising.
     NotReadyToSwitchOn,
+    /// Switch on disabled: where the drive starts after initialisation.
     SwitchOnDisabled,
+    /// Ready to switch on.
     ReadyToSwitchOn,
+    /// Switched on: power stage ready, no torque.
     SwitchedOn,
+    /// Operation enabled: the drive follows its commands.
     OperationEnabled,
+    /// Quick stop active.
     QuickStopActive,
+    /// Fault reaction active: a fault detected, the drive reacting to it.
     FaultReactionActive,
+    /// Fault: power stage off until a fault reset.
     Fault,
 }
 
@@ -133,11 +155,15 @@ impl fmt::Display for DriveState {
 /// reset, is edge-triggered and handled separately).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum Command {
+    /// Shutdown: to ready to switch on.
     Shutdown,
     /// Also "disable operation" from Operation enabled.
     SwitchOn,
+    /// Enable operation.
     EnableOperation,
+    /// Disable voltage: to switch on disabled.
     DisableVoltage,
+    /// Quick stop.
     QuickStop,
 }
 

@@ -16,11 +16,17 @@ use crate::device::node::DeviceInfo;
 /// What the file says about the device beyond its objects.
 #[derive(Clone, Copy, Debug)]
 pub struct EdsHeader<'a> {
+    /// The file's own name (`[FileInfo] FileName`).
     pub file_name: &'a str,
+    /// The vendor's name.
     pub vendor_name: &'a str,
+    /// What the device is.
     pub description: &'a str,
+    /// What names the device (0x1000, 0x1018, 0x1008..0x100A).
     pub info: &'a DeviceInfo,
+    /// Receive PDOs the device supports.
     pub rx_pdos: u8,
+    /// Transmit PDOs the device supports.
     pub tx_pdos: u8,
 }
 
@@ -180,10 +186,15 @@ fn cob_id_relative(index: u16, sub: u8, value: u32, node: NodeId) -> Option<u32>
 /// One entry of an EDS file.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct EdsEntry {
+    /// Its `ParameterName`.
     pub name: String,
+    /// Its `DataType` code (CiA 301).
     pub data_type: u16,
+    /// Its `AccessType` (`ro`, `wo`, `rw`, `rww`, `rwr`, `const`).
     pub access: String,
+    /// `PDOMapping=1`: it may be mapped into a PDO.
     pub pdo_mapping: bool,
+    /// Its `DefaultValue`, as written.
     pub default: Option<String>,
 }
 
@@ -214,6 +225,7 @@ impl EdsEntry {
 /// An EDS file read back.
 #[derive(Clone, Debug, Default)]
 pub struct Eds {
+    /// The file.
     pub path: PathBuf,
     /// Every entry, by (index, sub); a VAR is sub 0.
     pub entries: BTreeMap<(u16, u8), EdsEntry>,
@@ -222,20 +234,31 @@ pub struct Eds {
 /// An EDS that cannot be read, or a mapping it does not allow.
 #[derive(Debug)]
 pub enum EdsError {
+    /// The file cannot be read.
     Io {
+        /// The file.
         path: PathBuf,
+        /// The system's error.
         error: std::io::Error,
     },
+    /// A line that is not EDS syntax.
     Syntax {
+        /// The file.
         path: PathBuf,
+        /// The line, from 1.
         line: usize,
+        /// What is wrong.
         reason: String,
     },
     /// A PDO mapping entry the file does not allow.
     Mapping {
+        /// The file.
         path: PathBuf,
+        /// The object's index.
         index: u16,
+        /// The object's sub-index.
         sub: u8,
+        /// What is wrong.
         reason: String,
     },
 }

@@ -71,9 +71,17 @@ pub mod err {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum FrameError {
     /// The identifier does not fit 11 bits (standard) or 29 bits (extended).
-    IdOutOfRange { id: u32, extended: bool },
+    IdOutOfRange {
+        /// The identifier given.
+        id: u32,
+        /// It was meant as an extended (29-bit) one.
+        extended: bool,
+    },
     /// More than 8 payload bytes for a classic CAN frame.
-    TooLong { len: usize },
+    TooLong {
+        /// Payload bytes given.
+        len: usize,
+    },
 }
 
 impl fmt::Display for FrameError {
@@ -388,21 +396,47 @@ pub enum BusError {
     /// The controller went bus-off (TEC > 255): it no longer transmits.
     BusOff,
     /// Error passive (an error counter ≥ 128).
-    ErrorPassive { tx: bool, rx: bool },
+    ErrorPassive {
+        /// The transmit error counter is at the level.
+        tx: bool,
+        /// The receive error counter is at the level.
+        rx: bool,
+    },
     /// Error warning (an error counter ≥ 96).
-    ErrorWarning { tx: bool, rx: bool },
+    ErrorWarning {
+        /// The transmit error counter is at the level.
+        tx: bool,
+        /// The receive error counter is at the level.
+        rx: bool,
+    },
     /// A transmitted frame got no acknowledgement: no other node listens.
     NoAck,
     /// The driver timed out transmitting.
     TxTimeout,
     /// Lost arbitration at the given bit (normal on a busy bus).
-    LostArbitration { bit: u8 },
+    LostArbitration {
+        /// The bit position.
+        bit: u8,
+    },
     /// A controller buffer overflowed.
-    Overflow { rx: bool, tx: bool },
+    Overflow {
+        /// The receive buffer overflowed.
+        rx: bool,
+        /// The transmit buffer overflowed.
+        tx: bool,
+    },
     /// A protocol violation (stuff, form, bit or CRC error).
-    Protocol { kind: u8, location: u8 },
+    Protocol {
+        /// The violation's type bits (error frame data byte 2).
+        kind: u8,
+        /// Where in the frame it happened (data byte 3).
+        location: u8,
+    },
     /// A transceiver problem (wiring: CAN-H/CAN-L short or open).
-    Transceiver { status: u8 },
+    Transceiver {
+        /// The transceiver status (data byte 4).
+        status: u8,
+    },
     /// A generic bus error without further detail.
     BusError,
     /// The controller was restarted after bus-off.
@@ -410,7 +444,10 @@ pub enum BusError {
     /// Back to error active.
     BackToErrorActive,
     /// Only counters or unknown class bits.
-    Other { class: u32 },
+    Other {
+        /// The error class bits of the error frame's id.
+        class: u32,
+    },
 }
 
 impl BusError {

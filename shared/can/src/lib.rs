@@ -23,7 +23,7 @@
 //!   of every node in a range), for `mbfc can-scan`;
 //! - [`trace`]: `candump -L` log writer; [`busload`]: bus-load arithmetic.
 
-#![warn(missing_docs)]
+#![deny(missing_docs)]
 
 pub mod busload;
 pub mod canopen;

@@ -103,6 +103,7 @@ pub fn decode_rpdo1(frame: &CanFrame) -> Option<(NodeId, u16, i16)> {
 /// Decoded TPDO1 content.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Default)]
 pub struct Tpdo1 {
+    /// The statusword (object 0x6041).
     pub statusword: u16,
     /// Position actual (counts).
     pub position: i32,

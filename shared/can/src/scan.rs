@@ -19,14 +19,19 @@ use crate::transport::{CanBus, CanError};
 /// What a scan found out about one node.
 #[derive(Clone, Debug, PartialEq, Eq)]
 pub struct ScannedNode {
+    /// The node.
     pub node: NodeId,
     /// From its heartbeat or a node-guarding answer.
     pub state: Option<NmtState>,
+    /// Device type (object 0x1000).
     pub device_type: u32,
     /// Sub-indices it does not have are `None`.
     pub vendor_id: Option<u32>,
+    /// Product code (0x1018 sub 2).
     pub product_code: Option<u32>,
+    /// Revision number (0x1018 sub 3).
     pub revision: Option<u32>,
+    /// Serial number (0x1018 sub 4).
     pub serial: Option<u32>,
     /// 0x1008, if it has one.
     pub device_name: Option<String>,

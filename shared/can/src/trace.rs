@@ -167,13 +167,16 @@ pub fn unix_now_ns() -> u64 {
 pub struct TraceRecord {
     /// Timestamp (µs resolution) in ns since the Unix epoch.
     pub unix_ns: u64,
+    /// The interface name, e.g. `can0`.
     pub iface: String,
+    /// The frame.
     pub frame: CanFrame,
 }
 
 /// A line that is not `candump -L` format.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct TraceParseError {
+    /// What is wrong with the line.
     pub reason: &'static str,
 }
 

@@ -39,9 +39,13 @@ impl Default for AxisScaling {
 /// An invalid scaling parameter.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum UnitsError {
+    /// A gear ratio that is not finite or is zero.
     GearRatio(f64),
+    /// A rated torque (N·m) that is not finite and positive.
     RatedTorque(f64),
+    /// Encoder counts per revolution of zero.
     CountsPerRev,
+    /// A max torque (‰) beyond the i16 range of the target torque.
     MaxTorque(u16),
 }
 

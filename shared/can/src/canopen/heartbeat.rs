@@ -11,10 +11,15 @@ pub enum HeartbeatEvent {
     /// A boot-up message; `expected` after an NMT reset we asked for. An
     /// unexpected one means the node rebooted (power loss, watchdog) and
     /// lost its configuration.
-    BootUp { expected: bool },
+    BootUp {
+        /// It follows an NMT reset we asked for.
+        expected: bool,
+    },
     /// The reported NMT state changed (`from` is `None` on the first one).
     StateChanged {
+        /// The state before (`None`: the first heartbeat).
         from: Option<NmtState>,
+        /// The state now.
         to: NmtState,
     },
     /// No heartbeat within the consumer time. Reported once per loss.

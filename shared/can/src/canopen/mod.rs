@@ -45,9 +45,13 @@ impl fmt::Display for NodeId {
 /// (vendor-ID, assigned by CiA), which product, which revision, which one.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq, Hash)]
 pub struct Identity {
+    /// Vendor-ID (0x1018 sub 1, assigned by CiA).
     pub vendor_id: u32,
+    /// Product code (0x1018 sub 2).
     pub product_code: u32,
+    /// Revision number (0x1018 sub 3).
     pub revision: u32,
+    /// Serial number (0x1018 sub 4).
     pub serial: u32,
 }
 
@@ -127,16 +131,23 @@ pub mod cob {
 /// What a standard COB-ID is in the predefined connection set.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum CobKind {
+    /// NMT node control (COB-ID 0x000).
     Nmt,
+    /// SYNC (0x080).
     Sync,
+    /// The node's emergency message (0x080 + node).
     Emcy(NodeId),
     /// TPDO number (1..=4) and node.
     Tpdo(u8, NodeId),
     /// RPDO number (1..=4) and node.
     Rpdo(u8, NodeId),
+    /// SDO server → client (0x580 + node).
     SdoTx(NodeId),
+    /// SDO client → server (0x600 + node).
     SdoRx(NodeId),
+    /// Heartbeat and boot-up (0x700 + node).
     Heartbeat(NodeId),
+    /// Anything else.
     Other,
 }
 
@@ -173,10 +184,15 @@ pub fn classify(id: u16) -> CobKind {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 #[repr(u8)]
 pub enum NmtCommand {
+    /// Start remote node: to operational.
     Start = 0x01,
+    /// Stop remote node: to stopped.
     Stop = 0x02,
+    /// Enter pre-operational.
     EnterPreOperational = 0x80,
+    /// Reset node: the application and communication parameters.
     ResetNode = 0x81,
+    /// Reset communication: the communication parameters.
     ResetCommunication = 0x82,
 }
 
@@ -227,9 +243,13 @@ impl NmtCommand {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 #[repr(u8)]
 pub enum NmtState {
+    /// Boot-up (sent once, entering pre-operational).
     BootUp = 0x00,
+    /// Stopped.
     Stopped = 0x04,
+    /// Operational: PDOs are exchanged.
     Operational = 0x05,
+    /// Pre-operational: SDOs only.
     PreOperational = 0x7F,
 }
 
@@ -321,6 +341,7 @@ pub fn decode_sync(frame: &CanFrame) -> Option<Option<u8>> {
 /// An emergency message (CiA 301 §7.2.7).
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub struct Emergency {
+    /// The node that sent it.
     pub node: NodeId,
     /// Emergency error code (CiA 301 / CiA 402 table).
     pub code: u16,

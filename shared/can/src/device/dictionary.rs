@@ -10,14 +10,23 @@ use crate::canopen::sdo::SdoAbortCode;
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 #[repr(u16)]
 pub enum DataType {
+    /// BOOLEAN.
     Boolean = 0x0001,
+    /// INTEGER8.
     Integer8 = 0x0002,
+    /// INTEGER16.
     Integer16 = 0x0003,
+    /// INTEGER32.
     Integer32 = 0x0004,
+    /// UNSIGNED8.
     Unsigned8 = 0x0005,
+    /// UNSIGNED16.
     Unsigned16 = 0x0006,
+    /// UNSIGNED32.
     Unsigned32 = 0x0007,
+    /// VISIBLE_STRING.
     VisibleString = 0x0009,
+    /// DOMAIN (arbitrary bytes).
     Domain = 0x000F,
 }
 
@@ -64,10 +73,12 @@ pub enum Access {
 }
 
 impl Access {
+    /// It may be read (SDO upload).
     pub const fn readable(self) -> bool {
         !matches!(self, Access::Wo)
     }
 
+    /// It may be written (SDO download).
     pub const fn writable(self) -> bool {
         matches!(self, Access::Wo | Access::Rw | Access::Rww | Access::Rwr)
     }
@@ -97,9 +108,13 @@ impl Access {
 /// One sub-index (or a whole VAR object, sub-index 0).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Entry {
+    /// The sub-index (0 for a VAR).
     pub sub: u8,
+    /// Its name, as in the EDS.
     pub name: &'static str,
+    /// Its data type.
     pub ty: DataType,
+    /// Who may read and write it.
     pub access: Access,
     /// May be mapped into a PDO (in the direction `access` allows).
     pub pdo: bool,
@@ -135,16 +150,22 @@ impl Entry {
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 #[repr(u8)]
 pub enum ObjectKind {
+    /// A single value (VAR).
     Var = 0x7,
+    /// Values of one type, by sub-index (ARRAY).
     Array = 0x8,
+    /// Values of several types, by sub-index (RECORD).
     Record = 0x9,
 }
 
 /// One object (index).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Object {
+    /// The object's index.
     pub index: u16,
+    /// Its name, as in the EDS.
     pub name: &'static str,
+    /// VAR, ARRAY or RECORD.
     pub kind: ObjectKind,
     var: Option<Entry>,
     subs: &'static [Entry],

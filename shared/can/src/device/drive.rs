@@ -31,8 +31,11 @@ pub struct DriveFeedback {
 /// Parameters of a virtual drive.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct VirtualDriveConfig {
+    /// The drive's node id.
     pub node: NodeId,
+    /// The axis's unit scaling (counts, gear, rated torque).
     pub scaling: AxisScaling,
+    /// What the drive does on a quick stop (0x605A).
     pub quick_stop: QuickStopOption,
     /// SYNCs spent in Fault reaction active.
     pub fault_reaction_syncs: u16,

@@ -28,7 +28,9 @@ pub(super) const DELAY_SLOTS: usize = 16;
 pub struct SdoRecord {
     /// Download (write) or upload (read).
     pub write: bool,
+    /// The object's index.
     pub index: u16,
+    /// The object's sub-index.
     pub sub: u8,
     /// Data written, or data returned by a read.
     pub data: SdoData,
@@ -76,10 +78,15 @@ pub trait Application {
 /// What names a device: 0x1000, 0x1018 and the strings 0x1008..0x100A.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct DeviceInfo {
+    /// Device type (object 0x1000).
     pub device_type: u32,
+    /// The identity object 0x1018.
     pub identity: Identity,
+    /// Manufacturer device name (0x1008).
     pub name: &'static str,
+    /// Manufacturer hardware version (0x1009).
     pub hardware_version: &'static str,
+    /// Manufacturer software version (0x100A).
     pub software_version: &'static str,
 }
 

@@ -12,16 +12,22 @@ use crate::units::{AxisScaling, UnitsError};
 /// writes anything to it; revision and serial number are checked if given.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct ExpectedIdentity {
+    /// Device type (object 0x1000).
     pub device_type: u32,
+    /// Vendor-ID (0x1018 sub 1, assigned by CiA).
     pub vendor_id: u32,
+    /// Product code (0x1018 sub 2).
     pub product_code: u32,
+    /// Revision number (0x1018 sub 3), checked if given.
     pub revision: Option<u32>,
+    /// Serial number (0x1018 sub 4), checked if given.
     pub serial: Option<u32>,
 }
 
 /// A monitored node that is not a drive (see the [module docs](super)).
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct SensorNodeConfig {
+    /// The node.
     pub node: NodeId,
     /// TPDO1 payload bytes (1..=8); shorter frames are ignored.
     pub tpdo1_len: u8,
@@ -32,8 +38,11 @@ pub struct SensorNodeConfig {
 /// One axis (one drive node).
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct AxisConfig {
+    /// The node.
     pub node: NodeId,
+    /// The axis's unit scaling (counts, gear, rated torque).
     pub scaling: AxisScaling,
+    /// What the TPDOs carry besides statusword and position.
     pub feedback: FeedbackLayout,
     /// Checked at start-up and after a reboot (`None`: not checked). A
     /// drive that differs is never configured, started or enabled.
@@ -169,31 +178,47 @@ impl MasterConfig {
 /// Invalid master configuration.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub enum ConfigError {
+    /// No axis configured.
     NoAxes,
+    /// More axes than [`MAX_AXES`](crate::MAX_AXES).
     TooManyAxes {
+        /// How many were configured.
         count: usize,
     },
+    /// More sensor nodes than [`MAX_SENSORS`](crate::MAX_SENSORS).
     TooManySensors {
+        /// How many were configured.
         count: usize,
     },
     /// A sensor node's TPDO1 length outside 1..=8.
     SensorTpdoLength {
+        /// The node.
         node: NodeId,
+        /// The TPDO1 length configured.
         len: u8,
     },
+    /// Two nodes with one node id.
     DuplicateNode {
+        /// The node.
         node: NodeId,
     },
+    /// An axis's scaling is invalid.
     Scaling {
+        /// The node.
         node: NodeId,
+        /// What is wrong with the scaling.
         error: UnitsError,
     },
+    /// A cycle period of zero.
     ZeroCyclePeriod,
+    /// A missed-feedback limit of zero.
     ZeroMissLimit,
     /// The consumer timeout must exceed the producer period (CiA 301
     /// practice: at least 1.5×), or every jittered heartbeat is a "loss".
     HeartbeatTimeout {
+        /// The heartbeat producer period, ms.
         producer_ms: u16,
+        /// The consumer timeout, ms.
         timeout_ms: u16,
     },
 }

@@ -17,9 +17,11 @@ const MAX_DRAIN: usize = 64;
 /// Feedback and command of one axis after a cycle.
 #[derive(Clone, Copy, Debug, PartialEq)]
 pub struct AxisFeedback {
+    /// The node.
     pub node: NodeId,
     /// Latest statusword (0 before the first TPDO).
     pub statusword: u16,
+    /// The CiA 402 state the statusword says (`None` before the first TPDO).
     pub state: Option<DriveState>,
     /// Joint angle (rad).
     pub position_rad: f64,
@@ -44,6 +46,7 @@ pub struct AxisFeedback {
 /// The latest TPDO1 of a sensor node after a cycle.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct SensorFeedback {
+    /// The node.
     pub node: NodeId,
     /// Payload of the latest TPDO1 (zeros before the first).
     pub data: [u8; 8],
@@ -56,7 +59,9 @@ pub struct SensorFeedback {
 /// Controlwords and target torques one [`CanopenMaster::end_cycle`] sent.
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct Commands {
+    /// Controlword per axis, in axis order.
     pub controlwords: [u16; MAX_AXES],
+    /// Target torque per axis, ‰ of rated torque.
     pub target_torque_permille: [i16; MAX_AXES],
     /// A send or flush that failed (the first of the cycle).
     pub fault: Option<CanFault>,

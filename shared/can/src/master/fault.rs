@@ -14,36 +14,82 @@ pub enum CanFault {
     /// No (complete) TPDO set for `cycles` consecutive cycles. Reported once
     /// when the limit is reached; the axis' torque is zeroed until TPDOs
     /// return.
-    TpdoMissing { node: NodeId, cycles: u16 },
+    TpdoMissing {
+        /// The node.
+        node: NodeId,
+        /// Consecutive cycles without it.
+        cycles: u16,
+    },
     /// An EMCY with a non-zero error code.
-    Emergency { node: NodeId, emcy: Emergency },
+    Emergency {
+        /// The node.
+        node: NodeId,
+        /// The emergency message.
+        emcy: Emergency,
+    },
     /// The node's heartbeat stopped.
-    HeartbeatLost { node: NodeId },
+    HeartbeatLost {
+        /// The node.
+        node: NodeId,
+    },
     /// A boot-up the master did not ask for (the node rebooted and lost its
     /// configuration).
-    UnexpectedBootUp { node: NodeId },
+    UnexpectedBootUp {
+        /// The node.
+        node: NodeId,
+    },
     /// The node reports an NMT state other than operational.
-    NotOperational { node: NodeId, state: NmtState },
+    NotOperational {
+        /// The node.
+        node: NodeId,
+        /// The NMT state it reports.
+        state: NmtState,
+    },
     /// The drive entered Fault reaction active / Fault.
-    DriveFault { node: NodeId, statusword: u16 },
+    DriveFault {
+        /// The node.
+        node: NodeId,
+        /// The statusword (object 0x6041).
+        statusword: u16,
+    },
     /// Configuring a rebooted node again failed; it stays unconfigured
     /// until the next fault reset tries again.
-    ReconfigureFailed { node: NodeId, error: SdoError },
+    ReconfigureFailed {
+        /// The node.
+        node: NodeId,
+        /// The SDO that failed.
+        error: SdoError,
+    },
     /// A rebooted node is not the configured device any more (another
     /// device took its node id): it is neither configured nor started.
     WrongDevice(IdentityMismatch),
     /// Bus-off.
-    BusOff { bus: BusName },
+    BusOff {
+        /// The bus.
+        bus: BusName,
+    },
     /// Error passive.
-    ErrorPassive { bus: BusName },
+    ErrorPassive {
+        /// The bus.
+        bus: BusName,
+    },
     /// Transmissions are not acknowledged.
-    NoAck { bus: BusName },
+    NoAck {
+        /// The bus.
+        bus: BusName,
+    },
     /// The transmit queue is full (frames lost).
-    TxQueueFull { bus: BusName },
+    TxQueueFull {
+        /// The bus.
+        bus: BusName,
+    },
     /// Any other transport error (errno if any).
     Transport {
+        /// The bus.
         bus: BusName,
+        /// The operation that failed.
         op: &'static str,
+        /// The OS error number, if any.
         errno: Option<i32>,
     },
 }

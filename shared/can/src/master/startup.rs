@@ -21,22 +21,35 @@ pub enum StartupError {
     /// The bus failed (or reported bus-off/error passive/no-ack).
     Bus(CanError),
     /// No boot-up message within the boot timeout.
-    BootUpTimeout { node: NodeId },
+    BootUpTimeout {
+        /// The node.
+        node: NodeId,
+    },
     /// An SDO failed (names node and object).
     Sdo(SdoError),
     /// The node is not the configured device (0x1000 / 0x1018).
     WrongDevice(IdentityMismatch),
     /// The drive does not report mode 10 after it was set.
-    ModeNotAccepted { node: NodeId, display: i8 },
+    ModeNotAccepted {
+        /// The node.
+        node: NodeId,
+        /// The mode the drive reports (0x6061).
+        display: i8,
+    },
     /// 0x6076 differs from the configured rated torque.
     RatedTorqueMismatch {
+        /// The node.
         node: NodeId,
+        /// The configured rated torque, mN·m.
         configured_mnm: u32,
+        /// The drive's rated torque (0x6076), mN·m.
         drive_mnm: u32,
     },
     /// The drive did not report operational after NMT start.
     NotOperational {
+        /// The node.
         node: NodeId,
+        /// The NMT state it reports (`None`: none heard).
         state: Option<NmtState>,
     },
 }
@@ -103,14 +116,20 @@ impl From<SdoError> for StartupError {
 pub enum SdoStep {
     /// Expedited download.
     Write {
+        /// The object's index.
         index: u16,
+        /// The object's sub-index.
         sub: u8,
+        /// The value to write.
         value: SdoValue,
     },
     /// Upload and check.
     Read {
+        /// The object's index.
         index: u16,
+        /// The object's sub-index.
         sub: u8,
+        /// What the value read must be.
         check: ReadCheck,
     },
 }
@@ -140,10 +159,15 @@ impl ReadCheck {
 /// The values that say which device a node is.
 #[derive(Clone, Copy, Debug, PartialEq, Eq, Hash)]
 pub enum IdentityField {
+    /// Device type (0x1000).
     DeviceType,
+    /// Vendor-ID (0x1018 sub 1).
     VendorId,
+    /// Product code (0x1018 sub 2).
     ProductCode,
+    /// Revision number (0x1018 sub 3).
     Revision,
+    /// Serial number (0x1018 sub 4).
     Serial,
 }
 
@@ -174,9 +198,13 @@ impl IdentityField {
 /// A node that is not the configured device.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct IdentityMismatch {
+    /// The node.
     pub node: NodeId,
+    /// Which value differs.
     pub field: IdentityField,
+    /// The value configured.
     pub expected: u32,
+    /// The value the node answered.
     pub found: u32,
 }
 

@@ -34,9 +34,13 @@ pub const DEFAULT_MAX_PACKET: usize = 1472;
 /// Packet header fields.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct PacketHeader {
+    /// Protocol version (2).
     pub version: u8,
+    /// Operation code (0: DATA).
     pub op_code: u8,
+    /// Sequence number, wrapping at 256.
     pub seq: u8,
+    /// Frames in the packet.
     pub count: u16,
 }
 
@@ -44,21 +48,53 @@ pub struct PacketHeader {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum CannelloniError {
     /// Shorter than the 5-byte header.
-    ShortHeader { len: usize },
+    ShortHeader {
+        /// Bytes received.
+        len: usize,
+    },
     /// Not protocol version 2.
-    BadVersion { version: u8 },
+    BadVersion {
+        /// The version received.
+        version: u8,
+    },
     /// Not a DATA packet.
-    BadOpCode { op_code: u8 },
+    BadOpCode {
+        /// The op code received.
+        op_code: u8,
+    },
     /// The packet ends inside frame `index`.
-    Truncated { index: u16 },
+    Truncated {
+        /// The frame's position in the packet.
+        index: u16,
+    },
     /// A classic frame with a length above 8.
-    BadLength { index: u16, len: u8 },
+    BadLength {
+        /// The frame's position in the packet.
+        index: u16,
+        /// The length given.
+        len: u8,
+    },
     /// A well-formed frame whose id/flags are not a valid classic frame.
-    BadFrame { index: u16, can_id: u32 },
+    BadFrame {
+        /// The frame's position in the packet.
+        index: u16,
+        /// The frame's CAN id field.
+        can_id: u32,
+    },
     /// A CAN FD frame (skipped: this crate speaks classic CAN).
-    FdUnsupported { index: u16, can_id: u32 },
+    FdUnsupported {
+        /// The frame's position in the packet.
+        index: u16,
+        /// The frame's CAN id field.
+        can_id: u32,
+    },
     /// The output buffer cannot hold the packet.
-    BufferTooSmall { needed: usize, available: usize },
+    BufferTooSmall {
+        /// Bytes the packet needs.
+        needed: usize,
+        /// Bytes the buffer has.
+        available: usize,
+    },
     /// More than 65535 frames.
     TooManyFrames,
 }

@@ -54,9 +54,19 @@ pub trait CanBus {
 #[derive(Clone, Copy, PartialEq, Eq, Hash)]
 pub enum BusName {
     /// A SocketCAN interface (`can0`); at most 15 bytes like `IFNAMSIZ`.
-    SocketCan { name: [u8; 16], len: u8 },
+    SocketCan {
+        /// The name's bytes (NUL-padded).
+        name: [u8; 16],
+        /// Bytes of the name used.
+        len: u8,
+    },
     /// A cannelloni/UDP endpoint.
-    Udp { local: SocketAddr, peer: SocketAddr },
+    Udp {
+        /// This end's address.
+        local: SocketAddr,
+        /// The peer's address.
+        peer: SocketAddr,
+    },
     /// Anything else (in-memory test buses).
     Other(&'static str),
 }
@@ -104,26 +114,55 @@ pub enum CanError {
     /// interface, no permission, address in use ...). Raised at open time
     /// only, so the reason may be a formatted string.
     Unavailable {
+        /// The bus.
         bus: BusName,
+        /// Why it cannot be used.
         reason: String,
+        /// The OS error number, if any.
         os_error: Option<i32>,
     },
     /// An operating-system error on an open endpoint.
     Io {
+        /// The bus.
         bus: BusName,
+        /// The operation that failed.
         op: &'static str,
+        /// The OS error.
         source: io::Error,
     },
     /// The controller reported bus-off: it no longer transmits.
-    BusOff { bus: BusName, frame: CanFrame },
+    BusOff {
+        /// The bus.
+        bus: BusName,
+        /// The error frame the controller sent.
+        frame: CanFrame,
+    },
     /// The controller reported error passive.
-    ErrorPassive { bus: BusName, frame: CanFrame },
+    ErrorPassive {
+        /// The bus.
+        bus: BusName,
+        /// The error frame the controller sent.
+        frame: CanFrame,
+    },
     /// A transmitted frame got no acknowledgement.
-    NoAck { bus: BusName, frame: CanFrame },
+    NoAck {
+        /// The bus.
+        bus: BusName,
+        /// The error frame the controller sent.
+        frame: CanFrame,
+    },
     /// The transmit queue (socket buffer) is full; the frame was not sent.
-    TxQueueFull { bus: BusName },
+    TxQueueFull {
+        /// The bus.
+        bus: BusName,
+    },
     /// A frame could not be represented on this transport.
-    InvalidFrame { bus: BusName, error: FrameError },
+    InvalidFrame {
+        /// The bus.
+        bus: BusName,
+        /// Why the frame cannot be represented.
+        error: FrameError,
+    },
 }
 
 impl CanError {

@@ -16,9 +16,13 @@ const RX_BUF_LEN: usize = 65_536;
 /// Counters of a [`UdpCanBus`] (diagnostics; never reset).
 #[derive(Clone, Copy, Debug, Default, PartialEq, Eq)]
 pub struct UdpStats {
+    /// UDP packets sent.
     pub tx_packets: u64,
+    /// CAN frames sent.
     pub tx_frames: u64,
+    /// UDP packets received.
     pub rx_packets: u64,
+    /// CAN frames received.
     pub rx_frames: u64,
     /// Packets missing according to the peer's sequence numbers.
     pub rx_seq_gaps: u64,

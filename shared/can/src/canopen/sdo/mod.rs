@@ -23,11 +23,17 @@ pub use server::{ObjectAccess, SdoServer, ServedTransfer};
 /// A typed value for an expedited download.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum SdoValue {
+    /// An unsigned 8-bit value.
     U8(u8),
+    /// A signed 8-bit value.
     I8(i8),
+    /// An unsigned 16-bit value.
     U16(u16),
+    /// A signed 16-bit value.
     I16(i16),
+    /// An unsigned 32-bit value.
     U32(u32),
+    /// A signed 32-bit value.
     I32(i32),
 }
 
@@ -203,24 +209,43 @@ impl fmt::Debug for SdoBuffer {
 pub struct SdoAbortCode(pub u32);
 
 impl SdoAbortCode {
+    /// Toggle bit not alternated.
     pub const TOGGLE_BIT: SdoAbortCode = SdoAbortCode(0x0503_0000);
+    /// SDO protocol timed out.
     pub const TIMEOUT: SdoAbortCode = SdoAbortCode(0x0504_0000);
+    /// Client/server command specifier not valid or unknown.
     pub const BAD_COMMAND: SdoAbortCode = SdoAbortCode(0x0504_0001);
+    /// Unsupported access to an object.
     pub const UNSUPPORTED_ACCESS: SdoAbortCode = SdoAbortCode(0x0601_0000);
+    /// Attempt to read a write-only object.
     pub const WRITE_ONLY: SdoAbortCode = SdoAbortCode(0x0601_0001);
+    /// Attempt to write a read-only object.
     pub const READ_ONLY: SdoAbortCode = SdoAbortCode(0x0601_0002);
+    /// Object does not exist in the object dictionary.
     pub const NO_OBJECT: SdoAbortCode = SdoAbortCode(0x0602_0000);
+    /// Object cannot be mapped to the PDO.
     pub const NOT_MAPPABLE: SdoAbortCode = SdoAbortCode(0x0604_0041);
+    /// The objects to be mapped would exceed the PDO length.
     pub const PDO_TOO_LONG: SdoAbortCode = SdoAbortCode(0x0604_0042);
+    /// Out of memory.
     pub const OUT_OF_MEMORY: SdoAbortCode = SdoAbortCode(0x0504_0005);
+    /// Data type does not match: length of service parameter does not match.
     pub const TYPE_MISMATCH: SdoAbortCode = SdoAbortCode(0x0607_0010);
+    /// Data type does not match: length of service parameter too high.
     pub const TOO_LONG: SdoAbortCode = SdoAbortCode(0x0607_0012);
+    /// Data type does not match: length of service parameter too low.
     pub const TOO_SHORT: SdoAbortCode = SdoAbortCode(0x0607_0013);
+    /// Sub-index does not exist.
     pub const NO_SUBINDEX: SdoAbortCode = SdoAbortCode(0x0609_0011);
+    /// Invalid value for parameter (download only).
     pub const INVALID_VALUE: SdoAbortCode = SdoAbortCode(0x0609_0030);
+    /// Value of parameter written too high.
     pub const VALUE_TOO_HIGH: SdoAbortCode = SdoAbortCode(0x0609_0031);
+    /// Value of parameter written too low.
     pub const VALUE_TOO_LOW: SdoAbortCode = SdoAbortCode(0x0609_0032);
+    /// General error.
     pub const GENERAL: SdoAbortCode = SdoAbortCode(0x0800_0000);
+    /// Data cannot be transferred or stored because of the present device state.
     pub const DEVICE_STATE: SdoAbortCode = SdoAbortCode(0x0800_0022);
 
     /// The standard's text for the code.
@@ -280,28 +305,50 @@ impl fmt::Display for SdoAbortCode {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum SdoError {
     /// A transfer is already pending on this client.
-    Busy { node: NodeId },
+    Busy {
+        /// The node.
+        node: NodeId,
+    },
     /// No response before the deadline.
-    Timeout { node: NodeId, index: u16, sub: u8 },
+    Timeout {
+        /// The node.
+        node: NodeId,
+        /// The object's index.
+        index: u16,
+        /// The object's sub-index.
+        sub: u8,
+    },
     /// The server aborted the transfer.
     Aborted {
+        /// The node.
         node: NodeId,
+        /// The object's index.
         index: u16,
+        /// The object's sub-index.
         sub: u8,
+        /// The server's abort code.
         code: SdoAbortCode,
     },
     /// The object is longer than the client's buffer ([`SDO_BUFFER`]).
     TooLong {
+        /// The node.
         node: NodeId,
+        /// The object's index.
         index: u16,
+        /// The object's sub-index.
         sub: u8,
+        /// The object's size, bytes.
         size: usize,
     },
     /// The server answered something this client does not speak.
     Protocol {
+        /// The node.
         node: NodeId,
+        /// The object's index.
         index: u16,
+        /// The object's sub-index.
         sub: u8,
+        /// What was not understood.
         reason: &'static str,
     },
 }
@@ -444,7 +491,9 @@ pub fn upload_segment_response(node: NodeId, toggle: bool, data: &[u8], last: bo
 /// Up to 7 bytes of a segment.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub struct Segment {
+    /// The toggle bit.
     pub toggle: bool,
+    /// The last segment of the transfer.
     pub last: bool,
     data: [u8; 7],
     len: u8,
@@ -474,27 +523,55 @@ impl Segment {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum SdoRequest {
     /// Expedited download (write) of `data`.
-    Download { index: u16, sub: u8, data: SdoData },
+    Download {
+        /// The object's index.
+        index: u16,
+        /// The object's sub-index.
+        sub: u8,
+        /// The value (up to four bytes).
+        data: SdoData,
+    },
     /// A segmented download starts (`size` if indicated).
     SegmentedDownload {
+        /// The object's index.
         index: u16,
+        /// The object's sub-index.
         sub: u8,
+        /// The total size in bytes, if indicated.
         size: Option<u32>,
     },
     /// The next segment of a segmented download.
     DownloadSegment(Segment),
     /// Upload (read).
-    Upload { index: u16, sub: u8 },
+    Upload {
+        /// The object's index.
+        index: u16,
+        /// The object's sub-index.
+        sub: u8,
+    },
     /// The next segment of a segmented upload, please.
-    UploadSegment { toggle: bool },
+    UploadSegment {
+        /// The toggle bit.
+        toggle: bool,
+    },
     /// The client aborted.
     Abort {
+        /// The object's index.
         index: u16,
+        /// The object's sub-index.
         sub: u8,
+        /// The client's abort code.
         code: SdoAbortCode,
     },
     /// Block transfers and unknown command specifiers.
-    Unsupported { index: u16, sub: u8, command: u8 },
+    Unsupported {
+        /// The object's index.
+        index: u16,
+        /// The object's sub-index.
+        sub: u8,
+        /// The command specifier byte.
+        command: u8,
+    },
 }
 
 /// Decodes a request frame (COB-ID 0x600 + node) for the addressed node.
@@ -554,27 +631,55 @@ fn expedited_data(cs: u8, d: &[u8; 8]) -> SdoData {
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum SdoReply {
     /// Download confirmed (expedited, or the start of a segmented one).
-    DownloadAck { index: u16, sub: u8 },
+    DownloadAck {
+        /// The object's index.
+        index: u16,
+        /// The object's sub-index.
+        sub: u8,
+    },
     /// A download segment confirmed.
-    DownloadSegmentAck { toggle: bool },
+    DownloadSegmentAck {
+        /// The toggle bit.
+        toggle: bool,
+    },
     /// Expedited upload data.
-    Upload { index: u16, sub: u8, data: SdoData },
+    Upload {
+        /// The object's index.
+        index: u16,
+        /// The object's sub-index.
+        sub: u8,
+        /// The value (up to four bytes).
+        data: SdoData,
+    },
     /// The server starts a segmented upload (`size` if indicated).
     SegmentedUpload {
+        /// The object's index.
         index: u16,
+        /// The object's sub-index.
         sub: u8,
+        /// The total size in bytes, if indicated.
         size: Option<u32>,
     },
     /// The next segment of a segmented upload.
     UploadSegment(Segment),
     /// The server aborted.
     Abort {
+        /// The object's index.
         index: u16,
+        /// The object's sub-index.
         sub: u8,
+        /// The server's abort code.
         code: SdoAbortCode,
     },
     /// Block transfers and unknown server command specifiers.
-    Unsupported { index: u16, sub: u8, command: u8 },
+    Unsupported {
+        /// The object's index.
+        index: u16,
+        /// The object's sub-index.
+        sub: u8,
+        /// The command specifier byte.
+        command: u8,
+    },
 }
 
 /// Decodes a reply frame (COB-ID 0x580 + node).
@@ -622,15 +727,21 @@ pub fn decode_reply(frame: &CanFrame) -> Option<(NodeId, SdoReply)> {
 /// A completed transfer.
 #[derive(Clone, Copy, Debug, PartialEq, Eq)]
 pub enum SdoResponse {
+    /// A download (write) completed.
     Downloaded {
+        /// The object's index.
         index: u16,
+        /// The object's sub-index.
         sub: u8,
     },
     /// `data` is the first (up to) four bytes; a segmented upload's whole
     /// value is [`SdoClient::uploaded`].
     Uploaded {
+        /// The object's index.
         index: u16,
+        /// The object's sub-index.
         sub: u8,
+        /// The first (up to) four bytes.
         data: SdoData,
     },
 }

@@ -24,7 +24,9 @@ pub trait ObjectAccess {
 pub struct ServedTransfer {
     /// Download (write) or upload (read).
     pub write: bool,
+    /// The object's index.
     pub index: u16,
+    /// The object's sub-index.
     pub sub: u8,
     /// The first (up to) four bytes written or read.
     pub data: SdoData,
