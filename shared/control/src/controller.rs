@@ -48,39 +48,39 @@ pub trait ForceController<const N: usize, const D: usize> {
     /// use mbfc_control::{ForceController, ForceInput, MatchedModel,
     ///     ModelBasedController, PlanarArmParams, Vector2};
     ///
-/// let arm = PlanarArmParams {
-///     l1: 0.4, l2: 0.3, m1: 1.0, lc1: 0.2, i1: 0.01, m_elbow: 0.5,
-///     m2: 1.0, lc2: 0.15, i2: 0.01, gear_ratio: 100.0, rotor_inertia: 1e-5,
-///     elbow_up: true,
-/// }
-/// .arm();
-/// let mut controller =
-///     ModelBasedController::new(arm, MatchedModel { eps: 0.01 }, Vector2::new(30.0, 30.0));
-/// // Pressing on a wall with exactly the desired force: the model stays at
-/// // rest and the robot applies τ = Jᵀ Fd.
-/// let q = arm.inverse_kinematics(&Vector2::new(0.25, 0.40), true).unwrap();
-/// let input = ForceInput {
-///     t: 0.0,
-///     dt: 1e-3,
-///     q,
-///     qd: Vector2::zeros(),
-///     fd: Vector2::new(5.0, 0.0),
-///     fe: Vector2::new(5.0, 0.0),
-/// };
-/// let out = controller.step(&input);
-/// let jt = mbfc_control::ArmDynamics::jacobian(&arm, &q).transpose();
-/// assert!((out.tau - jt * input.fd).norm() < 1e-12);
-/// assert_eq!(out.qm_dot, Vector2::zeros());
-///
-/// // Free motion (no contact force): the model accelerates, Mr q̈m = Jᵀ Fd,
-/// // and the velocity gain pulls the robot after it.
-/// let out = controller.step(&ForceInput { fe: Vector2::zeros(), ..input });
-/// let mr = mbfc_control::ArmDynamics::mass(&arm, &q) * 1.01;
-/// assert!((mr * out.qm_dot - jt * input.fd * input.dt).norm() < 1e-12);
-/// let xm_dot = mbfc_control::ArmDynamics::jacobian(&arm, &q) * out.qm_dot;
-/// assert!(xm_dot.dot(&input.fd) > 0.0, "the model moves with the force");
-/// assert!((out.tau - (jt * input.fd + out.qm_dot * 30.0)).norm() < 1e-12);
-/// ```
+    /// let arm = PlanarArmParams {
+    ///     l1: 0.4, l2: 0.3, m1: 1.0, lc1: 0.2, i1: 0.01, m_elbow: 0.5,
+    ///     m2: 1.0, lc2: 0.15, i2: 0.01, gear_ratio: 100.0, rotor_inertia: 1e-5,
+    ///     elbow_up: true,
+    /// }
+    /// .arm();
+    /// let mut controller =
+    ///     ModelBasedController::new(arm, MatchedModel { eps: 0.01 }, Vector2::new(30.0, 30.0));
+    /// // Pressing on a wall with exactly the desired force: the model stays at
+    /// // rest and the robot applies τ = Jᵀ Fd.
+    /// let q = arm.inverse_kinematics(&Vector2::new(0.25, 0.40), true).unwrap();
+    /// let input = ForceInput {
+    ///     t: 0.0,
+    ///     dt: 1e-3,
+    ///     q,
+    ///     qd: Vector2::zeros(),
+    ///     fd: Vector2::new(5.0, 0.0),
+    ///     fe: Vector2::new(5.0, 0.0),
+    /// };
+    /// let out = controller.step(&input);
+    /// let jt = mbfc_control::ArmDynamics::jacobian(&arm, &q).transpose();
+    /// assert!((out.tau - jt * input.fd).norm() < 1e-12);
+    /// assert_eq!(out.qm_dot, Vector2::zeros());
+    ///
+    /// // Free motion (no contact force): the model accelerates, Mr q̈m = Jᵀ Fd,
+    /// // and the velocity gain pulls the robot after it.
+    /// let out = controller.step(&ForceInput { fe: Vector2::zeros(), ..input });
+    /// let mr = mbfc_control::ArmDynamics::mass(&arm, &q) * 1.01;
+    /// assert!((mr * out.qm_dot - jt * input.fd * input.dt).norm() < 1e-12);
+    /// let xm_dot = mbfc_control::ArmDynamics::jacobian(&arm, &q) * out.qm_dot;
+    /// assert!(xm_dot.dot(&input.fd) > 0.0, "the model moves with the force");
+    /// assert!((out.tau - (jt * input.fd + out.qm_dot * 30.0)).norm() < 1e-12);
+    /// ```
     fn step(&mut self, input: &ForceInput<N, D>) -> ForceOutput<N>;
     /// Forget internal state (the model velocity) so the next step starts from rest.
     fn reset(&mut self);

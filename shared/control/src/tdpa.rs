@@ -711,7 +711,7 @@ pub enum ClaimRefusal {
     /// NaN, infinite or negative.
     NotFinite,
     /// Below the last one believed: E_in never decreases at its sender.
-   Fell {
+    Fell {
         /// The last E_in believed, J.
         last_j: f64,
         /// The E_in claimed, J.
@@ -719,7 +719,7 @@ pub enum ClaimRefusal {
     },
     /// Rose faster than the channel's power bound allows since the last one
     /// believed.
-   TooFast {
+    TooFast {
         /// The most E_in could have risen to, J.
         allowed_j: f64,
         /// The E_in claimed, J.

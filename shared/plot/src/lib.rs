@@ -121,7 +121,7 @@ pub struct Bucket {
 #[derive(Debug)]
 pub enum PlotError {
     /// The PNG could not be written (missing directory, permissions, not a `.png` name).
-   Io {
+    Io {
         /// The output file.
         path: PathBuf,
         /// The system's error.
