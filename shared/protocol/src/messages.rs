@@ -227,9 +227,10 @@ pub struct ServoState {
     /// Measured force Fe, N, base frame: what the robot applies to the
     /// environment.
     pub fe: [f64; TASK_DIM],
-    /// The desired force Fd applied this cycle, N, base frame (after
-    /// ramps, limits and, with the coupling at the servo, the passivity
-    /// damper).
+    /// The desired force Fd applied this cycle, N, base frame: the
+    /// command's, or with the coupling at the servo the coupling force after
+    /// the passivity damper; ramped toward zero while the command is stale,
+    /// zero unless enabled.
     pub fd: [f64; TASK_DIM],
     /// Coupling at the servo ([`CommandKind::Motion`], the master at
     /// another site): the coupling force before the passivity damper, N,
@@ -637,7 +638,7 @@ wire!(OperatorCommand = "mbfc::OperatorCommand.v1" {
 code_enum! {
     /// The system state the supervisor owns.
     pub enum SystemState {
-        /// Starting: not every process seen yet.
+        /// Starting: no state from the servo yet (or it shut down).
         Init = 0 => "Init",
         /// Ready, torque off, waiting for enable.
         Standby = 1 => "Standby",
@@ -653,7 +654,7 @@ code_enum! {
 bit_set! {
     /// Liveness bits of [`SupervisorStatus::alive`].
     pub mod alive: u8 {
-        /// The servo's states arrive.
+        /// The servo's states arrive (within its timeout).
         SERVO = 1 << 0 => "servo",
         /// The master's commands arrive.
         MASTER = 1 << 1 => "master",
