@@ -140,18 +140,25 @@ pub const UNIX_SOCKET_PATH_MAX: usize = 107;
 /// Why a text is not an endpoint this build can use.
 #[derive(Debug, Clone, PartialEq, Eq, thiserror::Error)]
 pub enum EndpointError {
+    /// No `protocol/` before the address.
     #[error("expected protocol/address, e.g. unixsock-stream/bridge.sock or tls/192.0.2.10:7447")]
     NoProtocol,
+    /// A protocol this build does not have.
     #[error("protocol {0:?}: this build has unixsock-stream, tls and tcp")]
     Protocol(String),
+    /// A Unix socket without a path.
     #[error("the socket's path is empty")]
     EmptySocketPath,
+    /// A Unix socket path too long, or with a NUL.
     #[error("the socket's path must be at most {UNIX_SOCKET_PATH_MAX} bytes without NUL")]
     SocketPath,
+    /// TCP or TLS without `:port`.
     #[error("expected host:port after the protocol")]
     NoPort,
+    /// A port that is not a number from 0 to 65535.
     #[error("port {0:?} is not a number from 0 to 65535")]
     Port(String),
+    /// TCP or TLS without a host.
     #[error("the host is empty")]
     EmptyHost,
 }

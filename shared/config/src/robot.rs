@@ -527,9 +527,13 @@ pub(crate) fn validate(c: &Config) -> Result<(), ConfigError> {
      task {task}); the servo and the simulated plant run it"
 )]
 pub struct NotPlanar {
+    /// The command or part that needs the planar arm.
     pub what: String,
+    /// The configured `robot.urdf`.
     pub urdf: String,
+    /// Its chain's moving joints.
     pub joints: usize,
+    /// Its task space (`planar`, `translation`).
     pub task: &'static str,
 }
 

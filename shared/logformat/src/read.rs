@@ -72,6 +72,7 @@ enum RecordError {
     Malformed(u8),
 }
 
+/// Damage found in the file.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct Corruption {
     /// Byte offset of the damaged record.

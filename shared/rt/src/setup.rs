@@ -194,11 +194,18 @@ fn prefault_heap(bytes: usize) {
 pub enum FifoError {
     /// Not a SCHED_FIFO priority at all.
     #[error("SCHED_FIFO priority {priority}: {reason}")]
-    OutOfRange { priority: u8, reason: String },
+    OutOfRange {
+        /// The priority asked for.
+        priority: u8,
+        /// Why it is not one.
+        reason: String,
+    },
     /// The OS refused it (no CAP_SYS_NICE, no rtprio in limits.conf).
     #[error("SCHED_FIFO priority {priority} refused: {source}")]
     Refused {
+        /// The priority asked for.
         priority: u8,
+        /// The OS's refusal.
         #[source]
         source: thread_priority::Error,
     },
