@@ -135,6 +135,7 @@ pub struct CyclicBus<'a> {
     pub cycle_hz: f64,
     /// Axes (drives) on the bus.
     pub axes: usize,
+    /// What each axis's TPDOs carry besides statusword and position.
     pub feedback: FeedbackLayout,
     /// Sensor nodes on the bus: each sends one TPDO of this many bytes per
     /// SYNC, named as given.
@@ -146,6 +147,7 @@ pub struct CyclicBus<'a> {
 /// One frame type's share of a cycle.
 #[derive(Clone, Debug, PartialEq)]
 pub struct FrameShare {
+    /// The frame type (`SYNC`, `RPDO1`, …).
     pub frame: &'static str,
     /// Payload bytes.
     pub bytes: u8,
@@ -153,6 +155,7 @@ pub struct FrameShare {
     pub per_cycle: f64,
     /// Worst-case bits of one frame, interframe space included.
     pub bits_each: u32,
+    /// Worst-case bits per cycle of all frames of this type.
     pub bits_per_cycle: f64,
 }
 
