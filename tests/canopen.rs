@@ -24,16 +24,29 @@ static SERIAL: Mutex<()> = Mutex::new(());
 /// `mbfc drive-sim` with `config/can-emulated.toml` and `sets` on ports of
 /// its own; the scenario's JSON.
 fn scenario(name: &str, sets: &[&str]) -> Value {
+    scenario_on("config/can-emulated.toml", 1, name, sets)
+}
+
+/// Ports the kernel hands out, released again for the processes.
+fn ports(n: usize) -> Vec<std::net::SocketAddr> {
+    let s: Vec<_> = (0..n)
+        .map(|_| std::net::UdpSocket::bind("127.0.0.1:0").unwrap())
+        .collect();
+    s.iter().map(|s| s.local_addr().unwrap()).collect()
+}
+
+/// A scenario against drive `drive` of `config`: the planar arm's one bus,
+/// or the Panda's (config/panda-can.toml) second bus, which has drives
+/// 5 to 7 and the force sensor.
+fn scenario_on(config: &str, drive: u8, name: &str, sets: &[&str]) -> Value {
     let _one = SERIAL.lock().unwrap_or_else(|e| e.into_inner());
     let py = common::venv::python();
-    let a = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
-    let b = std::net::UdpSocket::bind("127.0.0.1:0").unwrap();
-    let (local, remote) = (a.local_addr().unwrap(), b.local_addr().unwrap());
-    drop((a, b));
+    let p = ports(4);
+    let (local, remote) = (p[2], p[3]);
     let mut args = vec![
         "drive-sim".to_string(),
         "--config".into(),
-        "config/can-emulated.toml".into(),
+        config.into(),
         "--duration".into(),
         "120".into(),
         "--set".into(),
@@ -41,6 +54,17 @@ fn scenario(name: &str, sets: &[&str]) -> Value {
         "--set".into(),
         format!("can.udp_drive_sim=\"{remote}\""),
     ];
+    if config.contains("panda") {
+        args.extend([
+            "--set".into(),
+            format!(
+                "can.buses=[{{interface=\"can0\", udp_servo=\"{}\", udp_drive_sim=\"{}\", \
+                 nodes=[1, 2, 3, 4]}}, {{interface=\"can1\", udp_servo=\"{local}\", \
+                 udp_drive_sim=\"{remote}\", nodes=[5, 6, 7, 16]}}]",
+                p[0], p[1]
+            ),
+        ]);
+    }
     for s in sets {
         args.extend(["--set".to_string(), s.to_string()]);
     }
@@ -59,6 +83,7 @@ fn scenario(name: &str, sets: &[&str]) -> Value {
         ])
         .arg("--eds-dir")
         .arg(workspace_root().join("config/eds"))
+        .args(["--drive", &drive.to_string()])
         .output()
         .expect("run conformance.py");
     let _ = sim.stop(Duration::from_secs(5));
@@ -93,6 +118,31 @@ fn every_mandatory_object_uploads_from_both_devices() {
     assert_eq!(v["16"]["device_type"], 0x0000_0194);
     assert_eq!(v["1"]["device_name"], "mbfc virtual CiA 402 drive");
     assert_eq!(v["supported_drive_modes"], 1 << 9);
+}
+
+#[test]
+fn python_canopen_reads_and_drives_the_pandas_seventh_drive_on_its_second_bus() {
+    // Drive 7 and the 3-D force sensor on the Panda's second emulated bus.
+    let v = scenario_on("config/panda-can.toml", 7, "mandatory", &[]);
+    assert_eq!(v["7"]["device_type"], 0x0002_0192, "{v}");
+    assert_eq!(v["7"]["serial"], 7, "{v}");
+    assert_eq!(
+        v["16"]["device_name"], "mbfc virtual 3-D force sensor",
+        "{v}"
+    );
+    let v = scenario_on(
+        "config/panda-can.toml",
+        7,
+        "cia402",
+        &[
+            "can.drive_sim_faults.from=\"first-sync\"",
+            "can.drive_sim_faults.emcy_s=0.3",
+            "can.drive_sim_faults.emcy_node=7",
+            "can.drive_sim_sync_watchdog_ms=0",
+        ],
+    );
+    assert_eq!(v["states"][2], "OPERATION ENABLED", "{v}");
+    assert_eq!(v["emcy"]["code"], "0x2310", "{v}");
 }
 
 #[test]

@@ -430,7 +430,10 @@ def main():
     p.add_argument("--local", required=True)
     p.add_argument("--remote", required=True)
     p.add_argument("--eds-dir", required=True)
+    p.add_argument("--drive", type=int, default=1, help="the drive's node id (1 of the planar arm, 1-7 of the Panda)")
     a = p.parse_args()
+    global DRIVE
+    DRIVE = a.drive
     bus = Bus(a)
     try:
         print(json.dumps(SCENARIOS[a.scenario](bus)))
