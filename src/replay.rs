@@ -48,6 +48,9 @@ pub const EXIT_INCOMPLETE: u8 = 4;
 /// What a log holds for a replay.
 struct Logged_ {
     config_toml: String,
+    /// The logger's run record ("mbfc"): among others the offset that
+    /// turns a message's CLOCK_MONOTONIC t_ns into its Unix log time.
+    run_metadata: BTreeMap<String, String>,
     states: Vec<ServoState>,
     commands: HashMap<(u64, u64), ForceCommand>,
     modes: Vec<ModeCommand>,
@@ -403,6 +406,17 @@ enum ReplayError {
     MissingMode { seq: u64, mode_seq: u64 },
 }
 
+/// What failed writing the what-if MCAP.
+#[derive(Debug, thiserror::Error)]
+enum WhatIfError {
+    #[error(transparent)]
+    File(#[from] std::io::Error),
+    #[error(transparent)]
+    Mcap(#[from] mcap::McapError),
+    #[error(transparent)]
+    Encode(#[from] mbfc_logformat::EncodeError),
+}
+
 /// The configuration the log carries, with `sets` over it.
 fn config_of(toml: &str, sets: &[String]) -> Result<Config, ReplayError> {
     let dir = std::env::temp_dir().join(format!("mbfc-replay-{}", std::process::id()));
@@ -460,8 +474,14 @@ fn load(bytes: &[u8]) -> Result<Logged_, ReplayError> {
         .find(|(name, _)| name == mbfc_logger::CONFIG_METADATA)
         .and_then(|(_, mut m)| m.remove(mbfc_logger::CONFIG_METADATA_KEY))
         .unwrap_or_default();
+    let run_metadata = read::metadata(bytes)
+        .into_iter()
+        .find(|(name, _)| name == RUN_METADATA)
+        .map(|(_, m)| m)
+        .unwrap_or_default();
     Ok(Logged_ {
         config_toml,
+        run_metadata,
         states,
         commands,
         modes,
@@ -976,66 +996,74 @@ fn compare<const N: usize, const D: usize>(
     None
 }
 
-/// The logged and the replayed states in one MCAP, the log's schema for both.
+/// The name of the logger's run metadata record.
+const RUN_METADATA: &str = "mbfc";
+
+/// The logged and the replayed states in one MCAP, the log's schema for both,
+/// in time order with the log's Unix log times (Foxglove shows dates, and
+/// plays the two series side by side).
 fn write_what_if(
     path: &Path,
     log: &Logged_,
     replayed: &[ServoState],
     floats: FloatWidth,
-) -> Result<(), String> {
-    let file = std::fs::File::create(path).map_err(|e| e.to_string())?;
+) -> Result<(), WhatIfError> {
+    let file = std::fs::File::create(path)?;
     let mut w = mcap::WriteOptions::new()
         .compression(Some(mcap::Compression::Zstd))
-        .create(std::io::BufWriter::new(file))
-        .map_err(|e| e.to_string())?;
+        .create(std::io::BufWriter::new(file))?;
     let schema = mbfc_logformat::schema::<ServoState>(floats);
-    let sid = w
-        .add_schema(
-            &schema.name,
-            mbfc_logformat::schema::SCHEMA_ENCODING,
-            &schema.data,
-        )
-        .map_err(|e| e.to_string())?;
-    let logged_ch = w
-        .add_channel(
-            sid,
-            proto::SERVO_STATE.log_topic,
-            mbfc_logformat::schema::MESSAGE_ENCODING,
-            &BTreeMap::new(),
-        )
-        .map_err(|e| e.to_string())?;
-    let replayed_ch = w
-        .add_channel(
-            sid,
-            "/replay/servo/state",
-            mbfc_logformat::schema::MESSAGE_ENCODING,
-            &BTreeMap::new(),
-        )
-        .map_err(|e| e.to_string())?;
+    let sid = w.add_schema(
+        &schema.name,
+        mbfc_logformat::schema::SCHEMA_ENCODING,
+        &schema.data,
+    )?;
+    let logged_ch = w.add_channel(
+        sid,
+        proto::SERVO_STATE.log_topic,
+        mbfc_logformat::schema::MESSAGE_ENCODING,
+        &BTreeMap::new(),
+    )?;
+    let replayed_ch = w.add_channel(
+        sid,
+        "/replay/servo/state",
+        mbfc_logformat::schema::MESSAGE_ENCODING,
+        &BTreeMap::new(),
+    )?;
     w.write_metadata(&mcap::records::Metadata {
         name: mbfc_logger::CONFIG_METADATA.to_string(),
         metadata: BTreeMap::from([(
             mbfc_logger::CONFIG_METADATA_KEY.to_string(),
             log.config_toml.clone(),
         )]),
-    })
-    .map_err(|e| e.to_string())?;
+    })?;
+    if !log.run_metadata.is_empty() {
+        w.write_metadata(&mcap::records::Metadata {
+            name: RUN_METADATA.to_string(),
+            metadata: log.run_metadata.clone(),
+        })?;
+    }
+    // A log written before its run record had the offset: monotonic times.
+    let offset_ns: i128 = log
+        .run_metadata
+        .get("realtime_minus_monotonic_ns")
+        .and_then(|v| v.parse().ok())
+        .unwrap_or(0);
+    let log_time = |t_ns: u64| (t_ns as i128 + offset_ns).clamp(0, u64::MAX as i128) as u64;
     // The commands too, so the file is a log that replays on its own.
     let channel_of = |w: &mut mcap::Writer<_>, schema: mbfc_logformat::Schema, topic: &str| {
-        let id = w
-            .add_schema(
-                &schema.name,
-                mbfc_logformat::schema::SCHEMA_ENCODING,
-                &schema.data,
-            )
-            .map_err(|e| e.to_string())?;
+        let id = w.add_schema(
+            &schema.name,
+            mbfc_logformat::schema::SCHEMA_ENCODING,
+            &schema.data,
+        )?;
         w.add_channel(
             id,
             topic,
             mbfc_logformat::schema::MESSAGE_ENCODING,
             &BTreeMap::new(),
         )
-        .map_err(|e| e.to_string())
+        .map_err(WhatIfError::from)
     };
     let force_ch = channel_of(
         &mut w,
@@ -1053,35 +1081,52 @@ fn write_what_if(
         enc: &mut mbfc_logformat::Encoder,
         ch: u16,
         m: &T,
-    ) -> Result<(), String> {
-        let bytes = mbfc_logformat::encode(enc, m).map_err(|e| e.to_string())?;
+        log_time: u64,
+    ) -> Result<(), WhatIfError> {
+        let bytes = mbfc_logformat::encode(enc, m)?;
         w.write_to_known_channel(
             &mcap::records::MessageHeader {
                 channel_id: ch,
                 sequence: m.seq() as u32,
-                log_time: m.t_ns(),
-                publish_time: m.t_ns(),
+                log_time,
+                publish_time: log_time,
             },
             bytes,
         )
-        .map_err(|e| e.to_string())
+        .map_err(WhatIfError::from)
     }
-    let mut logged: Vec<&ServoState> = log.states.iter().collect();
-    logged.sort_by_key(|s| s.seq);
-    for s in logged {
-        put(&mut w, &mut enc, logged_ch, s)?;
+    enum Out<'a> {
+        Logged(&'a ServoState),
+        Replayed(&'a ServoState),
+        Force(&'a ForceCommand),
+        Mode(&'a ModeCommand),
     }
-    for s in replayed {
-        put(&mut w, &mut enc, replayed_ch, s)?;
+    // Every message in the order of its time (the sort is stable: a logged
+    // state before its replayed twin).
+    let mut out: Vec<(u64, Out)> = Vec::with_capacity(
+        log.states.len() + replayed.len() + log.commands.len() + log.modes.len(),
+    );
+    out.extend(log.states.iter().map(|s| (s.t_ns, Out::Logged(s))));
+    out.extend(replayed.iter().map(|s| (s.t_ns, Out::Replayed(s))));
+    out.extend(log.commands.values().map(|c| (c.t_ns, Out::Force(c))));
+    out.extend(log.modes.iter().map(|m| (m.t_ns, Out::Mode(m))));
+    out.sort_by_key(|(t, o)| {
+        let within = match o {
+            Out::Logged(s) | Out::Replayed(s) => s.seq,
+            Out::Force(c) => c.seq,
+            Out::Mode(m) => m.seq,
+        };
+        (*t, within)
+    });
+    for (t, o) in out {
+        let at = log_time(t);
+        match o {
+            Out::Logged(s) => put(&mut w, &mut enc, logged_ch, s, at)?,
+            Out::Replayed(s) => put(&mut w, &mut enc, replayed_ch, s, at)?,
+            Out::Force(c) => put(&mut w, &mut enc, force_ch, c, at)?,
+            Out::Mode(m) => put(&mut w, &mut enc, mode_ch, m, at)?,
+        }
     }
-    let mut commands: Vec<&ForceCommand> = log.commands.values().collect();
-    commands.sort_by_key(|c| (c.t_ns, c.seq));
-    for c in commands {
-        put(&mut w, &mut enc, force_ch, c)?;
-    }
-    for m in &log.modes {
-        put(&mut w, &mut enc, mode_ch, m)?;
-    }
-    w.finish().map_err(|e| e.to_string())?;
+    w.finish()?;
     Ok(())
 }
