@@ -11,9 +11,6 @@
 
 mod messages;
 pub mod runtime;
-// Pending: services.rs is being reworked by another engineer; its docs
-// come with that change.
-#[allow(missing_docs)]
 mod services;
 pub mod wire;
 

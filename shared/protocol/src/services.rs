@@ -22,9 +22,11 @@ pub struct Qos {
     /// What a reader of only the newest sample ([`Reading::Newest`]) queues:
     /// enough to count what it overtook after a late cycle, no more.
     pub newest_buffer: usize,
+    /// The most subscribers at once (logger, monitors, tools, a restart).
     pub max_subscribers: usize,
     /// More than one, so a restarted process can publish before the dead one is cleaned up.
     pub max_publishers: usize,
+    /// The most nodes (processes) that may hold the service open at once.
     pub max_nodes: usize,
     /// Overwrite a full subscriber's oldest sample instead of waiting: a
     /// stopped subscriber can never block a publisher (above all the servo).
@@ -34,8 +36,11 @@ pub struct Qos {
 /// One publish–subscribe service: its iceoryx2 name and the topic it is logged under.
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub struct Topic {
+    /// The iceoryx2 service name (`mbfc/<process>/<what>`).
     pub service: &'static str,
+    /// The topic name in the logger's MCAP (`/<process>/<what>`).
     pub log_topic: &'static str,
+    /// Its queueing, the same in every process.
     pub qos: Qos,
 }
 
@@ -57,6 +62,8 @@ pub const SERVO_STATE: Topic = Topic {
     log_topic: "/servo/state",
     qos: qos(1024),
 };
+/// The servo's [`crate::TimingReport`]s: wake-up lateness, compute time and
+/// overruns over a window of cycles; its readers want the newest.
 pub const SERVO_TIMING: Topic = Topic {
     service: "mbfc/servo/timing",
     log_topic: "/servo/timing",
@@ -68,6 +75,8 @@ pub const FORCE_COMMAND: Topic = Topic {
     log_topic: "/master/force_command",
     qos: qos(1024),
 };
+/// The supervisor's mode commands to the servo (enable, disable, controller);
+/// sent on change, so a short buffer.
 pub const MODE_COMMAND: Topic = Topic {
     service: "mbfc/supervisor/mode_command",
     log_topic: "/supervisor/mode_command",
@@ -134,10 +143,15 @@ pub const MASTER_EVENT: &str = "mbfc/master/event";
 
 /// Node names, so a process can find (or refuse to duplicate) another.
 pub mod node {
+    /// The servo (the real-time loop next to the arm); one per domain.
     pub const SERVO: &str = "mbfc-servo";
+    /// The supervisor (modes, limits, the operator's requests).
     pub const SUPERVISOR: &str = "mbfc-supervisor";
+    /// The master (the operator's side of the teleoperation).
     pub const MASTER: &str = "mbfc-master";
+    /// The logger (records [`ALL_TOPICS`](super::ALL_TOPICS) to MCAP).
     pub const LOGGER: &str = "mbfc-logger";
+    /// A bridge to the other site.
     pub const BRIDGE: &str = "mbfc-bridge";
 }
 
@@ -153,15 +167,20 @@ pub enum ProtocolError {
     /// The domain name cannot be used as a file-name prefix.
     #[error("invalid ipc domain {domain:?}: {reason}")]
     BadDomain {
+        /// The domain as given.
         domain: String,
+        /// Why it cannot be used.
         reason: String,
         /// What iceoryx2 refused of it, if it was iceoryx2.
         #[source]
         source: Option<IpcSource>,
     },
+    /// iceoryx2 could not create the process's node.
     #[error("cannot create iceoryx2 node {name}: {source}")]
     Node {
+        /// The node's name (one of [`node`]).
         name: String,
+        /// iceoryx2's error.
         #[source]
         source: IpcSource,
     },
@@ -171,19 +190,28 @@ pub enum ProtocolError {
          the running system uses {theirs}"
     )]
     IncompatibleType {
+        /// The iceoryx2 service name.
         service: String,
+        /// The payload type name this process was built with.
         ours: String,
+        /// The payload type name the service was created with.
         theirs: String,
     },
+    /// iceoryx2 could not open or create a service.
     #[error("cannot open service {service}: {source}")]
     Service {
+        /// The iceoryx2 service name.
         service: String,
+        /// iceoryx2's error.
         #[source]
         source: IpcSource,
     },
+    /// iceoryx2 could not create a publisher, subscriber, notifier or listener.
     #[error("cannot create a port on service {service}: {source}")]
     Port {
+        /// The iceoryx2 service name.
         service: String,
+        /// iceoryx2's error.
         #[source]
         source: IpcSource,
     },
