@@ -655,6 +655,11 @@ pub(crate) fn validate(c: &Config) -> Result<(), ConfigError> {
     if on_can {
         buses(c)?;
     }
+    drive_sim_faults(k)
+}
+
+/// `[can.drive_sim_faults]`: times, nodes among the configured ones, counts.
+fn drive_sim_faults(k: &CanConfig) -> Result<(), ConfigError> {
     let f = &k.drive_sim_faults;
     let nodes: Vec<u8> = k
         .joint_nodes
