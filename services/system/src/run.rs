@@ -23,7 +23,7 @@ pub struct RunOptions {
     pub exe: PathBuf,
     /// How long to run once enabled (default: telerobotic.duration_s).
     pub duration: Option<mbfc_config::cli::DurationArg>,
-    /// The run folder (default: run.out_dir/<timestamp>).
+    /// The run folder (default: `run.out_dir/<timestamp>`).
     pub out: Option<PathBuf>,
     /// Run the supervisor's dashboard in the terminal.
     pub tui: bool,

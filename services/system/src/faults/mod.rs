@@ -42,7 +42,7 @@ pub struct FaultOptions {
     pub exe: PathBuf,
     /// Run one case only.
     pub only: Option<String>,
-    /// Where the cases' run folders go (default: run.out_dir/faults-<timestamp>).
+    /// Where the cases' run folders go (default: `run.out_dir/faults-<timestamp>`).
     pub out: Option<PathBuf>,
     /// Print a line as each case starts.
     pub progress: bool,
