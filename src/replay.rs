@@ -63,70 +63,18 @@ fn fail(code: u8, msg: impl std::fmt::Display) -> ExitCode {
 }
 
 pub fn run(args: ReplayArgs) -> ExitCode {
+    match run_steps(&args) {
+        Ok(code) | Err(code) => code,
+    }
+}
+
+/// `run`'s steps; `Err` is an early exit (its message already printed).
+fn run_steps(args: &ReplayArgs) -> Result<ExitCode, ExitCode> {
     let started = std::time::Instant::now();
-    let bytes = match std::fs::read(&args.log) {
-        Ok(b) => b,
-        Err(e) => {
-            return fail(
-                crate::EXIT_BAD_INPUT,
-                format!("cannot read {}: {e}", args.log.display()),
-            );
-        }
-    };
-    let log = match load(&bytes) {
-        Ok(l) => l,
-        Err(e) => {
-            return fail(
-                crate::EXIT_BAD_INPUT,
-                format!("{} is not a log: {e}", args.log.display()),
-            );
-        }
-    };
-    if log.integrity.is_corrupt() {
-        eprintln!(
-            "mbfc replay: {}: damaged, not replayed (a damaged record is never read as data):",
-            args.log.display()
-        );
-        for c in &log.integrity.corrupt {
-            eprintln!("  at byte {}: {}", c.offset, c.what);
-        }
-        println!(
-            "damaged: {} record(s) fail their check; not replayed",
-            log.integrity.corrupt.len()
-        );
-        return ExitCode::from(EXIT_DAMAGED);
-    }
-    if log.config_toml.is_empty() {
-        return fail(
-            EXIT_INCOMPLETE,
-            format!(
-                "{} has no {:?} metadata record: it was written before logs carried their \
-                 configuration",
-                args.log.display(),
-                mbfc_logger::CONFIG_METADATA
-            ),
-        );
-    }
-    let logged_config = match config_of(&log.config_toml, &[]) {
-        Ok(c) => c,
-        Err(e) => return fail(EXIT_INCOMPLETE, format!("the log's configuration: {e}")),
-    };
-    let config = match config_of(&log.config_toml, &args.set) {
-        Ok(c) => c,
-        Err(e) => return fail(crate::EXIT_BAD_INPUT, e),
-    };
+    let log = read_log(args)?;
+    let (logged_config, config) = configs(args, &log)?;
     let loaded = started.elapsed();
     let what_if = !args.set.is_empty();
-    if args.closed_loop && logged_config.servo.backend != mbfc_config::Backend::Sim {
-        return fail(
-            crate::EXIT_BAD_INPUT,
-            format!(
-                "--closed-loop re-runs the plant simulator: this log's servo drove real I/O \
-                 (servo.backend = {:?}); replay it open loop",
-                logged_config.servo.backend
-            ),
-        );
-    }
     let floats = logged_config.logger.floats;
     // Closed loop with a change, one site, the master's hand the profile
     // itself: the master's coupling is re-run on the replayed states.
@@ -152,8 +100,13 @@ pub fn run(args: ReplayArgs) -> ExitCode {
     };
     let outcome = match outcome {
         Some(Ok(o)) => o,
-        Some(Err(e)) => return fail(EXIT_INCOMPLETE, e),
-        None => return fail(crate::EXIT_BAD_INPUT, "the configuration has no robot"),
+        Some(Err(e)) => return Err(fail(EXIT_INCOMPLETE, e)),
+        None => {
+            return Err(fail(
+                crate::EXIT_BAD_INPUT,
+                "the configuration has no robot",
+            ));
+        }
     };
     if log.integrity.cut_short.is_some() && !args.check {
         eprintln!(
@@ -173,34 +126,116 @@ pub fn run(args: ReplayArgs) -> ExitCode {
             logged_s / stepped.as_secs_f64().max(1e-9)
         );
     }
+    if !what_if {
+        return Ok(verdict(args, &outcome));
+    }
+    Ok(report_what_if(
+        args,
+        &log,
+        &logged_config,
+        &outcome,
+        master.is_some(),
+    ))
+}
+
+/// The log, read and decoded, refused if damaged.
+fn read_log(args: &ReplayArgs) -> Result<Logged_, ExitCode> {
+    let bytes = std::fs::read(&args.log).map_err(|e| {
+        fail(
+            crate::EXIT_BAD_INPUT,
+            format!("cannot read {}: {e}", args.log.display()),
+        )
+    })?;
+    let log = load(&bytes).map_err(|e| {
+        fail(
+            crate::EXIT_BAD_INPUT,
+            format!("{} is not a log: {e}", args.log.display()),
+        )
+    })?;
+    if log.integrity.is_corrupt() {
+        eprintln!(
+            "mbfc replay: {}: damaged, not replayed (a damaged record is never read as data):",
+            args.log.display()
+        );
+        for c in &log.integrity.corrupt {
+            eprintln!("  at byte {}: {}", c.offset, c.what);
+        }
+        println!(
+            "damaged: {} record(s) fail their check; not replayed",
+            log.integrity.corrupt.len()
+        );
+        return Err(ExitCode::from(EXIT_DAMAGED));
+    }
+    Ok(log)
+}
+
+/// The log's configuration and the one to replay under (with `--set`).
+fn configs(args: &ReplayArgs, log: &Logged_) -> Result<(Config, Config), ExitCode> {
+    if log.config_toml.is_empty() {
+        return Err(fail(
+            EXIT_INCOMPLETE,
+            format!(
+                "{} has no {:?} metadata record: it was written before logs carried their \
+                 configuration",
+                args.log.display(),
+                mbfc_logger::CONFIG_METADATA
+            ),
+        ));
+    }
+    let logged_config = config_of(&log.config_toml, &[])
+        .map_err(|e| fail(EXIT_INCOMPLETE, format!("the log's configuration: {e}")))?;
+    let config =
+        config_of(&log.config_toml, &args.set).map_err(|e| fail(crate::EXIT_BAD_INPUT, e))?;
+    if args.closed_loop && logged_config.servo.backend != mbfc_config::Backend::Sim {
+        return Err(fail(
+            crate::EXIT_BAD_INPUT,
+            format!(
+                "--closed-loop re-runs the plant simulator: this log's servo drove real I/O \
+                 (servo.backend = {:?}); replay it open loop",
+                logged_config.servo.backend
+            ),
+        ));
+    }
+    Ok((logged_config, config))
+}
+
+/// A plain replay's verdict: identical, or where it first differs.
+fn verdict(args: &ReplayArgs, outcome: &Outcome) -> ExitCode {
     let mode = if args.closed_loop {
         ", closed loop (states included)"
     } else {
         ""
     };
-    if !what_if {
-        return match &outcome.first_difference {
-            None => {
-                println!("identical, {} cycles{mode}", outcome.cycles);
-                ExitCode::SUCCESS
-            }
-            Some(d) => {
-                println!(
-                    "differs: first at cycle {} (t {:.3} s): {}: logged {} , replayed {}; {} of {} \
+    match &outcome.first_difference {
+        None => {
+            println!("identical, {} cycles{mode}", outcome.cycles);
+            ExitCode::SUCCESS
+        }
+        Some(d) => {
+            println!(
+                "differs: first at cycle {} (t {:.3} s): {}: logged {} , replayed {}; {} of {} \
                      cycles differ",
-                    d.seq,
-                    d.t_s,
-                    d.field,
-                    d.logged,
-                    d.replayed,
-                    outcome.cycles_differing,
-                    outcome.cycles
-                );
-                ExitCode::from(EXIT_DIVERGED)
-            }
-        };
+                d.seq,
+                d.t_s,
+                d.field,
+                d.logged,
+                d.replayed,
+                outcome.cycles_differing,
+                outcome.cycles
+            );
+            ExitCode::from(EXIT_DIVERGED)
+        }
     }
-    // What if: both series in a new file, both figures.
+}
+
+/// A what-if's report: both series in a new file, both figures.
+fn report_what_if(
+    args: &ReplayArgs,
+    log: &Logged_,
+    logged_config: &Config,
+    outcome: &Outcome,
+    recoupling: bool,
+) -> ExitCode {
     if args.closed_loop {
         println!(
             "closed loop: the run's plant simulator (its configuration and seed) re-run under a \
@@ -230,7 +265,7 @@ pub fn run(args: ReplayArgs) -> ExitCode {
         println!(
             "the master's coupling re-run on the replayed states for {} of the commands{}",
             outcome.recoupled,
-            if master.is_none() {
+            if !recoupling {
                 " (only one site with master.hand = \"position\": the logged Fd is used)"
             } else {
                 ""
@@ -242,7 +277,7 @@ pub fn run(args: ReplayArgs) -> ExitCode {
         p.push(".replay.mcap");
         PathBuf::from(p)
     });
-    if let Err(e) = write_what_if(&out, &log, &outcome.replayed, logged_config.logger.floats) {
+    if let Err(e) = write_what_if(&out, log, &outcome.replayed, logged_config.logger.floats) {
         return fail(
             EXIT_DIVERGED,
             format!("cannot write {}: {e}", out.display()),
@@ -252,7 +287,7 @@ pub fn run(args: ReplayArgs) -> ExitCode {
         "wrote {}: /servo/state (logged) and /replay/servo/state (replayed)",
         out.display()
     );
-    let wall = WallGeometry::from_config(&logged_config);
+    let wall = WallGeometry::from_config(logged_config);
     let (logged_fig, replayed_fig) =
         figures(&log.states, &outcome.replayed, wall, args.closed_loop);
     print_figures("logged", &logged_fig);
@@ -634,6 +669,28 @@ struct Recouple {
 }
 
 impl Recouple {
+    /// The Fd of `cmd` coupled again to the replayed state it answered, if
+    /// its logged Fd is, to the bit, the coupling of the logged state.
+    fn recoupled_fd<A: mbfc_control::ArmDynamics<N, D> + Copy, const N: usize, const D: usize>(
+        self,
+        settings: &CoreSettings<A, N, D>,
+        cmd: &ForceCommand,
+        states: &[&ServoState],
+        replayed: &[ServoState],
+    ) -> Option<[f64; 3]> {
+        if cmd.kind != proto::CommandKind::Force as u8 {
+            return None;
+        }
+        let answered = states.get(cmd.state_seq as usize)?;
+        if answered.seq != cmd.state_seq {
+            return None;
+        }
+        let replayed = replayed.get(cmd.state_seq as usize)?;
+        (Recouple::force(self.logged, cmd, &exact_motion(settings, answered)).map(f64::to_bits)
+            == cmd.fd.map(f64::to_bits))
+        .then(|| Recouple::force(self.new, cmd, replayed))
+    }
+
     fn force(gains: (f64, f64), cmd: &ForceCommand, st: &ServoState) -> [f64; 3] {
         use mbfc_control::SVector;
         let v = |a: &[f64; 3]| SVector::<f64, 3>::from_column_slice(a);
@@ -723,28 +780,8 @@ fn replay<A: mbfc_control::ArmDynamics<N, D> + Copy, const N: usize, const D: us
     master: Option<Recouple>,
 ) -> Result<Outcome, ReplayError> {
     let mut recoupled = 0u64;
-    // The shutdown state (mode off) is the loop's, not the core's.
-    let mut states: Vec<&ServoState> = log
-        .states
-        .iter()
-        .filter(|s| s.mode != ServoMode::Off as u8)
-        .collect();
-    states.sort_by_key(|s| s.seq);
-    let first = states.first().ok_or(ReplayError::NoStates)?;
-    if first.seq != 0 {
-        return Err(ReplayError::LateStart(first.seq));
-    }
-    if first.period_ns == 0 {
-        return Err(ReplayError::NoPeriod);
-    }
-    if first.dof as usize != N || first.task_dim as usize != D {
-        return Err(ReplayError::Shape {
-            dof: first.dof,
-            task_dim: first.task_dim,
-            n: N,
-            d: D,
-        });
-    }
+    let states = core_states::<N, D>(log)?;
+    let first = states[0];
     let standalone = first.flags & flag::STANDALONE != 0;
     let mut core = ServoCore::new(settings, standalone, first.core_start_ns);
     let mut io_mode = core.mode();
@@ -778,57 +815,19 @@ fn replay<A: mbfc_control::ArmDynamics<N, D> + Copy, const N: usize, const D: us
         if s.inputs & input::PARENT_LOST != 0 {
             core.on_parent_lost(now, &mut events);
         }
-        let sensors =
-            match (s.io_fault, plant.as_deref_mut()) {
-                (_, Some(io)) => io.read(&cycle),
-                (0, None) => Ok(Sensors {
-                    sampled_ns: now,
-                    q: mbfc_control::SVector::from_fn(|i, _| s.q[i]),
-                    qd: mbfc_control::SVector::from_fn(|i, _| s.qd[i]),
-                    fe: mbfc_control::SVector::from_fn(|i, _| s.fe[i]),
-                    energy_j: s.energy_j,
-                }),
-                (code, None) => Err(io_fault_from_code(code)
-                    .ok_or(ReplayError::IoFaultCode { seq: s.seq, code })?),
-            };
+        let sensors = read_sensors(s, &cycle, plant.as_deref_mut())?;
         if (s.rx_cmd_stream, s.rx_cmd_seq) != (0, 0) {
-            let cmd = log.commands.get(&(s.rx_cmd_stream, s.rx_cmd_seq)).ok_or(
-                ReplayError::MissingCommand {
-                    seq: s.seq,
-                    cmd_seq: s.rx_cmd_seq,
-                    stream: s.rx_cmd_stream,
-                },
-            )?;
-            let mut cmd = *cmd;
+            let mut cmd = received_command(log, s)?;
             if let Some(m) = master
-                && cmd.kind == proto::CommandKind::Force as u8
-                && let Some(answered) = states.get(cmd.state_seq as usize)
-                && answered.seq == cmd.state_seq
-                && let Some(replayed) = out.replayed.get(cmd.state_seq as usize)
-                && Recouple::force(m.logged, &cmd, &exact_motion(settings, answered))
-                    .map(f64::to_bits)
-                    == cmd.fd.map(f64::to_bits)
+                && let Some(fd) = m.recoupled_fd(settings, &cmd, &states, &out.replayed)
             {
-                cmd.fd = Recouple::force(m.new, &cmd, replayed);
+                cmd.fd = fd;
                 recoupled += 1;
             }
             core.on_force_command(&cmd, now, &mut events);
         }
-        let n = input::mode_commands(s.inputs) as usize;
-        if n > 0 {
-            let at = log.modes[mode_pos..]
-                .iter()
-                .position(|m| m.seq == s.mode_cmd_seq)
-                .map(|p| p + mode_pos)
-                .filter(|p| p + 1 >= n)
-                .ok_or(ReplayError::MissingMode {
-                    seq: s.seq,
-                    mode_seq: s.mode_cmd_seq,
-                })?;
-            for m in &log.modes[at + 1 - n..=at] {
-                core.on_mode_command(m, now, &mut events);
-            }
-            mode_pos = at + 1;
+        for m in handled_modes(log, s, &mut mode_pos)? {
+            core.on_mode_command(m, now, &mut events);
         }
         if s.inputs & input::HEARTBEAT != 0 {
             core.on_heartbeat(&heartbeat, now);
@@ -843,23 +842,7 @@ fn replay<A: mbfc_control::ArmDynamics<N, D> + Copy, const N: usize, const D: us
             let _ = io.write(&cycle, &decided.actuation);
         }
         let closed = plant.is_some();
-        let mut st = decided.state;
-        // What the loop, not the core, sets.
-        st.seq = s.seq;
-        st.t_ns = s.t_ns;
-        st.lateness_ns = s.lateness_ns;
-        st.compute_ns = s.compute_ns;
-        st.skipped_periods = s.skipped_periods;
-        st.flags |= s.flags & flag::SIMULATED;
-        st.rx_cmd_stream = s.rx_cmd_stream;
-        st.rx_cmd_seq = s.rx_cmd_seq;
-        st.mode_cmd_seq = s.mode_cmd_seq;
-        st.inputs = s.inputs;
-        st.io_fault = s.io_fault;
-        if !closed {
-            // The readings themselves are inputs; energy_j is passed through.
-            st.energy_j = s.energy_j;
-        }
+        let st = with_loop_fields(decided.state, s, closed);
         out.cycles += 1;
         if let Some(d) = compare::<N, D>(s, &st, floats, closed) {
             out.cycles_differing += 1;
@@ -877,6 +860,114 @@ fn replay<A: mbfc_control::ArmDynamics<N, D> + Copy, const N: usize, const D: us
     }
     out.recoupled = recoupled;
     Ok(out)
+}
+
+/// The states the core produced, in cycle order (the shutdown state, mode
+/// off, is the loop's, not the core's), checked to start at the servo's
+/// first cycle with a period and this arm's shape.
+fn core_states<const N: usize, const D: usize>(
+    log: &Logged_,
+) -> Result<Vec<&ServoState>, ReplayError> {
+    let mut states: Vec<&ServoState> = log
+        .states
+        .iter()
+        .filter(|s| s.mode != ServoMode::Off as u8)
+        .collect();
+    states.sort_by_key(|s| s.seq);
+    let first = states.first().ok_or(ReplayError::NoStates)?;
+    if first.seq != 0 {
+        return Err(ReplayError::LateStart(first.seq));
+    }
+    if first.period_ns == 0 {
+        return Err(ReplayError::NoPeriod);
+    }
+    if first.dof as usize != N || first.task_dim as usize != D {
+        return Err(ReplayError::Shape {
+            dof: first.dof,
+            task_dim: first.task_dim,
+            n: N,
+            d: D,
+        });
+    }
+    Ok(states)
+}
+
+/// The cycle's readings: from the plant (closed loop), else as logged (or
+/// the I/O fault the cycle logged).
+fn read_sensors<'p, const N: usize, const D: usize>(
+    s: &ServoState,
+    cycle: &Cycle,
+    plant: Option<&mut (dyn RobotIo<N, D> + 'p)>,
+) -> Result<Result<Sensors<N, D>, mbfc_io::IoFault>, ReplayError> {
+    Ok(match (s.io_fault, plant) {
+        (_, Some(io)) => io.read(cycle),
+        (0, None) => Ok(Sensors {
+            sampled_ns: cycle.now_ns,
+            q: mbfc_control::SVector::from_fn(|i, _| s.q[i]),
+            qd: mbfc_control::SVector::from_fn(|i, _| s.qd[i]),
+            fe: mbfc_control::SVector::from_fn(|i, _| s.fe[i]),
+            energy_j: s.energy_j,
+        }),
+        (code, None) => {
+            Err(io_fault_from_code(code).ok_or(ReplayError::IoFaultCode { seq: s.seq, code })?)
+        }
+    })
+}
+
+/// The ForceCommand the servo received in cycle `s`, from the log.
+fn received_command(log: &Logged_, s: &ServoState) -> Result<ForceCommand, ReplayError> {
+    log.commands
+        .get(&(s.rx_cmd_stream, s.rx_cmd_seq))
+        .copied()
+        .ok_or(ReplayError::MissingCommand {
+            seq: s.seq,
+            cmd_seq: s.rx_cmd_seq,
+            stream: s.rx_cmd_stream,
+        })
+}
+
+/// The ModeCommands the servo handled in cycle `s` (the last one is
+/// `s.mode_cmd_seq`), searched from `*mode_pos`, which moves past them.
+fn handled_modes<'a>(
+    log: &'a Logged_,
+    s: &ServoState,
+    mode_pos: &mut usize,
+) -> Result<&'a [ModeCommand], ReplayError> {
+    let n = input::mode_commands(s.inputs) as usize;
+    if n == 0 {
+        return Ok(&[]);
+    }
+    let at = log.modes[*mode_pos..]
+        .iter()
+        .position(|m| m.seq == s.mode_cmd_seq)
+        .map(|p| p + *mode_pos)
+        .filter(|p| p + 1 >= n)
+        .ok_or(ReplayError::MissingMode {
+            seq: s.seq,
+            mode_seq: s.mode_cmd_seq,
+        })?;
+    *mode_pos = at + 1;
+    Ok(&log.modes[at + 1 - n..=at])
+}
+
+/// The core's state with what the loop, not the core, sets, as logged.
+fn with_loop_fields(mut st: ServoState, s: &ServoState, closed: bool) -> ServoState {
+    st.seq = s.seq;
+    st.t_ns = s.t_ns;
+    st.lateness_ns = s.lateness_ns;
+    st.compute_ns = s.compute_ns;
+    st.skipped_periods = s.skipped_periods;
+    st.flags |= s.flags & flag::SIMULATED;
+    st.rx_cmd_stream = s.rx_cmd_stream;
+    st.rx_cmd_seq = s.rx_cmd_seq;
+    st.mode_cmd_seq = s.mode_cmd_seq;
+    st.inputs = s.inputs;
+    st.io_fault = s.io_fault;
+    if !closed {
+        // The readings themselves are inputs; energy_j is passed through.
+        st.energy_j = s.energy_j;
+    }
+    st
 }
 
 /// The first field of `replayed` that differs from `logged` as the log
