@@ -65,7 +65,7 @@ fn the_dashboard_shows_the_system_and_its_keys_work() {
     };
     let s = screen("state Standby");
     assert!(
-        s.contains("servo up") && s.contains("Fd (−x)") && s.contains("Fe (−x)"),
+        s.contains("servo up") && s.contains("Fd into the wall") && s.contains("Fe into the wall"),
         "{s}"
     );
     screen("lateness p50");
@@ -178,7 +178,7 @@ fn run_tui(tag: &str, duration: &str) -> (Pane, std::path::PathBuf, String) {
 fn dashboard_up(pane: &Pane, out: &Path) -> String {
     let s = pane.wait_for("state Enabled", Duration::from_secs(30));
     assert!(
-        s.contains("mbfc supervisor") && s.contains("servo up") && s.contains("Fd (−x)"),
+        s.contains("mbfc supervisor") && s.contains("servo up") && s.contains("Fd into the wall"),
         "{s}"
     );
     // No staircase of progress lines over it.
@@ -258,4 +258,45 @@ fn mbfc_run_tui_gives_the_terminal_back_when_the_dashboard_is_killed() {
     let (code, s) = pane.finished(Duration::from_secs(20));
     assert_eq!(code, 1, "{s}");
     assert!(s.contains("supervisor died"), "{s}");
+}
+
+/// The number the dashboard's "`name` into the wall X N" title shows.
+fn into_the_wall(screen: &str, name: &str) -> Option<f64> {
+    let key = format!("{name} into the wall ");
+    let at = screen.find(&key)? + key.len();
+    screen[at..].split_whitespace().next()?.parse().ok()
+}
+
+/// On the Panda the wall is a table below the tool (its normal +z): the
+/// dashboard shows the forces along −z, holding the run's 10 N, where the
+/// planar arm's −x would show about nothing.
+#[test]
+fn the_dashboard_shows_the_pandas_force_into_the_table() {
+    let _g = SERVOS.lock().unwrap_or_else(|e| e.into_inner());
+    let d = unique_domain("tui-panda");
+    let out = scratch_dir("tui-run-panda").join("run");
+    let cmd = format!(
+        "{} run --config config/panda.toml --tui --duration 8 --set ipc.domain={d} --out {}",
+        mbfc_bin().display(),
+        out.display()
+    );
+    let pane = Pane::start("panda", &cmd);
+    pane.wait_for("state Enabled", Duration::from_secs(30));
+    // The profile holds its 10 N once the impact (~1.4 s) has settled.
+    let t0 = Instant::now();
+    loop {
+        let s = pane.screen();
+        if let (Some(fd), Some(fe)) = (into_the_wall(&s, "Fd"), into_the_wall(&s, "Fe")) {
+            if (9.0..11.0).contains(&fd) && (7.0..13.0).contains(&fe) {
+                break;
+            }
+        }
+        assert!(
+            t0.elapsed() < Duration::from_secs(30),
+            "the dashboard never showed the Panda pressing on the table:\n{s}"
+        );
+        std::thread::sleep(Duration::from_millis(200));
+    }
+    let (code, s) = pane.finished(Duration::from_secs(40));
+    assert_eq!(code, 0, "{s}");
 }

@@ -46,6 +46,10 @@ pub struct SupervisorSettings {
     pub servo_lost: Duration,
     /// Dead iceoryx2 nodes are cleaned up this often.
     pub cleanup_interval: Duration,
+    /// The wall's normal (out of it, unit, base frame): the dashboard and
+    /// the status line show the forces pressing along its reverse, the
+    /// paper's −x on the planar arm, −z on an arm pressing on a table.
+    pub press_axis: [f64; 3],
     pub core: CoreSettings,
 }
 
@@ -59,6 +63,7 @@ impl SupervisorSettings {
             status_interval: Duration::from_secs_f64(1.0 / s.status_rate_hz),
             servo_lost: Duration::from_secs_f64(s.servo_lost_ms * 1e-3),
             cleanup_interval: Duration::from_secs_f64(s.cleanup_interval_s),
+            press_axis: c.wall.normal,
             core: CoreSettings::from_config(c),
         }
     }
@@ -133,8 +138,11 @@ fn open(domain: &str) -> Result<(iceoryx2::config::Config, Ports), proto::Protoc
 /// What the dashboard and the status line show.
 #[derive(Debug, Clone, Default)]
 pub struct View {
+    /// Fd and Fe into the wall (along the reverse of `press_axis`), N.
     pub fd: Vec<f64>,
     pub fe: Vec<f64>,
+    /// The wall's normal: see [`SupervisorSettings::press_axis`].
+    pub press_axis: [f64; 3],
     pub timing: Option<TimingReport>,
     /// The bridge's view of the link to the other site (two sites only).
     pub link: Option<LinkStatus>,
@@ -176,7 +184,10 @@ pub fn run(settings: &SupervisorSettings, tui: bool, stops: &Stops) -> Result<()
         ports: &ports,
         core,
         dashboard,
-        view: View::default(),
+        view: View {
+            press_axis: settings.press_axis,
+            ..View::default()
+        },
         status_seq: 0,
         mode_seq: 0,
         last_line: 0,
@@ -259,8 +270,8 @@ impl Supervision<'_> {
                 view.fe.drain(..1000);
             }
             if st.seq % 20 == 0 {
-                view.fd.push(-st.fd[0]);
-                view.fe.push(-st.fe[0]);
+                view.fd.push(pressing(&st.fd, view.press_axis));
+                view.fe.push(pressing(&st.fe, view.press_axis));
             }
         }
         let mut forces = 0;
@@ -364,6 +375,12 @@ impl Supervision<'_> {
     }
 }
 
+/// A task force's component into the wall: −f·n over the task's axes
+/// (a planar task's third is 0).
+fn pressing(f: &[f64], normal: [f64; 3]) -> f64 {
+    -f.iter().zip(normal).map(|(f, n)| f * n).sum::<f64>()
+}
+
 pub fn status_line(core: &SupervisorCore, view: &View) -> String {
     let yes = |b: bool| if b { "up" } else { "LOST" };
     let master = if core.master_alive() {
@@ -373,9 +390,12 @@ pub fn status_line(core: &SupervisorCore, view: &View) -> String {
     } else {
         "not seen"
     };
-    let (fd, fe) = core
-        .last_state()
-        .map_or((f64::NAN, f64::NAN), |s| (-s.fd[0], -s.fe[0]));
+    let (fd, fe) = core.last_state().map_or((f64::NAN, f64::NAN), |s| {
+        (
+            pressing(&s.fd, view.press_axis),
+            pressing(&s.fe, view.press_axis),
+        )
+    });
     let timing = view.timing.map_or(String::new(), |t| {
         format!(
             " | lateness p50 {:.0} p99 {:.0} p99.9 {:.0} µs, skipped {}",

@@ -107,7 +107,7 @@ impl Dashboard {
                 .enumerate()
             {
                 let last = data.last().copied().unwrap_or(f64::NAN);
-                let (scaled, title, color) = spark(&data, format!(" {name} (−x) {last:.2} N "), color);
+                let (scaled, title, color) = spark(&data, format!(" {name} into the wall {last:.2} N "), color);
                 f.render_widget(
                     Sparkline::default()
                         .block(Block::default().borders(Borders::ALL).title(title))
