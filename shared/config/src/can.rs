@@ -60,30 +60,40 @@ pub enum FaultClock {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct DriveSimFaults {
+    /// The clock the fault times count from.
     pub from: FaultClock,
     /// Drop every TPDO of `drop_tpdos_node` for `drop_tpdos_cycles` SYNCs.
     pub drop_tpdos_s: f64,
+    /// The node whose TPDOs are dropped.
     pub drop_tpdos_node: u8,
+    /// How many SYNCs its TPDOs are dropped for.
     pub drop_tpdos_cycles: u32,
     /// `emcy_node` sends EMCY `emcy_code`; a drive also enters Fault
     /// (transient: a fault reset clears it).
     pub emcy_s: f64,
+    /// The node that sends the EMCY.
     pub emcy_node: u8,
+    /// The EMCY error code (CiA 301 / 402), e.g. 0x2310 over-current.
     pub emcy_code: u16,
     /// `heartbeat_stop_node` stops producing heartbeats, for good.
     pub heartbeat_stop_s: f64,
+    /// The node whose heartbeat stops.
     pub heartbeat_stop_node: u8,
     /// A bus-off error frame appears on the bus.
     pub bus_off_s: f64,
     /// `late_tpdos_node` sends each TPDO `late_tpdos_us` after its SYNC,
     /// for `late_tpdos_cycles` SYNCs.
     pub late_tpdos_s: f64,
+    /// The node whose TPDOs come late.
     pub late_tpdos_node: u8,
+    /// How late after its SYNC, µs.
     pub late_tpdos_us: u32,
+    /// How many SYNCs its TPDOs come late for.
     pub late_tpdos_cycles: u32,
     /// Drive `reboot_node` reboots (a power glitch): boot-up, every object
     /// back to its default.
     pub reboot_s: f64,
+    /// The node that reboots.
     pub reboot_node: u8,
 }
 
@@ -134,6 +144,7 @@ pub const VIRTUAL_VENDOR_ID: u32 = 0x4D42_4643;
 pub struct CanIdentities {
     /// Every joint's drive.
     pub drives: NodeIdentity,
+    /// The force sensor's node.
     pub force_sensor: NodeIdentity,
 }
 
@@ -142,6 +153,7 @@ pub struct CanIdentities {
 #[derive(Debug, Clone, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CanConfig {
+    /// How the servo reaches the bus: SocketCAN or the emulated bus over UDP.
     pub transport: CanTransport,
     /// SocketCAN interface; also the interface name in `--can-trace` files.
     pub interface: String,
@@ -151,6 +163,7 @@ pub struct CanConfig {
     /// UDP transport: the servo's endpoint and the drive-sim's; each is the
     /// other's peer (a real cannelloni bridge takes the drive-sim's place).
     pub udp_servo: String,
+    /// The drive-sim's UDP endpoint (host:port).
     pub udp_drive_sim: String,
     /// Allow `udp_servo`/`udp_drive_sim` off the loopback interface. The
     /// endpoints accept datagrams from their configured peer's address only,
@@ -168,6 +181,7 @@ pub struct CanConfig {
     pub max_torque_permille: u16,
     /// Encoder counts per motor revolution.
     pub counts_per_rev: u32,
+    /// What the drives' TPDOs carry back each cycle.
     pub feedback: CanFeedback,
     /// How long after SYNC the servo waits for the TPDOs (µs) before it runs
     /// the controller with what it has.
@@ -177,9 +191,11 @@ pub struct CanConfig {
     /// Heartbeat each node produces (ms; 0 = none) and the servo's timeout
     /// for it (ms; at least 1.5 × the producer time).
     pub heartbeat_producer_ms: u16,
+    /// The servo's heartbeat timeout for each node, ms.
     pub heartbeat_consumer_ms: u16,
     /// Start-up: per-SDO timeout and the wait for boot-ups and enable (ms).
     pub sdo_timeout_ms: u32,
+    /// The wait for boot-ups and enable, ms.
     pub startup_timeout_ms: u32,
     /// `mbfc run` starts `mbfc drive-sim` with this configuration
     /// (emulated bus; transport "udp").
@@ -198,7 +214,9 @@ pub struct CanConfig {
     pub drive_eds: String,
     /// First and last node id `mbfc can-scan` asks.
     pub scan_nodes: [u8; 2],
+    /// What every node must be (device type and identity).
     pub identity: CanIdentities,
+    /// `[can.drive_sim_faults]`: faults `mbfc drive-sim` injects.
     pub drive_sim_faults: DriveSimFaults,
     /// `[[can.buses]]`: more than one bus, each with its own interface or
     /// emulated-bus endpoints and the nodes on it. Empty (the default): one
@@ -220,6 +238,7 @@ pub struct CanBusConfig {
     pub interface: String,
     /// The emulated bus' endpoints (`can.transport = "udp"`).
     pub udp_servo: String,
+    /// The drive-sim's end of this emulated bus (host:port).
     pub udp_drive_sim: String,
     /// The node ids on this bus: joint drives (of `can.joint_nodes`) and
     /// perhaps the force sensor.
@@ -231,8 +250,11 @@ pub struct CanBusConfig {
 #[derive(Debug, Clone, Default, PartialEq, Serialize, Deserialize)]
 #[serde(deny_unknown_fields)]
 pub struct CanJointUnits {
+    /// Motor rated torque (0x6076), N·m at the motor.
     pub rated_torque_nm: Option<f64>,
+    /// Drive torque clamp, per mille of rated torque.
     pub max_torque_permille: Option<u16>,
+    /// Encoder counts per motor revolution.
     pub counts_per_rev: Option<u32>,
 }
 
@@ -241,8 +263,11 @@ pub struct CanJointUnits {
 pub struct CanBusLayout {
     /// The field it came from, for messages (`can` or `can.buses[i]`).
     pub field: String,
+    /// SocketCAN interface.
     pub interface: String,
+    /// The servo's end of the emulated bus.
     pub udp_servo: SocketAddr,
+    /// The drive-sim's end of the emulated bus.
     pub udp_drive_sim: SocketAddr,
     /// Joint indices (0-based, joint order) whose drives are on this bus.
     pub joints: Vec<usize>,
@@ -253,12 +278,17 @@ pub struct CanBusLayout {
 /// One joint's drive: its node and units.
 #[derive(Debug, Clone, PartialEq)]
 pub struct CanDriveUnits {
+    /// The drive's CANopen node id.
     pub node: u8,
     /// The joint's name in the description.
     pub joint: String,
+    /// Gear ratio, motor turns per joint turn.
     pub gear_ratio: f64,
+    /// Motor rated torque (0x6076), N·m at the motor.
     pub rated_torque_nm: f64,
+    /// Drive torque clamp, per mille of rated torque.
     pub max_torque_permille: u16,
+    /// Encoder counts per motor revolution.
     pub counts_per_rev: u32,
 }
 
@@ -308,6 +338,7 @@ impl CanConfig {
         self.udp_servo.parse().unwrap_or(([127, 0, 0, 1], 0).into())
     }
 
+    /// The drive-sim's UDP endpoint (validated at load).
     pub fn udp_drive_sim_addr(&self) -> SocketAddr {
         self.udp_drive_sim
             .parse()

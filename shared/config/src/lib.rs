@@ -12,9 +12,6 @@
 #![deny(missing_docs)]
 
 mod bridge;
-// Pending: can.rs is being rewritten by another engineer; its docs come
-// with that change.
-#[allow(missing_docs)]
 mod can;
 pub mod check;
 pub mod defaults;
