@@ -4,6 +4,8 @@
 //! The servo's clock is handed in ([`Cycle`], as ros2_control's
 //! `read(time, period)`): backends do not read the clock themselves.
 
+#![deny(missing_docs)]
+
 pub mod can;
 pub mod sim;
 
@@ -36,7 +38,9 @@ pub struct Sensors<const N: usize, const D: usize> {
     /// CLOCK_MONOTONIC when these values were true, ns: the simulated
     /// plant's time, or the SYNC the drives sampled on.
     pub sampled_ns: u64,
+    /// Joint positions, rad (m for a prismatic joint).
     pub q: SVector<f64, N>,
+    /// Joint velocities, rad/s (m/s).
     pub qd: SVector<f64, N>,
     /// Force the robot applies to its environment.
     pub fe: SVector<f64, D>,
@@ -54,6 +58,7 @@ pub struct Actuation<const N: usize, const D: usize> {
 }
 
 impl<const N: usize, const D: usize> Actuation<N, D> {
+    /// No torque on any joint.
     pub fn zero() -> Self {
         Actuation {
             tau: SVector::zeros(),
@@ -66,11 +71,22 @@ impl<const N: usize, const D: usize> Actuation<N, D> {
 #[derive(Debug, Clone, Copy, PartialEq, Eq)]
 pub enum IoFault {
     /// A drive's feedback missing for several cycles (node id).
-    MissedFeedback { node: u8 },
+    MissedFeedback {
+        /// The drive's node id.
+        node: u8,
+    },
     /// A drive reported an emergency or is in its fault state.
-    DriveFault { node: u8, code: u16 },
+    DriveFault {
+        /// The drive's node id.
+        node: u8,
+        /// Its EMCY error code (0: the fault state without an EMCY).
+        code: u16,
+    },
     /// A drive's heartbeat stopped, or it rebooted unexpectedly.
-    Heartbeat { node: u8 },
+    Heartbeat {
+        /// The drive's node id.
+        node: u8,
+    },
     /// Bus off or error passive.
     Bus,
     /// Anything else the backend cannot recover from.
@@ -78,6 +94,7 @@ pub enum IoFault {
 }
 
 impl IoFault {
+    /// The servo's [`mbfc_protocol::fault`] bit for it.
     pub fn fault_bit(self) -> u32 {
         use mbfc_protocol::fault;
         match self {
@@ -111,6 +128,7 @@ impl std::fmt::Display for IoFault {
 pub trait RobotIo<const N: usize, const D: usize> {
     /// For logs: "sim", "can".
     fn name(&self) -> &'static str;
+    /// A simulator, not a robot (the state's SIMULATED flag).
     fn simulated(&self) -> bool;
     /// Sensors for this cycle. `cycle.period_ns` is the time that passed
     /// since the previous cycle's read.

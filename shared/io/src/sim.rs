@@ -132,10 +132,12 @@ pub struct SimRobotIo<P, const N: usize, const D: usize> {
 }
 
 impl<P: SimPlant<N, D>, const N: usize, const D: usize> SimRobotIo<P, N, D> {
+    /// The plant, without injected faults.
     pub fn new(plant: P) -> Self {
         Self::with_faults(plant, SimFaults::default())
     }
 
+    /// The plant with the faults of `faults` injected at their times.
     pub fn with_faults(plant: P, faults: SimFaults) -> Self {
         let tick_ns = ((plant.dt() * 1e9).round() as u64).max(1);
         SimRobotIo {
@@ -152,6 +154,7 @@ impl<P: SimPlant<N, D>, const N: usize, const D: usize> SimRobotIo<P, N, D> {
         }
     }
 
+    /// The simulated plant.
     pub fn plant(&self) -> &P {
         &self.plant
     }

@@ -21,7 +21,12 @@ pub enum CanIoError {
     /// The CANopen start-up failed (names the node and object).
     Startup(StartupError),
     /// A node did not get ready after start-up.
-    Enable { node: NodeId, detail: String },
+    Enable {
+        /// The node.
+        node: NodeId,
+        /// What it did instead.
+        detail: String,
+    },
     /// A fault during the enable phase.
     Fault(CanFault),
     /// The drives' EDS cannot be read, or does not allow a configured
@@ -29,7 +34,9 @@ pub enum CanIoError {
     Eds(EdsError),
     /// The trace file could not be created.
     Trace {
+        /// The trace file.
         path: PathBuf,
+        /// Why it could not be created.
         error: std::io::Error,
     },
 }

@@ -16,10 +16,15 @@ pub const DESIGN_LIMIT: f64 = 0.7;
 pub struct BusLoadReport {
     /// Its name (the interface, or the configuration's field).
     pub bus: String,
+    /// Joint drives on this bus.
     pub axes: usize,
+    /// The force sensor is on this bus.
     pub force_sensor: bool,
+    /// Each frame type's share of a cycle.
     pub frames: Vec<FrameRow>,
+    /// Worst-case bits on the bus per servo cycle (stuffing included).
     pub bits_per_cycle: f64,
+    /// The bus' bits in one servo period (bit rate / cycle rate).
     pub bits_available: f64,
     /// `bits_per_cycle / bits_available` (1.0 = saturated).
     pub load: f64,
@@ -32,10 +37,15 @@ pub struct BusLoadReport {
 /// One frame type's share (serialisable).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct FrameRow {
+    /// The frame type (SYNC, RPDO, TPDO, …).
     pub frame: &'static str,
+    /// Its payload, bytes.
     pub bytes: u8,
+    /// Frames of this type per servo cycle (averaged for slower ones).
     pub per_cycle: f64,
+    /// Worst-case bits of one frame (stuffing included).
     pub bits_each: u32,
+    /// `per_cycle × bits_each`.
     pub bits_per_cycle: f64,
 }
 
@@ -43,20 +53,27 @@ pub struct FrameRow {
 /// busiest one's figures (the one bus of a single-bus configuration).
 #[derive(Debug, Clone, PartialEq, Serialize)]
 pub struct CanLoadReport {
+    /// The bus' bit rate, bit/s.
     pub bitrate: u32,
+    /// The servo's rate, Hz.
     pub cycle_hz: f64,
     /// Axes on every bus together.
     pub axes: usize,
+    /// What the drives' TPDOs carry back (`can.feedback`).
     pub feedback: &'static str,
     /// The busiest bus' frames, bits and load.
     pub frames: Vec<FrameRow>,
+    /// The busiest bus' worst-case bits per cycle.
     pub bits_per_cycle: f64,
+    /// The busiest bus' bits in one servo period.
     pub bits_available: f64,
+    /// The busiest bus' load (1.0 = saturated).
     pub load: f64,
     /// Every bus fits (at most 100 %).
     pub fits: bool,
     /// Every bus is within [`DESIGN_LIMIT`].
     pub within_design_limit: bool,
+    /// Each bus' own figures.
     pub buses: Vec<BusLoadReport>,
 }
 

@@ -25,9 +25,11 @@ pub(super) const RECOVERY_MS: u64 = 300;
 /// Counters of a run (printed at shutdown).
 #[derive(Debug, Clone, Copy, Default, PartialEq, Eq)]
 pub struct CanIoStats {
+    /// Cycles run.
     pub cycles: u64,
-    /// Axis-cycles and sensor-cycles without a fresh TPDO.
+    /// Axis-cycles without a fresh TPDO.
     pub stale_axis_cycles: u64,
+    /// Sensor-cycles without a fresh TPDO.
     pub stale_sensor_cycles: u64,
     /// TPDOs that arrived after their cycle's deadline.
     pub late_tpdos: u64,

@@ -13,9 +13,17 @@ use std::path::{Path, PathBuf};
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub enum TransportSettings {
     /// SocketCAN on this interface.
-    SocketCan { interface: String },
+    SocketCan {
+        /// The interface (`can0`).
+        interface: String,
+    },
     /// cannelloni over UDP, from the servo's address to the drive-sim's.
-    Udp { local: SocketAddr, peer: SocketAddr },
+    Udp {
+        /// The servo's endpoint.
+        local: SocketAddr,
+        /// The drive-sim's (or a cannelloni bridge's) endpoint.
+        peer: SocketAddr,
+    },
 }
 
 /// One bus: its transport, its CANopen master and the joints on it.
@@ -23,6 +31,7 @@ pub enum TransportSettings {
 pub struct BusSettings {
     /// The interface name (in `--can-trace` files and messages).
     pub interface: String,
+    /// How the bus is reached.
     pub transport: TransportSettings,
     /// The CANopen master of this bus: its axes (in `joints` order), the
     /// force sensor if it is on this bus, SYNC period, heartbeats, limits.

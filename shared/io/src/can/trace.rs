@@ -31,7 +31,9 @@ struct Record {
 /// What the trace thread wrote.
 #[derive(Debug, Clone, PartialEq, Eq)]
 pub struct TraceSummary {
+    /// The trace file.
     pub path: PathBuf,
+    /// Frames written to it.
     pub frames: u64,
     /// Frames the ring had no room for.
     pub dropped: u64,
@@ -127,6 +129,7 @@ impl<B: CanBus> TraceTap<B> {
         &self.inner
     }
 
+    /// The wrapped bus, to change.
     pub fn inner_mut(&mut self) -> &mut B {
         &mut self.inner
     }

@@ -7,7 +7,9 @@ use std::os::fd::RawFd;
 
 /// A transport the servo can run on.
 pub enum Transport {
+    /// The emulated bus: cannelloni frames over UDP.
     Udp(UdpCanBus),
+    /// A real bus through the kernel's SocketCAN.
     SocketCan(SocketCanBus),
     /// Anything else implementing the bus (in-process tests and tools).
     Custom(Box<dyn CanBus + Send>),
