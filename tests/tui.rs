@@ -286,10 +286,11 @@ fn the_dashboard_shows_the_pandas_force_into_the_table() {
     let t0 = Instant::now();
     loop {
         let s = pane.screen();
-        if let (Some(fd), Some(fe)) = (into_the_wall(&s, "Fd"), into_the_wall(&s, "Fe")) {
-            if (9.0..11.0).contains(&fd) && (7.0..13.0).contains(&fe) {
-                break;
-            }
+        if let (Some(fd), Some(fe)) = (into_the_wall(&s, "Fd"), into_the_wall(&s, "Fe"))
+            && (9.0..11.0).contains(&fd)
+            && (7.0..13.0).contains(&fe)
+        {
+            break;
         }
         assert!(
             t0.elapsed() < Duration::from_secs(30),
