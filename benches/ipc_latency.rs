@@ -25,9 +25,13 @@
 //! Targets on the lab VM: iceoryx2 busy-poll p50 ≤ 0.6× the connected Unix
 //! socket's; publish p50 ≤ 2 µs.
 
+#[path = "support/stats.rs"]
+mod stats;
+
 use hdrhistogram::Histogram;
 use iceoryx2::prelude::*;
 use mbfc_protocol as proto;
+use stats::{cell, median_range};
 use std::os::unix::net::UnixDatagram;
 use std::process::{Command, Stdio};
 use std::time::Duration;
@@ -272,29 +276,6 @@ fn run_mode(mode: &str, round: usize, count: u64) -> ModeResult {
         latency,
         publish,
     }
-}
-
-/// (median, min, max).
-fn median_range(mut v: Vec<f64>) -> (f64, f64, f64) {
-    v.retain(|x| x.is_finite());
-    if v.is_empty() {
-        return (f64::NAN, f64::NAN, f64::NAN);
-    }
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    let median = if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        (v[n / 2 - 1] + v[n / 2]) / 2.0
-    };
-    (median, v[0], v[n - 1])
-}
-
-fn cell((median, lo, hi): (f64, f64, f64)) -> String {
-    if median.is_nan() {
-        return "-".to_string();
-    }
-    format!("{median:.2} [{lo:.2}, {hi:.2}]")
 }
 
 const MODES: [&str; 6] = [

@@ -17,9 +17,14 @@
 // Each benchmark that includes this uses only part of it.
 #![allow(dead_code)]
 
+#[path = "stats.rs"]
+mod stats;
+
 use crate::common::{mbfc_bin, scratch_dir, spawn, unique_domain, workspace_root};
 use mbfc_rt::timing::Percentiles;
 use mbfc_servo::TimingJson;
+use stats::cell;
+pub use stats::median_range;
 use std::path::Path;
 use std::process::Command;
 use std::time::Duration;
@@ -340,30 +345,6 @@ pub fn parse_cyclictest(text: &str, interval_us: u64) -> Window {
         cycles,
         skipped: buckets.iter().map(|&(us, n)| n * (us / interval_us)).sum(),
     }
-}
-
-/// (median, min, max) of the finite values.
-pub fn median_range(mut v: Vec<f64>) -> (f64, f64, f64) {
-    v.retain(|x| x.is_finite());
-    if v.is_empty() {
-        return (f64::NAN, f64::NAN, f64::NAN);
-    }
-    v.sort_by(f64::total_cmp);
-    let n = v.len();
-    let median = if n % 2 == 1 {
-        v[n / 2]
-    } else {
-        (v[n / 2 - 1] + v[n / 2]) / 2.0
-    };
-    (median, v[0], v[n - 1])
-}
-
-fn cell((median, lo, hi): (f64, f64, f64)) -> String {
-    if median.is_nan() {
-        return "-".to_string();
-    }
-    let digits = if median.abs() < 10.0 { 2 } else { 1 };
-    format!("{median:.digits$} [{lo:.digits$}, {hi:.digits$}]")
 }
 
 /// The summary: every figure's median [range] over the rounds, and each
