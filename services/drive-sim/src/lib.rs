@@ -25,10 +25,9 @@ use mbfc_can::transport::{CanBus, CanError, UdpCanBus};
 use mbfc_can::{CanFrame, MonoTime};
 use mbfc_config::Config;
 use mbfc_config::cli::{ConfigArgs, load_config};
+use mbfc_rt::lifecycle::Stops;
 use std::net::SocketAddr;
 use std::process::ExitCode;
-use std::sync::Arc;
-use std::sync::atomic::{AtomicBool, Ordering};
 
 /// Exit status for a failure while running.
 const EXIT_FAILURE: u8 = 1;
@@ -149,15 +148,15 @@ pub fn command(args: DriveSimArgs) -> ExitCode {
             }
         };
     }
-    let stop = Arc::new(AtomicBool::new(false));
-    for sig in [signal_hook::consts::SIGINT, signal_hook::consts::SIGTERM] {
-        let _ = signal_hook::flag::register(sig, stop.clone());
-    }
-    let parent_lost = Arc::new(AtomicBool::new(false));
-    let _ = signal_hook::flag::register(signal_hook::consts::SIGHUP, parent_lost.clone());
-    let stops = Stops {
-        stop: &stop,
-        parent_lost: &parent_lost,
+    // SIGINT, SIGTERM: stop at once. SIGHUP (the parent-death signal under
+    // `mbfc run`): serve on until the servo's SYNC has stopped, so the
+    // servo makes its safe stop through these drives.
+    let stops = match Stops::on_signals().and_then(Stops::with_parent_lost) {
+        Ok(s) => s,
+        Err(e) => {
+            eprintln!("mbfc drive-sim: {e}");
+            return ExitCode::from(EXIT_FAILURE);
+        }
     };
     match run(&settings, args.duration.map(|d| d.secs()), &stops) {
         Ok(s) => {
@@ -195,22 +194,14 @@ pub fn command(args: DriveSimArgs) -> ExitCode {
     }
 }
 
-/// What ends the drive simulator.
-pub struct Stops<'a> {
-    /// At once (SIGINT, SIGTERM).
-    pub stop: &'a AtomicBool,
-    /// Once the servo's SYNC has stopped (SIGHUP: the parent-death signal
-    /// under `mbfc run`, whose servo then makes its safe stop through these
-    /// drives), or at the latest `servo.safe_stop_ms` + [`PARENT_LOST_GRACE_MS`].
-    pub parent_lost: &'a AtomicBool,
-}
-
 /// The silence on the bus that means the servo has gone.
 const SYNC_GONE_MS: u64 = 50;
 /// How long past the servo's safe stop the drives wait for its SYNC to stop.
 pub const PARENT_LOST_GRACE_MS: f64 = 400.0;
 
-/// Serves the emulated bus until `stops` says so or the duration ends.
+/// Serves the emulated bus until `stops` says so or the duration ends: a
+/// stop at once; the parent lost, once the servo's SYNC has stopped or at
+/// the latest `servo.safe_stop_ms` + [`PARENT_LOST_GRACE_MS`].
 pub fn run(
     settings: &ProcessSettings,
     duration_s: Option<f64>,
@@ -264,8 +255,8 @@ pub fn run(
     let mut parent_lost_at: Option<MonoTime> = None;
     let parent_lost_wait_ns = settings.parent_lost_wait_ns;
     let mut batches: Vec<Vec<CanFrame>> = buses.iter().map(|_| Vec::with_capacity(BATCH)).collect();
-    while !stops.stop.load(Ordering::Relaxed) && end.is_none_or(|e| MonoTime::now() < e) {
-        if parent_lost_at.is_none() && stops.parent_lost.load(Ordering::Relaxed) {
+    while !stops.stop_requested() && end.is_none_or(|e| MonoTime::now() < e) {
+        if parent_lost_at.is_none() && stops.parent_lost() {
             eprintln!("mbfc drive-sim: parent lost (SIGHUP): serving until the servo's SYNC stops");
             parent_lost_at = Some(MonoTime::now());
         }
