@@ -518,14 +518,6 @@ pub fn can_scan_command(args: CanScanArgs) -> ExitCode {
     }
 }
 
-/// The arguments that start `mbfc drive-sim` for `config` (for `mbfc run`
-/// when `can.start_drive_sim` is set).
-pub fn child_args(config: &ConfigArgs) -> Vec<String> {
-    let mut v = vec!["drive-sim".to_string()];
-    v.extend(config.to_args());
-    v
-}
-
 /// Asks the fair scheduler (EEVDF, Linux 6.12+) for a short slice
 /// (`sched_setattr` with `sched_runtime`, policy SCHED_OTHER): the process
 /// stays at normal priority, nice 0, but is picked sooner after it wakes.

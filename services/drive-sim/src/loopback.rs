@@ -12,7 +12,7 @@ use mbfc_can::{CanFrame, MonoTime};
 use std::collections::VecDeque;
 use std::os::fd::RawFd;
 use std::sync::atomic::{AtomicU32, Ordering};
-use std::sync::{Arc, Mutex, MutexGuard};
+use std::sync::{Arc, Mutex};
 
 /// The servo's end of an in-process bus to a shared [`DriveSim`].
 pub struct LoopbackBus {
@@ -39,10 +39,6 @@ impl LoopbackBus {
         };
         b.pump(None);
         b
-    }
-
-    fn sim(&self) -> MutexGuard<'_, DriveSim> {
-        self.sim.lock().unwrap_or_else(|e| e.into_inner())
     }
 
     fn pump(&mut self, f: Option<&CanFrame>) {
@@ -83,11 +79,6 @@ impl LoopbackBus {
     /// Frames waiting for the servo side.
     pub fn queued(&self) -> usize {
         self.rx.len()
-    }
-
-    /// Runs `f` on the drive-sim (fault injection, inspection).
-    pub fn with_sim<R>(&self, f: impl FnOnce(&mut DriveSim) -> R) -> R {
-        f(&mut self.sim())
     }
 }
 

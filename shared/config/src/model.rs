@@ -168,11 +168,6 @@ impl ControllerKind {
         }
     }
 
-    /// The matched or point-mass model-based controller (not a P controller).
-    pub fn is_model_based(self) -> bool {
-        matches!(self, ControllerKind::Matched | ControllerKind::PointMass)
-    }
-
     /// The controller of a configuration name.
     pub fn from_name(name: &str) -> Option<ControllerKind> {
         Self::ALL.into_iter().find(|k| k.name() == name)
@@ -225,15 +220,6 @@ impl ControlConfig {
     /// The servo period T in whole nanoseconds, as the timers count it.
     pub fn period_ns(&self) -> u64 {
         (self.period_s * 1e9).round() as u64
-    }
-
-    /// Kp of a proportional controller; `None` for a model-based one.
-    pub fn proportional_gain(&self, kind: ControllerKind) -> Option<f64> {
-        match kind {
-            ControllerKind::P1 => Some(self.p1_kp),
-            ControllerKind::P2 => Some(self.p2_kp),
-            _ => None,
-        }
     }
 }
 

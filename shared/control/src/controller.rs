@@ -158,16 +158,6 @@ where
         self.posture = posture;
         self
     }
-
-    /// The reference model's joint velocity q̇m now.
-    pub fn model_velocity(&self) -> SVector<f64, N> {
-        self.qm_dot
-    }
-
-    /// Start the model at a known velocity (e.g. the robot's, on enable).
-    pub fn set_model_velocity(&mut self, qm_dot: SVector<f64, N>) {
-        self.qm_dot = qm_dot;
-    }
 }
 
 impl<A, R, const N: usize, const D: usize> ForceController<N, D>

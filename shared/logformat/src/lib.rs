@@ -252,11 +252,6 @@ pub fn controller_name(code: u8) -> &'static str {
     ControllerKind::from_code(code).map_or("unknown", ControllerKind::name)
 }
 
-/// The name of a mode request code (`ModeCommand::request`).
-pub fn request_name(code: u8) -> &'static str {
-    ModeRequest::from_u8(code).map_or("unknown", ModeRequest::name)
-}
-
 /// The name of a system state code (`SupervisorStatus::state`).
 pub fn state_name(code: u8) -> &'static str {
     SystemState::from_u8(code).map_or("unknown", SystemState::name)

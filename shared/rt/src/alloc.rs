@@ -280,11 +280,6 @@ pub fn watched_allocations() -> u64 {
     SYSTEM_ALLOCATIONS.load(Ordering::Relaxed)
 }
 
-/// Calls a watched thread made to the system allocator to free memory.
-pub fn watched_deallocations() -> u64 {
-    SYSTEM_DEALLOCATIONS.load(Ordering::Relaxed)
-}
-
 /// Blocks watched threads took from the real-time pool.
 pub fn pool_allocations() -> u64 {
     POOL_ALLOCATIONS.load(Ordering::Relaxed)

@@ -322,21 +322,6 @@ impl TimingReader {
             overruns: self.ex.overruns.load(Ordering::Relaxed),
         }
     }
-
-    /// The total histograms, for plots: (upper edge ns, count) per nonempty bucket.
-    pub fn total_buckets(&self) -> [Vec<(u64, u64)>; 3] {
-        let buckets = |h: &Histogram<u64>| {
-            h.iter_log(1, 2.0)
-                .filter(|v| v.count_since_last_iteration() > 0)
-                .map(|v| (v.value_iterated_to(), v.count_since_last_iteration()))
-                .collect()
-        };
-        [
-            buckets(&self.total.lateness),
-            buckets(&self.total.compute),
-            buckets(&self.total.period),
-        ]
-    }
 }
 
 #[cfg(test)]

@@ -41,11 +41,6 @@ impl<const D: usize> PaperProfile<D> {
         }
     }
 
-    /// Total time from start until the master is at rest again.
-    pub fn motion_end_s(&self) -> f64 {
-        self.start_delay_s + 2.0 * self.ramp_s + self.cruise_s
-    }
-
     /// Distance along the direction and speed at time t.
     fn along(&self, t: f64) -> (f64, f64) {
         let (v, r, c) = (self.speed, self.ramp_s, self.cruise_s);

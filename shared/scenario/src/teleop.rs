@@ -13,14 +13,13 @@ use crate::master::PaperProfile;
 use crate::network::{DelayLine, Direction};
 use crate::slave::{Body, ExperimentError, Setup, Slave, null_space_speed, to_xyz, with_slave};
 use mbfc_config::{Config, ControllerKind, CouplingSite, HandModel, TdpaPort};
-use mbfc_control::passivity::symmetric_min_eigenvalue;
 use mbfc_control::tdpa::{CouplingPortOutput, ForcePortOutput};
 use mbfc_control::{
-    ArmDynamics, CouplingPort, CouplingPortParams, ForceController, ForceInput, ForcePort,
-    ForcePortParams, ForceSample, MotionSample, PortEnergy, PortPlacement, PositionCoupling,
+    CouplingPort, CouplingPortParams, ForceController, ForceInput, ForcePort, ForcePortParams,
+    ForceSample, MotionSample, PortEnergy, PortPlacement, PositionCoupling,
 };
 use mbfc_sim::{HandParams, OperatorHand};
-use nalgebra::{SVector, Vector2};
+use nalgebra::SVector;
 
 /// The channel and the master site at one tick, in the base frame's x, y, z
 /// (z = 0 for a planar task).
@@ -50,18 +49,6 @@ fn hand_params(c: &Config) -> HandParams {
         damping: c.master.hand_damping,
         stiffness: c.master.hand_stiffness,
     }
-}
-
-/// The smallest effective Cartesian mass of the planar arm with its tool at
-/// `x` (kg): what a damper on the slave's desired force acts on. (Any arm:
-/// [`crate::robot::min_cartesian_mass`] at its start pose.)
-pub fn slave_min_mass(c: &Config, x: [f64; 2]) -> f64 {
-    let arm = c.arm.arm();
-    arm.inverse_kinematics(&Vector2::from(x), c.arm.elbow_up)
-        .ok()
-        .and_then(|q| arm.cartesian_mass(&q))
-        .map(symmetric_min_eigenvalue)
-        .unwrap_or(1.0)
 }
 
 /// The operator: the profile itself, or a hand pulled along it.

@@ -90,11 +90,6 @@ impl MassSpring1Dof {
         }
     }
 
-    /// Spring force now (the force the mass applies to the spring).
-    pub fn true_force(&self) -> f64 {
-        self.params.stiffness * self.x
-    }
-
     /// Position now, m.
     pub fn position(&self) -> f64 {
         self.x

@@ -310,12 +310,6 @@ impl<A: Application> Node<A> {
         (0..c.log_len).filter_map(move |i| c.log[(start + i) % SDO_LOG_CAPACITY])
     }
 
-    /// Forgets the SDO log.
-    pub fn clear_sdo_log(&mut self) {
-        self.core.log_len = 0;
-        self.core.log_next = 0;
-    }
-
     // ---- power and NMT --------------------------------------------------
 
     /// Power-on: initialisation, boot-up message, NMT pre-operational.

@@ -169,11 +169,6 @@ impl CanopenMaster {
         })
     }
 
-    /// Number of axes.
-    pub fn axis_count(&self) -> usize {
-        self.n
-    }
-
     /// Node id of axis `i`.
     pub fn node(&self, i: usize) -> Option<NodeId> {
         self.axes.get(i)?.as_ref().map(|a| a.cfg.node)

@@ -189,16 +189,6 @@ impl CanError {
         }
     }
 
-    /// The bus condition behind a bus-state error.
-    pub fn bus_error(&self) -> Option<BusError> {
-        match self {
-            CanError::BusOff { frame, .. }
-            | CanError::ErrorPassive { frame, .. }
-            | CanError::NoAck { frame, .. } => BusError::from_frame(frame),
-            _ => None,
-        }
-    }
-
     pub(crate) fn io(bus: BusName, op: &'static str, source: io::Error) -> CanError {
         CanError::Io { bus, op, source }
     }

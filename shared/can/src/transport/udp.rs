@@ -115,15 +115,6 @@ impl UdpCanBus {
         self.tx_batch = on.then_some(self.max_packet);
     }
 
-    /// Sets the largest datagram emitted (default 1472, the Ethernet MTU
-    /// payload); clamped to 18..=65535.
-    pub fn set_max_packet(&mut self, bytes: usize) {
-        self.max_packet = bytes.clamp(cannelloni::HEADER_LEN + 13, 65_535);
-        if self.tx_batch.is_some() {
-            self.tx_batch = Some(self.max_packet);
-        }
-    }
-
     /// Counters.
     pub fn stats(&self) -> UdpStats {
         self.stats

@@ -64,7 +64,6 @@ pub(super) struct Bus {
     pub master: CanopenMaster,
     pub bus: TraceTap<Transport>,
     pub trace: Option<TraceThread>,
-    pub interface: String,
     /// The joint of each axis.
     pub joints: [usize; MAX_AXES],
     pub n: usize,
@@ -353,12 +352,7 @@ impl<const N: usize, const D: usize> CanRobotIo<N, D> {
         std::array::from_fn(|j| self.joints[j].state)
     }
 
-    /// The name frames of the first bus are traced under.
-    pub fn interface_name(&self) -> &str {
-        self.buses.first().map_or("", |b| b.interface.as_str())
-    }
-
-    /// The buses, for messages: their interface names.
+    /// How many buses the backend drives.
     pub fn bus_count(&self) -> usize {
         self.buses.len()
     }

@@ -73,7 +73,6 @@ impl<const N: usize, const D: usize> CanRobotIo<N, D> {
                 master,
                 bus,
                 trace,
-                interface: iface,
                 joints,
                 n: b.joints.len(),
                 res: None,

@@ -129,11 +129,6 @@ impl<B: CanBus> TraceTap<B> {
         &self.inner
     }
 
-    /// The wrapped bus, to change.
-    pub fn inner_mut(&mut self) -> &mut B {
-        &mut self.inner
-    }
-
     fn record(&mut self, frame: &CanFrame) {
         if let Some(r) = &mut self.ring {
             let _ = r.push(Record {
