@@ -160,6 +160,10 @@ fn the_panda_on_one_1_mbit_bus_is_refused_at_load_naming_its_load() {
         "can.buses=[]",
         "--set",
         "control.period_s=0.002",
+        // 100 missed TPDOs are 200 ms at 500 Hz: the stale-sensor check
+        // must be longer, or it is what the check names first.
+        "--set",
+        "servo.sensor_stale_ms=250",
     ]);
     let err = String::from_utf8_lossy(&out.stderr);
     // 7 drives on one bus are still more than the master runs on one.
