@@ -8,7 +8,7 @@ use crate::settings::{CoreSettings, ServoPolicy};
 use mbfc_config::ControllerKind;
 use mbfc_control::tdpa::CouplingPortOutput;
 use mbfc_control::{
-    ArmDynamics, ClaimRefusal, CouplingPort, EnergyClaims, ForceController, ForceInput,
+    ArmDynamics, ArmTerms, ClaimRefusal, CouplingPort, EnergyClaims, ForceController, ForceInput,
     MotionSample, PortEnergy, SVector,
 };
 use mbfc_io::{Actuation, Cycle, IoFault, Sensors};
@@ -571,17 +571,19 @@ impl<A: ArmDynamics<N, D> + Copy, const N: usize, const D: usize> ServoCore<A, N
         self.begin_cycle(cycle, events);
         let (sensors, valid) = self.judge_sensors(sensors, now_ns, events);
         self.check_heartbeat(now_ns, events);
-        // The end effector's position and velocity, once a cycle: for the
-        // coupling and for the state.
-        let task = sensors.as_ref().map(|s| {
-            (
-                self.arm.forward_kinematics(&s.q),
-                self.arm.jacobian(&s.q) * s.qd,
-            )
-        });
+        // The arm's dynamics at the readings, one pass a cycle: the end
+        // effector's position and velocity for the coupling and the state,
+        // and everything the controller needs.
+        let terms = sensors.as_ref().map(|s| self.arm.terms(&s.q, &s.qd));
+        let task = sensors
+            .as_ref()
+            .zip(terms.as_ref())
+            .map(|(s, t)| (t.x, t.jacobian * s.qd));
         let port = self.couple(cycle, task, valid.is_some());
         let fd_candidate = self.desired_force(now_ns, port.as_ref().map(|p| p.force), events);
-        let actuation = self.actuate(cycle, valid.as_ref(), fd_candidate);
+        // Valid readings are the readings, so the terms are theirs too.
+        let valid = valid.as_ref().zip(terms.as_ref());
+        let actuation = self.actuate(cycle, valid, fd_candidate);
         self.last_fd = actuation.fd;
         let state = self.state_of(
             cycle,
@@ -711,7 +713,7 @@ impl<A: ArmDynamics<N, D> + Copy, const N: usize, const D: usize> ServoCore<A, N
     fn actuate(
         &mut self,
         cycle: &Cycle,
-        valid: Option<&Sensors<N, D>>,
+        valid: Option<(&Sensors<N, D>, &ArmTerms<N, D>)>,
         fd_candidate: SVector<f64, D>,
     ) -> Applied<N, D> {
         let now_ns = cycle.now_ns;
@@ -721,25 +723,26 @@ impl<A: ArmDynamics<N, D> + Copy, const N: usize, const D: usize> ServoCore<A, N
             qm_dot: SVector::zeros(),
         };
         match (self.mode, valid) {
-            (ServoMode::Enabled, Some(s)) => {
+            (ServoMode::Enabled, Some((s, terms))) => {
                 applied.fd = fd_candidate;
-                let out = self.controllers[self.active as usize].step(&ForceInput {
+                let input = ForceInput {
                     t: now_ns.saturating_sub(self.start_ns) as f64 * 1e-9,
                     dt: cycle.period_s(),
                     q: s.q,
                     qd: s.qd,
                     fd: applied.fd,
                     fe: s.fe,
-                });
+                };
+                let out = self.controllers[self.active as usize].step_with(&input, terms);
                 applied.tau = out.tau;
                 applied.qm_dot = out.qm_dot;
             }
-            (ServoMode::SafeStop | ServoMode::Fault, Some(s))
+            (ServoMode::SafeStop | ServoMode::Fault, Some((s, terms)))
                 if now_ns.saturating_sub(self.mode_since_ns) < self.policy.safe_stop_ns =>
             {
                 // Damping holds the arm's weight too: an arm under gravity
                 // must not fall while it is brought to rest.
-                applied.tau = self.arm.gravity(&s.q) - s.qd * self.policy.damping;
+                applied.tau = terms.gravity - s.qd * self.policy.damping;
             }
             _ => {}
         }

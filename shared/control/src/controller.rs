@@ -5,9 +5,9 @@
 //! a controller integrates the time that really passed, not a period fixed
 //! at construction.
 
-use crate::dynamics::ArmDynamics;
+use crate::dynamics::{ArmDynamics, ArmTerms};
 use crate::model::{ReferenceModel, null_space_projector};
-use nalgebra::SVector;
+use nalgebra::{SMatrix, SVector};
 
 /// What a force controller reads each tick.
 #[derive(Debug, Clone, Copy, PartialEq)]
@@ -82,6 +82,15 @@ pub trait ForceController<const N: usize, const D: usize> {
     /// assert!((out.tau - (jt * input.fd + out.qm_dot * 30.0)).norm() < 1e-12);
     /// ```
     fn step(&mut self, input: &ForceInput<N, D>) -> ForceOutput<N>;
+    /// [`ForceController::step`] given the arm's terms at `input.q`,
+    /// `input.qd` ([`ArmDynamics::terms`]), which a caller that needs them
+    /// too (the servo: the tool's position and velocity) computes once a
+    /// cycle. The output is bit for bit `step`'s. The default ignores
+    /// `terms` and calls `step`.
+    fn step_with(&mut self, input: &ForceInput<N, D>, terms: &ArmTerms<N, D>) -> ForceOutput<N> {
+        let _ = terms;
+        self.step(input)
+    }
     /// Forget internal state (the model velocity) so the next step starts from rest.
     fn reset(&mut self);
 }
@@ -114,7 +123,22 @@ impl<const N: usize> NullSpacePosture<N> {
         if N <= D {
             return SVector::zeros();
         }
-        match null_space_projector(arm, q, &arm.jacobian(q)) {
+        let (mass, j) = arm.mass_and_jacobian(q);
+        self.torque_with(&mass, &j, q, qd)
+    }
+
+    /// [`NullSpacePosture::torque`] from M(q) and J(q).
+    pub fn torque_with<const D: usize>(
+        &self,
+        mass: &SMatrix<f64, N, N>,
+        j: &SMatrix<f64, D, N>,
+        q: &SVector<f64, N>,
+        qd: &SVector<f64, N>,
+    ) -> SVector<f64, N> {
+        if N <= D {
+            return SVector::zeros();
+        }
+        match null_space_projector(mass, j) {
             Some(p) => p.transpose() * ((self.rest - q) * self.stiffness - qd * self.damping),
             None => SVector::zeros(),
         }
@@ -167,10 +191,17 @@ where
     R: ReferenceModel<N, D>,
 {
     fn step(&mut self, input: &ForceInput<N, D>) -> ForceOutput<N> {
-        let jt = self.arm.jacobian(&input.q).transpose();
+        let terms = self.arm.terms(&input.q, &input.qd);
+        self.step_with(input, &terms)
+    }
+
+    fn step_with(&mut self, input: &ForceInput<N, D>, terms: &ArmTerms<N, D>) -> ForceOutput<N> {
+        let jt = terms.jacobian.transpose();
         let tau_d = jt * input.fd;
         let tau_e = jt * input.fe;
-        let (mr, cr) = self.model.matrices(&self.arm, &input.q, &input.qd);
+        let (mr, cr) = self
+            .model
+            .matrices_with(&self.arm, terms, &input.q, &input.qd);
         // The paper's eq. (20) prints +τe; eq. (19) and the 1-DOF eq. (1) make it −τe.
         let rhs = tau_d - tau_e - cr * self.qm_dot;
         match mr.cholesky() {
@@ -181,10 +212,9 @@ where
         }
         // The model is gravity-free (eq. 19); the arm's own weight is held
         // by the model's gravity torque, so the loop sees the paper's arm.
-        let mut tau =
-            self.arm.gravity(&input.q) + tau_d + self.kv.component_mul(&(self.qm_dot - input.qd));
+        let mut tau = terms.gravity + tau_d + self.kv.component_mul(&(self.qm_dot - input.qd));
         if let Some(posture) = &self.posture {
-            tau += posture.torque(&self.arm, &input.q, &input.qd);
+            tau += posture.torque_with(&terms.mass, &terms.jacobian, &input.q, &input.qd);
         }
         ForceOutput {
             tau,
@@ -237,10 +267,15 @@ where
     A: ArmDynamics<N, D>,
 {
     fn step(&mut self, input: &ForceInput<N, D>) -> ForceOutput<N> {
-        let jt = self.arm.jacobian(&input.q).transpose();
+        let terms = self.arm.terms(&input.q, &input.qd);
+        self.step_with(input, &terms)
+    }
+
+    fn step_with(&mut self, input: &ForceInput<N, D>, terms: &ArmTerms<N, D>) -> ForceOutput<N> {
+        let jt = terms.jacobian.transpose();
         let force = input.fd + (input.fd - input.fe) * self.kp;
         ForceOutput {
-            tau: self.arm.gravity(&input.q) + jt * force,
+            tau: terms.gravity + jt * force,
             qm_dot: SVector::zeros(),
         }
     }

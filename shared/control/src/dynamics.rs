@@ -53,6 +53,49 @@ pub trait ArmDynamics<const N: usize, const D: usize> {
         let j = self.jacobian(q);
         (j * m_inv * j.transpose()).try_inverse()
     }
+
+    /// Everything a control cycle needs at (q, q̇): the terms above, each
+    /// bit for bit what its own method returns. The default calls those
+    /// methods; an arm whose terms share a pass of kinematics (a chain's
+    /// general dynamics recomputes it in every method) should override it
+    /// to run that pass once. ([`PlanarArm2`]'s own `terms(q)`, the
+    /// plant's [`PlanarTerms`], shadows this one on that type: call it as
+    /// `ArmDynamics::terms(&arm, &q, &qd)`.)
+    fn terms(&self, q: &SVector<f64, N>, qd: &SVector<f64, N>) -> ArmTerms<N, D> {
+        ArmTerms {
+            x: self.forward_kinematics(q),
+            jacobian: self.jacobian(q),
+            jacobian_dot: self.jacobian_dot(q, qd),
+            mass: self.mass(q),
+            coriolis: self.coriolis(q, qd),
+            gravity: self.gravity(q),
+        }
+    }
+
+    /// (M(q), J(q)), each bit for bit what its own method returns: where
+    /// only these two are needed (away from the cycle's q). The default
+    /// calls both methods; override it to share their kinematics.
+    fn mass_and_jacobian(&self, q: &SVector<f64, N>) -> (SMatrix<f64, N, N>, SMatrix<f64, D, N>) {
+        (self.mass(q), self.jacobian(q))
+    }
+}
+
+/// An arm's dynamics at one (q, q̇), from one pass ([`ArmDynamics::terms`]):
+/// what a controller and the servo around it read in a cycle.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct ArmTerms<const N: usize, const D: usize> {
+    /// End-effector position.
+    pub x: SVector<f64, D>,
+    /// Jacobian J(q): ẋ = J q̇.
+    pub jacobian: SMatrix<f64, D, N>,
+    /// J̇ along q̇.
+    pub jacobian_dot: SMatrix<f64, D, N>,
+    /// Mass matrix M(q).
+    pub mass: SMatrix<f64, N, N>,
+    /// Coriolis matrix C(q, q̇).
+    pub coriolis: SMatrix<f64, N, N>,
+    /// Gravity torques g(q).
+    pub gravity: SVector<f64, N>,
 }
 
 /// Physical parameters of a two-link planar arm in a horizontal plane.
@@ -324,23 +367,26 @@ impl PlanarArm2 {
     }
 }
 
-impl ArmDynamics<2, 2> for PlanarArm2 {
-    fn mass(&self, q: &Vector2<f64>) -> Matrix2<f64> {
-        let c2 = q[1].cos();
+/// The per-term formulas of [`PlanarArm2`]'s [`ArmDynamics`], from the
+/// sines and cosines they read, so [`ArmDynamics::terms`] shares those and
+/// stays bit for bit what each method returns.
+impl PlanarArm2 {
+    #[inline(always)]
+    fn mass_from(&self, c2: f64) -> Matrix2<f64> {
         let m11 = self.a1 + 2.0 * self.a2 * c2 + self.jr;
         let m12 = self.a3 + self.a2 * c2;
         let m22 = self.a3 + self.jr;
         Matrix2::new(m11, m12, m12, m22)
     }
 
-    fn coriolis(&self, q: &Vector2<f64>, qd: &Vector2<f64>) -> Matrix2<f64> {
-        let h = self.a2 * q[1].sin();
+    #[inline(always)]
+    fn coriolis_from(&self, s2: f64, qd: &Vector2<f64>) -> Matrix2<f64> {
+        let h = self.a2 * s2;
         Matrix2::new(-h * qd[1], -h * (qd[0] + qd[1]), h * qd[0], 0.0)
     }
 
-    fn jacobian(&self, q: &Vector2<f64>) -> Matrix2<f64> {
-        let (s1, c1) = q[0].sin_cos();
-        let (s12, c12) = (q[0] + q[1]).sin_cos();
+    #[inline(always)]
+    fn jacobian_from(&self, (s1, c1): (f64, f64), (s12, c12): (f64, f64)) -> Matrix2<f64> {
         Matrix2::new(
             -self.l1 * s1 - self.l2 * s12,
             -self.l2 * s12,
@@ -349,9 +395,13 @@ impl ArmDynamics<2, 2> for PlanarArm2 {
         )
     }
 
-    fn jacobian_dot(&self, q: &Vector2<f64>, qd: &Vector2<f64>) -> Matrix2<f64> {
-        let (s1, c1) = q[0].sin_cos();
-        let (s12, c12) = (q[0] + q[1]).sin_cos();
+    #[inline(always)]
+    fn jacobian_dot_from(
+        &self,
+        (s1, c1): (f64, f64),
+        (s12, c12): (f64, f64),
+        qd: &Vector2<f64>,
+    ) -> Matrix2<f64> {
         let w1 = qd[0];
         let w12 = qd[0] + qd[1];
         Matrix2::new(
@@ -362,10 +412,51 @@ impl ArmDynamics<2, 2> for PlanarArm2 {
         )
     }
 
-    fn forward_kinematics(&self, q: &Vector2<f64>) -> Vector2<f64> {
-        let (s1, c1) = q[0].sin_cos();
-        let (s12, c12) = (q[0] + q[1]).sin_cos();
+    #[inline(always)]
+    fn forward_kinematics_from(
+        &self,
+        (s1, c1): (f64, f64),
+        (s12, c12): (f64, f64),
+    ) -> Vector2<f64> {
         Vector2::new(self.l1 * c1 + self.l2 * c12, self.l1 * s1 + self.l2 * s12)
+    }
+}
+
+impl ArmDynamics<2, 2> for PlanarArm2 {
+    fn mass(&self, q: &Vector2<f64>) -> Matrix2<f64> {
+        self.mass_from(q[1].cos())
+    }
+
+    fn coriolis(&self, q: &Vector2<f64>, qd: &Vector2<f64>) -> Matrix2<f64> {
+        self.coriolis_from(q[1].sin(), qd)
+    }
+
+    fn jacobian(&self, q: &Vector2<f64>) -> Matrix2<f64> {
+        self.jacobian_from(q[0].sin_cos(), (q[0] + q[1]).sin_cos())
+    }
+
+    fn jacobian_dot(&self, q: &Vector2<f64>, qd: &Vector2<f64>) -> Matrix2<f64> {
+        self.jacobian_dot_from(q[0].sin_cos(), (q[0] + q[1]).sin_cos(), qd)
+    }
+
+    fn forward_kinematics(&self, q: &Vector2<f64>) -> Vector2<f64> {
+        self.forward_kinematics_from(q[0].sin_cos(), (q[0] + q[1]).sin_cos())
+    }
+
+    fn terms(&self, q: &Vector2<f64>, qd: &Vector2<f64>) -> ArmTerms<2, 2> {
+        // Three sin/cos for the lot (std's `sin_cos` is `(sin, cos)`, so
+        // each term has the bits of its own method).
+        let a1 = q[0].sin_cos();
+        let a12 = (q[0] + q[1]).sin_cos();
+        let (s2, c2) = q[1].sin_cos();
+        ArmTerms {
+            x: self.forward_kinematics_from(a1, a12),
+            jacobian: self.jacobian_from(a1, a12),
+            jacobian_dot: self.jacobian_dot_from(a1, a12, qd),
+            mass: self.mass_from(c2),
+            coriolis: self.coriolis_from(s2, qd),
+            gravity: Vector2::zeros(),
+        }
     }
 }
 
@@ -423,6 +514,27 @@ mod tests {
 
     fn arm() -> PlanarArm2 {
         params().arm()
+    }
+
+    #[test]
+    fn terms_are_each_method_bit_for_bit() {
+        let a = arm();
+        let bits = |m: &Matrix2<f64>| m.map(f64::to_bits);
+        for k in 0..2000 {
+            let t = k as f64;
+            let q = Vector2::new(3.1 * (0.37 * t).sin(), 3.1 * (0.71 * t + 1.0).cos());
+            let qd = Vector2::new(2.0 * (0.13 * t).cos(), -1.5 * (0.29 * t).sin());
+            let terms = ArmDynamics::terms(&a, &q, &qd);
+            assert_eq!(
+                terms.x.map(f64::to_bits),
+                a.forward_kinematics(&q).map(f64::to_bits)
+            );
+            assert_eq!(bits(&terms.jacobian), bits(&a.jacobian(&q)));
+            assert_eq!(bits(&terms.jacobian_dot), bits(&a.jacobian_dot(&q, &qd)));
+            assert_eq!(bits(&terms.mass), bits(&a.mass(&q)));
+            assert_eq!(bits(&terms.coriolis), bits(&a.coriolis(&q, &qd)));
+            assert_eq!(terms.gravity, a.gravity(&q));
+        }
     }
 
     #[test]

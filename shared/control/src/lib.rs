@@ -21,7 +21,9 @@ pub use controller::{
     ForceController, ForceInput, ForceOutput, ModelBasedController, NullSpacePosture,
     ProportionalController,
 };
-pub use dynamics::{ArmDynamics, IkError, JointAngles, PlanarArm2, PlanarArmParams, PlanarTerms};
+pub use dynamics::{
+    ArmDynamics, ArmTerms, IkError, JointAngles, PlanarArm2, PlanarArmParams, PlanarTerms,
+};
 pub use model::{MatchedModel, PointMassModel, ReferenceModel};
 pub use one_dof::{ModelBased1Dof, OneDofInput, OneDofOutput};
 pub use passivity::{PassivityObserver, PortAlignment};

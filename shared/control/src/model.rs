@@ -4,18 +4,32 @@
 //! `Mr q̈m + Cr q̇m = τd − τe`, evaluated at the measured q and q̇. The loop is
 //! passive where Mr − M is positive semidefinite (paper §IV).
 
-use crate::dynamics::ArmDynamics;
+use crate::dynamics::{ArmDynamics, ArmTerms};
 use nalgebra::{SMatrix, SVector};
 
 /// Implement this to give the robot a feel of your own.
 pub trait ReferenceModel<const N: usize, const D: usize> {
-    /// (Mr, Cr) at the measured joint position and velocity.
+    /// (Mr, Cr) from the cycle's terms at the measured (q, q̇)
+    /// ([`ArmDynamics::terms`]): what the controller calls, so the arm's
+    /// kinematics run once a cycle.
+    fn matrices_with<A: ArmDynamics<N, D>>(
+        &self,
+        arm: &A,
+        terms: &ArmTerms<N, D>,
+        q: &SVector<f64, N>,
+        qd: &SVector<f64, N>,
+    ) -> (SMatrix<f64, N, N>, SMatrix<f64, N, N>);
+
+    /// (Mr, Cr) at the measured joint position and velocity, bit for bit
+    /// [`ReferenceModel::matrices_with`] of the terms there.
     fn matrices<A: ArmDynamics<N, D>>(
         &self,
         arm: &A,
         q: &SVector<f64, N>,
         qd: &SVector<f64, N>,
-    ) -> (SMatrix<f64, N, N>, SMatrix<f64, N, N>);
+    ) -> (SMatrix<f64, N, N>, SMatrix<f64, N, N>) {
+        self.matrices_with(arm, &arm.terms(q, qd), q, qd)
+    }
 }
 
 /// The robot's own dynamics, scaled up slightly: Mr = (1 + ε) M, Cr = (1 + ε) C
@@ -44,14 +58,15 @@ pub struct MatchedModel {
 }
 
 impl<const N: usize, const D: usize> ReferenceModel<N, D> for MatchedModel {
-    fn matrices<A: ArmDynamics<N, D>>(
+    fn matrices_with<A: ArmDynamics<N, D>>(
         &self,
-        arm: &A,
-        q: &SVector<f64, N>,
-        qd: &SVector<f64, N>,
+        _arm: &A,
+        terms: &ArmTerms<N, D>,
+        _q: &SVector<f64, N>,
+        _qd: &SVector<f64, N>,
     ) -> (SMatrix<f64, N, N>, SMatrix<f64, N, N>) {
         let scale = 1.0 + self.eps;
-        (arm.mass(q) * scale, arm.coriolis(q, qd) * scale)
+        (terms.mass * scale, terms.coriolis * scale)
     }
 }
 
@@ -96,18 +111,19 @@ pub struct PointMassModel {
 }
 
 impl<const N: usize, const D: usize> ReferenceModel<N, D> for PointMassModel {
-    fn matrices<A: ArmDynamics<N, D>>(
+    fn matrices_with<A: ArmDynamics<N, D>>(
         &self,
         arm: &A,
+        terms: &ArmTerms<N, D>,
         q: &SVector<f64, N>,
         qd: &SVector<f64, N>,
     ) -> (SMatrix<f64, N, N>, SMatrix<f64, N, N>) {
-        let j = arm.jacobian(q);
+        let j = terms.jacobian;
         let jt = j.transpose();
         let mut mr = jt * j * self.mass;
-        let mut cr = jt * arm.jacobian_dot(q, qd) * self.mass;
+        let mut cr = jt * terms.jacobian_dot * self.mass;
         if N > D
-            && let Some(mn) = null_space_inertia(arm, q)
+            && let Some(mn) = null_space_inertia(&terms.mass, &j)
         {
             mr += mn;
             cr += null_space_coriolis(arm, q, qd);
@@ -116,13 +132,22 @@ impl<const N: usize, const D: usize> ReferenceModel<N, D> for PointMassModel {
     }
 }
 
-/// Pᵀ M P at `q`; `None` at a singularity.
-fn null_space_inertia<A: ArmDynamics<N, D>, const N: usize, const D: usize>(
+/// Pᵀ M P for M(q) and J(q); `None` at a singularity.
+fn null_space_inertia<const N: usize, const D: usize>(
+    mass: &SMatrix<f64, N, N>,
+    j: &SMatrix<f64, D, N>,
+) -> Option<SMatrix<f64, N, N>> {
+    let p = null_space_projector(mass, j)?;
+    Some(p.transpose() * mass * p)
+}
+
+/// [`null_space_inertia`] at `q`, from one evaluation of M and J.
+fn null_space_inertia_at<A: ArmDynamics<N, D>, const N: usize, const D: usize>(
     arm: &A,
     q: &SVector<f64, N>,
 ) -> Option<SMatrix<f64, N, N>> {
-    let p = null_space_projector(arm, q, &arm.jacobian(q))?;
-    Some(p.transpose() * arm.mass(q) * p)
+    let (mass, j) = arm.mass_and_jacobian(q);
+    null_space_inertia(&mass, &j)
 }
 
 /// ½ d/dt (Pᵀ M P) along the arm's motion q̇, by central differences: the
@@ -143,21 +168,21 @@ fn null_space_coriolis<A: ArmDynamics<N, D>, const N: usize, const D: usize>(
     }
     let h = 1e-6 / speed;
     match (
-        null_space_inertia(arm, &(q + qd * h)),
-        null_space_inertia(arm, &(q - qd * h)),
+        null_space_inertia_at(arm, &(q + qd * h)),
+        null_space_inertia_at(arm, &(q - qd * h)),
     ) {
         (Some(ahead), Some(behind)) => (ahead - behind) * (0.25 / h),
         _ => SMatrix::zeros(),
     }
 }
 
-/// P = I − J⁺J with J⁺ = M⁻¹ Jᵀ (J M⁻¹ Jᵀ)⁻¹; `None` at a singularity.
-pub(crate) fn null_space_projector<A: ArmDynamics<N, D>, const N: usize, const D: usize>(
-    arm: &A,
-    q: &SVector<f64, N>,
+/// P = I − J⁺J with J⁺ = M⁻¹ Jᵀ (J M⁻¹ Jᵀ)⁻¹, for M(q) and J(q); `None`
+/// at a singularity.
+pub(crate) fn null_space_projector<const N: usize, const D: usize>(
+    mass: &SMatrix<f64, N, N>,
     j: &SMatrix<f64, D, N>,
 ) -> Option<SMatrix<f64, N, N>> {
-    let m_inv = arm.mass(q).cholesky()?.inverse();
+    let m_inv = mass.cholesky()?.inverse();
     let lambda = (j * m_inv * j.transpose()).try_inverse()?;
     let j_plus = m_inv * j.transpose() * lambda;
     Some(SMatrix::<f64, N, N>::identity() - j_plus * j)

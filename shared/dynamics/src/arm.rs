@@ -4,7 +4,7 @@
 //! (`"translation"`).
 
 use crate::fixed::{Data, FixedModel};
-use mbfc_control::ArmDynamics;
+use mbfc_control::{ArmDynamics, ArmTerms};
 use nalgebra::{Isometry3, SMatrix, SVector, Vector3};
 
 /// A [`FixedModel`] seen in a task space of `D` coordinates of the tool
@@ -13,7 +13,8 @@ use nalgebra::{Isometry3, SMatrix, SVector, Vector3};
 ///
 /// Each trait method computes from scratch into buffers on the stack (no
 /// allocation, no cache, no interior mutability); a cycle that needs
-/// several terms should call [`FixedModel::compute_all`] once instead.
+/// several terms calls [`ArmDynamics::terms`], one
+/// [`FixedModel::compute_all`].
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct TaskArm<const N: usize, const D: usize> {
     /// The chain.
@@ -92,6 +93,32 @@ macro_rules! task_arm {
 
             fn gravity(&self, q: &SVector<f64, N>) -> SVector<f64, N> {
                 self.gravity_torque(q)
+            }
+
+            /// One [`FixedModel::compute_all`]: its M, C and g are the
+            /// same sums as the CRBA's and the gravity pass's, so each term
+            /// has the bits of its own method.
+            fn terms(&self, q: &SVector<f64, N>, qd: &SVector<f64, N>) -> ArmTerms<N, $d> {
+                let mut d = Data::new();
+                self.model.compute_all(&mut d, q, qd);
+                ArmTerms {
+                    x: d.tool_pos.fixed_rows::<$d>(0).into_owned(),
+                    jacobian: task(&d.jac),
+                    jacobian_dot: task(&d.jac_dot),
+                    mass: d.mass,
+                    coriolis: d.coriolis,
+                    gravity: d.gravity,
+                }
+            }
+
+            fn mass_and_jacobian(
+                &self,
+                q: &SVector<f64, N>,
+            ) -> (SMatrix<f64, N, N>, SMatrix<f64, $d, N>) {
+                let mut d = Data::new();
+                self.model.kinematics(&mut d, q);
+                self.model.crba(&mut d);
+                (d.mass, task(&d.jac))
             }
         }
     };

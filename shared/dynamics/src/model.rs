@@ -696,400 +696,43 @@ fn build(
     file: &str,
     opts: &LoadOptions,
 ) -> Result<RobotModel, DescriptionError> {
-    let err_file = || file.to_string();
-    // Names are unique.
-    let mut link_ix: HashMap<&str, usize> = HashMap::new();
-    for (k, l) in robot.links.iter().enumerate() {
-        if link_ix.insert(l.name.as_str(), k).is_some() {
-            return Err(DescriptionError::Duplicate {
-                file: err_file(),
-                kind: "link",
-                name: l.name.clone(),
-            });
-        }
-    }
-    let mut joint_ix: HashMap<&str, usize> = HashMap::new();
-    for (k, j) in robot.joints.iter().enumerate() {
-        if joint_ix.insert(j.name.as_str(), k).is_some() {
-            return Err(DescriptionError::Duplicate {
-                file: err_file(),
-                kind: "joint",
-                name: j.name.clone(),
-            });
-        }
-    }
-    // The tree: every joint's links exist, every link has at most one parent.
-    let mut parent_joint: Vec<Option<usize>> = vec![None; robot.links.len()];
-    let mut children: Vec<Vec<usize>> = vec![Vec::new(); robot.links.len()];
-    for (k, j) in robot.joints.iter().enumerate() {
-        let find = |name: &str, role: &'static str| {
-            link_ix
-                .get(name)
-                .copied()
-                .ok_or_else(|| DescriptionError::MissingLink {
-                    file: err_file(),
-                    joint: j.name.clone(),
-                    role,
-                    link: name.to_string(),
-                })
-        };
-        let p = find(&j.parent.link, "parent")?;
-        let c = find(&j.child.link, "child")?;
-        if let Some(prev) = parent_joint[c] {
-            return Err(DescriptionError::TwoParents {
-                file: err_file(),
-                link: j.child.link.clone(),
-                first: robot.joints[prev].name.clone(),
-                second: j.name.clone(),
-            });
-        }
-        parent_joint[c] = Some(k);
-        children[p].push(k);
-    }
-    // No loops: from every link, the way up ends at a root.
-    for start in 0..robot.links.len() {
-        let mut at = start;
-        let mut steps = 0;
-        while let Some(j) = parent_joint[at] {
-            at = link_ix[robot.joints[j].parent.link.as_str()];
-            steps += 1;
-            if steps > robot.joints.len() {
-                return Err(DescriptionError::Cycle {
-                    file: err_file(),
-                    link: robot.links[start].name.clone(),
-                });
-            }
-        }
-    }
+    let tree = link_tree(robot, file)?;
+    check_acyclic(robot, file, &tree)?;
     for j in &robot.joints {
         check_joint(file, j)?;
     }
-    let mut inertias = Vec::with_capacity(robot.links.len());
-    for l in &robot.links {
-        inertias.push(link_inertia(file, l)?);
-    }
+    let inertias = robot
+        .links
+        .iter()
+        .map(|l| link_inertia(file, l))
+        .collect::<Result<Vec<_>, _>>()?;
 
-    // The base.
-    let base = match &opts.base_link {
-        Some(b) => *link_ix
-            .get(b.as_str())
-            .ok_or_else(|| DescriptionError::UnknownLink {
-                file: err_file(),
-                role: "base",
-                link: b.clone(),
-            })?,
-        None => {
-            let roots: Vec<usize> = (0..robot.links.len())
-                .filter(|&k| parent_joint[k].is_none())
-                .collect();
-            match roots.as_slice() {
-                [r] => *r,
-                [] => {
-                    return Err(DescriptionError::Parse {
-                        file: err_file(),
-                        element: "the document".into(),
-                        reason: "no <link>".into(),
-                    });
-                }
-                many => {
-                    return Err(DescriptionError::SeveralRoots {
-                        file: err_file(),
-                        roots: many
-                            .iter()
-                            .map(|&k| robot.links[k].name.as_str())
-                            .collect::<Vec<_>>()
-                            .join(", "),
-                    });
-                }
-            }
-        }
-    };
-    let base_name = robot.links[base].name.clone();
-
-    // The subtree below the base, in depth-first order, with path statistics
-    // for the default tool: (moving joints, joints, usable as a chain).
-    let mut order: Vec<usize> = Vec::new();
-    let mut stats: HashMap<usize, (usize, usize, bool)> = HashMap::new();
-    let mut stack = vec![base];
-    stats.insert(base, (0, 0, true));
-    while let Some(l) = stack.pop() {
-        order.push(l);
-        let (mv, depth, ok) = stats[&l];
-        for &j in children[l].iter().rev() {
-            let jt = &robot.joints[j];
-            let kind = JointKind::from_urdf(&jt.joint_type);
-            let c = link_ix[jt.child.link.as_str()];
-            let moving = kind.is_one_dof();
-            let ok = ok && !(moving && jt.mimic.is_some()) && (moving || kind == JointKind::Fixed);
-            stats.insert(c, (mv + usize::from(moving), depth + 1, ok));
-            stack.push(c);
-        }
-    }
-
-    // The tool.
-    let (tool, tool_defaulted) = match &opts.tool_link {
-        Some(t) => {
-            let k = *link_ix
-                .get(t.as_str())
-                .ok_or_else(|| DescriptionError::UnknownLink {
-                    file: err_file(),
-                    role: "tool",
-                    link: t.clone(),
-                })?;
-            if !stats.contains_key(&k) {
-                return Err(DescriptionError::ToolUnreachable {
-                    file: err_file(),
-                    base: base_name.clone(),
-                    tool: t.clone(),
-                });
-            }
-            (k, false)
-        }
-        None => {
-            // File order, so "ties go to the last" is a plain max_by_key.
-            let best = (0..robot.links.len())
-                .filter_map(|k| stats.get(&k).map(|s| (k, *s)))
-                .filter(|(_, (mv, _, ok))| *ok && (1..=MAX_JOINTS).contains(mv))
-                .max_by_key(|(_, (mv, depth, _))| (*mv, *depth));
-            match best {
-                Some((k, _)) => (k, true),
-                None => {
-                    return Err(DescriptionError::NoDefaultTool {
-                        file: err_file(),
-                        base: base_name,
-                    });
-                }
-            }
-        }
-    };
-    let tool_name = robot.links[tool].name.clone();
-
-    // The chain: up from the tool to the base.
-    let mut path = Vec::new();
-    let mut at = tool;
-    while at != base {
-        let Some(j) = parent_joint[at] else {
-            return Err(DescriptionError::ToolUnreachable {
-                file: err_file(),
-                base: base_name,
-                tool: tool_name,
-            });
-        };
-        path.push(j);
-        at = link_ix[robot.joints[j].parent.link.as_str()];
-    }
-    path.reverse();
-    let mut chain: Vec<usize> = Vec::new();
-    for &j in &path {
-        let jt = &robot.joints[j];
-        let kind = JointKind::from_urdf(&jt.joint_type);
-        match kind {
-            JointKind::Fixed => {}
-            k if k.is_one_dof() => {
-                if let Some(m) = &jt.mimic {
-                    return Err(DescriptionError::MimicOnChain {
-                        file: err_file(),
-                        joint: jt.name.clone(),
-                        of: m.joint.clone(),
-                    });
-                }
-                chain.push(j);
-            }
-            other => {
-                return Err(DescriptionError::UnsupportedJoint {
-                    file: err_file(),
-                    joint: jt.name.clone(),
-                    kind: other.name().to_string(),
-                });
-            }
-        }
-    }
-    if chain.is_empty() {
-        return Err(DescriptionError::NoMovingJoints {
-            file: err_file(),
-            base: base_name,
-            tool: tool_name,
-        });
-    }
-    if chain.len() > MAX_JOINTS {
-        return Err(DescriptionError::TooManyJoints {
-            file: err_file(),
-            base: base_name,
-            tool: tool_name,
-            count: chain.len(),
-            joints: chain
-                .iter()
-                .map(|&j| robot.joints[j].name.as_str())
-                .collect::<Vec<_>>()
-                .join(", "),
-        });
-    }
+    let base = find_base(robot, file, opts, &tree)?;
+    let below = subtree_below(robot, &tree, base);
+    let (tool, tool_defaulted) = find_tool(robot, file, opts, &tree, &below, base)?;
+    let chain = moving_chain(robot, file, &tree, base, tool)?;
     let chain_pos: HashMap<usize, usize> = chain.iter().enumerate().map(|(i, &j)| (j, i)).collect();
-    let mut locked_at: HashMap<&str, f64> = HashMap::new();
-    for (name, q) in &opts.locked {
-        let Some(&j) = joint_ix.get(name.as_str()) else {
-            return Err(DescriptionError::UnknownJoint {
-                file: err_file(),
-                joint: name.clone(),
-                table: "the locked joints".into(),
-            });
-        };
-        if chain_pos.contains_key(&j) {
-            return Err(DescriptionError::LockedOnChain {
-                file: err_file(),
-                joint: name.clone(),
-            });
-        }
-        check_finite(file, &format!("joint '{name}'"), "locked position", &[*q])?;
-        locked_at.insert(name.as_str(), *q);
-    }
+    let locked_at = locked_positions(file, opts, &tree, &chain_pos)?;
     check_finite(file, "tool offset", "xyz", &opts.tool_offset)?;
 
-    // Frames: each link's owner body and pose in that body's joint frame.
-    let n = chain.len();
-    let mut owner: Vec<usize> = vec![0; robot.links.len()];
-    let mut frame: Vec<Frame> = vec![Frame::IDENTITY; robot.links.len()];
-    let mut consts = vec![JointConst::ZERO; n];
-    let mut joints_info = Vec::with_capacity(n);
-    let mut locked = Vec::new();
-    let mut merged_fixed = Vec::new();
-    for &l in &order {
-        for &j in &children[l] {
-            let jt = &robot.joints[j];
-            let c = link_ix[jt.child.link.as_str()];
-            let kind = JointKind::from_urdf(&jt.joint_type);
-            let at_joint = frame[l].then(&Frame::of(&jt.origin));
-            if let Some(&i) = chain_pos.get(&j) {
-                let axis = unit_axis(jt);
-                let ra = z_to(&axis);
-                consts[i] = JointConst {
-                    rot: at_joint.rot * ra,
-                    trans: at_joint.trans,
-                    motion: if kind == JointKind::Prismatic {
-                        Motion1::Prismatic
-                    } else {
-                        Motion1::Revolute
-                    },
-                    ..JointConst::ZERO
-                };
-                owner[c] = i + 1;
-                // The child link's frame is the joint frame turned back by ra.
-                frame[c] = Frame {
-                    rot: ra.transpose(),
-                    trans: Vector3::zeros(),
-                };
-                let l = &jt.limit;
-                let continuous = kind == JointKind::Continuous;
-                joints_info.push((
-                    i,
-                    JointInfo {
-                        name: jt.name.clone(),
-                        kind,
-                        axis: axis.into(),
-                        origin: Origin {
-                            xyz: jt.origin.xyz.0,
-                            rpy: jt.origin.rpy.0,
-                        },
-                        parent: jt.parent.link.clone(),
-                        child: jt.child.link.clone(),
-                        limits: Limits {
-                            lower: if continuous {
-                                f64::NEG_INFINITY
-                            } else {
-                                l.lower
-                            },
-                            upper: if continuous { f64::INFINITY } else { l.upper },
-                            effort: l.effort,
-                            velocity: l.velocity,
-                        },
-                        damping: jt.dynamics.as_ref().map_or(0.0, |d| d.damping),
-                        friction: jt.dynamics.as_ref().map_or(0.0, |d| d.friction),
-                    },
-                ));
-                if !continuous && l.lower > l.upper {
-                    return Err(DescriptionError::BadLimits {
-                        file: err_file(),
-                        joint: jt.name.clone(),
-                        lower: l.lower,
-                        upper: l.upper,
-                    });
-                }
-            } else {
-                let q = locked_at.get(jt.name.as_str()).copied().unwrap_or(0.0);
-                let motion = if kind.is_one_dof() {
-                    joint_motion(kind, &unit_axis(jt), q)
-                } else {
-                    Frame::IDENTITY
-                };
-                owner[c] = owner[l];
-                frame[c] = at_joint.then(&motion);
-                if kind == JointKind::Fixed {
-                    merged_fixed.push(jt.name.clone());
-                } else {
-                    locked.push(LockedJoint {
-                        name: jt.name.clone(),
-                        kind,
-                        position: if kind.is_one_dof() { q } else { 0.0 },
-                        body: owner[l],
-                        mimics: jt.mimic.as_ref().map(|m| m.joint.clone()),
-                    });
-                }
-            }
-        }
-    }
-    joints_info.sort_by_key(|(i, _)| *i);
-    let joints: Vec<JointInfo> = joints_info.into_iter().map(|(_, j)| j).collect();
-
-    // Bodies: the inertials of their links, in the body's joint frame.
-    let mut bodies: Vec<BodyInfo> = (0..=n)
-        .map(|k| BodyInfo {
-            joint: (k > 0).then(|| joints[k - 1].name.clone()),
-            links: Vec::new(),
-            mass: 0.0,
-            com: [0.0; 3],
-            inertia: Matrix3::zeros(),
-        })
-        .collect();
-    // Pass 1: mass and first moment; pass 2: inertia about the body's centre
-    // of mass (a body of one link keeps its tensor exactly).
-    let mut parts: Vec<Vec<Part>> = vec![Vec::new(); n + 1];
-    for &l in &order {
-        let b = owner[l];
-        bodies[b].links.push(robot.links[l].name.clone());
-        if let Some(li) = &inertias[l] {
-            let f = &frame[l];
-            let c = f.trans + f.rot * li.com;
-            let i = f.rot * li.inertia * f.rot.transpose();
-            parts[b].push((li.mass, c, i));
-        }
-    }
-    for (b, p) in parts.iter().enumerate() {
-        // From +0.0: an empty f64 sum is −0.0.
-        let m: f64 = p.iter().fold(0.0, |acc, x| acc + x.0);
-        let com = if m > 0.0 {
-            p.iter().fold(Vector3::zeros(), |acc, x| acc + x.1 * x.0) / m
-        } else {
-            Vector3::zeros()
-        };
-        let com = if p.len() == 1 { p[0].1 } else { com };
-        let mut ic = Matrix3::zeros();
-        for (mk, ck, ik) in p {
-            let d = ck - com;
-            ic += ik + (Matrix3::identity() * d.dot(&d) - d * d.transpose()) * *mk;
-        }
-        bodies[b].mass = m;
-        bodies[b].com = com.into();
-        bodies[b].inertia = ic;
-        if b > 0 {
-            let jc = &mut consts[b - 1];
-            jc.mass = m;
-            jc.com = com;
-            jc.inertia = ic;
-        }
+    let Placement {
+        owner,
+        frame,
+        mut consts,
+        joints,
+        locked,
+        merged_fixed,
+    } = place_links(robot, file, &tree, &below.order, &chain_pos, &locked_at)?;
+    let bodies = compose_bodies(robot, &joints, &below.order, &owner, &frame, &inertias);
+    for (jc, b) in consts.iter_mut().zip(bodies.iter().skip(1)) {
+        jc.mass = b.mass;
+        jc.com = Vector3::from(b.com);
+        jc.inertia = b.inertia;
     }
 
     // Every link's place, and the tool point.
-    let links: Vec<LinkInfo> = order
+    let links: Vec<LinkInfo> = below
+        .order
         .iter()
         .map(|&l| LinkInfo {
             name: robot.links[l].name.clone(),
@@ -1109,15 +752,15 @@ fn build(
         trans: tf.trans + tf.rot * Vector3::from(opts.tool_offset),
     };
     let outside = (0..robot.links.len())
-        .filter(|k| !stats.contains_key(k))
+        .filter(|k| !below.paths.contains_key(k))
         .map(|k| robot.links[k].name.clone())
         .collect();
 
     let model = RobotModel {
         file: file.to_string(),
         name: robot.name.clone(),
-        base_link: base_name,
-        tool_link: tool_name,
+        base_link: robot.links[base].name.clone(),
+        tool_link: robot.links[tool].name.clone(),
         tool_defaulted,
         tool_offset: opts.tool_offset,
         joints,
@@ -1132,6 +775,534 @@ fn build(
     };
     model.dispatch(MassCheck(&model))?;
     Ok(model)
+}
+
+/// The URDF's links and joints as a tree, by index into `robot.links` and
+/// `robot.joints`.
+struct Tree<'r> {
+    link_ix: HashMap<&'r str, usize>,
+    joint_ix: HashMap<&'r str, usize>,
+    /// Each link's parent joint (`None` for a root).
+    parent_joint: Vec<Option<usize>>,
+    /// Each link's child joints, in file order.
+    children: Vec<Vec<usize>>,
+}
+
+impl Tree<'_> {
+    /// The link a joint hangs from.
+    fn parent_link(&self, robot: &urdf_rs::Robot, joint: usize) -> usize {
+        self.link_ix[robot.joints[joint].parent.link.as_str()]
+    }
+
+    /// The link a joint moves.
+    fn child_link(&self, robot: &urdf_rs::Robot, joint: usize) -> usize {
+        self.link_ix[robot.joints[joint].child.link.as_str()]
+    }
+}
+
+/// Names to indices, each unique.
+fn unique_names<'r>(
+    file: &str,
+    kind: &'static str,
+    names: impl Iterator<Item = &'r String>,
+) -> Result<HashMap<&'r str, usize>, DescriptionError> {
+    let mut ix: HashMap<&str, usize> = HashMap::new();
+    for (k, name) in names.enumerate() {
+        if ix.insert(name.as_str(), k).is_some() {
+            return Err(DescriptionError::Duplicate {
+                file: file.to_string(),
+                kind,
+                name: name.clone(),
+            });
+        }
+    }
+    Ok(ix)
+}
+
+/// The tree: names are unique, every joint's links exist, every link has at
+/// most one parent.
+fn link_tree<'r>(robot: &'r urdf_rs::Robot, file: &str) -> Result<Tree<'r>, DescriptionError> {
+    let link_ix = unique_names(file, "link", robot.links.iter().map(|l| &l.name))?;
+    let joint_ix = unique_names(file, "joint", robot.joints.iter().map(|j| &j.name))?;
+    let mut parent_joint: Vec<Option<usize>> = vec![None; robot.links.len()];
+    let mut children: Vec<Vec<usize>> = vec![Vec::new(); robot.links.len()];
+    for (k, j) in robot.joints.iter().enumerate() {
+        let find = |name: &str, role: &'static str| {
+            link_ix
+                .get(name)
+                .copied()
+                .ok_or_else(|| DescriptionError::MissingLink {
+                    file: file.to_string(),
+                    joint: j.name.clone(),
+                    role,
+                    link: name.to_string(),
+                })
+        };
+        let p = find(&j.parent.link, "parent")?;
+        let c = find(&j.child.link, "child")?;
+        if let Some(prev) = parent_joint[c] {
+            return Err(DescriptionError::TwoParents {
+                file: file.to_string(),
+                link: j.child.link.clone(),
+                first: robot.joints[prev].name.clone(),
+                second: j.name.clone(),
+            });
+        }
+        parent_joint[c] = Some(k);
+        children[p].push(k);
+    }
+    Ok(Tree {
+        link_ix,
+        joint_ix,
+        parent_joint,
+        children,
+    })
+}
+
+/// No loops: from every link, the way up ends at a root.
+fn check_acyclic(robot: &urdf_rs::Robot, file: &str, tree: &Tree) -> Result<(), DescriptionError> {
+    for start in 0..robot.links.len() {
+        let mut at = start;
+        let mut steps = 0;
+        while let Some(j) = tree.parent_joint[at] {
+            at = tree.parent_link(robot, j);
+            steps += 1;
+            if steps > robot.joints.len() {
+                return Err(DescriptionError::Cycle {
+                    file: file.to_string(),
+                    link: robot.links[start].name.clone(),
+                });
+            }
+        }
+    }
+    Ok(())
+}
+
+/// The base link: the one given, else the URDF's only root.
+fn find_base(
+    robot: &urdf_rs::Robot,
+    file: &str,
+    opts: &LoadOptions,
+    tree: &Tree,
+) -> Result<usize, DescriptionError> {
+    if let Some(b) = &opts.base_link {
+        return tree.link_ix.get(b.as_str()).copied().ok_or_else(|| {
+            DescriptionError::UnknownLink {
+                file: file.to_string(),
+                role: "base",
+                link: b.clone(),
+            }
+        });
+    }
+    let roots: Vec<usize> = (0..robot.links.len())
+        .filter(|&k| tree.parent_joint[k].is_none())
+        .collect();
+    match roots.as_slice() {
+        [r] => Ok(*r),
+        [] => Err(DescriptionError::Parse {
+            file: file.to_string(),
+            element: "the document".into(),
+            reason: "no <link>".into(),
+        }),
+        many => Err(DescriptionError::SeveralRoots {
+            file: file.to_string(),
+            roots: many
+                .iter()
+                .map(|&k| robot.links[k].name.as_str())
+                .collect::<Vec<_>>()
+                .join(", "),
+        }),
+    }
+}
+
+/// The path from the base to a link, as the default tool weighs it.
+#[derive(Debug, Clone, Copy)]
+struct PathStats {
+    /// Moving (one-coordinate) joints on it.
+    moving: usize,
+    /// Joints on it.
+    joints: usize,
+    /// Only fixed and non-mimic moving joints: usable as a chain.
+    usable: bool,
+}
+
+/// The links below the base.
+struct Subtree {
+    /// In depth-first order, the base first.
+    order: Vec<usize>,
+    /// The path to each of them.
+    paths: HashMap<usize, PathStats>,
+}
+
+/// The subtree below the base, in depth-first order, with path statistics
+/// for the default tool.
+fn subtree_below(robot: &urdf_rs::Robot, tree: &Tree, base: usize) -> Subtree {
+    let mut order: Vec<usize> = Vec::new();
+    let mut paths: HashMap<usize, PathStats> = HashMap::new();
+    let mut stack = vec![base];
+    paths.insert(
+        base,
+        PathStats {
+            moving: 0,
+            joints: 0,
+            usable: true,
+        },
+    );
+    while let Some(l) = stack.pop() {
+        order.push(l);
+        let up = paths[&l];
+        for &j in tree.children[l].iter().rev() {
+            let jt = &robot.joints[j];
+            let kind = JointKind::from_urdf(&jt.joint_type);
+            let c = tree.child_link(robot, j);
+            let moving = kind.is_one_dof();
+            let usable = up.usable
+                && !(moving && jt.mimic.is_some())
+                && (moving || kind == JointKind::Fixed);
+            paths.insert(
+                c,
+                PathStats {
+                    moving: up.moving + usize::from(moving),
+                    joints: up.joints + 1,
+                    usable,
+                },
+            );
+            stack.push(c);
+        }
+    }
+    Subtree { order, paths }
+}
+
+/// The tool link, and whether it was chosen by default: the one given (it
+/// must be below the base), else the end of the longest usable chain.
+fn find_tool(
+    robot: &urdf_rs::Robot,
+    file: &str,
+    opts: &LoadOptions,
+    tree: &Tree,
+    below: &Subtree,
+    base: usize,
+) -> Result<(usize, bool), DescriptionError> {
+    let base_name = || robot.links[base].name.clone();
+    if let Some(t) = &opts.tool_link {
+        let k = *tree
+            .link_ix
+            .get(t.as_str())
+            .ok_or_else(|| DescriptionError::UnknownLink {
+                file: file.to_string(),
+                role: "tool",
+                link: t.clone(),
+            })?;
+        if !below.paths.contains_key(&k) {
+            return Err(DescriptionError::ToolUnreachable {
+                file: file.to_string(),
+                base: base_name(),
+                tool: t.clone(),
+            });
+        }
+        return Ok((k, false));
+    }
+    // File order, so "ties go to the last" is a plain max_by_key.
+    (0..robot.links.len())
+        .filter_map(|k| below.paths.get(&k).map(|s| (k, *s)))
+        .filter(|(_, s)| s.usable && (1..=MAX_JOINTS).contains(&s.moving))
+        .max_by_key(|(_, s)| (s.moving, s.joints))
+        .map(|(k, _)| (k, true))
+        .ok_or_else(|| DescriptionError::NoDefaultTool {
+            file: file.to_string(),
+            base: base_name(),
+        })
+}
+
+/// The moving joints from base to tool, in order: up from the tool to the
+/// base, then checked (no mimic, no multi-coordinate joint, 1..=MAX_JOINTS).
+fn moving_chain(
+    robot: &urdf_rs::Robot,
+    file: &str,
+    tree: &Tree,
+    base: usize,
+    tool: usize,
+) -> Result<Vec<usize>, DescriptionError> {
+    let base_name = || robot.links[base].name.clone();
+    let tool_name = || robot.links[tool].name.clone();
+    let mut path = Vec::new();
+    let mut at = tool;
+    while at != base {
+        let Some(j) = tree.parent_joint[at] else {
+            return Err(DescriptionError::ToolUnreachable {
+                file: file.to_string(),
+                base: base_name(),
+                tool: tool_name(),
+            });
+        };
+        path.push(j);
+        at = tree.parent_link(robot, j);
+    }
+    path.reverse();
+    let mut chain: Vec<usize> = Vec::new();
+    for &j in &path {
+        let jt = &robot.joints[j];
+        match JointKind::from_urdf(&jt.joint_type) {
+            JointKind::Fixed => {}
+            k if k.is_one_dof() => {
+                if let Some(m) = &jt.mimic {
+                    return Err(DescriptionError::MimicOnChain {
+                        file: file.to_string(),
+                        joint: jt.name.clone(),
+                        of: m.joint.clone(),
+                    });
+                }
+                chain.push(j);
+            }
+            other => {
+                return Err(DescriptionError::UnsupportedJoint {
+                    file: file.to_string(),
+                    joint: jt.name.clone(),
+                    kind: other.name().to_string(),
+                });
+            }
+        }
+    }
+    if chain.is_empty() {
+        return Err(DescriptionError::NoMovingJoints {
+            file: file.to_string(),
+            base: base_name(),
+            tool: tool_name(),
+        });
+    }
+    if chain.len() > MAX_JOINTS {
+        return Err(DescriptionError::TooManyJoints {
+            file: file.to_string(),
+            base: base_name(),
+            tool: tool_name(),
+            count: chain.len(),
+            joints: chain
+                .iter()
+                .map(|&j| robot.joints[j].name.as_str())
+                .collect::<Vec<_>>()
+                .join(", "),
+        });
+    }
+    Ok(chain)
+}
+
+/// The positions given for joints off the chain, by name, checked.
+fn locked_positions<'o>(
+    file: &str,
+    opts: &'o LoadOptions,
+    tree: &Tree,
+    chain_pos: &HashMap<usize, usize>,
+) -> Result<HashMap<&'o str, f64>, DescriptionError> {
+    let mut locked_at: HashMap<&str, f64> = HashMap::new();
+    for (name, q) in &opts.locked {
+        let Some(&j) = tree.joint_ix.get(name.as_str()) else {
+            return Err(DescriptionError::UnknownJoint {
+                file: file.to_string(),
+                joint: name.clone(),
+                table: "the locked joints".into(),
+            });
+        };
+        if chain_pos.contains_key(&j) {
+            return Err(DescriptionError::LockedOnChain {
+                file: file.to_string(),
+                joint: name.clone(),
+            });
+        }
+        check_finite(file, &format!("joint '{name}'"), "locked position", &[*q])?;
+        locked_at.insert(name.as_str(), *q);
+    }
+    Ok(locked_at)
+}
+
+/// Where the links below the base sit: each one's owner body and its pose in
+/// that body's joint frame; with what the walk found on the way.
+struct Placement {
+    /// Each link's body (0 = base), by link index.
+    owner: Vec<usize>,
+    /// Each link's pose in its body's joint frame, by link index.
+    frame: Vec<Frame>,
+    /// The chain's joints (their bodies' inertia still zero).
+    consts: Vec<JointConst>,
+    joints: Vec<JointInfo>,
+    locked: Vec<LockedJoint>,
+    merged_fixed: Vec<String>,
+}
+
+/// Walk the subtree in `order`: a chain joint starts a body, any other joint
+/// (locked at its position or fixed) merges its child into its parent's.
+fn place_links(
+    robot: &urdf_rs::Robot,
+    file: &str,
+    tree: &Tree,
+    order: &[usize],
+    chain_pos: &HashMap<usize, usize>,
+    locked_at: &HashMap<&str, f64>,
+) -> Result<Placement, DescriptionError> {
+    let n = chain_pos.len();
+    let mut p = Placement {
+        owner: vec![0; robot.links.len()],
+        frame: vec![Frame::IDENTITY; robot.links.len()],
+        consts: vec![JointConst::ZERO; n],
+        joints: Vec::with_capacity(n),
+        locked: Vec::new(),
+        merged_fixed: Vec::new(),
+    };
+    let mut joints_info = Vec::with_capacity(n);
+    for &l in order {
+        for &j in &tree.children[l] {
+            let jt = &robot.joints[j];
+            let c = tree.child_link(robot, j);
+            let kind = JointKind::from_urdf(&jt.joint_type);
+            let at_joint = p.frame[l].then(&Frame::of(&jt.origin));
+            if let Some(&i) = chain_pos.get(&j) {
+                let axis = unit_axis(jt);
+                let ra = z_to(&axis);
+                p.consts[i] = JointConst {
+                    rot: at_joint.rot * ra,
+                    trans: at_joint.trans,
+                    motion: if kind == JointKind::Prismatic {
+                        Motion1::Prismatic
+                    } else {
+                        Motion1::Revolute
+                    },
+                    ..JointConst::ZERO
+                };
+                p.owner[c] = i + 1;
+                // The child link's frame is the joint frame turned back by ra.
+                p.frame[c] = Frame {
+                    rot: ra.transpose(),
+                    trans: Vector3::zeros(),
+                };
+                joints_info.push((i, chain_joint_info(jt, kind, &axis)));
+                check_limits(file, jt, kind)?;
+            } else {
+                let q = locked_at.get(jt.name.as_str()).copied().unwrap_or(0.0);
+                let motion = if kind.is_one_dof() {
+                    joint_motion(kind, &unit_axis(jt), q)
+                } else {
+                    Frame::IDENTITY
+                };
+                p.owner[c] = p.owner[l];
+                p.frame[c] = at_joint.then(&motion);
+                if kind == JointKind::Fixed {
+                    p.merged_fixed.push(jt.name.clone());
+                } else {
+                    p.locked.push(LockedJoint {
+                        name: jt.name.clone(),
+                        kind,
+                        position: if kind.is_one_dof() { q } else { 0.0 },
+                        body: p.owner[l],
+                        mimics: jt.mimic.as_ref().map(|m| m.joint.clone()),
+                    });
+                }
+            }
+        }
+    }
+    joints_info.sort_by_key(|(i, _)| *i);
+    p.joints = joints_info.into_iter().map(|(_, j)| j).collect();
+    Ok(p)
+}
+
+/// A chain joint as the URDF gives it (a continuous joint's limits ±∞).
+fn chain_joint_info(jt: &urdf_rs::Joint, kind: JointKind, axis: &Vector3<f64>) -> JointInfo {
+    let l = &jt.limit;
+    let continuous = kind == JointKind::Continuous;
+    JointInfo {
+        name: jt.name.clone(),
+        kind,
+        axis: (*axis).into(),
+        origin: Origin {
+            xyz: jt.origin.xyz.0,
+            rpy: jt.origin.rpy.0,
+        },
+        parent: jt.parent.link.clone(),
+        child: jt.child.link.clone(),
+        limits: Limits {
+            lower: if continuous {
+                f64::NEG_INFINITY
+            } else {
+                l.lower
+            },
+            upper: if continuous { f64::INFINITY } else { l.upper },
+            effort: l.effort,
+            velocity: l.velocity,
+        },
+        damping: jt.dynamics.as_ref().map_or(0.0, |d| d.damping),
+        friction: jt.dynamics.as_ref().map_or(0.0, |d| d.friction),
+    }
+}
+
+/// A chain joint's position limits are in order (a continuous joint has none).
+fn check_limits(file: &str, jt: &urdf_rs::Joint, kind: JointKind) -> Result<(), DescriptionError> {
+    let l = &jt.limit;
+    if kind != JointKind::Continuous && l.lower > l.upper {
+        return Err(DescriptionError::BadLimits {
+            file: file.to_string(),
+            joint: jt.name.clone(),
+            lower: l.lower,
+            upper: l.upper,
+        });
+    }
+    Ok(())
+}
+
+/// The bodies: the inertials of their links, in the body's joint frame.
+fn compose_bodies(
+    robot: &urdf_rs::Robot,
+    joints: &[JointInfo],
+    order: &[usize],
+    owner: &[usize],
+    frame: &[Frame],
+    inertias: &[Option<LinkInertia>],
+) -> Vec<BodyInfo> {
+    let n = joints.len();
+    let mut bodies: Vec<BodyInfo> = (0..=n)
+        .map(|k| BodyInfo {
+            joint: (k > 0).then(|| joints[k - 1].name.clone()),
+            links: Vec::new(),
+            mass: 0.0,
+            com: [0.0; 3],
+            inertia: Matrix3::zeros(),
+        })
+        .collect();
+    let mut parts: Vec<Vec<Part>> = vec![Vec::new(); n + 1];
+    for &l in order {
+        let b = owner[l];
+        bodies[b].links.push(robot.links[l].name.clone());
+        if let Some(li) = &inertias[l] {
+            let f = &frame[l];
+            let c = f.trans + f.rot * li.com;
+            let i = f.rot * li.inertia * f.rot.transpose();
+            parts[b].push((li.mass, c, i));
+        }
+    }
+    for (body, p) in bodies.iter_mut().zip(&parts) {
+        let (m, com, ic) = combine_parts(p);
+        body.mass = m;
+        body.com = com.into();
+        body.inertia = ic;
+    }
+    bodies
+}
+
+/// A body's mass, centre of mass and inertia about it, from its links'
+/// parts. Pass 1: mass and first moment; pass 2: inertia about the body's
+/// centre of mass (a body of one link keeps its tensor exactly).
+fn combine_parts(p: &[Part]) -> (f64, Vector3<f64>, Matrix3<f64>) {
+    // From +0.0: an empty f64 sum is −0.0.
+    let m: f64 = p.iter().fold(0.0, |acc, x| acc + x.0);
+    let com = if m > 0.0 {
+        p.iter().fold(Vector3::zeros(), |acc, x| acc + x.1 * x.0) / m
+    } else {
+        Vector3::zeros()
+    };
+    let com = if p.len() == 1 { p[0].1 } else { com };
+    let mut ic = Matrix3::zeros();
+    for (mk, ck, ik) in p {
+        let d = ck - com;
+        ic += ik + (Matrix3::identity() * d.dot(&d) - d * d.transpose()) * *mk;
+    }
+    (m, com, ic)
 }
 
 /// One link's share of a body: mass, centre of mass and inertia about it

@@ -108,12 +108,16 @@ impl WithJoints for NoAlloc {
                 black_box(arm2.jacobian_dot(&q, &qd));
                 black_box(arm2.forward_kinematics(&q));
                 black_box(arm2.cartesian_mass(&q));
+                black_box(arm2.terms(&q, &qd));
+                black_box(arm2.mass_and_jacobian(&q));
                 black_box(arm3.mass(&q));
                 black_box(arm3.coriolis(&q, &qd));
                 black_box(arm3.jacobian(&q));
                 black_box(arm3.jacobian_dot(&q, &qd));
                 black_box(arm3.forward_kinematics(&q));
                 black_box(arm3.cartesian_mass(&q));
+                black_box(arm3.terms(&q, &qd));
+                black_box(arm3.mass_and_jacobian(&q));
                 black_box(arm3.gravity_torque(&q));
                 black_box(arm3.inverse_dynamics(&q, &qd, &qdd));
                 black_box(arm3.coriolis_times_qd(&q, &qd));

@@ -4,8 +4,9 @@
 
 use mbfc_config::{Config, ControllerKind};
 use mbfc_control::{
-    ArmDynamics, ForceController, ForceInput, ForceOutput, MatchedModel, ModelBasedController,
-    NullSpacePosture, PlanarArm2, PointMassModel, ProportionalController, SVector,
+    ArmDynamics, ArmTerms, ForceController, ForceInput, ForceOutput, MatchedModel,
+    ModelBasedController, NullSpacePosture, PlanarArm2, PointMassModel, ProportionalController,
+    SVector,
 };
 
 #[derive(Debug, Clone, Copy)]
@@ -83,6 +84,14 @@ impl<A: ArmDynamics<N, D>, const N: usize, const D: usize> ForceController<N, D>
             ArmController::Matched(c) => c.step(input),
             ArmController::PointMass(c) => c.step(input),
             ArmController::Proportional(c) => c.step(input),
+        }
+    }
+
+    fn step_with(&mut self, input: &ForceInput<N, D>, terms: &ArmTerms<N, D>) -> ForceOutput<N> {
+        match self {
+            ArmController::Matched(c) => c.step_with(input, terms),
+            ArmController::PointMass(c) => c.step_with(input, terms),
+            ArmController::Proportional(c) => c.step_with(input, terms),
         }
     }
 

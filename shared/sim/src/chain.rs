@@ -42,7 +42,7 @@
 use crate::arm::{FrictionParams, MAX_SENSOR_LATENCY, SensorParams, Wall};
 use crate::audit::EnergyAudit;
 use crate::rng::NoiseRng;
-use mbfc_control::{ArmDynamics, PlanarArm2};
+use mbfc_control::{ArmDynamics, ArmTerms, PlanarArm2};
 use mbfc_dynamics::{Data, TaskArm};
 use nalgebra::{SMatrix, SVector};
 
@@ -183,6 +183,12 @@ impl<A: ArmDynamics<N, D>, const N: usize, const D: usize> ArmDynamics<N, D> for
     }
     fn gravity(&self, q: &SVector<f64, N>) -> SVector<f64, N> {
         self.0.gravity(q)
+    }
+    fn terms(&self, q: &SVector<f64, N>, qd: &SVector<f64, N>) -> ArmTerms<N, D> {
+        self.0.terms(q, qd)
+    }
+    fn mass_and_jacobian(&self, q: &SVector<f64, N>) -> (SMatrix<f64, N, N>, SMatrix<f64, D, N>) {
+        self.0.mass_and_jacobian(q)
     }
 }
 
