@@ -22,9 +22,9 @@
 use crate::cli::ReplayArgs;
 use mbfc_config::{Config, FloatWidth};
 use mbfc_io::{Cycle, RobotIo, Sensors, SimRobotIo};
-use mbfc_logformat::decode::Message;
+use mbfc_logformat::Logged;
 use mbfc_logformat::read::{self, Integrity};
-use mbfc_logformat::{Logged, MessageDesc};
+use mbfc_logformat::typed::Decoder;
 use mbfc_protocol::{
     self as proto, ForceCommand, ModeCommand, ServoMode, ServoState, SupervisorStatus, flag, input,
 };
@@ -480,29 +480,24 @@ fn load(bytes: &[u8]) -> Result<Logged_, ReplayError> {
     let mut states = Vec::new();
     let mut commands = HashMap::new();
     let mut modes = Vec::new();
-    let integrity = read::read(bytes, |ch, msg| {
-        let wanted = [
-            proto::SERVO_STATE.log_topic,
-            proto::FORCE_COMMAND.log_topic,
-            proto::MODE_COMMAND.log_topic,
-        ];
-        if !wanted.contains(&ch.topic.as_str()) {
-            return;
+    // Straight into the structs (a plan per channel from its schema); the
+    // lookups by name gave the same values, absent floats 0.
+    let mut state = Decoder::<ServoState>::new(0.0);
+    let mut command = Decoder::<ForceCommand>::new(0.0);
+    let mut mode = Decoder::<ModeCommand>::new(0.0);
+    let integrity = read::read(bytes, |ch, msg| match ch.topic.as_str() {
+        t if t == proto::SERVO_STATE.log_topic => {
+            states.extend(state.decode(ch, msg.data));
         }
-        let Some(desc) = ch.desc.as_ref() else {
-            return;
-        };
-        let Some(m) = ch.decode(msg.data) else {
-            return;
-        };
-        if ch.topic == proto::SERVO_STATE.log_topic {
-            states.push(servo_state(desc, &m));
-        } else if ch.topic == proto::FORCE_COMMAND.log_topic {
-            let c = force_command(desc, &m);
-            commands.insert((c.stream, c.seq), c);
-        } else if ch.topic == proto::MODE_COMMAND.log_topic {
-            modes.push(mode_command(desc, &m));
+        t if t == proto::FORCE_COMMAND.log_topic => {
+            if let Some(c) = command.decode(ch, msg.data) {
+                commands.insert((c.stream, c.seq), c);
+            }
         }
+        t if t == proto::MODE_COMMAND.log_topic => {
+            modes.extend(mode.decode(ch, msg.data));
+        }
+        _ => {}
     })?;
     let config_toml = read::metadata(bytes)
         .into_iter()
@@ -522,111 +517,6 @@ fn load(bytes: &[u8]) -> Result<Logged_, ReplayError> {
         modes,
         integrity,
     })
-}
-
-/// A decoded message's fields by name.
-struct Fields<'a> {
-    desc: &'a MessageDesc,
-    m: &'a Message,
-}
-
-impl Fields<'_> {
-    fn u(&self, name: &str) -> u64 {
-        self.m
-            .get(self.desc, name)
-            .and_then(|v| v.as_u64())
-            .unwrap_or(0)
-    }
-    fn f(&self, name: &str) -> f64 {
-        self.m
-            .get(self.desc, name)
-            .and_then(|v| v.as_f64())
-            .unwrap_or(0.0)
-    }
-    fn a<const M: usize>(&self, name: &str) -> [f64; M] {
-        let mut out = [0.0; M];
-        if let Some(mbfc_logformat::decode::Value::List(l)) = self.m.get(self.desc, name) {
-            for (o, v) in out.iter_mut().zip(l) {
-                *o = v.as_f64().unwrap_or(0.0);
-            }
-        }
-        out
-    }
-}
-
-fn servo_state(desc: &MessageDesc, m: &Message) -> ServoState {
-    let f = Fields { desc, m };
-    ServoState {
-        seq: f.u("seq"),
-        t_ns: f.u("t_ns"),
-        cmd_seq: f.u("cmd_seq"),
-        lateness_ns: f.u("lateness_ns"),
-        compute_ns: f.u("compute_ns"),
-        skipped_periods: f.u("skipped_periods"),
-        commands_rejected: f.u("commands_rejected"),
-        commands_stale: f.u("commands_stale"),
-        commands_out_of_stream: f.u("commands_out_of_stream"),
-        energy_claims_refused: f.u("energy_claims_refused"),
-        faults: f.u("faults") as u32,
-        flags: f.u("flags") as u32,
-        mode: f.u("mode") as u8,
-        controller: f.u("controller") as u8,
-        dof: f.u("dof") as u8,
-        task_dim: f.u("task_dim") as u8,
-        cmd_age_ms: f.f("cmd_age_ms"),
-        energy_j: f.f("energy_j"),
-        q: f.a("q"),
-        qd: f.a("qd"),
-        qm_dot: f.a("qm_dot"),
-        tau: f.a("tau"),
-        x: f.a("x"),
-        xd: f.a("xd"),
-        fe: f.a("fe"),
-        fd: f.a("fd"),
-        coupling_force: f.a("coupling_force"),
-        coupling_drift_m: f.f("coupling_drift_m"),
-        port_e_in: f.f("port_e_in"),
-        port_e_out: f.f("port_e_out"),
-        port_e_diss: f.f("port_e_diss"),
-        port_peer_e_in: f.f("port_peer_e_in"),
-        period_ns: f.u("period_ns"),
-        core_start_ns: f.u("core_start_ns"),
-        rx_cmd_stream: f.u("rx_cmd_stream"),
-        rx_cmd_seq: f.u("rx_cmd_seq"),
-        mode_cmd_seq: f.u("mode_cmd_seq"),
-        inputs: f.u("inputs") as u32,
-        io_fault: f.u("io_fault") as u32,
-    }
-}
-
-fn force_command(desc: &MessageDesc, m: &Message) -> ForceCommand {
-    let f = Fields { desc, m };
-    ForceCommand {
-        seq: f.u("seq"),
-        t_ns: f.u("t_ns"),
-        stream: f.u("stream"),
-        state_seq: f.u("state_seq"),
-        task_dim: f.u("task_dim") as u8,
-        kind: f.u("kind") as u8,
-        fd: f.a("fd"),
-        x_master: f.a("x_master"),
-        xd_master: f.a("xd_master"),
-        e_in: f.f("e_in"),
-        e_out: f.f("e_out"),
-        e_diss: f.f("e_diss"),
-        peer_e_in: f.f("peer_e_in"),
-        hand_force: f.a("hand_force"),
-    }
-}
-
-fn mode_command(desc: &MessageDesc, m: &Message) -> ModeCommand {
-    let f = Fields { desc, m };
-    ModeCommand {
-        seq: f.u("seq"),
-        t_ns: f.u("t_ns"),
-        request: f.u("request") as u8,
-        controller: f.u("controller") as u8,
-    }
 }
 
 /// The first output that differs.

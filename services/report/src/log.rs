@@ -8,7 +8,9 @@ use crate::ReportError;
 use mbfc_logformat::decode::{Message, Value};
 use mbfc_logformat::read::{self, Channel, Integrity};
 use mbfc_logformat::schema::{Kind, MessageDesc};
+use mbfc_logformat::typed::Decoder;
 use mbfc_logformat::{DATA_TOPICS, GAPS_TOPIC, GapKind};
+use mbfc_protocol::ServoState;
 use std::collections::BTreeMap;
 use std::fs::File;
 use std::io::{BufWriter, Write};
@@ -117,20 +119,6 @@ impl Fields<'_> {
 
     fn u(&self, key: &str) -> u64 {
         self.get(key).and_then(Value::as_u64).unwrap_or(0)
-    }
-
-    /// A float field; NaN where it is absent.
-    fn f(&self, key: &str) -> f64 {
-        self.get(key).and_then(Value::as_f64).unwrap_or(f64::NAN)
-    }
-
-    /// The first two elements of an array field.
-    fn f2(&self, key: &str) -> [f64; 2] {
-        let at = |i: usize| match self.get(key) {
-            Some(Value::List(l)) => l.get(i).and_then(Value::as_f64).unwrap_or(f64::NAN),
-            _ => f64::NAN,
-        };
-        [at(0), at(1)]
     }
 
     fn s(&self, key: &str) -> String {
@@ -324,26 +312,34 @@ pub fn standard_channels() -> [&'static str; mbfc_logformat::N_DATA_CHANNELS] {
     DATA_TOPICS
 }
 
+impl StateRow {
+    /// What the report keeps of `s` (the first two joints and axes).
+    fn of(s: &ServoState) -> StateRow {
+        let pair = |a: &[f64]| [a[0], a[1]];
+        StateRow {
+            seq: s.seq,
+            t_ns: s.t_ns,
+            lateness_ns: s.lateness_ns,
+            compute_ns: s.compute_ns,
+            skipped_periods: s.skipped_periods,
+            mode: s.mode,
+            controller: s.controller,
+            faults: s.faults,
+            dof: s.dof,
+            task_dim: s.task_dim,
+            x: pair(&s.x),
+            xd: pair(&s.xd),
+            fd: pair(&s.fd),
+            fe: pair(&s.fe),
+            tau: pair(&s.tau),
+            energy_j: s.energy_j,
+        }
+    }
+}
+
+/// Keeps what the report needs of the channels other than the state's.
 fn keep(log: &mut RunLog, ch: &Channel, f: &Fields<'_>) {
     match ch.topic.as_str() {
-        STATE_TOPIC => log.states.push(StateRow {
-            seq: f.u("seq"),
-            t_ns: f.u("t_ns"),
-            lateness_ns: f.u("lateness_ns"),
-            compute_ns: f.u("compute_ns"),
-            skipped_periods: f.u("skipped_periods"),
-            mode: f.u("mode") as u8,
-            controller: f.u("controller") as u8,
-            faults: f.u("faults") as u32,
-            dof: f.u("dof") as u8,
-            task_dim: f.u("task_dim") as u8,
-            x: f.f2("x"),
-            xd: f.f2("xd"),
-            fd: f.f2("fd"),
-            fe: f.f2("fe"),
-            tau: f.f2("tau"),
-            energy_j: f.f("energy_j"),
-        }),
         STATUS_TOPIC => {
             log.status_messages += 1;
             let state = f.u("state") as u8;
@@ -399,6 +395,9 @@ pub fn read(path: &Path, csv_dir: Option<&Path>) -> Result<RunLog, ReportError> 
     let mut csv: BTreeMap<String, CsvOut> = BTreeMap::new();
     let mut index: BTreeMap<u16, usize> = BTreeMap::new();
     let mut csv_error = None;
+    // The state straight into its struct (as `mbfc replay` reads it);
+    // floats absent from a message are NaN.
+    let mut states = Decoder::<ServoState>::new(f64::NAN);
     let integrity = read::read(&bytes, |ch, raw| {
         let i = *index.entry(ch.id).or_insert_with(|| {
             log.channels.push(ChannelCount {
@@ -422,7 +421,12 @@ pub fn read(path: &Path, csv_dir: Option<&Path>) -> Result<RunLog, ReportError> 
             c.first_seq.get_or_insert(seq);
             c.last_seq = Some(seq);
         }
-        keep(&mut log, ch, &f);
+        if ch.topic == STATE_TOPIC {
+            log.states
+                .extend(states.decode(ch, raw.data).as_ref().map(StateRow::of));
+        } else {
+            keep(&mut log, ch, &f);
+        }
         if let Some(dir) = csv_dir
             && csv_error.is_none()
         {

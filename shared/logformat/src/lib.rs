@@ -16,6 +16,7 @@ pub mod pb;
 pub mod read;
 pub mod schema;
 pub mod ser;
+pub mod typed;
 
 pub use gap::{GapEvent, GapKind};
 pub use mbfc_config::FloatWidth;
@@ -259,3 +260,5 @@ pub fn state_name(code: u8) -> &'static str {
 
 #[cfg(test)]
 mod tests;
+#[cfg(test)]
+mod typed_tests;
