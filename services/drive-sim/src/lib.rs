@@ -8,14 +8,18 @@
 //! `servo.backend = "can"` is the CANopen master: it configures the nodes by
 //! SDO, sends SYNC every cycle and the torques in RPDOs. See [`sim`] for what
 //! happens on a SYNC. Faults from `[can.drive_sim_faults]` are injected on
-//! schedule. Runs at normal priority on `rt.housekeeping_cpu`; exits cleanly
-//! on SIGTERM/SIGINT.
+//! schedule. Runs on `rt.housekeeping_cpu` at `rt.soft_priority`
+//! (SCHED_FIFO, below the servo) when the servo is SCHED_FIFO: it stands in
+//! for drive firmware, which a build or any other normal-priority load on the
+//! PC never delays. Exits cleanly on SIGTERM/SIGINT.
 //!
 //! `mbfc can-load` prints the bus load the configuration needs.
 
+pub mod error;
 pub mod loopback;
 pub mod sim;
 
+pub use error::{DriveSimError, PlantError, RunError, SettingsError, VirtualEdsError};
 pub use loopback::LoopbackBus;
 pub use sim::{DriveSim, DriveSimSettings, FaultKind, Injected};
 
@@ -84,6 +88,8 @@ pub struct CanScanArgs {
 pub struct ProcessSettings {
     /// `can.drive_sim_cpu`, else `rt.housekeeping_cpu`.
     pub cpu: Option<usize>,
+    /// SCHED_FIFO priority (`rt.soft_priority` under `rt.policy = "fifo"`).
+    pub priority: Option<u8>,
     /// Each bus' cannelloni endpoint and the servo's.
     pub buses: Vec<(SocketAddr, SocketAddr)>,
     /// After SIGHUP, the longest the drives serve a servo still sending
@@ -93,11 +99,12 @@ pub struct ProcessSettings {
 }
 
 impl ProcessSettings {
-    pub fn from_config(c: &Config) -> Result<ProcessSettings, String> {
+    pub fn from_config(c: &Config) -> Result<ProcessSettings, SettingsError> {
         Ok(ProcessSettings {
             cpu: usize::try_from(c.can.drive_sim_cpu)
                 .ok()
                 .or(c.rt.other_cpu()),
+            priority: c.rt.soft_rt_priority(),
             buses: c
                 .can
                 .bus_layout()
@@ -206,16 +213,14 @@ pub fn run(
     settings: &ProcessSettings,
     duration_s: Option<f64>,
     stops: &Stops,
-) -> Result<DriveSimSummary, String> {
+) -> Result<DriveSimSummary, RunError> {
     if let Some(cpu) = settings.cpu {
         mbfc_rt::setup::pin_current_thread(cpu);
     }
-    // Normal priority, but answer SYNCs soon after waking (measured under a
-    // concurrent build: 2.7× fewer late TPDO sets than without the hint).
-    let hinted = latency_hint(LATENCY_SLICE_NS);
+    let scheduling = scheduling(settings.priority);
     let mut buses = Vec::new();
     for &(local, peer) in &settings.buses {
-        let mut bus = UdpCanBus::bind(local, peer).map_err(|e| e.to_string())?;
+        let mut bus = UdpCanBus::bind(local, peer).map_err(RunError::Bind)?;
         // The TPDOs of one SYNC go out in one datagram.
         bus.set_batching(true);
         buses.push(bus);
@@ -227,15 +232,10 @@ pub fn run(
         .map(|b| format!("{} -> {}", b.local_addr(), b.peer_addr()))
         .collect();
     eprintln!(
-        "mbfc drive-sim: drives {:?}, force sensor {} on cannelloni udp {}{}",
+        "mbfc drive-sim: drives {:?}, force sensor {} on cannelloni udp {} ({scheduling})",
         drives,
         settings.sim.sensor.get(),
         endpoints.join(", "),
-        if hinted {
-            ""
-        } else {
-            " (no scheduler latency hint: kernel before 6.12?)"
-        }
     );
     let start = MonoTime::now();
     let end = duration_s.map(|d| start.add_nanos((d * 1e9) as u64));
@@ -271,7 +271,7 @@ pub fn run(
         send_outboxes(&mut sim, &mut buses, &mut summary.frames_sent);
         // Everything queued on every bus, so that a SYNC with a later one
         // behind it is known to be past its synchronous window.
-        receive(&mut buses, &mut batches)?;
+        receive(&mut buses, &mut batches).map_err(RunError::Receive)?;
         let now = MonoTime::now();
         for (b, batch) in batches.iter().enumerate() {
             let newest_sync = batch.iter().rposition(is_sync);
@@ -331,7 +331,7 @@ fn send_outboxes(sim: &mut DriveSim, buses: &mut [UdpCanBus], sent: &mut u64) {
 
 /// Waits up to 1 ms for a frame on any bus, then takes everything queued
 /// on every bus (at most [`BATCH`] frames each).
-fn receive(buses: &mut [UdpCanBus], batches: &mut [Vec<CanFrame>]) -> Result<(), String> {
+fn receive(buses: &mut [UdpCanBus], batches: &mut [Vec<CanFrame>]) -> Result<(), CanError> {
     for b in batches.iter_mut() {
         b.clear();
     }
@@ -346,7 +346,7 @@ fn receive(buses: &mut [UdpCanBus], batches: &mut [Vec<CanFrame>]) -> Result<(),
                 }
                 Ok(None) => break,
                 Err(e) if tolerated(&e) => deadline = MonoTime::ZERO,
-                Err(e) => return Err(e.to_string()),
+                Err(e) => return Err(e),
             }
         }
         return Ok(());
@@ -367,7 +367,7 @@ fn receive(buses: &mut [UdpCanBus], batches: &mut [Vec<CanFrame>]) -> Result<(),
                 Ok(Some(f)) => batch.push(f),
                 Ok(None) => break,
                 Err(e) if tolerated(&e) => {}
-                Err(e) => return Err(e.to_string()),
+                Err(e) => return Err(e),
             }
         }
     }
@@ -385,9 +385,12 @@ fn tolerated(e: &CanError) -> bool {
 /// The EDS file name of each kind of virtual device (as in `config/eds/`).
 pub const DRIVE_EDS: &str = "mbfc-virtual-drive.eds";
 pub const FORCE_SENSOR_EDS: &str = "mbfc-virtual-force-sensor.eds";
+/// The 3-D task's sensor (Fx, Fy, Fz in 10 mN, TPDO 0x2101): another
+/// product, so another file.
+pub const FORCE_SENSOR_3D_EDS: &str = "mbfc-virtual-3d-force-sensor.eds";
 
 /// The EDS of the virtual device at `node`, as it powers on.
-pub fn eds(settings: &DriveSimSettings, node: u8) -> Result<String, String> {
+pub fn eds(settings: &DriveSimSettings, node: u8) -> Result<String, VirtualEdsError> {
     let mut sim = DriveSim::new(settings)?;
     sim.power_on(MonoTime::ZERO);
     if let Some(d) = sim.drives().iter().find(|d| d.node().get() == node) {
@@ -403,21 +406,32 @@ pub fn eds(settings: &DriveSimSettings, node: u8) -> Result<String, String> {
     }
     let s = sim.sensor_node();
     if s.node().get() == node {
+        let (file_name, description) = if settings.force_dims == 3 {
+            (
+                FORCE_SENSOR_3D_EDS,
+                "mbfc drive-sim: 3-D force sensor, Fx, Fy and Fz (10 mN) in TPDO1",
+            )
+        } else {
+            (
+                FORCE_SENSOR_EDS,
+                "mbfc drive-sim: force sensor, Fx and Fy (mN) in TPDO1",
+            )
+        };
         let header = EdsHeader {
-            file_name: FORCE_SENSOR_EDS,
+            file_name,
             vendor_name: "mbfc (virtual devices)",
-            description: "mbfc drive-sim: force sensor, Fx and Fy (mN) in TPDO1",
+            description,
             info: s.info(),
             rx_pdos: 0,
             tx_pdos: 1,
         };
         return Ok(eds_text(&header, s));
     }
-    let drives: Vec<u8> = settings.drives.iter().map(|d| d.node.get()).collect();
-    Err(format!(
-        "node {node} is no virtual device (can.joint_nodes {drives:?}, can.force_sensor_node {})",
-        settings.sensor.get()
-    ))
+    Err(VirtualEdsError::NoDevice {
+        node,
+        drives: settings.drives.iter().map(|d| d.node.get()).collect(),
+        sensor: settings.sensor.get(),
+    })
 }
 
 fn eds_text<A: Application>(header: &EdsHeader<'_>, n: &Node<A>) -> String {
@@ -476,45 +490,97 @@ pub fn can_load_of(c: &Config) -> mbfc_io::can::CanLoadReport {
     mbfc_io::can::can_load(&buses)
 }
 
-/// `mbfc can-scan` as a command: the nodes of `can.scan_nodes` on the
-/// configured bus (exit status 1 if the bus cannot be opened).
+/// `mbfc can-scan` as a command: the nodes of `can.scan_nodes` on every
+/// configured bus (with `[[can.buses]]`, each bus' table under a line
+/// naming it); exit status 1 if a bus cannot be opened or scanned (the
+/// other buses are still scanned).
 pub fn can_scan_command(args: CanScanArgs) -> ExitCode {
     let config = match load_config(&args.config) {
         Ok(c) => c,
         Err(code) => return code,
     };
-    // The first bus (`[[can.buses]]`' first, or the one bus).
-    let Some(b) = config.can.bus_layout().into_iter().next() else {
+    let layout = config.can.bus_layout();
+    if layout.is_empty() {
         eprintln!("mbfc can-scan: no bus configured");
         return ExitCode::from(EXIT_FAILURE);
-    };
-    let transport = match config.can.transport {
-        mbfc_config::CanTransport::Socketcan => mbfc_io::can::TransportSettings::SocketCan {
-            interface: b.interface,
-        },
-        mbfc_config::CanTransport::Udp => mbfc_io::can::TransportSettings::Udp {
-            local: b.udp_servo,
-            peer: b.udp_drive_sim,
-        },
-    };
-    let mut bus = match mbfc_io::can::Transport::open(&transport) {
-        Ok(b) => b,
-        Err(e) => {
-            eprintln!("mbfc can-scan: {e}");
-            return ExitCode::from(EXIT_FAILURE);
-        }
-    };
+    }
+    let named = !config.can.buses.is_empty();
     let [first, last] = config.can.scan_nodes;
     let timeout = std::time::Duration::from_millis(args.timeout_ms);
-    match mbfc_can::scan::scan(&mut bus, first, last, timeout) {
-        Ok(nodes) => {
-            println!("{}", mbfc_can::scan::ScanTable(&nodes));
-            ExitCode::SUCCESS
+    let mut failed = false;
+    let mut found = 0;
+    for (i, b) in layout.into_iter().enumerate() {
+        let (transport, at) = match config.can.transport {
+            mbfc_config::CanTransport::Socketcan => (
+                mbfc_io::can::TransportSettings::SocketCan {
+                    interface: b.interface.clone(),
+                },
+                "socketcan".to_string(),
+            ),
+            mbfc_config::CanTransport::Udp => (
+                mbfc_io::can::TransportSettings::Udp {
+                    local: b.udp_servo,
+                    peer: b.udp_drive_sim,
+                },
+                format!("cannelloni udp {} -> {}", b.udp_servo, b.udp_drive_sim),
+            ),
+        };
+        // Which bus each table is of: `bus 1 (can1, …): …`.
+        let bus = format!("bus {i} ({}, {at})", b.interface);
+        if named {
+            if i > 0 {
+                println!();
+            }
+            println!("{bus}:");
         }
-        Err(e) => {
-            eprintln!("mbfc can-scan: {e}");
-            ExitCode::from(EXIT_FAILURE)
+        let who = if named {
+            format!("mbfc can-scan: {bus}")
+        } else {
+            "mbfc can-scan".to_string()
+        };
+        let mut can = match mbfc_io::can::Transport::open(&transport) {
+            Ok(t) => t,
+            Err(e) => {
+                eprintln!("{who}: {e}");
+                failed = true;
+                continue;
+            }
+        };
+        match mbfc_can::scan::scan(&mut can, first, last, timeout) {
+            Ok(nodes) => {
+                found += nodes.len();
+                println!("{}", mbfc_can::scan::ScanTable(&nodes));
+            }
+            Err(e) => {
+                eprintln!("{who}: {e}");
+                failed = true;
+            }
         }
+    }
+    if named {
+        println!("\n{found} node(s) on {} bus(es)", config.can.buses.len());
+    }
+    if failed {
+        ExitCode::from(EXIT_FAILURE)
+    } else {
+        ExitCode::SUCCESS
+    }
+}
+
+/// Takes SCHED_FIFO at `priority`; without it (or when refused), normal
+/// scheduling with the latency hint. Says which, for the start-up line.
+fn scheduling(priority: Option<u8>) -> String {
+    let refused = match priority.map(mbfc_rt::setup::set_fifo_priority) {
+        Some(Ok(())) => return format!("SCHED_FIFO {}", priority.unwrap_or_default()),
+        Some(Err(e)) => format!("{e}; "),
+        None => String::new(),
+    };
+    // Normal priority, but answer SYNCs soon after waking (measured under a
+    // concurrent build: 2.7× fewer late TPDO sets than without the hint).
+    if latency_hint(LATENCY_SLICE_NS) {
+        format!("{refused}normal scheduling, latency hint")
+    } else {
+        format!("{refused}normal scheduling, no latency hint: kernel before 6.12?")
     }
 }
 

@@ -23,6 +23,7 @@
 //! ([`DriveSim::on_superseded_sync`]), as real drives discard synchronous
 //! PDOs outside the synchronous window.
 
+use crate::error::{DriveSimError, PlantError, SettingsError};
 use mbfc_can::canopen::{CobKind, Identity, NodeId, classify};
 use mbfc_can::drive::{DEFAULT_IDENTITY, DriveFeedback, Outbox, VirtualDrive, VirtualDriveConfig};
 use mbfc_can::frame::BusError;
@@ -30,6 +31,7 @@ use mbfc_can::sensor::VirtualSensorNode;
 use mbfc_can::units::AxisScaling;
 use mbfc_can::{CanFrame, MonoTime};
 use mbfc_config::{Config, DriveSimFaults, FaultClock, NodeIdentity};
+use mbfc_io::SimPlant;
 use mbfc_io::can::sensor;
 use mbfc_sim::{ArmPlant, ChainModel, ChainPlant};
 use nalgebra::{SVector, Vector2};
@@ -60,62 +62,71 @@ pub trait DrivePlant: Send {
     fn set_brakes(&mut self, _on: bool) {}
 }
 
-impl DrivePlant for ArmPlant {
-    fn step(&mut self, tau: &[f64]) {
-        ArmPlant::step(self, &Vector2::from_fn(|i, _| tau[i]), &Vector2::zeros());
-    }
-    fn sensed(&self) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
-        let s = self.sense();
-        (
-            s.q.iter().copied().collect(),
-            s.qd.iter().copied().collect(),
-            s.fe.iter().copied().collect(),
-        )
-    }
-    fn truth(&self) -> PlantTruth {
-        let t = ArmPlant::truth(self);
+/// What [`SimPlant`] does not give of a plant: its ground truth.
+trait Truth {
+    fn plant_truth(&self) -> PlantTruth;
+}
+
+impl PlantTruth {
+    fn of<const N: usize, const D: usize>(
+        t: f64,
+        q: &SVector<f64, N>,
+        qd: &SVector<f64, N>,
+        x: &SVector<f64, D>,
+        tau_applied: &SVector<f64, N>,
+    ) -> PlantTruth {
         PlantTruth {
-            t: t.t,
-            q: t.q.iter().copied().collect(),
-            qd: t.qd.iter().copied().collect(),
-            x: t.x.iter().copied().collect(),
-            tau_applied: t.tau_applied.iter().copied().collect(),
+            t,
+            q: q.iter().copied().collect(),
+            qd: qd.iter().copied().collect(),
+            x: x.iter().copied().collect(),
+            tau_applied: tau_applied.iter().copied().collect(),
         }
-    }
-    fn time(&self) -> f64 {
-        ArmPlant::time(self)
     }
 }
 
-impl<A: ChainModel<N, D> + Send, const N: usize, const D: usize> DrivePlant
-    for ChainPlant<A, N, D>
+impl Truth for ArmPlant {
+    fn plant_truth(&self) -> PlantTruth {
+        let t = self.truth();
+        PlantTruth::of(t.t, &t.q, &t.qd, &t.x, &t.tau_applied)
+    }
+}
+
+impl<A: ChainModel<N, D>, const N: usize, const D: usize> Truth for ChainPlant<A, N, D> {
+    fn plant_truth(&self) -> PlantTruth {
+        let t = self.truth();
+        PlantTruth::of(t.t, &t.q, &t.qd, &t.x, &t.tau_applied)
+    }
+}
+
+/// A plant of the simulated backend (the paper's arm's `ArmPlant` or any
+/// `ChainPlant`, through [`SimPlant`]) behind the drives: one tick per
+/// SYNC, no desired force for the energy audit.
+struct OnDrives<P, const N: usize, const D: usize>(P);
+
+impl<P: SimPlant<N, D> + Truth + Send, const N: usize, const D: usize> DrivePlant
+    for OnDrives<P, N, D>
 {
     fn step(&mut self, tau: &[f64]) {
-        ChainPlant::step(self, &SVector::from_fn(|i, _| tau[i]), &SVector::zeros());
+        self.0
+            .step(&SVector::from_fn(|i, _| tau[i]), &SVector::zeros());
     }
     fn sensed(&self) -> (Vec<f64>, Vec<f64>, Vec<f64>) {
-        let s = self.sense();
+        let (q, qd, fe) = self.0.sense();
         (
-            s.q.iter().copied().collect(),
-            s.qd.iter().copied().collect(),
-            s.fe.iter().copied().collect(),
+            q.iter().copied().collect(),
+            qd.iter().copied().collect(),
+            fe.iter().copied().collect(),
         )
     }
     fn truth(&self) -> PlantTruth {
-        let t = ChainPlant::truth(self);
-        PlantTruth {
-            t: t.t,
-            q: t.q.iter().copied().collect(),
-            qd: t.qd.iter().copied().collect(),
-            x: t.x.iter().copied().collect(),
-            tau_applied: t.tau_applied.iter().copied().collect(),
-        }
+        self.0.plant_truth()
     }
     fn time(&self) -> f64 {
-        ChainPlant::time(self)
+        self.0.tick() as f64 * self.0.dt()
     }
     fn set_brakes(&mut self, on: bool) {
-        ChainPlant::set_brakes(self, on)
+        self.0.set_brakes(on)
     }
 }
 
@@ -123,32 +134,30 @@ impl<A: ChainModel<N, D> + Send, const N: usize, const D: usize> DrivePlant
 /// telerobotic start (as it has always been), or the description's chain
 /// at its start pose with `sim.payload_kg` (as the servo's `sim` backend
 /// builds it).
-pub fn plant_of(c: &Config) -> Result<Box<dyn DrivePlant>, String> {
+pub fn plant_of(c: &Config) -> Result<Box<dyn DrivePlant>, PlantError> {
     if c.arm.is_present() {
         let plant = mbfc_scenario::plant::plant_params(c);
         let q0 = plant
             .arm
             .inverse_kinematics(&Vector2::from(c.telerobotic.start), c.arm.elbow_up)
             .unwrap_or_else(|_| Vector2::zeros());
-        return Ok(Box::new(ArmPlant::new(plant, q0)));
+        return Ok(Box::new(OnDrives::<_, 2, 2>(ArmPlant::new(plant, q0))));
     }
-    mbfc_scenario::robot::dispatch(c, ChainOf)
-        .unwrap_or_else(|| Err("the configuration has no robot".to_string()))
+    mbfc_scenario::robot::dispatch(c, ChainOf).unwrap_or(Err(PlantError::NoRobot))
 }
 
 struct ChainOf;
 
 impl mbfc_scenario::robot::WithArm for ChainOf {
-    type Output = Result<Box<dyn DrivePlant>, String>;
+    type Output = Result<Box<dyn DrivePlant>, PlantError>;
     fn run<A, const N: usize, const D: usize>(self, c: &Config, arm: A) -> Self::Output
     where
         A: ChainModel<N, D> + Copy + Send + Sync + std::fmt::Debug + 'static,
     {
         let q0 = mbfc_scenario::robot::start_q::<A, N, D>(c);
         let arm = mbfc_scenario::Payload::from_config(c, arm);
-        let plant = mbfc_scenario::robot::chain_plant(c, arm, q0)
-            .map_err(|e| format!("the simulated plant: {e}"))?;
-        Ok(Box::new(plant))
+        let plant = mbfc_scenario::robot::chain_plant(c, arm, q0).map_err(PlantError::Chain)?;
+        Ok(Box::new(OnDrives(plant)))
     }
 }
 
@@ -253,7 +262,7 @@ pub struct DriveSimSettings {
     /// The sensor's components (the task's dimension).
     pub force_dims: usize,
     /// Builds the plant, at rest at its start.
-    pub plant: Arc<dyn Fn() -> Result<Box<dyn DrivePlant>, String> + Send + Sync>,
+    pub plant: Arc<dyn Fn() -> Result<Box<dyn DrivePlant>, PlantError> + Send + Sync>,
     pub faults: DriveSimFaults,
 }
 
@@ -283,8 +292,10 @@ impl DriveSimSettings {
     /// `can.*` (nodes, their units and buses, watchdog,
     /// `can.drive_sim_faults`) and the robot's plant. A node id that is
     /// none is refused.
-    pub fn from_config(c: &Config) -> Result<DriveSimSettings, String> {
-        let node = |id: u8, field: &str| NodeId::new(id).ok_or_else(|| format!("{field}: {id}"));
+    pub fn from_config(c: &Config) -> Result<DriveSimSettings, SettingsError> {
+        let node = |id: u8, field: &'static str| {
+            NodeId::new(id).ok_or(SettingsError::NodeId { field, id })
+        };
         let ids = &c.can.identity;
         let layout = c.can.bus_layout();
         let bus_of = |j: usize| {
@@ -306,7 +317,7 @@ impl DriveSimSettings {
                     bus: bus_of(i),
                 })
             })
-            .collect::<Result<Vec<_>, String>>()?;
+            .collect::<Result<Vec<_>, SettingsError>>()?;
         let sensor = node(c.can.force_sensor_node, "can.force_sensor_node")?;
         let config = Arc::new(c.clone());
         Ok(DriveSimSettings {
@@ -325,7 +336,7 @@ impl DriveSimSettings {
 
 impl DriveSim {
     /// The drives, the sensor node and the plant (powered off).
-    pub fn new(c: &DriveSimSettings) -> Result<DriveSim, String> {
+    pub fn new(c: &DriveSimSettings) -> Result<DriveSim, DriveSimError> {
         let mut drives = Vec::new();
         for d in &c.drives {
             drives.push(
@@ -334,7 +345,10 @@ impl DriveSim {
                     identity: d.identity,
                     ..VirtualDriveConfig::new(d.node, d.scaling)
                 })
-                .map_err(|e| format!("{}: {e}", d.node))?,
+                .map_err(|source| DriveSimError::Drive {
+                    node: d.node,
+                    source,
+                })?,
             );
         }
         let sensor =

@@ -6,12 +6,23 @@ use mbfc_config::{CanTransport, Config};
 use mbfc_io::can::{BusSettings, CanIoSettings, TransportSettings};
 use std::path::PathBuf;
 
+/// A value of the configuration the CAN backend refuses (the loader lets
+/// none of them through).
+#[derive(Debug, thiserror::Error)]
+pub enum CanSettingsError {
+    /// A node id that is none, as the configuration's bus layout
+    /// (`Config::can_masters`) names it: field and value.
+    #[error("{0}")]
+    NodeId(String),
+}
+
 /// Every bus (`[[can.buses]]`, or the one of `can.interface` /
 /// `can.udp_servo`) with its master and joints, and the servo's timing.
 /// Fails only on a value the loader let through (a node id that is none).
-pub fn from_config(c: &Config) -> Result<CanIoSettings, String> {
+pub fn from_config(c: &Config) -> Result<CanIoSettings, CanSettingsError> {
     let buses = c
-        .can_masters()?
+        .can_masters()
+        .map_err(CanSettingsError::NodeId)?
         .into_iter()
         .map(|(b, master)| BusSettings {
             transport: match c.can.transport {
@@ -44,7 +55,7 @@ pub fn from_config(c: &Config) -> Result<CanIoSettings, String> {
 #[cfg(test)]
 mod tests {
     use super::*;
-    use mbfc_io::can::check_eds;
+    use mbfc_io::can::{CanIoError, check_eds};
     use std::path::Path;
 
     fn shipped_eds() -> PathBuf {
@@ -79,9 +90,9 @@ mod tests {
         path
     }
 
-    fn check(path: &Path, feedback: mbfc_config::CanFeedback) -> Result<(), String> {
+    fn check(path: &Path, feedback: mbfc_config::CanFeedback) -> Result<(), CanIoError> {
         let s = from_config(&config(path, feedback)).unwrap();
-        check_eds(s.drive_eds.as_deref(), &s.buses[0].master).map_err(|e| e.to_string())
+        check_eds(s.drive_eds.as_deref(), &s.buses[0].master)
     }
 
     #[test]
@@ -96,13 +107,13 @@ mod tests {
             ("velocity", "606C", "PDOMapping", "0", "0x606c:00", Velocity),
         ] {
             let path = edited(tag, section, key, value);
-            let e = check(&path, feedback).unwrap_err();
+            let e = check(&path, feedback).unwrap_err().to_string();
             let _ = std::fs::remove_file(&path);
             assert!(e.contains(&path.display().to_string()), "{tag}: {e}");
             assert!(e.contains(object), "{tag}: {e}");
         }
         let missing = Path::new("/nonexistent/drive.eds");
-        let e = check(missing, Torque).unwrap_err();
+        let e = check(missing, Torque).unwrap_err().to_string();
         assert!(e.contains("/nonexistent/drive.eds"), "{e}");
         // No EDS configured: nothing to check.
         let s = from_config(&Config::default()).unwrap();

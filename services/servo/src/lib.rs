@@ -44,9 +44,15 @@ pub enum ServoError {
     Ipc(#[from] mbfc_protocol::ProtocolError),
     #[error(transparent)]
     Rt(#[from] mbfc_rt::RtError),
-    /// The robot I/O backend could not start.
+    /// The CAN backend could not start (the bus, start-up, a drive).
     #[error("robot I/O: {0}")]
-    Io(String),
+    Io(#[source] mbfc_io::CanIoError),
+    /// The configuration describes no robot the servo can run.
+    #[error("robot I/O: the configuration has no robot")]
+    NoRobot,
+    /// The CAN backend refused a value of the configuration.
+    #[error("robot I/O: {0}")]
+    CanSettings(#[from] can_settings::CanSettingsError),
     /// The simulated plant could not be built from the configuration.
     #[error("robot I/O: the simulated plant: {0}")]
     Plant(#[source] mbfc_sim::chain::ChainParamsError),
@@ -135,7 +141,7 @@ impl mbfc_scenario::robot::WithArm for RunArm<'_> {
                             trace: self.options.can_trace.clone(),
                         },
                     )
-                    .map_err(|e| ServoError::Io(e.to_string()))
+                    .map_err(ServoError::Io)
                 };
                 rt_loop::run(
                     s,
@@ -205,7 +211,7 @@ pub fn run(settings: ServoSettings, options: ServoOptions) -> Result<TimingJson,
                             trace: options.can_trace.clone(),
                         },
                     )
-                    .map_err(|e| ServoError::Io(e.to_string()))
+                    .map_err(ServoError::Io)
                 };
                 return rt_loop::run(
                     s,
@@ -248,7 +254,7 @@ pub fn run(settings: ServoSettings, options: ServoOptions) -> Result<TimingJson,
                     counters: &rt_counters,
                 },
             )
-            .unwrap_or_else(|| Err(ServoError::Io("the configuration has no robot".to_string())))
+            .unwrap_or(Err(ServoError::NoRobot))
         })
         .map_err(|source| ServoError::Spawn {
             thread: "real-time",

@@ -170,9 +170,7 @@ impl ServoSettings {
             Backend::Sim => BackendSettings::Sim {
                 faults: sim_faults(c),
             },
-            Backend::Can => {
-                BackendSettings::Can(crate::can_settings::from_config(c).map_err(ServoError::Io)?)
-            }
+            Backend::Can => BackendSettings::Can(crate::can_settings::from_config(c)?),
         };
         Ok(ServoSettings {
             domain: c.ipc.domain.clone(),
