@@ -2,11 +2,12 @@
 //! `config/panda-can.toml` (seven virtual drives and the 3-D force sensor
 //! served by `mbfc drive-sim` on two buses) holds the simulated Panda's
 //! bands; the same arm on one 1 Mbit/s bus is refused at load, naming its
-//! load; `mbfc can-load` reports both buses.
+//! load; `mbfc can-load` reports both buses; `mbfc can-scan` finds each
+//! node on its bus.
 
 mod common;
 
-use common::{run_mbfc, scratch_dir, unique_domain, workspace_root};
+use common::{run_mbfc, scratch_dir, spawn, unique_domain, workspace_root};
 use serde_json::Value;
 use std::path::{Path, PathBuf};
 use std::sync::Mutex;
@@ -160,10 +161,10 @@ fn the_panda_on_one_1_mbit_bus_is_refused_at_load_naming_its_load() {
         "can.buses=[]",
         "--set",
         "control.period_s=0.002",
-        // 100 missed TPDOs are 200 ms at 500 Hz: the stale-sensor check
+        // 250 missed TPDOs are 500 ms at 500 Hz: the stale-sensor check
         // must be longer, or it is what the check names first.
         "--set",
-        "servo.sensor_stale_ms=250",
+        "servo.sensor_stale_ms=600",
     ]);
     let err = String::from_utf8_lossy(&out.stderr);
     // 7 drives on one bus are still more than the master runs on one.
@@ -266,5 +267,171 @@ fn can_load_reports_both_panda_buses_and_the_single_bus_overload() {
     assert!(
         text.contains("does NOT fit") && text.contains("179.0%"),
         "{text}"
+    );
+}
+
+#[test]
+fn can_scan_finds_every_node_on_its_bus() {
+    let _g = RUNS.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch_dir("can-panda-scan");
+    let cfg = overlay(&dir);
+    let cfg = cfg.to_string_lossy().to_string();
+    let mut sim = spawn(
+        &["drive-sim", "--config", &cfg, "--duration", "60"],
+        &dir.join("drive-sim.log"),
+    );
+    let start = std::time::Instant::now();
+    while !sim.log_text().contains("on cannelloni udp") {
+        assert!(
+            start.elapsed() < std::time::Duration::from_secs(10),
+            "drive-sim did not start:\n{}",
+            sim.log_text()
+        );
+        std::thread::sleep(std::time::Duration::from_millis(10));
+    }
+    let out = run_mbfc(&["can-scan", "--config", &cfg]);
+    let table = String::from_utf8_lossy(&out.stdout).to_string();
+    let err = String::from_utf8_lossy(&out.stderr).to_string();
+    let status = sim.stop(std::time::Duration::from_secs(10));
+    assert!(out.status.success(), "{table}{err}");
+    assert!(status.is_ok_and(|s| s.success()), "{}", sim.log_text());
+    eprintln!("{table}");
+    // Each bus' table under the line naming it.
+    let (bus0, bus1) = table
+        .split_once("bus 1 (can1")
+        .unwrap_or_else(|| panic!("no second bus: {table}"));
+    assert!(bus0.starts_with("bus 0 (can0"), "{table}");
+    let nodes = |part: &str| -> Vec<u8> {
+        part.lines()
+            .filter(|l| l.contains("pre-operational"))
+            .filter_map(|l| l.split_whitespace().next()?.parse().ok())
+            .collect()
+    };
+    assert_eq!(nodes(bus0), vec![1, 2, 3, 4], "{table}");
+    assert_eq!(nodes(bus1), vec![5, 6, 7, 16], "{table}");
+    assert!(bus1.contains("force sensor"), "{table}");
+    assert!(table.contains("8 node(s) on 2 bus(es)"), "{table}");
+}
+
+/// `mbfc run` of the Panda over CAN with a fault the drive-sim injects 3 s
+/// after the first torque (the arm pressing on the table) on the second
+/// bus: the run fails naming it, and the run's MCAP, read by the Python
+/// `mcap` reader, holds the safe stop on all seven joints: the fault bit
+/// from Enabled, never Enabled again, Fd zero, the arm held (gravity and
+/// damping) and then every joint's torque off after `servo.safe_stop_ms`
+/// (300 ms).
+fn panda_safe_stop_over_can(tag: &str, fault_sets: &[&str], fault: &str, bit: u32, what: &str) {
+    let _g = RUNS.lock().unwrap_or_else(|e| e.into_inner());
+    let dir = scratch_dir(&format!("can-panda-{tag}"));
+    let cfg = overlay(&dir);
+    let cfg = cfg.to_string_lossy().to_string();
+    let out_dir = dir.join("run");
+    let out_arg = out_dir.to_string_lossy().to_string();
+    let domain = format!("ipc.domain={}", unique_domain("can-panda-stop"));
+    let mut args = vec!["run", "--config", &cfg, "--set", &domain, "--out", &out_arg];
+    for s in fault_sets {
+        args.extend(["--set", s]);
+    }
+    let out = run_mbfc(&args);
+    let text = format!(
+        "{}\n{}",
+        String::from_utf8_lossy(&out.stdout),
+        String::from_utf8_lossy(&out.stderr)
+    );
+    let servo_log = std::fs::read_to_string(out_dir.join("servo.log")).unwrap_or_default();
+    assert!(!out.status.success(), "{tag}: the run should stop: {text}");
+    assert!(
+        text.contains(&format!("servo stopped: {fault}")),
+        "{tag}: {text}"
+    );
+    assert!(servo_log.contains(what), "{tag}: {servo_log}");
+
+    let c = common::mcap_check_with(&out_dir.join("log.mcap"), &[], &["/servo/state"]);
+    assert_eq!(c["complete"], true, "{tag}: {}", c["error"]);
+    let states = c["channels"]["/servo/state"]["messages"]
+        .as_array()
+        .expect("servo states in the log");
+    let num = |m: &Value, k: &str| m[k].as_u64().unwrap_or_else(|| panic!("{k} in {m}"));
+    let floats = |m: &Value, k: &str| -> Vec<f64> {
+        m[k].as_array()
+            .unwrap_or_else(|| panic!("{k} in {m}"))
+            .iter()
+            .map(|v| v.as_f64().unwrap())
+            .collect()
+    };
+    let enabled = mbfc_protocol::ServoMode::Enabled as u64;
+    let at = states
+        .iter()
+        .position(|m| num(m, "faults") & u64::from(bit) != 0)
+        .unwrap_or_else(|| panic!("{tag}: no {fault} in the log"));
+    assert_eq!(num(&states[at - 1], "mode"), enabled, "{tag}: from Enabled");
+    let t_fault = num(&states[at], "t_ns");
+    // Pressing on the table for about 3 s before it.
+    assert!(
+        t_fault - num(&states[0], "t_ns") > 2_500_000_000,
+        "{tag}: the fault came too soon"
+    );
+    let after = &states[at..];
+    assert!(
+        after.iter().all(|m| num(m, "mode") != enabled),
+        "{tag}: enabled again"
+    );
+    assert!(
+        after
+            .iter()
+            .all(|m| floats(m, "fd").iter().all(|f| *f == 0.0)),
+        "{tag}: Fd not zero in the safe stop"
+    );
+    let within = |from_ms: u64, to_ms: u64| {
+        after.iter().filter(move |m| {
+            let dt = num(m, "t_ns") - t_fault;
+            dt >= from_ms * 1_000_000 && dt < to_ms * 1_000_000
+        })
+    };
+    // Held first: a geared arm under gravity does not drop at once.
+    assert!(
+        within(0, 250).any(|m| floats(m, "tau").iter().take(7).any(|t| *t != 0.0)),
+        "{tag}: no holding torque in the safe stop"
+    );
+    let late: Vec<&Value> = within(350, 10_000).collect();
+    assert!(
+        late.len() > 100,
+        "{tag}: the log ends {} ms after the fault, before the torque goes off",
+        (num(after.last().unwrap(), "t_ns") - t_fault) / 1_000_000
+    );
+    for m in late {
+        assert!(
+            floats(m, "tau").iter().all(|t| *t == 0.0),
+            "{tag}: torque not off on every joint: {m}"
+        );
+    }
+}
+
+#[test]
+fn a_drive_on_the_second_bus_losing_its_heartbeat_safe_stops_all_seven_joints() {
+    panda_safe_stop_over_can(
+        "heartbeat7",
+        &[
+            "can.drive_sim_faults.heartbeat_stop_s=3.0",
+            "can.drive_sim_faults.heartbeat_stop_node=7",
+        ],
+        "io-heartbeat",
+        mbfc_protocol::fault::IO_HEARTBEAT,
+        "drive 7: heartbeat lost",
+    );
+}
+
+#[test]
+fn an_emcy_from_the_3d_force_sensor_safe_stops_all_seven_joints() {
+    panda_safe_stop_over_can(
+        "emcy16",
+        &[
+            "can.drive_sim_faults.emcy_s=3.0",
+            "can.drive_sim_faults.emcy_node=16",
+            "can.drive_sim_faults.emcy_code=20480",
+        ],
+        "io-drive-fault",
+        mbfc_protocol::fault::IO_DRIVE_FAULT,
+        "EMCY",
     );
 }

@@ -347,6 +347,10 @@ fn start_sites(
 }
 
 /// The run's watch while it is enabled.
+/// Past `servo.safe_stop_ms`: the torque-off cycle and the logger's last
+/// states.
+const SAFE_STOP_MARGIN_MS: f64 = 200.0;
+
 struct Watch<'a> {
     config: &'a Config,
     duration: f64,
@@ -403,7 +407,29 @@ impl Watch<'_> {
         }
         // The last, partial second.
         failures.extend(rejections.check(sys.monitor.commands_rejected(), config));
+        if !interrupted_run
+            && matches!(
+                sys.monitor.system_state(),
+                Some(SystemState::Fault | SystemState::SafeStop)
+            )
+        {
+            self.let_the_safe_stop_finish(sys);
+        }
         interrupted_run
+    }
+
+    /// The servo's safe stop (damping, then torque off after
+    /// `servo.safe_stop_ms`) runs to its end before the processes are
+    /// stopped: stopping the servo cuts it short, and the log then ends
+    /// before the torque goes off.
+    fn let_the_safe_stop_finish(&self, sys: &mut System) {
+        let wait =
+            Duration::from_secs_f64((self.config.servo.safe_stop_ms + SAFE_STOP_MARGIN_MS) * 1e-3);
+        let start = Instant::now();
+        while start.elapsed() < wait && !self.interrupted.load(Ordering::Relaxed) {
+            std::thread::sleep(Duration::from_millis(5));
+            sys.monitor.poll();
+        }
     }
 
     /// Why the user stopped the run early, if they did.
