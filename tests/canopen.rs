@@ -209,17 +209,21 @@ fn every_object_the_eds_files_list_uploads_with_its_type_and_default() {
 
 #[test]
 fn the_eds_files_in_config_are_what_drive_sim_exports() {
-    for (node, file) in [
-        (1, "mbfc-virtual-drive.eds"),
-        (16, "mbfc-virtual-force-sensor.eds"),
-    ] {
-        let out = common::run_mbfc(&[
-            "drive-sim",
-            "--config",
+    for (config, node, file) in [
+        ("config/can-emulated.toml", 1, "mbfc-virtual-drive.eds"),
+        (
             "config/can-emulated.toml",
-            "--eds",
-            &node.to_string(),
-        ]);
+            16,
+            "mbfc-virtual-force-sensor.eds",
+        ),
+        // The Panda's sensor sends Fx, Fy, Fz: another product, another file.
+        (
+            "config/panda-can.toml",
+            16,
+            "mbfc-virtual-3d-force-sensor.eds",
+        ),
+    ] {
+        let out = common::run_mbfc(&["drive-sim", "--config", config, "--eds", &node.to_string()]);
         assert!(
             out.status.success(),
             "{}",
@@ -228,7 +232,7 @@ fn the_eds_files_in_config_are_what_drive_sim_exports() {
         let kept = std::fs::read_to_string(workspace_root().join("config/eds").join(file)).unwrap();
         assert!(
             String::from_utf8_lossy(&out.stdout) == kept,
-            "config/eds/{file} differs from `mbfc drive-sim --eds {node}`: regenerate it"
+            "config/eds/{file} differs from `mbfc drive-sim --config {config} --eds {node}`: regenerate it"
         );
     }
     let out = common::run_mbfc(&[
