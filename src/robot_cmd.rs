@@ -196,7 +196,39 @@ fn show(
     q: Option<&str>,
 ) -> Result<(), RobotCmdError> {
     let drives = &configured.drives;
-    let (pose, which) = match (q, &configured.start) {
+    let (pose, which) = show_pose(m, configured, q)?;
+    let mut out = String::new();
+    let w = &mut out;
+    use std::fmt::Write as _;
+    write_chain(w, m);
+    write_joints(w, m);
+    write_drives(w, drives);
+    write_bodies(w, m);
+    write_off_chain(w, m);
+    let _ = writeln!(
+        w,
+        "at q = {} ({which}), gravity {} m/s²:",
+        fmt_vec(&pose),
+        fmt_vec(gravity.as_slice())
+    );
+    m.dispatch(ShowPose {
+        pose: &pose,
+        gravity,
+        armature: drives.iter().map(JointDrive::armature).collect(),
+        out: w,
+    });
+    print!("{out}");
+    Ok(())
+}
+
+/// The pose `show` evaluates at, and where it came from: `--q`, else the
+/// configuration's start pose, else the model's reference pose.
+fn show_pose(
+    m: &RobotModel,
+    configured: &Configured,
+    q: Option<&str>,
+) -> Result<(Vec<f64>, &'static str), RobotCmdError> {
+    Ok(match (q, &configured.start) {
         (Some(s), _) => {
             let v = numbers("--q", s)?;
             if v.len() != m.dof() {
@@ -212,9 +244,11 @@ fn show(
             m.reference_pose(),
             "the midpoint of each joint's position limits (0 for a joint without limits)",
         ),
-    };
-    let mut out = String::new();
-    let w = &mut out;
+    })
+}
+
+/// `show`'s head: the robot, its chain and the tool offset.
+fn write_chain(w: &mut String, m: &RobotModel) {
     use std::fmt::Write as _;
     let _ = writeln!(w, "robot '{}' from {}", m.name, m.file);
     let _ = writeln!(
@@ -237,6 +271,11 @@ fn show(
             m.tool_link
         );
     }
+}
+
+/// `show`'s joint table, as the URDF gives it.
+fn write_joints(w: &mut String, m: &RobotModel) {
+    use std::fmt::Write as _;
     let _ = writeln!(w, "joints:");
     for (i, j) in m.joints.iter().enumerate() {
         let (pu, eu, vu) = unit(j.kind);
@@ -257,32 +296,42 @@ fn show(
             j.friction
         );
     }
+}
+
+/// `show`'s drive table, the configuration's (none for a URDF alone).
+fn write_drives(w: &mut String, drives: &[JointDrive]) {
+    use std::fmt::Write as _;
     if drives.is_empty() {
         let _ = writeln!(
             w,
             "drives: none (a URDF alone; --config gives a robot's drive table)"
         );
-    } else {
-        let _ = writeln!(w, "drives (the configuration's table over the URDF):");
-        for d in drives {
-            let _ = writeln!(
-                w,
-                "  {}: gear ratio {}, rotor inertia {} kg m² (reflected {:.6}), viscous {}, \
-                 coulomb {} + {} |τ|, torque limit {}, position {}..{}, velocity limit {}",
-                d.name,
-                d.gear_ratio,
-                d.rotor_inertia,
-                d.armature(),
-                d.viscous,
-                d.coulomb,
-                d.load_coefficient,
-                d.torque_limit,
-                d.position_min,
-                d.position_max,
-                d.velocity_limit
-            );
-        }
+        return;
     }
+    let _ = writeln!(w, "drives (the configuration's table over the URDF):");
+    for d in drives {
+        let _ = writeln!(
+            w,
+            "  {}: gear ratio {}, rotor inertia {} kg m² (reflected {:.6}), viscous {}, \
+             coulomb {} + {} |τ|, torque limit {}, position {}..{}, velocity limit {}",
+            d.name,
+            d.gear_ratio,
+            d.rotor_inertia,
+            d.armature(),
+            d.viscous,
+            d.coulomb,
+            d.load_coefficient,
+            d.torque_limit,
+            d.position_min,
+            d.position_max,
+            d.velocity_limit
+        );
+    }
+}
+
+/// `show`'s bodies and masses.
+fn write_bodies(w: &mut String, m: &RobotModel) {
+    use std::fmt::Write as _;
     let _ = writeln!(
         w,
         "bodies (links merged; centre of mass in the joint's frame, axis along z):"
@@ -303,6 +352,12 @@ fn show(
         m.moving_mass(),
         m.total_mass()
     );
+}
+
+/// `show`'s joints and links off the chain: locked, fixed and merged, not
+/// below the base.
+fn write_off_chain(w: &mut String, m: &RobotModel) {
+    use std::fmt::Write as _;
     if m.locked.is_empty() {
         let _ = writeln!(w, "locked joints: none");
     } else {
@@ -336,20 +391,6 @@ fn show(
             m.outside.join(", ")
         );
     }
-    let _ = writeln!(
-        w,
-        "at q = {} ({which}), gravity {} m/s²:",
-        fmt_vec(&pose),
-        fmt_vec(gravity.as_slice())
-    );
-    m.dispatch(ShowPose {
-        pose: &pose,
-        gravity,
-        armature: drives.iter().map(JointDrive::armature).collect(),
-        out: w,
-    });
-    print!("{out}");
-    Ok(())
 }
 
 struct ShowPose<'a> {

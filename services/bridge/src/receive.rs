@@ -54,18 +54,20 @@ struct Receiver {
     _node: Node<ipc::Service>,
 }
 
-/// The receive path's state, owned by whichever thread holds the lock:
-/// Zenoh's receive thread (a sample) or the bridge's rx thread (timers).
-struct Confined(Receiver);
+/// The receive path's state, made `Send` to live in the one `Mutex` both of
+/// its threads share, and confined to it: owned by whichever thread holds
+/// the lock, Zenoh's receive thread (a sample) or the bridge's rx thread
+/// (timers). Made only inside `Arc::new(Mutex::new(..))`.
+struct MutexConfinedReceiver(Receiver);
 
 // SAFETY: the iceoryx2 ports of `ipc::Service` are !Send because they share
 // their node's state through `Rc`. `Receiver` owns its node and every port
 // made from it, and no `Rc` of theirs is held outside it; it is only ever
 // reached through the one `Mutex` around it, so no two threads touch those
 // reference counts at once, and the mutex orders every access.
-unsafe impl Send for Confined {}
+unsafe impl Send for MutexConfinedReceiver {}
 
-fn lock(shared: &Mutex<Confined>) -> MutexGuard<'_, Confined> {
+fn lock(shared: &Mutex<MutexConfinedReceiver>) -> MutexGuard<'_, MutexConfinedReceiver> {
     // A panic in the other thread ends the bridge anyway; the state stays usable.
     shared.lock().unwrap_or_else(|e| e.into_inner())
 }
@@ -239,7 +241,7 @@ pub fn run(
         link_seq: 0,
         _node: node,
     };
-    let shared = Arc::new(Mutex::new(Confined(receiver)));
+    let shared = Arc::new(Mutex::new(MutexConfinedReceiver(receiver)));
     let subscriber = {
         let shared = shared.clone();
         let rx_thread = std::thread::current();

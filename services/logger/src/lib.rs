@@ -136,11 +136,6 @@ pub struct LoggerSummary {
     pub live_dropped: u64,
 }
 
-/// `s` as a JSON string literal (control characters escaped too).
-fn json_string(s: &str) -> String {
-    serde_json::Value::from(s).to_string()
-}
-
 impl LoggerSummary {
     pub fn total_gaps(&self) -> u64 {
         self.topics.iter().map(|t| t.stats.gaps).sum()
@@ -157,43 +152,41 @@ impl LoggerSummary {
 
     /// The summary file's content.
     pub fn to_json(&self) -> String {
-        let opt = |v: Option<u64>| v.map_or("null".to_string(), |v| v.to_string());
-        let mut s = format!(
-            "{{\"file\":{}",
-            json_string(&self.file.display().to_string())
-        );
-        s.push_str(&format!(
-            ",\"duration_s\":{:.3},\"bytes\":{},\"chunks\":{},\"view_messages\":{},\"live_dropped\":{},\"gap_records\":{},\"gaps\":{},\"missing\":{},\"restarts\":{},\"queue_dropped\":{},\"topics\":{{",
-            self.duration_s,
-            self.bytes,
-            self.chunks,
-            self.view_messages,
-            self.live_dropped,
-            self.gap_records,
-            self.total_gaps(),
-            self.total_missing(),
-            self.total_restarts(),
-            self.total_queue_dropped()
-        ));
-        for (i, t) in self.topics.iter().enumerate() {
-            let st = &t.stats;
-            s.push_str(&format!(
-                "{}\"{}\":{{\"received\":{},\"written\":{},\"in_file\":{},\"gaps\":{},\"missing\":{},\"restarts\":{},\"queue_dropped\":{},\"first_seq\":{},\"last_seq\":{}}}",
-                if i > 0 { "," } else { "" },
-                t.topic,
-                st.received,
-                st.written,
-                t.in_file,
-                st.gaps,
-                st.missing,
-                st.restarts,
-                st.queue_dropped,
-                opt(st.first_seq),
-                opt(st.last_seq)
-            ));
-        }
-        s.push_str("}}\n");
-        s
+        let topics: serde_json::Map<String, serde_json::Value> = self
+            .topics
+            .iter()
+            .map(|t| {
+                let st = &t.stats;
+                let entry = serde_json::json!({
+                    "received": st.received,
+                    "written": st.written,
+                    "in_file": t.in_file,
+                    "gaps": st.gaps,
+                    "missing": st.missing,
+                    "restarts": st.restarts,
+                    "queue_dropped": st.queue_dropped,
+                    "first_seq": st.first_seq,
+                    "last_seq": st.last_seq,
+                });
+                (t.topic.to_string(), entry)
+            })
+            .collect();
+        let summary = serde_json::json!({
+            "file": self.file.display().to_string(),
+            // Milliseconds are what a log's length is read to.
+            "duration_s": (self.duration_s * 1e3).round() / 1e3,
+            "bytes": self.bytes,
+            "chunks": self.chunks,
+            "view_messages": self.view_messages,
+            "live_dropped": self.live_dropped,
+            "gap_records": self.gap_records,
+            "gaps": self.total_gaps(),
+            "missing": self.total_missing(),
+            "restarts": self.total_restarts(),
+            "queue_dropped": self.total_queue_dropped(),
+            "topics": topics,
+        });
+        format!("{summary}\n")
     }
 
     /// The path of the summary file next to an MCAP file.

@@ -1,7 +1,7 @@
 //! Renders one figure of each kind from synthetic data, for eyeballing the layouts:
 //! `cargo run -p mbfc-plot --example gallery -- /tmp/gallery`
 
-use std::path::PathBuf;
+use std::path::{Path, PathBuf};
 use std::time::Instant;
 
 use mbfc_plot::{
@@ -20,7 +20,13 @@ impl Lcg {
     }
 }
 
-fn main() -> Result<(), Box<dyn std::error::Error>> {
+/// What each figure's function gives.
+type Drawn = Result<(), Box<dyn std::error::Error>>;
+
+/// A controller of Fig. 6 and 7: its name, overshoot and natural frequency (rad/s).
+type Controller = (&'static str, f64, f64);
+
+fn main() -> Drawn {
     let dir = PathBuf::from(
         std::env::args()
             .nth(1)
@@ -28,44 +34,26 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
     );
     std::fs::create_dir_all(&dir)?;
     let mut rng = Lcg(7);
-
-    // Fig. 6: desired and measured contact force for three controllers, 8 s at 1 kHz.
-    let controllers: [(&str, f64, f64); 3] = [
+    let controllers: [Controller; 3] = [
         ("Impedance control", 0.9, 6.0),
         ("Admittance control", 0.6, 3.5),
         ("Model-based force control", 0.15, 9.0),
     ];
+    // In this order: the figures share one noise sequence.
+    force_tracking(&dir, &controllers, &mut rng)?;
+    end_effector_paths(&dir, &controllers)?;
+    servo_latency(&dir, &mut rng)?;
+    supervisor_states(&dir)?;
+    long_log(&dir, &mut rng)
+}
+
+/// Fig. 6: desired and measured contact force for three controllers, 8 s at 1 kHz.
+fn force_tracking(dir: &Path, controllers: &[Controller], rng: &mut Lcg) -> Drawn {
     let panels: Vec<Panel> = controllers
         .iter()
         .map(|&(name, overshoot, wn)| {
-            let fd: Vec<(f64, f64)> = (0..8000)
-                .map(|i| {
-                    let t = i as f64 * 1e-3;
-                    (
-                        t,
-                        if t < 1.0 {
-                            0.0
-                        } else if t < 5.0 {
-                            10.0
-                        } else {
-                            5.0
-                        },
-                    )
-                })
-                .collect();
-            let mut fe = Vec::with_capacity(8000);
-            let (mut x, mut v) = (0.0, 0.0);
-            for &(t, target) in &fd {
-                let a = wn * wn * (target - x) - 2.0 * (1.0 - overshoot).max(0.05) * wn * v;
-                v += a * 1e-3;
-                x += v * 1e-3;
-                let spike = if (i64::from((t * 1000.0) as i32) % 1733) == 0 {
-                    4.0
-                } else {
-                    0.0
-                };
-                fe.push((t, x + 0.15 * rng.next() + spike));
-            }
+            let fd = desired_force();
+            let fe = measured_force(&fd, overshoot, wn, rng);
             Panel::new(
                 name,
                 "time [s]",
@@ -86,8 +74,48 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         260,
     )?;
     println!("fig6: {:?}", start.elapsed());
+    Ok(())
+}
 
-    // Fig. 7: end-effector paths towards a wall at x = 0.5 m.
+/// Fd: 0 N, 10 N from 1 s, 5 N from 5 s; 8 s at 1 kHz.
+fn desired_force() -> Vec<(f64, f64)> {
+    (0..8000)
+        .map(|i| {
+            let t = i as f64 * 1e-3;
+            (
+                t,
+                if t < 1.0 {
+                    0.0
+                } else if t < 5.0 {
+                    10.0
+                } else {
+                    5.0
+                },
+            )
+        })
+        .collect()
+}
+
+/// Fe: a second-order response to `fd`, with noise and a spike every 1.733 s.
+fn measured_force(fd: &[(f64, f64)], overshoot: f64, wn: f64, rng: &mut Lcg) -> Vec<(f64, f64)> {
+    let mut fe = Vec::with_capacity(8000);
+    let (mut x, mut v) = (0.0, 0.0);
+    for &(t, target) in fd {
+        let a = wn * wn * (target - x) - 2.0 * (1.0 - overshoot).max(0.05) * wn * v;
+        v += a * 1e-3;
+        x += v * 1e-3;
+        let spike = if (i64::from((t * 1000.0) as i32) % 1733) == 0 {
+            4.0
+        } else {
+            0.0
+        };
+        fe.push((t, x + 0.15 * rng.next() + spike));
+    }
+    fe
+}
+
+/// Fig. 7: end-effector paths towards a wall at x = 0.5 m.
+fn end_effector_paths(dir: &Path, controllers: &[Controller]) -> Drawn {
     let paths: Vec<Series> = controllers
         .iter()
         .enumerate()
@@ -117,8 +145,49 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         700,
     )?;
     println!("fig7: {:?}", start.elapsed());
+    Ok(())
+}
 
-    // Servo latency: a body around 20 µs and a long tail, 1 µs buckets to 100, then log buckets.
+/// Servo latency, whole and its body only.
+fn servo_latency(dir: &Path, rng: &mut Lcg) -> Drawn {
+    let buckets = latency_buckets(rng);
+    let markers = vec![
+        ("p50".to_string(), 21.0),
+        ("p99".to_string(), 80.0),
+        ("p99.9".to_string(), 900.0),
+        ("max".to_string(), 2100.0),
+    ];
+    let start = Instant::now();
+    latency_histogram(
+        &dir.join("latency.png"),
+        "Servo cycle latency (600 000 cycles)",
+        "µs",
+        &buckets,
+        &markers,
+        1000,
+        550,
+    )?;
+    println!("latency: {:?}", start.elapsed());
+    let narrow: Vec<Bucket> = buckets
+        .iter()
+        .copied()
+        .filter(|b| b.upper <= 40.0)
+        .collect();
+    latency_histogram(
+        &dir.join("latency_linear.png"),
+        "Latency body only (linear x)",
+        "µs",
+        &narrow,
+        &markers[..1],
+        1000,
+        550,
+    )?;
+    Ok(())
+}
+
+/// 600 000 cycles with a body around 20 µs and a long tail, in 1 µs buckets
+/// to 100, then log buckets.
+fn latency_buckets(rng: &mut Lcg) -> Vec<Bucket> {
     let mut buckets: Vec<Bucket> = (1..=100)
         .map(|u| Bucket {
             upper: u as f64,
@@ -151,39 +220,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
             b.count += 1;
         }
     }
-    let markers = vec![
-        ("p50".to_string(), 21.0),
-        ("p99".to_string(), 80.0),
-        ("p99.9".to_string(), 900.0),
-        ("max".to_string(), 2100.0),
-    ];
-    let start = Instant::now();
-    latency_histogram(
-        &dir.join("latency.png"),
-        "Servo cycle latency (600 000 cycles)",
-        "µs",
-        &buckets,
-        &markers,
-        1000,
-        550,
-    )?;
-    println!("latency: {:?}", start.elapsed());
-    let narrow: Vec<Bucket> = buckets
-        .iter()
-        .copied()
-        .filter(|b| b.upper <= 40.0)
-        .collect();
-    latency_histogram(
-        &dir.join("latency_linear.png"),
-        "Latency body only (linear x)",
-        "µs",
-        &narrow,
-        &markers[..1],
-        1000,
-        550,
-    )?;
+    buckets
+}
 
-    // Supervisor states.
+/// Supervisor states.
+fn supervisor_states(dir: &Path) -> Drawn {
     let names = ["Init", "Standby", "Enabled", "Fault", "SafeStop"];
     let changes = [
         (0.0, 0),
@@ -205,8 +246,11 @@ fn main() -> Result<(), Box<dyn std::error::Error>> {
         320,
     )?;
     println!("states: {:?}", start.elapsed());
+    Ok(())
+}
 
-    // A 10-minute 1 kHz log in one panel.
+/// A 10-minute 1 kHz log in one panel.
+fn long_log(dir: &Path, rng: &mut Lcg) -> Drawn {
     let long: Vec<(f64, f64)> = (0..600_000)
         .map(|i| (i as f64 * 1e-3, (i as f64 * 1e-3).sin() + 0.05 * rng.next()))
         .collect();
