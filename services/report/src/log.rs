@@ -411,6 +411,17 @@ pub fn read(path: &Path, csv_dir: Option<&Path>) -> Result<RunLog, ReportError> 
         let t = raw.log_time;
         log.first_t_ns = Some(log.first_t_ns.map_or(t, |f| f.min(t)));
         log.last_t_ns = Some(log.last_t_ns.map_or(t, |l| l.max(t)));
+        // The state, by far the largest channel, is decoded once: straight
+        // into its struct, unless its CSV needs the generic message too.
+        if ch.topic == STATE_TOPIC && csv_dir.is_none() {
+            if let Some(s) = states.decode(ch, raw.data) {
+                let c = &mut log.channels[i];
+                c.first_seq.get_or_insert(s.seq);
+                c.last_seq = Some(s.seq);
+                log.states.push(StateRow::of(&s));
+            }
+            return;
+        }
         // Only our own channels are decoded (the 3D and log ones are for Foxglove).
         let (Some(desc), Some(msg)) = (ch.desc.as_ref(), ch.decode(raw.data)) else {
             return;

@@ -25,23 +25,58 @@ pub enum Value {
 }
 
 impl Value {
+    /// The value as a number, if it is one.
+    fn number(&self) -> Option<Scalar<'static>> {
+        Some(match self {
+            Value::U(v) => Scalar::U(*v),
+            Value::I(v) => Scalar::I(*v),
+            Value::F(v) => Scalar::F(*v),
+            Value::B(b) => Scalar::B(*b),
+            Value::Enum(e) => Scalar::Enum(*e),
+            _ => return None,
+        })
+    }
+
     /// The value as a u64: an integer or enum number ≥ 0, or a bool as 0/1.
     pub fn as_u64(&self) -> Option<u64> {
-        match self {
-            Value::U(v) => Some(*v),
-            Value::I(v) => u64::try_from(*v).ok(),
-            Value::B(b) => Some(*b as u64),
-            Value::Enum(e) => u64::try_from(*e).ok(),
-            _ => None,
-        }
+        self.number()?.as_u64()
     }
 
     /// The value as an f64, if it is a number.
     pub fn as_f64(&self) -> Option<f64> {
+        self.number()?.as_f64()
+    }
+}
+
+/// One value as the wire holds it, checked against its field's kind:
+/// numbers decoded, strings and nested messages still bytes. What both
+/// decoders ([`decode`] and [`crate::typed`]) read a field as.
+pub(crate) enum Scalar<'a> {
+    U(u64),
+    I(i64),
+    F(f64),
+    B(bool),
+    Enum(i32),
+    Str(&'a [u8]),
+    Msg(&'a MessageDesc, &'a [u8]),
+}
+
+impl Scalar<'_> {
+    pub(crate) fn as_u64(&self) -> Option<u64> {
         match self {
-            Value::F(v) => Some(*v),
-            Value::U(v) => Some(*v as f64),
-            Value::I(v) => Some(*v as f64),
+            Scalar::U(v) => Some(*v),
+            Scalar::I(v) => u64::try_from(*v).ok(),
+            Scalar::B(b) => Some(*b as u64),
+            Scalar::Enum(e) => u64::try_from(*e).ok(),
+            _ => None,
+        }
+    }
+
+    pub(crate) fn as_f64(&self) -> Option<f64> {
+        match self {
+            Scalar::F(v) => Some(*v),
+            Scalar::U(v) => Some(*v as f64),
+            Scalar::I(v) => Some(*v as f64),
             _ => None,
         }
     }
@@ -62,29 +97,46 @@ impl Message {
     }
 }
 
-fn scalar(kind: &Kind, v: WireValue<'_>) -> Result<Value, WireError> {
+/// One non-packed value of a `kind` field.
+pub(crate) fn scalar<'a>(kind: &'a Kind, v: WireValue<'a>) -> Result<Scalar<'a>, WireError> {
     Ok(match (kind, v) {
-        (Kind::Uint32 | Kind::Uint64, WireValue::Varint(x)) => Value::U(x),
-        (Kind::Sint64, WireValue::Varint(x)) => Value::I(pb::unzigzag(x)),
-        (Kind::Bool, WireValue::Varint(x)) => Value::B(x != 0),
-        (Kind::Enum(_), WireValue::Varint(x)) => Value::Enum(x as i32),
-        (Kind::Float, WireValue::I32(x)) => Value::F(f32::from_bits(x) as f64),
-        (Kind::Double, WireValue::I64(x)) => Value::F(f64::from_bits(x)),
-        (Kind::String, WireValue::Len(s)) => Value::S(String::from_utf8_lossy(s).to_string()),
-        (Kind::Message(m), WireValue::Len(s)) => Value::Msg(decode(m, s)?),
+        (Kind::Uint32 | Kind::Uint64, WireValue::Varint(x)) => Scalar::U(x),
+        (Kind::Sint64, WireValue::Varint(x)) => Scalar::I(pb::unzigzag(x)),
+        (Kind::Bool, WireValue::Varint(x)) => Scalar::B(x != 0),
+        (Kind::Enum(_), WireValue::Varint(x)) => Scalar::Enum(x as i32),
+        (Kind::Float, WireValue::I32(x)) => Scalar::F(f32::from_bits(x) as f64),
+        (Kind::Double, WireValue::I64(x)) => Scalar::F(f64::from_bits(x)),
+        (Kind::String, WireValue::Len(s)) => Scalar::Str(s),
+        (Kind::Message(m), WireValue::Len(s)) => Scalar::Msg(m, s),
         (k, v) => return Err(WireError(format!("a {k:?} field holds {v:?}"))),
     })
 }
 
-fn packed(kind: &Kind, bytes: &[u8], out: &mut Vec<Value>) -> Result<(), WireError> {
-    let mut r = pb::Reader::new(bytes);
+fn value(s: Scalar<'_>) -> Result<Value, WireError> {
+    Ok(match s {
+        Scalar::U(x) => Value::U(x),
+        Scalar::I(x) => Value::I(x),
+        Scalar::F(x) => Value::F(x),
+        Scalar::B(x) => Value::B(x),
+        Scalar::Enum(x) => Value::Enum(x),
+        Scalar::Str(s) => Value::S(String::from_utf8_lossy(s).to_string()),
+        Scalar::Msg(m, s) => Value::Msg(decode(m, s)?),
+    })
+}
+
+/// Each element of a packed repeated `kind` field, in order.
+pub(crate) fn packed<'a>(
+    kind: &'a Kind,
+    bytes: &'a [u8],
+    mut push: impl FnMut(Scalar<'a>) -> Result<(), WireError>,
+) -> Result<(), WireError> {
     match kind {
         Kind::Float => {
             for c in bytes.chunks(4) {
                 let c: [u8; 4] = c
                     .try_into()
                     .map_err(|_| WireError("a packed float is cut".to_string()))?;
-                out.push(Value::F(f32::from_le_bytes(c) as f64));
+                push(Scalar::F(f32::from_le_bytes(c) as f64))?;
             }
         }
         Kind::Double => {
@@ -92,12 +144,13 @@ fn packed(kind: &Kind, bytes: &[u8], out: &mut Vec<Value>) -> Result<(), WireErr
                 let c: [u8; 8] = c
                     .try_into()
                     .map_err(|_| WireError("a packed double is cut".to_string()))?;
-                out.push(Value::F(f64::from_le_bytes(c)));
+                push(Scalar::F(f64::from_le_bytes(c)))?;
             }
         }
         _ => {
+            let mut r = pb::Reader::new(bytes);
             while !r.peek_end() {
-                out.push(scalar(kind, WireValue::Varint(r.varint()?))?);
+                push(scalar(kind, WireValue::Varint(r.varint()?))?)?;
             }
         }
     }
@@ -125,12 +178,15 @@ pub fn decode(desc: &MessageDesc, bytes: &[u8]) -> Result<Message, WireError> {
             };
             match (v, &f.kind) {
                 (WireValue::Len(b), k) if !matches!(k, Kind::String | Kind::Message(_)) => {
-                    packed(k, b, list)?
+                    packed(k, b, |s| {
+                        list.push(value(s)?);
+                        Ok(())
+                    })?
                 }
-                (v, k) => list.push(scalar(k, v)?),
+                (v, k) => list.push(value(scalar(k, v)?)?),
             }
         } else {
-            values[i] = Some(scalar(&f.kind, v)?);
+            values[i] = Some(value(scalar(&f.kind, v)?)?);
         }
     }
     Ok(Message { values })

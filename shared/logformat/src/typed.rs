@@ -14,110 +14,55 @@
 //! or the schema the fill (0 for integers). Bytes the generic decoder
 //! refuses, this refuses too (`None`).
 
-use crate::decode;
+use crate::decode::{self, Scalar};
 use crate::pb::{self, WireError, WireValue};
 use crate::read::Channel;
 use crate::schema::{Kind, MessageDesc};
-use mbfc_protocol::{ForceCommand, ModeCommand, ServoState};
+use mbfc_protocol::wire::{FieldAccess, FieldMut, Fields};
 
-/// Where a decoded field goes in `T`.
-pub enum Target<T> {
-    /// An integer field (the value cast to its type).
-    Int(fn(&mut T, u64)),
-    /// A float field.
-    Float(fn(&mut T, f64)),
-    /// A fixed array of floats (the message's first elements).
-    Floats(fn(&mut T) -> &mut [f64]),
-}
-
-/// A protocol struct the log can be decoded into.
-pub trait Typed: Copy + Default {
-    /// Its fields by name, as the schema names them.
-    fn targets() -> Vec<(&'static str, Target<Self>)>;
-
+/// A protocol struct the log can be decoded into: any message that lists
+/// its fields ([`Fields`], declared with the message).
+pub trait Typed: Fields + Copy + Default {
     /// A value with every integer 0 and every float `fill`.
     fn blank(fill: f64) -> Self {
         let mut t = Self::default();
-        for (_, target) in Self::targets() {
-            match target {
-                Target::Int(set) => set(&mut t, 0),
-                Target::Float(set) => set(&mut t, fill),
-                Target::Floats(get) => get(&mut t).fill(fill),
+        for (_, access) in Self::FIELDS_MUT {
+            match access(&mut t) {
+                FieldMut::U8(v) => *v = 0,
+                FieldMut::U32(v) => *v = 0,
+                FieldMut::U64(v) => *v = 0,
+                FieldMut::F64(v) => *v = fill,
+                FieldMut::U8s(a) => a.fill(0),
+                FieldMut::U32s(a) => a.fill(0),
+                FieldMut::U64s(a) => a.fill(0),
+                FieldMut::F64s(a) => a.fill(fill),
             }
         }
         t
     }
 }
 
-macro_rules! typed {
-    ($t:ty { ints: [$($i:ident: $it:ty),* $(,)?], floats: [$($f:ident),* $(,)?], arrays: [$($a:ident),* $(,)?] $(,)? }) => {
-        impl Typed for $t {
-            fn targets() -> Vec<(&'static str, Target<Self>)> {
-                vec![
-                    $((stringify!($i), Target::Int(|s: &mut $t, v: u64| s.$i = v as $it)),)*
-                    $((stringify!($f), Target::Float(|s: &mut $t, v: f64| s.$f = v)),)*
-                    $((stringify!($a), Target::Floats(|s: &mut $t| &mut s.$a[..])),)*
-                ]
-            }
-        }
-    };
+impl<T: Fields + Copy + Default> Typed for T {}
+
+/// Writes a scalar's value into `field` as a lookup by name would: an
+/// integer field its `as_u64` (else 0) cast to its type, a float its
+/// `as_f64` (else `fill`); an array is left as it is.
+fn set_scalar(field: FieldMut<'_>, value: &Scalar<'_>, fill: f64) {
+    let int = || value.as_u64().unwrap_or(0);
+    match field {
+        FieldMut::U8(v) => *v = int() as u8,
+        FieldMut::U32(v) => *v = int() as u32,
+        FieldMut::U64(v) => *v = int(),
+        FieldMut::F64(v) => *v = value.as_f64().unwrap_or(fill),
+        FieldMut::U8s(_) | FieldMut::U32s(_) | FieldMut::U64s(_) | FieldMut::F64s(_) => {}
+    }
 }
-
-typed!(ServoState {
-    ints: [
-        seq: u64,
-        t_ns: u64,
-        cmd_seq: u64,
-        lateness_ns: u64,
-        compute_ns: u64,
-        skipped_periods: u64,
-        commands_rejected: u64,
-        commands_stale: u64,
-        commands_out_of_stream: u64,
-        energy_claims_refused: u64,
-        faults: u32,
-        flags: u32,
-        mode: u8,
-        controller: u8,
-        dof: u8,
-        task_dim: u8,
-        period_ns: u64,
-        core_start_ns: u64,
-        rx_cmd_stream: u64,
-        rx_cmd_seq: u64,
-        mode_cmd_seq: u64,
-        inputs: u32,
-        io_fault: u32,
-    ],
-    floats: [
-        cmd_age_ms,
-        energy_j,
-        coupling_drift_m,
-        port_e_in,
-        port_e_out,
-        port_e_diss,
-        port_peer_e_in,
-    ],
-    arrays: [q, qd, qm_dot, tau, x, xd, fe, fd, coupling_force],
-});
-
-typed!(ForceCommand {
-    ints: [seq: u64, t_ns: u64, stream: u64, state_seq: u64, task_dim: u8, kind: u8],
-    floats: [e_in, e_out, e_diss, peer_e_in],
-    arrays: [fd, x_master, xd_master, hand_force],
-});
-
-typed!(ModeCommand {
-    ints: [seq: u64, t_ns: u64, request: u8, controller: u8],
-    floats: [],
-    arrays: [],
-});
 
 /// One field of the file's schema: its type and where it goes.
 struct Slot<T> {
     kind: Kind,
     repeated: bool,
-    target: Option<Target<T>>,
+    target: Option<FieldAccess<T>>,
 }
 
 /// Numbers below this are looked up directly; others by search.
@@ -134,63 +79,22 @@ pub struct Plan<T> {
     fill: f64,
 }
 
-/// A value as the generic decoder would hold it, without allocating.
-enum Lite {
-    U(u64),
-    I(i64),
-    F(f64),
-    B(bool),
-    Enum(i32),
-    /// A string or a nested message (neither a number).
-    Other,
-}
-
-impl Lite {
-    fn as_u64(&self) -> Option<u64> {
-        match self {
-            Lite::U(v) => Some(*v),
-            Lite::I(v) => u64::try_from(*v).ok(),
-            Lite::B(b) => Some(*b as u64),
-            Lite::Enum(e) => u64::try_from(*e).ok(),
-            _ => None,
-        }
+/// A scalar checked as the generic decoder checks it: a nested message
+/// must decode (no struct field is one).
+fn checked<'a>(kind: &'a Kind, v: WireValue<'a>) -> Result<Scalar<'a>, WireError> {
+    let s = decode::scalar(kind, v)?;
+    if let Scalar::Msg(m, bytes) = s {
+        decode::decode(m, bytes)?;
     }
-
-    fn as_f64(&self) -> Option<f64> {
-        match self {
-            Lite::F(v) => Some(*v),
-            Lite::U(v) => Some(*v as f64),
-            Lite::I(v) => Some(*v as f64),
-            _ => None,
-        }
-    }
-}
-
-/// [`decode`]'s `scalar`, checked the same way.
-fn scalar(kind: &Kind, v: WireValue<'_>) -> Result<Lite, WireError> {
-    Ok(match (kind, v) {
-        (Kind::Uint32 | Kind::Uint64, WireValue::Varint(x)) => Lite::U(x),
-        (Kind::Sint64, WireValue::Varint(x)) => Lite::I(pb::unzigzag(x)),
-        (Kind::Bool, WireValue::Varint(x)) => Lite::B(x != 0),
-        (Kind::Enum(_), WireValue::Varint(x)) => Lite::Enum(x as i32),
-        (Kind::Float, WireValue::I32(x)) => Lite::F(f32::from_bits(x) as f64),
-        (Kind::Double, WireValue::I64(x)) => Lite::F(f64::from_bits(x)),
-        (Kind::String, WireValue::Len(_)) => Lite::Other,
-        (Kind::Message(m), WireValue::Len(s)) => {
-            // Checked as the generic decoder checks it; no struct field is one.
-            decode::decode(m, s)?;
-            Lite::Other
-        }
-        (k, v) => return Err(WireError(format!("a {k:?} field holds {v:?}"))),
-    })
+    Ok(s)
 }
 
 impl<T: Typed> Plan<T> {
     /// The plan for messages of the schema `desc`; absent floats are `fill`
     /// (0.0 as a lookup `unwrap_or(0.0)`, NaN to tell them apart).
     pub fn new(desc: &MessageDesc, fill: f64) -> Plan<T> {
-        let mut targets: Vec<Option<(&str, Target<T>)>> =
-            T::targets().into_iter().map(Some).collect();
+        let mut targets: Vec<Option<(&str, FieldAccess<T>)>> =
+            T::FIELDS_MUT.iter().copied().map(Some).collect();
         let slots: Vec<Slot<T>> = desc
             .fields
             .iter()
@@ -268,18 +172,16 @@ impl<T: Typed> Plan<T> {
             };
             let slot = &self.slots[i];
             if !slot.repeated {
-                let value = scalar(&slot.kind, v)?;
-                match &slot.target {
-                    Some(Target::Int(set)) => set(&mut out, value.as_u64().unwrap_or(0)),
-                    Some(Target::Float(set)) => set(&mut out, value.as_f64().unwrap_or(fill)),
-                    // Not a list: an array is left as its fill.
-                    Some(Target::Floats(_)) | None => {}
+                let value = checked(&slot.kind, v)?;
+                if let Some(access) = slot.target {
+                    set_scalar(access(&mut out), &value, fill);
                 }
                 continue;
             }
-            // A list: only an array takes its elements; a scalar stays blank.
-            let mut array = match &slot.target {
-                Some(Target::Floats(get)) => Some(get(&mut out)),
+            // A list: only a float array takes its elements; a scalar, or
+            // an integer array, stays blank.
+            let mut array = match slot.target.map(|access| access(&mut out)) {
+                Some(FieldMut::F64s(a)) => Some(a),
                 _ => None,
             };
             let count = if i < seen.len() {
@@ -290,52 +192,24 @@ impl<T: Typed> Plan<T> {
                 }
                 &mut seen_more[i - seen.len()]
             };
-            let mut push = |value: Option<f64>| {
+            let mut push = |value: Scalar<'_>| {
                 if let Some(a) = array.as_deref_mut()
                     && let Some(o) = a.get_mut(*count)
                 {
-                    *o = value.unwrap_or(fill);
+                    *o = value.as_f64().unwrap_or(fill);
                 }
                 *count += 1;
+                Ok(())
             };
             match (v, &slot.kind) {
                 (WireValue::Len(b), k) if !matches!(k, Kind::String | Kind::Message(_)) => {
-                    packed(k, b, &mut push)?
+                    decode::packed(k, b, &mut push)?
                 }
-                (v, k) => push(scalar(k, v)?.as_f64()),
+                (v, k) => push(checked(k, v)?)?,
             }
         }
         Ok(out)
     }
-}
-
-/// [`decode`]'s `packed`: each element's value as a float, if a number.
-fn packed(kind: &Kind, bytes: &[u8], push: &mut impl FnMut(Option<f64>)) -> Result<(), WireError> {
-    match kind {
-        Kind::Float => {
-            for c in bytes.chunks(4) {
-                let c: [u8; 4] = c
-                    .try_into()
-                    .map_err(|_| WireError("a packed float is cut".to_string()))?;
-                push(Some(f32::from_le_bytes(c) as f64));
-            }
-        }
-        Kind::Double => {
-            for c in bytes.chunks(8) {
-                let c: [u8; 8] = c
-                    .try_into()
-                    .map_err(|_| WireError("a packed double is cut".to_string()))?;
-                push(Some(f64::from_le_bytes(c)));
-            }
-        }
-        _ => {
-            let mut r = pb::Reader::new(bytes);
-            while !r.peek_end() {
-                push(scalar(kind, WireValue::Varint(r.varint()?))?.as_f64());
-            }
-        }
-    }
-    Ok(())
 }
 
 /// Decodes one message type from a log's channels, a [`Plan`] per channel

@@ -5,21 +5,24 @@
 
 use crate::decode::{self, Message, Value};
 use crate::schema::{FieldDesc, Kind, MessageDesc};
-use crate::typed::{Plan, Target, Typed};
+use crate::typed::{Plan, Typed};
 use crate::*;
+use mbfc_protocol::wire::{FieldMut, Fields};
 use mbfc_protocol::{ForceCommand, ModeCommand, ServoState};
 
 /// The lookup by name the readers did: integers `as_u64` else 0, floats
 /// `as_f64` else `fill`, arrays element by element else `fill`.
 fn by_name<T: Typed>(desc: &MessageDesc, m: &Message, fill: f64) -> T {
     let mut out = T::default();
-    for (name, target) in T::targets() {
+    for (name, access) in T::FIELDS_MUT {
         let v = m.get(desc, name);
-        match target {
-            Target::Int(set) => set(&mut out, v.and_then(Value::as_u64).unwrap_or(0)),
-            Target::Float(set) => set(&mut out, v.and_then(Value::as_f64).unwrap_or(fill)),
-            Target::Floats(get) => {
-                let a = get(&mut out);
+        let int = || v.and_then(Value::as_u64).unwrap_or(0);
+        match access(&mut out) {
+            FieldMut::U8(o) => *o = int() as u8,
+            FieldMut::U32(o) => *o = int() as u32,
+            FieldMut::U64(o) => *o = int(),
+            FieldMut::F64(o) => *o = v.and_then(Value::as_f64).unwrap_or(fill),
+            FieldMut::F64s(a) => {
                 for (i, o) in a.iter_mut().enumerate() {
                     *o = match v {
                         Some(Value::List(l)) => l.get(i).and_then(Value::as_f64).unwrap_or(fill),
@@ -27,6 +30,7 @@ fn by_name<T: Typed>(desc: &MessageDesc, m: &Message, fill: f64) -> T {
                     };
                 }
             }
+            other => panic!("{name}: no logged message has {other:?}"),
         }
     }
     out
@@ -89,28 +93,28 @@ impl Rng {
     }
 }
 
-fn state(r: &mut Rng) -> ServoState {
-    let mut s = ServoState::default();
-    for (_, t) in ServoState::targets() {
-        match t {
-            Target::Int(set) => set(&mut s, r.next() >> r.below(64)),
-            Target::Float(set) => set(&mut s, r.f64()),
-            Target::Floats(get) => get(&mut s).iter_mut().for_each(|v| *v = r.f64()),
+/// A message with every field random (NaN, infinities and −0 among the floats).
+fn random<T: Fields + Default>(r: &mut Rng) -> T {
+    let mut m = T::default();
+    for (name, access) in T::FIELDS_MUT {
+        match access(&mut m) {
+            FieldMut::U8(v) => *v = (r.next() >> r.below(64)) as u8,
+            FieldMut::U32(v) => *v = (r.next() >> r.below(64)) as u32,
+            FieldMut::U64(v) => *v = r.next() >> r.below(64),
+            FieldMut::F64(v) => *v = r.f64(),
+            FieldMut::F64s(a) => a.iter_mut().for_each(|v| *v = r.f64()),
+            other => panic!("{name}: no logged message has {other:?}"),
         }
     }
-    s
+    m
+}
+
+fn state(r: &mut Rng) -> ServoState {
+    random(r)
 }
 
 fn command(r: &mut Rng) -> ForceCommand {
-    let mut c = ForceCommand::default();
-    for (_, t) in ForceCommand::targets() {
-        match t {
-            Target::Int(set) => set(&mut c, r.next() >> r.below(64)),
-            Target::Float(set) => set(&mut c, r.f64()),
-            Target::Floats(get) => get(&mut c).iter_mut().for_each(|v| *v = r.f64()),
-        }
-    }
-    c
+    random(r)
 }
 
 fn field_names(desc: &MessageDesc) -> Vec<&str> {
@@ -120,7 +124,7 @@ fn field_names(desc: &MessageDesc) -> Vec<&str> {
 }
 
 fn target_names<T: Typed>() -> Vec<&'static str> {
-    let mut v: Vec<&str> = T::targets().into_iter().map(|(n, _)| n).collect();
+    let mut v: Vec<&str> = T::FIELDS_MUT.iter().map(|(n, _)| *n).collect();
     v.sort_unstable();
     v
 }

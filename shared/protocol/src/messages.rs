@@ -612,6 +612,15 @@ pub struct ModeCommand {
     pub controller: u8,
 }
 
+// On shared memory only (no wire encoding), but logged: its fields for the
+// log's readers.
+crate::wire::fields!(ModeCommand {
+    seq,
+    t_ns,
+    request,
+    controller
+});
+
 /// What an operator (or `mbfc run`, or `mbfc ctl`) asks of the supervisor;
 /// the supervisor decides and passes it on to the servo as a ModeCommand.
 #[derive(Debug, Clone, Copy, PartialEq, Eq, Default, ZeroCopySend, Serialize)]

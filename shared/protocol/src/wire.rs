@@ -78,10 +78,37 @@ pub trait WireValue: Sized {
     fn put(&self, w: &mut Writer<'_>);
     /// Read the value back (the reader holds enough bytes).
     fn take(r: &mut Reader<'_>) -> Self;
+    /// The value, to be written in place.
+    fn field_mut(&mut self) -> FieldMut<'_>;
+    /// Consecutive values, to be written in place (an array's elements).
+    fn slice_mut(values: &mut [Self]) -> FieldMut<'_>;
+}
+
+/// One field of a message, borrowed to be written in place: how a log
+/// reader fills a message field by field, from the message's own field list
+/// ([`Fields`]) rather than one of its own.
+#[derive(Debug, PartialEq)]
+pub enum FieldMut<'a> {
+    /// A `u8`.
+    U8(&'a mut u8),
+    /// A `u32`.
+    U32(&'a mut u32),
+    /// A `u64`.
+    U64(&'a mut u64),
+    /// An `f64`.
+    F64(&'a mut f64),
+    /// An array of `u8` (nested arrays flattened).
+    U8s(&'a mut [u8]),
+    /// An array of `u32`.
+    U32s(&'a mut [u32]),
+    /// An array of `u64`.
+    U64s(&'a mut [u64]),
+    /// An array of `f64`.
+    F64s(&'a mut [f64]),
 }
 
 macro_rules! scalar {
-    ($($t:ty => $kind:ident),*) => {$(
+    ($($t:ty => $kind:ident, $many:ident),*) => {$(
         impl WireValue for $t {
             const KIND: WireKind = WireKind::$kind;
             const COUNT: usize = 1;
@@ -91,10 +118,16 @@ macro_rules! scalar {
             fn take(r: &mut Reader<'_>) -> Self {
                 <$t>::from_le_bytes(r.array())
             }
+            fn field_mut(&mut self) -> FieldMut<'_> {
+                FieldMut::$kind(self)
+            }
+            fn slice_mut(values: &mut [Self]) -> FieldMut<'_> {
+                FieldMut::$many(values)
+            }
         }
     )*};
 }
-scalar!(u8 => U8, u32 => U32, u64 => U64, f64 => F64);
+scalar!(u8 => U8, U8s, u32 => U32, U32s, u64 => U64, U64s, f64 => F64, F64s);
 
 impl<T: WireValue + Copy + Default, const N: usize> WireValue for [T; N] {
     const KIND: WireKind = T::KIND;
@@ -111,7 +144,39 @@ impl<T: WireValue + Copy + Default, const N: usize> WireValue for [T; N] {
         }
         out
     }
+    fn field_mut(&mut self) -> FieldMut<'_> {
+        T::slice_mut(self)
+    }
+    fn slice_mut(values: &mut [Self]) -> FieldMut<'_> {
+        T::slice_mut(values.as_flattened_mut())
+    }
 }
+
+/// Writes one field of a message in place.
+pub type FieldAccess<T> = fn(&mut T) -> FieldMut<'_>;
+
+/// A message's fields by name, each writable in place: declared once with
+/// the message (by [`wire!`], or by `fields!` for a message that has no
+/// wire encoding), so no reader keeps a field list of its own.
+pub trait Fields: Sized + 'static {
+    /// Every field of the struct, in declaration order.
+    const FIELDS_MUT: &'static [(&'static str, FieldAccess<Self>)];
+}
+
+/// [`Fields`] for `$t`: list every field of the struct (a test compares the
+/// list with the message's log schema, which serde derives from the struct).
+macro_rules! fields {
+    ($t:ident { $($field:ident),* $(,)? }) => {
+        impl $crate::wire::Fields for $t {
+            const FIELDS_MUT: &'static [(&'static str, $crate::wire::FieldAccess<Self>)] = &[$(
+                (stringify!($field), |m: &mut $t| {
+                    $crate::wire::WireValue::field_mut(&mut m.$field)
+                }),
+            )*];
+        }
+    };
+}
+pub(crate) use fields;
 
 /// Writes into a buffer sized by the caller ([`Wire::LEN`]).
 pub struct Writer<'a> {
@@ -177,6 +242,7 @@ macro_rules! wire {
                 $t { $($field: <$ty as $crate::wire::WireValue>::take(r),)* }
             }
         }
+        $crate::wire::fields!($t { $($field),* });
     };
 }
 pub(crate) use wire;
