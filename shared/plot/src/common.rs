@@ -217,6 +217,21 @@ impl Theme {
 }
 
 /// Light grey grid so data dominates, as in a printed figure.
+/// The mesh every figure draws: the theme's tick and axis fonts and tick
+/// marks, the grid's two greys, a thin black axis. Each figure sets its own
+/// label counts, formatters and light lines.
+pub(crate) fn house_mesh<X: Ranged, Y: Ranged, DB: DrawingBackend>(
+    mesh: &mut plotters::chart::MeshStyle<'_, '_, X, Y, DB>,
+    t: Theme,
+) {
+    mesh.label_style(t.tick())
+        .axis_desc_style(t.desc())
+        .bold_line_style(GRID_BOLD)
+        .light_line_style(GRID_LIGHT)
+        .set_all_tick_mark_size(t.tick_len())
+        .axis_style(BLACK.stroke_width(1));
+}
+
 pub(crate) const GRID_BOLD: RGBColor = RGBColor(218, 218, 218);
 pub(crate) const GRID_LIGHT: RGBColor = RGBColor(240, 240, 240);
 

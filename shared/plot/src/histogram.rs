@@ -7,8 +7,7 @@ use plotters::prelude::*;
 use plotters::style::text_anchor::{HPos, Pos, VPos};
 
 use crate::common::{
-    self, Area, Canvas, DrawFail, GRID_BOLD, GRID_LIGHT, Span, Theme, color, fmt_pow10, fmt_sig,
-    fmt_tick,
+    self, Area, Canvas, DrawFail, Span, Theme, color, fmt_pow10, fmt_sig, fmt_tick,
 };
 use crate::{Bucket, PALETTE, PlotError};
 
@@ -197,21 +196,15 @@ where
 {
     let pw = chart.plotting_area().dim_in_pixel().0;
     let fy = |v: &f64| fmt_pow10(*v);
-    chart
-        .configure_mesh()
-        .x_labels((pw / t.px(90.0)).clamp(2, 12) as usize)
+    let mut mesh = chart.configure_mesh();
+    mesh.x_labels((pw / t.px(90.0)).clamp(2, 12) as usize)
         .y_labels(10)
         .x_label_formatter(fx)
         .y_label_formatter(&fy)
-        .label_style(t.tick())
-        .axis_desc_style(t.desc())
-        .bold_line_style(GRID_BOLD)
-        .light_line_style(GRID_LIGHT)
-        .set_all_tick_mark_size(t.tick_len())
-        .axis_style(BLACK.stroke_width(1))
         .x_desc(x_desc)
-        .y_desc("count")
-        .draw()?;
+        .y_desc("count");
+    common::house_mesh(&mut mesh, t);
+    mesh.draw()?;
 
     let y_lo = COUNT_FLOOR;
     let y_hi = chart.y_range().end;

@@ -3,8 +3,8 @@
 use plotters::prelude::*;
 
 use crate::common::{
-    self, Canvas, DrawFail, GRID_BOLD, GRID_LIGHT, Span, Theme, color, decimate, fmt_tick,
-    legend_corner, legend_size, linear_ticks, max_label_width, point_spans, tick_step,
+    self, Canvas, DrawFail, Span, Theme, color, decimate, fmt_tick, legend_corner, legend_size,
+    linear_ticks, max_label_width, point_spans, tick_step,
 };
 use crate::{LineStyle, Panel, PlotError};
 
@@ -154,13 +154,8 @@ fn draw_panel(
         .y_labels(ny)
         .x_label_formatter(&fx)
         .y_label_formatter(&fy)
-        .label_style(t.tick())
-        .axis_desc_style(t.desc())
-        .bold_line_style(GRID_BOLD)
-        .light_line_style(GRID_LIGHT)
-        .max_light_lines(1)
-        .set_all_tick_mark_size(t.tick_len())
-        .axis_style(BLACK.stroke_width(1));
+        .max_light_lines(1);
+    common::house_mesh(&mut mesh, t);
     if !panel.y_label.is_empty() {
         mesh.y_desc(panel.y_label.as_str());
     }

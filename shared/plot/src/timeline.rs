@@ -2,9 +2,7 @@
 
 use plotters::prelude::*;
 
-use crate::common::{
-    self, Canvas, GRID_BOLD, GRID_LIGHT, Span, Theme, color, fmt_tick, linear_ticks, tick_step,
-};
+use crate::common::{self, Canvas, Span, Theme, color, fmt_tick, linear_ticks, tick_step};
 use crate::{PALETTE, PlotError};
 
 /// Half the height of a state bar, in rows.
@@ -84,22 +82,16 @@ pub(crate) fn render(
                 String::new()
             }
         };
-        chart
-            .configure_mesh()
-            .x_labels(nx)
+        let mut mesh = chart.configure_mesh();
+        mesh.x_labels(nx)
             .y_labels(n)
             .x_label_formatter(&fx)
             .y_label_formatter(&fy)
-            .label_style(t.tick())
-            .axis_desc_style(t.desc())
-            .bold_line_style(GRID_BOLD)
-            .light_line_style(GRID_LIGHT)
             .x_max_light_lines(1)
             .y_max_light_lines(0)
-            .set_all_tick_mark_size(t.tick_len())
-            .axis_style(BLACK.stroke_width(1))
-            .x_desc("time [s]")
-            .draw()?;
+            .x_desc("time [s]");
+        common::house_mesh(&mut mesh, t);
+        mesh.draw()?;
 
         let spans: Vec<(f64, f64, usize)> = changes
             .iter()

@@ -3,8 +3,8 @@
 use plotters::prelude::*;
 
 use crate::common::{
-    self, Area, Canvas, DrawFail, GRID_BOLD, GRID_LIGHT, Span, Theme, color, decimate, fmt_tick,
-    legend_corner, legend_size, linear_ticks, max_label_width, point_spans, tick_step,
+    self, Area, Canvas, DrawFail, Span, Theme, color, decimate, fmt_tick, legend_corner,
+    legend_size, linear_ticks, max_label_width, point_spans, tick_step,
 };
 use crate::time::draw_line;
 use crate::{PlotError, Segment, Series};
@@ -206,13 +206,8 @@ fn draw_mesh(chart: &mut XyChart, labels: &Labels, l: &Layout, t: Theme) -> Resu
         .y_labels(l.ny)
         .x_label_formatter(&fx)
         .y_label_formatter(&fy)
-        .label_style(t.tick())
-        .axis_desc_style(t.desc())
-        .bold_line_style(GRID_BOLD)
-        .light_line_style(GRID_LIGHT)
-        .max_light_lines(1)
-        .set_all_tick_mark_size(t.tick_len())
-        .axis_style(BLACK.stroke_width(1));
+        .max_light_lines(1);
+    common::house_mesh(&mut mesh, t);
     if !labels.x.is_empty() {
         mesh.x_desc(labels.x);
     }
