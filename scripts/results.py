@@ -39,7 +39,10 @@ def provenance():
     # tests, the docs or this script): the figures may be theirs.
     changed = sorted(
         line[3:]
-        for line in git("status", "--porcelain", "--untracked-files=no").splitlines()
+        for line in subprocess.run(
+            ["git", "status", "--porcelain", "--untracked-files=no"],
+            cwd=ROOT, capture_output=True, text=True, check=True,
+        ).stdout.splitlines()
         if not line[3:].startswith(("docs/", "tests/", "scripts/"))
         and not line[3:].endswith(".md")
     )
@@ -351,12 +354,97 @@ set-up: [CANopen drives](../canopen.md).
         page.section(f"`{cfg}`", [cmd], body)
     page.write()
 
+def mbfc_run(cmd):
+    """Run `mbfc run …` into a fresh folder and read its summary.json (the
+    run's own verdict decides; a failed run is shown as such, not skipped)."""
+    import tempfile
+
+    args = shlex.split(cmd)
+    assert args[:2] == ["mbfc", "run"], cmd
+    with tempfile.TemporaryDirectory(prefix="mbfc-results-") as out:
+        done = subprocess.run(
+            [MBFC, *args[1:], "--out", out], cwd=ROOT, capture_output=True, text=True
+        )
+        path = os.path.join(out, "summary.json")
+        if not os.path.exists(path):
+            sys.exit(f"`{cmd}` wrote no summary.json ({done.returncode}):\n{done.stderr}")
+        with open(path, encoding="utf-8") as f:
+            return json.load(f)
+
+
+def us(ns):
+    return "—" if ns is None else num(ns / 1000, 1)
+
+
+def runs():
+    page = Page(
+        "runs",
+        "Whole-system runs",
+        """
+`mbfc run` on the shipped configurations: every process started (servo at
+1 kHz under SCHED_FIFO, supervisor, logger, master; the bridges for two
+sites; the drive simulator for CAN), the scenario driven to its end, the
+processes stopped in order. The force-tracking figures are the supervisor's
+online view of the servo's states; the timing is the servo's own
+HdrHistogram of its wake-up lateness and compute time over the run. On a
+VM the lateness tail is the hypervisor's, not the servo's (see
+[Timing](../timing.md) for the comparison against a bare `clock_nanosleep`
+loop); the run's verdict does not depend on it.
+""",
+    )
+    configs = [
+        ("the paper's planar arm (default)", "mbfc run"),
+        ("Franka Panda", "mbfc run --config config/panda.toml"),
+        ("UR5", "mbfc run --config config/ur5.toml"),
+        ("planar arm over the emulated CAN bus", "mbfc run --config config/can-emulated.toml"),
+        ("Panda over the emulated CAN bus (two buses)", "mbfc run --config config/panda-can.toml"),
+        ("two sites over Zenoh, 100 ms round trip, TDPA",
+         "mbfc run --config config/remote.toml --set network.round_trip_ms=100 --set 'master.hand=\"impedance\"'"),
+    ]
+    tracking, timing = [], []
+    for name, cmd in configs:
+        # What else the machine was doing: the timing tail depends on it.
+        load = os.getloadavg()[0]
+        s = mbfc_run(cmd)
+        f = s.get("figures") or {}
+        ch = s.get("channel") or {}
+        tracking.append([
+            name, "holds" if s["ok"] else "**fails**: " + "; ".join(s["failures"]),
+            s["controller"], num(f.get("steady_error_pct"), 2), num(f.get("impact_peak_n"), 1),
+            f.get("contact_breaks_after_1s", "—"), s["states_missing"],
+            num(ch.get("peak_fe_n"), 1) if ch else "—",
+        ])
+        # The servo's timing.json, flattened into the summary.
+        t = servo = s.get("timing") or {}
+        lat, comp = t.get("lateness_ns") or {}, t.get("compute_ns") or {}
+        timing.append([
+            name, t.get("cycles", "—"), us(lat.get("p50")), us(lat.get("p99")),
+            us(lat.get("p999")), us(lat.get("max")), us(comp.get("p50")), us(comp.get("p99")),
+            t.get("skipped_periods", "—"), servo.get("allocations_after_start", "—"),
+            servo.get("major_faults_after_start", "—"), num(load, 2),
+        ])
+    page.section(
+        "Force tracking",
+        [c for _, c in configs],
+        table(["run", "verdict", "controller", "steady error (%)", "impact peak (N)",
+               "contact breaks > 1 s", "states missing", "channel peak Fe (N)"], tracking),
+    )
+    page.section(
+        "Servo timing",
+        [c for _, c in configs],
+        table(["run", "cycles", "lateness p50 (µs)", "p99", "p99.9", "max", "compute p50 (µs)",
+               "p99", "skipped periods", "RT allocations", "major faults",
+               "load average before"], timing),
+    )
+    page.write()
+
 
 PAGES = {
     "experiments": experiments,
     "delay-sweep": delay_sweep,
     "robots": robots,
     "can-load": can_load,
+    "runs": runs,
 }
 
 

@@ -189,16 +189,21 @@ fn a_logged_message_decodes_back_to_its_value_to_the_bit() {
     }
 }
 
+/// Both float widths, one round each.
+fn alternate(round: u32) -> FloatWidth {
+    if round % 2 == 0 {
+        FloatWidth::F32
+    } else {
+        FloatWidth::F64
+    }
+}
+
 #[test]
 fn damaged_bytes_give_the_generic_decoders_values_or_its_refusal() {
     let mut r = Rng(0xbad_b17);
     let mut decoded = [0u32; 2];
     for round in 0..3000 {
-        let floats = if round % 2 == 0 {
-            FloatWidth::F32
-        } else {
-            FloatWidth::F64
-        };
+        let floats = alternate(round);
         let mut enc = Encoder::new(floats);
         let (desc, mut bytes, is_state) = if round % 3 == 0 {
             let c = command(&mut r);
@@ -293,11 +298,7 @@ fn schemas_that_differ_from_the_protocols_give_the_lookups_values() {
     let mut r = Rng(0x0dd_5c4e);
     let mut decoded = [0u32; 2];
     for round in 0..2000 {
-        let floats = if round % 2 == 0 {
-            FloatWidth::F32
-        } else {
-            FloatWidth::F64
-        };
+        let floats = alternate(round);
         let mut enc = Encoder::new(floats);
         let s = state(&mut r);
         let bytes = encode(&mut enc, &s).unwrap().to_vec();
