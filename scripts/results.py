@@ -439,12 +439,42 @@ loop); the run's verdict does not depend on it.
     page.write()
 
 
+def faults():
+    page = Page(
+        "faults",
+        "The fault matrix",
+        """
+`mbfc faults` against the real processes: each case starts the system,
+injects its fault (a SIGKILL, a SIGSTOP, a lying sensor, a bad command, a
+network stall…) and judges what detected it, how the system reacted and
+when. What each case does and why its reaction is the right one:
+[Faults](../faults.md). About 40 s per matrix on the planar arm.
+""",
+    )
+    header = ["case", "pass", "detected by", "reaction", "detection (ms)", "lost samples"]
+    for name, cfg in (("The paper's planar arm", None), ("Franka Panda", "config/panda.toml")):
+        cmd = "mbfc faults --json" + (f" --config {cfg}" if cfg else "")
+        import tempfile
+
+        with tempfile.TemporaryDirectory(prefix="mbfc-faults-") as out:
+            cases = run(f"{cmd} --out {out}")
+        rows = [
+            [c["case"], "yes" if c["pass"] else "**no**", c["detected_by"],
+             c["reaction"].replace("|", "/"), num(c.get("detection_ms"), 1),
+             num(c.get("lost_samples"))]
+            for c in cases
+        ]
+        page.section(name, [cmd], table(header, rows))
+    page.write()
+
+
 PAGES = {
     "experiments": experiments,
     "delay-sweep": delay_sweep,
     "robots": robots,
     "can-load": can_load,
     "runs": runs,
+    "faults": faults,
 }
 
 
