@@ -197,6 +197,10 @@ const CHANNELS: [(&str, &str); 14] = [
 ];
 
 #[test]
+#[allow(
+    clippy::too_many_lines,
+    reason = "one run, then every check of it in the order a reader looks"
+)]
 fn every_servo_seq_is_logged_once_and_every_message_fits_its_schema() {
     let d = unique_domain("logall");
     let dir = scratch_dir("logger-all");

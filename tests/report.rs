@@ -74,6 +74,10 @@ fn data_rows(csv: &Path) -> (String, usize) {
 }
 
 #[test]
+#[allow(
+    clippy::too_many_lines,
+    reason = "one run, then every check of it in the order a reader looks"
+)]
 fn a_report_of_a_real_run_has_every_plot_and_a_csv_per_topic() {
     let d = unique_domain("report");
     let run = scratch_dir("report-run");
