@@ -156,7 +156,7 @@ impl<T: WireValue + Copy + Default, const N: usize> WireValue for [T; N] {
 pub type FieldAccess<T> = fn(&mut T) -> FieldMut<'_>;
 
 /// A message's fields by name, each writable in place: declared once with
-/// the message (by [`wire!`], or by `fields!` for a message that has no
+/// the message (by `wire!`, or by `fields!` for a message that has no
 /// wire encoding), so no reader keeps a field list of its own.
 pub trait Fields: Sized + 'static {
     /// Every field of the struct, in declaration order.
