@@ -4,8 +4,6 @@
 //! in-process bus, with a drive that reboots and is configured again in the
 //! middle.
 
-use std::alloc::{GlobalAlloc, Layout, System};
-use std::cell::Cell;
 use std::collections::VecDeque;
 
 use mbfc_can::canopen::NodeId;
@@ -15,39 +13,10 @@ use mbfc_can::pdo::FeedbackLayout;
 use mbfc_can::transport::{CanBus, CanError};
 use mbfc_can::units::AxisScaling;
 use mbfc_can::{CanFrame, MAX_AXES, MonoTime};
-
-struct Counting;
-
-thread_local! {
-    static COUNTING: Cell<bool> = const { Cell::new(false) };
-    static ALLOCS: Cell<u64> = const { Cell::new(0) };
-}
-
-// SAFETY: every call is passed on to the system allocator unchanged;
-// counting touches only thread-local cells, which do not allocate.
-unsafe impl GlobalAlloc for Counting {
-    unsafe fn alloc(&self, l: Layout) -> *mut u8 {
-        if COUNTING.with(|c| c.get()) {
-            ALLOCS.with(|a| a.set(a.get() + 1));
-        }
-        // SAFETY: the caller's layout, passed on as received.
-        unsafe { System.alloc(l) }
-    }
-    unsafe fn dealloc(&self, p: *mut u8, l: Layout) {
-        // SAFETY: `p` came from `System` with this layout (alloc/realloc above).
-        unsafe { System.dealloc(p, l) }
-    }
-    unsafe fn realloc(&self, p: *mut u8, l: Layout, n: usize) -> *mut u8 {
-        if COUNTING.with(|c| c.get()) {
-            ALLOCS.with(|a| a.set(a.get() + 1));
-        }
-        // SAFETY: `p` came from `System` with layout `l`, as the caller guarantees.
-        unsafe { System.realloc(p, l, n) }
-    }
-}
+use mbfc_rt::alloc::{CountingAllocator, allocations_during};
 
 #[global_allocator]
-static GLOBAL: Counting = Counting;
+static GLOBAL: CountingAllocator = CountingAllocator;
 
 /// Drives on the same thread: every frame sent reaches every drive at
 /// once, their answers queue for the master.
@@ -148,36 +117,35 @@ fn cycle_and_drive_do_not_allocate() {
     let torques = [30.0, -12.0, 0.0, 0.0];
 
     let mut faults = Vec::with_capacity(64);
-    COUNTING.with(|c| c.set(true));
     let mut enabled = 0;
     let mut reconfigured = 0;
-    for k in 0..3000 {
-        if k == 1500 {
-            bus.drives[0].reboot(MonoTime::now(), &mut bus.out);
-            bus.pump(None);
+    let allocs = allocations_during(|| {
+        for k in 0..3000 {
+            if k == 1500 {
+                bus.drives[0].reboot(MonoTime::now(), &mut bus.out);
+                bus.pump(None);
+            }
+            for d in &mut bus.drives {
+                d.set_feedback(DriveFeedback {
+                    position_rad: f64::from(k) * 1e-3,
+                    velocity_rad_s: 1.0,
+                    torque_nm: 5.0,
+                });
+            }
+            let now = MonoTime::now();
+            let r = m.cycle(&mut bus, now, now.add_millis(5), &torques);
+            for f in r.faults.iter() {
+                assert!(faults.len() < faults.capacity());
+                faults.push(*f);
+            }
+            if r.reconfigured.is_some() {
+                reconfigured += 1;
+            }
+            if r.all_enabled() {
+                enabled += 1;
+            }
         }
-        for d in &mut bus.drives {
-            d.set_feedback(DriveFeedback {
-                position_rad: f64::from(k) * 1e-3,
-                velocity_rad_s: 1.0,
-                torque_nm: 5.0,
-            });
-        }
-        let now = MonoTime::now();
-        let r = m.cycle(&mut bus, now, now.add_millis(5), &torques);
-        for f in r.faults.iter() {
-            assert!(faults.len() < faults.capacity());
-            faults.push(*f);
-        }
-        if r.reconfigured.is_some() {
-            reconfigured += 1;
-        }
-        if r.all_enabled() {
-            enabled += 1;
-        }
-    }
-    COUNTING.with(|c| c.set(false));
-    let allocs = ALLOCS.with(|a| a.get());
+    });
     assert_eq!(allocs, 0, "allocations in the cycle path");
     let n1 = NodeId::new(1).unwrap();
     assert_eq!(

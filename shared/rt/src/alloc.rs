@@ -196,6 +196,25 @@ unsafe impl GlobalAlloc for CountingAllocator {
     }
 }
 
+/// Calls the calling thread makes to the system allocator while `f` runs:
+/// a test's proof that a code path allocates nothing. The process's global
+/// allocator must be [`CountingAllocator`] with no real-time pool reserved
+/// (what the pool serves is not counted). Waits while another thread is
+/// watched, so the tests of one binary can each count.
+pub fn allocations_during(f: impl FnOnce()) -> u64 {
+    let watched = loop {
+        match WatchedThread::claim() {
+            Ok(w) => break w,
+            Err(PoolInUse) => std::thread::yield_now(),
+        }
+    };
+    let before = watched_allocations();
+    watched.watch(true);
+    f();
+    watched.watch(false);
+    watched_allocations() - before
+}
+
 /// Reserve (once per process) the real-time pool, touched so its pages are
 /// resident. Call before the real-time loop starts.
 pub fn reserve_rt_pool() -> bool {
