@@ -23,7 +23,7 @@ fn counts_the_closures_allocations_and_nothing_else() {
         1
     );
     // Allocations outside the closure are not counted.
-    let outside = vec![0u8; 64];
+    let outside = black_box(Box::new([0u8; 64]));
     assert_eq!(
         allocations_during(|| {
             black_box(outside.len());
