@@ -230,6 +230,37 @@ macro_rules! refuse_rest {
     };
 }
 
+/// Every integer (and bool) as protobuf writes it: a u64 varint, signed
+/// ones zigzagged first; each serializer writes `serialize_u64` itself.
+macro_rules! widen_integers {
+    () => {
+        fn serialize_bool(self, v: bool) -> Result<(), EncodeError> {
+            self.serialize_u64(v as u64)
+        }
+        fn serialize_i8(self, v: i8) -> Result<(), EncodeError> {
+            self.serialize_i64(v as i64)
+        }
+        fn serialize_i16(self, v: i16) -> Result<(), EncodeError> {
+            self.serialize_i64(v as i64)
+        }
+        fn serialize_i32(self, v: i32) -> Result<(), EncodeError> {
+            self.serialize_i64(v as i64)
+        }
+        fn serialize_i64(self, v: i64) -> Result<(), EncodeError> {
+            self.serialize_u64(pb::zigzag(v))
+        }
+        fn serialize_u8(self, v: u8) -> Result<(), EncodeError> {
+            self.serialize_u64(v as u64)
+        }
+        fn serialize_u16(self, v: u16) -> Result<(), EncodeError> {
+            self.serialize_u64(v as u64)
+        }
+        fn serialize_u32(self, v: u32) -> Result<(), EncodeError> {
+            self.serialize_u64(v as u64)
+        }
+    };
+}
+
 macro_rules! refuse_scalars {
     () => {
         fn serialize_bool(self, _v: bool) -> Result<(), EncodeError> {
@@ -336,30 +367,7 @@ impl<'a> ser::Serializer for Field<'a> {
 
     refuse_rest!();
 
-    fn serialize_bool(self, v: bool) -> Result<(), EncodeError> {
-        self.serialize_u64(v as u64)
-    }
-    fn serialize_i8(self, v: i8) -> Result<(), EncodeError> {
-        self.serialize_i64(v as i64)
-    }
-    fn serialize_i16(self, v: i16) -> Result<(), EncodeError> {
-        self.serialize_i64(v as i64)
-    }
-    fn serialize_i32(self, v: i32) -> Result<(), EncodeError> {
-        self.serialize_i64(v as i64)
-    }
-    fn serialize_i64(self, v: i64) -> Result<(), EncodeError> {
-        self.serialize_u64(pb::zigzag(v))
-    }
-    fn serialize_u8(self, v: u8) -> Result<(), EncodeError> {
-        self.serialize_u64(v as u64)
-    }
-    fn serialize_u16(self, v: u16) -> Result<(), EncodeError> {
-        self.serialize_u64(v as u64)
-    }
-    fn serialize_u32(self, v: u32) -> Result<(), EncodeError> {
-        self.serialize_u64(v as u64)
-    }
+    widen_integers!();
     fn serialize_u64(self, v: u64) -> Result<(), EncodeError> {
         pb::put_tag(self.out, self.number, VARINT);
         pb::put_varint(self.out, v);
@@ -469,30 +477,7 @@ impl<'r, 'a> ser::Serializer for Element<'r, 'a> {
 
     refuse_rest!();
 
-    fn serialize_bool(self, v: bool) -> Result<(), EncodeError> {
-        self.serialize_u64(v as u64)
-    }
-    fn serialize_i8(self, v: i8) -> Result<(), EncodeError> {
-        self.serialize_i64(v as i64)
-    }
-    fn serialize_i16(self, v: i16) -> Result<(), EncodeError> {
-        self.serialize_i64(v as i64)
-    }
-    fn serialize_i32(self, v: i32) -> Result<(), EncodeError> {
-        self.serialize_i64(v as i64)
-    }
-    fn serialize_i64(self, v: i64) -> Result<(), EncodeError> {
-        self.serialize_u64(pb::zigzag(v))
-    }
-    fn serialize_u8(self, v: u8) -> Result<(), EncodeError> {
-        self.serialize_u64(v as u64)
-    }
-    fn serialize_u16(self, v: u16) -> Result<(), EncodeError> {
-        self.serialize_u64(v as u64)
-    }
-    fn serialize_u32(self, v: u32) -> Result<(), EncodeError> {
-        self.serialize_u64(v as u64)
-    }
+    widen_integers!();
     fn serialize_u64(self, v: u64) -> Result<(), EncodeError> {
         pb::put_varint(self.rep.packed(), v);
         Ok(())
