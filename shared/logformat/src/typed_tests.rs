@@ -191,7 +191,7 @@ fn a_logged_message_decodes_back_to_its_value_to_the_bit() {
 
 /// Both float widths, one round each.
 fn alternate(round: u32) -> FloatWidth {
-    if round % 2 == 0 {
+    if round.is_multiple_of(2) {
         FloatWidth::F32
     } else {
         FloatWidth::F64

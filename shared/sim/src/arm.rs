@@ -290,7 +290,7 @@ impl ArmPlant {
 /// projected Gauss–Seidel converges to, solved exactly for two joints by
 /// trying each joint's stick / slide-up / slide-down case. A stuck joint's
 /// velocity is exactly zero, and friction never adds energy.
-fn friction_impulse(
+pub(crate) fn friction_impulse(
     m: &Matrix2<f64>,
     m_inv: &Matrix2<f64>,
     v_free: &Vector2<f64>,

@@ -1159,54 +1159,10 @@ fn solve_masked<const N: usize>(
 #[cfg(test)]
 mod tests {
     use super::*;
-    use nalgebra::{Matrix2, Vector2};
+    use nalgebra::Vector2;
 
-    /// arm.rs's exact two-joint solution (private there), verbatim: the oracle.
-    fn friction_impulse(
-        m: &Matrix2<f64>,
-        m_inv: &Matrix2<f64>,
-        v_free: &Vector2<f64>,
-        bound: &Vector2<f64>,
-    ) -> Vector2<f64> {
-        const TOL: f64 = 1e-12;
-        let p = m * v_free;
-        if p[0].abs() <= bound[0] && p[1].abs() <= bound[1] {
-            return Vector2::zeros();
-        }
-        let (s0, s1) = (v_free[0].signum(), v_free[1].signum());
-        let v = v_free - m_inv * Vector2::new(s0 * bound[0], s1 * bound[1]);
-        if v[0] * s0 > 0.0 && v[1] * s1 > 0.0 {
-            return v;
-        }
-        for (stick, slide) in [(0usize, 1usize), (1, 0)] {
-            for sign in [1.0, -1.0] {
-                let p_slide = sign * bound[slide];
-                let p_stick =
-                    (v_free[stick] - m_inv[(stick, slide)] * p_slide) / m_inv[(stick, stick)];
-                if p_stick.abs() > bound[stick] {
-                    continue;
-                }
-                let v_slide = v_free[slide]
-                    - m_inv[(slide, stick)] * p_stick
-                    - m_inv[(slide, slide)] * p_slide;
-                if v_slide * sign >= -TOL {
-                    let mut v = Vector2::zeros();
-                    v[slide] = v_slide;
-                    return v;
-                }
-            }
-        }
-        for s0 in [1.0, -1.0] {
-            for s1 in [1.0, -1.0] {
-                let p = Vector2::new(s0 * bound[0], s1 * bound[1]);
-                let v = v_free - m_inv * p;
-                if v[0] * s0 >= -TOL && v[1] * s1 >= -TOL {
-                    return v;
-                }
-            }
-        }
-        v_free - m_inv * v_free.zip_map(bound, |v, b| b * v.signum())
-    }
+    /// arm.rs's exact two-joint solution: the oracle.
+    use crate::arm::friction_impulse;
 
     /// A random SPD matrix with strong coupling, as an arm's M.
     fn spd<const N: usize>(rng: &mut NoiseRng) -> SMatrix<f64, N, N> {
