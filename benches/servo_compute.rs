@@ -9,8 +9,9 @@
 //!
 //! `cargo bench --bench servo_compute` (MBFC_BENCH_ROUNDS, default 6;
 //! MBFC_BENCH_CYCLES per round, default 4000). Targets (issue 23): the
-//! controller's part ≤ 5 µs at p50 for the Panda; the whole cycle with the
-//! simulated Panda ≤ 40 µs at p50; 0 allocations.
+//! controller's part ≤ 5 µs at p50 for the Panda (each model-based
+//! controller); the whole cycle with the simulated Panda ≤ 40 µs at p50; 0
+//! allocations.
 
 use hdrhistogram::Histogram;
 use mbfc_config::{Config, Loader};
@@ -137,6 +138,20 @@ fn main() {
             load(
                 "config/panda.toml",
                 &[
+                    "servo.standalone_fd=[0.0, 0.0, -10.0]",
+                    "servo.force_limit_n=1e4",
+                    "servo.joint_speed_limit_rad_s=50.0",
+                ],
+            ),
+        ),
+        (
+            "Panda, point-mass model",
+            // Its null-space inertia Pᵀ M P and that term's Coriolis part
+            // (two more evaluations of M and J) make it the dearer model.
+            load(
+                "config/panda.toml",
+                &[
+                    "control.controller=\"point-mass\"",
                     "servo.standalone_fd=[0.0, 0.0, -10.0]",
                     "servo.force_limit_n=1e4",
                     "servo.joint_speed_limit_rad_s=50.0",
