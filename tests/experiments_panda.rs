@@ -23,7 +23,7 @@
 mod common;
 
 use mbfc_config::{Config, ControllerKind, Loader};
-use mbfc_scenario::{Trace, TrackingFigures, WallGeometry, run_telerobotic};
+use mbfc_scenario::{self as scenario, Trace, TrackingFigures, WallGeometry, run_telerobotic};
 use std::collections::HashMap;
 use std::sync::OnceLock;
 
@@ -203,18 +203,80 @@ fn point_mass_model_holds_the_force_within_3_percent() {
     }
 }
 
-/// The band holds past the configured 16 s on the Panda. (The UR5's point
-/// mass does not yet: −3.1 % over 38–40 s, its wrist's stick and slip.)
+/// The force along the table's normal, the robot's on the table (N), of
+/// a trace's sample.
+fn normal_force(c: &Config, f: &[f64; 3]) -> f64 {
+    let n = c.wall.normal;
+    -(f[0] * n[0] + f[1] * n[1] + f[2] * n[2])
+}
+
+/// The holds last: 60 s on both arms, the steady error of 38–40 s within
+/// the band, no contact lost, and from 16 s on every tick's Fe within 20 %
+/// of Fd (the sensor's noise is 0.05 N). With the null-space posture on
+/// the robot (`control.null_space_posture = "robot"`) the model's
+/// null-space velocity was a free mass the velocity loop held against the
+/// spring, and its frictionless motion while the gears stuck landed on the
+/// light wrist: the UR5's wrist hunted (matched +2.8 % at 40 s, Fe 3.2–15.7
+/// N; point mass −3.1 %, contact lost at 50 s) and the Panda's point mass
+/// swung wider and wider (5.4–15.3 N at 56 s). On the model it holds.
 #[test]
-fn model_based_controllers_settle_within_3_percent_given_time() {
-    for arm in ["panda"] {
-        let c = config(arm, &["telerobotic.duration_s=40.0".to_string()]);
-        for kind in [Matched, PointMass] {
-            let r = run(&c, kind);
-            let e = r.error_pct();
-            eprintln!("{arm} {kind}, 40 s: steady error {e:+.2} %");
-            assert!(e.abs() < 3.0, "{arm} {kind} after 40 s: steady error {e} %");
-        }
+fn model_based_controllers_hold_the_force_for_60_s() {
+    let jobs: Vec<(&str, ControllerKind)> = ARMS
+        .iter()
+        .flat_map(|&a| [Matched, PointMass].map(|k| (a, k)))
+        .collect();
+    let results: Vec<_> = std::thread::scope(|s| {
+        let handles: Vec<_> = jobs
+            .iter()
+            .map(|&(arm, kind)| {
+                s.spawn(move || {
+                    let c = config(arm, &["telerobotic.duration_s=60.0".to_string()]);
+                    let r = run(&c, kind);
+                    (arm, kind, c, r)
+                })
+            })
+            .collect();
+        handles
+            .into_iter()
+            .map(|h| h.join().expect("a run"))
+            .collect()
+    });
+    for (arm, kind, c, r) in results {
+        let window: Vec<_> = r
+            .trace
+            .samples
+            .iter()
+            .filter(|s| (38.0..40.0).contains(&s.t))
+            .collect();
+        let mean = |f: &dyn Fn(&scenario::TraceSample) -> f64| {
+            window.iter().map(|s| f(s)).sum::<f64>() / window.len() as f64
+        };
+        let fe = mean(&|s| normal_force(&c, &s.fe));
+        let fd = mean(&|s| normal_force(&c, &s.fd));
+        let e = 100.0 * (fe - fd) / fd;
+        let (lo, hi) = r
+            .trace
+            .samples
+            .iter()
+            .filter(|s| s.t >= 16.0)
+            .map(|s| normal_force(&c, &s.fe) / normal_force(&c, &s.fd))
+            .fold((f64::INFINITY, f64::NEG_INFINITY), |(lo, hi), x| {
+                (lo.min(x), hi.max(x))
+            });
+        eprintln!(
+            "{arm} {kind}, 60 s: error at 40 s {e:+.2} %, Fe/Fd from 16 s {lo:.3}–{hi:.3}, \
+             breaks {}",
+            r.figures.contact_breaks_after_1s
+        );
+        assert!(e.abs() < 3.0, "{arm} {kind}: steady error at 40 s {e} %");
+        assert!(
+            lo > 0.8 && hi < 1.2,
+            "{arm} {kind}: Fe/Fd from 16 s in {lo:.3}–{hi:.3}"
+        );
+        assert_eq!(
+            r.figures.contact_breaks_after_1s, 0,
+            "{arm} {kind}: contact lost"
+        );
     }
 }
 

@@ -214,6 +214,20 @@ pub struct ControlConfig {
     pub null_space_stiffness: f64,
     /// Its damper, N m s/rad.
     pub null_space_damping: f64,
+    /// Where the posture acts: on the robot, outside the reference model
+    /// (the default), or on the reference model as a desired torque.
+    pub null_space_posture: PostureSiteConfig,
+}
+
+/// Where a redundant arm's null-space posture acts (`control.null_space_posture`).
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Serialize, Deserialize)]
+#[serde(rename_all = "kebab-case")]
+pub enum PostureSiteConfig {
+    /// Added to the robot's torque; the reference model does not know it.
+    Robot,
+    /// A desired torque on the reference model (spring on the measured q,
+    /// damper on the model's velocity); the robot follows the model.
+    Model,
 }
 
 impl ControlConfig {

@@ -101,6 +101,8 @@ pub trait ForceController<const N: usize, const D: usize> {
 /// the tool no acceleration (J M⁻¹ Pᵀ = 0), so it changes no force the
 /// operator feels; without it, the joints' stick and slip walks the arm's
 /// self-motion into a joint stop, and the stop's impact breaks contact.
+/// [`PostureSite`] says where it acts: on the robot, or on the reference
+/// model.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct NullSpacePosture<const N: usize> {
     /// The pose the null-space motion is pulled to, rad.
@@ -109,6 +111,38 @@ pub struct NullSpacePosture<const N: usize> {
     pub stiffness: f64,
     /// N m s/rad.
     pub damping: f64,
+    /// Where the posture torque acts.
+    pub site: PostureSite,
+}
+
+/// Where a [`NullSpacePosture`] acts.
+#[derive(Debug, Clone, Copy, PartialEq, Eq, Default)]
+pub enum PostureSite {
+    /// Added to the robot's torque, outside the reference model,
+    /// `τ += Pᵀ (k (q_rest − q) − d q̇)`. The model does not know it, so
+    /// for the velocity loop it is one more disturbance to reject, like the
+    /// gears' friction: the model's null-space motion stays a free mass
+    /// (nothing acts on it there), whatever null-space velocity it gathers
+    /// stays, and Kv (q̇m − q̇) stands against the spring.
+    #[default]
+    Robot,
+    /// A desired torque on the reference model, as the coupling's Fd is:
+    /// `Mr q̈m + Cr q̇m = τd − τe + Pᵀ (k (q_rest − q) − d q̇m)`, the same
+    /// torque with the spring on the measured q and the damper on the
+    /// model's own velocity (integrated implicitly: stable for any d and
+    /// period), and the robot follows the model's null-space motion
+    /// through Kv like its task motion. It gives the model's tool no
+    /// acceleration (J Mr⁻¹ Pᵀ = 0 for both models), so the force the
+    /// operator feels is the paper's. The model's null-space velocity is
+    /// then damped and tied to the posture error, not a free mass; and the
+    /// damper alone settles where Pᵀ q̇m = 0, q̇m = Jᵀ (J Jᵀ)⁻¹ ẋm: the
+    /// model carries its motion (and, while the gears stick, the velocity
+    /// it gathers against them) on the joints with the longest lever, not,
+    /// as M⁻¹ Jᵀ does, on the light wrist, whose gear holds the least. The
+    /// damper is the robot site's `−d Pᵀ q̇` on q̇m: like it, not a
+    /// dissipator in every state (it gives the model's null space the
+    /// energy of that redistribution); the plant's energy audit stays ≥ 0.
+    Model,
 }
 
 impl<const N: usize> NullSpacePosture<N> {
@@ -142,6 +176,23 @@ impl<const N: usize> NullSpacePosture<N> {
             Some(p) => p.transpose() * ((self.rest - q) * self.stiffness - qd * self.damping),
             None => SVector::zeros(),
         }
+    }
+
+    /// The spring's torque `Pᵀ k (q_rest − q)` and the damper's matrix
+    /// `d Pᵀ` (its torque on a velocity v is `−d Pᵀ v`) from M(q) and J(q):
+    /// what [`PostureSite::Model`] puts on the reference model. `None` at a
+    /// singularity or for an arm without a null space.
+    pub fn model_terms<const D: usize>(
+        &self,
+        mass: &SMatrix<f64, N, N>,
+        j: &SMatrix<f64, D, N>,
+        q: &SVector<f64, N>,
+    ) -> Option<(SVector<f64, N>, SMatrix<f64, N, N>)> {
+        if N <= D {
+            return None;
+        }
+        let pt = null_space_projector(mass, j)?.transpose();
+        Some((pt * (self.rest - q) * self.stiffness, pt * self.damping))
     }
 }
 
@@ -204,16 +255,33 @@ where
             .matrices_with(&self.arm, terms, &input.q, &input.qd);
         // The paper's eq. (20) prints +τe; eq. (19) and the 1-DOF eq. (1) make it −τe.
         let rhs = tau_d - tau_e - cr * self.qm_dot;
-        match mr.cholesky() {
-            Some(chol) => self.qm_dot += chol.solve(&rhs) * input.dt,
-            // A singular model (point mass at a kinematic singularity) has no
-            // defined motion: follow the robot, which makes τ = τd.
-            None => self.qm_dot = input.qd,
+        let on_model = self
+            .posture
+            .filter(|p| p.site == PostureSite::Model)
+            .and_then(|p| p.model_terms(&terms.mass, &terms.jacobian, &input.q));
+        match on_model {
+            // The posture on the model: its spring explicit, its damper
+            // implicit, (Mr + T d Pᵀ) Δq̇m = T (rhs + τk − d Pᵀ q̇m), stable
+            // for any d and T (Mr⁻¹Pᵀ = P M⁻¹ / (1 + ε) for the matched
+            // model, M⁻¹Pᵀ for the point mass: symmetric, positive
+            // semidefinite).
+            Some((spring, damper)) => match (mr + damper * input.dt).try_inverse() {
+                Some(inv) => {
+                    self.qm_dot += inv * ((rhs + spring - damper * self.qm_dot) * input.dt);
+                }
+                None => self.qm_dot = input.qd,
+            },
+            None => match mr.cholesky() {
+                Some(chol) => self.qm_dot += chol.solve(&rhs) * input.dt,
+                // A singular model (point mass at a kinematic singularity) has no
+                // defined motion: follow the robot, which makes τ = τd.
+                None => self.qm_dot = input.qd,
+            },
         }
         // The model is gravity-free (eq. 19); the arm's own weight is held
         // by the model's gravity torque, so the loop sees the paper's arm.
         let mut tau = terms.gravity + tau_d + self.kv.component_mul(&(self.qm_dot - input.qd));
-        if let Some(posture) = &self.posture {
+        if let Some(posture) = self.posture.filter(|p| p.site == PostureSite::Robot) {
             tau += posture.torque_with(&terms.mass, &terms.jacobian, &input.q, &input.qd);
         }
         ForceOutput {
@@ -281,4 +349,94 @@ where
     }
 
     fn reset(&mut self) {}
+}
+
+#[cfg(test)]
+mod tests {
+    use super::*;
+    use crate::model::{MatchedModel, PointMassModel};
+    use nalgebra::{Matrix2x3, Matrix3, Vector2, Vector3};
+
+    /// A redundant toy arm, 3 joints in a 2-D task: constant M, x = J q.
+    #[derive(Debug, Clone, Copy)]
+    struct Linear;
+
+    const J: [f64; 6] = [0.4, 0.3, 0.1, -0.2, 0.35, 0.15];
+
+    impl ArmDynamics<3, 2> for Linear {
+        fn mass(&self, _q: &Vector3<f64>) -> Matrix3<f64> {
+            Matrix3::new(1.6, 0.3, 0.05, 0.3, 0.9, 0.1, 0.05, 0.1, 0.12)
+        }
+        fn coriolis(&self, _q: &Vector3<f64>, _qd: &Vector3<f64>) -> Matrix3<f64> {
+            Matrix3::zeros()
+        }
+        fn jacobian(&self, _q: &Vector3<f64>) -> Matrix2x3<f64> {
+            Matrix2x3::from_row_slice(&J)
+        }
+        fn jacobian_dot(&self, _q: &Vector3<f64>, _qd: &Vector3<f64>) -> Matrix2x3<f64> {
+            Matrix2x3::zeros()
+        }
+        fn forward_kinematics(&self, q: &Vector3<f64>) -> Vector2<f64> {
+            Matrix2x3::from_row_slice(&J) * q
+        }
+    }
+
+    fn posture(site: PostureSite) -> Option<NullSpacePosture<3>> {
+        Some(NullSpacePosture {
+            rest: Vector3::new(0.1, -0.2, 0.3),
+            stiffness: 300.0,
+            damping: 30.0,
+            site,
+        })
+    }
+
+    /// The tool velocity J q̇m of the model, step by step, and the last
+    /// step's output, for a controller and a run of inputs.
+    fn run<R: ReferenceModel<3, 2>>(
+        mut c: ModelBasedController<Linear, R, 3, 2>,
+    ) -> (Vec<Vector2<f64>>, Vec<ForceOutput<3>>) {
+        let j = Matrix2x3::from_row_slice(&J);
+        (0..200)
+            .map(|k| {
+                let t = k as f64 * 1e-3;
+                let out = c.step(&ForceInput {
+                    t,
+                    dt: 1e-3,
+                    q: Vector3::new((3.0 * t).sin(), 0.2 * t, -0.1),
+                    qd: Vector3::new(3.0 * (3.0 * t).cos(), 0.2, 0.05),
+                    fd: Vector2::new(2.0, -1.0),
+                    fe: Vector2::new(0.5 * (7.0 * t).sin(), 0.3),
+                });
+                (j * out.qm_dot, out)
+            })
+            .unzip()
+    }
+
+    /// On the model the posture moves the model's tool not at all (J Mr⁻¹
+    /// Pᵀ = 0 for both models), so the force the operator feels is the
+    /// paper's, and it does change the model's joint motion; on the robot
+    /// it is added to τ as before and the model is the posture-free one,
+    /// bit for bit.
+    #[test]
+    fn the_posture_on_the_model_moves_no_tool() {
+        fn check<R: ReferenceModel<3, 2> + Copy>(model: R) {
+            let kv = Vector3::repeat(30.0);
+            let free = run(ModelBasedController::new(Linear, model, kv));
+            let on_model = run(ModelBasedController::new(Linear, model, kv)
+                .with_posture(posture(PostureSite::Model)));
+            let on_robot = run(ModelBasedController::new(Linear, model, kv)
+                .with_posture(posture(PostureSite::Robot)));
+            for (a, b) in free.0.iter().zip(&on_model.0) {
+                assert!((a - b).norm() < 1e-9 * (1.0 + a.norm()), "{a} vs {b}");
+            }
+            let (f, m) = (free.1.last().unwrap(), on_model.1.last().unwrap());
+            assert!((f.qm_dot - m.qm_dot).norm() > 1e-3, "the posture acts");
+            for (f, r) in free.1.iter().zip(&on_robot.1) {
+                assert_eq!(f.qm_dot, r.qm_dot);
+                assert!(f.tau != r.tau);
+            }
+        }
+        check(MatchedModel { eps: 0.01 });
+        check(PointMassModel { mass: 5.5 });
+    }
 }

@@ -18,7 +18,7 @@ pub mod tdpa;
 pub mod teleop;
 
 pub use controller::{
-    ForceController, ForceInput, ForceOutput, ModelBasedController, NullSpacePosture,
+    ForceController, ForceInput, ForceOutput, ModelBasedController, NullSpacePosture, PostureSite,
     ProportionalController,
 };
 pub use dynamics::{

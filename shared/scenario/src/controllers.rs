@@ -2,11 +2,11 @@
 //! without allocation (the servo switches between them on command), for
 //! any arm: the planar closed form or a description's chain.
 
-use mbfc_config::{Config, ControllerKind};
+use mbfc_config::{Config, ControllerKind, PostureSiteConfig};
 use mbfc_control::{
     ArmDynamics, ArmTerms, ForceController, ForceInput, ForceOutput, MatchedModel,
-    ModelBasedController, NullSpacePosture, PlanarArm2, PointMassModel, ProportionalController,
-    SVector,
+    ModelBasedController, NullSpacePosture, PlanarArm2, PointMassModel, PostureSite,
+    ProportionalController, SVector,
 };
 
 #[derive(Debug, Clone, Copy)]
@@ -41,6 +41,10 @@ impl<A: ArmDynamics<N, D> + Copy, const N: usize, const D: usize> ArmController<
                     rest: crate::robot::start_q_at::<N>(c, c.telerobotic.start),
                     stiffness: k.null_space_stiffness,
                     damping: k.null_space_damping,
+                    site: match k.null_space_posture {
+                        PostureSiteConfig::Robot => PostureSite::Robot,
+                        PostureSiteConfig::Model => PostureSite::Model,
+                    },
                 }
             });
         match kind {
