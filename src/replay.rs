@@ -75,7 +75,7 @@ fn run_steps(args: &ReplayArgs) -> Result<ExitCode, ExitCode> {
     let (logged_config, config) = configs(args, &log)?;
     let loaded = started.elapsed();
     let what_if = !args.set.is_empty();
-    let floats = logged_config.logger.floats;
+    let floats = LogFloats::of(&logged_config);
     // Closed loop with a change, one site, the master's hand the profile
     // itself: the master's coupling is re-run on the replayed states.
     let master = (args.closed_loop
@@ -277,7 +277,7 @@ fn report_what_if(
         p.push(".replay.mcap");
         PathBuf::from(p)
     });
-    if let Err(e) = write_what_if(&out, log, &outcome.replayed, logged_config.logger.floats) {
+    if let Err(e) = write_what_if(&out, log, &outcome.replayed, LogFloats::of(logged_config)) {
         return fail(
             EXIT_DIVERGED,
             format!("cannot write {}: {e}", out.display()),
@@ -400,6 +400,12 @@ enum ReplayError {
     Read(#[from] read::ReadError),
     #[error("the simulated plant: {0}")]
     Plant(#[source] mbfc_sim::chain::ChainParamsError),
+    #[error(
+        "the log keeps the robot's readings (q, q̇, Fe) at logger.floats, not exact \
+         (logged with logger.exact_readings = false): an open-loop replay cannot be bit-exact; \
+         a simulated run replays with --closed-loop"
+    )]
+    ReadingsNotExact,
     #[error("the log holds no ServoState")]
     NoStates,
     #[error(
@@ -537,9 +543,27 @@ struct Outcome {
     replayed: Vec<ServoState>,
 }
 
+/// How the log wrote its floats: what a replayed value is rounded to before
+/// it is compared with the logged one.
+#[derive(Debug, Clone, Copy)]
+struct LogFloats {
+    width: FloatWidth,
+    /// The robot's readings as `double` (`logger.exact_readings`).
+    exact_readings: bool,
+}
+
+impl LogFloats {
+    fn of(c: &Config) -> LogFloats {
+        LogFloats {
+            width: c.logger.floats,
+            exact_readings: c.logger.exact_readings,
+        }
+    }
+}
+
 struct Replay<'a> {
     log: &'a Logged_,
-    floats: FloatWidth,
+    floats: LogFloats,
     what_if: bool,
     closed_loop: bool,
     master: Option<Recouple>,
@@ -624,7 +648,7 @@ impl mbfc_scenario::robot::WithArm for Replay<'_> {
 fn closed_loop_planar(
     c: &Config,
     log: &Logged_,
-    floats: FloatWidth,
+    floats: LogFloats,
     what_if: bool,
     master: Option<Recouple>,
 ) -> Result<Outcome, ReplayError> {
@@ -664,11 +688,14 @@ fn exact_motion<A: mbfc_control::ArmDynamics<N, D> + Copy, const N: usize, const
 fn replay<A: mbfc_control::ArmDynamics<N, D> + Copy, const N: usize, const D: usize>(
     settings: &CoreSettings<A, N, D>,
     log: &Logged_,
-    floats: FloatWidth,
+    floats: LogFloats,
     what_if: bool,
     mut plant: Option<&mut dyn RobotIo<N, D>>,
     master: Option<Recouple>,
 ) -> Result<Outcome, ReplayError> {
+    if plant.is_none() && !floats.exact_readings {
+        return Err(ReplayError::ReadingsNotExact);
+    }
     let mut recoupled = 0u64;
     let states = core_states::<N, D>(log)?;
     let first = states[0];
@@ -865,7 +892,7 @@ fn with_loop_fields(mut st: ServoState, s: &ServoState, closed: bool) -> ServoSt
 fn compare<const N: usize, const D: usize>(
     logged: &ServoState,
     replayed: &ServoState,
-    floats: FloatWidth,
+    floats: LogFloats,
     closed: bool,
 ) -> Option<Difference> {
     let diff = |field: String, l: String, r: String| {
@@ -899,7 +926,7 @@ fn compare<const N: usize, const D: usize>(
         period_ns,
         core_start_ns
     );
-    let as_logged = |v: f64| match floats {
+    let as_logged = |v: f64| match floats.width {
         FloatWidth::F32 => (v as f32) as f64,
         FloatWidth::F64 => v,
     };
@@ -966,7 +993,7 @@ fn compare<const N: usize, const D: usize>(
         }
     }
     for (name, l, r, n) in arrays {
-        let exact = mbfc_logformat::SERVO_STATE_EXACT.contains(&name);
+        let exact = floats.exact_readings && mbfc_logformat::SERVO_STATE_EXACT.contains(&name);
         for i in 0..n {
             let r_as_logged = if exact { r[i] } else { as_logged(r[i]) };
             if !same(l[i], r_as_logged) {
@@ -987,13 +1014,13 @@ fn write_what_if(
     path: &Path,
     log: &Logged_,
     replayed: &[ServoState],
-    floats: FloatWidth,
+    floats: LogFloats,
 ) -> Result<(), WhatIfError> {
     let file = std::fs::File::create(path)?;
     let mut w = mcap::WriteOptions::new()
         .compression(Some(mcap::Compression::Zstd))
         .create(std::io::BufWriter::new(file))?;
-    let schema = mbfc_logformat::schema::<ServoState>(floats);
+    let schema = mbfc_logformat::schema_with::<ServoState>(floats.width, floats.exact_readings);
     let sid = w.add_schema(
         &schema.name,
         mbfc_logformat::schema::SCHEMA_ENCODING,
@@ -1048,15 +1075,16 @@ fn write_what_if(
     };
     let force_ch = channel_of(
         &mut w,
-        mbfc_logformat::schema::<ForceCommand>(floats),
+        mbfc_logformat::schema::<ForceCommand>(floats.width),
         proto::FORCE_COMMAND.log_topic,
     )?;
     let mode_ch = channel_of(
         &mut w,
-        mbfc_logformat::schema::<ModeCommand>(floats),
+        mbfc_logformat::schema::<ModeCommand>(floats.width),
         proto::MODE_COMMAND.log_topic,
     )?;
-    let mut enc = mbfc_logformat::Encoder::new(floats);
+    let mut enc =
+        mbfc_logformat::Encoder::new(floats.width).with_exact_readings(floats.exact_readings);
     fn put<T: Logged + proto::Sequenced>(
         w: &mut mcap::Writer<std::io::BufWriter<std::fs::File>>,
         enc: &mut mbfc_logformat::Encoder,

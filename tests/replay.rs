@@ -355,3 +355,37 @@ fn closed_loop_what_if_gives_the_offline_experiments_figures_for_the_same_change
         assert_eq!(breaks, x_breaks, "{set}: contact breaks\n{out}");
     }
 }
+
+/// `logger.exact_readings = false`: the readings at `logger.floats` like
+/// the rest, a smaller log, no open-loop replay (refused, naming the key),
+/// and a simulated run still replays to the bit in closed loop.
+#[test]
+fn a_log_without_exact_readings_is_smaller_and_replays_only_closed_loop() {
+    let exact = run("exact-readings", "2", &[]);
+    let rounded = run(
+        "rounded-readings",
+        "2",
+        &["--set", "logger.exact_readings=false"],
+    );
+    let size = |p: &Path| std::fs::metadata(p).expect("the log").len();
+    // The same scenario and seed: ~25 B less per ServoState of 2000 (the
+    // readings' noise bits), so well under the exact log's size.
+    assert!(
+        size(&rounded) + 20_000 < size(&exact),
+        "rounded {} B, exact {} B",
+        size(&rounded),
+        size(&exact)
+    );
+    let (code, out, err) = replay(&rounded, &[]);
+    assert_eq!(code, 4, "{out}{err}");
+    assert!(err.contains("logger.exact_readings = false"), "{err}");
+    let (code, out, err) = replay(&rounded, &["--closed-loop"]);
+    assert_eq!(code, 0, "{out}{err}");
+    let cycles: u64 = out
+        .strip_prefix("identical, ")
+        .and_then(|rest| rest.split(' ').next())
+        .and_then(|n| n.parse().ok())
+        .unwrap_or_else(|| panic!("{out}"));
+    assert!(cycles >= 1900, "{out}");
+    assert!(out.contains("closed loop (states included)"), "{out}");
+}

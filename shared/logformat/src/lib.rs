@@ -48,15 +48,34 @@ pub trait Logged: Serialize + Sequenced {
     fn exact() -> &'static [&'static str] {
         &[]
     }
+    /// Whether the exact fields are the robot's readings, which
+    /// `logger.exact_readings = false` writes at `logger.floats` instead.
+    fn exact_are_readings() -> bool {
+        false
+    }
 }
 
-/// The schema of `T`'s messages.
+/// `T`'s exact fields in a log written with `exact_readings`.
+fn exact_fields<T: Logged>(exact_readings: bool) -> &'static [&'static str] {
+    if T::exact_are_readings() && !exact_readings {
+        &[]
+    } else {
+        T::exact()
+    }
+}
+
+/// The schema of `T`'s messages (the robot's readings exact).
 pub fn schema<T: Logged>(floats: FloatWidth) -> Schema {
+    schema_with::<T>(floats, true)
+}
+
+/// The schema of `T`'s messages in a log written with `exact_readings`.
+pub fn schema_with<T: Logged>(floats: FloatWidth, exact_readings: bool) -> Schema {
     schema::describe_exact(
         &T::template(),
         T::type_name(),
         floats,
-        T::exact(),
+        exact_fields::<T>(exact_readings),
         &T::enums(),
     )
     .unwrap_or_else(|e| panic!("{}: {e}", T::type_name()))
@@ -64,7 +83,8 @@ pub fn schema<T: Logged>(floats: FloatWidth) -> Schema {
 
 /// `msg` as the log writes it (its exact fields as `double`).
 pub fn encode<'e, T: Logged>(enc: &'e mut Encoder, msg: &T) -> Result<&'e [u8], EncodeError> {
-    enc.encode_exact(msg, T::exact())
+    let exact = exact_fields::<T>(enc.exact_readings());
+    enc.encode_exact(msg, exact)
 }
 
 /// ServoState's fields that the core read (the robot's readings, as read).
@@ -102,9 +122,12 @@ fn system_state() -> EnumDesc {
 
 macro_rules! protocol_type {
     ($t:ty, $template:expr, [$(($field:literal, $enum:expr)),*]) => {
-        protocol_type!($t, $template, [$(($field, $enum)),*], &[]);
+        protocol_type!($t, $template, [$(($field, $enum)),*], &[], false);
     };
     ($t:ty, $template:expr, [$(($field:literal, $enum:expr)),*], $exact:expr) => {
+        protocol_type!($t, $template, [$(($field, $enum)),*], $exact, false);
+    };
+    ($t:ty, $template:expr, [$(($field:literal, $enum:expr)),*], $exact:expr, $readings:expr) => {
         impl Logged for $t {
             fn type_name() -> &'static str {
                 // SAFETY: type_name only returns the #[type_name] string.
@@ -119,6 +142,9 @@ macro_rules! protocol_type {
             fn exact() -> &'static [&'static str] {
                 $exact
             }
+            fn exact_are_readings() -> bool {
+                $readings
+            }
         }
     };
 }
@@ -127,7 +153,8 @@ protocol_type!(
     ServoState,
     ServoState::default(),
     [("mode", servo_mode()), ("controller", controller())],
-    &SERVO_STATE_EXACT
+    &SERVO_STATE_EXACT,
+    true
 );
 protocol_type!(TimingReport, TimingReport::default(), []);
 protocol_type!(
@@ -227,10 +254,15 @@ pub const DATA_SERVICES: [Option<&str>; N_DATA_CHANNELS] = [
 /// The views for people (Foxglove's well-known schemas), in the file and the live view.
 pub const VIEW_TOPICS: [&str; 4] = [TF_TOPIC, SCENE_ARM_TOPIC, SCENE_FORCES_TOPIC, LOG_TOPIC];
 
-/// The schemas of [`DATA_TOPICS`], in that order.
+/// The schemas of [`DATA_TOPICS`], in that order (the robot's readings exact).
 pub fn data_schemas(floats: FloatWidth) -> [Schema; N_DATA_CHANNELS] {
+    data_schemas_with(floats, true)
+}
+
+/// The schemas of [`DATA_TOPICS`] in a log written with `exact_readings`.
+pub fn data_schemas_with(floats: FloatWidth, exact_readings: bool) -> [Schema; N_DATA_CHANNELS] {
     [
-        schema::<ServoState>(floats),
+        schema_with::<ServoState>(floats, exact_readings),
         schema::<TimingReport>(floats),
         schema::<ForceCommand>(floats),
         schema::<ModeCommand>(floats),

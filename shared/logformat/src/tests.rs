@@ -180,6 +180,16 @@ fn encoding_reuses_its_buffer() {
     // The core's inputs exact: 17 of those floats as doubles.
     let exact = crate::encode(&mut enc, &s).unwrap().len();
     assert_eq!(exact, len + 17 * 4);
+    // logger.exact_readings = false: the readings as f32 like the rest, in
+    // the bytes and in the schema; the command's fields stay exact.
+    let mut rounded = Encoder::new(FloatWidth::F32).with_exact_readings(false);
+    assert_eq!(crate::encode(&mut rounded, &s).unwrap().len(), len);
+    let desc = crate::schema_with::<ServoState>(FloatWidth::F32, false).desc;
+    for name in SERVO_STATE_EXACT {
+        assert_eq!(desc.field(name).unwrap().kind, Kind::Float, "{name}");
+    }
+    let desc = crate::schema_with::<ForceCommand>(FloatWidth::F32, false).desc;
+    assert_eq!(desc.field("fd").unwrap().kind, Kind::Double);
 }
 
 #[test]
