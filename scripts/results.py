@@ -421,13 +421,44 @@ loop); the run's verdict does not depend on it.
             name, t.get("cycles", "—"), us(lat.get("p50")), us(lat.get("p99")),
             us(lat.get("p999")), us(lat.get("max")), us(comp.get("p50")), us(comp.get("p99")),
             t.get("skipped_periods", "—"), servo.get("allocations_after_start", "—"),
-            servo.get("major_faults_after_start", "—"), num(load, 2),
+            servo.get("major_faults_after_start", "—"), f"{load:.2f}",
         ])
     page.section(
         "Force tracking",
         [c for _, c in configs],
         table(["run", "verdict", "controller", "steady error (%)", "impact peak (N)",
                "contact breaks > 1 s", "states missing", "channel peak Fe (N)"], tracking),
+    )
+    panda = []
+    for controller, payload in (("matched", None), ("point-mass", None), ("p1", None),
+                                ("matched", 0.5), ("point-mass", 0.5), ("p1", 0.5)):
+        cmd = f"mbfc run --config config/panda.toml --set control.controller={controller}"
+        if payload:
+            cmd += f" --set sim.payload_kg={payload}"
+        s = mbfc_run(cmd)
+        f = s.get("figures") or {}
+        t = s.get("timing") or {}
+        panda.append([
+            controller, f"{payload} kg" if payload else "—",
+            "holds" if s["ok"] else "**fails**: " + "; ".join(s["failures"]),
+            num(f.get("impact_peak_n"), 1), num(f.get("fd_steady_n"), 3),
+            num(f.get("fe_steady_n"), 3), num(f.get("steady_error_pct"), 2),
+            f.get("contact_breaks_after_1s", "—"), t.get("allocations_after_start", "—"),
+        ])
+    page.section(
+        "The Panda per controller, with and without an unmodelled payload",
+        [
+            "mbfc run --config config/panda.toml --set control.controller=CONTROLLER",
+            "mbfc run --config config/panda.toml --set control.controller=CONTROLLER --set sim.payload_kg=0.5",
+        ],
+        table(["controller", "payload at the tool", "verdict", "impact peak (N)", "Fd steady (N)",
+               "Fe steady (N)", "error (%)", "contact breaks > 1 s", "RT allocations"], panda),
+        note="""
+CONTROLLER is each of matched, point-mass and p1. The payload is a mass at
+the tool that the controllers' model does not have: its weight (4.9 N for
+0.5 kg) is a steady force offset on the table for P, and nearly nothing for
+the model-based controllers, whose velocity loop takes it like friction.
+""",
     )
     page.section(
         "Servo timing",
