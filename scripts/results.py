@@ -20,6 +20,7 @@ import os
 import shlex
 import subprocess
 import sys
+import tempfile
 
 ROOT = os.path.dirname(os.path.dirname(os.path.abspath(__file__)))
 OUT = os.path.join(ROOT, "docs", "results")
@@ -357,8 +358,6 @@ set-up: [CANopen drives](../canopen.md).
 def mbfc_run(cmd):
     """Run `mbfc run …` into a fresh folder and read its summary.json (the
     run's own verdict decides; a failed run is shown as such, not skipped)."""
-    import tempfile
-
     args = shlex.split(cmd)
     assert args[:2] == ["mbfc", "run"], cmd
     with tempfile.TemporaryDirectory(prefix="mbfc-results-") as out:
@@ -485,8 +484,6 @@ when. What each case does and why its reaction is the right one:
     header = ["case", "pass", "detected by", "reaction", "detection (ms)", "lost samples"]
     for name, cfg in (("The paper's planar arm", None), ("Franka Panda", "config/panda.toml")):
         cmd = "mbfc faults --json" + (f" --config {cfg}" if cfg else "")
-        import tempfile
-
         with tempfile.TemporaryDirectory(prefix="mbfc-faults-") as out:
             cases = run(f"{cmd} --out {out}")
         rows = [
