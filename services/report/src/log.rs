@@ -85,6 +85,14 @@ pub struct ChannelCount {
     pub last_seq: Option<u64>,
 }
 
+impl ChannelCount {
+    /// A message with sequence number `seq` went by.
+    fn saw(&mut self, seq: u64) {
+        self.first_seq.get_or_insert(seq);
+        self.last_seq = Some(seq);
+    }
+}
+
 #[derive(Debug, Clone, Default)]
 pub struct RunLog {
     pub path: PathBuf,
@@ -415,9 +423,7 @@ pub fn read(path: &Path, csv_dir: Option<&Path>) -> Result<RunLog, ReportError> 
         // into its struct, unless its CSV needs the generic message too.
         if ch.topic == STATE_TOPIC && csv_dir.is_none() {
             if let Some(s) = states.decode(ch, raw.data) {
-                let c = &mut log.channels[i];
-                c.first_seq.get_or_insert(s.seq);
-                c.last_seq = Some(s.seq);
+                log.channels[i].saw(s.seq);
                 log.states.push(StateRow::of(&s));
             }
             return;
@@ -428,9 +434,7 @@ pub fn read(path: &Path, csv_dir: Option<&Path>) -> Result<RunLog, ReportError> 
         };
         let f = Fields { desc, msg: &msg };
         if let Some(seq) = f.get("seq").and_then(Value::as_u64) {
-            let c = &mut log.channels[i];
-            c.first_seq.get_or_insert(seq);
-            c.last_seq = Some(seq);
+            log.channels[i].saw(seq);
         }
         if ch.topic == STATE_TOPIC {
             log.states
