@@ -208,12 +208,6 @@ fn main() {
             &["logger.floats=\"f64\""],
         ),
         run(
-            "moving, readings rounded (exact_readings = false)",
-            seconds,
-            &moving(seconds),
-            &["logger.exact_readings=false"],
-        ),
-        run(
             "moving, zstd 3",
             seconds,
             &moving(seconds),

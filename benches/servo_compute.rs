@@ -78,7 +78,7 @@ impl WithArm for Time {
                 period_ns: PERIOD_NS,
             };
             let t0 = mbfc_rt::now_ns();
-            let sensors = io.read(&cycle);
+            let sensors = io.read(&cycle).map(|r| r.widen());
             let t1 = mbfc_rt::now_ns();
             let out = core.step(&cycle, sensors, &mut |_| {});
             let t2 = mbfc_rt::now_ns();

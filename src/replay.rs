@@ -2,7 +2,7 @@
 //! recorded and compare every output with the logged one, to the bit.
 //!
 //! The log carries what `ServoCore` read each cycle (ServoState.v4: the
-//! readings as read, exact; the cycle's period; the core's time zero; the
+//! readings as the robot I/O read them, f32s a log's floats hold whole; the cycle's period; the core's time zero; the
 //! ForceCommand received, by stream and seq, with the commands exact on
 //! their own channel; the ModeCommands handled; the heartbeat; the robot
 //! I/O's fault) and, once, the effective configuration (the `mbfc.config`
@@ -75,7 +75,9 @@ fn run_steps(args: &ReplayArgs) -> Result<ExitCode, ExitCode> {
     let (logged_config, config) = configs(args, &log)?;
     let loaded = started.elapsed();
     let what_if = !args.set.is_empty();
-    let floats = LogFloats::of(&logged_config);
+    // How the log wrote its floats: what a replayed value is rounded to
+    // before it is compared with the logged one.
+    let floats = logged_config.logger.floats;
     // Closed loop with a change, one site, the master's hand the profile
     // itself: the master's coupling is re-run on the replayed states.
     let master = (args.closed_loop
@@ -182,8 +184,16 @@ fn configs(args: &ReplayArgs, log: &Logged_) -> Result<(Config, Config), ExitCod
             ),
         ));
     }
-    let logged_config = config_of(&log.config_toml, &[])
-        .map_err(|e| fail(EXIT_INCOMPLETE, format!("the log's configuration: {e}")))?;
+    let logged_config = config_of(&log.config_toml, &[]).map_err(|e| {
+        fail(
+            EXIT_INCOMPLETE,
+            format!(
+                "the log's configuration (its {:?} record) does not load in this mbfc: {e}; \
+                     was the log written by an older one? Replay it with that commit",
+                mbfc_logger::CONFIG_METADATA
+            ),
+        )
+    })?;
     let config =
         config_of(&log.config_toml, &args.set).map_err(|e| fail(crate::EXIT_BAD_INPUT, e))?;
     if args.closed_loop && logged_config.servo.backend != mbfc_config::Backend::Sim {
@@ -277,7 +287,7 @@ fn report_what_if(
         p.push(".replay.mcap");
         PathBuf::from(p)
     });
-    if let Err(e) = write_what_if(&out, log, &outcome.replayed, LogFloats::of(logged_config)) {
+    if let Err(e) = write_what_if(&out, log, &outcome.replayed, logged_config.logger.floats) {
         return fail(
             EXIT_DIVERGED,
             format!("cannot write {}: {e}", out.display()),
@@ -400,12 +410,6 @@ enum ReplayError {
     Read(#[from] read::ReadError),
     #[error("the simulated plant: {0}")]
     Plant(#[source] mbfc_sim::chain::ChainParamsError),
-    #[error(
-        "the log keeps the robot's readings (q, q̇, Fe) at logger.floats, not exact \
-         (logged with logger.exact_readings = false): an open-loop replay cannot be bit-exact; \
-         a simulated run replays with --closed-loop"
-    )]
-    ReadingsNotExact,
     #[error("the log holds no ServoState")]
     NoStates,
     #[error(
@@ -543,27 +547,9 @@ struct Outcome {
     replayed: Vec<ServoState>,
 }
 
-/// How the log wrote its floats: what a replayed value is rounded to before
-/// it is compared with the logged one.
-#[derive(Debug, Clone, Copy)]
-struct LogFloats {
-    width: FloatWidth,
-    /// The robot's readings as `double` (`logger.exact_readings`).
-    exact_readings: bool,
-}
-
-impl LogFloats {
-    fn of(c: &Config) -> LogFloats {
-        LogFloats {
-            width: c.logger.floats,
-            exact_readings: c.logger.exact_readings,
-        }
-    }
-}
-
 struct Replay<'a> {
     log: &'a Logged_,
-    floats: LogFloats,
+    floats: FloatWidth,
     what_if: bool,
     closed_loop: bool,
     master: Option<Recouple>,
@@ -648,7 +634,7 @@ impl mbfc_scenario::robot::WithArm for Replay<'_> {
 fn closed_loop_planar(
     c: &Config,
     log: &Logged_,
-    floats: LogFloats,
+    floats: FloatWidth,
     what_if: bool,
     master: Option<Recouple>,
 ) -> Result<Outcome, ReplayError> {
@@ -664,7 +650,7 @@ fn closed_loop_planar(
     )
 }
 
-/// `st` with x and ẋ as the core computed them from its exact readings
+/// `st` with x and ẋ as the core computed them from its readings
 /// (the log keeps x and ẋ as f32; the master got them whole).
 fn exact_motion<A: mbfc_control::ArmDynamics<N, D> + Copy, const N: usize, const D: usize>(
     settings: &CoreSettings<A, N, D>,
@@ -688,14 +674,11 @@ fn exact_motion<A: mbfc_control::ArmDynamics<N, D> + Copy, const N: usize, const
 fn replay<A: mbfc_control::ArmDynamics<N, D> + Copy, const N: usize, const D: usize>(
     settings: &CoreSettings<A, N, D>,
     log: &Logged_,
-    floats: LogFloats,
+    floats: FloatWidth,
     what_if: bool,
     mut plant: Option<&mut dyn RobotIo<N, D>>,
     master: Option<Recouple>,
 ) -> Result<Outcome, ReplayError> {
-    if plant.is_none() && !floats.exact_readings {
-        return Err(ReplayError::ReadingsNotExact);
-    }
     let mut recoupled = 0u64;
     let states = core_states::<N, D>(log)?;
     let first = states[0];
@@ -817,7 +800,8 @@ fn read_sensors<'p, const N: usize, const D: usize>(
     plant: Option<&mut (dyn RobotIo<N, D> + 'p)>,
 ) -> Result<Result<Sensors<N, D>, mbfc_io::IoFault>, ReplayError> {
     Ok(match (s.io_fault, plant) {
-        (_, Some(io)) => io.read(cycle),
+        (_, Some(io)) => io.read(cycle).map(|r| r.widen()),
+        // As logged: the robot I/O read f32s, which the log's floats hold whole.
         (0, None) => Ok(Sensors {
             sampled_ns: cycle.now_ns,
             q: mbfc_control::SVector::from_fn(|i, _| s.q[i]),
@@ -892,7 +876,7 @@ fn with_loop_fields(mut st: ServoState, s: &ServoState, closed: bool) -> ServoSt
 fn compare<const N: usize, const D: usize>(
     logged: &ServoState,
     replayed: &ServoState,
-    floats: LogFloats,
+    floats: FloatWidth,
     closed: bool,
 ) -> Option<Difference> {
     let diff = |field: String, l: String, r: String| {
@@ -926,7 +910,7 @@ fn compare<const N: usize, const D: usize>(
         period_ns,
         core_start_ns
     );
-    let as_logged = |v: f64| match floats.width {
+    let as_logged = |v: f64| match floats {
         FloatWidth::F32 => (v as f32) as f64,
         FloatWidth::F64 => v,
     };
@@ -977,8 +961,8 @@ fn compare<const N: usize, const D: usize>(
             true,
         ),
     ];
-    let check = |name: String, exact: bool, l: f64, r: f64| {
-        let r_as_logged = if exact { r } else { as_logged(r) };
+    let check = |name: String, l: f64, r: f64| {
+        let r_as_logged = as_logged(r);
         (!same(l, r_as_logged)).then(|| Difference {
             seq: logged.seq,
             t_s: 0.0,
@@ -989,15 +973,13 @@ fn compare<const N: usize, const D: usize>(
     };
     for (name, l, r, used) in scalars {
         if used && !same(l, as_logged(r)) {
-            return check(name.to_string(), false, l, r);
+            return check(name.to_string(), l, r);
         }
     }
     for (name, l, r, n) in arrays {
-        let exact = floats.exact_readings && mbfc_logformat::SERVO_STATE_EXACT.contains(&name);
         for i in 0..n {
-            let r_as_logged = if exact { r[i] } else { as_logged(r[i]) };
-            if !same(l[i], r_as_logged) {
-                return check(format!("{name}[{i}]"), exact, l[i], r[i]);
+            if !same(l[i], as_logged(r[i])) {
+                return check(format!("{name}[{i}]"), l[i], r[i]);
             }
         }
     }
@@ -1014,13 +996,13 @@ fn write_what_if(
     path: &Path,
     log: &Logged_,
     replayed: &[ServoState],
-    floats: LogFloats,
+    floats: FloatWidth,
 ) -> Result<(), WhatIfError> {
     let file = std::fs::File::create(path)?;
     let mut w = mcap::WriteOptions::new()
         .compression(Some(mcap::Compression::Zstd))
         .create(std::io::BufWriter::new(file))?;
-    let schema = mbfc_logformat::schema_with::<ServoState>(floats.width, floats.exact_readings);
+    let schema = mbfc_logformat::schema::<ServoState>(floats);
     let sid = w.add_schema(
         &schema.name,
         mbfc_logformat::schema::SCHEMA_ENCODING,
@@ -1075,16 +1057,15 @@ fn write_what_if(
     };
     let force_ch = channel_of(
         &mut w,
-        mbfc_logformat::schema::<ForceCommand>(floats.width),
+        mbfc_logformat::schema::<ForceCommand>(floats),
         proto::FORCE_COMMAND.log_topic,
     )?;
     let mode_ch = channel_of(
         &mut w,
-        mbfc_logformat::schema::<ModeCommand>(floats.width),
+        mbfc_logformat::schema::<ModeCommand>(floats),
         proto::MODE_COMMAND.log_topic,
     )?;
-    let mut enc =
-        mbfc_logformat::Encoder::new(floats.width).with_exact_readings(floats.exact_readings);
+    let mut enc = mbfc_logformat::Encoder::new(floats);
     fn put<T: Logged + proto::Sequenced>(
         w: &mut mcap::Writer<std::io::BufWriter<std::fs::File>>,
         enc: &mut mbfc_logformat::Encoder,

@@ -272,7 +272,7 @@ fn the_kept_incident_log_still_replays_to_the_bit() {
     assert!(std::fs::metadata(&log).unwrap().len() < 1 << 20);
     let (code, out, err) = replay(&log, &["--check"]);
     assert_eq!(code, 0, "{out}{err}");
-    assert_eq!(out.trim(), "identical, 3242 cycles", "{err}");
+    assert_eq!(out.trim(), "identical, 3745 cycles", "{err}");
 }
 
 /// The figures a "replayed  controller …:" line of `mbfc replay --set`
@@ -356,36 +356,48 @@ fn closed_loop_what_if_gives_the_offline_experiments_figures_for_the_same_change
     }
 }
 
-/// `logger.exact_readings = false`: the readings at `logger.floats` like
-/// the rest, a smaller log, no open-loop replay (refused, naming the key),
-/// and a simulated run still replays to the bit in closed loop.
+/// Reads a log's ServoStates with the Python `mcap` reader and counts, of
+/// each state's q, q̇ and Fe (its first dof / task_dim values) and of its
+/// torques, the values an f32 does not hold whole.
+const F32_CHECK: &str = r#"
+import json, struct, sys
+from mcap.reader import make_reader
+from mcap_protobuf.decoder import DecoderFactory
+
+def whole_in_f32(v):
+    return v != v or struct.unpack("<f", struct.pack("<f", v))[0] == v
+
+counts = {"states": 0, "readings": 0, "readings_not_f32": 0, "tau": 0, "tau_not_f32": 0}
+with open(sys.argv[1], "rb") as f:
+    reader = make_reader(f, decoder_factories=[DecoderFactory()])
+    for _, _, _, m in reader.iter_decoded_messages(topics=["/servo/state"]):
+        counts["states"] += 1
+        for field, n in (("q", m.dof), ("qd", m.dof), ("fe", m.task_dim)):
+            for v in list(getattr(m, field))[:n]:
+                counts["readings"] += 1
+                counts["readings_not_f32"] += not whole_in_f32(v)
+        for v in list(m.tau)[: m.dof]:
+            counts["tau"] += 1
+            counts["tau_not_f32"] += not whole_in_f32(v)
+print(json.dumps(counts))
+"#;
+
+/// The robot I/O reads f32s (`mbfc_io::Readings`), so the default log's
+/// `float`s hold the readings whole. A log with every float a `double`
+/// shows it: in the Python reader each of its readings is an f32 while its
+/// torques (computed in f64) are not, and it replays to the bit too.
 #[test]
-fn a_log_without_exact_readings_is_smaller_and_replays_only_closed_loop() {
-    let exact = run("exact-readings", "2", &[]);
-    let rounded = run(
-        "rounded-readings",
-        "2",
-        &["--set", "logger.exact_readings=false"],
-    );
-    let size = |p: &Path| std::fs::metadata(p).expect("the log").len();
-    // The same scenario and seed: ~25 B less per ServoState of 2000 (the
-    // readings' noise bits), so well under the exact log's size.
-    assert!(
-        size(&rounded) + 20_000 < size(&exact),
-        "rounded {} B, exact {} B",
-        size(&rounded),
-        size(&exact)
-    );
-    let (code, out, err) = replay(&rounded, &[]);
-    assert_eq!(code, 4, "{out}{err}");
-    assert!(err.contains("logger.exact_readings = false"), "{err}");
-    let (code, out, err) = replay(&rounded, &["--closed-loop"]);
-    assert_eq!(code, 0, "{out}{err}");
-    let cycles: u64 = out
-        .strip_prefix("identical, ")
-        .and_then(|rest| rest.split(' ').next())
-        .and_then(|n| n.parse().ok())
-        .unwrap_or_else(|| panic!("{out}"));
-    assert!(cycles >= 1900, "{out}");
-    assert!(out.contains("closed loop (states included)"), "{out}");
+fn the_readings_are_f32s_so_a_float_holds_them_whole() {
+    let log = run("f64-floats", "2", &["--set", "logger.floats=\"f64\""]);
+    let mut cmd = common::venv::python_command();
+    cmd.args(["-c", F32_CHECK]).arg(&log);
+    let c = common::python_json(cmd, "the f32 check");
+    let count = |k: &str| c[k].as_u64().unwrap_or_else(|| panic!("{k} in {c}"));
+    assert!(count("states") > 1900, "{c}");
+    // 2 joints and 2 force axes a state (the shutdown state has none).
+    assert!(count("readings") >= (count("states") - 1) * 6, "{c}");
+    assert_eq!(count("readings_not_f32"), 0, "{c}");
+    // The doubles are doubles: most torques need more than an f32.
+    assert!(count("tau_not_f32") > count("tau") / 2, "{c}");
+    replays_identically(&log, 1900);
 }

@@ -89,7 +89,7 @@ impl Rig {
             now_ns: MonoTime::now().as_nanos(),
             period_ns: MS,
         };
-        let sensors = self.io.read(&bus);
+        let sensors = self.io.read(&bus).map(|r| r.widen());
         self.reads.push(sensors);
         self.seq += 1;
         self.core.on_heartbeat(

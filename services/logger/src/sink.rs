@@ -223,10 +223,7 @@ impl McapSink {
             })
             .map_err(&err)?;
         let mut channel_ids = [0u16; N_CHANNELS];
-        for (i, schema) in format::data_schemas_with(lc.floats, lc.exact_readings)
-            .iter()
-            .enumerate()
-        {
+        for (i, schema) in format::data_schemas(lc.floats).iter().enumerate() {
             // Never schema id 0: PlotJuggler refuses channels without a schema.
             let schema_id = writer
                 .add_schema(&schema.name, format::schema::SCHEMA_ENCODING, &schema.data)
@@ -261,7 +258,7 @@ impl McapSink {
             writer,
             channel_ids,
             views,
-            enc: Encoder::new(lc.floats).with_exact_readings(lc.exact_readings),
+            enc: Encoder::new(lc.floats),
             offset_ns,
             unflushed: 0,
         };

@@ -244,7 +244,7 @@ pub fn run<A: ArmDynamics<N, D> + Copy, const N: usize, const D: usize, Io: Robo
             core.on_parent_lost(now, &mut events);
         }
 
-        let sensors = io.read(&cycle);
+        let sensors = io.read(&cycle).map(|r| r.widen());
         if let Ok(s) = &sensors {
             out.sample_lag.record(now, s.sampled_ns);
         }

@@ -26,15 +26,11 @@ pub struct LoggerConfig {
     /// How floats are stored: `f32` (protobuf `float`, 7 significant
     /// digits, finer than any sensor of the robot) or `f64` (`double`,
     /// exact). The servo computes in f64 either way; f32 halves the bytes
-    /// zstd cannot compress while the robot moves.
+    /// zstd cannot compress while the robot moves. The robot's readings
+    /// are f32 as read (`mbfc_io::Readings`), so either width keeps them
+    /// to the bit, and the master's command stays `double`: `mbfc replay`
+    /// steps a core over both.
     pub floats: FloatWidth,
-    /// Keep the robot's readings (ServoState's q, q̇, Fe) as `double`
-    /// whatever `floats` says: what the servo's core read, to the bit, so
-    /// `mbfc replay` can step a core over them. About 25 B per ServoState
-    /// at f32 (their low mantissa bits are noise zstd cannot compress);
-    /// `false` writes them at `floats` too, for runs that will never be
-    /// replayed open-loop (a simulated run still replays `--closed-loop`).
-    pub exact_readings: bool,
     /// The 3D channels (`/tf`, `/scene/forces`) are recorded at this rate,
     /// Hz (the 1 kHz data itself is always recorded whole).
     pub scene_hz: f64,

@@ -32,7 +32,41 @@ impl Cycle {
     }
 }
 
-/// What the servo measures each cycle.
+/// What the robot I/O read this cycle, at the precision of `f32`: finer
+/// than any sensor the servo reads (1.2e-7 rad at 1.6 rad, 1e-6 N at 10 N),
+/// and the log's `float` then holds each reading to the bit, so `mbfc
+/// replay` steps a core over exactly what the servo's core read.
+#[derive(Debug, Clone, Copy, PartialEq)]
+pub struct Readings<const N: usize, const D: usize> {
+    /// CLOCK_MONOTONIC when these values were true, ns: the simulated
+    /// plant's time, or the SYNC the drives sampled on.
+    pub sampled_ns: u64,
+    /// Joint positions, rad (m for a prismatic joint).
+    pub q: SVector<f32, N>,
+    /// Joint velocities, rad/s (m/s).
+    pub qd: SVector<f32, N>,
+    /// Force the robot applies to its environment.
+    pub fe: SVector<f32, D>,
+    /// The simulator's energy audit D(t); NaN on real hardware. Not a
+    /// reading the controller uses: kept whole.
+    pub energy_j: f64,
+}
+
+impl<const N: usize, const D: usize> Readings<N, D> {
+    /// The readings as the core computes with them (exact: every `f32` is an `f64`).
+    pub fn widen(&self) -> Sensors<N, D> {
+        Sensors {
+            sampled_ns: self.sampled_ns,
+            q: self.q.cast(),
+            qd: self.qd.cast(),
+            fe: self.fe.cast(),
+            energy_j: self.energy_j,
+        }
+    }
+}
+
+/// What the servo measures each cycle, as its core computes with it: the
+/// [`Readings`] widened.
 #[derive(Debug, Clone, Copy, PartialEq)]
 pub struct Sensors<const N: usize, const D: usize> {
     /// CLOCK_MONOTONIC when these values were true, ns: the simulated
@@ -46,6 +80,19 @@ pub struct Sensors<const N: usize, const D: usize> {
     pub fe: SVector<f64, D>,
     /// The simulator's energy audit D(t); NaN on real hardware.
     pub energy_j: f64,
+}
+
+impl<const N: usize, const D: usize> Sensors<N, D> {
+    /// The values a robot I/O hands the servo: each rounded to the nearest `f32`.
+    pub fn round_to_readings(&self) -> Readings<N, D> {
+        Readings {
+            sampled_ns: self.sampled_ns,
+            q: self.q.cast(),
+            qd: self.qd.cast(),
+            fe: self.fe.cast(),
+            energy_j: self.energy_j,
+        }
+    }
 }
 
 /// What the servo commands each cycle.
@@ -130,9 +177,9 @@ pub trait RobotIo<const N: usize, const D: usize> {
     fn name(&self) -> &'static str;
     /// A simulator, not a robot (the state's SIMULATED flag).
     fn simulated(&self) -> bool;
-    /// Sensors for this cycle. `cycle.period_ns` is the time that passed
+    /// Readings for this cycle. `cycle.period_ns` is the time that passed
     /// since the previous cycle's read.
-    fn read(&mut self, cycle: &Cycle) -> Result<Sensors<N, D>, IoFault>;
+    fn read(&mut self, cycle: &Cycle) -> Result<Readings<N, D>, IoFault>;
     /// Torques for this cycle (the same `cycle` as its `read`); they hold
     /// until the next `write`, over however many periods pass.
     fn write(&mut self, cycle: &Cycle, cmd: &Actuation<N, D>) -> Result<(), IoFault>;

@@ -4,7 +4,7 @@
 //! setpoint through a servo cycle that never came). Optional fault
 //! injection into its sensors and actuators.
 
-use crate::{Actuation, Cycle, IoFault, RobotIo, Sensors};
+use crate::{Actuation, Cycle, IoFault, Readings, RobotIo, Sensors};
 use mbfc_sim::{ArmPlant, ChainModel, ChainPlant};
 use nalgebra::SVector;
 
@@ -228,7 +228,7 @@ impl<P: SimPlant<N, D>, const N: usize, const D: usize> RobotIo<N, D> for SimRob
         true
     }
 
-    fn read(&mut self, cycle: &Cycle) -> Result<Sensors<N, D>, IoFault> {
+    fn read(&mut self, cycle: &Cycle) -> Result<Readings<N, D>, IoFault> {
         let start_ns = match self.start_ns {
             // Tick 0 is the first read.
             None => *self.start_ns.insert(cycle.now_ns),
@@ -253,7 +253,7 @@ impl<P: SimPlant<N, D>, const N: usize, const D: usize> RobotIo<N, D> for SimRob
         if self.active {
             self.inject(&mut s);
         }
-        Ok(s)
+        Ok(s.round_to_readings())
     }
 
     fn write(&mut self, _cycle: &Cycle, cmd: &Actuation<N, D>) -> Result<(), IoFault> {
@@ -336,7 +336,7 @@ mod tests {
             .map(|k| {
                 let s = io.read(&on_time(k)).unwrap();
                 io.write(&on_time(k), &Actuation::zero()).unwrap();
-                s
+                s.widen()
             })
             .collect()
     }
@@ -351,7 +351,8 @@ mod tests {
             },
             40,
         );
-        assert!((spike[10].fe[0] - (clean[10].fe[0] - 500.0)).abs() < 1e-12);
+        // Within f32's rounding at 500 N (3e-5 N).
+        assert!((spike[10].fe[0] - (clean[10].fe[0] - 500.0)).abs() < 1e-4);
         assert_eq!(spike[11].fe, clean[11].fe);
         let nan = readings(
             SimFaults {
@@ -388,14 +389,14 @@ mod tests {
             },
             40,
         );
-        assert!((glitch[5].q[0] - clean[5].q[0] - 0.2).abs() < 1e-12);
+        assert!((glitch[5].q[0] - clean[5].q[0] - 0.2).abs() < 1e-6);
         assert!(
-            (glitch[5].qd[0] - clean[5].qd[0] - 200.0).abs() < 1e-9,
+            (glitch[5].qd[0] - clean[5].qd[0] - 200.0).abs() < 1e-4,
             "the velocity jumps too"
         );
         assert_eq!(glitch[6].q, clean[6].q);
         assert!(
-            (glitch[6].qd[0] - clean[6].qd[0] + 200.0).abs() < 1e-9,
+            (glitch[6].qd[0] - clean[6].qd[0] + 200.0).abs() < 1e-4,
             "and back"
         );
     }

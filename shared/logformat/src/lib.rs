@@ -43,39 +43,22 @@ pub trait Logged: Serialize + Sequenced {
         Vec::new()
     }
     /// The fields whose floats the log keeps exact (`double`) whatever
-    /// `logger.floats` says: what the servo's core read, so `mbfc replay`
-    /// can step a core over them to the bit.
+    /// `logger.floats` says: inputs of the servo's core computed in f64
+    /// (the master's command), so `mbfc replay` can step a core over them
+    /// to the bit. The robot's readings need none: the robot I/O reads
+    /// them at f32 (`mbfc_io::Readings`), which a `float` holds whole.
     fn exact() -> &'static [&'static str] {
         &[]
     }
-    /// Whether the exact fields are the robot's readings, which
-    /// `logger.exact_readings = false` writes at `logger.floats` instead.
-    fn exact_are_readings() -> bool {
-        false
-    }
 }
 
-/// `T`'s exact fields in a log written with `exact_readings`.
-fn exact_fields<T: Logged>(exact_readings: bool) -> &'static [&'static str] {
-    if T::exact_are_readings() && !exact_readings {
-        &[]
-    } else {
-        T::exact()
-    }
-}
-
-/// The schema of `T`'s messages (the robot's readings exact).
+/// The schema of `T`'s messages.
 pub fn schema<T: Logged>(floats: FloatWidth) -> Schema {
-    schema_with::<T>(floats, true)
-}
-
-/// The schema of `T`'s messages in a log written with `exact_readings`.
-pub fn schema_with<T: Logged>(floats: FloatWidth, exact_readings: bool) -> Schema {
     schema::describe_exact(
         &T::template(),
         T::type_name(),
         floats,
-        exact_fields::<T>(exact_readings),
+        T::exact(),
         &T::enums(),
     )
     .unwrap_or_else(|e| panic!("{}: {e}", T::type_name()))
@@ -83,12 +66,9 @@ pub fn schema_with<T: Logged>(floats: FloatWidth, exact_readings: bool) -> Schem
 
 /// `msg` as the log writes it (its exact fields as `double`).
 pub fn encode<'e, T: Logged>(enc: &'e mut Encoder, msg: &T) -> Result<&'e [u8], EncodeError> {
-    let exact = exact_fields::<T>(enc.exact_readings());
-    enc.encode_exact(msg, exact)
+    enc.encode_exact(msg, T::exact())
 }
 
-/// ServoState's fields that the core read (the robot's readings, as read).
-pub const SERVO_STATE_EXACT: [&str; 3] = ["q", "qd", "fe"];
 /// ForceCommand's fields that the servo's core reads.
 pub const FORCE_COMMAND_EXACT: [&str; 4] = ["fd", "x_master", "xd_master", "e_in"];
 
@@ -122,12 +102,9 @@ fn system_state() -> EnumDesc {
 
 macro_rules! protocol_type {
     ($t:ty, $template:expr, [$(($field:literal, $enum:expr)),*]) => {
-        protocol_type!($t, $template, [$(($field, $enum)),*], &[], false);
+        protocol_type!($t, $template, [$(($field, $enum)),*], &[]);
     };
     ($t:ty, $template:expr, [$(($field:literal, $enum:expr)),*], $exact:expr) => {
-        protocol_type!($t, $template, [$(($field, $enum)),*], $exact, false);
-    };
-    ($t:ty, $template:expr, [$(($field:literal, $enum:expr)),*], $exact:expr, $readings:expr) => {
         impl Logged for $t {
             fn type_name() -> &'static str {
                 // SAFETY: type_name only returns the #[type_name] string.
@@ -142,9 +119,6 @@ macro_rules! protocol_type {
             fn exact() -> &'static [&'static str] {
                 $exact
             }
-            fn exact_are_readings() -> bool {
-                $readings
-            }
         }
     };
 }
@@ -152,9 +126,7 @@ macro_rules! protocol_type {
 protocol_type!(
     ServoState,
     ServoState::default(),
-    [("mode", servo_mode()), ("controller", controller())],
-    &SERVO_STATE_EXACT,
-    true
+    [("mode", servo_mode()), ("controller", controller())]
 );
 protocol_type!(TimingReport, TimingReport::default(), []);
 protocol_type!(
@@ -254,15 +226,10 @@ pub const DATA_SERVICES: [Option<&str>; N_DATA_CHANNELS] = [
 /// The views for people (Foxglove's well-known schemas), in the file and the live view.
 pub const VIEW_TOPICS: [&str; 4] = [TF_TOPIC, SCENE_ARM_TOPIC, SCENE_FORCES_TOPIC, LOG_TOPIC];
 
-/// The schemas of [`DATA_TOPICS`], in that order (the robot's readings exact).
+/// The schemas of [`DATA_TOPICS`], in that order.
 pub fn data_schemas(floats: FloatWidth) -> [Schema; N_DATA_CHANNELS] {
-    data_schemas_with(floats, true)
-}
-
-/// The schemas of [`DATA_TOPICS`] in a log written with `exact_readings`.
-pub fn data_schemas_with(floats: FloatWidth, exact_readings: bool) -> [Schema; N_DATA_CHANNELS] {
     [
-        schema_with::<ServoState>(floats, exact_readings),
+        schema::<ServoState>(floats),
         schema::<TimingReport>(floats),
         schema::<ForceCommand>(floats),
         schema::<ModeCommand>(floats),

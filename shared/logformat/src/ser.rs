@@ -39,34 +39,20 @@ fn unsupported<T>(what: &str) -> Result<T, EncodeError> {
 pub struct Encoder {
     buf: Vec<u8>,
     floats: FloatWidth,
-    exact_readings: bool,
 }
 
 impl Encoder {
-    /// An encoder writing floats as `floats` (the robot's readings exact).
+    /// An encoder writing floats as `floats`.
     pub fn new(floats: FloatWidth) -> Self {
         Encoder {
             buf: Vec::with_capacity(1024),
             floats,
-            exact_readings: true,
         }
-    }
-
-    /// With the robot's readings exact (`double`) or at `floats` like the
-    /// rest (`logger.exact_readings`; [`crate::encode`] reads it).
-    pub fn with_exact_readings(mut self, exact: bool) -> Self {
-        self.exact_readings = exact;
-        self
     }
 
     /// How it writes floats.
     pub fn floats(&self) -> FloatWidth {
         self.floats
-    }
-
-    /// Whether it keeps the robot's readings exact.
-    pub fn exact_readings(&self) -> bool {
-        self.exact_readings
     }
 
     /// The protobuf bytes of `msg` (a struct), valid until the next call.

@@ -50,10 +50,10 @@ fn schema_names_carry_the_protocol_version() {
         ["seq", "t_ns", "cmd_seq", "lateness_ns", "compute_ns"]
     );
     assert_eq!(names.last(), Some(&"io_fault"));
-    // What the core read is exact whatever the width: `mbfc replay` needs it.
-    for exact in SERVO_STATE_EXACT {
-        let f = s.desc.field(exact).unwrap();
-        assert!(f.repeated && f.kind == Kind::Double, "{exact}");
+    // The readings are f32 as the robot I/O read them: a float holds them whole.
+    for reading in ["q", "qd", "fe"] {
+        let f = s.desc.field(reading).unwrap();
+        assert!(f.repeated && f.kind == Kind::Float, "{reading}");
     }
     let tau = s.desc.field("tau").unwrap();
     assert!(tau.repeated && tau.kind == Kind::Float);
@@ -177,19 +177,25 @@ fn encoding_reuses_its_buffer() {
     }
     // 21 varints, 7 floats, 9 packed arrays of 41 floats in all.
     assert!(len > 150 && len < 320, "{len}");
-    // The core's inputs exact: 17 of those floats as doubles.
-    let exact = crate::encode(&mut enc, &s).unwrap().len();
-    assert_eq!(exact, len + 17 * 4);
-    // logger.exact_readings = false: the readings as f32 like the rest, in
-    // the bytes and in the schema; the command's fields stay exact.
-    let mut rounded = Encoder::new(FloatWidth::F32).with_exact_readings(false);
-    assert_eq!(crate::encode(&mut rounded, &s).unwrap().len(), len);
-    let desc = crate::schema_with::<ServoState>(FloatWidth::F32, false).desc;
-    for name in SERVO_STATE_EXACT {
-        assert_eq!(desc.field(name).unwrap().kind, Kind::Float, "{name}");
+    // The log is the encoder's bytes: ServoState has no field kept exact.
+    assert_eq!(crate::encode(&mut enc, &s).unwrap().len(), len);
+    // The master's command, computed in f64, is: its 10 core inputs as doubles.
+    let cmd = ForceCommand {
+        fd: [1.0 / 3.0; 3],
+        x_master: [0.1; 3],
+        xd_master: [0.2; 3],
+        e_in: 0.3,
+        ..ForceCommand::default()
+    };
+    let as_f32 = enc.encode(&cmd).unwrap().len();
+    assert_eq!(
+        crate::encode(&mut enc, &cmd).unwrap().len(),
+        as_f32 + 10 * 4
+    );
+    let desc = crate::schema::<ForceCommand>(FloatWidth::F32).desc;
+    for name in crate::FORCE_COMMAND_EXACT {
+        assert_eq!(desc.field(name).unwrap().kind, Kind::Double, "{name}");
     }
-    let desc = crate::schema_with::<ForceCommand>(FloatWidth::F32, false).desc;
-    assert_eq!(desc.field("fd").unwrap().kind, Kind::Double);
 }
 
 #[test]

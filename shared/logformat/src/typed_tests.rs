@@ -150,7 +150,12 @@ fn every_field_of_the_schemas_has_its_target() {
 fn a_logged_message_decodes_back_to_its_value_to_the_bit() {
     let mut r = Rng(0x5eed);
     for _ in 0..200 {
-        let s = state(&mut r);
+        let mut s = state(&mut r);
+        // The readings as the robot I/O reads them: f32s.
+        let as_read = |v: f64| f64::from(v as f32);
+        s.q = s.q.map(as_read);
+        s.qd = s.qd.map(as_read);
+        s.fe = s.fe.map(as_read);
         let c = command(&mut r);
         let m = ModeCommand {
             seq: r.next(),
@@ -166,8 +171,9 @@ fn a_logged_message_decodes_back_to_its_value_to_the_bit() {
             if floats == FloatWidth::F64 {
                 assert_eq!(bits(&back), bits(&s));
             }
-            // The exact fields are exact at either width.
+            // The readings are whole at either width.
             assert_eq!(back.q.map(f64::to_bits), s.q.map(f64::to_bits));
+            assert_eq!(back.qd.map(f64::to_bits), s.qd.map(f64::to_bits));
             assert_eq!(back.fe.map(f64::to_bits), s.fe.map(f64::to_bits));
             assert_same::<ServoState>(&desc, &bytes, 0.0, "a state");
             assert_same::<ServoState>(&desc, &bytes, f64::NAN, "a state, NaN fill");

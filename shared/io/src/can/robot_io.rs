@@ -6,7 +6,7 @@ use super::joint::{Absorbed, Clock, JointState};
 use super::sensor;
 use super::trace::{TraceTap, TraceThread};
 use super::transport::Transport;
-use crate::{Actuation, Cycle, IoFault, RobotIo, Sensors};
+use crate::{Actuation, Cycle, IoFault, Readings, RobotIo, Sensors};
 use mbfc_can::cia402::{DriveState, Goal};
 use mbfc_can::{CanFault, CanopenMaster, CycleResult, MAX_AXES, MonoTime};
 use mbfc_protocol::ServoMode;
@@ -368,7 +368,7 @@ impl<const N: usize, const D: usize> RobotIo<N, D> for CanRobotIo<N, D> {
         self.simulated
     }
 
-    fn read(&mut self, cycle: &Cycle) -> Result<Sensors<N, D>, IoFault> {
+    fn read(&mut self, cycle: &Cycle) -> Result<Readings<N, D>, IoFault> {
         let now = MonoTime::from_nanos(cycle.now_ns);
         self.servo_ns += cycle.period_ns;
         self.exchange(now, |io, _, f| io.push_fault(*f));
@@ -383,7 +383,8 @@ impl<const N: usize, const D: usize> RobotIo<N, D> for CanRobotIo<N, D> {
             qd: SVector::from_fn(|j, _| self.joints[j].qd),
             fe: self.fe,
             energy_j: f64::NAN,
-        })
+        }
+        .round_to_readings())
     }
 
     fn write(&mut self, _cycle: &Cycle, cmd: &Actuation<N, D>) -> Result<(), IoFault> {
