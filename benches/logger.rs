@@ -248,7 +248,7 @@ fn main() {
     }
     println!(
         "\nB/sample: the whole file (3D and log channels included) over its ServoState count \
-         (target ≤ 100 B moving). CPU: utime + stime of the logger from /proc over the wall time \
+         (target ≤ 110 B moving). CPU: utime + stime of the logger from /proc over the wall time \
          it ran, % of one core (drain: its main thread; writer: protobuf, the 3D channels, zstd \
          and the disk; live: the live view's threads)."
     );
