@@ -191,8 +191,17 @@ impl<const N: usize> NullSpacePosture<N> {
         if N <= D {
             return None;
         }
-        let pt = null_space_projector(mass, j)?.transpose();
-        Some((pt * (self.rest - q) * self.stiffness, pt * self.damping))
+        Some(self.model_terms_with(&null_space_projector(mass, j)?, q))
+    }
+
+    /// [`NullSpacePosture::model_terms`] from the null-space projector P at q.
+    pub fn model_terms_with(
+        &self,
+        projector: &SMatrix<f64, N, N>,
+        q: &SVector<f64, N>,
+    ) -> (SVector<f64, N>, SMatrix<f64, N, N>) {
+        let pt = projector.transpose();
+        (pt * (self.rest - q) * self.stiffness, pt * self.damping)
     }
 }
 
@@ -250,15 +259,26 @@ where
         let jt = terms.jacobian.transpose();
         let tau_d = jt * input.fd;
         let tau_e = jt * input.fe;
-        let (mr, cr) = self
-            .model
-            .matrices_with(&self.arm, terms, &input.q, &input.qd);
+        // The posture on the model and the model share one projector P a
+        // cycle (the point mass's null-space inertia needs it too).
+        let posture_on_model = self
+            .posture
+            .filter(|p| N > D && p.site == PostureSite::Model);
+        let projector =
+            posture_on_model.and_then(|_| null_space_projector(&terms.mass, &terms.jacobian));
+        let (mr, cr) = match &projector {
+            Some(p) => self
+                .model
+                .matrices_with_projector(&self.arm, terms, p, &input.q, &input.qd),
+            None => self
+                .model
+                .matrices_with(&self.arm, terms, &input.q, &input.qd),
+        };
         // The paper's eq. (20) prints +τe; eq. (19) and the 1-DOF eq. (1) make it −τe.
         let rhs = tau_d - tau_e - cr * self.qm_dot;
-        let on_model = self
-            .posture
-            .filter(|p| p.site == PostureSite::Model)
-            .and_then(|p| p.model_terms(&terms.mass, &terms.jacobian, &input.q));
+        let on_model = posture_on_model
+            .zip(projector.as_ref())
+            .map(|(posture, p)| posture.model_terms_with(p, &input.q));
         match on_model {
             // The posture on the model: its spring explicit, its damper
             // implicit, (Mr + T d Pᵀ) Δq̇m = T (rhs + τk − d Pᵀ q̇m), stable

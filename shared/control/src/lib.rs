@@ -24,7 +24,7 @@ pub use controller::{
 pub use dynamics::{
     ArmDynamics, ArmTerms, IkError, JointAngles, PlanarArm2, PlanarArmParams, PlanarTerms,
 };
-pub use model::{MatchedModel, PointMassModel, ReferenceModel};
+pub use model::{MatchedModel, PointMassModel, ReferenceModel, null_space_projector};
 pub use one_dof::{ModelBased1Dof, OneDofInput, OneDofOutput};
 pub use passivity::{PassivityObserver, PortAlignment};
 pub use tdpa::{

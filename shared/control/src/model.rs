@@ -20,6 +20,20 @@ pub trait ReferenceModel<const N: usize, const D: usize> {
         qd: &SVector<f64, N>,
     ) -> (SMatrix<f64, N, N>, SMatrix<f64, N, N>);
 
+    /// [`ReferenceModel::matrices_with`], given the null-space projector P
+    /// at q from the same terms (a redundant arm whose posture needs P too
+    /// computes it once a cycle). The default ignores it.
+    fn matrices_with_projector<A: ArmDynamics<N, D>>(
+        &self,
+        arm: &A,
+        terms: &ArmTerms<N, D>,
+        _projector: &SMatrix<f64, N, N>,
+        q: &SVector<f64, N>,
+        qd: &SVector<f64, N>,
+    ) -> (SMatrix<f64, N, N>, SMatrix<f64, N, N>) {
+        self.matrices_with(arm, terms, q, qd)
+    }
+
     /// (Mr, Cr) at the measured joint position and velocity, bit for bit
     /// [`ReferenceModel::matrices_with`] of the terms there.
     fn matrices<A: ArmDynamics<N, D>>(
@@ -118,14 +132,46 @@ impl<const N: usize, const D: usize> ReferenceModel<N, D> for PointMassModel {
         q: &SVector<f64, N>,
         qd: &SVector<f64, N>,
     ) -> (SMatrix<f64, N, N>, SMatrix<f64, N, N>) {
+        let projector = if N > D {
+            null_space_projector(&terms.mass, &terms.jacobian)
+        } else {
+            None
+        };
+        self.point_mass_matrices(arm, terms, projector.as_ref(), q, qd)
+    }
+
+    fn matrices_with_projector<A: ArmDynamics<N, D>>(
+        &self,
+        arm: &A,
+        terms: &ArmTerms<N, D>,
+        projector: &SMatrix<f64, N, N>,
+        q: &SVector<f64, N>,
+        qd: &SVector<f64, N>,
+    ) -> (SMatrix<f64, N, N>, SMatrix<f64, N, N>) {
+        self.point_mass_matrices(arm, terms, Some(projector), q, qd)
+    }
+}
+
+impl PointMassModel {
+    /// m JᵀJ and m Jᵀ J̇, plus the arm's own null-space inertia Pᵀ M P and
+    /// its Coriolis term where there is a projector P (a redundant arm away
+    /// from a singularity).
+    fn point_mass_matrices<A: ArmDynamics<N, D>, const N: usize, const D: usize>(
+        &self,
+        arm: &A,
+        terms: &ArmTerms<N, D>,
+        projector: Option<&SMatrix<f64, N, N>>,
+        q: &SVector<f64, N>,
+        qd: &SVector<f64, N>,
+    ) -> (SMatrix<f64, N, N>, SMatrix<f64, N, N>) {
         let j = terms.jacobian;
         let jt = j.transpose();
         let mut mr = jt * j * self.mass;
         let mut cr = jt * terms.jacobian_dot * self.mass;
         if N > D
-            && let Some(mn) = null_space_inertia(&terms.mass, &j)
+            && let Some(p) = projector
         {
-            mr += mn;
+            mr += p.transpose() * terms.mass * p;
             cr += null_space_coriolis(arm, q, qd);
         }
         (mr, cr)
@@ -177,8 +223,8 @@ fn null_space_coriolis<A: ArmDynamics<N, D>, const N: usize, const D: usize>(
 }
 
 /// P = I − J⁺J with J⁺ = M⁻¹ Jᵀ (J M⁻¹ Jᵀ)⁻¹, for M(q) and J(q); `None`
-/// at a singularity.
-pub(crate) fn null_space_projector<const N: usize, const D: usize>(
+/// at a singularity. What [`ReferenceModel::matrices_with_projector`] is given.
+pub fn null_space_projector<const N: usize, const D: usize>(
     mass: &SMatrix<f64, N, N>,
     j: &SMatrix<f64, D, N>,
 ) -> Option<SMatrix<f64, N, N>> {

@@ -5,7 +5,7 @@
 mod common;
 
 use common::*;
-use mbfc_control::ArmDynamics;
+use mbfc_control::{ArmDynamics, PointMassModel, ReferenceModel, null_space_projector};
 use mbfc_dynamics::{FixedModel, RobotModel, TaskArm, WithJoints};
 use nalgebra::{SMatrix, SVector, Vector3};
 
@@ -33,6 +33,18 @@ fn same<const N: usize, const D: usize>(
     assert_eq!(bits(&t.gravity), bits(&arm.gravity(q)), "g at {q:?}");
     let (m, j) = arm.mass_and_jacobian(q);
     assert_eq!((bits(&m), bits(&j)), (bits(&t.mass), bits(&t.jacobian)));
+    // The point mass given the cycle's projector (shared with the posture
+    // on the model) is the point mass that computes its own.
+    if let Some(p) = null_space_projector(&t.mass, &t.jacobian) {
+        let model = PointMassModel { mass: 5.0 };
+        let own = model.matrices_with(arm, &t, q, qd);
+        let given = model.matrices_with_projector(arm, &t, &p, q, qd);
+        assert_eq!(
+            (bits(&own.0), bits(&own.1)),
+            (bits(&given.0), bits(&given.1)),
+            "Mr, Cr at {q:?}"
+        );
+    }
 }
 
 struct Check(Vec<Vec<f64>>);
