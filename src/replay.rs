@@ -2,8 +2,9 @@
 //! recorded and compare every output with the logged one, to the bit.
 //!
 //! The log carries what `ServoCore` read each cycle (ServoState.v4: the
-//! readings as the robot I/O read them, f32s a log's floats hold whole; the cycle's period; the core's time zero; the
-//! ForceCommand received, by stream and seq, with the commands exact on
+//! readings as the robot I/O read them, f32s that a log's floats hold
+//! whole; the cycle's period; the core's time zero; the ForceCommand
+//! received, by stream and seq, with the commands exact on
 //! their own channel; the ModeCommands handled; the heartbeat; the robot
 //! I/O's fault) and, once, the effective configuration (the `mbfc.config`
 //! metadata record). The core is built from that configuration and stepped

@@ -146,56 +146,22 @@ pub enum PostureSite {
 }
 
 impl<const N: usize> NullSpacePosture<N> {
-    /// The posture's torque at (q, q̇); zero at a singularity or for an arm
-    /// without a null space.
-    pub fn torque<A: ArmDynamics<N, D>, const D: usize>(
+    /// [`PostureSite::Robot`]'s torque at (q, q̇), `Pᵀ (k (q_rest − q) − d q̇)`,
+    /// from the null-space projector P at q ([`crate::null_space_projector`]).
+    pub fn torque(
         &self,
-        arm: &A,
+        projector: &SMatrix<f64, N, N>,
         q: &SVector<f64, N>,
         qd: &SVector<f64, N>,
     ) -> SVector<f64, N> {
-        if N <= D {
-            return SVector::zeros();
-        }
-        let (mass, j) = arm.mass_and_jacobian(q);
-        self.torque_with(&mass, &j, q, qd)
-    }
-
-    /// [`NullSpacePosture::torque`] from M(q) and J(q).
-    pub fn torque_with<const D: usize>(
-        &self,
-        mass: &SMatrix<f64, N, N>,
-        j: &SMatrix<f64, D, N>,
-        q: &SVector<f64, N>,
-        qd: &SVector<f64, N>,
-    ) -> SVector<f64, N> {
-        if N <= D {
-            return SVector::zeros();
-        }
-        match null_space_projector(mass, j) {
-            Some(p) => p.transpose() * ((self.rest - q) * self.stiffness - qd * self.damping),
-            None => SVector::zeros(),
-        }
+        projector.transpose() * ((self.rest - q) * self.stiffness - qd * self.damping)
     }
 
     /// The spring's torque `Pᵀ k (q_rest − q)` and the damper's matrix
-    /// `d Pᵀ` (its torque on a velocity v is `−d Pᵀ v`) from M(q) and J(q):
-    /// what [`PostureSite::Model`] puts on the reference model. `None` at a
-    /// singularity or for an arm without a null space.
-    pub fn model_terms<const D: usize>(
-        &self,
-        mass: &SMatrix<f64, N, N>,
-        j: &SMatrix<f64, D, N>,
-        q: &SVector<f64, N>,
-    ) -> Option<(SVector<f64, N>, SMatrix<f64, N, N>)> {
-        if N <= D {
-            return None;
-        }
-        Some(self.model_terms_with(&null_space_projector(mass, j)?, q))
-    }
-
-    /// [`NullSpacePosture::model_terms`] from the null-space projector P at q.
-    pub fn model_terms_with(
+    /// `d Pᵀ` (its torque on a velocity v is `−d Pᵀ v`) from the null-space
+    /// projector P at q ([`crate::null_space_projector`]): what
+    /// [`PostureSite::Model`] puts on the reference model.
+    pub fn model_terms(
         &self,
         projector: &SMatrix<f64, N, N>,
         q: &SVector<f64, N>,
@@ -259,13 +225,12 @@ where
         let jt = terms.jacobian.transpose();
         let tau_d = jt * input.fd;
         let tau_e = jt * input.fe;
-        // The posture on the model and the model share one projector P a
-        // cycle (the point mass's null-space inertia needs it too).
-        let posture_on_model = self
+        // One null-space projector P a cycle for all that needs it: the
+        // posture, on either site, and the point mass's null-space inertia.
+        let projector = self
             .posture
-            .filter(|p| N > D && p.site == PostureSite::Model);
-        let projector =
-            posture_on_model.and_then(|_| null_space_projector(&terms.mass, &terms.jacobian));
+            .filter(|_| N > D)
+            .and_then(|_| null_space_projector(&terms.mass, &terms.jacobian));
         let (mr, cr) = match &projector {
             Some(p) => self
                 .model
@@ -276,9 +241,11 @@ where
         };
         // The paper's eq. (20) prints +τe; eq. (19) and the 1-DOF eq. (1) make it −τe.
         let rhs = tau_d - tau_e - cr * self.qm_dot;
-        let on_model = posture_on_model
+        let on_model = self
+            .posture
+            .filter(|p| p.site == PostureSite::Model)
             .zip(projector.as_ref())
-            .map(|(posture, p)| posture.model_terms_with(p, &input.q));
+            .map(|(posture, p)| posture.model_terms(p, &input.q));
         match on_model {
             // The posture on the model: its spring explicit, its damper
             // implicit, (Mr + T d Pᵀ) Δq̇m = T (rhs + τk − d Pᵀ q̇m), stable
@@ -302,7 +269,10 @@ where
         // by the model's gravity torque, so the loop sees the paper's arm.
         let mut tau = terms.gravity + tau_d + self.kv.component_mul(&(self.qm_dot - input.qd));
         if let Some(posture) = self.posture.filter(|p| p.site == PostureSite::Robot) {
-            tau += posture.torque_with(&terms.mass, &terms.jacobian, &input.q, &input.qd);
+            // None: no null space, or a singularity: no posture torque.
+            tau += projector.map_or(SVector::zeros(), |p| {
+                posture.torque(&p, &input.q, &input.qd)
+            });
         }
         ForceOutput {
             tau,
